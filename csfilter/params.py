@@ -1,0 +1,384 @@
+"""The parameter schema: every physical, sensor and filter parameter in one place.
+
+Each field of :class:`Params` carries its own :class:`ParamSpec` (label, unit, default, allowed
+range, group, help text, slider scale). Everything else is generated from it: the dashboard's
+sliders, the REST validation and ``/api/schema``, the command-line flags and the docs.
+:class:`RunConfig` adds what a run needs beyond the physics (filters, models, trials, seed,
+traces) and is the one config format read by ``csfilter run``, ``POST /api/runs`` and exported
+by the dashboard.
+
+Validation happens here, at the boundary (``from_dict``); the objects are frozen afterwards.
+Errors are collected, each with the path of the offending field, in a :class:`ConfigError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+__all__ = [
+    "FILTER_NAMES",
+    "MODEL_NAMES",
+    "PRESETS",
+    "SCHEMA",
+    "TRACE_LEVELS",
+    "ConfigError",
+    "ParamSpec",
+    "Params",
+    "RunConfig",
+    "stability_problems",
+]
+
+Kind = Literal["float", "int", "choice"]
+
+FILTER_NAMES: tuple[str, ...] = ("sir", "nipf", "nspf", "pjpf", "fspf")
+MODEL_NAMES: tuple[str, ...] = ("rigid", "compliant")
+TRACE_LEVELS: tuple[str, ...] = ("none", "summary", "all")
+RESAMPLING_SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial", "residual")
+
+
+class ConfigError(ValueError):
+    """Invalid configuration. ``errors`` lists ``(path, message)`` pairs, path like ``params.mass``."""
+
+    def __init__(self, errors: Sequence[tuple[str, str]]):
+        self.errors: list[tuple[str, str]] = list(errors)
+        super().__init__("; ".join(f"{p}: {m}" if p else m for p, m in self.errors))
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Declaration of one parameter: what it means, its unit and what values are allowed."""
+
+    name: str
+    label: str
+    unit: str
+    default: float | int | str
+    kind: Kind
+    group: str
+    help: str
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
+    scale: Literal["linear", "log"] = "linear"
+    step: float | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["choices"] = list(self.choices)
+        return d
+
+    def check(self, value: object) -> tuple[float | int | str | None, str | None]:
+        """Return ``(coerced value, None)`` or ``(None, message)`` saying what is allowed."""
+        if self.kind == "choice":
+            if isinstance(value, str) and value in self.choices:
+                return value, None
+            return None, f"got {value!r}; allowed: {', '.join(self.choices)}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return None, f"expected a number, got {type(value).__name__} {value!r}"
+        if not math.isfinite(value):
+            return None, f"got {value!r}; must be a finite number"
+        if self.kind == "int":
+            if value != int(value):
+                return None, f"got {value!r}; must be a whole number"
+            value = int(value)
+        else:
+            value = float(value)
+        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            unit = f" {self.unit}" if self.unit else ""
+            return None, f"got {value:g}{unit}; allowed range is [{self.lo:g}, {self.hi:g}]{unit}"
+        return value, None
+
+
+def _p(
+    default: float | int | str,
+    label: str,
+    unit: str,
+    group: str,
+    help: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    kind: Kind | None = None,
+    choices: tuple[str, ...] = (),
+    scale: Literal["linear", "log"] = "linear",
+    step: float | None = None,
+) -> Any:
+    """A dataclass field whose metadata is its :class:`ParamSpec` (the name is filled in later)."""
+    if kind is None:
+        kind = "choice" if choices else ("int" if isinstance(default, int) else "float")
+    spec = ParamSpec("", label, unit, default, kind, group, help, lo, hi, choices, scale, step)
+    return field(default=default, metadata={"spec": spec})
+
+
+_DEFAULT_MASS = 2.0
+_DEFAULT_K = 1.0e4
+_DEFAULT_TRUE_K = 1.0e5
+# Damping ratio 0.7: C = 2 * 0.7 * sqrt(K m) (DESIGN.md section 3).
+_DEFAULT_C = round(2 * 0.7 * math.sqrt(_DEFAULT_K * _DEFAULT_MASS), 1)
+_DEFAULT_TRUE_C = round(2 * 0.7 * math.sqrt(_DEFAULT_TRUE_K * _DEFAULT_MASS), 1)
+
+SCENARIO, FORCE, SENSORS, NOISE, CONTACT, PARTICLES = (
+    "Palm and wall",
+    "Applied force",
+    "Sensors",
+    "Filter noise",
+    "Filter contact model",
+    "Particles and metrics",
+)
+
+
+@dataclass(frozen=True)
+class Params:
+    """All parameters of a scenario and of the filters run on it (SI units throughout)."""
+
+    # --- the simulated world (ground truth) ---
+    mass: float = _p(_DEFAULT_MASS, "Palm mass m", "kg", SCENARIO, "Mass of the palm (block).", 0.01, 1000.0, scale="log")
+    dt: float = _p(0.002, "Time step h", "s", SCENARIO, "Control/filter period; 0.002 s is a 500 Hz robot loop.", 1e-5, 0.1, scale="log")
+    steps: int = _p(500, "Steps", "", SCENARIO, "Number of time steps simulated and filtered.", 1, 1_000_000, step=1)
+    wall: float = _p(0.05, "Wall position x_w", "m", SCENARIO, "Position of the wall; the palm moves toward +x.", -10.0, 10.0, step=0.001)
+    x0: float = _p(0.0, "Initial position x0", "m", SCENARIO, "True start position of the palm.", -10.0, 10.0, step=0.001)
+    v0: float = _p(0.0, "Initial velocity v0", "m/s", SCENARIO, "True start velocity; also the filters' prior mean velocity.", -10.0, 10.0, step=0.01)
+    truth_model: str = _p("rigid", "True contact model", "", SCENARIO, "How the simulated world resolves contact (the filters do not know this).", choices=MODEL_NAMES)
+    truth_stiffness: float = _p(_DEFAULT_TRUE_K, "True stiffness", "N/m", SCENARIO, "Wall stiffness of a compliant truth.", 1.0, 1e9, scale="log")
+    truth_damping: float = _p(_DEFAULT_TRUE_C, "True damping", "N·s/m", SCENARIO, "Wall damping of a compliant truth.", 0.0, 1e7)
+    friction: float = _p(0.0, "Friction", "N", SCENARIO, "Coulomb friction on the true palm, unknown to the filters.", 0.0, 1000.0, step=0.01)
+    # --- the applied force ---
+    force_profile: str = _p("constant", "Force profile", "", FORCE, "constant: u = force; guarded: ramp to force, then hold_force once the palm touches the wall.", choices=("constant", "guarded"))
+    force: float = _p(2.0, "Applied force u", "N", FORCE, "Force pushing the palm toward the wall.", -1000.0, 1000.0, step=0.1)
+    ramp_time: float = _p(0.1, "Ramp time", "s", FORCE, "Guarded move: time to ramp the force from 0.", 0.0, 100.0, step=0.01)
+    hold_force: float = _p(1.0, "Hold force", "N", FORCE, "Guarded move: force held after contact is sensed.", -1000.0, 1000.0, step=0.1)
+    # --- sensors (truth side) ---
+    obs_noise: float = _p(5e-4, "Position noise σ_o", "m", SENSORS, "Std of the position observation noise (also the filters' likelihood width).", 1e-7, 1.0, scale="log")
+    ft_noise: float = _p(0.1, "F/T noise σ_ft", "N", SENSORS, "Std of the zero-mean F/T sensor noise.", 0.0, 100.0, step=0.01)
+    ft_bias: float = _p(0.0, "F/T bias", "N", SENSORS, "Constant F/T sensor offset; non-zero makes the noise non-zero-mean.", -100.0, 100.0, step=0.05)
+    # --- filter noise models (eqs. 10-12) ---
+    input_noise: float = _p(0.5, "Input noise σ_ε", "N", NOISE, "Filters' F/T error std: NIPF's input noise and FSPF's F/T likelihood width.", 1e-6, 100.0, step=0.01)
+    state_noise_pos: float = _p(1e-4, "State noise σ_x", "m", NOISE, "NSPF/PJPF: position noise added each step.", 0.0, 1.0, scale="log")
+    state_noise_vel: float = _p(1e-2, "State noise σ_v", "m/s", NOISE, "NSPF/PJPF: velocity noise added each step.", 0.0, 10.0, scale="log")
+    force_walk_noise: float = _p(0.05, "Force walk σ_w", "N", NOISE, "FSPF: std of the applied-force random walk per step (eq. 12).", 0.0, 100.0, step=0.01)
+    projection_width: float = _p(1e-4, "Projection width", "m", NOISE, "PJPF: width w of the weight exp(-d²/2w²) on the distance d to the contact constraint.", 1e-9, 1.0, scale="log")
+    init_pos_spread: float = _p(1e-3, "Prior σ_x0", "m", NOISE, "Spread of the initial particles around the first observation.", 0.0, 1.0, scale="log")
+    init_vel_spread: float = _p(1e-2, "Prior σ_v0", "m/s", NOISE, "Spread of the initial particle velocities around v0.", 0.0, 10.0, scale="log")
+    # --- the filters' compliant contact model ---
+    stiffness: float = _p(_DEFAULT_K, "Stiffness K", "N/m", CONTACT, "Contact stiffness of the filters' compliant model (eq. 9).", 1.0, 1e9, scale="log")
+    damping: float = _p(_DEFAULT_C, "Damping C", "N·s/m", CONTACT, "Contact damping of the filters' compliant model (eq. 9).", 0.0, 1e7, step=1.0)
+    # --- particles, resampling, metrics ---
+    particles: int = _p(150, "Particles N", "", PARTICLES, "Particles per filter (the paper uses 150).", 1, 10_000_000, scale="log", step=1)
+    resampling: str = _p("systematic", "Resampling", "", PARTICLES, "Resampling scheme.", choices=RESAMPLING_SCHEMES)
+    ess_threshold: float = _p(0.5, "ESS threshold", "× N", PARTICLES, "Resample when ESS < threshold × N (0: never, 1: every step).", 0.0, 1.0, step=0.05)
+    contact_tolerance: float = _p(1e-6, "Contact tolerance ε", "m", PARTICLES, "A particle is in contact when its contact force λ > 0 or its gap Ψ ≤ ε.", 0.0, 0.1, scale="log")
+    confidence_threshold: float = _p(0.5, "Detection threshold", "", PARTICLES, "Contact confidence above which contact counts as detected (metrics).", 0.0, 1.0, step=0.05)
+
+    # ------------------------------------------------------------------ API
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, base: Params | None = None, path: str = "params") -> Params:
+        """Validate ``data`` (a partial mapping) over ``base`` (default: the defaults)."""
+        if not isinstance(data, Mapping):
+            raise ConfigError([(path, f"expected an object, got {type(data).__name__}")])
+        errors: list[tuple[str, str]] = []
+        values = dataclasses.asdict(base) if base is not None else {}
+        specs = {s.name: s for s in SCHEMA}
+        for key, raw in data.items():
+            spec = specs.get(key)
+            if spec is None:
+                errors.append((f"{path}.{key}", f"unknown parameter; known: {', '.join(specs)}"))
+                continue
+            value, msg = spec.check(raw)
+            if msg is not None:
+                errors.append((f"{path}.{key}", msg))
+            else:
+                values[key] = value
+        if errors:
+            raise ConfigError(errors)
+        params = cls(**values)
+        problems = stability_problems(params)
+        if problems:
+            raise ConfigError([(f"{path}.{k}", m) for k, m in problems])
+        return params
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def replace(self, **changes: Any) -> Params:
+        """A validated copy with ``changes`` applied."""
+        return Params.from_dict(changes, base=self)
+
+    def spec(self, name: str) -> ParamSpec:
+        return _SPECS_BY_NAME[name]
+
+
+def _schema() -> tuple[ParamSpec, ...]:
+    out = []
+    for f in dataclasses.fields(Params):
+        spec: ParamSpec = f.metadata["spec"]
+        out.append(dataclasses.replace(spec, name=f.name))
+    return tuple(out)
+
+
+SCHEMA: tuple[ParamSpec, ...] = _schema()
+_SPECS_BY_NAME = {s.name: s for s in SCHEMA}
+
+
+def stability_problems(p: Params) -> list[tuple[str, str]]:
+    """Explicit-stepping stability of the compliant model, for the filters' and the true wall.
+
+    The penetration obeys δ⁺ = (2 − a − b)·δ − (1 − b)·δ⁻ with a = h²K/m, b = hC/m, whose roots
+    lie inside the unit circle iff b < 2 and a + 2b < 4 (Jury's test; a > 0 always). b = 0
+    (no damping) is marginally stable: the palm bounces without losing energy, which is allowed.
+    Returns ``(field, message)`` pairs, empty when both walls are stable.
+    """
+    out: list[tuple[str, str]] = []
+    h, m = p.dt, p.mass
+    for k_name, c_name, who in (
+        ("stiffness", "damping", "filters' compliant model"),
+        ("truth_stiffness", "truth_damping", "true compliant wall"),
+    ):
+        if who.startswith("true") and p.truth_model != "compliant":
+            continue
+        k, c = getattr(p, k_name), getattr(p, c_name)
+        a, b = h * h * k / m, h * c / m
+        if b >= 2.0:
+            c_max = 2.0 * m / h
+            out.append(
+                (c_name, f"{who} is unstable with explicit stepping: hC/m = {b:.3g} must be < 2; "
+                 f"with h = {h:g} s and m = {m:g} kg use C < {c_max:.4g} N·s/m")
+            )
+        elif a + 2.0 * b >= 4.0:
+            k_max = (4.0 - 2.0 * b) * m / (h * h)
+            c_max = (4.0 - a) * m / (2.0 * h)
+            hint = f"use K < {k_max:.4g} N/m" + (f" or C < {c_max:.4g} N·s/m" if c_max > 0 else "")
+            out.append(
+                (k_name, f"{who} is unstable with explicit stepping: h²K/m + 2hC/m = {a + 2 * b:.3g} "
+                 f"must be < 4; with h = {h:g} s, m = {m:g} kg, C = {c:g} N·s/m {hint}")
+            )
+    return out
+
+
+# --------------------------------------------------------------------------- presets
+PRESETS: dict[str, dict[str, Any]] = {
+    # Zero-mean sensor noise and a rigid wall, as in the paper's virtual experiments.
+    "virtual": {},
+    # A biased F/T sensor and a world the filters' models do not match exactly: a stiff compliant
+    # wall, Coulomb friction and a guarded move. Simulated, not recorded: "physical-like".
+    "physical-like": {
+        "truth_model": "compliant",
+        "friction": 0.2,
+        "force_profile": "guarded",
+        "force": 3.0,
+        "hold_force": 2.0,
+        "ramp_time": 0.1,
+        "ft_noise": 0.2,
+        "ft_bias": 1.0,
+    },
+}
+PRESET_DESCRIPTIONS: dict[str, str] = {
+    "virtual": "Zero-mean F/T noise, rigid wall: the filters' rigid model matches the truth.",
+    "physical-like": "Biased F/T sensor (+1 N), stiff compliant wall, friction, guarded move: a "
+    "simulated stand-in for the paper's WAM experiment, not real data.",
+}
+
+
+# --------------------------------------------------------------------------- run config
+_RUN_KEYS = ("preset", "params", "filters", "models", "trials", "seed", "kalman", "traces")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything a run needs: the parameters plus which filters, how many trials, which seed.
+
+    ``to_dict()`` output is accepted unchanged by ``from_dict`` (and so by the CLI and REST).
+    """
+
+    params: Params = field(default_factory=Params)
+    preset: str = "virtual"
+    filters: tuple[str, ...] = FILTER_NAMES
+    models: tuple[str, ...] = MODEL_NAMES
+    trials: int = 1
+    seed: int = 0
+    kalman: bool = True
+    traces: str = "summary"
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
+        if not isinstance(data, Mapping):
+            raise ConfigError([("", f"expected a JSON object, got {type(data).__name__}")])
+        errors: list[tuple[str, str]] = []
+        for key in data:
+            if key not in _RUN_KEYS:
+                errors.append((str(key), f"unknown field; allowed: {', '.join(_RUN_KEYS)}"))
+        preset = data.get("preset", "virtual")
+        if preset not in PRESETS:
+            errors.append(("preset", f"got {preset!r}; allowed: {', '.join(PRESETS)}"))
+            preset = "virtual"
+        filters = _names(data.get("filters", FILTER_NAMES), FILTER_NAMES, "filters", errors)
+        models = _names(data.get("models", MODEL_NAMES), MODEL_NAMES, "models", errors)
+        trials = _int(data.get("trials", 1), "trials", 1, 100_000, errors)
+        seed = _int(data.get("seed", 0), "seed", 0, 2**63 - 1, errors)
+        kalman = data.get("kalman", True)
+        if not isinstance(kalman, bool):
+            errors.append(("kalman", f"expected true or false, got {kalman!r}"))
+        traces = data.get("traces", "summary")
+        if traces not in TRACE_LEVELS:
+            errors.append(("traces", f"got {traces!r}; allowed: {', '.join(TRACE_LEVELS)}"))
+        params: Params | None = None
+        try:
+            base = Params.from_dict(PRESETS[preset])
+            params = Params.from_dict(data.get("params", {}), base=base)
+        except ConfigError as e:
+            errors.extend(e.errors)
+        if errors or params is None:
+            raise ConfigError(errors)
+        return cls(params, preset, filters, models, trials, seed, bool(kalman), str(traces))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "preset": self.preset,
+            "params": self.params.to_dict(),
+            "filters": list(self.filters),
+            "models": list(self.models),
+            "trials": self.trials,
+            "seed": self.seed,
+            "kalman": self.kalman,
+            "traces": self.traces,
+        }
+
+    def replace(self, **changes: Any) -> RunConfig:
+        """A validated copy; ``params=`` may be a partial mapping applied over the current ones."""
+        d = self.to_dict()
+        if isinstance(changes.get("params"), Mapping):
+            d["params"] = {**d["params"], **changes.pop("params")}
+        d.update(changes)
+        return RunConfig.from_dict(d)
+
+    @property
+    def pairs(self) -> list[tuple[str, str]]:
+        """The (filter, model) combinations run, filter-major."""
+        return [(f, m) for f in self.filters for m in self.models]
+
+
+def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, (list, tuple)) or not value:
+        errors.append((path, f"expected a non-empty list drawn from {', '.join(allowed)}"))
+        return ()
+    out: list[str] = []
+    for i, v in enumerate(value):
+        if v not in allowed:
+            errors.append((f"{path}[{i}]", f"unknown name {v!r}; allowed: {', '.join(allowed)}"))
+        elif v not in out:
+            out.append(v)
+    return tuple(out)
+
+
+def _int(value: object, path: str, lo: int, hi: int, errors: list[tuple[str, str]]) -> int:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if ok and not (math.isfinite(value) and value == int(value)):  # type: ignore[arg-type]
+        ok = False
+    if not ok or not lo <= int(value) <= hi:  # type: ignore[call-overload]
+        errors.append((path, f"got {value!r}; expected a whole number in [{lo}, {hi}]"))
+        return lo
+    return int(value)  # type: ignore[call-overload]

@@ -1,0 +1,132 @@
+"""Resampling schemes as pure functions, and the effective sample size.
+
+Every scheme is written as *copy counts* from pre-drawn uniforms: ``counts[i]`` is how many
+copies particle i gets, ``sum(counts) == N``. The filter engine applies counts in place (a
+particle that survives keeps its slot, extra copies fill the slots of the dead ones), which needs
+no second set of particle arrays; :func:`resample` turns counts into sorted ancestor indices.
+
+Schemes (all unbiased: E[counts] = N·w):
+- ``systematic``: one uniform U, positions (i + U)/N.
+- ``stratified``: one uniform per stratum, positions (i + U_i)/N.
+- ``multinomial``: N i.i.d. draws (sorted uniforms).
+- ``residual``: floor(N·w) deterministic copies, then R = N − Σfloor(N·w) multinomial draws from
+  the residuals N·w − floor(N·w). (FilterPy and pfilter draw the remainder from the wrong
+  weights, which biases them; see ``tests/test_resampling.py``.)
+
+The core loops are compiled with numba; the filter kernels call the same compiled ``_counts``,
+so the tested function is the one the filters use.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["SCHEMES", "ess", "resample", "resample_counts", "uniforms_needed"]
+
+SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial", "residual")
+SCHEME_CODES: dict[str, int] = {name: i for i, name in enumerate(SCHEMES)}
+
+
+def uniforms_needed(scheme: str, n: int) -> int:
+    """How many U(0,1) draws one resampling of ``n`` particles consumes."""
+    return 1 if scheme == "systematic" else n
+
+
+@njit(cache=True)
+def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: float,
+          counts: NDArray[np.int64]) -> None:
+    """Add one count per sorted position ``pos[j]*scale`` to the particle whose cumulative-weight
+    interval contains it (the last particle takes any rounding excess)."""
+    n = w.shape[0]
+    i = 0
+    c = w[0]
+    for j in range(npos):
+        p = pos[j] * scale
+        while p >= c and i < n - 1:
+            i += 1
+            c += w[i]
+        counts[i] += 1
+
+
+@njit(cache=True)
+def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, counts: NDArray[np.int64],
+            buf: NDArray[np.float64]) -> None:
+    """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif``.
+
+    ``buf`` (N,) is scratch. ``unif`` holds ``uniforms_needed`` values (only unif[0] is used by
+    systematic). Pure function of its inputs.
+    """
+    n = w.shape[0]
+    for i in range(n):
+        counts[i] = 0
+    if scheme == 0 or scheme == 1:  # systematic, stratified
+        for j in range(n):
+            buf[j] = (j + (unif[0] if scheme == 0 else unif[j])) / n
+        _walk(w, buf, n, 1.0, counts)
+    elif scheme == 2:  # multinomial
+        for j in range(n):
+            buf[j] = unif[j]
+        buf.sort()
+        _walk(w, buf, n, 1.0, counts)
+    else:  # residual
+        r_total = 0
+        for i in range(n):
+            k = int(np.floor(n * w[i]))
+            counts[i] = k
+            r_total += k
+        rest = n - r_total
+        if rest > 0:
+            res = np.empty(n)
+            tot = 0.0
+            for i in range(n):
+                res[i] = n * w[i] - counts[i]
+                tot += res[i]
+            for j in range(rest):
+                buf[j] = unif[j]
+            buf[:rest].sort()
+            _walk(res, buf, rest, tot, counts)
+
+
+def _normalise(weights: ArrayLike) -> NDArray[np.float64]:
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1 or w.size == 0:
+        raise ValueError(f"weights must be a non-empty 1-D array, got shape {w.shape}")
+    if not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be finite and non-negative")
+    s = w.sum()
+    if s <= 0:
+        raise ValueError("weights sum to zero: nothing to resample from")
+    return w / s
+
+
+def resample_counts(weights: ArrayLike, rng: np.random.Generator, scheme: str = "systematic") -> NDArray[np.int64]:
+    """Copy counts (N,) int64 summing to N, with E[counts] = N·w for every scheme.
+
+    weights : (N,) non-negative, not necessarily normalised.
+    """
+    if scheme not in SCHEME_CODES:
+        raise ValueError(f"unknown resampling scheme {scheme!r}; allowed: {', '.join(SCHEMES)}")
+    w = _normalise(weights)
+    n = w.size
+    unif = rng.random(uniforms_needed(scheme, n))
+    counts = np.empty(n, np.int64)
+    _counts(w, unif, SCHEME_CODES[scheme], counts, np.empty(n))
+    return counts
+
+
+def resample(weights: ArrayLike, rng: np.random.Generator, scheme: str = "systematic") -> NDArray[np.int64]:
+    """Ancestor indices (N,) int64, sorted, each in [0, N)."""
+    counts = resample_counts(weights, rng, scheme)
+    return np.repeat(np.arange(counts.size), counts)
+
+
+def ess(log_weights: ArrayLike) -> float:
+    """Effective sample size (Σw)²/Σw² of (unnormalised) log-weights; 0 if all are -inf/NaN."""
+    lw = np.asarray(log_weights, dtype=np.float64)
+    top = np.max(lw)
+    if not np.isfinite(top):
+        return 0.0
+    w = np.exp(lw - top)
+    return float(w.sum() ** 2 / np.sum(w * w))

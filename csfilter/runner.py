@@ -1,0 +1,372 @@
+"""Step-by-step sessions and batch runs: the one path from a config to a result.
+
+A :class:`Session` holds a scenario, every configured (filter, model) pair as a
+:class:`~csfilter.filters.ParticleFilter` over the same trials, the Kalman baseline, online
+metrics and (optionally) a history of per-step traces. :meth:`Session.advance` runs the next
+steps — one for a live dashboard, a block of many for a batch — and :meth:`Session.run` runs
+to the end and returns a :class:`RunResult`. A batch is the stepper run to the end: the live
+dashboard, the CLI and the REST API all go through here.
+
+Memory: the scenario is generated block by block and metrics are online, so with
+``traces="none"`` memory does not grow with the number of steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import __version__
+from .filters import OUT_FIELDS, ParticleFilter
+from .kalman import KALMAN_FIELDS, KalmanFilter
+from .metrics import KALMAN_METRICS, MetricAccumulator, summarize
+from .params import RunConfig
+from .scenario import RowStream, Rows, SimulatedScenario
+
+__all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Session", "run"]
+
+F64 = NDArray[np.float64]
+Pair = tuple[str, str]
+# Per-step fields kept in a history (all of OUT_FIELDS for the single run, these for summaries).
+SUMMARY_FIELDS: tuple[str, ...] = ("confidence", "mean_x", "mean_v", "mean_u", "std_x", "ess")
+_BLOCK_BYTES = 16 << 20
+
+
+class Scenario(Protocol):
+    dt: float
+    steps: int
+    trials: int
+    has_truth: bool
+    has_contact: bool
+
+    def stream(self) -> RowStream: ...
+
+
+class Cancelled(Exception):
+    """A run stopped because its ``should_stop`` callback said so."""
+
+
+def pair_name(pair: Pair) -> str:
+    return f"{pair[0]}/{pair[1]}"
+
+
+@dataclass
+class Advance:
+    """What one :meth:`Session.advance` produced: the rows consumed and each filter's outputs.
+
+    outputs : pair → (trials, S, len(OUT_FIELDS)); kalman : (trials, S, 4) or None;
+    snapshots : pair → (trials, S, N, 4) (x, v, weight, contact) when requested.
+    """
+
+    rows: Rows
+    outputs: dict[Pair, F64]
+    kalman: F64 | None
+    snapshots: dict[Pair, F64] = field(default_factory=dict)
+
+
+class _History:
+    """Per-step traces: everything for trial 0, mean/p10/p90 over trials or every trial."""
+
+    def __init__(self, level: str, steps: int, trials: int, names: list[str], fields: tuple[str, ...]):
+        self.level = level
+        self.fields = fields
+        self.single = {n: np.full((steps, len(fields)), np.nan) for n in names}
+        self.stats: dict[str, F64] = {}
+        self.every: dict[str, F64] = {}
+        if level == "summary" and trials > 1:
+            self.stats = {n: np.full((steps, len(fields), 3), np.nan) for n in names}
+        if level == "all":
+            self.every = {n: np.full((trials, steps, len(fields)), np.nan) for n in names}
+
+    def record(self, name: str, i0: int, out: F64) -> None:
+        """out (trials, S, F): rows i0+1 … (index i0 in the arrays)."""
+        s = out.shape[1]
+        self.single[name][i0:i0 + s] = out[0]
+        if name in self.stats:
+            q = np.quantile(out, [0.1, 0.9], axis=0)
+            self.stats[name][i0:i0 + s, :, 0] = out.mean(axis=0)
+            self.stats[name][i0:i0 + s, :, 1] = q[0]
+            self.stats[name][i0:i0 + s, :, 2] = q[1]
+        if name in self.every:
+            self.every[name][:, i0:i0 + s] = out
+
+
+class Session:
+    """All configured filters stepping over one scenario (simulated from the config by default)."""
+
+    def __init__(self, config: RunConfig, scenario: Scenario | None = None, *,
+                 traces: str | None = None, block_bytes: int = _BLOCK_BYTES):
+        self.config = config
+        p = config.params
+        self.scenario: Scenario = scenario if scenario is not None else SimulatedScenario(p, config.seed, config.trials)
+        sc = self.scenario
+        self.trials = sc.trials
+        self.steps = sc.steps
+        self.dt = sc.dt
+        if abs(sc.dt - p.dt) > 1e-9 * p.dt:
+            # a log dictates its own time step; the filters must use it
+            config = config.replace(params={"dt": sc.dt})
+            self.config = config
+            p = config.params
+        self.params = p
+        ids = np.arange(self.trials)
+        self.filters: dict[Pair, ParticleFilter] = {
+            pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids) for pair in config.pairs
+        }
+        self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
+        self._metrics = {pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold) for pair in self.filters}
+        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold)
+        self.traces = config.traces if traces is None else traces
+        names = [pair_name(pr) for pr in self.filters]
+        self._hist: _History | None = None
+        self._khist: _History | None = None
+        self._truth: dict[str, F64] = {}
+        if self.traces != "none":
+            self._hist = _History(self.traces, self.steps, self.trials, names, OUT_FIELDS)
+            self._khist = _History(self.traces, self.steps, self.trials, ["kalman"], KALMAN_FIELDS)
+        self._block_bytes = block_bytes
+        self._stream = sc.stream()
+        row0 = self._stream.take(1)
+        for pf in self.filters.values():
+            pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
+        if self.kalman is not None:
+            self.kalman.initialize(row0.obs[:, 0])
+        self._carry = row0.reading[:, 0].copy()
+        self.row = 0
+        self.first_rows = row0
+        if self.traces != "none":
+            self._keep_truth(row0, 0)
+        self._started = time.perf_counter()
+        self.elapsed = 0.0
+
+    # ------------------------------------------------------------------ stepping
+    @property
+    def done(self) -> bool:
+        return self.row >= self.steps
+
+    @property
+    def onset_row(self) -> int | None:
+        return next(iter(self._metrics.values())).onset if self._metrics else self._kalman_metrics.onset
+
+    def block_steps(self) -> int:
+        """Steps per block so that a block's random numbers fit in ``block_bytes``."""
+        per_step = sum(pf.bytes_per_step() for pf in self.filters.values())
+        per_step += 8 * self.trials * (2 + len(OUT_FIELDS) * len(self.filters))
+        return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
+
+    def advance(self, steps: int = 1, *, snapshot: bool = False) -> Advance:
+        """Run the next ``steps`` steps (fewer at the end). Raises IndexError when done."""
+        if self.done:
+            raise IndexError("the run is complete; reset to start again")
+        t0 = time.perf_counter()
+        rows = self._stream.take(min(steps, self.steps - self.row))
+        s = rows.count
+        reading = np.concatenate([self._carry[:, None], rows.reading[:, :-1]], axis=1)
+        self._carry = rows.reading[:, -1].copy()
+        row_idx = rows.start + np.arange(s)
+        outputs: dict[Pair, F64] = {}
+        snaps: dict[Pair, F64] = {}
+        for pair, pf in self.filters.items():
+            out, snap = pf.step(reading, rows.obs, snapshot=snapshot)
+            outputs[pair] = out
+            if snap is not None:
+                snaps[pair] = snap
+            fields = {name: out[:, :, j] for j, name in enumerate(OUT_FIELDS)}
+            self._metrics[pair].update(row_idx, fields, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            if self._hist is not None:
+                self._hist.record(pair_name(pair), self.row, out)
+        kout = None
+        if self.kalman is not None:
+            kout = self.kalman.step(reading, rows.obs)
+            kf = {name: kout[:, :, j] for j, name in enumerate(KALMAN_FIELDS)}
+            self._kalman_metrics.update(row_idx, kf, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            if self._khist is not None:
+                self._khist.record("kalman", self.row, kout)
+        if self.traces != "none":
+            self._keep_truth(rows, rows.start)
+        self.row += s
+        self.elapsed += time.perf_counter() - t0
+        return Advance(rows, outputs, kout, snaps)
+
+    def _keep_truth(self, rows: Rows, start: int) -> None:
+        n = self.steps + 1
+        if not self._truth:
+            self._truth = {"time": np.arange(n) * self.dt, "obs": np.full(n, np.nan), "reading": np.full(n, np.nan)}
+            for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
+                if getattr(rows, k) is not None:
+                    self._truth[k] = np.full(n, np.nan)
+        sl = slice(start, start + rows.count)
+        self._truth["obs"][sl] = rows.obs[0]
+        self._truth["reading"][sl] = rows.reading[0]
+        for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
+            a = getattr(rows, k)
+            if a is not None and k in self._truth:
+                self._truth[k][sl] = a
+
+    def run(self, progress: Callable[[float], None] | None = None,
+            should_stop: Callable[[], bool] | None = None) -> RunResult:
+        """Run to the end in blocks; ``progress(fraction)`` after each block."""
+        while not self.done:
+            if should_stop is not None and should_stop():
+                raise Cancelled(f"cancelled at step {self.row} of {self.steps}")
+            self.advance(self.block_steps())
+            if progress is not None:
+                progress(self.row / self.steps)
+        return self.result()
+
+    # ------------------------------------------------------------------ results
+    def result(self) -> RunResult:
+        metrics = {pair: acc.result() for pair, acc in self._metrics.items()}
+        kalman = None
+        if self.kalman is not None:
+            km = self._kalman_metrics.result()
+            kalman = {k: km[k] for k in KALMAN_METRICS}
+        traces: dict[str, Any] = {}
+        if self._hist is not None and self._khist is not None:
+            traces = {
+                "time": self._truth["time"][1:self.row + 1],
+                "truth": {k: v[:self.row + 1] for k, v in self._truth.items()},
+                "single": {n: a[:self.row] for n, a in {**self._hist.single, **self._khist.single}.items()},
+                "stats": {n: a[:self.row] for n, a in {**self._hist.stats, **self._khist.stats}.items()},
+                "every": {n: a[:, :self.row] for n, a in {**self._hist.every, **self._khist.every}.items()},
+            }
+        sc = self.scenario
+        onset = self.onset_row
+        return RunResult(
+            config=self.config,
+            source=str(getattr(getattr(sc, "trajectory", None), "source", "simulated")),
+            steps_done=self.row,
+            dt=self.dt,
+            trials=self.trials,
+            onset_time=None if onset is None else onset * self.dt,
+            has_truth=bool(sc.has_truth),
+            has_contact=bool(sc.has_contact),
+            metrics=metrics,
+            kalman_metrics=kalman,
+            traces=traces,
+            elapsed_s=self.elapsed,
+        )
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Metrics per (filter, model) pair (arrays over trials) and, if recorded, per-step traces.
+
+    ``traces`` (when not empty): ``time`` (K,) s of rows 1 … K; ``truth`` (K+1,) arrays for
+    rows 0 … K (trial 0's observations and readings); ``single``: name → (K, fields) of trial 0;
+    ``stats``: name → (K, fields, 3) mean/p10/p90 over trials; ``every``: name → (trials, K,
+    fields). Names are ``filter/model`` or ``kalman``; fields are OUT_FIELDS or KALMAN_FIELDS.
+    """
+
+    config: RunConfig
+    source: str
+    steps_done: int
+    dt: float
+    trials: int
+    onset_time: float | None
+    has_truth: bool
+    has_contact: bool
+    metrics: dict[Pair, dict[str, F64]]
+    kalman_metrics: dict[str, F64] | None
+    traces: dict[str, Any]
+    elapsed_s: float
+
+    def trace(self, name: str, fld: str, stat: str = "single") -> F64:
+        """One per-step trace: ``stat`` is single (trial 0), mean, p10 or p90."""
+        fields = KALMAN_FIELDS if name == "kalman" else OUT_FIELDS
+        j = fields.index(fld)
+        if stat == "single":
+            return np.asarray(self.traces["single"][name][:, j])
+        if name in self.traces["stats"]:
+            return np.asarray(self.traces["stats"][name][:, j, ("mean", "p10", "p90").index(stat)])
+        if name in self.traces["every"]:
+            a = self.traces["every"][name][:, :, j]
+            return np.asarray(a.mean(axis=0) if stat == "mean" else np.quantile(a, 0.1 if stat == "p10" else 0.9, axis=0))
+        return np.asarray(self.traces["single"][name][:, j])
+
+    def to_json(self) -> dict[str, Any]:
+        """A JSON-able dict (NaN becomes null). Documented in README ("Result file")."""
+        out: dict[str, Any] = {
+            "csfilter_version": __version__,
+            "config": self.config.to_dict(),
+            "scenario": {
+                "source": self.source,
+                "dt": self.dt,
+                "steps": self.steps_done,
+                "trials": self.trials,
+                "onset_time": self.onset_time,
+                "has_truth": self.has_truth,
+                "has_contact": self.has_contact,
+            },
+            "metrics": {pair_name(p): {k: summarize(v) for k, v in m.items()} for p, m in self.metrics.items()},
+            "per_trial": {pair_name(p): {k: _list(v) for k, v in m.items()} for p, m in self.metrics.items()},
+            "elapsed_s": self.elapsed_s,
+        }
+        if self.kalman_metrics is not None:
+            out["metrics"]["kalman"] = {k: summarize(v) for k, v in self.kalman_metrics.items()}
+            out["per_trial"]["kalman"] = {k: _list(v) for k, v in self.kalman_metrics.items()}
+        if self.traces:
+            tr = self.traces
+            out["traces"] = {
+                "time": _list(tr["time"]),
+                "fields": {"filters": list(OUT_FIELDS), "kalman": list(KALMAN_FIELDS)},
+                "truth": {k: _list(v) for k, v in tr["truth"].items()},
+                "single": {n: {f: _list(a[:, j]) for j, f in enumerate(_fields(n))} for n, a in tr["single"].items()},
+            }
+            if tr["stats"]:
+                out["traces"]["summary"] = {
+                    n: {f: {s: _list(a[:, j, i]) for i, s in enumerate(("mean", "p10", "p90"))}
+                        for j, f in enumerate(_fields(n)) if f in SUMMARY_FIELDS or n == "kalman"}
+                    for n, a in tr["stats"].items()
+                }
+            if tr["every"]:
+                out["traces"]["every"] = {
+                    n: {f: [_list(row) for row in a[:, :, j]] for j, f in enumerate(_fields(n))}
+                    for n, a in tr["every"].items()
+                }
+        return out
+
+    def to_csv(self) -> str:
+        """Per-step traces of trial 0 as CSV: one row per step, one column per (name, field)."""
+        if not self.traces:
+            raise ValueError("this run recorded no traces; run it with traces 'summary' or 'all'")
+        tr = self.traces
+        cols: list[tuple[str, F64]] = [("time", tr["truth"]["time"][1:])]
+        for k, v in tr["truth"].items():
+            if k != "time":
+                cols.append((k, v[1:]))
+        for n, a in tr["single"].items():
+            for j, f in enumerate(_fields(n)):
+                cols.append((f"{n}:{f}", a[:, j]))
+        for n, a in tr["stats"].items():
+            for j, f in enumerate(_fields(n)):
+                if f in SUMMARY_FIELDS:
+                    cols.append((f"{n}:{f}:mean", a[:, j, 0]))
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow([c for c, _ in cols])
+        for i in range(len(cols[0][1])):
+            w.writerow(["" if not math.isfinite(float(c[i])) else repr(float(c[i])) for _, c in cols])
+        return buf.getvalue()
+
+
+def _fields(name: str) -> tuple[str, ...]:
+    return KALMAN_FIELDS if name == "kalman" else OUT_FIELDS
+
+
+def _list(a: F64) -> list[float | None]:
+    return [None if not math.isfinite(x) else x for x in np.asarray(a, np.float64).tolist()]
+
+
+def run(config: RunConfig, scenario: Scenario | None = None, *, progress: Callable[[float], None] | None = None,
+        should_stop: Callable[[], bool] | None = None) -> RunResult:
+    """Run ``config`` to the end (on ``scenario``, default: simulated from the config)."""
+    return Session(config, scenario).run(progress, should_stop)

@@ -1,0 +1,410 @@
+"""Ground truth and sensor readings: simulated scenarios and recorded logs.
+
+A scenario is a sequence of *rows* k = 0 … K on a common clock t_k = k·h. Row k holds the
+position observation o_k, the F/T reading r_k (the force applied from k to k+1, as sensed) and,
+where known, the truth: position x_k, velocity v_k, applied force u_k, the wall's force on the
+palm λ_k and the contact flag. Filters start from row 0 and take one step per row.
+
+Simulated scenarios are generated in blocks of rows (:class:`RowStream`), so a long run never
+holds more than one block in memory; :func:`simulate` collects every row into a
+:class:`Trajectory`. Recorded logs (:func:`load_log`) are Trajectories read from CSV.
+
+Sensor noise is drawn from one ``numpy.random.Generator`` per trial and sensor, derived from
+``(seed, trial)``: trial 7 of a batch is the same as trial 7 run on its own.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from . import dynamics
+from .params import Params
+
+__all__ = [
+    "LogFormatError",
+    "RowStream",
+    "Rows",
+    "SimulatedScenario",
+    "Trajectory",
+    "TrajectoryScenario",
+    "load_log",
+    "simulate",
+    "stream_rng",
+]
+
+F64 = NDArray[np.float64]
+
+# Stream keys: the scenario uses (trial, 100, j); filters use (trial, filter, model, j).
+_OBS_STREAM, _FT_STREAM = 0, 1
+SCENARIO_KEY = 100
+
+
+def stream_rng(seed: int, trial: int, *key: int) -> np.random.Generator:
+    """The generator of one trial and purpose: independent of every other (trial, key)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, *key)))
+
+
+@dataclass(frozen=True)
+class Rows:
+    """A block of consecutive rows ``start … start+S−1``; sensor arrays are (trials, S)."""
+
+    start: int
+    time: F64
+    obs: F64
+    reading: F64
+    true_x: F64 | None = None
+    true_v: F64 | None = None
+    true_force: F64 | None = None
+    contact_force: F64 | None = None
+    true_contact: NDArray[np.bool_] | None = None
+
+    @property
+    def count(self) -> int:
+        return int(self.time.shape[0])
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A whole run: rows 0 … K. Sensor arrays are (trials, K+1); truth arrays are (K+1,) or None.
+
+    ``true_contact`` alone may be known (a log with a contact column but no true position).
+    """
+
+    dt: float
+    time: F64
+    obs: F64
+    reading: F64
+    true_x: F64 | None = None
+    true_v: F64 | None = None
+    true_force: F64 | None = None
+    contact_force: F64 | None = None
+    true_contact: NDArray[np.bool_] | None = None
+    source: str = "simulated"
+
+    @property
+    def trials(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def steps(self) -> int:
+        return int(self.time.shape[0]) - 1
+
+    @property
+    def onset_row(self) -> int | None:
+        """First row in contact, or None (never, or unknown)."""
+        if self.true_contact is None or not self.true_contact.any():
+            return None
+        return int(np.argmax(self.true_contact))
+
+    def rows(self, start: int, stop: int) -> Rows:
+        def cut(a: F64 | None) -> F64 | None:
+            return None if a is None else a[start:stop]
+
+        return Rows(
+            start,
+            self.time[start:stop],
+            self.obs[:, start:stop],
+            self.reading[:, start:stop],
+            cut(self.true_x),
+            cut(self.true_v),
+            cut(self.true_force),
+            cut(self.contact_force),
+            None if self.true_contact is None else self.true_contact[start:stop],
+        )
+
+
+class RowStream:
+    """Sequential access to a scenario's rows: ``take(n)`` returns the next n rows."""
+
+    def __init__(self, total_rows: int):
+        self.next_row = 0
+        self.total_rows = total_rows
+
+    @property
+    def remaining(self) -> int:
+        return self.total_rows - self.next_row
+
+    def take(self, count: int) -> Rows:
+        count = min(count, self.remaining)
+        if count <= 0:
+            raise IndexError("the scenario has no rows left")
+        rows = self._make(self.next_row, count)
+        self.next_row += count
+        return rows
+
+    def _make(self, start: int, count: int) -> Rows:
+        raise NotImplementedError
+
+
+class TrajectoryScenario:
+    """A recorded (or pre-simulated) trajectory served as a scenario."""
+
+    def __init__(self, trajectory: Trajectory):
+        self.trajectory = trajectory
+        self.dt = trajectory.dt
+        self.steps = trajectory.steps
+        self.trials = trajectory.trials
+        self.has_truth = trajectory.true_x is not None
+        self.has_contact = trajectory.true_contact is not None
+
+    def stream(self) -> RowStream:
+        traj = self.trajectory
+
+        class _S(RowStream):
+            def _make(self, start: int, count: int) -> Rows:
+                return traj.rows(start, start + count)
+
+        return _S(traj.steps + 1)
+
+
+# --------------------------------------------------------------------------- simulation
+_rigid_force = njit(cache=True)(dynamics._rigid_force)
+_compliant_force = njit(cache=True)(dynamics._compliant_force)
+_integrate = njit(cache=True)(dynamics._integrate)
+_in_contact = njit(cache=True)(dynamics._in_contact)
+
+
+@njit(cache=True)
+def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
+    """Advance the truth ``count`` rows. state = [x, v, δ_prev, sensed, k, u_k];
+    cfg = [h, m, wall, compliant, K, C, friction, guarded, force, ramp, hold, eps];
+    out (count, 5) = x, v, u (applied), λ, contact for each new row."""
+    h, m, wall = cfg[0], cfg[1], cfg[2]
+    for j in range(count):
+        x, v, dp, sensed, k, u = state[0], state[1], state[2], state[3], state[4], state[5]
+        ue = u
+        if cfg[6] > 0.0:  # Coulomb friction, able to stop the palm within the step
+            stop = m * v / h + u
+            ue = u - min(max(stop, -cfg[6]), cfg[6])
+        if cfg[3] > 0.5:
+            lam, d = _compliant_force(x, dp, cfg[4], cfg[5], h, wall)
+        else:
+            lam = _rigid_force(x, v, ue, h, m, wall)
+            d = 0.0
+        xn, vn = _integrate(x, v, ue, lam, h, m)
+        k += 1.0
+        if lam > 0.0:
+            sensed = 1.0
+        t = k * h
+        if cfg[7] > 0.5:
+            if sensed > 0.5:
+                un = cfg[10]
+            else:
+                un = cfg[8] * (min(1.0, t / cfg[9]) if cfg[9] > 0.0 else 1.0)
+        else:
+            un = cfg[8]
+        state[0], state[1], state[2], state[3], state[4], state[5] = xn, vn, d, sensed, k, un
+        out[j, 0] = xn
+        out[j, 1] = vn
+        out[j, 2] = un
+        out[j, 3] = lam
+        out[j, 4] = 1.0 if _in_contact(xn, lam, wall, cfg[11]) else 0.0
+
+
+def _initial_force(p: Params) -> float:
+    if p.force_profile == "guarded":
+        return 0.0 if p.ramp_time > 0 else p.force
+    return p.force
+
+
+class SimulatedScenario:
+    """The block pushed toward the wall (DESIGN.md section 3), for trials ``trial_ids``.
+
+    The truth is deterministic, so it is the same for every trial; the sensors differ.
+    F/T reading r_k = u_k + bias + σ_ft·n; observation o_k = x_k + σ_o·n.
+    """
+
+    has_truth = True
+    has_contact = True
+
+    def __init__(self, params: Params, seed: int = 0, trial_ids: NDArray[np.int64] | list[int] | int = 1):
+        self.params = params
+        self.seed = seed
+        ids = np.arange(trial_ids) if isinstance(trial_ids, int) else np.asarray(trial_ids, np.int64)
+        self.trial_ids = ids
+        self.trials = int(ids.size)
+        self.dt = params.dt
+        self.steps = params.steps
+        p = params
+        self._cfg = np.array(
+            [p.dt, p.mass, p.wall, 1.0 if p.truth_model == "compliant" else 0.0, p.truth_stiffness,
+             p.truth_damping, p.friction, 1.0 if p.force_profile == "guarded" else 0.0, p.force,
+             p.ramp_time, p.hold_force, p.contact_tolerance]
+        )
+
+    def stream(self) -> RowStream:
+        sc = self
+        p = self.params
+        obs_rngs = [stream_rng(sc.seed, int(t), SCENARIO_KEY, _OBS_STREAM) for t in sc.trial_ids]
+        ft_rngs = [stream_rng(sc.seed, int(t), SCENARIO_KEY, _FT_STREAM) for t in sc.trial_ids]
+        u0 = _initial_force(p)
+        # x, v, δ_prev (x_{-1} = x0 − h·v0), sensed, k, u_k
+        state = np.array([p.x0, p.v0, max(0.0, p.x0 - p.dt * p.v0 - p.wall), 0.0, 0.0, u0])
+
+        class _S(RowStream):
+            def _make(self, start: int, count: int) -> Rows:
+                truth = np.empty((count, 5))
+                j0 = 0
+                if start == 0:
+                    truth[0] = [p.x0, p.v0, u0, 0.0, float(p.wall - p.x0 <= p.contact_tolerance)]
+                    j0 = 1
+                if count > j0:
+                    _truth_rows(state, sc._cfg, count - j0, truth[j0:])
+                obs = np.empty((sc.trials, count))
+                reading = np.empty((sc.trials, count))
+                for i in range(sc.trials):
+                    obs[i] = truth[:, 0] + p.obs_noise * obs_rngs[i].standard_normal(count)
+                    reading[i] = truth[:, 2] + p.ft_bias + p.ft_noise * ft_rngs[i].standard_normal(count)
+                return Rows(
+                    start,
+                    (start + np.arange(count)) * p.dt,
+                    obs,
+                    reading,
+                    truth[:, 0].copy(),
+                    truth[:, 1].copy(),
+                    truth[:, 2].copy(),
+                    truth[:, 3].copy(),
+                    truth[:, 4] > 0.5,
+                )
+
+        return _S(self.steps + 1)
+
+
+def simulate(params: Params, trials: int = 1, seed: int = 0) -> Trajectory:
+    """Every row of a simulated scenario: sensor arrays (trials, steps+1), truth (steps+1,)."""
+    sc = SimulatedScenario(params, seed, trials)
+    rows = sc.stream().take(params.steps + 1)
+    assert rows.true_x is not None
+    return Trajectory(
+        params.dt, rows.time, rows.obs, rows.reading, rows.true_x, rows.true_v, rows.true_force,
+        rows.contact_force, rows.true_contact, source="simulated",
+    )
+
+
+# --------------------------------------------------------------------------- CSV logs
+class LogFormatError(ValueError):
+    """A recorded log could not be read; the message names the line and column."""
+
+    def __init__(self, message: str, line: int | None = None, column: str | None = None):
+        self.line = line
+        self.column = column
+        where = ""
+        if line is not None:
+            where = f"line {line}" + (f", column '{column}'" if column else "") + ": "
+        super().__init__(where + message)
+
+
+LOG_COLUMNS = ("time", "position", "force", "contact")
+_TRUE = {"1", "true", "yes", "y", "t"}
+_FALSE = {"0", "false", "no", "n", "f"}
+
+
+def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 2_000_000) -> Trajectory:
+    """Read a recorded log from CSV into a one-trial :class:`Trajectory`.
+
+    Columns (header required, any order, case-insensitive): ``time`` (s, strictly increasing and
+    evenly spaced within 1 %), ``position`` (m, the observed position), ``force`` (N, the F/T
+    reading), optional ``contact`` (0/1 or true/false). Empty ``position`` cells mean no
+    observation at that row. ``source`` is a path or an open text stream.
+    """
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        try:
+            text = path.read_text(encoding="utf-8-sig")
+        except UnicodeDecodeError as e:
+            raise LogFormatError(f"not UTF-8 text ({e.reason})") from None
+        name = path.name
+    else:
+        text = source.read()
+        name = "upload"
+    reader = csv.reader(io.StringIO(text))
+    header: list[str] | None = None
+    header_line = 0
+    for row in reader:
+        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
+            header = [c.strip().lower() for c in row]
+            header_line = reader.line_num
+            break
+    if header is None:
+        raise LogFormatError("the file is empty; expected a header line 'time,position,force[,contact]'")
+    unknown = [c for c in header if c not in LOG_COLUMNS]
+    missing = [c for c in ("time", "position", "force") if c not in header]
+    if unknown or missing:
+        raise LogFormatError(
+            (f"unknown column(s) {unknown}; " if unknown else "")
+            + (f"missing column(s) {missing}; " if missing else "")
+            + "expected columns time, position, force and optionally contact",
+            header_line,
+        )
+    col = {c: header.index(c) for c in header}
+    times: list[float] = []
+    pos: list[float] = []
+    force: list[float] = []
+    contact: list[bool] = []
+    lines: list[int] = []
+    for row in reader:
+        line = reader.line_num
+        if not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) != len(header):
+            raise LogFormatError(f"expected {len(header)} values, found {len(row)}", line)
+        if len(times) >= max_rows:
+            raise LogFormatError(f"too many rows; at most {max_rows} are accepted", line)
+
+        def num(c: str, allow_empty: bool = False) -> float:
+            cell = row[col[c]].strip()
+            if cell == "" and allow_empty:
+                return math.nan
+            try:
+                value = float(cell)
+            except ValueError:
+                raise LogFormatError(f"{cell!r} is not a number", line, c) from None
+            if not math.isfinite(value):
+                raise LogFormatError(f"{cell!r} is not a finite number", line, c)
+            return value
+
+        t = num("time")
+        if times and t <= times[-1]:
+            raise LogFormatError(f"time {t:g} s does not increase (previous row: {times[-1]:g} s)", line, "time")
+        times.append(t)
+        lines.append(line)
+        pos.append(num("position", allow_empty=True))
+        force.append(num("force"))
+        if "contact" in col:
+            cell = row[col["contact"]].strip().lower()
+            if cell in _TRUE:
+                contact.append(True)
+            elif cell in _FALSE:
+                contact.append(False)
+            else:
+                raise LogFormatError(f"{cell!r} is not a contact flag; use 0/1 or true/false", line, "contact")
+    if len(times) < 2:
+        raise LogFormatError("a log needs at least two data rows")
+    t_arr = np.asarray(times)
+    steps = np.diff(t_arr)
+    dt = float(np.median(steps))
+    bad = np.flatnonzero(np.abs(steps - dt) > 0.01 * dt)
+    if bad.size:
+        i = int(bad[0])
+        raise LogFormatError(
+            f"time step {steps[i]:g} s differs from the log's median step {dt:g} s by more than 1 %; "
+            "resample the log to a fixed rate", lines[i + 1], "time",
+        )
+    if not np.isfinite(pos[0]):
+        raise LogFormatError("the first row needs a position (the filters start from it)", lines[0], "position")
+    return Trajectory(
+        dt,
+        t_arr - t_arr[0],
+        np.asarray(pos)[None, :],
+        np.asarray(force)[None, :],
+        true_contact=np.asarray(contact, bool) if contact else None,
+        source=f"log: {name}",
+    )
