@@ -1,0 +1,1 @@
+"""One router per resource: schema, runs (REST batch jobs), live (dashboard sessions)."""

@@ -1,0 +1,237 @@
+"""The ``csfilter`` command: run, reproduce, bench, serve, schema.
+
+Every parameter flag of ``csfilter run`` is generated from the schema (:mod:`csfilter.params`);
+the config file format is the one the REST API takes and the dashboard exports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
+
+__all__ = ["build_parser", "main"]
+
+_EPILOG = """\
+examples:
+  csfilter run --preset physical-like --filters nipf,sir --trials 30 --out result.json
+  csfilter run config.json --stiffness 5e4 --seed 3
+  csfilter run --log my_robot.csv --wall 0.12 --filters nipf,fspf
+  csfilter reproduce --quick --out paper
+  csfilter serve --port 8000
+"""
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_run(sub: Any) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run filters on a scenario and write a JSON result",
+        description="Run the chosen filters on a simulated scenario (or a recorded CSV log) and write a "
+        "JSON result: the config echoed back, per-filter metrics and per-step traces. Flags override the "
+        "config file, which overrides the preset.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EPILOG,
+    )
+    p.add_argument("config", nargs="?", type=Path, help="JSON config (the format POST /api/runs takes)")
+    p.add_argument("--out", "-o", default="result.json", help="result file, '-' for stdout (default: result.json)")
+    p.add_argument("--csv", type=Path, help="also write the per-step traces of trial 0 as CSV")
+    p.add_argument("--log", type=Path, help="run on a recorded CSV log (time,position,force[,contact]) instead of a simulation")
+    p.add_argument("--preset", choices=list(PRESETS), help="parameter preset (default: virtual)")
+    p.add_argument("--filters", help=f"comma-separated, from {','.join(FILTER_NAMES)} (default: all)")
+    p.add_argument("--models", help=f"comma-separated, from {','.join(MODEL_NAMES)} (default: both)")
+    p.add_argument("--trials", type=int, help="independent trials (default: 1)")
+    p.add_argument("--seed", type=int, help="random seed (default: 0)")
+    p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
+    p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
+    g = p.add_argument_group("parameters (see `csfilter schema`)")
+    for spec in SCHEMA:
+        unit = f" [{spec.unit}]" if spec.unit else ""
+        rng = f"; {', '.join(spec.choices)}" if spec.choices else f"; {spec.lo:g} to {spec.hi:g}"
+        g.add_argument(
+            _flag(spec.name),
+            dest=f"param_{spec.name}",
+            metavar="X" if spec.kind != "choice" else "{" + ",".join(spec.choices) + "}",
+            type=str,
+            help=f"{spec.label}{unit} (default {spec.default}{rng})",
+        )
+    p.set_defaults(func=_cmd_run)
+
+
+def _parse_value(spec_kind: str, raw: str) -> Any:
+    if spec_kind == "choice":
+        return raw
+    try:
+        return float(raw) if spec_kind == "float" else (int(raw) if raw.lstrip("-").isdigit() else float(raw))
+    except ValueError:
+        return raw  # validation reports it with the allowed range
+
+
+def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The config dict: file, then flags."""
+    data: dict[str, Any] = {}
+    if args.config is not None:
+        try:
+            data = json.loads(args.config.read_text())
+        except FileNotFoundError:
+            raise ConfigError([("", f"config file {args.config} not found")]) from None
+        except json.JSONDecodeError as e:
+            raise ConfigError([("", f"{args.config} is not valid JSON: {e}")]) from None
+        if not isinstance(data, dict):
+            raise ConfigError([("", f"{args.config} must hold a JSON object")])
+    for key in ("preset", "trials", "seed", "traces"):
+        if getattr(args, key) is not None:
+            data[key] = getattr(args, key)
+    for key in ("filters", "models"):
+        if getattr(args, key) is not None:
+            data[key] = [s.strip() for s in getattr(args, key).split(",") if s.strip()]
+    if args.no_kalman:
+        data["kalman"] = False
+    params = dict(data.get("params", {})) if isinstance(data.get("params", {}), dict) else data.get("params")
+    for spec in SCHEMA:
+        raw = getattr(args, f"param_{spec.name}")
+        if raw is not None and isinstance(params, dict):
+            params[spec.name] = _parse_value(spec.kind, raw)
+    if params:
+        data["params"] = params
+    return data
+
+
+class _Progress:
+    """A progress bar on stderr: redrawn on a terminal, a line per 10 % otherwise."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+        self.decile = 0
+
+    def __call__(self, frac: float) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        el = now - self.t0
+        eta = el / frac * (1 - frac) if frac > 0 else 0.0
+        text = f"{100 * frac:5.1f}%  {el:6.1f} s elapsed, ~{eta:5.1f} s left"
+        if self.tty:
+            if now - self.last < 0.2 and frac < 1:
+                return
+            self.last = now
+            sys.stderr.write(f"\r[{'#' * int(30 * frac):<30}] {text}" + ("\n" if frac >= 1 else ""))
+        elif int(frac * 10) > self.decile:
+            self.decile = int(frac * 10)
+            sys.stderr.write(f"progress {text}\n")
+        sys.stderr.flush()
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .runner import Session
+    from .scenario import TrajectoryScenario, load_log
+
+    cfg = RunConfig.from_dict(config_from_args(args))
+    scenario = TrajectoryScenario(load_log(args.log)) if args.log is not None else None
+    session = Session(cfg, scenario)
+    work = session.trials * session.steps * len(session.filters) * cfg.params.particles
+    progress = _Progress(not args.quiet and work > 2e7)
+    result = session.run(progress=progress)
+    doc = result.to_json()
+    text = json.dumps(doc, allow_nan=False)
+    if args.out == "-":
+        sys.stdout.write(text + "\n")
+    else:
+        Path(args.out).write_text(text)
+    if args.csv is not None:
+        args.csv.write_text(result.to_csv())
+    if not args.quiet and args.out != "-":
+        print(_table(doc))
+        print(f"{session.trials} trial(s) × {session.steps} steps × {len(session.filters)} filter(s), "
+              f"{cfg.params.particles} particles: {result.elapsed_s:.2f} s. Result: {args.out}")
+    return 0
+
+
+def _table(doc: dict[str, Any]) -> str:
+    cols = [("rmse_pos_pre", 1e3, "pre-contact RMSE mm"), ("detection_delay", 1e3, "delay ms"),
+            ("false_alarm", 1, "false alarm"), ("post_confidence", 1, "post conf"), ("drops", 1, "drops"),
+            ("brier", 1, "Brier")]
+    head = f"{'filter':<16}" + "".join(f"{c[2]:>20}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for name, m in doc["metrics"].items():
+        cells = []
+        for key, scale, _ in cols:
+            s = m.get(key)
+            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+        lines.append(f"{name:<16}" + "".join(cells))
+    onset = doc["scenario"]["onset_time"]
+    lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
+    return "\n".join(lines)
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from .params import PRESET_DESCRIPTIONS
+
+    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS}
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="csfilter",
+        description="Particle filters for contact-SLAM: simulate a palm pushed toward a wall, run the SIR, NIPF, "
+        "NSPF, PJPF and FSPF filters (rigid or compliant contact) and a Kalman baseline, and measure tracking "
+        "and contact prediction.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EPILOG,
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_run(sub)
+    for module, name in (("csfilter.reproduce", "reproduce"), ("csfilter.bench", "bench"), ("app.main", "serve")):
+        try:
+            mod = __import__(module, fromlist=["add_parser"])
+        except ImportError:
+            continue
+        if hasattr(mod, "add_parser"):
+            mod.add_parser(sub)
+    sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
+                        description="Print every parameter (name, label, unit, default, range) and the presets.")
+    sp.set_defaults(func=_cmd_schema)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except ConfigError as e:
+        print("csfilter: invalid configuration:", file=sys.stderr)
+        for path, msg in e.errors:
+            print(f"  {path or '(config)'}: {msg}", file=sys.stderr)
+        return 2
+    except ValueError as e:  # e.g. LogFormatError
+        print(f"csfilter: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ncsfilter: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
