@@ -11,24 +11,24 @@ Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run
 
 __version__ = "0.1.0"
 
-from .dynamics import compliant_step, in_contact, rigid_step  # noqa: E402
-from .filters import OUT_FIELDS, VARIANTS, ParticleFilter, Variant  # noqa: E402
-from .kalman import KALMAN_FIELDS, KalmanFilter  # noqa: E402
-from .metrics import METRICS, MetricAccumulator, summarize  # noqa: E402
-from .params import (  # noqa: E402
+from .dynamics import compliant_step, in_contact, rigid_step
+from .filters import OUT_FIELDS, VARIANTS, ParticleFilter, Variant
+from .kalman import KALMAN_FIELDS, KalmanFilter
+from .metrics import METRICS, MetricAccumulator, summarize
+from .params import (
     FILTER_NAMES,
     MODEL_NAMES,
     PRESETS,
     SCHEMA,
     ConfigError,
-    ParamSpec,
     Params,
+    ParamSpec,
     RunConfig,
     stability_problems,
 )
-from .resampling import SCHEMES, ess, resample, resample_counts  # noqa: E402
-from .runner import Cancelled, RunResult, Session, run  # noqa: E402
-from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, simulate  # noqa: E402
+from .resampling import SCHEMES, ess, resample, resample_counts
+from .runner import Cancelled, RunResult, Session, run
+from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, simulate
 
 __all__ = [
     "FILTER_NAMES",
@@ -46,8 +46,8 @@ __all__ = [
     "LogFormatError",
     "MetricAccumulator",
     "ParamSpec",
-    "ParticleFilter",
     "Params",
+    "ParticleFilter",
     "RunConfig",
     "RunResult",
     "Session",

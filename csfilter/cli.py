@@ -199,10 +199,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
-    for module, name in (("csfilter.reproduce", "reproduce"), ("csfilter.bench", "bench"), ("app.main", "serve")):
+    for module in ("csfilter.reproduce", "csfilter.bench", "app.main"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
-        except ImportError:
+        except ModuleNotFoundError as e:
+            if e.name != module:
+                raise  # a real import error inside the module must not hide its subcommand
             continue
         if hasattr(mod, "add_parser"):
             mod.add_parser(sub)

@@ -20,7 +20,7 @@ numba for the particle-filter loops, so the truth and the filters share one impl
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,27 +28,29 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = ["CompliantStep", "RigidStep", "compliant_step", "in_contact", "rigid_step"]
 
 F64 = NDArray[np.float64]
+# The shared formulas take floats (inside numba loops) or float64 arrays (numpy): either works.
+Num = Any
 
 
 # --------------------------------------------------------------------------- shared formulas
-def _rigid_force(x: F64, v: F64, u: F64, h: float, m: float, wall: float) -> F64:
+def _rigid_force(x: Num, v: Num, u: Num, h: float, m: float, wall: float) -> Num:
     """Contact force λ of the rigid LCP step (eqs. 3–6), N."""
     return (m / (h * h)) * np.maximum(x + h * v + h * h * u / m - wall, 0.0)
 
 
-def _compliant_force(x: F64, d_prev: F64, k: float, c: float, h: float, wall: float) -> tuple[F64, F64]:
+def _compliant_force(x: Num, d_prev: Num, k: float, c: float, h: float, wall: float) -> tuple[Num, Num]:
     """Voigt–Kelvin force (eqs. 7–9), N, and the current penetration δ, m."""
     d = np.maximum(x - wall, 0.0)
     return np.maximum(k * d + c * (d - d_prev) / h, 0.0), d
 
 
-def _integrate(x: F64, v: F64, u: F64, lam: F64, h: float, m: float) -> tuple[F64, F64]:
+def _integrate(x: Num, v: Num, u: Num, lam: Num, h: float, m: float) -> tuple[Num, Num]:
     """Semi-implicit Euler update (eqs. 3–4): returns (x⁺, v⁺)."""
     v_new = v + h * (u - lam) / m
     return x + h * v_new, v_new
 
 
-def _in_contact(x: F64, lam: F64, wall: float, eps: float) -> NDArray[np.bool_]:
+def _in_contact(x: Num, lam: Num, wall: float, eps: float) -> Any:
     """Contact flag: the wall pushed (λ > 0) or the gap Ψ = x_w − x is at most ε."""
     return (lam > 0.0) | (wall - x <= eps)
 
@@ -121,4 +123,4 @@ def compliant_step(
 
 def in_contact(x: ArrayLike, force: ArrayLike, *, wall: float, tolerance: float) -> NDArray[np.bool_]:
     """True where the palm touches the wall: λ > 0 or the gap is at most ``tolerance`` (m)."""
-    return _in_contact(np.asarray(x, np.float64), np.asarray(force, np.float64), wall, tolerance)
+    return np.asarray(_in_contact(np.asarray(x, np.float64), np.asarray(force, np.float64), wall, tolerance), bool)

@@ -141,7 +141,7 @@ class ParticleFilter:
     @property
     def weights(self) -> F64:
         """Normalised weights (trials, N)."""
-        return np.exp(self.log_weights)
+        return np.asarray(np.exp(self.log_weights), np.float64)
 
     def bytes_per_step(self) -> int:
         """Random-number bytes one step of all trials needs (to size blocks)."""

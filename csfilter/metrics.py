@@ -95,8 +95,10 @@ class MetricAccumulator:
             ex = mx - true_x
             ev = out["mean_v"] - true_v
             self._sse_pos += np.sum(ex * ex, axis=1)
-            self._sse_pos_pre += np.sum((ex * ex)[:, pre], axis=1)
-            self._sse_vel_pre += np.sum((ev * ev)[:, pre], axis=1)
+            # np.where, not boolean column selection: keeps rows contiguous, so a trial's sums do
+            # not depend on how many trials share the batch (bit-identical batch vs single runs)
+            self._sse_pos_pre += np.sum(np.where(pre, ex * ex, 0.0), axis=1)
+            self._sse_vel_pre += np.sum(np.where(pre, ev * ev, 0.0), axis=1)
             self._n_pre += int(pre.sum())
             self._n_all += rows.size
         eo = mx - obs
@@ -120,7 +122,7 @@ class MetricAccumulator:
             after = (rows[None, :] > self._detect_row[:, None]) & (self._detect_row[:, None] >= 0)
             self._drops += np.sum(prev & ~above & after, axis=1)
             self._above = above[:, -1].copy()
-            self._post_sum += np.sum(conf[:, true_contact], axis=1)
+            self._post_sum += np.sum(np.where(true_contact, conf, 0.0), axis=1)
             self._n_post += int(true_contact.sum())
             d = conf - true_contact
             self._brier += np.sum(d * d, axis=1)

@@ -375,10 +375,13 @@ def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tupl
 
 
 def _int(value: object, path: str, lo: int, hi: int, errors: list[tuple[str, str]]) -> int:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-    if ok and not (math.isfinite(value) and value == int(value)):  # type: ignore[arg-type]
-        ok = False
-    if not ok or not lo <= int(value) <= hi:  # type: ignore[call-overload]
-        errors.append((path, f"got {value!r}; expected a whole number in [{lo}, {hi}]"))
-        return lo
-    return int(value)  # type: ignore[call-overload]
+    if (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and value == int(value)
+        and lo <= int(value) <= hi
+    ):
+        return int(value)
+    errors.append((path, f"got {value!r}; expected a whole number in [{lo}, {hi}]"))
+    return lo

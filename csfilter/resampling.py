@@ -38,13 +38,15 @@ def uniforms_needed(scheme: str, n: int) -> int:
 def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: float,
           counts: NDArray[np.int64]) -> None:
     """Add one count per sorted position ``pos[j]*scale`` to the particle whose cumulative-weight
-    interval contains it (the last particle takes any rounding excess)."""
-    n = w.shape[0]
+    interval contains it (the last positive-weight particle takes any rounding excess)."""
+    last = w.shape[0] - 1
+    while last > 0 and w[last] <= 0.0:
+        last -= 1  # rounding excess goes to the last particle with positive weight
     i = 0
     c = w[0]
     for j in range(npos):
         p = pos[j] * scale
-        while p >= c and i < n - 1:
+        while p >= c and i < last:
             i += 1
             c += w[i]
         counts[i] += 1
@@ -98,7 +100,7 @@ def _normalise(weights: ArrayLike) -> NDArray[np.float64]:
     s = w.sum()
     if s <= 0:
         raise ValueError("weights sum to zero: nothing to resample from")
-    return w / s
+    return np.asarray(w / s, np.float64)
 
 
 def resample_counts(weights: ArrayLike, rng: np.random.Generator, scheme: str = "systematic") -> NDArray[np.int64]:

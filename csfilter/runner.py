@@ -29,7 +29,7 @@ from .filters import OUT_FIELDS, ParticleFilter
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, summarize
 from .params import RunConfig
-from .scenario import RowStream, Rows, SimulatedScenario
+from .scenario import Rows, RowStream, SimulatedScenario
 
 __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Session", "run"]
 
@@ -117,7 +117,7 @@ class Session:
             self.config = config
             p = config.params
         self.params = p
-        ids = np.arange(self.trials)
+        ids = np.asarray(getattr(sc, "trial_ids", np.arange(self.trials)), np.int64)
         self.filters: dict[Pair, ParticleFilter] = {
             pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids) for pair in config.pairs
         }
@@ -199,7 +199,7 @@ class Session:
     def _keep_truth(self, rows: Rows, start: int) -> None:
         n = self.steps + 1
         if not self._truth:
-            self._truth = {"time": np.arange(n) * self.dt, "obs": np.full(n, np.nan), "reading": np.full(n, np.nan)}
+            self._truth = {"time": np.arange(n, dtype=np.float64) * self.dt, "obs": np.full(n, np.nan), "reading": np.full(n, np.nan)}
             for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
                 if getattr(rows, k) is not None:
                     self._truth[k] = np.full(n, np.nan)

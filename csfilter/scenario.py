@@ -265,7 +265,7 @@ class SimulatedScenario:
                     reading[i] = truth[:, 2] + p.ft_bias + p.ft_noise * ft_rngs[i].standard_normal(count)
                 return Rows(
                     start,
-                    (start + np.arange(count)) * p.dt,
+                    (start + np.arange(count, dtype=np.float64)) * p.dt,
                     obs,
                     reading,
                     truth[:, 0].copy(),
@@ -303,6 +303,19 @@ class LogFormatError(ValueError):
 
 
 LOG_COLUMNS = ("time", "position", "force", "contact")
+
+
+def _number(raw: str, column: str, line: int, allow_empty: bool) -> float:
+    cell = raw.strip()
+    if cell == "" and allow_empty:
+        return math.nan
+    try:
+        value = float(cell)
+    except ValueError:
+        raise LogFormatError(f"{cell!r} is not a number", line, column) from None
+    if not math.isfinite(value):
+        raise LogFormatError(f"{cell!r} is not a finite number", line, column)
+    return value
 _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f"}
 
@@ -359,17 +372,8 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 2_000_000) -
         if len(times) >= max_rows:
             raise LogFormatError(f"too many rows; at most {max_rows} are accepted", line)
 
-        def num(c: str, allow_empty: bool = False) -> float:
-            cell = row[col[c]].strip()
-            if cell == "" and allow_empty:
-                return math.nan
-            try:
-                value = float(cell)
-            except ValueError:
-                raise LogFormatError(f"{cell!r} is not a number", line, c) from None
-            if not math.isfinite(value):
-                raise LogFormatError(f"{cell!r} is not a finite number", line, c)
-            return value
+        def num(c: str, allow_empty: bool = False, row: list[str] = row, line: int = line) -> float:
+            return _number(row[col[c]], c, line, allow_empty)
 
         t = num("time")
         if times and t <= times[-1]:

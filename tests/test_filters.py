@@ -1,0 +1,195 @@
+"""The particle filters: agreement with the Kalman filter, determinism, batching, robustness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from csfilter import (
+    FILTER_NAMES,
+    MODEL_NAMES,
+    OUT_FIELDS,
+    KalmanFilter,
+    Params,
+    ParticleFilter,
+    RunConfig,
+    Session,
+    simulate,
+)
+from csfilter._kernels import _pjpf_distance
+from csfilter.scenario import SimulatedScenario
+
+F = {name: i for i, name in enumerate(OUT_FIELDS)}
+
+
+def _free_motion(n: int, seed: int, steps: int = 300) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """NIPF and KF on a run that never reaches the wall: returns pf mean, kf mean, kf std (steps,)."""
+    p = Params.from_dict({"wall": 10.0, "steps": steps, "particles": n})
+    traj = simulate(p, trials=1, seed=seed)
+    pf = ParticleFilter("nipf", "rigid", p, seed=seed)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+    kf = KalmanFilter(p)
+    kf.initialize(traj.obs[:, 0])
+    kout = kf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+    assert not out[0, :, F["confidence"]].any()  # truly free motion
+    return out[0], kout[0, :, 0], kout[0, :, 2]
+
+
+def test_nipf_matches_kalman_in_free_motion_within_monte_carlo_error() -> None:
+    """Same linear-Gaussian model (Q = σ_ε² B Bᵀ), so the NIPF posterior converges to the KF's.
+
+    The Monte Carlo error of a weighted mean is ≈ σ_post / sqrt(ESS), with ESS ≥ N/2 between
+    resamplings and path dependence inflating it a few times: for N = 4000 that is ≈ 0.02–0.07
+    σ_KF. We require the RMS over 300 steps and 3 seeds of (pf − kf)/σ_KF ≤ 0.1, and that it
+    shrinks like 1/sqrt(N): going from N = 250 to 4000 (16×) must reduce it by more than 2×
+    (4× expected), which a biased filter could not do.
+    """
+    dev = {}
+    for n in (250, 4000):
+        z = []
+        for seed in range(3):
+            out, kx, ks = _free_motion(n, seed)
+            z.append((out[:, F["mean_x"]] - kx) / ks)
+            # the posterior spread agrees too (distribution, not only the mean): within 15 %
+            if n == 4000:
+                ratio = out[50:, F["std_x"]] / ks[50:]
+                assert 0.85 < np.median(ratio) < 1.15
+        dev[n] = float(np.sqrt(np.mean(np.square(z))))
+    assert dev[4000] <= 0.1, dev
+    assert dev[250] / dev[4000] > 2.0, dev
+
+
+def test_same_seed_is_bit_identical_and_seeds_differ() -> None:
+    cfg = RunConfig.from_dict({"trials": 2, "params": {"steps": 200}, "traces": "all"})
+    a = Session(cfg).run()
+    b = Session(cfg).run()
+    for name in a.traces["every"]:
+        np.testing.assert_array_equal(a.traces["every"][name], b.traces["every"][name])
+    c = Session(cfg.replace(seed=1)).run()
+    assert not np.array_equal(a.traces["every"]["nipf/rigid"], c.traces["every"]["nipf/rigid"])
+
+
+def test_block_size_and_threads_do_not_change_results() -> None:
+    cfg = RunConfig.from_dict({"trials": 3, "params": {"steps": 120, "resampling": "stratified"}, "kalman": False})
+    whole = Session(cfg).advance(120)
+    s = Session(cfg)
+    parts = [s.advance(k) for k in (1, 1, 7, 50, 61)]
+    for pair, out in whole.outputs.items():
+        np.testing.assert_array_equal(np.concatenate([p.outputs[pair] for p in parts], axis=1), out)
+    # the multi-threaded kernel gives the same bits as the serial one
+    p = cfg.params
+    traj = simulate(p, trials=3, seed=0)
+    res = []
+    for parallel in (False, True):
+        pf = ParticleFilter("pjpf", "compliant", p, trial_ids=3, parallel=parallel)
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        res.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
+    np.testing.assert_array_equal(res[0], res[1])
+
+
+def test_batch_equals_trials_run_one_by_one() -> None:
+    cfg = RunConfig.from_dict({"trials": 4, "params": {"steps": 150}, "traces": "all"})
+    batch = Session(cfg).run()
+    for k in range(4):
+        single = Session(cfg, SimulatedScenario(cfg.params, cfg.seed, [k]), traces="all").run()
+        for name in batch.traces["every"]:
+            np.testing.assert_array_equal(batch.traces["every"][name][k], single.traces["every"][name][0])
+        for pair, m in batch.metrics.items():
+            for key, values in m.items():
+                np.testing.assert_array_equal(values[k:k + 1], single.metrics[pair][key])
+
+
+def test_filter_results_do_not_depend_on_which_other_filters_run() -> None:
+    both = Session(RunConfig.from_dict({"params": {"steps": 100}, "traces": "all"})).run()
+    alone = Session(RunConfig.from_dict({"params": {"steps": 100}, "filters": ["fspf"], "models": ["compliant"],
+                                         "traces": "all"})).run()
+    np.testing.assert_array_equal(both.traces["every"]["fspf/compliant"], alone.traces["every"]["fspf/compliant"])
+
+
+@pytest.mark.parametrize("variant", FILTER_NAMES)
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_every_filter_runs_and_reports_sane_diagnostics(variant: str, model: str) -> None:
+    p = Params.from_dict({"steps": 300})
+    traj = simulate(p, seed=1)
+    pf = ParticleFilter(variant, model, p, seed=1)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    out, snap = pf.step(traj.reading[:, :-1], traj.obs[:, 1:], snapshot=True)
+    assert np.all(np.isfinite(out))
+    conf = out[0, :, F["confidence"]]
+    assert np.all((conf >= 0) & (conf <= 1 + 1e-12))
+    ess = out[0, :, F["ess"]]
+    assert np.all((ess >= 1 - 1e-9) & (ess <= p.particles + 1e-9))
+    np.testing.assert_allclose(pf.weights.sum(axis=1), 1.0, rtol=1e-12)
+    assert snap is not None and snap.shape == (1, 300, p.particles, 4)
+    np.testing.assert_allclose(snap[0, :, :, 2].sum(axis=1), 1.0, rtol=1e-12)
+    # confidence is the weight of the particles in contact
+    np.testing.assert_allclose((snap[0, :, :, 2] * snap[0, :, :, 3]).sum(axis=1), conf, rtol=1e-12, atol=1e-15)
+    # pre-contact tracking within a few observation-noise widths of the truth (virtual preset)
+    onset = traj.onset_row
+    assert onset is not None
+    err = out[0, : onset - 1, F["mean_x"]] - traj.true_x[1:onset]
+    assert np.sqrt(np.mean(err**2)) < 2 * p.obs_noise
+
+
+def test_constraint_respecting_filters_never_penetrate_the_rigid_wall() -> None:
+    p = Params.from_dict({"steps": 400})
+    traj = simulate(p, seed=2)
+    for variant in ("sir", "nipf", "fspf"):
+        pf = ParticleFilter(variant, "rigid", p, seed=2)
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        _, snap = pf.step(traj.reading[:, :-1], traj.obs[:, 1:], snapshot=True)
+        assert snap is not None
+        assert snap[..., 0].max() <= p.wall + 1e-12
+    pf = ParticleFilter("nspf", "rigid", p, seed=2)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    _, snap = pf.step(traj.reading[:, :-1], traj.obs[:, 1:], snapshot=True)
+    assert snap is not None and snap[..., 0].max() > p.wall  # state noise does push particles through
+
+
+def test_vanished_weights_are_reset_not_nan() -> None:
+    p = Params.from_dict({"steps": 20})
+    traj = simulate(p, seed=0)
+    obs = traj.obs.copy()
+    obs[0, 10] = 1e200  # ((o − x)/σ)² overflows: every log-weight becomes −inf
+    obs[0, 15] = p.wall - 1.0  # 2000 σ away from every particle: each likelihood underflows float64
+    for variant in FILTER_NAMES:
+        pf = ParticleFilter(variant, "rigid", p)
+        pf.initialize(obs[:, 0], traj.reading[:, 0])
+        out, _ = pf.step(traj.reading[:, :-1], obs[:, 1:])
+        assert np.all(np.isfinite(out)), variant
+        assert out[0, 9, F["reset"]] == 1 and out[0, :, F["reset"]].sum() == 1
+        assert out[0, 14, F["lost"]] == 1
+        assert np.all(np.isfinite(pf.log_weights))
+        np.testing.assert_allclose(pf.weights.sum(), 1.0, rtol=1e-12)
+
+
+def test_missing_observations_only_predict() -> None:
+    p = Params.from_dict({"steps": 50})
+    traj = simulate(p, seed=0)
+    obs = traj.obs.copy()
+    obs[0, 1:] = np.nan
+    pf = ParticleFilter("sir", "rigid", p)
+    pf.initialize(obs[:, 0], traj.reading[:, 0])
+    out, _ = pf.step(traj.reading[:, :-1], obs[:, 1:])
+    assert np.all(out[0, :, F["resampled"]] == 0)
+    np.testing.assert_allclose(out[0, :, F["ess"]], p.particles)
+
+
+def test_pjpf_distance_to_the_complementarity_set() -> None:
+    h, m, wall, k = 0.002, 2.0, 0.05, 1e4
+    assert _pjpf_distance(wall - 1e-3, 0.0, False, h, m, wall, k) == 0.0  # free, no force
+    assert _pjpf_distance(wall, 5.0, False, h, m, wall, k) == 0.0  # on the wall, pushing
+    assert _pjpf_distance(wall + 2e-4, 5.0, False, h, m, wall, k) == pytest.approx(2e-4)  # penetrating
+    # off the wall yet feeling a force: the nearer of the gap and the force's displacement λh²/m
+    assert _pjpf_distance(wall - 1e-3, 5.0, False, h, m, wall, k) == pytest.approx(5.0 * h * h / m)
+    # compliant: resting at the penetration λ/K that the spring explains is on the set
+    assert _pjpf_distance(wall + 5.0 / k, 5.0, True, h, m, wall, k) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_unknown_names_are_rejected() -> None:
+    p = Params()
+    with pytest.raises(ValueError, match="unknown filter 'ekf'; allowed: sir, nipf"):
+        ParticleFilter("ekf", "rigid", p)
+    with pytest.raises(ValueError, match="unknown model 'soft'"):
+        ParticleFilter("sir", "soft", p)

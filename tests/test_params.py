@@ -1,0 +1,93 @@
+"""The parameter schema, presets and run-config validation."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from csfilter import PRESETS, SCHEMA, ConfigError, Params, RunConfig
+
+
+def test_every_field_is_declared_with_unit_label_default_and_range() -> None:
+    names = [f.name for f in dataclasses.fields(Params)]
+    assert [s.name for s in SCHEMA] == names
+    for spec in SCHEMA:
+        assert spec.label and spec.group and spec.help
+        if spec.kind == "choice":
+            assert spec.default in spec.choices
+        else:
+            assert spec.lo is not None and spec.hi is not None
+            assert spec.lo <= spec.default <= spec.hi, spec.name  # type: ignore[operator]
+    for name in ("mass", "dt", "wall", "stiffness", "damping", "input_noise", "state_noise_pos", "state_noise_vel",
+                 "obs_noise", "ft_noise", "ft_bias", "force_walk_noise", "projection_width", "particles",
+                 "resampling", "ess_threshold", "contact_tolerance", "steps", "x0", "v0", "force_profile"):
+        assert name in names
+
+
+def test_defaults_and_presets_are_valid_and_round_trip() -> None:
+    for preset in PRESETS:
+        cfg = RunConfig.from_dict({"preset": preset})
+        again = RunConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+        assert again == cfg
+    assert RunConfig.from_dict({"preset": "physical-like"}).params.ft_bias != 0
+    assert RunConfig.from_dict({"preset": "virtual"}).params.ft_bias == 0
+
+
+@pytest.mark.parametrize(
+    ("params", "path", "match"),
+    [
+        ({"mass": float("nan")}, "params.mass", "must be a finite number"),
+        ({"mass": 0}, "params.mass", r"allowed range is \[0.01, 1000\] kg"),
+        ({"obs_noise": -1e-3}, "params.obs_noise", r"allowed range"),
+        ({"input_noise": float("inf")}, "params.input_noise", "finite"),
+        ({"particles": 10.5}, "params.particles", "whole number"),
+        ({"particles": True}, "params.particles", "expected a number, got bool"),
+        ({"mass": "2"}, "params.mass", "expected a number, got str"),
+        ({"resampling": "bogus"}, "params.resampling", "allowed: systematic, stratified, multinomial, residual"),
+        ({"masss": 1}, "params.masss", "unknown parameter"),
+    ],
+)
+def test_bad_parameters_name_the_field_and_what_is_allowed(params: dict[str, object], path: str, match: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"params": params})
+    paths = [p for p, _ in e.value.errors]
+    assert path in paths
+    assert any(__import__("re").search(match, m) for _, m in e.value.errors), e.value.errors
+
+
+@pytest.mark.parametrize(
+    ("data", "path"),
+    [
+        ({"filters": ["sir", "ekf"]}, "filters[1]"),
+        ({"filters": []}, "filters"),
+        ({"models": ["soft"]}, "models[0]"),
+        ({"trials": 0}, "trials"),
+        ({"trials": 2.5}, "trials"),
+        ({"seed": -1}, "seed"),
+        ({"traces": "lots"}, "traces"),
+        ({"kalman": "yes"}, "kalman"),
+        ({"preset": "real"}, "preset"),
+        ({"colour": "red"}, "colour"),
+    ],
+)
+def test_bad_run_fields(data: dict[str, object], path: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict(data)
+    assert path in [p for p, _ in e.value.errors]
+
+
+def test_all_errors_are_collected() -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"trials": -1, "params": {"mass": -1, "dt": 0}})
+    assert {p for p, _ in e.value.errors} == {"trials", "params.mass", "params.dt"}
+
+
+def test_replace_validates() -> None:
+    cfg = RunConfig()
+    assert cfg.replace(params={"stiffness": 2e4}).params.stiffness == 2e4
+    with pytest.raises(ConfigError, match="unstable"):
+        cfg.replace(params={"stiffness": 1e8})
+    with pytest.raises(ConfigError):
+        Params().replace(mass=-1.0)

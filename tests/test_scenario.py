@@ -1,0 +1,120 @@
+"""Simulated scenarios (truth and sensors) and recorded CSV logs."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from csfilter import LogFormatError, Params, RunConfig, Session, TrajectoryScenario, load_log, simulate
+from csfilter.scenario import SimulatedScenario
+
+
+def test_rigid_truth_stops_at_the_wall_and_has_one_onset() -> None:
+    p = Params()
+    tr = simulate(p, trials=3, seed=0)
+    assert tr.obs.shape == (3, p.steps + 1) and tr.reading.shape == (3, p.steps + 1)
+    assert tr.true_x is not None and tr.true_contact is not None and tr.true_force is not None
+    assert tr.true_x.max() <= p.wall + 1e-12
+    onset = tr.onset_row
+    assert onset is not None
+    # constant force from rest: x = ½ (u/m) t² reaches the wall at t = sqrt(2 m d / u)
+    t_expected = np.sqrt(2 * p.mass * (p.wall - p.x0) / p.force)
+    assert abs(onset * p.dt - t_expected) <= 2 * p.dt
+    assert tr.true_contact[onset:].all() and not tr.true_contact[:onset].any()
+    # zero-mean F/T noise of the stated size around the true force
+    err = tr.reading - tr.true_force
+    assert abs(err.mean()) < 4 * p.ft_noise / np.sqrt(err.size)
+    assert err.std() == pytest.approx(p.ft_noise, rel=0.05)
+
+
+def test_physical_like_truth_guarded_move_friction_and_bias() -> None:
+    cfg = RunConfig.from_dict({"preset": "physical-like"})
+    p = cfg.params
+    tr = simulate(p, trials=1, seed=0)
+    assert tr.true_force is not None and tr.true_x is not None
+    onset = tr.onset_row
+    assert onset is not None
+    # ramps from 0 to the guarded force, then holds a lower force once contact is sensed
+    assert tr.true_force[0] == 0.0
+    assert tr.true_force[onset - 5] == pytest.approx(p.force)
+    assert tr.true_force[-1] == pytest.approx(p.hold_force)
+    # the compliant truth penetrates a little (F/K ≈ 2 N / 1e5 N/m = 20 µm at rest)
+    assert 0 < tr.true_x[-1] - p.wall < 1e-4
+    assert (tr.reading - tr.true_force).mean() == pytest.approx(p.ft_bias, abs=0.05)
+
+
+def test_friction_can_hold_the_palm() -> None:
+    p = Params.from_dict({"friction": 3.0, "force": 2.0})
+    tr = simulate(p)
+    assert tr.true_x is not None
+    assert np.all(tr.true_x == p.x0)  # static friction 3 N > push 2 N: it never moves
+
+
+def test_trial_k_of_a_batch_equals_trial_k_alone() -> None:
+    p = Params.from_dict({"steps": 100})
+    batch = SimulatedScenario(p, seed=5, trial_ids=4).stream().take(101)
+    alone = SimulatedScenario(p, seed=5, trial_ids=[2]).stream().take(101)
+    np.testing.assert_array_equal(batch.obs[2], alone.obs[0])
+    np.testing.assert_array_equal(batch.reading[2], alone.reading[0])
+    # blocks of rows give the same sequence
+    s = SimulatedScenario(p, seed=5, trial_ids=4).stream()
+    parts = [s.take(k) for k in (1, 30, 70)]
+    np.testing.assert_array_equal(np.concatenate([r.obs for r in parts], axis=1), batch.obs)
+
+
+def _write_log(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "log.csv"
+    path.write_text(text)
+    return path
+
+
+def test_load_log_and_run_filters_on_it(tmp_path: Path) -> None:
+    p = Params.from_dict({"steps": 300})
+    tr = simulate(p, seed=3)
+    assert tr.true_contact is not None
+    lines = ["time,position,force,contact"]
+    lines += [f"{float(t)!r},{float(x)!r},{float(u)!r},{int(c)}" for t, x, u, c in zip(tr.time, tr.obs[0], tr.reading[0], tr.true_contact, strict=True)]
+    log = load_log(_write_log(tmp_path, "\n".join(lines) + "\n"))
+    assert log.steps == 300 and log.dt == pytest.approx(p.dt)
+    np.testing.assert_array_equal(log.obs, tr.obs)
+    assert log.onset_row == tr.onset_row
+    cfg = RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 300}})
+    res = Session(cfg, TrajectoryScenario(log)).run()
+    m = res.metrics[("nipf", "rigid")]
+    assert np.isnan(m["rmse_pos_pre"][0])  # no true position in a log
+    assert np.isfinite(m["detection_delay"][0])  # but a contact column
+    assert m["rmse_obs"][0] < 2 * p.obs_noise
+    # the same numbers as running on the simulated scenario directly (the log holds the same rows)
+    direct = Session(cfg).run().metrics[("nipf", "rigid")]
+    assert m["detection_delay"][0] == direct["detection_delay"][0]
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("", "empty"),
+        ("time,position\n0,1\n", r"missing column\(s\) \['force'\]"),
+        ("time,position,force,speed\n", r"unknown column\(s\) \['speed'\]"),
+        ("time,position,force\n0,0,1\n0.002,abc,1\n", r"line 3, column 'position': 'abc' is not a number"),
+        ("time,position,force\n0,0,1\n0.002,0,1,5\n", "line 3: expected 3 values, found 4"),
+        ("time,position,force\n0,0,1\n0.002,0,nan\n", r"line 3, column 'force': 'nan' is not a finite number"),
+        ("time,position,force\n0,0,1\n0.002,0,1\n0.001,0,1\n", r"line 4, column 'time': time 0.001 s does not increase"),
+        ("time,position,force\n0,0,1\n0.002,0,1\n0.006,0,1\n0.008,0,1\n", r"line 4, column 'time': time step 0.004 s differs"),
+        ("time,position,force,contact\n0,0,1,0\n0.002,0,1,maybe\n", r"line 3, column 'contact': 'maybe' is not a contact flag"),
+        ("time,position,force\n0,0,1\n", "at least two data rows"),
+        ("time,position,force\n0,,1\n0.002,0,1\n", r"line 2, column 'position': the first row needs a position"),
+    ],
+)
+def test_malformed_logs_name_the_line_and_column(tmp_path: Path, text: str, match: str) -> None:
+    with pytest.raises(LogFormatError, match=match):
+        load_log(_write_log(tmp_path, text))
+
+
+def test_log_from_a_text_stream_with_comments_and_gaps() -> None:
+    text = "# recorded on a WAM\nTime,Position,Force\n0,0.0,1\n0.01,,1\n0.02,0.001,1\n"
+    log = load_log(io.StringIO(text))
+    assert log.dt == pytest.approx(0.01) and np.isnan(log.obs[0, 1])
+    assert log.true_contact is None and log.source == "log: upload"
