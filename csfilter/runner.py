@@ -111,9 +111,9 @@ class Session:
         self.trials = sc.trials
         self.steps = sc.steps
         self.dt = sc.dt
-        if abs(sc.dt - p.dt) > 1e-9 * p.dt:
-            # a log dictates its own time step; the filters must use it
-            config = config.replace(params={"dt": sc.dt})
+        if abs(sc.dt - p.dt) > 1e-9 * p.dt or sc.steps != p.steps:
+            # a log dictates its own time step and length; the echoed config must say so
+            config = config.replace(params={"dt": sc.dt, "steps": sc.steps})
             self.config = config
             p = config.params
         self.params = p

@@ -320,7 +320,7 @@ _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f"}
 
 
-def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 2_000_000) -> Trajectory:
+def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -> Trajectory:
     """Read a recorded log from CSV into a one-trial :class:`Trajectory`.
 
     Columns (header required, any order, case-insensitive): ``time`` (s, strictly increasing and

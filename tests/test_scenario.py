@@ -87,6 +87,9 @@ def test_load_log_and_run_filters_on_it(tmp_path: Path) -> None:
     assert np.isnan(m["rmse_pos_pre"][0])  # no true position in a log
     assert np.isfinite(m["detection_delay"][0])  # but a contact column
     assert m["rmse_obs"][0] < 2 * p.obs_noise
+    # the log dictates the time step and the length: the echoed config says so
+    echoed = Session(RunConfig.from_dict({"filters": ["sir"], "params": {"dt": 0.01}}), TrajectoryScenario(log)).run()
+    assert echoed.config.params.steps == 300 and echoed.config.params.dt == pytest.approx(p.dt)
     # the same numbers as running on the simulated scenario directly (the log holds the same rows)
     direct = Session(cfg).run().metrics[("nipf", "rigid")]
     assert m["detection_delay"][0] == direct["detection_delay"][0]
