@@ -1,0 +1,295 @@
+"""Plotly figure builders for the paper reproduction (``csfilter reproduce``).
+
+Each builder takes a finished :class:`~csfilter.runner.RunResult` (or sweep table) and returns a
+``plotly.graph_objects.Figure``; :func:`write_figure` saves it as HTML that opens offline (the
+plotly.js bundle is one local ``plotly.min.js`` next to the HTML files, never a CDN) and, when
+a Chromium-based browser is available to kaleido, as PNG.
+
+Conventions shared with the dashboard (:mod:`csfilter.style`): one colour per filter, the
+contact model is the line style of the mean (rigid solid, compliant dashed); the single run
+(trial 0, as the paper plots it) is dotted and thinner; the 10–90 % band over trials is the
+filter's colour, translucent; the true contact onset is a vertical line in ``COLORS["onset"]``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import plotly.graph_objects as go
+from numpy.typing import NDArray
+from plotly.subplots import make_subplots
+
+from .metrics import METRICS
+from .params import FILTER_NAMES
+from .runner import RunResult
+from .style import COLORS, DASH, LABELS
+
+__all__ = [
+    "confidence_figure",
+    "find_browser",
+    "sweep_figure",
+    "tracking_figure",
+    "write_figure",
+    "write_pngs",
+]
+
+F64 = NDArray[np.float64]
+_FONT = {"family": "Helvetica, Arial, sans-serif", "size": 14}
+_WIDTH, _HEIGHT = 1100, 620
+_CONF_WIDTH = (5.0, 3.8, 2.8, 2.2, 1.6)  # SIR … FSPF mean-line widths in the confidence figures
+
+
+def _band_color(name: str, alpha: float = 0.14) -> str:
+    h = COLORS[name].lstrip("#")
+    r, g, b = int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)
+    return f"rgba({r},{g},{b},{alpha})"
+
+
+def _layout(fig: go.Figure, title: str, subtitle: str) -> None:
+    fig.update_layout(
+        title={"text": f"{title}<br><sup>{subtitle}</sup>", "x": 0.01, "xanchor": "left"},
+        template="plotly_white",
+        font=_FONT,
+        width=_WIDTH,
+        height=_HEIGHT,
+        margin={"l": 80, "r": 30, "t": 90, "b": 60},
+        legend={"orientation": "v", "x": 1.01, "y": 1.0, "xanchor": "left", "bgcolor": "rgba(255,255,255,0.85)",
+                "groupclick": "togglegroup"},
+        hovermode="x unified",
+    )
+
+
+def _onset(fig: go.Figure, onset: float | None, rows: Sequence[int] = (1,)) -> None:
+    if onset is None:
+        return
+    for r in rows:
+        fig.add_vline(x=onset, line={"color": COLORS["onset"], "width": 2, "dash": "longdash"}, row=r, col=1)
+    fig.add_annotation(x=onset, y=1.0, xref="x", yref="paper", text=f"true contact onset {onset:.3f} s",
+                       showarrow=False, xanchor="left", yanchor="bottom", font={"color": COLORS["onset"], "size": 13})
+
+
+def _band(fig: go.Figure, t: F64, lo: F64, hi: F64, name: str, group: str, row: int | None = None) -> None:
+    kw: dict[str, Any] = {} if row is None else {"row": row, "col": 1}
+    fig.add_trace(go.Scatter(x=t, y=hi, mode="lines", line={"width": 0}, hoverinfo="skip", showlegend=False,
+                             legendgroup=group), **kw)
+    fig.add_trace(go.Scatter(x=t, y=lo, mode="lines", line={"width": 0}, fill="tonexty",
+                             fillcolor=_band_color(name), hoverinfo="skip", showlegend=False,
+                             legendgroup=group, name=f"{group} 10–90 %"), **kw)
+
+
+def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", window: float = 0.06) -> go.Figure:
+    """Position tracking (paper Figs. 3–4): truth, observations, each filter's estimate, Kalman.
+
+    Top: position (mm) over time; bottom: estimation error (estimate − truth, mm), where the
+    filters can be told apart. Each filter: mean over trials (solid), 10–90 % band, trial 0
+    (dotted). Only ``model`` is drawn: before contact both contact models step identically.
+    The x-axis shows the run up to ``window`` s after the onset.
+    """
+    tr = result.traces
+    t = np.asarray(tr["time"])
+    truth = tr["truth"]
+    tx = np.asarray(truth["true_x"])[1:] * 1e3
+    obs = np.asarray(truth["obs"])[1:] * 1e3
+    fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.07, row_heights=[0.55, 0.45])
+    fig.add_trace(go.Scatter(x=t, y=obs, mode="markers", marker={"color": COLORS["obs"], "size": 3},
+                             name="observations (trial 0)", legendgroup="obs"), row=1, col=1)
+    fig.add_trace(go.Scatter(x=t, y=tx, mode="lines", line={"color": COLORS["truth"], "width": 2},
+                             name="truth", legendgroup="truth"), row=1, col=1)
+    names = [(f, f"{f}/{model}") for f in FILTER_NAMES if (f, model) in result.metrics]
+    if result.config.kalman:
+        names.append(("kalman", "kalman"))
+    for key, name in names:
+        label = LABELS[key] if key == "kalman" else f"{LABELS[key]} ({model})"
+        color = COLORS[key]
+        mean = result.trace(name, "mean_x", "mean") * 1e3
+        lo = result.trace(name, "mean_x", "p10") * 1e3
+        hi = result.trace(name, "mean_x", "p90") * 1e3
+        single = result.trace(name, "mean_x", "single") * 1e3
+        dash = "dashdot" if key == "kalman" else DASH[model]
+        fig.add_trace(go.Scatter(x=t, y=mean, mode="lines", line={"color": color, "width": 2, "dash": dash},
+                                 name=f"{label} mean", legendgroup=name), row=1, col=1)
+        _band(fig, t, lo - tx, hi - tx, key, name, row=2)
+        fig.add_trace(go.Scatter(x=t, y=mean - tx, mode="lines", line={"color": color, "width": 2, "dash": dash},
+                                 name=f"{label} error", legendgroup=name, showlegend=False), row=2, col=1)
+        fig.add_trace(go.Scatter(x=t, y=single - tx, mode="lines", line={"color": color, "width": 1, "dash": "dot"},
+                                 name=f"{label} single run", legendgroup=name, showlegend=False), row=2, col=1)
+    # legend entries explaining the line styles
+    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
+                             name="dotted: single run (trial 0)"), row=2, col=1)
+    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", fill="toself", fillcolor=_band_color("kalman", 0.3),
+                             line={"width": 0}, name="band: 10–90 % over trials"), row=2, col=1)
+    onset = result.onset_time
+    t_end = float(t[-1]) if onset is None else min(float(t[-1]), onset + window)
+    fig.update_xaxes(range=[0.0, t_end])
+    fig.update_xaxes(title_text="time t (s)", row=2, col=1)
+    fig.update_yaxes(title_text="position x (mm)", row=1, col=1)
+    fig.update_yaxes(title_text="estimate − truth (mm)", row=2, col=1)
+    wall = result.config.params.wall * 1e3
+    fig.add_hline(y=wall, line={"color": COLORS["wall"], "width": 1, "dash": "dash"}, row=1, col=1,
+                  annotation_text=f"wall x_w = {wall:g} mm", annotation_position="top left",
+                  annotation_font={"color": COLORS["wall"], "size": 12})
+    # the error panel's scale: the band of the filters up to the onset, padded
+    pre = t <= (onset if onset is not None else t[-1])
+    errs = [np.abs(result.trace(n, "mean_x", s)[pre] * 1e3 - tx[pre]) for _, n in names for s in ("p10", "p90")]
+    top = float(np.nanmax(np.concatenate(errs))) if errs else 1.0
+    top = max(top, 0.5)
+    fig.update_yaxes(range=[-1.1 * top, 1.1 * top], row=2, col=1)
+    _layout(fig, title, f"{result.trials} trials, {result.config.params.particles} particles, "
+            f"{model} model shown (before contact both models coincide); mean over trials, 10–90 % band, "
+            f"dotted: trial 0")
+    _onset(fig, onset, rows=(1, 2))
+    return fig
+
+
+def confidence_figure(result: RunResult, model: str, title: str) -> go.Figure:
+    """Contact confidence over time for every filter with one contact model (paper Figs. 5–8).
+
+    Each filter: mean over trials (solid for rigid, dashed for compliant), 10–90 % band,
+    trial 0 dotted; the true contact onset as a vertical line.
+    """
+    t = np.asarray(result.traces["time"])
+    fig = go.Figure()
+    truth = result.traces["truth"].get("true_contact")
+    if truth is not None:
+        fig.add_trace(go.Scatter(x=t, y=np.asarray(truth, float)[1:], mode="lines", line={"width": 0, "shape": "hv"},
+                                 fill="tozeroy", fillcolor="rgba(0,0,0,0.07)", hoverinfo="skip",
+                                 name="truth in contact (shaded)"))
+    for f in FILTER_NAMES:
+        if (f, model) not in result.metrics:
+            continue
+        name = f"{f}/{model}"
+        color = COLORS[f]
+        _band(fig, t, result.trace(name, "confidence", "p10"), result.trace(name, "confidence", "p90"), f, name)
+        # drawn widest first, so filters whose means coincide show as nested stripes
+        width = _CONF_WIDTH[FILTER_NAMES.index(f)]
+        fig.add_trace(go.Scatter(x=t, y=result.trace(name, "confidence", "mean"), mode="lines",
+                                 line={"color": color, "width": width, "dash": DASH[model]},
+                                 name=f"{LABELS[f]} ({model})", legendgroup=name))
+        fig.add_trace(go.Scatter(x=t, y=result.trace(name, "confidence", "single"), mode="lines",
+                                 line={"color": color, "width": 1, "dash": "dot"},
+                                 name=f"{LABELS[f]} single run", legendgroup=name, showlegend=False))
+    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
+                             name="dotted: single run (trial 0)"))
+    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", fill="toself", fillcolor=_band_color("kalman", 0.3),
+                             line={"width": 0}, name="band: 10–90 % over trials"))
+    fig.update_xaxes(title_text="time t (s)", range=[0.0, float(t[-1])])
+    fig.update_yaxes(title_text="contact confidence (weight in contact, 0–1)", range=[-0.03, 1.05])
+    _layout(fig, title, f"{result.trials} trials, {result.config.params.particles} particles; "
+            f"mean over trials, 10–90 % band, dotted: trial 0")
+    _onset(fig, result.onset_time)
+    return fig
+
+
+def sweep_figure(
+    param_label: str,
+    values: Sequence[float],
+    table: Mapping[str, Mapping[str, Sequence[Mapping[str, float | None]]]],
+    metrics: Sequence[tuple[str, float, str]],
+    title: str,
+    subtitle: str,
+    *,
+    log_x: bool = True,
+    default: float | None = None,
+    labels: Mapping[str, str] | None = None,
+) -> go.Figure:
+    """Metrics against a swept parameter, one line per (filter, model) with 10–90 % error bars.
+
+    table : metric → pair name → one summary {mean, p10, p90} per value.
+    metrics : (metric, scale, axis title) per panel, e.g. ("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)").
+    labels : metric → panel title (default: the label in :data:`csfilter.metrics.METRICS`).
+    """
+    titles = [(labels or {}).get(m) or (METRICS[m][1] if m in METRICS else m) for m, _, _ in metrics]
+    n = len(metrics)
+    cols = 2 if n > 1 else 1
+    rows = math.ceil(n / cols)
+    fig = make_subplots(rows=rows, cols=cols, horizontal_spacing=0.1, vertical_spacing=0.16,
+                        subplot_titles=titles)
+    x = np.asarray(values, float)
+    shown: set[str] = set()
+    for k, (metric, scale, axis) in enumerate(metrics):
+        r, c = k // cols + 1, k % cols + 1
+        for name, per_value in table[metric].items():
+            f, model = name.split("/")
+            mean = np.array([np.nan if s["mean"] is None else s["mean"] * scale for s in per_value])
+            lo = np.array([np.nan if s["p10"] is None else s["p10"] * scale for s in per_value])
+            hi = np.array([np.nan if s["p90"] is None else s["p90"] * scale for s in per_value])
+            # a small multiplicative offset per filter so the error bars do not hide each other
+            off = 1.0 + 0.025 * (FILTER_NAMES.index(f) - 2) + (0.008 if model == "compliant" else 0.0)
+            xs = x * off if log_x else x + (off - 1.0) * (x.max() - x.min() + 1e-12)
+            fig.add_trace(go.Scatter(
+                x=xs, y=mean, mode="lines+markers",
+                line={"color": COLORS[f], "dash": DASH[model], "width": 2}, marker={"size": 6},
+                error_y={"type": "data", "symmetric": False, "array": hi - mean, "arrayminus": mean - lo,
+                         "thickness": 1, "width": 3, "color": _band_color(f, 0.6)},
+                name=f"{LABELS[f]} ({model})", legendgroup=name, showlegend=name not in shown,
+                customdata=np.stack([x, lo, hi], axis=1),
+                hovertemplate=f"{LABELS[f]} ({model})<br>{param_label} = %{{customdata[0]:.3g}}<br>"
+                              "mean %{y:.4g} (10–90 %: %{customdata[1]:.4g} – %{customdata[2]:.4g})<extra></extra>",
+            ), row=r, col=c)
+            shown.add(name)
+        fig.update_yaxes(title_text=axis, row=r, col=c)
+        fig.update_xaxes(title_text=param_label, type="log" if log_x else "linear", row=r, col=c,
+                         tickvals=list(x), ticktext=[f"{v:g}" for v in x])
+        if metric.startswith("rmse"):
+            ticks = [v for v in (0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)]
+            fig.update_yaxes(type="log", row=r, col=c, tickvals=ticks, ticktext=[f"{v:g}" for v in ticks])
+        elif metric in ("acceptable", "false_alarm", "near_onset", "post_confidence"):
+            fig.update_yaxes(range=[-0.05, 1.05], row=r, col=c)
+        if default is not None:
+            fig.add_vline(x=default, line={"color": "#999", "width": 1, "dash": "dot"}, row=r, col=c)
+    _layout(fig, title, subtitle)
+    fig.update_layout(height=max(_HEIGHT, 330 * rows + 120), hovermode="closest")
+    return fig
+
+
+def write_figure(fig: go.Figure, path: Path) -> None:
+    """Write ``fig`` as HTML next to a shared local ``plotly.min.js`` (no network needed)."""
+    fig.write_html(str(path), include_plotlyjs="directory", full_html=True,
+                   config={"displaylogo": False, "responsive": True})
+
+
+def find_browser() -> str | None:
+    """A Chromium-family browser for kaleido: ``$BROWSER_PATH`` or one found on ``PATH``."""
+    env = os.environ.get("BROWSER_PATH")
+    if env and Path(env).exists():
+        return env
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable", "chrome"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+def write_pngs(figs: Sequence[go.Figure], paths: Sequence[Path]) -> str | None:
+    """Render PNGs with kaleido in one browser session. Returns None or why it could not.
+
+    kaleido ≥ 1 drives an installed Chromium (found by :func:`find_browser` and passed as
+    ``BROWSER_PATH``); it never downloads one here.
+    """
+    import importlib.util
+
+    import plotly.io as pio
+
+    if importlib.util.find_spec("kaleido") is None:
+        return "kaleido is not installed (pip install 'kaleido>=1'); PNGs skipped"
+    browser = find_browser()
+    if browser is None:
+        return "no Chromium/Chrome found for kaleido (set BROWSER_PATH); PNGs skipped"
+    old = os.environ.get("BROWSER_PATH")
+    os.environ["BROWSER_PATH"] = browser
+    try:
+        pio.write_images(list(figs), [str(p) for p in paths], format="png", scale=1)
+    except Exception as e:  # kaleido/browser failures are reported, not fatal
+        return f"PNG rendering failed ({type(e).__name__}: {e}); PNGs skipped"
+    finally:
+        if old is None:
+            os.environ.pop("BROWSER_PATH", None)
+        else:
+            os.environ["BROWSER_PATH"] = old
+    return None

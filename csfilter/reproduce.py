@@ -1,0 +1,1057 @@
+"""Reproduce the paper: its six result figures (Figs. 3–8) and its section V claims, checked.
+
+``csfilter reproduce`` runs the paper's two experiments in simulation — *virtual* (rigid wall,
+zero-mean F/T noise) and *physical-like* (biased F/T sensor, stiff compliant wall, friction,
+guarded move; a simulated stand-in for the paper's WAM experiment, not recorded data) — with
+every filter (SIR, NIPF, NSPF, PJPF, FSPF) and both contact models over many trials, plus small
+parameter sweeps (input noise σ_ε, F/T bias, stiffness K) where a claim's outcome depends on a
+parameter. It writes into one folder:
+
+- ``fig3_…`` – ``fig8_…``: the analogues of the paper's figures (Plotly HTML, offline; PNG where
+  kaleido can drive a local Chromium), and ``sweep_…`` figures;
+- ``claims.md`` / ``claims.json``: every claim as a checkable statement with its metric, the
+  exact check and threshold (fixed here in the code *before* any result is seen), the measured
+  values per filter (mean, p10, p90 over trials), a bootstrap 95 % interval and the verdict;
+- ``config.json`` and ``configs/*.json``: the exact run configs and seeds (each runnable with
+  ``csfilter run configs/<name>.json``), ``results/*.json`` the per-trial metrics;
+- ``index.html``: one page linking every figure and showing the claims table.
+
+How a claim is judged: each check compares a statistic over trials (a mean, a paired
+difference or a ratio of means, all trials seeing the same sensor data across filters) with a
+threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
+the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
+marginal when some passing check is not robust.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import __version__
+from .metrics import METRICS, summarize
+from .params import FILTER_NAMES, MODEL_NAMES, RunConfig
+from .runner import RunResult, Session
+from .scenario import simulate
+from .style import COLORS, LABELS
+
+__all__ = [
+    "CLAIMS",
+    "DERIVED",
+    "SWEEPS",
+    "THRESHOLDS",
+    "Check",
+    "Claim",
+    "Experiment",
+    "Report",
+    "SweepSpec",
+    "add_parser",
+    "evaluate_claim",
+    "main",
+    "reproduce",
+    "run_experiment",
+]
+
+F64 = NDArray[np.float64]
+V, P = "virtual", "physical-like"
+ALL_PAIRS: tuple[str, ...] = tuple(f"{f}/{m}" for f in FILTER_NAMES for m in MODEL_NAMES)
+
+# --------------------------------------------------------------------------- thresholds
+# Fixed from the meaning of each claim before any result was looked at (see the module docstring
+# and claims.md); never adjusted to make a claim pass.
+THRESHOLDS: dict[str, tuple[float, str]] = {
+    "onset_window": (0.010, "s: a confidence rise 'very close to the actual contact' is its first crossing of the "
+                     "detection threshold within ±10 ms (5 steps, ~3 mm of travel at the approach speed) of the onset"),
+    "near_fraction": (0.9, "fraction of trials that must rise near the onset for 'every filter rises near contact'"),
+    "high_confidence": (0.8, "mean post-contact confidence that counts as 'high' / 'consistent'"),
+    "low_confidence": (0.6, "mean post-contact confidence at or below which the confidence has 'dropped'"),
+    "better_margin": (0.2, "paired difference of mean post-contact confidence for 'significantly better'"),
+    "gentle_margin": (0.1, "paired gain of NSPF/PJPF's post-contact confidence from the compliant model"),
+    "accept_fraction": (0.8, "fraction of trials with an acceptable contact prediction (rise near the onset and "
+                        "post-contact confidence ≥ high_confidence) for a filter to be 'acceptable'"),
+    "track_factor": (2.0, "'performs very similarly' to the Kalman filter: pre-contact RMSE at most this factor "
+                     "times Kalman's"),
+    "diverge_sigmas": (4.0, "'diverges': pre-contact RMSE at least this many observation-noise σ_o"),
+    "track_sigmas": (1.0, "'tracks': pre-contact RMSE at most this many σ_o (no worse than the raw observations)"),
+    "diverge_factor": (3.0, "SIR's pre-contact RMSE over another filter's for 'SIR diverges while the others do not'"),
+    "far_ahead": (0.020, "s: an early alarm at least this long before the onset is 'far ahead' (10 steps)"),
+    "alarm_fraction": (0.8, "fraction of trials with an early alarm for 'SIR predicts contact early'"),
+    "few_fraction": (0.1, "× N: at most this many distinct particles is 'collapsed to few particles'"),
+    "slight_brier": (0.05, "a Brier-score difference at most this large is 'slightly better' / 'not very different'"),
+    "trend_rho": (-0.9, "Spearman ρ of the mean against the swept value at most this for 'decreases with'"),
+}
+
+
+def _thr(name: str) -> float:
+    return THRESHOLDS[name][0]
+
+
+BOOTSTRAP_RESAMPLES = 2000
+
+# Metrics derived here from the engine's per-trial metrics and traces: name → (unit, label).
+DERIVED: dict[str, tuple[str, str]] = {
+    "near_onset": ("", "first crossing within ±10 ms of the onset (fraction)"),
+    "acceptable": ("", "acceptable prediction: near onset, post conf. ≥ 0.8 (fraction)"),
+    "tv_confidence": ("", "total variation of the contact confidence over the run, Σ|Δc|"),
+    "distinct_at_onset": ("", "distinct particle states just before the true onset"),
+}
+# Display scale and unit per metric (SI → readable).
+_DISPLAY: dict[str, tuple[float, str]] = {
+    "rmse_pos_pre": (1e3, "mm"), "rmse_pos": (1e3, "mm"), "rmse_obs": (1e3, "mm"), "rmse_vel_pre": (1e3, "mm/s"),
+    "detection_delay": (1e3, "ms"), "false_alarm_lead": (1e3, "ms"),
+}
+
+
+def _metric_label(m: str) -> str:
+    return (DERIVED.get(m) or METRICS.get(m) or ("", m))[1]
+
+
+def _fmt(value: float | None, metric: str) -> str:
+    if value is None or not math.isfinite(value):
+        return "–"
+    scale, unit = _DISPLAY.get(metric, (1.0, ""))
+    v = value * scale
+    s = f"{v:.3g}" if abs(v) < 1e4 else f"{v:.3e}"
+    return f"{s} {unit}".rstrip()
+
+
+# --------------------------------------------------------------------------- experiments
+@dataclass
+class Experiment:
+    """One run of every (filter, model) pair over ``trials`` trials, with derived metrics.
+
+    per_trial : pair name ("nipf/rigid", "kalman") → metric → (trials,) float64, SI units.
+    """
+
+    name: str
+    config: RunConfig
+    result: RunResult
+    per_trial: dict[str, dict[str, F64]]
+    onset_row: int | None
+    elapsed_s: float
+
+
+def experiment_config(preset: str, trials: int, seed: int, params: Mapping[str, Any] | None = None,
+                      traces: str = "all") -> RunConfig:
+    """The run config of one experiment: every filter, both models, the Kalman baseline."""
+    return RunConfig.from_dict({"preset": preset, "params": dict(params or {}), "trials": trials, "seed": seed,
+                                "traces": traces, "filters": list(FILTER_NAMES), "models": list(MODEL_NAMES),
+                                "kalman": True})
+
+
+def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True) -> Experiment:
+    """Run ``config`` and derive the reproduction's extra per-trial metrics.
+
+    The run itself is exactly ``csfilter run`` of ``config`` (same blocks, bit-identical
+    metrics). With ``count_distinct`` a second, SIR-only session (each pair has its own random
+    streams, so SIR's particles are the same) stops on the last row before the true onset to
+    count SIR's distinct particle states: its transition is deterministic, so copies made by
+    resampling never separate again.
+    """
+    t0 = time.perf_counter()
+    session = Session(config)
+    onset = simulate(config.params, 1, config.seed).onset_row
+    distinct: dict[str, F64] = {}
+    if count_distinct and onset is not None and onset > 1 and "sir" in config.filters:
+        sir = Session(config.replace(filters=["sir"], kalman=False, traces="none"))
+        sir.advance(onset - 1)
+        for (f, m), pf in sir.filters.items():
+            distinct[f"{f}/{m}"] = np.array([float(np.unique(pf.x[i]).size) for i in range(pf.trials)])
+    result = session.run()
+    dt = config.params.dt
+    per: dict[str, dict[str, F64]] = {}
+    win = _thr("onset_window") + 1e-9 * dt
+    for (f, m), metrics in result.metrics.items():
+        name_fm = f"{f}/{m}"
+        d = {k: np.asarray(v, np.float64) for k, v in metrics.items()}
+        fa, lead, delay = d["false_alarm"], d["false_alarm_lead"], d["detection_delay"]
+        with np.errstate(invalid="ignore"):
+            near = np.where(fa > 0.5, lead <= win, np.isfinite(delay) & (delay <= win)).astype(np.float64)
+            acceptable = (near > 0.5) & (d["post_confidence"] >= _thr("high_confidence"))
+        if onset is None:
+            near = np.full_like(fa, np.nan)
+        d["near_onset"] = near
+        d["acceptable"] = np.where(np.isnan(near), np.nan, acceptable.astype(np.float64))
+        every = result.traces.get("every", {}) if result.traces else {}
+        if name_fm in every:
+            conf = np.asarray(every[name_fm])[:, :, _out_index("confidence")]
+            d["tv_confidence"] = np.abs(np.diff(conf, axis=1)).sum(axis=1)
+        if name_fm in distinct:
+            d["distinct_at_onset"] = distinct[name_fm]
+        per[name_fm] = d
+    if result.kalman_metrics is not None:
+        per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
+    return Experiment(name, config, result, per, onset, time.perf_counter() - t0)
+
+
+def _out_index(fld: str) -> int:
+    from .filters import OUT_FIELDS
+
+    return OUT_FIELDS.index(fld)
+
+
+# --------------------------------------------------------------------------- sweeps
+@dataclass(frozen=True)
+class SweepSpec:
+    """A one-parameter sweep over a preset, re-checking the claims that depend on it."""
+
+    name: str
+    preset: str
+    param: str
+    label: str
+    values: tuple[float, ...]
+    claims: tuple[str, ...]
+    metrics: tuple[tuple[str, float, str], ...]
+    why: str
+    log_x: bool = True
+    extra: Callable[[float, Mapping[str, Any]], dict[str, Any]] | None = None
+
+    def params_at(self, value: float, base: Mapping[str, Any]) -> dict[str, Any]:
+        d: dict[str, Any] = {self.param: value}
+        if self.extra is not None:
+            d.update(self.extra(value, base))
+        return d
+
+
+def _damping_for(k: float, base: Mapping[str, Any]) -> dict[str, Any]:
+    # keep the damping ratio at the default 0.7: C = 2·0.7·√(K·m)
+    return {"damping": round(2 * 0.7 * math.sqrt(k * float(base["mass"])), 1)}
+
+
+_CONTACT_PANELS = (("post_confidence", 1.0, "mean confidence while in contact"),
+                   ("acceptable", 1.0, "fraction of trials acceptable"),
+                   ("false_alarm", 1.0, "fraction of trials with early alarm"),
+                   ("brier", 1.0, "Brier score (0 = perfect)"))
+SWEEPS: tuple[SweepSpec, ...] = (
+    SweepSpec(
+        "input_noise", P, "input_noise", "filters' input noise σ_ε (N)", (0.25, 0.5, 1.0, 2.0, 4.0),
+        ("C03", "C11", "C12"),
+        (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
+         ("false_alarm", 1.0, "fraction of trials with early alarm"), ("rmse_obs", 1e3, "RMS distance to observations (mm)")),
+        "NIPF and FSPF can absorb a biased F/T reading only if their F/T error model σ_ε is wide enough; the "
+        "physical-like preset's bias is 1 N.",
+    ),
+    SweepSpec(
+        "ft_bias", P, "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("C02", "C03", "C05", "C11"),
+        (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
+         ("false_alarm", 1.0, "fraction of trials with early alarm"), ("post_confidence", 1.0, "mean confidence while in contact")),
+        "The physical experiment's failure mode is the non-zero-mean F/T error; σ_ε stays at its default 0.5 N.",
+        log_x=False,
+    ),
+    SweepSpec(
+        "stiffness_virtual", V, "stiffness", "filters' contact stiffness K (N/m)", (1e3, 3e3, 1e4, 3e4, 1e5),
+        ("C09", "C10"), _CONTACT_PANELS,
+        "The compliant model's behaviour after contact depends on K (damping C scaled to keep ratio 0.7).",
+        extra=_damping_for,
+    ),
+    SweepSpec(
+        "stiffness_physical", P, "stiffness", "filters' contact stiffness K (N/m)", (1e3, 3e3, 1e4, 3e4, 1e5),
+        ("C11", "C12"), _CONTACT_PANELS,
+        "Compliant vs rigid under the biased sensor may depend on K (damping C scaled to keep ratio 0.7).",
+        extra=_damping_for,
+    ),
+)
+
+
+@dataclass
+class Sweep:
+    spec: SweepSpec
+    configs: list[RunConfig]
+    runs: list[Experiment]
+
+
+def run_sweep(spec: SweepSpec, trials: int, seed: int) -> Sweep:
+    """Every value of ``spec`` with the same seed (common random numbers across values)."""
+    base = experiment_config(spec.preset, trials, seed, traces="none").params.to_dict()
+    configs = [experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values]
+    runs = [run_experiment(f"{spec.name}={v:g}", c, count_distinct=False) for v, c in zip(spec.values, configs, strict=True)]
+    return Sweep(spec, configs, runs)
+
+
+# --------------------------------------------------------------------------- claims
+@dataclass(frozen=True)
+class Check:
+    """One comparison. kind: ``mean`` (of a), ``diff`` (mean of a − b, paired within an
+    experiment), ``ratio`` (mean a / mean b) or ``trend`` (Spearman ρ of a's mean against a
+    sweep's values). The threshold is ``threshold`` × the experiment's parameter ``per`` if given."""
+
+    kind: str
+    metric: str
+    a: str
+    op: str
+    threshold: float
+    b: str | None = None
+    exp: str = V
+    exp_b: str | None = None
+    per: str | None = None
+    sweep: str | None = None
+
+    def describe(self, thr: float) -> str:
+        ea = "" if self.kind == "trend" else f" [{self.exp}]"
+        eb = f" [{self.exp_b}]" if self.exp_b and self.exp_b != self.exp else ""
+        unit_thr = _fmt(thr, self.metric) if self.kind in ("mean", "diff") else f"{thr:g}"
+        per = f" (= {self.threshold:g} × {self.per})" if self.per else ""
+        if self.kind == "mean":
+            return f"mean {self.metric} of {self.a}{ea} {self.op} {unit_thr}{per}"
+        if self.kind == "diff":
+            paired = "paired " if (self.exp_b or self.exp) == self.exp else ""
+            return f"{paired}mean difference {self.metric}: {self.a}{ea} − {self.b}{eb} {self.op} {unit_thr}{per}"
+        if self.kind == "ratio":
+            return f"mean {self.metric} of {self.a}{ea} / mean of {self.b}{eb} {self.op} {unit_thr}{per}"
+        return f"Spearman ρ of mean {self.metric} of {self.a} against {self.sweep} {self.op} {unit_thr}"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A qualitative finding of the paper as a checkable statement."""
+
+    id: str
+    figure: str
+    statement: str
+    reading: str
+    metrics: tuple[str, ...]
+    pairs: tuple[str, ...]
+    experiments: tuple[str, ...]
+    checks: tuple[Check, ...]
+    sweeps: tuple[str, ...] = ()
+
+
+def _m(metric: str, a: str, op: str, thr: float, exp: str, per: str | None = None) -> Check:
+    return Check("mean", metric, a, op, thr, exp=exp, per=per)
+
+
+def _d(metric: str, a: str, b: str, op: str, thr: float, exp: str, exp_b: str | None = None) -> Check:
+    return Check("diff", metric, a, op, thr, b=b, exp=exp, exp_b=exp_b)
+
+
+def _r(metric: str, a: str, b: str, op: str, thr: float, exp: str) -> Check:
+    return Check("ratio", metric, a, op, thr, b=b, exp=exp)
+
+
+_NOT_SIR = tuple(p for p in ALL_PAIRS if not p.startswith("sir/"))
+_SIR = ("sir/rigid", "sir/compliant")
+_CONTACT_METRICS = ("post_confidence", "near_onset", "detection_delay", "false_alarm", "false_alarm_lead", "drops", "brier")
+
+CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "C01", "Fig. 3",
+        "“All filtering methods perform very similarly on tracking tasks in the virtual experiments” "
+        "(and are compared to Kalman filters in the linear tracking stage).",
+        "With zero-mean F/T noise every filter's pre-contact position RMSE is within a factor "
+        f"{_thr('track_factor'):g} of the Kalman filter's (ratio of means, paired over trials).",
+        ("rmse_pos_pre", "rmse_vel_pre"), (*ALL_PAIRS, "kalman"), (V,),
+        tuple(_r("rmse_pos_pre", p, "kalman", "<=", _thr("track_factor"), V) for p in ALL_PAIRS),
+    ),
+    Claim(
+        "C02", "Fig. 4",
+        "“In the physical experiments, SIR diverge[s] from the actual trajectory soon after tracking starts … "
+        "because the F/T sensor readings … have a non-zero mean Gaussian noise.”",
+        f"Under the biased sensor SIR's pre-contact RMSE is at least {_thr('diverge_sigmas'):g} σ_o "
+        "(it no longer follows the observations).",
+        ("rmse_pos_pre", "rmse_vel_pre"), (*ALL_PAIRS, "kalman"), (P,),
+        tuple(_m("rmse_pos_pre", p, ">=", _thr("diverge_sigmas"), P, per="obs_noise") for p in _SIR),
+        ("ft_bias",),
+    ),
+    Claim(
+        "C03", "Fig. 4",
+        "“… while other filtering methods perform similarly” (NIPF, NSPF, PJPF, FSPF keep tracking under the "
+        "biased sensor).",
+        f"Each non-SIR filter's pre-contact RMSE under the biased sensor is at most {_thr('track_sigmas'):g} σ_o, "
+        f"and SIR's is at least {_thr('diverge_factor'):g}× theirs (same model, paired).",
+        ("rmse_pos_pre", "rmse_obs"), (*ALL_PAIRS, "kalman"), (P,),
+        tuple(_m("rmse_pos_pre", p, "<=", _thr("track_sigmas"), P, per="obs_noise") for p in _NOT_SIR)
+        + tuple(_r("rmse_pos_pre", f"sir/{p.split('/')[1]}", p, ">=", _thr("diverge_factor"), P) for p in _NOT_SIR),
+        ("input_noise", "ft_bias"),
+    ),
+    Claim(
+        "C04", "Fig. 4",
+        "“The degeneracy of the particle filter happens and all particles except one particle die” (SIR under "
+        "the biased sensor).",
+        f"Just before the onset SIR holds at most {_thr('few_fraction'):g}·N distinct particle states under the "
+        "biased sensor, and fewer than in the virtual experiment.",
+        ("distinct_at_onset", "min_ess", "rmse_pos_pre"), _SIR, (P, V),
+        tuple(_m("distinct_at_onset", p, "<=", _thr("few_fraction"), P, per="particles") for p in _SIR)
+        + tuple(_d("distinct_at_onset", p, p, "<", 0.0, P, V) for p in _SIR),
+    ),
+    Claim(
+        "C05", "Figs. 7–8",
+        "“SIR particle filter predict[s] contact far ahead of actual contact as a result of the divergence.”",
+        f"Under the biased sensor SIR's confidence crosses the detection threshold before the onset in ≥ "
+        f"{_thr('alarm_fraction'):g} of the trials, on average ≥ {1e3 * _thr('far_ahead'):g} ms early.",
+        ("false_alarm", "false_alarm_lead"), ALL_PAIRS, (P,),
+        tuple(_m("false_alarm", p, ">=", _thr("alarm_fraction"), P) for p in _SIR)
+        + tuple(_m("false_alarm_lead", p, ">=", _thr("far_ahead"), P) for p in _SIR),
+        ("ft_bias",),
+    ),
+    Claim(
+        "C06", "Figs. 5–6",
+        "“In the virtual experiments all the filtering methods show a boost of the contact confidence very "
+        "close to the actual contact.”",
+        f"For every filter and model, the first crossing of the detection threshold lies within "
+        f"±{1e3 * _thr('onset_window'):g} ms of the true onset in ≥ {_thr('near_fraction'):g} of the trials.",
+        ("near_onset", "detection_delay", "false_alarm", "false_alarm_lead"), ALL_PAIRS, (V,),
+        tuple(_m("near_onset", p, ">=", _thr("near_fraction"), V) for p in ALL_PAIRS),
+    ),
+    Claim(
+        "C07", "Fig. 5",
+        "Rigid model: NIPF and FSPF keep a high contact confidence after contact, while the vibration "
+        "“explains the major drop of contact confidence for NSPF and PJPF”.",
+        f"Virtual, rigid: mean post-contact confidence ≥ {_thr('high_confidence'):g} for NIPF and FSPF and ≤ "
+        f"{_thr('low_confidence'):g} for NSPF and PJPF.",
+        _CONTACT_METRICS, ALL_PAIRS, (V,),
+        (_m("post_confidence", "nipf/rigid", ">=", _thr("high_confidence"), V),
+         _m("post_confidence", "fspf/rigid", ">=", _thr("high_confidence"), V),
+         _m("post_confidence", "nspf/rigid", "<=", _thr("low_confidence"), V),
+         _m("post_confidence", "pjpf/rigid", "<=", _thr("low_confidence"), V)),
+    ),
+    Claim(
+        "C08", "Fig. 5",
+        "“NIPF and FSPF perform significantly better than NSPF and PJPF in the rigid body model case.”",
+        f"Virtual, rigid: the paired difference of mean post-contact confidence, NIPF or FSPF minus NSPF or "
+        f"PJPF, is ≥ {_thr('better_margin'):g}.",
+        ("post_confidence",), ALL_PAIRS, (V,),
+        tuple(_d("post_confidence", f"{a}/rigid", f"{b}/rigid", ">=", _thr("better_margin"), V)
+              for a in ("nipf", "fspf") for b in ("nspf", "pjpf")),
+    ),
+    Claim(
+        "C09", "Figs. 5–6",
+        "“SIR particle filter with rigid body model as well as SIR particle filter, NIPF and FSPF with compliant "
+        "body model show consistence of the contact confidence.”",
+        f"Virtual: mean post-contact confidence ≥ {_thr('high_confidence'):g} for SIR/rigid, SIR/compliant, "
+        "NIPF/compliant and FSPF/compliant.",
+        _CONTACT_METRICS, ALL_PAIRS, (V,),
+        tuple(_m("post_confidence", p, ">=", _thr("high_confidence"), V)
+              for p in ("sir/rigid", "sir/compliant", "nipf/compliant", "fspf/compliant")),
+        ("stiffness_virtual",),
+    ),
+    Claim(
+        "C10", "Figs. 5–6",
+        "“In the compliant body model, however, the particles are moved back to the boundary ‘gently’ by the "
+        "compliant constraint” (NSPF and PJPF lose less confidence than with the rigid model).",
+        f"Virtual: NSPF's and PJPF's mean post-contact confidence is ≥ {_thr('gentle_margin'):g} higher with the "
+        "compliant model than with the rigid one (paired).",
+        ("post_confidence", "drops"), ALL_PAIRS, (V,),
+        tuple(_d("post_confidence", f"{f}/compliant", f"{f}/rigid", ">=", _thr("gentle_margin"), V)
+              for f in ("nspf", "pjpf")),
+        ("stiffness_virtual",),
+    ),
+    Claim(
+        "C11", "Figs. 7–8",
+        "“For the physical experiments … only FSPF and NIPF give acceptable contact prediction.”",
+        f"Under the biased sensor, a trial's prediction is acceptable when its first threshold crossing is within "
+        f"±{1e3 * _thr('onset_window'):g} ms of the onset and its post-contact confidence is ≥ "
+        f"{_thr('high_confidence'):g}. NIPF and FSPF (both models) are acceptable in ≥ "
+        f"{_thr('accept_fraction'):g} of the trials; SIR, NSPF and PJPF in fewer.",
+        ("acceptable", *_CONTACT_METRICS), ALL_PAIRS, (P,),
+        tuple(_m("acceptable", p, ">=", _thr("accept_fraction"), P) for p in ALL_PAIRS
+              if p.split("/")[0] in ("nipf", "fspf"))
+        + tuple(_m("acceptable", p, "<", _thr("accept_fraction"), P) for p in ALL_PAIRS
+                if p.split("/")[0] not in ("nipf", "fspf")),
+        ("input_noise", "ft_bias", "stiffness_physical"),
+    ),
+    Claim(
+        "C12", "Figs. 7–8",
+        "“The rigid body model and compliant body model do not perform very differently and the compliant "
+        "body model performs slightly better.”",
+        f"Under the biased sensor, for NIPF and FSPF: the paired Brier score difference rigid − compliant is > 0 "
+        f"(compliant better) and ≤ {_thr('slight_brier'):g} (not very different).",
+        ("brier", "post_confidence", "acceptable"), ALL_PAIRS, (P,),
+        tuple(_d("brier", f"{f}/rigid", f"{f}/compliant", ">", 0.0, P) for f in ("nipf", "fspf"))
+        + tuple(_d("brier", f"{f}/rigid", f"{f}/compliant", "<=", _thr("slight_brier"), P) for f in ("nipf", "fspf")),
+        ("input_noise", "stiffness_physical"),
+    ),
+    Claim(
+        "C13", "Figs. 7–8",
+        "“Even though SIR particle filter makes bad contact prediction, its behavior shows that the compliant "
+        "body model makes the contact prediction smoother than the rigid body model.”",
+        "Under the biased sensor, SIR's total variation of the confidence Σ|Δc| over the run is larger with the "
+        "rigid model than with the compliant one (paired difference > 0).",
+        ("tv_confidence", "drops"), ALL_PAIRS, (P,),
+        (_d("tv_confidence", "sir/rigid", "sir/compliant", ">", 0.0, P),),
+    ),
+    Claim(
+        "C14", "Sec. V-A",
+        "“The noise level needs to be picked carefully … lower noise level will favor the state transition model "
+        "and higher noise level will favor the observation model.”",
+        f"Across the σ_ε sweep (biased sensor), NIPF's RMS distance to the observations decreases with σ_ε "
+        f"(Spearman ρ of the means ≤ {_thr('trend_rho'):g}), for both models.",
+        ("rmse_obs",), ("nipf/rigid", "nipf/compliant"), (P,),
+        tuple(Check("trend", "rmse_obs", p, "<=", _thr("trend_rho"), exp=P, sweep="input_noise")
+              for p in ("nipf/rigid", "nipf/compliant")),
+        ("input_noise",),
+    ),
+)
+
+
+_OPS: dict[str, Callable[[float, float], bool]] = {
+    ">=": lambda a, b: a >= b, "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, "<": lambda a, b: a < b,
+}
+
+
+def _ranks(y: F64) -> F64:
+    """Ranks 0 … k−1 along the last axis (ties broken by order; the means are continuous)."""
+    return np.argsort(np.argsort(y, axis=-1), axis=-1).astype(np.float64)
+
+
+def _spearman(x: F64, y: F64) -> F64:
+    """Spearman ρ of x (k,) against each row of y (..., k); NaN where y has a NaN."""
+    rx = _ranks(x)
+    ry = _ranks(y)
+    rx = rx - rx.mean()
+    ry = ry - ry.mean(axis=-1, keepdims=True)
+    den = np.sqrt((rx * rx).sum() * (ry * ry).sum(axis=-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (ry * rx).sum(axis=-1) / den
+    return np.where(np.isfinite(y).all(axis=-1), rho, np.nan)
+
+
+def _boot(stat: Callable[[NDArray[np.int64]], F64], n: int, rng: np.random.Generator,
+          resamples: int) -> tuple[float, float] | None:
+    """Percentile 95 % interval of ``stat`` over ``resamples`` resamplings of n trials.
+
+    stat maps an index array (resamples, n) to (resamples,) values."""
+    if n < 2:
+        return None
+    vals = np.asarray(stat(rng.integers(0, n, (resamples, n))), np.float64)
+    vals = vals[np.isfinite(vals)]
+    if vals.size < resamples // 2:
+        return None
+    lo, hi = np.quantile(vals, [0.025, 0.975])
+    return float(lo), float(hi)
+
+
+def _ratio_of_means(a: F64, b: F64) -> F64:
+    den = b.mean(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, a.mean(axis=-1) / np.where(den > 0, den, 1.0), np.nan)
+
+
+def _check_value(check: Check, exps: Mapping[str, Experiment], sweeps: Mapping[str, Sweep],
+                 rng: np.random.Generator, resamples: int) -> tuple[float, tuple[float, float] | None, int]:
+    """(point estimate, bootstrap 95 % interval, trials used)."""
+    if check.kind == "trend":
+        assert check.sweep is not None
+        sw = sweeps[check.sweep]
+        mat = np.stack([r.per_trial[check.a][check.metric] for r in sw.runs])  # (values, trials)
+        x = np.asarray(sw.spec.values, np.float64)
+        point = float(_spearman(x, mat.mean(axis=1)))
+        # the same trials at every swept value (common random numbers): resample trials jointly
+        ci = _boot(lambda i: _spearman(x, mat[:, i].mean(axis=2).T), mat.shape[1], rng, resamples)
+        return point, ci, int(mat.shape[1])
+    xa = exps[check.exp].per_trial[check.a][check.metric]
+    if check.kind == "mean":
+        v = xa[np.isfinite(xa)]
+        if v.size == 0:
+            return math.nan, None, 0
+        return float(v.mean()), _boot(lambda i: v[i].mean(axis=1), v.size, rng, resamples), int(v.size)
+    assert check.b is not None
+    exp_b = check.exp_b or check.exp
+    xb = exps[exp_b].per_trial[check.b][check.metric]
+    if exp_b == check.exp:  # paired: the same trials, the same sensor data
+        ok = np.isfinite(xa) & np.isfinite(xb)
+        a, b = xa[ok], xb[ok]
+        if a.size == 0:
+            return math.nan, None, 0
+        if check.kind == "diff":
+            d = a - b
+            return float(d.mean()), _boot(lambda i: d[i].mean(axis=1), d.size, rng, resamples), int(d.size)
+        return (float(_ratio_of_means(a, b)), _boot(lambda i: _ratio_of_means(a[i], b[i]), a.size, rng, resamples),
+                int(a.size))
+    a, b = xa[np.isfinite(xa)], xb[np.isfinite(xb)]  # independent experiments: resample each
+    if a.size == 0 or b.size == 0:
+        return math.nan, None, 0
+    if a.size < 2 or b.size < 2:
+        ci = None
+    else:
+        ra, rb = a[rng.integers(0, a.size, (resamples, a.size))], b[rng.integers(0, b.size, (resamples, b.size))]
+        vals = ra.mean(axis=1) - rb.mean(axis=1) if check.kind == "diff" else _ratio_of_means(ra, rb)
+        vals = vals[np.isfinite(vals)]
+        lo, hi = np.quantile(vals, [0.025, 0.975])
+        ci = (float(lo), float(hi))
+    point = float(a.mean() - b.mean()) if check.kind == "diff" else float(_ratio_of_means(a, b))
+    return point, ci, int(min(a.size, b.size))
+
+
+def _threshold(check: Check, exps: Mapping[str, Experiment]) -> float:
+    if check.per is None:
+        return check.threshold
+    return check.threshold * float(getattr(exps[check.exp].config.params, check.per))
+
+
+def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping[str, Sweep] | None = None, *,
+                   seed: int = 0, resamples: int = BOOTSTRAP_RESAMPLES) -> dict[str, Any]:
+    """Evaluate every check of ``claim``; a JSON-able dict (see claims.md for the fields)."""
+    sweeps = sweeps or {}
+    checks = []
+    for j, chk in enumerate(claim.checks):
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(claim.id[1:]), j)))
+        thr = _threshold(chk, exps)
+        value, ci, n = _check_value(chk, exps, sweeps, rng, resamples)
+        ok = math.isfinite(value) and _OPS[chk.op](value, thr)
+        robust = ok and ci is not None and _OPS[chk.op](ci[0], thr) and _OPS[chk.op](ci[1], thr)
+        checks.append({
+            "description": chk.describe(thr), "kind": chk.kind, "metric": chk.metric, "a": chk.a, "b": chk.b,
+            "experiment": chk.exp, "experiment_b": chk.exp_b or (chk.exp if chk.b else None), "op": chk.op,
+            "threshold": thr, "value": value if math.isfinite(value) else None,
+            "ci95": list(ci) if ci is not None else None, "n": n, "passed": bool(ok), "robust": bool(robust),
+        })
+    values: dict[str, dict[str, dict[str, Any]]] = {}
+    for e in claim.experiments:
+        if e not in exps:
+            continue
+        values[e] = {}
+        for pair in claim.pairs:
+            pt = exps[e].per_trial.get(pair)
+            if pt is None:
+                continue
+            values[e][pair] = {m: summarize(pt[m]) for m in claim.metrics if m in pt}
+    holds = all(c["passed"] for c in checks)
+    marginal = holds and not all(c["robust"] for c in checks)
+    verdict = "holds" if holds and not marginal else ("holds (marginal)" if holds else "does not hold")
+    return {
+        "id": claim.id, "figure": claim.figure, "statement": claim.statement, "reading": claim.reading,
+        "metrics": {m: {"unit": (DERIVED.get(m) or METRICS.get(m) or ("", m))[0], "label": _metric_label(m)} for m in claim.metrics},
+        "experiments": list(claim.experiments), "checks": checks, "values": values, "holds": holds,
+        "marginal": marginal, "verdict": verdict, "failed_checks": [c["description"] for c in checks if not c["passed"]],
+        "sweeps": list(claim.sweeps),
+    }
+
+
+# --------------------------------------------------------------------------- the report
+@dataclass
+class Report:
+    out: Path
+    trials: int
+    seed: int
+    quick: bool
+    experiments: dict[str, Experiment]
+    sweeps: dict[str, Sweep]
+    claims: list[dict[str, Any]]
+    sweep_claims: dict[str, dict[str, list[bool]]]
+    figures: list[dict[str, Any]]
+    png_note: str | None
+    wall_time_s: float
+    engine_time_s: float
+    particle_steps: float
+    files: list[str] = field(default_factory=list)
+
+
+def _particle_steps(exp: Experiment) -> float:
+    c = exp.config
+    return float(c.trials * c.params.steps * len(c.pairs) * c.params.particles)
+
+
+def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int = 0, quick: bool = False,
+              png: bool = True, log: Callable[[str], None] | None = None) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``."""
+    say = log or (lambda s: None)
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    exps: dict[str, Experiment] = {}
+    for preset in (V, P):
+        exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
+        say(f"  experiment {preset}: {trials} trials × {len(exps[preset].config.pairs)} filter/model pairs, "
+            f"{exps[preset].elapsed_s:.1f} s")
+    sweeps: dict[str, Sweep] = {}
+    for spec in SWEEPS:
+        ts = time.perf_counter()
+        sweeps[spec.name] = run_sweep(spec, trials, seed)
+        say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
+            f"{time.perf_counter() - ts:.1f} s")
+    claims = [evaluate_claim(c, exps, sweeps, seed=seed) for c in CLAIMS]
+    by_id = {c.id: c for c in CLAIMS}
+    sweep_claims: dict[str, dict[str, list[bool]]] = {}
+    for spec in SWEEPS:
+        sw = sweeps[spec.name]
+        sweep_claims[spec.name] = {
+            cid: [bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
+                  for run in sw.runs]
+            for cid in spec.claims
+        }
+    engine = sum(e.result.elapsed_s for e in exps.values()) + sum(
+        r.result.elapsed_s for s in sweeps.values() for r in s.runs)
+    psteps = sum(_particle_steps(e) for e in exps.values()) + sum(_particle_steps(r) for s in sweeps.values() for r in s.runs)
+    report = Report(out, trials, seed, quick, exps, sweeps, claims, sweep_claims, [], None, 0.0, engine, psteps)
+    say("  writing figures …")
+    _write_figures(report, png)
+    report.wall_time_s = time.perf_counter() - t0
+    _write_data(report)
+    _write_markdown(report)
+    _write_index(report)
+    return report
+
+
+_FIGS = (
+    ("fig3_tracking_virtual", "Fig. 3", "Tracking, virtual experiment (zero-mean F/T noise, rigid wall)", V, None),
+    ("fig4_tracking_physical_like", "Fig. 4", "Tracking, physical-like experiment (biased F/T sensor, simulated)", P, None),
+    ("fig5_confidence_virtual_rigid", "Fig. 5", "Contact confidence, virtual experiment, rigid model", V, "rigid"),
+    ("fig6_confidence_virtual_compliant", "Fig. 6", "Contact confidence, virtual experiment, compliant model", V,
+     "compliant"),
+    ("fig7_confidence_physical_like_rigid", "Fig. 7", "Contact confidence, physical-like experiment, rigid model", P,
+     "rigid"),
+    ("fig8_confidence_physical_like_compliant", "Fig. 8",
+     "Contact confidence, physical-like experiment, compliant model", P, "compliant"),
+)
+
+
+def _sweep_table(sw: Sweep) -> dict[str, dict[str, list[dict[str, float | int | None]]]]:
+    table: dict[str, dict[str, list[dict[str, float | int | None]]]] = {}
+    for metric, _, _ in sw.spec.metrics:
+        table[metric] = {p: [summarize(r.per_trial[p][metric]) for r in sw.runs] for p in ALL_PAIRS}
+    return table
+
+
+def _write_figures(report: Report, png: bool) -> None:
+    from . import figures as F
+
+    figs: list[Any] = []
+    paths: list[Path] = []
+    for stem, paper_fig, title, exp, model in _FIGS:
+        res = report.experiments[exp].result
+        fig = F.tracking_figure(res, title) if model is None else F.confidence_figure(res, model, title)
+        figs.append(fig)
+        paths.append(report.out / f"{stem}.png")
+        F.write_figure(fig, report.out / f"{stem}.html")
+        report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": paper_fig, "title": title,
+                               "experiment": exp, "model": model})
+    for spec in SWEEPS:
+        sw = report.sweeps[spec.name]
+        base = experiment_config(spec.preset, 1, 0).params
+        default = float(getattr(base, spec.param))
+        title = f"Sweep of {spec.label}, {spec.preset} experiment"
+        fig = F.sweep_figure(spec.label, spec.values, _sweep_table(sw), spec.metrics, title,
+                             f"{report.trials} trials per value, seed {report.seed}; mean with 10–90 % bars; "
+                             f"dotted line: the preset's default ({default:g})",
+                             log_x=spec.log_x, default=default,
+                             labels={m: _metric_label(m) for m, _, _ in spec.metrics})
+        stem = f"sweep_{spec.name}"
+        figs.append(fig)
+        paths.append(report.out / f"{stem}.png")
+        F.write_figure(fig, report.out / f"{stem}.html")
+        report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "sweep", "title": title,
+                               "experiment": spec.preset, "model": None})
+    if png:
+        note = F.write_pngs(figs, paths)
+        report.png_note = note
+        if note is None:
+            for f, pth in zip(report.figures, paths, strict=True):
+                if pth.exists():
+                    f["png"] = pth.name
+    else:
+        report.png_note = "PNGs not requested (--no-png)"
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def _clean(o: Any) -> Any:
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    return o
+
+
+def _write_json(path: Path, doc: Any) -> None:
+    path.write_text(json.dumps(_clean(doc), indent=1, allow_nan=False, default=_json_default, ensure_ascii=False))
+
+
+def _write_data(report: Report) -> None:
+    out = report.out
+    (out / "configs").mkdir(exist_ok=True)
+    (out / "results").mkdir(exist_ok=True)
+    cfg_doc: dict[str, Any] = {
+        "csfilter_version": __version__, "command": "csfilter reproduce", "argv": sys.argv[1:],
+        "trials": report.trials, "seed": report.seed, "quick": report.quick,
+        "bootstrap": {"resamples": BOOTSTRAP_RESAMPLES, "interval": "percentile 95 %",
+                      "seeding": "SeedSequence(seed, spawn_key=(claim number, check number))"},
+        "thresholds": {k: {"value": v, "meaning": m} for k, (v, m) in THRESHOLDS.items()},
+        "experiments": {}, "sweeps": {},
+    }
+    for name, e in report.experiments.items():
+        d = e.config.to_dict()
+        cfg_doc["experiments"][name] = d
+        _write_json(out / "configs" / f"{_slug(name)}.json", d)
+        _write_json(out / "results" / f"{_slug(name)}.json", _result_doc(e))
+    for name, sw in report.sweeps.items():
+        cfg_doc["sweeps"][name] = {
+            "preset": sw.spec.preset, "param": sw.spec.param, "values": list(sw.spec.values),
+            "configs": [c.to_dict() for c in sw.configs],
+        }
+        _write_json(out / "results" / f"sweep_{name}.json",
+                    {"param": sw.spec.param, "values": list(sw.spec.values),
+                     "runs": [_result_doc(r) for r in sw.runs]})
+    _write_json(out / "config.json", cfg_doc)
+    claims_doc = {
+        "csfilter_version": __version__, "trials": report.trials, "seed": report.seed, "quick": report.quick,
+        "wall_time_s": report.wall_time_s, "engine_time_s": report.engine_time_s,
+        "particle_steps": report.particle_steps,
+        "fields": {
+            "claims[].id": "claim id", "claims[].figure": "the paper's figure or section",
+            "claims[].statement": "the paper's statement (quoted or paraphrased)",
+            "claims[].reading": "how it is read as a checkable statement",
+            "claims[].metrics": "metrics used: name → unit, label",
+            "claims[].checks": "each exact check: description, kind, metric, a, b, experiment(s), op, threshold, "
+                               "value, ci95 (bootstrap over trials), n, passed, robust",
+            "claims[].values": "experiment → filter/model → metric → {mean, std, p10, p50, p90, n} over trials (SI units)",
+            "claims[].holds": "every check passed", "claims[].marginal": "holds but some interval crosses its threshold",
+            "claims[].verdict": "holds | holds (marginal) | does not hold",
+            "sweeps[].holds": "claim id → holds at each swept value",
+        },
+        "thresholds": cfg_doc["thresholds"],
+        "claims": report.claims,
+        "sweeps": [
+            {"name": n, "preset": s.spec.preset, "param": s.spec.param, "label": s.spec.label,
+             "values": list(s.spec.values), "why": s.spec.why, "holds": report.sweep_claims[n],
+             "metrics": _sweep_table(s)}
+            for n, s in report.sweeps.items()
+        ],
+        "figures": report.figures, "png_note": report.png_note,
+    }
+    _write_json(out / "claims.json", claims_doc)
+    report.files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+
+
+def _slug(name: str) -> str:
+    return name.replace("-", "_").replace("=", "_").replace(".", "p")
+
+
+def _result_doc(e: Experiment) -> dict[str, Any]:
+    doc = e.result.to_json()
+    doc.pop("traces", None)
+    doc["derived_per_trial"] = {p: {k: v.tolist() for k, v in d.items() if k in DERIVED} for p, d in e.per_trial.items()}
+    doc["onset_row"] = e.onset_row
+    return doc
+
+
+def _claims_rows(report: Report) -> list[tuple[str, str, str, str, str]]:
+    rows = []
+    for c in report.claims:
+        rows.append((c["id"], c["figure"], c["reading"], c["verdict"], "; ".join(c["failed_checks"][:3])
+                     + (f"; … {len(c['failed_checks']) - 3} more" if len(c["failed_checks"]) > 3 else "")))
+    return rows
+
+
+def _check_line(ch: dict[str, Any]) -> str:
+    v = _fmt_check(ch["value"], ch)
+    ci = "–" if ch["ci95"] is None else f"[{_fmt_check(ch['ci95'][0], ch)}, {_fmt_check(ch['ci95'][1], ch)}]"
+    mark = "✔" if ch["passed"] else "✘"
+    rob = "" if not ch["passed"] else (" robust" if ch["robust"] else " marginal")
+    return f"| {mark}{rob} | {ch['description']} | {v} | {ci} | {ch['n']} |"
+
+
+def _fmt_check(x: float | None, ch: dict[str, Any]) -> str:
+    if x is None:
+        return "–"
+    return _fmt(x, ch["metric"]) if ch["kind"] in ("mean", "diff") else f"{x:.3g}"
+
+
+def _write_markdown(report: Report) -> None:
+    e0 = next(iter(report.experiments.values()))
+    lines = [
+        "# Reproduction of “An Evaluation of Particle Filters for Contact-SLAM Problems”, section V",
+        "",
+        f"`csfilter reproduce` {__version__}: {report.trials} trials per experiment and per sweep value, seed "
+        f"{report.seed}{' (quick run)' if report.quick else ''}, {e0.config.params.particles} particles, "
+        f"{e0.config.params.steps} steps of {1e3 * e0.config.params.dt:g} ms. Wall time {report.wall_time_s:.1f} s "
+        f"(engine {report.engine_time_s:.1f} s, {report.particle_steps / max(report.engine_time_s, 1e-9):.3g} "
+        "particle-steps/s). The configs are in `config.json` and `configs/`; every number below is "
+        "reproducible from them.",
+        "",
+        "The *physical-like* experiment is simulated (biased F/T sensor +1 N, stiff compliant wall, friction, "
+        "guarded move), a stand-in for the paper's WAM experiment, not recorded data.",
+        "",
+        "A check passes when its point estimate is on the claimed side of the threshold and is *robust* when the "
+        "whole bootstrap 95 % interval over trials is. Thresholds were fixed from each claim's meaning before "
+        "the results were seen (listed at the end).",
+        "",
+        "## Summary",
+        "",
+        "| id | figure | checkable statement | verdict | failing checks |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for cid, fig, reading, verdict, failed in _claims_rows(report):
+        lines.append(f"| {cid} | {fig} | {reading} | **{verdict}** | {failed or '–'} |")
+    lines += ["", "## Claims in detail", ""]
+    for c in report.claims:
+        lines += [f"### {c['id']} ({c['figure']}): {c['verdict']}", "", f"> {c['statement']}", "",
+                  f"Read as: {c['reading']}", "", "| | check | value | 95 % CI | trials |", "| --- | --- | --- | --- | --- |"]
+        lines += [_check_line(ch) for ch in c["checks"]]
+        lines.append("")
+        for exp, per in c["values"].items():
+            metrics = list(c["metrics"])
+            lines.append(f"Measured, {exp} (mean [p10, p90] over trials):")
+            lines.append("")
+            lines.append("| filter/model | " + " | ".join(metrics) + " |")
+            lines.append("| --- |" + " --- |" * len(metrics))
+            for pair, vals in per.items():
+                cells = []
+                for m in metrics:
+                    s = vals.get(m)
+                    if s is None or s["mean"] is None:
+                        cells.append("–")
+                    else:
+                        cells.append(f"{_fmt(s['mean'], m)} [{_fmt(s['p10'], m)}, {_fmt(s['p90'], m)}]")
+                lines.append(f"| {pair} | " + " | ".join(cells) + " |")
+            lines.append("")
+        for sname in c["sweeps"]:
+            if sname in report.sweep_claims and c["id"] in report.sweep_claims[sname]:
+                sw = report.sweeps[sname]
+                held = report.sweep_claims[sname][c["id"]]
+                lines.append(f"Dependence on {sw.spec.label} (sweep `{sname}`): "
+                             + ", ".join(f"{v:g}: {'holds' if h else 'fails'}" for v, h in zip(sw.spec.values, held, strict=True))
+                             + f" — see `sweep_{sname}.html`.")
+                lines.append("")
+    lines += ["## Sweeps", ""]
+    for name, sw in report.sweeps.items():
+        lines += [f"### {sw.spec.label} ({sw.spec.preset}), `sweep_{name}.html`", "", sw.spec.why, ""]
+        head = "| claim | " + " | ".join(f"{v:g}" for v in sw.spec.values) + " |"
+        lines += [head, "| --- |" + " --- |" * len(sw.spec.values)]
+        for cid, held in report.sweep_claims[name].items():
+            lines.append(f"| {cid} | " + " | ".join("holds" if h else "fails" for h in held) + " |")
+        lines.append("")
+        table = _sweep_table(sw)
+        for metric, _, _ in sw.spec.metrics[:2]:
+            lines += [f"Mean {metric} ({_metric_label(metric)}):", "", head.replace("claim", "filter/model"),
+                      "| --- |" + " --- |" * len(sw.spec.values)]
+            for pair, per_value in table[metric].items():
+                lines.append(f"| {pair} | " + " | ".join(_fmt(s["mean"], metric) for s in per_value) + " |")  # type: ignore[arg-type]
+            lines.append("")
+    lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
+    lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]
+    lines += ["", "## Derived metrics", ""]
+    lines += [f"- `{k}`: {lab}" for k, (_, lab) in DERIVED.items()]
+    lines += ["", f"PNG: {report.png_note or 'written next to each HTML figure'}", ""]
+    (report.out / "claims.md").write_text("\n".join(lines))
+
+
+_CSS = """
+body{font-family:Helvetica,Arial,sans-serif;margin:24px auto;max-width:1200px;color:#222;line-height:1.4;padding:0 16px}
+h1{font-size:1.6em}h2{margin-top:1.6em;border-bottom:1px solid #ddd}
+table{border-collapse:collapse;width:100%;font-size:0.92em;margin:8px 0 16px}
+th,td{border:1px solid #ddd;padding:6px 8px;text-align:left;vertical-align:top}th{background:#f4f4f4}
+.holds{background:#e5f5e0;font-weight:bold}.marginal{background:#fff7d6;font-weight:bold}
+.fails{background:#fde0dd;font-weight:bold}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(340px,1fr));gap:16px}
+.card{border:1px solid #ddd;border-radius:6px;padding:10px;background:#fafafa}.card img{width:100%;border:1px solid #eee}
+.key span{display:inline-block;margin-right:14px}.sw{display:inline-block;width:26px;height:4px;vertical-align:middle;
+margin-right:4px}code{background:#f2f2f2;padding:1px 4px;border-radius:3px}.small{font-size:0.88em;color:#555}
+"""
+
+
+def _verdict_class(v: str) -> str:
+    return "holds" if v == "holds" else ("marginal" if v.startswith("holds") else "fails")
+
+
+def _write_index(report: Report) -> None:
+    e = html.escape
+    e0 = next(iter(report.experiments.values()))
+    key = "".join(f'<span><i class="sw" style="background:{COLORS[f]}"></i>{LABELS[f]}</span>' for f in (*FILTER_NAMES, "kalman"))
+    key += (f'<span><i class="sw" style="background:{COLORS["onset"]}"></i>true contact onset</span>'
+            "<span>solid: rigid model · dashed: compliant · dotted: single run (trial 0)</span>")
+    rows = []
+    for c in report.claims:
+        failed = "<br>".join(e(f) for f in c["failed_checks"][:4])
+        if len(c["failed_checks"]) > 4:
+            failed += f"<br>… {len(c['failed_checks']) - 4} more"
+        rows.append(f'<tr><td>{e(c["id"])}</td><td>{e(c["figure"])}</td><td>{e(c["statement"])}</td>'
+                    f'<td>{e(c["reading"])}</td><td class="{_verdict_class(c["verdict"])}">{e(c["verdict"])}</td>'
+                    f'<td class="small">{failed or "–"}</td></tr>')
+    cards = []
+    for f in report.figures:
+        img = (f'<a href="{e(f["file"])}"><img src="{e(f["png"])}" alt="{e(f["title"])}"></a>' if f["png"] else "")
+        cards.append(f'<div class="card"><b>{e(f["paper_figure"])}</b>: <a href="{e(f["file"])}">{e(f["title"])}</a>'
+                     f"{img}</div>")
+    sweeps = []
+    for name, sw in report.sweeps.items():
+        head = "".join(f"<th>{v:g}</th>" for v in sw.spec.values)
+        body = "".join(
+            f"<tr><td>{e(cid)}</td>" + "".join(f'<td class="{"holds" if h else "fails"}">{"holds" if h else "fails"}</td>'
+                                                for h in held) + "</tr>"
+            for cid, held in report.sweep_claims[name].items())
+        sweeps.append(f'<h3><a href="sweep_{e(name)}.html">{e(sw.spec.label)}</a> ({e(sw.spec.preset)})</h3>'
+                      f'<p class="small">{e(sw.spec.why)}</p><table><tr><th>claim</th>{head}</tr>{body}</table>')
+    p = e0.config.params
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>csfilter: reproduction of the paper's section V</title>
+<meta name="viewport" content="width=device-width, initial-scale=1"><style>{_CSS}</style></head><body>
+<h1>Reproduction: An Evaluation of Particle Filters for Contact-SLAM Problems</h1>
+<p>{report.trials} trials per experiment{' (quick run)' if report.quick else ''}, seed {report.seed},
+{p.particles} particles, {p.steps} steps of {1e3 * p.dt:g} ms; wall time {report.wall_time_s:.1f} s
+(engine {report.engine_time_s:.1f} s). csfilter {e(__version__)}.
+The <i>physical-like</i> experiment is simulated (biased F/T sensor, stiff compliant wall, friction, guarded move),
+not recorded data. Configs: <a href="config.json">config.json</a>, <code>configs/</code> (each runnable with
+<code>csfilter run configs/NAME.json</code>); claims: <a href="claims.md">claims.md</a>,
+<a href="claims.json">claims.json</a>.</p>
+<p class="key">{key}</p>
+<h2>Claims</h2>
+<p class="small">A check passes when the mean over trials is on the claimed side of its threshold (fixed before the
+results were seen); “marginal” when its bootstrap 95 % interval crosses the threshold. Details and per-filter values
+in <a href="claims.md">claims.md</a>.</p>
+<table><tr><th>id</th><th>figure</th><th>the paper says</th><th>checked as</th><th>verdict</th><th>failing checks</th></tr>
+{''.join(rows)}</table>
+<h2>Figures</h2><div class="grid">{''.join(cards)}</div>
+<p class="small">PNG: {e(report.png_note or 'rendered with kaleido')}</p>
+<h2>Parameter sweeps</h2>{''.join(sweeps)}
+</body></html>
+"""
+    (report.out / "index.html").write_text(page)
+
+
+# --------------------------------------------------------------------------- CLI
+def add_parser(sub: Any) -> None:
+    """Register ``csfilter reproduce`` on an argparse subparsers object."""
+    p = sub.add_parser(
+        "reproduce",
+        help="regenerate the paper's figures 3-8 and check its claims",
+        description="Run the paper's virtual and physical-like experiments (simulated) with every filter and both "
+        "contact models over many trials, plus parameter sweeps; write Figs. 3-8 (HTML, offline; PNG when "
+        "possible), claims.md/claims.json, config.json and index.html into --out.",
+    )
+    p.add_argument("--out", "-o", type=Path, default=Path("reproduction"), help="output folder (default: ./reproduction)")
+    p.add_argument("--trials", type=int, default=None, help="trials per experiment and sweep value (default: 30; 6 with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
+    p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
+    p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``csfilter reproduce``: returns 0 (claims that do not hold are results, not errors)."""
+    trials = args.trials if args.trials is not None else (6 if args.quick else 30)
+    if trials < 2:
+        print("csfilter reproduce: --trials must be at least 2 (spreads need trials)", file=sys.stderr)
+        return 2
+    def say(s: str) -> None:
+        if not args.quiet:
+            print(s, flush=True)
+
+    say(f"csfilter reproduce: {trials} trials, seed {args.seed}, into {args.out}/")
+    report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png, log=say)
+    width = max(len(c["id"]) for c in report.claims)
+    for c in report.claims:
+        print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")
+    n_hold = sum(c["holds"] for c in report.claims)
+    print(f"{n_hold} of {len(report.claims)} claims hold. {report.png_note or 'PNGs written.'}")
+    print(f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
+          f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
+          f"Open {report.out / 'index.html'}")
+    return 0

@@ -1,0 +1,279 @@
+"""Tests of ``csfilter reproduce``: a reduced reproduction, its output folder, and the claim checks.
+
+One reduced run (8 trials, no PNGs) through the real CLI is shared by the tests (module fixture,
+~10 s on 2 cores). The central claims asserted here are the ones whose effect is large compared
+with the spread over 8 trials; each tolerance says why it is honest.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from html.parser import HTMLParser
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+from csfilter import RunConfig, run
+from csfilter.cli import main as cli_main
+from csfilter.reproduce import CLAIMS, Check, Claim, Experiment, evaluate_claim
+
+TRIALS = 8
+ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    d = tmp_path_factory.mktemp("reproduction")
+    code = cli_main(["reproduce", "--quick", "--trials", str(TRIALS), "--seed", "0", "--no-png", "--quiet",
+                     "--out", str(d)])
+    assert code == 0
+    return d
+
+
+def _load(out: Path, name: str) -> Any:
+    return json.loads((out / name).read_text())
+
+
+def _per_trial(out: Path, exp: str, pair: str, metric: str) -> np.ndarray:
+    doc = _load(out, f"results/{exp}.json")
+    v = doc["per_trial"].get(pair, {}).get(metric)
+    if v is None:
+        v = doc["derived_per_trial"][pair][metric]
+    return np.array([np.nan if x is None else x for x in v], float)
+
+
+# --------------------------------------------------------------------------- central claims
+def test_sir_drifts_under_biased_sensor_while_nspf_tracks(out: Path) -> None:
+    # SIR has no process noise: a +1 N bias on a 2 kg palm integrates to ½(b/m)t² ≈ 25 mm by the
+    # onset unless the observations pull it back, which its collapsed cloud cannot. NSPF's state
+    # noise (0.1 mm, 10 mm/s per step) lets the 0.5 mm observations correct it every step, so its
+    # error stays below σ_o. A factor 5 between them is far below the physical gap (≈ 30) yet far
+    # above what 8 trials of 0.5 mm noise could produce by chance.
+    for model in ("rigid", "compliant"):
+        sir = _per_trial(out, "physical_like", f"sir/{model}", "rmse_pos_pre")
+        nspf = _per_trial(out, "physical_like", f"nspf/{model}", "rmse_pos_pre")
+        assert sir.mean() > 5 * nspf.mean()
+        assert np.all(sir > 2e-3)  # every trial diverges: > 4 σ_o
+        assert np.all(nspf < 5e-4)  # every trial tracks: < σ_o
+
+
+def test_nipf_needs_input_noise_wider_than_the_bias(out: Path) -> None:
+    # NIPF absorbs a constant F/T bias b only through its input noise σ_ε: with σ_ε = 0.25 N ≪ b = 1 N
+    # it drifts like SIR (ratio < 2), with σ_ε = 4 N ≫ b it tracks (SIR's error ≥ 3× NIPF's).
+    # The thresholds are the claim's own (diverge_factor = 3) and "no better than twice".
+    sweep = _load(out, "results/sweep_input_noise.json")
+    values = sweep["values"]
+
+    def mean(i: int, pair: str) -> float:
+        return float(np.mean([x for x in sweep["runs"][i]["per_trial"][pair]["rmse_pos_pre"]]))
+
+    lo, hi = values.index(0.25), values.index(4.0)
+    assert mean(lo, "sir/rigid") < 2 * mean(lo, "nipf/rigid")
+    assert mean(hi, "sir/rigid") > 3 * mean(hi, "nipf/rigid")
+
+
+def test_rigid_nipf_keeps_confidence_that_rigid_nspf_loses(out: Path) -> None:
+    # In the rigid model NSPF's state noise pushes particles into the wall, and the LCP throws
+    # them back by noise/h (≈ 0.05 m/s), so most of its weight leaves the wall each step; NIPF's
+    # particles obey the constraint and stay on it. A paired margin of 0.3 in mean post-contact
+    # confidence (the claim's "significantly better" is 0.2) in every one of the 8 trials.
+    for exp in ("virtual", "physical_like"):
+        nipf = _per_trial(out, exp, "nipf/rigid", "post_confidence")
+        nspf = _per_trial(out, exp, "nspf/rigid", "post_confidence")
+        assert np.all(nipf - nspf > 0.3)
+
+
+def test_virtual_filters_all_track(out: Path) -> None:
+    # With zero-mean noise every filter's pre-contact error stays below the observation noise σ_o.
+    doc = _load(out, "results/virtual.json")
+    sigma_o = doc["config"]["params"]["obs_noise"]
+    for pair, m in doc["metrics"].items():
+        assert m["rmse_pos_pre"]["p90"] < sigma_o, pair
+
+
+def test_sir_alarms_early_under_bias(out: Path) -> None:
+    # SIR's estimate runs ≈ 8 mm ahead at ≈ 0.3 m/s, so it reaches the wall ≳ 20 ms early in every trial.
+    for model in ("rigid", "compliant"):
+        fa = _per_trial(out, "physical_like", f"sir/{model}", "false_alarm")
+        lead = _per_trial(out, "physical_like", f"sir/{model}", "false_alarm_lead")
+        assert np.all(fa == 1) and np.all(lead >= 0.02)
+
+
+def test_numbers_are_reproducible_from_the_written_config(out: Path) -> None:
+    # The config written next to the results reruns to bit-identical per-trial metrics.
+    for exp in ("virtual", "physical_like"):
+        cfg = RunConfig.from_dict(_load(out, f"configs/{exp}.json")).replace(traces="none")
+        res = run(cfg)
+        saved = _load(out, f"results/{exp}.json")["per_trial"]
+        for (f, m), metrics in res.metrics.items():
+            for name, values in metrics.items():
+                expect = [np.nan if x is None else x for x in saved[f"{f}/{m}"][name]]
+                np.testing.assert_array_equal(values, np.array(expect, float), err_msg=f"{exp} {f}/{m} {name}")
+
+
+# --------------------------------------------------------------------------- the output folder
+class _Tags(HTMLParser):
+    LOADING: ClassVar[dict[str, str]] = {"script": "src", "link": "href", "img": "src", "iframe": "src", "source": "src", "video": "src",
+               "audio": "src", "embed": "src", "object": "data", "frame": "src"}
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tags: list[str] = []
+        self.loads: list[str] = []
+        self.links: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.tags.append(tag)
+        a = dict(attrs)
+        key = self.LOADING.get(tag)
+        if key and a.get(key):
+            self.loads.append(str(a[key]))
+        if tag == "a" and a.get("href"):
+            self.links.append(str(a["href"]))
+
+
+_EXTERNAL = re.compile(r"^\s*(https?:|ftp:|//)", re.I)
+
+
+def _parse(path: Path) -> _Tags:
+    p = _Tags()
+    p.feed(path.read_text(encoding="utf-8"))
+    p.close()
+    return p
+
+
+def test_every_figure_is_offline_html(out: Path) -> None:
+    # "No external address" is tested as: no element that loads a resource (script src, link href,
+    # img/iframe/source/embed src, object data) points outside the folder, and no CSS url(http…).
+    # plotly.min.js itself contains URL strings in its code; those are not loads and are not checked.
+    figs = _load(out, "claims.json")["figures"]
+    assert {f["paper_figure"] for f in figs} >= {f"Fig. {i}" for i in range(3, 9)}
+    assert (out / "plotly.min.js").stat().st_size > 1_000_000
+    for f in figs:
+        path = out / f["file"]
+        text = path.read_text(encoding="utf-8")
+        tags = _parse(path)
+        assert text.lstrip().lower().startswith("<html") or text.lstrip().lower().startswith("<!doctype html")
+        assert "html" in tags.tags and "body" in tags.tags
+        assert "Plotly.newPlot" in text and "plotly-graph-div" in text
+        assert tags.loads, f["file"]
+        for src in tags.loads:
+            assert not _EXTERNAL.match(src), (f["file"], src)
+            assert (out / src).exists(), (f["file"], src)
+        assert not re.search(r"url\(\s*['\"]?(https?:)?//", text), f["file"]
+
+
+def test_index_links_every_figure_and_shows_the_claims(out: Path) -> None:
+    index = out / "index.html"
+    tags = _parse(index)
+    text = index.read_text(encoding="utf-8")
+    for src in tags.loads:
+        assert not _EXTERNAL.match(src), src
+    local = [h for h in tags.links if not _EXTERNAL.match(h)]
+    assert all((out / h).exists() for h in local), local
+    for f in _load(out, "claims.json")["figures"]:
+        assert f["file"] in tags.links
+    for name in ("claims.md", "claims.json", "config.json"):
+        assert name in tags.links
+    for c in CLAIMS:
+        assert f"<td>{c.id}</td>" in text
+
+
+def test_claims_json_has_the_documented_fields(out: Path) -> None:
+    doc = _load(out, "claims.json")
+    assert doc["trials"] == TRIALS and doc["seed"] == 0
+    assert doc["wall_time_s"] > 0
+    assert [c["id"] for c in doc["claims"]] == [c.id for c in CLAIMS]
+    for c in doc["claims"]:
+        for key in ("id", "figure", "statement", "reading", "metrics", "checks", "values", "holds", "verdict"):
+            assert key in c, key
+        assert isinstance(c["holds"], bool)
+        assert c["verdict"] in ("holds", "holds (marginal)", "does not hold")
+        assert c["holds"] == all(ch["passed"] for ch in c["checks"])
+        for ch in c["checks"]:
+            for key in ("description", "metric", "op", "threshold", "value", "ci95", "passed", "robust", "n"):
+                assert key in ch, key
+        for per in c["values"].values():
+            for stats in per.values():
+                for s in stats.values():
+                    assert set(s) >= {"mean", "p10", "p90", "n"}
+    for sw in doc["sweeps"]:
+        for held in sw["holds"].values():
+            assert len(held) == len(sw["values"])
+    cfg = _load(out, "config.json")
+    for name, d in cfg["experiments"].items():
+        assert RunConfig.from_dict(d).trials == TRIALS, name
+    assert (out / "claims.md").read_text(encoding="utf-8").count("### C") == len(CLAIMS)
+
+
+# --------------------------------------------------------------------------- the check machinery
+def _fake(per_trial: dict[str, dict[str, np.ndarray]], name: str = "virtual") -> Experiment:
+    cfg = RunConfig.from_dict({"trials": 2})
+    return Experiment(name, cfg, None, per_trial, None, 0.0)  # type: ignore[arg-type]
+
+
+def test_checks_judge_point_estimate_and_interval() -> None:
+    rng = np.random.default_rng(1)
+    big = 1.0 + 0.05 * rng.standard_normal(40)
+    noisy = 0.8 + 0.5 * rng.standard_normal(40)  # σ/√n ≈ 0.08: a wide interval
+    exp = _fake({"a/rigid": {"m": big}, "b/rigid": {"m": big - 0.5}, "c/rigid": {"m": noisy}})
+    claim = Claim("C99", "test", "s", "r", ("m",), ("a/rigid",), ("virtual",), (
+        Check("mean", "m", "a/rigid", ">=", 0.9),
+        Check("diff", "m", "a/rigid", ">=", 0.4, b="b/rigid"),
+        Check("ratio", "m", "a/rigid", "<=", 1.5, b="b/rigid"),
+    ))
+    r = evaluate_claim(claim, {"virtual": exp})
+    assert [c["passed"] for c in r["checks"]] == [True, True, False]  # ratio ≈ 2 > 1.5
+    assert r["checks"][1]["value"] == pytest.approx(0.5)  # paired: exactly the shift
+    assert r["checks"][1]["ci95"][0] == pytest.approx(0.5) and r["checks"][1]["robust"]
+    assert r["verdict"] == "does not hold"
+    # a threshold just below the sample mean: the point estimate passes, the interval straddles it
+    thr = float(noisy.mean()) - 1e-9
+    marginal = Claim("C98", "test", "s", "r", ("m",), (), ("virtual",), (Check("mean", "m", "c/rigid", ">=", thr),))
+    m = evaluate_claim(marginal, {"virtual": exp})
+    lo, hi = m["checks"][0]["ci95"]
+    assert lo < thr < hi
+    assert m["checks"][0]["passed"] and not m["checks"][0]["robust"]
+    assert m["verdict"] == "holds (marginal)"
+
+
+# --------------------------------------------------------------------------- in a real browser
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run"]
+
+
+@pytest.mark.browser
+def test_pages_render_offline_in_chromium(out: Path) -> None:
+    # Every request the pages make must stay inside the output folder (file://) — the real test of
+    # "opens offline" — and each figure must draw its plot (plotly's .main-svg) with no page error.
+    # Screenshots go to test-artifacts/ for a person to look at.
+    from shutil import which
+
+    sync_api = pytest.importorskip("playwright.sync_api")
+    chromium = which("chromium") or which("chromium-browser")
+    if chromium is None:
+        pytest.skip("no Chromium on PATH")
+    ARTIFACTS.mkdir(exist_ok=True)
+    figs = [f["file"] for f in _load(out, "claims.json")["figures"]]
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1200, "height": 800})
+            requests: list[str] = []
+            errors: list[str] = []
+            page.on("request", lambda r: requests.append(r.url))
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            for name in ["index.html", *figs]:
+                page.goto((out / name).as_uri())
+                if name != "index.html":
+                    page.wait_for_selector(".plotly .main-svg", timeout=15_000)
+                    assert page.locator(".plotly .legend").count() >= 1, name
+                page.screenshot(path=str(ARTIFACTS / f"reproduce_{Path(name).stem}.png"), full_page=name == "index.html")
+            assert not errors, errors
+            outside = [u for u in requests if not u.startswith(("file://", "data:", "blob:", "about:"))]
+            assert not outside, outside
+        finally:
+            browser.close()
