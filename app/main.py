@@ -20,7 +20,7 @@ from fastapi.staticfiles import StaticFiles
 
 from csfilter import __version__
 
-from .api import live, runs, schema
+from .api import docs, live, runs, schema
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -44,7 +44,10 @@ def create_app() -> FastAPI:
         version=__version__,
         summary="Particle filters for contact-SLAM: live dashboard and batch-run REST API.",
         lifespan=lifespan,
+        docs_url=None,  # served offline by app.api.docs (FastAPI's default page loads a CDN)
+        redoc_url=None,
     )
+    app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
     app.include_router(live.router)

@@ -1,16 +1,584 @@
-"""REST batch runs: POST/GET/DELETE /api/runs (issue: REST API for batch runs)."""
+"""REST batch runs: ``POST/GET/DELETE /api/runs`` on the same engine and schema as the CLI.
+
+- ``POST /api/runs`` takes exactly the config format of ``csfilter run CONFIG.json`` (validated by
+  ``RunConfig.from_dict``, the one validation) as ``application/json``, or a recorded log as
+  ``multipart/form-data`` with a ``log`` file (CSV: time, position, force[, contact]) and an
+  optional ``config`` field holding the same JSON. A run whose work (particles × steps ×
+  trials × pairs) is at most ``CSFILTER_SYNC_WORK`` answers ``200`` with the result; a larger
+  one (or any with ``?background=true``) answers ``202`` with its id and a ``Location``.
+- ``GET /api/runs/{id}`` status: queued | running (progress, ETA) | done | failed (reason) |
+  cancelled | expired. ``GET /api/runs/{id}/result`` the result as JSON, or as CSV of the
+  per-step traces of trial 0 (``Accept: text/csv`` or ``?format=csv``). ``DELETE
+  /api/runs/{id}`` cancels (answers once the job has stopped, within ``CSFILTER_CANCEL_GRACE_S``).
+  ``GET /api/runs`` lists recent runs, the workers and the limits.
+
+Errors: ``422`` (invalid body or a per-request limit) and ``413`` (body too large) carry
+``{"detail": [{"loc": [...], "field": "params.mass", "msg": "...", ...}]}`` — ``loc`` is the path in
+the body, ``field`` the same path dotted, and limit errors add ``limit`` and ``value``; a log error
+adds ``line`` and ``column``. Other errors (404, 406, 409, 410, 415, 429) carry ``{"detail": "..."}``.
+
+The route handlers are thin: body parsing and validation here, jobs in :mod:`app.jobs`, limits in
+:mod:`app.settings`.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
+import io
+import json
+import math
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Annotated, Any
 
-from fastapi import APIRouter, FastAPI
+from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
+from fastapi.responses import JSONResponse, Response
+from starlette.datastructures import UploadFile
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
+from csfilter.scenario import LogFormatError, Trajectory, load_log
+
+from ..jobs import JobManager, ServerBusy, check_limits, estimate
+from ..settings import Settings
+
+__all__ = ["lifespan", "router"]
 
 router = APIRouter(tags=["runs"])
 
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """Start and stop the batch workers."""
-    yield
+    """Start the batch workers (settings from ``CSFILTER_*``) and stop them at shutdown."""
+    manager = JobManager(Settings.from_env())
+    await manager.start()
+    app.state.jobs = manager
+    try:
+        yield
+    finally:
+        await manager.stop()
+
+
+def get_manager(request: Request) -> JobManager:
+    manager: JobManager = request.app.state.jobs
+    return manager
+
+
+Manager = Annotated[JobManager, Depends(get_manager)]
+RunId = Annotated[str, Path(description="run id returned by POST /api/runs", examples=["4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a"])]
+
+
+# --------------------------------------------------------------------------- errors
+class ApiError(Exception):
+    """An error answered as ``{"detail": ...}`` with ``status``."""
+
+    def __init__(self, status: int, detail: Any, headers: dict[str, str] | None = None):
+        self.status = status
+        self.detail = detail
+        self.headers = headers
+
+
+def error_response(exc: ApiError) -> JSONResponse:
+    return JSONResponse({"detail": exc.detail}, status_code=exc.status, headers=exc.headers)
+
+
+def _item(loc: list[str | int], msg: str, **extra: Any) -> dict[str, Any]:
+    return {"loc": ["body", *loc], "field": _dotted(loc), "msg": msg, **extra}
+
+
+def _dotted(loc: list[str | int]) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def _loc(path: str) -> list[str | int]:
+    """``params.mass`` → ["params", "mass"]; ``filters[2]`` → ["filters", 2]; "" → []."""
+    out: list[str | int] = []
+    for name, index in re.findall(r"([^.\[\]]+)|\[(\d+)\]", path):
+        out.append(int(index) if index else name)
+    return out
+
+
+def _config_errors(e: ConfigError, prefix: list[str | int]) -> ApiError:
+    return ApiError(422, [_item([*prefix, *_loc(path)], msg, type="config") for path, msg in e.errors])
+
+
+# --------------------------------------------------------------------------- body parsing
+class _NonFinite:
+    def __init__(self, text: str):
+        self.text = text
+
+
+class _Object(dict[str, Any]):
+    duplicates: list[str]
+
+
+def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
+    obj = _Object()
+    obj.duplicates = []
+    for k, v in pairs:
+        if k in obj:
+            obj.duplicates.append(k)
+        obj[k] = v
+    return obj
+
+
+def _float(text: str) -> float | _NonFinite:
+    value = float(text)
+    return value if math.isfinite(value) else _NonFinite(text)
+
+
+def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
+    """Strict JSON: NaN, ±Infinity, overflowing numbers and duplicate keys are errors with their path."""
+    try:
+        text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
+    except UnicodeDecodeError as e:
+        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})")]) from None
+    try:
+        obj = json.loads(text, parse_constant=_NonFinite, parse_float=_float, object_pairs_hook=_pairs)
+    except json.JSONDecodeError as e:
+        raise ApiError(422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
+                                   type="json_invalid")]) from None
+    except (ValueError, RecursionError) as e:  # e.g. an integer with thousands of digits, deep nesting
+        raise ApiError(422, [_item(prefix, f"invalid JSON: {e}", type="json_invalid")]) from None
+    problems: list[dict[str, Any]] = []
+
+    def walk(v: Any, loc: list[str | int]) -> Any:
+        if isinstance(v, _NonFinite):
+            problems.append(_item(loc, f"{v.text} is not allowed: JSON numbers must be finite", type="finite_number"))
+            return None
+        if isinstance(v, dict):
+            for k in getattr(v, "duplicates", []):
+                problems.append(_item([*loc, k], "duplicate key", type="duplicate_key"))
+            return {k: walk(x, [*loc, k]) for k, x in v.items()}
+        if isinstance(v, list):
+            return [walk(x, [*loc, i]) for i, x in enumerate(v)]
+        return v
+
+    out = walk(obj, prefix)
+    if problems:
+        raise ApiError(422, problems)
+    return out
+
+
+async def read_body(request: Request, limit: int, what: str) -> bytes:
+    """The whole body, at most ``limit`` bytes, else 413 (after draining a moderate excess so the
+    client can read the answer instead of a reset connection)."""
+    declared = request.headers.get("content-length")
+    drain_cap = max(8 * limit, 64 << 20)
+    if declared is not None and declared.isdigit() and int(declared) > drain_cap:
+        raise _too_large(what, limit, int(declared))
+    buf = bytearray()
+    total = 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total <= limit:
+            buf += chunk
+        elif total > drain_cap:
+            break
+    if total > limit:
+        raise _too_large(what, limit, int(declared) if declared and declared.isdigit() else total)
+    return bytes(buf)
+
+
+def _too_large(what: str, limit: int, value: int) -> ApiError:
+    var = "CSFILTER_MAX_UPLOAD_BYTES" if what == "upload" else "CSFILTER_MAX_BODY_BYTES"
+    kind = "a multipart upload" if what == "upload" else "a JSON body"
+    return ApiError(413, [{"loc": ["body"], "field": "", "type": "body_too_large",
+                           "msg": f"the request body is {value} bytes; the limit for {kind} is {limit} bytes ({var})",
+                           "limit": limit, "value": value}])
+
+
+async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[Any, Trajectory]:
+    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional)."""
+    request._body = raw  # the limit was enforced while reading; let starlette parse from memory
+    try:
+        form = await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
+    except StarletteHTTPException as e:
+        raise ApiError(422, [_item([], f"malformed multipart body: {e.detail}", type="multipart")]) from None
+    errors = [_item([k], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)")
+              for k in form if k not in ("log", "config")]
+    if errors:
+        raise ApiError(422, errors)
+    data: Any = {}
+    if "config" in form:
+        cfg = form["config"]
+        text = await cfg.read() if isinstance(cfg, UploadFile) else cfg
+        data = parse_json(text, ["config"])
+    log = form.get("log")
+    if log is None:
+        raise ApiError(422, [_item(["log"], "missing: upload the CSV log as the form field 'log'", type="missing")])
+    content = await log.read() if isinstance(log, UploadFile) else log.encode()
+    name = _safe_name(log.filename) if isinstance(log, UploadFile) else "upload"
+    try:
+        text = content.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise ApiError(422, [_item(["log"], f"the log is not UTF-8 text ({e.reason} at byte {e.start})",
+                                   type="log_format")]) from None
+    try:
+        traj = await asyncio.to_thread(load_log, io.StringIO(text))
+    except LogFormatError as e:
+        raise ApiError(422, [_item(["log"], str(e), type="log_format", line=e.line, column=e.column)]) from None
+    return data, dataclasses.replace(traj, source=f"log: {name}")
+
+
+def _safe_name(filename: str | None) -> str:
+    base = re.split(r"[\\/]", filename or "upload")[-1]
+    return re.sub(r"[^\w.\- ]", "_", base)[:100] or "upload"
+
+
+def _log_config(cfg: RunConfig, traj: Trajectory) -> RunConfig:
+    """The config as the engine runs it on ``traj`` (one trial; the log's time step and length),
+    validated here so that a log the parameters cannot take is a 422, not a failed job."""
+    if cfg.trials != 1:
+        raise ApiError(422, [_item(["config", "trials"], f"got {cfg.trials}; a log is one recording, so trials "
+                                   "must be 1", type="config")])
+    if abs(traj.dt - cfg.params.dt) <= 1e-9 * cfg.params.dt and traj.steps == cfg.params.steps:
+        return cfg
+    try:
+        return cfg.replace(params={"dt": traj.dt, "steps": traj.steps})
+    except ConfigError as e:
+        raise ApiError(422, [_item(["config", *_loc(p)], f"with the log's time step dt = {traj.dt:g} s and "
+                                   f"{traj.steps} steps: {m}", type="config") for p, m in e.errors]) from None
+
+
+# --------------------------------------------------------------------------- OpenAPI
+def run_config_schema() -> dict[str, Any]:
+    """JSON Schema of the POST body, generated from the parameter schema (``csfilter.params``)."""
+    params: dict[str, Any] = {}
+    for s in SCHEMA:
+        unit = f" [{s.unit}]" if s.unit else ""
+        p: dict[str, Any] = {"title": s.label, "description": f"{s.label}{unit}. {s.help}", "default": s.default}
+        if s.kind == "choice":
+            p |= {"type": "string", "enum": list(s.choices)}
+        else:
+            p |= {"type": "integer" if s.kind == "int" else "number", "minimum": s.lo, "maximum": s.hi}
+        params[s.name] = p
+    return {
+        "title": "RunConfig",
+        "type": "object",
+        "additionalProperties": False,
+        "description": "The config format of `csfilter run CONFIG.json` and the dashboard's export. Every field "
+        "is optional; parameters not given come from the preset. Steps are `params.steps`.",
+        "properties": {
+            "preset": {"type": "string", "enum": list(PRESETS), "default": "virtual"},
+            "params": {"type": "object", "additionalProperties": False, "properties": params},
+            "filters": {"type": "array", "items": {"type": "string", "enum": list(FILTER_NAMES)}, "minItems": 1,
+                        "default": list(FILTER_NAMES)},
+            "models": {"type": "array", "items": {"type": "string", "enum": list(MODEL_NAMES)}, "minItems": 1,
+                       "default": list(MODEL_NAMES)},
+            "trials": {"type": "integer", "minimum": 1, "maximum": 100_000, "default": 1},
+            "seed": {"type": "integer", "minimum": 0, "default": 0},
+            "kalman": {"type": "boolean", "default": True, "description": "also run the Kalman baseline"},
+            "traces": {"type": "string", "enum": list(TRACE_LEVELS), "default": "summary",
+                       "description": "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all"},
+        },
+    }
+
+
+_SMALL = {"filters": ["nipf", "sir"], "models": ["rigid"], "trials": 5, "seed": 1, "params": {"steps": 300}}
+_LARGE = {"preset": "physical-like", "filters": ["nipf", "fspf"], "trials": 200, "seed": 7,
+          "params": {"steps": 2000, "particles": 300}, "traces": "summary"}
+_LOG_CSV = "time,position,force,contact\n0.000,0.0000,2.0,0\n0.002,0.0000,2.0,0\n0.004,0.0001,2.1,0\n…"
+_EXAMPLE_STATUS = {
+    "id": "4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a", "status": "running", "progress": 0.42, "eta_s": 3.1,
+    "elapsed_s": 2.25, "queue_position": None, "reason": None, "created_at": "2025-01-01T12:00:00.000Z",
+    "started_at": "2025-01-01T12:00:00.020Z", "finished_at": None, "expires_at": None, "source": "simulated",
+    "work": {"particle_steps": 2.4e8, "particles": 300, "steps": 2000, "trials": 200, "pairs": 4,
+             "result_bytes_estimate": 3_000_000},
+    "result_bytes": None,
+    "links": {"self": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a",
+              "result": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a/result"},
+}
+_EXAMPLE_RESULT = {
+    "csfilter_version": "0.1.0",
+    "config": {"preset": "virtual", "params": {"mass": 2.0, "dt": 0.002, "steps": 300, "…": "…"},
+               "filters": ["nipf", "sir"], "models": ["rigid"], "trials": 5, "seed": 1, "kalman": True,
+               "traces": "summary"},
+    "scenario": {"source": "simulated", "dt": 0.002, "steps": 300, "trials": 5, "onset_time": 0.318,
+                 "has_truth": True, "has_contact": True},
+    "metrics": {"nipf/rigid": {"rmse_pos_pre": {"mean": 1.6e-4, "std": 2e-5, "p10": 1.3e-4, "p50": 1.6e-4,
+                                                "p90": 1.8e-4, "n": 5}, "…": "…"}, "kalman": {"…": "…"}},
+    "per_trial": {"nipf/rigid": {"rmse_pos_pre": [1.6e-4, 1.5e-4, 1.7e-4, 1.3e-4, 1.8e-4], "…": "…"}},
+    "traces": {"time": [0.002, 0.004, "…"], "fields": {"filters": ["mean_x", "…"], "kalman": ["mean_x", "…"]},
+               "truth": {"…": "…"}, "single": {"…": "…"}, "summary": {"…": "…"}},
+    "elapsed_s": 0.012,
+}
+
+
+def _err_example(status: int, detail: Any, summary: str) -> dict[str, Any]:
+    return {"summary": summary, "value": {"detail": detail}}
+
+
+_ERR_422 = {
+    "missing or wrong type": _err_example(422, [{"loc": ["body", "params", "mass"], "field": "params.mass",
+                                                 "msg": "expected a number, got str 'heavy'", "type": "config"}], ""),
+    "NaN": _err_example(422, [{"loc": ["body", "params", "force"], "field": "params.force",
+                               "msg": "NaN is not allowed: JSON numbers must be finite", "type": "finite_number"}], ""),
+    "over budget": _err_example(422, [{"loc": ["body", "params", "particles"], "field": "params.particles",
+                                       "msg": "work budget exceeded: … = 1e+12 particle-steps; the limit per request "
+                                       "is 5e+09 (CSFILTER_MAX_WORK)", "type": "limit", "limit": 5e9, "value": 1e12}],
+                                  ""),
+    "malformed CSV line": _err_example(422, [{"loc": ["body", "log"], "field": "log", "type": "log_format",
+                                              "msg": "line 7, column 'position': 'abc' is not a number", "line": 7,
+                                              "column": "position"}], ""),
+}
+for _k, _v in _ERR_422.items():
+    _v["summary"] = _k
+
+
+def _json(example: Any, description: str) -> dict[str, Any]:
+    return {"description": description, "content": {"application/json": {"example": example}}}
+
+
+_POST_OPENAPI: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": run_config_schema(),
+                "examples": {
+                    "small": {"summary": "small run: answered at once (200)", "value": _SMALL},
+                    "large": {"summary": "large run: queued (202), poll it", "value": _LARGE},
+                    "defaults": {"summary": "all defaults: every filter and model, one trial", "value": {}},
+                },
+            },
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["log"],
+                    "properties": {
+                        "log": {"type": "string", "format": "binary",
+                                "description": "CSV log with a header: time (s, evenly spaced), position (m; empty "
+                                "= no observation), force (N, the F/T reading), optional contact (0/1)."},
+                        "config": {"type": "string", "description": "optional RunConfig JSON (as for "
+                                   "application/json); trials must be 1, steps and dt come from the log",
+                                   "example": '{"filters": ["nipf", "fspf"], "models": ["rigid"], '
+                                   '"params": {"wall": 0.05}}'},
+                    },
+                },
+                "encoding": {"config": {"contentType": "application/json"}, "log": {"contentType": "text/csv"}},
+                "examples": {"log upload": {"summary": "filters on a recorded log",
+                                            "value": {"config": '{"filters": ["nipf"], "models": ["rigid"]}',
+                                                      "log": _LOG_CSV}}},
+            },
+        },
+    },
+}
+
+
+# --------------------------------------------------------------------------- routes
+@router.post(
+    "/runs",
+    summary="Submit a run (JSON config, or a CSV log upload)",
+    status_code=200,
+    openapi_extra=_POST_OPENAPI,
+    responses={
+        200: _json(_EXAMPLE_RESULT, "Small run: the result (as GET /api/runs/{id}/result), with Location "
+                   "and X-Run-Id headers."),
+        202: _json({"id": _EXAMPLE_STATUS["id"], "status": "queued", "links": _EXAMPLE_STATUS["links"]},
+                   "Large run accepted: poll the Location."),
+        413: _json([{"loc": ["body"], "field": "", "msg": "the request body is 20971520 bytes; the limit for a "
+                     "multipart upload is 16777216 bytes (CSFILTER_MAX_UPLOAD_BYTES)", "type": "body_too_large",
+                     "limit": 16777216, "value": 20971520}], "Body or upload too large."),
+        415: _json("unsupported Content-Type 'text/plain': …", "Neither JSON nor multipart."),
+        422: {"description": "Invalid config, log or over a per-request limit; each item names the field "
+              "(loc/field) or the log line.", "content": {"application/json": {"examples": _ERR_422}}},
+        429: _json("the server's work budget is 2e+10 particle-steps …; retry later",
+                   "Server-wide budget or queue full (Retry-After header)."),
+    },
+)
+async def submit_run(
+    request: Request,
+    manager: Manager,
+    background: Annotated[bool, Query(description="always answer 202, even for a small run")] = False,
+) -> Response:
+    """Run the filters on a simulated scenario (JSON body: the `csfilter run` config) or on a recorded
+    log (multipart: `log` file + optional `config`). Same config and seed → the same result as the CLI
+    and `csfilter.run`. Small runs (work ≤ `sync_work` particle-steps) answer 200 with the result;
+    larger ones 202 with the run id."""
+    settings = manager.settings
+    try:
+        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+        trajectory: Trajectory | None = None
+        if ctype == "multipart/form-data":
+            raw = await read_body(request, settings.max_upload_bytes, "upload")
+            data, trajectory = await parse_upload(request, raw, settings)
+            prefix: list[str | int] = ["config"]
+        elif ctype in ("application/json", "") or ctype.endswith("+json"):
+            raw = await read_body(request, settings.max_body_bytes, "json")
+            data = parse_json(raw, [])
+            prefix = []
+        else:
+            raise ApiError(415, f"unsupported Content-Type {ctype!r}: send application/json (a RunConfig) or "
+                           "multipart/form-data (a 'log' CSV file and an optional 'config' JSON field)")
+        try:
+            cfg = RunConfig.from_dict(data)
+        except ConfigError as e:
+            raise _config_errors(e, prefix) from None
+        if trajectory is not None:
+            cfg = _log_config(cfg, trajectory)
+            est = estimate(cfg, trajectory.steps, trajectory.trials)
+        else:
+            est = estimate(cfg)
+        over = check_limits(est, settings)
+        if over:
+            raise ApiError(422, [dict(e.to_dict(), loc=["body", *prefix, *e.loc], field=_dotted([*prefix, *e.loc]))
+                                 for e in over])
+        small = est.work <= settings.sync_work and not background
+        try:
+            job = manager.submit(cfg, est, trajectory=trajectory,
+                                 source=trajectory.source if trajectory is not None else "simulated", priority=small)
+        except ServerBusy as e:
+            raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
+    except ApiError as e:
+        return error_response(e)
+    links = {"Location": f"/api/runs/{job.id}", "X-Run-Id": job.id}
+    if small and await manager.wait(job, settings.sync_timeout_s):
+        body, _ = manager.result(job)
+        if job.status == "done" and body is not None:
+            return Response(body, 200, media_type="application/json",
+                            headers={**links, "Content-Location": f"/api/runs/{job.id}/result"})
+        if job.status == "failed":
+            return JSONResponse({"detail": f"the run failed: {job.reason}", "id": job.id}, 500, headers=links)
+        return JSONResponse(manager.status(job), 409, headers=links)
+    return JSONResponse(manager.status(job), 202, headers=links)
+
+
+@router.get(
+    "/runs",
+    summary="List recent runs, the workers and the limits",
+    responses={200: _json({"runs": [_EXAMPLE_STATUS], "workers": {"total": 1, "idle": 0, "busy": 1, "starting": 0},
+                           "queued": 0, "running": 1, "pending_work": 2.4e8,
+                           "store": {"bytes": 1500000, "limit": 268435456}, "runs_kept": 12,
+                           "limits": Settings().to_dict()}, "Newest first.")},
+)
+def list_runs(
+    manager: Manager,
+    limit: Annotated[int, Query(ge=1, le=1000, description="at most this many runs, newest first")] = 50,
+) -> dict[str, Any]:
+    """Recent runs newest first (each as GET /api/runs/{id} without its config), the worker pool,
+    the result store and every limit in force."""
+    return {
+        "runs": [manager.status(j) for j in manager.recent(limit)],
+        **manager.info(),
+        "limits": manager.settings.to_dict(),
+    }
+
+
+@router.get(
+    "/runs/{run_id}",
+    summary="Status of a run: queued, running (progress, ETA), done, failed, cancelled, expired",
+    responses={200: _json({**_EXAMPLE_STATUS, "config": _SMALL}, "The run's status and its validated config."),
+               404: _json("unknown run id '…'", "No such run.")},
+)
+def get_run(run_id: RunId, manager: Manager) -> Response:
+    """`progress` is the fraction of steps done (0–1); `eta_s` the estimated seconds left while running;
+    `reason` says why a run failed, was cancelled or expired; `expires_at` when a done result is dropped."""
+    job = manager.get(run_id)
+    if job is None:
+        return error_response(_unknown(run_id))
+    return JSONResponse(manager.status(job, detail=True))
+
+
+@router.get(
+    "/runs/{run_id}/result",
+    summary="The result of a finished run, as JSON or CSV",
+    responses={
+        200: {"description": "JSON (the `csfilter run` result file) or CSV (per-step traces of trial 0).",
+              "content": {"application/json": {"example": _EXAMPLE_RESULT},
+                          "text/csv": {"example": "time,obs,reading,true_x,…,nipf/rigid:mean_x,…\n0.002,…\n"}}},
+        404: _json("unknown run id '…'", "No such run."),
+        406: _json("this run recorded no traces (traces='none'), so there is no CSV; ask for JSON",
+                   "CSV asked of a run without traces, or an Accept that allows neither JSON nor CSV."),
+        409: _json("the run is running (progress 0.42); poll GET /api/runs/{id} until it is done",
+                   "Not finished, failed or cancelled."),
+        410: _json("the result expired 3600 s after the run finished (CSFILTER_RESULT_TTL_S)", "Expired."),
+    },
+)
+def get_result(
+    run_id: RunId,
+    request: Request,
+    manager: Manager,
+    format: Annotated[str | None, Query(pattern="^(json|csv)$", description="json or csv (overrides Accept)")] = None,
+) -> Response:
+    """The result document (config, scenario, metrics, per-trial metrics, traces) exactly as
+    `csfilter run` writes it; or with `Accept: text/csv` / `?format=csv` the per-step traces as CSV."""
+    job = manager.get(run_id)
+    if job is None:
+        return error_response(_unknown(run_id))
+    if job.status == "expired":
+        return error_response(ApiError(410, job.reason or "the result expired"))
+    if job.status != "done":
+        what = {"queued": "is queued", "running": f"is running (progress {job.progress:.2f})",
+                "failed": f"failed: {job.reason}", "cancelled": f"was cancelled: {job.reason}"}[job.status]
+        hint = "; poll GET /api/runs/{id} until it is done" if job.status in ("queued", "running") else ""
+        return error_response(ApiError(409, f"the run {what}{hint}"))
+    fmt = format or _negotiate(request.headers.get("accept"))
+    if fmt is None:
+        return error_response(ApiError(406, "this resource is available as application/json or text/csv"))
+    body, csv = manager.result(job)
+    if fmt == "csv":
+        if csv is None:
+            return error_response(ApiError(406, "this run recorded no traces (traces='none'), so there is no CSV; "
+                                           "ask for JSON"))
+        return Response(csv, media_type="text/csv; charset=utf-8",
+                        headers={"Content-Disposition": f'attachment; filename="csfilter-{job.id}.csv"'})
+    if body is None:  # expired between the two looks
+        return error_response(ApiError(410, job.reason or "the result expired"))
+    return Response(body, media_type="application/json")
+
+
+@router.delete(
+    "/runs/{run_id}",
+    summary="Cancel a queued or running run",
+    responses={200: _json({**_EXAMPLE_STATUS, "status": "cancelled", "progress": 0.42, "eta_s": None,
+                           "reason": "cancelled at step 840 of 2000"}, "Stopped: its final status."),
+               404: _json("unknown run id '…'", "No such run."),
+               409: _json("the run is already done; there is nothing to cancel", "Already finished.")},
+)
+async def cancel_run(run_id: RunId, manager: Manager) -> Response:
+    """Answers once the job has stopped: a running job stops at its next block (tens of ms), and a
+    worker that does not stop within `cancel_grace_s` is killed and replaced. Cancelling a
+    cancelled run again answers 200 (idempotent)."""
+    job = manager.get(run_id)
+    if job is None:
+        return error_response(_unknown(run_id))
+    if job.terminal and job.status != "cancelled":
+        return error_response(ApiError(409, f"the run is already {job.status}; there is nothing to cancel"))
+    manager.cancel(job)
+    await manager.wait(job, manager.settings.cancel_grace_s + 5.0)
+    return JSONResponse(manager.status(job))
+
+
+def _unknown(run_id: str) -> ApiError:
+    return ApiError(404, f"unknown run id {run_id!r} (records of finished runs are kept for the last "
+                    "CSFILTER_MAX_RUNS runs)")
+
+
+def _negotiate(accept: str | None) -> str | None:
+    """json or csv from an Accept header (q-values honoured; JSON when absent or */*)."""
+    if not accept:
+        return "json"
+    best: tuple[float, int, str] | None = None
+    for part in accept.split(","):
+        fields = [f.strip() for f in part.split(";")]
+        mtype, q = fields[0].lower(), 1.0
+        for f in fields[1:]:
+            if f.startswith("q="):
+                try:
+                    q = float(f[2:])
+                except ValueError:
+                    q = 0.0
+        fmt = {"application/json": "json", "text/csv": "csv", "application/*": "json", "text/*": "csv",
+               "*/*": "json"}.get(mtype)
+        if fmt is None or q <= 0:
+            continue
+        specific = 0 if "*" in mtype else 1
+        if best is None or (q, specific) > (best[0], best[1]):
+            best = (q, specific, fmt)
+    return None if best is None else best[2]

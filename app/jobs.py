@@ -1,0 +1,643 @@
+"""Batch jobs: a bounded pool of worker processes, a queue, progress, cancellation, a result store.
+
+Why processes and not threads. The engine is CPU-bound and its numba kernels hold the GIL for
+the whole of a block (≈ 50 ms at the paper's sizes, up to ≈ 0.5 s at the particle-state limit),
+so a batch run in a thread of the server would freeze the event loop — every REST call and the
+live dashboard's stream — for that long, block after block. Worker processes run truly in
+parallel, leave the server process free, and isolate it: a job that crashes its process or runs
+out of memory fails with that reason and a fresh worker takes its place. The price is IPC,
+which stays small here: a job goes to its worker over a pipe (the validated ``RunConfig`` and,
+for an uploaded log, the parsed ``Trajectory``); the worker sends back ``started``,
+``progress`` (at most 10 per second), then ``done`` with the result already serialised (JSON
+and CSV bytes) or ``failed``/``cancelled``. Cancellation is a shared integer per worker, read
+by ``Session.run(should_stop=...)`` between blocks; a worker that has not stopped within
+``cancel_grace_s`` is killed and replaced, so a cancel never takes longer than that.
+
+Workers are started with the ``spawn`` method (the server process has threads — uvicorn,
+viser — which ``fork`` would copy in an undefined state), each warms the compiled kernels up
+once, and each runs one job at a time: at most ``Settings.workers`` jobs run at once, the rest
+wait in a FIFO queue, small runs (answered synchronously) ahead of large ones.
+
+Each job runs through ``Session.run`` exactly as ``csfilter run`` and ``csfilter.run`` do, so
+the same config and seed give identical results through every face.
+
+Results are kept as bytes, bounded in total (``store_bytes``: the oldest finished results
+expire first when a new one needs room) and in age (``result_ttl_s``); an expired run keeps its
+record with status ``expired``. At most ``max_runs`` records are kept.
+
+Thread model in the server: one reader thread per worker (blocking ``recv``), one dispatcher
+thread; all state behind one lock. Waiting coroutines (a synchronous POST, a DELETE) are woken
+through ``loop.call_soon_threadsafe``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as _dt
+import json
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+from csfilter.filters import OUT_FIELDS
+from csfilter.kalman import KALMAN_FIELDS
+from csfilter.metrics import KALMAN_METRICS, METRICS
+from csfilter.params import RunConfig
+from csfilter.runner import SUMMARY_FIELDS
+from csfilter.scenario import Trajectory
+
+from .settings import Settings
+
+__all__ = ["Estimate", "Job", "JobManager", "LimitError", "ServerBusy", "check_limits", "estimate"]
+
+STATUSES = ("queued", "running", "done", "failed", "cancelled", "expired")
+TERMINAL = frozenset({"done", "failed", "cancelled", "expired"})
+# Engine throughput on one core of this kind of machine (DESIGN.md §6), particle-steps/s; used
+# only for the Retry-After hint of a busy server.
+_THROUGHPUT = 2e7
+# JSON bytes per recorded float (repr of a float64 is ≤ 24 characters with its separator).
+_BYTES_PER_VALUE = 24
+
+
+# --------------------------------------------------------------------------- work and limits
+@dataclass(frozen=True)
+class Estimate:
+    """What a run will cost, known before it starts.
+
+    work : particle-steps, particles × steps × trials × pairs; particle_states : particles ×
+    trials × pairs (held in memory at once); result_bytes : upper estimate of JSON + CSV size.
+    """
+
+    work: float
+    particle_states: float
+    result_bytes: float
+    particles: int
+    steps: int
+    trials: int
+    pairs: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "particle_steps": self.work,
+            "particles": self.particles,
+            "steps": self.steps,
+            "trials": self.trials,
+            "pairs": self.pairs,
+            "result_bytes_estimate": int(self.result_bytes),
+        }
+
+
+def estimate(config: RunConfig, steps: int | None = None, trials: int | None = None) -> Estimate:
+    """The cost of ``config`` (``steps``/``trials`` from a log, else from the config)."""
+    p = config.params
+    steps = p.steps if steps is None else steps
+    trials = config.trials if trials is None else trials
+    pairs = len(config.pairs)
+    k = 1 if config.kalman else 0
+    n_out, n_k, n_sum = len(OUT_FIELDS), len(KALMAN_FIELDS), len(SUMMARY_FIELDS)
+    values = trials * (pairs * len(METRICS) + k * len(KALMAN_METRICS)) * 2  # summaries + per_trial
+    if config.traces != "none":
+        per_step = pairs * n_out + k * n_k
+        stats = trials > 1 and config.traces == "summary"
+        values += (steps + 1) * 8  # truth
+        values += steps * per_step  # trial 0, every field
+        if stats:
+            values += steps * 3 * (pairs * n_sum + k * n_k)
+        if config.traces == "all":
+            values += trials * steps * per_step
+        values += steps * (8 + per_step + ((pairs * n_sum + k * n_k) if stats else 0))  # CSV
+    return Estimate(
+        work=float(p.particles) * steps * trials * pairs,
+        particle_states=float(p.particles) * trials * pairs,
+        result_bytes=float(values * _BYTES_PER_VALUE + 4096),
+        particles=p.particles,
+        steps=steps,
+        trials=trials,
+        pairs=pairs,
+    )
+
+
+@dataclass(frozen=True)
+class LimitError:
+    """A per-request limit exceeded: where (a config path), the limit and the value sent."""
+
+    loc: tuple[str, ...]
+    msg: str
+    limit: float
+    value: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"loc": ["body", *self.loc], "msg": self.msg, "type": "limit", "limit": self.limit, "value": self.value}
+
+
+def check_limits(est: Estimate, settings: Settings) -> list[LimitError]:
+    """Per-request limits (the server-wide budget is checked at submission, under the lock)."""
+    out: list[LimitError] = []
+    budget = min(settings.max_work, settings.max_server_work)
+    if est.work > budget:
+        out.append(LimitError(
+            ("params", "particles"),
+            f"work budget exceeded: particles × steps × trials × (filter, model) pairs = {est.particles} × "
+            f"{est.steps} × {est.trials} × {est.pairs} = {est.work:.4g} particle-steps; the limit per request is "
+            f"{budget:.4g} (CSFILTER_MAX_WORK)",
+            budget, est.work,
+        ))
+    if est.particle_states > settings.max_particle_states:
+        out.append(LimitError(
+            ("params", "particles"),
+            f"too many particles held at once: particles × trials × pairs = {est.particles} × {est.trials} × "
+            f"{est.pairs} = {est.particle_states:.4g}; the limit is {settings.max_particle_states:.4g} "
+            "(CSFILTER_MAX_PARTICLE_STATES)",
+            settings.max_particle_states, est.particle_states,
+        ))
+    cap = min(settings.max_result_bytes, settings.store_bytes)
+    if est.result_bytes > cap:
+        out.append(LimitError(
+            ("traces",),
+            f"the result would be about {est.result_bytes / 2**20:.1f} MiB of traces; the limit is "
+            f"{cap / 2**20:.1f} MiB (CSFILTER_MAX_RESULT_BYTES): use traces 'summary' or 'none', or fewer "
+            "steps or trials",
+            cap, est.result_bytes,
+        ))
+    return out
+
+
+class ServerBusy(Exception):
+    """The server-wide budget or the queue is full; retry after ``retry_after`` s."""
+
+    def __init__(self, message: str, retry_after: float):
+        super().__init__(message)
+        self.retry_after = retry_after
+
+
+# --------------------------------------------------------------------------- jobs
+def _iso(t: float | None) -> str | None:
+    if t is None:
+        return None
+    return _dt.datetime.fromtimestamp(t, _dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@dataclass(eq=False)
+class Job:
+    """One run, from submission to its result (mutable; guarded by the manager's lock)."""
+
+    id: str
+    seq: int
+    config: RunConfig
+    estimate: Estimate
+    source: str
+    priority: bool
+    trajectory: Trajectory | None = None
+    status: str = "queued"
+    created: float = field(default_factory=time.time)
+    started: float | None = None
+    finished: float | None = None
+    progress: float = 0.0
+    reason: str | None = None
+    result_json: bytes | None = None
+    result_csv: bytes | None = None
+    result_bytes: int = 0
+    cancel_requested: bool = False
+    worker: _Worker | None = None
+    waiters: list[asyncio.Future[None]] = field(default_factory=list)
+    _t_start: float = 0.0  # monotonic, when it started running
+
+    @property
+    def terminal(self) -> bool:
+        return self.status in TERMINAL
+
+
+class _Worker:
+    """One worker process, its pipe, its cancel flag and the job it runs."""
+
+    def __init__(self, index: int):
+        self.index = index
+        self.process: Any = None
+        self.conn: Connection | None = None
+        self.cancel: Any = None
+        self.state = "starting"  # starting | idle | busy | dead
+        self.job: Job | None = None
+        self.failures = 0  # consecutive deaths before becoming ready
+
+
+class JobManager:
+    """Owns the workers, the queue and the results. Create, ``await start()``, ``await stop()``."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._jobs: dict[str, Job] = {}  # insertion order = submission order
+        self._small: deque[Job] = deque()
+        self._large: deque[Job] = deque()
+        self._workers: list[_Worker] = []
+        self._seq = 0
+        self._store_used = 0
+        self._stopping = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._ctx = mp.get_context("spawn")
+        self._threads = max(1, (os.cpu_count() or 1) // settings.workers)
+        self._sweeper: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        for i in range(self.settings.workers):
+            w = _Worker(i)
+            self._workers.append(w)
+            self._spawn(w)
+        threading.Thread(target=self._dispatch_loop, name="csfilter-dispatch", daemon=True).start()
+        self._sweeper = asyncio.create_task(self._sweep_loop())
+
+    async def stop(self) -> None:
+        """Cancel queued and running jobs, stop the workers (killing any that do not stop in 3 s)."""
+        with self._lock:
+            self._stopping = True
+            for q in (self._small, self._large):
+                while q:
+                    self._finish(q.popleft(), "cancelled", reason="the server shut down")
+            for w in self._workers:
+                if w.job is not None:
+                    w.job.cancel_requested = True
+                    w.cancel.value = w.job.seq
+            self._cond.notify_all()
+        if self._sweeper is not None:
+            self._sweeper.cancel()
+        await asyncio.to_thread(self._stop_workers)
+
+    def _stop_workers(self) -> None:
+        for w in self._workers:
+            if w.conn is not None:
+                with contextlib.suppress(OSError, ValueError):
+                    w.conn.send(("stop",))
+        deadline = time.monotonic() + 3.0
+        for w in self._workers:
+            if w.process is not None:
+                w.process.join(max(0.0, deadline - time.monotonic()))
+                if w.process.is_alive():
+                    w.process.kill()
+                    w.process.join(1.0)
+
+    def _spawn(self, w: _Worker) -> None:
+        parent, child = self._ctx.Pipe(duplex=True)
+        w.cancel = self._ctx.RawValue("q", 0)
+        w.process = self._ctx.Process(
+            target=_worker_main, args=(child, w.cancel, self._threads),
+            name=f"csfilter-worker-{w.index}", daemon=True,
+        )
+        w.process.start()
+        child.close()
+        w.conn = parent
+        w.state = "starting"
+        threading.Thread(target=self._read_loop, args=(w, parent, w.process), name=f"csfilter-reader-{w.index}",
+                         daemon=True).start()
+
+    # ------------------------------------------------------------------ submission
+    def submit(self, config: RunConfig, est: Estimate, *, trajectory: Trajectory | None = None,
+               source: str = "simulated", priority: bool = False) -> Job:
+        """Queue a run (validated and within the per-request limits). Raises :class:`ServerBusy`."""
+        with self._lock:
+            if self._stopping:
+                raise ServerBusy("the server is shutting down", 5.0)
+            self._sweep()
+            queued = len(self._small) + len(self._large)
+            pending = sum(j.estimate.work for j in self._jobs.values() if j.status in ("queued", "running"))
+            retry = max(1.0, round(pending / (_THROUGHPUT * self.settings.workers), 1))
+            if queued >= self.settings.max_queued:
+                raise ServerBusy(
+                    f"the queue is full: {queued} jobs are waiting and the limit is {self.settings.max_queued} "
+                    "(CSFILTER_MAX_QUEUED); retry later", retry)
+            if pending + est.work > self.settings.max_server_work:
+                raise ServerBusy(
+                    f"the server's work budget is {self.settings.max_server_work:.4g} particle-steps "
+                    f"(CSFILTER_MAX_SERVER_WORK); {pending:.4g} are queued or running and this run needs "
+                    f"{est.work:.4g}; retry later", retry)
+            self._seq += 1
+            job = Job(uuid.uuid4().hex, self._seq, config, est, source, priority, trajectory)
+            self._jobs[job.id] = job
+            (self._small if priority else self._large).append(job)
+            self._prune_records()
+            self._cond.notify_all()
+            return job
+
+    def get(self, job_id: str) -> Job | None:
+        with self._lock:
+            self._sweep()
+            return self._jobs.get(job_id)
+
+    def recent(self, limit: int) -> list[Job]:
+        with self._lock:
+            self._sweep()
+            return list(reversed(self._jobs.values()))[:limit]
+
+    def cancel(self, job: Job) -> None:
+        """Cancel a queued job at once, or ask a running one to stop (killed after the grace)."""
+        with self._lock:
+            if job.terminal:
+                return
+            job.cancel_requested = True
+            if job.status == "queued":
+                with contextlib.suppress(ValueError):
+                    (self._small if job.priority else self._large).remove(job)
+                self._finish(job, "cancelled", reason="cancelled while queued")
+                return
+            w = job.worker
+            if w is not None and w.job is job:
+                w.cancel.value = job.seq
+                timer = threading.Timer(self.settings.cancel_grace_s, self._force_cancel, args=(w, job))
+                timer.daemon = True
+                timer.start()
+
+    def _force_cancel(self, w: _Worker, job: Job) -> None:
+        with self._lock:
+            if w.job is job and not job.terminal and w.process is not None:
+                w.process.kill()  # the reader thread sees EOF, finishes the job as cancelled, respawns
+
+    async def wait(self, job: Job, timeout: float) -> bool:
+        """Wait until ``job`` is finished (True) or ``timeout`` s have passed (False)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._lock:
+            if job.terminal:
+                return True
+            job.waiters.append(fut)
+        try:
+            await asyncio.wait_for(fut, timeout)
+            return True
+        except TimeoutError:
+            with self._lock:
+                with contextlib.suppress(ValueError):
+                    job.waiters.remove(fut)
+                return job.terminal
+
+    # ------------------------------------------------------------------ views
+    def status(self, job: Job, *, detail: bool = False) -> dict[str, Any]:
+        with self._lock:
+            now = time.monotonic()
+            elapsed = eta = None
+            if job.status == "running":
+                elapsed = now - job._t_start
+                if job.progress > 0:
+                    eta = elapsed * (1 - job.progress) / job.progress
+            elif job.started is not None and job.finished is not None:
+                elapsed = job.finished - job.started
+            position = None
+            if job.status == "queued":
+                order = list(self._small) + list(self._large)
+                position = order.index(job) if job in order else None
+            expires = job.finished + self.settings.result_ttl_s if job.status == "done" and job.finished else None
+            out: dict[str, Any] = {
+                "id": job.id,
+                "status": job.status,
+                "progress": 1.0 if job.status == "done" else round(job.progress, 6),
+                "eta_s": None if eta is None else round(eta, 3),
+                "elapsed_s": None if elapsed is None else round(elapsed, 3),
+                "queue_position": position,
+                "reason": job.reason,
+                "created_at": _iso(job.created),
+                "started_at": _iso(job.started),
+                "finished_at": _iso(job.finished),
+                "expires_at": _iso(expires),
+                "source": job.source,
+                "work": job.estimate.to_dict(),
+                "result_bytes": job.result_bytes if job.status == "done" else None,
+                "links": {"self": f"/api/runs/{job.id}", "result": f"/api/runs/{job.id}/result"},
+            }
+            if detail:
+                out["config"] = job.config.to_dict()
+            return out
+
+    def info(self) -> dict[str, Any]:
+        with self._lock:
+            states = [w.state for w in self._workers]
+            return {
+                "workers": {"total": len(states), "idle": states.count("idle"), "busy": states.count("busy"),
+                            "starting": states.count("starting") + states.count("dead")},
+                "queued": len(self._small) + len(self._large),
+                "running": states.count("busy"),
+                "pending_work": sum(j.estimate.work for j in self._jobs.values() if j.status in ("queued", "running")),
+                "store": {"bytes": self._store_used, "limit": self.settings.store_bytes},
+                "runs_kept": len(self._jobs),
+            }
+
+    def result(self, job: Job) -> tuple[bytes | None, bytes | None]:
+        with self._lock:
+            return job.result_json, job.result_csv
+
+    # ------------------------------------------------------------------ internals (lock held)
+    def _finish(self, job: Job, status: str, *, reason: str | None = None) -> None:
+        job.status = status
+        job.reason = reason
+        job.finished = time.time()
+        job.trajectory = None
+        if job.worker is not None and job.worker.job is job:
+            job.worker.job = None
+        job.worker = None
+        waiters, job.waiters = job.waiters, []
+        if self._loop is not None:
+            for fut in waiters:
+                self._loop.call_soon_threadsafe(_resolve, fut)
+
+    def _expire(self, job: Job, reason: str) -> None:
+        self._store_used -= job.result_bytes
+        job.result_json = job.result_csv = None
+        job.status = "expired"
+        job.reason = reason
+
+    def _sweep(self) -> None:
+        """Expire results past their age."""
+        now = time.time()
+        ttl = self.settings.result_ttl_s
+        for job in self._jobs.values():
+            if job.status == "done" and job.finished is not None and now - job.finished > ttl:
+                self._expire(job, f"the result expired {ttl:g} s after the run finished (CSFILTER_RESULT_TTL_S)")
+
+    def _prune_records(self) -> None:
+        excess = len(self._jobs) - self.settings.max_runs
+        if excess <= 0:
+            return
+        for job in [j for j in self._jobs.values() if j.terminal][:excess]:
+            if job.status == "done":
+                self._store_used -= job.result_bytes
+            del self._jobs[job.id]
+
+    def _store(self, job: Job, body: bytes, csv: bytes | None) -> None:
+        size = len(body) + (len(csv) if csv else 0)
+        cap = self.settings.store_bytes
+        if size > cap:
+            self._finish(job, "failed", reason=f"the result is {size} bytes, more than the whole result store "
+                         f"({cap} bytes, CSFILTER_RESULT_STORE_BYTES)")
+            return
+        if self._store_used + size > cap:
+            done = sorted((j for j in self._jobs.values() if j.status == "done"), key=lambda j: j.finished or 0.0)
+            for old in done:
+                if self._store_used + size <= cap:
+                    break
+                self._expire(old, f"the result was dropped to make room for newer ones: the result store holds "
+                             f"{cap} bytes (CSFILTER_RESULT_STORE_BYTES)")
+        job.result_json, job.result_csv, job.result_bytes = body, csv, size
+        self._store_used += size
+        self._finish(job, "done")
+
+    async def _sweep_loop(self) -> None:
+        period = min(30.0, max(0.5, self.settings.result_ttl_s / 4))
+        while True:
+            await asyncio.sleep(period)
+            with self._lock:
+                self._sweep()
+
+    # ------------------------------------------------------------------ threads
+    def _dispatch_loop(self) -> None:
+        while True:
+            with self._cond:
+                while True:
+                    if self._stopping:
+                        return
+                    idle = next((w for w in self._workers if w.state == "idle"), None)
+                    queue = self._small or self._large
+                    if idle is not None and queue:
+                        break
+                    self._cond.wait()
+                job = queue.popleft()
+                w = idle
+                w.state = "busy"
+                w.job = job
+                job.worker = w
+                job.status = "running"
+                job.started = time.time()
+                job._t_start = time.monotonic()
+                payload = ("run", job.seq, job.config, job.trajectory)
+                job.trajectory = None
+                conn = w.conn
+            try:
+                assert conn is not None
+                conn.send(payload)
+            except (OSError, ValueError):
+                pass  # the worker died; its reader thread fails the job and replaces it
+
+    def _read_loop(self, w: _Worker, conn: Connection, process: Any) -> None:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break
+            except Exception as e:  # an unpicklable message: treat the worker as broken
+                with self._lock:
+                    if w.job is not None:
+                        self._finish(w.job, "failed", reason=f"could not read the worker's message: {e}")
+                break
+            self._on_message(w, msg)
+        process.join(5.0)
+        code = process.exitcode
+        with self._lock:
+            job = w.job
+            if job is not None and not job.terminal:
+                if job.cancel_requested:
+                    self._finish(job, "cancelled", reason=f"cancelled; the worker did not stop within "
+                                 f"{self.settings.cancel_grace_s:g} s and was replaced")
+                else:
+                    self._finish(job, "failed", reason=f"the worker process exited with code {code} while running "
+                                 "this job (crashed or was killed, e.g. out of memory)")
+            w.job = None
+            if w.state == "starting":
+                w.failures += 1
+            w.state = "dead"
+            if self._stopping:
+                return
+        with contextlib.suppress(OSError):
+            conn.close()
+        if w.failures:
+            time.sleep(min(30.0, 0.5 * 2 ** w.failures))  # a worker that cannot start: back off
+        with self._lock:
+            if not self._stopping:
+                self._spawn(w)
+
+    def _on_message(self, w: _Worker, msg: tuple[Any, ...]) -> None:
+        kind = msg[0]
+        with self._lock:
+            if kind == "ready":
+                w.state = "idle"
+                w.failures = 0
+                self._cond.notify_all()
+                return
+            job = w.job
+            if job is None or job.seq != msg[1] or job.terminal:
+                return
+            if kind == "progress":
+                job.progress = float(msg[2])
+                return
+            if kind == "started":
+                return
+            if kind == "done":
+                self._store(job, msg[2], msg[3])
+            elif kind == "cancelled":
+                self._finish(job, "cancelled", reason=str(msg[2]))
+            elif kind == "failed":
+                self._finish(job, "failed", reason=str(msg[2]))
+            w.state = "idle"
+            self._cond.notify_all()
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+# --------------------------------------------------------------------------- worker process
+def _worker_main(conn: Connection, cancel: Any, threads: int) -> None:
+    """Entry point of a worker process: warm up, then run jobs until told to stop."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group; the server stops us
+    import numba
+
+    numba.set_num_threads(max(1, min(threads, int(getattr(numba.config, "NUMBA_NUM_THREADS", threads)))))
+    from csfilter.runner import Session
+
+    # Load every compiled kernel (serial and parallel) once, so the first job pays nothing.
+    for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 2, "traces": "none"}):
+        Session(RunConfig.from_dict(d)).run()
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg[0] != "run":
+            return
+        _, seq, config, trajectory = msg
+        _run_job(conn, cancel, seq, config, trajectory)
+
+
+def _run_job(conn: Connection, cancel: Any, seq: int, config: RunConfig, trajectory: Trajectory | None) -> None:
+    from csfilter.runner import Cancelled, Session
+    from csfilter.scenario import TrajectoryScenario
+
+    last = [0.0]
+
+    def progress(frac: float) -> None:
+        now = time.monotonic()
+        if now - last[0] >= 0.1 or frac >= 1.0:
+            last[0] = now
+            conn.send(("progress", seq, frac))
+
+    try:
+        scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
+        session = Session(config, scenario)
+        conn.send(("started", seq))
+        result = session.run(progress=progress, should_stop=lambda: bool(cancel.value == seq))
+        body = json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode()
+        csv = result.to_csv().encode() if result.traces else None
+        conn.send(("done", seq, body, csv))
+    except Cancelled as e:
+        conn.send(("cancelled", seq, str(e)))
+    except MemoryError:
+        conn.send(("failed", seq, "the worker ran out of memory; use fewer particles, trials or traces"))
+    except Exception as e:
+        conn.send(("failed", seq, f"{type(e).__name__}: {e}"))

@@ -1,0 +1,105 @@
+"""Server limits and batch-worker settings, read once from ``CSFILTER_*`` environment variables.
+
+Every limit that protects the server lives here, with its default and the variable that changes
+it. Sizes accept a plain number of bytes or a k/M/G suffix (powers of 1024: ``16M``); counts and
+work accept ``5e9``-style numbers. A bad value stops the server at start-up with the variable's
+name in the message, rather than being ignored.
+
+"Work" is particle-steps: particles × steps × trials × (filter, model) pairs. On this kind of
+machine the engine does about 2e7 particle-steps per second on one core, so the default
+per-request budget of 5e9 is a few minutes of one worker.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["Settings", "SettingsError"]
+
+_SUFFIX = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30}
+
+
+class SettingsError(ValueError):
+    """An environment variable holds a value that is not allowed."""
+
+
+def _cpu_workers() -> int:
+    # Leave one core to the event loop and the live dashboard; at least one worker.
+    return max(1, (os.cpu_count() or 2) - 1)
+
+
+def _s(env: str, default: float, help: str, *, kind: str = "float", lo: float = 0.0) -> Any:
+    return field(default=default, metadata={"env": env, "help": help, "kind": kind, "lo": lo})
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Limits and worker settings (see the module docstring; units in each name)."""
+
+    workers: int = _s("CSFILTER_WORKERS", 0, "worker processes running batch jobs (0: CPU cores − 1, at least 1)", kind="int")
+    sync_work: float = _s("CSFILTER_SYNC_WORK", 2e6, "runs with at most this work answer 200 with the result at once")
+    sync_timeout_s: float = _s("CSFILTER_SYNC_TIMEOUT_S", 10.0, "a small run not finished by then (busy workers) answers 202 instead")
+    max_work: float = _s("CSFILTER_MAX_WORK", 5e9, "work budget of one request (particles × steps × trials × pairs)", lo=1.0)
+    max_server_work: float = _s("CSFILTER_MAX_SERVER_WORK", 2e10, "total work of all queued and running jobs", lo=1.0)
+    max_particle_states: float = _s("CSFILTER_MAX_PARTICLE_STATES", 4e6, "particles × trials × pairs held in memory at once (bounds memory and the time of one step, hence cancellation latency)", lo=1.0)
+    max_result_bytes: int = _s("CSFILTER_MAX_RESULT_BYTES", 64 << 20, "estimated size of one result (JSON + CSV); more traces are refused", kind="bytes", lo=1.0)
+    store_bytes: int = _s("CSFILTER_RESULT_STORE_BYTES", 256 << 20, "total size of kept results; the oldest expire first when full", kind="bytes", lo=1.0)
+    result_ttl_s: float = _s("CSFILTER_RESULT_TTL_S", 3600.0, "a finished run's result is kept this long, s", lo=1e-3)
+    max_runs: int = _s("CSFILTER_MAX_RUNS", 1000, "run records kept (the oldest finished are forgotten first)", kind="int", lo=1.0)
+    max_queued: int = _s("CSFILTER_MAX_QUEUED", 100, "jobs waiting for a worker", kind="int", lo=1.0)
+    max_body_bytes: int = _s("CSFILTER_MAX_BODY_BYTES", 1 << 20, "JSON request body", kind="bytes", lo=1.0)
+    max_upload_bytes: int = _s("CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0)
+    cancel_grace_s: float = _s("CSFILTER_CANCEL_GRACE_S", 0.75, "a cancelled job that has not stopped by then has its worker process killed and replaced, s", lo=0.0)
+
+    def __post_init__(self) -> None:
+        if self.workers <= 0:
+            object.__setattr__(self, "workers", _cpu_workers())
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> Settings:
+        """Settings from ``environ`` (default ``os.environ``); unset variables keep their default."""
+        env = os.environ if environ is None else environ
+        values: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            name = f.metadata["env"]
+            raw = env.get(name)
+            if raw is None or raw.strip() == "":
+                continue
+            values[f.name] = _parse(name, raw, f.metadata["kind"], f.metadata["lo"])
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def describe(cls) -> list[dict[str, Any]]:
+        """One entry per setting: variable, default and meaning (for the docs)."""
+        return [
+            {"name": f.name, "env": f.metadata["env"], "default": f.default, "help": f.metadata["help"]}
+            for f in dataclasses.fields(cls)
+        ]
+
+
+def _parse(name: str, raw: str, kind: str, lo: float) -> float | int:
+    text = raw.strip()
+    mult = 1
+    if kind == "bytes" and text[-1:].lower() in _SUFFIX:
+        mult = _SUFFIX[text[-1].lower()]
+        text = text[:-1]
+    try:
+        value = float(text) * mult
+    except ValueError:
+        raise SettingsError(f"{name}={raw!r} is not a number") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise SettingsError(f"{name}={raw!r} must be finite")
+    if value < lo:
+        raise SettingsError(f"{name}={raw!r} must be at least {lo:g}")
+    if kind in ("int", "bytes"):
+        if value != int(value):
+            raise SettingsError(f"{name}={raw!r} must be a whole number")
+        return int(value)
+    return value

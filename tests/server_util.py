@@ -1,0 +1,126 @@
+"""Start the real app under uvicorn in a child process on 127.0.0.1, on a free port, for tests.
+
+Usage (any test module; the dashboard's tests may reuse it)::
+
+    from server_util import LiveServer
+
+    with LiveServer(env={"CSFILTER_WORKERS": "2"}) as server:
+        httpx.get(server.url + "/api/schema")
+
+The child binds port 0 itself and reports the port it got on its first stdout line, so there is
+no race for a port with other servers on the machine. ``env`` adds environment variables (the
+``CSFILTER_*`` limits) for that server only. ``stop()`` sends SIGTERM (uvicorn shuts down and the
+app's lifespan stops its worker processes), then kills the child if it has not exited in 10 s.
+The child's stderr goes to a temporary file; ``log()`` returns it (useful in failure messages).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import httpx
+
+__all__ = ["LiveServer"]
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+class LiveServer:
+    """A uvicorn server running ``app.main:create_app()`` in a child process."""
+
+    def __init__(self, env: dict[str, str] | None = None, *, ready_path: str = "/api/schema", timeout: float = 60.0):
+        self.env = dict(env or {})
+        self.ready_path = ready_path
+        self.timeout = timeout
+        self.url = ""
+        self.port = 0
+        self.process: subprocess.Popen[str] | None = None
+        self._stderr: IO[Any] | None = None
+        self._log = ""
+
+    def start(self) -> LiveServer:
+        env = {**os.environ, **self.env, "PYTHONUNBUFFERED": "1"}
+        self._stderr = tempfile.TemporaryFile(mode="w+")
+        self.process = subprocess.Popen(
+            [sys.executable, str(Path(__file__).resolve()), "--serve"],
+            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=self._stderr, text=True,
+        )
+        port_line: list[str] = []
+        reader = threading.Thread(target=lambda: port_line.append(self.process.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+        reader.start()
+        reader.join(self.timeout)
+        if not port_line or not port_line[0].strip().isdigit():
+            self.stop()
+            raise RuntimeError(f"the server did not report its port; stderr:\n{self.log()}")
+        self.port = int(port_line[0])
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + self.timeout
+        while True:
+            try:
+                if httpx.get(self.url + self.ready_path, timeout=2.0).status_code == 200:
+                    return self
+            except httpx.TransportError:
+                pass
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"the server did not answer {self.ready_path}; stderr:\n{self.log()}")
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        p = self.process
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(10.0)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+        if p is not None and p.stdout is not None:
+            p.stdout.close()
+
+    def log(self) -> str:
+        """The child's stderr so far (kept after the server has stopped)."""
+        if self._stderr is None or self._stderr.closed:
+            return self._log
+        self._stderr.flush()
+        self._stderr.seek(0)
+        self._log = str(self._stderr.read())
+        return self._log
+
+    def __enter__(self) -> LiveServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        if self._stderr is not None:
+            self._log = self.log()
+            self._stderr.close()
+
+
+def _serve() -> None:
+    """Child side: bind 127.0.0.1:0, print the port, run uvicorn on that socket."""
+    import socket
+
+    import uvicorn
+
+    from app.main import create_app
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    print(sock.getsockname()[1], flush=True)
+    server = uvicorn.Server(uvicorn.Config(create_app(), log_level="warning", lifespan="on"))
+    server.run(sockets=[sock])
+
+
+if __name__ == "__main__":
+    if sys.argv[1:] == ["--serve"]:
+        _serve()
