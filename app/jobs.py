@@ -246,6 +246,7 @@ class JobManager:
         self._ctx = mp.get_context("spawn")
         self._threads = max(1, (os.cpu_count() or 1) // settings.workers)
         self._sweeper: asyncio.Task[None] | None = None
+        self._restarts = 0  # workers replaced after dying (crash, out of memory, killed on cancel)
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -420,7 +421,8 @@ class JobManager:
             states = [w.state for w in self._workers]
             return {
                 "workers": {"total": len(states), "idle": states.count("idle"), "busy": states.count("busy"),
-                            "starting": states.count("starting") + states.count("dead")},
+                            "starting": states.count("starting") + states.count("dead"),
+                            "restarts": self._restarts},
                 "queued": len(self._small) + len(self._large),
                 "running": states.count("busy"),
                 "pending_work": sum(j.estimate.work for j in self._jobs.values() if j.status in ("queued", "running")),
@@ -558,6 +560,7 @@ class JobManager:
             time.sleep(min(30.0, 0.5 * 2 ** w.failures))  # a worker that cannot start: back off
         with self._lock:
             if not self._stopping:
+                self._restarts += 1
                 self._spawn(w)
 
     def _on_message(self, w: _Worker, msg: tuple[Any, ...]) -> None:
