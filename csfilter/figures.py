@@ -33,6 +33,7 @@ from .style import COLORS, DASH, LABELS
 __all__ = [
     "confidence_figure",
     "find_browser",
+    "grid_figure",
     "sweep_figure",
     "tracking_figure",
     "write_figure",
@@ -245,6 +246,43 @@ def sweep_figure(
             fig.add_vline(x=default, line={"color": "#999", "width": 1, "dash": "dot"}, row=r, col=c)
     _layout(fig, title, subtitle)
     fig.update_layout(height=max(_HEIGHT, 330 * rows + 120), hovermode="closest")
+    return fig
+
+
+def grid_figure(
+    x_label: str,
+    x_values: Sequence[float],
+    y_label: str,
+    y_values: Sequence[float],
+    panels: Sequence[tuple[str, F64, str, str, float, float]],
+    title: str,
+    subtitle: str,
+) -> go.Figure:
+    """Heatmaps over a two-parameter grid, one panel per (filter, metric), values printed in the cells.
+
+    panels : (panel title, z (len(y_values), len(x_values)), cell text format e.g. ".2f",
+    colour scale name, zmin, zmax) each; two panels per row.
+    """
+    cols = 2
+    rows = math.ceil(len(panels) / cols)
+    fig = make_subplots(rows=rows, cols=cols, subplot_titles=[p[0] for p in panels],
+                        horizontal_spacing=0.14, vertical_spacing=0.2)
+    xs = [f"{v:g}" for v in x_values]
+    ys = [f"{v:g}" for v in y_values]
+    for k, (_, z, fmt, scale, zmin, zmax) in enumerate(panels):
+        r, c = k // cols + 1, k % cols + 1
+        bar_x = 0.43 if c == 1 else 1.0
+        bar_y = 1.0 - (r - 0.5) / rows
+        fig.add_trace(go.Heatmap(
+            x=xs, y=ys, z=z, zmin=zmin, zmax=zmax, colorscale=scale, texttemplate=f"%{{z:{fmt}}}",
+            textfont={"size": 13},
+            colorbar={"x": bar_x, "y": bar_y, "len": 0.9 / rows, "thickness": 12},
+            hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{z:{fmt}}}<extra></extra>",
+        ), row=r, col=c)
+        fig.update_xaxes(title_text=x_label, type="category", row=r, col=c)
+        fig.update_yaxes(title_text=y_label, type="category", row=r, col=c)
+    _layout(fig, title, subtitle)
+    fig.update_layout(height=max(_HEIGHT, 360 * rows + 120), hovermode="closest")
     return fig
 
 

@@ -279,6 +279,54 @@ def run_sweep(spec: SweepSpec, trials: int, seed: int) -> Sweep:
     return Sweep(spec, configs, runs)
 
 
+@dataclass(frozen=True)
+class GridSpec:
+    """A two-parameter grid (y-major) for the filters whose outcome depends on both."""
+
+    name: str
+    preset: str
+    x_param: str
+    x_label: str
+    x_values: tuple[float, ...]
+    y_param: str
+    y_label: str
+    y_values: tuple[float, ...]
+    filters: tuple[str, ...]
+    why: str
+
+
+GRID = GridSpec(
+    "noise_vs_bias", P, "input_noise", "filters' input noise σ_ε (N)", (0.25, 0.5, 1.0, 2.0, 4.0),
+    "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("nipf", "fspf"),
+    "NIPF and FSPF against both the filters' F/T error model σ_ε and the true F/T bias: whether they track and "
+    "predict contact depends on σ_ε relative to the bias.",
+)
+
+
+@dataclass
+class Grid:
+    spec: GridSpec
+    configs: list[list[RunConfig]]
+    runs: list[list[Experiment]]
+
+
+def run_grid(spec: GridSpec, trials: int, seed: int) -> Grid:
+    """Every (x, y) of ``spec`` with the same seed; rows are y values."""
+    configs = [[RunConfig.from_dict({
+        "preset": spec.preset, "params": {spec.x_param: x, spec.y_param: y}, "trials": trials, "seed": seed,
+        "traces": "none", "filters": list(spec.filters), "models": list(MODEL_NAMES), "kalman": False})
+        for x in spec.x_values] for y in spec.y_values]
+    runs = [[run_experiment(f"{spec.name}[{c.params.input_noise:g},{c.params.ft_bias:g}]", c, count_distinct=False)
+             for c in row] for row in configs]
+    return Grid(spec, configs, runs)
+
+
+def _grid_table(grid: Grid, metric: str) -> dict[str, list[list[dict[str, float | int | None]]]]:
+    """pair → [y][x] summaries of ``metric``."""
+    pairs = [f"{f}/{m}" for f in grid.spec.filters for m in MODEL_NAMES]
+    return {p: [[summarize(r.per_trial[p][metric]) for r in row] for row in grid.runs] for p in pairs}
+
+
 # --------------------------------------------------------------------------- claims
 @dataclass(frozen=True)
 class Check:
@@ -623,9 +671,20 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
         "id": claim.id, "figure": claim.figure, "statement": claim.statement, "reading": claim.reading,
         "metrics": {m: {"unit": (DERIVED.get(m) or METRICS.get(m) or ("", m))[0], "label": _metric_label(m)} for m in claim.metrics},
         "experiments": list(claim.experiments), "checks": checks, "values": values, "holds": holds,
-        "marginal": marginal, "verdict": verdict, "failed_checks": [c["description"] for c in checks if not c["passed"]],
+        "marginal": marginal, "verdict": verdict, "failed_checks": [_failed_text(c) for c in checks if not c["passed"]],
         "sweeps": list(claim.sweeps),
     }
+
+
+def _failed_text(ch: dict[str, Any]) -> str:
+    """A failing check with its measured value and interval."""
+    def f(x: float | None) -> str:
+        if x is None:
+            return "–"
+        return _fmt(x, ch["metric"]) if ch["kind"] in ("mean", "diff") else f"{x:.3g}"
+
+    ci = "" if ch["ci95"] is None else f" [95 % CI {f(ch['ci95'][0])}, {f(ch['ci95'][1])}]"
+    return f"{ch['description']}: measured {f(ch['value'])}{ci}"
 
 
 # --------------------------------------------------------------------------- the report
@@ -637,6 +696,7 @@ class Report:
     quick: bool
     experiments: dict[str, Experiment]
     sweeps: dict[str, Sweep]
+    grid: Grid
     claims: list[dict[str, Any]]
     sweep_claims: dict[str, dict[str, list[bool]]]
     figures: list[dict[str, Any]]
@@ -670,6 +730,10 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
         sweeps[spec.name] = run_sweep(spec, trials, seed)
         say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
             f"{time.perf_counter() - ts:.1f} s")
+    ts = time.perf_counter()
+    grid = run_grid(GRID, trials, seed)
+    say(f"  grid {GRID.name} ({len(GRID.x_values)} × {len(GRID.y_values)} values, {', '.join(GRID.filters)}): "
+        f"{time.perf_counter() - ts:.1f} s")
     claims = [evaluate_claim(c, exps, sweeps, seed=seed) for c in CLAIMS]
     by_id = {c.id: c for c in CLAIMS}
     sweep_claims: dict[str, dict[str, list[bool]]] = {}
@@ -680,10 +744,10 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
                   for run in sw.runs]
             for cid in spec.claims
         }
-    engine = sum(e.result.elapsed_s for e in exps.values()) + sum(
-        r.result.elapsed_s for s in sweeps.values() for r in s.runs)
-    psteps = sum(_particle_steps(e) for e in exps.values()) + sum(_particle_steps(r) for s in sweeps.values() for r in s.runs)
-    report = Report(out, trials, seed, quick, exps, sweeps, claims, sweep_claims, [], None, 0.0, engine, psteps)
+    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row)]
+    engine = sum(e.result.elapsed_s for e in every)
+    psteps = sum(_particle_steps(e) for e in every)
+    report = Report(out, trials, seed, quick, exps, sweeps, grid, claims, sweep_claims, [], None, 0.0, engine, psteps)
     say("  writing figures …")
     _write_figures(report, png)
     report.wall_time_s = time.perf_counter() - t0
@@ -742,13 +806,34 @@ def _write_figures(report: Report, png: bool) -> None:
         F.write_figure(fig, report.out / f"{stem}.html")
         report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "sweep", "title": title,
                                "experiment": spec.preset, "model": None})
+    g = report.grid
+    panels = []
+    sigma_o = float(g.configs[0][0].params.obs_noise)
+    for f in g.spec.filters:
+        pair = f"{f}/rigid"
+        rmse = _grid_table(g, "rmse_pos_pre")[pair]
+        acc = _grid_table(g, "acceptable")[pair]
+        z_rmse = np.array([[np.nan if s["mean"] is None else float(s["mean"]) / sigma_o for s in row] for row in rmse])
+        z_acc = np.array([[np.nan if s["mean"] is None else float(s["mean"]) for s in row] for row in acc])
+        panels.append((f"{LABELS[f]} (rigid): pre-contact RMSE / σ_o (≤ 1: tracks)", z_rmse, ".2g", "RdYlGn_r", 0.0, 4.0))
+        panels.append((f"{LABELS[f]} (rigid): fraction of trials acceptable", z_acc, ".2f", "RdYlGn", 0.0, 1.0))
+    stem = f"grid_{g.spec.name}"
+    fig = F.grid_figure(g.spec.x_label, g.spec.x_values, g.spec.y_label, g.spec.y_values, panels,
+                        "NIPF and FSPF under a biased F/T sensor: input noise σ_ε against the bias (physical-like)",
+                        f"{report.trials} trials per cell, seed {report.seed}; rigid model shown (compliant in "
+                        "claims.md); RMSE colour scale clipped at 4 σ_o")
+    figs.append(fig)
+    paths.append(report.out / f"{stem}.png")
+    F.write_figure(fig, report.out / f"{stem}.html")
+    report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "grid", "title": "NIPF and FSPF: "
+                           "σ_ε against the F/T bias", "experiment": g.spec.preset, "model": "rigid"})
     if png:
         note = F.write_pngs(figs, paths)
         report.png_note = note
         if note is None:
-            for f, pth in zip(report.figures, paths, strict=True):
+            for entry, pth in zip(report.figures, paths, strict=True):
                 if pth.exists():
-                    f["png"] = pth.name
+                    entry["png"] = pth.name
     else:
         report.png_note = "PNGs not requested (--no-png)"
 
@@ -798,6 +883,13 @@ def _write_data(report: Report) -> None:
         _write_json(out / "results" / f"sweep_{name}.json",
                     {"param": sw.spec.param, "values": list(sw.spec.values),
                      "runs": [_result_doc(r) for r in sw.runs]})
+    g = report.grid
+    cfg_doc["grid"] = {"preset": g.spec.preset, "x_param": g.spec.x_param, "x_values": list(g.spec.x_values),
+                       "y_param": g.spec.y_param, "y_values": list(g.spec.y_values),
+                       "configs": [[c.to_dict() for c in row] for row in g.configs]}
+    _write_json(out / "results" / f"grid_{g.spec.name}.json",
+                {"x_param": g.spec.x_param, "x_values": list(g.spec.x_values), "y_param": g.spec.y_param,
+                 "y_values": list(g.spec.y_values), "runs": [[_result_doc(r) for r in row] for row in g.runs]})
     _write_json(out / "config.json", cfg_doc)
     claims_doc = {
         "csfilter_version": __version__, "trials": report.trials, "seed": report.seed, "quick": report.quick,
@@ -823,6 +915,10 @@ def _write_data(report: Report) -> None:
              "metrics": _sweep_table(s)}
             for n, s in report.sweeps.items()
         ],
+        "grid": {"name": g.spec.name, "preset": g.spec.preset, "x_param": g.spec.x_param,
+                 "x_values": list(g.spec.x_values), "y_param": g.spec.y_param, "y_values": list(g.spec.y_values),
+                 "why": g.spec.why, "layout": "metric → filter/model → [y][x] summary",
+                 "metrics": {m: _grid_table(g, m) for m in ("rmse_pos_pre", "acceptable", "false_alarm", "post_confidence")}},
         "figures": report.figures, "png_note": report.png_note,
     }
     _write_json(out / "claims.json", claims_doc)
@@ -933,6 +1029,17 @@ def _write_markdown(report: Report) -> None:
                       "| --- |" + " --- |" * len(sw.spec.values)]
             for pair, per_value in table[metric].items():
                 lines.append(f"| {pair} | " + " | ".join(_fmt(s["mean"], metric) for s in per_value) + " |")  # type: ignore[arg-type]
+            lines.append("")
+    g = report.grid
+    lines += [f"## Grid: {g.spec.x_label} × {g.spec.y_label} ({g.spec.preset}), `grid_{g.spec.name}.html`", "",
+              g.spec.why, ""]
+    for metric in ("rmse_pos_pre", "acceptable"):
+        for pair, grid_cells in _grid_table(g, metric).items():
+            lines += [f"Mean {metric} of {pair} (rows: {g.spec.y_label}; columns: {g.spec.x_label}):", "",
+                      "| bias \\ σ_ε | " + " | ".join(f"{v:g}" for v in g.spec.x_values) + " |",
+                      "| --- |" + " --- |" * len(g.spec.x_values)]
+            for y, grid_row in zip(g.spec.y_values, grid_cells, strict=True):
+                lines.append(f"| {y:g} | " + " | ".join(_fmt(c["mean"], metric) for c in grid_row) + " |")  # type: ignore[arg-type]
             lines.append("")
     lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
     lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]

@@ -270,10 +270,30 @@ def test_pages_render_offline_in_chromium(out: Path) -> None:
                 page.goto((out / name).as_uri())
                 if name != "index.html":
                     page.wait_for_selector(".plotly .main-svg", timeout=15_000)
-                    assert page.locator(".plotly .legend").count() >= 1, name
+                    # a legend (line figures) or colour bars (the heatmap grid) says what is drawn
+                    assert page.locator(".plotly .legend, .plotly .colorbar").count() >= 1, name
                 page.screenshot(path=str(ARTIFACTS / f"reproduce_{Path(name).stem}.png"), full_page=name == "index.html")
             assert not errors, errors
             outside = [u for u in requests if not u.startswith(("file://", "data:", "blob:", "about:"))]
             assert not outside, outside
         finally:
             browser.close()
+
+
+def test_png_rendering_uses_a_local_browser(tmp_path: Path) -> None:
+    # kaleido ≥ 1 drives the installed Chromium (never a downloaded one); without either, the
+    # reproduction skips PNGs with a message instead of failing.
+    import importlib.util
+
+    import plotly.graph_objects as go
+
+    from csfilter.figures import find_browser, write_pngs
+
+    fig = go.Figure(go.Scatter(x=[0, 1], y=[0, 1]))
+    path = tmp_path / "f.png"
+    note = write_pngs([fig], [path])
+    if importlib.util.find_spec("kaleido") is None or find_browser() is None:
+        assert note is not None and "skipped" in note
+        return
+    assert note is None
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
