@@ -119,7 +119,8 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
         fig.add_trace(go.Scatter(x=t, y=mean - tx, mode="lines", line={"color": color, "width": 2, "dash": dash},
                                  name=f"{label} error", legendgroup=name, showlegend=False), row=2, col=1)
         fig.add_trace(go.Scatter(x=t, y=single - tx, mode="lines", line={"color": color, "width": 1, "dash": "dot"},
-                                 name=f"{label} single run", legendgroup=name, showlegend=False), row=2, col=1)
+                                 opacity=0.75, name=f"{label} single run", legendgroup=name, showlegend=False),
+                      row=2, col=1)
     # legend entries explaining the line styles
     fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
                              name="dotted: single run (trial 0)"), row=2, col=1)
@@ -142,8 +143,8 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
     top = max(top, 0.5)
     fig.update_yaxes(range=[-1.1 * top, 1.1 * top], row=2, col=1)
     _layout(fig, title, f"{result.trials} trials, {result.config.params.particles} particles, "
-            f"{model} model shown (before contact both models coincide); mean over trials, 10–90 % band, "
-            f"dotted: trial 0")
+            f"{model} model shown (both coincide before contact); mean, 10–90 % band, dotted: trial 0; "
+            "the Kalman filter knows no wall (valid before contact only)")
     _onset(fig, onset, rows=(1, 2))
     return fig
 

@@ -1105,7 +1105,7 @@ def _write_index(report: Report) -> None:
 (engine {report.engine_time_s:.1f} s). csfilter {e(__version__)}.
 The <i>physical-like</i> experiment is simulated (biased F/T sensor, stiff compliant wall, friction, guarded move),
 not recorded data. Configs: <a href="config.json">config.json</a>, <code>configs/</code> (each runnable with
-<code>csfilter run configs/NAME.json</code>); claims: <a href="claims.md">claims.md</a>,
+<code>csfilter run configs/NAME.json --traces none</code>: the same per-trial metrics, bit for bit); claims: <a href="claims.md">claims.md</a>,
 <a href="claims.json">claims.json</a>.</p>
 <p class="key">{key}</p>
 <h2>Claims</h2>
