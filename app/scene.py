@@ -1,0 +1,277 @@
+"""The viser drawing of one live session: wall, palm, true position, particle clouds, estimates.
+
+Scene units are millimetres and the wall face is the origin: a position ``x`` (m) is drawn at
+``X = (x − x_w) · 1000``, so the palm approaches from ``X < 0`` and millimetre-level motion is
+a visible distance on screen. The contact normal is the scene's X axis; Z is up.
+
+Each running (filter, model) pair gets its own *lane*, a strip at its own Y, so the clouds of
+several filters never overlap. In its lane a particle is a point at its position X, lifted by
+its weight (``Z = 0.3 + 6 · w / max w`` mm: the cloud reads as a weighted histogram) and shaded
+from pale (low weight) to the filter's colour (``csfilter.style.COLORS``, as in the charts and
+figures). Particles in contact with the wall are drawn again as larger diamonds in a highlight
+colour. The estimate is a bar at the weighted mean with a translucent ±σ band. The palm is a
+translucent block whose front face is the true position, marked by a thin plate across all
+lanes. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
+resampling the particles are exchangeable, so a fixed subset of indices is a fair sample); the
+charts use them all.
+
+:func:`layout` and :func:`cloud_arrays` are pure (numpy in, numpy out, testable without a
+browser); :class:`SceneView` sends them to one viser client (``client.scene``, never the shared
+``server.scene``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from csfilter.style import LABELS, rgb
+
+F64 = NDArray[np.float64]
+MAX_SHOWN = 400  # particles drawn per filter
+LANE_PITCH = 9.0  # mm between lane centres
+LANE_JITTER = 1.6  # mm: half-width of the band a lane's particles are spread over in Y
+WEIGHT_HEIGHT = 6.0  # mm: Z of the heaviest particle
+PALM_DEPTH = 20.0  # mm: drawn length of the palm block behind its face
+CONTACT_RGB = (255, 196, 0)  # highlight of particles in contact (amber)
+
+
+@dataclass(frozen=True)
+class Lane:
+    pair: tuple[str, str]
+    name: str  # "nipf/rigid"
+    label: str  # "NIPF · rigid"
+    y: float  # mm
+    rgb: tuple[int, int, int]
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where everything goes, for one config. Lengths in mm (scene units)."""
+
+    lanes: tuple[Lane, ...]
+    wall_m: float  # wall position, m
+    x_min: float  # left end of the drawn track, mm (scene X)
+    half_width: float  # half the Y extent covering all lanes, mm
+
+    def scene_x(self, x_m: F64 | float) -> F64:
+        """Scene X (mm, wall face at 0) of positions ``x_m`` (m)."""
+        return (np.asarray(x_m, np.float64) - self.wall_m) * 1000.0
+
+
+def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float) -> Layout:
+    """Lanes for ``pairs`` (filter-major, as in ``RunConfig.pairs``), centred on Y = 0."""
+    n = len(pairs)
+    lanes = tuple(
+        Lane(pair=p, name=f"{p[0]}/{p[1]}", label=f"{LABELS[p[0]]} · {p[1]}",
+             y=float((n - 1) / 2.0 - i) * LANE_PITCH, rgb=rgb(p[0]))
+        for i, p in enumerate(pairs)
+    )
+    start = min((x0 - wall) * 1000.0, -5.0)
+    x_min = float(np.floor(start / 10.0) * 10.0 - 10.0)
+    return Layout(lanes, float(wall), x_min, n * LANE_PITCH / 2.0 + 2.0)
+
+
+def subset(n: int, seed: int = 0) -> NDArray[np.int64]:
+    """The fixed indices drawn when a filter has more than :data:`MAX_SHOWN` particles."""
+    if n <= MAX_SHOWN:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, MAX_SHOWN, replace=False))
+
+
+def _jitter(n: int) -> F64:
+    # Deterministic spread of particle i across the lane band (golden-ratio sequence).
+    return ((np.arange(n) * 0.6180339887498949) % 1.0 - 0.5) * 2.0 * LANE_JITTER
+
+
+def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int]) -> dict[str, Any]:
+    """Point arrays for one lane from its particles ``snap`` (n, 4): x (m), v, weight, contact.
+
+    Returns ``points`` (n, 3) float32 mm, ``colors`` (n, 3) uint8, ``contact_points`` (k, 3)
+    float32, the weighted ``mean`` and ``std`` (scene mm).
+    """
+    x = lay.scene_x(snap[:, 0])
+    w = np.clip(np.nan_to_num(snap[:, 2]), 0.0, None)
+    total = float(w.sum())
+    wn = w / total if total > 0 else np.full(len(w), 1.0 / max(len(w), 1))
+    rel = wn / wn.max() if wn.size and wn.max() > 0 else np.zeros_like(wn)
+    y = lane.y + _jitter(len(x))
+    z = 0.3 + WEIGHT_HEIGHT * rel
+    pts = np.stack([x, y, z], axis=1).astype(np.float32)
+    shade = (0.25 + 0.75 * rel)[:, None]
+    cols = (np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade)
+    contact = snap[:, 3] > 0.5
+    mean = float((wn * x).sum()) if x.size else 0.0
+    std = float(np.sqrt(max((wn * (x - mean) ** 2).sum(), 0.0))) if x.size else 0.0
+    return {
+        "points": pts,
+        "colors": np.clip(np.rint(cols), 0, 255).astype(np.uint8),
+        "contact_points": pts[contact],
+        "mean": mean,
+        "std": std,
+    }
+
+
+def camera_pose(lay: Layout, view: str, palm_x_mm: float = 0.0) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """``(position, look_at, vertical fov in radians)`` for a named view: ``approach`` (the whole
+    track, from the front and above), ``palm`` (close up on the palm's face and the wall) or
+    ``top`` (from straight above)."""
+    fov = math.radians(30.0)
+    aspect = 1.6  # typical width / height of the scene panel
+    half_h = math.atan(math.tan(fov / 2.0) * aspect)  # horizontal half-angle
+    if view == "palm":
+        cx = min(palm_x_mm, 0.0) * 0.5 + 2.0
+        half = max(16.0, -min(palm_x_mm, 0.0) * 0.5 + 14.0)
+        d = half / math.tan(half_h)
+        el = math.radians(40.0)
+        return (cx - 0.2 * d, -d * math.cos(el), d * math.sin(el)), (cx, 0.0, 2.0), fov
+    x_left = lay.x_min - 4.0
+    x_right = 34.0  # the lane labels stand right of the wall
+    cx = (x_left + x_right) / 2.0
+    half = max((x_right - x_left) / 2.0, lay.half_width * 1.1)
+    d = half / math.tan(half_h) * 1.05
+    if view == "top":
+        return (cx, -0.02 * d, d * 1.1), (cx, 0.0, 0.0), fov
+    el = math.radians(50.0)
+    return (cx, -d * math.cos(el), d * math.sin(el)), (cx, -lay.half_width * 0.1, 0.0), fov
+
+
+class SceneView:
+    """The drawing of one session in one viser client's own scene (``client.scene``)."""
+
+    def __init__(self, client: Any, dark: bool = False):
+        self.client = client
+        self.dark = dark
+        self.lay: Layout | None = None
+        self._nodes: dict[str, Any] = {}
+
+    @property
+    def pale(self) -> tuple[int, int, int]:
+        return (70, 74, 84) if self.dark else (225, 228, 235)
+
+    def build(self, lay: Layout, view: str = "approach") -> None:
+        """(Re)create every node for ``lay`` and frame the camera."""
+        sc = self.client.scene
+        with self.client.atomic():
+            for h in self._nodes.values():
+                h.remove()
+            self._nodes = {}
+            self.lay = lay
+            hw = lay.half_width
+            grid_len = -lay.x_min + 10.0
+            ink = (235, 235, 240) if self.dark else (30, 30, 35)
+            self._nodes["grid"] = sc.add_grid(
+                "/csf/grid", width=grid_len, height=2 * hw, plane="xy", cell_size=1.0, section_size=10.0,
+                cell_color=(90, 90, 100) if self.dark else (215, 215, 222),
+                section_color=(140, 140, 150) if self.dark else (150, 150, 160),
+                position=(lay.x_min + grid_len / 2.0, 0.0, -0.05), shadow_opacity=0.0,
+            )
+            self._nodes["wall"] = sc.add_box(
+                "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
+                position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
+            )
+            self._nodes["wall_label"] = sc.add_label(
+                "/csf/wall_label", "wall", position=(1.0, hw + 3.0, 23.0), font_screen_scale=1.3,
+                anchor="bottom-left",
+            )
+            for x in np.arange(lay.x_min, 0.1, 10.0):
+                self._nodes[f"tick{x:g}"] = sc.add_label(
+                    f"/csf/ticks/t{int(-x)}", f"{x:g} mm", position=(float(x), -hw - 1.0, 0.0),
+                    font_screen_scale=0.95, anchor="top-center",
+                )
+            self._nodes["palm"] = sc.add_box(
+                "/csf/palm", color=(120, 130, 150), dimensions=(PALM_DEPTH, 2 * hw, 6.0), opacity=0.45,
+                position=(lay.x_min - PALM_DEPTH / 2.0, 0.0, -3.5), cast_shadow=False, receive_shadow=False,
+            )
+            self._nodes["truth"] = sc.add_box(
+                "/csf/truth", color=ink, dimensions=(0.25, 2 * hw, 14.0), opacity=0.85,
+                position=(lay.x_min, 0.0, 3.0), cast_shadow=False, receive_shadow=False,
+            )
+            self._nodes["truth_label"] = sc.add_label(
+                "/csf/truth/label", "true palm", position=(0.0, hw + 1.0, 7.5), font_screen_scale=1.1,
+                anchor="bottom-center",
+            )
+            for lane in lay.lanes:
+                key = lane.name
+                base = f"/csf/lanes/{key.replace('/', '_')}"
+                self._nodes[key + ":label"] = sc.add_label(
+                    base + "/label", lane.label, position=(7.0, lane.y, 0.5),
+                    font_screen_scale=1.15, anchor="center-left",
+                )
+                self._nodes[key + ":strip"] = sc.add_box(
+                    base + "/strip", color=lane.rgb, dimensions=(-lay.x_min, 2 * LANE_JITTER + 1.0, 0.05),
+                    opacity=0.13, position=(lay.x_min / 2.0, lane.y, 0.0), cast_shadow=False, receive_shadow=False,
+                )
+                self._nodes[key + ":band"] = sc.add_box(
+                    base + "/band", color=lane.rgb, dimensions=(0.1, 2 * LANE_JITTER + 1.0, 0.4), opacity=0.3,
+                    position=(lay.x_min, lane.y, 0.0), cast_shadow=False, receive_shadow=False,
+                )
+                self._nodes[key + ":est"] = sc.add_box(
+                    base + "/estimate", color=lane.rgb, dimensions=(0.35, 2 * LANE_JITTER + 2.0, 1.2),
+                    position=(lay.x_min, lane.y, -0.6), cast_shadow=False, receive_shadow=False,
+                )
+                self._nodes[key + ":cloud"] = sc.add_point_cloud(
+                    base + "/particles", points=np.zeros((1, 3), np.float32), colors=lane.rgb,
+                    point_size=0.7, point_shape="circle", precision="float32", point_shading="flat",
+                )
+                self._nodes[key + ":contact"] = sc.add_point_cloud(
+                    base + "/contact", points=np.zeros((1, 3), np.float32), colors=CONTACT_RGB,
+                    point_size=1.3, point_shape="diamond", precision="float32", point_shading="flat",
+                    visible=False,
+                )
+        self.frame_camera(view)
+
+    def frame_camera(self, view: str, palm_x_mm: float = 0.0) -> None:
+        if self.lay is None:
+            return
+        pos, look, fov = camera_pose(self.lay, view, palm_x_mm)
+        cam = self.client.camera
+        with self.client.atomic():
+            cam.fov = fov
+            cam.up_direction = (0.0, 0.0, 1.0)
+            cam.position = pos  # moves look_at along; then aim
+            cam.look_at = look
+
+    def update(self, true_x: float | None, snaps: dict[tuple[str, str], F64]) -> None:
+        """Move the palm to ``true_x`` (m) and redraw each lane's particles ``snaps[pair]`` (n, 4)."""
+        lay = self.lay
+        if lay is None:
+            return
+        with self.client.atomic():
+            if true_x is not None and np.isfinite(true_x):
+                tx = float(lay.scene_x(true_x))
+                self._nodes["palm"].position = (tx - PALM_DEPTH / 2.0, 0.0, -3.5)
+                self._nodes["truth"].position = (tx, 0.0, 3.0)
+            for lane in lay.lanes:
+                snap = snaps.get(lane.pair)
+                if snap is None or len(snap) == 0:
+                    continue
+                arr = cloud_arrays(lay, lane, snap, self.pale)
+                cloud = self._nodes[lane.name + ":cloud"]
+                cloud.points = arr["points"]
+                cloud.colors = arr["colors"]
+                cp = arr["contact_points"]
+                ch = self._nodes[lane.name + ":contact"]
+                if len(cp):
+                    ch.points = cp
+                    ch.visible = True
+                else:
+                    ch.visible = False
+                self._nodes[lane.name + ":est"].position = (arr["mean"], lane.y, -0.6)
+                band = self._nodes[lane.name + ":band"]
+                band.position = (arr["mean"], lane.y, 0.0)
+                band.scale = (max(2.0 * arr["std"], 0.05) / 0.1, 1.0, 1.0)
+
+    def node_names(self) -> list[str]:
+        """Scene-tree names this view created (for tests and diagnostics)."""
+        return sorted(getattr(h, "name", k) for k, h in self._nodes.items())
+
+    def set_dark(self, dark: bool, view: str | None = None) -> None:
+        self.dark = dark
+        if self.lay is not None:
+            self.build(self.lay, view or "approach")

@@ -1,0 +1,247 @@
+"""Live dashboard, API level: a real uvicorn on 127.0.0.1, the page's WebSocket protocol spoken by a
+test client. A session starts, streams steps, applies a parameter change from t = 0 with the same
+seed, rejects an invalid one with a clear message, exports what `csfilter run` and POST /api/runs
+accept, and is cleaned up when its tab goes away.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from conftest_web import Server, live_server, wait_for  # noqa: F401  (fixture)
+
+from csfilter.params import RunConfig
+from csfilter.runner import run as run_config
+
+pytestmark = pytest.mark.server
+
+# The page's numbers are rounded for the wire: confidence to 4 decimals, positions (mm) to 5.
+CONF_TOL = 0.5e-4 + 1e-12
+POS_TOL_MM = 0.5e-5 + 1e-9
+
+
+class Page:
+    """The page's side of /api/live/ws, with timeouts so a broken server fails instead of hanging."""
+
+    def __init__(self, server: Server, session: str | None = None):
+        from websockets.sync.client import connect
+
+        url = server.url.replace("http", "ws") + "/api/live/ws" + (f"?session={session}" if session else "")
+        self.ws = connect(url, open_timeout=10, max_size=64 << 20)
+        self.log: list[dict[str, Any]] = []
+        self.hello = self.wait("hello")
+        self.sid: str = self.hello["session"]
+        self.run = self.wait("run")
+
+    def send(self, **msg: Any) -> None:
+        self.ws.send(json.dumps(msg))
+
+    def recv(self, timeout: float = 10.0) -> dict[str, Any]:
+        m: dict[str, Any] = json.loads(self.ws.recv(timeout=timeout))
+        self.log.append(m)
+        return m
+
+    def wait(self, kind: str, timeout: float = 15.0, **match: Any) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout
+        while True:
+            m = self.recv(max(0.01, deadline - time.monotonic()))
+            if m["type"] == kind and all(m.get(k) == v for k, v in match.items()):
+                return m
+            if m["type"] == "fatal":
+                raise AssertionError(m["message"])
+
+    def collect(self, gen: int, until_row: int, timeout: float = 20.0) -> dict[str, Any]:
+        """Concatenate the ``steps`` of run ``gen`` until ``until_row`` steps are in."""
+        data: dict[str, Any] = {"time": [], "conf": {}, "x": {}, "true_x": [], "starts": []}
+        deadline = time.monotonic() + timeout
+        n = 0
+        while n < until_row:
+            m = self.recv(max(0.01, deadline - time.monotonic()))
+            if m["type"] != "steps" or m["gen"] != gen:
+                continue
+            assert m["start"] == n, "steps must arrive in order, without gaps"
+            data["starts"].append(m["start"])
+            data["time"] += m["time"]
+            data["true_x"] += m["true_x"]
+            for k in ("conf", "x"):
+                for name, v in m[k].items():
+                    data[k].setdefault(name, []).extend(v)
+            n += len(m["time"])
+        return data
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+@pytest.fixture
+def page(live_server: Server) -> Iterator[Page]:  # noqa: F811
+    p = Page(live_server)
+    yield p
+    p.close()
+
+
+def _conf(result: Any, name: str) -> np.ndarray:
+    return np.asarray(result.trace(name, "confidence"))
+
+
+def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, live_server: Server) -> None:  # noqa: F811
+    run = page.run
+    assert run["steps"] == 500 and run["target"] == 0
+    assert [p["name"] for p in run["pairs"]] == ["sir/rigid", "nipf/rigid", "nspf/rigid", "pjpf/rigid", "fspf/rigid"]
+    assert all(p["description"] for p in run["pairs"])
+    page.send(type="speed", value=5.0)
+    page.send(type="play")
+    data = page.collect(run["gen"], 500)
+    assert len(data["starts"]) > 3, "playback must stream the run in several small messages, not at once"
+    t = np.asarray(data["time"])
+    assert np.allclose(np.diff(t), run["dt"], rtol=1e-9)
+    # The stream is the engine's run: same config and seed as `csfilter run` gives the same numbers.
+    ref = run_config(RunConfig.from_dict(run["config"]))
+    for name in data["conf"]:
+        np.testing.assert_allclose(data["conf"][name], _conf(ref, name), rtol=0, atol=CONF_TOL)
+        np.testing.assert_allclose(data["x"][name], np.asarray(ref.trace(name, "mean_x")) * 1e3, rtol=0, atol=POS_TOL_MM)
+    done = page.wait("state", done=True)
+    assert done["row"] == 500 and not done["playing"]
+    sess = live_server.manager.get(page.sid)
+    assert sess is not None and sess.describe()["row"] == 500
+
+
+def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> None:
+    page.send(type="config", config={"filters": ["nipf", "nspf"], "models": ["rigid", "compliant"]})
+    r1 = page.wait("run")
+    page.send(type="step", n=300)
+    a = page.collect(r1["gen"], 300)
+    page.wait("state", row=300)
+    # Change K: the run is recomputed from t = 0 up to the playhead (300) at once.
+    t0 = time.perf_counter()
+    page.send(type="config", config={"filters": ["nipf", "nspf"], "models": ["rigid", "compliant"], "params": {"stiffness": 3e4}})
+    r2 = page.wait("run")
+    assert r2["gen"] > r1["gen"] and r2["target"] == 300 and r2["config"]["params"]["stiffness"] == 3e4
+    b = page.collect(r2["gen"], 300)
+    latency = time.perf_counter() - t0
+    # The same seed: K only enters the compliant model, so rigid filters are bit-identical.
+    for f in ("nipf", "nspf"):
+        assert a["conf"][f"{f}/rigid"] == b["conf"][f"{f}/rigid"]
+    assert a["true_x"] == b["true_x"]
+    assert any(a["conf"][f"{f}/compliant"] != b["conf"][f"{f}/compliant"] for f in ("nipf", "nspf"))
+    # "Within a fraction of a second" for the default size (2 cores shared with other tests: 1.5 s bound).
+    assert latency < 1.5, f"parameter change took {latency:.3f} s to reach the page"
+
+
+def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:  # noqa: F811
+    before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    cases = [
+        ({"models": ["compliant"], "params": {"stiffness": 1e7}}, "params.stiffness", "unstable"),
+        ({"params": {"damping": 5000.0}}, "params.damping", "unstable"),
+        ({"params": {"obs_noise": -1.0}}, "params.obs_noise", "allowed range"),
+        ({"params": {"particles": 10_000_000}}, "params.particles", "live dashboard"),
+        ({"filters": []}, "filters", "non-empty"),
+        ({"params": {"nonsense": 1}}, "params.nonsense", "unknown parameter"),
+    ]
+    for cfg, path, words in cases:
+        page.send(type="config", config=cfg)
+        m = page.wait("invalid")
+        msgs = {e["path"]: e["message"] for e in m["errors"]}
+        assert path in msgs and words in msgs[path], (cfg, msgs)
+    page.send(type="speed", value=-3)
+    assert page.wait("invalid")["errors"][0]["path"] == "speed"
+    after = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    assert after == before
+
+
+def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
+    from csfilter.cli import main as cli_main
+
+    page.send(type="config", config={"filters": ["sir", "fspf"], "models": ["compliant"], "seed": 7, "params": {"ft_bias": 0.5}})
+    page.wait("run")
+    base = f"{live_server.url}/api/live/sessions/{page.sid}"
+    cfg = httpx.get(f"{base}/config").json()
+    assert cfg["seed"] == 7 and cfg["params"]["ft_bias"] == 0.5 and cfg["filters"] == ["sir", "fspf"]
+    assert RunConfig.from_dict(cfg).to_dict() == cfg
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(cfg))
+    out = tmp_path / "result.json"
+    assert cli_main(["run", str(path), "--out", str(out), "--quiet"]) == 0
+    cli_result = json.loads(out.read_text())
+    rest = httpx.post(f"{live_server.url}/api/runs", json=cfg, timeout=60)
+    assert rest.status_code == 200, rest.text
+    exported = httpx.get(f"{base}/result.json", timeout=60)
+    assert exported.status_code == 200 and "attachment" in exported.headers["content-disposition"]
+    doc = exported.json()
+    assert doc["config"] == cfg
+    # Same config, same seed: the dashboard export, the CLI and REST give the same numbers.
+    for other in (cli_result, rest.json()):
+        assert other["traces"]["single"] == doc["traces"]["single"]
+    csv = httpx.get(f"{base}/result.csv", timeout=60)
+    assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
+    header = csv.text.splitlines()[0].split(",")
+    assert "sir/compliant:confidence" in header and len(csv.text.splitlines()) == 1 + cfg["params"]["steps"]
+
+
+def test_reconnect_resumes_the_session_with_its_data(live_server: Server) -> None:  # noqa: F811
+    a = Page(live_server)
+    a.send(type="step", n=120)
+    a.wait("state", row=120)
+    sid = a.sid
+    a.close()
+    b = Page(live_server, session=sid)
+    try:
+        assert b.sid == sid
+        data = b.collect(b.run["gen"], 120)
+        assert len(data["time"]) == 120
+        # A second tab asking for a session another tab holds gets its own.
+        c = Page(live_server, session=sid)
+        assert c.sid != sid
+        c.close()
+    finally:
+        b.close()
+
+
+def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server) -> None:  # noqa: F811
+    m = live_server.manager
+    wait_for(lambda: not m.sessions, timeout=10, what="earlier sessions to be reaped")
+    pages = [Page(live_server) for _ in range(m.settings.max_sessions)]
+    assert len(m.sessions) == m.settings.max_sessions
+    from websockets.sync.client import connect
+
+    with connect(live_server.url.replace("http", "ws") + "/api/live/ws", open_timeout=10) as ws:
+        msg = json.loads(ws.recv(timeout=10))
+    assert msg["type"] == "fatal" and "CSFILTER_LIVE_MAX_SESSIONS" in msg["message"]
+    listed = httpx.get(f"{live_server.url}/api/live/sessions").json()
+    assert listed["count"] == m.settings.max_sessions and listed["limit"] == m.settings.max_sessions
+    for p in pages:
+        p.close()
+    # grace_s = 1 s in the test server; the reaper runs every 0.2 s.
+    wait_for(lambda: not m.sessions, timeout=10, what="closed tabs' sessions to be dropped")
+    assert httpx.get(f"{live_server.url}/api/live/sessions/{pages[0].sid}/config").status_code == 404
+
+
+def test_idle_sessions_are_dropped(live_server: Server) -> None:  # noqa: F811
+    p = Page(live_server)
+    sess = live_server.manager.get(p.sid)
+    assert sess is not None
+    sess.last_seen -= live_server.manager.settings.idle_s + 1  # as if silent for longer than idle_s
+    m = p.wait("fatal", timeout=10)
+    assert "idle" in m["message"]
+    wait_for(lambda: p.sid not in live_server.manager.sessions, timeout=5, what="the idle session to go")
+    p.close()
+
+
+def test_playback_speed_is_respected(page: Page) -> None:
+    page.send(type="speed", value=0.05)
+    page.wait("state", speed=0.05)
+    page.send(type="play")
+    t0 = time.monotonic()
+    time.sleep(1.0)
+    page.send(type="pause")
+    st = page.wait("state", playing=False)
+    elapsed = time.monotonic() - t0
+    # 0.05× real time at dt = 2 ms is 25 steps per second: an upper bound (a slow machine only
+    # lags) with one frame of slack.
+    assert 1 <= st["row"] <= 25 * elapsed + 2
