@@ -204,10 +204,13 @@ class Job:
     reason: str | None = None
     result_json: bytes | None = None
     result_csv: bytes | None = None
+    csv_pending: bool = False  # the worker is still writing the CSV (sent after the JSON)
+    csv_error: str | None = None
     result_bytes: int = 0
     cancel_requested: bool = False
     worker: _Worker | None = None
     waiters: list[asyncio.Future[None]] = field(default_factory=list)
+    csv_waiters: list[asyncio.Future[None]] = field(default_factory=list)
     _t_start: float = 0.0  # monotonic, when it started running
 
     @property
@@ -225,6 +228,7 @@ class _Worker:
         self.cancel: Any = None
         self.state = "starting"  # starting | idle | busy | dead
         self.job: Job | None = None
+        self.tail: Job | None = None  # a finished job whose CSV the worker is still writing
         self.failures = 0  # consecutive deaths before becoming ready
 
 
@@ -379,6 +383,17 @@ class JobManager:
                     job.waiters.remove(fut)
                 return job.terminal
 
+    async def wait_csv(self, job: Job, timeout: float) -> None:
+        """Wait until a done job's CSV has arrived (it follows the JSON by a few ms per 1000 steps)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._lock:
+            if not job.csv_pending:
+                return
+            job.csv_waiters.append(fut)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(fut, timeout)
+
     # ------------------------------------------------------------------ views
     def status(self, job: Job, *, detail: bool = False) -> dict[str, Any]:
         with self._lock:
@@ -451,8 +466,17 @@ class JobManager:
     def _expire(self, job: Job, reason: str) -> None:
         self._store_used -= job.result_bytes
         job.result_json = job.result_csv = None
+        job.result_bytes = 0
         job.status = "expired"
         job.reason = reason
+        self._csv_arrived(job)
+
+    def _csv_arrived(self, job: Job) -> None:
+        job.csv_pending = False
+        waiters, job.csv_waiters = job.csv_waiters, []
+        if self._loop is not None:
+            for fut in waiters:
+                self._loop.call_soon_threadsafe(_resolve, fut)
 
     def _sweep(self) -> None:
         """Expire results past their age."""
@@ -471,23 +495,42 @@ class JobManager:
                 self._store_used -= job.result_bytes
             del self._jobs[job.id]
 
-    def _store(self, job: Job, body: bytes, csv: bytes | None) -> None:
-        size = len(body) + (len(csv) if csv else 0)
+    def _make_room(self, size: int, keep: Job) -> bool:
+        """Expire the oldest done results until ``size`` more bytes fit; False if they never can."""
         cap = self.settings.store_bytes
-        if size > cap:
-            self._finish(job, "failed", reason=f"the result is {size} bytes, more than the whole result store "
-                         f"({cap} bytes, CSFILTER_RESULT_STORE_BYTES)")
-            return
+        if size + keep.result_bytes > cap:
+            return False
         if self._store_used + size > cap:
-            done = sorted((j for j in self._jobs.values() if j.status == "done"), key=lambda j: j.finished or 0.0)
+            done = sorted((j for j in self._jobs.values() if j.status == "done" and j is not keep),
+                          key=lambda j: j.finished or 0.0)
             for old in done:
                 if self._store_used + size <= cap:
                     break
                 self._expire(old, f"the result was dropped to make room for newer ones: the result store holds "
                              f"{cap} bytes (CSFILTER_RESULT_STORE_BYTES)")
-        job.result_json, job.result_csv, job.result_bytes = body, csv, size
-        self._store_used += size
+        return True
+
+    def _store(self, job: Job, body: bytes, csv_follows: bool) -> None:
+        if not self._make_room(len(body), job):
+            self._finish(job, "failed", reason=f"the result is {len(body)} bytes, more than the whole result "
+                         f"store ({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+            return
+        job.result_json, job.result_bytes, job.csv_pending = body, len(body), csv_follows
+        self._store_used += len(body)
         self._finish(job, "done")
+
+    def _store_csv(self, job: Job, csv: bytes | None, error: str | None) -> None:
+        if job.status == "done" and csv is not None:
+            if self._make_room(len(csv), job):
+                job.result_csv = csv
+                job.result_bytes += len(csv)
+                self._store_used += len(csv)
+            else:
+                job.csv_error = (f"the CSV ({len(csv)} bytes) does not fit the result store "
+                                 f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+        elif error is not None:
+            job.csv_error = error
+        self._csv_arrived(job)
 
     async def _sweep_loop(self) -> None:
         period = min(30.0, max(0.5, self.settings.result_ttl_s / 4))
@@ -549,6 +592,9 @@ class JobManager:
                     self._finish(job, "failed", reason=f"the worker process exited with code {code} while running "
                                  "this job (crashed or was killed, e.g. out of memory)")
             w.job = None
+            if w.tail is not None:
+                self._store_csv(w.tail, None, f"the worker process exited with code {code} while writing the CSV")
+                w.tail = None
             if w.state == "starting":
                 w.failures += 1
             w.state = "dead"
@@ -571,6 +617,13 @@ class JobManager:
                 w.failures = 0
                 self._cond.notify_all()
                 return
+            if kind == "csv":
+                tail, w.tail = w.tail, None
+                if tail is not None and tail.seq == msg[1]:
+                    self._store_csv(tail, msg[2], msg[3])
+                w.state = "idle"
+                self._cond.notify_all()
+                return
             job = w.job
             if job is None or job.seq != msg[1] or job.terminal:
                 return
@@ -581,6 +634,9 @@ class JobManager:
                 return
             if kind == "done":
                 self._store(job, msg[2], msg[3])
+                if msg[3]:  # the CSV follows; the worker stays busy until it is sent
+                    w.tail = job
+                    return
             elif kind == "cancelled":
                 self._finish(job, "cancelled", reason=str(msg[2]))
             elif kind == "failed":
@@ -636,11 +692,19 @@ def _run_job(conn: Connection, cancel: Any, seq: int, config: RunConfig, traject
         conn.send(("started", seq))
         result = session.run(progress=progress, should_stop=lambda: bool(cancel.value == seq))
         body = json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode()
-        csv = result.to_csv().encode() if result.traces else None
-        conn.send(("done", seq, body, csv))
     except Cancelled as e:
         conn.send(("cancelled", seq, str(e)))
+        return
     except MemoryError:
         conn.send(("failed", seq, "the worker ran out of memory; use fewer particles, trials or traces"))
+        return
     except Exception as e:
         conn.send(("failed", seq, f"{type(e).__name__}: {e}"))
+        return
+    # The JSON goes first (a synchronous POST answers with it), the CSV right after.
+    conn.send(("done", seq, body, bool(result.traces)))
+    if result.traces:
+        try:
+            conn.send(("csv", seq, result.to_csv().encode(), None))
+        except Exception as e:
+            conn.send(("csv", seq, None, f"the CSV could not be written: {type(e).__name__}: {e}"))

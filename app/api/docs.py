@@ -23,7 +23,7 @@ _ASSETS = {
 
 
 def _asset_dir() -> Path:
-    import swagger_ui_bundle
+    import swagger_ui_bundle  # type: ignore[import-untyped]
 
     return Path(swagger_ui_bundle.swagger_ui_path)
 

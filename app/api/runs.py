@@ -500,7 +500,7 @@ def get_run(run_id: RunId, manager: Manager) -> Response:
         410: _json("the result expired 3600 s after the run finished (CSFILTER_RESULT_TTL_S)", "Expired."),
     },
 )
-def get_result(
+async def get_result(
     run_id: RunId,
     request: Request,
     manager: Manager,
@@ -521,8 +521,12 @@ def get_result(
     fmt = format or _negotiate(request.headers.get("accept"))
     if fmt is None:
         return error_response(ApiError(406, "this resource is available as application/json or text/csv"))
+    if fmt == "csv" and job.csv_pending:
+        await manager.wait_csv(job, 60.0)  # the worker sends the CSV just after the JSON
     body, csv = manager.result(job)
     if fmt == "csv":
+        if csv is None and job.csv_error is not None:
+            return error_response(ApiError(500, job.csv_error))
         if csv is None:
             return error_response(ApiError(406, "this run recorded no traces (traces='none'), so there is no CSV; "
                                            "ask for JSON"))
