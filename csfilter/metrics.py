@@ -51,6 +51,15 @@ METRICS: dict[str, tuple[str, str]] = {
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
 
 
+def _seq_add(acc: F64, block: F64) -> F64:
+    """acc + Σ_j block[:, j], added strictly left to right (np.cumsum is sequential, unlike np.sum).
+
+    So a trial's sums do not depend on how the steps were split into blocks or how many trials
+    share the batch: a live session stepping one row at a time and a batch run agree to the bit.
+    """
+    return np.cumsum(np.concatenate([acc[:, None], block], axis=1), axis=1)[:, -1]
+
+
 class MetricAccumulator:
     """Online metrics for ``trials`` trials. Call :meth:`update` per block, then :meth:`result`."""
 
@@ -94,16 +103,14 @@ class MetricAccumulator:
             self._has_truth = True
             ex = mx - true_x
             ev = out["mean_v"] - true_v
-            self._sse_pos += np.sum(ex * ex, axis=1)
-            # np.where, not boolean column selection: keeps rows contiguous, so a trial's sums do
-            # not depend on how many trials share the batch (bit-identical batch vs single runs)
-            self._sse_pos_pre += np.sum(np.where(pre, ex * ex, 0.0), axis=1)
-            self._sse_vel_pre += np.sum(np.where(pre, ev * ev, 0.0), axis=1)
+            self._sse_pos = _seq_add(self._sse_pos, ex * ex)
+            self._sse_pos_pre = _seq_add(self._sse_pos_pre, np.where(pre, ex * ex, 0.0))
+            self._sse_vel_pre = _seq_add(self._sse_vel_pre, np.where(pre, ev * ev, 0.0))
             self._n_pre += int(pre.sum())
             self._n_all += rows.size
         eo = mx - obs
         ok = np.isfinite(eo)
-        self._sse_obs += np.sum(np.where(ok, eo * eo, 0.0), axis=1)
+        self._sse_obs = _seq_add(self._sse_obs, np.where(ok, eo * eo, 0.0))
         self._n_obs += ok.sum(axis=1)
         if "confidence" in out and true_contact is not None:
             conf = out["confidence"]
@@ -122,10 +129,10 @@ class MetricAccumulator:
             after = (rows[None, :] > self._detect_row[:, None]) & (self._detect_row[:, None] >= 0)
             self._drops += np.sum(prev & ~above & after, axis=1)
             self._above = above[:, -1].copy()
-            self._post_sum += np.sum(np.where(true_contact, conf, 0.0), axis=1)
+            self._post_sum = _seq_add(self._post_sum, np.where(true_contact, conf, 0.0))
             self._n_post += int(true_contact.sum())
             d = conf - true_contact
-            self._brier += np.sum(d * d, axis=1)
+            self._brier = _seq_add(self._brier, d * d)
             self._n_brier += rows.size
         if "resampled" in out:
             self._resamples += out["resampled"].sum(axis=1)

@@ -193,3 +193,19 @@ def test_unknown_names_are_rejected() -> None:
         ParticleFilter("ekf", "rigid", p)
     with pytest.raises(ValueError, match="unknown model 'soft'"):
         ParticleFilter("sir", "soft", p)
+
+
+def test_metrics_do_not_depend_on_how_steps_are_split() -> None:
+    """A live session (one row at a time) and a batch run give bit-identical metrics."""
+    cfg = RunConfig.from_dict({"trials": 5, "params": {"steps": 300}, "traces": "none"})
+    whole = Session(cfg).run()
+    s = Session(cfg)
+    for k in (1, 1, 157, 3):
+        s.advance(k)
+    split = s.run()
+    for pair, m in whole.metrics.items():
+        for key, values in m.items():
+            np.testing.assert_array_equal(values, split.metrics[pair][key], err_msg=f"{pair} {key}")
+    assert whole.kalman_metrics is not None and split.kalman_metrics is not None
+    for key, values in whole.kalman_metrics.items():
+        np.testing.assert_array_equal(values, split.kalman_metrics[key])
