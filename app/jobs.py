@@ -15,8 +15,11 @@ by ``Session.run(should_stop=...)`` between blocks; a worker that has not stoppe
 
 Workers are started with the ``spawn`` method (the server process has threads — uvicorn,
 viser — which ``fork`` would copy in an undefined state), each warms the compiled kernels up
-once, and each runs one job at a time: at most ``Settings.workers`` jobs run at once, the rest
-wait in a FIFO queue, small runs (answered synchronously) ahead of large ones.
+once, and each runs one job at a time: at most ``Settings.workers`` large jobs run at once, the
+rest wait in a FIFO queue. Small runs (answered synchronously) go ahead of large ones, and
+``Settings.small_workers`` extra workers (default 1) take only small runs, so a small run is
+answered at once even while long batches occupy every general worker; a small run is bounded
+(≤ ``sync_work`` particle-steps, ~0.1 s), so that lane never holds a core for long.
 
 Each job runs through ``Session.run`` exactly as ``csfilter run`` and ``csfilter.run`` do, so
 the same config and seed give identical results through every face.
@@ -221,8 +224,9 @@ class Job:
 class _Worker:
     """One worker process, its pipe, its cancel flag and the job it runs."""
 
-    def __init__(self, index: int):
+    def __init__(self, index: int, small_only: bool = False):
         self.index = index
+        self.small_only = small_only  # the small-run lane: never takes a large job
         self.process: Any = None
         self.conn: Connection | None = None
         self.cancel: Any = None
@@ -248,15 +252,16 @@ class JobManager:
         self._stopping = False
         self._loop: asyncio.AbstractEventLoop | None = None
         self._ctx = mp.get_context("spawn")
-        self._threads = max(1, (os.cpu_count() or 1) // settings.workers)
+        self._threads = max(1, (os.cpu_count() or 1) // settings.workers)  # numba threads per worker
         self._sweeper: asyncio.Task[None] | None = None
         self._restarts = 0  # workers replaced after dying (crash, out of memory, killed on cancel)
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        for i in range(self.settings.workers):
-            w = _Worker(i)
+        lanes = [False] * self.settings.workers + [True] * self.settings.small_workers
+        for i, small_only in enumerate(lanes):
+            w = _Worker(i, small_only)
             self._workers.append(w)
             self._spawn(w)
         threading.Thread(target=self._dispatch_loop, name="csfilter-dispatch", daemon=True).start()
@@ -437,7 +442,7 @@ class JobManager:
             return {
                 "workers": {"total": len(states), "idle": states.count("idle"), "busy": states.count("busy"),
                             "starting": states.count("starting") + states.count("dead"),
-                            "restarts": self._restarts},
+                            "restarts": self._restarts, "small_lane": self.settings.small_workers},
                 "queued": len(self._small) + len(self._large),
                 "running": states.count("busy"),
                 "pending_work": sum(j.estimate.work for j in self._jobs.values() if j.status in ("queued", "running")),
@@ -546,13 +551,11 @@ class JobManager:
                 while True:
                     if self._stopping:
                         return
-                    idle = next((w for w in self._workers if w.state == "idle"), None)
-                    queue = self._small or self._large
-                    if idle is not None and queue:
+                    picked = self._pick()
+                    if picked is not None:
                         break
                     self._cond.wait()
-                job = queue.popleft()
-                w = idle
+                job, w = picked
                 w.state = "busy"
                 w.job = job
                 job.worker = w
@@ -567,6 +570,17 @@ class JobManager:
                 conn.send(payload)
             except (OSError, ValueError):
                 pass  # the worker died; its reader thread fails the job and replaces it
+
+    def _pick(self) -> tuple[Job, _Worker] | None:
+        """The next (job, idle worker): small runs first, on the small lane if it is free."""
+        idle = [w for w in self._workers if w.state == "idle"]
+        general = [w for w in idle if not w.small_only]
+        lane = [w for w in idle if w.small_only] + general
+        if self._small and lane:
+            return self._small.popleft(), lane[0]
+        if self._large and general:
+            return self._large.popleft(), general[0]
+        return None
 
     def _read_loop(self, w: _Worker, conn: Connection, process: Any) -> None:
         while True:

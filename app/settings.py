@@ -41,6 +41,7 @@ class Settings:
     """Limits and worker settings (see the module docstring; units in each name)."""
 
     workers: int = _s("CSFILTER_WORKERS", 0, "worker processes running batch jobs (0: CPU cores − 1, at least 1)", kind="int")
+    small_workers: int = _s("CSFILTER_SMALL_WORKERS", 1, "extra worker processes that take only small runs, so these answer at once even while long batches fill the other workers", kind="int")
     sync_work: float = _s("CSFILTER_SYNC_WORK", 2e6, "runs with at most this work answer 200 with the result at once")
     sync_timeout_s: float = _s("CSFILTER_SYNC_TIMEOUT_S", 10.0, "a small run not finished by then (busy workers) answers 202 instead")
     max_work: float = _s("CSFILTER_MAX_WORK", 5e9, "work budget of one request (particles × steps × trials × pairs)", lo=1.0)

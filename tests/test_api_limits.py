@@ -1,6 +1,6 @@
 """Server-wide limits of the REST API against a real uvicorn server with tight settings.
 
-One worker, a result store of 180 kB (three of the ~51 kB results used here), results kept 4 s,
+One worker (no small-run lane), a result store of 180 kB (three of the ~51 kB results used here), results kept 4 s,
 a server work budget of 8e8 particle-steps, a queue of 2, and no cancel grace (a cancelled job's
 worker is killed at once and replaced: the path that guarantees prompt cancellation even when a
 block is slow, and that isolates the server from a broken job).
@@ -21,6 +21,7 @@ pytestmark = pytest.mark.server
 TTL = 4.0
 ENV = {
     "CSFILTER_WORKERS": "1",
+    "CSFILTER_SMALL_WORKERS": "0",
     "CSFILTER_RESULT_STORE_BYTES": "180000",
     "CSFILTER_RESULT_TTL_S": str(TTL),
     "CSFILTER_MAX_WORK": "4e8",
@@ -115,6 +116,7 @@ def test_a_worker_that_does_not_stop_is_killed_and_replaced(client: httpx.Client
     assert poll(client, r.headers["location"], {"done", "failed"})[-1]["status"] == "done"
     wait_for_workers(client)
     workers = client.get("/api/runs").json()["workers"]
-    assert workers | {"restarts": 0} == {"total": 1, "idle": 1, "busy": 0, "starting": 0, "restarts": 0}
+    assert workers | {"restarts": 0} == {"total": 1, "idle": 1, "busy": 0, "starting": 0, "restarts": 0,
+                                         "small_lane": 0}
     if "was replaced" in reason:
         assert workers["restarts"] == restarts + 1

@@ -23,7 +23,7 @@ def test_settings_from_the_environment() -> None:
     assert s.sync_work == Settings().sync_work  # empty = default
     assert Settings.from_env({}).workers >= 1
     assert {d["env"] for d in Settings.describe()} == {f"CSFILTER_{k.upper()}" for k in (
-        "workers", "sync_work", "sync_timeout_s", "max_work", "max_server_work", "max_particle_states",
+        "workers", "small_workers", "sync_work", "sync_timeout_s", "max_work", "max_server_work", "max_particle_states",
         "max_result_bytes", "result_store_bytes", "result_ttl_s", "max_runs", "max_queued", "max_body_bytes",
         "max_upload_bytes", "cancel_grace_s")}
 

@@ -10,6 +10,7 @@ offline OpenAPI docs.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import shutil
@@ -166,6 +167,10 @@ def test_cancel_stops_running_and_queued_jobs_promptly(client: httpx.Client) -> 
         assert seen[-1]["status"] == "running"
     st = client.get(f"/api/runs/{ids[2]}").json()
     assert st["status"] == "queued" and st["queue_position"] == 0
+    # every general worker is busy, yet a small run is answered at once by the small-run lane
+    t0 = time.perf_counter()
+    assert client.post("/api/runs", json=SMALL).status_code == 200
+    assert time.perf_counter() - t0 < 2.0  # tolerance: ~50 ms idle; 2 s on a loaded machine
     d = client.delete(f"/api/runs/{ids[2]}")
     assert d.status_code == 200 and d.json()["status"] == "cancelled" and "queued" in d.json()["reason"]
     # wait until the running ones have made progress, then cancel and time it
@@ -379,14 +384,40 @@ def test_server_still_answers_and_kept_every_earlier_result(client: httpx.Client
 
 
 # --------------------------------------------------------------------------- concurrency
-def _open_dashboard_socket(url: str) -> Any:
-    """The dashboard's live websocket if the app has one, else None (then only HTTP latency is checked)."""
-    try:
-        from websockets.sync.client import connect
+class DashboardStream:
+    """The dashboard's live websocket, playing, read by a thread — if the app has one.
 
-        return connect(url.replace("http://", "ws://") + "/api/live/ws", open_timeout=5)
-    except Exception:
-        return None
+    ``messages`` counts what the server streamed; ``ping()`` times a websocket ping/pong (answered
+    by the server's event loop, so it measures that loop's responsiveness)."""
+
+    def __init__(self, url: str):
+        self.messages = 0
+        self.ws: Any = None
+        try:
+            from websockets.sync.client import connect
+
+            self.ws = connect(url.replace("http://", "ws://") + "/api/live/ws", open_timeout=5)
+            self.ws.send(json.dumps({"type": "play"}))
+        except Exception:
+            self.ws = None
+            return
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        with contextlib.suppress(Exception):
+            for _ in self.ws:
+                self.messages += 1
+
+    def ping(self) -> float:
+        t0 = time.perf_counter()
+        assert self.ws.ping().wait(5), "no pong within 5 s"
+        return time.perf_counter() - t0
+
+    def close(self) -> None:
+        if self.ws is not None:
+            self.ws.close()
+            self.reader.join(5)
 
 
 def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_responsive(server: LiveServer) -> None:
@@ -414,7 +445,7 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
                 except Exception as e:
                     errors.append(f"seed {s}: {e!r}")
 
-    ws = _open_dashboard_socket(server.url)
+    dash = DashboardStream(server.url)  # without a dashboard websocket, HTTP latency alone is checked
     pings: list[float] = []
     latencies: list[float] = []
     threads = [threading.Thread(target=client_thread, args=([i, i + 4],)) for i in range(4)]
@@ -426,18 +457,16 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
                 t0 = time.perf_counter()
                 assert c.get("/api/schema").status_code == 200
                 latencies.append(time.perf_counter() - t0)
-                if ws is not None:
-                    t0 = time.perf_counter()
-                    assert ws.ping().wait(5)
-                    pings.append(time.perf_counter() - t0)
+                if dash.ws is not None:
+                    pings.append(dash.ping())
                 time.sleep(0.02)
             status = c.get(f"/api/runs/{long_id}").json()["status"]
             c.delete(f"/api/runs/{long_id}")
     finally:
         for t in threads:
             t.join(120)
-        if ws is not None:
-            ws.close()
+        streamed = dash.messages
+        dash.close()
     assert not errors, errors
     assert results == expected
     assert status == "running"  # the long job really was running throughout
@@ -445,7 +474,8 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
     # process still gets a core share, so a median of 100 ms and a worst case of 1 s only fail if
     # the event loop is blocked by computation (a numba block in-process holds it for 50–500 ms)
     assert statistics.median(latencies) < 0.1 and max(latencies) < 1.0, latencies
-    if pings:
+    if dash.ws is not None:
+        assert streamed > 10, f"the dashboard streamed only {streamed} messages"
         assert statistics.median(pings) < 0.1 and max(pings) < 1.0, pings
 
 

@@ -452,7 +452,8 @@ async def submit_run(
 @router.get(
     "/runs",
     summary="List recent runs, the workers and the limits",
-    responses={200: _json({"runs": [_EXAMPLE_STATUS], "workers": {"total": 1, "idle": 0, "busy": 1, "starting": 0, "restarts": 0},
+    responses={200: _json({"runs": [_EXAMPLE_STATUS], "workers": {"total": 2, "idle": 1, "busy": 1, "starting": 0, "restarts": 0,
+                                                       "small_lane": 1},
                            "queued": 0, "running": 1, "pending_work": 2.4e8,
                            "store": {"bytes": 1500000, "limit": 268435456}, "runs_kept": 12,
                            "limits": Settings().to_dict()}, "Newest first.")},
