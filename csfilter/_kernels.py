@@ -2,14 +2,34 @@
 
 This is the only implementation of the filter step. It calls the same elementwise dynamics
 formulas as :mod:`csfilter.dynamics` (compiled here with numba) and the same resampling core
-as :mod:`csfilter.resampling`. Random numbers are drawn by numpy ``Generator`` objects outside
-(one stream per trial and purpose) and passed in, so results do not depend on how the steps
-are split into blocks or the trials into batches.
+as :mod:`csfilter.resampling`.
+
+Random numbers come from numpy ``Generator`` objects (one stream per trial and purpose) and are
+drawn *inside* the kernel through numba's implementation of ``Generator.standard_normal`` and
+``Generator.random``, which consume the bit generator exactly as numpy does: step s of a trial
+uses the values ``rng.standard_normal((S, N, k))[s]`` (particle-major) and
+``rng.random((S, n_unif))[s]`` would hold. So results do not depend on how the steps are split
+into blocks, how the trials are batched, or how many threads run, and no noise array is stored.
+
+Parallelism never changes a result. Trials are independent: :func:`pf_block_threads` runs groups
+of trials on Python threads (the kernels release the GIL), one barrier per block. Within one
+trial with many particles (``chunked``) only elementwise passes are split over fixed chunks of
+particles (propagation and ``exp``); every sum is accumulated serially in particle order, the
+maximum is order-free and random draws stay serial in particle order.
+
+Log-weights are normalised lazily: the shift log Σw of step s is subtracted when step s+1 reads
+the log-weight (``(lw − shift) + inc``, the very operations an eager pass would do), and at the
+end of a block; normalised weights are only formed when a step resamples or is snapshotted.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -45,8 +65,21 @@ SNAP_FIELDS: tuple[str, ...] = ("x", "v", "weight", "contact")
 # log of the smallest normal float64: a likelihood below exp(this) underflows in linear space.
 _UNDERFLOW = -708.0
 
+# Particles per chunk of the particle-parallel passes: fixed, not derived from the thread count
+# (the chunks only split elementwise work, so they could not change a result anyway).
+CHUNK = 32768
+# One trial with at least this many particles splits its elementwise passes over threads.
+PARALLEL_PARTICLES = 200_000
+# Trials × particles from which a batch spreads its trials over threads.
+PARALLEL_WORK = 20_000
 
-@njit(cache=True)
+# ``error_model="numpy"`` drops Python's zero-division checks, which block vectorisation; no
+# divisor here can be zero (σ's, m, h are validated > 0, Σw ≥ 1 after the max shift), and it
+# changes no value. ``nogil`` lets trial groups run on threads.
+_OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+@njit(cache=True, error_model="numpy", nogil=True)  # = _OPTS, spelled out for mypy
 def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wall: float, k: float) -> float:
     """Distance of (gap, λ·h²/m) to the complementarity set {gap ≥ 0, λ ≥ 0, gap·λ = 0}, m.
 
@@ -61,66 +94,139 @@ def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wa
     return min(gap, lam * h * h / m)
 
 
-@njit(cache=True)
-def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, unif, cfg,
-                 compliant, input_noise, state_noise, projection, force_state, scheme,
-                 out, snap, counts, buf, wbuf):  # type: ignore[no-untyped-def]
+@njit(**_OPTS)
+def _propagate(tr, lo, hi, shift, n_noise, noise_rng, nbuf, buffered, r, o, x, v, u, dp, logw, contact, cfg,
+               compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+    """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
+
+    Each particle uses ``n_noise`` normals: drawn here from ``noise_rng`` in particle order, or,
+    if ``buffered``, read from ``nbuf`` (N, n_noise) where they were drawn in that order.
+    The previous step's normalisation ``shift`` is applied first. Returns (max new log-weight,
+    max log-likelihood increment); a NaN log-weight becomes -inf.
+    """
     h = cfg[H]
     m = cfg[M]
     wall = cfg[WALL]
+    has_obs = o == o  # NaN means no position observation this step
+    top = -np.inf
+    best_inc = -np.inf
+    n0 = 0.0
+    n1 = 0.0
+    for i in range(lo, hi):
+        if buffered:
+            if n_noise >= 1:
+                n0 = nbuf[i, 0]
+            if n_noise >= 2:
+                n1 = nbuf[i, 1]
+        else:
+            if n_noise >= 1:
+                n0 = noise_rng.standard_normal()
+            if n_noise >= 2:
+                n1 = noise_rng.standard_normal()
+        ui = r
+        if input_noise:
+            ui = r + cfg[SIG_IN] * n0
+        if force_state:
+            ui = u[tr, i] + cfg[SIG_W] * n0
+            u[tr, i] = ui
+        xi = x[tr, i]
+        vi = v[tr, i]
+        if compliant:
+            lam, d = _compliant_force(xi, dp[tr, i], cfg[K], cfg[C], h, wall)
+        else:
+            lam = _rigid_force(xi, vi, ui, h, m, wall)
+            d = 0.0
+        xn, vn = _integrate(xi, vi, ui, lam, h, m)
+        if state_noise:
+            xn += cfg[SIG_X] * n0
+            vn += cfg[SIG_V] * n1
+            # keep δ_prev consistent with the moved state: x_prev = x − h·v
+            d = max(0.0, xn - h * vn - wall)
+        if compliant:
+            dp[tr, i] = d
+        x[tr, i] = xn
+        v[tr, i] = vn
+        contact[tr, i] = _in_contact(xn, lam, wall, cfg[EPS])
+        inc = 0.0
+        if has_obs:
+            z = (o - xn) / cfg[SIG_O]
+            inc -= 0.5 * z * z
+        if force_state:
+            z = (r - ui) / cfg[SIG_IN]
+            inc -= 0.5 * z * z
+        if projection:
+            z = _pjpf_distance(xn, lam, compliant, h, m, wall, cfg[K]) / cfg[PROJ_W]
+            inc -= 0.5 * z * z
+        if inc > best_inc:
+            best_inc = inc
+        lw = (logw[tr, i] - shift) + inc
+        if lw != lw:
+            lw = -np.inf  # a NaN particle is dead
+        logw[tr, i] = lw
+        if lw > top:
+            top = lw
+    return top, best_inc
+
+
+@njit(**_OPTS, parallel=True)
+def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                       compliant, input_noise, state_noise, projection, force_state,
+                       chunk_top, chunk_inc):  # type: ignore[no-untyped-def]
+    """:func:`_propagate` over all particles: the normals are drawn first (serially, in the same
+    order) into ``nbuf``, then the particles move in parallel chunks of CHUNK."""
+    n = x.shape[1]
+    for i in range(n):
+        for k in range(n_noise):
+            nbuf[i, k] = noise_rng.standard_normal()
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    for c in prange(n_chunks):
+        t, b = _propagate(tr, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rng, nbuf, True, r, o,
+                          x, v, u, dp, logw, contact, cfg, compliant, input_noise, state_noise, projection,
+                          force_state)
+        chunk_top[c] = t
+        chunk_inc[c] = b
+    top = -np.inf
+    best_inc = -np.inf
+    for c in range(n_chunks):  # a maximum does not depend on the order
+        top = max(top, chunk_top[c])
+        best_inc = max(best_inc, chunk_inc[c])
+    return top, best_inc
+
+
+@njit(**_OPTS, parallel=True)
+def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
+    """wbuf[i] = exp(logw[tr, i] − top), in parallel chunks of CHUNK."""
+    n = wbuf.shape[0]
+    for c in prange((n + CHUNK - 1) // CHUNK):
+        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+            wbuf[i] = math.exp(logw[tr, i] - top)
+
+
+@njit(**_OPTS)
+def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
+                 compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
+                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_inc, chunked):  # type: ignore[no-untyped-def]
+    """Advance trial ``tr`` by ``reading.shape[1]`` steps; scratch arrays are (N,) (``ubuf``
+    (n_unif,), ``nbuf`` (N, n_noise) when ``chunked``)."""
     n = x.shape[1]
     n_steps = reading.shape[1]
     do_snap = snap.shape[0] > 0
     log_n = math.log(n)
+    shift = 0.0  # pending normalisation of logw
     for s in range(n_steps):
         r = reading[tr, s]
         o = obs[tr, s]
-        has_obs = o == o  # NaN means no position observation this step
-        top = -np.inf
-        best_inc = -np.inf
-        for i in range(n):
-            ui = r
-            if input_noise:
-                ui = r + cfg[SIG_IN] * noise[tr, s, i, 0]
-            if force_state:
-                ui = u[tr, i] + cfg[SIG_W] * noise[tr, s, i, 0]
-                u[tr, i] = ui
-            xi = x[tr, i]
-            vi = v[tr, i]
-            if compliant:
-                lam, d = _compliant_force(xi, dp[tr, i], cfg[K], cfg[C], h, wall)
-            else:
-                lam = _rigid_force(xi, vi, ui, h, m, wall)
-                d = 0.0
-            xn, vn = _integrate(xi, vi, ui, lam, h, m)
-            if state_noise:
-                xn += cfg[SIG_X] * noise[tr, s, i, 0]
-                vn += cfg[SIG_V] * noise[tr, s, i, 1]
-                # keep δ_prev consistent with the moved state: x_prev = x − h·v
-                d = max(0.0, xn - h * vn - wall)
-            if compliant:
-                dp[tr, i] = d
-            x[tr, i] = xn
-            v[tr, i] = vn
-            contact[tr, i] = _in_contact(xn, lam, wall, cfg[EPS])
-            inc = 0.0
-            if has_obs:
-                z = (o - xn) / cfg[SIG_O]
-                inc -= 0.5 * z * z
-            if force_state:
-                z = (r - ui) / cfg[SIG_IN]
-                inc -= 0.5 * z * z
-            if projection:
-                z = _pjpf_distance(xn, lam, compliant, h, m, wall, cfg[K]) / cfg[PROJ_W]
-                inc -= 0.5 * z * z
-            if inc > best_inc:
-                best_inc = inc
-            lw = logw[tr, i] + inc
-            if lw != lw:
-                lw = -np.inf  # a NaN particle is dead
-            logw[tr, i] = lw
-            if lw > top:
-                top = lw
+        if chunked:
+            top, best_inc = _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
+                                               contact, cfg, compliant, input_noise, state_noise, projection,
+                                               force_state, chunk_top, chunk_inc)
+        else:
+            top, best_inc = _propagate(tr, 0, n, shift, n_noise, noise_rng, nbuf, False, r, o, x, v, u, dp, logw,
+                                       contact, cfg, compliant, input_noise, state_noise, projection, force_state)
+        shift = 0.0
+        # This step's resampling uniforms are drawn whether or not it resamples.
+        for j in range(ubuf.shape[0]):
+            ubuf[j] = unif_rng.random()
         reset = 0.0
         if not (top > -np.inf and top < np.inf):
             # Every weight vanished (all -inf or NaN): keep the particles, restart uniform weights.
@@ -134,9 +240,14 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, un
         sv = 0.0
         su = 0.0
         sc = 0.0
+        if chunked:
+            _exp_chunked(tr, logw, top, wbuf)
         for i in range(n):
-            w = math.exp(logw[tr, i] - top)
-            wbuf[i] = w
+            if chunked:
+                w = wbuf[i]
+            else:
+                w = math.exp(logw[tr, i] - top)
+                wbuf[i] = w
             sw += w
             sw2 += w * w
             sx += w * x[tr, i]
@@ -146,13 +257,16 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, un
                 sc += w
         mean_x = sx / sw
         sxx = 0.0
-        lsw = math.log(sw)
         for i in range(n):
             dx = x[tr, i] - mean_x
             sxx += wbuf[i] * dx * dx
-            wbuf[i] /= sw
-            logw[tr, i] -= top + lsw
         ess = sw * sw / sw2
+        resample = ess < cfg[ESS_FRAC] * n
+        if resample or do_snap:
+            for i in range(n):
+                wbuf[i] /= sw
+        if not resample:
+            shift = top + math.log(sw)
         o_ = out[tr, s]
         o_[0] = mean_x
         o_[1] = sv / sw
@@ -168,8 +282,8 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, un
                 snap[tr, s, i, 1] = v[tr, i]
                 snap[tr, s, i, 2] = wbuf[i]
                 snap[tr, s, i, 3] = 1.0 if contact[tr, i] else 0.0
-        if ess < cfg[ESS_FRAC] * n:
-            _counts(wbuf, unif[tr, s], scheme, counts, buf)
+        if resample:
+            _counts(wbuf, ubuf, scheme, counts, buf)
             # In place: a survivor keeps its slot; extra copies fill the slots of dead particles.
             j = 0
             distinct = 0
@@ -193,38 +307,64 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, un
         else:
             o_[6] = 0.0
         o_[9] = unique[tr]
+    if shift != 0.0:
+        for i in range(n):
+            logw[tr, i] -= shift
 
 
-@njit(cache=True)
-def pf_block(x, v, u, dp, logw, contact, unique, reading, obs, noise, unif, cfg,
-             compliant, input_noise, state_noise, projection, force_state, scheme,
-             out, snap):  # type: ignore[no-untyped-def]
-    """Advance every trial by ``reading.shape[1]`` steps, serially.
+@njit(**_OPTS)
+def pf_block(lo, hi, x, v, u, dp, logw, contact, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
+             compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
+             chunked):  # type: ignore[no-untyped-def]
+    """Advance trials lo … hi−1 by ``reading.shape[1]`` steps, one after another.
 
     Shapes: x, v, u, dp, logw, contact (T, N); unique (T,); reading, obs (T, S);
-    noise (T, S, N, k); unif (T, S, n_unif); out (T, S, N_OUT); snap (T, S, N, 4) or (0, 0, 0, 0).
-    State arrays are updated in place.
+    out (T, S, N_OUT); snap (T, S, N, 4) or (0, 0, 0, 0). ``noise_rngs``, ``unif_rngs``: typed
+    lists of T generators; each step of a trial draws ``n_noise`` normals per particle
+    (particle-major), then ``n_unif`` uniforms. ``chunked``: split each step's elementwise
+    passes over threads (for one trial with many particles). State arrays change in place.
     """
     n = x.shape[1]
     counts = np.empty(n, np.int64)
     buf = np.empty(n)
     wbuf = np.empty(n)
-    for tr in range(x.shape[0]):
-        _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, unif, cfg,
-                     compliant, input_noise, state_noise, projection, force_state, scheme,
-                     out, snap, counts, buf, wbuf)
+    ubuf = np.empty(n_unif)
+    nbuf = np.empty((n if chunked else 0, n_noise))
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    chunk_top = np.empty(n_chunks)
+    chunk_inc = np.empty(n_chunks)
+    for tr in range(lo, hi):
+        _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
+                     cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
+                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_inc, chunked)
 
 
-@njit(cache=True, parallel=True)
-def pf_block_parallel(x, v, u, dp, logw, contact, unique, reading, obs, noise, unif, cfg,
-                      compliant, input_noise, state_noise, projection, force_state, scheme,
-                      out, snap):  # type: ignore[no-untyped-def]
-    """:func:`pf_block` with the trials spread over threads (identical results)."""
-    n = x.shape[1]
-    for tr in prange(x.shape[0]):
-        counts = np.empty(n, np.int64)
-        buf = np.empty(n)
-        wbuf = np.empty(n)
-        _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise, unif, cfg,
-                     compliant, input_noise, state_noise, projection, force_state, scheme,
-                     out, snap, counts, buf, wbuf)
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+
+
+def threads() -> int:
+    """Worker threads for trial groups: NUMBA_NUM_THREADS if set, else the usable CPUs."""
+    env = os.environ.get("NUMBA_NUM_THREADS")
+    if env and env.isdigit() and int(env) > 0:
+        return int(env)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def pf_block_threads(*args: Any) -> None:
+    """:func:`pf_block` over all trials (without ``lo, hi``), the trials split into contiguous
+    groups run on a shared pool of threads; one wait per call."""
+    global _pool
+    n_trials = args[0].shape[0]
+    workers = min(threads(), n_trials)
+    if workers <= 1:
+        pf_block(0, n_trials, *args)
+        return
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter")
+        pool = _pool
+    edges = np.linspace(0, n_trials, workers + 1).astype(np.int64)
+    futures = [pool.submit(pf_block, int(a), int(b), *args) for a, b in itertools.pairwise(edges)]
+    for f in futures:
+        f.result()

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba.typed import List
 from numpy.typing import NDArray
 
 from . import _kernels as K
@@ -168,23 +169,29 @@ class ParticleFilter:
 
         Returns ``out`` (trials, S, len(OUT_FIELDS)) and, if ``snapshot``, the particles after
         each step before resampling, (trials, S, N, 4) with fields x, v, weight, contact.
+
+        Random numbers are drawn inside the compiled kernel from this filter's generators (per
+        trial: ``noise_dims`` normals per particle and step, particle-major, then the
+        resampling uniforms), exactly the values numpy would draw with
+        ``rng.standard_normal((S, N, noise_dims))`` and ``rng.random((S, n_unif))``.
         """
         t, s = reading.shape
-        noise = np.empty((t, s, self.n, self.variant.noise_dims))
-        if self.variant.noise_dims:
-            for i, rng in enumerate(self._noise_rng):
-                rng.standard_normal(out=noise[i])
-        unif = np.empty((t, s, self._n_unif))
-        for i, rng in enumerate(self._resample_rng):
-            rng.random(out=unif[i])
+        rngs = self.__dict__.get("_rng_lists")
+        if rngs is None:  # typed lists of the generators (built once; they share their state)
+            rngs = self._rng_lists = (List(self._noise_rng), List(self._resample_rng))
         out = np.empty((t, s, K.N_OUT))
         snap = np.empty((t, s, self.n, 4)) if snapshot else np.empty((0, 0, 0, 0))
-        kernel = K.pf_block_parallel if self.parallel else K.pf_block
         v = self.variant
-        kernel(
+        args = (
             self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.unique,
-            np.ascontiguousarray(reading, np.float64), np.ascontiguousarray(obs, np.float64), noise, unif,
-            self._cfg, self.model == "compliant", v.input_noise, v.state_noise, v.projection,
-            v.force_state, self._scheme, out, snap,
+            np.ascontiguousarray(reading, np.float64), np.ascontiguousarray(obs, np.float64), rngs[0], rngs[1],
+            v.noise_dims, self._n_unif, self._cfg, self.model == "compliant", v.input_noise, v.state_noise,
+            v.projection, v.force_state, self._scheme, out, snap,
         )
+        if t == 1 and self.n >= K.PARALLEL_PARTICLES:
+            K.pf_block(0, 1, *args, True)  # one trial, many particles: particle-parallel passes
+        elif self.parallel:
+            K.pf_block_threads(*args, False)  # trial groups on threads
+        else:
+            K.pf_block(0, t, *args, False)
         return out, (snap if snapshot else None)

@@ -98,3 +98,13 @@ def test_a_trial_is_the_same_alone_in_a_batch_and_on_any_number_of_threads() -> 
     serial = _filter_outputs(ids, parallel=False)
     assert np.array_equal(serial, _filter_outputs(ids, parallel=True), equal_nan=True)
     assert np.array_equal(serial[3:4], _filter_outputs([3], parallel=False), equal_nan=True)
+
+
+def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One trial with many particles splits its elementwise passes over threads: same bits."""
+    from csfilter import _kernels
+
+    monkeypatch.setattr(_kernels, "PARALLEL_PARTICLES", 1)
+    cfg, block, snapshot, pinned = PINS["large-n"]
+    assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
+    assert _digest(cfg, block, snapshot=snapshot) == pinned
