@@ -12,6 +12,8 @@ no race for a port with other servers on the machine. ``env`` adds environment v
 ``CSFILTER_*`` limits) for that server only. ``stop()`` sends SIGTERM (uvicorn shuts down and the
 app's lifespan stops its worker processes), then kills the child if it has not exited in 10 s.
 The child's stderr goes to a temporary file; ``log()`` returns it (useful in failure messages).
+
+``wait_for_workers`` and ``poll`` are helpers for the batch-run API (``/api/runs``).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import IO, Any
 
 import httpx
 
-__all__ = ["LiveServer"]
+__all__ = ["LiveServer", "poll", "wait_for_workers"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -121,6 +123,31 @@ def _serve() -> None:
     print(sock.getsockname()[1], flush=True)
     server = uvicorn.Server(uvicorn.Config(create_app(), log_level="warning", lifespan="on"))
     server.run(sockets=[sock])
+
+
+# --------------------------------------------------------------------------- REST helpers
+def wait_for_workers(client: httpx.Client, timeout: float = 180.0) -> None:
+    """Until every worker has warmed up (first start on a fresh checkout compiles the kernels)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        w = client.get("/api/runs").json()["workers"]
+        if w["idle"] == w["total"]:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"workers not ready after {timeout} s: {client.get('/api/runs').json()['workers']}")
+
+
+def poll(client: httpx.Client, url: str, until: set[str], timeout: float = 60.0) -> list[dict[str, Any]]:
+    """GET ``url`` every 50 ms until its ``status`` is in ``until``; every status seen, in order."""
+    seen: list[dict[str, Any]] = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        st = client.get(url).json()
+        seen.append(st)
+        if st["status"] in until:
+            return seen
+        time.sleep(0.05)
+    raise AssertionError(f"{url} still {seen[-1]['status']} after {timeout} s")
 
 
 if __name__ == "__main__":

@@ -13,8 +13,7 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
-from server_util import LiveServer
-from test_api_runs import poll, wait_for_workers
+from server_util import LiveServer, poll, wait_for_workers
 
 pytestmark = pytest.mark.server
 
