@@ -1,17 +1,21 @@
 """Batch jobs: a bounded pool of worker processes, a queue, progress, cancellation, a result store.
 
-Why processes and not threads. The engine is CPU-bound and its numba kernels hold the GIL for
-the whole of a block (≈ 50 ms at the paper's sizes, up to ≈ 0.5 s at the particle-state limit),
-so a batch run in a thread of the server would freeze the event loop — every REST call and the
-live dashboard's stream — for that long, block after block. Worker processes run truly in
-parallel, leave the server process free, and isolate it: a job that crashes its process or runs
-out of memory fails with that reason and a fresh worker takes its place. The price is IPC,
-which stays small here: a job goes to its worker over a pipe (the validated ``RunConfig`` and,
-for an uploaded log, the parsed ``Trajectory``); the worker sends back ``started``,
-``progress`` (at most 10 per second), then ``done`` with the result already serialised (JSON
-and CSV bytes) or ``failed``/``cancelled``. Cancellation is a shared integer per worker, read
-by ``Session.run(should_stop=...)`` between blocks; a worker that has not stopped within
-``cancel_grace_s`` is killed and replaced, so a cancel never takes longer than that.
+Why processes and not threads. A batch is CPU-bound, and much of it holds the GIL: the engine's
+compiled kernels release it, but the Python between them (per-block numpy, online metrics) and
+above all serialising the result do not — ``json.dumps`` of a large result is one C call that
+holds the GIL throughout. Measured with a batch in a thread beside an asyncio loop: the loop stalls
+up to ~150 ms during the run and 2.6 s while an 86 MB result is serialised; every REST call and the
+live dashboard's stream would freeze with it. Worker processes keep the server process free (the
+same measurement through the server: /api/schema p90 13 ms, max 24 ms with both workers busy and a
+dashboard playing), run truly in parallel, and isolate the server: a job that crashes its process
+or runs out of memory fails with that reason and a fresh worker takes its place; a job that does
+not stop when cancelled can be killed, which a thread cannot. The price is IPC, which stays small
+here: a job goes to its worker over a pipe (the validated ``RunConfig`` and, for an uploaded log,
+the parsed ``Trajectory``); the worker sends back ``started``, ``progress`` (at most 10 per
+second), then ``done`` with the result already serialised as JSON bytes, then the CSV bytes, or
+``failed``/``cancelled``. Cancellation is a shared integer per worker, read by
+``Session.run(should_stop=...)`` between blocks; a worker that has not stopped within
+``cancel_grace_s`` is killed and replaced, so a cancel never takes much longer than that.
 
 Workers are started with the ``spawn`` method (the server process has threads — uvicorn,
 viser — which ``fork`` would copy in an undefined state), each warms the compiled kernels up
@@ -670,7 +674,10 @@ def _worker_main(conn: Connection, cancel: Any, threads: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group; the server stops us
     import numba
 
-    numba.set_num_threads(max(1, min(threads, int(getattr(numba.config, "NUMBA_NUM_THREADS", threads)))))
+    # Share the cores between the workers: the engine's trial-group threads read NUMBA_NUM_THREADS.
+    threads = max(1, min(threads, int(getattr(numba.config, "NUMBA_NUM_THREADS", threads))))
+    os.environ["NUMBA_NUM_THREADS"] = str(threads)
+    numba.set_num_threads(threads)
     from csfilter.runner import Session
 
     # Load every compiled kernel (serial and parallel) once, so the first job pays nothing.
