@@ -1,15 +1,17 @@
 """The viser drawing of one live session: wall, palm, true position, particle clouds, estimates.
 
-Scene units are millimetres and the wall face is the origin: a position ``x`` (m) is drawn at
-``X = (x − x_w) · 1000``, so the palm approaches from ``X < 0`` and millimetre-level motion is
-a visible distance on screen. The contact normal is the scene's X axis; Z is up.
+The wall face is the origin and the contact normal is the scene's X axis (Z is up). Two scales:
+the *approach* view draws a position ``x`` (m) at ``X = (x − x_w) · 1000`` (one scene unit per
+millimetre: the whole approach is in view and millimetre motion is a visible distance); the
+*wall ×10* view magnifies X ten times (``X = (x − x_w) · 10⁴``, one unit per 0.1 mm) and shows
+the last 6 mm before the wall, where the filters' particles decide about contact. Y and Z are
+not magnified, so lanes, heights and the camera framing are the same in both.
 
 Each running (filter, model) pair gets its own *lane*, a strip at its own Y, so the clouds of
 several filters never overlap. In its lane a particle is a point at its position X, lifted by
 its weight (``Z = 0.3 + 6 · w / max w`` mm: the cloud reads as a weighted histogram) and shaded
 from pale (low weight) to the filter's colour (``csfilter.style.COLORS``, as in the charts and
-figures). Particles in contact with the wall are drawn again as larger diamonds in a highlight
-colour. The estimate is a bar at the weighted mean with a translucent ±σ band. The palm is a
+figures). A particle in contact with the wall gets an amber diamond just above it. The estimate is a bar at the weighted mean with a translucent ±σ band. The palm is a
 translucent block whose front face is the true position, marked by a thin plate across all
 lanes. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
 resampling the particles are exchangeable, so a fixed subset of indices is a fair sample); the
@@ -56,15 +58,19 @@ class Layout:
 
     lanes: tuple[Lane, ...]
     wall_m: float  # wall position, m
-    x_min: float  # left end of the drawn track, mm (scene X)
-    half_width: float  # half the Y extent covering all lanes, mm
+    x_min: float  # left end of the drawn track, scene units
+    half_width: float  # half the Y extent covering all lanes, scene units (mm)
+    zoom: float = 1.0  # scene units per millimetre along X
 
     def scene_x(self, x_m: F64 | float) -> F64:
-        """Scene X (mm, wall face at 0) of positions ``x_m`` (m)."""
-        return (np.asarray(x_m, np.float64) - self.wall_m) * 1000.0
+        """Scene X (wall face at 0) of positions ``x_m`` (m)."""
+        return (np.asarray(x_m, np.float64) - self.wall_m) * 1000.0 * self.zoom
 
 
-def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float) -> Layout:
+ZOOMS = {"approach": 1.0, "top": 1.0, "wall": 10.0}
+
+
+def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float, view: str = "approach") -> Layout:
     """Lanes for ``pairs`` (filter-major, as in ``RunConfig.pairs``), centred on Y = 0."""
     n = len(pairs)
     lanes = tuple(
@@ -72,9 +78,13 @@ def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float) -> Layout:
              y=float((n - 1) / 2.0 - i) * LANE_PITCH, rgb=rgb(p[0]))
         for i, p in enumerate(pairs)
     )
-    start = min((x0 - wall) * 1000.0, -5.0)
-    x_min = float(np.floor(start / 10.0) * 10.0 - 10.0)
-    return Layout(lanes, float(wall), x_min, n * LANE_PITCH / 2.0 + 2.0)
+    zoom = ZOOMS.get(view, 1.0)
+    if zoom > 1.0:
+        x_min = -60.0  # the last 6 mm
+    else:
+        start = min((x0 - wall) * 1000.0, -5.0)
+        x_min = float(np.floor(start / 10.0) * 10.0 - 10.0)
+    return Layout(lanes, float(wall), x_min, n * LANE_PITCH / 2.0 + 2.0, zoom)
 
 
 def subset(n: int, seed: int = 0) -> NDArray[np.int64]:
@@ -106,30 +116,26 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
     shade = (0.25 + 0.75 * rel)[:, None]
     cols = (np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade)
     contact = snap[:, 3] > 0.5
+    hats = pts[contact].copy()
+    hats[:, 2] += 1.1  # the contact marker sits just above its particle, which keeps its colour
     mean = float((wn * x).sum()) if x.size else 0.0
     std = float(np.sqrt(max((wn * (x - mean) ** 2).sum(), 0.0))) if x.size else 0.0
     return {
         "points": pts,
         "colors": np.clip(np.rint(cols), 0, 255).astype(np.uint8),
-        "contact_points": pts[contact],
+        "contact_points": hats,
         "mean": mean,
         "std": std,
     }
 
 
-def camera_pose(lay: Layout, view: str, palm_x_mm: float = 0.0) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
-    """``(position, look_at, vertical fov in radians)`` for a named view: ``approach`` (the whole
-    track, from the front and above), ``palm`` (close up on the palm's face and the wall) or
-    ``top`` (from straight above)."""
+def camera_pose(lay: Layout, view: str) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """``(position, look_at, vertical fov in radians)``: from the front and above, framing the
+    track from ``x_min`` to the lane labels right of the wall (``approach`` and ``wall``), or
+    from straight above (``top``)."""
     fov = math.radians(30.0)
     aspect = 1.6  # typical width / height of the scene panel
     half_h = math.atan(math.tan(fov / 2.0) * aspect)  # horizontal half-angle
-    if view == "palm":
-        cx = min(palm_x_mm, 0.0) * 0.5 + 2.0
-        half = max(16.0, -min(palm_x_mm, 0.0) * 0.5 + 14.0)
-        d = half / math.tan(half_h)
-        el = math.radians(40.0)
-        return (cx - 0.2 * d, -d * math.cos(el), d * math.sin(el)), (cx, 0.0, 2.0), fov
     x_left = lay.x_min - 4.0
     x_right = 34.0  # the lane labels stand right of the wall
     cx = (x_left + x_right) / 2.0
@@ -158,9 +164,10 @@ class SceneView:
         """(Re)create every node for ``lay`` and frame the camera."""
         sc = self.client.scene
         with self.client.atomic():
-            for h in self._nodes.values():
-                h.remove()
-            self._nodes = {}
+            root = self._nodes.get("root")
+            if root is not None:
+                root.remove()  # removes every node below /csf with it
+            self._nodes = {"root": sc.add_frame("/csf", show_axes=False)}
             self.lay = lay
             hw = lay.half_width
             grid_len = -lay.x_min + 10.0
@@ -181,8 +188,13 @@ class SceneView:
             )
             for x in np.arange(lay.x_min, 0.1, 10.0):
                 self._nodes[f"tick{x:g}"] = sc.add_label(
-                    f"/csf/ticks/t{int(-x)}", f"{x:g} mm", position=(float(x), -hw - 1.0, 0.0),
+                    f"/csf/ticks/t{int(-x)}", f"{x / lay.zoom:g} mm", position=(float(x), -hw - 1.0, 0.0),
                     font_screen_scale=0.95, anchor="top-center",
+                )
+            if lay.zoom > 1.0:
+                self._nodes["zoom_label"] = sc.add_label(
+                    "/csf/zoom_label", f"x magnified {lay.zoom:g}×: the last {-lay.x_min / lay.zoom:g} mm",
+                    position=(lay.x_min, -hw - 5.0, 0.0), font_screen_scale=1.0, anchor="top-left",
                 )
             self._nodes["palm"] = sc.add_box(
                 "/csf/palm", color=(120, 130, 150), dimensions=(PALM_DEPTH, 2 * hw, 6.0), opacity=0.45,
@@ -221,15 +233,15 @@ class SceneView:
                 )
                 self._nodes[key + ":contact"] = sc.add_point_cloud(
                     base + "/contact", points=np.zeros((1, 3), np.float32), colors=CONTACT_RGB,
-                    point_size=1.3, point_shape="diamond", precision="float32", point_shading="flat",
+                    point_size=0.75, point_shape="diamond", precision="float32", point_shading="flat",
                     visible=False,
                 )
         self.frame_camera(view)
 
-    def frame_camera(self, view: str, palm_x_mm: float = 0.0) -> None:
+    def frame_camera(self, view: str) -> None:
         if self.lay is None:
             return
-        pos, look, fov = camera_pose(self.lay, view, palm_x_mm)
+        pos, look, fov = camera_pose(self.lay, view)
         cam = self.client.camera
         with self.client.atomic():
             cam.fov = fov
@@ -269,9 +281,5 @@ class SceneView:
 
     def node_names(self) -> list[str]:
         """Scene-tree names this view created (for tests and diagnostics)."""
-        return sorted(getattr(h, "name", k) for k, h in self._nodes.items())
+        return sorted(getattr(h, "name", k) for k, h in self._nodes.items() if k != "root")
 
-    def set_dark(self, dark: bool, view: str | None = None) -> None:
-        self.dark = dark
-        if self.lay is not None:
-            self.build(self.lay, view or "approach")

@@ -437,11 +437,14 @@ class LiveSession:
                 await self._send({"type": "invalid", "errors": [{"path": "speed", "message": f"got {v!r}; expected a number in [0.001, 100] (× real time)"}]})
         elif kind == "camera":
             view = data.get("view") if isinstance(data, Mapping) else None
-            if view in ("approach", "palm", "top"):
+            if view in scene_mod.ZOOMS:
+                rebuild = scene_mod.ZOOMS[str(view)] != scene_mod.ZOOMS[self.view]
                 self.view = str(view)
-                palm = float(r.true_x_now - r.cfg.params.wall) * 1e3 if math.isfinite(r.true_x_now) else 0.0
                 for v in self.views.values():
-                    await self._in_pool(v.frame_camera, self.view, palm)
+                    if rebuild:  # another X scale: new geometry
+                        await self._in_pool(self._build_view, v)
+                    else:
+                        await self._in_pool(v.frame_camera, self.view)
         elif kind == "theme":
             dark = bool(data.get("dark")) if isinstance(data, Mapping) else False
             if dark != self.dark:
@@ -554,10 +557,10 @@ class LiveSession:
         try:
             v.client.gui.configure_theme(dark_mode=self.dark, show_logo=False, show_share_button=False)
             v.client.gui.main_panel.minimize()
-            v.build(scene_mod.layout(r.pairs, r.cfg.params.wall, r.cfg.params.x0), self.view)
+            v.build(scene_mod.layout(r.pairs, r.cfg.params.wall, r.cfg.params.x0, self.view), self.view)
             v.update(r.true_x_now, r.snaps)
-        except Exception as e:
-            log.debug("scene build failed: %s", e)
+        except Exception:
+            log.warning("drawing the scene of session %s failed", self.sid, exc_info=True)
 
     def _theme_view(self, v: scene_mod.SceneView) -> None:
         v.dark = self.dark

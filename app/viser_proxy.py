@@ -85,6 +85,11 @@ class ViserHost:
         server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server = server
         self.port = int(server.get_port())
+        # Shared by every client and replayed to each on connect, before its first frame: no
+        # image-based lighting (its prefiltering is the costliest part of a first frame without
+        # a GPU) and no shadows; the default lights light the few boxes of this scene well.
+        server.scene.configure_environment_map(hdri=None)
+        server.scene.configure_default_lights(True, cast_shadow=False)
         ws_server = getattr(server, "_websock_server", None)
         if ws_server is None or not hasattr(ws_server, "_live_connections"):
             server.stop()
@@ -176,5 +181,5 @@ class ViserHost:
                 with contextlib.suppress(asyncio.CancelledError, ConnectionClosed, WebSocketDisconnect, RuntimeError):
                     await t
             await upstream.close()
-            with contextlib.suppress(RuntimeError):
+            with contextlib.suppress(RuntimeError, WebSocketDisconnect):  # the browser may be gone already
                 await ws.close()

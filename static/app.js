@@ -35,7 +35,7 @@
     schema: null, specs: {}, values: {}, preset: "virtual", seed: 0,
     sid: sessionStorage.getItem("csf-session"), ws: null, fatal: false, gen: -1, run: null, data: null,
     onset: null, limits: null, playing: false, trackMode: "position", syncControls: true,
-    lastInputT: 0, pending: null, latencies: [], errors: {}, messages: 0, sceneClients: 0,
+    lastInputT: 0, pending: null, latencies: [], errors: {}, messages: 0, sceneClients: 0, drawn: { gen: -1, rows: 0 },
   };
   window.csf = S; // state, for tests and the curious
 
@@ -248,7 +248,7 @@
       font: { size: Math.round(0.78 * f), color: ink, family: "system-ui, DejaVu Sans, sans-serif" },
       xaxis: { title: { text: "time (s)", standoff: 4 }, range: [0, T], gridcolor: grid, zeroline: false, linecolor: grid },
       yaxis: { title: { text: ytitle, standoff: 4 }, gridcolor: grid, zeroline: false, linecolor: grid },
-      legend: { orientation: "h", x: 0, y: 1, yanchor: "bottom", font: { size: Math.round(0.7 * f) }, bgcolor: "rgba(0,0,0,0)" },
+      showlegend: false, // one HTML legend above the charts serves all three (#legend)
       hovermode: "x unified", uirevision: "keep", shapes: [], annotations: [],
     }, extra || {});
   }
@@ -312,8 +312,31 @@
       annotations: [{ xref: "paper", yref: "y", x: 1, y: S.run.ess_threshold, text: "resample below", showarrow: false, yanchor: "bottom", xanchor: "right", font: { color: css("--muted") } }],
     });
   }
+  function legendItem(svg, label, title) {
+    const span = document.createElement("span");
+    span.className = "item"; span.title = title || label;
+    span.innerHTML = `<svg viewBox="0 0 40 12" aria-hidden="true">${svg}</svg><span></span>`;
+    span.querySelector("span").textContent = label;
+    return span;
+  }
+  function lineSvg(color, dash, width) {
+    const da = dash === "dash" ? "8 5" : dash === "dot" ? "2 4" : dash === "dashdot" ? "8 4 2 4" : "none";
+    return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${da}"/>`;
+  }
+  function drawLegend() {
+    const el = $("#legend"); el.innerHTML = "";
+    if (!S.run) return;
+    const c = S.schema.colors;
+    for (const p of S.run.pairs) el.appendChild(legendItem(lineSvg(p.color, p.dash), p.label, p.description));
+    el.appendChild(legendItem(lineSvg(inkColor(), "solid", 2.5), "truth", "The simulated true position"));
+    el.appendChild(legendItem('<circle cx="10" cy="6" r="2" fill="#9e9e9e"/><circle cx="20" cy="6" r="2" fill="#9e9e9e"/><circle cx="30" cy="6" r="2" fill="#9e9e9e"/>', "observations", "Noisy position measurements"));
+    el.appendChild(legendItem(lineSvg(c.kalman, "dashdot", 2.5), "Kalman", "Kalman filter of the free motion (it knows nothing of the wall): the tracking baseline"));
+    el.appendChild(legendItem(lineSvg(c.onset, "dot", 3), "true contact onset", "First step at which the true palm touches the wall"));
+    el.appendChild(legendItem('<rect x="1" y="1" width="38" height="10" fill="rgba(128,128,128,0.3)"/>', "truly in contact", "Steps at which the true palm touches the wall"));
+  }
   function drawAll() {
     if (!S.run || !S.data) return;
+    drawLegend();
     Plotly.react("chart-conf", confTraces(), confLayout(), PLOT_CONFIG);
     Plotly.react("chart-track", trackTraces(), trackLayout(), PLOT_CONFIG);
     Plotly.react("chart-ess", essTraces(), essLayout(), PLOT_CONFIG);
@@ -351,34 +374,67 @@
     S.run = m; S.gen = m.gen; S.data = emptyData(m); S.onset = null;
     if (first) { loadConfig(m.config); S.syncControls = false; }
     clearErrors();
-    drawAll();
+    drawLegend();
+    // The charts are rebuilt on the next frame, together with the steps that follow at once.
+    chartQ.rebuild = true; chartQ.msgs = []; chartQ.gen = m.gen; chartQ.row = 0; chartQ.steps = m.steps;
+    scheduleCharts();
     status(`${m.pairs.length} filter${m.pairs.length > 1 ? "s" : ""} × ${m.particles} particles` +
       (m.shown_particles < m.particles ? ` (scene shows ${m.shown_particles} per filter)` : "") + `, seed ${m.config.seed}`);
-    maybeLatency(m.gen, false);
   }
+  // Chart updates are coalesced: steps are appended to S.data at once, and the charts are
+  // extended at most once per animation frame — less often when a redraw is slow (a weak
+  // projector laptop), so the page never falls behind the stream.
+  const chartQ = { msgs: [], rebuild: false, scheduled: false, cost: 0, last: 0 };
   function onSteps(m) {
     if (m.gen !== S.gen || !S.data) return;
     if (m.start !== S.data.time.length) {
       truncateData(Math.min(m.start, S.data.time.length));
       if (m.start !== S.data.time.length) return; // a gap: wait for the next full run
-      appendData(m); drawAll();
+      appendData(m); chartQ.rebuild = true; chartQ.msgs = [];
     } else {
-      appendData(m); extendCharts(m);
+      appendData(m); if (!chartQ.rebuild) chartQ.msgs.push(m);
     }
-    if (m.onset !== null && S.onset === null) {
-      S.onset = m.onset;
+    if (m.onset !== null && S.onset === null) { S.onset = m.onset; chartQ.onset = true; }
+    chartQ.row = m.row; chartQ.steps = m.steps; chartQ.gen = m.gen;
+    scheduleCharts();
+  }
+  function scheduleCharts() {
+    if (chartQ.scheduled) return;
+    chartQ.scheduled = true;
+    const wait = Math.max(0, chartQ.last + Math.min(2 * chartQ.cost, 400) - performance.now());
+    setTimeout(() => requestAnimationFrame(flushCharts), wait);
+  }
+  function mergeSteps(msgs) {
+    const m = { time: [], true_x: [], obs: [], contact: [], kalman_x: [], conf: {}, x: {}, std: {}, ess: {} };
+    for (const p of S.run.pairs) for (const k of ["conf", "x", "std", "ess"]) m[k][p.name] = [];
+    for (const x of msgs) {
+      for (const k of ["time", "true_x", "obs", "contact", "kalman_x"]) m[k].push(...x[k]);
+      for (const p of S.run.pairs) for (const k of ["conf", "x", "std", "ess"]) m[k][p.name].push(...x[k][p.name]);
+    }
+    return m;
+  }
+  function flushCharts() {
+    chartQ.scheduled = false;
+    if (!S.run || chartQ.gen !== S.gen) { chartQ.msgs = []; chartQ.rebuild = false; return; }
+    const t0 = performance.now();
+    if (chartQ.rebuild) { chartQ.rebuild = false; chartQ.msgs = []; chartQ.onset = false; drawAll(); }
+    else if (chartQ.msgs.length) { const m = mergeSteps(chartQ.msgs); chartQ.msgs = []; extendCharts(m); }
+    if (chartQ.onset) {
+      chartQ.onset = false;
       Plotly.relayout("chart-conf", { shapes: confLayout().shapes, annotations: confLayout().annotations });
       Plotly.relayout("chart-track", { shapes: trackLayout().shapes });
       Plotly.relayout("chart-ess", { shapes: essLayout().shapes });
     }
-    clock(m.row, m.steps);
-    maybeLatency(m.gen, true);
+    clock(chartQ.row, chartQ.steps);
+    chartQ.last = performance.now(); chartQ.cost = chartQ.last - t0;
+    S.drawn = { gen: S.gen, rows: S.data.time.length };
+    maybeLatency(S.gen);
   }
-  function maybeLatency(gen, fromSteps) {
+  function maybeLatency(gen) {
     const p = S.pending;
     if (!p || gen <= p.gen) return;
-    // A run whose playhead is at 0 shows its (empty) charts at once; otherwise wait for data.
-    if (!fromSteps && S.run && S.run.target > 0) return;
+    // A change shows when the new run's charts hold everything up to the playhead.
+    if (S.run && S.data.time.length < S.run.target) return;
     requestAnimationFrame(() => {
       const ms = performance.now() - p.t;
       S.pending = null; S.latencies.push(ms);

@@ -170,7 +170,11 @@ def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_serve
     assert cli_main(["run", str(path), "--out", str(out), "--quiet"]) == 0
     cli_result = json.loads(out.read_text())
     rest = httpx.post(f"{live_server.url}/api/runs", json=cfg, timeout=60)
-    assert rest.status_code == 200, rest.text
+    assert rest.status_code in (200, 202), rest.text
+    if rest.status_code == 202:  # accepted, but the worker was busy (or still starting): poll, as a client does
+        link = live_server.url + rest.json()["links"]["result"]
+        rest = wait_for(lambda: (r := httpx.get(link, timeout=30)).status_code == 200 and r, timeout=60,
+                        every=0.2, what="the REST run's result")
     exported = httpx.get(f"{base}/result.json", timeout=60)
     assert exported.status_code == 200 and "attachment" in exported.headers["content-disposition"]
     doc = exported.json()

@@ -101,7 +101,7 @@ async def live_ws(ws: WebSocket) -> None:
     except (WebSocketDisconnect, RuntimeError):
         pass
     except ValueError:  # not JSON
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await ws.close(code=1003)
     finally:
         sess.disconnect(sender)

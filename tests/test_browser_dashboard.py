@@ -1,0 +1,326 @@
+"""The dashboard in real headless Chromium (Debian ``chromium`` driven by Python playwright).
+
+The page loads with no console errors and no request leaving the server (offline); moving the K
+slider and a noise slider changes the confidence chart — only for the filters the parameter
+enters; an invalid value is shown next to its control; changing the filter choice changes the
+traces and the scene's lanes; the 3-D scene (read from viser's own scene tree in the page) holds
+the wall, the palm and the particles the server computed; two tabs stay independent; exports
+give what the CLI accepts. Screenshots go to test-artifacts/.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest_web import ARTIFACTS, PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
+
+from csfilter.filters import VARIANTS
+
+pytestmark = [pytest.mark.browser, pytest.mark.server]
+
+LATENCIES_MS: list[float] = []
+
+
+# ---------------------------------------------------------------------- helpers
+@pytest.fixture
+def dashboard(new_page: Any, live_server: Server) -> Any:  # noqa: F811
+    def make(**kw: Any) -> PageInfo:
+        info: PageInfo = new_page(**kw)
+        info.page.goto(live_server.url)
+        info.page.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=30_000)
+        return info
+
+    return make
+
+
+def gen(page: Any) -> int:
+    return int(page.evaluate("window.csf.gen"))
+
+
+def wait_drawn(page: Any, rows: int | str = 0) -> None:
+    """Until the charts (not just the page's data) show the current run up to ``rows`` steps."""
+    page.wait_for_function(f"window.csf.drawn.gen === window.csf.gen && window.csf.drawn.rows >= {rows}", timeout=20_000)
+
+
+def wait_new_run(page: Any, before: int, rows: int = 0) -> None:
+    page.wait_for_function(f"window.csf.gen > {before}", timeout=15_000)
+    wait_drawn(page, rows)
+
+
+def run_to_end(page: Any) -> None:
+    page.click("#to-end")
+    wait_drawn(page, "window.csf.run.steps")
+
+
+def traces(page: Any, div: str = "chart-conf") -> dict[str, list[float | None]]:
+    data: dict[str, list[float | None]] = page.evaluate(
+        f"Object.fromEntries(document.getElementById('{div}').data.map(t => [t.name, Array.from(t.y)]))")
+    return data
+
+
+def click_slider(page: Any, name: str, fraction: float) -> None:
+    """Move a slider the way a user does: click on its track at ``fraction`` of its width."""
+    slider = page.locator(f'.param[data-param="{name}"] input[type=range]')
+    slider.scroll_into_view_if_needed()
+    box = slider.bounding_box()
+    assert box is not None, f"slider {name} not visible"
+    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
+
+
+def last_latency(page: Any) -> float:
+    page.wait_for_function("window.csf.latencies.length > 0 && window.csf.pending === null", timeout=15_000)
+    ms = float(page.evaluate("window.csf.latencies[window.csf.latencies.length - 1]"))
+    LATENCIES_MS.append(ms)
+    return ms
+
+
+def scene_tree(page: Any) -> dict[str, Any]:
+    """viser's scene tree as the page holds it (its own test hook), with props and poses."""
+    f = next(fr for fr in page.frames if "/viser/" in fr.url)
+    tree: dict[str, Any] = f.evaluate("""() => {
+        const st = window.__viserSceneTree ? window.__viserSceneTree.getState() : {};
+        const pose = window.__viserMutable ? window.__viserMutable.nodePoseData : {};
+        const out = {};
+        for (const [name, n] of Object.entries(st)) {
+            if (!n || !n.message) continue;
+            const p = n.message.props || {};
+            out[name] = {type: n.message.type, visible: n.visibility !== false,
+                         points: p.points ? Array.from(p.points) : null,
+                         position: pose[name] ? pose[name].position : null};
+        }
+        return out;
+    }""")
+    return tree
+
+
+def lanes(tree: dict[str, Any]) -> set[str]:
+    return {k.split("/")[3] for k in tree if k.startswith("/csf/lanes/") and k.endswith("/particles")}
+
+
+# ---------------------------------------------------------------------- tests
+def test_page_loads_offline_without_console_errors(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+    info = dashboard(width=1600, height=900)
+    page = info.page
+    # Each filter's one-line description from the paper is on the page, beside its checkbox.
+    for v in VARIANTS.values():
+        desc = page.locator(f'.filter[data-filter="{v.name}"] .desc')
+        assert desc.is_visible() and desc.inner_text() == v.description
+    page.click("#play")
+    wait_drawn(page, 500)
+    page.wait_for_function("window.csf.playing === false")
+    conf = traces(page)
+    assert set(conf) == {"truth: in contact", "SIR rigid", "NIPF rigid", "NSPF rigid", "PJPF rigid", "FSPF rigid"}
+    assert all(len(y) == 500 for y in conf.values())
+    onset = page.evaluate("window.csf.onset")
+    assert onset is not None and 0.2 < onset < 0.5  # u = 2 N, m = 2 kg, 50 mm: t = sqrt(2·0.05/1) ≈ 0.316 s
+    shapes = page.evaluate("document.getElementById('chart-conf').layout.shapes.map(s => s.x0)")
+    assert onset in shapes, "the true contact onset is marked on the confidence chart"
+    screenshot(page, "dashboard-light-1600x900")
+    for view in ("wall", "top", "approach"):
+        page.click(f'#views button[data-view="{view}"]')
+    page.click("#theme")
+    page.wait_for_timeout(600)
+    assert page.evaluate("document.documentElement.dataset.theme") == "dark"
+    screenshot(page, "dashboard-dark-1600x900")
+    page.click("#theme")
+    assert info.outside_requests == [], f"the page asked for outside resources: {info.outside_requests}"
+    assert info.console_errors == [], info.console_errors
+
+
+def test_k_and_noise_sliders_change_the_confidence_chart(dashboard: Any) -> None:
+    info = dashboard(width=1600, height=900)
+    page = info.page
+    g = gen(page)
+    page.click('#models label:has(input[value="both"])')
+    wait_new_run(page, g)
+    run_to_end(page)
+    base = traces(page)
+    assert "NIPF compliant" in base and "NIPF rigid" in base
+    # K enters only the compliant contact model.
+    g = gen(page)
+    click_slider(page, "stiffness", 0.62)
+    wait_new_run(page, g, rows=500)
+    ms = last_latency(page)
+    after_k = traces(page)
+    k = page.evaluate("window.csf.values.stiffness")
+    assert k != 1e4
+    assert any(after_k[f"{f} compliant"] != base[f"{f} compliant"] for f in ("NIPF", "NSPF", "FSPF"))
+    for f in ("SIR", "NIPF", "NSPF", "PJPF", "FSPF"):
+        assert after_k[f"{f} rigid"] == base[f"{f} rigid"], f"K changed the rigid {f} curve"
+    assert ms < 1500, f"slider to chart took {ms:.0f} ms"
+    # The input noise enters NIPF (input noise) and FSPF (F/T likelihood), not SIR, NSPF or PJPF.
+    g = gen(page)
+    click_slider(page, "input_noise", 0.55)
+    wait_new_run(page, g, rows=500)
+    last_latency(page)
+    after_n = traces(page)
+    assert after_n["NIPF rigid"] != after_k["NIPF rigid"] and after_n["FSPF rigid"] != after_k["FSPF rigid"]
+    for f in ("SIR", "NSPF", "PJPF"):
+        assert after_n[f"{f} rigid"] == after_k[f"{f} rigid"]
+    # The observation noise enters every filter's likelihood.
+    g = gen(page)
+    click_slider(page, "obs_noise", 0.8)
+    wait_new_run(page, g, rows=500)
+    last_latency(page)
+    after_o = traces(page)
+    assert all(after_o[n] != after_n[n] for n in after_o if n != "truth: in contact")
+    assert info.console_errors == [], info.console_errors
+    ARTIFACTS.mkdir(exist_ok=True)
+    (ARTIFACTS / "latency.txt").write_text(
+        f"slider -> chart latency (input event to charts redrawn with the full new run, 10 pairs x 150 particles x 500 steps): "
+        f"median {statistics.median(LATENCIES_MS):.0f} ms, max {max(LATENCIES_MS):.0f} ms over {len(LATENCIES_MS)} changes\n")
+
+
+def test_invalid_value_is_shown_next_to_its_control(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+    info = dashboard(width=1600, height=900)
+    page = info.page
+    g = gen(page)
+    page.click('#models label:has(input[value="compliant"])')
+    wait_new_run(page, g)
+    run_to_end(page)
+    before = traces(page)
+    g = gen(page)
+    box = page.locator('.param[data-param="stiffness"] input[type=number]')
+    box.scroll_into_view_if_needed()
+    box.fill("1e8")
+    box.press("Enter")
+    err = page.locator('.param[data-param="stiffness"] .error')
+    err.wait_for(state="visible", timeout=10_000)
+    assert "unstable" in err.inner_text() and "K <" in err.inner_text()
+    assert "invalid" in (page.locator('.param[data-param="stiffness"]').get_attribute("class") or "")
+    assert float(box.input_value()) == 1e8, "the value the user typed stays: shown as invalid, not clamped"
+    assert gen(page) == g and traces(page) == before, "an invalid value must not change the run"
+    assert "Not applied" in page.locator("#status").inner_text()
+    screenshot(page, "dashboard-invalid-K")
+    # Out of the schema's range: the schema's message.
+    box2 = page.locator('.param[data-param="obs_noise"] input[type=number]')
+    box2.fill("5")
+    box2.press("Enter")
+    page.wait_for_function("Object.keys(window.csf.errors).some(k => k === 'params.obs_noise')")
+    assert "allowed range" in page.locator('.param[data-param="obs_noise"] .error').inner_text()
+    box2.fill("0.0005")
+    box2.press("Enter")
+    box.fill("20000")
+    box.press("Enter")
+    wait_new_run(page, g)
+    page.wait_for_function("Object.keys(window.csf.errors).length === 0")
+    assert err.inner_text() == ""
+    assert info.console_errors == [], info.console_errors
+
+
+def test_filter_choice_changes_traces_and_scene(dashboard: Any) -> None:
+    info = dashboard(width=1600, height=900)
+    page = info.page
+    run_to_end(page)
+    wait_for(lambda: lanes(scene_tree(page)) == {"sir_rigid", "nipf_rigid", "nspf_rigid", "pjpf_rigid", "fspf_rigid"},
+             what="five lanes in the scene")
+    g = gen(page)
+    for f in ("sir", "nspf", "pjpf"):
+        page.click(f'.filter[data-filter="{f}"] input')
+    page.wait_for_function("window.csf.run.pairs.length === 2")
+    wait_new_run(page, g, rows=500)
+    assert set(traces(page)) == {"truth: in contact", "NIPF rigid", "FSPF rigid"}
+    assert set(traces(page, "chart-ess")) == {"NIPF rigid", "FSPF rigid"}
+    wait_for(lambda: lanes(scene_tree(page)) == {"nipf_rigid", "fspf_rigid"}, what="the scene to follow the filter choice")
+    legend = page.locator("#legend").inner_text()
+    assert "NIPF rigid" in legend and "SIR rigid" not in legend
+    assert info.console_errors == [], info.console_errors
+
+
+def test_scene_holds_wall_palm_and_the_servers_particles(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+    info = dashboard(width=1600, height=900)
+    page = info.page
+    run_to_end(page)
+    sid = page.evaluate("window.csf.sid")
+    sess = live_server.manager.get(sid)
+    assert sess is not None and len(sess.views) == 1
+
+    def settled() -> dict[str, Any] | None:
+        tree = scene_tree(page)
+        palm = tree.get("/csf/truth", {}).get("position")
+        return tree if palm is not None and abs(palm[0]) < 0.5 else None
+
+    tree = wait_for(settled, timeout=10, what="the palm to reach the wall in the scene")
+    for name in ("/csf/wall", "/csf/palm", "/csf/truth", "/csf/grid"):
+        assert name in tree, name
+    assert tree["/csf/wall"]["type"] == "BoxMessage"
+    r = sess.run_
+    for pair in r.pairs:
+        node = tree[f"/csf/lanes/{pair[0]}_{pair[1]}/particles"]
+        pts = np.asarray(node["points"], np.float64).reshape(-1, 3)
+        assert pts.shape == (len(r.shown), 3)
+        # Scene X is (x − x_w) in mm; float32 on the wire: 1e-4 mm is well above its rounding at |X| < 100.
+        np.testing.assert_allclose(pts[:, 0], (r.snaps[pair][:, 0] - r.cfg.params.wall) * 1e3, atol=1e-4)
+    # At the end the palm rests on the wall: particles of the rigid-model filters are in contact.
+    contact = tree["/csf/lanes/nipf_rigid/contact"]
+    assert contact["visible"] and len(contact["points"]) >= 3
+    page.click('#views button[data-view="wall"]')
+    wait_for(lambda: "/csf/zoom_label" in scene_tree(page), what="the magnified wall view")
+    page.wait_for_timeout(500)
+    screenshot(page, "dashboard-scene-wall-x10")
+    assert info.console_errors == [], info.console_errors
+
+
+def test_two_tabs_are_independent(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+    a = dashboard(width=1280, height=720)
+    b = dashboard(width=1280, height=720)
+    pa, pb = a.page, b.page
+    assert pa.evaluate("window.csf.sid") != pb.evaluate("window.csf.sid")
+    ga, gb = gen(pa), gen(pb)
+    for f in ("nipf", "nspf", "pjpf", "fspf"):
+        pa.click(f'.filter[data-filter="{f}"] input')
+    wait_new_run(pa, ga)
+    for f in ("sir", "nipf", "nspf", "pjpf"):
+        pb.click(f'.filter[data-filter="{f}"] input')
+    pb.click('#models label:has(input[value="compliant"])')
+    pb.wait_for_function(f"window.csf.gen > {gb} && window.csf.run.pairs.length === 1 && window.csf.run.pairs[0].name === 'fspf/compliant'")
+    wait_drawn(pb)
+    run_to_end(pa)
+    assert set(traces(pa)) == {"truth: in contact", "SIR rigid"}
+    assert set(traces(pb)) == {"truth: in contact", "FSPF compliant"}
+    assert pb.evaluate("window.csf.data.time.length") == 0, "playing tab A must not advance tab B"
+    wait_for(lambda: lanes(scene_tree(pa)) == {"sir_rigid"}, what="tab A's scene")
+    wait_for(lambda: lanes(scene_tree(pb)) == {"fspf_compliant"}, what="tab B's scene")
+    sa = live_server.manager.get(pa.evaluate("window.csf.sid"))
+    sb = live_server.manager.get(pb.evaluate("window.csf.sid"))
+    assert sa is not None and sb is not None
+    assert sa.config.filters == ("sir",) and sb.config.filters == ("fspf",) and sb.config.models == ("compliant",)
+    assert set(sa.views).isdisjoint(sb.views), "each tab draws into its own viser client"
+    screenshot(pa, "dashboard-tab-a-1280x720")
+    screenshot(pb, "dashboard-tab-b-1280x720")
+    assert a.console_errors == [] and b.console_errors == [], (a.console_errors, b.console_errors)
+
+
+def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
+    from csfilter.params import RunConfig
+
+    info = dashboard(width=1600, height=900)
+    page, ctx = info.page, info.context
+    ctx.grant_permissions(["clipboard-read", "clipboard-write"], origin=live_server.url)
+    g = gen(page)
+    page.fill("#seed", "11")
+    page.press("#seed", "Enter")
+    wait_new_run(page, g)
+    sid = page.evaluate("window.csf.sid")
+    with page.expect_download() as dl:
+        page.click("#export-json")
+    path = tmp_path / "run.json"
+    dl.value.save_as(path)
+    doc = json.loads(path.read_text())
+    assert doc["config"]["seed"] == 11 and doc["traces"]["single"]
+    with page.expect_download() as dl2:
+        page.click("#export-csv")
+    csv_path = tmp_path / "run.csv"
+    dl2.value.save_as(csv_path)
+    assert csv_path.read_text().splitlines()[0].startswith("time,")
+    page.click("#copy-config")
+    page.wait_for_function("typeof window.csf.copied === 'string'")
+    copied = page.evaluate("window.csf.copied")
+    cfg = json.loads(copied)
+    assert cfg == doc["config"] == live_server.manager.get(sid).config.to_dict()
+    assert RunConfig.from_dict(cfg).to_dict() == cfg
+    assert info.console_errors == [], info.console_errors
