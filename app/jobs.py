@@ -13,13 +13,15 @@ not stop when cancelled can be killed, which a thread cannot. The price is IPC, 
 here: a job goes to its worker over a pipe (the validated ``RunConfig`` and, for an uploaded log,
 the parsed ``Trajectory``); the worker sends back ``started``, ``progress`` (at most 10 per
 second), then ``done`` with the result already serialised as JSON bytes, then the CSV bytes, or
-``failed``/``cancelled``. Cancellation is a shared integer per worker, read by
-``Session.run(should_stop=...)`` between blocks; a worker that has not stopped within
-``cancel_grace_s`` is killed and replaced, so a cancel never takes much longer than that.
+``failed``/``cancelled``. Cancellation is a ``cancel`` message that ``Session.run(should_stop=...)``
+looks for between blocks; a worker that has not stopped within ``cancel_grace_s`` is killed and
+replaced, so a cancel never takes much longer than that.
 
-Workers are started with the ``spawn`` method (the server process has threads — uvicorn,
-viser — which ``fork`` would copy in an undefined state), each warms the compiled kernels up
-once, and each runs one job at a time: at most ``Settings.workers`` large jobs run at once, the
+Each worker is a fresh interpreter (``python -m app.jobs --worker FD``, talking over an inherited
+socket): no ``fork`` of a server that has threads (uvicorn, viser), no re-import of the server's
+main module, and its own ``NUMBA_NUM_THREADS`` so that the workers share the cores instead of each
+starting a thread per core (measured: two concurrent batches took 3.5–3.8 s oversubscribed, 2.7 s
+partitioned). Each warms the compiled kernels up once and runs one job at a time: at most ``Settings.workers`` large jobs run at once, the
 rest wait in a FIFO queue. Small runs (answered synchronously) go ahead of large ones, and
 ``Settings.small_workers`` extra workers (default 1) take only small runs, so a small run is
 answered at once even while long batches occupy every general worker; a small run is bounded
@@ -43,9 +45,11 @@ import asyncio
 import contextlib
 import datetime as _dt
 import json
-import multiprocessing as mp
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -226,14 +230,14 @@ class Job:
 
 
 class _Worker:
-    """One worker process, its pipe, its cancel flag and the job it runs."""
+    """One worker process, its connection and the job it runs."""
 
     def __init__(self, index: int, small_only: bool = False):
         self.index = index
         self.small_only = small_only  # the small-run lane: never takes a large job
-        self.process: Any = None
+        self.process: subprocess.Popen[bytes] | None = None
         self.conn: Connection | None = None
-        self.cancel: Any = None
+        self.send_lock = threading.Lock()  # the dispatcher, a cancel and the shutdown all send
         self.state = "starting"  # starting | idle | busy | dead
         self.job: Job | None = None
         self.tail: Job | None = None  # a finished job whose CSV the worker is still writing
@@ -255,8 +259,8 @@ class JobManager:
         self._store_used = 0
         self._stopping = False
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._ctx = mp.get_context("spawn")
-        self._threads = max(1, (os.cpu_count() or 1) // settings.workers)  # numba threads per worker
+        # threads per worker: the cores shared by the general workers; one for the small-run lane
+        self._threads = max(1, _usable_cpus() // settings.workers)
         self._sweeper: asyncio.Task[None] | None = None
         self._restarts = 0  # workers replaced after dying (crash, out of memory, killed on cancel)
 
@@ -281,7 +285,6 @@ class JobManager:
             for w in self._workers:
                 if w.job is not None:
                     w.job.cancel_requested = True
-                    w.cancel.value = w.job.seq
             self._cond.notify_all()
         if self._sweeper is not None:
             self._sweeper.cancel()
@@ -289,29 +292,35 @@ class JobManager:
 
     def _stop_workers(self) -> None:
         for w in self._workers:
-            if w.conn is not None:
-                with contextlib.suppress(OSError, ValueError):
-                    w.conn.send(("stop",))
+            self._send(w, ("stop",))  # a busy worker stops at its next block
         deadline = time.monotonic() + 3.0
         for w in self._workers:
             if w.process is not None:
-                w.process.join(max(0.0, deadline - time.monotonic()))
-                if w.process.is_alive():
+                try:
+                    w.process.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
                     w.process.kill()
-                    w.process.join(1.0)
+                    w.process.wait(1.0)
+
+    def _send(self, w: _Worker, msg: tuple[Any, ...]) -> None:
+        conn = w.conn
+        if conn is None:
+            return
+        with w.send_lock, contextlib.suppress(OSError, ValueError):
+            conn.send(msg)  # a dead worker: its reader thread fails its job and replaces it
 
     def _spawn(self, w: _Worker) -> None:
-        parent, child = self._ctx.Pipe(duplex=True)
-        w.cancel = self._ctx.RawValue("q", 0)
-        w.process = self._ctx.Process(
-            target=_worker_main, args=(child, w.cancel, self._threads),
-            name=f"csfilter-worker-{w.index}", daemon=True,
+        parent, child = socket.socketpair()
+        threads = 1 if w.small_only else self._threads
+        w.process = subprocess.Popen(
+            [sys.executable, "-m", "app.jobs", "--worker", str(child.fileno())],
+            pass_fds=(child.fileno(),), stdin=subprocess.DEVNULL,
+            env={**os.environ, "NUMBA_NUM_THREADS": str(threads)},
         )
-        w.process.start()
         child.close()
-        w.conn = parent
+        w.conn = Connection(parent.detach())
         w.state = "starting"
-        threading.Thread(target=self._read_loop, args=(w, parent, w.process), name=f"csfilter-reader-{w.index}",
+        threading.Thread(target=self._read_loop, args=(w, w.conn, w.process), name=f"csfilter-reader-{w.index}",
                          daemon=True).start()
 
     # ------------------------------------------------------------------ submission
@@ -365,7 +374,7 @@ class JobManager:
                 return
             w = job.worker
             if w is not None and w.job is job:
-                w.cancel.value = job.seq
+                self._send(w, ("cancel", job.seq))
                 timer = threading.Timer(self.settings.cancel_grace_s, self._force_cancel, args=(w, job))
                 timer.daemon = True
                 timer.start()
@@ -571,7 +580,8 @@ class JobManager:
                 conn = w.conn
             try:
                 assert conn is not None
-                conn.send(payload)
+                with w.send_lock:
+                    conn.send(payload)
             except (OSError, ValueError):
                 pass  # the worker died; its reader thread fails the job and replaces it
 
@@ -586,7 +596,7 @@ class JobManager:
             return self._large.popleft(), general[0]
         return None
 
-    def _read_loop(self, w: _Worker, conn: Connection, process: Any) -> None:
+    def _read_loop(self, w: _Worker, conn: Connection, process: subprocess.Popen[bytes]) -> None:
         while True:
             try:
                 msg = conn.recv()
@@ -598,8 +608,11 @@ class JobManager:
                         self._finish(w.job, "failed", reason=f"could not read the worker's message: {e}")
                 break
             self._on_message(w, msg)
-        process.join(5.0)
-        code = process.exitcode
+        try:
+            code: int | None = process.wait(5.0)
+        except subprocess.TimeoutExpired:  # closed its end but lingers: not a worker we can use
+            process.kill()
+            code = process.wait(5.0)
         with self._lock:
             job = w.job
             if job is not None and not job.terminal:
@@ -669,33 +682,62 @@ def _resolve(fut: asyncio.Future[None]) -> None:
 
 
 # --------------------------------------------------------------------------- worker process
-def _worker_main(conn: Connection, cancel: Any, threads: int) -> None:
+def _usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+class _Control:
+    """The worker's view of the messages that may arrive while it runs a job."""
+
+    def __init__(self, conn: Connection):
+        self.conn = conn
+        self.cancelled: set[int] = set()
+        self.stopping = False
+
+    def drain(self) -> None:
+        """Read every pending ``cancel``/``stop`` message (a lost server counts as ``stop``)."""
+        try:
+            while self.conn.poll():
+                msg = self.conn.recv()
+                if msg[0] == "cancel":
+                    self.cancelled.add(int(msg[1]))
+                elif msg[0] == "stop":
+                    self.stopping = True
+        except (EOFError, OSError):
+            self.stopping = True
+
+    def should_stop(self, seq: int) -> bool:
+        self.drain()
+        return self.stopping or seq in self.cancelled
+
+
+def _worker_main(fd: int) -> None:
     """Entry point of a worker process: warm up, then run jobs until told to stop."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the process group; the server stops us
-    import numba
-
-    # Share the cores between the workers: the engine's trial-group threads read NUMBA_NUM_THREADS.
-    threads = max(1, min(threads, int(getattr(numba.config, "NUMBA_NUM_THREADS", threads))))
-    os.environ["NUMBA_NUM_THREADS"] = str(threads)
-    numba.set_num_threads(threads)
     from csfilter.runner import Session
 
-    # Load every compiled kernel (serial and parallel) once, so the first job pays nothing.
-    for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 2, "traces": "none"}):
+    conn = Connection(fd)
+    # Load every compiled kernel (serial and threaded paths) once, so the first job pays nothing.
+    for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
+              {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
+               "traces": "none"}):
         Session(RunConfig.from_dict(d)).run()
     conn.send(("ready", os.getpid()))
-    while True:
+    control = _Control(conn)
+    while not control.stopping:
         try:
             msg = conn.recv()
         except (EOFError, OSError):
             return
-        if msg[0] != "run":
+        if msg[0] == "run":
+            _, seq, config, trajectory = msg
+            _run_job(conn, control, seq, config, trajectory)
+            control.cancelled.clear()  # a late cancel of this job must not hit the next one
+        elif msg[0] == "stop":
             return
-        _, seq, config, trajectory = msg
-        _run_job(conn, cancel, seq, config, trajectory)
 
 
-def _run_job(conn: Connection, cancel: Any, seq: int, config: RunConfig, trajectory: Trajectory | None) -> None:
+def _run_job(conn: Connection, control: _Control, seq: int, config: RunConfig, trajectory: Trajectory | None) -> None:
     from csfilter.runner import Cancelled, Session
     from csfilter.scenario import TrajectoryScenario
 
@@ -711,7 +753,7 @@ def _run_job(conn: Connection, cancel: Any, seq: int, config: RunConfig, traject
         scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
         session = Session(config, scenario)
         conn.send(("started", seq))
-        result = session.run(progress=progress, should_stop=lambda: bool(cancel.value == seq))
+        result = session.run(progress=progress, should_stop=lambda: control.should_stop(seq))
         body = json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode()
     except Cancelled as e:
         conn.send(("cancelled", seq, str(e)))
@@ -729,3 +771,8 @@ def _run_job(conn: Connection, cancel: Any, seq: int, config: RunConfig, traject
             conn.send(("csv", seq, result.to_csv().encode(), None))
         except Exception as e:
             conn.send(("csv", seq, None, f"the CSV could not be written: {type(e).__name__}: {e}"))
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        _worker_main(int(sys.argv[2]))
