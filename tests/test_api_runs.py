@@ -314,7 +314,10 @@ def test_bad_uploads(client: httpx.Client) -> None:
     r = client.post("/api/runs", files={"data": ("x.csv", good, "text/csv")})
     assert r.status_code == 422 and {d["field"] for d in r.json()["detail"]} == {"data"}
     r = client.post("/api/runs", data={"config": "{}"}, files={"unused": ("", b"")})
-    assert r.status_code == 422
+    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "unused"
+    r = client.post("/api/runs", files={"config": (None, "{}")})  # multipart without the log
+    assert r.status_code == 422 and r.json()["detail"][0]["field"] == "log"
+    assert "missing" in r.json()["detail"][0]["msg"]
     r = client.post("/api/runs", data={"config": "{}"}, files={"log": ("x.csv", good, "text/csv"),
                                                                 "other": ("y.csv", good, "text/csv")})
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "other"

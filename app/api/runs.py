@@ -200,8 +200,8 @@ async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tupl
         form = await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
     except StarletteHTTPException as e:
         raise ApiError(422, [_item([], f"malformed multipart body: {e.detail}", type="multipart")]) from None
-    errors = [_item([k], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)")
-              for k in form if k not in ("log", "config")]
+    errors = [_item([k], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
+                    type="unknown_field") for k in form if k not in ("log", "config")]
     if errors:
         raise ApiError(422, errors)
     data: Any = {}
