@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gzip
+import io
 import logging
 import re
 from collections.abc import Callable
@@ -82,7 +83,10 @@ class ViserHost:
     def start(self) -> None:
         import viser
 
-        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        # viser prints a banner with its own (internal) address; users must open the app's port
+        # instead, so keep it off the console (it goes to stdout only while the server starts).
+        with contextlib.redirect_stdout(io.StringIO()):
+            server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server = server
         self.port = int(server.get_port())
         # Shared by every client and replayed to each on connect, before its first frame: no
