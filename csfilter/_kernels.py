@@ -95,34 +95,37 @@ def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wa
 
 
 @njit(**_OPTS)
-def _propagate(tr, lo, hi, shift, n_noise, noise_rng, nbuf, buffered, r, o, x, v, u, dp, logw, contact, cfg,
-               compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
+    """nbuf[:count] ← the next count × n_noise standard normals of ``noise_rng``, particle-major."""
+    for i in range(count):
+        for k in range(n_noise):
+            nbuf[i, k] = noise_rng.standard_normal()
+
+
+@njit(**_OPTS)
+def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+          compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
 
-    Each particle uses ``n_noise`` normals: drawn here from ``noise_rng`` in particle order, or,
-    if ``buffered``, read from ``nbuf`` (N, n_noise) where they were drawn in that order.
-    The previous step's normalisation ``shift`` is applied first. Returns (max new log-weight,
-    max log-likelihood increment); a NaN log-weight becomes -inf.
+    Particle i uses the normals nbuf[i − off, :n_noise]. The previous step's normalisation
+    ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
+    no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
+    increment ≥ _UNDERFLOW (none: the filter has lost track).
     """
     h = cfg[H]
     m = cfg[M]
     wall = cfg[WALL]
     has_obs = o == o  # NaN means no position observation this step
-    top = -np.inf
-    best_inc = -np.inf
+    alive = 0
     n0 = 0.0
     n1 = 0.0
-    for i in range(lo, hi):
-        if buffered:
-            if n_noise >= 1:
-                n0 = nbuf[i, 0]
-            if n_noise >= 2:
-                n1 = nbuf[i, 1]
-        else:
-            if n_noise >= 1:
-                n0 = noise_rng.standard_normal()
-            if n_noise >= 2:
-                n1 = noise_rng.standard_normal()
+    # Unsigned indices: numba then emits no negative-index wraparound, which would block vectorisation.
+    uoff = np.uint64(off)
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        if n_noise >= 1:
+            n0 = nbuf[i - uoff, 0]
+        if n_noise >= 2:
+            n1 = nbuf[i - uoff, 1]
         ui = r
         if input_noise:
             ui = r + cfg[SIG_IN] * n0
@@ -157,40 +160,63 @@ def _propagate(tr, lo, hi, shift, n_noise, noise_rng, nbuf, buffered, r, o, x, v
         if projection:
             z = _pjpf_distance(xn, lam, compliant, h, m, wall, cfg[K]) / cfg[PROJ_W]
             inc -= 0.5 * z * z
-        if inc > best_inc:
-            best_inc = inc
+        alive += inc >= _UNDERFLOW
         lw = (logw[tr, i] - shift) + inc
         if lw != lw:
             lw = -np.inf  # a NaN particle is dead
         logw[tr, i] = lw
-        if lw > top:
-            top = lw
-    return top, best_inc
+    return alive
+
+
+@njit(**_OPTS)
+def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
+    """max(top, logw[tr, lo:hi]) scanning in order (the first of equal values wins)."""
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        if logw[tr, i] > top:
+            top = logw[tr, i]
+    return top
+
+
+@njit(**_OPTS)
+def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+               compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+    """Move every particle of trial tr, a chunk of ``len(nbuf)`` at a time: draw its normals,
+    move it, scan its maximum. Returns (max new log-weight, particles not lost)."""
+    n = x.shape[1]
+    size = nbuf.shape[0]
+    top = -np.inf
+    alive = 0
+    for lo in range(0, n, size):
+        hi = min(n, lo + size)
+        _draw(noise_rng, nbuf, hi - lo, n_noise)
+        alive += _move(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                       compliant, input_noise, state_noise, projection, force_state)
+        top = _first_max(logw, tr, lo, hi, top)
+    return top, alive
 
 
 @njit(**_OPTS, parallel=True)
 def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
                        compliant, input_noise, state_noise, projection, force_state,
-                       chunk_top, chunk_inc):  # type: ignore[no-untyped-def]
-    """:func:`_propagate` over all particles: the normals are drawn first (serially, in the same
-    order) into ``nbuf``, then the particles move in parallel chunks of CHUNK."""
+                       chunk_top, chunk_alive):  # type: ignore[no-untyped-def]
+    """:func:`_propagate` with every normal drawn first (serially, in the same order) into
+    ``nbuf`` (N, n_noise), then the particles moved in parallel chunks of CHUNK."""
     n = x.shape[1]
-    for i in range(n):
-        for k in range(n_noise):
-            nbuf[i, k] = noise_rng.standard_normal()
+    _draw(noise_rng, nbuf, n, n_noise)
     n_chunks = (n + CHUNK - 1) // CHUNK
     for c in prange(n_chunks):
-        t, b = _propagate(tr, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rng, nbuf, True, r, o,
-                          x, v, u, dp, logw, contact, cfg, compliant, input_noise, state_noise, projection,
-                          force_state)
-        chunk_top[c] = t
-        chunk_inc[c] = b
+        lo = c * CHUNK
+        hi = min(n, lo + CHUNK)
+        chunk_alive[c] = _move(tr, lo, hi, 0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                                       compliant, input_noise, state_noise, projection, force_state)
+        chunk_top[c] = _first_max(logw, tr, lo, hi, -np.inf)
     top = -np.inf
-    best_inc = -np.inf
-    for c in range(n_chunks):  # a maximum does not depend on the order
-        top = max(top, chunk_top[c])
-        best_inc = max(best_inc, chunk_inc[c])
-    return top, best_inc
+    alive = 0
+    for c in range(n_chunks):  # in chunk order: the same first maximum as one scan
+        if chunk_top[c] > top:
+            top = chunk_top[c]
+        alive += chunk_alive[c]
+    return top, alive
 
 
 @njit(**_OPTS, parallel=True)
@@ -198,16 +224,16 @@ def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
     """wbuf[i] = exp(logw[tr, i] − top), in parallel chunks of CHUNK."""
     n = wbuf.shape[0]
     for c in prange((n + CHUNK - 1) // CHUNK):
-        for i in range(c * CHUNK, min(n, (c + 1) * CHUNK)):
+        for i in range(np.uint64(c * CHUNK), np.uint64(min(n, (c + 1) * CHUNK))):
             wbuf[i] = math.exp(logw[tr, i] - top)
 
 
 @njit(**_OPTS)
 def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
                  compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_inc, chunked):  # type: ignore[no-untyped-def]
-    """Advance trial ``tr`` by ``reading.shape[1]`` steps; scratch arrays are (N,) (``ubuf``
-    (n_unif,), ``nbuf`` (N, n_noise) when ``chunked``)."""
+                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked):  # type: ignore[no-untyped-def]
+    """Advance trial ``tr`` by ``reading.shape[1]`` steps. Scratch: counts, buf, wbuf (N,),
+    ubuf (n_unif,), nbuf (N if ``chunked`` else min(N, CHUNK), n_noise)."""
     n = x.shape[1]
     n_steps = reading.shape[1]
     do_snap = snap.shape[0] > 0
@@ -217,12 +243,12 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
         r = reading[tr, s]
         o = obs[tr, s]
         if chunked:
-            top, best_inc = _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
-                                               contact, cfg, compliant, input_noise, state_noise, projection,
-                                               force_state, chunk_top, chunk_inc)
+            top, alive = _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
+                                            contact, cfg, compliant, input_noise, state_noise, projection,
+                                            force_state, chunk_top, chunk_alive)
         else:
-            top, best_inc = _propagate(tr, 0, n, shift, n_noise, noise_rng, nbuf, False, r, o, x, v, u, dp, logw,
-                                       contact, cfg, compliant, input_noise, state_noise, projection, force_state)
+            top, alive = _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
+                                    contact, cfg, compliant, input_noise, state_noise, projection, force_state)
         shift = 0.0
         # This step's resampling uniforms are drawn whether or not it resamples.
         for j in range(ubuf.shape[0]):
@@ -275,7 +301,7 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
         o_[4] = sc / sw
         o_[5] = ess
         o_[7] = reset
-        o_[8] = 1.0 if best_inc < _UNDERFLOW else 0.0
+        o_[8] = 1.0 if alive == 0 else 0.0
         if do_snap:
             for i in range(n):
                 snap[tr, s, i, 0] = x[tr, i]
@@ -329,14 +355,14 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
     buf = np.empty(n)
     wbuf = np.empty(n)
     ubuf = np.empty(n_unif)
-    nbuf = np.empty((n if chunked else 0, n_noise))
+    nbuf = np.empty((n if chunked else min(n, CHUNK), n_noise))
     n_chunks = (n + CHUNK - 1) // CHUNK
     chunk_top = np.empty(n_chunks)
-    chunk_inc = np.empty(n_chunks)
+    chunk_alive = np.empty(n_chunks, np.int64)
     for tr in range(lo, hi):
         _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
                      cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_inc, chunked)
+                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked)
 
 
 _pool: ThreadPoolExecutor | None = None

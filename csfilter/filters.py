@@ -184,7 +184,7 @@ class ParticleFilter:
         v = self.variant
         args = (
             self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.unique,
-            np.require(reading, np.float64, "CW"), np.require(obs, np.float64, "CW"), rngs[0], rngs[1],
+            np.require(reading, np.float64, ["C", "W"]), np.require(obs, np.float64, ["C", "W"]), rngs[0], rngs[1],
             v.noise_dims, self._n_unif, self._cfg, self.model == "compliant", v.input_noise, v.state_noise,
             v.projection, v.force_state, self._scheme, out, snap,
         )
