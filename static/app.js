@@ -206,7 +206,7 @@
       sendTimer = null;
       S.pending = { t: S.lastInputT, gen: S.gen };
       send({ type: "config", config: pageConfig() });
-    }, 30);
+    }, 15);
   }
 
   // ------------------------------------------------------------------ errors next to controls
@@ -375,16 +375,20 @@
     if (first) { loadConfig(m.config); S.syncControls = false; }
     clearErrors();
     drawLegend();
-    // The charts are rebuilt on the next frame, together with the steps that follow at once.
+    // The charts are rebuilt once, with the steps up to the playhead that follow at once
+    // (or right away when the new run starts at t = 0).
     chartQ.rebuild = true; chartQ.msgs = []; chartQ.gen = m.gen; chartQ.row = 0; chartQ.steps = m.steps;
-    scheduleCharts();
+    chartQ.runAt = performance.now();
+    if (m.target > 0) setTimeout(scheduleCharts, CATCHUP_WAIT_MS); // a slow catch-up still shows its progress
+    else scheduleCharts();
     status(`${m.pairs.length} filter${m.pairs.length > 1 ? "s" : ""} × ${m.particles} particles` +
       (m.shown_particles < m.particles ? ` (scene shows ${m.shown_particles} per filter)` : "") + `, seed ${m.config.seed}`);
   }
   // Chart updates are coalesced: steps are appended to S.data at once, and the charts are
   // extended at most once per animation frame — less often when a redraw is slow (a weak
   // projector laptop), so the page never falls behind the stream.
-  const chartQ = { msgs: [], rebuild: false, scheduled: false, cost: 0, last: 0 };
+  const chartQ = { msgs: [], rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
+  const CATCHUP_WAIT_MS = 150;
   function onSteps(m) {
     if (m.gen !== S.gen || !S.data) return;
     if (m.start !== S.data.time.length) {
@@ -396,6 +400,8 @@
     }
     if (m.onset !== null && S.onset === null) { S.onset = m.onset; chartQ.onset = true; }
     chartQ.row = m.row; chartQ.steps = m.steps; chartQ.gen = m.gen;
+    // More of the catch-up to the playhead comes at once: draw it in one go, unless it is slow.
+    if (chartQ.rebuild && S.run && S.data.time.length < S.run.target && performance.now() - chartQ.runAt < CATCHUP_WAIT_MS) return;
     scheduleCharts();
   }
   function scheduleCharts() {

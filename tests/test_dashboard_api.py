@@ -249,3 +249,35 @@ def test_playback_speed_is_respected(page: Page) -> None:
     # 0.05× real time at dt = 2 ms is 25 steps per second: an upper bound (a slow machine only
     # lags) with one frame of slack.
     assert 1 <= st["row"] <= 25 * elapsed + 2
+
+
+def test_memory_stays_bounded_over_many_changes(page: Page, live_server: Server) -> None:  # noqa: F811
+    import gc
+    import tracemalloc
+
+    sess = live_server.manager.get(page.sid)
+    assert sess is not None
+    cfg: dict[str, Any] = {"filters": ["nipf"], "models": ["rigid", "compliant"], "params": {"particles": 20_000}}
+
+    def change(seed: int) -> None:
+        page.send(type="config", config={**cfg, "seed": seed})
+        page.wait("run", timeout=30)
+        page.wait("state", timeout=30)
+
+    tracemalloc.start()
+    try:
+        for seed in range(5):
+            change(seed)
+        gc.collect()
+        before = tracemalloc.get_traced_memory()[0]
+        for seed in range(5, 30):
+            change(seed)
+        gc.collect()
+        after = tracemalloc.get_traced_memory()[0]
+    finally:
+        tracemalloc.stop()
+    # One run of this size holds ~2 MB of particle state (2 pairs × 20 000 × 6 arrays × 8 B);
+    # keeping the 25 superseded runs would add ~50 MB. Allow 6 MB of unrelated churn (other
+    # threads of the server allocate meanwhile).
+    assert after - before < 6 << 20, f"memory grew by {(after - before) / 2**20:.1f} MiB over 25 changes"
+    assert sess.describe()["bytes"] < 4 << 20
