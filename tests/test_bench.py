@@ -108,3 +108,94 @@ def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.Mo
     cfg, block, snapshot, pinned = PINS["large-n"]
     assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
     assert _digest(cfg, block, snapshot=snapshot) == pinned
+
+
+# --------------------------------------------------------------------------- the benchmark
+# The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
+# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for the null distribution (so a
+# correct implementation is refused with probability 1/20 for a random draw; the seeds are
+# fixed, so the outcome is deterministic).
+AGREE = {"steps": 300, "seeds": 6, "pool": 32, "null_reps": 19}
+
+
+@pytest.fixture(scope="module")
+def reference():  # type: ignore[no-untyped-def]
+    from csfilter import _bench_peers as P
+
+    return P.Reference.build(P.make_problem(steps=AGREE["steps"], particles=150), **AGREE)
+
+
+def _impl(name: str):  # type: ignore[no-untyped-def]
+    from csfilter import _bench_peers as P
+
+    return next(i for i in P.IMPLEMENTATIONS if i.name == name)
+
+
+@pytest.mark.parametrize("name", ["csfilter, 1 call/step", "numpy reference", "FilterPy + numpy", "pfilter",
+                                  "particles", "Stone Soup"])
+def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None:  # type: ignore[no-untyped-def]
+    from csfilter import _bench_peers as P
+
+    impl = _impl(name)
+    why = P.available(impl)
+    if why is not None:
+        pytest.skip(why)
+    a = reference.check(impl)
+    assert a.ok, a.describe()
+
+
+def _broken(**changes: float):  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from csfilter import _bench_peers as P
+
+    class Broken(P.NumpyReference):
+        name = "numpy reference with " + ", ".join(f"{k}={v}" for k, v in changes.items())
+
+        def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
+            super().__init__(problem, seed, trials=trials)
+            self.p = dataclasses.replace(self.p, **changes)
+
+    return Broken
+
+
+@pytest.mark.parametrize("changes", [{"mass": 2.1}, {"input_noise": 0.4}, {"wall": 0.0502}],
+                         ids=["mass+5%", "input-noise-20%", "wall+0.2mm"])
+def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str, float]) -> None:  # type: ignore[no-untyped-def]
+    """A filter that is slightly wrong (5 % mass, 20 % input noise, 0.2 mm wall) gets no time."""
+    a = reference.check(_broken(**changes))
+    assert not a.ok, a.describe()
+
+
+def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
+    """tracemalloc peak of a NIPF run with traces='none': the same for 200 and 2000 steps (to
+    2 %, allocator noise), and about 10× for 10× the particles (8–12×: fixed costs)."""
+    from csfilter.bench import session_peak
+
+    session_peak(1000, 5)  # compile outside the measurement
+    short, arrays = session_peak(20_000, 200)
+    long, _ = session_peak(20_000, 2000)
+    assert abs(long - short) <= 0.02 * short
+    assert short <= 2.0 * arrays
+    big, _ = session_peak(200_000, 200)
+    assert 8.0 <= big / short <= 12.0
+
+
+def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    """A tiny plan through every stage: the table, targets and the JSON file."""
+    import json
+
+    from csfilter import bench
+    from csfilter.cli import main
+
+    tiny = bench.Plan((150,), 100, 4, 16, 9, 2, 0.01, 2.0, 4, 200, 20, 100, 2, 20_000, 5, 8)
+    monkeypatch.setattr(bench, "QUICK", tiny)
+    monkeypatch.setattr(bench, "_LINEARITY", False)
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    names = {r["implementation"] for r in doc["timings"]}
+    assert {"csfilter", "numpy reference"} <= names
+    assert all(r["us_per_step"] > 0 for r in doc["timings"])
+    assert doc["recompute"]["ms_median"] > 0 and doc["memory"]["ratio"] > 1
+    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory"}
