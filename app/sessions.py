@@ -488,10 +488,13 @@ class LiveSession:
         self.gen += 1
         self.target = min(row, new.steps)
         self._due = 0.0
+        if relayout:
+            for v in self.views.values():
+                v.lay = None  # stale: not drawn until rebuilt below
         await self._announce(full=False)
-        for v in self.views.values():
+        await self._catch_up()  # the charts first (the page measures its latency on them) ...
+        for v in self.views.values():  # ... then the scene
             await self._in_pool(self._build_view if relayout else self._draw_view, v)
-        await self._catch_up()
         await self._state()
 
     async def _catch_up(self) -> None:
@@ -531,19 +534,23 @@ class LiveSession:
         if n <= 0:
             return 0
         gen = self.gen
-        i0, i1 = await self._in_pool(self._compute_and_draw, r, n)
+        t0 = time.perf_counter()
+        i0, i1 = await self._in_pool(r.compute, n)
         if gen != self.gen or r is not self.run_:
             return 0
         msg = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(), **r.payload(i0, i1)}
-        await self._send(msg)
+        await self._send(msg)  # the charts first; the scene follows
+        t1 = time.perf_counter()
+        if self.views:
+            await self._in_pool(self._draw_all, r)
+        log.debug("session %s: %d steps computed and sent in %.1f ms, scene %.1f ms", self.sid, i1 - i0,
+                  (t1 - t0) * 1e3, (time.perf_counter() - t1) * 1e3)
         return i1 - i0
 
-    def _compute_and_draw(self, r: _Run, n: int) -> tuple[int, int]:
-        """In a pool thread: advance the engine, then move the scene(s)."""
-        i0, i1 = r.compute(n)
+    def _draw_all(self, r: _Run) -> None:
+        """In a pool thread: move every scene of this session to the run's current step."""
         for v in list(self.views.values()):
             self._draw_view(v, r)
-        return i0, i1
 
     def _draw_view(self, v: scene_mod.SceneView, r: _Run | None = None) -> None:
         r = r or self.run_
