@@ -24,12 +24,14 @@ end of a block; normalised weights are only formed when a step resamples or is s
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import os
 import threading
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numba import njit, prange
@@ -367,30 +369,43 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
 
 _pool: ThreadPoolExecutor | None = None
 _pool_lock = threading.Lock()
+_local = threading.local()  # .worker is True on the pool's own threads
+
+T = TypeVar("T")
 
 
 def threads() -> int:
-    """Worker threads for trial groups: NUMBA_NUM_THREADS if set, else the usable CPUs."""
+    """Worker threads: NUMBA_NUM_THREADS if set, else the usable CPUs."""
     env = os.environ.get("NUMBA_NUM_THREADS")
     if env and env.isdigit() and int(env) > 0:
         return int(env)
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
-def pf_block_threads(*args: Any) -> None:
-    """:func:`pf_block` over all trials (without ``lo, hi``), the trials split into contiguous
-    groups run on a shared pool of threads; one wait per call."""
+def _mark_worker() -> None:
+    _local.worker = True
+
+
+def run_tasks(tasks: Sequence[Callable[[], T]]) -> list[T]:
+    """Run independent tasks (kernels that release the GIL) on the shared thread pool and return
+    their results in order. Serial when there is one thread or one task, or when called from a
+    pool thread (no nested waits, so no deadlock)."""
     global _pool
-    n_trials = args[0].shape[0]
-    workers = min(threads(), n_trials)
-    if workers <= 1:
-        pf_block(0, n_trials, *args)
-        return
+    if len(tasks) <= 1 or threads() <= 1 or getattr(_local, "worker", False):
+        return [t() for t in tasks]
     with _pool_lock:
         if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter")
+            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter",
+                                       initializer=_mark_worker)
         pool = _pool
+    futures = [pool.submit(t) for t in tasks]
+    return [f.result() for f in futures]
+
+
+def pf_block_threads(*args: Any) -> None:
+    """:func:`pf_block` over all trials (without ``lo, hi``), the trials split into contiguous
+    groups run on the shared thread pool; one wait per call."""
+    n_trials = args[0].shape[0]
+    workers = min(threads(), n_trials)
     edges = np.linspace(0, n_trials, workers + 1).astype(np.int64)
-    futures = [pool.submit(pf_block, int(a), int(b), *args) for a, b in itertools.pairwise(edges)]
-    for f in futures:
-        f.result()
+    run_tasks([functools.partial(pf_block, int(a), int(b), *args) for a, b in itertools.pairwise(edges)])
