@@ -14,6 +14,7 @@ Memory: the scenario is generated block by block and metrics are online, so with
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
 import time
@@ -25,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
+from ._kernels import run_tasks
 from .filters import OUT_FIELDS, ParticleFilter
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, summarize
@@ -174,8 +176,11 @@ class Session:
         row_idx = rows.start + np.arange(s)
         outputs: dict[Pair, F64] = {}
         snaps: dict[Pair, F64] = {}
-        for pair, pf in self.filters.items():
-            out, snap = pf.step(reading, rows.obs, snapshot=snapshot)
+        # The filters are independent (each has its own random streams) and their kernels release
+        # the GIL: they step side by side on the cores; results do not depend on the order.
+        pairs = list(self.filters.items())
+        stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs])
+        for (pair, _), (out, snap) in zip(pairs, stepped, strict=True):
             outputs[pair] = out
             if snap is not None:
                 snaps[pair] = snap
