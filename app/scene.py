@@ -96,7 +96,7 @@ def subset(n: int, seed: int = 0) -> NDArray[np.int64]:
 
 def _jitter(n: int) -> F64:
     # Deterministic spread of particle i across the lane band (golden-ratio sequence).
-    return ((np.arange(n) * 0.6180339887498949) % 1.0 - 0.5) * 2.0 * LANE_JITTER
+    return np.asarray(((np.arange(n) * 0.6180339887498949) % 1.0 - 0.5) * 2.0 * LANE_JITTER, np.float64)
 
 
 def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int]) -> dict[str, Any]:
@@ -139,7 +139,7 @@ def camera_pose(lay: Layout, view: str) -> tuple[tuple[float, float, float], tup
     x_left = lay.x_min - 4.0
     x_right = 34.0  # the lane labels stand right of the wall
     cx = (x_left + x_right) / 2.0
-    half = max((x_right - x_left) / 2.0, lay.half_width * 1.1)
+    half = max((x_right - x_left) / 2.0, max(lay.half_width, 14.0) * 1.1)
     d = half / math.tan(half_h) * 1.05
     if view == "top":
         return (cx, -0.02 * d, d * 1.1), (cx, 0.0, 0.0), fov

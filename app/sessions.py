@@ -535,7 +535,7 @@ class LiveSession:
             return 0
         gen = self.gen
         t0 = time.perf_counter()
-        i0, i1 = await self._in_pool(r.compute, n)
+        i0, i1 = (int(i) for i in await self._in_pool(r.compute, n))
         if gen != self.gen or r is not self.run_:
             return 0
         msg = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(), **r.payload(i0, i1)}

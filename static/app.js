@@ -234,7 +234,11 @@
       if (div) { div.classList.add("invalid"); if (div.closest("details")) div.closest("details").open = true; }
       S.errors[path] = message;
     }
-    status(`Not applied: ${errors.length === 1 ? errors[0].message : errors.length + " invalid settings"} — the charts still show the last valid settings.`, true);
+    const names = errors.map(({ path }) => {
+      const m = /^params\.(\w+)/.exec(path);
+      return m && S.specs[m[1]] ? S.specs[m[1]].label : path;
+    });
+    status(`Not applied: ${[...new Set(names)].join(", ")} — see the message by the control; the charts still show the last valid settings.`, true);
   }
   function status(text, bad) { const s = $("#status"); s.textContent = text; s.classList.toggle("bad", !!bad); }
 
@@ -287,7 +291,7 @@
   }
   function essTraces() {
     const d = S.data;
-    return S.run.pairs.map((p) => ({ x: d.time.slice(), y: d.ess[p.name].slice(), name: p.label, mode: "lines", line: { color: pairColor(p), dash: p.dash, width: 2.5 } }));
+    return S.run.pairs.map((p) => ({ x: d.time.slice(), y: d.ess[p.name].slice(), name: p.label, mode: "lines", line: { color: pairColor(p), dash: p.dash, width: 1.8 } }));
   }
   function confLayout() {
     const o = onsetShapes(true);
@@ -381,8 +385,9 @@
     chartQ.runAt = performance.now();
     if (m.target > 0) setTimeout(scheduleCharts, CATCHUP_WAIT_MS); // a slow catch-up still shows its progress
     else scheduleCharts();
-    status(`${m.pairs.length} filter${m.pairs.length > 1 ? "s" : ""} × ${m.particles} particles` +
-      (m.shown_particles < m.particles ? ` (scene shows ${m.shown_particles} per filter)` : "") + `, seed ${m.config.seed}`);
+    S.runStatus = `${m.pairs.length} filter${m.pairs.length > 1 ? "s" : ""} × ${m.particles} particles` +
+      (m.shown_particles < m.particles ? ` (the scene shows ${m.shown_particles} per filter)` : "") + `, seed ${m.config.seed}`;
+    status(S.runStatus);
   }
   // Chart updates are coalesced: steps are appended to S.data at once, and the charts are
   // extended at most once per animation frame — less often when a redraw is slow (a weak
@@ -461,6 +466,7 @@
     const sp = $("#speed"); if (Number(sp.value) !== m.speed) sp.value = String(m.speed);
     clock(m.row, m.steps);
     if (m.catching_up) status("computing the new settings…");
+    else if ($("#status").textContent.startsWith("computing")) status(S.runStatus || "");
   }
   function onHello(m) {
     const newSession = S.sid !== m.session || $("#scene").src === "about:blank";
