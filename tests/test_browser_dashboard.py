@@ -302,6 +302,10 @@ def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: 
     page, ctx = info.page, info.context
     ctx.grant_permissions(["clipboard-read", "clipboard-write"], origin=live_server.url)
     g = gen(page)
+    page.select_option("#preset", "physical-like")  # loads the preset's parameters into the controls
+    wait_new_run(page, g)
+    assert page.locator('.param[data-param="ft_bias"] input[type=number]').input_value() == "1"
+    g = gen(page)
     page.fill("#seed", "11")
     page.press("#seed", "Enter")
     wait_new_run(page, g)
@@ -312,6 +316,7 @@ def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: 
     dl.value.save_as(path)
     doc = json.loads(path.read_text())
     assert doc["config"]["seed"] == 11 and doc["traces"]["single"]
+    assert doc["config"]["preset"] == "physical-like" and doc["config"]["params"]["ft_bias"] == 1.0
     with page.expect_download() as dl2:
         page.click("#export-csv")
     csv_path = tmp_path / "run.csv"
