@@ -70,8 +70,12 @@ _UNDERFLOW = -708.0
 # Particles per chunk of the particle-parallel passes: fixed, not derived from the thread count
 # (the chunks only split elementwise work, so they could not change a result anyway).
 CHUNK = 32768
-# One trial with at least this many particles splits its elementwise passes over threads.
-PARALLEL_PARTICLES = 200_000
+# One trial with at least this many particles splits its elementwise passes over threads. Off by
+# default: on the shared 2-core machines this project runs on, the per-step barriers (two
+# parallel regions a step) cost more than they save (measured at 1e6 particles: 27–30 ms/step
+# serial, 27–41 ms split). Set CSFILTER_PARALLEL_PARTICLES=N to split trials of ≥ N particles.
+_env_pp = os.environ.get("CSFILTER_PARALLEL_PARTICLES", "")
+PARALLEL_PARTICLES = int(_env_pp) if _env_pp.isdigit() else 1 << 62
 # Trials × particles from which a batch spreads its trials over threads.
 PARALLEL_WORK = 20_000
 

@@ -289,22 +289,36 @@ def measure_recompute(plan: Plan, report: Report) -> None:
 
 
 # --------------------------------------------------------------------------- memory
-def _rss_kb(field_name: str) -> int | None:
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith(field_name + ":"):
-                return int(line.split()[1])
-    except OSError:
-        pass
-    return None
+_RSS_SCRIPT = """
+import sys
+from pathlib import Path
+from csfilter.params import RunConfig
+from csfilter.runner import Session
+def status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+def cfg(n, steps):
+    return RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": "none",
+                                "params": {"particles": n, "steps": steps}})
+Session(cfg(1000, 5)).run()  # imports and compiled kernels are not the run's memory
+before = status("VmRSS")
+Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current RSS
+Session(cfg(int(sys.argv[1]), int(sys.argv[2]))).run()
+print(status("VmHWM") - before)
+"""
 
 
-def _reset_peak_rss() -> bool:
+def _rss_growth(particles: int, steps: int) -> dict[str, int]:
+    """Growth of the resident set (peak minus before) of a fresh process running the session."""
+    import subprocess
+
     try:
-        Path("/proc/self/clear_refs").write_text("5")
-        return True
-    except OSError:
-        return False
+        done = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(particles), str(steps)], capture_output=True,
+                              text=True, timeout=600, check=True)
+        return {"rss_growth_bytes": int(done.stdout.strip().splitlines()[-1])}
+    except (OSError, ValueError, IndexError, subprocess.SubprocessError):
+        return {}
 
 
 def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "none") -> tuple[int, int]:
@@ -328,16 +342,7 @@ def measure_memory(plan: Plan, problem: P.Problem, report: Report) -> None:
     n, steps = plan.memory_particles, plan.memory_steps
     session_peak(1000, 5)  # compile outside the measurement
     peak, arrays = session_peak(n, steps)
-    rss = {}
-    gc.collect()
-    if _reset_peak_rss():
-        before = _rss_kb("VmRSS")
-        cfg = RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": "none",
-                                   "params": {"particles": n, "steps": steps}})
-        Session(cfg).run()
-        after = _rss_kb("VmHWM")
-        if before is not None and after is not None:
-            rss = {"rss_growth_bytes": (after - before) * 1024}
+    rss = _rss_growth(n, steps)
     ref_peak = None
     try:
         gc.collect()
@@ -478,10 +483,11 @@ def _print_report(plan: Plan, report: Report) -> None:
     if cs_big:
         r = cs_big[0]
         ns = 1e9 / r["particle_steps_per_s"]
-        _say(f"  csfilter at {_n(r['particles'])} particles: {ns:.1f} ns/particle-step = "
+        _say(f"  csfilter at {_n(r['particles'])} particles: {ns:.1f} ns/particle-step, i.e. "
+             f"{49 * r['particle_steps_per_s'] / 1e9:.1f} GB/s of the minimum traffic = "
              f"{100 * r['particle_steps_per_s'] / bd['bandwidth_bound_particle_steps_per_s']:.0f} % of the bandwidth "
-             f"bound, {bd['compute_floor_ns_per_particle_step'] / ns:.2f}× the one-core compute floor "
-             f"(= {49 * r['particle_steps_per_s'] / 1e9:.1f} GB/s of the minimum traffic)")
+             f"bound; {ns / bd['compute_floor_ns_per_particle_step']:.1f}× the one-core compute floor (the rest: "
+             f"the model step, sums in particle order, resampling; the floor itself is serial per trial)")
     lin = report.linearity
     if lin:
         t = lin["time"]
