@@ -576,8 +576,18 @@
     });
   }
 
+  function watchSizes() {
+    // Plotly's "responsive" follows the window only; panels also change size with the text
+    // size and the legend's height, so each chart follows its own box.
+    const ro = new ResizeObserver((entries) => {
+      for (const e of entries) if (e.target.data) Plotly.Plots.resize(e.target);
+    });
+    for (const id of ["chart-conf", "chart-track", "chart-ess"]) ro.observe(document.getElementById(id));
+  }
+
   async function main() {
     wire();
+    watchSizes();
     try {
       const schema = await (await fetch("/api/schema")).json();
       buildControls(schema);
