@@ -175,6 +175,86 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
 
 
 @njit(**_OPTS)
+def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, False)
+
+
+@njit(**_OPTS)
+def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, False)
+
+
+@njit(**_OPTS)
+def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, True, False, False, False)
+
+
+@njit(**_OPTS)
+def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, True, False, False, False)
+
+
+@njit(**_OPTS)
+def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, False, False)
+
+
+@njit(**_OPTS)
+def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, False, False)
+
+
+@njit(**_OPTS)
+def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, True, False)
+
+
+@njit(**_OPTS)
+def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, True, False)
+
+
+@njit(**_OPTS)
+def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                  compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+    """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
+    models as constants: the compiler drops the other variants' branches and vectorises the loop.
+    Any other combination of flags runs the general loop."""
+    if not (input_noise or state_noise or projection or force_state):
+        if compliant:
+            return _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+        return _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+    if input_noise and not (state_noise or projection or force_state):
+        if compliant:
+            return _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+        return _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+    if state_noise and not (input_noise or projection or force_state):
+        if compliant:
+            return _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+        return _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+    if state_noise and projection and not (input_noise or force_state):
+        if compliant:
+            return _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+        return _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+    if force_state and not (input_noise or state_noise or projection):
+        if compliant:
+            return _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+        return _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                 compliant, input_noise, state_noise, projection, force_state)
+
+
+@njit(**_OPTS)
 def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
     """max(top, logw[tr, lo:hi]) scanning in order (the first of equal values wins)."""
     for i in range(np.uint64(lo), np.uint64(hi)):
@@ -195,8 +275,8 @@ def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, con
     for lo in range(0, n, size):
         hi = min(n, lo + size)
         _draw(noise_rng, nbuf, hi - lo, n_noise)
-        alive += _move(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                       compliant, input_noise, state_noise, projection, force_state)
+        alive += _move_variant(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
+                               compliant, input_noise, state_noise, projection, force_state)
         top = _first_max(logw, tr, lo, hi, top)
     return top, alive
 
@@ -214,7 +294,7 @@ def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, l
         lo = c * CHUNK
         hi = min(n, lo + CHUNK)
         chunk_alive[c] = _move(tr, lo, hi, 0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                                       compliant, input_noise, state_noise, projection, force_state)
+                               compliant, input_noise, state_noise, projection, force_state)
         chunk_top[c] = _first_max(logw, tr, lo, hi, -np.inf)
     top = -np.inf
     alive = 0
