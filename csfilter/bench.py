@@ -8,8 +8,10 @@ machine is shared (the load is printed before and after):
    contact-confidence traces are compared with a pool of csfilter runs, against the measured
    spread of csfilter's own pseudo-peers (:class:`~csfilter._bench_peers.Agreement`). An
    implementation that disagrees gets no time.
-2. Time per step (median over repeats after a warm-up run) at 150, 1e4, 1e6 particles,
-   particle-steps per second, and csfilter's speed-up over each peer measured in the same run.
+2. Time per step (median over repeats after a warm-up run; each repeat times S steps and
+   subtracts a run of 0 steps, so the prior draw every run starts with is not counted) at 150,
+   1e4, 1e6 particles, particle-steps per second, and csfilter's speed-up over each peer
+   measured in the same run, the implementations interleaved so they see the same load.
 3. A batch of 100 trials × 1000 particles (particle-steps per second).
 4. The dashboard's full recompute: ``Session.run`` of the default config (5 filters × 2 models,
    150 particles, Kalman, summary traces) with 1000 steps.
@@ -176,7 +178,10 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
         times: dict[str, list[float]] = {cls.name: [] for cls, _, _, _ in impls}
 
         def repeat(o: P.Implementation, steps: int, loops: int) -> float:
-            return _time_once(lambda: [o.run(steps) for _ in range(loops)]) / (steps * loops)
+            # Time per step without the prior draw every run starts with: (t(S) − t(0)) / S.
+            t_steps = _time_once(lambda: [o.run(steps) for _ in range(loops)])
+            t_init = _time_once(lambda: [o.run(0) for _ in range(loops)])
+            return max(t_steps - t_init, 1e-9) / (steps * loops)
 
         for _ in range(plan.repeats):
             for cls, obj, steps, loops in impls:
@@ -272,7 +277,8 @@ def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
         obj = cls(pr, 0, trials=t)  # type: ignore[call-arg]
         runner = obj.run_all if isinstance(obj, P.Csfilter) else obj.run
         runner(min(steps, 5))
-        reps = [_time_once(lambda r=runner: r(steps)) for _ in range(max(2, plan.repeats - 2))]  # type: ignore[misc]
+        reps = [_time_once(lambda r=runner: r(steps)) - _time_once(lambda r=runner: r(0))  # type: ignore[misc]
+                for _ in range(max(2, plan.repeats - 2))]
         med = float(np.median(reps))
         report.batch.append({"implementation": cls.name, "trials": t, "particles": plan.batch_particles,
                              "steps": steps, "seconds": med, "particle_steps_per_s": t * plan.batch_particles * steps / med})
@@ -403,8 +409,8 @@ def measure_linearity(plan: Plan, problem: P.Problem, report: Report) -> None:
     def per_ps(n: int, trials: int, steps: int) -> float:
         obj = P.Csfilter(problem.with_particles(n), 0, trials=trials)
         obj.run_all(min(steps, 5))
-        t = min(_time_once(lambda: obj.run_all(steps)) for _ in range(3))
-        return t / (n * trials * steps) * 1e9
+        t = min(_time_once(lambda: obj.run_all(steps)) - _time_once(lambda: obj.run_all(0)) for _ in range(3))
+        return max(t, 1e-9) / (n * trials * steps) * 1e9
 
     big = plan.sizes[-1]
     particles = sorted({1000, 10_000, min(big, 100_000), big})
