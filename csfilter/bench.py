@@ -165,16 +165,23 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
     every repeat so that they see the same machine load."""
     for n in plan.sizes:
         pr = problem.with_particles(n)
-        impls: list[tuple[type[P.Implementation], P.Implementation, int, int]] = []
+        probed: list[tuple[type[P.Implementation], P.Implementation, int, float]] = []
         for cls in agreed:
             obj = cls(pr, 0)
-            steps, loops, per_step = _steps_for(obj, plan, pr.steps)
+            steps, _, per_step = _steps_for(obj, plan, pr.steps)
             if per_step * steps * (plan.repeats + 1) > plan.max_seconds:
                 report.skipped.append({"implementation": cls.name, "particles": str(n),
                                        "why": f"too slow for this run: ~{per_step * 1e6:,.0f} µs/step"})
                 continue
-            obj.run(min(steps, 20))  # warm-up at the timed size
-            impls.append((cls, obj, steps, loops))
+            probed.append((cls, obj, steps, per_step))
+        # Every implementation times the same steps (the cost per step changes along the run:
+        # resampling is frequent early, contact comes later); fast ones repeat them more often.
+        common = min(st for _, _, st, _ in probed)
+        impls: list[tuple[type[P.Implementation], P.Implementation, int, int]] = []
+        for cls, obj, _, per_step in probed:
+            loops = int(max(1, min(200, math.ceil(plan.min_seconds / max(per_step * common, 1e-9)))))
+            obj.run(min(common, 20))  # warm-up at the timed size
+            impls.append((cls, obj, common, loops))
         times: dict[str, list[float]] = {cls.name: [] for cls, _, _, _ in impls}
 
         def repeat(o: P.Implementation, steps: int, loops: int) -> float:
