@@ -20,6 +20,9 @@ RUN pip install -e .
 
 # Not root: the user csfilter (numeric, so any runtime can resolve it).
 USER 10001:10001
+# Compile the numba kernels once at build time (about 20 s) into NUMBA_CACHE_DIR, so the first
+# page load and the REST workers start from the cache.
+RUN csfilter run --quiet --trials 2 --out /tmp/warm.json && rm /tmp/warm.json
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
     CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/schema', timeout=4)"]
