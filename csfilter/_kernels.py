@@ -59,7 +59,7 @@ OUT_FIELDS: tuple[str, ...] = (
     "resampled",  # 1 if the step resampled
     "reset",  # 1 if every weight was non-finite and the weights were reset to uniform
     "lost",  # 1 if every particle's likelihood would underflow a float64 (> ~37 sigma off)
-    "unique",  # distinct particles after the step (distinct ancestors at the last resampling)
+    "unique",  # distinct lineages: initial particles with a descendant (SIR: distinct particles)
 )
 N_OUT = len(OUT_FIELDS)
 SNAP_FIELDS: tuple[str, ...] = ("x", "v", "weight", "contact")
@@ -315,7 +315,7 @@ def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
 
 
 @njit(**_OPTS)
-def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
+def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
                  compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
                  counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked):  # type: ignore[no-untyped-def]
     """Advance trial ``tr`` by ``reading.shape[1]`` steps. Scratch: counts, buf, wbuf (N,),
@@ -398,10 +398,6 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
             _counts(wbuf, ubuf, scheme, counts, buf)
             # In place: a survivor keeps its slot; extra copies fill the slots of dead particles.
             j = 0
-            distinct = 0
-            for i in range(n):
-                if counts[i] > 0:
-                    distinct += 1
             for i in range(n):
                 if counts[i] == 0:
                     while counts[j] <= 1:
@@ -412,8 +408,17 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
                     u[tr, i] = u[tr, j]
                     dp[tr, i] = dp[tr, j]
                     contact[tr, i] = contact[tr, j]
+                    root[tr, i] = root[tr, j]
             for i in range(n):
                 logw[tr, i] = -log_n
+            # distinct lineages: initial particles (root ids 0 … N−1) that still have a descendant
+            for i in range(n):
+                counts[i] = 0
+            distinct = 0
+            for i in range(n):
+                if counts[root[tr, i]] == 0:
+                    counts[root[tr, i]] = 1
+                    distinct += 1
             unique[tr] = distinct
             o_[6] = 1.0
         else:
@@ -425,12 +430,13 @@ def _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
 
 
 @njit(**_OPTS)
-def pf_block(lo, hi, x, v, u, dp, logw, contact, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
+def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
              compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
              chunked):  # type: ignore[no-untyped-def]
     """Advance trials lo … hi−1 by ``reading.shape[1]`` steps, one after another.
 
-    Shapes: x, v, u, dp, logw, contact (T, N); unique (T,); reading, obs (T, S);
+    Shapes: x, v, u, dp, logw, contact (T, N); root (T, N) int32, each particle's initial
+    ancestor (0 … N−1); unique (T,); reading, obs (T, S);
     out (T, S, N_OUT); snap (T, S, N, 4) or (0, 0, 0, 0). ``noise_rngs``, ``unif_rngs``: typed
     lists of T generators; each step of a trial draws ``n_noise`` normals per particle
     (particle-major), then ``n_unif`` uniforms. ``chunked``: split each step's elementwise
@@ -446,7 +452,7 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, unique, reading, obs, noise_rng
     chunk_top = np.empty(n_chunks)
     chunk_alive = np.empty(n_chunks, np.int64)
     for tr in range(lo, hi):
-        _trial_block(tr, x, v, u, dp, logw, contact, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
+        _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
                      cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
                      counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked)
 

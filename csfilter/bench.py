@@ -347,7 +347,7 @@ def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "
     finally:
         tracemalloc.stop()
     pf = next(iter(session.filters.values()))
-    arrays = sum(a.nbytes for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact))
+    arrays = sum(a.nbytes for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact, pf.lineage))
     return peak, arrays
 
 

@@ -97,7 +97,9 @@ class ParticleFilter:
 
     State arrays (trials, N): ``x`` m, ``v`` m/s, ``u`` N (FSPF's force state; the last input
     otherwise unused), ``penetration_prev`` m (compliant model), ``log_weights`` (normalised),
-    ``contact`` bool. Call :meth:`initialize` with row 0, then :meth:`step` with later rows.
+    ``contact`` bool, ``lineage`` int32 (the initial particle each descends from: the ``unique``
+    diagnostic counts the distinct lineages, which for SIR's deterministic transition is the
+    number of distinct particles). Call :meth:`initialize` with row 0, then :meth:`step`.
     """
 
     def __init__(self, variant: str, model: str, params: Params, *, seed: int = 0,
@@ -125,6 +127,7 @@ class ParticleFilter:
         self.penetration_prev = np.zeros((t, n))
         self.log_weights = np.full((t, n), -np.log(n))
         self.contact = np.zeros((t, n), bool)
+        self.lineage = np.tile(np.arange(n, dtype=np.int32), (t, 1))
         self.unique = np.full(t, n, np.int64)
         p = params
         cfg = np.zeros(K.N_CFG)
@@ -157,13 +160,16 @@ class ParticleFilter:
         """
         p = self.params
         for i, rng in enumerate(self._prior_rng):
-            z = rng.standard_normal((3, self.n))
-            self.x[i] = first_obs[i] + p.init_pos_spread * z[0]
-            self.v[i] = p.v0 + p.init_vel_spread * z[1]
-            self.u[i] = first_reading[i] + (p.input_noise * z[2] if self.variant.force_state else 0.0)
+            # three rows of N normals, drawn one row at a time (the same values as one (3, N)
+            # draw, without a temporary the size of three particle arrays)
+            self.x[i] = first_obs[i] + p.init_pos_spread * rng.standard_normal(self.n)
+            self.v[i] = p.v0 + p.init_vel_spread * rng.standard_normal(self.n)
+            z = rng.standard_normal(self.n)
+            self.u[i] = first_reading[i] + (p.input_noise * z if self.variant.force_state else 0.0)
         self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - p.wall, 0.0)
         self.log_weights[:] = -np.log(self.n)
         self.contact[:] = p.wall - self.x <= p.contact_tolerance
+        self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 
     def step(self, reading: F64, obs: F64, *, snapshot: bool = False) -> tuple[F64, F64 | None]:
@@ -189,7 +195,7 @@ class ParticleFilter:
         snap = np.empty((t, s, self.n, 4)) if snapshot else np.empty((0, 0, 0, 0))
         v = self.variant
         args = (
-            self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.unique,
+            self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.lineage, self.unique,
             np.require(reading, np.float64, ["C", "W"]), np.require(obs, np.float64, ["C", "W"]), rngs[0], rngs[1],
             v.noise_dims, self._n_unif, self._cfg, self.model == "compliant", v.input_noise, v.state_noise,
             v.projection, v.force_state, self._scheme, out, snap,

@@ -46,7 +46,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "resets": ("", "weight resets (all weights vanished)"),
     "lost": ("", "steps with every likelihood below float64 range"),
     "min_ess": ("", "smallest ESS"),
-    "final_unique": ("", "distinct particles at the end"),
+    "final_unique": ("", "distinct lineages at the end (SIR: distinct particles)"),
 }
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
 

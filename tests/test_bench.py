@@ -15,6 +15,7 @@ import hashlib
 import numpy as np
 import pytest
 
+from csfilter.filters import OUT_FIELDS
 from csfilter.params import RunConfig
 from csfilter.runner import Session
 
@@ -31,11 +32,15 @@ def _digest(cfg: RunConfig, block: int, *, snapshot: bool = False) -> str:
             if snapshot:
                 snaps[pair].append(adv.snapshots[pair])
     h = hashlib.sha256()
+    # every output but the ``unique`` diagnostic, whose meaning was changed on purpose (distinct
+    # ancestors at the last resampling → distinct lineages since t = 0); re-pinned then with the
+    # other outputs checked unchanged
+    keep = [j for j, f in enumerate(OUT_FIELDS) if f != "unique"]
     for pair, pf in session.filters.items():
-        h.update(np.ascontiguousarray(np.concatenate(outs[pair], axis=1)).tobytes())
+        h.update(np.ascontiguousarray(np.concatenate(outs[pair], axis=1)[:, :, keep]).tobytes())
         if snapshot:
             h.update(np.ascontiguousarray(np.concatenate(snaps[pair], axis=1)).tobytes())
-        for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact, pf.unique):
+        for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact):
             h.update(np.ascontiguousarray(a).tobytes())
     return h.hexdigest()[:16]
 
@@ -47,25 +52,25 @@ def _cfg(**kw: object) -> RunConfig:
 # name → (config, block size, snapshot, pinned digest)
 PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # every filter × model, the default (paper) size, several trials
-    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "b1e6e70130ed300d"),
+    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "6ef62ae1d5d145b8"),
     # the physical-like preset (compliant truth, bias, friction, guarded move)
-    "physical-like": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False, "8f2a45b633d36bd3"),
+    "physical-like": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False, "3315720d1eb60cc8"),
     # the other resampling schemes, resampling every step
     "stratified": (_cfg(filters=["nipf", "pjpf"], trials=2, seed=1,
-                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "c722ceeecee0c059"),
+                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "608de3c247b8bc66"),
     "multinomial": (_cfg(filters=["nspf", "fspf"], trials=2, seed=2,
-                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "75b94b46bde662e9"),
+                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "1cc5432f9bc273b2"),
     "residual": (_cfg(filters=["sir", "nipf"], trials=2, seed=4,
-                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "a180264e178c35cd"),
+                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "6ab7fe287eab04b3"),
     # snapshots (particles after each step, before resampling)
     "snapshot": (_cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}), 7, True,
-                 "6f509d4e0fae62f4"),
+                 "73ac0d0db0a3866f"),
     # the multi-threaded path (trials × particles ≥ 20000)
     "parallel-trials": (_cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}), 60, False,
-                        "e092f6240178611f"),
+                        "185a412a1043292c"),
     # one trial with many particles (the path a particle-parallel kernel would take)
     "large-n": (_cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
-                12, False, "ad01f24022d5c24c"),
+                12, False, "bba65459b2cf5c97"),
 }
 
 

@@ -209,3 +209,20 @@ def test_metrics_do_not_depend_on_how_steps_are_split() -> None:
     assert whole.kalman_metrics is not None and split.kalman_metrics is not None
     for key, values in whole.kalman_metrics.items():
         np.testing.assert_array_equal(values, split.kalman_metrics[key])
+
+
+def test_unique_counts_distinct_lineages_which_for_sir_are_distinct_particles() -> None:
+    """SIR under a biased sensor collapses to few distinct particles (paper, Fig. 4)."""
+    p = RunConfig.from_dict({"preset": "physical-like", "params": {"steps": 250}}).params
+    traj = simulate(p, seed=0)
+    pf = ParticleFilter("sir", "rigid", p)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    counts = []
+    for k in range(250):
+        out, _ = pf.step(traj.reading[:, k:k + 1], traj.obs[:, k + 1:k + 2])
+        counts.append(out[0, 0, F["unique"]])
+        # deterministic transition: copies never separate, so lineages = distinct states
+        assert out[0, 0, F["unique"]] == np.unique(np.stack([pf.x[0], pf.v[0]]), axis=1).shape[1]
+        assert np.unique(pf.lineage[0]).size == out[0, 0, F["unique"]]
+    assert counts[0] >= 50 and counts[-1] <= 5  # from dozens of lineages after the first step to a handful
+    assert np.all(np.diff(counts) <= 0)  # lineages only die out
