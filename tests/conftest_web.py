@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from needs import missing
 
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "test-artifacts"
@@ -128,7 +129,7 @@ def _chromium_missing() -> str | None:
 def browser() -> Iterator[Any]:
     reason = _chromium_missing()
     if reason:
-        pytest.skip(reason)
+        missing(reason)
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as pw:

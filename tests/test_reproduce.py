@@ -15,6 +15,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from needs import missing
 
 from csfilter import RunConfig, run
 from csfilter.cli import main as cli_main
@@ -252,10 +253,13 @@ def test_pages_render_offline_in_chromium(out: Path) -> None:
     # Screenshots go to test-artifacts/ for a person to look at.
     from shutil import which
 
-    sync_api = pytest.importorskip("playwright.sync_api")
+    try:
+        import playwright.sync_api as sync_api
+    except ImportError:
+        missing("python playwright is not installed (pip install -e '.[test]')")
     chromium = which("chromium") or which("chromium-browser")
     if chromium is None:
-        pytest.skip("no Chromium on PATH")
+        missing("no Chromium on PATH (apt-get install chromium)")
     ARTIFACTS.mkdir(exist_ok=True)
     figs = [f["file"] for f in _load(out, "claims.json")["figures"]]
     with sync_api.sync_playwright() as pw:
