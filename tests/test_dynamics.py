@@ -136,25 +136,18 @@ def _perturbation_growth(k: float, c: float, steps: int = 3000) -> float:
     return abs(float(x) - WALL - d_eq) / err0
 
 
-@pytest.mark.parametrize("side", [0.98, 1.02])
-def test_stability_condition_matches_simulation_stiffness_boundary(side: float) -> None:
-    c = 100.0  # b = hC/m = 0.1
-    b = H * c / M_KG
-    k_crit = (4.0 - 2.0 * b) * M_KG / (H * H)  # a + 2b = 4
-    k = side * k_crit
-    growth = _perturbation_growth(k, c)
-    p_ok = not stability_problems(Params(stiffness=k, damping=c, mass=M_KG, dt=H))
-    if side < 1:
-        assert p_ok and growth < 1.0
-    else:
-        assert not p_ok and growth > 1e3
+def _near_boundary(boundary: str, side: float) -> tuple[float, float]:
+    """(K, C) at ``side`` × the critical value of one stability limit, the other far from its own."""
+    if boundary == "stiffness":
+        c = 100.0  # b = hC/m = 0.1
+        return side * (4.0 - 2.0 * H * c / M_KG) * M_KG / (H * H), c  # a + 2b = 4
+    return 1e3, side * 2.0 * M_KG / H  # b = 2, with a = 2e-3
 
 
+@pytest.mark.parametrize("boundary", ["stiffness", "damping"])
 @pytest.mark.parametrize("side", [0.98, 1.02])
-def test_stability_condition_matches_simulation_damping_boundary(side: float) -> None:
-    c_crit = 2.0 * M_KG / H  # b = 2
-    c = side * c_crit
-    k = 1e3  # a = 2e-3, far from its limit
+def test_stability_condition_matches_simulation_on_both_sides(boundary: str, side: float) -> None:
+    k, c = _near_boundary(boundary, side)
     growth = _perturbation_growth(k, c)
     p_ok = not stability_problems(Params(stiffness=k, damping=c, mass=M_KG, dt=H))
     if side < 1:
