@@ -28,11 +28,14 @@ class SettingsError(ValueError):
 
 
 def _cpu_workers() -> int:
-    # Leave one core to the event loop and the live dashboard; at least one worker.
-    return max(1, (os.cpu_count() or 2) - 1)
+    # Leave one core to the event loop and the live dashboard; at least one worker. The CPUs are
+    # those this process may use (affinity, cgroup quota), not the host's.
+    from .jobs.cluster import usable_cpus
+
+    return max(1, usable_cpus() - 1)
 
 
-def _s(env: str, default: float, help: str, *, kind: str = "float", lo: float = 0.0) -> Any:
+def _s(env: str, default: float | str, help: str, *, kind: str = "float", lo: float = 0.0) -> Any:
     return field(default=default, metadata={"env": env, "help": help, "kind": kind, "lo": lo})
 
 
@@ -40,8 +43,10 @@ def _s(env: str, default: float, help: str, *, kind: str = "float", lo: float = 
 class Settings:
     """Limits and worker settings (see the module docstring; units in each name)."""
 
-    workers: int = _s("CSFILTER_WORKERS", 0, "worker processes running batch jobs (0: CPU cores − 1, at least 1)", kind="int")
-    small_workers: int = _s("CSFILTER_SMALL_WORKERS", 1, "extra worker processes that take only small runs, so these answer at once even while long batches fill the other workers", kind="int")
+    scheduler: str = _s("CSFILTER_SCHEDULER", "", "address of an existing Dask scheduler (tcp://HOST:8786) to run every job on; empty: an embedded cluster of worker processes on this machine", kind="str")
+    workers: int = _s("CSFILTER_WORKERS", 0, "embedded cluster: worker processes running batch jobs and sweep cells (0: usable CPUs − 1, at least 1)", kind="int")
+    small_workers: int = _s("CSFILTER_SMALL_WORKERS", 1, "embedded cluster: extra worker processes that take only small runs, so these answer at once even while long batches fill the other workers", kind="int")
+    dask_dashboard: str = _s("CSFILTER_DASK_DASHBOARD", "127.0.0.1:8787", "embedded cluster: address of Dask's dashboard (another free port is taken if it is in use; none: no dashboard)", kind="str")
     sync_work: float = _s("CSFILTER_SYNC_WORK", 2e6, "runs with at most this work answer 200 with the result at once")
     sync_timeout_s: float = _s("CSFILTER_SYNC_TIMEOUT_S", 10.0, "a small run not finished by then (busy workers) answers 202 instead")
     max_work: float = _s("CSFILTER_MAX_WORK", 5e9, "work budget of one request (particles × steps × trials × pairs)", lo=1.0)
@@ -51,10 +56,13 @@ class Settings:
     store_bytes: int = _s("CSFILTER_RESULT_STORE_BYTES", 256 << 20, "total size of kept results; the oldest expire first when full", kind="bytes", lo=1.0)
     result_ttl_s: float = _s("CSFILTER_RESULT_TTL_S", 3600.0, "a finished run's result is kept this long, s", lo=1e-3)
     max_runs: int = _s("CSFILTER_MAX_RUNS", 1000, "run records kept (the oldest finished are forgotten first)", kind="int", lo=1.0)
-    max_queued: int = _s("CSFILTER_MAX_QUEUED", 100, "jobs waiting for a worker", kind="int", lo=1.0)
+    max_queued: int = _s("CSFILTER_MAX_QUEUED", 100, "jobs waiting for a worker, per lane (small runs, large runs)", kind="int", lo=1.0)
+    max_sweep_cells: int = _s("CSFILTER_MAX_SWEEP_CELLS", 10_000, "cells of one sweep (POST /api/sweeps)", kind="int", lo=1.0)
+    max_sweeps: int = _s("CSFILTER_MAX_SWEEPS", 4, "sweeps queued or running at once", kind="int", lo=1.0)
+    sweep_dir: str = _s("CSFILTER_SWEEP_DIR", "", "directory where REST sweeps cache their cells by config hash (shared with `csfilter sweep --out`); empty: no disk cache", kind="str")
     max_body_bytes: int = _s("CSFILTER_MAX_BODY_BYTES", 1 << 20, "JSON request body", kind="bytes", lo=1.0)
     max_upload_bytes: int = _s("CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0)
-    cancel_grace_s: float = _s("CSFILTER_CANCEL_GRACE_S", 0.75, "a cancelled job that has not stopped by then has its worker process killed and replaced, s", lo=0.0)
+    cancel_grace_s: float = _s("CSFILTER_CANCEL_GRACE_S", 0.75, "a cancelled job that has not stopped by then is released (on the embedded cluster its worker process is replaced), s", lo=0.0)
 
     def __post_init__(self) -> None:
         if self.workers <= 0:
@@ -70,7 +78,7 @@ class Settings:
             raw = env.get(name)
             if raw is None or raw.strip() == "":
                 continue
-            values[f.name] = _parse(name, raw, f.metadata["kind"], f.metadata["lo"])
+            values[f.name] = raw.strip() if f.metadata["kind"] == "str" else _parse(name, raw, f.metadata["kind"], f.metadata["lo"])
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:

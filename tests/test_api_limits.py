@@ -115,7 +115,8 @@ def test_a_worker_that_does_not_stop_is_killed_and_replaced(client: httpx.Client
     assert poll(client, r.headers["location"], {"done", "failed"})[-1]["status"] == "done"
     wait_for_workers(client)
     workers = client.get("/api/runs").json()["workers"]
-    assert workers | {"restarts": 0} == {"total": 1, "idle": 1, "busy": 0, "starting": 0, "restarts": 0,
-                                         "small_lane": 0}
+    counts = {k: workers[k] for k in ("total", "idle", "busy", "starting", "small_lane")}
+    assert counts == {"total": 1, "idle": 1, "busy": 0, "starting": 0, "small_lane": 0}
+    assert len(workers["list"]) == 1 and workers["list"][0]["ready"]
     if "was replaced" in reason:
         assert workers["restarts"] == restarts + 1

@@ -51,14 +51,22 @@ router = APIRouter(tags=["runs"])
 
 @asynccontextmanager
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-    """Start the batch workers (settings from ``CSFILTER_*``) and stop them at shutdown."""
+    """Start the job system (settings from ``CSFILTER_*``: an embedded Dask cluster, or the
+    scheduler of ``CSFILTER_SCHEDULER``) and stop it at shutdown."""
     manager = JobManager(Settings.from_env())
+    manager.announce = _announce
     await manager.start()
     app.state.jobs = manager
     try:
         yield
     finally:
         await manager.stop()
+
+
+def _announce(cluster: Any) -> None:
+    kind = "embedded cluster" if cluster.embedded else "cluster"
+    print(f"csfilter: jobs run on the Dask {kind} at {cluster.scheduler_address}; Dask dashboard: "
+          f"{cluster.dashboard_link or 'none (pip install bokeh)'}", flush=True)
 
 
 def get_manager(request: Request) -> JobManager:

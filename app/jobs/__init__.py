@@ -1,0 +1,28 @@
+"""The job system: every REST run, export and sweep cell is a task on a Dask cluster.
+
+With no scheduler configured the server starts an embedded ``LocalCluster`` of worker processes
+sized to the CPUs it may use, and closes it on exit; ``CSFILTER_SCHEDULER`` (or ``--scheduler``)
+points it at an existing cluster started with ``dask scheduler`` / ``dask worker``. What this
+package keeps is a thin adapter over ``dask.distributed``:
+
+- :mod:`.cost` — the cost model and per-request limits (a 422 before any work starts);
+- :mod:`.store` — the result store (bytes and age);
+- :mod:`.cluster` — the cluster's lifecycle and CPU sizing (affinity, cgroup quota);
+- :mod:`.tasks` — what runs on a worker (its preparation, a run, a cell);
+- :mod:`.manager` — run records, limits and 429s, progress, cancel, results;
+- :mod:`.sweeps` — sweeps: cells as tasks, cached by config hash.
+
+Why worker processes and not threads of the server: a batch is CPU-bound and much of it holds
+the GIL (the Python between compiled kernels, and above all serialising the result): with a
+batch in a thread of the server the event loop stalled up to 150 ms during the run and 2.6 s
+while an 86 MB result was serialised. In worker processes the server stays responsive, jobs run
+in parallel, and a job that crashes its process fails (or is retried by Dask) while a fresh
+worker takes its place.
+"""
+
+from .cluster import Cluster, ClusterError, usable_cpus
+from .cost import Estimate, LimitError, ServerBusy, check_limits, estimate
+from .manager import Job, JobManager
+
+__all__ = ["Cluster", "ClusterError", "Estimate", "Job", "JobManager", "LimitError", "ServerBusy", "check_limits",
+           "estimate", "usable_cpus"]

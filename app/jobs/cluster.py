@@ -1,0 +1,295 @@
+"""The Dask cluster every job runs on: an embedded ``LocalCluster``, or an existing scheduler.
+
+Embedded (the default): worker processes on this machine, sized to the CPUs this process may use
+— the smallest of the host's CPUs, the CPU affinity mask and the cgroup CPU quota, so that a
+2-CPU container on a 64-core host starts 2 workers' worth, not 64. Each worker runs one task at a
+time (``threads_per_worker=1``) and gives the engine's own thread pool its share of the cores
+(``NUMBA_NUM_THREADS``), so concurrent jobs share the cores instead of oversubscribing them.
+
+Lanes: when the server keeps a small-run lane (``CSFILTER_SMALL_WORKERS``), the batch workers
+advertise the Dask resource ``batch=1`` and every large job or sweep cell asks for it; the lane's
+own workers do not have it, so a long batch can never occupy them, while a small run (which asks
+for nothing) goes to whichever worker is free first. On an existing cluster the same holds if its
+workers were started with ``dask worker … --resources batch=1``; without such workers there are
+no lanes and small runs only go first in the queue (Dask priorities).
+
+Outgrown: ``--scheduler tcp://HOST:8786`` (or ``CSFILTER_SCHEDULER``) connects to a cluster
+started with Dask's own ``dask scheduler`` / ``dask worker`` commands. Every worker must have
+the same csfilter installed; this is checked when connecting.
+
+Dask's configuration is honoured (YAML files, ``DASK_*`` variables, ``dask.config.set``). For an
+embedded cluster csfilter only fills in, where the user has not set them, a short
+``distributed.scheduler.worker-ttl`` (a stopped worker is noticed in seconds rather than Dask's
+5 minutes) — see :data:`EMBEDDED_DEFAULTS`.
+
+Every worker prepares itself once, before its first task, in :class:`~app.jobs.tasks.PrepareWorker`
+(a ``WorkerPlugin``; it also runs on each replacement worker).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import os
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import dask
+import dask.system
+from distributed import Client, LocalCluster, Nanny
+
+from .tasks import PrepareWorker
+
+__all__ = ["BATCH", "EMBEDDED_DEFAULTS", "Cluster", "ClusterError", "cgroup_cpu_limit", "usable_cpus"]
+
+log = logging.getLogger("csfilter.jobs")
+
+# The Dask resource that marks a worker as one that takes batch jobs and sweep cells.
+BATCH = "batch"
+# Dask settings csfilter gives an embedded cluster unless the user's Dask configuration sets them.
+# worker-ttl: the scheduler restarts (through its nanny) a worker that has not sent a heartbeat for
+# max(worker-ttl, 10 heartbeat intervals = 5 s for ≤ 10 workers), checking every worker-ttl, so a
+# stopped worker is found 5-10 s after it stopped, then killed and replaced within 4 s more.
+EMBEDDED_DEFAULTS: dict[str, Any] = {"distributed.scheduler.worker-ttl": "5s"}
+
+
+class ClusterError(RuntimeError):
+    """The cluster could not be started or reached, or its workers cannot run csfilter."""
+
+
+# --------------------------------------------------------------------------- CPUs
+def cgroup_cpu_limit(proc: Path | str = "/proc/self") -> float | None:
+    """CPUs allowed by the cgroup CPU quota of this process (v1 ``cpu.cfs_quota_us`` /
+    ``cpu.cfs_period_us`` or v2 ``cpu.max``, the tightest along the path up to the mount), or None.
+
+    Reads ``proc/cgroup`` and ``proc/mountinfo`` to find where this process's cgroup is mounted,
+    so it also works inside a container and for a nested cgroup.
+    """
+    proc = Path(proc)
+    try:
+        groups = (proc / "cgroup").read_text()
+        mounts = (proc / "mountinfo").read_text()
+    except OSError:
+        return None
+    paths: dict[str, str] = {}  # "v2" or a v1 controller list → this process's cgroup path
+    for line in groups.splitlines():
+        parts = line.split(":", 2)
+        if len(parts) == 3:
+            paths["v2" if parts[0] == "0" and parts[1] == "" else parts[1]] = parts[2]
+    limits: list[float] = []
+    for line in mounts.splitlines():
+        left, sep, right = line.partition(" - ")
+        f, r = left.split(), right.split()
+        if not sep or len(f) < 5 or len(r) < 3:
+            continue
+        root, point, fstype, opts = f[3], f[4], r[0], r[2].split(",")
+        if fstype == "cgroup2":
+            own = paths.get("v2")
+        elif fstype == "cgroup" and "cpu" in opts:
+            own = next((p for c, p in paths.items() if "cpu" in c.split(",")), None)
+        else:
+            continue
+        if own is None:
+            continue
+        rel = os.path.relpath(own, root) if own == root or own.startswith(root.rstrip("/") + "/") else "."
+        d = Path(point) / rel
+        top = Path(point)
+        while True:
+            q = _quota(d, fstype == "cgroup2")
+            if q is not None:
+                limits.append(q)
+            if d == top or top not in d.parents:
+                break
+            d = d.parent
+    return min(limits) if limits else None
+
+
+def _quota(d: Path, v2: bool) -> float | None:
+    try:
+        if v2:
+            quota, period = (d / "cpu.max").read_text().split()[:2]
+            if quota == "max":
+                return None
+            q, p = int(quota), int(period)
+        else:
+            q = int((d / "cpu.cfs_quota_us").read_text())
+            p = int((d / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return q / p if q > 0 and p > 0 else None
+
+
+def usable_cpus() -> int:
+    """CPUs this process may use: Dask's count (host CPUs, affinity, cgroup quota where Dask finds
+    it) and the cgroup quota read from this process's own cgroup, whichever is smaller (≥ 1)."""
+    n = dask.system.cpu_count()
+    if hasattr(os, "sched_getaffinity"):
+        n = min(n, len(os.sched_getaffinity(0)))
+    limit = cgroup_cpu_limit()
+    if limit is not None:
+        n = min(n, max(1, math.ceil(limit)))  # a fractional quota still gets a worker, as in Dask
+    return max(1, n)
+
+
+# --------------------------------------------------------------------------- the cluster
+def _user_sets(key: str) -> bool:
+    """Whether the user's Dask configuration sets ``key`` (YAML, environment, or dask.config.set)."""
+    if dask.config.get(key, default=None, config=dask.config.collect()) is not None:
+        return True
+    shipped = dask.config.get(key, default=None, config=dask.config.merge(*dask.config.defaults))
+    return bool(dask.config.get(key, default=None) != shipped)
+
+
+def embedded_config() -> dict[str, Any]:
+    """:data:`EMBEDDED_DEFAULTS` without the keys the user's Dask configuration already sets."""
+    return {k: v for k, v in EMBEDDED_DEFAULTS.items() if not _user_sets(k)}
+
+
+@dataclass
+class Cluster:
+    """A connected :class:`distributed.Client`, and the ``LocalCluster`` when embedded."""
+
+    client: Client
+    local: LocalCluster | None = None
+    expected_workers: int = 0  # embedded: how many workers the cluster keeps
+    lanes_fixed: bool | None = None  # embedded: whether there is a small-run lane
+    worker_ttl: str = ""
+    _closed: bool = field(default=False, repr=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    @property
+    def embedded(self) -> bool:
+        return self.local is not None
+
+    @property
+    def scheduler_address(self) -> str:
+        return str(self.client.scheduler.address)
+
+    @property
+    def dashboard_link(self) -> str | None:
+        try:
+            link = self.client.dashboard_link
+        except Exception:  # no dashboard (bokeh missing, or disabled)
+            return None
+        return str(link) if link else None
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "embedded" if self.embedded else "remote", "scheduler": self.scheduler_address,
+                "dashboard": self.dashboard_link, "worker_ttl": self.worker_ttl}
+
+    # ------------------------------------------------------------------ start
+    @classmethod
+    def embedded_cluster(cls, *, workers: int, small_workers: int = 0, threads: int | None = None,
+                         dashboard: str | None = "127.0.0.1:8787", silence_logs: int = logging.WARNING) -> Cluster:
+        """Start a ``LocalCluster`` of ``workers`` batch worker processes (plus ``small_workers``
+        that take only small runs) on 127.0.0.1, and prepare every worker."""
+        cpus = usable_cpus()
+        threads = threads or max(1, cpus // max(1, workers))
+        lanes = small_workers > 0
+        cfg = embedded_config()
+        with dask.config.set(cfg):
+            local = LocalCluster(
+                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                dashboard_address=dashboard, silence_logs=silence_logs, name="csfilter",
+                resources={BATCH: 1} if lanes else None,
+                env={"NUMBA_NUM_THREADS": str(threads)},
+            )
+            try:
+                template = local.new_spec["options"]
+                for i in range(small_workers):
+                    opts = {k: v for k, v in template.items() if k != "resources"}
+                    opts["env"] = {"NUMBA_NUM_THREADS": "1"}
+                    local.worker_spec[f"small-{i}"] = {"cls": Nanny, "options": opts}
+                if small_workers:
+                    local.scale(len(local.worker_spec))  # starts the lane's workers (the spec changed)
+                client = Client(local, set_as_default=False)
+                client.wait_for_workers(workers + small_workers, timeout=120)
+                ttl = str(dask.config.get("distributed.scheduler.worker-ttl"))
+            except BaseException:
+                with contextlib.suppress(Exception):
+                    local.close()
+                raise
+        self = cls(client, local, workers + small_workers, lanes, ttl)
+        self._prepare()
+        return self
+
+    @classmethod
+    def connect(cls, address: str, *, timeout: float = 30.0) -> Cluster:
+        """Connect to an existing scheduler and check that its workers can run csfilter."""
+        try:
+            client = Client(address, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError) as e:
+            raise ClusterError(f"could not connect to the Dask scheduler at {address}: {e}") from None
+        try:
+            ttl = str(client.run_on_scheduler(_scheduler_ttl))
+        except Exception:
+            ttl = ""
+        self = cls(client, None, 0, None, ttl)
+        try:
+            self._prepare()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _prepare(self) -> None:
+        """Register the worker plugin: every current worker (and each later one) prepares itself
+        and reports its csfilter version; a worker that cannot is an error here, not a failed job."""
+        from csfilter import __version__
+
+        try:
+            replies = self.client.register_plugin(PrepareWorker(), name=PrepareWorker.name)
+        except Exception as e:
+            raise ClusterError(f"the Dask workers could not load csfilter's worker plugin ({type(e).__name__}: {e}); "
+                               f"install csfilter {__version__} on every worker") from None
+        bad = {w: r for w, r in (replies or {}).items() if isinstance(r, dict) and r.get("status") == "error"}
+        if bad:
+            raise ClusterError(f"{len(bad)} Dask worker(s) could not prepare for csfilter: " + "; ".join(
+                f"{w}: {r.get('exception_text') or r.get('exception')}" for w, r in list(bad.items())[:3]))
+        versions = self.client.run(_csfilter_version)
+        wrong = {w: v for w, v in versions.items() if v != __version__}
+        if wrong:
+            raise ClusterError(f"Dask workers run another csfilter version than this one ({__version__}): "
+                               + ", ".join(f"{w}: {v}" for w, v in list(wrong.items())[:5]))
+
+    # ------------------------------------------------------------------ state
+    def has_lanes(self, workers: dict[str, Any] | None = None) -> bool:
+        """Whether some worker advertises the batch resource (so batch work can be kept off the others)."""
+        if self.lanes_fixed is not None:
+            return self.lanes_fixed
+        ws = workers if workers is not None else self.client.scheduler_info(n_workers=-1).get("workers", {})
+        return any((w.get("resources") or {}).get(BATCH) for w in ws.values())
+
+    def close(self) -> None:
+        """Close the client, and the embedded cluster with its worker processes (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        with contextlib.suppress(Exception):
+            self.client.close(timeout=10)
+        if self.local is not None:
+            with contextlib.suppress(Exception):
+                self.local.close(timeout=20)
+
+
+def _csfilter_version() -> str:
+    from csfilter import __version__
+
+    return __version__
+
+
+def _scheduler_ttl(dask_scheduler: Any = None) -> str:
+    return "" if dask_scheduler is None else f"{dask_scheduler.worker_ttl:g}s" if dask_scheduler.worker_ttl else ""
+
+
+def start(address: str | None, *, workers: int, small_workers: int = 0, threads: int | None = None,
+          dashboard: str | None = "127.0.0.1:8787") -> Cluster:
+    """Connect to ``address`` if given (an existing cluster), else start an embedded one."""
+    if address:
+        return Cluster.connect(address)
+    return Cluster.embedded_cluster(workers=workers, small_workers=small_workers, threads=threads,
+                                    dashboard=dashboard)

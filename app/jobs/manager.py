@@ -1,0 +1,676 @@
+"""The job manager: REST runs and exports as Dask tasks, with limits, progress, cancel and results.
+
+What it adds to Dask is only what the REST API promises: a run record per job (status, progress,
+ETA, reason), the work budget and queue limits (429), the result store (bytes and age), and the
+glue from Dask's futures and events to waiting requests. Dask does the rest — placing tasks on
+workers, retrying a task whose worker died, restarting a worker that stopped heartbeating,
+cancelling tasks that have not started.
+
+Thread model in the server: the Dask ``Client`` runs its own event loop in a thread. Progress
+arrives there (``subscribe_topic``); finished futures are handled on Dask's callback thread; a
+monitor thread looks at the scheduler's view of the workers twice a second; blocking calls to
+the scheduler (setting a cancel flag, restarting a worker) go to a small thread pool. All state
+is behind one lock, and no blocking Dask call is ever made while holding it (the client's loop
+needs the lock to deliver events). Waiting coroutines are woken with ``call_soon_threadsafe``.
+
+Lanes: small runs (answered synchronously) have Dask priority over large jobs and sweep cells,
+and on a cluster with a small-run lane (see :mod:`app.jobs.cluster`) large work is kept off the
+lane's workers, so a small run is answered at once while batches fill every other worker. Each
+lane has its own queue limit: a small run is refused only when the small lane's queue is full.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import datetime as _dt
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+from distributed import Event, Future
+from distributed.core import Status
+
+from csfilter.params import RunConfig
+from csfilter.runner import Cancelled
+from csfilter.scenario import Trajectory
+
+from ..settings import Settings
+from . import tasks
+from .cluster import BATCH, Cluster, start
+from .cost import THROUGHPUT, Estimate, ServerBusy
+from .store import ResultStore
+
+__all__ = ["STATUSES", "TERMINAL", "Job", "JobManager"]
+
+log = logging.getLogger("csfilter.jobs")
+
+STATUSES = ("queued", "running", "done", "failed", "cancelled", "expired")
+TERMINAL = frozenset({"done", "failed", "cancelled", "expired"})
+PRIORITY_SMALL, PRIORITY_RUN, PRIORITY_CELL = 10, 1, 0
+# A job's worker that has not heartbeated for this long is flagged in the job's status (Dask's
+# worker-ttl decides when the scheduler gives up on it).
+_STALE_S = 2.0
+
+
+def _iso(t: float | None) -> str | None:
+    if t is None:
+        return None
+    return _dt.datetime.fromtimestamp(t, _dt.UTC).isoformat(timespec="milliseconds").replace("+00:00", "Z")
+
+
+@dataclass(eq=False)
+class Job:
+    """One run, from submission to its result (mutable; guarded by the manager's lock)."""
+
+    id: str
+    seq: int
+    config: RunConfig
+    estimate: Estimate
+    source: str
+    priority: bool  # the small-run lane
+    trajectory: Trajectory | None = None
+    status: str = "queued"
+    created: float = field(default_factory=time.time)
+    started: float | None = None
+    finished: float | None = None
+    progress: float = 0.0
+    reason: str | None = None
+    result_json: bytes | None = None
+    result_csv: bytes | None = None
+    csv_pending: bool = False  # the CSV arrives with the JSON: never pending
+    csv_error: str | None = None
+    result_bytes: int = 0
+    cancel_requested: bool = False
+    future: Future | None = None
+    worker: str | None = None
+    attempts: int = 0
+    notes: list[str] = field(default_factory=list)
+    warning: str | None = None
+    waiters: list[asyncio.Future[None]] = field(default_factory=list)
+    _t_start: float = 0.0  # monotonic, when the current attempt started
+
+    @property
+    def terminal(self) -> bool:
+        return self.status in TERMINAL
+
+    @property
+    def lane(self) -> str:
+        return "small" if self.priority else "batch"
+
+    def drop_result(self, reason: str) -> None:
+        self.result_json = self.result_csv = None
+        self.result_bytes = 0
+        self.status = "expired"
+        self.reason = reason
+
+
+@dataclass
+class _WorkerView:
+    address: str
+    name: str
+    nthreads: int
+    lane: str
+    last_seen: float
+    processing: int = 0
+    ready: bool = False
+
+
+class JobManager:
+    """Owns the Dask client (and the embedded cluster), the run records and the result store.
+
+    Create, ``await start()``, ``await stop()``. ``cluster`` may be given (already connected);
+    otherwise ``start()`` connects to ``settings.scheduler`` or starts an embedded cluster.
+    """
+
+    def __init__(self, settings: Settings, cluster: Cluster | None = None):
+        self.settings = settings
+        self.cluster = cluster
+        self._own_cluster = cluster is None
+        self._lock = threading.RLock()
+        self._jobs: dict[str, Job] = {}  # insertion order = submission order
+        self._by_key: dict[str, Job] = {}
+        self._seq = 0
+        self.store = ResultStore(settings.store_bytes, settings.result_ttl_s)
+        self._stopping = False
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._io = ThreadPoolExecutor(4, thread_name_prefix="csfilter-jobs")
+        self._sweeper: asyncio.Task[None] | None = None
+        self._monitor_stop = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self._workers: dict[str, _WorkerView] = {}
+        self._ready: set[str] = set()
+        self._ttl_lost: dict[str, float] = {}
+        self._restarts = 0
+        self._lanes = False
+        # other users of the work budget (the sweeps): each returns the work it still has to do
+        self.work_providers: list[Callable[[], float]] = []
+        self.sweeps: Any = None  # the sweep runs (app.jobs.sweeps.SweepRuns), set by it
+        self.announce: Callable[[Cluster], None] | None = None  # told once the cluster is up
+        self._starter: asyncio.Task[None] | None = None
+        self._start_error: str | None = None
+        self._pending: list[tuple[Job, Trajectory | None]] = []  # submitted before the cluster was up
+        self._ready_to_send = False
+
+    @property
+    def client(self) -> Any:
+        assert self.cluster is not None, "the job manager is not started"
+        return self.cluster.client
+
+    @property
+    def ready(self) -> bool:
+        """Whether the cluster is up (jobs submitted before wait in the queue)."""
+        return self._ready_to_send
+
+    # ------------------------------------------------------------------ lifecycle
+    async def start(self, *, wait: bool = False) -> None:
+        """Connect (an existing cluster: now, failing loudly if it cannot be reached) or start the
+        embedded cluster in the background: jobs submitted meanwhile wait in the queue. With
+        ``wait`` return only once the workers are ready."""
+        self._loop = asyncio.get_running_loop()
+        self._sweeper = asyncio.create_task(self._sweep_loop())
+        if self.cluster is None and self.settings.scheduler:
+            self.cluster = await asyncio.to_thread(start, self.settings.scheduler)
+        self._starter = asyncio.create_task(asyncio.to_thread(self._connect))
+        if wait or self.cluster is not None:
+            await self._starter
+
+    def _connect(self) -> None:
+        """(thread) Start the embedded cluster if needed, subscribe to Dask's events, send the
+        jobs submitted meanwhile."""
+        try:
+            cluster = self.cluster
+            if cluster is None:
+                s = self.settings
+                dashboard = None if s.dask_dashboard.lower() in ("", "none") else s.dask_dashboard
+                cluster = start(None, workers=s.workers, small_workers=s.small_workers, dashboard=dashboard)
+        except Exception as e:
+            log.error("the Dask cluster could not be started: %s", e)
+            with self._lock:
+                self._start_error = f"the job system's Dask cluster could not be started: {type(e).__name__}: {e}"
+                for job, _ in self._pending:
+                    if not job.terminal:
+                        self._finish(job, "failed", reason=self._start_error)
+                self._pending.clear()
+            return
+        c = cluster.client
+        c.subscribe_topic(tasks.PROGRESS_TOPIC, self._on_progress)
+        c.subscribe_topic(tasks.WORKER_TOPIC, self._on_worker_event)
+        c.subscribe_topic("scheduler", self._on_scheduler_event)
+        with self._lock:
+            self.cluster = cluster
+            if self._stopping:
+                return
+        self._poll_workers(True)  # every current worker has been prepared (the plugin ran on it)
+        link = cluster.dashboard_link
+        log.info("Dask cluster %s (%s), dashboard %s", cluster.scheduler_address,
+                 "embedded" if cluster.embedded else "remote", link or "none")
+        if self.announce is not None:
+            self.announce(cluster)
+        self._monitor = threading.Thread(target=self._monitor_loop, name="csfilter-jobs-monitor", daemon=True)
+        self._monitor.start()
+        with self._lock:
+            pending, self._pending = self._pending, []
+            self._ready_to_send = True
+        for job, trajectory in pending:
+            self._send(job, trajectory)
+
+    async def stop(self) -> None:
+        """Cancel queued and running jobs, then close the client (and the embedded cluster)."""
+        with self._lock:
+            self._stopping = True
+            live = [j for j in self._jobs.values() if not j.terminal]
+            for job in live:
+                job.cancel_requested = True
+                self._finish(job, "cancelled", reason="the server shut down")
+        if self._sweeper is not None:
+            self._sweeper.cancel()
+        if self._starter is not None:
+            with contextlib.suppress(Exception):
+                await self._starter  # a cluster still starting is closed once it is up
+        if self.sweeps is not None:
+            await self.sweeps.stop()
+        self._monitor_stop.set()
+        await asyncio.to_thread(self._shutdown, live)
+
+    def _shutdown(self, live: list[Job]) -> None:
+        if self.cluster is None:
+            return
+        c = self.client
+        futures = [j.future for j in live if j.future is not None]
+        with contextlib.suppress(Exception):
+            for job in live:  # a remote cluster's workers stop at their next block
+                if job.status != "queued":
+                    Event(tasks.cancel_event_name(job.id), client=c).set()
+            if futures:
+                c.cancel(futures, force=True)
+        for topic in (tasks.PROGRESS_TOPIC, tasks.WORKER_TOPIC, "scheduler"):
+            with contextlib.suppress(Exception):
+                c.unsubscribe_topic(topic)
+        if self._monitor is not None:
+            self._monitor.join(5)
+        self._io.shutdown(wait=True, cancel_futures=True)
+        if self._own_cluster:
+            self.cluster.close()
+
+    # ------------------------------------------------------------------ submission
+    def pending_work(self) -> float:
+        """Work of every queued and running large job and sweep cell (lock held or not)."""
+        with self._lock:
+            runs = sum(j.estimate.work for j in self._jobs.values() if not j.terminal and not j.priority)
+        return runs + sum(p() for p in self.work_providers)
+
+    def check_budget(self, work: float, what: str = "this run") -> None:
+        """Raise :class:`ServerBusy` if ``work`` more would exceed the server's work budget."""
+        pending = self.pending_work()
+        if pending + work > self.settings.max_server_work:
+            raise ServerBusy(
+                f"the server's work budget is {self.settings.max_server_work:.4g} particle-steps "
+                f"(CSFILTER_MAX_SERVER_WORK); {pending:.4g} are queued or running and {what} needs "
+                f"{work:.4g}; retry later", self._retry_after(pending))
+
+    def _retry_after(self, pending: float) -> float:
+        return max(1.0, round(pending / (THROUGHPUT * max(1, self._batch_workers())), 1))
+
+    def _batch_workers(self) -> int:
+        return sum(1 for w in self._workers.values() if w.lane == "batch") or 1
+
+    def submit(self, config: RunConfig, est: Estimate, *, trajectory: Trajectory | None = None,
+               source: str = "simulated", priority: bool = False) -> Job:
+        """Queue a run (validated and within the per-request limits). Raises :class:`ServerBusy`."""
+        if not priority:
+            self.check_budget(est.work)
+        with self._lock:
+            if self._stopping:
+                raise ServerBusy("the server is shutting down", 5.0)
+            if self._start_error is not None:
+                raise ServerBusy(self._start_error, 30.0)
+            self.store.sweep(self._jobs.values())
+            lane = "small" if priority else "batch"
+            queued = sum(1 for j in self._jobs.values() if j.status == "queued" and j.priority == priority)
+            if queued >= self.settings.max_queued:
+                raise ServerBusy(
+                    f"the {lane}-run queue is full: {queued} jobs are waiting and the limit is "
+                    f"{self.settings.max_queued} per lane (CSFILTER_MAX_QUEUED); retry later",
+                    self._retry_after(self.pending_work()) if not priority else 1.0)
+            self._seq += 1
+            job = Job(uuid.uuid4().hex, self._seq, config, est, source, priority)
+            self._jobs[job.id] = job
+            self._prune_records()
+            if not self._ready_to_send:
+                self._pending.append((job, trajectory))
+                return job
+        self._send(job, trajectory)
+        return job
+
+    def _send(self, job: Job, trajectory: Trajectory | None) -> None:
+        """Submit ``job`` to Dask (never under the lock: the client serialises the arguments)."""
+        with self._lock:
+            if job.terminal:
+                return
+            lanes = self._lanes
+        key = f"csfilter-run-{job.id}"
+        kwargs: dict[str, Any] = {"key": key, "pure": False,
+                                  "priority": PRIORITY_SMALL if job.priority else PRIORITY_RUN}
+        if lanes and not job.priority:
+            kwargs["resources"] = {BATCH: 1}
+        fut = self.client.submit(tasks.run_job, job.id, job.config, trajectory, **kwargs)
+        with self._lock:
+            self._by_key[key] = job
+            job.future = fut
+        fut.add_done_callback(self._on_done)
+
+    def get(self, job_id: str) -> Job | None:
+        with self._lock:
+            self.store.sweep(self._jobs.values())
+            return self._jobs.get(job_id)
+
+    def recent(self, limit: int) -> list[Job]:
+        with self._lock:
+            self.store.sweep(self._jobs.values())
+            return list(reversed(self._jobs.values()))[:limit]
+
+    def cancel(self, job: Job) -> None:
+        """Cancel a queued job at once, or ask a running one to stop at its next block; one that
+        has not stopped after ``cancel_grace_s`` is released (and on the embedded cluster its
+        worker is restarted, freeing the core)."""
+        with self._lock:
+            if job.terminal:
+                return
+            job.cancel_requested = True
+            fut = job.future
+            queued = job.status == "queued"
+            if queued:
+                self._finish(job, "cancelled", reason="cancelled while queued")
+            if fut is None:  # not sent to Dask yet (the cluster is starting)
+                return
+        self._io.submit(self._signal_cancel, job.id, fut, queued)
+        if not queued:
+            timer = threading.Timer(self.settings.cancel_grace_s, self._force_cancel, args=(job,))
+            timer.daemon = True
+            timer.start()
+
+    def _signal_cancel(self, job_id: str, fut: Future | None, queued: bool) -> None:
+        with contextlib.suppress(Exception):
+            Event(tasks.cancel_event_name(job_id), client=self.client).set()
+            if queued and fut is not None:
+                self.client.cancel([fut])
+
+    def _force_cancel(self, job: Job) -> None:
+        with self._lock:
+            if job.terminal:
+                return
+            worker, fut = job.worker, job.future
+            embedded = self.cluster is not None and self.cluster.embedded
+            self._finish(job, "cancelled", reason=f"cancelled; the job did not stop within {self.settings.cancel_grace_s:g} s"
+                         + (", so its worker process was replaced" if embedded and worker else ""))
+        self._io.submit(self._release, fut, worker if embedded else None)
+
+    def _release(self, fut: Future | None, restart: str | None) -> None:
+        with contextlib.suppress(Exception):
+            if fut is not None:
+                self.client.cancel([fut], force=True)
+            if restart is not None:
+                self.client.restart_workers([restart], timeout=60, raise_for_error=False)
+
+    async def wait(self, job: Job, timeout: float | None) -> bool:
+        """Wait until ``job`` is finished (True) or ``timeout`` s have passed (False)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._lock:
+            if job.terminal:
+                return True
+            job.waiters.append(fut)
+        try:
+            await asyncio.wait_for(fut, timeout)
+            return True
+        except TimeoutError:
+            with self._lock:
+                with contextlib.suppress(ValueError):
+                    job.waiters.remove(fut)
+                return job.terminal
+
+    async def wait_csv(self, job: Job, timeout: float) -> None:
+        """The CSV comes with the JSON (both made by the worker): nothing to wait for."""
+        return None
+
+    # ------------------------------------------------------------------ views
+    def status(self, job: Job, *, detail: bool = False) -> dict[str, Any]:
+        with self._lock:
+            now = time.monotonic()
+            elapsed = eta = None
+            if job.status == "running":
+                elapsed = now - job._t_start
+                if job.progress > 0:
+                    eta = elapsed * (1 - job.progress) / job.progress
+            elif job.started is not None and job.finished is not None:
+                elapsed = job.finished - job.started
+            position = None
+            if job.status == "queued":
+                order = [j for j in self._jobs.values() if j.status == "queued" and j.priority == job.priority]
+                position = order.index(job) if job in order else None
+            expires = job.finished + self.settings.result_ttl_s if job.status == "done" and job.finished else None
+            out: dict[str, Any] = {
+                "id": job.id,
+                "status": job.status,
+                "progress": 1.0 if job.status == "done" else round(job.progress, 6),
+                "eta_s": None if eta is None else round(eta, 3),
+                "elapsed_s": None if elapsed is None else round(elapsed, 3),
+                "queue_position": position,
+                "reason": job.reason,
+                "created_at": _iso(job.created),
+                "started_at": _iso(job.started),
+                "finished_at": _iso(job.finished),
+                "expires_at": _iso(expires),
+                "source": job.source,
+                "lane": job.lane,
+                "worker": job.worker,
+                "attempts": job.attempts,
+                "notes": list(job.notes),
+                "warning": job.warning if job.status == "running" else None,
+                "work": job.estimate.to_dict(),
+                "result_bytes": job.result_bytes if job.status == "done" else None,
+                "links": {"self": f"/api/runs/{job.id}", "result": f"/api/runs/{job.id}/result"},
+            }
+            if detail:
+                out["config"] = job.config.to_dict()
+            return out
+
+    def info(self) -> dict[str, Any]:
+        with self._lock:
+            ws = list(self._workers.values())
+            ready = [w for w in ws if w.ready]
+            busy = sum(1 for w in ready if w.processing)
+            if self.cluster is None:  # the embedded cluster is starting
+                expected = self.settings.workers + self.settings.small_workers
+            else:
+                expected = self.cluster.expected_workers if self.cluster.embedded else len(ws)
+            live = [j for j in self._jobs.values() if not j.terminal]
+            return {
+                "workers": {"total": max(expected, len(ws)), "idle": len(ready) - busy, "busy": busy,
+                            "starting": max(expected, len(ws)) - len(ready), "restarts": self._restarts,
+                            "small_lane": sum(1 for w in ws if w.lane == "small"),
+                            "list": [{"address": w.address, "name": w.name, "lane": w.lane, "threads": w.nthreads,
+                                      "ready": w.ready, "tasks": w.processing,
+                                      "last_heartbeat_s": round(max(0.0, time.time() - w.last_seen), 3)}
+                                     for w in ws]},
+                "cluster": self.cluster.describe() if self.cluster is not None else None,
+                "queued": sum(1 for j in live if j.status == "queued"),
+                "running": sum(1 for j in live if j.status == "running"),
+                "pending_work": sum(j.estimate.work for j in live),
+                "store": {"bytes": self.store.used, "limit": self.store.limit},
+                "runs_kept": len(self._jobs),
+            }
+
+    def result(self, job: Job) -> tuple[bytes | None, bytes | None]:
+        with self._lock:
+            return job.result_json, job.result_csv
+
+    # ------------------------------------------------------------------ internals (lock held)
+    def _finish(self, job: Job, status: str, *, reason: str | None = None) -> None:
+        job.status = status
+        job.reason = reason
+        job.finished = time.time()
+        job.trajectory = None
+        job.warning = None
+        waiters, job.waiters = job.waiters, []
+        if self._loop is not None:
+            for fut in waiters:
+                self._loop.call_soon_threadsafe(_resolve, fut)
+
+    def _prune_records(self) -> None:
+        excess = len(self._jobs) - self.settings.max_runs
+        if excess <= 0:
+            return
+        for job in [j for j in self._jobs.values() if j.terminal][:excess]:
+            self.store.forget(job)
+            del self._jobs[job.id]
+
+    def _store(self, job: Job, body: bytes, csv: bytes | None) -> None:
+        size = len(body) + (len(csv) if csv is not None else 0)
+        entries = list(self._jobs.values()) + (self.sweeps.entries() if self.sweeps is not None else [])
+        if self.store.admit(size, job, entries):
+            job.result_json, job.result_csv, job.result_bytes = body, csv, size
+            self._finish(job, "done")
+            return
+        if self.store.admit(len(body), job, entries):  # the JSON alone fits: keep it, say why no CSV
+            job.result_json, job.result_bytes = body, len(body)
+            job.csv_error = (f"the CSV ({len(csv or b'')} bytes) does not fit the result store "
+                             f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+            self._finish(job, "done")
+            return
+        self._finish(job, "failed", reason=f"the result is {len(body)} bytes, more than the whole result store "
+                     f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+
+    async def _sweep_loop(self) -> None:
+        period = min(30.0, max(0.5, self.settings.result_ttl_s / 4))
+        while True:
+            await asyncio.sleep(period)
+            with self._lock:
+                self.store.sweep(self._jobs.values())
+                if self.sweeps is not None:
+                    self.store.sweep(self.sweeps.entries())
+
+    # ------------------------------------------------------------------ Dask callbacks
+    def _on_done(self, fut: Future) -> None:
+        """A job's future finished (Dask's callback thread): store its result or its reason."""
+        with self._lock:
+            job = self._by_key.pop(fut.key, None)
+        if job is None:
+            return
+        body = csv = None
+        status, reason = "done", None
+        try:
+            state = fut.status
+            if state == "finished":
+                out = fut.result()
+                if out[0] == "done":
+                    body, csv = out[1], out[2]
+                else:
+                    status, reason = "cancelled", str(out[1])
+            elif state == "cancelled":
+                status, reason = "cancelled", "cancelled"
+            else:
+                exc = fut.exception()
+                status, reason = _failure(exc)
+        except Exception as e:  # the result could not be fetched (its worker died meanwhile, …)
+            status, reason = _failure(e)
+        with self._lock:
+            job.future = None
+            if job.terminal:
+                pass
+            elif status == "done" and body is not None:
+                self._store(job, body, csv)
+            else:
+                if job.cancel_requested and status != "cancelled":
+                    status, reason = "cancelled", reason or "cancelled"
+                self._finish(job, status, reason=reason)
+            was_running = job.attempts > 0
+        if was_running and self.cluster is not None and not self._stopping:
+            self._io.submit(self._clear_flag, job.id)
+
+    def _clear_flag(self, job_id: str) -> None:
+        with contextlib.suppress(Exception):
+            Event(tasks.cancel_event_name(job_id), client=self.client).clear()
+
+    def _on_progress(self, event: tuple[float, dict[str, Any]]) -> None:
+        _, msg = event
+        if not isinstance(msg, dict):
+            return
+        with self._lock:
+            job = self._jobs.get(str(msg.get("id")))
+            if job is None or job.terminal:
+                return
+            if msg.get("started"):
+                job.attempts += 1
+                worker = str(msg.get("worker") or "")
+                if job.attempts > 1:
+                    job.notes.append(f"attempt {job.attempts} started on {worker}")
+                job.worker = worker or None
+                job.status = "running"
+                job.progress = 0.0
+                job.warning = None
+                job._t_start = time.monotonic()
+                if job.started is None:
+                    job.started = time.time()
+                return
+            if "frac" in msg and job.status == "running":
+                job.progress = max(job.progress, float(msg["frac"]))
+
+    def _on_worker_event(self, event: tuple[float, dict[str, Any]]) -> None:
+        _, msg = event
+        if isinstance(msg, dict) and msg.get("state") == "ready" and msg.get("worker"):
+            with self._lock:
+                self._ready.add(str(msg["worker"]))
+                if msg["worker"] in self._workers:
+                    self._workers[msg["worker"]].ready = True
+
+    def _on_scheduler_event(self, event: tuple[float, dict[str, Any]]) -> None:
+        t, msg = event
+        if not isinstance(msg, dict) or msg.get("action") != "worker-ttl-timed-out":
+            return
+        ttl = msg.get("ttl")
+        with self._lock:
+            for addr in msg.get("workers", []):
+                self._ttl_lost[str(addr)] = float(ttl or 0)
+                for job in self._jobs.values():
+                    if job.status == "running" and job.worker == addr:
+                        job.notes.append(f"{_iso(t)}: its worker {addr} sent no heartbeat for more than "
+                                         f"{float(ttl or 0):g} s (Dask's worker-ttl); the scheduler is replacing it "
+                                         "and Dask will run the job again")
+
+    # ------------------------------------------------------------------ worker monitor
+    def _monitor_loop(self) -> None:
+        while not self._monitor_stop.wait(0.5):
+            self._poll_workers(False)
+
+    def _poll_workers(self, initial: bool) -> None:
+        if self.cluster is None:
+            return
+        c = self.client
+        try:
+            if c.status in (Status.closing, Status.closed) or c.status == "closed":
+                return
+            info = c.scheduler_info(n_workers=-1).get("workers", {})
+            processing = c.processing()
+        except Exception:
+            return
+        lanes = self.cluster.has_lanes(info)
+        now = time.time()
+        with self._lock:
+            self._lanes = lanes
+            gone = set(self._workers) - set(info)
+            for addr in gone:
+                if not self._stopping:
+                    self._restarts += 1
+                stopped = addr in self._ttl_lost
+                for job in self._jobs.values():
+                    if job.status == "running" and job.worker == addr:
+                        why = "it had stopped sending heartbeats" if stopped else "its process died or was killed"
+                        job.notes.append(f"{_iso(now)}: its worker {addr} was lost ({why}); Dask runs the job again")
+                        job.status = "queued"
+                        job.progress = 0.0
+                        job.warning = None
+                self._ttl_lost.pop(addr, None)
+                self._ready.discard(addr)
+            views: dict[str, _WorkerView] = {}
+            for addr, w in info.items():
+                lane = "batch" if not lanes or (w.get("resources") or {}).get(BATCH) else "small"
+                if initial:
+                    self._ready.add(addr)
+                views[addr] = _WorkerView(addr, str(w.get("name")), int(w.get("nthreads") or 1), lane,
+                                          float(w.get("last_seen") or now), len(processing.get(addr, ())),
+                                          addr in self._ready)
+            self._workers = views
+            for job in self._jobs.values():
+                if job.status != "running" or job.worker not in views:
+                    continue
+                silent = now - views[job.worker].last_seen
+                job.warning = (f"its worker has sent no heartbeat for {silent:.1f} s" if silent > _STALE_S else None)
+
+
+def _failure(exc: BaseException | None) -> tuple[str, str]:
+    """(status, reason) for a job whose task raised ``exc``."""
+    from distributed.scheduler import KilledWorker
+
+    if isinstance(exc, Cancelled):
+        return "cancelled", str(exc)
+    if isinstance(exc, KilledWorker):
+        return "failed", (f"the worker process running this job died each time it was tried, on {exc.allowed_failures + 1} "
+                          "workers in turn (crashed, killed, out of memory, or stopped responding), so Dask gave up "
+                          f"(distributed.scheduler.allowed-failures); the last was {exc.last_worker.address}")
+    if isinstance(exc, MemoryError):
+        return "failed", str(exc) or "the worker ran out of memory; use fewer particles, trials or traces"
+    if isinstance(exc, asyncio.CancelledError):
+        return "cancelled", "cancelled"
+    return "failed", f"{type(exc).__name__}: {exc}"
+
+
+def _resolve(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)

@@ -1,0 +1,138 @@
+"""What runs on a Dask worker: its one-time preparation, a REST run, a sweep cell.
+
+Each task runs through ``Session.run`` exactly as ``csfilter run`` and ``csfilter.run`` do, so the
+same config and seed give identical results through every face and on every worker.
+
+- Progress and start: ``worker.log_event("csfilter-progress", …)`` (at most 10 a second), which
+  the scheduler forwards to the server's client (``Client.subscribe_topic``).
+- Cancellation: a ``distributed.Event`` named after the job, set by the server and looked at by
+  the engine between blocks (``Session.run(should_stop=...)``), at most every 50 ms.
+- Results: a run returns its result already serialised (JSON bytes and the CSV bytes), so the
+  server process only stores and sends bytes; a cell returns its record (a small dict). A
+  cancelled task *returns* ``("cancelled", message)`` rather than raising: a stop that was asked
+  for is not an error in the worker's log.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import time
+from typing import Any
+
+from distributed import Event, get_worker
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from csfilter.params import RunConfig
+from csfilter.scenario import Trajectory
+
+__all__ = ["PROGRESS_TOPIC", "WORKER_TOPIC", "CancelFlag", "PrepareWorker", "cancel_event_name", "prepare_worker",
+           "run_cell", "run_job"]
+
+PROGRESS_TOPIC = "csfilter-progress"
+WORKER_TOPIC = "csfilter-worker"
+
+
+def prepare_worker() -> None:
+    """Make this process ready to run jobs at full speed: load every compiled kernel (serial and
+    threaded paths) once, so the first job pays nothing. The one place a worker prepares itself."""
+    from csfilter.runner import Session
+
+    for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
+              {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
+               "traces": "none"}):
+        Session(RunConfig.from_dict(d)).run()
+
+
+class PrepareWorker(WorkerPlugin):
+    """Runs :func:`prepare_worker` on every worker when it starts (and on each replacement), off
+    the worker's event loop so that its heartbeats go on, then reports it ready."""
+
+    name = "csfilter-prepare"
+
+    async def setup(self, worker: Any) -> None:
+        t0 = time.perf_counter()
+        await asyncio.get_running_loop().run_in_executor(None, prepare_worker)
+        from csfilter import __version__
+
+        worker.log_event(WORKER_TOPIC, {"state": "ready", "pid": os.getpid(), "version": __version__,
+                                        "prepare_s": round(time.perf_counter() - t0, 3)})
+
+
+def cancel_event_name(job_id: str) -> str:
+    return f"csfilter-cancel-{job_id}"
+
+
+class CancelFlag:
+    """``should_stop`` for the engine: whether the job's ``distributed.Event`` is set, asked of the
+    scheduler at most every ``interval`` s (the first block starts without asking: a job cancelled
+    before it started is dropped by Dask itself)."""
+
+    def __init__(self, job_id: str, interval: float = 0.05):
+        self.name = cancel_event_name(job_id)
+        self.interval = interval
+        self._event: Event | None = None
+        self._next = time.monotonic() + interval
+        self.cancelled = False
+
+    def __call__(self) -> bool:
+        if self.cancelled:
+            return True
+        now = time.monotonic()
+        if now < self._next:
+            return False
+        self._next = now + self.interval
+        if self._event is None:
+            self._event = Event(self.name)
+        self.cancelled = bool(self._event.is_set())
+        return self.cancelled
+
+
+class _Reporter:
+    def __init__(self, job_id: str):
+        self.job_id = job_id
+        self.worker = get_worker()
+        self.last = 0.0
+
+    def started(self) -> None:
+        self.worker.log_event(PROGRESS_TOPIC, {"id": self.job_id, "started": True, "pid": os.getpid()})
+
+    def __call__(self, frac: float) -> None:
+        now = time.monotonic()
+        if now - self.last >= 0.1 or frac >= 1.0:
+            self.last = now
+            self.worker.log_event(PROGRESS_TOPIC, {"id": self.job_id, "frac": float(frac)})
+
+
+def run_job(job_id: str, config: RunConfig, trajectory: Trajectory | None) -> tuple[Any, ...]:
+    """A REST run or an export: ``("done", result JSON bytes, CSV bytes or None without traces)``
+    or ``("cancelled", message)``; any exception fails the job."""
+    from csfilter.runner import Cancelled, Session
+    from csfilter.scenario import TrajectoryScenario
+
+    report = _Reporter(job_id)
+    report.started()
+    scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
+    session = Session(config, scenario)
+    try:
+        result = session.run(progress=report, should_stop=CancelFlag(job_id))
+    except Cancelled as e:
+        return ("cancelled", str(e))
+    except MemoryError:
+        raise MemoryError("the worker ran out of memory; use fewer particles, trials or traces") from None
+    body = json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode()
+    csv = result.to_csv().encode() if result.traces else None
+    return ("done", body, csv)
+
+
+def run_cell(group_id: str, config: RunConfig) -> dict[str, Any]:
+    """One sweep cell: its record (``csfilter.sweep.run_cell``), or ``{"cancelled": message}`` if
+    the sweep ``group_id`` was cancelled meanwhile."""
+    from csfilter.runner import Cancelled
+    from csfilter.sweep import run_cell as cell
+
+    try:
+        return cell(config, should_stop=CancelFlag(group_id, interval=0.1))
+    except Cancelled as e:
+        return {"cancelled": str(e)}
