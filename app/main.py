@@ -20,7 +20,7 @@ from fastapi.staticfiles import StaticFiles
 
 from csfilter import __version__
 
-from .api import docs, live, runs, schema
+from .api import docs, live, runs, schema, sweeps
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -50,6 +50,7 @@ def create_app() -> FastAPI:
     app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
+    app.include_router(sweeps.router, prefix="/api")
     app.include_router(live.router)
 
     @app.get("/vendor/plotly.min.js", include_in_schema=False)
@@ -63,6 +64,10 @@ def create_app() -> FastAPI:
     def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
+    @app.get("/sweep", include_in_schema=False)
+    def sweep_page() -> FileResponse:
+        return FileResponse(STATIC_DIR / "sweep.html", media_type="text/html")
+
     return app
 
 
@@ -74,12 +79,19 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 in Docker)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run every job on this existing Dask scheduler (tcp://HOST:8786; default: $CSFILTER_SCHEDULER, "
+                   "else an embedded cluster of worker processes on this machine)")
     p.set_defaults(func=serve)
 
 
 def serve(args: argparse.Namespace) -> int:
+    import os
+
     import uvicorn
 
+    if getattr(args, "scheduler", None):
+        os.environ["CSFILTER_SCHEDULER"] = args.scheduler  # read with the other settings at start-up
     print(f"csfilter {__version__}: dashboard at http://{args.host}:{args.port}/  (REST docs at /docs)", flush=True)
     uvicorn.run(create_app(), host=args.host, port=args.port, log_level="info")
     return 0

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -24,6 +25,7 @@ examples:
   csfilter run config.json --stiffness 5e4 --seed 3
   csfilter run --log my_robot.csv --wall 0.12 --filters nipf,fspf
   csfilter reproduce --quick --out paper
+  csfilter sweep grid.json --out study
   csfilter serve --port 8000
 """
 
@@ -54,6 +56,8 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
     p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this existing Dask cluster (tcp://HOST:8786; "
+                   "default: $CSFILTER_SCHEDULER if set, else in this process)")
     g = p.add_argument_group("parameters (see `csfilter schema`)")
     for spec in SCHEMA:
         unit = f" [{spec.unit}]" if spec.unit else ""
@@ -140,23 +144,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from .scenario import TrajectoryScenario, load_log
 
     cfg = RunConfig.from_dict(config_from_args(args))
-    scenario = TrajectoryScenario(load_log(args.log)) if args.log is not None else None
+    trajectory = load_log(args.log) if args.log is not None else None
+    scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
     session = Session(cfg, scenario)
     work = session.trials * session.steps * len(session.filters) * cfg.params.particles
     progress = _Progress(not args.quiet and work > 2e7)
-    result = session.run(progress=progress)
-    doc = result.to_json()
+    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
+    if address:  # the same Session.run, as a task on a Dask cluster (the app's job system)
+        from app.jobs.cli import run_remote
+        from app.jobs.cluster import ClusterError
+
+        try:
+            body, csv = run_remote(address, session.config, trajectory, progress)
+        except ClusterError as e:
+            print(f"csfilter: {e}", file=sys.stderr)
+            return 2
+        doc = json.loads(body)
+        csv_text = None if csv is None else csv.decode()
+        elapsed = float(doc["elapsed_s"])
+    else:
+        result = session.run(progress=progress)
+        doc = result.to_json()
+        csv_text = result.to_csv() if args.csv is not None else None
+        elapsed = result.elapsed_s
     text = json.dumps(doc, allow_nan=False)
     if args.out == "-":
         sys.stdout.write(text + "\n")
     else:
         Path(args.out).write_text(text)
     if args.csv is not None:
-        args.csv.write_text(result.to_csv())
+        if csv_text is None:
+            raise ValueError("this run recorded no traces; run it with traces 'summary' or 'all' to write --csv")
+        args.csv.write_text(csv_text)
     if not args.quiet and args.out != "-":
         print(_table(doc))
         print(f"{session.trials} trial(s) × {session.steps} steps × {len(session.filters)} filter(s), "
-              f"{cfg.params.particles} particles: {result.elapsed_s:.2f} s. Result: {args.out}")
+              f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}")
     return 0
 
 
@@ -199,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
-    for module in ("csfilter.reproduce", "csfilter.bench", "app.main"):
+    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.jobs.cli"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
         except ModuleNotFoundError as e:

@@ -31,7 +31,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +45,7 @@ from .params import FILTER_NAMES, MODEL_NAMES, RunConfig
 from .runner import RunResult, Session
 from .scenario import simulate
 from .style import COLORS, LABELS
+from .sweep import Executor
 
 __all__ = [
     "CLAIMS",
@@ -169,6 +170,31 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
         for (f, m), pf in sir.filters.items():
             distinct[f"{f}/{m}"] = np.array([float(np.unique(pf.x[i]).size) for i in range(pf.trials)])
     result = session.run()
+    return _experiment(name, config, result, onset, distinct, time.perf_counter() - t0)
+
+
+def run_experiments(names: Sequence[str], configs: Sequence[RunConfig], execute: Executor | None = None) -> list[Experiment]:
+    """Experiments without traces (a sweep's values), run as the cells of a sweep: through
+    :func:`csfilter.sweep.run_cells` and ``execute`` (default: in turn, in this process; the CLI's
+    ``--scheduler`` gives one that runs each on a Dask cluster). The same metrics as
+    :func:`run_experiment` of each config with ``count_distinct=False``, bit for bit."""
+    from .sweep import cells_from_configs, result_from_record, run_cells
+
+    cells = cells_from_configs(configs)
+    outcome = run_cells(cells, execute=execute)
+    if outcome.errors:
+        i, err = next(iter(outcome.errors.items()))
+        raise RuntimeError(f"{len(outcome.errors)} of the runs failed; {names[i]}: {err}")
+    out = []
+    for name, cfg, rec in zip(names, configs, outcome.records, strict=True):
+        assert rec is not None
+        onset = simulate(cfg.params, 1, cfg.seed).onset_row
+        out.append(_experiment(name, cfg, result_from_record(rec), onset, {}, float(rec["cell_s"])))
+    return out
+
+
+def _experiment(name: str, config: RunConfig, result: RunResult, onset: int | None, distinct: Mapping[str, F64],
+                elapsed: float) -> Experiment:
     dt = config.params.dt
     per: dict[str, dict[str, F64]] = {}
     win = _thr("onset_window") + 1e-9 * dt
@@ -192,7 +218,7 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
         per[name_fm] = d
     if result.kalman_metrics is not None:
         per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
-    return Experiment(name, config, result, per, onset, time.perf_counter() - t0)
+    return Experiment(name, config, result, per, onset, elapsed)
 
 
 def _out_index(fld: str) -> int:
@@ -271,11 +297,12 @@ class Sweep:
     runs: list[Experiment]
 
 
-def run_sweep(spec: SweepSpec, trials: int, seed: int) -> Sweep:
-    """Every value of ``spec`` with the same seed (common random numbers across values)."""
+def run_sweep(spec: SweepSpec, trials: int, seed: int, execute: Executor | None = None) -> Sweep:
+    """Every value of ``spec`` with the same seed (common random numbers across values), each
+    value a cell of a sweep (see :func:`run_experiments`)."""
     base = experiment_config(spec.preset, trials, seed, traces="none").params.to_dict()
     configs = [experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values]
-    runs = [run_experiment(f"{spec.name}={v:g}", c, count_distinct=False) for v, c in zip(spec.values, configs, strict=True)]
+    runs = run_experiments([f"{spec.name}={v:g}" for v in spec.values], configs, execute)
     return Sweep(spec, configs, runs)
 
 
@@ -310,14 +337,16 @@ class Grid:
     runs: list[list[Experiment]]
 
 
-def run_grid(spec: GridSpec, trials: int, seed: int) -> Grid:
-    """Every (x, y) of ``spec`` with the same seed; rows are y values."""
+def run_grid(spec: GridSpec, trials: int, seed: int, execute: Executor | None = None) -> Grid:
+    """Every (x, y) of ``spec`` with the same seed; rows are y values; each cell a cell of a sweep."""
     configs = [[RunConfig.from_dict({
         "preset": spec.preset, "params": {spec.x_param: x, spec.y_param: y}, "trials": trials, "seed": seed,
         "traces": "none", "filters": list(spec.filters), "models": list(MODEL_NAMES), "kalman": False})
         for x in spec.x_values] for y in spec.y_values]
-    runs = [[run_experiment(f"{spec.name}[{c.params.input_noise:g},{c.params.ft_bias:g}]", c, count_distinct=False)
-             for c in row] for row in configs]
+    flat = [c for row in configs for c in row]
+    done = run_experiments([f"{spec.name}[{c.params.input_noise:g},{c.params.ft_bias:g}]" for c in flat], flat, execute)
+    n = len(spec.x_values)
+    runs = [done[i * n:(i + 1) * n] for i in range(len(spec.y_values))]
     return Grid(spec, configs, runs)
 
 
@@ -713,8 +742,9 @@ def _particle_steps(exp: Experiment) -> float:
 
 
 def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int = 0, quick: bool = False,
-              png: bool = True, log: Callable[[str], None] | None = None) -> Report:
-    """Run the experiments and sweeps, check the claims and write the folder ``out``."""
+              png: bool = True, log: Callable[[str], None] | None = None, execute: Executor | None = None) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``. The sweeps'
+    runs go through ``execute`` (see :func:`run_experiments`)."""
     say = log or (lambda s: None)
     t0 = time.perf_counter()
     out = Path(out)
@@ -727,11 +757,11 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     sweeps: dict[str, Sweep] = {}
     for spec in SWEEPS:
         ts = time.perf_counter()
-        sweeps[spec.name] = run_sweep(spec, trials, seed)
+        sweeps[spec.name] = run_sweep(spec, trials, seed, execute)
         say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
             f"{time.perf_counter() - ts:.1f} s")
     ts = time.perf_counter()
-    grid = run_grid(GRID, trials, seed)
+    grid = run_grid(GRID, trials, seed, execute)
     say(f"  grid {GRID.name} ({len(GRID.x_values)} × {len(GRID.y_values)} values, {', '.join(GRID.filters)}): "
         f"{time.perf_counter() - ts:.1f} s")
     claims = [evaluate_claim(c, exps, sweeps, seed=seed) for c in CLAIMS]

@@ -1,0 +1,94 @@
+"""``csfilter sweep --bench``: what the job system costs and how it scales, measured.
+
+Three sweeps through the same path as ``csfilter sweep`` (each cell a task on a fresh embedded
+``LocalCluster``, results gathered as they finish, no cache):
+
+1. per-task overhead: ``--cells`` near-empty cells (1 step, 1 particle) on 1 worker; the wall
+   time per cell minus the time the cell itself took inside the worker;
+2. ``--cells`` cells of ≥ 50 ms (NIPF, rigid model, 4 trials × 200 particles × 1000 steps; the
+   seed is swept so no two cells are the same) on 1 worker, then on 2 workers: cells/s,
+   particle-steps/s, and the scaling efficiency (cells/s on 2) / (2 × cells/s on 1).
+
+Targets: efficiency ≥ 0.8 at 2 workers for cells of ≥ 50 ms, per-task overhead ≤ 5 ms. The cluster's
+start-up is not timed (it is paid once per command). On a machine whose cores are shared with
+other processes, the 2-worker figure is bounded by the cores actually free: the load average is
+printed with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any
+
+from csfilter import sweep as S
+
+__all__ = ["main", "measure"]
+
+TINY = {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False,
+        "params": {"steps": 1, "particles": 1}}
+CELL = {"filters": ["nipf"], "models": ["rigid"], "trials": 4, "kalman": False,
+        "params": {"steps": 1000, "particles": 200}}
+
+
+def _grid(base: dict[str, Any], cells: int) -> S.Grid:
+    return S.parse_grid({"name": "bench", "base": base, "grid": {"seed": {"lin": [0, cells - 1], "num": cells}}},
+                        max_cells=max(cells, 1))
+
+
+def measure(grid: S.Grid, workers: int) -> dict[str, Any]:
+    """Run ``grid`` on a fresh embedded cluster of ``workers`` single-threaded workers."""
+    from .cluster import start
+    from .sweeps import dask_executor
+
+    cluster = start(None, workers=workers, threads=1, dashboard=None)
+    try:
+        t0 = time.perf_counter()
+        out = S.run_cells(grid.cells, execute=dask_executor(cluster.client))
+        wall = time.perf_counter() - t0
+    finally:
+        cluster.close()
+    if out.errors:
+        raise RuntimeError(f"{len(out.errors)} cells failed: {next(iter(out.errors.values()))}")
+    recs = [r for r in out.records if r is not None]
+    inside = sum(float(r["cell_s"]) for r in recs)
+    n = len(recs)
+    return {"workers": workers, "cells": n, "wall_s": wall, "cells_per_s": n / wall,
+            "particle_steps_per_s": sum(float(r["particle_steps"]) for r in recs) / wall,
+            "cell_ms": 1e3 * inside / n, "overhead_ms": 1e3 * (wall * workers - inside) / n}
+
+
+def main(args: argparse.Namespace) -> int:
+    cells = max(10, int(args.cells))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    from .cluster import usable_cpus
+
+    print(f"csfilter sweep --bench: {cells} cells per sweep; {usable_cpus()} usable CPUs, load average "
+          f"{load:.2f} before", flush=True)
+    tiny = measure(_grid(TINY, cells), 1)
+    print(f"  overhead: {cells} near-empty cells on 1 worker: {tiny['cells_per_s']:.0f} cells/s, "
+          f"{tiny['overhead_ms']:.2f} ms per task (the cell itself {tiny['cell_ms']:.2f} ms)", flush=True)
+    one = measure(_grid(CELL, cells), 1)
+    print(f"  1 worker : {one['cells_per_s']:.2f} cells/s, {one['particle_steps_per_s']:.3g} particle-steps/s "
+          f"(cells of {one['cell_ms']:.1f} ms, {one['overhead_ms']:.2f} ms per task besides)", flush=True)
+    two = measure(_grid(CELL, cells), 2)
+    print(f"  2 workers: {two['cells_per_s']:.2f} cells/s, {two['particle_steps_per_s']:.3g} particle-steps/s "
+          f"(cells of {two['cell_ms']:.1f} ms, {two['overhead_ms']:.2f} ms per task besides)", flush=True)
+    eff = two["cells_per_s"] / (2 * one["cells_per_s"])
+    load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    eff_ok = eff >= 0.8 and min(one["cell_ms"], two["cell_ms"]) >= 50
+    ovh_ok = tiny["overhead_ms"] <= 5.0
+    print(f"scaling efficiency at 2 workers: {eff:.2f} (target ≥ 0.8 for cells ≥ 50 ms): "
+          f"{'met' if eff_ok else 'missed'}")
+    print(f"per-task overhead: {tiny['overhead_ms']:.2f} ms (target ≤ 5 ms): {'met' if ovh_ok else 'missed'}")
+    print(f"load average {load:.2f} before, {load_after:.2f} after (other processes share these cores)")
+    if args.json is not None:
+        doc = {"cells": cells, "overhead": tiny, "one_worker": one, "two_workers": two, "efficiency": eff,
+               "targets": {"efficiency": {"target": 0.8, "met": eff_ok}, "overhead_ms": {"target": 5.0, "met": ovh_ok}},
+               "load_average": [load, load_after]}
+        args.json.write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.json}", file=sys.stderr)
+    return 0
