@@ -29,6 +29,7 @@ import argparse
 import html
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -1168,6 +1169,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
     p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
     p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the sweeps' cells on this Dask cluster (tcp://HOST:8786; "
+                   "default: $CSFILTER_SCHEDULER if set, else in this process); the results are the same")
     p.set_defaults(func=main)
 
 
@@ -1182,7 +1185,22 @@ def main(args: argparse.Namespace) -> int:
             print(s, flush=True)
 
     say(f"csfilter reproduce: {trials} trials, seed {args.seed}, into {args.out}/")
-    report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png, log=say)
+    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
+    cluster = None
+    execute: Executor | None = None
+    if address:  # the sweeps' cells as tasks on a Dask cluster, through the app's job system
+        from app.jobs.cluster import start
+        from app.jobs.sweeps import dask_executor
+
+        cluster = start(address, workers=0)
+        execute = dask_executor(cluster.client)
+        say(f"  sweeps on the Dask cluster at {cluster.scheduler_address}")
+    try:
+        report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png,
+                           log=say, execute=execute)
+    finally:
+        if cluster is not None:
+            cluster.close()
     width = max(len(c["id"]) for c in report.claims)
     for c in report.claims:
         print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")

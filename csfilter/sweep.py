@@ -347,7 +347,7 @@ def _coerce(name: str, v: Any, path: str, errors: list[tuple[str, str]]) -> Any:
         return None
     whole = name in ("trials", "seed") or (spec is not None and spec.kind == "int")
     if whole:
-        return int(round(v))
+        return round(v)
     return float(v)
 
 
@@ -573,8 +573,8 @@ def _csv_value(v: Any) -> str:
 def write_parquet(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], path: Path | str) -> bool:
     """The table as Parquet when pyarrow is installed (True), else nothing (False)."""
     try:
-        import pyarrow as pa  # type: ignore[import-not-found, unused-ignore]
-        import pyarrow.parquet as pq  # type: ignore[import-not-found, unused-ignore]
+        import pyarrow as pa
+        import pyarrow.parquet as pq
     except ImportError:
         return False
     data: dict[str, list[Any]] = {c: [] for c in columns}
@@ -586,7 +586,7 @@ def write_parquet(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], pat
     for c, vals in data.items():
         if c.endswith("_n") or c in ("cell", "trials", "seed"):
             arrays[c] = pa.array(vals, pa.int64())
-        elif all(v is None or isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+        elif all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in vals):
             arrays[c] = pa.array([None if v is None else float(v) for v in vals], pa.float64())
         else:
             arrays[c] = pa.array([None if v is None else str(v) for v in vals], pa.string())

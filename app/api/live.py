@@ -9,7 +9,8 @@ Routes
 - ``GET /api/live/sessions/{id}/config``: the session's :class:`~csfilter.params.RunConfig`
   as JSON, accepted unchanged by ``csfilter run`` and ``POST /api/runs``.
 - ``GET /api/live/sessions/{id}/result.json`` / ``result.csv``: the current settings run to the
-  end (``RunResult.to_json()`` / ``to_csv()``; same seed, so the same numbers as the page).
+  end (``RunResult.to_json()`` / ``to_csv()``; same seed, so the same numbers as the page), as
+  a job of the job system: the same limits, queue and worker processes as ``POST /api/runs``.
 - ``GET /viser/``: viser's client page; ``WS /viser/ws/{id}``: its websocket, forwarded to the
   in-process viser server (:mod:`app.viser_proxy`).
 """
@@ -19,16 +20,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import APIRouter, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
-from csfilter.runner import run as run_config
+from csfilter.params import RunConfig
 
+from ..jobs import JobManager, ServerBusy, check_limits, estimate
 from ..sessions import LiveSession, SessionLimit, SessionManager
 from ..viser_proxy import ViserHost
 
@@ -126,18 +128,51 @@ def session_config(request: Request, sid: str) -> JSONResponse:
 
 
 @router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON")
-async def session_result_json(request: Request, sid: str) -> JSONResponse:
+async def session_result_json(request: Request, sid: str) -> Response:
     cfg = _session(request, sid).config
-    result = await run_in_threadpool(run_config, cfg)
-    return JSONResponse(result.to_json(), headers={"Content-Disposition": f'attachment; filename="csfilter-run-seed{cfg.seed}.json"'})
+    return await _export(request, sid, cfg, "json")
 
 
 @router.get("/api/live/sessions/{sid}/result.csv", summary="The session's settings run to the end, per-step CSV")
 async def session_result_csv(request: Request, sid: str) -> Response:
     cfg = _session(request, sid).config
-    result = await run_in_threadpool(run_config, cfg)
-    return Response(result.to_csv(), media_type="text/csv",
-                    headers={"Content-Disposition": f'attachment; filename="csfilter-run-seed{cfg.seed}.csv"'})
+    return await _export(request, sid, cfg, "csv")
+
+
+async def _export(request: Request, sid: str, cfg: RunConfig, fmt: str) -> Response:
+    """Run the session's config to the end as a job of the job system — the same work budget,
+    limits, queue and worker processes as ``POST /api/runs`` — and answer its result. A client
+    that goes away cancels the job."""
+    manager: JobManager = request.app.state.jobs
+    settings = manager.settings
+    est = estimate(cfg)
+    over = check_limits(est, settings)
+    if over:
+        return JSONResponse({"detail": [{**e.to_dict(), "field": ".".join(e.loc)} for e in over]}, 422)
+    try:
+        job = manager.submit(cfg, est, source=f"live session {sid} export", priority=est.work <= settings.sync_work)
+    except ServerBusy as e:
+        return JSONResponse({"detail": str(e)}, 429, headers={"Retry-After": str(math.ceil(e.retry_after))})
+    links = {"X-Run-Id": job.id, "Content-Location": f"/api/runs/{job.id}/result"}
+    while not await manager.wait(job, 1.0):
+        if await request.is_disconnected():
+            manager.cancel(job)
+            return Response(status_code=499)
+    if job.status != "done":
+        code = 503 if job.status == "cancelled" else 500
+        return JSONResponse({"detail": f"the export {job.status}: {job.reason}", "id": job.id}, code, headers=links)
+    body, csv = manager.result(job)
+    if body is None:
+        return JSONResponse({"detail": job.reason or "the result expired", "id": job.id}, 410, headers=links)
+    name = f"csfilter-run-seed{cfg.seed}"
+    if fmt == "json":
+        return Response(body, media_type="application/json",
+                        headers={**links, "Content-Disposition": f'attachment; filename="{name}.json"'})
+    if csv is None:
+        return JSONResponse({"detail": job.csv_error or "this session records no traces (traces='none'), so there "
+                             "is no CSV; export JSON", "id": job.id}, 409, headers=links)
+    return Response(csv, media_type="text/csv",
+                    headers={**links, "Content-Disposition": f'attachment; filename="{name}.csv"'})
 
 
 @router.get("/viser/", include_in_schema=False)

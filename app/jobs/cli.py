@@ -24,6 +24,7 @@ from typing import Any
 
 from csfilter import __version__
 from csfilter import sweep as S
+from csfilter.metrics import METRICS
 from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
@@ -99,8 +100,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     metrics = [m.strip() for m in args.metrics.split(",")] if args.metrics else list(S._DEFAULT_METRICS)
     S.plot_axes(grid, args.x, args.y)  # bad --x/--y: an error now, not after the run
     for m in metrics:
-        if m not in S.METRICS:
-            print(f"csfilter sweep: unknown metric {m!r}; allowed: {', '.join(S.METRICS)}", file=sys.stderr)
+        if m not in METRICS:
+            print(f"csfilter sweep: unknown metric {m!r}; allowed: {', '.join(METRICS)}", file=sys.stderr)
             return 2
     out: Path = args.out
     if out.exists() and not out.is_dir():

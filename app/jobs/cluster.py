@@ -32,6 +32,7 @@ import contextlib
 import logging
 import math
 import os
+import socket
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,7 +167,8 @@ class Cluster:
 
     @property
     def scheduler_address(self) -> str:
-        return str(self.client.scheduler.address)
+        rpc = self.client.scheduler
+        return str(rpc.address) if rpc is not None else ""
 
     @property
     def dashboard_link(self) -> str | None:
@@ -181,6 +183,20 @@ class Cluster:
                 "dashboard": self.dashboard_link, "worker_ttl": self.worker_ttl}
 
     # ------------------------------------------------------------------ start
+    @staticmethod
+    def dashboard_address(address: str | None) -> str | None:
+        """``address`` (host:port), or the same host on a free port if that port is taken — so a
+        second server on the machine does not collide with the first one's dashboard."""
+        if not address:
+            return None
+        host, _, port = address.rpartition(":")
+        with contextlib.closing(socket.socket(socket.AF_INET, socket.SOCK_STREAM)) as s:
+            try:
+                s.bind((host or "127.0.0.1", int(port)))
+            except (OSError, ValueError):
+                return f"{host or '127.0.0.1'}:0"
+        return address
+
     @classmethod
     def embedded_cluster(cls, *, workers: int, small_workers: int = 0, threads: int | None = None,
                          dashboard: str | None = "127.0.0.1:8787", silence_logs: int = logging.WARNING) -> Cluster:
@@ -193,7 +209,7 @@ class Cluster:
         with dask.config.set(cfg):
             local = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=dashboard, silence_logs=silence_logs, name="csfilter",
+                dashboard_address=cls.dashboard_address(dashboard), silence_logs=silence_logs, name="csfilter",
                 resources={BATCH: 1} if lanes else None,
                 env={"NUMBA_NUM_THREADS": str(threads)},
             )
@@ -286,7 +302,7 @@ def _scheduler_ttl(dask_scheduler: Any = None) -> str:
     return "" if dask_scheduler is None else f"{dask_scheduler.worker_ttl:g}s" if dask_scheduler.worker_ttl else ""
 
 
-def start(address: str | None, *, workers: int, small_workers: int = 0, threads: int | None = None,
+def start(address: str | None, *, workers: int = 1, small_workers: int = 0, threads: int | None = None,
           dashboard: str | None = "127.0.0.1:8787") -> Cluster:
     """Connect to ``address`` if given (an existing cluster), else start an embedded one."""
     if address:

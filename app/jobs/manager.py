@@ -25,6 +25,7 @@ import asyncio
 import contextlib
 import datetime as _dt
 import logging
+import os
 import threading
 import time
 import uuid
@@ -55,7 +56,7 @@ TERMINAL = frozenset({"done", "failed", "cancelled", "expired"})
 PRIORITY_SMALL, PRIORITY_RUN, PRIORITY_CELL = 10, 1, 0
 # A job's worker that has not heartbeated for this long is flagged in the job's status (Dask's
 # worker-ttl decides when the scheduler gives up on it).
-_STALE_S = 2.0
+_STALE_S = 2.5
 
 
 def _iso(t: float | None) -> str | None:
@@ -87,7 +88,7 @@ class Job:
     csv_error: str | None = None
     result_bytes: int = 0
     cancel_requested: bool = False
-    future: Future | None = None
+    future: Future[Any] | None = None
     worker: str | None = None
     attempts: int = 0
     notes: list[str] = field(default_factory=list)
@@ -119,6 +120,7 @@ class _WorkerView:
     last_seen: float
     processing: int = 0
     ready: bool = False
+    pid: int | None = None
 
 
 class JobManager:
@@ -145,6 +147,7 @@ class JobManager:
         self._monitor: threading.Thread | None = None
         self._workers: dict[str, _WorkerView] = {}
         self._ready: set[str] = set()
+        self._pids: dict[str, int | None] = {}  # worker address → its process id (from its ready event)
         self._ttl_lost: dict[str, float] = {}
         self._restarts = 0
         self._lanes = False
@@ -202,8 +205,13 @@ class JobManager:
         c.subscribe_topic(tasks.PROGRESS_TOPIC, self._on_progress)
         c.subscribe_topic(tasks.WORKER_TOPIC, self._on_worker_event)
         c.subscribe_topic("scheduler", self._on_scheduler_event)
+        try:
+            pids = c.run(os.getpid)
+        except Exception:
+            pids = {}
         with self._lock:
             self.cluster = cluster
+            self._pids.update(pids)
             if self._stopping:
                 return
         self._poll_workers(True)  # every current worker has been prepared (the plugin ran on it)
@@ -355,7 +363,7 @@ class JobManager:
             timer.daemon = True
             timer.start()
 
-    def _signal_cancel(self, job_id: str, fut: Future | None, queued: bool) -> None:
+    def _signal_cancel(self, job_id: str, fut: Future[Any] | None, queued: bool) -> None:
         with contextlib.suppress(Exception):
             Event(tasks.cancel_event_name(job_id), client=self.client).set()
             if queued and fut is not None:
@@ -371,7 +379,7 @@ class JobManager:
                          + (", so its worker process was replaced" if embedded and worker else ""))
         self._io.submit(self._release, fut, worker if embedded else None)
 
-    def _release(self, fut: Future | None, restart: str | None) -> None:
+    def _release(self, fut: Future[Any] | None, restart: str | None) -> None:
         with contextlib.suppress(Exception):
             if fut is not None:
                 self.client.cancel([fut], force=True)
@@ -456,7 +464,7 @@ class JobManager:
                             "starting": max(expected, len(ws)) - len(ready), "restarts": self._restarts,
                             "small_lane": sum(1 for w in ws if w.lane == "small"),
                             "list": [{"address": w.address, "name": w.name, "lane": w.lane, "threads": w.nthreads,
-                                      "ready": w.ready, "tasks": w.processing,
+                                      "ready": w.ready, "tasks": w.processing, "pid": w.pid,
                                       "last_heartbeat_s": round(max(0.0, time.time() - w.last_seen), 3)}
                                      for w in ws]},
                 "cluster": self.cluster.describe() if self.cluster is not None else None,
@@ -517,10 +525,10 @@ class JobManager:
                     self.store.sweep(self.sweeps.entries())
 
     # ------------------------------------------------------------------ Dask callbacks
-    def _on_done(self, fut: Future) -> None:
+    def _on_done(self, fut: Future[Any]) -> None:
         """A job's future finished (Dask's callback thread): store its result or its reason."""
         with self._lock:
-            job = self._by_key.pop(fut.key, None)
+            job = self._by_key.pop(str(fut.key), None)
         if job is None:
             return
         body = csv = None
@@ -586,9 +594,12 @@ class JobManager:
         _, msg = event
         if isinstance(msg, dict) and msg.get("state") == "ready" and msg.get("worker"):
             with self._lock:
-                self._ready.add(str(msg["worker"]))
-                if msg["worker"] in self._workers:
-                    self._workers[msg["worker"]].ready = True
+                addr = str(msg["worker"])
+                self._ready.add(addr)
+                self._pids[addr] = int(msg.get("pid") or 0) or None
+                if addr in self._workers:
+                    self._workers[addr].ready = True
+                    self._workers[addr].pid = self._pids[addr]
 
     def _on_scheduler_event(self, event: tuple[float, dict[str, Any]]) -> None:
         t, msg = event
@@ -638,6 +649,7 @@ class JobManager:
                         job.warning = None
                 self._ttl_lost.pop(addr, None)
                 self._ready.discard(addr)
+                self._pids.pop(addr, None)
             views: dict[str, _WorkerView] = {}
             for addr, w in info.items():
                 lane = "batch" if not lanes or (w.get("resources") or {}).get(BATCH) else "small"
@@ -645,7 +657,7 @@ class JobManager:
                     self._ready.add(addr)
                 views[addr] = _WorkerView(addr, str(w.get("name")), int(w.get("nthreads") or 1), lane,
                                           float(w.get("last_seen") or now), len(processing.get(addr, ())),
-                                          addr in self._ready)
+                                          addr in self._ready, self._pids.get(addr))
             self._workers = views
             for job in self._jobs.values():
                 if job.status != "running" or job.worker not in views:

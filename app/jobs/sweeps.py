@@ -32,8 +32,9 @@ from . import tasks
 from .cluster import BATCH
 from .cost import ServerBusy, check_limits, estimate
 from .manager import PRIORITY_CELL, TERMINAL, JobManager, _failure, _iso
+from .store import Entry
 
-__all__ = ["SweepLimit", "SweepRuns", "SweepRun", "dask_executor"]
+__all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor"]
 
 
 def dask_executor(client: Any, *, group_id: str | None = None, lanes: bool = False,
@@ -250,7 +251,7 @@ class SweepRuns:
         if not keep:
             return
         size = len(S.write_csv(self.rows(run), S.table_columns(run.grid)).encode())
-        entries = [*self.manager._jobs.values(), *self._sweeps.values()]
+        entries: list[Entry] = [*self.manager._jobs.values(), *self._sweeps.values()]
         if self.manager.store.admit(size, run, entries):
             run.result_bytes = size
         else:
