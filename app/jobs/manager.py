@@ -578,7 +578,8 @@ class JobManager:
                 job.attempts += 1
                 worker = str(msg.get("worker") or "")
                 if job.attempts > 1:
-                    job.notes.append(f"attempt {job.attempts} started on {worker}")
+                    lost = f" (its worker {job.worker} was lost)" if job.worker and job.worker != worker else ""
+                    job.notes.append(f"{_iso(time.time())}: attempt {job.attempts} started on {worker}{lost}")
                 job.worker = worker or None
                 job.status = "running"
                 job.progress = 0.0

@@ -1,0 +1,192 @@
+"""The engine side of sweeps (csfilter.sweep), in this process: grid expansion, cell keys, the
+cache, the tidy table (CSV, Parquet) and the figures, each checked against an independent
+reference — the library's own run of each cell's config, numpy's ranges, the table itself."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import csfilter
+from csfilter import sweep as S
+from csfilter.metrics import METRICS, summarize
+from csfilter.params import ConfigError, RunConfig
+
+BASE = {"preset": "physical-like", "filters": ["nipf", "sir"], "models": ["rigid"], "trials": 3, "kalman": True,
+        "params": {"steps": 120, "particles": 40}}
+GRID = {"name": "t", "base": BASE, "grid": {"input_noise": {"log": [0.25, 4], "num": 3}, "ft_bias": [0, 1.5],
+                                            "seed": [0, 1]}}
+
+
+def library_record(cfg: RunConfig) -> dict[str, Any]:
+    """The reference: csfilter.run of the config, through JSON as a record is stored."""
+    return json.loads(json.dumps(csfilter.run(cfg.replace(traces="none")).to_json(), allow_nan=False))
+
+
+def strip(rec: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in rec.items() if k not in ("elapsed_s", "cell_s")}
+
+
+def test_grid_expands_ranges_and_lists_in_order_last_axis_fastest() -> None:
+    g = S.parse_grid(GRID)
+    assert [a.name for a in g.axes] == ["input_noise", "ft_bias", "seed"]
+    np.testing.assert_array_equal(g.axes[0].values, np.geomspace(0.25, 4, 3))  # exact: the same computation
+    assert g.axes[1].values == (0.0, 1.5) and g.axes[2].values == (0, 1)
+    assert len(g.cells) == 12
+    assert [(c.coords["input_noise"], c.coords["ft_bias"], c.coords["seed"]) for c in g.cells[:3]] == [
+        (0.25, 0.0, 0), (0.25, 0.0, 1), (0.25, 1.5, 0)]
+    for c in g.cells:  # each cell is the base with its coordinates set, traces off
+        want = RunConfig.from_dict({**BASE, "seed": c.coords["seed"], "traces": "none",
+                                    "params": {**BASE["params"], "input_noise": c.coords["input_noise"],
+                                               "ft_bias": c.coords["ft_bias"]}})
+        assert c.config == want and c.key == S.cell_key(want)
+    assert g.work == 12 * 40 * 120 * 3 * 2
+
+
+def test_filters_models_trials_and_whole_number_fields_as_axes() -> None:
+    g = S.parse_grid({"base": {"params": {"steps": 10}}, "grid": {
+        "filters": ["nipf", ["sir", "fspf"]], "models": ["rigid"], "trials": [1, 2],
+        "particles": {"log": [10, 1000], "num": 3}}})
+    assert g.axes[0].values == (("nipf",), ("sir", "fspf"))
+    assert g.axes[3].values == (10, 100, 1000) and all(isinstance(v, int) for v in g.axes[3].values)
+    c = g.cells[-1]
+    assert c.config.filters == ("sir", "fspf") and c.config.trials == 2 and c.config.params.particles == 1000
+    with pytest.raises(ConfigError) as e:  # rounding must not silently merge values
+        S.parse_grid({"grid": {"particles": {"lin": [10, 11], "num": 5}}})
+    assert any(p.startswith("grid.particles[") and "twice" in m for p, m in e.value.errors)
+
+
+def test_cell_key_is_the_full_config_and_nothing_else() -> None:
+    a = RunConfig.from_dict({"params": {"stiffness": 2e4}, "seed": 3, "traces": "none"})
+    same = RunConfig.from_dict({"seed": 3, "traces": "none", "params": {"stiffness": 20000}})
+    assert S.cell_key(a) == S.cell_key(same)
+    keys = {S.cell_key(a.replace(**ch)) for ch in ({"seed": 4}, {"trials": 2}, {"params": {"stiffness": 2.0001e4}},
+                                                  {"params": {"mass": 2.5}}, {"filters": ["nipf"]})}
+    assert len(keys) == 5 and S.cell_key(a) not in keys
+
+
+@pytest.mark.parametrize(("doc", "path", "text"), [
+    ({"grid": {"stiffnes": [1]}}, "grid.stiffnes", "unknown field"),
+    ({"grid": {"stiffness": {"log": [0, 10], "num": 3}}}, "grid.stiffness.log", "both ends > 0"),
+    ({"grid": {"stiffness": {"lin": [1, 2]}}}, "grid.stiffness.num", "whole number"),
+    ({"grid": {"stiffness": {"lin": [1, 2], "num": 2, "step": 1}}}, "grid.stiffness", "a range is"),
+    ({"grid": {"stiffness": []}}, "grid.stiffness", "non-empty list"),
+    ({"grid": {"stiffness": [1e4, "stiff"]}}, "grid.stiffness[1]", "finite number"),
+    ({"grid": {"filters": ["nipf", "ekf"]}}, "grid.filters[1]", "'ekf'"),
+    ({"grid": {"seed": [1, 1]}}, "grid.seed[1]", "twice"),
+    ({"grid": {"stiffness": [1e3, 1e9]}}, "grid.stiffness", "in the cell stiffness=1e+09"),
+    ({"base": {"params": {"mass": -1}}, "grid": {"seed": [0]}}, "base.params.mass", "allowed range"),
+    ({"base": [], "grid": {"seed": [0]}}, "base", "expected an object"),
+    ({"grid": {}}, "grid", "non-empty object"),
+    ({"grid": {"seed": [0]}, "cells": 3}, "cells", "unknown field"),
+    ({"grid": {"seed": {"lin": [0, 999], "num": 1000}, "trials": [1, 2]}}, "grid", "the limit is 1000"),
+])
+def test_bad_grids_name_the_field_and_what_is_allowed(doc: dict[str, Any], path: str, text: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        S.parse_grid(doc, max_cells=1000)
+    assert any(p == path and text in m for p, m in e.value.errors), e.value.errors
+
+
+class Counting:
+    """The local executor, counting what it runs."""
+
+    def __init__(self) -> None:
+        self.ran: list[str] = []
+
+    def __call__(self, cells: Sequence[S.Cell]) -> Iterator[tuple[S.Cell, dict[str, Any] | BaseException]]:
+        for c in cells:
+            self.ran.append(c.key)
+        yield from S.run_locally(cells)
+
+
+def test_records_are_the_library_runs_and_the_cache_makes_reruns_free(tmp_path: Path) -> None:
+    g = S.parse_grid(GRID)
+    cache = S.CellCache(tmp_path)
+    first = Counting()
+    out = S.run_cells(g.cells, execute=first, cache=cache)
+    assert out.complete and out.computed == 12 and out.cached == 0 and len(first.ran) == 12
+    for c, rec in zip(g.cells, out.records, strict=True):
+        assert rec is not None and rec["key"] == c.key
+        assert strip(rec) == strip(library_record(c.config)) | {"key": c.key, "particle_steps": c.work}
+    assert sorted(cache.keys()) == sorted(c.key for c in g.cells)
+    assert not list(cache.dir.glob("*.tmp")) and not list(cache.dir.glob(".*"))
+    again = Counting()
+    out2 = S.run_cells(g.cells, execute=again, cache=cache)
+    assert again.ran == [] and out2.cached == 12 and out2.records == out.records
+    # an entry that is not a whole record of its cell (a crash mid-write elsewhere, a hand edit) is recomputed
+    cache.path(g.cells[0].key).write_text('{"key": "')
+    cache.path(g.cells[1].key).write_text(json.dumps({**out.records[1], "config": g.cells[2].config.to_dict()}))
+    third = Counting()
+    out3 = S.run_cells(g.cells, execute=third, cache=cache)
+    assert sorted(third.ran) == sorted([g.cells[0].key, g.cells[1].key]) and out3.records[0] == {
+        **out.records[0], "elapsed_s": out3.records[0]["elapsed_s"], "cell_s": out3.records[0]["cell_s"]}
+
+
+def test_result_from_record_round_trips_every_value(tmp_path: Path) -> None:
+    cfg = RunConfig.from_dict({**BASE, "traces": "none", "seed": 5})
+    rec = S.run_cell(cfg)
+    back = S.result_from_record(rec).to_json()
+    assert {k: back[k] for k in back} == {k: rec[k] for k in back}
+
+
+def test_tidy_table_csv_and_parquet_hold_the_summaries_of_each_cell(tmp_path: Path) -> None:
+    g = S.parse_grid(GRID)
+    out = S.run_cells(g.cells)
+    rows = S.table(g, out.records)
+    cols = S.table_columns(g)
+    assert len(rows) == 12 * 3  # two filters and the Kalman filter per cell
+    assert cols[:7] == ["cell", "input_noise", "ft_bias", "filter", "model", "trials", "seed"]
+    ref = library_record(g.cells[7].config)
+    for pair in ("nipf/rigid", "sir/rigid"):
+        row = next(r for r in rows if r["cell"] == 7 and f"{r['filter']}/{r['model']}" == pair)
+        for metric in METRICS:
+            arr = np.array([math.nan if v is None else v for v in ref["per_trial"][pair][metric]])
+            want = summarize(arr)
+            assert {s: row[f"{metric}_{s}"] for s in S.STATS} == want, (pair, metric)
+    kal = next(r for r in rows if r["cell"] == 7 and r["filter"] == "kalman")
+    assert kal["model"] is None and kal["detection_delay_mean"] is None and kal["rmse_pos_pre_mean"] is not None
+    text = S.write_csv(rows, cols, tmp_path / "t.csv")
+    back = list(csv.DictReader(io.StringIO(text)))
+    assert (tmp_path / "t.csv").read_text() == text and len(back) == len(rows)
+    for r, b in zip(rows, back, strict=True):
+        for c in cols:
+            v = r[c]
+            assert b[c] == ("" if v is None else repr(v) if isinstance(v, float) else str(v)), c
+            if isinstance(v, float):
+                assert float(b[c]) == v  # floats are exact in the CSV
+    pq = pytest.importorskip("pyarrow.parquet")
+    assert S.write_parquet(rows, cols, tmp_path / "t.parquet")
+    table = pq.read_table(tmp_path / "t.parquet").to_pylist()
+    assert [list(t) for t in table] == [cols] * len(rows)
+    assert table == [{c: r[c] for c in cols} for r in rows]
+
+
+def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
+    g = S.parse_grid(GRID)
+    rows = S.table(g, S.run_cells(g.cells).records)
+    figs = dict(S.figures(g, rows, metrics=["post_confidence", "rmse_pos_pre"]))
+    assert set(figs) == {"heatmap_post_confidence", "heatmap_rmse_pos_pre"}
+    heat = figs["heatmap_rmse_pos_pre"]
+    traces = [t for t in heat.data if t.type == "heatmap"]
+    assert len(traces) == 3  # NIPF, SIR, Kalman (RMSE is a Kalman metric too)
+    nipf = traces[0]
+    for iy, yv in enumerate(g.axes[1].values):
+        for ix, xv in enumerate(g.axes[0].values):
+            vals = [r["rmse_pos_pre_mean"] for r in rows if r["filter"] == "nipf"
+                    and g.cells[r["cell"]].coords["input_noise"] == xv and g.cells[r["cell"]].coords["ft_bias"] == yv]
+            assert len(vals) == 2 and nipf.z[iy][ix] == pytest.approx(np.mean(vals), rel=1e-12)
+    assert len([t for t in figs["heatmap_post_confidence"].data if t.type == "heatmap"]) == 2  # no Kalman confidence
+    line = dict(S.figures(g, rows, metrics=["post_confidence"], x="input_noise", y=None))
+    assert set(line) == {"lines_post_confidence"}
+    names = [t.name for t in line["lines_post_confidence"].data]
+    assert names == [f"{f} (rigid), ft_bias={b:g}" for b in (0, 1.5) for f in ("NIPF", "SIR")]
+    with pytest.raises(ConfigError):
+        S.figures(g, rows, x="seed")
