@@ -23,7 +23,8 @@ Grid file (JSON)::
 - ``grid`` names the swept fields, in order (the last varies fastest): any parameter of the
   schema, or ``filters``, ``models`` (a name or a list of names per value), ``trials``, ``seed``,
   ``preset``. Values are a list, or a range ``{"lin": [lo, hi], "num": n}`` /
-  ``{"log": [lo, hi], "num": n}`` (whole-number fields are rounded).
+  ``{"log": [lo, hi], "num": n}`` (values rounded to 12 significant digits; whole-number fields
+  to whole numbers).
 - Cells record metrics only (``traces`` is ``"none"``); each cell's record is what
   ``csfilter run --traces none`` writes for its config.
 
@@ -316,7 +317,8 @@ def _range(path: str, raw: Mapping[str, Any], errors: list[tuple[str, str]]) -> 
         vals = np.geomspace(lo, hi, num) if num > 1 else np.array([lo])
     else:
         vals = np.linspace(lo, hi, num) if num > 1 else np.array([lo])
-    return [float(x) for x in vals]
+    # 12 significant digits: a log range from 0.25 to 4 holds 2, not 1.9999999999999996
+    return [float(f"{x:.12g}") for x in vals]
 
 
 def _is_number(x: Any) -> bool:

@@ -38,7 +38,10 @@ def strip(rec: dict[str, Any]) -> dict[str, Any]:
 def test_grid_expands_ranges_and_lists_in_order_last_axis_fastest() -> None:
     g = S.parse_grid(GRID)
     assert [a.name for a in g.axes] == ["input_noise", "ft_bias", "seed"]
-    np.testing.assert_array_equal(g.axes[0].values, np.geomspace(0.25, 4, 3))  # exact: the same computation
+    assert g.axes[0].values == (0.25, 1.0, 4.0)
+    wide = S.parse_grid({"grid": {"input_noise": {"log": [0.25, 4], "num": 5}, "ft_bias": {"lin": [0, 1], "num": 4}}})
+    assert wide.axes[0].values == (0.25, 0.5, 1.0, 2.0, 4.0)  # numpy's geomspace gives 1.9999999999999996
+    np.testing.assert_allclose(wide.axes[1].values, np.linspace(0, 1, 4), rtol=1e-12)
     assert g.axes[1].values == (0.0, 1.5) and g.axes[2].values == (0, 1)
     assert len(g.cells) == 12
     assert [(c.coords["input_noise"], c.coords["ft_bias"], c.coords["seed"]) for c in g.cells[:3]] == [

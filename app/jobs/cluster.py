@@ -239,8 +239,12 @@ class Cluster:
             client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError) as e:
             raise ClusterError(f"could not connect to the Dask scheduler at {address}: {e}") from None
+        def scheduler_ttl(dask_scheduler: Any = None) -> str:  # nested: pickled by value for any scheduler
+            t = getattr(dask_scheduler, "worker_ttl", None)
+            return f"{t:g}s" if t else ""
+
         try:
-            ttl = str(client.run_on_scheduler(_scheduler_ttl))
+            ttl = str(client.run_on_scheduler(scheduler_ttl))
         except Exception:
             ttl = ""
         self = cls(client, None, 0, None, ttl)
@@ -256,6 +260,18 @@ class Cluster:
         and reports its csfilter version; a worker that cannot is an error here, not a failed job."""
         from csfilter import __version__
 
+        name = PrepareWorker.name
+
+        def registered(dask_scheduler: Any = None) -> bool:  # nested: pickled by value for any scheduler
+            return name in getattr(dask_scheduler, "worker_plugins", {})
+
+        known = False
+        if not self.embedded:
+            with contextlib.suppress(Exception):
+                known = bool(self.client.run_on_scheduler(registered))
+        if known:  # every worker was prepared already (by a server or an earlier command), and so is each new one
+            self._check_versions(__version__)
+            return
         try:
             replies = self.client.register_plugin(PrepareWorker(), name=PrepareWorker.name)
         except Exception as e:
@@ -265,6 +281,10 @@ class Cluster:
         if bad:
             raise ClusterError(f"{len(bad)} Dask worker(s) could not prepare for csfilter: " + "; ".join(
                 f"{w}: {r.get('exception_text') or r.get('exception')}" for w, r in list(bad.items())[:3]))
+        self._check_versions(__version__)
+
+    def _check_versions(self, version: str) -> None:
+        __version__ = version
         versions = self.client.run(_csfilter_version)
         wrong = {w: v for w, v in versions.items() if v != __version__}
         if wrong:
@@ -296,10 +316,6 @@ def _csfilter_version() -> str:
     from csfilter import __version__
 
     return __version__
-
-
-def _scheduler_ttl(dask_scheduler: Any = None) -> str:
-    return "" if dask_scheduler is None else f"{dask_scheduler.worker_ttl:g}s" if dask_scheduler.worker_ttl else ""
 
 
 def start(address: str | None, *, workers: int = 1, small_workers: int = 0, threads: int | None = None,
