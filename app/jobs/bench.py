@@ -13,6 +13,12 @@ Targets: efficiency ≥ 0.8 at 2 workers for cells of ≥ 50 ms, per-task overhe
 start-up is not timed (it is paid once per command). On a machine whose cores are shared with
 other processes, the 2-worker figure is bounded by the cores actually free: the load average is
 printed with the results.
+
+Then the REST server as ``csfilter serve`` runs it (embedded cluster, default settings) on a free
+loopback port: while a long batch job keeps the batch worker busy, 8 clients each post 10 small
+runs one after another (2 filters × 2 models × 3 trials × 300 steps, answered synchronously);
+the latency of each (p50, p99, max) is printed, then the latency of cancelling running batch jobs
+(DELETE until the job has stopped).
 """
 
 from __future__ import annotations
@@ -85,10 +91,86 @@ def main(args: argparse.Namespace) -> int:
           f"{'met' if eff_ok else 'missed'}")
     print(f"per-task overhead: {tiny['overhead_ms']:.2f} ms (target ≤ 5 ms): {'met' if ovh_ok else 'missed'}")
     print(f"load average {load:.2f} before, {load_after:.2f} after (other processes share these cores)")
+    rest = rest_latency()
+    print(f"REST, 8 clients × 10 small runs while a batch job runs: p50 {rest['p50_s']:.3f} s, p99 "
+          f"{rest['p99_s']:.3f} s, max {rest['max_s']:.3f} s ({rest['answered_200']} of {rest['runs']} answered 200)")
+    print(f"REST cancel of a running job (DELETE until stopped): median {rest['cancel_median_s']:.3f} s, "
+          f"max {rest['cancel_max_s']:.3f} s over {len(rest['cancel_s'])}")
     if args.json is not None:
         doc = {"cells": cells, "overhead": tiny, "one_worker": one, "two_workers": two, "efficiency": eff,
                "targets": {"efficiency": {"target": 0.8, "met": eff_ok}, "overhead_ms": {"target": 5.0, "met": ovh_ok}},
-               "load_average": [load, load_after]}
+               "rest": rest, "load_average": [load, load_after]}
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
+
+
+SMALL = {"filters": ["nipf", "sir"], "models": ["rigid", "compliant"], "trials": 3, "params": {"steps": 300}}
+LONG = {"trials": 20, "params": {"steps": 50_000}, "traces": "none"}
+
+
+def rest_latency(clients: int = 8, runs: int = 10, cancels: int = 5) -> dict[str, Any]:
+    """Small-run latency under load and cancel latency, against the app served on loopback."""
+    import socket
+    import statistics
+    import threading
+
+    import httpx
+    import uvicorn
+
+    from app.main import create_app
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.bind(("127.0.0.1", 0))
+    url = f"http://127.0.0.1:{sock.getsockname()[1]}"
+    server = uvicorn.Server(uvicorn.Config(create_app(), log_level="warning", lifespan="on"))
+    th = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    th.start()
+    lat: list[float] = []
+    codes: list[int] = []
+    cancel: list[float] = []
+    try:
+        with httpx.Client(base_url=url, timeout=120) as c:
+            deadline = time.monotonic() + 180
+            while True:
+                try:
+                    w = c.get("/api/runs").json()["workers"]
+                    if w["idle"] == w["total"] > 0:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise RuntimeError("the server's workers did not start")
+                time.sleep(0.2)
+            long_id = c.post("/api/runs", json={**LONG, "seed": 1}).json()["id"]
+            while c.get(f"/api/runs/{long_id}").json()["status"] != "running":
+                time.sleep(0.05)
+
+            def client(k: int) -> None:
+                with httpx.Client(base_url=url, timeout=120) as cc:
+                    for i in range(runs):
+                        t0 = time.perf_counter()
+                        r = cc.post("/api/runs", json={**SMALL, "seed": 100 * k + i})
+                        lat.append(time.perf_counter() - t0)
+                        codes.append(r.status_code)
+
+            threads = [threading.Thread(target=client, args=(k,)) for k in range(clients)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join(600)
+            c.delete(f"/api/runs/{long_id}")
+            for i in range(cancels):
+                run_id = c.post("/api/runs", json={**LONG, "seed": 10 + i}).json()["id"]
+                while c.get(f"/api/runs/{run_id}").json()["progress"] <= 0:
+                    time.sleep(0.05)
+                t0 = time.perf_counter()
+                c.delete(f"/api/runs/{run_id}")
+                cancel.append(time.perf_counter() - t0)
+    finally:
+        server.should_exit = True
+        th.join(60)
+    q = sorted(lat)
+    return {"runs": len(lat), "answered_200": codes.count(200), "p50_s": statistics.median(q),
+            "p99_s": q[min(len(q) - 1, int(round(0.99 * (len(q) - 1))))], "max_s": q[-1], "latencies_s": lat,
+            "cancel_s": cancel, "cancel_median_s": statistics.median(cancel), "cancel_max_s": max(cancel)}

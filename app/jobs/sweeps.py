@@ -52,27 +52,26 @@ def dask_executor(client: Any, *, group_id: str | None = None, lanes: bool = Fal
         kwargs: dict[str, Any] = {"pure": False, "priority": priority}
         if lanes:
             kwargs["resources"] = {BATCH: 1}
-        by_key: dict[str, S.Cell] = {}
-        futures = []
-        for c in cells:
-            key = f"csfilter-cell-{gid}-{c.index}-{c.key[:16]}"
-            by_key[key] = c
-            futures.append(client.submit(tasks.run_cell, gid, c.config, key=key, **kwargs))
+        keys = [f"csfilter-cell-{gid}-{c.index}-{c.key[:16]}" for c in cells]
+        by_key = dict(zip(keys, cells, strict=True))
+        # one graph update for all the cells (a submit each would cost a message each)
+        futures = client.map(tasks.run_cell, [gid] * len(cells), [c.config for c in cells], key=keys, **kwargs)
         if on_started is not None:
             on_started(futures)
         left = set(futures)
         try:
-            for fut in as_completed(futures, loop=client.loop):
+            # results are gathered in the background, several at a time (one round trip each would
+            # cost more than a small cell)
+            for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
                 left.discard(fut)
                 cell = by_key[fut.key]
-                try:
-                    out: dict[str, Any] | BaseException = fut.result()
-                except BaseException as e:  # the cell's task failed (or its workers kept dying)
-                    if isinstance(e, (KeyboardInterrupt, SystemExit)):
-                        raise
-                    out = RuntimeError(_failure(e)[1])
-                if isinstance(out, dict) and "cancelled" in out:
-                    out = RuntimeError(f"cancelled: {out['cancelled']}")
+                out: dict[str, Any] | BaseException
+                if isinstance(res, BaseException):  # the cell's task failed, its workers kept dying, or cancelled
+                    out = RuntimeError(_failure(res)[1])
+                elif isinstance(res, dict) and "cancelled" in res:
+                    out = RuntimeError(f"cancelled: {res['cancelled']}")
+                else:
+                    out = res
                 fut.release()
                 yield cell, out
         finally:
