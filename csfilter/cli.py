@@ -145,24 +145,30 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     cfg = RunConfig.from_dict(config_from_args(args))
     trajectory = load_log(args.log) if args.log is not None else None
-    scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
-    session = Session(cfg, scenario)
-    work = session.trials * session.steps * len(session.filters) * cfg.params.particles
-    progress = _Progress(not args.quiet and work > 2e7)
     address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
     if address:  # the same Session.run, as a task on a Dask cluster (the app's job system)
         from app.jobs.cli import run_remote
         from app.jobs.cluster import ClusterError
 
+        if trajectory is not None and (trajectory.steps != cfg.params.steps or trajectory.dt != cfg.params.dt):
+            cfg = cfg.replace(params={"dt": trajectory.dt, "steps": trajectory.steps})  # as Session does
+        trials = trajectory.trials if trajectory is not None else cfg.trials
+        work = trials * cfg.params.steps * len(cfg.pairs) * cfg.params.particles
         try:
-            body, csv = run_remote(address, session.config, trajectory, progress)
+            body, csv = run_remote(address, cfg, trajectory, _Progress(not args.quiet and work > 2e7))
         except ClusterError as e:
             print(f"csfilter: {e}", file=sys.stderr)
             return 2
         doc = json.loads(body)
         csv_text = None if csv is None else csv.decode()
         elapsed = float(doc["elapsed_s"])
+        summary = (trials, cfg.params.steps, len(cfg.pairs))
     else:
+        scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
+        session = Session(cfg, scenario)
+        work = session.trials * session.steps * len(session.filters) * cfg.params.particles
+        progress = _Progress(not args.quiet and work > 2e7)
+        summary = (session.trials, session.steps, len(session.filters))
         result = session.run(progress=progress)
         doc = result.to_json()
         csv_text = result.to_csv() if args.csv is not None else None
@@ -178,7 +184,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         args.csv.write_text(csv_text)
     if not args.quiet and args.out != "-":
         print(_table(doc))
-        print(f"{session.trials} trial(s) × {session.steps} steps × {len(session.filters)} filter(s), "
+        print(f"{summary[0]} trial(s) × {summary[1]} steps × {summary[2]} filter(s), "
               f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}")
     return 0
 

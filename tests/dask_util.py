@@ -68,7 +68,7 @@ class DaskCluster:
 
     def __enter__(self) -> DaskCluster:
         sched_file = self.dir / "scheduler.json"
-        log = open(self._log, "ab")  # noqa: SIM115  (closed with the processes)
+        log = open(self._log, "ab")  # closed with the processes
         self._logf = log
         p = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
                               "--no-dashboard", "--scheduler-file", str(sched_file)],

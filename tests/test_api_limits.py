@@ -76,7 +76,9 @@ def test_results_expire_after_their_ttl(client: httpx.Client) -> None:
 
 def test_server_budget_and_queue_answer_429_with_the_limit_and_retry_after(client: httpx.Client) -> None:
     wait_for_workers(client)
-    ids = [client.post("/api/runs", json={**LONG, "seed": s}).json()["id"] for s in range(2)]  # 6e8: 1 runs, 1 waits
+    ids = [client.post("/api/runs", json={**LONG, "seed": 0}).json()["id"]]
+    poll(client, f"/api/runs/{ids[0]}", {"running"}, timeout=30)  # (queued until its worker has started it)
+    ids.append(client.post("/api/runs", json={**LONG, "seed": 1}).json()["id"])  # 6e8: 1 runs, 1 waits
     try:
         r = client.post("/api/runs", json={**LONG, "seed": 3})
         assert r.status_code == 429, r.text

@@ -30,6 +30,7 @@ from server_util import LiveServer, poll
 
 import csfilter
 from csfilter import sweep as S
+from csfilter.cli import main as cli_main
 from csfilter.params import RunConfig
 
 pytestmark = pytest.mark.server
@@ -79,12 +80,13 @@ def test_csfilter_run_on_the_cluster_writes_the_same_result(cluster: DaskCluster
     cfg = {"filters": ["sir", "nipf"], "models": ["rigid", "compliant"], "trials": 3, "seed": 9,
            "params": {"steps": 300}}
     (tmp_path / "c.json").write_text(json.dumps(cfg))
-    out = {}
-    for name, extra in (("local", []), ("remote", ["--scheduler", cluster.address])):
-        p = subprocess.run([EXE, "run", "c.json", "--out", f"{name}.json", "--csv", f"{name}.csv", "-q", *extra],
-                           cwd=tmp_path, capture_output=True, text=True, timeout=180)
-        assert p.returncode == 0, p.stderr
-        out[name] = (json.loads((tmp_path / f"{name}.json").read_text()), (tmp_path / f"{name}.csv").read_text())
+    p = subprocess.run([EXE, "run", "c.json", "--out", "remote.json", "--csv", "remote.csv", "-q", "--scheduler",
+                        cluster.address], cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    assert p.returncode == 0, p.stderr
+    assert cli_main(["run", str(tmp_path / "c.json"), "--out", str(tmp_path / "local.json"), "--csv",
+                     str(tmp_path / "local.csv"), "-q"]) == 0  # the same command, in this process
+    out = {name: (json.loads((tmp_path / f"{name}.json").read_text()), (tmp_path / f"{name}.csv").read_text())
+           for name in ("local", "remote")}
     assert strip(out["remote"][0]) == strip(out["local"][0]) and out["remote"][1] == out["local"][1]
 
 

@@ -172,5 +172,5 @@ def rest_latency(clients: int = 8, runs: int = 10, cancels: int = 5) -> dict[str
         th.join(60)
     q = sorted(lat)
     return {"runs": len(lat), "answered_200": codes.count(200), "p50_s": statistics.median(q),
-            "p99_s": q[min(len(q) - 1, int(round(0.99 * (len(q) - 1))))], "max_s": q[-1], "latencies_s": lat,
+            "p99_s": q[min(len(q) - 1, round(0.99 * (len(q) - 1)))], "max_s": q[-1], "latencies_s": lat,
             "cancel_s": cancel, "cancel_median_s": statistics.median(cancel), "cancel_max_s": max(cancel)}

@@ -206,18 +206,21 @@ def run_remote(address: str, config: RunConfig, trajectory: Trajectory | None,
 
     try:
         client.subscribe_topic(tasks.PROGRESS_TOPIC, on_progress)
-        fut = client.submit(tasks.run_job, job_id, config, trajectory, key=f"csfilter-run-{job_id}", pure=False)
+        run = client.submit(tasks.run_job, job_id, config, trajectory, key=f"csfilter-run-{job_id}", pure=False)
+        futs = [client.submit(tasks.result_json, run, key=f"csfilter-json-{job_id}", pure=False),
+                client.submit(tasks.result_csv, run, key=f"csfilter-csv-{job_id}", pure=False)]
+        del run
         try:
             with _sigterm_exits():
-                out = fut.result()
+                js, cs = client.gather(futs)
         except BaseException:
             with contextlib.suppress(Exception):
                 Event(tasks.cancel_event_name(job_id), client=client).set()
-                client.cancel([fut])
+                client.cancel(futs)
             raise
-        if out[0] != "done":
-            raise ClusterError(f"the run was cancelled on the cluster: {out[1]}")
-        return out[1], out[2]
+        if js[0] != "done":
+            raise ClusterError(f"the run was cancelled on the cluster: {js[1]}")
+        return js[1], cs[1]
     finally:
         with contextlib.suppress(Exception):
             client.unsubscribe_topic(tasks.PROGRESS_TOPIC)

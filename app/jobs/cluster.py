@@ -54,7 +54,11 @@ BATCH = "batch"
 # worker-ttl: the scheduler restarts (through its nanny) a worker that has not sent a heartbeat for
 # max(worker-ttl, 10 heartbeat intervals = 5 s for ≤ 10 workers), checking every worker-ttl, so a
 # stopped worker is found 5-10 s after it stopped, then killed and replaced within 4 s more.
-EMBEDDED_DEFAULTS: dict[str, Any] = {"distributed.scheduler.worker-ttl": "5s"}
+# worker-saturation 1.0: a queued task goes only to a worker with a free thread, so a small run
+# never waits on a worker that is busy with a long batch (Dask's default, 1.1, sends a 1-thread
+# worker a second task).
+EMBEDDED_DEFAULTS: dict[str, Any] = {"distributed.scheduler.worker-ttl": "5s",
+                                     "distributed.scheduler.worker-saturation": 1.0}
 
 
 class ClusterError(RuntimeError):

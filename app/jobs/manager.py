@@ -84,16 +84,19 @@ class Job:
     reason: str | None = None
     result_json: bytes | None = None
     result_csv: bytes | None = None
-    csv_pending: bool = False  # the CSV arrives with the JSON: never pending
+    csv_pending: bool = False  # done, and the worker is still writing the CSV (it follows the JSON)
     csv_error: str | None = None
     result_bytes: int = 0
     cancel_requested: bool = False
-    future: Future[Any] | None = None
+    future: Future[Any] | None = None  # the JSON of the result (the run's last step)
+    csv_future: Future[Any] | None = None
+    early_csv: tuple[bytes | None, str | None] | None = None  # a CSV that arrived before the JSON
     worker: str | None = None
     attempts: int = 0
     notes: list[str] = field(default_factory=list)
     warning: str | None = None
     waiters: list[asyncio.Future[None]] = field(default_factory=list)
+    csv_waiters: list[asyncio.Future[None]] = field(default_factory=list)
     _t_start: float = 0.0  # monotonic, when the current attempt started
 
     @property
@@ -147,6 +150,7 @@ class JobManager:
         self._monitor: threading.Thread | None = None
         self._workers: dict[str, _WorkerView] = {}
         self._ready: set[str] = set()
+        self._restarting: set[str] = set()  # workers being replaced (not ready, still listed)
         self._pids: dict[str, int | None] = {}  # worker address → its process id (from its ready event)
         self._ttl_lost: dict[str, float] = {}
         self._restarts = 0
@@ -233,6 +237,7 @@ class JobManager:
         with self._lock:
             self._stopping = True
             live = [j for j in self._jobs.values() if not j.terminal]
+            running = [j.id for j in live if j.status == "running"]
             for job in live:
                 job.cancel_requested = True
                 self._finish(job, "cancelled", reason="the server shut down")
@@ -244,17 +249,16 @@ class JobManager:
         if self.sweeps is not None:
             await self.sweeps.stop()
         self._monitor_stop.set()
-        await asyncio.to_thread(self._shutdown, live)
+        await asyncio.to_thread(self._shutdown, live, running)
 
-    def _shutdown(self, live: list[Job]) -> None:
+    def _shutdown(self, live: list[Job], running: list[str]) -> None:
         if self.cluster is None:
             return
         c = self.client
-        futures = [j.future for j in live if j.future is not None]
+        futures = [f for j in live for f in (j.future, j.csv_future) if f is not None]
         with contextlib.suppress(Exception):
-            for job in live:  # a remote cluster's workers stop at their next block
-                if job.status != "queued":
-                    Event(tasks.cancel_event_name(job.id), client=c).set()
+            for job_id in running:  # a remote cluster's workers stop at their next block
+                Event(tasks.cancel_event_name(job_id), client=c).set()
             if futures:
                 c.cancel(futures, force=True)
         for topic in (tasks.PROGRESS_TOPIC, tasks.WORKER_TOPIC, "scheduler"):
@@ -322,16 +326,22 @@ class JobManager:
             if job.terminal:
                 return
             lanes = self._lanes
-        key = f"csfilter-run-{job.id}"
-        kwargs: dict[str, Any] = {"key": key, "pure": False,
-                                  "priority": PRIORITY_SMALL if job.priority else PRIORITY_RUN}
+        prio = PRIORITY_SMALL if job.priority else PRIORITY_RUN
+        kwargs: dict[str, Any] = {"pure": False}
         if lanes and not job.priority:
             kwargs["resources"] = {BATCH: 1}
-        fut = self.client.submit(tasks.run_job, job.id, job.config, trajectory, **kwargs)
+        c = self.client
+        run = c.submit(tasks.run_job, job.id, job.config, trajectory, key=f"csfilter-run-{job.id}", priority=prio,
+                       **kwargs)
+        # its JSON, then its CSV, from the RunResult in the worker's memory (Dask drops it after both)
+        js = c.submit(tasks.result_json, run, key=f"csfilter-json-{job.id}", priority=prio + 1, **kwargs)
+        cs = c.submit(tasks.result_csv, run, key=f"csfilter-csv-{job.id}", priority=prio, **kwargs)
         with self._lock:
-            self._by_key[key] = job
-            job.future = fut
-        fut.add_done_callback(self._on_done)
+            self._by_key[str(js.key)] = job
+            self._by_key[str(cs.key)] = job
+            job.future, job.csv_future = js, cs
+        js.add_done_callback(self._on_done)
+        cs.add_done_callback(self._on_csv)
 
     def get(self, job_id: str) -> Job | None:
         with self._lock:
@@ -351,38 +361,42 @@ class JobManager:
             if job.terminal:
                 return
             job.cancel_requested = True
-            fut = job.future
+            futs = [f for f in (job.future, job.csv_future) if f is not None]
             queued = job.status == "queued"
             if queued:
                 self._finish(job, "cancelled", reason="cancelled while queued")
-            if fut is None:  # not sent to Dask yet (the cluster is starting)
+            if not futs:  # not sent to Dask yet (the cluster is starting)
                 return
-        self._io.submit(self._signal_cancel, job.id, fut, queued)
+        self._io.submit(self._signal_cancel, job.id, futs, queued)
         if not queued:
             timer = threading.Timer(self.settings.cancel_grace_s, self._force_cancel, args=(job,))
             timer.daemon = True
             timer.start()
 
-    def _signal_cancel(self, job_id: str, fut: Future[Any] | None, queued: bool) -> None:
+    def _signal_cancel(self, job_id: str, futs: list[Future[Any]], queued: bool) -> None:
         with contextlib.suppress(Exception):
             Event(tasks.cancel_event_name(job_id), client=self.client).set()
-            if queued and fut is not None:
-                self.client.cancel([fut])
+            if queued:
+                self.client.cancel(futs)  # and so the run they need, if it has not started
 
     def _force_cancel(self, job: Job) -> None:
         with self._lock:
             if job.terminal:
                 return
-            worker, fut = job.worker, job.future
+            worker, futs = job.worker, [f for f in (job.future, job.csv_future) if f is not None]
             embedded = self.cluster is not None and self.cluster.embedded
+            if embedded and worker:
+                self._restarting.add(worker)  # not ready from now on: its replacement will be
+                if worker in self._workers:
+                    self._workers[worker].ready = False
             self._finish(job, "cancelled", reason=f"cancelled; the job did not stop within {self.settings.cancel_grace_s:g} s"
                          + (", so its worker process was replaced" if embedded and worker else ""))
-        self._io.submit(self._release, fut, worker if embedded else None)
+        self._io.submit(self._release, futs, worker if embedded else None)
 
-    def _release(self, fut: Future[Any] | None, restart: str | None) -> None:
+    def _release(self, futs: list[Future[Any]], restart: str | None) -> None:
         with contextlib.suppress(Exception):
-            if fut is not None:
-                self.client.cancel([fut], force=True)
+            if futs:
+                self.client.cancel(futs, force=True)
             if restart is not None:
                 self.client.restart_workers([restart], timeout=60, raise_for_error=False)
 
@@ -404,8 +418,15 @@ class JobManager:
                 return job.terminal
 
     async def wait_csv(self, job: Job, timeout: float) -> None:
-        """The CSV comes with the JSON (both made by the worker): nothing to wait for."""
-        return None
+        """Wait until a done job's CSV has arrived (it follows the JSON by a few ms per 1000 steps)."""
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        with self._lock:
+            if not job.csv_pending:
+                return
+            job.csv_waiters.append(fut)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(fut, timeout)
 
     # ------------------------------------------------------------------ views
     def status(self, job: Job, *, detail: bool = False) -> dict[str, Any]:
@@ -499,21 +520,33 @@ class JobManager:
             self.store.forget(job)
             del self._jobs[job.id]
 
-    def _store(self, job: Job, body: bytes, csv: bytes | None) -> None:
-        size = len(body) + (len(csv) if csv is not None else 0)
-        entries = list(self._jobs.values()) + (self.sweeps.entries() if self.sweeps is not None else [])
-        if self.store.admit(size, job, entries):
-            job.result_json, job.result_csv, job.result_bytes = body, csv, size
-            self._finish(job, "done")
-            return
-        if self.store.admit(len(body), job, entries):  # the JSON alone fits: keep it, say why no CSV
+    def _entries(self) -> list[Any]:
+        return list(self._jobs.values()) + (self.sweeps.entries() if self.sweeps is not None else [])
+
+    def _store(self, job: Job, body: bytes) -> None:
+        if self.store.admit(len(body), job, self._entries()):
             job.result_json, job.result_bytes = body, len(body)
-            job.csv_error = (f"the CSV ({len(csv or b'')} bytes) does not fit the result store "
-                             f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+            job.csv_pending = job.csv_future is not None
             self._finish(job, "done")
             return
         self._finish(job, "failed", reason=f"the result is {len(body)} bytes, more than the whole result store "
                      f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+
+    def _store_csv(self, job: Job, csv: bytes | None, error: str | None) -> None:
+        if job.status == "done" and csv is not None:
+            if self.store.admit(len(csv), job, self._entries()):
+                job.result_csv = csv
+                job.result_bytes += len(csv)
+            else:
+                job.csv_error = (f"the CSV ({len(csv)} bytes) does not fit the result store "
+                                 f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+        elif error is not None:
+            job.csv_error = error
+        job.csv_pending = False
+        waiters, job.csv_waiters = job.csv_waiters, []
+        if self._loop is not None:
+            for fut in waiters:
+                self._loop.call_soon_threadsafe(_resolve, fut)
 
     async def _sweep_loop(self) -> None:
         period = min(30.0, max(0.5, self.settings.result_ttl_s / 4))
@@ -531,14 +564,14 @@ class JobManager:
             job = self._by_key.pop(str(fut.key), None)
         if job is None:
             return
-        body = csv = None
+        body = None
         status, reason = "done", None
         try:
             state = fut.status
             if state == "finished":
                 out = fut.result()
                 if out[0] == "done":
-                    body, csv = out[1], out[2]
+                    body = out[1]
                 else:
                     status, reason = "cancelled", str(out[1])
             elif state == "cancelled":
@@ -553,7 +586,10 @@ class JobManager:
             if job.terminal:
                 pass
             elif status == "done" and body is not None:
-                self._store(job, body, csv)
+                self._store(job, body)
+                if job.status == "done" and job.csv_future is None:  # the CSV came first
+                    self._store_csv(job, *(job.early_csv or (None, None)))
+                job.early_csv = None
             else:
                 if job.cancel_requested and status != "cancelled":
                     status, reason = "cancelled", reason or "cancelled"
@@ -561,6 +597,28 @@ class JobManager:
             was_running = job.attempts > 0
         if was_running and self.cluster is not None and not self._stopping:
             self._io.submit(self._clear_flag, job.id)
+
+    def _on_csv(self, fut: Future[Any]) -> None:
+        """A job's CSV finished (Dask's callback thread)."""
+        with self._lock:
+            job = self._by_key.pop(str(fut.key), None)
+        if job is None:
+            return
+        csv, error = None, None
+        try:
+            if fut.status == "finished":
+                out = fut.result()
+                csv = out[1] if out[0] == "done" else None
+            elif fut.status != "cancelled":
+                error = f"the CSV could not be written: {_failure(fut.exception())[1]}"
+        except Exception as e:
+            error = f"the CSV could not be fetched: {type(e).__name__}: {e}"
+        with self._lock:
+            job.csv_future = None
+            if job.status == "done":
+                self._store_csv(job, csv, error)
+            elif not job.terminal:  # the JSON's callback has not run yet: keep it for then
+                job.early_csv = (csv, error)
 
     def _clear_flag(self, job_id: str) -> None:
         with contextlib.suppress(Exception):
@@ -649,6 +707,7 @@ class JobManager:
                         job.progress = 0.0
                         job.warning = None
                 self._ttl_lost.pop(addr, None)
+                self._restarting.discard(addr)
                 self._ready.discard(addr)
                 self._pids.pop(addr, None)
             views: dict[str, _WorkerView] = {}
@@ -658,7 +717,8 @@ class JobManager:
                     self._ready.add(addr)
                 views[addr] = _WorkerView(addr, str(w.get("name")), int(w.get("nthreads") or 1), lane,
                                           float(w.get("last_seen") or now), len(processing.get(addr, ())),
-                                          addr in self._ready, self._pids.get(addr))
+                                          addr in self._ready and addr not in self._restarting,
+                                          self._pids.get(addr))
             self._workers = views
             for job in self._jobs.values():
                 if job.status != "running" or job.worker not in views:

@@ -7,10 +7,11 @@ same config and seed give identical results through every face and on every work
   the scheduler forwards to the server's client (``Client.subscribe_topic``).
 - Cancellation: a ``distributed.Event`` named after the job, set by the server and looked at by
   the engine between blocks (``Session.run(should_stop=...)``), at most every 50 ms.
-- Results: a run returns its result already serialised (JSON bytes and the CSV bytes), so the
-  server process only stores and sends bytes; a cell returns its record (a small dict). A
-  cancelled task *returns* ``("cancelled", message)`` rather than raising: a stop that was asked
-  for is not an error in the worker's log.
+- Results: a run is three tasks — the run (its ``RunResult`` stays in the worker's memory), then
+  its JSON bytes and its CSV bytes made from it on the same worker — so the server process only
+  stores and sends bytes, and a synchronous answer has its JSON before the CSV is written. A cell
+  returns its record (a small dict). A cancelled task *returns* ``("cancelled", message)`` rather
+  than raising: a stop that was asked for is not an error in the worker's log.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
 __all__ = ["PROGRESS_TOPIC", "WORKER_TOPIC", "CancelFlag", "PrepareWorker", "cancel_event_name", "prepare_worker",
-           "run_cell", "run_job"]
+           "result_csv", "result_json", "run_cell", "run_job"]
 
 PROGRESS_TOPIC = "csfilter-progress"
 WORKER_TOPIC = "csfilter-worker"
@@ -105,9 +106,9 @@ class _Reporter:
             self.worker.log_event(PROGRESS_TOPIC, {"id": self.job_id, "frac": float(frac)})
 
 
-def run_job(job_id: str, config: RunConfig, trajectory: Trajectory | None) -> tuple[Any, ...]:
-    """A REST run or an export: ``("done", result JSON bytes, CSV bytes or None without traces)``
-    or ``("cancelled", message)``; any exception fails the job."""
+def run_job(job_id: str, config: RunConfig, trajectory: Trajectory | None) -> Any:
+    """A REST run or an export, to its ``RunResult`` (kept in the worker's memory for
+    :func:`result_json` and :func:`result_csv`), or ``("cancelled", message)``."""
     from csfilter.runner import Cancelled, Session
     from csfilter.scenario import TrajectoryScenario
 
@@ -116,14 +117,27 @@ def run_job(job_id: str, config: RunConfig, trajectory: Trajectory | None) -> tu
     scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
     session = Session(config, scenario)
     try:
-        result = session.run(progress=report, should_stop=CancelFlag(job_id))
+        return session.run(progress=report, should_stop=CancelFlag(job_id))
     except Cancelled as e:
         return ("cancelled", str(e))
     except MemoryError:
         raise MemoryError("the worker ran out of memory; use fewer particles, trials or traces") from None
-    body = json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode()
-    csv = result.to_csv().encode() if result.traces else None
-    return ("done", body, csv)
+
+
+def result_json(result: Any) -> tuple[Any, ...]:
+    """``("done", the result document as JSON bytes)`` — what ``csfilter run`` writes — or the
+    run's ``("cancelled", message)``. A task of its own, so that a synchronous answer does not
+    wait for the CSV."""
+    if isinstance(result, tuple):
+        return result
+    return ("done", json.dumps(result.to_json(), allow_nan=False, separators=(",", ":")).encode())
+
+
+def result_csv(result: Any) -> tuple[Any, ...]:
+    """``("done", CSV bytes of trial 0's per-step traces, or None without traces)``."""
+    if isinstance(result, tuple):
+        return result
+    return ("done", result.to_csv().encode() if result.traces else None)
 
 
 def run_cell(group_id: str, config: RunConfig) -> dict[str, Any]:
