@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -127,6 +128,7 @@ class DaskCluster:
                 p.wait(5)
         with contextlib.suppress(Exception):
             self._logf.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
 
     def __exit__(self, *exc: object) -> None:
         self.close()

@@ -326,16 +326,23 @@ class JobManager:
             if job.terminal:
                 return
             lanes = self._lanes
+            # a small run goes to a free worker or to the small-run lane, never behind a batch on a
+            # busy worker (Dask would place a task of a new kind on the least occupied worker, which
+            # may be one with a long job just started)
+            targets = [w.address for w in self._workers.values()
+                       if w.ready and (w.lane == "small" or w.processing == 0)] if job.priority else []
         prio = PRIORITY_SMALL if job.priority else PRIORITY_RUN
         kwargs: dict[str, Any] = {"pure": False}
         if lanes and not job.priority:
             kwargs["resources"] = {BATCH: 1}
         c = self.client
+        place: dict[str, Any] = {"workers": targets, "allow_other_workers": True} if targets else {}
         run = c.submit(tasks.run_job, job.id, job.config, trajectory, key=f"csfilter-run-{job.id}", priority=prio,
-                       **kwargs)
+                       **kwargs, **place)
         # its JSON, then its CSV, from the RunResult in the worker's memory (Dask drops it after both)
         js = c.submit(tasks.result_json, run, key=f"csfilter-json-{job.id}", priority=prio + 1, **kwargs)
-        cs = c.submit(tasks.result_csv, run, key=f"csfilter-csv-{job.id}", priority=prio, **kwargs)
+        # the CSV of a small run waits for the other small runs (they are answered with JSON)
+        cs = c.submit(tasks.result_csv, run, key=f"csfilter-csv-{job.id}", priority=PRIORITY_RUN, **kwargs)
         with self._lock:
             self._by_key[str(js.key)] = job
             self._by_key[str(cs.key)] = job
@@ -640,6 +647,8 @@ class JobManager:
                     job.notes.append(f"{_iso(time.time())}: attempt {job.attempts} started on {worker}{lost}")
                 job.worker = worker or None
                 job.status = "running"
+                if worker in self._workers:  # busy from now on (the monitor's view lags by up to 0.5 s)
+                    self._workers[worker].processing = max(1, self._workers[worker].processing)
                 job.progress = 0.0
                 job.warning = None
                 job._t_start = time.monotonic()
