@@ -5,7 +5,7 @@ Three sweeps through the same path as ``csfilter sweep`` (each cell a task on a 
 
 1. per-task overhead: ``--cells`` near-empty cells (1 step, 1 particle) on 1 worker; the wall
    time per cell minus the time the cell itself took inside the worker;
-2. ``--cells`` cells of ≥ 50 ms (NIPF, rigid model, 4 trials × 200 particles × 1000 steps; the
+2. ``--cells`` cells of ≥ 50 ms (NIPF, rigid model, 4 trials × 200 particles × 2500 steps; the
    seed is swept so no two cells are the same) on 1 worker, then on 2 workers: cells/s,
    particle-steps/s, and the scaling efficiency (cells/s on 2) / (2 × cells/s on 1).
 
@@ -37,7 +37,7 @@ __all__ = ["main", "measure"]
 TINY = {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False,
         "params": {"steps": 1, "particles": 1}}
 CELL = {"filters": ["nipf"], "models": ["rigid"], "trials": 4, "kalman": False,
-        "params": {"steps": 1000, "particles": 200}}
+        "params": {"steps": 2500, "particles": 200}}
 
 
 def _grid(base: dict[str, Any], cells: int) -> S.Grid:
