@@ -25,7 +25,8 @@ def test_settings_from_the_environment() -> None:
     assert {d["env"] for d in Settings.describe()} == {f"CSFILTER_{k.upper()}" for k in (
         "workers", "small_workers", "sync_work", "sync_timeout_s", "max_work", "max_server_work", "max_particle_states",
         "max_result_bytes", "result_store_bytes", "result_ttl_s", "max_runs", "max_queued", "max_body_bytes",
-        "max_upload_bytes", "cancel_grace_s")}
+        "max_upload_bytes", "cancel_grace_s", "scheduler", "dask_dashboard", "max_sweep_cells", "max_sweeps",
+        "sweep_dir")}
 
 
 @pytest.mark.parametrize(("env", "text"), [
