@@ -161,6 +161,8 @@ async def _export(request: Request, sid: str, cfg: RunConfig, fmt: str) -> Respo
     if job.status != "done":
         code = 503 if job.status == "cancelled" else 500
         return JSONResponse({"detail": f"the export {job.status}: {job.reason}", "id": job.id}, code, headers=links)
+    if fmt == "csv" and job.csv_pending:
+        await manager.wait_csv(job, 60.0)  # the worker writes the CSV just after the JSON
     body, csv = manager.result(job)
     if body is None:
         return JSONResponse({"detail": job.reason or "the result expired", "id": job.id}, 410, headers=links)

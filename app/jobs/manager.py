@@ -331,6 +331,14 @@ class JobManager:
             # may be one with a long job just started)
             targets = [w.address for w in self._workers.values()
                        if w.ready and (w.lane == "small" or w.processing == 0)] if job.priority else []
+            if not job.priority:
+                # a large job goes to a free batch worker when there is one: Dask places a task with
+                # resource restrictions at once, by estimated occupancy, which mixes small and large
+                # runs and could put it behind a long job while another worker is idle
+                free = [w for w in self._workers.values() if w.ready and w.lane == "batch" and w.processing == 0]
+                if free:
+                    targets = [free[0].address]
+                    free[0].processing += 1  # taken (the monitor's view lags)
         prio = PRIORITY_SMALL if job.priority else PRIORITY_RUN
         kwargs: dict[str, Any] = {"pure": False}
         if lanes and not job.priority:
