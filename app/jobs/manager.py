@@ -331,22 +331,17 @@ class JobManager:
             # may be one with a long job just started)
             targets = [w.address for w in self._workers.values()
                        if w.ready and (w.lane == "small" or w.processing == 0)] if job.priority else []
-            if not job.priority:
-                # a large job goes to a free batch worker when there is one: Dask places a task with
-                # resource restrictions at once, by estimated occupancy, which mixes small and large
-                # runs and could put it behind a long job while another worker is idle
-                free = [w for w in self._workers.values() if w.ready and w.lane == "batch" and w.processing == 0]
-                if free:
-                    targets = [free[0].address]
-                    free[0].processing += 1  # taken (the monitor's view lags)
         prio = PRIORITY_SMALL if job.priority else PRIORITY_RUN
         kwargs: dict[str, Any] = {"pure": False}
         if lanes and not job.priority:
             kwargs["resources"] = {BATCH: 1}
         c = self.client
         place: dict[str, Any] = {"workers": targets, "allow_other_workers": True} if targets else {}
-        run = c.submit(tasks.run_job, job.id, job.config, trajectory, key=f"csfilter-run-{job.id}", priority=prio,
-                       **kwargs, **place)
+        # Dask places a task with resource restrictions at once, on the worker of least estimated
+        # occupancy, estimated from the durations of earlier tasks of the same key prefix: small and
+        # large runs get prefixes of their own, so that a worker busy with a long run looks busy
+        run = c.submit(tasks.run_job, job.id, job.config, trajectory, key=f"csfilter-{job.lane}-run-{job.id}",
+                       priority=prio, **kwargs, **place)
         # its JSON, then its CSV, from the RunResult in the worker's memory (Dask drops it after both)
         js = c.submit(tasks.result_json, run, key=f"csfilter-json-{job.id}", priority=prio + 1, **kwargs)
         # the CSV of a small run waits for the other small runs (they are answered with JSON)
