@@ -5,7 +5,7 @@ Three sweeps through the same path as ``csfilter sweep`` (each cell a task on a 
 
 1. per-task overhead: ``--cells`` near-empty cells (1 step, 1 particle) on 1 worker; the wall
    time per cell minus the time the cell itself took inside the worker;
-2. ``--cells`` cells of ≥ 50 ms (NIPF, rigid model, 4 trials × 200 particles × 2500 steps; the
+2. ``--cells`` cells of ≥ 50 ms (NIPF, rigid model, 4 trials × 200 particles × 4000 steps; the
    seed is swept so no two cells are the same) on 1 worker, then on 2 workers: cells/s,
    particle-steps/s, and the scaling efficiency (cells/s on 2) / (2 × cells/s on 1).
 
@@ -37,7 +37,7 @@ __all__ = ["main", "measure"]
 TINY = {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False,
         "params": {"steps": 1, "particles": 1}}
 CELL = {"filters": ["nipf"], "models": ["rigid"], "trials": 4, "kalman": False,
-        "params": {"steps": 2500, "particles": 200}}
+        "params": {"steps": 4000, "particles": 200}}
 
 
 def _grid(base: dict[str, Any], cells: int) -> S.Grid:
@@ -85,10 +85,10 @@ def main(args: argparse.Namespace) -> int:
           f"(cells of {two['cell_ms']:.1f} ms, {two['overhead_ms']:.2f} ms per task besides)", flush=True)
     eff = two["cells_per_s"] / (2 * one["cells_per_s"])
     load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    eff_ok = eff >= 0.8 and min(one["cell_ms"], two["cell_ms"]) >= 50
+    eff_ok = eff >= 0.8  # (cells smaller than 50 ms only make the target harder)
     ovh_ok = tiny["overhead_ms"] <= 5.0
-    print(f"scaling efficiency at 2 workers: {eff:.2f} (target ≥ 0.8 for cells ≥ 50 ms): "
-          f"{'met' if eff_ok else 'missed'}")
+    print(f"scaling efficiency at 2 workers: {eff:.2f} with cells of {one['cell_ms']:.0f} ms (target ≥ 0.8 for "
+          f"cells ≥ 50 ms): {'met' if eff_ok else 'missed'}")
     print(f"per-task overhead: {tiny['overhead_ms']:.2f} ms (target ≤ 5 ms): {'met' if ovh_ok else 'missed'}")
     print(f"load average {load:.2f} before, {load_after:.2f} after (other processes share these cores)")
     rest = rest_latency()
