@@ -151,7 +151,7 @@ class NumpyReference(Implementation):
         p, pr, n, t = self.p, self.problem, self.n, self.trials
         rng = np.random.default_rng(self.seed)
         x = pr.obs0 + p.init_pos_spread * rng.standard_normal((t, n))
-        v = p.v0 + p.init_vel_spread * rng.standard_normal((t, n))
+        v = p.prior_vel_mean + p.init_vel_spread * rng.standard_normal((t, n))
         logw = np.full((t, n), -math.log(n))
         base = np.arange(n)
         trace = np.empty((steps, 2))
@@ -193,7 +193,7 @@ class FilterPy(Implementation):
         rng = np.random.default_rng(self.seed)
         np.random.seed(self.seed % 2**32)  # FilterPy's resampler uses numpy's global random state
         x = pr.obs0 + p.init_pos_spread * rng.standard_normal(n)
-        v = p.v0 + p.init_vel_spread * rng.standard_normal(n)
+        v = p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n)
         weights = np.full(n, 1.0 / n)
         trace = np.empty((steps, 2))
         for k in range(steps):
@@ -226,7 +226,7 @@ class PFilter(Implementation):
 
         def prior(count: int) -> F64:
             return np.column_stack([pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
-                                    p.v0 + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
+                                    p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
 
         def dynamics(s: F64, reading: float = 0.0, **_: Any) -> F64:
             xn, vn, c = rigid_nipf_move(s[:, 0], s[:, 1], reading, rng.standard_normal(s.shape[0]), p)
@@ -274,7 +274,7 @@ class Particles(Implementation):
         class ContactFK(particles.FeynmanKac):  # type: ignore[misc,valid-type,name-defined]
             def M0(self, count: int) -> F64:
                 x0 = np.column_stack([pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
-                                      p.v0 + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
+                                      p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
                 return move(0, x0)
 
             def M(self, t: int, xp: F64) -> F64:
@@ -350,7 +350,7 @@ class StoneSoup(Implementation):
         t0 = datetime.datetime(2000, 1, 1)
         dt = datetime.timedelta(seconds=p.dt)
         sv0 = np.vstack([pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
-                         p.v0 + p.init_vel_spread * rng.standard_normal(n), np.zeros(n)])
+                         p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n), np.zeros(n)])
         state = ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=t0)
         trace = np.empty((steps, 2))
         for k in range(steps):

@@ -46,7 +46,9 @@ _in_contact = njit(cache=True)(dynamics._in_contact)
 
 # Layout of the float parameter vector ``cfg``.
 H, M, WALL, K, C, SIG_IN, SIG_X, SIG_V, SIG_W, SIG_O, PROJ_W, EPS, ESS_FRAC = range(13)
-N_CFG = 13
+# FSPF's F/T likelihood width (N); PJPF's distance: 1.0 measures the compliant gap directly
+SIG_FT, PJPF_GAP = 13, 14
+N_CFG = 15
 
 # Per-step outputs, last axis of ``out``.
 OUT_FIELDS: tuple[str, ...] = (
@@ -89,8 +91,10 @@ _OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
 def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wall: float, k: float) -> float:
     """Distance of (gap, λ·h²/m) to the complementarity set {gap ≥ 0, λ ≥ 0, gap·λ = 0}, m.
 
-    For the compliant model the gap is measured from the penetration the spring explains
-    (λ/K), so a particle resting on the compliant wall is at distance 0.
+    With ``compliant`` the gap is measured from the penetration the spring explains (λ/K), so a
+    particle resting on the compliant wall is at distance 0; without it the gap is Ψ itself (the
+    rigid model, and the compliant model's ``pjpf_distance = "gap"`` reading, where a particle
+    resting on the compliant wall is penalised for its penetration).
     """
     gap = wall - x
     if compliant:
@@ -161,10 +165,10 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
             z = (o - xn) / cfg[SIG_O]
             inc -= 0.5 * z * z
         if force_state:
-            z = (r - ui) / cfg[SIG_IN]
+            z = (r - ui) / cfg[SIG_FT]
             inc -= 0.5 * z * z
         if projection:
-            z = _pjpf_distance(xn, lam, compliant, h, m, wall, cfg[K]) / cfg[PROJ_W]
+            z = _pjpf_distance(xn, lam, compliant and cfg[PJPF_GAP] == 0.0, h, m, wall, cfg[K]) / cfg[PROJ_W]
             inc -= 0.5 * z * z
         alive += inc >= _UNDERFLOW
         lw = (logw[tr, i] - shift) + inc

@@ -136,6 +136,7 @@ class ParticleFilter:
         cfg[K.SIG_IN], cfg[K.SIG_X], cfg[K.SIG_V] = p.input_noise, p.state_noise_pos, p.state_noise_vel
         cfg[K.SIG_W], cfg[K.SIG_O], cfg[K.PROJ_W] = p.force_walk_noise, p.obs_noise, p.projection_width
         cfg[K.EPS], cfg[K.ESS_FRAC] = p.contact_tolerance, p.ess_threshold
+        cfg[K.SIG_FT], cfg[K.PJPF_GAP] = p.ft_likelihood_width, 1.0 if p.pjpf_distance == "gap" else 0.0
         self._cfg = cfg
         self._n_unif = uniforms_needed(p.resampling, n)
         self._scheme = SCHEME_CODES[p.resampling]
@@ -154,7 +155,7 @@ class ParticleFilter:
         return 8 * self.trials * (self.n * self.variant.noise_dims + self._n_unif)
 
     def initialize(self, first_obs: F64, first_reading: F64) -> None:
-        """Draw the prior around row 0: x ~ N(o_0, σ_x0), v ~ N(v0, σ_v0), FSPF u ~ N(r_0, σ_ε).
+        """Draw the prior around row 0: x ~ N(o_0, σ_x0), v ~ N(v̄0, σ_v0), FSPF u ~ N(r_0, σ_u0).
 
         first_obs, first_reading : (trials,).
         """
@@ -163,9 +164,9 @@ class ParticleFilter:
             # three rows of N normals, drawn one row at a time (the same values as one (3, N)
             # draw, without a temporary the size of three particle arrays)
             self.x[i] = first_obs[i] + p.init_pos_spread * rng.standard_normal(self.n)
-            self.v[i] = p.v0 + p.init_vel_spread * rng.standard_normal(self.n)
+            self.v[i] = p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(self.n)
             z = rng.standard_normal(self.n)
-            self.u[i] = first_reading[i] + (p.input_noise * z if self.variant.force_state else 0.0)
+            self.u[i] = first_reading[i] + (p.init_force_spread * z if self.variant.force_state else 0.0)
         self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - p.wall, 0.0)
         self.log_weights[:] = -np.log(self.n)
         self.contact[:] = p.wall - self.x <= p.contact_tolerance

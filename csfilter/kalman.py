@@ -69,10 +69,10 @@ class KalmanFilter:
         self.cov = np.zeros((trials, 3))
 
     def initialize(self, first_obs: F64) -> None:
-        """Prior N([o_0, v0], diag(σ_x0², σ_v0²)); first_obs (trials,)."""
+        """Prior N([o_0, v̄0], diag(σ_x0², σ_v0²)), v̄0 = prior_vel_mean; first_obs (trials,)."""
         p = self.params
         self.mean[:, 0] = first_obs
-        self.mean[:, 1] = p.v0
+        self.mean[:, 1] = p.prior_vel_mean
         self.cov[:] = [p.init_pos_spread**2, 0.0, p.init_vel_spread**2]
 
     def step(self, reading: F64, obs: F64) -> F64:

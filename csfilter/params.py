@@ -29,6 +29,7 @@ __all__ = [
     "ParamSpec",
     "Params",
     "RunConfig",
+    "preset_params",
     "stability_problems",
 ]
 
@@ -118,7 +119,12 @@ _DEFAULT_K = 1.0e4
 _DEFAULT_TRUE_K = 1.0e5
 # Damping ratio 0.7: C = 2 * 0.7 * sqrt(K m) (DESIGN.md section 3).
 _DEFAULT_C = round(2 * 0.7 * math.sqrt(_DEFAULT_K * _DEFAULT_MASS), 1)
-_DEFAULT_TRUE_C = round(2 * 0.7 * math.sqrt(_DEFAULT_TRUE_K * _DEFAULT_MASS), 1)
+_DEFAULT_ZETA = 0.7
+# The filters' F/T error model: NIPF's input noise, FSPF's F/T likelihood width and its prior
+# force spread were once one parameter σ_ε; each is its own now and they share this default.
+_DEFAULT_FT_ERROR = 0.5
+FORCE_PROFILES: tuple[str, ...] = ("constant", "guarded", "guarded-approach")
+PJPF_DISTANCES: tuple[str, ...] = ("spring", "gap")
 
 SCENARIO, FORCE, SENSORS, NOISE, CONTACT, PARTICLES = (
     "Palm and wall",
@@ -140,28 +146,34 @@ class Params:
     steps: int = _p(500, "Steps", "", SCENARIO, "Number of time steps simulated and filtered.", 1, 1_000_000, step=1)
     wall: float = _p(0.05, "Wall position x_w", "m", SCENARIO, "Position of the wall; the palm moves toward +x.", -10.0, 10.0, step=0.001)
     x0: float = _p(0.0, "Initial position x0", "m", SCENARIO, "True start position of the palm.", -10.0, 10.0, step=0.001)
-    v0: float = _p(0.0, "Initial velocity v0", "m/s", SCENARIO, "True start velocity; also the filters' prior mean velocity.", -10.0, 10.0, step=0.01)
+    v0: float = _p(0.0, "Initial velocity v0", "m/s", SCENARIO, "True start velocity of the palm (the filters' prior mean is prior_vel_mean, not this).", -10.0, 10.0, step=0.01)
     truth_model: str = _p("rigid", "True contact model", "", SCENARIO, "How the simulated world resolves contact (the filters do not know this).", choices=MODEL_NAMES)
     truth_stiffness: float = _p(_DEFAULT_TRUE_K, "True stiffness", "N/m", SCENARIO, "Wall stiffness of a compliant truth.", 1.0, 1e9, scale="log")
-    truth_damping: float = _p(_DEFAULT_TRUE_C, "True damping", "N·s/m", SCENARIO, "Wall damping of a compliant truth.", 0.0, 1e7)
+    truth_damping_ratio: float = _p(_DEFAULT_ZETA, "True damping ratio ζ", "", SCENARIO, "Damping ratio of a compliant truth's wall: its damping is C = 2ζ√(K·m) with the true stiffness K.", 0.0, 100.0, step=0.05)
     friction: float = _p(0.0, "Friction", "N", SCENARIO, "Coulomb friction on the true palm, unknown to the filters.", 0.0, 1000.0, step=0.01)
     # --- the applied force ---
-    force_profile: str = _p("constant", "Force profile", "", FORCE, "constant: u = force; guarded: ramp to force, then hold_force once the palm touches the wall.", choices=("constant", "guarded"))
-    force: float = _p(2.0, "Applied force u", "N", FORCE, "Force pushing the palm toward the wall.", -1000.0, 1000.0, step=0.1)
+    force_profile: str = _p("constant", "Force profile", "", FORCE, "constant: u = force. guarded: ramp the force to force, then hold_force once the palm touches the wall (on a stiff wall it hits fast and bounces). guarded-approach: a velocity servo drives the palm at approach_speed (|u| ≤ force), then holds hold_force once it touches the wall.", choices=FORCE_PROFILES)
+    force: float = _p(2.0, "Applied force u", "N", FORCE, "Force pushing the palm toward the wall (guarded-approach: the most force the velocity servo applies).", -1000.0, 1000.0, step=0.1)
     ramp_time: float = _p(0.1, "Ramp time", "s", FORCE, "Guarded move: time to ramp the force from 0.", 0.0, 100.0, step=0.01)
     hold_force: float = _p(1.0, "Hold force", "N", FORCE, "Guarded move: force held after contact is sensed.", -1000.0, 1000.0, step=0.1)
+    approach_speed: float = _p(0.05, "Approach speed", "m/s", FORCE, "Guarded approach: the velocity the servo drives the palm toward the wall at, until contact.", -10.0, 10.0, step=0.005)
+    velocity_gain: float = _p(40.0, "Velocity gain", "N·s/m", FORCE, "Guarded approach: u = gain·(approach_speed − v), limited to ±force; m/gain is the servo's time constant.", 0.0, 1e6, scale="log")
     # --- sensors (truth side) ---
     obs_noise: float = _p(5e-4, "Position noise σ_o", "m", SENSORS, "Std of the position observation noise (also the filters' likelihood width).", 1e-7, 1.0, scale="log")
     ft_noise: float = _p(0.1, "F/T noise σ_ft", "N", SENSORS, "Std of the zero-mean F/T sensor noise.", 0.0, 100.0, step=0.01)
     ft_bias: float = _p(0.0, "F/T bias", "N", SENSORS, "Constant F/T sensor offset; non-zero makes the noise non-zero-mean.", -100.0, 100.0, step=0.05)
     # --- filter noise models (eqs. 10-12) ---
-    input_noise: float = _p(0.5, "Input noise σ_ε", "N", NOISE, "Filters' F/T error std: NIPF's input noise and FSPF's F/T likelihood width.", 1e-6, 100.0, step=0.01)
+    input_noise: float = _p(_DEFAULT_FT_ERROR, "Input noise σ_ε", "N", NOISE, "NIPF: std of the Gaussian noise added to the F/T reading (eq. 10); also the Kalman filter's process noise.", 1e-6, 100.0, step=0.01)
     state_noise_pos: float = _p(1e-4, "State noise σ_x", "m", NOISE, "NSPF/PJPF: position noise added each step.", 0.0, 1.0, scale="log")
     state_noise_vel: float = _p(1e-2, "State noise σ_v", "m/s", NOISE, "NSPF/PJPF: velocity noise added each step.", 0.0, 10.0, scale="log")
     force_walk_noise: float = _p(0.05, "Force walk σ_w", "N", NOISE, "FSPF: std of the applied-force random walk per step (eq. 12).", 0.0, 100.0, step=0.01)
+    ft_likelihood_width: float = _p(_DEFAULT_FT_ERROR, "F/T likelihood σ_r", "N", NOISE, "FSPF: std of the F/T likelihood N(r; u, σ_r) weighting each particle's force state u by the reading r.", 1e-6, 100.0, step=0.01)
+    init_force_spread: float = _p(_DEFAULT_FT_ERROR, "Prior σ_u0", "N", NOISE, "FSPF: spread of the initial force states around the first F/T reading.", 0.0, 100.0, step=0.01)
     projection_width: float = _p(1e-4, "Projection width", "m", NOISE, "PJPF: width w of the weight exp(-d²/2w²) on the distance d to the contact constraint.", 1e-9, 1.0, scale="log")
+    pjpf_distance: str = _p("spring", "PJPF distance", "", NOISE, "PJPF with the compliant model: the gap in the distance d is measured from the penetration the spring explains, Ψ + λ/K (spring), or directly, Ψ = x_w − x (gap). The rigid model always uses Ψ.", choices=PJPF_DISTANCES)
     init_pos_spread: float = _p(1e-3, "Prior σ_x0", "m", NOISE, "Spread of the initial particles around the first observation.", 0.0, 1.0, scale="log")
-    init_vel_spread: float = _p(1e-2, "Prior σ_v0", "m/s", NOISE, "Spread of the initial particle velocities around v0.", 0.0, 10.0, scale="log")
+    prior_vel_mean: float = _p(0.0, "Prior mean v̄0", "m/s", NOISE, "The filters' (and the Kalman filter's) prior mean velocity: what they believe, not the true v0.", -10.0, 10.0, step=0.01)
+    init_vel_spread: float = _p(1e-2, "Prior σ_v0", "m/s", NOISE, "Spread of the initial particle velocities around the prior mean v̄0.", 0.0, 10.0, scale="log")
     # --- the filters' compliant contact model ---
     stiffness: float = _p(_DEFAULT_K, "Stiffness K", "N/m", CONTACT, "Contact stiffness of the filters' compliant model (eq. 9).", 1.0, 1e9, scale="log")
     damping: float = _p(_DEFAULT_C, "Damping C", "N·s/m", CONTACT, "Contact damping of the filters' compliant model (eq. 9).", 0.0, 1e7, step=1.0)
@@ -171,6 +183,7 @@ class Params:
     ess_threshold: float = _p(0.5, "ESS threshold", "× N", PARTICLES, "Resample when ESS < threshold × N (0: never, 1: every step).", 0.0, 1.0, step=0.05)
     contact_tolerance: float = _p(1e-6, "Contact tolerance ε", "m", PARTICLES, "A particle is in contact when its contact force λ > 0 or its gap Ψ ≤ ε.", 0.0, 0.1, scale="log")
     confidence_threshold: float = _p(0.5, "Detection threshold", "", PARTICLES, "Contact confidence above which contact counts as detected (metrics).", 0.0, 1.0, step=0.05)
+    event_window: float = _p(0.010, "Event window", "s", PARTICLES, "Tolerance of the event metrics: a true touch-down or lift-off is detected when the confidence crosses the threshold the same way within ± this window; an alarm within it before the onset is no false alarm.", 0.0, 10.0, step=0.001)
 
     # ------------------------------------------------------------------ API
     @classmethod
@@ -209,6 +222,11 @@ class Params:
     def spec(self, name: str) -> ParamSpec:
         return _SPECS_BY_NAME[name]
 
+    @property
+    def truth_damping(self) -> float:
+        """Damping of a compliant truth's wall, C = 2ζ√(K·m), N·s/m (derived, not a parameter)."""
+        return 2.0 * self.truth_damping_ratio * math.sqrt(self.truth_stiffness * self.mass)
+
 
 def _schema() -> tuple[ParamSpec, ...]:
     out = []
@@ -234,26 +252,38 @@ def stability_problems(p: Params) -> list[tuple[str, str]]:
     h, m = p.dt, p.mass
     for k_name, c_name, who in (
         ("stiffness", "damping", "filters' compliant model"),
-        ("truth_stiffness", "truth_damping", "true compliant wall"),
+        ("truth_stiffness", "truth_damping_ratio", "true compliant wall"),
     ):
-        if who.startswith("true") and p.truth_model != "compliant":
+        truth = who.startswith("true")
+        if truth and p.truth_model != "compliant":
             continue
-        k, c = getattr(p, k_name), getattr(p, c_name)
+        k = getattr(p, k_name)
+        c = p.truth_damping if truth else p.damping
+        # the true wall's damping is set by its ratio ζ: C = 2ζ√(K·m), so c_per converts C to ζ
+        c_per = 1.0 / (2.0 * math.sqrt(k * m)) if truth else 1.0
+        c_unit = "" if truth else " N·s/m"
+        c_sym = "ζ" if truth else "C"
         a, b = h * h * k / m, h * c / m
         if b >= 2.0:
-            c_max = 2.0 * m / h
+            # b < 2 follows from a + 2b < 4 when a > 0: suggest the bound that meets both
+            c_max = (4.0 - a) * m / (2.0 * h) if a < 4.0 else 2.0 * m / h
             out.append(
                 (c_name, f"{who} is unstable with explicit stepping: hC/m = {b:.3g} must be < 2; "
-                 f"with h = {h:g} s and m = {m:g} kg use C < {c_max:.4g} N·s/m")
+                 f"with h = {h:g} s and m = {m:g} kg use {c_sym} < {c_max * c_per:.4g}{c_unit}")
             )
         elif a + 2.0 * b >= 4.0:
             k_max = (4.0 - 2.0 * b) * m / (h * h)
             c_max = (4.0 - a) * m / (2.0 * h)
-            hint = f"use K < {k_max:.4g} N/m" + (f" or C < {c_max:.4g} N·s/m" if c_max > 0 else "")
+            hint = f"use K < {k_max:.4g} N/m" + (f" or {c_sym} < {c_max * c_per:.4g}{c_unit}" if c_max > 0 else "")
             out.append(
                 (k_name, f"{who} is unstable with explicit stepping: h²K/m + 2hC/m = {a + 2 * b:.3g} "
-                 f"must be < 4; with h = {h:g} s, m = {m:g} kg, C = {c:g} N·s/m {hint}")
+                 f"must be < 4; with h = {h:g} s, m = {m:g} kg, C = {c:.4g} N·s/m {hint}")
             )
+    if p.force_profile == "guarded-approach" and h * p.velocity_gain / m >= 2.0:
+        # v⁺ = v + (h/m)·g·(v_a − v): the explicit servo loop converges only if h·g/m < 2
+        out.append(("velocity_gain", f"the guarded approach's velocity servo is unstable: h·gain/m = "
+                    f"{h * p.velocity_gain / m:.3g} must be < 2; with h = {h:g} s and m = {m:g} kg use gain < "
+                    f"{2.0 * m / h:.4g} N·s/m"))
     return out
 
 
@@ -262,8 +292,23 @@ PRESETS: dict[str, dict[str, Any]] = {
     # Zero-mean sensor noise and a rigid wall, as in the paper's virtual experiments.
     "virtual": {},
     # A biased F/T sensor and a world the filters' models do not match exactly: a stiff compliant
-    # wall, Coulomb friction and a guarded move. Simulated, not recorded: "physical-like".
+    # wall, Coulomb friction and a guarded move as a robot arm makes it (velocity-limited, then a
+    # held force). Simulated, not recorded: "physical-like".
     "physical-like": {
+        "truth_model": "compliant",
+        "friction": 0.2,
+        "force_profile": "guarded-approach",
+        "x0": 0.03,
+        "force": 3.0,
+        "approach_speed": 0.05,
+        "velocity_gain": 40.0,
+        "hold_force": 2.0,
+        "ft_noise": 0.2,
+        "ft_bias": 1.0,
+    },
+    # The earlier physical-like world: the force ramps to 3 N with no speed limit, so the palm hits
+    # the stiff wall fast and bounces off it before it settles.
+    "physical-like-bouncing": {
         "truth_model": "compliant",
         "friction": 0.2,
         "force_profile": "guarded",
@@ -274,11 +319,29 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ft_bias": 1.0,
     },
 }
+# The impact speeds, forces and bounce figures below are measured from the simulated truth (a
+# test re-measures them, so the text cannot drift from the simulation).
 PRESET_DESCRIPTIONS: dict[str, str] = {
-    "virtual": "Zero-mean F/T noise, rigid wall: the filters' rigid model matches the truth.",
-    "physical-like": "Biased F/T sensor (+1 N), stiff compliant wall, friction, guarded move: a "
-    "simulated stand-in for the paper's WAM experiment, not real data.",
+    "virtual": "Zero-mean F/T noise, rigid wall: the filters' rigid model matches the truth. A constant 2 N "
+    "push from rest, 50 mm from the wall: impact at 0.31 m/s after 0.32 s, then the palm stays on the wall "
+    "with a 2.0 N contact force.",
+    "physical-like": "Biased F/T sensor (+1 N), stiff compliant wall (K = 1e5 N/m, ζ = 0.7), 0.2 N friction, "
+    "and a velocity-limited guarded move: a servo drives the palm at 0.05 m/s from 20 mm away (at most 3 N) "
+    "and holds 2 N once it touches. Impact at 0.045 m/s after 0.49 s; the palm stays in contact (100 % of the "
+    "time after the onset), pressing with 1.8 N (2 N less the friction; 29 N peak at the impact). A simulated "
+    "stand-in for the paper's WAM experiment, not real data.",
+    "physical-like-bouncing": "As physical-like, but the force ramps to 3 N in 0.1 s with no speed limit, "
+    "from 50 mm away (the earlier preset): impact at 0.37 m/s after 0.32 s; the palm bounces off the wall and is "
+    "out of contact for 27 % of the time after the onset (up to 3.5 mm away) before it settles at 1.8 N "
+    "(240 N peak). Simulated, not real data.",
 }
+
+
+def preset_params(name: str) -> Params:
+    """Every parameter of preset ``name`` (its overrides applied over the defaults)."""
+    if name not in PRESETS:
+        raise ConfigError([("preset", f"got {name!r}; allowed: {', '.join(PRESETS)}")])
+    return Params.from_dict(PRESETS[name])
 
 
 # --------------------------------------------------------------------------- run config

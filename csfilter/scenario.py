@@ -175,7 +175,8 @@ _in_contact = njit(cache=True)(dynamics._in_contact)
 @njit(cache=True)
 def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
     """Advance the truth ``count`` rows. state = [x, v, δ_prev, sensed, k, u_k];
-    cfg = [h, m, wall, compliant, K, C, friction, guarded, force, ramp, hold, eps];
+    cfg = [h, m, wall, compliant, K, C, friction, profile, force, ramp, hold, eps, v_approach, gain]
+    with profile 0 constant, 1 guarded (force ramp), 2 guarded approach (velocity servo);
     out (count, 5) = x, v, u (applied), λ, contact for each new row."""
     h, m, wall = cfg[0], cfg[1], cfg[2]
     for j in range(count):
@@ -194,7 +195,12 @@ def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
         if lam > 0.0:
             sensed = 1.0
         t = k * h
-        if cfg[7] > 0.5:
+        if cfg[7] > 1.5:  # guarded approach: velocity servo until contact is sensed, then hold
+            if sensed > 0.5:
+                un = cfg[10]
+            else:
+                un = min(max(cfg[13] * (cfg[12] - vn), -abs(cfg[8])), abs(cfg[8]))
+        elif cfg[7] > 0.5:
             if sensed > 0.5:
                 un = cfg[10]
             else:
@@ -212,7 +218,13 @@ def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
 def _initial_force(p: Params) -> float:
     if p.force_profile == "guarded":
         return 0.0 if p.ramp_time > 0 else p.force
+    if p.force_profile == "guarded-approach":
+        limit = abs(p.force)
+        return min(max(p.velocity_gain * (p.approach_speed - p.v0), -limit), limit)
     return p.force
+
+
+_PROFILE_CODE = {"constant": 0.0, "guarded": 1.0, "guarded-approach": 2.0}
 
 
 class SimulatedScenario:
@@ -236,8 +248,8 @@ class SimulatedScenario:
         p = params
         self._cfg = np.array(
             [p.dt, p.mass, p.wall, 1.0 if p.truth_model == "compliant" else 0.0, p.truth_stiffness,
-             p.truth_damping, p.friction, 1.0 if p.force_profile == "guarded" else 0.0, p.force,
-             p.ramp_time, p.hold_force, p.contact_tolerance]
+             p.truth_damping, p.friction, _PROFILE_CODE[p.force_profile], p.force,
+             p.ramp_time, p.hold_force, p.contact_tolerance, p.approach_speed, p.velocity_gain]
         )
 
     def stream(self) -> RowStream:

@@ -11,6 +11,7 @@ when the engine's arithmetic is meant to change, and say so in the commit.
 from __future__ import annotations
 
 import hashlib
+import math
 
 import numpy as np
 import pytest
@@ -53,8 +54,15 @@ def _cfg(**kw: object) -> RunConfig:
 PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # every filter × model, the default (paper) size, several trials
     "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "6ef62ae1d5d145b8"),
-    # the physical-like preset (compliant truth, bias, friction, guarded move)
-    "physical-like": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False, "3315720d1eb60cc8"),
+    # the force-ramped physical-like world (compliant truth, bias, friction, ramped guarded move), pinned
+    # when it was the "physical-like" preset; its true wall damping was then given in N·s/m as
+    # round(2·0.7·√(K·m), 1) = 626.1, which this damping ratio reproduces to the bit
+    "physical-like": (_cfg(preset="physical-like-bouncing", trials=2, seed=3,
+                           params={"steps": 300, "truth_damping_ratio": 626.1 / (2 * math.sqrt(1e5 * 2.0))}),
+                      300, False, "3315720d1eb60cc8"),
+    # the velocity-limited guarded approach (the physical-like preset)
+    "guarded-approach": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False,
+                         "943989755c970991"),
     # the other resampling schemes, resampling every step
     "stratified": (_cfg(filters=["nipf", "pjpf"], trials=2, seed=1,
                         params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "608de3c247b8bc66"),

@@ -226,3 +226,69 @@ def test_unique_counts_distinct_lineages_which_for_sir_are_distinct_particles() 
         assert np.unique(pf.lineage[0]).size == out[0, 0, F["unique"]]
     assert counts[0] >= 50 and counts[-1] <= 5  # from dozens of lineages after the first step to a handful
     assert np.all(np.diff(counts) <= 0)  # lineages only die out
+
+
+def _run_pair(variant: str, model: str, preset: str = "virtual", **params: object) -> np.ndarray:
+    cfg = RunConfig.from_dict({"preset": preset, "params": {"steps": 250, **params}})
+    traj = simulate(cfg.params, trials=2, seed=4)
+    pf = ParticleFilter(variant, model, cfg.params, seed=4, trial_ids=2)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+    return out
+
+
+def test_fspf_likelihood_width_and_nipf_input_noise_are_separate_parameters() -> None:
+    # σ_ε used to be NIPF's input noise, FSPF's F/T likelihood width and FSPF's prior force spread
+    # at once. Each now moves only its own filter: the other filters' outputs stay bit-identical.
+    base = {f: _run_pair(f, "rigid", "physical-like") for f in ("nipf", "fspf", "nspf")}
+    wide_r = {f: _run_pair(f, "rigid", "physical-like", ft_likelihood_width=2.0) for f in base}
+    wide_e = {f: _run_pair(f, "rigid", "physical-like", input_noise=2.0) for f in base}
+    wide_u = {f: _run_pair(f, "rigid", "physical-like", init_force_spread=2.0) for f in base}
+    assert not np.array_equal(base["fspf"], wide_r["fspf"])
+    assert not np.array_equal(base["fspf"], wide_u["fspf"])
+    assert not np.array_equal(base["nipf"], wide_e["nipf"])
+    np.testing.assert_array_equal(base["fspf"], wide_e["fspf"])
+    for f in ("nipf", "nspf"):
+        np.testing.assert_array_equal(base[f], wide_r[f])
+        np.testing.assert_array_equal(base[f], wide_u[f])
+    np.testing.assert_array_equal(base["nspf"], wide_e["nspf"])
+    # a wider F/T likelihood lets FSPF's force state absorb more of the +1 N bias: its mean force
+    # estimate ends closer to the true 2 N hold force than the biased 3 N reading (mean of 2 trials)
+    u_end = {k: float(v["fspf"][:, -50:, F["mean_u"]].mean()) for k, v in (("base", base), ("wide", wide_r))}
+    assert u_end["wide"] < u_end["base"]
+
+
+def test_prior_spreads_and_means_are_the_filters_not_the_truths() -> None:
+    # 20 000 particles: the sample mean of N(v̄0, σ_v0) is within 4 σ/√N of v̄0 (a 6e-5 chance to fail).
+    n = 20_000
+    p = Params.from_dict({"prior_vel_mean": 0.3, "init_vel_spread": 0.05, "init_force_spread": 0.7,
+                          "v0": -0.2, "particles": n})
+    for variant in ("nipf", "fspf"):
+        pf = ParticleFilter(variant, "rigid", p, seed=1)
+        pf.initialize(np.array([0.0]), np.array([1.5]))
+        assert abs(pf.v.mean() - 0.3) < 4 * 0.05 / np.sqrt(n)
+        assert pf.v.std() == pytest.approx(0.05, rel=0.03)  # 3 % ≫ the 0.5 % sampling error of a std
+        if variant == "fspf":
+            assert abs(pf.u.mean() - 1.5) < 4 * 0.7 / np.sqrt(n)
+            assert pf.u.std() == pytest.approx(0.7, rel=0.03)
+        else:
+            assert np.all(pf.u == 1.5)  # NIPF's force is the reading; no prior spread
+    kf = KalmanFilter(p)
+    kf.initialize(np.array([0.0]))
+    assert kf.mean[0, 1] == 0.3
+
+
+def test_pjpf_gap_reading_penalises_a_particle_resting_on_the_compliant_wall() -> None:
+    h, m, wall, k = 0.002, 2.0, 0.05, 1e4
+    # the direct gap: resting at the penetration λ/K is a distance λ/K from the set
+    assert _pjpf_distance(wall + 5.0 / k, 5.0, False, h, m, wall, k) == pytest.approx(5.0 / k)
+    # the filter: with the rigid model the reading is irrelevant (bit-identical), with the
+    # compliant model the gap reading changes the weights after contact, not before
+    rigid = [_run_pair("pjpf", "rigid", pjpf_distance=d) for d in ("spring", "gap")]
+    np.testing.assert_array_equal(rigid[0], rigid[1])
+    spring, gap = (_run_pair("pjpf", "compliant", pjpf_distance=d) for d in ("spring", "gap"))
+    onset = simulate(Params.from_dict({"steps": 250})).onset_row
+    assert onset is not None
+    # before the first particle nears the wall the two readings agree to the bit
+    np.testing.assert_array_equal(spring[:, : onset - 40], gap[:, : onset - 40])
+    assert not np.array_equal(spring[:, onset:], gap[:, onset:])

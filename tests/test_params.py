@@ -91,3 +91,41 @@ def test_replace_validates() -> None:
         cfg.replace(params={"stiffness": 1e8})
     with pytest.raises(ConfigError):
         Params().replace(mass=-1.0)
+
+
+def test_true_wall_damping_is_set_by_its_ratio() -> None:
+    import math
+
+    p = Params.from_dict({"truth_damping_ratio": 0.3, "truth_stiffness": 4e4, "mass": 1.5})
+    assert p.truth_damping == pytest.approx(2 * 0.3 * math.sqrt(4e4 * 1.5), rel=1e-15)
+    assert "truth_damping" not in p.to_dict()  # derived, not a second parameter
+    # an unstable true wall names the ratio and a stable bound for it
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"preset": "physical-like", "params": {"truth_damping_ratio": 20.0}})
+    (path, msg), = e.value.errors
+    assert path == "params.truth_damping_ratio" and "ζ <" in msg
+    bound = float(msg.split("ζ < ")[1].split()[0])
+    RunConfig.from_dict({"preset": "physical-like", "params": {"truth_damping_ratio": 0.99 * bound}})
+    # a rigid truth ignores the true wall's damping
+    RunConfig.from_dict({"params": {"truth_damping_ratio": 20.0}})
+
+
+def test_guarded_approach_servo_must_be_stable() -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"preset": "physical-like", "params": {"velocity_gain": 2500.0}})
+    (path, msg), = e.value.errors
+    assert path == "params.velocity_gain" and "use gain < 2000 N·s/m" in msg
+    RunConfig.from_dict({"preset": "physical-like", "params": {"velocity_gain": 1999.0}})
+    RunConfig.from_dict({"params": {"velocity_gain": 2500.0}})  # not used by a constant force
+
+
+def test_preset_params_are_complete_and_schema_shows_them() -> None:
+    from csfilter.params import PRESET_DESCRIPTIONS, preset_params
+
+    assert set(PRESET_DESCRIPTIONS) == set(PRESETS)
+    for name, overrides in PRESETS.items():
+        full = preset_params(name).to_dict()
+        assert set(full) == {s.name for s in SCHEMA}
+        assert all(full[k] == v for k, v in overrides.items())
+    with pytest.raises(ConfigError, match="allowed: virtual, physical-like, physical-like-bouncing"):
+        preset_params("real")

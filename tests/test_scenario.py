@@ -30,8 +30,8 @@ def test_rigid_truth_stops_at_the_wall_and_has_one_onset() -> None:
     assert err.std() == pytest.approx(p.ft_noise, rel=0.05)
 
 
-def test_physical_like_truth_guarded_move_friction_and_bias() -> None:
-    cfg = RunConfig.from_dict({"preset": "physical-like"})
+def test_bouncing_truth_force_ramp_friction_and_bias() -> None:
+    cfg = RunConfig.from_dict({"preset": "physical-like-bouncing"})
     p = cfg.params
     tr = simulate(p, trials=1, seed=0)
     assert tr.true_force is not None and tr.true_x is not None
@@ -44,6 +44,68 @@ def test_physical_like_truth_guarded_move_friction_and_bias() -> None:
     # the compliant truth penetrates a little (F/K ≈ 2 N / 1e5 N/m = 20 µm at rest)
     assert 0 < tr.true_x[-1] - p.wall < 1e-4
     assert (tr.reading - tr.true_force).mean() == pytest.approx(p.ft_bias, abs=0.05)
+
+
+def _truth_figures(preset: str, **params: object) -> dict[str, float]:
+    """What a preset's description states, measured from its simulated truth."""
+    p = RunConfig.from_dict({"preset": preset, "params": params}).params
+    tr = simulate(p, trials=1, seed=0)
+    assert tr.true_v is not None and tr.true_x is not None and tr.contact_force is not None
+    assert tr.true_contact is not None
+    on = tr.onset_row
+    assert on is not None
+    after = tr.true_contact[on:]
+    return {
+        "onset_s": on * p.dt,
+        "impact_speed": float(tr.true_v[on - 1]),  # the palm's speed on the row before it touches
+        "contact_fraction": float(after.mean()),  # of the rows from the onset on
+        "max_gap_mm": float(1e3 * (p.wall - tr.true_x[on:]).max()),
+        "contact_force": float(tr.contact_force[-20:].mean()),  # settled, at the end of the run
+        "peak_force": float(tr.contact_force.max()),
+        "start_gap_mm": 1e3 * (p.wall - p.x0),
+    }
+
+
+def test_guarded_approach_arrives_slowly_and_stays_on_the_wall() -> None:
+    # A velocity servo u = g·(v_a − v), |u| ≤ 3 N, against 0.2 N of friction settles at
+    # v_a − f/g = 0.05 − 0.2/40 = 0.045 m/s; it must touch at that speed and then never leave.
+    p = RunConfig.from_dict({"preset": "physical-like"}).params
+    tr = simulate(p, trials=1, seed=0)
+    assert tr.true_v is not None and tr.true_force is not None and tr.true_contact is not None
+    on = tr.onset_row
+    assert on is not None
+    assert tr.true_v[on - 1] == pytest.approx(p.approach_speed - p.friction / p.velocity_gain, rel=1e-3)
+    assert np.all(np.abs(tr.true_force[:on]) <= p.force)
+    assert tr.true_contact[on:].all()
+    assert tr.true_force[-1] == pytest.approx(p.hold_force)
+    # the servo (time constant m/g = 50 ms) has settled long before the wall: after ~9 time
+    # constants the speed changes by < 1e-5 m/s (0.02 %) over the last 50 ms
+    assert np.ptp(tr.true_v[on - 25:on]) < 1e-5
+    assert (tr.reading - tr.true_force).mean() == pytest.approx(p.ft_bias, abs=0.05)
+
+
+def test_preset_descriptions_state_what_the_truth_does() -> None:
+    # The numbers in each preset's description (csfilter schema, /api/schema) are measured values;
+    # they are re-measured here to the precision written there.
+    from csfilter.params import PRESET_DESCRIPTIONS
+
+    v = _truth_figures("virtual")
+    assert (round(v["impact_speed"], 2), round(v["onset_s"], 2), round(v["contact_force"], 1)) == (0.31, 0.32, 2.0)
+    assert v["contact_fraction"] == 1.0
+    g = _truth_figures("physical-like")
+    assert (round(g["impact_speed"], 3), round(g["onset_s"], 2), round(g["contact_force"], 1)) == (0.045, 0.49, 1.8)
+    assert g["contact_fraction"] == 1.0 and round(g["peak_force"]) == 29 and g["start_gap_mm"] == pytest.approx(20)
+    b = _truth_figures("physical-like-bouncing")
+    assert (round(b["impact_speed"], 2), round(b["onset_s"], 2), round(b["contact_force"], 1)) == (0.37, 0.32, 1.8)
+    assert round(1 - b["contact_fraction"], 2) == 0.27 and round(b["max_gap_mm"], 1) == 3.5
+    assert round(b["peak_force"], -1) == 240
+    for text, figures in ((PRESET_DESCRIPTIONS["virtual"], ("0.31 m/s", "0.32 s", "2.0 N")),
+                          (PRESET_DESCRIPTIONS["physical-like"], ("0.045 m/s", "0.49 s", "1.8 N", "100 %", "29 N",
+                                                                  "20 mm")),
+                          (PRESET_DESCRIPTIONS["physical-like-bouncing"], ("0.37 m/s", "0.32 s", "27 %", "3.5 mm",
+                                                                           "1.8 N", "240 N"))):
+        for f in figures:
+            assert f in text, (f, text)
 
 
 def test_friction_can_hold_the_palm() -> None:
