@@ -114,7 +114,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
     pairs = len(config.pairs)
     k = 1 if config.kalman else 0
     n_out, n_k, n_sum = len(OUT_FIELDS), len(KALMAN_FIELDS), len(SUMMARY_FIELDS)
-    values = trials * (pairs * len(METRICS) + k * len(KALMAN_METRICS)) * 2  # summaries + per_trial
+    values = (trials + 6) * (pairs * len(METRICS) + k * len(KALMAN_METRICS))  # per_trial + 6-number summaries
     if config.traces != "none":
         per_step = pairs * n_out + k * n_k
         stats = trials > 1 and config.traces == "summary"

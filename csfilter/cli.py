@@ -178,9 +178,10 @@ def _table(doc: dict[str, Any]) -> str:
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
-    from .params import PRESET_DESCRIPTIONS
+    from .params import PRESET_DESCRIPTIONS, preset_params
 
-    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS}
+    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS,
+           "preset_params": {name: preset_params(name).to_dict() for name in PRESETS}}
     print(json.dumps(doc, indent=2))
     return 0
 
@@ -209,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
         if hasattr(mod, "add_parser"):
             mod.add_parser(sub)
     sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
-                        description="Print every parameter (name, label, unit, default, range) and the presets.")
+                        description="Print every parameter (name, label, unit, default, range) and the presets: "
+                        "each one's overrides, description and complete parameters.")
     sp.set_defaults(func=_cmd_schema)
     return parser
 

@@ -1,33 +1,69 @@
 """Metrics of tracking and contact prediction, computed online, block by block.
 
 :class:`MetricAccumulator` consumes a filter's per-step outputs as they are produced, so a batch
-run needs no history. Each metric is per trial; :func:`summarize` reduces trials to
-mean / std / 10-50-90 % quantiles. With rows r = 1 … K, ``onset`` the first row truly in
-contact and θ the detection threshold:
+run needs no history (the event matcher keeps only the crossings and events of the last
+tolerance window, and one delay per detected event). Each metric is per trial; :func:`summarize`
+reduces trials to mean / std / 10-50-90 % quantiles. With rows r = 1 … K, θ the detection
+threshold and W the event window (``event_window``):
+
+Tracking:
 
 - ``rmse_pos_pre``, ``rmse_vel_pre``: RMS error of the posterior mean against the truth over the
   rows before the onset (the whole run if contact never happens), m and m/s.
 - ``rmse_pos``: RMS position error over the whole run, m.
 - ``rmse_obs``: RMS distance of the estimate to the observations (needs no truth), m.
-- ``detection_delay``: time from the onset to the first row at or after it with confidence ≥ θ,
-  s (NaN when never detected).
-- ``false_alarm``: 1 if the confidence reached θ before the onset, else 0.
-- ``false_alarm_lead``: how long before the onset the first such crossing came, s (NaN if none).
-- ``post_confidence``: mean confidence over the rows truly in contact.
-- ``drops``: times the confidence fell from ≥ θ to < θ after the detection.
+
+Contact events, every one of them, in both directions. A *true event* is a row where the true
+contact flag changes: a touch-down (out → in) or a lift-off (in → out). A *crossing* is a row
+where the filter's detected state (confidence ≥ θ) changes the same way. Before row 1 both count
+as out of contact. Each true event is matched to the earliest still unmatched crossing of its
+type within ±W of it (events taken in time order; a crossing matches at most one event):
+
+- ``touch_events``, ``lift_events``: true events of each type.
+- ``touch_recall``, ``lift_recall``: fraction of the true events matched (NaN without events).
+- ``touch_precision``, ``lift_precision``: fraction of the filter's crossings matched to a true
+  event (NaN without crossings).
+- ``touch_delay_mean`` / ``_median``, ``lift_delay_mean`` / ``_median``: signed delay of the
+  matched crossings after their events, s (negative: early; NaN when none matched).
+- ``false_touch_rate``: unmatched touch-down crossings at rows truly out of contact, per second
+  out of contact, 1/s (false contacts: each spurious "contact" episode counts once);
+  ``false_lift_rate``: unmatched lift-off crossings at rows truly in contact, per second in
+  contact, 1/s (false releases).
+- ``state_accuracy``: fraction of rows where the detected state equals the true one.
+- ``post_confidence``: mean confidence over the rows truly in contact; ``off_confidence``: mean
+  confidence over the rows truly out of contact (0 is right). Each alone can be perfect for a
+  filter that always (never) says "contact"; read them together.
+- ``false_alarm``: 1 if the confidence reached θ more than W before the first onset, else 0
+  (a crossing within the window is an early detection, not a false alarm).
 - ``brier``: mean squared difference of the confidence and the true contact flag (calibration;
   0 is perfect, 0.25 is a constant ½).
-- ``resamples``, ``resets``, ``lost``: counts of those step diagnostics; ``min_ess``; ``final_unique``.
+- ``tv_confidence``: total variation of the confidence over the run, Σ|c_r − c_{r−1}|.
+
+First-onset metrics (the original definitions, kept unchanged; they look only at the first true
+onset and its first crossing):
+
+- ``detection_delay``: time from the onset to the first row at or after it with confidence ≥ θ,
+  s (NaN when never detected). It is 0 when an alarm raised before the onset persists, so it
+  rewards early alarms; ``touch_delay_*`` do not.
+- ``false_alarm_any``: 1 if the confidence reached θ at any row before the onset, else 0 (even a
+  single step early).
+- ``false_alarm_lead``: how long before the onset the first such crossing came, s (NaN if none).
+- ``drops``: times the confidence fell from ≥ θ to < θ after the detection.
+
+Diagnostics: ``resamples``, ``resets``, ``lost``: counts of those step diagnostics; ``min_ess``;
+``final_unique``.
 
 A metric that needs a truth the scenario lacks is NaN.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["METRICS", "MetricAccumulator", "summarize"]
+__all__ = ["METRICS", "EventMatcher", "MetricAccumulator", "summarize"]
 
 F64 = NDArray[np.float64]
 
@@ -36,12 +72,28 @@ METRICS: dict[str, tuple[str, str]] = {
     "rmse_vel_pre": ("m/s", "pre-contact velocity RMSE"),
     "rmse_pos": ("m", "position RMSE, whole run"),
     "rmse_obs": ("m", "RMS distance estimate to observations"),
-    "detection_delay": ("s", "contact detection delay"),
-    "false_alarm": ("", "early false alarm (fraction of trials)"),
-    "false_alarm_lead": ("s", "lead of the early false alarm"),
+    "touch_events": ("", "true touch-downs"),
+    "touch_recall": ("", "touch-downs detected within the window (recall)"),
+    "touch_precision": ("", "touch-down crossings matching a true touch-down (precision)"),
+    "touch_delay_mean": ("s", "mean delay of detected touch-downs (negative: early)"),
+    "touch_delay_median": ("s", "median delay of detected touch-downs (negative: early)"),
+    "lift_events": ("", "true lift-offs"),
+    "lift_recall": ("", "lift-offs detected within the window (recall)"),
+    "lift_precision": ("", "lift-off crossings matching a true lift-off (precision)"),
+    "lift_delay_mean": ("s", "mean delay of detected lift-offs (negative: early)"),
+    "lift_delay_median": ("s", "median delay of detected lift-offs (negative: early)"),
+    "false_touch_rate": ("1/s", "false touch-downs per second out of contact"),
+    "false_lift_rate": ("1/s", "false lift-offs per second in contact"),
+    "state_accuracy": ("", "fraction of steps with the right contact state"),
     "post_confidence": ("", "mean confidence while in contact"),
-    "drops": ("", "confidence drops after detection"),
+    "off_confidence": ("", "mean confidence while out of contact"),
+    "false_alarm": ("", "alarm more than the event window before the onset (fraction of trials)"),
     "brier": ("", "Brier score of the contact confidence"),
+    "tv_confidence": ("", "total variation of the confidence, Σ|Δc|"),
+    "detection_delay": ("s", "first-onset detection delay"),
+    "false_alarm_any": ("", "first onset: any alarm before it (fraction of trials)"),
+    "false_alarm_lead": ("s", "first onset: lead of the first early alarm"),
+    "drops": ("", "confidence drops after detection"),
     "resamples": ("", "resampling steps"),
     "resets": ("", "weight resets (all weights vanished)"),
     "lost": ("", "steps with every likelihood below float64 range"),
@@ -49,6 +101,9 @@ METRICS: dict[str, tuple[str, str]] = {
     "final_unique": ("", "distinct lineages at the end (SIR: distinct particles)"),
 }
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
+# the metrics that need a confidence and a true contact flag
+_CONTACT_METRICS = tuple(k for k in METRICS if k not in KALMAN_METRICS
+                         and k not in ("resamples", "resets", "lost", "min_ess", "final_unique"))
 
 
 def _seq_add(acc: F64, block: F64) -> F64:
@@ -60,13 +115,93 @@ def _seq_add(acc: F64, block: F64) -> F64:
     return np.cumsum(np.concatenate([acc[:, None], block], axis=1), axis=1)[:, -1]
 
 
-class MetricAccumulator:
-    """Online metrics for ``trials`` trials. Call :meth:`update` per block, then :meth:`result`."""
+class EventMatcher:
+    """Online matching of true events to the filter's crossings of one type, per trial.
 
-    def __init__(self, trials: int, dt: float, threshold: float):
+    Feed rows in time order with :meth:`add` (events and crossings of a block, any block size).
+    Each true event is matched to the earliest unmatched crossing within ±``window`` rows; a
+    crossing that arrives while an event waits is matched to the oldest waiting one. Only items
+    of the last ``window`` rows are kept (one queue per trial is non-empty at a time), so the
+    state is bounded and the outcome does not depend on how the rows were split into blocks.
+    Unmatched crossings are counted by the true contact state at their row.
+    """
+
+    def __init__(self, trials: int, window: int):
+        self.window = window
+        self.events = np.zeros(trials, np.int64)
+        self.crossings = np.zeros(trials, np.int64)
+        self.delays: list[list[int]] = [[] for _ in range(trials)]  # rows, crossing − event
+        self._false = np.zeros((trials, 2), np.int64)  # unmatched crossings [out of, in] contact
+        self._waiting_events: list[list[int]] = [[] for _ in range(trials)]
+        self._waiting_crossings: list[list[tuple[int, bool]]] = [[] for _ in range(trials)]
+
+    def add(self, event_rows: NDArray[np.int64], crossing_rows: list[NDArray[np.int64]],
+            crossing_in_contact: list[NDArray[np.bool_]]) -> None:
+        """event_rows (E,): rows of true events (the same for every trial); per trial, the rows of
+        its crossings and the true contact flag at each; all ascending and later than before."""
+        self.events += event_rows.size
+        for i, cross in enumerate(crossing_rows):
+            self.crossings[i] += cross.size
+            if cross.size == 0 and event_rows.size == 0:
+                continue
+            # merge in time order; at the same row the crossing goes first, so that it can close
+            # an older waiting event and the new event then takes the earliest waiting crossing
+            items = sorted([(int(r), 0, bool(c)) for r, c in zip(cross, crossing_in_contact[i], strict=True)]
+                           + [(int(r), 1, False) for r in event_rows])
+            ev, cr, delays = self._waiting_events[i], self._waiting_crossings[i], self.delays[i]
+            for row, is_event, in_contact in items:
+                oldest = row - self.window
+                while ev and ev[0] < oldest:
+                    ev.pop(0)  # missed: no crossing within the window
+                while cr and cr[0][0] < oldest:
+                    self._false[i, int(cr.pop(0)[1])] += 1  # no event within the window
+                if is_event:
+                    if cr:
+                        delays.append(cr.pop(0)[0] - row)
+                    else:
+                        ev.append(row)
+                elif ev:
+                    delays.append(row - ev.pop(0))
+                else:
+                    cr.append((row, in_contact))
+
+    def result(self, dt: float) -> dict[str, F64]:
+        """Per trial (trials,): events, recall, precision, delay_mean and delay_median (s), and
+        the unmatched crossings at rows truly out of contact (false_out) and in contact (false_in).
+        Items still waiting count as unmatched (the run ended within their window)."""
+        matched = np.array([len(d) for d in self.delays], np.float64)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            recall = np.where(self.events > 0, matched / np.maximum(self.events, 1), np.nan)
+            precision = np.where(self.crossings > 0, matched / np.maximum(self.crossings, 1), np.nan)
+        false = self._false.astype(np.float64)
+        for i, cr in enumerate(self._waiting_crossings):
+            for _, in_contact in cr:
+                false[i, int(in_contact)] += 1
+        return {"events": self.events.astype(np.float64), "recall": recall, "precision": precision,
+                "delay_mean": np.array([np.mean(d) * dt if d else np.nan for d in self.delays]),
+                "delay_median": np.array([np.median(d) * dt if d else np.nan for d in self.delays]),
+                "false_out": false[:, 0], "false_in": false[:, 1]}
+
+
+class MetricAccumulator:
+    """Online metrics for ``trials`` trials. Call :meth:`update` per block, then :meth:`result`.
+
+    ``window`` is the event tolerance W in seconds (rounded down to whole steps of ``dt``).
+    """
+
+    def __init__(self, trials: int, dt: float, threshold: float, window: float = 0.010):
         self.trials = trials
         self.dt = dt
         self.threshold = threshold
+        self.window_rows = math.floor(window / dt + 1e-9)
+        self._touch = EventMatcher(trials, self.window_rows)
+        self._lift = EventMatcher(trials, self.window_rows)
+        self._prev_true = False
+        self._n_in = 0
+        self._n_right = np.zeros(trials)
+        self._off_sum = np.zeros(trials)
+        self._tv = np.zeros(trials)
+        self._prev_conf = np.full(trials, np.nan)
         z = np.zeros(trials)
         self._sse_pos_pre, self._sse_vel_pre, self._sse_pos, self._sse_obs = z.copy(), z.copy(), z.copy(), z.copy()
         self._n_pre = 0
@@ -134,6 +269,19 @@ class MetricAccumulator:
             d = conf - true_contact
             self._brier = _seq_add(self._brier, d * d)
             self._n_brier += rows.size
+            # every event, both directions: true events and crossings of the detected state
+            prev_true = np.concatenate([[self._prev_true], true_contact[:-1]])
+            self._prev_true = bool(true_contact[-1])
+            for matcher, events, crossed in ((self._touch, true_contact & ~prev_true, above & ~prev),
+                                             (self._lift, ~true_contact & prev_true, ~above & prev)):
+                matcher.add(rows[events], [rows[c] for c in crossed], [true_contact[c] for c in crossed])
+            self._n_in += int(true_contact.sum())
+            self._n_right += np.sum(above == true_contact, axis=1)
+            self._off_sum = _seq_add(self._off_sum, np.where(true_contact, 0.0, conf))
+            prev_conf = np.concatenate([self._prev_conf[:, None], conf[:, :-1]], axis=1)
+            step = np.abs(conf - prev_conf)
+            self._tv = _seq_add(self._tv, np.where(np.isfinite(step), step, 0.0))
+            self._prev_conf = conf[:, -1].copy()
         if "resampled" in out:
             self._resamples += out["resampled"].sum(axis=1)
             self._resets += out["reset"].sum(axis=1)
@@ -159,18 +307,39 @@ class MetricAccumulator:
         r["rmse_obs"] = np.sqrt(ratio(self._sse_obs, self._n_obs))
         if self._has_contact and self._n_brier:
             onset = self.onset
+            alarmed = self._alarm_row >= 0
             if onset is not None:
                 r["detection_delay"] = np.where(self._detect_row >= 0, (self._detect_row - onset) * self.dt, np.nan)
-                r["false_alarm_lead"] = np.where(self._alarm_row >= 0, (onset - self._alarm_row) * self.dt, np.nan)
+                r["false_alarm_lead"] = np.where(alarmed, (onset - self._alarm_row) * self.dt, np.nan)
                 r["post_confidence"] = ratio(self._post_sum, self._n_post)
             else:
                 r["detection_delay"] = r["false_alarm_lead"] = r["post_confidence"] = nan
-            r["false_alarm"] = (self._alarm_row >= 0).astype(np.float64)
+            r["false_alarm_any"] = alarmed.astype(np.float64)
+            # the first crossing is the earliest: an alarm more than W early exists iff it is one
+            # (without any true contact every crossing is a false alarm)
+            early = alarmed if onset is None else alarmed & (onset - self._alarm_row > self.window_rows)
+            r["false_alarm"] = early.astype(np.float64)
             r["drops"] = self._drops.copy()
             r["brier"] = self._brier / self._n_brier
+            t_out = (self._n_brier - self._n_in) * self.dt
+            t_in = self._n_in * self.dt
+            for name, m in (("touch", self._touch), ("lift", self._lift)):
+                ev = m.result(self.dt)
+                for k in ("events", "recall", "precision", "delay_mean", "delay_median"):
+                    r[f"{name}_{k}"] = ev[k]
+                # a false touch-down starts a false contact while truly off the wall; a false
+                # lift-off starts a false release while truly on it (their closing crossings
+                # are not counted again)
+                if name == "touch":
+                    r["false_touch_rate"] = ev["false_out"] / t_out if t_out > 0 else nan.copy()
+                else:
+                    r["false_lift_rate"] = ev["false_in"] / t_in if t_in > 0 else nan.copy()
+            r["state_accuracy"] = self._n_right / self._n_brier
+            r["off_confidence"] = ratio(self._off_sum, self._n_brier - self._n_in)
+            r["tv_confidence"] = self._tv.copy()
         else:
-            for k in ("detection_delay", "false_alarm", "false_alarm_lead", "post_confidence", "drops", "brier"):
-                r[k] = nan
+            for k in _CONTACT_METRICS:
+                r[k] = nan.copy()
         r["resamples"] = self._resamples.copy()
         r["resets"] = self._resets.copy()
         r["lost"] = self._lost.copy()

@@ -124,8 +124,9 @@ class Session:
             pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids) for pair in config.pairs
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
-        self._metrics = {pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold) for pair in self.filters}
-        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold)
+        self._metrics = {pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
+                         for pair in self.filters}
+        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
         self.traces = config.traces if traces is None else traces
         names = [pair_name(pr) for pr in self.filters]
         self._hist: _History | None = None

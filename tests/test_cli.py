@@ -21,7 +21,7 @@ def _run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str
 
 def test_run_writes_the_documented_result(tmp_path: Path) -> None:
     config = {"preset": "physical-like", "filters": ["sir", "nipf"], "models": ["rigid"], "trials": 2,
-              "seed": 4, "params": {"steps": 200}}
+              "seed": 4, "params": {"steps": 300}}
     (tmp_path / "config.json").write_text(json.dumps(config))
     proc = _run("run", "config.json", "--out", "out.json", "--csv", "out.csv", "--ft-bias", "0.5", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -33,7 +33,7 @@ def test_run_writes_the_documented_result(tmp_path: Path) -> None:
     m = doc["metrics"]["nipf/rigid"]["detection_delay"]
     assert set(m) == {"mean", "std", "p10", "p50", "p90", "n"}
     assert len(doc["per_trial"]["sir/rigid"]["brier"]) == 2
-    assert len(doc["traces"]["time"]) == 200
+    assert len(doc["traces"]["time"]) == 300
     assert set(doc["traces"]["single"]["nipf/rigid"]) >= {"confidence", "mean_x", "ess"}
     assert set(doc["traces"]["summary"]["nipf/rigid"]["confidence"]) == {"mean", "p10", "p90"}
     # the echoed config reproduces the run through the library exactly
@@ -69,6 +69,13 @@ def test_schema_command_prints_every_parameter() -> None:
     doc = json.loads(proc.stdout)
     assert {p["name"] for p in doc["params"]} >= {"stiffness", "damping", "obs_noise"}
     assert "physical-like" in doc["presets"]
+    # each preset with every parameter (its overrides applied) and a description of its truth
+    for name in ("virtual", "physical-like", "physical-like-bouncing"):
+        params = doc["preset_params"][name]
+        assert set(params) == {p["name"] for p in doc["params"]}
+        assert RunConfig.from_dict({"preset": name}).params.to_dict() == params
+        assert doc["preset_descriptions"][name]
+    assert doc["preset_params"]["physical-like"]["force_profile"] == "guarded-approach"
 
 
 @pytest.mark.parametrize("flag", ["--trials", "--seed"])
