@@ -34,6 +34,7 @@ __all__ = [
     "confidence_figure",
     "find_browser",
     "grid_figure",
+    "region_figure",
     "sweep_figure",
     "tracking_figure",
     "write_figure",
@@ -284,6 +285,61 @@ def grid_figure(
         fig.update_yaxes(title_text=y_label, type="category", row=r, col=c)
     _layout(fig, title, subtitle)
     fig.update_layout(height=max(_HEIGHT, 360 * rows + 120), hovermode="closest")
+    return fig
+
+
+VERDICT_LEVEL: dict[str, float] = {"does not hold": 0.0, "holds (marginal)": 0.5, "holds": 1.0}
+_VERDICT_TEXT = {0.0: "✘", 0.5: "~", 1.0: "✔"}
+_VERDICT_SCALE = [[0.0, "#d73027"], [0.3333, "#d73027"], [0.3333, "#fee08b"], [0.6667, "#fee08b"],
+                  [0.6667, "#1a9850"], [1.0, "#1a9850"]]
+
+
+def region_figure(
+    x_label: str,
+    x_values: Sequence[float],
+    y_label: str,
+    y_values: Sequence[float],
+    panels: Sequence[tuple[str, Sequence[Sequence[str]]]],
+    default: tuple[float, float],
+    title: str,
+    subtitle: str,
+) -> go.Figure:
+    """Where each claim holds over a two-parameter grid: one heatmap panel per claim.
+
+    panels : (panel title, verdicts [y][x] — "holds", "holds (marginal)" or "does not hold") each.
+    Cells are green (holds), yellow (holds, but a bootstrap interval crosses a threshold) or red
+    (fails), marked ✔ ~ ✘; the preset's default (x, y) is ringed in every panel.
+    """
+    cols = 3 if len(panels) > 4 else 2
+    rows = math.ceil(len(panels) / cols)
+    fig = make_subplots(rows=rows, cols=cols, subplot_titles=[p[0] for p in panels],
+                        horizontal_spacing=0.08, vertical_spacing=min(0.12, 0.5 / max(rows, 1)))
+    xs = [f"{v:g}" for v in x_values]
+    ys = [f"{v:g}" for v in y_values]
+    for k, (_, verdicts) in enumerate(panels):
+        r, c = k // cols + 1, k % cols + 1
+        z = np.array([[VERDICT_LEVEL[v] for v in row] for row in verdicts], float)
+        fig.add_trace(go.Heatmap(
+            x=xs, y=ys, z=z, zmin=0.0, zmax=1.0, colorscale=_VERDICT_SCALE, xgap=2, ygap=2,
+            text=[[_VERDICT_TEXT[v] for v in row] for row in z.tolist()], texttemplate="%{text}",
+            textfont={"size": 14}, customdata=[list(row) for row in verdicts],
+            showscale=k == 0,
+            colorbar={"tickvals": [1 / 6, 0.5, 5 / 6], "ticktext": ["fails", "holds (marginal)", "holds"],
+                      "len": 0.5, "y": 1.0, "yanchor": "top", "thickness": 14},
+            hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{customdata}}<extra></extra>",
+        ), row=r, col=c)
+        fig.add_trace(go.Scatter(
+            x=[f"{default[0]:g}"], y=[f"{default[1]:g}"], mode="markers",
+            marker={"symbol": "circle-open", "size": 26, "color": "#111", "line": {"width": 3}},
+            name="the preset's default", legendgroup="default", showlegend=k == 0,
+            hovertemplate=f"default: {x_label} = {default[0]:g}, {y_label} = {default[1]:g}<extra></extra>",
+        ), row=r, col=c)
+        fig.update_xaxes(type="category", title_text=x_label if r == rows else None, row=r, col=c)
+        fig.update_yaxes(type="category", title_text=y_label if c == 1 else None, row=r, col=c)
+    _layout(fig, title, subtitle)
+    fig.update_layout(height=max(_HEIGHT, 300 * rows + 140), width=max(_WIDTH, 420 * cols), hovermode="closest",
+                      legend={"orientation": "h", "x": 0.0, "y": -0.06, "xanchor": "left", "yanchor": "top"})
+    fig.update_annotations(font={"size": 13})
     return fig
 
 

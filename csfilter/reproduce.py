@@ -31,7 +31,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from . import __version__
 from .metrics import METRICS, summarize
-from .params import FILTER_NAMES, MODEL_NAMES, RunConfig
+from .params import FILTER_NAMES, MODEL_NAMES, Params, RunConfig
 from .runner import RunResult, Session
 from .scenario import simulate
 from .style import COLORS, LABELS
@@ -99,17 +99,19 @@ def _thr(name: str) -> float:
 
 BOOTSTRAP_RESAMPLES = 2000
 
-# Metrics derived here from the engine's per-trial metrics and traces: name → (unit, label).
+# Metrics derived here from the engine's per-trial metrics: name → (unit, label).
 DERIVED: dict[str, tuple[str, str]] = {
     "near_onset": ("", "first crossing within ±10 ms of the onset (fraction)"),
     "acceptable": ("", "acceptable prediction: near onset, post conf. ≥ 0.8 (fraction)"),
-    "tv_confidence": ("", "total variation of the contact confidence over the run, Σ|Δc|"),
+    "acceptable_events": ("", "every touch-down and lift-off detected within ±10 ms, no false one (fraction)"),
     "distinct_at_onset": ("", "distinct particle states just before the true onset"),
 }
 # Display scale and unit per metric (SI → readable).
 _DISPLAY: dict[str, tuple[float, str]] = {
     "rmse_pos_pre": (1e3, "mm"), "rmse_pos": (1e3, "mm"), "rmse_obs": (1e3, "mm"), "rmse_vel_pre": (1e3, "mm/s"),
-    "detection_delay": (1e3, "ms"), "false_alarm_lead": (1e3, "ms"),
+    "detection_delay": (1e3, "ms"), "false_alarm_lead": (1e3, "ms"), "touch_delay_mean": (1e3, "ms"),
+    "touch_delay_median": (1e3, "ms"), "lift_delay_mean": (1e3, "ms"), "lift_delay_median": (1e3, "ms"),
+    "false_touch_rate": (1.0, "/s"), "false_lift_rate": (1.0, "/s"),
 }
 
 
@@ -169,24 +171,12 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
         for (f, m), pf in sir.filters.items():
             distinct[f"{f}/{m}"] = np.array([float(np.unique(pf.x[i]).size) for i in range(pf.trials)])
     result = session.run()
-    dt = config.params.dt
     per: dict[str, dict[str, F64]] = {}
-    win = _thr("onset_window") + 1e-9 * dt
     for (f, m), metrics in result.metrics.items():
         name_fm = f"{f}/{m}"
         d = {k: np.asarray(v, np.float64) for k, v in metrics.items()}
-        fa, lead, delay = d["false_alarm"], d["false_alarm_lead"], d["detection_delay"]
-        with np.errstate(invalid="ignore"):
-            near = np.where(fa > 0.5, lead <= win, np.isfinite(delay) & (delay <= win)).astype(np.float64)
-            acceptable = (near > 0.5) & (d["post_confidence"] >= _thr("high_confidence"))
-        if onset is None:
-            near = np.full_like(fa, np.nan)
-        d["near_onset"] = near
-        d["acceptable"] = np.where(np.isnan(near), np.nan, acceptable.astype(np.float64))
-        every = result.traces.get("every", {}) if result.traces else {}
-        if name_fm in every:
-            conf = np.asarray(every[name_fm])[:, :, _out_index("confidence")]
-            d["tv_confidence"] = np.abs(np.diff(conf, axis=1)).sum(axis=1)
+        d.update(derive_window(d, config.params.event_window, config.params.dt, onset is not None))
+        d["acceptable_events"] = _acceptable_events(d, onset is not None)
         if name_fm in distinct:
             d["distinct_at_onset"] = distinct[name_fm]
         per[name_fm] = d
@@ -195,10 +185,49 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
     return Experiment(name, config, result, per, onset, time.perf_counter() - t0)
 
 
-def _out_index(fld: str) -> int:
-    from .filters import OUT_FIELDS
+def derive_window(d: Mapping[str, F64], window: float, dt: float, has_onset: bool = True) -> dict[str, F64]:
+    """The window-dependent contact metrics of one pair, from its first-onset metrics.
 
-    return OUT_FIELDS.index(fld)
+    Returns ``near_onset`` (the first crossing of the threshold lies within ±``window`` of the
+    onset), ``acceptable`` (near the onset and post-contact confidence ≥ high_confidence) and
+    ``false_alarm`` (a crossing more than ``window`` before the onset). At the run's own
+    ``event_window`` the last equals the engine's ``false_alarm`` exactly (both count whole
+    steps), so the tolerance window can be varied without re-running the filters.
+    """
+    w = math.floor(window / dt + 1e-9)
+    fa_any, lead, delay = d["false_alarm_any"], d["false_alarm_lead"], d["detection_delay"]
+    with np.errstate(invalid="ignore"):
+        lead_rows = np.round(lead / dt)
+        delay_rows = np.round(delay / dt)
+        near = np.where(fa_any > 0.5, lead_rows <= w, np.isfinite(delay) & (delay_rows <= w)).astype(np.float64)
+        acceptable = ((near > 0.5) & (d["post_confidence"] >= _thr("high_confidence"))).astype(np.float64)
+        false_alarm = np.where(np.isfinite(fa_any), (fa_any > 0.5) & (lead_rows > w), np.nan)
+    if not has_onset:
+        near = np.full_like(fa_any, np.nan)
+        acceptable = near.copy()
+        false_alarm = np.asarray(d["false_alarm"], np.float64).copy()
+    return {"near_onset": near, "acceptable": acceptable, "false_alarm": false_alarm}
+
+
+def _acceptable_events(d: Mapping[str, F64], has_onset: bool) -> F64:
+    """1 where the detected contact state follows the truth up to the event window: every true
+    touch-down and lift-off matched and every crossing matched to one (precision and recall 1)."""
+    if not has_onset:
+        return np.full_like(d["touch_recall"], np.nan)
+    with np.errstate(invalid="ignore"):
+        ok = (d["touch_recall"] == 1) & (d["touch_precision"] == 1)
+        ok &= (d["lift_events"] == 0) | (d["lift_recall"] == 1)
+        ok &= np.isnan(d["lift_precision"]) | (d["lift_precision"] == 1)
+    return np.asarray(ok, np.float64)
+
+
+def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool = False) -> list[Experiment]:
+    """Run every ``(name, config)`` and return its :class:`Experiment`, in order.
+
+    The one place where the reproduction's sweeps and grids run their configs (each config is
+    independent and seeded by itself), so a job system can take them over here unchanged.
+    """
+    return [run_experiment(name, cfg, count_distinct=count_distinct) for name, cfg in named]
 
 
 # --------------------------------------------------------------------------- sweeps
@@ -233,17 +262,29 @@ _CONTACT_PANELS = (("post_confidence", 1.0, "mean confidence while in contact"),
                    ("acceptable", 1.0, "fraction of trials acceptable"),
                    ("false_alarm", 1.0, "fraction of trials with early alarm"),
                    ("brier", 1.0, "Brier score (0 = perfect)"))
+# σ_ε as the filters' F/T error model, as it was before it was split into three parameters:
+# NIPF's input noise, FSPF's F/T likelihood width and FSPF's prior force spread, all set to σ_ε
+FT_ERROR_ALSO = ("ft_likelihood_width", "init_force_spread")
+
+
+def _ft_error_for(sigma: float, base: Mapping[str, Any]) -> dict[str, Any]:
+    return dict.fromkeys(FT_ERROR_ALSO, sigma)
+
+
+SIGMA_LABEL = "filters' F/T error σ_ε (N)"
 SWEEPS: tuple[SweepSpec, ...] = (
     SweepSpec(
-        "input_noise", P, "input_noise", "filters' input noise σ_ε (N)", (0.25, 0.5, 1.0, 2.0, 4.0),
-        ("C03", "C11", "C12"),
+        "input_noise", P, "input_noise", SIGMA_LABEL, (0.25, 0.5, 1.0, 2.0, 4.0),
+        ("C03", "C11", "C12", "C15"),
         (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
          ("false_alarm", 1.0, "fraction of trials with early alarm"), ("rmse_obs", 1e3, "RMS distance to observations (mm)")),
         "NIPF and FSPF can absorb a biased F/T reading only if their F/T error model σ_ε is wide enough; the "
-        "physical-like preset's bias is 1 N.",
+        "physical-like preset's bias is 1 N. σ_ε sets NIPF's input noise and FSPF's F/T likelihood width and prior "
+        "force spread together.",
+        extra=_ft_error_for,
     ),
     SweepSpec(
-        "ft_bias", P, "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("C02", "C03", "C05", "C11"),
+        "ft_bias", P, "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("C02", "C03", "C05", "C11", "C15"),
         (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
          ("false_alarm", 1.0, "fraction of trials with early alarm"), ("post_confidence", 1.0, "mean confidence while in contact")),
         "The physical experiment's failure mode is the non-zero-mean F/T error; σ_ε stays at its default 0.5 N.",
@@ -261,6 +302,18 @@ SWEEPS: tuple[SweepSpec, ...] = (
         "Compliant vs rigid under the biased sensor may depend on K (damping C scaled to keep ratio 0.7).",
         extra=_damping_for,
     ),
+    SweepSpec(
+        "truth_damping", P, "truth_damping_ratio", "true wall's damping ratio ζ", (0.1, 0.2, 0.4, 0.7, 1.0, 2.0),
+        ("C11", "C12", "C13", "C15"), _CONTACT_PANELS,
+        "A less damped true wall makes the palm bounce off it after the impact (at the default 0.05 m/s guarded "
+        "approach from ζ ≈ 0.4 down); C11–C13 are about the confidence after contact.",
+    ),
+    SweepSpec(
+        "approach_speed", P, "approach_speed", "guarded approach speed (m/s)", (0.02, 0.05, 0.1, 0.2, 0.4),
+        ("C05", "C11", "C12", "C13", "C15"), _CONTACT_PANELS,
+        "A faster approach hits the stiff wall harder and bounces (from ≈ 0.1 m/s), and leaves less time for a "
+        "biased filter to drift before the onset.",
+    ),
 )
 
 
@@ -275,13 +328,19 @@ def run_sweep(spec: SweepSpec, trials: int, seed: int) -> Sweep:
     """Every value of ``spec`` with the same seed (common random numbers across values)."""
     base = experiment_config(spec.preset, trials, seed, traces="none").params.to_dict()
     configs = [experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values]
-    runs = [run_experiment(f"{spec.name}={v:g}", c, count_distinct=False) for v, c in zip(spec.values, configs, strict=True)]
+    runs = run_configs([(f"{spec.name}={v:g}", c) for v, c in zip(spec.values, configs, strict=True)])
     return Sweep(spec, configs, runs)
 
 
 @dataclass(frozen=True)
 class GridSpec:
-    """A two-parameter grid (y-major) for the filters whose outcome depends on both."""
+    """A two-parameter grid (y-major) of whole experiments, on which claims are judged cell by cell.
+
+    ``x_also`` are parameters set to the x value too; ``quick_*`` are the coarser values of a
+    quick run. ``windows`` are the event tolerance windows (s) at which the ``window_claims`` are
+    judged as well (derived from each cell's first-onset metrics, no re-run). ``filters`` are
+    the ones drawn in the metric heatmaps.
+    """
 
     name: str
     preset: str
@@ -293,32 +352,58 @@ class GridSpec:
     y_values: tuple[float, ...]
     filters: tuple[str, ...]
     why: str
+    x_also: tuple[str, ...] = ()
+    quick_x_values: tuple[float, ...] = ()
+    quick_y_values: tuple[float, ...] = ()
+    claims: tuple[str, ...] = ()
+    windows: tuple[float, ...] = ()
+    window_claims: tuple[str, ...] = ()
+
+    def values(self, quick: bool) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        if quick and self.quick_x_values:
+            return self.quick_x_values, self.quick_y_values or self.y_values
+        return self.x_values, self.y_values
+
+    def params_at(self, x: float, y: float) -> dict[str, float]:
+        return {self.x_param: x, **{k: x for k in self.x_also}, self.y_param: y}
 
 
 GRID = GridSpec(
-    "noise_vs_bias", P, "input_noise", "filters' input noise σ_ε (N)", (0.25, 0.5, 1.0, 2.0, 4.0),
-    "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("nipf", "fspf"),
-    "NIPF and FSPF against both the filters' F/T error model σ_ε and the true F/T bias: whether they track and "
-    "predict contact depends on σ_ε relative to the bias.",
+    "noise_vs_bias", P, "input_noise", SIGMA_LABEL, (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0),
+    "ft_bias", "F/T sensor bias (N)", (0.0, 0.25, 0.5, 1.0, 1.5, 2.0), ("nipf", "fspf"),
+    "Every physical-experiment claim judged over the filters' F/T error model σ_ε (NIPF's input noise, FSPF's "
+    "F/T likelihood width and FSPF's prior force spread, all set to σ_ε) and the true F/T bias "
+    "(whether NIPF and FSPF track and predict contact depends on σ_ε relative to the bias), and over the "
+    "event tolerance window where a claim uses it.",
+    x_also=FT_ERROR_ALSO,
+    quick_x_values=(0.25, 0.5, 1.0, 2.0, 4.0), quick_y_values=(0.0, 1.0, 2.0),
+    claims=("C02", "C03", "C04", "C05", "C11", "C12", "C13", "C14", "C15"),
+    windows=(0.004, 0.010, 0.020, 0.040), window_claims=("C05", "C11"),
 )
 
 
 @dataclass
 class Grid:
     spec: GridSpec
+    x_values: tuple[float, ...]
+    y_values: tuple[float, ...]
     configs: list[list[RunConfig]]
     runs: list[list[Experiment]]
 
+    def cell(self, x: float, y: float) -> Experiment:
+        return self.runs[self.y_values.index(y)][self.x_values.index(x)]
 
-def run_grid(spec: GridSpec, trials: int, seed: int) -> Grid:
-    """Every (x, y) of ``spec`` with the same seed; rows are y values."""
-    configs = [[RunConfig.from_dict({
-        "preset": spec.preset, "params": {spec.x_param: x, spec.y_param: y}, "trials": trials, "seed": seed,
-        "traces": "none", "filters": list(spec.filters), "models": list(MODEL_NAMES), "kalman": False})
-        for x in spec.x_values] for y in spec.y_values]
-    runs = [[run_experiment(f"{spec.name}[{c.params.input_noise:g},{c.params.ft_bias:g}]", c, count_distinct=False)
-             for c in row] for row in configs]
-    return Grid(spec, configs, runs)
+
+def run_grid(spec: GridSpec, trials: int, seed: int, quick: bool = False) -> Grid:
+    """Every (x, y) of ``spec``: the whole experiment (every filter and model, the Kalman filter,
+    SIR's distinct particles at the onset) with the same seed; rows are y values."""
+    xs, ys = spec.values(quick)
+    configs = [[experiment_config(spec.preset, trials, seed, spec.params_at(x, y), traces="none") for x in xs]
+               for y in ys]
+    flat = run_configs([(f"{spec.name}[{x:g},{y:g}]", configs[j][i]) for j, y in enumerate(ys) for i, x in enumerate(xs)],
+                       count_distinct=True)
+    runs = [flat[j * len(xs):(j + 1) * len(xs)] for j in range(len(ys))]
+    return Grid(spec, xs, ys, configs, runs)
 
 
 def _grid_table(grid: Grid, metric: str) -> dict[str, list[list[dict[str, float | int | None]]]]:
@@ -389,7 +474,10 @@ def _r(metric: str, a: str, b: str, op: str, thr: float, exp: str) -> Check:
 
 _NOT_SIR = tuple(p for p in ALL_PAIRS if not p.startswith("sir/"))
 _SIR = ("sir/rigid", "sir/compliant")
-_CONTACT_METRICS = ("post_confidence", "near_onset", "detection_delay", "false_alarm", "false_alarm_lead", "drops", "brier")
+_CONTACT_METRICS = ("post_confidence", "off_confidence", "near_onset", "detection_delay", "false_alarm",
+                    "false_alarm_lead", "drops", "brier")
+_EVENT_METRICS = ("touch_recall", "touch_precision", "touch_delay_median", "lift_events", "lift_recall",
+                  "lift_precision", "false_touch_rate", "false_lift_rate", "state_accuracy")
 
 CLAIMS: tuple[Claim, ...] = (
     Claim(
@@ -435,12 +523,13 @@ CLAIMS: tuple[Claim, ...] = (
     Claim(
         "C05", "Figs. 7–8",
         "“SIR particle filter predict[s] contact far ahead of actual contact as a result of the divergence.”",
-        f"Under the biased sensor SIR's confidence crosses the detection threshold before the onset in ≥ "
-        f"{_thr('alarm_fraction'):g} of the trials, on average ≥ {1e3 * _thr('far_ahead'):g} ms early.",
-        ("false_alarm", "false_alarm_lead"), ALL_PAIRS, (P,),
+        f"Under the biased sensor SIR's confidence crosses the detection threshold more than the event window "
+        f"(±{1e3 * _thr('onset_window'):g} ms) before the onset in ≥ {_thr('alarm_fraction'):g} of the trials, its "
+        f"first crossing on average ≥ {1e3 * _thr('far_ahead'):g} ms early.",
+        ("false_alarm", "false_alarm_any", "false_alarm_lead"), ALL_PAIRS, (P,),
         tuple(_m("false_alarm", p, ">=", _thr("alarm_fraction"), P) for p in _SIR)
         + tuple(_m("false_alarm_lead", p, ">=", _thr("far_ahead"), P) for p in _SIR),
-        ("ft_bias",),
+        ("ft_bias", "approach_speed"),
     ),
     Claim(
         "C06", "Figs. 5–6",
@@ -506,7 +595,7 @@ CLAIMS: tuple[Claim, ...] = (
               if p.split("/")[0] in ("nipf", "fspf"))
         + tuple(_m("acceptable", p, "<", _thr("accept_fraction"), P) for p in ALL_PAIRS
                 if p.split("/")[0] not in ("nipf", "fspf")),
-        ("input_noise", "ft_bias", "stiffness_physical"),
+        ("input_noise", "ft_bias", "stiffness_physical", "truth_damping", "approach_speed"),
     ),
     Claim(
         "C12", "Figs. 7–8",
@@ -517,7 +606,7 @@ CLAIMS: tuple[Claim, ...] = (
         ("brier", "post_confidence", "acceptable"), ALL_PAIRS, (P,),
         tuple(_d("brier", f"{f}/rigid", f"{f}/compliant", ">", 0.0, P) for f in ("nipf", "fspf"))
         + tuple(_d("brier", f"{f}/rigid", f"{f}/compliant", "<=", _thr("slight_brier"), P) for f in ("nipf", "fspf")),
-        ("input_noise", "stiffness_physical"),
+        ("input_noise", "stiffness_physical", "truth_damping", "approach_speed"),
     ),
     Claim(
         "C13", "Figs. 7–8",
@@ -527,6 +616,7 @@ CLAIMS: tuple[Claim, ...] = (
         "rigid model than with the compliant one (paired difference > 0).",
         ("tv_confidence", "drops"), ALL_PAIRS, (P,),
         (_d("tv_confidence", "sir/rigid", "sir/compliant", ">", 0.0, P),),
+        ("truth_damping", "approach_speed"),
     ),
     Claim(
         "C14", "Sec. V-A",
@@ -539,7 +629,23 @@ CLAIMS: tuple[Claim, ...] = (
               for p in ("nipf/rigid", "nipf/compliant")),
         ("input_noise",),
     ),
+    Claim(
+        "C15", "Figs. 7–8",
+        "C11 scored on every contact event: “only FSPF and NIPF give acceptable contact prediction”.",
+        f"As C11, but a trial is acceptable when its detected contact state follows the truth up to the event "
+        f"window (±{1e3 * _thr('onset_window'):g} ms): every true touch-down and lift-off is matched by a threshold "
+        f"crossing and every crossing by a true event. NIPF and FSPF (both models) are acceptable in ≥ "
+        f"{_thr('accept_fraction'):g} of the trials; SIR, NSPF and PJPF in fewer.",
+        ("acceptable_events", *_EVENT_METRICS), ALL_PAIRS, (P,),
+        tuple(_m("acceptable_events", p, ">=", _thr("accept_fraction"), P) for p in ALL_PAIRS
+              if p.split("/")[0] in ("nipf", "fspf"))
+        + tuple(_m("acceptable_events", p, "<", _thr("accept_fraction"), P) for p in ALL_PAIRS
+                if p.split("/")[0] not in ("nipf", "fspf")),
+        ("input_noise", "ft_bias", "truth_damping", "approach_speed"),
+    ),
 )
+# The event-window threshold is the engine's default event window: one number, in one place each.
+assert THRESHOLDS["onset_window"][0] == Params().event_window
 
 
 _OPS: dict[str, Callable[[float, float], bool]] = {
@@ -687,6 +793,169 @@ def _failed_text(ch: dict[str, Any]) -> str:
     return f"{ch['description']}: measured {f(ch['value'])}{ci}"
 
 
+# --------------------------------------------------------------------------- claims as regions
+B = "physical-like-bouncing"
+PHYSICAL_CLAIMS: tuple[str, ...] = tuple(c.id for c in CLAIMS if P in c.experiments)
+
+
+def at_window(e: Experiment, window: float) -> Experiment:
+    """``e`` with its window-dependent metrics (:func:`derive_window`) at another event window."""
+    dt = e.config.params.dt
+    per = {pair: ({**d, **derive_window(d, window, dt, e.onset_row is not None)} if pair != "kalman" else d)
+           for pair, d in e.per_trial.items()}
+    return Experiment(f"{e.name}@{1e3 * window:g}ms", e.config, e.result, per, e.onset_row, e.elapsed_s)
+
+
+@dataclass
+class Region:
+    """The verdict of one claim at every cell of a grid ([y][x], y-major), at one event window
+    (None: each cell's own event window, the default)."""
+
+    claim: str
+    window: float | None
+    verdicts: list[list[str]]
+
+    @property
+    def holds(self) -> list[list[bool]]:
+        return [[v.startswith("holds") for v in row] for row in self.verdicts]
+
+    @property
+    def fraction(self) -> float:
+        cells = [h for row in self.holds for h in row]
+        return sum(cells) / len(cells)
+
+
+def grid_default(spec: GridSpec) -> tuple[float, float]:
+    """The preset's own (x, y) point: where the single-point verdict is judged."""
+    p = experiment_config(spec.preset, 1, 0).params
+    return float(getattr(p, spec.x_param)), float(getattr(p, spec.y_param))
+
+
+def evaluate_regions(grid: Grid, exps: Mapping[str, Experiment], *, seed: int = 0) -> list[Region]:
+    """Every claim of the grid at every cell (and the window claims at every window).
+
+    Each cell is judged exactly as the single-point claim is (same checks, thresholds, bootstrap
+    and seed), with the cell's experiment in place of the preset's; the virtual experiment stays
+    the reference where a claim compares with it. A trend claim over σ_ε (C14) is judged along
+    each row of the grid, so its verdict is the same across a row.
+    """
+    spec = grid.spec
+    by_id = {c.id: c for c in CLAIMS}
+    out: list[Region] = []
+    for cid in spec.claims:
+        claim = by_id[cid]
+        windows: list[float | None] = list(spec.windows) if cid in spec.window_claims else [None]
+        for w in windows:
+            verdicts: list[list[str]] = []
+            for row_cfg, row in zip(grid.configs, grid.runs, strict=True):
+                cells = row if w is None else [at_window(e, w) for e in row]
+                row_sweep = Sweep(SweepSpec(spec.x_param, spec.preset, spec.x_param, spec.x_label, grid.x_values, (),
+                                            (), ""), row_cfg, cells)
+                sweeps = {"input_noise": row_sweep}
+                trend = all(c.kind == "trend" for c in claim.checks)
+                if trend:  # one verdict per row
+                    v = evaluate_claim(claim, {spec.preset: cells[0], V: exps[V]}, sweeps, seed=seed)["verdict"]
+                    verdicts.append([v] * len(cells))
+                else:
+                    verdicts.append([evaluate_claim(claim, {spec.preset: e, V: exps[V]}, sweeps, seed=seed)["verdict"]
+                                     for e in cells])
+            out.append(Region(cid, w, verdicts))
+    return out
+
+
+def _region_at_default(regions: list[Region], grid: Grid, cid: str) -> tuple[Region, str]:
+    """The claim's main region (at the default window) and its verdict at the default point."""
+    x0, y0 = grid_default(grid.spec)
+    default_w = Params().event_window
+    cands = [r for r in regions if r.claim == cid and (r.window is None or abs(r.window - default_w) < 1e-12)]
+    r = cands[0]
+    return r, r.verdicts[grid.y_values.index(y0)][grid.x_values.index(x0)]
+
+
+# --------------------------------------------------------------------------- measured findings
+def sir_collapse(exps: Mapping[str, Experiment], grid: Grid) -> dict[str, Any]:
+    """SIR's distinct particle states just before the onset with and without an F/T bias."""
+    x0, y0 = grid_default(grid.spec)
+    n = exps[V].config.params.particles
+    cases: list[tuple[str, Experiment]] = [("virtual (zero-mean F/T noise, the filters' rigid model is the truth)",
+                                            exps[V])]
+    if 0.0 in grid.y_values:
+        cases.append(("physical-like with the F/T bias set to 0 (friction and the compliant wall remain)",
+                      grid.cell(x0, 0.0)))
+    cases.append((f"physical-like (F/T bias {y0:g} N)", exps[P]))
+    rows: list[dict[str, Any]] = []
+    means: list[tuple[bool, float, float, float]] = []  # (unbiased, mean, min, max)
+    for k, (label, e) in enumerate(cases):
+        for pair in _SIR:
+            d = e.per_trial[pair]["distinct_at_onset"]
+            rows.append({"case": label, "pair": pair, "distinct_at_onset": summarize(d), "min": float(np.min(d)),
+                         "max": float(np.max(d)), "final_unique": summarize(e.per_trial[pair]["final_unique"])})
+            means.append((k < len(cases) - 1, float(np.mean(d)), float(np.min(d)), float(np.max(d))))
+    few = _thr("few_fraction") * n
+    unbiased = [m for m in means if m[0]]
+    lo = min(m[2] for m in unbiased)
+    hi = max(m[3] for m in unbiased)
+    collapsed = all(m[1] <= few for m in unbiased)
+    text = (f"Without any F/T bias SIR {'still ' if collapsed else 'does not '}collapse{'s' if collapsed else ''}: "
+            f"just before the onset it holds {lo:g}–{hi:g} distinct particle states (of N = {n}; range over trials "
+            f"and both models) in the unbiased runs, {'at or below' if collapsed else 'above'} "
+            f"{_thr('few_fraction'):g}·N = {few:g} on average. SIR's transition is deterministic, so every "
+            "resampling step that duplicates a particle removes a distinct state for good; the bias is not needed "
+            "for the collapse, which undercuts the paper's explanation of it as a consequence of bias-driven "
+            "divergence.")
+    return {"id": "S1", "title": "SIR collapses to few distinct particles even without an F/T bias",
+            "statement": text, "collapsed_without_bias": collapsed, "few_threshold": few, "rows": rows}
+
+
+PJPF_METRICS = ("post_confidence", "off_confidence", "state_accuracy", "touch_recall", "touch_precision",
+                "false_touch_rate", "false_lift_rate", "near_onset", "brier", "rmse_pos_pre", "final_unique")
+
+
+def run_pjpf_readings(trials: int, seed: int) -> dict[str, Experiment]:
+    """PJPF on the compliant model with the direct-gap reading, per preset (same seeds and
+    random streams as the main experiments, so the two readings are paired trial by trial)."""
+    named = [(f"pjpf_gap_{preset}", RunConfig.from_dict({
+        "preset": preset, "params": {"pjpf_distance": "gap"}, "trials": trials, "seed": seed, "traces": "none",
+        "filters": ["pjpf"], "models": ["compliant"], "kalman": False})) for preset in (V, P)]
+    return dict(zip((V, P), run_configs(named), strict=True))
+
+
+def pjpf_comparison(exps: Mapping[str, Experiment], gap: Mapping[str, Experiment], *, seed: int = 0) -> dict[str, Any]:
+    """Both readings of PJPF's distance side by side, and C10 re-judged with the gap reading."""
+    pair = "pjpf/compliant"
+    table = {preset: {"spring": {m: summarize(exps[preset].per_trial[pair][m]) for m in PJPF_METRICS},
+                      "gap": {m: summarize(gap[preset].per_trial[pair][m]) for m in PJPF_METRICS}}
+             for preset in gap}
+    swapped = {}
+    for preset, e in exps.items():
+        per = dict(e.per_trial)
+        if preset in gap:
+            per[pair] = gap[preset].per_trial[pair]
+        swapped[preset] = Experiment(e.name, e.config, e.result, per, e.onset_row, e.elapsed_s)
+    c10 = next(c for c in CLAIMS if c.id == "C10")
+    return {"pair": pair, "metrics": list(PJPF_METRICS), "table": table,
+            "C10": {"spring": evaluate_claim(c10, exps, seed=seed)["verdict"],
+                    "gap": evaluate_claim(c10, swapped, seed=seed)["verdict"]}}
+
+
+def truth_figures(preset: str) -> dict[str, float | None]:
+    """What a preset's truth does: onset, impact speed, contact after the onset, contact force."""
+    p = experiment_config(preset, 1, 0).params
+    tr = simulate(p, 1, 0)
+    assert tr.true_v is not None and tr.true_x is not None and tr.contact_force is not None
+    assert tr.true_contact is not None
+    on = tr.onset_row
+    if on is None:
+        return {"onset_s": None, "impact_speed": None, "contact_fraction_after_onset": None, "max_gap_after_onset": None,
+                "contact_force": None, "peak_force": None}
+    after = tr.true_contact[on:]
+    return {"onset_s": on * p.dt, "impact_speed": float(tr.true_v[on - 1]),
+            "contact_fraction_after_onset": float(after.mean()),
+            "max_gap_after_onset": float(max(0.0, (p.wall - tr.true_x[on:]).max())),
+            "contact_force": float(tr.contact_force[-20:].mean()), "peak_force": float(tr.contact_force.max()),
+            "touch_downs": float(np.sum(after[1:] & ~after[:-1]) + 1), "lift_offs": float(np.sum(~after[1:] & after[:-1]))}
+
+
 # --------------------------------------------------------------------------- the report
 @dataclass
 class Report:
@@ -705,6 +974,21 @@ class Report:
     engine_time_s: float
     particle_steps: float
     files: list[str] = field(default_factory=list)
+    regions: list[Region] = field(default_factory=list)
+    bouncing_claims: dict[str, str] = field(default_factory=dict)
+    findings: list[dict[str, Any]] = field(default_factory=list)
+    pjpf: dict[str, Any] = field(default_factory=dict)
+    truths: dict[str, dict[str, float | None]] = field(default_factory=dict)
+
+    def region_summary(self, cid: str) -> dict[str, Any] | None:
+        """verdict at the default point, fraction of the grid where the claim holds (and per window)."""
+        if cid not in self.grid.spec.claims:
+            return None
+        main, at_default = _region_at_default(self.regions, self.grid, cid)
+        per_window = {f"{1e3 * r.window:g} ms": r.fraction for r in self.regions if r.claim == cid and r.window}
+        n = sum(len(row) for row in main.verdicts)
+        return {"verdict_at_default": at_default, "fraction": main.fraction, "cells": n,
+                "cells_holding": round(main.fraction * n), "fraction_per_window": per_window}
 
 
 def _particle_steps(exp: Experiment) -> float:
@@ -720,7 +1004,7 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     exps: dict[str, Experiment] = {}
-    for preset in (V, P):
+    for preset in (V, P, B):
         exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
         say(f"  experiment {preset}: {trials} trials × {len(exps[preset].config.pairs)} filter/model pairs, "
             f"{exps[preset].elapsed_s:.1f} s")
@@ -731,10 +1015,14 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
         say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
             f"{time.perf_counter() - ts:.1f} s")
     ts = time.perf_counter()
-    grid = run_grid(GRID, trials, seed)
-    say(f"  grid {GRID.name} ({len(GRID.x_values)} × {len(GRID.y_values)} values, {', '.join(GRID.filters)}): "
+    grid = run_grid(GRID, trials, seed, quick)
+    say(f"  grid {GRID.name} ({len(grid.x_values)} × {len(grid.y_values)} cells, every filter): "
         f"{time.perf_counter() - ts:.1f} s")
-    claims = [evaluate_claim(c, exps, sweeps, seed=seed) for c in CLAIMS]
+    ts = time.perf_counter()
+    gap = run_pjpf_readings(trials, seed)
+    say(f"  PJPF with the direct-gap distance: {time.perf_counter() - ts:.1f} s")
+    main_exps = {V: exps[V], P: exps[P]}
+    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in CLAIMS]
     by_id = {c.id: c for c in CLAIMS}
     sweep_claims: dict[str, dict[str, list[bool]]] = {}
     for spec in SWEEPS:
@@ -744,10 +1032,23 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
                   for run in sw.runs]
             for cid in spec.claims
         }
-    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row)]
+    ts = time.perf_counter()
+    regions = evaluate_regions(grid, main_exps, seed=seed)
+    say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
+    bouncing = {cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
+                for cid in PHYSICAL_CLAIMS if not any(ch.kind == "trend" for ch in by_id[cid].checks)}
+    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row),
+             *gap.values()]
     engine = sum(e.result.elapsed_s for e in every)
     psteps = sum(_particle_steps(e) for e in every)
-    report = Report(out, trials, seed, quick, exps, sweeps, grid, claims, sweep_claims, [], None, 0.0, engine, psteps)
+    report = Report(out, trials, seed, quick, main_exps | {B: exps[B]}, sweeps, grid, claims, sweep_claims, [], None,
+                    0.0, engine, psteps,
+                    regions=regions, bouncing_claims=bouncing, findings=[sir_collapse(main_exps, grid)],
+                    pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
+                    truths={k: truth_figures(k) for k in (V, P, B)})
+    for c in claims:
+        c["region"] = report.region_summary(c["id"])
+        c["bouncing_verdict"] = bouncing.get(c["id"])
     say("  writing figures …")
     _write_figures(report, png)
     report.wall_time_s = time.perf_counter() - t0
@@ -767,6 +1068,11 @@ _FIGS = (
      "rigid"),
     ("fig8_confidence_physical_like_compliant", "Fig. 8",
      "Contact confidence, physical-like experiment, compliant model", P, "compliant"),
+    ("fig7b_confidence_bouncing_rigid", "Fig. 7 (bouncing truth)",
+     "Contact confidence, physical-like with the bouncing truth (force ramp, no speed limit), rigid model", B, "rigid"),
+    ("fig8b_confidence_bouncing_compliant", "Fig. 8 (bouncing truth)",
+     "Contact confidence, physical-like with the bouncing truth (force ramp, no speed limit), compliant model", B,
+     "compliant"),
 )
 
 
@@ -818,7 +1124,7 @@ def _write_figures(report: Report, png: bool) -> None:
         panels.append((f"{LABELS[f]} (rigid): pre-contact RMSE / σ_o (≤ 1: tracks)", z_rmse, ".2g", "RdYlGn_r", 0.0, 4.0))
         panels.append((f"{LABELS[f]} (rigid): fraction of trials acceptable", z_acc, ".2f", "RdYlGn", 0.0, 1.0))
     stem = f"grid_{g.spec.name}"
-    fig = F.grid_figure(g.spec.x_label, g.spec.x_values, g.spec.y_label, g.spec.y_values, panels,
+    fig = F.grid_figure(g.spec.x_label, g.x_values, g.spec.y_label, g.y_values, panels,
                         "NIPF and FSPF under a biased F/T sensor: input noise σ_ε against the bias (physical-like)",
                         f"{report.trials} trials per cell, seed {report.seed}; rigid model shown (compliant in "
                         "claims.md); RMSE colour scale clipped at 4 σ_o")
@@ -827,6 +1133,25 @@ def _write_figures(report: Report, png: bool) -> None:
     F.write_figure(fig, report.out / f"{stem}.html")
     report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "grid", "title": "NIPF and FSPF: "
                            "σ_ε against the F/T bias", "experiment": g.spec.preset, "model": "rigid"})
+    x0, y0 = grid_default(g.spec)
+    region_panels = []
+    for r in report.regions:
+        n = sum(len(row) for row in r.verdicts)
+        k = sum(h for row in r.holds for h in row)
+        win = "" if r.window is None else f", window ±{1e3 * r.window:g} ms"
+        region_panels.append((f"{r.claim}{win}: holds in {k}/{n}", r.verdicts))
+    stem = f"regions_{g.spec.name}"
+    fig = F.region_figure(g.spec.x_label, g.x_values, g.spec.y_label, g.y_values, region_panels, (x0, y0),
+                          "Where each physical-experiment claim holds: F/T error model σ_ε × F/T bias (physical-like)",
+                          f"{report.trials} trials per cell, seed {report.seed}; green holds, yellow holds but a 95 % "
+                          f"interval crosses a threshold, red fails; ring: the preset's default (σ_ε = {x0:g} N, "
+                          f"bias = {y0:g} N)")
+    figs.append(fig)
+    paths.append(report.out / f"{stem}.png")
+    F.write_figure(fig, report.out / f"{stem}.html")
+    report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "regions",
+                           "title": "Claims as regions: σ_ε × F/T bias (and the event window)",
+                           "experiment": g.spec.preset, "model": None})
     if png:
         note = F.write_pngs(figs, paths)
         report.png_note = note
@@ -884,12 +1209,18 @@ def _write_data(report: Report) -> None:
                     {"param": sw.spec.param, "values": list(sw.spec.values),
                      "runs": [_result_doc(r) for r in sw.runs]})
     g = report.grid
-    cfg_doc["grid"] = {"preset": g.spec.preset, "x_param": g.spec.x_param, "x_values": list(g.spec.x_values),
-                       "y_param": g.spec.y_param, "y_values": list(g.spec.y_values),
-                       "configs": [[c.to_dict() for c in row] for row in g.configs]}
+    cfg_doc["grid"] = {"preset": g.spec.preset, "x_param": g.spec.x_param, "x_also": list(g.spec.x_also),
+                       "x_values": list(g.x_values), "y_param": g.spec.y_param, "y_values": list(g.y_values),
+                       "windows": list(g.spec.windows), "configs": [[c.to_dict() for c in row] for row in g.configs]}
     _write_json(out / "results" / f"grid_{g.spec.name}.json",
-                {"x_param": g.spec.x_param, "x_values": list(g.spec.x_values), "y_param": g.spec.y_param,
-                 "y_values": list(g.spec.y_values), "runs": [[_result_doc(r) for r in row] for row in g.runs]})
+                {"x_param": g.spec.x_param, "x_values": list(g.x_values), "y_param": g.spec.y_param,
+                 "y_values": list(g.y_values), "runs": [[_result_doc(r) for r in row] for row in g.runs]})
+    cfg_doc["pjpf_gap"] = {}
+    for preset, e in report.pjpf.get("experiments", {}).items():
+        d = e.config.to_dict()
+        cfg_doc["pjpf_gap"][preset] = d
+        _write_json(out / "configs" / f"pjpf_gap_{_slug(preset)}.json", d)
+        _write_json(out / "results" / f"pjpf_gap_{_slug(preset)}.json", _result_doc(e))
     _write_json(out / "config.json", cfg_doc)
     claims_doc = {
         "csfilter_version": __version__, "trials": report.trials, "seed": report.seed, "quick": report.quick,
@@ -905,6 +1236,15 @@ def _write_data(report: Report) -> None:
             "claims[].values": "experiment → filter/model → metric → {mean, std, p10, p50, p90, n} over trials (SI units)",
             "claims[].holds": "every check passed", "claims[].marginal": "holds but some interval crosses its threshold",
             "claims[].verdict": "holds | holds (marginal) | does not hold",
+            "claims[].region": "the claim over the grid (physical-experiment claims): verdict_at_default, fraction "
+                               "of the cells where it holds, cells, cells_holding, fraction_per_window",
+            "regions.claims[]": "claim, window (s; null: each cell's own event window), verdicts[y][x], fraction",
+            "bouncing.verdicts": "claim id → verdict with the bouncing truth in place of the physical-like one",
+            "findings[]": "measured statements that are not claims of the paper",
+            "pjpf_distance": "PJPF/compliant with both readings of its distance: preset → reading → metric → summary",
+            "truth": "preset → what its simulated truth does (onset s, impact speed m/s, contact fraction after the "
+                     "onset, max gap after the onset m, settled and peak contact force N)",
+            "event_metrics": "experiment → filter/model → event metric → summary over trials",
             "sweeps[].holds": "claim id → holds at each swept value",
         },
         "thresholds": cfg_doc["thresholds"],
@@ -915,14 +1255,38 @@ def _write_data(report: Report) -> None:
              "metrics": _sweep_table(s)}
             for n, s in report.sweeps.items()
         ],
+        "regions": {
+            "grid": {"name": g.spec.name, "preset": g.spec.preset, "x_param": g.spec.x_param,
+                     "x_also": list(g.spec.x_also), "x_values": list(g.x_values), "y_param": g.spec.y_param,
+                     "y_values": list(g.y_values), "default": list(grid_default(g.spec)),
+                     "layout": "verdicts[y][x]", "figure": f"regions_{g.spec.name}.html"},
+            "claims": [{"claim": r.claim, "window": r.window, "verdicts": r.verdicts, "fraction": r.fraction}
+                       for r in report.regions],
+            "summary": {cid: report.region_summary(cid) for cid in g.spec.claims},
+        },
+        "bouncing": {"preset": B, "verdicts": report.bouncing_claims},
+        "findings": report.findings,
+        "pjpf_distance": {k: v for k, v in report.pjpf.items() if k != "experiments"},
+        "truth": report.truths,
+        "event_metrics": {name: _event_table(e) for name, e in report.experiments.items()},
         "grid": {"name": g.spec.name, "preset": g.spec.preset, "x_param": g.spec.x_param,
-                 "x_values": list(g.spec.x_values), "y_param": g.spec.y_param, "y_values": list(g.spec.y_values),
+                 "x_values": list(g.x_values), "y_param": g.spec.y_param, "y_values": list(g.y_values),
                  "why": g.spec.why, "layout": "metric → filter/model → [y][x] summary",
                  "metrics": {m: _grid_table(g, m) for m in ("rmse_pos_pre", "acceptable", "false_alarm", "post_confidence")}},
         "figures": report.figures, "png_note": report.png_note,
     }
     _write_json(out / "claims.json", claims_doc)
     report.files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+
+
+EVENT_TABLE = ("touch_recall", "touch_precision", "touch_delay_median", "lift_events", "lift_recall",
+               "lift_precision", "lift_delay_median", "false_touch_rate", "false_lift_rate", "state_accuracy",
+               "post_confidence", "off_confidence", "false_alarm", "false_alarm_any")
+
+
+def _event_table(e: Experiment) -> dict[str, dict[str, dict[str, float | int | None]]]:
+    """filter/model → event metric → summary over trials."""
+    return {pair: {m: summarize(d[m]) for m in EVENT_TABLE} for pair, d in e.per_trial.items() if pair != "kalman"}
 
 
 def _slug(name: str) -> str:
@@ -959,36 +1323,159 @@ def _fmt_check(x: float | None, ch: dict[str, Any]) -> str:
     return _fmt(x, ch["metric"]) if ch["kind"] in ("mean", "diff") else f"{x:.3g}"
 
 
+def _region_text(c: dict[str, Any]) -> str:
+    r = c.get("region")
+    if not r:
+        return "–"
+    text = f"{r['cells_holding']}/{r['cells']} ({100 * r['fraction']:.0f} %)"
+    if r["fraction_per_window"]:
+        text += "; by window: " + ", ".join(f"±{w} {100 * f:.0f} %" for w, f in r["fraction_per_window"].items())
+    return text
+
+
+def _truth_lines(report: Report) -> list[str]:
+    lines = ["## The simulated truths", "",
+             "Measured from each preset's simulated truth (the same for every trial):", "",
+             "| preset | onset | impact speed | in contact after the onset | farthest off the wall after the onset "
+             "| contact force (settled) | peak contact force | touch-downs / lift-offs |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, t in report.truths.items():
+        if t["onset_s"] is None:
+            lines.append(f"| {name} | no contact | – | – | – | – | – | – |")
+            continue
+        lines.append(f"| {name} | {t['onset_s']:.3f} s | {t['impact_speed']:.3g} m/s | "
+                     f"{100 * float(t['contact_fraction_after_onset'] or 0):.0f} % | "
+                     f"{1e3 * float(t['max_gap_after_onset'] or 0):.2f} mm | {t['contact_force']:.2f} N | "
+                     f"{t['peak_force']:.0f} N | {t['touch_downs']:g} / {t['lift_offs']:g} |")
+    lines += ["", "Preset descriptions (also in `csfilter schema`):", ""]
+    from .params import PRESET_DESCRIPTIONS
+
+    lines += [f"- `{k}`: {PRESET_DESCRIPTIONS[k]}" for k in report.truths]
+    return [*lines, ""]
+
+
+def _event_lines(report: Report) -> list[str]:
+    lines = ["## Event metrics at the defaults", "",
+             f"Every true touch-down and lift-off matched to a threshold crossing of the same direction within "
+             f"±{1e3 * Params().event_window:g} ms (`event_window`); delays are signed (negative: early). Mean over "
+             "trials; `–` where undefined (no such event or crossing).", ""]
+    for name, e in report.experiments.items():
+        cols = EVENT_TABLE
+        lines += [f"### {name}", "", "| filter/model | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+        for pair, d in _event_table(e).items():
+            lines.append(f"| {pair} | " + " | ".join(_fmt(d[m]["mean"], m) for m in cols) + " |")  # type: ignore[arg-type]
+        lines.append("")
+    return lines
+
+
+def _region_lines(report: Report) -> list[str]:
+    g = report.grid
+    x0, y0 = grid_default(g.spec)
+    lines = [f"## Claims as regions: `regions_{g.spec.name}.html`", "", g.spec.why, "",
+             f"Grid: {g.spec.x_label} ∈ {{{', '.join(f'{v:g}' for v in g.x_values)}}} (columns) × {g.spec.y_label} ∈ "
+             f"{{{', '.join(f'{v:g}' for v in g.y_values)}}} (rows), {len(g.x_values) * len(g.y_values)} cells; "
+             f"each cell is the whole physical-like experiment ({report.trials} trials, seed {report.seed}) judged "
+             f"with the same checks as the default point (σ_ε = {x0:g} N, bias = {y0:g} N, marked *). "
+             f"The event-window claims ({', '.join(g.spec.window_claims)}) are judged at windows ±"
+             f"{', ±'.join(f'{1e3 * w:g}' for w in g.spec.windows)} ms as well. C14 is a trend along σ_ε, judged "
+             "per row. ✔ holds, ~ holds (marginal), ✘ does not hold.", ""]
+    sym = {"holds": "✔", "holds (marginal)": "~", "does not hold": "✘"}
+    for r in report.regions:
+        n = sum(len(row) for row in r.verdicts)
+        k = sum(h for row in r.holds for h in row)
+        win = "" if r.window is None else f", window ±{1e3 * r.window:g} ms"
+        lines += [f"**{r.claim}{win}**: holds in {k} of {n} cells ({100 * r.fraction:.0f} %).", "",
+                  "| bias \\ σ_ε | " + " | ".join(f"{v:g}" for v in g.x_values) + " |",
+                  "| --- |" + " --- |" * len(g.x_values)]
+        for y, row in zip(g.y_values, r.verdicts, strict=True):
+            cells = [sym[v] + ("*" if (x == x0 and y == y0) else "") for x, v in zip(g.x_values, row, strict=True)]
+            lines.append(f"| {y:g} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+def _finding_lines(report: Report) -> list[str]:
+    lines = []
+    for f in report.findings:
+        lines += [f"## Measured: {f['title']} ({f['id']})", "", f["statement"], "",
+                  "| case | filter/model | distinct states just before the onset: mean [min, max] | distinct lineages "
+                  "at the end (mean) |", "| --- | --- | --- | --- |"]
+        for r in f["rows"]:
+            lines.append(f"| {r['case']} | {r['pair']} | {r['distinct_at_onset']['mean']:.3g} [{r['min']:g}, "
+                         f"{r['max']:g}] | {r['final_unique']['mean']:.3g} |")
+        lines.append("")
+    return lines
+
+
+def _pjpf_lines(report: Report) -> list[str]:
+    pj = report.pjpf
+    lines = ["## PJPF's distance: two readings, compliant model", "",
+             "The paper leaves PJPF's distance to the complementarity set open. *spring* (the default) measures the "
+             "gap from the penetration the spring explains, Ψ + λ/K, so a particle resting on the compliant wall is "
+             "on the set; *gap* measures Ψ = x_w − x directly, so that particle is penalised for its penetration "
+             "(`pjpf_distance`; the rigid model is the same under both). Same seeds and random streams: paired "
+             "trial by trial. Mean [p10, p90] over trials.", ""]
+    for preset, per in pj["table"].items():
+        lines += [f"### {preset}", "", "| metric | spring | gap |", "| --- | --- | --- |"]
+        for m in pj["metrics"]:
+            cells = []
+            for reading in ("spring", "gap"):
+                st = per[reading][m]
+                cells.append("–" if st["mean"] is None else
+                             f"{_fmt(st['mean'], m)} [{_fmt(st['p10'], m)}, {_fmt(st['p90'], m)}]")
+            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += [f"C10 (the compliant model moves NSPF's and PJPF's particles back “gently”): {pj['C10']['spring']} with "
+              f"the spring reading, {pj['C10']['gap']} with the gap reading.", ""]
+    return lines
+
+
 def _write_markdown(report: Report) -> None:
     e0 = next(iter(report.experiments.values()))
     lines = [
         "# Reproduction of “An Evaluation of Particle Filters for Contact-SLAM Problems”, section V",
         "",
-        f"`csfilter reproduce` {__version__}: {report.trials} trials per experiment and per sweep value, seed "
-        f"{report.seed}{' (quick run)' if report.quick else ''}, {e0.config.params.particles} particles, "
+        f"`csfilter reproduce` {__version__}: {report.trials} trials per experiment, per sweep value and per grid "
+        f"cell, seed {report.seed}{' (quick run)' if report.quick else ''}, {e0.config.params.particles} particles, "
         f"{e0.config.params.steps} steps of {1e3 * e0.config.params.dt:g} ms. Wall time {report.wall_time_s:.1f} s "
         f"(engine {report.engine_time_s:.1f} s, {report.particle_steps / max(report.engine_time_s, 1e-9):.3g} "
         "particle-steps/s). The configs are in `config.json` and `configs/`; every number below is "
         "reproducible from them.",
         "",
-        "The *physical-like* experiment is simulated (biased F/T sensor +1 N, stiff compliant wall, friction, "
-        "guarded move), a stand-in for the paper's WAM experiment, not recorded data.",
+        "The *physical-like* experiment is simulated (biased F/T sensor +1 N, stiff compliant wall, friction, a "
+        "velocity-limited guarded move that stays on the wall), a stand-in for the paper's WAM experiment, not "
+        "recorded data. The earlier force-ramped truth, which bounces off the wall, is run as "
+        "*physical-like-bouncing* for comparison.",
         "",
         "A check passes when its point estimate is on the claimed side of the threshold and is *robust* when the "
         "whole bootstrap 95 % interval over trials is. Thresholds were fixed from each claim's meaning before "
-        "the results were seen (listed at the end).",
+        "the results were seen (listed at the end). A physical-experiment claim is also judged on every cell of a "
+        "σ_ε × F/T bias grid (and over the event window where it uses one): *region* is the share of the grid "
+        "where it holds.",
         "",
         "## Summary",
         "",
-        "| id | figure | checkable statement | verdict | failing checks |",
-        "| --- | --- | --- | --- | --- |",
+        "| id | figure | checkable statement | verdict at the default | region: holds in | with the bouncing truth "
+        "| failing checks |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
+    by_id = {c["id"]: c for c in report.claims}
     for cid, fig, reading, verdict, failed in _claims_rows(report):
-        lines.append(f"| {cid} | {fig} | {reading} | **{verdict}** | {failed or '–'} |")
-    lines += ["", "## Claims in detail", ""]
+        c = by_id[cid]
+        lines.append(f"| {cid} | {fig} | {reading} | **{verdict}** | {_region_text(c)} | "
+                     f"{c.get('bouncing_verdict') or '–'} | {failed or '–'} |")
+    lines.append("")
+    lines += _finding_lines(report)
+    lines += ["## Claims in detail", ""]
     for c in report.claims:
         lines += [f"### {c['id']} ({c['figure']}): {c['verdict']}", "", f"> {c['statement']}", "",
-                  f"Read as: {c['reading']}", "", "| | check | value | 95 % CI | trials |", "| --- | --- | --- | --- | --- |"]
+                  f"Read as: {c['reading']}", ""]
+        if c.get("region"):
+            r = c["region"]
+            lines += [f"Verdict at the default point: **{r['verdict_at_default']}**. Over the σ_ε × bias grid it holds "
+                      f"in {_region_text(c)} of the cells (`regions_{report.grid.spec.name}.html`)."
+                      + (f" With the bouncing truth: {c['bouncing_verdict']}." if c.get("bouncing_verdict") else ""), ""]
+        lines += ["| | check | value | 95 % CI | trials |", "| --- | --- | --- | --- | --- |"]
         lines += [_check_line(ch) for ch in c["checks"]]
         lines.append("")
         for exp, per in c["values"].items():
@@ -1000,11 +1487,11 @@ def _write_markdown(report: Report) -> None:
             for pair, vals in per.items():
                 cells = []
                 for m in metrics:
-                    s = vals.get(m)
-                    if s is None or s["mean"] is None:
+                    st = vals.get(m)
+                    if st is None or st["mean"] is None:
                         cells.append("–")
                     else:
-                        cells.append(f"{_fmt(s['mean'], m)} [{_fmt(s['p10'], m)}, {_fmt(s['p90'], m)}]")
+                        cells.append(f"{_fmt(st['mean'], m)} [{_fmt(st['p10'], m)}, {_fmt(st['p90'], m)}]")
                 lines.append(f"| {pair} | " + " | ".join(cells) + " |")
             lines.append("")
         for sname in c["sweeps"]:
@@ -1015,6 +1502,10 @@ def _write_markdown(report: Report) -> None:
                              + ", ".join(f"{v:g}: {'holds' if h else 'fails'}" for v, h in zip(sw.spec.values, held, strict=True))
                              + f" — see `sweep_{sname}.html`.")
                 lines.append("")
+    lines += _region_lines(report)
+    lines += _truth_lines(report)
+    lines += _event_lines(report)
+    lines += _pjpf_lines(report)
     lines += ["## Sweeps", ""]
     for name, sw in report.sweeps.items():
         lines += [f"### {sw.spec.label} ({sw.spec.preset}), `sweep_{name}.html`", "", sw.spec.why, ""]
@@ -1028,18 +1519,18 @@ def _write_markdown(report: Report) -> None:
             lines += [f"Mean {metric} ({_metric_label(metric)}):", "", head.replace("claim", "filter/model"),
                       "| --- |" + " --- |" * len(sw.spec.values)]
             for pair, per_value in table[metric].items():
-                lines.append(f"| {pair} | " + " | ".join(_fmt(s["mean"], metric) for s in per_value) + " |")  # type: ignore[arg-type]
+                lines.append(f"| {pair} | " + " | ".join(_fmt(st["mean"], metric) for st in per_value) + " |")  # type: ignore[arg-type]
             lines.append("")
     g = report.grid
-    lines += [f"## Grid: {g.spec.x_label} × {g.spec.y_label} ({g.spec.preset}), `grid_{g.spec.name}.html`", "",
-              g.spec.why, ""]
+    lines += [f"## Grid metrics: {g.spec.x_label} × {g.spec.y_label} ({g.spec.preset}), `grid_{g.spec.name}.html`",
+              ""]
     for metric in ("rmse_pos_pre", "acceptable"):
         for pair, grid_cells in _grid_table(g, metric).items():
             lines += [f"Mean {metric} of {pair} (rows: {g.spec.y_label}; columns: {g.spec.x_label}):", "",
-                      "| bias \\ σ_ε | " + " | ".join(f"{v:g}" for v in g.spec.x_values) + " |",
-                      "| --- |" + " --- |" * len(g.spec.x_values)]
-            for y, grid_row in zip(g.spec.y_values, grid_cells, strict=True):
-                lines.append(f"| {y:g} | " + " | ".join(_fmt(c["mean"], metric) for c in grid_row) + " |")  # type: ignore[arg-type]
+                      "| bias \\ σ_ε | " + " | ".join(f"{v:g}" for v in g.x_values) + " |",
+                      "| --- |" + " --- |" * len(g.x_values)]
+            for y, grid_row in zip(g.y_values, grid_cells, strict=True):
+                lines.append(f"| {y:g} | " + " | ".join(_fmt(cell["mean"], metric) for cell in grid_row) + " |")  # type: ignore[arg-type]
             lines.append("")
     lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
     lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]
@@ -1078,9 +1569,11 @@ def _write_index(report: Report) -> None:
         failed = "<br>".join(e(f) for f in c["failed_checks"][:4])
         if len(c["failed_checks"]) > 4:
             failed += f"<br>… {len(c['failed_checks']) - 4} more"
+        bounce = c.get("bouncing_verdict")
+        bounce_td = (f'<td class="{_verdict_class(bounce)}">{e(bounce)}</td>' if bounce else "<td>–</td>")
         rows.append(f'<tr><td>{e(c["id"])}</td><td>{e(c["figure"])}</td><td>{e(c["statement"])}</td>'
                     f'<td>{e(c["reading"])}</td><td class="{_verdict_class(c["verdict"])}">{e(c["verdict"])}</td>'
-                    f'<td class="small">{failed or "–"}</td></tr>')
+                    f'<td>{e(_region_text(c))}</td>{bounce_td}<td class="small">{failed or "–"}</td></tr>')
     cards = []
     for f in report.figures:
         img = (f'<a href="{e(f["file"])}"><img src="{e(f["png"])}" alt="{e(f["title"])}"></a>' if f["png"] else "")
@@ -1103,8 +1596,8 @@ def _write_index(report: Report) -> None:
 <p>{report.trials} trials per experiment{' (quick run)' if report.quick else ''}, seed {report.seed},
 {p.particles} particles, {p.steps} steps of {1e3 * p.dt:g} ms; wall time {report.wall_time_s:.1f} s
 (engine {report.engine_time_s:.1f} s). csfilter {e(__version__)}.
-The <i>physical-like</i> experiment is simulated (biased F/T sensor, stiff compliant wall, friction, guarded move),
-not recorded data. Configs: <a href="config.json">config.json</a>, <code>configs/</code> (each runnable with
+The <i>physical-like</i> experiment is simulated (biased F/T sensor, stiff compliant wall, friction, a
+velocity-limited guarded move), not recorded data. Configs: <a href="config.json">config.json</a>, <code>configs/</code> (each runnable with
 <code>csfilter run configs/NAME.json --traces none</code>: the same per-trial metrics, bit for bit); claims: <a href="claims.md">claims.md</a>,
 <a href="claims.json">claims.json</a>.</p>
 <p class="key">{key}</p>
@@ -1112,8 +1605,11 @@ not recorded data. Configs: <a href="config.json">config.json</a>, <code>configs
 <p class="small">A check passes when the mean over trials is on the claimed side of its threshold (fixed before the
 results were seen); “marginal” when its bootstrap 95 % interval crosses the threshold. Details and per-filter values
 in <a href="claims.md">claims.md</a>.</p>
-<table><tr><th>id</th><th>figure</th><th>the paper says</th><th>checked as</th><th>verdict</th><th>failing checks</th></tr>
+<table><tr><th>id</th><th>figure</th><th>the paper says</th><th>checked as</th><th>verdict at the default</th>
+<th>region: holds in (<a href="regions_{e(report.grid.spec.name)}.html">map</a>)</th><th>with the bouncing truth</th>
+<th>failing checks</th></tr>
 {''.join(rows)}</table>
+{''.join(f'<h3>{e(f["id"])}: {e(f["title"])}</h3><p>{e(f["statement"])}</p>' for f in report.findings)}
 <h2>Figures</h2><div class="grid">{''.join(cards)}</div>
 <p class="small">PNG: {e(report.png_note or 'rendered with kaleido')}</p>
 <h2>Parameter sweeps</h2>{''.join(sweeps)}

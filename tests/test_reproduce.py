@@ -7,6 +7,7 @@ with the spread over 8 trials; each tolerance says why it is honest.
 
 from __future__ import annotations
 
+import itertools
 import json
 import re
 from html.parser import HTMLParser
@@ -301,3 +302,147 @@ def test_png_rendering_uses_a_local_browser(tmp_path: Path) -> None:
         return
     assert note is None
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# --------------------------------------------------------------------------- claims as regions
+def test_every_physical_claim_has_a_region_whose_default_cell_is_the_single_point_verdict(out: Path) -> None:
+    # The grid's default cell is the physical-like experiment itself (same params, trials, seed and
+    # bootstrap), so it must give exactly the verdict of the single-point claim; the fraction
+    # must be the share of ✔/~ cells drawn from the verdict matrix.
+    doc = _load(out, "claims.json")
+    reg = doc["regions"]
+    xs, ys = reg["grid"]["x_values"], reg["grid"]["y_values"]
+    x0, y0 = reg["grid"]["default"]
+    assert (x0, y0) == (0.5, 1.0) and x0 in xs and y0 in ys
+    physical = [c for c in CLAIMS if "physical-like" in c.experiments]
+    assert {r["claim"] for r in reg["claims"]} == {c.id for c in physical}
+    by_id = {c["id"]: c for c in doc["claims"]}
+    for r in reg["claims"]:
+        assert len(r["verdicts"]) == len(ys) and all(len(row) == len(xs) for row in r["verdicts"])
+        cells = [v for row in r["verdicts"] for v in row]
+        assert r["fraction"] == pytest.approx(sum(v.startswith("holds") for v in cells) / len(cells))
+        if r["window"] in (None, 0.01):
+            assert r["verdicts"][ys.index(y0)][xs.index(x0)] == by_id[r["claim"]]["verdict"], r["claim"]
+    for c in physical:
+        summary = by_id[c.id]["region"]
+        assert summary["verdict_at_default"] == by_id[c.id]["verdict"]
+        assert 0 <= summary["cells_holding"] <= summary["cells"] == len(xs) * len(ys)
+    # the window claims are judged at every window of the grid; a wider window can only make
+    # C05 hold in fewer cells: an alarm more than W early is also more than any W' < W early, and
+    # C05's other check (the first crossing's lead) does not depend on the window
+    grid_windows = _load(out, "config.json")["grid"]["windows"]
+    c05 = sorted((r["window"], r["fraction"]) for r in reg["claims"] if r["claim"] == "C05")
+    assert [w for w, _ in c05] == sorted(grid_windows) and len(c05) >= 3
+    assert all(a >= b for (_, a), (_, b) in itertools.pairwise(c05))
+    md = (out / "claims.md").read_text(encoding="utf-8")
+    for c in physical:
+        assert f"**{c.id}**" in md or f"**{c.id}, window" in md
+        assert f"holds in {by_id[c.id]['region']['cells_holding']} of {len(xs) * len(ys)} cells" in md
+
+
+def test_windowed_false_alarm_equals_the_engine_at_any_window(out: Path) -> None:
+    # derive_window recomputes the window-dependent metrics from the first-onset ones; at a run's
+    # own event window it must give the engine's false_alarm exactly, at 10 ms (the default) and 20 ms.
+    from csfilter.reproduce import derive_window
+
+    for window in (0.010, 0.020):
+        cfg = RunConfig.from_dict({"preset": "physical-like", "trials": 4, "seed": 2, "traces": "none",
+                                   "params": {"event_window": window}})
+        res = run(cfg)
+        early_somewhere = 0
+        for metrics in res.metrics.values():
+            d = {k: np.asarray(v, float) for k, v in metrics.items()}
+            got = derive_window(d, window, cfg.params.dt)
+            np.testing.assert_array_equal(got["false_alarm"], d["false_alarm"])
+            early_somewhere += int(np.sum(d["false_alarm_any"] > d["false_alarm"]))
+        assert early_somewhere > 0  # some alarms fall inside the window: the two definitions differ
+
+
+def test_sir_collapse_without_bias_is_reported_as_measured(out: Path) -> None:
+    doc = _load(out, "claims.json")
+    (finding,) = doc["findings"]
+    assert finding["id"] == "S1"
+    virtual = _per_trial(out, "virtual", "sir/rigid", "distinct_at_onset")
+    row = next(r for r in finding["rows"] if r["case"].startswith("virtual") and r["pair"] == "sir/rigid")
+    assert row["distinct_at_onset"]["mean"] == pytest.approx(virtual.mean())
+    assert row["min"] == virtual.min() and row["max"] == virtual.max()
+    assert any("set to 0" in r["case"] for r in finding["rows"])
+    # the verdict follows the numbers it reports
+    unbiased = [r for r in finding["rows"] if "physical-like (" not in r["case"]]
+    few = finding["few_threshold"]
+    assert finding["collapsed_without_bias"] == all(r["distinct_at_onset"]["mean"] <= few for r in unbiased)
+    assert finding["statement"] in (out / "claims.md").read_text(encoding="utf-8")
+
+
+def test_pjpf_distance_readings_side_by_side(out: Path) -> None:
+    doc = _load(out, "claims.json")
+    pj = doc["pjpf_distance"]
+    for preset, slug in (("virtual", "virtual"), ("physical-like", "physical_like")):
+        spring = _per_trial(out, slug, "pjpf/compliant", "post_confidence")
+        assert pj["table"][preset]["spring"]["post_confidence"]["mean"] == pytest.approx(spring.mean())
+        gap_doc = _load(out, f"results/pjpf_gap_{slug}.json")
+        assert gap_doc["config"]["params"]["pjpf_distance"] == "gap"
+        gap = np.array(gap_doc["per_trial"]["pjpf/compliant"]["post_confidence"], float)
+        assert pj["table"][preset]["gap"]["post_confidence"]["mean"] == pytest.approx(gap.mean())
+        # the gap reading penalises particles resting in the compliant wall's penetration, so it
+        # holds less weight in contact in every trial (paired: same streams, same sensor data)
+        assert np.all(gap < spring)
+        # before contact the two readings are the same filter
+        pre_s = _per_trial(out, slug, "pjpf/compliant", "rmse_vel_pre")
+        assert np.array(gap_doc["per_trial"]["pjpf/compliant"]["rmse_vel_pre"], float) == pytest.approx(pre_s, rel=0.05)
+    assert set(pj["C10"]) == {"spring", "gap"}
+
+
+def test_truths_and_bouncing_comparison_are_reported(out: Path) -> None:
+    doc = _load(out, "claims.json")
+    t = doc["truth"]
+    assert t["physical-like"]["contact_fraction_after_onset"] == 1.0
+    assert t["physical-like"]["impact_speed"] == pytest.approx(0.045, abs=5e-4)
+    assert t["physical-like-bouncing"]["contact_fraction_after_onset"] < 0.8
+    assert set(doc["bouncing"]["verdicts"]) == {"C02", "C03", "C04", "C05", "C11", "C12", "C13", "C15"}
+    ev = doc["event_metrics"]["physical-like-bouncing"]["nspf/rigid"]
+    assert ev["lift_recall"]["n"] == TRIALS  # the bouncing truth has lift-offs to score
+
+
+@pytest.mark.browser
+def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
+    # drawn == sent: each heatmap panel's cells, read back from the rendered plot in Chromium, are
+    # the verdicts in claims.json, in order, and every panel rings the preset's default point.
+    from shutil import which
+
+    from csfilter.figures import VERDICT_LEVEL
+
+    try:
+        import playwright.sync_api as sync_api
+    except ImportError:
+        missing("python playwright is not installed (pip install -e '.[test]')")
+    chromium = which("chromium") or which("chromium-browser")
+    if chromium is None:
+        missing("no Chromium on PATH (apt-get install chromium)")
+    doc = _load(out, "claims.json")
+    reg = doc["regions"]
+    x0, y0 = reg["grid"]["default"]
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1000})
+            page.goto((out / reg["grid"]["figure"]).as_uri())
+            page.wait_for_selector(".plotly .main-svg", timeout=15_000)
+            # _fullData: the traces as plotly.js decoded and drew them (typed arrays turned into rows)
+            data = page.evaluate("""() => document.querySelector('.plotly-graph-div')._fullData.map(
+                t => ({type: t.type, x: Array.from(t.x), y: Array.from(t.y),
+                       z: t.z ? Array.from(t.z, row => Array.from(row)) : null}))""")
+            titles = page.evaluate("() => document.querySelector('.plotly-graph-div').layout.annotations.map(a => a.text)")
+            drawn_cells = page.locator(".plotly .heatmaplayer image, .plotly .hm image").count()
+        finally:
+            browser.close()
+    heat = [t for t in data if t["type"] == "heatmap"]
+    rings = [t for t in data if t["type"] == "scatter"]
+    assert len(heat) == len(rings) == len(reg["claims"]) and drawn_cells == len(heat)
+    for trace, ring, r, title in zip(heat, rings, reg["claims"], titles, strict=False):
+        assert trace["x"] == [f"{v:g}" for v in reg["grid"]["x_values"]]
+        assert trace["y"] == [f"{v:g}" for v in reg["grid"]["y_values"]]
+        assert trace["z"] == [[VERDICT_LEVEL[v] for v in row] for row in r["verdicts"]]
+        assert ring["x"] == [f"{x0:g}"] and ring["y"] == [f"{y0:g}"]
+        k = sum(v.startswith("holds") for row in r["verdicts"] for v in row)
+        assert title.startswith(r["claim"]) and f"holds in {k}/" in title
