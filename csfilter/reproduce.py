@@ -1,17 +1,23 @@
 """Reproduce the paper: its six result figures (Figs. 3–8) and its section V claims, checked.
 
 ``csfilter reproduce`` runs the paper's two experiments in simulation — *virtual* (rigid wall,
-zero-mean F/T noise) and *physical-like* (biased F/T sensor, stiff compliant wall, friction,
-guarded move; a simulated stand-in for the paper's WAM experiment, not recorded data) — with
-every filter (SIR, NIPF, NSPF, PJPF, FSPF) and both contact models over many trials, plus small
-parameter sweeps (input noise σ_ε, F/T bias, stiffness K) where a claim's outcome depends on a
-parameter. It writes into one folder:
+zero-mean F/T noise) and *physical-like* (biased F/T sensor, stiff compliant wall, friction, a
+velocity-limited guarded move; a simulated stand-in for the paper's WAM experiment, not recorded
+data) — with every filter (SIR, NIPF, NSPF, PJPF, FSPF) and both contact models over many trials,
+plus the earlier bouncing physical-like truth for comparison and parameter sweeps (σ_ε, F/T bias,
+stiffness K, the true wall's damping ratio, the approach speed) where a claim's outcome depends on a
+parameter. Every physical-experiment claim is also judged on each cell of a σ_ε × F/T bias grid
+(and at several event windows where it uses one), so its verdict is shown with the parameters it
+depends on. It writes into one folder:
 
 - ``fig3_…`` – ``fig8_…``: the analogues of the paper's figures (Plotly HTML, offline; PNG where
-  kaleido can drive a local Chromium), and ``sweep_…`` figures;
+  kaleido can drive a local Chromium), ``sweep_…``, ``grid_…`` and ``regions_…`` (where each claim
+  holds, the default point ringed);
 - ``claims.md`` / ``claims.json``: every claim as a checkable statement with its metric, the
   exact check and threshold (fixed here in the code *before* any result is seen), the measured
-  values per filter (mean, p10, p90 over trials), a bootstrap 95 % interval and the verdict;
+  values per filter (mean, p10, p90 over trials), a bootstrap 95 % interval, the verdict at the
+  default and the fraction of the grid where it holds; measured findings that are not claims
+  (SIR's collapse without bias); the event metrics per filter; PJPF's two distance readings;
 - ``config.json`` and ``configs/*.json``: the exact run configs and seeds (each runnable with
   ``csfilter run configs/<name>.json``), ``results/*.json`` the per-trial metrics;
 - ``index.html``: one page linking every figure and showing the claims table.
@@ -20,7 +26,8 @@ How a claim is judged: each check compares a statistic over trials (a mean, a pa
 difference or a ratio of means, all trials seeing the same sensor data across filters) with a
 threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
 the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
-marginal when some passing check is not robust.
+marginal when some passing check is not robust. All runs of the sweeps and the grid go through
+:func:`run_configs`.
 """
 
 from __future__ import annotations
@@ -104,7 +111,8 @@ DERIVED: dict[str, tuple[str, str]] = {
     "near_onset": ("", "first crossing within ±10 ms of the onset (fraction)"),
     "acceptable": ("", "acceptable prediction: near onset, post conf. ≥ 0.8 (fraction)"),
     "acceptable_events": ("", "every touch-down and lift-off detected within ±10 ms, no false one (fraction)"),
-    "distinct_at_onset": ("", "distinct particle states just before the true onset"),
+    "distinct_at_onset": ("", "distinct particle states (x, v, δ_prev) just before the true onset"),
+    "lineages_at_onset": ("", "distinct lineages (initial particles with a descendant) just before the true onset"),
 }
 # Display scale and unit per metric (SI → readable).
 _DISPLAY: dict[str, tuple[float, str]] = {
@@ -165,11 +173,16 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
     session = Session(config)
     onset = simulate(config.params, 1, config.seed).onset_row
     distinct: dict[str, F64] = {}
+    lineages: dict[str, F64] = {}
     if count_distinct and onset is not None and onset > 1 and "sir" in config.filters:
         sir = Session(config.replace(filters=["sir"], kalman=False, traces="none"))
         sir.advance(onset - 1)
         for (f, m), pf in sir.filters.items():
-            distinct[f"{f}/{m}"] = np.array([float(np.unique(pf.x[i]).size) for i in range(pf.trials)])
+            # a state is (x, v, δ_prev): particles pinned at a rigid wall share x but are counted
+            # once only if their whole state agrees
+            states = np.stack([pf.x, pf.v, pf.penetration_prev], axis=-1)
+            distinct[f"{f}/{m}"] = np.array([float(np.unique(states[i], axis=0).shape[0]) for i in range(pf.trials)])
+            lineages[f"{f}/{m}"] = np.array([float(np.unique(pf.lineage[i]).size) for i in range(pf.trials)])
     result = session.run()
     per: dict[str, dict[str, F64]] = {}
     for (f, m), metrics in result.metrics.items():
@@ -179,6 +192,7 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
         d["acceptable_events"] = _acceptable_events(d, onset is not None)
         if name_fm in distinct:
             d["distinct_at_onset"] = distinct[name_fm]
+            d["lineages_at_onset"] = lineages[name_fm]
         per[name_fm] = d
     if result.kalman_metrics is not None:
         per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
@@ -889,20 +903,27 @@ def sir_collapse(exps: Mapping[str, Experiment], grid: Grid) -> dict[str, Any]:
         for pair in _SIR:
             d = e.per_trial[pair]["distinct_at_onset"]
             rows.append({"case": label, "pair": pair, "distinct_at_onset": summarize(d), "min": float(np.min(d)),
-                         "max": float(np.max(d)), "final_unique": summarize(e.per_trial[pair]["final_unique"])})
+                         "max": float(np.max(d)), "lineages_at_onset": summarize(e.per_trial[pair]["lineages_at_onset"]),
+                         "alarm_before_onset": summarize(e.per_trial[pair]["false_alarm_any"])})
             means.append((k < len(cases) - 1, float(np.mean(d)), float(np.min(d)), float(np.max(d))))
     few = _thr("few_fraction") * n
     unbiased = [m for m in means if m[0]]
     lo = min(m[2] for m in unbiased)
     hi = max(m[3] for m in unbiased)
     collapsed = all(m[1] <= few for m in unbiased)
-    text = (f"Without any F/T bias SIR {'still ' if collapsed else 'does not '}collapse{'s' if collapsed else ''}: "
-            f"just before the onset it holds {lo:g}–{hi:g} distinct particle states (of N = {n}; range over trials "
-            f"and both models) in the unbiased runs, {'at or below' if collapsed else 'above'} "
-            f"{_thr('few_fraction'):g}·N = {few:g} on average. SIR's transition is deterministic, so every "
-            "resampling step that duplicates a particle removes a distinct state for good; the bias is not needed "
-            "for the collapse, which undercuts the paper's explanation of it as a consequence of bias-driven "
-            "divergence.")
+    top = max(m[1] for m in unbiased)
+    if collapsed:
+        text = (f"Without any F/T bias SIR still collapses: just before the onset it holds {lo:g}–{hi:g} distinct "
+                f"particle states of N = {n} (range over trials and both models; the mean at most {top:.3g}, below "
+                f"{_thr('few_fraction'):g}·N = {few:g}) in the virtual experiment, where the F/T noise is zero-mean "
+                "and the filters' rigid model is the truth, as in the physical-like one with the bias set to 0. "
+                "SIR's transition is deterministic, so every resampling that duplicates a particle removes a "
+                "distinct state for good: the collapse needs neither a bias nor a divergence, which undercuts the "
+                "paper's explanation of it as bias-driven.")
+    else:
+        text = (f"Without an F/T bias SIR keeps up to {top:.3g} distinct particle states on average just before the "
+                f"onset (of N = {n}, above {_thr('few_fraction'):g}·N = {few:g}; range {lo:g}–{hi:g} over trials and "
+                "both models): in these runs the collapse needs the bias, as the paper explains.")
     return {"id": "S1", "title": "SIR collapses to few distinct particles even without an F/T bias",
             "statement": text, "collapsed_without_bias": collapsed, "few_threshold": few, "rows": rows}
 
@@ -1399,10 +1420,11 @@ def _finding_lines(report: Report) -> list[str]:
     for f in report.findings:
         lines += [f"## Measured: {f['title']} ({f['id']})", "", f["statement"], "",
                   "| case | filter/model | distinct states just before the onset: mean [min, max] | distinct lineages "
-                  "at the end (mean) |", "| --- | --- | --- | --- |"]
+                  "then (mean) | trials whose confidence crossed θ before the onset |", "| --- | --- | --- | --- | --- |"]
         for r in f["rows"]:
             lines.append(f"| {r['case']} | {r['pair']} | {r['distinct_at_onset']['mean']:.3g} [{r['min']:g}, "
-                         f"{r['max']:g}] | {r['final_unique']['mean']:.3g} |")
+                         f"{r['max']:g}] | {r['lineages_at_onset']['mean']:.3g} | "
+                         f"{100 * r['alarm_before_onset']['mean']:.0f} % |")
         lines.append("")
     return lines
 
