@@ -152,14 +152,14 @@ def test_k_and_noise_sliders_change_the_confidence_chart(dashboard: Any) -> None
     for f in ("SIR", "NIPF", "NSPF", "PJPF", "FSPF"):
         assert after_k[f"{f} rigid"] == base[f"{f} rigid"], f"K changed the rigid {f} curve"
     assert ms < 1500, f"slider to chart took {ms:.0f} ms"
-    # The input noise enters NIPF (input noise) and FSPF (F/T likelihood), not SIR, NSPF or PJPF.
+    # The input noise enters NIPF only: FSPF's F/T likelihood width is a parameter of its own.
     g = gen(page)
     click_slider(page, "input_noise", 0.55)
     wait_new_run(page, g, rows=500)
     last_latency(page)
     after_n = traces(page)
-    assert after_n["NIPF rigid"] != after_k["NIPF rigid"] and after_n["FSPF rigid"] != after_k["FSPF rigid"]
-    for f in ("SIR", "NSPF", "PJPF"):
+    assert after_n["NIPF rigid"] != after_k["NIPF rigid"]
+    for f in ("SIR", "NSPF", "PJPF", "FSPF"):
         assert after_n[f"{f} rigid"] == after_k[f"{f} rigid"]
     # The observation noise enters every filter's likelihood.
     g = gen(page)
