@@ -28,7 +28,7 @@ from .params import (
 )
 from .resampling import SCHEMES, ess, resample, resample_counts
 from .runner import Cancelled, RunResult, Session, run
-from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, simulate
+from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, log_config, simulate
 
 __all__ = [
     "FILTER_NAMES",
@@ -60,6 +60,7 @@ __all__ = [
     "ess",
     "in_contact",
     "load_log",
+    "log_config",
     "resample",
     "resample_counts",
     "rigid_step",

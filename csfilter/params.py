@@ -14,6 +14,7 @@ Errors are collected, each with the path of the offending field, in a :class:`Co
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from typing import Any, Literal
 
 __all__ = [
     "FILTER_NAMES",
+    "MAX_ERRORS",
     "MODEL_NAMES",
     "PRESETS",
     "SCHEMA",
@@ -29,6 +31,7 @@ __all__ = [
     "ParamSpec",
     "Params",
     "RunConfig",
+    "describe_value",
     "stability_problems",
 ]
 
@@ -40,12 +43,81 @@ TRACE_LEVELS: tuple[str, ...] = ("none", "summary", "all")
 RESAMPLING_SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial", "residual")
 
 
-class ConfigError(ValueError):
-    """Invalid configuration. ``errors`` lists ``(path, message)`` pairs, path like ``params.mass``."""
+MAX_ERRORS = 50
+"""At most this many problems are listed in a :class:`ConfigError`; the rest are counted."""
 
-    def __init__(self, errors: Sequence[tuple[str, str]]):
-        self.errors: list[tuple[str, str]] = list(errors)
-        super().__init__("; ".join(f"{p}: {m}" if p else m for p, m in self.errors))
+
+class ConfigError(ValueError):
+    """Invalid configuration. ``errors`` lists ``(path, message)`` pairs, path like ``params.mass``.
+
+    Only the first :data:`MAX_ERRORS` problems are kept and ``omitted`` counts the others, so an
+    answer to a body with thousands of bad keys stays small (its size does not grow with them).
+    """
+
+    def __init__(self, errors: Sequence[tuple[str, str]], omitted: int = 0):
+        errors = list(errors)
+        self.errors: list[tuple[str, str]] = errors[:MAX_ERRORS]
+        self.omitted: int = omitted + max(0, len(errors) - MAX_ERRORS)
+        text = "; ".join(f"{p}: {m}" if p else m for p, m in self.errors)
+        if self.omitted:
+            text += f"; and {self.omitted} more problem(s) not listed"
+        super().__init__(text)
+
+
+def describe_value(value: object, limit: int = 60) -> str:
+    """A short description of any value for an error message, bounded in size and work.
+
+    Strings and numbers are shown as Python writes them (cut to about ``limit`` characters, with
+    their length); containers only by their size, never by recursing into them, so a value nested
+    a thousand levels deep or an integer of a million digits costs no more than a small one.
+    """
+    if isinstance(value, bool) or value is None:
+        return repr(value)
+    if isinstance(value, int):
+        digits = _digits(value)
+        if digits <= limit:
+            return repr(value)
+        if digits > 4000:  # beyond Python's int-to-text limit: describe it, do not convert it
+            return f"an integer of about {digits} digits"
+        text = str(value)
+        return f"{text[:20]}… (an integer of {digits} digits)"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        if len(value) <= limit:
+            return repr(value)
+        return f"{value[:limit]!r}… ({len(value)} characters)"
+    if isinstance(value, Mapping):
+        return f"an object with {len(value)} key(s)"
+    if isinstance(value, (list, tuple)):
+        return f"a list of {len(value)} item(s)"
+    return f"a value of type {type(value).__name__}"
+
+
+def _digits(value: int) -> int:
+    """Decimal digits of ``|value|`` (exact below 4000 digits, else within one), without str()."""
+    bits = abs(value).bit_length()
+    if bits < 13_000:
+        return len(str(abs(value)))
+    return int(bits * 0.30102999566398120) + 1
+
+
+class _Listed:
+    """Names an allowed list in the first error of its kind only; later ones point back to it.
+
+    A body with 90 000 unknown keys would otherwise repeat the list of known names 90 000 times.
+    """
+
+    def __init__(self, what: str, allowed: Sequence[str]):
+        self.what = what
+        self.allowed = allowed
+        self.first: str | None = None
+
+    def __call__(self, path: str, detail: str = "") -> str:
+        if self.first is None:
+            self.first = path
+            return f"{self.what}{detail}; allowed: {', '.join(self.allowed)}"
+        return f"{self.what}{detail} (the allowed names are listed with {self.first or 'the first such error'})"
 
 
 @dataclass(frozen=True)
@@ -75,21 +147,27 @@ class ParamSpec:
         if self.kind == "choice":
             if isinstance(value, str) and value in self.choices:
                 return value, None
-            return None, f"got {value!r}; allowed: {', '.join(self.choices)}"
+            return None, f"got {describe_value(value)}; allowed: {', '.join(self.choices)}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            return None, f"expected a number, got {type(value).__name__} {value!r}"
-        if not math.isfinite(value):
+            what = describe_value(value)
+            if isinstance(value, (bool, str)) or value is None:
+                what = f"{type(value).__name__} {what}"
+            return None, f"expected a number, got {what}"
+        if isinstance(value, float) and not math.isfinite(value):
             return None, f"got {value!r}; must be a finite number"
+        number: float | int
         if self.kind == "int":
-            if value != int(value):
+            if isinstance(value, float) and not value.is_integer():
                 return None, f"got {value!r}; must be a whole number"
-            value = int(value)
+            number = int(value)
         else:
-            value = float(value)
-        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+            # an int too large for a float (≥ 1e309) is out of every range; compare it exactly
+            number = float(value) if isinstance(value, float) or _digits(value) <= 300 else value
+        if (self.lo is not None and number < self.lo) or (self.hi is not None and number > self.hi):
             unit = f" {self.unit}" if self.unit else ""
-            return None, f"got {value:g}{unit}; allowed range is [{self.lo:g}, {self.hi:g}]{unit}"
-        return value, None
+            shown = f"{number:g}{unit}" if isinstance(number, float) or _digits(number) <= 300 else describe_value(number)
+            return None, f"got {shown}; allowed range is [{self.lo:g}, {self.hi:g}]{unit}"
+        return number, None
 
 
 def _p(
@@ -180,19 +258,24 @@ class Params:
             raise ConfigError([(path, f"expected an object, got {type(data).__name__}")])
         errors: list[tuple[str, str]] = []
         values = dataclasses.asdict(base) if base is not None else {}
-        specs = {s.name: s for s in SCHEMA}
+        specs = _SPECS_BY_NAME
+        unknown = _Listed("unknown parameter", list(specs))
+        omitted = 0
         for key, raw in data.items():
-            spec = specs.get(key)
-            if spec is None:
-                errors.append((f"{path}.{key}", f"unknown parameter; known: {', '.join(specs)}"))
-                continue
-            value, msg = spec.check(raw)
-            if msg is not None:
-                errors.append((f"{path}.{key}", msg))
+            spec = specs.get(key) if isinstance(key, str) else None
+            if spec is not None:
+                value, msg = spec.check(raw)
+                if msg is None:
+                    values[key] = value
+                    continue
+            if len(errors) >= MAX_ERRORS:  # past the listed ones, only count (bounded work per key)
+                omitted += 1
+            elif spec is None:
+                errors.append((f"{path}.{key}", unknown(f"{path}.{key}")))
             else:
-                values[key] = value
+                errors.append((f"{path}.{key}", msg or ""))
         if errors:
-            raise ConfigError(errors)
+            raise ConfigError(errors, omitted)
         params = cls(**values)
         problems = stability_problems(params)
         if problems:
@@ -306,12 +389,13 @@ class RunConfig:
         if not isinstance(data, Mapping):
             raise ConfigError([("", f"expected a JSON object, got {type(data).__name__}")])
         errors: list[tuple[str, str]] = []
+        unknown = _Listed("unknown field", _RUN_KEYS)
         for key in data:
             if key not in _RUN_KEYS:
-                errors.append((str(key), f"unknown field; allowed: {', '.join(_RUN_KEYS)}"))
+                errors.append((str(key), unknown(str(key))))
         preset = data.get("preset", "virtual")
-        if preset not in PRESETS:
-            errors.append(("preset", f"got {preset!r}; allowed: {', '.join(PRESETS)}"))
+        if not isinstance(preset, str) or preset not in PRESETS:
+            errors.append(("preset", f"got {describe_value(preset)}; allowed: {', '.join(PRESETS)}"))
             preset = "virtual"
         filters = _names(data.get("filters", FILTER_NAMES), FILTER_NAMES, "filters", errors)
         models = _names(data.get("models", MODEL_NAMES), MODEL_NAMES, "models", errors)
@@ -319,18 +403,20 @@ class RunConfig:
         seed = _int(data.get("seed", 0), "seed", 0, 2**63 - 1, errors)
         kalman = data.get("kalman", True)
         if not isinstance(kalman, bool):
-            errors.append(("kalman", f"expected true or false, got {kalman!r}"))
+            errors.append(("kalman", f"expected true or false, got {describe_value(kalman)}"))
         traces = data.get("traces", "summary")
-        if traces not in TRACE_LEVELS:
-            errors.append(("traces", f"got {traces!r}; allowed: {', '.join(TRACE_LEVELS)}"))
+        if not isinstance(traces, str) or traces not in TRACE_LEVELS:
+            errors.append(("traces", f"got {describe_value(traces)}; allowed: {', '.join(TRACE_LEVELS)}"))
         params: Params | None = None
+        omitted = 0
         try:
             base = Params.from_dict(PRESETS[preset])
             params = Params.from_dict(data.get("params", {}), base=base)
         except ConfigError as e:
             errors.extend(e.errors)
+            omitted += e.omitted
         if errors or params is None:
-            raise ConfigError(errors)
+            raise ConfigError(errors, omitted)
         return cls(params, preset, filters, models, trials, seed, bool(kalman), str(traces))
 
     def to_dict(self) -> dict[str, Any]:
@@ -361,27 +447,27 @@ class RunConfig:
 
 def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
     if isinstance(value, str):
-        value = [value]
-    if not isinstance(value, (list, tuple)) or not value:
-        errors.append((path, f"expected a non-empty list drawn from {', '.join(allowed)}"))
+        errors.append((path, f"expected a list of names, got the string {describe_value(value)}; write it as "
+                       f"[{json.dumps(value)}] (names from {', '.join(allowed)})"))
         return ()
+    if not isinstance(value, (list, tuple)) or not value:
+        errors.append((path, f"expected a non-empty list drawn from {', '.join(allowed)}, got {describe_value(value)}"))
+        return ()
+    unknown = _Listed("unknown name", allowed)
     out: list[str] = []
     for i, v in enumerate(value):
-        if v not in allowed:
-            errors.append((f"{path}[{i}]", f"unknown name {v!r}; allowed: {', '.join(allowed)}"))
+        if not isinstance(v, str) or v not in allowed:
+            detail = f" {describe_value(v)}" if isinstance(v, str) else f": expected a string, got {describe_value(v)}"
+            errors.append((f"{path}[{i}]", unknown(f"{path}[{i}]", detail)))
         elif v not in out:
             out.append(v)
     return tuple(out)
 
 
 def _int(value: object, path: str, lo: int, hi: int, errors: list[tuple[str, str]]) -> int:
-    if (
-        isinstance(value, (int, float))
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value == int(value)
-        and lo <= int(value) <= hi
-    ):
+    if isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi:
+        return value
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer() and lo <= value <= hi:
         return int(value)
-    errors.append((path, f"got {value!r}; expected a whole number in [{lo}, {hi}]"))
+    errors.append((path, f"got {describe_value(value)}; expected a whole number in [{lo}, {hi}]"))
     return lo

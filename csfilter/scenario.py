@@ -18,15 +18,17 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
 from . import dynamics
-from .params import Params
+from .params import ConfigError, Params, RunConfig
 
 __all__ = [
     "LogFormatError",
@@ -36,6 +38,7 @@ __all__ = [
     "Trajectory",
     "TrajectoryScenario",
     "load_log",
+    "log_config",
     "simulate",
     "stream_rng",
 ]
@@ -316,6 +319,25 @@ def _number(raw: str, column: str, line: int, allow_empty: bool) -> float:
     if not math.isfinite(value):
         raise LogFormatError(f"{cell!r} is not a finite number", line, column)
     return value
+
+
+def _rows(reader: Any) -> Iterator[list[str]]:
+    """The reader's rows, with the csv module's own errors (a field longer than its limit, a stray
+    quote in strict mode) turned into :class:`LogFormatError` naming the line."""
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as e:
+            msg = str(e)
+            if "field larger than field limit" in msg:
+                msg = (f"a value is longer than {csv.field_size_limit()} characters; each cell holds one number "
+                       "(is this a CSV log?)")
+            raise LogFormatError(msg, reader.line_num) from None
+        yield row
+
+
 _TRUE = {"1", "true", "yes", "y", "t"}
 _FALSE = {"0", "false", "no", "n", "f"}
 
@@ -338,10 +360,13 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
     else:
         text = source.read()
         name = "upload"
-    reader = csv.reader(io.StringIO(text))
+    # newline="": the csv module splits the lines itself, so \n, \r\n and bare-\r endings (some
+    # loggers write those) all read the same; a file read from a path arrives with \n already.
+    reader = csv.reader(io.StringIO(text, newline=""))
+    rows = _rows(reader)
     header: list[str] | None = None
     header_line = 0
-    for row in reader:
+    for row in rows:
         if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
             header = [c.strip().lower() for c in row]
             header_line = reader.line_num
@@ -363,7 +388,7 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
     force: list[float] = []
     contact: list[bool] = []
     lines: list[int] = []
-    for row in reader:
+    for row in rows:
         line = reader.line_num
         if not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
             continue
@@ -412,3 +437,24 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         true_contact=np.asarray(contact, bool) if contact else None,
         source=f"log: {name}",
     )
+
+
+def log_config(config: RunConfig, trajectory: Trajectory) -> RunConfig:
+    """``config`` as the engine runs it on a recorded ``trajectory``: its trials, time step and length.
+
+    The log dictates ``params.dt`` and ``params.steps`` (the echoed config says so), and a log is
+    one recording, so ``trials`` must be 1. Raises :class:`ConfigError`, with the config's paths,
+    when the config asks for more trials or its parameters do not accept the log's time step (an
+    explicit compliant model that is stable at 2 ms may not be at the log's step).
+    """
+    if config.trials != trajectory.trials:
+        raise ConfigError([("trials", f"got {config.trials}; a log is one recording, so trials must be "
+                            f"{trajectory.trials}")])
+    p = config.params
+    if abs(trajectory.dt - p.dt) <= 1e-9 * p.dt and trajectory.steps == p.steps:
+        return config
+    try:
+        return config.replace(params={"dt": trajectory.dt, "steps": trajectory.steps})
+    except ConfigError as e:
+        raise ConfigError([(path, f"with the log's time step dt = {trajectory.dt:g} s and {trajectory.steps} steps: "
+                            f"{msg}") for path, msg in e.errors], e.omitted) from None

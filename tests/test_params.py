@@ -91,3 +91,82 @@ def test_replace_validates() -> None:
         cfg.replace(params={"stiffness": 1e8})
     with pytest.raises(ConfigError):
         Params().replace(mass=-1.0)
+
+
+# --------------------------------------------------------------------------- hostile input
+@pytest.mark.parametrize("preset", [[], {}, ["virtual"], {"virtual": 1}])
+def test_unhashable_preset_is_a_config_error_naming_preset(preset: object) -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"preset": preset})
+    assert [p for p, _ in e.value.errors] == ["preset"]
+    assert "allowed: virtual, physical-like" in e.value.errors[0][1]
+
+
+@pytest.mark.parametrize(("data", "path"), [
+    ({"seed": 10**400}, "seed"),
+    ({"trials": -(10**400)}, "trials"),
+    ({"params": {"mass": 10**400}}, "params.mass"),
+    ({"params": {"steps": 10**400}}, "params.steps"),
+    ({"params": {"force": -(10**5000)}}, "params.force"),
+])
+def test_integers_beyond_float_range_are_out_of_range_not_an_overflow(data: dict[str, object], path: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict(data)
+    (p, msg), = e.value.errors
+    assert p == path and "digits" in msg and ("allowed range" in msg or "expected a whole number" in msg)
+    assert len(msg) < 200  # the number is described, not printed in full
+
+
+def test_big_integers_inside_the_range_are_exact() -> None:
+    assert RunConfig.from_dict({"seed": 2**63 - 1}).seed == 2**63 - 1
+    assert RunConfig.from_dict({"params": {"mass": 3, "steps": 7.0}}).params.mass == 3.0
+
+
+def test_deeply_nested_values_are_described_without_recursing() -> None:
+    deep: object = []
+    for _ in range(100_000):  # far beyond Python's recursion limit: repr() of it would raise
+        deep = [deep]
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"params": {"mass": deep}, "kalman": deep, "traces": deep, "filters": [deep]})
+    msgs = dict(e.value.errors)
+    assert msgs["params.mass"] == "expected a number, got a list of 1 item(s)"
+    assert "a list of 1 item(s)" in msgs["kalman"] and "a list of 1 item(s)" in msgs["traces"]
+    assert "expected a string, got a list of 1 item(s)" in msgs["filters[0]"]
+
+
+def test_long_strings_are_cut_in_messages() -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"preset": "x" * 1_000_000})
+    msg = e.value.errors[0][1]
+    assert "(1000000 characters)" in msg and len(msg) < 200
+
+
+def test_error_lists_are_capped_and_the_allowed_names_listed_once() -> None:
+    from csfilter.params import MAX_ERRORS
+
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"params": {f"k{i}": 1 for i in range(90_000)}})
+    errs = e.value.errors
+    assert len(errs) == MAX_ERRORS and e.value.omitted == 90_000 - MAX_ERRORS
+    assert [p for p, _ in errs] == [f"params.k{i}" for i in range(MAX_ERRORS)]
+    listing = [m for _, m in errs if "mass, dt, steps" in m]
+    assert len(listing) == 1 and errs[0][1].startswith("unknown parameter; allowed: mass, dt")
+    assert all(m == "unknown parameter (the allowed names are listed with params.k0)" for _, m in errs[1:])
+    assert str(e.value).endswith(f"and {90_000 - MAX_ERRORS} more problem(s) not listed")
+    # the same for names in a list and for top-level fields
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"filters": ["ekf", "ukf"], "a": 1, "b": 2})
+    msgs = dict(e.value.errors)
+    assert sum("sir, nipf, nspf" in m for m in msgs.values()) == 1
+    assert sum("preset, params, filters" in m for m in msgs.values()) == 1
+    assert msgs["filters[1]"] == "unknown name 'ukf' (the allowed names are listed with filters[0])"
+
+
+def test_a_string_is_not_a_list_of_filters() -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"filters": "nipf"})
+    (path, msg), = e.value.errors
+    assert path == "filters" and "expected a list of names, got the string 'nipf'" in msg and '["nipf"]' in msg
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"models": "rigid"})
+    assert e.value.errors[0][0] == "models"

@@ -121,3 +121,39 @@ def test_log_from_a_text_stream_with_comments_and_gaps() -> None:
     log = load_log(io.StringIO(text))
     assert log.dt == pytest.approx(0.01) and np.isnan(log.obs[0, 1])
     assert log.true_contact is None and log.source == "log: upload"
+
+
+@pytest.mark.parametrize("newline", ["\n", "\r\n", "\r"], ids=["LF", "CRLF", "bare CR"])
+def test_every_line_ending_reads_the_same_log(newline: str, tmp_path: Path) -> None:
+    lines = ["time,position,force,contact", "0.000,0.001,2.0,0", "0.002,0.0012,2.0,0", "0.004,0.0015,2.1,1"]
+    text = newline.join(lines) + newline
+    from_stream = load_log(io.StringIO(text))
+    path = tmp_path / "log.csv"
+    path.write_bytes(text.encode())
+    for tr in (from_stream, load_log(path)):
+        assert tr.steps == 2 and tr.dt == pytest.approx(0.002)
+        np.testing.assert_array_equal(tr.obs[0], [0.001, 0.0012, 0.0015])
+        np.testing.assert_array_equal(tr.reading[0], [2.0, 2.0, 2.1])
+        assert tr.true_contact is not None and tr.true_contact.tolist() == [False, False, True]
+
+
+def test_a_cell_longer_than_the_csv_field_limit_is_a_log_error_naming_the_line() -> None:
+    text = "time,position,force\n0,0,1\n0.002," + "1" * 200_000 + ",1\n0.004,0,1\n"
+    with pytest.raises(LogFormatError) as e:
+        load_log(io.StringIO(text))
+    assert e.value.line == 3 and "longer than 131072 characters" in str(e.value)
+
+
+def test_log_config_takes_the_logs_step_and_refuses_trials() -> None:
+    from csfilter import ConfigError, log_config
+
+    tr = load_log(io.StringIO("time,position,force\n0,0,1\n0.001,0,1\n0.002,0,1\n"))
+    cfg = log_config(RunConfig.from_dict({"filters": ["nipf"]}), tr)
+    assert (cfg.params.dt, cfg.params.steps, cfg.trials) == (pytest.approx(0.001), 2, 1)
+    with pytest.raises(ConfigError) as e:
+        log_config(RunConfig.from_dict({"trials": 3}), tr)
+    assert e.value.errors == [("trials", "got 3; a log is one recording, so trials must be 1")]
+    slow = load_log(io.StringIO("time,position,force\n0,0,1\n0.05,0,1\n0.1,0,1\n"))
+    with pytest.raises(ConfigError) as e:  # the default compliant model is unstable at a 50 ms step (hC/m ≥ 2)
+        log_config(RunConfig.from_dict({}), slow)
+    assert e.value.errors[0][0] == "params.damping" and "dt = 0.05 s" in e.value.errors[0][1]
