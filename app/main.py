@@ -9,18 +9,24 @@ works offline.
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import AsyncIterator
 from contextlib import AsyncExitStack, asynccontextmanager
 from pathlib import Path
 from typing import Any
 
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
+from fastapi import FastAPI, Request
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Route
 
 from csfilter import __version__
 
 from .api import docs, live, runs, schema
+from .security import SecuritySettings
+from .security import install as install_security
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -31,7 +37,15 @@ def plotly_js_path() -> Path:
     return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
-def create_app() -> FastAPI:
+SHUTDOWN_GRACE_S = 5.0
+"""On SIGTERM/SIGINT, requests still open after this long are cancelled (a client trickling its
+body one byte a second would otherwise hold the server up for as long as it likes)."""
+
+
+def create_app(security: SecuritySettings | None = None) -> FastAPI:
+    """The app; ``security`` (default: from ``CSFILTER_ALLOWED_*``) says which Host names and
+    browser origins it answers (:mod:`app.security`)."""
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         async with AsyncExitStack() as stack:
@@ -63,7 +77,32 @@ def create_app() -> FastAPI:
     def index() -> FileResponse:
         return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
 
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(500, _internal_error)
+    install_security(app, security if security is not None else SecuritySettings.from_env())
     return app
+
+
+async def _http_error(request: Request, exc: Exception) -> Response:
+    """FastAPI's answer, except that a 405 lists every method of the path in ``Allow`` (Starlette
+    names only those of the first route that matched it: GET and POST /api/runs are two routes)."""
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code != 405:
+        return await http_exception_handler(request, exc)
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        if isinstance(route, Route) and route.methods and route.matches(request.scope)[0] != Match.NONE:
+            methods |= route.methods
+    allow = ", ".join(sorted(methods))
+    return JSONResponse({"detail": f"method {request.method} is not allowed on {request.url.path}; allowed: {allow}"},
+                        405, headers={"Allow": allow})
+
+
+async def _internal_error(request: Request, exc: Exception) -> Response:
+    """A bug is still a bug (uvicorn logs its traceback), but the client gets the documented JSON
+    shape and ``Connection: close``, so a pooled connection is not reused after a failed answer."""
+    return JSONResponse({"detail": "internal server error (the server logged the details)"}, 500,
+                        headers={"Connection": "close"})
 
 
 def add_parser(sub: Any) -> None:
@@ -74,12 +113,25 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 in Docker)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
+                   help="also answer requests for this Host name (besides IP addresses, localhost and --host); "
+                   "'*.example.org' patterns, '*' for any; repeatable; also CSFILTER_ALLOWED_HOSTS=a,b")
+    p.add_argument("--allowed-origin", action="append", default=[], metavar="URL",
+                   help="also let pages of this origin (scheme://host[:port]) use the API and the live websocket "
+                   "from a browser, with CORS; repeatable; also CSFILTER_ALLOWED_ORIGINS=a,b")
     p.set_defaults(func=serve)
 
 
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    try:
+        security = SecuritySettings.from_env(bind_host=args.host, hosts=args.allowed_host,
+                                             origins=args.allowed_origin)
+    except ValueError as e:
+        print(f"csfilter serve: {e}", file=sys.stderr)
+        return 2
     print(f"csfilter {__version__}: dashboard at http://{args.host}:{args.port}/  (REST docs at /docs)", flush=True)
-    uvicorn.run(create_app(), host=args.host, port=args.port, log_level="info")
+    uvicorn.run(create_app(security), host=args.host, port=args.port, log_level="info",
+                timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
     return 0
