@@ -94,6 +94,7 @@ class Estimate:
     steps: int
     trials: int
     pairs: int
+    traces: str = "summary"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -133,6 +134,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
         steps=steps,
         trials=trials,
         pairs=pairs,
+        traces=config.traces,
     )
 
 
@@ -171,11 +173,14 @@ def check_limits(est: Estimate, settings: Settings) -> list[LimitError]:
         ))
     cap = min(settings.max_result_bytes, settings.store_bytes)
     if est.result_bytes > cap:
+        var = "CSFILTER_MAX_RESULT_BYTES" if settings.max_result_bytes <= settings.store_bytes else \
+            "CSFILTER_RESULT_STORE_BYTES, the whole result store"
+        fewer = {"all": "use traces 'summary' or 'none', or fewer steps or trials",
+                 "summary": "use traces 'none', or fewer steps or trials"}.get(est.traces, "use fewer trials or pairs")
         out.append(LimitError(
             ("traces",),
-            f"the result would be about {est.result_bytes / 2**20:.1f} MiB of traces; the limit is "
-            f"{cap / 2**20:.1f} MiB (CSFILTER_MAX_RESULT_BYTES): use traces 'summary' or 'none', or fewer "
-            "steps or trials",
+            f"the result would be about {est.result_bytes / 2**20:.1f} MiB; the limit is "
+            f"{cap / 2**20:.1f} MiB ({var}): {fewer}",
             cap, est.result_bytes,
         ))
     return out

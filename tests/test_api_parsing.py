@@ -3,6 +3,7 @@ content negotiation, and the work and result-size estimates behind the limits.""
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import re
 from typing import Any
@@ -66,8 +67,45 @@ def test_non_utf8_and_huge_numbers_are_422_not_500() -> None:
     with pytest.raises(ApiError) as e:
         parse_json(b'{"a": "\xff"}', [])
     assert "not UTF-8" in e.value.detail[0]["msg"]
-    assert "invalid JSON" in _errors('{"seed": ' + "9" * 5000 + "}")[0]["msg"]
-    assert "invalid JSON" in _errors("[" * 100_000 + "]" * 100_000)[0]["msg"]
+    (long,) = _errors('{"params": {"seed": ' + "9" * 5001 + "}}")
+    assert long["field"] == "params.seed" and long["msg"] == ("an integer of 5001 digits is too long to read "
+                                                              "(at most 4300 digits)")
+    assert "set_int_max_str_digits" not in str(long)
+    (deep,) = _errors("[" * 100_000 + "]" * 100_000)
+    assert deep["msg"].startswith("invalid JSON: nested too deeply") and deep["type"] == "json_too_deep"
+
+
+def test_nesting_deeper_than_the_limit_is_named_where_it_goes_too_deep() -> None:
+    from app.api.runs import MAX_DEPTH
+
+    for depth in (MAX_DEPTH + 1, 500, 980):  # 500-980 pass json.loads and broke the old recursive walk
+        body = '{"params": {"mass": ' + "[" * depth + "]" * depth + "}}"
+        # on a fresh thread (as the server parses large bodies), so json.loads starts from an empty stack
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            (e,) = pool.submit(_errors, body).result()
+        assert e["type"] == "json_too_deep" and f"deeper than {MAX_DEPTH} levels" in e["msg"]
+        assert e["loc"] == ["body", "params", "mass", *[0] * (MAX_DEPTH - 2)]
+    nested = '{"params": {"mass": ' + "[" * (MAX_DEPTH - 2) + "]" * (MAX_DEPTH - 2) + "}}"
+    assert parse_json(nested, [])["params"]["mass"]  # at the limit: read, left to the validation
+
+
+def test_lone_surrogates_in_keys_and_strings_are_named_with_an_encodable_path() -> None:
+    errs = _errors('{"\\ud800": 1, "params": {"mass": "a\\udfffb", "ok\\udbff": 2}, "filters": ["\\ud83d"]}')
+    by_field = {e["field"]: e for e in errs}
+    assert set(by_field) == {"\\ud800", "params.mass", "params.ok\\udbff", "filters[0]"}, by_field
+    assert all("lone UTF-16 surrogate" in e["msg"] for e in errs)
+    json.dumps(errs, ensure_ascii=False).encode("utf-8")  # the answer can be encoded
+    # a proper pair (an astral character written as two escapes) is text, not an error
+    assert parse_json('{"k": "\\ud83d\\ude00"}', []) == {"k": "\U0001F600"}
+
+
+def test_problem_lists_are_capped_with_a_count() -> None:
+    from csfilter.params import MAX_ERRORS
+
+    errs = _errors("{" + ", ".join(f'"k": NaN' for _ in range(5000)) + "}")
+    assert len(errs) == MAX_ERRORS + 1
+    assert errs[-1]["type"] == "too_many_errors" and errs[-1]["count"] == 5000 - MAX_ERRORS
+    assert f"{5000 - MAX_ERRORS} more problem(s)" in errs[-1]["msg"]
 
 
 def test_paths_round_trip_between_config_errors_and_locations() -> None:
@@ -80,6 +118,9 @@ def test_paths_round_trip_between_config_errors_and_locations() -> None:
     (None, "json"), ("*/*", "json"), ("application/json", "json"), ("text/csv", "csv"),
     ("text/csv, application/json;q=0.5", "csv"), ("application/json;q=0.4, text/csv;q=0.9", "csv"),
     ("text/*", "csv"), ("text/csv;q=0, */*", "json"), ("image/png", None), ("text/html, */*;q=0.1", "json"),
+    # a malformed q-value is ignored (as if absent), not read as q=0 (which gave 406)
+    ("text/csv;q=high", "csv"), ("application/json;q=", "json"), ("text/csv;q=2, application/json;q=0.5", "csv"),
+    ("application/json;q=nan", "json"), ("text/csv; Q=0.3, application/json;q=0.2", "csv"),
 ])
 def test_accept_negotiation(accept: str | None, fmt: str | None) -> None:
     assert _negotiate(accept) == fmt
@@ -125,3 +166,23 @@ def test_the_body_schema_is_generated_from_the_parameter_schema() -> None:
     assert schema["additionalProperties"] is False
     # every documented top-level field is one RunConfig accepts, and nothing else
     assert set(schema["properties"]) == set(RunConfig().to_dict())
+
+
+@pytest.mark.parametrize(("traces", "remedy"), [
+    ("all", "use traces 'summary' or 'none', or fewer steps or trials"),
+    ("summary", "use traces 'none', or fewer steps or trials"),
+    ("none", "use fewer trials or pairs"),
+])
+def test_result_size_message_suggests_only_what_is_not_already_set(traces: str, remedy: str) -> None:
+    est = estimate(RunConfig.from_dict({"trials": 50, "traces": traces, "params": {"steps": 1000}}))
+    (err,) = check_limits(est, Settings(max_result_bytes=4096))
+    assert err.msg.endswith(remedy) and "(CSFILTER_MAX_RESULT_BYTES)" in err.msg, err.msg
+    if traces != "all":
+        assert "'summary' or" not in err.msg
+
+
+def test_result_size_message_names_the_store_when_the_store_is_the_binding_limit() -> None:
+    est = estimate(RunConfig.from_dict({"trials": 50, "params": {"steps": 1000}}))
+    (err,) = check_limits(est, Settings(max_result_bytes=1 << 30, store_bytes=4096))
+    assert "CSFILTER_RESULT_STORE_BYTES" in err.msg and "CSFILTER_MAX_RESULT_BYTES" not in err.msg
+    assert err.limit == 4096

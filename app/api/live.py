@@ -57,6 +57,10 @@ def _manager(request: Request | WebSocket) -> SessionManager:
     return m
 
 
+_NO_SESSION: dict[int | str, dict[str, Any]] = {404: {"description": "No such live session (closed tabs are dropped).",
+                                                    "content": {"application/json": {"example": {"detail": "no live session 'x'"}}}}}
+
+
 def _session(request: Request, sid: str) -> LiveSession:
     sess = _manager(request).get(sid)
     if sess is None:
@@ -114,25 +118,25 @@ def list_sessions(request: Request) -> dict[str, Any]:
             "sessions": [s.describe() for s in m.sessions.values()]}
 
 
-@router.get("/api/live/sessions/{sid}", summary="One live session")
+@router.get("/api/live/sessions/{sid}", summary="One live session", responses=_NO_SESSION)
 def get_session(request: Request, sid: str) -> dict[str, Any]:
     return _session(request, sid).describe()
 
 
-@router.get("/api/live/sessions/{sid}/config", summary="The session's run config (for csfilter run / POST /api/runs)")
+@router.get("/api/live/sessions/{sid}/config", summary="The session's run config (for csfilter run / POST /api/runs)", responses=_NO_SESSION)
 def session_config(request: Request, sid: str) -> JSONResponse:
     cfg = _session(request, sid).config
     return JSONResponse(cfg.to_dict(), headers={"Content-Disposition": f'inline; filename="csfilter-config-seed{cfg.seed}.json"'})
 
 
-@router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON")
+@router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON", responses=_NO_SESSION)
 async def session_result_json(request: Request, sid: str) -> JSONResponse:
     cfg = _session(request, sid).config
     result = await run_in_threadpool(run_config, cfg)
     return JSONResponse(result.to_json(), headers={"Content-Disposition": f'attachment; filename="csfilter-run-seed{cfg.seed}.json"'})
 
 
-@router.get("/api/live/sessions/{sid}/result.csv", summary="The session's settings run to the end, per-step CSV")
+@router.get("/api/live/sessions/{sid}/result.csv", summary="The session's settings run to the end, per-step CSV", responses=_NO_SESSION)
 async def session_result_csv(request: Request, sid: str) -> Response:
     cfg = _session(request, sid).config
     result = await run_in_threadpool(run_config, cfg)

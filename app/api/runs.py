@@ -27,6 +27,7 @@ import asyncio
 import dataclasses
 import io
 import json
+import logging
 import math
 import re
 from collections.abc import AsyncIterator
@@ -37,16 +38,28 @@ from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
-from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
-from csfilter.scenario import LogFormatError, Trajectory, load_log
+from csfilter.params import (
+    FILTER_NAMES,
+    MAX_ERRORS,
+    MODEL_NAMES,
+    PRESETS,
+    SCHEMA,
+    TRACE_LEVELS,
+    ConfigError,
+    RunConfig,
+)
+from csfilter.scenario import LogFormatError, Trajectory, load_log, log_config
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
+from ..security import unsupported_media_type
 from ..settings import Settings
 
 __all__ = ["lifespan", "router"]
 
 router = APIRouter(tags=["runs"])
+log = logging.getLogger("csfilter.api")
 
 
 @asynccontextmanager
@@ -104,13 +117,31 @@ def _loc(path: str) -> list[str | int]:
 
 
 def _config_errors(e: ConfigError, prefix: list[str | int]) -> ApiError:
-    return ApiError(422, [_item([*prefix, *_loc(path)], msg, type="config") for path, msg in e.errors])
+    items = [_item([*prefix, *_loc(path)], msg, type="config") for path, msg in e.errors]
+    if e.omitted:
+        items.append(_more(prefix, e.omitted))
+    return ApiError(422, items)
 
 
 # --------------------------------------------------------------------------- body parsing
-class _NonFinite:
-    def __init__(self, text: str):
-        self.text = text
+MAX_DEPTH = 64
+"""Deepest nesting a body may have. A run config nests two levels (``params`` → a value); a
+much deeper body is refused with the path where it goes too deep, and checked without recursion."""
+MAX_INT_DIGITS = 4300
+"""Longest integer read (Python's own limit for turning text into an int, a guard against the
+quadratic cost of converting longer ones). Every integer of the config is far shorter."""
+INLINE_BYTES = 16 << 10
+"""Bodies larger than this are parsed and validated on a worker thread, not on the event loop."""
+
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+class _Invalid:
+    """A JSON value the strict parser refuses; the walk reports it with its path."""
+
+    def __init__(self, msg: str, type: str):
+        self.msg = msg
+        self.type = type
 
 
 class _Object(dict[str, Any]):
@@ -127,42 +158,105 @@ def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
     return obj
 
 
-def _float(text: str) -> float | _NonFinite:
+def _float(text: str) -> float | _Invalid:
     value = float(text)
-    return value if math.isfinite(value) else _NonFinite(text)
+    if math.isfinite(value):
+        return value
+    return _Invalid(f"{text[:40]}{'…' if len(text) > 40 else ''} is not allowed: JSON numbers must be finite "
+                    "(this one overflows to infinity)", "finite_number")
+
+
+def _int(text: str) -> int | _Invalid:
+    digits = len(text) - text.startswith("-")
+    if digits > MAX_INT_DIGITS:
+        return _Invalid(f"an integer of {digits} digits is too long to read (at most {MAX_INT_DIGITS} digits)",
+                        "number_too_long")
+    return int(text)
+
+
+def _constant(text: str) -> _Invalid:
+    return _Invalid(f"{text} is not allowed: JSON numbers must be finite", "finite_number")
+
+
+def _printable(key: str) -> str:
+    """``key`` with lone surrogates written as ``\\udXXX`` (they cannot be encoded in an answer)."""
+    return key.encode("utf-8", "backslashreplace").decode("utf-8") if _SURROGATE.search(key) else key
 
 
 def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
-    """Strict JSON: NaN, ±Infinity, overflowing numbers and duplicate keys are errors with their path."""
+    """Strict JSON: NaN, ±Infinity, overflowing numbers, integers of more than ``MAX_INT_DIGITS``
+    digits, duplicate keys, lone UTF-16 surrogates (in keys or strings) and nesting deeper than
+    ``MAX_DEPTH`` are errors with their path (at most ``MAX_ERRORS`` listed, the rest counted)."""
     try:
         text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
-        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})")]) from None
+        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})",
+                                   type="json_invalid")]) from None
     try:
-        obj = json.loads(text, parse_constant=_NonFinite, parse_float=_float, object_pairs_hook=_pairs)
+        obj = json.loads(text, parse_constant=_constant, parse_float=_float, parse_int=_int,
+                         object_pairs_hook=_pairs)
     except json.JSONDecodeError as e:
         raise ApiError(422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
                                    type="json_invalid")]) from None
-    except (ValueError, RecursionError) as e:  # e.g. an integer with thousands of digits, deep nesting
-        raise ApiError(422, [_item(prefix, f"invalid JSON: {e}", type="json_invalid")]) from None
-    problems: list[dict[str, Any]] = []
-
-    def walk(v: Any, loc: list[str | int]) -> Any:
-        if isinstance(v, _NonFinite):
-            problems.append(_item(loc, f"{v.text} is not allowed: JSON numbers must be finite", type="finite_number"))
-            return None
-        if isinstance(v, dict):
-            for k in getattr(v, "duplicates", []):
-                problems.append(_item([*loc, k], "duplicate key", type="duplicate_key"))
-            return {k: walk(x, [*loc, k]) for k, x in v.items()}
-        if isinstance(v, list):
-            return [walk(x, [*loc, i]) for i, x in enumerate(v)]
-        return v
-
-    out = walk(obj, prefix)
+    except RecursionError:
+        raise ApiError(422, [_item(prefix, f"invalid JSON: nested too deeply to read (a body may nest at most "
+                                   f"{MAX_DEPTH} levels)", type="json_too_deep")]) from None
+    problems = _problems(obj, prefix)
     if problems:
         raise ApiError(422, problems)
-    return out
+    return obj
+
+
+def _problems(obj: Any, prefix: list[str | int]) -> list[dict[str, Any]]:
+    """Every refused value of a parsed body, in document order, without recursion: a node is
+    ``(parent node, key)``, so a path is only built for a value that is reported."""
+    problems: list[dict[str, Any]] = []
+    omitted = 0
+
+    def report(node: Any, msg: str, type: str) -> None:
+        nonlocal omitted
+        if len(problems) >= MAX_ERRORS:
+            omitted += 1
+            return
+        loc: list[str | int] = []
+        while node is not None:
+            node, key = node
+            loc.append(key)
+        problems.append(_item([*prefix, *reversed(loc)], msg, type=type))
+
+    stack: list[tuple[Any, Any, int]] = [(obj, None, 0)]
+    while stack:
+        v, node, depth = stack.pop()
+        if isinstance(v, _Invalid):
+            report(node, v.msg, v.type)
+        elif isinstance(v, str):
+            if _SURROGATE.search(v):
+                report(node, "the string holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode "
+                       "text", "unicode")
+        elif isinstance(v, (dict, list)) and depth >= MAX_DEPTH:
+            report(node, f"nested deeper than {MAX_DEPTH} levels; a run config nests at most 2 (params → a value)",
+                   "json_too_deep")
+        elif isinstance(v, dict):
+            children: list[tuple[Any, Any, int]] = []
+            for k in getattr(v, "duplicates", ()):
+                report((node, _printable(k)), "duplicate key", "duplicate_key")
+            for k, x in v.items():
+                if _SURROGATE.search(k):
+                    report((node, _printable(k)), "the key holds a lone UTF-16 surrogate (\\ud800–\\udfff), "
+                           "which is not Unicode text", "unicode")
+                else:
+                    children.append((x, (node, k), depth + 1))
+            stack.extend(reversed(children))
+        elif isinstance(v, list):
+            stack.extend((v[i], (node, i), depth + 1) for i in range(len(v) - 1, -1, -1))
+    if omitted:
+        problems.append(_more(prefix, omitted))
+    return problems
+
+
+def _more(prefix: list[str | int], omitted: int) -> dict[str, Any]:
+    return _item(prefix, f"{omitted} more problem(s) not listed (only the first {MAX_ERRORS} are)",
+                 type="too_many_errors", count=omitted)
 
 
 async def read_body(request: Request, limit: int, what: str) -> bytes:
@@ -174,15 +268,25 @@ async def read_body(request: Request, limit: int, what: str) -> bytes:
         raise _too_large(what, limit, int(declared))
     buf = bytearray()
     total = 0
-    async for chunk in request.stream():
-        total += len(chunk)
-        if total <= limit:
-            buf += chunk
-        elif total > drain_cap:
-            break
+    try:
+        async for chunk in request.stream():
+            total += len(chunk)
+            if total <= limit:
+                buf += chunk
+            elif total > drain_cap:
+                break
+    except ClientDisconnect:
+        raise _Gone(total) from None
     if total > limit:
         raise _too_large(what, limit, int(declared) if declared and declared.isdigit() else total)
     return bytes(buf)
+
+
+class _Gone(Exception):
+    """The client went away before its body was read: there is no one to answer."""
+
+    def __init__(self, received: int):
+        self.received = received
 
 
 def _too_large(what: str, limit: int, value: int) -> ApiError:
@@ -194,21 +298,23 @@ def _too_large(what: str, limit: int, value: int) -> ApiError:
 
 
 async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[Any, Trajectory]:
-    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional)."""
+    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional), each once."""
     request._body = raw  # the limit was enforced while reading; let starlette parse from memory
     try:
         form = await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
     except StarletteHTTPException as e:
         raise ApiError(422, [_item([], f"malformed multipart body: {e.detail}", type="multipart")]) from None
-    errors = [_item([k], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
-                    type="unknown_field") for k in form if k not in ("log", "config")]
+    errors = [_item([_printable(k)], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
+                    type="unknown_field") for k in dict.fromkeys(form.keys()) if k not in ("log", "config")]
+    errors += [_item([k], f"{n} '{k}' parts; send it once", type="duplicate_field")
+               for k in ("log", "config") if (n := len(form.getlist(k))) > 1]
     if errors:
         raise ApiError(422, errors)
     data: Any = {}
     if "config" in form:
         cfg = form["config"]
         text = await cfg.read() if isinstance(cfg, UploadFile) else cfg
-        data = parse_json(text, ["config"])
+        data = await _off_loop(len(text), parse_json, text, ["config"])
     log = form.get("log")
     if log is None:
         raise ApiError(422, [_item(["log"], "missing: upload the CSV log as the form field 'log'", type="missing")])
@@ -226,6 +332,24 @@ async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tupl
     return data, dataclasses.replace(traj, source=f"log: {name}")
 
 
+async def _off_loop(size: int, fn: Any, *args: Any) -> Any:
+    """``fn(*args)`` on a worker thread when the input is large (its work grows with it), inline when small."""
+    if size > INLINE_BYTES:
+        return await asyncio.to_thread(fn, *args)
+    return fn(*args)
+
+
+def _validated(data: Any, prefix: list[str | int]) -> RunConfig:
+    try:
+        return RunConfig.from_dict(data)
+    except ConfigError as e:
+        raise _config_errors(e, prefix) from None
+
+
+def _json_config(raw: bytes) -> RunConfig:
+    return _validated(parse_json(raw, []), [])
+
+
 def _safe_name(filename: str | None) -> str:
     base = re.split(r"[\\/]", filename or "upload")[-1]
     return re.sub(r"[^\w.\- ]", "_", base)[:100] or "upload"
@@ -234,16 +358,10 @@ def _safe_name(filename: str | None) -> str:
 def _log_config(cfg: RunConfig, traj: Trajectory) -> RunConfig:
     """The config as the engine runs it on ``traj`` (one trial; the log's time step and length),
     validated here so that a log the parameters cannot take is a 422, not a failed job."""
-    if cfg.trials != 1:
-        raise ApiError(422, [_item(["config", "trials"], f"got {cfg.trials}; a log is one recording, so trials "
-                                   "must be 1", type="config")])
-    if abs(traj.dt - cfg.params.dt) <= 1e-9 * cfg.params.dt and traj.steps == cfg.params.steps:
-        return cfg
     try:
-        return cfg.replace(params={"dt": traj.dt, "steps": traj.steps})
+        return log_config(cfg, traj)
     except ConfigError as e:
-        raise ApiError(422, [_item(["config", *_loc(p)], f"with the log's time step dt = {traj.dt:g} s and "
-                                   f"{traj.steps} steps: {m}", type="config") for p, m in e.errors]) from None
+        raise _config_errors(e, ["config"]) from None
 
 
 # --------------------------------------------------------------------------- OpenAPI
@@ -385,11 +503,17 @@ _POST_OPENAPI: dict[str, Any] = {
         413: _json([{"loc": ["body"], "field": "", "msg": "the request body is 20971520 bytes; the limit for a "
                      "multipart upload is 16777216 bytes (CSFILTER_MAX_UPLOAD_BYTES)", "type": "body_too_large",
                      "limit": 16777216, "value": 20971520}], "Body or upload too large."),
+        403: _json("cross-origin POST request refused: Origin 'https://elsewhere.example' is not this server's own; "
+                   "…", "Sent by a page of another site (see app.security); scripts send no Origin."),
+        409: _json({**_EXAMPLE_STATUS, "status": "cancelled", "reason": "cancelled at step 120 of 300"},
+                   "Small run cancelled (DELETE) while the request waited for it: its final status."),
         415: _json("unsupported Content-Type 'text/plain': …", "Neither JSON nor multipart."),
         422: {"description": "Invalid config, log or over a per-request limit; each item names the field "
               "(loc/field) or the log line.", "content": {"application/json": {"examples": _ERR_422}}},
         429: _json("the server's work budget is 2e+10 particle-steps …; retry later",
                    "Server-wide budget or queue full (Retry-After header)."),
+        500: _json({"detail": "the run failed: the worker process exited with code -9", "id": _EXAMPLE_STATUS["id"]},
+                   "Small run that failed in its worker (the reason; its status stays at GET /api/runs/{id})."),
     },
 )
 async def submit_run(
@@ -403,23 +527,19 @@ async def submit_run(
     larger ones 202 with the run id."""
     settings = manager.settings
     try:
-        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
         trajectory: Trajectory | None = None
         if ctype == "multipart/form-data":
             raw = await read_body(request, settings.max_upload_bytes, "upload")
             data, trajectory = await parse_upload(request, raw, settings)
             prefix: list[str | int] = ["config"]
-        elif ctype in ("application/json", "") or ctype.endswith("+json"):
+            cfg = await _off_loop(len(raw), _validated, data, prefix)
+        elif ctype == "application/json":
             raw = await read_body(request, settings.max_body_bytes, "json")
-            data = parse_json(raw, [])
             prefix = []
+            cfg = await _off_loop(len(raw), _json_config, raw)
         else:
-            raise ApiError(415, f"unsupported Content-Type {ctype!r}: send application/json (a RunConfig) or "
-                           "multipart/form-data (a 'log' CSV file and an optional 'config' JSON field)")
-        try:
-            cfg = RunConfig.from_dict(data)
-        except ConfigError as e:
-            raise _config_errors(e, prefix) from None
+            raise ApiError(415, unsupported_media_type(ctype))
         if trajectory is not None:
             cfg = _log_config(cfg, trajectory)
             est = estimate(cfg, trajectory.steps, trajectory.trials)
@@ -437,6 +557,9 @@ async def submit_run(
             raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
     except ApiError as e:
         return error_response(e)
+    except _Gone as e:
+        log.info("POST /api/runs: the client disconnected after sending %d bytes of its body", e.received)
+        return Response(status_code=400)  # nobody reads it
     links = {"Location": f"/api/runs/{job.id}", "X-Run-Id": job.id}
     if small and await manager.wait(job, settings.sync_timeout_s):
         body, _ = manager.result(job)
@@ -565,8 +688,14 @@ def _unknown(run_id: str) -> ApiError:
                     "CSFILTER_MAX_RUNS runs)")
 
 
+_QVALUE = re.compile(r"^(?:0(?:\.\d{0,3})?|1(?:\.0{0,3})?)$")
+
+
 def _negotiate(accept: str | None) -> str | None:
-    """json or csv from an Accept header (q-values honoured; JSON when absent or */*)."""
+    """json or csv from an Accept header (q-values honoured; JSON when absent or */*).
+
+    A malformed q-value (``q=high``, ``q=2``) is ignored, as if absent (RFC 9110 allows 0–1 with
+    three decimals): a client's typo must not turn an available format into a 406."""
     if not accept:
         return "json"
     best: tuple[float, int, str] | None = None
@@ -574,11 +703,9 @@ def _negotiate(accept: str | None) -> str | None:
         fields = [f.strip() for f in part.split(";")]
         mtype, q = fields[0].lower(), 1.0
         for f in fields[1:]:
-            if f.startswith("q="):
-                try:
-                    q = float(f[2:])
-                except ValueError:
-                    q = 0.0
+            name, _, value = f.partition("=")
+            if name.strip().lower() == "q" and _QVALUE.match(value.strip()):
+                q = float(value)
         fmt = {"application/json": "json", "text/csv": "csv", "application/*": "json", "text/*": "csv",
                "*/*": "json"}.get(mtype)
         if fmt is None or q <= 0:
