@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -81,12 +82,22 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The config dict: file, then flags."""
     data: dict[str, Any] = {}
     if args.config is not None:
+        problem = _unreadable(args.config)
+        if problem:
+            raise ConfigError([("", f"config file {problem}")])
         try:
-            data = json.loads(args.config.read_text())
-        except FileNotFoundError:
-            raise ConfigError([("", f"config file {args.config} not found")]) from None
+            data = json.loads(args.config.read_text(encoding="utf-8-sig"))
+        except OSError as e:
+            raise ConfigError([("", f"config file {args.config}: {e.strerror or e}")]) from None
+        except UnicodeDecodeError as e:
+            raise ConfigError([("", f"{args.config} is not UTF-8 text ({e.reason} at byte {e.start})")]) from None
         except json.JSONDecodeError as e:
             raise ConfigError([("", f"{args.config} is not valid JSON: {e}")]) from None
+        except RecursionError:
+            raise ConfigError([("", f"{args.config} is not valid JSON: nested too deeply to read")]) from None
+        except ValueError:  # an integer of more digits than Python converts
+            raise ConfigError([("", f"{args.config} is not valid JSON: it holds an integer too long to read "
+                                "(more than 4300 digits)")]) from None
         if not isinstance(data, dict):
             raise ConfigError([("", f"{args.config} must hold a JSON object")])
     for key in ("preset", "trials", "seed", "traces"):
@@ -135,12 +146,59 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _unreadable(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file, or None."""
+    if not path.exists():
+        return f"{path} not found"
+    if path.is_dir():
+        return f"{path} is a folder, not a file"
+    return None
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why a file cannot be written at ``path``, or None (checked before a run, not after it)."""
+    if path.is_dir():
+        return f"{path} is a folder; give a file name"
+    folder = path.parent
+    if not folder.exists():
+        return f"the folder {folder} does not exist (create it first)"
+    if not folder.is_dir():
+        return f"{folder} is not a folder"
+    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        return f"{path} cannot be written (permission denied)"
+    return None
+
+
+class PathError(ValueError):
+    """A file given on the command line cannot be read or written."""
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    problems = []
+    if args.log is not None and (why := _unreadable(args.log)):
+        problems.append(f"--log: log file {why}")
+    if args.out != "-" and (why := _unwritable(Path(args.out))):
+        problems.append(f"--out: {why}")
+    if args.csv is not None and (why := _unwritable(args.csv)):
+        problems.append(f"--csv: {why}")
+    if problems:
+        raise PathError("; ".join(problems))
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import Session
-    from .scenario import TrajectoryScenario, load_log
+    from .scenario import TrajectoryScenario, load_log, log_config
 
+    _check_paths(args)
     cfg = RunConfig.from_dict(config_from_args(args))
-    scenario = TrajectoryScenario(load_log(args.log)) if args.log is not None else None
+    scenario = None
+    if args.log is not None:
+        try:
+            trajectory = load_log(args.log)
+        except OSError as e:
+            raise PathError(f"--log: cannot read {args.log}: {e.strerror or e}") from None
+        cfg = log_config(cfg, trajectory)
+        scenario = TrajectoryScenario(trajectory)
     session = Session(cfg, scenario)
     work = session.trials * session.steps * len(session.filters) * cfg.params.particles
     progress = _Progress(not args.quiet and work > 2e7)
@@ -225,11 +283,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print("csfilter: invalid configuration:", file=sys.stderr)
         for path, msg in e.errors:
-            print(f"  {path or '(config)'}: {msg}", file=sys.stderr)
+            # a key may hold a lone surrogate ("\\ud800" in the file), which no stream can encode
+            line = f"  {path or '(config)'}: {msg}".encode("utf-8", "backslashreplace").decode("utf-8")
+            print(line, file=sys.stderr)
+        if e.omitted:
+            print(f"  … and {e.omitted} more problem(s) not listed", file=sys.stderr)
         return 2
-    except ValueError as e:  # e.g. LogFormatError
+    except ValueError as e:  # a LogFormatError, a PathError
         print(f"csfilter: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # e.g. the disk filled up while writing the result
+        print(f"csfilter: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\ncsfilter: interrupted", file=sys.stderr)
         return 130

@@ -102,7 +102,7 @@ def test_lone_surrogates_in_keys_and_strings_are_named_with_an_encodable_path() 
 def test_problem_lists_are_capped_with_a_count() -> None:
     from csfilter.params import MAX_ERRORS
 
-    errs = _errors("{" + ", ".join(f'"k": NaN' for _ in range(5000)) + "}")
+    errs = _errors('{"params": [' + ", ".join(['NaN'] * 5000) + "]}")
     assert len(errs) == MAX_ERRORS + 1
     assert errs[-1]["type"] == "too_many_errors" and errs[-1]["count"] == 5000 - MAX_ERRORS
     assert f"{5000 - MAX_ERRORS} more problem(s)" in errs[-1]["msg"]

@@ -75,3 +75,82 @@ def test_schema_command_prints_every_parameter() -> None:
 def test_non_numeric_flags_are_rejected_by_argparse(flag: str) -> None:
     proc = _run("run", flag, "many")
     assert proc.returncode == 2 and "invalid int value" in proc.stderr
+
+
+# --------------------------------------------------------------------------- hostile input, as a new user
+DEEP = '{"params": {"mass": ' + "[" * 700 + "]" * 700 + "}}"
+HOSTILE_CONFIGS = [
+    # (case, config file text, text the message must hold)
+    ("unhashable preset", '{"preset": []}', "preset: got a list of 0 item(s); allowed: virtual, physical-like"),
+    ("integer beyond float range", '{"seed": 1' + "0" * 400 + "}", "seed: got 10000000000000000000… (an integer of 401"),
+    ("deep nesting in params", DEEP, "params.mass: expected a number, got a list of 1 item(s)"),
+    ("nesting too deep to read", "[" * 100_000 + "]" * 100_000, "nested too deeply to read"),
+    ("lone surrogate key", '{"\\ud800": 1}', "unknown field; allowed: preset, params"),
+    ("integer of 5001 digits", '{"seed": ' + "1" * 5001 + "}", "integer too long to read"),
+    ("filters as a string", '{"filters": "nipf"}', "filters: expected a list of names, got the string 'nipf'"),
+]
+
+
+@pytest.mark.parametrize(("case", "text", "message"), HOSTILE_CONFIGS, ids=[c[0] for c in HOSTILE_CONFIGS])
+def test_hostile_config_files_exit_2_with_a_message(case: str, text: str, message: str, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    from csfilter.cli import main
+
+    (tmp_path / "config.json").write_text(text)
+    out = tmp_path / "out.json"
+    assert main(["run", str(tmp_path / "config.json"), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert not out.exists()
+
+
+def _long_run(tmp_path: Path) -> list[str]:
+    """A config that computes for seconds (4e7 particle-steps) and would print progress lines."""
+    (tmp_path / "long.json").write_text(json.dumps({"filters": ["nipf"], "models": ["rigid"], "trials": 40,
+                                                    "params": {"steps": 5000, "particles": 200}}))
+    return ["run", str(tmp_path / "long.json")]
+
+
+def test_paths_are_checked_before_the_run_exit_2_no_traceback(tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from csfilter.cli import main
+
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "log.csv").write_text("time,position,force\n0,0,1\n0.002,0,1\n")
+    cases = [
+        (["run", "--log", str(tmp_path / "missing.csv")], "--log: log file", "not found"),
+        (["run", "--log", str(tmp_path / "folder")], "--log: log file", "is a folder"),
+        (["run", str(tmp_path / "folder")], "config file", "is a folder"),
+        ([*_long_run(tmp_path), "--out", str(tmp_path / "no" / "such" / "r.json")], "--out: the folder", "does not exist"),
+        ([*_long_run(tmp_path), "--out", str(tmp_path / "folder")], "--out:", "is a folder"),
+        ([*_long_run(tmp_path), "--out", str(tmp_path / "r.json"), "--csv", str(tmp_path / "none" / "t.csv")],
+         "--csv: the folder", "does not exist"),
+    ]
+    for argv, where, what in cases:
+        assert main(argv) == 2, argv  # in this process: an exception escaping main() would fail the test
+        err = capsys.readouterr().err
+        assert where in err and what in err and "progress" not in err, (argv, err)  # no run began
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_a_log_run_with_trials_is_refused_like_rest(tmp_path: Path) -> None:
+    (tmp_path / "log.csv").write_text("time,position,force\n0,0,1\n0.002,0,1\n0.004,0.0001,1\n")
+    proc = _run("run", "--log", str(tmp_path / "log.csv"), "--trials", "3", "--out", str(tmp_path / "r.json"))
+    assert proc.returncode == 2 and "trials: got 3; a log is one recording, so trials must be 1" in proc.stderr
+    assert not (tmp_path / "r.json").exists()
+    proc = _run("run", "--log", str(tmp_path / "log.csv"), "--filters", "nipf", "--out", str(tmp_path / "r.json"))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert doc["config"]["trials"] == 1 and doc["scenario"]["trials"] == 1 and doc["scenario"]["steps"] == 2
+
+
+def test_a_bare_cr_log_and_an_over_long_cell(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from csfilter.cli import main
+
+    (tmp_path / "cr.csv").write_bytes(b"time,position,force\r0,0,1\r0.002,0,1\r0.004,0.0001,1\r")
+    assert main(["run", "--log", str(tmp_path / "cr.csv"), "--filters", "nipf", "--quiet",
+                 "--out", str(tmp_path / "r.json")]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["scenario"]["steps"] == 2
+    (tmp_path / "long.csv").write_text("time,position,force\n0,0,1\n0.002," + "9" * 200_000 + ",1\n")
+    assert main(["run", "--log", str(tmp_path / "long.csv"), "--quiet", "--out", str(tmp_path / "x.json")]) == 2
+    assert "line 3: a value is longer than 131072 characters" in capsys.readouterr().err
