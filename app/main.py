@@ -37,7 +37,7 @@ def plotly_js_path() -> Path:
     return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
-SHUTDOWN_GRACE_S = 5.0
+SHUTDOWN_GRACE_S = 5
 """On SIGTERM/SIGINT, requests still open after this long are cancelled (a client trickling its
 body one byte a second would otherwise hold the server up for as long as it likes)."""
 

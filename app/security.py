@@ -38,6 +38,7 @@ from starlette.datastructures import Headers
 from starlette.middleware.cors import CORSMiddleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.responses import JSONResponse
+from starlette.routing import Match, Route
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 __all__ = ["BODY_TYPES", "SecuritySettings", "install", "unsupported_media_type"]
@@ -225,12 +226,20 @@ class ContentTypeCheck:
         self.app = app
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and scope["method"] in _WITH_BODY:
+        if scope["type"] == "http" and scope["method"] in _WITH_BODY and _routed(scope):
             ctype = Headers(scope=scope).get("content-type", "").split(";")[0].strip().lower()
             if ctype not in BODY_TYPES:
                 await _refuse(scope, receive, send, 415, unsupported_media_type(ctype))
                 return
         await self.app(scope, receive, send)
+
+
+def _routed(scope: Scope) -> bool:
+    """Some route takes this method on this path (else the router's 404 or 405 is the right answer)."""
+    router = getattr(scope.get("app"), "router", None)
+    if router is None:
+        return True
+    return any(route.matches(scope)[0] == Match.FULL for route in router.routes if isinstance(route, Route))
 
 
 def install(app: Any, settings: SecuritySettings) -> None:

@@ -45,6 +45,9 @@ RESAMPLING_SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial"
 
 MAX_ERRORS = 50
 """At most this many problems are listed in a :class:`ConfigError`; the rest are counted."""
+UNLISTED = ("", "")
+"""Appended instead of a problem once :data:`MAX_ERRORS` are listed: counted, never formatted
+(a body can hold a hundred thousand bad items; describing each would cost more than reading it)."""
 
 
 class ConfigError(ValueError):
@@ -260,7 +263,6 @@ class Params:
         values = dataclasses.asdict(base) if base is not None else {}
         specs = _SPECS_BY_NAME
         unknown = _Listed("unknown parameter", list(specs))
-        omitted = 0
         for key, raw in data.items():
             spec = specs.get(key) if isinstance(key, str) else None
             if spec is not None:
@@ -268,14 +270,14 @@ class Params:
                 if msg is None:
                     values[key] = value
                     continue
-            if len(errors) >= MAX_ERRORS:  # past the listed ones, only count (bounded work per key)
-                omitted += 1
+            if len(errors) >= MAX_ERRORS:
+                errors.append(UNLISTED)
             elif spec is None:
                 errors.append((f"{path}.{key}", unknown(f"{path}.{key}")))
             else:
                 errors.append((f"{path}.{key}", msg or ""))
         if errors:
-            raise ConfigError(errors, omitted)
+            raise ConfigError(errors)
         params = cls(**values)
         problems = stability_problems(params)
         if problems:
@@ -392,7 +394,7 @@ class RunConfig:
         unknown = _Listed("unknown field", _RUN_KEYS)
         for key in data:
             if key not in _RUN_KEYS:
-                errors.append((str(key), unknown(str(key))))
+                errors.append((str(key), unknown(str(key))) if len(errors) < MAX_ERRORS else UNLISTED)
         preset = data.get("preset", "virtual")
         if not isinstance(preset, str) or preset not in PRESETS:
             errors.append(("preset", f"got {describe_value(preset)}; allowed: {', '.join(PRESETS)}"))
@@ -456,7 +458,9 @@ def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tupl
     unknown = _Listed("unknown name", allowed)
     out: list[str] = []
     for i, v in enumerate(value):
-        if not isinstance(v, str) or v not in allowed:
+        if (not isinstance(v, str) or v not in allowed) and len(errors) >= MAX_ERRORS:
+            errors.append(UNLISTED)
+        elif not isinstance(v, str) or v not in allowed:
             detail = f" {describe_value(v)}" if isinstance(v, str) else f": expected a string, got {describe_value(v)}"
             errors.append((f"{path}[{i}]", unknown(f"{path}[{i}]", detail)))
         elif v not in out:

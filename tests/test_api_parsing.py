@@ -57,7 +57,7 @@ def test_strict_json_names_every_non_finite_number_and_duplicate_key() -> None:
     assert by_field["params.mass"]["loc"] == ["body", "params", "mass"]
     assert by_field["filters[1]"]["loc"] == ["body", "filters", 1]
     assert "NaN" in by_field["params.mass"]["msg"] and "-Infinity" in by_field["params.force"]["msg"]
-    assert "1e400" in by_field["filters[1]"]["msg"] and by_field["seed"]["msg"] == "duplicate key"
+    assert "too large for a 64-bit float" in by_field["filters[1]"]["msg"] and by_field["seed"]["msg"] == "duplicate key"
     assert _errors('{"a": 1')[0]["msg"].startswith("invalid JSON at line 1, column 8")
     assert parse_json('{"params": {"mass": 2.5}, "filters": ["sir"]}', []) == {"params": {"mass": 2.5},
                                                                                "filters": ["sir"]}

@@ -30,9 +30,11 @@ import json
 import logging
 import math
 import re
-from collections.abc import AsyncIterator
+import time
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
@@ -60,6 +62,7 @@ __all__ = ["lifespan", "router"]
 
 router = APIRouter(tags=["runs"])
 log = logging.getLogger("csfilter.api")
+T = TypeVar("T")
 
 
 @asynccontextmanager
@@ -98,7 +101,15 @@ def error_response(exc: ApiError) -> JSONResponse:
 
 
 def _item(loc: list[str | int], msg: str, **extra: Any) -> dict[str, Any]:
+    loc = [_short(part) for part in loc]
     return {"loc": ["body", *loc], "field": _dotted(loc), "msg": msg, **extra}
+
+
+def _short(part: str | int, limit: int = 200) -> str | int:
+    """A path part as shown: a key of a megabyte is named by its start, not echoed whole."""
+    if isinstance(part, str) and len(part) > limit:
+        return f"{part[:limit // 2]}…({len(part)} characters)"
+    return part
 
 
 def _dotted(loc: list[str | int]) -> str:
@@ -127,12 +138,18 @@ def _config_errors(e: ConfigError, prefix: list[str | int]) -> ApiError:
 MAX_DEPTH = 64
 """Deepest nesting a body may have. A run config nests two levels (``params`` → a value); a
 much deeper body is refused with the path where it goes too deep, and checked without recursion."""
+HEAVY_BYTES = 64 << 10
+"""Bodies above this size are parsed and validated on one dedicated thread, one at a time.
+
+All body work runs off the event loop, but Python threads share one interpreter lock: four
+threads each validating a megabyte would leave the event loop a fifth of it, and every other
+request (``/api/schema``, the live dashboard) would wait. Small bodies take a millisecond and
+run side by side; large ones queue for the one thread, so the loop always gets half."""
 MAX_INT_DIGITS = 4300
 """Longest integer read (Python's own limit for turning text into an int, a guard against the
 quadratic cost of converting longer ones). Every integer of the config is far shorter."""
-INLINE_BYTES = 16 << 10
-"""Bodies larger than this are parsed and validated on a worker thread, not on the event loop."""
 
+_YIELD_EVERY = 2000  # values walked between two offers of the interpreter lock (~0.3 ms of work)
 _SURROGATE = re.compile("[\ud800-\udfff]")
 
 
@@ -145,25 +162,19 @@ class _Invalid:
 
 
 class _Object(dict[str, Any]):
-    duplicates: list[str]
+    duplicates: list[str] = []  # noqa: RUF012 (replaced, never mutated, when an object has duplicates)
 
 
 def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
-    obj = _Object()
-    obj.duplicates = []
-    for k, v in pairs:
-        if k in obj:
-            obj.duplicates.append(k)
-        obj[k] = v
+    obj = _Object(pairs)
+    if len(obj) != len(pairs):  # only then look for which keys repeat
+        seen: set[str] = set()
+        obj.duplicates = []
+        for k, _ in pairs:
+            if k in seen:
+                obj.duplicates.append(k)
+            seen.add(k)
     return obj
-
-
-def _float(text: str) -> float | _Invalid:
-    value = float(text)
-    if math.isfinite(value):
-        return value
-    return _Invalid(f"{text[:40]}{'…' if len(text) > 40 else ''} is not allowed: JSON numbers must be finite "
-                    "(this one overflows to infinity)", "finite_number")
 
 
 def _int(text: str) -> int | _Invalid:
@@ -174,8 +185,11 @@ def _int(text: str) -> int | _Invalid:
     return int(text)
 
 
-def _constant(text: str) -> _Invalid:
-    return _Invalid(f"{text} is not allowed: JSON numbers must be finite", "finite_number")
+# One object per constant, not one per occurrence: a body can hold 250 000 NaNs.
+_CONSTANTS = {c: _Invalid(f"{c} is not allowed: JSON numbers must be finite", "finite_number")
+              for c in ("NaN", "Infinity", "-Infinity")}
+_OVERFLOW = _Invalid("the number is too large for a 64-bit float (it reads as infinity): JSON numbers must be "
+                     "finite", "finite_number")
 
 
 def _printable(key: str) -> str:
@@ -193,8 +207,7 @@ def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
         raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})",
                                    type="json_invalid")]) from None
     try:
-        obj = json.loads(text, parse_constant=_constant, parse_float=_float, parse_int=_int,
-                         object_pairs_hook=_pairs)
+        obj = json.loads(text, parse_constant=_CONSTANTS.__getitem__, parse_int=_int, object_pairs_hook=_pairs)
     except json.JSONDecodeError as e:
         raise ApiError(422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
                                    type="json_invalid")]) from None
@@ -207,9 +220,18 @@ def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
     return obj
 
 
+_KEY_SURROGATE = "the key holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode text"
+_STR_SURROGATE = "the string holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode text"
+_TOO_DEEP = f"nested deeper than {MAX_DEPTH} levels; a run config nests at most 2 (params → a value)"
+
+
 def _problems(obj: Any, prefix: list[str | int]) -> list[dict[str, Any]]:
-    """Every refused value of a parsed body, in document order, without recursion: a node is
-    ``(parent node, key)``, so a path is only built for a value that is reported."""
+    """Every refused value of a parsed body, in document order, without recursion.
+
+    A depth-first walk with a stack of (iterator over a container's children, node, depth); a
+    node is ``(parent node, key)``, so a path is only built for a value that is reported. Scalars
+    are checked where their container is read (a million-item list costs one pass of cheap type
+    tests); past ``MAX_ERRORS`` problems are only counted."""
     problems: list[dict[str, Any]] = []
     omitted = 0
 
@@ -224,31 +246,46 @@ def _problems(obj: Any, prefix: list[str | int]) -> list[dict[str, Any]]:
             loc.append(key)
         problems.append(_item([*prefix, *reversed(loc)], msg, type=type))
 
-    stack: list[tuple[Any, Any, int]] = [(obj, None, 0)]
-    while stack:
-        v, node, depth = stack.pop()
-        if isinstance(v, _Invalid):
-            report(node, v.msg, v.type)
-        elif isinstance(v, str):
-            if _SURROGATE.search(v):
-                report(node, "the string holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode "
-                       "text", "unicode")
-        elif isinstance(v, (dict, list)) and depth >= MAX_DEPTH:
-            report(node, f"nested deeper than {MAX_DEPTH} levels; a run config nests at most 2 (params → a value)",
-                   "json_too_deep")
-        elif isinstance(v, dict):
-            children: list[tuple[Any, Any, int]] = []
+    def children(v: Any, node: Any) -> Any:
+        if isinstance(v, dict):
             for k in getattr(v, "duplicates", ()):
                 report((node, _printable(k)), "duplicate key", "duplicate_key")
-            for k, x in v.items():
-                if _SURROGATE.search(k):
-                    report((node, _printable(k)), "the key holds a lone UTF-16 surrogate (\\ud800–\\udfff), "
-                           "which is not Unicode text", "unicode")
-                else:
-                    children.append((x, (node, k), depth + 1))
-            stack.extend(reversed(children))
-        elif isinstance(v, list):
-            stack.extend((v[i], (node, i), depth + 1) for i in range(len(v) - 1, -1, -1))
+            return iter(v.items())
+        return enumerate(v)
+
+    # a bare scalar body is checked as the one child, with no path part (key None), of a pseudo-root
+    root = children(obj, None) if isinstance(obj, (dict, list)) else iter([(None, obj)])
+    stack: list[tuple[Any, Any, int]] = [(root, None, 0)]
+    seen = 0
+    while stack:
+        it, node, depth = stack[-1]
+        for key, x in it:
+            seen += 1
+            if not seen % _YIELD_EVERY:
+                time.sleep(0)  # let the event loop thread have the interpreter lock now (see HEAVY_BYTES)
+            if type(key) is str and not key.isascii() and _SURROGATE.search(key):
+                report((node, _printable(key)), _KEY_SURROGATE, "unicode")
+                continue
+            child = node if key is None else (node, key)
+            t = type(x)
+            if x is None or t is int or t is bool:
+                continue
+            if t is float:
+                if x - x != 0.0:  # infinity: a literal like 1e400 (NaN literals arrive as _Invalid)
+                    report(child, _OVERFLOW.msg, _OVERFLOW.type)
+            elif t is str:
+                if not x.isascii() and _SURROGATE.search(x):
+                    report(child, _STR_SURROGATE, "unicode")
+            elif t is _Invalid:
+                report(child, x.msg, x.type)
+            elif isinstance(x, (dict, list)):
+                if depth + 1 >= MAX_DEPTH:
+                    report(child, _TOO_DEEP, "json_too_deep")
+                elif x:
+                    stack.append((children(x, child), child, depth + 1))
+                    break  # walk into it; this container's iterator resumes afterwards
+        else:
+            stack.pop()
     if omitted:
         problems.append(_more(prefix, omitted))
     return problems
@@ -297,28 +334,47 @@ def _too_large(what: str, limit: int, value: int) -> ApiError:
                            "limit": limit, "value": value}])
 
 
-async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[Any, Trajectory]:
-    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional), each once."""
+async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[str | bytes, Trajectory]:
+    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional), each
+    once. Returns the config's text (``{}`` when absent) and the log read as a trajectory."""
     request._body = raw  # the limit was enforced while reading; let starlette parse from memory
+    return await off_loop(len(raw), _read_upload, request, settings)
+
+
+def _read_upload(request: Request, settings: Settings) -> tuple[str | bytes, Trajectory]:
+    """The whole upload, on a worker thread: splitting 16 MiB of multipart takes ~0.2 s of Python
+    and reading the CSV a second or more; the form is parsed from the body already in memory."""
+
+    async def parse() -> Any:
+        return await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
+
     try:
-        form = await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
+        form = asyncio.run(parse())
     except StarletteHTTPException as e:
         raise ApiError(422, [_item([], f"malformed multipart body: {e.detail}", type="multipart")]) from None
+    try:
+        return _read_form(form)
+    finally:
+        for value in form.values():
+            if isinstance(value, UploadFile):
+                value.file.close()
+
+
+def _read_form(form: Any) -> tuple[str | bytes, Trajectory]:
     errors = [_item([_printable(k)], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
                     type="unknown_field") for k in dict.fromkeys(form.keys()) if k not in ("log", "config")]
     errors += [_item([k], f"{n} '{k}' parts; send it once", type="duplicate_field")
                for k in ("log", "config") if (n := len(form.getlist(k))) > 1]
     if errors:
         raise ApiError(422, errors)
-    data: Any = {}
+    config: str | bytes = "{}"
     if "config" in form:
         cfg = form["config"]
-        text = await cfg.read() if isinstance(cfg, UploadFile) else cfg
-        data = await _off_loop(len(text), parse_json, text, ["config"])
+        config = cfg.file.read() if isinstance(cfg, UploadFile) else cfg
     log = form.get("log")
     if log is None:
         raise ApiError(422, [_item(["log"], "missing: upload the CSV log as the form field 'log'", type="missing")])
-    content = await log.read() if isinstance(log, UploadFile) else log.encode()
+    content = log.file.read() if isinstance(log, UploadFile) else log.encode()
     name = _safe_name(log.filename) if isinstance(log, UploadFile) else "upload"
     try:
         text = content.decode("utf-8-sig")
@@ -326,28 +382,38 @@ async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tupl
         raise ApiError(422, [_item(["log"], f"the log is not UTF-8 text ({e.reason} at byte {e.start})",
                                    type="log_format")]) from None
     try:
-        traj = await asyncio.to_thread(load_log, io.StringIO(text))
+        traj = load_log(io.StringIO(text))
     except LogFormatError as e:
         raise ApiError(422, [_item(["log"], str(e), type="log_format", line=e.line, column=e.column)]) from None
-    return data, dataclasses.replace(traj, source=f"log: {name}")
+    return config, dataclasses.replace(traj, source=f"log: {name}")
 
 
-async def _off_loop(size: int, fn: Any, *args: Any) -> Any:
-    """``fn(*args)`` on a worker thread when the input is large (its work grows with it), inline when small."""
-    if size > INLINE_BYTES:
+_heavy: ThreadPoolExecutor | None = None
+
+
+async def off_loop(size: int, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` on a thread: the shared pool for a small input, the one heavy-body thread
+    (:data:`HEAVY_BYTES`) for a large one."""
+    global _heavy
+    if size <= HEAVY_BYTES:
         return await asyncio.to_thread(fn, *args)
-    return fn(*args)
+    if _heavy is None:
+        _heavy = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csfilter-body")
+    return await asyncio.get_running_loop().run_in_executor(_heavy, fn, *args)
 
 
-def _validated(data: Any, prefix: list[str | int]) -> RunConfig:
+def config_from_json(raw: bytes | str, prefix: list[str | int]) -> RunConfig:
+    """Strict JSON, then the one validation (``RunConfig.from_dict``); ApiError 422 naming each field.
+
+    The route runs it on a worker thread: its work grows with the body (up to the body limit),
+    and on the event loop it would hold up every other request meanwhile. A fresh thread also
+    starts with an empty stack, so the JSON reader takes nesting down to ~990 levels, and the
+    depth check, not a RecursionError, names the field."""
+    data = parse_json(raw, prefix)
     try:
         return RunConfig.from_dict(data)
     except ConfigError as e:
         raise _config_errors(e, prefix) from None
-
-
-def _json_config(raw: bytes) -> RunConfig:
-    return _validated(parse_json(raw, []), [])
 
 
 def _safe_name(filename: str | None) -> str:
@@ -531,13 +597,13 @@ async def submit_run(
         trajectory: Trajectory | None = None
         if ctype == "multipart/form-data":
             raw = await read_body(request, settings.max_upload_bytes, "upload")
-            data, trajectory = await parse_upload(request, raw, settings)
+            text, trajectory = await parse_upload(request, raw, settings)
             prefix: list[str | int] = ["config"]
-            cfg = await _off_loop(len(raw), _validated, data, prefix)
+            cfg = await off_loop(len(text), config_from_json, text, prefix)
         elif ctype == "application/json":
             raw = await read_body(request, settings.max_body_bytes, "json")
             prefix = []
-            cfg = await _off_loop(len(raw), _json_config, raw)
+            cfg = await off_loop(len(raw), config_from_json, raw, prefix)
         else:
             raise ApiError(415, unsupported_media_type(ctype))
         if trajectory is not None:
