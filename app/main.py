@@ -9,6 +9,7 @@ works offline.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import sys
 from collections.abc import AsyncIterator
 from contextlib import AsyncExitStack, asynccontextmanager
@@ -20,7 +21,8 @@ from fastapi.exception_handlers import http_exception_handler
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match, Route
+from starlette.routing import Match, Mount
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from csfilter import __version__
 
@@ -37,7 +39,7 @@ def plotly_js_path() -> Path:
     return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
-SHUTDOWN_GRACE_S = 5
+SHUTDOWN_GRACE_S = 3
 """On SIGTERM/SIGINT, requests still open after this long are cancelled (a client trickling its
 body one byte a second would otherwise hold the server up for as long as it likes)."""
 
@@ -80,7 +82,40 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(500, _internal_error)
     install_security(app, security if security is not None else SecuritySettings.from_env())
+    app.add_middleware(AnswerAtShutdown)
     return app
+
+
+class AnswerAtShutdown:
+    """A request still open when the graceful shutdown ends (``SHUTDOWN_GRACE_S``) is cancelled by
+    uvicorn; answer it ``503`` with ``Connection: close`` if nothing was sent yet, rather than let
+    the cancellation escape as an "Exception in ASGI application" traceback. Only the server
+    cancels a request task, so a cancellation here always means the server is stopping."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracked(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if task is not None:
+                task.uncancel()
+            if not started:
+                answer = JSONResponse({"detail": "the server is shutting down; retry in a moment"}, 503,
+                                      headers={"Connection": "close", "Retry-After": "5"})
+                await answer(scope, receive, send)
 
 
 async def _http_error(request: Request, exc: Exception) -> Response:
@@ -89,13 +124,15 @@ async def _http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     if exc.status_code != 405:
         return await http_exception_handler(request, exc)
-    methods: set[str] = set()
-    for route in request.app.router.routes:
-        if isinstance(route, Route) and route.methods and route.matches(request.scope)[0] != Match.NONE:
-            methods |= route.methods
-    allow = ", ".join(sorted(methods))
+    allow = ", ".join(m for m in _METHODS if any(
+        not isinstance(route, Mount) and route.matches({**request.scope, "method": m})[0] == Match.FULL
+        for route in request.app.router.routes
+    )) or (exc.headers or {}).get("Allow", "")
     return JSONResponse({"detail": f"method {request.method} is not allowed on {request.url.path}; allowed: {allow}"},
                         405, headers={"Allow": allow})
+
+
+_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
 
 
 async def _internal_error(request: Request, exc: Exception) -> Response:

@@ -38,7 +38,7 @@ from starlette.datastructures import Headers
 from starlette.middleware.cors import CORSMiddleware
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.responses import JSONResponse
-from starlette.routing import Match, Route
+from starlette.routing import Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 __all__ = ["BODY_TYPES", "SecuritySettings", "install", "unsupported_media_type"]
@@ -239,7 +239,7 @@ def _routed(scope: Scope) -> bool:
     router = getattr(scope.get("app"), "router", None)
     if router is None:
         return True
-    return any(route.matches(scope)[0] == Match.FULL for route in router.routes if isinstance(route, Route))
+    return any(route.matches(scope)[0] == Match.FULL for route in router.routes)
 
 
 def install(app: Any, settings: SecuritySettings) -> None:
