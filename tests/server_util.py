@@ -30,7 +30,7 @@ from typing import IO, Any
 
 import httpx
 
-__all__ = ["LiveServer", "poll", "wait_for_workers"]
+__all__ = ["LiveServer", "poll", "shared_server", "wait_for_workers"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -105,6 +105,20 @@ class LiveServer:
         if self._stderr is not None:
             self._log = self.log()
             self._stderr.close()
+
+
+_SHARED: dict[tuple[tuple[str, str], ...], LiveServer] = {}
+
+
+def shared_server(config: Any, env: dict[str, str]) -> LiveServer:
+    """One server per ``env`` for the whole test session (``config``: pytest's, which stops it at
+    the end), for modules that can share one: each start costs seconds of kernel loading."""
+    key = tuple(sorted(env.items()))
+    if key not in _SHARED:
+        server = LiveServer(env=env).start()
+        _SHARED[key] = server
+        config.add_cleanup(lambda: server.__exit__(None, None, None))
+    return _SHARED[key]
 
 
 def _serve() -> None:

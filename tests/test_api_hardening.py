@@ -18,22 +18,24 @@ from typing import Any
 
 import httpx
 import pytest
-from server_util import LiveServer, wait_for_workers
+from server_util import LiveServer, shared_server, wait_for_workers
 
 from csfilter.params import MAX_ERRORS
 
 pytestmark = pytest.mark.server
 
-ENV = {"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0"}
+# shared with test_fuzz_api.py: one worker, no small-run lane, runs above 2e6 particle-steps refused
+ENV = {"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0", "CSFILTER_MAX_WORK": "2e6",
+       "CSFILTER_MAX_UPLOAD_BYTES": "2M"}
 JSON = {"content-type": "application/json"}
 
 
 @pytest.fixture(scope="module")
-def server() -> Iterator[LiveServer]:
-    with LiveServer(env=ENV) as s:
-        with httpx.Client(base_url=s.url, timeout=60) as c:
-            wait_for_workers(c)
-        yield s
+def server(request: pytest.FixtureRequest) -> LiveServer:
+    s = shared_server(request.config, ENV)
+    with httpx.Client(base_url=s.url, timeout=60) as c:
+        wait_for_workers(c)
+    return s
 
 
 @pytest.fixture(scope="module")

@@ -23,14 +23,14 @@ import httpx
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from server_util import LiveServer, wait_for_workers
+from server_util import shared_server, wait_for_workers
 
 from csfilter.params import _RUN_KEYS, FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS
 
 pytestmark = pytest.mark.server
 
 ENV = {"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0", "CSFILTER_MAX_WORK": "2e6",
-       "CSFILTER_MAX_UPLOAD_BYTES": "2M"}
+       "CSFILTER_MAX_UPLOAD_BYTES": "2M"}  # as test_api_hardening.py: the two share one server
 FUZZ = settings(deadline=timedelta(seconds=20), database=None, print_blob=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                        HealthCheck.data_too_large])
@@ -38,10 +38,10 @@ JSON_EXAMPLES, CSV_EXAMPLES = 220, 120
 
 
 @pytest.fixture(scope="module")
-def client() -> Iterator[httpx.Client]:
-    with LiveServer(env=ENV) as s, httpx.Client(base_url=s.url, timeout=60) as c:
+def client(request: pytest.FixtureRequest) -> Iterator[httpx.Client]:
+    s = shared_server(request.config, ENV)
+    with httpx.Client(base_url=s.url, timeout=60) as c:
         wait_for_workers(c)
-        c.server = s  # type: ignore[attr-defined]
         yield c
         print(f"\nfuzzed POST /api/runs, answers by status: {dict(sorted(STATUSES.items()))}")
         assert "Traceback" not in s.log(), s.log()[-5000:]
