@@ -15,7 +15,10 @@
 Errors: ``422`` (invalid body or a per-request limit) and ``413`` (body too large) carry
 ``{"detail": [{"loc": [...], "field": "params.mass", "msg": "...", ...}]}`` — ``loc`` is the path in
 the body, ``field`` the same path dotted, and limit errors add ``limit`` and ``value``; a log error
-adds ``line`` and ``column``. Other errors (404, 406, 409, 410, 415, 429) carry ``{"detail": "..."}``.
+adds ``line`` and ``column``. At most ``MAX_ERRORS`` (50) items are listed, then one
+``{"type": "too_many_errors", "count": N}``. Other errors (404, 406, 409, 410, 415, 429, and the
+400/403 of :mod:`app.security`) carry ``{"detail": "..."}``. Bodies are parsed and validated on a
+thread (large ones on one dedicated thread), never on the event loop.
 
 The route handlers are thin: body parsing and validation here, jobs in :mod:`app.jobs`, limits in
 :mod:`app.settings`.
