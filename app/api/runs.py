@@ -15,7 +15,10 @@
 Errors: ``422`` (invalid body or a per-request limit) and ``413`` (body too large) carry
 ``{"detail": [{"loc": [...], "field": "params.mass", "msg": "...", ...}]}`` — ``loc`` is the path in
 the body, ``field`` the same path dotted, and limit errors add ``limit`` and ``value``; a log error
-adds ``line`` and ``column``. Other errors (404, 406, 409, 410, 415, 429) carry ``{"detail": "..."}``.
+adds ``line`` and ``column``. At most ``MAX_ERRORS`` (50) items are listed, then one
+``{"type": "too_many_errors", "count": N}``. Other errors (404, 406, 409, 410, 415, 429, and the
+400/403 of :mod:`app.security`) carry ``{"detail": "..."}``. Bodies are parsed and validated on a
+thread (large ones on one dedicated thread), never on the event loop.
 
 The route handlers are thin: body parsing and validation here, jobs in :mod:`app.jobs`, limits in
 :mod:`app.settings`.
@@ -27,26 +30,42 @@ import asyncio
 import dataclasses
 import io
 import json
+import logging
 import math
 import re
-from collections.abc import AsyncIterator
+import time
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 from fastapi import APIRouter, Depends, FastAPI, Path, Query, Request
 from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 
-from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
-from csfilter.scenario import LogFormatError, Trajectory, load_log
+from csfilter.params import (
+    FILTER_NAMES,
+    MAX_ERRORS,
+    MODEL_NAMES,
+    PRESETS,
+    SCHEMA,
+    TRACE_LEVELS,
+    ConfigError,
+    RunConfig,
+)
+from csfilter.scenario import LogFormatError, Trajectory, load_log, log_config
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
+from ..security import unsupported_media_type
 from ..settings import Settings
 
 __all__ = ["lifespan", "router"]
 
 router = APIRouter(tags=["runs"])
+log = logging.getLogger("csfilter.api")
+T = TypeVar("T")
 
 
 @asynccontextmanager
@@ -85,7 +104,15 @@ def error_response(exc: ApiError) -> JSONResponse:
 
 
 def _item(loc: list[str | int], msg: str, **extra: Any) -> dict[str, Any]:
+    loc = [_short(part) for part in loc]
     return {"loc": ["body", *loc], "field": _dotted(loc), "msg": msg, **extra}
+
+
+def _short(part: str | int, limit: int = 200) -> str | int:
+    """A path part as shown: a key of a megabyte is named by its start, not echoed whole."""
+    if isinstance(part, str) and len(part) > limit:
+        return f"{part[:limit // 2]}…({len(part)} characters)"
+    return part
 
 
 def _dotted(loc: list[str | int]) -> str:
@@ -104,65 +131,172 @@ def _loc(path: str) -> list[str | int]:
 
 
 def _config_errors(e: ConfigError, prefix: list[str | int]) -> ApiError:
-    return ApiError(422, [_item([*prefix, *_loc(path)], msg, type="config") for path, msg in e.errors])
+    items = [_item([*prefix, *_loc(path)], msg, type="config") for path, msg in e.errors]
+    if e.omitted:
+        items.append(_more(prefix, e.omitted))
+    return ApiError(422, items)
 
 
 # --------------------------------------------------------------------------- body parsing
-class _NonFinite:
-    def __init__(self, text: str):
-        self.text = text
+MAX_DEPTH = 64
+"""Deepest nesting a body may have. A run config nests two levels (``params`` → a value); a
+much deeper body is refused with the path where it goes too deep, and checked without recursion."""
+HEAVY_BYTES = 64 << 10
+"""Bodies above this size are parsed and validated on one dedicated thread, one at a time.
+
+All body work runs off the event loop, but Python threads share one interpreter lock: four
+threads each validating a megabyte would leave the event loop a fifth of it, and every other
+request (``/api/schema``, the live dashboard) would wait. Small bodies take a millisecond and
+run side by side; large ones queue for the one thread, so the loop always gets half."""
+MAX_INT_DIGITS = 4300
+"""Longest integer read (Python's own limit for turning text into an int, a guard against the
+quadratic cost of converting longer ones). Every integer of the config is far shorter."""
+
+_YIELD_EVERY = 2000  # values walked between two offers of the interpreter lock (~0.3 ms of work)
+_SURROGATE = re.compile("[\ud800-\udfff]")
+
+
+class _Invalid:
+    """A JSON value the strict parser refuses; the walk reports it with its path."""
+
+    def __init__(self, msg: str, type: str):
+        self.msg = msg
+        self.type = type
 
 
 class _Object(dict[str, Any]):
-    duplicates: list[str]
+    duplicates: list[str] = []  # noqa: RUF012 (replaced, never mutated, when an object has duplicates)
 
 
 def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
-    obj = _Object()
-    obj.duplicates = []
-    for k, v in pairs:
-        if k in obj:
-            obj.duplicates.append(k)
-        obj[k] = v
+    obj = _Object(pairs)
+    if len(obj) != len(pairs):  # only then look for which keys repeat
+        seen: set[str] = set()
+        obj.duplicates = []
+        for k, _ in pairs:
+            if k in seen:
+                obj.duplicates.append(k)
+            seen.add(k)
     return obj
 
 
-def _float(text: str) -> float | _NonFinite:
-    value = float(text)
-    return value if math.isfinite(value) else _NonFinite(text)
+def _int(text: str) -> int | _Invalid:
+    digits = len(text) - text.startswith("-")
+    if digits > MAX_INT_DIGITS:
+        return _Invalid(f"an integer of {digits} digits is too long to read (at most {MAX_INT_DIGITS} digits)",
+                        "number_too_long")
+    return int(text)
+
+
+# One object per constant, not one per occurrence: a body can hold 250 000 NaNs.
+_CONSTANTS = {c: _Invalid(f"{c} is not allowed: JSON numbers must be finite", "finite_number")
+              for c in ("NaN", "Infinity", "-Infinity")}
+_OVERFLOW = _Invalid("the number is too large for a 64-bit float (it reads as infinity): JSON numbers must be "
+                     "finite", "finite_number")
+
+
+def _printable(key: str) -> str:
+    """``key`` with lone surrogates written as ``\\udXXX`` (they cannot be encoded in an answer)."""
+    return key.encode("utf-8", "backslashreplace").decode("utf-8") if _SURROGATE.search(key) else key
 
 
 def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
-    """Strict JSON: NaN, ±Infinity, overflowing numbers and duplicate keys are errors with their path."""
+    """Strict JSON: NaN, ±Infinity, overflowing numbers, integers of more than ``MAX_INT_DIGITS``
+    digits, duplicate keys, lone UTF-16 surrogates (in keys or strings) and nesting deeper than
+    ``MAX_DEPTH`` are errors with their path (at most ``MAX_ERRORS`` listed, the rest counted)."""
     try:
         text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
-        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})")]) from None
+        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})",
+                                   type="json_invalid")]) from None
     try:
-        obj = json.loads(text, parse_constant=_NonFinite, parse_float=_float, object_pairs_hook=_pairs)
+        obj = json.loads(text, parse_constant=_CONSTANTS.__getitem__, parse_int=_int, object_pairs_hook=_pairs)
     except json.JSONDecodeError as e:
         raise ApiError(422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
                                    type="json_invalid")]) from None
-    except (ValueError, RecursionError) as e:  # e.g. an integer with thousands of digits, deep nesting
-        raise ApiError(422, [_item(prefix, f"invalid JSON: {e}", type="json_invalid")]) from None
-    problems: list[dict[str, Any]] = []
-
-    def walk(v: Any, loc: list[str | int]) -> Any:
-        if isinstance(v, _NonFinite):
-            problems.append(_item(loc, f"{v.text} is not allowed: JSON numbers must be finite", type="finite_number"))
-            return None
-        if isinstance(v, dict):
-            for k in getattr(v, "duplicates", []):
-                problems.append(_item([*loc, k], "duplicate key", type="duplicate_key"))
-            return {k: walk(x, [*loc, k]) for k, x in v.items()}
-        if isinstance(v, list):
-            return [walk(x, [*loc, i]) for i, x in enumerate(v)]
-        return v
-
-    out = walk(obj, prefix)
+    except RecursionError:
+        raise ApiError(422, [_item(prefix, f"invalid JSON: nested too deeply to read (a body may nest at most "
+                                   f"{MAX_DEPTH} levels)", type="json_too_deep")]) from None
+    problems = _problems(obj, prefix)
     if problems:
         raise ApiError(422, problems)
-    return out
+    return obj
+
+
+_KEY_SURROGATE = "the key holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode text"
+_STR_SURROGATE = "the string holds a lone UTF-16 surrogate (\\ud800–\\udfff), which is not Unicode text"
+_TOO_DEEP = f"nested deeper than {MAX_DEPTH} levels; a run config nests at most 2 (params → a value)"
+
+
+def _problems(obj: Any, prefix: list[str | int]) -> list[dict[str, Any]]:
+    """Every refused value of a parsed body, in document order, without recursion.
+
+    A depth-first walk with a stack of (iterator over a container's children, node, depth); a
+    node is ``(parent node, key)``, so a path is only built for a value that is reported. Scalars
+    are checked where their container is read (a million-item list costs one pass of cheap type
+    tests); past ``MAX_ERRORS`` problems are only counted."""
+    problems: list[dict[str, Any]] = []
+    omitted = 0
+
+    def report(node: Any, msg: str, type: str) -> None:
+        nonlocal omitted
+        if len(problems) >= MAX_ERRORS:
+            omitted += 1
+            return
+        loc: list[str | int] = []
+        while node is not None:
+            node, key = node
+            loc.append(key)
+        problems.append(_item([*prefix, *reversed(loc)], msg, type=type))
+
+    def children(v: Any, node: Any) -> Any:
+        if isinstance(v, dict):
+            for k in getattr(v, "duplicates", ()):
+                report((node, _printable(k)), "duplicate key", "duplicate_key")
+            return iter(v.items())
+        return enumerate(v)
+
+    # a bare scalar body is checked as the one child, with no path part (key None), of a pseudo-root
+    root = children(obj, None) if isinstance(obj, (dict, list)) else iter([(None, obj)])
+    stack: list[tuple[Any, Any, int]] = [(root, None, 0)]
+    seen = 0
+    while stack:
+        it, node, depth = stack[-1]
+        for key, x in it:
+            seen += 1
+            if not seen % _YIELD_EVERY:
+                time.sleep(0)  # let the event loop thread have the interpreter lock now (see HEAVY_BYTES)
+            if type(key) is str and not key.isascii() and _SURROGATE.search(key):
+                report((node, _printable(key)), _KEY_SURROGATE, "unicode")
+                continue
+            child = node if key is None else (node, key)
+            t = type(x)
+            if x is None or t is int or t is bool:
+                continue
+            if t is float:
+                if x - x != 0.0:  # infinity: a literal like 1e400 (NaN literals arrive as _Invalid)
+                    report(child, _OVERFLOW.msg, _OVERFLOW.type)
+            elif t is str:
+                if not x.isascii() and _SURROGATE.search(x):
+                    report(child, _STR_SURROGATE, "unicode")
+            elif t is _Invalid:
+                report(child, x.msg, x.type)
+            elif isinstance(x, (dict, list)):
+                if depth + 1 >= MAX_DEPTH:
+                    report(child, _TOO_DEEP, "json_too_deep")
+                elif x:
+                    stack.append((children(x, child), child, depth + 1))
+                    break  # walk into it; this container's iterator resumes afterwards
+        else:
+            stack.pop()
+    if omitted:
+        problems.append(_more(prefix, omitted))
+    return problems
+
+
+def _more(prefix: list[str | int], omitted: int) -> dict[str, Any]:
+    return _item(prefix, f"{omitted} more problem(s) not listed (only the first {MAX_ERRORS} are)",
+                 type="too_many_errors", count=omitted)
 
 
 async def read_body(request: Request, limit: int, what: str) -> bytes:
@@ -174,15 +308,25 @@ async def read_body(request: Request, limit: int, what: str) -> bytes:
         raise _too_large(what, limit, int(declared))
     buf = bytearray()
     total = 0
-    async for chunk in request.stream():
-        total += len(chunk)
-        if total <= limit:
-            buf += chunk
-        elif total > drain_cap:
-            break
+    try:
+        async for chunk in request.stream():
+            total += len(chunk)
+            if total <= limit:
+                buf += chunk
+            elif total > drain_cap:
+                break
+    except ClientDisconnect:
+        raise _Gone(total) from None
     if total > limit:
         raise _too_large(what, limit, int(declared) if declared and declared.isdigit() else total)
     return bytes(buf)
+
+
+class _Gone(Exception):
+    """The client went away before its body was read: there is no one to answer."""
+
+    def __init__(self, received: int):
+        self.received = received
 
 
 def _too_large(what: str, limit: int, value: int) -> ApiError:
@@ -193,26 +337,47 @@ def _too_large(what: str, limit: int, value: int) -> ApiError:
                            "limit": limit, "value": value}])
 
 
-async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[Any, Trajectory]:
-    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional)."""
+async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[str | bytes, Trajectory]:
+    """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional), each
+    once. Returns the config's text (``{}`` when absent) and the log read as a trajectory."""
     request._body = raw  # the limit was enforced while reading; let starlette parse from memory
+    return await off_loop(len(raw), _read_upload, request, settings)
+
+
+def _read_upload(request: Request, settings: Settings) -> tuple[str | bytes, Trajectory]:
+    """The whole upload, on a worker thread: splitting 16 MiB of multipart takes ~0.2 s of Python
+    and reading the CSV a second or more; the form is parsed from the body already in memory."""
+
+    async def parse() -> Any:
+        return await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
+
     try:
-        form = await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
+        form = asyncio.run(parse())
     except StarletteHTTPException as e:
         raise ApiError(422, [_item([], f"malformed multipart body: {e.detail}", type="multipart")]) from None
-    errors = [_item([k], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
-                    type="unknown_field") for k in form if k not in ("log", "config")]
+    try:
+        return _read_form(form)
+    finally:
+        for value in form.values():
+            if isinstance(value, UploadFile):
+                value.file.close()
+
+
+def _read_form(form: Any) -> tuple[str | bytes, Trajectory]:
+    errors = [_item([_printable(k)], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
+                    type="unknown_field") for k in dict.fromkeys(form.keys()) if k not in ("log", "config")]
+    errors += [_item([k], f"{n} '{k}' parts; send it once", type="duplicate_field")
+               for k in ("log", "config") if (n := len(form.getlist(k))) > 1]
     if errors:
         raise ApiError(422, errors)
-    data: Any = {}
+    config: str | bytes = "{}"
     if "config" in form:
         cfg = form["config"]
-        text = await cfg.read() if isinstance(cfg, UploadFile) else cfg
-        data = parse_json(text, ["config"])
+        config = cfg.file.read() if isinstance(cfg, UploadFile) else cfg
     log = form.get("log")
     if log is None:
         raise ApiError(422, [_item(["log"], "missing: upload the CSV log as the form field 'log'", type="missing")])
-    content = await log.read() if isinstance(log, UploadFile) else log.encode()
+    content = log.file.read() if isinstance(log, UploadFile) else log.encode()
     name = _safe_name(log.filename) if isinstance(log, UploadFile) else "upload"
     try:
         text = content.decode("utf-8-sig")
@@ -220,10 +385,38 @@ async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tupl
         raise ApiError(422, [_item(["log"], f"the log is not UTF-8 text ({e.reason} at byte {e.start})",
                                    type="log_format")]) from None
     try:
-        traj = await asyncio.to_thread(load_log, io.StringIO(text))
+        traj = load_log(io.StringIO(text))
     except LogFormatError as e:
         raise ApiError(422, [_item(["log"], str(e), type="log_format", line=e.line, column=e.column)]) from None
-    return data, dataclasses.replace(traj, source=f"log: {name}")
+    return config, dataclasses.replace(traj, source=f"log: {name}")
+
+
+_heavy: ThreadPoolExecutor | None = None
+
+
+async def off_loop(size: int, fn: Callable[..., T], *args: Any) -> T:
+    """``fn(*args)`` on a thread: the shared pool for a small input, the one heavy-body thread
+    (:data:`HEAVY_BYTES`) for a large one."""
+    global _heavy
+    if size <= HEAVY_BYTES:
+        return await asyncio.to_thread(fn, *args)
+    if _heavy is None:
+        _heavy = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csfilter-body")
+    return await asyncio.get_running_loop().run_in_executor(_heavy, fn, *args)
+
+
+def config_from_json(raw: bytes | str, prefix: list[str | int]) -> RunConfig:
+    """Strict JSON, then the one validation (``RunConfig.from_dict``); ApiError 422 naming each field.
+
+    The route runs it on a worker thread: its work grows with the body (up to the body limit),
+    and on the event loop it would hold up every other request meanwhile. A fresh thread also
+    starts with an empty stack, so the JSON reader takes nesting down to ~990 levels, and the
+    depth check, not a RecursionError, names the field."""
+    data = parse_json(raw, prefix)
+    try:
+        return RunConfig.from_dict(data)
+    except ConfigError as e:
+        raise _config_errors(e, prefix) from None
 
 
 def _safe_name(filename: str | None) -> str:
@@ -234,16 +427,10 @@ def _safe_name(filename: str | None) -> str:
 def _log_config(cfg: RunConfig, traj: Trajectory) -> RunConfig:
     """The config as the engine runs it on ``traj`` (one trial; the log's time step and length),
     validated here so that a log the parameters cannot take is a 422, not a failed job."""
-    if cfg.trials != 1:
-        raise ApiError(422, [_item(["config", "trials"], f"got {cfg.trials}; a log is one recording, so trials "
-                                   "must be 1", type="config")])
-    if abs(traj.dt - cfg.params.dt) <= 1e-9 * cfg.params.dt and traj.steps == cfg.params.steps:
-        return cfg
     try:
-        return cfg.replace(params={"dt": traj.dt, "steps": traj.steps})
+        return log_config(cfg, traj)
     except ConfigError as e:
-        raise ApiError(422, [_item(["config", *_loc(p)], f"with the log's time step dt = {traj.dt:g} s and "
-                                   f"{traj.steps} steps: {m}", type="config") for p, m in e.errors]) from None
+        raise _config_errors(e, ["config"]) from None
 
 
 # --------------------------------------------------------------------------- OpenAPI
@@ -385,11 +572,17 @@ _POST_OPENAPI: dict[str, Any] = {
         413: _json([{"loc": ["body"], "field": "", "msg": "the request body is 20971520 bytes; the limit for a "
                      "multipart upload is 16777216 bytes (CSFILTER_MAX_UPLOAD_BYTES)", "type": "body_too_large",
                      "limit": 16777216, "value": 20971520}], "Body or upload too large."),
+        403: _json("cross-origin POST request refused: Origin 'https://elsewhere.example' is not this server's own; "
+                   "…", "Sent by a page of another site (see app.security); scripts send no Origin."),
+        409: _json({**_EXAMPLE_STATUS, "status": "cancelled", "reason": "cancelled at step 120 of 300"},
+                   "Small run cancelled (DELETE) while the request waited for it: its final status."),
         415: _json("unsupported Content-Type 'text/plain': …", "Neither JSON nor multipart."),
         422: {"description": "Invalid config, log or over a per-request limit; each item names the field "
               "(loc/field) or the log line.", "content": {"application/json": {"examples": _ERR_422}}},
         429: _json("the server's work budget is 2e+10 particle-steps …; retry later",
                    "Server-wide budget or queue full (Retry-After header)."),
+        500: _json({"detail": "the run failed: the worker process exited with code -9", "id": _EXAMPLE_STATUS["id"]},
+                   "Small run that failed in its worker (the reason; its status stays at GET /api/runs/{id})."),
     },
 )
 async def submit_run(
@@ -403,23 +596,19 @@ async def submit_run(
     larger ones 202 with the run id."""
     settings = manager.settings
     try:
-        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+        ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
         trajectory: Trajectory | None = None
         if ctype == "multipart/form-data":
             raw = await read_body(request, settings.max_upload_bytes, "upload")
-            data, trajectory = await parse_upload(request, raw, settings)
+            text, trajectory = await parse_upload(request, raw, settings)
             prefix: list[str | int] = ["config"]
-        elif ctype in ("application/json", "") or ctype.endswith("+json"):
+            cfg = await off_loop(len(text), config_from_json, text, prefix)
+        elif ctype == "application/json":
             raw = await read_body(request, settings.max_body_bytes, "json")
-            data = parse_json(raw, [])
             prefix = []
+            cfg = await off_loop(len(raw), config_from_json, raw, prefix)
         else:
-            raise ApiError(415, f"unsupported Content-Type {ctype!r}: send application/json (a RunConfig) or "
-                           "multipart/form-data (a 'log' CSV file and an optional 'config' JSON field)")
-        try:
-            cfg = RunConfig.from_dict(data)
-        except ConfigError as e:
-            raise _config_errors(e, prefix) from None
+            raise ApiError(415, unsupported_media_type(ctype))
         if trajectory is not None:
             cfg = _log_config(cfg, trajectory)
             est = estimate(cfg, trajectory.steps, trajectory.trials)
@@ -437,6 +626,9 @@ async def submit_run(
             raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
     except ApiError as e:
         return error_response(e)
+    except _Gone as e:
+        log.info("POST /api/runs: the client disconnected after sending %d bytes of its body", e.received)
+        return Response(status_code=400)  # nobody reads it
     links = {"Location": f"/api/runs/{job.id}", "X-Run-Id": job.id}
     if small and await manager.wait(job, settings.sync_timeout_s):
         body, _ = manager.result(job)
@@ -565,8 +757,14 @@ def _unknown(run_id: str) -> ApiError:
                     "CSFILTER_MAX_RUNS runs)")
 
 
+_QVALUE = re.compile(r"^(?:0(?:\.\d{0,3})?|1(?:\.0{0,3})?)$")
+
+
 def _negotiate(accept: str | None) -> str | None:
-    """json or csv from an Accept header (q-values honoured; JSON when absent or */*)."""
+    """json or csv from an Accept header (q-values honoured; JSON when absent or */*).
+
+    A malformed q-value (``q=high``, ``q=2``) is ignored, as if absent (RFC 9110 allows 0–1 with
+    three decimals): a client's typo must not turn an available format into a 406."""
     if not accept:
         return "json"
     best: tuple[float, int, str] | None = None
@@ -574,11 +772,9 @@ def _negotiate(accept: str | None) -> str | None:
         fields = [f.strip() for f in part.split(";")]
         mtype, q = fields[0].lower(), 1.0
         for f in fields[1:]:
-            if f.startswith("q="):
-                try:
-                    q = float(f[2:])
-                except ValueError:
-                    q = 0.0
+            name, _, value = f.partition("=")
+            if name.strip().lower() == "q" and _QVALUE.match(value.strip()):
+                q = float(value)
         fmt = {"application/json": "json", "text/csv": "csv", "application/*": "json", "text/*": "csv",
                "*/*": "json"}.get(mtype)
         if fmt is None or q <= 0:
