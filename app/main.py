@@ -2,8 +2,8 @@
 
 The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs) and the live
 dashboard (``app.api.live``: page sessions, the viser scene under a path). Static files
-(``static/``) and Plotly.js (from the installed plotly package) are served locally: the page
-works offline.
+(``static/``) and Plotly.js (from the installed plotly package) are served locally, compressed
+and cached (:mod:`app.assets`): the page works offline.
 """
 
 from __future__ import annotations
@@ -15,11 +15,10 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI
-from fastapi.responses import FileResponse
-from fastapi.staticfiles import StaticFiles
 
 from csfilter import __version__
 
+from . import assets
 from .api import docs, live, runs, schema
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
@@ -52,17 +51,8 @@ def create_app() -> FastAPI:
     app.include_router(runs.router, prefix="/api")
     app.include_router(live.router)
 
-    @app.get("/vendor/plotly.min.js", include_in_schema=False)
-    def plotly_js() -> FileResponse:
-        return FileResponse(plotly_js_path(), media_type="application/javascript")
-
-    if STATIC_DIR.is_dir():
-        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-
-    @app.get("/", include_in_schema=False)
-    def index() -> FileResponse:
-        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
-
+    # The page, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
+    app.include_router(assets.router(STATIC_DIR, plotly_js_path))
     return app
 
 

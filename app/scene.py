@@ -129,22 +129,90 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
     }
 
 
-def camera_pose(lay: Layout, view: str) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
-    """``(position, look_at, vertical fov in radians)``: from the front and above, framing the
-    track from ``x_min`` to the lane labels right of the wall (``approach`` and ``wall``), or
-    from straight above (``top``)."""
+def content_box(lay: Layout) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """The box every drawn thing lies in, scene units: ``(lo, hi)`` corners.
+
+    X from just left of the track's start to the lane labels right of the wall (screen-scaled
+    text about 30 units long at the default framing), Y across every lane plus the mm ticks and
+    the magnification note below them and the wall label above, Z from the estimate bars to the
+    top of the wall and its label.
+    """
+    hw = lay.half_width
+    return (lay.x_min - 4.0, -hw - 7.0, -1.5), (34.0, hw + 4.0, 24.0)
+
+
+def _corners(lay: Layout) -> F64:
+    lo, hi = content_box(lay)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], np.float64)
+
+
+def _basis(forward: F64) -> tuple[F64, F64, F64]:
+    f = forward / np.linalg.norm(forward)
+    up = np.array([0.0, 0.0, 1.0])
+    r = np.cross(f, up)
+    if np.linalg.norm(r) < 1e-9:
+        r = np.array([1.0, 0.0, 0.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    return f, r, u
+
+
+def camera_pose(lay: Layout, view: str, aspect: float = 1.6, margin: float = 1.06
+                ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """``(position, look_at, vertical fov in radians)`` framing :func:`content_box` whole.
+
+    From the front and 50° above (``approach`` and ``wall``) or from (almost) straight above
+    (``top``). ``aspect`` is the scene panel's width / height as the browser reports it: the
+    distance is the smallest at which every corner of the box falls inside both the vertical and
+    the horizontal field of view (times ``margin``), so nothing is cropped on a wide monitor, a
+    4:3 projector or with ten lanes.
+    """
     fov = math.radians(30.0)
-    aspect = 1.6  # typical width / height of the scene panel
-    half_h = math.atan(math.tan(fov / 2.0) * aspect)  # horizontal half-angle
-    x_left = lay.x_min - 4.0
-    x_right = 34.0  # the lane labels stand right of the wall
-    cx = (x_left + x_right) / 2.0
-    half = max((x_right - x_left) / 2.0, max(lay.half_width, 14.0) * 1.1)
-    d = half / math.tan(half_h) * 1.05
+    aspect = float(aspect) if aspect and math.isfinite(aspect) and aspect > 0.1 else 1.6
+    ty = math.tan(fov / 2.0) / margin
+    tx = ty * aspect
+    corners = _corners(lay)
+    center = 0.5 * (corners.min(axis=0) + corners.max(axis=0))
     if view == "top":
-        return (cx, -0.02 * d, d * 1.1), (cx, 0.0, 0.0), fov
-    el = math.radians(50.0)
-    return (cx, -d * math.cos(el), d * math.sin(el)), (cx, -lay.half_width * 0.1, 0.0), fov
+        forward = np.array([0.0, 0.02, -1.0])
+    else:
+        el = math.radians(50.0)
+        forward = np.array([0.0, math.cos(el), -math.sin(el)])
+    f, r, u = _basis(forward)
+    rel = corners - center
+    xs, ys, zs = rel @ r, rel @ u, rel @ f
+    # A corner at camera depth d + z sits inside the frustum iff |x| ≤ tx (d + z) and |y| ≤ ty (d + z).
+    d = float(np.max(np.maximum(np.abs(xs) / tx, np.abs(ys) / ty) - zs))
+    # Centre the box in the picture: shift the aim so the projections are symmetric (perspective
+    # makes the near part of the box look bigger), a few fixed-point rounds suffice.
+    aim = center.copy()
+    for _ in range(4):
+        pos = aim - d * f
+        rel = corners - pos
+        depth = rel @ f
+        px, py = (rel @ r) / depth, (rel @ u) / depth
+        aim = aim + r * 0.5 * (px.max() + px.min()) * d + u * 0.5 * (py.max() + py.min()) * d
+        pos = aim - d * f
+        rel = corners - pos
+        depth = rel @ f
+        px, py = np.abs(rel @ r) / depth, np.abs(rel @ u) / depth
+        d *= float(max(px.max() / tx, py.max() / ty))
+    pos = aim - d * f
+    return (float(pos[0]), float(pos[1]), float(pos[2])), (float(aim[0]), float(aim[1]), float(aim[2])), fov
+
+
+def project(points: F64, position: F64, look_at: F64, fov: float, aspect: float) -> F64:
+    """Normalised device coordinates (n, 2) of ``points`` (n, 3) for a camera with +Z up:
+    inside the picture iff both are in [−1, 1]; NaN behind the camera."""
+    pos = np.asarray(position, np.float64)
+    f, r, u = _basis(np.asarray(look_at, np.float64) - pos)
+    rel = np.asarray(points, np.float64) - pos
+    depth = rel @ f
+    ty = math.tan(fov / 2.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([(rel @ r) / depth / (ty * aspect), (rel @ u) / depth / ty], axis=1)
+    out[depth <= 0] = np.nan
+    return out
 
 
 class SceneView:
@@ -241,7 +309,11 @@ class SceneView:
     def frame_camera(self, view: str) -> None:
         if self.lay is None:
             return
-        pos, look, fov = camera_pose(self.lay, view)
+        try:
+            aspect = float(self.client.camera.aspect)
+        except Exception:  # no camera message from the browser yet
+            aspect = 1.6
+        pos, look, fov = camera_pose(self.lay, view, aspect)
         cam = self.client.camera
         with self.client.atomic():
             cam.fov = fov

@@ -1,25 +1,30 @@
 """Colours and line styles shared by every face (dashboard charts, 3-D scene, paper figures).
 
-One colour per filter, the same everywhere; the contact model is the line style.
+One colour per filter, the same everywhere, from the Okabe–Ito palette (told apart with every
+common colour-vision deficiency); the contact model is the line style, and each filter also has
+its own marker symbol, so no pair of traces is told apart by colour alone.
 """
 
 from __future__ import annotations
 
-__all__ = ["COLORS", "DASH", "LABELS", "rgb"]
+__all__ = ["COLORS", "DASH", "LABELS", "MARKERS", "rgb"]
 
 COLORS: dict[str, str] = {
-    "sir": "#d62728",  # red
-    "nipf": "#1f77b4",  # blue
-    "nspf": "#ff7f0e",  # orange
-    "pjpf": "#9467bd",  # purple
-    "fspf": "#2ca02c",  # green
-    "kalman": "#7f7f7f",  # grey
+    "sir": "#d55e00",  # vermillion
+    "nipf": "#0072b2",  # blue
+    "nspf": "#e69f00",  # orange
+    "pjpf": "#cc79a7",  # reddish purple
+    "fspf": "#009e73",  # bluish green
+    "kalman": "#6e6e6e",  # grey
     "truth": "#111111",
-    "obs": "#9e9e9e",
-    "onset": "#e377c2",  # the true contact onset marker
+    "obs": "#8a8a8a",
+    "onset": "#56b4e9",  # sky blue: the true contact onset marker
     "wall": "#8c564b",
 }
 DASH: dict[str, str] = {"rigid": "solid", "compliant": "dash"}
+# Plotly marker symbols, one per filter (the second cue beside colour).
+MARKERS: dict[str, str] = {"sir": "circle", "nipf": "square", "nspf": "diamond", "pjpf": "triangle-up",
+                           "fspf": "x", "kalman": "cross"}
 LABELS: dict[str, str] = {
     "sir": "SIR",
     "nipf": "NIPF",

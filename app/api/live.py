@@ -1,13 +1,20 @@
 """Live dashboard: page sessions over a WebSocket, exports, and the viser 3-D scene on the same port.
 
 Routes
-- ``WS /api/live/ws[?session=ID]``: one per tab. The server creates a session (or resumes ``ID``
-  if it is alive and no other tab holds it) and sends ``hello``, ``run``, ``state`` and then
-  ``steps`` messages; the page sends ``config`` / ``play`` / ``pause`` / ``step`` / ``reset``
-  / ``end`` / ``speed`` / ``camera`` / ``theme``. See :mod:`app.sessions` and ``static/app.js``.
+- ``WS /api/live/ws[?session=ID&instance=I]``: one per tab. The server creates a session (or
+  resumes ``ID`` if it is alive and no other tab holds it — the same page instance ``I`` takes it
+  back even before the server noticed its old connection drop) and sends ``hello``, ``run``,
+  ``state`` and then ``steps``, ``metrics`` and ``stages`` messages; the page sends ``config`` /
+  ``play`` / ``pause`` / ``step`` / ``seek`` / ``reset`` / ``end`` / ``speed`` / ``teach`` /
+  ``stage`` / ``ui`` / ``camera`` / ``theme``. A tab refused for capacity gets ``busy`` with the
+  reason and ``retry_s``. See :mod:`app.sessions` and ``static/app.js``.
+- ``WS /api/live/ws?follow=TOKEN``: a read-only viewer of the session with that follow token
+  (the page's "follow link"): the same messages as its owner, from one shared stream.
 - ``GET /api/live/sessions``, ``GET /api/live/sessions/{id}``: what runs (for monitoring and tests).
 - ``GET /api/live/sessions/{id}/config``: the session's :class:`~csfilter.params.RunConfig`
   as JSON, accepted unchanged by ``csfilter run`` and ``POST /api/runs``.
+- ``POST /api/live/sessions/{id}/log``: a recorded CSV log (the request body) for the session to
+  run on, through the REST upload limit and parser.
 - ``GET /api/live/sessions/{id}/result.json`` / ``result.csv``: the current settings run to the
   end (``RunResult.to_json()`` / ``to_csv()``; same seed, so the same numbers as the page).
 - ``GET /viser/``: viser's client page; ``WS /viser/ws/{id}``: its websocket, forwarded to the
@@ -18,7 +25,10 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
+import io
 import logging
+import re
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -28,8 +38,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
 from csfilter.runner import run as run_config
+from csfilter.scenario import LogFormatError, load_log
 
 from ..sessions import LiveSession, SessionLimit, SessionManager
+from ..settings import Settings
 from ..viser_proxy import ViserHost
 
 log = logging.getLogger("csfilter.live")
@@ -64,20 +76,41 @@ def _session(request: Request, sid: str) -> LiveSession:
     return sess
 
 
+async def _refuse(ws: WebSocket, message: str, retry_s: float, code: int = 1013) -> None:
+    """Tell the page why it gets no session, and when it should try again, then close."""
+    with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+        await ws.send_json({"type": "busy", "message": message, "retry_s": retry_s})
+        await ws.close(code=code)
+
+
 @router.websocket("/api/live/ws")
 async def live_ws(ws: WebSocket) -> None:
     manager = _manager(ws)
     await ws.accept()
-    want = ws.query_params.get("session")
+    if "follow" in ws.query_params:
+        await _follow(ws, manager, ws.query_params.get("follow", ""))
+        return
+    want = ws.query_params.get("session") or None
+    instance = ws.query_params.get("instance") or None
     sess = manager.get(want)
+    reason = ""
     if sess is not None and sess.sender is not None:
-        sess = None  # held by another tab (a duplicated tab): this one gets its own session
+        if instance is not None and sess.instance == instance and sess.drop_connection is not None:
+            # The same page again, before the server noticed its old connection drop (a network
+            # blip, a laptop waking up): it takes its session back; the old socket is closed.
+            old = sess.drop_connection
+            sess.sender = None
+            await old()
+        else:
+            sess, reason = None, "held"  # held by another tab (a duplicated tab): this one gets its own
+    elif want is not None and sess is None:
+        reason = "expired"
+    resumed = sess is not None
     if sess is None:
         try:
             sess = manager.create()
         except SessionLimit as e:
-            await ws.send_json({"type": "fatal", "message": str(e)})
-            await ws.close(code=1013)
+            await _refuse(ws, str(e), manager.settings.retry_s)
             return
 
     async def sender(text: str) -> None:
@@ -88,13 +121,18 @@ async def live_ws(ws: WebSocket) -> None:
             await ws.send_json({"type": "fatal", "message": "this session was closed by the server (idle too long); reload the page"})
             await ws.close(code=1001)
 
+    async def drop() -> None:
+        with contextlib.suppress(Exception):
+            await ws.close(code=4000, reason="replaced by a new connection of the same page")
+
     sess.closer = closer
-    sess.connect(sender)
+    sess.drop_connection = drop
+    sess.connect(sender, instance, resumed=resumed, asked=want, reason=reason)
     try:
         while True:
             msg: Any = await ws.receive_json()
             sess.touch()
-            if isinstance(msg, dict) and isinstance(msg.get("type"), str):
+            if isinstance(msg, dict) and isinstance(msg.get("type"), str) and msg["type"] not in _INTERNAL:
                 sess.post(msg["type"], msg)
             else:
                 await ws.send_json({"type": "error", "message": "expected an object with a 'type'"})
@@ -105,6 +143,45 @@ async def live_ws(ws: WebSocket) -> None:
             await ws.close(code=1003)
     finally:
         sess.disconnect(sender)
+
+
+# Commands the server posts to a session itself; a page may not send them.
+_INTERNAL = frozenset({"hello", "follower_sync", "viser_attach", "viser_detach", "viser_aspect", "log"})
+
+
+async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
+    """A read-only viewer of the session whose follow token is ``token``."""
+    sess = manager.by_follow(token)
+    s = manager.settings
+    if sess is None:
+        await _refuse(ws, "there is no live session for this follow link: the lecturer's tab is closed, or the "
+                      "link is mistyped; it will be found as soon as that tab is open again", s.retry_s)
+        return
+    if manager.follower_count() >= s.max_followers:
+        await _refuse(ws, f"the server already serves {manager.follower_count()} viewers, its limit "
+                      f"(CSFILTER_LIVE_MAX_FOLLOWERS)", s.retry_s)
+        return
+    f = sess.add_follower()
+    pump = asyncio.create_task(f.pump(ws.send_text))
+
+    async def reader() -> None:
+        while True:
+            m = await ws.receive()
+            if m["type"] == "websocket.disconnect":
+                return
+
+    read = asyncio.create_task(reader())
+    try:
+        await asyncio.wait([pump, read], return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        sess.remove_follower(f)
+        for t in (pump, read):
+            t.cancel()
+        for t in (pump, read):
+            with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError, Exception):
+                await t
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
+            await ws.close()
 
 
 @router.get("/api/live/sessions", summary="Live dashboard sessions")
@@ -120,9 +197,53 @@ def get_session(request: Request, sid: str) -> dict[str, Any]:
 
 
 @router.get("/api/live/sessions/{sid}/config", summary="The session's run config (for csfilter run / POST /api/runs)")
-def session_config(request: Request, sid: str) -> JSONResponse:
+def session_config(request: Request, sid: str, download: bool = False) -> JSONResponse:
     cfg = _session(request, sid).config
-    return JSONResponse(cfg.to_dict(), headers={"Content-Disposition": f'inline; filename="csfilter-config-seed{cfg.seed}.json"'})
+    how = "attachment" if download else "inline"
+    return JSONResponse(cfg.to_dict(), headers={"Content-Disposition": f'{how}; filename="csfilter-config-seed{cfg.seed}.json"'})
+
+
+def _log_error(status: int, msg: str, type_: str, **extra: Any) -> JSONResponse:
+    return JSONResponse({"detail": [{"loc": ["body", "log"], "field": "log", "msg": msg, "type": type_, **extra}]},
+                        status_code=status)
+
+
+@router.post("/api/live/sessions/{sid}/log", summary="Run the session on a recorded CSV log (the page's upload)")
+async def session_log(request: Request, sid: str, name: str = "upload") -> JSONResponse:
+    """The body is the CSV itself (``time,position,force[,contact]``), read with the REST upload
+    limit (``CSFILTER_MAX_UPLOAD_BYTES``) and :func:`csfilter.scenario.load_log`, the parser of
+    ``POST /api/runs`` and ``csfilter run --log``. Errors answer as REST does (422 naming the line
+    and column, 413 over the limit)."""
+    sess = _session(request, sid)
+    limit = Settings.from_env().max_upload_bytes
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit:
+        return _log_error(413, f"the log is {declared} bytes; the limit for an upload is {limit} bytes "
+                          f"(CSFILTER_MAX_UPLOAD_BYTES)", "body_too_large", limit=limit, value=int(declared))
+    buf = bytearray()
+    async for chunk in request.stream():
+        buf += chunk
+        if len(buf) > limit:
+            return _log_error(413, f"the log is more than {limit} bytes, the limit for an upload "
+                              f"(CSFILTER_MAX_UPLOAD_BYTES)", "body_too_large", limit=limit, value=len(buf))
+    try:
+        text = bytes(buf).decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        return _log_error(422, f"the log is not UTF-8 text ({e.reason} at byte {e.start})", "log_format")
+    try:
+        traj = await asyncio.to_thread(load_log, io.StringIO(text))
+    except LogFormatError as e:
+        return _log_error(422, str(e), "log_format", line=e.line, column=e.column)
+    m = _manager(request).settings
+    if traj.steps > m.max_steps:
+        return _log_error(422, f"the log has {traj.steps + 1} rows; the live dashboard runs at most {m.max_steps} "
+                          f"steps (use `csfilter run --log` or POST /api/runs for longer logs)", "limit",
+                          limit=m.max_steps, value=traj.steps)
+    safe = re.sub(r"[^\w.\- ]", "_", re.split(r"[\\/]", name)[-1])[:100] or "upload"
+    traj = dataclasses.replace(traj, source=f"log: {safe}")
+    sess.post("log", traj)
+    return JSONResponse({"source": traj.source, "steps": traj.steps, "dt": traj.dt,
+                         "has_contact": traj.true_contact is not None})
 
 
 @router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON")

@@ -10,7 +10,7 @@ from fastapi import APIRouter
 from csfilter.filters import VARIANTS
 from csfilter.metrics import METRICS
 from csfilter.params import MODEL_NAMES, PRESET_DESCRIPTIONS, PRESETS, SCHEMA, TRACE_LEVELS, Params
-from csfilter.style import COLORS, DASH
+from csfilter.style import COLORS, DASH, MARKERS
 
 router = APIRouter(tags=["schema"])
 
@@ -23,7 +23,8 @@ def schema_document() -> dict[str, Any]:
             for name, values in PRESETS.items()
         },
         "filters": [
-            {"name": v.name, "label": v.label, "description": v.description, "color": COLORS[v.name]}
+            {"name": v.name, "label": v.label, "description": v.description, "color": COLORS[v.name],
+             "marker": MARKERS[v.name]}
             for v in VARIANTS.values()
         ],
         "models": [{"name": m, "dash": DASH[m]} for m in MODEL_NAMES],
