@@ -58,7 +58,7 @@ class Page:
 
     def collect(self, gen: int, until_row: int, timeout: float = 20.0) -> dict[str, Any]:
         """Concatenate the ``steps`` of run ``gen`` until ``until_row`` steps are in."""
-        data: dict[str, Any] = {"time": [], "conf": {}, "x": {}, "true_x": [], "starts": []}
+        data: dict[str, Any] = {"time": [], "conf": {}, "x": {}, "true_x": [], "starts": [], "same": set()}
         deadline = time.monotonic() + timeout
         n = 0
         while n < until_row:
@@ -69,6 +69,7 @@ class Page:
             data["starts"].append(m["start"])
             data["time"] += m["time"]
             data["true_x"] += m["true_x"]
+            data["same"].update(m.get("same", []))
             for k in ("conf", "x"):
                 for name, v in m[k].items():
                     data[k].setdefault(name, []).extend(v)
@@ -125,9 +126,15 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
     assert r2["gen"] > r1["gen"] and r2["target"] == 300 and r2["config"]["params"]["stiffness"] == 3e4
     b = page.collect(r2["gen"], 300)
     latency = time.perf_counter() - t0
-    # The same seed: K only enters the compliant model, so rigid filters are bit-identical.
+    # The same seed: K only enters the compliant model, so rigid filters are bit-identical —
+    # and so not sent again: the server names them in "same" and the page keeps its traces.
     for f in ("nipf", "nspf"):
-        assert a["conf"][f"{f}/rigid"] == b["conf"][f"{f}/rigid"]
+        assert f"{f}/rigid" in b["same"] and f"{f}/rigid" not in b["conf"]
+        assert f"{f}/compliant" not in b["same"]
+    ref = run_config(RunConfig.from_dict({**r2["config"], "params": {**r2["config"]["params"], "steps": 300}}))
+    for f in ("nipf", "nspf"):
+        np.testing.assert_allclose(a["conf"][f"{f}/rigid"], _conf(ref, f"{f}/rigid"), rtol=0, atol=CONF_TOL)
+        np.testing.assert_allclose(b["conf"][f"{f}/compliant"], _conf(ref, f"{f}/compliant"), rtol=0, atol=CONF_TOL)
     assert a["true_x"] == b["true_x"]
     assert any(a["conf"][f"{f}/compliant"] != b["conf"][f"{f}/compliant"] for f in ("nipf", "nspf"))
     # "Within a fraction of a second" for the default size (2 cores shared with other tests: 1.5 s bound).
@@ -137,22 +144,46 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
 def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:  # noqa: F811
     before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
     cases = [
-        ({"models": ["compliant"], "params": {"stiffness": 1e7}}, "params.stiffness", "unstable"),
+        ({"params": {"stiffness": 1e7}}, "params.stiffness", "unstable"),
         ({"params": {"damping": 5000.0}}, "params.damping", "unstable"),
         ({"params": {"obs_noise": -1.0}}, "params.obs_noise", "allowed range"),
         ({"params": {"particles": 10_000_000}}, "params.particles", "live dashboard"),
         ({"filters": []}, "filters", "non-empty"),
         ({"params": {"nonsense": 1}}, "params.nonsense", "unknown parameter"),
     ]
-    for cfg, path, words in cases:
+    page_keys = ("preset", "params", "filters", "models", "seed", "trials")
+    for bad, path, words in cases:
+        # What a page sends: its whole config, with one bad field.
+        cfg = {k: before[k] for k in page_keys}
+        cfg = {**cfg, **{k: v for k, v in bad.items() if k != "params"}, "params": {**cfg["params"], **bad.get("params", {})}}
         page.send(type="config", config=cfg)
         m = page.wait("invalid")
+        assert m["applied"] is False, "nothing else changed, so nothing is applied"
         msgs = {e["path"]: e["message"] for e in m["errors"]}
         assert path in msgs and words in msgs[path], (cfg, msgs)
     page.send(type="speed", value=-3)
     assert page.wait("invalid")["errors"][0]["path"] == "speed"
     after = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
     assert after == before
+
+
+def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> None:  # noqa: F811
+    """An unstable K with other changes in the same message: the others are applied, K keeps its
+    old value and is reported; what the server runs is what the answer says it runs."""
+    page.send(type="config", config={"models": ["rigid", "compliant"], "params": {"stiffness": 5e6}})
+    m = page.wait("invalid")
+    assert [e["path"] for e in m["errors"]] == ["params.stiffness"] and m["applied"] is True
+    run = page.wait("run")
+    assert run["config"]["models"] == ["rigid", "compliant"] and run["config"]["params"]["stiffness"] == 1e4
+    page.send(type="config", config={"filters": ["nipf", "fspf"], "models": ["rigid"],
+                                     "params": {"stiffness": 5e6, "input_noise": 2.0}})
+    m = page.wait("invalid")
+    assert [e["path"] for e in m["errors"]] == ["params.stiffness"] and m["applied"] is True
+    run = page.wait("run")
+    cfg = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    assert cfg == run["config"] == m["config"]
+    assert cfg["filters"] == ["nipf", "fspf"] and cfg["models"] == ["rigid"]
+    assert cfg["params"]["input_noise"] == 2.0 and cfg["params"]["stiffness"] == 1e4
 
 
 def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
@@ -216,7 +247,7 @@ def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server)
 
     with connect(live_server.url.replace("http", "ws") + "/api/live/ws", open_timeout=10) as ws:
         msg = json.loads(ws.recv(timeout=10))
-    assert msg["type"] == "fatal" and "CSFILTER_LIVE_MAX_SESSIONS" in msg["message"]
+    assert msg["type"] == "busy" and "CSFILTER_LIVE_MAX_SESSIONS" in msg["message"] and msg["retry_s"] > 0
     listed = httpx.get(f"{live_server.url}/api/live/sessions").json()
     assert listed["count"] == m.settings.max_sessions and listed["limit"] == m.settings.max_sessions
     for p in pages:

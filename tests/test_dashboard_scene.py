@@ -79,6 +79,22 @@ def test_shown_subset_is_capped_fixed_and_sorted() -> None:
     assert np.array_equal(big, scene.subset(100_000, seed=5))
 
 
+@pytest.mark.parametrize("aspect", [0.9, 1.33, 1.78, 2.6])
+@pytest.mark.parametrize("n_pairs", [1, 5, 10])
+@pytest.mark.parametrize("view", ["approach", "wall", "top"])
+def test_camera_frames_every_lane_label_and_tick(view: str, n_pairs: int, aspect: float) -> None:
+    """Every corner of the drawn content projects inside the picture, for one to ten lanes and
+    panel shapes from portrait to ultra-wide; and the framing is tight (not merely far away)."""
+    pairs = [(f, m) for f in ("sir", "nipf", "nspf", "pjpf", "fspf") for m in ("rigid", "compliant")][:n_pairs]
+    lay = scene.layout(pairs, wall=0.05, x0=0.0, view=view)
+    pos, look, fov = scene.camera_pose(lay, view, aspect)
+    lo, hi = scene.content_box(lay)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    ndc = scene.project(corners, np.array(pos), np.array(look), fov, aspect)
+    assert np.all(np.isfinite(ndc)) and np.all(np.abs(ndc) <= 1.0), ndc
+    assert np.max(np.abs(ndc)) > 0.8, "the content should fill most of the picture"
+
+
 @pytest.mark.parametrize("view", ["approach", "wall", "top"])
 def test_camera_looks_at_the_track_from_above(view: str) -> None:
     lay = scene.layout(PAIRS, wall=0.05, x0=0.0, view=view)
@@ -92,16 +108,22 @@ def test_page_config_is_a_one_trial_run_config_the_cli_accepts() -> None:
     cfg = parse_page_config({**DEFAULT_CONFIG, "params": {"stiffness": 2e4}}, s)
     assert cfg.trials == 1 and cfg.traces == "summary" and cfg.kalman
     assert RunConfig.from_dict(cfg.to_dict()) == cfg
+    assert parse_page_config({"trials": 20}, s).trials == 20  # several trials: the 10–90 % band
     with pytest.raises(ConfigError) as e:
-        parse_page_config({"trials": 50}, s)
-    assert e.value.errors[0][0] == "trials"
+        parse_page_config({"trials": s.max_trials + 1}, s)
+    assert e.value.errors[0][0] == "trials" and "at most" in e.value.errors[0][1]
+    with pytest.raises(ConfigError) as e:
+        parse_page_config({"nonsense": 1}, s)
+    assert e.value.errors[0][0] == "nonsense"
+    # A config file written by `csfilter run` loads: kalman and traces are the dashboard's own.
+    assert parse_page_config({**cfg.to_dict(), "traces": "all", "kalman": False}, s) == cfg
 
 
 def test_dashboard_limits_say_what_to_use_instead() -> None:
     s = LiveSettings(max_particles=1000, max_particle_states=2000, max_steps=600)
     cfg = RunConfig.from_dict({"params": {"particles": 600, "steps": 700}, "filters": ["sir", "nipf"], "models": ["rigid", "compliant"]})
     problems = dict(dashboard_problems(cfg, s))
-    assert "2000" in problems["params.particles"] and "at most 500 each for 4 pairs" in problems["params.particles"]
+    assert "2000" in problems["params.particles"] and "at most 500 each for 4 filter/model pairs" in problems["params.particles"]
     assert "csfilter run" in problems["params.steps"]
     assert dashboard_problems(RunConfig.from_dict({"filters": ["sir"], "models": ["rigid"]}), s) == []
 
