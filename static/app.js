@@ -851,8 +851,9 @@ function onHello(m) {
       : `The connection was down for longer than the server keeps a closed tab's session (${m.limits.grace_s} s), so this is a new session`;
     if (S.lastConfig) { sendConfig(S.lastConfig); banner(`${why}; your settings were restored (the playhead is back at t = 0).`, "warn"); }
     else banner(`${why}.`, "warn");
-  } else if (S.hashConfig) {
-    sendConfig(S.hashConfig); S.hashConfig = null;
+  } else {
+    banner("");
+    if (S.hashConfig) { sendConfig(S.hashConfig); S.hashConfig = null; }
   }
   S.connectedOnce = true;
   if (newSession) { S.syncControls = true; S.sceneSrc = null; loadScene(); }

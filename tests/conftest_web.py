@@ -75,7 +75,7 @@ def live_server() -> Iterator[Server]:
     import uvicorn
 
     env = {"CSFILTER_WORKERS": "1", "CSFILTER_LIVE_GRACE_S": "1", "CSFILTER_LIVE_REAP_EVERY_S": "0.2",
-           "CSFILTER_LIVE_MAX_SESSIONS": "4"}
+           "CSFILTER_LIVE_MAX_SESSIONS": "4", "CSFILTER_LIVE_RETRY_S": "1"}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:

@@ -56,10 +56,18 @@ def run_to_end(page: Any) -> None:
     wait_drawn(page, "window.csf.run.steps")
 
 
-def traces(page: Any, div: str = "chart-conf") -> dict[str, list[float | None]]:
+def traces(page: Any, div: str = "chart-a") -> dict[str, list[float | None]]:
+    """The line traces a chart draws (not the sparse marker, band or ghost traces)."""
     data: dict[str, list[float | None]] = page.evaluate(
-        f"Object.fromEntries(document.getElementById('{div}').data.map(t => [t.name, Array.from(t.y)]))")
+        f"""Object.fromEntries(document.getElementById('{div}').data
+            .filter(t => !/ markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))""")
     return data
+
+
+def menu(page: Any, item: str) -> None:
+    """Click an item of the File menu."""
+    page.click("#file-menu summary")
+    page.click(item)
 
 
 def click_slider(page: Any, name: str, fraction: float) -> None:
@@ -117,7 +125,7 @@ def test_page_loads_offline_without_console_errors(dashboard: Any, live_server: 
     assert all(len(y) == 500 for y in conf.values())
     onset = page.evaluate("window.csf.onset")
     assert onset is not None and 0.2 < onset < 0.5  # u = 2 N, m = 2 kg, 50 mm: t = sqrt(2·0.05/1) ≈ 0.316 s
-    shapes = page.evaluate("document.getElementById('chart-conf').layout.shapes.map(s => s.x0)")
+    shapes = page.evaluate("document.getElementById('chart-a').layout.shapes.map(s => s.x0)")
     assert onset in shapes, "the true contact onset is marked on the confidence chart"
     screenshot(page, "dashboard-light-1600x900")
     for view in ("wall", "top", "approach"):
@@ -224,7 +232,7 @@ def test_filter_choice_changes_traces_and_scene(dashboard: Any) -> None:
     page.wait_for_function("window.csf.run.pairs.length === 2")
     wait_new_run(page, g, rows=500)
     assert set(traces(page)) == {"truth: in contact", "NIPF rigid", "FSPF rigid"}
-    assert set(traces(page, "chart-ess")) == {"NIPF rigid", "FSPF rigid"}
+    assert set(traces(page, "chart-more")) == {"NIPF rigid", "FSPF rigid"}
     wait_for(lambda: lanes(scene_tree(page)) == {"nipf_rigid", "fspf_rigid"}, what="the scene to follow the filter choice")
     legend = page.locator("#legend").inner_text()
     assert "NIPF rigid" in legend and "SIR rigid" not in legend
@@ -311,18 +319,18 @@ def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: 
     wait_new_run(page, g)
     sid = page.evaluate("window.csf.sid")
     with page.expect_download() as dl:
-        page.click("#export-json")
+        menu(page, "#export-json")
     path = tmp_path / "run.json"
     dl.value.save_as(path)
     doc = json.loads(path.read_text())
     assert doc["config"]["seed"] == 11 and doc["traces"]["single"]
     assert doc["config"]["preset"] == "physical-like" and doc["config"]["params"]["ft_bias"] == 1.0
     with page.expect_download() as dl2:
-        page.click("#export-csv")
+        menu(page, "#export-csv")
     csv_path = tmp_path / "run.csv"
     dl2.value.save_as(csv_path)
     assert csv_path.read_text().splitlines()[0].startswith("time,")
-    page.click("#copy-config")
+    menu(page, "#copy-config")
     page.wait_for_function("typeof window.csf.copied === 'string'")
     copied = page.evaluate("window.csf.copied")
     cfg = json.loads(copied)
