@@ -775,7 +775,9 @@ function onSteps(m) {
 function scheduleCharts() {
   if (chartQ.scheduled) return;
   chartQ.scheduled = true;
-  const wait = Math.max(0, chartQ.last + Math.min(2 * chartQ.cost, 400) - performance.now());
+  // While playing, leave the page time to breathe after a costly redraw; a rebuild after a
+  // change is drawn at once (the user is waiting for it).
+  const wait = chartQ.rebuild ? 0 : Math.max(0, chartQ.last + Math.min(2 * chartQ.cost, 400) - performance.now());
   setTimeout(() => requestAnimationFrame(flushCharts), wait);
 }
 function flushCharts() {

@@ -1,0 +1,160 @@
+"""Browser benchmark of the dashboard: ``python -m app.bench_browser [--changes 20] [--loads 3]``.
+
+Starts the app on a free loopback port in a child process, drives headless Chromium (Python
+playwright, ``CSFILTER_CHROMIUM`` or ``/usr/bin/chromium``) and prints:
+
+- first chart: navigation start to the first chart drawn, cold (a fresh browser profile) and
+  warm (a reload: the assets come from the browser's cache), with the kernels already compiled;
+- slider change to charts redrawn, median and 90th percentile over ``--changes`` clicks on a
+  slider, split into server compute (the engine's time, as the server reports it), transfer
+  (the rest of the time until the page has the last data: debounce, websocket, JSON) and
+  Plotly (the page's drawing); for the default 5 filters and for 10 (both contact models);
+- what the page's assets weigh on the wire (gzip) and their cache headers.
+
+Figures, not pass/fail: the targets (< 150 ms per change, < 1.5 s to the first chart) are
+printed beside them. The machine's load changes the numbers; run it on an idle machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+CHROMIUM = os.environ.get("CSFILTER_CHROMIUM", "/usr/bin/chromium")
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def _serve() -> None:
+    import uvicorn
+
+    from app.main import create_app
+
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", 0))
+    print(sock.getsockname()[1], flush=True)
+    uvicorn.Server(uvicorn.Config(create_app(), log_level="warning")).run(sockets=[sock])
+
+
+def _start() -> tuple[subprocess.Popen[str], str]:
+    p = subprocess.Popen([sys.executable, "-m", "app.bench_browser", "--serve"], stdout=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    line: list[str] = []
+    t = threading.Thread(target=lambda: line.append(p.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+    t.start()
+    t.join(120)
+    if not line or not line[0].strip().isdigit():
+        p.kill()
+        raise SystemExit("the server did not start")
+    url = f"http://127.0.0.1:{int(line[0])}"
+    import httpx
+
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(url + "/api/schema", timeout=2).status_code == 200:
+                return p, url
+        except httpx.TransportError:
+            pass
+        time.sleep(0.1)
+    p.kill()
+    raise SystemExit("the server did not answer")
+
+
+def _q(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+
+
+def _changes(page: Any, n: int) -> list[dict[str, float]]:
+    slider = page.locator('.param[data-param="input_noise"] input[type=range]')
+    slider.scroll_into_view_if_needed()
+    box = slider.bounding_box()
+    out: list[dict[str, float]] = []
+    for i in range(n):
+        k = page.evaluate("window.csf.bench.length")
+        frac = 0.25 + 0.3 * (i % 2) + 0.01 * i  # a new value every time
+        page.mouse.click(box["x"] + frac * box["width"], box["y"] + box["height"] / 2)
+        page.wait_for_function(f"window.csf.bench.length > {k}", timeout=30_000)
+        out.append(page.evaluate("window.csf.bench.at(-1)"))
+        page.wait_for_timeout(150)  # an idle server between changes
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m app.bench_browser", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--changes", type=int, default=20, help="slider changes per case (default 20)")
+    ap.add_argument("--loads", type=int, default=3, help="page loads for the first-chart time (default 3)")
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.serve:
+        _serve()
+        return 0
+    import httpx
+    from playwright.sync_api import sync_playwright
+
+    proc, url = _start()
+    try:
+        with sync_playwright() as pw:
+            b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+            cold, warm = [], []
+            for _ in range(a.loads):
+                ctx = b.new_context(viewport={"width": 1600, "height": 900})
+                pg = ctx.new_page()
+                pg.goto(url)
+                pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
+                cold.append(pg.evaluate("window.csf.firstChart"))
+                pg.wait_for_timeout(1500)
+                pg.reload()
+                pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
+                warm.append(pg.evaluate("window.csf.firstChart"))
+                ctx.close()
+            print("first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms")
+            print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
+            print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
+            for label, both in (("5 filters × 1 model (default)", False), ("5 filters × 2 models", True)):
+                ctx = b.new_context(viewport={"width": 1600, "height": 900})
+                pg = ctx.new_page()
+                pg.goto(url)
+                pg.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=60_000)
+                if both:
+                    g = pg.evaluate("window.csf.gen")
+                    pg.click('#models label:has(input[value="both"])')
+                    pg.wait_for_function(f"window.csf.gen > {g}")
+                pg.click("#to-end")
+                pg.wait_for_function("window.csf.drawn.rows === window.csf.run.steps", timeout=30_000)
+                pg.wait_for_timeout(500)
+                rs = _changes(pg, a.changes)
+                print(f"slider change → charts redrawn, {label}, 150 particles, playhead at step 500; target median < 150 ms")
+                for k in ("total", "server", "transfer", "plotly"):
+                    xs = [r[k] for r in rs]
+                    print(f"  {k:>8}: median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
+                ctx.close()
+            b.close()
+        print("assets on the wire (Accept-Encoding: gzip)")
+        html = httpx.get(url + "/").text
+        for path in ("/vendor/plotly.min.js", "/static/app.js", "/static/style.css"):
+            v = html.split(f'"{path}?v=')[1].split('"')[0] if f'"{path}?v=' in html else ""
+            raw = httpx.get(url + path, headers={"Accept-Encoding": "identity"})
+            gz = httpx.get(f"{url}{path}?v={v}", headers={"Accept-Encoding": "gzip"})
+            print(f"  {path}: {len(raw.content) / 1024:7.0f} KiB → {int(gz.headers['content-length']) / 1024:6.0f} KiB gzip; "
+                  f"Cache-Control: {gz.headers['cache-control']}")
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
