@@ -71,7 +71,7 @@ def _start() -> tuple[subprocess.Popen[str], str]:
 
 def _q(xs: list[float], q: float) -> float:
     s = sorted(xs)
-    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 def _changes(page: Any, n: int) -> list[dict[str, float]]:
