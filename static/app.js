@@ -46,6 +46,15 @@ const S = {
   lastConfig: JSON.parse(sessionStorage.getItem("csf-config") || "null"), hashConfig: null, busy: null,
 };
 window.csf = S;
+S.marks = {}; S.queue = []; S.ready = false;
+function mark(name) { if (S.marks[name] === undefined) S.marks[name] = performance.now(); }
+// Plotly.js loads asynchronously: the page connects and builds its controls while it parses.
+const plotlyReady = new Promise((res) => {
+  if (window.Plotly) { res(); return; }
+  const el = document.getElementById("plotly-js");
+  el.addEventListener("load", () => res(), { once: true });
+  el.addEventListener("error", () => res(), { once: true });
+});
 
 // ------------------------------------------------------------------ helpers
 function css(name) { return getComputedStyle(document.documentElement).getPropertyValue(name).trim(); }
@@ -334,23 +343,34 @@ function truncateData(n) {
 // A chart is a list of series; each makes its trace for rows [a, b) of the data, so the same
 // code builds a chart and extends it. All arrays are fresh copies (Plotly keeps references).
 function rows(a, b, f) { const out = new Array(b - a); for (let i = a; i < b; i++) out[i - a] = f(i); return out; }
-function sparse(a, b, phase, get) { // markers every MARK_EVERY steps at a per-filter phase
-  const x = [], y = [];
-  for (let i = a; i < b; i++) if ((i + phase) % MARK_EVERY === 0) { x.push(S.data.time[i]); y.push(get(i)); }
-  return { x, y };
-}
 function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
 function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
 function lineSeries(name, key, get, style) {
   return { name, key, make: (a, b) => ({ x: S.data.time.slice(a, b), y: rows(a, b, get) }), style: { mode: "lines", ...style } };
 }
+function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * MARK_EVERY / 10); }
 function pairSeries(p, get, extra) {
-  const phase = Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * MARK_EVERY / 10);
-  return [
-    lineSeries(p.label, p.name, get, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) }),
-    { name: `${p.label} markers`, key: p.name, make: (a, b) => sparse(a, b, phase, get),
-      style: { mode: "markers", marker: { color: p.color, symbol: p.marker, size: 9, line: { color: dark() ? "#000" : "#fff", width: 1 } }, showlegend: false, hoverinfo: "skip" } },
-  ];
+  const s = lineSeries(p.label, p.name, get, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) });
+  s.pair = p; s.get = get;
+  return [s];
+}
+// One trace holds every filter's markers (colour and symbol per point): half the traces to draw.
+function markerSeries(series) {
+  const lines = series.filter((s) => s.pair && !S.hidden.has(s.pair.name));
+  return {
+    name: "markers", key: "markers", extra: true,
+    make: (a, b) => {
+      const x = [], y = [], color = [], symbol = [];
+      for (const s of lines) {
+        const ph = markPhase(s.pair);
+        for (let i = a; i < b; i++) {
+          if ((i + ph) % MARK_EVERY === 0) { x.push(S.data.time[i]); y.push(s.get(i)); color.push(s.pair.color); symbol.push(s.pair.marker); }
+        }
+      }
+      return { x, y, "marker.color": color, "marker.symbol": symbol };
+    },
+    style: { mode: "markers", marker: { size: 9, line: { color: dark() ? "#000" : "#fff", width: 1 } }, showlegend: false, hoverinfo: "skip" },
+  };
 }
 function bandSeries(p, lo, hi) {
   if (!S.run || S.run.trials <= 1) return [];
@@ -445,7 +465,7 @@ const CHARTS = {
       out.push({ name: "F/T reading", key: "obs", make: (a, b) => ({ x: d().time.slice(a, b), y: d().reading.slice(a, b) }),
         style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 3, opacity: 0.5 } } });
       out.push(lineSeries("contact force λ (truth)", "truth", (i) => d().lam[i], { line: { color: S.schema.colors.wall, width: 2, dash: "dash" } }));
-      for (const p of S.run.pairs) if (p.filter === "fspf") out.push(...pairSeries(p, (i) => d().u[p.name][i]).map((s, j) => (j === 0 ? { ...s, name: `${p.label}: force estimate` } : s)));
+      for (const p of S.run.pairs) if (p.filter === "fspf") out.push(...pairSeries(p, (i) => d().u[p.name][i]).map((s) => ({ ...s, name: `${p.label}: force estimate` })));
       return out;
     },
     layout() { return { shapes: [...onsetShapes(false).shapes, ...playhead()], annotations: [] }; },
@@ -458,8 +478,8 @@ function layoutBase(ytitle, extra, xtitle, xrange) {
   return Object.assign({
     margin: { l: 3.6 * f, r: 0.8 * f, t: 0.4 * f, b: 2.5 * f }, paper_bgcolor: paper, plot_bgcolor: paper,
     font: { size: Math.round(0.78 * f), color: ink, family: "system-ui, DejaVu Sans, sans-serif" },
-    xaxis: { title: { text: xtitle || "time (s)", standoff: 4 }, range: xrange || [0, T], gridcolor: grid, zeroline: false, linecolor: grid, automargin: true },
-    yaxis: { title: { text: ytitle, standoff: 4 }, gridcolor: grid, zeroline: false, linecolor: grid, automargin: true },
+    xaxis: { title: { text: xtitle || "time (s)", standoff: 4 }, range: xrange || [0, T], gridcolor: grid, zeroline: false, linecolor: grid },
+    yaxis: { title: { text: ytitle, standoff: 4 }, gridcolor: grid, zeroline: false, linecolor: grid },
     showlegend: false, // one HTML legend above the charts serves all of them (#legend)
     hovermode: "x unified", uirevision: "keep", shapes: [], annotations: [],
   }, extra || {});
@@ -499,9 +519,15 @@ function buildChart(div, name) {
   if (!el || !el.offsetParent) return; // hidden: drawn when shown
   if (name === "hist") { drawHist(div); built[div] = { chart: name, gen: S.gen }; return; }
   const c = CHARTS[name];
-  const series = c.series();
+  const lines = c.series();
+  const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
   const n = S.data.time.length;
-  const traces = series.map((s) => ({ name: s.name, ...s.style, ...s.make(0, s.static ? 0 : n), visible: vis(s.key) }));
+  const traces = series.map((s) => {
+    const d = s.make(0, s.static ? 0 : n);
+    const t = { name: s.name, ...s.style, x: d.x, y: d.y, visible: vis(s.key) };
+    if (d["marker.color"]) t.marker = { ...t.marker, color: d["marker.color"], symbol: d["marker.symbol"] };
+    return t;
+  });
   const lay = layoutBase(c.y, c.layout());
   if (c.range) lay.yaxis.range = c.range;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
@@ -511,20 +537,24 @@ function extendChart(div, a, b) {
   const st = built[div], el = document.getElementById(div);
   if (!st || st.chart === "hist" || !el || !el.data) return;
   const idx = [], xs = [], ys = [];
+  let mi = -1, mt = null;
   st.series.forEach((s, i) => {
     if (s.static) return;
     const t = s.make(a, b);
+    if (t["marker.color"]) { mi = i; mt = t; return; }
     idx.push(i); xs.push(t.x); ys.push(t.y);
   });
   if (idx.length) Plotly.extendTraces(el, { x: xs, y: ys }, idx);
+  if (mt && mt.x.length) Plotly.extendTraces(el, { x: [mt.x], y: [mt.y], "marker.color": [mt["marker.color"]], "marker.symbol": [mt["marker.symbol"]] }, [mi]);
   st.rows = b;
 }
 function drawAll() {
   if (!S.run || !S.data || !window.Plotly) return;
   drawLegend();
-  for (const [div, name] of Object.entries(boxes())) buildChart(div, name);
+  S.drawTimes = {};
+  for (const [div, name] of Object.entries(boxes())) { const t0 = performance.now(); buildChart(div, name); S.drawTimes[div] = performance.now() - t0; }
   if (S.firstChart === null) {
-    S.firstChart = performance.now();
+    S.firstChart = performance.now(); mark("chart");
     performance.mark("csf-first-chart");
     loadScene();
   }
@@ -752,7 +782,9 @@ function onRun(m) {
 // extended at most once per animation frame — less often when a redraw is slow (a weak
 // projector laptop), so the page never falls behind the stream.
 const chartQ = { msgs: [], rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
-const CATCHUP_WAIT_MS = 150;
+// A change recomputes up to the playhead, sent in chunks: the charts wait for all of it (one
+// rebuild is cheaper than a rebuild and extensions) unless it takes long (then they show progress).
+const CATCHUP_WAIT_MS = 400;
 function onSteps(m) {
   if (m.gen !== S.gen || !S.data) return;
   const p = S.pending;
@@ -782,6 +814,7 @@ function scheduleCharts() {
 }
 function flushCharts() {
   chartQ.scheduled = false;
+  S.flushes = (S.flushes || 0) + 1;
   if (!S.run || chartQ.gen !== S.gen) { chartQ.msgs = []; chartQ.rebuild = false; return; }
   const t0 = performance.now();
   if (chartQ.rebuild) { chartQ.rebuild = false; chartQ.msgs = []; chartQ.onset = false; drawAll(); }
@@ -872,7 +905,9 @@ function onBusy(m) {
   show(); clearInterval(S.busyTimer); S.busyTimer = setInterval(show, 1000);
 }
 function onMessage(ev) {
+  if (!S.ready) { S.queue.push(ev); return; } // the schema or Plotly.js is still loading
   const m = JSON.parse(ev.data);
+  if (m.type === "hello" || m.type === "run") mark(m.type);
   S.messages++;
   switch (m.type) {
     case "hello": onHello(m); break;
@@ -1124,14 +1159,20 @@ function watchSizes() {
 }
 
 async function main() {
+  mark("start");
   wire();
   setMode(S.mode, true);
   if (S.follower) { for (const el of $$(".owner-only input, .owner-only select, .owner-only button")) el.disabled = true; }
   S.hashConfig = readHash();
   const schema = fetch("/api/schema").then((r) => r.json());
+  connect(); // the session starts on the server while the page loads Plotly.js
   try { buildControls(await schema); } catch (e) { status(`could not load the parameter schema: ${e}`, true); return; }
-  await new Promise((res) => (window.Plotly ? res() : window.addEventListener("load", res, { once: true })));
+  mark("schema");
+  await plotlyReady;
+  mark("plotly");
+  if (!window.Plotly) { status("could not load Plotly.js (/vendor/plotly.min.js)", true); return; }
   watchSizes();
-  connect();
+  S.ready = true;
+  for (const ev of S.queue.splice(0)) onMessage(ev);
 }
 main();

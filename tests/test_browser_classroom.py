@@ -107,6 +107,17 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
     for v in viewers:
         wait_for(lambda v=v: len(v.conf(g, "nipf/rigid")) == 500, timeout=30, what="a viewer's steps")
         assert v.conf(g, "nipf/rigid") == want
+    # The viewers' pages draw the scene too (their own viser clients, redrawn at a lower rate).
+    wait_for(lambda: len(sess.follower_views) == PAGES, timeout=30, what="the viewers' scenes")
+    # The lecturer switches to "how it works" and steps through a stage: the class follows.
+    lp.click('#modes button[data-mode="teach"]')
+    lp.wait_for_function("window.csf.stages !== null", timeout=15_000)
+    lp.keyboard.press("ArrowRight")
+    lp.wait_for_function("window.csf.stage === 2")
+    for info in pages:
+        info.page.wait_for_function("document.documentElement.dataset.mode === 'teach' && window.csf.stages !== null "
+                                    "&& window.csf.stage === 2", timeout=15_000)
+        assert info.page.locator("#caption").inner_text() == lp.locator("#caption").inner_text()
     # A viewer's commands change nothing.
     from websockets.sync.client import connect
 
@@ -114,7 +125,7 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
         ws.send(json.dumps({"type": "config", "config": {"seed": 99}}))
         ws.send(json.dumps({"type": "reset"}))
         time.sleep(0.5)
-    assert sess.config.seed == 2 and sess.run_.row == 500
+    assert sess.config.seed == 2 and sess.run_.row >= 1 and sess.run_.teach_pair is not None
     for v in viewers:
         v.join(timeout=10)
     for info in pages:

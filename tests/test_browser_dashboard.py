@@ -60,7 +60,7 @@ def traces(page: Any, div: str = "chart-a") -> dict[str, list[float | None]]:
     """The line traces a chart draws (not the sparse marker, band or ghost traces)."""
     data: dict[str, list[float | None]] = page.evaluate(
         f"""Object.fromEntries(document.getElementById('{div}').data
-            .filter(t => !/ markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))""")
+            .filter(t => !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))""")
     return data
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest_web import ROOT, PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
 from needs import missing
-from test_browser_dashboard import gen, menu, traces, wait_drawn, wait_new_run
+from test_browser_dashboard import gen, menu, scene_tree, traces, wait_drawn, wait_new_run
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
@@ -71,6 +71,19 @@ def test_how_it_works_shows_one_step_in_stages_as_the_server_computed_it(dashboa
     assert page.locator("#caption").inner_text().startswith("Weight:")
     shapes = page.evaluate("document.getElementById('chart-hist').layout.annotations.map(a => a.text)")
     assert "truth" in shapes and "observation" in shapes
+    # The scene's lane holds the stage's particles (as the server drew them for that stage).
+    wall = sess.run_.cfg.params.wall
+
+    def lane_is_stage() -> bool:
+        tree = scene_tree(page)
+        node = tree.get("/csf/lanes/nipf_rigid/particles")
+        if not node or not node["points"] or not sess.run_.stage_snaps:
+            return False
+        x = np.asarray(node["points"], np.float64).reshape(-1, 3)[:, 0]
+        ref = (sess.run_.stage_snaps[2][:, 0] - wall) * 1e3
+        return x.shape == ref.shape and bool(np.allclose(x, ref, atol=1e-4))
+
+    wait_for(lane_is_stage, timeout=10, what="the scene to show the weighted cloud")
     page.keyboard.press("ArrowRight")
     page.wait_for_function("window.csf.stage === 3")
     assert page.locator("#caption").inner_text().startswith("Resample:")

@@ -72,6 +72,15 @@ def test_tracking_chart_after_play_draws_each_trace_at_its_own_times(dashboard: 
         tr = drawn[f"{pr[0].upper()} {pr[1]}"]
         np.testing.assert_allclose(tr["x"], t_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(tr["y"], np.round(r.out[pr][:, 1] * 1e3, 5), rtol=0, atol=1e-9)
+    # The markers extended while playing are those a rebuild draws (Error → Position rebuilds).
+    marks = "(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers'); " \
+            "return [Array.from(t.x), Array.from(t.y), Array.from(t.marker.symbol), Array.from(t.marker.color)]; })()"
+    played = page.evaluate(marks)
+    page.click('#track-mode button[data-mode="error"]')
+    page.click('#track-mode button[data-mode="position"]')
+    rebuilt = page.evaluate(marks)
+    key = lambda m: sorted(zip(*m, strict=True))  # noqa: E731  (the order of points differs)
+    assert len(played[0]) >= 50 and key(played) == key(rebuilt)
     assert info.console_errors == [], info.console_errors
 
 
@@ -392,16 +401,25 @@ def test_every_filter_stays_visible_where_lines_overlap(dashboard: Any) -> None:
     run_to_end(page)
     t = chart(page, "chart-a")
     lines = {x["name"]: x for x in t if x["mode"] == "lines" and x["name"].endswith("rigid")}
-    marks = {x["name"][: -len(" markers")]: x for x in t if x["name"].endswith(" markers")}
     order = ["SIR rigid", "NIPF rigid", "NSPF rigid", "PJPF rigid", "FSPF rigid"]
     widths = [lines[n]["width"] for n in order]
     assert widths == sorted(widths, reverse=True) and len(set(widths)) == 5, "drawn first is wider: overlaps stay visible"
-    assert len({marks[n]["symbol"] for n in order}) == 5, "each filter has its own marker"
-    xs = [set(marks[n]["x"]) for n in order]
+    # One marker trace on top: each filter's own symbol, at its own steps, on its own line.
+    mk = page.evaluate("""(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers');
+        return {x: Array.from(t.x), y: Array.from(t.y), symbol: Array.from(t.marker.symbol), color: Array.from(t.marker.color)}; })()""")
+    pairs = {p["label"]: p for p in page.evaluate("window.csf.run.pairs")}
+    assert len({pairs[n]["marker"] for n in order}) == 5, "each filter has its own marker"
+    xs = []
+    for n in order:
+        sel = [i for i, s in enumerate(mk["symbol"]) if s == pairs[n]["marker"]]
+        assert all(mk["color"][i] == pairs[n]["color"] for i in sel)
+        line = dict(zip(lines[n]["x"], lines[n]["y"], strict=True))
+        assert all(line[mk["x"][i]] == mk["y"][i] for i in sel), f"{n}'s markers sit on its line"
+        xs.append({mk["x"][i] for i in sel})
     assert all(len(x) >= 5 for x in xs) and all(not (a & b) for i, a in enumerate(xs) for b in xs[i + 1:]), "markers staggered"
     # At full confidence (after contact) SIR's markers are there, on its line.
-    sir = marks["SIR rigid"]
-    assert any(y == 1.0 for y in sir["y"])
+    sir = [mk["y"][i] for i, s in enumerate(mk["symbol"]) if s == pairs["SIR rigid"]["marker"]]
+    assert any(y == 1.0 for y in sir)
 
 
 def test_legend_click_hides_a_trace_and_double_click_shows_only_it(dashboard: Any) -> None:
@@ -416,7 +434,7 @@ def test_legend_click_hides_a_trace_and_double_click_shows_only_it(dashboard: An
     page.dblclick('#legend .item[data-key="nipf/rigid"]')
     page.wait_for_function("window.csf.hidden.size > 3")
     vis = {x["name"]: x["visible"] for x in chart(page, "chart-a")}
-    shown = {n for n, v in vis.items() if v is True and not n.endswith("markers")}
+    shown = {n for n, v in vis.items() if v is True and n != "markers"}
     assert shown == {"NIPF rigid"}, shown
     page.dblclick('#legend .item[data-key="nipf/rigid"]')  # again: everything back
     page.wait_for_function("window.csf.hidden.size === 0")
