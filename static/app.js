@@ -634,7 +634,8 @@ function drawHist(div) {
   const mark = (x, color, dash, text, width, y) => {
     if (x === null || x === undefined) return;
     shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color, width: width || 2.5, dash } });
-    ann.push({ xref: "x", yref: "paper", x, y, text, showarrow: false, xanchor: "left", yanchor: "top", font: { color, size: Math.round(0.8 * fontPx()) }, bgcolor: css("--panel") });
+    const right = (x - e[0]) / (e[e.length - 1] - e[0]) > 0.7; // labels near the right edge go to the line's left
+    ann.push({ xref: "x", yref: "paper", x, y, text, showarrow: false, xanchor: right ? "right" : "left", yanchor: "top", font: { color, size: Math.round(0.8 * chartPx()) }, bgcolor: css("--panel") });
   };
   const lo = e[0], hi = e[e.length - 1];
   if (st.wall_mm >= lo && st.wall_mm <= hi) mark(st.wall_mm, S.schema.colors.wall, "solid", "wall", 5, 0.99);
@@ -678,7 +679,7 @@ function showStage(k, tell) {
   S.stage = Math.max(1, Math.min(3, k));
   for (const b of $$("#stages button")) b.setAttribute("aria-current", String(Number(b.dataset.stage) === S.stage));
   if (S.stages) {
-    $("#caption").textContent = caption(S.stages, S.stage);
+    $("#caption").textContent = $("#present-caption").textContent = caption(S.stages, S.stage);
     const st = S.stages;
     $("#teach-h").dataset.step = `step ${st.row} → ${st.row + 1}, t = ${st.time.toFixed(3)} s`;
   }
@@ -718,8 +719,10 @@ function setTeachPair() {
   }
   const want = S.run.teach || (names.includes(S.teachPair) ? S.teachPair : (names.find((n) => n.startsWith("nipf")) || names[0]));
   sel.value = want;
-  if (S.mode === "teach" && S.run.teach !== want && !S.follower) { S.teachPair = want; send({ type: "teach", pair: want }); }
+  if (teaching() && S.run.teach !== want && !S.follower) { S.teachPair = want; send({ type: "teach", pair: want }); }
 }
+// "How it works" is on: its own mode, or its chart chosen in the presentation mode.
+function teaching() { return S.mode === "teach" || (S.mode === "present" && S.presentChart === "hist"); }
 function seekContact() {
   if (!S.run) return;
   send({ type: "seek", to: "contact" });
@@ -966,22 +969,22 @@ function loadScene(path, force) {
 
 // ------------------------------------------------------------------ modes, share link, files
 function setMode(mode, fromServer) {
-  S.mode = mode; document.documentElement.dataset.mode = mode;
+  S.mode = mode; document.documentElement.dataset.mode = mode; document.documentElement.dataset.chart = S.presentChart;
   for (const b of $$("#modes button")) b.setAttribute("aria-pressed", String(b.dataset.mode === mode));
   const u = new URL(location.href);
   if (mode === "lab") u.searchParams.delete("mode"); else u.searchParams.set("mode", mode);
   history.replaceState(null, "", u);
   teachPlay(false);
   if (mode === "teach") setTeachPair();
-  else if (S.run && S.run.teach && !S.follower && !fromServer && S.presentChart !== "hist") send({ type: "teach", pair: null });
-  if (mode === "present" && S.presentChart === "hist" && S.run && !S.run.teach) setTeachPair();
+  else if (teaching()) setTeachPair();
+  else if (S.run && S.run.teach && !S.follower && !fromServer) send({ type: "teach", pair: null });
   if (!fromServer) sendUi();
   requestAnimationFrame(drawAll);
 }
 function sendUi() { if (!S.follower) send({ type: "ui", mode: S.mode, chart: S.presentChart, track_mode: S.trackMode, hidden: [...S.hidden] }); }
 function applyUi(m) {
   if (m.track_mode) S.trackMode = m.track_mode;
-  if (m.chart) { S.presentChart = m.chart; $("#present-chart").value = m.chart; }
+  if (m.chart) { S.presentChart = m.chart; $("#present-chart").value = m.chart; document.documentElement.dataset.chart = m.chart; }
   if (Array.isArray(m.hidden)) S.hidden = new Set(m.hidden);
   if (m.mode && m.mode !== S.mode) setMode(m.mode, true); else drawAll();
 }
@@ -1053,8 +1056,9 @@ function wire() {
     });
   }
   $("#present-chart").addEventListener("change", () => {
-    S.presentChart = $("#present-chart").value;
-    if (S.presentChart === "hist") setTeachPair();
+    S.presentChart = $("#present-chart").value; document.documentElement.dataset.chart = S.presentChart;
+    if (teaching()) setTeachPair();
+    else if (S.run && S.run.teach) send({ type: "teach", pair: null });
     sendUi(); drawAll();
   });
   for (const b of $$("#modes button")) b.addEventListener("click", () => setMode(b.dataset.mode));
@@ -1084,7 +1088,7 @@ function wire() {
   document.addEventListener("keydown", (e) => {
     if (e.target.closest && e.target.closest("input, select, textarea, dialog")) return;
     if (e.ctrlKey || e.metaKey || e.altKey) return;
-    const teach = S.mode === "teach";
+    const teach = teaching();
     if (e.code === "Space") { e.preventDefault(); if (teach) teachPlay(!teachTimer); else $("#play").click(); }
     else if (e.code === "ArrowRight") { e.preventDefault(); if (teach) teachNext(); else $("#step").click(); }
     else if (e.code === "ArrowLeft") { e.preventDefault(); if (teach) teachBack(); else send({ type: "seek", row: Math.max(0, S.row - 1) }); }
@@ -1110,7 +1114,14 @@ function wire() {
     toast(what);
   };
   const sid = () => S.sid;
-  $("#download-config").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/config?download=true`, "config downloaded: csfilter run config.json reruns it"); });
+  $("#download-config").addEventListener("click", () => {
+    closeMenu();
+    if (sid()) download(`/api/live/sessions/${sid()}/config?download=true`, "config downloaded: csfilter run config.json reruns it");
+    else if (S.run) { // a viewer has no session of its own: the config it is shown
+      const url = URL.createObjectURL(new Blob([JSON.stringify(S.run.config, null, 2)], { type: "application/json" }));
+      download(url, "config downloaded: csfilter run config.json reruns it"); setTimeout(() => URL.revokeObjectURL(url), 5000);
+    }
+  });
   $("#export-json").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.json`, "computing the run and downloading the result…"); });
   $("#export-csv").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.csv`, "computing the run and downloading the traces…"); });
   $("#copy-config").addEventListener("click", async () => {

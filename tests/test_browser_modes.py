@@ -153,6 +153,16 @@ def test_presentation_mode_at_1280x720_shows_the_scene_and_one_large_chart(dashb
     assert res["tick"] >= 17, f"projector type: chart ticks {res['tick']} px"
     page.select_option("#present-chart", "track")
     page.wait_for_function("document.getElementById('chart-a').data.some(t => t.name === 'Kalman')")
+    # "How it works" on the projector: the stage histogram large, with its caption.
+    page.select_option("#present-chart", "hist")
+    page.wait_for_function("window.csf.stages !== null && document.getElementById('chart-a').data.some(t => t.type === 'bar')", timeout=15_000)
+    cap = page.locator("#present-caption")
+    assert cap.is_visible() and cap.inner_text().startswith("Predict:")
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function("document.querySelector('#present-caption').textContent.startsWith('Weight:')")
+    screenshot(page, "presentation-how-it-works-1280x720")
+    page.select_option("#present-chart", "track")
+    page.wait_for_function("document.getElementById('chart-a').data.some(t => t.name === 'Kalman')")
     path = screenshot(page, "presentation-1280x720")
     w, h, spread = _png_size_and_spread(path)
     assert (w, h) == (1280, 720) and spread > 20
