@@ -89,6 +89,7 @@ FIXED_KEYS = ("kalman", "traces")
 # Fields kept per pair and step (indices into OUT_FIELDS are looked up at import).
 _KEEP = ("confidence", "mean_x", "std_x", "ess", "mean_v", "mean_u")
 STAGES = ("before", "predict", "weight", "resample")
+COMMON = "*common"  # in a steps message's "same": the truth, sensor and Kalman traces are unchanged
 HIST_BINS = 48
 # Metrics shown in the page's table (engine names) plus the session's own off-contact confidence.
 TABLE_METRICS = ("detection_delay", "false_alarm", "rmse_pos_pre", "rmse_pos", "rmse_obs", "post_confidence",
@@ -413,25 +414,16 @@ class _Run:
     def payload(self, i0: int, i1: int, skip: frozenset[str] = frozenset()) -> dict[str, Any]:
         """Per-step chart data of steps ``[i0, i1)``: times in s, positions in mm, ESS / N.
 
-        Pairs named in ``skip`` are left out (their traces equal what the page already has).
+        Pairs named in ``skip`` are left out (their traces equal what the page already has), and
+        so are the truth, sensor and Kalman traces when ``skip`` holds :data:`COMMON`.
         """
         n = self.cfg.params.particles
         sl = slice(i0, i1)
-        tr = self.truth
-        out: dict[str, Any] = {
-            "start": i0,
-            "time": _floats(self.time[sl], 6),
-            "true_x": _floats(tr["true_x"][sl] * 1e3, 5),
-            "true_v": _floats(tr["true_v"][sl] * 1e3, 4),
-            "true_u": _floats(tr["true_u"][sl], 5),
-            "lam": _floats(tr["lam"][sl], 4),
-            "reading": _floats(tr["reading"][sl], 5),
-            "obs": _floats(tr["obs"][sl] * 1e3, 5),
-            "contact": _floats(tr["contact"][sl], 0),
-            "kalman_x": _floats(self.kalman_x[sl] * 1e3, 5),
-            "kalman_v": _floats(self.kalman_v[sl] * 1e3, 4),
-            "conf": {}, "x": {}, "std": {}, "ess": {}, "v": {}, "u": {},
-        }
+        if COMMON in skip:  # the page keeps its truth, sensor and Kalman traces: only the length
+            out: dict[str, Any] = {"start": i0, "count": i1 - i0}
+        else:
+            out = self._common(i0, i1)
+        out.update({"conf": {}, "x": {}, "std": {}, "ess": {}, "v": {}, "u": {}})
         if self.trials > 1:
             out["band"] = {}
         if skip:
@@ -453,13 +445,36 @@ class _Run:
                                      "x_lo": _floats(b[:, 2] * 1e3, 5), "x_hi": _floats(b[:, 3] * 1e3, 5)}
         return out
 
+    def _common(self, i0: int, i1: int) -> dict[str, Any]:
+        sl = slice(i0, i1)
+        tr = self.truth
+        return {
+            "start": i0,
+            "time": _floats(self.time[sl], 6),
+            "true_x": _floats(tr["true_x"][sl] * 1e3, 5),
+            "true_v": _floats(tr["true_v"][sl] * 1e3, 4),
+            "true_u": _floats(tr["true_u"][sl], 5),
+            "lam": _floats(tr["lam"][sl], 4),
+            "reading": _floats(tr["reading"][sl], 5),
+            "obs": _floats(tr["obs"][sl] * 1e3, 5),
+            "contact": _floats(tr["contact"][sl], 0),
+            "kalman_x": _floats(self.kalman_x[sl] * 1e3, 5),
+            "kalman_v": _floats(self.kalman_v[sl] * 1e3, 4),
+        }
+
     def same_as(self, other: _Run, i0: int, i1: int) -> frozenset[str]:
-        """Pairs whose kept traces over ``[i0, i1)`` equal ``other``'s bit for bit."""
-        if other.pairs != self.pairs or other.trials != self.trials or other.row < i1:
+        """Pairs whose kept traces over ``[i0, i1)`` equal ``other``'s bit for bit, and
+        ``COMMON`` when the truth, sensor and Kalman traces do too."""
+        if other.trials != self.trials or other.row < i1:
             return frozenset()
-        return frozenset(f"{pr[0]}/{pr[1]}" for pr in self.pairs
-                         if _same(self.out[pr][i0:i1], other.out[pr][i0:i1])
-                         and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1])))
+        out = {f"{pr[0]}/{pr[1]}" for pr in self.pairs if pr in other.out
+               and _same(self.out[pr][i0:i1], other.out[pr][i0:i1])
+               and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))}
+        if (_same(self.time[i0:i1], other.time[i0:i1]) and _same(self.kalman_x[i0:i1], other.kalman_x[i0:i1])
+                and _same(self.kalman_v[i0:i1], other.kalman_v[i0:i1])
+                and all(_same(a[i0:i1], other.truth[k][i0:i1]) for k, a in self.truth.items())):
+            out.add(COMMON)
+        return frozenset(out)
 
     def metrics(self) -> dict[str, Any]:
         """The metrics so far, per pair (and Kalman): name → metric → mean/p10/p90/n over trials.
@@ -495,6 +510,7 @@ class Follower:
         self.queue: asyncio.Queue[str | None] = asyncio.Queue(self.QUEUE)
         self.lagging = False
         self.sent = 0
+        self.synced_gen = -1  # the run it was last sent whole
 
     def push(self, text: str) -> bool:
         """Queue ``text``; False when the viewer is too far behind (the queue is then emptied)."""
@@ -630,13 +646,16 @@ class LiveSession:
                 "scene": {str(cid): v.node_names() for cid, v in self.views.items()}}
 
     # ------------------------------------------------------------------ the actor
-    async def _send(self, msg: dict[str, Any], *, owner_only: bool = False, to: Follower | None = None) -> None:
+    async def _send(self, msg: dict[str, Any], *, owner_only: bool = False, to: Follower | None = None,
+                    exclude: list[Follower] | None = None) -> None:
         text = json.dumps(msg, separators=(",", ":"), allow_nan=False)
         if to is not None:
             to.push(text)
             return
         if not owner_only:
             for f in list(self.followers.values()):
+                if exclude and f in exclude:
+                    continue
                 if not f.push(text):
                     self.post("follower_sync", f)
         if self.sender is None:
@@ -706,6 +725,7 @@ class LiveSession:
             if f.fid not in self.followers:
                 return
             f.lagging = False
+            f.synced_gen = self.gen
             await self._send({"type": "hello", "role": "follower", "session": None, "follow": self.follow_token,
                               "viser_path": f"/viser/?follow={self.follow_token}", "limits": self.settings.limits()}, to=f)
             await self._announce(full=True, to=f)
@@ -762,6 +782,8 @@ class LiveSession:
                 await self._state()
             else:
                 await self._send({"type": "invalid", "errors": [{"path": "speed", "message": f"got {v!r}; expected a number in [0.001, 100] (× real time)"}]}, owner_only=True)
+        elif kind == "resync":  # the page lost track (it says so): everything again
+            await self._announce(full=True, owner_only=True)
         elif kind == "teach":
             await self._teach(d.get("pair"))
         elif kind == "stage":
@@ -958,9 +980,18 @@ class LiveSession:
         skip = r.same_as(prev, i0, i1) if prev is not None else frozenset()
         if prev is not None and i1 >= min(prev.row, r.steps):
             self._prev = None  # caught up past the old run: nothing more to compare
-        msg = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(),
-               "compute_ms": round(compute_ms, 2), "sent_at": time.time() * 1e3, "seq": self._seq, **r.payload(i0, i1, skip)}
-        await self._send(msg)  # the charts first; the scene follows
+        head = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(),
+                "compute_ms": round(compute_ms, 2), "sent_at": time.time() * 1e3, "seq": self._seq}
+        if skip:
+            # Viewers who joined during this run never had the previous one: they get it all.
+            fresh = [f for f in self.followers.values() if f.synced_gen >= gen]
+            if fresh:
+                full = json.dumps({**head, **r.payload(i0, i1)}, separators=(",", ":"), allow_nan=False)
+                for f in fresh:
+                    f.push(full)
+            await self._send({**head, **r.payload(i0, i1, skip)}, exclude=fresh)
+        else:
+            await self._send({**head, **r.payload(i0, i1)})  # the charts first; the scene follows
         now = time.monotonic()
         caught_up = r.row >= self.target
         if r.stages is not None and (caught_up or not self.playing):

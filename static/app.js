@@ -315,21 +315,27 @@ const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "
 const PER = ["conf", "x", "std", "ess", "v", "u"];
 function appendData(m) {
   const d = S.data, same = new Set(m.same || []), prev = S.prevData;
-  const a = m.start, b = m.start + m.time.length;
-  for (const k of COMMON) for (const v of m[k]) d[k].push(v);
+  const a = m.start, b = m.start + stepCount(m);
+  // Traces named in "same" are kept from the previous run; a page that lacks it asks for all.
+  const lacks = [...same].some((k) => !prev || (k === "*common" ? prev.time.length < b : !prev.conf[k] || prev.conf[k].length < b));
+  if (lacks) { S.resyncs = (S.resyncs || 0) + 1; send({ type: "resync" }); return false; }
+  // "*common": the truth, sensor and Kalman traces equal the previous run's (kept, not resent).
+  for (const k of COMMON) for (const v of (same.has("*common") ? prev[k].slice(a, b) : m[k])) d[k].push(v);
   for (const p of S.run.pairs) {
-    const fromPrev = same.has(p.name) && prev && prev.conf[p.name] && prev.conf[p.name].length >= b;
+    const fromPrev = same.has(p.name);
     for (const k of PER) {
-      const src = fromPrev ? prev[k][p.name].slice(a, b) : (m[k][p.name] || []);
+      const src = fromPrev ? prev[k][p.name].slice(a, b) : m[k][p.name];
       for (const v of src) d[k][p.name].push(v);
     }
     const bd = fromPrev ? null : (m.band && m.band[p.name]);
     for (const k of ["conf_lo", "conf_hi", "x_lo", "x_hi"]) {
-      const src = fromPrev ? (prev.band[p.name] ? prev.band[p.name][k].slice(a, b) : []) : (bd ? bd[k] : []);
+      if (!d.band[p.name]) continue;
+      const src = fromPrev ? prev.band[p.name][k].slice(a, b) : (bd ? bd[k] : []);
       for (const v of src) d.band[p.name][k].push(v);
     }
   }
 }
+function stepCount(m) { return m.time ? m.time.length : m.count; }
 function truncateData(n) {
   const d = S.data;
   for (const k of COMMON) d[k].length = n;
@@ -797,9 +803,11 @@ function onSteps(m) {
   if (m.start !== len) {
     truncateData(Math.min(m.start, len));
     if (m.start !== S.data.time.length) return; // a gap: wait for the next full run
-    appendData(m); chartQ.rebuild = true; chartQ.msgs = [];
+    if (appendData(m) === false) return;
+    chartQ.rebuild = true; chartQ.msgs = [];
   } else {
-    appendData(m); if (!chartQ.rebuild) chartQ.msgs.push([a, S.data.time.length]);
+    if (appendData(m) === false) return;
+    if (!chartQ.rebuild) chartQ.msgs.push([a, S.data.time.length]);
   }
   if (m.onset !== null && S.onset === null) { S.onset = m.onset; chartQ.onset = true; }
   chartQ.row = m.row; chartQ.steps = m.steps; chartQ.gen = m.gen;

@@ -67,13 +67,14 @@ class Page:
                 continue
             assert m["start"] == n, "steps must arrive in order, without gaps"
             data["starts"].append(m["start"])
-            data["time"] += m["time"]
-            data["true_x"] += m["true_x"]
+            data["time"] += m.get("time", [])
             data["same"].update(m.get("same", []))
+            if "*common" not in m.get("same", []):
+                data["true_x"] += m["true_x"]
             for k in ("conf", "x"):
                 for name, v in m[k].items():
                     data[k].setdefault(name, []).extend(v)
-            n += len(m["time"])
+            n += len(m["time"]) if "time" in m else m["count"]
         return data
 
     def close(self) -> None:
@@ -135,7 +136,7 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
     for f in ("nipf", "nspf"):
         np.testing.assert_allclose(a["conf"][f"{f}/rigid"], _conf(ref, f"{f}/rigid"), rtol=0, atol=CONF_TOL)
         np.testing.assert_allclose(b["conf"][f"{f}/compliant"], _conf(ref, f"{f}/compliant"), rtol=0, atol=CONF_TOL)
-    assert a["true_x"] == b["true_x"]
+    assert "*common" in b["same"] and b["true_x"] == [], "K changes no truth: it is not sent again"
     assert any(a["conf"][f"{f}/compliant"] != b["conf"][f"{f}/compliant"] for f in ("nipf", "nspf"))
     # "Within a fraction of a second" for the default size (2 cores shared with other tests: 1.5 s bound).
     assert latency < 1.5, f"parameter change took {latency:.3f} s to reach the page"
