@@ -16,8 +16,8 @@ import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
 from test_browser_dashboard import click_slider, gen, menu, scene_tree, traces, wait_drawn, wait_new_run
 
-from app import scene as scene_mod
 from csfilter.params import RunConfig
+from csfilter.runner import run as run_config
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
 
@@ -59,19 +59,21 @@ def test_tracking_chart_after_play_draws_each_trace_at_its_own_times(dashboard: 
     page.click("#play")
     wait_drawn(page, 500)
     page.wait_for_function("window.csf.playing === false")
-    sess = session_of(page, live_server)
-    r = sess.run_
+    # The reference: the same config run by the engine on its own (same seed, same numbers).
+    ref = run_config(RunConfig.from_dict(page.evaluate("window.csf.run.config")))
+    tr = ref.traces
+    t_ref = np.round(np.asarray(tr["time"]), 6)
     drawn = {t["name"]: t for t in chart(page, "chart-track")}
-    t_ref = np.round(r.time, 6)
-    for name, ref in (("truth", r.truth["true_x"]), ("observations", r.truth["obs"]), ("Kalman", r.kalman_x)):
-        tr = drawn[name]
-        assert len(tr["x"]) == len(tr["y"]) == r.steps, (name, len(tr["x"]), len(tr["y"]))
-        np.testing.assert_allclose(tr["x"], t_ref, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(tr["y"], np.round(ref * 1e3, 5), rtol=0, atol=1e-9)
-    for pr in r.pairs:
-        tr = drawn[f"{pr[0].upper()} {pr[1]}"]
-        np.testing.assert_allclose(tr["x"], t_ref, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(tr["y"], np.round(r.out[pr][:, 1] * 1e3, 5), rtol=0, atol=1e-9)
+    kal = np.asarray(tr["single"]["kalman"][:, 0])
+    for name, want in (("truth", tr["truth"]["true_x"][1:]), ("observations", tr["truth"]["obs"][1:]), ("Kalman", kal)):
+        got = drawn[name]
+        assert len(got["x"]) == len(got["y"]) == len(t_ref), (name, len(got["x"]), len(got["y"]))
+        np.testing.assert_allclose(got["x"], t_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got["y"], np.round(np.asarray(want) * 1e3, 5), rtol=0, atol=1e-9)
+    for p in page.evaluate("window.csf.run.pairs"):
+        got = drawn[p["label"]]
+        np.testing.assert_allclose(got["x"], t_ref, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got["y"], np.round(ref.trace(p["name"], "mean_x") * 1e3, 5), rtol=0, atol=1e-9)
     # The markers extended while playing are those a rebuild draws (Error → Position rebuilds).
     marks = "(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers'); " \
             "return [Array.from(t.x), Array.from(t.y), Array.from(t.marker.symbol), Array.from(t.marker.color)]; })()"
@@ -215,6 +217,18 @@ def test_session_lost_after_the_grace_period_says_so_and_restores_the_settings(n
 
 
 # ---------------------------------------------------------------------- 4. the scene with ten lanes
+def _project(points: np.ndarray, pos: np.ndarray, look: np.ndarray, fov: float, aspect: float) -> np.ndarray:
+    """Pinhole projection with +Z up (as viser's camera): normalised device coordinates."""
+    f = (look - pos) / np.linalg.norm(look - pos)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    rel = points - pos
+    depth = rel @ f
+    t = np.tan(fov / 2)
+    return np.stack([(rel @ r) / depth / (t * aspect), (rel @ u) / depth / t], axis=1)
+
+
 @pytest.mark.parametrize("size", [(1920, 1080), (1600, 900)])
 def test_scene_shows_every_lane_label_and_tick_with_both_models(dashboard: Any, live_server: Server, size: tuple[int, int]) -> None:  # noqa: F811
     info = dashboard(width=size[0], height=size[1])
@@ -240,7 +254,7 @@ def test_scene_shows_every_lane_label_and_tick_with_both_models(dashboard: Any, 
     pts = {k: v["position"] for k, v in tree.items() if v.get("position") is not None
            and (k.endswith("/label") or "/ticks/" in k or k.endswith("/strip") or k == "/csf/wall_label")}
     assert len(pts) >= 10 + 10 + 6
-    ndc = scene_mod.project(np.array(list(pts.values()), np.float64), pos, look, fov, aspect)
+    ndc = _project(np.array(list(pts.values()), np.float64), pos, look, fov, aspect)
     outside = {k: tuple(np.round(c, 2)) for k, c in zip(pts, ndc, strict=True) if not np.all(np.abs(c) <= 0.98)}
     assert not outside, f"cropped at {size}: {outside}"
     screenshot(page, f"scene-both-models-{size[0]}x{size[1]}")
