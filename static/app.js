@@ -60,7 +60,8 @@ const plotlyReady = new Promise((res) => {
 function css(name) { return getComputedStyle(document.documentElement).getPropertyValue(name).trim(); }
 function dark() { return document.documentElement.dataset.theme === "dark"; }
 function fontPx() { return parseFloat(getComputedStyle(document.documentElement).fontSize) || 18; }
-function chartPx() { return fontPx() * (S.mode === "present" ? 1.25 : 1); } // projector type in presentation mode
+// Chart type: grows with A+ up to 21 px (the plot keeps its room), 1.25× in presentation mode.
+function chartPx() { return S.mode === "present" ? fontPx() * 1.25 : Math.min(fontPx(), 21); }
 function fmt(v, spec) {
   if (v === null || v === undefined || Number.isNaN(v)) return "";
   if (spec && spec.kind === "int") return String(Math.round(v));
@@ -520,9 +521,13 @@ function boxes() {
   return out;
 }
 const built = {}; // div id -> { chart, gen, series, rows }
+function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
+  const r = el.getBoundingClientRect(), f = chartPx();
+  return r.width >= 4.4 * f + 40 && r.height >= 2.9 * f + 12;
+}
 function buildChart(div, name) {
   const el = document.getElementById(div);
-  if (!el || !el.offsetParent) return; // hidden: drawn when shown
+  if (!el || !el.offsetParent || !drawable(el)) return; // hidden or squeezed: drawn when shown
   if (name === "hist") { drawHist(div); built[div] = { chart: name, gen: S.gen }; return; }
   const c = CHARTS[name];
   const lines = c.series();
@@ -1172,7 +1177,13 @@ function watchSizes() {
   // Plotly's "responsive" follows the window only; panels also change size with the text
   // size, the mode and the legend's height, so each chart follows its own box.
   const ro = new ResizeObserver((entries) => {
-    for (const e of entries) if (e.target.data && e.target.offsetParent) Plotly.Plots.resize(e.target);
+    for (const e of entries) {
+      const el = e.target;
+      if (!el.offsetParent) continue;
+      if (!drawable(el)) { if (el.data) { Plotly.purge(el); delete built[el.id]; } continue; } // redrawn when it grows
+      if (el.data) Plotly.Plots.resize(el);
+      else { const name = boxes()[el.id]; if (name && S.run && S.data) buildChart(el.id, name); } // it was too small to draw
+    }
   });
   for (const id of ["chart-a", "chart-track", "chart-more", "chart-hist"]) ro.observe(document.getElementById(id));
 }
