@@ -2,8 +2,8 @@
 
 The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs) and the live
 dashboard (``app.api.live``: page sessions, the viser scene under a path). Static files
-(``static/``) and Plotly.js (from the installed plotly package) are served locally: the page
-works offline.
+(``static/``) and Plotly.js (from the installed plotly package) are served locally, compressed
+and cached (:mod:`app.assets`): the page works offline.
 """
 
 from __future__ import annotations
@@ -18,14 +18,14 @@ from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
-from fastapi.responses import FileResponse, JSONResponse, Response
-from fastapi.staticfiles import StaticFiles
+from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Mount
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from csfilter import __version__
 
+from . import assets
 from .api import docs, live, runs, schema
 from .security import SecuritySettings
 from .security import install as install_security
@@ -68,16 +68,8 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(runs.router, prefix="/api")
     app.include_router(live.router)
 
-    @app.get("/vendor/plotly.min.js", include_in_schema=False)
-    def plotly_js() -> FileResponse:
-        return FileResponse(plotly_js_path(), media_type="application/javascript")
-
-    if STATIC_DIR.is_dir():
-        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
-
-    @app.get("/", include_in_schema=False)
-    def index() -> FileResponse:
-        return FileResponse(STATIC_DIR / "index.html", media_type="text/html")
+    # The page, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
+    app.include_router(assets.router(STATIC_DIR, plotly_js_path))
 
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(500, _internal_error)
