@@ -18,8 +18,10 @@ the whole app, so a route added later is covered without doing anything:
   request gets ``403`` and a websocket is refused before its handshake (``403`` too). A request
   without ``Origin`` (curl, httpx, scripts) does not come from a page and passes.
 - **Content-Type** (a form on another site can send ``text/plain`` or url-encoded bodies without a
-  CORS preflight). POST, PUT and PATCH take only ``application/json`` or
-  ``multipart/form-data``; anything else, or none, gets ``415``.
+  CORS preflight). POST, PUT and PATCH take only ``application/json``, ``multipart/form-data``
+  or ``text/csv`` (the dashboard's log upload; not a CORS-safelisted type, so another site's
+  page cannot send it without a preflight, which is not answered); anything else, or none, gets
+  ``415``. Each route still checks that the type is the one it reads.
 
 No CORS headers are sent unless origins are added; those get them (Starlette's
 :class:`~starlette.middleware.cors.CORSMiddleware`) for GET, POST and DELETE.
@@ -43,7 +45,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 __all__ = ["BODY_TYPES", "SecuritySettings", "install", "unsupported_media_type"]
 
-BODY_TYPES = ("application/json", "multipart/form-data")
+BODY_TYPES = ("application/json", "multipart/form-data", "text/csv")
 _UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _WITH_BODY = frozenset({"POST", "PUT", "PATCH"})
 _DEFAULT_PORT = {"http": "80", "ws": "80", "https": "443", "wss": "443"}
@@ -55,7 +57,7 @@ _ORIGINS_ENV = "CSFILTER_ALLOWED_ORIGINS"
 def unsupported_media_type(ctype: str) -> str:
     what = f"unsupported Content-Type {ctype!r}" if ctype else "no Content-Type"
     return (f"{what}: send application/json (for POST /api/runs: a RunConfig) or multipart/form-data "
-            "(a 'log' CSV file and an optional 'config' JSON field)")
+            "(a 'log' CSV file and an optional 'config' JSON field); the dashboard's log upload sends text/csv")
 
 
 @dataclass(frozen=True)
@@ -220,7 +222,7 @@ class OriginCheck:
 
 
 class ContentTypeCheck:
-    """Refuses a POST, PUT or PATCH whose body is neither JSON nor multipart (415)."""
+    """Refuses a POST, PUT or PATCH whose body is not one of ``BODY_TYPES`` (415)."""
 
     def __init__(self, app: ASGIApp):
         self.app = app

@@ -232,7 +232,8 @@ def test_the_openapi_document_lists_every_answer(client: httpx.Client) -> None:
     assert {"200", "202", "403", "409", "413", "415", "422", "429", "500"} <= set(post)
     for path, ops in spec["paths"].items():
         if path.startswith("/api/live/sessions/{sid}"):
-            assert "404" in ops["get"]["responses"], path
+            for method, op in ops.items():
+                assert "404" in op["responses"], (method, path)
 
 
 # --------------------------------------------------------------------------- cross-site, without a browser

@@ -121,9 +121,9 @@ def test_an_added_origin_may_post_and_gets_cors_headers_others_get_none() -> Non
 
 @pytest.mark.parametrize(("ctype", "status"), [
     ("application/json", 200), ("application/json; charset=utf-8", 200), ("multipart/form-data; boundary=x", 200),
-    (None, 415), ("text/plain", 415), ("application/x-www-form-urlencoded", 415), ("application/ld+json", 415),
+    ("text/csv", 200), (None, 415), ("text/plain", 415), ("application/x-www-form-urlencoded", 415), ("application/ld+json", 415),
 ])
-def test_post_takes_only_json_or_multipart(ctype: str | None, status: int) -> None:
+def test_post_takes_only_json_multipart_or_csv(ctype: str | None, status: int) -> None:
     headers = {"host": "127.0.0.1"} | ({"content-type": ctype} if ctype else {})
     r = call(DEFAULT, "POST", "http://127.0.0.1/x", headers=headers)
     assert r.status_code == status, r.text

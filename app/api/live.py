@@ -212,13 +212,25 @@ def _log_error(status: int, msg: str, type_: str, **extra: Any) -> JSONResponse:
                         status_code=status)
 
 
-@router.post("/api/live/sessions/{sid}/log", summary="Run the session on a recorded CSV log (the page's upload)")
+_LOG_ANSWERS: dict[int | str, dict[str, Any]] = {
+    **_NO_SESSION,
+    413: {"description": "The log is larger than CSFILTER_MAX_UPLOAD_BYTES."},
+    415: {"description": "The body is not text/csv."},
+    422: {"description": "The log is malformed (the line and column are named) or longer than the live limit."},
+}
+
+
+@router.post("/api/live/sessions/{sid}/log", summary="Run the session on a recorded CSV log (the page's upload)",
+             responses=_LOG_ANSWERS)
 async def session_log(request: Request, sid: str, name: str = "upload") -> JSONResponse:
     """The body is the CSV itself (``time,position,force[,contact]``), read with the REST upload
     limit (``CSFILTER_MAX_UPLOAD_BYTES``) and :func:`csfilter.scenario.load_log`, the parser of
     ``POST /api/runs`` and ``csfilter run --log``. Errors answer as REST does (422 naming the line
     and column, 413 over the limit)."""
     sess = _session(request, sid)
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != "text/csv":
+        return JSONResponse({"detail": f"send the log as text/csv, not {ctype or 'no Content-Type'}"}, 415)
     limit = Settings.from_env().max_upload_bytes
     declared = request.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > limit:
