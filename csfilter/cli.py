@@ -85,12 +85,22 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The config dict: file, then flags."""
     data: dict[str, Any] = {}
     if args.config is not None:
+        problem = _unreadable(args.config)
+        if problem:
+            raise ConfigError([("", f"config file {problem}")])
         try:
-            data = json.loads(args.config.read_text())
-        except FileNotFoundError:
-            raise ConfigError([("", f"config file {args.config} not found")]) from None
+            data = json.loads(args.config.read_text(encoding="utf-8-sig"))
+        except OSError as e:
+            raise ConfigError([("", f"config file {args.config}: {e.strerror or e}")]) from None
+        except UnicodeDecodeError as e:
+            raise ConfigError([("", f"{args.config} is not UTF-8 text ({e.reason} at byte {e.start})")]) from None
         except json.JSONDecodeError as e:
             raise ConfigError([("", f"{args.config} is not valid JSON: {e}")]) from None
+        except RecursionError:
+            raise ConfigError([("", f"{args.config} is not valid JSON: nested too deeply to read")]) from None
+        except ValueError:  # an integer of more digits than Python converts
+            raise ConfigError([("", f"{args.config} is not valid JSON: it holds an integer too long to read "
+                                "(more than 4300 digits)")]) from None
         if not isinstance(data, dict):
             raise ConfigError([("", f"{args.config} must hold a JSON object")])
     for key in ("preset", "trials", "seed", "traces"):
@@ -139,19 +149,63 @@ class _Progress:
         sys.stderr.flush()
 
 
+def _unreadable(path: Path) -> str | None:
+    """Why ``path`` cannot be read as a file, or None."""
+    if not path.exists():
+        return f"{path} not found"
+    if path.is_dir():
+        return f"{path} is a folder, not a file"
+    return None
+
+
+def _unwritable(path: Path) -> str | None:
+    """Why a file cannot be written at ``path``, or None (checked before a run, not after it)."""
+    if path.is_dir():
+        return f"{path} is a folder; give a file name"
+    folder = path.parent
+    if not folder.exists():
+        return f"the folder {folder} does not exist (create it first)"
+    if not folder.is_dir():
+        return f"{folder} is not a folder"
+    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        return f"{path} cannot be written (permission denied)"
+    return None
+
+
+class PathError(ValueError):
+    """A file given on the command line cannot be read or written."""
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    problems = []
+    if args.log is not None and (why := _unreadable(args.log)):
+        problems.append(f"--log: log file {why}")
+    if args.out != "-" and (why := _unwritable(Path(args.out))):
+        problems.append(f"--out: {why}")
+    if args.csv is not None and (why := _unwritable(args.csv)):
+        problems.append(f"--csv: {why}")
+    if problems:
+        raise PathError("; ".join(problems))
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import Session
-    from .scenario import TrajectoryScenario, load_log
+    from .scenario import TrajectoryScenario, load_log, log_config
 
+    _check_paths(args)
     cfg = RunConfig.from_dict(config_from_args(args))
-    trajectory = load_log(args.log) if args.log is not None else None
+    trajectory = None
+    if args.log is not None:
+        try:
+            trajectory = load_log(args.log)
+        except OSError as e:
+            raise PathError(f"--log: cannot read {args.log}: {e.strerror or e}") from None
+        cfg = log_config(cfg, trajectory)
     address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
     if address:  # the same Session.run, as a task on a Dask cluster (the app's job system)
         from app.jobs.cli import run_remote
         from app.jobs.cluster import ClusterError
 
-        if trajectory is not None and (trajectory.steps != cfg.params.steps or trajectory.dt != cfg.params.dt):
-            cfg = cfg.replace(params={"dt": trajectory.dt, "steps": trajectory.steps})  # as Session does
         trials = trajectory.trials if trajectory is not None else cfg.trials
         work = trials * cfg.params.steps * len(cfg.pairs) * cfg.params.particles
         try:
@@ -207,9 +261,10 @@ def _table(doc: dict[str, Any]) -> str:
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
-    from .params import PRESET_DESCRIPTIONS
+    from .params import PRESET_DESCRIPTIONS, preset_params
 
-    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS}
+    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS,
+           "preset_params": {name: preset_params(name).to_dict() for name in PRESETS}}
     print(json.dumps(doc, indent=2))
     return 0
 
@@ -238,7 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
         if hasattr(mod, "add_parser"):
             mod.add_parser(sub)
     sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
-                        description="Print every parameter (name, label, unit, default, range) and the presets.")
+                        description="Print every parameter (name, label, unit, default, range) and the presets: "
+                        "each one's overrides, description and complete parameters.")
     sp.set_defaults(func=_cmd_schema)
     return parser
 
@@ -254,11 +310,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as e:
         print("csfilter: invalid configuration:", file=sys.stderr)
         for path, msg in e.errors:
-            print(f"  {path or '(config)'}: {msg}", file=sys.stderr)
+            # a key may hold a lone surrogate ("\\ud800" in the file), which no stream can encode
+            line = f"  {path or '(config)'}: {msg}".encode("utf-8", "backslashreplace").decode("utf-8")
+            print(line, file=sys.stderr)
+        if e.omitted:
+            print(f"  … and {e.omitted} more problem(s) not listed", file=sys.stderr)
         return 2
-    except ValueError as e:  # e.g. LogFormatError
+    except ValueError as e:  # a LogFormatError, a PathError
         print(f"csfilter: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # e.g. the disk filled up while writing the result
+        print(f"csfilter: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("\ncsfilter: interrupted", file=sys.stderr)
         return 130

@@ -69,6 +69,8 @@ __all__ = [
     "SweepOutcome",
     "cell_key",
     "cell_work",
+    "cells_from_configs",
+    "distinct_at_onset",
     "figures",
     "parse_grid",
     "result_from_record",
@@ -126,12 +128,17 @@ class Axis:
 
 @dataclass(frozen=True)
 class Cell:
-    """One point of a grid: its position, its coordinates (axis → value) and its run config."""
+    """One point of a grid: its position, its coordinates (axis → value) and its run config.
+
+    count_distinct : the record also holds SIR's particle diversity just before the true onset
+    (:func:`distinct_at_onset`; the reproduction's grid reads it).
+    """
 
     index: int
     coords: Mapping[str, Any]
     config: RunConfig
     key: str
+    count_distinct: bool = False
 
     @property
     def work(self) -> float:
@@ -163,9 +170,12 @@ class Grid:
                           "numeric": a.numeric, "log": a.log} for a in self.axes]}
 
 
-def cell_key(config: RunConfig) -> str:
-    """SHA-256 (hex) of the csfilter version and the full config: the name of a cell's record."""
-    doc = {"cell_format": _CACHE_FORMAT, "csfilter": __version__, "config": config.to_dict()}
+def cell_key(config: RunConfig, count_distinct: bool = False) -> str:
+    """SHA-256 (hex) of the csfilter version and the full config (and of what else the record
+    holds): the name of a cell's record."""
+    doc: dict[str, Any] = {"cell_format": _CACHE_FORMAT, "csfilter": __version__, "config": config.to_dict()}
+    if count_distinct:
+        doc["distinct_at_onset"] = True
     text = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -176,12 +186,15 @@ def cell_work(config: RunConfig) -> float:
     return float(p.particles) * p.steps * config.trials * len(config.pairs)
 
 
-def cells_from_configs(configs: Sequence[RunConfig], coords: Sequence[Mapping[str, Any]] | None = None) -> list[Cell]:
-    """Cells for explicit configs (traces set to ``"none"``), e.g. a sweep whose fields are linked."""
+def cells_from_configs(configs: Sequence[RunConfig], coords: Sequence[Mapping[str, Any]] | None = None, *,
+                       count_distinct: bool = False) -> list[Cell]:
+    """Cells for explicit configs (traces set to ``"none"``), e.g. a sweep whose fields are linked;
+    with ``count_distinct`` each record also holds :func:`distinct_at_onset`."""
     out = []
     for i, cfg in enumerate(configs):
         c = cfg if cfg.traces == "none" else cfg.replace(traces="none")
-        out.append(Cell(i, dict(coords[i]) if coords is not None else {}, c, cell_key(c)))
+        out.append(Cell(i, dict(coords[i]) if coords is not None else {}, c, cell_key(c, count_distinct),
+                        count_distinct))
     return out
 
 
@@ -359,17 +372,48 @@ def _jsonable(v: Any) -> Any:
 
 # --------------------------------------------------------------------------- running a cell
 def run_cell(config: RunConfig, *, should_stop: Callable[[], bool] | None = None,
-             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[float], None] | None = None, count_distinct: bool = False) -> dict[str, Any]:
     """Run one cell and return its record: ``RunResult.to_json()`` (metrics only) plus ``key``
-    and ``particle_steps``. Raises :class:`~csfilter.runner.Cancelled` if ``should_stop`` says so."""
+    and ``particle_steps`` (and ``distinct_at_onset`` with ``count_distinct``). Raises
+    :class:`~csfilter.runner.Cancelled` if ``should_stop`` says so."""
     cfg = config if config.traces == "none" else config.replace(traces="none")
     t0 = time.perf_counter()
+    diversity = distinct_at_onset(cfg) if count_distinct else None
     result = Session(cfg).run(progress=progress, should_stop=should_stop)
     doc = result.to_json()
-    doc["key"] = cell_key(cfg)
+    doc["key"] = cell_key(cfg, count_distinct)
     doc["particle_steps"] = cell_work(cfg)
+    if diversity is not None:
+        doc["distinct_at_onset"] = {pair: {k: v.tolist() for k, v in d.items()} for pair, d in diversity.items()}
     doc["cell_s"] = time.perf_counter() - t0  # wall time of the whole cell, set-up included
     return doc
+
+
+def distinct_at_onset(config: RunConfig) -> dict[str, dict[str, F64]]:
+    """SIR's particle diversity on the last row before the true onset, per SIR pair ("sir/rigid"):
+    ``distinct`` (distinct particle states) and ``lineages`` (initial particles that still have a
+    descendant), each (trials,). Empty without SIR or without an onset after row 1.
+
+    A second, SIR-only session (each pair has its own random streams, so SIR's particles are those
+    of the full run) stops on that row. SIR's transition is deterministic, so copies made by
+    resampling never separate again. A state is (x, v, δ_prev): particles pinned at a rigid wall
+    share x but are counted once only if their whole state agrees.
+    """
+    from .scenario import simulate
+
+    onset = simulate(config.params, 1, config.seed).onset_row
+    if onset is None or onset <= 1 or "sir" not in config.filters:
+        return {}
+    sir = Session(config.replace(filters=["sir"], kalman=False, traces="none"))
+    sir.advance(onset - 1)
+    out: dict[str, dict[str, F64]] = {}
+    for (f, m), pf in sir.filters.items():
+        states = np.stack([pf.x, pf.v, pf.penetration_prev], axis=-1)
+        out[f"{f}/{m}"] = {
+            "distinct": np.array([float(np.unique(states[i], axis=0).shape[0]) for i in range(pf.trials)]),
+            "lineages": np.array([float(np.unique(pf.lineage[i]).size) for i in range(pf.trials)]),
+        }
+    return out
 
 
 def result_from_record(record: Mapping[str, Any]) -> RunResult:
@@ -404,7 +448,7 @@ def run_locally(cells: Sequence[Cell]) -> Iterator[tuple[Cell, dict[str, Any] | 
     """The default executor: every cell in turn, in this process."""
     for c in cells:
         try:
-            yield c, run_cell(c.config)
+            yield c, run_cell(c.config, count_distinct=c.count_distinct)
         except Exception as e:  # one bad cell does not lose the others
             yield c, e
 

@@ -9,6 +9,7 @@ progress and draws heatmaps whose values are the table's.
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -94,6 +95,32 @@ def test_other_bad_requests(client: httpx.Client) -> None:
     assert client.get("/api/sweeps/nope").status_code == 404
     assert client.get("/api/sweeps/nope/results").status_code == 404
     assert client.delete("/api/sweeps/nope").status_code == 404
+
+
+def test_the_cross_site_checks_cover_the_sweeps_and_their_page(client: httpx.Client, server: LiveServer) -> None:
+    # app.security sits in front of these routes too: a page of another origin cannot start or
+    # cancel a sweep, a foreign Host (DNS rebinding) gets neither the API nor the page.
+    before = client.get("/api/sweeps").json()["sweeps"]
+    for origin in ("http://attacker.example", f"http://127.0.0.1:{server.port + 1}", "null"):
+        r = client.post("/api/sweeps", json=GRID, headers={"Origin": origin})
+        assert r.status_code == 403 and "--allowed-origin" in r.json()["detail"], (origin, r.text)
+    assert client.delete("/api/sweeps/nope", headers={"Origin": "http://attacker.example"}).status_code == 403
+    assert client.get("/api/sweeps").json()["sweeps"] == before  # nothing was started
+    for path in ("/sweep", "/api/sweeps"):
+        r = client.get(path, headers={"Host": "attacker.example"})
+        assert r.status_code == 400 and "--allowed-host" in r.json()["detail"], path
+    # text/csv passes the server-wide type check (the dashboard's log upload) but is not a grid
+    r = client.post("/api/sweeps", content=b"a,b\n", headers={"content-type": "text/csv"})
+    assert r.status_code == 415 and "application/json" in r.json()["detail"]
+    # the page itself: served compressed, revalidated, its script named by its content hash
+    page = client.get("/sweep", headers={"Accept-Encoding": "gzip"})
+    assert page.status_code == 200 and page.headers["content-encoding"] == "gzip"
+    assert page.headers["cache-control"] == "no-cache" and page.headers["etag"]
+    script = re.search(r'src="(/static/sweep\.js\?v=[0-9a-f]+)"', page.text)
+    assert script is not None, page.text[:500]
+    js = client.get(script.group(1))
+    assert js.status_code == 200 and "immutable" in js.headers["cache-control"] and "api/sweeps" in js.text
+    assert client.get("/sweep", headers={"If-None-Match": page.headers["etag"]}).status_code == 304
 
 
 def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:

@@ -13,7 +13,8 @@
 - ``DELETE /api/sweeps/{id}``: cancels; answers once the sweep has stopped.
 - ``GET /api/sweeps``: recent sweeps.
 
-Body parsing (strict JSON, size limit) is the one of ``/api/runs``.
+Body parsing (strict JSON, size limit, off the event loop) is the one of ``/api/runs``; the
+Host, Origin and Content-Type checks of :mod:`app.security` cover these routes and the ``/sweep`` page.
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ from csfilter.params import ConfigError
 
 from ..jobs import JobManager, ServerBusy
 from ..jobs.sweeps import SweepLimit, SweepRun, SweepRuns
-from .runs import ApiError, error_response, get_manager, parse_json, read_body
+from .runs import ApiError, error_response, get_manager, off_loop, parse_json, read_body
+from .runs import _Gone as ClientGone
 
 __all__ = ["router"]
 
@@ -103,7 +105,7 @@ async def submit_sweep(request: Request, sweeps: Sweeps) -> Response:
         if ctype not in ("application/json", "") and not ctype.endswith("+json"):
             raise ApiError(415, f"unsupported Content-Type {ctype!r}: send application/json (a grid)")
         raw = await read_body(request, settings.max_body_bytes, "json")
-        doc = parse_json(raw, [])
+        doc = await off_loop(len(raw), parse_json, raw, [])  # its work grows with the body: not on the event loop
         try:
             grid = await asyncio.to_thread(sweeps.validate, doc)
         except ConfigError as e:
@@ -116,6 +118,8 @@ async def submit_sweep(request: Request, sweeps: Sweeps) -> Response:
             raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
     except ApiError as e:
         return error_response(e)
+    except ClientGone:
+        return Response(status_code=400)  # the client left before its body was read: nobody reads this
     return JSONResponse(sweeps.status(run), 202, headers={"Location": f"/api/sweeps/{run.id}", "X-Sweep-Id": run.id})
 
 

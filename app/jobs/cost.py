@@ -43,6 +43,7 @@ class Estimate:
     steps: int
     trials: int
     pairs: int
+    traces: str = "summary"
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -63,7 +64,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
     pairs = len(config.pairs)
     k = 1 if config.kalman else 0
     n_out, n_k, n_sum = len(OUT_FIELDS), len(KALMAN_FIELDS), len(SUMMARY_FIELDS)
-    values = trials * (pairs * len(METRICS) + k * len(KALMAN_METRICS)) * 2  # summaries + per_trial
+    values = (trials + 6) * (pairs * len(METRICS) + k * len(KALMAN_METRICS))  # per_trial + 6-number summaries
     if config.traces != "none":
         per_step = pairs * n_out + k * n_k
         stats = trials > 1 and config.traces == "summary"
@@ -82,6 +83,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
         steps=steps,
         trials=trials,
         pairs=pairs,
+        traces=config.traces,
     )
 
 
@@ -120,11 +122,14 @@ def check_limits(est: Estimate, settings: Settings) -> list[LimitError]:
         ))
     cap = min(settings.max_result_bytes, settings.store_bytes)
     if est.result_bytes > cap:
+        var = "CSFILTER_MAX_RESULT_BYTES" if settings.max_result_bytes <= settings.store_bytes else \
+            "CSFILTER_RESULT_STORE_BYTES, the whole result store"
+        fewer = {"all": "use traces 'summary' or 'none', or fewer steps or trials",
+                 "summary": "use traces 'none', or fewer steps or trials"}.get(est.traces, "use fewer trials or pairs")
         out.append(LimitError(
             ("traces",),
-            f"the result would be about {est.result_bytes / 2**20:.1f} MiB of traces; the limit is "
-            f"{cap / 2**20:.1f} MiB (CSFILTER_MAX_RESULT_BYTES): use traces 'summary' or 'none', or fewer "
-            "steps or trials",
+            f"the result would be about {est.result_bytes / 2**20:.1f} MiB; the limit is "
+            f"{cap / 2**20:.1f} MiB ({var}): {fewer}",
             cap, est.result_bytes,
         ))
     return out

@@ -140,13 +140,13 @@ def result_csv(result: Any) -> tuple[Any, ...]:
     return ("done", result.to_csv().encode() if result.traces else None)
 
 
-def run_cell(group_id: str, config: RunConfig) -> dict[str, Any]:
+def run_cell(group_id: str, config: RunConfig, count_distinct: bool = False) -> dict[str, Any]:
     """One sweep cell: its record (``csfilter.sweep.run_cell``), or ``{"cancelled": message}`` if
     the sweep ``group_id`` was cancelled meanwhile."""
     from csfilter.runner import Cancelled
     from csfilter.sweep import run_cell as cell
 
     try:
-        return cell(config, should_stop=CancelFlag(group_id, interval=0.1))
+        return cell(config, should_stop=CancelFlag(group_id, interval=0.1), count_distinct=count_distinct)
     except Cancelled as e:
         return {"cancelled": str(e)}
