@@ -7,7 +7,8 @@ given — a LocalCluster of worker processes — checked with real processes.
 - ``csfilter serve`` prints Dask's dashboard link (it answers) and leaves no process after SIGTERM;
 - a SIGSTOPped worker of the embedded cluster is found by Dask's heartbeats (the user's
   ``worker-ttl`` from the Dask configuration is honoured) and a fresh worker finishes the job;
-- live exports go through the job system (its limits, and listed with the runs);
+- live exports go through the job system (its limits, and listed with the runs), on the
+  session's uploaded log when it runs on one;
 - the small-run lane is refused only when that lane's own queue is full.
 """
 
@@ -32,6 +33,7 @@ from server_util import LiveServer, poll, wait_for_workers
 
 import csfilter
 from csfilter import sweep as S
+from csfilter.cli import main as cli_main
 from csfilter.params import RunConfig
 
 pytestmark = pytest.mark.server
@@ -144,7 +146,7 @@ def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
         assert workers["restarts"] >= 1
 
 
-def test_exports_and_lanes_go_through_the_job_system() -> None:
+def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
     env = {"CSFILTER_WORKERS": "1", "CSFILTER_MAX_QUEUED": "1", "CSFILTER_SYNC_WORK": "3e8", "CSFILTER_SYNC_TIMEOUT_S": "0.3",
            "CSFILTER_MAX_PARTICLE_STATES": "500"}
     from websockets.sync.client import connect
@@ -169,6 +171,26 @@ def test_exports_and_lanes_go_through_the_job_system() -> None:
             assert listed[run_id]["source"] == f"live session {sid} export" and listed[run_id]["status"] == "done"
             csv = c.get(base + "/result.csv")
             assert csv.status_code == 200 and csv.text.startswith("time,")
+            # a session running on an uploaded log exports the run on that log: what csfilter run --log writes
+            log = tmp_path / "robot.csv"
+            tr = csfilter.simulate(csfilter.Params(steps=300), trials=1, seed=5)
+            log.write_text("time,position,force\n" + "".join(
+                f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r}\n" for i in range(301)))
+            r = c.post(base + "/log?name=robot.csv", content=log.read_bytes(), headers={"content-type": "text/csv"})
+            assert r.status_code == 200, r.text
+            wait_until(lambda: c.get(base).json()["log"], 10, "the session to run on the log")
+            (tmp_path / "cfg.json").write_text(json.dumps(c.get(base + "/config").json()))
+            assert cli_main(["run", str(tmp_path / "cfg.json"), "--log", str(log), "--out",
+                                      str(tmp_path / "cli.json"), "--quiet"]) == 0
+            cli = json.loads((tmp_path / "cli.json").read_text())
+            r = c.get(base + "/result.json")
+            assert r.status_code == 200, r.text
+            doc = r.json()
+            assert doc["scenario"]["source"] == cli["scenario"]["source"] == "log: robot.csv"
+            assert doc["config"] == cli["config"] and doc["config"]["params"]["steps"] == 300
+            assert doc["per_trial"] == cli["per_trial"] and doc["traces"]["single"] == cli["traces"]["single"]
+            listed = {x["id"]: x for x in c.get("/api/runs").json()["runs"]}
+            assert listed[r.headers["x-run-id"]]["source"] == f"live session {sid} export (log: robot.csv)"
         # lanes: a long batch runs, one more waits (the batch queue of 1 is full) …
         long = {"filters": ["nipf"], "models": ["rigid"], "trials": 3, "params": {"steps": 200_000, "particles": 100},
                 "traces": "none"}  # 6e7: ~3 s; "small" here (CSFILTER_SYNC_WORK 3e8) unless background

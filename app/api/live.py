@@ -38,8 +38,8 @@ from typing import Any
 from fastapi import APIRouter, FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse, Response
 
-from csfilter.params import RunConfig
-from csfilter.scenario import LogFormatError, load_log
+from csfilter.params import ConfigError
+from csfilter.scenario import LogFormatError, load_log, log_config
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
 from ..sessions import LiveSession, SessionLimit, SessionManager
@@ -266,28 +266,36 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
 
 @router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON", responses=_NO_SESSION)
 async def session_result_json(request: Request, sid: str) -> Response:
-    cfg = _session(request, sid).config
-    return await _export(request, sid, cfg, "json")
+    return await _export(request, sid, _session(request, sid), "json")
 
 
 @router.get("/api/live/sessions/{sid}/result.csv", summary="The session's settings run to the end, per-step CSV", responses=_NO_SESSION)
 async def session_result_csv(request: Request, sid: str) -> Response:
-    cfg = _session(request, sid).config
-    return await _export(request, sid, cfg, "csv")
+    return await _export(request, sid, _session(request, sid), "csv")
 
 
-async def _export(request: Request, sid: str, cfg: RunConfig, fmt: str) -> Response:
-    """Run the session's config to the end as a job of the job system — the same work budget,
-    limits, queue and worker processes as ``POST /api/runs`` — and answer its result. A client
-    that goes away cancels the job."""
+async def _export(request: Request, sid: str, sess: LiveSession, fmt: str) -> Response:
+    """Run the session's config to the end — on its uploaded log when it runs on one, as
+    ``csfilter run --log`` does — as a job of the job system: the same work budget, limits, queue
+    and worker processes as ``POST /api/runs``; and answer its result. A client that goes away
+    cancels the job."""
     manager: JobManager = request.app.state.jobs
     settings = manager.settings
-    est = estimate(cfg)
+    run = sess.run_  # the config and the log of one run (the page may change either meanwhile)
+    cfg, traj = run.cfg, run.log_traj
+    if traj is not None:
+        try:
+            cfg = log_config(cfg, traj)
+        except ConfigError as e:
+            return JSONResponse({"detail": [{"loc": ["config", *p.split(".")], "field": p, "msg": m, "type": "config"}
+                                            for p, m in e.errors]}, 422)
+    est = estimate(cfg) if traj is None else estimate(cfg, traj.steps, traj.trials)
     over = check_limits(est, settings)
     if over:
         return JSONResponse({"detail": [{**e.to_dict(), "field": ".".join(e.loc)} for e in over]}, 422)
+    source = f"live session {sid} export" + (f" ({traj.source})" if traj is not None else "")
     try:
-        job = manager.submit(cfg, est, source=f"live session {sid} export", priority=est.work <= settings.sync_work)
+        job = manager.submit(cfg, est, trajectory=traj, source=source, priority=est.work <= settings.sync_work)
     except ServerBusy as e:
         return JSONResponse({"detail": str(e)}, 429, headers={"Retry-After": str(math.ceil(e.retry_after))})
     links = {"X-Run-Id": job.id, "Content-Location": f"/api/runs/{job.id}/result"}
