@@ -34,15 +34,16 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from . import dynamics
+from .kernel_cache import kernel
 from .resampling import _counts
 
-_rigid_force = njit(cache=True)(dynamics._rigid_force)
-_compliant_force = njit(cache=True)(dynamics._compliant_force)
-_integrate = njit(cache=True)(dynamics._integrate)
-_in_contact = njit(cache=True)(dynamics._in_contact)
+_rigid_force = kernel()(dynamics._rigid_force)
+_compliant_force = kernel()(dynamics._compliant_force)
+_integrate = kernel()(dynamics._integrate)
+_in_contact = kernel()(dynamics._in_contact)
 
 # Layout of the float parameter vector ``cfg``.
 H, M, WALL, K, C, SIG_IN, SIG_X, SIG_V, SIG_W, SIG_O, PROJ_W, EPS, ESS_FRAC = range(13)
@@ -81,11 +82,13 @@ PARALLEL_WORK = 20_000
 
 # ``error_model="numpy"`` drops Python's zero-division checks, which block vectorisation; no
 # divisor here can be zero (σ's, m, h are validated > 0, Σw ≥ 1 after the max shift), and it
-# changes no value. ``nogil`` lets trial groups run on threads.
-_OPTS: dict[str, Any] = {"cache": True, "error_model": "numpy", "nogil": True}
+# changes no value. ``nogil`` lets trial groups run on threads. Every kernel is declared with
+# ``kernel`` (csfilter.kernel_cache): numba.njit with a cache that is compiled under a file lock
+# and checked before it is loaded.
+_OPTS: dict[str, Any] = {"error_model": "numpy", "nogil": True}
 
 
-@njit(cache=True, error_model="numpy", nogil=True)  # = _OPTS, spelled out for mypy
+@kernel(error_model="numpy", nogil=True)  # = _OPTS, spelled out for mypy
 def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wall: float, k: float) -> float:
     """Distance of (gap, λ·h²/m) to the complementarity set {gap ≥ 0, λ ≥ 0, gap·λ = 0}, m.
 
@@ -100,7 +103,7 @@ def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wa
     return min(gap, lam * h * h / m)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
     """nbuf[:count] ← the next count × n_noise standard normals of ``noise_rng``, particle-major."""
     for i in range(count):
@@ -108,7 +111,7 @@ def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
             nbuf[i, k] = noise_rng.standard_normal()
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
           compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
@@ -174,57 +177,57 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
     return alive
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, True, False, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, True, False, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, False, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, True, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, True, False)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, True)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, True)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
                   compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
     """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
@@ -254,7 +257,7 @@ def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw
                  compliant, input_noise, state_noise, projection, force_state)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
     """max(top, logw[tr, lo:hi]) scanning in order (the first of equal values wins)."""
     for i in range(np.uint64(lo), np.uint64(hi)):
@@ -263,7 +266,7 @@ def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
     return top
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
                compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
     """Move every particle of trial tr, a chunk of ``len(nbuf)`` at a time: draw its normals,
@@ -281,7 +284,7 @@ def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, con
     return top, alive
 
 
-@njit(**_OPTS, parallel=True)
+@kernel(**_OPTS, parallel=True)
 def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
                        compliant, input_noise, state_noise, projection, force_state,
                        chunk_top, chunk_alive):  # type: ignore[no-untyped-def]
@@ -305,7 +308,7 @@ def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, l
     return top, alive
 
 
-@njit(**_OPTS, parallel=True)
+@kernel(**_OPTS, parallel=True)
 def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
     """wbuf[i] = exp(logw[tr, i] − top), in parallel chunks of CHUNK."""
     n = wbuf.shape[0]
@@ -314,7 +317,7 @@ def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
             wbuf[i] = math.exp(logw[tr, i] - top)
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
                  compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
                  counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked):  # type: ignore[no-untyped-def]
@@ -429,7 +432,7 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
             logw[tr, i] -= shift
 
 
-@njit(**_OPTS)
+@kernel(**_OPTS)
 def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
              compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
              chunked):  # type: ignore[no-untyped-def]

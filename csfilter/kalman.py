@@ -9,9 +9,9 @@ filters' prior. It knows nothing of the wall: after contact it is no longer a va
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from .kernel_cache import kernel
 from .params import Params
 
 __all__ = ["KALMAN_FIELDS", "KalmanFilter"]
@@ -20,7 +20,7 @@ F64 = NDArray[np.float64]
 KALMAN_FIELDS: tuple[str, ...] = ("mean_x", "mean_v", "std_x", "std_v")
 
 
-@njit(cache=True)
+@kernel()
 def _kf_block(mean, cov, reading, obs, h, m, q, r, out):  # type: ignore[no-untyped-def]
     """mean (T, 2), cov (T, 3) = [Pxx, Pxv, Pvv] in/out; reading, obs (T, S); out (T, S, 4)."""
     b0 = h * h / m

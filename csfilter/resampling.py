@@ -20,8 +20,9 @@ so the tested function is the one the filters use.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from .kernel_cache import kernel
 
 __all__ = ["SCHEMES", "ess", "resample", "resample_counts", "uniforms_needed"]
 
@@ -34,7 +35,7 @@ def uniforms_needed(scheme: str, n: int) -> int:
     return 1 if scheme == "systematic" else n
 
 
-@njit(cache=True)
+@kernel()
 def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: float,
           counts: NDArray[np.int64]) -> None:
     """Add one count per sorted position ``pos[j]*scale`` to the particle whose cumulative-weight
@@ -52,7 +53,7 @@ def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: fl
         counts[i] += 1
 
 
-@njit(cache=True)
+@kernel()
 def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, counts: NDArray[np.int64],
             buf: NDArray[np.float64]) -> None:
     """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif``.

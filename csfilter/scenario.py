@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from . import dynamics
+from .kernel_cache import kernel
 from .params import Params
 
 __all__ = [
@@ -166,13 +166,13 @@ class TrajectoryScenario:
 
 
 # --------------------------------------------------------------------------- simulation
-_rigid_force = njit(cache=True)(dynamics._rigid_force)
-_compliant_force = njit(cache=True)(dynamics._compliant_force)
-_integrate = njit(cache=True)(dynamics._integrate)
-_in_contact = njit(cache=True)(dynamics._in_contact)
+_rigid_force = kernel()(dynamics._rigid_force)
+_compliant_force = kernel()(dynamics._compliant_force)
+_integrate = kernel()(dynamics._integrate)
+_in_contact = kernel()(dynamics._in_contact)
 
 
-@njit(cache=True)
+@kernel()
 def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
     """Advance the truth ``count`` rows. state = [x, v, δ_prev, sensed, k, u_k];
     cfg = [h, m, wall, compliant, K, C, friction, guarded, force, ramp, hold, eps];
