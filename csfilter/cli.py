@@ -1,7 +1,9 @@
-"""The ``csfilter`` command: run, reproduce, bench, serve, schema.
+"""The ``csfilter`` command: run, reproduce, bench, serve, schema, kernels.
 
 Every parameter flag of ``csfilter run`` is generated from the schema (:mod:`csfilter.params`);
-the config file format is the one the REST API takes and the dashboard exports.
+the config file format is the one the REST API takes and the dashboard exports. Commands that run
+the filters first make the compiled kernels ready (:mod:`csfilter.kernel_cache`), with one
+progress line on stderr while they compile (none with ``--quiet``).
 """
 
 from __future__ import annotations
@@ -135,12 +137,24 @@ class _Progress:
         sys.stderr.flush()
 
 
+def compile_kernels(quiet: bool = False) -> None:
+    """Load or compile the kernels, with one progress line on stderr while they compile."""
+    from .kernel_cache import ProgressLine, ensure_compiled
+
+    line = ProgressLine(enabled=not quiet)
+    try:
+        ensure_compiled(line)
+    finally:
+        line.finish()
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import Session
     from .scenario import TrajectoryScenario, load_log
 
     cfg = RunConfig.from_dict(config_from_args(args))
     scenario = TrajectoryScenario(load_log(args.log)) if args.log is not None else None
+    compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
     session = Session(cfg, scenario)
     work = session.trials * session.steps * len(session.filters) * cfg.params.particles
     progress = _Progress(not args.quiet and work > 2e7)
@@ -185,6 +199,42 @@ def _cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_kernels(args: argparse.Namespace) -> int:
+    from . import kernel_cache
+
+    if args.clear:
+        removed = kernel_cache.clear()
+        print(f"removed {len(removed)} compiled-kernel folder(s) from {kernel_cache.cache_root()}")
+        return 0
+    compile_kernels(args.quiet)
+    st = kernel_cache.status()
+    doc: dict[str, Any] = {"root": str(kernel_cache.cache_root()), **st, "groups": []}
+    for g in kernel_cache.groups():
+        files = [p for p in g.folder.iterdir() if p.suffix in (".nbi", ".nbc")] if g.folder.is_dir() else []
+        doc["groups"].append({"module": g.module, "state": g.state, "kernels": len(g.kernels), "folder": str(g.folder),
+                              "files": len(files), "bytes": sum(p.stat().st_size for p in files)})
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"{st['state']}: {st['detail']}")
+    for g in doc["groups"]:
+        print(f"  {g['module']:<22} {g['state']:<7} {g['kernels']:>3} kernels  {g['bytes'] / 1e6:5.2f} MB  {g['folder']}")
+    return 0
+
+
+def _add_kernels(sub: Any) -> None:
+    p = sub.add_parser(
+        "kernels", help="compile (or check) the filter kernels; show or clear their cache",
+        description="Make the compiled kernels ready, as every command that runs the filters does on its "
+        "first use: check the cached ones, or compile them once (one process at a time) and cache them. "
+        "The cache lives in CSFILTER_CACHE_DIR, else NUMBA_CACHE_DIR, else the per-user cache folder, "
+        "one folder per csfilter/numba version, CPU and kernel source.")
+    p.add_argument("--clear", action="store_true", help="delete every compiled-kernel folder (all versions)")
+    p.add_argument("--json", action="store_true", help="print the state as JSON")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line while compiling")
+    p.set_defaults(func=_cmd_kernels)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="csfilter",
@@ -208,10 +258,16 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         if hasattr(mod, "add_parser"):
             mod.add_parser(sub)
+    _add_kernels(sub)
     sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
                         description="Print every parameter (name, label, unit, default, range) and the presets.")
     sp.set_defaults(func=_cmd_schema)
     return parser
+
+
+# Commands that run the filters and whose arguments argparse has already checked (``run``
+# compiles after validating its config; ``serve`` compiles behind its open port).
+_COMPILE_FIRST = ("reproduce", "bench")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -221,6 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.command in _COMPILE_FIRST:
+            compile_kernels(bool(getattr(args, "quiet", False)))
         return int(args.func(args))
     except ConfigError as e:
         print("csfilter: invalid configuration:", file=sys.stderr)
