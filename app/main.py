@@ -4,13 +4,18 @@ The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs)
 dashboard (``app.api.live``: page sessions, the viser scene under a path). Static files
 (``static/``) and Plotly.js (from the installed plotly package) are served locally: the page
 works offline.
+
+The port opens at once: the kernels compile (first start) or load, and the services start, in
+the background (:mod:`app.startup`); meanwhile ``/`` shows the progress and the API answers 503.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
+import logging
 from collections.abc import AsyncIterator
-from contextlib import AsyncExitStack, asynccontextmanager
+from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +26,8 @@ from fastapi.staticfiles import StaticFiles
 from csfilter import __version__
 
 from .api import docs, live, runs, schema
+from .startup import Startup, StartupGate
+from .startup import router as startup_router
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -32,11 +39,13 @@ def plotly_js_path() -> Path:
 
 
 def create_app() -> FastAPI:
+    # The live dashboard first: the batch workers start (and warm up, competing for the cores)
+    # once the page can be used.
+    startup = Startup((live.lifespan, runs.lifespan))
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with AsyncExitStack() as stack:
-            for hook in (runs.lifespan, live.lifespan):
-                await stack.enter_async_context(hook(app))
+        async with startup.lifespan(app):
             yield
 
     app = FastAPI(
@@ -47,6 +56,9 @@ def create_app() -> FastAPI:
         docs_url=None,  # served offline by app.api.docs (FastAPI's default page loads a CDN)
         redoc_url=None,
     )
+    app.state.startup = startup
+    app.add_middleware(StartupGate, startup=startup)
+    app.include_router(startup_router)
     app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
@@ -80,6 +92,35 @@ def add_parser(sub: Any) -> None:
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    print(f"csfilter {__version__}: dashboard at http://{args.host}:{args.port}/  (REST docs at /docs)", flush=True)
-    uvicorn.run(create_app(), host=args.host, port=args.port, log_level="info")
+    from csfilter.kernel_cache import ProgressLine
+
+    url = f"http://{args.host}:{args.port}/"
+    app = create_app()
+    startup: Startup = app.state.startup
+    line = ProgressLine(lines=True, url=url)
+    startup.on_progress.append(line)
+
+    def ready() -> None:
+        line.finish()
+        print(f"csfilter {__version__}: dashboard at {url}  (REST docs at /docs; ready {startup.ready_after_s:.1f} s "
+              "after start)", flush=True)
+
+    startup.on_ready.append(ready)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info", log_config=_log_config())
     return 0
+
+
+class QuietStartupPolls(logging.Filter):
+    """Drop the access-log lines of the starting page's polls (two a second while compiling)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "/api/startup" not in record.getMessage()
+
+
+def _log_config() -> dict[str, Any]:
+    from uvicorn.config import LOGGING_CONFIG
+
+    cfg = copy.deepcopy(LOGGING_CONFIG)
+    cfg.setdefault("filters", {})["quiet_startup_polls"] = {"()": QuietStartupPolls}
+    cfg["handlers"]["access"].setdefault("filters", []).append("quiet_startup_polls")
+    return cfg
