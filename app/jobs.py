@@ -59,6 +59,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from csfilter.filters import OUT_FIELDS
+from csfilter.kernel_cache import ensure_compiled
 from csfilter.kalman import KALMAN_FIELDS
 from csfilter.metrics import KALMAN_METRICS, METRICS
 from csfilter.params import RunConfig
@@ -717,6 +718,7 @@ def _worker_main(fd: int) -> None:
     from csfilter.runner import Session
 
     conn = Connection(fd)
+    ensure_compiled()  # the server compiled them (or another process does, under the lock): load them
     # Load every compiled kernel (serial and threaded paths) once, so the first job pays nothing.
     for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
               {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
