@@ -59,8 +59,8 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from csfilter.filters import OUT_FIELDS
-from csfilter.kernel_cache import ensure_compiled
 from csfilter.kalman import KALMAN_FIELDS
+from csfilter.kernel_cache import ensure_compiled
 from csfilter.metrics import KALMAN_METRICS, METRICS
 from csfilter.params import RunConfig
 from csfilter.runner import SUMMARY_FIELDS

@@ -17,17 +17,15 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
-
-from fastapi import FastAPI
-from fastapi.responses import FileResponse
-from fastapi.staticfiles import StaticFiles
+from typing import TYPE_CHECKING, Any
 
 from csfilter import __version__
 
-from .api import docs, live, runs, schema
-from .startup import Startup, StartupGate
-from .startup import router as startup_router
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+
+# The web framework and the routers are imported in create_app, not here: ``csfilter serve``
+# binds its port before it imports them (app.early answers meanwhile).
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -39,6 +37,14 @@ def plotly_js_path() -> Path:
 
 
 def create_app() -> FastAPI:
+    from fastapi import FastAPI
+    from fastapi.responses import FileResponse
+    from fastapi.staticfiles import StaticFiles
+
+    from .api import docs, live, runs, schema
+    from .startup import Startup, StartupGate
+    from .startup import router as startup_router
+
     # The live dashboard first: the batch workers start (and warm up, competing for the cores)
     # once the page can be used.
     startup = Startup((live.lifespan, runs.lifespan))
@@ -90,13 +96,17 @@ def add_parser(sub: Any) -> None:
 
 
 def serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
     from csfilter.kernel_cache import ProgressLine
 
+    from .early import EarlyResponder, listen
+
     url = f"http://{args.host}:{args.port}/"
+    sock = listen(args.host, args.port)  # the port answers from here on
+    early = EarlyResponder(sock).start()
+    import uvicorn
+
     app = create_app()
-    startup: Startup = app.state.startup
+    startup = app.state.startup
     line = ProgressLine(lines=True, url=url)
     startup.on_progress.append(line)
 
@@ -106,7 +116,10 @@ def serve(args: argparse.Namespace) -> int:
               "after start)", flush=True)
 
     startup.on_ready.append(ready)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info", log_config=_log_config())
+    server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="info",
+                                           log_config=_log_config()))
+    early.stop()
+    server.run(sockets=[sock])
     return 0
 
 

@@ -1,0 +1,113 @@
+"""The port's first second: a minimal responder on the listening socket while the app is imported.
+
+``csfilter serve`` binds its port before it imports the web app (FastAPI, the routers, viser's
+glue: about 0.3 s on an idle 2-core machine, several times that under load). Until uvicorn takes
+the same socket over, this thread answers every request, so a browser opened at once gets a
+page instead of "connection refused": ``/`` the starting page (which polls and reloads),
+``/api/startup`` ``{"ready": false, "phase": "starting"}``, anything else ``503`` with
+``Retry-After: 1``. Standard library only, so that it runs before anything heavy is imported.
+Connections it has not accepted stay queued on the socket for uvicorn.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import selectors
+import socket
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["EarlyResponder", "listen"]
+
+STARTING_PAGE = Path(__file__).resolve().parent.parent / "static" / "starting.html"
+
+
+def listen(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (IPv4 or IPv6, as ``host`` resolves), as uvicorn
+    would bind it."""
+    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                      flags=socket.AI_PASSIVE)[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        if family == socket.AF_INET6:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 0)
+        sock.bind(addr)
+        sock.listen(2048)
+    except BaseException:
+        sock.close()
+        raise
+    return sock
+
+
+class EarlyResponder:
+    """Answers on ``sock`` from :meth:`start` until :meth:`stop` (then uvicorn serves it)."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        self.t0 = time.monotonic()
+        self._stop_r, self._stop_w = os.pipe()
+        self._thread = threading.Thread(target=self._loop, name="csfilter-early", daemon=True)
+        self.answered = 0
+
+    def start(self) -> EarlyResponder:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        os.write(self._stop_w, b"x")
+        self._thread.join(5.0)
+        os.close(self._stop_r)
+        os.close(self._stop_w)
+
+    def _loop(self) -> None:
+        sel = selectors.DefaultSelector()
+        self.sock.setblocking(False)
+        sel.register(self.sock, selectors.EVENT_READ)
+        sel.register(self._stop_r, selectors.EVENT_READ)
+        try:
+            while True:
+                events = sel.select(timeout=1.0)
+                if any(key.fileobj == self._stop_r for key, _ in events):
+                    return
+                if events:
+                    try:
+                        conn, _ = self.sock.accept()
+                    except (BlockingIOError, InterruptedError):
+                        continue
+                    with conn:
+                        self._answer(conn)
+        finally:
+            sel.close()
+
+    def _answer(self, conn: socket.socket) -> None:
+        conn.settimeout(1.0)
+        data = b""
+        with contextlib.suppress(OSError):
+            while b"\r\n\r\n" not in data and len(data) < 16384:
+                chunk = conn.recv(4096)
+                if not chunk:
+                    break
+                data += chunk
+        parts = data.split(b" ", 2)
+        method, path = (parts[0], parts[1].split(b"?")[0]) if len(parts) >= 2 else (b"GET", b"/")
+        state = {"ready": False, "phase": "starting", "message": "starting the server",
+                 "kernels": {"state": "idle", "done": 0, "total": 0, "detail": ""},
+                 "elapsed_s": round(time.monotonic() - self.t0, 1), "ready_after_s": None}
+        headers = [("Cache-Control", "no-store"), ("Connection", "close")]
+        if path == b"/":
+            status, ctype, body = "200 OK", "text/html; charset=utf-8", STARTING_PAGE.read_bytes()
+        elif path == b"/api/startup":
+            status, ctype, body = "200 OK", "application/json", json.dumps(state).encode()
+        else:
+            status, ctype = "503 Service Unavailable", "application/json"
+            body = json.dumps({"detail": "the server is starting; retry shortly", "startup": state}).encode()
+            headers.append(("Retry-After", "1"))
+        head = "".join(f"{k}: {v}\r\n" for k, v in [("Content-Type", ctype), ("Content-Length", str(len(body))), *headers])
+        with contextlib.suppress(OSError):
+            conn.sendall(f"HTTP/1.1 {status}\r\n{head}\r\n".encode() + (b"" if method == b"HEAD" else body))
+        self.answered += 1
