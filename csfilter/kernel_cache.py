@@ -232,6 +232,12 @@ def _common() -> dict[str, Any]:
     return _common_key
 
 
+_KEY_WORDS = {"format": "cache format", "csfilter": "csfilter version", "numba": "numba version",
+              "llvmlite": "llvmlite version", "numpy": "numpy version", "python": "Python", "target": "CPU",
+              "cpu": "CPU", "cpu_features": "CPU", "group": "module", "sources": "kernel source",
+              "calls": "kernel source"}
+
+
 def _file_digest(path: str) -> str:
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()
@@ -312,8 +318,8 @@ class _Group:
             self.reason = "the manifest is unreadable (truncated or overwritten)"
             return False
         if key != self.key():
-            diff = sorted(k for k in set(key) | set(self.key()) if key.get(k) != self.key().get(k))
-            self.reason = f"the cache was made for another {', '.join(diff)}"
+            diff = sorted({_KEY_WORDS.get(k, k) for k in set(key) | set(self.key()) if key.get(k) != self.key().get(k)})
+            self.reason = f"the cache was made for another {' and '.join(diff)}"
             return False
         for name, digest in files.items():
             try:
