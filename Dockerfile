@@ -8,10 +8,13 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    NUMBA_CACHE_DIR=/tmp/numba-cache
+    CSFILTER_CACHE_DIR=/var/cache/csfilter
 
+# The compiled kernels' cache belongs to the user that runs the server (it can rebuild it if the
+# CPU differs from the build machine's).
 RUN groupadd --gid 10001 csfilter \
-    && useradd --create-home --uid 10001 --gid 10001 --shell /usr/sbin/nologin csfilter
+    && useradd --create-home --uid 10001 --gid 10001 --shell /usr/sbin/nologin csfilter \
+    && mkdir -p /var/cache/csfilter && chown 10001:10001 /var/cache/csfilter
 
 WORKDIR /app
 COPY --chown=10001:10001 . /app
@@ -20,10 +23,11 @@ RUN pip install -e .
 
 # Not root: the user csfilter (numeric, so any runtime can resolve it).
 USER 10001:10001
-# Compile the numba kernels once at build time (about 20 s) into NUMBA_CACHE_DIR, so the first
-# page load and the REST workers start from the cache.
-RUN csfilter run --quiet --trials 2 --out /tmp/warm.json && rm /tmp/warm.json
+# Compile the numba kernels once at build time into CSFILTER_CACHE_DIR (15-40 s), so the server,
+# its workers and the first page load start from the verified cache.
+RUN csfilter kernels
 EXPOSE 8000
+# Healthy once usable: the API answers 503 while the kernels compile or load.
 HEALTHCHECK --interval=30s --timeout=5s --start-period=60s \
     CMD ["python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/api/schema', timeout=4)"]
 CMD ["csfilter", "serve", "--host", "0.0.0.0", "--port", "8000"]
