@@ -29,7 +29,7 @@ from typing import Any
 import httpx
 import kernel_child
 import pytest
-from conftest_web import CHROMIUM, CHROMIUM_ARGS, ROOT, browser, free_port  # noqa: F401
+from conftest_web import ROOT, browser, free_port  # noqa: F401  (browser: a fixture)
 
 from csfilter import kernel_cache
 
@@ -339,8 +339,8 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
 @pytest.mark.slow
 @pytest.mark.server
 @pytest.mark.browser
-def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_ready(tmp_path: Path,
-                                                                                  browser: Any) -> None:
+def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_ready(
+        tmp_path: Path, browser: Any) -> None:  # noqa: F811
     n_kernels = sum(len(g.kernels) for g in kernel_cache.groups())
     port = free_port()
     url = f"http://127.0.0.1:{port}"
