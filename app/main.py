@@ -12,6 +12,7 @@ the background (:mod:`app.startup`); meanwhile ``/`` shows the progress and the 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import logging
 from collections.abc import AsyncIterator
@@ -119,8 +120,9 @@ def serve(args: argparse.Namespace) -> int:
     server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="info",
                                            log_config=_log_config()))
     early.stop()
-    server.run(sockets=[sock])
-    return 0
+    with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has shut down (as uvicorn.run does)
+        server.run(sockets=[sock])
+    return 0 if server.started else 3  # 3: uvicorn's start-up failure
 
 
 class QuietStartupPolls(logging.Filter):
