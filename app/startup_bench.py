@@ -1,6 +1,7 @@
 """``csfilter startup``: how long csfilter takes to start, measured in fresh processes.
 
-Figures (median of ``--repeat`` fresh processes, each listed):
+Figures (median and minimum of ``--repeat`` fresh processes, each listed; on a shared machine the
+minimum is the closest to an idle one):
 
 - import: ``import csfilter`` in a fresh interpreter (the engine, numpy and numba);
 - cache load: ``ensure_compiled()`` on the warm cache (check the manifest and every file) plus
@@ -173,7 +174,7 @@ def _chromium() -> Iterator[Any]:
 
 
 def _fmt(xs: list[float]) -> str:
-    return f"{statistics.median(xs):6.2f} s  (" + ", ".join(f"{x:.2f}" for x in xs) + ")"
+    return f"{statistics.median(xs):6.2f} s median, {min(xs):5.2f} min  (" + ", ".join(f"{x:.2f}" for x in xs) + ")"
 
 
 def main(args: argparse.Namespace) -> int:

@@ -495,7 +495,10 @@ class _GuardedCache(_CacheBase):  # type: ignore[misc, valid-type]
             return  # only the process holding the lock writes; here it stays in memory
         if any(not x.can_cache for x in cres.lifted) or cres.library.has_dynamic_globals:
             return
-        self._cache_file().save(self._index_key(sig, cres.codegen), cres._reduce())
+        try:
+            self._cache_file().save(self._index_key(sig, cres.codegen), cres._reduce())
+        except OSError as e:  # disk full, folder removed meanwhile: keep it in memory, cache the rest
+            self.group.reason = f"a cache file could not be written ({e.strerror or e})"
         self.group.kernel_done(self)
 
     def _index_key(self, sig: Any, codegen: Any) -> tuple[Any, ...]:
@@ -677,7 +680,12 @@ def _compile(g: _Group, before: int, total: int, progress: Progress | None, *, c
         tick()
         warm()
         if cached:
-            g.write_manifest(time.monotonic() - t0)
+            try:
+                g.write_manifest(time.monotonic() - t0)
+            except OSError as e:  # the folder was removed or filled up: the kernels stay in memory
+                g.reason = f"the cache could not be completed ({e.strerror or e})"
+                g.state = "memory"
+                return
             with contextlib.suppress(OSError):
                 (g.folder / PROGRESS).unlink()
             g.state = "ready"
