@@ -26,21 +26,18 @@ STARTING_PAGE = Path(__file__).resolve().parent.parent / "static" / "starting.ht
 
 
 def listen(host: str, port: int) -> socket.socket:
-    """A listening TCP socket on ``host:port`` (IPv4 or IPv6, as ``host`` resolves), as uvicorn
-    would bind it."""
-    family, kind, proto, _, addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
-                                                      flags=socket.AI_PASSIVE)[0]
-    sock = socket.socket(family, kind, proto)
+    """A listening TCP socket on ``host:port``, bound as uvicorn binds it (IPv6 if the host has a
+    colon; IPPROTO_TCP, so that asyncio sets TCP_NODELAY on accepted connections)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family=family, type=socket.SOCK_STREAM, proto=socket.IPPROTO_TCP)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        if family == socket.AF_INET6:
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 0)
-        sock.bind(addr)
+        sock.bind((host, port))
         sock.listen(2048)
     except BaseException:
         sock.close()
         raise
+    sock.set_inheritable(True)
     return sock
 
 

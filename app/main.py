@@ -15,6 +15,7 @@ import argparse
 import contextlib
 import copy
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -102,7 +103,11 @@ def serve(args: argparse.Namespace) -> int:
     from .early import EarlyResponder, listen
 
     url = f"http://{args.host}:{args.port}/"
-    sock = listen(args.host, args.port)  # the port answers from here on
+    try:
+        sock = listen(args.host, args.port)  # the port answers from here on
+    except OSError as e:
+        print(f"csfilter: cannot listen on {args.host}:{args.port}: {e.strerror or e}", file=sys.stderr)
+        return 3  # as uvicorn exits when it cannot bind
     early = EarlyResponder(sock).start()
     import uvicorn
 
