@@ -35,6 +35,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 from numba import prange
+from numba.typed import List
 
 from . import dynamics
 from .kernel_cache import kernel
@@ -458,6 +459,28 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
         _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
                      cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
                      counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked)
+
+
+@kernel(**_OPTS)
+def _generators_new(first):  # type: ignore[no-untyped-def]
+    lst = List()
+    lst.append(first)
+    return lst
+
+
+@kernel(**_OPTS)
+def _generators_append(lst, g):  # type: ignore[no-untyped-def]
+    lst.append(g)
+
+
+def generator_list(generators: Sequence[np.random.Generator]) -> Any:
+    """The generators as a numba typed list (what the kernels take), sharing their state with the
+    Python objects. Built by cached kernels: numba compiles its own typed-list helpers afresh in
+    every process (about 0.5 s of CPU at each start)."""
+    lst = _generators_new(generators[0])
+    for g in generators[1:]:
+        _generators_append(lst, g)
+    return lst
 
 
 _pool: ThreadPoolExecutor | None = None

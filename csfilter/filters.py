@@ -19,8 +19,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import typeof
-from numba.typed import List
 from numpy.typing import NDArray
 
 from . import _kernels as K
@@ -33,7 +31,6 @@ __all__ = ["OUT_FIELDS", "VARIANTS", "ParticleFilter", "Variant"]
 F64 = NDArray[np.float64]
 OUT_FIELDS = K.OUT_FIELDS
 _NOISE_STREAM, _RESAMPLE_STREAM, _PRIOR_STREAM = 0, 1, 2
-_GENERATOR = typeof(np.random.default_rng(0))  # type: ignore[no-untyped-call]  # numba type of a Generator
 
 
 @dataclass(frozen=True)
@@ -186,11 +183,7 @@ class ParticleFilter:
         t, s = reading.shape
         rngs = self.__dict__.get("_rng_lists")
         if rngs is None:  # typed lists of the generators (built once; they share their state)
-            rngs = self._rng_lists = (List.empty_list(_GENERATOR), List.empty_list(_GENERATOR))
-            for g in self._noise_rng:
-                rngs[0].append(g)
-            for g in self._resample_rng:
-                rngs[1].append(g)
+            rngs = self._rng_lists = (K.generator_list(self._noise_rng), K.generator_list(self._resample_rng))
         out = np.empty((t, s, K.N_OUT))
         snap = np.empty((t, s, self.n, 4)) if snapshot else np.empty((0, 0, 0, 0))
         v = self.variant
