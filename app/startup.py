@@ -6,11 +6,16 @@ server, and warming up the live dashboard. :class:`Startup` does that in a backg
 port opens at once, and :class:`StartupGate` answers meanwhile:
 
 - ``GET /`` shows ``static/starting.html``: "compiling the filter kernels (first start): k of n"
-  with a progress bar, polling ``GET /api/startup``; it reloads into the dashboard when ready.
+  with a progress bar, polling ``GET /api/startup``; it reloads into the dashboard as soon as the
+  kernels are ready.
 - ``GET /api/startup`` says where start-up is (always answered).
-- Every other API route (``/api/*``) and the live dashboard's routes answer ``503`` with
-  ``Retry-After`` and a JSON reason (``{"detail", "startup"}``); WebSockets are closed with code
-  1013 ("try again later"). Static files, Plotly.js and the REST docs are served.
+- While the kernels compile or load, every other API route (``/api/*``) and the live dashboard's
+  routes answer ``503`` with ``Retry-After`` and a JSON reason (``{"detail", "startup"}``);
+  WebSockets are closed with code 1013 ("try again later"). Static files, Plotly.js and the REST
+  docs are served.
+- Once the kernels are ready, the services start (about a second): ``/`` is the dashboard, and
+  requests to the rest wait for the services instead of being refused (at most ``HOLD_S``). So the
+  browser loads the dashboard's scripts while the server finishes starting.
 
 When the kernels are already ready in this process (an app created in a process that ran
 ``ensure_compiled``, e.g. a test), start-up runs before the port opens, as any lifespan does.
@@ -41,6 +46,8 @@ STARTING_PAGE = Path(__file__).resolve().parent.parent / "static" / "starting.ht
 # Served while starting: what needs no kernels and no running service.
 OPEN_PATHS = ("/api/startup", "/static/", "/vendor/", "/docs", "/openapi.json", "/favicon.ico")
 
+HOLD_S = 30.0  # longest a request waits for the services once the kernels are ready
+
 Hook = Callable[[FastAPI], AbstractAsyncContextManager[None]]
 router = APIRouter(tags=["startup"])
 
@@ -62,12 +69,20 @@ class Startup:
         self.on_progress: list[Callable[[int, int, str], None]] = []
         self.on_ready: list[Callable[[], None]] = []
         self._ready = threading.Event()
+        self._settled: asyncio.Event | None = None  # ready or failed (for requests held meanwhile)
         self._stop: asyncio.Event | None = None
         self._task: asyncio.Task[None] | None = None
 
     @property
     def ready(self) -> bool:
         return self._ready.is_set()
+
+    async def settled(self, timeout: float) -> bool:
+        """Wait until start-up is ready or failed; True if ready."""
+        if self._settled is not None and not self._settled.is_set():
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._settled.wait(), timeout)
+        return self.ready
 
     def state(self) -> dict[str, Any]:
         """What ``GET /api/startup`` answers."""
@@ -98,6 +113,7 @@ class Startup:
     @contextlib.asynccontextmanager
     async def lifespan(self, app: FastAPI) -> AsyncIterator[None]:
         self._stop = asyncio.Event()
+        self._settled = asyncio.Event()
         if kernel_cache.status()["state"] == "ready":
             async with AsyncExitStack() as stack:
                 await self._services(app, stack)
@@ -124,6 +140,8 @@ class Startup:
         self.phase = "ready"
         self.ready_after_s = round(time.monotonic() - self.t0, 2)
         self._ready.set()
+        if self._settled is not None:
+            self._settled.set()
         for cb in self.on_ready:
             cb()
 
@@ -142,6 +160,8 @@ class Startup:
             self.phase = "failed"
             self.error = f"{type(e).__name__}: {e}"
             log.exception("start-up failed")
+            if self._settled is not None:
+                self._settled.set()
 
     def _progress(self, done: int, total: int, detail: str) -> None:
         for cb in self.on_progress:
@@ -184,6 +204,9 @@ class StartupGate:
         path: str = scope.get("path", "")
         if path.startswith(OPEN_PATHS):
             await self.app(scope, receive, send)
+            return
+        if self.startup.phase == "services" and (path == "/" or await self.startup.settled(HOLD_S)):
+            await self.app(scope, receive, send)  # the dashboard page at once; the rest once ready
             return
         state = self.startup.state()
         if scope["type"] == "websocket":

@@ -177,6 +177,7 @@ def _warm_filters() -> None:
 
     # Every variant and model runs through the same compiled block (the flags are arguments),
     # so one filter compiles them all; with and without per-step snapshots (the dashboard).
+    # Serial: a warm-up runs on the thread that holds the lock (a pool thread would wait for it).
     pf = ParticleFilter("nipf", "rigid", _small_params(), trial_ids=2, parallel=False)
     pf.initialize(np.zeros(2), np.zeros(2))
     pf.step(np.zeros((2, 3)), np.zeros((2, 3)))
