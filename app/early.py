@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import selectors
 import socket
 import threading
@@ -47,7 +46,7 @@ class EarlyResponder:
     def __init__(self, sock: socket.socket):
         self.sock = sock
         self.t0 = time.monotonic()
-        self._stop_r, self._stop_w = os.pipe()
+        self._stop_r, self._stop_w = socket.socketpair()
         self._thread = threading.Thread(target=self._loop, name="csfilter-early", daemon=True)
         self.answered = 0
 
@@ -56,10 +55,10 @@ class EarlyResponder:
         return self
 
     def stop(self) -> None:
-        os.write(self._stop_w, b"x")
+        self._stop_w.send(b"x")
         self._thread.join(5.0)
-        os.close(self._stop_r)
-        os.close(self._stop_w)
+        self._stop_r.close()
+        self._stop_w.close()
 
     def _loop(self) -> None:
         sel = selectors.DefaultSelector()

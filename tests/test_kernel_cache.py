@@ -150,6 +150,19 @@ def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(mo
     assert re.fullmatch(r"_kernels-[0-9a-f]{16}", g.folder.name)
 
 
+def test_clear_removes_only_compiled_kernel_folders(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.setenv("CSFILTER_CACHE_DIR", str(tmp_path))
+    ours = [tmp_path / "_kernels-0123456789abcdef", tmp_path / "kalman-fedcba9876543210"]
+    for d in ours:
+        d.mkdir()
+        (d / "manifest.json").write_text("{}")
+    other = tmp_path / "notes-0123456789abcdef"  # the right name but not a kernel folder
+    other.mkdir()
+    (tmp_path / "readme.txt").write_text("keep")
+    assert sorted(kernel_cache.clear()) == sorted(ours)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes-0123456789abcdef", "readme.txt"]
+
+
 # --------------------------------------------------------------------------- concurrency
 @pytest.mark.slow
 def test_four_processes_started_at_once_on_an_empty_cache_compile_once_and_agree(tmp_path: Path,
