@@ -63,6 +63,38 @@ OUT_FIELDS: tuple[str, ...] = (
 )
 N_OUT = len(OUT_FIELDS)
 SNAP_FIELDS: tuple[str, ...] = ("x", "v", "weight", "contact")
+# Written after OUT_FIELDS by every filter: log p̂(o_s | o_1 … o_{s−1}) = log Σ_i W_i·exp(inc_i), the
+# step's factor of the particle estimate of the evidence (marginal likelihood), −inf after a reset.
+EXTRA_FIELDS: tuple[str, ...] = ("log_evidence",)
+N_EXTRA = len(EXTRA_FIELDS)
+
+# The map: static parameters carried per particle when the wall is estimated (``mapped``).
+MAP_PARAMS: tuple[str, ...] = ("wall", "stiffness", "damping")
+N_MAP = len(MAP_PARAMS)
+MAP_STATS: tuple[str, ...] = ("mean", "std", "q05", "q25", "q50", "q75", "q95")
+MAP_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
+# Written after EXTRA_FIELDS when mapped: the weighted posterior of each map parameter (a known
+# one is reported as a point: its value, std 0).
+MAP_FIELDS: tuple[str, ...] = tuple(f"{p}_{st}" for p in MAP_PARAMS for st in MAP_STATS)
+N_MAP_STATS = len(MAP_STATS)
+# Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
+# carried by a particle of positive weight, linear within a bin: exact to within (max − min)/N_BINS.
+N_BINS = 128
+# theta (N_MAP + 1, T, N): the map parameters of each particle, then its *reach*: how far its
+# contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant: the
+# largest x), +inf once it has touched its wall. A particle that has not touched is consistent
+# with every wall beyond its reach and nothing else, so p(x_w | its path) is the prior truncated
+# to [reach, ∞): the exact conditional the resample–move step draws from.
+REACH = N_MAP
+# Layout of the float map vector ``mcfg``: per parameter j (0 wall, 1 K, 2 C) whether it is
+# estimated (1/0), its transform (0 identity, 1 logit on the support [lo, hi]), its prior (0
+# normal, 1 uniform), the prior's mean and std (normal), the support's ends lo, hi (±inf for a
+# normal wall prior); then the move after resampling (MOVE_*), and Liu–West's shrinkage a and
+# kernel scale h = sqrt(1 − a²).
+M_EST, M_TRANSFORM, M_KIND, M_MEAN, M_STD, M_LO, M_HI = 0, 3, 6, 9, 12, 15, 18
+M_METHOD, M_A, M_HS = 21, 22, 23
+N_MCFG = 24
+MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0.0, 1.0, 2.0
 
 # log of the smallest normal float64: a likelihood below exp(this) underflows in linear space.
 _UNDERFLOW = -708.0
@@ -109,18 +141,24 @@ def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
 
 
 @njit(**_OPTS)
-def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-          compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+          compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
 
     Particle i uses the normals nbuf[i − off, :n_noise]. The previous step's normalisation
     ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
     no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
     increment ≥ _UNDERFLOW (none: the filter has lost track).
+
+    ``mapped``: each particle carries its own wall, K and C in ``theta`` (N_MAP + 1, T, N) and
+    its reach is updated (+inf once it touches); otherwise they are the constants of ``cfg`` (and
+    ``theta`` is not read).
     """
     h = cfg[H]
     m = cfg[M]
-    wall = cfg[WALL]
+    wall0 = cfg[WALL]
+    k0 = cfg[K]
+    c0 = cfg[C]
     has_obs = o == o  # NaN means no position observation this step
     alive = 0
     n0 = 0.0
@@ -138,10 +176,21 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
         if force_state:
             ui = u[tr, i] + cfg[SIG_W] * n0
             u[tr, i] = ui
+        if mapped:
+            wall = theta[0, tr, i]
+            kk = theta[1, tr, i]
+            cc = theta[2, tr, i]
+            # where this step's contact check runs (the rigid LCP: the free prediction)
+            trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h * h * ui / m
+            reach = max(theta[REACH, tr, i], trig)
+        else:
+            wall = wall0
+            kk = k0
+            cc = c0
         xi = x[tr, i]
         vi = v[tr, i]
         if compliant:
-            lam, d = _compliant_force(xi, dp[tr, i], cfg[K], cfg[C], h, wall)
+            lam, d = _compliant_force(xi, dp[tr, i], kk, cc, h, wall)
         else:
             lam = _rigid_force(xi, vi, ui, h, m, wall)
             d = 0.0
@@ -155,7 +204,10 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
             dp[tr, i] = d
         x[tr, i] = xn
         v[tr, i] = vn
-        contact[tr, i] = _in_contact(xn, lam, wall, cfg[EPS])
+        touching = _in_contact(xn, lam, wall, cfg[EPS])
+        contact[tr, i] = touching
+        if mapped:
+            theta[REACH, tr, i] = np.inf if touching else reach
         inc = 0.0
         if has_obs:
             z = (o - xn) / cfg[SIG_O]
@@ -164,7 +216,7 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
             z = (r - ui) / cfg[SIG_IN]
             inc -= 0.5 * z * z
         if projection:
-            z = _pjpf_distance(xn, lam, compliant, h, m, wall, cfg[K]) / cfg[PROJ_W]
+            z = _pjpf_distance(xn, lam, compliant, h, m, wall, kk) / cfg[PROJ_W]
             inc -= 0.5 * z * z
         alive += inc >= _UNDERFLOW
         lw = (logw[tr, i] - shift) + inc
@@ -175,83 +227,164 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
 
 
 @njit(**_OPTS)
-def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, False)
+def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, False)
+def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, True, False, False, False)
+def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, True, False, False, False)
+def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, False, False)
+def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, False, False)
+def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, False, False, False)
 
 
 @njit(**_OPTS)
-def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, True, True, False)
+def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, True, False, False)
 
 
 @njit(**_OPTS)
-def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, True, True, False)
+def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, True, False, False)
 
 
 @njit(**_OPTS)
-def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, False, False, False, False, True)
+def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, False)
 
 
 @njit(**_OPTS)
-def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, True, False, False, False, True)
+def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, False)
 
 
 @njit(**_OPTS)
-def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                  compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+def _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_nspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_nspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, False, False, True)
+
+
+@njit(**_OPTS)
+def _move_pjpf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, True, False, True)
+
+
+@njit(**_OPTS)
+def _move_pjpf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, True, False, True)
+
+
+@njit(**_OPTS)
+def _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, True)
+
+
+@njit(**_OPTS)
+def _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
+    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, True)
+
+
+@njit(**_OPTS)
+def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                  compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
-    models as constants: the compiler drops the other variants' branches and vectorises the loop.
-    Any other combination of flags runs the general loop."""
+    models × known or estimated map as constants: the compiler drops the other variants' branches
+    and vectorises the loop. Any other combination of flags runs the general loop."""
+    if mapped:
+        return _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                                 compliant, input_noise, state_noise, projection, force_state)
     if not (input_noise or state_noise or projection or force_state):
         if compliant:
-            return _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-        return _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+            return _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if input_noise and not (state_noise or projection or force_state):
         if compliant:
-            return _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-        return _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+            return _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if state_noise and not (input_noise or projection or force_state):
         if compliant:
-            return _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-        return _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+            return _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if state_noise and projection and not (input_noise or force_state):
         if compliant:
-            return _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-        return _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
+            return _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if force_state and not (input_noise or state_noise or projection):
         if compliant:
-            return _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-        return _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg)
-    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                 compliant, input_noise, state_noise, projection, force_state)
+            return _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                 compliant, input_noise, state_noise, projection, force_state, False)
+
+
+@njit(**_OPTS)
+def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                      compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+    """The estimated-map half of :func:`_move_variant`."""
+    if not (input_noise or state_noise or projection or force_state):
+        if compliant:
+            return _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    if input_noise and not (state_noise or projection or force_state):
+        if compliant:
+            return _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    if state_noise and not (input_noise or projection or force_state):
+        if compliant:
+            return _move_nspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_nspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    if state_noise and projection and not (input_noise or force_state):
+        if compliant:
+            return _move_pjpf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_pjpf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    if force_state and not (input_noise or state_noise or projection):
+        if compliant:
+            return _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+        return _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                 compliant, input_noise, state_noise, projection, force_state, True)
 
 
 @njit(**_OPTS)
@@ -264,8 +397,8 @@ def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
 
 
 @njit(**_OPTS)
-def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-               compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+               compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """Move every particle of trial tr, a chunk of ``len(nbuf)`` at a time: draw its normals,
     move it, scan its maximum. Returns (max new log-weight, particles not lost)."""
     n = x.shape[1]
@@ -275,15 +408,15 @@ def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, con
     for lo in range(0, n, size):
         hi = min(n, lo + size)
         _draw(noise_rng, nbuf, hi - lo, n_noise)
-        alive += _move_variant(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                               compliant, input_noise, state_noise, projection, force_state)
+        alive += _move_variant(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                               compliant, input_noise, state_noise, projection, force_state, mapped)
         top = _first_max(logw, tr, lo, hi, top)
     return top, alive
 
 
 @njit(**_OPTS, parallel=True)
-def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                       compliant, input_noise, state_noise, projection, force_state,
+def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                       compliant, input_noise, state_noise, projection, force_state, mapped,
                        chunk_top, chunk_alive):  # type: ignore[no-untyped-def]
     """:func:`_propagate` with every normal drawn first (serially, in the same order) into
     ``nbuf`` (N, n_noise), then the particles moved in parallel chunks of CHUNK."""
@@ -293,8 +426,8 @@ def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, l
     for c in prange(n_chunks):
         lo = c * CHUNK
         hi = min(n, lo + CHUNK)
-        chunk_alive[c] = _move(tr, lo, hi, 0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg,
-                               compliant, input_noise, state_noise, projection, force_state)
+        chunk_alive[c] = _move(tr, lo, hi, 0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                               compliant, input_noise, state_noise, projection, force_state, mapped)
         chunk_top[c] = _first_max(logw, tr, lo, hi, -np.inf)
     top = -np.inf
     alive = 0
@@ -315,11 +448,240 @@ def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
 
 
 @njit(**_OPTS)
+def _map_value(phi, lo, hi, logit):  # type: ignore[no-untyped-def]
+    """A map parameter from its transformed value: lo + (hi − lo)·σ(φ) on a bounded support, else φ."""
+    if logit:
+        return lo + (hi - lo) / (1.0 + math.exp(-phi))
+    return phi
+
+
+@njit(**_OPTS)
+def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col):  # type: ignore[no-untyped-def]
+    """Weighted posterior of each map parameter into o_[col …]: per parameter MAP_STATS (mean,
+    std, then the MAP_QUANTILES from a weighted histogram of N_BINS bins over [min, max] of the
+    values carried by particles of positive weight, linear within a bin). wbuf (N,) holds the
+    unnormalised weights, sw their sum. A parameter that is not estimated is reported as a point."""
+    n = wbuf.shape[0]
+    for j in range(N_MAP):
+        base = col + N_MAP_STATS * j
+        if mcfg[M_EST + j] < 0.5:
+            val = cfg[WALL] if j == 0 else (cfg[K] if j == 1 else cfg[C])
+            o_[base] = val
+            o_[base + 1] = 0.0
+            for q in range(len(MAP_QUANTILES)):
+                o_[base + 2 + q] = val
+            continue
+        s1 = 0.0
+        lo = np.inf
+        hi = -np.inf
+        for i in range(n):
+            t = theta[j, tr, i]
+            w = wbuf[i]
+            s1 += w * t
+            if w > 0.0:
+                lo = min(lo, t)
+                hi = max(hi, t)
+        mean = s1 / sw
+        s2 = 0.0
+        for i in range(n):
+            d = theta[j, tr, i] - mean
+            s2 += wbuf[i] * d * d
+        o_[base] = mean
+        o_[base + 1] = math.sqrt(s2 / sw)
+        if not hi > lo:
+            for q in range(len(MAP_QUANTILES)):
+                o_[base + 2 + q] = lo
+            continue
+        scale = N_BINS / (hi - lo)
+        for b in range(N_BINS):
+            hist[b] = 0.0
+        for i in range(n):
+            w = wbuf[i]
+            if w > 0.0:
+                b = int((theta[j, tr, i] - lo) * scale)
+                hist[min(b, N_BINS - 1)] += w
+        below = 0.0  # weight in the bins before b
+        b = 0
+        for q in range(len(MAP_QUANTILES)):
+            target = MAP_QUANTILES[q] * sw
+            while b < N_BINS - 1 and below + hist[b] < target:
+                below += hist[b]
+                b += 1
+            frac = (target - below) / hist[b] if hist[b] > 0.0 else 0.5
+            o_[base + 2 + q] = lo + (b + min(max(frac, 0.0), 1.0)) / scale
+
+
+# Wichura's algorithm AS 241 (PPND16): the standard normal quantile to about 1e-16.
+_AS241_A = (3.387132872796366608, 133.14166789178437745, 1971.5909503065514427, 13731.693765509461125,
+            45921.953931549871457, 67265.770927008700853, 33430.575583588128105, 2509.0809287301226727)
+_AS241_B = (1.0, 42.313330701600911252, 687.1870074920579083, 5394.1960214247511077, 21213.794301586595867,
+            39307.89580009271061, 28729.085735721942674, 5226.495278852545925)
+_AS241_C = (1.42343711074968357734, 4.6303378461565452959, 5.7694972214606914055, 3.64784832476320460504,
+            1.27045825245236838258, 0.24178072517745061177, 0.0227238449892691845833, 7.7454501427834140764e-4)
+_AS241_D = (1.0, 2.05319162663775882187, 1.6763848301838038494, 0.68976733498510000455,
+            0.14810397642748007459, 0.0151986665636164571966, 5.475938084995344946e-4, 1.05075007164441684324e-9)
+_AS241_E = (6.6579046435011037772, 5.4637849111641143699, 1.7848265399172913358, 0.29656057182850489123,
+            0.026532189526576123093, 0.0012426609473880784386, 2.71155556874348757815e-5, 2.01033439929228813265e-7)
+_AS241_F = (1.0, 0.59983220655588793769, 0.13692988092273580531, 0.0148753612908506148525,
+            7.868691311456132591e-4, 1.8463183175100546818e-5, 1.4215117583164458887e-7, 2.04426310338993978564e-15)
+
+
+@njit(**_OPTS)
+def _poly(c, x):  # type: ignore[no-untyped-def]
+    """c[0] + c[1]·x + … + c[7]·x⁷ (Horner)."""
+    r = c[7]
+    for k in range(6, -1, -1):
+        r = r * x + c[k]
+    return r
+
+
+@njit(**_OPTS)
+def _ndtri(p):  # type: ignore[no-untyped-def]
+    """Φ⁻¹(p), the standard normal quantile, 0 < p < 1 (AS 241)."""
+    q = p - 0.5
+    if abs(q) <= 0.425:
+        r = 0.180625 - q * q
+        return q * _poly(_AS241_A, r) / _poly(_AS241_B, r)
+    r = p if q < 0.0 else 1.0 - p
+    r = math.sqrt(-math.log(r))
+    if r <= 5.0:
+        r -= 1.6
+        z = _poly(_AS241_C, r) / _poly(_AS241_D, r)
+    else:
+        r -= 5.0
+        z = _poly(_AS241_E, r) / _poly(_AS241_F, r)
+    return -z if q < 0.0 else z
+
+
+@njit(**_OPTS)
+def _ncdf(z):  # type: ignore[no-untyped-def]
+    """Φ(z)."""
+    return 0.5 * math.erfc(-z / math.sqrt(2.0))
+
+
+@njit(**_OPTS)
+def _prior_draw(j, lower, mcfg, rng):  # type: ignore[no-untyped-def]
+    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
+    lo = max(mcfg[M_LO + j], lower)
+    hi = mcfg[M_HI + j]
+    if mcfg[M_KIND + j] > 0.5:  # uniform
+        return lo + (hi - lo) * rng.random()
+    mean = mcfg[M_MEAN + j]
+    std = mcfg[M_STD + j]
+    a = (lo - mean) / std
+    b = (hi - mean) / std
+    if a < -3.0 and b > 3.0:  # mild truncation: rejection (accepts with probability > 0.997)
+        while True:
+            value = mean + std * rng.standard_normal()
+            if lo <= value <= hi:
+                return value
+    u = rng.random()
+    if a > 0.0:  # far in the upper tail: work with upper-tail probabilities, Φ(−z)
+        pa = _ncdf(-a)
+        pb = _ncdf(-b)
+        z = -_ndtri(pb + u * (pa - pb))
+    else:
+        pa = _ncdf(a)
+        pb = _ncdf(b)
+        z = _ndtri(pa + u * (pb - pa))
+    return min(max(mean + std * z, lo), hi)
+
+
+@njit(**_OPTS)
+def _map_moments(tr, theta, phi, wbuf, mcfg, mstat):  # type: ignore[no-untyped-def]
+    """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
+    particles the Liu–West kernel will move: all of them, or (resample–move) those that have
+    touched their wall. A parameter with no such particle gets std 0."""
+    n = wbuf.shape[0]
+    only_touched = mcfg[M_METHOD] == MOVE_RESAMPLE_MOVE
+    for j in range(N_MAP):
+        if mcfg[M_EST + j] < 0.5:
+            continue
+        sw = 0.0
+        s1 = 0.0
+        for i in range(n):
+            if only_touched and theta[REACH, tr, i] < np.inf:
+                continue
+            sw += wbuf[i]
+            s1 += wbuf[i] * phi[j, tr, i]
+        if not sw > 0.0:
+            mstat[j, 0] = 0.0
+            mstat[j, 1] = 0.0
+            continue
+        mean = s1 / sw
+        s2 = 0.0
+        for i in range(n):
+            if only_touched and theta[REACH, tr, i] < np.inf:
+                continue
+            d = phi[j, tr, i] - mean
+            s2 += wbuf[i] * d * d
+        mstat[j, 0] = mean
+        mstat[j, 1] = math.sqrt(s2 / sw)
+
+
+@njit(**_OPTS)
+def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant):  # type: ignore[no-untyped-def]
+    """Move every estimated map parameter after resampling, so that copies become diverse again.
+    Draws come from ``map_rng``, parameter-major, then particle.
+
+    Resample–move (Gilks & Berzuini 2001): a particle that has not touched its wall gets a fresh
+    draw from its exact conditional, the prior truncated to [reach, ∞) for the wall and the prior
+    for K and C (which its path does not depend on): a Gibbs move on a sufficient statistic of
+    its path (Storvik 2002, Fearnhead 2002), which leaves the posterior invariant. Once it has
+    touched, its path pins its wall and that conditional is a point; it then takes the Liu–West
+    kernel move, as every particle does with ``MOVE_LIU_WEST``:
+
+    Liu–West (Liu & West 2001): φ ← a·φ + (1 − a)·φ̄ + h·s·z, z ~ N(0, 1), with φ̄, s the
+    weighted mean and std before resampling (mstat). The shrinkage keeps the cloud's mean and
+    variance, so the jitter that restores diversity does not inflate the posterior.
+
+    A particle in contact keeps its gap to its wall: its position moves with the wall. While it
+    touches, its position is set by its wall (rigid: x = x_w); moving the wall alone would put it
+    inside the wall or off it, and the rigid step throws a penetrating particle back with
+    v = −Δ/h, so only walls moved away from the palm would survive and the map would drift. A free
+    particle keeps its position; a compliant one's stored penetration is recomputed for its new wall."""
+    n = x.shape[1]
+    a = mcfg[M_A]
+    hs = mcfg[M_HS]
+    gibbs = mcfg[M_METHOD] == MOVE_RESAMPLE_MOVE
+    for j in range(N_MAP):
+        if mcfg[M_EST + j] < 0.5:
+            continue
+        centre = (1.0 - a) * mstat[j, 0]
+        spread = hs * mstat[j, 1]
+        lo = mcfg[M_LO + j]
+        hi = mcfg[M_HI + j]
+        logit = mcfg[M_TRANSFORM + j] > 0.5
+        for i in range(n):
+            reach = theta[REACH, tr, i]
+            if gibbs and reach < np.inf:
+                value = _prior_draw(j, reach if j == 0 else -np.inf, mcfg, map_rng)
+                if logit:
+                    f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+                    phi[j, tr, i] = math.log(f) - math.log1p(-f)
+                    value = _map_value(phi[j, tr, i], lo, hi, True)
+                else:
+                    phi[j, tr, i] = value
+            else:
+                f = a * phi[j, tr, i] + centre + spread * map_rng.standard_normal()
+                phi[j, tr, i] = f
+                value = _map_value(f, lo, hi, logit)
+            if j == 0:
+                if contact[tr, i]:
+                    x[tr, i] += value - theta[0, tr, i]
+                elif compliant:
+                    dp[tr, i] = max(0.0, x[tr, i] - cfg[H] * v[tr, i] - value)
+            theta[j, tr, i] = value
+
+
+@njit(**_OPTS)
 def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
                  compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked):  # type: ignore[no-untyped-def]
+                 theta, phi, map_rng, mcfg, mapped,
+                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, hist, mstat, chunked):  # type: ignore[no-untyped-def]
     """Advance trial ``tr`` by ``reading.shape[1]`` steps. Scratch: counts, buf, wbuf (N,),
-    ubuf (n_unif,), nbuf (N if ``chunked`` else min(N, CHUNK), n_noise)."""
+    ubuf (n_unif,), nbuf (N if ``chunked`` else min(N, CHUNK), n_noise), hist (N_BINS,),
+    mstat (N_MAP, 2)."""
     n = x.shape[1]
     n_steps = reading.shape[1]
     do_snap = snap.shape[0] > 0
@@ -330,11 +692,12 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
         o = obs[tr, s]
         if chunked:
             top, alive = _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
-                                            contact, cfg, compliant, input_noise, state_noise, projection,
-                                            force_state, chunk_top, chunk_alive)
+                                            contact, cfg, theta, compliant, input_noise, state_noise, projection,
+                                            force_state, mapped, chunk_top, chunk_alive)
         else:
             top, alive = _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
-                                    contact, cfg, compliant, input_noise, state_noise, projection, force_state)
+                                    contact, cfg, theta, compliant, input_noise, state_noise, projection,
+                                    force_state, mapped)
         shift = 0.0
         # This step's resampling uniforms are drawn whether or not it resamples.
         for j in range(ubuf.shape[0]):
@@ -374,12 +737,15 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
             sxx += wbuf[i] * dx * dx
         ess = sw * sw / sw2
         resample = ess < cfg[ESS_FRAC] * n
+        o_ = out[tr, s]
+        o_[N_OUT] = top + math.log(sw) if reset == 0.0 else -np.inf
+        if mapped:
+            _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA)
         if resample or do_snap:
             for i in range(n):
                 wbuf[i] /= sw
         if not resample:
             shift = top + math.log(sw)
-        o_ = out[tr, s]
         o_[0] = mean_x
         o_[1] = sv / sw
         o_[2] = su / sw
@@ -394,7 +760,13 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
                 snap[tr, s, i, 1] = v[tr, i]
                 snap[tr, s, i, 2] = wbuf[i]
                 snap[tr, s, i, 3] = 1.0 if contact[tr, i] else 0.0
+                if mapped:
+                    for j in range(N_MAP):
+                        snap[tr, s, i, 4 + j] = theta[j, tr, i]
         if resample:
+            map_move = mapped and mcfg[M_METHOD] != MOVE_NAIVE
+            if map_move:
+                _map_moments(tr, theta, phi, wbuf, mcfg, mstat)
             _counts(wbuf, ubuf, scheme, counts, buf)
             # In place: a survivor keeps its slot; extra copies fill the slots of dead particles.
             j = 0
@@ -409,6 +781,13 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
                     dp[tr, i] = dp[tr, j]
                     contact[tr, i] = contact[tr, j]
                     root[tr, i] = root[tr, j]
+                    if mapped:
+                        for k in range(N_MAP):
+                            theta[k, tr, i] = theta[k, tr, j]
+                            phi[k, tr, i] = phi[k, tr, j]
+                        theta[REACH, tr, i] = theta[REACH, tr, j]
+            if map_move:
+                _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant)
             for i in range(n):
                 logw[tr, i] = -log_n
             # distinct lineages: initial particles (root ids 0 … N−1) that still have a descendant
@@ -432,14 +811,18 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
 @njit(**_OPTS)
 def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
              compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-             chunked):  # type: ignore[no-untyped-def]
+             theta, phi, map_rngs, mcfg, mapped, chunked):  # type: ignore[no-untyped-def]
     """Advance trials lo … hi−1 by ``reading.shape[1]`` steps, one after another.
 
     Shapes: x, v, u, dp, logw, contact (T, N); root (T, N) int32, each particle's initial
     ancestor (0 … N−1); unique (T,); reading, obs (T, S);
-    out (T, S, N_OUT); snap (T, S, N, 4) or (0, 0, 0, 0). ``noise_rngs``, ``unif_rngs``: typed
-    lists of T generators; each step of a trial draws ``n_noise`` normals per particle
-    (particle-major), then ``n_unif`` uniforms. ``chunked``: split each step's elementwise
+    out (T, S, N_OUT + N_EXTRA [+ N_MAP·N_MAP_STATS if mapped]); snap (T, S, N, 4 [+ N_MAP]) or
+    (0, 0, 0, 0). ``noise_rngs``, ``unif_rngs``: typed lists of T generators; each step of a trial
+    draws ``n_noise`` normals per particle (particle-major), then ``n_unif`` uniforms.
+    ``mapped``: theta (N_MAP + 1, T, N) each particle's map parameters and its reach, phi
+    (N_MAP, T, N) the transformed parameters (mcfg says which are estimated and how); a
+    resampling step then draws the map moves from ``map_rngs[tr]``, a separate stream, so a
+    known-map run draws exactly what it always drew. Otherwise theta and phi are not read. ``chunked``: split each step's elementwise
     passes over threads (for one trial with many particles). State arrays change in place.
     """
     n = x.shape[1]
@@ -451,10 +834,14 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
     n_chunks = (n + CHUNK - 1) // CHUNK
     chunk_top = np.empty(n_chunks)
     chunk_alive = np.empty(n_chunks, np.int64)
+    hist = np.empty(N_BINS)
+    mstat = np.zeros((N_MAP, 2))
     for tr in range(lo, hi):
+        map_rng = map_rngs[tr] if mapped else noise_rngs[tr]  # the latter is never drawn from
         _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
                      cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, chunked)
+                     theta, phi, map_rng, mcfg, mapped,
+                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, hist, mstat, chunked)
 
 
 _pool: ThreadPoolExecutor | None = None

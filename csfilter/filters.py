@@ -6,6 +6,20 @@ the constraint-distance factor for PJPF) — interpreted by one compiled step
 (:mod:`csfilter._kernels`). :class:`ParticleFilter` holds one variant with one contact model
 over a batch of independent trials, arrays shaped (trials, particles).
 
+With the wall estimated (``estimate_map``), each particle also carries static map parameters —
+the wall x_w and, for the compliant model, K and C where their prior is not ``known`` — drawn
+from the priors of the schema. A static parameter in a particle filter degenerates: resampling
+copies values and nothing creates new ones, so after a few resamplings every particle holds one
+of a handful of walls (the naive augmented-state filter, ``map_method="naive"``, shows it). The
+remedy is the kernel shrinkage of Liu and West (2001): after each resampling every parameter
+moves as φ ← a·φ + (1 − a)·φ̄ + h·s·z, with φ̄, s² the weighted mean and variance before
+resampling, a = (3δ − 1)/(2δ) and h² = 1 − a² for a discount factor δ. The kernel restores
+diversity without inflating the variance. φ is the parameter itself for a normal wall prior and
+logit((θ − lo)/(hi − lo)) on a bounded support (a uniform prior, or a K or C prior, which must
+stay positive and stable), so a move never leaves the prior's support. The map draws (prior and
+kernel normals) come from their own stream per trial, so a run with the wall estimated sees the
+same noise and resampling streams as with it known, and a known-wall run is unchanged.
+
 Weights are kept as normalised log-weights. Resampling happens when ESS < threshold·N. If every
 weight vanishes (all log-weights −inf or NaN, which the log-space arithmetic makes possible only
 for non-finite states or observations), the particles are kept and the weights reset to
@@ -24,15 +38,31 @@ from numba.typed import List
 from numpy.typing import NDArray
 
 from . import _kernels as K
-from .params import FILTER_NAMES, MODEL_NAMES, Params
+from .params import FILTER_NAMES, MODEL_NAMES, Params, prior_support
 from .resampling import SCHEME_CODES, uniforms_needed
 from .scenario import stream_rng
 
-__all__ = ["OUT_FIELDS", "VARIANTS", "ParticleFilter", "Variant"]
+__all__ = [
+    "EXTRA_FIELDS",
+    "MAP_FIELDS",
+    "MAP_PARAMS",
+    "OUT_FIELDS",
+    "VARIANTS",
+    "ParticleFilter",
+    "Variant",
+    "liu_west_coefficients",
+    "out_fields",
+]
 
 F64 = NDArray[np.float64]
 OUT_FIELDS = K.OUT_FIELDS
-_NOISE_STREAM, _RESAMPLE_STREAM, _PRIOR_STREAM = 0, 1, 2
+EXTRA_FIELDS = K.EXTRA_FIELDS
+MAP_FIELDS = K.MAP_FIELDS
+MAP_PARAMS = K.MAP_PARAMS
+SNAP_MAP_FIELDS = (*K.SNAP_FIELDS, *K.MAP_PARAMS)
+# Stream keys of a filter (after the trial and the filter × model key); the map has its own.
+_NOISE_STREAM, _RESAMPLE_STREAM, _PRIOR_STREAM, _MAP_STREAM = 0, 1, 2, 3
+_MOVES = {"naive": K.MOVE_NAIVE, "liu-west": K.MOVE_LIU_WEST, "resample-move": K.MOVE_RESAMPLE_MOVE}
 _GENERATOR = typeof(np.random.default_rng(0))  # type: ignore[no-untyped-call]  # numba type of a Generator
 
 
@@ -87,6 +117,25 @@ VARIANTS: dict[str, Variant] = {
 assert tuple(VARIANTS) == FILTER_NAMES
 
 
+def out_fields(estimate_map: bool) -> tuple[str, ...]:
+    """Names of the last axis of a filter's per-step output: OUT_FIELDS, EXTRA_FIELDS and, with
+    the wall estimated, MAP_FIELDS."""
+    return (*OUT_FIELDS, *EXTRA_FIELDS, *(MAP_FIELDS if estimate_map else ()))
+
+
+def liu_west_coefficients(discount: float) -> tuple[float, float]:
+    """Liu–West shrinkage a = (3δ − 1)/(2δ) and kernel scale h = sqrt(1 − a²) for discount δ."""
+    a = (3.0 * discount - 1.0) / (2.0 * discount)
+    return a, float(np.sqrt(max(0.0, 1.0 - a * a)))
+
+
+def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool]:
+    """Which map parameters a filter with the wall estimated carries: the wall always; K and C
+    only for the compliant model and where their prior is not ``known``."""
+    compliant = model == "compliant"
+    return True, compliant and params.stiffness_prior != "known", compliant and params.damping_prior != "known"
+
+
 def filter_key(variant: str, model: str) -> tuple[int, int]:
     """Stream key of a (filter, model) pair: results of one pair never depend on the others."""
     return FILTER_NAMES.index(variant) + 1, MODEL_NAMES.index(model)
@@ -100,10 +149,16 @@ class ParticleFilter:
     ``contact`` bool, ``lineage`` int32 (the initial particle each descends from: the ``unique``
     diagnostic counts the distinct lineages, which for SIR's deterministic transition is the
     number of distinct particles). Call :meth:`initialize` with row 0, then :meth:`step`.
+
+    With ``estimate_map``: ``theta`` (4, trials, N) each particle's wall (m), K (N/m) and C
+    (N·s/m) — rows of parameters that are not estimated hold their known value — and its reach
+    (m; +inf once it has touched its wall), and ``phi`` (3, trials, N) the transformed values
+    the Liu–West kernel moves (see the module docstring).
     """
 
     def __init__(self, variant: str, model: str, params: Params, *, seed: int = 0,
-                 trial_ids: NDArray[np.int64] | list[int] | int = 1, parallel: bool | None = None):
+                 trial_ids: NDArray[np.int64] | list[int] | int = 1, parallel: bool | None = None,
+                 estimate_map: bool = False):
         if variant not in VARIANTS:
             raise ValueError(f"unknown filter {variant!r}; allowed: {', '.join(VARIANTS)}")
         if model not in MODEL_NAMES:
@@ -139,6 +194,26 @@ class ParticleFilter:
         self._cfg = cfg
         self._n_unif = uniforms_needed(p.resampling, n)
         self._scheme = SCHEME_CODES[p.resampling]
+        self.estimate_map = estimate_map
+        self.estimated = estimated_params(p, model) if estimate_map else (False, False, False)
+        self.out_fields = out_fields(estimate_map)
+        self.theta = np.zeros((K.N_MAP + 1, t, n) if estimate_map else (K.N_MAP + 1, 0, 0))
+        self.phi = np.zeros((K.N_MAP, t, n) if estimate_map else (K.N_MAP, 0, 0))
+        self._map_rng = [stream_rng(seed, int(i), *key, _MAP_STREAM) for i in ids] if estimate_map else []
+        mcfg = np.zeros(K.N_MCFG)
+        for j, name in enumerate(K.MAP_PARAMS):
+            if self.estimated[j]:
+                lo, hi = prior_support(p, name)
+                kind = getattr(p, f"{name}_prior")
+                mcfg[K.M_EST + j] = 1.0
+                mcfg[K.M_TRANSFORM + j] = 1.0 if np.isfinite(lo) and np.isfinite(hi) else 0.0
+                mcfg[K.M_KIND + j] = 1.0 if kind == "uniform" else 0.0
+                mcfg[K.M_MEAN + j] = getattr(p, f"{name}_prior_mean")
+                mcfg[K.M_STD + j] = getattr(p, f"{name}_prior_std")
+                mcfg[K.M_LO + j], mcfg[K.M_HI + j] = lo, hi
+        mcfg[K.M_METHOD] = _MOVES[p.map_method]
+        mcfg[K.M_A], mcfg[K.M_HS] = liu_west_coefficients(p.map_discount)
+        self._mcfg = mcfg
 
     @property
     def name(self) -> str:
@@ -149,9 +224,49 @@ class ParticleFilter:
         """Normalised weights (trials, N)."""
         return np.asarray(np.exp(self.log_weights), np.float64)
 
+    @property
+    def walls(self) -> F64:
+        """Each particle's wall (trials, N), m: its own when estimated, else the known one."""
+        if self.estimate_map:
+            return np.asarray(self.theta[0], np.float64)
+        return np.full((self.trials, self.n), self.params.wall)
+
     def bytes_per_step(self) -> int:
-        """Random-number bytes one step of all trials needs (to size blocks)."""
-        return 8 * self.trials * (self.n * self.variant.noise_dims + self._n_unif)
+        """Random-number bytes one step of all trials needs (to size blocks); the map's kernel
+        normals are counted as if every step resampled."""
+        return 8 * self.trials * (self.n * (self.variant.noise_dims + sum(self.estimated)) + self._n_unif)
+
+    def _draw_map_prior(self) -> None:
+        """theta, phi ← the priors (estimated rows) or the known values, per trial from its map stream."""
+        p = self.params
+        known = (p.wall, p.stiffness, p.damping)
+        for j in range(K.N_MAP):
+            self.theta[j] = known[j]
+            self.phi[j] = known[j]
+        self.theta[K.REACH] = -np.inf  # nothing checked yet
+        for i, rng in enumerate(self._map_rng):
+            for j, name in enumerate(K.MAP_PARAMS):
+                if not self.estimated[j]:
+                    continue
+                lo, hi = prior_support(p, name)
+                if getattr(p, f"{name}_prior") == "uniform":
+                    values = lo + (hi - lo) * rng.random(self.n)
+                else:  # normal, truncated to its support by rejection
+                    mean, std = getattr(p, f"{name}_prior_mean"), getattr(p, f"{name}_prior_std")
+                    values = mean + std * rng.standard_normal(self.n)
+                    bad = ~((values >= lo) & (values <= hi))
+                    while bad.any():
+                        values[bad] = mean + std * rng.standard_normal(int(bad.sum()))
+                        bad = ~((values >= lo) & (values <= hi))
+                self.theta[j, i] = values
+                if self._mcfg[K.M_TRANSFORM + j]:
+                    # logit on the support, kept off its ends so that φ is finite
+                    span = hi - lo
+                    f = np.clip((values - lo) / span, 1e-12, 1.0 - 1e-12)
+                    self.phi[j, i] = np.log(f) - np.log1p(-f)
+                    self.theta[j, i] = lo + span / (1.0 + np.exp(-self.phi[j, i]))
+                else:
+                    self.phi[j, i] = values
 
     def initialize(self, first_obs: F64, first_reading: F64) -> None:
         """Draw the prior around row 0: x ~ N(o_0, σ_x0), v ~ N(v0, σ_v0), FSPF u ~ N(r_0, σ_ε).
@@ -166,39 +281,54 @@ class ParticleFilter:
             self.v[i] = p.v0 + p.init_vel_spread * rng.standard_normal(self.n)
             z = rng.standard_normal(self.n)
             self.u[i] = first_reading[i] + (p.input_noise * z if self.variant.force_state else 0.0)
-        self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - p.wall, 0.0)
+        if self.estimate_map:
+            self._draw_map_prior()
+            wall: F64 | float = self.theta[0]
+        else:
+            wall = p.wall
+        self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - wall, 0.0)
         self.log_weights[:] = -np.log(self.n)
-        self.contact[:] = p.wall - self.x <= p.contact_tolerance
+        self.contact[:] = wall - self.x <= p.contact_tolerance
+        if self.estimate_map:
+            self.theta[K.REACH][self.contact] = np.inf
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 
     def step(self, reading: F64, obs: F64, *, snapshot: bool = False) -> tuple[F64, F64 | None]:
         """Advance S steps. reading r_k and obs o_{k+1}: (trials, S), NaN obs = no observation.
 
-        Returns ``out`` (trials, S, len(OUT_FIELDS)) and, if ``snapshot``, the particles after
-        each step before resampling, (trials, S, N, 4) with fields x, v, weight, contact.
+        Returns ``out`` (trials, S, len(self.out_fields)) and, if ``snapshot``, the particles
+        after each step before resampling, (trials, S, N, 4) with fields x, v, weight, contact
+        (SNAP_FIELDS), or (trials, S, N, 7) with the wall estimated: also each particle's wall,
+        K and C (SNAP_MAP_FIELDS).
 
         Random numbers are drawn inside the compiled kernel from this filter's generators (per
         trial: ``noise_dims`` normals per particle and step, particle-major, then the
         resampling uniforms), exactly the values numpy would draw with
-        ``rng.standard_normal((S, N, noise_dims))`` and ``rng.random((S, n_unif))``.
+        ``rng.standard_normal((S, N, noise_dims))`` and ``rng.random((S, n_unif))``. With the
+        wall estimated, the Liu–West normals of a resampling step come from the map stream.
         """
         t, s = reading.shape
         rngs = self.__dict__.get("_rng_lists")
         if rngs is None:  # typed lists of the generators (built once; they share their state)
-            rngs = self._rng_lists = (List.empty_list(_GENERATOR), List.empty_list(_GENERATOR))
+            rngs = self._rng_lists = (List.empty_list(_GENERATOR), List.empty_list(_GENERATOR),
+                                      List.empty_list(_GENERATOR))
             for g in self._noise_rng:
                 rngs[0].append(g)
             for g in self._resample_rng:
                 rngs[1].append(g)
-        out = np.empty((t, s, K.N_OUT))
-        snap = np.empty((t, s, self.n, 4)) if snapshot else np.empty((0, 0, 0, 0))
+            for g in self._map_rng:
+                rngs[2].append(g)
+        out = np.empty((t, s, len(self.out_fields)))
+        snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(K.SNAP_FIELDS)
+        snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
         v = self.variant
         args = (
             self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.lineage, self.unique,
             np.require(reading, np.float64, ["C", "W"]), np.require(obs, np.float64, ["C", "W"]), rngs[0], rngs[1],
             v.noise_dims, self._n_unif, self._cfg, self.model == "compliant", v.input_noise, v.state_noise,
             v.projection, v.force_state, self._scheme, out, snap,
+            self.theta, self.phi, rngs[2], self._mcfg, self.estimate_map,
         )
         if t == 1 and self.n >= K.PARALLEL_PARTICLES:
             K.pf_block(0, 1, *args, True)  # one trial, many particles: particle-parallel passes

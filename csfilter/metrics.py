@@ -19,6 +19,22 @@ contact and θ the detection threshold:
   0 is perfect, 0.25 is a constant ½).
 - ``resamples``, ``resets``, ``lost``: counts of those step diagnostics; ``min_ess``; ``final_unique``.
 
+With the wall estimated (the map), also (MAP_METRICS; the truth is the simulated world's wall,
+and its K and C when the world is compliant):
+
+- ``wall_error``: |posterior mean − true wall| at the last row, m.
+- ``wall_rmse``, ``wall_rmse_post``: RMS error of the posterior mean over the whole run and over
+  the rows from the onset on, m (the map error over time is the trace ``wall_mean`` − truth).
+- ``wall_std``, ``wall_width90``: posterior std and width of the 90 % interval (q95 − q05) at
+  the last row, m (need no truth).
+- ``wall_cover50``, ``wall_cover90``: 1 if the truth lies in the central 50 % (q25 … q75) or
+  90 % (q05 … q95) interval at the last row, else 0: their means over trials are the coverages.
+- ``wall_cover90_post``: fraction of the rows from the onset on whose 90 % interval holds the truth.
+- ``wall_converge_time``: time from the onset to the first row at or after it whose 90 % interval
+  is narrower than ``converge_width`` and holds the truth, s (NaN if never).
+- ``stiffness_error``, ``stiffness_cover50``, ``stiffness_cover90`` and the same for
+  ``damping``: as for the wall, where that parameter is estimated.
+
 A metric that needs a truth the scenario lacks is NaN.
 """
 
@@ -27,7 +43,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["METRICS", "MetricAccumulator", "summarize"]
+from .params import Params
+
+__all__ = ["MAP_METRICS", "METRICS", "MetricAccumulator", "map_metric_names", "map_truth", "summarize"]
 
 F64 = NDArray[np.float64]
 
@@ -49,6 +67,45 @@ METRICS: dict[str, tuple[str, str]] = {
     "final_unique": ("", "distinct lineages at the end (SIR: distinct particles)"),
 }
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
+MAP_METRICS: dict[str, tuple[str, str]] = {
+    "wall_error": ("m", "wall estimate error at the end"),
+    "wall_rmse": ("m", "RMS wall estimate error, whole run"),
+    "wall_rmse_post": ("m", "RMS wall estimate error from the onset on"),
+    "wall_std": ("m", "posterior std of the wall at the end"),
+    "wall_width90": ("m", "width of the wall's 90 % interval at the end"),
+    "wall_cover50": ("", "true wall in the 50 % interval at the end (fraction of trials)"),
+    "wall_cover90": ("", "true wall in the 90 % interval at the end (fraction of trials)"),
+    "wall_cover90_post": ("", "fraction of rows from the onset on whose 90 % interval holds the true wall"),
+    "wall_converge_time": ("s", "time from the onset until the 90 % interval is narrow and holds the truth"),
+    "stiffness_error": ("N/m", "stiffness estimate error at the end"),
+    "stiffness_cover50": ("", "true K in the 50 % interval at the end (fraction of trials)"),
+    "stiffness_cover90": ("", "true K in the 90 % interval at the end (fraction of trials)"),
+    "damping_error": ("N·s/m", "damping estimate error at the end"),
+    "damping_cover50": ("", "true C in the 50 % interval at the end (fraction of trials)"),
+    "damping_cover90": ("", "true C in the 90 % interval at the end (fraction of trials)"),
+}
+_WALL_METRICS = tuple(k for k in MAP_METRICS if k.startswith("wall_"))
+
+
+def map_metric_names(estimated: tuple[bool, bool, bool]) -> tuple[str, ...]:
+    """The map metrics of a filter that estimates (wall, K, C) as flagged."""
+    out = list(_WALL_METRICS)
+    for name, est in (("stiffness", estimated[1]), ("damping", estimated[2])):
+        if est:
+            out += [f"{name}_error", f"{name}_cover50", f"{name}_cover90"]
+    return tuple(out)
+
+
+def map_truth(params: Params, estimated: tuple[bool, bool, bool], simulated: bool) -> dict[str, float | None]:
+    """The true value of each estimated map parameter (None: unknown, e.g. a recorded log, or
+    K and C of a rigid world, which have no true value)."""
+    compliant = simulated and params.truth_model == "compliant"
+    out: dict[str, float | None] = {"wall": params.wall if simulated else None}
+    if estimated[1]:
+        out["stiffness"] = params.truth_stiffness if compliant else None
+    if estimated[2]:
+        out["damping"] = params.truth_damping if compliant else None
+    return out
 
 
 def _seq_add(acc: F64, block: F64) -> F64:
@@ -63,7 +120,10 @@ def _seq_add(acc: F64, block: F64) -> F64:
 class MetricAccumulator:
     """Online metrics for ``trials`` trials. Call :meth:`update` per block, then :meth:`result`."""
 
-    def __init__(self, trials: int, dt: float, threshold: float):
+    def __init__(self, trials: int, dt: float, threshold: float, *, map_truth: dict[str, float | None] | None = None,
+                 converge_width: float = 1e-3):
+        """``map_truth``: with the wall estimated, the true value of each estimated map parameter
+        (see :func:`map_truth`); None for a known map (no map metrics)."""
         self.trials = trials
         self.dt = dt
         self.threshold = threshold
@@ -86,6 +146,16 @@ class MetricAccumulator:
         self.onset: int | None = None
         self._has_truth = False
         self._has_contact = False
+        self.map_truth = map_truth
+        self.converge_width = converge_width
+        if map_truth is not None:
+            self._map_last: dict[str, F64] = {}
+            self._wall_sse = z.copy()
+            self._wall_sse_post = z.copy()
+            self._wall_cover_post = z.copy()
+            self._n_wall = 0
+            self._n_wall_post = 0
+            self._converge_row = np.full(trials, -1)
 
     def update(self, rows: NDArray[np.int64], out: dict[str, F64], obs: F64, true_x: F64 | None,
                true_v: F64 | None, true_contact: NDArray[np.bool_] | None) -> None:
@@ -134,12 +204,70 @@ class MetricAccumulator:
             d = conf - true_contact
             self._brier = _seq_add(self._brier, d * d)
             self._n_brier += rows.size
+        if self.map_truth is not None:
+            self._update_map(rows, out, true_contact is not None)
         if "resampled" in out:
             self._resamples += out["resampled"].sum(axis=1)
             self._resets += out["reset"].sum(axis=1)
             self._lost += out["lost"].sum(axis=1)
             self._min_ess = np.minimum(self._min_ess, out["ess"].min(axis=1))
             self._unique = out["unique"][:, -1].astype(np.float64)
+
+    def _update_map(self, rows: NDArray[np.int64], out: dict[str, F64], has_contact: bool) -> None:
+        assert self.map_truth is not None
+        for name in self.map_truth:
+            for st in ("mean", "std", "q05", "q25", "q75", "q95"):
+                self._map_last[f"{name}_{st}"] = out[f"{name}_{st}"][:, -1].copy()
+        true_wall = self.map_truth["wall"]
+        if true_wall is None:
+            return
+        err = out["wall_mean"] - true_wall
+        self._wall_sse = _seq_add(self._wall_sse, err * err)
+        self._n_wall += rows.size
+        if not has_contact or self.onset is None:
+            return
+        post = rows >= self.onset
+        inside = (out["wall_q05"] <= true_wall) & (true_wall <= out["wall_q95"])
+        self._wall_sse_post = _seq_add(self._wall_sse_post, np.where(post, err * err, 0.0))
+        self._wall_cover_post += np.sum(inside & post, axis=1)
+        self._n_wall_post += int(post.sum())
+        narrow = (out["wall_q95"] - out["wall_q05"]) < self.converge_width
+        ok = inside & narrow & post
+        first = np.where(ok.any(axis=1), rows[np.argmax(ok, axis=1)], -1)
+        self._converge_row = np.where(self._converge_row < 0, first, self._converge_row)
+
+    def _map_result(self) -> dict[str, F64]:
+        assert self.map_truth is not None
+        nan = np.full(self.trials, np.nan)
+        last = self._map_last
+        r: dict[str, F64] = {}
+        if not last:
+            return {k: nan.copy() for k in map_metric_names((True, "stiffness" in self.map_truth,
+                                                             "damping" in self.map_truth))}
+        r["wall_std"] = last["wall_std"]
+        r["wall_width90"] = last["wall_q95"] - last["wall_q05"]
+        for name, truth in self.map_truth.items():
+            if truth is None:
+                cover50 = cover90 = err = nan
+            else:
+                err = np.abs(last[f"{name}_mean"] - truth)
+                cover50 = ((last[f"{name}_q25"] <= truth) & (truth <= last[f"{name}_q75"])).astype(np.float64)
+                cover90 = ((last[f"{name}_q05"] <= truth) & (truth <= last[f"{name}_q95"])).astype(np.float64)
+            r[f"{name}_error"] = err
+            r[f"{name}_cover50"] = cover50
+            r[f"{name}_cover90"] = cover90
+        if self.map_truth["wall"] is not None and self._n_wall:
+            r["wall_rmse"] = np.sqrt(self._wall_sse / self._n_wall)
+        else:
+            r["wall_rmse"] = nan
+        if self._n_wall_post and self.onset is not None:
+            r["wall_rmse_post"] = np.sqrt(self._wall_sse_post / self._n_wall_post)
+            r["wall_cover90_post"] = self._wall_cover_post / self._n_wall_post
+            r["wall_converge_time"] = np.where(self._converge_row >= 0, (self._converge_row - self.onset) * self.dt,
+                                               np.nan)
+        else:
+            r["wall_rmse_post"] = r["wall_cover90_post"] = r["wall_converge_time"] = nan
+        return {k: r[k] for k in map_metric_names((True, "stiffness" in self.map_truth, "damping" in self.map_truth))}
 
     def result(self) -> dict[str, F64]:
         """Per-trial metrics, name → (trials,) float64 (NaN where undefined)."""
@@ -176,6 +304,8 @@ class MetricAccumulator:
         r["lost"] = self._lost.copy()
         r["min_ess"] = np.where(np.isfinite(self._min_ess), self._min_ess, np.nan)
         r["final_unique"] = self._unique.copy()
+        if self.map_truth is not None:
+            r.update(self._map_result())
         return r
 
 

@@ -21,14 +21,19 @@ from typing import Any, Literal
 
 __all__ = [
     "FILTER_NAMES",
+    "MAP_METHODS",
+    "MAP_PRIOR_KINDS",
     "MODEL_NAMES",
     "PRESETS",
     "SCHEMA",
     "TRACE_LEVELS",
+    "WALL_MODES",
     "ConfigError",
     "ParamSpec",
     "Params",
     "RunConfig",
+    "prior_problems",
+    "prior_support",
     "stability_problems",
 ]
 
@@ -120,14 +125,22 @@ _DEFAULT_TRUE_K = 1.0e5
 _DEFAULT_C = round(2 * 0.7 * math.sqrt(_DEFAULT_K * _DEFAULT_MASS), 1)
 _DEFAULT_TRUE_C = round(2 * 0.7 * math.sqrt(_DEFAULT_TRUE_K * _DEFAULT_MASS), 1)
 
-SCENARIO, FORCE, SENSORS, NOISE, CONTACT, PARTICLES = (
+SCENARIO, FORCE, SENSORS, NOISE, CONTACT, MAP, PARTICLES = (
     "Palm and wall",
     "Applied force",
     "Sensors",
     "Filter noise",
     "Filter contact model",
+    "Wall estimation (map)",
     "Particles and metrics",
 )
+PRIOR_KINDS: tuple[str, ...] = ("normal", "uniform")
+MAP_PRIOR_KINDS: tuple[str, ...] = ("known", *PRIOR_KINDS)
+MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
+WALL_MODES: tuple[str, ...] = ("known", "estimated")
+# A normal prior on K or C is truncated to mean ± this many std (and to ≥ 0): a bounded support
+# whose upper end is checked for stability, like a uniform range.
+PRIOR_TRUNCATION_SIGMAS = 5.0
 
 
 @dataclass(frozen=True)
@@ -165,12 +178,31 @@ class Params:
     # --- the filters' compliant contact model ---
     stiffness: float = _p(_DEFAULT_K, "Stiffness K", "N/m", CONTACT, "Contact stiffness of the filters' compliant model (eq. 9).", 1.0, 1e9, scale="log")
     damping: float = _p(_DEFAULT_C, "Damping C", "N·s/m", CONTACT, "Contact damping of the filters' compliant model (eq. 9).", 0.0, 1e7, step=1.0)
+    # --- the map: priors of the wall (and K, C) when the wall is estimated (RunConfig.wall) ---
+    wall_prior: str = _p("normal", "Wall prior", "", MAP, "Prior of the wall position x_w when it is estimated: normal (mean, std) or uniform (lo, hi).", choices=PRIOR_KINDS)
+    wall_prior_mean: float = _p(0.05, "Wall prior mean", "m", MAP, "Mean of a normal wall prior: your best guess of x_w.", -10.0, 10.0, step=0.001)
+    wall_prior_std: float = _p(0.005, "Wall prior std", "m", MAP, "Std of a normal wall prior: how far off the guess may be.", 1e-6, 10.0, scale="log")
+    wall_prior_lo: float = _p(0.03, "Wall prior low", "m", MAP, "Lower end of a uniform wall prior.", -10.0, 10.0, step=0.001)
+    wall_prior_hi: float = _p(0.07, "Wall prior high", "m", MAP, "Upper end of a uniform wall prior.", -10.0, 10.0, step=0.001)
+    stiffness_prior: str = _p("known", "Stiffness prior", "", MAP, "Compliant model, estimated wall: known (use Stiffness K), or estimate K with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.", choices=MAP_PRIOR_KINDS)
+    stiffness_prior_mean: float = _p(_DEFAULT_K, "Stiffness prior mean", "N/m", MAP, "Mean of a normal prior on K.", 1.0, 1e9, scale="log")
+    stiffness_prior_std: float = _p(_DEFAULT_K / 2, "Stiffness prior std", "N/m", MAP, "Std of a normal prior on K.", 1e-3, 1e9, scale="log")
+    stiffness_prior_lo: float = _p(2e3, "Stiffness prior low", "N/m", MAP, "Lower end of a uniform prior on K.", 1.0, 1e9, scale="log")
+    stiffness_prior_hi: float = _p(2e5, "Stiffness prior high", "N/m", MAP, "Upper end of a uniform prior on K.", 1.0, 1e9, scale="log")
+    damping_prior: str = _p("known", "Damping prior", "", MAP, "Compliant model, estimated wall: known (use Damping C), or estimate C with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.", choices=MAP_PRIOR_KINDS)
+    damping_prior_mean: float = _p(_DEFAULT_C, "Damping prior mean", "N·s/m", MAP, "Mean of a normal prior on C.", 0.0, 1e7, step=1.0)
+    damping_prior_std: float = _p(100.0, "Damping prior std", "N·s/m", MAP, "Std of a normal prior on C.", 1e-3, 1e7, scale="log")
+    damping_prior_lo: float = _p(0.0, "Damping prior low", "N·s/m", MAP, "Lower end of a uniform prior on C.", 0.0, 1e7, step=1.0)
+    damping_prior_hi: float = _p(1000.0, "Damping prior high", "N·s/m", MAP, "Upper end of a uniform prior on C.", 0.0, 1e7, step=1.0)
+    map_method: str = _p("resample-move", "Map estimator", "", MAP, "How the parameters move after each resampling so that copies do not collapse. resample-move: a particle that has not touched its wall redraws it from its exact conditional (the prior beyond where its palm has been), one that has touched takes the Liu–West kernel; liu-west: the Liu–West kernel for every particle; naive: copies only (the augmented-state filter, which collapses).", choices=MAP_METHODS)
+    map_discount: float = _p(0.98, "Liu–West discount δ", "", MAP, "Discount factor δ of the Liu–West kernel: shrinkage a = (3δ − 1)/(2δ), jitter h² = 1 − a² of the parameter variance. 1: no jitter.", 0.8, 1.0, step=0.005)
     # --- particles, resampling, metrics ---
     particles: int = _p(150, "Particles N", "", PARTICLES, "Particles per filter (the paper uses 150).", 1, 10_000_000, scale="log", step=1)
     resampling: str = _p("systematic", "Resampling", "", PARTICLES, "Resampling scheme.", choices=RESAMPLING_SCHEMES)
     ess_threshold: float = _p(0.5, "ESS threshold", "× N", PARTICLES, "Resample when ESS < threshold × N (0: never, 1: every step).", 0.0, 1.0, step=0.05)
     contact_tolerance: float = _p(1e-6, "Contact tolerance ε", "m", PARTICLES, "A particle is in contact when its contact force λ > 0 or its gap Ψ ≤ ε.", 0.0, 0.1, scale="log")
     confidence_threshold: float = _p(0.5, "Detection threshold", "", PARTICLES, "Contact confidence above which contact counts as detected (metrics).", 0.0, 1.0, step=0.05)
+    map_converge_width: float = _p(1e-3, "Map converged width", "m", PARTICLES, "Estimated wall: the map has converged once its 90 % interval is narrower than this and holds the true wall (metrics).", 1e-7, 1.0, scale="log")
 
     # ------------------------------------------------------------------ API
     @classmethod
@@ -194,7 +226,7 @@ class Params:
         if errors:
             raise ConfigError(errors)
         params = cls(**values)
-        problems = stability_problems(params)
+        problems = stability_problems(params) + prior_problems(params)
         if problems:
             raise ConfigError([(f"{path}.{k}", m) for k, m in problems])
         return params
@@ -257,6 +289,58 @@ def stability_problems(p: Params) -> list[tuple[str, str]]:
     return out
 
 
+def prior_support(p: Params, name: str) -> tuple[float, float]:
+    """The support [lo, hi] of the prior of map parameter ``name`` (wall, stiffness, damping).
+
+    A normal wall prior is unbounded (−inf, inf); a normal K or C prior is truncated to
+    mean ± PRIOR_TRUNCATION_SIGMAS·std and to ≥ 0; a uniform prior is its range.
+    """
+    kind = getattr(p, f"{name}_prior")
+    if kind == "uniform":
+        return float(getattr(p, f"{name}_prior_lo")), float(getattr(p, f"{name}_prior_hi"))
+    if kind == "known":
+        value = float(p.wall if name == "wall" else getattr(p, name))
+        return value, value
+    mean, std = float(getattr(p, f"{name}_prior_mean")), float(getattr(p, f"{name}_prior_std"))
+    if name == "wall":
+        return -math.inf, math.inf
+    return max(0.0, mean - PRIOR_TRUNCATION_SIGMAS * std), mean + PRIOR_TRUNCATION_SIGMAS * std
+
+
+def prior_problems(p: Params) -> list[tuple[str, str]]:
+    """Consistency of the map priors: a uniform range needs lo < hi, a truncated normal K or C
+    prior a non-empty support, and every K, C the priors allow must keep the filters' compliant
+    model stable (the largest K with the largest C; a known one at its value). Checked whether or
+    not the wall is estimated in a run, like every other field."""
+    out: list[tuple[str, str]] = []
+    units = {"wall": "m", "stiffness": "N/m", "damping": "N·s/m"}
+    for name in ("wall", "stiffness", "damping"):
+        if getattr(p, f"{name}_prior") == "uniform":
+            lo, hi = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
+            if not lo < hi:
+                out.append((f"{name}_prior_hi", f"a uniform prior needs low < high; got low {lo:g} {units[name]}, "
+                            f"high {hi:g} {units[name]}"))
+    for name in ("stiffness", "damping"):
+        if getattr(p, f"{name}_prior") == "normal":
+            mean, std = getattr(p, f"{name}_prior_mean"), getattr(p, f"{name}_prior_std")
+            if mean + PRIOR_TRUNCATION_SIGMAS * std <= 0:
+                out.append((f"{name}_prior_mean", f"a normal prior on {name} needs mean + "
+                            f"{PRIOR_TRUNCATION_SIGMAS:g} std > 0; got {mean:g} ± {std:g} {units[name]}"))
+    if out or (p.stiffness_prior == "known" and p.damping_prior == "known"):
+        return out
+    k_hi, c_hi = prior_support(p, "stiffness")[1], prior_support(p, "damping")[1]
+    h, m = p.dt, p.mass
+    a, b = h * h * k_hi / m, h * c_hi / m
+    if b >= 2.0 or a + 2.0 * b >= 4.0:
+        k_field = "stiffness_prior_hi" if p.stiffness_prior == "uniform" else "stiffness_prior_mean"
+        c_field = "damping_prior_hi" if p.damping_prior == "uniform" else "damping_prior_mean"
+        fld = k_field if p.stiffness_prior != "known" else c_field
+        out.append((fld, f"the priors allow K = {k_hi:g} N/m with C = {c_hi:g} N·s/m, for which the filters' compliant "
+                    f"model is unstable with explicit stepping (needs hC/m = {b:.3g} < 2 and h²K/m + 2hC/m = "
+                    f"{a + 2 * b:.3g} < 4 with h = {h:g} s, m = {m:g} kg); narrow the prior"))
+    return out
+
+
 # --------------------------------------------------------------------------- presets
 PRESETS: dict[str, dict[str, Any]] = {
     # Zero-mean sensor noise and a rigid wall, as in the paper's virtual experiments.
@@ -282,7 +366,7 @@ PRESET_DESCRIPTIONS: dict[str, str] = {
 
 
 # --------------------------------------------------------------------------- run config
-_RUN_KEYS = ("preset", "params", "filters", "models", "trials", "seed", "kalman", "traces")
+_RUN_KEYS = ("preset", "params", "filters", "models", "trials", "seed", "kalman", "traces", "wall")
 
 
 @dataclass(frozen=True)
@@ -290,6 +374,11 @@ class RunConfig:
     """Everything a run needs: the parameters plus which filters, how many trials, which seed.
 
     ``to_dict()`` output is accepted unchanged by ``from_dict`` (and so by the CLI and REST).
+
+    ``wall``: ``known`` — every filter is given the wall ``params.wall`` (and K, C); ``estimated``
+    — each particle carries its own wall (and, for the compliant model, K and C where their
+    prior is not ``known``) drawn from the priors in ``params``; a simulated world still puts its
+    true wall at ``params.wall``.
     """
 
     params: Params = field(default_factory=Params)
@@ -300,6 +389,7 @@ class RunConfig:
     seed: int = 0
     kalman: bool = True
     traces: str = "summary"
+    wall: str = "known"
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
@@ -323,6 +413,9 @@ class RunConfig:
         traces = data.get("traces", "summary")
         if traces not in TRACE_LEVELS:
             errors.append(("traces", f"got {traces!r}; allowed: {', '.join(TRACE_LEVELS)}"))
+        wall = data.get("wall", "known")
+        if wall not in WALL_MODES:
+            errors.append(("wall", f"got {wall!r}; allowed: {', '.join(WALL_MODES)}"))
         params: Params | None = None
         try:
             base = Params.from_dict(PRESETS[preset])
@@ -331,7 +424,7 @@ class RunConfig:
             errors.extend(e.errors)
         if errors or params is None:
             raise ConfigError(errors)
-        return cls(params, preset, filters, models, trials, seed, bool(kalman), str(traces))
+        return cls(params, preset, filters, models, trials, seed, bool(kalman), str(traces), str(wall))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -343,6 +436,7 @@ class RunConfig:
             "seed": self.seed,
             "kalman": self.kalman,
             "traces": self.traces,
+            "wall": self.wall,
         }
 
     def replace(self, **changes: Any) -> RunConfig:
@@ -352,6 +446,10 @@ class RunConfig:
             d["params"] = {**d["params"], **changes.pop("params")}
         d.update(changes)
         return RunConfig.from_dict(d)
+
+    @property
+    def estimates_wall(self) -> bool:
+        return self.wall == "estimated"
 
     @property
     def pairs(self) -> list[tuple[str, str]]:

@@ -27,9 +27,9 @@ from numpy.typing import NDArray
 
 from . import __version__
 from ._kernels import run_tasks
-from .filters import OUT_FIELDS, ParticleFilter
+from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
-from .metrics import KALMAN_METRICS, MetricAccumulator, summarize
+from .metrics import KALMAN_METRICS, MetricAccumulator, map_truth, summarize
 from .params import RunConfig
 from .scenario import Rows, RowStream, SimulatedScenario
 
@@ -38,7 +38,8 @@ __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Session", "run"]
 F64 = NDArray[np.float64]
 Pair = tuple[str, str]
 # Per-step fields kept in a history (all of OUT_FIELDS for the single run, these for summaries).
-SUMMARY_FIELDS: tuple[str, ...] = ("confidence", "mean_x", "mean_v", "mean_u", "std_x", "ess")
+SUMMARY_FIELDS: tuple[str, ...] = ("confidence", "mean_x", "mean_v", "mean_u", "std_x", "ess",
+                                   "wall_mean", "wall_std", "wall_q05", "wall_q50", "wall_q95")
 _BLOCK_BYTES = 16 << 20
 
 
@@ -64,8 +65,10 @@ def pair_name(pair: Pair) -> str:
 class Advance:
     """What one :meth:`Session.advance` produced: the rows consumed and each filter's outputs.
 
-    outputs : pair → (trials, S, len(OUT_FIELDS)); kalman : (trials, S, 4) or None;
-    snapshots : pair → (trials, S, N, 4) (x, v, weight, contact) when requested.
+    outputs : pair → (trials, S, F), F the filter's ``out_fields`` (OUT_FIELDS, log_evidence
+    and, with the wall estimated, MAP_FIELDS); kalman : (trials, S, 4) or None;
+    snapshots : pair → (trials, S, N, 4) (x, v, weight, contact) when requested, (trials, S, N, 7)
+    with the wall estimated (also each particle's wall, K, C).
     """
 
     rows: Rows
@@ -77,16 +80,16 @@ class Advance:
 class _History:
     """Per-step traces: everything for trial 0, mean/p10/p90 over trials or every trial."""
 
-    def __init__(self, level: str, steps: int, trials: int, names: list[str], fields: tuple[str, ...]):
+    def __init__(self, level: str, steps: int, trials: int, fields: dict[str, tuple[str, ...]]):
         self.level = level
         self.fields = fields
-        self.single = {n: np.full((steps, len(fields)), np.nan) for n in names}
+        self.single = {n: np.full((steps, len(f)), np.nan) for n, f in fields.items()}
         self.stats: dict[str, F64] = {}
         self.every: dict[str, F64] = {}
         if level == "summary" and trials > 1:
-            self.stats = {n: np.full((steps, len(fields), 3), np.nan) for n in names}
+            self.stats = {n: np.full((steps, len(f), 3), np.nan) for n, f in fields.items()}
         if level == "all":
-            self.every = {n: np.full((trials, steps, len(fields)), np.nan) for n in names}
+            self.every = {n: np.full((trials, steps, len(f)), np.nan) for n, f in fields.items()}
 
     def record(self, name: str, i0: int, out: F64) -> None:
         """out (trials, S, F): rows i0+1 … (index i0 in the arrays)."""
@@ -120,20 +123,27 @@ class Session:
             p = config.params
         self.params = p
         ids = np.asarray(getattr(sc, "trial_ids", np.arange(self.trials)), np.int64)
+        mapped = config.estimates_wall
         self.filters: dict[Pair, ParticleFilter] = {
-            pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids) for pair in config.pairs
+            pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids, estimate_map=mapped)
+            for pair in config.pairs
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
-        self._metrics = {pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold) for pair in self.filters}
+        self._metrics = {
+            pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold,
+                                    map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
+                                    converge_width=p.map_converge_width)
+            for pair, pf in self.filters.items()
+        }
         self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold)
         self.traces = config.traces if traces is None else traces
-        names = [pair_name(pr) for pr in self.filters]
         self._hist: _History | None = None
         self._khist: _History | None = None
         self._truth: dict[str, F64] = {}
         if self.traces != "none":
-            self._hist = _History(self.traces, self.steps, self.trials, names, OUT_FIELDS)
-            self._khist = _History(self.traces, self.steps, self.trials, ["kalman"], KALMAN_FIELDS)
+            fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
+            self._hist = _History(self.traces, self.steps, self.trials, fields)
+            self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
         self._block_bytes = block_bytes
         self._stream = sc.stream()
         row0 = self._stream.take(1)
@@ -161,7 +171,7 @@ class Session:
     def block_steps(self) -> int:
         """Steps per block so that a block's random numbers fit in ``block_bytes``."""
         per_step = sum(pf.bytes_per_step() for pf in self.filters.values())
-        per_step += 8 * self.trials * (2 + len(OUT_FIELDS) * len(self.filters))
+        per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in self.filters.values()))
         return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
 
     def advance(self, steps: int = 1, *, snapshot: bool = False) -> Advance:
@@ -180,11 +190,11 @@ class Session:
         # the GIL: they step side by side on the cores; results do not depend on the order.
         pairs = list(self.filters.items())
         stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs])
-        for (pair, _), (out, snap) in zip(pairs, stepped, strict=True):
+        for (pair, pf), (out, snap) in zip(pairs, stepped, strict=True):
             outputs[pair] = out
             if snap is not None:
                 snaps[pair] = snap
-            fields = {name: out[:, :, j] for j, name in enumerate(OUT_FIELDS)}
+            fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
             self._metrics[pair].update(row_idx, fields, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
             if self._hist is not None:
                 self._hist.record(pair_name(pair), self.row, out)
@@ -237,6 +247,7 @@ class Session:
         traces: dict[str, Any] = {}
         if self._hist is not None and self._khist is not None:
             traces = {
+                "fields": {**self._hist.fields, **self._khist.fields},
                 "time": self._truth["time"][1:self.row + 1],
                 "truth": {k: v[:self.row + 1] for k, v in self._truth.items()},
                 "single": {n: a[:self.row] for n, a in {**self._hist.single, **self._khist.single}.items()},
@@ -268,7 +279,8 @@ class RunResult:
     ``traces`` (when not empty): ``time`` (K,) s of rows 1 … K; ``truth`` (K+1,) arrays for
     rows 0 … K (trial 0's observations and readings); ``single``: name → (K, fields) of trial 0;
     ``stats``: name → (K, fields, 3) mean/p10/p90 over trials; ``every``: name → (trials, K,
-    fields). Names are ``filter/model`` or ``kalman``; fields are OUT_FIELDS or KALMAN_FIELDS.
+    fields). Names are ``filter/model`` or ``kalman``; ``fields``: name → its field names (a
+    filter's ``out_fields``, or KALMAN_FIELDS).
     """
 
     config: RunConfig
@@ -286,8 +298,7 @@ class RunResult:
 
     def trace(self, name: str, fld: str, stat: str = "single") -> F64:
         """One per-step trace: ``stat`` is single (trial 0), mean, p10 or p90."""
-        fields = KALMAN_FIELDS if name == "kalman" else OUT_FIELDS
-        j = fields.index(fld)
+        j = self._fields(name).index(fld)
         if stat == "single":
             return np.asarray(self.traces["single"][name][:, j])
         if name in self.traces["stats"]:
@@ -296,6 +307,22 @@ class RunResult:
             a = self.traces["every"][name][:, :, j]
             return np.asarray(a.mean(axis=0) if stat == "mean" else np.quantile(a, 0.1 if stat == "p10" else 0.9, axis=0))
         return np.asarray(self.traces["single"][name][:, j])
+
+    @property
+    def map_truth(self) -> dict[str, float | None]:
+        """The true map parameters of a simulated world (None where unknown: a log, or K and C of
+        a rigid world), whichever the filters estimate."""
+        p = self.config.params
+        sim = self.has_truth
+        compliant = sim and p.truth_model == "compliant"
+        return {"wall": p.wall if sim else None, "stiffness": p.truth_stiffness if compliant else None,
+                "damping": p.truth_damping if compliant else None}
+
+    def _fields(self, name: str) -> tuple[str, ...]:
+        fields: dict[str, tuple[str, ...]] = self.traces.get("fields", {})
+        if name in fields:
+            return fields[name]
+        return KALMAN_FIELDS if name == "kalman" else out_fields(self.config.estimates_wall)
 
     def to_json(self) -> dict[str, Any]:
         """A JSON-able dict (NaN becomes null). Documented in README ("Result file")."""
@@ -310,6 +337,7 @@ class RunResult:
                 "onset_time": self.onset_time,
                 "has_truth": self.has_truth,
                 "has_contact": self.has_contact,
+                **({"map_truth": self.map_truth} if self.config.estimates_wall else {}),
             },
             "metrics": {pair_name(p): {k: summarize(v) for k, v in m.items()} for p, m in self.metrics.items()},
             "per_trial": {pair_name(p): {k: _list(v) for k, v in m.items()} for p, m in self.metrics.items()},
@@ -322,19 +350,21 @@ class RunResult:
             tr = self.traces
             out["traces"] = {
                 "time": _list(tr["time"]),
-                "fields": {"filters": list(OUT_FIELDS), "kalman": list(KALMAN_FIELDS)},
+                "fields": {"filters": list(out_fields(False)), "kalman": list(KALMAN_FIELDS),
+                           **({"map": list(MAP_FIELDS)} if self.config.estimates_wall else {})},
                 "truth": {k: _list(v) for k, v in tr["truth"].items()},
-                "single": {n: {f: _list(a[:, j]) for j, f in enumerate(_fields(n))} for n, a in tr["single"].items()},
+                "single": {n: {f: _list(a[:, j]) for j, f in enumerate(self._fields(n))}
+                           for n, a in tr["single"].items()},
             }
             if tr["stats"]:
                 out["traces"]["summary"] = {
                     n: {f: {s: _list(a[:, j, i]) for i, s in enumerate(("mean", "p10", "p90"))}
-                        for j, f in enumerate(_fields(n)) if f in SUMMARY_FIELDS or n == "kalman"}
+                        for j, f in enumerate(self._fields(n)) if f in SUMMARY_FIELDS or n == "kalman"}
                     for n, a in tr["stats"].items()
                 }
             if tr["every"]:
                 out["traces"]["every"] = {
-                    n: {f: [_list(row) for row in a[:, :, j]] for j, f in enumerate(_fields(n))}
+                    n: {f: [_list(row) for row in a[:, :, j]] for j, f in enumerate(self._fields(n))}
                     for n, a in tr["every"].items()
                 }
         return out
@@ -349,10 +379,10 @@ class RunResult:
             if k != "time":
                 cols.append((k, v[1:]))
         for n, a in tr["single"].items():
-            for j, f in enumerate(_fields(n)):
+            for j, f in enumerate(self._fields(n)):
                 cols.append((f"{n}:{f}", a[:, j]))
         for n, a in tr["stats"].items():
-            for j, f in enumerate(_fields(n)):
+            for j, f in enumerate(self._fields(n)):
                 if f in SUMMARY_FIELDS:
                     cols.append((f"{n}:{f}:mean", a[:, j, 0]))
         buf = io.StringIO()
@@ -361,10 +391,6 @@ class RunResult:
         for i in range(len(cols[0][1])):
             w.writerow(["" if not math.isfinite(float(c[i])) else repr(float(c[i])) for _, c in cols])
         return buf.getvalue()
-
-
-def _fields(name: str) -> tuple[str, ...]:
-    return KALMAN_FIELDS if name == "kalman" else OUT_FIELDS
 
 
 def _list(a: F64) -> list[float | None]:

@@ -157,9 +157,12 @@ def test_vanished_weights_are_reset_not_nan() -> None:
         pf = ParticleFilter(variant, "rigid", p)
         pf.initialize(obs[:, 0], traj.reading[:, 0])
         out, _ = pf.step(traj.reading[:, :-1], obs[:, 1:])
-        assert np.all(np.isfinite(out)), variant
+        assert np.all(np.isfinite(out[..., :len(OUT_FIELDS)])), variant
         assert out[0, 9, F["reset"]] == 1 and out[0, :, F["reset"]].sum() == 1
         assert out[0, 14, F["lost"]] == 1
+        # the evidence of the impossible observation is exactly 0 (log −inf), of the lost one tiny
+        log_ev = out[0, :, pf.out_fields.index("log_evidence")]
+        assert log_ev[9] == -np.inf and np.isfinite(np.delete(log_ev, 9)).all() and log_ev[14] < -1e5
         assert np.all(np.isfinite(pf.log_weights))
         np.testing.assert_allclose(pf.weights.sum(), 1.0, rtol=1e-12)
 
