@@ -63,8 +63,10 @@ OUT_FIELDS: tuple[str, ...] = (
 )
 N_OUT = len(OUT_FIELDS)
 SNAP_FIELDS: tuple[str, ...] = ("x", "v", "weight", "contact")
-# Written after OUT_FIELDS by every filter: log p̂(o_s | o_1 … o_{s−1}) = log Σ_i W_i·exp(inc_i), the
-# step's factor of the particle estimate of the evidence (marginal likelihood), −inf after a reset.
+# Written after OUT_FIELDS by every filter: log p̂(o_s | o_1 … o_{s−1}) = log Σ_i W_i·p(o_s | particle i),
+# the step's factor of the particle estimate of the evidence (marginal likelihood; its product over
+# steps is unbiased), −inf after a reset. FSPF's includes the F/T reading's density; PJPF's its
+# unnormalised constraint factor.
 EXTRA_FIELDS: tuple[str, ...] = ("log_evidence",)
 N_EXTRA = len(EXTRA_FIELDS)
 
@@ -96,6 +98,7 @@ M_METHOD, M_A, M_HS = 21, 22, 23
 N_MCFG = 24
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0.0, 1.0, 2.0
 
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
 # log of the smallest normal float64: a likelihood below exp(this) underflows in linear space.
 _UNDERFLOW = -708.0
 
@@ -738,7 +741,13 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
         ess = sw * sw / sw2
         resample = ess < cfg[ESS_FRAC] * n
         o_ = out[tr, s]
-        o_[N_OUT] = top + math.log(sw) if reset == 0.0 else -np.inf
+        # the increments leave out the Gaussian densities' constants: add them back
+        log_ev = top + math.log(sw) if reset == 0.0 else -np.inf
+        if o == o:
+            log_ev -= math.log(cfg[SIG_O] * _SQRT_2PI)
+        if force_state:
+            log_ev -= math.log(cfg[SIG_IN] * _SQRT_2PI)
+        o_[N_OUT] = log_ev
         if mapped:
             _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA)
         if resample or do_snap:

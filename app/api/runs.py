@@ -38,7 +38,7 @@ from fastapi.responses import JSONResponse, Response
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
+from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, WALL_MODES, ConfigError, RunConfig
 from csfilter.scenario import LogFormatError, Trajectory, load_log
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
@@ -276,6 +276,10 @@ def run_config_schema() -> dict[str, Any]:
             "kalman": {"type": "boolean", "default": True, "description": "also run the Kalman baseline"},
             "traces": {"type": "string", "enum": list(TRACE_LEVELS), "default": "summary",
                        "description": "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all"},
+            "wall": {"type": "string", "enum": list(WALL_MODES), "default": "known",
+                     "description": "known: the filters are given params.wall (and K, C); estimated: each particle "
+                     "carries its own wall (and K, C where their prior is not 'known') drawn from the priors "
+                     "params.wall_prior…, and the result gains the wall's posterior per step and map metrics"},
         },
     }
 

@@ -1,0 +1,316 @@
+"""The map: the wall estimated as a static parameter per particle.
+
+The central check compares the filter's posterior over the wall with an independent reference
+(:mod:`map_reference`: a grid of known-wall filters weighted by prior × evidence) on 30 data
+sets (trials with their own sensor noise and filter streams), at checkpoints chosen from what
+is identifiable when:
+
+- ``pre``: 5 steps before the true onset. The wall has not entered the likelihood except through
+  "the palm has moved freely up to here": the posterior is the prior cut off below.
+- ``settled``: 10 steps after the onset, once the observations of the resting palm dominate.
+- ``end``: the last step (60 steps after the onset).
+
+Tolerance, derived (not tuned). Per data set s and checkpoint, d_s = (m_s − M_s)/S_s and
+r_s = log(σ_s/S_s), with (m, σ) the filter's posterior mean and std and (M, S) the reference's.
+Both estimates carry Monte Carlo error (the filter's particles, the grid filters' evidence); the
+30 paired differences measure it. Agreement means no systematic difference: |mean(d)| and
+|mean(r)| at most t·sd/√30 with t = 3.66, the two-sided 0.1 % point of Student's t with 29
+degrees of freedom (so the 6 checks of a test fail by chance with probability < 0.6 %). A
+data set's own error is also bounded: |d_s| ≤ 4, i.e. no data set's estimate sits 4 posterior
+std from the reference — a filter with an ESS of 10 has a Monte Carlo error of its mean of
+about std/√10 ≈ 0.3 std, so 4 std is a wrong wall, not noise (without this bound one data set
+that committed to a wrong wall would hide in the spread it inflates).
+
+3 steps after the onset the Liu–West kernel, which moves the walls of particles that have
+touched, is an approximation while their cloud is still wide: the filter's posterior is then
+up to ~20 % wider than the reference (measured). There the check is one-sided: never narrower.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from map_reference import GridMoments, grid_posterior
+
+from csfilter.filters import ParticleFilter
+from csfilter.params import ConfigError, Params, RunConfig
+from csfilter.runner import Session
+from csfilter.scenario import Trajectory, simulate
+
+SEEDS = 30
+T_CRIT = 3.659  # Student's t, 29 degrees of freedom, two-sided 0.1 %
+D_MAX = 4.0
+STEPS = 160
+BASE: dict[str, Any] = {"wall": 0.02, "wall_prior_mean": 0.022, "wall_prior_std": 0.003, "steps": STEPS}
+# compliant: the filters' K and C are the true wall's, so the model is right
+COMPLIANT = {"truth_model": "compliant", "truth_stiffness": 1e4, "truth_damping": 198.0}
+
+
+def _config(model: str, particles: int, method: str = "resample-move", **params: Any) -> RunConfig:
+    return RunConfig.from_dict({
+        "wall": "estimated", "trials": SEEDS, "seed": 0, "kalman": False, "traces": "all", "filters": ["nipf"],
+        "models": [model], "params": {**BASE, **params, "particles": particles, "map_method": method}})
+
+
+class Case:
+    """Data, checkpoints and the reference posterior of one model (built once per module)."""
+
+    def __init__(self, model: str, **params: Any):
+        self.model = model
+        self.params = params
+        cfg = _config(model, 150, **params)
+        self.traj: Trajectory = simulate(cfg.params, SEEDS, 0)
+        onset = self.traj.onset_row
+        assert onset is not None and onset + 60 == STEPS
+        self.rows = {"pre": onset - 5, "contact+3": onset + 3, "settled": onset + 10, "end": STEPS}
+        self.ref: list[list[GridMoments]] = [
+            grid_posterior("nipf", model, cfg.params, self.traj, s, list(self.rows.values()), seed=10_000,
+                           particles=500)
+            for s in range(SEEDS)
+        ]
+
+    def posterior(self, particles: int, method: str = "resample-move") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """The filter's (mean, std) at each checkpoint, (SEEDS,) each, from one batched run."""
+        cfg = _config(self.model, particles, method, **self.params)
+        r = Session(cfg).run()
+        name = f"nipf/{self.model}"
+        fields = r.traces["fields"][name]
+        every = r.traces["every"][name]
+        return {k: (every[:, row - 1, fields.index("wall_mean")], every[:, row - 1, fields.index("wall_std")])
+                for k, row in self.rows.items()}
+
+    def stats(self, post: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, dict[str, float]]:
+        out = {}
+        for k, key in enumerate(self.rows):
+            ref_mean = np.array([r[k].mean for r in self.ref])
+            ref_std = np.array([r[k].std for r in self.ref])
+            mean, std = post[key]
+            d = (mean - ref_mean) / ref_std
+            r_ = np.log(std / ref_std)
+            out[key] = {"d": float(d.mean()), "d_tol": T_CRIT * float(d.std(ddof=1)) / math.sqrt(SEEDS),
+                        "d_max": float(np.abs(d).max()), "r": float(r_.mean()),
+                        "r_tol": T_CRIT * float(r_.std(ddof=1)) / math.sqrt(SEEDS),
+                        "edge": max(r[k].edge_mass for r in self.ref)}
+        return out
+
+
+@pytest.fixture(scope="module")
+def rigid() -> Case:
+    return Case("rigid")
+
+
+@pytest.fixture(scope="module")
+def compliant() -> Case:
+    return Case("compliant", **COMPLIANT)
+
+
+def _assert_agrees(stats: dict[str, dict[str, float]]) -> None:
+    for key, st in stats.items():
+        assert st["edge"] < 0.01, (key, st)  # the reference grid holds its posterior
+        assert st["d_max"] <= D_MAX, (key, st)
+        assert abs(st["d"]) <= st["d_tol"], (key, st)
+        if key == "contact+3":
+            assert st["r"] >= -st["r_tol"], (key, st)  # approximate there: may be wider, never narrower
+        else:
+            assert abs(st["r"]) <= st["r_tol"], (key, st)
+
+
+@pytest.mark.slow
+def test_rigid_wall_posterior_agrees_with_the_grid_reference(rigid: Case) -> None:
+    """NIPF, rigid model on a rigid wall (the model is right), the paper's 150 particles."""
+    _assert_agrees(rigid.stats(rigid.posterior(150)))
+
+
+@pytest.mark.slow
+def test_compliant_wall_posterior_agrees_with_the_grid_reference(compliant: Case) -> None:
+    """NIPF, compliant model with the true K and C, 1000 particles. (With 150, about one data
+    set in 30 commits to a wall ~2 mm short when the first observations in contact happen to be
+    low, and cannot recover: every particle has then touched a short wall; see the README.)"""
+    _assert_agrees(compliant.stats(compliant.posterior(1000)))
+
+
+@pytest.mark.slow
+def test_the_naive_augmented_filter_collapses(rigid: Case) -> None:
+    """Without moves the walls are only copied: the distinct walls (= lineages) fall to a handful
+    and the posterior std at the end is far too small — the same reference rejects it."""
+    mean, std = rigid.posterior(150, "naive")["end"]
+    k = list(rigid.rows).index("end")
+    ref_std = np.array([r[k].std for r in rigid.ref])
+    ref_mean = np.array([r[k].mean for r in rigid.ref])
+    assert np.median(std / ref_std) < math.exp(-1.0)  # most data sets: far too narrow (often exactly 0)
+    assert np.abs((mean - ref_mean) / ref_std).max() > D_MAX  # and some commit to a wrong wall
+    cfg = _config("rigid", 150, "naive")
+    r = Session(cfg.replace(traces="none")).run()
+    assert np.median(r.metrics[("nipf", "rigid")]["final_unique"]) <= 3
+
+
+# --------------------------------------------------------------------------- the evidence
+def _kalman_log_evidence(p: Params, reading: np.ndarray, obs: np.ndarray, obs0: float) -> np.ndarray:
+    """Exact log p(o_1 … o_t) of the pre-contact linear-Gaussian model (NIPF's model before any
+    particle can touch the wall), the prior the filters use: x ~ N(o_0, σ_x0²), v ~ N(v0, σ_v0²)."""
+    h, m = p.dt, p.mass
+    a = np.array([[1.0, h], [0.0, 1.0]])
+    b = np.array([h * h / m, h / m])
+    q = p.input_noise ** 2 * np.outer(b, b)
+    z = np.array([obs0, p.v0])
+    cov = np.diag([p.init_pos_spread ** 2, p.init_vel_spread ** 2])
+    out = np.empty(obs.size)
+    total = 0.0
+    for k in range(obs.size):
+        z = a @ z + b * reading[k]
+        cov = a @ cov @ a.T + q
+        s = cov[0, 0] + p.obs_noise ** 2
+        innov = obs[k] - z[0]
+        total += -0.5 * (math.log(2 * math.pi * s) + innov * innov / s)
+        gain = cov[:, 0] / s
+        z = z + gain * innov
+        cov = cov - np.outer(gain, cov[0])
+        out[k] = total
+    return out
+
+
+def test_the_evidence_estimate_matches_the_kalman_evidence_before_contact() -> None:
+    """The known-wall filter's evidence (what weights the grid reference) against the exact one.
+
+    Before contact the model is linear-Gaussian; the wall is 1 m away. Ẑ is unbiased for Z, so
+    over 30 independent filters mean(Ẑ/Z) = 1 within 4 of its standard errors.
+    """
+    p = Params.from_dict({"steps": 120, "wall": 1.0, "particles": 2000})
+    traj = simulate(p, 1, 3)
+    exact = _kalman_log_evidence(p, traj.reading[0, :-1], traj.obs[0, 1:], float(traj.obs[0, 0]))
+    ids = list(range(30))
+    pf = ParticleFilter("nipf", "rigid", p, seed=5, trial_ids=ids)
+    pf.initialize(np.repeat(traj.obs[:, 0], 30), np.repeat(traj.reading[:, 0], 30))
+    out, _ = pf.step(np.repeat(traj.reading[:, :-1], 30, axis=0), np.repeat(traj.obs[:, 1:], 30, axis=0))
+    log_z = np.cumsum(out[:, :, pf.out_fields.index("log_evidence")], axis=1)[:, -1]
+    ratio = np.exp(log_z - exact[-1])
+    assert abs(ratio.mean() - 1.0) <= 4 * ratio.std(ddof=1) / math.sqrt(30), ratio
+
+
+# --------------------------------------------------------------------------- priors, quantiles, streams
+@pytest.mark.parametrize("prior", [
+    {"wall_prior": "normal", "wall_prior_mean": 0.04, "wall_prior_std": 0.01},
+    {"wall_prior": "uniform", "wall_prior_lo": 0.03, "wall_prior_hi": 0.07},
+])
+def test_the_initial_walls_are_drawn_from_the_prior(prior: dict[str, Any]) -> None:
+    """Kolmogorov–Smirnov distance of 20 000 prior draws to the prior's CDF below its 0.1 %
+    critical value 1.95/√n."""
+    from scipy import stats
+
+    p = Params.from_dict({**prior, "particles": 20_000})
+    pf = ParticleFilter("nipf", "rigid", p, estimate_map=True)
+    pf.initialize(np.zeros(1), np.zeros(1))
+    walls = pf.walls[0]
+    dist = (stats.norm(0.04, 0.01) if prior["wall_prior"] == "normal" else stats.uniform(0.03, 0.04))
+    assert stats.kstest(walls, dist.cdf).statistic < 1.95 / math.sqrt(walls.size)
+
+
+def test_a_normal_stiffness_prior_is_truncated_to_five_std_and_positive() -> None:
+    p = Params.from_dict({"stiffness_prior": "normal", "stiffness_prior_mean": 4e3, "stiffness_prior_std": 2e3,
+                          "particles": 20_000})
+    pf = ParticleFilter("nipf", "compliant", p, estimate_map=True)
+    pf.initialize(np.zeros(1), np.zeros(1))
+    k = pf.theta[1, 0]
+    assert k.min() >= 0.0 and k.max() <= 4e3 + 5 * 2e3
+    from scipy import stats
+
+    expected = stats.truncnorm(-2.0, 5.0, loc=4e3, scale=2e3)
+    assert stats.kstest(k, expected.cdf).statistic < 1.95 / math.sqrt(k.size)
+
+
+def test_the_quantiles_match_the_weighted_particles() -> None:
+    """The per-step quantiles (a weighted histogram in the kernel) against exact weighted
+    quantiles of the snapshot's walls and weights: within (max − min)/N_BINS, the stated bound."""
+    from csfilter import _kernels as K
+
+    cfg = RunConfig.from_dict({"wall": "estimated", "filters": ["nipf"], "models": ["rigid"], "kalman": False,
+                               "traces": "none", "params": {**BASE, "steps": 105}})
+    s = Session(cfg)
+    checked = 0
+    pf = s.filters[("nipf", "rigid")]
+    while not s.done:
+        adv = s.advance(7, snapshot=True)
+        snap = adv.snapshots[("nipf", "rigid")][0]
+        out = adv.outputs[("nipf", "rigid")][0]
+        for j in range(snap.shape[0]):
+            walls, w = snap[j, :, 4], snap[j, :, 2]
+            keep = w > 0
+            walls, w = walls[keep], w[keep]
+            order = np.argsort(walls)
+            cum = np.cumsum(w[order]) / w.sum()
+            bound = (walls.max() - walls.min()) / K.N_BINS + 1e-15
+            for q, name in zip(K.MAP_QUANTILES, ("q05", "q25", "q50", "q75", "q95"), strict=True):
+                exact = walls[order][np.searchsorted(cum, q)]
+                assert abs(out[j, pf.out_fields.index(f"wall_{name}")] - exact) <= bound
+            np.testing.assert_allclose(out[j, pf.out_fields.index("wall_mean")], np.average(walls, weights=w),
+                                       rtol=1e-12)
+            checked += 1
+    assert checked == 105
+
+
+def test_estimating_the_wall_uses_the_same_noise_and_resampling_streams() -> None:
+    """A very narrow wall prior far from the palm: the map never matters, so the estimated-wall
+    filter must step exactly like the known-wall one (its own draws come from another stream)."""
+    p = Params.from_dict({"steps": 60, "wall": 1.0, "wall_prior_mean": 1.0, "wall_prior_std": 1e-6})
+    traj = simulate(p, 2, 4)
+    outs = []
+    for est in (False, True):
+        pf = ParticleFilter("nspf", "rigid", p, seed=4, trial_ids=[0, 1], estimate_map=est)
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+        outs.append(out[:, :, :10])
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+# --------------------------------------------------------------------------- schema
+@pytest.mark.parametrize(("params", "field", "words"), [
+    ({"wall_prior": "uniform", "wall_prior_lo": 0.06, "wall_prior_hi": 0.05}, "params.wall_prior_hi", "low < high"),
+    ({"stiffness_prior": "uniform", "stiffness_prior_hi": 5e6}, "params.stiffness_prior_hi", "unstable"),
+    ({"damping_prior": "normal", "damping_prior_mean": 3000.0, "damping_prior_std": 200.0},
+     "params.damping_prior_mean", "unstable"),
+    ({"wall_prior_std": 0.0}, "params.wall_prior_std", "allowed range"),
+    ({"map_method": "magic"}, "params.map_method", "resample-move"),
+])
+def test_bad_priors_are_rejected_with_the_field_and_what_is_allowed(params: dict[str, Any], field: str,
+                                                                     words: str) -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"wall": "estimated", "params": params})
+    paths = {p for p, _ in e.value.errors}
+    assert field in paths, e.value.errors
+    assert any(words in m for p, m in e.value.errors if p == field), e.value.errors
+
+
+def test_wall_mode_is_validated_and_round_trips() -> None:
+    with pytest.raises(ConfigError) as e:
+        RunConfig.from_dict({"wall": "guessed"})
+    assert e.value.errors == [("wall", "got 'guessed'; allowed: known, estimated")]
+    cfg = RunConfig.from_dict({"wall": "estimated", "params": {"wall_prior": "uniform"}})
+    assert RunConfig.from_dict(cfg.to_dict()) == cfg
+    assert RunConfig.from_dict({}).wall == "known"
+
+
+# --------------------------------------------------------------------------- metrics
+def test_map_metrics_from_known_outputs() -> None:
+    """Coverage, convergence time and errors computed by the accumulator from hand-made outputs."""
+    from csfilter.metrics import MetricAccumulator
+
+    acc = MetricAccumulator(2, 0.01, 0.5, map_truth={"wall": 1.0}, converge_width=0.1)
+    rows = np.arange(1, 6)
+    # trial 0: interval narrows and holds the truth from row 4; trial 1: misses the truth at the end
+    q05 = np.array([[0.5, 0.8, 0.9, 0.96, 0.97], [0.5, 0.9, 0.95, 0.99, 1.01]])
+    q95 = np.array([[1.5, 1.2, 1.08, 1.04, 1.03], [1.5, 1.05, 1.04, 1.03, 1.05]])
+    out = {"mean_x": np.zeros((2, 5)), "mean_v": np.zeros((2, 5)), "confidence": np.ones((2, 5)),
+           "wall_mean": (q05 + q95) / 2, "wall_std": (q95 - q05) / 3.29, "wall_q05": q05, "wall_q95": q95,
+           "wall_q25": (3 * q05 + q95) / 4, "wall_q75": (q05 + 3 * q95) / 4}
+    contact = np.array([False, True, True, True, True])
+    acc.update(rows, out, np.zeros((2, 5)), np.zeros(5), np.zeros(5), contact)
+    res = acc.result()
+    assert acc.onset == 2
+    np.testing.assert_allclose(res["wall_converge_time"], [(4 - 2) * 0.01, (3 - 2) * 0.01])
+    np.testing.assert_array_equal(res["wall_cover90"], [1.0, 0.0])
+    np.testing.assert_allclose(res["wall_cover90_post"], [1.0, 0.75])
+    np.testing.assert_allclose(res["wall_error"], [0.0, 0.03])
+    np.testing.assert_allclose(res["wall_width90"], [0.06, 0.04])
