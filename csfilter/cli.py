@@ -23,6 +23,8 @@ examples:
   csfilter run --preset physical-like --filters nipf,sir --trials 30 --out result.json
   csfilter run config.json --stiffness 5e4 --seed 3
   csfilter run --log my_robot.csv --wall 0.12 --filters nipf,fspf
+  csfilter run --log my_robot.csv --filters nipf,fspf        # no --wall: the wall is estimated
+  csfilter run --estimate-wall --wall-prior-mean 0.053 --wall-prior-std 0.005
   csfilter reproduce --quick --out paper
   csfilter serve --port 8000
 """
@@ -53,6 +55,9 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="random seed (default: 0)")
     p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
     p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
+    p.add_argument("--estimate-wall", action="store_true",
+                   help="estimate the wall (and K, C where their prior is not 'known') from the priors "
+                   "--wall-prior… instead of giving it to the filters; the default with --log and no --wall")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
     g = p.add_argument_group("parameters (see `csfilter schema`)")
     for spec in SCHEMA:
@@ -97,6 +102,8 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
             data[key] = [s.strip() for s in getattr(args, key).split(",") if s.strip()]
     if args.no_kalman:
         data["kalman"] = False
+    if args.estimate_wall:
+        data["wall"] = "estimated"
     params = dict(data.get("params", {})) if isinstance(data.get("params", {}), dict) else data.get("params")
     for spec in SCHEMA:
         raw = getattr(args, f"param_{spec.name}")
@@ -137,10 +144,17 @@ class _Progress:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import Session
-    from .scenario import TrajectoryScenario, load_log
+    from .scenario import TrajectoryScenario, load_log, log_wall_defaults
 
-    cfg = RunConfig.from_dict(config_from_args(args))
-    scenario = TrajectoryScenario(load_log(args.log)) if args.log is not None else None
+    data = config_from_args(args)
+    scenario = None
+    if args.log is not None:
+        traj = load_log(args.log)
+        data, note = log_wall_defaults(data, traj)
+        if note and not args.quiet:
+            print(f"csfilter: {note} (give --wall X to fix it, or --wall-prior… to set the prior)", file=sys.stderr)
+        scenario = TrajectoryScenario(traj)
+    cfg = RunConfig.from_dict(data)
     session = Session(cfg, scenario)
     work = session.trials * session.steps * len(session.filters) * cfg.params.particles
     progress = _Progress(not args.quiet and work > 2e7)
@@ -174,6 +188,28 @@ def _table(doc: dict[str, Any]) -> str:
         lines.append(f"{name:<16}" + "".join(cells))
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
+    if doc["config"].get("wall") == "estimated":
+        lines += ["", _map_table(doc)]
+    return "\n".join(lines)
+
+
+def _map_table(doc: dict[str, Any]) -> str:
+    """The wall estimate per filter (means over trials)."""
+    cols = [("wall_estimate", 1e3, "wall mm (end)"), ("wall_width90", 1e3, "90 % width mm"),
+            ("wall_error", 1e3, "error mm"), ("wall_cover90", 1, "truth in 90 %"),
+            ("wall_converge_time", 1e3, "converged ms")]
+    head = f"{'map':<16}" + "".join(f"{c[2]:>20}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for name, m in doc["metrics"].items():
+        if "wall_estimate" not in m:
+            continue
+        cells = []
+        for key, scale, _ in cols:
+            s = m.get(key)
+            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+        lines.append(f"{name:<16}" + "".join(cells))
+    truth = doc["scenario"].get("map_truth", {}).get("wall")
+    lines.append(f"true wall: {1e3 * truth:.3f} mm" if truth is not None else "true wall unknown (a recorded log)")
     return "\n".join(lines)
 
 

@@ -22,6 +22,7 @@ contact and θ the detection threshold:
 With the wall estimated (the map), also (MAP_METRICS; the truth is the simulated world's wall,
 and its K and C when the world is compliant):
 
+- ``wall_estimate``: the posterior mean of the wall at the last row, m (needs no truth).
 - ``wall_error``: |posterior mean − true wall| at the last row, m.
 - ``wall_rmse``, ``wall_rmse_post``: RMS error of the posterior mean over the whole run and over
   the rows from the onset on, m (the map error over time is the trace ``wall_mean`` − truth).
@@ -68,6 +69,7 @@ METRICS: dict[str, tuple[str, str]] = {
 }
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
 MAP_METRICS: dict[str, tuple[str, str]] = {
+    "wall_estimate": ("m", "posterior mean of the wall at the end"),
     "wall_error": ("m", "wall estimate error at the end"),
     "wall_rmse": ("m", "RMS wall estimate error, whole run"),
     "wall_rmse_post": ("m", "RMS wall estimate error from the onset on"),
@@ -244,6 +246,7 @@ class MetricAccumulator:
         if not last:
             return {k: nan.copy() for k in map_metric_names((True, "stiffness" in self.map_truth,
                                                              "damping" in self.map_truth))}
+        r["wall_estimate"] = last["wall_mean"]
         r["wall_std"] = last["wall_std"]
         r["wall_width90"] = last["wall_q95"] - last["wall_q05"]
         for name, truth in self.map_truth.items():

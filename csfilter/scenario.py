@@ -18,8 +18,10 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -36,6 +38,7 @@ __all__ = [
     "Trajectory",
     "TrajectoryScenario",
     "load_log",
+    "log_wall_defaults",
     "simulate",
     "stream_rng",
 ]
@@ -412,3 +415,44 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         true_contact=np.asarray(contact, bool) if contact else None,
         source=f"log: {name}",
     )
+
+
+# A wall prior drawn from a log's own range spans the furthest observed position ± this fraction
+# of the palm's travel (at least LOG_PRIOR_MIN_MARGIN m each way).
+LOG_PRIOR_MARGIN = 0.25
+LOG_PRIOR_MIN_MARGIN = 0.005
+
+
+def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[dict[str, Any], str | None]:
+    """The config for a recorded log when it does not say where the wall is.
+
+    A user who brings a log rarely knows the wall to a millimetre. So unless the config gives
+    the wall (``params.wall``) or says ``"wall": "known"``, the wall is estimated; and unless it
+    gives a wall prior (any ``params.wall_prior…``), the prior is uniform over the furthest
+    observed position ± LOG_PRIOR_MARGIN of the travel (at least LOG_PRIOR_MIN_MARGIN m): a
+    palm stops at the wall (or, on a compliant one, a little beyond it), so the wall is near the
+    furthest point reached, or beyond it if the log ends before contact. (A prior reaching back
+    to the start would let a wall just ahead of the palm explain a palm that moves slower than
+    the F/T readings imply, e.g. under a sensor bias.) Returns the new config and a sentence
+    saying what was assumed (None if nothing). A config that is not an object is returned as
+    it is, for validation to report.
+    """
+    if not isinstance(data, Mapping) or not isinstance(data.get("params", {}), Mapping):
+        return data, None  # type: ignore[return-value]
+    out = dict(data)
+    params = dict(out.get("params", {}))
+    if out.get("wall", "estimated" if "wall" not in params else "known") != "estimated":
+        return out, None
+    note = "wall estimated (no wall given)" if "wall" not in out else ""
+    out["wall"] = "estimated"
+    if not any(k.startswith("wall_prior") for k in params):
+        obs = trajectory.obs[0]
+        furthest = float(np.nanmax(obs))
+        margin = max(LOG_PRIOR_MARGIN * (furthest - float(obs[0])), LOG_PRIOR_MIN_MARGIN)
+        lo, hi = round(furthest - margin, 9), round(furthest + margin, 9)
+        params.update({"wall_prior": "uniform", "wall_prior_lo": lo, "wall_prior_hi": hi})
+        out["params"] = params
+        note = (note + "; " if note else "") + (
+            f"wall prior uniform over [{lo:g}, {hi:g}] m: the log's furthest position ± "
+            f"{100 * LOG_PRIOR_MARGIN:g} % of the travel")
+    return out, note or None

@@ -184,6 +184,7 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     # tolerance: a filter tracking 0.5 mm position noise stays within 5 mm of the true position
     assert np.max(np.abs(np.array(est) - tr.true_x[1:])) < 5e-3
     m = doc["metrics"]["nipf/rigid"]
+    assert doc["config"]["wall"] == "estimated"  # no wall given with the log: it is estimated, as by the CLI
     assert m["detection_delay"]["mean"] is not None  # needs only the contact column
     assert m["rmse_pos_pre"]["mean"] is None and m["rmse_pos_pre"]["n"] == 0  # needs the true position
     KEPT[r.headers["x-run-id"]] = r.content

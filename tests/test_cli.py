@@ -75,3 +75,53 @@ def test_schema_command_prints_every_parameter() -> None:
 def test_non_numeric_flags_are_rejected_by_argparse(flag: str) -> None:
     proc = _run("run", flag, "many")
     assert proc.returncode == 2 and "invalid int value" in proc.stderr
+
+
+def _log_file(path: Path, seed: int = 3) -> float:
+    """A simulated run (virtual preset: rigid wall at 0.05 m) written as a CSV log; returns the wall."""
+    from csfilter.params import Params
+    from csfilter.scenario import simulate
+
+    p = Params(steps=400)
+    tr = simulate(p, trials=1, seed=seed)
+    rows = ["time,position,force,contact"]
+    rows += [f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r},{int(tr.true_contact[i])}"
+             for i in range(401)]
+    path.write_text("\n".join(rows) + "\n")
+    return p.wall
+
+
+def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
+    """No --wall: the wall is estimated from a prior around the log's furthest position (said on
+    stderr and echoed in the config) and lands on the true wall: the posterior std after ~240
+    steps in contact is σ_o/√240 ≈ 0.03 mm, so 0.2 mm is more than 6 std."""
+    wall = _log_file(tmp_path / "log.csv")
+    proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json",
+                cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "wall estimated (no wall given)" in proc.stderr and "wall prior uniform over" in proc.stderr
+    assert "wall mm (end)" in proc.stdout and "true wall unknown" in proc.stdout
+    doc = json.loads((tmp_path / "out.json").read_text())
+    cfg = doc["config"]
+    assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "uniform"
+    assert cfg["params"]["wall_prior_lo"] < wall < cfg["params"]["wall_prior_hi"]
+    est = doc["metrics"]["nipf/rigid"]["wall_estimate"]["mean"]
+    assert abs(est - wall) < 2e-4
+    single = doc["traces"]["single"]["nipf/rigid"]
+    assert single["wall_q05"][-1] <= est <= single["wall_q95"][-1]
+    assert doc["scenario"]["map_truth"] == {"wall": None, "stiffness": None, "damping": None}
+    # the echoed config runs the same estimate again through the library
+    from csfilter.scenario import TrajectoryScenario, load_log
+
+    again = run(RunConfig.from_dict(cfg), TrajectoryScenario(load_log(tmp_path / "log.csv"))).to_json()
+    assert again["metrics"]["nipf/rigid"]["wall_estimate"] == doc["metrics"]["nipf/rigid"]["wall_estimate"]
+
+
+def test_a_log_with_a_wall_keeps_it_known(tmp_path: Path) -> None:
+    _log_file(tmp_path / "log.csv")
+    proc = _run("run", "--log", "log.csv", "--wall", "0.05", "--filters", "nipf", "--models", "rigid", "--out",
+                "out.json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "estimated" not in proc.stderr
+    doc = json.loads((tmp_path / "out.json").read_text())
+    assert doc["config"]["wall"] == "known" and "wall_estimate" not in doc["metrics"]["nipf/rigid"]

@@ -39,7 +39,7 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from csfilter.params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, WALL_MODES, ConfigError, RunConfig
-from csfilter.scenario import LogFormatError, Trajectory, load_log
+from csfilter.scenario import LogFormatError, Trajectory, load_log, log_wall_defaults
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
 from ..settings import Settings
@@ -412,6 +412,7 @@ async def submit_run(
         if ctype == "multipart/form-data":
             raw = await read_body(request, settings.max_upload_bytes, "upload")
             data, trajectory = await parse_upload(request, raw, settings)
+            data, _ = log_wall_defaults(data, trajectory)  # no wall given: estimate it, as `csfilter run --log` does
             prefix: list[str | int] = ["config"]
         elif ctype in ("application/json", "") or ctype.endswith("+json"):
             raw = await read_body(request, settings.max_body_bytes, "json")
