@@ -80,7 +80,7 @@ MAP_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
 MAP_FIELDS: tuple[str, ...] = tuple(f"{p}_{st}" for p in MAP_PARAMS for st in MAP_STATS)
 N_MAP_STATS = len(MAP_STATS)
 # Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
-# carried by a particle of positive weight, linear within a bin: exact to within (max − min)/N_BINS.
+# carried by a particle, linear within a bin: exact to within (max − min)/N_BINS.
 N_BINS = 128
 # theta (N_MAP + 1, T, N): the map parameters of each particle, then its *reach*: how far its
 # contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant: the
@@ -459,11 +459,31 @@ def _map_value(phi, lo, hi, logit):  # type: ignore[no-untyped-def]
 
 
 @njit(**_OPTS)
-def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col):  # type: ignore[no-untyped-def]
+def _map_range(tr, theta, mcfg, qlo, qhi):  # type: ignore[no-untyped-def]
+    """qlo[j], qhi[j] ← the smallest and largest value of each estimated map parameter over the
+    particles of trial tr. The values change only when the particles are resampled and moved, so
+    this runs at the start of a block and after each resampling, not every step."""
+    n = theta.shape[2]
+    for j in range(N_MAP):
+        if mcfg[M_EST + j] < 0.5:
+            continue
+        lo = np.inf
+        hi = -np.inf
+        for i in range(n):
+            t = theta[j, tr, i]
+            lo = min(lo, t)
+            hi = max(hi, t)
+        qlo[j] = lo
+        qhi[j] = hi
+
+
+@njit(**_OPTS)
+def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col, qlo, qhi):  # type: ignore[no-untyped-def]
     """Weighted posterior of each map parameter into o_[col …]: per parameter MAP_STATS (mean,
-    std, then the MAP_QUANTILES from a weighted histogram of N_BINS bins over [min, max] of the
-    values carried by particles of positive weight, linear within a bin). wbuf (N,) holds the
-    unnormalised weights, sw their sum. A parameter that is not estimated is reported as a point."""
+    std, then the MAP_QUANTILES from a weighted histogram of N_BINS bins over [qlo, qhi], the
+    range of the particles' values, linear within a bin). One pass: the moments are summed
+    relative to qlo, so the variance does not cancel. wbuf (N,) holds the unnormalised weights,
+    sw their sum. A parameter that is not estimated is reported as a point."""
     n = wbuf.shape[0]
     for j in range(N_MAP):
         base = col + N_MAP_STATS * j
@@ -474,35 +494,26 @@ def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col):  # type: ignore[n
             for q in range(len(MAP_QUANTILES)):
                 o_[base + 2 + q] = val
             continue
+        lo = qlo[j]
+        span = qhi[j] - lo
+        scale = N_BINS / span if span > 0.0 else 0.0
+        for b in range(N_BINS):
+            hist[b] = 0.0
         s1 = 0.0
-        lo = np.inf
-        hi = -np.inf
-        for i in range(n):
-            t = theta[j, tr, i]
-            w = wbuf[i]
-            s1 += w * t
-            if w > 0.0:
-                lo = min(lo, t)
-                hi = max(hi, t)
-        mean = s1 / sw
         s2 = 0.0
         for i in range(n):
-            d = theta[j, tr, i] - mean
-            s2 += wbuf[i] * d * d
-        o_[base] = mean
-        o_[base + 1] = math.sqrt(s2 / sw)
-        if not hi > lo:
+            w = wbuf[i]
+            d = theta[j, tr, i] - lo
+            s1 += w * d
+            s2 += w * d * d
+            hist[min(int(d * scale), N_BINS - 1)] += w
+        m1 = s1 / sw
+        o_[base] = lo + m1
+        o_[base + 1] = math.sqrt(max(s2 / sw - m1 * m1, 0.0))
+        if not span > 0.0:
             for q in range(len(MAP_QUANTILES)):
                 o_[base + 2 + q] = lo
             continue
-        scale = N_BINS / (hi - lo)
-        for b in range(N_BINS):
-            hist[b] = 0.0
-        for i in range(n):
-            w = wbuf[i]
-            if w > 0.0:
-                b = int((theta[j, tr, i] - lo) * scale)
-                hist[min(b, N_BINS - 1)] += w
         below = 0.0  # weight in the bins before b
         b = 0
         for q in range(len(MAP_QUANTILES)):
@@ -594,36 +605,34 @@ def _prior_draw(j, lower, mcfg, rng):  # type: ignore[no-untyped-def]
 def _map_moments(tr, theta, phi, wbuf, mcfg, mstat):  # type: ignore[no-untyped-def]
     """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
     particles the Liu–West kernel will move: all of them, or (resample–move) those that have
-    touched their wall. A parameter with no such particle gets std 0."""
+    touched their wall. One pass, the sums taken relative to the first particle's value so that
+    the variance does not cancel. A parameter with no such particle gets std 0."""
     n = wbuf.shape[0]
     only_touched = mcfg[M_METHOD] == MOVE_RESAMPLE_MOVE
     for j in range(N_MAP):
         if mcfg[M_EST + j] < 0.5:
             continue
+        ref = phi[j, tr, 0]
         sw = 0.0
         s1 = 0.0
+        s2 = 0.0
         for i in range(n):
-            if only_touched and theta[REACH, tr, i] < np.inf:
-                continue
-            sw += wbuf[i]
-            s1 += wbuf[i] * phi[j, tr, i]
+            w = 0.0 if only_touched and theta[REACH, tr, i] < np.inf else wbuf[i]
+            d = phi[j, tr, i] - ref
+            sw += w
+            s1 += w * d
+            s2 += w * d * d
         if not sw > 0.0:
             mstat[j, 0] = 0.0
             mstat[j, 1] = 0.0
             continue
-        mean = s1 / sw
-        s2 = 0.0
-        for i in range(n):
-            if only_touched and theta[REACH, tr, i] < np.inf:
-                continue
-            d = phi[j, tr, i] - mean
-            s2 += wbuf[i] * d * d
-        mstat[j, 0] = mean
-        mstat[j, 1] = math.sqrt(s2 / sw)
+        m1 = s1 / sw
+        mstat[j, 0] = ref + m1
+        mstat[j, 1] = math.sqrt(max(s2 / sw - m1 * m1, 0.0))
 
 
 @njit(**_OPTS)
-def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant):  # type: ignore[no-untyped-def]
+def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """Move every estimated map parameter after resampling, so that copies become diverse again.
     Draws come from ``map_rng``, parameter-major, then particle.
 
@@ -642,7 +651,9 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
     touches, its position is set by its wall (rigid: x = x_w); moving the wall alone would put it
     inside the wall or off it, and the rigid step throws a penetrating particle back with
     v = −Δ/h, so only walls moved away from the palm would survive and the map would drift. A free
-    particle keeps its position; a compliant one's stored penetration is recomputed for its new wall."""
+    particle keeps its position; a compliant one's stored penetration is recomputed for its new wall.
+
+    qlo, qhi ← the range of the new values (as :func:`_map_range`)."""
     n = x.shape[1]
     a = mcfg[M_A]
     hs = mcfg[M_HS]
@@ -650,6 +661,8 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
     for j in range(N_MAP):
         if mcfg[M_EST + j] < 0.5:
             continue
+        vlo = np.inf
+        vhi = -np.inf
         centre = (1.0 - a) * mstat[j, 0]
         spread = hs * mstat[j, 1]
         lo = mcfg[M_LO + j]
@@ -675,6 +688,10 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
                 elif compliant:
                     dp[tr, i] = max(0.0, x[tr, i] - cfg[H] * v[tr, i] - value)
             theta[j, tr, i] = value
+            vlo = min(vlo, value)
+            vhi = max(vhi, value)
+        qlo[j] = vlo
+        qhi[j] = vhi
 
 
 @njit(**_OPTS)
@@ -690,6 +707,10 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
     do_snap = snap.shape[0] > 0
     log_n = math.log(n)
     shift = 0.0  # pending normalisation of logw
+    qlo = np.zeros(N_MAP)
+    qhi = np.zeros(N_MAP)
+    if mapped:
+        _map_range(tr, theta, mcfg, qlo, qhi)
     for s in range(n_steps):
         r = reading[tr, s]
         o = obs[tr, s]
@@ -749,7 +770,7 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
             log_ev -= math.log(cfg[SIG_IN] * _SQRT_2PI)
         o_[N_OUT] = log_ev
         if mapped:
-            _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA)
+            _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA, qlo, qhi)
         if resample or do_snap:
             for i in range(n):
                 wbuf[i] /= sw
@@ -792,11 +813,14 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
                     root[tr, i] = root[tr, j]
                     if mapped:
                         for k in range(N_MAP):
-                            theta[k, tr, i] = theta[k, tr, j]
-                            phi[k, tr, i] = phi[k, tr, j]
+                            if mcfg[M_EST + k] > 0.5:  # the other rows hold the known value everywhere
+                                theta[k, tr, i] = theta[k, tr, j]
+                                phi[k, tr, i] = phi[k, tr, j]
                         theta[REACH, tr, i] = theta[REACH, tr, j]
             if map_move:
-                _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant)
+                _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, compliant, qlo, qhi)
+            elif mapped:
+                _map_range(tr, theta, mcfg, qlo, qhi)
             for i in range(n):
                 logw[tr, i] = -log_n
             # distinct lineages: initial particles (root ids 0 … N−1) that still have a descendant

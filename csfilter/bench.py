@@ -21,6 +21,9 @@ machine is shared (the load is printed before and after):
    the compute floor (one normal draw and one ``exp`` per particle-step), and how close
    csfilter gets.
 7. Linearity in particles, trials and steps, and memory independent of steps without history.
+8. The map: the same filter with the wall estimated (resample–move, the default) against the
+   wall known, at every size, interleaved like 2.; and the full recompute of 4. with the wall
+   estimated.
 
 ``--quick`` runs small sizes in seconds; ``--json OUT`` writes every figure.
 """
@@ -45,6 +48,7 @@ import numpy as np
 
 from . import __version__, _kernels
 from . import _bench_peers as P
+from .filters import ParticleFilter
 from .params import RunConfig
 from .runner import Session
 
@@ -56,6 +60,7 @@ TARGET_SPEEDUP_LARGE = 2.0  # × fastest peer at 1e4 and 1e6
 TARGET_RECOMPUTE_MS = 50.0
 TARGET_BATCH = 1e8  # particle-steps/s
 TARGET_MEMORY_RATIO = 2.0
+TARGET_MAP_RATIO = 1.5  # wall estimated / wall known, per particle-step at the same size
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,8 @@ class Report:
     linearity: dict[str, Any] = field(default_factory=dict)
     targets: list[dict[str, Any]] = field(default_factory=list)
     skipped: list[dict[str, str]] = field(default_factory=list)
+    map_cost: list[dict[str, Any]] = field(default_factory=list)
+    map_recompute: dict[str, Any] = field(default_factory=dict)
 
 
 def _say(text: str = "") -> None:
@@ -301,6 +308,50 @@ def measure_recompute(plan: Plan, report: Report) -> None:
                         "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3, "repeats": len(reps)}
 
 
+# --------------------------------------------------------------------------- the map
+class CsfilterMap(P.Csfilter):
+    """The benchmark's filter with the wall estimated (default prior and method)."""
+
+    name = "csfilter, wall estimated"
+
+    def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
+        super().__init__(problem, seed, trials=trials)
+        self.pf = ParticleFilter("nipf", "rigid", self.p, seed=seed, trial_ids=trials, estimate_map=True)
+
+
+def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
+    """µs/step with the wall estimated against known at every size (the same steps, interleaved,
+    medians of the repeats), and the full recompute with the wall estimated."""
+    for n in plan.sizes:
+        pr = problem.with_particles(n)
+        impls: list[P.Implementation] = [P.Csfilter(pr, 0), CsfilterMap(pr, 0)]
+        probes = [_steps_for(obj, plan, pr.steps) for obj in impls]
+        steps = min(st for st, _, _ in probes)
+        loops = int(max(1, min(200, math.ceil(plan.min_seconds / max(probes[0][2] * steps, 1e-9)))))
+        times: list[list[float]] = [[], []]
+
+        def repeat(o: P.Implementation, steps: int, loops: int) -> float:
+            t_steps = _time_once(lambda: [o.run(steps) for _ in range(loops)])
+            t_init = _time_once(lambda: [o.run(0) for _ in range(loops)])
+            return max(t_steps - t_init, 1e-9) / (steps * loops)
+
+        for _ in range(plan.repeats):
+            for k, obj in enumerate(impls):
+                times[k].append(repeat(obj, steps, loops))
+        known, mapped = (float(np.median(t)) for t in times)
+        report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": plan.repeats,
+                                "known_us_per_step": known * 1e6, "estimated_us_per_step": mapped * 1e6,
+                                "ratio": mapped / known,
+                                "ratio_of_minima": min(times[1]) / min(times[0])})
+    cfg = RunConfig.from_dict({"wall": "estimated", "params": {"steps": plan.recompute_steps}})
+    Session(cfg).run()  # warm-up
+    reps = [_time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
+    report.map_recompute = {"what": f"Session.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
+                                    f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
+                            "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3,
+                            "repeats": len(reps)}
+
+
 # --------------------------------------------------------------------------- memory
 _RSS_SCRIPT = """
 import sys
@@ -458,6 +509,15 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
     bt = cs_batch["particle_steps_per_s"]
     report.targets.append({"target": f"batch ≥ {TARGET_BATCH:.0e} particle-steps/s ({cs_batch['trials']} × "
                                      f"{cs_batch['particles']})", "met": bt >= TARGET_BATCH, "figure": f"{bt:.2e}"})
+    for row in report.map_cost:
+        report.targets.append({"target": f"wall estimated ≤ {TARGET_MAP_RATIO:g}× known at {_n(row['particles'])} "
+                                         "particles", "met": row["ratio"] <= TARGET_MAP_RATIO,
+                               "figure": f"{row['ratio']:.2f}× ({_fmt_us(row['estimated_us_per_step'])} vs "
+                                         f"{_fmt_us(row['known_us_per_step'])} µs/step)"})
+    if report.map_recompute:
+        mrc = report.map_recompute["ms_median"]
+        report.targets.append({"target": f"full recompute with the wall estimated < {TARGET_RECOMPUTE_MS:g} ms",
+                               "met": mrc < TARGET_RECOMPUTE_MS, "figure": f"{mrc:.1f} ms"})
     mr = report.memory["ratio"]
     report.targets.append({"target": f"memory at {_n(report.memory['particles'])} particles ≤ "
                                      f"{TARGET_MEMORY_RATIO:g}× particle arrays",
@@ -478,6 +538,13 @@ def _print_report(plan: Plan, report: Report) -> None:
              f"{b['seconds'] * 1e3:.0f} ms = {b['particle_steps_per_s']:.2e} particle-steps/s")
     rc = report.recompute
     _say(f"Full recompute ({rc['what']}): {rc['ms_median']:.1f} ms median (min {rc['ms_min']:.1f} ms)")
+    if report.map_recompute:
+        mrc = report.map_recompute
+        _say(f"Full recompute with the wall estimated: {mrc['ms_median']:.1f} ms median (min {mrc['ms_min']:.1f} ms)")
+    for row in report.map_cost:
+        _say(f"Wall estimated vs known (NIPF, rigid, resample–move) at {_n(row['particles'])} particles: "
+             f"{_fmt_us(row['estimated_us_per_step'])} vs {_fmt_us(row['known_us_per_step'])} µs/step = "
+             f"{row['ratio']:.2f}× (ratio of the fastest repeats {row['ratio_of_minima']:.2f}×)")
     mem = report.memory
     rss = f", resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB" if "rss_growth_bytes" in mem else ""
     ref = (f"; numpy reference peak {mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB"
@@ -539,6 +606,7 @@ def run_bench(quick: bool = False) -> Report:
     time_sizes(plan, agreed, problem, report)
     measure_batch(plan, problem, report)
     measure_recompute(plan, report)
+    measure_map(plan, problem, report)
     measure_memory(plan, problem, report)
     measure_bound(plan, report)
     if _LINEARITY:
@@ -554,8 +622,9 @@ def add_parser(sub: Any) -> None:
         "bench",
         help="speed against peer libraries (FilterPy, pfilter, particles, Stone Soup, numpy)",
         description="Check that every implementation agrees with csfilter, then time them side by side "
-        "(150, 1e4, 1e6 particles), a 100-trial batch, the dashboard's full recompute, peak memory at 1e6 "
-        "particles, the machine's memory bandwidth and compute floor, and linearity; report the targets. "
+        "(150, 1e4, 1e6 particles), a 100-trial batch, the dashboard's full recompute, the cost of estimating "
+        "the wall against knowing it, peak memory at 1e6 particles, the machine's memory bandwidth and compute "
+        "floor, and linearity; report the targets. "
         "Peers come from the optional extra: pip install -e '.[bench]'.",
     )
     p.add_argument("--quick", action="store_true", help="small sizes, a few seconds")

@@ -203,4 +203,9 @@ def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.Mon
     assert {"csfilter", "numpy reference"} <= names
     assert all(r["us_per_step"] > 0 for r in doc["timings"])
     assert doc["recompute"]["ms_median"] > 0 and doc["memory"]["ratio"] > 1
-    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory"}
+    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory", "wall"}
+    assert [r["particles"] for r in doc["map_cost"]] == [150]
+    row = doc["map_cost"][0]
+    assert row["ratio"] > 0
+    assert abs(row["ratio"] - row["estimated_us_per_step"] / row["known_us_per_step"]) <= 1e-12 * row["ratio"]
+    assert doc["map_recompute"]["ms_median"] > 0

@@ -237,11 +237,9 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
         out = adv.outputs[("nipf", "rigid")][0]
         for j in range(snap.shape[0]):
             walls, w = snap[j, :, 4], snap[j, :, 2]
-            keep = w > 0
-            walls, w = walls[keep], w[keep]
+            bound = (walls.max() - walls.min()) / K.N_BINS + 1e-15
             order = np.argsort(walls)
             cum = np.cumsum(w[order]) / w.sum()
-            bound = (walls.max() - walls.min()) / K.N_BINS + 1e-15
             for q, name in zip(K.MAP_QUANTILES, ("q05", "q25", "q50", "q75", "q95"), strict=True):
                 exact = walls[order][np.searchsorted(cum, q)]
                 assert abs(out[j, pf.out_fields.index(f"wall_{name}")] - exact) <= bound
