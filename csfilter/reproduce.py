@@ -21,6 +21,17 @@ difference or a ratio of means, all trials seeing the same sensor data across fi
 threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
 the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
 marginal when some passing check is not robust.
+
+Beyond the paper, the mapping experiments (:data:`MAP_SPECS`) estimate the wall as the paper's
+C-SLAM framing asks: every filter starts from a prior guessed 3 mm too far (± 5 mm), with a
+correct model, the naive augmented filter, a biased sensor, and a compliant wall with the filters'
+K wrong or K and C estimated. Each gets a figure of the wall's posterior over time with the
+truth, a figure of its error against its interval, a verdict per filter ("maps well",
+"accurate, overconfident", "wrong wall") and checkable claims (:data:`MAP_CLAIMS`), reported
+apart from the paper's. Their thresholds follow from their meaning (the convergence width, the
+nominal coverage less the binomial spread of 30 trials), but unlike the paper's claims, which
+filters they name was written after exploratory runs of this engine: they record what it does,
+so that a change that breaks it shows.
 """
 
 from __future__ import annotations
@@ -40,8 +51,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
-from .metrics import METRICS, summarize
-from .params import FILTER_NAMES, MODEL_NAMES, RunConfig
+from .metrics import MAP_METRICS, METRICS, summarize
+from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
 from .runner import RunResult, Session
 from .scenario import simulate
 from .style import COLORS, LABELS
@@ -49,16 +60,21 @@ from .style import COLORS, LABELS
 __all__ = [
     "CLAIMS",
     "DERIVED",
+    "MAP_CLAIMS",
+    "MAP_SPECS",
     "SWEEPS",
     "THRESHOLDS",
     "Check",
     "Claim",
     "Experiment",
+    "MapSpec",
     "Report",
     "SweepSpec",
     "add_parser",
     "evaluate_claim",
     "main",
+    "map_config",
+    "map_verdict",
     "reproduce",
     "run_experiment",
 ]
@@ -90,6 +106,13 @@ THRESHOLDS: dict[str, tuple[float, str]] = {
     "few_fraction": (0.1, "× N: at most this many distinct particles is 'collapsed to few particles'"),
     "slight_brier": (0.05, "a Brier-score difference at most this large is 'slightly better' / 'not very different'"),
     "trend_rho": (-0.9, "Spearman ρ of the mean against the swept value at most this for 'decreases with'"),
+    "map_error": (0.001, "m: a mean wall error at the end at most this (the convergence width) is 'accurate'"),
+    "map_coverage": (0.8, "fraction of trials whose 90 % interval holds the true wall at the end for an 'honest' "
+                     "interval (nominal 0.9; 0.8 allows the binomial spread of 30 trials, ±0.055, twice)"),
+    "map_converged": (0.8, "fraction of trials in which the map converges (90 % interval narrower than the width "
+                      "and holding the truth) for 'converges'"),
+    "collapse_coverage": (0.5, "a 90 % interval holding the truth in fewer than this fraction of trials has "
+                          "'collapsed' or is 'biased beyond its interval'"),
 }
 
 
@@ -105,16 +128,19 @@ DERIVED: dict[str, tuple[str, str]] = {
     "acceptable": ("", "acceptable prediction: near onset, post conf. ≥ 0.8 (fraction)"),
     "tv_confidence": ("", "total variation of the contact confidence over the run, Σ|Δc|"),
     "distinct_at_onset": ("", "distinct particle states just before the true onset"),
+    "wall_converged": ("", "map converged after the onset (fraction of trials)"),
 }
 # Display scale and unit per metric (SI → readable).
 _DISPLAY: dict[str, tuple[float, str]] = {
     "rmse_pos_pre": (1e3, "mm"), "rmse_pos": (1e3, "mm"), "rmse_obs": (1e3, "mm"), "rmse_vel_pre": (1e3, "mm/s"),
     "detection_delay": (1e3, "ms"), "false_alarm_lead": (1e3, "ms"),
+    "wall_error": (1e3, "mm"), "wall_std": (1e3, "mm"), "wall_width90": (1e3, "mm"), "wall_rmse_post": (1e3, "mm"),
+    "wall_converge_time": (1e3, "ms"),
 }
 
 
 def _metric_label(m: str) -> str:
-    return (DERIVED.get(m) or METRICS.get(m) or ("", m))[1]
+    return (DERIVED.get(m) or METRICS.get(m) or MAP_METRICS.get(m) or ("", m))[1]
 
 
 def _fmt(value: float | None, metric: str) -> str:
@@ -189,6 +215,9 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
             d["tv_confidence"] = np.abs(np.diff(conf, axis=1)).sum(axis=1)
         if name_fm in distinct:
             d["distinct_at_onset"] = distinct[name_fm]
+        if "wall_converge_time" in d:
+            d["wall_converged"] = np.where(np.isnan(d["wall_error"]), np.nan,
+                                           np.isfinite(d["wall_converge_time"]).astype(np.float64))
         per[name_fm] = d
     if result.kalman_metrics is not None:
         per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
@@ -542,6 +571,116 @@ CLAIMS: tuple[Claim, ...] = (
 )
 
 
+# --------------------------------------------------------------------------- mapping (not in the paper)
+@dataclass(frozen=True)
+class MapSpec:
+    """One mapping experiment: every filter estimates the wall (prior: MAP_PRIOR_OFFSET too far,
+    MAP_PRIOR_STD) on ``preset`` with ``params``, with the contact models ``models``."""
+
+    name: str
+    label: str
+    preset: str
+    params: Mapping[str, Any]
+    models: tuple[str, ...]
+    why: str
+
+
+MAP_PRIOR_OFFSET = 0.003  # m: the guessed wall is 3 mm beyond the true one …
+MAP_PRIOR_STD = 0.005  # m: … with 5 mm uncertainty
+_COMPLIANT_WALL = {"truth_model": "compliant", "truth_stiffness": Params().truth_stiffness,
+                   "truth_damping": Params().truth_damping}
+_KC = {"stiffness_prior": "uniform", "stiffness_prior_lo": 1e4, "stiffness_prior_hi": 3e5,
+       "damping_prior": "uniform", "damping_prior_lo": 0.0, "damping_prior_hi": 1000.0}
+MAP_SPECS: tuple[MapSpec, ...] = (
+    MapSpec("map_virtual", "correct model: rigid wall, zero-mean F/T noise", V, {}, MODEL_NAMES,
+            "The rigid filters' model is the world's: the map should be accurate and its intervals honest."),
+    MapSpec("map_naive", "naive augmented filter (walls only copied)", V, {"map_method": "naive"}, MODEL_NAMES,
+            "The same world without any move of the walls after resampling: the degeneracy the remedy prevents."),
+    MapSpec("map_bias", "biased F/T sensor (+1 N), rigid wall", V, {"ft_bias": 1.0}, MODEL_NAMES,
+            "The physical experiment's failure mode alone: filters that cannot absorb the bias drift before contact."),
+    MapSpec("map_compliance", "compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m known", V, _COMPLIANT_WALL,
+            MODEL_NAMES, "Compliance alone, with the compliant filters' stiffness ten times too soft."),
+    MapSpec("map_compliance_kc", "compliant wall, K and C estimated (uniform priors)", V, {**_COMPLIANT_WALL, **_KC},
+            ("compliant",), "The compliant filters estimate K ∈ [1e4, 3e5] N/m and C ∈ [0, 1000] N·s/m with the wall."),
+    MapSpec("map_compliance_kc_1000", "compliant wall, K and C estimated, 1000 particles", V,
+            {**_COMPLIANT_WALL, **_KC, "particles": 1000}, ("compliant",),
+            "As above with 1000 particles: whether the intervals' calibration is a matter of particle count."),
+)
+
+
+def map_config(spec: MapSpec, trials: int, seed: int) -> RunConfig:
+    """The run config of one mapping experiment: every filter, the wall estimated, no Kalman."""
+    wall = float(spec.params.get("wall", Params.from_dict(PRESETS[spec.preset]).wall))
+    params = {"wall_prior_mean": wall + MAP_PRIOR_OFFSET, "wall_prior_std": MAP_PRIOR_STD, **spec.params}
+    return RunConfig.from_dict({"preset": spec.preset, "params": params, "trials": trials, "seed": seed,
+                                "traces": "summary", "filters": list(FILTER_NAMES), "models": list(spec.models),
+                                "kalman": False, "wall": "estimated"})
+
+
+def map_verdict(per_trial: Mapping[str, F64]) -> str:
+    """``maps well`` (mean error ≤ map_error and 90 % coverage ≥ map_coverage), ``accurate,
+    overconfident`` (the error but not the coverage) or ``wrong wall``."""
+    err = float(np.nanmean(per_trial["wall_error"]))
+    cover = float(np.nanmean(per_trial["wall_cover90"]))
+    if err <= _thr("map_error"):
+        return "maps well" if cover >= _thr("map_coverage") else "accurate, overconfident"
+    return "wrong wall"
+
+
+_MAP_METRICS = ("wall_error", "wall_std", "wall_cover50", "wall_cover90", "wall_converged", "wall_converge_time",
+                "final_unique")
+MAP_CLAIMS: tuple[Claim, ...] = (
+    Claim(
+        "M1", "map", "With a correct model the wall is estimated accurately and with an honest uncertainty.",
+        f"Correct model (rigid wall, zero-mean noise): SIR, NIPF and FSPF with the rigid model end with a mean "
+        f"wall error ≤ {1e3 * _thr('map_error'):g} mm, their 90 % interval holds the truth in ≥ "
+        f"{_thr('map_coverage'):g} of the trials and the map converges in ≥ {_thr('map_converged'):g}.",
+        _MAP_METRICS, tuple(f"{f}/rigid" for f in FILTER_NAMES), ("map_virtual",),
+        tuple(c for f in ("sir", "nipf", "fspf") for c in (
+            _m("wall_error", f"{f}/rigid", "<=", _thr("map_error"), "map_virtual"),
+            _m("wall_cover90", f"{f}/rigid", ">=", _thr("map_coverage"), "map_virtual"),
+            _m("wall_converged", f"{f}/rigid", ">=", _thr("map_converged"), "map_virtual"))),
+    ),
+    Claim(
+        "M2", "map", "A static parameter only copied by resampling degenerates (the naive augmented filter).",
+        f"Naive filter, correct model: NIPF/rigid ends with at most {_thr('few_fraction'):g}·N distinct walls and its "
+        f"90 % interval holds the truth in fewer than {_thr('collapse_coverage'):g} of the trials.",
+        _MAP_METRICS, ("nipf/rigid", "fspf/rigid"), ("map_naive",),
+        (_m("final_unique", "nipf/rigid", "<=", _thr("few_fraction"), "map_naive", per="particles"),
+         _m("wall_cover90", "nipf/rigid", "<", _thr("collapse_coverage"), "map_naive")),
+    ),
+    Claim(
+        "M3", "map", "Under a biased F/T sensor, the filters that keep tracking the palm still map the wall; the "
+        "ones that drift put it in the wrong place.",
+        f"Biased sensor (+1 N), rigid wall: NSPF and PJPF (rigid) end within {1e3 * _thr('map_error'):g} mm of the "
+        "true wall; SIR, NIPF and FSPF (rigid, σ_ε = 0.5 N) do not.",
+        _MAP_METRICS, ALL_PAIRS, ("map_bias",),
+        tuple(_m("wall_error", f"{f}/rigid", "<=", _thr("map_error"), "map_bias") for f in ("nspf", "pjpf"))
+        + tuple(_m("wall_error", f"{f}/rigid", ">", _thr("map_error"), "map_bias") for f in ("sir", "nipf", "fspf")),
+    ),
+    Claim(
+        "M4", "map", "A wrong known stiffness biases the compliant filters' wall beyond their own uncertainty.",
+        f"Compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m: every compliant filter's 90 % interval holds the "
+        f"true wall in fewer than {_thr('collapse_coverage'):g} of the trials.",
+        _MAP_METRICS, tuple(f"{f}/compliant" for f in FILTER_NAMES), ("map_compliance",),
+        tuple(_m("wall_cover90", f"{f}/compliant", "<", _thr("collapse_coverage"), "map_compliance")
+              for f in FILTER_NAMES),
+    ),
+    Claim(
+        "M5", "map", "Estimating K and C with the wall makes the compliant map accurate, and with enough particles "
+        "honest.",
+        f"Compliant wall, K and C estimated: NIPF/compliant ends within {1e3 * _thr('map_error'):g} mm with 150 "
+        f"particles, and with 1000 particles its 90 % interval holds the truth in ≥ {_thr('map_coverage'):g} of "
+        "the trials.",
+        (*_MAP_METRICS, "stiffness_error", "stiffness_cover90"), tuple(f"{f}/compliant" for f in FILTER_NAMES),
+        ("map_compliance_kc", "map_compliance_kc_1000"),
+        (_m("wall_error", "nipf/compliant", "<=", _thr("map_error"), "map_compliance_kc"),
+         _m("wall_error", "nipf/compliant", "<=", _thr("map_error"), "map_compliance_kc_1000"),
+         _m("wall_cover90", "nipf/compliant", ">=", _thr("map_coverage"), "map_compliance_kc_1000")),
+    ),
+)
+
+
 _OPS: dict[str, Callable[[float, float], bool]] = {
     ">=": lambda a, b: a >= b, "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, "<": lambda a, b: a < b,
 }
@@ -669,7 +808,8 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
     verdict = "holds" if holds and not marginal else ("holds (marginal)" if holds else "does not hold")
     return {
         "id": claim.id, "figure": claim.figure, "statement": claim.statement, "reading": claim.reading,
-        "metrics": {m: {"unit": (DERIVED.get(m) or METRICS.get(m) or ("", m))[0], "label": _metric_label(m)} for m in claim.metrics},
+        "metrics": {m: {"unit": (DERIVED.get(m) or METRICS.get(m) or MAP_METRICS.get(m) or ("", m))[0],
+                        "label": _metric_label(m)} for m in claim.metrics},
         "experiments": list(claim.experiments), "checks": checks, "values": values, "holds": holds,
         "marginal": marginal, "verdict": verdict, "failed_checks": [_failed_text(c) for c in checks if not c["passed"]],
         "sweeps": list(claim.sweeps),
@@ -705,6 +845,9 @@ class Report:
     engine_time_s: float
     particle_steps: float
     files: list[str] = field(default_factory=list)
+    map_experiments: dict[str, Experiment] = field(default_factory=dict)
+    map_claims: list[dict[str, Any]] = field(default_factory=list)
+    map_rows: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _particle_steps(exp: Experiment) -> float:
@@ -734,6 +877,10 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     grid = run_grid(GRID, trials, seed)
     say(f"  grid {GRID.name} ({len(GRID.x_values)} × {len(GRID.y_values)} values, {', '.join(GRID.filters)}): "
         f"{time.perf_counter() - ts:.1f} s")
+    maps: dict[str, Experiment] = {}
+    for mspec in MAP_SPECS:
+        maps[mspec.name] = run_experiment(mspec.name, map_config(mspec, trials, seed), count_distinct=False)
+        say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     claims = [evaluate_claim(c, exps, sweeps, seed=seed) for c in CLAIMS]
     by_id = {c.id: c for c in CLAIMS}
     sweep_claims: dict[str, dict[str, list[bool]]] = {}
@@ -744,10 +891,14 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
                   for run in sw.runs]
             for cid in spec.claims
         }
-    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row)]
+    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row),
+             *maps.values()]
     engine = sum(e.result.elapsed_s for e in every)
     psteps = sum(_particle_steps(e) for e in every)
     report = Report(out, trials, seed, quick, exps, sweeps, grid, claims, sweep_claims, [], None, 0.0, engine, psteps)
+    report.map_experiments = maps
+    report.map_claims = [evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS]
+    report.map_rows = _map_rows(maps)
     say("  writing figures …")
     _write_figures(report, png)
     report.wall_time_s = time.perf_counter() - t0
@@ -768,6 +919,41 @@ _FIGS = (
     ("fig8_confidence_physical_like_compliant", "Fig. 8",
      "Contact confidence, physical-like experiment, compliant model", P, "compliant"),
 )
+
+
+def _map_rows(maps: Mapping[str, Experiment]) -> list[dict[str, Any]]:
+    """One row per mapping experiment and filter/model: the summary and the verdict."""
+    labels = {s.name: s.label for s in MAP_SPECS}
+    rows = []
+    for name, e in maps.items():
+        for pair, d in e.per_trial.items():
+            conv = d["wall_converge_time"]
+            rows.append({
+                "experiment": name, "label": labels[name], "pair": pair, "particles": e.config.params.particles,
+                "wall_error": float(np.nanmean(d["wall_error"])), "wall_std": float(np.nanmean(d["wall_std"])),
+                "wall_cover50": float(np.nanmean(d["wall_cover50"])), "wall_cover90": float(np.nanmean(d["wall_cover90"])),
+                "wall_converged": float(np.nanmean(d["wall_converged"])),
+                "wall_converge_time_median": float(np.nanmedian(conv)) if np.isfinite(conv).any() else None,
+                "final_unique": float(np.mean(d["final_unique"])),
+                "stiffness_cover90": float(np.nanmean(d["stiffness_cover90"])) if "stiffness_cover90" in d else None,
+                "verdict": map_verdict(d),
+            })
+    return rows
+
+
+def map_summary(rows: list[dict[str, Any]]) -> list[str]:
+    """Sentences: which filters map well, per mapping experiment."""
+    out = []
+    for spec in MAP_SPECS:
+        sub = [r for r in rows if r["experiment"] == spec.name]
+        if not sub:
+            continue
+        by: dict[str, list[str]] = {}
+        for r in sub:
+            by.setdefault(r["verdict"], []).append(r["pair"])
+        parts = [f"{v}: {', '.join(by[v])}" for v in ("maps well", "accurate, overconfident", "wrong wall") if v in by]
+        out.append(f"{spec.label} — " + "; ".join(parts))
+    return out
 
 
 def _sweep_table(sw: Sweep) -> dict[str, dict[str, list[dict[str, float | int | None]]]]:
@@ -827,6 +1013,34 @@ def _write_figures(report: Report, png: bool) -> None:
     F.write_figure(fig, report.out / f"{stem}.html")
     report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "grid", "title": "NIPF and FSPF: "
                            "σ_ε against the F/T bias", "experiment": g.spec.preset, "model": "rigid"})
+    for mspec in MAP_SPECS:
+        e = report.map_experiments.get(mspec.name)
+        if e is None:
+            continue
+        for stem, fig, kind in (
+            (f"fig_{mspec.name}", F.map_figure(e.result, f"Wall posterior over time: {mspec.label}"), "posterior"),
+            (f"fig_{mspec.name}_error",
+             F.map_error_figure(e.result, f"Map error against its interval: {mspec.label}"), "error"),
+        ):
+            figs.append(fig)
+            paths.append(report.out / f"{stem}.png")
+            F.write_figure(fig, report.out / f"{stem}.html")
+            report.figures.append({"file": f"{stem}.html", "png": None, "paper_figure": "map",
+                                   "title": f"{'Wall posterior' if kind == 'posterior' else 'Map error'}: "
+                                            f"{mspec.label}", "experiment": mspec.name, "model": None})
+    if report.map_rows:
+        labels = {s.name: s.label for s in MAP_SPECS}
+        rows = [(labels[r["experiment"]], r["pair"], r["wall_cover50"], r["wall_cover90"], r["wall_error"])
+                for r in report.map_rows]
+        fig = F.map_summary_figure(rows, "Coverage of the wall's 50 % and 90 % intervals at the end",
+                                   f"{report.trials} trials per experiment, seed {report.seed}; dashed: the "
+                                   "nominal 0.5 and 0.9; hover for the mean error")
+        figs.append(fig)
+        paths.append(report.out / "fig_map_coverage.png")
+        F.write_figure(fig, report.out / "fig_map_coverage.html")
+        report.figures.append({"file": "fig_map_coverage.html", "png": None, "paper_figure": "map",
+                               "title": "Coverage of the wall's intervals, every mapping experiment",
+                               "experiment": None, "model": None})
     if png:
         note = F.write_pngs(figs, paths)
         report.png_note = note
@@ -890,6 +1104,12 @@ def _write_data(report: Report) -> None:
     _write_json(out / "results" / f"grid_{g.spec.name}.json",
                 {"x_param": g.spec.x_param, "x_values": list(g.spec.x_values), "y_param": g.spec.y_param,
                  "y_values": list(g.spec.y_values), "runs": [[_result_doc(r) for r in row] for row in g.runs]})
+    cfg_doc["map_experiments"] = {}
+    for name, e in report.map_experiments.items():
+        d = e.config.to_dict()
+        cfg_doc["map_experiments"][name] = d
+        _write_json(out / "configs" / f"{name}.json", d)
+        _write_json(out / "results" / f"{name}.json", _result_doc(e))
     _write_json(out / "config.json", cfg_doc)
     claims_doc = {
         "csfilter_version": __version__, "trials": report.trials, "seed": report.seed, "quick": report.quick,
@@ -920,6 +1140,10 @@ def _write_data(report: Report) -> None:
                  "why": g.spec.why, "layout": "metric → filter/model → [y][x] summary",
                  "metrics": {m: _grid_table(g, m) for m in ("rmse_pos_pre", "acceptable", "false_alarm", "post_confidence")}},
         "figures": report.figures, "png_note": report.png_note,
+        "map_claims": report.map_claims,
+        "map_summary": {"rows": report.map_rows, "sentences": map_summary(report.map_rows),
+                        "prior": {"offset_m": MAP_PRIOR_OFFSET, "std_m": MAP_PRIOR_STD},
+                        "experiments": {s.name: {"label": s.label, "why": s.why} for s in MAP_SPECS}},
     }
     _write_json(out / "claims.json", claims_doc)
     report.files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
@@ -1041,12 +1265,45 @@ def _write_markdown(report: Report) -> None:
             for y, grid_row in zip(g.spec.y_values, grid_cells, strict=True):
                 lines.append(f"| {y:g} | " + " | ".join(_fmt(c["mean"], metric) for c in grid_row) + " |")  # type: ignore[arg-type]
             lines.append("")
+    lines += _map_markdown(report)
     lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
     lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]
     lines += ["", "## Derived metrics", ""]
     lines += [f"- `{k}`: {lab}" for k, (_, lab) in DERIVED.items()]
     lines += ["", f"PNG: {report.png_note or 'written next to each HTML figure'}", ""]
     (report.out / "claims.md").write_text("\n".join(lines))
+
+
+def _map_markdown(report: Report) -> list[str]:
+    if not report.map_rows:
+        return []
+    lines = ["## Mapping: the wall estimated (not in the paper)", "",
+             f"Every filter estimates the wall from a prior {1e3 * MAP_PRIOR_OFFSET:g} mm too far "
+             f"(± {1e3 * MAP_PRIOR_STD:g} mm). Verdict: *maps well* = mean error ≤ {1e3 * _thr('map_error'):g} mm "
+             f"and the 90 % interval holds the truth at the end in ≥ {_thr('map_coverage'):g} of the trials; "
+             "*accurate, overconfident* = the error but not the coverage; *wrong wall* otherwise. The thresholds "
+             "follow from their meaning; which filters the claims below name was written after exploratory runs of "
+             "this engine (they record what it does), unlike the paper's claims above.", ""]
+    lines += [f"- {sentence}" for sentence in map_summary(report.map_rows)]
+    lines += ["", "| experiment | filter/model | N | mean error | mean std | 50 % coverage | 90 % coverage | "
+              "converged (median time) | distinct lineages | verdict |", "| --- |" + " --- |" * 9]
+    for r in report.map_rows:
+        conv = r["wall_converge_time_median"]
+        lines.append(f"| {r['experiment']} | {r['pair']} | {r['particles']} | {_fmt(r['wall_error'], 'wall_error')} | "
+                     f"{_fmt(r['wall_std'], 'wall_std')} | {r['wall_cover50']:.2f} | {r['wall_cover90']:.2f} | "
+                     f"{r['wall_converged']:.2f} ({_fmt(conv, 'wall_converge_time')}) | {r['final_unique']:.1f} | "
+                     f"{r['verdict']} |")
+    lines += ["", "### Mapping claims", ""]
+    for c in report.map_claims:
+        lines += [f"#### {c['id']}: {c['verdict']}", "", f"> {c['statement']}", "", f"Read as: {c['reading']}", "",
+                  "| | check | value | 95 % CI | trials |", "| --- | --- | --- | --- | --- |"]
+        lines += [_check_line(ch) for ch in c["checks"]]
+        lines.append("")
+    for spec in MAP_SPECS:
+        lines += [f"- `{spec.name}`: {spec.label}. {spec.why} Figures: `fig_{spec.name}.html`, "
+                  f"`fig_{spec.name}_error.html`."]
+    lines.append("")
+    return lines
 
 
 _CSS = """
@@ -1114,12 +1371,38 @@ results were seen); “marginal” when its bootstrap 95 % interval crosses the 
 in <a href="claims.md">claims.md</a>.</p>
 <table><tr><th>id</th><th>figure</th><th>the paper says</th><th>checked as</th><th>verdict</th><th>failing checks</th></tr>
 {''.join(rows)}</table>
+{_map_index(report)}
 <h2>Figures</h2><div class="grid">{''.join(cards)}</div>
 <p class="small">PNG: {e(report.png_note or 'rendered with kaleido')}</p>
 <h2>Parameter sweeps</h2>{''.join(sweeps)}
 </body></html>
 """
     (report.out / "index.html").write_text(page)
+
+
+def _map_index(report: Report) -> str:
+    if not report.map_rows:
+        return ""
+    e = html.escape
+    claims = "".join(
+        f'<tr><td>{e(c["id"])}</td><td>{e(c["statement"])}</td><td>{e(c["reading"])}</td>'
+        f'<td class="{_verdict_class(c["verdict"])}">{e(c["verdict"])}</td>'
+        f'<td class="small">{"<br>".join(e(f) for f in c["failed_checks"][:4]) or "–"}</td></tr>'
+        for c in report.map_claims)
+    rows = "".join(
+        f"<tr><td>{e(r['experiment'])}</td><td>{e(r['pair'])}</td><td>{r['particles']}</td>"
+        f"<td>{e(_fmt(r['wall_error'], 'wall_error'))}</td><td>{r['wall_cover50']:.2f}</td>"
+        f"<td>{r['wall_cover90']:.2f}</td><td>{r['wall_converged']:.2f}</td>"
+        f'<td class="{"holds" if r["verdict"] == "maps well" else ("marginal" if r["verdict"].startswith("accurate") else "fails")}">'
+        f"{e(r['verdict'])}</td></tr>"
+        for r in report.map_rows)
+    sentences = "".join(f"<li>{e(x)}</li>" for x in map_summary(report.map_rows))
+    return (f"<h2>Mapping: the wall estimated (not in the paper)</h2><p class=\"small\">Prior "
+            f"{1e3 * MAP_PRIOR_OFFSET:g} mm too far, ± {1e3 * MAP_PRIOR_STD:g} mm. Figures: "
+            "<code>fig_map_*.html</code>; details in <a href=\"claims.md\">claims.md</a>.</p><ul>" + sentences
+            + "</ul><table><tr><th>id</th><th>finding</th><th>checked as</th><th>verdict</th><th>failing checks</th>"
+            f"</tr>{claims}</table><table><tr><th>experiment</th><th>filter/model</th><th>N</th><th>mean error</th>"
+            "<th>50 % coverage</th><th>90 % coverage</th><th>converged</th><th>verdict</th></tr>" + rows + "</table>")
 
 
 # --------------------------------------------------------------------------- CLI
@@ -1158,6 +1441,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")
     n_hold = sum(c["holds"] for c in report.claims)
     print(f"{n_hold} of {len(report.claims)} claims hold. {report.png_note or 'PNGs written.'}")
+    print("Mapping (the wall estimated; not in the paper):")
+    for c in report.map_claims:
+        print(f"  {c['id']:<{width}}  {'map':<10} {c['verdict']:<17} {c['reading'][:90]}")
+    for sentence in map_summary(report.map_rows):
+        print(f"  - {sentence}")
     print(f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
           f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
           f"Open {report.out / 'index.html'}")

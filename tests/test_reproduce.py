@@ -19,7 +19,7 @@ from needs import missing
 
 from csfilter import RunConfig, run
 from csfilter.cli import main as cli_main
-from csfilter.reproduce import CLAIMS, Check, Claim, Experiment, evaluate_claim
+from csfilter.reproduce import CLAIMS, MAP_CLAIMS, MAP_SPECS, Check, Claim, Experiment, evaluate_claim, map_verdict
 
 TRIALS = 8
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -105,7 +105,7 @@ def test_sir_alarms_early_under_bias(out: Path) -> None:
 
 def test_numbers_are_reproducible_from_the_written_config(out: Path) -> None:
     # The config written next to the results reruns to bit-identical per-trial metrics.
-    for exp in ("virtual", "physical_like"):
+    for exp in ("virtual", "physical_like", "map_virtual"):
         cfg = RunConfig.from_dict(_load(out, f"configs/{exp}.json")).replace(traces="none")
         res = run(cfg)
         saved = _load(out, f"results/{exp}.json")["per_trial"]
@@ -113,6 +113,48 @@ def test_numbers_are_reproducible_from_the_written_config(out: Path) -> None:
             for name, values in metrics.items():
                 expect = [np.nan if x is None else x for x in saved[f"{f}/{m}"][name]]
                 np.testing.assert_array_equal(values, np.array(expect, float), err_msg=f"{exp} {f}/{m} {name}")
+
+
+# --------------------------------------------------------------------------- mapping
+def test_the_naive_filter_collapses_and_every_verdict_follows_from_the_written_metrics(out: Path) -> None:
+    # The naive filter only copies walls: after the contact its walls are a handful of copies (its
+    # posterior std is 0 in most trials), so its interval misses the truth in nearly every trial —
+    # an effect far larger than the spread of 8 trials.
+    doc = _load(out, "claims.json")
+    claims = {c["id"]: c for c in doc["map_claims"]}
+    assert list(claims) == [c.id for c in MAP_CLAIMS]
+    assert claims["M2"]["holds"], claims["M2"]["failed_checks"]
+    rows = doc["map_summary"]["rows"]
+    assert {r["experiment"] for r in rows} == {s.name for s in MAP_SPECS}
+    for r in rows:
+        per = _load(out, f"results/{r['experiment']}.json")["per_trial"][r["pair"]]
+        arrays = {k: np.array([np.nan if x is None else x for x in v], float) for k, v in per.items()}
+        assert r["verdict"] == map_verdict(arrays), r
+        assert r["wall_cover90"] == pytest.approx(np.nanmean(arrays["wall_cover90"]))
+    assert doc["map_summary"]["sentences"] and all(" — " in x for x in doc["map_summary"]["sentences"])
+    text = (out / "claims.md").read_text(encoding="utf-8")
+    assert "## Mapping: the wall estimated (not in the paper)" in text and text.count("#### M") == len(MAP_CLAIMS)
+
+
+def test_the_map_figure_draws_the_computed_posterior() -> None:
+    # drawn == sent: every panel's bands and median are the result's own per-step quantiles (mm),
+    # the horizontal line is the true wall.
+    from csfilter.figures import map_figure
+    from csfilter.reproduce import map_config
+
+    spec = MAP_SPECS[0]
+    cfg = map_config(spec, 2, 0).replace(filters=["nipf", "fspf"], params={"steps": 200})
+    res = run(cfg)
+    fig = map_figure(res, "t")
+    panels = [(f, m) for f in ("nipf", "fspf") for m in ("rigid", "compliant")]
+    medians = [t for t in fig.data if t.name == "median (trial 0)"]
+    assert len(medians) == len(panels)
+    for (f, m), trace in zip(panels, medians, strict=True):
+        np.testing.assert_array_equal(trace.y, res.trace(f"{f}/{m}", "wall_q50") * 1e3)
+    lows = [t for t in fig.data if t.name == "90 % interval (trial 0)"]
+    np.testing.assert_array_equal(lows[0].y, res.trace("nipf/rigid", "wall_q05") * 1e3)
+    walls = [s for s in fig.layout.shapes if s.y0 == s.y1]
+    assert walls and all(s.y0 == pytest.approx(cfg.params.wall * 1e3) for s in walls)
 
 
 # --------------------------------------------------------------------------- the output folder
