@@ -12,9 +12,9 @@ Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run
 __version__ = "0.1.0"
 
 from .dynamics import compliant_step, in_contact, rigid_step
-from .filters import OUT_FIELDS, VARIANTS, ParticleFilter, Variant
+from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
 from .kalman import KALMAN_FIELDS, KalmanFilter
-from .metrics import METRICS, MetricAccumulator, summarize
+from .metrics import MAP_METRICS, METRICS, MetricAccumulator, summarize
 from .params import (
     FILTER_NAMES,
     MODEL_NAMES,
@@ -33,6 +33,8 @@ from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryS
 __all__ = [
     "FILTER_NAMES",
     "KALMAN_FIELDS",
+    "MAP_FIELDS",
+    "MAP_METRICS",
     "METRICS",
     "MODEL_NAMES",
     "OUT_FIELDS",

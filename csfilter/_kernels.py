@@ -707,6 +707,8 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
     do_snap = snap.shape[0] > 0
     log_n = math.log(n)
     shift = 0.0  # pending normalisation of logw
+    log_norm_o = math.log(cfg[SIG_O] * _SQRT_2PI)
+    log_norm_in = math.log(cfg[SIG_IN] * _SQRT_2PI) if force_state else 0.0
     qlo = np.zeros(N_MAP)
     qhi = np.zeros(N_MAP)
     if mapped:
@@ -763,11 +765,7 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
         resample = ess < cfg[ESS_FRAC] * n
         o_ = out[tr, s]
         # the increments leave out the Gaussian densities' constants: add them back
-        log_ev = top + math.log(sw) if reset == 0.0 else -np.inf
-        if o == o:
-            log_ev -= math.log(cfg[SIG_O] * _SQRT_2PI)
-        if force_state:
-            log_ev -= math.log(cfg[SIG_IN] * _SQRT_2PI)
+        log_ev = top + math.log(sw) - (log_norm_o if o == o else 0.0) - log_norm_in if reset == 0.0 else -np.inf
         o_[N_OUT] = log_ev
         if mapped:
             _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA, qlo, qhi)

@@ -341,8 +341,7 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
         known, mapped = (float(np.median(t)) for t in times)
         report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": plan.repeats,
                                 "known_us_per_step": known * 1e6, "estimated_us_per_step": mapped * 1e6,
-                                "ratio": mapped / known,
-                                "ratio_of_minima": min(times[1]) / min(times[0])})
+                                "ratio": mapped / known})
     cfg = RunConfig.from_dict({"wall": "estimated", "params": {"steps": plan.recompute_steps}})
     Session(cfg).run()  # warm-up
     reps = [_time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
@@ -544,7 +543,7 @@ def _print_report(plan: Plan, report: Report) -> None:
     for row in report.map_cost:
         _say(f"Wall estimated vs known (NIPF, rigid, resample–move) at {_n(row['particles'])} particles: "
              f"{_fmt_us(row['estimated_us_per_step'])} vs {_fmt_us(row['known_us_per_step'])} µs/step = "
-             f"{row['ratio']:.2f}× (ratio of the fastest repeats {row['ratio_of_minima']:.2f}×)")
+             f"{row['ratio']:.2f}× (medians of {row['repeats']} interleaved repeats)")
     mem = report.memory
     rss = f", resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB" if "rss_growth_bytes" in mem else ""
     ref = (f"; numpy reference peak {mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB"
