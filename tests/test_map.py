@@ -312,3 +312,43 @@ def test_map_metrics_from_known_outputs() -> None:
     np.testing.assert_allclose(res["wall_cover90_post"], [1.0, 0.75])
     np.testing.assert_allclose(res["wall_error"], [0.0, 0.03])
     np.testing.assert_allclose(res["wall_width90"], [0.06, 0.04])
+
+
+def _outputs(cfg: RunConfig, block: int) -> dict[tuple[str, str], np.ndarray]:
+    session = Session(cfg, traces="none")
+    outs: dict[tuple[str, str], list[np.ndarray]] = {p: [] for p in session.filters}
+    while not session.done:
+        adv = session.advance(block, snapshot=True)
+        for p in session.filters:
+            snap = adv.snapshots[p]
+            outs[p].append(np.concatenate([adv.outputs[p], snap.reshape(*snap.shape[:2], -1)], axis=2))
+    return {p: np.concatenate(v, axis=1) for p, v in outs.items()}
+
+
+@pytest.mark.parametrize("method", ["resample-move", "liu-west", "naive"])
+def test_an_estimated_wall_gives_the_same_bits_in_any_blocks(method: str) -> None:
+    """The live dashboard steps one row at a time, a batch in blocks: every per-step output and
+    snapshot (each particle's wall, K, C included) must agree to the bit, as for a known wall."""
+    cfg = RunConfig.from_dict({"wall": "estimated", "trials": 2, "seed": 3, "kalman": False, "traces": "none",
+                               "params": {**BASE, "steps": 130, "particles": 60, "map_method": method,
+                                          "stiffness_prior": "uniform", "damping_prior": "normal"}})
+    one = _outputs(cfg, 1)
+    whole = _outputs(cfg, 130)
+    for pair in one:
+        np.testing.assert_array_equal(one[pair], whole[pair], err_msg=str(pair))
+
+
+def test_an_estimated_wall_is_the_same_alone_in_a_batch_and_on_threads() -> None:
+    p = Params.from_dict({**BASE, "steps": 130, "particles": 400})
+    traj = simulate(p, 6, 2)
+
+    def outputs(ids: list[int], parallel: bool) -> np.ndarray:
+        pf = ParticleFilter("nipf", "compliant", p, seed=2, trial_ids=ids, parallel=parallel, estimate_map=True)
+        pf.initialize(traj.obs[ids, 0], traj.reading[ids, 0])
+        out, _ = pf.step(traj.reading[ids, :-1], traj.obs[ids, 1:])
+        return out
+
+    ids = list(range(6))
+    serial = outputs(ids, False)
+    np.testing.assert_array_equal(serial, outputs(ids, True))
+    np.testing.assert_array_equal(serial[4:5], outputs([4], False))
