@@ -300,26 +300,6 @@ def _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, 
 
 
 @njit(**_OPTS)
-def _move_nspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, False, False, True)
-
-
-@njit(**_OPTS)
-def _move_nspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, False, False, True)
-
-
-@njit(**_OPTS)
-def _move_pjpf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, True, False, True)
-
-
-@njit(**_OPTS)
-def _move_pjpf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, True, False, True)
-
-
-@njit(**_OPTS)
 def _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, True)
 
@@ -333,8 +313,9 @@ def _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, 
 def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
                   compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
-    models × known or estimated map as constants: the compiler drops the other variants' branches
-    and vectorises the loop. Any other combination of flags runs the general loop."""
+    models as constants: the compiler drops the other variants' branches and vectorises the loop.
+    With the map estimated, :func:`_move_variant_map` chooses. Any other combination of flags runs
+    the general loop."""
     if mapped:
         return _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
                                  compliant, input_noise, state_noise, projection, force_state)
@@ -365,7 +346,11 @@ def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw
 @njit(**_OPTS)
 def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
                       compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
-    """The estimated-map half of :func:`_move_variant`."""
+    """The estimated-map half of :func:`_move_variant`. SIR, NIPF and FSPF, whose loops are so light
+    that the general loop's branches cost them a large share of a step, go through wrappers like
+    the known map's; NSPF and PJPF, whose state-noise arithmetic dominates their loop, and any other
+    combination take the general loop: each wrapper is a compilation of its own, and every process
+    compiles all of them."""
     if not (input_noise or state_noise or projection or force_state):
         if compliant:
             return _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
@@ -374,14 +359,6 @@ def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, 
         if compliant:
             return _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
         return _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if state_noise and not (input_noise or projection or force_state):
-        if compliant:
-            return _move_nspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-        return _move_nspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if state_noise and projection and not (input_noise or force_state):
-        if compliant:
-            return _move_pjpf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-        return _move_pjpf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if force_state and not (input_noise or state_noise or projection):
         if compliant:
             return _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
