@@ -31,6 +31,7 @@ machine is shared (the load is printed before and after):
 from __future__ import annotations
 
 import argparse
+import functools
 import gc
 import json
 import math
@@ -320,28 +321,43 @@ class CsfilterMap(P.Csfilter):
 
 
 def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
-    """µs/step with the wall estimated against known at every size (the same steps, interleaved,
-    medians of the repeats), and the full recompute with the wall estimated."""
+    """µs/step with the wall estimated against known at every size, and the full recompute with
+    the wall estimated.
+
+    The cost ratio is the median over at least 9 repeats of the ratio of the two runs timed back
+    to back (in alternating order), so that the load of a shared machine, which drifts between
+    repeats, cancels in each ratio; both run the same steps, long enough to time (a probe of 50
+    steps, or all if fewer, sizes them to about ``min_seconds``)."""
     for n in plan.sizes:
         pr = problem.with_particles(n)
         impls: list[P.Implementation] = [P.Csfilter(pr, 0), CsfilterMap(pr, 0)]
-        probes = [_steps_for(obj, plan, pr.steps) for obj in impls]
-        steps = min(st for st, _, _ in probes)
-        loops = int(max(1, min(200, math.ceil(plan.min_seconds / max(probes[0][2] * steps, 1e-9)))))
-        times: list[list[float]] = [[], []]
+        probe = min(50, pr.steps)
+        for obj in impls:
+            obj.run(probe)  # warm-up (compiles, fills caches)
+        per_step = max(_time_once(functools.partial(obj.run, probe)) / probe for obj in impls)
+        steps = int(min(pr.steps, max(probe, math.ceil(plan.min_seconds / max(per_step, 1e-9)))))
+        loops = int(max(1, min(200, math.ceil(plan.min_seconds / max(per_step * steps, 1e-9)))))
 
-        def repeat(o: P.Implementation, steps: int, loops: int) -> float:
+        def repeat(o: P.Implementation, steps: int = steps, loops: int = loops) -> float:
             t_steps = _time_once(lambda: [o.run(steps) for _ in range(loops)])
             t_init = _time_once(lambda: [o.run(0) for _ in range(loops)])
             return max(t_steps - t_init, 1e-9) / (steps * loops)
 
-        for _ in range(plan.repeats):
-            for k, obj in enumerate(impls):
-                times[k].append(repeat(obj, steps, loops))
-        known, mapped = (float(np.median(t)) for t in times)
-        report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": plan.repeats,
-                                "known_us_per_step": known * 1e6, "estimated_us_per_step": mapped * 1e6,
-                                "ratio": mapped / known})
+        known: list[float] = []
+        mapped: list[float] = []
+        for k in range(max(plan.repeats, 9)):
+            if k % 2:
+                mapped.append(repeat(impls[1]))
+                known.append(repeat(impls[0]))
+            else:
+                known.append(repeat(impls[0]))
+                mapped.append(repeat(impls[1]))
+        ratios = [b / a for a, b in zip(known, mapped, strict=True)]
+        report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": len(ratios),
+                                "known_us_per_step": float(np.median(known)) * 1e6,
+                                "estimated_us_per_step": float(np.median(mapped)) * 1e6,
+                                "ratio": float(np.median(ratios)),
+                                "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])]})
     cfg = RunConfig.from_dict({"wall": "estimated", "params": {"steps": plan.recompute_steps}})
     Session(cfg).run()  # warm-up
     reps = [_time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
@@ -511,8 +527,8 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
     for row in report.map_cost:
         report.targets.append({"target": f"wall estimated ≤ {TARGET_MAP_RATIO:g}× known at {_n(row['particles'])} "
                                          "particles", "met": row["ratio"] <= TARGET_MAP_RATIO,
-                               "figure": f"{row['ratio']:.2f}× ({_fmt_us(row['estimated_us_per_step'])} vs "
-                                         f"{_fmt_us(row['known_us_per_step'])} µs/step)"})
+                               "figure": f"{row['ratio']:.2f}× (median ratio; {_fmt_us(row['estimated_us_per_step'])} "
+                                         f"vs {_fmt_us(row['known_us_per_step'])} µs/step)"})
     if report.map_recompute:
         mrc = report.map_recompute["ms_median"]
         report.targets.append({"target": f"full recompute with the wall estimated < {TARGET_RECOMPUTE_MS:g} ms",
@@ -543,7 +559,8 @@ def _print_report(plan: Plan, report: Report) -> None:
     for row in report.map_cost:
         _say(f"Wall estimated vs known (NIPF, rigid, resample–move) at {_n(row['particles'])} particles: "
              f"{_fmt_us(row['estimated_us_per_step'])} vs {_fmt_us(row['known_us_per_step'])} µs/step = "
-             f"{row['ratio']:.2f}× (medians of {row['repeats']} interleaved repeats)")
+             f"{row['ratio']:.2f}× (median of {row['repeats']} back-to-back ratios; quartiles "
+             f"{row['ratio_p25_p75'][0]:.2f}–{row['ratio_p25_p75'][1]:.2f}×)")
     mem = report.memory
     rss = f", resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB" if "rss_growth_bytes" in mem else ""
     ref = (f"; numpy reference peak {mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB"

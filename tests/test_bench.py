@@ -206,6 +206,6 @@ def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.Mon
     assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory", "wall"}
     assert [r["particles"] for r in doc["map_cost"]] == [150]
     row = doc["map_cost"][0]
-    assert row["ratio"] > 0
-    assert abs(row["ratio"] - row["estimated_us_per_step"] / row["known_us_per_step"]) <= 1e-12 * row["ratio"]
+    assert row["repeats"] >= 9 and row["ratio_p25_p75"][0] <= row["ratio"] <= row["ratio_p25_p75"][1]
+    assert row["estimated_us_per_step"] > 0 and row["known_us_per_step"] > 0
     assert doc["map_recompute"]["ms_median"] > 0
