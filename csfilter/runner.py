@@ -130,12 +130,12 @@ class Session:
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
         self._metrics = {
-            pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold,
+            pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window,
                                     map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
                                     converge_width=p.map_converge_width)
             for pair, pf in self.filters.items()
         }
-        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold)
+        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
         self.traces = config.traces if traces is None else traces
         self._hist: _History | None = None
         self._khist: _History | None = None

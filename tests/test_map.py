@@ -46,7 +46,9 @@ D_MAX = 4.0
 STEPS = 160
 BASE: dict[str, Any] = {"wall": 0.02, "wall_prior_mean": 0.022, "wall_prior_std": 0.003, "steps": STEPS}
 # compliant: the filters' K and C are the true wall's, so the model is right
-COMPLIANT = {"truth_model": "compliant", "truth_stiffness": 1e4, "truth_damping": 198.0}
+# (the true wall's damping is set by its ratio ζ: C = 2ζ√(K·m) = 198 N·s/m, the filters' default C)
+COMPLIANT = {"truth_model": "compliant", "truth_stiffness": 1e4,
+             "truth_damping_ratio": Params().damping / (2.0 * math.sqrt(1e4 * Params().mass))}
 
 
 def _config(model: str, particles: int, method: str = "resample-move", **params: Any) -> RunConfig:
