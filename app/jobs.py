@@ -58,9 +58,9 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
 
-from csfilter.filters import OUT_FIELDS
+from csfilter.filters import estimated_params, out_fields
 from csfilter.kalman import KALMAN_FIELDS
-from csfilter.metrics import KALMAN_METRICS, METRICS
+from csfilter.metrics import KALMAN_METRICS, METRICS, map_metric_names
 from csfilter.params import RunConfig
 from csfilter.runner import SUMMARY_FIELDS
 from csfilter.scenario import Trajectory
@@ -114,8 +114,14 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
     trials = config.trials if trials is None else trials
     pairs = len(config.pairs)
     k = 1 if config.kalman else 0
-    n_out, n_k, n_sum = len(OUT_FIELDS), len(KALMAN_FIELDS), len(SUMMARY_FIELDS)
-    values = (trials + 6) * (pairs * len(METRICS) + k * len(KALMAN_METRICS))  # per_trial + 6-number summaries
+    # an estimated wall adds the map's columns to every filter's per-step output and its metrics
+    fields = out_fields(config.estimates_wall)
+    n_out, n_k = len(fields), len(KALMAN_FIELDS)
+    n_sum = sum(f in SUMMARY_FIELDS for f in fields)
+    n_metrics = pairs * len(METRICS)
+    if config.estimates_wall:
+        n_metrics += sum(len(map_metric_names(estimated_params(p, m))) for _, m in config.pairs)
+    values = (trials + 6) * (n_metrics + k * len(KALMAN_METRICS))  # per_trial + 6-number summaries
     if config.traces != "none":
         per_step = pairs * n_out + k * n_k
         stats = trials > 1 and config.traces == "summary"

@@ -132,6 +132,10 @@ def test_accept_negotiation(accept: str | None, fmt: str | None) -> None:
     {"params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
     {"trials": 25, "traces": "none", "params": {"steps": 40}},
     {"filters": ["sir"], "models": ["compliant"], "kalman": False, "params": {"steps": 200}},
+    # the wall estimated: every filter's output gains the map's columns, its metrics the map metrics
+    {"wall": "estimated", "params": {"steps": 120}},
+    {"wall": "estimated", "params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
+    {"wall": "estimated", "trials": 25, "traces": "none", "params": {"steps": 40, "stiffness_prior": "uniform"}},
 ])
 def test_result_size_estimate_is_an_upper_bound(config: dict[str, Any]) -> None:
     cfg = RunConfig.from_dict(config)
