@@ -185,6 +185,10 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     assert np.max(np.abs(np.array(est) - tr.true_x[1:])) < 5e-3
     m = doc["metrics"]["nipf/rigid"]
     assert doc["config"]["wall"] == "estimated"  # no wall given with the log: it is estimated, as by the CLI
+    # … and the log still sets the echoed time step and length (the prior comes from its positions)
+    echoed = doc["config"]["params"]
+    assert echoed["steps"] == 400 and echoed["dt"] == pytest.approx(float(np.diff(tr.time).mean()), rel=1e-9)
+    assert echoed["wall_prior"] == "uniform" and echoed["wall_prior_lo"] < float(np.max(tr.obs)) < echoed["wall_prior_hi"]
     assert m["detection_delay"]["mean"] is not None  # needs only the contact column
     assert m["rmse_pos_pre"]["mean"] is None and m["rmse_pos_pre"]["n"] == 0  # needs the true position
     KEPT[r.headers["x-run-id"]] = r.content

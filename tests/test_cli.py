@@ -111,6 +111,7 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
     doc = json.loads((tmp_path / "out.json").read_text())
     cfg = doc["config"]
     assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "uniform"
+    assert cfg["params"]["steps"] == 400 and doc["scenario"]["steps"] == 400  # the log's length, echoed
     assert cfg["params"]["wall_prior_lo"] < wall < cfg["params"]["wall_prior_hi"]
     est = doc["metrics"]["nipf/rigid"]["wall_estimate"]["mean"]
     assert abs(est - wall) < 2e-4

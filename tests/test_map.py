@@ -35,11 +35,13 @@ import numpy as np
 import pytest
 from map_reference import GridMoments, grid_posterior
 
-from csfilter.filters import ParticleFilter
-from csfilter.params import ConfigError, Params, RunConfig
+from csfilter._kernels import MAP_PARAMS
+from csfilter.filters import ParticleFilter, out_fields
+from csfilter.params import PRESETS, ConfigError, Params, RunConfig
 from csfilter.runner import Session
 from csfilter.scenario import Trajectory, simulate
 
+FIELDS = out_fields(False)
 SEEDS = 30
 T_CRIT = 3.659  # Student's t, 29 degrees of freedom, two-sided 0.1 %
 D_MAX = 4.0
@@ -263,6 +265,39 @@ def test_estimating_the_wall_uses_the_same_noise_and_resampling_streams() -> Non
         out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
         outs.append(out[:, :, :10])
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+
+@pytest.mark.parametrize("model", ["rigid", "compliant"])
+def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(model: str) -> None:
+    """Every particle's wall set to the known one and no resampling (so no map move): the
+    estimated-wall kernel must then step exactly like the known-wall one, with the F/T error
+    model's separate parameters, the prior velocity mean and PJPF's direct-gap distance all away
+    from their defaults, on the physical-like world (contact from step ~245 on)."""
+    p = Params.from_dict({**PRESETS["physical-like"], "steps": 320, "particles": 80, "ess_threshold": 0.0,
+                          "ft_likelihood_width": 0.8, "init_force_spread": 0.3, "input_noise": 0.7,
+                          "prior_vel_mean": 0.02, "pjpf_distance": "gap", "wall_prior_std": 0.002})
+    traj = simulate(p, 2, 5)
+    assert traj.onset_row is not None and traj.onset_row < 280
+    for variant in ("sir", "nipf", "nspf", "pjpf", "fspf"):
+        outs = []
+        for est in (False, True):
+            pf = ParticleFilter(variant, model, p, seed=5, trial_ids=[0, 1], estimate_map=est)
+            pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+            if est:
+                pf.theta[0] = p.wall
+                pf.penetration_prev[:] = np.maximum(pf.x - p.dt * pf.v - p.wall, 0.0)
+                pf.contact[:] = p.wall - pf.x <= p.contact_tolerance
+                pf.theta[len(MAP_PARAMS)][pf.contact] = np.inf
+            out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+            outs.append(out[:, :, :len(out_fields(False))])
+        assert outs[1][:, :, FIELDS.index("resampled")].sum() == 0
+        np.testing.assert_array_equal(outs[0], outs[1], err_msg=f"{variant}/{model}")
+        if model == "compliant" and variant == "pjpf":  # the distance reading mattered in this run
+            spring = ParticleFilter(variant, model, p.replace(pjpf_distance="spring"), seed=5, trial_ids=[0, 1])
+            spring.initialize(traj.obs[:, 0], traj.reading[:, 0])
+            other, _ = spring.step(traj.reading[:, :-1], traj.obs[:, 1:])
+            assert not np.array_equal(other[:, traj.onset_row:], outs[0][:, traj.onset_row:])
 
 
 # --------------------------------------------------------------------------- schema
