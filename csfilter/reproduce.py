@@ -38,7 +38,8 @@ truth, a figure of its error against its interval, a verdict per filter ("maps w
 apart from the paper's. Their thresholds follow from their meaning (the convergence width, the
 nominal coverage less the binomial spread of 30 trials), but unlike the paper's claims, which
 filters they name was written after exploratory runs of this engine: they record what it does,
-so that a change that breaks it shows.
+so that a change that breaks it shows. The physical-like world itself (every mismatch at once)
+is mapped too and reported per filter, without a claim.
 """
 
 from __future__ import annotations
@@ -725,6 +726,10 @@ MAP_SPECS: tuple[MapSpec, ...] = (
     MapSpec("map_compliance_kc_1000", "compliant wall, K and C estimated, 1000 particles", V,
             {**_COMPLIANT_WALL, **_KC, "particles": 1000}, ("compliant",),
             "As above with 1000 particles: whether the intervals' calibration is a matter of particle count."),
+    MapSpec("map_physical", "physical-like world: F/T bias, stiff compliant wall, friction, guarded approach", P, {},
+            MODEL_NAMES, "Every mismatch of the physical-like preset at once (+1 N F/T bias, K = 1e5 N/m against "
+            "the filters' 1e4, 0.2 N friction, a 0.05 m/s guarded approach from 20 mm): measured and reported "
+            "per filter, with no claim written for it."),
 )
 
 
