@@ -5,31 +5,32 @@ The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs)
 path). The pages (``/``, ``/sweep``), static files (``static/``) and Plotly.js (from the installed
 plotly package) are served locally, compressed and cached (:mod:`app.assets`): the pages work
 offline.
+
+The port opens at once: the kernels compile (first start) or load, and the services start, in
+the background (:mod:`app.startup`); meanwhile ``/`` shows the progress and the API answers 503.
 """
 
 from __future__ import annotations
 
 import argparse
-import asyncio
+import contextlib
+import copy
+import logging
 import sys
 from collections.abc import AsyncIterator
-from contextlib import AsyncExitStack, asynccontextmanager
+from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
-
-from fastapi import FastAPI, Request
-from fastapi.exception_handlers import http_exception_handler
-from fastapi.responses import JSONResponse, Response
-from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match, Mount
-from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from typing import TYPE_CHECKING, Any
 
 from csfilter import __version__
 
-from . import assets
-from .api import docs, live, runs, schema, sweeps
-from .security import SecuritySettings
-from .security import install as install_security
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+
+    from .security import SecuritySettings
+
+# The web framework and the routers are imported in create_app, not here: ``csfilter serve``
+# binds its port before it imports them (app.early answers meanwhile).
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 
@@ -48,12 +49,24 @@ body one byte a second would otherwise hold the server up for as long as it like
 def create_app(security: SecuritySettings | None = None) -> FastAPI:
     """The app; ``security`` (default: from ``CSFILTER_ALLOWED_*``) says which Host names and
     browser origins it answers (:mod:`app.security`)."""
+    from fastapi import FastAPI
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
+    from . import assets
+    from .api import docs, live, runs, schema, sweeps
+    from .errors import AnswerAtShutdown, http_error, internal_error
+    from .security import SecuritySettings
+    from .security import install as install_security
+    from .startup import Startup, StartupGate
+    from .startup import router as startup_router
+
+    # The live dashboard first: the batch workers start (and warm up, competing for the cores)
+    # once the page can be used.
+    startup = Startup((live.lifespan, runs.lifespan))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with AsyncExitStack() as stack:
-            for hook in (runs.lifespan, live.lifespan):
-                await stack.enter_async_context(hook(app))
+        async with startup.lifespan(app):
             yield
 
     app = FastAPI(
@@ -64,6 +77,9 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
         docs_url=None,  # served offline by app.api.docs (FastAPI's default page loads a CDN)
         redoc_url=None,
     )
+    app.state.startup = startup
+    app.add_middleware(StartupGate, startup=startup)
+    app.include_router(startup_router)
     app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
@@ -73,67 +89,11 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     # The pages, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
     app.include_router(assets.router(STATIC_DIR, plotly_js_path, pages={"/sweep": "sweep.html"}))
 
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(500, _internal_error)
+    app.add_exception_handler(StarletteHTTPException, http_error)
+    app.add_exception_handler(500, internal_error)
     install_security(app, security if security is not None else SecuritySettings.from_env())
     app.add_middleware(AnswerAtShutdown)
     return app
-
-
-class AnswerAtShutdown:
-    """A request still open when the graceful shutdown ends (``SHUTDOWN_GRACE_S``) is cancelled by
-    uvicorn; answer it ``503`` with ``Connection: close`` if nothing was sent yet, rather than let
-    the cancellation escape as an "Exception in ASGI application" traceback. Only the server
-    cancels a request task, so a cancellation here always means the server is stopping."""
-
-    def __init__(self, app: ASGIApp):
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        started = False
-
-        async def tracked(message: Message) -> None:
-            nonlocal started
-            started = started or message["type"] == "http.response.start"
-            await send(message)
-
-        try:
-            await self.app(scope, receive, tracked)
-        except asyncio.CancelledError:
-            task = asyncio.current_task()
-            if task is not None:
-                task.uncancel()
-            if not started:
-                answer = JSONResponse({"detail": "the server is shutting down; retry in a moment"}, 503,
-                                      headers={"Connection": "close", "Retry-After": "5"})
-                await answer(scope, receive, send)
-
-
-async def _http_error(request: Request, exc: Exception) -> Response:
-    """FastAPI's answer, except that a 405 lists every method of the path in ``Allow`` (Starlette
-    names only those of the first route that matched it: GET and POST /api/runs are two routes)."""
-    assert isinstance(exc, StarletteHTTPException)
-    if exc.status_code != 405:
-        return await http_exception_handler(request, exc)
-    allow = ", ".join(m for m in _METHODS if any(
-        not isinstance(route, Mount) and route.matches({**request.scope, "method": m})[0] == Match.FULL
-        for route in request.app.router.routes
-    )) or (exc.headers or {}).get("Allow", "")
-    return JSONResponse({"detail": f"method {request.method} is not allowed on {request.url.path}; allowed: {allow}"},
-                        405, headers={"Allow": allow})
-
-
-_METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
-
-
-async def _internal_error(request: Request, exc: Exception) -> Response:
-    """A bug is still a bug (uvicorn logs its traceback), but the client gets the documented JSON
-    shape and ``Connection: close``, so a pooled connection is not reused after a failed answer."""
-    return JSONResponse({"detail": "internal server error (the server logged the details)"}, 500,
-                        headers={"Connection": "close"})
 
 
 def add_parser(sub: Any) -> None:
@@ -159,7 +119,10 @@ def add_parser(sub: Any) -> None:
 def serve(args: argparse.Namespace) -> int:
     import os
 
-    import uvicorn
+    from csfilter.kernel_cache import ProgressLine
+
+    from .early import EarlyResponder, listen
+    from .security import SecuritySettings
 
     if getattr(args, "scheduler", None):
         os.environ["CSFILTER_SCHEDULER"] = args.scheduler  # read with the other settings at start-up
@@ -169,7 +132,47 @@ def serve(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"csfilter serve: {e}", file=sys.stderr)
         return 2
-    print(f"csfilter {__version__}: dashboard at http://{args.host}:{args.port}/  (REST docs at /docs)", flush=True)
-    uvicorn.run(create_app(security), host=args.host, port=args.port, log_level="info",
-                timeout_graceful_shutdown=SHUTDOWN_GRACE_S)
-    return 0
+
+    url = f"http://{args.host}:{args.port}/"
+    try:
+        sock = listen(args.host, args.port)  # the port answers from here on
+    except OSError as e:
+        print(f"csfilter: cannot listen on {args.host}:{args.port}: {e.strerror or e}", file=sys.stderr)
+        return 3  # as uvicorn exits when it cannot bind
+    early = EarlyResponder(sock).start()
+    import uvicorn
+
+    app = create_app(security)
+    startup = app.state.startup
+    line = ProgressLine(lines=True, url=url)
+    startup.on_progress.append(line)
+
+    def ready() -> None:
+        line.finish()
+        print(f"csfilter {__version__}: dashboard at {url}  (REST docs at /docs; ready {startup.ready_after_s:.1f} s "
+              "after start)", flush=True)
+
+    startup.on_ready.append(ready)
+    server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="info",
+                                           log_config=_log_config(),
+                                           timeout_graceful_shutdown=SHUTDOWN_GRACE_S))
+    early.stop()
+    with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has shut down (as uvicorn.run does)
+        server.run(sockets=[sock])
+    return 0 if server.started else 3  # 3: uvicorn's start-up failure
+
+
+class QuietStartupPolls(logging.Filter):
+    """Drop the access-log lines of the starting page's polls (two a second while compiling)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "/api/startup" not in record.getMessage()
+
+
+def _log_config() -> dict[str, Any]:
+    from uvicorn.config import LOGGING_CONFIG
+
+    cfg = copy.deepcopy(LOGGING_CONFIG)
+    cfg.setdefault("filters", {})["quiet_startup_polls"] = {"()": QuietStartupPolls}
+    cfg["handlers"]["access"].setdefault("filters", []).append("quiet_startup_polls")
+    return cfg

@@ -62,7 +62,7 @@ from numpy.typing import NDArray
 
 from csfilter.filters import VARIANTS
 from csfilter.metrics import summarize
-from csfilter.params import ConfigError, RunConfig
+from csfilter.params import ConfigError, RunConfig, describe_value
 from csfilter.runner import Advance, Session
 from csfilter.scenario import Trajectory, TrajectoryScenario, simulate
 from csfilter.style import COLORS, DASH, LABELS, MARKERS
@@ -85,7 +85,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
 PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials")
 # Keys of a full run config the dashboard accepts but sets itself (a config file from
 # `csfilter run` may hold them).
-FIXED_KEYS = ("kalman", "traces")
+FIXED_KEYS = ("kalman", "traces", "wall")
 # Fields kept per pair and step (indices into OUT_FIELDS are looked up at import).
 _KEEP = ("confidence", "mean_x", "std_x", "ess", "mean_v", "mean_u")
 STAGES = ("before", "predict", "weight", "resample")
@@ -170,14 +170,18 @@ def dashboard_problems(cfg: RunConfig, s: LiveSettings) -> list[tuple[str, str]]
 def parse_page_config(data: object, s: LiveSettings) -> RunConfig:
     """The run config for what the page asks: ``{preset, params, filters, models, seed, trials}``.
 
-    Per-step traces and the Kalman baseline are on (``kalman`` and ``traces`` of a loaded config
-    file are accepted and set by the dashboard): the same config ``csfilter run`` and POST
+    Per-step traces and the Kalman baseline are on (``kalman``, ``traces`` and a known ``wall`` of a
+    loaded config file are accepted and set by the dashboard; an estimated wall is refused): the same config ``csfilter run`` and POST
     /api/runs accept (``to_dict()`` is what "download config" gives). Raises :class:`ConfigError`.
     """
     if not isinstance(data, Mapping):
         raise ConfigError([("", f"expected a JSON object, got {type(data).__name__}")])
     errors = [(str(k), f"not a dashboard setting; allowed: {', '.join(PAGE_KEYS)}") for k in data
               if k not in PAGE_KEYS and k not in FIXED_KEYS]
+    if data.get("wall", "known") != "known":
+        # the live session draws the known wall only: refuse rather than run it known in silence
+        errors.append(("wall", f"got {describe_value(data['wall'])}; the dashboard runs with the wall known "
+                       "(\"known\"); an estimated wall runs with `csfilter run` or POST /api/runs"))
     if errors:
         raise ConfigError(errors)
     cfg = RunConfig.from_dict({"trials": 1, **{k: data[k] for k in PAGE_KEYS if k in data},

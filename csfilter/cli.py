@@ -1,7 +1,9 @@
-"""The ``csfilter`` command: run, reproduce, bench, serve, schema.
+"""The ``csfilter`` command: run, reproduce, bench, serve, schema, kernels.
 
 Every parameter flag of ``csfilter run`` is generated from the schema (:mod:`csfilter.params`);
-the config file format is the one the REST API takes and the dashboard exports.
+the config file format is the one the REST API takes and the dashboard exports. Commands that run
+the filters first make the compiled kernels ready (:mod:`csfilter.kernel_cache`), with one
+progress line on stderr while they compile (none with ``--quiet``).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ examples:
   csfilter run --preset physical-like --filters nipf,sir --trials 30 --out result.json
   csfilter run config.json --stiffness 5e4 --seed 3
   csfilter run --log my_robot.csv --wall 0.12 --filters nipf,fspf
+  csfilter run --log my_robot.csv --filters nipf,fspf        # no --wall: the wall is estimated
+  csfilter run --estimate-wall --wall-prior-mean 0.053 --wall-prior-std 0.005
   csfilter reproduce --quick --out paper
   csfilter sweep grid.json --out study
   csfilter serve --port 8000
@@ -55,6 +59,9 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="random seed (default: 0)")
     p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
     p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
+    p.add_argument("--estimate-wall", action="store_true",
+                   help="estimate the wall (and K, C where their prior is not 'known') from the priors "
+                   "--wall-prior… instead of giving it to the filters; the default with --log and no --wall")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
     p.add_argument("--scheduler", metavar="ADDRESS", help="run on this existing Dask cluster (tcp://HOST:8786; "
                    "default: $CSFILTER_SCHEDULER if set, else in this process)")
@@ -111,6 +118,8 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
             data[key] = [s.strip() for s in getattr(args, key).split(",") if s.strip()]
     if args.no_kalman:
         data["kalman"] = False
+    if args.estimate_wall:
+        data["wall"] = "estimated"
     params = dict(data.get("params", {})) if isinstance(data.get("params", {}), dict) else data.get("params")
     for spec in SCHEMA:
         raw = getattr(args, f"param_{spec.name}")
@@ -188,21 +197,39 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise PathError("; ".join(problems))
 
 
+def compile_kernels(quiet: bool = False) -> None:
+    """Load or compile the kernels, with one progress line on stderr while they compile."""
+    from .kernel_cache import ProgressLine, ensure_compiled
+
+    line = ProgressLine(enabled=not quiet)
+    try:
+        ensure_compiled(line)
+    finally:
+        line.finish()
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .runner import Session
-    from .scenario import TrajectoryScenario, load_log, log_config
+    from .scenario import TrajectoryScenario, load_log, log_config, log_wall_defaults
 
     _check_paths(args)
-    cfg = RunConfig.from_dict(config_from_args(args))
+    data = config_from_args(args)
     trajectory = None
+    note = None
     if args.log is not None:
         try:
             trajectory = load_log(args.log)
         except OSError as e:
             raise PathError(f"--log: cannot read {args.log}: {e.strerror or e}") from None
-        cfg = log_config(cfg, trajectory)
+        data, note = log_wall_defaults(data, trajectory)
+        cfg = log_config(RunConfig.from_dict(data), trajectory)
+    else:
+        cfg = RunConfig.from_dict(data)
+    if note and not args.quiet:
+        print(f"csfilter: {note} (give --wall X to fix it, or --wall-prior… to set the prior)", file=sys.stderr)
     address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
-    if address:  # the same Session.run, as a task on a Dask cluster (the app's job system)
+    if address:  # the same Session.run, as a task on a Dask cluster (the app's job system; its workers
+        # make the kernels ready themselves)
         from app.jobs.cli import run_remote
         from app.jobs.cluster import ClusterError
 
@@ -218,6 +245,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         elapsed = float(doc["elapsed_s"])
         summary = (trials, cfg.params.steps, len(cfg.pairs))
     else:
+        compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
         scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
         session = Session(cfg, scenario)
         work = session.trials * session.steps * len(session.filters) * cfg.params.particles
@@ -257,6 +285,28 @@ def _table(doc: dict[str, Any]) -> str:
         lines.append(f"{name:<16}" + "".join(cells))
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
+    if doc["config"].get("wall") == "estimated":
+        lines += ["", _map_table(doc)]
+    return "\n".join(lines)
+
+
+def _map_table(doc: dict[str, Any]) -> str:
+    """The wall estimate per filter (means over trials)."""
+    cols = [("wall_estimate", 1e3, "wall mm (end)"), ("wall_width90", 1e3, "90 % width mm"),
+            ("wall_error", 1e3, "error mm"), ("wall_cover90", 1, "truth in 90 %"),
+            ("wall_converge_time", 1e3, "converged ms")]
+    head = f"{'map':<16}" + "".join(f"{c[2]:>20}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for name, m in doc["metrics"].items():
+        if "wall_estimate" not in m:
+            continue
+        cells = []
+        for key, scale, _ in cols:
+            s = m.get(key)
+            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+        lines.append(f"{name:<16}" + "".join(cells))
+    truth = doc["scenario"].get("map_truth", {}).get("wall")
+    lines.append(f"true wall: {1e3 * truth:.3f} mm" if truth is not None else "true wall unknown (a recorded log)")
     return "\n".join(lines)
 
 
@@ -267,6 +317,42 @@ def _cmd_schema(args: argparse.Namespace) -> int:
            "preset_params": {name: preset_params(name).to_dict() for name in PRESETS}}
     print(json.dumps(doc, indent=2))
     return 0
+
+
+def _cmd_kernels(args: argparse.Namespace) -> int:
+    from . import kernel_cache
+
+    if args.clear:
+        removed = kernel_cache.clear()
+        print(f"removed {len(removed)} compiled-kernel folder(s) from {kernel_cache.cache_root()}")
+        return 0
+    compile_kernels(args.quiet)
+    st = kernel_cache.status()
+    doc: dict[str, Any] = {"root": str(kernel_cache.cache_root()), **st, "groups": []}
+    for g in kernel_cache.groups():
+        files = [p for p in g.folder.iterdir() if p.suffix in (".nbi", ".nbc")] if g.folder.is_dir() else []
+        doc["groups"].append({"module": g.module, "state": g.state, "kernels": len(g.kernels), "folder": str(g.folder),
+                              "files": len(files), "bytes": sum(p.stat().st_size for p in files)})
+    if args.json:
+        print(json.dumps(doc, indent=2))
+        return 0
+    print(f"{st['state']}: {st['detail']}")
+    for g in doc["groups"]:
+        print(f"  {g['module']:<22} {g['state']:<7} {g['kernels']:>3} kernels  {g['bytes'] / 1e6:5.2f} MB  {g['folder']}")
+    return 0
+
+
+def _add_kernels(sub: Any) -> None:
+    p = sub.add_parser(
+        "kernels", help="compile (or check) the filter kernels; show or clear their cache",
+        description="Make the compiled kernels ready, as every command that runs the filters does on its "
+        "first use: check the cached ones, or compile them once (one process at a time) and cache them. "
+        "The cache lives in CSFILTER_CACHE_DIR, else NUMBA_CACHE_DIR, else the per-user cache folder, "
+        "one folder per csfilter/numba version, CPU and kernel source.")
+    p.add_argument("--clear", action="store_true", help="delete every compiled-kernel folder (all versions)")
+    p.add_argument("--json", action="store_true", help="print the state as JSON")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line while compiling")
+    p.set_defaults(func=_cmd_kernels)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -283,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
-    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.jobs.cli"):
+    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.jobs.cli", "app.startup_bench"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
         except ModuleNotFoundError as e:
@@ -292,11 +378,17 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         if hasattr(mod, "add_parser"):
             mod.add_parser(sub)
+    _add_kernels(sub)
     sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
                         description="Print every parameter (name, label, unit, default, range) and the presets: "
                         "each one's overrides, description and complete parameters.")
     sp.set_defaults(func=_cmd_schema)
     return parser
+
+
+# Commands that run the filters and whose arguments argparse has already checked (``run``
+# compiles after validating its config; ``serve`` compiles behind its open port).
+_COMPILE_FIRST = ("reproduce", "bench")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -306,6 +398,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.command in _COMPILE_FIRST:
+            compile_kernels(bool(getattr(args, "quiet", False)))
         return int(args.func(args))
     except ConfigError as e:
         print("csfilter: invalid configuration:", file=sys.stderr)

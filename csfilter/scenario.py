@@ -18,16 +18,16 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from . import dynamics
+from .kernel_cache import kernel
 from .params import ConfigError, Params, RunConfig
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "TrajectoryScenario",
     "load_log",
     "log_config",
+    "log_wall_defaults",
     "simulate",
     "stream_rng",
 ]
@@ -169,13 +170,13 @@ class TrajectoryScenario:
 
 
 # --------------------------------------------------------------------------- simulation
-_rigid_force = njit(cache=True)(dynamics._rigid_force)
-_compliant_force = njit(cache=True)(dynamics._compliant_force)
-_integrate = njit(cache=True)(dynamics._integrate)
-_in_contact = njit(cache=True)(dynamics._in_contact)
+_rigid_force = kernel()(dynamics._rigid_force)
+_compliant_force = kernel()(dynamics._compliant_force)
+_integrate = kernel()(dynamics._integrate)
+_in_contact = kernel()(dynamics._in_contact)
 
 
-@njit(cache=True)
+@kernel()
 def _truth_rows(state, cfg, count, out):  # type: ignore[no-untyped-def]
     """Advance the truth ``count`` rows. state = [x, v, δ_prev, sensed, k, u_k];
     cfg = [h, m, wall, compliant, K, C, friction, profile, force, ramp, hold, eps, v_approach, gain]
@@ -449,6 +450,47 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         true_contact=np.asarray(contact, bool) if contact else None,
         source=f"log: {name}",
     )
+
+
+# A wall prior drawn from a log's own range spans the furthest observed position ± this fraction
+# of the palm's travel (at least LOG_PRIOR_MIN_MARGIN m each way).
+LOG_PRIOR_MARGIN = 0.25
+LOG_PRIOR_MIN_MARGIN = 0.005
+
+
+def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[dict[str, Any], str | None]:
+    """The config for a recorded log when it does not say where the wall is.
+
+    A user who brings a log rarely knows the wall to a millimetre. So unless the config gives
+    the wall (``params.wall``) or says ``"wall": "known"``, the wall is estimated; and unless it
+    gives a wall prior (any ``params.wall_prior…``), the prior is uniform over the furthest
+    observed position ± LOG_PRIOR_MARGIN of the travel (at least LOG_PRIOR_MIN_MARGIN m): a
+    palm stops at the wall (or, on a compliant one, a little beyond it), so the wall is near the
+    furthest point reached, or beyond it if the log ends before contact. (A prior reaching back
+    to the start would let a wall just ahead of the palm explain a palm that moves slower than
+    the F/T readings imply, e.g. under a sensor bias.) Returns the new config and a sentence
+    saying what was assumed (None if nothing). A config that is not an object is returned as
+    it is, for validation to report.
+    """
+    if not isinstance(data, Mapping) or not isinstance(data.get("params", {}), Mapping):
+        return data, None  # type: ignore[return-value]
+    out = dict(data)
+    params = dict(out.get("params", {}))
+    if out.get("wall", "estimated" if "wall" not in params else "known") != "estimated":
+        return out, None
+    note = "wall estimated (no wall given)" if "wall" not in out else ""
+    out["wall"] = "estimated"
+    if not any(k.startswith("wall_prior") for k in params):
+        obs = trajectory.obs[0]
+        furthest = float(np.nanmax(obs))
+        margin = max(LOG_PRIOR_MARGIN * (furthest - float(obs[0])), LOG_PRIOR_MIN_MARGIN)
+        lo, hi = round(furthest - margin, 9), round(furthest + margin, 9)
+        params.update({"wall_prior": "uniform", "wall_prior_lo": lo, "wall_prior_hi": hi})
+        out["params"] = params
+        note = (note + "; " if note else "") + (
+            f"wall prior uniform over [{lo:g}, {hi:g}] m: the log's furthest position ± "
+            f"{100 * LOG_PRIOR_MARGIN:g} % of the travel")
+    return out, note or None
 
 
 def log_config(config: RunConfig, trajectory: Trajectory) -> RunConfig:

@@ -37,6 +37,7 @@ same bytes to the same name.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import hashlib
 import io
 import itertools
@@ -132,6 +133,9 @@ class Cell:
 
     count_distinct : the record also holds SIR's particle diversity just before the true onset
     (:func:`distinct_at_onset`; the reproduction's grid reads it).
+    keep_traces : the cell runs with its config's traces and its record carries them, as the
+    engine's arrays, under ``trace_arrays`` (exact, for a caller in memory — the reproduction's
+    figures —, not JSON: such a record is never written to a :class:`CellCache`).
     """
 
     index: int
@@ -139,6 +143,7 @@ class Cell:
     config: RunConfig
     key: str
     count_distinct: bool = False
+    keep_traces: bool = False
 
     @property
     def work(self) -> float:
@@ -187,14 +192,15 @@ def cell_work(config: RunConfig) -> float:
 
 
 def cells_from_configs(configs: Sequence[RunConfig], coords: Sequence[Mapping[str, Any]] | None = None, *,
-                       count_distinct: bool = False) -> list[Cell]:
-    """Cells for explicit configs (traces set to ``"none"``), e.g. a sweep whose fields are linked;
-    with ``count_distinct`` each record also holds :func:`distinct_at_onset`."""
+                       count_distinct: bool = False, keep_traces: bool = False) -> list[Cell]:
+    """Cells for explicit configs, e.g. a sweep whose fields are linked: traces set to ``"none"``
+    unless ``keep_traces``; with ``count_distinct`` each record also holds :func:`distinct_at_onset`
+    (see :class:`Cell`)."""
     out = []
     for i, cfg in enumerate(configs):
-        c = cfg if cfg.traces == "none" else cfg.replace(traces="none")
+        c = cfg if keep_traces or cfg.traces == "none" else cfg.replace(traces="none")
         out.append(Cell(i, dict(coords[i]) if coords is not None else {}, c, cell_key(c, count_distinct),
-                        count_distinct))
+                        count_distinct, keep_traces and c.traces != "none"))
     return out
 
 
@@ -372,15 +378,19 @@ def _jsonable(v: Any) -> Any:
 
 # --------------------------------------------------------------------------- running a cell
 def run_cell(config: RunConfig, *, should_stop: Callable[[], bool] | None = None,
-             progress: Callable[[float], None] | None = None, count_distinct: bool = False) -> dict[str, Any]:
+             progress: Callable[[float], None] | None = None, count_distinct: bool = False,
+             keep_traces: bool = False) -> dict[str, Any]:
     """Run one cell and return its record: ``RunResult.to_json()`` (metrics only) plus ``key``
-    and ``particle_steps`` (and ``distinct_at_onset`` with ``count_distinct``). Raises
-    :class:`~csfilter.runner.Cancelled` if ``should_stop`` says so."""
-    cfg = config if config.traces == "none" else config.replace(traces="none")
+    and ``particle_steps`` (and ``distinct_at_onset`` with ``count_distinct``; ``trace_arrays``
+    with ``keep_traces``, see :class:`Cell`). Raises :class:`~csfilter.runner.Cancelled` if
+    ``should_stop`` says so."""
+    cfg = config if keep_traces or config.traces == "none" else config.replace(traces="none")
     t0 = time.perf_counter()
     diversity = distinct_at_onset(cfg) if count_distinct else None
     result = Session(cfg).run(progress=progress, should_stop=should_stop)
-    doc = result.to_json()
+    doc = dataclasses.replace(result, traces={}).to_json()  # the record's JSON part: metrics only
+    if keep_traces and result.traces:
+        doc["trace_arrays"] = result.traces
     doc["key"] = cell_key(cfg, count_distinct)
     doc["particle_steps"] = cell_work(cfg)
     if diversity is not None:
@@ -417,8 +427,9 @@ def distinct_at_onset(config: RunConfig) -> dict[str, dict[str, F64]]:
 
 
 def result_from_record(record: Mapping[str, Any]) -> RunResult:
-    """The :class:`~csfilter.runner.RunResult` (without traces) that a cell's record was made from:
-    ``result_from_record(r).to_json()`` equals ``r`` (every per-trial value round-trips exactly)."""
+    """The :class:`~csfilter.runner.RunResult` that a cell's record was made from (with its traces
+    where the record carries them): ``result_from_record(r).to_json()`` equals ``r`` (every
+    per-trial value round-trips exactly)."""
     cfg = RunConfig.from_dict(record["config"])
     sc = record["scenario"]
 
@@ -434,7 +445,7 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
         trials=int(sc["trials"]), onset_time=sc["onset_time"], has_truth=bool(sc["has_truth"]),
         has_contact=bool(sc["has_contact"]), metrics=metrics,
         kalman_metrics=None if kalman is None else {k: arr(v) for k, v in kalman.items()},
-        traces={}, elapsed_s=float(record["elapsed_s"]),
+        traces=record.get("trace_arrays") or {}, elapsed_s=float(record["elapsed_s"]),
     )
 
 
@@ -448,7 +459,7 @@ def run_locally(cells: Sequence[Cell]) -> Iterator[tuple[Cell, dict[str, Any] | 
     """The default executor: every cell in turn, in this process."""
     for c in cells:
         try:
-            yield c, run_cell(c.config, count_distinct=c.count_distinct)
+            yield c, run_cell(c.config, count_distinct=c.count_distinct, keep_traces=c.keep_traces)
         except Exception as e:  # one bad cell does not lose the others
             yield c, e
 
@@ -531,7 +542,7 @@ def run_cells(cells: Sequence[Cell], *, execute: Executor | None = None, cache: 
     todo: dict[str, list[int]] = {}  # key → positions in ``cells`` of the cells with that config
     cached = 0
     for i, c in enumerate(cells):
-        hit = cache.get(c) if cache is not None else None
+        hit = cache.get(c) if cache is not None and not c.keep_traces else None
         if hit is not None:
             records[i] = hit
             cached += 1
@@ -554,7 +565,7 @@ def run_cells(cells: Sequence[Cell], *, execute: Executor | None = None, cache: 
                 on_record(c, rec, None, False)
         if not isinstance(rec, BaseException):
             computed += 1
-            if cache is not None:
+            if cache is not None and "trace_arrays" not in rec:
                 cache.put(rec)
     return SweepOutcome(records, errors, cached, computed, time.perf_counter() - t0)
 

@@ -211,4 +211,9 @@ def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.Mon
     assert {"csfilter", "numpy reference"} <= names
     assert all(r["us_per_step"] > 0 for r in doc["timings"])
     assert doc["recompute"]["ms_median"] > 0 and doc["memory"]["ratio"] > 1
-    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory"}
+    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory", "wall"}
+    assert [r["particles"] for r in doc["map_cost"]] == [150]
+    row = doc["map_cost"][0]
+    assert row["repeats"] >= 9 and row["ratio_p25_p75"][0] <= row["ratio"] <= row["ratio_p25_p75"][1]
+    assert row["estimated_us_per_step"] > 0 and row["known_us_per_step"] > 0
+    assert doc["map_recompute"]["ms_median"] > 0

@@ -226,8 +226,9 @@ def test_a_recorded_log_with_several_contacts_is_scored_on_all_of_them(tmp_path:
     n_lift = int(np.sum(~true_rows[1:] & true_rows[:-1]))
     assert n_touch == 3 and n_lift == 3
     out = tmp_path / "r.json"
-    code = cli_main(["run", "--log", str(log), "--filters", "nipf,nspf", "--models", "rigid", "--traces", "summary",
-                     "--quiet", "--out", str(out)])
+    # the wall given (a log without one would have it estimated): the filters' model matches the log's
+    code = cli_main(["run", "--log", str(log), "--wall", "0.05", "--filters", "nipf,nspf", "--models", "rigid",
+                     "--traces", "summary", "--quiet", "--out", str(out)])
     assert code == 0
     doc = json.loads(out.read_text())
     window = doc["config"]["params"]["event_window"]

@@ -193,3 +193,30 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
     assert names == [f"{f} (rigid), ft_bias={b:g}" for b in (0, 1.5) for f in ("NIPF", "SIR")]
     with pytest.raises(ConfigError):
         S.figures(g, rows, x="seed")
+
+
+def test_a_cell_that_keeps_its_traces_gives_the_runs_own_arrays_and_is_not_cached(tmp_path: Path) -> None:
+    cfg = RunConfig.from_dict({**BASE, "traces": "summary", "seed": 2, "wall": "estimated"})
+    cells = S.cells_from_configs([cfg], keep_traces=True, count_distinct=True)
+    assert cells[0].keep_traces and cells[0].config == cfg
+    cache = S.CellCache(tmp_path)
+    out = S.run_cells(cells, cache=cache)
+    assert cache.keys() == []  # arrays, not JSON: never written to the cache
+    back = S.result_from_record(out.records[0])  # type: ignore[arg-type]
+    ref = csfilter.run(cfg)
+    assert back.traces.keys() == ref.traces.keys() and back.traces["fields"] == ref.traces["fields"]
+    for part in ("single", "stats"):
+        for name, a in ref.traces[part].items():
+            np.testing.assert_array_equal(back.traces[part][name], a, err_msg=f"{part} {name}")
+    np.testing.assert_array_equal(back.trace("nipf/rigid", "wall_mean", "mean"), ref.trace("nipf/rigid", "wall_mean", "mean"))
+    assert {k: v for k, v in back.to_json().items() if k != "elapsed_s"} == \
+        {k: v for k, v in ref.to_json().items() if k != "elapsed_s"}
+    # SIR's diversity at the onset, recorded with the cell, is the reproduction's own count
+    from csfilter.reproduce import run_experiment
+
+    exp = run_experiment("x", cfg)
+    rec = out.records[0]
+    assert rec is not None
+    for pair, d in rec["distinct_at_onset"].items():
+        assert d["distinct"] == exp.per_trial[pair]["distinct_at_onset"].tolist()
+        assert d["lineages"] == exp.per_trial[pair]["lineages_at_onset"].tolist()

@@ -52,10 +52,11 @@ from csfilter.params import (
     PRESETS,
     SCHEMA,
     TRACE_LEVELS,
+    WALL_MODES,
     ConfigError,
     RunConfig,
 )
-from csfilter.scenario import LogFormatError, Trajectory, load_log, log_config
+from csfilter.scenario import LogFormatError, Trajectory, load_log, log_config, log_wall_defaults
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
 from ..security import unsupported_media_type
@@ -413,14 +414,20 @@ async def off_loop(size: int, fn: Callable[..., T], *args: Any) -> T:
     return await asyncio.get_running_loop().run_in_executor(_heavy, fn, *args)
 
 
-def config_from_json(raw: bytes | str, prefix: list[str | int]) -> RunConfig:
+def config_from_json(raw: bytes | str, prefix: list[str | int], trajectory: Trajectory | None = None) -> RunConfig:
     """Strict JSON, then the one validation (``RunConfig.from_dict``); ApiError 422 naming each field.
+
+    With a log's ``trajectory``, a config that does not say where the wall is gets it estimated
+    from a prior around the log's furthest position first (``log_wall_defaults``), as
+    ``csfilter run --log`` does.
 
     The route runs it on a worker thread: its work grows with the body (up to the body limit),
     and on the event loop it would hold up every other request meanwhile. A fresh thread also
     starts with an empty stack, so the JSON reader takes nesting down to ~990 levels, and the
     depth check, not a RecursionError, names the field."""
     data = parse_json(raw, prefix)
+    if trajectory is not None:
+        data, _ = log_wall_defaults(data, trajectory)
     try:
         return RunConfig.from_dict(data)
     except ConfigError as e:
@@ -471,6 +478,10 @@ def run_config_schema() -> dict[str, Any]:
             "kalman": {"type": "boolean", "default": True, "description": "also run the Kalman baseline"},
             "traces": {"type": "string", "enum": list(TRACE_LEVELS), "default": "summary",
                        "description": "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all"},
+            "wall": {"type": "string", "enum": list(WALL_MODES), "default": "known",
+                     "description": "known: the filters are given params.wall (and K, C); estimated: each particle "
+                     "carries its own wall (and K, C where their prior is not 'known') drawn from the priors "
+                     "params.wall_prior…, and the result gains the wall's posterior per step and map metrics"},
         },
     }
 
@@ -610,7 +621,7 @@ async def submit_run(
             raw = await read_body(request, settings.max_upload_bytes, "upload")
             text, trajectory = await parse_upload(request, raw, settings)
             prefix: list[str | int] = ["config"]
-            cfg = await off_loop(len(text), config_from_json, text, prefix)
+            cfg = await off_loop(len(text), config_from_json, text, prefix, trajectory)
         elif ctype == "application/json":
             raw = await read_body(request, settings.max_body_bytes, "json")
             prefix = []

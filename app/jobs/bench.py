@@ -68,7 +68,10 @@ def measure(grid: S.Grid, workers: int) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from csfilter.cli import compile_kernels
+
     cells = max(10, int(args.cells))
+    compile_kernels()  # once, with a progress line on a first start; the workers then load them
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     from .cluster import usable_cpus
 

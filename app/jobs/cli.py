@@ -117,6 +117,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     hits = sum(1 for c in grid.cells if cache.get(c) is not None)
     say: Callable[[str], None] = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"csfilter sweep: {len(grid.cells)} cells ({hits} already in {cache.dir}), {grid.work:.3g} particle-steps")
+    if hits < len(grid.cells) and (args.local or not scheduler_address(args.scheduler)):
+        # the cells run here or on this machine's workers: make the kernels ready once, with a
+        # progress line on a first start (the workers then load them)
+        from csfilter.cli import compile_kernels
+
+        compile_kernels(args.quiet)
     t0 = time.perf_counter()
     from .cluster import ClusterError
 

@@ -56,7 +56,7 @@ def dask_executor(client: Any, *, group_id: str | None = None, lanes: bool = Fal
         by_key = dict(zip(keys, cells, strict=True))
         # one graph update for all the cells (a submit each would cost a message each)
         futures = client.map(tasks.run_cell, [gid] * len(cells), [c.config for c in cells],
-                             [c.count_distinct for c in cells], key=keys, **kwargs)
+                             [c.count_distinct for c in cells], [c.keep_traces for c in cells], key=keys, **kwargs)
         if on_started is not None:
             on_started(futures)
         left = set(futures)

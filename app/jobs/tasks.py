@@ -36,9 +36,14 @@ WORKER_TOPIC = "csfilter-worker"
 
 
 def prepare_worker() -> None:
-    """Make this process ready to run jobs at full speed: load every compiled kernel (serial and
-    threaded paths) once, so the first job pays nothing. The one place a worker prepares itself."""
+    """Make this process ready to run jobs at full speed: make the compiled kernels ready (load the
+    verified cache, or compile them under the inter-process lock when no process has yet), then
+    run every kernel (serial and threaded paths) once, so the first job pays nothing. The one
+    place a worker prepares itself."""
+    from csfilter.kernel_cache import ensure_compiled
     from csfilter.runner import Session
+
+    ensure_compiled()
 
     for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
               {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
@@ -140,13 +145,14 @@ def result_csv(result: Any) -> tuple[Any, ...]:
     return ("done", result.to_csv().encode() if result.traces else None)
 
 
-def run_cell(group_id: str, config: RunConfig, count_distinct: bool = False) -> dict[str, Any]:
+def run_cell(group_id: str, config: RunConfig, count_distinct: bool = False, keep_traces: bool = False) -> dict[str, Any]:
     """One sweep cell: its record (``csfilter.sweep.run_cell``), or ``{"cancelled": message}`` if
     the sweep ``group_id`` was cancelled meanwhile."""
     from csfilter.runner import Cancelled
     from csfilter.sweep import run_cell as cell
 
     try:
-        return cell(config, should_stop=CancelFlag(group_id, interval=0.1), count_distinct=count_distinct)
+        return cell(config, should_stop=CancelFlag(group_id, interval=0.1), count_distinct=count_distinct,
+                    keep_traces=keep_traces)
     except Cancelled as e:
         return {"cancelled": str(e)}
