@@ -22,11 +22,13 @@ Grid file (JSON)::
 - ``base`` is a run config as ``csfilter run`` takes it (every key optional).
 - ``grid`` names the swept fields, in order (the last varies fastest): any parameter of the
   schema, or ``filters``, ``models`` (a name or a list of names per value), ``trials``, ``seed``,
-  ``preset``. Values are a list, or a range ``{"lin": [lo, hi], "num": n}`` /
+  ``preset`` (``wall`` is the wall's position, a parameter; ``"wall": "estimated"`` in ``base``
+  estimates it). Values are a list, or a range ``{"lin": [lo, hi], "num": n}`` /
   ``{"log": [lo, hi], "num": n}`` (values rounded to 12 significant digits; whole-number fields
   to whole numbers).
 - Cells record metrics only (``traces`` is ``"none"``); each cell's record is what
-  ``csfilter run --traces none`` writes for its config.
+  ``csfilter run --traces none`` writes for its config (with the map metrics where the wall is
+  estimated: the table then has their columns too).
 
 Cache: ``DIR/cells/<key>.json``, key = SHA-256 of the canonical JSON of the csfilter version and
 the cell's full config. An entry is written to a temporary file and renamed into place, so a
@@ -55,7 +57,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
-from .metrics import KALMAN_METRICS, METRICS
+from .metrics import KALMAN_METRICS, MAP_METRICS, METRICS
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, ConfigError, RunConfig
 from .runner import RunResult, Session
 
@@ -80,6 +82,7 @@ __all__ = [
     "run_locally",
     "table",
     "table_columns",
+    "table_metrics",
     "write_csv",
     "write_parquet",
 ]
@@ -571,12 +574,20 @@ def run_cells(cells: Sequence[Cell], *, execute: Executor | None = None, cache: 
 
 
 # --------------------------------------------------------------------------- the table
+def table_metrics(grid: Grid) -> tuple[str, ...]:
+    """The metrics the table holds: every run metric, and the map metrics when some cell
+    estimates the wall (empty where a pair has none: the Kalman filter, K of a rigid model)."""
+    if any(c.config.estimates_wall for c in grid.cells):
+        return (*METRICS, *MAP_METRICS)
+    return tuple(METRICS)
+
+
 def table_columns(grid: Grid) -> list[str]:
     """Column names of :func:`table`: coordinates, filter, model, trials, seed, then each metric's
-    mean, std, p10, p50, p90 and n (finite trials)."""
+    (:func:`table_metrics`) mean, std, p10, p50, p90 and n (finite trials)."""
     coords = [a.name for a in grid.axes if a.name not in ("trials", "seed", "filters", "models")]
     cols = ["cell", *coords, "filter", "model", "trials", "seed"]
-    for m in METRICS:
+    for m in table_metrics(grid):
         cols += [f"{m}_{s}" for s in STATS]
     return cols
 
@@ -586,6 +597,7 @@ def table(grid: Grid, records: Sequence[Mapping[str, Any] | None]) -> list[dict[
     it ran — with every metric's mean and spread over the cell's trials (None where undefined)."""
     cols = table_columns(grid)
     coord_names = [c for c in cols[1:cols.index("filter")]]
+    metrics = table_metrics(grid)
     rows: list[dict[str, Any]] = []
     for cell, rec in zip(grid.cells, records, strict=True):
         if rec is None:
@@ -596,7 +608,7 @@ def table(grid: Grid, records: Sequence[Mapping[str, Any] | None]) -> list[dict[
             for name in coord_names:
                 row[name] = _jsonable(cell.coords[name])
             row |= {"filter": f, "model": m or None, "trials": cell.config.trials, "seed": cell.config.seed}
-            for metric in METRICS:
+            for metric in metrics:
                 s = stats.get(metric)
                 for st in STATS:
                     row[f"{metric}_{st}"] = None if s is None else s[st]
@@ -715,9 +727,10 @@ def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[
     from .figures import grid_figure
     from .style import COLORS, DASH, LABELS
 
+    known = {**METRICS, **MAP_METRICS} if len(table_metrics(grid)) > len(METRICS) else dict(METRICS)
     for m in metrics:
-        if m not in METRICS:
-            raise ConfigError([("metric", f"unknown metric {m!r}; allowed: {', '.join(METRICS)}")])
+        if m not in known:
+            raise ConfigError([("metric", f"unknown metric {m!r}; allowed: {', '.join(known)}")])
     ax, ay = plot_axes(grid, x, y)
     if ax is None:
         return []
@@ -728,7 +741,7 @@ def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[
     note += f", averaged over {seeds} seeds" if seeds > 1 else ""
     out: list[tuple[str, Any]] = []
     for metric in metrics:
-        unit, label = METRICS[metric]
+        unit, label = known[metric]
         usable = [p for p in pairs if p[0] != "kalman" or metric in KALMAN_METRICS]
         if ay is not None:
             panels = []

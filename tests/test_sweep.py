@@ -195,6 +195,38 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
         S.figures(g, rows, x="seed")
 
 
+def test_an_estimated_wall_puts_the_map_metrics_in_the_table() -> None:
+    # a grid whose base estimates the wall: every row holds the map metrics of the library's own
+    # estimated-wall run of its cell, and a figure draws them; a known-wall grid has no such columns.
+    from csfilter.metrics import MAP_METRICS
+
+    doc = {"name": "map", "base": {**BASE, "kalman": False, "wall": "estimated",
+                                   "params": {**BASE["params"], "wall_prior_std": 0.004}},
+           "grid": {"input_noise": [0.5, 2.0], "wall_prior_mean": [0.05, 0.056]}}
+    g = S.parse_grid(doc)
+    assert all(c.config.estimates_wall for c in g.cells)
+    assert S.table_metrics(g) == (*METRICS, *MAP_METRICS)
+    assert S.table_metrics(S.parse_grid(GRID)) == tuple(METRICS)
+    rows = S.table(g, S.run_cells(g.cells).records)
+    assert set(S.table_columns(g)) == set(rows[0])
+    ref = library_record(g.cells[3].config)
+    for r in (r for r in rows if r["cell"] == 3):
+        per = ref["per_trial"][f"{r['filter']}/{r['model']}"]
+        for m in ("wall_estimate", "wall_error", "wall_cover90"):
+            want = summarize(np.array([math.nan if v is None else v for v in per[m]]))
+            assert {s: r[f"{m}_{s}"] for s in S.STATS} == want, m
+    figs = dict(S.figures(g, rows, metrics=["wall_error"]))
+    heat = [t for t in figs["heatmap_wall_error"].data if t.type == "heatmap"]
+    assert len(heat) == 2  # NIPF, SIR
+    for iy, yv in enumerate(g.axes[1].values):
+        for ix, xv in enumerate(g.axes[0].values):
+            want = next(r["wall_error_mean"] for r in rows if r["filter"] == "nipf" and
+                        g.cells[r["cell"]].coords == {"input_noise": xv, "wall_prior_mean": yv})
+            assert heat[0].z[iy][ix] == want
+    with pytest.raises(ConfigError, match="unknown metric 'wall_error'"):
+        S.figures(S.parse_grid(GRID), rows, metrics=["wall_error"])
+
+
 def test_a_cell_that_keeps_its_traces_gives_the_runs_own_arrays_and_is_not_cached(tmp_path: Path) -> None:
     cfg = RunConfig.from_dict({**BASE, "traces": "summary", "seed": 2, "wall": "estimated"})
     cells = S.cells_from_configs([cfg], keep_traces=True, count_distinct=True)

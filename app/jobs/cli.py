@@ -24,7 +24,6 @@ from typing import Any
 
 from csfilter import __version__
 from csfilter import sweep as S
-from csfilter.metrics import METRICS
 from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
@@ -99,9 +98,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     grid = S.parse_grid(doc)  # a ConfigError is reported by csfilter's main (exit 2)
     metrics = [m.strip() for m in args.metrics.split(",")] if args.metrics else list(S._DEFAULT_METRICS)
     S.plot_axes(grid, args.x, args.y)  # bad --x/--y: an error now, not after the run
+    known = S.table_metrics(grid)
     for m in metrics:
-        if m not in METRICS:
-            print(f"csfilter sweep: unknown metric {m!r}; allowed: {', '.join(METRICS)}", file=sys.stderr)
+        if m not in known:
+            print(f"csfilter sweep: unknown metric {m!r}; allowed: {', '.join(known)}", file=sys.stderr)
             return 2
     out: Path = args.out
     if out.exists() and not out.is_dir():
