@@ -872,10 +872,23 @@ def _generators_append(lst, g):  # type: ignore[no-untyped-def]
     lst.append(g)
 
 
+@kernel(**_OPTS)
+def _generators_empty(template):  # type: ignore[no-untyped-def]
+    lst = List()
+    lst.append(template)  # types the list
+    lst.pop()
+    return lst
+
+
+_TEMPLATE = np.random.default_rng(0)  # only its type is used: an empty list needs an element type
+
+
 def generator_list(generators: Sequence[np.random.Generator]) -> Any:
     """The generators as a numba typed list (what the kernels take), sharing their state with the
-    Python objects. Built by cached kernels: numba compiles its own typed-list helpers afresh in
-    every process (about 0.5 s of CPU at each start)."""
+    Python objects; may be empty. Built by cached kernels: numba compiles its own typed-list
+    helpers afresh in every process (about 0.5 s of CPU at each start)."""
+    if not generators:
+        return _generators_empty(_TEMPLATE)
     lst = _generators_new(generators[0])
     for g in generators[1:]:
         _generators_append(lst, g)
