@@ -164,6 +164,7 @@ class Cluster:
     worker_ttl: str = ""
     _closed: bool = field(default=False, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    _dashboard: tuple[str | None] | None = field(default=None, repr=False)
 
     @property
     def embedded(self) -> bool:
@@ -176,11 +177,15 @@ class Cluster:
 
     @property
     def dashboard_link(self) -> str | None:
-        try:
-            link = self.client.dashboard_link
-        except Exception:  # no dashboard (bokeh missing, or disabled)
-            return None
-        return str(link) if link else None
+        """Dask's dashboard URL, asked once: for a remote cluster the client asks the scheduler
+        (a round trip), and the job manager describes the cluster with its lock held."""
+        if self._dashboard is None:
+            try:
+                link = self.client.dashboard_link
+            except Exception:  # no dashboard (bokeh missing, or disabled)
+                link = None
+            self._dashboard = (str(link) if link else None,)
+        return self._dashboard[0]
 
     def describe(self) -> dict[str, Any]:
         return {"kind": "embedded" if self.embedded else "remote", "scheduler": self.scheduler_address,
@@ -210,12 +215,17 @@ class Cluster:
         threads = threads or max(1, cpus // max(1, workers))
         lanes = small_workers > 0
         cfg = embedded_config()
+        # Without a dashboard the scheduler still serves HTTP (health, metrics), by default on
+        # Dask's dashboard port 8787: on a free loopback port instead, so it never meets the port
+        # of another server on the machine.
+        address = cls.dashboard_address(dashboard)
+        quiet_http = {"dashboard": False, "dashboard_address": "127.0.0.1:0"} if address is None else None
         with dask.config.set(cfg):
             local = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=cls.dashboard_address(dashboard), silence_logs=silence_logs, name="csfilter",
+                dashboard_address=address, silence_logs=silence_logs, name="csfilter",
                 resources={BATCH: 1} if lanes else None,
-                env={"NUMBA_NUM_THREADS": str(threads)},
+                env={"NUMBA_NUM_THREADS": str(threads)}, scheduler_kwargs=quiet_http,
             )
             try:
                 template = local.new_spec["options"]
@@ -233,6 +243,8 @@ class Cluster:
                     local.close()
                 raise
         self = cls(client, local, workers + small_workers, lanes, ttl)
+        if address is None:
+            self._dashboard = (None,)  # its HTTP server serves no dashboard
         self._prepare()
         return self
 
