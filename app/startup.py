@@ -5,9 +5,9 @@ compiling (first start) or loading the filter kernels, starting the batch worker
 server, and warming up the live dashboard. :class:`Startup` does that in a background task, so the
 port opens at once, and :class:`StartupGate` answers meanwhile:
 
-- ``GET /`` shows ``static/starting.html``: "compiling the filter kernels (first start): k of n"
-  with a progress bar, polling ``GET /api/startup``; it reloads into the dashboard as soon as the
-  kernels are ready.
+- ``GET /`` (and the sweep page, ``/sweep``) shows ``static/starting.html``: "compiling the filter
+  kernels (first start): k of n" with a progress bar, polling ``GET /api/startup``; it reloads
+  into the page as soon as the kernels are ready.
 - ``GET /api/startup`` says where start-up is (always answered).
 - While the kernels compile or load, every other API route (``/api/*``) and the live dashboard's
   routes answer ``503`` with ``Retry-After`` and a JSON reason (``{"detail", "startup"}``);
@@ -45,6 +45,8 @@ log = logging.getLogger("csfilter.startup")
 STARTING_PAGE = Path(__file__).resolve().parent.parent / "static" / "starting.html"
 # Served while starting: what needs no kernels and no running service.
 OPEN_PATHS = ("/api/startup", "/static/", "/vendor/", "/docs", "/openapi.json", "/favicon.ico")
+# Pages a browser opens: shown the starting page meanwhile (it reloads the same page when ready).
+PAGES = ("/", "/sweep")
 
 HOLD_S = 30.0  # longest a request waits for the services once the kernels are ready
 
@@ -106,7 +108,7 @@ class Startup:
         k = kernel_cache.status()
         if self.phase == "kernels" and k["state"] == "compiling" and 0 < k["done"] < k["total"]:
             rate = (time.monotonic() - self.t0) / k["done"]
-            return max(1, min(120, math.ceil(rate * (k["total"] - k["done"]))))
+            return int(max(1, min(120, math.ceil(rate * (k["total"] - k["done"])))))
         return 5 if self.phase == "kernels" else 1
 
     # ------------------------------------------------------------------ lifespan
@@ -213,7 +215,7 @@ class StartupGate:
             await receive()  # websocket.connect
             await send({"type": "websocket.close", "code": 1013, "reason": state["message"][:120]})
             return
-        if path == "/" and scope.get("method") in ("GET", "HEAD"):
+        if path in PAGES and scope.get("method") in ("GET", "HEAD"):
             await _respond(send, 200, STARTING_PAGE.read_bytes(), "text/html; charset=utf-8",
                            [(b"cache-control", b"no-store")], head=scope.get("method") == "HEAD")
             return
