@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from . import extensions
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
 
 __all__ = ["build_parser", "main"]
@@ -228,16 +229,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if note and not args.quiet:
         print(f"csfilter: {note} (give --wall X to fix it, or --wall-prior… to set the prior)", file=sys.stderr)
     address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
-    if address:  # the same Session.run, as a task on a Dask cluster (the app's job system; its workers
+    if address:  # the same Session.run, as a task on a cluster (the app's job system; its workers
         # make the kernels ready themselves)
-        from app.jobs.cli import run_remote
-        from app.jobs.cluster import ClusterError
-
         trials = trajectory.trials if trajectory is not None else cfg.trials
-        work = trials * cfg.params.steps * len(cfg.pairs) * cfg.params.particles
+        work = cfg.work(trials)
         try:
-            body, csv = run_remote(address, cfg, trajectory, _Progress(not args.quiet and work > 2e7))
-        except ClusterError as e:
+            body, csv = extensions.cluster().run(address, cfg, trajectory, _Progress(not args.quiet and work > 2e7))
+        except extensions.ClusterUnavailable as e:
             print(f"csfilter: {e}", file=sys.stderr)
             return 2
         doc = json.loads(body)
@@ -248,7 +246,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
         scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
         session = Session(cfg, scenario)
-        work = session.trials * session.steps * len(session.filters) * cfg.params.particles
+        work = cfg.work(session.trials, session.steps)
         progress = _Progress(not args.quiet and work > 2e7)
         summary = (session.trials, session.steps, len(session.filters))
         result = session.run(progress=progress)
@@ -367,17 +365,15 @@ def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
+    from .bench import add_parser as add_bench
+    from .paper.reproduce import add_parser as add_reproduce
+
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
-    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.jobs.cli", "app.startup_bench"):
-        try:
-            mod = __import__(module, fromlist=["add_parser"])
-        except ModuleNotFoundError as e:
-            if e.name != module:
-                raise  # a real import error inside the module must not hide its subcommand
-            continue
-        if hasattr(mod, "add_parser"):
-            mod.add_parser(sub)
+    add_reproduce(sub)
+    add_bench(sub)
+    for add in extensions.command_adders():  # serve, sweep, startup: registered by the app's package
+        add(sub)
     _add_kernels(sub)
     sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
                         description="Print every parameter (name, label, unit, default, range) and the presets: "

@@ -607,6 +607,16 @@ class RunConfig:
         """The (filter, model) combinations run, filter-major."""
         return [(f, m) for f in self.filters for m in self.models]
 
+    def work(self, trials: int | None = None, steps: int | None = None) -> float:
+        """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs.
+
+        The one measure of a run's cost that limits, budgets, progress bars and speed figures use;
+        ``trials`` and ``steps`` replace the config's where the data decides them (a recorded log).
+        """
+        p = self.params
+        return float(p.particles) * (p.steps if steps is None else steps) * (self.trials if trials is None else trials) \
+            * len(self.pairs)
+
 
 def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
     if isinstance(value, str):

@@ -189,9 +189,8 @@ def cell_key(config: RunConfig, count_distinct: bool = False) -> str:
 
 
 def cell_work(config: RunConfig) -> float:
-    """particles × steps × trials × (filter, model) pairs."""
-    p = config.params
-    return float(p.particles) * p.steps * config.trials * len(config.pairs)
+    """particles × steps × trials × (filter, model) pairs (:meth:`RunConfig.work`)."""
+    return config.work()
 
 
 def cells_from_configs(configs: Sequence[RunConfig], coords: Sequence[Mapping[str, Any]] | None = None, *,
@@ -724,7 +723,7 @@ def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[
     Values are the cell means over trials, averaged over seeds when seed is swept."""
     import plotly.graph_objects as go
 
-    from .figures import grid_figure
+    from .paper.figures import grid_figure
     from .style import COLORS, DASH, LABELS
 
     known = {**METRICS, **MAP_METRICS} if len(table_metrics(grid)) > len(METRICS) else dict(METRICS)

@@ -20,7 +20,9 @@ from needs import missing
 
 from csfilter import RunConfig, run
 from csfilter.cli import main as cli_main
-from csfilter.reproduce import CLAIMS, MAP_CLAIMS, MAP_SPECS, Check, Claim, Experiment, evaluate_claim, map_verdict
+from csfilter.paper.claims import CLAIMS, MAP_CLAIMS, Check, Claim
+from csfilter.paper.experiments import MAP_SPECS, Experiment
+from csfilter.paper.verdicts import evaluate_claim, map_verdict
 
 TRIALS = 8
 ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
@@ -124,7 +126,7 @@ def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(ou
     from distributed import get_task_stream
 
     from app.jobs.cluster import start
-    from csfilter.reproduce import GRID, SWEEPS
+    from csfilter.paper.experiments import GRID, SWEEPS
 
     cluster = start(None, workers=2, dashboard=None)
     try:
@@ -186,8 +188,8 @@ def test_the_naive_filter_collapses_and_every_verdict_follows_from_the_written_m
 def test_the_map_figure_draws_the_computed_posterior() -> None:
     # drawn == sent: every panel's bands and median are the result's own per-step quantiles (mm),
     # the horizontal line is the true wall.
-    from csfilter.figures import map_figure
-    from csfilter.reproduce import map_config
+    from csfilter.paper.experiments import map_config
+    from csfilter.paper.figures import map_figure
 
     spec = MAP_SPECS[0]
     cfg = map_config(spec, 2, 0).replace(filters=["nipf", "fspf"], params={"steps": 200})
@@ -380,7 +382,7 @@ def test_png_rendering_uses_a_local_browser(tmp_path: Path) -> None:
 
     import plotly.graph_objects as go
 
-    from csfilter.figures import find_browser, write_pngs
+    from csfilter.paper.figures import find_browser, write_pngs
 
     fig = go.Figure(go.Scatter(x=[0, 1], y=[0, 1]))
     path = tmp_path / "f.png"
@@ -431,7 +433,7 @@ def test_every_physical_claim_has_a_region_whose_default_cell_is_the_single_poin
 def test_windowed_false_alarm_equals_the_engine_at_any_window(out: Path) -> None:
     # derive_window recomputes the window-dependent metrics from the first-onset ones; at a run's
     # own event window it must give the engine's false_alarm exactly, at 10 ms (the default) and 20 ms.
-    from csfilter.reproduce import derive_window
+    from csfilter.paper.experiments import derive_window
 
     for window in (0.010, 0.020):
         cfg = RunConfig.from_dict({"preset": "physical-like", "trials": 4, "seed": 2, "traces": "none",
@@ -498,7 +500,7 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
     # the verdicts in claims.json, in order, and every panel rings the preset's default point.
     from shutil import which
 
-    from csfilter.figures import VERDICT_LEVEL
+    from csfilter.paper.figures import VERDICT_LEVEL
 
     try:
         import playwright.sync_api as sync_api

@@ -244,7 +244,7 @@ def test_a_cell_that_keeps_its_traces_gives_the_runs_own_arrays_and_is_not_cache
     assert {k: v for k, v in back.to_json().items() if k != "elapsed_s"} == \
         {k: v for k, v in ref.to_json().items() if k != "elapsed_s"}
     # SIR's diversity at the onset, recorded with the cell, is the reproduction's own count
-    from csfilter.reproduce import run_experiment
+    from csfilter.paper.experiments import run_experiment
 
     exp = run_experiment("x", cfg)
     rec = out.records[0]

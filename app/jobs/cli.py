@@ -27,7 +27,7 @@ from csfilter import sweep as S
 from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
-__all__ = ["add_parser", "run_remote", "scheduler_address"]
+__all__ = ["CLUSTER", "add_parser", "run_remote", "scheduler_address"]
 
 
 def scheduler_address(arg: str | None) -> str | None:
@@ -140,7 +140,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if S.write_parquet(rows, cols, out / "table.parquet"):
         written.append("table.parquet")
     if not args.no_figures:
-        from csfilter.figures import write_figure
+        from csfilter.paper.figures import write_figure
 
         for name, fig in S.figures(grid, rows, metrics=metrics, x=args.x, y=args.y):
             write_figure(fig, out / f"{name}.html")
@@ -231,3 +231,26 @@ def run_remote(address: str, config: RunConfig, trajectory: Trajectory | None,
         with contextlib.suppress(Exception):
             client.unsubscribe_topic(tasks.PROGRESS_TOPIC)
         cluster.close()
+
+
+class _DaskCluster:
+    """What ``csfilter run --scheduler`` and ``csfilter reproduce --scheduler`` run on (registered in
+    the ``csfilter.cluster`` entry-point group; see :mod:`csfilter.extensions`)."""
+
+    def run(self, address: str, config: RunConfig, trajectory: Trajectory | None,
+            progress: Callable[[float], None] | None = None) -> tuple[bytes, bytes | None]:
+        return run_remote(address, config, trajectory, progress)
+
+    @contextlib.contextmanager
+    def executor(self, address: str) -> Iterator[tuple[S.Executor, str]]:
+        from .cluster import start
+        from .sweeps import dask_executor
+
+        cluster = start(address, workers=0)
+        try:
+            yield dask_executor(cluster.client), cluster.scheduler_address
+        finally:
+            cluster.close()
+
+
+CLUSTER = _DaskCluster()

@@ -42,6 +42,8 @@ import dask
 import dask.system
 from distributed import Client, LocalCluster, Nanny
 
+from csfilter.extensions import ClusterUnavailable
+
 from .tasks import PrepareWorker
 
 __all__ = ["BATCH", "EMBEDDED_DEFAULTS", "Cluster", "ClusterError", "cgroup_cpu_limit", "usable_cpus"]
@@ -61,7 +63,7 @@ EMBEDDED_DEFAULTS: dict[str, Any] = {"distributed.scheduler.worker-ttl": "5s",
                                      "distributed.scheduler.worker-saturation": 1.0}
 
 
-class ClusterError(RuntimeError):
+class ClusterError(ClusterUnavailable):
     """The cluster could not be started or reached, or its workers cannot run csfilter."""
 
 

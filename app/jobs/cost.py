@@ -82,7 +82,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
             values += trials * steps * per_step
         values += steps * (8 + per_step + ((pairs * n_sum + k * n_k) if stats else 0))  # CSV
     return Estimate(
-        work=float(p.particles) * steps * trials * pairs,
+        work=config.work(trials, steps),
         particle_states=float(p.particles) * trials * pairs,
         result_bytes=float(values * _BYTES_PER_VALUE + 4096),
         particles=p.particles,

@@ -25,10 +25,10 @@ import plotly.graph_objects as go
 from numpy.typing import NDArray
 from plotly.subplots import make_subplots
 
-from .metrics import METRICS
-from .params import FILTER_NAMES
-from .runner import RunResult
-from .style import COLORS, DASH, LABELS
+from ..metrics import METRICS
+from ..params import FILTER_NAMES
+from ..runner import RunResult
+from ..style import COLORS, DASH, LABELS
 
 __all__ = [
     "confidence_figure",

@@ -1,0 +1,221 @@
+"""Reproduce the paper: its six result figures (Figs. 3–8) and its section V claims, checked.
+
+``csfilter reproduce`` runs the paper's two experiments in simulation — *virtual* (rigid wall,
+zero-mean F/T noise) and *physical-like* (biased F/T sensor, stiff compliant wall, friction, a
+velocity-limited guarded move; a simulated stand-in for the paper's WAM experiment, not recorded
+data) — with every filter (SIR, NIPF, NSPF, PJPF, FSPF) and both contact models over many trials,
+plus the earlier bouncing physical-like truth for comparison and parameter sweeps (σ_ε, F/T bias,
+stiffness K, the true wall's damping ratio, the approach speed) where a claim's outcome depends on a
+parameter. Every physical-experiment claim is also judged on each cell of a σ_ε × F/T bias grid
+(and at several event windows where it uses one), so its verdict is shown with the parameters it
+depends on. It writes into one folder:
+
+- ``fig3_…`` – ``fig8_…``: the analogues of the paper's figures (Plotly HTML, offline; PNG where
+  kaleido can drive a local Chromium), ``sweep_…``, ``grid_…`` and ``regions_…`` (where each claim
+  holds, the default point ringed);
+- ``claims.md`` / ``claims.json``: every claim as a checkable statement with its metric, the
+  exact check and threshold (fixed here in the code *before* any result is seen), the measured
+  values per filter (mean, p10, p90 over trials), a bootstrap 95 % interval, the verdict at the
+  default and the fraction of the grid where it holds; measured findings that are not claims
+  (SIR's collapse without bias); the event metrics per filter; PJPF's two distance readings;
+- ``config.json`` and ``configs/*.json``: the exact run configs and seeds (each runnable with
+  ``csfilter run configs/<name>.json``), ``results/*.json`` the per-trial metrics;
+- ``index.html``: one page linking every figure and showing the claims table.
+
+How a claim is judged: each check compares a statistic over trials (a mean, a paired
+difference or a ratio of means, all trials seeing the same sensor data across filters) with a
+threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
+the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
+marginal when some passing check is not robust. All runs of the sweeps, the grid and the mapping
+experiments go through :func:`run_configs`.
+
+Beyond the paper, the mapping experiments (:data:`MAP_SPECS`) estimate the wall as the paper's
+C-SLAM framing asks: every filter starts from a prior guessed 3 mm too far (± 5 mm), with a
+correct model, the naive augmented filter, a biased sensor, and a compliant wall with the filters'
+K wrong or K and C estimated. Each gets a figure of the wall's posterior over time with the
+truth, a figure of its error against its interval, a verdict per filter ("maps well",
+"accurate, overconfident", "wrong wall") and checkable claims (:data:`MAP_CLAIMS`), reported
+apart from the paper's. Their thresholds follow from their meaning (the convergence width, the
+nominal coverage less the binomial spread of 30 trials), but unlike the paper's claims, which
+filters they name was written after exploratory runs of this engine: they record what it does,
+so that a change that breaks it shows. The physical-like world itself (every mismatch at once)
+is mapped too and reported per filter, without a claim.
+
+The steps live apart: :mod:`~csfilter.paper.claims` (the claims and thresholds),
+:mod:`~csfilter.paper.experiments` (the runs), :mod:`~csfilter.paper.verdicts` (the judging),
+:mod:`~csfilter.paper.figures` and :mod:`~csfilter.paper.report` (the writers); this module runs
+them in that order (:func:`reproduce`) and is the ``csfilter reproduce`` command.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .. import extensions
+from ..sweep import Executor
+from .claims import CLAIMS, MAP_CLAIMS, PHYSICAL_CLAIMS, B, P, V
+from .experiments import (
+    GRID,
+    MAP_SPECS,
+    SWEEPS,
+    Experiment,
+    Sweep,
+    experiment_config,
+    map_config,
+    run_configs,
+    run_experiment,
+    run_grid,
+    run_pjpf_readings,
+    run_sweep,
+    truth_figures,
+)
+from .report import Report, map_summary, map_table_rows, write_data, write_figures, write_index, write_markdown
+from .verdicts import evaluate_claim, evaluate_regions, pjpf_comparison, sir_collapse
+
+__all__ = [
+    "add_parser",
+    "main",
+    "reproduce",
+]
+
+
+def _particle_steps(exp: Experiment) -> float:
+    return exp.config.work()
+
+
+def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int = 0, quick: bool = False,
+              png: bool = True, log: Callable[[str], None] | None = None, execute: Executor | None = None) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
+    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
+    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
+    say = log or (lambda s: None)
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    exps: dict[str, Experiment] = {}
+    for preset in (V, P, B):
+        exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
+        say(f"  experiment {preset}: {trials} trials × {len(exps[preset].config.pairs)} filter/model pairs, "
+            f"{exps[preset].elapsed_s:.1f} s")
+    sweeps: dict[str, Sweep] = {}
+    for spec in SWEEPS:
+        ts = time.perf_counter()
+        sweeps[spec.name] = run_sweep(spec, trials, seed, execute)
+        say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
+            f"{time.perf_counter() - ts:.1f} s")
+    ts = time.perf_counter()
+    grid = run_grid(GRID, trials, seed, quick, execute)
+    say(f"  grid {GRID.name} ({len(grid.x_values)} × {len(grid.y_values)} cells, every filter): "
+        f"{time.perf_counter() - ts:.1f} s")
+    ts = time.perf_counter()
+    gap = run_pjpf_readings(trials, seed, execute)
+    say(f"  PJPF with the direct-gap distance: {time.perf_counter() - ts:.1f} s")
+    maps = {e.name: e for e in run_configs([(mspec.name, map_config(mspec, trials, seed)) for mspec in MAP_SPECS],
+                                           execute=execute)}
+    for mspec in MAP_SPECS:
+        say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
+    main_exps = {V: exps[V], P: exps[P]}
+    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in CLAIMS]
+    by_id = {c.id: c for c in CLAIMS}
+    sweep_claims: dict[str, dict[str, list[bool]]] = {}
+    for spec in SWEEPS:
+        sw = sweeps[spec.name]
+        sweep_claims[spec.name] = {
+            cid: [bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
+                  for run in sw.runs]
+            for cid in spec.claims
+        }
+    ts = time.perf_counter()
+    regions = evaluate_regions(grid, main_exps, seed=seed)
+    say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
+    bouncing = {cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
+                for cid in PHYSICAL_CLAIMS if not any(ch.kind == "trend" for ch in by_id[cid].checks)}
+    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row),
+             *gap.values(), *maps.values()]
+    engine = sum(e.result.elapsed_s for e in every)
+    psteps = sum(_particle_steps(e) for e in every)
+    report = Report(out, trials, seed, quick, main_exps | {B: exps[B]}, sweeps, grid, claims, sweep_claims, [], None,
+                    0.0, engine, psteps,
+                    regions=regions, bouncing_claims=bouncing, findings=[sir_collapse(main_exps, grid)],
+                    pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
+                    truths={k: truth_figures(k) for k in (V, P, B)},
+                    map_experiments=maps, map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
+                    map_rows=map_table_rows(maps))
+    for c in claims:
+        c["region"] = report.region_summary(c["id"])
+        c["bouncing_verdict"] = bouncing.get(c["id"])
+    say("  writing figures …")
+    write_figures(report, png)
+    report.wall_time_s = time.perf_counter() - t0
+    write_data(report)
+    write_markdown(report)
+    write_index(report)
+    return report
+
+
+# --------------------------------------------------------------------------- CLI
+def add_parser(sub: Any) -> None:
+    """Register ``csfilter reproduce`` on an argparse subparsers object."""
+    p = sub.add_parser(
+        "reproduce",
+        help="regenerate the paper's figures 3-8 and check its claims",
+        description="Run the paper's virtual and physical-like experiments (simulated) with every filter and both "
+        "contact models over many trials, plus parameter sweeps; write Figs. 3-8 (HTML, offline; PNG when "
+        "possible), claims.md/claims.json, config.json and index.html into --out.",
+    )
+    p.add_argument("--out", "-o", type=Path, default=Path("reproduction"), help="output folder (default: ./reproduction)")
+    p.add_argument("--trials", type=int, default=None, help="trials per experiment and sweep value (default: 30; 6 with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
+    p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
+    p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the runs of the sweeps, the grid and the mapping "
+                   "experiments (each a cell) on this Dask cluster (tcp://HOST:8786; default: $CSFILTER_SCHEDULER if set, else in this process); the "
+                   "results are the same")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    """``csfilter reproduce``: returns 0 (claims that do not hold are results, not errors)."""
+    trials = args.trials if args.trials is not None else (6 if args.quick else 30)
+    if trials < 2:
+        print("csfilter reproduce: --trials must be at least 2 (spreads need trials)", file=sys.stderr)
+        return 2
+    def say(s: str) -> None:
+        if not args.quiet:
+            print(s, flush=True)
+
+    say(f"csfilter reproduce: {trials} trials, seed {args.seed}, into {args.out}/")
+    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
+    execute: Executor | None = None
+    with contextlib.ExitStack() as stack:
+        if address:  # the sweeps', grid's and mapping experiments' runs as tasks on a cluster (the job system)
+            try:
+                execute, where = stack.enter_context(extensions.cluster().executor(address))
+            except extensions.ClusterUnavailable as e:
+                print(f"csfilter reproduce: {e}", file=sys.stderr)
+                return 2
+            say(f"  sweeps, grid and mapping experiments on the Dask cluster at {where}")
+        report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png,
+                           log=say, execute=execute)
+    width = max(len(c["id"]) for c in report.claims)
+    for c in report.claims:
+        print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")
+    n_hold = sum(c["holds"] for c in report.claims)
+    print(f"{n_hold} of {len(report.claims)} claims hold. {report.png_note or 'PNGs written.'}")
+    print("Mapping (the wall estimated; not in the paper):")
+    for c in report.map_claims:
+        print(f"  {c['id']:<{width}}  {'map':<10} {c['verdict']:<17} {c['reading'][:90]}")
+    for sentence in map_summary(report.map_rows):
+        print(f"  - {sentence}")
+    print(f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
+          f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
+          f"Open {report.out / 'index.html'}")
+    return 0

@@ -1,0 +1,74 @@
+"""The house's rules that an import can break: the engine stands alone, subcommands come from one place.
+
+- Importing ``csfilter.cli`` and every other ``csfilter`` module (the paper's too) loads no module
+  of the web app, and no ``csfilter`` source imports ``app``, not even inside a function: the app
+  registers its subcommands and its cluster through entry points (:mod:`csfilter.extensions`).
+- The CLI names its own subcommands by explicit imports, never by ``__import__`` of strings.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import subprocess
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import csfilter
+
+ROOT = Path(csfilter.__file__).parent
+
+_IMPORT_ALL = """
+import importlib, json, pkgutil, sys
+import csfilter, csfilter.cli
+names = [m.name for m in pkgutil.walk_packages(csfilter.__path__, "csfilter.")]
+for name in names:
+    importlib.import_module(name)
+print(json.dumps({"imported": names, "app": sorted(m for m in sys.modules if m == "app" or m.startswith("app."))}))
+"""
+
+
+def test_importing_every_engine_module_loads_no_app_module() -> None:
+    proc = subprocess.run([sys.executable, "-c", _IMPORT_ALL], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert {"csfilter.cli", "csfilter.paper.reproduce", "csfilter.paper.report", "csfilter.extensions"} <= set(doc["imported"])
+    assert doc["app"] == []
+
+
+def _imported_modules(path: Path) -> list[tuple[int, str]]:
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.append((node.lineno, node.module))
+    return out
+
+
+def test_no_engine_source_imports_app_even_lazily() -> None:
+    found = [f"{p.relative_to(ROOT.parent)}:{line}: {mod}" for p in sorted(ROOT.rglob("*.py"))
+             for line, mod in _imported_modules(p) if mod == "app" or mod.startswith("app.")]
+    assert found == []
+
+
+def test_cli_imports_its_subcommands_by_name() -> None:
+    tree = ast.parse((ROOT / "cli.py").read_text(encoding="utf-8"))
+    dynamic = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, (ast.Name, ast.Attribute))
+               and (n.func.id if isinstance(n.func, ast.Name) else n.func.attr) in ("__import__", "import_module")]
+    assert dynamic == []
+
+
+def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() -> None:
+    from csfilter.cli import build_parser
+    from csfilter.extensions import cluster
+
+    commands = {ep.name: ep.value for ep in entry_points(group="csfilter.commands")}
+    assert commands == {"serve": "app.main:add_parser", "startup": "app.startup_bench:add_parser",
+                        "sweep": "app.jobs.cli:add_parser"}
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == ["run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"]  # type: ignore[attr-defined]
+    from app.jobs.cli import CLUSTER
+
+    assert cluster() is CLUSTER
