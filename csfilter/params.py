@@ -27,6 +27,7 @@ __all__ = [
     "MAX_ERRORS",
     "MODEL_NAMES",
     "PRESETS",
+    "RUN_FIELDS",
     "SCHEMA",
     "TRACE_LEVELS",
     "WALL_MODES",
@@ -34,6 +35,7 @@ __all__ = [
     "ParamSpec",
     "Params",
     "RunConfig",
+    "RunField",
     "describe_value",
     "preset_params",
     "prior_problems",
@@ -514,7 +516,41 @@ def preset_params(name: str) -> Params:
 
 
 # --------------------------------------------------------------------------- run config
-_RUN_KEYS = ("preset", "params", "filters", "models", "trials", "seed", "kalman", "traces", "wall")
+@dataclass(frozen=True)
+class RunField:
+    """Declaration of one top-level field of a :class:`RunConfig` (its ``params`` are :data:`SCHEMA`).
+
+    kind: ``choice`` (one of ``choices``), ``names`` (a non-empty list drawn from ``choices``),
+    ``int`` (a whole number in [lo, hi]), ``bool`` or ``params``. :meth:`RunConfig.from_dict`
+    validates with these ranges and defaults, and the REST request schema is generated from them.
+    """
+
+    name: str
+    kind: Literal["choice", "names", "int", "bool", "params"]
+    default: Any
+    description: str
+    choices: tuple[str, ...] = ()
+    lo: int | None = None
+    hi: int | None = None
+
+
+RUN_FIELDS: tuple[RunField, ...] = (
+    RunField("preset", "choice", "virtual", "parameter preset; params given override it", tuple(PRESETS)),
+    RunField("params", "params", {}, "parameters (see the parameter schema); those not given come from the preset"),
+    RunField("filters", "names", FILTER_NAMES, "the particle filters to run", FILTER_NAMES),
+    RunField("models", "names", MODEL_NAMES, "the filters' contact models", MODEL_NAMES),
+    RunField("trials", "int", 1, "independent trials (each its own truth and sensor data)", lo=1, hi=100_000),
+    RunField("seed", "int", 0, "random seed: the same config and seed give the same result", lo=0, hi=2**63 - 1),
+    RunField("kalman", "bool", True, "also run the Kalman baseline"),
+    RunField("traces", "choice", "summary",
+             "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all", TRACE_LEVELS),
+    RunField("wall", "choice", "known",
+             "known: the filters are given params.wall (and K, C); estimated: each particle carries its own wall "
+             "(and K, C where their prior is not 'known') drawn from the priors params.wall_prior…, and the result "
+             "gains the wall's posterior per step and map metrics", WALL_MODES),
+)
+RUN_FIELD: dict[str, RunField] = {f.name: f for f in RUN_FIELDS}
+_RUN_KEYS = tuple(RUN_FIELD)
 
 
 @dataclass(frozen=True)
@@ -554,8 +590,8 @@ class RunConfig:
             preset = "virtual"
         filters = _names(data.get("filters", FILTER_NAMES), FILTER_NAMES, "filters", errors)
         models = _names(data.get("models", MODEL_NAMES), MODEL_NAMES, "models", errors)
-        trials = _int(data.get("trials", 1), "trials", 1, 100_000, errors)
-        seed = _int(data.get("seed", 0), "seed", 0, 2**63 - 1, errors)
+        trials = _ranged(data, RUN_FIELD["trials"], errors)
+        seed = _ranged(data, RUN_FIELD["seed"], errors)
         kalman = data.get("kalman", True)
         if not isinstance(kalman, bool):
             errors.append(("kalman", f"expected true or false, got {describe_value(kalman)}"))
@@ -637,6 +673,11 @@ def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tupl
         elif v not in out:
             out.append(v)
     return tuple(out)
+
+
+def _ranged(data: Mapping[str, Any], spec: RunField, errors: list[tuple[str, str]]) -> int:
+    assert spec.lo is not None and spec.hi is not None
+    return _int(data.get(spec.name, spec.default), spec.name, spec.lo, spec.hi, errors)
 
 
 def _int(value: object, path: str, lo: int, hi: int, errors: list[tuple[str, str]]) -> int:

@@ -486,3 +486,43 @@ def test_openapi_docs_have_a_worked_example_for_each_endpoint(client: httpx.Clie
     # the worked examples are valid: each JSON example is accepted by the server as it stands
     small = post["application/json"]["examples"]["small"]["value"]
     assert client.post("/api/runs", json=small).status_code == 200
+
+
+def test_the_served_request_schema_agrees_with_the_parameter_schema(client: httpx.Client) -> None:
+    # one schema: every field, type, range, choice and default of the POST body in the OpenAPI
+    # document the server serves is the engine's (csfilter.params), and the engine's validator
+    # accepts each range's ends and refuses one step beyond them.
+    from csfilter.params import RUN_FIELDS, SCHEMA, ConfigError
+
+    spec = client.get("/openapi.json").json()
+    body = spec["paths"]["/api/runs"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    assert body["additionalProperties"] is False and list(body["properties"]) == [f.name for f in RUN_FIELDS]
+    defaults = RunConfig.from_dict({}).to_dict()
+    for f in RUN_FIELDS:
+        got = body["properties"][f.name]
+        if f.kind == "params":
+            continue
+        want: dict[str, Any] = {"choice": {"type": "string", "enum": list(f.choices)},
+                                "names": {"type": "array", "items": {"type": "string", "enum": list(f.choices)},
+                                          "minItems": 1},
+                                "int": {"type": "integer", "minimum": f.lo, "maximum": f.hi},
+                                "bool": {"type": "boolean"}}[f.kind]
+        assert {k: got.get(k) for k in want} == want, f.name
+        assert got["default"] == defaults[f.name] == (list(f.default) if f.kind == "names" else f.default), f.name
+        if f.kind == "int":
+            assert f.lo is not None and f.hi is not None
+            assert RunConfig.from_dict({f.name: f.hi}).to_dict()[f.name] == f.hi
+            for bad in (f.lo - 1, f.hi + 1):
+                with pytest.raises(ConfigError):
+                    RunConfig.from_dict({f.name: bad})
+    assert body["properties"]["seed"]["maximum"] == 2**63 - 1  # it once had none
+    params = body["properties"]["params"]
+    assert params["additionalProperties"] is False and list(params["properties"]) == [s.name for s in SCHEMA]
+    for s in SCHEMA:
+        got = params["properties"][s.name]
+        assert got["default"] == s.default == defaults["params"][s.name], s.name
+        if s.kind == "choice":
+            assert (got["type"], got["enum"]) == ("string", list(s.choices)), s.name
+        else:
+            assert (got["type"], got["minimum"], got["maximum"]) == (
+                "integer" if s.kind == "int" else "number", s.lo, s.hi), s.name

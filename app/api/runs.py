@@ -46,13 +46,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 
 from csfilter.params import (
-    FILTER_NAMES,
     MAX_ERRORS,
-    MODEL_NAMES,
-    PRESETS,
-    SCHEMA,
-    TRACE_LEVELS,
-    WALL_MODES,
     ConfigError,
     RunConfig,
 )
@@ -61,8 +55,9 @@ from csfilter.scenario import LogFormatError, Trajectory, load_log, log_config, 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
 from ..security import unsupported_media_type
 from ..settings import Settings
+from .schema import run_config_schema
 
-__all__ = ["lifespan", "router"]
+__all__ = ["lifespan", "router", "run_config_schema"]
 
 router = APIRouter(tags=["runs"])
 log = logging.getLogger("csfilter.api")
@@ -449,47 +444,19 @@ def _log_config(cfg: RunConfig, traj: Trajectory) -> RunConfig:
 
 
 # --------------------------------------------------------------------------- OpenAPI
-def run_config_schema() -> dict[str, Any]:
-    """JSON Schema of the POST body, generated from the parameter schema (``csfilter.params``)."""
-    params: dict[str, Any] = {}
-    for s in SCHEMA:
-        unit = f" [{s.unit}]" if s.unit else ""
-        p: dict[str, Any] = {"title": s.label, "description": f"{s.label}{unit}. {s.help}", "default": s.default}
-        if s.kind == "choice":
-            p |= {"type": "string", "enum": list(s.choices)}
-        else:
-            p |= {"type": "integer" if s.kind == "int" else "number", "minimum": s.lo, "maximum": s.hi}
-        params[s.name] = p
-    return {
-        "title": "RunConfig",
-        "type": "object",
-        "additionalProperties": False,
-        "description": "The config format of `csfilter run CONFIG.json` and the dashboard's export. Every field "
-        "is optional; parameters not given come from the preset. Steps are `params.steps`.",
-        "properties": {
-            "preset": {"type": "string", "enum": list(PRESETS), "default": "virtual"},
-            "params": {"type": "object", "additionalProperties": False, "properties": params},
-            "filters": {"type": "array", "items": {"type": "string", "enum": list(FILTER_NAMES)}, "minItems": 1,
-                        "default": list(FILTER_NAMES)},
-            "models": {"type": "array", "items": {"type": "string", "enum": list(MODEL_NAMES)}, "minItems": 1,
-                       "default": list(MODEL_NAMES)},
-            "trials": {"type": "integer", "minimum": 1, "maximum": 100_000, "default": 1},
-            "seed": {"type": "integer", "minimum": 0, "default": 0},
-            "kalman": {"type": "boolean", "default": True, "description": "also run the Kalman baseline"},
-            "traces": {"type": "string", "enum": list(TRACE_LEVELS), "default": "summary",
-                       "description": "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all"},
-            "wall": {"type": "string", "enum": list(WALL_MODES), "default": "known",
-                     "description": "known: the filters are given params.wall (and K, C); estimated: each particle "
-                     "carries its own wall (and K, C where their prior is not 'known') drawn from the priors "
-                     "params.wall_prior…, and the result gains the wall's posterior per step and map metrics"},
-        },
-    }
-
-
 _SMALL = {"filters": ["nipf", "sir"], "models": ["rigid"], "trials": 5, "seed": 1, "params": {"steps": 300}}
 _LARGE = {"preset": "physical-like", "filters": ["nipf", "fspf"], "trials": 200, "seed": 7,
           "params": {"steps": 2000, "particles": 300}, "traces": "summary"}
 _LOG_CSV = "time,position,force,contact\n0.000,0.0000,2.0,0\n0.002,0.0000,2.0,0\n0.004,0.0001,2.1,0\n…"
+
+
+def _echoed(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` as a result echoes it: every field, its params shortened to the first three."""
+    doc = RunConfig.from_dict(config).to_dict()
+    doc["params"] = {**dict(list(doc["params"].items())[:3]), "…": "…"}
+    return doc
+
+
 _EXAMPLE_STATUS = {
     "id": "4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a", "status": "running", "progress": 0.42, "eta_s": 3.1,
     "elapsed_s": 2.25, "queue_position": None, "reason": None, "created_at": "2025-01-01T12:00:00.000Z",
@@ -502,9 +469,7 @@ _EXAMPLE_STATUS = {
 }
 _EXAMPLE_RESULT = {
     "csfilter_version": "0.1.0",
-    "config": {"preset": "virtual", "params": {"mass": 2.0, "dt": 0.002, "steps": 300, "…": "…"},
-               "filters": ["nipf", "sir"], "models": ["rigid"], "trials": 5, "seed": 1, "kalman": True,
-               "traces": "summary"},
+    "config": _echoed(_SMALL),
     "scenario": {"source": "simulated", "dt": 0.002, "steps": 300, "trials": 5, "onset_time": 0.318,
                  "has_truth": True, "has_contact": True},
     "metrics": {"nipf/rigid": {"rmse_pos_pre": {"mean": 1.6e-4, "std": 2e-5, "p10": 1.3e-4, "p50": 1.6e-4,
