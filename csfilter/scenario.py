@@ -16,6 +16,7 @@ Sensor noise is drawn from one ``numpy.random.Generator`` per trial and sensor, 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from collections.abc import Iterator, Mapping
@@ -31,12 +32,14 @@ from .kernel_cache import kernel
 from .params import ConfigError, Params, RunConfig
 
 __all__ = [
+    "TRUTH_FIELDS",
     "LogFormatError",
     "RowStream",
     "Rows",
     "SimulatedScenario",
     "Trajectory",
     "TrajectoryScenario",
+    "Truth",
     "load_log",
     "log_config",
     "log_wall_defaults",
@@ -56,19 +59,32 @@ def stream_rng(seed: int, trial: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, *key)))
 
 
+@dataclass(frozen=True, kw_only=True)
+class Truth:
+    """The ground truth of some rows, each (rows,) or None where unknown (a recorded log).
+
+    true_x, true_v : m, m/s; true_force : N, the applied force; contact_force : N, the wall's λ;
+    true_contact : in contact (λ > 0 or the gap within the contact tolerance).
+    """
+
+    true_x: F64 | None = None
+    true_v: F64 | None = None
+    true_force: F64 | None = None
+    contact_force: F64 | None = None
+    true_contact: NDArray[np.bool_] | None = None
+
+
+TRUTH_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Truth))
+
+
 @dataclass(frozen=True)
-class Rows:
+class Rows(Truth):
     """A block of consecutive rows ``start … start+S−1``; sensor arrays are (trials, S)."""
 
     start: int
     time: F64
     obs: F64
     reading: F64
-    true_x: F64 | None = None
-    true_v: F64 | None = None
-    true_force: F64 | None = None
-    contact_force: F64 | None = None
-    true_contact: NDArray[np.bool_] | None = None
 
     @property
     def count(self) -> int:
@@ -76,7 +92,7 @@ class Rows:
 
 
 @dataclass(frozen=True)
-class Trajectory:
+class Trajectory(Truth):
     """A whole run: rows 0 … K. Sensor arrays are (trials, K+1); truth arrays are (K+1,) or None.
 
     ``true_contact`` alone may be known (a log with a contact column but no true position).
@@ -86,11 +102,6 @@ class Trajectory:
     time: F64
     obs: F64
     reading: F64
-    true_x: F64 | None = None
-    true_v: F64 | None = None
-    true_force: F64 | None = None
-    contact_force: F64 | None = None
-    true_contact: NDArray[np.bool_] | None = None
     source: str = "simulated"
 
     @property
@@ -109,20 +120,8 @@ class Trajectory:
         return int(np.argmax(self.true_contact))
 
     def rows(self, start: int, stop: int) -> Rows:
-        def cut(a: F64 | None) -> F64 | None:
-            return None if a is None else a[start:stop]
-
-        return Rows(
-            start,
-            self.time[start:stop],
-            self.obs[:, start:stop],
-            self.reading[:, start:stop],
-            cut(self.true_x),
-            cut(self.true_v),
-            cut(self.true_force),
-            cut(self.contact_force),
-            None if self.true_contact is None else self.true_contact[start:stop],
-        )
+        truth = {k: None if (a := getattr(self, k)) is None else a[start:stop] for k in TRUTH_FIELDS}
+        return Rows(start, self.time[start:stop], self.obs[:, start:stop], self.reading[:, start:stop], **truth)
 
 
 class RowStream:
@@ -284,11 +283,11 @@ class SimulatedScenario:
                     (start + np.arange(count, dtype=np.float64)) * p.dt,
                     obs,
                     reading,
-                    truth[:, 0].copy(),
-                    truth[:, 1].copy(),
-                    truth[:, 2].copy(),
-                    truth[:, 3].copy(),
-                    truth[:, 4] > 0.5,
+                    true_x=truth[:, 0].copy(),
+                    true_v=truth[:, 1].copy(),
+                    true_force=truth[:, 2].copy(),
+                    contact_force=truth[:, 3].copy(),
+                    true_contact=truth[:, 4] > 0.5,
                 )
 
         return _S(self.steps + 1)
@@ -299,10 +298,8 @@ def simulate(params: Params, trials: int = 1, seed: int = 0) -> Trajectory:
     sc = SimulatedScenario(params, seed, trials)
     rows = sc.stream().take(params.steps + 1)
     assert rows.true_x is not None
-    return Trajectory(
-        params.dt, rows.time, rows.obs, rows.reading, rows.true_x, rows.true_v, rows.true_force,
-        rows.contact_force, rows.true_contact, source="simulated",
-    )
+    truth = {k: getattr(rows, k) for k in TRUTH_FIELDS}
+    return Trajectory(params.dt, rows.time, rows.obs, rows.reading, **truth, source="simulated")
 
 
 # --------------------------------------------------------------------------- CSV logs
