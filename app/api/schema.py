@@ -43,23 +43,24 @@ def _choice(choices: tuple[str, ...]) -> Any:
 
 def _param_field(s: ParamSpec) -> tuple[Any, Any]:
     unit = f" [{s.unit}]" if s.unit else ""
-    doc = {"title": s.label, "description": f"{s.label}{unit}. {s.help}"}
+    title, description = s.label, f"{s.label}{unit}. {s.help}"
     if s.kind == "choice":
-        return _choice(s.choices), Field(default=s.default, **doc)
-    return (int if s.kind == "int" else float), Field(default=s.default, ge=s.lo, le=s.hi, **doc)
+        return _choice(s.choices), Field(default=s.default, title=title, description=description)
+    kind = int if s.kind == "int" else float
+    return kind, Field(default=s.default, ge=s.lo, le=s.hi, title=title, description=description)
 
 
 def _run_field(f: RunField) -> tuple[Any, Any]:
-    doc = {"description": f.description}
     if f.kind == "params":
-        return ParamsBody, Field(default_factory=ParamsBody, **doc)
+        return ParamsBody, Field(default_factory=ParamsBody, description=f.description)
     if f.kind == "choice":
-        return _choice(f.choices), Field(default=f.default, **doc)
+        return _choice(f.choices), Field(default=f.default, description=f.description)
     if f.kind == "names":
-        return list[_choice(f.choices)], Field(default=list(f.default), min_length=1, **doc)
+        items = _choice(f.choices)
+        return list[items], Field(default=list(f.default), min_length=1, description=f.description)  # type: ignore[valid-type]
     if f.kind == "int":
-        return int, Field(default=f.default, ge=f.lo, le=f.hi, **doc)
-    return bool, Field(default=f.default, **doc)
+        return int, Field(default=f.default, ge=f.lo, le=f.hi, description=f.description)
+    return bool, Field(default=f.default, description=f.description)
 
 
 ParamsBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
