@@ -245,3 +245,123 @@ def test_a_recorded_log_with_several_contacts_is_scored_on_all_of_them(tmp_path:
     # NIPF with the matching rigid model finds every touch-down and lift-off of this clean log
     nipf = doc["per_trial"]["nipf/rigid"]
     assert nipf["touch_recall"] == [1.0] and nipf["lift_recall"] == [1.0]
+
+
+# --------------------------------------------------------------------------- tracking, calibration, diagnostics
+def _tracking_case(blocks: list[tuple[int, int]]) -> dict[str, np.ndarray]:
+    """Four rows worked out by hand (1 trial, 1 ms rows, θ = 0.5, W = 10 ms), fed in ``blocks``.
+
+    true x 0 1 2 3 m, estimate 0 2 2 5 (errors 0 1 0 2); true v 0, estimate 1 1 3 3; the
+    observations 0, missing, 2, 4 (distances 0, –, 0, 1); true contact from row 3 (the onset);
+    confidence 0 0.6 1 0.2."""
+    true_x, mean_x = np.array([0.0, 1, 2, 3]), np.array([[0.0, 2, 2, 5]])
+    true_v, mean_v = np.zeros(4), np.array([[1.0, 1, 3, 3]])
+    obs = np.array([[0.0, np.nan, 2, 4]])
+    contact = np.array([False, False, True, True])
+    out = {"mean_x": mean_x, "mean_v": mean_v, "confidence": np.array([[0.0, 0.6, 1.0, 0.2]]),
+           "resampled": np.array([[1.0, 0, 1, 1]]), "reset": np.array([[0.0, 0, 1, 0]]),
+           "lost": np.array([[0.0, 0, 0, 1]]), "ess": np.array([[100.0, 50, 20, 80]]),
+           "unique": np.array([[10.0, 9, 8, 7]])}
+    acc = MetricAccumulator(1, DT, 0.5, W)
+    for a, b in blocks:
+        acc.update(np.arange(a + 1, b + 1), {k: v[:, a:b] for k, v in out.items()}, obs[:, a:b], true_x[a:b],
+                   true_v[a:b], contact[a:b])
+    return acc.result()
+
+
+@pytest.mark.parametrize("blocks", [[(0, 4)], [(0, 1), (1, 3), (3, 4)]], ids=["whole", "split"])
+def test_tracking_calibration_and_diagnostics_against_hand_computed_values(blocks: list[tuple[int, int]]) -> None:
+    r = _tracking_case(blocks)
+    exact = 1e-15  # sums of a few exact values: rounding only
+    want = {
+        "rmse_pos_pre": math.sqrt((0 + 1) / 2),  # rows 1-2, before the onset
+        "rmse_vel_pre": 1.0,
+        "rmse_pos": math.sqrt((0 + 1 + 0 + 4) / 4),
+        "rmse_obs": math.sqrt((0 + 0 + 1) / 3),  # the missing observation is left out
+        "brier": (0 + 0.6**2 + 0 + 0.8**2) / 4,
+        "post_confidence": (1.0 + 0.2) / 2,
+        "off_confidence": (0.0 + 0.6) / 2,
+        "tv_confidence": 0.6 + 0.4 + 0.8,
+        "state_accuracy": 2 / 4,  # right on rows 1 and 3
+        "detection_delay": 0.0,  # above θ at the onset row itself
+        "false_alarm_any": 1.0,  # row 2, one step early …
+        "false_alarm_lead": 1 * DT,
+        "false_alarm": 0.0,  # … within the window: not a false alarm
+        "drops": 1.0,  # row 4 falls below θ after the detection
+        "resamples": 3.0, "resets": 1.0, "lost": 1.0, "min_ess": 20.0, "final_unique": 7.0,
+    }
+    for key, value in want.items():
+        assert one(r, key) == pytest.approx(value, abs=exact), key
+
+
+def test_without_truth_only_the_observation_metrics_are_defined() -> None:
+    acc = MetricAccumulator(2, DT, 0.5, W)
+    est = np.array([[1.0, 2.0], [0.0, 0.0]])
+    acc.update(np.arange(1, 3), {"mean_x": est, "confidence": np.ones((2, 2))}, np.array([[1.0, 0.0], [3.0, 4.0]]),
+               None, None, None)
+    r = acc.result()
+    np.testing.assert_allclose(r["rmse_obs"], [math.sqrt(4 / 2), math.sqrt(25 / 2)], rtol=1e-15)
+    for key in ("rmse_pos_pre", "rmse_pos", "post_confidence", "brier", "touch_recall", "state_accuracy"):
+        assert np.isnan(r[key]).all(), key
+
+
+def test_the_event_window_is_whole_steps() -> None:
+    # 10 ms at 2 ms steps is 5 rows although 0.010 / 0.002 is not exactly 5 in binary
+    assert MetricAccumulator(1, 0.002, 0.5, 0.010).window_rows == 5
+    assert MetricAccumulator(1, 0.003, 0.5, 0.010).window_rows == 3
+
+
+# --------------------------------------------------------------------------- map metrics
+def test_map_metrics_against_hand_computed_values() -> None:
+    # 1 trial, rows 1-4, onset at row 3, true wall 1.0 m; K estimated in a world whose K is
+    # unknown (no truth), C estimated with the truth 50 N·s/m.
+    from csfilter.metrics import map_metric_names
+
+    acc = MetricAccumulator(1, DT, 0.5, W, map_truth={"wall": 1.0, "stiffness": None, "damping": 50.0},
+                            converge_width=0.1)
+    a = lambda *v: np.array([v], np.float64)  # noqa: E731
+    out = {"mean_x": np.zeros((1, 4)), "mean_v": np.zeros((1, 4)), "confidence": np.ones((1, 4)),
+           "wall_mean": a(0.8, 0.9, 1.1, 1.0), "wall_std": a(0.3, 0.2, 0.1, 0.01),
+           "wall_q05": a(0.5, 0.6, 0.95, 0.98), "wall_q25": a(0.7, 0.8, 1.02, 0.99),
+           "wall_q75": a(1.2, 1.0, 1.15, 1.005), "wall_q95": a(1.5, 1.2, 1.2, 1.01)}
+    for name, last in (("stiffness", (1e4, 2e3, 7e3, 9e3, 1.1e4, 1.3e4)), ("damping", (60.0, 5.0, 52.0, 55.0, 65.0, 70.0))):
+        for st, value in zip(("mean", "std", "q05", "q25", "q75", "q95"), last, strict=True):
+            out[f"{name}_{st}"] = np.full((1, 4), value)
+    acc.update(np.arange(1, 5), out, np.zeros((1, 4)), np.zeros(4), np.zeros(4), np.array([False, False, True, True]))
+    r = acc.result()
+    assert set(map_metric_names((True, True, True))) <= set(r)
+    want = {
+        "wall_estimate": 1.0, "wall_error": 0.0, "wall_std": 0.01, "wall_width90": 1.01 - 0.98,
+        "wall_rmse": math.sqrt((0.04 + 0.01 + 0.01 + 0) / 4), "wall_rmse_post": math.sqrt((0.01 + 0) / 2),
+        "wall_cover50": 1.0, "wall_cover90": 1.0,  # 0.99 ≤ 1 ≤ 1.005 and 0.98 ≤ 1 ≤ 1.01 at the end
+        "wall_cover90_post": 1.0,  # rows 3 and 4 both hold the truth
+        "wall_converge_time": 1 * DT,  # row 3 is 0.25 m wide, row 4 (0.03 m) is the first narrower than 0.1
+        "damping_error": 10.0, "damping_cover50": 0.0, "damping_cover90": 0.0,  # 50 < 52 and < 55
+    }
+    for key, value in want.items():
+        assert one(r, key) == pytest.approx(value, abs=1e-12), key
+    for key in ("stiffness_error", "stiffness_cover50", "stiffness_cover90"):
+        assert math.isnan(one(r, key)), key
+
+
+def test_map_truth_names_what_the_world_knows() -> None:
+    from csfilter.metrics import map_truth
+    from csfilter.params import Params
+
+    compliant = Params.from_dict({"truth_model": "compliant", "truth_stiffness": 5e4})
+    assert map_truth(compliant, (True, True, True), simulated=True) == {
+        "wall": compliant.wall, "stiffness": 5e4, "damping": compliant.truth_damping}
+    assert map_truth(Params(), (True, True, False), simulated=True) == {"wall": Params().wall, "stiffness": None}
+    assert map_truth(compliant, (True, False, False), simulated=False) == {"wall": None}
+
+
+def test_summarize_over_the_finite_values() -> None:
+    from csfilter.metrics import summarize
+
+    s = summarize(np.array([4.0, 1.0, np.nan, 3.0, 2.0, np.inf]))
+    assert s["n"] == 4 and s["mean"] == 2.5 and s["p50"] == 2.5
+    assert s["std"] == pytest.approx(math.sqrt(5 / 3), rel=1e-15)  # sample std, ddof = 1
+    # linear interpolation between order statistics: the 10 % point lies 0.3 of the way from 1 to 2
+    assert s["p10"] == pytest.approx(1.3, rel=1e-15) and s["p90"] == pytest.approx(3.7, rel=1e-15)
+    assert summarize(np.array([7.0]))["std"] == 0.0
+    assert summarize(np.array([np.nan])) == {"mean": None, "std": None, "p10": None, "p50": None, "p90": None, "n": 0}
