@@ -21,7 +21,8 @@ adds ``line`` and ``column``. At most ``MAX_ERRORS`` (50) items are listed, then
 thread (large ones on one dedicated thread), never on the event loop.
 
 The route handlers are thin: body parsing and validation here, jobs in :mod:`app.jobs`, limits in
-:mod:`app.settings`.
+:mod:`app.settings`. The request schema the OpenAPI document shows is generated from the
+parameter schema (:mod:`app.api.schema`), never written here.
 """
 
 from __future__ import annotations

@@ -22,12 +22,18 @@ from ..metrics import MAP_METRICS, METRICS
 from ..params import FILTER_NAMES, MODEL_NAMES, Params
 
 __all__ = [
+    "ALL_PAIRS",
+    "BOOTSTRAP_RESAMPLES",
     "CLAIMS",
     "DERIVED",
     "MAP_CLAIMS",
+    "PHYSICAL_CLAIMS",
     "THRESHOLDS",
+    "B",
     "Check",
     "Claim",
+    "P",
+    "V",
 ]
 
 

@@ -36,13 +36,29 @@ from ..sweep import Executor
 from .claims import P, V, _thr
 
 __all__ = [
+    "FT_ERROR_ALSO",
+    "GRID",
+    "MAP_PRIOR_OFFSET",
+    "MAP_PRIOR_STD",
     "MAP_SPECS",
+    "SIGMA_LABEL",
     "SWEEPS",
     "Experiment",
+    "Grid",
+    "GridSpec",
     "MapSpec",
+    "Sweep",
     "SweepSpec",
+    "at_window",
+    "derive_window",
+    "experiment_config",
     "map_config",
+    "run_configs",
     "run_experiment",
+    "run_grid",
+    "run_pjpf_readings",
+    "run_sweep",
+    "truth_figures",
 ]
 
 

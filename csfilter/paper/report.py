@@ -37,7 +37,14 @@ from .experiments import MAP_PRIOR_OFFSET, MAP_PRIOR_STD, MAP_SPECS, SWEEPS, Exp
 from .verdicts import Region, _region_at_default, grid_default, map_verdict
 
 __all__ = [
+    "EVENT_TABLE",
     "Report",
+    "map_summary",
+    "map_table_rows",
+    "write_data",
+    "write_figures",
+    "write_index",
+    "write_markdown",
 ]
 
 
@@ -47,9 +54,10 @@ def _grid_table(grid: Grid, metric: str) -> dict[str, list[list[dict[str, float 
     return {p: [[summarize(r.per_trial[p][metric]) for r in row] for row in grid.runs] for p in pairs}
 
 
-# --------------------------------------------------------------------------- the report
 @dataclass
 class Report:
+    """Everything the writers need: the runs, the judged claims, the findings, the timings."""
+
     out: Path
     trials: int
     seed: int

@@ -14,7 +14,7 @@ depends on. It writes into one folder:
   kaleido can drive a local Chromium), ``sweep_…``, ``grid_…`` and ``regions_…`` (where each claim
   holds, the default point ringed);
 - ``claims.md`` / ``claims.json``: every claim as a checkable statement with its metric, the
-  exact check and threshold (fixed here in the code *before* any result is seen), the measured
+  exact check and threshold (fixed in :mod:`~csfilter.paper.claims` *before* any result is seen), the measured
   values per filter (mean, p10, p90 over trials), a bootstrap 95 % interval, the verdict at the
   default and the fraction of the grid where it holds; measured findings that are not claims
   (SIR's collapse without bias); the event metrics per filter; PJPF's two distance readings;
@@ -27,14 +27,14 @@ difference or a ratio of means, all trials seeing the same sensor data across fi
 threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
 the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
 marginal when some passing check is not robust. All runs of the sweeps, the grid and the mapping
-experiments go through :func:`run_configs`.
+experiments go through :func:`~csfilter.paper.experiments.run_configs`.
 
-Beyond the paper, the mapping experiments (:data:`MAP_SPECS`) estimate the wall as the paper's
+Beyond the paper, the mapping experiments (:data:`~csfilter.paper.experiments.MAP_SPECS`) estimate the wall as the paper's
 C-SLAM framing asks: every filter starts from a prior guessed 3 mm too far (± 5 mm), with a
 correct model, the naive augmented filter, a biased sensor, and a compliant wall with the filters'
 K wrong or K and C estimated. Each gets a figure of the wall's posterior over time with the
 truth, a figure of its error against its interval, a verdict per filter ("maps well",
-"accurate, overconfident", "wrong wall") and checkable claims (:data:`MAP_CLAIMS`), reported
+"accurate, overconfident", "wrong wall") and checkable claims (:data:`~csfilter.paper.claims.MAP_CLAIMS`), reported
 apart from the paper's. Their thresholds follow from their meaning (the convergence width, the
 nominal coverage less the binomial spread of 30 trials), but unlike the paper's claims, which
 filters they name was written after exploratory runs of this engine: they record what it does,

@@ -28,8 +28,14 @@ from .claims import _SIR, BOOTSTRAP_RESAMPLES, CLAIMS, DERIVED, Check, Claim, P,
 from .experiments import F64, Experiment, Grid, GridSpec, Sweep, SweepSpec, at_window, experiment_config
 
 __all__ = [
+    "PJPF_METRICS",
+    "Region",
     "evaluate_claim",
+    "evaluate_regions",
+    "grid_default",
     "map_verdict",
+    "pjpf_comparison",
+    "sir_collapse",
 ]
 
 
