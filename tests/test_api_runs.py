@@ -515,7 +515,7 @@ def test_the_served_request_schema_agrees_with_the_parameter_schema(client: http
             for bad in (f.lo - 1, f.hi + 1):
                 with pytest.raises(ConfigError):
                     RunConfig.from_dict({f.name: bad})
-    assert body["properties"]["seed"]["maximum"] == 2**63 - 1  # it once had none
+    assert body["properties"]["seed"]["maximum"] == 2**63 - 1  # the validator's bound, shown to clients too
     params = body["properties"]["params"]
     assert params["additionalProperties"] is False and list(params["properties"]) == [s.name for s in SCHEMA]
     for s in SCHEMA:

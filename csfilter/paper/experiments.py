@@ -224,8 +224,8 @@ _CONTACT_PANELS = (("post_confidence", 1.0, "mean confidence while in contact"),
                    ("acceptable", 1.0, "fraction of trials acceptable"),
                    ("false_alarm", 1.0, "fraction of trials with early alarm"),
                    ("brier", 1.0, "Brier score (0 = perfect)"))
-# σ_ε as the filters' F/T error model, as it was before it was split into three parameters:
-# NIPF's input noise, FSPF's F/T likelihood width and FSPF's prior force spread, all set to σ_ε
+# σ_ε, the paper's one F/T error model of the filters, is three parameters of the engine: NIPF's
+# input noise, FSPF's F/T likelihood width and FSPF's prior force spread; sweeping σ_ε sets all three
 FT_ERROR_ALSO = ("ft_likelihood_width", "init_force_spread")
 
 
