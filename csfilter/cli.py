@@ -1,4 +1,8 @@
-"""The ``csfilter`` command: run, reproduce, bench, serve, schema, kernels.
+"""The ``csfilter`` command: run, reproduce, bench, schema, kernels; and serve, sweep, startup.
+
+The engine's own subcommands are imported here by name; the web app registers its own (serve,
+sweep, startup) and the cluster behind ``--scheduler`` from its side, through entry points
+(:mod:`csfilter.extensions`), so that nothing here imports ``app``.
 
 Every parameter flag of ``csfilter run`` is generated from the schema (:mod:`csfilter.params`);
 the config file format is the one the REST API takes and the dashboard exports. Commands that run
