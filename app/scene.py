@@ -13,7 +13,14 @@ its weight (``Z = 0.3 + 6 · w / max w`` mm: the cloud reads as a weighted histo
 from pale (low weight) to the filter's colour (``csfilter.style.COLORS``, as in the charts and
 figures). A particle in contact with the wall gets an amber diamond just above it. The estimate is a bar at the weighted mean with a translucent ±σ band. The palm is a
 translucent block whose front face is the true position, marked by a thin plate across all
-lanes. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
+lanes.
+
+With the wall estimated (the map), each lane also shows that filter's wall posterior: a stack
+of thin walls in the lane's colour, one per bin of the weighted histogram of its particles'
+walls (opacity = the bin's share of the weight relative to the heaviest bin), over a translucent
+band from the 5 % to the 95 % quantile (the 90 % interval). The true wall stays the brown block
+across every lane, labelled "true wall", apart from the filters' walls; a recorded log has no
+true wall, and the scene is then centred on the wall prior's centre. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
 resampling the particles are exchangeable, so a fixed subset of indices is a fair sample); the
 charts use them all.
 
@@ -41,6 +48,13 @@ LANE_JITTER = 1.6  # mm: half-width of the band a lane's particles are spread ov
 WEIGHT_HEIGHT = 6.0  # mm: Z of the heaviest particle
 PALM_DEPTH = 20.0  # mm: drawn length of the palm block behind its face
 CONTACT_RGB = (255, 196, 0)  # highlight of particles in contact (amber)
+MAP_WALL_HEIGHT = 9.0  # mm: Z extent of a lane's posterior walls and band
+MAP_WALL_THICKNESS = 0.18  # scene units: X thickness of one posterior wall
+MAP_X_MAX = 30.0  # scene units: posterior walls further right than this are not drawn (labels, frame)
+MAP_BINS = 24  # bins of a lane's wall histogram: its posterior walls
+_UNIT_BOX_V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32)
+_UNIT_BOX_F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.uint32)
 
 
 @dataclass(frozen=True)
@@ -61,6 +75,8 @@ class Layout:
     x_min: float  # left end of the drawn track, scene units
     half_width: float  # half the Y extent covering all lanes, scene units (mm)
     zoom: float = 1.0  # scene units per millimetre along X
+    mapped: bool = False  # the wall is estimated: draw each lane's wall posterior
+    truth: bool = True  # a true wall is known (at wall_m); else wall_m is only the scene's origin
 
     def scene_x(self, x_m: F64 | float) -> F64:
         """Scene X (wall face at 0) of positions ``x_m`` (m)."""
@@ -70,8 +86,10 @@ class Layout:
 ZOOMS = {"approach": 1.0, "top": 1.0, "wall": 10.0}
 
 
-def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float, view: str = "approach") -> Layout:
-    """Lanes for ``pairs`` (filter-major, as in ``RunConfig.pairs``), centred on Y = 0."""
+def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float, view: str = "approach", *,
+           mapped: bool = False, truth: bool = True) -> Layout:
+    """Lanes for ``pairs`` (filter-major, as in ``RunConfig.pairs``), centred on Y = 0; X = 0 at
+    ``wall`` (the true wall, or with ``truth`` False the estimated wall prior's centre)."""
     n = len(pairs)
     lanes = tuple(
         Lane(pair=p, name=f"{p[0]}/{p[1]}", label=f"{LABELS[p[0]]} · {p[1]}",
@@ -84,7 +102,7 @@ def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float, view: str =
     else:
         start = min((x0 - wall) * 1000.0, -5.0)
         x_min = float(np.floor(start / 10.0) * 10.0 - 10.0)
-    return Layout(lanes, float(wall), x_min, n * LANE_PITCH / 2.0 + 2.0, zoom)
+    return Layout(lanes, float(wall), x_min, n * LANE_PITCH / 2.0 + 2.0, zoom, mapped, truth)
 
 
 def subset(n: int, seed: int = 0) -> NDArray[np.int64]:
@@ -127,6 +145,30 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
         "mean": mean,
         "std": std,
     }
+
+
+def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
+    """The drawing of one lane's wall posterior ``post`` (:func:`app.sessions.wall_posterior`).
+
+    Returns the 90 % band as ``band_lo``, ``band_hi`` (scene X of the 5 % and 95 % quantiles,
+    unclipped) and, per histogram bin, ``positions`` (B, 3) float32 (scene X of the bin's centre,
+    the lane's Y, half the wall's height), ``opacities`` (B,) float32 (the bin's share of the
+    weight / the heaviest bin's; 0 for bins outside the drawn track) and ``mean`` (scene X).
+    """
+    edges = np.asarray(post["edges"], np.float64)
+    share = np.zeros(MAP_BINS)
+    centres = np.full(MAP_BINS, float(lay.scene_x(edges[0])))
+    k = min(len(edges) - 1, MAP_BINS)
+    share[:k] = np.asarray(post["share"], np.float64)[:k]
+    centres[:k] = lay.scene_x(0.5 * (edges[:-1] + edges[1:]))[:k]
+    top = float(share.max()) if share.size and share.max() > 0 else 1.0
+    op = share / top
+    op[(centres < lay.x_min) | (centres > MAP_X_MAX)] = 0.0
+    pos = np.stack([np.clip(centres, lay.x_min, MAP_X_MAX), np.full(len(centres), lane.y),
+                    np.full(len(centres), MAP_WALL_HEIGHT / 2.0)], axis=1)
+    return {"band_lo": float(lay.scene_x(post["q05"])), "band_hi": float(lay.scene_x(post["q95"])),
+            "positions": pos.astype(np.float32), "opacities": op.astype(np.float32),
+            "mean": float(lay.scene_x(post["mean"]))}
 
 
 def content_box(lay: Layout) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -246,13 +288,15 @@ class SceneView:
                 section_color=(140, 140, 150) if self.dark else (150, 150, 160),
                 position=(lay.x_min + grid_len / 2.0, 0.0, -0.05), shadow_opacity=0.0,
             )
-            self._nodes["wall"] = sc.add_box(
-                "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
-                position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
-            )
+            if lay.truth:
+                self._nodes["wall"] = sc.add_box(
+                    "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
+                    position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
+                )
             self._nodes["wall_label"] = sc.add_label(
-                "/csf/wall_label", "wall", position=(1.0, hw + 3.0, 23.0), font_screen_scale=1.3,
-                anchor="bottom-left",
+                "/csf/wall_label", ("true wall" if lay.mapped else "wall") if lay.truth
+                else "no true wall (a log): 0 mm is the wall prior's centre",
+                position=(1.0, hw + 3.0, 23.0), font_screen_scale=1.3, anchor="bottom-left",
             )
             for x in np.arange(lay.x_min, 0.1, 10.0):
                 self._nodes[f"tick{x:g}"] = sc.add_label(
@@ -304,6 +348,21 @@ class SceneView:
                     point_size=0.75, point_shape="diamond", precision="float32", point_shading="flat",
                     visible=False,
                 )
+                if lay.mapped:
+                    depth = 2 * LANE_JITTER + 1.6
+                    self._nodes[key + ":map_band"] = sc.add_box(
+                        base + "/map_band", color=lane.rgb, dimensions=(0.05, depth, MAP_WALL_HEIGHT), opacity=0.16,
+                        position=(0.0, lane.y, MAP_WALL_HEIGHT / 2.0), cast_shadow=False, receive_shadow=False,
+                        visible=False,
+                    )
+                    self._nodes[key + ":map_walls"] = sc.add_batched_meshes_simple(
+                        base + "/map_walls", _UNIT_BOX_V, _UNIT_BOX_F,
+                        batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
+                        batched_positions=np.zeros((MAP_BINS, 3), np.float32),
+                        batched_scales=np.tile(np.array([MAP_WALL_THICKNESS, depth, MAP_WALL_HEIGHT], np.float32), (MAP_BINS, 1)),
+                        batched_colors=lane.rgb, batched_opacities=np.zeros(MAP_BINS, np.float32), opacity=0.9,
+                        lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
+                    )
         self.frame_camera(view)
 
     def frame_camera(self, view: str) -> None:
@@ -321,8 +380,10 @@ class SceneView:
             cam.position = pos  # moves look_at along; then aim
             cam.look_at = look
 
-    def update(self, true_x: float | None, snaps: dict[tuple[str, str], F64]) -> None:
-        """Move the palm to ``true_x`` (m) and redraw each lane's particles ``snaps[pair]`` (n, 4)."""
+    def update(self, true_x: float | None, snaps: dict[tuple[str, str], F64],
+               walls: dict[tuple[str, str], dict[str, Any]] | None = None) -> None:
+        """Move the palm to ``true_x`` (m) and redraw each lane's particles ``snaps[pair]`` (n, ≥ 4)
+        and, with the wall estimated, its wall posterior ``walls[pair]`` (:func:`map_arrays`)."""
         lay = self.lay
         if lay is None:
             return
@@ -350,6 +411,25 @@ class SceneView:
                 band = self._nodes[lane.name + ":band"]
                 band.position = (arr["mean"], lane.y, 0.0)
                 band.scale = (max(2.0 * arr["std"], 0.05) / 0.1, 1.0, 1.0)
+                post = (walls or {}).get(lane.pair)
+                if lay.mapped and post is not None:
+                    self._draw_map(lane, map_arrays(lay, lane, post))
+
+    def _draw_map(self, lane: Lane, m: dict[str, Any]) -> None:
+        lay = self.lay
+        assert lay is not None
+        lo, hi = max(m["band_lo"], lay.x_min), min(m["band_hi"], MAP_X_MAX)
+        band = self._nodes[lane.name + ":map_band"]
+        if hi > lo - 0.05:
+            width = max(hi - lo, 0.05)
+            band.dimensions = (width, 2 * LANE_JITTER + 1.6, MAP_WALL_HEIGHT)
+            band.position = ((lo + hi) / 2.0, lane.y, MAP_WALL_HEIGHT / 2.0)
+            band.visible = True
+        else:
+            band.visible = False
+        stack = self._nodes[lane.name + ":map_walls"]
+        stack.batched_positions = m["positions"]
+        stack.batched_opacities = m["opacities"]
 
     def node_names(self) -> list[str]:
         """Scene-tree names this view created (for tests and diagnostics)."""

@@ -62,9 +62,9 @@ from numpy.typing import NDArray
 
 from csfilter.filters import VARIANTS
 from csfilter.metrics import summarize
-from csfilter.params import ConfigError, RunConfig, describe_value
+from csfilter.params import ConfigError, RunConfig, preset_params
 from csfilter.runner import Advance, Session
-from csfilter.scenario import Trajectory, TrajectoryScenario, simulate
+from csfilter.scenario import Trajectory, TrajectoryScenario, log_config, log_wall_defaults, simulate
 from csfilter.style import COLORS, DASH, LABELS, MARKERS
 
 from . import scene as scene_mod
@@ -73,7 +73,7 @@ log = logging.getLogger("csfilter.live")
 
 F64 = NDArray[np.float64]
 Pair = tuple[str, str]
-Sender = Callable[[str], Awaitable[None]]
+Sender = Callable[[str | bytes], Awaitable[None]]  # text: a JSON message; bytes: a binary steps frame
 
 SPEEDS: tuple[float, ...] = (0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 5.0)
 DEFAULT_CONFIG: dict[str, Any] = {
@@ -82,18 +82,23 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "models": ["rigid"],
     "seed": 0,
 }
-PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials")
+PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials", "wall")
 # Keys of a full run config the dashboard accepts but sets itself (a config file from
 # `csfilter run` may hold them).
-FIXED_KEYS = ("kalman", "traces", "wall")
-# Fields kept per pair and step (indices into OUT_FIELDS are looked up at import).
+FIXED_KEYS = ("kalman", "traces")
+# Fields kept per pair and step, looked up by name in each filter's out_fields.
 _KEEP = ("confidence", "mean_x", "std_x", "ess", "mean_v", "mean_u")
+# With the wall estimated, also its posterior (trial 0): mean and the 5/25/75/95 % quantiles.
+_KEEP_MAP = ("wall_mean", "wall_q05", "wall_q25", "wall_q75", "wall_q95")
+# Bins of the weighted histogram of the particles' walls drawn in the scene (a stack of thin walls).
+WALL_BINS = scene_mod.MAP_BINS
 STAGES = ("before", "predict", "weight", "resample")
 COMMON = "*common"  # in a steps message's "same": the truth, sensor and Kalman traces are unchanged
 HIST_BINS = 48
 # Metrics shown in the page's table (engine names) plus the session's own off-contact confidence.
 TABLE_METRICS = ("detection_delay", "false_alarm", "rmse_pos_pre", "rmse_pos", "rmse_obs", "post_confidence",
-                 "off_confidence", "drops", "brier")
+                 "off_confidence", "drops", "brier", "wall_estimate", "wall_error", "wall_width90", "wall_cover90",
+                 "wall_converge_time")
 
 
 def _f(env: str, default: float, help: str, kind: str = "float") -> Any:
@@ -170,18 +175,16 @@ def dashboard_problems(cfg: RunConfig, s: LiveSettings) -> list[tuple[str, str]]
 def parse_page_config(data: object, s: LiveSettings) -> RunConfig:
     """The run config for what the page asks: ``{preset, params, filters, models, seed, trials}``.
 
-    Per-step traces and the Kalman baseline are on (``kalman``, ``traces`` and a known ``wall`` of a
-    loaded config file are accepted and set by the dashboard; an estimated wall is refused): the same config ``csfilter run`` and POST
-    /api/runs accept (``to_dict()`` is what "download config" gives). Raises :class:`ConfigError`.
+    ``wall`` is ``known`` or ``estimated`` (then the priors are the map's parameters in
+    ``params``). Per-step traces and the Kalman baseline are on (``kalman`` and ``traces`` of a
+    loaded config file are accepted and set by the dashboard): the same config ``csfilter run``
+    and POST /api/runs accept (``to_dict()`` is what "download config" gives). Raises
+    :class:`ConfigError`.
     """
     if not isinstance(data, Mapping):
         raise ConfigError([("", f"expected a JSON object, got {type(data).__name__}")])
     errors = [(str(k), f"not a dashboard setting; allowed: {', '.join(PAGE_KEYS)}") for k in data
               if k not in PAGE_KEYS and k not in FIXED_KEYS]
-    if data.get("wall", "known") != "known":
-        # the live session draws the known wall only: refuse rather than run it known in silence
-        errors.append(("wall", f"got {describe_value(data['wall'])}; the dashboard runs with the wall known "
-                       "(\"known\"); an estimated wall runs with `csfilter run` or POST /api/runs"))
     if errors:
         raise ConfigError(errors)
     cfg = RunConfig.from_dict({"trials": 1, **{k: data[k] for k in PAGE_KEYS if k in data},
@@ -190,6 +193,33 @@ def parse_page_config(data: object, s: LiveSettings) -> RunConfig:
     if problems:
         raise ConfigError(problems)
     return cfg
+
+
+# What a log's wall defaults set (csfilter.scenario.log_wall_defaults): restored when the page
+# goes back from a log to the simulation.
+LOG_WALL_PARAMS = ("wall_prior", "wall_prior_mean", "wall_prior_std", "wall_prior_lo", "wall_prior_hi")
+
+
+def log_page_config(cfg: RunConfig, traj: Trajectory) -> tuple[RunConfig, str | None]:
+    """The page's settings ``cfg`` for the recorded log ``traj``, with the wall defaults of
+    ``csfilter run --log`` and POST /api/runs: ``(config, note)``.
+
+    What the page holds beyond its preset counts as given, as a flag or a field does on the
+    command line. So a wall the user set (``params.wall`` differs from the preset's) is kept
+    known; otherwise the wall is estimated, from the user's own wall prior if any field of it
+    was changed, else from a prior around the log's furthest position
+    (:func:`csfilter.scenario.log_wall_defaults`). The log sets the time step and length and
+    one trial (:func:`csfilter.scenario.log_config`). ``note`` says what was assumed (None if
+    nothing). Raises :class:`ConfigError` when the settings cannot take the log.
+    """
+    base = preset_params(cfg.preset).to_dict()
+    d = cfg.to_dict()
+    given = {k: v for k, v in d["params"].items() if base.get(k) != v}
+    data: dict[str, Any] = {**d, "params": given, "trials": 1}
+    if cfg.wall == "known" and "wall" not in given:
+        data.pop("wall")  # the page's default, not the user's word: a log without a wall estimates it
+    data, note = log_wall_defaults(data, traj)
+    return log_config(RunConfig.from_dict(data), traj), note
 
 
 def resolve_page_config(data: object, current: RunConfig, s: LiveSettings) -> tuple[RunConfig | None, list[tuple[str, str]]]:
@@ -236,6 +266,61 @@ def _floats(a: F64, nd: int) -> list[float | None]:
     return [None if v != v else v for v in np.round(np.asarray(a, np.float64), nd).tolist()]
 
 
+def _rounded(a: F64, nd: int) -> F64:
+    """``a`` rounded to ``nd`` decimals as float64 (NaN stays NaN): what the page is sent."""
+    return np.round(np.asarray(a, np.float64), nd)
+
+
+# ---------------------------------------------------------------------- the steps wire format
+# A "steps" message carries thousands of numbers per change. It goes as one binary websocket
+# frame, not JSON: a little-endian uint32 n, n bytes of a JSON header (padded with spaces so
+# that the arrays start at a multiple of 8 bytes), then float64 little-endian arrays of
+# header["count"] values each, in the order header["arrays"] lists them as [key, pair] (pair ""
+# for the truth, sensor and Kalman traces). NaN stands for "no value" (JSON's null). The page
+# reads the arrays in place (Float64Array views over the frame); encoding costs a memcpy, not a
+# float-to-text conversion per number.
+Arrays = list[tuple[str, str, F64]]
+
+
+def encode_steps(head: Mapping[str, Any], arrays: Arrays) -> bytes:
+    """One binary ``steps`` frame (see above) from its header fields and ``(key, pair, values)``."""
+    count = int(head["count"])
+    header = {**head, "arrays": [[k, pr] for k, pr, _ in arrays]}
+    text = json.dumps(header, separators=(",", ":"), allow_nan=False).encode()
+    text += b" " * (-(4 + len(text)) % 8)
+    body = np.empty((len(arrays), count), "<f8")
+    for i, (_k, _pr, a) in enumerate(arrays):
+        body[i] = a
+    return len(text).to_bytes(4, "little") + text + body.tobytes()
+
+
+def decode_message(data: str | bytes) -> dict[str, Any]:
+    """A message of the page's websocket as a dict: JSON as it is; a binary ``steps`` frame with its
+    arrays as lists (NaN → None) placed as the JSON form had them — the truth, sensor and Kalman
+    traces at the top, per pair under their key (``conf``, ``x``, …) and the 10–90 % band under
+    ``band`` (for Python clients and tests)."""
+    if isinstance(data, str):
+        out: dict[str, Any] = json.loads(data)
+        return out
+    n = int.from_bytes(data[:4], "little")
+    head: dict[str, Any] = json.loads(data[4:4 + n])
+    count = int(head["count"])
+    body = np.frombuffer(data, "<f8", offset=4 + n).reshape(len(head["arrays"]), count) if count else \
+        np.zeros((len(head["arrays"]), 0))
+    msg = {k: v for k, v in head.items() if k != "arrays"}
+    for key in PER_PAIR:
+        msg.setdefault(key, {})
+    for (key, pr), row in zip(head.pop("arrays"), body, strict=True):
+        values = [None if v != v else v for v in row.tolist()]
+        if not pr:
+            msg[key] = values
+        elif key in BAND_KEYS:
+            msg.setdefault("band", {}).setdefault(pr, {})[key] = values
+        else:
+            msg.setdefault(key, {})[pr] = values
+    return msg
+
+
 def pair_info(pair: Pair) -> dict[str, Any]:
     f, m = pair
     return {"name": f"{f}/{m}", "filter": f, "model": m, "label": f"{LABELS[f]} {m}", "color": COLORS[f],
@@ -246,12 +331,39 @@ def _same(a: F64, b: F64) -> bool:
     return a.shape == b.shape and bool(np.array_equal(a, b, equal_nan=True))
 
 
+def wall_posterior(walls: F64, weights: F64, quantiles: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """The wall posterior of one filter's cloud as the scene draws it: a weighted histogram of the
+    particles' walls ``walls`` (N,) m with ``weights`` (N,) over WALL_BINS bins between the
+    smallest and largest wall (``edges`` m, ``share`` of the weight per bin), the weighted
+    ``mean`` and the quantiles ``q05 q25 q75 q95`` (given: the engine's, else computed here)."""
+    w = np.clip(np.nan_to_num(np.asarray(weights, np.float64)), 0.0, None)
+    x = np.asarray(walls, np.float64)
+    total = float(w.sum())
+    w = w / total if total > 0 else np.full(len(x), 1.0 / max(len(x), 1))
+    lo, hi = float(x.min()), float(x.max())
+    edges = np.linspace(lo, hi, WALL_BINS + 1) if hi > lo else np.array([lo, hi])
+    share = np.histogram(x, edges, weights=w)[0] if hi > lo else np.array([1.0])
+    if quantiles is None:
+        order = np.argsort(x)
+        cdf = np.cumsum(w[order])
+        qs = {f"q{round(q * 100):02d}": float(x[order][min(int(np.searchsorted(cdf, q)), len(x) - 1)])
+              for q in (0.05, 0.25, 0.75, 0.95)}
+    else:
+        qs = {k: float(quantiles[k]) for k in ("q05", "q25", "q75", "q95")}
+    return {"edges": edges, "share": share, "mean": float((w * x).sum()), **qs}
+
+
+# Keys of a steps message: the truth, sensor and Kalman traces, the per-pair traces, the band.
+COMMON_KEYS = ("time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v")
+PER_PAIR = ("conf", "x", "std", "ess", "v", "u")
+MAP_KEYS = ("w_mean", "w_q05", "w_q25", "w_q75", "w_q95")
+BAND_KEYS = ("conf_lo", "conf_hi", "x_lo", "x_hi")
+
+
 class _Run:
     """The engine of one config plus the per-step traces kept for the page (trial 0, bands)."""
 
     def __init__(self, cfg: RunConfig, log_traj: Trajectory | None = None):
-        from csfilter.filters import OUT_FIELDS
-
         self.log_traj = log_traj
         self.engine = Session(cfg, TrajectoryScenario(log_traj) if log_traj is not None else None, traces="none")
         self.cfg = self.engine.config  # a log sets its own time step and length
@@ -260,10 +372,21 @@ class _Run:
         self.trials = self.engine.trials
         self.pairs: list[Pair] = list(self.engine.filters)
         s = self.steps
-        self.keep = [OUT_FIELDS.index(k) for k in _KEEP]
-        self._i_conf, self._i_x = OUT_FIELDS.index("confidence"), OUT_FIELDS.index("mean_x")
-        self._i_res = OUT_FIELDS.index("resampled")
+        p = self.cfg.params
+        self.mapped = self.cfg.estimates_wall
+        # the wall drawn as the truth: the simulated world's, or the one given to the filters;
+        # none for an estimated wall on a recorded log (the scene then centres on the prior)
+        self.true_wall: float | None = p.wall if (not self.mapped or self.engine.scenario.has_truth) else None
+        centre = p.wall_prior_mean if p.wall_prior == "normal" else 0.5 * (p.wall_prior_lo + p.wall_prior_hi)
+        self.origin = self.true_wall if self.true_wall is not None else float(centre)
+        fields = next(iter(self.engine.filters.values())).out_fields  # the same columns for every filter
+        self.keep = [fields.index(k) for k in _KEEP]
+        self.keep_map = [fields.index(k) for k in _KEEP_MAP] if self.mapped else []
+        self._i_conf, self._i_x = fields.index("confidence"), fields.index("mean_x")
+        self._i_res = fields.index("resampled")
         self.out = {pr: np.full((s, len(_KEEP)), np.nan) for pr in self.pairs}
+        self.map_out = {pr: np.full((s, len(_KEEP_MAP)), np.nan) for pr in self.pairs} if self.mapped else {}
+        self.wall_now: dict[Pair, dict[str, Any]] = {}
         self.band = {pr: np.full((s, 4), np.nan) for pr in self.pairs} if self.trials > 1 else {}
         self.time = np.full(s, np.nan)
         self.truth = {k: np.full(s, np.nan) for k in ("true_x", "true_v", "true_u", "lam", "contact", "obs", "reading")}
@@ -280,6 +403,8 @@ class _Run:
         for pr, pf in self.engine.filters.items():
             idx = self.shown
             self.snaps[pr] = np.stack([pf.x[0, idx], pf.v[0, idx], pf.weights[0, idx], pf.contact[0, idx].astype(float)], axis=1)
+            if self.mapped:  # the prior
+                self.wall_now[pr] = wall_posterior(pf.walls[0], pf.weights[0])
         self.sec_per_step = 1e-5 * max(1, n) * len(self.pairs) * self.trials / 1e3 + 2e-5  # refined by timing
         self.teach_pair: Pair | None = None
         self.stages: dict[str, Any] | None = None
@@ -339,6 +464,8 @@ class _Run:
             self._off_n += int(off.sum())
         for pr, out in adv.outputs.items():
             self.out[pr][sl] = out[0][:, self.keep]
+            if self.mapped:
+                self.map_out[pr][sl] = out[0][:, self.keep_map]
             if self.trials > 1:
                 q = np.quantile(out[:, :, [self._i_conf, self._i_x]], [0.1, 0.9], axis=0)  # (2, S, 2)
                 self.band[pr][sl] = np.stack([q[0, :, 0], q[1, :, 0], q[0, :, 1], q[1, :, 1]], axis=1)
@@ -349,6 +476,10 @@ class _Run:
             self.kalman_v[sl] = adv.kalman[0, :, 1]
         for pr, snap in adv.snapshots.items():
             self.snaps[pr] = snap[0, -1][self.shown]
+            if self.mapped:  # every particle's wall (the weights before resampling, as the engine's quantiles)
+                q = self.map_out[pr][sl][-1]
+                self.wall_now[pr] = wall_posterior(snap[0, -1][:, 4], snap[0, -1][:, 2],
+                                                   {"q05": q[1], "q25": q[2], "q75": q[3], "q95": q[4]})
 
     # ------------------------------------------------------------------ teaching: one step in stages
     def _before(self) -> dict[str, Any]:
@@ -374,7 +505,7 @@ class _Run:
         k = pre["row"]
         true_next = float(rows.true_x[-1]) if rows.true_x is not None else math.nan
         obs_next = float(rows.obs[0, -1])
-        wall = self.cfg.params.wall
+        wall = self.true_wall if self.true_wall is not None else self.origin
         xs_mm = [c[0] * 1e3 for c in clouds]
         lo = min(float(np.quantile(x, 0.002)) for x in xs_mm)
         hi = max(float(np.quantile(x, 0.998)) for x in xs_mm)
@@ -404,7 +535,8 @@ class _Run:
             "true_mm": true_next * 1e3 if math.isfinite(true_next) else None,
             "obs_mm": obs_next * 1e3 if math.isfinite(obs_next) else None,
             "reading": float(rows.reading[0, -2]) if rows.count > 1 else float(self.truth["reading"][k - 1]) if k > 0 else float(self.engine.first_rows.reading[0, 0]),
-            "wall_mm": wall * 1e3, "resampled": bool(out[self._i_res] > 0.5), "stages": stages,
+            "wall_mm": None if self.true_wall is None else wall * 1e3,
+            "wall_label": "true wall" if self.mapped else "wall", "resampled": bool(out[self._i_res] > 0.5), "stages": stages,
             "particles": p.particles, "dt": p.dt, "obs_noise": p.obs_noise, "input_noise": p.input_noise,
             "state_noise_pos": p.state_noise_pos, "state_noise_vel": p.state_noise_vel,
             "force_walk_noise": p.force_walk_noise, "projection_width": p.projection_width,
@@ -415,65 +547,61 @@ class _Run:
         self.stage_truth = [pre["true_x"], true_next, true_next, true_next]
 
     # ------------------------------------------------------------------ page data
-    def payload(self, i0: int, i1: int, skip: frozenset[str] = frozenset()) -> dict[str, Any]:
-        """Per-step chart data of steps ``[i0, i1)``: times in s, positions in mm, ESS / N.
+    def payload(self, i0: int, i1: int, skip: frozenset[str] = frozenset()) -> tuple[dict[str, Any], Arrays]:
+        """Per-step chart data of steps ``[i0, i1)``: header fields and ``(key, pair, values)``
+        arrays (see :func:`encode_steps`): times in s, positions in mm, ESS / N.
 
         Pairs named in ``skip`` are left out (their traces equal what the page already has), and
         so are the truth, sensor and Kalman traces when ``skip`` holds :data:`COMMON`.
         """
         n = self.cfg.params.particles
         sl = slice(i0, i1)
-        if COMMON in skip:  # the page keeps its truth, sensor and Kalman traces: only the length
-            out: dict[str, Any] = {"start": i0, "count": i1 - i0}
-        else:
-            out = self._common(i0, i1)
-        out.update({"conf": {}, "x": {}, "std": {}, "ess": {}, "v": {}, "u": {}})
-        if self.trials > 1:
-            out["band"] = {}
+        head: dict[str, Any] = {"start": i0, "count": i1 - i0}
         if skip:
-            out["same"] = sorted(skip)
+            head["same"] = sorted(skip)
+        arrays: Arrays = [] if COMMON in skip else self._common(i0, i1)
         for pr in self.pairs:
             name = f"{pr[0]}/{pr[1]}"
             if name in skip:
                 continue
             a = self.out[pr][sl]
-            out["conf"][name] = _floats(a[:, 0], 4)
-            out["x"][name] = _floats(a[:, 1] * 1e3, 5)
-            out["std"][name] = _floats(a[:, 2] * 1e3, 5)
-            out["ess"][name] = _floats(a[:, 3] / n, 4)
-            out["v"][name] = _floats(a[:, 4] * 1e3, 4)
-            out["u"][name] = _floats(a[:, 5], 4)
+            arrays += [("conf", name, _rounded(a[:, 0], 4)), ("x", name, _rounded(a[:, 1] * 1e3, 5)),
+                       ("std", name, _rounded(a[:, 2] * 1e3, 5)), ("ess", name, _rounded(a[:, 3] / n, 4)),
+                       ("v", name, _rounded(a[:, 4] * 1e3, 4)), ("u", name, _rounded(a[:, 5], 4))]
+            if self.mapped:
+                m = self.map_out[pr][sl]
+                arrays += [(k, name, _rounded(m[:, j] * 1e3, 5)) for j, k in enumerate(MAP_KEYS)]
             if self.trials > 1:
                 b = self.band[pr][sl]
-                out["band"][name] = {"conf_lo": _floats(b[:, 0], 4), "conf_hi": _floats(b[:, 1], 4),
-                                     "x_lo": _floats(b[:, 2] * 1e3, 5), "x_hi": _floats(b[:, 3] * 1e3, 5)}
-        return out
+                arrays += [("conf_lo", name, _rounded(b[:, 0], 4)), ("conf_hi", name, _rounded(b[:, 1], 4)),
+                           ("x_lo", name, _rounded(b[:, 2] * 1e3, 5)), ("x_hi", name, _rounded(b[:, 3] * 1e3, 5))]
+        return head, arrays
 
-    def _common(self, i0: int, i1: int) -> dict[str, Any]:
+    def _common(self, i0: int, i1: int) -> Arrays:
         sl = slice(i0, i1)
         tr = self.truth
-        return {
-            "start": i0,
-            "time": _floats(self.time[sl], 6),
-            "true_x": _floats(tr["true_x"][sl] * 1e3, 5),
-            "true_v": _floats(tr["true_v"][sl] * 1e3, 4),
-            "true_u": _floats(tr["true_u"][sl], 5),
-            "lam": _floats(tr["lam"][sl], 4),
-            "reading": _floats(tr["reading"][sl], 5),
-            "obs": _floats(tr["obs"][sl] * 1e3, 5),
-            "contact": _floats(tr["contact"][sl], 0),
-            "kalman_x": _floats(self.kalman_x[sl] * 1e3, 5),
-            "kalman_v": _floats(self.kalman_v[sl] * 1e3, 4),
-        }
+        return [
+            ("time", "", _rounded(self.time[sl], 6)),
+            ("true_x", "", _rounded(tr["true_x"][sl] * 1e3, 5)),
+            ("true_v", "", _rounded(tr["true_v"][sl] * 1e3, 4)),
+            ("true_u", "", _rounded(tr["true_u"][sl], 5)),
+            ("lam", "", _rounded(tr["lam"][sl], 4)),
+            ("reading", "", _rounded(tr["reading"][sl], 5)),
+            ("obs", "", _rounded(tr["obs"][sl] * 1e3, 5)),
+            ("contact", "", _rounded(tr["contact"][sl], 0)),
+            ("kalman_x", "", _rounded(self.kalman_x[sl] * 1e3, 5)),
+            ("kalman_v", "", _rounded(self.kalman_v[sl] * 1e3, 4)),
+        ]
 
     def same_as(self, other: _Run, i0: int, i1: int) -> frozenset[str]:
         """Pairs whose kept traces over ``[i0, i1)`` equal ``other``'s bit for bit, and
         ``COMMON`` when the truth, sensor and Kalman traces do too."""
-        if other.trials != self.trials or other.row < i1:
+        if other.trials != self.trials or other.row < i1 or other.mapped != self.mapped:
             return frozenset()
         out = {f"{pr[0]}/{pr[1]}" for pr in self.pairs if pr in other.out
                and _same(self.out[pr][i0:i1], other.out[pr][i0:i1])
-               and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))}
+               and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))
+               and (not self.mapped or _same(self.map_out[pr][i0:i1], other.map_out[pr][i0:i1]))}
         if (_same(self.time[i0:i1], other.time[i0:i1]) and _same(self.kalman_x[i0:i1], other.kalman_x[i0:i1])
                 and _same(self.kalman_v[i0:i1], other.kalman_v[i0:i1])
                 and all(_same(a[i0:i1], other.truth[k][i0:i1]) for k, a in self.truth.items())):
@@ -499,7 +627,7 @@ class _Run:
 
     def nbytes(self) -> int:
         arrays = [self.time, self.kalman_x, self.kalman_v, *self.truth.values(), *self.out.values(),
-                  *self.band.values(), *self.snaps.values()]
+                  *self.band.values(), *self.snaps.values(), *self.map_out.values()]
         engine = sum(pf.x.nbytes * 6 for pf in self.engine.filters.values())
         return int(sum(a.nbytes for a in arrays) + engine)
 
@@ -511,12 +639,12 @@ class Follower:
 
     def __init__(self, fid: int):
         self.fid = fid
-        self.queue: asyncio.Queue[str | None] = asyncio.Queue(self.QUEUE)
+        self.queue: asyncio.Queue[str | bytes | None] = asyncio.Queue(self.QUEUE)
         self.lagging = False
         self.sent = 0
         self.synced_gen = -1  # the run it was last sent whole
 
-    def push(self, text: str) -> bool:
+    def push(self, text: str | bytes) -> bool:
         """Queue ``text``; False when the viewer is too far behind (the queue is then emptied)."""
         if self.lagging:
             return True  # a resync is on its way; it carries everything
@@ -573,6 +701,11 @@ class LiveSession:
         self.stage_shown = 3
         self._prev: _Run | None = None  # the run a change replaced, until the new one caught up
         self._seq: int | None = None  # the page's number of the config message being answered
+        # when the change being answered arrived and its engine was built (epoch ms), and the
+        # engine time spent on it so far: sent with its steps for the page's latency breakdown
+        self._timing: dict[str, float] | None = None
+        self._compute_ms = 0.0
+        self._pre_log: RunConfig | None = None  # the simulation's settings while a log runs
         self._due = 0.0
         self._last_tick = 0.0
         self._last_metrics = 0.0
@@ -650,9 +783,10 @@ class LiveSession:
                 "scene": {str(cid): v.node_names() for cid, v in self.views.items()}}
 
     # ------------------------------------------------------------------ the actor
-    async def _send(self, msg: dict[str, Any], *, owner_only: bool = False, to: Follower | None = None,
+    async def _send(self, msg: dict[str, Any] | bytes, *, owner_only: bool = False, to: Follower | None = None,
                     exclude: list[Follower] | None = None) -> None:
-        text = json.dumps(msg, separators=(",", ":"), allow_nan=False)
+        """Send ``msg`` (a JSON message, or an encoded binary frame) to the owner and the viewers."""
+        text = msg if isinstance(msg, bytes) else json.dumps(msg, separators=(",", ":"), allow_nan=False)
         if to is not None:
             to.push(text)
             return
@@ -736,7 +870,9 @@ class LiveSession:
         elif kind == "config":
             seq = d.get("seq")
             self._seq = seq if isinstance(seq, int) and not isinstance(seq, bool) else None
-            await self._apply_config(d.get("config") if "config" in d else data)
+            recv = d.get("received_at")
+            recv = float(recv) if isinstance(recv, float) and math.isfinite(recv) else time.time() * 1e3
+            await self._apply_config(d.get("config") if "config" in d else data, received_at=recv)
         elif kind == "play":
             if r.row >= r.steps:
                 await self._restart(r.cfg, row=0)
@@ -801,7 +937,8 @@ class LiveSession:
             self.ui = {k: v for k, v in d.items() if k in allowed}
             await self._send({"type": "ui", **self.ui})
         elif kind == "log":
-            await self._set_log(data)
+            traj, cfg = data
+            await self._set_log(traj, cfg)
         elif kind == "unlog":
             if self.log_traj is not None:
                 await self._set_log(None)
@@ -871,7 +1008,7 @@ class LiveSession:
     def _all_views(self) -> list[scene_mod.SceneView]:
         return [*self.views.values(), *self.follower_views.values()]
 
-    async def _apply_config(self, data: Any) -> None:
+    async def _apply_config(self, data: Any, received_at: float | None = None) -> None:
         cfg, refused = resolve_page_config(data, self.run_.cfg, self.settings)
         if cfg is not None and self.run_.log_traj is not None:
             # the log sets the time step and length: compare like with like
@@ -887,17 +1024,24 @@ class LiveSession:
                 await self._send({"type": "applied", "seq": self._seq, "gen": self.gen, "unchanged": True}, owner_only=True)
             return
         assert cfg is not None
-        await self._restart(cfg, row=None)
+        await self._restart(cfg, row=None, received_at=received_at)
 
-    async def _set_log(self, traj: Trajectory | None) -> None:
-        """Run on a recorded log (None: back to the simulation)."""
-        cfg = self.run_.cfg
+    async def _set_log(self, traj: Trajectory | None, cfg: RunConfig | None = None) -> None:
+        """Run on a recorded log with ``cfg`` (from :func:`log_page_config`); ``None``: back to the
+        simulation, with its time step, length and wall settings as they were before the log."""
+        cur = self.run_.cfg
         if traj is None:
-            base = RunConfig.from_dict({**cfg.to_dict(), "params": {**cfg.params.to_dict(),
-                                        "dt": cfg.params.spec("dt").default, "steps": cfg.params.spec("steps").default}})
-            cfg = base
+            pre = self._pre_log
+            keep = ("dt", "steps", *LOG_WALL_PARAMS)
+            params = {k: (getattr(pre.params, k) if pre is not None else cur.params.spec(k).default) for k in keep}
+            cfg = RunConfig.from_dict({**cur.to_dict(), "wall": pre.wall if pre is not None else "known",
+                                       "trials": pre.trials if pre is not None else cur.trials,
+                                       "params": {**cur.params.to_dict(), **params}})
+            self._pre_log = None
         else:
-            cfg = cfg.replace(trials=1)
+            if self.log_traj is None:
+                self._pre_log = cur
+            cfg = cfg if cfg is not None else log_page_config(cur, traj)[0]
         self.log_traj = traj
         await self._restart(cfg, row=0)
 
@@ -916,14 +1060,19 @@ class LiveSession:
         # Recompute the last step in stages (from t = 0, same seed: the same numbers).
         await self._restart(r.cfg, row=max(r.row, 1))
 
-    async def _restart(self, cfg: RunConfig, *, row: int | None) -> None:
-        """A new engine for ``cfg`` from t = 0, caught up to ``row`` (None: the current playhead)."""
+    async def _restart(self, cfg: RunConfig, *, row: int | None, received_at: float | None = None) -> None:
+        """A new engine for ``cfg`` from t = 0, caught up to ``row`` (None: the current playhead).
+
+        ``received_at`` (epoch ms): when the change that asks for it arrived; its steps then carry
+        the timing of the answer (arrival, engine built, engine time) for the page's breakdown."""
         old = self.run_
         row = old.row if row is None else row
         new = await self._in_pool(_Run, cfg, self.log_traj)
+        self._timing = None if received_at is None else {"recv": received_at, "built": time.time() * 1e3}
+        self._compute_ms = 0.0
         new.teach_pair = old.teach_pair if old.teach_pair in new.pairs else None
-        relayout = (old.pairs != new.pairs or old.cfg.params.wall != new.cfg.params.wall
-                    or old.cfg.params.x0 != new.cfg.params.x0)
+        relayout = (old.pairs != new.pairs or old.origin != new.origin or old.mapped != new.mapped
+                    or (old.true_wall is None) != (new.true_wall is None) or old.cfg.params.x0 != new.cfg.params.x0)
         self._prev = old if old.row > 0 else None
         self.run_ = new
         self.gen += 1
@@ -934,8 +1083,9 @@ class LiveSession:
                 v.lay = None  # stale: not drawn until rebuilt below
         await self._announce(full=False)
         await self._catch_up()  # the charts first (the page measures its latency on them) ...
-        for v in self._all_views():  # ... then the scene
-            await self._in_pool(self._build_view if relayout else self._draw_view, v)
+        if relayout or new.row == 0:  # ... then the scene (each computed chunk has drawn it already)
+            for v in self._all_views():
+                await self._in_pool(self._build_view if relayout else self._draw_view, v)
         await self._state()
 
     async def _catch_up(self) -> None:
@@ -984,18 +1134,26 @@ class LiveSession:
         skip = r.same_as(prev, i0, i1) if prev is not None else frozenset()
         if prev is not None and i1 >= min(prev.row, r.steps):
             self._prev = None  # caught up past the old run: nothing more to compare
+        self._compute_ms += compute_ms
         head = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(),
-                "compute_ms": round(compute_ms, 2), "sent_at": time.time() * 1e3, "seq": self._seq}
+                "compute_ms": round(compute_ms, 2), "seq": self._seq}
+        if self._timing is not None:  # where a change's time went, for the page's latency breakdown
+            head["timing"] = {**self._timing, "compute_ms": round(self._compute_ms, 2)}
+
+        def frame(skip: frozenset[str] = frozenset()) -> bytes:
+            h, arrays = r.payload(i0, i1, skip)
+            return encode_steps({**head, **h, "sent_at": time.time() * 1e3}, arrays)
+
         if skip:
             # Viewers who joined during this run never had the previous one: they get it all.
             fresh = [f for f in self.followers.values() if f.synced_gen >= gen]
             if fresh:
-                full = json.dumps({**head, **r.payload(i0, i1)}, separators=(",", ":"), allow_nan=False)
+                full = frame()
                 for f in fresh:
                     f.push(full)
-            await self._send({**head, **r.payload(i0, i1, skip)}, exclude=fresh)
+            await self._send(frame(skip), exclude=fresh)
         else:
-            await self._send({**head, **r.payload(i0, i1)})  # the charts first; the scene follows
+            await self._send(frame())  # the charts first; the scene follows
         now = time.monotonic()
         caught_up = r.row >= self.target
         if r.stages is not None and (caught_up or not self.playing):
@@ -1025,7 +1183,7 @@ class LiveSession:
     def _draw_view(self, v: scene_mod.SceneView, r: _Run | None = None) -> None:
         r = r or self.run_
         try:
-            v.update(r.true_x_now, r.snaps)
+            v.update(r.true_x_now, r.snaps, r.wall_now)
         except Exception as e:  # a client that went away mid-update
             log.debug("scene update failed: %s", e)
 
@@ -1036,7 +1194,7 @@ class LiveSession:
         k = self.stage_shown
         for v in self._all_views():
             try:
-                v.update(r.stage_truth[k], {**r.snaps, r.teach_pair: r.stage_snaps[k]})
+                v.update(r.stage_truth[k], {**r.snaps, r.teach_pair: r.stage_snaps[k]}, r.wall_now)
             except Exception as e:
                 log.debug("scene update failed: %s", e)
 
@@ -1045,8 +1203,9 @@ class LiveSession:
         try:
             v.client.gui.configure_theme(dark_mode=self.dark, show_logo=False, show_share_button=False)
             v.client.gui.main_panel.minimize()
-            v.build(scene_mod.layout(r.pairs, r.cfg.params.wall, r.cfg.params.x0, self.view), self.view)
-            v.update(r.true_x_now, r.snaps)
+            v.build(scene_mod.layout(r.pairs, r.origin, r.cfg.params.x0, self.view, mapped=r.mapped,
+                                     truth=r.true_wall is not None), self.view)
+            v.update(r.true_x_now, r.snaps, r.wall_now)
         except Exception:
             log.warning("drawing the scene of session %s failed", self.sid, exc_info=True)
 
@@ -1062,6 +1221,7 @@ class LiveSession:
         await self._send({
             "type": "run", "gen": self.gen, "seq": self._seq, "config": r.cfg.to_dict(), "pairs": [pair_info(pr) for pr in r.pairs],
             "steps": r.steps, "dt": r.dt, "wall_mm": p.wall * 1e3, "x0_mm": p.x0 * 1e3, "particles": p.particles,
+            "wall": r.cfg.wall, "true_wall_mm": None if r.true_wall is None else r.true_wall * 1e3,
             "trials": r.trials, "ess_threshold": p.ess_threshold, "detect_threshold": p.confidence_threshold,
             "target": self.target, "shown_particles": len(r.shown),
             "source": "simulated" if r.log_traj is None else r.log_traj.source,
@@ -1069,8 +1229,9 @@ class LiveSession:
             "teach": None if r.teach_pair is None else f"{r.teach_pair[0]}/{r.teach_pair[1]}",
         }, **kw)
         if full and r.row > 0:
-            await self._send({"type": "steps", "gen": self.gen, "row": r.row, "steps": r.steps,
-                              "onset": r.onset_time(), "sent_at": time.time() * 1e3, **r.payload(0, r.row)}, **kw)
+            h, arrays = r.payload(0, r.row)
+            await self._send(encode_steps({"type": "steps", "gen": self.gen, "row": r.row, "steps": r.steps,
+                                           "onset": r.onset_time(), "sent_at": time.time() * 1e3, **h}, arrays), **kw)
             await self._send({"type": "metrics", "gen": self.gen, **await self._in_pool(r.metrics)}, **kw)
             if r.stages is not None:
                 await self._send({"type": "stages", "gen": self.gen, "stages": r.stages}, **kw)

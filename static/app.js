@@ -12,10 +12,12 @@ const $ = (sel) => document.querySelector(sel);
 const $$ = (sel) => [...document.querySelectorAll(sel)];
 const MAIN_PARAMS = ["input_noise", "state_noise_pos", "state_noise_vel", "obs_noise",
   "ft_bias", "ft_noise", "stiffness", "damping", "particles"];
+// The map's parameters: shown (beside the wall toggle) only when the wall is estimated.
+const MAP_GROUP = "Wall estimation (map)";
+const MAP_EXTRA = ["map_converge_width"];
 const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
 const STAGE_NAMES = ["before", "predict", "weight", "resample"];
 const FILTER_ORDER = ["sir", "nipf", "nspf", "pjpf", "fspf"];
-const MARK_EVERY = 50; // a marker every 50 steps, staggered per filter so overlapping lines all show
 const query = new URLSearchParams(location.search);
 
 const ICONS = {
@@ -144,7 +146,7 @@ function buildParam(s, parent) {
       <select id="p-${s.name}"></select><div class="help"></div><div class="error" role="alert"></div>`;
     const sel = div.querySelector("select");
     for (const c of s.choices) { const o = document.createElement("option"); o.value = c; o.textContent = c; sel.appendChild(o); }
-    sel.addEventListener("change", () => { S.values[s.name] = sel.value; changed(); });
+    sel.addEventListener("change", () => { S.values[s.name] = sel.value; showMapControls(); changed(); });
   } else {
     div.innerHTML = `<div class="head"><label class="label" for="p-${s.name}"></label>
         <span class="value"><input id="p-${s.name}" type="number" step="any"><span class="unit"></span></span></div>
@@ -178,15 +180,21 @@ function buildParam(s, parent) {
   (div.querySelector(".help .text") || div.querySelector(".help")).textContent = s.help;
   parent.appendChild(div);
 }
-function showConv(div, s) { const c = div.querySelector(".conv"); if (c) c.textContent = convHint(S.values[s.name], s); }
+function showConv(div, s) {
+  const c = div.querySelector(".conv"), t = convHint(S.values[s.name], s);
+  if (c && c.textContent !== t) c.textContent = t;
+}
 function setControl(name, v) {
   const s = S.specs[name]; const div = document.querySelector(`.param[data-param="${name}"]`);
   if (!s) return;
   S.values[name] = v;
   if (!div) return;
-  if (s.kind === "choice") { div.querySelector("select").value = v; return; }
-  div.querySelector("input[type=number]").value = fmt(v, s);
-  div.querySelector("input[type=range]").value = toSlider(v, viewRange(s));
+  if (s.kind === "choice") { const sel = div.querySelector("select"); if (sel.value !== v) sel.value = v; return; }
+  // only what differs: rewriting sixty unchanged controls after every change costs a style pass
+  const num = div.querySelector("input[type=number]"), rng = div.querySelector("input[type=range]");
+  const text = fmt(v, s), pos = String(toSlider(v, viewRange(s)));
+  if (num.value !== text) num.value = text;
+  if (rng.value !== pos) rng.value = pos;
   showConv(div, s);
 }
 function refreshRanges() {
@@ -197,13 +205,15 @@ function buildControls(schema) {
   for (const s of schema.params) { S.specs[s.name] = s; S.values[s.name] = s.default; }
   const main = $("#main-params");
   for (const name of MAIN_PARAMS) if (S.specs[name]) buildParam(S.specs[name], main);
-  const more = $("#more-params");
+  const more = $("#more-params"), map = $("#map-params");
   let group = null;
   for (const s of schema.params) {
     if (MAIN_PARAMS.includes(s.name)) continue;
+    if (isMapParam(s)) { buildParam(s, map); continue; }
     if (s.group !== group) { group = s.group; const h = document.createElement("h3"); h.textContent = group; more.appendChild(h); }
     buildParam(s, more);
   }
+  for (const r of $$("#wall-mode input")) r.addEventListener("change", () => { showMapControls(); changed(); });
   const fl = $("#filters");
   for (const f of schema.filters) {
     const lab = document.createElement("label");
@@ -214,7 +224,7 @@ function buildControls(schema) {
     lab.querySelector("input").addEventListener("change", () => { refreshRanges(); changed(); });
     fl.appendChild(lab);
   }
-  for (const r of $$("#models input")) r.addEventListener("change", () => { refreshRanges(); changed(); });
+  for (const r of $$("#models input")) r.addEventListener("change", () => { refreshRanges(); showMapControls(); changed(); });
   const ps = $("#preset");
   for (const [name, p] of Object.entries(schema.presets)) {
     const o = document.createElement("option"); o.value = name; o.textContent = name; o.title = p.description; ps.appendChild(o);
@@ -230,6 +240,24 @@ function buildControls(schema) {
   $("#new-seed").addEventListener("click", () => { S.seed = Math.floor(Math.random() * 1e6); $("#seed").value = S.seed; changed(); });
   $("#trials").addEventListener("change", () => { S.trials = Math.max(1, Math.round(Number($("#trials").value) || 1)); refreshRanges(); changed(); });
 }
+function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
+function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
+// The prior controls that matter for the settings: the section only with the wall estimated;
+// mean and std for a normal prior, low and high for a uniform one; K's and C's priors only for
+// the compliant model (and their fields only when they are estimated); δ unless naive.
+function showMapControls() {
+  const on = wallMode() === "estimated";
+  $("#map-section").hidden = !on;
+  const v = S.values, compliant = (($("#models input:checked") || {}).value || "rigid") !== "rigid";
+  const show = (name, yes) => { const d = document.querySelector(`.param[data-param="${name}"]`); if (d) d.hidden = !yes; };
+  for (const q of ["wall", "stiffness", "damping"]) {
+    const kind = v[`${q}_prior`], used = q === "wall" || compliant;
+    if (q !== "wall") show(`${q}_prior`, used);
+    show(`${q}_prior_mean`, used && kind === "normal"); show(`${q}_prior_std`, used && kind === "normal");
+    show(`${q}_prior_lo`, used && kind === "uniform"); show(`${q}_prior_hi`, used && kind === "uniform");
+  }
+  show("map_discount", v.map_method !== "naive");
+}
 // Put a config into the controls; fields the server refused keep what the user typed.
 function loadConfig(cfg, keepInvalid) {
   const skip = keepInvalid ? new Set(Object.keys(S.errors)) : new Set();
@@ -243,13 +271,15 @@ function loadConfig(cfg, keepInvalid) {
     const m = cfg.models.length === 2 ? "both" : cfg.models[0];
     for (const r of $$("#models input")) r.checked = r.value === m;
   }
+  if (!skip.has("wall")) for (const r of $$("#wall-mode input")) r.checked = r.value === (cfg.wall || "known");
   for (const [k, v] of Object.entries(cfg.params)) if (!skip.has(`params.${k}`)) setControl(k, v);
   refreshRanges();
+  showMapControls();
 }
 function pageConfig() {
   const filters = $$("#filters input:checked").map((c) => c.value);
   const m = ($("#models input:checked") || {}).value || "rigid";
-  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials };
+  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode() };
 }
 let sendTimer = null;
 function changed() {
@@ -258,7 +288,7 @@ function changed() {
   sendTimer = setTimeout(() => {
     sendTimer = null;
     S.seq += 1;
-    S.pending = { t: S.lastInputT, gen: S.gen, seq: S.seq, server: 0, recv: 0, plotly: 0 };
+    S.pending = { t: S.lastInputT, sent: performance.now(), gen: S.gen, seq: S.seq, server: 0, recv: 0, decode: 0, plotly: 0 };
     send({ type: "config", seq: S.seq, config: pageConfig() });
   }, 12);
 }
@@ -270,8 +300,8 @@ function sendConfig(cfg) {
 // ------------------------------------------------------------------ errors next to controls
 function errorSlot(path) {
   let m = /^params\.(\w+)/.exec(path);
-  if (m) { const d = document.querySelector(`.param[data-param="${m[1]}"]`); if (d) return [d.querySelector(".error"), d]; }
-  m = /^(filters|models)/.exec(path);
+  if (m) { const d = document.querySelector(`.param[data-param="${m[1]}"]`); if (d && !d.hidden && !d.closest("[hidden]")) return [d.querySelector(".error"), d]; }
+  m = /^(filters|models|wall)/.exec(path);
   if (m) return [document.querySelector(`[data-error-for="${m[1]}"]`), null];
   return [document.querySelector('[data-error-for="other"]'), null];
 }
@@ -305,88 +335,96 @@ function showErrors(errors, applied) {
 function status(text, bad) { const s = $("#status"); s.textContent = text; s.classList.toggle("bad", !!bad); }
 
 // ------------------------------------------------------------------ chart data
+// Per run, every trace is one Float64Array of the run's length, filled as "steps" frames come in
+// (a binary frame's arrays are copied in place; traces named in "same" are copied from the
+// previous run). S.data.time is a view of the rows filled so far; NaN is "no value".
+const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
+const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q25", "w_q75", "w_q95"];
+const BAND = ["conf_lo", "conf_hi", "x_lo", "x_hi"];
 function emptyData(run) {
-  const per = () => Object.fromEntries(run.pairs.map((p) => [p.name, []]));
-  const d = { time: [], true_x: [], true_v: [], true_u: [], lam: [], reading: [], obs: [], contact: [], kalman_x: [], kalman_v: [],
-    conf: per(), x: per(), std: per(), ess: per(), v: per(), u: per(), band: {} };
-  for (const p of run.pairs) d.band[p.name] = { conf_lo: [], conf_hi: [], x_lo: [], x_hi: [] };
+  const cap = run.steps, f = () => new Float64Array(cap).fill(NaN);
+  const d = { n: 0, cap, buf: { time: f() }, band: {} };
+  for (const k of COMMON) d[k] = k === "time" ? d.buf.time : f();
+  for (const k of PER) d[k] = Object.fromEntries(run.pairs.map((p) => [p.name, f()]));
+  for (const p of run.pairs) d.band[p.name] = Object.fromEntries(BAND.map((k) => [k, f()]));
+  d.time = d.buf.time.subarray(0, 0);
   return d;
 }
-const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
-const PER = ["conf", "x", "std", "ess", "v", "u"];
+function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
+// A binary "steps" frame: uint32 n, n bytes of JSON header, float64 arrays (see app/sessions.py).
+function decodeFrame(buf) {
+  const n = new DataView(buf).getUint32(0, true);
+  const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const count = head.count, off = 4 + n;
+  head.arrays = head.arrays.map(([key, pair], i) => [key, pair, new Float64Array(buf, off + 8 * i * count, count)]);
+  return head;
+}
+function target(d, key, pair) {
+  if (!pair) return key === "time" ? d.buf.time : d[key];
+  if (BAND.includes(key)) return d.band[pair] && d.band[pair][key];
+  return d[key] && d[key][pair];
+}
 function appendData(m) {
   const d = S.data, same = new Set(m.same || []), prev = S.prevData;
-  const a = m.start, b = m.start + stepCount(m);
+  const a = m.start, b = m.start + m.count;
+  if (b > d.cap) return false;
   // Traces named in "same" are kept from the previous run; a page that lacks it asks for all.
-  const lacks = [...same].some((k) => !prev || (k === "*common" ? prev.time.length < b : !prev.conf[k] || prev.conf[k].length < b));
+  const lacks = [...same].some((k) => !prev || prev.n < b || (k !== "*common" && !prev.conf[k]));
   if (lacks) { S.resyncs = (S.resyncs || 0) + 1; send({ type: "resync" }); return false; }
+  for (const [key, pair, arr] of m.arrays) { const t = target(d, key, pair); if (t) t.set(arr, a); }
   // "*common": the truth, sensor and Kalman traces equal the previous run's (kept, not resent).
-  for (const k of COMMON) for (const v of (same.has("*common") ? prev[k].slice(a, b) : m[k])) d[k].push(v);
+  if (same.has("*common")) for (const k of COMMON) (k === "time" ? d.buf.time : d[k]).set((k === "time" ? prev.buf.time : prev[k]).subarray(a, b), a);
   for (const p of S.run.pairs) {
-    const fromPrev = same.has(p.name);
-    for (const k of PER) {
-      const src = fromPrev ? prev[k][p.name].slice(a, b) : m[k][p.name];
-      for (const v of src) d[k][p.name].push(v);
-    }
-    const bd = fromPrev ? null : (m.band && m.band[p.name]);
-    for (const k of ["conf_lo", "conf_hi", "x_lo", "x_hi"]) {
-      if (!d.band[p.name]) continue;
-      const src = fromPrev ? prev.band[p.name][k].slice(a, b) : (bd ? bd[k] : []);
-      for (const v of src) d.band[p.name][k].push(v);
-    }
+    if (!same.has(p.name)) continue;
+    for (const k of PER) if (prev[k][p.name]) d[k][p.name].set(prev[k][p.name].subarray(a, b), a);
+    for (const k of BAND) if (prev.band[p.name]) d.band[p.name][k].set(prev.band[p.name][k].subarray(a, b), a);
   }
+  setRows(d, b);
+  return true;
 }
-function stepCount(m) { return m.time ? m.time.length : m.count; }
-function truncateData(n) {
-  const d = S.data;
-  for (const k of COMMON) d[k].length = n;
-  for (const p of S.run.pairs) {
-    for (const k of PER) d[k][p.name].length = Math.min(d[k][p.name].length, n);
-    for (const k of ["conf_lo", "conf_hi", "x_lo", "x_hi"]) d.band[p.name][k].length = Math.min(d.band[p.name][k].length, n);
-  }
-}
+function truncateData(n) { setRows(S.data, Math.min(S.data.n, n)); } // later rows are overwritten as they come
 
 // ------------------------------------------------------------------ chart series
-// A chart is a list of series; each makes its trace for rows [a, b) of the data, so the same
-// code builds a chart and extends it. All arrays are fresh copies (Plotly keeps references).
-function rows(a, b, f) { const out = new Array(b - a); for (let i = a; i < b; i++) out[i - a] = f(i); return out; }
+// A chart is a list of series; each gives its x and y for rows [0, n) as typed arrays (views of
+// the run's buffers, or computed), reduced to at most four points per pixel column when the
+// data has more rows than the plot has columns (first, lowest, highest and last of each
+// column: the drawn line keeps every extreme).
 function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
 function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
-function lineSeries(name, key, get, style) {
-  return { name, key, make: (a, b) => ({ x: S.data.time.slice(a, b), y: rows(a, b, get) }), style: { mode: "lines", ...style } };
-}
-function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * MARK_EVERY / 10); }
-function pairSeries(p, get, extra) {
-  const s = lineSeries(p.label, p.name, get, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) });
-  s.pair = p; s.get = get;
+function lineSeries(name, key, y, style) { return { name, key, y, style: { mode: "lines", ...style } }; }
+function view(arr, n) { return arr.subarray(0, n); }
+function diff(a, b, n) { const out = new Float64Array(n); for (let i = 0; i < n; i++) out[i] = a[i] - b[i]; return out; }
+function markEvery() { return Math.max(50, Math.ceil((S.run ? S.run.steps : 500) / 10)); } // ≈ 10 markers per filter
+function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * markEvery() / 10); }
+function pairSeries(p, y, extra) {
+  const s = lineSeries(p.label, p.name, y, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) });
+  s.pair = p;
   return [s];
 }
 // One trace holds every filter's markers (colour and symbol per point): half the traces to draw.
 function markerSeries(series) {
   const lines = series.filter((s) => s.pair && !S.hidden.has(s.pair.name));
   return {
-    name: "markers", key: "markers", extra: true,
-    make: (a, b) => {
-      const x = [], y = [], color = [], symbol = [];
+    name: "markers", key: "markers", markers: true,
+    make: (n) => {
+      const x = [], y = [], color = [], symbol = [], every = markEvery(), t = S.data.time;
       for (const s of lines) {
-        const ph = markPhase(s.pair);
-        for (let i = a; i < b; i++) {
-          if ((i + ph) % MARK_EVERY === 0) { x.push(S.data.time[i]); y.push(s.get(i)); color.push(s.pair.color); symbol.push(s.pair.marker); }
-        }
+        const ph = markPhase(s.pair), ys = s.y(n);
+        for (let i = (every - ph) % every; i < n; i += every) { x.push(t[i]); y.push(ys[i]); color.push(s.pair.color); symbol.push(s.pair.marker); }
       }
-      return { x, y, "marker.color": color, "marker.symbol": symbol };
+      return { x: Float64Array.from(x), y: Float64Array.from(y), color, symbol };
     },
     style: { mode: "markers", marker: { size: 9, line: { color: dark() ? "#000" : "#fff", width: 1 } }, showlegend: false, hoverinfo: "skip" },
   };
 }
-function bandSeries(p, lo, hi) {
-  if (!S.run || S.run.trials <= 1) return [];
-  const fill = hexAlpha(p.color, 0.16);
+function bandSeries(p, lo, hi, fillAlpha) {
+  const fill = hexAlpha(p.color, fillAlpha || 0.16);
   return [
     lineSeries(`${p.label} p10`, p.name, lo, { line: { width: 0, color: p.color }, hoverinfo: "skip", showlegend: false }),
     lineSeries(`${p.label} 10–90 %`, p.name, hi, { line: { width: 0, color: p.color }, fill: "tonexty", fillcolor: fill, hoverinfo: "skip", showlegend: false }),
   ];
 }
+function trialBands(p, lo, hi) { return S.run && S.run.trials > 1 ? bandSeries(p, lo, hi) : []; }
 function hexAlpha(hex, a) {
   const h = hex.replace("#", ""); const n = parseInt(h, 16);
   return `rgba(${(n >> 16) & 255},${(n >> 8) & 255},${n & 255},${a})`;
@@ -398,8 +436,7 @@ function ghostSeries(field) { // the pinned run, faint and dotted
   for (const p of g.run.pairs) {
     if (S.hidden.has(p.name) || !g.data[field] || !g.data[field][p.name]) continue;
     const arr = g.data[field][p.name], t = g.data.time;
-    out.push({ name: `ghost ${p.label}`, key: "ghost", static: true,
-      make: () => ({ x: t.slice(), y: arr.slice() }),
+    out.push({ name: `ghost ${p.label}`, key: "ghost", x: () => t, y: () => arr,
       style: { mode: "lines", line: { color: hexAlpha(p.color, 0.55), dash: "dot", width: 2 }, hoverinfo: "skip" } });
   }
   return out;
@@ -408,12 +445,12 @@ const CHARTS = {
   conf: {
     title: "Contact confidence", y: "confidence", range: [-0.03, 1.05],
     series() {
-      const d = () => S.data, out = [];
-      out.push(lineSeries("truth: in contact", "contact", (i) => d().contact[i], {
+      const d = S.data, out = [];
+      out.push(lineSeries("truth: in contact", "contact", (n) => view(d.contact, n), {
         line: { shape: "hv", width: 0, color: "#888" }, fill: "tozeroy", fillcolor: dark() ? "rgba(200,200,200,0.16)" : "rgba(120,120,120,0.16)", hoverinfo: "skip" }));
       out.push(...ghostSeries("conf"));
-      for (const p of S.run.pairs) out.push(...bandSeries(p, (i) => d().band[p.name].conf_lo[i], (i) => d().band[p.name].conf_hi[i]));
-      for (const p of S.run.pairs) out.push(...pairSeries(p, (i) => d().conf[p.name][i]));
+      for (const p of S.run.pairs) out.push(...trialBands(p, (n) => view(d.band[p.name].conf_lo, n), (n) => view(d.band[p.name].conf_hi, n)));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.conf[p.name], n)));
       return out;
     },
     layout() {
@@ -425,29 +462,29 @@ const CHARTS = {
     title: "Tracking",
     get y() { return S.trackMode === "position" ? "position (mm)" : "estimate − truth (mm)"; },
     series() {
-      const d = () => S.data, pos = S.trackMode === "position";
-      const off = (get) => (pos ? get : (i) => { const v = get(i), t = d().true_x[i]; return v === null || v === undefined || t === null ? null : v - t; });
+      const d = S.data, pos = S.trackMode === "position";
+      const off = (arr) => (pos ? (n) => view(arr, n) : (n) => diff(arr, d.true_x, n));
       const out = [];
-      out.push(lineSeries("truth", "truth", pos ? (i) => d().true_x[i] : (i) => (d().true_x[i] === null ? null : 0), { line: { color: inkColor(), width: 2.5 } }));
-      out.push({ name: "observations", key: "obs", make: (a, b) => ({ x: d().time.slice(a, b), y: rows(a, b, off((i) => d().obs[i])) }),
-        style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 4, opacity: 0.6 } } });
-      out.push(lineSeries("Kalman", "kalman", off((i) => d().kalman_x[i]), { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }));
+      out.push(lineSeries("truth", "truth", pos ? (n) => view(d.true_x, n) : (n) => diff(d.true_x, d.true_x, n), { line: { color: inkColor(), width: 2.5 } }));
+      out.push({ name: "observations", key: "obs", y: off(d.obs), style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 4, opacity: 0.6 } } });
+      out.push(lineSeries("Kalman", "kalman", off(d.kalman_x), { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }));
       if (pos) out.push(...ghostSeries("x"));
-      for (const p of S.run.pairs) out.push(...bandSeries(p, off((i) => d().band[p.name].x_lo[i]), off((i) => d().band[p.name].x_hi[i])));
-      for (const p of S.run.pairs) out.push(...pairSeries(p, off((i) => d().x[p.name][i])));
+      for (const p of S.run.pairs) out.push(...trialBands(p, off(d.band[p.name].x_lo), off(d.band[p.name].x_hi)));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, off(d.x[p.name])));
       return out;
     },
     layout() {
       const o = onsetShapes(false), pos = S.trackMode === "position";
+      const w = S.run.true_wall_mm;
       return {
-        shapes: [...(pos ? [hline(S.run.wall_mm, S.schema.colors.wall, "solid")] : []), ...o.shapes, ...playhead()],
-        annotations: pos ? [{ xref: "paper", yref: "y", x: 0.01, y: S.run.wall_mm, text: "wall", showarrow: false, yanchor: "bottom", xanchor: "left", font: { color: S.schema.colors.wall } }] : [],
+        shapes: [...(pos && w !== null ? [hline(w, S.schema.colors.wall, "solid")] : []), ...o.shapes, ...playhead()],
+        annotations: pos && w !== null ? [{ xref: "paper", yref: "y", x: 0.01, y: w, text: S.run.wall === "estimated" ? "true wall" : "wall", showarrow: false, yanchor: "bottom", xanchor: "left", font: { color: S.schema.colors.wall } }] : [],
       };
     },
   },
   ess: {
     title: "Effective sample size", y: "ESS / N", range: [0, 1.05],
-    series() { return S.run.pairs.flatMap((p) => pairSeries(p, (i) => S.data.ess[p.name][i])); },
+    series() { return S.run.pairs.flatMap((p) => pairSeries(p, (n) => view(S.data.ess[p.name], n))); },
     layout() {
       const o = onsetShapes(false);
       return { shapes: [hline(S.run.ess_threshold, css("--muted"), "dot"), ...o.shapes, ...playhead()],
@@ -457,25 +494,43 @@ const CHARTS = {
   vel: {
     title: "Velocity", y: "velocity (mm/s)",
     series() {
-      const d = () => S.data;
-      return [lineSeries("truth", "truth", (i) => d().true_v[i], { line: { color: inkColor(), width: 2.5 } }),
-        lineSeries("Kalman", "kalman", (i) => d().kalman_v[i], { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }),
-        ...S.run.pairs.flatMap((p) => pairSeries(p, (i) => d().v[p.name][i]))];
+      const d = S.data;
+      return [lineSeries("truth", "truth", (n) => view(d.true_v, n), { line: { color: inkColor(), width: 2.5 } }),
+        lineSeries("Kalman", "kalman", (n) => view(d.kalman_v, n), { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }),
+        ...S.run.pairs.flatMap((p) => pairSeries(p, (n) => view(d.v[p.name], n)))];
     },
     layout() { return { shapes: [...onsetShapes(false).shapes, ...playhead()], annotations: [] }; },
   },
   force: {
     title: "Force", y: "force (N)",
     series() {
-      const d = () => S.data, out = [];
-      out.push(lineSeries("true applied force", "truth", (i) => d().true_u[i], { line: { color: inkColor(), width: 2.5 } }));
-      out.push({ name: "F/T reading", key: "obs", make: (a, b) => ({ x: d().time.slice(a, b), y: d().reading.slice(a, b) }),
-        style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 3, opacity: 0.5 } } });
-      out.push(lineSeries("contact force λ (truth)", "truth", (i) => d().lam[i], { line: { color: S.schema.colors.wall, width: 2, dash: "dash" } }));
-      for (const p of S.run.pairs) if (p.filter === "fspf") out.push(...pairSeries(p, (i) => d().u[p.name][i]).map((s) => ({ ...s, name: `${p.label}: force estimate` })));
+      const d = S.data, out = [];
+      out.push(lineSeries("true applied force", "truth", (n) => view(d.true_u, n), { line: { color: inkColor(), width: 2.5 } }));
+      out.push({ name: "F/T reading", key: "obs", y: (n) => view(d.reading, n), style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 3, opacity: 0.5 } } });
+      out.push(lineSeries("contact force λ (truth)", "truth", (n) => view(d.lam, n), { line: { color: S.schema.colors.wall, width: 2, dash: "dash" } }));
+      for (const p of S.run.pairs) if (p.filter === "fspf") out.push(...pairSeries(p, (n) => view(d.u[p.name], n)).map((s) => ({ ...s, name: `${p.label}: force estimate` })));
       return out;
     },
     layout() { return { shapes: [...onsetShapes(false).shapes, ...playhead()], annotations: [] }; },
+  },
+  // The map: each filter's wall estimate (posterior mean) with its 90 % interval (5–95 %
+  // quantiles) over time, against the true wall.
+  map: {
+    title: "Wall estimate", y: "wall x_w (mm)",
+    series() {
+      const d = S.data, out = [];
+      for (const p of S.run.pairs) out.push(...bandSeries(p, (n) => view(d.w_q05[p.name], n), (n) => view(d.w_q95[p.name], n), 0.2)
+        .map((s, i) => ({ ...s, name: `${p.label} ${i ? "95 %" : "5 %"}` })));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.w_mean[p.name], n)).map((s) => ({ ...s, name: `${p.label}: wall estimate` })));
+      return out;
+    },
+    layout() {
+      const o = onsetShapes(false), w = S.run.true_wall_mm;
+      return {
+        shapes: [...(w !== null ? [hline(w, inkColor(), "solid")] : []), ...o.shapes, ...playhead()],
+        annotations: w !== null ? [{ xref: "paper", yref: "y", x: 0.01, y: w, text: "true wall", showarrow: false, yanchor: "bottom", xanchor: "left", font: { color: inkColor() } }] : [],
+      };
+    },
   },
 };
 function layoutBase(ytitle, extra, xtitle, xrange) {
@@ -509,21 +564,59 @@ function hline(y, color, dash) {
 }
 
 // Which chart each chart box shows in the current mode.
+function mapShown() { return S.run && S.run.wall === "estimated"; }
 function boxes() {
   const m = S.mode;
   const out = {};
-  if (m === "present") out["chart-a"] = S.presentChart;
+  const more = S.moreChart === "map" && !mapShown() ? "ess" : S.moreChart;
+  if (m === "present") out["chart-a"] = S.presentChart === "map" && !mapShown() ? "conf" : S.presentChart;
   else {
     out["chart-a"] = "conf";
-    if (m === "lab") { out["chart-track"] = "track"; out["chart-more"] = S.moreChart; }
+    if (m === "lab") { out["chart-track"] = "track"; out["chart-more"] = more; }
   }
   if (m === "teach") out["chart-hist"] = "hist";
   return out;
 }
-const built = {}; // div id -> { chart, gen, series, rows }
+const built = {}; // div id -> { chart, gen, rows }
 function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
   const r = el.getBoundingClientRect(), f = chartPx();
   return r.width >= 4.4 * f + 40 && r.height >= 2.9 * f + 12;
+}
+// The plot's width in pixels (the chart box less its margins).
+function plotWidth(el) { const f = chartPx(); return Math.max(40, Math.floor(el.clientWidth - 4.4 * f)); }
+// Rows [0, n) reduced to the first, lowest, highest and last point of each of ``cols`` pixel
+// columns (in row order), when n is more than four times ``cols``: the indices kept.
+function decimateIndex(ys, n, cols) {
+  if (n <= 4 * cols) return null;
+  const keep = [];
+  for (let c = 0; c < cols; c++) {
+    const a = Math.floor((c * n) / cols), b = Math.floor(((c + 1) * n) / cols);
+    if (b <= a) continue;
+    let lo = -1, hi = -1;
+    for (let i = a; i < b; i++) {
+      const v = ys[i];
+      if (v !== v) continue;
+      if (lo < 0 || v < ys[lo]) lo = i;
+      if (hi < 0 || v > ys[hi]) hi = i;
+    }
+    const pts = lo < 0 ? [a, b - 1] : [a, lo, hi, b - 1];
+    pts.sort((u, v) => u - v);
+    for (let k = 0; k < pts.length; k++) if (k === 0 || pts[k] !== pts[k - 1]) keep.push(pts[k]);
+  }
+  return keep;
+}
+function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
+function traceOf(s, n, cols) {
+  const t = { name: s.name, ...s.style, visible: vis(s.key) };
+  if (s.markers) {
+    const m = s.make(n);
+    t.x = m.x; t.y = m.y; t.marker = { ...t.marker, color: m.color, symbol: m.symbol };
+    return t;
+  }
+  const x = s.x ? s.x(n) : S.data.time, y = s.y(n);
+  const idx = decimateIndex(y, y.length, cols);
+  if (idx) { t.x = pick(x, idx); t.y = pick(y, idx); } else { t.x = x; t.y = y; }
+  return t;
 }
 function buildChart(div, name) {
   const el = document.getElementById(div);
@@ -532,32 +625,12 @@ function buildChart(div, name) {
   const c = CHARTS[name];
   const lines = c.series();
   const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
-  const n = S.data.time.length;
-  const traces = series.map((s) => {
-    const d = s.make(0, s.static ? 0 : n);
-    const t = { name: s.name, ...s.style, x: d.x, y: d.y, visible: vis(s.key) };
-    if (d["marker.color"]) t.marker = { ...t.marker, color: d["marker.color"], symbol: d["marker.symbol"] };
-    return t;
-  });
+  const n = S.data.n, cols = plotWidth(el);
+  const traces = series.map((s) => traceOf(s, n, cols));
   const lay = layoutBase(c.y, c.layout());
   if (c.range) lay.yaxis.range = c.range;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
-  built[div] = { chart: name, gen: S.gen, series, rows: n };
-}
-function extendChart(div, a, b) {
-  const st = built[div], el = document.getElementById(div);
-  if (!st || st.chart === "hist" || !el || !el.data) return;
-  const idx = [], xs = [], ys = [];
-  let mi = -1, mt = null;
-  st.series.forEach((s, i) => {
-    if (s.static) return;
-    const t = s.make(a, b);
-    if (t["marker.color"]) { mi = i; mt = t; return; }
-    idx.push(i); xs.push(t.x); ys.push(t.y);
-  });
-  if (idx.length) Plotly.extendTraces(el, { x: xs, y: ys }, idx);
-  if (mt && mt.x.length) Plotly.extendTraces(el, { x: [mt.x], y: [mt.y], "marker.color": [mt["marker.color"]], "marker.symbol": [mt["marker.symbol"]] }, [mi]);
-  st.rows = b;
+  built[div] = { chart: name, gen: S.gen, rows: n };
 }
 function drawAll() {
   if (!S.run || !S.data || !window.Plotly) return;
@@ -606,7 +679,11 @@ function legendItem(key, svg, label, title) {
 }
 function legendKeys() { return $$("#legend .item").map((b) => b.dataset.key); }
 function drawLegend() {
-  const el = $("#legend"); el.innerHTML = "";
+  const el = $("#legend");
+  // Rebuilt only when what it shows changed: a new legend re-lays the whole grid out.
+  const key = JSON.stringify([S.run && S.run.pairs.map((p) => p.name), [...S.hidden], S.ghost && S.ghost.label, dark()]);
+  if (el.dataset.key === key) return;
+  el.dataset.key = key; el.innerHTML = "";
   if (!S.run) return;
   const c = S.schema.colors;
   for (const p of S.run.pairs) el.appendChild(legendItem(p.name, lineSvg(p.color, p.dash, 3.5, p.marker), p.label, p.description));
@@ -649,7 +726,7 @@ function drawHist(div) {
     ann.push({ xref: "x", yref: "paper", x, y, text, showarrow: false, xanchor: right ? "right" : "left", yanchor: "top", font: { color, size: Math.round(0.8 * chartPx()) }, bgcolor: css("--panel") });
   };
   const lo = e[0], hi = e[e.length - 1];
-  if (st.wall_mm >= lo && st.wall_mm <= hi) mark(st.wall_mm, S.schema.colors.wall, "solid", "wall", 5, 0.99);
+  if (st.wall_mm !== null && st.wall_mm >= lo && st.wall_mm <= hi) mark(st.wall_mm, S.schema.colors.wall, "solid", st.wall_label || "wall", 5, 0.99);
   mark(k === 0 ? st.true_before_mm : st.true_mm, inkColor(), "solid", "truth", 2.5, 0.9);
   if (k >= 2) mark(st.obs_mm, S.schema.colors.onset, "dash", "observation", 2.5, 0.8);
   const lay = layoutBase("weight", { shapes, annotations: ann, barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
@@ -749,6 +826,17 @@ const TABLE = [
   ["off_confidence", "confidence off contact", 1, "", "Mean confidence while truly not in contact (0 is ideal)"],
   ["drops", "drops", 1, "", "Times the confidence fell below the threshold after detecting"],
 ];
+// With the wall estimated, the map's metrics (of the wall's posterior at the current step).
+const MAP_TABLE = [
+  ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
+  ["wall_width90", "wall 90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+  ["wall_cover90", "wall in 90 %", 100, "%", "Share of trials whose 90 % interval holds the true wall"],
+  ["wall_converge_time", "map converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width and holds the true wall"],
+];
+const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
+  ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
+  ["wall_width90", "wall 90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+];
 function cell(s, scale, trials) {
   if (!s || s.mean === null || s.mean === undefined) return "–";
   const f = (v) => { const x = v * scale; return Math.abs(x) >= 100 ? x.toFixed(0) : Math.abs(x) >= 10 ? x.toFixed(1) : x.toFixed(2); };
@@ -757,7 +845,8 @@ function cell(s, scale, trials) {
 function drawMetrics() {
   const m = S.metrics, t = $("#metrics");
   if (!m || !S.run) { t.innerHTML = ""; return; }
-  const cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
+  let cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
+  if (S.run.wall === "estimated") cols = cols.concat(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG);
   let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col" title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
   for (const p of S.run.pairs) {
     const r = m.table[p.name] || {};
@@ -781,7 +870,15 @@ function onRun(m) {
   if (!S.follower) { S.lastConfig = m.config; sessionStorage.setItem("csf-config", JSON.stringify(m.config)); updateHash(m.config); }
   $("#unlog").hidden = m.source === "simulated";
   $("#timeline").max = String(m.steps);
-  chartQ.rebuild = true; chartQ.msgs = []; chartQ.gen = m.gen; chartQ.row = 0; chartQ.steps = m.steps;
+  // The wall estimated: its chart and the scene's key appear (and the chart is shown when the
+  // wall has just become estimated); with the wall known they go.
+  const mapped = m.wall === "estimated";
+  $('#more-tabs button[data-chart="map"]').hidden = !mapped;
+  $(".scene-legend .map-key").hidden = !mapped;
+  if (mapped && S.lastWall !== "estimated" && S.moreChart !== "map" && !S.follower) selectMore("map");
+  if (!mapped && S.moreChart === "map") selectMore("ess");
+  S.lastWall = m.wall;
+  chartQ.rebuild = true; chartQ.pending = false; chartQ.gen = m.gen; chartQ.row = 0; chartQ.steps = m.steps;
   chartQ.runAt = performance.now();
   if (m.target > 0) setTimeout(scheduleCharts, CATCHUP_WAIT_MS); // a slow catch-up still shows its progress
   else scheduleCharts();
@@ -792,67 +889,72 @@ function onRun(m) {
   if (!$("#status").classList.contains("bad")) status(S.runStatus);
   setTeachPair();
 }
-// Chart updates are coalesced: steps are appended to S.data at once, and the charts are
-// extended at most once per animation frame — less often when a redraw is slow (a weak
+// Chart updates are coalesced: steps are copied into S.data at once, and the charts are
+// redrawn at most once per animation frame — less often when a redraw is slow (a weak
 // projector laptop), so the page never falls behind the stream.
-const chartQ = { msgs: [], rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
+const chartQ = { pending: false, rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
 // A change recomputes up to the playhead, sent in chunks: the charts wait for all of it (one
-// rebuild is cheaper than a rebuild and extensions) unless it takes long (then they show progress).
+// redraw instead of several) unless it takes long (then they show progress).
 const CATCHUP_WAIT_MS = 400;
 function onSteps(m) {
   if (m.gen !== S.gen || !S.data) return;
-  const p = S.pending;
-  if (p && m.gen > p.gen) { p.server += m.compute_ms || 0; p.recv = performance.now(); }
-  const len = S.data.time.length;
-  const a = len;
+  const p = S.pending, t0 = performance.now();
+  const len = S.data.n;
   if (m.start !== len) {
     truncateData(Math.min(m.start, len));
-    if (m.start !== S.data.time.length) return; // a gap: wait for the next full run
-    if (appendData(m) === false) return;
-    chartQ.rebuild = true; chartQ.msgs = [];
-  } else {
-    if (appendData(m) === false) return;
-    if (!chartQ.rebuild) chartQ.msgs.push([a, S.data.time.length]);
+    if (m.start !== S.data.n) return; // a gap: wait for the next full run
   }
-  if (m.onset !== null && S.onset === null) { S.onset = m.onset; chartQ.onset = true; }
+  if (appendData(m) === false) return;
+  if (p && m.gen > p.gen) {
+    p.server = (m.timing || {}).compute_ms || p.server; p.recv = m.recvAt; p.timing = m.timing || p.timing;
+    p.sentAt = m.sent_at; p.decode += m.decodeMs + performance.now() - t0;
+  }
+  chartQ.pending = true;
+  if (m.onset !== null && S.onset === null) S.onset = m.onset;
   chartQ.row = m.row; chartQ.steps = m.steps; chartQ.gen = m.gen;
   S.row = m.row;
-  if (chartQ.rebuild && S.run && S.data.time.length < S.run.target && performance.now() - chartQ.runAt < CATCHUP_WAIT_MS) return;
+  if (chartQ.rebuild && S.run && S.data.n < S.run.target && performance.now() - chartQ.runAt < CATCHUP_WAIT_MS) return;
   scheduleCharts();
 }
 function scheduleCharts() {
   if (chartQ.scheduled) return;
   chartQ.scheduled = true;
-  // While playing, leave the page time to breathe after a costly redraw; a rebuild after a
-  // change is drawn at once (the user is waiting for it).
+  // While playing, leave the page time to breathe after a costly redraw; a change's first
+  // redraw is drawn in the next frame (the user is waiting for it).
   const wait = chartQ.rebuild ? 0 : Math.max(0, chartQ.last + Math.min(2 * chartQ.cost, 400) - performance.now());
-  setTimeout(() => requestAnimationFrame(flushCharts), wait);
+  if (wait > 0) setTimeout(() => requestAnimationFrame(flushCharts), wait);
+  else requestAnimationFrame(flushCharts);
 }
 function flushCharts() {
   chartQ.scheduled = false;
   S.flushes = (S.flushes || 0) + 1;
-  if (!S.run || chartQ.gen !== S.gen) { chartQ.msgs = []; chartQ.rebuild = false; return; }
+  if (!S.run || chartQ.gen !== S.gen) { chartQ.pending = false; chartQ.rebuild = false; return; }
   const t0 = performance.now();
-  if (chartQ.rebuild) { chartQ.rebuild = false; chartQ.msgs = []; chartQ.onset = false; drawAll(); }
-  else if (chartQ.msgs.length) {
-    const a = chartQ.msgs[0][0], b = chartQ.msgs[chartQ.msgs.length - 1][1]; chartQ.msgs = [];
-    for (const div of Object.keys(boxes())) extendChart(div, a, b);
-  }
-  if (chartQ.onset || S.mode === "teach") { chartQ.onset = false; relayoutAll(); }
+  if (S.pending && !S.pending.flushAt && S.pending.recv) S.pending.flushAt = t0;
+  if (chartQ.rebuild || chartQ.pending) { chartQ.rebuild = false; chartQ.pending = false; drawAll(); }
   clock(chartQ.row, chartQ.steps);
   chartQ.last = performance.now(); chartQ.cost = chartQ.last - t0;
   if (S.pending) S.pending.plotly += chartQ.cost;
-  S.drawn = { gen: S.gen, rows: S.data.time.length };
+  S.drawn = { gen: S.gen, rows: S.data.n };
   maybeLatency(S.gen);
 }
+// A change's latency, from the input to the first frame painted after the charts show all of
+// it, and where it went: the page's debounce, the websocket up, the server (the engine built,
+// its steps computed, the frame encoded), the websocket down, the page (decode, waiting for a
+// frame), Plotly, and the browser's painting of that frame.
 function maybeLatency(gen) {
   const p = S.pending;
   if (!p || gen <= p.gen) return;
-  if (S.run && S.data.time.length < S.run.target) return; // the change shows when the charts hold everything up to the playhead
+  if (S.run && S.data.n < S.run.target) return; // the change shows when the charts hold everything up to the playhead
+  const drawnAt = performance.now();
   requestAnimationFrame(() => {
-    const ms = performance.now() - p.t;
+    const end = performance.now(), ms = end - p.t, T = p.timing || {}, o = performance.timeOrigin;
+    const recv = T.recv ? T.recv - o : p.sent, sent = p.sentAt ? p.sentAt - o : p.recv;
     S.pending = null; S.latencies.push(ms);
-    S.bench.push({ total: ms, server: p.server, transfer: Math.max(0, p.recv - p.t - p.server), plotly: p.plotly });
+    S.bench.push({ total: ms, debounce: p.sent - p.t, up: Math.max(0, recv - p.sent), server: Math.max(0, sent - recv),
+      build: T.built ? T.built - T.recv : 0, compute: p.server, down: Math.max(0, p.recv - sent),
+      page: Math.max(0, p.flushAt - p.recv), decode: p.decode, plotly: p.plotly, paint: end - drawnAt,
+      transfer: Math.max(0, p.recv - p.t - p.server) });
     $("#latency").textContent = `charts updated ${Math.round(ms)} ms after your change`;
     send({ type: "latency", ms });
   });
@@ -922,7 +1024,10 @@ function onBusy(m) {
 }
 function onMessage(ev) {
   if (!S.ready) { S.queue.push(ev); return; } // the schema or Plotly.js is still loading
-  const m = JSON.parse(ev.data);
+  let m;
+  if (typeof ev.data === "string") m = JSON.parse(ev.data);
+  else { const t0 = performance.now(); m = decodeFrame(ev.data); m.decodeMs = performance.now() - t0; } // a binary steps frame
+  m.recvAt = ev.at;
   if (m.type === "hello" || m.type === "run") mark(m.type);
   S.messages++;
   switch (m.type) {
@@ -953,10 +1058,11 @@ function connect() {
   const q = S.follower ? `follow=${encodeURIComponent(S.follow || "")}`
     : `instance=${S.instance}${S.sid ? `&session=${encodeURIComponent(S.sid)}` : ""}`;
   const ws = new WebSocket(`${proto}://${location.host}/api/live/ws?${q}`);
+  ws.binaryType = "arraybuffer";
   S.ws = ws;
   const conn = $("#conn");
   ws.onopen = () => { conn.textContent = S.follower ? "● watching (read-only)" : "● live"; conn.className = "conn ok"; };
-  ws.onmessage = onMessage;
+  ws.onmessage = (ev) => onMessage({ data: ev.data, at: performance.now() });
   ws.onclose = () => {
     if (S.ws !== ws) return;
     conn.className = "conn bad";
@@ -1007,11 +1113,21 @@ function compactConfig(cfg) {
   // Only what differs from the preset: a short link.
   const base = { ...Object.fromEntries(S.schema.params.map((s) => [s.name, s.default])), ...(S.schema.presets[cfg.preset] || {}).params };
   const params = Object.fromEntries(Object.entries(cfg.params).filter(([k, v]) => base[k] !== v));
-  return { preset: cfg.preset, filters: cfg.filters, models: cfg.models, seed: cfg.seed, trials: cfg.trials, params };
+  const out = { preset: cfg.preset, filters: cfg.filters, models: cfg.models, seed: cfg.seed, trials: cfg.trials, params };
+  if (cfg.wall && cfg.wall !== "known") out.wall = cfg.wall;
+  return out;
 }
-function updateHash(cfg) {
+// The address follows the settings a moment after they settle: history.replaceState costs a
+// good part of a frame in Chromium, too much to pay in the middle of a change's redraw.
+let hashTimer = null;
+function updateHash(cfg, now) {
   if (!S.schema) return;
-  history.replaceState(null, "", `${location.pathname}${location.search}#cfg=${b64url(JSON.stringify(compactConfig(cfg)))}`);
+  clearTimeout(hashTimer);
+  const write = () => {
+    const url = `${location.pathname}${location.search}#cfg=${b64url(JSON.stringify(compactConfig(cfg)))}`;
+    if (url !== location.pathname + location.search + location.hash) history.replaceState(null, "", url);
+  };
+  if (now) write(); else hashTimer = setTimeout(write, 250);
 }
 function readHash() {
   const m = /#cfg=([A-Za-z0-9_-]+)/.exec(location.hash);
@@ -1029,6 +1145,10 @@ function pageKeys(doc) {
   const out = {};
   for (const [k, v] of Object.entries(cfg)) if (!["kalman", "traces"].includes(k)) out[k] = v;
   return out;
+}
+function selectMore(chart) {
+  S.moreChart = chart;
+  for (const o of $$("#more-tabs button")) { const on = o.dataset.chart === chart; o.classList.toggle("active", on); o.setAttribute("aria-selected", String(on)); }
 }
 function closeMenu() { $("#file-menu").open = false; }
 function wire() {
@@ -1061,13 +1181,7 @@ function wire() {
       sendUi(); drawAll();
     });
   }
-  for (const b of $$("#more-tabs button")) {
-    b.addEventListener("click", () => {
-      S.moreChart = b.dataset.chart;
-      for (const o of $$("#more-tabs button")) { o.classList.toggle("active", o === b); o.setAttribute("aria-selected", String(o === b)); }
-      drawAll();
-    });
-  }
+  for (const b of $$("#more-tabs button")) b.addEventListener("click", () => { selectMore(b.dataset.chart); drawAll(); });
   $("#present-chart").addEventListener("change", () => {
     S.presentChart = $("#present-chart").value; document.documentElement.dataset.chart = S.presentChart;
     if (teaching()) setTeachPair();
@@ -1083,7 +1197,7 @@ function wire() {
   });
   $("#ghost").addEventListener("click", () => {
     if (!S.run || !S.data) return;
-    const copy = (o) => Object.fromEntries(Object.entries(o).map(([k, v]) => [k, v.slice()]));
+    const n = S.data.n, copy = (o) => Object.fromEntries(Object.entries(o).map(([k, v]) => [k, v.slice(0, n)]));
     const p = S.run.config.params;
     S.ghost = { run: S.run, data: { time: S.data.time.slice(), conf: copy(S.data.conf), x: copy(S.data.x) },
       label: `σ_ε ${p.input_noise} N, K ${Number(p.stiffness.toPrecision(3))}, seed ${S.run.config.seed}` };
@@ -1142,7 +1256,7 @@ function wire() {
     if (!S.run) return;
     await copyText(JSON.stringify(S.run.config, null, 2), "config (csfilter run config.json, POST /api/runs)");
   });
-  $("#share").addEventListener("click", () => { closeMenu(); if (S.run) { updateHash(S.run.config); copyText(location.href, "share link"); } });
+  $("#share").addEventListener("click", () => { closeMenu(); if (S.run) { updateHash(S.run.config, true); copyText(location.href, "share link"); } });
   $("#follow-link").addEventListener("click", () => {
     closeMenu();
     if (S.followToken) copyText(`${location.origin}/?follow=${S.followToken}`, "follow link (read-only, for a class)");

@@ -12,6 +12,8 @@ import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, wait_for  # noqa: F401
 from test_browser_dashboard import gen, wait_drawn, wait_new_run
 
+from app.sessions import decode_message
+
 pytestmark = [pytest.mark.browser, pytest.mark.server, pytest.mark.slow]
 
 VIEWERS = 60
@@ -36,7 +38,7 @@ class Viewer(threading.Thread):
             with connect(self.url, open_timeout=20, max_size=64 << 20) as ws:
                 while not self.stop.is_set() and time.monotonic() < self.deadline:
                     try:
-                        m = json.loads(ws.recv(timeout=0.5))
+                        m = decode_message(ws.recv(timeout=0.5))
                     except TimeoutError:
                         continue
                     self.msgs.append(m)

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from conftest_web import Server, live_server, wait_for  # noqa: F401  (fixture)
 
+from app.sessions import decode_message
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 
@@ -43,7 +44,7 @@ class Page:
         self.ws.send(json.dumps(msg))
 
     def recv(self, timeout: float = 10.0) -> dict[str, Any]:
-        m: dict[str, Any] = json.loads(self.ws.recv(timeout=timeout))
+        m: dict[str, Any] = decode_message(self.ws.recv(timeout=timeout))
         self.log.append(m)
         return m
 

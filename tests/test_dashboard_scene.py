@@ -117,10 +117,12 @@ def test_page_config_is_a_one_trial_run_config_the_cli_accepts() -> None:
     assert e.value.errors[0][0] == "nonsense"
     # A config file written by `csfilter run` loads: kalman and traces are the dashboard's own.
     assert parse_page_config({**cfg.to_dict(), "traces": "all", "kalman": False}, s) == cfg
-    # … its "wall": "known" too; an estimated wall is refused by name, not run as a known one
+    # … and its wall, known or estimated (then with the priors of its params)
+    est = parse_page_config({**cfg.to_dict(), "wall": "estimated", "params": {"wall_prior": "uniform"}}, s)
+    assert est.estimates_wall and est.params.wall_prior == "uniform" and RunConfig.from_dict(est.to_dict()) == est
     with pytest.raises(ConfigError) as e:
-        parse_page_config({**cfg.to_dict(), "wall": "estimated"}, s)
-    assert e.value.errors == [("wall", e.value.errors[0][1])] and "csfilter run" in e.value.errors[0][1]
+        parse_page_config({**cfg.to_dict(), "wall": "guessed"}, s)
+    assert e.value.errors == [("wall", "got 'guessed'; allowed: known, estimated")]
 
 
 def test_dashboard_limits_say_what_to_use_instead() -> None:

@@ -29,6 +29,7 @@ import dataclasses
 import io
 import logging
 import re
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -37,10 +38,11 @@ from fastapi import APIRouter, FastAPI, HTTPException, Request, WebSocket, WebSo
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 
+from csfilter.params import ConfigError
 from csfilter.runner import run as run_config
 from csfilter.scenario import LogFormatError, load_log
 
-from ..sessions import LiveSession, SessionLimit, SessionManager
+from ..sessions import LiveSession, SessionLimit, SessionManager, log_page_config
 from ..settings import Settings
 from ..viser_proxy import ViserHost
 
@@ -117,8 +119,8 @@ async def live_ws(ws: WebSocket) -> None:
             await _refuse(ws, str(e), manager.settings.retry_s)
             return
 
-    async def sender(text: str) -> None:
-        await ws.send_text(text)
+    async def sender(text: str | bytes) -> None:
+        await (ws.send_bytes(text) if isinstance(text, bytes) else ws.send_text(text))
 
     async def closer() -> None:
         with contextlib.suppress(Exception):
@@ -137,6 +139,8 @@ async def live_ws(ws: WebSocket) -> None:
             msg: Any = await ws.receive_json()
             sess.touch()
             if isinstance(msg, dict) and isinstance(msg.get("type"), str) and msg["type"] not in _INTERNAL:
+                if msg["type"] == "config":
+                    msg["received_at"] = time.time() * 1e3  # for the page's latency breakdown
                 sess.post(msg["type"], msg)
             else:
                 await ws.send_json({"type": "error", "message": "expected an object with a 'type'"})
@@ -166,7 +170,11 @@ async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
                       f"(CSFILTER_LIVE_MAX_FOLLOWERS)", s.retry_s)
         return
     f = sess.add_follower()
-    pump = asyncio.create_task(f.pump(ws.send_text))
+
+    async def send(text: str | bytes) -> None:
+        await (ws.send_bytes(text) if isinstance(text, bytes) else ws.send_text(text))
+
+    pump = asyncio.create_task(f.pump(send))
 
     async def reader() -> None:
         while True:
@@ -226,7 +234,9 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
     """The body is the CSV itself (``time,position,force[,contact]``), read with the REST upload
     limit (``CSFILTER_MAX_UPLOAD_BYTES``) and :func:`csfilter.scenario.load_log`, the parser of
     ``POST /api/runs`` and ``csfilter run --log``. Errors answer as REST does (422 naming the line
-    and column, 413 over the limit)."""
+    and column, 413 over the limit). The log gives no wall: the page's settings take the wall
+    defaults of ``csfilter run --log`` (:func:`app.sessions.log_page_config`; a wall set by the
+    user stays known, else it is estimated), said in ``wall`` and ``note``."""
     sess = _session(request, sid)
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if ctype != "text/csv":
@@ -257,9 +267,17 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
                           limit=m.max_steps, value=traj.steps)
     safe = re.sub(r"[^\w.\- ]", "_", re.split(r"[\\/]", name)[-1])[:100] or "upload"
     traj = dataclasses.replace(traj, source=f"log: {safe}")
-    sess.post("log", traj)
+    try:
+        cfg, note = log_page_config(sess.config, traj)
+    except ConfigError as e:  # the page's settings cannot take the log (e.g. its time step)
+        return JSONResponse({"detail": [{"loc": ["body", "config", *p.split(".")], "field": p, "msg": m,
+                                         "type": "config"} for p, m in e.errors]}, status_code=422)
+    sess.post("log", (traj, cfg))
     return JSONResponse({"source": traj.source, "steps": traj.steps, "dt": traj.dt,
-                         "has_contact": traj.true_contact is not None})
+                         "has_contact": traj.true_contact is not None, "wall": cfg.wall,
+                         "wall_prior": [cfg.params.wall_prior_lo, cfg.params.wall_prior_hi]
+                         if cfg.wall == "estimated" and cfg.params.wall_prior == "uniform" else None,
+                         "note": note})
 
 
 @router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON", responses=_NO_SESSION)
