@@ -74,19 +74,66 @@ def _q(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
-def _changes(page: Any, n: int) -> list[dict[str, float]]:
+# In viser's page (the scene's iframe): note when the scene tree next changes after being armed,
+# and the time two frames later (the frame drawn with the change), as epoch ms.
+_SCENE_HOOK = """() => {
+    const st = window.__viserSceneTree;
+    if (!st || !st.subscribe) return false;
+    if (window.__csfUnsub) window.__csfUnsub();
+    window.__csfSceneAt = window.__csfSceneAt || [];
+    window.__csfUnsub = st.subscribe(() => {
+        if (!window.__csfArmed) return;
+        window.__csfArmed = false;
+        requestAnimationFrame(() => requestAnimationFrame(() =>
+            window.__csfSceneAt.push(performance.timeOrigin + performance.now())));
+    });
+    return true;
+}"""
+PARTS = (("total", "slider input → charts painted"), ("debounce", "page: debounce before sending"),
+         ("up", "websocket up (page → server)"), ("server", "server: change → steps sent"),
+         ("build", "  of which: engine built"), ("compute", "  of which: engine compute"),
+         ("down", "websocket down (frame → page)"), ("page", "page: decode, wait for a frame"),
+         ("plotly", "Plotly drawing"), ("paint", "browser painting that frame"))
+
+
+def _scene_frame(page: Any) -> Any:
+    return next((fr for fr in page.frames if "/viser/" in fr.url), None)
+
+
+def _changes(page: Any, n: int) -> tuple[list[dict[str, float]], list[float]]:
     slider = page.locator('.param[data-param="input_noise"] input[type=range]')
     slider.scroll_into_view_if_needed()
     box = slider.bounding_box()
     out: list[dict[str, float]] = []
+    scene: list[float] = []
+    frame = _scene_frame(page)
+    hooked = frame is not None and frame.evaluate(_SCENE_HOOK)
     for i in range(n):
         k = page.evaluate("window.csf.bench.length")
+        if hooked:
+            frame.evaluate("window.__csfArmed = true; window.__csfSceneAt.length")
+        s0 = frame.evaluate("window.__csfSceneAt.length") if hooked else 0
         frac = 0.25 + 0.3 * (i % 2) + 0.01 * i  # a new value every time
         page.mouse.click(box["x"] + frac * box["width"], box["y"] + box["height"] / 2)
         page.wait_for_function(f"window.csf.bench.length > {k}", timeout=30_000)
-        out.append(page.evaluate("window.csf.bench.at(-1)"))
-        page.wait_for_timeout(150)  # an idle server between changes
-    return out
+        rec = page.evaluate("window.csf.bench.at(-1)")
+        out.append(rec)
+        if hooked:
+            try:
+                frame.wait_for_function(f"window.__csfSceneAt.length > {s0}", timeout=10_000)
+                scene.append(frame.evaluate("window.__csfSceneAt.at(-1)") - rec["at"])
+            except Exception:  # no scene change seen in time: counted as missing
+                pass
+        page.wait_for_timeout(250)  # an idle server between changes
+    return out, scene
+
+
+def _load() -> str:
+    try:
+        a, b, c = os.getloadavg()
+        return f"load average {a:.2f} {b:.2f} {c:.2f}"
+    except OSError:
+        return "load average unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,42 +148,54 @@ def main(argv: list[str] | None = None) -> int:
     import httpx
     from playwright.sync_api import sync_playwright
 
+    print(f"{time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} CPUs, {_load()} (before)")
     proc, url = _start()
     try:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
-            cold, warm = [], []
+            cold, warm, scene_cold = [], [], []
             for _ in range(a.loads):
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})
                 pg = ctx.new_page()
                 pg.goto(url)
                 pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
                 cold.append(pg.evaluate("window.csf.firstChart"))
+                pg.wait_for_function("window.csf.sceneClients > 0", timeout=60_000)
+                scene_cold.append(pg.evaluate("performance.now()"))
                 pg.wait_for_timeout(1500)
                 pg.reload()
                 pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
                 warm.append(pg.evaluate("window.csf.firstChart"))
                 ctx.close()
-            print("first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms")
-            print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
-            print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
-            for label, both in (("5 filters × 1 model (default)", False), ("5 filters × 2 models", True)):
+            if cold:
+                print("first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms")
+                print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
+                print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
+                print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
+            cases = (("5 filters × 1 model (default)", {}), ("5 filters × 2 models", {"models": "both"}),
+                     ("5 filters × 1 model, wall estimated", {"wall": "estimated"}))
+            for label, how in cases:
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})
                 pg = ctx.new_page()
                 pg.goto(url)
                 pg.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=60_000)
-                if both:
+                for group, value in how.items():
                     g = pg.evaluate("window.csf.gen")
-                    pg.click('#models label:has(input[value="both"])')
+                    pg.click(f'#{"models" if group == "models" else "wall-mode"} label:has(input[value="{value}"])')
                     pg.wait_for_function(f"window.csf.gen > {g}")
                 pg.click("#to-end")
                 pg.wait_for_function("window.csf.drawn.rows === window.csf.run.steps", timeout=30_000)
-                pg.wait_for_timeout(500)
-                rs = _changes(pg, a.changes)
-                print(f"slider change → charts redrawn, {label}, 150 particles, playhead at step 500; target median < 150 ms")
-                for k in ("total", "server", "transfer", "plotly"):
+                pg.wait_for_timeout(800)
+                rs, scene = _changes(pg, a.changes)
+                print(f"slider change, {label}, 150 particles, playhead at step 500; target median < 150 ms")
+                for k, what in PARTS:
                     xs = [r[k] for r in rs]
-                    print(f"  {k:>8}: median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
+                    print(f"  {what:<38} median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
+                if scene:
+                    print(f"  {'slider input → 3-D scene redrawn':<38} median {statistics.median(scene):6.1f} ms   "
+                          f"p90 {_q(scene, 0.9):6.1f} ms ({len(scene)} of {len(rs)} seen)")
+                else:
+                    print("  slider input → 3-D scene redrawn: not measured (no scene frame or hook)")
                 ctx.close()
             b.close()
         print("assets on the wire (Accept-Encoding: gzip)")
@@ -153,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             proc.wait(15)
         except subprocess.TimeoutExpired:
             proc.kill()
+    print(f"{_load()} (after)")
     return 0
 
 

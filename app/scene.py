@@ -16,11 +16,12 @@ translucent block whose front face is the true position, marked by a thin plate 
 lanes.
 
 With the wall estimated (the map), each lane also shows that filter's wall posterior: a stack
-of thin walls in the lane's colour, one per bin of the weighted histogram of its particles'
-walls (opacity = the bin's share of the weight relative to the heaviest bin), over a translucent
-band from the 5 % to the 95 % quantile (the 90 % interval). The true wall stays the brown block
-across every lane, labelled "true wall", apart from the filters' walls; a recorded log has no
-true wall, and the scene is then centred on the wall prior's centre. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
+of thin walls, one per bin of the weighted histogram of its particles' walls, shaded from pale
+to the lane's colour by the bin's share of the weight (relative to the heaviest bin; an empty
+bin is not drawn), over a translucent band from the 5 % to the 95 % quantile (the 90 %
+interval). The true wall is then drawn apart, as a thin brown sheet across every lane labelled
+"true wall" (the filters' walls would hide inside the block); a recorded log has no true wall,
+and the scene is then centred on the wall prior's centre. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
 resampling the particles are exchangeable, so a fixed subset of indices is a fair sample); the
 charts use them all.
 
@@ -48,8 +49,9 @@ LANE_JITTER = 1.6  # mm: half-width of the band a lane's particles are spread ov
 WEIGHT_HEIGHT = 6.0  # mm: Z of the heaviest particle
 PALM_DEPTH = 20.0  # mm: drawn length of the palm block behind its face
 CONTACT_RGB = (255, 196, 0)  # highlight of particles in contact (amber)
-MAP_WALL_HEIGHT = 9.0  # mm: Z extent of a lane's posterior walls and band
-MAP_WALL_THICKNESS = 0.18  # scene units: X thickness of one posterior wall
+MAP_WALL_HEIGHT = 5.0  # mm: Z extent of a lane's posterior walls and band
+MAP_WALL_THICKNESS = 0.3  # scene units: X thickness of one posterior wall
+TRUE_WALL_THICKNESS = 0.35  # scene units: the true wall as a sheet when the wall is estimated
 MAP_X_MAX = 30.0  # scene units: posterior walls further right than this are not drawn (labels, frame)
 MAP_BINS = 24  # bins of a lane's wall histogram: its posterior walls
 _UNIT_BOX_V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32)
@@ -147,13 +149,15 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
     }
 
 
-def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
+def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any], pale: tuple[int, int, int] = (225, 228, 235)) -> dict[str, Any]:
     """The drawing of one lane's wall posterior ``post`` (:func:`app.sessions.wall_posterior`).
 
     Returns the 90 % band as ``band_lo``, ``band_hi`` (scene X of the 5 % and 95 % quantiles,
     unclipped) and, per histogram bin, ``positions`` (B, 3) float32 (scene X of the bin's centre,
-    the lane's Y, half the wall's height), ``opacities`` (B,) float32 (the bin's share of the
-    weight / the heaviest bin's; 0 for bins outside the drawn track) and ``mean`` (scene X).
+    the lane's Y, half the wall's height), ``weights`` (B,) (the bin's share of the weight / the
+    heaviest bin's; 0 for empty bins and bins outside the drawn track), ``colors`` (B, 3) uint8
+    (pale → the lane's colour by weight, as the particles), ``scales`` (B, 3) float32 (a thin
+    wall; zero for a bin of weight 0) and ``mean`` (scene X).
     """
     edges = np.asarray(post["edges"], np.float64)
     share = np.zeros(MAP_BINS)
@@ -166,9 +170,13 @@ def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
     op[(centres < lay.x_min) | (centres > MAP_X_MAX)] = 0.0
     pos = np.stack([np.clip(centres, lay.x_min, MAP_X_MAX), np.full(len(centres), lane.y),
                     np.full(len(centres), MAP_WALL_HEIGHT / 2.0)], axis=1)
+    shade = (0.25 + 0.75 * op)[:, None]
+    cols = np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade
+    scales = np.tile(np.array([MAP_WALL_THICKNESS, 2 * LANE_JITTER + 1.6, MAP_WALL_HEIGHT]), (MAP_BINS, 1))
+    scales[op <= 0] = 0.0
     return {"band_lo": float(lay.scene_x(post["q05"])), "band_hi": float(lay.scene_x(post["q95"])),
-            "positions": pos.astype(np.float32), "opacities": op.astype(np.float32),
-            "mean": float(lay.scene_x(post["mean"]))}
+            "positions": pos.astype(np.float32), "weights": op, "scales": scales.astype(np.float32),
+            "colors": np.clip(np.rint(cols), 0, 255).astype(np.uint8), "mean": float(lay.scene_x(post["mean"]))}
 
 
 def content_box(lay: Layout) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -288,7 +296,12 @@ class SceneView:
                 section_color=(140, 140, 150) if self.dark else (150, 150, 160),
                 position=(lay.x_min + grid_len / 2.0, 0.0, -0.05), shadow_opacity=0.0,
             )
-            if lay.truth:
+            if lay.truth and lay.mapped:  # a sheet: the filters' walls stay visible beside it
+                self._nodes["wall"] = sc.add_box(
+                    "/csf/wall", color=rgb("wall"), dimensions=(TRUE_WALL_THICKNESS, 2 * hw + 6.0, 26.0), opacity=0.45,
+                    position=(0.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
+                )
+            elif lay.truth:
                 self._nodes["wall"] = sc.add_box(
                     "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
                     position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
@@ -359,9 +372,9 @@ class SceneView:
                         base + "/map_walls", _UNIT_BOX_V, _UNIT_BOX_F,
                         batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
                         batched_positions=np.zeros((MAP_BINS, 3), np.float32),
-                        batched_scales=np.tile(np.array([MAP_WALL_THICKNESS, depth, MAP_WALL_HEIGHT], np.float32), (MAP_BINS, 1)),
-                        batched_colors=lane.rgb, batched_opacities=np.zeros(MAP_BINS, np.float32), opacity=0.9,
-                        lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
+                        batched_scales=np.zeros((MAP_BINS, 3), np.float32),
+                        batched_colors=np.tile(np.asarray(lane.rgb, np.uint8), (MAP_BINS, 1)), opacity=0.9,
+                        lod="off", material="toon3", cast_shadow=False, receive_shadow=False,
                     )
         self.frame_camera(view)
 
@@ -413,7 +426,8 @@ class SceneView:
                 band.scale = (max(2.0 * arr["std"], 0.05) / 0.1, 1.0, 1.0)
                 post = (walls or {}).get(lane.pair)
                 if lay.mapped and post is not None:
-                    self._draw_map(lane, map_arrays(lay, lane, post))
+                    self._draw_map(lane, map_arrays(lay, lane, post, self.pale))
+        self.client.flush()  # now, not at the end of viser's 1/60 s message window
 
     def _draw_map(self, lane: Lane, m: dict[str, Any]) -> None:
         lay = self.lay
@@ -429,7 +443,8 @@ class SceneView:
             band.visible = False
         stack = self._nodes[lane.name + ":map_walls"]
         stack.batched_positions = m["positions"]
-        stack.batched_opacities = m["opacities"]
+        stack.batched_scales = m["scales"]
+        stack.batched_colors = m["colors"]
 
     def node_names(self) -> list[str]:
         """Scene-tree names this view created (for tests and diagnostics)."""

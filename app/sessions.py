@@ -88,8 +88,8 @@ PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials", "wall")
 FIXED_KEYS = ("kalman", "traces")
 # Fields kept per pair and step, looked up by name in each filter's out_fields.
 _KEEP = ("confidence", "mean_x", "std_x", "ess", "mean_v", "mean_u")
-# With the wall estimated, also its posterior (trial 0): mean and the 5/25/75/95 % quantiles.
-_KEEP_MAP = ("wall_mean", "wall_q05", "wall_q25", "wall_q75", "wall_q95")
+# With the wall estimated, also its posterior (trial 0): the mean and the 90 % interval's ends.
+_KEEP_MAP = ("wall_mean", "wall_q05", "wall_q95")
 # Bins of the weighted histogram of the particles' walls drawn in the scene (a stack of thin walls).
 WALL_BINS = scene_mod.MAP_BINS
 STAGES = ("before", "predict", "weight", "resample")
@@ -335,7 +335,8 @@ def wall_posterior(walls: F64, weights: F64, quantiles: Mapping[str, float] | No
     """The wall posterior of one filter's cloud as the scene draws it: a weighted histogram of the
     particles' walls ``walls`` (N,) m with ``weights`` (N,) over WALL_BINS bins between the
     smallest and largest wall (``edges`` m, ``share`` of the weight per bin), the weighted
-    ``mean`` and the quantiles ``q05 q25 q75 q95`` (given: the engine's, else computed here)."""
+    ``mean`` and the 5 % and 95 % quantiles ``q05``, ``q95`` (given: the engine's, else computed
+    here, as the smallest wall whose cumulative weight reaches the level)."""
     w = np.clip(np.nan_to_num(np.asarray(weights, np.float64)), 0.0, None)
     x = np.asarray(walls, np.float64)
     total = float(w.sum())
@@ -347,16 +348,16 @@ def wall_posterior(walls: F64, weights: F64, quantiles: Mapping[str, float] | No
         order = np.argsort(x)
         cdf = np.cumsum(w[order])
         qs = {f"q{round(q * 100):02d}": float(x[order][min(int(np.searchsorted(cdf, q)), len(x) - 1)])
-              for q in (0.05, 0.25, 0.75, 0.95)}
+              for q in (0.05, 0.95)}
     else:
-        qs = {k: float(quantiles[k]) for k in ("q05", "q25", "q75", "q95")}
+        qs = {k: float(quantiles[k]) for k in ("q05", "q95")}
     return {"edges": edges, "share": share, "mean": float((w * x).sum()), **qs}
 
 
 # Keys of a steps message: the truth, sensor and Kalman traces, the per-pair traces, the band.
 COMMON_KEYS = ("time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v")
 PER_PAIR = ("conf", "x", "std", "ess", "v", "u")
-MAP_KEYS = ("w_mean", "w_q05", "w_q25", "w_q75", "w_q95")
+MAP_KEYS = ("w_mean", "w_q05", "w_q95")
 BAND_KEYS = ("conf_lo", "conf_hi", "x_lo", "x_hi")
 
 
@@ -478,8 +479,7 @@ class _Run:
             self.snaps[pr] = snap[0, -1][self.shown]
             if self.mapped:  # every particle's wall (the weights before resampling, as the engine's quantiles)
                 q = self.map_out[pr][sl][-1]
-                self.wall_now[pr] = wall_posterior(snap[0, -1][:, 4], snap[0, -1][:, 2],
-                                                   {"q05": q[1], "q25": q[2], "q75": q[3], "q95": q[4]})
+                self.wall_now[pr] = wall_posterior(snap[0, -1][:, 4], snap[0, -1][:, 2], {"q05": q[1], "q95": q[2]})
 
     # ------------------------------------------------------------------ teaching: one step in stages
     def _before(self) -> dict[str, Any]:
@@ -1153,7 +1153,15 @@ class LiveSession:
                     f.push(full)
             await self._send(frame(skip), exclude=fresh)
         else:
-            await self._send(frame())  # the charts first; the scene follows
+            await self._send(frame())
+        # The charts first, then the scene, then the rest. The scene shares the page's main
+        # thread, and without a GPU each update of it is a costly burst of frames: drawn after
+        # the charts, it does not slow them down (measured: drawn before, the charts took up to
+        # twice as long), and it still shows in the frame after theirs.
+        t1 = time.perf_counter()
+        if self.views or self.follower_views:
+            await self._in_pool(self._draw_all, r)
+        scene_ms = (time.perf_counter() - t1) * 1e3
         now = time.monotonic()
         caught_up = r.row >= self.target
         if r.stages is not None and (caught_up or not self.playing):
@@ -1162,11 +1170,8 @@ class LiveSession:
         if caught_up or now - self._last_metrics > 0.25 or r.row >= r.steps:
             self._last_metrics = now
             await self._send({"type": "metrics", "gen": gen, **await self._in_pool(r.metrics)})
-        t1 = time.perf_counter()
-        if self.views or self.follower_views:
-            await self._in_pool(self._draw_all, r)
-        log.debug("session %s: %d steps computed in %.1f ms, sent, scene %.1f ms", self.sid, i1 - i0,
-                  compute_ms, (time.perf_counter() - t1) * 1e3)
+        log.debug("session %s: %d steps computed in %.1f ms, scene %.1f ms, sent", self.sid, i1 - i0,
+                  compute_ms, scene_ms)
         return i1 - i0
 
     def _draw_all(self, r: _Run) -> None:

@@ -281,16 +281,23 @@ function pageConfig() {
   const m = ($("#models input:checked") || {}).value || "rigid";
   return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode() };
 }
-let sendTimer = null;
+// A change goes to the server at once (after the handler that made it: one message for all it
+// set); a burst (a dragged slider) sends at most one value per THROTTLE_MS, the last one last.
+// The server computes only the newest of what has queued up.
+const THROTTLE_MS = 12;
+let sendTimer = null, lastSend = -1e9;
 function changed() {
   S.lastInputT = performance.now();
   if (sendTimer) return;
-  sendTimer = setTimeout(() => {
-    sendTimer = null;
-    S.seq += 1;
-    S.pending = { t: S.lastInputT, sent: performance.now(), gen: S.gen, seq: S.seq, server: 0, recv: 0, decode: 0, plotly: 0 };
-    send({ type: "config", seq: S.seq, config: pageConfig() });
-  }, 12);
+  const wait = lastSend + THROTTLE_MS - S.lastInputT;
+  if (wait > 0) sendTimer = setTimeout(sendChange, wait);
+  else { sendTimer = true; queueMicrotask(sendChange); }
+}
+function sendChange() {
+  sendTimer = null; lastSend = performance.now();
+  S.seq += 1;
+  S.pending = { t: S.lastInputT, sent: lastSend, gen: S.gen, seq: S.seq, server: 0, recv: 0, decode: 0, plotly: 0 };
+  send({ type: "config", seq: S.seq, config: pageConfig() });
 }
 function sendConfig(cfg) {
   S.seq += 1;
@@ -339,7 +346,7 @@ function status(text, bad) { const s = $("#status"); s.textContent = text; s.cla
 // (a binary frame's arrays are copied in place; traces named in "same" are copied from the
 // previous run). S.data.time is a view of the rows filled so far; NaN is "no value".
 const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
-const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q25", "w_q75", "w_q95"];
+const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q95"];
 const BAND = ["conf_lo", "conf_hi", "x_lo", "x_hi"];
 function emptyData(run) {
   const cap = run.steps, f = () => new Float64Array(cap).fill(NaN);
@@ -519,7 +526,7 @@ const CHARTS = {
     title: "Wall estimate", y: "wall x_w (mm)",
     series() {
       const d = S.data, out = [];
-      for (const p of S.run.pairs) out.push(...bandSeries(p, (n) => view(d.w_q05[p.name], n), (n) => view(d.w_q95[p.name], n), 0.2)
+      for (const p of S.run.pairs) out.push(...bandSeries(p, (n) => view(d.w_q05[p.name], n), (n) => view(d.w_q95[p.name], n), 0.12)
         .map((s, i) => ({ ...s, name: `${p.label} ${i ? "95 %" : "5 %"}` })));
       for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.w_mean[p.name], n)).map((s) => ({ ...s, name: `${p.label}: wall estimate` })));
       return out;
@@ -829,13 +836,13 @@ const TABLE = [
 // With the wall estimated, the map's metrics (of the wall's posterior at the current step).
 const MAP_TABLE = [
   ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
-  ["wall_width90", "wall 90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
-  ["wall_cover90", "wall in 90 %", 100, "%", "Share of trials whose 90 % interval holds the true wall"],
-  ["wall_converge_time", "map converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width and holds the true wall"],
+  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+  ["wall_cover90", "truth in 90 %", 100, "%", "Share of trials whose 90 % interval holds the true wall"],
+  ["wall_converge_time", "converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width (Map converged width) and holds the true wall"],
 ];
 const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
   ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
-  ["wall_width90", "wall 90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
 ];
 function cell(s, scale, trials) {
   if (!s || s.mean === null || s.mean === undefined) return "–";
@@ -847,14 +854,16 @@ function drawMetrics() {
   if (!m || !S.run) { t.innerHTML = ""; return; }
   let cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
   if (S.run.wall === "estimated") cols = cols.concat(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG);
-  let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col" title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
+  const first = cols.findIndex((c) => c[0].startsWith("wall_"));
+  const cls = (c) => (c[0].startsWith("wall_") ? (cols[first] === c ? ' class="map first"' : ' class="map"') : "");
+  let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col"${cls(c)} title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
   for (const p of S.run.pairs) {
     const r = m.table[p.name] || {};
-    h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${cols.map((c) => `<td data-metric="${c[0]}">${cell(r[c[0]], c[2], m.trials)}</td>`).join("")}</tr>`;
+    h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${cell(r[c[0]], c[2], m.trials)}</td>`).join("")}</tr>`;
   }
   if (m.table.kalman) {
     const r = m.table.kalman;
-    h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${cols.map((c) => `<td data-metric="${c[0]}">${r[c[0]] ? cell(r[c[0]], c[2], m.trials) : "–"}</td>`).join("")}</tr>`;
+    h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${r[c[0]] ? cell(r[c[0]], c[2], m.trials) : "–"}</td>`).join("")}</tr>`;
   }
   t.innerHTML = h + "</tbody>";
   $("#metrics-note").textContent = `(steps 1–${m.row}${m.trials > 1 ? `, mean and 10–90 % over ${m.trials} trials` : ""}${m.onset_time === null ? "; no contact yet" : ""})`;
@@ -914,6 +923,8 @@ function onSteps(m) {
   chartQ.row = m.row; chartQ.steps = m.steps; chartQ.gen = m.gen;
   S.row = m.row;
   if (chartQ.rebuild && S.run && S.data.n < S.run.target && performance.now() - chartQ.runAt < CATCHUP_WAIT_MS) return;
+  // The last piece of a change the user waits for: drawn at once (the frame it lands in paints it).
+  if (p && m.gen > p.gen && S.data.n >= S.run.target) { flushCharts(); return; }
   scheduleCharts();
 }
 function scheduleCharts() {
@@ -951,7 +962,7 @@ function maybeLatency(gen) {
     const end = performance.now(), ms = end - p.t, T = p.timing || {}, o = performance.timeOrigin;
     const recv = T.recv ? T.recv - o : p.sent, sent = p.sentAt ? p.sentAt - o : p.recv;
     S.pending = null; S.latencies.push(ms);
-    S.bench.push({ total: ms, debounce: p.sent - p.t, up: Math.max(0, recv - p.sent), server: Math.max(0, sent - recv),
+    S.bench.push({ at: o + p.t, total: ms, debounce: p.sent - p.t, up: Math.max(0, recv - p.sent), server: Math.max(0, sent - recv),
       build: T.built ? T.built - T.recv : 0, compute: p.server, down: Math.max(0, p.recv - sent),
       page: Math.max(0, p.flushAt - p.recv), decode: p.decode, plotly: p.plotly, paint: end - drawnAt,
       transfer: Math.max(0, p.recv - p.t - p.server) });
