@@ -306,11 +306,16 @@ class SceneView:
                     "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
                     position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
                 )
-            self._nodes["wall_label"] = sc.add_label(
-                "/csf/wall_label", ("true wall" if lay.mapped else "wall") if lay.truth
-                else "no true wall (a log): 0 mm is the wall prior's centre",
-                position=(1.0, hw + 3.0, 23.0), font_screen_scale=1.3, anchor="bottom-left",
-            )
+            if lay.truth:
+                self._nodes["wall_label"] = sc.add_label(
+                    "/csf/wall_label", "true wall" if lay.mapped else "wall", position=(1.0, hw + 3.0, 23.0),
+                    font_screen_scale=1.3, anchor="bottom-left",
+                )
+            else:  # a recorded log: nothing to compare the map with
+                self._nodes["wall_label"] = sc.add_label(
+                    "/csf/wall_label", "no true wall (a log); 0 mm: the wall prior's centre",
+                    position=(lay.x_min, hw + 3.0, 23.0), font_screen_scale=1.1, anchor="bottom-left",
+                )
             for x in np.arange(lay.x_min, 0.1, 10.0):
                 self._nodes[f"tick{x:g}"] = sc.add_label(
                     f"/csf/ticks/t{int(-x)}", f"{x / lay.zoom:g} mm", position=(float(x), -hw - 1.0, 0.0),

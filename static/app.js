@@ -41,7 +41,7 @@ const S = {
   follow: query.get("follow"), follower: query.has("follow"), followToken: null,
   ws: null, fatal: false, gen: -1, run: null, data: null, prevData: null, onset: null, limits: null,
   playing: false, row: 0, trackMode: "position", moreChart: "ess", presentChart: "conf",
-  mode: document.documentElement.dataset.mode || "lab", hidden: new Set(), ghost: null,
+  mode: document.documentElement.dataset.mode || "lab", hidden: new Set(), ghost: null, metricsView: "contact",
   seq: 0, answered: 0, errSeq: -1, syncControls: true, lastInputT: 0, pending: null, latencies: [], bench: [],
   errors: {}, messages: 0, sceneClients: 0, drawn: { gen: -1, rows: 0 }, metrics: null,
   stages: null, stage: 3, teachPair: null, retries: 0, connectedOnce: false, firstChart: null,
@@ -643,12 +643,23 @@ function drawAll() {
   if (!S.run || !S.data || !window.Plotly) return;
   drawLegend();
   S.drawTimes = {};
-  for (const [div, name] of Object.entries(boxes())) { const t0 = performance.now(); buildChart(div, name); S.drawTimes[div] = performance.now() - t0; }
+  let todo = Object.entries(boxes());
+  if (S.firstChart === null && todo.length > 1) {
+    // The very first drawing (Plotly's first use is its slowest): one chart at once, the
+    // others in the next frame, then the scene's page.
+    buildChart(...todo[0]);
+    if (document.getElementById(todo[0][0]).data) {
+      S.firstChart = performance.now(); mark("chart"); performance.mark("csf-first-chart");
+      requestAnimationFrame(() => { drawAll(); loadScene(); });
+      return;
+    }
+  }
+  for (const [div, name] of todo) { const t0 = performance.now(); buildChart(div, name); S.drawTimes[div] = performance.now() - t0; }
   if (S.firstChart === null) {
     S.firstChart = performance.now(); mark("chart");
     performance.mark("csf-first-chart");
-    loadScene();
   }
+  loadScene();
 }
 function relayoutAll() {
   for (const [div, name] of Object.entries(boxes())) {
@@ -837,9 +848,10 @@ const TABLE = [
 const MAP_TABLE = [
   ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
   ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
-  ["wall_cover90", "truth in 90 %", 100, "%", "Share of trials whose 90 % interval holds the true wall"],
+  ["wall_cover90", "90 % holds truth", 100, "% trials", "Share of trials whose 90 % interval holds the true wall"],
   ["wall_converge_time", "converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width (Map converged width) and holds the true wall"],
 ];
+const CONTACT_ONLY = ["detection_delay", "false_alarm", "post_confidence", "off_confidence", "drops"];
 const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
   ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
   ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
@@ -853,7 +865,11 @@ function drawMetrics() {
   const m = S.metrics, t = $("#metrics");
   if (!m || !S.run) { t.innerHTML = ""; return; }
   let cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
-  if (S.run.wall === "estimated") cols = cols.concat(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG);
+  if (!m.has_contact) cols = cols.filter((c) => !CONTACT_ONLY.includes(c[0])); // a log without contact flags
+  const mapped = S.run.wall === "estimated";
+  $("#metrics-view").hidden = !mapped;
+  for (const b of $$("#metrics-view button")) b.classList.toggle("active", b.dataset.view === (mapped ? S.metricsView : "contact"));
+  if (mapped && S.metricsView === "map") cols = [...(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG), ...(m.has_truth ? [] : cols.filter((c) => c[0] === "rmse_obs"))];
   const first = cols.findIndex((c) => c[0].startsWith("wall_"));
   const cls = (c) => (c[0].startsWith("wall_") ? (cols[first] === c ? ' class="map first"' : ' class="map"') : "");
   let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col"${cls(c)} title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
@@ -884,7 +900,7 @@ function onRun(m) {
   const mapped = m.wall === "estimated";
   $('#more-tabs button[data-chart="map"]').hidden = !mapped;
   $(".scene-legend .map-key").hidden = !mapped;
-  if (mapped && S.lastWall !== "estimated" && S.moreChart !== "map" && !S.follower) selectMore("map");
+  if (mapped && S.lastWall !== "estimated" && !S.follower) { if (S.moreChart !== "map") selectMore("map"); S.metricsView = "map"; }
   if (!mapped && S.moreChart === "map") selectMore("ess");
   S.lastWall = m.wall;
   chartQ.rebuild = true; chartQ.pending = false; chartQ.gen = m.gen; chartQ.row = 0; chartQ.steps = m.steps;
@@ -1193,6 +1209,7 @@ function wire() {
     });
   }
   for (const b of $$("#more-tabs button")) b.addEventListener("click", () => { selectMore(b.dataset.chart); drawAll(); });
+  for (const b of $$("#metrics-view button")) b.addEventListener("click", () => { S.metricsView = b.dataset.view; drawMetrics(); });
   $("#present-chart").addEventListener("change", () => {
     S.presentChart = $("#present-chart").value; document.documentElement.dataset.chart = S.presentChart;
     if (teaching()) setTeachPair();
@@ -1288,7 +1305,11 @@ function wire() {
     status(`uploading ${f.name}…`);
     const r = await fetch(`/api/live/sessions/${S.sid}/log?name=${encodeURIComponent(f.name)}`, { method: "POST", headers: { "Content-Type": "text/csv" }, body: f });
     const doc = await r.json().catch(() => ({}));
-    if (r.ok) { toast(`running on ${f.name}: ${doc.steps} steps of ${doc.dt} s`); status(`log ${f.name}`); }
+    if (r.ok) {
+      // A log gives no wall: as csfilter run --log, it is estimated unless the page set one.
+      toast(`running on ${f.name}: ${doc.steps} steps of ${Number(doc.dt.toPrecision(6))} s${doc.note ? `; ${doc.note}` : ""}`, doc.note ? 8000 : 3200);
+      status(`log ${f.name}`);
+    }
     else {
       const d = Array.isArray(doc.detail) ? doc.detail[0] : { msg: doc.detail || r.statusText };
       S.logError = d.msg; status(`${f.name} was not loaded: ${d.msg}`, true);
