@@ -584,7 +584,8 @@ function boxes() {
   if (m === "teach") out["chart-hist"] = "hist";
   return out;
 }
-const built = {}; // div id -> { chart, gen, rows }
+const built = {}; // div id -> { chart, gen, rows, cols (pixel columns the traces were reduced to) }
+S.built = built;
 function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
   const r = el.getBoundingClientRect(), f = chartPx();
   return r.width >= 4.4 * f + 40 && r.height >= 2.9 * f + 12;
@@ -637,7 +638,7 @@ function buildChart(div, name) {
   const lay = layoutBase(c.y, c.layout());
   if (c.range) lay.yaxis.range = c.range;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
-  built[div] = { chart: name, gen: S.gen, rows: n };
+  built[div] = { chart: name, gen: S.gen, rows: n, cols };
 }
 function drawAll() {
   if (!S.run || !S.data || !window.Plotly) return;

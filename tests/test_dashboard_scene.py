@@ -141,3 +141,87 @@ def test_live_settings_from_the_environment() -> None:
         LiveSettings.from_env({"CSFILTER_LIVE_MAX_STEPS": "lots"})
     with pytest.raises(ValueError, match="CSFILTER_LIVE_FPS"):
         LiveSettings.from_env({"CSFILTER_LIVE_FPS": "0"})
+
+
+# ---------------------------------------------------------------------- the steps wire format, the map
+def test_a_binary_steps_frame_decodes_to_what_was_encoded() -> None:
+    from app.sessions import decode_message, encode_steps
+
+    rng = np.random.default_rng(1)
+    conf = rng.random(7)
+    conf[3] = np.nan
+    arrays = [("time", "", np.arange(7) * 0.002), ("conf", "nipf/rigid", conf), ("x_lo", "nipf/rigid", rng.random(7))]
+    frame = encode_steps({"type": "steps", "gen": 4, "start": 10, "count": 7, "same": ["sir/rigid"]}, arrays)
+    n = int.from_bytes(frame[:4], "little")
+    assert (4 + n) % 8 == 0, "the arrays start at a multiple of 8 bytes (Float64Array views in the page)"
+    assert len(frame) == 4 + n + 8 * 7 * len(arrays)
+    m = decode_message(frame)
+    assert (m["type"], m["gen"], m["start"], m["count"], m["same"]) == ("steps", 4, 10, 7, ["sir/rigid"])
+    assert m["time"] == (np.arange(7) * 0.002).tolist()
+    assert m["conf"]["nipf/rigid"][3] is None and m["conf"]["nipf/rigid"][:3] == conf[:3].tolist()
+    assert m["band"]["nipf/rigid"]["x_lo"] == arrays[2][2].tolist()
+    assert decode_message('{"type": "state"}') == {"type": "state"}
+
+
+def test_the_wall_posterior_is_a_weighted_histogram_with_weighted_quantiles() -> None:
+    from app.sessions import WALL_BINS, wall_posterior
+
+    rng = np.random.default_rng(2)
+    walls = 0.05 + 1e-3 * rng.standard_normal(400)
+    w = rng.random(400)
+    post = wall_posterior(walls, w)
+    assert len(post["edges"]) == WALL_BINS + 1 and post["edges"][0] == walls.min() and post["edges"][-1] == walls.max()
+    assert post["share"].sum() == pytest.approx(1.0)
+    wn = w / w.sum()
+    np.testing.assert_allclose(post["share"], np.histogram(walls, post["edges"], weights=wn)[0])
+    assert post["mean"] == pytest.approx(float((wn * walls).sum()))
+    order = np.argsort(walls)
+    cdf = np.cumsum(wn[order])
+    for q, key in ((0.05, "q05"), (0.95, "q95")):  # the smallest wall whose cumulative weight reaches q
+        assert post[key] == walls[order][np.argmax(cdf >= q)]
+    same = wall_posterior(np.full(5, 0.04), np.ones(5))
+    assert same["share"].tolist() == [1.0] and same["q05"] == same["q95"] == 0.04
+    given = wall_posterior(walls, w, {"q05": 0.049, "q95": 0.051})
+    assert (given["q05"], given["q95"]) == (0.049, 0.051)
+
+
+def test_the_scene_draws_a_lanes_wall_posterior_at_its_bins_and_its_band_at_its_quantiles() -> None:
+    from app.sessions import wall_posterior
+
+    lay = scene.layout(PAIRS, wall=0.05, x0=0.0, mapped=True)
+    lane = lay.lanes[1]
+    walls = np.concatenate([np.full(30, 0.048), np.full(10, 0.052), [0.09]])  # 40 mm beyond the wall: off the track
+    post = wall_posterior(walls, np.ones(len(walls)))
+    m = scene.map_arrays(lay, lane, post)
+    edges = post["edges"]
+    centres = (0.5 * (edges[:-1] + edges[1:]) - 0.05) * 1e3
+    assert m["positions"].shape == (scene.MAP_BINS, 3) and m["positions"].dtype == np.float32
+    k = len(centres)
+    np.testing.assert_allclose(m["positions"][:k, 0], np.clip(centres, lay.x_min, scene.MAP_X_MAX), atol=1e-5)
+    assert np.all(m["positions"][:, 1] == lane.y)
+    share = post["share"]
+    assert m["weights"][np.argmax(share)] == 1.0  # the heaviest bin in the lane's full colour
+    assert tuple(m["colors"][np.argmax(share)]) == lane.rgb
+    visible = m["scales"][:k, 0] > 0
+    assert np.array_equal(visible, (share > 0) & (centres <= scene.MAP_X_MAX)), "no wall for empty or off-track bins"
+    assert m["band_lo"] == pytest.approx((post["q05"] - 0.05) * 1e3) and m["band_hi"] == pytest.approx((post["q95"] - 0.05) * 1e3)
+
+
+def test_a_log_upload_takes_the_cli_wall_defaults() -> None:
+    from app.sessions import log_page_config
+    from csfilter.params import Params
+    from csfilter.scenario import log_config, log_wall_defaults, simulate
+
+    traj = simulate(Params(steps=200), trials=1, seed=3)
+    s = LiveSettings()
+    page = parse_page_config(DEFAULT_CONFIG, s)
+    cfg, note = log_page_config(page, traj)
+    data, want_note = log_wall_defaults({k: v for k, v in DEFAULT_CONFIG.items()}, traj)
+    want = log_config(RunConfig.from_dict(data), traj)
+    assert cfg.estimates_wall and note == want_note and cfg.params == want.params and cfg.trials == 1
+    # a wall the user set is kept known; a wall prior the user set is kept
+    cfg2, note2 = log_page_config(page.replace(params={"wall": 0.0497}), traj)
+    assert not cfg2.estimates_wall and cfg2.params.wall == 0.0497 and note2 is None
+    own = page.replace(wall="estimated", params={"wall_prior_std": 0.002})
+    cfg3, _ = log_page_config(own, traj)
+    assert cfg3.estimates_wall and cfg3.params.wall_prior == "normal" and cfg3.params.wall_prior_std == 0.002
