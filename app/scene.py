@@ -16,9 +16,9 @@ translucent block whose front face is the true position, marked by a thin plate 
 lanes.
 
 With the wall estimated (the map), each lane also shows that filter's wall posterior: a stack
-of thin walls, one per bin of the weighted histogram of its particles' walls, shaded from pale
-to the lane's colour by the bin's share of the weight (relative to the heaviest bin; an empty
-bin is not drawn), over a translucent band from the 5 % to the 95 % quantile (the 90 %
+of thin walls in the lane's colour, one per bin of the weighted histogram of its particles'
+walls, the more opaque the more of the weight the bin holds (relative to the heaviest bin; an
+empty bin is not drawn), over a translucent band from the 5 % to the 95 % quantile (the 90 %
 interval). The true wall is then drawn apart, as a thin brown sheet across every lane labelled
 "true wall" (the filters' walls would hide inside the block); a recorded log has no true wall,
 and the scene is then centred on the wall prior's centre. At most :data:`MAX_SHOWN` particles per filter are drawn (a fixed random subset: after
@@ -149,15 +149,15 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
     }
 
 
-def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any], pale: tuple[int, int, int] = (225, 228, 235)) -> dict[str, Any]:
+def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
     """The drawing of one lane's wall posterior ``post`` (:func:`app.sessions.wall_posterior`).
 
     Returns the 90 % band as ``band_lo``, ``band_hi`` (scene X of the 5 % and 95 % quantiles,
     unclipped) and, per histogram bin, ``positions`` (B, 3) float32 (scene X of the bin's centre,
     the lane's Y, half the wall's height), ``weights`` (B,) (the bin's share of the weight / the
-    heaviest bin's; 0 for empty bins and bins outside the drawn track), ``colors`` (B, 3) uint8
-    (pale → the lane's colour by weight, as the particles), ``scales`` (B, 3) float32 (a thin
-    wall; zero for a bin of weight 0) and ``mean`` (scene X).
+    heaviest bin's; 0 for empty bins and bins outside the drawn track), ``opacities`` (B,) float32
+    (0.15 … 0.95 by weight), ``scales`` (B, 3) float32 (a thin wall; zero for a bin of weight 0)
+    and ``mean`` (scene X).
     """
     edges = np.asarray(post["edges"], np.float64)
     share = np.zeros(MAP_BINS)
@@ -170,13 +170,11 @@ def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any], pale: tuple[int, i
     op[(centres < lay.x_min) | (centres > MAP_X_MAX)] = 0.0
     pos = np.stack([np.clip(centres, lay.x_min, MAP_X_MAX), np.full(len(centres), lane.y),
                     np.full(len(centres), MAP_WALL_HEIGHT / 2.0)], axis=1)
-    shade = (0.25 + 0.75 * op)[:, None]
-    cols = np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade
     scales = np.tile(np.array([MAP_WALL_THICKNESS, 2 * LANE_JITTER + 1.6, MAP_WALL_HEIGHT]), (MAP_BINS, 1))
     scales[op <= 0] = 0.0
     return {"band_lo": float(lay.scene_x(post["q05"])), "band_hi": float(lay.scene_x(post["q95"])),
             "positions": pos.astype(np.float32), "weights": op, "scales": scales.astype(np.float32),
-            "colors": np.clip(np.rint(cols), 0, 255).astype(np.uint8), "mean": float(lay.scene_x(post["mean"]))}
+            "opacities": np.where(op > 0, 0.15 + 0.8 * op, 0.0).astype(np.float32), "mean": float(lay.scene_x(post["mean"]))}
 
 
 def content_box(lay: Layout) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -378,8 +376,9 @@ class SceneView:
                         batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
                         batched_positions=np.zeros((MAP_BINS, 3), np.float32),
                         batched_scales=np.zeros((MAP_BINS, 3), np.float32),
-                        batched_colors=np.tile(np.asarray(lane.rgb, np.uint8), (MAP_BINS, 1)), opacity=0.9,
-                        lod="off", material="toon3", cast_shadow=False, receive_shadow=False,
+                        batched_colors=lane.rgb, batched_opacities=np.zeros(MAP_BINS, np.float32),
+                        opacity=0.999,  # < 1: a transparent material, so the per-wall opacities apply
+                        lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
                     )
         self.frame_camera(view)
 
@@ -431,7 +430,7 @@ class SceneView:
                 band.scale = (max(2.0 * arr["std"], 0.05) / 0.1, 1.0, 1.0)
                 post = (walls or {}).get(lane.pair)
                 if lay.mapped and post is not None:
-                    self._draw_map(lane, map_arrays(lay, lane, post, self.pale))
+                    self._draw_map(lane, map_arrays(lay, lane, post))
         self.client.flush()  # now, not at the end of viser's 1/60 s message window
 
     def _draw_map(self, lane: Lane, m: dict[str, Any]) -> None:
@@ -449,7 +448,7 @@ class SceneView:
         stack = self._nodes[lane.name + ":map_walls"]
         stack.batched_positions = m["positions"]
         stack.batched_scales = m["scales"]
-        stack.batched_colors = m["colors"]
+        stack.batched_opacities = m["opacities"]
 
     def node_names(self) -> list[str]:
         """Scene-tree names this view created (for tests and diagnostics)."""

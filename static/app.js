@@ -523,7 +523,7 @@ const CHARTS = {
   // The map: each filter's wall estimate (posterior mean) with its 90 % interval (5–95 %
   // quantiles) over time, against the true wall.
   map: {
-    title: "Wall estimate", y: "wall x_w (mm)",
+    title: "Wall estimate", y: "x_w (mm)",
     series() {
       const d = S.data, out = [];
       for (const p of S.run.pairs) out.push(...bandSeries(p, (n) => view(d.w_q05[p.name], n), (n) => view(d.w_q95[p.name], n), 0.12)
@@ -878,7 +878,7 @@ function drawMetrics() {
     const r = m.table[p.name] || {};
     h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${cell(r[c[0]], c[2], m.trials)}</td>`).join("")}</tr>`;
   }
-  if (m.table.kalman) {
+  if (m.table.kalman && !(mapped && S.metricsView === "map")) { // the Kalman filter maps nothing
     const r = m.table.kalman;
     h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${r[c[0]] ? cell(r[c[0]], c[2], m.trials) : "–"}</td>`).join("")}</tr>`;
   }

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
-from test_browser_dashboard import gen, menu, scene_tree, wait_drawn, wait_new_run
+from test_browser_dashboard import gen, menu, wait_drawn
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config

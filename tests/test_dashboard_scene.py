@@ -200,8 +200,8 @@ def test_the_scene_draws_a_lanes_wall_posterior_at_its_bins_and_its_band_at_its_
     np.testing.assert_allclose(m["positions"][:k, 0], np.clip(centres, lay.x_min, scene.MAP_X_MAX), atol=1e-5)
     assert np.all(m["positions"][:, 1] == lane.y)
     share = post["share"]
-    assert m["weights"][np.argmax(share)] == 1.0  # the heaviest bin in the lane's full colour
-    assert tuple(m["colors"][np.argmax(share)]) == lane.rgb
+    assert m["weights"][np.argmax(share)] == 1.0 and m["opacities"][np.argmax(share)] == pytest.approx(0.95)
+    assert np.all(np.diff(m["opacities"][:k][np.argsort(share)]) >= 0), "the heavier, the more opaque"
     visible = m["scales"][:k, 0] > 0
     assert np.array_equal(visible, (share > 0) & (centres <= scene.MAP_X_MAX)), "no wall for empty or off-track bins"
     assert m["band_lo"] == pytest.approx((post["q05"] - 0.05) * 1e3) and m["band_hi"] == pytest.approx((post["q95"] - 0.05) * 1e3)
