@@ -268,7 +268,7 @@ def _floats(a: F64, nd: int) -> list[float | None]:
 
 def _rounded(a: F64, nd: int) -> F64:
     """``a`` rounded to ``nd`` decimals as float64 (NaN stays NaN): what the page is sent."""
-    return np.round(np.asarray(a, np.float64), nd)
+    return np.asarray(np.round(np.asarray(a, np.float64), nd), np.float64)
 
 
 # ---------------------------------------------------------------------- the steps wire format
