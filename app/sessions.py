@@ -239,7 +239,7 @@ def resolve_page_config(data: object, current: RunConfig, s: LiveSettings) -> tu
     d: dict[str, Any] = {k: v for k, v in data.items()}
     if isinstance(d.get("params"), Mapping):
         d["params"] = dict(d["params"])
-    errs = refused
+    errs = refused = _blame(refused, d, cur)
     for _ in range(6):  # each round replaces the refused fields; stability can name a partner
         for path, _msg in errs:
             head = path.split(".")[0].split("[")[0]
@@ -256,9 +256,36 @@ def resolve_page_config(data: object, current: RunConfig, s: LiveSettings) -> tu
         try:
             return parse_page_config(d, s), refused
         except ConfigError as e:
-            errs = [x for x in e.errors]
+            errs = _blame(list(e.errors), d, cur)
             refused += [x for x in errs if x not in refused]
     return None, refused
+
+
+def _blame(errors: list[tuple[str, str]], data: Mapping[str, Any], cur: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """``errors`` laid on the fields the message changed.
+
+    A check across the fields of one prior (a uniform prior's low < high) names one of them; when
+    the message left that one as it was, the fault is a partner's that it changed (the low end
+    typed above the high end, the kind switched to uniform): the error goes to that partner, so
+    the page marks the control the user typed in, keeps what was typed there, and putting the
+    partner back makes the rest of the message valid.
+    """
+    params = data.get("params")
+    now = cur.get("params", {})
+    if not isinstance(params, Mapping):
+        return errors
+    out: list[tuple[str, str]] = []
+    for path, msg in errors:
+        name = path[len("params."):] if path.startswith("params.") else ""
+        if "_prior" in name and name in now and params.get(name) == now[name]:
+            group = name.split("_prior")[0] + "_prior"
+            moved = [k for k, v in params.items() if k.startswith(group) and k in now and v != now[k]]
+            if moved:
+                out += [(f"params.{k}", msg) for k in moved if (f"params.{k}", msg) not in out]
+                continue
+        if (path, msg) not in out:
+            out.append((path, msg))
+    return out
 
 
 def _floats(a: F64, nd: int) -> list[float | None]:

@@ -284,3 +284,67 @@ def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(dashboard: Any, 
     page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.source === 'log: robot.csv'", timeout=15_000)
     assert page.evaluate("window.csf.run.wall") == "known" and page.evaluate("window.csf.run.config.params.wall") == 0.0498
     assert info.console_errors == [], info.console_errors
+
+
+def test_a_bad_prior_value_is_refused_by_its_own_control_and_blocks_nothing_else(dashboard: Any) -> None:
+    """A prior value out of range, or a uniform prior whose low end passes its high end, is
+    refused by the control the user typed it in, with what was wrong and what is allowed; the
+    box keeps what was typed; every other change in the same message, and every later one, is
+    applied and drawn as the engine computes it."""
+    info = dashboard(scene=False)
+    page = info.page
+    estimate(page)
+
+    def err(name: str) -> str:
+        return str(page.locator(f'.param[data-param="{name}"] .error').inner_text())
+
+    def invalid(name: str) -> bool:
+        return "invalid" in (page.locator(f'.param[data-param="{name}"]').get_attribute("class") or "")
+
+    def box(name: str) -> Any:
+        return page.locator(f'.param[data-param="{name}"] input[type=number]')
+
+    # Out of range: std 0 (a normal prior needs std > 0), sent in one message with a new mean.
+    page.evaluate("""() => { const set = (n, v) => { const b = document.querySelector(`.param[data-param="${n}"] input[type=number]`);
+        b.value = v; b.dispatchEvent(new Event('change', {bubbles: true})); };
+        set('wall_prior_std', '0'); set('wall_prior_mean', '0.052'); }""")
+    page.wait_for_function("'params.wall_prior_std' in window.csf.errors && window.csf.run.config.params.wall_prior_mean === 0.052",
+                           timeout=15_000)
+    assert err("wall_prior_std") == "got 0 m; allowed range is [1e-06, 10] m"
+    assert invalid("wall_prior_std") and not invalid("wall_prior_mean") and err("wall_prior_mean") == ""
+    assert box("wall_prior_std").input_value() == "0"
+    assert page.evaluate("window.csf.run.config.params.wall_prior_std") == 0.005
+    assert list(page.evaluate("Object.keys(window.csf.errors)")) == ["params.wall_prior_std"]
+    g = gen(page)
+    box("wall_prior_std").fill("0.004")
+    box("wall_prior_std").press("Enter")
+    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.wall_prior_std === 0.004")
+    page.wait_for_function("Object.keys(window.csf.errors).length === 0")
+    assert not invalid("wall_prior_std") and err("wall_prior_std") == ""
+    # A uniform prior's low end above its high end: refused by the low end, the one typed.
+    g = gen(page)
+    page.select_option('.param[data-param="wall_prior"] select', "uniform")
+    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.wall_prior === 'uniform'")
+    box("wall_prior_lo").fill("0.08")
+    box("wall_prior_lo").press("Enter")
+    page.wait_for_function("'params.wall_prior_lo' in window.csf.errors", timeout=15_000)
+    assert err("wall_prior_lo") == "a uniform prior needs low < high; got low 0.08 m, high 0.07 m"
+    assert invalid("wall_prior_lo") and not invalid("wall_prior_hi") and box("wall_prior_lo").input_value() == "0.08"
+    # A later change elsewhere is applied; the refused low end stays the run's and stays marked.
+    g = gen(page)
+    box("input_noise").fill("0.7")
+    box("input_noise").press("Enter")
+    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.input_noise === 0.7", timeout=15_000)
+    cfg = page.evaluate("window.csf.run.config")
+    assert cfg["params"]["wall_prior_lo"] == 0.03 and cfg["params"]["wall_prior_hi"] == 0.07
+    assert cfg["params"]["wall_prior_mean"] == 0.052 and cfg["params"]["wall_prior_std"] == 0.004
+    assert invalid("wall_prior_lo") and box("wall_prior_lo").input_value() == "0.08"
+    # What is drawn is the engine's run of the applied config.
+    page.click("#to-end")
+    wait_drawn(page, "window.csf.run.steps")
+    page.wait_for_function("document.getElementById('chart-more').data.some(t => /wall estimate/.test(t.name))")
+    ref = run_config(RunConfig.from_dict(cfg))
+    drawn = map_traces(page)
+    for p in page.evaluate("window.csf.run.pairs"):
+        np.testing.assert_allclose(drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(p["name"], "wall_mean") * 1e3, 5), atol=1e-9)
+    assert info.console_errors == [], info.console_errors
