@@ -626,6 +626,14 @@ function traceOf(s, n, cols) {
   if (idx) { t.x = pick(x, idx); t.y = pick(y, idx); } else { t.x = x; t.y = y; }
   return t;
 }
+// A y-axis title longer than a short chart is tall is clipped by Plotly: keep only its unit,
+// "(mm)" of "position (mm)" (the panel's heading names the quantity).
+function fitAxisTitle(text, el) {
+  const f = chartPx(), plotH = el.clientHeight - 2.9 * f;
+  if (text.length * 0.78 * f * 0.58 <= plotH) return text;
+  const m = /\(([^()]*)\)\s*$/.exec(text);
+  return m ? m[1] : text;
+}
 function buildChart(div, name) {
   const el = document.getElementById(div);
   if (!el || !el.offsetParent || !drawable(el)) return; // hidden or squeezed: drawn when shown
@@ -635,7 +643,7 @@ function buildChart(div, name) {
   const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
   const n = S.data.n, cols = plotWidth(el);
   const traces = series.map((s) => traceOf(s, n, cols));
-  const lay = layoutBase(c.y, c.layout());
+  const lay = layoutBase(fitAxisTitle(c.y, el), c.layout());
   if (c.range) lay.yaxis.range = c.range;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
   built[div] = { chart: name, gen: S.gen, rows: n, cols };
