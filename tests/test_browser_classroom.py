@@ -52,7 +52,7 @@ class Viewer(threading.Thread):
 
     def conf(self, gen: int, name: str) -> list[float | None]:
         out: list[float | None] = []
-        for m in self.msgs:
+        for m in list(self.msgs):  # a snapshot: the thread may still append
             if m["type"] == "run" and m["gen"] == gen:
                 out = []
             if m["type"] == "steps" and m["gen"] == gen:
@@ -104,11 +104,11 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
         assert p.evaluate("window.csf.run.config.seed") == 2
         assert not p.locator("#main-params").is_visible() and not p.locator("#play").is_visible(), "read-only"
         assert "watching" in p.locator("#conn").inner_text()
-    for v in viewers:
-        v.stop.set()
-    for v in viewers:
+    for v in viewers:  # a viewer reads until it is stopped: stopped once it holds the run (a loaded machine lags)
         wait_for(lambda v=v: len(v.conf(g, "nipf/rigid")) == 500, timeout=30, what="a viewer's steps")
         assert v.conf(g, "nipf/rigid") == want
+    for v in viewers:
+        v.stop.set()
     # The viewers' pages draw the scene too (their own viser clients, redrawn at a lower rate).
     wait_for(lambda: len(sess.follower_views) == PAGES, timeout=30, what="the viewers' scenes")
     # The lecturer switches to "how it works" and steps through a stage: the class follows.
