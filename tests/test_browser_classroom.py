@@ -12,6 +12,8 @@ import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, wait_for  # noqa: F401
 from test_browser_dashboard import gen, wait_drawn, wait_new_run
 
+from app.sessions import decode_message
+
 pytestmark = [pytest.mark.browser, pytest.mark.server, pytest.mark.slow]
 
 VIEWERS = 60
@@ -36,7 +38,7 @@ class Viewer(threading.Thread):
             with connect(self.url, open_timeout=20, max_size=64 << 20) as ws:
                 while not self.stop.is_set() and time.monotonic() < self.deadline:
                     try:
-                        m = json.loads(ws.recv(timeout=0.5))
+                        m = decode_message(ws.recv(timeout=0.5))
                     except TimeoutError:
                         continue
                     self.msgs.append(m)
@@ -50,7 +52,7 @@ class Viewer(threading.Thread):
 
     def conf(self, gen: int, name: str) -> list[float | None]:
         out: list[float | None] = []
-        for m in self.msgs:
+        for m in list(self.msgs):  # a snapshot: the thread may still append
             if m["type"] == "run" and m["gen"] == gen:
                 out = []
             if m["type"] == "steps" and m["gen"] == gen:
@@ -102,11 +104,11 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
         assert p.evaluate("window.csf.run.config.seed") == 2
         assert not p.locator("#main-params").is_visible() and not p.locator("#play").is_visible(), "read-only"
         assert "watching" in p.locator("#conn").inner_text()
-    for v in viewers:
-        v.stop.set()
-    for v in viewers:
+    for v in viewers:  # a viewer reads until it is stopped: stopped once it holds the run (a loaded machine lags)
         wait_for(lambda v=v: len(v.conf(g, "nipf/rigid")) == 500, timeout=30, what="a viewer's steps")
         assert v.conf(g, "nipf/rigid") == want
+    for v in viewers:
+        v.stop.set()
     # The viewers' pages draw the scene too (their own viser clients, redrawn at a lower rate).
     wait_for(lambda: len(sess.follower_views) == PAGES, timeout=30, what="the viewers' scenes")
     # The lecturer switches to "how it works" and steps through a stage: the class follows.
