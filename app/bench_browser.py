@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
                 print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
                 print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
-            cases = (("5 filters × 1 model (default)", {}), ("5 filters × 2 models", {"models": "both"}),
+            cases: tuple[tuple[str, dict[str, str]], ...] = (("5 filters × 1 model (default)", {}), ("5 filters × 2 models", {"models": "both"}),
                      ("5 filters × 1 model, wall estimated", {"wall": "estimated"}))
             for label, how in cases:
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})

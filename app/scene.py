@@ -150,7 +150,7 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
 
 
 def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
-    """The drawing of one lane's wall posterior ``post`` (:func:`app.sessions.wall_posterior`).
+    """The drawing of one lane's wall posterior ``post`` (:func:`app.live.wall_posterior`).
 
     Returns the 90 % band as ``band_lo``, ``band_hi`` (scene X of the 5 % and 95 % quantiles,
     unclipped) and, per histogram bin, ``positions`` (B, 3) float32 (scene X of the bin's centre,

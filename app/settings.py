@@ -1,9 +1,11 @@
-"""Server limits and batch-worker settings, read once from ``CSFILTER_*`` environment variables.
+"""The app's settings, read once from ``CSFILTER_*`` environment variables by one loader.
 
 Every limit that protects the server lives here, with its default and the variable that changes
-it. Sizes accept a plain number of bytes or a k/M/G suffix (powers of 1024: ``16M``); counts and
-work accept ``5e9``-style numbers. A bad value stops the server at start-up with the variable's
-name in the message, rather than being ignored.
+it: the REST jobs' and workers' in :class:`Settings`, the live dashboard's (``CSFILTER_LIVE_*``,
+each a positive number) in :class:`LiveSettings`, which is ``Settings.live``. Sizes accept a plain
+number of bytes or a k/M/G suffix (powers of 1024: ``16M``); counts and work accept
+``5e9``-style numbers. A bad value stops the server at start-up with the variable's name in the
+message, rather than being ignored.
 
 "Work" is particle-steps: particles × steps × trials × (filter, model) pairs. On this kind of
 machine the engine does about 2e7 particle-steps per second on one core, so the default
@@ -18,7 +20,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["Settings", "SettingsError"]
+__all__ = ["LiveSettings", "Settings", "SettingsError"]
 
 _SUFFIX = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30}
 
@@ -35,8 +37,37 @@ def _cpu_workers() -> int:
     return max(1, usable_cpus() - 1)
 
 
-def _s(env: str, default: float | str, help: str, *, kind: str = "float", lo: float = 0.0) -> Any:
-    return field(default=default, metadata={"env": env, "help": help, "kind": kind, "lo": lo})
+def _s(env: str, default: float | str, help: str, *, kind: str = "float", lo: float = 0.0, positive: bool = False) -> Any:
+    return field(default=default, metadata={"env": env, "help": help, "kind": kind, "lo": lo, "positive": positive})
+
+
+def _live(env: str, default: float, help: str, kind: str = "float") -> Any:
+    return _s(env, default, help, kind=kind, positive=True)
+
+
+@dataclass(frozen=True)
+class LiveSettings:
+    """Limits of the live dashboard; each can be set with its ``CSFILTER_LIVE_*`` variable (a
+    positive number)."""
+
+    max_sessions: int = _live("CSFILTER_LIVE_MAX_SESSIONS", 16, "live sessions (browser tabs) at once", "int")
+    max_followers: int = _live("CSFILTER_LIVE_MAX_FOLLOWERS", 300, "read-only viewers (follow links) of all sessions together", "int")
+    grace_s: float = _live("CSFILTER_LIVE_GRACE_S", 30.0, "a session whose tab closed is dropped after this, s")
+    idle_s: float = _live("CSFILTER_LIVE_IDLE_S", 4 * 3600.0, "a session whose tab sent nothing for this long is dropped, s")
+    max_particles: int = _live("CSFILTER_LIVE_MAX_PARTICLES", 100_000, "particles per filter in the dashboard", "int")
+    max_particle_states: int = _live("CSFILTER_LIVE_MAX_PARTICLE_STATES", 200_000, "particles × (filter, model) pairs × trials of one session", "int")
+    max_steps: int = _live("CSFILTER_LIVE_MAX_STEPS", 20_000, "steps of one dashboard run", "int")
+    max_trials: int = _live("CSFILTER_LIVE_MAX_TRIALS", 50, "trials of one dashboard run (the 10–90 % band)", "int")
+    fps: float = _live("CSFILTER_LIVE_FPS", 30.0, "frames per second sent to a playing page")
+    follower_fps: float = _live("CSFILTER_LIVE_FOLLOWER_FPS", 4.0, "3-D scene redraws per second for read-only viewers")
+    chunk_s: float = _live("CSFILTER_LIVE_CHUNK_S", 0.12, "longest engine computation between two looks at new commands, s")
+    reap_every_s: float = _live("CSFILTER_LIVE_REAP_EVERY_S", 5.0, "how often closed and idle sessions are looked for, s")
+    retry_s: float = _live("CSFILTER_LIVE_RETRY_S", 5.0, "a tab refused for capacity tries again after this, s")
+
+    @classmethod
+    def from_env(cls, environ: Mapping[str, str] | None = None) -> LiveSettings:
+        """Settings from ``environ`` (default ``os.environ``); unset variables keep their default."""
+        return cls(**_load(cls, os.environ if environ is None else environ))
 
 
 @dataclass(frozen=True)
@@ -63,6 +94,7 @@ class Settings:
     max_body_bytes: int = _s("CSFILTER_MAX_BODY_BYTES", 1 << 20, "JSON request body", kind="bytes", lo=1.0)
     max_upload_bytes: int = _s("CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0)
     cancel_grace_s: float = _s("CSFILTER_CANCEL_GRACE_S", 0.75, "a cancelled job that has not stopped by then is released (on the embedded cluster its worker process is replaced), s", lo=0.0)
+    live: LiveSettings = field(default_factory=LiveSettings, metadata={"kind": "group"})
 
     def __post_init__(self) -> None:
         if self.workers <= 0:
@@ -72,14 +104,7 @@ class Settings:
     def from_env(cls, environ: Mapping[str, str] | None = None) -> Settings:
         """Settings from ``environ`` (default ``os.environ``); unset variables keep their default."""
         env = os.environ if environ is None else environ
-        values: dict[str, Any] = {}
-        for f in dataclasses.fields(cls):
-            name = f.metadata["env"]
-            raw = env.get(name)
-            if raw is None or raw.strip() == "":
-                continue
-            values[f.name] = raw.strip() if f.metadata["kind"] == "str" else _parse(name, raw, f.metadata["kind"], f.metadata["lo"])
-        return cls(**values)
+        return cls(**_load(cls, env), live=LiveSettings.from_env(env))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -88,12 +113,28 @@ class Settings:
     def describe(cls) -> list[dict[str, Any]]:
         """One entry per setting: variable, default and meaning (for the docs)."""
         return [
-            {"name": f.name, "env": f.metadata["env"], "default": f.default, "help": f.metadata["help"]}
-            for f in dataclasses.fields(cls)
+            {"name": f"{prefix}{f.name}", "env": f.metadata["env"], "default": f.default, "help": f.metadata["help"]}
+            for prefix, group in (("", cls), ("live.", LiveSettings))
+            for f in dataclasses.fields(group) if f.metadata["kind"] != "group"
         ]
 
 
-def _parse(name: str, raw: str, kind: str, lo: float) -> float | int:
+def _load(cls: type, env: Mapping[str, str]) -> dict[str, Any]:
+    """The fields of the settings class ``cls`` that ``env`` sets, parsed and checked."""
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.metadata["kind"] == "group":
+            continue
+        name = f.metadata["env"]
+        raw = env.get(name)
+        if raw is None or raw.strip() == "":
+            continue
+        kind = f.metadata["kind"]
+        values[f.name] = raw.strip() if kind == "str" else _parse(name, raw, kind, f.metadata["lo"], f.metadata["positive"])
+    return values
+
+
+def _parse(name: str, raw: str, kind: str, lo: float, positive: bool = False) -> float | int:
     text = raw.strip()
     mult = 1
     if kind == "bytes" and text[-1:].lower() in _SUFFIX:
@@ -105,6 +146,8 @@ def _parse(name: str, raw: str, kind: str, lo: float) -> float | int:
         raise SettingsError(f"{name}={raw!r} is not a number") from None
     if value != value or value in (float("inf"), float("-inf")):
         raise SettingsError(f"{name}={raw!r} must be finite")
+    if positive and value <= 0:
+        raise SettingsError(f"{name}={raw!r} must be a positive number")
     if value < lo:
         raise SettingsError(f"{name}={raw!r} must be at least {lo:g}")
     if kind in ("int", "bytes"):

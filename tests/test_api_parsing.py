@@ -27,7 +27,11 @@ def test_settings_from_the_environment() -> None:
         "workers", "small_workers", "sync_work", "sync_timeout_s", "max_work", "max_server_work", "max_particle_states",
         "max_result_bytes", "result_store_bytes", "result_ttl_s", "max_runs", "max_queued", "max_body_bytes",
         "max_upload_bytes", "cancel_grace_s", "scheduler", "dask_dashboard", "max_sweep_cells", "max_sweeps",
-        "sweep_dir")}
+        "sweep_dir")} | {f"CSFILTER_LIVE_{k.upper()}" for k in (
+        "max_sessions", "max_followers", "grace_s", "idle_s", "max_particles", "max_particle_states", "max_steps",
+        "max_trials", "fps", "follower_fps", "chunk_s", "reap_every_s", "retry_s")}
+    live = Settings.from_env({"CSFILTER_LIVE_MAX_SESSIONS": "3"}).live  # one loader reads both groups
+    assert live.max_sessions == 3 and live.grace_s == Settings().live.grace_s
 
 
 @pytest.mark.parametrize(("env", "text"), [

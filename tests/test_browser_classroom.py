@@ -12,7 +12,7 @@ import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, wait_for  # noqa: F401
 from test_browser_dashboard import gen, wait_drawn, wait_new_run
 
-from app.sessions import decode_message
+from app.live import decode_message
 
 pytestmark = [pytest.mark.browser, pytest.mark.server, pytest.mark.slow]
 

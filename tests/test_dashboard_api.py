@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from conftest_web import Server, live_server, wait_for  # noqa: F401  (fixture)
 
-from app.sessions import decode_message
+from app.live import decode_message
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 

@@ -1,5 +1,5 @@
 """Dashboard pieces without a server or browser: the scene geometry (app.scene), the page config
-parsing and the live-session limits (app.sessions)."""
+parsing and the live-session limits (app.live)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from app import scene
-from app.sessions import DEFAULT_CONFIG, LiveSettings, dashboard_problems, parse_page_config
+from app.live import DEFAULT_CONFIG, LiveSettings, dashboard_problems, parse_page_config
 from csfilter.params import ConfigError, RunConfig
 from csfilter.style import rgb
 
@@ -145,7 +145,7 @@ def test_live_settings_from_the_environment() -> None:
 
 # ---------------------------------------------------------------------- the steps wire format, the map
 def test_a_binary_steps_frame_decodes_to_what_was_encoded() -> None:
-    from app.sessions import decode_message, encode_steps
+    from app.live import decode_message, encode_steps
 
     rng = np.random.default_rng(1)
     conf = rng.random(7)
@@ -164,7 +164,7 @@ def test_a_binary_steps_frame_decodes_to_what_was_encoded() -> None:
 
 
 def test_the_wall_posterior_is_a_weighted_histogram_with_weighted_quantiles() -> None:
-    from app.sessions import WALL_BINS, wall_posterior
+    from app.live import WALL_BINS, wall_posterior
 
     rng = np.random.default_rng(2)
     walls = 0.05 + 1e-3 * rng.standard_normal(400)
@@ -186,7 +186,7 @@ def test_the_wall_posterior_is_a_weighted_histogram_with_weighted_quantiles() ->
 
 
 def test_the_scene_draws_a_lanes_wall_posterior_at_its_bins_and_its_band_at_its_quantiles() -> None:
-    from app.sessions import wall_posterior
+    from app.live import wall_posterior
 
     lay = scene.layout(PAIRS, wall=0.05, x0=0.0, mapped=True)
     lane = lay.lanes[1]
@@ -208,7 +208,7 @@ def test_the_scene_draws_a_lanes_wall_posterior_at_its_bins_and_its_band_at_its_
 
 
 def test_a_log_upload_takes_the_cli_wall_defaults() -> None:
-    from app.sessions import log_page_config
+    from app.live import log_page_config
     from csfilter.params import Params
     from csfilter.scenario import log_config, log_wall_defaults, simulate
 
@@ -225,3 +225,22 @@ def test_a_log_upload_takes_the_cli_wall_defaults() -> None:
     own = page.replace(wall="estimated", params={"wall_prior_std": 0.002})
     cfg3, _ = log_page_config(own, traj)
     assert cfg3.estimates_wall and cfg3.params.wall_prior == "normal" and cfg3.params.wall_prior_std == 0.002
+
+
+# ---------------------------------------------------------------------- the session's command table
+def test_every_command_the_page_or_server_sends_has_a_handler() -> None:
+    """The page's commands (every ``send({type: …})`` in static/app.js) and the server's own
+    (``_INTERNAL``: posted by the websocket route, viser and the log upload) each have exactly one
+    handler in the session's table, and the table holds nothing else."""
+    import re
+    from pathlib import Path
+
+    from app.api.live import _INTERNAL
+    from app.live import LiveSession
+
+    js = (Path(__file__).resolve().parent.parent / "static" / "app.js").read_text(encoding="utf-8")
+    page = set(re.findall(r'send\(\{ *type: "(\w+)"', js))
+    page |= set(re.findall(r'send\(\{ *type: \w+(?:\.\w+)* \? "(\w+)" : "(\w+)"', js)[0])  # play / pause
+    assert {"config", "play", "pause", "seek", "teach"} <= page  # the scan finds the page's commands
+    assert set(LiveSession._HANDLERS) == page | _INTERNAL
+    assert all(h.__name__ == f"_on_{k}" for k, h in LiveSession._HANDLERS.items())

@@ -7,7 +7,7 @@ Routes
   ``state`` and then ``steps``, ``metrics`` and ``stages`` messages; the page sends ``config`` /
   ``play`` / ``pause`` / ``step`` / ``seek`` / ``reset`` / ``end`` / ``speed`` / ``teach`` /
   ``stage`` / ``ui`` / ``camera`` / ``theme``. A tab refused for capacity gets ``busy`` with the
-  reason and ``retry_s``. See :mod:`app.sessions` and ``static/app.js``.
+  reason and ``retry_s``. See :mod:`app.live` and ``static/app.js``.
 - ``WS /api/live/ws?follow=TOKEN``: a read-only viewer of the session with that follow token
   (the page's "follow link"): the same messages as its owner, from one shared stream.
 - ``GET /api/live/sessions``, ``GET /api/live/sessions/{id}``: what runs (for monitoring and tests).
@@ -43,7 +43,7 @@ from csfilter.params import ConfigError
 from csfilter.scenario import LogFormatError, load_log, log_config
 
 from ..jobs import JobManager, ServerBusy, check_limits, estimate
-from ..sessions import LiveSession, SessionLimit, SessionManager, log_page_config
+from ..live import LiveSession, SessionLimit, SessionManager, log_page_config
 from ..settings import Settings
 from ..viser_proxy import ViserHost
 
@@ -236,7 +236,7 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
     limit (``CSFILTER_MAX_UPLOAD_BYTES``) and :func:`csfilter.scenario.load_log`, the parser of
     ``POST /api/runs`` and ``csfilter run --log``. Errors answer as REST does (422 naming the line
     and column, 413 over the limit). The log gives no wall: the page's settings take the wall
-    defaults of ``csfilter run --log`` (:func:`app.sessions.log_page_config`; a wall set by the
+    defaults of ``csfilter run --log`` (:func:`app.live.log_page_config`; a wall set by the
     user stays known, else it is estimated), said in ``wall`` and ``note``."""
     sess = _session(request, sid)
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
