@@ -1,7 +1,7 @@
 """The port's first second: a minimal responder on the listening socket while the app is imported.
 
 ``csfilter serve`` binds its port before it imports the web app (FastAPI, the routers, viser's
-glue: about 0.3 s on an idle 2-core machine, several times that under load). Until uvicorn takes
+glue: a noticeable pause, much longer on a loaded machine). Until uvicorn takes
 the same socket over, this thread answers every request, so a browser opened at once gets a
 page instead of "connection refused": ``/`` the starting page (which polls and reloads),
 ``/api/startup`` ``{"ready": false, "phase": "starting"}``, anything else ``503`` with

@@ -7,9 +7,9 @@ number of bytes or a k/M/G suffix (powers of 1024: ``16M``); counts and work acc
 ``5e9``-style numbers. A bad value stops the server at start-up with the variable's name in the
 message, rather than being ignored.
 
-"Work" is particle-steps: particles × steps × trials × (filter, model) pairs. On this kind of
-machine the engine does about 2e7 particle-steps per second on one core, so the default
-per-request budget of 5e9 is a few minutes of one worker.
+"Work" is particle-steps: particles × steps × trials × (filter, model) pairs. The default
+per-request budget of 5e9 is a few minutes of one worker at the engine's speed (``csfilter sweep
+--bench`` prints particle-steps per second; the README's performance section lists them).
 """
 
 from __future__ import annotations

@@ -157,7 +157,7 @@ MAX_INT_DIGITS = 4300
 """Longest integer read (Python's own limit for turning text into an int, a guard against the
 quadratic cost of converting longer ones). Every integer of the config is far shorter."""
 
-_YIELD_EVERY = 2000  # values walked between two offers of the interpreter lock (~0.3 ms of work)
+_YIELD_EVERY = 2000  # values walked between two offers of the interpreter lock (a fraction of a millisecond of work)
 _SURROGATE = re.compile("[\ud800-\udfff]")
 
 
@@ -350,8 +350,9 @@ async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tupl
 
 
 def _read_upload(request: Request, settings: Settings) -> tuple[str | bytes, Trajectory]:
-    """The whole upload, on a worker thread: splitting 16 MiB of multipart takes ~0.2 s of Python
-    and reading the CSV a second or more; the form is parsed from the body already in memory."""
+    """The whole upload, on a worker thread: splitting a large multipart body and reading the CSV
+    are long pure-Python work that would stall the event loop; the form is parsed from the body
+    already in memory."""
 
     async def parse() -> Any:
         return await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)

@@ -14,8 +14,8 @@ package keeps is a thin adapter over ``dask.distributed``:
 
 Why worker processes and not threads of the server: a batch is CPU-bound and much of it holds
 the GIL (the Python between compiled kernels, and above all serialising the result): with a
-batch in a thread of the server the event loop stalled up to 150 ms during the run and 2.6 s
-while an 86 MB result was serialised. In worker processes the server stays responsive, jobs run
+batch in a thread of the server the event loop stalls during the run, and for seconds while a
+large result is serialised. In worker processes the server stays responsive, jobs run
 in parallel, and a job that crashes its process fails (or is retried by Dask) while a fresh
 worker takes its place.
 """

@@ -574,8 +574,8 @@ class LiveSession:
             await self._send(frame())
         # The charts first, then the scene, then the rest. The scene shares the page's main
         # thread, and without a GPU each update of it is a costly burst of frames: drawn after
-        # the charts, it does not slow them down (measured: drawn before, the charts took up to
-        # twice as long), and it still shows in the frame after theirs.
+        # the charts, it does not slow them down (drawn before, it delays them), and it still shows
+        # in the frame after theirs.
         t1 = time.perf_counter()
         if self.views or self.follower_views:
             await self._in_pool(self._draw_all, r)
