@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
+from conftest_web import ROOT, PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
 from test_browser_dashboard import click_slider, gen, menu, scene_tree, traces, wait_drawn, wait_new_run
 
 from csfilter.params import RunConfig
@@ -322,6 +323,22 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server:
     assert again.status_code == 304 and again.content == b""
     if plotly:
         assert plotly[-1].status == 304 or plotly[-1].headers.get("content-encoding") == "gzip"
+    # The page's ES modules import each other by plain URL (no hash in the importer), so each is
+    # revalidated by its ETag on a reload: the browser asked for every one and got it or a 304.
+    static = ROOT / "static"
+    modules: set[str] = set()
+    todo = ["app.js"]
+    while todo:  # the page's module graph, from app.js through its imports
+        m = todo.pop()
+        if m not in modules:
+            modules.add(m)
+            todo += re.findall(r'^import .* from "\./([\w.]+)";$', (static / m).read_text(encoding="utf-8"), re.M)
+    assert {"app.js", "state.js", "controls.js", "socket.js", "charts.js", "scene.js"} <= modules
+    got = {r.url.split("?")[0].rsplit("/", 1)[1]: r.status for r in responses if "/static/" in r.url}
+    assert modules - {"app.js"} <= set(got) and all(got[m] in (200, 304) for m in modules if m in got), got
+    for m in modules - {"app.js"}:
+        tag = httpx.get(f"{live_server.url}/static/{m}").headers["etag"]
+        assert httpx.get(f"{live_server.url}/static/{m}", headers={"If-None-Match": tag}).status_code == 304
     assert info.console_errors == [], info.console_errors
 
 

@@ -229,7 +229,7 @@ def test_a_log_upload_takes_the_cli_wall_defaults() -> None:
 
 # ---------------------------------------------------------------------- the session's command table
 def test_every_command_the_page_or_server_sends_has_a_handler() -> None:
-    """The page's commands (every ``send({type: …})`` in static/app.js) and the server's own
+    """The page's commands (every ``send({type: …})`` in the modules of static/) and the server's own
     (``_INTERNAL``: posted by the websocket route, viser and the log upload) each have exactly one
     handler in the session's table, and the table holds nothing else."""
     import re
@@ -238,7 +238,7 @@ def test_every_command_the_page_or_server_sends_has_a_handler() -> None:
     from app.api.live import _INTERNAL
     from app.live import LiveSession
 
-    js = (Path(__file__).resolve().parent.parent / "static" / "app.js").read_text(encoding="utf-8")
+    js = "\n".join(p.read_text(encoding="utf-8") for p in (Path(__file__).resolve().parent.parent / "static").glob("*.js"))
     page = set(re.findall(r'send\(\{ *type: "(\w+)"', js))
     page |= set(re.findall(r'send\(\{ *type: \w+(?:\.\w+)* \? "(\w+)" : "(\w+)"', js)[0])  # play / pause
     assert {"config", "play", "pause", "seek", "teach"} <= page  # the scan finds the page's commands

@@ -1,0 +1,576 @@
+/* The charts: per-run data filled from binary frames, Plotly traces, legend, stages, metrics table. */
+import { $, $$, PLOT_CONFIG, STAGE_NAMES, chartPx, css, dark, filterIndex, inkColor, mark } from "./util.js";
+import { changed, sendUi } from "./controls.js";
+import { send } from "./socket.js";
+import { loadScene } from "./scene.js";
+
+let S; // the page's state (state.js), handed over by app.js
+export function init(state) { S = state; S.built = built; }
+
+// ------------------------------------------------------------------ chart data
+// Per run, every trace is one Float64Array of the run's length, filled as "steps" frames come in
+// (a binary frame's arrays are copied in place; traces named in "same" are copied from the
+// previous run). S.data.time is a view of the rows filled so far; NaN is "no value".
+export const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
+export const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q95"];
+export const BAND = ["conf_lo", "conf_hi", "x_lo", "x_hi"];
+export function emptyData(run) {
+  const cap = run.steps, f = () => new Float64Array(cap).fill(NaN);
+  const d = { n: 0, cap, buf: { time: f() }, band: {} };
+  for (const k of COMMON) d[k] = k === "time" ? d.buf.time : f();
+  for (const k of PER) d[k] = Object.fromEntries(run.pairs.map((p) => [p.name, f()]));
+  for (const p of run.pairs) d.band[p.name] = Object.fromEntries(BAND.map((k) => [k, f()]));
+  d.time = d.buf.time.subarray(0, 0);
+  return d;
+}
+export function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
+// A binary "steps" frame: uint32 n, n bytes of JSON header, float64 arrays (see app/sessions.py).
+export function decodeFrame(buf) {
+  const n = new DataView(buf).getUint32(0, true);
+  const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+  const count = head.count, off = 4 + n;
+  head.arrays = head.arrays.map(([key, pair], i) => [key, pair, new Float64Array(buf, off + 8 * i * count, count)]);
+  return head;
+}
+export function target(d, key, pair) {
+  if (!pair) return key === "time" ? d.buf.time : d[key];
+  if (BAND.includes(key)) return d.band[pair] && d.band[pair][key];
+  return d[key] && d[key][pair];
+}
+export function appendData(m) {
+  const d = S.data, same = new Set(m.same || []), prev = S.prevData;
+  const a = m.start, b = m.start + m.count;
+  if (b > d.cap) return false;
+  // Traces named in "same" are kept from the previous run; a page that lacks it asks for all.
+  const lacks = [...same].some((k) => !prev || prev.n < b || (k !== "*common" && !prev.conf[k]));
+  if (lacks) { S.resyncs = (S.resyncs || 0) + 1; send({ type: "resync" }); return false; }
+  for (const [key, pair, arr] of m.arrays) { const t = target(d, key, pair); if (t) t.set(arr, a); }
+  // "*common": the truth, sensor and Kalman traces equal the previous run's (kept, not resent).
+  if (same.has("*common")) for (const k of COMMON) (k === "time" ? d.buf.time : d[k]).set((k === "time" ? prev.buf.time : prev[k]).subarray(a, b), a);
+  for (const p of S.run.pairs) {
+    if (!same.has(p.name)) continue;
+    for (const k of PER) if (prev[k][p.name]) d[k][p.name].set(prev[k][p.name].subarray(a, b), a);
+    for (const k of BAND) if (prev.band[p.name]) d.band[p.name][k].set(prev.band[p.name][k].subarray(a, b), a);
+  }
+  setRows(d, b);
+  return true;
+}
+export function truncateData(n) { setRows(S.data, Math.min(S.data.n, n)); } // later rows are overwritten as they come
+
+// ------------------------------------------------------------------ chart series
+// A chart is a list of series; each gives its x and y for rows [0, n) as typed arrays (views of
+// the run's buffers, or computed), reduced to at most four points per pixel column when the
+// data has more rows than the plot has columns (first, lowest, highest and last of each
+// column: the drawn line keeps every extreme).
+export function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
+export function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
+export function lineSeries(name, key, y, style) { return { name, key, y, style: { mode: "lines", ...style } }; }
+export function view(arr, n) { return arr.subarray(0, n); }
+export function diff(a, b, n) { const out = new Float64Array(n); for (let i = 0; i < n; i++) out[i] = a[i] - b[i]; return out; }
+export function markEvery() { return Math.max(50, Math.ceil((S.run ? S.run.steps : 500) / 10)); } // ≈ 10 markers per filter
+export function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * markEvery() / 10); }
+export function pairSeries(p, y, extra) {
+  const s = lineSeries(p.label, p.name, y, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) });
+  s.pair = p;
+  return [s];
+}
+// One trace holds every filter's markers (colour and symbol per point): half the traces to draw.
+export function markerSeries(series) {
+  const lines = series.filter((s) => s.pair && !S.hidden.has(s.pair.name));
+  return {
+    name: "markers", key: "markers", markers: true,
+    make: (n) => {
+      const x = [], y = [], color = [], symbol = [], every = markEvery(), t = S.data.time;
+      for (const s of lines) {
+        const ph = markPhase(s.pair), ys = s.y(n);
+        for (let i = (every - ph) % every; i < n; i += every) { x.push(t[i]); y.push(ys[i]); color.push(s.pair.color); symbol.push(s.pair.marker); }
+      }
+      return { x: Float64Array.from(x), y: Float64Array.from(y), color, symbol };
+    },
+    style: { mode: "markers", marker: { size: 9, line: { color: dark() ? "#000" : "#fff", width: 1 } }, showlegend: false, hoverinfo: "skip" },
+  };
+}
+export function bandSeries(p, lo, hi, fillAlpha) {
+  const fill = hexAlpha(p.color, fillAlpha || 0.16);
+  return [
+    lineSeries(`${p.label} p10`, p.name, lo, { line: { width: 0, color: p.color }, hoverinfo: "skip", showlegend: false }),
+    lineSeries(`${p.label} 10–90 %`, p.name, hi, { line: { width: 0, color: p.color }, fill: "tonexty", fillcolor: fill, hoverinfo: "skip", showlegend: false }),
+  ];
+}
+export function trialBands(p, lo, hi) { return S.run && S.run.trials > 1 ? bandSeries(p, lo, hi) : []; }
+export function hexAlpha(hex, a) {
+  const h = hex.replace("#", ""); const n = parseInt(h, 16);
+  return `rgba(${(n >> 16) & 255},${(n >> 8) & 255},${n & 255},${a})`;
+}
+export function ghostSeries(field) { // the pinned run, faint and dotted
+  const g = S.ghost;
+  if (!g || S.hidden.has("ghost")) return [];
+  const out = [];
+  for (const p of g.run.pairs) {
+    if (S.hidden.has(p.name) || !g.data[field] || !g.data[field][p.name]) continue;
+    const arr = g.data[field][p.name], t = g.data.time;
+    out.push({ name: `ghost ${p.label}`, key: "ghost", x: () => t, y: () => arr,
+      style: { mode: "lines", line: { color: hexAlpha(p.color, 0.55), dash: "dot", width: 2 }, hoverinfo: "skip" } });
+  }
+  return out;
+}
+export const CHARTS = {
+  conf: {
+    title: "Contact confidence", y: "confidence", range: [-0.03, 1.05],
+    series() {
+      const d = S.data, out = [];
+      out.push(lineSeries("truth: in contact", "contact", (n) => view(d.contact, n), {
+        line: { shape: "hv", width: 0, color: "#888" }, fill: "tozeroy", fillcolor: dark() ? "rgba(200,200,200,0.16)" : "rgba(120,120,120,0.16)", hoverinfo: "skip" }));
+      out.push(...ghostSeries("conf"));
+      for (const p of S.run.pairs) out.push(...trialBands(p, (n) => view(d.band[p.name].conf_lo, n), (n) => view(d.band[p.name].conf_hi, n)));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.conf[p.name], n)));
+      return out;
+    },
+    layout() {
+      const o = onsetShapes(true);
+      return { shapes: [hline(S.run.detect_threshold, css("--muted"), "dot"), ...o.shapes, ...playhead()], annotations: o.annotations };
+    },
+  },
+  track: {
+    title: "Tracking",
+    get y() { return S.trackMode === "position" ? "position (mm)" : "estimate − truth (mm)"; },
+    series() {
+      const d = S.data, pos = S.trackMode === "position";
+      const off = (arr) => (pos ? (n) => view(arr, n) : (n) => diff(arr, d.true_x, n));
+      const out = [];
+      out.push(lineSeries("truth", "truth", pos ? (n) => view(d.true_x, n) : (n) => diff(d.true_x, d.true_x, n), { line: { color: inkColor(), width: 2.5 } }));
+      out.push({ name: "observations", key: "obs", y: off(d.obs), style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 4, opacity: 0.6 } } });
+      out.push(lineSeries("Kalman", "kalman", off(d.kalman_x), { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }));
+      if (pos) out.push(...ghostSeries("x"));
+      for (const p of S.run.pairs) out.push(...trialBands(p, off(d.band[p.name].x_lo), off(d.band[p.name].x_hi)));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, off(d.x[p.name])));
+      return out;
+    },
+    layout() {
+      const o = onsetShapes(false), pos = S.trackMode === "position";
+      const w = S.run.true_wall_mm;
+      return {
+        shapes: [...(pos && w !== null ? [hline(w, S.schema.colors.wall, "solid")] : []), ...o.shapes, ...playhead()],
+        annotations: pos && w !== null ? [{ xref: "paper", yref: "y", x: 0.01, y: w, text: S.run.wall === "estimated" ? "true wall" : "wall", showarrow: false, yanchor: "bottom", xanchor: "left", font: { color: S.schema.colors.wall } }] : [],
+      };
+    },
+  },
+  ess: {
+    title: "Effective sample size", y: "ESS / N", range: [0, 1.05],
+    series() { return S.run.pairs.flatMap((p) => pairSeries(p, (n) => view(S.data.ess[p.name], n))); },
+    layout() {
+      const o = onsetShapes(false);
+      return { shapes: [hline(S.run.ess_threshold, css("--muted"), "dot"), ...o.shapes, ...playhead()],
+        annotations: [{ xref: "paper", yref: "y", x: 1, y: S.run.ess_threshold, text: "resample below", showarrow: false, yanchor: "bottom", xanchor: "right", font: { color: css("--muted") } }] };
+    },
+  },
+  vel: {
+    title: "Velocity", y: "velocity (mm/s)",
+    series() {
+      const d = S.data;
+      return [lineSeries("truth", "truth", (n) => view(d.true_v, n), { line: { color: inkColor(), width: 2.5 } }),
+        lineSeries("Kalman", "kalman", (n) => view(d.kalman_v, n), { line: { color: S.schema.colors.kalman, dash: "dashdot", width: 2 } }),
+        ...S.run.pairs.flatMap((p) => pairSeries(p, (n) => view(d.v[p.name], n)))];
+    },
+    layout() { return { shapes: [...onsetShapes(false).shapes, ...playhead()], annotations: [] }; },
+  },
+  force: {
+    title: "Force", y: "force (N)",
+    series() {
+      const d = S.data, out = [];
+      out.push(lineSeries("true applied force", "truth", (n) => view(d.true_u, n), { line: { color: inkColor(), width: 2.5 } }));
+      out.push({ name: "F/T reading", key: "obs", y: (n) => view(d.reading, n), style: { mode: "markers", marker: { color: S.schema.colors.obs, size: 3, opacity: 0.5 } } });
+      out.push(lineSeries("contact force λ (truth)", "truth", (n) => view(d.lam, n), { line: { color: S.schema.colors.wall, width: 2, dash: "dash" } }));
+      for (const p of S.run.pairs) if (p.filter === "fspf") out.push(...pairSeries(p, (n) => view(d.u[p.name], n)).map((s) => ({ ...s, name: `${p.label}: force estimate` })));
+      return out;
+    },
+    layout() { return { shapes: [...onsetShapes(false).shapes, ...playhead()], annotations: [] }; },
+  },
+  // The map: each filter's wall estimate (posterior mean) with its 90 % interval (5–95 %
+  // quantiles) over time, against the true wall.
+  map: {
+    title: "Wall estimate", y: "x_w (mm)",
+    series() {
+      const d = S.data, out = [];
+      for (const p of S.run.pairs) out.push(...bandSeries(p, (n) => view(d.w_q05[p.name], n), (n) => view(d.w_q95[p.name], n), 0.12)
+        .map((s, i) => ({ ...s, name: `${p.label} ${i ? "95 %" : "5 %"}` })));
+      for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.w_mean[p.name], n)).map((s) => ({ ...s, name: `${p.label}: wall estimate` })));
+      return out;
+    },
+    layout() {
+      const o = onsetShapes(false), w = S.run.true_wall_mm;
+      return {
+        shapes: [...(w !== null ? [hline(w, inkColor(), "solid")] : []), ...o.shapes, ...playhead()],
+        annotations: w !== null ? [{ xref: "paper", yref: "y", x: 0.01, y: w, text: "true wall", showarrow: false, yanchor: "bottom", xanchor: "left", font: { color: inkColor() } }] : [],
+      };
+    },
+  },
+};
+export function layoutBase(ytitle, extra, xtitle, xrange) {
+  const ink = inkColor(), grid = css("--line"), paper = css("--panel");
+  const f = chartPx();
+  const T = S.run ? S.run.steps * S.run.dt : 1;
+  return Object.assign({
+    margin: { l: 3.6 * f, r: 0.8 * f, t: 0.4 * f, b: 2.5 * f }, paper_bgcolor: paper, plot_bgcolor: paper,
+    font: { size: Math.round(0.78 * f), color: ink, family: "system-ui, DejaVu Sans, sans-serif" },
+    xaxis: { title: { text: xtitle || "time (s)", standoff: 4 }, range: xrange || [0, T], gridcolor: grid, zeroline: false, linecolor: grid },
+    yaxis: { title: { text: ytitle, standoff: 4 }, gridcolor: grid, zeroline: false, linecolor: grid },
+    showlegend: false, // one HTML legend above the charts serves all of them (#legend)
+    hovermode: "x unified", uirevision: "keep", shapes: [], annotations: [],
+  }, extra || {});
+}
+export function onsetShapes(withLabel) {
+  if (S.onset === null) return { shapes: [], annotations: [] };
+  const c = S.schema.colors.onset;
+  return {
+    shapes: [{ type: "line", xref: "x", yref: "paper", x0: S.onset, x1: S.onset, y0: 0, y1: 1, line: { color: c, width: 2.5, dash: "dot" } }],
+    annotations: withLabel ? [{ xref: "x", yref: "paper", x: S.onset, y: 0.98, text: "true contact", showarrow: false, xanchor: "right", font: { color: c } }] : [],
+  };
+}
+export function playhead() {
+  if (S.mode !== "teach" || !S.run) return [];
+  const t = S.row * S.run.dt;
+  return [{ type: "line", xref: "x", yref: "paper", x0: t, x1: t, y0: 0, y1: 1, line: { color: css("--accent"), width: 2 } }];
+}
+export function hline(y, color, dash) {
+  return { type: "line", xref: "paper", yref: "y", x0: 0, x1: 1, y0: y, y1: y, line: { color, width: 1.5, dash: dash || "dash" } };
+}
+
+// Which chart each chart box shows in the current mode.
+export function mapShown() { return S.run && S.run.wall === "estimated"; }
+export function boxes() {
+  const m = S.mode;
+  const out = {};
+  const more = S.moreChart === "map" && !mapShown() ? "ess" : S.moreChart;
+  if (m === "present") out["chart-a"] = S.presentChart === "map" && !mapShown() ? "conf" : S.presentChart;
+  else {
+    out["chart-a"] = "conf";
+    if (m === "lab") { out["chart-track"] = "track"; out["chart-more"] = more; }
+  }
+  if (m === "teach") out["chart-hist"] = "hist";
+  return out;
+}
+export const built = {}; // div id -> { chart, gen, rows, cols (pixel columns the traces were reduced to) }
+export function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
+  const r = el.getBoundingClientRect(), f = chartPx();
+  return r.width >= 4.4 * f + 40 && r.height >= 2.9 * f + 12;
+}
+// The plot's width in pixels (the chart box less its margins).
+export function plotWidth(el) { const f = chartPx(); return Math.max(40, Math.floor(el.clientWidth - 4.4 * f)); }
+// Rows [0, n) reduced to the first, lowest, highest and last point of each of ``cols`` pixel
+// columns (in row order), when n is more than four times ``cols``: the indices kept.
+export function decimateIndex(ys, n, cols) {
+  if (n <= 4 * cols) return null;
+  const keep = [];
+  for (let c = 0; c < cols; c++) {
+    const a = Math.floor((c * n) / cols), b = Math.floor(((c + 1) * n) / cols);
+    if (b <= a) continue;
+    let lo = -1, hi = -1;
+    for (let i = a; i < b; i++) {
+      const v = ys[i];
+      if (v !== v) continue;
+      if (lo < 0 || v < ys[lo]) lo = i;
+      if (hi < 0 || v > ys[hi]) hi = i;
+    }
+    const pts = lo < 0 ? [a, b - 1] : [a, lo, hi, b - 1];
+    pts.sort((u, v) => u - v);
+    for (let k = 0; k < pts.length; k++) if (k === 0 || pts[k] !== pts[k - 1]) keep.push(pts[k]);
+  }
+  return keep;
+}
+export function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
+export function traceOf(s, n, cols) {
+  const t = { name: s.name, ...s.style, visible: vis(s.key) };
+  if (s.markers) {
+    const m = s.make(n);
+    t.x = m.x; t.y = m.y; t.marker = { ...t.marker, color: m.color, symbol: m.symbol };
+    return t;
+  }
+  const x = s.x ? s.x(n) : S.data.time, y = s.y(n);
+  const idx = decimateIndex(y, y.length, cols);
+  if (idx) { t.x = pick(x, idx); t.y = pick(y, idx); } else { t.x = x; t.y = y; }
+  return t;
+}
+// A y-axis title longer than a short chart is tall is clipped by Plotly: keep only its unit,
+// "(mm)" of "position (mm)" (the panel's heading names the quantity).
+export function fitAxisTitle(text, el) {
+  const f = chartPx(), plotH = el.clientHeight - 2.9 * f;
+  if (text.length * 0.78 * f * 0.58 <= plotH) return text;
+  const m = /\(([^()]*)\)\s*$/.exec(text);
+  return m ? m[1] : text;
+}
+export function buildChart(div, name) {
+  const el = document.getElementById(div);
+  if (!el || !el.offsetParent || !drawable(el)) return; // hidden or squeezed: drawn when shown
+  if (name === "hist") { drawHist(div); built[div] = { chart: name, gen: S.gen }; return; }
+  const c = CHARTS[name];
+  const lines = c.series();
+  const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
+  const n = S.data.n, cols = plotWidth(el);
+  const traces = series.map((s) => traceOf(s, n, cols));
+  const lay = layoutBase(fitAxisTitle(c.y, el), c.layout());
+  if (c.range) lay.yaxis.range = c.range;
+  Plotly.react(el, traces, lay, PLOT_CONFIG);
+  built[div] = { chart: name, gen: S.gen, rows: n, cols };
+}
+export function drawAll() {
+  if (!S.run || !S.data || !window.Plotly) return;
+  drawLegend();
+  S.drawTimes = {};
+  let todo = Object.entries(boxes());
+  if (S.firstChart === null && todo.length > 1) {
+    // The very first drawing (Plotly's first use is its slowest): one chart at once, the
+    // others in the next frame, then the scene's page.
+    buildChart(...todo[0]);
+    if (document.getElementById(todo[0][0]).data) {
+      S.firstChart = performance.now(); mark("chart"); performance.mark("csf-first-chart");
+      requestAnimationFrame(() => { drawAll(); loadScene(); });
+      return;
+    }
+  }
+  for (const [div, name] of todo) { const t0 = performance.now(); buildChart(div, name); S.drawTimes[div] = performance.now() - t0; }
+  if (S.firstChart === null) {
+    S.firstChart = performance.now(); mark("chart");
+    performance.mark("csf-first-chart");
+  }
+  loadScene();
+}
+export function relayoutAll() {
+  for (const [div, name] of Object.entries(boxes())) {
+    const el = document.getElementById(div);
+    if (!el || !el.data || name === "hist") continue;
+    const l = CHARTS[name].layout();
+    Plotly.relayout(el, { shapes: l.shapes, annotations: l.annotations });
+  }
+}
+
+// ------------------------------------------------------------------ legend (click: hide/show; double-click: only this)
+export function lineSvg(color, dash, width, marker) {
+  const da = dash === "dash" ? "8 5" : dash === "dot" ? "2 4" : dash === "dashdot" ? "8 4 2 4" : "none";
+  return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${da}"/>` + markerSvg(marker, color);
+}
+export function markerSvg(symbol, color) {
+  if (!symbol) return "";
+  const c = color;
+  switch (symbol) {
+    case "circle": return `<circle cx="20" cy="6" r="4" fill="${c}" stroke="#fff" stroke-width="1"/>`;
+    case "square": return `<rect x="16" y="2" width="8" height="8" fill="${c}" stroke="#fff" stroke-width="1"/>`;
+    case "diamond": return `<path d="M20 1 L25 6 L20 11 L15 6 Z" fill="${c}" stroke="#fff" stroke-width="1"/>`;
+    case "triangle-up": return `<path d="M20 1 L25 10 L15 10 Z" fill="${c}" stroke="#fff" stroke-width="1"/>`;
+    case "x": return `<path d="M16 2 L24 10 M24 2 L16 10" stroke="${c}" stroke-width="3"/>`;
+    default: return `<path d="M20 1 V11 M15 6 H25" stroke="${c}" stroke-width="3"/>`;
+  }
+}
+export function legendItem(key, svg, label, title) {
+  const b = document.createElement("button");
+  b.type = "button"; b.className = "item"; b.dataset.key = key; b.title = `${title || label} — click to hide or show, double-click to show only this`;
+  b.setAttribute("aria-pressed", String(!S.hidden.has(key)));
+  b.innerHTML = `<svg viewBox="0 0 40 12" aria-hidden="true">${svg}</svg><span></span>`;
+  b.querySelector("span").textContent = label;
+  return b;
+}
+export function legendKeys() { return $$("#legend .item").map((b) => b.dataset.key); }
+export function drawLegend() {
+  const el = $("#legend");
+  // Rebuilt only when what it shows changed: a new legend re-lays the whole grid out.
+  const key = JSON.stringify([S.run && S.run.pairs.map((p) => p.name), [...S.hidden], S.ghost && S.ghost.label, dark()]);
+  if (el.dataset.key === key) return;
+  el.dataset.key = key; el.innerHTML = "";
+  if (!S.run) return;
+  const c = S.schema.colors;
+  for (const p of S.run.pairs) el.appendChild(legendItem(p.name, lineSvg(p.color, p.dash, 3.5, p.marker), p.label, p.description));
+  el.appendChild(legendItem("truth", lineSvg(inkColor(), "solid", 2.5), "truth", "The simulated true position"));
+  el.appendChild(legendItem("obs", '<circle cx="10" cy="6" r="2" fill="#8a8a8a"/><circle cx="20" cy="6" r="2" fill="#8a8a8a"/><circle cx="30" cy="6" r="2" fill="#8a8a8a"/>', "observations", "Noisy position measurements (and F/T readings)"));
+  el.appendChild(legendItem("kalman", lineSvg(c.kalman, "dashdot", 2.5), "Kalman", "Kalman filter of the free motion (it knows nothing of the wall): the tracking baseline"));
+  el.appendChild(legendItem("contact", '<rect x="1" y="1" width="38" height="10" fill="rgba(128,128,128,0.3)"/>', "truly in contact", "Steps at which the true palm touches the wall"));
+  if (S.ghost) el.appendChild(legendItem("ghost", lineSvg("#888", "dot", 2.5), `ghost: ${S.ghost.label}`, "The pinned earlier run"));
+  const on = document.createElement("span");
+  on.className = "onset-key"; on.innerHTML = `<svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(c.onset, "dot", 3)}</svg><span>true contact onset</span>`;
+  el.appendChild(on);
+}
+export function toggleKey(key, only) {
+  if (only) {
+    const keys = legendKeys();
+    const alone = keys.every((k) => (k === key) !== S.hidden.has(k));
+    S.hidden = alone ? new Set() : new Set(keys.filter((k) => k !== key));
+  } else if (S.hidden.has(key)) S.hidden.delete(key); else S.hidden.add(key);
+  sendUi();
+  drawAll();
+}
+
+// ------------------------------------------------------------------ "how it works": one step in stages
+export function drawHist(div) {
+  const st = S.stages, el = document.getElementById(div);
+  if (!st) { Plotly.react(el, [], layoutBase("weight", { annotations: [{ text: "computing the step…", showarrow: false, xref: "paper", yref: "paper", x: 0.5, y: 0.5 }] }, "position (mm)"), PLOT_CONFIG); return; }
+  const e = st.edges_mm, mids = e.slice(0, -1).map((v, i) => (v + e[i + 1]) / 2), w = e[1] - e[0];
+  const pair = (S.run.pairs.find((p) => p.name === st.pair) || { color: "#0072b2", label: st.pair });
+  const k = S.stage, cur = st.stages[k];
+  const traces = [];
+  const ref = k === 1 ? st.stages[0] : k === 3 ? st.stages[2] : k === 2 ? st.stages[1] : null;
+  if (ref) traces.push({ type: "bar", x: mids, y: ref.hist, width: w, name: k === 1 ? "before the step" : k === 2 ? "after predict" : "before resampling",
+    marker: { color: "rgba(0,0,0,0)", line: { color: css("--muted"), width: 1.5 } }, hoverinfo: "skip" });
+  traces.push({ type: "bar", x: mids, y: cur.hist, width: w, name: STAGE_NAMES[k], marker: { color: hexAlpha(pair.color, 0.75), line: { color: pair.color, width: 1 } } });
+  const shapes = [], ann = [];
+  const mark = (x, color, dash, text, width, y) => {
+    if (x === null || x === undefined) return;
+    shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color, width: width || 2.5, dash } });
+    const right = (x - e[0]) / (e[e.length - 1] - e[0]) > 0.7; // labels near the right edge go to the line's left
+    ann.push({ xref: "x", yref: "paper", x, y, text, showarrow: false, xanchor: right ? "right" : "left", yanchor: "top", font: { color, size: Math.round(0.8 * chartPx()) }, bgcolor: css("--panel") });
+  };
+  const lo = e[0], hi = e[e.length - 1];
+  if (st.wall_mm !== null && st.wall_mm >= lo && st.wall_mm <= hi) mark(st.wall_mm, S.schema.colors.wall, "solid", st.wall_label || "wall", 5, 0.99);
+  mark(k === 0 ? st.true_before_mm : st.true_mm, inkColor(), "solid", "truth", 2.5, 0.9);
+  if (k >= 2) mark(st.obs_mm, S.schema.colors.onset, "dash", "observation", 2.5, 0.8);
+  const lay = layoutBase("weight", { shapes, annotations: ann, barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
+  Plotly.react(el, traces, lay, PLOT_CONFIG);
+}
+export function pct(v) { return `${Math.round(100 * v)} %`; }
+export function mm(v) { return `${Number(v.toPrecision(2))} mm`; }
+export function caption(st, k) {
+  const f = st.filter, model = st.model, cur = st.stages[k], prev = st.stages[Math.max(0, k - 1)];
+  const ms = `${Number((st.dt * 1e3).toPrecision(3))} ms`;
+  const wall = model === "rigid" ? "the rigid wall model (a particle cannot pass the wall)" : "the spring-and-damper wall model";
+  if (k === 1) {
+    const push = { sir: `pushed by the F/T reading (${st.reading.toFixed(2)} N), with no noise of its own`,
+      nipf: `pushed by the F/T reading plus its own random force error (σ_ε = ${st.input_noise} N)`,
+      nspf: `pushed by the F/T reading, then nudged by random position and velocity noise (σ_x = ${mm(st.state_noise_pos * 1e3)})`,
+      pjpf: `pushed by the F/T reading, then nudged by random position and velocity noise (σ_x = ${mm(st.state_noise_pos * 1e3)})`,
+      fspf: `pushed by its own guess of the force, which takes a small random step (σ_w = ${st.force_walk_noise} N)` }[f];
+    const spread = cur.std_mm > prev.std_mm * 1.02 ? "spreads a little" : cur.std_mm < prev.std_mm * 0.98 ? "narrows" : "keeps its width";
+    return `Predict: every particle is moved one time step (${ms}) by ${wall}, ${push}. ` +
+      `The cloud ${spread} (spread ${mm(cur.std_mm)}), and nothing has looked at the measurement yet.`;
+  }
+  if (k === 2) {
+    const extra = { fspf: " and by how well its force guess matches the F/T reading", pjpf: " and by how close it is to obeying the wall's contact rule" }[f] || "";
+    return `Weight: each particle's weight is how well its position agrees with the noisy position measurement (σ_o = ${mm(st.obs_noise * 1e3)})${extra}. ` +
+      `Particles near the measurement grow tall and far ones shrink: the effective sample size is now ${pct(cur.ess)} of the particles.`;
+  }
+  if (k === 3) {
+    if (st.resampled) {
+      return `Resample: the effective sample size (${pct(prev.ess)}) fell below the threshold (${pct(st.ess_threshold)}), so particles were copied in proportion to their weight and the light ones dropped. ` +
+        `The cloud now sits where the measurement points, with equal weights again: ${cur.distinct} of ${st.particles} particles are distinct.`;
+    }
+    return `Resample: the effective sample size (${pct(prev.ess)}) is still above the threshold (${pct(st.ess_threshold)}), so nothing is resampled this step. ` +
+      `The particles carry their unequal weights into the next step; contact confidence is ${pct(cur.confidence)}.`;
+  }
+  return "";
+}
+export function showStage(k, tell) {
+  S.stage = Math.max(1, Math.min(3, k));
+  for (const b of $$("#stages button")) b.setAttribute("aria-current", String(Number(b.dataset.stage) === S.stage));
+  if (S.stages) {
+    $("#caption").textContent = $("#present-caption").textContent = caption(S.stages, S.stage);
+    const st = S.stages;
+    $("#teach-h").dataset.step = `step ${st.row} → ${st.row + 1}, t = ${st.time.toFixed(3)} s`;
+  }
+  if (S.mode === "teach" || boxes()["chart-a"] === "hist") for (const [div, name] of Object.entries(boxes())) if (name === "hist") drawHist(div);
+  if (tell) send({ type: "stage", stage: S.stage });
+}
+export function onStages(m) {
+  if (m.gen !== S.gen && m.gen !== undefined && m.gen < S.gen) return;
+  S.stages = m.stages;
+  if (!m.stages) return;
+  showStage(S.wantStage || 1, true);
+  S.wantStage = null;
+}
+export function teachNext() {
+  if (!S.stages) return;
+  if (S.stage < 3) showStage(S.stage + 1, true);
+  else if (S.row < S.run.steps) { S.wantStage = 1; send({ type: "step", n: 1 }); }
+}
+export function teachBack() {
+  if (!S.stages) return;
+  if (S.stage > 1) showStage(S.stage - 1, true);
+  else if (S.row > 1) { S.wantStage = 3; send({ type: "seek", row: S.row - 1 }); }
+}
+export let teachTimer = null;
+export function teachPlay(on) {
+  clearInterval(teachTimer); teachTimer = null;
+  if (on) teachTimer = setInterval(() => { if (S.row >= S.run.steps && S.stage === 3) teachPlay(false); else teachNext(); }, 1400);
+  $("#t-play").textContent = on ? "Pause" : "Play";
+}
+export function setTeachPair() {
+  const sel = $("#teach-pair");
+  if (!S.run) return;
+  const names = S.run.pairs.map((p) => p.name);
+  if (sel.options.length !== names.length || [...sel.options].some((o, i) => o.value !== names[i])) {
+    sel.innerHTML = "";
+    for (const p of S.run.pairs) { const o = document.createElement("option"); o.value = p.name; o.textContent = p.label; sel.appendChild(o); }
+  }
+  const want = S.run.teach || (names.includes(S.teachPair) ? S.teachPair : (names.find((n) => n.startsWith("nipf")) || names[0]));
+  sel.value = want;
+  if (teaching() && S.run.teach !== want && !S.follower) { S.teachPair = want; send({ type: "teach", pair: want }); }
+}
+// "How it works" is on: its own mode, or its chart chosen in the presentation mode.
+export function teaching() { return S.mode === "teach" || (S.mode === "present" && S.presentChart === "hist"); }
+export function seekContact() {
+  if (!S.run) return;
+  send({ type: "seek", to: "contact" });
+  S.wantStage = 1;
+}
+
+// ------------------------------------------------------------------ metrics table
+export const TABLE = [
+  ["detection_delay", "detection delay", 1e3, "ms", "Time from the true contact to confidence ≥ the detection threshold"],
+  ["false_alarm", "false alarms", 100, "%", "Share of trials whose confidence reached the threshold before the true contact"],
+  ["rmse_pos_pre", "RMSE before contact", 1e3, "mm", "RMS position error before the true contact"],
+  ["post_confidence", "confidence in contact", 1, "", "Mean confidence while truly in contact (1 is ideal)"],
+  ["off_confidence", "confidence off contact", 1, "", "Mean confidence while truly not in contact (0 is ideal)"],
+  ["drops", "drops", 1, "", "Times the confidence fell below the threshold after detecting"],
+];
+// With the wall estimated, the map's metrics (of the wall's posterior at the current step).
+export const MAP_TABLE = [
+  ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
+  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+  ["wall_cover90", "90 % holds truth", 100, "% trials", "Share of trials whose 90 % interval holds the true wall"],
+  ["wall_converge_time", "converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width (Map converged width) and holds the true wall"],
+];
+export const CONTACT_ONLY = ["detection_delay", "false_alarm", "post_confidence", "off_confidence", "drops"];
+export const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
+  ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
+  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
+];
+export function cell(s, scale, trials) {
+  if (!s || s.mean === null || s.mean === undefined) return "–";
+  const f = (v) => { const x = v * scale; return Math.abs(x) >= 100 ? x.toFixed(0) : Math.abs(x) >= 10 ? x.toFixed(1) : x.toFixed(2); };
+  return trials > 1 && s.n > 1 ? `${f(s.mean)} <small>(${f(s.p10)}–${f(s.p90)})</small>` : f(s.mean);
+}
+export function drawMetrics() {
+  const m = S.metrics, t = $("#metrics");
+  if (!m || !S.run) { t.innerHTML = ""; return; }
+  let cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
+  if (!m.has_contact) cols = cols.filter((c) => !CONTACT_ONLY.includes(c[0])); // a log without contact flags
+  const mapped = S.run.wall === "estimated";
+  $("#metrics-view").hidden = !mapped;
+  for (const b of $$("#metrics-view button")) b.classList.toggle("active", b.dataset.view === (mapped ? S.metricsView : "contact"));
+  if (mapped && S.metricsView === "map") cols = [...(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG), ...(m.has_truth ? [] : cols.filter((c) => c[0] === "rmse_obs"))];
+  const first = cols.findIndex((c) => c[0].startsWith("wall_"));
+  const cls = (c) => (c[0].startsWith("wall_") ? (cols[first] === c ? ' class="map first"' : ' class="map"') : "");
+  let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col"${cls(c)} title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
+  for (const p of S.run.pairs) {
+    const r = m.table[p.name] || {};
+    h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${cell(r[c[0]], c[2], m.trials)}</td>`).join("")}</tr>`;
+  }
+  if (m.table.kalman && !(mapped && S.metricsView === "map")) { // the Kalman filter maps nothing
+    const r = m.table.kalman;
+    h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${r[c[0]] ? cell(r[c[0]], c[2], m.trials) : "–"}</td>`).join("")}</tr>`;
+  }
+  t.innerHTML = h + "</tbody>";
+  $("#metrics-note").textContent = `(steps 1–${m.row}${m.trials > 1 ? `, mean and 10–90 % over ${m.trials} trials` : ""}${m.onset_time === null ? "; no contact yet" : ""})`;
+}
+
+
+export function watchSizes() {
+  // Plotly's "responsive" follows the window only; panels also change size with the text
+  // size, the mode and the legend's height, so each chart follows its own box.
+  const ro = new ResizeObserver((entries) => {
+    for (const e of entries) {
+      const el = e.target;
+      if (!el.offsetParent) continue;
+      if (!drawable(el)) { if (el.data) { Plotly.purge(el); delete built[el.id]; } continue; } // redrawn when it grows
+      if (el.data) Plotly.Plots.resize(el);
+      else { const name = boxes()[el.id]; if (name && S.run && S.data) buildChart(el.id, name); } // it was too small to draw
+    }
+  });
+  for (const id of ["chart-a", "chart-track", "chart-more", "chart-hist"]) ro.observe(document.getElementById(id));
+}
