@@ -125,48 +125,55 @@ def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.Mo
 
 # --------------------------------------------------------------------------- the benchmark
 # The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
-# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for the null distribution (so a
-# correct implementation is refused with probability 1/20 for a random draw; the seeds are
-# fixed, so the outcome is deterministic).
+# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for each null distribution (so a
+# correct implementation is refused by one of the three statistical tests with probability at
+# most 3/20 for a random draw; the seeds are fixed, so the outcome is deterministic).
 AGREE = {"steps": 300, "seeds": 6, "pool": 32, "null_reps": 19}
 
 
 @pytest.fixture(scope="module")
 def reference():  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    from csfilter.bench import agreement, peers
 
-    return P.Reference.build(P.make_problem(steps=AGREE["steps"], particles=150), **AGREE)
+    return agreement.Reference.build(peers.make_problem(steps=AGREE["steps"], particles=150), **AGREE)
 
 
 def _impl(name: str):  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    from csfilter.bench import peers
 
-    return next(i for i in P.IMPLEMENTATIONS if i.name == name)
+    return next(i for i in peers.IMPLEMENTATIONS if i.name == name)
 
 
 @pytest.mark.parametrize("name", ["csfilter, 1 call/step", "numpy reference", "FilterPy + numpy", "pfilter",
                                   "particles", "Stone Soup"])
 def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None:  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    """Every test passes, and the resampler of every run was given exactly N particles."""
+    from csfilter.bench import peers
 
     impl = _impl(name)
-    why = P.available(impl)
+    why = peers.available(impl)
     if why is not None:
         pytest.skip(why)
     a = reference.check(impl)
     assert a.ok, a.describe()
+    assert set(a.checks) == {"physics", "variance", "resamplings", "particles seen"}
+    assert a.sizes_seen == (150,) and a.resamplings is not None and a.resamplings > 0
 
 
-def _broken(**changes: float):  # type: ignore[no-untyped-def]
+def _broken(particles_divisor: int = 1, **changes: float):  # type: ignore[no-untyped-def]
+    """The numpy reference with its parameters changed (or 1/divisor of the particles)."""
     import dataclasses
 
-    from csfilter import _bench_peers as P
+    from csfilter.bench import peers
 
-    class Broken(P.NumpyReference):
-        name = "numpy reference with " + ", ".join(f"{k}={v}" for k, v in changes.items())
+    what = [f"{k}={v}" for k, v in changes.items()] + ([f"N/{particles_divisor}"] if particles_divisor > 1 else [])
 
-        def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
-            super().__init__(problem, seed, trials=trials)
+    class Broken(peers.NumpyReference):
+        name = "numpy reference with " + ", ".join(what)
+
+        def __init__(self, problem: peers.Problem, seed: int, *, trials: int = 1):
+            n = problem.params.particles // particles_divisor
+            super().__init__(problem.with_particles(n), seed, trials=trials)
             self.p = dataclasses.replace(self.p, **changes)
 
     return Broken
@@ -178,6 +185,46 @@ def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str
     """A filter that is slightly wrong (5 % mass, 20 % input noise, 0.2 mm wall) gets no time."""
     a = reference.check(_broken(**changes))
     assert not a.ok, a.describe()
+
+
+def test_the_agreement_check_refuses_a_cheaper_filter(reference) -> None:  # type: ignore[no-untyped-def]
+    """Cheaper filters whose traces look plausible are refused, each by the test made for it:
+    10× fewer particles (the resampler is given 15, and the estimates vary ~10× more from seed to
+    seed), no resampling (none counted), a 20 % wider likelihood (weights degenerate more slowly:
+    fewer resamplings). The statistic's standard error is csfilter's, so a noisier filter does not
+    widen its own tolerance."""
+    from csfilter.bench import peers
+
+    p = reference.problem.params
+    honest = reference.check(peers.NumpyReference)
+    assert honest.ok, honest.describe()
+
+    few = reference.check(_broken(particles_divisor=10))
+    assert not few.ok and not few.checks["particles seen"] and not few.checks["variance"], few.describe()
+    assert few.sizes_seen == (15,)
+
+    none = reference.check(_broken(ess_threshold=0.0))
+    assert not none.ok and not none.checks["resamplings"], none.describe()
+    assert none.resamplings == 0.0 and none.sizes_seen == ()
+
+    wide = reference.check(_broken(obs_noise=1.2 * p.obs_noise))
+    assert not wide.ok and not wide.checks["resamplings"], wide.describe()
+    assert wide.resamplings is not None and wide.resamplings < honest.resamplings  # type: ignore[operator]
+
+
+def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
+    """The tally wraps the library's resampler: FilterPy's events are the calls of its own
+    ``systematic_resample``, and a run's events match the steps where ESS < N/2 in its weights."""
+    from csfilter.bench import peers
+
+    impl = _impl("FilterPy + numpy")
+    if peers.available(impl) is not None:
+        pytest.skip("FilterPy not installed")
+    obj = impl(peers.make_problem(steps=200, particles=150), 0)
+    obj.run(200)
+    assert obj.events and all(n == 150 for _, n in obj.events)
+    steps = [k for k, _ in obj.events]
+    assert steps == sorted(set(steps)) and steps[0] < 20  # at most once a step; early, when the prior is wide
 
 
 def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
@@ -194,26 +241,63 @@ def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
     assert 8.0 <= big / short <= 12.0
 
 
-def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
-    """A tiny plan through every stage: the table, targets and the JSON file."""
+_TINY = {"steps": {150: 100, 2000: 20}, "repeats": {150: 2, 2000: 1}, "budget_s": 0.5, "max_run_s": 2.0,
+         "agree_steps": 100, "agree_seeds": 4, "agree_pool": 16, "agree_null": 9, "batch_trials": 4,
+         "batch_particles": 200, "batch_steps": 20, "batch_repeats": 1, "recompute_steps": 100,
+         "recompute_repeats": 2, "memory_particles": 20_000, "memory_steps": 5, "map_sizes": (150,),
+         "map_seconds": 0.01, "copy_mb": 8, "linearity": False, "approximate": True}
+
+
+def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme(  # type: ignore[no-untyped-def]
+        tmp_path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """A tiny plan through every stage of ``csfilter bench --quick``: the header (date, machine,
+    affinity, load) first, every target line marked approximate with its figure and its distance
+    to the compute floor, the JSON file, and the README section replaced between its markers."""
     import json
 
     from csfilter import bench
+    from csfilter.bench import report as R
     from csfilter.cli import main
 
-    tiny = bench.Plan((150,), 100, 4, 16, 9, 2, 0.01, 2.0, 4, 200, 20, 100, 2, 20_000, 5, 8)
-    monkeypatch.setattr(bench, "QUICK", tiny)
-    monkeypatch.setattr(bench, "_LINEARITY", False)
+    monkeypatch.setattr(bench, "QUICK", bench.Plan(**_TINY))  # type: ignore[arg-type]
+    monkeypatch.setattr(R, "TARGET_SPEEDUP", {150: 20.0, 2000: 4.0})
     out = tmp_path / "bench.json"
-    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{R.README_BEGIN}\nold figures\n{R.README_END}\nafter\n")
+    assert main(["bench", "--quick", "--json", str(out), "--write-readme", str(readme)]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    head = "\n".join(lines[:5])
+    assert "csfilter bench --quick (APPROXIMATE" in head and "UTC" in head and "affinity [" in head
+    assert "load average" in head
     doc = json.loads(out.read_text())
     names = {r["implementation"] for r in doc["timings"]}
     assert {"csfilter", "numpy reference"} <= names
-    assert all(r["us_per_step"] > 0 for r in doc["timings"])
-    assert doc["recompute"]["ms_median"] > 0 and doc["memory"]["ratio"] > 1
-    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory", "wall"}
-    assert [r["particles"] for r in doc["map_cost"]] == [150]
-    row = doc["map_cost"][0]
-    assert row["repeats"] >= 9 and row["ratio_p25_p75"][0] <= row["ratio"] <= row["ratio_p25_p75"][1]
-    assert row["estimated_us_per_step"] > 0 and row["known_us_per_step"] > 0
-    assert doc["map_recompute"]["ms_median"] > 0
+    assert all(r["steps"] == {"150": 100, "2000": 20}[str(r["particles"])] for r in doc["timings"])
+    assert all(r["us_per_step"] > 0 and r["repeats"] >= 1 for r in doc["timings"])
+    keys = [t["key"] for t in doc["targets"]]
+    assert keys[:6] == ["speedup_150", "speedup_2000", "batch", "recompute", "memory", "map_150"]
+    for tg in doc["targets"]:
+        assert tg["approximate"] is True and tg["met"] in (True, False)
+        line = next(x for x in lines if tg["target"] in x and x.lstrip().startswith("["))
+        assert ("[met" in line) == tg["met"] and "(approximate)" in line and tg["figure"] in line
+        if tg["met"] is False:
+            assert tg["limit"] and f"limited by {tg['limit']}" in text
+    assert any("the 1-core floor" in t["floor"] for t in doc["targets"])
+    assert "Compute floor (measured): a normal draw" in text
+    assert doc["memory"]["ratio"] >= doc["memory"]["tracemalloc_ratio"] > 1
+    md = readme.read_text()
+    assert md.startswith("# x\n\nbefore\n") and md.endswith(f"{R.README_END}\nafter\n") and "old figures" not in md
+    section = md.split(R.README_BEGIN)[1].split(R.README_END)[0]
+    assert "Approximate" in section and doc["machine"]["date"] in section
+    assert all(t["target"] in section for t in doc["targets"])
+
+
+def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A README without the markers is refused at once (exit 2), not after the run."""
+    from csfilter.cli import main
+
+    readme = tmp_path / "README.md"
+    readme.write_text("# no markers\n")
+    assert main(["bench", "--quick", "--write-readme", str(readme)]) == 2
+    assert readme.read_text() == "# no markers\n"

@@ -1,0 +1,476 @@
+"""What the bench measures, each stage writing its figures into a :class:`Report`.
+
+Every implementation times the same thing: one full run (the prior draw, then every step of
+the plan at that size) per repeat, the implementations interleaved within each round so that
+they see the same load of a shared machine. The median over repeats is reported. A short probe
+(a few steps, after a warm-up that compiles and fills caches) only decides whether a run fits
+the plan's time limit and how many repeats it gets; it is never a reported figure.
+"""
+
+from __future__ import annotations
+
+import datetime
+import functools
+import gc
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__, _kernels
+from ..filters import ParticleFilter
+from ..params import RunConfig
+from ..runner import Session
+from . import peers as P
+from .agreement import Reference
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Sizes of one bench run. ``steps`` maps each timed size to the steps of its full run."""
+
+    steps: dict[int, int]
+    repeats: dict[int, int]  # repeats at each size (fewer for a run that would exceed budget_s)
+    budget_s: float  # time a size may take per implementation, beyond its first run
+    max_run_s: float  # an implementation whose one run would take longer is not timed at that size
+    agree_steps: int
+    agree_seeds: int
+    agree_pool: int
+    agree_null: int
+    batch_trials: int
+    batch_particles: int
+    batch_steps: int
+    batch_repeats: int
+    recompute_steps: int
+    recompute_repeats: int
+    memory_particles: int
+    memory_steps: int
+    map_sizes: tuple[int, ...]
+    map_seconds: float  # time of one repeat of the map comparison
+    copy_mb: int
+    linearity: bool
+    approximate: bool  # figures from shortened runs (``--quick``): printed as approximate
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        return tuple(self.steps)
+
+
+FULL = Plan(steps={150: 1000, 10_000: 1000, 1_000_000: 1000}, repeats={150: 21, 10_000: 7, 1_000_000: 3},
+            budget_s=240.0, max_run_s=300.0, agree_steps=1000, agree_seeds=8, agree_pool=64, agree_null=99,
+            batch_trials=100, batch_particles=1000, batch_steps=1000, batch_repeats=5, recompute_steps=1000,
+            recompute_repeats=15, memory_particles=1_000_000, memory_steps=50, map_sizes=(150, 10_000, 1_000_000),
+            map_seconds=0.4, copy_mb=512, linearity=True, approximate=False)
+QUICK = Plan(steps={150: 1000, 10_000: 300, 1_000_000: 4}, repeats={150: 5, 10_000: 2, 1_000_000: 1},
+             budget_s=2.0, max_run_s=3.0, agree_steps=300, agree_seeds=6, agree_pool=32, agree_null=19,
+             batch_trials=100, batch_particles=1000, batch_steps=50, batch_repeats=2, recompute_steps=1000,
+             recompute_repeats=3, memory_particles=1_000_000, memory_steps=4, map_sizes=(150,), map_seconds=0.02,
+             copy_mb=64, linearity=False, approximate=True)
+
+
+@dataclass
+class Report:
+    """Everything measured, JSON-able."""
+
+    machine: dict[str, Any] = field(default_factory=dict)
+    agreement: list[dict[str, Any]] = field(default_factory=list)
+    timings: list[dict[str, Any]] = field(default_factory=list)
+    batch: list[dict[str, Any]] = field(default_factory=list)
+    recompute: dict[str, Any] = field(default_factory=dict)
+    memory: dict[str, Any] = field(default_factory=dict)
+    bound: dict[str, Any] = field(default_factory=dict)
+    linearity: dict[str, Any] = field(default_factory=dict)
+    targets: list[dict[str, Any]] = field(default_factory=list)
+    skipped: list[dict[str, str]] = field(default_factory=list)
+    map_cost: list[dict[str, Any]] = field(default_factory=list)
+    map_recompute: dict[str, Any] = field(default_factory=dict)
+    plan: dict[str, Any] = field(default_factory=dict)
+
+
+def say(text: str = "") -> None:
+    print(text, flush=True)
+
+
+# --------------------------------------------------------------------------- machine
+def loadavg() -> list[float]:
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:
+        return []
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _affinity() -> list[int]:
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
+def machine() -> dict[str, Any]:
+    """Date, CPU model, cores and affinity, load, library versions, the peers found."""
+    import numba
+
+    info: dict[str, Any] = {
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "threads": _kernels.threads(),
+        "cpu_count": os.cpu_count(),
+        "affinity": _affinity(),
+        "cpu_model": _cpu_model(),
+        "loadavg_start": loadavg(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": numba.__version__,
+        "csfilter": __version__,
+        "peers": {},
+        "peers_missing": {},
+    }
+    for impl in P.PEERS:
+        why = P.available(impl)
+        if why is None:
+            mod = sys.modules.get(impl.library)
+            info["peers"][impl.name] = str(getattr(mod, "__version__", "installed"))
+        else:
+            info["peers_missing"][impl.name] = why
+    return info
+
+
+def time_once(fn: Callable[[], object]) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------- full runs
+def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Problem, report: Report) -> None:
+    """Seconds per full run of every agreeing implementation at each size (median of its
+    repeats), interleaved round by round."""
+    for n, steps in plan.steps.items():
+        pr = problem.with_particles(n)
+        # a probe of a few steps (the first steps, which resample most, so it overestimates)
+        probe = min(steps, max(1, min(10, 2_000_000 // n)))
+        impls: list[tuple[type[P.Implementation], P.Implementation, int]] = []
+        times: dict[str, list[float]] = {}
+        for cls in agreed:
+            obj = cls(pr, 0)
+            obj.run(1)  # warm-up: compiles, fills caches
+            t_probe = time_once(functools.partial(obj.run, probe))
+            estimate = t_probe / probe * steps
+            if estimate > plan.max_run_s:
+                report.skipped.append({"implementation": cls.name, "particles": str(n),
+                                       "why": f"one run of {steps} steps ≈ {estimate:,.0f} s (from {probe} steps) "
+                                              f"> the limit {plan.max_run_s:g} s (--max-run)"})
+                continue
+            reps = int(max(1, min(plan.repeats[n], 1 + plan.budget_s // max(estimate, 1e-9))))
+            impls.append((cls, obj, reps))
+            times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
+        for _ in range(max((reps for _, _, reps in impls), default=0)):
+            for cls, obj, reps in impls:
+                if len(times[cls.name]) < reps:
+                    times[cls.name].append(time_once(functools.partial(obj.run, steps)))
+        for cls, _, _ in impls:
+            t = times[cls.name]
+            med = float(np.median(t))
+            report.timings.append({
+                "implementation": cls.name, "particles": n, "steps": steps, "repeats": len(t),
+                "run_s": med, "run_s_min": min(t), "us_per_step": med / steps * 1e6,
+                "ns_per_particle_step": med / (steps * n) * 1e9, "particle_steps_per_s": n * steps / med,
+            })
+    cs = {row["particles"]: row["run_s"] for row in report.timings if row["implementation"] == P.Csfilter.name}
+    for row in report.timings:
+        if row["particles"] in cs:
+            row["csfilter_speedup"] = row["run_s"] / cs[row["particles"]]
+
+
+# --------------------------------------------------------------------------- agreement
+def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type[P.Implementation]]:
+    """Run the agreement check; return the implementations that may be timed."""
+    pr = problem.with_particles(150)
+    t0 = time.perf_counter()
+    ref = Reference.build(pr, steps=plan.agree_steps, seeds=plan.agree_seeds, pool=plan.agree_pool,
+                          null_reps=plan.agree_null)
+    say(f"Agreement at 150 particles, {plan.agree_steps} steps: each implementation over {plan.agree_seeds} "
+        f"seeds vs a pool of {plan.agree_pool} csfilter runs; physics, variance ratio, resamplings per run and the "
+        f"particles its resampler is given, each against {plan.agree_null} csfilter pseudo-peers "
+        f"(reference built in {time.perf_counter() - t0:.1f} s)")
+    agreed: list[type[P.Implementation]] = [P.Csfilter]
+    for impl in P.IMPLEMENTATIONS:
+        if impl is P.Csfilter:
+            continue
+        why = P.available(impl)
+        if why is not None:
+            report.skipped.append({"implementation": impl.name, "particles": "all", "why": why})
+            continue
+        try:
+            a = ref.check(impl)
+        except Exception as e:  # a peer that cannot express or run the filter is reported, not faked
+            report.skipped.append({"implementation": impl.name, "particles": "all", "why": f"{type(e).__name__}: {e}"})
+            say(f"  {impl.name}: failed to run ({type(e).__name__}: {e})")
+            continue
+        report.agreement.append({"implementation": impl.name, "agrees": a.ok, "checks": a.checks, "D": a.statistic,
+                                 "D_per_quantity": a.per_quantity, "null_max": a.limit,
+                                 "variance_log_ratio": a.variance, "variance_ratio": a.variance_per_quantity,
+                                 "variance_null_max": max(a.variance_null),
+                                 "resamplings_per_run": a.resamplings, "resamplings_pool": a.resamplings_pool,
+                                 "resampling_distance": a.count, "resampling_null_max": max(a.count_null),
+                                 "resampler_sizes": list(a.sizes_seen or ()),
+                                 "zero_spread_mismatches": a.exact_mismatch, "seeds": a.seeds, "steps": a.steps})
+        say("  " + a.describe())
+        if a.ok:
+            agreed.append(impl)
+        else:
+            report.skipped.append({"implementation": impl.name, "particles": "all",
+                                   "why": "disagrees with csfilter: no time reported"})
+    return agreed
+
+
+# --------------------------------------------------------------------------- batch, recompute
+def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
+    """Full runs of a batch of independent trials, csfilter and the numpy reference interleaved."""
+    pr = problem.with_particles(plan.batch_particles)
+    t, steps = plan.batch_trials, plan.batch_steps
+    cs = P.Csfilter(pr, 0, trials=t)
+    ref = P.NumpyReference(pr, 0, trials=t)
+    runners: list[tuple[str, Callable[[int], object]]] = [(P.Csfilter.name, cs.run_all), (ref.name, ref.run)]
+    for _, fn in runners:
+        fn(min(steps, 3))
+    reps: dict[str, list[float]] = {name: [] for name, _ in runners}
+    for _ in range(plan.batch_repeats):
+        for name, fn in runners:
+            reps[name].append(time_once(functools.partial(fn, steps)))
+    for name, _ in runners:
+        med = float(np.median(reps[name]))
+        report.batch.append({"implementation": name, "trials": t, "particles": plan.batch_particles, "steps": steps,
+                             "seconds": med, "repeats": plan.batch_repeats, "threads": _kernels.threads(),
+                             "particle_steps_per_s": t * plan.batch_particles * steps / med})
+
+
+def recompute_config(steps: int, **extra: Any) -> RunConfig:
+    """The dashboard's default config: every filter × model, its particles, Kalman, summary traces."""
+    return RunConfig.from_dict({**extra, "params": {"steps": steps}})
+
+
+def measure_recompute(plan: Plan, report: Report) -> None:
+    cfg = recompute_config(plan.recompute_steps)
+    Session(cfg).run()  # warm-up
+    reps = [time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
+    report.recompute = {"what": f"Session.run, default config: {len(cfg.pairs)} filter×model pairs, "
+                                f"{cfg.params.particles} particles, {plan.recompute_steps} steps, Kalman, "
+                                f"traces={cfg.traces}",
+                        "pairs": len(cfg.pairs), "particles": cfg.params.particles, "steps": plan.recompute_steps,
+                        "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3, "repeats": len(reps)}
+
+
+# --------------------------------------------------------------------------- the map
+class CsfilterMap(P.Csfilter):
+    """The benchmark's filter with the wall estimated (default prior and method)."""
+
+    name = "csfilter, wall estimated"
+
+    def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
+        super().__init__(problem, seed, trials=trials)
+        self.pf = ParticleFilter("nipf", "rigid", self.p, seed=seed, trial_ids=trials, estimate_map=True)
+
+
+def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
+    """µs/step with the wall estimated against known, and the full recompute with the wall estimated.
+
+    The cost ratio is the median over at least 9 repeats of the ratio of the two runs timed back
+    to back (in alternating order), so that the load of a shared machine, which drifts between
+    repeats, cancels in each ratio; both run the same steps, long enough to time (a probe of 50
+    steps, or all if fewer, sizes them to about ``map_seconds``)."""
+    for n in plan.map_sizes:
+        pr = problem.with_particles(n)
+        impls: list[P.Implementation] = [P.Csfilter(pr, 0), CsfilterMap(pr, 0)]
+        probe = min(50, pr.steps)
+        for obj in impls:
+            obj.run(probe)  # warm-up (compiles, fills caches)
+        per_step = max(time_once(functools.partial(obj.run, probe)) / probe for obj in impls)
+        steps = int(min(pr.steps, max(probe, math.ceil(plan.map_seconds / max(per_step, 1e-9)))))
+        loops = int(max(1, min(200, math.ceil(plan.map_seconds / max(per_step * steps, 1e-9)))))
+
+        def repeat(o: P.Implementation, steps: int = steps, loops: int = loops) -> float:
+            t_steps = time_once(lambda: [o.run(steps) for _ in range(loops)])
+            t_init = time_once(lambda: [o.run(0) for _ in range(loops)])
+            return max(t_steps - t_init, 1e-9) / (steps * loops)
+
+        known: list[float] = []
+        mapped: list[float] = []
+        for k in range(9):
+            if k % 2:
+                mapped.append(repeat(impls[1]))
+                known.append(repeat(impls[0]))
+            else:
+                known.append(repeat(impls[0]))
+                mapped.append(repeat(impls[1]))
+        ratios = [b / a for a, b in zip(known, mapped, strict=True)]
+        report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": len(ratios),
+                                "known_us_per_step": float(np.median(known)) * 1e6,
+                                "estimated_us_per_step": float(np.median(mapped)) * 1e6,
+                                "ratio": float(np.median(ratios)),
+                                "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])]})
+    cfg = recompute_config(plan.recompute_steps, wall="estimated")
+    Session(cfg).run()  # warm-up
+    reps = [time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
+    report.map_recompute = {"what": f"Session.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
+                                    f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
+                            "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3,
+                            "repeats": len(reps)}
+
+
+# --------------------------------------------------------------------------- memory
+_RSS_SCRIPT = """
+import sys
+from pathlib import Path
+from csfilter.params import RunConfig
+from csfilter.runner import Session
+def status(key):
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) * 1024
+def cfg(n, steps):
+    return RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": "none",
+                                "params": {"particles": n, "steps": steps}})
+Session(cfg(1000, 5)).run()  # imports and compiled kernels are not the run's memory
+before = status("VmRSS")
+Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current RSS
+Session(cfg(int(sys.argv[1]), int(sys.argv[2]))).run()
+print(status("VmHWM") - before)
+"""
+
+
+def rss_growth(particles: int, steps: int) -> dict[str, int]:
+    """Growth of the resident set (peak minus before) of a fresh process running the session."""
+    try:
+        done = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(particles), str(steps)], capture_output=True,
+                              text=True, timeout=600, check=True)
+        return {"rss_growth_bytes": int(done.stdout.strip().splitlines()[-1])}
+    except (OSError, ValueError, IndexError, subprocess.SubprocessError):
+        return {}
+
+
+def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "none") -> tuple[int, int]:
+    """(tracemalloc peak bytes of a NIPF/rigid ``Session.run``, bytes of its particle arrays).
+
+    tracemalloc sees numpy's allocations and those of the compiled kernels (numba's runtime
+    allocates through Python's allocator)."""
+    cfg = RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": traces,
+                               "trials": trials, "params": {"particles": particles, "steps": steps}})
+    gc.collect()
+    tracemalloc.start()
+    try:
+        session = Session(cfg)
+        session.run()
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    pf = next(iter(session.filters.values()))
+    arrays = sum(a.nbytes for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact, pf.lineage))
+    return peak, arrays
+
+
+def measure_memory(plan: Plan, problem: P.Problem, report: Report) -> None:
+    """Peak memory of a run at ``memory_particles`` two ways, against its particle arrays: the
+    target's figure is the larger (tracemalloc misses memory outside Python's allocators; the
+    resident set also holds pages freed to the allocator but not to the system)."""
+    n, steps = plan.memory_particles, plan.memory_steps
+    session_peak(1000, 5)  # compile outside the measurement
+    peak, arrays = session_peak(n, steps)
+    rss = rss_growth(n, steps)
+    gc.collect()
+    tracemalloc.start()
+    try:
+        P.NumpyReference(problem.with_particles(n), 0).run(min(steps, 5))
+        ref_peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    worst = max(peak, rss.get("rss_growth_bytes", 0))
+    report.memory = {"particles": n, "steps": steps, "particle_array_bytes": arrays, "tracemalloc_peak_bytes": peak,
+                     "tracemalloc_ratio": peak / arrays, **rss, "peak_bytes": worst, "ratio": worst / arrays,
+                     "numpy_reference_peak_bytes": ref_peak,
+                     "arrays": "x, v, u, penetration_prev, log_weights (float64), contact (bool), lineage"}
+
+
+# --------------------------------------------------------------------------- bound
+def measure_bound(plan: Plan, report: Report) -> None:
+    """Memory bandwidth (copy), compute floor (normal draw + exp), bytes per particle-step."""
+    from numba import njit
+
+    n = plan.copy_mb * 2**20 // 8
+    a = np.ones(n)
+    b = np.empty(n)
+    np.copyto(b, a)
+    copy = min(time_once(lambda: np.copyto(b, a)) for _ in range(5))
+    bandwidth = 2 * a.nbytes / copy  # read + write
+
+    @njit(cache=False, nogil=True)
+    def normals(rng: Any, out: Any) -> None:
+        for i in range(out.shape[0]):
+            out[i] = rng.standard_normal()
+
+    @njit(cache=False, nogil=True, error_model="numpy")
+    def exps(x: Any, out: Any) -> None:
+        for i in range(x.shape[0]):
+            out[i] = math.exp(x[i])
+
+    m = 1 << 20
+    buf = np.empty(m)
+    rng = np.random.default_rng(0)
+    normals(rng, buf[:10])
+    t_norm = min(time_once(lambda: normals(rng, buf)) for _ in range(5)) / m
+    t_np_norm = min(time_once(lambda: rng.standard_normal(out=buf)) for _ in range(5)) / m
+    src = -np.abs(rng.standard_normal(m))
+    exps(src[:10], buf[:10])
+    t_exp = min(time_once(lambda: exps(src, buf)) for _ in range(5)) / m
+    # A NIPF rigid step must read and write x, v, log-weight (3 × 8 B each way) and write the
+    # contact flag (1 B): 49 B per particle-step at the very least.
+    min_bytes = 49
+    cores = len(_affinity())
+    floor = (t_norm + t_exp) * 1e9
+    report.bound = {"copy_bytes": 2 * plan.copy_mb * 2**20, "bandwidth_bytes_per_s": bandwidth,
+                    "min_bytes_per_particle_step": min_bytes,
+                    "bandwidth_bound_particle_steps_per_s": bandwidth / min_bytes,
+                    "normal_draw_ns_numba": t_norm * 1e9, "normal_draw_ns_numpy": t_np_norm * 1e9,
+                    "exp_ns": t_exp * 1e9, "compute_floor_ns_per_particle_step": floor, "cores": cores,
+                    "compute_floor_ns_all_cores": floor / cores}
+
+
+# --------------------------------------------------------------------------- linearity
+def measure_linearity(plan: Plan, problem: P.Problem, report: Report) -> None:
+    """Time per particle-step across particles, trials and steps; memory vs steps/particles/trials."""
+    def per_ps(n: int, trials: int, steps: int) -> float:
+        obj = P.Csfilter(problem.with_particles(n), 0, trials=trials)
+        obj.run_all(min(steps, 5))
+        t = min(time_once(lambda: obj.run_all(steps)) for _ in range(3))
+        return max(t, 1e-9) / (n * trials * steps) * 1e9
+
+    particles = [1000, 10_000, 100_000, 1_000_000]
+    rows = {"particles": [{"particles": n, "ns_per_particle_step": per_ps(n, 1, max(20, min(1000, 30_000_000 // n)))}
+                          for n in particles],
+            "trials": [{"trials": t, "ns_per_particle_step": per_ps(1000, t, 200)} for t in (10, 100)],
+            "steps": [{"steps": s, "ns_per_particle_step": per_ps(10_000, 1, s)} for s in (100, 1000)]}
+    mem_n = 20_000
+    mem = {
+        "steps": [{"steps": s, "peak_bytes": session_peak(mem_n, s)[0]} for s in (200, 2000)],
+        "particles": [{"particles": n, "peak_bytes": session_peak(n, 50)[0]} for n in (mem_n, 10 * mem_n)],
+        "trials": [{"trials": t, "peak_bytes": session_peak(2000, 50, t)[0]} for t in (10, 100)],
+    }
+    report.linearity = {"time": rows, "memory": mem,
+                        "memory_note": f"traces='none', NIPF/rigid; steps rows at {mem_n} particles"}
