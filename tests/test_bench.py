@@ -301,3 +301,26 @@ def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # typ
     readme.write_text("# no markers\n")
     assert main(["bench", "--quick", "--write-readme", str(readme)]) == 2
     assert readme.read_text() == "# no markers\n"
+
+
+def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_reference(  # type: ignore[no-untyped-def]
+        monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """No peer library importable: the first line says so, no peer is run, and the speed-up
+    targets name the numpy reference, measured in the same run."""
+    from csfilter import bench
+    from csfilter.bench import peers
+    from csfilter.bench import report as R
+
+    real = peers.available
+    monkeypatch.setattr(peers, "available",
+                        lambda impl: f"{impl.library} not importable (test)" if impl.library else real(impl))
+    monkeypatch.setattr(R, "TARGET_SPEEDUP", {150: 20.0, 2000: 4.0})
+    rep = bench.run_bench(plan=bench.Plan(**{**_TINY, "map_sizes": ()}))  # type: ignore[arg-type]
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("NO PEER LIBRARY INSTALLED: comparing against the numpy reference only")
+    assert {r["implementation"] for r in rep.timings} == {"csfilter", "csfilter, 1 call/step", "numpy reference"}
+    for n in (150, 2000):
+        tg = next(t for t in rep.targets if t["key"] == f"speedup_{n}")
+        ref = next(r for r in rep.timings if r["implementation"] == "numpy reference" and r["particles"] == n)
+        assert "numpy reference (no peer installed)" in tg["target"]
+        assert tg["value"] == pytest.approx(ref["csfilter_speedup"])
