@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime
 import functools
 import gc
+import importlib.metadata
 import math
 import os
 import platform
@@ -145,8 +146,10 @@ def machine() -> dict[str, Any]:
     for impl in P.PEERS:
         why = P.available(impl)
         if why is None:
-            mod = sys.modules.get(impl.library)
-            info["peers"][impl.name] = str(getattr(mod, "__version__", "installed"))
+            try:
+                info["peers"][impl.name] = importlib.metadata.version(impl.library)
+            except importlib.metadata.PackageNotFoundError:
+                info["peers"][impl.name] = str(getattr(sys.modules.get(impl.library), "__version__", "installed"))
         else:
             info["peers_missing"][impl.name] = why
     return info

@@ -14,7 +14,7 @@ a run that resamples less often or over fewer particles shows it, whatever its t
 (:mod:`csfilter.bench.agreement`).
 
 The model formulas are written out here again, independently of :mod:`csfilter.dynamics`, so the
-agreement check (:func:`agreement`) also checks the engine's physics.
+agreement check (:mod:`csfilter.bench.agreement`) also checks the engine's physics.
 
 Peers (the optional extra ``bench``): FilterPy (its ``systematic_resample`` plus numpy), pfilter
 (``ParticleFilter`` with a dynamics and a weight function), particles (a ``FeynmanKac`` model run

@@ -185,7 +185,10 @@ def limit(key: str, report: Report) -> str:
                     "one bare 150-particle run (per-pair set-up, the Kalman filter, summary traces)")
         return f"per-step fixed costs of 150-particle filters: {ns:.1f} ns/particle-step ({ns / floor1:.1f}× the floor)"
     if key == "memory":
-        return "scratch buffers beside the particle arrays (resampling copies, random-number blocks)"
+        mem = report.memory
+        extra = (mem["peak_bytes"] - mem["particle_array_bytes"]) / 1e6
+        return (f"{extra:.0f} MB allocated beside the {mem['particle_array_bytes'] / 1e6:.0f} MB of particle arrays "
+                "during the run (the compiled step's work arrays, e.g. for resampling, and its outputs)")
     return "see the figures above"
 
 
