@@ -166,6 +166,7 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
     """Seconds per full run of every agreeing implementation at each size (median of its
     repeats), interleaved round by round."""
     for n, steps in plan.steps.items():
+        t_size = time.perf_counter()
         pr = problem.with_particles(n)
         # a probe of a few steps (the first steps, which resample most, so it overestimates)
         probe = min(steps, max(1, min(10, 2_000_000 // n)))
@@ -188,6 +189,8 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
             for cls, obj, reps in impls:
                 if len(times[cls.name]) < reps:
                     times[cls.name].append(time_once(functools.partial(obj.run, steps)))
+        say(f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
+            f"{time.perf_counter() - t_size:.0f} s")
         for cls, _, _ in impls:
             t = times[cls.name]
             med = float(np.median(t))
