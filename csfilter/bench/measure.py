@@ -162,38 +162,55 @@ def time_once(fn: Callable[[], object]) -> float:
 
 
 # --------------------------------------------------------------------------- full runs
+PREDICT_FACTOR = 3.0
 def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Problem, report: Report) -> None:
     """Seconds per full run of every agreeing implementation at each size (median of its
-    repeats), interleaved round by round."""
+    repeats), interleaved round by round.
+
+    Whether a run fits ``max_run_s`` is predicted from the implementation's full runs at the
+    previous size: PREDICT_FACTOR × its time per particle-step there (the cost per particle-step
+    grows with N once the arrays leave the cache). At the first size, from a probe of a few
+    steps. A probe of the first steps alone overestimates a run several times over: they are
+    the steps that resample. The repeats are set from the first measured run."""
+    rate: dict[str, tuple[int, float]] = {}  # name → (size, s per particle-step of its full runs there)
     for n, steps in plan.steps.items():
         t_size = time.perf_counter()
         pr = problem.with_particles(n)
-        # a probe of a few steps (the first steps, which resample most, so it overestimates)
-        probe = min(steps, max(1, min(10, 2_000_000 // n)))
-        impls: list[tuple[type[P.Implementation], P.Implementation, int]] = []
+        impls: list[tuple[type[P.Implementation], P.Implementation]] = []
         times: dict[str, list[float]] = {}
         for cls in agreed:
             obj = cls(pr, 0)
             obj.run(1)  # warm-up: compiles, fills caches
-            t_probe = time_once(functools.partial(obj.run, probe))
-            estimate = t_probe / probe * steps
+            if cls.name in rate:
+                n0, per_ps = rate[cls.name]
+                estimate = PREDICT_FACTOR * per_ps * n * steps
+                how = f"{PREDICT_FACTOR:g}× its time per particle-step in full runs at {n0:,} particles"
+                times[cls.name] = []
+            else:
+                probe = min(steps, 10)
+                t_probe = time_once(functools.partial(obj.run, probe))
+                estimate = t_probe / probe * steps
+                how = f"from its first {probe} steps"
+                times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
             if estimate > plan.max_run_s:
                 report.skipped.append({"implementation": cls.name, "particles": str(n),
-                                       "why": f"one run of {steps} steps ≈ {estimate:,.0f} s (from {probe} steps) "
+                                       "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
                                               f"> the limit {plan.max_run_s:g} s (--max-run)"})
                 continue
-            reps = int(max(1, min(plan.repeats[n], 1 + plan.budget_s // max(estimate, 1e-9))))
-            impls.append((cls, obj, reps))
-            times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
-        for _ in range(max((reps for _, _, reps in impls), default=0)):
-            for cls, obj, reps in impls:
-                if len(times[cls.name]) < reps:
+            impls.append((cls, obj))
+        reps = {cls.name: plan.repeats[n] for cls, _ in impls}
+        for r in range(plan.repeats[n]):
+            for cls, obj in impls:
+                if len(times[cls.name]) < reps[cls.name]:
                     times[cls.name].append(time_once(functools.partial(obj.run, steps)))
+                if r == 0:  # as many repeats as fit the budget, from the first measured run
+                    reps[cls.name] = int(max(1, min(plan.repeats[n], 1 + plan.budget_s // times[cls.name][0])))
         say(f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
             f"{time.perf_counter() - t_size:.0f} s")
-        for cls, _, _ in impls:
+        for cls, _ in impls:
             t = times[cls.name]
             med = float(np.median(t))
+            rate[cls.name] = (n, med / (n * steps))
             report.timings.append({
                 "implementation": cls.name, "particles": n, "steps": steps, "repeats": len(t),
                 "run_s": med, "run_s_min": min(t), "us_per_step": med / steps * 1e6,
