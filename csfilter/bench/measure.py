@@ -167,11 +167,12 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
     """Seconds per full run of every agreeing implementation at each size (median of its
     repeats), interleaved round by round.
 
-    Whether a run fits ``max_run_s`` is predicted from the implementation's full runs at the
-    previous size: PREDICT_FACTOR × its time per particle-step there (the cost per particle-step
-    grows with N once the arrays leave the cache). At the first size, from a probe of a few
-    steps. A probe of the first steps alone overestimates a run several times over: they are
-    the steps that resample. The repeats are set from the first measured run."""
+    Whether a run fits ``max_run_s`` is predicted two ways, both of which overestimate, and the
+    smaller prediction is used: from a probe of the first few steps (the steps that resample
+    most: it overestimated FilterPy's run at 1e6 sixfold), and from the implementation's full
+    runs at the previous size, PREDICT_FACTOR × its time per particle-step there (the cost per
+    particle-step grows with N once the arrays leave the cache, but a per-step fixed cost makes
+    a small size's rate too high). The repeats are set from the first measured run."""
     rate: dict[str, tuple[int, float]] = {}  # name → (size, s per particle-step of its full runs there)
     for n, steps in plan.steps.items():
         t_size = time.perf_counter()
@@ -181,17 +182,16 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
         for cls in agreed:
             obj = cls(pr, 0)
             obj.run(1)  # warm-up: compiles, fills caches
+            probe = min(steps, max(2, min(10, 5_000_000 // n)))
+            t_probe = time_once(functools.partial(obj.run, probe))
+            estimate = t_probe / probe * steps
+            how = f"from its first {probe} steps"
             if cls.name in rate:
                 n0, per_ps = rate[cls.name]
-                estimate = PREDICT_FACTOR * per_ps * n * steps
-                how = f"{PREDICT_FACTOR:g}× its time per particle-step in full runs at {n0:,} particles"
-                times[cls.name] = []
-            else:
-                probe = min(steps, 10)
-                t_probe = time_once(functools.partial(obj.run, probe))
-                estimate = t_probe / probe * steps
-                how = f"from its first {probe} steps"
-                times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
+                if PREDICT_FACTOR * per_ps * n * steps < estimate:
+                    estimate = PREDICT_FACTOR * per_ps * n * steps
+                    how = f"{PREDICT_FACTOR:g}× its time per particle-step in full runs at {n0:,} particles"
+            times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
             if estimate > plan.max_run_s:
                 report.skipped.append({"implementation": cls.name, "particles": str(n),
                                        "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
