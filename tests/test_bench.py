@@ -324,3 +324,24 @@ def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_refer
         ref = next(r for r in rep.timings if r["implementation"] == "numpy reference" and r["particles"] == n)
         assert "numpy reference (no peer installed)" in tg["target"]
         assert tg["value"] == pytest.approx(ref["csfilter_speedup"])
+
+
+def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys) -> None:  # type: ignore[no-untyped-def]
+    """With a limit no run can meet, csfilter and the one peer predicted fastest are still timed
+    at every size (so every speed-up target has a figure); every other implementation is listed
+    as not timed, with its predicted time."""
+    from csfilter import bench
+    from csfilter.bench import peers
+    from csfilter.bench import report as R
+
+    rep = bench.run_bench(plan=bench.Plan(**{**_TINY, "max_run_s": 1e-9, "map_sizes": ()}))  # type: ignore[arg-type]
+    out = capsys.readouterr().out
+    have_peers = any(peers.available(c) is None for c in peers.PEERS)
+    peer_names = {c.name for c in peers.PEERS} if have_peers else {"numpy reference"}
+    for n in _TINY["steps"]:  # type: ignore[attr-defined]
+        timed = {r["implementation"] for r in rep.timings if r["particles"] == n}
+        assert "csfilter" in timed and len(timed & peer_names) == 1 and len(timed) == 2, timed
+        skipped = {s["implementation"] for s in rep.skipped if s["particles"] == str(n)}
+        assert skipped == {c.name for c in peers.IMPLEMENTATIONS if peers.available(c) is None} - timed
+        assert f"not timed: numpy reference at {R.n_label(n)} particles (one run of" in out or "numpy reference" in timed
+    assert all(t["met"] is not None for t in rep.targets if t["key"].startswith("speedup_"))

@@ -172,13 +172,15 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
     most: it overestimated FilterPy's run at 1e6 sixfold), and from the implementation's full
     runs at the previous size, PREDICT_FACTOR × its time per particle-step there (the cost per
     particle-step grows with N once the arrays leave the cache, but a per-step fixed cost makes
-    a small size's rate too high). The repeats are set from the first measured run."""
+    a small size's rate too high). The peer predicted fastest is timed even beyond the limit, so
+    that every speed-up has a figure. The repeats are set from the first measured run."""
     rate: dict[str, tuple[int, float]] = {}  # name → (size, s per particle-step of its full runs there)
     for n, steps in plan.steps.items():
         t_size = time.perf_counter()
         pr = problem.with_particles(n)
         impls: list[tuple[type[P.Implementation], P.Implementation]] = []
         times: dict[str, list[float]] = {}
+        over: list[tuple[float, type[P.Implementation], P.Implementation, str]] = []
         for cls in agreed:
             obj = cls(pr, 0)
             obj.run(1)  # warm-up: compiles, fills caches
@@ -192,12 +194,23 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
                     estimate = PREDICT_FACTOR * per_ps * n * steps
                     how = f"{PREDICT_FACTOR:g}× its time per particle-step in full runs at {n0:,} particles"
             times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
-            if estimate > plan.max_run_s:
-                report.skipped.append({"implementation": cls.name, "particles": str(n),
-                                       "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
-                                              f"> the limit {plan.max_run_s:g} s (--max-run)"})
+            if estimate > plan.max_run_s and cls is not P.Csfilter:  # csfilter is what is measured
+                over.append((estimate, cls, obj, how))
                 continue
             impls.append((cls, obj))
+        # The speed-up target needs a peer: if none fits the limit, the one predicted fastest is
+        # timed anyway (once, if its run exceeds the budget).
+        peer_names = {c.name for c in P.PEERS} if any(P.available(c) is None for c in P.PEERS) else {
+            P.NumpyReference.name}
+        timed_peer = any(cls.name in peer_names for cls, _ in impls)
+        for estimate, cls, obj, how in sorted(over, key=lambda o: o[0]):
+            if not timed_peer and cls.name in peer_names:
+                timed_peer = True
+                impls.append((cls, obj))
+                continue
+            report.skipped.append({"implementation": cls.name, "particles": str(n),
+                                   "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
+                                          f"> the limit {plan.max_run_s:g} s (--max-run)"})
         reps = {cls.name: plan.repeats[n] for cls, _ in impls}
         for r in range(plan.repeats[n]):
             for cls, obj in impls:

@@ -189,7 +189,10 @@ def limit(key: str, report: Report) -> str:
         extra = (mem["peak_bytes"] - mem["particle_array_bytes"]) / 1e6
         return (f"{extra:.0f} MB allocated beside the {mem['particle_array_bytes'] / 1e6:.0f} MB of particle arrays "
                 "during the run (the compiled step's work arrays, e.g. for resampling, and its outputs)")
-    return "see the figures above"
+    if key.startswith("map_"):
+        return ("the map's own work per particle-step: each particle's wall read and its reach updated in the "
+                "move, one more pass for the wall's mean, std and quantiles, draws at each resampling")
+    return "not judged"
 
 
 # --------------------------------------------------------------------------- printing
@@ -254,7 +257,7 @@ def print_report(plan: Plan, report: Report) -> None:
     say(table(report, plan.sizes))
     for s in report.skipped:
         if s["particles"] != "all":
-            say(f"  not timed: {s['implementation']} at {s['particles']} particles ({s['why']})")
+            say(f"  not timed: {s['implementation']} at {n_label(int(s['particles']))} particles ({s['why']})")
     say()
     for b in report.batch:
         say(f"Batch {b['trials']} trials × {b['particles']} particles × {b['steps']} steps, {b['implementation']}: "
@@ -356,8 +359,8 @@ def readme_section(plan: Plan, report: Report) -> str:
     skipped = [s for s in report.skipped if s["particles"] != "all"]
     if skipped:
         lines.append("")
-        lines.append("Not timed: " + "; ".join(f"{s['implementation']} at {s['particles']} particles ({s['why']})"
-                                                for s in skipped) + ".")
+        lines.append("Not timed: " + "; ".join(f"{s['implementation']} at {n_label(int(s['particles']))} particles "
+                                                f"({s['why']})" for s in skipped) + ".")
     bd = report.bound
     lines += ["", f"Compute floor, measured in the same run: a normal draw {bd['normal_draw_ns_numba']:.2f} ns + an "
                   f"`exp` {bd['exp_ns']:.2f} ns = {bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step "
