@@ -100,7 +100,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="shortened runs, under a minute; figures approximate")
     p.add_argument("--json", dest="json_out", type=Path, metavar="OUT", help="write every figure to OUT as JSON")
     p.add_argument("--max-run", type=float, metavar="SECONDS",
-                   help="do not time an implementation whose one run would take longer (default: 300, --quick 3)")
+                   help="do not time an implementation whose one run would take longer (default: 300, --quick 2)")
     p.add_argument("--write-readme", nargs="?", const=Path("README.md"), type=Path, metavar="README",
                    help="replace the performance section of README (default ./README.md) between its bench "
                    "markers with this run's figures")

@@ -71,8 +71,8 @@ FULL = Plan(steps={150: 1000, 10_000: 1000, 1_000_000: 1000}, repeats={150: 21, 
             batch_trials=100, batch_particles=1000, batch_steps=1000, batch_repeats=5, recompute_steps=1000,
             recompute_repeats=15, memory_particles=1_000_000, memory_steps=50, map_sizes=(150, 10_000, 1_000_000),
             map_seconds=0.4, copy_mb=512, linearity=True, approximate=False)
-QUICK = Plan(steps={150: 1000, 10_000: 300, 1_000_000: 4}, repeats={150: 5, 10_000: 2, 1_000_000: 1},
-             budget_s=2.0, max_run_s=3.0, agree_steps=300, agree_seeds=6, agree_pool=32, agree_null=19,
+QUICK = Plan(steps={150: 1000, 10_000: 200, 1_000_000: 3}, repeats={150: 3, 10_000: 1, 1_000_000: 1},
+             budget_s=1.0, max_run_s=2.0, agree_steps=300, agree_seeds=6, agree_pool=32, agree_null=19,
              batch_trials=100, batch_particles=1000, batch_steps=50, batch_repeats=2, recompute_steps=1000,
              recompute_repeats=3, memory_particles=1_000_000, memory_steps=4, map_sizes=(150,), map_seconds=0.02,
              copy_mb=64, linearity=False, approximate=True)
