@@ -309,8 +309,10 @@ class ParticleFilter:
         t, s = reading.shape
         rngs = self.__dict__.get("_rng_lists")
         if rngs is None:  # typed lists of the generators (built once; they share their state)
-            rngs = self._rng_lists = (K.generator_list(self._noise_rng), K.generator_list(self._resample_rng),
-                                      K.generator_list(self._map_rng))
+            noise = K.generator_list(self._noise_rng)
+            # a known map draws nothing from the map streams: the kernel gets the noise list, unread
+            rngs = self._rng_lists = (noise, K.generator_list(self._resample_rng),
+                                      K.generator_list(self._map_rng) if self._map_rng else noise)
         out = np.empty((t, s, len(self.out_fields)))
         snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(K.SNAP_FIELDS)
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
