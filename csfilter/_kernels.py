@@ -4,22 +4,31 @@ This is the only implementation of the filter step. It calls the same elementwis
 formulas as :mod:`csfilter.dynamics` (compiled here with numba) and the same resampling core
 as :mod:`csfilter.resampling`.
 
-Random numbers come from numpy ``Generator`` objects (one stream per trial and purpose) and are
-drawn *inside* the kernel through numba's implementation of ``Generator.standard_normal`` and
-``Generator.random``, which consume the bit generator exactly as numpy does: step s of a trial
-uses the values ``rng.standard_normal((S, N, k))[s]`` (particle-major) and
-``rng.random((S, n_unif))[s]`` would hold. So results do not depend on how the steps are split
-into blocks, how the trials are batched, or how many threads run, and no noise array is stored.
+Chunked streams. The particles of a trial are split into fixed chunks of CHUNK particles (a
+constant, never derived from the thread count). Chunk c of trial t draws its normals from its
+own stream (:func:`csfilter._streams.noise_rng`), through numba's implementation of
+``Generator.standard_normal``, in particle-major order within the chunk. Each step does one pass
+per chunk: blocks of BLOCK particles are drawn, moved, weighted and summed while they sit in
+the L1 cache, and the chunk keeps its maximum log-weight and its weighted sums relative to it
+(rescaled when a later block raises the maximum: log-sum-exp) and its weighted mean and sum of
+squared deviations of position (merged block by block with Chan's formula). The chunks are
+then combined in chunk order the same way. The chunks of one trial may run on several threads
+(one parallel region per step); the arithmetic of a chunk and the order of the combination do
+not depend on which thread ran which chunk, so results depend on the seed and CHUNK only.
+Resampling stays per trial (one stream of uniforms per trial, drawn only when the trial
+resamples) and serial.
 
 Parallelism never changes a result. Trials are independent: :func:`pf_block_threads` runs groups
-of trials on Python threads (the kernels release the GIL), one barrier per block. Within one
-trial with many particles (``chunked``) only elementwise passes are split over fixed chunks of
-particles (propagation and ``exp``); every sum is accumulated serially in particle order, the
-maximum is order-free and random draws stay serial in particle order.
+of trials on Python threads (the kernels release the GIL), one barrier per block; a single
+trial with several chunks spreads its chunks over numba's threads instead (``par``).
 
 Log-weights are normalised lazily: the shift log Σw of step s is subtracted when step s+1 reads
 the log-weight (``(lw − shift) + inc``, the very operations an eager pass would do), and at the
-end of a block; normalised weights are only formed when a step resamples or is snapshotted.
+end of a block; normalised weights are only formed when a step resamples or is snapshotted, or
+the map's posterior needs them.
+
+``exp`` of the weights is :func:`_exp`, a branch-free polynomial exp that the compiler
+vectorises (within 1 ulp of the exact value on [−708.39, 709.43]; 0 below and for NaN).
 """
 
 from __future__ import annotations
@@ -33,8 +42,10 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
+import numba
 import numpy as np
-from numba import prange
+from numba import prange, types
+from numba.extending import intrinsic
 from numba.typed import List
 
 from . import dynamics
@@ -106,15 +117,17 @@ _SQRT_2PI = math.sqrt(2.0 * math.pi)
 # log of the smallest normal float64: a likelihood below exp(this) underflows in linear space.
 _UNDERFLOW = -708.0
 
-# Particles per chunk of the particle-parallel passes: fixed, not derived from the thread count
-# (the chunks only split elementwise work, so they could not change a result anyway).
+# Particles per chunk: each chunk of a trial has its own noise stream and is the unit of parallel
+# work. A constant: results depend on it (and on the seed), never on the thread count.
 CHUNK = 32768
-# One trial with at least this many particles splits its elementwise passes over threads. Off by
-# default: on the shared 2-core machines this project runs on, the per-step barriers (two
-# parallel regions a step) cost more than they save (measured at 1e6 particles: 27–30 ms/step
-# serial, 27–41 ms split). Set CSFILTER_PARALLEL_PARTICLES=N to split trials of ≥ N particles.
-_env_pp = os.environ.get("CSFILTER_PARALLEL_PARTICLES", "")
-PARALLEL_PARTICLES = int(_env_pp) if _env_pp.isdigit() else 1 << 62
+# Particles per block within a chunk: drawn, moved, weighted and summed in one go while in L1
+# (a block's particle arrays, normals and weights take about 25 kB). Divides CHUNK.
+BLOCK = 512
+# Per-chunk statistics of a step (last axis of ``cstat``): the chunk's largest log-weight m; with
+# w = exp(lw − m): Σw, Σw², the weighted mean position, Σw·(x − mean)², Σw·v, Σw·u, Σw over the
+# particles in contact; and how many particles are not lost.
+C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE = range(9)
+N_CSTAT = 9
 # Trials × particles from which a batch spreads its trials over threads.
 PARALLEL_WORK = 20_000
 
@@ -124,6 +137,69 @@ PARALLEL_WORK = 20_000
 # ``kernel`` (csfilter.kernel_cache): numba.njit with a cache that is compiled under a file lock
 # and checked before it is loaded.
 _OPTS: dict[str, Any] = {"error_model": "numpy", "nogil": True}
+# ``inline="always"`` (numba inlines the function's body where it is called) on the small helpers
+# of the per-step path: a call that is not inlined costs about 10 ns per array it is passed
+# (reference counting), which for a step of a few hundred particles is more than their work.
+
+
+# --------------------------------------------------------------------------- exp
+@intrinsic
+def _float_bits(typingctx, x):  # type: ignore[no-untyped-def]
+    """The IEEE-754 bits of a float64 as an int64 (a bit cast, no conversion)."""
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], context.get_value_type(types.int64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def _bits_float(typingctx, x):  # type: ignore[no-untyped-def]
+    """The float64 whose IEEE-754 bits are the int64 ``x`` (a bit cast, no conversion)."""
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.bitcast(args[0], context.get_value_type(types.float64))
+
+    return types.float64(types.int64), codegen
+
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01  # ln 2 to 32 bits: k·_LN2_HI is exact for |k| < 2^20
+_LN2_LO = 1.90821492927058770002e-10
+_ROUND = 6755399441055744.0  # 1.5·2^52: adding it rounds to an integer held in the low bits
+_EXP_P = (1.66666666666666019037e-01, -2.77777777770155933842e-03, 6.61375632143793436117e-05,
+          -1.65339022054652515390e-06, 4.13813679705723846039e-08)
+_EXP_MIN = -708.3964185322641  # log of the smallest normal float64
+
+
+@kernel(**_OPTS)
+def _exp(x):  # type: ignore[no-untyped-def]
+    """exp(x) without a branch or a call, so that a loop of it vectorises.
+
+    fdlibm's method: x = k·ln2 + r with k = round(x/ln2) (by the 1.5·2^52 trick, whose low bits
+    then hold k) and |r| ≤ ln2/2 (ln 2 split in two so that k·ln2 is exact), exp(r) from the
+    rational form 1 + r + r·c/(2 − c) with c = r − r²·P(r²) (P of degree 5, fdlibm's minimax
+    coefficients), and 2^k put in the exponent bits. Within 1 ulp of the exact value for
+    −708.39 ≤ x ≤ 709.43 (tests/test_exp.py measures it against numpy.exp and an
+    extended-precision reference). Below, where exp(x) is subnormal or zero, and for NaN: 0.
+    Above 709.43 (2^k overflows): inf. The engine only takes exp of log-weights relative to
+    their maximum, x ≤ 0.
+    """
+    t = x * _LOG2E + _ROUND
+    k = t - _ROUND
+    hi = x - k * _LN2_HI
+    lo = k * _LN2_LO
+    r = hi - lo
+    rr = r * r
+    c = r - rr * (_EXP_P[0] + rr * (_EXP_P[1] + rr * (_EXP_P[2] + rr * (_EXP_P[3] + rr * _EXP_P[4]))))
+    y = 1.0 - ((lo - (r * c) / (2.0 - c)) - hi)
+    scale = _bits_float((_float_bits(t) - _float_bits(_ROUND) + 1023) << 52)  # type: ignore[call-arg, var-annotated]
+    return y * scale if x >= _EXP_MIN else 0.0
+
+
+@kernel(**_OPTS)
+def exp_array(x, out):  # type: ignore[no-untyped-def]
+    """out[i] = _exp(x[i]) (for tests and the benchmark's floor)."""
+    for i in range(x.shape[0]):
+        out[i] = _exp(x[i])
 
 
 @kernel(error_model="numpy", nogil=True)  # = _OPTS, spelled out for mypy
@@ -140,10 +216,10 @@ def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wa
         gap += lam / k
     if gap < 0.0:
         return -gap
-    return min(gap, lam * h * h / m)
+    return min(gap, lam * (h * h / m))
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, inline="always")
 def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
     """nbuf[:count] ← the next count × n_noise standard normals of ``noise_rng``, particle-major."""
     for i in range(count):
@@ -151,7 +227,7 @@ def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
             nbuf[i, k] = noise_rng.standard_normal()
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
           compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
@@ -171,6 +247,11 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
     k0 = cfg[K]
     c0 = cfg[C]
     has_obs = o == o  # NaN means no position observation this step
+    # reciprocals of the likelihood widths: a division per particle would cost more than the rest
+    inv_o = 1.0 / cfg[SIG_O]
+    inv_ft = 1.0 / cfg[SIG_FT]
+    inv_pw = 1.0 / cfg[PROJ_W]
+    h2m = h * h / m
     alive = 0
     n0 = 0.0
     n1 = 0.0
@@ -192,7 +273,7 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
             kk = theta[1, tr, i]
             cc = theta[2, tr, i]
             # where this step's contact check runs (the rigid LCP: the free prediction)
-            trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h * h * ui / m
+            trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
             reach = max(theta[REACH, tr, i], trig)
         else:
             wall = wall0
@@ -221,13 +302,13 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
             theta[REACH, tr, i] = np.inf if touching else reach
         inc = 0.0
         if has_obs:
-            z = (o - xn) / cfg[SIG_O]
+            z = (o - xn) * inv_o
             inc -= 0.5 * z * z
         if force_state:
-            z = (r - ui) / cfg[SIG_FT]
+            z = (r - ui) * inv_ft
             inc -= 0.5 * z * z
         if projection:
-            z = _pjpf_distance(xn, lam, compliant and cfg[PJPF_GAP] == 0.0, h, m, wall, kk) / cfg[PROJ_W]
+            z = _pjpf_distance(xn, lam, compliant and cfg[PJPF_GAP] == 0.0, h, m, wall, kk) * inv_pw
             inc -= 0.5 * z * z
         alive += inc >= _UNDERFLOW
         lw = (logw[tr, i] - shift) + inc
@@ -237,87 +318,87 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
     return alive
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, False, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, True, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, True, False, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, _nrt=False)
 def _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
     return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, inline="always")
 def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
                   compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
     """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
@@ -351,7 +432,7 @@ def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw
                  compliant, input_noise, state_noise, projection, force_state, False)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, inline="always")
 def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
                       compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
     """The estimated-map half of :func:`_move_variant`. SIR, NIPF and FSPF, whose loops are so light
@@ -375,7 +456,7 @@ def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, 
                  compliant, input_noise, state_noise, projection, force_state, True)
 
 
-@kernel(**_OPTS)
+@kernel(**_OPTS, inline="always")
 def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
     """max(top, logw[tr, lo:hi]) scanning in order (the first of equal values wins)."""
     for i in range(np.uint64(lo), np.uint64(hi)):
@@ -384,55 +465,218 @@ def _first_max(logw, tr, lo, hi, top):  # type: ignore[no-untyped-def]
     return top
 
 
+@kernel(**_OPTS, inline="always")
+def _block_weights(logw, tr, lo, hi, top, scale, w, off):  # type: ignore[no-untyped-def]
+    """w[i − off] = exp(logw[tr, i] − top)·scale for lo ≤ i < hi (vectorised)."""
+    uoff = np.uint64(off)
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        w[i - uoff] = _exp(logw[tr, i] - top) * scale
+
+
+@kernel(**_OPTS, inline="always")
+def _block_sums(tr, lo, hi, w, x, v, u, contact, force_state):  # type: ignore[no-untyped-def]
+    """(Σw, Σw², Σw·x, Σw·v, Σw·u (FSPF; else 0), Σw·contact) over particles lo … hi−1, whose
+    weights are w[0 … hi−lo−1], each summed in particle order."""
+    sw = 0.0
+    sw2 = 0.0
+    sx = 0.0
+    sv = 0.0
+    su = 0.0
+    sc = 0.0
+    uoff = np.uint64(lo)
+    if force_state:
+        for i in range(np.uint64(lo), np.uint64(hi)):
+            su += w[i - uoff] * u[tr, i]
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        wi = w[i - uoff]
+        sw += wi
+        sw2 += wi * wi
+        sx += wi * x[tr, i]
+        sv += wi * v[tr, i]
+        sc += wi if contact[tr, i] else 0.0
+    return sw, sw2, sx, sv, su, sc
+
+
+@kernel(**_OPTS, inline="always")
+def _block_m2(tr, lo, hi, w, x, mean):  # type: ignore[no-untyped-def]
+    """Σw·(x − mean)² over particles lo … hi−1 (weights w[0 …]), in particle order."""
+    s = 0.0
+    uoff = np.uint64(lo)
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        d = x[tr, i] - mean
+        s += w[i - uoff] * d * d
+    return s
+
+
+@kernel(**_OPTS, inline="always")
+def _fold(tr, lo, hi, ref, logw, x, v, u, contact, wblk, force_state, sw, sw2, mx, m2, sv, su, sc):  # type: ignore[no-untyped-def]
+    """Fold particles lo … hi−1 (one block) into a chunk's running statistics, with weights
+    w = exp(lw − ref) (vectorised ``_exp``, into wblk): the block's sums, its weighted mean and
+    squared deviations from it (computed while the block is in cache), merged with Chan's
+    formula: for weights W, W_b, means μ, μ_b and δ = μ_b − μ, μ ← μ + δ·W_b/(W + W_b) and
+    M2 ← M2 + M2_b + δ²·W·W_b/(W + W_b). A block whose weights are all 0 adds nothing."""
+    _block_weights(logw, tr, lo, hi, ref, 1.0, wblk, lo)
+    bw, bw2, bx, bv, bu, bc = _block_sums(tr, lo, hi, wblk, x, v, u, contact, force_state)
+    if not bw > 0.0:
+        return sw, sw2, mx, m2, sv, su, sc
+    bmean = bx / bw
+    bm2 = _block_m2(tr, lo, hi, wblk, x, bmean)
+    tot = sw + bw
+    d = bmean - mx
+    f = bw / tot
+    return tot, sw2 + bw2, mx + d * f, m2 + bm2 + d * d * sw * f, sv + bv, su + bu, sc + bc
+
+
+@kernel(**_OPTS, inline="always")
+def _store(cstat, c, top, sw, sw2, mx, m2, sv, su, sc, alive):  # type: ignore[no-untyped-def]
+    cstat[c, C_TOP] = top
+    cstat[c, C_SW] = sw
+    cstat[c, C_SW2] = sw2
+    cstat[c, C_MX] = mx
+    cstat[c, C_M2] = m2
+    cstat[c, C_SV] = sv
+    cstat[c, C_SU] = su
+    cstat[c, C_SC] = sc
+    cstat[c, C_ALIVE] = alive
+
+
+# A chunk summed relative to log-weight 0 whose Σw falls below this is summed again relative to
+# its largest log-weight (so that Σw² cannot underflow: Σw² ≥ (Σw)²/CHUNK stays a normal float64).
+_SW_SAFE = 1e-140
+
+
+@kernel(**_OPTS, _nrt=False)
+def _chunk_stats(tr, c, lo, hi, logw, x, v, u, contact, wblk, force_state, alive, cstat):  # type: ignore[no-untyped-def]
+    """cstat[c] from the current log-weights of chunk c (particles lo … hi−1), relative to the
+    chunk's largest log-weight m (C_TOP = m; −inf if every particle is dead)."""
+    m = _first_max(logw, tr, lo, hi, -np.inf)
+    sw = 0.0
+    sw2 = 0.0
+    mx = 0.0
+    m2 = 0.0
+    sv = 0.0
+    su = 0.0
+    sc = 0.0
+    if m > -np.inf:
+        for b0 in range(lo, hi, BLOCK):
+            sw, sw2, mx, m2, sv, su, sc = _fold(tr, b0, min(hi, b0 + BLOCK), m, logw, x, v, u, contact, wblk,
+                                                force_state, sw, sw2, mx, m2, sv, su, sc)
+    _store(cstat, c, m, sw, sw2, mx, m2, sv, su, sc, alive)
+
+
+@kernel(**_OPTS, _nrt=False)
+def _chunk(tr, c, lo, hi, shift, n_noise, noise_rng, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
+           theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+    """One step of chunk c (particles lo … hi−1) of trial tr, block by block while each block is
+    in cache: draw its normals, move and weight its particles, fold them into the chunk's
+    statistics (:func:`_fold`); then cstat[c] ← them (C_*). nbuf (BLOCK, ≥ n_noise) and wblk
+    (BLOCK,) are this chunk's own scratch.
+
+    The weights are summed relative to log-weight 0, with no pass for the maximum: the
+    log-weights a step starts from are normalised (≤ 0, their exponentials sum to 1) and every
+    increment is a log-likelihood without its constant (≤ 0), so no weight exceeds 1. A chunk
+    whose every weight is tiny (Σw < _SW_SAFE: the observation is far from all its particles) or
+    not finite (log-weights set from outside) is summed again relative to its own maximum."""
+    sw = 0.0
+    sw2 = 0.0
+    mx = 0.0
+    m2 = 0.0
+    sv = 0.0
+    su = 0.0
+    sc = 0.0
+    alive = 0
+    for b0 in range(lo, hi, BLOCK):
+        b1 = min(hi, b0 + BLOCK)
+        _draw(noise_rng, nbuf, b1 - b0, n_noise)
+        alive += _move_variant(tr, b0, b1, b0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                               compliant, input_noise, state_noise, projection, force_state, mapped)
+        sw, sw2, mx, m2, sv, su, sc = _fold(tr, b0, b1, 0.0, logw, x, v, u, contact, wblk, force_state,
+                                            sw, sw2, mx, m2, sv, su, sc)
+    if sw >= _SW_SAFE and sw < np.inf:
+        _store(cstat, c, 0.0, sw, sw2, mx, m2, sv, su, sc, alive)
+    else:
+        _chunk_stats(tr, c, lo, hi, logw, x, v, u, contact, wblk, force_state, alive, cstat)
+
+
 @kernel(**_OPTS)
-def _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-               compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
-    """Move every particle of trial tr, a chunk of ``len(nbuf)`` at a time: draw its normals,
-    move it, scan its maximum. Returns (max new log-weight, particles not lost)."""
+def _chunks_serial(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                   compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunk` for every chunk of trial tr, one after another; noise_rngs[rng0 + c] is chunk c's stream."""
     n = x.shape[1]
-    size = nbuf.shape[0]
-    top = -np.inf
-    alive = 0
-    for lo in range(0, n, size):
-        hi = min(n, lo + size)
-        _draw(noise_rng, nbuf, hi - lo, n_noise)
-        alive += _move_variant(tr, lo, hi, lo, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                               compliant, input_noise, state_noise, projection, force_state, mapped)
-        top = _first_max(logw, tr, lo, hi, top)
-    return top, alive
+    for c in range((n + CHUNK - 1) // CHUNK):
+        _chunk(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rngs[rng0 + c], nbuf[c], wblk[c],
+               r, o, x, v, u, dp, logw, contact, cfg, theta, compliant, input_noise, state_noise, projection,
+               force_state, mapped, cstat)
 
 
 @kernel(**_OPTS, parallel=True)
-def _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                       compliant, input_noise, state_noise, projection, force_state, mapped,
-                       chunk_top, chunk_alive):  # type: ignore[no-untyped-def]
-    """:func:`_propagate` with every normal drawn first (serially, in the same order) into
-    ``nbuf`` (N, n_noise), then the particles moved in parallel chunks of CHUNK."""
+def _chunks_parallel(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg, theta,
+                     compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
+    (a thread that another process slows down takes fewer chunks) when the caller sets numba's
+    parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
+    that sets it itself cannot be cached). Same results."""
     n = x.shape[1]
-    _draw(noise_rng, nbuf, n, n_noise)
-    n_chunks = (n + CHUNK - 1) // CHUNK
-    for c in prange(n_chunks):
-        lo = c * CHUNK
-        hi = min(n, lo + CHUNK)
-        chunk_alive[c] = _move(tr, lo, hi, 0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                               compliant, input_noise, state_noise, projection, force_state, mapped)
-        chunk_top[c] = _first_max(logw, tr, lo, hi, -np.inf)
-    top = -np.inf
-    alive = 0
-    for c in range(n_chunks):  # in chunk order: the same first maximum as one scan
-        if chunk_top[c] > top:
-            top = chunk_top[c]
-        alive += chunk_alive[c]
-    return top, alive
+    for c in prange((n + CHUNK - 1) // CHUNK):
+        _chunk(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rngs[rng0 + c], nbuf[c], wblk[c],
+               r, o, x, v, u, dp, logw, contact, cfg, theta, compliant, input_noise, state_noise, projection,
+               force_state, mapped, cstat)
 
 
 @kernel(**_OPTS, parallel=True)
-def _exp_chunked(tr, logw, top, wbuf):  # type: ignore[no-untyped-def]
-    """wbuf[i] = exp(logw[tr, i] − top), in parallel chunks of CHUNK."""
+def _weights_parallel(tr, logw, top, scale, wbuf):  # type: ignore[no-untyped-def]
+    """wbuf[i] = exp(logw[tr, i] − top)·scale, the chunks on numba's threads."""
     n = wbuf.shape[0]
     for c in prange((n + CHUNK - 1) // CHUNK):
-        for i in range(np.uint64(c * CHUNK), np.uint64(min(n, (c + 1) * CHUNK))):
-            wbuf[i] = math.exp(logw[tr, i] - top)
+        _block_weights(logw, tr, c * CHUNK, min(n, (c + 1) * CHUNK), top, scale, wbuf, 0)
+
+
+@kernel(**_OPTS, inline="always")
+def _combine(cstat, n_chunks):  # type: ignore[no-untyped-def]
+    """The trial's statistics from its chunks', in chunk order: (top, Σw, Σw², mean x, Σw·(x − mean)²,
+    Σw·v, Σw·u, Σw·contact, alive) with w = exp(lw − top), top the largest log-weight. Each chunk's
+    sums are rescaled by exp(m_c − top) and merged with Chan's formula (as :func:`_chunk`)."""
+    top = -np.inf
+    for c in range(n_chunks):
+        if cstat[c, C_TOP] > top:
+            top = cstat[c, C_TOP]
+    sw = 0.0
+    sw2 = 0.0
+    mx = 0.0
+    m2 = 0.0
+    sv = 0.0
+    su = 0.0
+    sc = 0.0
+    alive = 0
+    for c in range(n_chunks):
+        alive += int(cstat[c, C_ALIVE])
+        mc = cstat[c, C_TOP]
+        if not mc > -np.inf:
+            continue
+        e = math.exp(mc - top)
+        cw = cstat[c, C_SW] * e
+        if not cw > 0.0:
+            continue
+        tot = sw + cw
+        d = cstat[c, C_MX] - mx
+        f = cw / tot
+        mx += d * f
+        m2 += cstat[c, C_M2] * e + d * d * sw * f
+        sw = tot
+        sw2 += cstat[c, C_SW2] * e * e
+        sv += cstat[c, C_SV] * e
+        su += cstat[c, C_SU] * e
+        sc += cstat[c, C_SC] * e
+    return top, sw, sw2, mx, m2, sv, su, sc, alive
+
+
+@kernel(**_OPTS)
+def _weights(tr, logw, top, scale, wbuf, par):  # type: ignore[no-untyped-def]
+    """wbuf[i] = exp(logw[tr, i] − top)·scale for the whole trial."""
+    if par:
+        _weights_parallel(tr, logw, top, scale, wbuf)
+    else:
+        _block_weights(logw, tr, 0, wbuf.shape[0], top, scale, wbuf, 0)
 
 
 @kernel(**_OPTS)
@@ -680,14 +924,17 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
 
 
 @kernel(**_OPTS)
-def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rng, unif_rng, n_noise, cfg,
-                 compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                 theta, phi, map_rng, mcfg, mapped,
-                 counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, hist, mstat, chunked):  # type: ignore[no-untyped-def]
-    """Advance trial ``tr`` by ``reading.shape[1]`` steps. Scratch: counts, buf, wbuf (N,),
-    ubuf (n_unif,), nbuf (N if ``chunked`` else min(N, CHUNK), n_noise), hist (N_BINS,),
-    mstat (N_MAP, 2)."""
+def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, rng0, unif_rng, n_noise, n_unif,
+                 cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
+                 theta, phi, map_rng, mcfg, mapped, par,
+                 counts, wbuf, ubuf, nbuf, wblk, cstat, hist, mstat):  # type: ignore[no-untyped-def]
+    """Advance trial ``tr`` by ``reading.shape[1]`` steps; chunk c draws from ``noise_rngs[rng0 + c]``.
+    Scratch: counts, wbuf (N,), ubuf (n_unif,), nbuf (chunks, BLOCK, ≥ n_noise), wblk (chunks,
+    BLOCK), cstat (chunks, N_CSTAT), hist (N_BINS,), mstat (N_MAP, 2). ``par``: the chunks of
+    each step on numba's threads."""
     n = x.shape[1]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    par = par and n_chunks > 1
     n_steps = reading.shape[1]
     do_snap = snap.shape[0] > 0
     log_n = math.log(n)
@@ -698,71 +945,56 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
     qhi = np.zeros(N_MAP)
     if mapped:
         _map_range(tr, theta, mcfg, qlo, qhi)
+    # one chunk (the usual case): its stream and scratch looked up once, not at every step
+    rng_first = noise_rngs[rng0]
+    nbuf_first = nbuf[0]
+    wblk_first = wblk[0]
     for s in range(n_steps):
         r = reading[tr, s]
         o = obs[tr, s]
-        if chunked:
-            top, alive = _propagate_chunked(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
-                                            contact, cfg, theta, compliant, input_noise, state_noise, projection,
-                                            force_state, mapped, chunk_top, chunk_alive)
+        if n_chunks == 1:
+            _chunk(tr, 0, 0, n, shift, n_noise, rng_first, nbuf_first, wblk_first, r, o, x, v, u, dp, logw, contact,
+                   cfg, theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
+        elif par:
+            _chunks_parallel(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
+                             theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
         else:
-            top, alive = _propagate(tr, shift, n_noise, noise_rng, nbuf, r, o, x, v, u, dp, logw,
-                                    contact, cfg, theta, compliant, input_noise, state_noise, projection,
-                                    force_state, mapped)
+            _chunks_serial(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
+                           theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
         shift = 0.0
-        # This step's resampling uniforms are drawn whether or not it resamples.
-        for j in range(ubuf.shape[0]):
-            ubuf[j] = unif_rng.random()
+        top, sw, sw2, mean_x, m2, sv, su, sc, alive = _combine(cstat, n_chunks)
         reset = 0.0
         if not (top > -np.inf and top < np.inf):
             # Every weight vanished (all -inf or NaN): keep the particles, restart uniform weights.
             for i in range(n):
                 logw[tr, i] = 0.0
-            top = 0.0
+            for c in range(n_chunks):
+                _chunk_stats(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), logw, x, v, u, contact, wblk[c], force_state,
+                             0, cstat)
+            top, sw, sw2, mean_x, m2, sv, su, sc, _ = _combine(cstat, n_chunks)
             reset = 1.0
-        sw = 0.0
-        sw2 = 0.0
-        sx = 0.0
-        sv = 0.0
-        su = 0.0
-        sc = 0.0
-        if chunked:
-            _exp_chunked(tr, logw, top, wbuf)
-        for i in range(n):
-            if chunked:
-                w = wbuf[i]
-            else:
-                w = math.exp(logw[tr, i] - top)
-                wbuf[i] = w
-            sw += w
-            sw2 += w * w
-            sx += w * x[tr, i]
-            sv += w * v[tr, i]
-            su += w * (u[tr, i] if force_state else r)
-            if contact[tr, i]:
-                sc += w
-        mean_x = sx / sw
-        sxx = 0.0
-        for i in range(n):
-            dx = x[tr, i] - mean_x
-            sxx += wbuf[i] * dx * dx
         ess = sw * sw / sw2
         resample = ess < cfg[ESS_FRAC] * n
         o_ = out[tr, s]
         # the increments leave out the Gaussian densities' constants: add them back
         log_ev = top + math.log(sw) - (log_norm_o if o == o else 0.0) - log_norm_in if reset == 0.0 else -np.inf
         o_[N_OUT] = log_ev
+        normalised = resample or do_snap
         if mapped:
+            _weights(tr, logw, top, 1.0, wbuf, par)
             _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, N_OUT + N_EXTRA, qlo, qhi)
-        if resample or do_snap:
-            for i in range(n):
-                wbuf[i] /= sw
+            if normalised:
+                inv = 1.0 / sw
+                for i in range(n):
+                    wbuf[i] *= inv
+        elif normalised:
+            _weights(tr, logw, top, 1.0 / sw, wbuf, par)
         if not resample:
             shift = top + math.log(sw)
         o_[0] = mean_x
         o_[1] = sv / sw
-        o_[2] = su / sw
-        o_[3] = math.sqrt(sxx / sw)
+        o_[2] = su / sw if force_state else r
+        o_[3] = math.sqrt(m2 / sw)
         o_[4] = sc / sw
         o_[5] = ess
         o_[7] = reset
@@ -777,10 +1009,13 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
                     for j in range(N_MAP):
                         snap[tr, s, i, 4 + j] = theta[j, tr, i]
         if resample:
+            # the uniforms of a resampling, from the trial's own stream (drawn only when it resamples)
+            for j in range(n_unif):
+                ubuf[j] = unif_rng.random()
             map_move = mapped and mcfg[M_METHOD] != MOVE_NAIVE
             if map_move:
                 _map_moments(tr, theta, phi, wbuf, mcfg, mstat)
-            _counts(wbuf, ubuf, scheme, counts, buf)
+            _counts(wbuf, ubuf, scheme, counts)
             # In place: a survivor keeps its slot; extra copies fill the slots of dead particles.
             j = 0
             for i in range(n):
@@ -827,37 +1062,42 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
 @kernel(**_OPTS)
 def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
              compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-             theta, phi, map_rngs, mcfg, mapped, chunked):  # type: ignore[no-untyped-def]
+             theta, phi, map_rngs, mcfg, mapped, par, counts, wbuf, ubuf, nbuf, wblk, cstat):  # type: ignore[no-untyped-def]
     """Advance trials lo … hi−1 by ``reading.shape[1]`` steps, one after another.
 
     Shapes: x, v, u, dp, logw, contact (T, N); root (T, N) int32, each particle's initial
     ancestor (0 … N−1); unique (T,); reading, obs (T, S);
     out (T, S, N_OUT + N_EXTRA [+ N_MAP·N_MAP_STATS if mapped]); snap (T, S, N, 4 [+ N_MAP]) or
-    (0, 0, 0, 0). ``noise_rngs``, ``unif_rngs``: typed lists of T generators; each step of a trial
-    draws ``n_noise`` normals per particle (particle-major), then ``n_unif`` uniforms.
-    ``mapped``: theta (N_MAP + 1, T, N) each particle's map parameters and its reach, phi
-    (N_MAP, T, N) the transformed parameters (mcfg says which are estimated and how); a
-    resampling step then draws the map moves from ``map_rngs[tr]``, a separate stream, so a
-    known-map run draws exactly what it always drew. Otherwise theta and phi are not read. ``chunked``: split each step's elementwise
-    passes over threads (for one trial with many particles). State arrays change in place.
+    (0, 0, 0, 0). ``noise_rngs``: a typed list of T × chunks generators, trial-major (trial t's
+    chunk c at t·chunks + c; chunks = ⌈N / CHUNK⌉); each step of a chunk draws ``n_noise``
+    normals per particle, particle-major. ``unif_rngs``: T generators, ``n_unif`` uniforms per
+    resampling. ``mapped``: theta (N_MAP + 1, T, N) each particle's map parameters and its
+    reach, phi (N_MAP, T, N) the transformed parameters (mcfg says which are estimated and how);
+    a resampling step then draws the map moves from ``map_rngs[tr]``, a separate stream, so a
+    known-map run draws exactly what it always drew. Otherwise theta and phi are not read.
+    ``par``: spread each step's chunks over numba's threads (one trial with many particles).
+    Scratch (see :func:`scratch`): counts, wbuf (N,), ubuf (n_unif,), nbuf (chunks, BLOCK, ≥ 1),
+    wblk (chunks, BLOCK), cstat (chunks, N_CSTAT). State arrays change in place.
     """
     n = x.shape[1]
-    counts = np.empty(n, np.int64)
-    buf = np.empty(n)
-    wbuf = np.empty(n)
-    ubuf = np.empty(n_unif)
-    nbuf = np.empty((n if chunked else min(n, CHUNK), n_noise))
     n_chunks = (n + CHUNK - 1) // CHUNK
-    chunk_top = np.empty(n_chunks)
-    chunk_alive = np.empty(n_chunks, np.int64)
     hist = np.empty(N_BINS)
     mstat = np.zeros((N_MAP, 2))
     for tr in range(lo, hi):
-        map_rng = map_rngs[tr] if mapped else noise_rngs[tr]  # the latter is never drawn from
-        _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs[tr], unif_rngs[tr], n_noise,
-                     cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                     theta, phi, map_rng, mcfg, mapped,
-                     counts, buf, wbuf, ubuf, nbuf, chunk_top, chunk_alive, hist, mstat, chunked)
+        map_rng = map_rngs[tr] if mapped else unif_rngs[tr]  # the latter is never drawn from
+        _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, tr * n_chunks,
+                     unif_rngs[tr], n_noise,
+                     n_unif, cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
+                     theta, phi, map_rng, mcfg, mapped, par, counts, wbuf, ubuf, nbuf, wblk, cstat, hist, mstat)
+
+
+def scratch(n: int, n_noise: int, n_unif: int) -> tuple[np.ndarray, ...]:
+    """The working arrays :func:`pf_block` needs for trials of ``n`` particles (reused from call to
+    call): counts (N,) int64, wbuf (N,), ubuf (n_unif,), nbuf (chunks, BLOCK, max(1, n_noise)),
+    wblk (chunks, BLOCK), cstat (chunks, N_CSTAT)."""
+    chunks = (n + CHUNK - 1) // CHUNK
+    return (np.empty(n, np.int64), np.empty(n), np.empty(n_unif), np.empty((chunks, BLOCK, max(1, n_noise))),
+            np.empty((chunks, BLOCK)), np.empty((chunks, N_CSTAT)))
 
 
 @kernel(**_OPTS)
@@ -917,10 +1157,72 @@ def run_tasks(tasks: Sequence[Callable[[], T]]) -> list[T]:
     return [f.result() for f in futures]
 
 
-def pf_block_threads(*args: Any) -> None:
-    """:func:`pf_block` over all trials (without ``lo, hi``), the trials split into contiguous
-    groups run on the shared thread pool; one wait per call."""
+def may_use_threads() -> bool:
+    """Whether a call may spread its work over threads: not on a pool thread (the pool already
+    runs independent tasks side by side, one per core) and not with one thread."""
+    return threads() > 1 and not getattr(_local, "worker", False)
+
+
+def pf_block_chunks(args: Sequence[Any], par: bool, scratch: tuple[np.ndarray, ...]) -> None:
+    """:func:`pf_block` over one trial (``args``: its arguments from ``x`` to ``mapped``), its
+    chunks on numba's threads if ``par``, handed out one at a time so that a thread slowed down
+    by another process takes fewer of them."""
+    with numba.parallel_chunksize(1 if par else 0):
+        pf_block(0, 1, *args, par, *scratch)
+
+
+def pf_block_threads(args: Sequence[Any], scratches: Sequence[tuple[np.ndarray, ...]]) -> None:
+    """:func:`pf_block` over all trials, the trials split into contiguous groups run on the shared
+    thread pool, one group per set of scratch arrays; one wait per call. ``args``: pf_block's
+    arguments from ``x`` to ``mapped``."""
     n_trials = args[0].shape[0]
-    workers = min(threads(), n_trials)
-    edges = np.linspace(0, n_trials, workers + 1).astype(np.int64)
-    run_tasks([functools.partial(pf_block, int(a), int(b), *args) for a, b in itertools.pairwise(edges)])
+    edges = np.linspace(0, n_trials, len(scratches) + 1).astype(np.int64)
+    run_tasks([functools.partial(pf_block, int(a), int(b), *args, False, *sc)
+               for (a, b), sc in zip(itertools.pairwise(edges), scratches, strict=True)])
+
+
+class ThreadChooser:
+    """Chooses, block by block, whether one trial's chunks run on one thread or on all of numba's
+    threads, from the measured speed of each; the results are the same either way.
+
+    The parallel step waits for every thread once a step. When another process holds the second
+    core, that wait can make a step slower than on one core, and how busy the machine is changes
+    while it runs. So both ways are timed as the run goes: the steps are run in blocks of about
+    WORK particle-steps; an exponential mean (weight ALPHA) of each way's seconds per
+    particle-step is kept; the faster way runs, and every EXPLORE-th block the other, on a block
+    a quarter as long, so that a change in the machine's load shows within a few blocks at a cost
+    of about 1/(4·EXPLORE) of the run. Both cores first; one core is tried on the second block.
+    """
+
+    WORK = 4_000_000
+    EXPLORE = 8
+    ALPHA = 0.3
+
+    def __init__(self) -> None:
+        self.cost: dict[bool, float] = {}
+        self.blocks = 0
+        self.runs: dict[bool, int] = {False: 0, True: 0}
+
+    def best(self) -> bool:
+        """The way that is faster so far (both cores until one core has been measured)."""
+        if False not in self.cost or True not in self.cost:
+            return True
+        return self.cost[True] <= self.cost[False]
+
+    def next(self, n: int) -> tuple[bool, int]:
+        """(parallel, steps) for the next block of a trial of ``n`` particles."""
+        steps = max(1, self.WORK // n)
+        self.blocks += 1
+        if self.blocks == 2 and False not in self.cost:
+            return False, max(1, steps // 4)
+        best = self.best()
+        if self.blocks > 2 and self.blocks % self.EXPLORE == 0:
+            return not best, max(1, steps // 4)
+        return best, steps
+
+    def record(self, par: bool, seconds: float, particle_steps: int) -> None:
+        """Fold one block's time into that way's mean."""
+        c = seconds / max(particle_steps, 1)
+        old = self.cost.get(par)
+        self.cost[par] = c if old is None else old + self.ALPHA * (c - old)
+        self.runs[par] += 1

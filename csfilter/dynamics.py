@@ -29,24 +29,26 @@ __all__ = ["CompliantStep", "RigidStep", "compliant_step", "in_contact", "rigid_
 
 F64 = NDArray[np.float64]
 # The shared formulas take floats (inside numba loops) or float64 arrays (numpy): either works.
+# They multiply by the constant ratios (h²/m, h/m, c/h) rather than divide each value: in a loop
+# the ratio is computed once, and a division per particle costs more than the rest of the step.
 Num = Any
 
 
 # --------------------------------------------------------------------------- shared formulas
 def _rigid_force(x: Num, v: Num, u: Num, h: float, m: float, wall: float) -> Num:
     """Contact force λ of the rigid LCP step (eqs. 3–6), N."""
-    return (m / (h * h)) * np.maximum(x + h * v + h * h * u / m - wall, 0.0)
+    return (m / (h * h)) * np.maximum(x + h * v + (h * h / m) * u - wall, 0.0)
 
 
 def _compliant_force(x: Num, d_prev: Num, k: float, c: float, h: float, wall: float) -> tuple[Num, Num]:
     """Voigt–Kelvin force (eqs. 7–9), N, and the current penetration δ, m."""
     d = np.maximum(x - wall, 0.0)
-    return np.maximum(k * d + c * (d - d_prev) / h, 0.0), d
+    return np.maximum(k * d + (c / h) * (d - d_prev), 0.0), d
 
 
 def _integrate(x: Num, v: Num, u: Num, lam: Num, h: float, m: float) -> tuple[Num, Num]:
     """Semi-implicit Euler update (eqs. 3–4): returns (x⁺, v⁺)."""
-    v_new = v + h * (u - lam) / m
+    v_new = v + (h / m) * (u - lam)
     return x + h * v_new, v_new
 
 

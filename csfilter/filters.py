@@ -30,15 +30,16 @@ lost track) is still normalised exactly in log space and flagged ``lost``.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import _kernels as K
+from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from .params import FILTER_NAMES, MODEL_NAMES, Params, prior_support
 from .resampling import SCHEME_CODES, uniforms_needed
-from .scenario import stream_rng
 
 __all__ = [
     "EXTRA_FIELDS",
@@ -58,8 +59,6 @@ EXTRA_FIELDS = K.EXTRA_FIELDS
 MAP_FIELDS = K.MAP_FIELDS
 MAP_PARAMS = K.MAP_PARAMS
 SNAP_MAP_FIELDS = (*K.SNAP_FIELDS, *K.MAP_PARAMS)
-# Stream keys of a filter (after the trial and the filter × model key); the map has its own.
-_NOISE_STREAM, _RESAMPLE_STREAM, _PRIOR_STREAM, _MAP_STREAM = 0, 1, 2, 3
 _MOVES = {"naive": K.MOVE_NAIVE, "liu-west": K.MOVE_LIU_WEST, "resample-move": K.MOVE_RESAMPLE_MOVE}
 
 
@@ -133,11 +132,6 @@ def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool]:
     return True, compliant and params.stiffness_prior != "known", compliant and params.damping_prior != "known"
 
 
-def filter_key(variant: str, model: str) -> tuple[int, int]:
-    """Stream key of a (filter, model) pair: results of one pair never depend on the others."""
-    return FILTER_NAMES.index(variant) + 1, MODEL_NAMES.index(model)
-
-
 class ParticleFilter:
     """One variant with one contact model over ``trials`` independent trials.
 
@@ -151,6 +145,10 @@ class ParticleFilter:
     (N·s/m) — rows of parameters that are not estimated hold their known value — and its reach
     (m; +inf once it has touched its wall), and ``phi`` (3, trials, N) the transformed values
     the Liu–West kernel moves (see the module docstring).
+
+    ``parallel`` only decides where the work runs (None: on threads where it pays; False: on
+    the calling thread; True: on threads whenever there are several trials or chunks); the
+    results depend on the seed and the chunk size alone.
     """
 
     def __init__(self, variant: str, model: str, params: Params, *, seed: int = 0,
@@ -168,11 +166,12 @@ class ParticleFilter:
         self.trial_ids = ids
         self.trials = t = int(ids.size)
         self.n = n = params.particles
-        self.parallel = (t > 1 and t * n >= 20_000) if parallel is None else parallel
+        self.chunks = chunks = -(-n // K.CHUNK)
+        self.parallel = parallel
         key = filter_key(variant, model)
-        self._noise_rng = [stream_rng(seed, int(i), *key, _NOISE_STREAM) for i in ids]
-        self._resample_rng = [stream_rng(seed, int(i), *key, _RESAMPLE_STREAM) for i in ids]
-        self._prior_rng = [stream_rng(seed, int(i), *key, _PRIOR_STREAM) for i in ids]
+        self._noise_rng = [g for i in ids for g in noise_rngs(seed, int(i), key, chunks)]
+        self._resample_rng = [filter_rng(seed, int(i), key, RESAMPLE) for i in ids]
+        self._prior_rng = [filter_rng(seed, int(i), key, PRIOR) for i in ids]
         self.x = np.zeros((t, n))
         self.v = np.zeros((t, n))
         self.u = np.zeros((t, n))
@@ -197,7 +196,7 @@ class ParticleFilter:
         self.out_fields = out_fields(estimate_map)
         self.theta = np.zeros((K.N_MAP + 1, t, n) if estimate_map else (K.N_MAP + 1, 0, 0))
         self.phi = np.zeros((K.N_MAP, t, n) if estimate_map else (K.N_MAP, 0, 0))
-        self._map_rng = [stream_rng(seed, int(i), *key, _MAP_STREAM) for i in ids] if estimate_map else []
+        self._map_rng = [filter_rng(seed, int(i), key, MAP) for i in ids] if estimate_map else []
         mcfg = np.zeros(K.N_MCFG)
         for j, name in enumerate(K.MAP_PARAMS):
             if self.estimated[j]:
@@ -300,11 +299,12 @@ class ParticleFilter:
         (SNAP_FIELDS), or (trials, S, N, 7) with the wall estimated: also each particle's wall,
         K and C (SNAP_MAP_FIELDS).
 
-        Random numbers are drawn inside the compiled kernel from this filter's generators (per
-        trial: ``noise_dims`` normals per particle and step, particle-major, then the
-        resampling uniforms), exactly the values numpy would draw with
-        ``rng.standard_normal((S, N, noise_dims))`` and ``rng.random((S, n_unif))``. With the
-        wall estimated, the Liu–West normals of a resampling step come from the map stream.
+        Random numbers are drawn inside the compiled kernel from this filter's generators: per
+        trial and step, ``noise_dims`` normals per particle from the stream of its chunk of
+        K.CHUNK particles (particle-major within the chunk), the resampling uniforms from the
+        trial's resampling stream when it resamples, and with the wall estimated the map's moves
+        from its map stream (see :mod:`csfilter._streams`). How the steps are split into calls,
+        how the trials are batched and how many threads run them changes no result.
         """
         t, s = reading.shape
         rngs = self.__dict__.get("_rng_lists")
@@ -316,18 +316,44 @@ class ParticleFilter:
         out = np.empty((t, s, len(self.out_fields)))
         snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(K.SNAP_FIELDS)
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
+        reading = np.require(reading, np.float64, ["C", "W"])
+        obs = np.require(obs, np.float64, ["C", "W"])
         v = self.variant
-        args = (
-            self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.lineage, self.unique,
-            np.require(reading, np.float64, ["C", "W"]), np.require(obs, np.float64, ["C", "W"]), rngs[0], rngs[1],
-            v.noise_dims, self._n_unif, self._cfg, self.model == "compliant", v.input_noise, v.state_noise,
-            v.projection, v.force_state, self._scheme, out, snap,
-            self.theta, self.phi, rngs[2], self._mcfg, self.estimate_map,
-        )
-        if t == 1 and self.n >= K.PARALLEL_PARTICLES:
-            K.pf_block(0, 1, *args, True)  # one trial, many particles: particle-parallel passes
-        elif self.parallel:
-            K.pf_block_threads(*args, False)  # trial groups on threads
+
+        def args(a: int, b: int) -> tuple[object, ...]:
+            """pf_block's arguments after (lo, hi) up to ``mapped``, for steps a … b−1."""
+            return (self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.lineage,
+                    self.unique, reading[:, a:b], obs[:, a:b], rngs[0], rngs[1], v.noise_dims, self._n_unif,
+                    self._cfg, self.model == "compliant", v.input_noise, v.state_noise, v.projection,
+                    v.force_state, self._scheme, out[:, a:b], snap[:, a:b], self.theta, self.phi, rngs[2],
+                    self._mcfg, self.estimate_map)
+
+        if t == 1 and self.chunks > 1 and self.parallel is not False and K.may_use_threads():
+            # one trial, several chunks: each step's chunks on the cores, in blocks of steps whose
+            # speed decides between one thread and all of them (the same results either way)
+            chooser = self.__dict__.get("_chooser")
+            if chooser is None:
+                chooser = self._chooser = K.ThreadChooser()
+            a = 0
+            while a < s:
+                par, steps = chooser.next(self.n)
+                b = min(s, a + steps)
+                t0 = time.perf_counter()
+                K.pf_block_chunks(args(a, b), par, self._scratch(1)[0])
+                chooser.record(par, time.perf_counter() - t0, self.n * (b - a))
+                a = b
+        elif t > 1 and (self.parallel or (self.parallel is None and t * self.n >= K.PARALLEL_WORK)) \
+                and K.may_use_threads():
+            groups = min(K.threads(), t)
+            K.pf_block_threads(args(0, s), self._scratch(groups))
         else:
-            K.pf_block(0, t, *args, False)
+            K.pf_block(0, t, *args(0, s), False, *self._scratch(1)[0])
         return out, (snap if snapshot else None)
+
+    def _scratch(self, groups: int) -> list[tuple[NDArray[np.generic], ...]]:
+        """Working arrays of the kernel, one set per group of trials run side by side (kept:
+        allocating them anew for every call would cost more than a small call itself)."""
+        have: list[tuple[NDArray[np.generic], ...]] = self.__dict__.setdefault("_scratch_sets", [])
+        while len(have) < groups:
+            have.append(K.scratch(self.n, self.variant.noise_dims, self._n_unif))
+        return have[:groups]

@@ -59,6 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import __version__
+from ._streams import claim_rng
 from .metrics import MAP_METRICS, METRICS, summarize
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
 from .runner import RunResult, Session
@@ -907,7 +908,7 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
     sweeps = sweeps or {}
     checks = []
     for j, chk in enumerate(claim.checks):
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(claim.id[1:]), j)))
+        rng = claim_rng(seed, int(claim.id[1:]), j)
         thr = _threshold(chk, exps)
         value, ci, n = _check_value(chk, exps, sweeps, rng, resamples)
         ok = math.isfinite(value) and _OPS[chk.op](value, thr)

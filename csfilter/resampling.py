@@ -36,17 +36,19 @@ def uniforms_needed(scheme: str, n: int) -> int:
 
 
 @kernel()
-def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: float,
+def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: float, scale: float,
           counts: NDArray[np.int64]) -> None:
-    """Add one count per sorted position ``pos[j]*scale`` to the particle whose cumulative-weight
-    interval contains it (the last positive-weight particle takes any rounding excess)."""
+    """Add one count per sorted position ``(j + shift + pos[j])·scale`` (``pos`` of length 1 is
+    broadcast: ``pos[0]`` for every j) to the particle whose cumulative-weight interval contains
+    it (the last positive-weight particle takes any rounding excess)."""
     last = w.shape[0] - 1
     while last > 0 and w[last] <= 0.0:
         last -= 1  # rounding excess goes to the last particle with positive weight
     i = 0
     c = w[0]
+    one = pos.shape[0] == 1
     for j in range(npos):
-        p = pos[j] * scale
+        p = ((j * shift) + (pos[0] if one else pos[j])) * scale
         while p >= c and i < last:
             i += 1
             c += w[i]
@@ -54,25 +56,20 @@ def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, scale: fl
 
 
 @kernel()
-def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, counts: NDArray[np.int64],
-            buf: NDArray[np.float64]) -> None:
+def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, counts: NDArray[np.int64]) -> None:
     """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif``.
 
-    ``buf`` (N,) is scratch. ``unif`` holds ``uniforms_needed`` values (only unif[0] is used by
-    systematic). Pure function of its inputs.
+    ``unif`` holds ``uniforms_needed`` values (only unif[0] is used by systematic); multinomial
+    and residual sort (part of) it in place. Otherwise a pure function of its inputs.
     """
     n = w.shape[0]
     for i in range(n):
         counts[i] = 0
-    if scheme == 0 or scheme == 1:  # systematic, stratified
-        for j in range(n):
-            buf[j] = (j + (unif[0] if scheme == 0 else unif[j])) / n
-        _walk(w, buf, n, 1.0, counts)
-    elif scheme == 2:  # multinomial
-        for j in range(n):
-            buf[j] = unif[j]
-        buf.sort()
-        _walk(w, buf, n, 1.0, counts)
+    if scheme == 0 or scheme == 1:  # systematic (one U for every stratum), stratified: (j + U_j)/N
+        _walk(w, unif[:1] if scheme == 0 else unif, n, 1.0, 1.0 / n, counts)
+    elif scheme == 2:  # multinomial: N sorted uniforms
+        unif.sort()
+        _walk(w, unif, n, 0.0, 1.0, counts)
     else:  # residual
         r_total = 0
         for i in range(n):
@@ -86,10 +83,9 @@ def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, coun
             for i in range(n):
                 res[i] = n * w[i] - counts[i]
                 tot += res[i]
-            for j in range(rest):
-                buf[j] = unif[j]
-            buf[:rest].sort()
-            _walk(res, buf, rest, tot, counts)
+            head = unif[:rest]
+            head.sort()
+            _walk(res, head, rest, 0.0, tot, counts)
 
 
 def _normalise(weights: ArrayLike) -> NDArray[np.float64]:
@@ -115,7 +111,7 @@ def resample_counts(weights: ArrayLike, rng: np.random.Generator, scheme: str = 
     n = w.size
     unif = rng.random(uniforms_needed(scheme, n))
     counts = np.empty(n, np.int64)
-    _counts(w, unif, SCHEME_CODES[scheme], counts, np.empty(n))
+    _counts(w, unif, SCHEME_CODES[scheme], counts)
     return counts
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import dynamics
+from ._streams import FT, OBS, scenario_rng
 from .kernel_cache import kernel
 from .params import ConfigError, Params, RunConfig
 
@@ -41,19 +42,9 @@ __all__ = [
     "log_config",
     "log_wall_defaults",
     "simulate",
-    "stream_rng",
 ]
 
 F64 = NDArray[np.float64]
-
-# Stream keys: the scenario uses (trial, 100, j); filters use (trial, filter, model, j).
-_OBS_STREAM, _FT_STREAM = 0, 1
-SCENARIO_KEY = 100
-
-
-def stream_rng(seed: int, trial: int, *key: int) -> np.random.Generator:
-    """The generator of one trial and purpose: independent of every other (trial, key)."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(trial, *key)))
 
 
 @dataclass(frozen=True)
@@ -259,8 +250,8 @@ class SimulatedScenario:
     def stream(self) -> RowStream:
         sc = self
         p = self.params
-        obs_rngs = [stream_rng(sc.seed, int(t), SCENARIO_KEY, _OBS_STREAM) for t in sc.trial_ids]
-        ft_rngs = [stream_rng(sc.seed, int(t), SCENARIO_KEY, _FT_STREAM) for t in sc.trial_ids]
+        obs_rngs = [scenario_rng(sc.seed, int(t), OBS) for t in sc.trial_ids]
+        ft_rngs = [scenario_rng(sc.seed, int(t), FT) for t in sc.trial_ids]
         u0 = _initial_force(p)
         # x, v, δ_prev (x_{-1} = x0 − h·v0), sensed, k, u_k
         state = np.array([p.x0, p.v0, max(0.0, p.x0 - p.dt * p.v0 - p.wall), 0.0, 0.0, u0])

@@ -1,11 +1,14 @@
 """Tests of the speed work: pinned engine outputs, block/batch invariance, the benchmark's
 agreement check and the memory claims.
 
-The pinned hashes were recorded from the engine as it was *before* any performance work
-(commit fcd99eb, numba 0.68, numpy 2.4, this machine kind). Performance changes must keep
-every output bit-identical, so these hashes must never change. If one fails after a numba/numpy
-upgrade or on another CPU, check first that the invariance tests below still pass; re-pin only
-when the engine's arithmetic is meant to change, and say so in the commit.
+The pinned hashes were recorded from the engine with chunked random streams (each chunk of
+``csfilter._kernels.CHUNK`` particles draws from its own stream; numba 0.68, numpy 2.4), after
+``tests/test_engine_agreement.py`` had shown its results distributed as the former engine's.
+Performance changes must keep every output bit-identical, so these hashes must not change. If
+one fails after a numba/numpy upgrade or on another CPU, check first that the invariance tests
+below (and ``tests/test_streams.py``) still pass; re-pin only when the engine's arithmetic or
+streams are meant to change, with the agreement test run against the former engine, and say so
+in the commit.
 """
 
 from __future__ import annotations
@@ -53,32 +56,32 @@ def _cfg(**kw: object) -> RunConfig:
 # name → (config, block size, snapshot, pinned digest)
 PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # every filter × model, the default (paper) size, several trials
-    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "6ef62ae1d5d145b8"),
+    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "03c6e81833d72782"),
     # the force-ramped physical-like world (compliant truth, bias, friction, ramped guarded move), pinned
     # when it was the "physical-like" preset; its true wall damping was then given in N·s/m as
     # round(2·0.7·√(K·m), 1) = 626.1, which this damping ratio reproduces to the bit
     "physical-like": (_cfg(preset="physical-like-bouncing", trials=2, seed=3,
                            params={"steps": 300, "truth_damping_ratio": 626.1 / (2 * math.sqrt(1e5 * 2.0))}),
-                      300, False, "3315720d1eb60cc8"),
+                      300, False, "bef2e73140766a16"),
     # the velocity-limited guarded approach (the physical-like preset)
     "guarded-approach": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False,
-                         "943989755c970991"),
+                         "d4b5cada312fb6db"),
     # the other resampling schemes, resampling every step
     "stratified": (_cfg(filters=["nipf", "pjpf"], trials=2, seed=1,
-                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "608de3c247b8bc66"),
+                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "58e642cc62b719b4"),
     "multinomial": (_cfg(filters=["nspf", "fspf"], trials=2, seed=2,
-                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "1cc5432f9bc273b2"),
+                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "4176188ef9a35814"),
     "residual": (_cfg(filters=["sir", "nipf"], trials=2, seed=4,
-                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "6ab7fe287eab04b3"),
+                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "f68c66cc1002e5af"),
     # snapshots (particles after each step, before resampling)
     "snapshot": (_cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}), 7, True,
-                 "73ac0d0db0a3866f"),
+                 "df92e197d41c99e7"),
     # the multi-threaded path (trials × particles ≥ 20000)
     "parallel-trials": (_cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}), 60, False,
-                        "185a412a1043292c"),
-    # one trial with many particles (the path a particle-parallel kernel would take)
+                        "bdf79094dcf572d5"),
+    # one trial of several particle chunks (their steps on numba's threads)
     "large-n": (_cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
-                12, False, "bba65459b2cf5c97"),
+                12, False, "28f83c16b26d0b84"),
 }
 
 
@@ -113,11 +116,11 @@ def test_a_trial_is_the_same_alone_in_a_batch_and_on_any_number_of_threads() -> 
     assert np.array_equal(serial[3:4], _filter_outputs([3], parallel=False), equal_nan=True)
 
 
-def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.MonkeyPatch) -> None:
-    """One trial with many particles splits its elementwise passes over threads: same bits."""
+def test_one_thread_gives_the_pinned_outputs_of_several_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One trial of several chunks, its chunks on one thread instead of numba's threads: same bits."""
     from csfilter import _kernels
 
-    monkeypatch.setattr(_kernels, "PARALLEL_PARTICLES", 1)
+    monkeypatch.setattr(_kernels, "may_use_threads", lambda: False)
     cfg, block, snapshot, pinned = PINS["large-n"]
     assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
     assert _digest(cfg, block, snapshot=snapshot) == pinned

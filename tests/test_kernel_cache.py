@@ -273,19 +273,12 @@ def test_a_warm_start_compiles_nothing_on_any_path(tmp_path: Path) -> None:
     """After ensure_compiled, every path the engine runs kernels on loads them from the cache:
     the warm-ups compile every type signature the engine uses."""
     copy_groups(tmp_path, ("csfilter._kernels", "csfilter.resampling", *SMALL))
-    doc = finish(child("faces", tmp_path, CSFILTER_PARALLEL_PARTICLES="64"))
+    doc = finish(child("faces", tmp_path))
     assert doc["late"] == [], f"compiled after ensure_compiled: {doc['late']}"
     assert doc["compiled_s"] == 0 and doc["status"]["state"] == "ready"
     assert "loaded from the verified cache" in doc["status"]["detail"]
     # and the same results as this process
-    from csfilter import _kernels
-
-    old = _kernels.PARALLEL_PARTICLES
-    _kernels.PARALLEL_PARTICLES = 64
-    try:
-        assert doc["hash"] == kernel_child.faces()[0]
-    finally:
-        _kernels.PARALLEL_PARTICLES = old
+    assert doc["hash"] == kernel_child.faces()[0]
 
 
 # --------------------------------------------------------------------------- the faces
