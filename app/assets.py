@@ -15,7 +15,7 @@ import hashlib
 import mimetypes
 import re
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -80,15 +80,19 @@ class Assets:
         return a
 
     def index(self) -> Asset:
-        a = self._cache.get("/")
+        return self.page("/", "index.html")
+
+    def page(self, url: str, name: str) -> Asset:
+        """The page ``static/name`` served at ``url``, its assets named with their hashes."""
+        a = self._cache.get(url)
         if a is None:
-            html = (self.static_dir / "index.html").read_text(encoding="utf-8")
+            html = (self.static_dir / name).read_text(encoding="utf-8")
 
             def versioned(m: re.Match[str]) -> str:
                 asset = self.get(m.group(2))
                 return m.group(0) if asset is None else f"{m.group(1)}{m.group(2)}?v={asset.version}{m.group(3)}"
 
-            a = self._cache["/"] = _make(_REF.sub(versioned, html).encode(), "index.html")
+            a = self._cache[url] = _make(_REF.sub(versioned, html).encode(), name)
         return a
 
 
@@ -101,7 +105,9 @@ def respond(request: Request, asset: Asset, cache: str) -> Response:
     return Response(asset.body, media_type=asset.media_type, headers=headers)
 
 
-def router(static_dir: Path, plotly_js: Callable[[], Path]) -> APIRouter:
+def router(static_dir: Path, plotly_js: Callable[[], Path], pages: Mapping[str, str] | None = None) -> APIRouter:
+    """``/``, ``/static/…``, ``/vendor/plotly.min.js`` and further ``pages`` (URL → file of
+    ``static_dir``, served like ``/``)."""
     assets = Assets(static_dir, plotly_js)
     r = APIRouter(include_in_schema=False)
 
@@ -115,6 +121,15 @@ def router(static_dir: Path, plotly_js: Callable[[], Path]) -> APIRouter:
     @r.get("/")
     def index(request: Request) -> Response:
         return respond(request, assets.index(), REVALIDATE)
+
+    def page_route(url: str, name: str) -> Callable[[Request], Response]:
+        def page(request: Request) -> Response:
+            return respond(request, assets.page(url, name), REVALIDATE)
+
+        return page
+
+    for url, name in (pages or {}).items():
+        r.add_api_route(url, page_route(url, name), methods=["GET"])
 
     @r.get("/vendor/plotly.min.js")
     def plotly(request: Request) -> Response:

@@ -1,9 +1,10 @@
 """FastAPI app factory and lifespan; ``csfilter serve``.
 
-The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs) and the live
-dashboard (``app.api.live``: page sessions, the viser scene under a path). Static files
-(``static/``) and Plotly.js (from the installed plotly package) are served locally, compressed
-and cached (:mod:`app.assets`): the page works offline.
+The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs), ``/api/sweeps``
+(grids of runs) and the live dashboard (``app.api.live``: page sessions, the viser scene under a
+path). The pages (``/``, ``/sweep``), static files (``static/``) and Plotly.js (from the installed
+plotly package) are served locally, compressed and cached (:mod:`app.assets`): the pages work
+offline.
 
 The port opens at once: the kernels compile (first start) or load, and the services start, in
 the background (:mod:`app.startup`); meanwhile ``/`` shows the progress and the API answers 503.
@@ -52,7 +53,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from . import assets
-    from .api import docs, live, runs, schema
+    from .api import docs, live, runs, schema, sweeps
     from .errors import AnswerAtShutdown, http_error, internal_error
     from .security import SecuritySettings
     from .security import install as install_security
@@ -82,10 +83,11 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
+    app.include_router(sweeps.router, prefix="/api")
     app.include_router(live.router)
 
-    # The page, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
-    app.include_router(assets.router(STATIC_DIR, plotly_js_path))
+    # The pages, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
+    app.include_router(assets.router(STATIC_DIR, plotly_js_path, pages={"/sweep": "sweep.html"}))
 
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(500, internal_error)
@@ -102,6 +104,9 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 in Docker)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run every job on this existing Dask scheduler (tcp://HOST:8786; default: $CSFILTER_SCHEDULER, "
+                   "else an embedded cluster of worker processes on this machine)")
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="also answer requests for this Host name (besides IP addresses, localhost and --host); "
                    "'*.example.org' patterns, '*' for any; repeatable; also CSFILTER_ALLOWED_HOSTS=a,b")
@@ -112,11 +117,15 @@ def add_parser(sub: Any) -> None:
 
 
 def serve(args: argparse.Namespace) -> int:
+    import os
+
     from csfilter.kernel_cache import ProgressLine
 
     from .early import EarlyResponder, listen
     from .security import SecuritySettings
 
+    if getattr(args, "scheduler", None):
+        os.environ["CSFILTER_SCHEDULER"] = args.scheduler  # read with the other settings at start-up
     try:
         security = SecuritySettings.from_env(bind_host=args.host, hosts=args.allowed_host,
                                              origins=args.allowed_origin)

@@ -29,6 +29,7 @@ examples:
   csfilter run --log my_robot.csv --filters nipf,fspf        # no --wall: the wall is estimated
   csfilter run --estimate-wall --wall-prior-mean 0.053 --wall-prior-std 0.005
   csfilter reproduce --quick --out paper
+  csfilter sweep grid.json --out study
   csfilter serve --port 8000
 """
 
@@ -62,6 +63,8 @@ def _add_run(sub: Any) -> None:
                    help="estimate the wall (and K, C where their prior is not 'known') from the priors "
                    "--wall-prior… instead of giving it to the filters; the default with --log and no --wall")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this existing Dask cluster (tcp://HOST:8786; "
+                   "default: $CSFILTER_SCHEDULER if set, else in this process)")
     g = p.add_argument_group("parameters (see `csfilter schema`)")
     for spec in SCHEMA:
         unit = f" [{spec.unit}]" if spec.unit else ""
@@ -211,7 +214,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     _check_paths(args)
     data = config_from_args(args)
-    scenario = None
+    trajectory = None
     note = None
     if args.log is not None:
         try:
@@ -220,28 +223,51 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise PathError(f"--log: cannot read {args.log}: {e.strerror or e}") from None
         data, note = log_wall_defaults(data, trajectory)
         cfg = log_config(RunConfig.from_dict(data), trajectory)
-        scenario = TrajectoryScenario(trajectory)
     else:
         cfg = RunConfig.from_dict(data)
     if note and not args.quiet:
         print(f"csfilter: {note} (give --wall X to fix it, or --wall-prior… to set the prior)", file=sys.stderr)
-    compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
-    session = Session(cfg, scenario)
-    work = session.trials * session.steps * len(session.filters) * cfg.params.particles
-    progress = _Progress(not args.quiet and work > 2e7)
-    result = session.run(progress=progress)
-    doc = result.to_json()
+    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
+    if address:  # the same Session.run, as a task on a Dask cluster (the app's job system; its workers
+        # make the kernels ready themselves)
+        from app.jobs.cli import run_remote
+        from app.jobs.cluster import ClusterError
+
+        trials = trajectory.trials if trajectory is not None else cfg.trials
+        work = trials * cfg.params.steps * len(cfg.pairs) * cfg.params.particles
+        try:
+            body, csv = run_remote(address, cfg, trajectory, _Progress(not args.quiet and work > 2e7))
+        except ClusterError as e:
+            print(f"csfilter: {e}", file=sys.stderr)
+            return 2
+        doc = json.loads(body)
+        csv_text = None if csv is None else csv.decode()
+        elapsed = float(doc["elapsed_s"])
+        summary = (trials, cfg.params.steps, len(cfg.pairs))
+    else:
+        compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
+        scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
+        session = Session(cfg, scenario)
+        work = session.trials * session.steps * len(session.filters) * cfg.params.particles
+        progress = _Progress(not args.quiet and work > 2e7)
+        summary = (session.trials, session.steps, len(session.filters))
+        result = session.run(progress=progress)
+        doc = result.to_json()
+        csv_text = result.to_csv() if args.csv is not None else None
+        elapsed = result.elapsed_s
     text = json.dumps(doc, allow_nan=False)
     if args.out == "-":
         sys.stdout.write(text + "\n")
     else:
         Path(args.out).write_text(text)
     if args.csv is not None:
-        args.csv.write_text(result.to_csv())
+        if csv_text is None:
+            raise ValueError("this run recorded no traces; run it with traces 'summary' or 'all' to write --csv")
+        args.csv.write_text(csv_text)
     if not args.quiet and args.out != "-":
         print(_table(doc))
-        print(f"{session.trials} trial(s) × {session.steps} steps × {len(session.filters)} filter(s), "
-              f"{cfg.params.particles} particles: {result.elapsed_s:.2f} s. Result: {args.out}")
+        print(f"{summary[0]} trial(s) × {summary[1]} steps × {summary[2]} filter(s), "
+              f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}")
     return 0
 
 
@@ -343,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_run(sub)
-    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.startup_bench"):
+    for module in ("csfilter.reproduce", "csfilter.bench", "app.main", "app.jobs.cli", "app.startup_bench"):
         try:
             mod = __import__(module, fromlist=["add_parser"])
         except ModuleNotFoundError as e:

@@ -48,6 +48,7 @@ import argparse
 import html
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -65,6 +66,7 @@ from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
 from .runner import RunResult, Session
 from .scenario import simulate
 from .style import COLORS, LABELS
+from .sweep import Executor
 
 __all__ = [
     "CLAIMS",
@@ -189,45 +191,40 @@ def experiment_config(preset: str, trials: int, seed: int, params: Mapping[str, 
 
 
 def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True) -> Experiment:
-    """Run ``config`` and derive the reproduction's extra per-trial metrics.
+    """Run ``config`` in this process and derive the reproduction's extra per-trial metrics.
 
     The run itself is exactly ``csfilter run`` of ``config`` (same blocks, bit-identical
-    metrics). With ``count_distinct`` a second, SIR-only session (each pair has its own random
-    streams, so SIR's particles are the same) stops on the last row before the true onset to
-    count SIR's distinct particle states: its transition is deterministic, so copies made by
-    resampling never separate again.
+    metrics). With ``count_distinct`` SIR's particle diversity just before the true onset is
+    counted too (:func:`csfilter.sweep.distinct_at_onset`).
     """
+    from .sweep import distinct_at_onset
+
     t0 = time.perf_counter()
     session = Session(config)
     onset = simulate(config.params, 1, config.seed).onset_row
-    distinct: dict[str, F64] = {}
-    lineages: dict[str, F64] = {}
-    if count_distinct and onset is not None and onset > 1 and "sir" in config.filters:
-        sir = Session(config.replace(filters=["sir"], kalman=False, traces="none"))
-        sir.advance(onset - 1)
-        for (f, m), pf in sir.filters.items():
-            # a state is (x, v, δ_prev): particles pinned at a rigid wall share x but are counted
-            # once only if their whole state agrees
-            states = np.stack([pf.x, pf.v, pf.penetration_prev], axis=-1)
-            distinct[f"{f}/{m}"] = np.array([float(np.unique(states[i], axis=0).shape[0]) for i in range(pf.trials)])
-            lineages[f"{f}/{m}"] = np.array([float(np.unique(pf.lineage[i]).size) for i in range(pf.trials)])
+    diversity = distinct_at_onset(config) if count_distinct else {}
     result = session.run()
+    return _experiment(name, config, result, onset, diversity, time.perf_counter() - t0)
+
+
+def _experiment(name: str, config: RunConfig, result: RunResult, onset: int | None,
+                diversity: Mapping[str, Mapping[str, F64]], elapsed: float) -> Experiment:
     per: dict[str, dict[str, F64]] = {}
     for (f, m), metrics in result.metrics.items():
         name_fm = f"{f}/{m}"
         d = {k: np.asarray(v, np.float64) for k, v in metrics.items()}
         d.update(derive_window(d, config.params.event_window, config.params.dt, onset is not None))
         d["acceptable_events"] = _acceptable_events(d, onset is not None)
-        if name_fm in distinct:
-            d["distinct_at_onset"] = distinct[name_fm]
-            d["lineages_at_onset"] = lineages[name_fm]
+        if name_fm in diversity:
+            d["distinct_at_onset"] = np.asarray(diversity[name_fm]["distinct"], np.float64)
+            d["lineages_at_onset"] = np.asarray(diversity[name_fm]["lineages"], np.float64)
         if "wall_converge_time" in d:
             d["wall_converged"] = np.where(np.isnan(d["wall_error"]), np.nan,
                                            np.isfinite(d["wall_converge_time"]).astype(np.float64))
         per[name_fm] = d
     if result.kalman_metrics is not None:
         per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
-    return Experiment(name, config, result, per, onset, time.perf_counter() - t0)
+    return Experiment(name, config, result, per, onset, elapsed)
 
 
 def derive_window(d: Mapping[str, F64], window: float, dt: float, has_onset: bool = True) -> dict[str, F64]:
@@ -266,13 +263,34 @@ def _acceptable_events(d: Mapping[str, F64], has_onset: bool) -> F64:
     return np.asarray(ok, np.float64)
 
 
-def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool = False) -> list[Experiment]:
+def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool = False,
+                execute: Executor | None = None) -> list[Experiment]:
     """Run every ``(name, config)`` and return its :class:`Experiment`, in order.
 
-    The one place where the reproduction's sweeps and grids run their configs (each config is
-    independent and seeded by itself), so a job system can take them over here unchanged.
+    The one place where the reproduction's sweeps, grid, extra readings and mapping experiments
+    run their configs: each config is independent and seeded by itself, so each is a cell of a
+    sweep, run through :func:`csfilter.sweep.run_cells` and ``execute`` (default: in turn, in this
+    process; the CLI's ``--scheduler`` gives one that runs every cell as a task on a Dask cluster).
+    A config's traces come back with it (the engine's arrays, as a cell that keeps its traces).
+    Either way the metrics and traces are those of :func:`run_experiment` of each config, bit for bit.
     """
-    return [run_experiment(name, cfg, count_distinct=count_distinct) for name, cfg in named]
+    from .sweep import cells_from_configs, result_from_record, run_cells
+
+    configs = [cfg for _, cfg in named]
+    traced = any(cfg.traces != "none" for cfg in configs)  # the mapping experiments' figures draw their traces
+    outcome = run_cells(cells_from_configs(configs, count_distinct=count_distinct, keep_traces=traced),
+                        execute=execute)
+    if outcome.errors:
+        i, err = next(iter(outcome.errors.items()))
+        raise RuntimeError(f"{len(outcome.errors)} of the runs failed; {named[i][0]}: {err}")
+    out = []
+    for (name, cfg), rec in zip(named, outcome.records, strict=True):
+        assert rec is not None
+        onset = simulate(cfg.params, 1, cfg.seed).onset_row
+        diversity = {pair: {k: np.asarray(v, np.float64) for k, v in d.items()}
+                     for pair, d in rec.get("distinct_at_onset", {}).items()}
+        out.append(_experiment(name, cfg, result_from_record(rec), onset, diversity, float(rec["cell_s"])))
+    return out
 
 
 # --------------------------------------------------------------------------- sweeps
@@ -369,11 +387,13 @@ class Sweep:
     runs: list[Experiment]
 
 
-def run_sweep(spec: SweepSpec, trials: int, seed: int) -> Sweep:
-    """Every value of ``spec`` with the same seed (common random numbers across values)."""
+def run_sweep(spec: SweepSpec, trials: int, seed: int, execute: Executor | None = None) -> Sweep:
+    """Every value of ``spec`` with the same seed (common random numbers across values), each
+    value a cell of a sweep (see :func:`run_configs`)."""
     base = experiment_config(spec.preset, trials, seed, traces="none").params.to_dict()
     configs = [experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values]
-    runs = run_configs([(f"{spec.name}={v:g}", c) for v, c in zip(spec.values, configs, strict=True)])
+    runs = run_configs([(f"{spec.name}={v:g}", c) for v, c in zip(spec.values, configs, strict=True)],
+                       execute=execute)
     return Sweep(spec, configs, runs)
 
 
@@ -439,14 +459,15 @@ class Grid:
         return self.runs[self.y_values.index(y)][self.x_values.index(x)]
 
 
-def run_grid(spec: GridSpec, trials: int, seed: int, quick: bool = False) -> Grid:
+def run_grid(spec: GridSpec, trials: int, seed: int, quick: bool = False, execute: Executor | None = None) -> Grid:
     """Every (x, y) of ``spec``: the whole experiment (every filter and model, the Kalman filter,
-    SIR's distinct particles at the onset) with the same seed; rows are y values."""
+    SIR's distinct particles at the onset) with the same seed; rows are y values; each (x, y) a
+    cell of a sweep (see :func:`run_configs`)."""
     xs, ys = spec.values(quick)
     configs = [[experiment_config(spec.preset, trials, seed, spec.params_at(x, y), traces="none") for x in xs]
                for y in ys]
     flat = run_configs([(f"{spec.name}[{x:g},{y:g}]", configs[j][i]) for j, y in enumerate(ys) for i, x in enumerate(xs)],
-                       count_distinct=True)
+                       count_distinct=True, execute=execute)
     runs = [flat[j * len(xs):(j + 1) * len(xs)] for j in range(len(ys))]
     return Grid(spec, xs, ys, configs, runs)
 
@@ -1078,13 +1099,14 @@ PJPF_METRICS = ("post_confidence", "off_confidence", "state_accuracy", "touch_re
                 "false_touch_rate", "false_lift_rate", "near_onset", "brier", "rmse_pos_pre", "final_unique")
 
 
-def run_pjpf_readings(trials: int, seed: int) -> dict[str, Experiment]:
+def run_pjpf_readings(trials: int, seed: int, execute: Executor | None = None) -> dict[str, Experiment]:
     """PJPF on the compliant model with the direct-gap reading, per preset (same seeds and
-    random streams as the main experiments, so the two readings are paired trial by trial)."""
+    random streams as the main experiments, so the two readings are paired trial by trial);
+    each preset a cell of a sweep (see :func:`run_configs`)."""
     named = [(f"pjpf_gap_{preset}", RunConfig.from_dict({
         "preset": preset, "params": {"pjpf_distance": "gap"}, "trials": trials, "seed": seed, "traces": "none",
         "filters": ["pjpf"], "models": ["compliant"], "kalman": False})) for preset in (V, P)]
-    return dict(zip((V, P), run_configs(named), strict=True))
+    return dict(zip((V, P), run_configs(named, execute=execute), strict=True))
 
 
 def pjpf_comparison(exps: Mapping[str, Experiment], gap: Mapping[str, Experiment], *, seed: int = 0) -> dict[str, Any]:
@@ -1167,8 +1189,10 @@ def _particle_steps(exp: Experiment) -> float:
 
 
 def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int = 0, quick: bool = False,
-              png: bool = True, log: Callable[[str], None] | None = None) -> Report:
-    """Run the experiments and sweeps, check the claims and write the folder ``out``."""
+              png: bool = True, log: Callable[[str], None] | None = None, execute: Executor | None = None) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
+    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
+    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
     say = log or (lambda s: None)
     t0 = time.perf_counter()
     out = Path(out)
@@ -1181,17 +1205,18 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     sweeps: dict[str, Sweep] = {}
     for spec in SWEEPS:
         ts = time.perf_counter()
-        sweeps[spec.name] = run_sweep(spec, trials, seed)
+        sweeps[spec.name] = run_sweep(spec, trials, seed, execute)
         say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
             f"{time.perf_counter() - ts:.1f} s")
     ts = time.perf_counter()
-    grid = run_grid(GRID, trials, seed, quick)
+    grid = run_grid(GRID, trials, seed, quick, execute)
     say(f"  grid {GRID.name} ({len(grid.x_values)} × {len(grid.y_values)} cells, every filter): "
         f"{time.perf_counter() - ts:.1f} s")
     ts = time.perf_counter()
-    gap = run_pjpf_readings(trials, seed)
+    gap = run_pjpf_readings(trials, seed, execute)
     say(f"  PJPF with the direct-gap distance: {time.perf_counter() - ts:.1f} s")
-    maps = {e.name: e for e in run_configs([(mspec.name, map_config(mspec, trials, seed)) for mspec in MAP_SPECS])}
+    maps = {e.name: e for e in run_configs([(mspec.name, map_config(mspec, trials, seed)) for mspec in MAP_SPECS],
+                                           execute=execute)}
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     main_exps = {V: exps[V], P: exps[P]}
@@ -1942,6 +1967,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
     p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
     p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the runs of the sweeps, the grid and the mapping "
+                   "experiments (each a cell) on this Dask cluster (tcp://HOST:8786; default: $CSFILTER_SCHEDULER if set, else in this process); the "
+                   "results are the same")
     p.set_defaults(func=main)
 
 
@@ -1956,7 +1984,26 @@ def main(args: argparse.Namespace) -> int:
             print(s, flush=True)
 
     say(f"csfilter reproduce: {trials} trials, seed {args.seed}, into {args.out}/")
-    report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png, log=say)
+    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
+    cluster = None
+    execute: Executor | None = None
+    if address:  # the sweeps', grid's and mapping experiments' runs as tasks on a Dask cluster (the job system)
+        from app.jobs.cluster import ClusterError, start
+        from app.jobs.sweeps import dask_executor
+
+        try:
+            cluster = start(address, workers=0)
+        except ClusterError as e:
+            print(f"csfilter reproduce: {e}", file=sys.stderr)
+            return 2
+        execute = dask_executor(cluster.client)
+        say(f"  sweeps, grid and mapping experiments on the Dask cluster at {cluster.scheduler_address}")
+    try:
+        report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png,
+                           log=say, execute=execute)
+    finally:
+        if cluster is not None:
+            cluster.close()
     width = max(len(c["id"]) for c in report.claims)
     for c in report.claims:
         print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")

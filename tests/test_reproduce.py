@@ -116,6 +116,52 @@ def test_numbers_are_reproducible_from_the_written_config(out: Path) -> None:
                 np.testing.assert_array_equal(values, np.array(expect, float), err_msg=f"{exp} {f}/{m} {name}")
 
 
+def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(out: Path, tmp_path: Path) -> None:
+    # reproduce --scheduler: every run of the sweeps, the σ_ε × bias grid (with SIR's particle
+    # counts at the onset), the PJPF readings and the mapping experiments (with their traces) is a
+    # task on an embedded cluster of two worker processes; claims.json, every per-trial result and
+    # the mapping figures drawn from the traces equal the local run's, times aside.
+    from distributed import get_task_stream
+
+    from app.jobs.cluster import start
+    from csfilter.reproduce import GRID, SWEEPS
+
+    cluster = start(None, workers=2, dashboard=None)
+    try:
+        with get_task_stream(client=cluster.client) as stream:
+            code = cli_main(["reproduce", "--quick", "--trials", str(TRIALS), "--seed", "0", "--no-png", "--quiet",
+                             "--out", str(tmp_path), "--scheduler", cluster.scheduler_address])
+        cells = [t["key"] for t in stream.data if str(t["key"]).startswith("csfilter-cell-")]
+    finally:
+        cluster.close()
+    assert code == 0
+    xs, ys = GRID.values(True)
+    # + the two PJPF readings and the mapping experiments
+    assert len(cells) == sum(len(s.values) for s in SWEEPS) + len(xs) * len(ys) + 2 + len(MAP_SPECS)
+    assert _timeless(_load(tmp_path, "claims.json")) == _timeless(_load(out, "claims.json"))
+    names = sorted(str(p.relative_to(out)) for p in (out / "results").glob("*.json"))
+    assert names and names == sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "results").glob("*.json"))
+    for name in names:
+        assert _timeless(_load(tmp_path, name)) == _timeless(_load(out, name)), name
+    maps = sorted(p.name for p in out.glob("fig_map*.html"))
+    assert len(maps) == 2 * len(MAP_SPECS) + 1
+    for name in maps:  # the same figures, but for the random id Plotly gives each page's <div>
+        assert _unid((tmp_path / name).read_text()) == _unid((out / name).read_text()), name
+
+
+def _unid(html: str) -> str:
+    return re.sub(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}", "ID", html)
+
+
+def _timeless(doc: Any) -> Any:
+    """``doc`` without its wall and engine times (the only values that differ between two runs)."""
+    if isinstance(doc, dict):
+        return {k: _timeless(v) for k, v in doc.items() if k not in ("wall_time_s", "engine_time_s", "elapsed_s")}
+    if isinstance(doc, list):
+        return [_timeless(v) for v in doc]
+    return doc
+
+
 # --------------------------------------------------------------------------- mapping
 def test_the_naive_filter_collapses_and_every_verdict_follows_from_the_written_metrics(out: Path) -> None:
     # The naive filter only copies walls: after the contact its walls are a handful of copies (its
