@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from . import _kernels as K
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from .params import FILTER_NAMES, MODEL_NAMES, Params, prior_support
-from .resampling import SCHEME_CODES, uniforms_needed
+from .resampling import get_scheme
 
 __all__ = [
     "EXTRA_FIELDS",
@@ -189,8 +189,9 @@ class ParticleFilter:
         cfg[K.EPS], cfg[K.ESS_FRAC] = p.contact_tolerance, p.ess_threshold
         cfg[K.SIG_FT], cfg[K.PJPF_GAP] = p.ft_likelihood_width, 1.0 if p.pjpf_distance == "gap" else 0.0
         self._cfg = cfg
-        self._n_unif = uniforms_needed(p.resampling, n)
-        self._scheme = SCHEME_CODES[p.resampling]
+        scheme = get_scheme(p.resampling)
+        self._n_unif = scheme.uniforms(n)
+        self._scheme = scheme.code
         self.estimate_map = estimate_map
         self.estimated = estimated_params(p, model) if estimate_map else (False, False, False)
         self.out_fields = out_fields(estimate_map)

@@ -20,6 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .resampling import SCHEMES
+
 __all__ = [
     "FILTER_NAMES",
     "MAP_METHODS",
@@ -46,7 +48,7 @@ Kind = Literal["float", "int", "choice"]
 FILTER_NAMES: tuple[str, ...] = ("sir", "nipf", "nspf", "pjpf", "fspf")
 MODEL_NAMES: tuple[str, ...] = ("rigid", "compliant")
 TRACE_LEVELS: tuple[str, ...] = ("none", "summary", "all")
-RESAMPLING_SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial", "residual")
+RESAMPLING_SCHEMES: tuple[str, ...] = SCHEMES  # the resampling registry's names
 
 
 MAX_ERRORS = 50

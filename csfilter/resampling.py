@@ -13,26 +13,66 @@ Schemes (all unbiased: E[counts] = N·w):
   the residuals N·w − floor(N·w). (FilterPy and pfilter draw the remainder from the wrong
   weights, which biases them; see ``tests/test_resampling.py``.)
 
-The core loops are compiled with numba; the filter kernels call the same compiled ``_counts``,
-so the tested function is the one the filters use.
+Each scheme is one entry of :data:`REGISTRY` (its name, which ``params`` offers, and how many
+uniforms it consumes) and one compiled kernel; the filter kernels call the same compiled
+dispatcher ``_counts``, so the tested function is the one the filters use.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .kernel_cache import kernel
 
-__all__ = ["SCHEMES", "ess", "resample", "resample_counts", "uniforms_needed"]
-
-SCHEMES: tuple[str, ...] = ("systematic", "stratified", "multinomial", "residual")
-SCHEME_CODES: dict[str, int] = {name: i for i, name in enumerate(SCHEMES)}
+__all__ = ["REGISTRY", "SCHEMES", "Scheme", "ess", "get_scheme", "resample", "resample_counts", "uniforms_needed"]
 
 
-def uniforms_needed(scheme: str, n: int) -> int:
+@dataclass(frozen=True)
+class Scheme:
+    """One resampling scheme: its name (what ``params`` offers), the code the compiled
+    dispatcher :func:`_counts` knows it by, and how many uniforms a resampling of n particles
+    consumes."""
+
+    name: str
+    code: int
+    uniforms: Callable[[int], int]
+
+
+def _one(n: int) -> int:
+    return 1
+
+
+def _per_particle(n: int) -> int:
+    return n
+
+
+# The registry: every scheme once, in the order of its code. To add one, add its entry here, its
+# kernel below (w, unif, counts) and its branch in _counts.
+REGISTRY: dict[str, Scheme] = {s.name: s for s in (
+    Scheme("systematic", 0, _one),
+    Scheme("stratified", 1, _per_particle),
+    Scheme("multinomial", 2, _per_particle),
+    Scheme("residual", 3, _per_particle),
+)}
+SCHEMES: tuple[str, ...] = tuple(REGISTRY)
+_SYSTEMATIC, _STRATIFIED, _MULTINOMIAL, _RESIDUAL = (REGISTRY[name].code for name in SCHEMES)
+
+
+def get_scheme(name: str) -> Scheme:
+    """The registered scheme called ``name`` (ValueError naming the allowed ones otherwise)."""
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown resampling scheme {name!r}; allowed: {', '.join(SCHEMES)}") from None
+
+
+def uniforms_needed(name: str, n: int) -> int:
     """How many U(0,1) draws one resampling of ``n`` particles consumes."""
-    return 1 if scheme == "systematic" else n
+    return get_scheme(name).uniforms(n)
 
 
 @kernel()
@@ -56,36 +96,64 @@ def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: fl
 
 
 @kernel()
-def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], scheme: int, counts: NDArray[np.int64]) -> None:
-    """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif``.
+def _systematic(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+    """One uniform U for every stratum: positions (j + U)/N."""
+    _walk(w, unif[:1], w.shape[0], 1.0, 1.0 / w.shape[0], counts)
 
-    ``unif`` holds ``uniforms_needed`` values (only unif[0] is used by systematic); multinomial
-    and residual sort (part of) it in place. Otherwise a pure function of its inputs.
-    """
+
+@kernel()
+def _stratified(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+    """One uniform per stratum: positions (j + U_j)/N."""
+    _walk(w, unif, w.shape[0], 1.0, 1.0 / w.shape[0], counts)
+
+
+@kernel()
+def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+    """N i.i.d. positions: the uniforms, sorted in place."""
+    unif.sort()
+    _walk(w, unif, w.shape[0], 0.0, 1.0, counts)
+
+
+@kernel()
+def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+    """floor(N·w) copies, then the R left multinomially from the residuals (the first R
+    uniforms, sorted in place)."""
     n = w.shape[0]
+    r_total = 0
     for i in range(n):
-        counts[i] = 0
-    if scheme == 0 or scheme == 1:  # systematic (one U for every stratum), stratified: (j + U_j)/N
-        _walk(w, unif[:1] if scheme == 0 else unif, n, 1.0, 1.0 / n, counts)
-    elif scheme == 2:  # multinomial: N sorted uniforms
-        unif.sort()
-        _walk(w, unif, n, 0.0, 1.0, counts)
-    else:  # residual
-        r_total = 0
+        k = int(np.floor(n * w[i]))
+        counts[i] = k
+        r_total += k
+    rest = n - r_total
+    if rest > 0:
+        res = np.empty(n)
+        tot = 0.0
         for i in range(n):
-            k = int(np.floor(n * w[i]))
-            counts[i] = k
-            r_total += k
-        rest = n - r_total
-        if rest > 0:
-            res = np.empty(n)
-            tot = 0.0
-            for i in range(n):
-                res[i] = n * w[i] - counts[i]
-                tot += res[i]
-            head = unif[:rest]
-            head.sort()
-            _walk(res, head, rest, 0.0, tot, counts)
+            res[i] = n * w[i] - counts[i]
+            tot += res[i]
+        head = unif[:rest]
+        head.sort()
+        _walk(res, head, rest, 0.0, tot, counts)
+
+
+@kernel()
+def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], code: int, counts: NDArray[np.int64]) -> None:
+    """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif`` with the
+    scheme of registry code ``code`` (the filter kernels call this one compiled dispatcher).
+
+    ``unif`` holds ``uniforms_needed`` values; multinomial and residual sort (part of) it in
+    place. Otherwise a pure function of its inputs.
+    """
+    for i in range(w.shape[0]):
+        counts[i] = 0
+    if code == _SYSTEMATIC:
+        _systematic(w, unif, counts)
+    elif code == _STRATIFIED:
+        _stratified(w, unif, counts)
+    elif code == _MULTINOMIAL:
+        _multinomial(w, unif, counts)
+    else:
+        _residual(w, unif, counts)
 
 
 def _normalise(weights: ArrayLike) -> NDArray[np.float64]:
@@ -105,13 +173,12 @@ def resample_counts(weights: ArrayLike, rng: np.random.Generator, scheme: str = 
 
     weights : (N,) non-negative, not necessarily normalised.
     """
-    if scheme not in SCHEME_CODES:
-        raise ValueError(f"unknown resampling scheme {scheme!r}; allowed: {', '.join(SCHEMES)}")
+    s = get_scheme(scheme)
     w = _normalise(weights)
     n = w.size
-    unif = rng.random(uniforms_needed(scheme, n))
+    unif = rng.random(s.uniforms(n))
     counts = np.empty(n, np.int64)
-    _counts(w, unif, SCHEME_CODES[scheme], counts)
+    _counts(w, unif, s.code, counts)
     return counts
 
 
