@@ -1,11 +1,14 @@
 """Tests of the speed work: pinned engine outputs, block/batch invariance, the benchmark's
 agreement check and the memory claims.
 
-The pinned hashes were recorded from the engine as it was *before* any performance work
-(commit fcd99eb, numba 0.68, numpy 2.4, this machine kind). Performance changes must keep
-every output bit-identical, so these hashes must never change. If one fails after a numba/numpy
-upgrade or on another CPU, check first that the invariance tests below still pass; re-pin only
-when the engine's arithmetic is meant to change, and say so in the commit.
+The pinned hashes were recorded from the engine with chunked random streams (each chunk of
+``csfilter._kernels.CHUNK`` particles draws from its own stream; numba 0.68, numpy 2.4), after
+``tests/test_engine_agreement.py`` had shown its results distributed as the former engine's.
+Performance changes must keep every output bit-identical, so these hashes must not change. If
+one fails after a numba/numpy upgrade or on another CPU, check first that the invariance tests
+below (and ``tests/test_streams.py``) still pass; re-pin only when the engine's arithmetic or
+streams are meant to change, with the agreement test run against the former engine, and say so
+in the commit.
 """
 
 from __future__ import annotations
@@ -53,32 +56,32 @@ def _cfg(**kw: object) -> RunConfig:
 # name → (config, block size, snapshot, pinned digest)
 PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # every filter × model, the default (paper) size, several trials
-    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "6ef62ae1d5d145b8"),
+    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "03c6e81833d72782"),
     # the force-ramped physical-like world (compliant truth, bias, friction, ramped guarded move), pinned
     # when it was the "physical-like" preset; its true wall damping was then given in N·s/m as
     # round(2·0.7·√(K·m), 1) = 626.1, which this damping ratio reproduces to the bit
     "physical-like": (_cfg(preset="physical-like-bouncing", trials=2, seed=3,
                            params={"steps": 300, "truth_damping_ratio": 626.1 / (2 * math.sqrt(1e5 * 2.0))}),
-                      300, False, "3315720d1eb60cc8"),
+                      300, False, "bef2e73140766a16"),
     # the velocity-limited guarded approach (the physical-like preset)
     "guarded-approach": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False,
-                         "943989755c970991"),
+                         "d4b5cada312fb6db"),
     # the other resampling schemes, resampling every step
     "stratified": (_cfg(filters=["nipf", "pjpf"], trials=2, seed=1,
-                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "608de3c247b8bc66"),
+                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "58e642cc62b719b4"),
     "multinomial": (_cfg(filters=["nspf", "fspf"], trials=2, seed=2,
-                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "1cc5432f9bc273b2"),
+                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "4176188ef9a35814"),
     "residual": (_cfg(filters=["sir", "nipf"], trials=2, seed=4,
-                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "6ab7fe287eab04b3"),
+                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "f68c66cc1002e5af"),
     # snapshots (particles after each step, before resampling)
     "snapshot": (_cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}), 7, True,
-                 "73ac0d0db0a3866f"),
+                 "df92e197d41c99e7"),
     # the multi-threaded path (trials × particles ≥ 20000)
     "parallel-trials": (_cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}), 60, False,
-                        "185a412a1043292c"),
-    # one trial with many particles (the path a particle-parallel kernel would take)
+                        "bdf79094dcf572d5"),
+    # one trial of several particle chunks (their steps on numba's threads)
     "large-n": (_cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
-                12, False, "bba65459b2cf5c97"),
+                12, False, "28f83c16b26d0b84"),
 }
 
 
@@ -113,11 +116,11 @@ def test_a_trial_is_the_same_alone_in_a_batch_and_on_any_number_of_threads() -> 
     assert np.array_equal(serial[3:4], _filter_outputs([3], parallel=False), equal_nan=True)
 
 
-def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.MonkeyPatch) -> None:
-    """One trial with many particles splits its elementwise passes over threads: same bits."""
+def test_one_thread_gives_the_pinned_outputs_of_several_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One trial of several chunks, its chunks on one thread instead of numba's threads: same bits."""
     from csfilter import _kernels
 
-    monkeypatch.setattr(_kernels, "PARALLEL_PARTICLES", 1)
+    monkeypatch.setattr(_kernels, "may_use_threads", lambda: False)
     cfg, block, snapshot, pinned = PINS["large-n"]
     assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
     assert _digest(cfg, block, snapshot=snapshot) == pinned
@@ -125,48 +128,55 @@ def test_particle_parallel_passes_give_the_pinned_outputs(monkeypatch: pytest.Mo
 
 # --------------------------------------------------------------------------- the benchmark
 # The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
-# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for the null distribution (so a
-# correct implementation is refused with probability 1/20 for a random draw; the seeds are
-# fixed, so the outcome is deterministic).
+# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for each null distribution (so a
+# correct implementation is refused by one of the three statistical tests with probability at
+# most 3/20 for a random draw; the seeds are fixed, so the outcome is deterministic).
 AGREE = {"steps": 300, "seeds": 6, "pool": 32, "null_reps": 19}
 
 
 @pytest.fixture(scope="module")
 def reference():  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    from csfilter.bench import agreement, peers
 
-    return P.Reference.build(P.make_problem(steps=AGREE["steps"], particles=150), **AGREE)
+    return agreement.Reference.build(peers.make_problem(steps=AGREE["steps"], particles=150), **AGREE)
 
 
 def _impl(name: str):  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    from csfilter.bench import peers
 
-    return next(i for i in P.IMPLEMENTATIONS if i.name == name)
+    return next(i for i in peers.IMPLEMENTATIONS if i.name == name)
 
 
 @pytest.mark.parametrize("name", ["csfilter, 1 call/step", "numpy reference", "FilterPy + numpy", "pfilter",
                                   "particles", "Stone Soup"])
 def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None:  # type: ignore[no-untyped-def]
-    from csfilter import _bench_peers as P
+    """Every test passes, and the resampler of every run was given exactly N particles."""
+    from csfilter.bench import peers
 
     impl = _impl(name)
-    why = P.available(impl)
+    why = peers.available(impl)
     if why is not None:
         pytest.skip(why)
     a = reference.check(impl)
     assert a.ok, a.describe()
+    assert set(a.checks) == {"physics", "variance", "resamplings", "particles seen"}
+    assert a.sizes_seen == (150,) and a.resamplings is not None and a.resamplings > 0
 
 
-def _broken(**changes: float):  # type: ignore[no-untyped-def]
+def _broken(particles_divisor: int = 1, **changes: float):  # type: ignore[no-untyped-def]
+    """The numpy reference with its parameters changed (or 1/divisor of the particles)."""
     import dataclasses
 
-    from csfilter import _bench_peers as P
+    from csfilter.bench import peers
 
-    class Broken(P.NumpyReference):
-        name = "numpy reference with " + ", ".join(f"{k}={v}" for k, v in changes.items())
+    what = [f"{k}={v}" for k, v in changes.items()] + ([f"N/{particles_divisor}"] if particles_divisor > 1 else [])
 
-        def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
-            super().__init__(problem, seed, trials=trials)
+    class Broken(peers.NumpyReference):
+        name = "numpy reference with " + ", ".join(what)
+
+        def __init__(self, problem: peers.Problem, seed: int, *, trials: int = 1):
+            n = problem.params.particles // particles_divisor
+            super().__init__(problem.with_particles(n), seed, trials=trials)
             self.p = dataclasses.replace(self.p, **changes)
 
     return Broken
@@ -178,6 +188,46 @@ def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str
     """A filter that is slightly wrong (5 % mass, 20 % input noise, 0.2 mm wall) gets no time."""
     a = reference.check(_broken(**changes))
     assert not a.ok, a.describe()
+
+
+def test_the_agreement_check_refuses_a_cheaper_filter(reference) -> None:  # type: ignore[no-untyped-def]
+    """Cheaper filters whose traces look plausible are refused, each by the test made for it:
+    10× fewer particles (the resampler is given 15, and the estimates vary ~10× more from seed to
+    seed), no resampling (none counted), a 20 % wider likelihood (weights degenerate more slowly:
+    fewer resamplings). The statistic's standard error is csfilter's, so a noisier filter does not
+    widen its own tolerance."""
+    from csfilter.bench import peers
+
+    p = reference.problem.params
+    honest = reference.check(peers.NumpyReference)
+    assert honest.ok, honest.describe()
+
+    few = reference.check(_broken(particles_divisor=10))
+    assert not few.ok and not few.checks["particles seen"] and not few.checks["variance"], few.describe()
+    assert few.sizes_seen == (15,)
+
+    none = reference.check(_broken(ess_threshold=0.0))
+    assert not none.ok and not none.checks["resamplings"], none.describe()
+    assert none.resamplings == 0.0 and none.sizes_seen == ()
+
+    wide = reference.check(_broken(obs_noise=1.2 * p.obs_noise))
+    assert not wide.ok and not wide.checks["resamplings"], wide.describe()
+    assert wide.resamplings is not None and wide.resamplings < honest.resamplings  # type: ignore[operator]
+
+
+def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
+    """The tally wraps the library's resampler: FilterPy's events are the calls of its own
+    ``systematic_resample``, and a run's events match the steps where ESS < N/2 in its weights."""
+    from csfilter.bench import peers
+
+    impl = _impl("FilterPy + numpy")
+    if peers.available(impl) is not None:
+        pytest.skip("FilterPy not installed")
+    obj = impl(peers.make_problem(steps=200, particles=150), 0)
+    obj.run(200)
+    assert obj.events and all(n == 150 for _, n in obj.events)
+    steps = [k for k, _ in obj.events]
+    assert steps == sorted(set(steps)) and steps[0] < 20  # at most once a step; early, when the prior is wide
 
 
 def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
@@ -194,26 +244,107 @@ def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
     assert 8.0 <= big / short <= 12.0
 
 
-def test_bench_runs_end_to_end_and_writes_json(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
-    """A tiny plan through every stage: the table, targets and the JSON file."""
+_TINY = {"steps": {150: 100, 2000: 20}, "repeats": {150: 2, 2000: 1}, "budget_s": 0.5, "max_run_s": 2.0,
+         "agree_steps": 100, "agree_seeds": 4, "agree_pool": 16, "agree_null": 9, "batch_trials": 4,
+         "batch_particles": 200, "batch_steps": 20, "batch_repeats": 1, "recompute_steps": 100,
+         "recompute_repeats": 2, "memory_particles": 20_000, "memory_steps": 5, "map_sizes": (150,),
+         "map_seconds": 0.01, "copy_mb": 8, "linearity": False, "approximate": True}
+
+
+def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme(  # type: ignore[no-untyped-def]
+        tmp_path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """A tiny plan through every stage of ``csfilter bench --quick``: the header (date, machine,
+    affinity, load) first, every target line marked approximate with its figure and its distance
+    to the compute floor, the JSON file, and the README section replaced between its markers."""
     import json
 
     from csfilter import bench
+    from csfilter.bench import report as R
     from csfilter.cli import main
 
-    tiny = bench.Plan((150,), 100, 4, 16, 9, 2, 0.01, 2.0, 4, 200, 20, 100, 2, 20_000, 5, 8)
-    monkeypatch.setattr(bench, "QUICK", tiny)
-    monkeypatch.setattr(bench, "_LINEARITY", False)
+    monkeypatch.setattr(bench, "QUICK", bench.Plan(**_TINY))  # type: ignore[arg-type]
+    monkeypatch.setattr(R, "TARGET_SPEEDUP", {150: 20.0, 2000: 4.0})
     out = tmp_path / "bench.json"
-    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\nbefore\n{R.README_BEGIN}\nold figures\n{R.README_END}\nafter\n")
+    assert main(["bench", "--quick", "--json", str(out), "--write-readme", str(readme)]) == 0
+    text = capsys.readouterr().out
+    lines = text.splitlines()
+    head = "\n".join(lines[:5])
+    assert "csfilter bench --quick (APPROXIMATE" in head and "UTC" in head and "affinity [" in head
+    assert "load average" in head
     doc = json.loads(out.read_text())
     names = {r["implementation"] for r in doc["timings"]}
     assert {"csfilter", "numpy reference"} <= names
-    assert all(r["us_per_step"] > 0 for r in doc["timings"])
-    assert doc["recompute"]["ms_median"] > 0 and doc["memory"]["ratio"] > 1
-    assert {t["target"].split(" ")[0] for t in doc["targets"]} >= {"≥", "full", "batch", "memory", "wall"}
-    assert [r["particles"] for r in doc["map_cost"]] == [150]
-    row = doc["map_cost"][0]
-    assert row["repeats"] >= 9 and row["ratio_p25_p75"][0] <= row["ratio"] <= row["ratio_p25_p75"][1]
-    assert row["estimated_us_per_step"] > 0 and row["known_us_per_step"] > 0
-    assert doc["map_recompute"]["ms_median"] > 0
+    assert all(r["steps"] == {"150": 100, "2000": 20}[str(r["particles"])] for r in doc["timings"])
+    assert all(r["us_per_step"] > 0 and r["repeats"] >= 1 for r in doc["timings"])
+    keys = [t["key"] for t in doc["targets"]]
+    assert keys[:6] == ["speedup_150", "speedup_2000", "batch", "recompute", "memory", "map_150"]
+    for tg in doc["targets"]:
+        assert tg["approximate"] is True and tg["met"] in (True, False)
+        line = next(x for x in lines if tg["target"] in x and x.lstrip().startswith("["))
+        assert ("[met" in line) == tg["met"] and "(approximate)" in line and tg["figure"] in line
+        if tg["met"] is False:
+            assert tg["limit"] and f"limited by {tg['limit']}" in text
+    assert any("the 1-core floor" in t["floor"] for t in doc["targets"])
+    assert "Compute floor (measured): a normal draw" in text
+    assert doc["memory"]["ratio"] >= doc["memory"]["tracemalloc_ratio"] > 1
+    md = readme.read_text()
+    assert md.startswith("# x\n\nbefore\n") and md.endswith(f"{R.README_END}\nafter\n") and "old figures" not in md
+    section = md.split(R.README_BEGIN)[1].split(R.README_END)[0]
+    assert "Approximate" in section and doc["machine"]["date"] in section
+    assert all(t["target"] in section for t in doc["targets"])
+
+
+def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """A README without the markers is refused at once (exit 2), not after the run."""
+    from csfilter.cli import main
+
+    readme = tmp_path / "README.md"
+    readme.write_text("# no markers\n")
+    assert main(["bench", "--quick", "--write-readme", str(readme)]) == 2
+    assert readme.read_text() == "# no markers\n"
+
+
+def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_reference(  # type: ignore[no-untyped-def]
+        monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    """No peer library importable: the first line says so, no peer is run, and the speed-up
+    targets name the numpy reference, measured in the same run."""
+    from csfilter import bench
+    from csfilter.bench import peers
+    from csfilter.bench import report as R
+
+    real = peers.available
+    monkeypatch.setattr(peers, "available",
+                        lambda impl: f"{impl.library} not importable (test)" if impl.library else real(impl))
+    monkeypatch.setattr(R, "TARGET_SPEEDUP", {150: 20.0, 2000: 4.0})
+    rep = bench.run_bench(plan=bench.Plan(**{**_TINY, "map_sizes": ()}))  # type: ignore[arg-type]
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("NO PEER LIBRARY INSTALLED: comparing against the numpy reference only")
+    assert {r["implementation"] for r in rep.timings} == {"csfilter", "csfilter, 1 call/step", "numpy reference"}
+    for n in (150, 2000):
+        tg = next(t for t in rep.targets if t["key"] == f"speedup_{n}")
+        ref = next(r for r in rep.timings if r["implementation"] == "numpy reference" and r["particles"] == n)
+        assert "numpy reference (no peer installed)" in tg["target"]
+        assert tg["value"] == pytest.approx(ref["csfilter_speedup"])
+
+
+def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys) -> None:  # type: ignore[no-untyped-def]
+    """With a limit no run can meet, csfilter and the one peer predicted fastest are still timed
+    at every size (so every speed-up target has a figure); every other implementation is listed
+    as not timed, with its predicted time."""
+    from csfilter import bench
+    from csfilter.bench import peers
+    from csfilter.bench import report as R
+
+    rep = bench.run_bench(plan=bench.Plan(**{**_TINY, "max_run_s": 1e-9, "map_sizes": ()}))  # type: ignore[arg-type]
+    out = capsys.readouterr().out
+    have_peers = any(peers.available(c) is None for c in peers.PEERS)
+    peer_names = {c.name for c in peers.PEERS} if have_peers else {"numpy reference"}
+    for n in _TINY["steps"]:  # type: ignore[attr-defined]
+        timed = {r["implementation"] for r in rep.timings if r["particles"] == n}
+        assert "csfilter" in timed and len(timed & peer_names) == 1 and len(timed) == 2, timed
+        skipped = {s["implementation"] for s in rep.skipped if s["particles"] == str(n)}
+        assert skipped == {c.name for c in peers.IMPLEMENTATIONS if peers.available(c) is None} - timed
+        assert f"not timed: numpy reference at {R.n_label(n)} particles (one run of" in out or "numpy reference" in timed
+    assert all(t["met"] is not None for t in rep.targets if t["key"].startswith("speedup_"))

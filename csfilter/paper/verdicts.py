@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .._streams import claim_rng
 from ..metrics import MAP_METRICS, METRICS, summarize
 from ..params import Params
 from .claims import _SIR, BOOTSTRAP_RESAMPLES, CLAIMS, DERIVED, Check, Claim, P, V, _fmt, _metric_label, _thr
@@ -150,7 +151,7 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
     sweeps = sweeps or {}
     checks = []
     for j, chk in enumerate(claim.checks):
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(claim.id[1:]), j)))
+        rng = claim_rng(seed, int(claim.id[1:]), j)
         thr = _threshold(chk, exps)
         value, ci, n = _check_value(chk, exps, sweeps, rng, resamples)
         ok = math.isfinite(value) and _OPS[chk.op](value, thr)
