@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from csfilter._types import F64
 from csfilter.style import LABELS, rgb
 
-F64 = NDArray[np.float64]
 MAX_SHOWN = 400  # particles drawn per filter
 LANE_PITCH = 9.0  # mm between lane centres
 LANE_JITTER = 1.6  # mm: half-width of the band a lane's particles are spread over in Y

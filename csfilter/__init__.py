@@ -27,7 +27,7 @@ from .params import (
     stability_problems,
 )
 from .resampling import SCHEMES, ess, resample, resample_counts
-from .runner import Cancelled, RunResult, Session, run
+from .runner import Cancelled, RunResult, Stepper, run
 from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, log_config, simulate
 
 __all__ = [
@@ -52,8 +52,8 @@ __all__ = [
     "ParticleFilter",
     "RunConfig",
     "RunResult",
-    "Session",
     "SimulatedScenario",
+    "Stepper",
     "Trajectory",
     "TrajectoryScenario",
     "Variant",

@@ -214,7 +214,7 @@ def compile_kernels(quiet: bool = False) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .runner import Session
+    from .runner import Stepper
     from .scenario import TrajectoryScenario, load_log, log_config, log_wall_defaults
 
     _check_paths(args)
@@ -233,7 +233,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if note and not args.quiet:
         print(f"csfilter: {note} (give --wall X to fix it, or --wall-prior… to set the prior)", file=sys.stderr)
     address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
-    if address:  # the same Session.run, as a task on a cluster (the app's job system; its workers
+    if address:  # the same Stepper.run, as a task on a cluster (the app's job system; its workers
         # make the kernels ready themselves)
         trials = trajectory.trials if trajectory is not None else cfg.trials
         work = cfg.work(trials)
@@ -249,11 +249,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         compile_kernels(args.quiet)  # after the input is validated: a typo never waits for a compile
         scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
-        session = Session(cfg, scenario)
-        work = cfg.work(session.trials, session.steps)
+        stepper = Stepper(cfg, scenario)
+        work = cfg.work(stepper.trials, stepper.steps)
         progress = _Progress(not args.quiet and work > 2e7)
-        summary = (session.trials, session.steps, len(session.filters))
-        result = session.run(progress=progress)
+        summary = (stepper.trials, stepper.steps, len(stepper.filters))
+        result = stepper.run(progress=progress)
         doc = result.to_json()
         csv_text = result.to_csv() if args.csv is not None else None
         elapsed = result.elapsed_s

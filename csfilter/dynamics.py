@@ -25,9 +25,10 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._types import F64
+
 __all__ = ["CompliantStep", "RigidStep", "compliant_step", "in_contact", "rigid_step"]
 
-F64 = NDArray[np.float64]
 # The shared formulas take floats (inside numba loops) or float64 arrays (numpy): either works.
 # They multiply by the constant ratios (h²/m, h/m, c/h) rather than divide each value: in a loop
 # the ratio is computed once, and a division per particle costs more than the rest of the step.

@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 
 from . import _kernels as K
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
+from ._types import F64
 from .params import FILTER_NAMES, MODEL_NAMES, Params, prior_support
 from .resampling import get_scheme
 
@@ -53,7 +54,6 @@ __all__ = [
     "out_fields",
 ]
 
-F64 = NDArray[np.float64]
 OUT_FIELDS = K.OUT_FIELDS
 EXTRA_FIELDS = K.EXTRA_FIELDS
 MAP_FIELDS = K.MAP_FIELDS

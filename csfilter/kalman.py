@@ -9,14 +9,13 @@ filters' prior. It knows nothing of the wall: after contact it is no longer a va
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ._types import F64
 from .kernel_cache import kernel
 from .params import Params
 
 __all__ = ["KALMAN_FIELDS", "KalmanFilter"]
 
-F64 = NDArray[np.float64]
 KALMAN_FIELDS: tuple[str, ...] = ("mean_x", "mean_v", "std_x", "std_v")
 
 

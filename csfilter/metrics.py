@@ -80,12 +80,11 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from ._types import F64
 from .params import Params
 
 __all__ = ["MAP_METRICS", "METRICS", "EventMatcher", "MetricAccumulator", "map_metric_names", "map_truth",
            "summarize"]
-
-F64 = NDArray[np.float64]
 
 METRICS: dict[str, tuple[str, str]] = {
     "rmse_pos_pre": ("m", "pre-contact position RMSE"),

@@ -1,9 +1,9 @@
-"""Step-by-step sessions and batch runs: the one path from a config to a result.
+"""Step-by-step and batch runs of every configured filter: the one path from a config to a result.
 
-A :class:`Session` holds a scenario, every configured (filter, model) pair as a
+A :class:`Stepper` holds a scenario, every configured (filter, model) pair as a
 :class:`~csfilter.filters.ParticleFilter` over the same trials, the Kalman baseline, online
-metrics and (optionally) a history of per-step traces. :meth:`Session.advance` runs the next
-steps — one for a live dashboard, a block of many for a batch — and :meth:`Session.run` runs
+metrics and (optionally) a history of per-step traces. :meth:`Stepper.advance` runs the next
+steps — one for a live dashboard, a block of many for a batch — and :meth:`Stepper.run` runs
 to the end and returns a :class:`RunResult`. A batch is the stepper run to the end: the live
 dashboard, the CLI and the REST API all go through here.
 
@@ -23,19 +23,18 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
 from . import __version__
 from ._kernels import run_tasks
+from ._types import F64
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, map_truth, summarize
 from .params import RunConfig
 from .scenario import Rows, RowStream, SimulatedScenario
 
-__all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Session", "run"]
+__all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
 
-F64 = NDArray[np.float64]
 Pair = tuple[str, str]
 # Per-step fields kept in a history (all of OUT_FIELDS for the single run, these for summaries).
 SUMMARY_FIELDS: tuple[str, ...] = ("confidence", "mean_x", "mean_v", "mean_u", "std_x", "ess",
@@ -63,7 +62,7 @@ def pair_name(pair: Pair) -> str:
 
 @dataclass
 class Advance:
-    """What one :meth:`Session.advance` produced: the rows consumed and each filter's outputs.
+    """What one :meth:`Stepper.advance` produced: the rows consumed and each filter's outputs.
 
     outputs : pair → (trials, S, F), F the filter's ``out_fields`` (OUT_FIELDS, log_evidence
     and, with the wall estimated, MAP_FIELDS); kalman : (trials, S, 4) or None;
@@ -104,7 +103,7 @@ class _History:
             self.every[name][:, i0:i0 + s] = out
 
 
-class Session:
+class Stepper:
     """All configured filters stepping over one scenario (simulated from the config by default)."""
 
     def __init__(self, config: RunConfig, scenario: Scenario | None = None, *,
@@ -400,4 +399,4 @@ def _list(a: F64) -> list[float | None]:
 def run(config: RunConfig, scenario: Scenario | None = None, *, progress: Callable[[float], None] | None = None,
         should_stop: Callable[[], bool] | None = None) -> RunResult:
     """Run ``config`` to the end (on ``scenario``, default: simulated from the config)."""
-    return Session(config, scenario).run(progress, should_stop)
+    return Stepper(config, scenario).run(progress, should_stop)

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from . import dynamics
 from ._streams import FT, OBS, scenario_rng
+from ._types import F64
 from .kernel_cache import kernel
 from .params import ConfigError, Params, RunConfig
 
@@ -46,8 +47,6 @@ __all__ = [
     "log_wall_defaults",
     "simulate",
 ]
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, kw_only=True)

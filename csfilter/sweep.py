@@ -54,12 +54,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from . import __version__
+from ._types import F64
 from .metrics import KALMAN_METRICS, MAP_METRICS, METRICS
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, ConfigError, RunConfig
-from .runner import RunResult, Session
+from .runner import RunResult, Stepper
 
 __all__ = [
     "AXIS_FIELDS",
@@ -87,7 +87,6 @@ __all__ = [
     "write_parquet",
 ]
 
-F64 = NDArray[np.float64]
 _SPECS = {s.name: s for s in SCHEMA}
 # Fields a grid may sweep besides the parameters of the schema.
 AXIS_FIELDS: tuple[str, ...] = ("filters", "models", "trials", "seed", "preset")
@@ -389,7 +388,7 @@ def run_cell(config: RunConfig, *, should_stop: Callable[[], bool] | None = None
     cfg = config if keep_traces or config.traces == "none" else config.replace(traces="none")
     t0 = time.perf_counter()
     diversity = distinct_at_onset(cfg) if count_distinct else None
-    result = Session(cfg).run(progress=progress, should_stop=should_stop)
+    result = Stepper(cfg).run(progress=progress, should_stop=should_stop)
     doc = dataclasses.replace(result, traces={}).to_json()  # the record's JSON part: metrics only
     if keep_traces and result.traces:
         doc["trace_arrays"] = result.traces
@@ -416,7 +415,7 @@ def distinct_at_onset(config: RunConfig) -> dict[str, dict[str, F64]]:
     onset = simulate(config.params, 1, config.seed).onset_row
     if onset is None or onset <= 1 or "sir" not in config.filters:
         return {}
-    sir = Session(config.replace(filters=["sir"], kalman=False, traces="none"))
+    sir = Stepper(config.replace(filters=["sir"], kalman=False, traces="none"))
     sir.advance(onset - 1)
     out: dict[str, dict[str, F64]] = {}
     for (f, m), pf in sir.filters.items():

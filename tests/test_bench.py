@@ -21,17 +21,17 @@ import pytest
 
 from csfilter.filters import OUT_FIELDS
 from csfilter.params import RunConfig
-from csfilter.runner import Session
+from csfilter.runner import Stepper
 
 
 def _digest(cfg: RunConfig, block: int, *, snapshot: bool = False) -> str:
     """sha256 (first 16 hex digits) of every filter's per-step outputs, snapshots and final state."""
-    session = Session(cfg, traces="none")
-    outs: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in session.filters}
-    snaps: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in session.filters}
-    while not session.done:
-        adv = session.advance(block, snapshot=snapshot)
-        for pair in session.filters:
+    stepper = Stepper(cfg, traces="none")
+    outs: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in stepper.filters}
+    snaps: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in stepper.filters}
+    while not stepper.done:
+        adv = stepper.advance(block, snapshot=snapshot)
+        for pair in stepper.filters:
             outs[pair].append(adv.outputs[pair])
             if snapshot:
                 snaps[pair].append(adv.snapshots[pair])
@@ -40,7 +40,7 @@ def _digest(cfg: RunConfig, block: int, *, snapshot: bool = False) -> str:
     # ancestors at the last resampling → distinct lineages since t = 0); re-pinned then with the
     # other outputs checked unchanged
     keep = [j for j, f in enumerate(OUT_FIELDS) if f != "unique"]
-    for pair, pf in session.filters.items():
+    for pair, pf in stepper.filters.items():
         h.update(np.ascontiguousarray(np.concatenate(outs[pair], axis=1)[:, :, keep]).tobytes())
         if snapshot:
             h.update(np.ascontiguousarray(np.concatenate(snaps[pair], axis=1)).tobytes())

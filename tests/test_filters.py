@@ -13,7 +13,7 @@ from csfilter import (
     Params,
     ParticleFilter,
     RunConfig,
-    Session,
+    Stepper,
     simulate,
 )
 from csfilter._kernels import _pjpf_distance
@@ -62,18 +62,18 @@ def test_nipf_matches_kalman_in_free_motion_within_monte_carlo_error() -> None:
 
 def test_same_seed_is_bit_identical_and_seeds_differ() -> None:
     cfg = RunConfig.from_dict({"trials": 2, "params": {"steps": 200}, "traces": "all"})
-    a = Session(cfg).run()
-    b = Session(cfg).run()
+    a = Stepper(cfg).run()
+    b = Stepper(cfg).run()
     for name in a.traces["every"]:
         np.testing.assert_array_equal(a.traces["every"][name], b.traces["every"][name])
-    c = Session(cfg.replace(seed=1)).run()
+    c = Stepper(cfg.replace(seed=1)).run()
     assert not np.array_equal(a.traces["every"]["nipf/rigid"], c.traces["every"]["nipf/rigid"])
 
 
 def test_block_size_and_threads_do_not_change_results() -> None:
     cfg = RunConfig.from_dict({"trials": 3, "params": {"steps": 120, "resampling": "stratified"}, "kalman": False})
-    whole = Session(cfg).advance(120)
-    s = Session(cfg)
+    whole = Stepper(cfg).advance(120)
+    s = Stepper(cfg)
     parts = [s.advance(k) for k in (1, 1, 7, 50, 61)]
     for pair, out in whole.outputs.items():
         np.testing.assert_array_equal(np.concatenate([p.outputs[pair] for p in parts], axis=1), out)
@@ -90,9 +90,9 @@ def test_block_size_and_threads_do_not_change_results() -> None:
 
 def test_batch_equals_trials_run_one_by_one() -> None:
     cfg = RunConfig.from_dict({"trials": 4, "params": {"steps": 150}, "traces": "all"})
-    batch = Session(cfg).run()
+    batch = Stepper(cfg).run()
     for k in range(4):
-        single = Session(cfg, SimulatedScenario(cfg.params, cfg.seed, [k]), traces="all").run()
+        single = Stepper(cfg, SimulatedScenario(cfg.params, cfg.seed, [k]), traces="all").run()
         for name in batch.traces["every"]:
             np.testing.assert_array_equal(batch.traces["every"][name][k], single.traces["every"][name][0])
         for pair, m in batch.metrics.items():
@@ -101,8 +101,8 @@ def test_batch_equals_trials_run_one_by_one() -> None:
 
 
 def test_filter_results_do_not_depend_on_which_other_filters_run() -> None:
-    both = Session(RunConfig.from_dict({"params": {"steps": 100}, "traces": "all"})).run()
-    alone = Session(RunConfig.from_dict({"params": {"steps": 100}, "filters": ["fspf"], "models": ["compliant"],
+    both = Stepper(RunConfig.from_dict({"params": {"steps": 100}, "traces": "all"})).run()
+    alone = Stepper(RunConfig.from_dict({"params": {"steps": 100}, "filters": ["fspf"], "models": ["compliant"],
                                          "traces": "all"})).run()
     np.testing.assert_array_equal(both.traces["every"]["fspf/compliant"], alone.traces["every"]["fspf/compliant"])
 
@@ -201,8 +201,8 @@ def test_unknown_names_are_rejected() -> None:
 def test_metrics_do_not_depend_on_how_steps_are_split() -> None:
     """A live session (one row at a time) and a batch run give bit-identical metrics."""
     cfg = RunConfig.from_dict({"trials": 5, "params": {"steps": 300}, "traces": "none"})
-    whole = Session(cfg).run()
-    s = Session(cfg)
+    whole = Stepper(cfg).run()
+    s = Stepper(cfg)
     for k in (1, 1, 157, 3):
         s.advance(k)
     split = s.run()

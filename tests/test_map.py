@@ -38,7 +38,7 @@ from map_reference import GridMoments, grid_posterior
 from csfilter._kernels import MAP_PARAMS
 from csfilter.filters import ParticleFilter, out_fields
 from csfilter.params import PRESETS, ConfigError, Params, RunConfig
-from csfilter.runner import Session
+from csfilter.runner import Stepper
 from csfilter.scenario import Trajectory, simulate
 
 FIELDS = out_fields(False)
@@ -79,7 +79,7 @@ class Case:
     def posterior(self, particles: int, method: str = "resample-move") -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """The filter's (mean, std) at each checkpoint, (SEEDS,) each, from one batched run."""
         cfg = _config(self.model, particles, method, **self.params)
-        r = Session(cfg).run()
+        r = Stepper(cfg).run()
         name = f"nipf/{self.model}"
         fields = r.traces["fields"][name]
         every = r.traces["every"][name]
@@ -147,7 +147,7 @@ def test_the_naive_augmented_filter_collapses(rigid: Case) -> None:
     assert np.median(std / ref_std) < math.exp(-1.0)  # most data sets: far too narrow (often exactly 0)
     assert np.abs((mean - ref_mean) / ref_std).max() > D_MAX  # and some commit to a wrong wall
     cfg = _config("rigid", 150, "naive")
-    r = Session(cfg.replace(traces="none")).run()
+    r = Stepper(cfg.replace(traces="none")).run()
     assert np.median(r.metrics[("nipf", "rigid")]["final_unique"]) <= 3
 
 
@@ -232,7 +232,7 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
 
     cfg = RunConfig.from_dict({"wall": "estimated", "filters": ["nipf"], "models": ["rigid"], "kalman": False,
                                "traces": "none", "params": {**BASE, "steps": 105}})
-    s = Session(cfg)
+    s = Stepper(cfg)
     checked = 0
     pf = s.filters[("nipf", "rigid")]
     while not s.done:
@@ -352,11 +352,11 @@ def test_map_metrics_from_known_outputs() -> None:
 
 
 def _outputs(cfg: RunConfig, block: int) -> dict[tuple[str, str], np.ndarray]:
-    session = Session(cfg, traces="none")
-    outs: dict[tuple[str, str], list[np.ndarray]] = {p: [] for p in session.filters}
-    while not session.done:
-        adv = session.advance(block, snapshot=True)
-        for p in session.filters:
+    stepper = Stepper(cfg, traces="none")
+    outs: dict[tuple[str, str], list[np.ndarray]] = {p: [] for p in stepper.filters}
+    while not stepper.done:
+        adv = stepper.advance(block, snapshot=True)
+        for p in stepper.filters:
             snap = adv.snapshots[p]
             outs[p].append(np.concatenate([adv.outputs[p], snap.reshape(*snap.shape[:2], -1)], axis=2))
     return {p: np.concatenate(v, axis=1) for p, v in outs.items()}

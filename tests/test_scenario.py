@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from csfilter import LogFormatError, Params, RunConfig, Session, TrajectoryScenario, load_log, simulate
+from csfilter import LogFormatError, Params, RunConfig, Stepper, TrajectoryScenario, load_log, simulate
 from csfilter.scenario import SimulatedScenario
 
 
@@ -144,16 +144,16 @@ def test_load_log_and_run_filters_on_it(tmp_path: Path) -> None:
     np.testing.assert_array_equal(log.obs, tr.obs)
     assert log.onset_row == tr.onset_row
     cfg = RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 300}})
-    res = Session(cfg, TrajectoryScenario(log)).run()
+    res = Stepper(cfg, TrajectoryScenario(log)).run()
     m = res.metrics[("nipf", "rigid")]
     assert np.isnan(m["rmse_pos_pre"][0])  # no true position in a log
     assert np.isfinite(m["detection_delay"][0])  # but a contact column
     assert m["rmse_obs"][0] < 2 * p.obs_noise
     # the log dictates the time step and the length: the echoed config says so
-    echoed = Session(RunConfig.from_dict({"filters": ["sir"], "params": {"dt": 0.01}}), TrajectoryScenario(log)).run()
+    echoed = Stepper(RunConfig.from_dict({"filters": ["sir"], "params": {"dt": 0.01}}), TrajectoryScenario(log)).run()
     assert echoed.config.params.steps == 300 and echoed.config.params.dt == pytest.approx(p.dt)
     # the same numbers as running on the simulated scenario directly (the log holds the same rows)
-    direct = Session(cfg).run().metrics[("nipf", "rigid")]
+    direct = Stepper(cfg).run().metrics[("nipf", "rigid")]
     assert m["detection_delay"][0] == direct["detection_delay"][0]
 
 

@@ -1,12 +1,12 @@
 """What runs on a Dask worker: its one-time preparation, a REST run, a sweep cell.
 
-Each task runs through ``Session.run`` exactly as ``csfilter run`` and ``csfilter.run`` do, so the
+Each task runs through ``Stepper.run`` exactly as ``csfilter run`` and ``csfilter.run`` do, so the
 same config and seed give identical results through every face and on every worker.
 
 - Progress and start: ``worker.log_event("csfilter-progress", …)`` (at most 10 a second), which
   the scheduler forwards to the server's client (``Client.subscribe_topic``).
 - Cancellation: a ``distributed.Event`` named after the job, set by the server and looked at by
-  the engine between blocks (``Session.run(should_stop=...)``), at most every 50 ms.
+  the engine between blocks (``Stepper.run(should_stop=...)``), at most every 50 ms.
 - Results: a run is three tasks — the run (its ``RunResult`` stays in the worker's memory), then
   its JSON bytes and its CSV bytes made from it on the same worker — so the server process only
   stores and sends bytes, and a synchronous answer has its JSON before the CSV is written. A cell
@@ -41,14 +41,14 @@ def prepare_worker() -> None:
     run every kernel (serial and threaded paths) once, so the first job pays nothing. The one
     place a worker prepares itself."""
     from csfilter.kernel_cache import ensure_compiled
-    from csfilter.runner import Session
+    from csfilter.runner import Stepper
 
     ensure_compiled()
 
     for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
               {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
                "traces": "none"}):
-        Session(RunConfig.from_dict(d)).run()
+        Stepper(RunConfig.from_dict(d)).run()
 
 
 class PrepareWorker(WorkerPlugin):
@@ -114,15 +114,15 @@ class _Reporter:
 def run_job(job_id: str, config: RunConfig, trajectory: Trajectory | None) -> Any:
     """A REST run or an export, to its ``RunResult`` (kept in the worker's memory for
     :func:`result_json` and :func:`result_csv`), or ``("cancelled", message)``."""
-    from csfilter.runner import Cancelled, Session
+    from csfilter.runner import Cancelled, Stepper
     from csfilter.scenario import TrajectoryScenario
 
     report = _Reporter(job_id)
     report.started()
     scenario = TrajectoryScenario(trajectory) if trajectory is not None else None
-    session = Session(config, scenario)
+    stepper = Stepper(config, scenario)
     try:
-        return session.run(progress=report, should_stop=CancelFlag(job_id))
+        return stepper.run(progress=report, should_stop=CancelFlag(job_id))
     except Cancelled as e:
         return ("cancelled", str(e))
     except MemoryError:

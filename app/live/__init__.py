@@ -1,6 +1,6 @@
 """Live dashboard sessions: one per browser tab, each with its own run, playhead and 3-D scene.
 
-A :class:`LiveSession` owns one :class:`csfilter.runner.Session` (every selected (filter, model)
+A :class:`LiveSession` owns one :class:`csfilter.runner.Stepper` (every selected (filter, model)
 pair over ``trials`` trials, and the Kalman baseline) and steps it *live*: while playing, each
 frame (``fps`` per second) advances the engine by as many steps as the playback speed asks for
 (``speed × (1 / dt)`` steps per second of wall time, so 1× is real time) and sends those steps

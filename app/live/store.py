@@ -11,7 +11,7 @@ import numpy as np
 
 from csfilter.metrics import summarize
 from csfilter.params import RunConfig
-from csfilter.runner import Advance, Session
+from csfilter.runner import Advance, Stepper
 from csfilter.scenario import Trajectory, TrajectoryScenario
 
 from .. import scene as scene_mod
@@ -37,7 +37,7 @@ class LiveRun:
 
     def __init__(self, cfg: RunConfig, log_traj: Trajectory | None = None):
         self.log_traj = log_traj
-        self.engine = Session(cfg, TrajectoryScenario(log_traj) if log_traj is not None else None, traces="none")
+        self.engine = Stepper(cfg, TrajectoryScenario(log_traj) if log_traj is not None else None, traces="none")
         self.cfg = self.engine.config  # a log sets its own time step and length
         self.steps = self.engine.steps
         self.dt = self.engine.dt

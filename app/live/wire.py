@@ -7,14 +7,13 @@ from collections.abc import Awaitable, Callable, Mapping
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from csfilter._types import F64
 from csfilter.filters import VARIANTS
 from csfilter.style import COLORS, DASH, LABELS, MARKERS
 
 from .. import scene as scene_mod
 
-F64 = NDArray[np.float64]
 Pair = tuple[str, str]
 # Bins of the weighted histogram of the particles' walls drawn in the scene (a stack of thin walls).
 WALL_BINS = scene_mod.MAP_BINS

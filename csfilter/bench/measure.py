@@ -30,7 +30,7 @@ import numpy as np
 from .. import __version__, _kernels
 from ..filters import ParticleFilter
 from ..params import RunConfig
-from ..runner import Session
+from ..runner import Stepper
 from . import peers as P
 from .agreement import Reference
 
@@ -305,9 +305,9 @@ def recompute_config(steps: int, **extra: Any) -> RunConfig:
 
 def measure_recompute(plan: Plan, report: Report) -> None:
     cfg = recompute_config(plan.recompute_steps)
-    Session(cfg).run()  # warm-up
-    reps = [time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
-    report.recompute = {"what": f"Session.run, default config: {len(cfg.pairs)} filter×model pairs, "
+    Stepper(cfg).run()  # warm-up
+    reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    report.recompute = {"what": f"Stepper.run, default config: {len(cfg.pairs)} filter×model pairs, "
                                 f"{cfg.params.particles} particles, {plan.recompute_steps} steps, Kalman, "
                                 f"traces={cfg.traces}",
                         "pairs": len(cfg.pairs), "particles": cfg.params.particles, "steps": plan.recompute_steps,
@@ -363,9 +363,9 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
                                 "ratio": float(np.median(ratios)),
                                 "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])]})
     cfg = recompute_config(plan.recompute_steps, wall="estimated")
-    Session(cfg).run()  # warm-up
-    reps = [time_once(lambda: Session(cfg).run()) for _ in range(plan.recompute_repeats)]
-    report.map_recompute = {"what": f"Session.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
+    Stepper(cfg).run()  # warm-up
+    reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    report.map_recompute = {"what": f"Stepper.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
                                     f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
                             "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3,
                             "repeats": len(reps)}
@@ -376,7 +376,7 @@ _RSS_SCRIPT = """
 import sys
 from pathlib import Path
 from csfilter.params import RunConfig
-from csfilter.runner import Session
+from csfilter.runner import Stepper
 def status(key):
     for line in Path("/proc/self/status").read_text().splitlines():
         if line.startswith(key + ":"):
@@ -384,16 +384,16 @@ def status(key):
 def cfg(n, steps):
     return RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": "none",
                                 "params": {"particles": n, "steps": steps}})
-Session(cfg(1000, 5)).run()  # imports and compiled kernels are not the run's memory
+Stepper(cfg(1000, 5)).run()  # imports and compiled kernels are not the run's memory
 before = status("VmRSS")
 Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current RSS
-Session(cfg(int(sys.argv[1]), int(sys.argv[2]))).run()
+Stepper(cfg(int(sys.argv[1]), int(sys.argv[2]))).run()
 print(status("VmHWM") - before)
 """
 
 
 def rss_growth(particles: int, steps: int) -> dict[str, int]:
-    """Growth of the resident set (peak minus before) of a fresh process running the session."""
+    """Growth of the resident set (peak minus before) of a fresh process running the stepper."""
     try:
         done = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(particles), str(steps)], capture_output=True,
                               text=True, timeout=600, check=True)
@@ -403,7 +403,7 @@ def rss_growth(particles: int, steps: int) -> dict[str, int]:
 
 
 def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "none") -> tuple[int, int]:
-    """(tracemalloc peak bytes of a NIPF/rigid ``Session.run``, bytes of its particle arrays).
+    """(tracemalloc peak bytes of a NIPF/rigid ``Stepper.run``, bytes of its particle arrays).
 
     tracemalloc sees numpy's allocations and those of the compiled kernels (numba's runtime
     allocates through Python's allocator)."""
@@ -412,12 +412,12 @@ def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "
     gc.collect()
     tracemalloc.start()
     try:
-        session = Session(cfg)
-        session.run()
+        stepper = Stepper(cfg)
+        stepper.run()
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    pf = next(iter(session.filters.values()))
+    pf = next(iter(stepper.filters.values()))
     arrays = sum(a.nbytes for a in (pf.x, pf.v, pf.u, pf.penetration_prev, pf.log_weights, pf.contact, pf.lineage))
     return peak, arrays
 

@@ -32,13 +32,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .._types import F64
 from ..filters import OUT_FIELDS, ParticleFilter
 from ..params import Params
 from ..scenario import simulate
 
-F64 = NDArray[np.float64]
 _MEAN_X = OUT_FIELDS.index("mean_x")
 _CONF = OUT_FIELDS.index("confidence")
 _RESAMPLED = OUT_FIELDS.index("resampled")

@@ -27,10 +27,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .._types import F64
 from ..params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
-from ..runner import RunResult, Session
+from ..runner import RunResult, Stepper
 from ..scenario import simulate
 from ..sweep import Executor
 from .claims import P, V, _thr
@@ -61,8 +61,6 @@ __all__ = [
     "truth_figures",
 ]
 
-
-F64 = NDArray[np.float64]
 
 
 # --------------------------------------------------------------------------- experiments
@@ -99,10 +97,10 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
     from ..sweep import distinct_at_onset
 
     t0 = time.perf_counter()
-    session = Session(config)
+    stepper = Stepper(config)
     onset = simulate(config.params, 1, config.seed).onset_row
     diversity = distinct_at_onset(config) if count_distinct else {}
-    result = session.run()
+    result = stepper.run()
     return _experiment(name, config, result, onset, diversity, time.perf_counter() - t0)
 
 

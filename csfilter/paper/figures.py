@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
-from numpy.typing import NDArray
 from plotly.subplots import make_subplots
 
+from .._types import F64
 from ..metrics import METRICS
 from ..params import FILTER_NAMES
 from ..runner import RunResult
@@ -44,7 +44,6 @@ __all__ = [
     "write_pngs",
 ]
 
-F64 = NDArray[np.float64]
 _FONT = {"family": "Helvetica, Arial, sans-serif", "size": 14}
 _WIDTH, _HEIGHT = 1100, 620
 _CONF_WIDTH = (5.0, 3.8, 2.8, 2.2, 1.6)  # SIR … FSPF mean-line widths in the confidence figures
