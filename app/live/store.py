@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
+from csfilter._types import F64
 from csfilter.metrics import summarize
 from csfilter.params import RunConfig
 from csfilter.runner import Advance, Stepper
 from csfilter.scenario import Trajectory, TrajectoryScenario
 
 from .. import scene as scene_mod
-from .wire import F64, MAP_KEYS, Arrays, Pair, _floats, _rounded, _same, wall_posterior
+from .wire import MAP_KEYS, Arrays, Pair, _floats, _rounded, _same, wall_posterior
 
 log = logging.getLogger("csfilter.live")
 

@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .peers import F64, Csfilter, Implementation, Problem
+from .._types import F64
+from .peers import Csfilter, Implementation, Problem
 
 QUANTITIES = ("mean_x", "confidence")
 

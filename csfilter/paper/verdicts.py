@@ -23,10 +23,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .._streams import claim_rng
+from .._types import F64
 from ..metrics import MAP_METRICS, METRICS, summarize
 from ..params import Params
 from .claims import _SIR, BOOTSTRAP_RESAMPLES, CLAIMS, DERIVED, Check, Claim, P, V, _fmt, _metric_label, _thr
-from .experiments import F64, Experiment, Grid, GridSpec, Sweep, SweepSpec, at_window, experiment_config
+from .experiments import Experiment, Grid, GridSpec, Sweep, SweepSpec, at_window, experiment_config
 
 __all__ = [
     "PJPF_METRICS",
