@@ -24,9 +24,14 @@ from fastapi.responses import Response
 
 YEAR = "public, max-age=31536000, immutable"
 REVALIDATE = "no-cache"
-_TYPES = {".js": "text/javascript; charset=utf-8", ".mjs": "text/javascript; charset=utf-8",
-          ".css": "text/css; charset=utf-8", ".html": "text/html; charset=utf-8",
-          ".json": "application/json", ".svg": "image/svg+xml"}
+_TYPES = {
+    ".js": "text/javascript; charset=utf-8",
+    ".mjs": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".html": "text/html; charset=utf-8",
+    ".json": "application/json",
+    ".svg": "image/svg+xml",
+}
 _REF = re.compile(r'((?:src|href)=")(/(?:static|vendor)/[^"?#]+)(")')
 
 
@@ -61,7 +66,7 @@ class Assets:
         if url == "/vendor/plotly.min.js":
             return self._plotly_js()
         if url.startswith("/static/"):
-            p = (self.static_dir / url[len("/static/"):]).resolve()
+            p = (self.static_dir / url[len("/static/") :]).resolve()
             if p.is_relative_to(self.static_dir) and p.is_file():
                 return p
         return None

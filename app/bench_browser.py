@@ -28,8 +28,17 @@ import time
 from typing import Any
 
 CHROMIUM = os.environ.get("CSFILTER_CHROMIUM", "/usr/bin/chromium")
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 
 
 def _serve() -> None:
@@ -45,8 +54,12 @@ def _serve() -> None:
 
 
 def _start() -> tuple[subprocess.Popen[str], str]:
-    p = subprocess.Popen([sys.executable, "-m", "app.bench_browser", "--serve"], stdout=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    p = subprocess.Popen(
+        [sys.executable, "-m", "app.bench_browser", "--serve"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     line: list[str] = []
     t = threading.Thread(target=lambda: line.append(p.stdout.readline()), daemon=True)  # type: ignore[union-attr]
     t.start()
@@ -89,11 +102,18 @@ _SCENE_HOOK = """() => {
     });
     return true;
 }"""
-PARTS = (("total", "slider input → charts painted"), ("debounce", "page: debounce before sending"),
-         ("up", "websocket up (page → server)"), ("server", "server: change → steps sent"),
-         ("build", "  of which: engine built"), ("compute", "  of which: engine compute"),
-         ("down", "websocket down (frame → page)"), ("page", "page: decode, wait for a frame"),
-         ("plotly", "Plotly drawing"), ("paint", "browser painting that frame"))
+PARTS = (
+    ("total", "slider input → charts painted"),
+    ("debounce", "page: debounce before sending"),
+    ("up", "websocket up (page → server)"),
+    ("server", "server: change → steps sent"),
+    ("build", "  of which: engine built"),
+    ("compute", "  of which: engine compute"),
+    ("down", "websocket down (frame → page)"),
+    ("page", "page: decode, wait for a frame"),
+    ("plotly", "Plotly drawing"),
+    ("paint", "browser painting that frame"),
+)
 
 
 def _scene_frame(page: Any) -> Any:
@@ -168,12 +188,19 @@ def main(argv: list[str] | None = None) -> int:
                 warm.append(pg.evaluate("window.csf.firstChart"))
                 ctx.close()
             if cold:
-                print("first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms")
-                print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
+                print(
+                    "first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms"
+                )
+                print(
+                    f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)"
+                )
                 print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
                 print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
-            cases: tuple[tuple[str, dict[str, str]], ...] = (("5 filters × 1 model (default)", {}), ("5 filters × 2 models", {"models": "both"}),
-                     ("5 filters × 1 model, wall estimated", {"wall": "estimated"}))
+            cases: tuple[tuple[str, dict[str, str]], ...] = (
+                ("5 filters × 1 model (default)", {}),
+                ("5 filters × 2 models", {"models": "both"}),
+                ("5 filters × 1 model, wall estimated", {"wall": "estimated"}),
+            )
             for label, how in cases:
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})
                 pg = ctx.new_page()
@@ -192,8 +219,10 @@ def main(argv: list[str] | None = None) -> int:
                     xs = [r[k] for r in rs]
                     print(f"  {what:<38} median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
                 if scene:
-                    print(f"  {'slider input → 3-D scene redrawn':<38} median {statistics.median(scene):6.1f} ms   "
-                          f"p90 {_q(scene, 0.9):6.1f} ms ({len(scene)} of {len(rs)} seen)")
+                    print(
+                        f"  {'slider input → 3-D scene redrawn':<38} median {statistics.median(scene):6.1f} ms   "
+                        f"p90 {_q(scene, 0.9):6.1f} ms ({len(scene)} of {len(rs)} seen)"
+                    )
                 else:
                     print("  slider input → 3-D scene redrawn: not measured (no scene frame or hook)")
                 ctx.close()
@@ -204,8 +233,10 @@ def main(argv: list[str] | None = None) -> int:
             v = html.split(f'"{path}?v=')[1].split('"')[0] if f'"{path}?v=' in html else ""
             raw = httpx.get(url + path, headers={"Accept-Encoding": "identity"})
             gz = httpx.get(f"{url}{path}?v={v}", headers={"Accept-Encoding": "gzip"})
-            print(f"  {path}: {len(raw.content) / 1024:7.0f} KiB → {int(gz.headers['content-length']) / 1024:6.0f} KiB gzip; "
-                  f"Cache-Control: {gz.headers['cache-control']}")
+            print(
+                f"  {path}: {len(raw.content) / 1024:7.0f} KiB → {int(gz.headers['content-length']) / 1024:6.0f} KiB gzip; "
+                f"Cache-Control: {gz.headers['cache-control']}"
+            )
     finally:
         proc.terminate()
         try:

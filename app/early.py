@@ -91,9 +91,14 @@ class EarlyResponder:
                 data += chunk
         parts = data.split(b" ", 2)
         method, path = (parts[0], parts[1].split(b"?")[0]) if len(parts) >= 2 else (b"GET", b"/")
-        state = {"ready": False, "phase": "starting", "message": "starting the server",
-                 "kernels": {"state": "idle", "done": 0, "total": 0, "detail": ""},
-                 "elapsed_s": round(time.monotonic() - self.t0, 1), "ready_after_s": None}
+        state = {
+            "ready": False,
+            "phase": "starting",
+            "message": "starting the server",
+            "kernels": {"state": "idle", "done": 0, "total": 0, "detail": ""},
+            "elapsed_s": round(time.monotonic() - self.t0, 1),
+            "ready_after_s": None,
+        }
         headers = [("Cache-Control", "no-store"), ("Connection", "close")]
         if path == b"/":
             status, ctype, body = "200 OK", "text/html; charset=utf-8", STARTING_PAGE.read_bytes()
@@ -103,7 +108,9 @@ class EarlyResponder:
             status, ctype = "503 Service Unavailable", "application/json"
             body = json.dumps({"detail": "the server is starting; retry shortly", "startup": state}).encode()
             headers.append(("Retry-After", "1"))
-        head = "".join(f"{k}: {v}\r\n" for k, v in [("Content-Type", ctype), ("Content-Length", str(len(body))), *headers])
+        head = "".join(
+            f"{k}: {v}\r\n" for k, v in [("Content-Type", ctype), ("Content-Length", str(len(body))), *headers]
+        )
         with contextlib.suppress(OSError):
             conn.sendall(f"HTTP/1.1 {status}\r\n{head}\r\n".encode() + (b"" if method == b"HEAD" else body))
         self.answered += 1

@@ -42,8 +42,11 @@ class AnswerAtShutdown:
             if task is not None:
                 task.uncancel()
             if not started:
-                answer = JSONResponse({"detail": "the server is shutting down; retry in a moment"}, 503,
-                                      headers={"Connection": "close", "Retry-After": "5"})
+                answer = JSONResponse(
+                    {"detail": "the server is shutting down; retry in a moment"},
+                    503,
+                    headers={"Connection": "close", "Retry-After": "5"},
+                )
                 await answer(scope, receive, send)
 
 
@@ -53,12 +56,19 @@ async def http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
     if exc.status_code != 405:
         return await http_exception_handler(request, exc)
-    allow = ", ".join(m for m in _METHODS if any(
-        not isinstance(route, Mount) and route.matches({**request.scope, "method": m})[0] == Match.FULL
-        for route in request.app.router.routes
-    )) or (exc.headers or {}).get("Allow", "")
-    return JSONResponse({"detail": f"method {request.method} is not allowed on {request.url.path}; allowed: {allow}"},
-                        405, headers={"Allow": allow})
+    allow = ", ".join(
+        m
+        for m in _METHODS
+        if any(
+            not isinstance(route, Mount) and route.matches({**request.scope, "method": m})[0] == Match.FULL
+            for route in request.app.router.routes
+        )
+    ) or (exc.headers or {}).get("Allow", "")
+    return JSONResponse(
+        {"detail": f"method {request.method} is not allowed on {request.url.path}; allowed: {allow}"},
+        405,
+        headers={"Allow": allow},
+    )
 
 
 _METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
@@ -67,5 +77,6 @@ _METHODS = ("DELETE", "GET", "HEAD", "OPTIONS", "PATCH", "POST", "PUT")
 async def internal_error(request: Request, exc: Exception) -> Response:
     """A bug is still a bug (uvicorn logs its traceback), but the client gets the documented JSON
     shape and ``Connection: close``, so a pooled connection is not reused after a failed answer."""
-    return JSONResponse({"detail": "internal server error (the server logged the details)"}, 500,
-                        headers={"Connection": "close"})
+    return JSONResponse(
+        {"detail": "internal server error (the server logged the details)"}, 500, headers={"Connection": "close"}
+    )

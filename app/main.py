@@ -104,15 +104,28 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--host", default="127.0.0.1", help="interface to bind (default 127.0.0.1; 0.0.0.0 in Docker)")
     p.add_argument("--port", type=int, default=8000, help="port (default 8000)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run every job on this existing Dask scheduler (tcp://HOST:8786; default: $CSFILTER_SCHEDULER, "
-                   "else an embedded cluster of worker processes on this machine)")
-    p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
-                   help="also answer requests for this Host name (besides IP addresses, localhost and --host); "
-                   "'*.example.org' patterns, '*' for any; repeatable; also CSFILTER_ALLOWED_HOSTS=a,b")
-    p.add_argument("--allowed-origin", action="append", default=[], metavar="URL",
-                   help="also let pages of this origin (scheme://host[:port]) use the API and the live websocket "
-                   "from a browser, with CORS; repeatable; also CSFILTER_ALLOWED_ORIGINS=a,b")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run every job on this existing Dask scheduler (tcp://HOST:8786; default: $CSFILTER_SCHEDULER, "
+        "else an embedded cluster of worker processes on this machine)",
+    )
+    p.add_argument(
+        "--allowed-host",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="also answer requests for this Host name (besides IP addresses, localhost and --host); "
+        "'*.example.org' patterns, '*' for any; repeatable; also CSFILTER_ALLOWED_HOSTS=a,b",
+    )
+    p.add_argument(
+        "--allowed-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="also let pages of this origin (scheme://host[:port]) use the API and the live websocket "
+        "from a browser, with CORS; repeatable; also CSFILTER_ALLOWED_ORIGINS=a,b",
+    )
     p.set_defaults(func=serve)
 
 
@@ -127,8 +140,7 @@ def serve(args: argparse.Namespace) -> int:
     if getattr(args, "scheduler", None):
         os.environ["CSFILTER_SCHEDULER"] = args.scheduler  # read with the other settings at start-up
     try:
-        security = SecuritySettings.from_env(bind_host=args.host, hosts=args.allowed_host,
-                                             origins=args.allowed_origin)
+        security = SecuritySettings.from_env(bind_host=args.host, hosts=args.allowed_host, origins=args.allowed_origin)
     except ValueError as e:
         print(f"csfilter serve: {e}", file=sys.stderr)
         return 2
@@ -149,13 +161,23 @@ def serve(args: argparse.Namespace) -> int:
 
     def ready() -> None:
         line.finish()
-        print(f"csfilter {__version__}: dashboard at {url}  (REST docs at /docs; ready {startup.ready_after_s:.1f} s "
-              "after start)", flush=True)
+        print(
+            f"csfilter {__version__}: dashboard at {url}  (REST docs at /docs; ready {startup.ready_after_s:.1f} s "
+            "after start)",
+            flush=True,
+        )
 
     startup.on_ready.append(ready)
-    server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=args.port, log_level="info",
-                                           log_config=_log_config(),
-                                           timeout_graceful_shutdown=SHUTDOWN_GRACE_S))
+    server = uvicorn.Server(
+        uvicorn.Config(
+            app,
+            host=args.host,
+            port=args.port,
+            log_level="info",
+            log_config=_log_config(),
+            timeout_graceful_shutdown=SHUTDOWN_GRACE_S,
+        )
+    )
     early.stop()
     with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C: uvicorn has shut down (as uvicorn.run does)
         server.run(sockets=[sock])

@@ -55,8 +55,23 @@ TRUE_WALL_THICKNESS = 0.35  # scene units: the true wall as a sheet when the wal
 MAP_X_MAX = 30.0  # scene units: posterior walls further right than this are not drawn (labels, frame)
 MAP_BINS = 24  # bins of a lane's wall histogram: its posterior walls
 _UNIT_BOX_V = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)], np.float32)
-_UNIT_BOX_F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                        [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.uint32)
+_UNIT_BOX_F = np.array(
+    [
+        [0, 1, 3],
+        [0, 3, 2],
+        [4, 6, 7],
+        [4, 7, 5],
+        [0, 4, 5],
+        [0, 5, 1],
+        [2, 3, 7],
+        [2, 7, 6],
+        [0, 2, 6],
+        [0, 6, 4],
+        [1, 5, 7],
+        [1, 7, 3],
+    ],
+    np.uint32,
+)
 
 
 @dataclass(frozen=True)
@@ -88,14 +103,26 @@ class Layout:
 ZOOMS = {"approach": 1.0, "top": 1.0, "wall": 10.0}
 
 
-def layout(pairs: Sequence[tuple[str, str]], wall: float, x0: float, view: str = "approach", *,
-           mapped: bool = False, truth: bool = True) -> Layout:
+def layout(
+    pairs: Sequence[tuple[str, str]],
+    wall: float,
+    x0: float,
+    view: str = "approach",
+    *,
+    mapped: bool = False,
+    truth: bool = True,
+) -> Layout:
     """Lanes for ``pairs`` (filter-major, as in ``RunConfig.pairs``), centred on Y = 0; X = 0 at
     ``wall`` (the true wall, or with ``truth`` False the estimated wall prior's centre)."""
     n = len(pairs)
     lanes = tuple(
-        Lane(pair=p, name=f"{p[0]}/{p[1]}", label=f"{LABELS[p[0]]} · {p[1]}",
-             y=float((n - 1) / 2.0 - i) * LANE_PITCH, rgb=rgb(p[0]))
+        Lane(
+            pair=p,
+            name=f"{p[0]}/{p[1]}",
+            label=f"{LABELS[p[0]]} · {p[1]}",
+            y=float((n - 1) / 2.0 - i) * LANE_PITCH,
+            rgb=rgb(p[0]),
+        )
         for i, p in enumerate(pairs)
     )
     zoom = ZOOMS.get(view, 1.0)
@@ -134,7 +161,7 @@ def cloud_arrays(lay: Layout, lane: Lane, snap: F64, pale: tuple[int, int, int])
     z = 0.3 + WEIGHT_HEIGHT * rel
     pts = np.stack([x, y, z], axis=1).astype(np.float32)
     shade = (0.25 + 0.75 * rel)[:, None]
-    cols = (np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade)
+    cols = np.asarray(pale, np.float64) * (1.0 - shade) + np.asarray(lane.rgb, np.float64) * shade
     contact = snap[:, 3] > 0.5
     hats = pts[contact].copy()
     hats[:, 2] += 1.1  # the contact marker sits just above its particle, which keeps its colour
@@ -168,13 +195,25 @@ def map_arrays(lay: Layout, lane: Lane, post: dict[str, Any]) -> dict[str, Any]:
     top = float(share.max()) if share.size and share.max() > 0 else 1.0
     op = share / top
     op[(centres < lay.x_min) | (centres > MAP_X_MAX)] = 0.0
-    pos = np.stack([np.clip(centres, lay.x_min, MAP_X_MAX), np.full(len(centres), lane.y),
-                    np.full(len(centres), MAP_WALL_HEIGHT / 2.0)], axis=1)
+    pos = np.stack(
+        [
+            np.clip(centres, lay.x_min, MAP_X_MAX),
+            np.full(len(centres), lane.y),
+            np.full(len(centres), MAP_WALL_HEIGHT / 2.0),
+        ],
+        axis=1,
+    )
     scales = np.tile(np.array([MAP_WALL_THICKNESS, 2 * LANE_JITTER + 1.6, MAP_WALL_HEIGHT]), (MAP_BINS, 1))
     scales[op <= 0] = 0.0
-    return {"band_lo": float(lay.scene_x(post["q05"])), "band_hi": float(lay.scene_x(post["q95"])),
-            "positions": pos.astype(np.float32), "weights": op, "scales": scales.astype(np.float32),
-            "opacities": np.where(op > 0, 0.15 + 0.8 * op, 0.0).astype(np.float32), "mean": float(lay.scene_x(post["mean"]))}
+    return {
+        "band_lo": float(lay.scene_x(post["q05"])),
+        "band_hi": float(lay.scene_x(post["q95"])),
+        "positions": pos.astype(np.float32),
+        "weights": op,
+        "scales": scales.astype(np.float32),
+        "opacities": np.where(op > 0, 0.15 + 0.8 * op, 0.0).astype(np.float32),
+        "mean": float(lay.scene_x(post["mean"])),
+    }
 
 
 def content_box(lay: Layout) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -205,8 +244,9 @@ def _basis(forward: F64) -> tuple[F64, F64, F64]:
     return f, r, u
 
 
-def camera_pose(lay: Layout, view: str, aspect: float = 1.6, margin: float = 1.06
-                ) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+def camera_pose(
+    lay: Layout, view: str, aspect: float = 1.6, margin: float = 1.06
+) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
     """``(position, look_at, vertical fov in radians)`` framing :func:`content_box` whole.
 
     From the front and 50° above (``approach`` and ``wall``) or from (almost) straight above
@@ -289,96 +329,175 @@ class SceneView:
             grid_len = -lay.x_min + 10.0
             ink = (235, 235, 240) if self.dark else (30, 30, 35)
             self._nodes["grid"] = sc.add_grid(
-                "/csf/grid", width=grid_len, height=2 * hw, plane="xy", cell_size=1.0, section_size=10.0,
+                "/csf/grid",
+                width=grid_len,
+                height=2 * hw,
+                plane="xy",
+                cell_size=1.0,
+                section_size=10.0,
                 cell_color=(90, 90, 100) if self.dark else (215, 215, 222),
                 section_color=(140, 140, 150) if self.dark else (150, 150, 160),
-                position=(lay.x_min + grid_len / 2.0, 0.0, -0.05), shadow_opacity=0.0,
+                position=(lay.x_min + grid_len / 2.0, 0.0, -0.05),
+                shadow_opacity=0.0,
             )
             if lay.truth and lay.mapped:  # a sheet: the filters' walls stay visible beside it
                 self._nodes["wall"] = sc.add_box(
-                    "/csf/wall", color=rgb("wall"), dimensions=(TRUE_WALL_THICKNESS, 2 * hw + 6.0, 26.0), opacity=0.45,
-                    position=(0.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
+                    "/csf/wall",
+                    color=rgb("wall"),
+                    dimensions=(TRUE_WALL_THICKNESS, 2 * hw + 6.0, 26.0),
+                    opacity=0.45,
+                    position=(0.0, 0.0, 9.0),
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
             elif lay.truth:
                 self._nodes["wall"] = sc.add_box(
-                    "/csf/wall", color=rgb("wall"), dimensions=(6.0, 2 * hw + 6.0, 26.0), opacity=0.55,
-                    position=(3.0, 0.0, 9.0), cast_shadow=False, receive_shadow=False,
+                    "/csf/wall",
+                    color=rgb("wall"),
+                    dimensions=(6.0, 2 * hw + 6.0, 26.0),
+                    opacity=0.55,
+                    position=(3.0, 0.0, 9.0),
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
             if lay.truth:
                 self._nodes["wall_label"] = sc.add_label(
-                    "/csf/wall_label", "true wall" if lay.mapped else "wall", position=(1.0, hw + 3.0, 23.0),
-                    font_screen_scale=1.3, anchor="bottom-left",
+                    "/csf/wall_label",
+                    "true wall" if lay.mapped else "wall",
+                    position=(1.0, hw + 3.0, 23.0),
+                    font_screen_scale=1.3,
+                    anchor="bottom-left",
                 )
             else:  # a recorded log: nothing to compare the map with
                 self._nodes["wall_label"] = sc.add_label(
-                    "/csf/wall_label", "no true wall (a log); 0 mm: the wall prior's centre",
-                    position=(lay.x_min, hw + 3.0, 23.0), font_screen_scale=1.1, anchor="bottom-left",
+                    "/csf/wall_label",
+                    "no true wall (a log); 0 mm: the wall prior's centre",
+                    position=(lay.x_min, hw + 3.0, 23.0),
+                    font_screen_scale=1.1,
+                    anchor="bottom-left",
                 )
             for x in np.arange(lay.x_min, 0.1, 10.0):
                 self._nodes[f"tick{x:g}"] = sc.add_label(
-                    f"/csf/ticks/t{int(-x)}", f"{x / lay.zoom:g} mm", position=(float(x), -hw - 1.0, 0.0),
-                    font_screen_scale=0.95, anchor="top-center",
+                    f"/csf/ticks/t{int(-x)}",
+                    f"{x / lay.zoom:g} mm",
+                    position=(float(x), -hw - 1.0, 0.0),
+                    font_screen_scale=0.95,
+                    anchor="top-center",
                 )
             if lay.zoom > 1.0:
                 self._nodes["zoom_label"] = sc.add_label(
-                    "/csf/zoom_label", f"x magnified {lay.zoom:g}×: the last {-lay.x_min / lay.zoom:g} mm",
-                    position=(lay.x_min, -hw - 5.0, 0.0), font_screen_scale=1.0, anchor="top-left",
+                    "/csf/zoom_label",
+                    f"x magnified {lay.zoom:g}×: the last {-lay.x_min / lay.zoom:g} mm",
+                    position=(lay.x_min, -hw - 5.0, 0.0),
+                    font_screen_scale=1.0,
+                    anchor="top-left",
                 )
             self._nodes["palm"] = sc.add_box(
-                "/csf/palm", color=(120, 130, 150), dimensions=(PALM_DEPTH, 2 * hw, 6.0), opacity=0.45,
-                position=(lay.x_min - PALM_DEPTH / 2.0, 0.0, -3.5), cast_shadow=False, receive_shadow=False,
+                "/csf/palm",
+                color=(120, 130, 150),
+                dimensions=(PALM_DEPTH, 2 * hw, 6.0),
+                opacity=0.45,
+                position=(lay.x_min - PALM_DEPTH / 2.0, 0.0, -3.5),
+                cast_shadow=False,
+                receive_shadow=False,
             )
             self._nodes["truth"] = sc.add_box(
-                "/csf/truth", color=ink, dimensions=(0.25, 2 * hw, 14.0), opacity=0.85,
-                position=(lay.x_min, 0.0, 3.0), cast_shadow=False, receive_shadow=False,
+                "/csf/truth",
+                color=ink,
+                dimensions=(0.25, 2 * hw, 14.0),
+                opacity=0.85,
+                position=(lay.x_min, 0.0, 3.0),
+                cast_shadow=False,
+                receive_shadow=False,
             )
             self._nodes["truth_label"] = sc.add_label(
-                "/csf/truth/label", "true palm", position=(0.0, hw + 1.0, 7.5), font_screen_scale=1.1,
+                "/csf/truth/label",
+                "true palm",
+                position=(0.0, hw + 1.0, 7.5),
+                font_screen_scale=1.1,
                 anchor="bottom-center",
             )
             for lane in lay.lanes:
                 key = lane.name
                 base = f"/csf/lanes/{key.replace('/', '_')}"
                 self._nodes[key + ":label"] = sc.add_label(
-                    base + "/label", lane.label, position=(7.0, lane.y, 0.5),
-                    font_screen_scale=1.15, anchor="center-left",
+                    base + "/label",
+                    lane.label,
+                    position=(7.0, lane.y, 0.5),
+                    font_screen_scale=1.15,
+                    anchor="center-left",
                 )
                 self._nodes[key + ":strip"] = sc.add_box(
-                    base + "/strip", color=lane.rgb, dimensions=(-lay.x_min, 2 * LANE_JITTER + 1.0, 0.05),
-                    opacity=0.13, position=(lay.x_min / 2.0, lane.y, 0.0), cast_shadow=False, receive_shadow=False,
+                    base + "/strip",
+                    color=lane.rgb,
+                    dimensions=(-lay.x_min, 2 * LANE_JITTER + 1.0, 0.05),
+                    opacity=0.13,
+                    position=(lay.x_min / 2.0, lane.y, 0.0),
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 self._nodes[key + ":band"] = sc.add_box(
-                    base + "/band", color=lane.rgb, dimensions=(0.1, 2 * LANE_JITTER + 1.0, 0.4), opacity=0.3,
-                    position=(lay.x_min, lane.y, 0.0), cast_shadow=False, receive_shadow=False,
+                    base + "/band",
+                    color=lane.rgb,
+                    dimensions=(0.1, 2 * LANE_JITTER + 1.0, 0.4),
+                    opacity=0.3,
+                    position=(lay.x_min, lane.y, 0.0),
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 self._nodes[key + ":est"] = sc.add_box(
-                    base + "/estimate", color=lane.rgb, dimensions=(0.35, 2 * LANE_JITTER + 2.0, 1.2),
-                    position=(lay.x_min, lane.y, -0.6), cast_shadow=False, receive_shadow=False,
+                    base + "/estimate",
+                    color=lane.rgb,
+                    dimensions=(0.35, 2 * LANE_JITTER + 2.0, 1.2),
+                    position=(lay.x_min, lane.y, -0.6),
+                    cast_shadow=False,
+                    receive_shadow=False,
                 )
                 self._nodes[key + ":cloud"] = sc.add_point_cloud(
-                    base + "/particles", points=np.zeros((1, 3), np.float32), colors=lane.rgb,
-                    point_size=0.7, point_shape="circle", precision="float32", point_shading="flat",
+                    base + "/particles",
+                    points=np.zeros((1, 3), np.float32),
+                    colors=lane.rgb,
+                    point_size=0.7,
+                    point_shape="circle",
+                    precision="float32",
+                    point_shading="flat",
                 )
                 self._nodes[key + ":contact"] = sc.add_point_cloud(
-                    base + "/contact", points=np.zeros((1, 3), np.float32), colors=CONTACT_RGB,
-                    point_size=0.75, point_shape="diamond", precision="float32", point_shading="flat",
+                    base + "/contact",
+                    points=np.zeros((1, 3), np.float32),
+                    colors=CONTACT_RGB,
+                    point_size=0.75,
+                    point_shape="diamond",
+                    precision="float32",
+                    point_shading="flat",
                     visible=False,
                 )
                 if lay.mapped:
                     depth = 2 * LANE_JITTER + 1.6
                     self._nodes[key + ":map_band"] = sc.add_box(
-                        base + "/map_band", color=lane.rgb, dimensions=(0.05, depth, MAP_WALL_HEIGHT), opacity=0.16,
-                        position=(0.0, lane.y, MAP_WALL_HEIGHT / 2.0), cast_shadow=False, receive_shadow=False,
+                        base + "/map_band",
+                        color=lane.rgb,
+                        dimensions=(0.05, depth, MAP_WALL_HEIGHT),
+                        opacity=0.16,
+                        position=(0.0, lane.y, MAP_WALL_HEIGHT / 2.0),
+                        cast_shadow=False,
+                        receive_shadow=False,
                         visible=False,
                     )
                     self._nodes[key + ":map_walls"] = sc.add_batched_meshes_simple(
-                        base + "/map_walls", _UNIT_BOX_V, _UNIT_BOX_F,
+                        base + "/map_walls",
+                        _UNIT_BOX_V,
+                        _UNIT_BOX_F,
                         batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
                         batched_positions=np.zeros((MAP_BINS, 3), np.float32),
                         batched_scales=np.zeros((MAP_BINS, 3), np.float32),
-                        batched_colors=lane.rgb, batched_opacities=np.zeros(MAP_BINS, np.float32),
+                        batched_colors=lane.rgb,
+                        batched_opacities=np.zeros(MAP_BINS, np.float32),
                         opacity=0.999,  # < 1: a transparent material, so the per-wall opacities apply
-                        lod="off", flat_shading=True, cast_shadow=False, receive_shadow=False,
+                        lod="off",
+                        flat_shading=True,
+                        cast_shadow=False,
+                        receive_shadow=False,
                     )
         self.frame_camera(view)
 
@@ -397,8 +516,12 @@ class SceneView:
             cam.position = pos  # moves look_at along; then aim
             cam.look_at = look
 
-    def update(self, true_x: float | None, snaps: dict[tuple[str, str], F64],
-               walls: dict[tuple[str, str], dict[str, Any]] | None = None) -> None:
+    def update(
+        self,
+        true_x: float | None,
+        snaps: dict[tuple[str, str], F64],
+        walls: dict[tuple[str, str], dict[str, Any]] | None = None,
+    ) -> None:
         """Move the palm to ``true_x`` (m) and redraw each lane's particles ``snaps[pair]`` (n, ≥ 4)
         and, with the wall estimated, its wall posterior ``walls[pair]`` (:func:`map_arrays`)."""
         lay = self.lay
@@ -453,4 +576,3 @@ class SceneView:
     def node_names(self) -> list[str]:
         """Scene-tree names this view created (for tests and diagnostics)."""
         return sorted(getattr(h, "name", k) for k, h in self._nodes.items() if k != "root")
-

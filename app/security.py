@@ -56,8 +56,10 @@ _ORIGINS_ENV = "CSFILTER_ALLOWED_ORIGINS"
 
 def unsupported_media_type(ctype: str) -> str:
     what = f"unsupported Content-Type {ctype!r}" if ctype else "no Content-Type"
-    return (f"{what}: send application/json (for POST /api/runs: a RunConfig) or multipart/form-data "
-            "(a 'log' CSV file and an optional 'config' JSON field); the dashboard's log upload sends text/csv")
+    return (
+        f"{what}: send application/json (for POST /api/runs: a RunConfig) or multipart/form-data "
+        "(a 'log' CSV file and an optional 'config' JSON field); the dashboard's log upload sends text/csv"
+    )
 
 
 @dataclass(frozen=True)
@@ -74,8 +76,14 @@ class SecuritySettings:
     allowed_origins: tuple[str, ...] = ()
 
     @classmethod
-    def from_env(cls, environ: Mapping[str, str] | None = None, *, bind_host: str = "127.0.0.1",
-                 hosts: Iterable[str] = (), origins: Iterable[str] = ()) -> SecuritySettings:
+    def from_env(
+        cls,
+        environ: Mapping[str, str] | None = None,
+        *,
+        bind_host: str = "127.0.0.1",
+        hosts: Iterable[str] = (),
+        origins: Iterable[str] = (),
+    ) -> SecuritySettings:
         """Settings from ``CSFILTER_ALLOWED_HOSTS`` / ``CSFILTER_ALLOWED_ORIGINS`` (comma-separated)
         plus ``hosts`` / ``origins`` (the command-line flags). Raises ValueError naming a bad entry."""
         env = os.environ if environ is None else environ
@@ -107,8 +115,10 @@ def _host_pattern(item: str) -> str:
         return name
     body = name[2:] if name.startswith("*.") else name
     if not body or "*" in body or "/" in body or (":" in body.strip("[]") and not _is_ip(body.strip("[]"))):
-        raise ValueError(f"allowed host {item!r} ({_HOSTS_ENV} or --allowed-host): give a host name without "
-                         "scheme or port, a pattern like '*.example.org', or '*' for any")
+        raise ValueError(
+            f"allowed host {item!r} ({_HOSTS_ENV} or --allowed-host): give a host name without "
+            "scheme or port, a pattern like '*.example.org', or '*' for any"
+        )
     return name
 
 
@@ -118,8 +128,10 @@ def _origin(item: str) -> str:
         return text
     parts = urlsplit(text)
     if parts.scheme not in ("http", "https") or not parts.hostname or parts.path or parts.query or parts.fragment:
-        raise ValueError(f"allowed origin {item!r} ({_ORIGINS_ENV} or --allowed-origin): give scheme://host[:port], "
-                         "e.g. https://lab.example.org or http://127.0.0.1:3000, or '*' for any")
+        raise ValueError(
+            f"allowed origin {item!r} ({_ORIGINS_ENV} or --allowed-origin): give scheme://host[:port], "
+            "e.g. https://lab.example.org or http://127.0.0.1:3000, or '*' for any"
+        )
     return f"{parts.scheme}://{_netloc(parts.netloc, parts.scheme)}"
 
 
@@ -184,10 +196,15 @@ class HostCheck:
 
         await TrustedHostMiddleware(allowed, self.patterns, www_redirect=False)(scope, receive, discard)
         if not passed:
-            await _refuse(scope, receive, send, 400,
-                          f"Host {header[:100]!r} is not one this server answers to (it protects against DNS "
-                          f"rebinding); allowed: IP addresses, {', '.join(self.patterns)}; add a name with "
-                          f"--allowed-host or {_HOSTS_ENV}")
+            await _refuse(
+                scope,
+                receive,
+                send,
+                400,
+                f"Host {header[:100]!r} is not one this server answers to (it protects against DNS "
+                f"rebinding); allowed: IP addresses, {', '.join(self.patterns)}; add a name with "
+                f"--allowed-host or {_HOSTS_ENV}",
+            )
 
 
 class OriginCheck:
@@ -205,9 +222,14 @@ class OriginCheck:
             origin = headers.get("origin")
             if origin is not None and not self._same_or_allowed(origin, headers.get("host", ""), scope):
                 what = "websocket" if scope["type"] == "websocket" else f"{scope['method']} request"
-                await _refuse(scope, receive, send, 403,
-                              f"cross-origin {what} refused: Origin {origin[:100]!r} is not this server's own; allow "
-                              f"another origin with --allowed-origin or {_ORIGINS_ENV}")
+                await _refuse(
+                    scope,
+                    receive,
+                    send,
+                    403,
+                    f"cross-origin {what} refused: Origin {origin[:100]!r} is not this server's own; allow "
+                    f"another origin with --allowed-origin or {_ORIGINS_ENV}",
+                )
                 return
         await self.app(scope, receive, send)
 

@@ -37,7 +37,9 @@ def _cpu_workers() -> int:
     return max(1, usable_cpus() - 1)
 
 
-def _s(env: str, default: float | str, help: str, *, kind: str = "float", lo: float = 0.0, positive: bool = False) -> Any:
+def _s(
+    env: str, default: float | str, help: str, *, kind: str = "float", lo: float = 0.0, positive: bool = False
+) -> Any:
     return field(default=default, metadata={"env": env, "help": help, "kind": kind, "lo": lo, "positive": positive})
 
 
@@ -51,17 +53,27 @@ class LiveSettings:
     positive number)."""
 
     max_sessions: int = _live("CSFILTER_LIVE_MAX_SESSIONS", 16, "live sessions (browser tabs) at once", "int")
-    max_followers: int = _live("CSFILTER_LIVE_MAX_FOLLOWERS", 300, "read-only viewers (follow links) of all sessions together", "int")
+    max_followers: int = _live(
+        "CSFILTER_LIVE_MAX_FOLLOWERS", 300, "read-only viewers (follow links) of all sessions together", "int"
+    )
     grace_s: float = _live("CSFILTER_LIVE_GRACE_S", 30.0, "a session whose tab closed is dropped after this, s")
-    idle_s: float = _live("CSFILTER_LIVE_IDLE_S", 4 * 3600.0, "a session whose tab sent nothing for this long is dropped, s")
+    idle_s: float = _live(
+        "CSFILTER_LIVE_IDLE_S", 4 * 3600.0, "a session whose tab sent nothing for this long is dropped, s"
+    )
     max_particles: int = _live("CSFILTER_LIVE_MAX_PARTICLES", 100_000, "particles per filter in the dashboard", "int")
-    max_particle_states: int = _live("CSFILTER_LIVE_MAX_PARTICLE_STATES", 200_000, "particles × (filter, model) pairs × trials of one session", "int")
+    max_particle_states: int = _live(
+        "CSFILTER_LIVE_MAX_PARTICLE_STATES", 200_000, "particles × (filter, model) pairs × trials of one session", "int"
+    )
     max_steps: int = _live("CSFILTER_LIVE_MAX_STEPS", 20_000, "steps of one dashboard run", "int")
     max_trials: int = _live("CSFILTER_LIVE_MAX_TRIALS", 50, "trials of one dashboard run (the 10–90 % band)", "int")
     fps: float = _live("CSFILTER_LIVE_FPS", 30.0, "frames per second sent to a playing page")
     follower_fps: float = _live("CSFILTER_LIVE_FOLLOWER_FPS", 4.0, "3-D scene redraws per second for read-only viewers")
-    chunk_s: float = _live("CSFILTER_LIVE_CHUNK_S", 0.12, "longest engine computation between two looks at new commands, s")
-    reap_every_s: float = _live("CSFILTER_LIVE_REAP_EVERY_S", 5.0, "how often closed and idle sessions are looked for, s")
+    chunk_s: float = _live(
+        "CSFILTER_LIVE_CHUNK_S", 0.12, "longest engine computation between two looks at new commands, s"
+    )
+    reap_every_s: float = _live(
+        "CSFILTER_LIVE_REAP_EVERY_S", 5.0, "how often closed and idle sessions are looked for, s"
+    )
     retry_s: float = _live("CSFILTER_LIVE_RETRY_S", 5.0, "a tab refused for capacity tries again after this, s")
 
     @classmethod
@@ -74,26 +86,85 @@ class LiveSettings:
 class Settings:
     """Limits and worker settings (see the module docstring; units in each name)."""
 
-    scheduler: str = _s("CSFILTER_SCHEDULER", "", "address of an existing Dask scheduler (tcp://HOST:8786) to run every job on; empty: an embedded cluster of worker processes on this machine", kind="str")
-    workers: int = _s("CSFILTER_WORKERS", 0, "embedded cluster: worker processes running batch jobs and sweep cells (0: usable CPUs − 1, at least 1)", kind="int")
-    small_workers: int = _s("CSFILTER_SMALL_WORKERS", 1, "embedded cluster: extra worker processes that take only small runs, so these answer at once even while long batches fill the other workers", kind="int")
-    dask_dashboard: str = _s("CSFILTER_DASK_DASHBOARD", "127.0.0.1:8787", "embedded cluster: address of Dask's dashboard (another free port is taken if it is in use; none: no dashboard)", kind="str")
+    scheduler: str = _s(
+        "CSFILTER_SCHEDULER",
+        "",
+        "address of an existing Dask scheduler (tcp://HOST:8786) to run every job on; empty: an embedded cluster of worker processes on this machine",
+        kind="str",
+    )
+    workers: int = _s(
+        "CSFILTER_WORKERS",
+        0,
+        "embedded cluster: worker processes running batch jobs and sweep cells (0: usable CPUs − 1, at least 1)",
+        kind="int",
+    )
+    small_workers: int = _s(
+        "CSFILTER_SMALL_WORKERS",
+        1,
+        "embedded cluster: extra worker processes that take only small runs, so these answer at once even while long batches fill the other workers",
+        kind="int",
+    )
+    dask_dashboard: str = _s(
+        "CSFILTER_DASK_DASHBOARD",
+        "127.0.0.1:8787",
+        "embedded cluster: address of Dask's dashboard (another free port is taken if it is in use; none: no dashboard)",
+        kind="str",
+    )
     sync_work: float = _s("CSFILTER_SYNC_WORK", 2e6, "runs with at most this work answer 200 with the result at once")
-    sync_timeout_s: float = _s("CSFILTER_SYNC_TIMEOUT_S", 10.0, "a small run not finished by then (busy workers) answers 202 instead")
-    max_work: float = _s("CSFILTER_MAX_WORK", 5e9, "work budget of one request (particles × steps × trials × pairs)", lo=1.0)
+    sync_timeout_s: float = _s(
+        "CSFILTER_SYNC_TIMEOUT_S", 10.0, "a small run not finished by then (busy workers) answers 202 instead"
+    )
+    max_work: float = _s(
+        "CSFILTER_MAX_WORK", 5e9, "work budget of one request (particles × steps × trials × pairs)", lo=1.0
+    )
     max_server_work: float = _s("CSFILTER_MAX_SERVER_WORK", 2e10, "total work of all queued and running jobs", lo=1.0)
-    max_particle_states: float = _s("CSFILTER_MAX_PARTICLE_STATES", 4e6, "particles × trials × pairs held in memory at once (bounds memory and the time of one step, hence cancellation latency)", lo=1.0)
-    max_result_bytes: int = _s("CSFILTER_MAX_RESULT_BYTES", 64 << 20, "estimated size of one result (JSON + CSV); more traces are refused", kind="bytes", lo=1.0)
-    store_bytes: int = _s("CSFILTER_RESULT_STORE_BYTES", 256 << 20, "total size of kept results; the oldest expire first when full", kind="bytes", lo=1.0)
+    max_particle_states: float = _s(
+        "CSFILTER_MAX_PARTICLE_STATES",
+        4e6,
+        "particles × trials × pairs held in memory at once (bounds memory and the time of one step, hence cancellation latency)",
+        lo=1.0,
+    )
+    max_result_bytes: int = _s(
+        "CSFILTER_MAX_RESULT_BYTES",
+        64 << 20,
+        "estimated size of one result (JSON + CSV); more traces are refused",
+        kind="bytes",
+        lo=1.0,
+    )
+    store_bytes: int = _s(
+        "CSFILTER_RESULT_STORE_BYTES",
+        256 << 20,
+        "total size of kept results; the oldest expire first when full",
+        kind="bytes",
+        lo=1.0,
+    )
     result_ttl_s: float = _s("CSFILTER_RESULT_TTL_S", 3600.0, "a finished run's result is kept this long, s", lo=1e-3)
-    max_runs: int = _s("CSFILTER_MAX_RUNS", 1000, "run records kept (the oldest finished are forgotten first)", kind="int", lo=1.0)
-    max_queued: int = _s("CSFILTER_MAX_QUEUED", 100, "jobs waiting for a worker, per lane (small runs, large runs)", kind="int", lo=1.0)
-    max_sweep_cells: int = _s("CSFILTER_MAX_SWEEP_CELLS", 10_000, "cells of one sweep (POST /api/sweeps)", kind="int", lo=1.0)
+    max_runs: int = _s(
+        "CSFILTER_MAX_RUNS", 1000, "run records kept (the oldest finished are forgotten first)", kind="int", lo=1.0
+    )
+    max_queued: int = _s(
+        "CSFILTER_MAX_QUEUED", 100, "jobs waiting for a worker, per lane (small runs, large runs)", kind="int", lo=1.0
+    )
+    max_sweep_cells: int = _s(
+        "CSFILTER_MAX_SWEEP_CELLS", 10_000, "cells of one sweep (POST /api/sweeps)", kind="int", lo=1.0
+    )
     max_sweeps: int = _s("CSFILTER_MAX_SWEEPS", 4, "sweeps queued or running at once", kind="int", lo=1.0)
-    sweep_dir: str = _s("CSFILTER_SWEEP_DIR", "", "directory where REST sweeps cache their cells by config hash (shared with `csfilter sweep --out`); empty: no disk cache", kind="str")
+    sweep_dir: str = _s(
+        "CSFILTER_SWEEP_DIR",
+        "",
+        "directory where REST sweeps cache their cells by config hash (shared with `csfilter sweep --out`); empty: no disk cache",
+        kind="str",
+    )
     max_body_bytes: int = _s("CSFILTER_MAX_BODY_BYTES", 1 << 20, "JSON request body", kind="bytes", lo=1.0)
-    max_upload_bytes: int = _s("CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0)
-    cancel_grace_s: float = _s("CSFILTER_CANCEL_GRACE_S", 0.75, "a cancelled job that has not stopped by then is released (on the embedded cluster its worker process is replaced), s", lo=0.0)
+    max_upload_bytes: int = _s(
+        "CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0
+    )
+    cancel_grace_s: float = _s(
+        "CSFILTER_CANCEL_GRACE_S",
+        0.75,
+        "a cancelled job that has not stopped by then is released (on the embedded cluster its worker process is replaced), s",
+        lo=0.0,
+    )
     live: LiveSettings = field(default_factory=LiveSettings, metadata={"kind": "group"})
 
     def __post_init__(self) -> None:
@@ -115,7 +186,8 @@ class Settings:
         return [
             {"name": f"{prefix}{f.name}", "env": f.metadata["env"], "default": f.default, "help": f.metadata["help"]}
             for prefix, group in (("", cls), ("live.", LiveSettings))
-            for f in dataclasses.fields(group) if f.metadata["kind"] != "group"
+            for f in dataclasses.fields(group)
+            if f.metadata["kind"] != "group"
         ]
 
 
@@ -130,7 +202,9 @@ def _load(cls: type, env: Mapping[str, str]) -> dict[str, Any]:
         if raw is None or raw.strip() == "":
             continue
         kind = f.metadata["kind"]
-        values[f.name] = raw.strip() if kind == "str" else _parse(name, raw, kind, f.metadata["lo"], f.metadata["positive"])
+        values[f.name] = (
+            raw.strip() if kind == "str" else _parse(name, raw, kind, f.metadata["lo"], f.metadata["positive"])
+        )
     return values
 
 

@@ -99,9 +99,16 @@ class Startup:
             message = "starting the dashboard and the batch workers"
         else:
             message = "ready"
-        return {"ready": self.ready, "phase": self.phase, "message": message, "kernels": k,
-                "elapsed_s": round(time.monotonic() - self.t0, 1), "ready_after_s": self.ready_after_s,
-                "timings_s": dict(self.timings), "version": __version__}
+        return {
+            "ready": self.ready,
+            "phase": self.phase,
+            "message": message,
+            "kernels": k,
+            "elapsed_s": round(time.monotonic() - self.t0, 1),
+            "ready_after_s": self.ready_after_s,
+            "timings_s": dict(self.timings),
+            "version": __version__,
+        }
 
     def retry_after(self) -> int:
         """Seconds a client should wait before retrying: the remaining compile time, estimated."""
@@ -216,21 +223,37 @@ class StartupGate:
             await send({"type": "websocket.close", "code": 1013, "reason": state["message"][:120]})
             return
         if path in PAGES and scope.get("method") in ("GET", "HEAD"):
-            await _respond(send, 200, STARTING_PAGE.read_bytes(), "text/html; charset=utf-8",
-                           [(b"cache-control", b"no-store")], head=scope.get("method") == "HEAD")
+            await _respond(
+                send,
+                200,
+                STARTING_PAGE.read_bytes(),
+                "text/html; charset=utf-8",
+                [(b"cache-control", b"no-store")],
+                head=scope.get("method") == "HEAD",
+            )
             return
         failed = self.startup.phase == "failed"
         body = {"detail": state["message"] + ("" if failed else "; retry shortly"), "startup": state}
         headers = [] if failed else [(b"retry-after", str(self.startup.retry_after()).encode())]
-        await _respond(send, 503, json.dumps(body).encode(), "application/json", headers,
-                       head=scope.get("method") == "HEAD")
+        await _respond(
+            send, 503, json.dumps(body).encode(), "application/json", headers, head=scope.get("method") == "HEAD"
+        )
 
 
-async def _respond(send: Any, status: int, body: bytes, content_type: str, headers: list[tuple[bytes, bytes]],
-                   *, head: bool = False) -> None:
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", content_type.encode()), (b"content-length", str(len(body)).encode()),
-                            *headers]})
+async def _respond(
+    send: Any, status: int, body: bytes, content_type: str, headers: list[tuple[bytes, bytes]], *, head: bool = False
+) -> None:
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", content_type.encode()),
+                (b"content-length", str(len(body)).encode()),
+                *headers,
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": b"" if head else body})
 
 

@@ -38,8 +38,10 @@ __all__ = ["add_parser", "main"]
 CHROMIUM = os.environ.get("CSFILTER_CHROMIUM", "/usr/bin/chromium")
 # The dashboard has its run (controls built from the schema), drew its charts for it and
 # connected its 3-D scene (it starts paused at t = 0).
-_USABLE = ("window.csf && window.csf.run && window.csf.drawn && window.csf.drawn.gen === window.csf.gen "
-           "&& window.csf.sceneClients > 0")
+_USABLE = (
+    "window.csf && window.csf.run && window.csf.drawn && window.csf.drawn.gen === window.csf.gen "
+    "&& window.csf.sceneClients > 0"
+)
 _ENGINE = """
 import json, time
 t0 = time.perf_counter()
@@ -88,8 +90,12 @@ def serve_start(env: dict[str, str], page_of: Any, timeout: float = 600) -> dict
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
-    proc = subprocess.Popen([_csfilter(), "serve", "--port", str(port)], env={**env, "CSFILTER_WORKERS": "1"},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [_csfilter(), "serve", "--port", str(port)],
+        env={**env, "CSFILTER_WORKERS": "1"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     res: dict[str, Any] = {}
     try:
         while True:
@@ -153,8 +159,15 @@ def _chromium() -> Iterator[Any]:
     if not Path(CHROMIUM).exists():
         yield None
         return
-    args = ["--no-sandbox", "--disable-gpu", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-            "--disable-background-networking", "--no-first-run"]
+    args = [
+        "--no-sandbox",
+        "--disable-gpu",
+        "--use-gl=angle",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--disable-background-networking",
+        "--no-first-run",
+    ]
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=args, headless=True)
 
@@ -184,8 +197,14 @@ def main(args: argparse.Namespace) -> int:
     compile_kernels()  # the warm figures need a warm cache
     env = dict(os.environ)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    doc: dict[str, Any] = {"csfilter": __version__, "nproc": os.cpu_count(), "load_1min": load,
-                           "cache": str(kernel_cache.cache_root()), "warm": [], "cold": None}
+    doc: dict[str, Any] = {
+        "csfilter": __version__,
+        "nproc": os.cpu_count(),
+        "load_1min": load,
+        "cache": str(kernel_cache.cache_root()),
+        "warm": [],
+        "cold": None,
+    }
     print(f"csfilter {__version__} start-up, {os.cpu_count()} CPUs, load {load:.1f}; warm cache {doc['cache']}")
     engine = [engine_start(env) for _ in range(args.repeat)]
     doc["engine"] = engine
@@ -204,17 +223,22 @@ def main(args: argparse.Namespace) -> int:
     print(f"  serve: page usable              {_fmt([w['page'] for w in warm])}   target < 3 s{note}")
     if doc["cold"] is not None:
         c = doc["cold"]
-        print(f"  empty cache: port {c['port']:.2f} s, kernels compiled in {c['compile']:.1f} s, ready "
-              f"{c['ready']:.1f} s, page usable {c['page']:.1f} s")
+        print(
+            f"  empty cache: port {c['port']:.2f} s, kernels compiled in {c['compile']:.1f} s, ready "
+            f"{c['ready']:.1f} s, page usable {c['page']:.1f} s"
+        )
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2))
     return 0
 
 
 def add_parser(sub: Any) -> None:
-    p = sub.add_parser("startup", help="measure start-up: import, kernel cache load, port, usable page",
-                       description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "startup",
+        help="measure start-up: import, kernel cache load, port, usable page",
+        description=__doc__.split("\n\n", 1)[1] if __doc__ else None,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--repeat", type=int, default=3, help="fresh processes per figure (default 3)")
     p.add_argument("--cold", action="store_true", help="also start once on an empty kernel cache (compiles, 15-40 s)")
     p.add_argument("--json", help="also write every figure to this JSON file")

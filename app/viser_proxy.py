@@ -107,7 +107,7 @@ class ViserHost:
             path = getattr(getattr(raw, "request", None), "path", "") or ""
             sid = path.partition("?")[0]
             if sid.startswith(_UPSTREAM_PREFIX):
-                self._sid_of_client[conn.client_id] = sid[len(_UPSTREAM_PREFIX):].strip("/")
+                self._sid_of_client[conn.client_id] = sid[len(_UPSTREAM_PREFIX) :].strip("/")
 
         ws_server.on_client_connect(on_raw_connect)
 

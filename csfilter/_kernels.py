@@ -146,6 +146,7 @@ _OPTS: dict[str, Any] = {"error_model": "numpy", "nogil": True}
 @intrinsic
 def _float_bits(typingctx, x):  # type: ignore[no-untyped-def]
     """The IEEE-754 bits of a float64 as an int64 (a bit cast, no conversion)."""
+
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
         return builder.bitcast(args[0], context.get_value_type(types.int64))
 
@@ -155,6 +156,7 @@ def _float_bits(typingctx, x):  # type: ignore[no-untyped-def]
 @intrinsic
 def _bits_float(typingctx, x):  # type: ignore[no-untyped-def]
     """The float64 whose IEEE-754 bits are the int64 ``x`` (a bit cast, no conversion)."""
+
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
         return builder.bitcast(args[0], context.get_value_type(types.float64))
 
@@ -165,8 +167,13 @@ _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01  # ln 2 to 32 bits: k·_LN2_HI is exact for |k| < 2^20
 _LN2_LO = 1.90821492927058770002e-10
 _ROUND = 6755399441055744.0  # 1.5·2^52: adding it rounds to an integer held in the low bits
-_EXP_P = (1.66666666666666019037e-01, -2.77777777770155933842e-03, 6.61375632143793436117e-05,
-          -1.65339022054652515390e-06, 4.13813679705723846039e-08)
+_EXP_P = (
+    1.66666666666666019037e-01,
+    -2.77777777770155933842e-03,
+    6.61375632143793436117e-05,
+    -1.65339022054652515390e-06,
+    4.13813679705723846039e-08,
+)
 _EXP_MIN = -708.3964185322641  # log of the smallest normal float64
 
 
@@ -228,8 +235,31 @@ def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
 
 
 @kernel(**_OPTS, _nrt=False)
-def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-          compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
+def _move(
+    tr,
+    lo,
+    hi,
+    off,
+    shift,
+    n_noise,
+    nbuf,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr in place (the model step, eqs. 10–12).
 
     Particle i uses the normals nbuf[i − off, :n_noise]. The previous step's normalisation
@@ -320,121 +350,605 @@ def _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contac
 
 @kernel(**_OPTS, _nrt=False)
 def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        0,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        False,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        0,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        False,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        True,
+        False,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        True,
+        False,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        2,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        True,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, False, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        2,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        True,
+        False,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, True, True, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        2,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        True,
+        True,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 2, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, True, True, False, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        2,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        True,
+        True,
+        False,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        False,
+        False,
+        True,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        False,
+        False,
+        True,
+        False,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, False, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        0,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        False,
+        False,
+        False,
+        True,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 0, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, False, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        0,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        False,
+        False,
+        False,
+        True,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, True, False, False, False, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        True,
+        False,
+        False,
+        False,
+        True,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, True, False, False, False, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        True,
+        False,
+        False,
+        False,
+        True,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, False, False, False, False, True, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        False,
+        False,
+        False,
+        False,
+        True,
+        True,
+    )
 
 
 @kernel(**_OPTS, _nrt=False)
 def _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(tr, lo, hi, off, shift, 1, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta, True, False, False, False, True, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        1,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        True,
+        False,
+        False,
+        False,
+        True,
+        True,
+    )
 
 
 @kernel(**_OPTS, inline="always")
-def _move_variant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                  compliant, input_noise, state_noise, projection, force_state, mapped):  # type: ignore[no-untyped-def]
+def _move_variant(
+    tr,
+    lo,
+    hi,
+    off,
+    shift,
+    n_noise,
+    nbuf,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+):  # type: ignore[no-untyped-def]
     """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
     models as constants: the compiler drops the other variants' branches and vectorises the loop.
     With the map estimated, :func:`_move_variant_map` chooses. Any other combination of flags runs
     the general loop."""
     if mapped:
-        return _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                                 compliant, input_noise, state_noise, projection, force_state)
+        return _move_variant_map(
+            tr,
+            lo,
+            hi,
+            off,
+            shift,
+            n_noise,
+            nbuf,
+            r,
+            o,
+            x,
+            v,
+            u,
+            dp,
+            logw,
+            contact,
+            cfg,
+            theta,
+            compliant,
+            input_noise,
+            state_noise,
+            projection,
+            force_state,
+        )
     if not (input_noise or state_noise or projection or force_state):
         if compliant:
-            return _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_sir_compliant(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if input_noise and not (state_noise or projection or force_state):
         if compliant:
-            return _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_nipf_compliant(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if state_noise and not (input_noise or projection or force_state):
         if compliant:
-            return _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_nspf_compliant(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if state_noise and projection and not (input_noise or force_state):
         if compliant:
-            return _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_pjpf_compliant(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if force_state and not (input_noise or state_noise or projection):
         if compliant:
-            return _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_fspf_compliant(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                 compliant, input_noise, state_noise, projection, force_state, False)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        n_noise,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        compliant,
+        input_noise,
+        state_noise,
+        projection,
+        force_state,
+        False,
+    )
 
 
 @kernel(**_OPTS, inline="always")
-def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                      compliant, input_noise, state_noise, projection, force_state):  # type: ignore[no-untyped-def]
+def _move_variant_map(
+    tr,
+    lo,
+    hi,
+    off,
+    shift,
+    n_noise,
+    nbuf,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+):  # type: ignore[no-untyped-def]
     """The estimated-map half of :func:`_move_variant`. SIR, NIPF and FSPF, whose loops are so light
     that the general loop's branches cost them a large share of a step, go through wrappers like
     the known map's; NSPF and PJPF, whose state-noise arithmetic dominates their loop, and any other
@@ -442,18 +956,47 @@ def _move_variant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, 
     compiles all of them."""
     if not (input_noise or state_noise or projection or force_state):
         if compliant:
-            return _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_sir_compliant_map(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if input_noise and not (state_noise or projection or force_state):
         if compliant:
-            return _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_nipf_compliant_map(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
     if force_state and not (input_noise or state_noise or projection):
         if compliant:
-            return _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
+            return _move_fspf_compliant_map(
+                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
+            )
         return _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    return _move(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                 compliant, input_noise, state_noise, projection, force_state, True)
+    return _move(
+        tr,
+        lo,
+        hi,
+        off,
+        shift,
+        n_noise,
+        nbuf,
+        r,
+        o,
+        x,
+        v,
+        u,
+        dp,
+        logw,
+        contact,
+        cfg,
+        theta,
+        compliant,
+        input_noise,
+        state_noise,
+        projection,
+        force_state,
+        True,
+    )
 
 
 @kernel(**_OPTS, inline="always")
@@ -559,14 +1102,41 @@ def _chunk_stats(tr, c, lo, hi, logw, x, v, u, contact, wblk, force_state, alive
     sc = 0.0
     if m > -np.inf:
         for b0 in range(lo, hi, BLOCK):
-            sw, sw2, mx, m2, sv, su, sc = _fold(tr, b0, min(hi, b0 + BLOCK), m, logw, x, v, u, contact, wblk,
-                                                force_state, sw, sw2, mx, m2, sv, su, sc)
+            sw, sw2, mx, m2, sv, su, sc = _fold(
+                tr, b0, min(hi, b0 + BLOCK), m, logw, x, v, u, contact, wblk, force_state, sw, sw2, mx, m2, sv, su, sc
+            )
     _store(cstat, c, m, sw, sw2, mx, m2, sv, su, sc, alive)
 
 
 @kernel(**_OPTS, _nrt=False)
-def _chunk(tr, c, lo, hi, shift, n_noise, noise_rng, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
-           theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+def _chunk(
+    tr,
+    c,
+    lo,
+    hi,
+    shift,
+    n_noise,
+    noise_rng,
+    nbuf,
+    wblk,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+    cstat,
+):  # type: ignore[no-untyped-def]
     """One step of chunk c (particles lo … hi−1) of trial tr, block by block while each block is
     in cache: draw its normals, move and weight its particles, fold them into the chunk's
     statistics (:func:`_fold`); then cstat[c] ← them (C_*). nbuf (BLOCK, ≥ n_noise) and wblk
@@ -588,10 +1158,34 @@ def _chunk(tr, c, lo, hi, shift, n_noise, noise_rng, nbuf, wblk, r, o, x, v, u, 
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
         _draw(noise_rng, nbuf, b1 - b0, n_noise)
-        alive += _move_variant(tr, b0, b1, b0, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                               compliant, input_noise, state_noise, projection, force_state, mapped)
-        sw, sw2, mx, m2, sv, su, sc = _fold(tr, b0, b1, 0.0, logw, x, v, u, contact, wblk, force_state,
-                                            sw, sw2, mx, m2, sv, su, sc)
+        alive += _move_variant(
+            tr,
+            b0,
+            b1,
+            b0,
+            shift,
+            n_noise,
+            nbuf,
+            r,
+            o,
+            x,
+            v,
+            u,
+            dp,
+            logw,
+            contact,
+            cfg,
+            theta,
+            compliant,
+            input_noise,
+            state_noise,
+            projection,
+            force_state,
+            mapped,
+        )
+        sw, sw2, mx, m2, sv, su, sc = _fold(
+            tr, b0, b1, 0.0, logw, x, v, u, contact, wblk, force_state, sw, sw2, mx, m2, sv, su, sc
+        )
     if sw >= _SW_SAFE and sw < np.inf:
         _store(cstat, c, 0.0, sw, sw2, mx, m2, sv, su, sc, alive)
     else:
@@ -599,28 +1193,126 @@ def _chunk(tr, c, lo, hi, shift, n_noise, noise_rng, nbuf, wblk, r, o, x, v, u, 
 
 
 @kernel(**_OPTS)
-def _chunks_serial(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                   compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+def _chunks_serial(
+    tr,
+    shift,
+    n_noise,
+    noise_rngs,
+    rng0,
+    nbuf,
+    wblk,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+    cstat,
+):  # type: ignore[no-untyped-def]
     """:func:`_chunk` for every chunk of trial tr, one after another; noise_rngs[rng0 + c] is chunk c's stream."""
     n = x.shape[1]
     for c in range((n + CHUNK - 1) // CHUNK):
-        _chunk(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rngs[rng0 + c], nbuf[c], wblk[c],
-               r, o, x, v, u, dp, logw, contact, cfg, theta, compliant, input_noise, state_noise, projection,
-               force_state, mapped, cstat)
+        _chunk(
+            tr,
+            c,
+            c * CHUNK,
+            min(n, (c + 1) * CHUNK),
+            shift,
+            n_noise,
+            noise_rngs[rng0 + c],
+            nbuf[c],
+            wblk[c],
+            r,
+            o,
+            x,
+            v,
+            u,
+            dp,
+            logw,
+            contact,
+            cfg,
+            theta,
+            compliant,
+            input_noise,
+            state_noise,
+            projection,
+            force_state,
+            mapped,
+            cstat,
+        )
 
 
 @kernel(**_OPTS, parallel=True)
-def _chunks_parallel(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg, theta,
-                     compliant, input_noise, state_noise, projection, force_state, mapped, cstat):  # type: ignore[no-untyped-def]
+def _chunks_parallel(
+    tr,
+    shift,
+    n_noise,
+    noise_rngs,
+    rng0,
+    nbuf,
+    wblk,
+    r,
+    o,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    cfg,
+    theta,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+    cstat,
+):  # type: ignore[no-untyped-def]
     """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
     (a thread that another process slows down takes fewer chunks) when the caller sets numba's
     parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
     that sets it itself cannot be cached). Same results."""
     n = x.shape[1]
     for c in prange((n + CHUNK - 1) // CHUNK):
-        _chunk(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), shift, n_noise, noise_rngs[rng0 + c], nbuf[c], wblk[c],
-               r, o, x, v, u, dp, logw, contact, cfg, theta, compliant, input_noise, state_noise, projection,
-               force_state, mapped, cstat)
+        _chunk(
+            tr,
+            c,
+            c * CHUNK,
+            min(n, (c + 1) * CHUNK),
+            shift,
+            n_noise,
+            noise_rngs[rng0 + c],
+            nbuf[c],
+            wblk[c],
+            r,
+            o,
+            x,
+            v,
+            u,
+            dp,
+            logw,
+            contact,
+            cfg,
+            theta,
+            compliant,
+            input_noise,
+            state_noise,
+            projection,
+            force_state,
+            mapped,
+            cstat,
+        )
 
 
 @kernel(**_OPTS, parallel=True)
@@ -755,18 +1447,66 @@ def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col, qlo, qhi):  # type
 
 
 # Wichura's algorithm AS 241 (PPND16): the standard normal quantile to about 1e-16.
-_AS241_A = (3.387132872796366608, 133.14166789178437745, 1971.5909503065514427, 13731.693765509461125,
-            45921.953931549871457, 67265.770927008700853, 33430.575583588128105, 2509.0809287301226727)
-_AS241_B = (1.0, 42.313330701600911252, 687.1870074920579083, 5394.1960214247511077, 21213.794301586595867,
-            39307.89580009271061, 28729.085735721942674, 5226.495278852545925)
-_AS241_C = (1.42343711074968357734, 4.6303378461565452959, 5.7694972214606914055, 3.64784832476320460504,
-            1.27045825245236838258, 0.24178072517745061177, 0.0227238449892691845833, 7.7454501427834140764e-4)
-_AS241_D = (1.0, 2.05319162663775882187, 1.6763848301838038494, 0.68976733498510000455,
-            0.14810397642748007459, 0.0151986665636164571966, 5.475938084995344946e-4, 1.05075007164441684324e-9)
-_AS241_E = (6.6579046435011037772, 5.4637849111641143699, 1.7848265399172913358, 0.29656057182850489123,
-            0.026532189526576123093, 0.0012426609473880784386, 2.71155556874348757815e-5, 2.01033439929228813265e-7)
-_AS241_F = (1.0, 0.59983220655588793769, 0.13692988092273580531, 0.0148753612908506148525,
-            7.868691311456132591e-4, 1.8463183175100546818e-5, 1.4215117583164458887e-7, 2.04426310338993978564e-15)
+_AS241_A = (
+    3.387132872796366608,
+    133.14166789178437745,
+    1971.5909503065514427,
+    13731.693765509461125,
+    45921.953931549871457,
+    67265.770927008700853,
+    33430.575583588128105,
+    2509.0809287301226727,
+)
+_AS241_B = (
+    1.0,
+    42.313330701600911252,
+    687.1870074920579083,
+    5394.1960214247511077,
+    21213.794301586595867,
+    39307.89580009271061,
+    28729.085735721942674,
+    5226.495278852545925,
+)
+_AS241_C = (
+    1.42343711074968357734,
+    4.6303378461565452959,
+    5.7694972214606914055,
+    3.64784832476320460504,
+    1.27045825245236838258,
+    0.24178072517745061177,
+    0.0227238449892691845833,
+    7.7454501427834140764e-4,
+)
+_AS241_D = (
+    1.0,
+    2.05319162663775882187,
+    1.6763848301838038494,
+    0.68976733498510000455,
+    0.14810397642748007459,
+    0.0151986665636164571966,
+    5.475938084995344946e-4,
+    1.05075007164441684324e-9,
+)
+_AS241_E = (
+    6.6579046435011037772,
+    5.4637849111641143699,
+    1.7848265399172913358,
+    0.29656057182850489123,
+    0.026532189526576123093,
+    0.0012426609473880784386,
+    2.71155556874348757815e-5,
+    2.01033439929228813265e-7,
+)
+_AS241_F = (
+    1.0,
+    0.59983220655588793769,
+    0.13692988092273580531,
+    0.0148753612908506148525,
+    7.868691311456132591e-4,
+    1.8463183175100546818e-5,
+    1.4215117583164458887e-7,
+    2.04426310338993978564e-15,
+)
 
 
 @kernel(**_OPTS)
@@ -924,10 +1664,47 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
 
 
 @kernel(**_OPTS)
-def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, rng0, unif_rng, n_noise, n_unif,
-                 cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                 theta, phi, map_rng, mcfg, mapped, par,
-                 counts, wbuf, ubuf, nbuf, wblk, cstat, hist, mstat):  # type: ignore[no-untyped-def]
+def _trial_block(
+    tr,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    root,
+    unique,
+    reading,
+    obs,
+    noise_rngs,
+    rng0,
+    unif_rng,
+    n_noise,
+    n_unif,
+    cfg,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    scheme,
+    out,
+    snap,
+    theta,
+    phi,
+    map_rng,
+    mcfg,
+    mapped,
+    par,
+    counts,
+    wbuf,
+    ubuf,
+    nbuf,
+    wblk,
+    cstat,
+    hist,
+    mstat,
+):  # type: ignore[no-untyped-def]
     """Advance trial ``tr`` by ``reading.shape[1]`` steps; chunk c draws from ``noise_rngs[rng0 + c]``.
     Scratch: counts, wbuf (N,), ubuf (n_unif,), nbuf (chunks, BLOCK, ≥ n_noise), wblk (chunks,
     BLOCK), cstat (chunks, N_CSTAT), hist (N_BINS,), mstat (N_MAP, 2). ``par``: the chunks of
@@ -953,14 +1730,88 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
         r = reading[tr, s]
         o = obs[tr, s]
         if n_chunks == 1:
-            _chunk(tr, 0, 0, n, shift, n_noise, rng_first, nbuf_first, wblk_first, r, o, x, v, u, dp, logw, contact,
-                   cfg, theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
+            _chunk(
+                tr,
+                0,
+                0,
+                n,
+                shift,
+                n_noise,
+                rng_first,
+                nbuf_first,
+                wblk_first,
+                r,
+                o,
+                x,
+                v,
+                u,
+                dp,
+                logw,
+                contact,
+                cfg,
+                theta,
+                compliant,
+                input_noise,
+                state_noise,
+                projection,
+                force_state,
+                mapped,
+                cstat,
+            )
         elif par:
-            _chunks_parallel(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
-                             theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
+            _chunks_parallel(
+                tr,
+                shift,
+                n_noise,
+                noise_rngs,
+                rng0,
+                nbuf,
+                wblk,
+                r,
+                o,
+                x,
+                v,
+                u,
+                dp,
+                logw,
+                contact,
+                cfg,
+                theta,
+                compliant,
+                input_noise,
+                state_noise,
+                projection,
+                force_state,
+                mapped,
+                cstat,
+            )
         else:
-            _chunks_serial(tr, shift, n_noise, noise_rngs, rng0, nbuf, wblk, r, o, x, v, u, dp, logw, contact, cfg,
-                           theta, compliant, input_noise, state_noise, projection, force_state, mapped, cstat)
+            _chunks_serial(
+                tr,
+                shift,
+                n_noise,
+                noise_rngs,
+                rng0,
+                nbuf,
+                wblk,
+                r,
+                o,
+                x,
+                v,
+                u,
+                dp,
+                logw,
+                contact,
+                cfg,
+                theta,
+                compliant,
+                input_noise,
+                state_noise,
+                projection,
+                force_state,
+                mapped,
+                cstat,
+            )
         shift = 0.0
         top, sw, sw2, mean_x, m2, sv, su, sc, alive = _combine(cstat, n_chunks)
         reset = 0.0
@@ -969,8 +1820,9 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
             for i in range(n):
                 logw[tr, i] = 0.0
             for c in range(n_chunks):
-                _chunk_stats(tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), logw, x, v, u, contact, wblk[c], force_state,
-                             0, cstat)
+                _chunk_stats(
+                    tr, c, c * CHUNK, min(n, (c + 1) * CHUNK), logw, x, v, u, contact, wblk[c], force_state, 0, cstat
+                )
             top, sw, sw2, mean_x, m2, sv, su, sc, _ = _combine(cstat, n_chunks)
             reset = 1.0
         ess = sw * sw / sw2
@@ -1060,9 +1912,45 @@ def _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
 
 
 @kernel(**_OPTS)
-def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, unif_rngs, n_noise, n_unif, cfg,
-             compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-             theta, phi, map_rngs, mcfg, mapped, par, counts, wbuf, ubuf, nbuf, wblk, cstat):  # type: ignore[no-untyped-def]
+def pf_block(
+    lo,
+    hi,
+    x,
+    v,
+    u,
+    dp,
+    logw,
+    contact,
+    root,
+    unique,
+    reading,
+    obs,
+    noise_rngs,
+    unif_rngs,
+    n_noise,
+    n_unif,
+    cfg,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    scheme,
+    out,
+    snap,
+    theta,
+    phi,
+    map_rngs,
+    mcfg,
+    mapped,
+    par,
+    counts,
+    wbuf,
+    ubuf,
+    nbuf,
+    wblk,
+    cstat,
+):  # type: ignore[no-untyped-def]
     """Advance trials lo … hi−1 by ``reading.shape[1]`` steps, one after another.
 
     Shapes: x, v, u, dp, logw, contact (T, N); root (T, N) int32, each particle's initial
@@ -1085,10 +1973,47 @@ def pf_block(lo, hi, x, v, u, dp, logw, contact, root, unique, reading, obs, noi
     mstat = np.zeros((N_MAP, 2))
     for tr in range(lo, hi):
         map_rng = map_rngs[tr] if mapped else unif_rngs[tr]  # the latter is never drawn from
-        _trial_block(tr, x, v, u, dp, logw, contact, root, unique, reading, obs, noise_rngs, tr * n_chunks,
-                     unif_rngs[tr], n_noise,
-                     n_unif, cfg, compliant, input_noise, state_noise, projection, force_state, scheme, out, snap,
-                     theta, phi, map_rng, mcfg, mapped, par, counts, wbuf, ubuf, nbuf, wblk, cstat, hist, mstat)
+        _trial_block(
+            tr,
+            x,
+            v,
+            u,
+            dp,
+            logw,
+            contact,
+            root,
+            unique,
+            reading,
+            obs,
+            noise_rngs,
+            tr * n_chunks,
+            unif_rngs[tr],
+            n_noise,
+            n_unif,
+            cfg,
+            compliant,
+            input_noise,
+            state_noise,
+            projection,
+            force_state,
+            scheme,
+            out,
+            snap,
+            theta,
+            phi,
+            map_rng,
+            mcfg,
+            mapped,
+            par,
+            counts,
+            wbuf,
+            ubuf,
+            nbuf,
+            wblk,
+            cstat,
+            hist,
+            mstat,
+        )
 
 
 def scratch(n: int, n_noise: int, n_unif: int) -> tuple[np.ndarray, ...]:
@@ -1096,8 +2021,14 @@ def scratch(n: int, n_noise: int, n_unif: int) -> tuple[np.ndarray, ...]:
     call): counts (N,) int64, wbuf (N,), ubuf (n_unif,), nbuf (chunks, BLOCK, max(1, n_noise)),
     wblk (chunks, BLOCK), cstat (chunks, N_CSTAT)."""
     chunks = (n + CHUNK - 1) // CHUNK
-    return (np.empty(n, np.int64), np.empty(n), np.empty(n_unif), np.empty((chunks, BLOCK, max(1, n_noise))),
-            np.empty((chunks, BLOCK)), np.empty((chunks, N_CSTAT)))
+    return (
+        np.empty(n, np.int64),
+        np.empty(n),
+        np.empty(n_unif),
+        np.empty((chunks, BLOCK, max(1, n_noise))),
+        np.empty((chunks, BLOCK)),
+        np.empty((chunks, N_CSTAT)),
+    )
 
 
 @kernel(**_OPTS)
@@ -1163,8 +2094,7 @@ def run_tasks(tasks: Sequence[Callable[[], T]]) -> list[T]:
         return [t() for t in tasks]
     with _pool_lock:
         if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter",
-                                       initializer=_mark_worker)
+            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter", initializer=_mark_worker)
         pool = _pool
     futures = [pool.submit(t) for t in tasks]
     return [f.result() for f in futures]
@@ -1190,8 +2120,12 @@ def pf_block_threads(args: Sequence[Any], scratches: Sequence[tuple[np.ndarray, 
     arguments from ``x`` to ``mapped``."""
     n_trials = args[0].shape[0]
     edges = np.linspace(0, n_trials, len(scratches) + 1).astype(np.int64)
-    run_tasks([functools.partial(pf_block, int(a), int(b), *args, False, *sc)
-               for (a, b), sc in zip(itertools.pairwise(edges), scratches, strict=True)])
+    run_tasks(
+        [
+            functools.partial(pf_block, int(a), int(b), *args, False, *sc)
+            for (a, b), sc in zip(itertools.pairwise(edges), scratches, strict=True)
+        ]
+    )
 
 
 class ThreadChooser:

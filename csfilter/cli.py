@@ -56,7 +56,9 @@ def _add_run(sub: Any) -> None:
     p.add_argument("config", nargs="?", type=Path, help="JSON config (the format POST /api/runs takes)")
     p.add_argument("--out", "-o", default="result.json", help="result file, '-' for stdout (default: result.json)")
     p.add_argument("--csv", type=Path, help="also write the per-step traces of trial 0 as CSV")
-    p.add_argument("--log", type=Path, help="run on a recorded CSV log (time,position,force[,contact]) instead of a simulation")
+    p.add_argument(
+        "--log", type=Path, help="run on a recorded CSV log (time,position,force[,contact]) instead of a simulation"
+    )
     p.add_argument("--preset", choices=list(PRESETS), help="parameter preset (default: virtual)")
     p.add_argument("--filters", help=f"comma-separated, from {','.join(FILTER_NAMES)} (default: all)")
     p.add_argument("--models", help=f"comma-separated, from {','.join(MODEL_NAMES)} (default: both)")
@@ -64,12 +66,19 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="random seed (default: 0)")
     p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
     p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
-    p.add_argument("--estimate-wall", action="store_true",
-                   help="estimate the wall (and K, C where their prior is not 'known') from the priors "
-                   "--wall-prior… instead of giving it to the filters; the default with --log and no --wall")
+    p.add_argument(
+        "--estimate-wall",
+        action="store_true",
+        help="estimate the wall (and K, C where their prior is not 'known') from the priors "
+        "--wall-prior… instead of giving it to the filters; the default with --log and no --wall",
+    )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress or summary table")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run on this existing Dask cluster (tcp://HOST:8786; "
-                   "default: $CSFILTER_SCHEDULER if set, else in this process)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on this existing Dask cluster (tcp://HOST:8786; "
+        "default: $CSFILTER_SCHEDULER if set, else in this process)",
+    )
     g = p.add_argument_group("parameters (see `csfilter schema`)")
     for spec in SCHEMA:
         unit = f" [{spec.unit}]" if spec.unit else ""
@@ -111,8 +120,9 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
         except RecursionError:
             raise ConfigError([("", f"{args.config} is not valid JSON: nested too deeply to read")]) from None
         except ValueError:  # an integer of more digits than Python converts
-            raise ConfigError([("", f"{args.config} is not valid JSON: it holds an integer too long to read "
-                                "(more than 4300 digits)")]) from None
+            raise ConfigError(
+                [("", f"{args.config} is not valid JSON: it holds an integer too long to read (more than 4300 digits)")]
+            ) from None
         if not isinstance(data, dict):
             raise ConfigError([("", f"{args.config} must hold a JSON object")])
     for key in ("preset", "trials", "seed", "traces"):
@@ -268,15 +278,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
         args.csv.write_text(csv_text)
     if not args.quiet and args.out != "-":
         print(_table(doc))
-        print(f"{summary[0]} trial(s) × {summary[1]} steps × {summary[2]} filter(s), "
-              f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}")
+        print(
+            f"{summary[0]} trial(s) × {summary[1]} steps × {summary[2]} filter(s), "
+            f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}"
+        )
     return 0
 
 
 def _table(doc: dict[str, Any]) -> str:
-    cols = [("rmse_pos_pre", 1e3, "pre-contact RMSE mm"), ("detection_delay", 1e3, "delay ms"),
-            ("false_alarm", 1, "false alarm"), ("post_confidence", 1, "post conf"), ("drops", 1, "drops"),
-            ("brier", 1, "Brier")]
+    cols = [
+        ("rmse_pos_pre", 1e3, "pre-contact RMSE mm"),
+        ("detection_delay", 1e3, "delay ms"),
+        ("false_alarm", 1, "false alarm"),
+        ("post_confidence", 1, "post conf"),
+        ("drops", 1, "drops"),
+        ("brier", 1, "Brier"),
+    ]
     head = f"{'filter':<16}" + "".join(f"{c[2]:>20}" for c in cols)
     lines = [head, "-" * len(head)]
     for name, m in doc["metrics"].items():
@@ -294,9 +311,13 @@ def _table(doc: dict[str, Any]) -> str:
 
 def _map_table(doc: dict[str, Any]) -> str:
     """The wall estimate per filter (means over trials)."""
-    cols = [("wall_estimate", 1e3, "wall mm (end)"), ("wall_width90", 1e3, "90 % width mm"),
-            ("wall_error", 1e3, "error mm"), ("wall_cover90", 1, "truth in 90 %"),
-            ("wall_converge_time", 1e3, "converged ms")]
+    cols = [
+        ("wall_estimate", 1e3, "wall mm (end)"),
+        ("wall_width90", 1e3, "90 % width mm"),
+        ("wall_error", 1e3, "error mm"),
+        ("wall_cover90", 1, "truth in 90 %"),
+        ("wall_converge_time", 1e3, "converged ms"),
+    ]
     head = f"{'map':<16}" + "".join(f"{c[2]:>20}" for c in cols)
     lines = [head, "-" * len(head)]
     for name, m in doc["metrics"].items():
@@ -315,8 +336,12 @@ def _map_table(doc: dict[str, Any]) -> str:
 def _cmd_schema(args: argparse.Namespace) -> int:
     from .params import PRESET_DESCRIPTIONS, preset_params
 
-    doc = {"params": [s.to_dict() for s in SCHEMA], "presets": PRESETS, "preset_descriptions": PRESET_DESCRIPTIONS,
-           "preset_params": {name: preset_params(name).to_dict() for name in PRESETS}}
+    doc = {
+        "params": [s.to_dict() for s in SCHEMA],
+        "presets": PRESETS,
+        "preset_descriptions": PRESET_DESCRIPTIONS,
+        "preset_params": {name: preset_params(name).to_dict() for name in PRESETS},
+    }
     print(json.dumps(doc, indent=2))
     return 0
 
@@ -333,24 +358,36 @@ def _cmd_kernels(args: argparse.Namespace) -> int:
     doc: dict[str, Any] = {"root": str(kernel_cache.cache_root()), **st, "groups": []}
     for g in kernel_cache.groups():
         files = [p for p in g.folder.iterdir() if p.suffix in (".nbi", ".nbc")] if g.folder.is_dir() else []
-        doc["groups"].append({"module": g.module, "state": g.state, "kernels": len(g.kernels), "folder": str(g.folder),
-                              "files": len(files), "bytes": sum(p.stat().st_size for p in files)})
+        doc["groups"].append(
+            {
+                "module": g.module,
+                "state": g.state,
+                "kernels": len(g.kernels),
+                "folder": str(g.folder),
+                "files": len(files),
+                "bytes": sum(p.stat().st_size for p in files),
+            }
+        )
     if args.json:
         print(json.dumps(doc, indent=2))
         return 0
     print(f"{st['state']}: {st['detail']}")
     for g in doc["groups"]:
-        print(f"  {g['module']:<22} {g['state']:<7} {g['kernels']:>3} kernels  {g['bytes'] / 1e6:5.2f} MB  {g['folder']}")
+        print(
+            f"  {g['module']:<22} {g['state']:<7} {g['kernels']:>3} kernels  {g['bytes'] / 1e6:5.2f} MB  {g['folder']}"
+        )
     return 0
 
 
 def _add_kernels(sub: Any) -> None:
     p = sub.add_parser(
-        "kernels", help="compile (or check) the filter kernels; show or clear their cache",
+        "kernels",
+        help="compile (or check) the filter kernels; show or clear their cache",
         description="Make the compiled kernels ready, as every command that runs the filters does on its "
         "first use: check the cached ones, or compile them once (one process at a time) and cache them. "
         "The cache lives in CSFILTER_CACHE_DIR, else NUMBA_CACHE_DIR, else the per-user cache folder, "
-        "one folder per csfilter/numba version, CPU and kernel source.")
+        "one folder per csfilter/numba version, CPU and kernel source.",
+    )
     p.add_argument("--clear", action="store_true", help="delete every compiled-kernel folder (all versions)")
     p.add_argument("--json", action="store_true", help="print the state as JSON")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress line while compiling")
@@ -379,9 +416,12 @@ def build_parser() -> argparse.ArgumentParser:
     for add in extensions.command_adders():  # serve, sweep, startup: registered by the app's package
         add(sub)
     _add_kernels(sub)
-    sp = sub.add_parser("schema", help="print the parameter schema and presets as JSON",
-                        description="Print every parameter (name, label, unit, default, range) and the presets: "
-                        "each one's overrides, description and complete parameters.")
+    sp = sub.add_parser(
+        "schema",
+        help="print the parameter schema and presets as JSON",
+        description="Print every parameter (name, label, unit, default, range) and the presets: "
+        "each one's overrides, description and complete parameters.",
+    )
     sp.set_defaults(func=_cmd_schema)
     return parser
 

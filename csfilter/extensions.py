@@ -38,8 +38,13 @@ class ClusterUnavailable(RuntimeError):
 class Cluster(Protocol):
     """Runs csfilter's work as tasks on a cluster at ``address`` (e.g. ``tcp://HOST:8786``)."""
 
-    def run(self, address: str, config: RunConfig, trajectory: Trajectory | None,
-            progress: Callable[[float], None] | None = None) -> tuple[bytes, bytes | None]:
+    def run(
+        self,
+        address: str,
+        config: RunConfig,
+        trajectory: Trajectory | None,
+        progress: Callable[[float], None] | None = None,
+    ) -> tuple[bytes, bytes | None]:
         """One run as a task: (the result's JSON bytes, its CSV bytes or None)."""
         ...
 

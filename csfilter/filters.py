@@ -82,31 +82,35 @@ class Variant:
 
 VARIANTS: dict[str, Variant] = {
     "sir": Variant(
-        "sir", "SIR",
+        "sir",
+        "SIR",
         "Sampling-importance-resampling with a deterministic transition: the particles differ only "
         "by their initial spread.",
     ),
     "nipf": Variant(
-        "nipf", "NIPF",
+        "nipf",
+        "NIPF",
         "Noisy-input PF: Gaussian noise on the applied force; every particle obeys the contact model.",
         input_noise=True,
     ),
     "nspf": Variant(
-        "nspf", "NSPF",
+        "nspf",
+        "NSPF",
         "Noisy-state PF: Gaussian noise on position and velocity after each step; it absorbs model "
         "error but can push particles through the wall.",
         state_noise=True,
     ),
     "pjpf": Variant(
-        "pjpf", "PJPF",
-        "Projected PF: NSPF plus a weight exp(-d²/2w²) on each particle's distance d to the contact "
-        "constraint.",
-        state_noise=True, projection=True,
+        "pjpf",
+        "PJPF",
+        "Projected PF: NSPF plus a weight exp(-d²/2w²) on each particle's distance d to the contact constraint.",
+        state_noise=True,
+        projection=True,
     ),
     "fspf": Variant(
-        "fspf", "FSPF",
-        "Force-state PF: the applied force is a state with a random walk, and the F/T reading is "
-        "its observation.",
+        "fspf",
+        "FSPF",
+        "Force-state PF: the applied force is a state with a random walk, and the F/T reading is its observation.",
         force_state=True,
     ),
 }
@@ -151,9 +155,17 @@ class ParticleFilter:
     results depend on the seed and the chunk size alone.
     """
 
-    def __init__(self, variant: str, model: str, params: Params, *, seed: int = 0,
-                 trial_ids: NDArray[np.int64] | list[int] | int = 1, parallel: bool | None = None,
-                 estimate_map: bool = False):
+    def __init__(
+        self,
+        variant: str,
+        model: str,
+        params: Params,
+        *,
+        seed: int = 0,
+        trial_ids: NDArray[np.int64] | list[int] | int = 1,
+        parallel: bool | None = None,
+        estimate_map: bool = False,
+    ):
         if variant not in VARIANTS:
             raise ValueError(f"unknown filter {variant!r}; allowed: {', '.join(VARIANTS)}")
         if model not in MODEL_NAMES:
@@ -312,8 +324,11 @@ class ParticleFilter:
         if rngs is None:  # typed lists of the generators (built once; they share their state)
             noise = K.generator_list(self._noise_rng)
             # a known map draws nothing from the map streams: the kernel gets the noise list, unread
-            rngs = self._rng_lists = (noise, K.generator_list(self._resample_rng),
-                                      K.generator_list(self._map_rng) if self._map_rng else noise)
+            rngs = self._rng_lists = (
+                noise,
+                K.generator_list(self._resample_rng),
+                K.generator_list(self._map_rng) if self._map_rng else noise,
+            )
         out = np.empty((t, s, len(self.out_fields)))
         snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(K.SNAP_FIELDS)
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
@@ -323,11 +338,36 @@ class ParticleFilter:
 
         def args(a: int, b: int) -> tuple[object, ...]:
             """pf_block's arguments after (lo, hi) up to ``mapped``, for steps a … b−1."""
-            return (self.x, self.v, self.u, self.penetration_prev, self.log_weights, self.contact, self.lineage,
-                    self.unique, reading[:, a:b], obs[:, a:b], rngs[0], rngs[1], v.noise_dims, self._n_unif,
-                    self._cfg, self.model == "compliant", v.input_noise, v.state_noise, v.projection,
-                    v.force_state, self._scheme, out[:, a:b], snap[:, a:b], self.theta, self.phi, rngs[2],
-                    self._mcfg, self.estimate_map)
+            return (
+                self.x,
+                self.v,
+                self.u,
+                self.penetration_prev,
+                self.log_weights,
+                self.contact,
+                self.lineage,
+                self.unique,
+                reading[:, a:b],
+                obs[:, a:b],
+                rngs[0],
+                rngs[1],
+                v.noise_dims,
+                self._n_unif,
+                self._cfg,
+                self.model == "compliant",
+                v.input_noise,
+                v.state_noise,
+                v.projection,
+                v.force_state,
+                self._scheme,
+                out[:, a:b],
+                snap[:, a:b],
+                self.theta,
+                self.phi,
+                rngs[2],
+                self._mcfg,
+                self.estimate_map,
+            )
 
         if t == 1 and self.chunks > 1 and self.parallel is not False and K.may_use_threads():
             # one trial, several chunks: each step's chunks on the cores, in blocks of steps whose
@@ -343,8 +383,11 @@ class ParticleFilter:
                 K.pf_block_chunks(args(a, b), par, self._scratch(1)[0])
                 chooser.record(par, time.perf_counter() - t0, self.n * (b - a))
                 a = b
-        elif t > 1 and (self.parallel or (self.parallel is None and t * self.n >= K.PARALLEL_WORK)) \
-                and K.may_use_threads():
+        elif (
+            t > 1
+            and (self.parallel or (self.parallel is None and t * self.n >= K.PARALLEL_WORK))
+            and K.may_use_threads()
+        ):
             groups = min(K.threads(), t)
             K.pf_block_threads(args(0, s), self._scratch(groups))
         else:

@@ -78,7 +78,15 @@ class KalmanFilter:
         """Advance S steps: reading r_k, obs o_{k+1} (trials, S). Returns (trials, S, 4)."""
         p = self.params
         out = np.empty((*reading.shape, len(KALMAN_FIELDS)))
-        _kf_block(self.mean, self.cov, np.ascontiguousarray(reading, np.float64),
-                  np.ascontiguousarray(obs, np.float64), p.dt, p.mass, p.input_noise**2,
-                  p.obs_noise**2, out)
+        _kf_block(
+            self.mean,
+            self.cov,
+            np.ascontiguousarray(reading, np.float64),
+            np.ascontiguousarray(obs, np.float64),
+            p.dt,
+            p.mass,
+            p.input_noise**2,
+            p.obs_noise**2,
+            out,
+        )
         return out

@@ -233,10 +233,20 @@ def _common() -> dict[str, Any]:
     return _common_key
 
 
-_KEY_WORDS = {"format": "cache format", "csfilter": "csfilter version", "numba": "numba version",
-              "llvmlite": "llvmlite version", "numpy": "numpy version", "python": "Python", "target": "CPU",
-              "cpu": "CPU", "cpu_features": "CPU", "group": "module", "sources": "kernel source",
-              "calls": "kernel source"}
+_KEY_WORDS = {
+    "format": "cache format",
+    "csfilter": "csfilter version",
+    "numba": "numba version",
+    "llvmlite": "llvmlite version",
+    "numpy": "numpy version",
+    "python": "Python",
+    "target": "CPU",
+    "cpu": "CPU",
+    "cpu_features": "CPU",
+    "group": "module",
+    "sources": "kernel source",
+    "calls": "kernel source",
+}
 
 
 def _file_digest(path: str) -> str:
@@ -375,8 +385,14 @@ class _Group:
         for p in sorted(self.folder.iterdir()):
             if p.suffix in (".nbi", ".nbc") and ".tmp." not in p.name:
                 files[p.name] = _file_digest(str(p))
-        doc = {"key": self.key(), "files": files, "kernels": len(self.kernels), "compile_s": round(seconds, 2),
-               "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "pid": os.getpid()}
+        doc = {
+            "key": self.key(),
+            "files": files,
+            "kernels": len(self.kernels),
+            "compile_s": round(seconds, 2),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "pid": os.getpid(),
+        }
         _write_atomic(self.folder / MANIFEST, json.dumps(doc, indent=1, sort_keys=True).encode())
         self.files = files
 
@@ -453,8 +469,11 @@ class _GuardedCache(_CacheBase):  # type: ignore[misc, valid-type]
         qualname = getattr(py_func, "__qualname__", py_func.__name__)
         modname = os.path.splitext(os.path.basename(inspect.getfile(py_func)))[0]
         base = f"{modname}.{qualname}-{py_func.__code__.co_firstlineno}"
-        self._filename_base = (base + f".py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}"
-                               ).replace("<", "").replace(">", "")
+        self._filename_base = (
+            (base + f".py{sys.version_info[0]}{sys.version_info[1]}{getattr(sys, 'abiflags', '')}")
+            .replace("<", "")
+            .replace(">", "")
+        )
 
     def __repr__(self) -> str:
         return f"<csfilter kernel cache {self._name} in {self.group.module}>"
@@ -510,8 +529,11 @@ class _GuardedCache(_CacheBase):  # type: ignore[misc, valid-type]
         codebytes = self._py_func.__code__.co_code
         closure = self._py_func.__closure__
         cvarbytes = dumps(tuple(c.cell_contents for c in closure)) if closure is not None else b""  # type: ignore[no-untyped-call]
-        return (sig, codegen.magic_tuple(),
-                (hashlib.sha256(codebytes).hexdigest(), hashlib.sha256(cvarbytes).hexdigest()))
+        return (
+            sig,
+            codegen.magic_tuple(),
+            (hashlib.sha256(codebytes).hexdigest(), hashlib.sha256(cvarbytes).hexdigest()),
+        )
 
 
 # --------------------------------------------------------------------------- ensuring groups
@@ -644,8 +666,12 @@ def _wait(g: _Group, lock: Any, before: int, total: int, progress: Progress | No
             doc = json.loads((g.folder / PROGRESS).read_bytes())
             done, pid = max(0, min(int(doc["done"]), len(g.kernels))), int(doc["pid"])
         who = f"process {pid}" if pid else "another process"
-        _report(progress, before + done, total,
-                f"{COMPILING}: {before + done} of {total} (by csfilter {who}; waiting for it)")
+        _report(
+            progress,
+            before + done,
+            total,
+            f"{COMPILING}: {before + done} of {total} (by csfilter {who}; waiting for it)",
+        )
         try:
             lock.acquire(timeout=0.5)
             return
@@ -669,8 +695,10 @@ def _compile(g: _Group, before: int, total: int, progress: Progress | None, *, c
         if cached and (now - last[0] > 0.2 or len(g.compiled) >= len(g.kernels)):
             last[0] = now
             with contextlib.suppress(OSError):
-                _write_atomic(g.folder / PROGRESS, json.dumps(
-                    {"pid": os.getpid(), "done": len(g.compiled), "total": len(g.kernels)}).encode())
+                _write_atomic(
+                    g.folder / PROGRESS,
+                    json.dumps({"pid": os.getpid(), "done": len(g.compiled), "total": len(g.kernels)}).encode(),
+                )
 
     g.compiled = set()
     g.on_kernel = tick
@@ -730,8 +758,9 @@ class ProgressLine:
     the start, at every tenth and at least every 10 s, each naming ``url`` if given.
     """
 
-    def __init__(self, stream: IO[str] | None = None, *, enabled: bool = True, lines: bool = False,
-                 url: str | None = None):
+    def __init__(
+        self, stream: IO[str] | None = None, *, enabled: bool = True, lines: bool = False, url: str | None = None
+    ):
         self.stream = stream if stream is not None else sys.stderr
         self.enabled = enabled
         self.lines = lines

@@ -83,8 +83,7 @@ from numpy.typing import NDArray
 from ._types import F64
 from .params import Params
 
-__all__ = ["MAP_METRICS", "METRICS", "EventMatcher", "MetricAccumulator", "map_metric_names", "map_truth",
-           "summarize"]
+__all__ = ["MAP_METRICS", "METRICS", "EventMatcher", "MetricAccumulator", "map_metric_names", "map_truth", "summarize"]
 
 METRICS: dict[str, tuple[str, str]] = {
     "rmse_pos_pre": ("m", "pre-contact position RMSE"),
@@ -121,8 +120,11 @@ METRICS: dict[str, tuple[str, str]] = {
 }
 KALMAN_METRICS = ("rmse_pos_pre", "rmse_vel_pre", "rmse_pos", "rmse_obs")
 # the metrics that need a confidence and a true contact flag
-_CONTACT_METRICS = tuple(k for k in METRICS if k not in KALMAN_METRICS
-                         and k not in ("resamples", "resets", "lost", "min_ess", "final_unique"))
+_CONTACT_METRICS = tuple(
+    k
+    for k in METRICS
+    if k not in KALMAN_METRICS and k not in ("resamples", "resets", "lost", "min_ess", "final_unique")
+)
 MAP_METRICS: dict[str, tuple[str, str]] = {
     "wall_estimate": ("m", "posterior mean of the wall at the end"),
     "wall_error": ("m", "wall estimate error at the end"),
@@ -194,8 +196,12 @@ class EventMatcher:
         self._waiting_events: list[list[int]] = [[] for _ in range(trials)]
         self._waiting_crossings: list[list[tuple[int, bool]]] = [[] for _ in range(trials)]
 
-    def add(self, event_rows: NDArray[np.int64], crossing_rows: list[NDArray[np.int64]],
-            crossing_in_contact: list[NDArray[np.bool_]]) -> None:
+    def add(
+        self,
+        event_rows: NDArray[np.int64],
+        crossing_rows: list[NDArray[np.int64]],
+        crossing_in_contact: list[NDArray[np.bool_]],
+    ) -> None:
         """event_rows (E,): rows of true events (the same for every trial); per trial, the rows of
         its crossings and the true contact flag at each; all ascending and later than before."""
         self.events += event_rows.size
@@ -205,8 +211,10 @@ class EventMatcher:
                 continue
             # merge in time order; at the same row the crossing goes first, so that it can close
             # an older waiting event and the new event then takes the earliest waiting crossing
-            items = sorted([(int(r), 0, bool(c)) for r, c in zip(cross, crossing_in_contact[i], strict=True)]
-                           + [(int(r), 1, False) for r in event_rows])
+            items = sorted(
+                [(int(r), 0, bool(c)) for r, c in zip(cross, crossing_in_contact[i], strict=True)]
+                + [(int(r), 1, False) for r in event_rows]
+            )
             ev, cr, delays = self._waiting_events[i], self._waiting_crossings[i], self.delays[i]
             for row, is_event, in_contact in items:
                 oldest = row - self.window
@@ -236,10 +244,15 @@ class EventMatcher:
         for i, cr in enumerate(self._waiting_crossings):
             for _, in_contact in cr:
                 false[i, int(in_contact)] += 1
-        return {"events": self.events.astype(np.float64), "recall": recall, "precision": precision,
-                "delay_mean": np.array([np.mean(d) * dt if d else np.nan for d in self.delays]),
-                "delay_median": np.array([np.median(d) * dt if d else np.nan for d in self.delays]),
-                "false_out": false[:, 0], "false_in": false[:, 1]}
+        return {
+            "events": self.events.astype(np.float64),
+            "recall": recall,
+            "precision": precision,
+            "delay_mean": np.array([np.mean(d) * dt if d else np.nan for d in self.delays]),
+            "delay_median": np.array([np.median(d) * dt if d else np.nan for d in self.delays]),
+            "false_out": false[:, 0],
+            "false_in": false[:, 1],
+        }
 
 
 class MetricAccumulator:
@@ -248,8 +261,16 @@ class MetricAccumulator:
     ``window`` is the event tolerance W in seconds (rounded down to whole steps of ``dt``).
     """
 
-    def __init__(self, trials: int, dt: float, threshold: float, window: float = 0.010, *,
-                 map_truth: dict[str, float | None] | None = None, converge_width: float = 1e-3):
+    def __init__(
+        self,
+        trials: int,
+        dt: float,
+        threshold: float,
+        window: float = 0.010,
+        *,
+        map_truth: dict[str, float | None] | None = None,
+        converge_width: float = 1e-3,
+    ):
         """``map_truth``: with the wall estimated, the true value of each estimated map parameter
         (see :func:`map_truth`); None for a known map (no map metrics)."""
         self.trials = trials
@@ -294,8 +315,15 @@ class MetricAccumulator:
             self._n_wall_post = 0
             self._converge_row = np.full(trials, -1)
 
-    def update(self, rows: NDArray[np.int64], out: dict[str, F64], obs: F64, true_x: F64 | None,
-               true_v: F64 | None, true_contact: NDArray[np.bool_] | None) -> None:
+    def update(
+        self,
+        rows: NDArray[np.int64],
+        out: dict[str, F64],
+        obs: F64,
+        true_x: F64 | None,
+        true_v: F64 | None,
+        true_contact: NDArray[np.bool_] | None,
+    ) -> None:
         """One block. rows (S,) row indices; out: field → (trials, S); obs (trials, S);
         truth arrays (S,) or None."""
         mx = out["mean_x"]
@@ -344,8 +372,10 @@ class MetricAccumulator:
             # every event, both directions: true events and crossings of the detected state
             prev_true = np.concatenate([[self._prev_true], true_contact[:-1]])
             self._prev_true = bool(true_contact[-1])
-            for matcher, events, crossed in ((self._touch, true_contact & ~prev_true, above & ~prev),
-                                             (self._lift, ~true_contact & prev_true, ~above & prev)):
+            for matcher, events, crossed in (
+                (self._touch, true_contact & ~prev_true, above & ~prev),
+                (self._lift, ~true_contact & prev_true, ~above & prev),
+            ):
                 matcher.add(rows[events], [rows[c] for c in crossed], [true_contact[c] for c in crossed])
             self._n_in += int(true_contact.sum())
             self._n_right += np.sum(above == true_contact, axis=1)
@@ -392,8 +422,10 @@ class MetricAccumulator:
         last = self._map_last
         r: dict[str, F64] = {}
         if not last:
-            return {k: nan.copy() for k in map_metric_names((True, "stiffness" in self.map_truth,
-                                                             "damping" in self.map_truth))}
+            return {
+                k: nan.copy()
+                for k in map_metric_names((True, "stiffness" in self.map_truth, "damping" in self.map_truth))
+            }
         r["wall_estimate"] = last["wall_mean"]
         r["wall_std"] = last["wall_std"]
         r["wall_width90"] = last["wall_q95"] - last["wall_q05"]
@@ -414,8 +446,9 @@ class MetricAccumulator:
         if self._n_wall_post and self.onset is not None:
             r["wall_rmse_post"] = np.sqrt(self._wall_sse_post / self._n_wall_post)
             r["wall_cover90_post"] = self._wall_cover_post / self._n_wall_post
-            r["wall_converge_time"] = np.where(self._converge_row >= 0, (self._converge_row - self.onset) * self.dt,
-                                               np.nan)
+            r["wall_converge_time"] = np.where(
+                self._converge_row >= 0, (self._converge_row - self.onset) * self.dt, np.nan
+            )
         else:
             r["wall_rmse_post"] = r["wall_cover90_post"] = r["wall_converge_time"] = nan
         return {k: r[k] for k in map_metric_names((True, "stiffness" in self.map_truth, "damping" in self.map_truth))}

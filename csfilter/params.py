@@ -178,7 +178,9 @@ class ParamSpec:
             number = float(value) if isinstance(value, float) or _digits(value) <= 300 else value
         if (self.lo is not None and number < self.lo) or (self.hi is not None and number > self.hi):
             unit = f" {self.unit}" if self.unit else ""
-            shown = f"{number:g}{unit}" if isinstance(number, float) or _digits(number) <= 300 else describe_value(number)
+            shown = (
+                f"{number:g}{unit}" if isinstance(number, float) or _digits(number) <= 300 else describe_value(number)
+            )
             return None, f"got {shown}; allowed range is [{self.lo:g}, {self.hi:g}]{unit}"
         return number, None
 
@@ -239,68 +241,422 @@ class Params:
     """All parameters of a scenario and of the filters run on it (SI units throughout)."""
 
     # --- the simulated world (ground truth) ---
-    mass: float = _p(_DEFAULT_MASS, "Palm mass m", "kg", SCENARIO, "Mass of the palm (block).", 0.01, 1000.0, scale="log")
-    dt: float = _p(0.002, "Time step h", "s", SCENARIO, "Control/filter period; 0.002 s is a 500 Hz robot loop.", 1e-5, 0.1, scale="log")
+    mass: float = _p(
+        _DEFAULT_MASS, "Palm mass m", "kg", SCENARIO, "Mass of the palm (block).", 0.01, 1000.0, scale="log"
+    )
+    dt: float = _p(
+        0.002,
+        "Time step h",
+        "s",
+        SCENARIO,
+        "Control/filter period; 0.002 s is a 500 Hz robot loop.",
+        1e-5,
+        0.1,
+        scale="log",
+    )
     steps: int = _p(500, "Steps", "", SCENARIO, "Number of time steps simulated and filtered.", 1, 1_000_000, step=1)
-    wall: float = _p(0.05, "Wall position x_w", "m", SCENARIO, "Position of the wall; the palm moves toward +x.", -10.0, 10.0, step=0.001)
-    x0: float = _p(0.0, "Initial position x0", "m", SCENARIO, "True start position of the palm.", -10.0, 10.0, step=0.001)
-    v0: float = _p(0.0, "Initial velocity v0", "m/s", SCENARIO, "True start velocity of the palm (the filters' prior mean is prior_vel_mean, not this).", -10.0, 10.0, step=0.01)
-    truth_model: str = _p("rigid", "True contact model", "", SCENARIO, "How the simulated world resolves contact (the filters do not know this).", choices=MODEL_NAMES)
-    truth_stiffness: float = _p(_DEFAULT_TRUE_K, "True stiffness", "N/m", SCENARIO, "Wall stiffness of a compliant truth.", 1.0, 1e9, scale="log")
-    truth_damping_ratio: float = _p(_DEFAULT_ZETA, "True damping ratio ζ", "", SCENARIO, "Damping ratio of a compliant truth's wall: its damping is C = 2ζ√(K·m) with the true stiffness K.", 0.0, 100.0, step=0.05)
-    friction: float = _p(0.0, "Friction", "N", SCENARIO, "Coulomb friction on the true palm, unknown to the filters.", 0.0, 1000.0, step=0.01)
+    wall: float = _p(
+        0.05,
+        "Wall position x_w",
+        "m",
+        SCENARIO,
+        "Position of the wall; the palm moves toward +x.",
+        -10.0,
+        10.0,
+        step=0.001,
+    )
+    x0: float = _p(
+        0.0, "Initial position x0", "m", SCENARIO, "True start position of the palm.", -10.0, 10.0, step=0.001
+    )
+    v0: float = _p(
+        0.0,
+        "Initial velocity v0",
+        "m/s",
+        SCENARIO,
+        "True start velocity of the palm (the filters' prior mean is prior_vel_mean, not this).",
+        -10.0,
+        10.0,
+        step=0.01,
+    )
+    truth_model: str = _p(
+        "rigid",
+        "True contact model",
+        "",
+        SCENARIO,
+        "How the simulated world resolves contact (the filters do not know this).",
+        choices=MODEL_NAMES,
+    )
+    truth_stiffness: float = _p(
+        _DEFAULT_TRUE_K,
+        "True stiffness",
+        "N/m",
+        SCENARIO,
+        "Wall stiffness of a compliant truth.",
+        1.0,
+        1e9,
+        scale="log",
+    )
+    truth_damping_ratio: float = _p(
+        _DEFAULT_ZETA,
+        "True damping ratio ζ",
+        "",
+        SCENARIO,
+        "Damping ratio of a compliant truth's wall: its damping is C = 2ζ√(K·m) with the true stiffness K.",
+        0.0,
+        100.0,
+        step=0.05,
+    )
+    friction: float = _p(
+        0.0,
+        "Friction",
+        "N",
+        SCENARIO,
+        "Coulomb friction on the true palm, unknown to the filters.",
+        0.0,
+        1000.0,
+        step=0.01,
+    )
     # --- the applied force ---
-    force_profile: str = _p("constant", "Force profile", "", FORCE, "constant: u = force. guarded: ramp the force to force, then hold_force once the palm touches the wall (on a stiff wall it hits fast and bounces). guarded-approach: a velocity servo drives the palm at approach_speed (|u| ≤ force), then holds hold_force once it touches the wall.", choices=FORCE_PROFILES)
-    force: float = _p(2.0, "Applied force u", "N", FORCE, "Force pushing the palm toward the wall (guarded-approach: the most force the velocity servo applies).", -1000.0, 1000.0, step=0.1)
-    ramp_time: float = _p(0.1, "Ramp time", "s", FORCE, "Guarded move: time to ramp the force from 0.", 0.0, 100.0, step=0.01)
-    hold_force: float = _p(1.0, "Hold force", "N", FORCE, "Guarded move: force held after contact is sensed.", -1000.0, 1000.0, step=0.1)
-    approach_speed: float = _p(0.05, "Approach speed", "m/s", FORCE, "Guarded approach: the velocity the servo drives the palm toward the wall at, until contact.", -10.0, 10.0, step=0.005)
-    velocity_gain: float = _p(40.0, "Velocity gain", "N·s/m", FORCE, "Guarded approach: u = gain·(approach_speed − v), limited to ±force; m/gain is the servo's time constant.", 0.0, 1e6, scale="log")
+    force_profile: str = _p(
+        "constant",
+        "Force profile",
+        "",
+        FORCE,
+        "constant: u = force. guarded: ramp the force to force, then hold_force once the palm touches the wall (on a stiff wall it hits fast and bounces). guarded-approach: a velocity servo drives the palm at approach_speed (|u| ≤ force), then holds hold_force once it touches the wall.",
+        choices=FORCE_PROFILES,
+    )
+    force: float = _p(
+        2.0,
+        "Applied force u",
+        "N",
+        FORCE,
+        "Force pushing the palm toward the wall (guarded-approach: the most force the velocity servo applies).",
+        -1000.0,
+        1000.0,
+        step=0.1,
+    )
+    ramp_time: float = _p(
+        0.1, "Ramp time", "s", FORCE, "Guarded move: time to ramp the force from 0.", 0.0, 100.0, step=0.01
+    )
+    hold_force: float = _p(
+        1.0, "Hold force", "N", FORCE, "Guarded move: force held after contact is sensed.", -1000.0, 1000.0, step=0.1
+    )
+    approach_speed: float = _p(
+        0.05,
+        "Approach speed",
+        "m/s",
+        FORCE,
+        "Guarded approach: the velocity the servo drives the palm toward the wall at, until contact.",
+        -10.0,
+        10.0,
+        step=0.005,
+    )
+    velocity_gain: float = _p(
+        40.0,
+        "Velocity gain",
+        "N·s/m",
+        FORCE,
+        "Guarded approach: u = gain·(approach_speed − v), limited to ±force; m/gain is the servo's time constant.",
+        0.0,
+        1e6,
+        scale="log",
+    )
     # --- sensors (truth side) ---
-    obs_noise: float = _p(5e-4, "Position noise σ_o", "m", SENSORS, "Std of the position observation noise (also the filters' likelihood width).", 1e-7, 1.0, scale="log")
-    ft_noise: float = _p(0.1, "F/T noise σ_ft", "N", SENSORS, "Std of the zero-mean F/T sensor noise.", 0.0, 100.0, step=0.01)
-    ft_bias: float = _p(0.0, "F/T bias", "N", SENSORS, "Constant F/T sensor offset; non-zero makes the noise non-zero-mean.", -100.0, 100.0, step=0.05)
+    obs_noise: float = _p(
+        5e-4,
+        "Position noise σ_o",
+        "m",
+        SENSORS,
+        "Std of the position observation noise (also the filters' likelihood width).",
+        1e-7,
+        1.0,
+        scale="log",
+    )
+    ft_noise: float = _p(
+        0.1, "F/T noise σ_ft", "N", SENSORS, "Std of the zero-mean F/T sensor noise.", 0.0, 100.0, step=0.01
+    )
+    ft_bias: float = _p(
+        0.0,
+        "F/T bias",
+        "N",
+        SENSORS,
+        "Constant F/T sensor offset; non-zero makes the noise non-zero-mean.",
+        -100.0,
+        100.0,
+        step=0.05,
+    )
     # --- filter noise models (eqs. 10-12) ---
-    input_noise: float = _p(_DEFAULT_FT_ERROR, "Input noise σ_ε", "N", NOISE, "NIPF: std of the Gaussian noise added to the F/T reading (eq. 10); also the Kalman filter's process noise.", 1e-6, 100.0, step=0.01)
-    state_noise_pos: float = _p(1e-4, "State noise σ_x", "m", NOISE, "NSPF/PJPF: position noise added each step.", 0.0, 1.0, scale="log")
-    state_noise_vel: float = _p(1e-2, "State noise σ_v", "m/s", NOISE, "NSPF/PJPF: velocity noise added each step.", 0.0, 10.0, scale="log")
-    force_walk_noise: float = _p(0.05, "Force walk σ_w", "N", NOISE, "FSPF: std of the applied-force random walk per step (eq. 12).", 0.0, 100.0, step=0.01)
-    ft_likelihood_width: float = _p(_DEFAULT_FT_ERROR, "F/T likelihood σ_r", "N", NOISE, "FSPF: std of the F/T likelihood N(r; u, σ_r) weighting each particle's force state u by the reading r.", 1e-6, 100.0, step=0.01)
-    init_force_spread: float = _p(_DEFAULT_FT_ERROR, "Prior σ_u0", "N", NOISE, "FSPF: spread of the initial force states around the first F/T reading.", 0.0, 100.0, step=0.01)
-    projection_width: float = _p(1e-4, "Projection width", "m", NOISE, "PJPF: width w of the weight exp(-d²/2w²) on the distance d to the contact constraint.", 1e-9, 1.0, scale="log")
-    pjpf_distance: str = _p("spring", "PJPF distance", "", NOISE, "PJPF with the compliant model: the gap in the distance d is measured from the penetration the spring explains, Ψ + λ/K (spring), or directly, Ψ = x_w − x (gap). The rigid model always uses Ψ.", choices=PJPF_DISTANCES)
-    init_pos_spread: float = _p(1e-3, "Prior σ_x0", "m", NOISE, "Spread of the initial particles around the first observation.", 0.0, 1.0, scale="log")
-    prior_vel_mean: float = _p(0.0, "Prior mean v̄0", "m/s", NOISE, "The filters' (and the Kalman filter's) prior mean velocity: what they believe, not the true v0.", -10.0, 10.0, step=0.01)
-    init_vel_spread: float = _p(1e-2, "Prior σ_v0", "m/s", NOISE, "Spread of the initial particle velocities around the prior mean v̄0.", 0.0, 10.0, scale="log")
+    input_noise: float = _p(
+        _DEFAULT_FT_ERROR,
+        "Input noise σ_ε",
+        "N",
+        NOISE,
+        "NIPF: std of the Gaussian noise added to the F/T reading (eq. 10); also the Kalman filter's process noise.",
+        1e-6,
+        100.0,
+        step=0.01,
+    )
+    state_noise_pos: float = _p(
+        1e-4, "State noise σ_x", "m", NOISE, "NSPF/PJPF: position noise added each step.", 0.0, 1.0, scale="log"
+    )
+    state_noise_vel: float = _p(
+        1e-2, "State noise σ_v", "m/s", NOISE, "NSPF/PJPF: velocity noise added each step.", 0.0, 10.0, scale="log"
+    )
+    force_walk_noise: float = _p(
+        0.05,
+        "Force walk σ_w",
+        "N",
+        NOISE,
+        "FSPF: std of the applied-force random walk per step (eq. 12).",
+        0.0,
+        100.0,
+        step=0.01,
+    )
+    ft_likelihood_width: float = _p(
+        _DEFAULT_FT_ERROR,
+        "F/T likelihood σ_r",
+        "N",
+        NOISE,
+        "FSPF: std of the F/T likelihood N(r; u, σ_r) weighting each particle's force state u by the reading r.",
+        1e-6,
+        100.0,
+        step=0.01,
+    )
+    init_force_spread: float = _p(
+        _DEFAULT_FT_ERROR,
+        "Prior σ_u0",
+        "N",
+        NOISE,
+        "FSPF: spread of the initial force states around the first F/T reading.",
+        0.0,
+        100.0,
+        step=0.01,
+    )
+    projection_width: float = _p(
+        1e-4,
+        "Projection width",
+        "m",
+        NOISE,
+        "PJPF: width w of the weight exp(-d²/2w²) on the distance d to the contact constraint.",
+        1e-9,
+        1.0,
+        scale="log",
+    )
+    pjpf_distance: str = _p(
+        "spring",
+        "PJPF distance",
+        "",
+        NOISE,
+        "PJPF with the compliant model: the gap in the distance d is measured from the penetration the spring explains, Ψ + λ/K (spring), or directly, Ψ = x_w − x (gap). The rigid model always uses Ψ.",
+        choices=PJPF_DISTANCES,
+    )
+    init_pos_spread: float = _p(
+        1e-3,
+        "Prior σ_x0",
+        "m",
+        NOISE,
+        "Spread of the initial particles around the first observation.",
+        0.0,
+        1.0,
+        scale="log",
+    )
+    prior_vel_mean: float = _p(
+        0.0,
+        "Prior mean v̄0",
+        "m/s",
+        NOISE,
+        "The filters' (and the Kalman filter's) prior mean velocity: what they believe, not the true v0.",
+        -10.0,
+        10.0,
+        step=0.01,
+    )
+    init_vel_spread: float = _p(
+        1e-2,
+        "Prior σ_v0",
+        "m/s",
+        NOISE,
+        "Spread of the initial particle velocities around the prior mean v̄0.",
+        0.0,
+        10.0,
+        scale="log",
+    )
     # --- the filters' compliant contact model ---
-    stiffness: float = _p(_DEFAULT_K, "Stiffness K", "N/m", CONTACT, "Contact stiffness of the filters' compliant model (eq. 9).", 1.0, 1e9, scale="log")
-    damping: float = _p(_DEFAULT_C, "Damping C", "N·s/m", CONTACT, "Contact damping of the filters' compliant model (eq. 9).", 0.0, 1e7, step=1.0)
+    stiffness: float = _p(
+        _DEFAULT_K,
+        "Stiffness K",
+        "N/m",
+        CONTACT,
+        "Contact stiffness of the filters' compliant model (eq. 9).",
+        1.0,
+        1e9,
+        scale="log",
+    )
+    damping: float = _p(
+        _DEFAULT_C,
+        "Damping C",
+        "N·s/m",
+        CONTACT,
+        "Contact damping of the filters' compliant model (eq. 9).",
+        0.0,
+        1e7,
+        step=1.0,
+    )
     # --- the map: priors of the wall (and K, C) when the wall is estimated (RunConfig.wall) ---
-    wall_prior: str = _p("normal", "Wall prior", "", MAP, "Prior of the wall position x_w when it is estimated: normal (mean, std) or uniform (lo, hi).", choices=PRIOR_KINDS)
-    wall_prior_mean: float = _p(0.05, "Wall prior mean", "m", MAP, "Mean of a normal wall prior: your best guess of x_w.", -10.0, 10.0, step=0.001)
-    wall_prior_std: float = _p(0.005, "Wall prior std", "m", MAP, "Std of a normal wall prior: how far off the guess may be.", 1e-6, 10.0, scale="log")
-    wall_prior_lo: float = _p(0.03, "Wall prior low", "m", MAP, "Lower end of a uniform wall prior.", -10.0, 10.0, step=0.001)
-    wall_prior_hi: float = _p(0.07, "Wall prior high", "m", MAP, "Upper end of a uniform wall prior.", -10.0, 10.0, step=0.001)
-    stiffness_prior: str = _p("known", "Stiffness prior", "", MAP, "Compliant model, estimated wall: known (use Stiffness K), or estimate K with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.", choices=MAP_PRIOR_KINDS)
-    stiffness_prior_mean: float = _p(_DEFAULT_K, "Stiffness prior mean", "N/m", MAP, "Mean of a normal prior on K.", 1.0, 1e9, scale="log")
-    stiffness_prior_std: float = _p(_DEFAULT_K / 2, "Stiffness prior std", "N/m", MAP, "Std of a normal prior on K.", 1e-3, 1e9, scale="log")
-    stiffness_prior_lo: float = _p(2e3, "Stiffness prior low", "N/m", MAP, "Lower end of a uniform prior on K.", 1.0, 1e9, scale="log")
-    stiffness_prior_hi: float = _p(2e5, "Stiffness prior high", "N/m", MAP, "Upper end of a uniform prior on K.", 1.0, 1e9, scale="log")
-    damping_prior: str = _p("known", "Damping prior", "", MAP, "Compliant model, estimated wall: known (use Damping C), or estimate C with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.", choices=MAP_PRIOR_KINDS)
-    damping_prior_mean: float = _p(_DEFAULT_C, "Damping prior mean", "N·s/m", MAP, "Mean of a normal prior on C.", 0.0, 1e7, step=1.0)
-    damping_prior_std: float = _p(100.0, "Damping prior std", "N·s/m", MAP, "Std of a normal prior on C.", 1e-3, 1e7, scale="log")
-    damping_prior_lo: float = _p(0.0, "Damping prior low", "N·s/m", MAP, "Lower end of a uniform prior on C.", 0.0, 1e7, step=1.0)
-    damping_prior_hi: float = _p(1000.0, "Damping prior high", "N·s/m", MAP, "Upper end of a uniform prior on C.", 0.0, 1e7, step=1.0)
-    map_method: str = _p("resample-move", "Map estimator", "", MAP, "How the parameters move after each resampling so that copies do not collapse. resample-move: a particle that has not touched its wall redraws it from its exact conditional (the prior beyond where its palm has been), one that has touched takes the Liu–West kernel; liu-west: the Liu–West kernel for every particle; naive: copies only (the augmented-state filter, which collapses).", choices=MAP_METHODS)
-    map_discount: float = _p(0.98, "Liu–West discount δ", "", MAP, "Discount factor δ of the Liu–West kernel: shrinkage a = (3δ − 1)/(2δ), jitter h² = 1 − a² of the parameter variance. 1: no jitter.", 0.8, 1.0, step=0.005)
+    wall_prior: str = _p(
+        "normal",
+        "Wall prior",
+        "",
+        MAP,
+        "Prior of the wall position x_w when it is estimated: normal (mean, std) or uniform (lo, hi).",
+        choices=PRIOR_KINDS,
+    )
+    wall_prior_mean: float = _p(
+        0.05,
+        "Wall prior mean",
+        "m",
+        MAP,
+        "Mean of a normal wall prior: your best guess of x_w.",
+        -10.0,
+        10.0,
+        step=0.001,
+    )
+    wall_prior_std: float = _p(
+        0.005,
+        "Wall prior std",
+        "m",
+        MAP,
+        "Std of a normal wall prior: how far off the guess may be.",
+        1e-6,
+        10.0,
+        scale="log",
+    )
+    wall_prior_lo: float = _p(
+        0.03, "Wall prior low", "m", MAP, "Lower end of a uniform wall prior.", -10.0, 10.0, step=0.001
+    )
+    wall_prior_hi: float = _p(
+        0.07, "Wall prior high", "m", MAP, "Upper end of a uniform wall prior.", -10.0, 10.0, step=0.001
+    )
+    stiffness_prior: str = _p(
+        "known",
+        "Stiffness prior",
+        "",
+        MAP,
+        "Compliant model, estimated wall: known (use Stiffness K), or estimate K with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.",
+        choices=MAP_PRIOR_KINDS,
+    )
+    stiffness_prior_mean: float = _p(
+        _DEFAULT_K, "Stiffness prior mean", "N/m", MAP, "Mean of a normal prior on K.", 1.0, 1e9, scale="log"
+    )
+    stiffness_prior_std: float = _p(
+        _DEFAULT_K / 2, "Stiffness prior std", "N/m", MAP, "Std of a normal prior on K.", 1e-3, 1e9, scale="log"
+    )
+    stiffness_prior_lo: float = _p(
+        2e3, "Stiffness prior low", "N/m", MAP, "Lower end of a uniform prior on K.", 1.0, 1e9, scale="log"
+    )
+    stiffness_prior_hi: float = _p(
+        2e5, "Stiffness prior high", "N/m", MAP, "Upper end of a uniform prior on K.", 1.0, 1e9, scale="log"
+    )
+    damping_prior: str = _p(
+        "known",
+        "Damping prior",
+        "",
+        MAP,
+        "Compliant model, estimated wall: known (use Damping C), or estimate C with a normal (mean, std; truncated to ±5 std and ≥ 0) or uniform (lo, hi) prior.",
+        choices=MAP_PRIOR_KINDS,
+    )
+    damping_prior_mean: float = _p(
+        _DEFAULT_C, "Damping prior mean", "N·s/m", MAP, "Mean of a normal prior on C.", 0.0, 1e7, step=1.0
+    )
+    damping_prior_std: float = _p(
+        100.0, "Damping prior std", "N·s/m", MAP, "Std of a normal prior on C.", 1e-3, 1e7, scale="log"
+    )
+    damping_prior_lo: float = _p(
+        0.0, "Damping prior low", "N·s/m", MAP, "Lower end of a uniform prior on C.", 0.0, 1e7, step=1.0
+    )
+    damping_prior_hi: float = _p(
+        1000.0, "Damping prior high", "N·s/m", MAP, "Upper end of a uniform prior on C.", 0.0, 1e7, step=1.0
+    )
+    map_method: str = _p(
+        "resample-move",
+        "Map estimator",
+        "",
+        MAP,
+        "How the parameters move after each resampling so that copies do not collapse. resample-move: a particle that has not touched its wall redraws it from its exact conditional (the prior beyond where its palm has been), one that has touched takes the Liu–West kernel; liu-west: the Liu–West kernel for every particle; naive: copies only (the augmented-state filter, which collapses).",
+        choices=MAP_METHODS,
+    )
+    map_discount: float = _p(
+        0.98,
+        "Liu–West discount δ",
+        "",
+        MAP,
+        "Discount factor δ of the Liu–West kernel: shrinkage a = (3δ − 1)/(2δ), jitter h² = 1 − a² of the parameter variance. 1: no jitter.",
+        0.8,
+        1.0,
+        step=0.005,
+    )
     # --- particles, resampling, metrics ---
-    particles: int = _p(150, "Particles N", "", PARTICLES, "Particles per filter (the paper uses 150).", 1, 10_000_000, scale="log", step=1)
+    particles: int = _p(
+        150,
+        "Particles N",
+        "",
+        PARTICLES,
+        "Particles per filter (the paper uses 150).",
+        1,
+        10_000_000,
+        scale="log",
+        step=1,
+    )
     resampling: str = _p("systematic", "Resampling", "", PARTICLES, "Resampling scheme.", choices=RESAMPLING_SCHEMES)
-    ess_threshold: float = _p(0.5, "ESS threshold", "× N", PARTICLES, "Resample when ESS < threshold × N (0: never, 1: every step).", 0.0, 1.0, step=0.05)
-    contact_tolerance: float = _p(1e-6, "Contact tolerance ε", "m", PARTICLES, "A particle is in contact when its contact force λ > 0 or its gap Ψ ≤ ε.", 0.0, 0.1, scale="log")
-    confidence_threshold: float = _p(0.5, "Detection threshold", "", PARTICLES, "Contact confidence above which contact counts as detected (metrics).", 0.0, 1.0, step=0.05)
-    event_window: float = _p(0.010, "Event window", "s", PARTICLES, "Tolerance of the event metrics: a true touch-down or lift-off is detected when the confidence crosses the threshold the same way within ± this window; an alarm within it before the onset is no false alarm.", 0.0, 10.0, step=0.001)
-    map_converge_width: float = _p(1e-3, "Map converged width", "m", PARTICLES, "Estimated wall: the map has converged once its 90 % interval is narrower than this and holds the true wall (metrics).", 1e-7, 1.0, scale="log")
+    ess_threshold: float = _p(
+        0.5,
+        "ESS threshold",
+        "× N",
+        PARTICLES,
+        "Resample when ESS < threshold × N (0: never, 1: every step).",
+        0.0,
+        1.0,
+        step=0.05,
+    )
+    contact_tolerance: float = _p(
+        1e-6,
+        "Contact tolerance ε",
+        "m",
+        PARTICLES,
+        "A particle is in contact when its contact force λ > 0 or its gap Ψ ≤ ε.",
+        0.0,
+        0.1,
+        scale="log",
+    )
+    confidence_threshold: float = _p(
+        0.5,
+        "Detection threshold",
+        "",
+        PARTICLES,
+        "Contact confidence above which contact counts as detected (metrics).",
+        0.0,
+        1.0,
+        step=0.05,
+    )
+    event_window: float = _p(
+        0.010,
+        "Event window",
+        "s",
+        PARTICLES,
+        "Tolerance of the event metrics: a true touch-down or lift-off is detected when the confidence crosses the threshold the same way within ± this window; an alarm within it before the onset is no false alarm.",
+        0.0,
+        10.0,
+        step=0.001,
+    )
+    map_converge_width: float = _p(
+        1e-3,
+        "Map converged width",
+        "m",
+        PARTICLES,
+        "Estimated wall: the map has converged once its 90 % interval is narrower than this and holds the true wall (metrics).",
+        1e-7,
+        1.0,
+        scale="log",
+    )
 
     # ------------------------------------------------------------------ API
     @classmethod
@@ -389,22 +745,33 @@ def stability_problems(p: Params) -> list[tuple[str, str]]:
             # b < 2 follows from a + 2b < 4 when a > 0: suggest the bound that meets both
             c_max = (4.0 - a) * m / (2.0 * h) if a < 4.0 else 2.0 * m / h
             out.append(
-                (c_name, f"{who} is unstable with explicit stepping: hC/m = {b:.3g} must be < 2; "
-                 f"with h = {h:g} s and m = {m:g} kg use {c_sym} < {c_max * c_per:.4g}{c_unit}")
+                (
+                    c_name,
+                    f"{who} is unstable with explicit stepping: hC/m = {b:.3g} must be < 2; "
+                    f"with h = {h:g} s and m = {m:g} kg use {c_sym} < {c_max * c_per:.4g}{c_unit}",
+                )
             )
         elif a + 2.0 * b >= 4.0:
             k_max = (4.0 - 2.0 * b) * m / (h * h)
             c_max = (4.0 - a) * m / (2.0 * h)
             hint = f"use K < {k_max:.4g} N/m" + (f" or {c_sym} < {c_max * c_per:.4g}{c_unit}" if c_max > 0 else "")
             out.append(
-                (k_name, f"{who} is unstable with explicit stepping: h²K/m + 2hC/m = {a + 2 * b:.3g} "
-                 f"must be < 4; with h = {h:g} s, m = {m:g} kg, C = {c:.4g} N·s/m {hint}")
+                (
+                    k_name,
+                    f"{who} is unstable with explicit stepping: h²K/m + 2hC/m = {a + 2 * b:.3g} "
+                    f"must be < 4; with h = {h:g} s, m = {m:g} kg, C = {c:.4g} N·s/m {hint}",
+                )
             )
     if p.force_profile == "guarded-approach" and h * p.velocity_gain / m >= 2.0:
         # v⁺ = v + (h/m)·g·(v_a − v): the explicit servo loop converges only if h·g/m < 2
-        out.append(("velocity_gain", f"the guarded approach's velocity servo is unstable: h·gain/m = "
-                    f"{h * p.velocity_gain / m:.3g} must be < 2; with h = {h:g} s and m = {m:g} kg use gain < "
-                    f"{2.0 * m / h:.4g} N·s/m"))
+        out.append(
+            (
+                "velocity_gain",
+                f"the guarded approach's velocity servo is unstable: h·gain/m = "
+                f"{h * p.velocity_gain / m:.3g} must be < 2; with h = {h:g} s and m = {m:g} kg use gain < "
+                f"{2.0 * m / h:.4g} N·s/m",
+            )
+        )
     return out
 
 
@@ -437,14 +804,23 @@ def prior_problems(p: Params) -> list[tuple[str, str]]:
         if getattr(p, f"{name}_prior") == "uniform":
             lo, hi = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
             if not lo < hi:
-                out.append((f"{name}_prior_hi", f"a uniform prior needs low < high; got low {lo:g} {units[name]}, "
-                            f"high {hi:g} {units[name]}"))
+                out.append(
+                    (
+                        f"{name}_prior_hi",
+                        f"a uniform prior needs low < high; got low {lo:g} {units[name]}, high {hi:g} {units[name]}",
+                    )
+                )
     for name in ("stiffness", "damping"):
         if getattr(p, f"{name}_prior") == "normal":
             mean, std = getattr(p, f"{name}_prior_mean"), getattr(p, f"{name}_prior_std")
             if mean + PRIOR_TRUNCATION_SIGMAS * std <= 0:
-                out.append((f"{name}_prior_mean", f"a normal prior on {name} needs mean + "
-                            f"{PRIOR_TRUNCATION_SIGMAS:g} std > 0; got {mean:g} ± {std:g} {units[name]}"))
+                out.append(
+                    (
+                        f"{name}_prior_mean",
+                        f"a normal prior on {name} needs mean + "
+                        f"{PRIOR_TRUNCATION_SIGMAS:g} std > 0; got {mean:g} ± {std:g} {units[name]}",
+                    )
+                )
     if out or (p.stiffness_prior == "known" and p.damping_prior == "known"):
         return out
     k_hi, c_hi = prior_support(p, "stiffness")[1], prior_support(p, "damping")[1]
@@ -454,9 +830,14 @@ def prior_problems(p: Params) -> list[tuple[str, str]]:
         k_field = "stiffness_prior_hi" if p.stiffness_prior == "uniform" else "stiffness_prior_mean"
         c_field = "damping_prior_hi" if p.damping_prior == "uniform" else "damping_prior_mean"
         fld = k_field if p.stiffness_prior != "known" else c_field
-        out.append((fld, f"the priors allow K = {k_hi:g} N/m with C = {c_hi:g} N·s/m, for which the filters' compliant "
-                    f"model is unstable with explicit stepping (needs hC/m = {b:.3g} < 2 and h²K/m + 2hC/m = "
-                    f"{a + 2 * b:.3g} < 4 with h = {h:g} s, m = {m:g} kg); narrow the prior"))
+        out.append(
+            (
+                fld,
+                f"the priors allow K = {k_hi:g} N/m with C = {c_hi:g} N·s/m, for which the filters' compliant "
+                f"model is unstable with explicit stepping (needs hC/m = {b:.3g} < 2 and h²K/m + 2hC/m = "
+                f"{a + 2 * b:.3g} < 4 with h = {h:g} s, m = {m:g} kg); narrow the prior",
+            )
+        )
     return out
 
 
@@ -544,12 +925,22 @@ RUN_FIELDS: tuple[RunField, ...] = (
     RunField("trials", "int", 1, "independent trials (each its own truth and sensor data)", lo=1, hi=100_000),
     RunField("seed", "int", 0, "random seed: the same config and seed give the same result", lo=0, hi=2**63 - 1),
     RunField("kalman", "bool", True, "also run the Kalman baseline"),
-    RunField("traces", "choice", "summary",
-             "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all", TRACE_LEVELS),
-    RunField("wall", "choice", "known",
-             "known: the filters are given params.wall (and K, C); estimated: each particle carries its own wall "
-             "(and K, C where their prior is not 'known') drawn from the priors params.wall_prior…, and the result "
-             "gains the wall's posterior per step and map metrics", WALL_MODES),
+    RunField(
+        "traces",
+        "choice",
+        "summary",
+        "per-step traces: none, summary (trial 0 + mean/p10/p90 over trials), all",
+        TRACE_LEVELS,
+    ),
+    RunField(
+        "wall",
+        "choice",
+        "known",
+        "known: the filters are given params.wall (and K, C); estimated: each particle carries its own wall "
+        "(and K, C where their prior is not 'known') drawn from the priors params.wall_prior…, and the result "
+        "gains the wall's posterior per step and map metrics",
+        WALL_MODES,
+    ),
 )
 RUN_FIELD: dict[str, RunField] = {f.name: f for f in RUN_FIELDS}
 _RUN_KEYS = tuple(RUN_FIELD)
@@ -652,14 +1043,23 @@ class RunConfig:
         ``trials`` and ``steps`` replace the config's where the data decides them (a recorded log).
         """
         p = self.params
-        return float(p.particles) * (p.steps if steps is None else steps) * (self.trials if trials is None else trials) \
+        return (
+            float(p.particles)
+            * (p.steps if steps is None else steps)
+            * (self.trials if trials is None else trials)
             * len(self.pairs)
+        )
 
 
 def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
     if isinstance(value, str):
-        errors.append((path, f"expected a list of names, got the string {describe_value(value)}; write it as "
-                       f"[{json.dumps(value)}] (names from {', '.join(allowed)})"))
+        errors.append(
+            (
+                path,
+                f"expected a list of names, got the string {describe_value(value)}; write it as "
+                f"[{json.dumps(value)}] (names from {', '.join(allowed)})",
+            )
+        )
         return ()
     if not isinstance(value, (list, tuple)) or not value:
         errors.append((path, f"expected a non-empty list drawn from {', '.join(allowed)}, got {describe_value(value)}"))

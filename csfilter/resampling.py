@@ -52,12 +52,15 @@ def _per_particle(n: int) -> int:
 
 # The registry: every scheme once, in the order of its code. To add one, add its entry here, its
 # kernel below (w, unif, counts) and its branch in _counts.
-REGISTRY: dict[str, Scheme] = {s.name: s for s in (
-    Scheme("systematic", 0, _one),
-    Scheme("stratified", 1, _per_particle),
-    Scheme("multinomial", 2, _per_particle),
-    Scheme("residual", 3, _per_particle),
-)}
+REGISTRY: dict[str, Scheme] = {
+    s.name: s
+    for s in (
+        Scheme("systematic", 0, _one),
+        Scheme("stratified", 1, _per_particle),
+        Scheme("multinomial", 2, _per_particle),
+        Scheme("residual", 3, _per_particle),
+    )
+}
 SCHEMES: tuple[str, ...] = tuple(REGISTRY)
 _SYSTEMATIC, _STRATIFIED, _MULTINOMIAL, _RESIDUAL = (REGISTRY[name].code for name in SCHEMES)
 
@@ -76,8 +79,9 @@ def uniforms_needed(name: str, n: int) -> int:
 
 
 @kernel()
-def _walk(w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: float, scale: float,
-          counts: NDArray[np.int64]) -> None:
+def _walk(
+    w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: float, scale: float, counts: NDArray[np.int64]
+) -> None:
     """Add one count per sorted position ``(j + shift + pos[j])·scale`` (``pos`` of length 1 is
     broadcast: ``pos[0]`` for every j) to the particle whose cumulative-weight interval contains
     it (the last positive-weight particle takes any rounding excess)."""

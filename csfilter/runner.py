@@ -37,8 +37,19 @@ __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
 
 Pair = tuple[str, str]
 # Per-step fields kept in a history (all of OUT_FIELDS for the single run, these for summaries).
-SUMMARY_FIELDS: tuple[str, ...] = ("confidence", "mean_x", "mean_v", "mean_u", "std_x", "ess",
-                                   "wall_mean", "wall_std", "wall_q05", "wall_q50", "wall_q95")
+SUMMARY_FIELDS: tuple[str, ...] = (
+    "confidence",
+    "mean_x",
+    "mean_v",
+    "mean_u",
+    "std_x",
+    "ess",
+    "wall_mean",
+    "wall_std",
+    "wall_q05",
+    "wall_q50",
+    "wall_q95",
+)
 _BLOCK_BYTES = 16 << 20
 
 
@@ -93,21 +104,27 @@ class _History:
     def record(self, name: str, i0: int, out: F64) -> None:
         """out (trials, S, F): rows i0+1 … (index i0 in the arrays)."""
         s = out.shape[1]
-        self.single[name][i0:i0 + s] = out[0]
+        self.single[name][i0 : i0 + s] = out[0]
         if name in self.stats:
             q = np.quantile(out, [0.1, 0.9], axis=0)
-            self.stats[name][i0:i0 + s, :, 0] = out.mean(axis=0)
-            self.stats[name][i0:i0 + s, :, 1] = q[0]
-            self.stats[name][i0:i0 + s, :, 2] = q[1]
+            self.stats[name][i0 : i0 + s, :, 0] = out.mean(axis=0)
+            self.stats[name][i0 : i0 + s, :, 1] = q[0]
+            self.stats[name][i0 : i0 + s, :, 2] = q[1]
         if name in self.every:
-            self.every[name][:, i0:i0 + s] = out
+            self.every[name][:, i0 : i0 + s] = out
 
 
 class Stepper:
     """All configured filters stepping over one scenario (simulated from the config by default)."""
 
-    def __init__(self, config: RunConfig, scenario: Scenario | None = None, *,
-                 traces: str | None = None, block_bytes: int = _BLOCK_BYTES):
+    def __init__(
+        self,
+        config: RunConfig,
+        scenario: Scenario | None = None,
+        *,
+        traces: str | None = None,
+        block_bytes: int = _BLOCK_BYTES,
+    ):
         self.config = config
         p = config.params
         self.scenario: Scenario = scenario if scenario is not None else SimulatedScenario(p, config.seed, config.trials)
@@ -129,9 +146,14 @@ class Stepper:
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
         self._metrics = {
-            pair: MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window,
-                                    map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
-                                    converge_width=p.map_converge_width)
+            pair: MetricAccumulator(
+                self.trials,
+                self.dt,
+                p.confidence_threshold,
+                p.event_window,
+                map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
+                converge_width=p.map_converge_width,
+            )
             for pair, pf in self.filters.items()
         }
         self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
@@ -213,7 +235,11 @@ class Stepper:
     def _keep_truth(self, rows: Rows, start: int) -> None:
         n = self.steps + 1
         if not self._truth:
-            self._truth = {"time": np.arange(n, dtype=np.float64) * self.dt, "obs": np.full(n, np.nan), "reading": np.full(n, np.nan)}
+            self._truth = {
+                "time": np.arange(n, dtype=np.float64) * self.dt,
+                "obs": np.full(n, np.nan),
+                "reading": np.full(n, np.nan),
+            }
             for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
                 if getattr(rows, k) is not None:
                     self._truth[k] = np.full(n, np.nan)
@@ -225,8 +251,9 @@ class Stepper:
             if a is not None and k in self._truth:
                 self._truth[k][sl] = a
 
-    def run(self, progress: Callable[[float], None] | None = None,
-            should_stop: Callable[[], bool] | None = None) -> RunResult:
+    def run(
+        self, progress: Callable[[float], None] | None = None, should_stop: Callable[[], bool] | None = None
+    ) -> RunResult:
         """Run to the end in blocks; ``progress(fraction)`` after each block."""
         while not self.done:
             if should_stop is not None and should_stop():
@@ -247,11 +274,11 @@ class Stepper:
         if self._hist is not None and self._khist is not None:
             traces = {
                 "fields": {**self._hist.fields, **self._khist.fields},
-                "time": self._truth["time"][1:self.row + 1],
-                "truth": {k: v[:self.row + 1] for k, v in self._truth.items()},
-                "single": {n: a[:self.row] for n, a in {**self._hist.single, **self._khist.single}.items()},
-                "stats": {n: a[:self.row] for n, a in {**self._hist.stats, **self._khist.stats}.items()},
-                "every": {n: a[:, :self.row] for n, a in {**self._hist.every, **self._khist.every}.items()},
+                "time": self._truth["time"][1 : self.row + 1],
+                "truth": {k: v[: self.row + 1] for k, v in self._truth.items()},
+                "single": {n: a[: self.row] for n, a in {**self._hist.single, **self._khist.single}.items()},
+                "stats": {n: a[: self.row] for n, a in {**self._hist.stats, **self._khist.stats}.items()},
+                "every": {n: a[:, : self.row] for n, a in {**self._hist.every, **self._khist.every}.items()},
             }
         sc = self.scenario
         onset = self.onset_row
@@ -304,7 +331,9 @@ class RunResult:
             return np.asarray(self.traces["stats"][name][:, j, ("mean", "p10", "p90").index(stat)])
         if name in self.traces["every"]:
             a = self.traces["every"][name][:, :, j]
-            return np.asarray(a.mean(axis=0) if stat == "mean" else np.quantile(a, 0.1 if stat == "p10" else 0.9, axis=0))
+            return np.asarray(
+                a.mean(axis=0) if stat == "mean" else np.quantile(a, 0.1 if stat == "p10" else 0.9, axis=0)
+            )
         return np.asarray(self.traces["single"][name][:, j])
 
     @property
@@ -314,8 +343,11 @@ class RunResult:
         p = self.config.params
         sim = self.has_truth
         compliant = sim and p.truth_model == "compliant"
-        return {"wall": p.wall if sim else None, "stiffness": p.truth_stiffness if compliant else None,
-                "damping": p.truth_damping if compliant else None}
+        return {
+            "wall": p.wall if sim else None,
+            "stiffness": p.truth_stiffness if compliant else None,
+            "damping": p.truth_damping if compliant else None,
+        }
 
     def _fields(self, name: str) -> tuple[str, ...]:
         fields: dict[str, tuple[str, ...]] = self.traces.get("fields", {})
@@ -349,16 +381,23 @@ class RunResult:
             tr = self.traces
             out["traces"] = {
                 "time": _list(tr["time"]),
-                "fields": {"filters": list(out_fields(False)), "kalman": list(KALMAN_FIELDS),
-                           **({"map": list(MAP_FIELDS)} if self.config.estimates_wall else {})},
+                "fields": {
+                    "filters": list(out_fields(False)),
+                    "kalman": list(KALMAN_FIELDS),
+                    **({"map": list(MAP_FIELDS)} if self.config.estimates_wall else {}),
+                },
                 "truth": {k: _list(v) for k, v in tr["truth"].items()},
-                "single": {n: {f: _list(a[:, j]) for j, f in enumerate(self._fields(n))}
-                           for n, a in tr["single"].items()},
+                "single": {
+                    n: {f: _list(a[:, j]) for j, f in enumerate(self._fields(n))} for n, a in tr["single"].items()
+                },
             }
             if tr["stats"]:
                 out["traces"]["summary"] = {
-                    n: {f: {s: _list(a[:, j, i]) for i, s in enumerate(("mean", "p10", "p90"))}
-                        for j, f in enumerate(self._fields(n)) if f in SUMMARY_FIELDS or n == "kalman"}
+                    n: {
+                        f: {s: _list(a[:, j, i]) for i, s in enumerate(("mean", "p10", "p90"))}
+                        for j, f in enumerate(self._fields(n))
+                        if f in SUMMARY_FIELDS or n == "kalman"
+                    }
                     for n, a in tr["stats"].items()
                 }
             if tr["every"]:
@@ -396,7 +435,12 @@ def _list(a: F64) -> list[float | None]:
     return [None if not math.isfinite(x) else x for x in np.asarray(a, np.float64).tolist()]
 
 
-def run(config: RunConfig, scenario: Scenario | None = None, *, progress: Callable[[float], None] | None = None,
-        should_stop: Callable[[], bool] | None = None) -> RunResult:
+def run(
+    config: RunConfig,
+    scenario: Scenario | None = None,
+    *,
+    progress: Callable[[float], None] | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> RunResult:
     """Run ``config`` to the end (on ``scenario``, default: simulated from the config)."""
     return Stepper(config, scenario).run(progress, should_stop)

@@ -240,9 +240,22 @@ class SimulatedScenario:
         self.steps = params.steps
         p = params
         self._cfg = np.array(
-            [p.dt, p.mass, p.wall, 1.0 if p.truth_model == "compliant" else 0.0, p.truth_stiffness,
-             p.truth_damping, p.friction, _PROFILE_CODE[p.force_profile], p.force,
-             p.ramp_time, p.hold_force, p.contact_tolerance, p.approach_speed, p.velocity_gain]
+            [
+                p.dt,
+                p.mass,
+                p.wall,
+                1.0 if p.truth_model == "compliant" else 0.0,
+                p.truth_stiffness,
+                p.truth_damping,
+                p.friction,
+                _PROFILE_CODE[p.force_profile],
+                p.force,
+                p.ramp_time,
+                p.hold_force,
+                p.contact_tolerance,
+                p.approach_speed,
+                p.velocity_gain,
+            ]
         )
 
     def stream(self) -> RowStream:
@@ -332,8 +345,10 @@ def _rows(reader: Any) -> Iterator[list[str]]:
         except csv.Error as e:
             msg = str(e)
             if "field larger than field limit" in msg:
-                msg = (f"a value is longer than {csv.field_size_limit()} characters; each cell holds one number "
-                       "(is this a CSV log?)")
+                msg = (
+                    f"a value is longer than {csv.field_size_limit()} characters; each cell holds one number "
+                    "(is this a CSV log?)"
+                )
             raise LogFormatError(msg, reader.line_num) from None
         yield row
 
@@ -425,7 +440,9 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         i = int(bad[0])
         raise LogFormatError(
             f"time step {steps[i]:g} s differs from the log's median step {dt:g} s by more than 1 %; "
-            "resample the log to a fixed rate", lines[i + 1], "time",
+            "resample the log to a fixed rate",
+            lines[i + 1],
+            "time",
         )
     if not np.isfinite(pos[0]):
         raise LogFormatError("the first row needs a position (the filters start from it)", lines[0], "position")
@@ -476,7 +493,8 @@ def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[
         out["params"] = params
         note = (note + "; " if note else "") + (
             f"wall prior uniform over [{lo:g}, {hi:g}] m: the log's furthest position ± "
-            f"{100 * LOG_PRIOR_MARGIN:g} % of the travel")
+            f"{100 * LOG_PRIOR_MARGIN:g} % of the travel"
+        )
     return out, note or None
 
 
@@ -489,13 +507,19 @@ def log_config(config: RunConfig, trajectory: Trajectory) -> RunConfig:
     explicit compliant model that is stable at 2 ms may not be at the log's step).
     """
     if config.trials != trajectory.trials:
-        raise ConfigError([("trials", f"got {config.trials}; a log is one recording, so trials must be "
-                            f"{trajectory.trials}")])
+        raise ConfigError(
+            [("trials", f"got {config.trials}; a log is one recording, so trials must be {trajectory.trials}")]
+        )
     p = config.params
     if abs(trajectory.dt - p.dt) <= 1e-9 * p.dt and trajectory.steps == p.steps:
         return config
     try:
         return config.replace(params={"dt": trajectory.dt, "steps": trajectory.steps})
     except ConfigError as e:
-        raise ConfigError([(path, f"with the log's time step dt = {trajectory.dt:g} s and {trajectory.steps} steps: "
-                            f"{msg}") for path, msg in e.errors], e.omitted) from None
+        raise ConfigError(
+            [
+                (path, f"with the log's time step dt = {trajectory.dt:g} s and {trajectory.steps} steps: {msg}")
+                for path, msg in e.errors
+            ],
+            e.omitted,
+        ) from None

@@ -23,8 +23,14 @@ COLORS: dict[str, str] = {
 }
 DASH: dict[str, str] = {"rigid": "solid", "compliant": "dash"}
 # Plotly marker symbols, one per filter (the second cue beside colour).
-MARKERS: dict[str, str] = {"sir": "circle", "nipf": "square", "nspf": "diamond", "pjpf": "triangle-up",
-                           "fspf": "x", "kalman": "cross"}
+MARKERS: dict[str, str] = {
+    "sir": "circle",
+    "nipf": "square",
+    "nspf": "diamond",
+    "pjpf": "triangle-up",
+    "fspf": "x",
+    "kalman": "cross",
+}
 LABELS: dict[str, str] = {
     "sir": "SIR",
     "nipf": "NIPF",

@@ -172,9 +172,21 @@ class Grid:
         return dict(self.spec)
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "cells": len(self.cells), "particle_steps": self.work,
-                "axes": [{"name": a.name, "title": a.title, "values": [_jsonable(v) for v in a.values],
-                          "numeric": a.numeric, "log": a.log} for a in self.axes]}
+        return {
+            "name": self.name,
+            "cells": len(self.cells),
+            "particle_steps": self.work,
+            "axes": [
+                {
+                    "name": a.name,
+                    "title": a.title,
+                    "values": [_jsonable(v) for v in a.values],
+                    "numeric": a.numeric,
+                    "log": a.log,
+                }
+                for a in self.axes
+            ],
+        }
 
 
 def cell_key(config: RunConfig, count_distinct: bool = False) -> str:
@@ -192,16 +204,29 @@ def cell_work(config: RunConfig) -> float:
     return config.work()
 
 
-def cells_from_configs(configs: Sequence[RunConfig], coords: Sequence[Mapping[str, Any]] | None = None, *,
-                       count_distinct: bool = False, keep_traces: bool = False) -> list[Cell]:
+def cells_from_configs(
+    configs: Sequence[RunConfig],
+    coords: Sequence[Mapping[str, Any]] | None = None,
+    *,
+    count_distinct: bool = False,
+    keep_traces: bool = False,
+) -> list[Cell]:
     """Cells for explicit configs, e.g. a sweep whose fields are linked: traces set to ``"none"``
     unless ``keep_traces``; with ``count_distinct`` each record also holds :func:`distinct_at_onset`
     (see :class:`Cell`)."""
     out = []
     for i, cfg in enumerate(configs):
         c = cfg if keep_traces or cfg.traces == "none" else cfg.replace(traces="none")
-        out.append(Cell(i, dict(coords[i]) if coords is not None else {}, c, cell_key(c, count_distinct),
-                        count_distinct, keep_traces and c.traces != "none"))
+        out.append(
+            Cell(
+                i,
+                dict(coords[i]) if coords is not None else {},
+                c,
+                cell_key(c, count_distinct),
+                count_distinct,
+                keep_traces and c.traces != "none",
+            )
+        )
     return out
 
 
@@ -213,8 +238,9 @@ def parse_grid(doc: Any, *, max_cells: int = DEFAULT_MAX_CELLS) -> Grid:
     """
     if not isinstance(doc, Mapping):
         raise ConfigError([("", f"expected a JSON object with 'base' and 'grid', got {type(doc).__name__}")])
-    errors: list[tuple[str, str]] = [(str(k), f"unknown field; allowed: {', '.join(_GRID_KEYS)}")
-                                     for k in doc if k not in _GRID_KEYS]
+    errors: list[tuple[str, str]] = [
+        (str(k), f"unknown field; allowed: {', '.join(_GRID_KEYS)}") for k in doc if k not in _GRID_KEYS
+    ]
     name = doc.get("name", "sweep")
     if not isinstance(name, str) or len(name) > 200:
         errors.append(("name", "expected a text of at most 200 characters"))
@@ -225,8 +251,13 @@ def parse_grid(doc: Any, *, max_cells: int = DEFAULT_MAX_CELLS) -> Grid:
         base = {}
     raw_axes = doc.get("grid")
     if not isinstance(raw_axes, Mapping) or not raw_axes:
-        errors.append(("grid", "expected a non-empty object: swept field → list of values or a range "
-                               "{\"lin\"|\"log\": [lo, hi], \"num\": n}"))
+        errors.append(
+            (
+                "grid",
+                "expected a non-empty object: swept field → list of values or a range "
+                '{"lin"|"log": [lo, hi], "num": n}',
+            )
+        )
         raw_axes = {}
     axes: list[Axis] = []
     for key, raw in raw_axes.items():
@@ -242,8 +273,9 @@ def parse_grid(doc: Any, *, max_cells: int = DEFAULT_MAX_CELLS) -> Grid:
             del base_cfg
     count = math.prod(len(a.values) for a in axes) if axes else 0
     if not errors and count > max_cells:
-        errors.append(("grid", f"{' × '.join(str(len(a.values)) for a in axes)} = {count} cells; the limit is "
-                               f"{max_cells}"))
+        errors.append(
+            ("grid", f"{' × '.join(str(len(a.values)) for a in axes)} = {count} cells; the limit is {max_cells}")
+        )
     if errors:
         raise ConfigError(errors)
     cells: list[Cell] = []
@@ -292,8 +324,13 @@ def _cell_dict(base: Mapping[str, Any], coords: Mapping[str, Any]) -> dict[str, 
 def _parse_axis(name: str, raw: Any, errors: list[tuple[str, str]]) -> Axis | None:
     path = f"grid.{name}"
     if name not in _SPECS and name not in AXIS_FIELDS:
-        errors.append((path, f"unknown field; a grid sweeps parameters of the schema or {', '.join(AXIS_FIELDS)} "
-                             "(see `csfilter schema`)"))
+        errors.append(
+            (
+                path,
+                f"unknown field; a grid sweeps parameters of the schema or {', '.join(AXIS_FIELDS)} "
+                "(see `csfilter schema`)",
+            )
+        )
         return None
     if isinstance(raw, Mapping):
         values = _range(path, raw, errors)
@@ -302,7 +339,7 @@ def _parse_axis(name: str, raw: Any, errors: list[tuple[str, str]]) -> Axis | No
     elif isinstance(raw, list) and raw:
         values = list(raw)
     else:
-        errors.append((path, "expected a non-empty list of values or a range {\"lin\"|\"log\": [lo, hi], \"num\": n}"))
+        errors.append((path, 'expected a non-empty list of values or a range {"lin"|"log": [lo, hi], "num": n}'))
         return None
     out: list[Any] = []
     for i, v in enumerate(values):
@@ -321,10 +358,13 @@ def _range(path: str, raw: Mapping[str, Any], errors: list[tuple[str, str]]) -> 
     extra = [k for k in raw if k not in ("lin", "log", "num")]
     ends = raw.get(kinds[0]) if len(kinds) == 1 else None
     num = raw.get("num")
-    if (len(kinds) != 1 or extra or not isinstance(ends, list) or len(ends) != 2
-            or not all(_is_number(x) for x in ends)):
-        errors.append((path, "a range is {\"lin\": [lo, hi], \"num\": n} or {\"log\": [lo, hi], \"num\": n} "
-                             "with finite numbers lo and hi"))
+    if len(kinds) != 1 or extra or not isinstance(ends, list) or len(ends) != 2 or not all(_is_number(x) for x in ends):
+        errors.append(
+            (
+                path,
+                'a range is {"lin": [lo, hi], "num": n} or {"log": [lo, hi], "num": n} with finite numbers lo and hi',
+            )
+        )
         return None
     if not (isinstance(num, int) and not isinstance(num, bool) and 1 <= num <= DEFAULT_MAX_CELLS):
         errors.append((f"{path}.num", f"got {num!r}; expected a whole number of values in [1, {DEFAULT_MAX_CELLS}]"))
@@ -378,9 +418,14 @@ def _jsonable(v: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- running a cell
-def run_cell(config: RunConfig, *, should_stop: Callable[[], bool] | None = None,
-             progress: Callable[[float], None] | None = None, count_distinct: bool = False,
-             keep_traces: bool = False) -> dict[str, Any]:
+def run_cell(
+    config: RunConfig,
+    *,
+    should_stop: Callable[[], bool] | None = None,
+    progress: Callable[[float], None] | None = None,
+    count_distinct: bool = False,
+    keep_traces: bool = False,
+) -> dict[str, Any]:
     """Run one cell and return its record: ``RunResult.to_json()`` (metrics only) plus ``key``
     and ``particle_steps`` (and ``distinct_at_onset`` with ``count_distinct``; ``trace_arrays``
     with ``keep_traces``, see :class:`Cell`). Raises :class:`~csfilter.runner.Cancelled` if
@@ -442,11 +487,18 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
         metrics[(f, m)] = {k: arr(v) for k, v in record["per_trial"][f"{f}/{m}"].items()}
     kalman = record["per_trial"].get("kalman")
     return RunResult(
-        config=cfg, source=str(sc["source"]), steps_done=int(sc["steps"]), dt=float(sc["dt"]),
-        trials=int(sc["trials"]), onset_time=sc["onset_time"], has_truth=bool(sc["has_truth"]),
-        has_contact=bool(sc["has_contact"]), metrics=metrics,
+        config=cfg,
+        source=str(sc["source"]),
+        steps_done=int(sc["steps"]),
+        dt=float(sc["dt"]),
+        trials=int(sc["trials"]),
+        onset_time=sc["onset_time"],
+        has_truth=bool(sc["has_truth"]),
+        has_contact=bool(sc["has_contact"]),
+        metrics=metrics,
         kalman_metrics=None if kalman is None else {k: arr(v) for k, v in kalman.items()},
-        traces=record.get("trace_arrays") or {}, elapsed_s=float(record["elapsed_s"]),
+        traces=record.get("trace_arrays") or {},
+        elapsed_s=float(record["elapsed_s"]),
     )
 
 
@@ -532,8 +584,13 @@ class SweepOutcome:
         return not self.errors and all(r is not None for r in self.records)
 
 
-def run_cells(cells: Sequence[Cell], *, execute: Executor | None = None, cache: CellCache | None = None,
-              on_record: Callable[[Cell, dict[str, Any] | None, str | None, bool], None] | None = None) -> SweepOutcome:
+def run_cells(
+    cells: Sequence[Cell],
+    *,
+    execute: Executor | None = None,
+    cache: CellCache | None = None,
+    on_record: Callable[[Cell, dict[str, Any] | None, str | None, bool], None] | None = None,
+) -> SweepOutcome:
     """Every cell's record: from ``cache`` where present, else computed by ``execute`` (default
     :func:`run_locally`) and written to ``cache`` as it arrives. ``on_record(cell, record, error,
     cached)`` is called once per cell. A cell that several cells share (the same key) runs once."""
@@ -594,7 +651,7 @@ def table(grid: Grid, records: Sequence[Mapping[str, Any] | None]) -> list[dict[
     """The tidy table: one row per (cell, filter/model pair) — and one for the Kalman filter when
     it ran — with every metric's mean and spread over the cell's trials (None where undefined)."""
     cols = table_columns(grid)
-    coord_names = [c for c in cols[1:cols.index("filter")]]
+    coord_names = [c for c in cols[1 : cols.index("filter")]]
     metrics = table_metrics(grid)
     rows: list[dict[str, Any]] = []
     for cell, rec in zip(grid.cells, records, strict=True):
@@ -684,8 +741,15 @@ def plot_axes(grid: Grid, x: str | None = None, y: str | None = None) -> tuple[A
             raise ConfigError([("plot", f"{n!r} is not a swept field; swept: {', '.join(by_name) or 'none'}")])
     for n in (x, y):
         if n is not None and (not by_name[n].numeric or n == "seed"):
-            raise ConfigError([("plot", f"{n!r} cannot be a plot axis: plots are over numeric fields other than "
-                                        "seed (the replicates, averaged over)")])
+            raise ConfigError(
+                [
+                    (
+                        "plot",
+                        f"{n!r} cannot be a plot axis: plots are over numeric fields other than "
+                        "seed (the replicates, averaged over)",
+                    )
+                ]
+            )
     free = [a for a in grid.axes if len(a.values) > 1 and a.numeric and a.name != "seed"]
     ax = by_name[x] if x is not None else (free[0] if free else None)
     rest = [a for a in free if a is not ax]
@@ -698,12 +762,15 @@ def plot_axes(grid: Grid, x: str | None = None, y: str | None = None) -> tuple[A
 def _facets(grid: Grid, used: set[str]) -> list[dict[str, Any]]:
     """Every combination of the swept fields not plotted and not averaged (seed)."""
     others = [a for a in grid.axes if a.name not in used and a.name != "seed" and len(a.values) > 1]
-    return [dict(zip([a.name for a in others], combo, strict=True))
-            for combo in itertools.product(*(a.values for a in others))] or [{}]
+    return [
+        dict(zip([a.name for a in others], combo, strict=True))
+        for combo in itertools.product(*(a.values for a in others))
+    ] or [{}]
 
 
-def _mean_over_seeds(grid: Grid, rows: Sequence[Mapping[str, Any]], metric: str, where: Mapping[str, Any],
-                     pair: tuple[str, str | None]) -> float:
+def _mean_over_seeds(
+    grid: Grid, rows: Sequence[Mapping[str, Any]], metric: str, where: Mapping[str, Any], pair: tuple[str, str | None]
+) -> float:
     vals = []
     for r in rows:
         cell = grid.cells[r["cell"]]
@@ -715,8 +782,15 @@ def _mean_over_seeds(grid: Grid, rows: Sequence[Mapping[str, Any]], metric: str,
     return float(np.mean(vals)) if vals else math.nan
 
 
-def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[str] = _DEFAULT_METRICS,
-            x: str | None = None, y: str | None = None, max_panels: int = 24) -> list[tuple[str, Any]]:
+def figures(
+    grid: Grid,
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    metrics: Sequence[str] = _DEFAULT_METRICS,
+    x: str | None = None,
+    y: str | None = None,
+    max_panels: int = 24,
+) -> list[tuple[str, Any]]:
     """Plotly figures (name, figure): for each metric a heatmap over two swept fields (one panel
     per filter/model and per combination of the other swept fields), or lines over one field.
     Values are the cell means over trials, averaged over seeds when seed is swept."""
@@ -745,19 +819,36 @@ def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[
             panels = []
             for facet in facets:
                 for pair in usable:
-                    z = np.array([[_mean_over_seeds(grid, rows, metric, {**facet, ax.name: xv, ay.name: yv}, pair)
-                                   for xv in ax.values] for yv in ay.values])
+                    z = np.array(
+                        [
+                            [
+                                _mean_over_seeds(grid, rows, metric, {**facet, ax.name: xv, ay.name: yv}, pair)
+                                for xv in ax.values
+                            ]
+                            for yv in ay.values
+                        ]
+                    )
                     title = _pair_title(pair, LABELS) + "".join(f", {k}={_label(v)}" for k, v in facet.items())
                     panels.append((title, z))
             panels = panels[:max_panels]
             finite = np.concatenate([p[1][np.isfinite(p[1])] for p in panels]) if panels else np.array([])
             zmin = float(finite.min()) if finite.size else 0.0
             zmax = float(finite.max()) if finite.size else 1.0
-            scale = "RdYlGn_r" if metric in ("detection_delay", "false_alarm", "false_alarm_lead", "brier", "drops") \
-                or metric.startswith("rmse") else "Viridis"
-            fig = grid_figure(ax.title, [_tick(v) for v in ax.values], ay.title, [_tick(v) for v in ay.values],
-                              [(t, z, ".3g", scale, zmin, zmax) for t, z in panels],
-                              f"{grid.name}: {label}" + (f" ({unit})" if unit else ""), note)
+            scale = (
+                "RdYlGn_r"
+                if metric in ("detection_delay", "false_alarm", "false_alarm_lead", "brier", "drops")
+                or metric.startswith("rmse")
+                else "Viridis"
+            )
+            fig = grid_figure(
+                ax.title,
+                [_tick(v) for v in ax.values],
+                ay.title,
+                [_tick(v) for v in ay.values],
+                [(t, z, ".3g", scale, zmin, zmax) for t, z in panels],
+                f"{grid.name}: {label}" + (f" ({unit})" if unit else ""),
+                note,
+            )
             out.append((f"heatmap_{metric}", fig))
         else:
             fig = go.Figure()
@@ -767,12 +858,23 @@ def figures(grid: Grid, rows: Sequence[Mapping[str, Any]], *, metrics: Sequence[
                     ys = [_mean_over_seeds(grid, rows, metric, {**facet, ax.name: xv}, pair) for xv in ax.values]
                     f, m = pair
                     name = _pair_title(pair, LABELS) + "".join(f", {k}={_label(v)}" for k, v in facet.items())
-                    fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines+markers", name=name,
-                                             line={"color": COLORS.get(f, "#333"), "dash": DASH.get(m or "", "solid")}))
-            fig.update_layout(title={"text": f"{grid.name}: {label}<br><sup>{note}</sup>", "x": 0.01},
-                              template="plotly_white", width=1100, height=620,
-                              xaxis={"title": ax.title, "type": "log" if ax.log else ("linear" if ax.numeric else "category")},
-                              yaxis={"title": f"{label}" + (f" ({unit})" if unit else "")})
+                    fig.add_trace(
+                        go.Scatter(
+                            x=xs,
+                            y=ys,
+                            mode="lines+markers",
+                            name=name,
+                            line={"color": COLORS.get(f, "#333"), "dash": DASH.get(m or "", "solid")},
+                        )
+                    )
+            fig.update_layout(
+                title={"text": f"{grid.name}: {label}<br><sup>{note}</sup>", "x": 0.01},
+                template="plotly_white",
+                width=1100,
+                height=620,
+                xaxis={"title": ax.title, "type": "log" if ax.log else ("linear" if ax.numeric else "category")},
+                yaxis={"title": f"{label}" + (f" ({unit})" if unit else "")},
+            )
             out.append((f"lines_{metric}", fig))
     return out
 

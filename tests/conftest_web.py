@@ -28,9 +28,17 @@ from needs import missing
 ROOT = Path(__file__).resolve().parent.parent
 ARTIFACTS = ROOT / "test-artifacts"
 CHROMIUM = os.environ.get("CSFILTER_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--use-gl=angle", "--use-angle=swiftshader",
-                 "--enable-unsafe-swiftshader"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-gl=angle",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
 
 
 def free_port() -> int:
@@ -74,8 +82,13 @@ def live_server() -> Iterator[Server]:
     """The app on a free port, in this process (so tests can look at the sessions directly)."""
     import uvicorn
 
-    env = {"CSFILTER_WORKERS": "1", "CSFILTER_LIVE_GRACE_S": "1", "CSFILTER_LIVE_REAP_EVERY_S": "0.2",
-           "CSFILTER_LIVE_MAX_SESSIONS": "4", "CSFILTER_LIVE_RETRY_S": "1"}
+    env = {
+        "CSFILTER_WORKERS": "1",
+        "CSFILTER_LIVE_GRACE_S": "1",
+        "CSFILTER_LIVE_REAP_EVERY_S": "0.2",
+        "CSFILTER_LIVE_MAX_SESSIONS": "4",
+        "CSFILTER_LIVE_RETRY_S": "1",
+    }
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)
     try:
@@ -157,8 +170,11 @@ def new_page(browser: Any, live_server: Server) -> Iterator[Callable[..., PageIn
     def make(width: int = 1600, height: int = 900, context: Any = None, dark: bool | None = None) -> PageInfo:
         ctx = context
         if ctx is None:
-            ctx = browser.new_context(viewport={"width": width, "height": height}, device_scale_factor=1,
-                                      color_scheme="dark" if dark else "light")
+            ctx = browser.new_context(
+                viewport={"width": width, "height": height},
+                device_scale_factor=1,
+                color_scheme="dark" if dark else "light",
+            )
             contexts.append(ctx)
         page = ctx.new_page()
         info = PageInfo(page, ctx)

@@ -64,16 +64,34 @@ class DaskCluster:
         self._log = self.dir / "log.txt"
 
     def env(self) -> dict[str, str]:
-        return {**os.environ, "NUMBA_NUM_THREADS": "1", "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL": self.ttl,
-                "PYTHONUNBUFFERED": "1"}
+        return {
+            **os.environ,
+            "NUMBA_NUM_THREADS": "1",
+            "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL": self.ttl,
+            "PYTHONUNBUFFERED": "1",
+        }
 
     def __enter__(self) -> DaskCluster:
         sched_file = self.dir / "scheduler.json"
         log = open(self._log, "ab")  # closed with the processes
         self._logf = log
-        p = subprocess.Popen([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                              "--no-dashboard", "--scheduler-file", str(sched_file)],
-                             env=self.env(), stdout=log, stderr=subprocess.STDOUT, cwd=self.dir)
+        p = subprocess.Popen(
+            [
+                str(BIN / "dask"),
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(sched_file),
+            ],
+            env=self.env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            cwd=self.dir,
+        )
         self.procs.append(p)
         try:
             wait_until(lambda: sched_file.exists() and sched_file.stat().st_size > 0, 60, "the scheduler file")
@@ -88,10 +106,26 @@ class DaskCluster:
 
     def add_worker(self) -> subprocess.Popen[bytes]:
         i = len(self.workers)
-        p = subprocess.Popen([str(BIN / "dask"), "worker", self.address, "--host", "127.0.0.1", "--nthreads",
-                              str(self.nthreads), "--no-dashboard", "--name", f"w{i}", "--local-directory",
-                              str(self.dir / f"w{i}")],
-                             env=self.env(), stdout=self._logf, stderr=subprocess.STDOUT, cwd=self.dir)
+        p = subprocess.Popen(
+            [
+                str(BIN / "dask"),
+                "worker",
+                self.address,
+                "--host",
+                "127.0.0.1",
+                "--nthreads",
+                str(self.nthreads),
+                "--no-dashboard",
+                "--name",
+                f"w{i}",
+                "--local-directory",
+                str(self.dir / f"w{i}"),
+            ],
+            env=self.env(),
+            stdout=self._logf,
+            stderr=subprocess.STDOUT,
+            cwd=self.dir,
+        )
         self.procs.append(p)
         self.workers.append(p)
         return p

@@ -73,8 +73,9 @@ def faces() -> tuple[str, list[str]]:
     cfg = csfilter.RunConfig.from_dict({"trials": 2, "seed": 3, "params": {"steps": 60, "particles": 40}})
     h.update(json.dumps(csfilter.run(cfg).to_json()["per_trial"], sort_keys=True).encode())
     # trials on threads
-    cfg = csfilter.RunConfig.from_dict({"trials": 4, "filters": ["pjpf"], "traces": "none",
-                                        "params": {"steps": 5, "particles": 6000}})
+    cfg = csfilter.RunConfig.from_dict(
+        {"trials": 4, "filters": ["pjpf"], "traces": "none", "params": {"steps": 5, "particles": 6000}}
+    )
     h.update(json.dumps(csfilter.run(cfg).to_json()["per_trial"], sort_keys=True).encode())
     # one trial of several particle chunks (their steps on numba's threads)
     big = csfilter.RunConfig.from_dict({"params": {"steps": 5, "particles": 2 * _kernels.CHUNK + 5}}).params
@@ -92,7 +93,9 @@ def faces() -> tuple[str, list[str]]:
     # a recorded log (no truth)
     traj = csfilter.simulate(p, trials=1, seed=1)
     log = csfilter.Trajectory(traj.dt, traj.time, traj.obs, traj.reading, source="log")
-    res = csfilter.run(csfilter.RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"]}), TrajectoryScenario(log))
+    res = csfilter.run(
+        csfilter.RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"]}), TrajectoryScenario(log)
+    )
     h.update(json.dumps(res.to_json()["per_trial"], sort_keys=True).encode())
     # the resampling functions
     for scheme in csfilter.SCHEMES:
@@ -110,10 +113,19 @@ def main() -> None:
     else:
         digest, late = faces()
     groups = list(kernel_cache._groups.values())
-    print(json.dumps({"hash": digest, "compiled_s": kernel_cache._compile_s, "status": kernel_cache.status(),
-                      "groups": {g.module: g.state for g in groups}, "late": late,
-                      "compiled": sorted(g.module for g in groups if g.compiled),
-                      "reasons": {g.module: g.reason for g in groups}}))
+    print(
+        json.dumps(
+            {
+                "hash": digest,
+                "compiled_s": kernel_cache._compile_s,
+                "status": kernel_cache.status(),
+                "groups": {g.module: g.state for g in groups},
+                "late": late,
+                "compiled": sorted(g.module for g in groups if g.compiled),
+                "reasons": {g.module: g.reason for g in groups},
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

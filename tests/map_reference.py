@@ -27,17 +27,25 @@ from csfilter.scenario import Trajectory
 F64 = NDArray[np.float64]
 
 
-def grid_log_evidence(variant: str, model: str, params: Params, traj: Trajectory, trial: int, walls: F64,
-                      seed: int, steps: int | None = None) -> F64:
+def grid_log_evidence(
+    variant: str,
+    model: str,
+    params: Params,
+    traj: Trajectory,
+    trial: int,
+    walls: F64,
+    seed: int,
+    steps: int | None = None,
+) -> F64:
     """Cumulative log evidence (len(walls), steps) of the known-wall filter at each wall, over the
     first ``steps`` steps (default: all)."""
     steps = traj.steps if steps is None else steps
     out = np.empty((walls.size, steps))
-    reading = traj.reading[trial:trial + 1, :steps]
-    obs = traj.obs[trial:trial + 1, 1:steps + 1]
+    reading = traj.reading[trial : trial + 1, :steps]
+    obs = traj.obs[trial : trial + 1, 1 : steps + 1]
     for k, w in enumerate(walls):
         pf = ParticleFilter(variant, model, params.replace(wall=float(w)), seed=seed, trial_ids=[trial])
-        pf.initialize(traj.obs[trial:trial + 1, 0], traj.reading[trial:trial + 1, 0])
+        pf.initialize(traj.obs[trial : trial + 1, 0], traj.reading[trial : trial + 1, 0])
         res, _ = pf.step(reading, obs)
         out[k] = np.cumsum(res[0, :, pf.out_fields.index("log_evidence")])
     return out
@@ -71,8 +79,19 @@ def _moments(walls: F64, log_prior_: F64, log_ev: F64) -> GridMoments:
     return GridMoments(mean, std, float(w[:2].sum() + w[-2:].sum()), float(walls[1] - walls[0]))
 
 
-def grid_posterior(variant: str, model: str, params: Params, traj: Trajectory, trial: int, rows: list[int], *,
-                   seed: int, particles: int, points: int = 41, sigmas: float = 4.0) -> list[GridMoments]:
+def grid_posterior(
+    variant: str,
+    model: str,
+    params: Params,
+    traj: Trajectory,
+    trial: int,
+    rows: list[int],
+    *,
+    seed: int,
+    particles: int,
+    points: int = 41,
+    sigmas: float = 4.0,
+) -> list[GridMoments]:
     """The wall's posterior after each row of ``rows`` (1 … steps) for one trial of ``traj``.
 
     A coarse grid of ``points`` walls spans the prior (mean ± ``sigmas`` std, or the uniform

@@ -53,7 +53,11 @@ class LiveServer:
         self._stderr = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
             [sys.executable, str(Path(__file__).resolve()), "--serve"],
-            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=self._stderr, text=True,
+            cwd=REPO,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=self._stderr,
+            text=True,
         )
         port_line: list[str] = []
         reader = threading.Thread(target=lambda: port_line.append(self.process.stdout.readline()), daemon=True)  # type: ignore[union-attr]

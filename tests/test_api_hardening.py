@@ -25,8 +25,12 @@ from csfilter.params import MAX_ERRORS
 pytestmark = pytest.mark.server
 
 # shared with test_fuzz_api.py: one worker, no small-run lane, runs above 2e6 particle-steps refused
-ENV = {"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0", "CSFILTER_MAX_WORK": "2e6",
-       "CSFILTER_MAX_UPLOAD_BYTES": "2M"}
+ENV = {
+    "CSFILTER_WORKERS": "1",
+    "CSFILTER_SMALL_WORKERS": "0",
+    "CSFILTER_MAX_WORK": "2e6",
+    "CSFILTER_MAX_UPLOAD_BYTES": "2M",
+}
 JSON = {"content-type": "application/json"}
 
 
@@ -73,14 +77,19 @@ SIX = [
     ("arrays nested 980 deep in params", _deep(980), "params.mass" + "[0]" * 62, "nested deeper than 64 levels"),
     ("lone surrogate key", '{"\\ud800": 1}', "\\ud800", "lone UTF-16 surrogate"),
     ("lone surrogate key in params", '{"params": {"\\udfff": 1}}', "params.\\udfff", "lone UTF-16 surrogate"),
-    ("integer of 5001 digits", '{"params": {"steps": ' + "7" * 5001 + "}}", "params.steps",
-     "an integer of 5001 digits is too long to read"),
+    (
+        "integer of 5001 digits",
+        '{"params": {"steps": ' + "7" * 5001 + "}}",
+        "params.steps",
+        "an integer of 5001 digits is too long to read",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("case", "body", "field", "text"), SIX, ids=[c[0] for c in SIX])
-def test_inputs_that_answered_500_answer_422_naming_the_field(client: httpx.Client, case: str, body: str,
-                                                              field: str, text: str) -> None:
+def test_inputs_that_answered_500_answer_422_naming_the_field(
+    client: httpx.Client, case: str, body: str, field: str, text: str
+) -> None:
     detail = detail_of(client.post("/api/runs", content=body, headers=JSON))
     assert [d["field"] for d in detail] == [field], detail
     assert text in detail[0]["msg"] and "sys.set_int_max_str_digits" not in detail[0]["msg"], detail
@@ -97,8 +106,9 @@ def test_a_bare_cr_log_gives_the_result_of_the_same_log_with_lf(client: httpx.Cl
     config = '{"filters": ["nipf"], "models": ["rigid"], "seed": 3}'
     results = []
     for newline in ("\n", "\r"):
-        r = client.post("/api/runs", files={"log": ("log.csv", _csv(300, newline), "text/csv")},
-                        data={"config": config})
+        r = client.post(
+            "/api/runs", files={"log": ("log.csv", _csv(300, newline), "text/csv")}, data={"config": config}
+        )
         assert r.status_code == 200, r.text[:500]
         results.append({k: v for k, v in r.json().items() if k != "elapsed_s"})
     assert results[0]["scenario"]["steps"] == 299
@@ -135,8 +145,9 @@ def test_an_error_list_is_capped_and_names_the_allowed_values_once(client: httpx
     assert [d["field"] for d in detail[:3]] == ["params.p00000", "params.p00001", "params.p00002"]
 
 
-def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(server: LiveServer,
-                                                                          client: httpx.Client) -> None:
+def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(
+    server: LiveServer, client: httpx.Client
+) -> None:
     """Four clients post worst-case bodies (two kinds, twice each) while this one asks for the
     schema every 20 ms. The old server validated on the event loop: the schema waited 6.1 s behind
     one such body and 11.8 s behind four. The median stays under the issue's 100 ms even on a
@@ -172,9 +183,11 @@ def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(serve
         t.join(60)
     assert answers == [422] * 8
     median, worst = statistics.median(latencies), max(latencies)
-    print(f"\n/api/schema while 4 clients posted 8 worst-case bodies over {window:.2f} s: {len(latencies)} answers, "
-          f"median {median * 1e3:.1f} ms, p90 {sorted(latencies)[int(0.9 * len(latencies))] * 1e3:.1f} ms, "
-          f"max {worst * 1e3:.1f} ms")
+    print(
+        f"\n/api/schema while 4 clients posted 8 worst-case bodies over {window:.2f} s: {len(latencies)} answers, "
+        f"median {median * 1e3:.1f} ms, p90 {sorted(latencies)[int(0.9 * len(latencies))] * 1e3:.1f} ms, "
+        f"max {worst * 1e3:.1f} ms"
+    )
     # answered all along, not only between two bodies: on average at least two answers a second (the
     # poll asks ~30 times a second; the old server, frozen 11 s at a time, answered 12 times in 32 s)
     assert len(latencies) >= window / 0.5, (len(latencies), window)
@@ -183,11 +196,14 @@ def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(serve
 
 # --------------------------------------------------------------------------- smaller points
 def test_a_client_leaving_mid_upload_logs_no_traceback(server: LiveServer, client: httpx.Client) -> None:
-    for body in (b'{"seed": 1, "params": {', b"--x\r\nContent-Disposition: form-data; name=\"log\""):
+    for body in (b'{"seed": 1, "params": {', b'--x\r\nContent-Disposition: form-data; name="log"'):
         ctype = "application/json" if body.startswith(b"{") else "multipart/form-data; boundary=x"
         with socket.create_connection(("127.0.0.1", server.port), timeout=10) as s:
-            s.sendall(f"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: {ctype}\r\n"
-                      "Content-Length: 100000\r\n\r\n".encode() + body)
+            s.sendall(
+                f"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: {ctype}\r\n"
+                "Content-Length: 100000\r\n\r\n".encode()
+                + body
+            )
             time.sleep(0.3)
         time.sleep(0.3)
     healthy(client)
@@ -199,8 +215,9 @@ def test_a_second_log_or_config_part_is_422(client: httpx.Client) -> None:
     r = client.post("/api/runs", files=[("log", ("a.csv", log, "text/csv")), ("log", ("b.csv", log, "text/csv"))])
     (d,) = detail_of(r)
     assert d["field"] == "log" and d["msg"] == "2 'log' parts; send it once"
-    r = client.post("/api/runs", files=[("log", ("a.csv", log, "text/csv"))],
-                    data={"config": ['{"seed": 1}', '{"seed": 2}']})
+    r = client.post(
+        "/api/runs", files=[("log", ("a.csv", log, "text/csv"))], data={"config": ['{"seed": 1}', '{"seed": 2}']}
+    )
     (d,) = detail_of(r)
     assert d["field"] == "config" and "2 'config' parts" in d["msg"]
 
@@ -215,11 +232,14 @@ def test_a_malformed_accept_q_value_still_gets_the_result(client: httpx.Client) 
     assert got.status_code == 200 and got.json() == r.json()
 
 
-@pytest.mark.parametrize(("method", "path", "allow"), [
-    ("PUT", "/api/runs", "GET, POST"),  # two routes: Starlette named only the first one's methods
-    ("PATCH", "/api/runs/abc", "DELETE, GET"),
-    ("POST", "/api/schema", "GET"),
-])
+@pytest.mark.parametrize(
+    ("method", "path", "allow"),
+    [
+        ("PUT", "/api/runs", "GET, POST"),  # two routes: Starlette named only the first one's methods
+        ("PATCH", "/api/runs/abc", "DELETE, GET"),
+        ("POST", "/api/schema", "GET"),
+    ],
+)
 def test_a_405_lists_every_method_of_the_path(client: httpx.Client, method: str, path: str, allow: str) -> None:
     r = client.request(method, path, content=b"{}", headers=JSON)
     assert r.status_code == 405 and r.headers["allow"] == allow, (r.status_code, r.headers)
@@ -237,8 +257,9 @@ def test_the_openapi_document_lists_every_answer(client: httpx.Client) -> None:
 
 
 # --------------------------------------------------------------------------- cross-site, without a browser
-def test_a_foreign_host_header_is_refused_ip_addresses_and_localhost_are_served(server: LiveServer,
-                                                                               client: httpx.Client) -> None:
+def test_a_foreign_host_header_is_refused_ip_addresses_and_localhost_are_served(
+    server: LiveServer, client: httpx.Client
+) -> None:
     for host in ("attacker.example", "attacker.example:8000", "127.0.0.1.attacker.example", ""):
         r = client.get("/api/runs", headers={"Host": host})
         assert r.status_code == 400, (host, r.status_code)
@@ -266,8 +287,11 @@ def test_a_websocket_or_post_from_a_foreign_origin_is_refused(server: LiveServer
     # the server's own origin, and no Origin at all (scripts), are served
     with connect(ws_url + "/api/live/ws", origin=server.url, open_timeout=10) as ws:  # type: ignore[arg-type]
         assert json.loads(ws.recv(timeout=10))["type"] == "hello"
-    r = client.post("/api/runs", json={"filters": ["sir"], "models": ["rigid"], "params": {"steps": 10}},
-                    headers={"Origin": server.url})
+    r = client.post(
+        "/api/runs",
+        json={"filters": ["sir"], "models": ["rigid"], "params": {"steps": 10}},
+        headers={"Origin": server.url},
+    )
     assert r.status_code == 200, r.text
 
 
@@ -280,8 +304,9 @@ def test_a_post_that_is_neither_json_nor_multipart_is_415(client: httpx.Client, 
 
 
 def test_no_cors_headers_unless_configured(client: httpx.Client) -> None:
-    r = client.options("/api/runs", headers={"Origin": "http://attacker.example",
-                                            "Access-Control-Request-Method": "POST"})
+    r = client.options(
+        "/api/runs", headers={"Origin": "http://attacker.example", "Access-Control-Request-Method": "POST"}
+    )
     assert not any(h.lower().startswith("access-control-") for h in r.headers), r.headers
     r = client.get("/api/schema", headers={"Origin": "http://attacker.example"})
     assert r.status_code == 200 and "access-control-allow-origin" not in r.headers

@@ -18,30 +18,75 @@ from csfilter import SCHEMA, RunConfig
 
 
 def test_settings_from_the_environment() -> None:
-    s = Settings.from_env({"CSFILTER_WORKERS": "3", "CSFILTER_MAX_UPLOAD_BYTES": "2M", "CSFILTER_MAX_WORK": "1e8",
-                           "CSFILTER_RESULT_TTL_S": "60", "CSFILTER_SYNC_WORK": ""})
+    s = Settings.from_env(
+        {
+            "CSFILTER_WORKERS": "3",
+            "CSFILTER_MAX_UPLOAD_BYTES": "2M",
+            "CSFILTER_MAX_WORK": "1e8",
+            "CSFILTER_RESULT_TTL_S": "60",
+            "CSFILTER_SYNC_WORK": "",
+        }
+    )
     assert (s.workers, s.max_upload_bytes, s.max_work, s.result_ttl_s) == (3, 2 << 20, 1e8, 60.0)
     assert s.sync_work == Settings().sync_work  # empty = default
     assert Settings.from_env({}).workers >= 1
-    assert {d["env"] for d in Settings.describe()} == {f"CSFILTER_{k.upper()}" for k in (
-        "workers", "small_workers", "sync_work", "sync_timeout_s", "max_work", "max_server_work", "max_particle_states",
-        "max_result_bytes", "result_store_bytes", "result_ttl_s", "max_runs", "max_queued", "max_body_bytes",
-        "max_upload_bytes", "cancel_grace_s", "scheduler", "dask_dashboard", "max_sweep_cells", "max_sweeps",
-        "sweep_dir")} | {f"CSFILTER_LIVE_{k.upper()}" for k in (
-        "max_sessions", "max_followers", "grace_s", "idle_s", "max_particles", "max_particle_states", "max_steps",
-        "max_trials", "fps", "follower_fps", "chunk_s", "reap_every_s", "retry_s")}
+    assert {d["env"] for d in Settings.describe()} == {
+        f"CSFILTER_{k.upper()}"
+        for k in (
+            "workers",
+            "small_workers",
+            "sync_work",
+            "sync_timeout_s",
+            "max_work",
+            "max_server_work",
+            "max_particle_states",
+            "max_result_bytes",
+            "result_store_bytes",
+            "result_ttl_s",
+            "max_runs",
+            "max_queued",
+            "max_body_bytes",
+            "max_upload_bytes",
+            "cancel_grace_s",
+            "scheduler",
+            "dask_dashboard",
+            "max_sweep_cells",
+            "max_sweeps",
+            "sweep_dir",
+        )
+    } | {
+        f"CSFILTER_LIVE_{k.upper()}"
+        for k in (
+            "max_sessions",
+            "max_followers",
+            "grace_s",
+            "idle_s",
+            "max_particles",
+            "max_particle_states",
+            "max_steps",
+            "max_trials",
+            "fps",
+            "follower_fps",
+            "chunk_s",
+            "reap_every_s",
+            "retry_s",
+        )
+    }
     live = Settings.from_env({"CSFILTER_LIVE_MAX_SESSIONS": "3"}).live  # one loader reads both groups
     assert live.max_sessions == 3 and live.grace_s == Settings().live.grace_s
 
 
-@pytest.mark.parametrize(("env", "text"), [
-    ({"CSFILTER_MAX_WORK": "lots"}, "CSFILTER_MAX_WORK='lots' is not a number"),
-    ({"CSFILTER_MAX_WORK": "nan"}, "must be finite"),
-    ({"CSFILTER_MAX_QUEUED": "0"}, "at least 1"),
-    ({"CSFILTER_MAX_RUNS": "2.5"}, "whole number"),
-    ({"CSFILTER_MAX_BODY_BYTES": "100.5"}, "whole number"),
-    ({"CSFILTER_CANCEL_GRACE_S": "-1"}, "at least 0"),
-])
+@pytest.mark.parametrize(
+    ("env", "text"),
+    [
+        ({"CSFILTER_MAX_WORK": "lots"}, "CSFILTER_MAX_WORK='lots' is not a number"),
+        ({"CSFILTER_MAX_WORK": "nan"}, "must be finite"),
+        ({"CSFILTER_MAX_QUEUED": "0"}, "at least 1"),
+        ({"CSFILTER_MAX_RUNS": "2.5"}, "whole number"),
+        ({"CSFILTER_MAX_BODY_BYTES": "100.5"}, "whole number"),
+        ({"CSFILTER_CANCEL_GRACE_S": "-1"}, "at least 0"),
+    ],
+)
 def test_bad_settings_stop_the_server_naming_the_variable(env: dict[str, str], text: str) -> None:
     with pytest.raises(SettingsError, match=text.replace("(", r"\(")):
         Settings.from_env(env)
@@ -62,10 +107,14 @@ def test_strict_json_names_every_non_finite_number_and_duplicate_key() -> None:
     assert by_field["params.mass"]["loc"] == ["body", "params", "mass"]
     assert by_field["filters[1]"]["loc"] == ["body", "filters", 1]
     assert "NaN" in by_field["params.mass"]["msg"] and "-Infinity" in by_field["params.force"]["msg"]
-    assert "too large for a 64-bit float" in by_field["filters[1]"]["msg"] and by_field["seed"]["msg"] == "duplicate key"
+    assert (
+        "too large for a 64-bit float" in by_field["filters[1]"]["msg"] and by_field["seed"]["msg"] == "duplicate key"
+    )
     assert _errors('{"a": 1')[0]["msg"].startswith("invalid JSON at line 1, column 8")
-    assert parse_json('{"params": {"mass": 2.5}, "filters": ["sir"]}', []) == {"params": {"mass": 2.5},
-                                                                               "filters": ["sir"]}
+    assert parse_json('{"params": {"mass": 2.5}, "filters": ["sir"]}', []) == {
+        "params": {"mass": 2.5},
+        "filters": ["sir"],
+    }
 
 
 def test_non_utf8_and_huge_numbers_are_422_not_500() -> None:
@@ -73,8 +122,9 @@ def test_non_utf8_and_huge_numbers_are_422_not_500() -> None:
         parse_json(b'{"a": "\xff"}', [])
     assert "not UTF-8" in e.value.detail[0]["msg"]
     (long,) = _errors('{"params": {"seed": ' + "9" * 5001 + "}}")
-    assert long["field"] == "params.seed" and long["msg"] == ("an integer of 5001 digits is too long to read "
-                                                              "(at most 4300 digits)")
+    assert long["field"] == "params.seed" and long["msg"] == (
+        "an integer of 5001 digits is too long to read (at most 4300 digits)"
+    )
     assert "set_int_max_str_digits" not in str(long)
     (deep,) = _errors("[" * 100_000 + "]" * 100_000)
     assert deep["msg"].startswith("invalid JSON: nested too deeply") and deep["type"] == "json_too_deep"
@@ -101,13 +151,13 @@ def test_lone_surrogates_in_keys_and_strings_are_named_with_an_encodable_path() 
     assert all("lone UTF-16 surrogate" in e["msg"] for e in errs)
     json.dumps(errs, ensure_ascii=False).encode("utf-8")  # the answer can be encoded
     # a proper pair (an astral character written as two escapes) is text, not an error
-    assert parse_json('{"k": "\\ud83d\\ude00"}', []) == {"k": "\U0001F600"}
+    assert parse_json('{"k": "\\ud83d\\ude00"}', []) == {"k": "\U0001f600"}
 
 
 def test_problem_lists_are_capped_with_a_count() -> None:
     from csfilter.params import MAX_ERRORS
 
-    errs = _errors('{"params": [' + ", ".join(['NaN'] * 5000) + "]}")
+    errs = _errors('{"params": [' + ", ".join(["NaN"] * 5000) + "]}")
     assert len(errs) == MAX_ERRORS + 1
     assert errs[-1]["type"] == "too_many_errors" and errs[-1]["count"] == 5000 - MAX_ERRORS
     assert f"{5000 - MAX_ERRORS} more problem(s)" in errs[-1]["msg"]
@@ -119,29 +169,45 @@ def test_paths_round_trip_between_config_errors_and_locations() -> None:
     assert _loc("") == []
 
 
-@pytest.mark.parametrize(("accept", "fmt"), [
-    (None, "json"), ("*/*", "json"), ("application/json", "json"), ("text/csv", "csv"),
-    ("text/csv, application/json;q=0.5", "csv"), ("application/json;q=0.4, text/csv;q=0.9", "csv"),
-    ("text/*", "csv"), ("text/csv;q=0, */*", "json"), ("image/png", None), ("text/html, */*;q=0.1", "json"),
-    # a malformed q-value is ignored (as if absent), not read as q=0 (which gave 406)
-    ("text/csv;q=high", "csv"), ("application/json;q=", "json"), ("text/csv;q=2, application/json;q=0.5", "csv"),
-    ("application/json;q=nan", "json"), ("text/csv; Q=0.3, application/json;q=0.2", "csv"),
-])
+@pytest.mark.parametrize(
+    ("accept", "fmt"),
+    [
+        (None, "json"),
+        ("*/*", "json"),
+        ("application/json", "json"),
+        ("text/csv", "csv"),
+        ("text/csv, application/json;q=0.5", "csv"),
+        ("application/json;q=0.4, text/csv;q=0.9", "csv"),
+        ("text/*", "csv"),
+        ("text/csv;q=0, */*", "json"),
+        ("image/png", None),
+        ("text/html, */*;q=0.1", "json"),
+        # a malformed q-value is ignored (as if absent), not read as q=0 (which gave 406)
+        ("text/csv;q=high", "csv"),
+        ("application/json;q=", "json"),
+        ("text/csv;q=2, application/json;q=0.5", "csv"),
+        ("application/json;q=nan", "json"),
+        ("text/csv; Q=0.3, application/json;q=0.2", "csv"),
+    ],
+)
 def test_accept_negotiation(accept: str | None, fmt: str | None) -> None:
     assert _negotiate(accept) == fmt
 
 
-@pytest.mark.parametrize("config", [
-    {"params": {"steps": 120}},
-    {"params": {"steps": 80}, "trials": 6},
-    {"params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
-    {"trials": 25, "traces": "none", "params": {"steps": 40}},
-    {"filters": ["sir"], "models": ["compliant"], "kalman": False, "params": {"steps": 200}},
-    # the wall estimated: every filter's output gains the map's columns, its metrics the map metrics
-    {"wall": "estimated", "params": {"steps": 120}},
-    {"wall": "estimated", "params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
-    {"wall": "estimated", "trials": 25, "traces": "none", "params": {"steps": 40, "stiffness_prior": "uniform"}},
-])
+@pytest.mark.parametrize(
+    "config",
+    [
+        {"params": {"steps": 120}},
+        {"params": {"steps": 80}, "trials": 6},
+        {"params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
+        {"trials": 25, "traces": "none", "params": {"steps": 40}},
+        {"filters": ["sir"], "models": ["compliant"], "kalman": False, "params": {"steps": 200}},
+        # the wall estimated: every filter's output gains the map's columns, its metrics the map metrics
+        {"wall": "estimated", "params": {"steps": 120}},
+        {"wall": "estimated", "params": {"steps": 60}, "trials": 3, "traces": "all", "filters": ["nipf", "fspf"]},
+        {"wall": "estimated", "trials": 25, "traces": "none", "params": {"steps": 40, "stiffness_prior": "uniform"}},
+    ],
+)
 def test_result_size_estimate_is_an_upper_bound(config: dict[str, Any]) -> None:
     cfg = RunConfig.from_dict(config)
     result = csfilter.run(cfg)
@@ -177,11 +243,14 @@ def test_the_body_schema_is_generated_from_the_parameter_schema() -> None:
     assert set(schema["properties"]) == set(RunConfig().to_dict())
 
 
-@pytest.mark.parametrize(("traces", "remedy"), [
-    ("all", "use traces 'summary' or 'none', or fewer steps or trials"),
-    ("summary", "use traces 'none', or fewer steps or trials"),
-    ("none", "use fewer trials or pairs"),
-])
+@pytest.mark.parametrize(
+    ("traces", "remedy"),
+    [
+        ("all", "use traces 'summary' or 'none', or fewer steps or trials"),
+        ("summary", "use traces 'none', or fewer steps or trials"),
+        ("none", "use fewer trials or pairs"),
+    ],
+)
 def test_result_size_message_suggests_only_what_is_not_already_set(traces: str, remedy: str) -> None:
     est = estimate(RunConfig.from_dict({"trials": 50, "traces": traces, "params": {"steps": 1000}}))
     (err,) = check_limits(est, Settings(max_result_bytes=4096))

@@ -78,8 +78,14 @@ def log_csv(contact: bool, steps: int = 400, seed: int = 3) -> tuple[str, Any]:
 
 
 # --------------------------------------------------------------------------- happy paths
-SMALL = {"filters": ["nipf", "sir"], "models": ["rigid", "compliant"], "trials": 3, "seed": 11,
-         "params": {"steps": 300}, "traces": "summary"}
+SMALL = {
+    "filters": ["nipf", "sir"],
+    "models": ["rigid", "compliant"],
+    "trials": 3,
+    "seed": 11,
+    "params": {"steps": 300},
+    "traces": "summary",
+}
 
 
 def test_small_run_answers_at_once_with_the_same_result_as_the_library(client: httpx.Client) -> None:
@@ -104,8 +110,14 @@ def test_small_run_answers_at_once_with_the_same_result_as_the_library(client: h
 
 
 def test_large_run_reports_increasing_progress_then_its_result(client: httpx.Client) -> None:
-    cfg = {"filters": ["nipf", "pjpf"], "models": ["rigid", "compliant"], "trials": 40, "seed": 5,
-           "params": {"steps": 2500}, "traces": "summary"}  # 6e7 particle-steps, ~3 s on one core
+    cfg = {
+        "filters": ["nipf", "pjpf"],
+        "models": ["rigid", "compliant"],
+        "trials": 40,
+        "seed": 5,
+        "params": {"steps": 2500},
+        "traces": "summary",
+    }  # 6e7 particle-steps, ~3 s on one core
     r = client.post("/api/runs", json=cfg)
     assert r.status_code == 202, r.text
     body = r.json()
@@ -177,8 +189,14 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     r = client.post("/api/runs", files={"log": ("robot.csv", text, "text/csv")}, data={"config": json.dumps(config)})
     assert r.status_code == 200, r.text
     doc = r.json()
-    assert doc["scenario"] == {**doc["scenario"], "source": "log: robot.csv", "steps": 400, "trials": 1,
-                               "has_truth": False, "has_contact": True}
+    assert doc["scenario"] == {
+        **doc["scenario"],
+        "source": "log: robot.csv",
+        "steps": 400,
+        "trials": 1,
+        "has_truth": False,
+        "has_contact": True,
+    }
     est = doc["traces"]["single"]["nipf/rigid"]["mean_x"]
     assert len(est) == 400 and all(v is not None for v in est)
     # tolerance: a filter tracking 0.5 mm position noise stays within 5 mm of the true position
@@ -188,7 +206,9 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     # … and the log still sets the echoed time step and length (the prior comes from its positions)
     echoed = doc["config"]["params"]
     assert echoed["steps"] == 400 and echoed["dt"] == pytest.approx(float(np.diff(tr.time).mean()), rel=1e-9)
-    assert echoed["wall_prior"] == "uniform" and echoed["wall_prior_lo"] < float(np.max(tr.obs)) < echoed["wall_prior_hi"]
+    assert (
+        echoed["wall_prior"] == "uniform" and echoed["wall_prior_lo"] < float(np.max(tr.obs)) < echoed["wall_prior_hi"]
+    )
     assert m["detection_delay"]["mean"] is not None  # needs only the contact column
     assert m["rmse_pos_pre"]["mean"] is None and m["rmse_pos_pre"]["n"] == 0  # needs the true position
     KEPT[r.headers["x-run-id"]] = r.content
@@ -202,24 +222,41 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     # the CLI on the same file gives the same result
     (tmp_path / "robot.csv").write_text(text)
     (tmp_path / "cfg.json").write_text(json.dumps(config))
-    proc = subprocess.run([EXE, "run", "cfg.json", "--log", "robot.csv", "--out", "out.json", "-q"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [EXE, "run", "cfg.json", "--log", "robot.csv", "--out", "out.json", "-q"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     assert strip(json.loads((tmp_path / "out.json").read_text())) == strip(doc)
 
 
 def test_rest_cli_and_library_give_identical_results(client: httpx.Client, tmp_path: Path) -> None:
     # large enough to be queued (202) and run in several blocks; every field but elapsed_s must match
-    config = {"preset": "physical-like", "filters": ["sir", "fspf"], "models": ["rigid", "compliant"], "trials": 12,
-              "seed": 42, "params": {"steps": 1500, "input_noise": 0.8}, "traces": "all"}
+    config = {
+        "preset": "physical-like",
+        "filters": ["sir", "fspf"],
+        "models": ["rigid", "compliant"],
+        "trials": 12,
+        "seed": 42,
+        "params": {"steps": 1500, "input_noise": 0.8},
+        "traces": "all",
+    }
     r = client.post("/api/runs", json=config)
     assert r.status_code == 202, r.text
     assert poll(client, r.headers["location"], {"done", "failed"})[-1]["status"] == "done"
     rest = client.get(r.headers["location"] + "/result").json()
     rest_csv = client.get(r.headers["location"] + "/result", params={"format": "csv"}).text
     (tmp_path / "cfg.json").write_text(json.dumps(config))
-    proc = subprocess.run([EXE, "run", "cfg.json", "--out", "cli.json", "--csv", "cli.csv", "-q"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [EXE, "run", "cfg.json", "--out", "cli.json", "--csv", "cli.csv", "-q"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr
     cli = json.loads((tmp_path / "cli.json").read_text())
     assert strip(rest) == strip(cli)
@@ -243,31 +280,67 @@ BAD_JSON: list[tuple[str, dict[str, Any], int, str, str]] = [
     ("-Infinity", _nan_body("-Infinity"), 422, "params.force", "-Infinity is not allowed"),
     ("overflow to infinity", _nan_body("1e999"), 422, "params.force", "must be finite"),
     ("negative noise", {"json": {"params": {"obs_noise": -0.001}}}, 422, "params.obs_noise", "allowed range"),
-    ("negative state noise", {"json": {"params": {"state_noise_vel": -1}}}, 422, "params.state_noise_vel",
-     "allowed range"),
+    (
+        "negative state noise",
+        {"json": {"params": {"state_noise_vel": -1}}},
+        422,
+        "params.state_noise_vel",
+        "allowed range",
+    ),
     ("unknown filter", {"json": {"filters": ["nipf", "ukf"]}}, 422, "filters[1]", "unknown name 'ukf'"),
     ("unknown field", {"json": {"particles": 100}}, 422, "particles", "unknown field"),
     ("unknown parameter", {"json": {"params": {"masss": 1.0}}}, 422, "params.masss", "unknown parameter"),
-    ("duplicate key", {"content": '{"seed": 1, "seed": 2}', "headers": {"content-type": "application/json"}},
-     422, "seed", "duplicate key"),
+    (
+        "duplicate key",
+        {"content": '{"seed": 1, "seed": 2}', "headers": {"content-type": "application/json"}},
+        422,
+        "seed",
+        "duplicate key",
+    ),
     ("unstable compliant model", {"json": {"params": {"stiffness": 1e9}}}, 422, "params.stiffness", "unstable"),
-    ("invalid JSON", {"content": '{"seed": 1,,}', "headers": {"content-type": "application/json"}}, 422, "",
-     "invalid JSON at line 1"),
+    (
+        "invalid JSON",
+        {"content": '{"seed": 1,,}', "headers": {"content-type": "application/json"}},
+        422,
+        "",
+        "invalid JSON at line 1",
+    ),
     ("not an object", {"json": [1, 2]}, 422, "", "expected a JSON object"),
-    ("over the work budget", {"json": {"params": {"particles": 100_000, "steps": 100_000}}}, 422,
-     "params.particles", "limit per request is 2e+09"),
-    ("too many particles at once", {"json": {"params": {"particles": 1_000_000, "steps": 1}}}, 422,
-     "params.particles", "limit is 4e+06"),
-    ("result too large", {"json": {"trials": 2000, "params": {"steps": 1000, "particles": 1}, "traces": "all"}},
-     422, "traces", "use traces 'summary' or 'none'"),
-    ("oversized JSON body", {"content": '{"seed": 1}' + " " * (1 << 20), "headers": {"content-type": "application/json"}},
-     413, "", "limit for a JSON body is 1048576 bytes"),
+    (
+        "over the work budget",
+        {"json": {"params": {"particles": 100_000, "steps": 100_000}}},
+        422,
+        "params.particles",
+        "limit per request is 2e+09",
+    ),
+    (
+        "too many particles at once",
+        {"json": {"params": {"particles": 1_000_000, "steps": 1}}},
+        422,
+        "params.particles",
+        "limit is 4e+06",
+    ),
+    (
+        "result too large",
+        {"json": {"trials": 2000, "params": {"steps": 1000, "particles": 1}, "traces": "all"}},
+        422,
+        "traces",
+        "use traces 'summary' or 'none'",
+    ),
+    (
+        "oversized JSON body",
+        {"content": '{"seed": 1}' + " " * (1 << 20), "headers": {"content-type": "application/json"}},
+        413,
+        "",
+        "limit for a JSON body is 1048576 bytes",
+    ),
 ]
 
 
 @pytest.mark.parametrize(("case", "kwargs", "status", "field", "text"), BAD_JSON, ids=[c[0] for c in BAD_JSON])
-def test_bad_json_body_is_rejected_naming_the_field(client: httpx.Client, case: str, kwargs: dict[str, Any],
-                                                    status: int, field: str, text: str) -> None:
+def test_bad_json_body_is_rejected_naming_the_field(
+    client: httpx.Client, case: str, kwargs: dict[str, Any], status: int, field: str, text: str
+) -> None:
     r = client.post("/api/runs", **kwargs)
     assert r.status_code == status, r.text
     detail = r.json()["detail"]
@@ -288,8 +361,14 @@ def test_over_budget_message_gives_the_limit_and_the_value(client: httpx.Client)
 
 BAD_LOGS: list[tuple[str, str, dict[str, str], int, int | None, str]] = [
     # (case, csv text, extra form fields, status, line named, text in the message)
-    ("malformed number", "time,position,force\n0,0,1\n0.002,0.0,1\n0.004,abc,1\n0.006,0,1\n", {}, 422, 4,
-     "column 'position': 'abc' is not a number"),
+    (
+        "malformed number",
+        "time,position,force\n0,0,1\n0.002,0.0,1\n0.004,abc,1\n0.006,0,1\n",
+        {},
+        422,
+        4,
+        "column 'position': 'abc' is not a number",
+    ),
     ("short line", "time,position,force\n0,0,1\n0.002,0.0\n", {}, 422, 3, "expected 3 values, found 2"),
     ("time going back", "time,position,force\n0,0,1\n0.002,0,1\n0.001,0,1\n", {}, 422, 4, "does not increase"),
     ("bad header", "t,pos,f\n0,0,1\n", {}, 422, 1, "unknown column"),
@@ -299,8 +378,9 @@ BAD_LOGS: list[tuple[str, str, dict[str, str], int, int | None, str]] = [
 
 
 @pytest.mark.parametrize(("case", "text", "form", "status", "line", "msg"), BAD_LOGS, ids=[c[0] for c in BAD_LOGS])
-def test_malformed_log_is_rejected_naming_the_line(client: httpx.Client, case: str, text: str, form: dict[str, str],
-                                                   status: int, line: int | None, msg: str) -> None:
+def test_malformed_log_is_rejected_naming_the_line(
+    client: httpx.Client, case: str, text: str, form: dict[str, str], status: int, line: int | None, msg: str
+) -> None:
     r = client.post("/api/runs", files={"log": ("bad.csv", text, "text/csv")}, data=form)
     assert r.status_code == status, r.text
     d = r.json()["detail"][0]
@@ -323,12 +403,18 @@ def test_bad_uploads(client: httpx.Client) -> None:
     r = client.post("/api/runs", files={"config": (None, "{}")})  # multipart without the log
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "log"
     assert "missing" in r.json()["detail"][0]["msg"]
-    r = client.post("/api/runs", data={"config": "{}"}, files={"log": ("x.csv", good, "text/csv"),
-                                                                "other": ("y.csv", good, "text/csv")})
+    r = client.post(
+        "/api/runs",
+        data={"config": "{}"},
+        files={"log": ("x.csv", good, "text/csv"), "other": ("y.csv", good, "text/csv")},
+    )
     assert r.status_code == 422 and r.json()["detail"][0]["field"] == "other"
     # config errors inside the form name their path under config
-    r = client.post("/api/runs", files={"log": ("x.csv", good, "text/csv")},
-                    data={"config": '{"filters": ["nope"], "params": {"obs_noise": NaN}}'})
+    r = client.post(
+        "/api/runs",
+        files={"log": ("x.csv", good, "text/csv")},
+        data={"config": '{"filters": ["nope"], "params": {"obs_noise": NaN}}'},
+    )
     assert r.status_code == 422
     assert {d["field"] for d in r.json()["detail"]} == {"config.params.obs_noise"}
     r = client.post("/api/runs", files={"log": ("x.csv", good, "text/csv")}, data={"config": '{"filters": ["nope"]}'})
@@ -407,8 +493,10 @@ class DashboardStream:
 
 def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_responsive(server: LiveServer) -> None:
     long_cfg = {"trials": 100, "params": {"steps": 20_000}, "filters": ["nipf"], "traces": "none", "seed": 9}
-    configs = [{"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 2, "seed": s, "params": {"steps": 200}}
-               for s in range(8)]
+    configs = [
+        {"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 2, "seed": s, "params": {"steps": 200}}
+        for s in range(8)
+    ]
     expected = {s: strip(library(c)) for s, c in enumerate(configs)}
     results: dict[int, dict[str, Any]] = {}
     errors: list[str] = []
@@ -473,8 +561,13 @@ def test_openapi_docs_have_a_worked_example_for_each_endpoint(client: httpx.Clie
         assert client.get(f"/docs/assets/{asset}").status_code == 200
     spec = client.get("/openapi.json").json()
     ops = {(path, m): op for path, item in spec["paths"].items() for m, op in item.items() if "runs" in path}
-    assert set(ops) == {("/api/runs", "post"), ("/api/runs", "get"), ("/api/runs/{run_id}", "get"),
-                        ("/api/runs/{run_id}", "delete"), ("/api/runs/{run_id}/result", "get")}
+    assert set(ops) == {
+        ("/api/runs", "post"),
+        ("/api/runs", "get"),
+        ("/api/runs/{run_id}", "get"),
+        ("/api/runs/{run_id}", "delete"),
+        ("/api/runs/{run_id}/result", "get"),
+    }
     post = ops[("/api/runs", "post")]["requestBody"]["content"]
     assert {"small", "large"} <= set(post["application/json"]["examples"])
     assert "log upload" in post["multipart/form-data"]["examples"]
@@ -502,11 +595,12 @@ def test_the_served_request_schema_agrees_with_the_parameter_schema(client: http
         got = body["properties"][f.name]
         if f.kind == "params":
             continue
-        want: dict[str, Any] = {"choice": {"type": "string", "enum": list(f.choices)},
-                                "names": {"type": "array", "items": {"type": "string", "enum": list(f.choices)},
-                                          "minItems": 1},
-                                "int": {"type": "integer", "minimum": f.lo, "maximum": f.hi},
-                                "bool": {"type": "boolean"}}[f.kind]
+        want: dict[str, Any] = {
+            "choice": {"type": "string", "enum": list(f.choices)},
+            "names": {"type": "array", "items": {"type": "string", "enum": list(f.choices)}, "minItems": 1},
+            "int": {"type": "integer", "minimum": f.lo, "maximum": f.hi},
+            "bool": {"type": "boolean"},
+        }[f.kind]
         assert {k: got.get(k) for k in want} == want, f.name
         assert got["default"] == defaults[f.name] == (list(f.default) if f.kind == "names" else f.default), f.name
         if f.kind == "int":
@@ -525,4 +619,7 @@ def test_the_served_request_schema_agrees_with_the_parameter_schema(client: http
             assert (got["type"], got["enum"]) == ("string", list(s.choices)), s.name
         else:
             assert (got["type"], got["minimum"], got["maximum"]) == (
-                "integer" if s.kind == "int" else "number", s.lo, s.hi), s.name
+                "integer" if s.kind == "int" else "number",
+                s.lo,
+                s.hi,
+            ), s.name

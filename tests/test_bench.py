@@ -60,28 +60,79 @@ PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # the force-ramped physical-like world (compliant truth, bias, friction, ramped guarded move), pinned
     # when it was the "physical-like" preset; its true wall damping was then given in N·s/m as
     # round(2·0.7·√(K·m), 1) = 626.1, which this damping ratio reproduces to the bit
-    "physical-like": (_cfg(preset="physical-like-bouncing", trials=2, seed=3,
-                           params={"steps": 300, "truth_damping_ratio": 626.1 / (2 * math.sqrt(1e5 * 2.0))}),
-                      300, False, "bef2e73140766a16"),
+    "physical-like": (
+        _cfg(
+            preset="physical-like-bouncing",
+            trials=2,
+            seed=3,
+            params={"steps": 300, "truth_damping_ratio": 626.1 / (2 * math.sqrt(1e5 * 2.0))},
+        ),
+        300,
+        False,
+        "bef2e73140766a16",
+    ),
     # the velocity-limited guarded approach (the physical-like preset)
-    "guarded-approach": (_cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}), 300, False,
-                         "d4b5cada312fb6db"),
+    "guarded-approach": (
+        _cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}),
+        300,
+        False,
+        "d4b5cada312fb6db",
+    ),
     # the other resampling schemes, resampling every step
-    "stratified": (_cfg(filters=["nipf", "pjpf"], trials=2, seed=1,
-                        params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0}), 80, False, "58e642cc62b719b4"),
-    "multinomial": (_cfg(filters=["nspf", "fspf"], trials=2, seed=2,
-                         params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9}), 80, False, "4176188ef9a35814"),
-    "residual": (_cfg(filters=["sir", "nipf"], trials=2, seed=4,
-                      params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9}), 80, False, "f68c66cc1002e5af"),
+    "stratified": (
+        _cfg(
+            filters=["nipf", "pjpf"],
+            trials=2,
+            seed=1,
+            params={"steps": 80, "resampling": "stratified", "ess_threshold": 1.0},
+        ),
+        80,
+        False,
+        "58e642cc62b719b4",
+    ),
+    "multinomial": (
+        _cfg(
+            filters=["nspf", "fspf"],
+            trials=2,
+            seed=2,
+            params={"steps": 80, "resampling": "multinomial", "ess_threshold": 0.9},
+        ),
+        80,
+        False,
+        "4176188ef9a35814",
+    ),
+    "residual": (
+        _cfg(
+            filters=["sir", "nipf"],
+            trials=2,
+            seed=4,
+            params={"steps": 80, "resampling": "residual", "ess_threshold": 0.9},
+        ),
+        80,
+        False,
+        "f68c66cc1002e5af",
+    ),
     # snapshots (particles after each step, before resampling)
-    "snapshot": (_cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}), 7, True,
-                 "df92e197d41c99e7"),
+    "snapshot": (
+        _cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}),
+        7,
+        True,
+        "df92e197d41c99e7",
+    ),
     # the multi-threaded path (trials × particles ≥ 20000)
-    "parallel-trials": (_cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}), 60, False,
-                        "bdf79094dcf572d5"),
+    "parallel-trials": (
+        _cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}),
+        60,
+        False,
+        "bdf79094dcf572d5",
+    ),
     # one trial of several particle chunks (their steps on numba's threads)
-    "large-n": (_cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
-                12, False, "28f83c16b26d0b84"),
+    "large-n": (
+        _cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
+        12,
+        False,
+        "28f83c16b26d0b84",
+    ),
 }
 
 
@@ -147,8 +198,9 @@ def _impl(name: str):  # type: ignore[no-untyped-def]
     return next(i for i in peers.IMPLEMENTATIONS if i.name == name)
 
 
-@pytest.mark.parametrize("name", ["csfilter, 1 call/step", "numpy reference", "FilterPy + numpy", "pfilter",
-                                  "particles", "Stone Soup"])
+@pytest.mark.parametrize(
+    "name", ["csfilter, 1 call/step", "numpy reference", "FilterPy + numpy", "pfilter", "particles", "Stone Soup"]
+)
 def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None:  # type: ignore[no-untyped-def]
     """Every test passes, and the resampler of every run was given exactly N particles."""
     from csfilter.bench import peers
@@ -182,8 +234,9 @@ def _broken(particles_divisor: int = 1, **changes: float):  # type: ignore[no-un
     return Broken
 
 
-@pytest.mark.parametrize("changes", [{"mass": 2.1}, {"input_noise": 0.4}, {"wall": 0.0502}],
-                         ids=["mass+5%", "input-noise-20%", "wall+0.2mm"])
+@pytest.mark.parametrize(
+    "changes", [{"mass": 2.1}, {"input_noise": 0.4}, {"wall": 0.0502}], ids=["mass+5%", "input-noise-20%", "wall+0.2mm"]
+)
 def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str, float]) -> None:  # type: ignore[no-untyped-def]
     """A filter that is slightly wrong (5 % mass, 20 % input noise, 0.2 mm wall) gets no time."""
     a = reference.check(_broken(**changes))
@@ -244,15 +297,34 @@ def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
     assert 8.0 <= big / short <= 12.0
 
 
-_TINY = {"steps": {150: 100, 2000: 20}, "repeats": {150: 2, 2000: 1}, "budget_s": 0.5, "max_run_s": 2.0,
-         "agree_steps": 100, "agree_seeds": 4, "agree_pool": 16, "agree_null": 9, "batch_trials": 4,
-         "batch_particles": 200, "batch_steps": 20, "batch_repeats": 1, "recompute_steps": 100,
-         "recompute_repeats": 2, "memory_particles": 20_000, "memory_steps": 5, "map_sizes": (150,),
-         "map_seconds": 0.01, "copy_mb": 8, "linearity": False, "approximate": True}
+_TINY = {
+    "steps": {150: 100, 2000: 20},
+    "repeats": {150: 2, 2000: 1},
+    "budget_s": 0.5,
+    "max_run_s": 2.0,
+    "agree_steps": 100,
+    "agree_seeds": 4,
+    "agree_pool": 16,
+    "agree_null": 9,
+    "batch_trials": 4,
+    "batch_particles": 200,
+    "batch_steps": 20,
+    "batch_repeats": 1,
+    "recompute_steps": 100,
+    "recompute_repeats": 2,
+    "memory_particles": 20_000,
+    "memory_steps": 5,
+    "map_sizes": (150,),
+    "map_seconds": 0.01,
+    "copy_mb": 8,
+    "linearity": False,
+    "approximate": True,
+}
 
 
 def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme(  # type: ignore[no-untyped-def]
-        tmp_path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    tmp_path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
     """A tiny plan through every stage of ``csfilter bench --quick``: the header (date, machine,
     affinity, load) first, every target line marked approximate with its figure and its distance
     to the compute floor, the JSON file, and the README section replaced between its markers."""
@@ -307,7 +379,8 @@ def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # typ
 
 
 def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_reference(  # type: ignore[no-untyped-def]
-        monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
     """No peer library importable: the first line says so, no peer is run, and the speed-up
     targets name the numpy reference, measured in the same run."""
     from csfilter import bench
@@ -315,8 +388,9 @@ def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_refer
     from csfilter.bench import report as R
 
     real = peers.available
-    monkeypatch.setattr(peers, "available",
-                        lambda impl: f"{impl.library} not importable (test)" if impl.library else real(impl))
+    monkeypatch.setattr(
+        peers, "available", lambda impl: f"{impl.library} not importable (test)" if impl.library else real(impl)
+    )
     monkeypatch.setattr(R, "TARGET_SPEEDUP", {150: 20.0, 2000: 4.0})
     rep = bench.run_bench(plan=bench.Plan(**{**_TINY, "map_sizes": ()}))  # type: ignore[arg-type]
     lines = capsys.readouterr().out.splitlines()
@@ -346,5 +420,7 @@ def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys
         assert "csfilter" in timed and len(timed & peer_names) == 1 and len(timed) == 2, timed
         skipped = {s["implementation"] for s in rep.skipped if s["particles"] == str(n)}
         assert skipped == {c.name for c in peers.IMPLEMENTATIONS if peers.available(c) is None} - timed
-        assert f"not timed: numpy reference at {R.n_label(n)} particles (one run of" in out or "numpy reference" in timed
+        assert (
+            f"not timed: numpy reference at {R.n_label(n)} particles (one run of" in out or "numpy reference" in timed
+        )
     assert all(t["met"] is not None for t in rep.targets if t["key"].startswith("speedup_"))

@@ -29,7 +29,7 @@ def reduced(y: np.ndarray, cols: int) -> list[int]:
     return keep
 
 
-def test_a_long_run_is_drawn_with_every_extreme_of_each_pixel_column(new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_a_long_run_is_drawn_with_every_extreme_of_each_pixel_column(new_page: Any, live_server: Server) -> None:
     info = new_page(width=1280, height=720)
     page = info.page
     page.goto(live_server.url)

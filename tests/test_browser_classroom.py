@@ -61,7 +61,7 @@ class Viewer(threading.Thread):
         return out
 
 
-def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: Server) -> None:
     m = live_server.manager
     wait_for(lambda: not m.sessions, timeout=10, what="earlier sessions to be reaped")
     lecturer: PageInfo = new_page(width=1366, height=768)
@@ -117,8 +117,10 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
     lp.keyboard.press("ArrowRight")
     lp.wait_for_function("window.csf.stage === 2")
     for info in pages:
-        info.page.wait_for_function("document.documentElement.dataset.mode === 'teach' && window.csf.stages !== null "
-                                    "&& window.csf.stage === 2", timeout=15_000)
+        info.page.wait_for_function(
+            "document.documentElement.dataset.mode === 'teach' && window.csf.stages !== null && window.csf.stage === 2",
+            timeout=15_000,
+        )
         assert info.page.locator("#caption").inner_text() == lp.locator("#caption").inner_text()
     # A viewer's commands change nothing.
     from websockets.sync.client import connect
@@ -135,10 +137,12 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
     assert lecturer.console_errors == [], lecturer.console_errors
 
 
-def test_a_follow_link_without_its_session_says_why_and_retries(new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_a_follow_link_without_its_session_says_why_and_retries(new_page: Any, live_server: Server) -> None:
     info = new_page()
     p = info.page
     p.goto(f"{live_server.url}/?follow=nosuchsession0")
-    p.wait_for_function("document.querySelector('#banner').textContent.includes('no live session for this follow link')", timeout=15_000)
+    p.wait_for_function(
+        "document.querySelector('#banner').textContent.includes('no live session for this follow link')", timeout=15_000
+    )
     assert "Trying again" in p.locator("#banner").inner_text()
     p.wait_for_function("window.csf.retries >= 2", timeout=15_000)

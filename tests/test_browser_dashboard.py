@@ -27,7 +27,7 @@ LATENCIES_MS: list[float] = []
 
 # ---------------------------------------------------------------------- helpers
 @pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:  # noqa: F811
+def dashboard(new_page: Any, live_server: Server) -> Any:
     def make(**kw: Any) -> PageInfo:
         info: PageInfo = new_page(**kw)
         info.page.goto(live_server.url)
@@ -43,7 +43,9 @@ def gen(page: Any) -> int:
 
 def wait_drawn(page: Any, rows: int | str = 0) -> None:
     """Until the charts (not just the page's data) show the current run up to ``rows`` steps."""
-    page.wait_for_function(f"window.csf.drawn.gen === window.csf.gen && window.csf.drawn.rows >= {rows}", timeout=20_000)
+    page.wait_for_function(
+        f"window.csf.drawn.gen === window.csf.gen && window.csf.drawn.rows >= {rows}", timeout=20_000
+    )
 
 
 def wait_new_run(page: Any, before: int, rows: int = 0) -> None:
@@ -60,7 +62,8 @@ def traces(page: Any, div: str = "chart-a") -> dict[str, list[float | None]]:
     """The line traces a chart draws (not the sparse marker, band or ghost traces)."""
     data: dict[str, list[float | None]] = page.evaluate(
         f"""Object.fromEntries(document.getElementById('{div}').data
-            .filter(t => !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))""")
+            .filter(t => !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))"""
+    )
     return data
 
 
@@ -110,7 +113,7 @@ def lanes(tree: dict[str, Any]) -> set[str]:
 
 
 # ---------------------------------------------------------------------- tests
-def test_page_loads_offline_without_console_errors(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_page_loads_offline_without_console_errors(dashboard: Any, live_server: Server) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     # Each filter's one-line description from the paper is on the page, beside its checkbox.
@@ -180,10 +183,11 @@ def test_k_and_noise_sliders_change_the_confidence_chart(dashboard: Any) -> None
     ARTIFACTS.mkdir(exist_ok=True)
     (ARTIFACTS / "latency.txt").write_text(
         f"slider -> chart latency (input event to charts redrawn with the full new run, 10 pairs x 150 particles x 500 steps): "
-        f"median {statistics.median(LATENCIES_MS):.0f} ms, max {max(LATENCIES_MS):.0f} ms over {len(LATENCIES_MS)} changes\n")
+        f"median {statistics.median(LATENCIES_MS):.0f} ms, max {max(LATENCIES_MS):.0f} ms over {len(LATENCIES_MS)} changes\n"
+    )
 
 
-def test_invalid_value_is_shown_next_to_its_control(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_invalid_value_is_shown_next_to_its_control(dashboard: Any, live_server: Server) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     g = gen(page)
@@ -224,8 +228,10 @@ def test_filter_choice_changes_traces_and_scene(dashboard: Any) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     run_to_end(page)
-    wait_for(lambda: lanes(scene_tree(page)) == {"sir_rigid", "nipf_rigid", "nspf_rigid", "pjpf_rigid", "fspf_rigid"},
-             what="five lanes in the scene")
+    wait_for(
+        lambda: lanes(scene_tree(page)) == {"sir_rigid", "nipf_rigid", "nspf_rigid", "pjpf_rigid", "fspf_rigid"},
+        what="five lanes in the scene",
+    )
     g = gen(page)
     for f in ("sir", "nspf", "pjpf"):
         page.click(f'.filter[data-filter="{f}"] input')
@@ -233,13 +239,15 @@ def test_filter_choice_changes_traces_and_scene(dashboard: Any) -> None:
     wait_new_run(page, g, rows=500)
     assert set(traces(page)) == {"truth: in contact", "NIPF rigid", "FSPF rigid"}
     assert set(traces(page, "chart-more")) == {"NIPF rigid", "FSPF rigid"}
-    wait_for(lambda: lanes(scene_tree(page)) == {"nipf_rigid", "fspf_rigid"}, what="the scene to follow the filter choice")
+    wait_for(
+        lambda: lanes(scene_tree(page)) == {"nipf_rigid", "fspf_rigid"}, what="the scene to follow the filter choice"
+    )
     legend = page.locator("#legend").inner_text()
     assert "NIPF rigid" in legend and "SIR rigid" not in legend
     assert info.console_errors == [], info.console_errors
 
 
-def test_scene_holds_wall_palm_and_the_servers_particles(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_scene_holds_wall_palm_and_the_servers_particles(dashboard: Any, live_server: Server) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     run_to_end(page)
@@ -273,7 +281,7 @@ def test_scene_holds_wall_palm_and_the_servers_particles(dashboard: Any, live_se
     assert info.console_errors == [], info.console_errors
 
 
-def test_two_tabs_are_independent(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_two_tabs_are_independent(dashboard: Any, live_server: Server) -> None:
     a = dashboard(width=1280, height=720)
     b = dashboard(width=1280, height=720)
     pa, pb = a.page, b.page
@@ -285,7 +293,9 @@ def test_two_tabs_are_independent(dashboard: Any, live_server: Server) -> None: 
     for f in ("sir", "nipf", "nspf", "pjpf"):
         pb.click(f'.filter[data-filter="{f}"] input')
     pb.click('#models label:has(input[value="compliant"])')
-    pb.wait_for_function(f"window.csf.gen > {gb} && window.csf.run.pairs.length === 1 && window.csf.run.pairs[0].name === 'fspf/compliant'")
+    pb.wait_for_function(
+        f"window.csf.gen > {gb} && window.csf.run.pairs.length === 1 && window.csf.run.pairs[0].name === 'fspf/compliant'"
+    )
     wait_drawn(pb)
     run_to_end(pa)
     assert set(traces(pa)) == {"truth: in contact", "SIR rigid"}
@@ -303,7 +313,7 @@ def test_two_tabs_are_independent(dashboard: Any, live_server: Server) -> None: 
     assert a.console_errors == [] and b.console_errors == [], (a.console_errors, b.console_errors)
 
 
-def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
+def test_exports_and_copy_config(dashboard: Any, live_server: Server, tmp_path: Any) -> None:
     from csfilter.params import RunConfig
 
     info = dashboard(width=1600, height=900)

@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 
 @pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:  # noqa: F811
+def dashboard(new_page: Any, live_server: Server) -> Any:
     def make(path: str = "/", scene: bool = True, **kw: Any) -> PageInfo:
         info: PageInfo = new_page(**kw)
         info.page.goto(live_server.url + path)
@@ -54,14 +54,16 @@ def estimate(page: Any) -> None:
 def map_traces(page: Any) -> dict[str, list[float]]:
     data: dict[str, list[float]] = page.evaluate(
         """Object.fromEntries(document.getElementById('chart-more').data.filter(t => t.name !== 'markers')
-            .map(t => [t.name, Array.from(t.y)]))""")
+            .map(t => [t.name, Array.from(t.y)]))"""
+    )
     return data
 
 
 def scene_node(page: Any, name: str) -> dict[str, Any] | None:
     """One node of viser's scene tree in the page: its pose and the props the dashboard sets."""
     f = next(fr for fr in page.frames if "/viser/" in fr.url)
-    node: dict[str, Any] | None = f.evaluate("""(name) => {
+    node: dict[str, Any] | None = f.evaluate(
+        """(name) => {
         const n = window.__viserSceneTree.getState()[name];
         if (!n || !n.message) return null;
         const p = n.message.props || {}, pose = (window.__viserMutable.nodePoseData || {})[name];
@@ -69,12 +71,15 @@ def scene_node(page: Any, name: str) -> dict[str, Any] | None:
         return {position: pose ? pose.position : null, visible: n.visibility !== false, dimensions: arr(p.dimensions),
                 batched_positions: arr(p.batched_positions), batched_scales: arr(p.batched_scales),
                 batched_colors: arr(p.batched_colors)};
-    }""", name)
+    }""",
+        name,
+    )
     return node
 
 
 def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_and_the_table(
-        dashboard: Any, live_server: Server) -> None:  # noqa: F811
+    dashboard: Any, live_server: Server
+) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     # Known wall: no prior controls anywhere (they would do nothing), no wall chart.
@@ -115,10 +120,18 @@ def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_a
     pairs = page.evaluate("window.csf.run.pairs")
     for p in pairs:
         name = p["name"]
-        np.testing.assert_allclose(drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(name, "wall_mean") * 1e3, 5), atol=1e-9)
-        np.testing.assert_allclose(drawn[f"{p['label']} 5 %"], np.round(ref.trace(name, "wall_q05") * 1e3, 5), atol=1e-9)
-        np.testing.assert_allclose(drawn[f"{p['label']} 95 %"], np.round(ref.trace(name, "wall_q95") * 1e3, 5), atol=1e-9)
-    shapes = page.evaluate("document.getElementById('chart-more').layout.shapes.filter(s => s.yref === 'y').map(s => s.y0)")
+        np.testing.assert_allclose(
+            drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(name, "wall_mean") * 1e3, 5), atol=1e-9
+        )
+        np.testing.assert_allclose(
+            drawn[f"{p['label']} 5 %"], np.round(ref.trace(name, "wall_q05") * 1e3, 5), atol=1e-9
+        )
+        np.testing.assert_allclose(
+            drawn[f"{p['label']} 95 %"], np.round(ref.trace(name, "wall_q95") * 1e3, 5), atol=1e-9
+        )
+    shapes = page.evaluate(
+        "document.getElementById('chart-more').layout.shapes.filter(s => s.yref === 'y').map(s => s.y0)"
+    )
     assert truth * 1e3 in shapes, "the true wall is drawn in the wall chart"
     # The scene: per lane, the band spans the engine's 5–95 % quantiles at this step, the stack
     # of walls sits at the bins of the particles' walls; the true wall stands apart at X = 0.
@@ -136,8 +149,11 @@ def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_a
             b = band(p)
             q05, q95 = (ref.trace(p["name"], k)[-1] for k in ("wall_q05", "wall_q95"))
             want = ((q05 - truth) * 1e3, (q95 - truth) * 1e3)
-            if b is None or max(want[1] - want[0], 0.05) != pytest.approx(b[1] - b[0], abs=1e-4) or \
-                    (want[0] + want[1]) / 2 != pytest.approx((b[0] + b[1]) / 2, abs=1e-4):
+            if (
+                b is None
+                or max(want[1] - want[0], 0.05) != pytest.approx(b[1] - b[0], abs=1e-4)
+                or (want[0] + want[1]) / 2 != pytest.approx((b[0] + b[1]) / 2, abs=1e-4)
+            ):
                 return False
         return True
 
@@ -157,8 +173,9 @@ def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_a
         assert np.array_equal(drawn_bins, np.asarray(post["share"]) > 0), "a wall per bin that holds weight"
         # the posterior the stack shows is the engine's: its weighted mean is the engine's estimate
         share = np.asarray(post["share"])
-        assert float((share * centres).sum()) == pytest.approx((ref.trace(p["name"], "wall_mean")[-1] - truth) * 1e3,
-                                                               abs=(edges[-1] - edges[0]) * 1e3 / k)
+        assert float((share * centres).sum()) == pytest.approx(
+            (ref.trace(p["name"], "wall_mean")[-1] - truth) * 1e3, abs=(edges[-1] - edges[0]) * 1e3 / k
+        )
     wall = scene_node(page, "/csf/wall")
     assert wall is not None and wall["position"][0] == pytest.approx(0.0) and wall["dimensions"][0] < 1.0
     assert "true wall" in page.evaluate("""(() => { const f = [...document.querySelectorAll('iframe')][0].contentWindow;
@@ -182,13 +199,19 @@ def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_a
     page.click('#wall-mode label:has(input[value="known"])')
     page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.wall === 'known'")
     assert page.locator("#map-section").is_hidden() and page.locator('#more-tabs button[data-chart="map"]').is_hidden()
-    wait_for(lambda: scene_node(page, "/csf/lanes/nipf_rigid/map_walls") is None and scene_node(page, "/csf/wall") is not None,
-             timeout=15, what="the scene without the map")
+    wait_for(
+        lambda: (
+            scene_node(page, "/csf/lanes/nipf_rigid/map_walls") is None and scene_node(page, "/csf/wall") is not None
+        ),
+        timeout=15,
+        what="the scene without the map",
+    )
     assert info.console_errors == [], info.console_errors
 
 
 def test_the_wall_mode_goes_out_and_comes_back_in_the_config_and_the_share_link(
-        dashboard: Any, live_server: Server, tmp_path: Path) -> None:  # noqa: F811
+    dashboard: Any, live_server: Server, tmp_path: Path
+) -> None:
     from csfilter.cli import main as cli_main
 
     info = dashboard(scene=False)
@@ -213,9 +236,10 @@ def test_the_wall_mode_goes_out_and_comes_back_in_the_config_and_the_share_link(
     page.wait_for_function("location.hash.startsWith('#cfg=')")
     page.wait_for_timeout(400)  # the address follows the settings a moment after they settle
     url = page.evaluate("location.href")
-    other = dashboard(path=url[len(live_server.url):], scene=False)
-    other.page.wait_for_function("window.csf.run.wall === 'estimated' && window.csf.run.config.params.wall_prior_std === 0.002",
-                                 timeout=15_000)
+    other = dashboard(path=url[len(live_server.url) :], scene=False)
+    other.page.wait_for_function(
+        "window.csf.run.wall === 'estimated' && window.csf.run.config.params.wall_prior_std === 0.002", timeout=15_000
+    )
     assert other.page.locator("#map-section").is_visible()
     # A config file with the wall estimated loads into a page with the wall known.
     g = gen(other.page)
@@ -230,12 +254,16 @@ def test_the_wall_mode_goes_out_and_comes_back_in_the_config_and_the_share_link(
     assert info.console_errors == [] and other.console_errors == [], (info.console_errors, other.console_errors)
 
 
-def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(dashboard: Any, live_server: Server, tmp_path: Path) -> None:  # noqa: F811
+def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(
+    dashboard: Any, live_server: Server, tmp_path: Path
+) -> None:
     from csfilter.params import Params
     from csfilter.scenario import load_log, log_config, log_wall_defaults, simulate
 
     traj = simulate(Params(steps=300), trials=1, seed=4)
-    lines = ["time,position,force"] + [f"{t:.6f},{x:.9f},{r:.9f}" for t, x, r in zip(traj.time, traj.obs[0], traj.reading[0], strict=True)]
+    lines = ["time,position,force"] + [
+        f"{t:.6f},{x:.9f},{r:.9f}" for t, x, r in zip(traj.time, traj.obs[0], traj.reading[0], strict=True)
+    ]
     log = tmp_path / "robot.csv"
     log.write_text("\n".join(lines) + "\n")
     info = dashboard(width=1600, height=900)
@@ -255,7 +283,9 @@ def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(dashboard: Any, 
     page.click("#to-end")
     wait_drawn(page, 300)
     # No truth in a log: no true wall in the scene or the chart; the table shows the estimate.
-    wait_for(lambda: scene_node(page, "/csf/lanes/nipf_rigid/map_band") is not None, timeout=15, what="the map in the scene")
+    wait_for(
+        lambda: scene_node(page, "/csf/lanes/nipf_rigid/map_band") is not None, timeout=15, what="the map in the scene"
+    )
     assert scene_node(page, "/csf/wall") is None
     page.wait_for_function("window.csf.metrics && window.csf.metrics.row === 300")
     ref = run_config(RunConfig.from_dict(cfg), __import__("csfilter").TrajectoryScenario(load_log(log)))
@@ -282,7 +312,9 @@ def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(dashboard: Any, 
     menu(page, "#upload-log")
     page.set_input_files("#log-file", str(log))
     page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.source === 'log: robot.csv'", timeout=15_000)
-    assert page.evaluate("window.csf.run.wall") == "known" and page.evaluate("window.csf.run.config.params.wall") == 0.0498
+    assert (
+        page.evaluate("window.csf.run.wall") == "known" and page.evaluate("window.csf.run.config.params.wall") == 0.0498
+    )
     assert info.console_errors == [], info.console_errors
 
 
@@ -308,8 +340,10 @@ def test_a_bad_prior_value_is_refused_by_its_own_control_and_blocks_nothing_else
     page.evaluate("""() => { const set = (n, v) => { const b = document.querySelector(`.param[data-param="${n}"] input[type=number]`);
         b.value = v; b.dispatchEvent(new Event('change', {bubbles: true})); };
         set('wall_prior_std', '0'); set('wall_prior_mean', '0.052'); }""")
-    page.wait_for_function("'params.wall_prior_std' in window.csf.errors && window.csf.run.config.params.wall_prior_mean === 0.052",
-                           timeout=15_000)
+    page.wait_for_function(
+        "'params.wall_prior_std' in window.csf.errors && window.csf.run.config.params.wall_prior_mean === 0.052",
+        timeout=15_000,
+    )
     assert err("wall_prior_std") == "got 0 m; allowed range is [1e-06, 10] m"
     assert invalid("wall_prior_std") and not invalid("wall_prior_mean") and err("wall_prior_mean") == ""
     assert box("wall_prior_std").input_value() == "0"
@@ -346,5 +380,7 @@ def test_a_bad_prior_value_is_refused_by_its_own_control_and_blocks_nothing_else
     ref = run_config(RunConfig.from_dict(cfg))
     drawn = map_traces(page)
     for p in page.evaluate("window.csf.run.pairs"):
-        np.testing.assert_allclose(drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(p["name"], "wall_mean") * 1e3, 5), atol=1e-9)
+        np.testing.assert_allclose(
+            drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(p["name"], "wall_mean") * 1e3, 5), atol=1e-9
+        )
     assert info.console_errors == [], info.console_errors

@@ -23,7 +23,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 
 @pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:  # noqa: F811
+def dashboard(new_page: Any, live_server: Server) -> Any:
     def make(path: str = "/", scene: bool = False, **kw: Any) -> PageInfo:
         info: PageInfo = new_page(**kw)
         info.page.goto(live_server.url + path)
@@ -41,7 +41,7 @@ def session_of(page: Any, server: Server) -> Any:
 
 
 # ---------------------------------------------------------------------- how it works
-def test_how_it_works_shows_one_step_in_stages_as_the_server_computed_it(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_how_it_works_shows_one_step_in_stages_as_the_server_computed_it(dashboard: Any, live_server: Server) -> None:
     info = dashboard(scene=True, width=1366, height=768)
     page = info.page
     page.click('#modes button[data-mode="teach"]')
@@ -49,6 +49,7 @@ def test_how_it_works_shows_one_step_in_stages_as_the_server_computed_it(dashboa
     sess = session_of(page, live_server)
     st = sess.run_.stages
     assert st is not None and st["row"] == page.evaluate("window.csf.stages.row")
+
     # Drawn == sent: the histogram bars are the server's weighted histogram of that stage.
     def bars() -> list[float]:
         return list(page.evaluate("document.getElementById('chart-hist').data.at(-1).y"))
@@ -112,7 +113,10 @@ def test_how_it_works_shows_one_step_in_stages_as_the_server_computed_it(dashboa
     page.locator("body").click(position={"x": 5, "y": 700})
     s0 = page.evaluate("[window.csf.stages.row, window.csf.stage]")
     page.keyboard.press("Space")
-    page.wait_for_function(f"JSON.stringify([window.csf.stages.row, window.csf.stage]) !== '{json.dumps(s0, separators=(',', ':'))}'", timeout=5_000)
+    page.wait_for_function(
+        f"JSON.stringify([window.csf.stages.row, window.csf.stage]) !== '{json.dumps(s0, separators=(',', ':'))}'",
+        timeout=5_000,
+    )
     page.keyboard.press("Space")
     # The scene shows the stage's cloud: the lane's points are the stage's particles.
     screenshot(page, "how-it-works-1366x768")
@@ -125,9 +129,9 @@ def _png_size_and_spread(path: Path) -> tuple[int, int, int]:
     w, h = struct.unpack(">II", data[16:24])
     # distinct bytes in the first IDAT chunk: a blank picture has one or two
     i = data.index(b"IDAT")
-    n = struct.unpack(">I", data[i - 4:i])[0]
-    raw = zlib.decompressobj().decompress(data[i + 4:i + 4 + n])
-    return w, h, len(set(raw[: 200_000]))
+    n = struct.unpack(">I", data[i - 4 : i])[0]
+    raw = zlib.decompressobj().decompress(data[i + 4 : i + 4 + n])
+    return w, h, len(set(raw[:200_000]))
 
 
 def test_presentation_mode_at_1280x720_shows_the_scene_and_one_large_chart(dashboard: Any) -> None:
@@ -155,7 +159,10 @@ def test_presentation_mode_at_1280x720_shows_the_scene_and_one_large_chart(dashb
     page.wait_for_function("document.getElementById('chart-a').data.some(t => t.name === 'Kalman')")
     # "How it works" on the projector: the stage histogram large, with its caption.
     page.select_option("#present-chart", "hist")
-    page.wait_for_function("window.csf.stages !== null && document.getElementById('chart-a').data.some(t => t.type === 'bar')", timeout=15_000)
+    page.wait_for_function(
+        "window.csf.stages !== null && document.getElementById('chart-a').data.some(t => t.type === 'bar')",
+        timeout=15_000,
+    )
     cap = page.locator("#present-caption")
     assert cap.is_visible() and cap.inner_text().startswith("Predict:")
     page.keyboard.press("ArrowRight")
@@ -170,7 +177,7 @@ def test_presentation_mode_at_1280x720_shows_the_scene_and_one_large_chart(dashb
 
 
 # ---------------------------------------------------------------------- the tuning lab
-def test_lab_trials_band_and_metrics_table_match_the_engine(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_lab_trials_band_and_metrics_table_match_the_engine(dashboard: Any, live_server: Server) -> None:
     info = dashboard(width=1920, height=1080)
     page = info.page
     g = gen(page)
@@ -214,7 +221,7 @@ def conf_for(ref: Any, name: str) -> np.ndarray:
     return np.asarray(ref.traces["every"][name][:, :, OUT_FIELDS.index("confidence")])
 
 
-def test_lab_ghost_share_link_and_more_charts(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_lab_ghost_share_link_and_more_charts(dashboard: Any, live_server: Server) -> None:
     info = dashboard(width=1600, height=900)
     page = info.page
     page.click("#to-end")
@@ -242,23 +249,25 @@ def test_lab_ghost_share_link_and_more_charts(dashboard: Any, live_server: Serve
     pr = ("fspf", "rigid")
     np.testing.assert_allclose(force["FSPF rigid: force estimate"], np.round(sess.run_.out[pr][:, 5], 4), atol=1e-9)
     lam = np.asarray(force["contact force λ (truth)"], float)
-    assert lam[: 100].max() == 0 and lam[-50:].min() > 0, "the wall pushes back only in contact"
+    assert lam[:100].max() == 0 and lam[-50:].min() > 0, "the wall pushes back only in contact"
     # The share link holds the config: a new tab opened with it runs the same settings.
     url = page.evaluate("location.href")
     assert "#cfg=" in url
-    other = dashboard(path=url[len(live_server.url):])
+    other = dashboard(path=url[len(live_server.url) :])
     other.page.wait_for_function("window.csf.run.config.seed === 3", timeout=15_000)
     assert other.page.evaluate("window.csf.run.config") == page.evaluate("window.csf.run.config")
     assert info.console_errors == [] and other.console_errors == [], (info.console_errors, other.console_errors)
 
 
-def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_server: Server, tmp_path: Path) -> None:  # noqa: F811
+def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_server: Server, tmp_path: Path) -> None:
     from csfilter.params import Params
     from csfilter.scenario import TrajectoryScenario, load_log, simulate
 
     traj = simulate(Params(steps=300), trials=1, seed=4)
-    lines = ["time,position,force,contact"] + [f"{t:.6f},{x:.9f},{r:.9f},{int(c)}" for t, x, r, c in
-                                                  zip(traj.time, traj.obs[0], traj.reading[0], traj.true_contact, strict=True)]
+    lines = ["time,position,force,contact"] + [
+        f"{t:.6f},{x:.9f},{r:.9f},{int(c)}"
+        for t, x, r, c in zip(traj.time, traj.obs[0], traj.reading[0], traj.true_contact, strict=True)
+    ]
     good = tmp_path / "robot.csv"
     good.write_text("\n".join(lines) + "\n")
     info = dashboard()
@@ -272,7 +281,9 @@ def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_s
     wait_drawn(page, 300)
     sess = session_of(page, live_server)
     ref = run_config(sess.config, TrajectoryScenario(load_log(good)))
-    np.testing.assert_allclose(traces(page)["NIPF rigid"], np.round(ref.trace("nipf/rigid", "confidence"), 4), atol=1e-9)
+    np.testing.assert_allclose(
+        traces(page)["NIPF rigid"], np.round(ref.trace("nipf/rigid", "confidence"), 4), atol=1e-9
+    )
     # A malformed log: the REST parser's message, line and column, shown in the page.
     bad = tmp_path / "bad.csv"
     bad.write_text("time,position,force\n0,0.0,1\n0.002,abc,1\n")
@@ -283,7 +294,9 @@ def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_s
     assert page.evaluate("window.csf.run.source") == "log: robot.csv", "a bad log changes nothing"
     g = gen(page)
     menu(page, "#unlog")
-    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.source === 'simulated' && window.csf.run.steps === 500")
+    page.wait_for_function(
+        f"window.csf.gen > {g} && window.csf.run.source === 'simulated' && window.csf.run.steps === 500"
+    )
 
 
 # ---------------------------------------------------------------------- accessibility

@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 
 @pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:  # noqa: F811
+def dashboard(new_page: Any, live_server: Server) -> Any:
     def make(path: str = "/", scene: bool = True, **kw: Any) -> PageInfo:
         info: PageInfo = new_page(**kw)
         info.page.goto(live_server.url + path)
@@ -49,12 +49,13 @@ def run_to_end(page: Any) -> None:
 def chart(page: Any, div: str) -> list[dict[str, Any]]:
     data: list[dict[str, Any]] = page.evaluate(
         f"document.getElementById('{div}').data.map(t => ({{name: t.name, x: Array.from(t.x), y: Array.from(t.y), "
-        f"visible: t.visible, mode: t.mode, width: t.line ? t.line.width : null, symbol: t.marker ? t.marker.symbol : null}}))")
+        f"visible: t.visible, mode: t.mode, width: t.line ? t.line.width : null, symbol: t.marker ? t.marker.symbol : null}}))"
+    )
     return data
 
 
 # ---------------------------------------------------------------------- 1. Play draws the truth
-def test_tracking_chart_after_play_draws_each_trace_at_its_own_times(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_tracking_chart_after_play_draws_each_trace_at_its_own_times(dashboard: Any, live_server: Server) -> None:
     info = dashboard()
     page = info.page
     page.click("#play")
@@ -76,8 +77,10 @@ def test_tracking_chart_after_play_draws_each_trace_at_its_own_times(dashboard: 
         np.testing.assert_allclose(got["x"], t_ref, rtol=0, atol=1e-12)
         np.testing.assert_allclose(got["y"], np.round(ref.trace(p["name"], "mean_x") * 1e3, 5), rtol=0, atol=1e-9)
     # The markers extended while playing are those a rebuild draws (Error → Position rebuilds).
-    marks = "(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers'); " \
-            "return [Array.from(t.x), Array.from(t.y), Array.from(t.marker.symbol), Array.from(t.marker.color)]; })()"
+    marks = (
+        "(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers'); "
+        "return [Array.from(t.x), Array.from(t.y), Array.from(t.marker.symbol), Array.from(t.marker.color)]; })()"
+    )
     played = page.evaluate(marks)
     page.click('#track-mode button[data-mode="error"]')
     page.click('#track-mode button[data-mode="position"]')
@@ -116,8 +119,10 @@ def test_refused_value_blocks_only_itself_and_controls_match_the_drawn_run(dashb
     box = page.locator('.param[data-param="input_noise"] input[type=number]')
     box.fill("2")
     box.press("Enter")
-    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.input_noise === 2 "
-                           "&& !window.csf.run.config.filters.includes('sir') && window.csf.run.config.models.length === 1")
+    page.wait_for_function(
+        f"window.csf.gen > {g} && window.csf.run.config.params.input_noise === 2 "
+        "&& !window.csf.run.config.filters.includes('sir') && window.csf.run.config.models.length === 1"
+    )
     wait_drawn(page)
     cfg = page.evaluate("window.csf.run.config")
     ui = controls(page)
@@ -169,7 +174,7 @@ class Cutter:
             server.close()
 
 
-def test_dropped_connection_reconnects_to_the_same_session(dashboard: Any, new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_dropped_connection_reconnects_to_the_same_session(dashboard: Any, new_page: Any, live_server: Server) -> None:
     info = new_page()
     page = info.page
     cut = Cutter(page)
@@ -185,7 +190,10 @@ def test_dropped_connection_reconnects_to_the_same_session(dashboard: Any, new_p
     sid = page.evaluate("window.csf.sid")
     n_sessions = len(live_server.manager.sessions)
     cut.drop()  # the server still holds the old connection
-    page.wait_for_function("window.csf.ws.readyState === WebSocket.OPEN && window.csf.messages > 0 && document.querySelector('#conn').textContent.includes('live')", timeout=15_000)
+    page.wait_for_function(
+        "window.csf.ws.readyState === WebSocket.OPEN && window.csf.messages > 0 && document.querySelector('#conn').textContent.includes('live')",
+        timeout=15_000,
+    )
     page.wait_for_function(f"window.csf.sid === '{sid}' && window.csf.run.config.seed === 7", timeout=15_000)
     assert len(live_server.manager.sessions) == n_sessions, "the reconnect must not cost a new session"
     page.wait_for_function("window.csf.data.time.length === 2")
@@ -193,7 +201,9 @@ def test_dropped_connection_reconnects_to_the_same_session(dashboard: Any, new_p
     assert info.console_errors == [], info.console_errors
 
 
-def test_session_lost_after_the_grace_period_says_so_and_restores_the_settings(new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_session_lost_after_the_grace_period_says_so_and_restores_the_settings(
+    new_page: Any, live_server: Server
+) -> None:
     info = new_page()
     page = info.page
     cut = Cutter(page)
@@ -203,15 +213,24 @@ def test_session_lost_after_the_grace_period_says_so_and_restores_the_settings(n
     page.fill("#seed", "9")
     page.press("#seed", "Enter")
     page.click('.filter[data-filter="sir"] input')
-    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.seed === 9 && !window.csf.run.config.filters.includes('sir')")
+    page.wait_for_function(
+        f"window.csf.gen > {g} && window.csf.run.config.seed === 9 && !window.csf.run.config.filters.includes('sir')"
+    )
     sid = page.evaluate("window.csf.sid")
     cut.block = True
     cut.drop(tell_server=True)
     grace = live_server.manager.settings.grace_s
-    wait_for(lambda: sid not in live_server.manager.sessions, timeout=grace + 5, what="the closed tab's session to be dropped")
+    wait_for(
+        lambda: sid not in live_server.manager.sessions,
+        timeout=grace + 5,
+        what="the closed tab's session to be dropped",
+    )
     cut.block = False
-    page.wait_for_function(f"window.csf.sid !== '{sid}' && window.csf.run && window.csf.run.config.seed === 9 "
-                           "&& !window.csf.run.config.filters.includes('sir')", timeout=20_000)
+    page.wait_for_function(
+        f"window.csf.sid !== '{sid}' && window.csf.run && window.csf.run.config.seed === 9 "
+        "&& !window.csf.run.config.filters.includes('sir')",
+        timeout=20_000,
+    )
     text = page.locator("#banner").inner_text()
     assert "longer than" in text and "restored" in text, text
     assert info.console_errors == [] or all("WebSocket" in e for e in info.console_errors), info.console_errors
@@ -231,7 +250,9 @@ def _project(points: np.ndarray, pos: np.ndarray, look: np.ndarray, fov: float, 
 
 
 @pytest.mark.parametrize("size", [(1920, 1080), (1600, 900)])
-def test_scene_shows_every_lane_label_and_tick_with_both_models(dashboard: Any, live_server: Server, size: tuple[int, int]) -> None:  # noqa: F811
+def test_scene_shows_every_lane_label_and_tick_with_both_models(
+    dashboard: Any, live_server: Server, size: tuple[int, int]
+) -> None:
     info = dashboard(width=size[0], height=size[1])
     page = info.page
     g = gen(page)
@@ -243,17 +264,27 @@ def test_scene_shows_every_lane_label_and_tick_with_both_models(dashboard: Any, 
         tree = scene_tree(page)
         names = [k for k in tree if k.startswith("/csf/lanes/") and k.endswith("/label")]
         views = list(sess.views.values())
-        return (tree, views[0]) if len(names) == 10 and views and views[0].lay is not None and len(views[0].lay.lanes) == 10 else None
+        return (
+            (tree, views[0])
+            if len(names) == 10 and views and views[0].lay is not None and len(views[0].lay.lanes) == 10
+            else None
+        )
 
     tree, view = wait_for(framed, timeout=20, what="ten lanes in the scene")
     page.wait_for_timeout(500)
     cam = view.client.camera
     pos, look, fov, aspect = np.asarray(cam.position), np.asarray(cam.look_at), float(cam.fov), float(cam.aspect)
     box = page.locator("#scene").bounding_box()
-    assert box is not None and aspect == pytest.approx(box["width"] / box["height"], rel=0.05), "the browser reports its panel"
+    assert box is not None and aspect == pytest.approx(box["width"] / box["height"], rel=0.05), (
+        "the browser reports its panel"
+    )
     # Every label, tick and lane strip (world positions from the page's own scene tree) in view.
-    pts = {k: v["position"] for k, v in tree.items() if v.get("position") is not None
-           and (k.endswith("/label") or "/ticks/" in k or k.endswith("/strip") or k == "/csf/wall_label")}
+    pts = {
+        k: v["position"]
+        for k, v in tree.items()
+        if v.get("position") is not None
+        and (k.endswith("/label") or "/ticks/" in k or k.endswith("/strip") or k == "/csf/wall_label")
+    }
     assert len(pts) >= 10 + 10 + 6
     ndc = _project(np.array(list(pts.values()), np.float64), pos, look, fov, aspect)
     outside = {k: tuple(np.round(c, 2)) for k, c in zip(pts, ndc, strict=True) if not np.all(np.abs(c) <= 0.98)}
@@ -297,7 +328,7 @@ def test_projector_1280x720_layout_fits_after_three_larger_text_steps(dashboard:
 
 
 # ---------------------------------------------------------------------- 6. sending the page
-def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server: Server) -> None:
     info = dashboard(scene=False)
     page = info.page
     responses: list[Any] = []
@@ -306,7 +337,7 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server:
     page.wait_for_function("window.csf && window.csf.run", timeout=30_000)
     html = httpx.get(live_server.url + "/").text
     for asset in ("/vendor/plotly.min.js", "/static/app.js", "/static/style.css"):
-        assert f'{asset}?v=' in html, f"{asset} is not named with its version"
+        assert f"{asset}?v=" in html, f"{asset} is not named with its version"
     # The browser got the page's own files versioned and cacheable for good; after a reload it
     # does not ask for Plotly.js again (or is answered 304 without a body).
     plotly = [r for r in responses if "/vendor/plotly.min.js" in r.url]
@@ -342,13 +373,15 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server:
     assert info.console_errors == [], info.console_errors
 
 
-def test_a_tab_refused_for_capacity_says_why_and_retries(dashboard: Any, new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_a_tab_refused_for_capacity_says_why_and_retries(dashboard: Any, new_page: Any, live_server: Server) -> None:
     m = live_server.manager
     wait_for(lambda: not m.sessions, timeout=10, what="earlier sessions to be reaped")
     tabs = [dashboard(scene=False) for _ in range(m.settings.max_sessions)]
     late = new_page()
     late.page.goto(live_server.url)
-    late.page.wait_for_function("document.querySelector('#banner').textContent.includes('CSFILTER_LIVE_MAX_SESSIONS')", timeout=15_000)
+    late.page.wait_for_function(
+        "document.querySelector('#banner').textContent.includes('CSFILTER_LIVE_MAX_SESSIONS')", timeout=15_000
+    )
     text = late.page.locator("#banner").inner_text()
     assert "Trying again" in text and late.page.locator("#banner").is_visible()
     late.page.wait_for_function("window.csf.retries >= 2", timeout=15_000)  # it keeps trying
@@ -358,7 +391,9 @@ def test_a_tab_refused_for_capacity_says_why_and_retries(dashboard: Any, new_pag
 
 
 # ---------------------------------------------------------------------- 7. configs out and in
-def test_downloaded_config_reruns_with_csfilter_run_and_loads_back(dashboard: Any, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
+def test_downloaded_config_reruns_with_csfilter_run_and_loads_back(
+    dashboard: Any, live_server: Server, tmp_path: Any
+) -> None:
     from csfilter.cli import main as cli_main
 
     info = dashboard(scene=False)
@@ -368,7 +403,9 @@ def test_downloaded_config_reruns_with_csfilter_run_and_loads_back(dashboard: An
     page.press("#trials", "Enter")
     page.fill("#seed", "5")
     page.press("#seed", "Enter")
-    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.seed === 5 && window.csf.run.config.trials === 3")
+    page.wait_for_function(
+        f"window.csf.gen > {g} && window.csf.run.config.seed === 5 && window.csf.run.config.trials === 3"
+    )
     with page.expect_download() as dl:
         menu(page, "#download-config")
     path = tmp_path / "config.json"
@@ -397,7 +434,7 @@ def test_downloaded_config_reruns_with_csfilter_run_and_loads_back(dashboard: An
 
 
 # ---------------------------------------------------------------------- 8. smaller
-def test_particles_slider_stays_within_the_limit_for_five_filters(dashboard: Any, live_server: Server) -> None:  # noqa: F811
+def test_particles_slider_stays_within_the_limit_for_five_filters(dashboard: Any, live_server: Server) -> None:
     info = dashboard(scene=False)
     page = info.page
     lim = live_server.manager.settings
@@ -434,7 +471,9 @@ def test_every_filter_stays_visible_where_lines_overlap(dashboard: Any) -> None:
     lines = {x["name"]: x for x in t if x["mode"] == "lines" and x["name"].endswith("rigid")}
     order = ["SIR rigid", "NIPF rigid", "NSPF rigid", "PJPF rigid", "FSPF rigid"]
     widths = [lines[n]["width"] for n in order]
-    assert widths == sorted(widths, reverse=True) and len(set(widths)) == 5, "drawn first is wider: overlaps stay visible"
+    assert widths == sorted(widths, reverse=True) and len(set(widths)) == 5, (
+        "drawn first is wider: overlaps stay visible"
+    )
     # One marker trace on top: each filter's own symbol, at its own steps, on its own line.
     mk = page.evaluate("""(() => { const t = document.getElementById('chart-a').data.find(t => t.name === 'markers');
         return {x: Array.from(t.x), y: Array.from(t.y), symbol: Array.from(t.marker.symbol), color: Array.from(t.marker.color)}; })()""")
@@ -447,7 +486,9 @@ def test_every_filter_stays_visible_where_lines_overlap(dashboard: Any) -> None:
         line = dict(zip(lines[n]["x"], lines[n]["y"], strict=True))
         assert all(line[mk["x"][i]] == mk["y"][i] for i in sel), f"{n}'s markers sit on its line"
         xs.append({mk["x"][i] for i in sel})
-    assert all(len(x) >= 5 for x in xs) and all(not (a & b) for i, a in enumerate(xs) for b in xs[i + 1:]), "markers staggered"
+    assert all(len(x) >= 5 for x in xs) and all(not (a & b) for i, a in enumerate(xs) for b in xs[i + 1 :]), (
+        "markers staggered"
+    )
     # At full confidence (after contact) SIR's markers are there, on its line.
     sir = [mk["y"][i] for i, s in enumerate(mk["symbol"]) if s == pairs["SIR rigid"]["marker"]]
     assert any(y == 1.0 for y in sir)
@@ -473,7 +514,7 @@ def test_legend_click_hides_a_trace_and_double_click_shows_only_it(dashboard: An
 
 def _deuteranopia(hex_color: str) -> np.ndarray:
     """sRGB → linear → Machado et al. (2009) deuteranopia (severity 1) → linear RGB."""
-    c = np.array([int(hex_color[i:i + 2], 16) / 255 for i in (1, 3, 5)])
+    c = np.array([int(hex_color[i : i + 2], 16) / 255 for i in (1, 3, 5)])
     lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     m = np.array([[0.367322, 0.860646, -0.227968], [0.280085, 0.672501, 0.047413], [-0.011820, 0.042940, 0.968881]])
     return np.clip(m @ lin, 0, 1)
@@ -487,7 +528,7 @@ def test_filters_are_told_apart_without_red_green_vision(dashboard: Any) -> None
     assert len({p["marker"] for p in pairs}) == len(pairs), "a marker per filter: a cue besides colour"
     sim = {f: _deuteranopia(c) for f, c in cols.items()}
     names = list(sim)
-    closest = min(float(np.linalg.norm(sim[a] - sim[b])) for i, a in enumerate(names) for b in names[i + 1:])
+    closest = min(float(np.linalg.norm(sim[a] - sim[b])) for i, a in enumerate(names) for b in names[i + 1 :])
     # Measured: red #d62728 vs green #2ca02c (the old SIR/FSPF pair) are 0.067 apart in linear
     # RGB for a deuteranope; the Okabe–Ito pair vermillion/bluish green 0.20 (three times as far),
     # and no two filters are closer than that.

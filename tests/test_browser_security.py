@@ -46,7 +46,7 @@ window.attachLog = () => {{
 
 
 @pytest.fixture(scope="module")
-def foreign_origin(live_server: Server) -> Iterator[str]:  # noqa: F811
+def foreign_origin(live_server: Server) -> Iterator[str]:
     page = FOREIGN_PAGE.format(app=live_server.url).encode()
 
     class Handler(BaseHTTPRequestHandler):
@@ -72,7 +72,7 @@ def foreign_origin(live_server: Server) -> Iterator[str]:  # noqa: F811
 
 
 @pytest.fixture
-def foreign_page(browser: Any, foreign_origin: str) -> Iterator[Any]:  # noqa: F811
+def foreign_page(browser: Any, foreign_origin: str) -> Iterator[Any]:
     context = browser.new_context()
     page = context.new_page()
     page.goto(foreign_origin + "/page.html")
@@ -88,8 +88,7 @@ def run_count(server: Server) -> int:
         return len(c.get("/api/runs", params={"limit": 1000}).json()["runs"])
 
 
-def test_a_foreign_page_cannot_open_the_live_or_the_viser_websocket(foreign_page: Any,
-                                                                    live_server: Server) -> None:  # noqa: F811
+def test_a_foreign_page_cannot_open_the_live_or_the_viser_websocket(foreign_page: Any, live_server: Server) -> None:
     sessions = set(live_server.manager.sessions)
     ws = live_server.url.replace("http://", "ws://")
     for url in (ws + "/api/live/ws", ws + "/api/live/ws?session=abcdefgh12345678", ws + "/viser/ws/abcdefgh12345678"):
@@ -99,7 +98,7 @@ def test_a_foreign_page_cannot_open_the_live_or_the_viser_websocket(foreign_page
 
 
 @pytest.mark.parametrize("form", ["upload", "plain"])
-def test_a_foreign_form_cannot_start_a_run(foreign_page: Any, live_server: Server, form: str) -> None:  # noqa: F811
+def test_a_foreign_form_cannot_start_a_run(foreign_page: Any, live_server: Server, form: str) -> None:
     before = run_count(live_server)
     if form == "upload":
         foreign_page.evaluate("window.attachLog()")
@@ -111,9 +110,10 @@ def test_a_foreign_form_cannot_start_a_run(foreign_page: Any, live_server: Serve
     assert run_count(live_server) == before
 
 
-def test_a_foreign_fetch_cannot_start_a_run(foreign_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_a_foreign_fetch_cannot_start_a_run(foreign_page: Any, live_server: Server) -> None:
     before = run_count(live_server)
-    outcome = foreign_page.evaluate("""async (url) => {
+    outcome = foreign_page.evaluate(
+        """async (url) => {
         const out = [];
         const form = new FormData();
         form.append("log", new Blob(["time,position,force\\n0,0,1\\n0.002,0,1\\n"]), "log.csv");
@@ -123,12 +123,14 @@ def test_a_foreign_fetch_cannot_start_a_run(foreign_page: Any, live_server: Serv
             out.push("read");
         } catch (e) { out.push("blocked"); }
         return out;
-    }""", live_server.url + "/api/runs")
+    }""",
+        live_server.url + "/api/runs",
+    )
     assert outcome == ["opaque", "blocked"], outcome
     assert run_count(live_server) == before
 
 
-def test_the_dashboard_on_its_own_origin_still_works(new_page: Any, live_server: Server) -> None:  # noqa: F811
+def test_the_dashboard_on_its_own_origin_still_works(new_page: Any, live_server: Server) -> None:
     info = new_page()
     page = info.page
     page.goto(live_server.url)

@@ -20,8 +20,14 @@ def _run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str
 
 
 def test_run_writes_the_documented_result(tmp_path: Path) -> None:
-    config = {"preset": "physical-like", "filters": ["sir", "nipf"], "models": ["rigid"], "trials": 2,
-              "seed": 4, "params": {"steps": 300}}
+    config = {
+        "preset": "physical-like",
+        "filters": ["sir", "nipf"],
+        "models": ["rigid"],
+        "trials": 2,
+        "seed": 4,
+        "params": {"steps": 300},
+    }
     (tmp_path / "config.json").write_text(json.dumps(config))
     proc = _run("run", "config.json", "--out", "out.json", "--csv", "out.csv", "--ft-bias", "0.5", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
@@ -92,8 +98,10 @@ def _log_file(path: Path, seed: int = 3) -> float:
     p = Params(steps=400)
     tr = simulate(p, trials=1, seed=seed)
     rows = ["time,position,force,contact"]
-    rows += [f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r},{int(tr.true_contact[i])}"
-             for i in range(401)]
+    rows += [
+        f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r},{int(tr.true_contact[i])}"
+        for i in range(401)
+    ]
     path.write_text("\n".join(rows) + "\n")
     return p.wall
 
@@ -103,8 +111,7 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
     stderr and echoed in the config) and lands on the true wall: the posterior std after ~240
     steps in contact is σ_o/√240 ≈ 0.03 mm, so 0.2 mm is more than 6 std."""
     wall = _log_file(tmp_path / "log.csv")
-    proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json",
-                cwd=tmp_path)
+    proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "wall estimated (no wall given)" in proc.stderr and "wall prior uniform over" in proc.stderr
     assert "wall mm (end)" in proc.stdout and "true wall unknown" in proc.stdout
@@ -127,8 +134,20 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
 
 def test_a_log_with_a_wall_keeps_it_known(tmp_path: Path) -> None:
     _log_file(tmp_path / "log.csv")
-    proc = _run("run", "--log", "log.csv", "--wall", "0.05", "--filters", "nipf", "--models", "rigid", "--out",
-                "out.json", cwd=tmp_path)
+    proc = _run(
+        "run",
+        "--log",
+        "log.csv",
+        "--wall",
+        "0.05",
+        "--filters",
+        "nipf",
+        "--models",
+        "rigid",
+        "--out",
+        "out.json",
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "estimated" not in proc.stderr
     doc = json.loads((tmp_path / "out.json").read_text())
@@ -140,7 +159,11 @@ DEEP = '{"params": {"mass": ' + "[" * 700 + "]" * 700 + "}}"
 HOSTILE_CONFIGS = [
     # (case, config file text, text the message must hold)
     ("unhashable preset", '{"preset": []}', "preset: got a list of 0 item(s); allowed: virtual, physical-like"),
-    ("integer beyond float range", '{"seed": 1' + "0" * 400 + "}", "seed: got 10000000000000000000… (an integer of 401"),
+    (
+        "integer beyond float range",
+        '{"seed": 1' + "0" * 400 + "}",
+        "seed: got 10000000000000000000… (an integer of 401",
+    ),
     ("deep nesting in params", DEEP, "params.mass: expected a number, got a list of 1 item(s)"),
     ("nesting too deep to read", "[" * 100_000 + "]" * 100_000, "nested too deeply to read"),
     ("lone surrogate key", '{"\\ud800": 1}', "unknown field; allowed: preset, params"),
@@ -150,8 +173,9 @@ HOSTILE_CONFIGS = [
 
 
 @pytest.mark.parametrize(("case", "text", "message"), HOSTILE_CONFIGS, ids=[c[0] for c in HOSTILE_CONFIGS])
-def test_hostile_config_files_exit_2_with_a_message(case: str, text: str, message: str, tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_hostile_config_files_exit_2_with_a_message(
+    case: str, text: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from csfilter.cli import main
 
     (tmp_path / "config.json").write_text(text)
@@ -164,13 +188,17 @@ def test_hostile_config_files_exit_2_with_a_message(case: str, text: str, messag
 
 def _long_run(tmp_path: Path) -> list[str]:
     """A config that computes for seconds (4e7 particle-steps) and would print progress lines."""
-    (tmp_path / "long.json").write_text(json.dumps({"filters": ["nipf"], "models": ["rigid"], "trials": 40,
-                                                    "params": {"steps": 5000, "particles": 200}}))
+    (tmp_path / "long.json").write_text(
+        json.dumps(
+            {"filters": ["nipf"], "models": ["rigid"], "trials": 40, "params": {"steps": 5000, "particles": 200}}
+        )
+    )
     return ["run", str(tmp_path / "long.json")]
 
 
-def test_paths_are_checked_before_the_run_exit_2_no_traceback(tmp_path: Path,
-                                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_paths_are_checked_before_the_run_exit_2_no_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from csfilter.cli import main
 
     (tmp_path / "folder").mkdir()
@@ -179,10 +207,17 @@ def test_paths_are_checked_before_the_run_exit_2_no_traceback(tmp_path: Path,
         (["run", "--log", str(tmp_path / "missing.csv")], "--log: log file", "not found"),
         (["run", "--log", str(tmp_path / "folder")], "--log: log file", "is a folder"),
         (["run", str(tmp_path / "folder")], "config file", "is a folder"),
-        ([*_long_run(tmp_path), "--out", str(tmp_path / "no" / "such" / "r.json")], "--out: the folder", "does not exist"),
+        (
+            [*_long_run(tmp_path), "--out", str(tmp_path / "no" / "such" / "r.json")],
+            "--out: the folder",
+            "does not exist",
+        ),
         ([*_long_run(tmp_path), "--out", str(tmp_path / "folder")], "--out:", "is a folder"),
-        ([*_long_run(tmp_path), "--out", str(tmp_path / "r.json"), "--csv", str(tmp_path / "none" / "t.csv")],
-         "--csv: the folder", "does not exist"),
+        (
+            [*_long_run(tmp_path), "--out", str(tmp_path / "r.json"), "--csv", str(tmp_path / "none" / "t.csv")],
+            "--csv: the folder",
+            "does not exist",
+        ),
     ]
     for argv, where, what in cases:
         assert main(argv) == 2, argv  # in this process: an exception escaping main() would fail the test
@@ -206,8 +241,21 @@ def test_a_bare_cr_log_and_an_over_long_cell(tmp_path: Path, capsys: pytest.Capt
     from csfilter.cli import main
 
     (tmp_path / "cr.csv").write_bytes(b"time,position,force\r0,0,1\r0.002,0,1\r0.004,0.0001,1\r")
-    assert main(["run", "--log", str(tmp_path / "cr.csv"), "--filters", "nipf", "--quiet",
-                 "--out", str(tmp_path / "r.json")]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "--log",
+                str(tmp_path / "cr.csv"),
+                "--filters",
+                "nipf",
+                "--quiet",
+                "--out",
+                str(tmp_path / "r.json"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((tmp_path / "r.json").read_text())["scenario"]["steps"] == 2
     (tmp_path / "long.csv").write_text("time,position,force\n0,0,1\n0.002," + "9" * 200_000 + ",1\n")
     assert main(["run", "--log", str(tmp_path / "long.csv"), "--quiet", "--out", str(tmp_path / "x.json")]) == 2

@@ -83,7 +83,7 @@ class Page:
 
 
 @pytest.fixture
-def page(live_server: Server) -> Iterator[Page]:  # noqa: F811
+def page(live_server: Server) -> Iterator[Page]:
     p = Page(live_server)
     yield p
     p.close()
@@ -93,7 +93,7 @@ def _conf(result: Any, name: str) -> np.ndarray:
     return np.asarray(result.trace(name, "confidence"))
 
 
-def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, live_server: Server) -> None:  # noqa: F811
+def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, live_server: Server) -> None:
     run = page.run
     assert run["steps"] == 500 and run["target"] == 0
     assert [p["name"] for p in run["pairs"]] == ["sir/rigid", "nipf/rigid", "nspf/rigid", "pjpf/rigid", "fspf/rigid"]
@@ -108,7 +108,9 @@ def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, liv
     ref = run_config(RunConfig.from_dict(run["config"]))
     for name in data["conf"]:
         np.testing.assert_allclose(data["conf"][name], _conf(ref, name), rtol=0, atol=CONF_TOL)
-        np.testing.assert_allclose(data["x"][name], np.asarray(ref.trace(name, "mean_x")) * 1e3, rtol=0, atol=POS_TOL_MM)
+        np.testing.assert_allclose(
+            data["x"][name], np.asarray(ref.trace(name, "mean_x")) * 1e3, rtol=0, atol=POS_TOL_MM
+        )
     done = page.wait("state", done=True)
     assert done["row"] == 500 and not done["playing"]
     sess = live_server.manager.get(page.sid)
@@ -123,7 +125,10 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
     page.wait("state", row=300)
     # Change K: the run is recomputed from t = 0 up to the playhead (300) at once.
     t0 = time.perf_counter()
-    page.send(type="config", config={"filters": ["nipf", "nspf"], "models": ["rigid", "compliant"], "params": {"stiffness": 3e4}})
+    page.send(
+        type="config",
+        config={"filters": ["nipf", "nspf"], "models": ["rigid", "compliant"], "params": {"stiffness": 3e4}},
+    )
     r2 = page.wait("run")
     assert r2["gen"] > r1["gen"] and r2["target"] == 300 and r2["config"]["params"]["stiffness"] == 3e4
     b = page.collect(r2["gen"], 300)
@@ -143,7 +148,7 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
     assert latency < 1.5, f"parameter change took {latency:.3f} s to reach the page"
 
 
-def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:  # noqa: F811
+def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:
     before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
     cases = [
         ({"params": {"stiffness": 1e7}}, "params.stiffness", "unstable"),
@@ -157,7 +162,11 @@ def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(pag
     for bad, path, words in cases:
         # What a page sends: its whole config, with one bad field.
         cfg = {k: before[k] for k in page_keys}
-        cfg = {**cfg, **{k: v for k, v in bad.items() if k != "params"}, "params": {**cfg["params"], **bad.get("params", {})}}
+        cfg = {
+            **cfg,
+            **{k: v for k, v in bad.items() if k != "params"},
+            "params": {**cfg["params"], **bad.get("params", {})},
+        }
         page.send(type="config", config=cfg)
         m = page.wait("invalid")
         assert m["applied"] is False, "nothing else changed, so nothing is applied"
@@ -169,7 +178,7 @@ def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(pag
     assert after == before
 
 
-def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> None:  # noqa: F811
+def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> None:
     """An unstable K with other changes in the same message: the others are applied, K keeps its
     old value and is reported; what the server runs is what the answer says it runs."""
     page.send(type="config", config={"models": ["rigid", "compliant"], "params": {"stiffness": 5e6}})
@@ -177,8 +186,10 @@ def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> 
     assert [e["path"] for e in m["errors"]] == ["params.stiffness"] and m["applied"] is True
     run = page.wait("run")
     assert run["config"]["models"] == ["rigid", "compliant"] and run["config"]["params"]["stiffness"] == 1e4
-    page.send(type="config", config={"filters": ["nipf", "fspf"], "models": ["rigid"],
-                                     "params": {"stiffness": 5e6, "input_noise": 2.0}})
+    page.send(
+        type="config",
+        config={"filters": ["nipf", "fspf"], "models": ["rigid"], "params": {"stiffness": 5e6, "input_noise": 2.0}},
+    )
     m = page.wait("invalid")
     assert [e["path"] for e in m["errors"]] == ["params.stiffness"] and m["applied"] is True
     run = page.wait("run")
@@ -188,10 +199,13 @@ def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> 
     assert cfg["params"]["input_noise"] == 2.0 and cfg["params"]["stiffness"] == 1e4
 
 
-def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_server: Server, tmp_path: Any) -> None:  # noqa: F811
+def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_server: Server, tmp_path: Any) -> None:
     from csfilter.cli import main as cli_main
 
-    page.send(type="config", config={"filters": ["sir", "fspf"], "models": ["compliant"], "seed": 7, "params": {"ft_bias": 0.5}})
+    page.send(
+        type="config",
+        config={"filters": ["sir", "fspf"], "models": ["compliant"], "seed": 7, "params": {"ft_bias": 0.5}},
+    )
     page.wait("run")
     base = f"{live_server.url}/api/live/sessions/{page.sid}"
     cfg = httpx.get(f"{base}/config").json()
@@ -206,8 +220,12 @@ def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_serve
     assert rest.status_code in (200, 202), rest.text
     if rest.status_code == 202:  # accepted, but the worker was busy (or still starting): poll, as a client does
         link = live_server.url + rest.json()["links"]["result"]
-        rest = wait_for(lambda: (r := httpx.get(link, timeout=30)).status_code == 200 and r, timeout=60,
-                        every=0.2, what="the REST run's result")
+        rest = wait_for(
+            lambda: (r := httpx.get(link, timeout=30)).status_code == 200 and r,
+            timeout=60,
+            every=0.2,
+            what="the REST run's result",
+        )
     exported = httpx.get(f"{base}/result.json", timeout=60)
     assert exported.status_code == 200 and "attachment" in exported.headers["content-disposition"]
     doc = exported.json()
@@ -221,7 +239,7 @@ def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_serve
     assert "sir/compliant:confidence" in header and len(csv.text.splitlines()) == 1 + cfg["params"]["steps"]
 
 
-def test_reconnect_resumes_the_session_with_its_data(live_server: Server) -> None:  # noqa: F811
+def test_reconnect_resumes_the_session_with_its_data(live_server: Server) -> None:
     a = Page(live_server)
     a.send(type="step", n=120)
     a.wait("state", row=120)
@@ -240,7 +258,7 @@ def test_reconnect_resumes_the_session_with_its_data(live_server: Server) -> Non
         b.close()
 
 
-def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server) -> None:  # noqa: F811
+def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server) -> None:
     m = live_server.manager
     wait_for(lambda: not m.sessions, timeout=10, what="earlier sessions to be reaped")
     pages = [Page(live_server) for _ in range(m.settings.max_sessions)]
@@ -259,7 +277,7 @@ def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server)
     assert httpx.get(f"{live_server.url}/api/live/sessions/{pages[0].sid}/config").status_code == 404
 
 
-def test_idle_sessions_are_dropped(live_server: Server) -> None:  # noqa: F811
+def test_idle_sessions_are_dropped(live_server: Server) -> None:
     p = Page(live_server)
     sess = live_server.manager.get(p.sid)
     assert sess is not None
@@ -284,7 +302,7 @@ def test_playback_speed_is_respected(page: Page) -> None:
     assert 1 <= st["row"] <= 25 * elapsed + 2
 
 
-def test_memory_stays_bounded_over_many_changes(page: Page, live_server: Server) -> None:  # noqa: F811
+def test_memory_stays_bounded_over_many_changes(page: Page, live_server: Server) -> None:
     import gc
     import tracemalloc
 

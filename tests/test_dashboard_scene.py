@@ -127,9 +127,14 @@ def test_page_config_is_a_one_trial_run_config_the_cli_accepts() -> None:
 
 def test_dashboard_limits_say_what_to_use_instead() -> None:
     s = LiveSettings(max_particles=1000, max_particle_states=2000, max_steps=600)
-    cfg = RunConfig.from_dict({"params": {"particles": 600, "steps": 700}, "filters": ["sir", "nipf"], "models": ["rigid", "compliant"]})
+    cfg = RunConfig.from_dict(
+        {"params": {"particles": 600, "steps": 700}, "filters": ["sir", "nipf"], "models": ["rigid", "compliant"]}
+    )
     problems = dict(dashboard_problems(cfg, s))
-    assert "2000" in problems["params.particles"] and "at most 500 each for 4 filter/model pairs" in problems["params.particles"]
+    assert (
+        "2000" in problems["params.particles"]
+        and "at most 500 each for 4 filter/model pairs" in problems["params.particles"]
+    )
     assert "csfilter run" in problems["params.steps"]
     assert dashboard_problems(RunConfig.from_dict({"filters": ["sir"], "models": ["rigid"]}), s) == []
 
@@ -204,7 +209,9 @@ def test_the_scene_draws_a_lanes_wall_posterior_at_its_bins_and_its_band_at_its_
     assert np.all(np.diff(m["opacities"][:k][np.argsort(share)]) >= 0), "the heavier, the more opaque"
     visible = m["scales"][:k, 0] > 0
     assert np.array_equal(visible, (share > 0) & (centres <= scene.MAP_X_MAX)), "no wall for empty or off-track bins"
-    assert m["band_lo"] == pytest.approx((post["q05"] - 0.05) * 1e3) and m["band_hi"] == pytest.approx((post["q95"] - 0.05) * 1e3)
+    assert m["band_lo"] == pytest.approx((post["q05"] - 0.05) * 1e3) and m["band_hi"] == pytest.approx(
+        (post["q95"] - 0.05) * 1e3
+    )
 
 
 def test_a_log_upload_takes_the_cli_wall_defaults() -> None:
@@ -238,7 +245,9 @@ def test_every_command_the_page_or_server_sends_has_a_handler() -> None:
     from app.api.live import _INTERNAL
     from app.live import LiveSession
 
-    js = "\n".join(p.read_text(encoding="utf-8") for p in (Path(__file__).resolve().parent.parent / "static").glob("*.js"))
+    js = "\n".join(
+        p.read_text(encoding="utf-8") for p in (Path(__file__).resolve().parent.parent / "static").glob("*.js")
+    )
     page = set(re.findall(r'send\(\{ *type: "(\w+)"', js))
     page |= set(re.findall(r'send\(\{ *type: \w+(?:\.\w+)* \? "(\w+)" : "(\w+)"', js)[0])  # play / pause
     assert {"config", "play", "pause", "seek", "teach"} <= page  # the scan finds the page's commands

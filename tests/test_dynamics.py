@@ -43,7 +43,7 @@ def lemke(M: np.ndarray, q: np.ndarray, max_iter: int = 1000) -> np.ndarray:
     z = np.zeros(2 * n + 1)
     for i, b in enumerate(basis):
         z[b] = T[i, -1]
-    return z[n:2 * n]
+    return z[n : 2 * n]
 
 
 H, M_KG, WALL = 0.002, 2.0, 0.05
@@ -67,10 +67,14 @@ def test_rigid_step_matches_lemke_and_nnls_on_random_states() -> None:
     q = WALL - x - H * v - H * H * u / M_KG
     m_lcp = H * H / M_KG
     # Lemke on a block-diagonal LCP of 50 states at a time (a genuinely multi-dimensional solve).
-    lam_lemke = np.concatenate([lemke(np.eye(50) * m_lcp, q[i:i + 50]) for i in range(0, n, 50)])
+    lam_lemke = np.concatenate([lemke(np.eye(50) * m_lcp, q[i : i + 50]) for i in range(0, n, 50)])
     # Bound-constrained least squares: min ½ m λ² + q λ, λ ≥ 0  ⇔  min (√m λ + q/√m)², λ ≥ 0.
-    lam_nnls = np.array([lsq_linear(np.array([[math.sqrt(m_lcp)]]), [-qi / math.sqrt(m_lcp)], bounds=(0, np.inf), method="bvls").x[0]
-                         for qi in q[:300]])
+    lam_nnls = np.array(
+        [
+            lsq_linear(np.array([[math.sqrt(m_lcp)]]), [-qi / math.sqrt(m_lcp)], bounds=(0, np.inf), method="bvls").x[0]
+            for qi in q[:300]
+        ]
+    )
     # λ is ~m·Δx/h² with Δx up to 1e-2 m, so ~5e3 N; rounding of Lemke's pivots is ~1e-16 relative.
     np.testing.assert_allclose(step.force, lam_lemke, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(step.force[:300], lam_nnls, rtol=1e-9, atol=1e-9)  # BVLS is an exact active-set solve
@@ -94,7 +98,9 @@ def test_rigid_step_free_motion_and_shapes() -> None:
     assert np.all(s.force == 0)
 
 
-def compliant_reference(x: float, v: float, d_prev: float, u: float, k: float, c: float) -> tuple[float, float, float, float]:
+def compliant_reference(
+    x: float, v: float, d_prev: float, u: float, k: float, c: float
+) -> tuple[float, float, float, float]:
     """Eqs. (3), (4), (7)-(9) written out scalar by scalar."""
     psi = WALL - x
     delta = max(0.0, -psi)  # (7)
@@ -159,7 +165,7 @@ def test_stability_condition_matches_simulation_on_both_sides(boundary: str, sid
 def test_unstable_parameters_are_rejected_with_a_stable_suggestion() -> None:
     with pytest.raises(ConfigError) as e:
         Params.from_dict({"stiffness": 5e6})
-    (path, msg), = e.value.errors
+    ((path, msg),) = e.value.errors
     assert path == "params.stiffness"
     assert "h²K/m + 2hC/m" in msg and "use K <" in msg
     k_max = float(msg.split("use K < ")[1].split(" ")[0])

@@ -66,8 +66,13 @@ def problem() -> P.Problem:
     return P.make_problem(steps=1000)
 
 
-def _runs(problem: P.Problem, variant: str, model: str, steps: int, params: Params | None = None,
-          ) -> tuple[np.ndarray, np.ndarray]:
+def _runs(
+    problem: P.Problem,
+    variant: str,
+    model: str,
+    steps: int,
+    params: Params | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """This engine's runs for NEW_SEEDS: (runs, steps, 2) mean position and confidence, and
     (runs,) resampling counts; the former engine's traces were made by the same function."""
     mod = _traces_module()
@@ -110,16 +115,22 @@ def _p_spread(old: np.ndarray, new: np.ndarray, seed: int) -> float:
     # the median over steps (a few steps where one run jumps do not decide), then its rank among
     # the runs (a few wild runs do not either; ties share their mean rank)
     score = rankdata(np.median(d, axis=1))
-    return _p_value(score[: old.shape[0], None], score[old.shape[0]:, None], seed)
+    return _p_value(score[: old.shape[0], None], score[old.shape[0] :, None], seed)
 
 
-def _p_values(old_traces: np.ndarray, old_resampled: np.ndarray, new: np.ndarray, new_counts: np.ndarray,
-              ) -> dict[str, float]:
-    return {"mean_x": _p_value(old_traces[..., 0], new[..., 0], 1),
-            "confidence": _p_value(old_traces[..., 1], new[..., 1], 2),
-            "spread of mean_x": _p_spread(old_traces[..., 0], new[..., 0], 4),
-            "spread of confidence": _p_spread(old_traces[..., 1], new[..., 1], 5),
-            "resamplings": _p_value(old_resampled.sum(axis=1)[:, None], new_counts[:, None], 3)}
+def _p_values(
+    old_traces: np.ndarray,
+    old_resampled: np.ndarray,
+    new: np.ndarray,
+    new_counts: np.ndarray,
+) -> dict[str, float]:
+    return {
+        "mean_x": _p_value(old_traces[..., 0], new[..., 0], 1),
+        "confidence": _p_value(old_traces[..., 1], new[..., 1], 2),
+        "spread of mean_x": _p_spread(old_traces[..., 0], new[..., 0], 4),
+        "spread of confidence": _p_spread(old_traces[..., 1], new[..., 1], 5),
+        "resamplings": _p_value(old_resampled.sum(axis=1)[:, None], new_counts[:, None], 3),
+    }
 
 
 def test_the_benchmarks_filter_agrees_with_the_former_engine(old: dict[str, np.ndarray], problem: P.Problem) -> None:
@@ -142,14 +153,15 @@ def test_every_filter_and_model_agrees_with_the_former_engine(old: dict[str, np.
 
 
 @pytest.mark.parametrize("change", ["likelihood+20%", "particles/10", "ess_threshold=0.2"])
-def test_the_comparison_refuses_a_different_filter(old: dict[str, np.ndarray], problem: P.Problem,
-                                                   change: str) -> None:
+def test_the_comparison_refuses_a_different_filter(old: dict[str, np.ndarray], problem: P.Problem, change: str) -> None:
     """The same comparison has the power to see a filter that is cheaper or wider than the
     former engine's (the changes a benchmark peer could hide behind)."""
     p0 = problem.params
-    params = {"likelihood+20%": p0.replace(obs_noise=1.2 * p0.obs_noise),
-              "particles/10": p0.replace(particles=p0.particles // 10),
-              "ess_threshold=0.2": p0.replace(ess_threshold=0.2)}[change]
+    params = {
+        "likelihood+20%": p0.replace(obs_noise=1.2 * p0.obs_noise),
+        "particles/10": p0.replace(particles=p0.particles // 10),
+        "ess_threshold=0.2": p0.replace(ess_threshold=0.2),
+    }[change]
     new, counts = _runs(problem, "nipf", "rigid", 1000, params)
     p = _p_values(old["bench"], old["bench_resampled"], new, counts)
     assert min(p.values()) < ALPHA / N_TESTS, p

@@ -97,13 +97,14 @@ def test_batch_equals_trials_run_one_by_one() -> None:
             np.testing.assert_array_equal(batch.traces["every"][name][k], single.traces["every"][name][0])
         for pair, m in batch.metrics.items():
             for key, values in m.items():
-                np.testing.assert_array_equal(values[k:k + 1], single.metrics[pair][key])
+                np.testing.assert_array_equal(values[k : k + 1], single.metrics[pair][key])
 
 
 def test_filter_results_do_not_depend_on_which_other_filters_run() -> None:
     both = Stepper(RunConfig.from_dict({"params": {"steps": 100}, "traces": "all"})).run()
-    alone = Stepper(RunConfig.from_dict({"params": {"steps": 100}, "filters": ["fspf"], "models": ["compliant"],
-                                         "traces": "all"})).run()
+    alone = Stepper(
+        RunConfig.from_dict({"params": {"steps": 100}, "filters": ["fspf"], "models": ["compliant"], "traces": "all"})
+    ).run()
     np.testing.assert_array_equal(both.traces["every"]["fspf/compliant"], alone.traces["every"]["fspf/compliant"])
 
 
@@ -157,7 +158,7 @@ def test_vanished_weights_are_reset_not_nan() -> None:
         pf = ParticleFilter(variant, "rigid", p)
         pf.initialize(obs[:, 0], traj.reading[:, 0])
         out, _ = pf.step(traj.reading[:, :-1], obs[:, 1:])
-        assert np.all(np.isfinite(out[..., :len(OUT_FIELDS)])), variant
+        assert np.all(np.isfinite(out[..., : len(OUT_FIELDS)])), variant
         assert out[0, 9, F["reset"]] == 1 and out[0, :, F["reset"]].sum() == 1
         assert out[0, 14, F["lost"]] == 1
         # the evidence of the impossible observation is exactly 0 (log −inf), of the lost one tiny
@@ -222,7 +223,7 @@ def test_unique_counts_distinct_lineages_which_for_sir_are_distinct_particles() 
     pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
     counts = []
     for k in range(250):
-        out, _ = pf.step(traj.reading[:, k:k + 1], traj.obs[:, k + 1:k + 2])
+        out, _ = pf.step(traj.reading[:, k : k + 1], traj.obs[:, k + 1 : k + 2])
         counts.append(out[0, 0, F["unique"]])
         # deterministic transition: copies never separate, so lineages = distinct states
         assert out[0, 0, F["unique"]] == np.unique(np.stack([pf.x[0], pf.v[0]]), axis=1).shape[1]
@@ -264,8 +265,9 @@ def test_fspf_likelihood_width_and_nipf_input_noise_are_separate_parameters() ->
 def test_prior_spreads_and_means_are_the_filters_not_the_truths() -> None:
     # 20 000 particles: the sample mean of N(v̄0, σ_v0) is within 4 σ/√N of v̄0 (a 6e-5 chance to fail).
     n = 20_000
-    p = Params.from_dict({"prior_vel_mean": 0.3, "init_vel_spread": 0.05, "init_force_spread": 0.7,
-                          "v0": -0.2, "particles": n})
+    p = Params.from_dict(
+        {"prior_vel_mean": 0.3, "init_vel_spread": 0.05, "init_force_spread": 0.7, "v0": -0.2, "particles": n}
+    )
     for variant in ("nipf", "fspf"):
         pf = ParticleFilter(variant, "rigid", p, seed=1)
         pf.initialize(np.array([0.0]), np.array([1.5]))

@@ -29,11 +29,18 @@ from csfilter.params import _RUN_KEYS, FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEM
 
 pytestmark = pytest.mark.server
 
-ENV = {"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0", "CSFILTER_MAX_WORK": "2e6",
-       "CSFILTER_MAX_UPLOAD_BYTES": "2M"}  # as test_api_hardening.py: the two share one server
-FUZZ = settings(deadline=timedelta(seconds=20), database=None, print_blob=True,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
-                                       HealthCheck.data_too_large])
+ENV = {
+    "CSFILTER_WORKERS": "1",
+    "CSFILTER_SMALL_WORKERS": "0",
+    "CSFILTER_MAX_WORK": "2e6",
+    "CSFILTER_MAX_UPLOAD_BYTES": "2M",
+}  # as test_api_hardening.py: the two share one server
+FUZZ = settings(
+    deadline=timedelta(seconds=20),
+    database=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 JSON_EXAMPLES, CSV_EXAMPLES = 220, 120
 
 
@@ -49,24 +56,35 @@ def client(request: pytest.FixtureRequest) -> Iterator[httpx.Client]:
 
 # --------------------------------------------------------------------------- strategies
 any_char = st.characters(exclude_categories=())  # every code point, lone surrogates included
-names = st.sampled_from([*_RUN_KEYS, *(s.name for s in SCHEMA), *FILTER_NAMES, *MODEL_NAMES, *PRESETS,
-                         *TRACE_LEVELS])
+names = st.sampled_from([*_RUN_KEYS, *(s.name for s in SCHEMA), *FILTER_NAMES, *MODEL_NAMES, *PRESETS, *TRACE_LEVELS])
 keys = names | st.text(any_char, max_size=12)
-scalars = (st.none() | st.booleans() | st.floats() | names | st.text(any_char, max_size=20)
-           | st.integers() | st.integers(min_value=-(10**400), max_value=10**400))
-values = st.recursive(scalars, lambda inner: st.lists(inner, max_size=5) | st.dictionaries(keys, inner, max_size=5),
-                      max_leaves=25)
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.floats()
+    | names
+    | st.text(any_char, max_size=20)
+    | st.integers()
+    | st.integers(min_value=-(10**400), max_value=10**400)
+)
+values = st.recursive(
+    scalars, lambda inner: st.lists(inner, max_size=5) | st.dictionaries(keys, inner, max_size=5), max_leaves=25
+)
 numbers = st.floats() | st.integers(min_value=-(10**12), max_value=10**12) | st.integers(0, 3)
-near_valid = st.fixed_dictionaries({}, optional={
-    "preset": st.sampled_from(list(PRESETS)) | values,
-    "params": st.dictionaries(st.sampled_from([s.name for s in SCHEMA]) | keys, numbers | values, max_size=6) | values,
-    "filters": st.lists(st.sampled_from(FILTER_NAMES) | values, max_size=3) | values,
-    "models": st.lists(st.sampled_from(MODEL_NAMES), min_size=1, max_size=2) | values,
-    "trials": st.integers(1, 3) | values,
-    "seed": st.integers(0, 2**64) | values,
-    "kalman": st.booleans() | values,
-    "traces": st.sampled_from(TRACE_LEVELS) | values,
-})
+near_valid = st.fixed_dictionaries(
+    {},
+    optional={
+        "preset": st.sampled_from(list(PRESETS)) | values,
+        "params": st.dictionaries(st.sampled_from([s.name for s in SCHEMA]) | keys, numbers | values, max_size=6)
+        | values,
+        "filters": st.lists(st.sampled_from(FILTER_NAMES) | values, max_size=3) | values,
+        "models": st.lists(st.sampled_from(MODEL_NAMES), min_size=1, max_size=2) | values,
+        "trials": st.integers(1, 3) | values,
+        "seed": st.integers(0, 2**64) | values,
+        "kalman": st.booleans() | values,
+        "traces": st.sampled_from(TRACE_LEVELS) | values,
+    },
+)
 
 
 def dumps(v: Any) -> str:
@@ -124,10 +142,23 @@ def test_any_json_body_is_answered_without_a_5xx(client: httpx.Client, body: str
 
 
 # --------------------------------------------------------------------------- CSV uploads
-cells = (st.floats(allow_nan=True).map(repr) | st.integers(-5, 5).map(str) | st.sampled_from(["", " ", "x", "1e999",
-         "true", "0", "1", '"1"', '"', "#", "nan"]) | st.text(any_char, max_size=8))
-headers = st.sampled_from(["time,position,force", "time,position,force,contact", "Time, Position ,FORCE",
-                           "position,time,force", "t,pos,f", "", "#comment"]) | st.text(any_char, max_size=20)
+cells = (
+    st.floats(allow_nan=True).map(repr)
+    | st.integers(-5, 5).map(str)
+    | st.sampled_from(["", " ", "x", "1e999", "true", "0", "1", '"1"', '"', "#", "nan"])
+    | st.text(any_char, max_size=8)
+)
+headers = st.sampled_from(
+    [
+        "time,position,force",
+        "time,position,force,contact",
+        "Time, Position ,FORCE",
+        "position,time,force",
+        "t,pos,f",
+        "",
+        "#comment",
+    ]
+) | st.text(any_char, max_size=20)
 
 
 @st.composite

@@ -20,8 +20,10 @@ import pytest
 
 from app.jobs.cluster import cgroup_cpu_limit
 
-PROBE = ("from app.jobs.cluster import usable_cpus; from app.settings import Settings; "
-         "print(usable_cpus(), Settings().workers)")
+PROBE = (
+    "from app.jobs.cluster import usable_cpus; from app.settings import Settings; "
+    "print(usable_cpus(), Settings().workers)"
+)
 
 
 def _fake(tmp: Path, cgroup: str, mountinfo: str, files: dict[str, str]) -> Path:
@@ -37,26 +39,47 @@ def _fake(tmp: Path, cgroup: str, mountinfo: str, files: dict[str, str]) -> Path
 
 
 def test_cgroup_v1_quota_of_a_nested_cgroup_and_its_parents(tmp_path: Path) -> None:
-    proc = _fake(tmp_path, "4:cpu,cpuacct:/docker/abc/job\n3:memory:/docker/abc\n",
-                 "30 25 0:27 /docker/abc ROOT/cpu rw,nosuid - cgroup cgroup rw,cpu,cpuacct\n",
-                 {"cpu/job/cpu.cfs_quota_us": "-1\n", "cpu/job/cpu.cfs_period_us": "100000\n",
-                  "cpu/cpu.cfs_quota_us": "250000\n", "cpu/cpu.cfs_period_us": "100000\n"})
+    proc = _fake(
+        tmp_path,
+        "4:cpu,cpuacct:/docker/abc/job\n3:memory:/docker/abc\n",
+        "30 25 0:27 /docker/abc ROOT/cpu rw,nosuid - cgroup cgroup rw,cpu,cpuacct\n",
+        {
+            "cpu/job/cpu.cfs_quota_us": "-1\n",
+            "cpu/job/cpu.cfs_period_us": "100000\n",
+            "cpu/cpu.cfs_quota_us": "250000\n",
+            "cpu/cpu.cfs_period_us": "100000\n",
+        },
+    )
     assert cgroup_cpu_limit(proc) == 2.5  # the container's limit binds (its job cgroup sets none)
 
 
 def test_cgroup_v2_cpu_max(tmp_path: Path) -> None:
-    proc = _fake(tmp_path, "0::/kubepods/pod1/c1\n", "40 30 0:35 / ROOT/unified rw - cgroup2 cgroup2 rw\n",
-                 {"unified/kubepods/pod1/c1/cpu.max": "max 100000\n", "unified/kubepods/pod1/cpu.max": "150000 100000\n"})
+    proc = _fake(
+        tmp_path,
+        "0::/kubepods/pod1/c1\n",
+        "40 30 0:35 / ROOT/unified rw - cgroup2 cgroup2 rw\n",
+        {"unified/kubepods/pod1/c1/cpu.max": "max 100000\n", "unified/kubepods/pod1/cpu.max": "150000 100000\n"},
+    )
     assert cgroup_cpu_limit(proc) == 1.5
-    none = _fake(tmp_path / "n", "0::/a\n", "40 30 0:35 / ROOT/unified rw - cgroup2 cgroup2 rw\n",
-                 {"unified/a/cpu.max": "max 100000\n"})
+    none = _fake(
+        tmp_path / "n",
+        "0::/a\n",
+        "40 30 0:35 / ROOT/unified rw - cgroup2 cgroup2 rw\n",
+        {"unified/a/cpu.max": "max 100000\n"},
+    )
     assert cgroup_cpu_limit(none) is None
 
 
 def _probe(preexec: object = None, prefix: list[str] | None = None) -> tuple[int, int]:
     env = {k: v for k, v in os.environ.items() if k != "CSFILTER_WORKERS"}
-    out = subprocess.run([*(prefix or []), sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=60,
-                         env=env, preexec_fn=preexec)  # type: ignore[arg-type]
+    out = subprocess.run(
+        [*(prefix or []), sys.executable, "-c", PROBE],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+        preexec_fn=preexec,
+    )  # type: ignore[arg-type]
     assert out.returncode == 0, out.stderr
     cpus, workers = map(int, out.stdout.split())
     return cpus, workers
@@ -72,8 +95,14 @@ def test_the_affinity_mask_sets_the_worker_count() -> None:
 
 
 def test_a_real_cgroup_quota_sets_the_worker_count(tmp_path: Path) -> None:
-    mount = next((line.split()[4] for line in Path("/proc/self/mountinfo").read_text().splitlines()
-                  if " - cgroup " in line and "cpu" in line.split(" - ")[1].split()[2].split(",")), None)
+    mount = next(
+        (
+            line.split()[4]
+            for line in Path("/proc/self/mountinfo").read_text().splitlines()
+            if " - cgroup " in line and "cpu" in line.split(" - ")[1].split()[2].split(",")
+        ),
+        None,
+    )
     if mount is None or not os.access(mount, os.W_OK):
         pytest.skip("no writable cgroup v1 cpu controller here (needs root; CI runs as root)")
     group = Path(mount) / f"csfilter-test-{uuid.uuid4().hex[:8]}"

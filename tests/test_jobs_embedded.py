@@ -39,9 +39,17 @@ from csfilter.params import RunConfig
 pytestmark = pytest.mark.server
 
 EXE = str(Path(sys.executable).with_name("csfilter"))
-GRID = {"name": "embedded", "base": {"filters": ["nipf"], "models": ["rigid"], "trials": 2, "kalman": False,
-                                     "params": {"steps": 6000, "particles": 150}},  # cells of ~0.2 s
-        "grid": {"input_noise": [0.5, 2.0], "seed": {"lin": [0, 5], "num": 6}}}
+GRID = {
+    "name": "embedded",
+    "base": {
+        "filters": ["nipf"],
+        "models": ["rigid"],
+        "trials": 2,
+        "kalman": False,
+        "params": {"steps": 6000, "particles": 150},
+    },  # cells of ~0.2 s
+    "grid": {"input_noise": [0.5, 2.0], "seed": {"lin": [0, 5], "num": 6}},
+}
 
 
 def strip(rec: dict[str, Any]) -> dict[str, Any]:
@@ -85,14 +93,16 @@ def test_embedded_sweep_resumes_after_sigterm_and_leaves_no_process(tmp_path: Pa
 def test_serve_prints_the_dask_dashboard_and_leaves_no_process_after_sigterm() -> None:
     port = free_port()
     env = dict(os.environ, CSFILTER_WORKERS="1", PYTHONUNBUFFERED="1", CSFILTER_DASK_DASHBOARD="127.0.0.1:0")
-    proc = subprocess.Popen([EXE, "serve", "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env)
+    proc = subprocess.Popen(
+        [EXE, "serve", "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+    )
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(proc.stdout.readline, "")), daemon=True)  # type: ignore[union-attr]
     reader.start()
     try:
-        link_line = wait_until(lambda: next((ln for ln in lines if "Dask dashboard" in ln), None), 90,
-                               "the dashboard line")
+        link_line = wait_until(
+            lambda: next((ln for ln in lines if "Dask dashboard" in ln), None), 90, "the dashboard line"
+        )
         link = link_line.split("Dask dashboard: ")[1].strip()
         assert link.startswith("http://127.0.0.1:") and link.endswith("/status"), link_line
         assert httpx.get(link, timeout=10).status_code == 200
@@ -117,8 +127,14 @@ def test_serve_prints_the_dask_dashboard_and_leaves_no_process_after_sigterm() -
 
 def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
     env = {"CSFILTER_WORKERS": "1", "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL": "2s"}  # the user's Dask config
-    cfg = {"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 20, "seed": 8, "params": {"steps": 4000},
-           "traces": "none"}
+    cfg = {
+        "filters": ["nipf", "fspf"],
+        "models": ["rigid"],
+        "trials": 20,
+        "seed": 8,
+        "params": {"steps": 4000},
+        "traces": "none",
+    }
     with LiveServer(env=env) as s, httpx.Client(base_url=s.url, timeout=60) as c:
         wait_for_workers(c, 90)
         assert c.get("/api/runs").json()["cluster"]["worker_ttl"] == "2s"  # not csfilter's own default (5 s)
@@ -147,15 +163,21 @@ def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
 
 
 def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
-    env = {"CSFILTER_WORKERS": "1", "CSFILTER_MAX_QUEUED": "1", "CSFILTER_SYNC_WORK": "3e8", "CSFILTER_SYNC_TIMEOUT_S": "0.3",
-           "CSFILTER_MAX_PARTICLE_STATES": "500"}
+    env = {
+        "CSFILTER_WORKERS": "1",
+        "CSFILTER_MAX_QUEUED": "1",
+        "CSFILTER_SYNC_WORK": "3e8",
+        "CSFILTER_SYNC_TIMEOUT_S": "0.3",
+        "CSFILTER_MAX_PARTICLE_STATES": "500",
+    }
     from websockets.sync.client import connect
 
     with LiveServer(env=env) as s, httpx.Client(base_url=s.url, timeout=60) as c:
         wait_for_workers(c, 90)
         with connect(s.url.replace("http", "ws") + "/api/live/ws", open_timeout=10, max_size=64 << 20) as ws:
-            sid = next(m["session"] for m in (json.loads(ws.recv(timeout=10)) for _ in range(20))
-                       if m["type"] == "hello")
+            sid = next(
+                m["session"] for m in (json.loads(ws.recv(timeout=10)) for _ in range(20)) if m["type"] == "hello"
+            )
             base = f"/api/live/sessions/{sid}"
             # the default page runs 5 filters × 150 particles = 750 states, over this server's limit of 500
             r = c.get(base + "/result.json")
@@ -166,7 +188,10 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
             assert r.status_code == 200 and "attachment" in r.headers["content-disposition"], r.text
             run_id = r.headers["x-run-id"]
             cfg = c.get(base + "/config").json()
-            assert r.json()["per_trial"] == json.loads(json.dumps(csfilter.run(RunConfig.from_dict(cfg)).to_json()))["per_trial"]
+            assert (
+                r.json()["per_trial"]
+                == json.loads(json.dumps(csfilter.run(RunConfig.from_dict(cfg)).to_json()))["per_trial"]
+            )
             listed = {x["id"]: x for x in c.get("/api/runs").json()["runs"]}
             assert listed[run_id]["source"] == f"live session {sid} export" and listed[run_id]["status"] == "done"
             csv = c.get(base + "/result.csv")
@@ -174,14 +199,30 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
             # a session running on an uploaded log exports the run on that log: what csfilter run --log writes
             log = tmp_path / "robot.csv"
             tr = csfilter.simulate(csfilter.Params(steps=300), trials=1, seed=5)
-            log.write_text("time,position,force\n" + "".join(
-                f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r}\n" for i in range(301)))
+            log.write_text(
+                "time,position,force\n"
+                + "".join(
+                    f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r}\n" for i in range(301)
+                )
+            )
             r = c.post(base + "/log?name=robot.csv", content=log.read_bytes(), headers={"content-type": "text/csv"})
             assert r.status_code == 200, r.text
             wait_until(lambda: c.get(base).json()["log"], 10, "the session to run on the log")
             (tmp_path / "cfg.json").write_text(json.dumps(c.get(base + "/config").json()))
-            assert cli_main(["run", str(tmp_path / "cfg.json"), "--log", str(log), "--out",
-                                      str(tmp_path / "cli.json"), "--quiet"]) == 0
+            assert (
+                cli_main(
+                    [
+                        "run",
+                        str(tmp_path / "cfg.json"),
+                        "--log",
+                        str(log),
+                        "--out",
+                        str(tmp_path / "cli.json"),
+                        "--quiet",
+                    ]
+                )
+                == 0
+            )
             cli = json.loads((tmp_path / "cli.json").read_text())
             r = c.get(base + "/result.json")
             assert r.status_code == 200, r.text
@@ -192,8 +233,13 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
             listed = {x["id"]: x for x in c.get("/api/runs").json()["runs"]}
             assert listed[r.headers["x-run-id"]]["source"] == f"live session {sid} export (log: robot.csv)"
         # lanes: a long batch runs, one more waits (the batch queue of 1 is full) …
-        long = {"filters": ["nipf"], "models": ["rigid"], "trials": 3, "params": {"steps": 200_000, "particles": 100},
-                "traces": "none"}  # 6e7: ~3 s; "small" here (CSFILTER_SYNC_WORK 3e8) unless background
+        long = {
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "trials": 3,
+            "params": {"steps": 200_000, "particles": 100},
+            "traces": "none",
+        }  # 6e7: ~3 s; "small" here (CSFILTER_SYNC_WORK 3e8) unless background
         ids: list[str] = []
         small_ids: list[str] = []
         try:
@@ -215,7 +261,9 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
                 small_ids.append(r.json()["id"])
                 if seed == 4:
                     poll(c, f"/api/runs/{small_ids[0]}", {"running"}, timeout=30)
-            wait_until(lambda: c.get(f"/api/runs/{small_ids[1]}").json()["status"] == "queued", 10, "a queued small run")
+            wait_until(
+                lambda: c.get(f"/api/runs/{small_ids[1]}").json()["status"] == "queued", 10, "a queued small run"
+            )
             r = c.post("/api/runs", json={**long, "seed": 6})
             assert r.status_code == 429 and "small-run queue is full" in r.json()["detail"], r.text
         finally:

@@ -36,9 +36,18 @@ from csfilter.params import RunConfig
 pytestmark = pytest.mark.server
 
 EXE = str(Path(sys.executable).with_name("csfilter"))
-GRID = {"name": "remote", "base": {"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 2, "kalman": False,
-                                   "preset": "physical-like", "params": {"steps": 150, "particles": 60}},
-        "grid": {"input_noise": [0.5, 2.0], "ft_bias": {"lin": [0, 2], "num": 3}, "seed": [0, 1]}}
+GRID = {
+    "name": "remote",
+    "base": {
+        "filters": ["nipf", "fspf"],
+        "models": ["rigid"],
+        "trials": 2,
+        "kalman": False,
+        "preset": "physical-like",
+        "params": {"steps": 150, "particles": 60},
+    },
+    "grid": {"input_noise": [0.5, 2.0], "ft_bias": {"lin": [0, 2], "num": 3}, "seed": [0, 1]},
+}
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +63,12 @@ def strip(rec: dict[str, Any]) -> dict[str, Any]:
 def sweep_cli(grid: dict[str, Any], out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
     out.mkdir(parents=True, exist_ok=True)
     (out.parent / f"{out.name}.json").write_text(json.dumps(grid))
-    return subprocess.run([EXE, "sweep", str(out.parent / f"{out.name}.json"), "--out", str(out), "-q", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [EXE, "sweep", str(out.parent / f"{out.name}.json"), "--out", str(out), "-q", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def records(out: Path, grid: S.Grid) -> list[dict[str, Any]]:
@@ -77,16 +90,40 @@ def test_a_sweep_on_the_cluster_equals_the_same_sweep_run_locally(cluster: DaskC
 
 
 def test_csfilter_run_on_the_cluster_writes_the_same_result(cluster: DaskCluster, tmp_path: Path) -> None:
-    cfg = {"filters": ["sir", "nipf"], "models": ["rigid", "compliant"], "trials": 3, "seed": 9,
-           "params": {"steps": 300}}
+    cfg = {
+        "filters": ["sir", "nipf"],
+        "models": ["rigid", "compliant"],
+        "trials": 3,
+        "seed": 9,
+        "params": {"steps": 300},
+    }
     (tmp_path / "c.json").write_text(json.dumps(cfg))
-    p = subprocess.run([EXE, "run", "c.json", "--out", "remote.json", "--csv", "remote.csv", "-q", "--scheduler",
-                        cluster.address], cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    p = subprocess.run(
+        [EXE, "run", "c.json", "--out", "remote.json", "--csv", "remote.csv", "-q", "--scheduler", cluster.address],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     assert p.returncode == 0, p.stderr
-    assert cli_main(["run", str(tmp_path / "c.json"), "--out", str(tmp_path / "local.json"), "--csv",
-                     str(tmp_path / "local.csv"), "-q"]) == 0  # the same command, in this process
-    out = {name: (json.loads((tmp_path / f"{name}.json").read_text()), (tmp_path / f"{name}.csv").read_text())
-           for name in ("local", "remote")}
+    assert (
+        cli_main(
+            [
+                "run",
+                str(tmp_path / "c.json"),
+                "--out",
+                str(tmp_path / "local.json"),
+                "--csv",
+                str(tmp_path / "local.csv"),
+                "-q",
+            ]
+        )
+        == 0
+    )  # the same command, in this process
+    out = {
+        name: (json.loads((tmp_path / f"{name}.json").read_text()), (tmp_path / f"{name}.csv").read_text())
+        for name in ("local", "remote")
+    }
     assert strip(out["remote"][0]) == strip(out["local"][0]) and out["remote"][1] == out["local"][1]
 
 
@@ -96,8 +133,9 @@ def server(cluster: DaskCluster) -> Iterator[LiveServer]:
         yield s
 
 
-def test_rest_runs_on_the_cluster_and_a_long_one_is_cancelled_promptly(server: LiveServer,
-                                                                        cluster: DaskCluster) -> None:
+def test_rest_runs_on_the_cluster_and_a_long_one_is_cancelled_promptly(
+    server: LiveServer, cluster: DaskCluster
+) -> None:
     with httpx.Client(base_url=server.url, timeout=60) as c:
         info = c.get("/api/runs").json()
         assert info["cluster"]["kind"] == "remote" and info["cluster"]["scheduler"] == cluster.address
@@ -120,14 +158,24 @@ def test_rest_runs_on_the_cluster_and_a_long_one_is_cancelled_promptly(server: L
         # tolerance: the engine looks at the flag every 50 ms between blocks of a few tens of ms; 1 s
         # covers a loaded machine
         assert took < 1.0, f"cancel took {took:.3f} s"
-        wait_until(lambda: all(w["tasks"] == 0 for w in c.get("/api/runs").json()["workers"]["list"]), 10,
-                   "the cancelled task to leave its worker")
+        wait_until(
+            lambda: all(w["tasks"] == 0 for w in c.get("/api/runs").json()["workers"]["list"]),
+            10,
+            "the cancelled task to leave its worker",
+        )
 
 
-def test_a_stopped_worker_is_found_by_heartbeat_and_its_job_runs_again(server: LiveServer,
-                                                                        cluster: DaskCluster) -> None:
-    cfg = {"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 20, "seed": 4, "params": {"steps": 5000},
-           "traces": "none"}
+def test_a_stopped_worker_is_found_by_heartbeat_and_its_job_runs_again(
+    server: LiveServer, cluster: DaskCluster
+) -> None:
+    cfg = {
+        "filters": ["nipf", "fspf"],
+        "models": ["rigid"],
+        "trials": 20,
+        "seed": 4,
+        "params": {"steps": 5000},
+        "traces": "none",
+    }
     with httpx.Client(base_url=server.url, timeout=60) as c:
         r = c.post("/api/runs", json=cfg)
         assert r.status_code == 202, r.text
@@ -140,8 +188,11 @@ def test_a_stopped_worker_is_found_by_heartbeat_and_its_job_runs_again(server: L
         try:
             warned = wait_until(lambda: (s := c.get(url).json())["warning"] and s, 10, "the no-heartbeat warning")
             t_warn = time.monotonic() - t0
-            wait_until(lambda: any("heartbeat" in n for n in c.get(url).json()["notes"]), 20,
-                       "the scheduler's worker-ttl verdict")
+            wait_until(
+                lambda: any("heartbeat" in n for n in c.get(url).json()["notes"]),
+                20,
+                "the scheduler's worker-ttl verdict",
+            )
             t_ttl = time.monotonic() - t0
             done = poll(c, url, {"done", "failed", "cancelled"}, timeout=60)[-1]
         finally:
@@ -155,24 +206,52 @@ def test_a_stopped_worker_is_found_by_heartbeat_and_its_job_runs_again(server: L
         ref = json.loads(json.dumps(csfilter.run(RunConfig.from_dict(cfg)).to_json()))
         assert strip(c.get(url + "/result").json()) == strip(ref)
         # the nanny killed the stopped process and started a fresh worker in its place
-        wait_until(lambda: not psutil.pid_exists(victim) or psutil.Process(victim).status() == psutil.STATUS_ZOMBIE,
-                   20, "the stopped worker process to be killed")
+        wait_until(
+            lambda: not psutil.pid_exists(victim) or psutil.Process(victim).status() == psutil.STATUS_ZOMBIE,
+            20,
+            "the stopped worker process to be killed",
+        )
         cluster.wait_workers(2)
-        wait_until(lambda: sum(w["ready"] for w in c.get("/api/runs").json()["workers"]["list"]) == 2, 30,
-                   "two ready workers again")
+        wait_until(
+            lambda: sum(w["ready"] for w in c.get("/api/runs").json()["workers"]["list"]) == 2,
+            30,
+            "two ready workers again",
+        )
         print(f"SIGSTOP: warning after {t_warn:.1f} s, scheduler's verdict after {t_ttl:.1f} s")
 
 
 def test_a_worker_killed_mid_sweep_loses_and_duplicates_nothing(cluster: DaskCluster, tmp_path: Path) -> None:
-    grid_doc = {"name": "kill", "base": {"filters": ["nipf"], "models": ["rigid"], "trials": 2, "kalman": False,
-                                         "params": {"steps": 2000, "particles": 150}},
-                "grid": {"input_noise": [0.5, 1.0, 2.0, 4.0], "seed": {"lin": [0, 9], "num": 10}}}
+    grid_doc = {
+        "name": "kill",
+        "base": {
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "trials": 2,
+            "kalman": False,
+            "params": {"steps": 2000, "particles": 150},
+        },
+        "grid": {"input_noise": [0.5, 1.0, 2.0, 4.0], "seed": {"lin": [0, 9], "num": 10}},
+    }
     grid = S.parse_grid(grid_doc)
     out = tmp_path / "kill"
     out.mkdir()
     (tmp_path / "kill.json").write_text(json.dumps(grid_doc))
-    proc = subprocess.Popen([EXE, "sweep", str(tmp_path / "kill.json"), "--out", str(out), "-q", "--no-figures",
-                             "--scheduler", cluster.address], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            EXE,
+            "sweep",
+            str(tmp_path / "kill.json"),
+            "--out",
+            str(out),
+            "-q",
+            "--no-figures",
+            "--scheduler",
+            cluster.address,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         cache = S.CellCache(out)
         wait_until(lambda: len(cache.keys()) >= 4 or proc.poll() is not None, 120, "the first cells")

@@ -48,5 +48,5 @@ def test_kalman_matches_textbook_to_1e_9() -> None:
     # blocks of any size give the same answer
     kf2 = KalmanFilter(p, trials=2)
     kf2.initialize(obs[:, 0])
-    parts = [kf2.step(traj.reading[:, a:b], obs[:, a + 1:b + 1]) for a, b in ((0, 7), (7, 300), (300, 400))]
+    parts = [kf2.step(traj.reading[:, a:b], obs[:, a + 1 : b + 1]) for a, b in ((0, 7), (7, 300), (300, 400))]
     np.testing.assert_array_equal(np.concatenate(parts, axis=1), out)

@@ -62,8 +62,13 @@ def env_for(root: Path, **extra: str) -> dict[str, str]:
 
 
 def child(mode: str, root: Path, *barrier: Path, **extra: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, str(HERE / "kernel_child.py"), mode, *map(str, barrier)],
-                            env=env_for(root, **extra), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, str(HERE / "kernel_child.py"), mode, *map(str, barrier)],
+        env=env_for(root, **extra),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def finish(p: subprocess.Popen[str]) -> dict[str, Any]:
@@ -114,12 +119,17 @@ def test_every_kernel_of_the_engine_uses_the_checked_cache() -> None:
                     assert isinstance(obj._cache, kernel_cache._GuardedCache), f"{name}: {obj}"
                     found += 1
     assert found >= 30
-    assert {g.module for g in kernel_cache.groups()} == {"csfilter._kernels", "csfilter.resampling",
-                                                         "csfilter.scenario", "csfilter.kalman"}
+    assert {g.module for g in kernel_cache.groups()} == {
+        "csfilter._kernels",
+        "csfilter.resampling",
+        "csfilter.scenario",
+        "csfilter.kalman",
+    }
 
 
-def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(monkeypatch: pytest.MonkeyPatch,
-                                                                             tmp_path: Path) -> None:
+def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
     import llvmlite
     import numba
     import platformdirs
@@ -139,13 +149,17 @@ def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(mo
     triple, cpu, _ = cpu_target.target_context.codegen().magic_tuple()
     import csfilter
 
-    assert (key["csfilter"], key["numba"], key["llvmlite"]) == (csfilter.__version__, numba.__version__,
-                                                                llvmlite.__version__)
+    assert (key["csfilter"], key["numba"], key["llvmlite"]) == (
+        csfilter.__version__,
+        numba.__version__,
+        llvmlite.__version__,
+    )
     assert (key["target"], key["cpu"]) == (triple, cpu)
     pkg = Path(csfilter.__file__).parent
     # its own source and the source of every function it compiles; the groups it calls by digest
-    assert key["sources"] == {n: hashlib.sha256((pkg / n).read_bytes()).hexdigest()
-                              for n in ("_kernels.py", "dynamics.py")}
+    assert key["sources"] == {
+        n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in ("_kernels.py", "dynamics.py")
+    }
     assert key["calls"] == {"csfilter.resampling": _group("csfilter.resampling").digest()}
     assert re.fullmatch(r"_kernels-[0-9a-f]{16}", g.folder.name)
 
@@ -165,8 +179,9 @@ def test_clear_removes_only_compiled_kernel_folders(monkeypatch: pytest.MonkeyPa
 
 # --------------------------------------------------------------------------- concurrency
 @pytest.mark.slow
-def test_four_processes_started_at_once_on_an_empty_cache_compile_once_and_agree(tmp_path: Path,
-                                                                                reference: str) -> None:
+def test_four_processes_started_at_once_on_an_empty_cache_compile_once_and_agree(
+    tmp_path: Path, reference: str
+) -> None:
     for rnd in range(5):
         root = tmp_path / f"round{rnd}"
         root.mkdir()
@@ -292,17 +307,21 @@ def test_cli_prints_one_progress_line_while_compiling_and_none_with_quiet(tmp_pa
     outs = []
     for quiet in (False, True):
         root = tmp_path / f"q{int(quiet)}"
-        copy_groups(root, ("csfilter._kernels", "csfilter.resampling", "csfilter.scenario"))  # the Kalman group to compile
-        res = subprocess.run(argv + (["--quiet"] if quiet else []), env=env_for(root), capture_output=True,
-                             text=True, timeout=TIMEOUT)
+        copy_groups(
+            root, ("csfilter._kernels", "csfilter.resampling", "csfilter.scenario")
+        )  # the Kalman group to compile
+        res = subprocess.run(
+            argv + (["--quiet"] if quiet else []), env=env_for(root), capture_output=True, text=True, timeout=TIMEOUT
+        )
         assert res.returncode == 0, res.stderr
         outs.append(json.loads(res.stdout)["per_trial"])
         if quiet:
             assert res.stderr == ""
         else:
             lines = res.stderr.splitlines()
-            assert len(lines) == 1 and re.fullmatch(r"csfilter: compiling the filter kernels .* done in \d+ s",
-                                                    lines[0]), res.stderr
+            assert len(lines) == 1 and re.fullmatch(
+                r"csfilter: compiling the filter kernels .* done in \d+ s", lines[0]
+            ), res.stderr
         verify_folder(next(root.glob("kalman-*")))
     assert outs[0] == outs[1]
     warm = subprocess.run(argv, env=env_for(tmp_path / "q0"), capture_output=True, text=True, timeout=TIMEOUT)
@@ -328,8 +347,17 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
     code = _readme_python()
     folders = copy_groups(tmp_path, ("csfilter._kernels", "csfilter.resampling", *SMALL))
     _truncate(folders["csfilter._kernels"])  # the big particle-filter block's data, cut in half
-    procs = [subprocess.Popen([sys.executable, "-c", code], env=env_for(tmp_path), stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, cwd=tmp_path) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            env=env_for(tmp_path),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+        )
+        for _ in range(2)
+    ]
     outs = []
     for p in procs:
         out, err = p.communicate(timeout=TIMEOUT)
@@ -345,14 +373,18 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
 @pytest.mark.slow
 @pytest.mark.server
 @pytest.mark.browser
-def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_ready(
-        tmp_path: Path, browser: Any) -> None:  # noqa: F811
+def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_ready(tmp_path: Path, browser: Any) -> None:
     n_kernels = sum(len(g.kernels) for g in kernel_cache.groups())
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
-    proc = subprocess.Popen([_csfilter_exe(), "serve", "--port", str(port)], env=env_for(tmp_path, CSFILTER_WORKERS="1"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [_csfilter_exe(), "serve", "--port", str(port)],
+        env=env_for(tmp_path, CSFILTER_WORKERS="1"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         while True:
             assert proc.poll() is None, proc.communicate()[1]
@@ -381,8 +413,10 @@ def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_read
         page.route("**/*", lambda r: r.continue_() if r.request.url.startswith(url) else r.abort())
         page.goto(url + "/")
         page.wait_for_function("/of \\d+/.test(document.getElementById('message').textContent)", timeout=60_000)
-        shown = page.evaluate("[document.getElementById('message').textContent, document.getElementById('bar').value, "
-                              "document.getElementById('bar').max]")
+        shown = page.evaluate(
+            "[document.getElementById('message').textContent, document.getElementById('bar').value, "
+            "document.getElementById('bar').max]"
+        )
         m = re.fullmatch(r"compiling the filter kernels \(first start\): (\d+) of (\d+)", shown[0])
         assert m and int(m.group(1)) == shown[1] and int(m.group(2)) == shown[2] == n_kernels, shown
 

@@ -33,7 +33,9 @@ def test_importing_every_engine_module_loads_no_app_module() -> None:
     proc = subprocess.run([sys.executable, "-c", _IMPORT_ALL], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert {"csfilter.cli", "csfilter.paper.reproduce", "csfilter.paper.report", "csfilter.extensions"} <= set(doc["imported"])
+    assert {"csfilter.cli", "csfilter.paper.reproduce", "csfilter.paper.report", "csfilter.extensions"} <= set(
+        doc["imported"]
+    )
     assert doc["app"] == []
 
 
@@ -48,15 +50,24 @@ def _imported_modules(path: Path) -> list[tuple[int, str]]:
 
 
 def test_no_engine_source_imports_app_even_lazily() -> None:
-    found = [f"{p.relative_to(ROOT.parent)}:{line}: {mod}" for p in sorted(ROOT.rglob("*.py"))
-             for line, mod in _imported_modules(p) if mod == "app" or mod.startswith("app.")]
+    found = [
+        f"{p.relative_to(ROOT.parent)}:{line}: {mod}"
+        for p in sorted(ROOT.rglob("*.py"))
+        for line, mod in _imported_modules(p)
+        if mod == "app" or mod.startswith("app.")
+    ]
     assert found == []
 
 
 def test_cli_imports_its_subcommands_by_name() -> None:
     tree = ast.parse((ROOT / "cli.py").read_text(encoding="utf-8"))
-    dynamic = [n.lineno for n in ast.walk(tree) if isinstance(n, ast.Call) and isinstance(n.func, (ast.Name, ast.Attribute))
-               and (n.func.id if isinstance(n.func, ast.Name) else n.func.attr) in ("__import__", "import_module")]
+    dynamic = [
+        n.lineno
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Call)
+        and isinstance(n.func, (ast.Name, ast.Attribute))
+        and (n.func.id if isinstance(n.func, ast.Name) else n.func.attr) in ("__import__", "import_module")
+    ]
     assert dynamic == []
 
 
@@ -65,8 +76,11 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
     from csfilter.extensions import cluster
 
     commands = {ep.name: ep.value for ep in entry_points(group="csfilter.commands")}
-    assert commands == {"serve": "app.main:add_parser", "startup": "app.startup_bench:add_parser",
-                        "sweep": "app.jobs.cli:add_parser"}
+    assert commands == {
+        "serve": "app.main:add_parser",
+        "startup": "app.startup_bench:add_parser",
+        "sweep": "app.jobs.cli:add_parser",
+    }
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == ["run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"]  # type: ignore[attr-defined]
     from app.jobs.cli import CLUSTER

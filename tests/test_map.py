@@ -49,14 +49,26 @@ STEPS = 160
 BASE: dict[str, Any] = {"wall": 0.02, "wall_prior_mean": 0.022, "wall_prior_std": 0.003, "steps": STEPS}
 # compliant: the filters' K and C are the true wall's, so the model is right
 # (the true wall's damping is set by its ratio ζ: C = 2ζ√(K·m) = 198 N·s/m, the filters' default C)
-COMPLIANT = {"truth_model": "compliant", "truth_stiffness": 1e4,
-             "truth_damping_ratio": Params().damping / (2.0 * math.sqrt(1e4 * Params().mass))}
+COMPLIANT = {
+    "truth_model": "compliant",
+    "truth_stiffness": 1e4,
+    "truth_damping_ratio": Params().damping / (2.0 * math.sqrt(1e4 * Params().mass)),
+}
 
 
 def _config(model: str, particles: int, method: str = "resample-move", **params: Any) -> RunConfig:
-    return RunConfig.from_dict({
-        "wall": "estimated", "trials": SEEDS, "seed": 0, "kalman": False, "traces": "all", "filters": ["nipf"],
-        "models": [model], "params": {**BASE, **params, "particles": particles, "map_method": method}})
+    return RunConfig.from_dict(
+        {
+            "wall": "estimated",
+            "trials": SEEDS,
+            "seed": 0,
+            "kalman": False,
+            "traces": "all",
+            "filters": ["nipf"],
+            "models": [model],
+            "params": {**BASE, **params, "particles": particles, "map_method": method},
+        }
+    )
 
 
 class Case:
@@ -71,8 +83,9 @@ class Case:
         assert onset is not None and onset + 60 == STEPS
         self.rows = {"pre": onset - 5, "contact+3": onset + 3, "settled": onset + 10, "end": STEPS}
         self.ref: list[list[GridMoments]] = [
-            grid_posterior("nipf", model, cfg.params, self.traj, s, list(self.rows.values()), seed=10_000,
-                           particles=500)
+            grid_posterior(
+                "nipf", model, cfg.params, self.traj, s, list(self.rows.values()), seed=10_000, particles=500
+            )
             for s in range(SEEDS)
         ]
 
@@ -83,8 +96,10 @@ class Case:
         name = f"nipf/{self.model}"
         fields = r.traces["fields"][name]
         every = r.traces["every"][name]
-        return {k: (every[:, row - 1, fields.index("wall_mean")], every[:, row - 1, fields.index("wall_std")])
-                for k, row in self.rows.items()}
+        return {
+            k: (every[:, row - 1, fields.index("wall_mean")], every[:, row - 1, fields.index("wall_std")])
+            for k, row in self.rows.items()
+        }
 
     def stats(self, post: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, dict[str, float]]:
         out = {}
@@ -94,10 +109,14 @@ class Case:
             mean, std = post[key]
             d = (mean - ref_mean) / ref_std
             r_ = np.log(std / ref_std)
-            out[key] = {"d": float(d.mean()), "d_tol": T_CRIT * float(d.std(ddof=1)) / math.sqrt(SEEDS),
-                        "d_max": float(np.abs(d).max()), "r": float(r_.mean()),
-                        "r_tol": T_CRIT * float(r_.std(ddof=1)) / math.sqrt(SEEDS),
-                        "edge": max(r[k].edge_mass for r in self.ref)}
+            out[key] = {
+                "d": float(d.mean()),
+                "d_tol": T_CRIT * float(d.std(ddof=1)) / math.sqrt(SEEDS),
+                "d_max": float(np.abs(d).max()),
+                "r": float(r_.mean()),
+                "r_tol": T_CRIT * float(r_.std(ddof=1)) / math.sqrt(SEEDS),
+                "edge": max(r[k].edge_mass for r in self.ref),
+            }
         return out
 
 
@@ -158,15 +177,15 @@ def _kalman_log_evidence(p: Params, reading: np.ndarray, obs: np.ndarray, obs0: 
     h, m = p.dt, p.mass
     a = np.array([[1.0, h], [0.0, 1.0]])
     b = np.array([h * h / m, h / m])
-    q = p.input_noise ** 2 * np.outer(b, b)
+    q = p.input_noise**2 * np.outer(b, b)
     z = np.array([obs0, p.v0])
-    cov = np.diag([p.init_pos_spread ** 2, p.init_vel_spread ** 2])
+    cov = np.diag([p.init_pos_spread**2, p.init_vel_spread**2])
     out = np.empty(obs.size)
     total = 0.0
     for k in range(obs.size):
         z = a @ z + b * reading[k]
         cov = a @ cov @ a.T + q
-        s = cov[0, 0] + p.obs_noise ** 2
+        s = cov[0, 0] + p.obs_noise**2
         innov = obs[k] - z[0]
         total += -0.5 * (math.log(2 * math.pi * s) + innov * innov / s)
         gain = cov[:, 0] / s
@@ -195,10 +214,13 @@ def test_the_evidence_estimate_matches_the_kalman_evidence_before_contact() -> N
 
 
 # --------------------------------------------------------------------------- priors, quantiles, streams
-@pytest.mark.parametrize("prior", [
-    {"wall_prior": "normal", "wall_prior_mean": 0.04, "wall_prior_std": 0.01},
-    {"wall_prior": "uniform", "wall_prior_lo": 0.03, "wall_prior_hi": 0.07},
-])
+@pytest.mark.parametrize(
+    "prior",
+    [
+        {"wall_prior": "normal", "wall_prior_mean": 0.04, "wall_prior_std": 0.01},
+        {"wall_prior": "uniform", "wall_prior_lo": 0.03, "wall_prior_hi": 0.07},
+    ],
+)
 def test_the_initial_walls_are_drawn_from_the_prior(prior: dict[str, Any]) -> None:
     """Kolmogorov–Smirnov distance of 20 000 prior draws to the prior's CDF below its 0.1 %
     critical value 1.95/√n."""
@@ -208,13 +230,14 @@ def test_the_initial_walls_are_drawn_from_the_prior(prior: dict[str, Any]) -> No
     pf = ParticleFilter("nipf", "rigid", p, estimate_map=True)
     pf.initialize(np.zeros(1), np.zeros(1))
     walls = pf.walls[0]
-    dist = (stats.norm(0.04, 0.01) if prior["wall_prior"] == "normal" else stats.uniform(0.03, 0.04))
+    dist = stats.norm(0.04, 0.01) if prior["wall_prior"] == "normal" else stats.uniform(0.03, 0.04)
     assert stats.kstest(walls, dist.cdf).statistic < 1.95 / math.sqrt(walls.size)
 
 
 def test_a_normal_stiffness_prior_is_truncated_to_five_std_and_positive() -> None:
-    p = Params.from_dict({"stiffness_prior": "normal", "stiffness_prior_mean": 4e3, "stiffness_prior_std": 2e3,
-                          "particles": 20_000})
+    p = Params.from_dict(
+        {"stiffness_prior": "normal", "stiffness_prior_mean": 4e3, "stiffness_prior_std": 2e3, "particles": 20_000}
+    )
     pf = ParticleFilter("nipf", "compliant", p, estimate_map=True)
     pf.initialize(np.zeros(1), np.zeros(1))
     k = pf.theta[1, 0]
@@ -230,8 +253,16 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
     quantiles of the snapshot's walls and weights: within (max − min)/N_BINS, the stated bound."""
     from csfilter import _kernels as K
 
-    cfg = RunConfig.from_dict({"wall": "estimated", "filters": ["nipf"], "models": ["rigid"], "kalman": False,
-                               "traces": "none", "params": {**BASE, "steps": 105}})
+    cfg = RunConfig.from_dict(
+        {
+            "wall": "estimated",
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "kalman": False,
+            "traces": "none",
+            "params": {**BASE, "steps": 105},
+        }
+    )
     s = Stepper(cfg)
     checked = 0
     pf = s.filters[("nipf", "rigid")]
@@ -247,8 +278,9 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
             for q, name in zip(K.MAP_QUANTILES, ("q05", "q25", "q50", "q75", "q95"), strict=True):
                 exact = walls[order][np.searchsorted(cum, q)]
                 assert abs(out[j, pf.out_fields.index(f"wall_{name}")] - exact) <= bound
-            np.testing.assert_allclose(out[j, pf.out_fields.index("wall_mean")], np.average(walls, weights=w),
-                                       rtol=1e-12)
+            np.testing.assert_allclose(
+                out[j, pf.out_fields.index("wall_mean")], np.average(walls, weights=w), rtol=1e-12
+            )
             checked += 1
     assert checked == 105
 
@@ -267,16 +299,26 @@ def test_estimating_the_wall_uses_the_same_noise_and_resampling_streams() -> Non
     np.testing.assert_array_equal(outs[0], outs[1])
 
 
-
 @pytest.mark.parametrize("model", ["rigid", "compliant"])
 def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(model: str) -> None:
     """Every particle's wall set to the known one and no resampling (so no map move): the
     estimated-wall kernel must then step exactly like the known-wall one, with the F/T error
     model's separate parameters, the prior velocity mean and PJPF's direct-gap distance all away
     from their defaults, on the physical-like world (contact from step ~245 on)."""
-    p = Params.from_dict({**PRESETS["physical-like"], "steps": 320, "particles": 80, "ess_threshold": 0.0,
-                          "ft_likelihood_width": 0.8, "init_force_spread": 0.3, "input_noise": 0.7,
-                          "prior_vel_mean": 0.02, "pjpf_distance": "gap", "wall_prior_std": 0.002})
+    p = Params.from_dict(
+        {
+            **PRESETS["physical-like"],
+            "steps": 320,
+            "particles": 80,
+            "ess_threshold": 0.0,
+            "ft_likelihood_width": 0.8,
+            "init_force_spread": 0.3,
+            "input_noise": 0.7,
+            "prior_vel_mean": 0.02,
+            "pjpf_distance": "gap",
+            "wall_prior_std": 0.002,
+        }
+    )
     traj = simulate(p, 2, 5)
     assert traj.onset_row is not None and traj.onset_row < 280
     for variant in ("sir", "nipf", "nspf", "pjpf", "fspf"):
@@ -290,27 +332,34 @@ def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(mo
                 pf.contact[:] = p.wall - pf.x <= p.contact_tolerance
                 pf.theta[len(MAP_PARAMS)][pf.contact] = np.inf
             out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
-            outs.append(out[:, :, :len(out_fields(False))])
+            outs.append(out[:, :, : len(out_fields(False))])
         assert outs[1][:, :, FIELDS.index("resampled")].sum() == 0
         np.testing.assert_array_equal(outs[0], outs[1], err_msg=f"{variant}/{model}")
         if model == "compliant" and variant == "pjpf":  # the distance reading mattered in this run
             spring = ParticleFilter(variant, model, p.replace(pjpf_distance="spring"), seed=5, trial_ids=[0, 1])
             spring.initialize(traj.obs[:, 0], traj.reading[:, 0])
             other, _ = spring.step(traj.reading[:, :-1], traj.obs[:, 1:])
-            assert not np.array_equal(other[:, traj.onset_row:], outs[0][:, traj.onset_row:])
+            assert not np.array_equal(other[:, traj.onset_row :], outs[0][:, traj.onset_row :])
 
 
 # --------------------------------------------------------------------------- schema
-@pytest.mark.parametrize(("params", "field", "words"), [
-    ({"wall_prior": "uniform", "wall_prior_lo": 0.06, "wall_prior_hi": 0.05}, "params.wall_prior_hi", "low < high"),
-    ({"stiffness_prior": "uniform", "stiffness_prior_hi": 5e6}, "params.stiffness_prior_hi", "unstable"),
-    ({"damping_prior": "normal", "damping_prior_mean": 3000.0, "damping_prior_std": 200.0},
-     "params.damping_prior_mean", "unstable"),
-    ({"wall_prior_std": 0.0}, "params.wall_prior_std", "allowed range"),
-    ({"map_method": "magic"}, "params.map_method", "resample-move"),
-])
-def test_bad_priors_are_rejected_with_the_field_and_what_is_allowed(params: dict[str, Any], field: str,
-                                                                     words: str) -> None:
+@pytest.mark.parametrize(
+    ("params", "field", "words"),
+    [
+        ({"wall_prior": "uniform", "wall_prior_lo": 0.06, "wall_prior_hi": 0.05}, "params.wall_prior_hi", "low < high"),
+        ({"stiffness_prior": "uniform", "stiffness_prior_hi": 5e6}, "params.stiffness_prior_hi", "unstable"),
+        (
+            {"damping_prior": "normal", "damping_prior_mean": 3000.0, "damping_prior_std": 200.0},
+            "params.damping_prior_mean",
+            "unstable",
+        ),
+        ({"wall_prior_std": 0.0}, "params.wall_prior_std", "allowed range"),
+        ({"map_method": "magic"}, "params.map_method", "resample-move"),
+    ],
+)
+def test_bad_priors_are_rejected_with_the_field_and_what_is_allowed(
+    params: dict[str, Any], field: str, words: str
+) -> None:
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict({"wall": "estimated", "params": params})
     paths = {p for p, _ in e.value.errors}
@@ -337,9 +386,17 @@ def test_map_metrics_from_known_outputs() -> None:
     # trial 0: interval narrows and holds the truth from row 4; trial 1: misses the truth at the end
     q05 = np.array([[0.5, 0.8, 0.9, 0.96, 0.97], [0.5, 0.9, 0.95, 0.99, 1.01]])
     q95 = np.array([[1.5, 1.2, 1.08, 1.04, 1.03], [1.5, 1.05, 1.04, 1.03, 1.05]])
-    out = {"mean_x": np.zeros((2, 5)), "mean_v": np.zeros((2, 5)), "confidence": np.ones((2, 5)),
-           "wall_mean": (q05 + q95) / 2, "wall_std": (q95 - q05) / 3.29, "wall_q05": q05, "wall_q95": q95,
-           "wall_q25": (3 * q05 + q95) / 4, "wall_q75": (q05 + 3 * q95) / 4}
+    out = {
+        "mean_x": np.zeros((2, 5)),
+        "mean_v": np.zeros((2, 5)),
+        "confidence": np.ones((2, 5)),
+        "wall_mean": (q05 + q95) / 2,
+        "wall_std": (q95 - q05) / 3.29,
+        "wall_q05": q05,
+        "wall_q95": q95,
+        "wall_q25": (3 * q05 + q95) / 4,
+        "wall_q75": (q05 + 3 * q95) / 4,
+    }
     contact = np.array([False, True, True, True, True])
     acc.update(rows, out, np.zeros((2, 5)), np.zeros(5), np.zeros(5), contact)
     res = acc.result()
@@ -366,9 +423,23 @@ def _outputs(cfg: RunConfig, block: int) -> dict[tuple[str, str], np.ndarray]:
 def test_an_estimated_wall_gives_the_same_bits_in_any_blocks(method: str) -> None:
     """The live dashboard steps one row at a time, a batch in blocks: every per-step output and
     snapshot (each particle's wall, K, C included) must agree to the bit, as for a known wall."""
-    cfg = RunConfig.from_dict({"wall": "estimated", "trials": 2, "seed": 3, "kalman": False, "traces": "none",
-                               "params": {**BASE, "steps": 130, "particles": 60, "map_method": method,
-                                          "stiffness_prior": "uniform", "damping_prior": "normal"}})
+    cfg = RunConfig.from_dict(
+        {
+            "wall": "estimated",
+            "trials": 2,
+            "seed": 3,
+            "kalman": False,
+            "traces": "none",
+            "params": {
+                **BASE,
+                "steps": 130,
+                "particles": 60,
+                "map_method": method,
+                "stiffness_prior": "uniform",
+                "damping_prior": "normal",
+            },
+        }
+    )
     one = _outputs(cfg, 1)
     whole = _outputs(cfg, 130)
     for pair in one:

@@ -18,8 +18,9 @@ DT = 1e-3  # 1 ms rows: a delay of k rows is k ms
 W = 0.010  # the event window, 10 rows
 
 
-def score(conf: np.ndarray, truth: np.ndarray, *, blocks: list[int] | None = None, window: float = W,
-          threshold: float = 0.5) -> dict[str, np.ndarray]:
+def score(
+    conf: np.ndarray, truth: np.ndarray, *, blocks: list[int] | None = None, window: float = W, threshold: float = 0.5
+) -> dict[str, np.ndarray]:
     """Feed rows 1 … K of ``conf`` (trials, K) and ``truth`` (K,) in blocks of the given sizes."""
     conf = np.atleast_2d(np.asarray(conf, float))
     truth = np.asarray(truth, bool)
@@ -31,7 +32,9 @@ def score(conf: np.ndarray, truth: np.ndarray, *, blocks: list[int] | None = Non
         s = min(sizes[0] if len(sizes) == 1 else sizes.pop(0), k - start)
         rows = np.arange(start + 1, start + 1 + s)
         z = np.zeros((conf.shape[0], s))
-        acc.update(rows, {"mean_x": z, "confidence": conf[:, start:start + s]}, z, None, None, truth[start:start + s])
+        acc.update(
+            rows, {"mean_x": z, "confidence": conf[:, start : start + s]}, z, None, None, truth[start : start + s]
+        )
         start += s
     return acc.result()
 
@@ -40,7 +43,7 @@ def steps(k: int, *on: tuple[int, int]) -> np.ndarray:
     """A 0/1 sequence over rows 1 … k, 1 on the half-open row ranges [a, b)."""
     x = np.zeros(k)
     for a, b in on:
-        x[a - 1:b - 1] = 1.0
+        x[a - 1 : b - 1] = 1.0
     return x
 
 
@@ -95,7 +98,9 @@ def test_a_double_contact_is_scored_on_both() -> None:
     # touch-downs 2 ms late and 5 ms early; lift-offs 1 ms late and 11 ms late (missed)
     r = score(steps(500, (102, 151), (295, 361)), truth)
     assert one(r, "touch_events") == 2 and one(r, "touch_recall") == 1 and one(r, "touch_precision") == 1
-    assert one(r, "touch_delay_mean") == pytest.approx(-1.5e-3) and one(r, "touch_delay_median") == pytest.approx(-1.5e-3)
+    assert one(r, "touch_delay_mean") == pytest.approx(-1.5e-3) and one(r, "touch_delay_median") == pytest.approx(
+        -1.5e-3
+    )
     assert one(r, "lift_events") == 2 and one(r, "lift_recall") == 0.5 and one(r, "lift_precision") == 0.5
     assert one(r, "lift_delay_mean") == pytest.approx(1e-3)
     # the late lift-off crossing comes after the truth left the wall: a missed event, not a
@@ -125,14 +130,18 @@ def test_no_contact_at_all() -> None:
     assert math.isnan(one(r, "false_lift_rate")) and math.isnan(one(r, "post_confidence"))
 
 
-def _reference(conf: np.ndarray, truth: np.ndarray, window_rows: int, threshold: float, dt: float = DT) -> dict[str, float]:
+def _reference(
+    conf: np.ndarray, truth: np.ndarray, window_rows: int, threshold: float, dt: float = DT
+) -> dict[str, float]:
     """An offline, whole-history implementation of the event metrics of one trial."""
     det = np.concatenate([[False], conf >= threshold])
     tru = np.concatenate([[False], truth.astype(bool)])
     rows = np.arange(1, truth.size + 1)
     out: dict[str, float] = {}
-    for name, ev_mask, cr_mask in (("touch", tru[1:] & ~tru[:-1], det[1:] & ~det[:-1]),
-                                   ("lift", ~tru[1:] & tru[:-1], ~det[1:] & det[:-1])):
+    for name, ev_mask, cr_mask in (
+        ("touch", tru[1:] & ~tru[:-1], det[1:] & ~det[:-1]),
+        ("lift", ~tru[1:] & tru[:-1], ~det[1:] & det[:-1]),
+    ):
         events, crossings = rows[ev_mask], rows[cr_mask]
         used = np.zeros(crossings.size, bool)
         delays = []
@@ -167,7 +176,7 @@ def test_online_matches_the_offline_reference_for_any_block_split() -> None:
         truth = np.zeros(k)
         for _ in range(int(rng.integers(0, 5))):
             a = int(rng.integers(0, k))
-            truth[a:a + int(rng.integers(1, 60))] = 1.0
+            truth[a : a + int(rng.integers(1, 60))] = 1.0
         lag = int(rng.integers(-15, 16))
         conf = np.clip(np.roll(truth, lag) + rng.normal(0, rng.uniform(0.05, 0.6), (3, k)), 0, 1)
         win = int(rng.integers(0, 20))
@@ -178,8 +187,13 @@ def test_online_matches_the_offline_reference_for_any_block_split() -> None:
             for i in range(3):
                 for key, value in ref[i].items():
                     got = float(r[key][i])
-                    assert (math.isnan(got) and math.isnan(value)) or got == pytest.approx(value, abs=1e-12), \
-                        (case, i, key, got, value)
+                    assert (math.isnan(got) and math.isnan(value)) or got == pytest.approx(value, abs=1e-12), (
+                        case,
+                        i,
+                        key,
+                        got,
+                        value,
+                    )
         for r in results[1:]:
             for key in r:
                 np.testing.assert_array_equal(r[key], results[0][key], err_msg=f"{case} {key}")
@@ -227,8 +241,24 @@ def test_a_recorded_log_with_several_contacts_is_scored_on_all_of_them(tmp_path:
     assert n_touch == 3 and n_lift == 3
     out = tmp_path / "r.json"
     # the wall given (a log without one would have it estimated): the filters' model matches the log's
-    code = cli_main(["run", "--log", str(log), "--wall", "0.05", "--filters", "nipf,nspf", "--models", "rigid",
-                     "--traces", "summary", "--quiet", "--out", str(out)])
+    code = cli_main(
+        [
+            "run",
+            "--log",
+            str(log),
+            "--wall",
+            "0.05",
+            "--filters",
+            "nipf,nspf",
+            "--models",
+            "rigid",
+            "--traces",
+            "summary",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     doc = json.loads(out.read_text())
     window = doc["config"]["params"]["event_window"]
@@ -236,8 +266,9 @@ def test_a_recorded_log_with_several_contacts_is_scored_on_all_of_them(tmp_path:
         per = doc["per_trial"][pair]
         assert per["touch_events"] == [3] and per["lift_events"] == [3]
         conf = np.array(doc["traces"]["single"][pair]["confidence"])
-        ref = _reference(conf, true_rows, math.floor(window / h + 1e-9), doc["config"]["params"]["confidence_threshold"],
-                         dt=h)
+        ref = _reference(
+            conf, true_rows, math.floor(window / h + 1e-9), doc["config"]["params"]["confidence_threshold"], dt=h
+        )
         for key, value in ref.items():
             got = per[key][0]
             got = math.nan if got is None else got
@@ -258,14 +289,26 @@ def _tracking_case(blocks: list[tuple[int, int]]) -> dict[str, np.ndarray]:
     true_v, mean_v = np.zeros(4), np.array([[1.0, 1, 3, 3]])
     obs = np.array([[0.0, np.nan, 2, 4]])
     contact = np.array([False, False, True, True])
-    out = {"mean_x": mean_x, "mean_v": mean_v, "confidence": np.array([[0.0, 0.6, 1.0, 0.2]]),
-           "resampled": np.array([[1.0, 0, 1, 1]]), "reset": np.array([[0.0, 0, 1, 0]]),
-           "lost": np.array([[0.0, 0, 0, 1]]), "ess": np.array([[100.0, 50, 20, 80]]),
-           "unique": np.array([[10.0, 9, 8, 7]])}
+    out = {
+        "mean_x": mean_x,
+        "mean_v": mean_v,
+        "confidence": np.array([[0.0, 0.6, 1.0, 0.2]]),
+        "resampled": np.array([[1.0, 0, 1, 1]]),
+        "reset": np.array([[0.0, 0, 1, 0]]),
+        "lost": np.array([[0.0, 0, 0, 1]]),
+        "ess": np.array([[100.0, 50, 20, 80]]),
+        "unique": np.array([[10.0, 9, 8, 7]]),
+    }
     acc = MetricAccumulator(1, DT, 0.5, W)
     for a, b in blocks:
-        acc.update(np.arange(a + 1, b + 1), {k: v[:, a:b] for k, v in out.items()}, obs[:, a:b], true_x[a:b],
-                   true_v[a:b], contact[a:b])
+        acc.update(
+            np.arange(a + 1, b + 1),
+            {k: v[:, a:b] for k, v in out.items()},
+            obs[:, a:b],
+            true_x[a:b],
+            true_v[a:b],
+            contact[a:b],
+        )
     return acc.result()
 
 
@@ -288,7 +331,11 @@ def test_tracking_calibration_and_diagnostics_against_hand_computed_values(block
         "false_alarm_lead": 1 * DT,
         "false_alarm": 0.0,  # … within the window: not a false alarm
         "drops": 1.0,  # row 4 falls below θ after the detection
-        "resamples": 3.0, "resets": 1.0, "lost": 1.0, "min_ess": 20.0, "final_unique": 7.0,
+        "resamples": 3.0,
+        "resets": 1.0,
+        "lost": 1.0,
+        "min_ess": 20.0,
+        "final_unique": 7.0,
     }
     for key, value in want.items():
         assert one(r, key) == pytest.approx(value, abs=exact), key
@@ -297,8 +344,14 @@ def test_tracking_calibration_and_diagnostics_against_hand_computed_values(block
 def test_without_truth_only_the_observation_metrics_are_defined() -> None:
     acc = MetricAccumulator(2, DT, 0.5, W)
     est = np.array([[1.0, 2.0], [0.0, 0.0]])
-    acc.update(np.arange(1, 3), {"mean_x": est, "confidence": np.ones((2, 2))}, np.array([[1.0, 0.0], [3.0, 4.0]]),
-               None, None, None)
+    acc.update(
+        np.arange(1, 3),
+        {"mean_x": est, "confidence": np.ones((2, 2))},
+        np.array([[1.0, 0.0], [3.0, 4.0]]),
+        None,
+        None,
+        None,
+    )
     r = acc.result()
     np.testing.assert_allclose(r["rmse_obs"], [math.sqrt(4 / 2), math.sqrt(25 / 2)], rtol=1e-15)
     for key in ("rmse_pos_pre", "rmse_pos", "post_confidence", "brier", "touch_recall", "state_accuracy"):
@@ -317,26 +370,44 @@ def test_map_metrics_against_hand_computed_values() -> None:
     # unknown (no truth), C estimated with the truth 50 N·s/m.
     from csfilter.metrics import map_metric_names
 
-    acc = MetricAccumulator(1, DT, 0.5, W, map_truth={"wall": 1.0, "stiffness": None, "damping": 50.0},
-                            converge_width=0.1)
+    acc = MetricAccumulator(
+        1, DT, 0.5, W, map_truth={"wall": 1.0, "stiffness": None, "damping": 50.0}, converge_width=0.1
+    )
     a = lambda *v: np.array([v], np.float64)  # noqa: E731
-    out = {"mean_x": np.zeros((1, 4)), "mean_v": np.zeros((1, 4)), "confidence": np.ones((1, 4)),
-           "wall_mean": a(0.8, 0.9, 1.1, 1.0), "wall_std": a(0.3, 0.2, 0.1, 0.01),
-           "wall_q05": a(0.5, 0.6, 0.95, 0.98), "wall_q25": a(0.7, 0.8, 1.02, 0.99),
-           "wall_q75": a(1.2, 1.0, 1.15, 1.005), "wall_q95": a(1.5, 1.2, 1.2, 1.01)}
-    for name, last in (("stiffness", (1e4, 2e3, 7e3, 9e3, 1.1e4, 1.3e4)), ("damping", (60.0, 5.0, 52.0, 55.0, 65.0, 70.0))):
+    out = {
+        "mean_x": np.zeros((1, 4)),
+        "mean_v": np.zeros((1, 4)),
+        "confidence": np.ones((1, 4)),
+        "wall_mean": a(0.8, 0.9, 1.1, 1.0),
+        "wall_std": a(0.3, 0.2, 0.1, 0.01),
+        "wall_q05": a(0.5, 0.6, 0.95, 0.98),
+        "wall_q25": a(0.7, 0.8, 1.02, 0.99),
+        "wall_q75": a(1.2, 1.0, 1.15, 1.005),
+        "wall_q95": a(1.5, 1.2, 1.2, 1.01),
+    }
+    for name, last in (
+        ("stiffness", (1e4, 2e3, 7e3, 9e3, 1.1e4, 1.3e4)),
+        ("damping", (60.0, 5.0, 52.0, 55.0, 65.0, 70.0)),
+    ):
         for st, value in zip(("mean", "std", "q05", "q25", "q75", "q95"), last, strict=True):
             out[f"{name}_{st}"] = np.full((1, 4), value)
     acc.update(np.arange(1, 5), out, np.zeros((1, 4)), np.zeros(4), np.zeros(4), np.array([False, False, True, True]))
     r = acc.result()
     assert set(map_metric_names((True, True, True))) <= set(r)
     want = {
-        "wall_estimate": 1.0, "wall_error": 0.0, "wall_std": 0.01, "wall_width90": 1.01 - 0.98,
-        "wall_rmse": math.sqrt((0.04 + 0.01 + 0.01 + 0) / 4), "wall_rmse_post": math.sqrt((0.01 + 0) / 2),
-        "wall_cover50": 1.0, "wall_cover90": 1.0,  # 0.99 ≤ 1 ≤ 1.005 and 0.98 ≤ 1 ≤ 1.01 at the end
+        "wall_estimate": 1.0,
+        "wall_error": 0.0,
+        "wall_std": 0.01,
+        "wall_width90": 1.01 - 0.98,
+        "wall_rmse": math.sqrt((0.04 + 0.01 + 0.01 + 0) / 4),
+        "wall_rmse_post": math.sqrt((0.01 + 0) / 2),
+        "wall_cover50": 1.0,
+        "wall_cover90": 1.0,  # 0.99 ≤ 1 ≤ 1.005 and 0.98 ≤ 1 ≤ 1.01 at the end
         "wall_cover90_post": 1.0,  # rows 3 and 4 both hold the truth
         "wall_converge_time": 1 * DT,  # row 3 is 0.25 m wide, row 4 (0.03 m) is the first narrower than 0.1
-        "damping_error": 10.0, "damping_cover50": 0.0, "damping_cover90": 0.0,  # 50 < 52 and < 55
+        "damping_error": 10.0,
+        "damping_cover50": 0.0,
+        "damping_cover90": 0.0,  # 50 < 52 and < 55
     }
     for key, value in want.items():
         assert one(r, key) == pytest.approx(value, abs=1e-12), key
@@ -350,7 +421,10 @@ def test_map_truth_names_what_the_world_knows() -> None:
 
     compliant = Params.from_dict({"truth_model": "compliant", "truth_stiffness": 5e4})
     assert map_truth(compliant, (True, True, True), simulated=True) == {
-        "wall": compliant.wall, "stiffness": 5e4, "damping": compliant.truth_damping}
+        "wall": compliant.wall,
+        "stiffness": 5e4,
+        "damping": compliant.truth_damping,
+    }
     assert map_truth(Params(), (True, True, False), simulated=True) == {"wall": Params().wall, "stiffness": None}
     assert map_truth(compliant, (True, False, False), simulated=False) == {"wall": None}
 

@@ -20,9 +20,29 @@ def test_every_field_is_declared_with_unit_label_default_and_range() -> None:
         else:
             assert spec.lo is not None and spec.hi is not None
             assert spec.lo <= spec.default <= spec.hi, spec.name  # type: ignore[operator]
-    for name in ("mass", "dt", "wall", "stiffness", "damping", "input_noise", "state_noise_pos", "state_noise_vel",
-                 "obs_noise", "ft_noise", "ft_bias", "force_walk_noise", "projection_width", "particles",
-                 "resampling", "ess_threshold", "contact_tolerance", "steps", "x0", "v0", "force_profile"):
+    for name in (
+        "mass",
+        "dt",
+        "wall",
+        "stiffness",
+        "damping",
+        "input_noise",
+        "state_noise_pos",
+        "state_noise_vel",
+        "obs_noise",
+        "ft_noise",
+        "ft_bias",
+        "force_walk_noise",
+        "projection_width",
+        "particles",
+        "resampling",
+        "ess_threshold",
+        "contact_tolerance",
+        "steps",
+        "x0",
+        "v0",
+        "force_profile",
+    ):
         assert name in names
 
 
@@ -102,7 +122,7 @@ def test_true_wall_damping_is_set_by_its_ratio() -> None:
     # an unstable true wall names the ratio and a stable bound for it
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict({"preset": "physical-like", "params": {"truth_damping_ratio": 20.0}})
-    (path, msg), = e.value.errors
+    ((path, msg),) = e.value.errors
     assert path == "params.truth_damping_ratio" and "ζ <" in msg
     bound = float(msg.split("ζ < ")[1].split()[0])
     RunConfig.from_dict({"preset": "physical-like", "params": {"truth_damping_ratio": 0.99 * bound}})
@@ -113,7 +133,7 @@ def test_true_wall_damping_is_set_by_its_ratio() -> None:
 def test_guarded_approach_servo_must_be_stable() -> None:
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict({"preset": "physical-like", "params": {"velocity_gain": 2500.0}})
-    (path, msg), = e.value.errors
+    ((path, msg),) = e.value.errors
     assert path == "params.velocity_gain" and "use gain < 2000 N·s/m" in msg
     RunConfig.from_dict({"preset": "physical-like", "params": {"velocity_gain": 1999.0}})
     RunConfig.from_dict({"params": {"velocity_gain": 2500.0}})  # not used by a constant force
@@ -140,17 +160,20 @@ def test_unhashable_preset_is_a_config_error_naming_preset(preset: object) -> No
     assert "allowed: virtual, physical-like" in e.value.errors[0][1]
 
 
-@pytest.mark.parametrize(("data", "path"), [
-    ({"seed": 10**400}, "seed"),
-    ({"trials": -(10**400)}, "trials"),
-    ({"params": {"mass": 10**400}}, "params.mass"),
-    ({"params": {"steps": 10**400}}, "params.steps"),
-    ({"params": {"force": -(10**5000)}}, "params.force"),
-])
+@pytest.mark.parametrize(
+    ("data", "path"),
+    [
+        ({"seed": 10**400}, "seed"),
+        ({"trials": -(10**400)}, "trials"),
+        ({"params": {"mass": 10**400}}, "params.mass"),
+        ({"params": {"steps": 10**400}}, "params.steps"),
+        ({"params": {"force": -(10**5000)}}, "params.force"),
+    ],
+)
 def test_integers_beyond_float_range_are_out_of_range_not_an_overflow(data: dict[str, object], path: str) -> None:
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict(data)
-    (p, msg), = e.value.errors
+    ((p, msg),) = e.value.errors
     assert p == path and "digits" in msg and ("allowed range" in msg or "expected a whole number" in msg)
     assert len(msg) < 200  # the number is described, not printed in full
 
@@ -203,7 +226,7 @@ def test_error_lists_are_capped_and_the_allowed_names_listed_once() -> None:
 def test_a_string_is_not_a_list_of_filters() -> None:
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict({"filters": "nipf"})
-    (path, msg), = e.value.errors
+    ((path, msg),) = e.value.errors
     assert path == "filters" and "expected a list of names, got the string 'nipf'" in msg and '["nipf"]' in msg
     with pytest.raises(ConfigError) as e:
         RunConfig.from_dict({"models": "rigid"})

@@ -53,8 +53,9 @@ def test_every_module_the_readme_imports_comes_with_the_first_command() -> None:
 def test_the_rest_client_example_runs_as_written(tmp_path: Path) -> None:
     (block,) = [b for b in python_blocks() if "httpx.Client" in b]
     (tmp_path / "my_robot.csv").write_text(
-        "time,position,force,contact\n" + "".join(f"{i * 0.002:.3f},{min(i * 2e-4, 0.05):.5f},2.0,"
-                                                  f"{int(i * 2e-4 >= 0.05)}\n" for i in range(400)))
+        "time,position,force,contact\n"
+        + "".join(f"{i * 0.002:.3f},{min(i * 2e-4, 0.05):.5f},2.0,{int(i * 2e-4 >= 0.05)}\n" for i in range(400))
+    )
     with LiveServer(env={"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "1"}) as s:
         with httpx.Client(base_url=s.url, timeout=60) as c:
             wait_for_workers(c)

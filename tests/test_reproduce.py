@@ -31,8 +31,9 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
 @pytest.fixture(scope="module")
 def out(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("reproduction")
-    code = cli_main(["reproduce", "--quick", "--trials", str(TRIALS), "--seed", "0", "--no-png", "--quiet",
-                     "--out", str(d)])
+    code = cli_main(
+        ["reproduce", "--quick", "--trials", str(TRIALS), "--seed", "0", "--no-png", "--quiet", "--out", str(d)]
+    )
     assert code == 0
     return d
 
@@ -131,8 +132,22 @@ def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(ou
     cluster = start(None, workers=2, dashboard=None)
     try:
         with get_task_stream(client=cluster.client) as stream:
-            code = cli_main(["reproduce", "--quick", "--trials", str(TRIALS), "--seed", "0", "--no-png", "--quiet",
-                             "--out", str(tmp_path), "--scheduler", cluster.scheduler_address])
+            code = cli_main(
+                [
+                    "reproduce",
+                    "--quick",
+                    "--trials",
+                    str(TRIALS),
+                    "--seed",
+                    "0",
+                    "--no-png",
+                    "--quiet",
+                    "--out",
+                    str(tmp_path),
+                    "--scheduler",
+                    cluster.scheduler_address,
+                ]
+            )
         cells = [t["key"] for t in stream.data if str(t["key"]).startswith("csfilter-cell-")]
     finally:
         cluster.close()
@@ -208,8 +223,18 @@ def test_the_map_figure_draws_the_computed_posterior() -> None:
 
 # --------------------------------------------------------------------------- the output folder
 class _Tags(HTMLParser):
-    LOADING: ClassVar[dict[str, str]] = {"script": "src", "link": "href", "img": "src", "iframe": "src", "source": "src", "video": "src",
-               "audio": "src", "embed": "src", "object": "data", "frame": "src"}
+    LOADING: ClassVar[dict[str, str]] = {
+        "script": "src",
+        "link": "href",
+        "img": "src",
+        "iframe": "src",
+        "source": "src",
+        "video": "src",
+        "audio": "src",
+        "embed": "src",
+        "object": "data",
+        "frame": "src",
+    }
 
     def __init__(self) -> None:
         super().__init__()
@@ -312,11 +337,20 @@ def test_checks_judge_point_estimate_and_interval() -> None:
     big = 1.0 + 0.05 * rng.standard_normal(40)
     noisy = 0.8 + 0.5 * rng.standard_normal(40)  # σ/√n ≈ 0.08: a wide interval
     exp = _fake({"a/rigid": {"m": big}, "b/rigid": {"m": big - 0.5}, "c/rigid": {"m": noisy}})
-    claim = Claim("C99", "test", "s", "r", ("m",), ("a/rigid",), ("virtual",), (
-        Check("mean", "m", "a/rigid", ">=", 0.9),
-        Check("diff", "m", "a/rigid", ">=", 0.4, b="b/rigid"),
-        Check("ratio", "m", "a/rigid", "<=", 1.5, b="b/rigid"),
-    ))
+    claim = Claim(
+        "C99",
+        "test",
+        "s",
+        "r",
+        ("m",),
+        ("a/rigid",),
+        ("virtual",),
+        (
+            Check("mean", "m", "a/rigid", ">=", 0.9),
+            Check("diff", "m", "a/rigid", ">=", 0.4, b="b/rigid"),
+            Check("ratio", "m", "a/rigid", "<=", 1.5, b="b/rigid"),
+        ),
+    )
     r = evaluate_claim(claim, {"virtual": exp})
     assert [c["passed"] for c in r["checks"]] == [True, True, False]  # ratio ≈ 2 > 1.5
     assert r["checks"][1]["value"] == pytest.approx(0.5)  # paired: exactly the shift
@@ -333,8 +367,14 @@ def test_checks_judge_point_estimate_and_interval() -> None:
 
 
 # --------------------------------------------------------------------------- in a real browser
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 
 
 @pytest.mark.browser
@@ -367,7 +407,9 @@ def test_pages_render_offline_in_chromium(out: Path) -> None:
                     page.wait_for_selector(".plotly .main-svg", timeout=15_000)
                     # a legend (line figures) or colour bars (the heatmap grid) says what is drawn
                     assert page.locator(".plotly .legend, .plotly .colorbar").count() >= 1, name
-                page.screenshot(path=str(ARTIFACTS / f"reproduce_{Path(name).stem}.png"), full_page=name == "index.html")
+                page.screenshot(
+                    path=str(ARTIFACTS / f"reproduce_{Path(name).stem}.png"), full_page=name == "index.html"
+                )
             assert not errors, errors
             outside = [u for u in requests if not u.startswith(("file://", "data:", "blob:", "about:"))]
             assert not outside, outside
@@ -436,8 +478,9 @@ def test_windowed_false_alarm_equals_the_engine_at_any_window(out: Path) -> None
     from csfilter.paper.experiments import derive_window
 
     for window in (0.010, 0.020):
-        cfg = RunConfig.from_dict({"preset": "physical-like", "trials": 4, "seed": 2, "traces": "none",
-                                   "params": {"event_window": window}})
+        cfg = RunConfig.from_dict(
+            {"preset": "physical-like", "trials": 4, "seed": 2, "traces": "none", "params": {"event_window": window}}
+        )
         res = run(cfg)
         early_somewhere = 0
         for metrics in res.metrics.values():
@@ -522,7 +565,9 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
             data = page.evaluate("""() => document.querySelector('.plotly-graph-div')._fullData.map(
                 t => ({type: t.type, x: Array.from(t.x), y: Array.from(t.y),
                        z: t.z ? Array.from(t.z, row => Array.from(row)) : null}))""")
-            titles = page.evaluate("() => document.querySelector('.plotly-graph-div').layout.annotations.map(a => a.text)")
+            titles = page.evaluate(
+                "() => document.querySelector('.plotly-graph-div').layout.annotations.map(a => a.text)"
+            )
             drawn_cells = page.locator(".plotly .heatmaplayer image, .plotly .hm image").count()
         finally:
             browser.close()

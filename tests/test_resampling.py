@@ -89,7 +89,8 @@ def test_residual_remainder_is_binomial_on_the_residual_weights() -> None:
 
 weights_strategy = st.lists(
     st.one_of(st.just(0.0), st.floats(min_value=1e-300, max_value=1e300, allow_nan=False)),
-    min_size=1, max_size=200,
+    min_size=1,
+    max_size=200,
 ).filter(lambda ws: sum(ws) > 0 and np.isfinite(sum(ws)))
 
 

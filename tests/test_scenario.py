@@ -80,7 +80,7 @@ def test_guarded_approach_arrives_slowly_and_stays_on_the_wall() -> None:
     assert tr.true_force[-1] == pytest.approx(p.hold_force)
     # the servo (time constant m/g = 50 ms) has settled long before the wall: after ~9 time
     # constants the speed changes by < 1e-5 m/s (0.02 %) over the last 50 ms
-    assert np.ptp(tr.true_v[on - 25:on]) < 1e-5
+    assert np.ptp(tr.true_v[on - 25 : on]) < 1e-5
     assert (tr.reading - tr.true_force).mean() == pytest.approx(p.ft_bias, abs=0.05)
 
 
@@ -99,11 +99,11 @@ def test_preset_descriptions_state_what_the_truth_does() -> None:
     assert (round(b["impact_speed"], 2), round(b["onset_s"], 2), round(b["contact_force"], 1)) == (0.37, 0.32, 1.8)
     assert round(1 - b["contact_fraction"], 2) == 0.27 and round(b["max_gap_mm"], 1) == 3.5
     assert round(b["peak_force"], -1) == 240
-    for text, figures in ((PRESET_DESCRIPTIONS["virtual"], ("0.31 m/s", "0.32 s", "2.0 N")),
-                          (PRESET_DESCRIPTIONS["physical-like"], ("0.045 m/s", "0.49 s", "1.8 N", "100 %", "29 N",
-                                                                  "20 mm")),
-                          (PRESET_DESCRIPTIONS["physical-like-bouncing"], ("0.37 m/s", "0.32 s", "27 %", "3.5 mm",
-                                                                           "1.8 N", "240 N"))):
+    for text, figures in (
+        (PRESET_DESCRIPTIONS["virtual"], ("0.31 m/s", "0.32 s", "2.0 N")),
+        (PRESET_DESCRIPTIONS["physical-like"], ("0.045 m/s", "0.49 s", "1.8 N", "100 %", "29 N", "20 mm")),
+        (PRESET_DESCRIPTIONS["physical-like-bouncing"], ("0.37 m/s", "0.32 s", "27 %", "3.5 mm", "1.8 N", "240 N")),
+    ):
         for f in figures:
             assert f in text, (f, text)
 
@@ -138,7 +138,10 @@ def test_load_log_and_run_filters_on_it(tmp_path: Path) -> None:
     tr = simulate(p, seed=3)
     assert tr.true_contact is not None
     lines = ["time,position,force,contact"]
-    lines += [f"{float(t)!r},{float(x)!r},{float(u)!r},{int(c)}" for t, x, u, c in zip(tr.time, tr.obs[0], tr.reading[0], tr.true_contact, strict=True)]
+    lines += [
+        f"{float(t)!r},{float(x)!r},{float(u)!r},{int(c)}"
+        for t, x, u, c in zip(tr.time, tr.obs[0], tr.reading[0], tr.true_contact, strict=True)
+    ]
     log = load_log(_write_log(tmp_path, "\n".join(lines) + "\n"))
     assert log.steps == 300 and log.dt == pytest.approx(p.dt)
     np.testing.assert_array_equal(log.obs, tr.obs)
@@ -166,9 +169,18 @@ def test_load_log_and_run_filters_on_it(tmp_path: Path) -> None:
         ("time,position,force\n0,0,1\n0.002,abc,1\n", r"line 3, column 'position': 'abc' is not a number"),
         ("time,position,force\n0,0,1\n0.002,0,1,5\n", "line 3: expected 3 values, found 4"),
         ("time,position,force\n0,0,1\n0.002,0,nan\n", r"line 3, column 'force': 'nan' is not a finite number"),
-        ("time,position,force\n0,0,1\n0.002,0,1\n0.001,0,1\n", r"line 4, column 'time': time 0.001 s does not increase"),
-        ("time,position,force\n0,0,1\n0.002,0,1\n0.006,0,1\n0.008,0,1\n", r"line 4, column 'time': time step 0.004 s differs"),
-        ("time,position,force,contact\n0,0,1,0\n0.002,0,1,maybe\n", r"line 3, column 'contact': 'maybe' is not a contact flag"),
+        (
+            "time,position,force\n0,0,1\n0.002,0,1\n0.001,0,1\n",
+            r"line 4, column 'time': time 0.001 s does not increase",
+        ),
+        (
+            "time,position,force\n0,0,1\n0.002,0,1\n0.006,0,1\n0.008,0,1\n",
+            r"line 4, column 'time': time step 0.004 s differs",
+        ),
+        (
+            "time,position,force,contact\n0,0,1,0\n0.002,0,1,maybe\n",
+            r"line 3, column 'contact': 'maybe' is not a contact flag",
+        ),
         ("time,position,force\n0,0,1\n", "at least two data rows"),
         ("time,position,force\n0,,1\n0.002,0,1\n", r"line 2, column 'position': the first row needs a position"),
     ],

@@ -29,8 +29,9 @@ def make_app(settings: SecuritySettings) -> Starlette:
     return app
 
 
-def call(settings: SecuritySettings, method: str, url: str, headers: dict[str, str] | None = None,
-         content: bytes = b"{}") -> httpx.Response:
+def call(
+    settings: SecuritySettings, method: str, url: str, headers: dict[str, str] | None = None, content: bytes = b"{}"
+) -> httpx.Response:
     async def go() -> httpx.Response:
         transport = httpx.ASGITransport(app=make_app(settings))
         async with httpx.AsyncClient(transport=transport) as client:
@@ -43,11 +44,21 @@ DEFAULT = SecuritySettings()
 JSON = {"content-type": "application/json"}
 
 
-@pytest.mark.parametrize(("host", "ok"), [
-    ("127.0.0.1:8000", True), ("localhost", True), ("LOCALHOST:8000", True), ("dev.localhost:8000", True),
-    ("[::1]:8000", True), ("192.168.1.20:8080", True), ("10.0.0.1", True),
-    ("attacker.example", False), ("localhost.attacker.example", False), ("127.0.0.1.nip.io:8000", False),
-])
+@pytest.mark.parametrize(
+    ("host", "ok"),
+    [
+        ("127.0.0.1:8000", True),
+        ("localhost", True),
+        ("LOCALHOST:8000", True),
+        ("dev.localhost:8000", True),
+        ("[::1]:8000", True),
+        ("192.168.1.20:8080", True),
+        ("10.0.0.1", True),
+        ("attacker.example", False),
+        ("localhost.attacker.example", False),
+        ("127.0.0.1.nip.io:8000", False),
+    ],
+)
 def test_host_names_ip_addresses_and_localhost_pass_other_names_are_400(host: str, ok: bool) -> None:
     r = call(DEFAULT, "GET", f"http://{host}/x")
     assert r.status_code == (200 if ok else 400), (host, r.text)
@@ -56,10 +67,17 @@ def test_host_names_ip_addresses_and_localhost_pass_other_names_are_400(host: st
 
 
 def test_the_bind_name_and_added_names_or_patterns_pass() -> None:
-    s = SecuritySettings.from_env({"CSFILTER_ALLOWED_HOSTS": "Lab.Example.org, *.robots.test"}, bind_host="myhost.lan",
-                                  hosts=["other.test"])
-    assert s.host_patterns() == ["localhost", "*.localhost", "myhost.lan", "lab.example.org", "*.robots.test",
-                                 "other.test"]
+    s = SecuritySettings.from_env(
+        {"CSFILTER_ALLOWED_HOSTS": "Lab.Example.org, *.robots.test"}, bind_host="myhost.lan", hosts=["other.test"]
+    )
+    assert s.host_patterns() == [
+        "localhost",
+        "*.localhost",
+        "myhost.lan",
+        "lab.example.org",
+        "*.robots.test",
+        "other.test",
+    ]
     for host in ("myhost.lan:8000", "lab.example.org", "arm3.robots.test", "other.test"):
         assert call(s, "GET", f"http://{host}/x").status_code == 200, host
     for host in ("robots.test", "example.org"):
@@ -69,31 +87,38 @@ def test_the_bind_name_and_added_names_or_patterns_pass() -> None:
     assert SecuritySettings(bind_host="0.0.0.0").host_patterns() == ["localhost", "*.localhost"]
 
 
-@pytest.mark.parametrize(("env", "text"), [
-    ({"CSFILTER_ALLOWED_HOSTS": "http://lab.example.org"}, "CSFILTER_ALLOWED_HOSTS"),
-    ({"CSFILTER_ALLOWED_HOSTS": "lab.example.org:8000"}, "without scheme or port"),
-    ({"CSFILTER_ALLOWED_HOSTS": "lab.*.org"}, "'*.example.org'"),
-    ({"CSFILTER_ALLOWED_ORIGINS": "lab.example.org"}, "CSFILTER_ALLOWED_ORIGINS"),
-    ({"CSFILTER_ALLOWED_ORIGINS": "https://lab.example.org/app"}, "scheme://host[:port]"),
-])
+@pytest.mark.parametrize(
+    ("env", "text"),
+    [
+        ({"CSFILTER_ALLOWED_HOSTS": "http://lab.example.org"}, "CSFILTER_ALLOWED_HOSTS"),
+        ({"CSFILTER_ALLOWED_HOSTS": "lab.example.org:8000"}, "without scheme or port"),
+        ({"CSFILTER_ALLOWED_HOSTS": "lab.*.org"}, "'*.example.org'"),
+        ({"CSFILTER_ALLOWED_ORIGINS": "lab.example.org"}, "CSFILTER_ALLOWED_ORIGINS"),
+        ({"CSFILTER_ALLOWED_ORIGINS": "https://lab.example.org/app"}, "scheme://host[:port]"),
+    ],
+)
 def test_a_bad_allowed_host_or_origin_is_refused_naming_the_variable(env: dict[str, str], text: str) -> None:
     with pytest.raises(ValueError, match=text.replace("*", r"\*").replace("[", r"\[").replace("]", r"\]")):
         SecuritySettings.from_env(env)
 
 
-@pytest.mark.parametrize(("method", "origin", "host", "status"), [
-    ("POST", None, "127.0.0.1:8000", 200),  # a script: no Origin
-    ("POST", "http://127.0.0.1:8000", "127.0.0.1:8000", 200),  # the server's own page
-    ("POST", "http://localhost", "localhost:80", 200),  # default port written or not
-    ("POST", "https://lab.example.org", "lab.example.org", 200),  # behind a TLS proxy passing Host
-    ("POST", "http://127.0.0.1:9000", "127.0.0.1:8000", 403),  # another port is another origin
-    ("POST", "http://attacker.example", "127.0.0.1:8000", 403),
-    ("POST", "null", "127.0.0.1:8000", 403),  # sandboxed frames, file: pages
-    ("DELETE", "http://attacker.example", "127.0.0.1:8000", 403),
-    ("GET", "http://attacker.example", "127.0.0.1:8000", 200),  # reading is the browser's same-origin policy's job
-])
-def test_state_changing_requests_from_another_origin_are_403(method: str, origin: str | None, host: str,
-                                                             status: int) -> None:
+@pytest.mark.parametrize(
+    ("method", "origin", "host", "status"),
+    [
+        ("POST", None, "127.0.0.1:8000", 200),  # a script: no Origin
+        ("POST", "http://127.0.0.1:8000", "127.0.0.1:8000", 200),  # the server's own page
+        ("POST", "http://localhost", "localhost:80", 200),  # default port written or not
+        ("POST", "https://lab.example.org", "lab.example.org", 200),  # behind a TLS proxy passing Host
+        ("POST", "http://127.0.0.1:9000", "127.0.0.1:8000", 403),  # another port is another origin
+        ("POST", "http://attacker.example", "127.0.0.1:8000", 403),
+        ("POST", "null", "127.0.0.1:8000", 403),  # sandboxed frames, file: pages
+        ("DELETE", "http://attacker.example", "127.0.0.1:8000", 403),
+        ("GET", "http://attacker.example", "127.0.0.1:8000", 200),  # reading is the browser's same-origin policy's job
+    ],
+)
+def test_state_changing_requests_from_another_origin_are_403(
+    method: str, origin: str | None, host: str, status: int
+) -> None:
     s = SecuritySettings(allowed_hosts=("lab.example.org",))
     headers = {"host": host, **JSON, **({"origin": origin} if origin else {})}
     r = call(s, method, "http://127.0.0.1/x", headers=headers)
@@ -108,9 +133,16 @@ def test_an_added_origin_may_post_and_gets_cors_headers_others_get_none() -> Non
     ok = {"origin": "https://lab.example.org", **JSON}
     r = call(s, "POST", "http://127.0.0.1:8000/x", headers=ok)
     assert r.status_code == 200 and r.headers["access-control-allow-origin"] == "https://lab.example.org"
-    pre = call(s, "OPTIONS", "http://127.0.0.1:8000/x",
-               headers={"origin": "https://lab.example.org", "access-control-request-method": "POST",
-                        "access-control-request-headers": "content-type"})
+    pre = call(
+        s,
+        "OPTIONS",
+        "http://127.0.0.1:8000/x",
+        headers={
+            "origin": "https://lab.example.org",
+            "access-control-request-method": "POST",
+            "access-control-request-headers": "content-type",
+        },
+    )
     assert pre.status_code == 200 and "POST" in pre.headers["access-control-allow-methods"]
     other = call(s, "POST", "http://127.0.0.1:8000/x", headers={"origin": "https://else.example", **JSON})
     assert other.status_code == 403 and "access-control-allow-origin" not in other.headers
@@ -119,10 +151,19 @@ def test_an_added_origin_may_post_and_gets_cors_headers_others_get_none() -> Non
     assert r.status_code == 200 and not any(k.startswith("access-control-") for k in r.headers)
 
 
-@pytest.mark.parametrize(("ctype", "status"), [
-    ("application/json", 200), ("application/json; charset=utf-8", 200), ("multipart/form-data; boundary=x", 200),
-    ("text/csv", 200), (None, 415), ("text/plain", 415), ("application/x-www-form-urlencoded", 415), ("application/ld+json", 415),
-])
+@pytest.mark.parametrize(
+    ("ctype", "status"),
+    [
+        ("application/json", 200),
+        ("application/json; charset=utf-8", 200),
+        ("multipart/form-data; boundary=x", 200),
+        ("text/csv", 200),
+        (None, 415),
+        ("text/plain", 415),
+        ("application/x-www-form-urlencoded", 415),
+        ("application/ld+json", 415),
+    ],
+)
 def test_post_takes_only_json_multipart_or_csv(ctype: str | None, status: int) -> None:
     headers = {"host": "127.0.0.1"} | ({"content-type": ctype} if ctype else {})
     r = call(DEFAULT, "POST", "http://127.0.0.1/x", headers=headers)
@@ -139,9 +180,17 @@ def test_the_content_type_check_leaves_unknown_paths_and_methods_to_the_router()
 def _handshake(settings: SecuritySettings, headers: dict[str, str]) -> list[dict[str, Any]]:
     """What the app sends in answer to a websocket connect (the ASGI messages)."""
     sent: list[dict[str, Any]] = []
-    scope = {"type": "websocket", "path": "/ws", "raw_path": b"/ws", "query_string": b"", "root_path": "",
-             "scheme": "ws", "server": ("127.0.0.1", 8000), "subprotocols": [],
-             "headers": [(k.encode(), v.encode()) for k, v in headers.items()]}
+    scope = {
+        "type": "websocket",
+        "path": "/ws",
+        "raw_path": b"/ws",
+        "query_string": b"",
+        "root_path": "",
+        "scheme": "ws",
+        "server": ("127.0.0.1", 8000),
+        "subprotocols": [],
+        "headers": [(k.encode(), v.encode()) for k, v in headers.items()],
+    }
     inbox = [{"type": "websocket.connect"}, {"type": "websocket.disconnect", "code": 1000}]
 
     async def receive() -> dict[str, Any]:

@@ -79,8 +79,7 @@ def test_serve_answers_on_its_port_and_frees_it_on_signal(sig: signal.Signals) -
 
     port = free_port()
     env = dict(os.environ, CSFILTER_WORKERS="1", PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(local_argv(port),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    proc = subprocess.Popen(local_argv(port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         assert proc.stdout is not None
         early = [proc.stdout.readline() for _ in range(1)]
@@ -148,8 +147,10 @@ def test_sigterm_exits_in_bounded_time_with_a_client_trickling_its_body() -> Non
             assert time.monotonic() < deadline, "the server did not answer within 60 s"
             time.sleep(0.1)
         slow = socket.create_connection(("127.0.0.1", port), timeout=30)
-        slow.sendall(b"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
-                     b"Content-Length: 100000\r\n\r\n{")
+        slow.sendall(
+            b"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
+            b"Content-Length: 100000\r\n\r\n{"
+        )
 
         def trickle() -> None:
             while not stop.wait(0.5):

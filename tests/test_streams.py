@@ -55,8 +55,9 @@ _RUNS = [
 
 def _child_digests(threads: int) -> dict[str, str]:
     env = {**os.environ, "NUMBA_NUM_THREADS": str(threads)}
-    done = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(_RUNS)], env=env, capture_output=True,
-                          text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, "-c", _CHILD, json.dumps(_RUNS)], env=env, capture_output=True, text=True, timeout=600
+    )
     assert done.returncode == 0, done.stderr[-3000:]
     digests: dict[str, str] = json.loads(done.stdout.strip().splitlines()[-1])
     return digests
@@ -100,9 +101,12 @@ def test_each_chunk_draws_from_its_own_stream() -> None:
     pf.initialize(np.zeros(1), np.zeros(1))
     x0, v0 = pf.x[0].copy(), pf.v[0].copy()
     pf.step(np.zeros((1, 1)), np.full((1, 1), np.nan))
-    noise = np.concatenate([g.standard_normal((min(n, (c + 1) * K.CHUNK) - c * K.CHUNK, 2))
-                            for c, g in enumerate(_streams.noise_rngs(21, 4, _streams.filter_key("nspf", "rigid"),
-                                                                      3))])
+    noise = np.concatenate(
+        [
+            g.standard_normal((min(n, (c + 1) * K.CHUNK) - c * K.CHUNK, 2))
+            for c, g in enumerate(_streams.noise_rngs(21, 4, _streams.filter_key("nspf", "rigid"), 3))
+        ]
+    )
     # no force and no contact (the wall is far from x = 0): free flight, then the state noise η
     assert p.wall - x0.max() > 0.01
     np.testing.assert_allclose(pf.x[0], x0 + p.dt * v0 + p.state_noise_pos * noise[:, 0], rtol=0, atol=1e-15)
@@ -138,9 +142,15 @@ def test_vectorised_exp_is_within_one_ulp() -> None:
     maximum, −708.39 … 0), on its positive side up to 709.43, and at the edges; 0 below −708.39
     (where exp is subnormal: weights that small count as none) and for NaN and −inf."""
     rng = np.random.default_rng(0)
-    x = np.concatenate([rng.uniform(-708.39, 0.0, 400_000), rng.uniform(-40.0, 0.0, 400_000),
-                        rng.uniform(0.0, 709.43, 100_000), np.linspace(-1e-6, 1e-6, 2001),
-                        [0.0, -0.0, -708.39, 709.43, -5e-324, 0.5 * np.log(2.0), -0.5 * np.log(2.0)]])
+    x = np.concatenate(
+        [
+            rng.uniform(-708.39, 0.0, 400_000),
+            rng.uniform(-40.0, 0.0, 400_000),
+            rng.uniform(0.0, 709.43, 100_000),
+            np.linspace(-1e-6, 1e-6, 2001),
+            [0.0, -0.0, -708.39, 709.43, -5e-324, 0.5 * np.log(2.0), -0.5 * np.log(2.0)],
+        ]
+    )
     got = np.empty_like(x)
     K.exp_array(x, got)
     want = np.exp(x)

@@ -20,10 +20,19 @@ from csfilter import sweep as S
 from csfilter.metrics import METRICS, summarize
 from csfilter.params import ConfigError, RunConfig
 
-BASE = {"preset": "physical-like", "filters": ["nipf", "sir"], "models": ["rigid"], "trials": 3, "kalman": True,
-        "params": {"steps": 120, "particles": 40}}
-GRID = {"name": "t", "base": BASE, "grid": {"input_noise": {"log": [0.25, 4], "num": 3}, "ft_bias": [0, 1.5],
-                                            "seed": [0, 1]}}
+BASE = {
+    "preset": "physical-like",
+    "filters": ["nipf", "sir"],
+    "models": ["rigid"],
+    "trials": 3,
+    "kalman": True,
+    "params": {"steps": 120, "particles": 40},
+}
+GRID = {
+    "name": "t",
+    "base": BASE,
+    "grid": {"input_noise": {"log": [0.25, 4], "num": 3}, "ft_bias": [0, 1.5], "seed": [0, 1]},
+}
 
 
 def library_record(cfg: RunConfig) -> dict[str, Any]:
@@ -45,19 +54,35 @@ def test_grid_expands_ranges_and_lists_in_order_last_axis_fastest() -> None:
     assert g.axes[1].values == (0.0, 1.5) and g.axes[2].values == (0, 1)
     assert len(g.cells) == 12
     assert [(c.coords["input_noise"], c.coords["ft_bias"], c.coords["seed"]) for c in g.cells[:3]] == [
-        (0.25, 0.0, 0), (0.25, 0.0, 1), (0.25, 1.5, 0)]
+        (0.25, 0.0, 0),
+        (0.25, 0.0, 1),
+        (0.25, 1.5, 0),
+    ]
     for c in g.cells:  # each cell is the base with its coordinates set, traces off
-        want = RunConfig.from_dict({**BASE, "seed": c.coords["seed"], "traces": "none",
-                                    "params": {**BASE["params"], "input_noise": c.coords["input_noise"],
-                                               "ft_bias": c.coords["ft_bias"]}})
+        want = RunConfig.from_dict(
+            {
+                **BASE,
+                "seed": c.coords["seed"],
+                "traces": "none",
+                "params": {**BASE["params"], "input_noise": c.coords["input_noise"], "ft_bias": c.coords["ft_bias"]},
+            }
+        )
         assert c.config == want and c.key == S.cell_key(want)
     assert g.work == 12 * 40 * 120 * 3 * 2
 
 
 def test_filters_models_trials_and_whole_number_fields_as_axes() -> None:
-    g = S.parse_grid({"base": {"params": {"steps": 10}}, "grid": {
-        "filters": ["nipf", ["sir", "fspf"]], "models": ["rigid"], "trials": [1, 2],
-        "particles": {"log": [10, 1000], "num": 3}}})
+    g = S.parse_grid(
+        {
+            "base": {"params": {"steps": 10}},
+            "grid": {
+                "filters": ["nipf", ["sir", "fspf"]],
+                "models": ["rigid"],
+                "trials": [1, 2],
+                "particles": {"log": [10, 1000], "num": 3},
+            },
+        }
+    )
     assert g.axes[0].values == (("nipf",), ("sir", "fspf"))
     assert g.axes[3].values == (10, 100, 1000) and all(isinstance(v, int) for v in g.axes[3].values)
     c = g.cells[-1]
@@ -71,27 +96,38 @@ def test_cell_key_is_the_full_config_and_nothing_else() -> None:
     a = RunConfig.from_dict({"params": {"stiffness": 2e4}, "seed": 3, "traces": "none"})
     same = RunConfig.from_dict({"seed": 3, "traces": "none", "params": {"stiffness": 20000}})
     assert S.cell_key(a) == S.cell_key(same)
-    keys = {S.cell_key(a.replace(**ch)) for ch in ({"seed": 4}, {"trials": 2}, {"params": {"stiffness": 2.0001e4}},
-                                                  {"params": {"mass": 2.5}}, {"filters": ["nipf"]})}
+    keys = {
+        S.cell_key(a.replace(**ch))
+        for ch in (
+            {"seed": 4},
+            {"trials": 2},
+            {"params": {"stiffness": 2.0001e4}},
+            {"params": {"mass": 2.5}},
+            {"filters": ["nipf"]},
+        )
+    }
     assert len(keys) == 5 and S.cell_key(a) not in keys
 
 
-@pytest.mark.parametrize(("doc", "path", "text"), [
-    ({"grid": {"stiffnes": [1]}}, "grid.stiffnes", "unknown field"),
-    ({"grid": {"stiffness": {"log": [0, 10], "num": 3}}}, "grid.stiffness.log", "both ends > 0"),
-    ({"grid": {"stiffness": {"lin": [1, 2]}}}, "grid.stiffness.num", "whole number"),
-    ({"grid": {"stiffness": {"lin": [1, 2], "num": 2, "step": 1}}}, "grid.stiffness", "a range is"),
-    ({"grid": {"stiffness": []}}, "grid.stiffness", "non-empty list"),
-    ({"grid": {"stiffness": [1e4, "stiff"]}}, "grid.stiffness[1]", "finite number"),
-    ({"grid": {"filters": ["nipf", "ekf"]}}, "grid.filters[1]", "'ekf'"),
-    ({"grid": {"seed": [1, 1]}}, "grid.seed[1]", "twice"),
-    ({"grid": {"stiffness": [1e3, 1e9]}}, "grid.stiffness", "in the cell stiffness=1e+09"),
-    ({"base": {"params": {"mass": -1}}, "grid": {"seed": [0]}}, "base.params.mass", "allowed range"),
-    ({"base": [], "grid": {"seed": [0]}}, "base", "expected an object"),
-    ({"grid": {}}, "grid", "non-empty object"),
-    ({"grid": {"seed": [0]}, "cells": 3}, "cells", "unknown field"),
-    ({"grid": {"seed": {"lin": [0, 999], "num": 1000}, "trials": [1, 2]}}, "grid", "the limit is 1000"),
-])
+@pytest.mark.parametrize(
+    ("doc", "path", "text"),
+    [
+        ({"grid": {"stiffnes": [1]}}, "grid.stiffnes", "unknown field"),
+        ({"grid": {"stiffness": {"log": [0, 10], "num": 3}}}, "grid.stiffness.log", "both ends > 0"),
+        ({"grid": {"stiffness": {"lin": [1, 2]}}}, "grid.stiffness.num", "whole number"),
+        ({"grid": {"stiffness": {"lin": [1, 2], "num": 2, "step": 1}}}, "grid.stiffness", "a range is"),
+        ({"grid": {"stiffness": []}}, "grid.stiffness", "non-empty list"),
+        ({"grid": {"stiffness": [1e4, "stiff"]}}, "grid.stiffness[1]", "finite number"),
+        ({"grid": {"filters": ["nipf", "ekf"]}}, "grid.filters[1]", "'ekf'"),
+        ({"grid": {"seed": [1, 1]}}, "grid.seed[1]", "twice"),
+        ({"grid": {"stiffness": [1e3, 1e9]}}, "grid.stiffness", "in the cell stiffness=1e+09"),
+        ({"base": {"params": {"mass": -1}}, "grid": {"seed": [0]}}, "base.params.mass", "allowed range"),
+        ({"base": [], "grid": {"seed": [0]}}, "base", "expected an object"),
+        ({"grid": {}}, "grid", "non-empty object"),
+        ({"grid": {"seed": [0]}, "cells": 3}, "cells", "unknown field"),
+        ({"grid": {"seed": {"lin": [0, 999], "num": 1000}, "trials": [1, 2]}}, "grid", "the limit is 1000"),
+    ],
+)
 def test_bad_grids_name_the_field_and_what_is_allowed(doc: dict[str, Any], path: str, text: str) -> None:
     with pytest.raises(ConfigError) as e:
         S.parse_grid(doc, max_cells=1000)
@@ -130,7 +166,10 @@ def test_records_are_the_library_runs_and_the_cache_makes_reruns_free(tmp_path: 
     third = Counting()
     out3 = S.run_cells(g.cells, execute=third, cache=cache)
     assert sorted(third.ran) == sorted([g.cells[0].key, g.cells[1].key]) and out3.records[0] == {
-        **out.records[0], "elapsed_s": out3.records[0]["elapsed_s"], "cell_s": out3.records[0]["cell_s"]}
+        **out.records[0],
+        "elapsed_s": out3.records[0]["elapsed_s"],
+        "cell_s": out3.records[0]["cell_s"],
+    }
 
 
 def test_result_from_record_round_trips_every_value(tmp_path: Path) -> None:
@@ -183,8 +222,13 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
     nipf = traces[0]
     for iy, yv in enumerate(g.axes[1].values):
         for ix, xv in enumerate(g.axes[0].values):
-            vals = [r["rmse_pos_pre_mean"] for r in rows if r["filter"] == "nipf"
-                    and g.cells[r["cell"]].coords["input_noise"] == xv and g.cells[r["cell"]].coords["ft_bias"] == yv]
+            vals = [
+                r["rmse_pos_pre_mean"]
+                for r in rows
+                if r["filter"] == "nipf"
+                and g.cells[r["cell"]].coords["input_noise"] == xv
+                and g.cells[r["cell"]].coords["ft_bias"] == yv
+            ]
             assert len(vals) == 2 and nipf.z[iy][ix] == pytest.approx(np.mean(vals), rel=1e-12)
     assert len([t for t in figs["heatmap_post_confidence"].data if t.type == "heatmap"]) == 2  # no Kalman confidence
     line = dict(S.figures(g, rows, metrics=["post_confidence"], x="input_noise", y=None))
@@ -200,9 +244,11 @@ def test_an_estimated_wall_puts_the_map_metrics_in_the_table() -> None:
     # estimated-wall run of its cell, and a figure draws them; a known-wall grid has no such columns.
     from csfilter.metrics import MAP_METRICS
 
-    doc = {"name": "map", "base": {**BASE, "kalman": False, "wall": "estimated",
-                                   "params": {**BASE["params"], "wall_prior_std": 0.004}},
-           "grid": {"input_noise": [0.5, 2.0], "wall_prior_mean": [0.05, 0.056]}}
+    doc = {
+        "name": "map",
+        "base": {**BASE, "kalman": False, "wall": "estimated", "params": {**BASE["params"], "wall_prior_std": 0.004}},
+        "grid": {"input_noise": [0.5, 2.0], "wall_prior_mean": [0.05, 0.056]},
+    }
     g = S.parse_grid(doc)
     assert all(c.config.estimates_wall for c in g.cells)
     assert S.table_metrics(g) == (*METRICS, *MAP_METRICS)
@@ -220,8 +266,11 @@ def test_an_estimated_wall_puts_the_map_metrics_in_the_table() -> None:
     assert len(heat) == 2  # NIPF, SIR
     for iy, yv in enumerate(g.axes[1].values):
         for ix, xv in enumerate(g.axes[0].values):
-            want = next(r["wall_error_mean"] for r in rows if r["filter"] == "nipf" and
-                        g.cells[r["cell"]].coords == {"input_noise": xv, "wall_prior_mean": yv})
+            want = next(
+                r["wall_error_mean"]
+                for r in rows
+                if r["filter"] == "nipf" and g.cells[r["cell"]].coords == {"input_noise": xv, "wall_prior_mean": yv}
+            )
             assert heat[0].z[iy][ix] == want
     with pytest.raises(ConfigError, match="unknown metric 'wall_error'"):
         S.figures(S.parse_grid(GRID), rows, metrics=["wall_error"])
@@ -240,9 +289,12 @@ def test_a_cell_that_keeps_its_traces_gives_the_runs_own_arrays_and_is_not_cache
     for part in ("single", "stats"):
         for name, a in ref.traces[part].items():
             np.testing.assert_array_equal(back.traces[part][name], a, err_msg=f"{part} {name}")
-    np.testing.assert_array_equal(back.trace("nipf/rigid", "wall_mean", "mean"), ref.trace("nipf/rigid", "wall_mean", "mean"))
-    assert {k: v for k, v in back.to_json().items() if k != "elapsed_s"} == \
-        {k: v for k, v in ref.to_json().items() if k != "elapsed_s"}
+    np.testing.assert_array_equal(
+        back.trace("nipf/rigid", "wall_mean", "mean"), ref.trace("nipf/rigid", "wall_mean", "mean")
+    )
+    assert {k: v for k, v in back.to_json().items() if k != "elapsed_s"} == {
+        k: v for k, v in ref.to_json().items() if k != "elapsed_s"
+    }
     # SIR's diversity at the onset, recorded with the cell, is the reproduction's own count
     from csfilter.paper.experiments import run_experiment
 

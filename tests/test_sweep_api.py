@@ -24,16 +24,31 @@ from csfilter import sweep as S
 
 pytestmark = pytest.mark.server
 
-GRID = {"name": "api", "base": {"filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 2, "kalman": False,
-                                "preset": "physical-like", "params": {"steps": 150, "particles": 50}},
-        "grid": {"input_noise": {"log": [0.5, 2], "num": 3}, "ft_bias": [0.0, 1.0], "seed": [0, 1]}}
+GRID = {
+    "name": "api",
+    "base": {
+        "filters": ["nipf", "fspf"],
+        "models": ["rigid"],
+        "trials": 2,
+        "kalman": False,
+        "preset": "physical-like",
+        "params": {"steps": 150, "particles": 50},
+    },
+    "grid": {"input_noise": {"log": [0.5, 2], "num": 3}, "ft_bias": [0.0, 1.0], "seed": [0, 1]},
+}
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
     cache = tmp_path_factory.mktemp("sweep-cache")
-    with LiveServer(env={"CSFILTER_WORKERS": "1", "CSFILTER_SMALL_WORKERS": "0", "CSFILTER_SWEEP_DIR": str(cache),
-                         "CSFILTER_MAX_SWEEP_CELLS": "200"}) as s:
+    with LiveServer(
+        env={
+            "CSFILTER_WORKERS": "1",
+            "CSFILTER_SMALL_WORKERS": "0",
+            "CSFILTER_SWEEP_DIR": str(cache),
+            "CSFILTER_MAX_SWEEP_CELLS": "200",
+        }
+    ) as s:
         s.cache = cache  # type: ignore[attr-defined]
         yield s
 
@@ -73,16 +88,23 @@ def test_a_rest_sweep_gives_the_table_of_the_same_sweep_run_here(client: httpx.C
     assert [s["id"] for s in listed[:2]] == [again["id"], st["id"]]
 
 
-@pytest.mark.parametrize(("grid", "field", "text"), [
-    ({"grid": {"stiffnes": [1]}}, "grid.stiffnes", "unknown field"),
-    ({"grid": {"stiffness": [1e3, 1e9]}}, "grid.stiffness", "unstable"),
-    ({"base": {"params": {"steps": 0}}, "grid": {"seed": [0]}}, "base.params.steps", "allowed range"),
-    ({"grid": {"seed": {"lin": [0, 300], "num": 301}}}, "grid", "the limit is 200"),
-    ({"base": {"params": {"particles": 100000, "steps": 100000}}, "grid": {"seed": [0]}}, "params.particles",
-     "work budget exceeded"),
-])
-def test_invalid_grids_are_422_naming_the_field(client: httpx.Client, grid: dict[str, Any], field: str,
-                                               text: str) -> None:
+@pytest.mark.parametrize(
+    ("grid", "field", "text"),
+    [
+        ({"grid": {"stiffnes": [1]}}, "grid.stiffnes", "unknown field"),
+        ({"grid": {"stiffness": [1e3, 1e9]}}, "grid.stiffness", "unstable"),
+        ({"base": {"params": {"steps": 0}}, "grid": {"seed": [0]}}, "base.params.steps", "allowed range"),
+        ({"grid": {"seed": {"lin": [0, 300], "num": 301}}}, "grid", "the limit is 200"),
+        (
+            {"base": {"params": {"particles": 100000, "steps": 100000}}, "grid": {"seed": [0]}},
+            "params.particles",
+            "work budget exceeded",
+        ),
+    ],
+)
+def test_invalid_grids_are_422_naming_the_field(
+    client: httpx.Client, grid: dict[str, Any], field: str, text: str
+) -> None:
     r = client.post("/api/sweeps", json=grid)
     assert r.status_code == 422, r.text
     assert any(d["field"] == field and text in d["msg"] for d in r.json()["detail"]), r.json()
@@ -124,9 +146,16 @@ def test_the_cross_site_checks_cover_the_sweeps_and_their_page(client: httpx.Cli
 
 
 def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
-    grid = {"base": {"filters": ["nipf"], "models": ["rigid"], "trials": 2, "kalman": False,
-                     "params": {"steps": 3000, "particles": 200}},
-            "grid": {"seed": {"lin": [0, 39], "num": 40}}}  # ~40 × 0.1 s
+    grid = {
+        "base": {
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "trials": 2,
+            "kalman": False,
+            "params": {"steps": 3000, "particles": 200},
+        },
+        "grid": {"seed": {"lin": [0, 39], "num": 40}},
+    }  # ~40 × 0.1 s
     r = client.post("/api/sweeps", json=grid)
     assert r.status_code == 202, r.text
     url = r.headers["location"]
@@ -145,11 +174,13 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     assert not rows["complete"] and len(rows["rows"]) == st["cells"]["done"]
     assert client.delete(url).status_code == 200  # idempotent
     # the cluster is free again: a small run is served at once
-    assert client.post("/api/runs", json={"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 50}}).status_code == 200
+    assert (
+        client.post("/api/runs", json={"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 50}}).status_code
+        == 200
+    )
 
 
-def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: LiveServer,
-                                                                        browser: Any) -> None:  # noqa: F811
+def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: LiveServer, browser: Any) -> None:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     outside: list[str] = []
     errors: list[str] = []
@@ -187,6 +218,11 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
         assert d["type"] == "heatmap" and d["x"] == ["0.5", "1", "2"] and d["y"] == ["0", "1"]
         for iy, b in enumerate((0.0, 1.0)):
             for ix, n in enumerate((0.5, 1.0, 2.0)):
-                want = np.mean([r["rmse_pos_pre_mean"] for r in rows
-                                if r["filter"] == f and r["input_noise"] == n and r["ft_bias"] == b])
+                want = np.mean(
+                    [
+                        r["rmse_pos_pre_mean"]
+                        for r in rows
+                        if r["filter"] == f and r["input_noise"] == n and r["ft_bias"] == b
+                    ]
+                )
                 assert d["z"][iy][ix] == pytest.approx(want, rel=1e-12), (f, n, b)  # drawn == sent (mean of 2 seeds)

@@ -72,8 +72,12 @@ def _manager(request: Request | WebSocket) -> SessionManager:
     return m
 
 
-_NO_SESSION: dict[int | str, dict[str, Any]] = {404: {"description": "No such live session (closed tabs are dropped).",
-                                                    "content": {"application/json": {"example": {"detail": "no live session 'x'"}}}}}
+_NO_SESSION: dict[int | str, dict[str, Any]] = {
+    404: {
+        "description": "No such live session (closed tabs are dropped).",
+        "content": {"application/json": {"example": {"detail": "no live session 'x'"}}},
+    }
+}
 
 
 def _session(request: Request, sid: str) -> LiveSession:
@@ -125,7 +129,9 @@ async def live_ws(ws: WebSocket) -> None:
 
     async def closer() -> None:
         with contextlib.suppress(Exception):
-            await ws.send_json({"type": "fatal", "message": "this session was closed by the server (idle too long); reload the page"})
+            await ws.send_json(
+                {"type": "fatal", "message": "this session was closed by the server (idle too long); reload the page"}
+            )
             await ws.close(code=1001)
 
     async def drop() -> None:
@@ -163,12 +169,19 @@ async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
     sess = manager.by_follow(token)
     s = manager.settings
     if sess is None:
-        await _refuse(ws, "there is no live session for this follow link: the lecturer's tab is closed, or the "
-                      "link is mistyped; it will be found as soon as that tab is open again", s.retry_s)
+        await _refuse(
+            ws,
+            "there is no live session for this follow link: the lecturer's tab is closed, or the "
+            "link is mistyped; it will be found as soon as that tab is open again",
+            s.retry_s,
+        )
         return
     if manager.follower_count() >= s.max_followers:
-        await _refuse(ws, f"the server already serves {manager.follower_count()} viewers, its limit "
-                      f"(CSFILTER_LIVE_MAX_FOLLOWERS)", s.retry_s)
+        await _refuse(
+            ws,
+            f"the server already serves {manager.follower_count()} viewers, its limit (CSFILTER_LIVE_MAX_FOLLOWERS)",
+            s.retry_s,
+        )
         return
     f = sess.add_follower()
 
@@ -200,8 +213,11 @@ async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
 @router.get("/api/live/sessions", summary="Live dashboard sessions")
 def list_sessions(request: Request) -> dict[str, Any]:
     m = _manager(request)
-    return {"count": len(m.sessions), "limit": m.settings.max_sessions,
-            "sessions": [s.describe() for s in m.sessions.values()]}
+    return {
+        "count": len(m.sessions),
+        "limit": m.settings.max_sessions,
+        "sessions": [s.describe() for s in m.sessions.values()],
+    }
 
 
 @router.get("/api/live/sessions/{sid}", summary="One live session", responses=_NO_SESSION)
@@ -209,16 +225,23 @@ def get_session(request: Request, sid: str) -> dict[str, Any]:
     return _session(request, sid).describe()
 
 
-@router.get("/api/live/sessions/{sid}/config", summary="The session's run config (for csfilter run / POST /api/runs)", responses=_NO_SESSION)
+@router.get(
+    "/api/live/sessions/{sid}/config",
+    summary="The session's run config (for csfilter run / POST /api/runs)",
+    responses=_NO_SESSION,
+)
 def session_config(request: Request, sid: str, download: bool = False) -> JSONResponse:
     cfg = _session(request, sid).config
     how = "attachment" if download else "inline"
-    return JSONResponse(cfg.to_dict(), headers={"Content-Disposition": f'{how}; filename="csfilter-config-seed{cfg.seed}.json"'})
+    return JSONResponse(
+        cfg.to_dict(), headers={"Content-Disposition": f'{how}; filename="csfilter-config-seed{cfg.seed}.json"'}
+    )
 
 
 def _log_error(status: int, msg: str, type_: str, **extra: Any) -> JSONResponse:
-    return JSONResponse({"detail": [{"loc": ["body", "log"], "field": "log", "msg": msg, "type": type_, **extra}]},
-                        status_code=status)
+    return JSONResponse(
+        {"detail": [{"loc": ["body", "log"], "field": "log", "msg": msg, "type": type_, **extra}]}, status_code=status
+    )
 
 
 _LOG_ANSWERS: dict[int | str, dict[str, Any]] = {
@@ -229,8 +252,11 @@ _LOG_ANSWERS: dict[int | str, dict[str, Any]] = {
 }
 
 
-@router.post("/api/live/sessions/{sid}/log", summary="Run the session on a recorded CSV log (the page's upload)",
-             responses=_LOG_ANSWERS)
+@router.post(
+    "/api/live/sessions/{sid}/log",
+    summary="Run the session on a recorded CSV log (the page's upload)",
+    responses=_LOG_ANSWERS,
+)
 async def session_log(request: Request, sid: str, name: str = "upload") -> JSONResponse:
     """The body is the CSV itself (``time,position,force[,contact]``), read with the REST upload
     limit (``CSFILTER_MAX_UPLOAD_BYTES``) and :func:`csfilter.scenario.load_log`, the parser of
@@ -245,14 +271,24 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
     limit = Settings.from_env().max_upload_bytes
     declared = request.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > limit:
-        return _log_error(413, f"the log is {declared} bytes; the limit for an upload is {limit} bytes "
-                          f"(CSFILTER_MAX_UPLOAD_BYTES)", "body_too_large", limit=limit, value=int(declared))
+        return _log_error(
+            413,
+            f"the log is {declared} bytes; the limit for an upload is {limit} bytes (CSFILTER_MAX_UPLOAD_BYTES)",
+            "body_too_large",
+            limit=limit,
+            value=int(declared),
+        )
     buf = bytearray()
     async for chunk in request.stream():
         buf += chunk
         if len(buf) > limit:
-            return _log_error(413, f"the log is more than {limit} bytes, the limit for an upload "
-                              f"(CSFILTER_MAX_UPLOAD_BYTES)", "body_too_large", limit=limit, value=len(buf))
+            return _log_error(
+                413,
+                f"the log is more than {limit} bytes, the limit for an upload (CSFILTER_MAX_UPLOAD_BYTES)",
+                "body_too_large",
+                limit=limit,
+                value=len(buf),
+            )
     try:
         text = bytes(buf).decode("utf-8-sig")
     except UnicodeDecodeError as e:
@@ -263,30 +299,58 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
         return _log_error(422, str(e), "log_format", line=e.line, column=e.column)
     m = _manager(request).settings
     if traj.steps > m.max_steps:
-        return _log_error(422, f"the log has {traj.steps + 1} rows; the live dashboard runs at most {m.max_steps} "
-                          f"steps (use `csfilter run --log` or POST /api/runs for longer logs)", "limit",
-                          limit=m.max_steps, value=traj.steps)
+        return _log_error(
+            422,
+            f"the log has {traj.steps + 1} rows; the live dashboard runs at most {m.max_steps} "
+            f"steps (use `csfilter run --log` or POST /api/runs for longer logs)",
+            "limit",
+            limit=m.max_steps,
+            value=traj.steps,
+        )
     safe = re.sub(r"[^\w.\- ]", "_", re.split(r"[\\/]", name)[-1])[:100] or "upload"
     traj = dataclasses.replace(traj, source=f"log: {safe}")
     try:
         cfg, note = log_page_config(sess.config, traj)
     except ConfigError as e:  # the page's settings cannot take the log (e.g. its time step)
-        return JSONResponse({"detail": [{"loc": ["body", "config", *p.split(".")], "field": p, "msg": m,
-                                         "type": "config"} for p, m in e.errors]}, status_code=422)
+        return JSONResponse(
+            {
+                "detail": [
+                    {"loc": ["body", "config", *p.split(".")], "field": p, "msg": m, "type": "config"}
+                    for p, m in e.errors
+                ]
+            },
+            status_code=422,
+        )
     sess.post("log", (traj, cfg))
-    return JSONResponse({"source": traj.source, "steps": traj.steps, "dt": traj.dt,
-                         "has_contact": traj.true_contact is not None, "wall": cfg.wall,
-                         "wall_prior": [cfg.params.wall_prior_lo, cfg.params.wall_prior_hi]
-                         if cfg.wall == "estimated" and cfg.params.wall_prior == "uniform" else None,
-                         "note": note})
+    return JSONResponse(
+        {
+            "source": traj.source,
+            "steps": traj.steps,
+            "dt": traj.dt,
+            "has_contact": traj.true_contact is not None,
+            "wall": cfg.wall,
+            "wall_prior": [cfg.params.wall_prior_lo, cfg.params.wall_prior_hi]
+            if cfg.wall == "estimated" and cfg.params.wall_prior == "uniform"
+            else None,
+            "note": note,
+        }
+    )
 
 
-@router.get("/api/live/sessions/{sid}/result.json", summary="The session's settings run to the end, as JSON", responses=_NO_SESSION)
+@router.get(
+    "/api/live/sessions/{sid}/result.json",
+    summary="The session's settings run to the end, as JSON",
+    responses=_NO_SESSION,
+)
 async def session_result_json(request: Request, sid: str) -> Response:
     return await _export(request, sid, _session(request, sid), "json")
 
 
-@router.get("/api/live/sessions/{sid}/result.csv", summary="The session's settings run to the end, per-step CSV", responses=_NO_SESSION)
+@router.get(
+    "/api/live/sessions/{sid}/result.csv",
+    summary="The session's settings run to the end, per-step CSV",
+    responses=_NO_SESSION,
+)
 async def session_result_csv(request: Request, sid: str) -> Response:
     return await _export(request, sid, _session(request, sid), "csv")
 
@@ -304,8 +368,14 @@ async def _export(request: Request, sid: str, sess: LiveSession, fmt: str) -> Re
         try:
             cfg = log_config(cfg, traj)
         except ConfigError as e:
-            return JSONResponse({"detail": [{"loc": ["config", *p.split(".")], "field": p, "msg": m, "type": "config"}
-                                            for p, m in e.errors]}, 422)
+            return JSONResponse(
+                {
+                    "detail": [
+                        {"loc": ["config", *p.split(".")], "field": p, "msg": m, "type": "config"} for p, m in e.errors
+                    ]
+                },
+                422,
+            )
     est = estimate(cfg) if traj is None else estimate(cfg, traj.steps, traj.trials)
     over = check_limits(est, settings)
     if over:
@@ -330,13 +400,24 @@ async def _export(request: Request, sid: str, sess: LiveSession, fmt: str) -> Re
         return JSONResponse({"detail": job.reason or "the result expired", "id": job.id}, 410, headers=links)
     name = f"csfilter-run-seed{cfg.seed}"
     if fmt == "json":
-        return Response(body, media_type="application/json",
-                        headers={**links, "Content-Disposition": f'attachment; filename="{name}.json"'})
+        return Response(
+            body,
+            media_type="application/json",
+            headers={**links, "Content-Disposition": f'attachment; filename="{name}.json"'},
+        )
     if csv is None:
-        return JSONResponse({"detail": job.csv_error or "this session records no traces (traces='none'), so there "
-                             "is no CSV; export JSON", "id": job.id}, 409, headers=links)
-    return Response(csv, media_type="text/csv",
-                    headers={**links, "Content-Disposition": f'attachment; filename="{name}.csv"'})
+        return JSONResponse(
+            {
+                "detail": job.csv_error
+                or "this session records no traces (traces='none'), so there is no CSV; export JSON",
+                "id": job.id,
+            },
+            409,
+            headers=links,
+        )
+    return Response(
+        csv, media_type="text/csv", headers={**links, "Content-Disposition": f'attachment; filename="{name}.csv"'}
+    )
 
 
 @router.get("/viser/", include_in_schema=False)

@@ -81,8 +81,11 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
 
 def _announce(cluster: Any) -> None:
     kind = "embedded cluster" if cluster.embedded else "cluster"
-    print(f"csfilter: jobs run on the Dask {kind} at {cluster.scheduler_address}; Dask dashboard: "
-          f"{cluster.dashboard_link or 'none (pip install bokeh)'}", flush=True)
+    print(
+        f"csfilter: jobs run on the Dask {kind} at {cluster.scheduler_address}; Dask dashboard: "
+        f"{cluster.dashboard_link or 'none (pip install bokeh)'}",
+        flush=True,
+    )
 
 
 def get_manager(request: Request) -> JobManager:
@@ -91,7 +94,9 @@ def get_manager(request: Request) -> JobManager:
 
 
 Manager = Annotated[JobManager, Depends(get_manager)]
-RunId = Annotated[str, Path(description="run id returned by POST /api/runs", examples=["4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a"])]
+RunId = Annotated[
+    str, Path(description="run id returned by POST /api/runs", examples=["4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a"])
+]
 
 
 # --------------------------------------------------------------------------- errors
@@ -116,7 +121,7 @@ def _item(loc: list[str | int], msg: str, **extra: Any) -> dict[str, Any]:
 def _short(part: str | int, limit: int = 200) -> str | int:
     """A path part as shown: a key of a megabyte is named by its start, not echoed whole."""
     if isinstance(part, str) and len(part) > limit:
-        return f"{part[:limit // 2]}…({len(part)} characters)"
+        return f"{part[: limit // 2]}…({len(part)} characters)"
     return part
 
 
@@ -188,16 +193,20 @@ def _pairs(pairs: list[tuple[str, Any]]) -> _Object:
 def _int(text: str) -> int | _Invalid:
     digits = len(text) - text.startswith("-")
     if digits > MAX_INT_DIGITS:
-        return _Invalid(f"an integer of {digits} digits is too long to read (at most {MAX_INT_DIGITS} digits)",
-                        "number_too_long")
+        return _Invalid(
+            f"an integer of {digits} digits is too long to read (at most {MAX_INT_DIGITS} digits)", "number_too_long"
+        )
     return int(text)
 
 
 # One object per constant, not one per occurrence: a body can hold 250 000 NaNs.
-_CONSTANTS = {c: _Invalid(f"{c} is not allowed: JSON numbers must be finite", "finite_number")
-              for c in ("NaN", "Infinity", "-Infinity")}
-_OVERFLOW = _Invalid("the number is too large for a 64-bit float (it reads as infinity): JSON numbers must be "
-                     "finite", "finite_number")
+_CONSTANTS = {
+    c: _Invalid(f"{c} is not allowed: JSON numbers must be finite", "finite_number")
+    for c in ("NaN", "Infinity", "-Infinity")
+}
+_OVERFLOW = _Invalid(
+    "the number is too large for a 64-bit float (it reads as infinity): JSON numbers must be finite", "finite_number"
+)
 
 
 def _printable(key: str) -> str:
@@ -212,16 +221,26 @@ def parse_json(raw: bytes | str, prefix: list[str | int]) -> Any:
     try:
         text = raw.decode("utf-8") if isinstance(raw, bytes) else raw
     except UnicodeDecodeError as e:
-        raise ApiError(422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})",
-                                   type="json_invalid")]) from None
+        raise ApiError(
+            422, [_item(prefix, f"the body is not UTF-8 text ({e.reason} at byte {e.start})", type="json_invalid")]
+        ) from None
     try:
         obj = json.loads(text, parse_constant=_CONSTANTS.__getitem__, parse_int=_int, object_pairs_hook=_pairs)
     except json.JSONDecodeError as e:
-        raise ApiError(422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
-                                   type="json_invalid")]) from None
+        raise ApiError(
+            422, [_item(prefix, f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}", type="json_invalid")]
+        ) from None
     except RecursionError:
-        raise ApiError(422, [_item(prefix, f"invalid JSON: nested too deeply to read (a body may nest at most "
-                                   f"{MAX_DEPTH} levels)", type="json_too_deep")]) from None
+        raise ApiError(
+            422,
+            [
+                _item(
+                    prefix,
+                    f"invalid JSON: nested too deeply to read (a body may nest at most {MAX_DEPTH} levels)",
+                    type="json_too_deep",
+                )
+            ],
+        ) from None
     problems = _problems(obj, prefix)
     if problems:
         raise ApiError(422, problems)
@@ -300,8 +319,12 @@ def _problems(obj: Any, prefix: list[str | int]) -> list[dict[str, Any]]:
 
 
 def _more(prefix: list[str | int], omitted: int) -> dict[str, Any]:
-    return _item(prefix, f"{omitted} more problem(s) not listed (only the first {MAX_ERRORS} are)",
-                 type="too_many_errors", count=omitted)
+    return _item(
+        prefix,
+        f"{omitted} more problem(s) not listed (only the first {MAX_ERRORS} are)",
+        type="too_many_errors",
+        count=omitted,
+    )
 
 
 async def read_body(request: Request, limit: int, what: str) -> bytes:
@@ -337,9 +360,19 @@ class _Gone(Exception):
 def _too_large(what: str, limit: int, value: int) -> ApiError:
     var = "CSFILTER_MAX_UPLOAD_BYTES" if what == "upload" else "CSFILTER_MAX_BODY_BYTES"
     kind = "a multipart upload" if what == "upload" else "a JSON body"
-    return ApiError(413, [{"loc": ["body"], "field": "", "type": "body_too_large",
-                           "msg": f"the request body is {value} bytes; the limit for {kind} is {limit} bytes ({var})",
-                           "limit": limit, "value": value}])
+    return ApiError(
+        413,
+        [
+            {
+                "loc": ["body"],
+                "field": "",
+                "type": "body_too_large",
+                "msg": f"the request body is {value} bytes; the limit for {kind} is {limit} bytes ({var})",
+                "limit": limit,
+                "value": value,
+            }
+        ],
+    )
 
 
 async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[str | bytes, Trajectory]:
@@ -370,10 +403,20 @@ def _read_upload(request: Request, settings: Settings) -> tuple[str | bytes, Tra
 
 
 def _read_form(form: Any) -> tuple[str | bytes, Trajectory]:
-    errors = [_item([_printable(k)], "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
-                    type="unknown_field") for k in dict.fromkeys(form.keys()) if k not in ("log", "config")]
-    errors += [_item([k], f"{n} '{k}' parts; send it once", type="duplicate_field")
-               for k in ("log", "config") if (n := len(form.getlist(k))) > 1]
+    errors = [
+        _item(
+            [_printable(k)],
+            "unknown form field; expected 'log' (a CSV file) and optionally 'config' (JSON)",
+            type="unknown_field",
+        )
+        for k in dict.fromkeys(form.keys())
+        if k not in ("log", "config")
+    ]
+    errors += [
+        _item([k], f"{n} '{k}' parts; send it once", type="duplicate_field")
+        for k in ("log", "config")
+        if (n := len(form.getlist(k))) > 1
+    ]
     if errors:
         raise ApiError(422, errors)
     config: str | bytes = "{}"
@@ -388,8 +431,9 @@ def _read_form(form: Any) -> tuple[str | bytes, Trajectory]:
     try:
         text = content.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise ApiError(422, [_item(["log"], f"the log is not UTF-8 text ({e.reason} at byte {e.start})",
-                                   type="log_format")]) from None
+        raise ApiError(
+            422, [_item(["log"], f"the log is not UTF-8 text ({e.reason} at byte {e.start})", type="log_format")]
+        ) from None
     try:
         traj = load_log(io.StringIO(text))
     except LogFormatError as e:
@@ -447,8 +491,14 @@ def _log_config(cfg: RunConfig, traj: Trajectory) -> RunConfig:
 
 # --------------------------------------------------------------------------- OpenAPI
 _SMALL = {"filters": ["nipf", "sir"], "models": ["rigid"], "trials": 5, "seed": 1, "params": {"steps": 300}}
-_LARGE = {"preset": "physical-like", "filters": ["nipf", "fspf"], "trials": 200, "seed": 7,
-          "params": {"steps": 2000, "particles": 300}, "traces": "summary"}
+_LARGE = {
+    "preset": "physical-like",
+    "filters": ["nipf", "fspf"],
+    "trials": 200,
+    "seed": 7,
+    "params": {"steps": 2000, "particles": 300},
+    "traces": "summary",
+}
 _LOG_CSV = "time,position,force,contact\n0.000,0.0000,2.0,0\n0.002,0.0000,2.0,0\n0.004,0.0001,2.1,0\n…"
 
 
@@ -460,24 +510,52 @@ def _echoed(config: dict[str, Any]) -> dict[str, Any]:
 
 
 _EXAMPLE_STATUS = {
-    "id": "4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a", "status": "running", "progress": 0.42, "eta_s": 3.1,
-    "elapsed_s": 2.25, "queue_position": None, "reason": None, "created_at": "2025-01-01T12:00:00.000Z",
-    "started_at": "2025-01-01T12:00:00.020Z", "finished_at": None, "expires_at": None, "source": "simulated",
+    "id": "4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a",
+    "status": "running",
+    "progress": 0.42,
+    "eta_s": 3.1,
+    "elapsed_s": 2.25,
+    "queue_position": None,
+    "reason": None,
+    "created_at": "2025-01-01T12:00:00.000Z",
+    "started_at": "2025-01-01T12:00:00.020Z",
+    "finished_at": None,
+    "expires_at": None,
+    "source": "simulated",
     "work": estimate(RunConfig.from_dict(_LARGE)).to_dict(),
     "result_bytes": None,
-    "links": {"self": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a",
-              "result": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a/result"},
+    "links": {
+        "self": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a",
+        "result": "/api/runs/4f9c0e2a7b1d4c3e9a8b6d5f4e3c2b1a/result",
+    },
 }
 _EXAMPLE_RESULT = {
     "csfilter_version": "0.1.0",
     "config": _echoed(_SMALL),
-    "scenario": {"source": "simulated", "dt": 0.002, "steps": 300, "trials": 5, "onset_time": 0.318,
-                 "has_truth": True, "has_contact": True},
-    "metrics": {"nipf/rigid": {"rmse_pos_pre": {"mean": 1.6e-4, "std": 2e-5, "p10": 1.3e-4, "p50": 1.6e-4,
-                                                "p90": 1.8e-4, "n": 5}, "…": "…"}, "kalman": {"…": "…"}},
+    "scenario": {
+        "source": "simulated",
+        "dt": 0.002,
+        "steps": 300,
+        "trials": 5,
+        "onset_time": 0.318,
+        "has_truth": True,
+        "has_contact": True,
+    },
+    "metrics": {
+        "nipf/rigid": {
+            "rmse_pos_pre": {"mean": 1.6e-4, "std": 2e-5, "p10": 1.3e-4, "p50": 1.6e-4, "p90": 1.8e-4, "n": 5},
+            "…": "…",
+        },
+        "kalman": {"…": "…"},
+    },
     "per_trial": {"nipf/rigid": {"rmse_pos_pre": [1.6e-4, 1.5e-4, 1.7e-4, 1.3e-4, 1.8e-4], "…": "…"}},
-    "traces": {"time": [0.002, 0.004, "…"], "fields": {"filters": ["mean_x", "…"], "kalman": ["mean_x", "…"]},
-               "truth": {"…": "…"}, "single": {"…": "…"}, "summary": {"…": "…"}},
+    "traces": {
+        "time": [0.002, 0.004, "…"],
+        "fields": {"filters": ["mean_x", "…"], "kalman": ["mean_x", "…"]},
+        "truth": {"…": "…"},
+        "single": {"…": "…"},
+        "summary": {"…": "…"},
+    },
     "elapsed_s": 0.012,
 }
 
@@ -487,17 +565,59 @@ def _err_example(status: int, detail: Any, summary: str) -> dict[str, Any]:
 
 
 _ERR_422 = {
-    "missing or wrong type": _err_example(422, [{"loc": ["body", "params", "mass"], "field": "params.mass",
-                                                 "msg": "expected a number, got str 'heavy'", "type": "config"}], ""),
-    "NaN": _err_example(422, [{"loc": ["body", "params", "force"], "field": "params.force",
-                               "msg": "NaN is not allowed: JSON numbers must be finite", "type": "finite_number"}], ""),
-    "over budget": _err_example(422, [{"loc": ["body", "params", "particles"], "field": "params.particles",
-                                       "msg": "work budget exceeded: … = 1e+12 particle-steps; the limit per request "
-                                       "is 5e+09 (CSFILTER_MAX_WORK)", "type": "limit", "limit": 5e9, "value": 1e12}],
-                                  ""),
-    "malformed CSV line": _err_example(422, [{"loc": ["body", "log"], "field": "log", "type": "log_format",
-                                              "msg": "line 7, column 'position': 'abc' is not a number", "line": 7,
-                                              "column": "position"}], ""),
+    "missing or wrong type": _err_example(
+        422,
+        [
+            {
+                "loc": ["body", "params", "mass"],
+                "field": "params.mass",
+                "msg": "expected a number, got str 'heavy'",
+                "type": "config",
+            }
+        ],
+        "",
+    ),
+    "NaN": _err_example(
+        422,
+        [
+            {
+                "loc": ["body", "params", "force"],
+                "field": "params.force",
+                "msg": "NaN is not allowed: JSON numbers must be finite",
+                "type": "finite_number",
+            }
+        ],
+        "",
+    ),
+    "over budget": _err_example(
+        422,
+        [
+            {
+                "loc": ["body", "params", "particles"],
+                "field": "params.particles",
+                "msg": "work budget exceeded: … = 1e+12 particle-steps; the limit per request "
+                "is 5e+09 (CSFILTER_MAX_WORK)",
+                "type": "limit",
+                "limit": 5e9,
+                "value": 1e12,
+            }
+        ],
+        "",
+    ),
+    "malformed CSV line": _err_example(
+        422,
+        [
+            {
+                "loc": ["body", "log"],
+                "field": "log",
+                "type": "log_format",
+                "msg": "line 7, column 'position': 'abc' is not a number",
+                "line": 7,
+                "column": "position",
+            }
+        ],
+        "",
+    ),
 }
 for _k, _v in _ERR_422.items():
     _v["summary"] = _k
@@ -524,19 +644,27 @@ _POST_OPENAPI: dict[str, Any] = {
                     "type": "object",
                     "required": ["log"],
                     "properties": {
-                        "log": {"type": "string", "format": "binary",
-                                "description": "CSV log with a header: time (s, evenly spaced), position (m; empty "
-                                "= no observation), force (N, the F/T reading), optional contact (0/1)."},
-                        "config": {"type": "string", "description": "optional RunConfig JSON (as for "
-                                   "application/json); trials must be 1, steps and dt come from the log",
-                                   "example": '{"filters": ["nipf", "fspf"], "models": ["rigid"], '
-                                   '"params": {"wall": 0.05}}'},
+                        "log": {
+                            "type": "string",
+                            "format": "binary",
+                            "description": "CSV log with a header: time (s, evenly spaced), position (m; empty "
+                            "= no observation), force (N, the F/T reading), optional contact (0/1).",
+                        },
+                        "config": {
+                            "type": "string",
+                            "description": "optional RunConfig JSON (as for "
+                            "application/json); trials must be 1, steps and dt come from the log",
+                            "example": '{"filters": ["nipf", "fspf"], "models": ["rigid"], "params": {"wall": 0.05}}',
+                        },
                     },
                 },
                 "encoding": {"config": {"contentType": "application/json"}, "log": {"contentType": "text/csv"}},
-                "examples": {"log upload": {"summary": "filters on a recorded log",
-                                            "value": {"config": '{"filters": ["nipf"], "models": ["rigid"]}',
-                                                      "log": _LOG_CSV}}},
+                "examples": {
+                    "log upload": {
+                        "summary": "filters on a recorded log",
+                        "value": {"config": '{"filters": ["nipf"], "models": ["rigid"]}', "log": _LOG_CSV},
+                    }
+                },
             },
         },
     },
@@ -550,24 +678,49 @@ _POST_OPENAPI: dict[str, Any] = {
     status_code=200,
     openapi_extra=_POST_OPENAPI,
     responses={
-        200: _json(_EXAMPLE_RESULT, "Small run: the result (as GET /api/runs/{id}/result), with Location "
-                   "and X-Run-Id headers."),
-        202: _json({"id": _EXAMPLE_STATUS["id"], "status": "queued", "links": _EXAMPLE_STATUS["links"]},
-                   "Large run accepted: poll the Location."),
-        413: _json([{"loc": ["body"], "field": "", "msg": "the request body is 20971520 bytes; the limit for a "
-                     "multipart upload is 16777216 bytes (CSFILTER_MAX_UPLOAD_BYTES)", "type": "body_too_large",
-                     "limit": 16777216, "value": 20971520}], "Body or upload too large."),
-        403: _json("cross-origin POST request refused: Origin 'https://elsewhere.example' is not this server's own; "
-                   "…", "Sent by a page of another site (see app.security); scripts send no Origin."),
-        409: _json({**_EXAMPLE_STATUS, "status": "cancelled", "reason": "cancelled at step 120 of 300"},
-                   "Small run cancelled (DELETE) while the request waited for it: its final status."),
+        200: _json(
+            _EXAMPLE_RESULT, "Small run: the result (as GET /api/runs/{id}/result), with Location and X-Run-Id headers."
+        ),
+        202: _json(
+            {"id": _EXAMPLE_STATUS["id"], "status": "queued", "links": _EXAMPLE_STATUS["links"]},
+            "Large run accepted: poll the Location.",
+        ),
+        413: _json(
+            [
+                {
+                    "loc": ["body"],
+                    "field": "",
+                    "msg": "the request body is 20971520 bytes; the limit for a "
+                    "multipart upload is 16777216 bytes (CSFILTER_MAX_UPLOAD_BYTES)",
+                    "type": "body_too_large",
+                    "limit": 16777216,
+                    "value": 20971520,
+                }
+            ],
+            "Body or upload too large.",
+        ),
+        403: _json(
+            "cross-origin POST request refused: Origin 'https://elsewhere.example' is not this server's own; …",
+            "Sent by a page of another site (see app.security); scripts send no Origin.",
+        ),
+        409: _json(
+            {**_EXAMPLE_STATUS, "status": "cancelled", "reason": "cancelled at step 120 of 300"},
+            "Small run cancelled (DELETE) while the request waited for it: its final status.",
+        ),
         415: _json("unsupported Content-Type 'text/plain': …", "Neither JSON nor multipart."),
-        422: {"description": "Invalid config, log or over a per-request limit; each item names the field "
-              "(loc/field) or the log line.", "content": {"application/json": {"examples": _ERR_422}}},
-        429: _json("the server's work budget is 2e+10 particle-steps …; retry later",
-                   "Server-wide budget or queue full (Retry-After header)."),
-        500: _json({"detail": "the run failed: the worker process exited with code -9", "id": _EXAMPLE_STATUS["id"]},
-                   "Small run that failed in its worker (the reason; its status stays at GET /api/runs/{id})."),
+        422: {
+            "description": "Invalid config, log or over a per-request limit; each item names the field "
+            "(loc/field) or the log line.",
+            "content": {"application/json": {"examples": _ERR_422}},
+        },
+        429: _json(
+            "the server's work budget is 2e+10 particle-steps …; retry later",
+            "Server-wide budget or queue full (Retry-After header).",
+        ),
+        500: _json(
+            {"detail": "the run failed: the worker process exited with code -9", "id": _EXAMPLE_STATUS["id"]},
+            "Small run that failed in its worker (the reason; its status stays at GET /api/runs/{id}).",
+        ),
     },
 )
 async def submit_run(
@@ -601,12 +754,18 @@ async def submit_run(
             est = estimate(cfg)
         over = check_limits(est, settings)
         if over:
-            raise ApiError(422, [dict(e.to_dict(), loc=["body", *prefix, *e.loc], field=_dotted([*prefix, *e.loc]))
-                                 for e in over])
+            raise ApiError(
+                422, [dict(e.to_dict(), loc=["body", *prefix, *e.loc], field=_dotted([*prefix, *e.loc])) for e in over]
+            )
         small = est.work <= settings.sync_work and not background
         try:
-            job = manager.submit(cfg, est, trajectory=trajectory,
-                                 source=trajectory.source if trajectory is not None else "simulated", priority=small)
+            job = manager.submit(
+                cfg,
+                est,
+                trajectory=trajectory,
+                source=trajectory.source if trajectory is not None else "simulated",
+                priority=small,
+            )
         except ServerBusy as e:
             raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
     except ApiError as e:
@@ -618,8 +777,12 @@ async def submit_run(
     if small and await manager.wait(job, settings.sync_timeout_s):
         body, _ = manager.result(job)
         if job.status == "done" and body is not None:
-            return Response(body, 200, media_type="application/json",
-                            headers={**links, "Content-Location": f"/api/runs/{job.id}/result"})
+            return Response(
+                body,
+                200,
+                media_type="application/json",
+                headers={**links, "Content-Location": f"/api/runs/{job.id}/result"},
+            )
         if job.status == "failed":
             return JSONResponse({"detail": f"the run failed: {job.reason}", "id": job.id}, 500, headers=links)
         return JSONResponse(manager.status(job), 409, headers=links)
@@ -629,12 +792,21 @@ async def submit_run(
 @router.get(
     "/runs",
     summary="List recent runs, the workers and the limits",
-    responses={200: _json({"runs": [_EXAMPLE_STATUS], "workers": {"total": 2, "idle": 1, "busy": 1, "starting": 0, "restarts": 0,
-                                                       "small_lane": 1},
-                           "queued": 0, "running": 1,
-                           "pending_work": estimate(RunConfig.from_dict(_LARGE)).work,
-                           "store": {"bytes": 1500000, "limit": 268435456}, "runs_kept": 12,
-                           "limits": Settings().to_dict()}, "Newest first.")},
+    responses={
+        200: _json(
+            {
+                "runs": [_EXAMPLE_STATUS],
+                "workers": {"total": 2, "idle": 1, "busy": 1, "starting": 0, "restarts": 0, "small_lane": 1},
+                "queued": 0,
+                "running": 1,
+                "pending_work": estimate(RunConfig.from_dict(_LARGE)).work,
+                "store": {"bytes": 1500000, "limit": 268435456},
+                "runs_kept": 12,
+                "limits": Settings().to_dict(),
+            },
+            "Newest first.",
+        )
+    },
 )
 def list_runs(
     manager: Manager,
@@ -652,8 +824,10 @@ def list_runs(
 @router.get(
     "/runs/{run_id}",
     summary="Status of a run: queued, running (progress, ETA), done, failed, cancelled, expired",
-    responses={200: _json({**_EXAMPLE_STATUS, "config": _SMALL}, "The run's status and its validated config."),
-               404: _json("unknown run id '…'", "No such run.")},
+    responses={
+        200: _json({**_EXAMPLE_STATUS, "config": _SMALL}, "The run's status and its validated config."),
+        404: _json("unknown run id '…'", "No such run."),
+    },
 )
 def get_run(run_id: RunId, manager: Manager) -> Response:
     """`progress` is the fraction of steps done (0–1); `eta_s` the estimated seconds left while running;
@@ -668,14 +842,22 @@ def get_run(run_id: RunId, manager: Manager) -> Response:
     "/runs/{run_id}/result",
     summary="The result of a finished run, as JSON or CSV",
     responses={
-        200: {"description": "JSON (the `csfilter run` result file) or CSV (per-step traces of trial 0).",
-              "content": {"application/json": {"example": _EXAMPLE_RESULT},
-                          "text/csv": {"example": "time,obs,reading,true_x,…,nipf/rigid:mean_x,…\n0.002,…\n"}}},
+        200: {
+            "description": "JSON (the `csfilter run` result file) or CSV (per-step traces of trial 0).",
+            "content": {
+                "application/json": {"example": _EXAMPLE_RESULT},
+                "text/csv": {"example": "time,obs,reading,true_x,…,nipf/rigid:mean_x,…\n0.002,…\n"},
+            },
+        },
         404: _json("unknown run id '…'", "No such run."),
-        406: _json("this run recorded no traces (traces='none'), so there is no CSV; ask for JSON",
-                   "CSV asked of a run without traces, or an Accept that allows neither JSON nor CSV."),
-        409: _json("the run is running (progress 0.42); poll GET /api/runs/{id} until it is done",
-                   "Not finished, failed or cancelled."),
+        406: _json(
+            "this run recorded no traces (traces='none'), so there is no CSV; ask for JSON",
+            "CSV asked of a run without traces, or an Accept that allows neither JSON nor CSV.",
+        ),
+        409: _json(
+            "the run is running (progress 0.42); poll GET /api/runs/{id} until it is done",
+            "Not finished, failed or cancelled.",
+        ),
         410: _json("the result expired 3600 s after the run finished (CSFILTER_RESULT_TTL_S)", "Expired."),
     },
 )
@@ -693,8 +875,12 @@ async def get_result(
     if job.status == "expired":
         return error_response(ApiError(410, job.reason or "the result expired"))
     if job.status != "done":
-        what = {"queued": "is queued", "running": f"is running (progress {job.progress:.2f})",
-                "failed": f"failed: {job.reason}", "cancelled": f"was cancelled: {job.reason}"}[job.status]
+        what = {
+            "queued": "is queued",
+            "running": f"is running (progress {job.progress:.2f})",
+            "failed": f"failed: {job.reason}",
+            "cancelled": f"was cancelled: {job.reason}",
+        }[job.status]
         hint = "; poll GET /api/runs/{id} until it is done" if job.status in ("queued", "running") else ""
         return error_response(ApiError(409, f"the run {what}{hint}"))
     fmt = format or _negotiate(request.headers.get("accept"))
@@ -707,10 +893,14 @@ async def get_result(
         if csv is None and job.csv_error is not None:
             return error_response(ApiError(500, job.csv_error))
         if csv is None:
-            return error_response(ApiError(406, "this run recorded no traces (traces='none'), so there is no CSV; "
-                                           "ask for JSON"))
-        return Response(csv, media_type="text/csv; charset=utf-8",
-                        headers={"Content-Disposition": f'attachment; filename="csfilter-{job.id}.csv"'})
+            return error_response(
+                ApiError(406, "this run recorded no traces (traces='none'), so there is no CSV; ask for JSON")
+            )
+        return Response(
+            csv,
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": f'attachment; filename="csfilter-{job.id}.csv"'},
+        )
     if body is None:  # expired between the two looks
         return error_response(ApiError(410, job.reason or "the result expired"))
     return Response(body, media_type="application/json")
@@ -719,10 +909,20 @@ async def get_result(
 @router.delete(
     "/runs/{run_id}",
     summary="Cancel a queued or running run",
-    responses={200: _json({**_EXAMPLE_STATUS, "status": "cancelled", "progress": 0.42, "eta_s": None,
-                           "reason": "cancelled at step 840 of 2000"}, "Stopped: its final status."),
-               404: _json("unknown run id '…'", "No such run."),
-               409: _json("the run is already done; there is nothing to cancel", "Already finished.")},
+    responses={
+        200: _json(
+            {
+                **_EXAMPLE_STATUS,
+                "status": "cancelled",
+                "progress": 0.42,
+                "eta_s": None,
+                "reason": "cancelled at step 840 of 2000",
+            },
+            "Stopped: its final status.",
+        ),
+        404: _json("unknown run id '…'", "No such run."),
+        409: _json("the run is already done; there is nothing to cancel", "Already finished."),
+    },
 )
 async def cancel_run(run_id: RunId, manager: Manager) -> Response:
     """Answers once the job has stopped: a running job stops at its next block (tens of ms), and a
@@ -739,8 +939,9 @@ async def cancel_run(run_id: RunId, manager: Manager) -> Response:
 
 
 def _unknown(run_id: str) -> ApiError:
-    return ApiError(404, f"unknown run id {run_id!r} (records of finished runs are kept for the last "
-                    "CSFILTER_MAX_RUNS runs)")
+    return ApiError(
+        404, f"unknown run id {run_id!r} (records of finished runs are kept for the last CSFILTER_MAX_RUNS runs)"
+    )
 
 
 _QVALUE = re.compile(r"^(?:0(?:\.\d{0,3})?|1(?:\.0{0,3})?)$")
@@ -761,8 +962,13 @@ def _negotiate(accept: str | None) -> str | None:
             name, _, value = f.partition("=")
             if name.strip().lower() == "q" and _QVALUE.match(value.strip()):
                 q = float(value)
-        fmt = {"application/json": "json", "text/csv": "csv", "application/*": "json", "text/*": "csv",
-               "*/*": "json"}.get(mtype)
+        fmt = {
+            "application/json": "json",
+            "text/csv": "csv",
+            "application/*": "json",
+            "text/*": "csv",
+            "*/*": "json",
+        }.get(mtype)
         if fmt is None or q <= 0:
             continue
         specific = 0 if "*" in mtype else 1

@@ -64,11 +64,15 @@ def _run_field(f: RunField) -> tuple[Any, Any]:
 
 
 ParamsBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
-    "Params", __config__=_FORBID, **{s.name: _param_field(s) for s in SCHEMA})
+    "Params", __config__=_FORBID, **{s.name: _param_field(s) for s in SCHEMA}
+)
 RunConfigBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
-    "RunConfig", __config__=_FORBID, __doc__="The config format of `csfilter run CONFIG.json` and the dashboard's "
+    "RunConfig",
+    __config__=_FORBID,
+    __doc__="The config format of `csfilter run CONFIG.json` and the dashboard's "
     "export. Every field is optional; parameters not given come from the preset. Steps are `params.steps`.",
-    **{f.name: _run_field(f) for f in RUN_FIELDS})
+    **{f.name: _run_field(f) for f in RUN_FIELDS},
+)
 
 
 def _inline(node: Any, defs: dict[str, Any]) -> Any:
@@ -95,12 +99,21 @@ def schema_document() -> dict[str, Any]:
     return {
         "params": [s.to_dict() for s in SCHEMA],
         "presets": {
-            name: {"description": PRESET_DESCRIPTIONS[name], "params": Params.from_dict(values).to_dict(), "overrides": values}
+            name: {
+                "description": PRESET_DESCRIPTIONS[name],
+                "params": Params.from_dict(values).to_dict(),
+                "overrides": values,
+            }
             for name, values in PRESETS.items()
         },
         "filters": [
-            {"name": v.name, "label": v.label, "description": v.description, "color": COLORS[v.name],
-             "marker": MARKERS[v.name]}
+            {
+                "name": v.name,
+                "label": v.label,
+                "description": v.description,
+                "color": COLORS[v.name],
+                "marker": MARKERS[v.name],
+            }
             for v in VARIANTS.values()
         ],
         "models": [{"name": m, "dash": DASH[m]} for m in MODEL_NAMES],

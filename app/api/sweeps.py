@@ -39,13 +39,20 @@ __all__ = ["router"]
 
 router = APIRouter(tags=["sweeps"])
 
-SweepId = Annotated[str, Path(description="sweep id returned by POST /api/sweeps",
-                              examples=["9b1f0c2a7b1d4c3e9a8b6d5f4e3c2b1a"])]
+SweepId = Annotated[
+    str, Path(description="sweep id returned by POST /api/sweeps", examples=["9b1f0c2a7b1d4c3e9a8b6d5f4e3c2b1a"])
+]
 
 _EXAMPLE_GRID = {
     "name": "input noise against F/T bias",
-    "base": {"preset": "physical-like", "filters": ["nipf", "fspf"], "models": ["rigid"], "trials": 4,
-             "params": {"steps": 400}, "kalman": False},
+    "base": {
+        "preset": "physical-like",
+        "filters": ["nipf", "fspf"],
+        "models": ["rigid"],
+        "trials": 4,
+        "params": {"steps": 400},
+        "kalman": False,
+    },
     "grid": {"input_noise": {"log": [0.25, 4], "num": 5}, "ft_bias": {"lin": [0, 2], "num": 3}},
 }
 
@@ -79,20 +86,52 @@ def _json(example: Any, description: str) -> dict[str, Any]:
     "/sweeps",
     summary="Start a sweep: a grid of runs, each cell a task on the cluster",
     status_code=202,
-    openapi_extra={"requestBody": {"required": True, "content": {"application/json": {
-        "schema": {"type": "object", "additionalProperties": False, "required": ["grid"], "properties": {
-            "name": {"type": "string"},
-            "base": {"type": "object", "description": "a run config (the body of POST /api/runs)"},
-            "grid": {"type": "object", "description": "swept field (a schema parameter, or filters, models, trials, "
-                     "seed, preset) → a list of values or a range {\"lin\"|\"log\": [lo, hi], \"num\": n}"}}},
-        "examples": {"noise vs bias": {"summary": "a 5 × 3 grid", "value": _EXAMPLE_GRID}}}}}},
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {
+                    "schema": {
+                        "type": "object",
+                        "additionalProperties": False,
+                        "required": ["grid"],
+                        "properties": {
+                            "name": {"type": "string"},
+                            "base": {"type": "object", "description": "a run config (the body of POST /api/runs)"},
+                            "grid": {
+                                "type": "object",
+                                "description": "swept field (a schema parameter, or filters, models, trials, "
+                                'seed, preset) → a list of values or a range {"lin"|"log": [lo, hi], "num": n}',
+                            },
+                        },
+                    },
+                    "examples": {"noise vs bias": {"summary": "a 5 × 3 grid", "value": _EXAMPLE_GRID}},
+                }
+            },
+        }
+    },
     responses={
-        202: _json({"id": "9b1f0c2a7b1d4c3e9a8b6d5f4e3c2b1a", "status": "queued",
-                    "cells": {"total": 15, "done": 0, "cached": 0, "failed": 0}}, "Accepted: poll the Location."),
+        202: _json(
+            {
+                "id": "9b1f0c2a7b1d4c3e9a8b6d5f4e3c2b1a",
+                "status": "queued",
+                "cells": {"total": 15, "done": 0, "cached": 0, "failed": 0},
+            },
+            "Accepted: poll the Location.",
+        ),
         413: _json([{"loc": ["body"], "field": "", "msg": "the request body is … bytes; the limit …"}], "Too large."),
         415: _json("unsupported Content-Type 'text/plain': send application/json (a grid)", "Not JSON."),
-        422: _json([{"loc": ["body", "grid", "stiffness"], "field": "grid.stiffness", "type": "sweep",
-                     "msg": "in the cell stiffness=1e+09: filters' compliant model is unstable …"}], "Invalid grid."),
+        422: _json(
+            [
+                {
+                    "loc": ["body", "grid", "stiffness"],
+                    "field": "grid.stiffness",
+                    "type": "sweep",
+                    "msg": "in the cell stiffness=1e+09: filters' compliant model is unstable …",
+                }
+            ],
+            "Invalid grid.",
+        ),
         429: _json("4 sweeps are queued or running and the limit is 4 (CSFILTER_MAX_SWEEPS); retry later", "Busy."),
     },
 )
@@ -124,18 +163,24 @@ async def submit_sweep(request: Request, sweeps: Sweeps) -> Response:
 
 
 @router.get("/sweeps", summary="Recent sweeps, newest first")
-def list_sweeps(sweeps: Sweeps,
-                limit: Annotated[int, Query(ge=1, le=1000, description="at most this many")] = 50) -> dict[str, Any]:
-    return {"sweeps": [sweeps.status(s) for s in sweeps.recent(limit)],
-            "limits": {"max_sweep_cells": sweeps.settings.max_sweep_cells, "max_sweeps": sweeps.settings.max_sweeps}}
+def list_sweeps(
+    sweeps: Sweeps, limit: Annotated[int, Query(ge=1, le=1000, description="at most this many")] = 50
+) -> dict[str, Any]:
+    return {
+        "sweeps": [sweeps.status(s) for s in sweeps.recent(limit)],
+        "limits": {"max_sweep_cells": sweeps.settings.max_sweep_cells, "max_sweeps": sweeps.settings.max_sweeps},
+    }
 
 
 def _unknown(sweep_id: str) -> ApiError:
     return ApiError(404, f"unknown sweep id {sweep_id!r}")
 
 
-@router.get("/sweeps/{sweep_id}", summary="Status of a sweep: cells done, progress, ETA",
-            responses={404: _json("unknown sweep id '…'", "No such sweep.")})
+@router.get(
+    "/sweeps/{sweep_id}",
+    summary="Status of a sweep: cells done, progress, ETA",
+    responses={404: _json("unknown sweep id '…'", "No such sweep.")},
+)
 def get_sweep(sweep_id: SweepId, sweeps: Sweeps) -> Response:
     run = sweeps.get(sweep_id)
     if run is None:
@@ -146,17 +191,27 @@ def get_sweep(sweep_id: SweepId, sweeps: Sweeps) -> Response:
 @router.get(
     "/sweeps/{sweep_id}/results",
     summary="The sweep's tidy table, as JSON or CSV",
-    responses={200: {"description": "One row per cell and filter/model pair; each metric's mean, std, p10, p50, p90 "
-                     "and n over the cell's trials.",
-                     "content": {"application/json": {"example": {"complete": True, "columns": ["cell", "…"],
-                                                                  "rows": [{"cell": 0, "…": "…"}]}},
-                                 "text/csv": {"example": "cell,input_noise,ft_bias,filter,model,…\n0,0.25,0,nipf,…\n"}}},
-               404: _json("unknown sweep id '…'", "No such sweep."),
-               410: _json("the result expired …", "Expired.")},
+    responses={
+        200: {
+            "description": "One row per cell and filter/model pair; each metric's mean, std, p10, p50, p90 "
+            "and n over the cell's trials.",
+            "content": {
+                "application/json": {
+                    "example": {"complete": True, "columns": ["cell", "…"], "rows": [{"cell": 0, "…": "…"}]}
+                },
+                "text/csv": {"example": "cell,input_noise,ft_bias,filter,model,…\n0,0.25,0,nipf,…\n"},
+            },
+        },
+        404: _json("unknown sweep id '…'", "No such sweep."),
+        410: _json("the result expired …", "Expired."),
+    },
 )
-def get_results(sweep_id: SweepId, request: Request, sweeps: Sweeps,
-                format: Annotated[str | None, Query(pattern="^(json|csv)$", description="json or csv")] = None
-                ) -> Response:
+def get_results(
+    sweep_id: SweepId,
+    request: Request,
+    sweeps: Sweeps,
+    format: Annotated[str | None, Query(pattern="^(json|csv)$", description="json or csv")] = None,
+) -> Response:
     run = sweeps.get(sweep_id)
     if run is None:
         return error_response(_unknown(sweep_id))
@@ -166,16 +221,32 @@ def get_results(sweep_id: SweepId, request: Request, sweeps: Sweeps,
     rows = sweeps.rows(run)
     columns = S.table_columns(run.grid)
     if fmt == "csv":
-        return Response(S.write_csv(rows, columns), media_type="text/csv; charset=utf-8",
-                        headers={"Content-Disposition": f'attachment; filename="csfilter-sweep-{run.id}.csv"'})
-    return JSONResponse({"id": run.id, "status": run.status, "complete": run.status == "done",
-                         "grid": run.grid.to_dict(), "axes": run.grid.describe()["axes"], "columns": columns,
-                         "rows": rows})
+        return Response(
+            S.write_csv(rows, columns),
+            media_type="text/csv; charset=utf-8",
+            headers={"Content-Disposition": f'attachment; filename="csfilter-sweep-{run.id}.csv"'},
+        )
+    return JSONResponse(
+        {
+            "id": run.id,
+            "status": run.status,
+            "complete": run.status == "done",
+            "grid": run.grid.to_dict(),
+            "axes": run.grid.describe()["axes"],
+            "columns": columns,
+            "rows": rows,
+        }
+    )
 
 
-@router.delete("/sweeps/{sweep_id}", summary="Cancel a sweep",
-               responses={404: _json("unknown sweep id '…'", "No such sweep."),
-                          409: _json("the sweep is already done; there is nothing to cancel", "Finished.")})
+@router.delete(
+    "/sweeps/{sweep_id}",
+    summary="Cancel a sweep",
+    responses={
+        404: _json("unknown sweep id '…'", "No such sweep."),
+        409: _json("the sweep is already done; there is nothing to cancel", "Finished."),
+    },
+)
 async def cancel_sweep(sweep_id: SweepId, sweeps: Sweeps) -> Response:
     """Cells not started are dropped; running ones stop at their next block. Answers once the
     sweep has stopped, with its final status (cells done so far stay in the results)."""

@@ -24,5 +24,15 @@ from .cluster import Cluster, ClusterError, usable_cpus
 from .cost import Estimate, LimitError, ServerBusy, check_limits, estimate
 from .manager import Job, JobManager
 
-__all__ = ["Cluster", "ClusterError", "Estimate", "Job", "JobManager", "LimitError", "ServerBusy", "check_limits",
-           "estimate", "usable_cpus"]
+__all__ = [
+    "Cluster",
+    "ClusterError",
+    "Estimate",
+    "Job",
+    "JobManager",
+    "LimitError",
+    "ServerBusy",
+    "check_limits",
+    "estimate",
+    "usable_cpus",
+]

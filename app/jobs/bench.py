@@ -34,15 +34,21 @@ from csfilter import sweep as S
 
 __all__ = ["main", "measure"]
 
-TINY = {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False,
-        "params": {"steps": 1, "particles": 1}}
-CELL = {"filters": ["nipf"], "models": ["rigid"], "trials": 4, "kalman": False,
-        "params": {"steps": 4000, "particles": 200}}
+TINY = {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False, "params": {"steps": 1, "particles": 1}}
+CELL = {
+    "filters": ["nipf"],
+    "models": ["rigid"],
+    "trials": 4,
+    "kalman": False,
+    "params": {"steps": 4000, "particles": 200},
+}
 
 
 def _grid(base: dict[str, Any], cells: int) -> S.Grid:
-    return S.parse_grid({"name": "bench", "base": base, "grid": {"seed": {"lin": [0, cells - 1], "num": cells}}},
-                        max_cells=max(cells, 1))
+    return S.parse_grid(
+        {"name": "bench", "base": base, "grid": {"seed": {"lin": [0, cells - 1], "num": cells}}},
+        max_cells=max(cells, 1),
+    )
 
 
 def measure(grid: S.Grid, workers: int) -> dict[str, Any]:
@@ -62,9 +68,15 @@ def measure(grid: S.Grid, workers: int) -> dict[str, Any]:
     recs = [r for r in out.records if r is not None]
     inside = sum(float(r["cell_s"]) for r in recs)
     n = len(recs)
-    return {"workers": workers, "cells": n, "wall_s": wall, "cells_per_s": n / wall,
-            "particle_steps_per_s": sum(float(r["particle_steps"]) for r in recs) / wall,
-            "cell_ms": 1e3 * inside / n, "overhead_ms": 1e3 * (wall * workers - inside) / n}
+    return {
+        "workers": workers,
+        "cells": n,
+        "wall_s": wall,
+        "cells_per_s": n / wall,
+        "particle_steps_per_s": sum(float(r["particle_steps"]) for r in recs) / wall,
+        "cell_ms": 1e3 * inside / n,
+        "overhead_ms": 1e3 * (wall * workers - inside) / n,
+    }
 
 
 def main(args: argparse.Namespace) -> int:
@@ -75,34 +87,58 @@ def main(args: argparse.Namespace) -> int:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     from .cluster import usable_cpus
 
-    print(f"csfilter sweep --bench: {cells} cells per sweep; {usable_cpus()} usable CPUs, load average "
-          f"{load:.2f} before", flush=True)
+    print(
+        f"csfilter sweep --bench: {cells} cells per sweep; {usable_cpus()} usable CPUs, load average {load:.2f} before",
+        flush=True,
+    )
     tiny = measure(_grid(TINY, cells), 1)
-    print(f"  overhead: {cells} near-empty cells on 1 worker: {tiny['cells_per_s']:.0f} cells/s, "
-          f"{tiny['overhead_ms']:.2f} ms per task (the cell itself {tiny['cell_ms']:.2f} ms)", flush=True)
+    print(
+        f"  overhead: {cells} near-empty cells on 1 worker: {tiny['cells_per_s']:.0f} cells/s, "
+        f"{tiny['overhead_ms']:.2f} ms per task (the cell itself {tiny['cell_ms']:.2f} ms)",
+        flush=True,
+    )
     one = measure(_grid(CELL, cells), 1)
-    print(f"  1 worker : {one['cells_per_s']:.2f} cells/s, {one['particle_steps_per_s']:.3g} particle-steps/s "
-          f"(cells of {one['cell_ms']:.1f} ms, {one['overhead_ms']:.2f} ms per task besides)", flush=True)
+    print(
+        f"  1 worker : {one['cells_per_s']:.2f} cells/s, {one['particle_steps_per_s']:.3g} particle-steps/s "
+        f"(cells of {one['cell_ms']:.1f} ms, {one['overhead_ms']:.2f} ms per task besides)",
+        flush=True,
+    )
     two = measure(_grid(CELL, cells), 2)
-    print(f"  2 workers: {two['cells_per_s']:.2f} cells/s, {two['particle_steps_per_s']:.3g} particle-steps/s "
-          f"(cells of {two['cell_ms']:.1f} ms, {two['overhead_ms']:.2f} ms per task besides)", flush=True)
+    print(
+        f"  2 workers: {two['cells_per_s']:.2f} cells/s, {two['particle_steps_per_s']:.3g} particle-steps/s "
+        f"(cells of {two['cell_ms']:.1f} ms, {two['overhead_ms']:.2f} ms per task besides)",
+        flush=True,
+    )
     eff = two["cells_per_s"] / (2 * one["cells_per_s"])
     load_after = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     eff_ok = eff >= 0.8  # (cells smaller than 50 ms only make the target harder)
     ovh_ok = tiny["overhead_ms"] <= 5.0
-    print(f"scaling efficiency at 2 workers: {eff:.2f} with cells of {one['cell_ms']:.0f} ms (target ≥ 0.8 for "
-          f"cells ≥ 50 ms): {'met' if eff_ok else 'missed'}")
+    print(
+        f"scaling efficiency at 2 workers: {eff:.2f} with cells of {one['cell_ms']:.0f} ms (target ≥ 0.8 for "
+        f"cells ≥ 50 ms): {'met' if eff_ok else 'missed'}"
+    )
     print(f"per-task overhead: {tiny['overhead_ms']:.2f} ms (target ≤ 5 ms): {'met' if ovh_ok else 'missed'}")
     print(f"load average {load:.2f} before, {load_after:.2f} after (other processes share these cores)")
     rest = rest_latency()
-    print(f"REST, 8 clients × 10 small runs while a batch job runs: p50 {rest['p50_s']:.3f} s, p99 "
-          f"{rest['p99_s']:.3f} s, max {rest['max_s']:.3f} s ({rest['answered_200']} of {rest['runs']} answered 200)")
-    print(f"REST cancel of a running job (DELETE until stopped): median {rest['cancel_median_s']:.3f} s, "
-          f"max {rest['cancel_max_s']:.3f} s over {len(rest['cancel_s'])}")
+    print(
+        f"REST, 8 clients × 10 small runs while a batch job runs: p50 {rest['p50_s']:.3f} s, p99 "
+        f"{rest['p99_s']:.3f} s, max {rest['max_s']:.3f} s ({rest['answered_200']} of {rest['runs']} answered 200)"
+    )
+    print(
+        f"REST cancel of a running job (DELETE until stopped): median {rest['cancel_median_s']:.3f} s, "
+        f"max {rest['cancel_max_s']:.3f} s over {len(rest['cancel_s'])}"
+    )
     if args.json is not None:
-        doc = {"cells": cells, "overhead": tiny, "one_worker": one, "two_workers": two, "efficiency": eff,
-               "targets": {"efficiency": {"target": 0.8, "met": eff_ok}, "overhead_ms": {"target": 5.0, "met": ovh_ok}},
-               "rest": rest, "load_average": [load, load_after]}
+        doc = {
+            "cells": cells,
+            "overhead": tiny,
+            "one_worker": one,
+            "two_workers": two,
+            "efficiency": eff,
+            "targets": {"efficiency": {"target": 0.8, "met": eff_ok}, "overhead_ms": {"target": 5.0, "met": ovh_ok}},
+            "rest": rest,
+            "load_average": [load, load_after],
+        }
         args.json.write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
@@ -174,6 +210,14 @@ def rest_latency(clients: int = 8, runs: int = 10, cancels: int = 5) -> dict[str
         server.should_exit = True
         th.join(60)
     q = sorted(lat)
-    return {"runs": len(lat), "answered_200": codes.count(200), "p50_s": statistics.median(q),
-            "p99_s": q[min(len(q) - 1, round(0.99 * (len(q) - 1)))], "max_s": q[-1], "latencies_s": lat,
-            "cancel_s": cancel, "cancel_median_s": statistics.median(cancel), "cancel_max_s": max(cancel)}
+    return {
+        "runs": len(lat),
+        "answered_200": codes.count(200),
+        "p50_s": statistics.median(q),
+        "p99_s": q[min(len(q) - 1, round(0.99 * (len(q) - 1)))],
+        "max_s": q[-1],
+        "latencies_s": lat,
+        "cancel_s": cancel,
+        "cancel_median_s": statistics.median(cancel),
+        "cancel_max_s": max(cancel),
+    }

@@ -39,6 +39,7 @@ def scheduler_address(arg: str | None) -> str | None:
 def _sigterm_exits() -> Iterator[None]:
     """SIGTERM ends the command like Ctrl-C does, through the ``finally`` blocks that stop the
     cluster's worker processes (the default action would end this process at once)."""
+
     def handler(signum: int, frame: Any) -> None:
         raise SystemExit(128 + signum)
 
@@ -61,19 +62,30 @@ def add_parser(sub: Any) -> None:
         epilog="grid file:\n" + (S.__doc__ or "").split("Grid file (JSON)::", 1)[-1].split("- ``base``")[0],
     )
     p.add_argument("grid", nargs="?", type=Path, help="grid file (JSON)")
-    p.add_argument("--out", "-o", type=Path, default=Path("sweep"), help="output folder and cell cache (default ./sweep)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, tcp://HOST:8786 (default: "
-                   "$CSFILTER_SCHEDULER, else an embedded cluster)")
+    p.add_argument(
+        "--out", "-o", type=Path, default=Path("sweep"), help="output folder and cell cache (default ./sweep)"
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask scheduler, tcp://HOST:8786 (default: $CSFILTER_SCHEDULER, else an embedded cluster)",
+    )
     p.add_argument("--workers", type=int, help="embedded cluster: worker processes (default: the usable CPUs)")
     p.add_argument("--local", action="store_true", help="run the cells one after the other in this process (no Dask)")
     p.add_argument("--x", help="swept field for the figures' x axis (default: the first swept numeric field)")
     p.add_argument("--y", help="swept field for the heatmaps' y axis (default: the second; none: line plots)")
-    p.add_argument("--metrics", help="comma-separated metrics to plot (default: detection_delay, false_alarm, "
-                   "post_confidence, rmse_pos_pre)")
+    p.add_argument(
+        "--metrics",
+        help="comma-separated metrics to plot (default: detection_delay, false_alarm, post_confidence, rmse_pos_pre)",
+    )
     p.add_argument("--no-figures", action="store_true", help="write the table only")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    p.add_argument("--bench", action="store_true", help="measure the job system instead: cells/s and particle-steps/s "
-                   "of a sweep on 1 and 2 workers of the embedded cluster, per-task overhead, scaling efficiency")
+    p.add_argument(
+        "--bench",
+        action="store_true",
+        help="measure the job system instead: cells/s and particle-steps/s "
+        "of a sweep on 1 and 2 workers of the embedded cluster, per-task overhead, scaling efficiency",
+    )
     p.add_argument("--cells", type=int, default=1000, help="--bench: cells per sweep (default 1000)")
     p.add_argument("--json", type=Path, help="--bench: also write the figures as JSON")
     p.set_defaults(func=_cmd_sweep)
@@ -109,11 +121,25 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     cache = S.CellCache(out)
-    S._atomic_write(out / "sweep.json", json.dumps({
-        "csfilter_version": __version__, "grid": grid.to_dict(), **grid.describe(),
-        "cells_index": [{"cell": c.index, "key": c.key, "coords": {k: list(v) if isinstance(v, tuple) else v
-                                                                   for k, v in c.coords.items()}} for c in grid.cells],
-    }, indent=1).encode())
+    S._atomic_write(
+        out / "sweep.json",
+        json.dumps(
+            {
+                "csfilter_version": __version__,
+                "grid": grid.to_dict(),
+                **grid.describe(),
+                "cells_index": [
+                    {
+                        "cell": c.index,
+                        "key": c.key,
+                        "coords": {k: list(v) if isinstance(v, tuple) else v for k, v in c.coords.items()},
+                    }
+                    for c in grid.cells
+                ],
+            },
+            indent=1,
+        ).encode(),
+    )
     hits = sum(1 for c in grid.cells if cache.get(c) is not None)
     say: Callable[[str], None] = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"csfilter sweep: {len(grid.cells)} cells ({hits} already in {cache.dir}), {grid.work:.3g} particle-steps")
@@ -146,16 +172,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             write_figure(fig, out / f"{name}.html")
             written.append(f"{name}.html")
     rate = f", {outcome.computed / wall:.3g} cells/s" if outcome.computed and wall > 0 else ""
-    print(f"{len(grid.cells)} cells: {outcome.computed} computed, {outcome.cached} from the cache, "
-          f"{len(outcome.errors)} failed, in {wall:.1f} s{rate}. Wrote {', '.join(written)} into {out}/")
+    print(
+        f"{len(grid.cells)} cells: {outcome.computed} computed, {outcome.cached} from the cache, "
+        f"{len(outcome.errors)} failed, in {wall:.1f} s{rate}. Wrote {', '.join(written)} into {out}/"
+    )
     for i, err in list(outcome.errors.items())[:5]:
-        print(f"  cell {i} ({', '.join(f'{k}={S._label(v)}' for k, v in grid.cells[i].coords.items())}): {err}",
-              file=sys.stderr)
+        print(
+            f"  cell {i} ({', '.join(f'{k}={S._label(v)}' for k, v in grid.cells[i].coords.items())}): {err}",
+            file=sys.stderr,
+        )
     return 1 if outcome.errors else 0
 
 
-def _run(grid: S.Grid, cache: S.CellCache, args: argparse.Namespace, say: Callable[[str], None],
-         missing: int) -> S.SweepOutcome:
+def _run(
+    grid: S.Grid, cache: S.CellCache, args: argparse.Namespace, say: Callable[[str], None], missing: int
+) -> S.SweepOutcome:
     from tqdm import tqdm
 
     cluster = None
@@ -168,12 +199,15 @@ def _run(grid: S.Grid, cache: S.CellCache, args: argparse.Namespace, say: Callab
 
             address = scheduler_address(args.scheduler)
             cluster = start(address, workers=args.workers or usable_cpus(), dashboard="127.0.0.1:8787")
-            say(f"Dask {'cluster' if address else 'embedded cluster'} at {cluster.scheduler_address} "
+            say(
+                f"Dask {'cluster' if address else 'embedded cluster'} at {cluster.scheduler_address} "
                 f"({len(cluster.client.scheduler_info(n_workers=-1)['workers'])} workers), dashboard "
-                f"{cluster.dashboard_link or 'none'}")
+                f"{cluster.dashboard_link or 'none'}"
+            )
             execute = dask_executor(cluster.client, lanes=cluster.has_lanes() if address else False)
-        bar = tqdm(total=len(grid.cells), unit="cell", disable=args.quiet, file=sys.stderr, dynamic_ncols=True,
-                   smoothing=0.1)
+        bar = tqdm(
+            total=len(grid.cells), unit="cell", disable=args.quiet, file=sys.stderr, dynamic_ncols=True, smoothing=0.1
+        )
         counts = {"cached": 0, "failed": 0}
 
         def on_record(cell: S.Cell, rec: dict[str, Any] | None, err: str | None, cached: bool) -> None:
@@ -192,8 +226,9 @@ def _run(grid: S.Grid, cache: S.CellCache, args: argparse.Namespace, say: Callab
 
 
 # --------------------------------------------------------------------------- csfilter run --scheduler
-def run_remote(address: str, config: RunConfig, trajectory: Trajectory | None,
-               progress: Callable[[float], None] | None = None) -> tuple[bytes, bytes | None]:
+def run_remote(
+    address: str, config: RunConfig, trajectory: Trajectory | None, progress: Callable[[float], None] | None = None
+) -> tuple[bytes, bytes | None]:
     """Run one config as a task on the cluster at ``address``: (result JSON bytes, CSV bytes or
     None). Ctrl-C or SIGTERM cancel the task (it stops at its next block)."""
     from distributed import Event
@@ -213,8 +248,10 @@ def run_remote(address: str, config: RunConfig, trajectory: Trajectory | None,
     try:
         client.subscribe_topic(tasks.PROGRESS_TOPIC, on_progress)
         run = client.submit(tasks.run_job, job_id, config, trajectory, key=f"csfilter-run-{job_id}", pure=False)
-        futs = [client.submit(tasks.result_json, run, key=f"csfilter-json-{job_id}", pure=False),
-                client.submit(tasks.result_csv, run, key=f"csfilter-csv-{job_id}", pure=False)]
+        futs = [
+            client.submit(tasks.result_json, run, key=f"csfilter-json-{job_id}", pure=False),
+            client.submit(tasks.result_csv, run, key=f"csfilter-csv-{job_id}", pure=False),
+        ]
         del run
         try:
             with _sigterm_exits():
@@ -237,8 +274,13 @@ class _DaskCluster:
     """What ``csfilter run --scheduler`` and ``csfilter reproduce --scheduler`` run on (registered in
     the ``csfilter.cluster`` entry-point group; see :mod:`csfilter.extensions`)."""
 
-    def run(self, address: str, config: RunConfig, trajectory: Trajectory | None,
-            progress: Callable[[float], None] | None = None) -> tuple[bytes, bytes | None]:
+    def run(
+        self,
+        address: str,
+        config: RunConfig,
+        trajectory: Trajectory | None,
+        progress: Callable[[float], None] | None = None,
+    ) -> tuple[bytes, bytes | None]:
         return run_remote(address, config, trajectory, progress)
 
     @contextlib.contextmanager

@@ -59,8 +59,10 @@ BATCH = "batch"
 # worker-saturation 1.0: a queued task goes only to a worker with a free thread, so a small run
 # never waits on a worker that is busy with a long batch (Dask's default, 1.1, sends a 1-thread
 # worker a second task).
-EMBEDDED_DEFAULTS: dict[str, Any] = {"distributed.scheduler.worker-ttl": "5s",
-                                     "distributed.scheduler.worker-saturation": 1.0}
+EMBEDDED_DEFAULTS: dict[str, Any] = {
+    "distributed.scheduler.worker-ttl": "5s",
+    "distributed.scheduler.worker-saturation": 1.0,
+}
 
 
 class ClusterError(ClusterUnavailable):
@@ -190,8 +192,12 @@ class Cluster:
         return self._dashboard[0]
 
     def describe(self) -> dict[str, Any]:
-        return {"kind": "embedded" if self.embedded else "remote", "scheduler": self.scheduler_address,
-                "dashboard": self.dashboard_link, "worker_ttl": self.worker_ttl}
+        return {
+            "kind": "embedded" if self.embedded else "remote",
+            "scheduler": self.scheduler_address,
+            "dashboard": self.dashboard_link,
+            "worker_ttl": self.worker_ttl,
+        }
 
     # ------------------------------------------------------------------ start
     @staticmethod
@@ -209,8 +215,15 @@ class Cluster:
         return address
 
     @classmethod
-    def embedded_cluster(cls, *, workers: int, small_workers: int = 0, threads: int | None = None,
-                         dashboard: str | None = "127.0.0.1:8787", silence_logs: int = logging.WARNING) -> Cluster:
+    def embedded_cluster(
+        cls,
+        *,
+        workers: int,
+        small_workers: int = 0,
+        threads: int | None = None,
+        dashboard: str | None = "127.0.0.1:8787",
+        silence_logs: int = logging.WARNING,
+    ) -> Cluster:
         """Start a ``LocalCluster`` of ``workers`` batch worker processes (plus ``small_workers``
         that take only small runs) on 127.0.0.1, and prepare every worker."""
         cpus = usable_cpus()
@@ -224,10 +237,16 @@ class Cluster:
         quiet_http = {"dashboard": False, "dashboard_address": "127.0.0.1:0"} if address is None else None
         with dask.config.set(cfg):
             local = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                dashboard_address=address, silence_logs=silence_logs, name="csfilter",
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=address,
+                silence_logs=silence_logs,
+                name="csfilter",
                 resources={BATCH: 1} if lanes else None,
-                env={"NUMBA_NUM_THREADS": str(threads)}, scheduler_kwargs=quiet_http,
+                env={"NUMBA_NUM_THREADS": str(threads)},
+                scheduler_kwargs=quiet_http,
             )
             try:
                 template = local.new_spec["options"]
@@ -257,6 +276,7 @@ class Cluster:
             client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError) as e:
             raise ClusterError(f"could not connect to the Dask scheduler at {address}: {e}") from None
+
         def scheduler_ttl(dask_scheduler: Any = None) -> str:  # nested: pickled by value for any scheduler
             t = getattr(dask_scheduler, "worker_ttl", None)
             return f"{t:g}s" if t else ""
@@ -293,12 +313,16 @@ class Cluster:
         try:
             replies = self.client.register_plugin(PrepareWorker(), name=PrepareWorker.name)
         except Exception as e:
-            raise ClusterError(f"the Dask workers could not load csfilter's worker plugin ({type(e).__name__}: {e}); "
-                               f"install csfilter {__version__} on every worker") from None
+            raise ClusterError(
+                f"the Dask workers could not load csfilter's worker plugin ({type(e).__name__}: {e}); "
+                f"install csfilter {__version__} on every worker"
+            ) from None
         bad = {w: r for w, r in (replies or {}).items() if isinstance(r, dict) and r.get("status") == "error"}
         if bad:
-            raise ClusterError(f"{len(bad)} Dask worker(s) could not prepare for csfilter: " + "; ".join(
-                f"{w}: {r.get('exception_text') or r.get('exception')}" for w, r in list(bad.items())[:3]))
+            raise ClusterError(
+                f"{len(bad)} Dask worker(s) could not prepare for csfilter: "
+                + "; ".join(f"{w}: {r.get('exception_text') or r.get('exception')}" for w, r in list(bad.items())[:3])
+            )
         self._check_versions(__version__)
 
     def _check_versions(self, version: str) -> None:
@@ -306,8 +330,10 @@ class Cluster:
         versions = self.client.run(_csfilter_version)
         wrong = {w: v for w, v in versions.items() if v != __version__}
         if wrong:
-            raise ClusterError(f"Dask workers run another csfilter version than this one ({__version__}): "
-                               + ", ".join(f"{w}: {v}" for w, v in list(wrong.items())[:5]))
+            raise ClusterError(
+                f"Dask workers run another csfilter version than this one ({__version__}): "
+                + ", ".join(f"{w}: {v}" for w, v in list(wrong.items())[:5])
+            )
 
     # ------------------------------------------------------------------ state
     def has_lanes(self, workers: dict[str, Any] | None = None) -> bool:
@@ -336,10 +362,15 @@ def _csfilter_version() -> str:
     return __version__
 
 
-def start(address: str | None, *, workers: int = 1, small_workers: int = 0, threads: int | None = None,
-          dashboard: str | None = "127.0.0.1:8787") -> Cluster:
+def start(
+    address: str | None,
+    *,
+    workers: int = 1,
+    small_workers: int = 0,
+    threads: int | None = None,
+    dashboard: str | None = "127.0.0.1:8787",
+) -> Cluster:
     """Connect to ``address`` if given (an existing cluster), else start an embedded one."""
     if address:
         return Cluster.connect(address)
-    return Cluster.embedded_cluster(workers=workers, small_workers=small_workers, threads=threads,
-                                    dashboard=dashboard)
+    return Cluster.embedded_cluster(workers=workers, small_workers=small_workers, threads=threads, dashboard=dashboard)

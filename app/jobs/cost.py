@@ -111,33 +111,47 @@ def check_limits(est: Estimate, settings: Settings) -> list[LimitError]:
     out: list[LimitError] = []
     budget = min(settings.max_work, settings.max_server_work)
     if est.work > budget:
-        out.append(LimitError(
-            ("params", "particles"),
-            f"work budget exceeded: particles × steps × trials × (filter, model) pairs = {est.particles} × "
-            f"{est.steps} × {est.trials} × {est.pairs} = {est.work:.4g} particle-steps; the limit per request is "
-            f"{budget:.4g} (CSFILTER_MAX_WORK)",
-            budget, est.work,
-        ))
+        out.append(
+            LimitError(
+                ("params", "particles"),
+                f"work budget exceeded: particles × steps × trials × (filter, model) pairs = {est.particles} × "
+                f"{est.steps} × {est.trials} × {est.pairs} = {est.work:.4g} particle-steps; the limit per request is "
+                f"{budget:.4g} (CSFILTER_MAX_WORK)",
+                budget,
+                est.work,
+            )
+        )
     if est.particle_states > settings.max_particle_states:
-        out.append(LimitError(
-            ("params", "particles"),
-            f"too many particles held at once: particles × trials × pairs = {est.particles} × {est.trials} × "
-            f"{est.pairs} = {est.particle_states:.4g}; the limit is {settings.max_particle_states:.4g} "
-            "(CSFILTER_MAX_PARTICLE_STATES)",
-            settings.max_particle_states, est.particle_states,
-        ))
+        out.append(
+            LimitError(
+                ("params", "particles"),
+                f"too many particles held at once: particles × trials × pairs = {est.particles} × {est.trials} × "
+                f"{est.pairs} = {est.particle_states:.4g}; the limit is {settings.max_particle_states:.4g} "
+                "(CSFILTER_MAX_PARTICLE_STATES)",
+                settings.max_particle_states,
+                est.particle_states,
+            )
+        )
     cap = min(settings.max_result_bytes, settings.store_bytes)
     if est.result_bytes > cap:
-        var = "CSFILTER_MAX_RESULT_BYTES" if settings.max_result_bytes <= settings.store_bytes else \
-            "CSFILTER_RESULT_STORE_BYTES, the whole result store"
-        fewer = {"all": "use traces 'summary' or 'none', or fewer steps or trials",
-                 "summary": "use traces 'none', or fewer steps or trials"}.get(est.traces, "use fewer trials or pairs")
-        out.append(LimitError(
-            ("traces",),
-            f"the result would be about {est.result_bytes / 2**20:.1f} MiB; the limit is "
-            f"{cap / 2**20:.1f} MiB ({var}): {fewer}",
-            cap, est.result_bytes,
-        ))
+        var = (
+            "CSFILTER_MAX_RESULT_BYTES"
+            if settings.max_result_bytes <= settings.store_bytes
+            else "CSFILTER_RESULT_STORE_BYTES, the whole result store"
+        )
+        fewer = {
+            "all": "use traces 'summary' or 'none', or fewer steps or trials",
+            "summary": "use traces 'none', or fewer steps or trials",
+        }.get(est.traces, "use fewer trials or pairs")
+        out.append(
+            LimitError(
+                ("traces",),
+                f"the result would be about {est.result_bytes / 2**20:.1f} MiB; the limit is "
+                f"{cap / 2**20:.1f} MiB ({var}): {fewer}",
+                cap,
+                est.result_bytes,
+            )
+        )
     return out
 
 

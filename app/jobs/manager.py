@@ -220,8 +220,12 @@ class JobManager:
                 return
         self._poll_workers(True)  # every current worker has been prepared (the plugin ran on it)
         link = cluster.dashboard_link
-        log.info("Dask cluster %s (%s), dashboard %s", cluster.scheduler_address,
-                 "embedded" if cluster.embedded else "remote", link or "none")
+        log.info(
+            "Dask cluster %s (%s), dashboard %s",
+            cluster.scheduler_address,
+            "embedded" if cluster.embedded else "remote",
+            link or "none",
+        )
         if self.announce is not None:
             self.announce(cluster)
         self._monitor = threading.Thread(target=self._monitor_loop, name="csfilter-jobs-monitor", daemon=True)
@@ -284,7 +288,9 @@ class JobManager:
             raise ServerBusy(
                 f"the server's work budget is {self.settings.max_server_work:.4g} particle-steps "
                 f"(CSFILTER_MAX_SERVER_WORK); {pending:.4g} are queued or running and {what} needs "
-                f"{work:.4g}; retry later", self._retry_after(pending))
+                f"{work:.4g}; retry later",
+                self._retry_after(pending),
+            )
 
     def _retry_after(self, pending: float) -> float:
         return max(1.0, round(pending / (THROUGHPUT * max(1, self._batch_workers())), 1))
@@ -292,8 +298,15 @@ class JobManager:
     def _batch_workers(self) -> int:
         return sum(1 for w in self._workers.values() if w.lane == "batch") or 1
 
-    def submit(self, config: RunConfig, est: Estimate, *, trajectory: Trajectory | None = None,
-               source: str = "simulated", priority: bool = False) -> Job:
+    def submit(
+        self,
+        config: RunConfig,
+        est: Estimate,
+        *,
+        trajectory: Trajectory | None = None,
+        source: str = "simulated",
+        priority: bool = False,
+    ) -> Job:
         """Queue a run (validated and within the per-request limits). Raises :class:`ServerBusy`."""
         if not priority:
             self.check_budget(est.work)
@@ -309,7 +322,8 @@ class JobManager:
                 raise ServerBusy(
                     f"the {lane}-run queue is full: {queued} jobs are waiting and the limit is "
                     f"{self.settings.max_queued} per lane (CSFILTER_MAX_QUEUED); retry later",
-                    self._retry_after(self.pending_work()) if not priority else 1.0)
+                    self._retry_after(self.pending_work()) if not priority else 1.0,
+                )
             self._seq += 1
             job = Job(uuid.uuid4().hex, self._seq, config, est, source, priority)
             self._jobs[job.id] = job
@@ -329,8 +343,11 @@ class JobManager:
             # a small run goes to a free worker or to the small-run lane, never behind a batch on a
             # busy worker (Dask would place a task of a new kind on the least occupied worker, which
             # may be one with a long job just started)
-            targets = [w.address for w in self._workers.values()
-                       if w.ready and (w.lane == "small" or w.processing == 0)] if job.priority else []
+            targets = (
+                [w.address for w in self._workers.values() if w.ready and (w.lane == "small" or w.processing == 0)]
+                if job.priority
+                else []
+            )
         prio = PRIORITY_SMALL if job.priority else PRIORITY_RUN
         kwargs: dict[str, Any] = {"pure": False}
         if lanes and not job.priority:
@@ -340,8 +357,16 @@ class JobManager:
         # Dask places a task with resource restrictions at once, on the worker of least estimated
         # occupancy, estimated from the durations of earlier tasks of the same key prefix: small and
         # large runs get prefixes of their own, so that a worker busy with a long run looks busy
-        run = c.submit(tasks.run_job, job.id, job.config, trajectory, key=f"csfilter-{job.lane}-run-{job.id}",
-                       priority=prio, **kwargs, **place)
+        run = c.submit(
+            tasks.run_job,
+            job.id,
+            job.config,
+            trajectory,
+            key=f"csfilter-{job.lane}-run-{job.id}",
+            priority=prio,
+            **kwargs,
+            **place,
+        )
         # its JSON, then its CSV, from the RunResult in the worker's memory (Dask drops it after both)
         js = c.submit(tasks.result_json, run, key=f"csfilter-json-{job.id}", priority=prio + 1, **kwargs)
         # the CSV of a small run waits for the other small runs (they are answered with JSON)
@@ -399,8 +424,12 @@ class JobManager:
                 self._restarting.add(worker)  # not ready from now on: its replacement will be
                 if worker in self._workers:
                     self._workers[worker].ready = False
-            self._finish(job, "cancelled", reason=f"cancelled; the job did not stop within {self.settings.cancel_grace_s:g} s"
-                         + (", so its worker process was replaced" if embedded and worker else ""))
+            self._finish(
+                job,
+                "cancelled",
+                reason=f"cancelled; the job did not stop within {self.settings.cancel_grace_s:g} s"
+                + (", so its worker process was replaced" if embedded and worker else ""),
+            )
         self._io.submit(self._release, futs, worker if embedded else None)
 
     def _release(self, futs: list[Future[Any]], restart: str | None) -> None:
@@ -491,13 +520,27 @@ class JobManager:
                 expected = self.cluster.expected_workers if self.cluster.embedded else len(ws)
             live = [j for j in self._jobs.values() if not j.terminal]
             return {
-                "workers": {"total": max(expected, len(ws)), "idle": len(ready) - busy, "busy": busy,
-                            "starting": max(expected, len(ws)) - len(ready), "restarts": self._restarts,
-                            "small_lane": sum(1 for w in ws if w.lane == "small"),
-                            "list": [{"address": w.address, "name": w.name, "lane": w.lane, "threads": w.nthreads,
-                                      "ready": w.ready, "tasks": w.processing, "pid": w.pid,
-                                      "last_heartbeat_s": round(max(0.0, time.time() - w.last_seen), 3)}
-                                     for w in ws]},
+                "workers": {
+                    "total": max(expected, len(ws)),
+                    "idle": len(ready) - busy,
+                    "busy": busy,
+                    "starting": max(expected, len(ws)) - len(ready),
+                    "restarts": self._restarts,
+                    "small_lane": sum(1 for w in ws if w.lane == "small"),
+                    "list": [
+                        {
+                            "address": w.address,
+                            "name": w.name,
+                            "lane": w.lane,
+                            "threads": w.nthreads,
+                            "ready": w.ready,
+                            "tasks": w.processing,
+                            "pid": w.pid,
+                            "last_heartbeat_s": round(max(0.0, time.time() - w.last_seen), 3),
+                        }
+                        for w in ws
+                    ],
+                },
                 "cluster": self.cluster.describe() if self.cluster is not None else None,
                 "queued": sum(1 for j in live if j.status == "queued"),
                 "running": sum(1 for j in live if j.status == "running"),
@@ -539,8 +582,12 @@ class JobManager:
             job.csv_pending = job.csv_future is not None
             self._finish(job, "done")
             return
-        self._finish(job, "failed", reason=f"the result is {len(body)} bytes, more than the whole result store "
-                     f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+        self._finish(
+            job,
+            "failed",
+            reason=f"the result is {len(body)} bytes, more than the whole result store "
+            f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)",
+        )
 
     def _store_csv(self, job: Job, csv: bytes | None, error: str | None) -> None:
         if job.status == "done" and csv is not None:
@@ -548,8 +595,10 @@ class JobManager:
                 job.result_csv = csv
                 job.result_bytes += len(csv)
             else:
-                job.csv_error = (f"the CSV ({len(csv)} bytes) does not fit the result store "
-                                 f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+                job.csv_error = (
+                    f"the CSV ({len(csv)} bytes) does not fit the result store "
+                    f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)"
+                )
         elif error is not None:
             job.csv_error = error
         job.csv_pending = False
@@ -682,9 +731,11 @@ class JobManager:
                 self._ttl_lost[str(addr)] = float(ttl or 0)
                 for job in self._jobs.values():
                     if job.status == "running" and job.worker == addr:
-                        job.notes.append(f"{_iso(t)}: its worker {addr} sent no heartbeat for more than "
-                                         f"{float(ttl or 0):g} s (Dask's worker-ttl); the scheduler is replacing it "
-                                         "and Dask will run the job again")
+                        job.notes.append(
+                            f"{_iso(t)}: its worker {addr} sent no heartbeat for more than "
+                            f"{float(ttl or 0):g} s (Dask's worker-ttl); the scheduler is replacing it "
+                            "and Dask will run the job again"
+                        )
 
     # ------------------------------------------------------------------ worker monitor
     def _monitor_loop(self) -> None:
@@ -727,16 +778,22 @@ class JobManager:
                 lane = "batch" if not lanes or (w.get("resources") or {}).get(BATCH) else "small"
                 if initial:
                     self._ready.add(addr)
-                views[addr] = _WorkerView(addr, str(w.get("name")), int(w.get("nthreads") or 1), lane,
-                                          float(w.get("last_seen") or now), len(processing.get(addr, ())),
-                                          addr in self._ready and addr not in self._restarting,
-                                          self._pids.get(addr))
+                views[addr] = _WorkerView(
+                    addr,
+                    str(w.get("name")),
+                    int(w.get("nthreads") or 1),
+                    lane,
+                    float(w.get("last_seen") or now),
+                    len(processing.get(addr, ())),
+                    addr in self._ready and addr not in self._restarting,
+                    self._pids.get(addr),
+                )
             self._workers = views
             for job in self._jobs.values():
                 if job.status != "running" or job.worker not in views:
                     continue
                 silent = now - views[job.worker].last_seen
-                job.warning = (f"its worker has sent no heartbeat for {silent:.1f} s" if silent > _STALE_S else None)
+                job.warning = f"its worker has sent no heartbeat for {silent:.1f} s" if silent > _STALE_S else None
 
 
 def _failure(exc: BaseException | None) -> tuple[str, str]:
@@ -746,9 +803,11 @@ def _failure(exc: BaseException | None) -> tuple[str, str]:
     if isinstance(exc, Cancelled):
         return "cancelled", str(exc)
     if isinstance(exc, KilledWorker):
-        return "failed", (f"the worker process running this job died each time it was tried, on {exc.allowed_failures + 1} "
-                          "workers in turn (crashed, killed, out of memory, or stopped responding), so Dask gave up "
-                          f"(distributed.scheduler.allowed-failures); the last was {exc.last_worker.address}")
+        return "failed", (
+            f"the worker process running this job died each time it was tried, on {exc.allowed_failures + 1} "
+            "workers in turn (crashed, killed, out of memory, or stopped responding), so Dask gave up "
+            f"(distributed.scheduler.allowed-failures); the last was {exc.last_worker.address}"
+        )
     if isinstance(exc, MemoryError):
         return "failed", str(exc) or "the worker ran out of memory; use fewer particles, trials or traces"
     if isinstance(exc, asyncio.CancelledError):

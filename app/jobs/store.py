@@ -40,13 +40,18 @@ class ResultStore:
         if size + keep.result_bytes > self.limit:
             return False
         if self.used + size > self.limit:
-            done = sorted((e for e in entries if e.status == "done" and e is not keep and e.result_bytes),
-                          key=lambda e: e.finished or 0.0)
+            done = sorted(
+                (e for e in entries if e.status == "done" and e is not keep and e.result_bytes),
+                key=lambda e: e.finished or 0.0,
+            )
             for old in done:
                 if self.used + size <= self.limit:
                     break
-                self.expire(old, f"the result was dropped to make room for newer ones: the result store holds "
-                            f"{self.limit} bytes (CSFILTER_RESULT_STORE_BYTES)")
+                self.expire(
+                    old,
+                    f"the result was dropped to make room for newer ones: the result store holds "
+                    f"{self.limit} bytes (CSFILTER_RESULT_STORE_BYTES)",
+                )
         self.used += size
         return True
 

@@ -37,9 +37,14 @@ from .store import Entry
 __all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor"]
 
 
-def dask_executor(client: Any, *, group_id: str | None = None, lanes: bool = False,
-                  priority: int = PRIORITY_CELL,
-                  on_started: Callable[[list[Any]], None] | None = None) -> S.Executor:
+def dask_executor(
+    client: Any,
+    *,
+    group_id: str | None = None,
+    lanes: bool = False,
+    priority: int = PRIORITY_CELL,
+    on_started: Callable[[list[Any]], None] | None = None,
+) -> S.Executor:
     """An executor for :func:`csfilter.sweep.run_cells`: every cell a task on ``client``'s cluster,
     results yielded as they finish. Leaving the loop early (an error, Ctrl-C, a cancel) cancels
     the cells not finished: Dask drops those not started and the running ones stop at their next
@@ -55,8 +60,15 @@ def dask_executor(client: Any, *, group_id: str | None = None, lanes: bool = Fal
         keys = [f"csfilter-cell-{gid}-{c.index}-{c.key[:16]}" for c in cells]
         by_key = dict(zip(keys, cells, strict=True))
         # one graph update for all the cells (a submit each would cost a message each)
-        futures = client.map(tasks.run_cell, [gid] * len(cells), [c.config for c in cells],
-                             [c.count_distinct for c in cells], [c.keep_traces for c in cells], key=keys, **kwargs)
+        futures = client.map(
+            tasks.run_cell,
+            [gid] * len(cells),
+            [c.config for c in cells],
+            [c.count_distinct for c in cells],
+            [c.keep_traces for c in cells],
+            key=keys,
+            **kwargs,
+        )
         if on_started is not None:
             on_started(futures)
         left = set(futures)
@@ -163,9 +175,14 @@ class SweepRuns:
         for e in check_limits(estimate(worst.config), self.settings):
             errors.append((".".join(e.loc), f"the cell {_coords(worst)}: {e.msg}"))
         if grid.work > self.settings.max_server_work:
-            errors.append(("grid", f"the sweep's work is {grid.work:.4g} particle-steps, more than the server's whole "
-                                   f"budget of {self.settings.max_server_work:.4g} (CSFILTER_MAX_SERVER_WORK); run it "
-                                   "with `csfilter sweep` on a cluster"))
+            errors.append(
+                (
+                    "grid",
+                    f"the sweep's work is {grid.work:.4g} particle-steps, more than the server's whole "
+                    f"budget of {self.settings.max_server_work:.4g} (CSFILTER_MAX_SERVER_WORK); run it "
+                    "with `csfilter sweep` on a cluster",
+                )
+            )
         if errors:
             raise SweepLimit(errors)
         return grid
@@ -179,8 +196,11 @@ class SweepRuns:
             self.manager.store.sweep(self._sweeps.values())
             live = sum(1 for s in self._sweeps.values() if not s.terminal)
             if live >= self.settings.max_sweeps:
-                raise ServerBusy(f"{live} sweeps are queued or running and the limit is {self.settings.max_sweeps} "
-                                 "(CSFILTER_MAX_SWEEPS); retry later", 10.0)
+                raise ServerBusy(
+                    f"{live} sweeps are queued or running and the limit is {self.settings.max_sweeps} "
+                    "(CSFILTER_MAX_SWEEPS); retry later",
+                    10.0,
+                )
         self.manager.check_budget(grid.work, "this sweep")
         run = SweepRun(uuid.uuid4().hex, grid, metrics=[None] * len(grid.cells))
         with self._lock:
@@ -231,12 +251,18 @@ class SweepRuns:
                 if run.terminal:
                     return
                 if run.cancel_requested:
-                    self._finish(run, "cancelled", f"cancelled after {run.done} of {len(run.grid.cells)} cells",
-                                 keep=True)
+                    self._finish(
+                        run, "cancelled", f"cancelled after {run.done} of {len(run.grid.cells)} cells", keep=True
+                    )
                 elif run.errors:
                     first = next(iter(run.errors.items()))
-                    self._finish(run, "failed", f"{len(run.errors)} of {len(run.grid.cells)} cells failed; the first, "
-                                 f"{_coords(run.grid.cells[first[0]])}: {first[1]}", keep=True)
+                    self._finish(
+                        run,
+                        "failed",
+                        f"{len(run.errors)} of {len(run.grid.cells)} cells failed; the first, "
+                        f"{_coords(run.grid.cells[first[0]])}: {first[1]}",
+                        keep=True,
+                    )
                 else:
                     self._finish(run, "done", None, keep=True)
         except Exception as e:
@@ -257,8 +283,10 @@ class SweepRuns:
         else:
             run.metrics = [None] * len(run.grid.cells)
             run.status = "failed"
-            run.reason = (f"the results are {size} bytes, more than the whole result store "
-                          f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)")
+            run.reason = (
+                f"the results are {size} bytes, more than the whole result store "
+                f"({self.settings.store_bytes} bytes, CSFILTER_RESULT_STORE_BYTES)"
+            )
 
     # ------------------------------------------------------------------ queries
     def get(self, sweep_id: str) -> SweepRun | None:
@@ -294,15 +322,21 @@ class SweepRuns:
             elif run.started is not None and run.finished is not None:
                 elapsed = run.finished - run.started
             return {
-                "id": run.id, "name": run.grid.name, "status": run.status,
+                "id": run.id,
+                "name": run.grid.name,
+                "status": run.status,
                 "progress": round(run.done / total, 6) if total else 1.0,
                 "eta_s": None if eta is None else round(eta, 3),
                 "elapsed_s": None if elapsed is None else round(elapsed, 3),
                 "cells": {"total": total, "done": run.done, "cached": run.cached, "failed": len(run.errors)},
                 "reason": run.reason,
-                "errors": [{"cell": i, "coords": _jsonable(run.grid.cells[i].coords), "error": e}
-                           for i, e in list(run.errors.items())[:10]],
-                "created_at": _iso(run.created), "started_at": _iso(run.started), "finished_at": _iso(run.finished),
+                "errors": [
+                    {"cell": i, "coords": _jsonable(run.grid.cells[i].coords), "error": e}
+                    for i, e in list(run.errors.items())[:10]
+                ],
+                "created_at": _iso(run.created),
+                "started_at": _iso(run.started),
+                "finished_at": _iso(run.finished),
                 "particle_steps": run.grid.work,
                 "axes": run.grid.describe()["axes"],
                 "result_bytes": run.result_bytes if run.status in ("done", "failed") else None,
@@ -343,4 +377,3 @@ def _coords(cell: S.Cell) -> str:
 
 def _jsonable(coords: Any) -> dict[str, Any]:
     return {k: list(v) if isinstance(v, tuple) else v for k, v in coords.items()}
-

@@ -28,8 +28,18 @@ from distributed.diagnostics.plugin import WorkerPlugin
 from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
-__all__ = ["PROGRESS_TOPIC", "WORKER_TOPIC", "CancelFlag", "PrepareWorker", "cancel_event_name", "prepare_worker",
-           "result_csv", "result_json", "run_cell", "run_job"]
+__all__ = [
+    "PROGRESS_TOPIC",
+    "WORKER_TOPIC",
+    "CancelFlag",
+    "PrepareWorker",
+    "cancel_event_name",
+    "prepare_worker",
+    "result_csv",
+    "result_json",
+    "run_cell",
+    "run_job",
+]
 
 PROGRESS_TOPIC = "csfilter-progress"
 WORKER_TOPIC = "csfilter-worker"
@@ -45,9 +55,11 @@ def prepare_worker() -> None:
 
     ensure_compiled()
 
-    for d in ({"params": {"steps": 3}}, {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
-              {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"],
-               "traces": "none"}):
+    for d in (
+        {"params": {"steps": 3}},
+        {"params": {"steps": 2, "particles": 10_000}, "trials": 4, "traces": "none"},
+        {"params": {"steps": 2, "particles": 200_000}, "filters": ["nipf"], "models": ["rigid"], "traces": "none"},
+    ):
         Stepper(RunConfig.from_dict(d)).run()
 
 
@@ -62,8 +74,15 @@ class PrepareWorker(WorkerPlugin):
         await asyncio.get_running_loop().run_in_executor(None, prepare_worker)
         from csfilter import __version__
 
-        worker.log_event(WORKER_TOPIC, {"state": "ready", "pid": os.getpid(), "version": __version__,
-                                        "prepare_s": round(time.perf_counter() - t0, 3)})
+        worker.log_event(
+            WORKER_TOPIC,
+            {
+                "state": "ready",
+                "pid": os.getpid(),
+                "version": __version__,
+                "prepare_s": round(time.perf_counter() - t0, 3),
+            },
+        )
 
 
 def cancel_event_name(job_id: str) -> str:
@@ -145,14 +164,20 @@ def result_csv(result: Any) -> tuple[Any, ...]:
     return ("done", result.to_csv().encode() if result.traces else None)
 
 
-def run_cell(group_id: str, config: RunConfig, count_distinct: bool = False, keep_traces: bool = False) -> dict[str, Any]:
+def run_cell(
+    group_id: str, config: RunConfig, count_distinct: bool = False, keep_traces: bool = False
+) -> dict[str, Any]:
     """One sweep cell: its record (``csfilter.sweep.run_cell``), or ``{"cancelled": message}`` if
     the sweep ``group_id`` was cancelled meanwhile."""
     from csfilter.runner import Cancelled
     from csfilter.sweep import run_cell as cell
 
     try:
-        return cell(config, should_stop=CancelFlag(group_id, interval=0.1), count_distinct=count_distinct,
-                    keep_traces=keep_traces)
+        return cell(
+            config,
+            should_stop=CancelFlag(group_id, interval=0.1),
+            count_distinct=count_distinct,
+            keep_traces=keep_traces,
+        )
     except Cancelled as e:
         return {"cancelled": str(e)}

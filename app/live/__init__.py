@@ -48,13 +48,13 @@ its handler table) and ``manager`` (all sessions: cap, lookup, viser, reaping).
 
 from ..settings import LiveSettings
 from .config import (
-           DEFAULT_CONFIG,
-           SPEEDS,
-           dashboard_problems,
-           log_page_config,
-           page_limits,
-           parse_page_config,
-           resolve_page_config,
+    DEFAULT_CONFIG,
+    SPEEDS,
+    dashboard_problems,
+    log_page_config,
+    page_limits,
+    parse_page_config,
+    resolve_page_config,
 )
 from .follower import Follower
 from .manager import SessionLimit, SessionManager
@@ -62,6 +62,23 @@ from .session import LiveSession
 from .store import LiveRun
 from .wire import WALL_BINS, decode_message, encode_steps, pair_info, wall_posterior
 
-__all__ = ["DEFAULT_CONFIG", "SPEEDS", "WALL_BINS", "Follower", "LiveRun", "LiveSession", "LiveSettings", "SessionLimit",
-           "SessionManager", "dashboard_problems", "decode_message", "encode_steps", "log_page_config", "page_limits",
-           "pair_info", "parse_page_config", "resolve_page_config", "wall_posterior"]
+__all__ = [
+    "DEFAULT_CONFIG",
+    "SPEEDS",
+    "WALL_BINS",
+    "Follower",
+    "LiveRun",
+    "LiveSession",
+    "LiveSettings",
+    "SessionLimit",
+    "SessionManager",
+    "dashboard_problems",
+    "decode_message",
+    "encode_steps",
+    "log_page_config",
+    "page_limits",
+    "pair_info",
+    "parse_page_config",
+    "resolve_page_config",
+    "wall_posterior",
+]

@@ -25,9 +25,15 @@ FIXED_KEYS = ("kalman", "traces")
 
 def page_limits(s: LiveSettings) -> dict[str, Any]:
     """The limits the page is told in its ``hello`` (it checks its inputs against them)."""
-    return {"max_particles": s.max_particles, "max_particle_states": s.max_particle_states,
-            "max_steps": s.max_steps, "max_trials": s.max_trials, "speeds": list(SPEEDS),
-            "grace_s": s.grace_s, "retry_s": s.retry_s}
+    return {
+        "max_particles": s.max_particles,
+        "max_particle_states": s.max_particle_states,
+        "max_steps": s.max_steps,
+        "max_trials": s.max_trials,
+        "speeds": list(SPEEDS),
+        "grace_s": s.grace_s,
+        "retry_s": s.retry_s,
+    }
 
 
 def dashboard_problems(cfg: RunConfig, s: LiveSettings) -> list[tuple[str, str]]:
@@ -39,16 +45,31 @@ def dashboard_problems(cfg: RunConfig, s: LiveSettings) -> list[tuple[str, str]]
     if cfg.trials > s.max_trials:
         out.append(("trials", f"got {cfg.trials}; the live dashboard runs at most {s.max_trials} trials{big}"))
     if p.particles > s.max_particles:
-        out.append(("params.particles", f"got {p.particles}; the live dashboard runs at most {s.max_particles} particles per filter{big}"))
+        out.append(
+            (
+                "params.particles",
+                f"got {p.particles}; the live dashboard runs at most {s.max_particles} particles per filter{big}",
+            )
+        )
     elif p.particles * n * cfg.trials > s.max_particle_states:
         t = cfg.trials
         each = s.max_particle_states // (n * t)
         what = f"{n} filter/model pairs" + (f" × {t} trials" if t > 1 else "")
-        out.append(("params.particles", f"{p.particles} particles × {what} = {p.particles * n * t}; the live "
-                    f"dashboard runs at most {s.max_particle_states} particles in all (at most "
-                    f"{each} each for {what}){big}"))
+        out.append(
+            (
+                "params.particles",
+                f"{p.particles} particles × {what} = {p.particles * n * t}; the live "
+                f"dashboard runs at most {s.max_particle_states} particles in all (at most "
+                f"{each} each for {what}){big}",
+            )
+        )
     if p.steps > s.max_steps:
-        out.append(("params.steps", f"got {p.steps}; the live dashboard keeps every step and runs at most {s.max_steps} steps{big}"))
+        out.append(
+            (
+                "params.steps",
+                f"got {p.steps}; the live dashboard keeps every step and runs at most {s.max_steps} steps{big}",
+            )
+        )
     return out
 
 
@@ -63,12 +84,16 @@ def parse_page_config(data: object, s: LiveSettings) -> RunConfig:
     """
     if not isinstance(data, Mapping):
         raise ConfigError([("", f"expected a JSON object, got {type(data).__name__}")])
-    errors = [(str(k), f"not a dashboard setting; allowed: {', '.join(PAGE_KEYS)}") for k in data
-              if k not in PAGE_KEYS and k not in FIXED_KEYS]
+    errors = [
+        (str(k), f"not a dashboard setting; allowed: {', '.join(PAGE_KEYS)}")
+        for k in data
+        if k not in PAGE_KEYS and k not in FIXED_KEYS
+    ]
     if errors:
         raise ConfigError(errors)
-    cfg = RunConfig.from_dict({"trials": 1, **{k: data[k] for k in PAGE_KEYS if k in data},
-                               "traces": "summary", "kalman": True})
+    cfg = RunConfig.from_dict(
+        {"trials": 1, **{k: data[k] for k in PAGE_KEYS if k in data}, "traces": "summary", "kalman": True}
+    )
     problems = dashboard_problems(cfg, s)
     if problems:
         raise ConfigError(problems)
@@ -102,7 +127,9 @@ def log_page_config(cfg: RunConfig, traj: Trajectory) -> tuple[RunConfig, str | 
     return log_config(RunConfig.from_dict(data), traj), note
 
 
-def resolve_page_config(data: object, current: RunConfig, s: LiveSettings) -> tuple[RunConfig | None, list[tuple[str, str]]]:
+def resolve_page_config(
+    data: object, current: RunConfig, s: LiveSettings
+) -> tuple[RunConfig | None, list[tuple[str, str]]]:
     """Apply what can be applied of ``data``: ``(config, refused)``.
 
     Each refused field keeps the value of ``current`` and the rest of the message is applied, so
@@ -156,7 +183,7 @@ def _blame(errors: list[tuple[str, str]], data: Mapping[str, Any], cur: Mapping[
         return errors
     out: list[tuple[str, str]] = []
     for path, msg in errors:
-        name = path[len("params."):] if path.startswith("params.") else ""
+        name = path[len("params.") :] if path.startswith("params.") else ""
         if "_prior" in name and name in now and params.get(name) == now[name]:
             group = name.split("_prior")[0] + "_prior"
             moved = [k for k, v in params.items() if k.startswith(group) and k in now and v != now[k]]

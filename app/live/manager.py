@@ -17,9 +17,9 @@ from .store import LiveRun
 
 log = logging.getLogger("csfilter.live")
 
+
 class SessionLimit(RuntimeError):
     """No room for another live session (or viewer)."""
-
 
 
 class SessionManager:
@@ -50,12 +50,16 @@ class SessionManager:
     def create(self) -> LiveSession:
         if len(self.sessions) >= self.settings.max_sessions:
             # Make room by dropping the longest-closed session; never a connected or watched one.
-            closed = sorted((s for s in self.sessions.values() if s.sender is None and not s.followers),
-                            key=lambda s: s.detached_at or 0.0)
+            closed = sorted(
+                (s for s in self.sessions.values() if s.sender is None and not s.followers),
+                key=lambda s: s.detached_at or 0.0,
+            )
             if not closed:
-                raise SessionLimit(f"the server already runs {len(self.sessions)} live sessions (one per open "
-                                   f"tab), its limit (CSFILTER_LIVE_MAX_SESSIONS); close a tab, or open a "
-                                   f"follow link to watch another tab's session read-only")
+                raise SessionLimit(
+                    f"the server already runs {len(self.sessions)} live sessions (one per open "
+                    f"tab), its limit (CSFILTER_LIVE_MAX_SESSIONS); close a tab, or open a "
+                    f"follow link to watch another tab's session read-only"
+                )
             victim = closed[0]
             self.sessions.pop(victim.sid, None)
             asyncio.get_running_loop().create_task(victim.close())
@@ -111,9 +115,12 @@ class SessionManager:
         silent for ``idle_s``."""
         now = time.monotonic() if now is None else now
         s = self.settings
-        return [sid for sid, x in self.sessions.items()
-                if (x.sender is None and not x.followers and x.detached_at is not None and now - x.detached_at > s.grace_s)
-                or now - x.last_seen > s.idle_s]
+        return [
+            sid
+            for sid, x in self.sessions.items()
+            if (x.sender is None and not x.followers and x.detached_at is not None and now - x.detached_at > s.grace_s)
+            or now - x.last_seen > s.idle_s
+        ]
 
     async def _reap_loop(self) -> None:
         while True:

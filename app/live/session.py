@@ -96,8 +96,15 @@ class LiveSession:
     def touch(self) -> None:
         self.last_seen = time.monotonic()
 
-    def connect(self, sender: Sender, instance: str | None = None, *, resumed: bool = False,
-                asked: str | None = None, reason: str = "") -> None:
+    def connect(
+        self,
+        sender: Sender,
+        instance: str | None = None,
+        *,
+        resumed: bool = False,
+        asked: str | None = None,
+        reason: str = "",
+    ) -> None:
         self.sender = sender
         self.instance = instance
         self.detached_at = None
@@ -127,7 +134,11 @@ class LiveSession:
         if self.sender is not None and self.closer is not None:
             await self.closer()
         for f in list(self.followers.values()):
-            f.push(json.dumps({"type": "fatal", "message": "the session you follow has ended (its tab was closed)", "retry": True}))
+            f.push(
+                json.dumps(
+                    {"type": "fatal", "message": "the session you follow has ended (its tab was closed)", "retry": True}
+                )
+            )
             self.remove_follower(f)
         if self.task is not None:
             self.task.cancel()
@@ -138,16 +149,32 @@ class LiveSession:
 
     def describe(self) -> dict[str, Any]:
         r = self.run_
-        return {"id": self.sid, "connected": self.sender is not None, "viser_clients": sorted(self.views),
-                "followers": len(self.followers), "follower_scenes": len(self.follower_views),
-                "row": r.row, "steps": r.steps, "playing": self.playing, "speed": self.speed,
-                "config": r.cfg.to_dict(), "bytes": r.nbytes(), "log": r.log_traj is not None,
-                "idle_s": round(time.monotonic() - self.last_seen, 3),
-                "scene": {str(cid): v.node_names() for cid, v in self.views.items()}}
+        return {
+            "id": self.sid,
+            "connected": self.sender is not None,
+            "viser_clients": sorted(self.views),
+            "followers": len(self.followers),
+            "follower_scenes": len(self.follower_views),
+            "row": r.row,
+            "steps": r.steps,
+            "playing": self.playing,
+            "speed": self.speed,
+            "config": r.cfg.to_dict(),
+            "bytes": r.nbytes(),
+            "log": r.log_traj is not None,
+            "idle_s": round(time.monotonic() - self.last_seen, 3),
+            "scene": {str(cid): v.node_names() for cid, v in self.views.items()},
+        }
 
     # ------------------------------------------------------------------ the actor
-    async def _send(self, msg: dict[str, Any] | bytes, *, owner_only: bool = False, to: Follower | None = None,
-                    exclude: list[Follower] | None = None) -> None:
+    async def _send(
+        self,
+        msg: dict[str, Any] | bytes,
+        *,
+        owner_only: bool = False,
+        to: Follower | None = None,
+        exclude: list[Follower] | None = None,
+    ) -> None:
         """Send ``msg`` (a JSON message, or an encoded binary frame) to the owner and the viewers."""
         text = msg if isinstance(msg, bytes) else json.dumps(msg, separators=(",", ":"), allow_nan=False)
         if to is not None:
@@ -197,7 +224,10 @@ class LiveSession:
                 raise
             except Exception:  # never let one bad command kill the tab's session
                 log.exception("live session %s", self.sid)
-                await self._send({"type": "error", "message": "internal error in the live session; see the server log"}, owner_only=True)
+                await self._send(
+                    {"type": "error", "message": "internal error in the live session; see the server log"},
+                    owner_only=True,
+                )
 
     async def _handle(self, cmds: list[tuple[str, Any]]) -> None:
         # Coalesce: only the last config of a burst is computed; the others are superseded.
@@ -222,10 +252,20 @@ class LiveSession:
 
     # One handler per command: ``data`` as posted, ``d`` the same when it is a mapping (else {}).
     async def _on_hello(self, data: Any, d: Mapping[str, Any]) -> None:
-        await self._send({"type": "hello", "role": "owner", "session": self.sid, "follow": self.follow_token,
-                          "viser_path": f"/viser/?session={self.sid}", "limits": page_limits(self.settings),
-                          "resumed": bool(d.get("resumed")), "asked": d.get("asked"), "reason": d.get("reason", "")},
-                         owner_only=True)
+        await self._send(
+            {
+                "type": "hello",
+                "role": "owner",
+                "session": self.sid,
+                "follow": self.follow_token,
+                "viser_path": f"/viser/?session={self.sid}",
+                "limits": page_limits(self.settings),
+                "resumed": bool(d.get("resumed")),
+                "asked": d.get("asked"),
+                "reason": d.get("reason", ""),
+            },
+            owner_only=True,
+        )
         await self._announce(full=True, owner_only=True)
 
     async def _on_follower_sync(self, data: Any, d: Mapping[str, Any]) -> None:
@@ -234,8 +274,17 @@ class LiveSession:
             return
         f.lagging = False
         f.synced_gen = self.gen
-        await self._send({"type": "hello", "role": "follower", "session": None, "follow": self.follow_token,
-                          "viser_path": f"/viser/?follow={self.follow_token}", "limits": page_limits(self.settings)}, to=f)
+        await self._send(
+            {
+                "type": "hello",
+                "role": "follower",
+                "session": None,
+                "follow": self.follow_token,
+                "viser_path": f"/viser/?follow={self.follow_token}",
+                "limits": page_limits(self.settings),
+            },
+            to=f,
+        )
         await self._announce(full=True, to=f)
 
     async def _on_config(self, data: Any, d: Mapping[str, Any]) -> None:
@@ -274,10 +323,19 @@ class LiveSession:
         if d.get("to") == "contact":
             v = await self._in_pool(self._onset_row)
             if v is None:
-                await self._send({"type": "invalid", "errors": [{"path": "row", "message": "the palm never touches the wall in this run"}]}, owner_only=True)
+                await self._send(
+                    {
+                        "type": "invalid",
+                        "errors": [{"path": "row", "message": "the palm never touches the wall in this run"}],
+                    },
+                    owner_only=True,
+                )
                 return
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)):
-            await self._send({"type": "invalid", "errors": [{"path": "row", "message": f"got {v!r}; expected a step number"}]}, owner_only=True)
+            await self._send(
+                {"type": "invalid", "errors": [{"path": "row", "message": f"got {v!r}; expected a step number"}]},
+                owner_only=True,
+            )
             return
         row = max(0, min(int(v), r.steps))
         self.playing = False
@@ -304,9 +362,19 @@ class LiveSession:
             self.speed = float(v)
             await self._state()
         else:
-            await self._send({"type": "invalid", "errors": [{"path": "speed", "message": f"got {v!r}; expected a number in [0.001, 100] (× real time)"}]}, owner_only=True)
+            await self._send(
+                {
+                    "type": "invalid",
+                    "errors": [
+                        {"path": "speed", "message": f"got {v!r}; expected a number in [0.001, 100] (× real time)"}
+                    ],
+                },
+                owner_only=True,
+            )
 
-    async def _on_resync(self, data: Any, d: Mapping[str, Any]) -> None:  # the page lost track (it says so): everything again
+    async def _on_resync(
+        self, data: Any, d: Mapping[str, Any]
+    ) -> None:  # the page lost track (it says so): everything again
         await self._announce(full=True, owner_only=True)
 
     async def _on_teach(self, data: Any, d: Mapping[str, Any]) -> None:
@@ -430,16 +498,28 @@ class LiveSession:
         cfg, refused = resolve_page_config(data, self.run_.cfg, self.settings)
         if cfg is not None and self.run_.log_traj is not None:
             # the log sets the time step and length: compare like with like
-            cfg = cfg.replace(params={"dt": self.run_.cfg.params.dt, "steps": self.run_.cfg.params.steps}) if (
-                cfg.params.dt != self.run_.cfg.params.dt or cfg.params.steps != self.run_.cfg.params.steps) else cfg
+            cfg = (
+                cfg.replace(params={"dt": self.run_.cfg.params.dt, "steps": self.run_.cfg.params.steps})
+                if (cfg.params.dt != self.run_.cfg.params.dt or cfg.params.steps != self.run_.cfg.params.steps)
+                else cfg
+            )
         applied = cfg is not None and cfg != self.run_.cfg
         if refused:
-            await self._send({"type": "invalid", "seq": self._seq, "applied": applied,
-                              "errors": [{"path": p, "message": m} for p, m in refused],
-                              "config": (cfg or self.run_.cfg).to_dict()}, owner_only=True)
+            await self._send(
+                {
+                    "type": "invalid",
+                    "seq": self._seq,
+                    "applied": applied,
+                    "errors": [{"path": p, "message": m} for p, m in refused],
+                    "config": (cfg or self.run_.cfg).to_dict(),
+                },
+                owner_only=True,
+            )
         if not applied:
             if not refused:
-                await self._send({"type": "applied", "seq": self._seq, "gen": self.gen, "unchanged": True}, owner_only=True)
+                await self._send(
+                    {"type": "applied", "seq": self._seq, "gen": self.gen, "unchanged": True}, owner_only=True
+                )
             return
         assert cfg is not None
         await self._restart(cfg, row=None, received_at=received_at)
@@ -452,9 +532,14 @@ class LiveSession:
             pre = self._pre_log
             keep = ("dt", "steps", *LOG_WALL_PARAMS)
             params = {k: (getattr(pre.params, k) if pre is not None else cur.params.spec(k).default) for k in keep}
-            cfg = RunConfig.from_dict({**cur.to_dict(), "wall": pre.wall if pre is not None else "known",
-                                       "trials": pre.trials if pre is not None else cur.trials,
-                                       "params": {**cur.params.to_dict(), **params}})
+            cfg = RunConfig.from_dict(
+                {
+                    **cur.to_dict(),
+                    "wall": pre.wall if pre is not None else "known",
+                    "trials": pre.trials if pre is not None else cur.trials,
+                    "params": {**cur.params.to_dict(), **params},
+                }
+            )
             self._pre_log = None
         else:
             if self.log_traj is None:
@@ -468,7 +553,13 @@ class LiveSession:
         names = {f"{p[0]}/{p[1]}": p for p in r.pairs}
         want = names.get(pair) if isinstance(pair, str) else None
         if pair is not None and want is None:
-            await self._send({"type": "invalid", "errors": [{"path": "pair", "message": f"got {pair!r}; running: {', '.join(names)}"}]}, owner_only=True)
+            await self._send(
+                {
+                    "type": "invalid",
+                    "errors": [{"path": "pair", "message": f"got {pair!r}; running: {', '.join(names)}"}],
+                },
+                owner_only=True,
+            )
             return
         r.teach_pair = want
         if want is None:
@@ -489,8 +580,13 @@ class LiveSession:
         self._timing = None if received_at is None else {"recv": received_at, "built": time.time() * 1e3}
         self._compute_ms = 0.0
         new.teach_pair = old.teach_pair if old.teach_pair in new.pairs else None
-        relayout = (old.pairs != new.pairs or old.origin != new.origin or old.mapped != new.mapped
-                    or (old.true_wall is None) != (new.true_wall is None) or old.cfg.params.x0 != new.cfg.params.x0)
+        relayout = (
+            old.pairs != new.pairs
+            or old.origin != new.origin
+            or old.mapped != new.mapped
+            or (old.true_wall is None) != (new.true_wall is None)
+            or old.cfg.params.x0 != new.cfg.params.x0
+        )
         self._prev = old if old.row > 0 else None
         self.run_ = new
         self.gen += 1
@@ -553,8 +649,15 @@ class LiveSession:
         if prev is not None and i1 >= min(prev.row, r.steps):
             self._prev = None  # caught up past the old run: nothing more to compare
         self._compute_ms += compute_ms
-        head = {"type": "steps", "gen": gen, "row": r.row, "steps": r.steps, "onset": r.onset_time(),
-                "compute_ms": round(compute_ms, 2), "seq": self._seq}
+        head = {
+            "type": "steps",
+            "gen": gen,
+            "row": r.row,
+            "steps": r.steps,
+            "onset": r.onset_time(),
+            "compute_ms": round(compute_ms, 2),
+            "seq": self._seq,
+        }
         if self._timing is not None:  # where a change's time went, for the page's latency breakdown
             head["timing"] = {**self._timing, "compute_ms": round(self._compute_ms, 2)}
 
@@ -588,8 +691,9 @@ class LiveSession:
         if caught_up or now - self._last_metrics > 0.25 or r.row >= r.steps:
             self._last_metrics = now
             await self._send({"type": "metrics", "gen": gen, **await self._in_pool(r.metrics)})
-        log.debug("session %s: %d steps computed in %.1f ms, scene %.1f ms, sent", self.sid, i1 - i0,
-                  compute_ms, scene_ms)
+        log.debug(
+            "session %s: %d steps computed in %.1f ms, scene %.1f ms, sent", self.sid, i1 - i0, compute_ms, scene_ms
+        )
         return i1 - i0
 
     def _draw_all(self, r: LiveRun) -> None:
@@ -597,8 +701,9 @@ class LiveSession:
         for v in list(self.views.values()):
             self._draw_view(v, r)
         now = time.monotonic()
-        if self.follower_views and (now - self._last_follower_draw >= 1.0 / self.settings.follower_fps
-                                    or r.row >= r.steps or not self.playing):
+        if self.follower_views and (
+            now - self._last_follower_draw >= 1.0 / self.settings.follower_fps or r.row >= r.steps or not self.playing
+        ):
             self._last_follower_draw = now
             for v in list(self.follower_views.values()):
                 self._draw_view(v, r)
@@ -626,8 +731,12 @@ class LiveSession:
         try:
             v.client.gui.configure_theme(dark_mode=self.dark, show_logo=False, show_share_button=False)
             v.client.gui.main_panel.minimize()
-            v.build(scene_mod.layout(r.pairs, r.origin, r.cfg.params.x0, self.view, mapped=r.mapped,
-                                     truth=r.true_wall is not None), self.view)
+            v.build(
+                scene_mod.layout(
+                    r.pairs, r.origin, r.cfg.params.x0, self.view, mapped=r.mapped, truth=r.true_wall is not None
+                ),
+                self.view,
+            )
             v.update(r.true_x_now, r.snaps, r.wall_now)
         except Exception:
             log.warning("drawing the scene of session %s failed", self.sid, exc_info=True)
@@ -641,20 +750,49 @@ class LiveSession:
         r = self.run_
         p = r.cfg.params
         kw: dict[str, Any] = {"owner_only": owner_only, "to": to}
-        await self._send({
-            "type": "run", "gen": self.gen, "seq": self._seq, "config": r.cfg.to_dict(), "pairs": [pair_info(pr) for pr in r.pairs],
-            "steps": r.steps, "dt": r.dt, "wall_mm": p.wall * 1e3, "x0_mm": p.x0 * 1e3, "particles": p.particles,
-            "wall": r.cfg.wall, "true_wall_mm": None if r.true_wall is None else r.true_wall * 1e3,
-            "trials": r.trials, "ess_threshold": p.ess_threshold, "detect_threshold": p.confidence_threshold,
-            "target": self.target, "shown_particles": len(r.shown),
-            "source": "simulated" if r.log_traj is None else r.log_traj.source,
-            "has_truth": bool(r.engine.scenario.has_truth), "has_contact": bool(r.engine.scenario.has_contact),
-            "teach": None if r.teach_pair is None else f"{r.teach_pair[0]}/{r.teach_pair[1]}",
-        }, **kw)
+        await self._send(
+            {
+                "type": "run",
+                "gen": self.gen,
+                "seq": self._seq,
+                "config": r.cfg.to_dict(),
+                "pairs": [pair_info(pr) for pr in r.pairs],
+                "steps": r.steps,
+                "dt": r.dt,
+                "wall_mm": p.wall * 1e3,
+                "x0_mm": p.x0 * 1e3,
+                "particles": p.particles,
+                "wall": r.cfg.wall,
+                "true_wall_mm": None if r.true_wall is None else r.true_wall * 1e3,
+                "trials": r.trials,
+                "ess_threshold": p.ess_threshold,
+                "detect_threshold": p.confidence_threshold,
+                "target": self.target,
+                "shown_particles": len(r.shown),
+                "source": "simulated" if r.log_traj is None else r.log_traj.source,
+                "has_truth": bool(r.engine.scenario.has_truth),
+                "has_contact": bool(r.engine.scenario.has_contact),
+                "teach": None if r.teach_pair is None else f"{r.teach_pair[0]}/{r.teach_pair[1]}",
+            },
+            **kw,
+        )
         if full and r.row > 0:
             h, arrays = r.payload(0, r.row)
-            await self._send(encode_steps({"type": "steps", "gen": self.gen, "row": r.row, "steps": r.steps,
-                                           "onset": r.onset_time(), "sent_at": time.time() * 1e3, **h}, arrays), **kw)
+            await self._send(
+                encode_steps(
+                    {
+                        "type": "steps",
+                        "gen": self.gen,
+                        "row": r.row,
+                        "steps": r.steps,
+                        "onset": r.onset_time(),
+                        "sent_at": time.time() * 1e3,
+                        **h,
+                    },
+                    arrays,
+                ),
+                **kw,
+            )
             await self._send({"type": "metrics", "gen": self.gen, **await self._in_pool(r.metrics)}, **kw)
             if r.stages is not None:
                 await self._send({"type": "stages", "gen": self.gen, "stages": r.stages}, **kw)
@@ -665,7 +803,20 @@ class LiveSession:
 
     async def _state(self, owner_only: bool = False, to: Follower | None = None) -> None:
         r = self.run_
-        await self._send({"type": "state", "gen": self.gen, "playing": self.playing, "speed": self.speed,
-                          "row": r.row, "steps": r.steps, "time": r.row * r.dt, "done": r.row >= r.steps,
-                          "catching_up": self.target > r.row, "scene_clients": len(self.views),
-                          "followers": len(self.followers)}, owner_only=owner_only, to=to)
+        await self._send(
+            {
+                "type": "state",
+                "gen": self.gen,
+                "playing": self.playing,
+                "speed": self.speed,
+                "row": r.row,
+                "steps": r.steps,
+                "time": r.row * r.dt,
+                "done": r.row >= r.steps,
+                "catching_up": self.target > r.row,
+                "scene_clients": len(self.views),
+                "followers": len(self.followers),
+            },
+            owner_only=owner_only,
+            to=to,
+        )

@@ -28,9 +28,22 @@ STAGES = ("before", "predict", "weight", "resample")
 COMMON = "*common"  # in a steps message's "same": the truth, sensor and Kalman traces are unchanged
 HIST_BINS = 48
 # Metrics shown in the page's table (engine names) plus the session's own off-contact confidence.
-TABLE_METRICS = ("detection_delay", "false_alarm", "rmse_pos_pre", "rmse_pos", "rmse_obs", "post_confidence",
-                 "off_confidence", "drops", "brier", "wall_estimate", "wall_error", "wall_width90", "wall_cover90",
-                 "wall_converge_time")
+TABLE_METRICS = (
+    "detection_delay",
+    "false_alarm",
+    "rmse_pos_pre",
+    "rmse_pos",
+    "rmse_obs",
+    "post_confidence",
+    "off_confidence",
+    "drops",
+    "brier",
+    "wall_estimate",
+    "wall_error",
+    "wall_width90",
+    "wall_cover90",
+    "wall_converge_time",
+)
 
 
 class LiveRun:
@@ -75,7 +88,9 @@ class LiveRun:
         self.true_x_now: float = float(r0.true_x[0]) if r0.true_x is not None else math.nan
         for pr, pf in self.engine.filters.items():
             idx = self.shown
-            self.snaps[pr] = np.stack([pf.x[0, idx], pf.v[0, idx], pf.weights[0, idx], pf.contact[0, idx].astype(float)], axis=1)
+            self.snaps[pr] = np.stack(
+                [pf.x[0, idx], pf.v[0, idx], pf.weights[0, idx], pf.contact[0, idx].astype(float)], axis=1
+            )
             if self.mapped:  # the prior
                 self.wall_now[pr] = wall_posterior(pf.walls[0], pf.weights[0])
         self.sec_per_step = 1e-5 * max(1, n) * len(self.pairs) * self.trials / 1e3 + 2e-5  # refined by timing
@@ -122,8 +137,12 @@ class LiveRun:
         sl = slice(i0, i0 + rows.count)
         self.time[sl] = rows.time
         tr = self.truth
-        for key, arr in (("true_x", rows.true_x), ("true_v", rows.true_v), ("true_u", rows.true_force),
-                         ("lam", rows.contact_force)):
+        for key, arr in (
+            ("true_x", rows.true_x),
+            ("true_v", rows.true_v),
+            ("true_u", rows.true_force),
+            ("lam", rows.contact_force),
+        ):
             if arr is not None:
                 tr[key][sl] = arr
         if rows.true_x is not None:
@@ -157,8 +176,14 @@ class LiveRun:
     def _before(self) -> dict[str, Any]:
         assert self.teach_pair is not None
         pf = self.engine.filters[self.teach_pair]
-        return {"row": self.engine.row, "x": pf.x[0].copy(), "v": pf.v[0].copy(), "w": pf.weights[0].copy(),
-                "contact": pf.contact[0].astype(float), "true_x": self.true_x_now}
+        return {
+            "row": self.engine.row,
+            "x": pf.x[0].copy(),
+            "v": pf.v[0].copy(),
+            "w": pf.weights[0].copy(),
+            "contact": pf.contact[0].astype(float),
+            "true_x": self.true_x_now,
+        }
 
     def _stages(self, pre: dict[str, Any], adv: Advance) -> None:
         pr = self.teach_pair
@@ -166,7 +191,12 @@ class LiveRun:
         pf = self.engine.filters[pr]
         snap = adv.snapshots[pr][0, -1]  # after predict and weight, before resampling: (N, 4)
         out = adv.outputs[pr][0, -1]
-        post = {"x": pf.x[0].copy(), "v": pf.v[0].copy(), "w": pf.weights[0].copy(), "contact": pf.contact[0].astype(float)}
+        post = {
+            "x": pf.x[0].copy(),
+            "v": pf.v[0].copy(),
+            "w": pf.weights[0].copy(),
+            "contact": pf.contact[0].astype(float),
+        }
         clouds = [
             (pre["x"], pre["v"], pre["w"], pre["contact"]),
             (snap[:, 0], snap[:, 1], pre["w"], snap[:, 3]),
@@ -194,24 +224,45 @@ class LiveRun:
             wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
             hist, _ = np.histogram(x * 1e3, edges, weights=wn)
             mean = float((wn * x).sum())
-            stages.append({
-                "name": name, "hist": _floats(hist, 5), "mean_mm": mean * 1e3,
-                "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
-                "ess": float(1.0 / np.sum(wn * wn)) / len(wn), "confidence": float((wn * c).sum()),
-                "distinct": int(np.unique(x).size),
-            })
+            stages.append(
+                {
+                    "name": name,
+                    "hist": _floats(hist, 5),
+                    "mean_mm": mean * 1e3,
+                    "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
+                    "ess": float(1.0 / np.sum(wn * wn)) / len(wn),
+                    "confidence": float((wn * c).sum()),
+                    "distinct": int(np.unique(x).size),
+                }
+            )
         p = self.cfg.params
         self.stages = {
-            "pair": f"{pr[0]}/{pr[1]}", "filter": pr[0], "model": pr[1], "row": k, "time": (k + 1) * self.dt,
-            "edges_mm": _floats(edges, 5), "true_before_mm": pre["true_x"] * 1e3 if math.isfinite(pre["true_x"]) else None,
+            "pair": f"{pr[0]}/{pr[1]}",
+            "filter": pr[0],
+            "model": pr[1],
+            "row": k,
+            "time": (k + 1) * self.dt,
+            "edges_mm": _floats(edges, 5),
+            "true_before_mm": pre["true_x"] * 1e3 if math.isfinite(pre["true_x"]) else None,
             "true_mm": true_next * 1e3 if math.isfinite(true_next) else None,
             "obs_mm": obs_next * 1e3 if math.isfinite(obs_next) else None,
-            "reading": float(rows.reading[0, -2]) if rows.count > 1 else float(self.truth["reading"][k - 1]) if k > 0 else float(self.engine.first_rows.reading[0, 0]),
+            "reading": float(rows.reading[0, -2])
+            if rows.count > 1
+            else float(self.truth["reading"][k - 1])
+            if k > 0
+            else float(self.engine.first_rows.reading[0, 0]),
             "wall_mm": None if self.true_wall is None else wall * 1e3,
-            "wall_label": "true wall" if self.mapped else "wall", "resampled": bool(out[self._i_res] > 0.5), "stages": stages,
-            "particles": p.particles, "dt": p.dt, "obs_noise": p.obs_noise, "input_noise": p.input_noise,
-            "state_noise_pos": p.state_noise_pos, "state_noise_vel": p.state_noise_vel,
-            "force_walk_noise": p.force_walk_noise, "projection_width": p.projection_width,
+            "wall_label": "true wall" if self.mapped else "wall",
+            "resampled": bool(out[self._i_res] > 0.5),
+            "stages": stages,
+            "particles": p.particles,
+            "dt": p.dt,
+            "obs_noise": p.obs_noise,
+            "input_noise": p.input_noise,
+            "state_noise_pos": p.state_noise_pos,
+            "state_noise_vel": p.state_noise_vel,
+            "force_walk_noise": p.force_walk_noise,
+            "projection_width": p.projection_width,
             "ess_threshold": p.ess_threshold,
         }
         idx = self.shown
@@ -237,16 +288,25 @@ class LiveRun:
             if name in skip:
                 continue
             a = self.out[pr][sl]
-            arrays += [("conf", name, _rounded(a[:, 0], 4)), ("x", name, _rounded(a[:, 1] * 1e3, 5)),
-                       ("std", name, _rounded(a[:, 2] * 1e3, 5)), ("ess", name, _rounded(a[:, 3] / n, 4)),
-                       ("v", name, _rounded(a[:, 4] * 1e3, 4)), ("u", name, _rounded(a[:, 5], 4))]
+            arrays += [
+                ("conf", name, _rounded(a[:, 0], 4)),
+                ("x", name, _rounded(a[:, 1] * 1e3, 5)),
+                ("std", name, _rounded(a[:, 2] * 1e3, 5)),
+                ("ess", name, _rounded(a[:, 3] / n, 4)),
+                ("v", name, _rounded(a[:, 4] * 1e3, 4)),
+                ("u", name, _rounded(a[:, 5], 4)),
+            ]
             if self.mapped:
                 m = self.map_out[pr][sl]
                 arrays += [(k, name, _rounded(m[:, j] * 1e3, 5)) for j, k in enumerate(MAP_KEYS)]
             if self.trials > 1:
                 b = self.band[pr][sl]
-                arrays += [("conf_lo", name, _rounded(b[:, 0], 4)), ("conf_hi", name, _rounded(b[:, 1], 4)),
-                           ("x_lo", name, _rounded(b[:, 2] * 1e3, 5)), ("x_hi", name, _rounded(b[:, 3] * 1e3, 5))]
+                arrays += [
+                    ("conf_lo", name, _rounded(b[:, 0], 4)),
+                    ("conf_hi", name, _rounded(b[:, 1], 4)),
+                    ("x_lo", name, _rounded(b[:, 2] * 1e3, 5)),
+                    ("x_hi", name, _rounded(b[:, 3] * 1e3, 5)),
+                ]
         return head, arrays
 
     def _common(self, i0: int, i1: int) -> Arrays:
@@ -270,13 +330,20 @@ class LiveRun:
         ``COMMON`` when the truth, sensor and Kalman traces do too."""
         if other.trials != self.trials or other.row < i1 or other.mapped != self.mapped:
             return frozenset()
-        out = {f"{pr[0]}/{pr[1]}" for pr in self.pairs if pr in other.out
-               and _same(self.out[pr][i0:i1], other.out[pr][i0:i1])
-               and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))
-               and (not self.mapped or _same(self.map_out[pr][i0:i1], other.map_out[pr][i0:i1]))}
-        if (_same(self.time[i0:i1], other.time[i0:i1]) and _same(self.kalman_x[i0:i1], other.kalman_x[i0:i1])
-                and _same(self.kalman_v[i0:i1], other.kalman_v[i0:i1])
-                and all(_same(a[i0:i1], other.truth[k][i0:i1]) for k, a in self.truth.items())):
+        out = {
+            f"{pr[0]}/{pr[1]}"
+            for pr in self.pairs
+            if pr in other.out
+            and _same(self.out[pr][i0:i1], other.out[pr][i0:i1])
+            and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))
+            and (not self.mapped or _same(self.map_out[pr][i0:i1], other.map_out[pr][i0:i1]))
+        }
+        if (
+            _same(self.time[i0:i1], other.time[i0:i1])
+            and _same(self.kalman_x[i0:i1], other.kalman_x[i0:i1])
+            and _same(self.kalman_v[i0:i1], other.kalman_v[i0:i1])
+            and all(_same(a[i0:i1], other.truth[k][i0:i1]) for k, a in self.truth.items())
+        ):
             out.add(COMMON)
         return frozenset(out)
 
@@ -294,11 +361,26 @@ class LiveRun:
             table[f"{pr[0]}/{pr[1]}"] = {k: summarize(vals[k]) for k in TABLE_METRICS if k in vals}
         if res.kalman_metrics is not None:
             table["kalman"] = {k: summarize(v) for k, v in res.kalman_metrics.items()}
-        return {"row": self.row, "steps": self.steps, "trials": self.trials, "onset_time": res.onset_time,
-                "has_truth": res.has_truth, "has_contact": res.has_contact, "table": table}
+        return {
+            "row": self.row,
+            "steps": self.steps,
+            "trials": self.trials,
+            "onset_time": res.onset_time,
+            "has_truth": res.has_truth,
+            "has_contact": res.has_contact,
+            "table": table,
+        }
 
     def nbytes(self) -> int:
-        arrays = [self.time, self.kalman_x, self.kalman_v, *self.truth.values(), *self.out.values(),
-                  *self.band.values(), *self.snaps.values(), *self.map_out.values()]
+        arrays = [
+            self.time,
+            self.kalman_x,
+            self.kalman_v,
+            *self.truth.values(),
+            *self.out.values(),
+            *self.band.values(),
+            *self.snaps.values(),
+            *self.map_out.values(),
+        ]
         engine = sum(pf.x.nbytes * 6 for pf in self.engine.filters.values())
         return int(sum(a.nbytes for a in arrays) + engine)

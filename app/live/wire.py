@@ -27,7 +27,6 @@ MAP_KEYS = ("w_mean", "w_q05", "w_q95")
 BAND_KEYS = ("conf_lo", "conf_hi", "x_lo", "x_hi")
 
 
-
 def _floats(a: F64, nd: int) -> list[float | None]:
     """JSON-safe list (NaN → null), rounded to ``nd`` decimals."""
     return [None if v != v else v for v in np.round(np.asarray(a, np.float64), nd).tolist()]
@@ -70,10 +69,13 @@ def decode_message(data: str | bytes) -> dict[str, Any]:
         out: dict[str, Any] = json.loads(data)
         return out
     n = int.from_bytes(data[:4], "little")
-    head: dict[str, Any] = json.loads(data[4:4 + n])
+    head: dict[str, Any] = json.loads(data[4 : 4 + n])
     count = int(head["count"])
-    body = np.frombuffer(data, "<f8", offset=4 + n).reshape(len(head["arrays"]), count) if count else \
-        np.zeros((len(head["arrays"]), 0))
+    body = (
+        np.frombuffer(data, "<f8", offset=4 + n).reshape(len(head["arrays"]), count)
+        if count
+        else np.zeros((len(head["arrays"]), 0))
+    )
     msg = {k: v for k, v in head.items() if k != "arrays"}
     for key in PER_PAIR:
         msg.setdefault(key, {})
@@ -90,8 +92,16 @@ def decode_message(data: str | bytes) -> dict[str, Any]:
 
 def pair_info(pair: Pair) -> dict[str, Any]:
     f, m = pair
-    return {"name": f"{f}/{m}", "filter": f, "model": m, "label": f"{LABELS[f]} {m}", "color": COLORS[f],
-            "dash": DASH[m], "marker": MARKERS[f], "description": VARIANTS[f].description}
+    return {
+        "name": f"{f}/{m}",
+        "filter": f,
+        "model": m,
+        "label": f"{LABELS[f]} {m}",
+        "color": COLORS[f],
+        "dash": DASH[m],
+        "marker": MARKERS[f],
+        "description": VARIANTS[f].description,
+    }
 
 
 def _same(a: F64, b: F64) -> bool:
@@ -114,8 +124,10 @@ def wall_posterior(walls: F64, weights: F64, quantiles: Mapping[str, float] | No
     if quantiles is None:
         order = np.argsort(x)
         cdf = np.cumsum(w[order])
-        qs = {f"q{round(q * 100):02d}": float(x[order][min(int(np.searchsorted(cdf, q)), len(x) - 1)])
-              for q in (0.05, 0.95)}
+        qs = {
+            f"q{round(q * 100):02d}": float(x[order][min(int(np.searchsorted(cdf, q)), len(x) - 1)])
+            for q in (0.05, 0.95)
+        }
     else:
         qs = {k: float(quantiles[k]) for k in ("q05", "q95")}
     return {"edges": edges, "share": share, "mean": float((w * x).sum()), **qs}

@@ -56,8 +56,11 @@ def run_bench(quick: bool = False, plan: Plan | None = None) -> Report:
     """Measure everything of ``plan`` (default: FULL, or QUICK with ``quick``) and print it."""
     plan = plan or (QUICK if quick else FULL)
     report = Report(machine=machine())
-    report.plan = {"steps": {str(k): v for k, v in plan.steps.items()}, "approximate": plan.approximate,
-                   "max_run_s": plan.max_run_s}
+    report.plan = {
+        "steps": {str(k): v for k, v in plan.steps.items()},
+        "approximate": plan.approximate,
+        "max_run_s": plan.max_run_s,
+    }
     for line in header_lines(report, plan, plan.approximate):
         say(line)
     problem = P.make_problem(steps=max(plan.agree_steps, *plan.steps.values(), plan.batch_steps))
@@ -99,11 +102,21 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--quick", action="store_true", help="shortened runs, under a minute; figures approximate")
     p.add_argument("--json", dest="json_out", type=Path, metavar="OUT", help="write every figure to OUT as JSON")
-    p.add_argument("--max-run", type=float, metavar="SECONDS",
-                   help="do not time an implementation whose one run would take longer (default: 300, --quick 2)")
-    p.add_argument("--write-readme", nargs="?", const=Path("README.md"), type=Path, metavar="README",
-                   help="replace the performance section of README (default ./README.md) between its bench "
-                   "markers with this run's figures")
+    p.add_argument(
+        "--max-run",
+        type=float,
+        metavar="SECONDS",
+        help="do not time an implementation whose one run would take longer (default: 300, --quick 2)",
+    )
+    p.add_argument(
+        "--write-readme",
+        nargs="?",
+        const=Path("README.md"),
+        type=Path,
+        metavar="README",
+        help="replace the performance section of README (default ./README.md) between its bench "
+        "markers with this run's figures",
+    )
     p.set_defaults(func=main)
 
 

@@ -160,7 +160,8 @@ class Agreement:
             out["resamplings"] = self.count <= max(self.count_null)
         if self.sizes_seen is not None:
             out["particles seen"] = self.sizes_seen == (self.particles,) or (
-                self.sizes_seen == () and self.resamplings_pool == 0.0)
+                self.sizes_seen == () and self.resamplings_pool == 0.0
+            )
         return out
 
     @property
@@ -180,16 +181,22 @@ class Agreement:
         parts = [f"D = {self.statistic:.2f} [{q}] {cmp('physics')} {self.limit:.2f}{extra}"]
         if self.variance_null:
             vq = ", ".join(f"{k} {v:.2f}" for k, v in self.variance_per_quantity.items())
-            parts.append(f"variance ratio [{vq}]: |log| {self.variance:.2f} {cmp('variance')} "
-                         f"{max(self.variance_null):.2f}")
+            parts.append(
+                f"variance ratio [{vq}]: |log| {self.variance:.2f} {cmp('variance')} {max(self.variance_null):.2f}"
+            )
         if self.count is not None and self.count_null:
-            parts.append(f"resamplings/run {self.resamplings:.1f} vs {self.resamplings_pool:.1f}: "
-                         f"{self.count:.1f} se {cmp('resamplings')} {max(self.count_null):.1f}")
+            parts.append(
+                f"resamplings/run {self.resamplings:.1f} vs {self.resamplings_pool:.1f}: "
+                f"{self.count:.1f} se {cmp('resamplings')} {max(self.count_null):.1f}"
+            )
         if self.sizes_seen is not None:
             seen = " or ".join(str(s) for s in self.sizes_seen) if self.sizes_seen else "never called"
             parts.append(f"resampler given {seen} (N = {self.particles})")
-        return (f"{self.name}: {verdict}: " + "; ".join(parts)
-                + f"; {self.seeds} runs × {self.steps} steps, nulls of {len(self.null)} csfilter pseudo-peers")
+        return (
+            f"{self.name}: {verdict}: "
+            + "; ".join(parts)
+            + f"; {self.seeds} runs × {self.steps} steps, nulls of {len(self.null)} csfilter pseudo-peers"
+        )
 
 
 @dataclass
@@ -206,8 +213,9 @@ class Reference:
     count_null: tuple[float, ...] = ()
 
     @classmethod
-    def build(cls, problem: Problem, *, steps: int | None = None, seeds: int = 8, pool: int = 64,
-              null_reps: int = 99) -> Reference:
+    def build(
+        cls, problem: Problem, *, steps: int | None = None, seeds: int = 8, pool: int = 64, null_reps: int = 99
+    ) -> Reference:
         steps = problem.steps if steps is None else steps
         ref = csfilter_runs(problem, 10_000, pool, steps)
         assert ref.counts is not None
@@ -233,13 +241,24 @@ class Reference:
         pool = self.pool[:, : peer.shape[1], : peer.shape[2]]
         d, per, mismatch = statistic(peer, pool)
         v, vper = variance_ratio(peer, pool)
-        count = None if runs.counts is None or not self.pool_counts.size else count_distance(runs.counts,
-                                                                                               self.pool_counts)
+        count = (
+            None if runs.counts is None or not self.pool_counts.size else count_distance(runs.counts, self.pool_counts)
+        )
         return Agreement(
-            name, int(peer.shape[0]), int(peer.shape[1]), d, per, self.null, mismatch,
-            variance=v, variance_per_quantity=vper, variance_null=self.variance_null,
+            name,
+            int(peer.shape[0]),
+            int(peer.shape[1]),
+            d,
+            per,
+            self.null,
+            mismatch,
+            variance=v,
+            variance_per_quantity=vper,
+            variance_null=self.variance_null,
             resamplings=None if runs.counts is None else float(runs.counts.mean()),
             resamplings_pool=float(self.pool_counts.mean()) if self.pool_counts.size else 0.0,
-            count=count, count_null=self.count_null, particles=self.problem.params.particles,
+            count=count,
+            count_null=self.count_null,
+            particles=self.problem.params.particles,
             sizes_seen=None if runs.sizes is None else tuple(sorted(set(runs.sizes))),
         )

@@ -66,16 +66,52 @@ class Plan:
         return tuple(self.steps)
 
 
-FULL = Plan(steps={150: 1000, 10_000: 1000, 1_000_000: 1000}, repeats={150: 21, 10_000: 7, 1_000_000: 3},
-            budget_s=240.0, max_run_s=300.0, agree_steps=1000, agree_seeds=8, agree_pool=64, agree_null=99,
-            batch_trials=100, batch_particles=1000, batch_steps=1000, batch_repeats=5, recompute_steps=1000,
-            recompute_repeats=15, memory_particles=1_000_000, memory_steps=50, map_sizes=(150, 10_000, 1_000_000),
-            map_seconds=0.4, copy_mb=512, linearity=True, approximate=False)
-QUICK = Plan(steps={150: 1000, 10_000: 200, 1_000_000: 3}, repeats={150: 3, 10_000: 1, 1_000_000: 1},
-             budget_s=1.0, max_run_s=2.0, agree_steps=300, agree_seeds=6, agree_pool=32, agree_null=19,
-             batch_trials=100, batch_particles=1000, batch_steps=50, batch_repeats=2, recompute_steps=1000,
-             recompute_repeats=3, memory_particles=1_000_000, memory_steps=4, map_sizes=(150,), map_seconds=0.02,
-             copy_mb=64, linearity=False, approximate=True)
+FULL = Plan(
+    steps={150: 1000, 10_000: 1000, 1_000_000: 1000},
+    repeats={150: 21, 10_000: 7, 1_000_000: 3},
+    budget_s=240.0,
+    max_run_s=300.0,
+    agree_steps=1000,
+    agree_seeds=8,
+    agree_pool=64,
+    agree_null=99,
+    batch_trials=100,
+    batch_particles=1000,
+    batch_steps=1000,
+    batch_repeats=5,
+    recompute_steps=1000,
+    recompute_repeats=15,
+    memory_particles=1_000_000,
+    memory_steps=50,
+    map_sizes=(150, 10_000, 1_000_000),
+    map_seconds=0.4,
+    copy_mb=512,
+    linearity=True,
+    approximate=False,
+)
+QUICK = Plan(
+    steps={150: 1000, 10_000: 200, 1_000_000: 3},
+    repeats={150: 3, 10_000: 1, 1_000_000: 1},
+    budget_s=1.0,
+    max_run_s=2.0,
+    agree_steps=300,
+    agree_seeds=6,
+    agree_pool=32,
+    agree_null=19,
+    batch_trials=100,
+    batch_particles=1000,
+    batch_steps=50,
+    batch_repeats=2,
+    recompute_steps=1000,
+    recompute_repeats=3,
+    memory_particles=1_000_000,
+    memory_steps=4,
+    map_sizes=(150,),
+    map_seconds=0.02,
+    copy_mb=64,
+    linearity=False,
+    approximate=True,
+)
 
 
 @dataclass
@@ -163,6 +199,8 @@ def time_once(fn: Callable[[], object]) -> float:
 
 # --------------------------------------------------------------------------- full runs
 PREDICT_FACTOR = 3.0
+
+
 def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Problem, report: Report) -> None:
     """Seconds per full run of every agreeing implementation at each size (median of its
     repeats), interleaved round by round.
@@ -200,17 +238,23 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
             impls.append((cls, obj))
         # The speed-up target needs a peer: if none fits the limit, the one predicted fastest is
         # timed anyway (once, if its run exceeds the budget).
-        peer_names = {c.name for c in P.PEERS} if any(P.available(c) is None for c in P.PEERS) else {
-            P.NumpyReference.name}
+        peer_names = (
+            {c.name for c in P.PEERS} if any(P.available(c) is None for c in P.PEERS) else {P.NumpyReference.name}
+        )
         timed_peer = any(cls.name in peer_names for cls, _ in impls)
         for estimate, cls, obj, how in sorted(over, key=lambda o: o[0]):
             if not timed_peer and cls.name in peer_names:
                 timed_peer = True
                 impls.append((cls, obj))
                 continue
-            report.skipped.append({"implementation": cls.name, "particles": str(n),
-                                   "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
-                                          f"> the limit {plan.max_run_s:g} s (--max-run)"})
+            report.skipped.append(
+                {
+                    "implementation": cls.name,
+                    "particles": str(n),
+                    "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
+                    f"> the limit {plan.max_run_s:g} s (--max-run)",
+                }
+            )
         reps = {cls.name: plan.repeats[n] for cls, _ in impls}
         for r in range(plan.repeats[n]):
             for cls, obj in impls:
@@ -218,17 +262,27 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
                     times[cls.name].append(time_once(functools.partial(obj.run, steps)))
                 if r == 0:  # as many repeats as fit the budget, from the first measured run
                     reps[cls.name] = int(max(1, min(plan.repeats[n], 1 + plan.budget_s // times[cls.name][0])))
-        say(f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
-            f"{time.perf_counter() - t_size:.0f} s")
+        say(
+            f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
+            f"{time.perf_counter() - t_size:.0f} s"
+        )
         for cls, _ in impls:
             t = times[cls.name]
             med = float(np.median(t))
             rate[cls.name] = (n, med / (n * steps))
-            report.timings.append({
-                "implementation": cls.name, "particles": n, "steps": steps, "repeats": len(t),
-                "run_s": med, "run_s_min": min(t), "us_per_step": med / steps * 1e6,
-                "ns_per_particle_step": med / (steps * n) * 1e9, "particle_steps_per_s": n * steps / med,
-            })
+            report.timings.append(
+                {
+                    "implementation": cls.name,
+                    "particles": n,
+                    "steps": steps,
+                    "repeats": len(t),
+                    "run_s": med,
+                    "run_s_min": min(t),
+                    "us_per_step": med / steps * 1e6,
+                    "ns_per_particle_step": med / (steps * n) * 1e9,
+                    "particle_steps_per_s": n * steps / med,
+                }
+            )
     cs = {row["particles"]: row["run_s"] for row in report.timings if row["implementation"] == P.Csfilter.name}
     for row in report.timings:
         if row["particles"] in cs:
@@ -240,12 +294,15 @@ def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type
     """Run the agreement check; return the implementations that may be timed."""
     pr = problem.with_particles(150)
     t0 = time.perf_counter()
-    ref = Reference.build(pr, steps=plan.agree_steps, seeds=plan.agree_seeds, pool=plan.agree_pool,
-                          null_reps=plan.agree_null)
-    say(f"Agreement at 150 particles, {plan.agree_steps} steps: each implementation over {plan.agree_seeds} "
+    ref = Reference.build(
+        pr, steps=plan.agree_steps, seeds=plan.agree_seeds, pool=plan.agree_pool, null_reps=plan.agree_null
+    )
+    say(
+        f"Agreement at 150 particles, {plan.agree_steps} steps: each implementation over {plan.agree_seeds} "
         f"seeds vs a pool of {plan.agree_pool} csfilter runs; physics, variance ratio, resamplings per run and the "
         f"particles its resampler is given, each against {plan.agree_null} csfilter pseudo-peers "
-        f"(reference built in {time.perf_counter() - t0:.1f} s)")
+        f"(reference built in {time.perf_counter() - t0:.1f} s)"
+    )
     agreed: list[type[P.Implementation]] = [P.Csfilter]
     for impl in P.IMPLEMENTATIONS:
         if impl is P.Csfilter:
@@ -260,20 +317,34 @@ def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type
             report.skipped.append({"implementation": impl.name, "particles": "all", "why": f"{type(e).__name__}: {e}"})
             say(f"  {impl.name}: failed to run ({type(e).__name__}: {e})")
             continue
-        report.agreement.append({"implementation": impl.name, "agrees": a.ok, "checks": a.checks, "D": a.statistic,
-                                 "D_per_quantity": a.per_quantity, "null_max": a.limit,
-                                 "variance_log_ratio": a.variance, "variance_ratio": a.variance_per_quantity,
-                                 "variance_null_max": max(a.variance_null),
-                                 "resamplings_per_run": a.resamplings, "resamplings_pool": a.resamplings_pool,
-                                 "resampling_distance": a.count, "resampling_null_max": max(a.count_null),
-                                 "resampler_sizes": list(a.sizes_seen or ()),
-                                 "zero_spread_mismatches": a.exact_mismatch, "seeds": a.seeds, "steps": a.steps})
+        report.agreement.append(
+            {
+                "implementation": impl.name,
+                "agrees": a.ok,
+                "checks": a.checks,
+                "D": a.statistic,
+                "D_per_quantity": a.per_quantity,
+                "null_max": a.limit,
+                "variance_log_ratio": a.variance,
+                "variance_ratio": a.variance_per_quantity,
+                "variance_null_max": max(a.variance_null),
+                "resamplings_per_run": a.resamplings,
+                "resamplings_pool": a.resamplings_pool,
+                "resampling_distance": a.count,
+                "resampling_null_max": max(a.count_null),
+                "resampler_sizes": list(a.sizes_seen or ()),
+                "zero_spread_mismatches": a.exact_mismatch,
+                "seeds": a.seeds,
+                "steps": a.steps,
+            }
+        )
         say("  " + a.describe())
         if a.ok:
             agreed.append(impl)
         else:
-            report.skipped.append({"implementation": impl.name, "particles": "all",
-                                   "why": "disagrees with csfilter: no time reported"})
+            report.skipped.append(
+                {"implementation": impl.name, "particles": "all", "why": "disagrees with csfilter: no time reported"}
+            )
     return agreed
 
 
@@ -293,9 +364,18 @@ def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
             reps[name].append(time_once(functools.partial(fn, steps)))
     for name, _ in runners:
         med = float(np.median(reps[name]))
-        report.batch.append({"implementation": name, "trials": t, "particles": plan.batch_particles, "steps": steps,
-                             "seconds": med, "repeats": plan.batch_repeats, "threads": _kernels.threads(),
-                             "particle_steps_per_s": t * plan.batch_particles * steps / med})
+        report.batch.append(
+            {
+                "implementation": name,
+                "trials": t,
+                "particles": plan.batch_particles,
+                "steps": steps,
+                "seconds": med,
+                "repeats": plan.batch_repeats,
+                "threads": _kernels.threads(),
+                "particle_steps_per_s": t * plan.batch_particles * steps / med,
+            }
+        )
 
 
 def recompute_config(steps: int, **extra: Any) -> RunConfig:
@@ -307,11 +387,17 @@ def measure_recompute(plan: Plan, report: Report) -> None:
     cfg = recompute_config(plan.recompute_steps)
     Stepper(cfg).run()  # warm-up
     reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
-    report.recompute = {"what": f"Stepper.run, default config: {len(cfg.pairs)} filter×model pairs, "
-                                f"{cfg.params.particles} particles, {plan.recompute_steps} steps, Kalman, "
-                                f"traces={cfg.traces}",
-                        "pairs": len(cfg.pairs), "particles": cfg.params.particles, "steps": plan.recompute_steps,
-                        "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3, "repeats": len(reps)}
+    report.recompute = {
+        "what": f"Stepper.run, default config: {len(cfg.pairs)} filter×model pairs, "
+        f"{cfg.params.particles} particles, {plan.recompute_steps} steps, Kalman, "
+        f"traces={cfg.traces}",
+        "pairs": len(cfg.pairs),
+        "particles": cfg.params.particles,
+        "steps": plan.recompute_steps,
+        "ms_median": float(np.median(reps)) * 1e3,
+        "ms_min": min(reps) * 1e3,
+        "repeats": len(reps),
+    }
 
 
 # --------------------------------------------------------------------------- the map
@@ -357,18 +443,28 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
                 known.append(repeat(impls[0]))
                 mapped.append(repeat(impls[1]))
         ratios = [b / a for a, b in zip(known, mapped, strict=True)]
-        report.map_cost.append({"particles": n, "steps": steps, "runs_per_repeat": loops, "repeats": len(ratios),
-                                "known_us_per_step": float(np.median(known)) * 1e6,
-                                "estimated_us_per_step": float(np.median(mapped)) * 1e6,
-                                "ratio": float(np.median(ratios)),
-                                "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])]})
+        report.map_cost.append(
+            {
+                "particles": n,
+                "steps": steps,
+                "runs_per_repeat": loops,
+                "repeats": len(ratios),
+                "known_us_per_step": float(np.median(known)) * 1e6,
+                "estimated_us_per_step": float(np.median(mapped)) * 1e6,
+                "ratio": float(np.median(ratios)),
+                "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])],
+            }
+        )
     cfg = recompute_config(plan.recompute_steps, wall="estimated")
     Stepper(cfg).run()  # warm-up
     reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
-    report.map_recompute = {"what": f"Stepper.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
-                                    f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
-                            "ms_median": float(np.median(reps)) * 1e3, "ms_min": min(reps) * 1e3,
-                            "repeats": len(reps)}
+    report.map_recompute = {
+        "what": f"Stepper.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
+        f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
+        "ms_median": float(np.median(reps)) * 1e3,
+        "ms_min": min(reps) * 1e3,
+        "repeats": len(reps),
+    }
 
 
 # --------------------------------------------------------------------------- memory
@@ -395,8 +491,13 @@ print(status("VmHWM") - before)
 def rss_growth(particles: int, steps: int) -> dict[str, int]:
     """Growth of the resident set (peak minus before) of a fresh process running the stepper."""
     try:
-        done = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(particles), str(steps)], capture_output=True,
-                              text=True, timeout=600, check=True)
+        done = subprocess.run(
+            [sys.executable, "-c", _RSS_SCRIPT, str(particles), str(steps)],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=True,
+        )
         return {"rss_growth_bytes": int(done.stdout.strip().splitlines()[-1])}
     except (OSError, ValueError, IndexError, subprocess.SubprocessError):
         return {}
@@ -407,8 +508,16 @@ def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "
 
     tracemalloc sees numpy's allocations and those of the compiled kernels (numba's runtime
     allocates through Python's allocator)."""
-    cfg = RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "kalman": False, "traces": traces,
-                               "trials": trials, "params": {"particles": particles, "steps": steps}})
+    cfg = RunConfig.from_dict(
+        {
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "kalman": False,
+            "traces": traces,
+            "trials": trials,
+            "params": {"particles": particles, "steps": steps},
+        }
+    )
     gc.collect()
     tracemalloc.start()
     try:
@@ -438,10 +547,18 @@ def measure_memory(plan: Plan, problem: P.Problem, report: Report) -> None:
     finally:
         tracemalloc.stop()
     worst = max(peak, rss.get("rss_growth_bytes", 0))
-    report.memory = {"particles": n, "steps": steps, "particle_array_bytes": arrays, "tracemalloc_peak_bytes": peak,
-                     "tracemalloc_ratio": peak / arrays, **rss, "peak_bytes": worst, "ratio": worst / arrays,
-                     "numpy_reference_peak_bytes": ref_peak,
-                     "arrays": "x, v, u, penetration_prev, log_weights (float64), contact (bool), lineage"}
+    report.memory = {
+        "particles": n,
+        "steps": steps,
+        "particle_array_bytes": arrays,
+        "tracemalloc_peak_bytes": peak,
+        "tracemalloc_ratio": peak / arrays,
+        **rss,
+        "peak_bytes": worst,
+        "ratio": worst / arrays,
+        "numpy_reference_peak_bytes": ref_peak,
+        "arrays": "x, v, u, penetration_prev, log_weights (float64), contact (bool), lineage",
+    }
 
 
 # --------------------------------------------------------------------------- bound
@@ -480,17 +597,24 @@ def measure_bound(plan: Plan, report: Report) -> None:
     min_bytes = 49
     cores = len(_affinity())
     floor = (t_norm + t_exp) * 1e9
-    report.bound = {"copy_bytes": 2 * plan.copy_mb * 2**20, "bandwidth_bytes_per_s": bandwidth,
-                    "min_bytes_per_particle_step": min_bytes,
-                    "bandwidth_bound_particle_steps_per_s": bandwidth / min_bytes,
-                    "normal_draw_ns_numba": t_norm * 1e9, "normal_draw_ns_numpy": t_np_norm * 1e9,
-                    "exp_ns": t_exp * 1e9, "compute_floor_ns_per_particle_step": floor, "cores": cores,
-                    "compute_floor_ns_all_cores": floor / cores}
+    report.bound = {
+        "copy_bytes": 2 * plan.copy_mb * 2**20,
+        "bandwidth_bytes_per_s": bandwidth,
+        "min_bytes_per_particle_step": min_bytes,
+        "bandwidth_bound_particle_steps_per_s": bandwidth / min_bytes,
+        "normal_draw_ns_numba": t_norm * 1e9,
+        "normal_draw_ns_numpy": t_np_norm * 1e9,
+        "exp_ns": t_exp * 1e9,
+        "compute_floor_ns_per_particle_step": floor,
+        "cores": cores,
+        "compute_floor_ns_all_cores": floor / cores,
+    }
 
 
 # --------------------------------------------------------------------------- linearity
 def measure_linearity(plan: Plan, problem: P.Problem, report: Report) -> None:
     """Time per particle-step across particles, trials and steps; memory vs steps/particles/trials."""
+
     def per_ps(n: int, trials: int, steps: int) -> float:
         obj = P.Csfilter(problem.with_particles(n), 0, trials=trials)
         obj.run_all(min(steps, 5))
@@ -498,15 +622,22 @@ def measure_linearity(plan: Plan, problem: P.Problem, report: Report) -> None:
         return max(t, 1e-9) / (n * trials * steps) * 1e9
 
     particles = [1000, 10_000, 100_000, 1_000_000]
-    rows = {"particles": [{"particles": n, "ns_per_particle_step": per_ps(n, 1, max(20, min(1000, 30_000_000 // n)))}
-                          for n in particles],
-            "trials": [{"trials": t, "ns_per_particle_step": per_ps(1000, t, 200)} for t in (10, 100)],
-            "steps": [{"steps": s, "ns_per_particle_step": per_ps(10_000, 1, s)} for s in (100, 1000)]}
+    rows = {
+        "particles": [
+            {"particles": n, "ns_per_particle_step": per_ps(n, 1, max(20, min(1000, 30_000_000 // n)))}
+            for n in particles
+        ],
+        "trials": [{"trials": t, "ns_per_particle_step": per_ps(1000, t, 200)} for t in (10, 100)],
+        "steps": [{"steps": s, "ns_per_particle_step": per_ps(10_000, 1, s)} for s in (100, 1000)],
+    }
     mem_n = 20_000
     mem = {
         "steps": [{"steps": s, "peak_bytes": session_peak(mem_n, s)[0]} for s in (200, 2000)],
         "particles": [{"particles": n, "peak_bytes": session_peak(n, 50)[0]} for n in (mem_n, 10 * mem_n)],
         "trials": [{"trials": t, "peak_bytes": session_peak(2000, 50, t)[0]} for t in (10, 100)],
     }
-    report.linearity = {"time": rows, "memory": mem,
-                        "memory_note": f"traces='none', NIPF/rigid; steps rows at {mem_n} particles"}
+    report.linearity = {
+        "time": rows,
+        "memory": mem,
+        "memory_note": f"traces='none', NIPF/rigid; steps rows at {mem_n} particles",
+    }

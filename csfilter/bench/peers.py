@@ -68,8 +68,9 @@ def make_problem(steps: int = 1000, particles: int = 150, seed: int = 0) -> Prob
     """The default (virtual) scenario, rigid wall, simulated for ``steps`` steps."""
     p = Params().replace(steps=steps, particles=particles)
     traj = simulate(p, trials=1, seed=seed)
-    return Problem(p, traj.reading[0, :-1].copy(), traj.obs[0, 1:].copy(), float(traj.obs[0, 0]),
-                   float(traj.reading[0, 0]))
+    return Problem(
+        p, traj.reading[0, :-1].copy(), traj.obs[0, 1:].copy(), float(traj.obs[0, 0]), float(traj.reading[0, 0])
+    )
 
 
 # --------------------------------------------------------------------------- the model, in numpy
@@ -113,6 +114,7 @@ class Implementation:
 
     def _tally(self, resample: Any) -> Any:
         """``resample`` (weights (N,) → indices) that also records (step, N) in ``events``."""
+
         def counted(weights: Any, *args: Any, **kwargs: Any) -> Any:
             self.events.append((self._step, int(np.shape(weights)[-1])))
             return resample(weights, *args, **kwargs)
@@ -157,7 +159,7 @@ class CsfilterPerStep(Csfilter):
         trace = np.empty((steps, 2))
         self.events = []
         for k in range(steps):
-            out, _ = self.pf.step(pr.reading[None, k:k + 1], pr.obs[None, k:k + 1])
+            out, _ = self.pf.step(pr.reading[None, k : k + 1], pr.obs[None, k : k + 1])
             trace[k] = out[0, 0, [_MEAN_X, _CONF]]
             if out[0, 0, _RESAMPLED] > 0.5:
                 self.events.append((k, self.n))
@@ -256,8 +258,13 @@ class PFilter(Implementation):
         np.random.seed(self.seed % 2**32)  # pfilter's resamplers use numpy's global random state
 
         def prior(count: int) -> F64:
-            return np.column_stack([pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
-                                    p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
+            return np.column_stack(
+                [
+                    pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
+                    p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count),
+                    np.zeros(count),
+                ]
+            )
 
         def dynamics(s: F64, reading: float = 0.0, **_: Any) -> F64:
             xn, vn, c = rigid_nipf_move(s[:, 0], s[:, 1], reading, rng.standard_normal(s.shape[0]), p)
@@ -272,10 +279,16 @@ class PFilter(Implementation):
         def weight(hyp: F64, obs: F64, **_: Any) -> F64:
             return np.exp(_loglik(hyp[:, 0], float(obs[0, 0]), p))
 
-        pf = pfilter.ParticleFilter(prior_fn=prior, observe_fn=observe, dynamics_fn=dynamics, noise_fn=no_noise,
-                                    weight_fn=weight,
-                                    n_particles=n, resample_fn=self._tally(pfilter.systematic_resample),
-                                    n_eff_threshold=p.ess_threshold)
+        pf = pfilter.ParticleFilter(
+            prior_fn=prior,
+            observe_fn=observe,
+            dynamics_fn=dynamics,
+            noise_fn=no_noise,
+            weight_fn=weight,
+            n_particles=n,
+            resample_fn=self._tally(pfilter.systematic_resample),
+            n_eff_threshold=p.ess_threshold,
+        )
         trace = np.empty((steps, 2))
         self.events = []
         for k in range(steps):
@@ -306,8 +319,13 @@ class Particles(Implementation):
 
         class ContactFK(particles.FeynmanKac):  # type: ignore[misc,valid-type,name-defined]
             def M0(self, count: int) -> F64:
-                x0 = np.column_stack([pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
-                                      p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count), np.zeros(count)])
+                x0 = np.column_stack(
+                    [
+                        pr.obs0 + p.init_pos_spread * rng.standard_normal(count),
+                        p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(count),
+                        np.zeros(count),
+                    ]
+                )
                 return move(0, x0)
 
             def M(self, t: int, xp: F64) -> F64:
@@ -317,8 +335,7 @@ class Particles(Implementation):
                 o = pr.obs[t]
                 return _loglik(x[:, 0], o, p) if np.isfinite(o) else np.zeros(x.shape[0])
 
-        smc = particles.SMC(fk=ContactFK(T=steps), N=n, resampling="systematic", ESSrmin=p.ess_threshold,
-                            collect="off")
+        smc = particles.SMC(fk=ContactFK(T=steps), N=n, resampling="systematic", ESSrmin=p.ess_threshold, collect="off")
         trace = np.empty((steps, 2))
         self.events = []
         for k in range(steps):
@@ -381,7 +398,7 @@ class StoneSoup(Implementation):
             def pdf(self, state1: Any, state2: Any, **_: Any) -> Any:
                 raise NotImplementedError
 
-        measurement = LinearGaussian(ndim_state=3, mapping=(0,), noise_covar=np.array([[p.obs_noise ** 2]]))
+        measurement = LinearGaussian(ndim_state=3, mapping=(0,), noise_covar=np.array([[p.obs_noise**2]]))
         predictor = ParticlePredictor(RigidWallInputNoise(params=p))
         updater = ParticleUpdater(measurement_model=measurement, resampler=None)
         events = self.events = []
@@ -397,8 +414,13 @@ class StoneSoup(Implementation):
         current = 0
         t0 = datetime.datetime(2000, 1, 1)
         dt = datetime.timedelta(seconds=p.dt)
-        sv0 = np.vstack([pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
-                         p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n), np.zeros(n)])
+        sv0 = np.vstack(
+            [
+                pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
+                p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n),
+                np.zeros(n),
+            ]
+        )
         state = ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=t0)
         trace = np.empty((steps, 2))
         for k in range(steps):
@@ -419,8 +441,15 @@ class StoneSoup(Implementation):
 
 
 REFERENCE = Csfilter
-IMPLEMENTATIONS: tuple[type[Implementation], ...] = (Csfilter, CsfilterPerStep, NumpyReference, FilterPy, PFilter,
-                                                     Particles, StoneSoup)
+IMPLEMENTATIONS: tuple[type[Implementation], ...] = (
+    Csfilter,
+    CsfilterPerStep,
+    NumpyReference,
+    FilterPy,
+    PFilter,
+    Particles,
+    StoneSoup,
+)
 PEERS: tuple[type[Implementation], ...] = (FilterPy, PFilter, Particles, StoneSoup)
 
 

@@ -63,68 +63,95 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
         line = f"≥ {target:g}× {against} at {n_label(n)} particles"
         best, cs = _fastest_peer(report, n), _row(report, P.Csfilter.name, n)
         if best is None or cs is None:
-            report.targets.append({"key": f"speedup_{n}", "target": line, "met": None, "figure": "not measured",
-                                   "floor": ""})
+            report.targets.append(
+                {"key": f"speedup_{n}", "target": line, "met": None, "figure": "not measured", "floor": ""}
+            )
             continue
         sp = best["csfilter_speedup"]
         at_floor = best["ns_per_particle_step"] / floor_all
-        report.targets.append({
-            "key": f"speedup_{n}", "target": line, "met": sp >= target, "value": sp,
-            "figure": f"{sp:.1f}× ({best['implementation']} {fmt_us(best['us_per_step'])} vs csfilter "
-                      f"{fmt_us(cs['us_per_step'])} µs/step over {cs['steps']} steps)",
-            "floor": f"csfilter {cs['ns_per_particle_step']:.1f} ns/particle-step = "
-                     f"{cs['ns_per_particle_step'] / floor1:.1f}× the 1-core floor; at the {cores}-core floor "
-                     f"it would be {at_floor:.0f}×",
-        })
+        report.targets.append(
+            {
+                "key": f"speedup_{n}",
+                "target": line,
+                "met": sp >= target,
+                "value": sp,
+                "figure": f"{sp:.1f}× ({best['implementation']} {fmt_us(best['us_per_step'])} vs csfilter "
+                f"{fmt_us(cs['us_per_step'])} µs/step over {cs['steps']} steps)",
+                "floor": f"csfilter {cs['ns_per_particle_step']:.1f} ns/particle-step = "
+                f"{cs['ns_per_particle_step'] / floor1:.1f}× the 1-core floor; at the {cores}-core floor "
+                f"it would be {at_floor:.0f}×",
+            }
+        )
     cs_batch = next((b for b in report.batch if b["implementation"] == P.Csfilter.name), None)
     if cs_batch is not None:
         bt = cs_batch["particle_steps_per_s"]
         bound = 1e9 / floor_all
-        report.targets.append({
-            "key": "batch", "target": f"batch ≥ {TARGET_BATCH:.0e} particle-steps/s ({cs_batch['trials']} trials × "
-                                      f"{cs_batch['particles']} particles × {cs_batch['steps']} steps, "
-                                      f"{cs_batch['threads']} threads)",
-            "met": bt >= TARGET_BATCH, "value": bt, "figure": f"{bt:.2e}",
-            "floor": f"{100 * bt / bound:.0f} % of the {cores}-core floor ({bound:.2e}/s)",
-        })
+        report.targets.append(
+            {
+                "key": "batch",
+                "target": f"batch ≥ {TARGET_BATCH:.0e} particle-steps/s ({cs_batch['trials']} trials × "
+                f"{cs_batch['particles']} particles × {cs_batch['steps']} steps, "
+                f"{cs_batch['threads']} threads)",
+                "met": bt >= TARGET_BATCH,
+                "value": bt,
+                "figure": f"{bt:.2e}",
+                "floor": f"{100 * bt / bound:.0f} % of the {cores}-core floor ({bound:.2e}/s)",
+            }
+        )
     if 10_000 in ns_at and 1_000_000 in ns_at:
         ratio = ns_at[1_000_000] / ns_at[10_000]
-        report.targets.append({
-            "key": "ns_ratio", "target": f"ns/particle-step at 1e6 ÷ at 1e4 ≤ {TARGET_NS_RATIO:g}",
-            "met": ratio <= TARGET_NS_RATIO, "value": ratio,
-            "figure": f"{ratio:.2f} ({ns_at[1_000_000]:.1f} vs {ns_at[10_000]:.1f} ns)",
-            "floor": f"1e6: {ns_at[1_000_000] / floor1:.1f}×, 1e4: {ns_at[10_000] / floor1:.1f}× the 1-core floor",
-        })
+        report.targets.append(
+            {
+                "key": "ns_ratio",
+                "target": f"ns/particle-step at 1e6 ÷ at 1e4 ≤ {TARGET_NS_RATIO:g}",
+                "met": ratio <= TARGET_NS_RATIO,
+                "value": ratio,
+                "figure": f"{ratio:.2f} ({ns_at[1_000_000]:.1f} vs {ns_at[10_000]:.1f} ns)",
+                "floor": f"1e6: {ns_at[1_000_000] / floor1:.1f}×, 1e4: {ns_at[10_000] / floor1:.1f}× the 1-core floor",
+            }
+        )
     rc = report.recompute
     if rc:
         work = rc["pairs"] * rc["particles"] * rc["steps"]
         floor_ms = work * floor_all * 1e-6
-        report.targets.append({
-            "key": "recompute", "target": f"dashboard full recompute ({rc['pairs']} pairs × {rc['particles']} × "
-                                          f"{rc['steps']}) < {TARGET_RECOMPUTE_MS:g} ms",
-            "met": rc["ms_median"] < TARGET_RECOMPUTE_MS, "value": rc["ms_median"],
-            "figure": f"{rc['ms_median']:.1f} ms (min {rc['ms_min']:.1f})",
-            "floor": f"{rc['ms_median'] / floor_ms:.1f}× the {cores}-core floor ({floor_ms:.1f} ms)",
-        })
+        report.targets.append(
+            {
+                "key": "recompute",
+                "target": f"dashboard full recompute ({rc['pairs']} pairs × {rc['particles']} × "
+                f"{rc['steps']}) < {TARGET_RECOMPUTE_MS:g} ms",
+                "met": rc["ms_median"] < TARGET_RECOMPUTE_MS,
+                "value": rc["ms_median"],
+                "figure": f"{rc['ms_median']:.1f} ms (min {rc['ms_min']:.1f})",
+                "floor": f"{rc['ms_median'] / floor_ms:.1f}× the {cores}-core floor ({floor_ms:.1f} ms)",
+            }
+        )
     mem = report.memory
     if mem:
-        how = (f"resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB, " if "rss_growth_bytes" in mem else "")
-        report.targets.append({
-            "key": "memory", "target": f"memory at {n_label(mem['particles'])} particles ≤ "
-                                       f"{TARGET_MEMORY_RATIO:g}× the particle arrays",
-            "met": mem["ratio"] <= TARGET_MEMORY_RATIO, "value": mem["ratio"],
-            "figure": f"{mem['ratio']:.2f}× (peak {mem['peak_bytes'] / 1e6:.0f} MB: {how}tracemalloc "
-                      f"{mem['tracemalloc_peak_bytes'] / 1e6:.0f} MB; arrays {mem['particle_array_bytes'] / 1e6:.0f} MB)",
-            "floor": "the floor is 1.0× (the arrays alone)",
-        })
+        how = f"resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB, " if "rss_growth_bytes" in mem else ""
+        report.targets.append(
+            {
+                "key": "memory",
+                "target": f"memory at {n_label(mem['particles'])} particles ≤ "
+                f"{TARGET_MEMORY_RATIO:g}× the particle arrays",
+                "met": mem["ratio"] <= TARGET_MEMORY_RATIO,
+                "value": mem["ratio"],
+                "figure": f"{mem['ratio']:.2f}× (peak {mem['peak_bytes'] / 1e6:.0f} MB: {how}tracemalloc "
+                f"{mem['tracemalloc_peak_bytes'] / 1e6:.0f} MB; arrays {mem['particle_array_bytes'] / 1e6:.0f} MB)",
+                "floor": "the floor is 1.0× (the arrays alone)",
+            }
+        )
     for row in report.map_cost:
-        report.targets.append({
-            "key": f"map_{row['particles']}", "target": f"wall estimated ≤ {TARGET_MAP_RATIO:g}× known at "
-                                                        f"{n_label(row['particles'])} particles",
-            "met": row["ratio"] <= TARGET_MAP_RATIO, "value": row["ratio"],
-            "figure": f"{row['ratio']:.2f}× ({fmt_us(row['estimated_us_per_step'])} vs "
-                      f"{fmt_us(row['known_us_per_step'])} µs/step)", "floor": "",
-        })
+        report.targets.append(
+            {
+                "key": f"map_{row['particles']}",
+                "target": f"wall estimated ≤ {TARGET_MAP_RATIO:g}× known at {n_label(row['particles'])} particles",
+                "met": row["ratio"] <= TARGET_MAP_RATIO,
+                "value": row["ratio"],
+                "figure": f"{row['ratio']:.2f}× ({fmt_us(row['estimated_us_per_step'])} vs "
+                f"{fmt_us(row['known_us_per_step'])} µs/step)",
+                "floor": "",
+            }
+        )
     for tg in report.targets:
         tg["approximate"] = plan.approximate
         if tg["met"] is False:
@@ -143,8 +170,10 @@ def limit(key: str, report: Report) -> str:
         if ns <= 1.3 * floor1 / cores:
             return f"the compute floor ({ns:.1f} ns vs {floor1 / cores:.1f} ns on {cores} cores)"
         if ns <= 1.3 * floor1:
-            return (f"the one-core compute floor ({ns:.1f} vs {floor1:.1f} ns): the draws, exp and sums of a trial "
-                    "run on one core")
+            return (
+                f"the one-core compute floor ({ns:.1f} vs {floor1:.1f} ns): the draws, exp and sums of a trial "
+                "run on one core"
+            )
         return f"arithmetic beyond the floor: {ns / floor1:.1f}× the one-core floor ({floor1:.1f} ns)"
 
     if key.startswith("speedup_"):
@@ -156,23 +185,31 @@ def limit(key: str, report: Report) -> str:
         if n <= 1000 and 10_000 in cs:
             fixed = row["us_per_step"] - n * cs[10_000]["ns_per_particle_step"] * 1e-3
             if fixed > 0.5 * row["us_per_step"]:
-                return (f"per-step fixed costs, not arithmetic: {fixed:.1f} of {row['us_per_step']:.1f} µs/step "
-                        "would remain with zero particles (sums, ESS, resampling decisions, call overhead)")
+                return (
+                    f"per-step fixed costs, not arithmetic: {fixed:.1f} of {row['us_per_step']:.1f} µs/step "
+                    "would remain with zero particles (sums, ESS, resampling decisions, call overhead)"
+                )
         if n >= 1_000_000:
             traffic = 49 * 1e9 / ns
             if traffic >= 0.5 * bw:
-                return (f"memory bandwidth: ≥ {traffic / 1e9:.1f} GB/s of the measured {bw / 1e9:.1f} GB/s "
-                        "(49 B per particle-step at least)")
+                return (
+                    f"memory bandwidth: ≥ {traffic / 1e9:.1f} GB/s of the measured {bw / 1e9:.1f} GB/s "
+                    "(49 B per particle-step at least)"
+                )
         return core_use(ns)
     if key == "ns_ratio":
         big = cs[1_000_000]
         traffic = 49 * 1e9 / big["ns_per_particle_step"]
         if traffic >= 0.5 * bw:
-            return (f"memory bandwidth: the 1e6 arrays (≥ 49 MB) stream from memory at ≥ {traffic / 1e9:.1f} GB/s of "
-                    f"the measured {bw / 1e9:.1f} GB/s")
-        return (f"cache misses, not bandwidth: the 1e6 arrays (≥ 49 MB) do not fit in cache, but the minimum "
-                f"traffic is only {traffic / 1e9:.1f} of {bw / 1e9:.1f} GB/s; the step's passes over the arrays wait on "
-                "memory rather than saturate it")
+            return (
+                f"memory bandwidth: the 1e6 arrays (≥ 49 MB) stream from memory at ≥ {traffic / 1e9:.1f} GB/s of "
+                f"the measured {bw / 1e9:.1f} GB/s"
+            )
+        return (
+            f"cache misses, not bandwidth: the 1e6 arrays (≥ 49 MB) do not fit in cache, but the minimum "
+            f"traffic is only {traffic / 1e9:.1f} of {bw / 1e9:.1f} GB/s; the step's passes over the arrays wait on "
+            "memory rather than saturate it"
+        )
     if key == "batch":
         b = next(b for b in report.batch if b["implementation"] == P.Csfilter.name)
         return core_use(1e9 / b["particle_steps_per_s"] * cores)
@@ -181,17 +218,23 @@ def limit(key: str, report: Report) -> str:
         ns = rc["ms_median"] * 1e6 / (rc["pairs"] * rc["particles"] * rc["steps"])
         ns_small = cs[150]["ns_per_particle_step"] if 150 in cs else ns
         if ns > 1.5 * ns_small:
-            return (f"Python overhead around the kernels: {ns:.1f} ns per particle-step against {ns_small:.1f} ns in "
-                    "one bare 150-particle run (per-pair set-up, the Kalman filter, summary traces)")
+            return (
+                f"Python overhead around the kernels: {ns:.1f} ns per particle-step against {ns_small:.1f} ns in "
+                "one bare 150-particle run (per-pair set-up, the Kalman filter, summary traces)"
+            )
         return f"per-step fixed costs of 150-particle filters: {ns:.1f} ns/particle-step ({ns / floor1:.1f}× the floor)"
     if key == "memory":
         mem = report.memory
         extra = (mem["peak_bytes"] - mem["particle_array_bytes"]) / 1e6
-        return (f"{extra:.0f} MB allocated beside the {mem['particle_array_bytes'] / 1e6:.0f} MB of particle arrays "
-                "during the run (the compiled step's work arrays, e.g. for resampling, and its outputs)")
+        return (
+            f"{extra:.0f} MB allocated beside the {mem['particle_array_bytes'] / 1e6:.0f} MB of particle arrays "
+            "during the run (the compiled step's work arrays, e.g. for resampling, and its outputs)"
+        )
     if key.startswith("map_"):
-        return ("the map's own work per particle-step: each particle's wall read and its reach updated in the "
-                "move, one more pass for the wall's mean, std and quantiles, draws at each resampling")
+        return (
+            "the map's own work per particle-step: each particle's wall read and its reach updated in the "
+            "move, one more pass for the wall's mean, std and quantiles, draws at each resampling"
+        )
     return "not judged"
 
 
@@ -200,14 +243,20 @@ def header_lines(report: Report, plan: Plan, quick: bool) -> list[str]:
     m = report.machine
     lines = []
     if not m["peers"]:
-        lines.append("NO PEER LIBRARY INSTALLED: comparing against the numpy reference only "
-                     "(pip install -e '.[bench]' && pip install --no-deps particles==0.4)")
+        lines.append(
+            "NO PEER LIBRARY INSTALLED: comparing against the numpy reference only "
+            "(pip install -e '.[bench]' && pip install --no-deps particles==0.4)"
+        )
     elif m["peers_missing"]:
-        lines.append("Peers not installed: " + ", ".join(m["peers_missing"]) + " (pip install -e '.[bench]'; "
-                     "particles: pip install --no-deps particles==0.4)")
+        lines.append(
+            "Peers not installed: " + ", ".join(m["peers_missing"]) + " (pip install -e '.[bench]'; "
+            "particles: pip install --no-deps particles==0.4)"
+        )
     lines.append(f"csfilter bench{' --quick (APPROXIMATE: shortened runs)' if quick else ''}, {m['date']}")
-    lines.append(f"Machine: {m['cpu_model']}; {m['cpu_count']} CPUs, affinity {m['affinity']}, "
-                 f"{m['threads']} kernel threads; load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])}")
+    lines.append(
+        f"Machine: {m['cpu_model']}; {m['cpu_count']} CPUs, affinity {m['affinity']}, "
+        f"{m['threads']} kernel threads; load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])}"
+    )
     peers = ", ".join(f"{k} {v}" for k, v in m["peers"].items()) or "none"
     lines.append(f"numpy {m['numpy']}, numba {m['numba']}, Python {m['python']}; peers: {peers}")
     steps = ", ".join(f"{s} steps at {n_label(n)}" for n, s in plan.steps.items())
@@ -260,48 +309,64 @@ def print_report(plan: Plan, report: Report) -> None:
             say(f"  not timed: {s['implementation']} at {n_label(int(s['particles']))} particles ({s['why']})")
     say()
     for b in report.batch:
-        say(f"Batch {b['trials']} trials × {b['particles']} particles × {b['steps']} steps, {b['implementation']}: "
-            f"{b['seconds'] * 1e3:.0f} ms = {b['particle_steps_per_s']:.2e} particle-steps/s")
+        say(
+            f"Batch {b['trials']} trials × {b['particles']} particles × {b['steps']} steps, {b['implementation']}: "
+            f"{b['seconds'] * 1e3:.0f} ms = {b['particle_steps_per_s']:.2e} particle-steps/s"
+        )
     rc = report.recompute
     say(f"Full recompute ({rc['what']}): {rc['ms_median']:.1f} ms median (min {rc['ms_min']:.1f} ms)")
     if report.map_recompute:
         mrc = report.map_recompute
         say(f"Full recompute with the wall estimated: {mrc['ms_median']:.1f} ms median (min {mrc['ms_min']:.1f} ms)")
     for row in report.map_cost:
-        say(f"Wall estimated vs known (NIPF, rigid, resample–move) at {n_label(row['particles'])} particles: "
+        say(
+            f"Wall estimated vs known (NIPF, rigid, resample–move) at {n_label(row['particles'])} particles: "
             f"{fmt_us(row['estimated_us_per_step'])} vs {fmt_us(row['known_us_per_step'])} µs/step = "
             f"{row['ratio']:.2f}× (median of {row['repeats']} back-to-back ratios over {row['steps']} steps; quartiles "
-            f"{row['ratio_p25_p75'][0]:.2f}–{row['ratio_p25_p75'][1]:.2f}×)")
+            f"{row['ratio_p25_p75'][0]:.2f}–{row['ratio_p25_p75'][1]:.2f}×)"
+        )
     mem = report.memory
-    say(f"Memory at {mem['particles']:,} particles ({mem['steps']} steps, no history): tracemalloc peak "
+    say(
+        f"Memory at {mem['particles']:,} particles ({mem['steps']} steps, no history): tracemalloc peak "
         f"{mem['tracemalloc_peak_bytes'] / 1e6:.0f} MB"
-        + (f", resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB" if "rss_growth_bytes" in mem else
-           " (resident set not measurable here)")
+        + (
+            f", resident-set growth {mem['rss_growth_bytes'] / 1e6:.0f} MB"
+            if "rss_growth_bytes" in mem
+            else " (resident set not measurable here)"
+        )
         + f"; particle arrays {mem['particle_array_bytes'] / 1e6:.0f} MB; numpy reference peak "
-          f"{mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB")
+        f"{mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB"
+    )
     bd = report.bound
-    say(f"Compute floor (measured): a normal draw {bd['normal_draw_ns_numba']:.2f} ns (numba; numpy's own "
+    say(
+        f"Compute floor (measured): a normal draw {bd['normal_draw_ns_numba']:.2f} ns (numba; numpy's own "
         f"{bd['normal_draw_ns_numpy']:.2f} ns) + an exp {bd['exp_ns']:.2f} ns = "
         f"{bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step on one core, "
         f"{bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}. Memory bandwidth "
         f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s (copy of {bd['copy_bytes'] / 2**21:.0f} MB); ≥ "
         f"{bd['min_bytes_per_particle_step']} B per particle-step → ≤ {bd['bandwidth_bound_particle_steps_per_s']:.2e} "
-        "particle-steps/s from memory.")
+        "particle-steps/s from memory."
+    )
     lin = report.linearity
     if lin:
         t = lin["time"]
-        say("Linearity (ns per particle-step, constant = linear): particles "
+        say(
+            "Linearity (ns per particle-step, constant = linear): particles "
             + ", ".join(f"{n_label(x['particles'])}: {x['ns_per_particle_step']:.1f}" for x in t["particles"])
-            + "; trials (×1000 particles) " + ", ".join(f"{x['trials']}: {x['ns_per_particle_step']:.1f}"
-                                                       for x in t["trials"])
-            + "; steps (1e4 particles) " + ", ".join(f"{x['steps']}: {x['ns_per_particle_step']:.1f}"
-                                                    for x in t["steps"]))
+            + "; trials (×1000 particles) "
+            + ", ".join(f"{x['trials']}: {x['ns_per_particle_step']:.1f}" for x in t["trials"])
+            + "; steps (1e4 particles) "
+            + ", ".join(f"{x['steps']}: {x['ns_per_particle_step']:.1f}" for x in t["steps"])
+        )
         mm = lin["memory"]
-        say("  peak memory without history: steps " + ", ".join(f"{x['steps']}: {x['peak_bytes'] / 1e6:.2f} MB"
-                                                              for x in mm["steps"])
-            + "; particles " + ", ".join(f"{x['particles']:,}: {x['peak_bytes'] / 1e6:.2f} MB" for x in mm["particles"])
-            + "; trials (2000 particles) " + ", ".join(f"{x['trials']}: {x['peak_bytes'] / 1e6:.2f} MB"
-                                                      for x in mm["trials"]))
+        say(
+            "  peak memory without history: steps "
+            + ", ".join(f"{x['steps']}: {x['peak_bytes'] / 1e6:.2f} MB" for x in mm["steps"])
+            + "; particles "
+            + ", ".join(f"{x['particles']:,}: {x['peak_bytes'] / 1e6:.2f} MB" for x in mm["particles"])
+            + "; trials (2000 particles) "
+            + ", ".join(f"{x['trials']}: {x['peak_bytes'] / 1e6:.2f} MB" for x in mm["trials"])
+        )
     say()
     say("Targets" + (" (APPROXIMATE: --quick runs are shortened)" if plan.approximate else "") + ":")
     for line in target_lines(report):
@@ -311,8 +376,10 @@ def print_report(plan: Plan, report: Report) -> None:
     st = report.plan.get("stage_seconds", {})
     if st:
         say("Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in st.items()) + f" (total {sum(st.values()):.0f} s)")
-    say(f"Load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at start, "
-        f"{' '.join(f'{x:.2f}' for x in m.get('loadavg_end', []))} at end (other processes share the cores).")
+    say(
+        f"Load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at start, "
+        f"{' '.join(f'{x:.2f}' for x in m.get('loadavg_end', []))} at end (other processes share the cores)."
+    )
 
 
 # --------------------------------------------------------------------------- README
@@ -333,11 +400,16 @@ def readme_section(plan: Plan, report: Report) -> str:
         f"{m['cpu_model']}, {m['cpu_count']} CPUs (affinity {m['affinity']}), load average {load} "
         f"(1, 5, 15 min; other processes share the cores); numpy {m['numpy']}, numba {m['numba']}; peers: {peers}."
         + (" **Approximate** (`--quick`: shortened runs)." if plan.approximate else "")
-        + (" **Provisional:** measured on a loaded machine (load average above half the cores); regenerate "
-           "on an idle one." if loaded(report) else ""),
+        + (
+            " **Provisional:** measured on a loaded machine (load average above half the cores); regenerate "
+            "on an idle one."
+            if loaded(report)
+            else ""
+        ),
         "",
         "| µs per step, full runs (× = how many times faster csfilter is, same run) | "
-        + " | ".join(f"{n_label(n)} particles" for n in plan.sizes) + " |",
+        + " | ".join(f"{n_label(n)} particles" for n in plan.sizes)
+        + " |",
         "| --- |" + " ---: |" * len(plan.sizes),
     ]
     names: list[str] = []
@@ -359,13 +431,22 @@ def readme_section(plan: Plan, report: Report) -> str:
     skipped = [s for s in report.skipped if s["particles"] != "all"]
     if skipped:
         lines.append("")
-        lines.append("Not timed: " + "; ".join(f"{s['implementation']} at {n_label(int(s['particles']))} particles "
-                                                f"({s['why']})" for s in skipped) + ".")
+        lines.append(
+            "Not timed: "
+            + "; ".join(
+                f"{s['implementation']} at {n_label(int(s['particles']))} particles ({s['why']})" for s in skipped
+            )
+            + "."
+        )
     bd = report.bound
-    lines += ["", f"Compute floor, measured in the same run: a normal draw {bd['normal_draw_ns_numba']:.2f} ns + an "
-                  f"`exp` {bd['exp_ns']:.2f} ns = {bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step "
-                  f"on one core ({bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}); memory bandwidth "
-                  f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s.", ""]
+    lines += [
+        "",
+        f"Compute floor, measured in the same run: a normal draw {bd['normal_draw_ns_numba']:.2f} ns + an "
+        f"`exp` {bd['exp_ns']:.2f} ns = {bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step "
+        f"on one core ({bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}); memory bandwidth "
+        f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s.",
+        "",
+    ]
     lines.append("| target | figure | verdict | distance to the floor |")
     lines.append("| --- | --- | --- | --- |")
     for tg in report.targets:
@@ -384,8 +465,9 @@ _MARKED = re.compile(re.escape(README_BEGIN) + r".*?" + re.escape(README_END), r
 def check_markers(path: Path) -> None:
     """ValueError unless ``path`` holds the bench markers, in order."""
     if not _MARKED.search(path.read_text(encoding="utf-8")):
-        raise ValueError(f"{path}: no bench markers; the performance section must hold the lines\n  {README_BEGIN}\n"
-                         f"  {README_END}")
+        raise ValueError(
+            f"{path}: no bench markers; the performance section must hold the lines\n  {README_BEGIN}\n  {README_END}"
+        )
 
 
 def write_readme(path: Path, section: str) -> None:
@@ -393,5 +475,4 @@ def write_readme(path: Path, section: str) -> None:
     check_markers(path)
     text = path.read_text(encoding="utf-8")
     pattern = _MARKED
-    path.write_text(pattern.sub(lambda _: f"{README_BEGIN}\n{section}\n{README_END}", text, count=1),
-                    encoding="utf-8")
+    path.write_text(pattern.sub(lambda _: f"{README_BEGIN}\n{section}\n{README_END}", text, count=1), encoding="utf-8")

@@ -62,7 +62,6 @@ __all__ = [
 ]
 
 
-
 # --------------------------------------------------------------------------- experiments
 @dataclass
 class Experiment:
@@ -79,12 +78,22 @@ class Experiment:
     elapsed_s: float
 
 
-def experiment_config(preset: str, trials: int, seed: int, params: Mapping[str, Any] | None = None,
-                      traces: str = "all") -> RunConfig:
+def experiment_config(
+    preset: str, trials: int, seed: int, params: Mapping[str, Any] | None = None, traces: str = "all"
+) -> RunConfig:
     """The run config of one experiment: every filter, both models, the Kalman baseline."""
-    return RunConfig.from_dict({"preset": preset, "params": dict(params or {}), "trials": trials, "seed": seed,
-                                "traces": traces, "filters": list(FILTER_NAMES), "models": list(MODEL_NAMES),
-                                "kalman": True})
+    return RunConfig.from_dict(
+        {
+            "preset": preset,
+            "params": dict(params or {}),
+            "trials": trials,
+            "seed": seed,
+            "traces": traces,
+            "filters": list(FILTER_NAMES),
+            "models": list(MODEL_NAMES),
+            "kalman": True,
+        }
+    )
 
 
 def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True) -> Experiment:
@@ -104,8 +113,14 @@ def run_experiment(name: str, config: RunConfig, *, count_distinct: bool = True)
     return _experiment(name, config, result, onset, diversity, time.perf_counter() - t0)
 
 
-def _experiment(name: str, config: RunConfig, result: RunResult, onset: int | None,
-                diversity: Mapping[str, Mapping[str, F64]], elapsed: float) -> Experiment:
+def _experiment(
+    name: str,
+    config: RunConfig,
+    result: RunResult,
+    onset: int | None,
+    diversity: Mapping[str, Mapping[str, F64]],
+    elapsed: float,
+) -> Experiment:
     per: dict[str, dict[str, F64]] = {}
     for (f, m), metrics in result.metrics.items():
         name_fm = f"{f}/{m}"
@@ -116,8 +131,9 @@ def _experiment(name: str, config: RunConfig, result: RunResult, onset: int | No
             d["distinct_at_onset"] = np.asarray(diversity[name_fm]["distinct"], np.float64)
             d["lineages_at_onset"] = np.asarray(diversity[name_fm]["lineages"], np.float64)
         if "wall_converge_time" in d:
-            d["wall_converged"] = np.where(np.isnan(d["wall_error"]), np.nan,
-                                           np.isfinite(d["wall_converge_time"]).astype(np.float64))
+            d["wall_converged"] = np.where(
+                np.isnan(d["wall_error"]), np.nan, np.isfinite(d["wall_converge_time"]).astype(np.float64)
+            )
         per[name_fm] = d
     if result.kalman_metrics is not None:
         per["kalman"] = {k: np.asarray(v, np.float64) for k, v in result.kalman_metrics.items()}
@@ -160,8 +176,9 @@ def _acceptable_events(d: Mapping[str, F64], has_onset: bool) -> F64:
     return np.asarray(ok, np.float64)
 
 
-def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool = False,
-                execute: Executor | None = None) -> list[Experiment]:
+def run_configs(
+    named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool = False, execute: Executor | None = None
+) -> list[Experiment]:
     """Run every ``(name, config)`` and return its :class:`Experiment`, in order.
 
     The one place where the reproduction's sweeps, grid, extra readings and mapping experiments
@@ -175,8 +192,7 @@ def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool 
 
     configs = [cfg for _, cfg in named]
     traced = any(cfg.traces != "none" for cfg in configs)  # the mapping experiments' figures draw their traces
-    outcome = run_cells(cells_from_configs(configs, count_distinct=count_distinct, keep_traces=traced),
-                        execute=execute)
+    outcome = run_cells(cells_from_configs(configs, count_distinct=count_distinct, keep_traces=traced), execute=execute)
     if outcome.errors:
         i, err = next(iter(outcome.errors.items()))
         raise RuntimeError(f"{len(outcome.errors)} of the runs failed; {named[i][0]}: {err}")
@@ -184,8 +200,10 @@ def run_configs(named: Sequence[tuple[str, RunConfig]], *, count_distinct: bool 
     for (name, cfg), rec in zip(named, outcome.records, strict=True):
         assert rec is not None
         onset = simulate(cfg.params, 1, cfg.seed).onset_row
-        diversity = {pair: {k: np.asarray(v, np.float64) for k, v in d.items()}
-                     for pair, d in rec.get("distinct_at_onset", {}).items()}
+        diversity = {
+            pair: {k: np.asarray(v, np.float64) for k, v in d.items()}
+            for pair, d in rec.get("distinct_at_onset", {}).items()
+        }
         out.append(_experiment(name, cfg, result_from_record(rec), onset, diversity, float(rec["cell_s"])))
     return out
 
@@ -218,10 +236,12 @@ def _damping_for(k: float, base: Mapping[str, Any]) -> dict[str, Any]:
     return {"damping": round(2 * 0.7 * math.sqrt(k * float(base["mass"])), 1)}
 
 
-_CONTACT_PANELS = (("post_confidence", 1.0, "mean confidence while in contact"),
-                   ("acceptable", 1.0, "fraction of trials acceptable"),
-                   ("false_alarm", 1.0, "fraction of trials with early alarm"),
-                   ("brier", 1.0, "Brier score (0 = perfect)"))
+_CONTACT_PANELS = (
+    ("post_confidence", 1.0, "mean confidence while in contact"),
+    ("acceptable", 1.0, "fraction of trials acceptable"),
+    ("false_alarm", 1.0, "fraction of trials with early alarm"),
+    ("brier", 1.0, "Brier score (0 = perfect)"),
+)
 # σ_ε, the paper's one F/T error model of the filters, is three parameters of the engine: NIPF's
 # input noise, FSPF's F/T likelihood width and FSPF's prior force spread; sweeping σ_ε sets all three
 FT_ERROR_ALSO = ("ft_likelihood_width", "init_force_spread")
@@ -234,43 +254,80 @@ def _ft_error_for(sigma: float, base: Mapping[str, Any]) -> dict[str, Any]:
 SIGMA_LABEL = "filters' F/T error σ_ε (N)"
 SWEEPS: tuple[SweepSpec, ...] = (
     SweepSpec(
-        "input_noise", P, "input_noise", SIGMA_LABEL, (0.25, 0.5, 1.0, 2.0, 4.0),
+        "input_noise",
+        P,
+        "input_noise",
+        SIGMA_LABEL,
+        (0.25, 0.5, 1.0, 2.0, 4.0),
         ("C03", "C11", "C12", "C15"),
-        (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
-         ("false_alarm", 1.0, "fraction of trials with early alarm"), ("rmse_obs", 1e3, "RMS distance to observations (mm)")),
+        (
+            ("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"),
+            ("acceptable", 1.0, "fraction of trials acceptable"),
+            ("false_alarm", 1.0, "fraction of trials with early alarm"),
+            ("rmse_obs", 1e3, "RMS distance to observations (mm)"),
+        ),
         "NIPF and FSPF can absorb a biased F/T reading only if their F/T error model σ_ε is wide enough; the "
         "physical-like preset's bias is 1 N. σ_ε sets NIPF's input noise and FSPF's F/T likelihood width and prior "
         "force spread together.",
         extra=_ft_error_for,
     ),
     SweepSpec(
-        "ft_bias", P, "ft_bias", "F/T sensor bias (N)", (0.0, 0.5, 1.0, 2.0), ("C02", "C03", "C05", "C11", "C15"),
-        (("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"), ("acceptable", 1.0, "fraction of trials acceptable"),
-         ("false_alarm", 1.0, "fraction of trials with early alarm"), ("post_confidence", 1.0, "mean confidence while in contact")),
+        "ft_bias",
+        P,
+        "ft_bias",
+        "F/T sensor bias (N)",
+        (0.0, 0.5, 1.0, 2.0),
+        ("C02", "C03", "C05", "C11", "C15"),
+        (
+            ("rmse_pos_pre", 1e3, "pre-contact RMSE (mm)"),
+            ("acceptable", 1.0, "fraction of trials acceptable"),
+            ("false_alarm", 1.0, "fraction of trials with early alarm"),
+            ("post_confidence", 1.0, "mean confidence while in contact"),
+        ),
         "The physical experiment's failure mode is the non-zero-mean F/T error; σ_ε stays at its default 0.5 N.",
         log_x=False,
     ),
     SweepSpec(
-        "stiffness_virtual", V, "stiffness", "filters' contact stiffness K (N/m)", (1e3, 3e3, 1e4, 3e4, 1e5),
-        ("C09", "C10"), _CONTACT_PANELS,
+        "stiffness_virtual",
+        V,
+        "stiffness",
+        "filters' contact stiffness K (N/m)",
+        (1e3, 3e3, 1e4, 3e4, 1e5),
+        ("C09", "C10"),
+        _CONTACT_PANELS,
         "The compliant model's behaviour after contact depends on K (damping C scaled to keep ratio 0.7).",
         extra=_damping_for,
     ),
     SweepSpec(
-        "stiffness_physical", P, "stiffness", "filters' contact stiffness K (N/m)", (1e3, 3e3, 1e4, 3e4, 1e5),
-        ("C11", "C12"), _CONTACT_PANELS,
+        "stiffness_physical",
+        P,
+        "stiffness",
+        "filters' contact stiffness K (N/m)",
+        (1e3, 3e3, 1e4, 3e4, 1e5),
+        ("C11", "C12"),
+        _CONTACT_PANELS,
         "Compliant vs rigid under the biased sensor may depend on K (damping C scaled to keep ratio 0.7).",
         extra=_damping_for,
     ),
     SweepSpec(
-        "truth_damping", P, "truth_damping_ratio", "true wall's damping ratio ζ", (0.1, 0.2, 0.4, 0.7, 1.0, 2.0),
-        ("C11", "C12", "C13", "C15"), _CONTACT_PANELS,
+        "truth_damping",
+        P,
+        "truth_damping_ratio",
+        "true wall's damping ratio ζ",
+        (0.1, 0.2, 0.4, 0.7, 1.0, 2.0),
+        ("C11", "C12", "C13", "C15"),
+        _CONTACT_PANELS,
         "A less damped true wall makes the palm bounce off it after the impact (at the default 0.05 m/s guarded "
         "approach from ζ ≈ 0.4 down); C11–C13 are about the confidence after contact.",
     ),
     SweepSpec(
-        "approach_speed", P, "approach_speed", "guarded approach speed (m/s)", (0.02, 0.05, 0.1, 0.2, 0.4),
-        ("C05", "C11", "C12", "C13", "C15"), _CONTACT_PANELS,
+        "approach_speed",
+        P,
+        "approach_speed",
+        "guarded approach speed (m/s)",
+        (0.02, 0.05, 0.1, 0.2, 0.4),
+        ("C05", "C11", "C12", "C13", "C15"),
+        _CONTACT_PANELS,
         "A faster approach hits the stiff wall harder and bounces (from ≈ 0.1 m/s), and leaves less time for a "
         "biased filter to drift before the onset.",
     ),
@@ -288,9 +345,10 @@ def run_sweep(spec: SweepSpec, trials: int, seed: int, execute: Executor | None 
     """Every value of ``spec`` with the same seed (common random numbers across values), each
     value a cell of a sweep (see :func:`run_configs`)."""
     base = experiment_config(spec.preset, trials, seed, traces="none").params.to_dict()
-    configs = [experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values]
-    runs = run_configs([(f"{spec.name}={v:g}", c) for v, c in zip(spec.values, configs, strict=True)],
-                       execute=execute)
+    configs = [
+        experiment_config(spec.preset, trials, seed, spec.params_at(v, base), traces="none") for v in spec.values
+    ]
+    runs = run_configs([(f"{spec.name}={v:g}", c) for v, c in zip(spec.values, configs, strict=True)], execute=execute)
     return Sweep(spec, configs, runs)
 
 
@@ -331,16 +389,25 @@ class GridSpec:
 
 
 GRID = GridSpec(
-    "noise_vs_bias", P, "input_noise", SIGMA_LABEL, (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0),
-    "ft_bias", "F/T sensor bias (N)", (0.0, 0.25, 0.5, 1.0, 1.5, 2.0), ("nipf", "fspf"),
+    "noise_vs_bias",
+    P,
+    "input_noise",
+    SIGMA_LABEL,
+    (0.125, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0),
+    "ft_bias",
+    "F/T sensor bias (N)",
+    (0.0, 0.25, 0.5, 1.0, 1.5, 2.0),
+    ("nipf", "fspf"),
     "Every physical-experiment claim judged over the filters' F/T error model σ_ε (NIPF's input noise, FSPF's "
     "F/T likelihood width and FSPF's prior force spread, all set to σ_ε) and the true F/T bias "
     "(whether NIPF and FSPF track and predict contact depends on σ_ε relative to the bias), and over the "
     "event tolerance window where a claim uses it.",
     x_also=FT_ERROR_ALSO,
-    quick_x_values=(0.25, 0.5, 1.0, 2.0, 4.0), quick_y_values=(0.0, 1.0, 2.0),
+    quick_x_values=(0.25, 0.5, 1.0, 2.0, 4.0),
+    quick_y_values=(0.0, 1.0, 2.0),
     claims=("C02", "C03", "C04", "C05", "C11", "C12", "C13", "C14", "C15"),
-    windows=(0.004, 0.010, 0.020, 0.040), window_claims=("C05", "C11"),
+    windows=(0.004, 0.010, 0.020, 0.040),
+    window_claims=("C05", "C11"),
 )
 
 
@@ -361,11 +428,15 @@ def run_grid(spec: GridSpec, trials: int, seed: int, quick: bool = False, execut
     SIR's distinct particles at the onset) with the same seed; rows are y values; each (x, y) a
     cell of a sweep (see :func:`run_configs`)."""
     xs, ys = spec.values(quick)
-    configs = [[experiment_config(spec.preset, trials, seed, spec.params_at(x, y), traces="none") for x in xs]
-               for y in ys]
-    flat = run_configs([(f"{spec.name}[{x:g},{y:g}]", configs[j][i]) for j, y in enumerate(ys) for i, x in enumerate(xs)],
-                       count_distinct=True, execute=execute)
-    runs = [flat[j * len(xs):(j + 1) * len(xs)] for j in range(len(ys))]
+    configs = [
+        [experiment_config(spec.preset, trials, seed, spec.params_at(x, y), traces="none") for x in xs] for y in ys
+    ]
+    flat = run_configs(
+        [(f"{spec.name}[{x:g},{y:g}]", configs[j][i]) for j, y in enumerate(ys) for i, x in enumerate(xs)],
+        count_distinct=True,
+        execute=execute,
+    )
+    runs = [flat[j * len(xs) : (j + 1) * len(xs)] for j in range(len(ys))]
     return Grid(spec, xs, ys, configs, runs)
 
 
@@ -385,28 +456,78 @@ class MapSpec:
 
 MAP_PRIOR_OFFSET = 0.003  # m: the guessed wall is 3 mm beyond the true one …
 MAP_PRIOR_STD = 0.005  # m: … with 5 mm uncertainty
-_COMPLIANT_WALL = {"truth_model": "compliant", "truth_stiffness": Params().truth_stiffness,
-                   "truth_damping_ratio": Params().truth_damping_ratio}
-_KC = {"stiffness_prior": "uniform", "stiffness_prior_lo": 1e4, "stiffness_prior_hi": 3e5,
-       "damping_prior": "uniform", "damping_prior_lo": 0.0, "damping_prior_hi": 1000.0}
+_COMPLIANT_WALL = {
+    "truth_model": "compliant",
+    "truth_stiffness": Params().truth_stiffness,
+    "truth_damping_ratio": Params().truth_damping_ratio,
+}
+_KC = {
+    "stiffness_prior": "uniform",
+    "stiffness_prior_lo": 1e4,
+    "stiffness_prior_hi": 3e5,
+    "damping_prior": "uniform",
+    "damping_prior_lo": 0.0,
+    "damping_prior_hi": 1000.0,
+}
 MAP_SPECS: tuple[MapSpec, ...] = (
-    MapSpec("map_virtual", "correct model: rigid wall, zero-mean F/T noise", V, {}, MODEL_NAMES,
-            "The rigid filters' model is the world's: the map should be accurate and its intervals honest."),
-    MapSpec("map_naive", "naive augmented filter (walls only copied)", V, {"map_method": "naive"}, MODEL_NAMES,
-            "The same world without any move of the walls after resampling: the degeneracy the remedy prevents."),
-    MapSpec("map_bias", "biased F/T sensor (+1 N), rigid wall", V, {"ft_bias": 1.0}, MODEL_NAMES,
-            "The physical experiment's failure mode alone: filters that cannot absorb the bias drift before contact."),
-    MapSpec("map_compliance", "compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m known", V, _COMPLIANT_WALL,
-            MODEL_NAMES, "Compliance alone, with the compliant filters' stiffness ten times too soft."),
-    MapSpec("map_compliance_kc", "compliant wall, K and C estimated (uniform priors)", V, {**_COMPLIANT_WALL, **_KC},
-            ("compliant",), "The compliant filters estimate K ∈ [1e4, 3e5] N/m and C ∈ [0, 1000] N·s/m with the wall."),
-    MapSpec("map_compliance_kc_1000", "compliant wall, K and C estimated, 1000 particles", V,
-            {**_COMPLIANT_WALL, **_KC, "particles": 1000}, ("compliant",),
-            "As above with 1000 particles: whether the intervals' calibration is a matter of particle count."),
-    MapSpec("map_physical", "physical-like world: F/T bias, stiff compliant wall, friction, guarded approach", P, {},
-            MODEL_NAMES, "Every mismatch of the physical-like preset at once (+1 N F/T bias, K = 1e5 N/m against "
-            "the filters' 1e4, 0.2 N friction, a 0.05 m/s guarded approach from 20 mm): measured and reported "
-            "per filter, with no claim written for it."),
+    MapSpec(
+        "map_virtual",
+        "correct model: rigid wall, zero-mean F/T noise",
+        V,
+        {},
+        MODEL_NAMES,
+        "The rigid filters' model is the world's: the map should be accurate and its intervals honest.",
+    ),
+    MapSpec(
+        "map_naive",
+        "naive augmented filter (walls only copied)",
+        V,
+        {"map_method": "naive"},
+        MODEL_NAMES,
+        "The same world without any move of the walls after resampling: the degeneracy the remedy prevents.",
+    ),
+    MapSpec(
+        "map_bias",
+        "biased F/T sensor (+1 N), rigid wall",
+        V,
+        {"ft_bias": 1.0},
+        MODEL_NAMES,
+        "The physical experiment's failure mode alone: filters that cannot absorb the bias drift before contact.",
+    ),
+    MapSpec(
+        "map_compliance",
+        "compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m known",
+        V,
+        _COMPLIANT_WALL,
+        MODEL_NAMES,
+        "Compliance alone, with the compliant filters' stiffness ten times too soft.",
+    ),
+    MapSpec(
+        "map_compliance_kc",
+        "compliant wall, K and C estimated (uniform priors)",
+        V,
+        {**_COMPLIANT_WALL, **_KC},
+        ("compliant",),
+        "The compliant filters estimate K ∈ [1e4, 3e5] N/m and C ∈ [0, 1000] N·s/m with the wall.",
+    ),
+    MapSpec(
+        "map_compliance_kc_1000",
+        "compliant wall, K and C estimated, 1000 particles",
+        V,
+        {**_COMPLIANT_WALL, **_KC, "particles": 1000},
+        ("compliant",),
+        "As above with 1000 particles: whether the intervals' calibration is a matter of particle count.",
+    ),
+    MapSpec(
+        "map_physical",
+        "physical-like world: F/T bias, stiff compliant wall, friction, guarded approach",
+        P,
+        {},
+        MODEL_NAMES,
+        "Every mismatch of the physical-like preset at once (+1 N F/T bias, K = 1e5 N/m against "
+        "the filters' 1e4, 0.2 N friction, a 0.05 m/s guarded approach from 20 mm): measured and reported "
+        "per filter, with no claim written for it.",
+    ),
 )
 
 
@@ -414,16 +535,28 @@ def map_config(spec: MapSpec, trials: int, seed: int) -> RunConfig:
     """The run config of one mapping experiment: every filter, the wall estimated, no Kalman."""
     wall = float(spec.params.get("wall", Params.from_dict(PRESETS[spec.preset]).wall))
     params = {"wall_prior_mean": wall + MAP_PRIOR_OFFSET, "wall_prior_std": MAP_PRIOR_STD, **spec.params}
-    return RunConfig.from_dict({"preset": spec.preset, "params": params, "trials": trials, "seed": seed,
-                                "traces": "summary", "filters": list(FILTER_NAMES), "models": list(spec.models),
-                                "kalman": False, "wall": "estimated"})
+    return RunConfig.from_dict(
+        {
+            "preset": spec.preset,
+            "params": params,
+            "trials": trials,
+            "seed": seed,
+            "traces": "summary",
+            "filters": list(FILTER_NAMES),
+            "models": list(spec.models),
+            "kalman": False,
+            "wall": "estimated",
+        }
+    )
 
 
 def at_window(e: Experiment, window: float) -> Experiment:
     """``e`` with its window-dependent metrics (:func:`derive_window`) at another event window."""
     dt = e.config.params.dt
-    per = {pair: ({**d, **derive_window(d, window, dt, e.onset_row is not None)} if pair != "kalman" else d)
-           for pair, d in e.per_trial.items()}
+    per = {
+        pair: ({**d, **derive_window(d, window, dt, e.onset_row is not None)} if pair != "kalman" else d)
+        for pair, d in e.per_trial.items()
+    }
     return Experiment(f"{e.name}@{1e3 * window:g}ms", e.config, e.result, per, e.onset_row, e.elapsed_s)
 
 
@@ -431,9 +564,24 @@ def run_pjpf_readings(trials: int, seed: int, execute: Executor | None = None) -
     """PJPF on the compliant model with the direct-gap reading, per preset (same seeds and
     random streams as the main experiments, so the two readings are paired trial by trial);
     each preset a cell of a sweep (see :func:`run_configs`)."""
-    named = [(f"pjpf_gap_{preset}", RunConfig.from_dict({
-        "preset": preset, "params": {"pjpf_distance": "gap"}, "trials": trials, "seed": seed, "traces": "none",
-        "filters": ["pjpf"], "models": ["compliant"], "kalman": False})) for preset in (V, P)]
+    named = [
+        (
+            f"pjpf_gap_{preset}",
+            RunConfig.from_dict(
+                {
+                    "preset": preset,
+                    "params": {"pjpf_distance": "gap"},
+                    "trials": trials,
+                    "seed": seed,
+                    "traces": "none",
+                    "filters": ["pjpf"],
+                    "models": ["compliant"],
+                    "kalman": False,
+                }
+            ),
+        )
+        for preset in (V, P)
+    ]
     return dict(zip((V, P), run_configs(named, execute=execute), strict=True))
 
 
@@ -445,11 +593,22 @@ def truth_figures(preset: str) -> dict[str, float | None]:
     assert tr.true_contact is not None
     on = tr.onset_row
     if on is None:
-        return {"onset_s": None, "impact_speed": None, "contact_fraction_after_onset": None, "max_gap_after_onset": None,
-                "contact_force": None, "peak_force": None}
+        return {
+            "onset_s": None,
+            "impact_speed": None,
+            "contact_fraction_after_onset": None,
+            "max_gap_after_onset": None,
+            "contact_force": None,
+            "peak_force": None,
+        }
     after = tr.true_contact[on:]
-    return {"onset_s": on * p.dt, "impact_speed": float(tr.true_v[on - 1]),
-            "contact_fraction_after_onset": float(after.mean()),
-            "max_gap_after_onset": float(max(0.0, (p.wall - tr.true_x[on:]).max())),
-            "contact_force": float(tr.contact_force[-20:].mean()), "peak_force": float(tr.contact_force.max()),
-            "touch_downs": float(np.sum(after[1:] & ~after[:-1]) + 1), "lift_offs": float(np.sum(~after[1:] & after[:-1]))}
+    return {
+        "onset_s": on * p.dt,
+        "impact_speed": float(tr.true_v[on - 1]),
+        "contact_fraction_after_onset": float(after.mean()),
+        "max_gap_after_onset": float(max(0.0, (p.wall - tr.true_x[on:]).max())),
+        "contact_force": float(tr.contact_force[-20:].mean()),
+        "peak_force": float(tr.contact_force.max()),
+        "touch_downs": float(np.sum(after[1:] & ~after[:-1]) + 1),
+        "lift_offs": float(np.sum(~after[1:] & after[:-1])),
+    }

@@ -63,8 +63,14 @@ def _layout(fig: go.Figure, title: str, subtitle: str) -> None:
         width=_WIDTH,
         height=_HEIGHT,
         margin={"l": 80, "r": 30, "t": 90, "b": 60},
-        legend={"orientation": "v", "x": 1.01, "y": 1.0, "xanchor": "left", "bgcolor": "rgba(255,255,255,0.85)",
-                "groupclick": "togglegroup"},
+        legend={
+            "orientation": "v",
+            "x": 1.01,
+            "y": 1.0,
+            "xanchor": "left",
+            "bgcolor": "rgba(255,255,255,0.85)",
+            "groupclick": "togglegroup",
+        },
         hovermode="x unified",
     )
 
@@ -74,17 +80,40 @@ def _onset(fig: go.Figure, onset: float | None, rows: Sequence[int] = (1,)) -> N
         return
     for r in rows:
         fig.add_vline(x=onset, line={"color": COLORS["onset"], "width": 2, "dash": "longdash"}, row=r, col=1)
-    fig.add_annotation(x=onset, y=1.0, xref="x", yref="paper", text=f"true contact onset {onset:.3f} s",
-                       showarrow=False, xanchor="left", yanchor="bottom", font={"color": COLORS["onset"], "size": 13})
+    fig.add_annotation(
+        x=onset,
+        y=1.0,
+        xref="x",
+        yref="paper",
+        text=f"true contact onset {onset:.3f} s",
+        showarrow=False,
+        xanchor="left",
+        yanchor="bottom",
+        font={"color": COLORS["onset"], "size": 13},
+    )
 
 
 def _band(fig: go.Figure, t: F64, lo: F64, hi: F64, name: str, group: str, row: int | None = None) -> None:
     kw: dict[str, Any] = {} if row is None else {"row": row, "col": 1}
-    fig.add_trace(go.Scatter(x=t, y=hi, mode="lines", line={"width": 0}, hoverinfo="skip", showlegend=False,
-                             legendgroup=group), **kw)
-    fig.add_trace(go.Scatter(x=t, y=lo, mode="lines", line={"width": 0}, fill="tonexty",
-                             fillcolor=_band_color(name), hoverinfo="skip", showlegend=False,
-                             legendgroup=group, name=f"{group} 10–90 %"), **kw)
+    fig.add_trace(
+        go.Scatter(x=t, y=hi, mode="lines", line={"width": 0}, hoverinfo="skip", showlegend=False, legendgroup=group),
+        **kw,
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=t,
+            y=lo,
+            mode="lines",
+            line={"width": 0},
+            fill="tonexty",
+            fillcolor=_band_color(name),
+            hoverinfo="skip",
+            showlegend=False,
+            legendgroup=group,
+            name=f"{group} 10–90 %",
+        ),
+        **kw,
+    )
 
 
 def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", window: float = 0.06) -> go.Figure:
@@ -101,10 +130,25 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
     tx = np.asarray(truth["true_x"])[1:] * 1e3
     obs = np.asarray(truth["obs"])[1:] * 1e3
     fig = make_subplots(rows=2, cols=1, shared_xaxes=True, vertical_spacing=0.07, row_heights=[0.55, 0.45])
-    fig.add_trace(go.Scatter(x=t, y=obs, mode="markers", marker={"color": COLORS["obs"], "size": 3},
-                             name="observations (trial 0)", legendgroup="obs"), row=1, col=1)
-    fig.add_trace(go.Scatter(x=t, y=tx, mode="lines", line={"color": COLORS["truth"], "width": 2},
-                             name="truth", legendgroup="truth"), row=1, col=1)
+    fig.add_trace(
+        go.Scatter(
+            x=t,
+            y=obs,
+            mode="markers",
+            marker={"color": COLORS["obs"], "size": 3},
+            name="observations (trial 0)",
+            legendgroup="obs",
+        ),
+        row=1,
+        col=1,
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=t, y=tx, mode="lines", line={"color": COLORS["truth"], "width": 2}, name="truth", legendgroup="truth"
+        ),
+        row=1,
+        col=1,
+    )
     names = [(f, f"{f}/{model}") for f in FILTER_NAMES if (f, model) in result.metrics]
     if result.config.kalman:
         names.append(("kalman", "kalman"))
@@ -116,19 +160,71 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
         hi = result.trace(name, "mean_x", "p90") * 1e3
         single = result.trace(name, "mean_x", "single") * 1e3
         dash = "dashdot" if key == "kalman" else DASH[model]
-        fig.add_trace(go.Scatter(x=t, y=mean, mode="lines", line={"color": color, "width": 2, "dash": dash},
-                                 name=f"{label} mean", legendgroup=name), row=1, col=1)
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=mean,
+                mode="lines",
+                line={"color": color, "width": 2, "dash": dash},
+                name=f"{label} mean",
+                legendgroup=name,
+            ),
+            row=1,
+            col=1,
+        )
         _band(fig, t, lo - tx, hi - tx, key, name, row=2)
-        fig.add_trace(go.Scatter(x=t, y=mean - tx, mode="lines", line={"color": color, "width": 2, "dash": dash},
-                                 name=f"{label} error", legendgroup=name, showlegend=False), row=2, col=1)
-        fig.add_trace(go.Scatter(x=t, y=single - tx, mode="lines", line={"color": color, "width": 1, "dash": "dot"},
-                                 opacity=0.75, name=f"{label} single run", legendgroup=name, showlegend=False),
-                      row=2, col=1)
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=mean - tx,
+                mode="lines",
+                line={"color": color, "width": 2, "dash": dash},
+                name=f"{label} error",
+                legendgroup=name,
+                showlegend=False,
+            ),
+            row=2,
+            col=1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=single - tx,
+                mode="lines",
+                line={"color": color, "width": 1, "dash": "dot"},
+                opacity=0.75,
+                name=f"{label} single run",
+                legendgroup=name,
+                showlegend=False,
+            ),
+            row=2,
+            col=1,
+        )
     # legend entries explaining the line styles
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
-                             name="dotted: single run (trial 0)"), row=2, col=1)
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", fill="toself", fillcolor=_band_color("kalman", 0.3),
-                             line={"width": 0}, name="band: 10–90 % over trials"), row=2, col=1)
+    fig.add_trace(
+        go.Scatter(
+            x=[None],
+            y=[None],
+            mode="lines",
+            line={"color": "#555", "dash": "dot", "width": 1},
+            name="dotted: single run (trial 0)",
+        ),
+        row=2,
+        col=1,
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=[None],
+            y=[None],
+            mode="lines",
+            fill="toself",
+            fillcolor=_band_color("kalman", 0.3),
+            line={"width": 0},
+            name="band: 10–90 % over trials",
+        ),
+        row=2,
+        col=1,
+    )
     onset = result.onset_time
     t_end = float(t[-1]) if onset is None else min(float(t[-1]), onset + window)
     fig.update_xaxes(range=[0.0, t_end])
@@ -136,18 +232,28 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
     fig.update_yaxes(title_text="position x (mm)", row=1, col=1)
     fig.update_yaxes(title_text="estimate − truth (mm)", row=2, col=1)
     wall = result.config.params.wall * 1e3
-    fig.add_hline(y=wall, line={"color": COLORS["wall"], "width": 1, "dash": "dash"}, row=1, col=1,
-                  annotation_text=f"wall x_w = {wall:g} mm", annotation_position="top left",
-                  annotation_font={"color": COLORS["wall"], "size": 12})
+    fig.add_hline(
+        y=wall,
+        line={"color": COLORS["wall"], "width": 1, "dash": "dash"},
+        row=1,
+        col=1,
+        annotation_text=f"wall x_w = {wall:g} mm",
+        annotation_position="top left",
+        annotation_font={"color": COLORS["wall"], "size": 12},
+    )
     # the error panel's scale: the band of the filters up to the onset, padded
     pre = t <= (onset if onset is not None else t[-1])
     errs = [np.abs(result.trace(n, "mean_x", s)[pre] * 1e3 - tx[pre]) for _, n in names for s in ("p10", "p90")]
     top = float(np.nanmax(np.concatenate(errs))) if errs else 1.0
     top = max(top, 0.5)
     fig.update_yaxes(range=[-1.1 * top, 1.1 * top], row=2, col=1)
-    _layout(fig, title, f"{result.trials} trials, {result.config.params.particles} particles, "
-            f"{model} model shown (both coincide before contact); mean, 10–90 % band, dotted: trial 0; "
-            "the Kalman filter knows no wall (valid before contact only)")
+    _layout(
+        fig,
+        title,
+        f"{result.trials} trials, {result.config.params.particles} particles, "
+        f"{model} model shown (both coincide before contact); mean, 10–90 % band, dotted: trial 0; "
+        "the Kalman filter knows no wall (valid before contact only)",
+    )
     _onset(fig, onset, rows=(1, 2))
     return fig
 
@@ -162,9 +268,18 @@ def confidence_figure(result: RunResult, model: str, title: str) -> go.Figure:
     fig = go.Figure()
     truth = result.traces["truth"].get("true_contact")
     if truth is not None:
-        fig.add_trace(go.Scatter(x=t, y=np.asarray(truth, float)[1:], mode="lines", line={"width": 0, "shape": "hv"},
-                                 fill="tozeroy", fillcolor="rgba(0,0,0,0.07)", hoverinfo="skip",
-                                 name="truth in contact (shaded)"))
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=np.asarray(truth, float)[1:],
+                mode="lines",
+                line={"width": 0, "shape": "hv"},
+                fill="tozeroy",
+                fillcolor="rgba(0,0,0,0.07)",
+                hoverinfo="skip",
+                name="truth in contact (shaded)",
+            )
+        )
     for f in FILTER_NAMES:
         if (f, model) not in result.metrics:
             continue
@@ -173,20 +288,55 @@ def confidence_figure(result: RunResult, model: str, title: str) -> go.Figure:
         _band(fig, t, result.trace(name, "confidence", "p10"), result.trace(name, "confidence", "p90"), f, name)
         # drawn widest first, so filters whose means coincide show as nested stripes
         width = _CONF_WIDTH[FILTER_NAMES.index(f)]
-        fig.add_trace(go.Scatter(x=t, y=result.trace(name, "confidence", "mean"), mode="lines",
-                                 line={"color": color, "width": width, "dash": DASH[model]},
-                                 name=f"{LABELS[f]} ({model})", legendgroup=name))
-        fig.add_trace(go.Scatter(x=t, y=result.trace(name, "confidence", "single"), mode="lines",
-                                 line={"color": color, "width": 1, "dash": "dot"},
-                                 name=f"{LABELS[f]} single run", legendgroup=name, showlegend=False))
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
-                             name="dotted: single run (trial 0)"))
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", fill="toself", fillcolor=_band_color("kalman", 0.3),
-                             line={"width": 0}, name="band: 10–90 % over trials"))
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=result.trace(name, "confidence", "mean"),
+                mode="lines",
+                line={"color": color, "width": width, "dash": DASH[model]},
+                name=f"{LABELS[f]} ({model})",
+                legendgroup=name,
+            )
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=t,
+                y=result.trace(name, "confidence", "single"),
+                mode="lines",
+                line={"color": color, "width": 1, "dash": "dot"},
+                name=f"{LABELS[f]} single run",
+                legendgroup=name,
+                showlegend=False,
+            )
+        )
+    fig.add_trace(
+        go.Scatter(
+            x=[None],
+            y=[None],
+            mode="lines",
+            line={"color": "#555", "dash": "dot", "width": 1},
+            name="dotted: single run (trial 0)",
+        )
+    )
+    fig.add_trace(
+        go.Scatter(
+            x=[None],
+            y=[None],
+            mode="lines",
+            fill="toself",
+            fillcolor=_band_color("kalman", 0.3),
+            line={"width": 0},
+            name="band: 10–90 % over trials",
+        )
+    )
     fig.update_xaxes(title_text="time t (s)", range=[0.0, float(t[-1])])
     fig.update_yaxes(title_text="contact confidence (weight in contact, 0–1)", range=[-0.03, 1.05])
-    _layout(fig, title, f"{result.trials} trials, {result.config.params.particles} particles; "
-            f"mean over trials, 10–90 % band, dotted: trial 0")
+    _layout(
+        fig,
+        title,
+        f"{result.trials} trials, {result.config.params.particles} particles; "
+        f"mean over trials, 10–90 % band, dotted: trial 0",
+    )
     _onset(fig, result.onset_time)
     return fig
 
@@ -213,8 +363,7 @@ def sweep_figure(
     n = len(metrics)
     cols = 2 if n > 1 else 1
     rows = math.ceil(n / cols)
-    fig = make_subplots(rows=rows, cols=cols, horizontal_spacing=0.1, vertical_spacing=0.16,
-                        subplot_titles=titles)
+    fig = make_subplots(rows=rows, cols=cols, horizontal_spacing=0.1, vertical_spacing=0.16, subplot_titles=titles)
     x = np.asarray(values, float)
     shown: set[str] = set()
     for k, (metric, scale, axis) in enumerate(metrics):
@@ -227,20 +376,42 @@ def sweep_figure(
             # a small multiplicative offset per filter so the error bars do not hide each other
             off = 1.0 + 0.025 * (FILTER_NAMES.index(f) - 2) + (0.008 if model == "compliant" else 0.0)
             xs = x * off if log_x else x + (off - 1.0) * (x.max() - x.min() + 1e-12)
-            fig.add_trace(go.Scatter(
-                x=xs, y=mean, mode="lines+markers",
-                line={"color": COLORS[f], "dash": DASH[model], "width": 2}, marker={"size": 6},
-                error_y={"type": "data", "symmetric": False, "array": hi - mean, "arrayminus": mean - lo,
-                         "thickness": 1, "width": 3, "color": _band_color(f, 0.6)},
-                name=f"{LABELS[f]} ({model})", legendgroup=name, showlegend=name not in shown,
-                customdata=np.stack([x, lo, hi], axis=1),
-                hovertemplate=f"{LABELS[f]} ({model})<br>{param_label} = %{{customdata[0]:.3g}}<br>"
-                              "mean %{y:.4g} (10–90 %: %{customdata[1]:.4g} – %{customdata[2]:.4g})<extra></extra>",
-            ), row=r, col=c)
+            fig.add_trace(
+                go.Scatter(
+                    x=xs,
+                    y=mean,
+                    mode="lines+markers",
+                    line={"color": COLORS[f], "dash": DASH[model], "width": 2},
+                    marker={"size": 6},
+                    error_y={
+                        "type": "data",
+                        "symmetric": False,
+                        "array": hi - mean,
+                        "arrayminus": mean - lo,
+                        "thickness": 1,
+                        "width": 3,
+                        "color": _band_color(f, 0.6),
+                    },
+                    name=f"{LABELS[f]} ({model})",
+                    legendgroup=name,
+                    showlegend=name not in shown,
+                    customdata=np.stack([x, lo, hi], axis=1),
+                    hovertemplate=f"{LABELS[f]} ({model})<br>{param_label} = %{{customdata[0]:.3g}}<br>"
+                    "mean %{y:.4g} (10–90 %: %{customdata[1]:.4g} – %{customdata[2]:.4g})<extra></extra>",
+                ),
+                row=r,
+                col=c,
+            )
             shown.add(name)
         fig.update_yaxes(title_text=axis, row=r, col=c)
-        fig.update_xaxes(title_text=param_label, type="log" if log_x else "linear", row=r, col=c,
-                         tickvals=list(x), ticktext=[f"{v:g}" for v in x])
+        fig.update_xaxes(
+            title_text=param_label,
+            type="log" if log_x else "linear",
+            row=r,
+            col=c,
+            tickvals=list(x),
+            ticktext=[f"{v:g}" for v in x],
+        )
         if metric.startswith("rmse"):
             ticks = [v for v in (0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100)]
             fig.update_yaxes(type="log", row=r, col=c, tickvals=ticks, ticktext=[f"{v:g}" for v in ticks])
@@ -269,20 +440,31 @@ def grid_figure(
     """
     cols = 2
     rows = math.ceil(len(panels) / cols)
-    fig = make_subplots(rows=rows, cols=cols, subplot_titles=[p[0] for p in panels],
-                        horizontal_spacing=0.14, vertical_spacing=0.2)
+    fig = make_subplots(
+        rows=rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.14, vertical_spacing=0.2
+    )
     xs = [f"{v:g}" for v in x_values]
     ys = [f"{v:g}" for v in y_values]
     for k, (_, z, fmt, scale, zmin, zmax) in enumerate(panels):
         r, c = k // cols + 1, k % cols + 1
         bar_x = 0.43 if c == 1 else 1.0
         bar_y = 1.0 - (r - 0.5) / rows
-        fig.add_trace(go.Heatmap(
-            x=xs, y=ys, z=z, zmin=zmin, zmax=zmax, colorscale=scale, texttemplate=f"%{{z:{fmt}}}",
-            textfont={"size": 13},
-            colorbar={"x": bar_x, "y": bar_y, "len": 0.9 / rows, "thickness": 12},
-            hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{z:{fmt}}}<extra></extra>",
-        ), row=r, col=c)
+        fig.add_trace(
+            go.Heatmap(
+                x=xs,
+                y=ys,
+                z=z,
+                zmin=zmin,
+                zmax=zmax,
+                colorscale=scale,
+                texttemplate=f"%{{z:{fmt}}}",
+                textfont={"size": 13},
+                colorbar={"x": bar_x, "y": bar_y, "len": 0.9 / rows, "thickness": 12},
+                hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{z:{fmt}}}<extra></extra>",
+            ),
+            row=r,
+            col=c,
+        )
         fig.update_xaxes(title_text=x_label, type="category", row=r, col=c)
         fig.update_yaxes(title_text=y_label, type="category", row=r, col=c)
     _layout(fig, title, subtitle)
@@ -307,8 +489,14 @@ def map_figure(result: RunResult, title: str, *, below: float = 4e-3, above: flo
     filters = [f for f in FILTER_NAMES if any(p[0] == f for p in pairs)]
     models = [m for m in ("rigid", "compliant") if any(p[1] == m for p in pairs)]
     truth = result.map_truth["wall"]
-    fig = make_subplots(rows=len(filters), cols=len(models), shared_xaxes=True, vertical_spacing=0.035,
-                        horizontal_spacing=0.07, subplot_titles=[f"{LABELS[f]} ({m})" for f in filters for m in models])
+    fig = make_subplots(
+        rows=len(filters),
+        cols=len(models),
+        shared_xaxes=True,
+        vertical_spacing=0.035,
+        horizontal_spacing=0.07,
+        subplot_titles=[f"{LABELS[f]} ({m})" for f in filters for m in models],
+    )
     t = np.asarray(result.traces["time"])
     for r, f in enumerate(filters, 1):
         for c, m in enumerate(models, 1):
@@ -320,35 +508,88 @@ def map_figure(result: RunResult, title: str, *, below: float = 4e-3, above: flo
             def tr(fld: str, stat: str = "single", name: str = name) -> F64:
                 return result.trace(name, fld, stat) * 1e3
 
-            for lo, hi, alpha, label in (("wall_q05", "wall_q95", 0.16, "90 % interval (trial 0)"),
-                                         ("wall_q25", "wall_q75", 0.35, "50 % interval (trial 0)")):
-                fig.add_trace(go.Scatter(x=t, y=tr(hi), mode="lines", line={"width": 0}, hoverinfo="skip",
-                                         showlegend=False, legendgroup=label), row=r, col=c)
-                fig.add_trace(go.Scatter(x=t, y=tr(lo), mode="lines", line={"width": 0}, fill="tonexty",
-                                         fillcolor=_band_color(f, alpha), name=label, legendgroup=label,
-                                         showlegend=first), row=r, col=c)
-            fig.add_trace(go.Scatter(x=t, y=tr("wall_q50"), mode="lines", line={"color": COLORS[f], "width": 2},
-                                     name="median (trial 0)", legendgroup="median", showlegend=first), row=r, col=c)
+            for lo, hi, alpha, label in (
+                ("wall_q05", "wall_q95", 0.16, "90 % interval (trial 0)"),
+                ("wall_q25", "wall_q75", 0.35, "50 % interval (trial 0)"),
+            ):
+                fig.add_trace(
+                    go.Scatter(
+                        x=t,
+                        y=tr(hi),
+                        mode="lines",
+                        line={"width": 0},
+                        hoverinfo="skip",
+                        showlegend=False,
+                        legendgroup=label,
+                    ),
+                    row=r,
+                    col=c,
+                )
+                fig.add_trace(
+                    go.Scatter(
+                        x=t,
+                        y=tr(lo),
+                        mode="lines",
+                        line={"width": 0},
+                        fill="tonexty",
+                        fillcolor=_band_color(f, alpha),
+                        name=label,
+                        legendgroup=label,
+                        showlegend=first,
+                    ),
+                    row=r,
+                    col=c,
+                )
+            fig.add_trace(
+                go.Scatter(
+                    x=t,
+                    y=tr("wall_q50"),
+                    mode="lines",
+                    line={"color": COLORS[f], "width": 2},
+                    name="median (trial 0)",
+                    legendgroup="median",
+                    showlegend=first,
+                ),
+                row=r,
+                col=c,
+            )
             if result.trials > 1:
-                fig.add_trace(go.Scatter(x=t, y=tr("wall_mean", "mean"), mode="lines",
-                                         line={"color": "#333", "width": 1, "dash": "dot"},
-                                         name="posterior mean, mean over trials", legendgroup="mean",
-                                         showlegend=first), row=r, col=c)
+                fig.add_trace(
+                    go.Scatter(
+                        x=t,
+                        y=tr("wall_mean", "mean"),
+                        mode="lines",
+                        line={"color": "#333", "width": 1, "dash": "dot"},
+                        name="posterior mean, mean over trials",
+                        legendgroup="mean",
+                        showlegend=first,
+                    ),
+                    row=r,
+                    col=c,
+                )
             if truth is not None:
                 fig.add_hline(y=truth * 1e3, line={"color": COLORS["truth"], "width": 1.5}, row=r, col=c)
                 fig.update_yaxes(range=[(truth - below) * 1e3, (truth + above) * 1e3], row=r, col=c)
             if result.onset_time is not None:
-                fig.add_vline(x=result.onset_time, line={"color": COLORS["onset"], "width": 1.5, "dash": "longdash"},
-                              row=r, col=c)
+                fig.add_vline(
+                    x=result.onset_time, line={"color": COLORS["onset"], "width": 1.5, "dash": "longdash"}, row=r, col=c
+                )
     for c in range(1, len(models) + 1):
         fig.update_xaxes(title_text="time t (s)", row=len(filters), col=c)
     for r in range(1, len(filters) + 1):
         fig.update_yaxes(title_text="x_w (mm)", row=r, col=1)
     p = result.config.params
-    prior = (f"N({1e3 * p.wall_prior_mean:g} mm, {1e3 * p.wall_prior_std:g} mm)" if p.wall_prior == "normal"
-             else f"U({1e3 * p.wall_prior_lo:g}, {1e3 * p.wall_prior_hi:g}) mm")
-    _layout(fig, title, f"{result.trials} trials, {p.particles} particles, {p.map_method}, prior {prior}; "
-            "black line: true wall; pink: true contact onset")
+    prior = (
+        f"N({1e3 * p.wall_prior_mean:g} mm, {1e3 * p.wall_prior_std:g} mm)"
+        if p.wall_prior == "normal"
+        else f"U({1e3 * p.wall_prior_lo:g}, {1e3 * p.wall_prior_hi:g}) mm"
+    )
+    _layout(
+        fig,
+        title,
+        f"{result.trials} trials, {p.particles} particles, {p.map_method}, prior {prior}; "
+        "black line: true wall; pink: true contact onset",
+    )
     fig.update_layout(height=max(_HEIGHT, 190 * len(filters) + 140), hovermode="closest")
     return fig
 
@@ -360,8 +601,13 @@ def map_error_figure(result: RunResult, title: str) -> go.Figure:
     truth = result.map_truth["wall"]
     t = np.asarray(result.traces["time"])
     models = [m for m in ("rigid", "compliant") if any(p[1] == m for p in _pairs(result))]
-    fig = make_subplots(rows=len(models), cols=1, shared_xaxes=True, vertical_spacing=0.08,
-                        subplot_titles=[f"{m} model" for m in models])
+    fig = make_subplots(
+        rows=len(models),
+        cols=1,
+        shared_xaxes=True,
+        vertical_spacing=0.08,
+        subplot_titles=[f"{m} model" for m in models],
+    )
     ticks = [1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1, 3, 10]
     width = result.config.params.map_converge_width
     for r, model in enumerate(models, 1):
@@ -372,27 +618,76 @@ def map_error_figure(result: RunResult, title: str) -> go.Figure:
             mean = result.trace(name, "wall_mean")
             err = np.abs(mean - truth) * 1e3 if truth is not None else np.full_like(mean, np.nan)
             half = (result.trace(name, "wall_q95") - result.trace(name, "wall_q05")) * 0.5e3
-            fig.add_trace(go.Scatter(x=t, y=np.maximum(err, 1e-4), mode="lines",
-                                     line={"color": COLORS[f], "width": 2, "dash": DASH[m]},
-                                     name=f"{LABELS[f]} ({m}) error", legendgroup=name), row=r, col=1)
-            fig.add_trace(go.Scatter(x=t, y=np.maximum(half, 1e-4), mode="lines",
-                                     line={"color": COLORS[f], "width": 1, "dash": "dot"},
-                                     name=f"{LABELS[f]} ({m}) 90 % half-width", legendgroup=name, showlegend=False),
-                          row=r, col=1)
-        fig.update_yaxes(type="log", title_text="mm (log scale)", tickvals=ticks, ticktext=[f"{v:g}" for v in ticks],
-                         range=[-3.2, 1.3], row=r, col=1)
-        fig.add_trace(go.Scatter(x=[t[0], t[-1]], y=[width * 0.5e3] * 2, mode="lines",
-                                 line={"color": "#999", "width": 1, "dash": "dash"}, hoverinfo="skip",
-                                 name=f"half of {width * 1e3:g} mm: below it the map has converged",
-                                 legendgroup="width", showlegend=r == 1), row=r, col=1)
+            fig.add_trace(
+                go.Scatter(
+                    x=t,
+                    y=np.maximum(err, 1e-4),
+                    mode="lines",
+                    line={"color": COLORS[f], "width": 2, "dash": DASH[m]},
+                    name=f"{LABELS[f]} ({m}) error",
+                    legendgroup=name,
+                ),
+                row=r,
+                col=1,
+            )
+            fig.add_trace(
+                go.Scatter(
+                    x=t,
+                    y=np.maximum(half, 1e-4),
+                    mode="lines",
+                    line={"color": COLORS[f], "width": 1, "dash": "dot"},
+                    name=f"{LABELS[f]} ({m}) 90 % half-width",
+                    legendgroup=name,
+                    showlegend=False,
+                ),
+                row=r,
+                col=1,
+            )
+        fig.update_yaxes(
+            type="log",
+            title_text="mm (log scale)",
+            tickvals=ticks,
+            ticktext=[f"{v:g}" for v in ticks],
+            range=[-3.2, 1.3],
+            row=r,
+            col=1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=[t[0], t[-1]],
+                y=[width * 0.5e3] * 2,
+                mode="lines",
+                line={"color": "#999", "width": 1, "dash": "dash"},
+                hoverinfo="skip",
+                name=f"half of {width * 1e3:g} mm: below it the map has converged",
+                legendgroup="width",
+                showlegend=r == 1,
+            ),
+            row=r,
+            col=1,
+        )
         if result.onset_time is not None:
-            fig.add_vline(x=result.onset_time, line={"color": COLORS["onset"], "width": 1.5, "dash": "longdash"},
-                          row=r, col=1)
-    fig.add_trace(go.Scatter(x=[None], y=[None], mode="lines", line={"color": "#555", "dash": "dot", "width": 1},
-                             name="dotted: half-width of the 90 % interval"), row=1, col=1)
+            fig.add_vline(
+                x=result.onset_time, line={"color": COLORS["onset"], "width": 1.5, "dash": "longdash"}, row=r, col=1
+            )
+    fig.add_trace(
+        go.Scatter(
+            x=[None],
+            y=[None],
+            mode="lines",
+            line={"color": "#555", "dash": "dot", "width": 1},
+            name="dotted: half-width of the 90 % interval",
+        ),
+        row=1,
+        col=1,
+    )
     fig.update_xaxes(title_text="time t (s)", range=[0.0, float(t[-1])], row=len(models), col=1)
-    _layout(fig, title, f"trial 0 of {result.trials}, {result.config.params.particles} particles; "
-            "solid: |posterior mean − true wall|, dotted: half-width of the 90 % interval; pink: true onset")
+    _layout(
+        fig,
+        title,
+        f"trial 0 of {result.trials}, {result.config.params.particles} particles; "
+        "solid: |posterior mean − true wall|, dotted: half-width of the 90 % interval; pink: true onset",
+    )
     fig.update_layout(height=max(_HEIGHT, 380 * len(models) + 120))
     return fig
 
@@ -409,12 +704,22 @@ def map_summary_figure(rows: Sequence[tuple[str, str, float, float, float]], tit
         sub = [r for r in rows if r[0] == e]
         names = [r[1] for r in sub]
         for j, (label, nominal, alpha) in enumerate((("50 %", 0.5, 0.45), ("90 %", 0.9, 0.9))):
-            fig.add_trace(go.Bar(x=names, y=[r[2 + j] for r in sub], name=f"truth in the {label} interval",
-                                 marker={"color": [_band_color(n.split("/")[0], alpha) for n in names]},
-                                 text=[f"{r[2 + j]:.2f}" for r in sub], textposition="outside",
-                                 customdata=[r[4] * 1e3 for r in sub], showlegend=k == 1, legendgroup=label,
-                                 hovertemplate="%{x}: %{y:.2f} (mean error %{customdata:.3g} mm)<extra>" + label
-                                               + "</extra>"), row=k, col=1)
+            fig.add_trace(
+                go.Bar(
+                    x=names,
+                    y=[r[2 + j] for r in sub],
+                    name=f"truth in the {label} interval",
+                    marker={"color": [_band_color(n.split("/")[0], alpha) for n in names]},
+                    text=[f"{r[2 + j]:.2f}" for r in sub],
+                    textposition="outside",
+                    customdata=[r[4] * 1e3 for r in sub],
+                    showlegend=k == 1,
+                    legendgroup=label,
+                    hovertemplate="%{x}: %{y:.2f} (mean error %{customdata:.3g} mm)<extra>" + label + "</extra>",
+                ),
+                row=k,
+                col=1,
+            )
             fig.add_hline(y=nominal, line={"color": "#777", "width": 1, "dash": "dash"}, row=k, col=1)
         fig.update_yaxes(range=[0, 1.15], title_text="coverage", row=k, col=1)
     _layout(fig, title, subtitle)
@@ -424,8 +729,14 @@ def map_summary_figure(rows: Sequence[tuple[str, str, float, float, float]], tit
 
 VERDICT_LEVEL: dict[str, float] = {"does not hold": 0.0, "holds (marginal)": 0.5, "holds": 1.0}
 _VERDICT_TEXT = {0.0: "✘", 0.5: "~", 1.0: "✔"}
-_VERDICT_SCALE = [[0.0, "#d73027"], [0.3333, "#d73027"], [0.3333, "#fee08b"], [0.6667, "#fee08b"],
-                  [0.6667, "#1a9850"], [1.0, "#1a9850"]]
+_VERDICT_SCALE = [
+    [0.0, "#d73027"],
+    [0.3333, "#d73027"],
+    [0.3333, "#fee08b"],
+    [0.6667, "#fee08b"],
+    [0.6667, "#1a9850"],
+    [1.0, "#1a9850"],
+]
 
 
 def region_figure(
@@ -446,41 +757,78 @@ def region_figure(
     """
     cols = 3 if len(panels) > 4 else 2
     rows = math.ceil(len(panels) / cols)
-    fig = make_subplots(rows=rows, cols=cols, subplot_titles=[p[0] for p in panels],
-                        horizontal_spacing=0.08, vertical_spacing=min(0.12, 0.5 / max(rows, 1)))
+    fig = make_subplots(
+        rows=rows,
+        cols=cols,
+        subplot_titles=[p[0] for p in panels],
+        horizontal_spacing=0.08,
+        vertical_spacing=min(0.12, 0.5 / max(rows, 1)),
+    )
     xs = [f"{v:g}" for v in x_values]
     ys = [f"{v:g}" for v in y_values]
     for k, (_, verdicts) in enumerate(panels):
         r, c = k // cols + 1, k % cols + 1
         z = np.array([[VERDICT_LEVEL[v] for v in row] for row in verdicts], float)
-        fig.add_trace(go.Heatmap(
-            x=xs, y=ys, z=z, zmin=0.0, zmax=1.0, colorscale=_VERDICT_SCALE, xgap=2, ygap=2,
-            text=[[_VERDICT_TEXT[v] for v in row] for row in z.tolist()], texttemplate="%{text}",
-            textfont={"size": 14}, customdata=[list(row) for row in verdicts],
-            showscale=k == 0,
-            colorbar={"tickvals": [1 / 6, 0.5, 5 / 6], "ticktext": ["fails", "holds (marginal)", "holds"],
-                      "len": 0.5, "y": 1.0, "yanchor": "top", "thickness": 14},
-            hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{customdata}}<extra></extra>",
-        ), row=r, col=c)
-        fig.add_trace(go.Scatter(
-            x=[f"{default[0]:g}"], y=[f"{default[1]:g}"], mode="markers",
-            marker={"symbol": "circle-open", "size": 26, "color": "#111", "line": {"width": 3}},
-            name="the preset's default", legendgroup="default", showlegend=k == 0,
-            hovertemplate=f"default: {x_label} = {default[0]:g}, {y_label} = {default[1]:g}<extra></extra>",
-        ), row=r, col=c)
+        fig.add_trace(
+            go.Heatmap(
+                x=xs,
+                y=ys,
+                z=z,
+                zmin=0.0,
+                zmax=1.0,
+                colorscale=_VERDICT_SCALE,
+                xgap=2,
+                ygap=2,
+                text=[[_VERDICT_TEXT[v] for v in row] for row in z.tolist()],
+                texttemplate="%{text}",
+                textfont={"size": 14},
+                customdata=[list(row) for row in verdicts],
+                showscale=k == 0,
+                colorbar={
+                    "tickvals": [1 / 6, 0.5, 5 / 6],
+                    "ticktext": ["fails", "holds (marginal)", "holds"],
+                    "len": 0.5,
+                    "y": 1.0,
+                    "yanchor": "top",
+                    "thickness": 14,
+                },
+                hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{customdata}}<extra></extra>",
+            ),
+            row=r,
+            col=c,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=[f"{default[0]:g}"],
+                y=[f"{default[1]:g}"],
+                mode="markers",
+                marker={"symbol": "circle-open", "size": 26, "color": "#111", "line": {"width": 3}},
+                name="the preset's default",
+                legendgroup="default",
+                showlegend=k == 0,
+                hovertemplate=f"default: {x_label} = {default[0]:g}, {y_label} = {default[1]:g}<extra></extra>",
+            ),
+            row=r,
+            col=c,
+        )
         fig.update_xaxes(type="category", title_text=x_label if r == rows else None, row=r, col=c)
         fig.update_yaxes(type="category", title_text=y_label if c == 1 else None, row=r, col=c)
     _layout(fig, title, subtitle)
-    fig.update_layout(height=max(_HEIGHT, 300 * rows + 140), width=max(_WIDTH, 420 * cols), hovermode="closest",
-                      legend={"orientation": "h", "x": 0.0, "y": -0.06, "xanchor": "left", "yanchor": "top"})
+    fig.update_layout(
+        height=max(_HEIGHT, 300 * rows + 140),
+        width=max(_WIDTH, 420 * cols),
+        hovermode="closest",
+        legend={"orientation": "h", "x": 0.0, "y": -0.06, "xanchor": "left", "yanchor": "top"},
+    )
     fig.update_annotations(font={"size": 13})
     return fig
 
 
 def write_figure(fig: go.Figure, path: Path) -> None:
     """Write ``fig`` as HTML next to a shared local ``plotly.min.js`` (no network needed)."""
-    fig.write_html(str(path), include_plotlyjs="directory", full_html=True,
-                   config={"displaylogo": False, "responsive": True})
+    fig.write_html(
+        str(path), include_plotlyjs="directory", full_html=True, config={"displaylogo": False, "responsive": True}
+    )
 
 
 def find_browser() -> str | None:

@@ -90,8 +90,16 @@ def _particle_steps(exp: Experiment) -> float:
     return exp.config.work()
 
 
-def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int = 0, quick: bool = False,
-              png: bool = True, log: Callable[[str], None] | None = None, execute: Executor | None = None) -> Report:
+def reproduce(
+    out: Path | str = "reproduction",
+    *,
+    trials: int = 30,
+    seed: int = 0,
+    quick: bool = False,
+    png: bool = True,
+    log: Callable[[str], None] | None = None,
+    execute: Executor | None = None,
+) -> Report:
     """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
     the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
     ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
@@ -102,23 +110,31 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     exps: dict[str, Experiment] = {}
     for preset in (V, P, B):
         exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
-        say(f"  experiment {preset}: {trials} trials × {len(exps[preset].config.pairs)} filter/model pairs, "
-            f"{exps[preset].elapsed_s:.1f} s")
+        say(
+            f"  experiment {preset}: {trials} trials × {len(exps[preset].config.pairs)} filter/model pairs, "
+            f"{exps[preset].elapsed_s:.1f} s"
+        )
     sweeps: dict[str, Sweep] = {}
     for spec in SWEEPS:
         ts = time.perf_counter()
         sweeps[spec.name] = run_sweep(spec, trials, seed, execute)
-        say(f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
-            f"{time.perf_counter() - ts:.1f} s")
+        say(
+            f"  sweep {spec.name} ({spec.param} ∈ {', '.join(f'{v:g}' for v in spec.values)}): "
+            f"{time.perf_counter() - ts:.1f} s"
+        )
     ts = time.perf_counter()
     grid = run_grid(GRID, trials, seed, quick, execute)
-    say(f"  grid {GRID.name} ({len(grid.x_values)} × {len(grid.y_values)} cells, every filter): "
-        f"{time.perf_counter() - ts:.1f} s")
+    say(
+        f"  grid {GRID.name} ({len(grid.x_values)} × {len(grid.y_values)} cells, every filter): "
+        f"{time.perf_counter() - ts:.1f} s"
+    )
     ts = time.perf_counter()
     gap = run_pjpf_readings(trials, seed, execute)
     say(f"  PJPF with the direct-gap distance: {time.perf_counter() - ts:.1f} s")
-    maps = {e.name: e for e in run_configs([(mspec.name, map_config(mspec, trials, seed)) for mspec in MAP_SPECS],
-                                           execute=execute)}
+    maps = {
+        e.name: e
+        for e in run_configs([(mspec.name, map_config(mspec, trials, seed)) for mspec in MAP_SPECS], execute=execute)
+    }
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     main_exps = {V: exps[V], P: exps[P]}
@@ -128,26 +144,53 @@ def reproduce(out: Path | str = "reproduction", *, trials: int = 30, seed: int =
     for spec in SWEEPS:
         sw = sweeps[spec.name]
         sweep_claims[spec.name] = {
-            cid: [bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
-                  for run in sw.runs]
+            cid: [
+                bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
+                for run in sw.runs
+            ]
             for cid in spec.claims
         }
     ts = time.perf_counter()
     regions = evaluate_regions(grid, main_exps, seed=seed)
     say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
-    bouncing = {cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
-                for cid in PHYSICAL_CLAIMS if not any(ch.kind == "trend" for ch in by_id[cid].checks)}
-    every = [*exps.values(), *(r for sw in sweeps.values() for r in sw.runs), *(r for row in grid.runs for r in row),
-             *gap.values(), *maps.values()]
+    bouncing = {
+        cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
+        for cid in PHYSICAL_CLAIMS
+        if not any(ch.kind == "trend" for ch in by_id[cid].checks)
+    }
+    every = [
+        *exps.values(),
+        *(r for sw in sweeps.values() for r in sw.runs),
+        *(r for row in grid.runs for r in row),
+        *gap.values(),
+        *maps.values(),
+    ]
     engine = sum(e.result.elapsed_s for e in every)
     psteps = sum(_particle_steps(e) for e in every)
-    report = Report(out, trials, seed, quick, main_exps | {B: exps[B]}, sweeps, grid, claims, sweep_claims, [], None,
-                    0.0, engine, psteps,
-                    regions=regions, bouncing_claims=bouncing, findings=[sir_collapse(main_exps, grid)],
-                    pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
-                    truths={k: truth_figures(k) for k in (V, P, B)},
-                    map_experiments=maps, map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
-                    map_rows=map_table_rows(maps))
+    report = Report(
+        out,
+        trials,
+        seed,
+        quick,
+        main_exps | {B: exps[B]},
+        sweeps,
+        grid,
+        claims,
+        sweep_claims,
+        [],
+        None,
+        0.0,
+        engine,
+        psteps,
+        regions=regions,
+        bouncing_claims=bouncing,
+        findings=[sir_collapse(main_exps, grid)],
+        pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
+        truths={k: truth_figures(k) for k in (V, P, B)},
+        map_experiments=maps,
+        map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
+        map_rows=map_table_rows(maps),
+    )
     for c in claims:
         c["region"] = report.region_summary(c["id"])
         c["bouncing_verdict"] = bouncing.get(c["id"])
@@ -170,15 +213,23 @@ def add_parser(sub: Any) -> None:
         "contact models over many trials, plus parameter sweeps; write Figs. 3-8 (HTML, offline; PNG when "
         "possible), claims.md/claims.json, config.json and index.html into --out.",
     )
-    p.add_argument("--out", "-o", type=Path, default=Path("reproduction"), help="output folder (default: ./reproduction)")
-    p.add_argument("--trials", type=int, default=None, help="trials per experiment and sweep value (default: 30; 6 with --quick)")
+    p.add_argument(
+        "--out", "-o", type=Path, default=Path("reproduction"), help="output folder (default: ./reproduction)"
+    )
+    p.add_argument(
+        "--trials", type=int, default=None, help="trials per experiment and sweep value (default: 30; 6 with --quick)"
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
     p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
     p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run the runs of the sweeps, the grid and the mapping "
-                   "experiments (each a cell) on this Dask cluster (tcp://HOST:8786; default: $CSFILTER_SCHEDULER if set, else in this process); the "
-                   "results are the same")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the runs of the sweeps, the grid and the mapping "
+        "experiments (each a cell) on this Dask cluster (tcp://HOST:8786; default: $CSFILTER_SCHEDULER if set, else in this process); the "
+        "results are the same",
+    )
     p.set_defaults(func=main)
 
 
@@ -188,6 +239,7 @@ def main(args: argparse.Namespace) -> int:
     if trials < 2:
         print("csfilter reproduce: --trials must be at least 2 (spreads need trials)", file=sys.stderr)
         return 2
+
     def say(s: str) -> None:
         if not args.quiet:
             print(s, flush=True)
@@ -203,8 +255,15 @@ def main(args: argparse.Namespace) -> int:
                 print(f"csfilter reproduce: {e}", file=sys.stderr)
                 return 2
             say(f"  sweeps, grid and mapping experiments on the Dask cluster at {where}")
-        report = reproduce(args.out, trials=trials, seed=args.seed, quick=bool(args.quick), png=not args.no_png,
-                           log=say, execute=execute)
+        report = reproduce(
+            args.out,
+            trials=trials,
+            seed=args.seed,
+            quick=bool(args.quick),
+            png=not args.no_png,
+            log=say,
+            execute=execute,
+        )
     width = max(len(c["id"]) for c in report.claims)
     for c in report.claims:
         print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")
@@ -215,7 +274,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {c['id']:<{width}}  {'map':<10} {c['verdict']:<17} {c['reading'][:90]}")
     for sentence in map_summary(report.map_rows):
         print(f"  - {sentence}")
-    print(f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
-          f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
-          f"Open {report.out / 'index.html'}")
+    print(
+        f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
+        f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
+        f"Open {report.out / 'index.html'}"
+    )
     return 0

@@ -52,7 +52,10 @@ def map_verdict(per_trial: Mapping[str, F64]) -> str:
 
 
 _OPS: dict[str, Callable[[float, float], bool]] = {
-    ">=": lambda a, b: a >= b, "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, "<": lambda a, b: a < b,
+    ">=": lambda a, b: a >= b,
+    "<=": lambda a, b: a <= b,
+    ">": lambda a, b: a > b,
+    "<": lambda a, b: a < b,
 }
 
 
@@ -73,8 +76,9 @@ def _spearman(x: F64, y: F64) -> F64:
     return np.where(np.isfinite(y).all(axis=-1), rho, np.nan)
 
 
-def _boot(stat: Callable[[NDArray[np.int64]], F64], n: int, rng: np.random.Generator,
-          resamples: int) -> tuple[float, float] | None:
+def _boot(
+    stat: Callable[[NDArray[np.int64]], F64], n: int, rng: np.random.Generator, resamples: int
+) -> tuple[float, float] | None:
     """Percentile 95 % interval of ``stat`` over ``resamples`` resamplings of n trials.
 
     stat maps an index array (resamples, n) to (resamples,) values."""
@@ -94,8 +98,9 @@ def _ratio_of_means(a: F64, b: F64) -> F64:
         return np.where(den > 0, a.mean(axis=-1) / np.where(den > 0, den, 1.0), np.nan)
 
 
-def _check_value(check: Check, exps: Mapping[str, Experiment], sweeps: Mapping[str, Sweep],
-                 rng: np.random.Generator, resamples: int) -> tuple[float, tuple[float, float] | None, int]:
+def _check_value(
+    check: Check, exps: Mapping[str, Experiment], sweeps: Mapping[str, Sweep], rng: np.random.Generator, resamples: int
+) -> tuple[float, tuple[float, float] | None, int]:
     """(point estimate, bootstrap 95 % interval, trials used)."""
     if check.kind == "trend":
         assert check.sweep is not None
@@ -123,8 +128,11 @@ def _check_value(check: Check, exps: Mapping[str, Experiment], sweeps: Mapping[s
         if check.kind == "diff":
             d = a - b
             return float(d.mean()), _boot(lambda i: d[i].mean(axis=1), d.size, rng, resamples), int(d.size)
-        return (float(_ratio_of_means(a, b)), _boot(lambda i: _ratio_of_means(a[i], b[i]), a.size, rng, resamples),
-                int(a.size))
+        return (
+            float(_ratio_of_means(a, b)),
+            _boot(lambda i: _ratio_of_means(a[i], b[i]), a.size, rng, resamples),
+            int(a.size),
+        )
     a, b = xa[np.isfinite(xa)], xb[np.isfinite(xb)]  # independent experiments: resample each
     if a.size == 0 or b.size == 0:
         return math.nan, None, 0
@@ -146,8 +154,14 @@ def _threshold(check: Check, exps: Mapping[str, Experiment]) -> float:
     return check.threshold * float(getattr(exps[check.exp].config.params, check.per))
 
 
-def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping[str, Sweep] | None = None, *,
-                   seed: int = 0, resamples: int = BOOTSTRAP_RESAMPLES) -> dict[str, Any]:
+def evaluate_claim(
+    claim: Claim,
+    exps: Mapping[str, Experiment],
+    sweeps: Mapping[str, Sweep] | None = None,
+    *,
+    seed: int = 0,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+) -> dict[str, Any]:
     """Evaluate every check of ``claim``; a JSON-able dict (see claims.md for the fields)."""
     sweeps = sweeps or {}
     checks = []
@@ -157,12 +171,24 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
         value, ci, n = _check_value(chk, exps, sweeps, rng, resamples)
         ok = math.isfinite(value) and _OPS[chk.op](value, thr)
         robust = ok and ci is not None and _OPS[chk.op](ci[0], thr) and _OPS[chk.op](ci[1], thr)
-        checks.append({
-            "description": chk.describe(thr), "kind": chk.kind, "metric": chk.metric, "a": chk.a, "b": chk.b,
-            "experiment": chk.exp, "experiment_b": chk.exp_b or (chk.exp if chk.b else None), "op": chk.op,
-            "threshold": thr, "value": value if math.isfinite(value) else None,
-            "ci95": list(ci) if ci is not None else None, "n": n, "passed": bool(ok), "robust": bool(robust),
-        })
+        checks.append(
+            {
+                "description": chk.describe(thr),
+                "kind": chk.kind,
+                "metric": chk.metric,
+                "a": chk.a,
+                "b": chk.b,
+                "experiment": chk.exp,
+                "experiment_b": chk.exp_b or (chk.exp if chk.b else None),
+                "op": chk.op,
+                "threshold": thr,
+                "value": value if math.isfinite(value) else None,
+                "ci95": list(ci) if ci is not None else None,
+                "n": n,
+                "passed": bool(ok),
+                "robust": bool(robust),
+            }
+        )
     values: dict[str, dict[str, dict[str, Any]]] = {}
     for e in claim.experiments:
         if e not in exps:
@@ -177,17 +203,31 @@ def evaluate_claim(claim: Claim, exps: Mapping[str, Experiment], sweeps: Mapping
     marginal = holds and not all(c["robust"] for c in checks)
     verdict = "holds" if holds and not marginal else ("holds (marginal)" if holds else "does not hold")
     return {
-        "id": claim.id, "figure": claim.figure, "statement": claim.statement, "reading": claim.reading,
-        "metrics": {m: {"unit": (DERIVED.get(m) or METRICS.get(m) or MAP_METRICS.get(m) or ("", m))[0],
-                        "label": _metric_label(m)} for m in claim.metrics},
-        "experiments": list(claim.experiments), "checks": checks, "values": values, "holds": holds,
-        "marginal": marginal, "verdict": verdict, "failed_checks": [_failed_text(c) for c in checks if not c["passed"]],
+        "id": claim.id,
+        "figure": claim.figure,
+        "statement": claim.statement,
+        "reading": claim.reading,
+        "metrics": {
+            m: {
+                "unit": (DERIVED.get(m) or METRICS.get(m) or MAP_METRICS.get(m) or ("", m))[0],
+                "label": _metric_label(m),
+            }
+            for m in claim.metrics
+        },
+        "experiments": list(claim.experiments),
+        "checks": checks,
+        "values": values,
+        "holds": holds,
+        "marginal": marginal,
+        "verdict": verdict,
+        "failed_checks": [_failed_text(c) for c in checks if not c["passed"]],
         "sweeps": list(claim.sweeps),
     }
 
 
 def _failed_text(ch: dict[str, Any]) -> str:
     """A failing check with its measured value and interval."""
+
     def f(x: float | None) -> str:
         if x is None:
             return "–"
@@ -240,16 +280,23 @@ def evaluate_regions(grid: Grid, exps: Mapping[str, Experiment], *, seed: int = 
             verdicts: list[list[str]] = []
             for row_cfg, row in zip(grid.configs, grid.runs, strict=True):
                 cells = row if w is None else [at_window(e, w) for e in row]
-                row_sweep = Sweep(SweepSpec(spec.x_param, spec.preset, spec.x_param, spec.x_label, grid.x_values, (),
-                                            (), ""), row_cfg, cells)
+                row_sweep = Sweep(
+                    SweepSpec(spec.x_param, spec.preset, spec.x_param, spec.x_label, grid.x_values, (), (), ""),
+                    row_cfg,
+                    cells,
+                )
                 sweeps = {"input_noise": row_sweep}
                 trend = all(c.kind == "trend" for c in claim.checks)
                 if trend:  # one verdict per row
                     v = evaluate_claim(claim, {spec.preset: cells[0], V: exps[V]}, sweeps, seed=seed)["verdict"]
                     verdicts.append([v] * len(cells))
                 else:
-                    verdicts.append([evaluate_claim(claim, {spec.preset: e, V: exps[V]}, sweeps, seed=seed)["verdict"]
-                                     for e in cells])
+                    verdicts.append(
+                        [
+                            evaluate_claim(claim, {spec.preset: e, V: exps[V]}, sweeps, seed=seed)["verdict"]
+                            for e in cells
+                        ]
+                    )
             out.append(Region(cid, w, verdicts))
     return out
 
@@ -268,20 +315,30 @@ def sir_collapse(exps: Mapping[str, Experiment], grid: Grid) -> dict[str, Any]:
     """SIR's distinct particle states just before the onset with and without an F/T bias."""
     x0, y0 = grid_default(grid.spec)
     n = exps[V].config.params.particles
-    cases: list[tuple[str, Experiment]] = [("virtual (zero-mean F/T noise, the filters' rigid model is the truth)",
-                                            exps[V])]
+    cases: list[tuple[str, Experiment]] = [
+        ("virtual (zero-mean F/T noise, the filters' rigid model is the truth)", exps[V])
+    ]
     if 0.0 in grid.y_values:
-        cases.append(("physical-like with the F/T bias set to 0 (friction and the compliant wall remain)",
-                      grid.cell(x0, 0.0)))
+        cases.append(
+            ("physical-like with the F/T bias set to 0 (friction and the compliant wall remain)", grid.cell(x0, 0.0))
+        )
     cases.append((f"physical-like (F/T bias {y0:g} N)", exps[P]))
     rows: list[dict[str, Any]] = []
     means: list[tuple[bool, float, float, float]] = []  # (unbiased, mean, min, max)
     for k, (label, e) in enumerate(cases):
         for pair in _SIR:
             d = e.per_trial[pair]["distinct_at_onset"]
-            rows.append({"case": label, "pair": pair, "distinct_at_onset": summarize(d), "min": float(np.min(d)),
-                         "max": float(np.max(d)), "lineages_at_onset": summarize(e.per_trial[pair]["lineages_at_onset"]),
-                         "alarm_before_onset": summarize(e.per_trial[pair]["false_alarm_any"])})
+            rows.append(
+                {
+                    "case": label,
+                    "pair": pair,
+                    "distinct_at_onset": summarize(d),
+                    "min": float(np.min(d)),
+                    "max": float(np.max(d)),
+                    "lineages_at_onset": summarize(e.per_trial[pair]["lineages_at_onset"]),
+                    "alarm_before_onset": summarize(e.per_trial[pair]["false_alarm_any"]),
+                }
+            )
             means.append((k < len(cases) - 1, float(np.mean(d)), float(np.min(d)), float(np.max(d))))
     few = _thr("few_fraction") * n
     unbiased = [m for m in means if m[0]]
@@ -290,31 +347,56 @@ def sir_collapse(exps: Mapping[str, Experiment], grid: Grid) -> dict[str, Any]:
     collapsed = all(m[1] <= few for m in unbiased)
     top = max(m[1] for m in unbiased)
     if collapsed:
-        text = (f"Without any F/T bias SIR still collapses: just before the onset it holds {lo:g}–{hi:g} distinct "
-                f"particle states of N = {n} (range over trials and both models; the mean at most {top:.3g}, below "
-                f"{_thr('few_fraction'):g}·N = {few:g}) in the virtual experiment, where the F/T noise is zero-mean "
-                "and the filters' rigid model is the truth, as in the physical-like one with the bias set to 0. "
-                "SIR's transition is deterministic, so every resampling that duplicates a particle removes a "
-                "distinct state for good: the collapse needs neither a bias nor a divergence, which undercuts the "
-                "paper's explanation of it as bias-driven.")
+        text = (
+            f"Without any F/T bias SIR still collapses: just before the onset it holds {lo:g}–{hi:g} distinct "
+            f"particle states of N = {n} (range over trials and both models; the mean at most {top:.3g}, below "
+            f"{_thr('few_fraction'):g}·N = {few:g}) in the virtual experiment, where the F/T noise is zero-mean "
+            "and the filters' rigid model is the truth, as in the physical-like one with the bias set to 0. "
+            "SIR's transition is deterministic, so every resampling that duplicates a particle removes a "
+            "distinct state for good: the collapse needs neither a bias nor a divergence, which undercuts the "
+            "paper's explanation of it as bias-driven."
+        )
     else:
-        text = (f"Without an F/T bias SIR keeps up to {top:.3g} distinct particle states on average just before the "
-                f"onset (of N = {n}, above {_thr('few_fraction'):g}·N = {few:g}; range {lo:g}–{hi:g} over trials and "
-                "both models): in these runs the collapse needs the bias, as the paper explains.")
-    return {"id": "S1", "title": "SIR collapses to few distinct particles even without an F/T bias",
-            "statement": text, "collapsed_without_bias": collapsed, "few_threshold": few, "rows": rows}
+        text = (
+            f"Without an F/T bias SIR keeps up to {top:.3g} distinct particle states on average just before the "
+            f"onset (of N = {n}, above {_thr('few_fraction'):g}·N = {few:g}; range {lo:g}–{hi:g} over trials and "
+            "both models): in these runs the collapse needs the bias, as the paper explains."
+        )
+    return {
+        "id": "S1",
+        "title": "SIR collapses to few distinct particles even without an F/T bias",
+        "statement": text,
+        "collapsed_without_bias": collapsed,
+        "few_threshold": few,
+        "rows": rows,
+    }
 
 
-PJPF_METRICS = ("post_confidence", "off_confidence", "state_accuracy", "touch_recall", "touch_precision",
-                "false_touch_rate", "false_lift_rate", "near_onset", "brier", "rmse_pos_pre", "final_unique")
+PJPF_METRICS = (
+    "post_confidence",
+    "off_confidence",
+    "state_accuracy",
+    "touch_recall",
+    "touch_precision",
+    "false_touch_rate",
+    "false_lift_rate",
+    "near_onset",
+    "brier",
+    "rmse_pos_pre",
+    "final_unique",
+)
 
 
 def pjpf_comparison(exps: Mapping[str, Experiment], gap: Mapping[str, Experiment], *, seed: int = 0) -> dict[str, Any]:
     """Both readings of PJPF's distance side by side, and C10 re-judged with the gap reading."""
     pair = "pjpf/compliant"
-    table = {preset: {"spring": {m: summarize(exps[preset].per_trial[pair][m]) for m in PJPF_METRICS},
-                      "gap": {m: summarize(gap[preset].per_trial[pair][m]) for m in PJPF_METRICS}}
-             for preset in gap}
+    table = {
+        preset: {
+            "spring": {m: summarize(exps[preset].per_trial[pair][m]) for m in PJPF_METRICS},
+            "gap": {m: summarize(gap[preset].per_trial[pair][m]) for m in PJPF_METRICS},
+        }
+        for preset in gap
+    }
     swapped = {}
     for preset, e in exps.items():
         per = dict(e.per_trial)
@@ -322,6 +404,12 @@ def pjpf_comparison(exps: Mapping[str, Experiment], gap: Mapping[str, Experiment
             per[pair] = gap[preset].per_trial[pair]
         swapped[preset] = Experiment(e.name, e.config, e.result, per, e.onset_row, e.elapsed_s)
     c10 = next(c for c in CLAIMS if c.id == "C10")
-    return {"pair": pair, "metrics": list(PJPF_METRICS), "table": table,
-            "C10": {"spring": evaluate_claim(c10, exps, seed=seed)["verdict"],
-                    "gap": evaluate_claim(c10, swapped, seed=seed)["verdict"]}}
+    return {
+        "pair": pair,
+        "metrics": list(PJPF_METRICS),
+        "table": table,
+        "C10": {
+            "spring": evaluate_claim(c10, exps, seed=seed)["verdict"],
+            "gap": evaluate_claim(c10, swapped, seed=seed)["verdict"],
+        },
+    }

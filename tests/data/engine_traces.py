@@ -40,11 +40,17 @@ def main(path: str) -> None:
     problem = P.make_problem(steps=1000)
     bench = np.stack([run(problem, "nipf", "rigid", s, 1000) for s in range(8)])
     names = [f"{f}/{m}" for f in FILTER_NAMES for m in MODEL_NAMES]
-    pairs = np.stack([np.stack([run(problem, f, m, s, 300) for s in range(6)])
-                      for f in FILTER_NAMES for m in MODEL_NAMES])
-    np.savez_compressed(path, bench=bench[..., COLUMNS], bench_resampled=bench[..., RESAMPLED] > 0.5,
-                        pairs=pairs[..., COLUMNS], pairs_resampled=pairs[..., RESAMPLED] > 0.5,
-                        pair_names=np.array(names))
+    pairs = np.stack(
+        [np.stack([run(problem, f, m, s, 300) for s in range(6)]) for f in FILTER_NAMES for m in MODEL_NAMES]
+    )
+    np.savez_compressed(
+        path,
+        bench=bench[..., COLUMNS],
+        bench_resampled=bench[..., RESAMPLED] > 0.5,
+        pairs=pairs[..., COLUMNS],
+        pairs_resampled=pairs[..., RESAMPLED] > 0.5,
+        pair_names=np.array(names),
+    )
 
 
 if __name__ == "__main__":
