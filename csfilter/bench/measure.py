@@ -591,7 +591,13 @@ def measure_bound(plan: Plan, report: Report) -> None:
     t_np_norm = min(time_once(lambda: rng.standard_normal(out=buf)) for _ in range(5)) / m
     src = -np.abs(rng.standard_normal(m))
     exps(src[:10], buf[:10])
-    t_exp = min(time_once(lambda: exps(src, buf)) for _ in range(5)) / m
+    t_libm = min(time_once(lambda: exps(src, buf)) for _ in range(5)) / m
+    # The engine's own exp is a branch-free polynomial that vectorises: the floor takes the cheaper.
+    from .._kernels import exp_array
+
+    exp_array(src[:10], buf[:10])
+    t_poly = min(time_once(lambda: exp_array(src, buf)) for _ in range(5)) / m
+    t_exp = min(t_libm, t_poly)
     # A NIPF rigid step must read and write x, v, log-weight (3 × 8 B each way) and write the
     # contact flag (1 B): 49 B per particle-step at the very least.
     min_bytes = 49
@@ -605,6 +611,8 @@ def measure_bound(plan: Plan, report: Report) -> None:
         "normal_draw_ns_numba": t_norm * 1e9,
         "normal_draw_ns_numpy": t_np_norm * 1e9,
         "exp_ns": t_exp * 1e9,
+        "exp_ns_libm": t_libm * 1e9,
+        "exp_ns_engine": t_poly * 1e9,
         "compute_floor_ns_per_particle_step": floor,
         "cores": cores,
         "compute_floor_ns_all_cores": floor / cores,
