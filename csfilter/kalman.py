@@ -9,14 +9,13 @@ filters' prior. It knows nothing of the wall: after contact it is no longer a va
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ._types import F64
 from .kernel_cache import kernel
 from .params import Params
 
 __all__ = ["KALMAN_FIELDS", "KalmanFilter"]
 
-F64 = NDArray[np.float64]
 KALMAN_FIELDS: tuple[str, ...] = ("mean_x", "mean_v", "std_x", "std_v")
 
 
@@ -79,7 +78,15 @@ class KalmanFilter:
         """Advance S steps: reading r_k, obs o_{k+1} (trials, S). Returns (trials, S, 4)."""
         p = self.params
         out = np.empty((*reading.shape, len(KALMAN_FIELDS)))
-        _kf_block(self.mean, self.cov, np.ascontiguousarray(reading, np.float64),
-                  np.ascontiguousarray(obs, np.float64), p.dt, p.mass, p.input_noise**2,
-                  p.obs_noise**2, out)
+        _kf_block(
+            self.mean,
+            self.cov,
+            np.ascontiguousarray(reading, np.float64),
+            np.ascontiguousarray(obs, np.float64),
+            p.dt,
+            p.mass,
+            p.input_noise**2,
+            p.obs_noise**2,
+            out,
+        )
         return out

@@ -1,6 +1,6 @@
 """Live dashboard sessions: one per browser tab, each with its own run, playhead and 3-D scene.
 
-A :class:`LiveSession` owns one :class:`csfilter.runner.Session` (every selected (filter, model)
+A :class:`LiveSession` owns one :class:`csfilter.runner.Stepper` (every selected (filter, model)
 pair over ``trials`` trials, and the Kalman baseline) and steps it *live*: while playing, each
 frame (``fps`` per second) advances the engine by as many steps as the playback speed asks for
 (``speed × (1 / dt)`` steps per second of wall time, so 1× is real time) and sends those steps
@@ -48,13 +48,13 @@ its handler table) and ``manager`` (all sessions: cap, lookup, viser, reaping).
 
 from ..settings import LiveSettings
 from .config import (
-           DEFAULT_CONFIG,
-           SPEEDS,
-           dashboard_problems,
-           log_page_config,
-           page_limits,
-           parse_page_config,
-           resolve_page_config,
+    DEFAULT_CONFIG,
+    SPEEDS,
+    dashboard_problems,
+    log_page_config,
+    page_limits,
+    parse_page_config,
+    resolve_page_config,
 )
 from .follower import Follower
 from .manager import SessionLimit, SessionManager
@@ -62,6 +62,23 @@ from .session import LiveSession
 from .store import LiveRun
 from .wire import WALL_BINS, decode_message, encode_steps, pair_info, wall_posterior
 
-__all__ = ["DEFAULT_CONFIG", "SPEEDS", "WALL_BINS", "Follower", "LiveRun", "LiveSession", "LiveSettings", "SessionLimit",
-           "SessionManager", "dashboard_problems", "decode_message", "encode_steps", "log_page_config", "page_limits",
-           "pair_info", "parse_page_config", "resolve_page_config", "wall_posterior"]
+__all__ = [
+    "DEFAULT_CONFIG",
+    "SPEEDS",
+    "WALL_BINS",
+    "Follower",
+    "LiveRun",
+    "LiveSession",
+    "LiveSettings",
+    "SessionLimit",
+    "SessionManager",
+    "dashboard_problems",
+    "decode_message",
+    "encode_steps",
+    "log_page_config",
+    "page_limits",
+    "pair_info",
+    "parse_page_config",
+    "resolve_page_config",
+    "wall_posterior",
+]
