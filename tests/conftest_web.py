@@ -207,6 +207,24 @@ def new_page(browser: Any, live_server: Server) -> Iterator[Callable[..., PageIn
             ctx.close()
 
 
+def open_dashboard(
+    new_page: Callable[..., PageInfo], server: Server, path: str = "/", scene: bool = True, **kw: Any
+) -> PageInfo:
+    """A new page on the dashboard, once its first run is there (and its 3-D scene connected, if ``scene``)."""
+    info = new_page(**kw)
+    info.page.goto(server.url + path)
+    cond = "window.csf && window.csf.run" + (" && window.csf.sceneClients > 0" if scene else "")
+    info.page.wait_for_function(cond, timeout=30_000)
+    return info
+
+
+def session_of(page: Any, server: Server) -> Any:
+    """The server's live session behind a page."""
+    sess = server.manager.get(page.evaluate("window.csf.sid"))
+    assert sess is not None
+    return sess
+
+
 def screenshot(page: Any, name: str) -> Path:
     ARTIFACTS.mkdir(exist_ok=True)
     path = ARTIFACTS / f"{name}.png"

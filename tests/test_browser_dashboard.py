@@ -10,13 +10,24 @@ give what the CLI accepts. Screenshots go to test-artifacts/.
 
 from __future__ import annotations
 
+import functools
 import json
 import statistics
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import ARTIFACTS, PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
+from conftest_web import (  # noqa: F401
+    ARTIFACTS,
+    PageInfo,
+    Server,
+    browser,
+    live_server,
+    new_page,
+    open_dashboard,
+    screenshot,
+    wait_for,
+)
 
 from csfilter.filters import VARIANTS
 
@@ -28,13 +39,7 @@ LATENCIES_MS: list[float] = []
 # ---------------------------------------------------------------------- helpers
 @pytest.fixture
 def dashboard(new_page: Any, live_server: Server) -> Any:
-    def make(**kw: Any) -> PageInfo:
-        info: PageInfo = new_page(**kw)
-        info.page.goto(live_server.url)
-        info.page.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=30_000)
-        return info
-
-    return make
+    return functools.partial(open_dashboard, new_page, live_server)
 
 
 def gen(page: Any) -> int:

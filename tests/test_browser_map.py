@@ -8,13 +8,24 @@ wall mode; a recorded log with no wall gets the wall defaults of ``csfilter run 
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
+from conftest_web import (  # noqa: F401
+    PageInfo,
+    Server,
+    browser,
+    live_server,
+    new_page,
+    open_dashboard,
+    screenshot,
+    session_of,
+    wait_for,
+)
 from test_browser_dashboard import gen, menu, wait_drawn
 
 from csfilter.params import RunConfig
@@ -25,20 +36,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 @pytest.fixture
 def dashboard(new_page: Any, live_server: Server) -> Any:
-    def make(path: str = "/", scene: bool = True, **kw: Any) -> PageInfo:
-        info: PageInfo = new_page(**kw)
-        info.page.goto(live_server.url + path)
-        cond = "window.csf && window.csf.run" + (" && window.csf.sceneClients > 0" if scene else "")
-        info.page.wait_for_function(cond, timeout=30_000)
-        return info
-
-    return make
-
-
-def session_of(page: Any, server: Server) -> Any:
-    sess = server.manager.get(page.evaluate("window.csf.sid"))
-    assert sess is not None
-    return sess
+    return functools.partial(open_dashboard, new_page, live_server)
 
 
 def shown(page: Any, name: str) -> bool:

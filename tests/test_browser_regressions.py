@@ -6,6 +6,7 @@ server computed (or with the engine run independently), not merely that somethin
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -14,7 +15,18 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from conftest_web import ROOT, PageInfo, Server, browser, live_server, new_page, screenshot, wait_for  # noqa: F401
+from conftest_web import (  # noqa: F401
+    ROOT,
+    PageInfo,
+    Server,
+    browser,
+    live_server,
+    new_page,
+    open_dashboard,
+    screenshot,
+    session_of,
+    wait_for,
+)
 from test_browser_dashboard import click_slider, gen, menu, scene_tree, traces, wait_drawn, wait_new_run
 
 from csfilter.params import RunConfig
@@ -25,20 +37,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 @pytest.fixture
 def dashboard(new_page: Any, live_server: Server) -> Any:
-    def make(path: str = "/", scene: bool = True, **kw: Any) -> PageInfo:
-        info: PageInfo = new_page(**kw)
-        info.page.goto(live_server.url + path)
-        cond = "window.csf && window.csf.run" + (" && window.csf.sceneClients > 0" if scene else "")
-        info.page.wait_for_function(cond, timeout=30_000)
-        return info
-
-    return make
-
-
-def session_of(page: Any, server: Server) -> Any:
-    sess = server.manager.get(page.evaluate("window.csf.sid"))
-    assert sess is not None
-    return sess
+    return functools.partial(open_dashboard, new_page, live_server)
 
 
 def run_to_end(page: Any) -> None:
