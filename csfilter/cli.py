@@ -285,6 +285,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _columns(
+    doc: dict[str, Any], title: str, cols: list[tuple[str, float, str]], needs: str | None = None
+) -> list[str]:
+    """A header, a rule and one row per filter (those holding ``needs``, if given): each metric's mean × scale."""
+    head = f"{title:<16}" + "".join(f"{c[2]:>20}" for c in cols)
+    lines = [head, "-" * len(head)]
+    for name, m in doc["metrics"].items():
+        if needs is not None and needs not in m:
+            continue
+        cells = []
+        for key, scale, _ in cols:
+            s = m.get(key)
+            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+        lines.append(f"{name:<16}" + "".join(cells))
+    return lines
+
+
 def _table(doc: dict[str, Any]) -> str:
     cols = [
         ("rmse_pos_pre", 1e3, "pre-contact RMSE mm"),
@@ -294,14 +311,7 @@ def _table(doc: dict[str, Any]) -> str:
         ("drops", 1, "drops"),
         ("brier", 1, "Brier"),
     ]
-    head = f"{'filter':<16}" + "".join(f"{c[2]:>20}" for c in cols)
-    lines = [head, "-" * len(head)]
-    for name, m in doc["metrics"].items():
-        cells = []
-        for key, scale, _ in cols:
-            s = m.get(key)
-            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
-        lines.append(f"{name:<16}" + "".join(cells))
+    lines = _columns(doc, "filter", cols)
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
     if doc["config"].get("wall") == "estimated":
@@ -318,16 +328,7 @@ def _map_table(doc: dict[str, Any]) -> str:
         ("wall_cover90", 1, "truth in 90 %"),
         ("wall_converge_time", 1e3, "converged ms"),
     ]
-    head = f"{'map':<16}" + "".join(f"{c[2]:>20}" for c in cols)
-    lines = [head, "-" * len(head)]
-    for name, m in doc["metrics"].items():
-        if "wall_estimate" not in m:
-            continue
-        cells = []
-        for key, scale, _ in cols:
-            s = m.get(key)
-            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
-        lines.append(f"{name:<16}" + "".join(cells))
+    lines = _columns(doc, "map", cols, needs="wall_estimate")
     truth = doc["scenario"].get("map_truth", {}).get("wall")
     lines.append(f"true wall: {1e3 * truth:.3f} mm" if truth is not None else "true wall unknown (a recorded log)")
     return "\n".join(lines)
