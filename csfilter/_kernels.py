@@ -38,7 +38,7 @@ import itertools
 import math
 import os
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, TypeVar
 
@@ -49,8 +49,9 @@ from numba.extending import intrinsic
 from numba.typed import List
 
 from . import dynamics
-from .kernel_cache import kernel
+from .kernel_cache import generated_kernel, kernel
 from .resampling import _counts
+from .variants import VARIANTS, Variant
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -58,7 +59,7 @@ _integrate = kernel()(dynamics._integrate)
 _in_contact = kernel()(dynamics._in_contact)
 
 # Layout of the float parameter vector ``cfg``.
-H, M, WALL, K, C, SIG_IN, SIG_X, SIG_V, SIG_W, SIG_O, PROJ_W, EPS, ESS_FRAC = range(13)
+DT, MASS, WALL, STIFFNESS, DAMPING, SIG_IN, SIG_X, SIG_V, SIG_W, SIG_O, PROJ_W, EPS, ESS_FRAC = range(13)
 # FSPF's F/T likelihood width (N); PJPF's distance: 1.0 measures the compliant gap directly
 SIG_FT, PJPF_GAP = 13, 14
 N_CFG = 15
@@ -97,11 +98,13 @@ N_MAP_STATS = len(MAP_STATS)
 # Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
 # carried by a particle, linear within a bin: exact to within (max − min)/N_BINS.
 N_BINS = 128
-# theta (N_MAP + 1, T, N): the map parameters of each particle, then its *reach*: how far its
+# theta (N_MAP + 1, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
+# named rows below, also the index j of a parameter in ``mcfg``'s blocks), then its *reach*: how far its
 # contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant: the
 # largest x), +inf once it has touched its wall. A particle that has not touched is consistent
 # with every wall beyond its reach and nothing else, so p(x_w | its path) is the prior truncated
 # to [reach, ∞): the exact conditional the resample–move step draws from.
+WALL_ROW, STIFFNESS_ROW, DAMPING_ROW = (MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping"))
 REACH = N_MAP
 # Layout of the float map vector ``mcfg``: per parameter j (0 wall, 1 K, 2 C) whether it is
 # estimated (1/0), its transform (0 identity, 1 logit on the support [lo, hi]), its prior (0
@@ -271,11 +274,11 @@ def _move(
     its reach is updated (+inf once it touches); otherwise they are the constants of ``cfg`` (and
     ``theta`` is not read).
     """
-    h = cfg[H]
-    m = cfg[M]
+    h = cfg[DT]
+    m = cfg[MASS]
     wall0 = cfg[WALL]
-    k0 = cfg[K]
-    c0 = cfg[C]
+    k0 = cfg[STIFFNESS]
+    c0 = cfg[DAMPING]
     has_obs = o == o  # NaN means no position observation this step
     # reciprocals of the likelihood widths: a division per particle would cost more than the rest
     inv_o = 1.0 / cfg[SIG_O]
@@ -299,9 +302,9 @@ def _move(
             ui = u[tr, i] + cfg[SIG_W] * n0
             u[tr, i] = ui
         if mapped:
-            wall = theta[0, tr, i]
-            kk = theta[1, tr, i]
-            cc = theta[2, tr, i]
+            wall = theta[WALL_ROW, tr, i]
+            kk = theta[STIFFNESS_ROW, tr, i]
+            cc = theta[DAMPING_ROW, tr, i]
             # where this step's contact check runs (the rigid LCP: the free prediction)
             trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
             reach = max(theta[REACH, tr, i], trig)
@@ -348,655 +351,45 @@ def _move(
     return alive
 
 
-@kernel(**_OPTS, _nrt=False)
-def _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        0,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        False,
-        False,
-        False,
-        False,
-    )
+# The arguments of a move, before the flags (the flags and ``mapped`` follow).
+_MOVE_ARGS: tuple[str, ...] = tuple("tr lo hi off shift n_noise nbuf r o x v u dp logw contact cfg theta".split())
+_FLAGS = ("input_noise", "state_noise", "projection", "force_state")
 
 
-@kernel(**_OPTS, _nrt=False)
-def _move_sir_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        0,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        False,
-        False,
-        False,
-        False,
-    )
+def move_dispatch_source(variants: Iterable[Variant]) -> str:
+    """The source of ``_move_variant``, generated from the variant declarations
+    (:data:`csfilter.variants.VARIANTS`): for every variant, contact model and wall mode it is
+    ``specialised`` for, a branch that calls :func:`_move` with that variant's flags, its number
+    of normals and the model as constants, so that numba compiles a loop of its own for it
+    (numba specialises a call on its constant arguments and drops the branches they decide);
+    any other combination runs the general loop, with the flags as values."""
+    head = ", ".join((*_MOVE_ARGS, "compliant", *_FLAGS, "mapped"))
+    lines = [
+        f"def _move_variant({head}):",
+        '    """:func:`_move` with the flags of a declared variant as constants (generated by',
+        '    csfilter._kernels.move_dispatch_source from csfilter.variants.VARIANTS)."""',
+    ]
+    for v in variants:
+        for mode in v.specialised:
+            mapped = mode == "estimated"
+            for compliant, model in ((False, "rigid"), (True, "compliant")):
+                want = (compliant, *v.flags, mapped)
+                cond = " and ".join(
+                    n if on else f"not {n}" for n, on in zip(("compliant", *_FLAGS, "mapped"), want, strict=True)
+                )
+                args = ", ".join(str(v.noise_dims) if a == "n_noise" else a for a in _MOVE_ARGS)
+                lines.append(f"    if {cond}:  # {v.name}/{model}, wall {mode}")
+                lines.append(f"        return _move({args}, {', '.join(map(str, want))})")
+    rest = ", ".join((*_MOVE_ARGS, "compliant", *_FLAGS))
+    lines.append("    if mapped:")
+    lines.append(f"        return _move({rest}, True)")
+    lines.append(f"    return _move({rest}, False)")
+    return "\n".join(lines) + "\n"
 
 
-@kernel(**_OPTS, _nrt=False)
-def _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        True,
-        False,
-        False,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_nipf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        True,
-        False,
-        False,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        2,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        True,
-        False,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_nspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        2,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        True,
-        False,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        2,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        True,
-        True,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_pjpf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        2,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        True,
-        True,
-        False,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        False,
-        False,
-        True,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_fspf_compliant(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        False,
-        False,
-        True,
-        False,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        0,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        False,
-        False,
-        False,
-        True,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_sir_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        0,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        False,
-        False,
-        False,
-        True,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        True,
-        False,
-        False,
-        False,
-        True,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_nipf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        True,
-        False,
-        False,
-        False,
-        True,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        False,
-        False,
-        False,
-        False,
-        True,
-        True,
-    )
-
-
-@kernel(**_OPTS, _nrt=False)
-def _move_fspf_compliant_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta):  # type: ignore[no-untyped-def]
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        1,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        True,
-        False,
-        False,
-        False,
-        True,
-        True,
-    )
-
-
-@kernel(**_OPTS, inline="always")
-def _move_variant(
-    tr,
-    lo,
-    hi,
-    off,
-    shift,
-    n_noise,
-    nbuf,
-    r,
-    o,
-    x,
-    v,
-    u,
-    dp,
-    logw,
-    contact,
-    cfg,
-    theta,
-    compliant,
-    input_noise,
-    state_noise,
-    projection,
-    force_state,
-    mapped,
-):  # type: ignore[no-untyped-def]
-    """:func:`_move` through a wrapper that fixes the flags of one of the five variants × two
-    models as constants: the compiler drops the other variants' branches and vectorises the loop.
-    With the map estimated, :func:`_move_variant_map` chooses. Any other combination of flags runs
-    the general loop."""
-    if mapped:
-        return _move_variant_map(
-            tr,
-            lo,
-            hi,
-            off,
-            shift,
-            n_noise,
-            nbuf,
-            r,
-            o,
-            x,
-            v,
-            u,
-            dp,
-            logw,
-            contact,
-            cfg,
-            theta,
-            compliant,
-            input_noise,
-            state_noise,
-            projection,
-            force_state,
-        )
-    if not (input_noise or state_noise or projection or force_state):
-        if compliant:
-            return _move_sir_compliant(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_sir_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if input_noise and not (state_noise or projection or force_state):
-        if compliant:
-            return _move_nipf_compliant(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_nipf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if state_noise and not (input_noise or projection or force_state):
-        if compliant:
-            return _move_nspf_compliant(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_nspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if state_noise and projection and not (input_noise or force_state):
-        if compliant:
-            return _move_pjpf_compliant(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_pjpf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if force_state and not (input_noise or state_noise or projection):
-        if compliant:
-            return _move_fspf_compliant(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_fspf_rigid(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        n_noise,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        compliant,
-        input_noise,
-        state_noise,
-        projection,
-        force_state,
-        False,
-    )
-
-
-@kernel(**_OPTS, inline="always")
-def _move_variant_map(
-    tr,
-    lo,
-    hi,
-    off,
-    shift,
-    n_noise,
-    nbuf,
-    r,
-    o,
-    x,
-    v,
-    u,
-    dp,
-    logw,
-    contact,
-    cfg,
-    theta,
-    compliant,
-    input_noise,
-    state_noise,
-    projection,
-    force_state,
-):  # type: ignore[no-untyped-def]
-    """The estimated-map half of :func:`_move_variant`. SIR, NIPF and FSPF, whose loops are so light
-    that the general loop's branches cost them a large share of a step, go through wrappers like
-    the known map's; NSPF and PJPF, whose state-noise arithmetic dominates their loop, and any other
-    combination take the general loop: each wrapper is a compilation of its own, and every process
-    compiles all of them."""
-    if not (input_noise or state_noise or projection or force_state):
-        if compliant:
-            return _move_sir_compliant_map(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_sir_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if input_noise and not (state_noise or projection or force_state):
-        if compliant:
-            return _move_nipf_compliant_map(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_nipf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    if force_state and not (input_noise or state_noise or projection):
-        if compliant:
-            return _move_fspf_compliant_map(
-                tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta
-            )
-        return _move_fspf_rigid_map(tr, lo, hi, off, shift, n_noise, nbuf, r, o, x, v, u, dp, logw, contact, cfg, theta)
-    return _move(
-        tr,
-        lo,
-        hi,
-        off,
-        shift,
-        n_noise,
-        nbuf,
-        r,
-        o,
-        x,
-        v,
-        u,
-        dp,
-        logw,
-        contact,
-        cfg,
-        theta,
-        compliant,
-        input_noise,
-        state_noise,
-        projection,
-        force_state,
-        True,
-    )
+_move_variant = generated_kernel(
+    move_dispatch_source(VARIANTS.values()), "_move_variant", globals(), **_OPTS, inline="always"
+)
 
 
 @kernel(**_OPTS, inline="always")
@@ -1409,7 +802,7 @@ def _map_stats(tr, theta, wbuf, sw, cfg, mcfg, hist, o_, col, qlo, qhi):  # type
     for j in range(N_MAP):
         base = col + N_MAP_STATS * j
         if mcfg[M_EST + j] < 0.5:
-            val = cfg[WALL] if j == 0 else (cfg[K] if j == 1 else cfg[C])
+            val = cfg[WALL] if j == WALL_ROW else (cfg[STIFFNESS] if j == STIFFNESS_ROW else cfg[DAMPING])
             o_[base] = val
             o_[base + 1] = 0.0
             for q in range(len(MAP_QUANTILES)):
@@ -1640,7 +1033,7 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
         for i in range(n):
             reach = theta[REACH, tr, i]
             if gibbs and reach < np.inf:
-                value = _prior_draw(j, reach if j == 0 else -np.inf, mcfg, map_rng)
+                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, mcfg, map_rng)
                 if logit:
                     f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                     phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -1651,11 +1044,11 @@ def _map_move(tr, theta, phi, x, v, dp, contact, map_rng, cfg, mcfg, mstat, comp
                 f = a * phi[j, tr, i] + centre + spread * map_rng.standard_normal()
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
-            if j == 0:
+            if j == WALL_ROW:
                 if contact[tr, i]:
-                    x[tr, i] += value - theta[0, tr, i]
+                    x[tr, i] += value - theta[WALL_ROW, tr, i]
                 elif compliant:
-                    dp[tr, i] = max(0.0, x[tr, i] - cfg[H] * v[tr, i] - value)
+                    dp[tr, i] = max(0.0, x[tr, i] - cfg[DT] * v[tr, i] - value)
             theta[j, tr, i] = value
             vlo = min(vlo, value)
             vhi = max(vhi, value)

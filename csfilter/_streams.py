@@ -15,7 +15,7 @@ on how many threads run them.
 | filter: map moves (wall estimated) | (trial, f, m, 3) | per resampling |
 | paper claim: one check | (claim number, check number) | per check |
 
-``f`` = 1 + the filter's index in FILTER_NAMES and ``m`` the model's index in MODEL_NAMES
+``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
 (:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
 c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``).
 """
@@ -24,7 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .params import FILTER_NAMES, MODEL_NAMES
+from .params import MODEL_NAMES
+from .variants import VARIANTS
 
 __all__ = ["SCENARIO", "claim_rng", "filter_key", "filter_rng", "noise_rngs", "scenario_rng", "stream_rng"]
 
@@ -45,7 +46,7 @@ def scenario_rng(seed: int, trial: int, purpose: int) -> np.random.Generator:
 
 def filter_key(variant: str, model: str) -> tuple[int, int]:
     """(f, m) of a (filter, model) pair: results of one pair never depend on the others."""
-    return FILTER_NAMES.index(variant) + 1, MODEL_NAMES.index(model)
+    return list(VARIANTS).index(variant) + 1, MODEL_NAMES.index(model)
 
 
 def filter_rng(seed: int, trial: int, key: tuple[int, int], purpose: int) -> np.random.Generator:

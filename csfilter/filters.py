@@ -1,10 +1,8 @@
-"""The particle-filter engine and its five variants (paper section IV, DESIGN.md section 3).
+"""The particle-filter engine (paper section IV, DESIGN.md section 3).
 
-A variant is a small declarative strategy — how it proposes (noise on the input, on the state,
-or a force state) and how it weights (position likelihood, plus the F/T likelihood for FSPF and
-the constraint-distance factor for PJPF) — interpreted by one compiled step
-(:mod:`csfilter._kernels`). :class:`ParticleFilter` holds one variant with one contact model
-over a batch of independent trials, arrays shaped (trials, particles).
+:class:`ParticleFilter` runs one variant (:mod:`csfilter.variants`: a declaration of how it
+proposes and how it weights) with one contact model over a batch of independent trials, arrays
+shaped (trials, particles), through one compiled step (:mod:`csfilter._kernels`).
 
 With the wall estimated (``estimate_map``), each particle also carries static map parameters —
 the wall x_w and, for the compliant model, K and C where their prior is not ``known`` — drawn
@@ -31,16 +29,16 @@ lost track) is still normalised exactly in log space and flagged ``lost``.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels as K
+from . import _kernels as kern
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from ._types import F64
-from .params import FILTER_NAMES, MODEL_NAMES, Params, prior_support
+from .params import MODEL_NAMES, Params, prior_support
 from .resampling import get_scheme
+from .variants import VARIANTS, Variant
 
 __all__ = [
     "EXTRA_FIELDS",
@@ -54,67 +52,12 @@ __all__ = [
     "out_fields",
 ]
 
-OUT_FIELDS = K.OUT_FIELDS
-EXTRA_FIELDS = K.EXTRA_FIELDS
-MAP_FIELDS = K.MAP_FIELDS
-MAP_PARAMS = K.MAP_PARAMS
-SNAP_MAP_FIELDS = (*K.SNAP_FIELDS, *K.MAP_PARAMS)
-_MOVES = {"naive": K.MOVE_NAIVE, "liu-west": K.MOVE_LIU_WEST, "resample-move": K.MOVE_RESAMPLE_MOVE}
-
-
-@dataclass(frozen=True)
-class Variant:
-    """How a filter proposes and weights. Flags are independent plug points."""
-
-    name: str
-    label: str
-    description: str
-    input_noise: bool = False  # ε on the applied force (eq. 10)
-    state_noise: bool = False  # η on (x, v) after the transition (eq. 10)
-    projection: bool = False  # weight by distance to the contact constraint
-    force_state: bool = False  # applied force is a state, u⁺ = u + w (eq. 12), F/T observes it
-
-    @property
-    def noise_dims(self) -> int:
-        """Normal draws per particle and step."""
-        return 2 if self.state_noise else (1 if self.input_noise or self.force_state else 0)
-
-
-VARIANTS: dict[str, Variant] = {
-    "sir": Variant(
-        "sir",
-        "SIR",
-        "Sampling-importance-resampling with a deterministic transition: the particles differ only "
-        "by their initial spread.",
-    ),
-    "nipf": Variant(
-        "nipf",
-        "NIPF",
-        "Noisy-input PF: Gaussian noise on the applied force; every particle obeys the contact model.",
-        input_noise=True,
-    ),
-    "nspf": Variant(
-        "nspf",
-        "NSPF",
-        "Noisy-state PF: Gaussian noise on position and velocity after each step; it absorbs model "
-        "error but can push particles through the wall.",
-        state_noise=True,
-    ),
-    "pjpf": Variant(
-        "pjpf",
-        "PJPF",
-        "Projected PF: NSPF plus a weight exp(-d²/2w²) on each particle's distance d to the contact constraint.",
-        state_noise=True,
-        projection=True,
-    ),
-    "fspf": Variant(
-        "fspf",
-        "FSPF",
-        "Force-state PF: the applied force is a state with a random walk, and the F/T reading is its observation.",
-        force_state=True,
-    ),
-}
-assert tuple(VARIANTS) == FILTER_NAMES
+OUT_FIELDS = kern.OUT_FIELDS
+EXTRA_FIELDS = kern.EXTRA_FIELDS
+MAP_FIELDS = kern.MAP_FIELDS
+MAP_PARAMS = kern.MAP_PARAMS
+SNAP_MAP_FIELDS = (*kern.SNAP_FIELDS, *kern.MAP_PARAMS)
+_MOVES = {"naive": kern.MOVE_NAIVE, "liu-west": kern.MOVE_LIU_WEST, "resample-move": kern.MOVE_RESAMPLE_MOVE}
 
 
 def out_fields(estimate_map: bool) -> tuple[str, ...]:
@@ -178,7 +121,7 @@ class ParticleFilter:
         self.trial_ids = ids
         self.trials = t = int(ids.size)
         self.n = n = params.particles
-        self.chunks = chunks = -(-n // K.CHUNK)
+        self.chunks = chunks = -(-n // kern.CHUNK)
         self.parallel = parallel
         key = filter_key(variant, model)
         self._noise_rng = [g for i in ids for g in noise_rngs(seed, int(i), key, chunks)]
@@ -193,13 +136,13 @@ class ParticleFilter:
         self.lineage = np.tile(np.arange(n, dtype=np.int32), (t, 1))
         self.unique = np.full(t, n, np.int64)
         p = params
-        cfg = np.zeros(K.N_CFG)
-        cfg[K.H], cfg[K.M], cfg[K.WALL] = p.dt, p.mass, p.wall
-        cfg[K.K], cfg[K.C] = p.stiffness, p.damping
-        cfg[K.SIG_IN], cfg[K.SIG_X], cfg[K.SIG_V] = p.input_noise, p.state_noise_pos, p.state_noise_vel
-        cfg[K.SIG_W], cfg[K.SIG_O], cfg[K.PROJ_W] = p.force_walk_noise, p.obs_noise, p.projection_width
-        cfg[K.EPS], cfg[K.ESS_FRAC] = p.contact_tolerance, p.ess_threshold
-        cfg[K.SIG_FT], cfg[K.PJPF_GAP] = p.ft_likelihood_width, 1.0 if p.pjpf_distance == "gap" else 0.0
+        cfg = np.zeros(kern.N_CFG)
+        cfg[kern.DT], cfg[kern.MASS], cfg[kern.WALL] = p.dt, p.mass, p.wall
+        cfg[kern.STIFFNESS], cfg[kern.DAMPING] = p.stiffness, p.damping
+        cfg[kern.SIG_IN], cfg[kern.SIG_X], cfg[kern.SIG_V] = p.input_noise, p.state_noise_pos, p.state_noise_vel
+        cfg[kern.SIG_W], cfg[kern.SIG_O], cfg[kern.PROJ_W] = p.force_walk_noise, p.obs_noise, p.projection_width
+        cfg[kern.EPS], cfg[kern.ESS_FRAC] = p.contact_tolerance, p.ess_threshold
+        cfg[kern.SIG_FT], cfg[kern.PJPF_GAP] = p.ft_likelihood_width, 1.0 if p.pjpf_distance == "gap" else 0.0
         self._cfg = cfg
         scheme = get_scheme(p.resampling)
         self._n_unif = scheme.uniforms(n)
@@ -207,22 +150,22 @@ class ParticleFilter:
         self.estimate_map = estimate_map
         self.estimated = estimated_params(p, model) if estimate_map else (False, False, False)
         self.out_fields = out_fields(estimate_map)
-        self.theta = np.zeros((K.N_MAP + 1, t, n) if estimate_map else (K.N_MAP + 1, 0, 0))
-        self.phi = np.zeros((K.N_MAP, t, n) if estimate_map else (K.N_MAP, 0, 0))
+        self.theta = np.zeros((kern.N_MAP + 1, t, n) if estimate_map else (kern.N_MAP + 1, 0, 0))
+        self.phi = np.zeros((kern.N_MAP, t, n) if estimate_map else (kern.N_MAP, 0, 0))
         self._map_rng = [filter_rng(seed, int(i), key, MAP) for i in ids] if estimate_map else []
-        mcfg = np.zeros(K.N_MCFG)
-        for j, name in enumerate(K.MAP_PARAMS):
+        mcfg = np.zeros(kern.N_MCFG)
+        for j, name in enumerate(kern.MAP_PARAMS):
             if self.estimated[j]:
                 lo, hi = prior_support(p, name)
                 kind = getattr(p, f"{name}_prior")
-                mcfg[K.M_EST + j] = 1.0
-                mcfg[K.M_TRANSFORM + j] = 1.0 if np.isfinite(lo) and np.isfinite(hi) else 0.0
-                mcfg[K.M_KIND + j] = 1.0 if kind == "uniform" else 0.0
-                mcfg[K.M_MEAN + j] = getattr(p, f"{name}_prior_mean")
-                mcfg[K.M_STD + j] = getattr(p, f"{name}_prior_std")
-                mcfg[K.M_LO + j], mcfg[K.M_HI + j] = lo, hi
-        mcfg[K.M_METHOD] = _MOVES[p.map_method]
-        mcfg[K.M_A], mcfg[K.M_HS] = liu_west_coefficients(p.map_discount)
+                mcfg[kern.M_EST + j] = 1.0
+                mcfg[kern.M_TRANSFORM + j] = 1.0 if np.isfinite(lo) and np.isfinite(hi) else 0.0
+                mcfg[kern.M_KIND + j] = 1.0 if kind == "uniform" else 0.0
+                mcfg[kern.M_MEAN + j] = getattr(p, f"{name}_prior_mean")
+                mcfg[kern.M_STD + j] = getattr(p, f"{name}_prior_std")
+                mcfg[kern.M_LO + j], mcfg[kern.M_HI + j] = lo, hi
+        mcfg[kern.M_METHOD] = _MOVES[p.map_method]
+        mcfg[kern.M_A], mcfg[kern.M_HS] = liu_west_coefficients(p.map_discount)
         self._mcfg = mcfg
 
     @property
@@ -238,7 +181,7 @@ class ParticleFilter:
     def walls(self) -> F64:
         """Each particle's wall (trials, N), m: its own when estimated, else the known one."""
         if self.estimate_map:
-            return np.asarray(self.theta[0], np.float64)
+            return np.asarray(self.theta[kern.WALL_ROW], np.float64)
         return np.full((self.trials, self.n), self.params.wall)
 
     def bytes_per_step(self) -> int:
@@ -249,13 +192,13 @@ class ParticleFilter:
     def _draw_map_prior(self) -> None:
         """theta, phi ← the priors (estimated rows) or the known values, per trial from its map stream."""
         p = self.params
-        known = (p.wall, p.stiffness, p.damping)
-        for j in range(K.N_MAP):
+        known = [getattr(p, name) for name in kern.MAP_PARAMS]
+        for j in range(kern.N_MAP):
             self.theta[j] = known[j]
             self.phi[j] = known[j]
-        self.theta[K.REACH] = -np.inf  # nothing checked yet
+        self.theta[kern.REACH] = -np.inf  # nothing checked yet
         for i, rng in enumerate(self._map_rng):
-            for j, name in enumerate(K.MAP_PARAMS):
+            for j, name in enumerate(kern.MAP_PARAMS):
                 if not self.estimated[j]:
                     continue
                 lo, hi = prior_support(p, name)
@@ -269,7 +212,7 @@ class ParticleFilter:
                         values[bad] = mean + std * rng.standard_normal(int(bad.sum()))
                         bad = ~((values >= lo) & (values <= hi))
                 self.theta[j, i] = values
-                if self._mcfg[K.M_TRANSFORM + j]:
+                if self._mcfg[kern.M_TRANSFORM + j]:
                     # logit on the support, kept off its ends so that φ is finite
                     span = hi - lo
                     f = np.clip((values - lo) / span, 1e-12, 1.0 - 1e-12)
@@ -293,14 +236,14 @@ class ParticleFilter:
             self.u[i] = first_reading[i] + (p.init_force_spread * z if self.variant.force_state else 0.0)
         if self.estimate_map:
             self._draw_map_prior()
-            wall: F64 | float = self.theta[0]
+            wall: F64 | float = self.theta[kern.WALL_ROW]
         else:
             wall = p.wall
         self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - wall, 0.0)
         self.log_weights[:] = -np.log(self.n)
         self.contact[:] = wall - self.x <= p.contact_tolerance
         if self.estimate_map:
-            self.theta[K.REACH][self.contact] = np.inf
+            self.theta[kern.REACH][self.contact] = np.inf
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 
@@ -314,7 +257,7 @@ class ParticleFilter:
 
         Random numbers are drawn inside the compiled kernel from this filter's generators: per
         trial and step, ``noise_dims`` normals per particle from the stream of its chunk of
-        K.CHUNK particles (particle-major within the chunk), the resampling uniforms from the
+        kern.CHUNK particles (particle-major within the chunk), the resampling uniforms from the
         trial's resampling stream when it resamples, and with the wall estimated the map's moves
         from its map stream (see :mod:`csfilter._streams`). How the steps are split into calls,
         how the trials are batched and how many threads run them changes no result.
@@ -322,15 +265,15 @@ class ParticleFilter:
         t, s = reading.shape
         rngs = self.__dict__.get("_rng_lists")
         if rngs is None:  # typed lists of the generators (built once; they share their state)
-            noise = K.generator_list(self._noise_rng)
+            noise = kern.generator_list(self._noise_rng)
             # a known map draws nothing from the map streams: the kernel gets the noise list, unread
             rngs = self._rng_lists = (
                 noise,
-                K.generator_list(self._resample_rng),
-                K.generator_list(self._map_rng) if self._map_rng else noise,
+                kern.generator_list(self._resample_rng),
+                kern.generator_list(self._map_rng) if self._map_rng else noise,
             )
         out = np.empty((t, s, len(self.out_fields)))
-        snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(K.SNAP_FIELDS)
+        snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(kern.SNAP_FIELDS)
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
         reading = np.require(reading, np.float64, ["C", "W"])
         obs = np.require(obs, np.float64, ["C", "W"])
@@ -369,29 +312,29 @@ class ParticleFilter:
                 self.estimate_map,
             )
 
-        if t == 1 and self.chunks > 1 and self.parallel is not False and K.may_use_threads():
+        if t == 1 and self.chunks > 1 and self.parallel is not False and kern.may_use_threads():
             # one trial, several chunks: each step's chunks on the cores, in blocks of steps whose
             # speed decides between one thread and all of them (the same results either way)
             chooser = self.__dict__.get("_chooser")
             if chooser is None:
-                chooser = self._chooser = K.ThreadChooser()
+                chooser = self._chooser = kern.ThreadChooser()
             a = 0
             while a < s:
                 par, steps = chooser.next(self.n)
                 b = min(s, a + steps)
                 t0 = time.perf_counter()
-                K.pf_block_chunks(args(a, b), par, self._scratch(1)[0])
+                kern.pf_block_chunks(args(a, b), par, self._scratch(1)[0])
                 chooser.record(par, time.perf_counter() - t0, self.n * (b - a))
                 a = b
         elif (
             t > 1
-            and (self.parallel or (self.parallel is None and t * self.n >= K.PARALLEL_WORK))
-            and K.may_use_threads()
+            and (self.parallel or (self.parallel is None and t * self.n >= kern.PARALLEL_WORK))
+            and kern.may_use_threads()
         ):
-            groups = min(K.threads(), t)
-            K.pf_block_threads(args(0, s), self._scratch(groups))
+            groups = min(kern.threads(), t)
+            kern.pf_block_threads(args(0, s), self._scratch(groups))
         else:
-            K.pf_block(0, t, *args(0, s), False, *self._scratch(1)[0])
+            kern.pf_block(0, t, *args(0, s), False, *self._scratch(1)[0])
         return out, (snap if snapshot else None)
 
     def _scratch(self, groups: int) -> list[tuple[NDArray[np.generic], ...]]:
@@ -399,5 +342,5 @@ class ParticleFilter:
         allocating them anew for every call would cost more than a small call itself)."""
         have: list[tuple[NDArray[np.generic], ...]] = self.__dict__.setdefault("_scratch_sets", [])
         while len(have) < groups:
-            have.append(K.scratch(self.n, self.variant.noise_dims, self._n_unif))
+            have.append(kern.scratch(self.n, self.variant.noise_dims, self._n_unif))
         return have[:groups]

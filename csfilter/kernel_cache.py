@@ -45,6 +45,7 @@ import hashlib
 import inspect
 import io
 import json
+import linecache
 import os
 import pickle
 import re
@@ -64,6 +65,7 @@ __all__ = [
     "cache_root",
     "clear",
     "ensure_compiled",
+    "generated_kernel",
     "groups",
     "kernel",
     "status",
@@ -94,29 +96,52 @@ def kernel(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     The kernel belongs to the group of the module that calls this. Use as ``@kernel(...)`` or
     ``kernel()(function)`` (to compile a function of another module in this group).
     """
+    module = sys._getframe(1).f_globals["__name__"]
+    return lambda fn: _declare(module, fn, options)
+
+
+def _declare(module: str, fn: Callable[..., Any], options: dict[str, Any]) -> Any:
     if "cache" in options:
         raise TypeError("kernel() keeps its own cache; do not pass cache=")
+    from numba import njit
+    from numba.core.dispatcher import Dispatcher
+
+    compiled = njit(**options)(fn)
+    if not isinstance(compiled, Dispatcher):  # NUMBA_DISABLE_JIT=1: plain Python
+        return compiled
+    disp: Any = compiled
+    group = _groups.get(module)
+    if group is None:
+        group = _groups[module] = _Group(module)
+    group.kernels.append(disp)
+    disp._cache = _GuardedCache(disp.py_func, group)
+    # Called by numba ahead of compiling for a new type signature from a Python call (not
+    # for a call from another kernel): the place to make the group ready first.
+    disp._compilation_chain_init_hook = _FirstCall(group, disp._compilation_chain_init_hook)
+    return disp
+
+
+_GENERATED: dict[str, str] = {}  # pseudo file name → the source generated under it
+_GENERATED_PREFIX = "<csfilter-generated-"
+
+
+def generated_kernel(source: str, name: str, namespace: dict[str, Any], **options: Any) -> Any:
+    """The kernel defined as ``name`` by ``source`` (generated code, e.g. a dispatcher written
+    from a registry), in the group of the calling module, with ``namespace`` as its globals.
+
+    The source is registered with :mod:`linecache` under a pseudo file name, so numba's error
+    messages and tracebacks show the generated lines, and it enters the group's key as a source
+    file does: other generated code never loads this code's cache.
+    """
     module = sys._getframe(1).f_globals["__name__"]
-
-    def wrap(fn: Callable[..., Any]) -> Any:
-        from numba import njit
-        from numba.core.dispatcher import Dispatcher
-
-        compiled = njit(**options)(fn)
-        if not isinstance(compiled, Dispatcher):  # NUMBA_DISABLE_JIT=1: plain Python
-            return compiled
-        disp: Any = compiled
-        group = _groups.get(module)
-        if group is None:
-            group = _groups[module] = _Group(module)
-        group.kernels.append(disp)
-        disp._cache = _GuardedCache(disp.py_func, group)
-        # Called by numba ahead of compiling for a new type signature from a Python call (not
-        # for a call from another kernel): the place to make the group ready first.
-        disp._compilation_chain_init_hook = _FirstCall(group, disp._compilation_chain_init_hook)
-        return disp
-
-    return wrap
+    filename = f"{_GENERATED_PREFIX}{module}.{name}>"
+    _GENERATED[filename] = source
+    linecache.cache[filename] = (len(source), None, source.splitlines(keepends=True), filename)
+    scope = dict(namespace)
+    exec(compile(source, filename, "exec"), scope)
+    fn = scope[name]
+    fn.__module__ = module
+    return _declare(module, fn, options)
 
 
 class _FirstCall:
@@ -250,6 +275,8 @@ _KEY_WORDS = {
 
 
 def _file_digest(path: str) -> str:
+    if path in _GENERATED:
+        return hashlib.sha256(_GENERATED[path].encode()).hexdigest()
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()
 
@@ -291,7 +318,7 @@ class _Group:
         if self._key is None:
             files = {inspect.getfile(sys.modules[self.module])}
             files.update(inspect.getfile(d.py_func) for d in self.kernels)
-            sources = {Path(f).name: _file_digest(f) for f in sorted(files)}
+            sources = {(f if f in _GENERATED else Path(f).name): _file_digest(f) for f in sorted(files)}
             deps = {d.module: d.digest() for d in self.dependencies()}
             self._key = {**_common(), "group": self.module, "sources": sources, "calls": deps}
         return self._key

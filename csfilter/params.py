@@ -20,7 +20,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from .resampling import SCHEMES
+from .resampling import SCHEME_NAMES
+from .variants import FILTER_NAMES, NAMES, WALL_MODES
 
 __all__ = [
     "FILTER_NAMES",
@@ -47,10 +48,9 @@ __all__ = [
 
 Kind = Literal["float", "int", "choice"]
 
-FILTER_NAMES: tuple[str, ...] = ("sir", "nipf", "nspf", "pjpf", "fspf")
 MODEL_NAMES: tuple[str, ...] = ("rigid", "compliant")
 TRACE_LEVELS: tuple[str, ...] = ("none", "summary", "all")
-RESAMPLING_SCHEMES: tuple[str, ...] = SCHEMES  # the resampling registry's names
+RESAMPLING_SCHEMES = SCHEME_NAMES  # the resampling registry's names (a live view)
 
 
 MAX_ERRORS = 50
@@ -146,7 +146,7 @@ class ParamSpec:
     help: str
     lo: float | None = None
     hi: float | None = None
-    choices: tuple[str, ...] = ()
+    choices: Sequence[str] = ()
     scale: Literal["linear", "log"] = "linear"
     step: float | None = None
 
@@ -195,7 +195,7 @@ def _p(
     hi: float | None = None,
     *,
     kind: Kind | None = None,
-    choices: tuple[str, ...] = (),
+    choices: Sequence[str] = (),
     scale: Literal["linear", "log"] = "linear",
     step: float | None = None,
 ) -> Any:
@@ -230,7 +230,6 @@ SCENARIO, FORCE, SENSORS, NOISE, CONTACT, MAP, PARTICLES = (
 PRIOR_KINDS: tuple[str, ...] = ("normal", "uniform")
 MAP_PRIOR_KINDS: tuple[str, ...] = ("known", *PRIOR_KINDS)
 MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
-WALL_MODES: tuple[str, ...] = ("known", "estimated")
 # A normal prior on K or C is truncated to mean ± this many std (and to ≥ 0): a bounded support
 # whose upper end is checked for stability, like a uniform range.
 PRIOR_TRUNCATION_SIGMAS = 5.0
@@ -912,7 +911,7 @@ class RunField:
     kind: Literal["choice", "names", "int", "bool", "params"]
     default: Any
     description: str
-    choices: tuple[str, ...] = ()
+    choices: Sequence[str] = ()
     lo: int | None = None
     hi: int | None = None
 
@@ -920,7 +919,7 @@ class RunField:
 RUN_FIELDS: tuple[RunField, ...] = (
     RunField("preset", "choice", "virtual", "parameter preset; params given override it", tuple(PRESETS)),
     RunField("params", "params", {}, "parameters (see the parameter schema); those not given come from the preset"),
-    RunField("filters", "names", FILTER_NAMES, "the particle filters to run", FILTER_NAMES),
+    RunField("filters", "names", FILTER_NAMES, "the particle filters to run", NAMES),
     RunField("models", "names", MODEL_NAMES, "the filters' contact models", MODEL_NAMES),
     RunField("trials", "int", 1, "independent trials (each its own truth and sensor data)", lo=1, hi=100_000),
     RunField("seed", "int", 0, "random seed: the same config and seed give the same result", lo=0, hi=2**63 - 1),
@@ -981,7 +980,7 @@ class RunConfig:
         if not isinstance(preset, str) or preset not in PRESETS:
             errors.append(("preset", f"got {describe_value(preset)}; allowed: {', '.join(PRESETS)}"))
             preset = "virtual"
-        filters = _names(data.get("filters", FILTER_NAMES), FILTER_NAMES, "filters", errors)
+        filters = _names(data.get("filters", FILTER_NAMES), NAMES, "filters", errors)
         models = _names(data.get("models", MODEL_NAMES), MODEL_NAMES, "models", errors)
         trials = _ranged(data, RUN_FIELD["trials"], errors)
         seed = _ranged(data, RUN_FIELD["seed"], errors)
@@ -1051,7 +1050,7 @@ class RunConfig:
         )
 
 
-def _names(value: object, allowed: tuple[str, ...], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
+def _names(value: object, allowed: Sequence[str], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
     if isinstance(value, str):
         errors.append(
             (

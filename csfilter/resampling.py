@@ -13,56 +13,94 @@ Schemes (all unbiased: E[counts] = N·w):
   the residuals N·w − floor(N·w). (FilterPy and pfilter draw the remainder from the wrong
   weights, which biases them; see ``tests/test_resampling.py``.)
 
-Each scheme is one entry of :data:`REGISTRY` (its name, which ``params`` offers, and how many
-uniforms it consumes) and one compiled kernel; the filter kernels call the same compiled
-dispatcher ``_counts``, so the tested function is the one the filters use.
+Each scheme is one registered function, ``counts(w, unif, counts)``: the built-ins are compiled
+kernels declared with :func:`scheme`, and the filter kernels' dispatcher ``_counts`` is generated
+from the registry once they are declared (a branch per compiled scheme). A scheme registered
+later (a plug-in, a test: :func:`register`) may be any Python function — a compiled kernel or
+not — and the compiled filters call it through numba's object mode, a few microseconds per
+resampling. The tested function is always the one the filters use.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .kernel_cache import kernel
+from ._types import Names
+from .kernel_cache import generated_kernel, kernel
 
-__all__ = ["REGISTRY", "SCHEMES", "Scheme", "ess", "get_scheme", "resample", "resample_counts", "uniforms_needed"]
+__all__ = [
+    "REGISTRY",
+    "SCHEMES",
+    "SCHEME_NAMES",
+    "Scheme",
+    "ess",
+    "get_scheme",
+    "one",
+    "per_particle",
+    "register",
+    "resample",
+    "resample_counts",
+    "scheme",
+    "uniforms_needed",
+]
 
 
 @dataclass(frozen=True)
 class Scheme:
     """One resampling scheme: its name (what ``params`` offers), the code the compiled
-    dispatcher :func:`_counts` knows it by, and how many uniforms a resampling of n particles
-    consumes."""
+    dispatcher :func:`_counts` knows it by (its place in the registry), how many uniforms a
+    resampling of n particles consumes, and its function ``counts(w, unif, counts)``, which
+    fills ``counts`` (N,) int64, zeroed, for normalised weights ``w`` (N,) from ``unif``."""
 
     name: str
     code: int
     uniforms: Callable[[int], int]
+    counts: Callable[..., None]
+    description: str = ""
 
 
-def _one(n: int) -> int:
+def one(n: int) -> int:
+    """A scheme that consumes one uniform per resampling."""
     return 1
 
 
-def _per_particle(n: int) -> int:
+def per_particle(n: int) -> int:
+    """A scheme that consumes one uniform per particle."""
     return n
 
 
-# The registry: every scheme once, in the order of its code. To add one, add its entry here, its
-# kernel below (w, unif, counts) and its branch in _counts.
-REGISTRY: dict[str, Scheme] = {
-    s.name: s
-    for s in (
-        Scheme("systematic", 0, _one),
-        Scheme("stratified", 1, _per_particle),
-        Scheme("multinomial", 2, _per_particle),
-        Scheme("residual", 3, _per_particle),
-    )
-}
-SCHEMES: tuple[str, ...] = tuple(REGISTRY)
-_SYSTEMATIC, _STRATIFIED, _MULTINOMIAL, _RESIDUAL = (REGISTRY[name].code for name in SCHEMES)
+REGISTRY: dict[str, Scheme] = {}
+SCHEMES = SCHEME_NAMES = Names(REGISTRY)
+"""Every registered scheme's name, in the order of their codes (a live view)."""
+
+
+def register(name: str, counts: Callable[..., None], uniforms: Callable[[int], int], description: str = "") -> Scheme:
+    """Register ``counts(w, unif, counts)`` as the scheme ``name`` consuming ``uniforms(n)``
+    uniforms; it gets the next code. Registering the same function again is a no-op; another
+    function under a taken name is refused."""
+    have = REGISTRY.get(name)
+    if have is not None:
+        if have.counts is counts and have.uniforms is uniforms:
+            return have
+        raise ValueError(f"a different resampling scheme is already registered as {name!r}")
+    s = Scheme(name, len(REGISTRY), uniforms, counts, description or (counts.__doc__ or "").strip())
+    REGISTRY[name] = s
+    return s
+
+
+def scheme(name: str, uniforms: Callable[[int], int]) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Decorator form of :func:`register` (over a ``@kernel()``: a compiled built-in)."""
+
+    def wrap(fn: Callable[..., None]) -> Callable[..., None]:
+        register(name, fn, uniforms)
+        return fn
+
+    return wrap
 
 
 def get_scheme(name: str) -> Scheme:
@@ -99,18 +137,21 @@ def _walk(
         counts[i] += 1
 
 
+@scheme("systematic", one)
 @kernel()
 def _systematic(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
     """One uniform U for every stratum: positions (j + U)/N."""
     _walk(w, unif[:1], w.shape[0], 1.0, 1.0 / w.shape[0], counts)
 
 
+@scheme("stratified", per_particle)
 @kernel()
 def _stratified(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
     """One uniform per stratum: positions (j + U_j)/N."""
     _walk(w, unif, w.shape[0], 1.0, 1.0 / w.shape[0], counts)
 
 
+@scheme("multinomial", per_particle)
 @kernel()
 def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
     """N i.i.d. positions: the uniforms, sorted in place."""
@@ -118,6 +159,7 @@ def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDAr
     _walk(w, unif, w.shape[0], 0.0, 1.0, counts)
 
 
+@scheme("residual", per_particle)
 @kernel()
 def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
     """floor(N·w) copies, then the R left multinomially from the residuals (the first R
@@ -140,24 +182,46 @@ def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray
         _walk(res, head, rest, 0.0, tot, counts)
 
 
-@kernel()
-def _counts(w: NDArray[np.float64], unif: NDArray[np.float64], code: int, counts: NDArray[np.int64]) -> None:
-    """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from uniforms ``unif`` with the
-    scheme of registry code ``code`` (the filter kernels call this one compiled dispatcher).
+def _python_counts(w: NDArray[np.float64], unif: NDArray[np.float64], code: int, counts: NDArray[np.int64]) -> None:
+    """A scheme the compiled dispatcher does not know, called from it in object mode."""
+    list(REGISTRY.values())[code].counts(w, unif, counts)
 
-    ``unif`` holds ``uniforms_needed`` values; multinomial and residual sort (part of) it in
-    place. Otherwise a pure function of its inputs.
-    """
-    for i in range(w.shape[0]):
-        counts[i] = 0
-    if code == _SYSTEMATIC:
-        _systematic(w, unif, counts)
-    elif code == _STRATIFIED:
-        _stratified(w, unif, counts)
-    elif code == _MULTINOMIAL:
-        _multinomial(w, unif, counts)
-    else:
-        _residual(w, unif, counts)
+
+def _counts_source(compiled: list[Scheme]) -> str:
+    """The dispatcher's source: a branch per compiled scheme, object mode for any other."""
+    lines = [
+        "def _counts(w, unif, code, counts):",
+        '    """counts (N,) ← the copy counts of the scheme of registry code ``code`` for normalised',
+        "    weights w (N,) from the uniforms unif (generated by csfilter.resampling._counts_source).",
+        '    """',
+        "    for i in range(w.shape[0]):",
+        "        counts[i] = 0",
+    ]
+    for i, s in enumerate(compiled):
+        lines += [
+            f"    {'if' if i == 0 else 'elif'} code == {s.code}:  # {s.name}",
+            f"        _scheme_{s.code}(w, unif, counts)",
+        ]
+    lines += ["    else:", "        with objmode():", "            _python_counts(w, unif, code, counts)"]
+    return "\n".join(lines) + "\n"
+
+
+def _compiled_dispatcher() -> object:
+    from numba import objmode
+    from numba.core.dispatcher import Dispatcher
+
+    compiled = [s for s in REGISTRY.values() if isinstance(s.counts, Dispatcher)]
+    names = {f"_scheme_{s.code}": s.counts for s in compiled}
+    return generated_kernel(
+        _counts_source(compiled),
+        "_counts",
+        {**globals(), **names, "objmode": objmode, "_python_counts": _python_counts},
+    )
+
+
+_counts: Any = _compiled_dispatcher()
+"""Fill ``counts`` (N,) for normalised weights ``w`` (N,) from the uniforms ``unif`` with the
+scheme of registry code ``code``; the filter kernels call this one compiled dispatcher. Multinomial and residual sort (part of) ``unif`` in place."""
 
 
 def _normalise(weights: ArrayLike) -> NDArray[np.float64]:

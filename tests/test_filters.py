@@ -300,9 +300,9 @@ def test_pjpf_gap_reading_penalises_a_particle_resting_on_the_compliant_wall() -
 
 
 def test_generator_lists_hold_the_generators_themselves_and_may_be_empty() -> None:
-    from csfilter import _kernels as K
+    from csfilter import _kernels as kern
 
     gens = [np.random.default_rng(s) for s in (1, 2)]
-    lst = K.generator_list(gens)
+    lst = kern.generator_list(gens)
     assert len(lst) == 2 and lst[1] is not None
-    assert len(K.generator_list([])) == 0  # a known wall: no map streams
+    assert len(kern.generator_list([])) == 0  # a known wall: no map streams

@@ -156,9 +156,16 @@ def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(
     )
     assert (key["target"], key["cpu"]) == (triple, cpu)
     pkg = Path(csfilter.__file__).parent
-    # its own source and the source of every function it compiles; the groups it calls by digest
+    # its own source, the source of every function it compiles and of the code it generates from
+    # the variant declarations (so a changed declaration never loads another's cache); the
+    # groups it calls by digest
+    from csfilter._kernels import move_dispatch_source
+    from csfilter.variants import VARIANTS
+
+    generated = move_dispatch_source(VARIANTS.values())
     assert key["sources"] == {
-        n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in ("_kernels.py", "dynamics.py")
+        **{n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in ("_kernels.py", "dynamics.py")},
+        "<csfilter-generated-csfilter._kernels._move_variant>": hashlib.sha256(generated.encode()).hexdigest(),
     }
     assert key["calls"] == {"csfilter.resampling": _group("csfilter.resampling").digest()}
     assert re.fullmatch(r"_kernels-[0-9a-f]{16}", g.folder.name)

@@ -11,6 +11,7 @@ messages say what was wrong and what is allowed.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any, Literal
 
 from fastapi import APIRouter
@@ -37,8 +38,8 @@ router = APIRouter(tags=["schema"])
 _FORBID = ConfigDict(extra="forbid")
 
 
-def _choice(choices: tuple[str, ...]) -> Any:
-    return Literal[choices]
+def _choice(choices: Sequence[str]) -> Any:
+    return Literal[tuple(choices)]
 
 
 def _param_field(s: ParamSpec) -> tuple[Any, Any]:
