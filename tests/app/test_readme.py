@@ -16,7 +16,7 @@ import httpx
 import pytest
 from server_util import LiveServer, wait_for_workers
 
-README = Path(__file__).resolve().parent.parent / "README.md"
+README = Path(__file__).resolve().parents[2] / "README.md"
 
 
 def python_blocks() -> list[str]:

@@ -245,9 +245,7 @@ def test_every_command_the_page_or_server_sends_has_a_handler() -> None:
     from app.api.live import _INTERNAL
     from app.live import LiveSession
 
-    js = "\n".join(
-        p.read_text(encoding="utf-8") for p in (Path(__file__).resolve().parent.parent / "static").glob("*.js")
-    )
+    js = "\n".join(p.read_text(encoding="utf-8") for p in (Path(__file__).resolve().parents[2] / "static").glob("*.js"))
     page = set(re.findall(r'send\(\{ *type: "(\w+)"', js))
     page |= set(re.findall(r'send\(\{ *type: \w+(?:\.\w+)* \? "(\w+)" : "(\w+)"', js)[0])  # play / pause
     assert {"config", "play", "pause", "seek", "teach"} <= page  # the scan finds the page's commands

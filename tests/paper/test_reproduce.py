@@ -25,7 +25,7 @@ from csfilter.paper.experiments import MAP_SPECS, Experiment
 from csfilter.paper.verdicts import evaluate_claim, map_verdict
 
 TRIALS = 8
-ARTIFACTS = Path(__file__).resolve().parent.parent / "test-artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 
 @pytest.fixture(scope="module")
