@@ -1,4 +1,4 @@
-"""A child process for tests/test_kernel_cache.py: ``python kernel_child.py MODE [READY GO]``.
+"""A child process for tests/engine/test_kernel_cache.py: ``python kernel_child.py MODE [READY GO]``.
 
 With READY and GO (paths), it imports everything, creates READY, then waits for GO to exist, so
 that several children reach the kernels at the same instant. It then runs MODE and prints one

@@ -3,8 +3,8 @@
 The engine's random streams changed once (from one stream per trial, drawn in particle order, to
 one stream per chunk of particles, with the resampling uniforms drawn only when a step
 resamples), so its outputs for a seed changed, but their distribution over seeds must not.
-``tests/data/engine_before_chunked_streams.npz`` holds runs of the former engine (written by
-``tests/data/engine_traces.py``): the benchmark's filter over 8 seeds × 1000 steps and every
+``tests/engine/data/engine_before_chunked_streams.npz`` holds runs of the former engine (written by
+``tests/engine/data/engine_traces.py``): the benchmark's filter over 8 seeds × 1000 steps and every
 filter × model over 6 seeds × 300 steps, on one fixed data set. This engine runs the same
 filters on the same data with other seeds (from 1000 on: seeds of the former runs would share
 their prior draws, a stream that did not change, and not be independent of them).

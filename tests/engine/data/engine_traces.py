@@ -1,6 +1,6 @@
 """Traces of the engine as it is, for a later engine to be compared with statistically.
 
-``python tests/data/engine_traces.py OUT.npz`` runs, on the benchmark's problem (the default
+``python tests/engine/data/engine_traces.py OUT.npz`` runs, on the benchmark's problem (the default
 virtual world, rigid truth, 150 particles; :func:`csfilter._bench_peers.make_problem`):
 
 - ``bench``: the benchmark's filter (NIPF, rigid) for seeds 0 … 7 over 1000 steps, one run per
@@ -11,7 +11,7 @@ virtual world, rigid truth, 150 particles; :func:`csfilter._bench_peers.make_pro
 
 ``engine_before_chunked_streams.npz`` was written by this script from the engine whose trials
 drew their random numbers from one stream each, in particle order (numpy 2.4, numba 0.68), and
-is what ``tests/test_bench.py`` compares the chunked-stream engine with.
+is what ``tests/engine/test_engine_agreement.py`` compares the chunked-stream engine with.
 """
 
 from __future__ import annotations
