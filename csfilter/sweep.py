@@ -796,7 +796,7 @@ def figures(
     Values are the cell means over trials, averaged over seeds when seed is swept."""
     import plotly.graph_objects as go
 
-    from .paper.figures import grid_figure
+    from .plotting import grid_figure
     from .style import COLORS, DASH, LABELS
 
     known = {**METRICS, **MAP_METRICS} if len(table_metrics(grid)) > len(METRICS) else dict(METRICS)

@@ -166,7 +166,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     if S.write_parquet(rows, cols, out / "table.parquet"):
         written.append("table.parquet")
     if not args.no_figures:
-        from csfilter.paper.figures import write_figure
+        from csfilter.plotting import write_figure
 
         for name, fig in S.figures(grid, rows, metrics=metrics, x=args.x, y=args.y):
             write_figure(fig, out / f"{name}.html")

@@ -4,6 +4,6 @@
 (:mod:`~csfilter.paper.experiments`), judges the claims fixed in advance
 (:mod:`~csfilter.paper.claims`) with :mod:`~csfilter.paper.verdicts`, and writes the figures
 (:mod:`~csfilter.paper.figures`) and the report (:mod:`~csfilter.paper.report`). The engine
-imports nothing of it, except that the sweep figures of ``csfilter sweep`` are drawn with the
-same builders (:func:`csfilter.paper.figures.grid_figure`).
+imports nothing of it: the grid heatmap and the look the paper's figures share with the sweep
+figures of ``csfilter sweep`` are the engine's (:mod:`csfilter.plotting`).
 """

@@ -1,9 +1,10 @@
 """Plotly figure builders for the paper reproduction (``csfilter reproduce``).
 
 Each builder takes a finished :class:`~csfilter.runner.RunResult` (or sweep table) and returns a
-``plotly.graph_objects.Figure``; :func:`write_figure` saves it as HTML that opens offline (the
-plotly.js bundle is one local ``plotly.min.js`` next to the HTML files, never a CDN) and, when
-a Chromium-based browser is available to kaleido, as PNG.
+``plotly.graph_objects.Figure``; :func:`csfilter.plotting.write_figure` saves it as HTML that opens
+offline (the plotly.js bundle is one local ``plotly.min.js`` next to the HTML files, never a CDN)
+and :func:`write_pngs`, when a Chromium-based browser is available to kaleido, as PNG. The layout
+they share with the sweep figures, and the grid heatmap, are in :mod:`csfilter.plotting`.
 
 Conventions shared with the dashboard (:mod:`csfilter.style`): one colour per filter, the
 contact model is the line style of the mean (rigid solid, compliant dashed); the single run
@@ -27,25 +28,22 @@ from plotly.subplots import make_subplots
 from .._types import F64
 from ..metrics import METRICS
 from ..params import FILTER_NAMES
+from ..plotting import HEIGHT, WIDTH, layout
 from ..runner import RunResult
 from ..style import COLORS, DASH, LABELS
 
 __all__ = [
     "confidence_figure",
     "find_browser",
-    "grid_figure",
     "map_error_figure",
     "map_figure",
     "map_summary_figure",
     "region_figure",
     "sweep_figure",
     "tracking_figure",
-    "write_figure",
     "write_pngs",
 ]
 
-_FONT = {"family": "Helvetica, Arial, sans-serif", "size": 14}
-_WIDTH, _HEIGHT = 1100, 620
 _CONF_WIDTH = (5.0, 3.8, 2.8, 2.2, 1.6)  # SIR … FSPF mean-line widths in the confidence figures
 
 
@@ -53,26 +51,6 @@ def _band_color(name: str, alpha: float = 0.14) -> str:
     h = COLORS[name].lstrip("#")
     r, g, b = int(h[0:2], 16), int(h[2:4], 16), int(h[4:6], 16)
     return f"rgba({r},{g},{b},{alpha})"
-
-
-def _layout(fig: go.Figure, title: str, subtitle: str) -> None:
-    fig.update_layout(
-        title={"text": f"{title}<br><sup>{subtitle}</sup>", "x": 0.01, "xanchor": "left"},
-        template="plotly_white",
-        font=_FONT,
-        width=_WIDTH,
-        height=_HEIGHT,
-        margin={"l": 80, "r": 30, "t": 90, "b": 60},
-        legend={
-            "orientation": "v",
-            "x": 1.01,
-            "y": 1.0,
-            "xanchor": "left",
-            "bgcolor": "rgba(255,255,255,0.85)",
-            "groupclick": "togglegroup",
-        },
-        hovermode="x unified",
-    )
 
 
 def _onset(fig: go.Figure, onset: float | None, rows: Sequence[int] = (1,)) -> None:
@@ -247,7 +225,7 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
     top = float(np.nanmax(np.concatenate(errs))) if errs else 1.0
     top = max(top, 0.5)
     fig.update_yaxes(range=[-1.1 * top, 1.1 * top], row=2, col=1)
-    _layout(
+    layout(
         fig,
         title,
         f"{result.trials} trials, {result.config.params.particles} particles, "
@@ -331,7 +309,7 @@ def confidence_figure(result: RunResult, model: str, title: str) -> go.Figure:
     )
     fig.update_xaxes(title_text="time t (s)", range=[0.0, float(t[-1])])
     fig.update_yaxes(title_text="contact confidence (weight in contact, 0–1)", range=[-0.03, 1.05])
-    _layout(
+    layout(
         fig,
         title,
         f"{result.trials} trials, {result.config.params.particles} particles; "
@@ -419,56 +397,8 @@ def sweep_figure(
             fig.update_yaxes(range=[-0.05, 1.05], row=r, col=c)
         if default is not None:
             fig.add_vline(x=default, line={"color": "#999", "width": 1, "dash": "dot"}, row=r, col=c)
-    _layout(fig, title, subtitle)
-    fig.update_layout(height=max(_HEIGHT, 330 * rows + 120), hovermode="closest")
-    return fig
-
-
-def grid_figure(
-    x_label: str,
-    x_values: Sequence[float],
-    y_label: str,
-    y_values: Sequence[float],
-    panels: Sequence[tuple[str, F64, str, str, float, float]],
-    title: str,
-    subtitle: str,
-) -> go.Figure:
-    """Heatmaps over a two-parameter grid, one panel per (filter, metric), values printed in the cells.
-
-    panels : (panel title, z (len(y_values), len(x_values)), cell text format e.g. ".2f",
-    colour scale name, zmin, zmax) each; two panels per row.
-    """
-    cols = 2
-    rows = math.ceil(len(panels) / cols)
-    fig = make_subplots(
-        rows=rows, cols=cols, subplot_titles=[p[0] for p in panels], horizontal_spacing=0.14, vertical_spacing=0.2
-    )
-    xs = [f"{v:g}" for v in x_values]
-    ys = [f"{v:g}" for v in y_values]
-    for k, (_, z, fmt, scale, zmin, zmax) in enumerate(panels):
-        r, c = k // cols + 1, k % cols + 1
-        bar_x = 0.43 if c == 1 else 1.0
-        bar_y = 1.0 - (r - 0.5) / rows
-        fig.add_trace(
-            go.Heatmap(
-                x=xs,
-                y=ys,
-                z=z,
-                zmin=zmin,
-                zmax=zmax,
-                colorscale=scale,
-                texttemplate=f"%{{z:{fmt}}}",
-                textfont={"size": 13},
-                colorbar={"x": bar_x, "y": bar_y, "len": 0.9 / rows, "thickness": 12},
-                hovertemplate=f"{x_label} = %{{x}}<br>{y_label} = %{{y}}<br>%{{z:{fmt}}}<extra></extra>",
-            ),
-            row=r,
-            col=c,
-        )
-        fig.update_xaxes(title_text=x_label, type="category", row=r, col=c)
-        fig.update_yaxes(title_text=y_label, type="category", row=r, col=c)
-    _layout(fig, title, subtitle)
-    fig.update_layout(height=max(_HEIGHT, 360 * rows + 120), hovermode="closest")
+    layout(fig, title, subtitle)
+    fig.update_layout(height=max(HEIGHT, 330 * rows + 120), hovermode="closest")
     return fig
 
 
@@ -584,13 +514,13 @@ def map_figure(result: RunResult, title: str, *, below: float = 4e-3, above: flo
         if p.wall_prior == "normal"
         else f"U({1e3 * p.wall_prior_lo:g}, {1e3 * p.wall_prior_hi:g}) mm"
     )
-    _layout(
+    layout(
         fig,
         title,
         f"{result.trials} trials, {p.particles} particles, {p.map_method}, prior {prior}; "
         "black line: true wall; pink: true contact onset",
     )
-    fig.update_layout(height=max(_HEIGHT, 190 * len(filters) + 140), hovermode="closest")
+    fig.update_layout(height=max(HEIGHT, 190 * len(filters) + 140), hovermode="closest")
     return fig
 
 
@@ -682,13 +612,13 @@ def map_error_figure(result: RunResult, title: str) -> go.Figure:
         col=1,
     )
     fig.update_xaxes(title_text="time t (s)", range=[0.0, float(t[-1])], row=len(models), col=1)
-    _layout(
+    layout(
         fig,
         title,
         f"trial 0 of {result.trials}, {result.config.params.particles} particles; "
         "solid: |posterior mean − true wall|, dotted: half-width of the 90 % interval; pink: true onset",
     )
-    fig.update_layout(height=max(_HEIGHT, 380 * len(models) + 120))
+    fig.update_layout(height=max(HEIGHT, 380 * len(models) + 120))
     return fig
 
 
@@ -722,8 +652,8 @@ def map_summary_figure(rows: Sequence[tuple[str, str, float, float, float]], tit
             )
             fig.add_hline(y=nominal, line={"color": "#777", "width": 1, "dash": "dash"}, row=k, col=1)
         fig.update_yaxes(range=[0, 1.15], title_text="coverage", row=k, col=1)
-    _layout(fig, title, subtitle)
-    fig.update_layout(barmode="group", height=max(_HEIGHT, 260 * len(exps) + 140), hovermode="closest")
+    layout(fig, title, subtitle)
+    fig.update_layout(barmode="group", height=max(HEIGHT, 260 * len(exps) + 140), hovermode="closest")
     return fig
 
 
@@ -813,22 +743,15 @@ def region_figure(
         )
         fig.update_xaxes(type="category", title_text=x_label if r == rows else None, row=r, col=c)
         fig.update_yaxes(type="category", title_text=y_label if c == 1 else None, row=r, col=c)
-    _layout(fig, title, subtitle)
+    layout(fig, title, subtitle)
     fig.update_layout(
-        height=max(_HEIGHT, 300 * rows + 140),
-        width=max(_WIDTH, 420 * cols),
+        height=max(HEIGHT, 300 * rows + 140),
+        width=max(WIDTH, 420 * cols),
         hovermode="closest",
         legend={"orientation": "h", "x": 0.0, "y": -0.06, "xanchor": "left", "yanchor": "top"},
     )
     fig.update_annotations(font={"size": 13})
     return fig
-
-
-def write_figure(fig: go.Figure, path: Path) -> None:
-    """Write ``fig`` as HTML next to a shared local ``plotly.min.js`` (no network needed)."""
-    fig.write_html(
-        str(path), include_plotlyjs="directory", full_html=True, config={"displaylogo": False, "responsive": True}
-    )
 
 
 def find_browser() -> str | None:

@@ -198,6 +198,7 @@ def _sweep_table(sw: Sweep) -> dict[str, dict[str, list[dict[str, float | int | 
 
 
 def write_figures(report: Report, png: bool) -> None:
+    from ..plotting import grid_figure, write_figure
     from . import figures as F
 
     figs: list[Any] = []
@@ -207,7 +208,7 @@ def write_figures(report: Report, png: bool) -> None:
         fig = F.tracking_figure(res, title) if model is None else F.confidence_figure(res, model, title)
         figs.append(fig)
         paths.append(report.out / f"{stem}.png")
-        F.write_figure(fig, report.out / f"{stem}.html")
+        write_figure(fig, report.out / f"{stem}.html")
         report.figures.append(
             {
                 "file": f"{stem}.html",
@@ -238,7 +239,7 @@ def write_figures(report: Report, png: bool) -> None:
         stem = f"sweep_{spec.name}"
         figs.append(fig)
         paths.append(report.out / f"{stem}.png")
-        F.write_figure(fig, report.out / f"{stem}.html")
+        write_figure(fig, report.out / f"{stem}.html")
         report.figures.append(
             {
                 "file": f"{stem}.html",
@@ -263,7 +264,7 @@ def write_figures(report: Report, png: bool) -> None:
         )
         panels.append((f"{LABELS[f]} (rigid): fraction of trials acceptable", z_acc, ".2f", "RdYlGn", 0.0, 1.0))
     stem = f"grid_{g.spec.name}"
-    fig = F.grid_figure(
+    fig = grid_figure(
         g.spec.x_label,
         g.x_values,
         g.spec.y_label,
@@ -275,7 +276,7 @@ def write_figures(report: Report, png: bool) -> None:
     )
     figs.append(fig)
     paths.append(report.out / f"{stem}.png")
-    F.write_figure(fig, report.out / f"{stem}.html")
+    write_figure(fig, report.out / f"{stem}.html")
     report.figures.append(
         {
             "file": f"{stem}.html",
@@ -308,7 +309,7 @@ def write_figures(report: Report, png: bool) -> None:
     )
     figs.append(fig)
     paths.append(report.out / f"{stem}.png")
-    F.write_figure(fig, report.out / f"{stem}.html")
+    write_figure(fig, report.out / f"{stem}.html")
     report.figures.append(
         {
             "file": f"{stem}.html",
@@ -333,7 +334,7 @@ def write_figures(report: Report, png: bool) -> None:
         ):
             figs.append(fig)
             paths.append(report.out / f"{stem}.png")
-            F.write_figure(fig, report.out / f"{stem}.html")
+            write_figure(fig, report.out / f"{stem}.html")
             report.figures.append(
                 {
                     "file": f"{stem}.html",
@@ -358,7 +359,7 @@ def write_figures(report: Report, png: bool) -> None:
         )
         figs.append(fig)
         paths.append(report.out / "fig_map_coverage.png")
-        F.write_figure(fig, report.out / "fig_map_coverage.html")
+        write_figure(fig, report.out / "fig_map_coverage.html")
         report.figures.append(
             {
                 "file": "fig_map_coverage.html",

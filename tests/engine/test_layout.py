@@ -4,6 +4,9 @@
   of the web app, and no ``csfilter`` source imports ``app``, not even inside a function: the app
   registers its subcommands and its cluster through entry points (:mod:`csfilter.extensions`).
 - The CLI names its own subcommands by explicit imports, never by ``__import__`` of strings.
+- Dependencies run one way inside the packages too: the paper's reproduction and the benchmark
+  stand on the engine, never the engine on the paper (only the CLI, which gathers the
+  subcommands, imports it).
 """
 
 from __future__ import annotations
@@ -40,13 +43,23 @@ def test_importing_every_engine_module_loads_no_app_module() -> None:
 
 
 def _imported_modules(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every import in ``path``, lazy ones included, relative ones made absolute;
+    ``from M import n`` gives both M and M.n (n may be a submodule)."""
+    package = list(path.relative_to(ROOT.parent).parts[:-1])  # what a relative import starts from
     out = []
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name) for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            out.append((node.lineno, node.module))
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            module = ".".join(base + ([node.module] if node.module else []))
+            out.append((node.lineno, module))
+            out += [(node.lineno, f"{module}.{a.name}") for a in node.names]
     return out
+
+
+def _within(mod: str, package: str) -> bool:
+    return mod == package or mod.startswith(package + ".")
 
 
 def test_no_engine_source_imports_app_even_lazily() -> None:
@@ -54,8 +67,21 @@ def test_no_engine_source_imports_app_even_lazily() -> None:
         f"{p.relative_to(ROOT.parent)}:{line}: {mod}"
         for p in sorted(ROOT.rglob("*.py"))
         for line, mod in _imported_modules(p)
-        if mod == "app" or mod.startswith("app.")
+        if _within(mod, "app")
     ]
+    assert found == []
+
+
+def test_the_engine_imports_nothing_of_the_paper_even_lazily() -> None:
+    wings = (ROOT / "paper", ROOT / "bench")
+    engine = [p for p in sorted(ROOT.rglob("*.py")) if not any(w in p.parents for w in wings) and p.name != "cli.py"]
+    found = [
+        f"{p.relative_to(ROOT.parent)}:{line}: {mod}"
+        for p in engine
+        for line, mod in _imported_modules(p)
+        if _within(mod, "csfilter.paper")
+    ]
+    assert ROOT / "sweep.py" in engine
     assert found == []
 
 
