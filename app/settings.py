@@ -5,7 +5,9 @@ it: the REST jobs' and workers' in :class:`Settings`, the live dashboard's (``CS
 each a positive number) in :class:`LiveSettings`, which is ``Settings.live``. Sizes accept a plain
 number of bytes or a k/M/G suffix (powers of 1024: ``16M``); counts and work accept
 ``5e9``-style numbers. A bad value stops the server at start-up with the variable's name in the
-message, rather than being ignored.
+message, rather than being ignored. The default worker count follows the CPUs this process may
+use (:func:`usable_cpus`: affinity and cgroup quota), counted here so that the settings, which
+every part of the app reads, import nothing of the app.
 
 "Work" is particle-steps: particles × steps × trials × (filter, model) pairs. The default
 per-request budget of 5e9 is a few minutes of one worker at the engine's speed (``csfilter sweep
@@ -15,26 +17,20 @@ per-request budget of 5e9 is a few minutes of one worker at the engine's speed (
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
-__all__ = ["LiveSettings", "Settings", "SettingsError"]
+__all__ = ["LiveSettings", "Settings", "SettingsError", "cgroup_cpu_limit", "usable_cpus"]
 
 _SUFFIX = {"k": 1 << 10, "m": 1 << 20, "g": 1 << 30}
 
 
 class SettingsError(ValueError):
     """An environment variable holds a value that is not allowed."""
-
-
-def _cpu_workers() -> int:
-    # Leave one core to the event loop and the live dashboard; at least one worker. The CPUs are
-    # those this process may use (affinity, cgroup quota), not the host's.
-    from .jobs.cluster import usable_cpus
-
-    return max(1, usable_cpus() - 1)
 
 
 def _s(
@@ -229,3 +225,87 @@ def _parse(name: str, raw: str, kind: str, lo: float, positive: bool = False) ->
             raise SettingsError(f"{name}={raw!r} must be a whole number")
         return int(value)
     return value
+
+
+# --------------------------------------------------------------------------- CPUs
+# Here, not in the job system, so that the settings (which every part of the app reads) import
+# nothing of the app; the cluster sizes itself with the same count.
+def _cpu_workers() -> int:
+    # Leave one core to the event loop and the live dashboard; at least one worker. The CPUs are
+    # those this process may use (affinity, cgroup quota), not the host's.
+    return max(1, usable_cpus() - 1)
+
+
+def cgroup_cpu_limit(proc: Path | str = "/proc/self") -> float | None:
+    """CPUs allowed by the cgroup CPU quota of this process (v1 ``cpu.cfs_quota_us`` /
+    ``cpu.cfs_period_us`` or v2 ``cpu.max``, the tightest along the path up to the mount), or None.
+
+    Reads ``proc/cgroup`` and ``proc/mountinfo`` to find where this process's cgroup is mounted,
+    so it also works inside a container and for a nested cgroup.
+    """
+    proc = Path(proc)
+    try:
+        groups = (proc / "cgroup").read_text()
+        mounts = (proc / "mountinfo").read_text()
+    except OSError:
+        return None
+    paths: dict[str, str] = {}  # "v2" or a v1 controller list → this process's cgroup path
+    for line in groups.splitlines():
+        parts = line.split(":", 2)
+        if len(parts) == 3:
+            paths["v2" if parts[0] == "0" and parts[1] == "" else parts[1]] = parts[2]
+    limits: list[float] = []
+    for line in mounts.splitlines():
+        left, sep, right = line.partition(" - ")
+        f, r = left.split(), right.split()
+        if not sep or len(f) < 5 or len(r) < 3:
+            continue
+        root, point, fstype, opts = f[3], f[4], r[0], r[2].split(",")
+        if fstype == "cgroup2":
+            own = paths.get("v2")
+        elif fstype == "cgroup" and "cpu" in opts:
+            own = next((p for c, p in paths.items() if "cpu" in c.split(",")), None)
+        else:
+            continue
+        if own is None:
+            continue
+        rel = os.path.relpath(own, root) if own == root or own.startswith(root.rstrip("/") + "/") else "."
+        d = Path(point) / rel
+        top = Path(point)
+        while True:
+            q = _quota(d, fstype == "cgroup2")
+            if q is not None:
+                limits.append(q)
+            if d == top or top not in d.parents:
+                break
+            d = d.parent
+    return min(limits) if limits else None
+
+
+def _quota(d: Path, v2: bool) -> float | None:
+    try:
+        if v2:
+            quota, period = (d / "cpu.max").read_text().split()[:2]
+            if quota == "max":
+                return None
+            q, p = int(quota), int(period)
+        else:
+            q = int((d / "cpu.cfs_quota_us").read_text())
+            p = int((d / "cpu.cfs_period_us").read_text())
+    except (OSError, ValueError):
+        return None
+    return q / p if q > 0 and p > 0 else None
+
+
+def usable_cpus() -> int:
+    """CPUs this process may use: Dask's count (host CPUs, affinity, cgroup quota where Dask finds
+    it) and the cgroup quota read from this process's own cgroup, whichever is smaller (≥ 1)."""
+    import dask.system
+
+    n = dask.system.cpu_count()
+    if hasattr(os, "sched_getaffinity"):
+        n = min(n, len(os.sched_getaffinity(0)))
+    limit = cgroup_cpu_limit()
+    if limit is not None:
+        n = min(n, max(1, math.ceil(limit)))  # a fractional quota still gets a worker, as in Dask
+    return max(1, n)

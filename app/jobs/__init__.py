@@ -7,7 +7,7 @@ package keeps is a thin adapter over ``dask.distributed``:
 
 - :mod:`.cost` — the cost model and per-request limits (a 422 before any work starts);
 - :mod:`.store` — the result store (bytes and age);
-- :mod:`.cluster` — the cluster's lifecycle and CPU sizing (affinity, cgroup quota);
+- :mod:`.cluster` — the cluster's lifecycle, sized by :func:`app.settings.usable_cpus`;
 - :mod:`.tasks` — what runs on a worker (its preparation, a run, a cell);
 - :mod:`.manager` — run records, limits and 429s, progress, cancel, results;
 - :mod:`.sweeps` — sweeps: cells as tasks, cached by config hash.
@@ -20,7 +20,8 @@ in parallel, and a job that crashes its process fails (or is retried by Dask) wh
 worker takes its place.
 """
 
-from .cluster import Cluster, ClusterError, usable_cpus
+from ..settings import usable_cpus
+from .cluster import Cluster, ClusterError
 from .cost import Estimate, LimitError, ServerBusy, check_limits, estimate
 from .manager import Job, JobManager
 

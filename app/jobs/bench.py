@@ -85,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     cells = max(10, int(args.cells))
     compile_kernels()  # once, with a progress line on a first start; the workers then load them
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    from .cluster import usable_cpus
+    from ..settings import usable_cpus
 
     print(
         f"csfilter sweep --bench: {cells} cells per sweep; {usable_cpus()} usable CPUs, load average {load:.2f} before",

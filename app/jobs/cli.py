@@ -194,7 +194,8 @@ def _run(
     try:
         execute: S.Executor | None = None
         if not args.local and missing:
-            from .cluster import start, usable_cpus
+            from ..settings import usable_cpus
+            from .cluster import start
             from .sweeps import dask_executor
 
             address = scheduler_address(args.scheduler)

@@ -30,23 +30,20 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
-import os
 import socket
 import threading
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import dask
-import dask.system
 from distributed import Client, LocalCluster, Nanny
 
 from csfilter.extensions import ClusterUnavailable
 
+from ..settings import usable_cpus
 from .tasks import PrepareWorker
 
-__all__ = ["BATCH", "EMBEDDED_DEFAULTS", "Cluster", "ClusterError", "cgroup_cpu_limit", "usable_cpus"]
+__all__ = ["BATCH", "EMBEDDED_DEFAULTS", "Cluster", "ClusterError"]
 
 log = logging.getLogger("csfilter.jobs")
 
@@ -67,80 +64,6 @@ EMBEDDED_DEFAULTS: dict[str, Any] = {
 
 class ClusterError(ClusterUnavailable):
     """The cluster could not be started or reached, or its workers cannot run csfilter."""
-
-
-# --------------------------------------------------------------------------- CPUs
-def cgroup_cpu_limit(proc: Path | str = "/proc/self") -> float | None:
-    """CPUs allowed by the cgroup CPU quota of this process (v1 ``cpu.cfs_quota_us`` /
-    ``cpu.cfs_period_us`` or v2 ``cpu.max``, the tightest along the path up to the mount), or None.
-
-    Reads ``proc/cgroup`` and ``proc/mountinfo`` to find where this process's cgroup is mounted,
-    so it also works inside a container and for a nested cgroup.
-    """
-    proc = Path(proc)
-    try:
-        groups = (proc / "cgroup").read_text()
-        mounts = (proc / "mountinfo").read_text()
-    except OSError:
-        return None
-    paths: dict[str, str] = {}  # "v2" or a v1 controller list → this process's cgroup path
-    for line in groups.splitlines():
-        parts = line.split(":", 2)
-        if len(parts) == 3:
-            paths["v2" if parts[0] == "0" and parts[1] == "" else parts[1]] = parts[2]
-    limits: list[float] = []
-    for line in mounts.splitlines():
-        left, sep, right = line.partition(" - ")
-        f, r = left.split(), right.split()
-        if not sep or len(f) < 5 or len(r) < 3:
-            continue
-        root, point, fstype, opts = f[3], f[4], r[0], r[2].split(",")
-        if fstype == "cgroup2":
-            own = paths.get("v2")
-        elif fstype == "cgroup" and "cpu" in opts:
-            own = next((p for c, p in paths.items() if "cpu" in c.split(",")), None)
-        else:
-            continue
-        if own is None:
-            continue
-        rel = os.path.relpath(own, root) if own == root or own.startswith(root.rstrip("/") + "/") else "."
-        d = Path(point) / rel
-        top = Path(point)
-        while True:
-            q = _quota(d, fstype == "cgroup2")
-            if q is not None:
-                limits.append(q)
-            if d == top or top not in d.parents:
-                break
-            d = d.parent
-    return min(limits) if limits else None
-
-
-def _quota(d: Path, v2: bool) -> float | None:
-    try:
-        if v2:
-            quota, period = (d / "cpu.max").read_text().split()[:2]
-            if quota == "max":
-                return None
-            q, p = int(quota), int(period)
-        else:
-            q = int((d / "cpu.cfs_quota_us").read_text())
-            p = int((d / "cpu.cfs_period_us").read_text())
-    except (OSError, ValueError):
-        return None
-    return q / p if q > 0 and p > 0 else None
-
-
-def usable_cpus() -> int:
-    """CPUs this process may use: Dask's count (host CPUs, affinity, cgroup quota where Dask finds
-    it) and the cgroup quota read from this process's own cgroup, whichever is smaller (≥ 1)."""
-    n = dask.system.cpu_count()
-    if hasattr(os, "sched_getaffinity"):
-        n = min(n, len(os.sched_getaffinity(0)))
-    limit = cgroup_cpu_limit()
-    if limit is not None:
-        n = min(n, max(1, math.ceil(limit)))  # a fractional quota still gets a worker, as in Dask
-    return max(1, n)
 
 
 # --------------------------------------------------------------------------- the cluster

@@ -18,12 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from app.jobs.cluster import cgroup_cpu_limit
+from app.settings import cgroup_cpu_limit
 
-PROBE = (
-    "from app.jobs.cluster import usable_cpus; from app.settings import Settings; "
-    "print(usable_cpus(), Settings().workers)"
-)
+PROBE = "from app.settings import Settings, usable_cpus; print(usable_cpus(), Settings().workers)"
 
 
 def _fake(tmp: Path, cgroup: str, mountinfo: str, files: dict[str, str]) -> Path:

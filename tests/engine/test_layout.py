@@ -6,7 +6,8 @@
 - The CLI names its own subcommands by explicit imports, never by ``__import__`` of strings.
 - Dependencies run one way inside the packages too: the paper's reproduction and the benchmark
   stand on the engine, never the engine on the paper (only the CLI, which gathers the
-  subcommands, imports it).
+  subcommands, imports it); and the app's settings, which every part of the app reads, import
+  nothing of its job system.
 """
 
 from __future__ import annotations
@@ -82,6 +83,12 @@ def test_the_engine_imports_nothing_of_the_paper_even_lazily() -> None:
         if _within(mod, "csfilter.paper")
     ]
     assert ROOT / "sweep.py" in engine
+    assert found == []
+
+
+def test_the_app_settings_import_nothing_of_the_job_system() -> None:
+    settings = ROOT.parent / "app" / "settings.py"
+    found = [f"{line}: {mod}" for line, mod in _imported_modules(settings) if _within(mod, "app.jobs")]
     assert found == []
 
 
