@@ -188,7 +188,7 @@ def _exp(x):  # type: ignore[no-untyped-def]
     then hold k) and |r| ≤ ln2/2 (ln 2 split in two so that k·ln2 is exact), exp(r) from the
     rational form 1 + r + r·c/(2 − c) with c = r − r²·P(r²) (P of degree 5, fdlibm's minimax
     coefficients), and 2^k put in the exponent bits. Within 1 ulp of the exact value for
-    −708.39 ≤ x ≤ 709.43 (tests/test_exp.py measures it against numpy.exp and an
+    −708.39 ≤ x ≤ 709.43 (tests/engine/test_streams.py measures it against numpy.exp and an
     extended-precision reference). Below, where exp(x) is subnormal or zero, and for NaN: 0.
     Above 709.43 (2^k overflows): inf. The engine only takes exp of log-weights relative to
     their maximum, x ≤ 0.

@@ -11,7 +11,7 @@ Schemes (all unbiased: E[counts] = N·w):
 - ``multinomial``: N i.i.d. draws (sorted uniforms).
 - ``residual``: floor(N·w) deterministic copies, then R = N − Σfloor(N·w) multinomial draws from
   the residuals N·w − floor(N·w). (FilterPy and pfilter draw the remainder from the wrong
-  weights, which biases them; see ``tests/test_resampling.py``.)
+  weights, which biases them; see ``tests/engine/test_resampling.py``.)
 
 Each scheme is one registered function, ``counts(w, unif, counts)``: the built-ins are compiled
 kernels declared with :func:`scheme`, and the filter kernels' dispatcher ``_counts`` is generated
