@@ -9,8 +9,7 @@ Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run
     result = csfilter.run(cfg)
 """
 
-__version__ = "0.1.0"
-
+from ._version import __version__
 from .dynamics import compliant_step, in_contact, rigid_step
 from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
 from .kalman import KALMAN_FIELDS, KalmanFilter

@@ -36,7 +36,8 @@ from numpy.typing import NDArray
 from . import _kernels as kern
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from ._types import F64
-from .params import MODEL_NAMES, Params, prior_support
+from .kernel_cache import warmup
+from .params import MODEL_NAMES, Params, prior_support, tiny_params
 from .resampling import get_scheme
 from .variants import VARIANTS, Variant
 
@@ -344,3 +345,14 @@ class ParticleFilter:
         while len(have) < groups:
             have.append(kern.scratch(self.n, self.variant.noise_dims, self._n_unif))
         return have[:groups]
+
+
+@warmup(kern.__name__)
+def _warm() -> None:
+    """Compile the step kernels: every variant and model runs through the same compiled block (the
+    flags are arguments), so one filter compiles them all; with and without per-step snapshots
+    (the dashboard). Serial: a warm-up runs on the thread that holds the lock."""
+    pf = ParticleFilter("nipf", "rigid", tiny_params(), trial_ids=2, parallel=False)
+    pf.initialize(np.zeros(2), np.zeros(2))
+    pf.step(np.zeros((2, 3)), np.zeros((2, 3)))
+    pf.step(np.zeros((2, 3)), np.zeros((2, 3)), snapshot=True)

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from ._types import F64
-from .kernel_cache import kernel
-from .params import Params
+from .kernel_cache import kernel, warmup
+from .params import Params, tiny_params
 
 __all__ = ["KALMAN_FIELDS", "KalmanFilter"]
 
@@ -90,3 +90,10 @@ class KalmanFilter:
             out,
         )
         return out
+
+
+@warmup(__name__)
+def _warm() -> None:
+    kf = KalmanFilter(tiny_params(), trials=2)
+    kf.initialize(np.zeros(2))
+    kf.step(np.zeros((2, 3)), np.zeros((2, 3)))

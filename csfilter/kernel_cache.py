@@ -164,59 +164,24 @@ class _FirstCall:
 
 
 # --------------------------------------------------------------------------- warm-ups
-def _warm_resampling() -> None:
-    import numpy as np
-
-    from .resampling import SCHEMES, resample_counts
-
-    for scheme in SCHEMES:
-        resample_counts(np.full(8, 0.125), np.random.default_rng(0), scheme)
-
-
-def _small_params() -> Any:
-    from .params import RunConfig
-
-    return RunConfig.from_dict({"params": {"steps": 3, "particles": 8}}).params
-
-
-def _warm_scenario() -> None:
-    from .scenario import simulate
-
-    simulate(_small_params(), trials=2)
-
-
-def _warm_kalman() -> None:
-    import numpy as np
-
-    from .kalman import KalmanFilter
-
-    kf = KalmanFilter(_small_params(), trials=2)
-    kf.initialize(np.zeros(2))
-    kf.step(np.zeros((2, 3)), np.zeros((2, 3)))
-
-
-def _warm_filters() -> None:
-    import numpy as np
-
-    from .filters import ParticleFilter
-
-    # Every variant and model runs through the same compiled block (the flags are arguments),
-    # so one filter compiles them all; with and without per-step snapshots (the dashboard).
-    # Serial: a warm-up runs on the thread that holds the lock (a pool thread would wait for it).
-    pf = ParticleFilter("nipf", "rigid", _small_params(), trial_ids=2, parallel=False)
-    pf.initialize(np.zeros(2), np.zeros(2))
-    pf.step(np.zeros((2, 3)), np.zeros((2, 3)))
-    pf.step(np.zeros((2, 3)), np.zeros((2, 3)), snapshot=True)
-
-
 # What compiles each group: small real calls through the public code paths, so every type
-# signature the engine uses is compiled and saved. A module that declares kernels needs an entry.
-WARMUPS: dict[str, Callable[[], None]] = {
-    "csfilter.resampling": _warm_resampling,
-    "csfilter.scenario": _warm_scenario,
-    "csfilter.kalman": _warm_kalman,
-    "csfilter._kernels": _warm_filters,
-}
+# signature the engine uses is compiled and saved. Each is declared, with :func:`warmup`, by the
+# module that owns the code path (the kernels' own module, or the one that drives them), so this
+# module imports none of the engine.
+WARMUPS: dict[str, Callable[[], None]] = {}
+
+
+def warmup(group: str) -> Callable[[Callable[[], None]], Callable[[], None]]:
+    """Declare the function that compiles every signature of the kernels of module ``group``.
+
+    Every module that declares kernels needs one; it runs on the thread that holds the group's
+    lock, so it must run serially (no pool thread would get the lock)."""
+
+    def wrap(fn: Callable[[], None]) -> Callable[[], None]:
+        WARMUPS[group] = fn
+        return fn
+
+    return wrap
 
 
 # --------------------------------------------------------------------------- where, and the key
@@ -241,7 +206,7 @@ def _common() -> dict[str, Any]:
         import numpy
         from numba.core.registry import cpu_target
 
-        from . import __version__
+        from ._version import __version__
 
         triple, cpu, features = cpu_target.target_context.codegen().magic_tuple()
         _common_key = {
@@ -565,9 +530,9 @@ class _GuardedCache(_CacheBase):  # type: ignore[misc, valid-type]
 
 # --------------------------------------------------------------------------- ensuring groups
 def groups() -> list[Any]:
-    """Every kernel group of the engine (importing it registers them)."""
-    import csfilter  # noqa: F401  (the package imports every module that declares kernels)
-
+    """Every kernel group of the engine. Importing a module declares its group, and importing
+    this module imports the package ``csfilter`` first, which imports every module that declares
+    kernels: all of them are here by the time anyone can call this."""
     return list(_groups.values())
 
 
@@ -711,7 +676,7 @@ def _compile(g: _Group, before: int, total: int, progress: Progress | None, *, c
     ``cached`` (the lock is held), saves it; then write the manifest."""
     warm = WARMUPS.get(g.module)
     if warm is None:
-        raise RuntimeError(f"no warm-up for the kernels of {g.module}: add one to csfilter.kernel_cache.WARMUPS")
+        raise RuntimeError(f"no warm-up for the kernels of {g.module}: declare one with csfilter.kernel_cache.warmup")
     t0 = time.monotonic()
     last = [0.0]
 

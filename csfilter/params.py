@@ -890,6 +890,11 @@ PRESET_DESCRIPTIONS: dict[str, str] = {
 }
 
 
+def tiny_params() -> Params:
+    """The defaults with 3 steps and 8 particles: what the kernels' warm-ups compile with."""
+    return Params.from_dict({"steps": 3, "particles": 8})
+
+
 def preset_params(name: str) -> Params:
     """Every parameter of preset ``name`` (its overrides applied over the defaults)."""
     if name not in PRESETS:

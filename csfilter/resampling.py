@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._types import Names
-from .kernel_cache import generated_kernel, kernel
+from .kernel_cache import generated_kernel, kernel, warmup
 
 __all__ = [
     "REGISTRY",
@@ -206,11 +206,17 @@ def _counts_source(compiled: list[Scheme]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _compiled_dispatcher() -> object:
-    from numba import objmode
+def _compiled_schemes() -> list[Scheme]:
+    """The schemes whose function is a compiled kernel (the dispatcher's branches)."""
     from numba.core.dispatcher import Dispatcher
 
-    compiled = [s for s in REGISTRY.values() if isinstance(s.counts, Dispatcher)]
+    return [s for s in REGISTRY.values() if isinstance(s.counts, Dispatcher)]
+
+
+def _compiled_dispatcher() -> object:
+    from numba import objmode
+
+    compiled = _compiled_schemes()
     names = {f"_scheme_{s.code}": s.counts for s in compiled}
     return generated_kernel(
         _counts_source(compiled),
@@ -264,3 +270,9 @@ def ess(log_weights: ArrayLike) -> float:
         return 0.0
     w = np.exp(lw - top)
     return float(w.sum() ** 2 / np.sum(w * w))
+
+
+@warmup(__name__)
+def _warm() -> None:
+    for s in _compiled_schemes():
+        resample_counts(np.full(8, 0.125), np.random.default_rng(0), s.name)

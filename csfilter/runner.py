@@ -24,9 +24,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import __version__
 from ._kernels import run_tasks
 from ._types import F64
+from ._version import __version__
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, map_truth, summarize

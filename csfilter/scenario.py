@@ -30,8 +30,8 @@ from numpy.typing import NDArray
 from . import dynamics
 from ._streams import FT, OBS, scenario_rng
 from ._types import F64
-from .kernel_cache import kernel
-from .params import ConfigError, Params, RunConfig
+from .kernel_cache import kernel, warmup
+from .params import ConfigError, Params, RunConfig, tiny_params
 
 __all__ = [
     "TRUTH_FIELDS",
@@ -523,3 +523,8 @@ def log_config(config: RunConfig, trajectory: Trajectory) -> RunConfig:
             ],
             e.omitted,
         ) from None
+
+
+@warmup(__name__)
+def _warm() -> None:
+    simulate(tiny_params(), trials=2)

@@ -55,8 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from . import __version__
 from ._types import F64
+from ._version import __version__
 from .metrics import KALMAN_METRICS, MAP_METRICS, METRICS
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, ConfigError, RunConfig
 from .runner import RunResult, Stepper

@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__, _kernels
+from .. import _kernels
+from .._version import __version__
 from ..filters import ParticleFilter
 from ..params import RunConfig
 from ..runner import Stepper

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..metrics import summarize
 from ..params import FILTER_NAMES, MODEL_NAMES, Params
 from ..style import COLORS, LABELS

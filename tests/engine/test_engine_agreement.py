@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 from scipy.stats import rankdata
 
-from csfilter import _bench_peers as P
+from csfilter.bench import peers as P
 from csfilter.params import FILTER_NAMES, MODEL_NAMES, Params
 
 DATA = Path(__file__).parent / "data"

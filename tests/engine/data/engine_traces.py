@@ -1,7 +1,7 @@
 """Traces of the engine as it is, for a later engine to be compared with statistically.
 
 ``python tests/engine/data/engine_traces.py OUT.npz`` runs, on the benchmark's problem (the default
-virtual world, rigid truth, 150 particles; :func:`csfilter._bench_peers.make_problem`):
+virtual world, rigid truth, 150 particles; :func:`csfilter.bench.peers.make_problem`):
 
 - ``bench``: the benchmark's filter (NIPF, rigid) for seeds 0 … 7 over 1000 steps, one run per
   seed: (8, 1000, 2) posterior mean position and contact confidence, and ``bench_resampled``
@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from csfilter import _bench_peers as P
+from csfilter.bench import peers as P
 from csfilter.filters import OUT_FIELDS, ParticleFilter
 from csfilter.params import FILTER_NAMES, MODEL_NAMES
 
