@@ -1,4 +1,4 @@
-/* csfilter live dashboard (ES modules: this one starts the page; window.csf exposes its state to tests and the curious).
+/* csfilter live dashboard (ES modules: this one starts the page; window.csf is a read-only view of its state for tests and the curious).
  *
  * Controls are generated from GET /api/schema. One WebSocket (/api/live/ws) per tab carries
  * commands to the server (config, play, pause, step, seek, reset, end, speed, teach, stage, ui,
@@ -8,28 +8,28 @@
  * (?follow=TOKEN) receives the same stream read-only. The 3-D scene is viser's client in an
  * iframe whose websocket goes to /viser/ws/<session id or follow token>.
  *
- * Modules: state.js (the one state object), util.js (helpers), controls.js (controls, config,
- * modes, files, keys), socket.js (the WebSocket and the server's messages), charts.js (data,
- * Plotly charts, legend, stages, metrics), scene.js (viser's iframe). Each module gets the state
- * from here (its init), never through window.
+ * Modules: state.js (the one state object and its read-only view), util.js (stateless helpers),
+ * controls.js (controls, config, modes, files, keys), socket.js (the WebSocket and the server's
+ * messages), charts.js (data, Plotly charts, legend, stages, metrics), scene.js (viser's iframe).
+ * Each exports only what the others use; each gets the state from here (its init), never through
+ * window.
  */
-import { createState } from "./state.js";
-import * as util from "./util.js";
+import { createState, debugView } from "./state.js";
+import { $$, mark, plotlyReady, status } from "./util.js";
 import * as controls from "./controls.js";
 import * as charts from "./charts.js";
 import * as socket from "./socket.js";
 import * as scene from "./scene.js";
 
 const S = createState();
-for (const m of [util, controls, charts, socket, scene]) m.init(S);
-window.csf = S; // for tests and the curious: read-only use; no module reads it
-const { $$, mark, plotlyReady, status } = util;
+for (const m of [controls, charts, socket, scene]) m.init(S);
+window.csf = debugView(S); // for tests and the curious (state.js); no module reads it
 const { wire, setMode, readHash, buildControls } = controls;
 const { watchSizes } = charts;
 const { connect, onMessage } = socket;
 
 async function main() {
-  mark("start");
+  mark(S, "start");
   wire();
   setMode(S.mode, true);
   if (S.follower) { for (const el of $$(".owner-only input, .owner-only select, .owner-only button")) el.disabled = true; }
@@ -37,9 +37,9 @@ async function main() {
   const schema = fetch("/api/schema").then((r) => r.json());
   connect(); // the session starts on the server while the page loads Plotly.js
   try { buildControls(await schema); } catch (e) { status(`could not load the parameter schema: ${e}`, true); return; }
-  mark("schema");
+  mark(S, "schema");
   await plotlyReady;
-  mark("plotly");
+  mark(S, "plotly");
   if (!window.Plotly) { status("could not load Plotly.js (/vendor/plotly.min.js)", true); return; }
   watchSizes();
   S.ready = true;

@@ -1,19 +1,26 @@
 /* The charts: per-run data filled from binary frames, Plotly traces, legend, stages, metrics table. */
-import { $, $$, PLOT_CONFIG, STAGE_NAMES, chartPx, css, dark, filterIndex, inkColor, mark } from "./util.js";
-import { changed, sendUi } from "./controls.js";
+import { $, $$, css, dark, fontPx, inkColor, mark } from "./util.js";
+import { sendUi } from "./controls.js";
 import { send } from "./socket.js";
 import { loadScene } from "./scene.js";
 
 let S; // the page's state (state.js), handed over by app.js
-export function init(state) { S = state; S.built = built; }
+export function init(state) { S = state; }
+
+const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
+const STAGE_NAMES = ["before", "predict", "weight", "resample"];
+const FILTER_ORDER = ["sir", "nipf", "nspf", "pjpf", "fspf"];
+function filterIndex(f) { return Math.max(0, FILTER_ORDER.indexOf(f)); }
+// Chart type: grows with A+ up to 21 px (the plot keeps its room), 1.25× in presentation mode.
+function chartPx() { return S.mode === "present" ? fontPx() * 1.25 : Math.min(fontPx(), 21); }
 
 // ------------------------------------------------------------------ chart data
 // Per run, every trace is one Float64Array of the run's length, filled as "steps" frames come in
 // (a binary frame's arrays are copied in place; traces named in "same" are copied from the
 // previous run). S.data.time is a view of the rows filled so far; NaN is "no value".
-export const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
-export const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q95"];
-export const BAND = ["conf_lo", "conf_hi", "x_lo", "x_hi"];
+const COMMON = ["time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v"];
+const PER = ["conf", "x", "std", "ess", "v", "u", "w_mean", "w_q05", "w_q95"];
+const BAND = ["conf_lo", "conf_hi", "x_lo", "x_hi"];
 export function emptyData(run) {
   const cap = run.steps, f = () => new Float64Array(cap).fill(NaN);
   const d = { n: 0, cap, buf: { time: f() }, band: {} };
@@ -23,7 +30,7 @@ export function emptyData(run) {
   d.time = d.buf.time.subarray(0, 0);
   return d;
 }
-export function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
+function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
 // A binary "steps" frame: uint32 n, n bytes of JSON header, float64 arrays (see app/sessions.py).
 export function decodeFrame(buf) {
   const n = new DataView(buf).getUint32(0, true);
@@ -32,7 +39,7 @@ export function decodeFrame(buf) {
   head.arrays = head.arrays.map(([key, pair], i) => [key, pair, new Float64Array(buf, off + 8 * i * count, count)]);
   return head;
 }
-export function target(d, key, pair) {
+function target(d, key, pair) {
   if (!pair) return key === "time" ? d.buf.time : d[key];
   if (BAND.includes(key)) return d.band[pair] && d.band[pair][key];
   return d[key] && d[key][pair];
@@ -43,7 +50,7 @@ export function appendData(m) {
   if (b > d.cap) return false;
   // Traces named in "same" are kept from the previous run; a page that lacks it asks for all.
   const lacks = [...same].some((k) => !prev || prev.n < b || (k !== "*common" && !prev.conf[k]));
-  if (lacks) { S.resyncs = (S.resyncs || 0) + 1; send({ type: "resync" }); return false; }
+  if (lacks) { S.resyncs += 1; send({ type: "resync" }); return false; }
   for (const [key, pair, arr] of m.arrays) { const t = target(d, key, pair); if (t) t.set(arr, a); }
   // "*common": the truth, sensor and Kalman traces equal the previous run's (kept, not resent).
   if (same.has("*common")) for (const k of COMMON) (k === "time" ? d.buf.time : d[k]).set((k === "time" ? prev.buf.time : prev[k]).subarray(a, b), a);
@@ -62,20 +69,20 @@ export function truncateData(n) { setRows(S.data, Math.min(S.data.n, n)); } // l
 // the run's buffers, or computed), reduced to at most four points per pixel column when the
 // data has more rows than the plot has columns (first, lowest, highest and last of each
 // column: the drawn line keeps every extreme).
-export function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
-export function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
-export function lineSeries(name, key, y, style) { return { name, key, y, style: { mode: "lines", ...style } }; }
-export function view(arr, n) { return arr.subarray(0, n); }
-export function diff(a, b, n) { const out = new Float64Array(n); for (let i = 0; i < n; i++) out[i] = a[i] - b[i]; return out; }
-export function markEvery() { return Math.max(50, Math.ceil((S.run ? S.run.steps : 500) / 10)); } // ≈ 10 markers per filter
-export function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * markEvery() / 10); }
-export function pairSeries(p, y, extra) {
+function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
+function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
+function lineSeries(name, key, y, style) { return { name, key, y, style: { mode: "lines", ...style } }; }
+function view(arr, n) { return arr.subarray(0, n); }
+function diff(a, b, n) { const out = new Float64Array(n); for (let i = 0; i < n; i++) out[i] = a[i] - b[i]; return out; }
+function markEvery() { return Math.max(50, Math.ceil((S.run ? S.run.steps : 500) / 10)); } // ≈ 10 markers per filter
+function markPhase(p) { return Math.round((filterIndex(p.filter) * 2 + (p.model === "compliant" ? 1 : 0)) * markEvery() / 10); }
+function pairSeries(p, y, extra) {
   const s = lineSeries(p.label, p.name, y, { line: { color: p.color, dash: p.dash, width: widthOf(p) }, ...(extra || {}) });
   s.pair = p;
   return [s];
 }
 // One trace holds every filter's markers (colour and symbol per point): half the traces to draw.
-export function markerSeries(series) {
+function markerSeries(series) {
   const lines = series.filter((s) => s.pair && !S.hidden.has(s.pair.name));
   return {
     name: "markers", key: "markers", markers: true,
@@ -90,19 +97,19 @@ export function markerSeries(series) {
     style: { mode: "markers", marker: { size: 9, line: { color: dark() ? "#000" : "#fff", width: 1 } }, showlegend: false, hoverinfo: "skip" },
   };
 }
-export function bandSeries(p, lo, hi, fillAlpha) {
+function bandSeries(p, lo, hi, fillAlpha) {
   const fill = hexAlpha(p.color, fillAlpha || 0.16);
   return [
     lineSeries(`${p.label} p10`, p.name, lo, { line: { width: 0, color: p.color }, hoverinfo: "skip", showlegend: false }),
     lineSeries(`${p.label} 10–90 %`, p.name, hi, { line: { width: 0, color: p.color }, fill: "tonexty", fillcolor: fill, hoverinfo: "skip", showlegend: false }),
   ];
 }
-export function trialBands(p, lo, hi) { return S.run && S.run.trials > 1 ? bandSeries(p, lo, hi) : []; }
-export function hexAlpha(hex, a) {
+function trialBands(p, lo, hi) { return S.run && S.run.trials > 1 ? bandSeries(p, lo, hi) : []; }
+function hexAlpha(hex, a) {
   const h = hex.replace("#", ""); const n = parseInt(h, 16);
   return `rgba(${(n >> 16) & 255},${(n >> 8) & 255},${n & 255},${a})`;
 }
-export function ghostSeries(field) { // the pinned run, faint and dotted
+function ghostSeries(field) { // the pinned run, faint and dotted
   const g = S.ghost;
   if (!g || S.hidden.has("ghost")) return [];
   const out = [];
@@ -114,7 +121,7 @@ export function ghostSeries(field) { // the pinned run, faint and dotted
   }
   return out;
 }
-export const CHARTS = {
+const CHARTS = {
   conf: {
     title: "Contact confidence", y: "confidence", range: [-0.03, 1.05],
     series() {
@@ -206,7 +213,7 @@ export const CHARTS = {
     },
   },
 };
-export function layoutBase(ytitle, extra, xtitle, xrange) {
+function layoutBase(ytitle, extra, xtitle, xrange) {
   const ink = inkColor(), grid = css("--line"), paper = css("--panel");
   const f = chartPx();
   const T = S.run ? S.run.steps * S.run.dt : 1;
@@ -219,7 +226,7 @@ export function layoutBase(ytitle, extra, xtitle, xrange) {
     hovermode: "x unified", uirevision: "keep", shapes: [], annotations: [],
   }, extra || {});
 }
-export function onsetShapes(withLabel) {
+function onsetShapes(withLabel) {
   if (S.onset === null) return { shapes: [], annotations: [] };
   const c = S.schema.colors.onset;
   return {
@@ -227,18 +234,18 @@ export function onsetShapes(withLabel) {
     annotations: withLabel ? [{ xref: "x", yref: "paper", x: S.onset, y: 0.98, text: "true contact", showarrow: false, xanchor: "right", font: { color: c } }] : [],
   };
 }
-export function playhead() {
+function playhead() {
   if (S.mode !== "teach" || !S.run) return [];
   const t = S.row * S.run.dt;
   return [{ type: "line", xref: "x", yref: "paper", x0: t, x1: t, y0: 0, y1: 1, line: { color: css("--accent"), width: 2 } }];
 }
-export function hline(y, color, dash) {
+function hline(y, color, dash) {
   return { type: "line", xref: "paper", yref: "y", x0: 0, x1: 1, y0: y, y1: y, line: { color, width: 1.5, dash: dash || "dash" } };
 }
 
 // Which chart each chart box shows in the current mode.
-export function mapShown() { return S.run && S.run.wall === "estimated"; }
-export function boxes() {
+function mapShown() { return S.run && S.run.wall === "estimated"; }
+function boxes() {
   const m = S.mode;
   const out = {};
   const more = S.moreChart === "map" && !mapShown() ? "ess" : S.moreChart;
@@ -250,16 +257,15 @@ export function boxes() {
   if (m === "teach") out["chart-hist"] = "hist";
   return out;
 }
-export const built = {}; // div id -> { chart, gen, rows, cols (pixel columns the traces were reduced to) }
-export function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
+function drawable(el) { // room for the margins and some plot (else Plotly computes a negative plot area)
   const r = el.getBoundingClientRect(), f = chartPx();
   return r.width >= 4.4 * f + 40 && r.height >= 2.9 * f + 12;
 }
 // The plot's width in pixels (the chart box less its margins).
-export function plotWidth(el) { const f = chartPx(); return Math.max(40, Math.floor(el.clientWidth - 4.4 * f)); }
+function plotWidth(el) { const f = chartPx(); return Math.max(40, Math.floor(el.clientWidth - 4.4 * f)); }
 // Rows [0, n) reduced to the first, lowest, highest and last point of each of ``cols`` pixel
 // columns (in row order), when n is more than four times ``cols``: the indices kept.
-export function decimateIndex(ys, n, cols) {
+function decimateIndex(ys, n, cols) {
   if (n <= 4 * cols) return null;
   const keep = [];
   for (let c = 0; c < cols; c++) {
@@ -278,8 +284,8 @@ export function decimateIndex(ys, n, cols) {
   }
   return keep;
 }
-export function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
-export function traceOf(s, n, cols) {
+function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
+function traceOf(s, n, cols) {
   const t = { name: s.name, ...s.style, visible: vis(s.key) };
   if (s.markers) {
     const m = s.make(n);
@@ -293,16 +299,16 @@ export function traceOf(s, n, cols) {
 }
 // A y-axis title longer than a short chart is tall is clipped by Plotly: keep only its unit,
 // "(mm)" of "position (mm)" (the panel's heading names the quantity).
-export function fitAxisTitle(text, el) {
+function fitAxisTitle(text, el) {
   const f = chartPx(), plotH = el.clientHeight - 2.9 * f;
   if (text.length * 0.78 * f * 0.58 <= plotH) return text;
   const m = /\(([^()]*)\)\s*$/.exec(text);
   return m ? m[1] : text;
 }
-export function buildChart(div, name) {
+function buildChart(div, name) {
   const el = document.getElementById(div);
   if (!el || !el.offsetParent || !drawable(el)) return; // hidden or squeezed: drawn when shown
-  if (name === "hist") { drawHist(div); built[div] = { chart: name, gen: S.gen }; return; }
+  if (name === "hist") { drawHist(div); S.built[div] = { chart: name, gen: S.gen }; return; }
   const c = CHARTS[name];
   const lines = c.series();
   const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
@@ -311,7 +317,7 @@ export function buildChart(div, name) {
   const lay = layoutBase(fitAxisTitle(c.y, el), c.layout());
   if (c.range) lay.yaxis.range = c.range;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
-  built[div] = { chart: name, gen: S.gen, rows: n, cols };
+  S.built[div] = { chart: name, gen: S.gen, rows: n, cols };
 }
 export function drawAll() {
   if (!S.run || !S.data || !window.Plotly) return;
@@ -323,25 +329,17 @@ export function drawAll() {
     // others in the next frame, then the scene's page.
     buildChart(...todo[0]);
     if (document.getElementById(todo[0][0]).data) {
-      S.firstChart = performance.now(); mark("chart"); performance.mark("csf-first-chart");
+      S.firstChart = performance.now(); mark(S, "chart"); performance.mark("csf-first-chart");
       requestAnimationFrame(() => { drawAll(); loadScene(); });
       return;
     }
   }
   for (const [div, name] of todo) { const t0 = performance.now(); buildChart(div, name); S.drawTimes[div] = performance.now() - t0; }
   if (S.firstChart === null) {
-    S.firstChart = performance.now(); mark("chart");
+    S.firstChart = performance.now(); mark(S, "chart");
     performance.mark("csf-first-chart");
   }
   loadScene();
-}
-export function relayoutAll() {
-  for (const [div, name] of Object.entries(boxes())) {
-    const el = document.getElementById(div);
-    if (!el || !el.data || name === "hist") continue;
-    const l = CHARTS[name].layout();
-    Plotly.relayout(el, { shapes: l.shapes, annotations: l.annotations });
-  }
 }
 
 // ------------------------------------------------------------------ legend (click: hide/show; double-click: only this)
@@ -349,7 +347,7 @@ export function lineSvg(color, dash, width, marker) {
   const da = dash === "dash" ? "8 5" : dash === "dot" ? "2 4" : dash === "dashdot" ? "8 4 2 4" : "none";
   return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${da}"/>` + markerSvg(marker, color);
 }
-export function markerSvg(symbol, color) {
+function markerSvg(symbol, color) {
   if (!symbol) return "";
   const c = color;
   switch (symbol) {
@@ -361,7 +359,7 @@ export function markerSvg(symbol, color) {
     default: return `<path d="M20 1 V11 M15 6 H25" stroke="${c}" stroke-width="3"/>`;
   }
 }
-export function legendItem(key, svg, label, title) {
+function legendItem(key, svg, label, title) {
   const b = document.createElement("button");
   b.type = "button"; b.className = "item"; b.dataset.key = key; b.title = `${title || label} — click to hide or show, double-click to show only this`;
   b.setAttribute("aria-pressed", String(!S.hidden.has(key)));
@@ -369,8 +367,8 @@ export function legendItem(key, svg, label, title) {
   b.querySelector("span").textContent = label;
   return b;
 }
-export function legendKeys() { return $$("#legend .item").map((b) => b.dataset.key); }
-export function drawLegend() {
+function legendKeys() { return $$("#legend .item").map((b) => b.dataset.key); }
+function drawLegend() {
   const el = $("#legend");
   // Rebuilt only when what it shows changed: a new legend re-lays the whole grid out.
   const key = JSON.stringify([S.run && S.run.pairs.map((p) => p.name), [...S.hidden], S.ghost && S.ghost.label, dark()]);
@@ -399,7 +397,7 @@ export function toggleKey(key, only) {
 }
 
 // ------------------------------------------------------------------ "how it works": one step in stages
-export function drawHist(div) {
+function drawHist(div) {
   const st = S.stages, el = document.getElementById(div);
   if (!st) { Plotly.react(el, [], layoutBase("weight", { annotations: [{ text: "computing the step…", showarrow: false, xref: "paper", yref: "paper", x: 0.5, y: 0.5 }] }, "position (mm)"), PLOT_CONFIG); return; }
   const e = st.edges_mm, mids = e.slice(0, -1).map((v, i) => (v + e[i + 1]) / 2), w = e[1] - e[0];
@@ -424,9 +422,9 @@ export function drawHist(div) {
   const lay = layoutBase("weight", { shapes, annotations: ann, barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
   Plotly.react(el, traces, lay, PLOT_CONFIG);
 }
-export function pct(v) { return `${Math.round(100 * v)} %`; }
-export function mm(v) { return `${Number(v.toPrecision(2))} mm`; }
-export function caption(st, k) {
+function pct(v) { return `${Math.round(100 * v)} %`; }
+function mm(v) { return `${Number(v.toPrecision(2))} mm`; }
+function caption(st, k) {
   const f = st.filter, model = st.model, cur = st.stages[k], prev = st.stages[Math.max(0, k - 1)];
   const ms = `${Number((st.dt * 1e3).toPrecision(3))} ms`;
   const wall = model === "rigid" ? "the rigid wall model (a particle cannot pass the wall)" : "the spring-and-damper wall model";
@@ -483,7 +481,8 @@ export function teachBack() {
   if (S.stage > 1) showStage(S.stage - 1, true);
   else if (S.row > 1) { S.wantStage = 3; send({ type: "seek", row: S.row - 1 }); }
 }
-export let teachTimer = null;
+let teachTimer = null; // "how it works" playing: the next stage every 1.4 s
+export function teachPlaying() { return teachTimer !== null; }
 export function teachPlay(on) {
   clearInterval(teachTimer); teachTimer = null;
   if (on) teachTimer = setInterval(() => { if (S.row >= S.run.steps && S.stage === 3) teachPlay(false); else teachNext(); }, 1400);
@@ -510,7 +509,7 @@ export function seekContact() {
 }
 
 // ------------------------------------------------------------------ metrics table
-export const TABLE = [
+const TABLE = [
   ["detection_delay", "detection delay", 1e3, "ms", "Time from the true contact to confidence ≥ the detection threshold"],
   ["false_alarm", "false alarms", 100, "%", "Share of trials whose confidence reached the threshold before the true contact"],
   ["rmse_pos_pre", "RMSE before contact", 1e3, "mm", "RMS position error before the true contact"],
@@ -519,18 +518,18 @@ export const TABLE = [
   ["drops", "drops", 1, "", "Times the confidence fell below the threshold after detecting"],
 ];
 // With the wall estimated, the map's metrics (of the wall's posterior at the current step).
-export const MAP_TABLE = [
+const MAP_TABLE = [
   ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
   ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
   ["wall_cover90", "90 % holds truth", 100, "% trials", "Share of trials whose 90 % interval holds the true wall"],
   ["wall_converge_time", "converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width (Map converged width) and holds the true wall"],
 ];
-export const CONTACT_ONLY = ["detection_delay", "false_alarm", "post_confidence", "off_confidence", "drops"];
-export const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
+const CONTACT_ONLY = ["detection_delay", "false_alarm", "post_confidence", "off_confidence", "drops"];
+const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
   ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
   ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
 ];
-export function cell(s, scale, trials) {
+function cell(s, scale, trials) {
   if (!s || s.mean === null || s.mean === undefined) return "–";
   const f = (v) => { const x = v * scale; return Math.abs(x) >= 100 ? x.toFixed(0) : Math.abs(x) >= 10 ? x.toFixed(1) : x.toFixed(2); };
   return trials > 1 && s.n > 1 ? `${f(s.mean)} <small>(${f(s.p10)}–${f(s.p90)})</small>` : f(s.mean);
@@ -567,7 +566,7 @@ export function watchSizes() {
     for (const e of entries) {
       const el = e.target;
       if (!el.offsetParent) continue;
-      if (!drawable(el)) { if (el.data) { Plotly.purge(el); delete built[el.id]; } continue; } // redrawn when it grows
+      if (!drawable(el)) { if (el.data) { Plotly.purge(el); delete S.built[el.id]; } continue; } // redrawn when it grows
       if (el.data) Plotly.Plots.resize(el);
       else { const name = boxes()[el.id]; if (name && S.run && S.data) buildChart(el.id, name); } // it was too small to draw
     }

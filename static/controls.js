@@ -1,20 +1,26 @@
 /* The controls: generated from the schema, the page's config, errors, modes, share links, files, keys. */
-import { $, $$, MAIN_PARAMS, MAP_EXTRA, MAP_GROUP, b64url, dark, fmt, fontPx, iconLabel, status, toast, unb64url } from "./util.js";
-import { drawAll, drawMetrics, lineSvg, mm, seekContact, setTeachPair, showStage, teachBack, teachNext, teachPlay, teachTimer, teaching, toggleKey, view } from "./charts.js";
+import { $, $$, b64url, dark, fmt, fontPx, iconLabel, status, toast, unb64url } from "./util.js";
+import { drawAll, drawMetrics, lineSvg, seekContact, setTeachPair, showStage, teachBack, teachNext, teachPlay, teachPlaying, teaching, toggleKey } from "./charts.js";
 import { send } from "./socket.js";
 
 let S; // the page's state (state.js), handed over by app.js
 export function init(state) { S = state; }
 
+const MAIN_PARAMS = ["input_noise", "state_noise_pos", "state_noise_vel", "obs_noise",
+  "ft_bias", "ft_noise", "stiffness", "damping", "particles"];
+// The map's parameters: shown (beside the wall toggle) only when the wall is estimated.
+const MAP_GROUP = "Wall estimation (map)";
+const MAP_EXTRA = ["map_converge_width"];
+
 // ------------------------------------------------------------------ slider ranges from the schema
 // The schema gives the allowed range; a slider shows a useful part of it around the default
 // (the number box takes any value, and out-of-range values are reported, not clamped).
-export function pagePairs() {
+function pagePairs() {
   const f = $$("#filters input:checked").length || 1;
   const m = (($("#models input:checked") || {}).value === "both") ? 2 : 1;
   return f * m;
 }
-export function viewRange(s) {
+function viewRange(s) {
   const d = typeof s.default === "number" ? s.default : 0;
   let lo, hi;
   if (s.scale === "log") {
@@ -35,15 +41,15 @@ export function viewRange(s) {
   if (s.name === "steps" && S.limits) hi = Math.min(hi, S.limits.max_steps);
   return { lo, hi, log: s.scale === "log" };
 }
-export const SLIDER_N = 1000;
-export function toSlider(v, r) {
+const SLIDER_N = 1000;
+function toSlider(v, r) {
   if (r.log) {
     if (!(v > 0)) return 0;
     return Math.round(SLIDER_N * (Math.log10(v) - Math.log10(r.lo)) / (Math.log10(r.hi) - Math.log10(r.lo)));
   }
   return Math.round(SLIDER_N * (v - r.lo) / (r.hi - r.lo));
 }
-export function fromSlider(p, r, s) {
+function fromSlider(p, r, s) {
   let v;
   if (r.log) v = Math.pow(10, Math.log10(r.lo) + (p / SLIDER_N) * (Math.log10(r.hi) - Math.log10(r.lo)));
   else v = r.lo + (p / SLIDER_N) * (r.hi - r.lo);
@@ -51,7 +57,7 @@ export function fromSlider(p, r, s) {
   if (!r.log && s.step) v = Math.round(v / s.step) * s.step;
   return Number(v.toPrecision(3));
 }
-export function convHint(v, s) {
+function convHint(v, s) {
   if (typeof v !== "number" || !Number.isFinite(v) || v === 0) return "";
   if (s.unit === "m" && Math.abs(v) < 1) return `= ${Number((v * 1e3).toPrecision(3))} mm`;
   if (s.unit === "m/s" && Math.abs(v) < 1) return `= ${Number((v * 1e3).toPrecision(3))} mm/s`;
@@ -59,7 +65,7 @@ export function convHint(v, s) {
 }
 
 // ------------------------------------------------------------------ controls
-export function buildParam(s, parent) {
+function buildParam(s, parent) {
   const div = document.createElement("div");
   div.className = "param"; div.dataset.param = s.name;
   if (s.kind === "choice") {
@@ -101,11 +107,11 @@ export function buildParam(s, parent) {
   (div.querySelector(".help .text") || div.querySelector(".help")).textContent = s.help;
   parent.appendChild(div);
 }
-export function showConv(div, s) {
+function showConv(div, s) {
   const c = div.querySelector(".conv"), t = convHint(S.values[s.name], s);
   if (c && c.textContent !== t) c.textContent = t;
 }
-export function setControl(name, v) {
+function setControl(name, v) {
   const s = S.specs[name]; const div = document.querySelector(`.param[data-param="${name}"]`);
   if (!s) return;
   S.values[name] = v;
@@ -118,7 +124,7 @@ export function setControl(name, v) {
   if (rng.value !== pos) rng.value = pos;
   showConv(div, s);
 }
-export function refreshRanges() {
+function refreshRanges() {
   for (const name of Object.keys(S.specs)) if (typeof S.values[name] === "number") setControl(name, S.values[name]);
 }
 export function buildControls(schema) {
@@ -161,12 +167,12 @@ export function buildControls(schema) {
   $("#new-seed").addEventListener("click", () => { S.seed = Math.floor(Math.random() * 1e6); $("#seed").value = S.seed; changed(); });
   $("#trials").addEventListener("change", () => { S.trials = Math.max(1, Math.round(Number($("#trials").value) || 1)); refreshRanges(); changed(); });
 }
-export function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
-export function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
+function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
+function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
 // The prior controls that matter for the settings: the section only with the wall estimated;
 // mean and std for a normal prior, low and high for a uniform one; K's and C's priors only for
 // the compliant model (and their fields only when they are estimated); δ unless naive.
-export function showMapControls() {
+function showMapControls() {
   const on = wallMode() === "estimated";
   $("#map-section").hidden = !on;
   const v = S.values, compliant = (($("#models input:checked") || {}).value || "rigid") !== "rigid";
@@ -197,7 +203,7 @@ export function loadConfig(cfg, keepInvalid) {
   refreshRanges();
   showMapControls();
 }
-export function pageConfig() {
+function pageConfig() {
   const filters = $$("#filters input:checked").map((c) => c.value);
   const m = ($("#models input:checked") || {}).value || "rigid";
   return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode() };
@@ -205,16 +211,18 @@ export function pageConfig() {
 // A change goes to the server at once (after the handler that made it: one message for all it
 // set); a burst (a dragged slider) sends at most one value per THROTTLE_MS, the last one last.
 // The server computes only the newest of what has queued up.
-export const THROTTLE_MS = 12;
-export let sendTimer = null, lastSend = -1e9;
-export function changed() {
+const THROTTLE_MS = 12;
+let sendTimer = null, lastSend = -1e9; // a change waiting to be sent (timeout or microtask), and when the last went
+// A change is on its way to the server (queued, not yet sent): a run's config does not overwrite it.
+export function changeQueued() { return sendTimer !== null; }
+function changed() {
   S.lastInputT = performance.now();
   if (sendTimer) return;
   const wait = lastSend + THROTTLE_MS - S.lastInputT;
   if (wait > 0) sendTimer = setTimeout(sendChange, wait);
   else { sendTimer = true; queueMicrotask(sendChange); }
 }
-export function sendChange() {
+function sendChange() {
   sendTimer = null; lastSend = performance.now();
   S.seq += 1;
   S.pending = { t: S.lastInputT, sent: lastSend, gen: S.gen, seq: S.seq, server: 0, recv: 0, decode: 0, plotly: 0 };
@@ -226,14 +234,14 @@ export function sendConfig(cfg) {
 }
 
 // ------------------------------------------------------------------ errors next to controls
-export function errorSlot(path) {
+function errorSlot(path) {
   let m = /^params\.(\w+)/.exec(path);
   if (m) { const d = document.querySelector(`.param[data-param="${m[1]}"]`); if (d && !d.hidden && !d.closest("[hidden]")) return [d.querySelector(".error"), d]; }
   m = /^(filters|models|wall)/.exec(path);
   if (m) return [document.querySelector(`[data-error-for="${m[1]}"]`), null];
   return [document.querySelector('[data-error-for="other"]'), null];
 }
-export function setError(name, msg) {
+function setError(name, msg) {
   const [slot, div] = errorSlot(`params.${name}`);
   slot.textContent = msg; if (div) div.classList.add("invalid");
   S.errors[`params.${name}`] = msg;
@@ -282,7 +290,7 @@ export function applyUi(m) {
   if (Array.isArray(m.hidden)) S.hidden = new Set(m.hidden);
   if (m.mode && m.mode !== S.mode) setMode(m.mode, true); else drawAll();
 }
-export function compactConfig(cfg) {
+function compactConfig(cfg) {
   // Only what differs from the preset: a short link.
   const base = { ...Object.fromEntries(S.schema.params.map((s) => [s.name, s.default])), ...(S.schema.presets[cfg.preset] || {}).params };
   const params = Object.fromEntries(Object.entries(cfg.params).filter(([k, v]) => base[k] !== v));
@@ -292,7 +300,7 @@ export function compactConfig(cfg) {
 }
 // The address follows the settings a moment after they settle: history.replaceState costs a
 // good part of a frame in Chromium, too much to pay in the middle of a change's redraw.
-export let hashTimer = null;
+let hashTimer = null;
 export function updateHash(cfg, now) {
   if (!S.schema) return;
   clearTimeout(hashTimer);
@@ -307,12 +315,12 @@ export function readHash() {
   if (!m) return null;
   try { return JSON.parse(unb64url(m[1])); } catch (e) { toast("the link's settings could not be read"); return null; }
 }
-export async function copyText(text, what) {
+async function copyText(text, what) {
   S.copied = text;
   try { await navigator.clipboard.writeText(text); toast(`${what} copied`); }
   catch (err) { $("#copy-text").value = text; $("#copy-title").textContent = `Copy the ${what} (Ctrl+C):`; $("#copy-dialog").showModal(); $("#copy-text").select(); }
 }
-export function pageKeys(doc) {
+function pageKeys(doc) {
   const cfg = doc && typeof doc === "object" && doc.config && doc.csfilter_version ? doc.config : doc; // a result file holds its config
   if (!cfg || typeof cfg !== "object" || Array.isArray(cfg)) throw new Error("the file holds no config object");
   const out = {};
@@ -323,7 +331,7 @@ export function selectMore(chart) {
   S.moreChart = chart;
   for (const o of $$("#more-tabs button")) { const on = o.dataset.chart === chart; o.classList.toggle("active", on); o.setAttribute("aria-selected", String(on)); }
 }
-export function closeMenu() { $("#file-menu").open = false; }
+function closeMenu() { $("#file-menu").open = false; }
 export function wire() {
   for (const b of $$("button[data-icon]")) iconLabel(b, b.dataset.icon, b.textContent.trim());
   iconLabel($("#file-menu summary"), "download", "File");
@@ -382,7 +390,7 @@ export function wire() {
   for (const b of $$("#stages button")) b.addEventListener("click", () => showStage(Number(b.dataset.stage), true));
   $("#t-next").addEventListener("click", teachNext);
   $("#t-back").addEventListener("click", teachBack);
-  $("#t-play").addEventListener("click", () => teachPlay(!teachTimer));
+  $("#t-play").addEventListener("click", () => teachPlay(!teachPlaying()));
   $("#t-home").addEventListener("click", () => { S.wantStage = 1; send({ type: "seek", row: 1 }); });
   $("#t-end").addEventListener("click", () => { S.wantStage = 1; send({ type: "seek", row: S.run ? S.run.steps : 1 }); });
   $("#t-contact").addEventListener("click", seekContact);
@@ -390,7 +398,7 @@ export function wire() {
     if (e.target.closest && e.target.closest("input, select, textarea, dialog")) return;
     if (e.ctrlKey || e.metaKey || e.altKey) return;
     const teach = teaching();
-    if (e.code === "Space") { e.preventDefault(); if (teach) teachPlay(!teachTimer); else $("#play").click(); }
+    if (e.code === "Space") { e.preventDefault(); if (teach) teachPlay(!teachPlaying()); else $("#play").click(); }
     else if (e.code === "ArrowRight") { e.preventDefault(); if (teach) teachNext(); else $("#step").click(); }
     else if (e.code === "ArrowLeft") { e.preventDefault(); if (teach) teachBack(); else send({ type: "seek", row: Math.max(0, S.row - 1) }); }
     else if (e.code === "Home") { e.preventDefault(); S.wantStage = 1; send({ type: "seek", row: teach ? 1 : 0 }); }
@@ -458,7 +466,7 @@ export function wire() {
     }
     else {
       const d = Array.isArray(doc.detail) ? doc.detail[0] : { msg: doc.detail || r.statusText };
-      S.logError = d.msg; status(`${f.name} was not loaded: ${d.msg}`, true);
+      status(`${f.name} was not loaded: ${d.msg}`, true);
     }
   });
   $("#unlog").addEventListener("click", () => { closeMenu(); send({ type: "unlog" }); });

@@ -1,7 +1,7 @@
 /* The session's WebSocket: commands out, the server's messages in (run, steps, state, …). */
 import { $, banner, dark, iconLabel, mark, status, toast } from "./util.js";
-import { applyUi, clearErrors, loadConfig, selectMore, sendConfig, sendTimer, sendUi, showErrors, updateHash } from "./controls.js";
-import { appendData, built, decodeFrame, drawAll, drawMetrics, emptyData, onStages, playhead, setTeachPair, showStage, truncateData } from "./charts.js";
+import { applyUi, changeQueued, clearErrors, loadConfig, selectMore, sendConfig, sendUi, showErrors, updateHash } from "./controls.js";
+import { appendData, decodeFrame, drawAll, drawMetrics, emptyData, onStages, setTeachPair, showStage, truncateData } from "./charts.js";
 import { loadScene } from "./scene.js";
 
 let S; // the page's state (state.js), handed over by app.js
@@ -13,11 +13,11 @@ export function send(msg) {
 }
 
 // ------------------------------------------------------------------ messages
-export function onRun(m) {
+function onRun(m) {
   S.prevData = S.data && S.run && S.run.pairs.length ? S.data : null;
   S.run = m; S.gen = m.gen; S.data = emptyData(m); S.onset = null; S.row = 0;
   const answer = m.seq !== null && m.seq !== undefined && m.seq >= S.seq;
-  if (S.syncControls || (answer && !sendTimer)) { loadConfig(m.config, !S.syncControls); S.syncControls = false; }
+  if (S.syncControls || (answer && !changeQueued())) { loadConfig(m.config, !S.syncControls); S.syncControls = false; }
   if (m.seq === null || m.seq === undefined || m.seq > S.errSeq) clearErrors();
   if (!S.follower) { S.lastConfig = m.config; sessionStorage.setItem("csf-config", JSON.stringify(m.config)); updateHash(m.config); }
   $("#unlog").hidden = m.source === "simulated";
@@ -44,11 +44,11 @@ export function onRun(m) {
 // Chart updates are coalesced: steps are copied into S.data at once, and the charts are
 // redrawn at most once per animation frame — less often when a redraw is slow (a weak
 // projector laptop), so the page never falls behind the stream.
-export const chartQ = { pending: false, rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
+const chartQ = { pending: false, rebuild: false, scheduled: false, cost: 0, last: 0, runAt: 0 };
 // A change recomputes up to the playhead, sent in chunks: the charts wait for all of it (one
 // redraw instead of several) unless it takes long (then they show progress).
-export const CATCHUP_WAIT_MS = 400;
-export function onSteps(m) {
+const CATCHUP_WAIT_MS = 400;
+function onSteps(m) {
   if (m.gen !== S.gen || !S.data) return;
   const p = S.pending, t0 = performance.now();
   const len = S.data.n;
@@ -70,7 +70,7 @@ export function onSteps(m) {
   if (p && m.gen > p.gen && S.data.n >= S.run.target) { flushCharts(); return; }
   scheduleCharts();
 }
-export function scheduleCharts() {
+function scheduleCharts() {
   if (chartQ.scheduled) return;
   chartQ.scheduled = true;
   // While playing, leave the page time to breathe after a costly redraw; a change's first
@@ -79,9 +79,9 @@ export function scheduleCharts() {
   if (wait > 0) setTimeout(() => requestAnimationFrame(flushCharts), wait);
   else requestAnimationFrame(flushCharts);
 }
-export function flushCharts() {
+function flushCharts() {
   chartQ.scheduled = false;
-  S.flushes = (S.flushes || 0) + 1;
+  S.flushes += 1;
   if (!S.run || chartQ.gen !== S.gen) { chartQ.pending = false; chartQ.rebuild = false; return; }
   const t0 = performance.now();
   if (S.pending && !S.pending.flushAt && S.pending.recv) S.pending.flushAt = t0;
@@ -96,7 +96,7 @@ export function flushCharts() {
 // it, and where it went: the page's debounce, the websocket up, the server (the engine built,
 // its steps computed, the frame encoded), the websocket down, the page (decode, waiting for a
 // frame), Plotly, and the browser's painting of that frame.
-export function maybeLatency(gen) {
+function maybeLatency(gen) {
   const p = S.pending;
   if (!p || gen <= p.gen) return;
   if (S.run && S.data.n < S.run.target) return; // the change shows when the charts hold everything up to the playhead
@@ -113,14 +113,14 @@ export function maybeLatency(gen) {
     send({ type: "latency", ms });
   });
 }
-export function clock(row, steps) {
+function clock(row, steps) {
   const dt = S.run ? S.run.dt : 0;
   $("#clock").textContent = `t = ${(row * dt).toFixed(3)} s · step ${row} / ${steps}`;
   const tl = $("#timeline");
   if (document.activeElement !== tl && !tl.dragging) tl.value = String(row);
 }
-export function onState(m) {
-  S.playing = m.playing; S.sceneClients = m.scene_clients; S.row = m.row; S.followers = m.followers;
+function onState(m) {
+  S.playing = m.playing; S.sceneClients = m.scene_clients; S.row = m.row;
   const b = $("#play");
   const label = m.playing ? "Pause" : (m.done ? "Replay" : "Play");
   if (b.dataset.label !== label) { iconLabel(b, m.playing ? "pause" : "play", label); b.dataset.label = label; }
@@ -132,7 +132,7 @@ export function onState(m) {
   else if (m.followers) $("#conn").textContent = `● live · ${m.followers} watching`;
   else if (S.ws && S.ws.readyState === WebSocket.OPEN) $("#conn").textContent = "● live";
 }
-export function onHello(m) {
+function onHello(m) {
   S.limits = m.limits; S.retries = 0; S.busy = null; clearInterval(S.busyTimer);
   const sp = $("#speed");
   if (!sp.options.length) {
@@ -167,7 +167,7 @@ export function onHello(m) {
   send({ type: "theme", dark: dark() });
   sendUi();
 }
-export function onBusy(m) {
+function onBusy(m) {
   // Refused for capacity: say why, and try again (a tab closes, the lecturer's tab reopens).
   S.busy = m; S.retryAt = Date.now() + 1000 * (m.retry_s || 5);
   const show = () => {
@@ -182,7 +182,7 @@ export function onMessage(ev) {
   if (typeof ev.data === "string") m = JSON.parse(ev.data);
   else { const t0 = performance.now(); m = decodeFrame(ev.data); m.decodeMs = performance.now() - t0; } // a binary steps frame
   m.recvAt = ev.at;
-  if (m.type === "hello" || m.type === "run") mark(m.type);
+  if (m.type === "hello" || m.type === "run") mark(S, m.type);
   S.messages++;
   switch (m.type) {
     case "hello": onHello(m); break;

@@ -1,21 +1,10 @@
-/* Helpers of the page: DOM lookups, formatting, toasts, the page's icons and constants. */
-
-
-let S; // the page's state (state.js), handed over by app.js
-export function init(state) { S = state; }
+/* Helpers of the page: DOM lookups, formatting, toasts, the page's icons. They hold no state:
+ * what one needs of the page's state is handed to it (mark). */
 
 export const $ = (sel) => document.querySelector(sel);
 export const $$ = (sel) => [...document.querySelectorAll(sel)];
-export const MAIN_PARAMS = ["input_noise", "state_noise_pos", "state_noise_vel", "obs_noise",
-  "ft_bias", "ft_noise", "stiffness", "damping", "particles"];
-// The map's parameters: shown (beside the wall toggle) only when the wall is estimated.
-export const MAP_GROUP = "Wall estimation (map)";
-export const MAP_EXTRA = ["map_converge_width"];
-export const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
-export const STAGE_NAMES = ["before", "predict", "weight", "resample"];
-export const FILTER_ORDER = ["sir", "nipf", "nspf", "pjpf", "fspf"];
 
-export const ICONS = {
+const ICONS = {
   play: "M4 2l10 6-10 6z",
   pause: "M3 2h4v12H3zM9 2h4v12H9z",
   step: "M2 2l8 6-8 6zM11 2h2.5v12H11z",
@@ -30,7 +19,8 @@ export function iconLabel(el, icon, label) {
   el.querySelector("span").textContent = label;
 }
 
-export function mark(name) { if (S.marks[name] === undefined) S.marks[name] = performance.now(); }
+// When the page first got this far (S.marks: for the curious, in window.csf).
+export function mark(S, name) { if (S.marks[name] === undefined) S.marks[name] = performance.now(); }
 // Plotly.js loads asynchronously: the page connects and builds its controls while it parses.
 export const plotlyReady = new Promise((res) => {
   if (window.Plotly) { res(); return; }
@@ -43,24 +33,22 @@ export const plotlyReady = new Promise((res) => {
 export function css(name) { return getComputedStyle(document.documentElement).getPropertyValue(name).trim(); }
 export function dark() { return document.documentElement.dataset.theme === "dark"; }
 export function fontPx() { return parseFloat(getComputedStyle(document.documentElement).fontSize) || 18; }
-// Chart type: grows with A+ up to 21 px (the plot keeps its room), 1.25× in presentation mode.
-export function chartPx() { return S.mode === "present" ? fontPx() * 1.25 : Math.min(fontPx(), 21); }
 export function fmt(v, spec) {
   if (v === null || v === undefined || Number.isNaN(v)) return "";
   if (spec && spec.kind === "int") return String(Math.round(v));
   if (v === 0) return "0";
   return String(Number(Number(v).toPrecision(4)));
 }
+let toastTimer = null; // the toast shown hides after its time (a new one restarts it)
 export function toast(text, ms) {
   const t = $("#toast"); t.textContent = text; t.classList.add("show");
-  clearTimeout(toast.timer); toast.timer = setTimeout(() => t.classList.remove("show"), ms || 3200);
+  clearTimeout(toastTimer); toastTimer = setTimeout(() => t.classList.remove("show"), ms || 3200);
 }
 export function banner(text, kind) {
   const b = $("#banner");
   b.hidden = !text; b.textContent = text || ""; b.className = `banner ${kind || ""}`;
 }
 export function inkColor() { return dark() ? "#eceef3" : "#15171c"; }
-export function filterIndex(f) { return Math.max(0, FILTER_ORDER.indexOf(f)); }
 
 export function status(text, bad) { const s = $("#status"); s.textContent = text; s.classList.toggle("bad", !!bad); }
 export function b64url(text) { return btoa(unescape(encodeURIComponent(text))).replace(/\+/g, "-").replace(/\//g, "_").replace(/=+$/, ""); }
