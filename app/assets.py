@@ -4,8 +4,15 @@ Every file of ``static/`` and Plotly.js (from the installed plotly package, neve
 once, gzip-compressed once (Plotly.js: 4.8 MB → about 1.4 MB) and kept in memory with a content
 hash. The page (``/``) names each asset with its hash (``/static/app.js?v=…``): such a URL never
 changes content, so it is cached for a year (``immutable``) and a reload costs no request; the
-page itself and unversioned URLs (ES-module imports) are revalidated with their ``ETag`` (a
-``304`` without a body when unchanged). A client that does not accept gzip gets the plain bytes.
+page itself and unversioned URLs are revalidated with their ``ETag`` (a ``304`` without a body
+when unchanged). A client that does not accept gzip gets the plain bytes.
+
+The ES modules import each other by relative URL (``import … from "./charts.js"``), which the
+browser would fetch unversioned, and so revalidate one by one on every reload. Each served module
+therefore has its relative import specifiers rewritten to versioned URLs (``./charts.js?v=…``).
+A module's version hashes the module and every module it reaches through its imports (its
+transitive closure, so the modules' import cycles need no order): a change in a deep module
+changes the URL every module above it is imported by, up to the page's own ``app.js?v=…``.
 """
 
 from __future__ import annotations
@@ -33,6 +40,10 @@ _TYPES = {
     ".svg": "image/svg+xml",
 }
 _REF = re.compile(r'((?:src|href)=")(/(?:static|vendor)/[^"?#]+)(")')
+# A relative module specifier: ``from "./x.js"`` (import and export), ``import "./x.js"`` and
+# ``import("./x.js")``. Group 3 is the specifier.
+_IMPORT = re.compile(r"""(\bfrom\s*|\bimport\s*\(?\s*)(["'])(\.\.?/[^"'?#\s]+\.m?js)\2""")
+_MODULE = (".js", ".mjs")
 
 
 @dataclass(frozen=True)
@@ -41,16 +52,14 @@ class Asset:
     gz: bytes
     etag: str
     media_type: str
-
-    @property
-    def version(self) -> str:
-        return self.etag.strip('"')[:12]
+    version: str  # what ``?v=`` must say for the URL to be cached for good
 
 
-def _make(body: bytes, name: str) -> Asset:
+def _make(body: bytes, name: str, version: str | None = None) -> Asset:
     suffix = Path(name).suffix.lower()
     media = _TYPES.get(suffix) or mimetypes.guess_type(name)[0] or "application/octet-stream"
-    return Asset(body, gzip.compress(body, 9, mtime=0), f'"{hashlib.sha256(body).hexdigest()[:20]}"', media)
+    digest = hashlib.sha256(body).hexdigest()
+    return Asset(body, gzip.compress(body, 9, mtime=0), f'"{digest[:20]}"', media, version or digest[:12])
 
 
 class Assets:
@@ -60,6 +69,7 @@ class Assets:
         self.static_dir = static_dir.resolve()
         self._plotly_js = plotly_js
         self._cache: dict[str, Asset] = {}
+        self._sources: dict[Path, bytes] = {}  # static files as read (modules before their rewriting)
         self._lock = threading.Lock()
 
     def _path(self, url: str) -> Path | None:
@@ -81,8 +91,50 @@ class Assets:
                 path = self._path(url)
                 if path is None:
                     return None
-                a = self._cache[url] = _make(path.read_bytes(), path.name)
+                if path.suffix.lower() in _MODULE and path.is_relative_to(self.static_dir):
+                    body, version = self._module(path)
+                    a = self._cache[url] = _make(body, path.name, version)
+                else:
+                    a = self._cache[url] = _make(path.read_bytes(), path.name)
         return a
+
+    def _source(self, path: Path) -> bytes:
+        b = self._sources.get(path)
+        if b is None:
+            b = self._sources[path] = path.read_bytes()
+        return b
+
+    def _imports(self, path: Path) -> list[tuple[str, Path]]:
+        """The relative specifiers of module ``path`` that name a module of ``static/``, with its file."""
+        out = []
+        for m in _IMPORT.finditer(self._source(path).decode("utf-8")):
+            dep = (path.parent / m.group(3)).resolve()
+            if dep.is_relative_to(self.static_dir) and dep.is_file():
+                out.append((m.group(3), dep))
+        return out
+
+    def _version(self, path: Path) -> str:
+        """The hash of module ``path`` and every module its imports reach (in a fixed order)."""
+        seen, todo = {path}, [path]
+        while todo:
+            for _, dep in self._imports(todo.pop()):
+                if dep not in seen:
+                    seen.add(dep)
+                    todo.append(dep)
+        h = hashlib.sha256()
+        for p in sorted(seen):
+            h.update(p.relative_to(self.static_dir).as_posix().encode() + b"\0" + self._source(p) + b"\0")
+        return h.hexdigest()[:12]
+
+    def _module(self, path: Path) -> tuple[bytes, str]:
+        """Module ``path`` with its imports of ``static/`` versioned, and its own version."""
+        versions = {spec: self._version(dep) for spec, dep in self._imports(path)}
+
+        def versioned(m: re.Match[str]) -> str:
+            v = versions.get(m.group(3))
+            return m.group(0) if v is None else f"{m.group(1)}{m.group(2)}{m.group(3)}?v={v}{m.group(2)}"
+
+        return _IMPORT.sub(versioned, self._source(path).decode("utf-8")).encode(), self._version(path)
 
     def index(self) -> Asset:
         return self.page("/", "index.html")

@@ -6,10 +6,14 @@ server computed (or with the engine run independently), not merely that somethin
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
 import re
+import shutil
+import threading
+from collections.abc import Iterator
 from typing import Any
 
 import httpx
@@ -20,6 +24,7 @@ from conftest_web import (  # noqa: F401
     PageInfo,
     Server,
     browser,
+    free_port,
     live_server,
     new_page,
     open_dashboard,
@@ -327,7 +332,7 @@ def test_projector_1280x720_layout_fits_after_three_larger_text_steps(dashboard:
 
 
 # ---------------------------------------------------------------------- 6. sending the page
-def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server: Server) -> None:
+def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, browser: Any, live_server: Server) -> None:
     info = dashboard(scene=False)
     page = info.page
     responses: list[Any] = []
@@ -353,23 +358,144 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, live_server:
     assert again.status_code == 304 and again.content == b""
     if plotly:
         assert plotly[-1].status == 304 or plotly[-1].headers.get("content-encoding") == "gzip"
-    # The page's ES modules import each other by plain URL (no hash in the importer), so each is
-    # revalidated by its ETag on a reload: the browser asked for every one and got it or a 304.
-    static = ROOT / "static"
-    modules: set[str] = set()
-    todo = ["app.js"]
-    while todo:  # the page's module graph, from app.js through its imports
-        m = todo.pop()
-        if m not in modules:
-            modules.add(m)
-            todo += re.findall(r'^import .* from "\./([\w.]+)";$', (static / m).read_text(encoding="utf-8"), re.M)
-    assert {"app.js", "state.js", "controls.js", "socket.js", "charts.js", "scene.js"} <= modules
-    got = {r.url.split("?")[0].rsplit("/", 1)[1]: r.status for r in responses if "/static/" in r.url}
-    assert modules - {"app.js"} <= set(got) and all(got[m] in (200, 304) for m in modules if m in got), got
-    for m in modules - {"app.js"}:
-        tag = httpx.get(f"{live_server.url}/static/{m}").headers["etag"]
-        assert httpx.get(f"{live_server.url}/static/{m}", headers={"If-None-Match": tag}).status_code == 304
+    # The page's ES modules: the page names app.js with its version and every served module
+    # names the modules it imports with theirs, so each module URL the browser loads is
+    # versioned and cached for good, and a reload asks the server for none of them.
+    modules = module_graph(ROOT / "static", "app.js")
+    assert {"app.js", "state.js", "util.js", "controls.js", "socket.js", "charts.js", "scene.js"} <= modules
+    first_load, reload_asked = loads_of_a_reload(browser, live_server.url + "/")
+    loaded = {
+        u.split("?")[0].rsplit("/", 1)[1]: (u, cache)
+        for u, cache in first_load.items()
+        if "/static/" in u and u.split("?")[0].endswith(".js")
+    }
+    assert set(loaded) == modules, loaded
+    for name, (u, cache) in loaded.items():
+        assert "?v=" in u, f"{name} is loaded unversioned: {u}"
+        assert "immutable" in cache and "max-age=31536000" in cache, (u, cache)
+    asked = sorted(u for u in reload_asked if "/static/" in u or "/vendor/" in u)
+    assert asked == [], f"a reload asked the server again for {asked}"
+    # Unversioned URLs still work, revalidated by their ETag.
+    for m in modules:
+        r = httpx.get(f"{live_server.url}/static/{m}")
+        assert r.status_code == 200 and r.headers["cache-control"] == "no-cache"
+        assert (
+            httpx.get(f"{live_server.url}/static/{m}", headers={"If-None-Match": r.headers["etag"]}).status_code == 304
+        )
     assert info.console_errors == [], info.console_errors
+
+
+IMPORTS = re.compile(r"""(?:\bfrom\s*|\bimport\s*\(?\s*)["'](\./[\w.]+\.js)(?:\?v=([0-9a-f]+))?["']""")
+
+
+def module_graph(static: Any, entry: str) -> set[str]:
+    """The modules ``entry`` reaches through its imports (read from the files of ``static``)."""
+    seen: set[str] = set()
+    todo = [entry]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo += [spec[2:] for spec, _ in IMPORTS.findall((static / m).read_text(encoding="utf-8"))]
+    return seen
+
+
+def loads_of_a_reload(browser: Any, url: str) -> tuple[dict[str, str], list[str]]:
+    """Open ``url`` in a fresh browser context, then reload it: the URLs the first load got (with
+    their Cache-Control), and the URLs the reload asked the server for (a 304 counts; what came
+    from the browser's cache does not). No request interception here: it would turn the cache off."""
+    ctx = browser.new_context()
+    try:
+        page = ctx.new_page()
+        cdp = ctx.new_cdp_session(page)
+        cdp.send("Network.enable")
+        log: dict[str, dict[str, Any]] = {}
+
+        def sent(e: dict[str, Any]) -> None:
+            log[e["requestId"]] = {"url": e["request"]["url"], "cached": False, "cache": ""}
+
+        def served_from_cache(e: dict[str, Any]) -> None:
+            if e["requestId"] in log:
+                log[e["requestId"]]["cached"] = True
+
+        def got(e: dict[str, Any]) -> None:
+            r, resp = log.get(e["requestId"]), e["response"]
+            if r is not None:
+                r["cache"] = {k.lower(): v for k, v in resp["headers"].items()}.get("cache-control", "")
+                r["cached"] = r["cached"] or bool(resp.get("fromDiskCache") or resp.get("fromPrefetchCache"))
+
+        cdp.on("Network.requestWillBeSent", sent)
+        cdp.on("Network.requestServedFromCache", served_from_cache)
+        cdp.on("Network.responseReceived", got)
+        page.goto(url)
+        page.wait_for_function("window.csf && window.csf.run", timeout=30_000)
+        first = {r["url"]: r["cache"] for r in log.values()}
+        log.clear()
+        page.reload()
+        page.wait_for_function("window.csf && window.csf.run", timeout=30_000)
+        page.wait_for_timeout(500)
+        again = [r["url"] for r in log.values() if not r["cached"] and r["url"].startswith(url)]
+        return first, again
+    finally:
+        ctx.close()
+
+
+@contextlib.contextmanager
+def static_server(static_dir: Any) -> Iterator[str]:
+    """Only the page's assets (app.assets over ``static_dir``) under uvicorn on 127.0.0.1: its URL."""
+    import uvicorn
+    from fastapi import FastAPI
+
+    from app import assets
+    from app.main import plotly_js_path
+
+    app = FastAPI()
+    app.include_router(assets.router(static_dir, plotly_js_path))
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=free_port(), log_level="warning"))
+    th = threading.Thread(target=server.run, name="test-static", daemon=True)
+    th.start()
+    wait_for(lambda: server.started, timeout=30, what="the static server")
+    try:
+        yield f"http://127.0.0.1:{server.config.port}"
+    finally:
+        server.should_exit = True
+        th.join(timeout=10)
+
+
+def served_imports(url: str, module: str) -> dict[str, str]:
+    """What the served ``module`` imports: module file -> the version its URL carries."""
+    text = httpx.get(f"{url}/static/{module}").text
+    return {spec[2:]: v for spec, v in IMPORTS.findall(text)}
+
+
+def test_a_changed_module_changes_the_url_every_module_above_it_imports_it_by(tmp_path: Any) -> None:
+    static = tmp_path / "static"
+    shutil.copytree(ROOT / "static", static)
+
+    def look() -> tuple[str, dict[str, dict[str, str]]]:
+        with static_server(static) as url:
+            page = httpx.get(url + "/").text
+            app_v = page.split('src="/static/app.js?v=')[1].split('"')[0]
+            graph = {m: served_imports(url, m) for m in module_graph(static, "app.js")}
+            for m, deps in graph.items():  # each versioned URL is cached for good
+                for dep, v in deps.items():
+                    assert v, f"{m} imports {dep} unversioned"
+                    r = httpx.get(f"{url}/static/{dep}?v={v}")
+                    assert r.status_code == 200 and "immutable" in r.headers["cache-control"], (m, dep)
+            return app_v, graph
+
+    app_before, before = look()
+    # util.js, imported by most modules but by no module it imports: change it (a comment).
+    (static / "util.js").write_text(
+        (static / "util.js").read_text(encoding="utf-8") + "\n// changed\n", encoding="utf-8"
+    )
+    app_after, after = look()
+    assert app_after != app_before, "the page must load a new app.js when a module below it changed"
+    assert after["app.js"]["util.js"] != before["app.js"]["util.js"]
+    assert after["scene.js"]["util.js"] != before["scene.js"]["util.js"]
+    # scene.js imports util.js: its own URL changes too; state.js imports nothing: its URL stays.
+    assert after["app.js"]["scene.js"] != before["app.js"]["scene.js"]
+    assert after["app.js"]["state.js"] == before["app.js"]["state.js"]
 
 
 def test_a_tab_refused_for_capacity_says_why_and_retries(dashboard: Any, new_page: Any, live_server: Server) -> None:
