@@ -143,6 +143,14 @@ def test_page_loads_offline_without_console_errors(dashboard: Any, live_server: 
     assert page.evaluate("document.documentElement.dataset.theme") == "dark"
     screenshot(page, "dashboard-dark-1600x900")
     page.click("#theme")
+    # window.csf is a read-only view for tests: nothing can be set or added through it.
+    seen = page.evaluate("""() => {
+        const gen = window.csf.gen;
+        try { window.csf.gen = -7; } catch (e) {}
+        try { window.csf.extra = 1; } catch (e) {}
+        return {frozen: Object.isFrozen(window.csf), gen: window.csf.gen === gen, extra: 'extra' in window.csf};
+    }""")
+    assert seen == {"frozen": True, "gen": True, "extra": False}, seen
     assert info.outside_requests == [], f"the page asked for outside resources: {info.outside_requests}"
     assert info.console_errors == [], info.console_errors
 
