@@ -2,7 +2,7 @@
 // (GET /api/sweeps/{id}/results) as Plotly heatmaps — one per filter/model pair — over two swept
 // fields, or lines over one. A cell's value is the mean over its trials; where other fields are
 // swept too (seeds, …) the plot shows the mean over them. Plotly is the local copy (/vendor).
-"use strict";
+// An ES module (strict, its names its own): the sweep in view is this module's, not the window's.
 
 const EXAMPLE = {
   name: "input noise against F/T bias",
