@@ -7,7 +7,7 @@ entry points declared in ``pyproject.toml`` that the CLI reads with :mod:`import
     serve = "app.main:add_parser"      # add_parser(subparsers) -> None registers the subcommand
 
     [project.entry-points."csfilter.cluster"]
-    dask = "app.jobs.cli:CLUSTER"      # an object with the methods of :class:`Cluster`
+    dask = "app.jobs.remote:CLUSTER"      # an object with the methods of :class:`Cluster`
 
 Where the module an entry point names is not installed (the engine without the app), it adds
 nothing and the engine's own commands still work; an import error inside that module is raised.

@@ -112,10 +112,10 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
     assert commands == {
         "serve": "app.main:add_parser",
         "startup": "app.startup_bench:add_parser",
-        "sweep": "app.jobs.cli:add_parser",
+        "sweep": "app.sweep_cli:add_parser",
     }
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == ["run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"]  # type: ignore[attr-defined]
-    from app.jobs.cli import CLUSTER
+    from app.jobs.remote import CLUSTER
 
     assert cluster() is CLUSTER

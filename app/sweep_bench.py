@@ -53,8 +53,8 @@ def _grid(base: dict[str, Any], cells: int) -> S.Grid:
 
 def measure(grid: S.Grid, workers: int) -> dict[str, Any]:
     """Run ``grid`` on a fresh embedded cluster of ``workers`` single-threaded workers."""
-    from .cluster import start
-    from .sweeps import dask_executor
+    from .jobs.cluster import start
+    from .jobs.sweeps import dask_executor
 
     cluster = start(None, workers=workers, threads=1, dashboard=None)
     try:
@@ -85,7 +85,7 @@ def main(args: argparse.Namespace) -> int:
     cells = max(10, int(args.cells))
     compile_kernels()  # once, with a progress line on a first start; the workers then load them
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    from ..settings import usable_cpus
+    from .settings import usable_cpus
 
     print(
         f"csfilter sweep --bench: {cells} cells per sweep; {usable_cpus()} usable CPUs, load average {load:.2f} before",
@@ -157,7 +157,7 @@ def rest_latency(clients: int = 8, runs: int = 10, cancels: int = 5) -> dict[str
     import httpx
     import uvicorn
 
-    from app.main import create_app
+    from .main import create_app
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.bind(("127.0.0.1", 0))

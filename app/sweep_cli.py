@@ -1,4 +1,4 @@
-"""``csfilter sweep`` (a grid of runs on a Dask cluster), ``--bench``, and ``csfilter run --scheduler``.
+"""``csfilter sweep``: a grid of runs on a Dask cluster, and ``--bench``, the job system measured.
 
 ``csfilter sweep GRID.json`` expands the grid (see :mod:`csfilter.sweep`), starts an embedded
 ``LocalCluster`` sized to the usable CPUs (or connects to ``--scheduler`` / ``CSFILTER_SCHEDULER``),
@@ -11,43 +11,19 @@ same command resumes where it stopped.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
-import signal
 import sys
 import time
-import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from csfilter import __version__
 from csfilter import sweep as S
-from csfilter.params import RunConfig
-from csfilter.scenario import Trajectory
 
-__all__ = ["CLUSTER", "add_parser", "run_remote", "scheduler_address"]
+from .jobs.remote import scheduler_address, sigterm_exits
 
-
-def scheduler_address(arg: str | None) -> str | None:
-    """``--scheduler`` if given, else ``CSFILTER_SCHEDULER``, else None (embedded / local)."""
-    return arg or os.environ.get("CSFILTER_SCHEDULER") or None
-
-
-@contextlib.contextmanager
-def _sigterm_exits() -> Iterator[None]:
-    """SIGTERM ends the command like Ctrl-C does, through the ``finally`` blocks that stop the
-    cluster's worker processes (the default action would end this process at once)."""
-
-    def handler(signum: int, frame: Any) -> None:
-        raise SystemExit(128 + signum)
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
+__all__ = ["add_parser"]
 
 
 def add_parser(sub: Any) -> None:
@@ -93,7 +69,7 @@ def add_parser(sub: Any) -> None:
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
     if args.bench:
-        from .bench import main as bench_main
+        from .sweep_bench import main as bench_main
 
         return bench_main(args)
     if args.grid is None:
@@ -150,10 +126,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
         compile_kernels(args.quiet)
     t0 = time.perf_counter()
-    from .cluster import ClusterError
+    from .jobs.cluster import ClusterError
 
     try:
-        with _sigterm_exits():
+        with sigterm_exits():
             outcome = _run(grid, cache, args, say, missing=len(grid.cells) - hits)
     except ClusterError as e:
         print(f"csfilter sweep: {e}", file=sys.stderr)
@@ -194,9 +170,9 @@ def _run(
     try:
         execute: S.Executor | None = None
         if not args.local and missing:
-            from ..settings import usable_cpus
-            from .cluster import start
-            from .sweeps import dask_executor
+            from .jobs.cluster import start
+            from .jobs.sweeps import dask_executor
+            from .settings import usable_cpus
 
             address = scheduler_address(args.scheduler)
             cluster = start(address, workers=args.workers or usable_cpus(), dashboard="127.0.0.1:8787")
@@ -224,76 +200,3 @@ def _run(
             bar.close()
         if cluster is not None:
             cluster.close()
-
-
-# --------------------------------------------------------------------------- csfilter run --scheduler
-def run_remote(
-    address: str, config: RunConfig, trajectory: Trajectory | None, progress: Callable[[float], None] | None = None
-) -> tuple[bytes, bytes | None]:
-    """Run one config as a task on the cluster at ``address``: (result JSON bytes, CSV bytes or
-    None). Ctrl-C or SIGTERM cancel the task (it stops at its next block)."""
-    from distributed import Event
-
-    from . import tasks
-    from .cluster import ClusterError, start
-
-    cluster = start(address, workers=0)
-    client = cluster.client
-    job_id = uuid.uuid4().hex
-
-    def on_progress(event: tuple[float, dict[str, Any]]) -> None:
-        msg = event[1]
-        if progress is not None and isinstance(msg, dict) and msg.get("id") == job_id and "frac" in msg:
-            progress(float(msg["frac"]))
-
-    try:
-        client.subscribe_topic(tasks.PROGRESS_TOPIC, on_progress)
-        run = client.submit(tasks.run_job, job_id, config, trajectory, key=f"csfilter-run-{job_id}", pure=False)
-        futs = [
-            client.submit(tasks.result_json, run, key=f"csfilter-json-{job_id}", pure=False),
-            client.submit(tasks.result_csv, run, key=f"csfilter-csv-{job_id}", pure=False),
-        ]
-        del run
-        try:
-            with _sigterm_exits():
-                js, cs = client.gather(futs)
-        except BaseException:
-            with contextlib.suppress(Exception):
-                Event(tasks.cancel_event_name(job_id), client=client).set()
-                client.cancel(futs)
-            raise
-        if js[0] != "done":
-            raise ClusterError(f"the run was cancelled on the cluster: {js[1]}")
-        return js[1], cs[1]
-    finally:
-        with contextlib.suppress(Exception):
-            client.unsubscribe_topic(tasks.PROGRESS_TOPIC)
-        cluster.close()
-
-
-class _DaskCluster:
-    """What ``csfilter run --scheduler`` and ``csfilter reproduce --scheduler`` run on (registered in
-    the ``csfilter.cluster`` entry-point group; see :mod:`csfilter.extensions`)."""
-
-    def run(
-        self,
-        address: str,
-        config: RunConfig,
-        trajectory: Trajectory | None,
-        progress: Callable[[float], None] | None = None,
-    ) -> tuple[bytes, bytes | None]:
-        return run_remote(address, config, trajectory, progress)
-
-    @contextlib.contextmanager
-    def executor(self, address: str) -> Iterator[tuple[S.Executor, str]]:
-        from .cluster import start
-        from .sweeps import dask_executor
-
-        cluster = start(address, workers=0)
-        try:
-            yield dask_executor(cluster.client), cluster.scheduler_address
-        finally:
-            cluster.close()
-
-
-CLUSTER = _DaskCluster()
