@@ -7,6 +7,7 @@ with the spread over 8 trials; each tolerance says why it is honest.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import re
@@ -168,6 +169,20 @@ def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(ou
 
 def _unid(html: str) -> str:
     return re.sub(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}", "ID", html)
+
+
+# sha256 (first 16 hex digits) of this module's claims.json (8 trials, seed 0) without its times and
+# version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
+# pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
+# to change the results re-pins it and says why.
+CLAIMS_DIGEST = "a132e74865dfd141"
+
+
+def test_claims_json_is_pinned(out: Path) -> None:
+    doc = _timeless(_load(out, "claims.json"))
+    doc.pop("csfilter_version")
+    digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+    assert digest == CLAIMS_DIGEST
 
 
 def _timeless(doc: Any) -> Any:
