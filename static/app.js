@@ -8,21 +8,29 @@
  * (?follow=TOKEN) receives the same stream read-only. The 3-D scene is viser's client in an
  * iframe whose websocket goes to /viser/ws/<session id or follow token>.
  *
- * Modules: state.js (the one state object and its read-only view), util.js (stateless helpers),
- * controls.js (controls, config, modes, files, keys), socket.js (the WebSocket and the server's
- * messages), charts.js (data, Plotly charts, legend, stages, metrics), scene.js (viser's iframe).
- * Each exports only what the others use; each gets the state from here (its init), never through
+ * Modules, each importing only modules below it (no import loop), from the ground up:
+ *   state.js (the one state object and its read-only view), util.js (stateless helpers);
+ *   scene.js (viser's iframe), socket.js (the wire: the WebSocket, commands out, each message of
+ *     the server handed to its handler);
+ *   charts.js (data, Plotly charts, legend, stages, metrics), which sends (socket.js);
+ *   controls.js (controls, config, modes, files, keys), which sends and redraws (charts.js);
+ *   messages.js (the server's messages applied to the page: the charts and the controls);
+ *   app.js, this one: it makes the state, hands it to each module (its init) and gives the wire
+ *     its table of handlers (messages.js), the one way up from the socket.
+ * Each exports only what the modules above it use, and gets the state from here, never through
  * window.
  */
 import { createState, debugView } from "./state.js";
 import { $$, mark, plotlyReady, status } from "./util.js";
 import * as controls from "./controls.js";
 import * as charts from "./charts.js";
+import * as messages from "./messages.js";
 import * as socket from "./socket.js";
 import * as scene from "./scene.js";
 
 const S = createState();
-for (const m of [controls, charts, socket, scene]) m.init(S);
+for (const m of [controls, charts, messages, scene]) m.init(S);
+socket.init(S, messages.handlers); // the server's messages, each to its handler
 window.csf = debugView(S); // for tests and the curious (state.js); no module reads it
 const { wire, setMode, readHash, buildControls } = controls;
 const { watchSizes } = charts;

@@ -1,6 +1,5 @@
 /* The charts: per-run data filled from binary frames, Plotly traces, legend, stages, metrics table. */
 import { $, $$, css, dark, fontPx, inkColor, mark } from "./util.js";
-import { sendUi } from "./controls.js";
 import { send } from "./socket.js";
 import { loadScene } from "./scene.js";
 
@@ -31,14 +30,6 @@ export function emptyData(run) {
   return d;
 }
 function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
-// A binary "steps" frame: uint32 n, n bytes of JSON header, float64 arrays (see app/sessions.py).
-export function decodeFrame(buf) {
-  const n = new DataView(buf).getUint32(0, true);
-  const head = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
-  const count = head.count, off = 4 + n;
-  head.arrays = head.arrays.map(([key, pair], i) => [key, pair, new Float64Array(buf, off + 8 * i * count, count)]);
-  return head;
-}
 function target(d, key, pair) {
   if (!pair) return key === "time" ? d.buf.time : d[key];
   if (BAND.includes(key)) return d.band[pair] && d.band[pair][key];
@@ -342,7 +333,7 @@ export function drawAll() {
   loadScene();
 }
 
-// ------------------------------------------------------------------ legend (click: hide/show; double-click: only this)
+// ------------------------------------------------------------------ legend (its clicks: toggleKey in controls.js)
 export function lineSvg(color, dash, width, marker) {
   const da = dash === "dash" ? "8 5" : dash === "dot" ? "2 4" : dash === "dashdot" ? "8 4 2 4" : "none";
   return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${da}"/>` + markerSvg(marker, color);
@@ -367,7 +358,6 @@ function legendItem(key, svg, label, title) {
   b.querySelector("span").textContent = label;
   return b;
 }
-function legendKeys() { return $$("#legend .item").map((b) => b.dataset.key); }
 function drawLegend() {
   const el = $("#legend");
   // Rebuilt only when what it shows changed: a new legend re-lays the whole grid out.
@@ -385,15 +375,6 @@ function drawLegend() {
   const on = document.createElement("span");
   on.className = "onset-key"; on.innerHTML = `<svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(c.onset, "dot", 3)}</svg><span>true contact onset</span>`;
   el.appendChild(on);
-}
-export function toggleKey(key, only) {
-  if (only) {
-    const keys = legendKeys();
-    const alone = keys.every((k) => (k === key) !== S.hidden.has(k));
-    S.hidden = alone ? new Set() : new Set(keys.filter((k) => k !== key));
-  } else if (S.hidden.has(key)) S.hidden.delete(key); else S.hidden.add(key);
-  sendUi();
-  drawAll();
 }
 
 // ------------------------------------------------------------------ "how it works": one step in stages

@@ -1,6 +1,6 @@
 /* The controls: generated from the schema, the page's config, errors, modes, share links, files, keys. */
 import { $, $$, b64url, dark, fmt, fontPx, iconLabel, status, toast, unb64url } from "./util.js";
-import { drawAll, drawMetrics, lineSvg, seekContact, setTeachPair, showStage, teachBack, teachNext, teachPlay, teachPlaying, teaching, toggleKey } from "./charts.js";
+import { drawAll, drawMetrics, lineSvg, seekContact, setTeachPair, showStage, teachBack, teachNext, teachPlay, teachPlaying, teaching } from "./charts.js";
 import { send } from "./socket.js";
 
 let S; // the page's state (state.js), handed over by app.js
@@ -330,6 +330,17 @@ function pageKeys(doc) {
 export function selectMore(chart) {
   S.moreChart = chart;
   for (const o of $$("#more-tabs button")) { const on = o.dataset.chart === chart; o.classList.toggle("active", on); o.setAttribute("aria-selected", String(on)); }
+}
+// A legend item clicked: its traces hidden or shown; double-clicked: only its traces shown (or,
+// when they already are alone, all again).
+function toggleKey(key, only) {
+  if (only) {
+    const keys = $$("#legend .item").map((b) => b.dataset.key);
+    const alone = keys.every((k) => (k === key) !== S.hidden.has(k));
+    S.hidden = alone ? new Set() : new Set(keys.filter((k) => k !== key));
+  } else if (S.hidden.has(key)) S.hidden.delete(key); else S.hidden.add(key);
+  sendUi();
+  drawAll();
 }
 function closeMenu() { $("#file-menu").open = false; }
 export function wire() {
