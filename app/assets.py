@@ -11,7 +11,7 @@ The ES modules import each other by relative URL (``import … from "./charts.js
 browser would fetch unversioned, and so revalidate one by one on every reload. Each served module
 therefore has its relative import specifiers rewritten to versioned URLs (``./charts.js?v=…``).
 A module's version hashes the module and every module it reaches through its imports (its
-transitive closure, so the modules' import cycles need no order): a change in a deep module
+transitive closure): a change in a deep module
 changes the URL every module above it is imported by, up to the page's own ``app.js?v=…``.
 """
 

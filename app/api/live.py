@@ -7,7 +7,7 @@ Routes
   ``state`` and then ``steps``, ``metrics`` and ``stages`` messages; the page sends ``config`` /
   ``play`` / ``pause`` / ``step`` / ``seek`` / ``reset`` / ``end`` / ``speed`` / ``teach`` /
   ``stage`` / ``ui`` / ``camera`` / ``theme``. A tab refused for capacity gets ``busy`` with the
-  reason and ``retry_s``. See :mod:`app.live` and ``static/socket.js``.
+  reason and ``retry_s``. See :mod:`app.live` and ``static/messages.js``.
 - ``WS /api/live/ws?follow=TOKEN``: a read-only viewer of the session with that follow token
   (the page's "follow link"): the same messages as its owner, from one shared stream.
 - ``GET /api/live/sessions``, ``GET /api/live/sessions/{id}``: what runs (for monitoring and tests).
