@@ -362,7 +362,16 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, browser: Any
     # names the modules it imports with theirs, so each module URL the browser loads is
     # versioned and cached for good, and a reload asks the server for none of them.
     modules = module_graph(ROOT / "static", "app.js")
-    assert modules == {"app.js", "state.js", "util.js", "controls.js", "socket.js", "messages.js", "charts.js", "scene.js"}
+    assert modules == {
+        "app.js",
+        "state.js",
+        "util.js",
+        "controls.js",
+        "socket.js",
+        "messages.js",
+        "charts.js",
+        "scene.js",
+    }
     first_load, reload_asked = loads_of_a_reload(browser, live_server.url + "/")
     loaded = {
         u.split("?")[0].rsplit("/", 1)[1]: (u, cache)
