@@ -29,7 +29,8 @@ WALL_MODES = ("known", "estimated")
 
 @dataclass(frozen=True)
 class Variant:
-    """How a filter proposes and weights. Flags are independent plug points.
+    """How a filter proposes and weights: flags the compiled step reads, in any combination it can run
+    (one source of the applied force, and state noise alone: both use the same normals).
 
     ``specialised``: the wall modes (``known``, ``estimated``) for which the kernel compiles this
     variant a loop of its own — each a compilation every first start pays for; in the others it

@@ -353,7 +353,10 @@ class Particles(Implementation):
 class StoneSoup(Implementation):
     """Stone Soup: ``ParticlePredictor`` with a custom transition model (the noisy-input rigid
     step), ``ParticleUpdater`` with a ``LinearGaussian`` position measurement, then
-    ``ESSResampler(SystematicResampler)`` (threshold N/2) applied after the estimates are read."""
+    ``ESSResampler(SystematicResampler)`` (threshold N/2) applied after the estimates are read.
+    Its predictor's and updater's result caches (``lru_cache``, 128 entries each, holding states
+    that link to their priors) are cleared after every step: otherwise they hold the particles of
+    the last 128 steps, which at 1e6 particles exhausted 24 GB."""
 
     name = "Stone Soup"
     library = "stonesoup"
@@ -411,6 +414,11 @@ class StoneSoup(Implementation):
                 return super().resample(particles, nparts)
 
         resampler = resamplers.ESSResampler(threshold=p.ess_threshold * n, resampler=Counted())
+
+        def clear_caches() -> None:
+            ParticlePredictor.predict.__wrapped__.cache_clear()
+            ParticleUpdater.predict_measurement.cache_clear()
+
         current = 0
         t0 = datetime.datetime(2000, 1, 1)
         dt = datetime.timedelta(seconds=p.dt)
@@ -437,6 +445,7 @@ class StoneSoup(Implementation):
             trace[k, 0] = np.dot(w, sv[0]) / w.sum()
             trace[k, 1] = np.dot(w, sv[2]) / w.sum()
             state = resampler.resample(post)
+            clear_caches()
         return trace
 
 
