@@ -354,9 +354,11 @@ class StoneSoup(Implementation):
     """Stone Soup: ``ParticlePredictor`` with a custom transition model (the noisy-input rigid
     step), ``ParticleUpdater`` with a ``LinearGaussian`` position measurement, then
     ``ESSResampler(SystematicResampler)`` (threshold N/2) applied after the estimates are read.
-    Its predictor's and updater's result caches (``lru_cache``, 128 entries each, holding states
-    that link to their priors) are cleared after every step: otherwise they hold the particles of
-    the last 128 steps, which at 1e6 particles exhausted 24 GB."""
+    A run keeps only the current state, as a long filter run must: each prediction's link to its
+    prior (``parent``, through which every state reaches all earlier ones) is cut, and the
+    predictor's and updater's result caches (``lru_cache``, 128 entries each) are cleared after
+    every step. With them a run held every step's particles (33 MB per step at 1e6: the
+    benchmark was killed out of memory at 24 GB)."""
 
     name = "Stone Soup"
     library = "stonesoup"
@@ -435,6 +437,7 @@ class StoneSoup(Implementation):
             current = k
             when = t0 + (k + 1) * dt
             pred = predictor.predict(state, timestamp=when, reading=float(pr.reading[k]))
+            pred.parent = None  # see the docstring
             if np.isfinite(pr.obs[k]):
                 det = Detection(np.array([[pr.obs[k]]]), timestamp=when, measurement_model=measurement)
                 post = updater.update(SingleHypothesis(pred, det))
