@@ -393,10 +393,12 @@ def print_report(plan: Plan, report: Report) -> None:
 
 # --------------------------------------------------------------------------- README
 def loaded(report: Report) -> bool:
-    """Whether other processes loaded the machine: a 1-minute load average above half the cores."""
-    m = report.machine
-    first = [la[0] for la in (m.get("loadavg_start", []), m.get("loadavg_end", [])) if la]
-    return bool(first) and max(first) > 0.5 * len(m.get("affinity") or [1])
+    """Whether other processes loaded the machine: a 1-minute load average above half the cores
+    when the run started. The load at the end is printed but not judged: its last minute is the
+    benchmark's own work on every core (the batch, the map and memory runs), so on 2 cores it is
+    above one whatever else runs."""
+    start = report.machine.get("loadavg_start") or []
+    return bool(start) and start[0] > 0.5 * len(report.machine.get("affinity") or [1])
 
 
 def readme_section(plan: Plan, report: Report) -> str:

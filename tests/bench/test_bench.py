@@ -5,6 +5,8 @@ engine's pinned outputs are in ``tests/engine/test_pinned_outputs.py``.)
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 # The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
@@ -253,3 +255,16 @@ def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys
             f"not timed: numpy reference at {R.n_label(n)} particles (one run of" in out or "numpy reference" in timed
         )
     assert all(t["met"] is not None for t in rep.targets if t["key"].startswith("speedup_"))
+
+
+def test_a_run_is_provisional_when_the_machine_was_loaded_as_it_started() -> None:
+    from types import SimpleNamespace
+
+    from csfilter.bench.report import loaded
+
+    def machine(start: list[float], end: list[float]) -> Any:
+        return SimpleNamespace(machine={"loadavg_start": start, "loadavg_end": end, "affinity": [0, 1]})
+
+    assert not loaded(machine([0.75, 0.9, 1.8], [1.9, 1.7, 1.8]))  # the end is the benchmark's own load
+    assert loaded(machine([1.2, 0.9, 0.8], [0.5, 0.5, 0.5]))
+    assert not loaded(machine([], []))
