@@ -1,4 +1,5 @@
-"""Type aliases shared by the engine and the app, declared once."""
+"""Type aliases shared by the engine and the app, declared once, and :class:`Names`, the live view of
+a registry's names that the variant and resampling registries hand to the parameter schema."""
 
 from __future__ import annotations
 

@@ -227,7 +227,8 @@ def _compiled_dispatcher() -> object:
 
 _counts: Any = _compiled_dispatcher()
 """Fill ``counts`` (N,) for normalised weights ``w`` (N,) from the uniforms ``unif`` with the
-scheme of registry code ``code``; the filter kernels call this one compiled dispatcher. Multinomial and residual sort (part of) ``unif`` in place."""
+scheme of registry code ``code``; the filter kernels call this one compiled dispatcher.
+Multinomial and residual sort (part of) ``unif`` in place."""
 
 
 def _normalise(weights: ArrayLike) -> NDArray[np.float64]:
