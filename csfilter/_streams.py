@@ -9,6 +9,9 @@ on how many threads run them.
 | --- | --- | --- |
 | scenario: position sensor noise | (trial, 100, 0) | per step |
 | scenario: F/T sensor noise | (trial, 100, 1) | per step |
+| scenario: F/T bias drift (``ft_drift`` > 0) | (trial, 100, 2) | per step |
+| scenario: sensor dropout (``dropout`` > 0) | (trial, 100, 3) | per step |
+| scenario: a MuJoCo world's physics of the trial | (trial, 100, 4) | once, before it is simulated |
 | filter: proposal noise of particle chunk c | (trial, f, m, 0, c) | per step, particle-major within the chunk |
 | filter: resampling uniforms | (trial, f, m, 1) | per resampling |
 | filter: prior | (trial, f, m, 2) | once, at initialisation |
@@ -30,7 +33,7 @@ from .variants import VARIANTS
 __all__ = ["SCENARIO", "claim_rng", "filter_key", "filter_rng", "noise_rngs", "scenario_rng", "stream_rng"]
 
 SCENARIO = 100
-OBS, FT = 0, 1  # scenario purposes
+OBS, FT, DRIFT, DROPOUT, WORLD = 0, 1, 2, 3, 4  # scenario purposes
 NOISE, RESAMPLE, PRIOR, MAP = 0, 1, 2, 3  # filter purposes
 
 
@@ -40,7 +43,7 @@ def stream_rng(seed: int, *key: int) -> np.random.Generator:
 
 
 def scenario_rng(seed: int, trial: int, purpose: int) -> np.random.Generator:
-    """A scenario stream of one trial (OBS or FT)."""
+    """A scenario stream of one trial (OBS, FT, DRIFT, DROPOUT or WORLD)."""
     return stream_rng(seed, trial, SCENARIO, purpose)
 
 

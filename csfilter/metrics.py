@@ -83,7 +83,16 @@ from numpy.typing import NDArray
 from ._types import F64
 from .params import Params
 
-__all__ = ["MAP_METRICS", "METRICS", "EventMatcher", "MetricAccumulator", "map_metric_names", "map_truth", "summarize"]
+__all__ = [
+    "MAP_METRICS",
+    "METRICS",
+    "EventMatcher",
+    "MetricAccumulator",
+    "TrialwiseAccumulator",
+    "map_metric_names",
+    "map_truth",
+    "summarize",
+]
 
 METRICS: dict[str, tuple[str, str]] = {
     "rmse_pos_pre": ("m", "pre-contact position RMSE"),
@@ -157,7 +166,15 @@ def map_metric_names(estimated: tuple[bool, bool, bool]) -> tuple[str, ...]:
 
 def map_truth(params: Params, estimated: tuple[bool, bool, bool], simulated: bool) -> dict[str, float | None]:
     """The true value of each estimated map parameter (None: unknown, e.g. a recorded log, or
-    K and C of a rigid world, which have no true value)."""
+    K and C of a rigid world, which have no true value). A MuJoCo world's is
+    :func:`csfilter.worlds.map_truth`: the wall's surface (the foot's ground where it settles),
+    and K, C only where its contact is a Voigt–Kelvin wall."""
+    if simulated and params.world != "closed-form":
+        from .worlds import map_truth as world_map_truth
+
+        world = world_map_truth(params)
+        keep = ("wall", *(n for n, e in (("stiffness", estimated[1]), ("damping", estimated[2])) if e))
+        return {k: world[k] for k in keep}
     compliant = simulated and params.truth_model == "compliant"
     out: dict[str, float | None] = {"wall": params.wall if simulated else None}
     if estimated[1]:
@@ -512,6 +529,66 @@ class MetricAccumulator:
         if self.map_truth is not None:
             r.update(self._map_result())
         return r
+
+
+class TrialwiseAccumulator:
+    """:class:`MetricAccumulator`'s metrics for trials that each have their own truth (a MuJoCo
+    world draws each trial's physics): one accumulator per trial, each fed its trial's row of the
+    (trials, S) truth arrays, so every metric (onsets, events, delays) is that trial's. The same
+    interface; :attr:`onset` is trial 0's first onset, :attr:`onsets` every trial's."""
+
+    def __init__(
+        self,
+        trials: int,
+        dt: float,
+        threshold: float,
+        window: float = 0.010,
+        *,
+        map_truth: dict[str, float | None] | None = None,
+        converge_width: float = 1e-3,
+    ):
+        self.trials = trials
+        self._each = [
+            MetricAccumulator(1, dt, threshold, window, map_truth=map_truth, converge_width=converge_width)
+            for _ in range(trials)
+        ]
+
+    @property
+    def onset(self) -> int | None:
+        return self._each[0].onset
+
+    @property
+    def onsets(self) -> list[int | None]:
+        return [a.onset for a in self._each]
+
+    def update(
+        self,
+        rows: NDArray[np.int64],
+        out: dict[str, F64],
+        obs: F64,
+        true_x: F64 | None,
+        true_v: F64 | None,
+        true_contact: NDArray[np.bool_] | None,
+    ) -> None:
+        """As :meth:`MetricAccumulator.update`, with truth arrays (trials, S) (or (S,), shared)."""
+
+        def pick(a: NDArray[np.generic] | None, i: int) -> NDArray[np.generic] | None:
+            return None if a is None else (a if a.ndim == 1 else a[i])
+
+        for i, acc in enumerate(self._each):
+            acc.update(
+                rows,
+                {k: v[i : i + 1] for k, v in out.items()},
+                obs[i : i + 1],
+                pick(true_x, i),  # type: ignore[arg-type]
+                pick(true_v, i),  # type: ignore[arg-type]
+                pick(true_contact, i),  # type: ignore[arg-type]
+            )
+
+    def result(self) -> dict[str, F64]:
+        """Per-trial metrics, name → (trials,) float64."""
+        parts = [a.result() for a in self._each]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def summarize(values: F64) -> dict[str, float | int | None]:

@@ -34,6 +34,7 @@ __all__ = [
     "SCHEMA",
     "TRACE_LEVELS",
     "WALL_MODES",
+    "WORLD_NAMES",
     "ConfigError",
     "ParamSpec",
     "Params",
@@ -44,6 +45,7 @@ __all__ = [
     "prior_problems",
     "prior_support",
     "stability_problems",
+    "world_problems",
 ]
 
 Kind = Literal["float", "int", "choice"]
@@ -227,6 +229,11 @@ SCENARIO, FORCE, SENSORS, NOISE, CONTACT, MAP, PARTICLES = (
     "Wall estimation (map)",
     "Particles and metrics",
 )
+# --- the truth engines beside the closed-form block (csfilter.worlds) and their parameters ---
+WORLD_NAMES: tuple[str, ...] = ("closed-form", "mujoco-arm", "mujoco-foot", "mujoco-table")
+SOLREF_FORMATS: tuple[str, ...] = ("standard", "direct")
+MJ_SERVOS: tuple[str, ...] = ("position", "velocity")
+WORLD = "MuJoCo world"
 PRIOR_KINDS: tuple[str, ...] = ("normal", "uniform")
 MAP_PRIOR_KINDS: tuple[str, ...] = ("known", *PRIOR_KINDS)
 MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
@@ -383,6 +390,313 @@ class Params:
         -100.0,
         100.0,
         step=0.05,
+    )
+    # --- sensor realism, for every truth engine (csfilter.sensors; 0 turns each off) ---
+    ft_drift: float = _p(
+        0.0,
+        "F/T bias drift σ_b",
+        "N/√s",
+        SENSORS,
+        "The F/T bias wanders from ft_bias as a random walk: after t seconds it has moved by N(0, σ_b²·t). "
+        "0: a constant bias.",
+        0.0,
+        100.0,
+        step=0.01,
+    )
+    ft_resolution: float = _p(
+        0.0,
+        "F/T resolution",
+        "N",
+        SENSORS,
+        "Quantisation step of the F/T reading: each reading is rounded to the nearest multiple (0: none; "
+        "a WAM-class F/T resolves 0.05–0.08 N).",
+        0.0,
+        100.0,
+        step=0.01,
+    )
+    obs_resolution: float = _p(
+        0.0,
+        "Position resolution",
+        "m",
+        SENSORS,
+        "Quantisation step of the position observation: each is rounded to the nearest multiple (0: none).",
+        0.0,
+        1.0,
+        step=1e-5,
+    )
+    ft_latency: int = _p(
+        0,
+        "F/T latency",
+        "steps",
+        SENSORS,
+        "Row k delivers the F/T reading measured at row k − n (the rows before the first one arrives hold it).",
+        0,
+        1000,
+        step=1,
+    )
+    obs_latency: int = _p(
+        0,
+        "Position latency",
+        "steps",
+        SENSORS,
+        "Row k delivers the position measured at row k − n (the rows before the first one arrives hold it).",
+        0,
+        1000,
+        step=1,
+    )
+    dropout: float = _p(
+        0.0,
+        "Sample dropout",
+        "",
+        SENSORS,
+        "Probability that a row's sensor packet is lost (each row after the first, independently); the "
+        "driver then repeats the last delivered position and F/T reading.",
+        0.0,
+        0.9,
+        step=0.01,
+    )
+    # --- the MuJoCo worlds (csfilter.worlds): which engine simulates the truth, and its physics ---
+    world: str = _p(
+        "closed-form",
+        "Truth engine",
+        "",
+        WORLD,
+        "What simulates the truth. closed-form: the block of the paper (rigid or compliant wall, the force "
+        "profiles above). MuJoCo worlds, where x is along the contact normal: mujoco-arm, a palm on a wrist F/T "
+        "sensor carried against the wall by a servoed arm (the sensor sees the force between arm and palm); "
+        "mujoco-foot, a foot on a sprung leg that drops onto a ground that settles, stands, pushes off and lands "
+        "again (x = −height of the sole, the sensor sees the ground reaction force); mujoco-table, a palm pushed "
+        "along a table (with friction) into the wall by the force profile above.",
+        choices=WORLD_NAMES,
+    )
+    mj_timestep: float = _p(
+        0.0005,
+        "MuJoCo timestep",
+        "s",
+        WORLD,
+        "MuJoCo's opt.timestep; it must divide the time step h (h/timestep whole substeps per row).",
+        1e-6,
+        0.01,
+        scale="log",
+    )
+    mj_solref: str = _p(
+        "standard",
+        "solref format",
+        "",
+        WORLD,
+        "The contact's solref: standard (timeconst, dampratio) or direct (−stiffness, −damping), MuJoCo's two formats.",
+        choices=SOLREF_FORMATS,
+    )
+    mj_timeconst: float = _p(
+        0.02,
+        "solref timeconst",
+        "s",
+        WORLD,
+        "Standard solref[0]: the time constant of the contact's reference spring (MuJoCo's default 0.02; "
+        "at least 2 × the MuJoCo timestep).",
+        1e-6,
+        10.0,
+        scale="log",
+    )
+    mj_dampratio: float = _p(
+        1.0,
+        "solref dampratio",
+        "",
+        WORLD,
+        "Standard solref[1]: the damping ratio of the reference spring (1: critical).",
+        0.01,
+        100.0,
+        scale="log",
+    )
+    mj_stiffness: float = _p(
+        1e4,
+        "solref stiffness",
+        "N/m/kg",
+        WORLD,
+        "Direct solref[0] = −stiffness: MuJoCo's mass-normalised contact stiffness (with a constant "
+        "impedance d ≪ 1 the wall is a spring of K = stiffness × the contact's effective mass).",
+        1.0,
+        1e10,
+        scale="log",
+    )
+    mj_damping: float = _p(
+        100.0,
+        "solref damping",
+        "N·s/m/kg",
+        WORLD,
+        "Direct solref[1] = −damping: MuJoCo's mass-normalised contact damping (C = damping × the effective mass).",
+        0.0,
+        1e7,
+        step=1.0,
+    )
+    mj_solimp_d0: float = _p(
+        0.9,
+        "solimp d0",
+        "",
+        WORLD,
+        "solimp[0]: the contact's impedance at zero penetration (MuJoCo's default 0.9).",
+        0.0001,
+        0.9999,
+        step=0.01,
+    )
+    mj_solimp_dwidth: float = _p(
+        0.95,
+        "solimp dwidth",
+        "",
+        WORLD,
+        "solimp[1]: the impedance at a penetration of solimp width and beyond (MuJoCo's default 0.95).",
+        0.0001,
+        0.9999,
+        step=0.01,
+    )
+    mj_solimp_width: float = _p(
+        0.001,
+        "solimp width",
+        "m",
+        WORLD,
+        "solimp[2]: the penetration over which the impedance goes from d0 to dwidth.",
+        1e-9,
+        1.0,
+        scale="log",
+    )
+    mj_solimp_midpoint: float = _p(
+        0.5, "solimp midpoint", "", WORLD, "solimp[3]: the midpoint of the impedance's sigmoid.", 0.0, 1.0, step=0.05
+    )
+    mj_solimp_power: float = _p(
+        2.0, "solimp power", "", WORLD, "solimp[4]: the power of the impedance's sigmoid (1: linear).", 1.0, 10.0
+    )
+    mj_contact_threshold: float = _p(
+        0.01,
+        "Contact force threshold",
+        "N",
+        WORLD,
+        "A MuJoCo world's row is in contact when the mean normal force of its step exceeds this.",
+        0.0,
+        100.0,
+        scale="linear",
+        step=0.001,
+    )
+    mj_jitter: float = _p(
+        0.1,
+        "Trial jitter",
+        "",
+        WORLD,
+        "Each trial draws its own physics from its own random stream: the start gap, the approach speed (arm) "
+        "or pushing force and friction (table), the drop height, push-off time and ground settle rate (foot), "
+        "each uniform within ± this fraction of its value. 0: every trial has the same physics.",
+        0.0,
+        0.5,
+        step=0.01,
+    )
+    mj_arm_mass: float = _p(
+        4.0,
+        "Arm mass",
+        "kg",
+        WORLD,
+        "mujoco-arm: the moving mass behind the wrist sensor (the palm's is Palm mass m).",
+        0.01,
+        1000.0,
+        scale="log",
+    )
+    mj_servo: str = _p(
+        "position",
+        "Arm servo",
+        "",
+        WORLD,
+        "mujoco-arm: position, a PD servo tracks a reference moving at the arm speed that stops press depth "
+        "beyond the wall (it presses with kp × press depth); velocity, a velocity servo kv·(speed − v) "
+        "(it presses with min(kv × speed, force limit)).",
+        choices=MJ_SERVOS,
+    )
+    mj_speed: float = _p(
+        0.05, "Arm speed", "m/s", WORLD, "mujoco-arm: the commanded approach speed.", 1e-4, 10.0, scale="log"
+    )
+    mj_kp: float = _p(
+        500.0, "Servo kp", "N/m", WORLD, "mujoco-arm, position servo: its stiffness.", 0.0, 1e7, scale="linear"
+    )
+    mj_kv: float = _p(
+        60.0, "Servo kv", "N·s/m", WORLD, "mujoco-arm: the servo's velocity gain.", 0.0, 1e6, scale="linear"
+    )
+    mj_press_depth: float = _p(
+        0.004,
+        "Press depth",
+        "m",
+        WORLD,
+        "mujoco-arm, position servo: how far beyond the wall the reference stops.",
+        0.0,
+        1.0,
+        step=0.0005,
+    )
+    mj_force_limit: float = _p(
+        10.0, "Servo force limit", "N", WORLD, "mujoco-arm: the servo's force is limited to ± this.", 0.01, 1e5
+    )
+    mj_body_mass: float = _p(
+        2.0,
+        "Body mass",
+        "kg",
+        WORLD,
+        "mujoco-foot: the mass carried by the leg (the foot's is Palm mass m).",
+        0.01,
+        1000.0,
+        scale="log",
+    )
+    mj_leg_stiffness: float = _p(
+        1000.0, "Leg stiffness", "N/m", WORLD, "mujoco-foot: the leg's spring.", 1.0, 1e7, scale="log"
+    )
+    mj_leg_damping: float = _p(40.0, "Leg damping", "N·s/m", WORLD, "mujoco-foot: the leg's damper.", 0.0, 1e5)
+    mj_pushoff_time: float = _p(
+        0.6, "Push-off time", "s", WORLD, "mujoco-foot: when the leg pushes off.", 0.0, 1000.0, step=0.01
+    )
+    mj_pushoff_force: float = _p(
+        80.0,
+        "Push-off force",
+        "N",
+        WORLD,
+        "mujoco-foot: the leg's actuator force during the push-off (0: no push-off).",
+        0.0,
+        1e4,
+    )
+    mj_pushoff_duration: float = _p(
+        0.06, "Push-off duration", "s", WORLD, "mujoco-foot: how long the leg pushes.", 0.0, 100.0, step=0.01
+    )
+    mj_settle: float = _p(
+        0.003,
+        "Ground settle depth",
+        "m",
+        WORLD,
+        "mujoco-foot: how far the ground's surface can sink under load (its travel); it stays where it sank.",
+        0.0,
+        0.1,
+        step=0.0005,
+    )
+    mj_ground_yield: float = _p(
+        10.0,
+        "Ground yield force",
+        "N",
+        WORLD,
+        "mujoco-foot: the load below which the ground does not sink (its frictionloss).",
+        0.0,
+        1e5,
+    )
+    mj_ground_damping: float = _p(
+        2000.0,
+        "Ground settle damping",
+        "N·s/m",
+        WORLD,
+        "mujoco-foot: the ground sinks at (load − yield force) / this.",
+        1.0,
+        1e8,
+        scale="log",
+    )
+    mj_friction: float = _p(
+        0.05,
+        "Table friction μ",
+        "",
+        WORLD,
+        "mujoco-table: the friction coefficient between palm and table (friction force μ·m·g against the motion).",
+        0.0,
+        10.0,
+        step=0.01,
     )
     # --- filter noise models (eqs. 10-12) ---
     input_noise: float = _p(
@@ -683,7 +997,7 @@ class Params:
         if errors:
             raise ConfigError(errors)
         params = cls(**values)
-        problems = stability_problems(params) + prior_problems(params)
+        problems = stability_problems(params) + prior_problems(params) + world_problems(params)
         if problems:
             raise ConfigError([(f"{path}.{k}", m) for k, m in problems])
         return params
@@ -769,6 +1083,97 @@ def stability_problems(p: Params) -> list[tuple[str, str]]:
                 f"the guarded approach's velocity servo is unstable: h·gain/m = "
                 f"{h * p.velocity_gain / m:.3g} must be < 2; with h = {h:g} s and m = {m:g} kg use gain < "
                 f"{2.0 * m / h:.4g} N·s/m",
+            )
+        )
+    return out
+
+
+def world_problems(p: Params) -> list[tuple[str, str]]:
+    """What MuJoCo would not simulate as stated, for a MuJoCo world (none for the closed-form one).
+
+    - the MuJoCo timestep must divide the time step h into whole substeps (rows are sampled at h);
+    - a standard solref needs timeconst ≥ 2 × timestep: below it MuJoCo's ``refsafe`` silently uses
+      2 × timestep instead, so the stated contact would not be the simulated one;
+    - a direct solref is a spring-damper on the penetration with (mass-normalised) stiffness
+      k_e = stiffness·(d/dwidth)² and damping b_e = damping·d/dwidth, d up to max(d0, dwidth), which
+      MuJoCo's semi-implicit Euler integrates stably only if h·b_e < 2 and h²·k_e + 2h·b_e < 4 (h the
+      MuJoCo timestep; the Jury test of the closed-form compliant model);
+    - the arm's servo and the leg's spring, integrated explicitly, obey the same bound on their masses;
+    - the palm (foot) must start off the wall (ground): the start gap wall − x0 must not be negative.
+    """
+    if p.world == "closed-form":
+        return []
+    out: list[tuple[str, str]] = []
+    h, ts = p.dt, p.mj_timestep
+    n = round(h / ts)
+    if n < 1 or abs(n * ts - h) > 1e-9 * h:
+        near = [h / k for k in (1, 2, 4, 5, 10) if h / k >= 1e-6]
+        out.append(
+            (
+                "mj_timestep",
+                f"got {ts:g} s; it must divide the time step h = {h:g} s into whole substeps (h/n, e.g. "
+                + ", ".join(f"{v:g}" for v in near)
+                + " s)",
+            )
+        )
+        return out
+    if p.mj_solref == "standard":
+        if p.mj_timeconst < 2 * ts:
+            out.append(
+                (
+                    "mj_timeconst",
+                    f"got {p.mj_timeconst:g} s; a standard solref needs timeconst ≥ 2 × the MuJoCo timestep = "
+                    f"{2 * ts:g} s (below it MuJoCo's refsafe replaces it by that value)",
+                )
+            )
+    else:
+        d = max(p.mj_solimp_d0, p.mj_solimp_dwidth)
+        k_e = p.mj_stiffness * (d / p.mj_solimp_dwidth) ** 2
+        b_e = p.mj_damping * d / p.mj_solimp_dwidth
+        if ts * b_e >= 2.0 or ts * ts * k_e + 2.0 * ts * b_e >= 4.0:
+            k_max = (4.0 - 2.0 * ts * b_e) / (ts * ts) / (d / p.mj_solimp_dwidth) ** 2
+            out.append(
+                (
+                    "mj_stiffness",
+                    f"a direct solref of stiffness {p.mj_stiffness:g} and damping {p.mj_damping:g} is unstable with "
+                    f"the MuJoCo timestep {ts:g} s: h·b = {ts * b_e:.3g} must be < 2 and h²·k + 2h·b = "
+                    f"{ts * ts * k_e + 2 * ts * b_e:.3g} < 4"
+                    + (f"; use stiffness < {k_max:.4g} or a smaller timestep" if k_max > 0 else "; lower the damping"),
+                )
+            )
+    if p.world == "mujoco-arm":
+        m = p.mass + p.mj_arm_mass
+        a, b = ts * ts * p.mj_kp / m if p.mj_servo == "position" else 0.0, ts * p.mj_kv / m
+        if b >= 2.0 or a + 2.0 * b >= 4.0:
+            out.append(
+                (
+                    "mj_kp" if p.mj_servo == "position" else "mj_kv",
+                    f"the arm's servo is unstable with the MuJoCo timestep {ts:g} s on {m:g} kg: "
+                    f"h²·kp/m + 2h·kv/m = {a + 2 * b:.3g} must be < 4"
+                    + (
+                        f"; use kp < {(4.0 - 2.0 * b) * m / (ts * ts):.4g} N/m or a smaller mj_timestep"
+                        if p.mj_servo == "position" and b < 2.0
+                        else f"; use kv < {2.0 * m / ts:.4g} N·s/m or a smaller mj_timestep"
+                    ),
+                )
+            )
+    if p.world == "mujoco-foot":
+        mu = p.mass * p.mj_body_mass / (p.mass + p.mj_body_mass)  # the leg's reduced mass
+        a, b = ts * ts * p.mj_leg_stiffness / mu, ts * p.mj_leg_damping / mu
+        if b >= 2.0 or a + 2.0 * b >= 4.0:
+            out.append(
+                (
+                    "mj_leg_stiffness",
+                    f"the leg's spring is unstable with the MuJoCo timestep {ts:g} s on its reduced mass {mu:.3g} kg: "
+                    f"h²·k/μ + 2h·c/μ = {a + 2 * b:.3g} must be < 4; use a softer leg or a smaller mj_timestep",
+                )
+            )
+    if p.wall - p.x0 < 0:
+        out.append(
+            (
+                "x0",
+                f"a MuJoCo world starts off the wall: got x0 = {p.x0:g} m beyond the wall at {p.wall:g} m "
+                "(the start gap wall − x0 must be ≥ 0)",
             )
         )
     return out
@@ -871,6 +1276,60 @@ PRESETS: dict[str, dict[str, Any]] = {
         "ft_noise": 0.2,
         "ft_bias": 1.0,
     },
+    # --- worlds the filters did not write: simulated by MuJoCo (csfilter.worlds) ---
+    # The paper's physical set-up: a palm (hand + F/T beyond the wrist, 1.1 kg) on a wrist F/T
+    # sensor, carried against the wall by a position-servoed arm; a WAM-class F/T (resolution
+    # 0.05 N, a slowly drifting bias, one sample of latency).
+    "mujoco-palm": {
+        "world": "mujoco-arm",
+        "mass": 1.1,
+        "x0": 0.03,
+        "steps": 600,
+        "ft_noise": 0.1,
+        "ft_bias": 0.3,
+        "ft_drift": 0.05,
+        "ft_resolution": 0.05,
+        "ft_latency": 1,
+        "obs_noise": 2e-4,
+    },
+    # A foot (0.2 kg) on a sprung leg under a 2 kg body, dropped 5 cm onto a ground that settles
+    # by 3 mm, standing, pushing off and landing again, logged at 1 kHz as a hopping leg's is
+    # (foot height and a load cell's ground reaction force; 1 % of the packets lost).
+    "mujoco-foot": {
+        "world": "mujoco-foot",
+        "mass": 0.2,
+        "dt": 0.001,
+        "steps": 1500,
+        "wall": 0.0,
+        "x0": -0.05,
+        "ft_noise": 0.5,
+        "ft_resolution": 0.1,
+        "ft_latency": 1,
+        "obs_noise": 5e-4,
+        "dropout": 0.01,
+        "wall_prior_mean": 0.0,
+        "wall_prior_lo": -0.02,
+        "wall_prior_hi": 0.02,
+        "mj_timeconst": 0.01,
+    },
+    # A palm pushed along a table (μ = 0.05) by the guarded approach into a wall whose stiffness
+    # and damping the filters do not know: MuJoCo's direct solref with a constant impedance of
+    # 0.0001, i.e. a Voigt–Kelvin wall of K = 1.1 kg × 20000 = 22000 N/m, C = 1.1 kg × 60 = 66 N·s/m.
+    "mujoco-soft-wall": {
+        "world": "mujoco-table",
+        "mass": 1.1,
+        "x0": 0.03,
+        "force_profile": "guarded-approach",
+        "force": 3.0,
+        "hold_force": 2.0,
+        "mj_solref": "direct",
+        "mj_stiffness": 20000.0,
+        "mj_damping": 60.0,
+        "mj_solimp_d0": 0.0001,
+        "mj_solimp_dwidth": 0.0001,
+        "ft_noise": 0.1,
+        "ft_resolution": 0.05,
+    },
 }
 # The impact speeds, forces and bounce figures below are measured from the simulated truth (a
 # test re-measures them, so the text cannot drift from the simulation).
@@ -887,6 +1346,31 @@ PRESET_DESCRIPTIONS: dict[str, str] = {
     "from 50 mm away (the earlier preset): impact at 0.37 m/s after 0.32 s; the palm bounces off the wall and is "
     "out of contact for 27 % of the time after the onset (up to 3.5 mm away) before it settles at 1.8 N "
     "(240 N peak). Simulated, not real data.",
+    "mujoco-palm": "MuJoCo: a 1.1 kg palm on a wrist F/T sensor (it measures the force between arm and palm, "
+    "so the palm's inertia sits between sensor and wall), carried by a 4 kg arm whose position servo (kp 500 N/m, "
+    "kv 60 N·s/m) tracks a reference moving at 0.05 m/s that stops 4 mm beyond the wall, from 18–22 mm away "
+    "(each trial draws its gap and speed within ±10 %). Trial 0 touches after 0.37 s at 0.059 m/s (20 trials: "
+    "0.34–0.46 s, 0.048–0.064 m/s), peaks at 26 N (21–27 N) and stays on the wall (100 % of the time after the "
+    "onset), pressing with 2.0 N, 17 µm into MuJoCo's default contact (solref 0.02 1, solimp 0.9 0.95 0.001). "
+    "F/T: noise 0.1 N, a 0.3 N bias drifting by 0.05 N/√s, 0.05 N resolution, one step of latency; position "
+    "noise 0.2 mm.",
+    "mujoco-foot": "MuJoCo, at 1 kHz: a 0.2 kg foot on a sprung leg (1000 N/m, 40 N·s/m) under a 2 kg body, "
+    "dropped 45–55 mm onto a ground that settles (each trial draws its drop, push-off time and settle rate within "
+    "±10 %); x = −height of the sole. Trial 0 lands after 0.100 s at 0.97 m/s (20 trials: 0.097–0.107 s), the "
+    "ground reaction peaking at 53 N; the ground sinks its 3 mm travel within 0.25 s of the landing (0.19–0.26 s) "
+    "and stays: the settled surface is 3.0 mm below where it started (x_w = 3.0 mm, the map's truth). Standing, "
+    "the foot presses 22 N (its weight and the body's) and sinks 0.8 mm into the ground elastically (solref "
+    "0.01 1). The leg pushes off with 80 N at 0.6 s: lift-off at 0.61 s (0.58–0.69 s), a 32 mm hop, landing again "
+    "at 0.78 s (0.74–0.85 s; 45 N peak). The force sensor is a load cell under the foot: it reads the ground "
+    "reaction force, not the applied force the filters' model expects; noise 0.5 N, 0.1 N resolution, one step "
+    "of latency; position noise 0.5 mm; 1 % of the packets lost (the last one repeated).",
+    "mujoco-soft-wall": "MuJoCo: a 1.1 kg palm pushed along a table (friction μ = 0.05: 0.54 N) by the guarded "
+    "approach (0.05 m/s, at most 3 N; 2 N once it touches; each trial draws its gap, push and friction within "
+    "±10 %) into a wall the filters do not know: MuJoCo's direct solref (stiffness 20000, damping 60 per kg, a "
+    "constant impedance of 0.0001), a Voigt–Kelvin wall of K = 22000 N/m, C = 66 N·s/m (ζ = 0.21; the map's "
+    "truth). Trial 0 touches after 0.49 s at 0.042 m/s (20 trials: 0.46–0.70 s, 0.031–0.042 m/s), peaks at "
+    "6.6 N (5.2–6.8 N) and stays in contact (100 %), pressing 2.2 N (1.8–2.2 N) 99 µm into the wall (u/K). "
+    "F/T: noise 0.1 N, 0.05 N resolution.",
 }
 
 

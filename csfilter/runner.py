@@ -29,9 +29,9 @@ from ._types import F64
 from ._version import __version__
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
-from .metrics import KALMAN_METRICS, MetricAccumulator, map_truth, summarize
+from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, summarize
 from .params import RunConfig
-from .scenario import Rows, RowStream, SimulatedScenario
+from .scenario import Rows, RowStream, make_scenario
 
 __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
 
@@ -51,6 +51,8 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "wall_q95",
 )
 _BLOCK_BYTES = 16 << 20
+# the truth kept in a run's traces (trial 0's); true_wall only where the world moves its wall
+_TRACED_TRUTH = ("true_x", "true_v", "true_force", "contact_force", "true_contact", "true_wall")
 
 
 class Scenario(Protocol):
@@ -127,7 +129,7 @@ class Stepper:
     ):
         self.config = config
         p = config.params
-        self.scenario: Scenario = scenario if scenario is not None else SimulatedScenario(p, config.seed, config.trials)
+        self.scenario: Scenario = scenario if scenario is not None else make_scenario(p, config.seed, config.trials)
         sc = self.scenario
         self.trials = sc.trials
         self.steps = sc.steps
@@ -145,8 +147,10 @@ class Stepper:
             for pair in config.pairs
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
-        self._metrics = {
-            pair: MetricAccumulator(
+        # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
+        acc = TrialwiseAccumulator if getattr(sc, "varies_by_trial", False) else MetricAccumulator
+        self._metrics: dict[Pair, MetricAccumulator | TrialwiseAccumulator] = {
+            pair: acc(
                 self.trials,
                 self.dt,
                 p.confidence_threshold,
@@ -156,7 +160,7 @@ class Stepper:
             )
             for pair, pf in self.filters.items()
         }
-        self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
+        self._kalman_metrics = acc(self.trials, self.dt, p.confidence_threshold, p.event_window)
         self.traces = config.traces if traces is None else traces
         self._hist: _History | None = None
         self._khist: _History | None = None
@@ -205,6 +209,7 @@ class Stepper:
         reading = np.concatenate([self._carry[:, None], rows.reading[:, :-1]], axis=1)
         self._carry = rows.reading[:, -1].copy()
         row_idx = rows.start + np.arange(s)
+        truth = rows.trial_truth()  # (trials, S) where each trial has its own truth, else (S,)
         outputs: dict[Pair, F64] = {}
         snaps: dict[Pair, F64] = {}
         # The filters are independent (each has its own random streams) and their kernels release
@@ -216,14 +221,14 @@ class Stepper:
             if snap is not None:
                 snaps[pair] = snap
             fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
-            self._metrics[pair].update(row_idx, fields, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            self._metrics[pair].update(row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
             if self._hist is not None:
                 self._hist.record(pair_name(pair), self.row, out)
         kout = None
         if self.kalman is not None:
             kout = self.kalman.step(reading, rows.obs)
             kf = {name: kout[:, :, j] for j, name in enumerate(KALMAN_FIELDS)}
-            self._kalman_metrics.update(row_idx, kf, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            self._kalman_metrics.update(row_idx, kf, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
             if self._khist is not None:
                 self._khist.record("kalman", self.row, kout)
         if self.traces != "none":
@@ -240,13 +245,13 @@ class Stepper:
                 "obs": np.full(n, np.nan),
                 "reading": np.full(n, np.nan),
             }
-            for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
+            for k in _TRACED_TRUTH:
                 if getattr(rows, k) is not None:
                     self._truth[k] = np.full(n, np.nan)
         sl = slice(start, start + rows.count)
         self._truth["obs"][sl] = rows.obs[0]
         self._truth["reading"][sl] = rows.reading[0]
-        for k in ("true_x", "true_v", "true_force", "contact_force", "true_contact"):
+        for k in _TRACED_TRUTH:
             a = getattr(rows, k)
             if a is not None and k in self._truth:
                 self._truth[k][sl] = a
@@ -340,14 +345,7 @@ class RunResult:
     def map_truth(self) -> dict[str, float | None]:
         """The true map parameters of a simulated world (None where unknown: a log, or K and C of
         a rigid world), whichever the filters estimate."""
-        p = self.config.params
-        sim = self.has_truth
-        compliant = sim and p.truth_model == "compliant"
-        return {
-            "wall": p.wall if sim else None,
-            "stiffness": p.truth_stiffness if compliant else None,
-            "damping": p.truth_damping if compliant else None,
-        }
+        return map_truth(self.config.params, (True, True, True), self.has_truth)
 
     def _fields(self, name: str) -> tuple[str, ...]:
         fields: dict[str, tuple[str, ...]] = self.traces.get("fields", {})

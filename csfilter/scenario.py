@@ -22,16 +22,19 @@ import math
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import dynamics
-from ._streams import FT, OBS, scenario_rng
 from ._types import F64
 from .kernel_cache import kernel, warmup
 from .params import ConfigError, Params, RunConfig, tiny_params
+from .sensors import SensorLayer
+
+if TYPE_CHECKING:
+    from .worlds.simulate import MujocoScenario
 
 __all__ = [
     "TRUTH_FIELDS",
@@ -44,8 +47,11 @@ __all__ = [
     "Truth",
     "load_log",
     "log_config",
+    "log_text",
     "log_wall_defaults",
+    "make_scenario",
     "simulate",
+    "write_log",
 ]
 
 
@@ -53,8 +59,15 @@ __all__ = [
 class Truth:
     """The ground truth of some rows, each (rows,) or None where unknown (a recorded log).
 
-    true_x, true_v : m, m/s; true_force : N, the applied force; contact_force : N, the wall's λ;
-    true_contact : in contact (λ > 0 or the gap within the contact tolerance).
+    true_x, true_v : m, m/s; true_force : N, the applied force (the force the F/T sensor truly
+    sees over the step from the row to the next); contact_force : N, the wall's λ over the step
+    that ends at the row; true_contact : in contact (closed-form: λ > 0 or the gap within the
+    contact tolerance; a MuJoCo world: λ above its contact force threshold); true_wall : m, where
+    the wall's surface is at the row (a MuJoCo world; None where it is fixed at ``params.wall``).
+
+    In a :class:`Rows` or :class:`Trajectory` these are trial 0's truth (what a face that shows
+    one trial draws); where the trials differ (a MuJoCo world draws each trial's physics) its
+    ``per_trial`` holds every trial's, each (trials, rows).
     """
 
     true_x: F64 | None = None
@@ -62,6 +75,7 @@ class Truth:
     true_force: F64 | None = None
     contact_force: F64 | None = None
     true_contact: NDArray[np.bool_] | None = None
+    true_wall: F64 | None = None
 
 
 TRUTH_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Truth))
@@ -69,21 +83,33 @@ TRUTH_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Truth))
 
 @dataclass(frozen=True)
 class Rows(Truth):
-    """A block of consecutive rows ``start … start+S−1``; sensor arrays are (trials, S)."""
+    """A block of consecutive rows ``start … start+S−1``; sensor arrays are (trials, S).
+
+    ``per_trial``: every trial's truth, each (trials, S), when the trials differ; None when they
+    share it (then the truth fields, (S,), are every trial's). Score each trial against
+    :meth:`trial_truth`, never against the (S,) fields alone.
+    """
 
     start: int
     time: F64
     obs: F64
     reading: F64
+    per_trial: Truth | None = None
 
     @property
     def count(self) -> int:
         return int(self.time.shape[0])
 
+    def trial_truth(self) -> Truth:
+        """The truth to score every trial with: (trials, S) arrays where the trials differ, else the
+        shared (S,) ones (they broadcast against (trials, S) outputs alike)."""
+        return self.per_trial if self.per_trial is not None else self
+
 
 @dataclass(frozen=True)
 class Trajectory(Truth):
-    """A whole run: rows 0 … K. Sensor arrays are (trials, K+1); truth arrays are (K+1,) or None.
+    """A whole run: rows 0 … K. Sensor arrays are (trials, K+1); truth arrays are (K+1,) or None
+    (trial 0's, and every trial's in ``per_trial``, each (trials, K+1), where the trials differ).
 
     ``true_contact`` alone may be known (a log with a contact column but no true position).
     """
@@ -93,6 +119,7 @@ class Trajectory(Truth):
     obs: F64
     reading: F64
     source: str = "simulated"
+    per_trial: Truth | None = None
 
     @property
     def trials(self) -> int:
@@ -111,7 +138,11 @@ class Trajectory(Truth):
 
     def rows(self, start: int, stop: int) -> Rows:
         truth = {k: None if (a := getattr(self, k)) is None else a[start:stop] for k in TRUTH_FIELDS}
-        return Rows(start, self.time[start:stop], self.obs[:, start:stop], self.reading[:, start:stop], **truth)
+        per = None
+        if self.per_trial is not None:
+            pt = self.per_trial
+            per = Truth(**{k: None if (a := getattr(pt, k)) is None else a[:, start:stop] for k in TRUTH_FIELDS})
+        return Rows(start, self.time[start:stop], self.obs[:, start:stop], self.reading[:, start:stop], per, **truth)
 
 
 class RowStream:
@@ -147,6 +178,7 @@ class TrajectoryScenario:
         self.trials = trajectory.trials
         self.has_truth = trajectory.true_x is not None
         self.has_contact = trajectory.true_contact is not None
+        self.varies_by_trial = trajectory.per_trial is not None
 
     def stream(self) -> RowStream:
         traj = self.trajectory
@@ -223,12 +255,15 @@ _PROFILE_CODE = {"constant": 0.0, "guarded": 1.0, "guarded-approach": 2.0}
 class SimulatedScenario:
     """The block pushed toward the wall (DESIGN.md section 3), for trials ``trial_ids``.
 
-    The truth is deterministic, so it is the same for every trial; the sensors differ.
-    F/T reading r_k = u_k + bias + σ_ft·n; observation o_k = x_k + σ_o·n.
+    The truth is deterministic, so it is the same for every trial; the sensors differ. The
+    sensors are :class:`~csfilter.sensors.SensorLayer`'s: F/T reading r_k = u_k + bias + σ_ft·n
+    and observation o_k = x_k + σ_o·n, with the drift, quantisation, latency and dropout the
+    parameters turn on.
     """
 
     has_truth = True
     has_contact = True
+    varies_by_trial = False
 
     def __init__(self, params: Params, seed: int = 0, trial_ids: NDArray[np.int64] | list[int] | int = 1):
         self.params = params
@@ -261,8 +296,7 @@ class SimulatedScenario:
     def stream(self) -> RowStream:
         sc = self
         p = self.params
-        obs_rngs = [scenario_rng(sc.seed, int(t), OBS) for t in sc.trial_ids]
-        ft_rngs = [scenario_rng(sc.seed, int(t), FT) for t in sc.trial_ids]
+        sensors = SensorLayer(p, sc.seed, sc.trial_ids)
         u0 = _initial_force(p)
         # x, v, δ_prev (x_{-1} = x0 − h·v0), sensed, k, u_k
         state = np.array([p.x0, p.v0, max(0.0, p.x0 - p.dt * p.v0 - p.wall), 0.0, 0.0, u0])
@@ -276,11 +310,7 @@ class SimulatedScenario:
                     j0 = 1
                 if count > j0:
                     _truth_rows(state, sc._cfg, count - j0, truth[j0:])
-                obs = np.empty((sc.trials, count))
-                reading = np.empty((sc.trials, count))
-                for i in range(sc.trials):
-                    obs[i] = truth[:, 0] + p.obs_noise * obs_rngs[i].standard_normal(count)
-                    reading[i] = truth[:, 2] + p.ft_bias + p.ft_noise * ft_rngs[i].standard_normal(count)
+                obs, reading = sensors.measure(truth[:, 0], truth[:, 2])
                 return Rows(
                     start,
                     (start + np.arange(count, dtype=np.float64)) * p.dt,
@@ -296,13 +326,33 @@ class SimulatedScenario:
         return _S(self.steps + 1)
 
 
+def make_scenario(
+    params: Params, seed: int = 0, trial_ids: NDArray[np.int64] | list[int] | int = 1
+) -> SimulatedScenario | MujocoScenario:
+    """The simulated scenario ``params.world`` names, for trials ``trial_ids`` (a count or ids).
+
+    ``closed-form``: :class:`SimulatedScenario`, the filters' own model; a MuJoCo world
+    (``mujoco-arm``, ``mujoco-foot``, ``mujoco-table``): :class:`csfilter.worlds.simulate.MujocoScenario`,
+    each trial with its own physics (``varies_by_trial``; rows carry every trial's truth in
+    ``per_trial``). MuJoCo is imported only when a MuJoCo world is asked for.
+    """
+    if params.world == "closed-form":
+        return SimulatedScenario(params, seed, trial_ids)
+    from .worlds.simulate import MujocoScenario
+
+    return MujocoScenario(params, seed, trial_ids)
+
+
 def simulate(params: Params, trials: int = 1, seed: int = 0) -> Trajectory:
-    """Every row of a simulated scenario: sensor arrays (trials, steps+1), truth (steps+1,)."""
-    sc = SimulatedScenario(params, seed, trials)
+    """Every row of a simulated scenario (:func:`make_scenario`): sensor arrays (trials, steps+1),
+    truth (steps+1,) (trial 0's; every trial's in ``per_trial`` where they differ)."""
+    sc = make_scenario(params, seed, trials)
     rows = sc.stream().take(params.steps + 1)
     assert rows.true_x is not None
     truth = {k: getattr(rows, k) for k in TRUTH_FIELDS}
-    return Trajectory(params.dt, rows.time, rows.obs, rows.reading, **truth, source="simulated")
+    return Trajectory(
+        params.dt, rows.time, rows.obs, rows.reading, **truth, source="simulated", per_trial=rows.per_trial
+    )
 
 
 # --------------------------------------------------------------------------- CSV logs
@@ -454,6 +504,37 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         true_contact=np.asarray(contact, bool) if contact else None,
         source=f"log: {name}",
     )
+
+
+def log_text(trajectory: Trajectory, trial: int = 0) -> str:
+    """Trial ``trial`` of a trajectory as the CSV that :func:`load_log` reads: ``time,position,force``
+    and ``contact`` where the truth knows it, one row per row (numbers as Python's repr, so they
+    read back to the bit). What the filters of a run on the file see is exactly what they saw in
+    the simulation: the delivered observations and F/T readings, with the true contact flag."""
+    if not 0 <= trial < trajectory.trials:
+        raise ValueError(f"trial {trial} is not in this trajectory (it has trials 0 … {trajectory.trials - 1})")
+    truth = trajectory.per_trial if trajectory.per_trial is not None else None
+    contact = (
+        truth.true_contact[trial] if truth is not None and truth.true_contact is not None else trajectory.true_contact
+    )
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["time", "position", "force", *(["contact"] if contact is not None else [])])
+    obs, reading = trajectory.obs[trial], trajectory.reading[trial]
+    for k in range(trajectory.time.shape[0]):
+        row = [repr(float(trajectory.time[k])), repr(float(obs[k])), repr(float(reading[k]))]
+        if contact is not None:
+            row.append("1" if contact[k] else "0")
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def write_log(trajectory: Trajectory, path: str | Path, trial: int = 0) -> None:
+    """Write :func:`log_text` to ``path`` (to a temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(log_text(trajectory, trial), encoding="utf-8")
+    tmp.replace(path)
 
 
 # A wall prior drawn from a log's own range spans the furthest observed position ± this fraction
