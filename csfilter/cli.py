@@ -395,6 +395,90 @@ def _add_kernels(sub: Any) -> None:
     p.set_defaults(func=_cmd_kernels)
 
 
+def _add_simulate(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="simulate a scenario and write one trial as a CSV log (what the filters see)",
+        description="Simulate the scenario of a config (a preset, a config file, flags; any truth engine: "
+        "the closed-form block or a MuJoCo world) and write one trial as the CSV log that `csfilter run --log` "
+        "reads: time, position (the delivered observation), force (the delivered F/T reading) and the true "
+        "contact flag. A summary of the trial's truth goes to stderr. --bench prints what the MuJoCo worlds "
+        "cost, --sensitivity how their truth moves with MuJoCo's contact parameters.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="examples:\n  csfilter simulate --preset mujoco-foot --trial 3 --out foot.csv\n"
+        "  csfilter run --log foot.csv --preset mujoco-foot --wall 0 --filters nipf,fspf\n"
+        "  csfilter simulate --bench\n",
+    )
+    p.add_argument("config", nargs="?", type=Path, help="JSON config (the format csfilter run takes)")
+    p.add_argument("--out", "-o", help="the CSV log to write, '-' for stdout")
+    p.add_argument("--preset", choices=list(PRESETS), help="parameter preset (default: virtual)")
+    p.add_argument("--seed", type=int, help="random seed (default: 0)")
+    p.add_argument("--trial", type=int, default=0, help="which trial of the seed (default: 0)")
+    p.add_argument("--bench", action="store_true", help="print the cost of 1000 steps of each MuJoCo preset")
+    p.add_argument(
+        "--sensitivity", action="store_true", help="print the MuJoCo presets' truth over solref, solimp, timestep"
+    )
+    p.add_argument("--quiet", "-q", action="store_true", help="no summary on stderr")
+    g = p.add_argument_group("parameters (see `csfilter schema`)")
+    for spec in SCHEMA:
+        unit = f" [{spec.unit}]" if spec.unit else ""
+        g.add_argument(
+            _flag(spec.name),
+            dest=f"param_{spec.name}",
+            metavar="X" if spec.kind != "choice" else "{" + ",".join(spec.choices) + "}",
+            type=str,
+            help=f"{spec.label}{unit}",
+        )
+    p.set_defaults(func=_cmd_simulate, trials=None, traces=None, filters=None, models=None)
+    p.set_defaults(no_kalman=False, estimate_wall=False)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    if args.bench or args.sensitivity:
+        from .worlds import measure
+
+        if args.bench:
+            print(measure.format_bench(measure.bench()))
+        if args.sensitivity:
+            print(measure.format_sensitivity(measure.sensitivity()))
+        return 0
+    if not args.out:
+        raise PathError("--out: give the CSV log to write (or '-' for stdout)")
+    if args.out != "-" and (why := _unwritable(Path(args.out))):
+        raise PathError(f"--out: {why}")
+    if args.trial < 0:
+        raise ConfigError([("trial", f"got {args.trial}; a trial is a whole number ≥ 0")])
+    from .scenario import Trajectory, log_text, make_scenario, write_log
+
+    cfg = RunConfig.from_dict(config_from_args(args))
+    p = cfg.params
+    sc = make_scenario(p, cfg.seed, [args.trial])
+    rows = sc.stream().take(p.steps + 1)
+    traj = Trajectory(
+        p.dt,
+        rows.time,
+        rows.obs,
+        rows.reading,
+        true_contact=rows.true_contact,
+        source=f"simulated: {cfg.preset}",
+    )
+    if args.out == "-":
+        sys.stdout.write(log_text(traj))
+    else:
+        write_log(traj, args.out)
+    if not args.quiet:
+        contact = rows.true_contact
+        events = [] if contact is None else [k for k in range(1, contact.size) if contact[k] != contact[k - 1]]
+        times = ", ".join(f"{k * p.dt:.3f}" for k in events[:8]) + (" …" if len(events) > 8 else "")
+        where = "stdout" if args.out == "-" else args.out
+        print(
+            f"csfilter: {p.world} world, preset {cfg.preset}, seed {cfg.seed}, trial {args.trial}: {p.steps + 1} rows "
+            f"at {p.dt:g} s; contact changes at {times or 'no row'} s. Log: {where}",
+            file=sys.stderr,
+        )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="csfilter",
@@ -417,6 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     for add in extensions.command_adders():  # serve, sweep, startup: registered by the app's package
         add(sub)
     _add_kernels(sub)
+    _add_simulate(sub)
     sp = sub.add_parser(
         "schema",
         help="print the parameter schema and presets as JSON",
