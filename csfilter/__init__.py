@@ -27,7 +27,16 @@ from .params import (
 )
 from .resampling import SCHEMES, ess, resample, resample_counts
 from .runner import Cancelled, RunResult, Stepper, run
-from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, log_config, simulate
+from .scenario import (
+    LogFormatError,
+    SimulatedScenario,
+    Trajectory,
+    TrajectoryScenario,
+    load_log,
+    log_config,
+    make_scenario,
+    simulate,
+)
 
 __all__ = [
     "FILTER_NAMES",
@@ -62,6 +71,7 @@ __all__ = [
     "in_contact",
     "load_log",
     "log_config",
+    "make_scenario",
     "resample",
     "resample_counts",
     "rigid_step",
