@@ -379,3 +379,30 @@ def test_rows_carry_every_trials_truth_and_the_closed_form_world_is_unchanged() 
     closed = make_scenario(Params(), 0, 2)
     assert isinstance(closed, SimulatedScenario) and not closed.varies_by_trial
     assert closed.stream().take(3).per_trial is None
+
+
+def test_trialwise_scoring_is_the_batched_metric_trial_by_trial() -> None:
+    # On a shared truth the per-trial accumulator must give exactly the batched accumulator's
+    # metrics (each trial scored alone, gathered blocks of any size): the same metric, only split.
+    from csfilter.filters import out_fields
+    from csfilter.metrics import MetricAccumulator, TrialwiseAccumulator
+
+    cfg = RunConfig.from_dict(
+        {"preset": "physical-like-bouncing", "filters": ["nipf"], "models": ["rigid"], "trials": 4, "kalman": False}
+    )
+    p = cfg.params
+    stepper = Stepper(cfg, traces="none")
+    batched = MetricAccumulator(4, p.dt, p.confidence_threshold, p.event_window)
+    split = TrialwiseAccumulator(4, p.dt, p.confidence_threshold, p.event_window)
+    names = out_fields(False)
+    while not stepper.done:
+        adv = stepper.advance(37)
+        rows = adv.rows.start + np.arange(adv.rows.count)
+        out = {n: adv.outputs[("nipf", "rigid")][:, :, j] for j, n in enumerate(names)}
+        for acc in (batched, split):
+            acc.update(rows, out, adv.rows.obs, adv.rows.true_x, adv.rows.true_v, adv.rows.true_contact)
+    assert split.onsets == [batched.onset] * 4
+    a, b = batched.result(), split.result()
+    assert a.keys() == b.keys()
+    for key in a:
+        assert np.array_equal(a[key], b[key], equal_nan=True), key
