@@ -115,7 +115,17 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
         "sweep": "app.sweep_cli:add_parser",
     }
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert list(sub.choices) == ["run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"]  # type: ignore[attr-defined]
+    assert list(sub.choices) == [
+        "run",
+        "reproduce",
+        "bench",
+        "serve",
+        "startup",
+        "sweep",
+        "kernels",
+        "simulate",
+        "schema",
+    ]  # type: ignore[attr-defined]
     from app.jobs.remote import CLUSTER
 
     assert cluster() is CLUSTER
