@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from . import extensions
-from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
+from .params import MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
+from .variants import DEFAULT_FILTERS, NAMES
 
 __all__ = ["build_parser", "main"]
 
@@ -60,7 +61,7 @@ def _add_run(sub: Any) -> None:
         "--log", type=Path, help="run on a recorded CSV log (time,position,force[,contact]) instead of a simulation"
     )
     p.add_argument("--preset", choices=list(PRESETS), help="parameter preset (default: virtual)")
-    p.add_argument("--filters", help=f"comma-separated, from {','.join(FILTER_NAMES)} (default: all)")
+    p.add_argument("--filters", help=f"comma-separated, from {','.join(NAMES)} (default: {','.join(DEFAULT_FILTERS)})")
     p.add_argument("--models", help=f"comma-separated, from {','.join(MODEL_NAMES)} (default: both)")
     p.add_argument("--trials", type=int, help="independent trials (default: 1)")
     p.add_argument("--seed", type=int, help="random seed (default: 0)")

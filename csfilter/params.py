@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from .resampling import SCHEME_NAMES
-from .variants import FILTER_NAMES, NAMES, WALL_MODES
+from .variants import DEFAULT_FILTERS, FILTER_NAMES, NAMES, WALL_MODES
 
 __all__ = [
     "FILTER_NAMES",
@@ -924,7 +924,7 @@ class RunField:
 RUN_FIELDS: tuple[RunField, ...] = (
     RunField("preset", "choice", "virtual", "parameter preset; params given override it", tuple(PRESETS)),
     RunField("params", "params", {}, "parameters (see the parameter schema); those not given come from the preset"),
-    RunField("filters", "names", FILTER_NAMES, "the particle filters to run", NAMES),
+    RunField("filters", "names", DEFAULT_FILTERS, "the particle filters to run", NAMES),
     RunField("models", "names", MODEL_NAMES, "the filters' contact models", MODEL_NAMES),
     RunField("trials", "int", 1, "independent trials (each its own truth and sensor data)", lo=1, hi=100_000),
     RunField("seed", "int", 0, "random seed: the same config and seed give the same result", lo=0, hi=2**63 - 1),
@@ -964,7 +964,7 @@ class RunConfig:
 
     params: Params = field(default_factory=Params)
     preset: str = "virtual"
-    filters: tuple[str, ...] = FILTER_NAMES
+    filters: tuple[str, ...] = DEFAULT_FILTERS
     models: tuple[str, ...] = MODEL_NAMES
     trials: int = 1
     seed: int = 0
@@ -985,7 +985,7 @@ class RunConfig:
         if not isinstance(preset, str) or preset not in PRESETS:
             errors.append(("preset", f"got {describe_value(preset)}; allowed: {', '.join(PRESETS)}"))
             preset = "virtual"
-        filters = _names(data.get("filters", FILTER_NAMES), NAMES, "filters", errors)
+        filters = _names(data.get("filters", DEFAULT_FILTERS), NAMES, "filters", errors)
         models = _names(data.get("models", MODEL_NAMES), MODEL_NAMES, "models", errors)
         trials = _ranged(data, RUN_FIELD["trials"], errors)
         seed = _ranged(data, RUN_FIELD["seed"], errors)

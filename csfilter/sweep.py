@@ -58,8 +58,9 @@ import numpy as np
 from ._types import F64
 from ._version import __version__
 from .metrics import KALMAN_METRICS, MAP_METRICS, METRICS
-from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, ConfigError, RunConfig
+from .params import MODEL_NAMES, PRESETS, SCHEMA, ConfigError, RunConfig
 from .runner import RunResult, Stepper
+from .variants import NAMES
 
 __all__ = [
     "AXIS_FIELDS",
@@ -387,7 +388,7 @@ def _is_number(x: Any) -> bool:
 
 def _coerce(name: str, v: Any, path: str, errors: list[tuple[str, str]]) -> Any:
     if name in ("filters", "models"):
-        allowed = FILTER_NAMES if name == "filters" else MODEL_NAMES
+        allowed = tuple(NAMES) if name == "filters" else MODEL_NAMES
         names = [v] if isinstance(v, str) else v
         if not isinstance(names, list) or not names or not all(isinstance(n, str) and n in allowed for n in names):
             errors.append((path, f"got {v!r}; expected a name or a non-empty list of names from {', '.join(allowed)}"))

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from ._types import Names
 
-__all__ = ["FILTER_NAMES", "NAMES", "VARIANTS", "WALL_MODES", "Variant", "register"]
+__all__ = ["DEFAULT_FILTERS", "FILTER_NAMES", "NAMES", "PAPER_FILTERS", "VARIANTS", "WALL_MODES", "Variant", "register"]
 
 WALL_MODES = ("known", "estimated")
 
@@ -116,8 +116,15 @@ VARIANTS: dict[str, Variant] = {
 """Every variant, in the order of their random-stream keys (:func:`csfilter._streams.filter_key`):
 append, never reorder, or every result of the later ones changes."""
 
-FILTER_NAMES: tuple[str, ...] = tuple(VARIANTS)
-"""The paper's five filters (the built-in declarations), in the paper's order."""
+PAPER_FILTERS: tuple[str, ...] = ("sir", "nipf", "nspf", "pjpf", "fspf")
+"""The paper's five filters, in the paper's order: what :mod:`csfilter.paper` runs and judges (its
+claims, figures and pinned outputs). A variant declared or registered later does not join them."""
+
+DEFAULT_FILTERS: tuple[str, ...] = PAPER_FILTERS
+"""The filters a run config runs when it names none (``RunConfig.filters``)."""
+
+FILTER_NAMES: tuple[str, ...] = PAPER_FILTERS
+"""The built-in five (:data:`PAPER_FILTERS`); every registered name is :data:`NAMES`."""
 
 
 NAMES = Names(VARIANTS)

@@ -19,7 +19,8 @@ import math
 from dataclasses import dataclass
 
 from ..metrics import MAP_METRICS, METRICS
-from ..params import FILTER_NAMES, MODEL_NAMES, Params
+from ..params import MODEL_NAMES, Params
+from ..variants import PAPER_FILTERS
 
 __all__ = [
     "ALL_PAIRS",
@@ -38,7 +39,7 @@ __all__ = [
 
 
 V, P = "virtual", "physical-like"
-ALL_PAIRS: tuple[str, ...] = tuple(f"{f}/{m}" for f in FILTER_NAMES for m in MODEL_NAMES)
+ALL_PAIRS: tuple[str, ...] = tuple(f"{f}/{m}" for f in PAPER_FILTERS for m in MODEL_NAMES)
 
 # --------------------------------------------------------------------------- thresholds
 # Fixed from the meaning of each claim before any result was looked at (see the module docstring
@@ -479,7 +480,7 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"wall error ≤ {1e3 * _thr('map_error'):g} mm, their 90 % interval holds the truth in ≥ "
         f"{_thr('map_coverage'):g} of the trials and the map converges in ≥ {_thr('map_converged'):g}.",
         _MAP_METRICS,
-        tuple(f"{f}/rigid" for f in FILTER_NAMES),
+        tuple(f"{f}/rigid" for f in PAPER_FILTERS),
         ("map_virtual",),
         tuple(
             c
@@ -525,10 +526,11 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"Compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m: every compliant filter's 90 % interval holds the "
         f"true wall in fewer than {_thr('collapse_coverage'):g} of the trials.",
         _MAP_METRICS,
-        tuple(f"{f}/compliant" for f in FILTER_NAMES),
+        tuple(f"{f}/compliant" for f in PAPER_FILTERS),
         ("map_compliance",),
         tuple(
-            _m("wall_cover90", f"{f}/compliant", "<", _thr("collapse_coverage"), "map_compliance") for f in FILTER_NAMES
+            _m("wall_cover90", f"{f}/compliant", "<", _thr("collapse_coverage"), "map_compliance")
+            for f in PAPER_FILTERS
         ),
     ),
     Claim(
@@ -539,7 +541,7 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"particles, and with 1000 particles its 90 % interval holds the truth in ≥ {_thr('map_coverage'):g} of "
         "the trials.",
         (*_MAP_METRICS, "stiffness_error", "stiffness_cover90"),
-        tuple(f"{f}/compliant" for f in FILTER_NAMES),
+        tuple(f"{f}/compliant" for f in PAPER_FILTERS),
         ("map_compliance_kc", "map_compliance_kc_1000"),
         (
             _m("wall_error", "nipf/compliant", "<=", _thr("map_error"), "map_compliance_kc"),

@@ -29,10 +29,11 @@ from typing import Any
 import numpy as np
 
 from .._types import F64
-from ..params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
+from ..params import MODEL_NAMES, PRESETS, Params, RunConfig
 from ..runner import RunResult, Stepper
 from ..scenario import simulate
 from ..sweep import Executor
+from ..variants import PAPER_FILTERS
 from .claims import P, V, _thr
 
 __all__ = [
@@ -89,7 +90,7 @@ def experiment_config(
             "trials": trials,
             "seed": seed,
             "traces": traces,
-            "filters": list(FILTER_NAMES),
+            "filters": list(PAPER_FILTERS),
             "models": list(MODEL_NAMES),
             "kalman": True,
         }
@@ -542,7 +543,7 @@ def map_config(spec: MapSpec, trials: int, seed: int) -> RunConfig:
             "trials": trials,
             "seed": seed,
             "traces": "summary",
-            "filters": list(FILTER_NAMES),
+            "filters": list(PAPER_FILTERS),
             "models": list(spec.models),
             "kalman": False,
             "wall": "estimated",

@@ -27,10 +27,10 @@ from plotly.subplots import make_subplots
 
 from .._types import F64
 from ..metrics import METRICS
-from ..params import FILTER_NAMES
 from ..plotting import HEIGHT, WIDTH, layout
 from ..runner import RunResult
 from ..style import COLORS, DASH, LABELS
+from ..variants import PAPER_FILTERS
 
 __all__ = [
     "confidence_figure",
@@ -44,7 +44,8 @@ __all__ = [
     "write_pngs",
 ]
 
-_CONF_WIDTH = (5.0, 3.8, 2.8, 2.2, 1.6)  # SIR … FSPF mean-line widths in the confidence figures
+# mean-line widths in the confidence figures, widest first (the paper's five; their order is the drawing order)
+_CONF_WIDTH = dict(zip(PAPER_FILTERS, (5.0, 3.8, 2.8, 2.2, 1.6), strict=True))
 
 
 def _band_color(name: str, alpha: float = 0.14) -> str:
@@ -127,7 +128,7 @@ def tracking_figure(result: RunResult, title: str, *, model: str = "rigid", wind
         row=1,
         col=1,
     )
-    names = [(f, f"{f}/{model}") for f in FILTER_NAMES if (f, model) in result.metrics]
+    names = [(f, f"{f}/{model}") for f in PAPER_FILTERS if (f, model) in result.metrics]
     if result.config.kalman:
         names.append(("kalman", "kalman"))
     for key, name in names:
@@ -258,14 +259,14 @@ def confidence_figure(result: RunResult, model: str, title: str) -> go.Figure:
                 name="truth in contact (shaded)",
             )
         )
-    for f in FILTER_NAMES:
+    for f in PAPER_FILTERS:
         if (f, model) not in result.metrics:
             continue
         name = f"{f}/{model}"
         color = COLORS[f]
         _band(fig, t, result.trace(name, "confidence", "p10"), result.trace(name, "confidence", "p90"), f, name)
         # drawn widest first, so filters whose means coincide show as nested stripes
-        width = _CONF_WIDTH[FILTER_NAMES.index(f)]
+        width = _CONF_WIDTH[f]
         fig.add_trace(
             go.Scatter(
                 x=t,
@@ -352,7 +353,7 @@ def sweep_figure(
             lo = np.array([np.nan if s["p10"] is None else s["p10"] * scale for s in per_value])
             hi = np.array([np.nan if s["p90"] is None else s["p90"] * scale for s in per_value])
             # a small multiplicative offset per filter so the error bars do not hide each other
-            off = 1.0 + 0.025 * (FILTER_NAMES.index(f) - 2) + (0.008 if model == "compliant" else 0.0)
+            off = 1.0 + 0.025 * (PAPER_FILTERS.index(f) - 2) + (0.008 if model == "compliant" else 0.0)
             xs = x * off if log_x else x + (off - 1.0) * (x.max() - x.min() + 1e-12)
             fig.add_trace(
                 go.Scatter(
@@ -403,7 +404,7 @@ def sweep_figure(
 
 
 def _pairs(result: RunResult) -> list[tuple[str, str]]:
-    return [(f, m) for f in FILTER_NAMES for m in ("rigid", "compliant") if (f, m) in result.metrics]
+    return [(f, m) for f in PAPER_FILTERS for m in ("rigid", "compliant") if (f, m) in result.metrics]
 
 
 def map_figure(result: RunResult, title: str, *, below: float = 4e-3, above: float = 8e-3) -> go.Figure:
@@ -416,7 +417,7 @@ def map_figure(result: RunResult, title: str, *, below: float = 4e-3, above: flo
     :func:`map_error_figure` for the scale there).
     """
     pairs = _pairs(result)
-    filters = [f for f in FILTER_NAMES if any(p[0] == f for p in pairs)]
+    filters = [f for f in PAPER_FILTERS if any(p[0] == f for p in pairs)]
     models = [m for m in ("rigid", "compliant") if any(p[1] == m for p in pairs)]
     truth = result.map_truth["wall"]
     fig = make_subplots(

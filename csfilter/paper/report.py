@@ -30,8 +30,9 @@ import numpy as np
 
 from .._version import __version__
 from ..metrics import summarize
-from ..params import FILTER_NAMES, MODEL_NAMES, Params
+from ..params import MODEL_NAMES, Params
 from ..style import COLORS, LABELS
+from ..variants import PAPER_FILTERS
 from .claims import ALL_PAIRS, BOOTSTRAP_RESAMPLES, DERIVED, THRESHOLDS, B, P, V, _fmt, _metric_label, _thr
 from .experiments import MAP_PRIOR_OFFSET, MAP_PRIOR_STD, MAP_SPECS, SWEEPS, Experiment, Grid, Sweep, experiment_config
 from .verdicts import Region, _region_at_default, grid_default, map_verdict
@@ -981,7 +982,7 @@ def write_index(report: Report) -> None:
     e = html.escape
     e0 = next(iter(report.experiments.values()))
     key = "".join(
-        f'<span><i class="sw" style="background:{COLORS[f]}"></i>{LABELS[f]}</span>' for f in (*FILTER_NAMES, "kalman")
+        f'<span><i class="sw" style="background:{COLORS[f]}"></i>{LABELS[f]}</span>' for f in (*PAPER_FILTERS, "kalman")
     )
     key += (
         f'<span><i class="sw" style="background:{COLORS["onset"]}"></i>true contact onset</span>'

@@ -174,3 +174,16 @@ def test_one_thread_gives_the_pinned_outputs_of_several_chunks(monkeypatch: pyte
     cfg, block, snapshot, pinned = PINS["large-n"]
     assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
     assert _digest(cfg, block, snapshot=snapshot) == pinned
+
+
+def test_a_registered_variant_joins_no_default_run_and_changes_no_pin(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A variant a plug-in registers is offered to every run config, but the default filters are
+    their own declaration: a config that names none runs the five it ran before, bit for bit."""
+    from csfilter.variants import DEFAULT_FILTERS, NAMES, PAPER_FILTERS, VARIANTS, Variant
+
+    toy = Variant("toyplug", "Toy", "A plug-in's variant: NIPF's flags under another name.", input_noise=True)
+    monkeypatch.setitem(VARIANTS, toy.name, toy)  # removed again after the test
+    cfg = _cfg(trials=3, seed=7, params={"steps": 200})  # the "all-pairs" pin, its config built anew
+    assert toy.name in NAMES and RunConfig.from_dict({"filters": [toy.name]}).filters == (toy.name,)
+    assert cfg.filters == DEFAULT_FILTERS == PAPER_FILTERS
+    assert _digest(cfg, 64) == PINS["all-pairs"][3]
