@@ -16,8 +16,10 @@ exploratory runs of this engine: they record what it does, so that a change that
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
+from .._streams import claim_id
 from ..metrics import MAP_METRICS, METRICS
 from ..params import MODEL_NAMES, Params
 from ..variants import PAPER_FILTERS
@@ -28,13 +30,15 @@ __all__ = [
     "CLAIMS",
     "DERIVED",
     "MAP_CLAIMS",
-    "PHYSICAL_CLAIMS",
     "THRESHOLDS",
     "B",
     "Check",
     "Claim",
     "P",
     "V",
+    "check_ids",
+    "physical_claims",
+    "register",
 ]
 
 
@@ -176,7 +180,12 @@ class Check:
 
 @dataclass(frozen=True)
 class Claim:
-    """A qualitative finding of the paper as a checkable statement."""
+    """A qualitative finding of the paper as a checkable statement.
+
+    ``id`` is its kind and number (``C07``: the paper's section V, judged on its experiments;
+    ``M2``: the mapping experiments); it names the claim everywhere and keys the random streams
+    of its bootstrap (:func:`csfilter._streams.claim_key`), so it must be unique (:func:`check_ids`).
+    """
 
     id: str
     figure: str
@@ -187,6 +196,14 @@ class Claim:
     experiments: tuple[str, ...]
     checks: tuple[Check, ...]
     sweeps: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        claim_id(self.id)  # a kind and a number, or a clear error
+
+    @property
+    def kind(self) -> str:
+        """``C`` or ``M``: which list the claim belongs to and which streams it draws."""
+        return claim_id(self.id)[0]
 
 
 def _m(metric: str, a: str, op: str, thr: float, exp: str, per: str | None = None) -> Check:
@@ -552,5 +569,37 @@ MAP_CLAIMS: tuple[Claim, ...] = (
 )
 
 
+def check_ids(claims: Iterable[Claim]) -> None:
+    """Refuse two claims of one id (each id keys its own random streams and its own rows)."""
+    seen: dict[str, Claim] = {}
+    for c in claims:
+        if c.id in seen:
+            raise ValueError(
+                f"claim id {c.id!r} is declared twice ({seen[c.id].figure!r}: {seen[c.id].reading[:60]!r}… and "
+                f"{c.figure!r}: {c.reading[:60]!r}…); give the new claim the next free number of its kind"
+            )
+        seen[c.id] = c
+
+
+check_ids((*CLAIMS, *MAP_CLAIMS))
+
+
+def register(claim: Claim) -> Claim:
+    """Add ``claim`` (a plug-in's or a test's) to :data:`CLAIMS` (kind C) or :data:`MAP_CLAIMS`
+    (kind M), after the declared ones; an id already taken is refused. ``csfilter reproduce``
+    judges it with the others, on its own random streams."""
+    global CLAIMS, MAP_CLAIMS
+    check_ids((*CLAIMS, *MAP_CLAIMS, claim))
+    if claim.kind == "M":
+        MAP_CLAIMS = (*MAP_CLAIMS, claim)
+    else:
+        CLAIMS = (*CLAIMS, claim)
+    return claim
+
+
 B = "physical-like-bouncing"
-PHYSICAL_CLAIMS: tuple[str, ...] = tuple(c.id for c in CLAIMS if P in c.experiments)
+
+
+def physical_claims() -> tuple[str, ...]:
+    """The ids of the claims judged on the physical-like experiment (and over the grid)."""
+    return tuple(c.id for c in CLAIMS if P in c.experiments)

@@ -416,7 +416,8 @@ def write_data(report: Report) -> None:
         "bootstrap": {
             "resamples": BOOTSTRAP_RESAMPLES,
             "interval": "percentile 95 %",
-            "seeding": "SeedSequence(seed, spawn_key=(claim number, check number))",
+            "seeding": "SeedSequence(seed, spawn_key=(claim number, check number)) for C claims, "
+            "(claim number, check number, 101, kind index) for the other kinds (M: 1)",
         },
         "thresholds": {k: {"value": v, "meaning": m} for k, (v, m) in THRESHOLDS.items()},
         "experiments": {},

@@ -60,7 +60,8 @@ from typing import Any
 
 from .. import extensions
 from ..sweep import Executor
-from .claims import CLAIMS, MAP_CLAIMS, PHYSICAL_CLAIMS, B, P, V
+from . import claims as sheet
+from .claims import B, P, V
 from .experiments import (
     GRID,
     MAP_SPECS,
@@ -138,8 +139,8 @@ def reproduce(
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     main_exps = {V: exps[V], P: exps[P]}
-    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in CLAIMS]
-    by_id = {c.id: c for c in CLAIMS}
+    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in sheet.CLAIMS]
+    by_id = {c.id: c for c in sheet.CLAIMS}
     sweep_claims: dict[str, dict[str, list[bool]]] = {}
     for spec in SWEEPS:
         sw = sweeps[spec.name]
@@ -155,7 +156,7 @@ def reproduce(
     say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
     bouncing = {
         cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
-        for cid in PHYSICAL_CLAIMS
+        for cid in sheet.physical_claims()
         if not any(ch.kind == "trend" for ch in by_id[cid].checks)
     }
     every = [
@@ -188,7 +189,7 @@ def reproduce(
         pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
         truths={k: truth_figures(k) for k in (V, P, B)},
         map_experiments=maps,
-        map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
+        map_claims=[evaluate_claim(c, maps, seed=seed) for c in sheet.MAP_CLAIMS],
         map_rows=map_table_rows(maps),
     )
     for c in claims:

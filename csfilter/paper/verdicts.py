@@ -4,8 +4,9 @@ Each check compares a statistic over trials (a mean, a paired difference or a ra
 trials seeing the same sensor data across filters; or a Spearman trend along a sweep) with its
 threshold. A check *passes* when the point estimate is on the claimed side; it is *robust* when
 the whole bootstrap 95 % interval is. A claim holds when every check passes, and is marked
-marginal when some passing check is not robust. The bootstrap of check j of claim number k draws
-from ``SeedSequence(seed, spawn_key=(k, j))``, so a verdict depends on the seed only.
+marginal when some passing check is not robust. The bootstrap of check j of a claim draws from
+its own stream, keyed by the claim's kind and number (:func:`csfilter._streams.claim_key`), so a
+verdict depends on the seed only and no two claims share draws.
 
 :func:`evaluate_regions` judges each physical-experiment claim on every cell of the grid exactly
 as at the default point; :func:`sir_collapse` and :func:`pjpf_comparison` are measured findings
@@ -26,7 +27,8 @@ from .._streams import claim_rng
 from .._types import F64
 from ..metrics import MAP_METRICS, METRICS, summarize
 from ..params import Params
-from .claims import _SIR, BOOTSTRAP_RESAMPLES, CLAIMS, DERIVED, Check, Claim, P, V, _fmt, _metric_label, _thr
+from . import claims as sheet
+from .claims import _SIR, BOOTSTRAP_RESAMPLES, DERIVED, Check, Claim, P, V, _fmt, _metric_label, _thr
 from .experiments import Experiment, Grid, GridSpec, Sweep, SweepSpec, at_window, experiment_config
 
 __all__ = [
@@ -166,7 +168,7 @@ def evaluate_claim(
     sweeps = sweeps or {}
     checks = []
     for j, chk in enumerate(claim.checks):
-        rng = claim_rng(seed, int(claim.id[1:]), j)
+        rng = claim_rng(seed, claim.id, j)
         thr = _threshold(chk, exps)
         value, ci, n = _check_value(chk, exps, sweeps, rng, resamples)
         ok = math.isfinite(value) and _OPS[chk.op](value, thr)
@@ -271,7 +273,7 @@ def evaluate_regions(grid: Grid, exps: Mapping[str, Experiment], *, seed: int = 
     each row of the grid, so its verdict is the same across a row.
     """
     spec = grid.spec
-    by_id = {c.id: c for c in CLAIMS}
+    by_id = {c.id: c for c in sheet.CLAIMS}
     out: list[Region] = []
     for cid in spec.claims:
         claim = by_id[cid]
@@ -403,7 +405,7 @@ def pjpf_comparison(exps: Mapping[str, Experiment], gap: Mapping[str, Experiment
         if preset in gap:
             per[pair] = gap[preset].per_trial[pair]
         swapped[preset] = Experiment(e.name, e.config, e.result, per, e.onset_row, e.elapsed_s)
-    c10 = next(c for c in CLAIMS if c.id == "C10")
+    c10 = next(c for c in sheet.CLAIMS if c.id == "C10")
     return {
         "pair": pair,
         "metrics": list(PJPF_METRICS),
