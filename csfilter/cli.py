@@ -286,33 +286,50 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _columns(
-    doc: dict[str, Any], title: str, cols: list[tuple[str, float, str]], needs: str | None = None
-) -> list[str]:
-    """A header, a rule and one row per filter (those holding ``needs``, if given): each metric's mean × scale."""
-    head = f"{title:<16}" + "".join(f"{c[2]:>20}" for c in cols)
-    lines = [head, "-" * len(head)]
+_CELL = 12  # characters per table column: headings wrap onto lines of this width
+
+
+def _met(doc: dict[str, Any]) -> set[str]:
+    """What the run of a result ``doc`` has, as the metrics' needs name it (:data:`csfilter.metrics.NEEDS`)."""
+    sc = doc["scenario"]
+    met = {"particles"}
+    met |= {"truth"} if sc.get("has_truth") else set()
+    met |= {"contact"} if sc.get("has_contact") else set()
+    if doc["config"].get("wall") == "estimated":
+        met |= {"map"} | ({"true wall"} if (sc.get("map_truth") or {}).get("wall") is not None else set())
+    return met
+
+
+def _columns(doc: dict[str, Any], title: str, table: str, needs: str | None = None) -> list[str]:
+    """The run table ``table`` of the declared metrics that this run can show
+    (:func:`csfilter.metrics.shown`): the headings (wrapped), a rule and one row per filter (those
+    holding ``needs``, if given), each metric's mean over trials × its column's scale."""
+    import textwrap
+
+    from .metrics import shown
+
+    cols = [(c.name, c.column) for c in shown(table, _met(doc)) if c.column is not None]
+    heads = [textwrap.wrap(col.heading + (f" ({col.unit})" if col.unit else ""), _CELL) for _, col in cols]
+    depth = max((len(h) for h in heads), default=1)
+    lines = [
+        (title if i == depth - 1 else "").ljust(16)
+        + "".join(f" {(h[i - depth + len(h)] if i >= depth - len(h) else ''):>{_CELL}}" for h in heads).rstrip()
+        for i in range(depth)
+    ]
+    lines.append("-" * (16 + (_CELL + 1) * len(heads)))
     for name, m in doc["metrics"].items():
         if needs is not None and needs not in m:
             continue
         cells = []
-        for key, scale, _ in cols:
+        for key, col in cols:
             s = m.get(key)
-            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+            cells.append(f" {s['mean'] * col.scale:>{_CELL}.3f}" if s and s["mean"] is not None else f" {'-':>{_CELL}}")
         lines.append(f"{name:<16}" + "".join(cells))
     return lines
 
 
 def _table(doc: dict[str, Any]) -> str:
-    cols = [
-        ("rmse_pos_pre", 1e3, "pre-contact RMSE mm"),
-        ("detection_delay", 1e3, "delay ms"),
-        ("false_alarm", 1, "false alarm"),
-        ("post_confidence", 1, "post conf"),
-        ("drops", 1, "drops"),
-        ("brier", 1, "Brier"),
-    ]
-    lines = _columns(doc, "filter", cols)
+    lines = _columns(doc, "filter", "run")
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
     if doc["config"].get("wall") == "estimated":
@@ -322,14 +339,7 @@ def _table(doc: dict[str, Any]) -> str:
 
 def _map_table(doc: dict[str, Any]) -> str:
     """The wall estimate per filter (means over trials)."""
-    cols = [
-        ("wall_estimate", 1e3, "wall mm (end)"),
-        ("wall_width90", 1e3, "90 % width mm"),
-        ("wall_error", 1e3, "error mm"),
-        ("wall_cover90", 1, "truth in 90 %"),
-        ("wall_converge_time", 1e3, "converged ms"),
-    ]
-    lines = _columns(doc, "map", cols, needs="wall_estimate")
+    lines = _columns(doc, "map", "map", needs="wall_estimate")
     truth = doc["scenario"].get("map_truth", {}).get("wall")
     lines.append(f"true wall: {1e3 * truth:.3f} mm" if truth is not None else "true wall unknown (a recorded log)")
     return "\n".join(lines)

@@ -490,26 +490,19 @@ export function seekContact() {
 }
 
 // ------------------------------------------------------------------ metrics table
-const TABLE = [
-  ["detection_delay", "detection delay", 1e3, "ms", "Time from the true contact to confidence ≥ the detection threshold"],
-  ["false_alarm", "false alarms", 100, "%", "Share of trials whose confidence reached the threshold before the true contact"],
-  ["rmse_pos_pre", "RMSE before contact", 1e3, "mm", "RMS position error before the true contact"],
-  ["post_confidence", "confidence in contact", 1, "", "Mean confidence while truly in contact (1 is ideal)"],
-  ["off_confidence", "confidence off contact", 1, "", "Mean confidence while truly not in contact (0 is ideal)"],
-  ["drops", "drops", 1, "", "Times the confidence fell below the threshold after detecting"],
-];
-// With the wall estimated, the map's metrics (of the wall's posterior at the current step).
-const MAP_TABLE = [
-  ["wall_error", "wall error", 1e3, "mm", "Distance of the wall estimate (posterior mean) from the true wall"],
-  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
-  ["wall_cover90", "90 % holds truth", 100, "% trials", "Share of trials whose 90 % interval holds the true wall"],
-  ["wall_converge_time", "converged", 1e3, "ms", "Time from the true contact until the 90 % interval is narrower than the converged width (Map converged width) and holds the true wall"],
-];
-const CONTACT_ONLY = ["detection_delay", "false_alarm", "post_confidence", "off_confidence", "drops"];
-const MAP_TABLE_LOG = [ // a recorded log has no true wall: the estimate and its width
-  ["wall_estimate", "wall estimate", 1e3, "mm", "The wall estimate (posterior mean)"],
-  ["wall_width90", "90 % width", 1e3, "mm", "Width of the wall's 90 % interval (5–95 % quantiles)"],
-];
+// The columns are the engine's metrics declared with a column (GET /api/schema's "metrics"): the
+// run's table, or with the wall estimated the map's; a metric shows where the run has what it
+// needs (the truth, the contact flag, the true wall …), and one that stands in for another only
+// where that one cannot show (csfilter.metrics.shown: the same rule as the CLI's table).
+function columns(table, m) {
+  const has = { truth: m.has_truth, contact: m.has_contact, particles: true, map: S.run.wall === "estimated", "true wall": S.run.true_wall_mm !== null };
+  const meets = (d) => d.needs.every((n) => has[n] === true);
+  const all = S.schema.metrics;
+  return Object.entries(all)
+    .filter(([, d]) => d.column && d.column.table === table && meets(d) && !(d.column.instead_of && all[d.column.instead_of] && meets(all[d.column.instead_of])))
+    .map(([name, d]) => ({ name, heading: d.column.heading, scale: d.column.scale, unit: d.column.unit, title: d.description, map: table === "map" }));
+}
+const attr = (text) => String(text).replace(/&/g, "&amp;").replace(/"/g, "&quot;").replace(/</g, "&lt;");
 function cell(s, scale, trials) {
   if (!s || s.mean === null || s.mean === undefined) return "–";
   const f = (v) => { const x = v * scale; return Math.abs(x) >= 100 ? x.toFixed(0) : Math.abs(x) >= 10 ? x.toFixed(1) : x.toFixed(2); };
@@ -518,23 +511,17 @@ function cell(s, scale, trials) {
 export function drawMetrics() {
   const m = S.metrics, t = $("#metrics");
   if (!m || !S.run) { t.innerHTML = ""; return; }
-  let cols = m.has_truth ? TABLE : TABLE.filter((c) => c[0] !== "rmse_pos_pre").concat([["rmse_obs", "RMS to observations", 1e3, "mm", "RMS distance of the estimate to the observations"]]);
-  if (!m.has_contact) cols = cols.filter((c) => !CONTACT_ONLY.includes(c[0])); // a log without contact flags
   const mapped = S.run.wall === "estimated";
   $("#metrics-view").hidden = !mapped;
   for (const b of $$("#metrics-view button")) b.classList.toggle("active", b.dataset.view === (mapped ? S.metricsView : "contact"));
-  if (mapped && S.metricsView === "map") cols = [...(S.run.true_wall_mm !== null ? MAP_TABLE : MAP_TABLE_LOG), ...(m.has_truth ? [] : cols.filter((c) => c[0] === "rmse_obs"))];
-  const first = cols.findIndex((c) => c[0].startsWith("wall_"));
-  const cls = (c) => (c[0].startsWith("wall_") ? (cols[first] === c ? ' class="map first"' : ' class="map"') : "");
-  let h = `<thead><tr><th scope="col">filter</th>${cols.map((c) => `<th scope="col"${cls(c)} title="${c[4]}">${c[1]}${c[3] ? ` <small>${c[3]}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
+  const cols = columns(mapped && S.metricsView === "map" ? "map" : "run", m);
+  const cls = (c, i) => (c.map ? (i === 0 ? ' class="map first"' : ' class="map"') : "");
+  const row = (r) => cols.map((c, i) => `<td data-metric="${c.name}"${cls(c, i)}>${cell(r[c.name], c.scale, m.trials)}</td>`).join("");
+  let h = `<thead><tr><th scope="col">filter</th>${cols.map((c, i) => `<th scope="col"${cls(c, i)} title="${attr(c.title)}">${attr(c.heading)}${c.unit ? ` <small>${attr(c.unit)}</small>` : ""}</th>`).join("")}</tr></thead><tbody>`;
   for (const p of S.run.pairs) {
-    const r = m.table[p.name] || {};
-    h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${cell(r[c[0]], c[2], m.trials)}</td>`).join("")}</tr>`;
+    h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${row(m.table[p.name] || {})}</tr>`;
   }
-  if (m.table.kalman && !(mapped && S.metricsView === "map")) { // the Kalman filter maps nothing
-    const r = m.table.kalman;
-    h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${cols.map((c) => `<td data-metric="${c[0]}"${cls(c)}>${r[c[0]] ? cell(r[c[0]], c[2], m.trials) : "–"}</td>`).join("")}</tr>`;
-  }
+  if (m.table.kalman && !cols.some((c) => c.map)) h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${row(m.table.kalman)}</tr>`; // the Kalman filter maps nothing
   t.innerHTML = h + "</tbody>";
   $("#metrics-note").textContent = `(steps 1–${m.row}${m.trials > 1 ? `, mean and 10–90 % over ${m.trials} trials` : ""}${m.onset_time === null ? "; no contact yet" : ""})`;
 }

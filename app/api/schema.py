@@ -18,7 +18,7 @@ from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from csfilter.filters import VARIANTS
-from csfilter.metrics import METRICS
+from csfilter.metrics import NEEDS, REGISTRY, TABLES
 from csfilter.params import (
     MODEL_NAMES,
     PRESET_DESCRIPTIONS,
@@ -119,7 +119,9 @@ def schema_document() -> dict[str, Any]:
         ],
         "models": [{"name": m, "dash": DASH[m]} for m in MODEL_NAMES],
         "traces": list(TRACE_LEVELS),
-        "metrics": {k: {"unit": u, "label": lab} for k, (u, lab) in METRICS.items()},
+        "metrics": {name: m.describe() for name, m in REGISTRY.items()},
+        "metric_needs": NEEDS,
+        "metric_tables": TABLES,
         "colors": COLORS,
     }
 

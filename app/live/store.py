@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from csfilter._types import F64
-from csfilter.metrics import summarize
+from csfilter.metrics import REGISTRY, summarize
 from csfilter.params import RunConfig
 from csfilter.runner import Advance, Stepper
 from csfilter.scenario import Trajectory, TrajectoryScenario
@@ -27,23 +27,6 @@ _KEEP_MAP = ("wall_mean", "wall_q05", "wall_q95")
 STAGES = ("before", "predict", "weight", "resample")
 COMMON = "*common"  # in a steps message's "same": the truth, sensor and Kalman traces are unchanged
 HIST_BINS = 48
-# Metrics shown in the page's table (engine names) plus the session's own off-contact confidence.
-TABLE_METRICS = (
-    "detection_delay",
-    "false_alarm",
-    "rmse_pos_pre",
-    "rmse_pos",
-    "rmse_obs",
-    "post_confidence",
-    "off_confidence",
-    "drops",
-    "brier",
-    "wall_estimate",
-    "wall_error",
-    "wall_width90",
-    "wall_cover90",
-    "wall_converge_time",
-)
 
 
 class LiveRun:
@@ -354,11 +337,12 @@ class LiveRun:
         contact that is not there) is computed here from the per-trial sums.
         """
         res = self.engine.result()
+        shown = [name for name, m in REGISTRY.items() if m.column is not None]  # the page's table (any table)
         table: dict[str, Any] = {}
         for pr, m in res.metrics.items():
             vals = dict(m)
             vals["off_confidence"] = (self._off_sum[pr] / self._off_n) if self._off_n else np.full(self.trials, np.nan)
-            table[f"{pr[0]}/{pr[1]}"] = {k: summarize(vals[k]) for k in TABLE_METRICS if k in vals}
+            table[f"{pr[0]}/{pr[1]}"] = {k: summarize(vals[k]) for k in shown if k in vals}
         if res.kalman_metrics is not None:
             table["kalman"] = {k: summarize(v) for k, v in res.kalman_metrics.items()}
         return {

@@ -114,7 +114,8 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
     proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "wall estimated (no wall given)" in proc.stderr and "wall prior uniform over" in proc.stderr
-    assert "wall mm (end)" in proc.stdout and "true wall unknown" in proc.stdout
+    # the map table shows the estimate; the error needs the true wall, which a log has not
+    assert "estimate" in proc.stdout and "wall error" not in proc.stdout and "true wall unknown" in proc.stdout
     doc = json.loads((tmp_path / "out.json").read_text())
     cfg = doc["config"]
     assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "uniform"
