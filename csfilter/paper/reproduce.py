@@ -55,6 +55,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,7 @@ from .experiments import (
     MAP_SPECS,
     SWEEPS,
     Experiment,
+    Grid,
     Sweep,
     experiment_config,
     map_config,
@@ -87,27 +89,31 @@ __all__ = [
 ]
 
 
-def _particle_steps(exp: Experiment) -> float:
-    return exp.config.work()
+@dataclass
+class Runs:
+    """Every run of the reproduction: the three main experiments, the sweeps, the grid, PJPF's gap
+    reading and the mapping experiments."""
+
+    experiments: dict[str, Experiment]
+    sweeps: dict[str, Sweep]
+    grid: Grid
+    gap: dict[str, Experiment]
+    maps: dict[str, Experiment]
+
+    def every(self) -> list[Experiment]:
+        """Each run once (the sweeps' values, the grid's cells), for the engine's totals."""
+        return [
+            *self.experiments.values(),
+            *(r for sw in self.sweeps.values() for r in sw.runs),
+            *(r for row in self.grid.runs for r in row),
+            *self.gap.values(),
+            *self.maps.values(),
+        ]
 
 
-def reproduce(
-    out: Path | str = "reproduction",
-    *,
-    trials: int = 30,
-    seed: int = 0,
-    quick: bool = False,
-    png: bool = True,
-    log: Callable[[str], None] | None = None,
-    execute: Executor | None = None,
-) -> Report:
-    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
-    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
-    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
-    say = log or (lambda s: None)
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def run_all(trials: int, seed: int, quick: bool, say: Callable[[str], None], execute: Executor | None) -> Runs:
+    """Run everything, saying how long each part took; the three main experiments (all traces) in
+    this process, the rest through ``execute`` (see :func:`run_configs`)."""
     exps: dict[str, Experiment] = {}
     for preset in (V, P, B):
         exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
@@ -138,63 +144,88 @@ def reproduce(
     }
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
-    main_exps = {V: exps[V], P: exps[P]}
-    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in sheet.CLAIMS]
+    return Runs(exps, sweeps, grid, gap, maps)
+
+
+def _sweep_claims(runs: Runs, seed: int) -> dict[str, dict[str, list[bool]]]:
+    """Sweep → claim → whether it holds at each swept value (a quicker bootstrap: 200 resamples)."""
     by_id = {c.id: c for c in sheet.CLAIMS}
-    sweep_claims: dict[str, dict[str, list[bool]]] = {}
-    for spec in SWEEPS:
-        sw = sweeps[spec.name]
-        sweep_claims[spec.name] = {
+    return {
+        spec.name: {
             cid: [
                 bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
-                for run in sw.runs
+                for run in runs.sweeps[spec.name].runs
             ]
             for cid in spec.claims
         }
+        for spec in SWEEPS
+    }
+
+
+def judge(runs: Runs, out: Path, trials: int, seed: int, quick: bool, say: Callable[[str], None]) -> Report:
+    """Every claim at the default, over the sweeps, the grid and the bouncing truth; the findings."""
+    exps = runs.experiments
+    main_exps = {V: exps[V], P: exps[P]}
+    claims = [evaluate_claim(c, main_exps, runs.sweeps, seed=seed) for c in sheet.CLAIMS]
+    by_id = {c.id: c for c in sheet.CLAIMS}
+    sweep_claims = _sweep_claims(runs, seed)
     ts = time.perf_counter()
-    regions = evaluate_regions(grid, main_exps, seed=seed)
+    regions = evaluate_regions(runs.grid, main_exps, seed=seed)
     say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
     bouncing = {
         cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
         for cid in sheet.physical_claims()
         if not any(ch.kind == "trend" for ch in by_id[cid].checks)
     }
-    every = [
-        *exps.values(),
-        *(r for sw in sweeps.values() for r in sw.runs),
-        *(r for row in grid.runs for r in row),
-        *gap.values(),
-        *maps.values(),
-    ]
-    engine = sum(e.result.elapsed_s for e in every)
-    psteps = sum(_particle_steps(e) for e in every)
+    every = runs.every()
     report = Report(
         out,
         trials,
         seed,
         quick,
         main_exps | {B: exps[B]},
-        sweeps,
-        grid,
+        runs.sweeps,
+        runs.grid,
         claims,
         sweep_claims,
         [],
         None,
         0.0,
-        engine,
-        psteps,
+        sum(e.result.elapsed_s for e in every),
+        sum(e.config.work() for e in every),
         regions=regions,
         bouncing_claims=bouncing,
-        findings=[sir_collapse(main_exps, grid)],
-        pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
+        findings=[sir_collapse(main_exps, runs.grid)],
+        pjpf={**pjpf_comparison(main_exps, runs.gap, seed=seed), "experiments": runs.gap},
         truths={k: truth_figures(k) for k in (V, P, B)},
-        map_experiments=maps,
-        map_claims=[evaluate_claim(c, maps, seed=seed) for c in sheet.MAP_CLAIMS],
-        map_rows=map_table_rows(maps),
+        map_experiments=runs.maps,
+        map_claims=[evaluate_claim(c, runs.maps, seed=seed) for c in sheet.MAP_CLAIMS],
+        map_rows=map_table_rows(runs.maps),
     )
     for c in claims:
         c["region"] = report.region_summary(c["id"])
         c["bouncing_verdict"] = bouncing.get(c["id"])
+    return report
+
+
+def reproduce(
+    out: Path | str = "reproduction",
+    *,
+    trials: int = 30,
+    seed: int = 0,
+    quick: bool = False,
+    png: bool = True,
+    log: Callable[[str], None] | None = None,
+    execute: Executor | None = None,
+) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
+    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
+    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
+    say = log or (lambda s: None)
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = judge(run_all(trials, seed, quick, say, execute), out, trials, seed, quick, say)
     say("  writing figures …")
     write_figures(report, png)
     report.wall_time_s = time.perf_counter() - t0
