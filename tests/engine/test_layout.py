@@ -82,7 +82,7 @@ def test_the_engine_imports_nothing_of_the_paper_even_lazily() -> None:
         for line, mod in _imported_modules(p)
         if _within(mod, "csfilter.paper")
     ]
-    assert ROOT / "sweep.py" in engine
+    assert ROOT / "sweep" / "__init__.py" in engine
     assert found == []
 
 
