@@ -27,7 +27,8 @@ charts use them all.
 
 :func:`layout` and :func:`cloud_arrays` are pure (numpy in, numpy out, testable without a
 browser); :class:`SceneView` sends them to one viser client (``client.scene``, never the shared
-``server.scene``).
+``server.scene``). One job in one file (about 600 lines): the scene's geometry and its drawing are
+read together, each node placed where the layout says.
 """
 
 from __future__ import annotations
@@ -318,188 +319,211 @@ class SceneView:
 
     def build(self, lay: Layout, view: str = "approach") -> None:
         """(Re)create every node for ``lay`` and frame the camera."""
-        sc = self.client.scene
         with self.client.atomic():
             root = self._nodes.get("root")
             if root is not None:
                 root.remove()  # removes every node below /csf with it
-            self._nodes = {"root": sc.add_frame("/csf", show_axes=False)}
+            self._nodes = {"root": self.client.scene.add_frame("/csf", show_axes=False)}
             self.lay = lay
-            hw = lay.half_width
-            grid_len = -lay.x_min + 10.0
-            ink = (235, 235, 240) if self.dark else (30, 30, 35)
-            self._nodes["grid"] = sc.add_grid(
-                "/csf/grid",
-                width=grid_len,
-                height=2 * hw,
-                plane="xy",
-                cell_size=1.0,
-                section_size=10.0,
-                cell_color=(90, 90, 100) if self.dark else (215, 215, 222),
-                section_color=(140, 140, 150) if self.dark else (150, 150, 160),
-                position=(lay.x_min + grid_len / 2.0, 0.0, -0.05),
-                shadow_opacity=0.0,
-            )
-            if lay.truth and lay.mapped:  # a sheet: the filters' walls stay visible beside it
-                self._nodes["wall"] = sc.add_box(
-                    "/csf/wall",
-                    color=rgb("wall"),
-                    dimensions=(TRUE_WALL_THICKNESS, 2 * hw + 6.0, 26.0),
-                    opacity=0.45,
-                    position=(0.0, 0.0, 9.0),
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-            elif lay.truth:
-                self._nodes["wall"] = sc.add_box(
-                    "/csf/wall",
-                    color=rgb("wall"),
-                    dimensions=(6.0, 2 * hw + 6.0, 26.0),
-                    opacity=0.55,
-                    position=(3.0, 0.0, 9.0),
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-            if lay.truth:
-                self._nodes["wall_label"] = sc.add_label(
-                    "/csf/wall_label",
-                    "true wall" if lay.mapped else "wall",
-                    position=(1.0, hw + 3.0, 23.0),
-                    font_screen_scale=1.3,
-                    anchor="bottom-left",
-                )
-            else:  # a recorded log: nothing to compare the map with
-                self._nodes["wall_label"] = sc.add_label(
-                    "/csf/wall_label",
-                    "no true wall (a log); 0 mm: the wall prior's centre",
-                    position=(lay.x_min, hw + 3.0, 23.0),
-                    font_screen_scale=1.1,
-                    anchor="bottom-left",
-                )
-            for x in np.arange(lay.x_min, 0.1, 10.0):
-                self._nodes[f"tick{x:g}"] = sc.add_label(
-                    f"/csf/ticks/t{int(-x)}",
-                    f"{x / lay.zoom:g} mm",
-                    position=(float(x), -hw - 1.0, 0.0),
-                    font_screen_scale=0.95,
-                    anchor="top-center",
-                )
-            if lay.zoom > 1.0:
-                self._nodes["zoom_label"] = sc.add_label(
-                    "/csf/zoom_label",
-                    f"x magnified {lay.zoom:g}×: the last {-lay.x_min / lay.zoom:g} mm",
-                    position=(lay.x_min, -hw - 5.0, 0.0),
-                    font_screen_scale=1.0,
-                    anchor="top-left",
-                )
-            self._nodes["palm"] = sc.add_box(
-                "/csf/palm",
-                color=(120, 130, 150),
-                dimensions=(PALM_DEPTH, 2 * hw, 6.0),
-                opacity=0.45,
-                position=(lay.x_min - PALM_DEPTH / 2.0, 0.0, -3.5),
-                cast_shadow=False,
-                receive_shadow=False,
-            )
-            self._nodes["truth"] = sc.add_box(
-                "/csf/truth",
-                color=ink,
-                dimensions=(0.25, 2 * hw, 14.0),
-                opacity=0.85,
-                position=(lay.x_min, 0.0, 3.0),
-                cast_shadow=False,
-                receive_shadow=False,
-            )
-            self._nodes["truth_label"] = sc.add_label(
-                "/csf/truth/label",
-                "true palm",
-                position=(0.0, hw + 1.0, 7.5),
-                font_screen_scale=1.1,
-                anchor="bottom-center",
-            )
+            self._add_floor(lay)
+            self._add_wall(lay)
+            self._add_ticks(lay)
+            self._add_palm(lay)
             for lane in lay.lanes:
-                key = lane.name
-                base = f"/csf/lanes/{key.replace('/', '_')}"
-                self._nodes[key + ":label"] = sc.add_label(
-                    base + "/label",
-                    lane.label,
-                    position=(7.0, lane.y, 0.5),
-                    font_screen_scale=1.15,
-                    anchor="center-left",
-                )
-                self._nodes[key + ":strip"] = sc.add_box(
-                    base + "/strip",
-                    color=lane.rgb,
-                    dimensions=(-lay.x_min, 2 * LANE_JITTER + 1.0, 0.05),
-                    opacity=0.13,
-                    position=(lay.x_min / 2.0, lane.y, 0.0),
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-                self._nodes[key + ":band"] = sc.add_box(
-                    base + "/band",
-                    color=lane.rgb,
-                    dimensions=(0.1, 2 * LANE_JITTER + 1.0, 0.4),
-                    opacity=0.3,
-                    position=(lay.x_min, lane.y, 0.0),
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-                self._nodes[key + ":est"] = sc.add_box(
-                    base + "/estimate",
-                    color=lane.rgb,
-                    dimensions=(0.35, 2 * LANE_JITTER + 2.0, 1.2),
-                    position=(lay.x_min, lane.y, -0.6),
-                    cast_shadow=False,
-                    receive_shadow=False,
-                )
-                self._nodes[key + ":cloud"] = sc.add_point_cloud(
-                    base + "/particles",
-                    points=np.zeros((1, 3), np.float32),
-                    colors=lane.rgb,
-                    point_size=0.7,
-                    point_shape="circle",
-                    precision="float32",
-                    point_shading="flat",
-                )
-                self._nodes[key + ":contact"] = sc.add_point_cloud(
-                    base + "/contact",
-                    points=np.zeros((1, 3), np.float32),
-                    colors=CONTACT_RGB,
-                    point_size=0.75,
-                    point_shape="diamond",
-                    precision="float32",
-                    point_shading="flat",
-                    visible=False,
-                )
+                self._add_lane(lay, lane)
                 if lay.mapped:
-                    depth = 2 * LANE_JITTER + 1.6
-                    self._nodes[key + ":map_band"] = sc.add_box(
-                        base + "/map_band",
-                        color=lane.rgb,
-                        dimensions=(0.05, depth, MAP_WALL_HEIGHT),
-                        opacity=0.16,
-                        position=(0.0, lane.y, MAP_WALL_HEIGHT / 2.0),
-                        cast_shadow=False,
-                        receive_shadow=False,
-                        visible=False,
-                    )
-                    self._nodes[key + ":map_walls"] = sc.add_batched_meshes_simple(
-                        base + "/map_walls",
-                        _UNIT_BOX_V,
-                        _UNIT_BOX_F,
-                        batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
-                        batched_positions=np.zeros((MAP_BINS, 3), np.float32),
-                        batched_scales=np.zeros((MAP_BINS, 3), np.float32),
-                        batched_colors=lane.rgb,
-                        batched_opacities=np.zeros(MAP_BINS, np.float32),
-                        opacity=0.999,  # < 1: a transparent material, so the per-wall opacities apply
-                        lod="off",
-                        flat_shading=True,
-                        cast_shadow=False,
-                        receive_shadow=False,
-                    )
+                    self._add_map_lane(lay, lane)
         self.frame_camera(view)
+
+    def _add_floor(self, lay: Layout) -> None:
+        """The grid on the floor, 1 mm cells and 10 mm sections, from the start to past the wall."""
+        grid_len = -lay.x_min + 10.0
+        self._nodes["grid"] = self.client.scene.add_grid(
+            "/csf/grid",
+            width=grid_len,
+            height=2 * lay.half_width,
+            plane="xy",
+            cell_size=1.0,
+            section_size=10.0,
+            cell_color=(90, 90, 100) if self.dark else (215, 215, 222),
+            section_color=(140, 140, 150) if self.dark else (150, 150, 160),
+            position=(lay.x_min + grid_len / 2.0, 0.0, -0.05),
+            shadow_opacity=0.0,
+        )
+
+    def _add_wall(self, lay: Layout) -> None:
+        """The true wall (a sheet when the filters' own walls stand beside it) and its label; a
+        recorded log has none, and its label says what 0 mm is then."""
+        sc, hw = self.client.scene, lay.half_width
+        if lay.truth and lay.mapped:  # a sheet: the filters' walls stay visible beside it
+            self._nodes["wall"] = sc.add_box(
+                "/csf/wall",
+                color=rgb("wall"),
+                dimensions=(TRUE_WALL_THICKNESS, 2 * hw + 6.0, 26.0),
+                opacity=0.45,
+                position=(0.0, 0.0, 9.0),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        elif lay.truth:
+            self._nodes["wall"] = sc.add_box(
+                "/csf/wall",
+                color=rgb("wall"),
+                dimensions=(6.0, 2 * hw + 6.0, 26.0),
+                opacity=0.55,
+                position=(3.0, 0.0, 9.0),
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        if lay.truth:
+            self._nodes["wall_label"] = sc.add_label(
+                "/csf/wall_label",
+                "true wall" if lay.mapped else "wall",
+                position=(1.0, hw + 3.0, 23.0),
+                font_screen_scale=1.3,
+                anchor="bottom-left",
+            )
+        else:  # a recorded log: nothing to compare the map with
+            self._nodes["wall_label"] = sc.add_label(
+                "/csf/wall_label",
+                "no true wall (a log); 0 mm: the wall prior's centre",
+                position=(lay.x_min, hw + 3.0, 23.0),
+                font_screen_scale=1.1,
+                anchor="bottom-left",
+            )
+
+    def _add_ticks(self, lay: Layout) -> None:
+        """A distance label every 10 scene units, and what the magnification is when there is one."""
+        sc, hw = self.client.scene, lay.half_width
+        for x in np.arange(lay.x_min, 0.1, 10.0):
+            self._nodes[f"tick{x:g}"] = sc.add_label(
+                f"/csf/ticks/t{int(-x)}",
+                f"{x / lay.zoom:g} mm",
+                position=(float(x), -hw - 1.0, 0.0),
+                font_screen_scale=0.95,
+                anchor="top-center",
+            )
+        if lay.zoom > 1.0:
+            self._nodes["zoom_label"] = sc.add_label(
+                "/csf/zoom_label",
+                f"x magnified {lay.zoom:g}×: the last {-lay.x_min / lay.zoom:g} mm",
+                position=(lay.x_min, -hw - 5.0, 0.0),
+                font_screen_scale=1.0,
+                anchor="top-left",
+            )
+
+    def _add_palm(self, lay: Layout) -> None:
+        """The palm and the true palm's plate with its label (moved by :meth:`update`)."""
+        sc, hw = self.client.scene, lay.half_width
+        self._nodes["palm"] = sc.add_box(
+            "/csf/palm",
+            color=(120, 130, 150),
+            dimensions=(PALM_DEPTH, 2 * hw, 6.0),
+            opacity=0.45,
+            position=(lay.x_min - PALM_DEPTH / 2.0, 0.0, -3.5),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._nodes["truth"] = sc.add_box(
+            "/csf/truth",
+            color=(235, 235, 240) if self.dark else (30, 30, 35),
+            dimensions=(0.25, 2 * hw, 14.0),
+            opacity=0.85,
+            position=(lay.x_min, 0.0, 3.0),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._nodes["truth_label"] = sc.add_label(
+            "/csf/truth/label",
+            "true palm",
+            position=(0.0, hw + 1.0, 7.5),
+            font_screen_scale=1.1,
+            anchor="bottom-center",
+        )
+
+    def _add_lane(self, lay: Layout, lane: Lane) -> None:
+        """One filter's lane: its label and strip, the estimate ± σ bar, its particles and the
+        particles in contact."""
+        sc, key = self.client.scene, lane.name
+        base = f"/csf/lanes/{key.replace('/', '_')}"
+        self._nodes[key + ":label"] = sc.add_label(
+            base + "/label", lane.label, position=(7.0, lane.y, 0.5), font_screen_scale=1.15, anchor="center-left"
+        )
+        self._nodes[key + ":strip"] = sc.add_box(
+            base + "/strip",
+            color=lane.rgb,
+            dimensions=(-lay.x_min, 2 * LANE_JITTER + 1.0, 0.05),
+            opacity=0.13,
+            position=(lay.x_min / 2.0, lane.y, 0.0),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._nodes[key + ":band"] = sc.add_box(
+            base + "/band",
+            color=lane.rgb,
+            dimensions=(0.1, 2 * LANE_JITTER + 1.0, 0.4),
+            opacity=0.3,
+            position=(lay.x_min, lane.y, 0.0),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._nodes[key + ":est"] = sc.add_box(
+            base + "/estimate",
+            color=lane.rgb,
+            dimensions=(0.35, 2 * LANE_JITTER + 2.0, 1.2),
+            position=(lay.x_min, lane.y, -0.6),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self._nodes[key + ":cloud"] = sc.add_point_cloud(
+            base + "/particles",
+            points=np.zeros((1, 3), np.float32),
+            colors=lane.rgb,
+            point_size=0.7,
+            point_shape="circle",
+            precision="float32",
+            point_shading="flat",
+        )
+        self._nodes[key + ":contact"] = sc.add_point_cloud(
+            base + "/contact",
+            points=np.zeros((1, 3), np.float32),
+            colors=CONTACT_RGB,
+            point_size=0.75,
+            point_shape="diamond",
+            precision="float32",
+            point_shading="flat",
+            visible=False,
+        )
+
+    def _add_map_lane(self, lay: Layout, lane: Lane) -> None:
+        """With the wall estimated, the lane's wall posterior: its 90 % band and a stack of walls."""
+        sc, key = self.client.scene, lane.name
+        base = f"/csf/lanes/{key.replace('/', '_')}"
+        self._nodes[key + ":map_band"] = sc.add_box(
+            base + "/map_band",
+            color=lane.rgb,
+            dimensions=(0.05, 2 * LANE_JITTER + 1.6, MAP_WALL_HEIGHT),
+            opacity=0.16,
+            position=(0.0, lane.y, MAP_WALL_HEIGHT / 2.0),
+            cast_shadow=False,
+            receive_shadow=False,
+            visible=False,
+        )
+        self._nodes[key + ":map_walls"] = sc.add_batched_meshes_simple(
+            base + "/map_walls",
+            _UNIT_BOX_V,
+            _UNIT_BOX_F,
+            batched_wxyzs=np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (MAP_BINS, 1)),
+            batched_positions=np.zeros((MAP_BINS, 3), np.float32),
+            batched_scales=np.zeros((MAP_BINS, 3), np.float32),
+            batched_colors=lane.rgb,
+            batched_opacities=np.zeros(MAP_BINS, np.float32),
+            opacity=0.999,  # < 1: a transparent material, so the per-wall opacities apply
+            lod="off",
+            flat_shading=True,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
 
     def frame_camera(self, view: str) -> None:
         if self.lay is None:
