@@ -11,6 +11,9 @@ How the checks are computed is :mod:`csfilter.paper.verdicts`; what they run on 
 The mapping claims' thresholds follow from their meaning too (the convergence width, the nominal
 coverage less the binomial spread of 30 trials), but which filters they name was written after
 exploratory runs of this engine: they record what it does, so that a change that breaks it shows.
+
+It is one file of some 600 lines on purpose: the sheet is read, reviewed and changed as a whole
+(every claim beside the thresholds that judge it), and a claim is data, not code.
 """
 
 from __future__ import annotations

@@ -15,7 +15,9 @@
 
 Every run of the sweeps, the grid and the mapping experiments goes through :func:`run_configs`,
 one cell of a sweep each (in this process, or as tasks on a cluster through ``execute``), with
-the metrics bit-identical to ``csfilter run`` of the same config.
+the metrics bit-identical to ``csfilter run`` of the same config. It is one file of some 600
+lines: the declarations of what runs (most of it data: the sweeps, the grid, the mapping
+experiments) beside the few functions that run them, which read them.
 """
 
 from __future__ import annotations
