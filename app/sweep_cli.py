@@ -21,8 +21,6 @@ from typing import Any
 from csfilter import __version__
 from csfilter import sweep as S
 
-from .jobs.remote import scheduler_address, sigterm_exits
-
 __all__ = ["add_parser"]
 
 
@@ -116,6 +114,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             indent=1,
         ).encode(),
     )
+    from .jobs.remote import scheduler_address, sigterm_exits  # the job system, only when a sweep runs
+
     hits = sum(1 for c in grid.cells if cache.get(c) is not None)
     say: Callable[[str], None] = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr, flush=True))
     say(f"csfilter sweep: {len(grid.cells)} cells ({hits} already in {cache.dir}), {grid.work:.3g} particle-steps")
@@ -171,6 +171,7 @@ def _run(
         execute: S.Executor | None = None
         if not args.local and missing:
             from .jobs.cluster import start
+            from .jobs.remote import scheduler_address
             from .jobs.sweeps import dask_executor
             from .settings import usable_cpus
 

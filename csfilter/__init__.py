@@ -7,27 +7,80 @@ Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run
     import csfilter
     cfg = csfilter.RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "trials": 10})
     result = csfilter.run(cfg)
+
+Every name below is imported from its module when it is first used, so ``import csfilter`` (and
+``csfilter --help``) loads neither numba nor the compiled kernels.
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from ._version import __version__
-from .dynamics import compliant_step, in_contact, rigid_step
-from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
-from .kalman import KALMAN_FIELDS, KalmanFilter
-from .metrics import MAP_METRICS, METRICS, MetricAccumulator, summarize
-from .params import (
-    FILTER_NAMES,
-    MODEL_NAMES,
-    PRESETS,
-    SCHEMA,
-    ConfigError,
-    Params,
-    ParamSpec,
-    RunConfig,
-    stability_problems,
-)
-from .resampling import SCHEMES, ess, resample, resample_counts
-from .runner import Cancelled, RunResult, Stepper, run
-from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, log_config, simulate
+
+if TYPE_CHECKING:
+    from .dynamics import compliant_step, in_contact, rigid_step
+    from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
+    from .kalman import KALMAN_FIELDS, KalmanFilter
+    from .metrics import MAP_METRICS, METRICS, MetricAccumulator, summarize
+    from .params import (
+        FILTER_NAMES,
+        MODEL_NAMES,
+        PRESETS,
+        SCHEMA,
+        ConfigError,
+        Params,
+        ParamSpec,
+        RunConfig,
+        stability_problems,
+    )
+    from .resampling import SCHEMES, ess, resample, resample_counts
+    from .runner import Cancelled, RunResult, Stepper, run
+    from .scenario import (
+        LogFormatError,
+        SimulatedScenario,
+        Trajectory,
+        TrajectoryScenario,
+        load_log,
+        log_config,
+        simulate,
+    )
+
+_HOME: dict[str, str] = {
+    **dict.fromkeys(("compliant_step", "in_contact", "rigid_step"), "dynamics"),
+    **dict.fromkeys(("MAP_FIELDS", "OUT_FIELDS", "VARIANTS", "ParticleFilter", "Variant"), "filters"),
+    **dict.fromkeys(("KALMAN_FIELDS", "KalmanFilter"), "kalman"),
+    **dict.fromkeys(("MAP_METRICS", "METRICS", "MetricAccumulator", "summarize"), "metrics"),
+    **dict.fromkeys(
+        (
+            "FILTER_NAMES",
+            "MODEL_NAMES",
+            "PRESETS",
+            "SCHEMA",
+            "ConfigError",
+            "Params",
+            "ParamSpec",
+            "RunConfig",
+            "stability_problems",
+        ),
+        "params",
+    ),
+    **dict.fromkeys(("SCHEMES", "ess", "resample", "resample_counts"), "resampling"),
+    **dict.fromkeys(("Cancelled", "RunResult", "Stepper", "run"), "runner"),
+    **dict.fromkeys(
+        (
+            "LogFormatError",
+            "SimulatedScenario",
+            "Trajectory",
+            "TrajectoryScenario",
+            "load_log",
+            "log_config",
+            "simulate",
+        ),
+        "scenario",
+    ),
+}
 
 __all__ = [
     "FILTER_NAMES",
@@ -70,3 +123,16 @@ __all__ = [
     "stability_problems",
     "summarize",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # once imported, an ordinary attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

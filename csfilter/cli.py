@@ -22,8 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from . import extensions
-from .params import MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
-from .variants import DEFAULT_FILTERS, NAMES
 
 __all__ = ["build_parser", "main"]
 
@@ -44,10 +42,20 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _add_run(sub: Any) -> None:
+def _add_run(sub: Any, full: bool = True) -> None:
+    """``csfilter run``; with ``full`` false only its name and help line (its flags come from the
+    parameter schema, which imports the compiled kernels' declarations: only ``csfilter run`` and
+    ``csfilter run --help`` need them)."""
+    help_line = "run filters on a scenario and write a JSON result"
+    if not full:
+        sub.add_parser("run", help=help_line)
+        return
+    from .params import MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS
+    from .variants import DEFAULT_FILTERS, NAMES
+
     p = sub.add_parser(
         "run",
-        help="run filters on a scenario and write a JSON result",
+        help=help_line,
         description="Run the chosen filters on a simulated scenario (or a recorded CSV log) and write a "
         "JSON result: the config echoed back, per-filter metrics and per-step traces. Flags override the "
         "config file, which overrides the preset.",
@@ -105,6 +113,8 @@ def _parse_value(spec_kind: str, raw: str) -> Any:
 
 def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The config dict: file, then flags."""
+    from .params import SCHEMA, ConfigError
+
     data: dict[str, Any] = {}
     if args.config is not None:
         problem = _unreadable(args.config)
@@ -225,6 +235,7 @@ def compile_kernels(quiet: bool = False) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .params import RunConfig
     from .runner import Stepper
     from .scenario import TrajectoryScenario, load_log, log_config, log_wall_defaults
 
@@ -346,7 +357,7 @@ def _map_table(doc: dict[str, Any]) -> str:
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
-    from .params import PRESET_DESCRIPTIONS, preset_params
+    from .params import PRESET_DESCRIPTIONS, PRESETS, SCHEMA, preset_params
 
     doc = {
         "params": [s.to_dict() for s in SCHEMA],
@@ -406,7 +417,10 @@ def _add_kernels(sub: Any) -> None:
     p.set_defaults(func=_cmd_kernels)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``csfilter`` parser. Every subcommand is built with its flags, except ``run`` when
+    ``command`` names another one (or is ``""``: none, e.g. for ``csfilter --help``); building
+    ``run``'s flags imports the parameter schema."""
     parser = argparse.ArgumentParser(
         prog="csfilter",
         description="Particle filters for contact-SLAM: simulate a palm pushed toward a wall, run the SIR, NIPF, "
@@ -419,10 +433,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     from .bench import add_parser as add_bench
-    from .paper.reproduce import add_parser as add_reproduce
+    from .paper.command import add_parser as add_reproduce
 
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _add_run(sub)
+    _add_run(sub, full=command is None or command == "run")
     add_reproduce(sub)
     add_bench(sub)
     for add in extensions.command_adders():  # serve, sweep, startup: registered by the app's package
@@ -443,8 +457,14 @@ def build_parser() -> argparse.ArgumentParser:
 _COMPILE_FIRST = ("reproduce", "bench")
 
 
+def _command(argv: Sequence[str]) -> str:
+    """The subcommand ``argv`` names: its first argument that is not an option ("" if none)."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -453,7 +473,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in _COMPILE_FIRST:
             compile_kernels(bool(getattr(args, "quiet", False)))
         return int(args.func(args))
-    except ConfigError as e:
+    except ValueError as e:  # a ConfigError, a LogFormatError, a PathError
+        from .params import ConfigError  # loaded already if it was one
+
+        if not isinstance(e, ConfigError):
+            print(f"csfilter: {e}", file=sys.stderr)
+            return 2
         print("csfilter: invalid configuration:", file=sys.stderr)
         for path, msg in e.errors:
             # a key may hold a lone surrogate ("\\ud800" in the file), which no stream can encode
@@ -461,9 +486,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(line, file=sys.stderr)
         if e.omitted:
             print(f"  … and {e.omitted} more problem(s) not listed", file=sys.stderr)
-        return 2
-    except ValueError as e:  # a LogFormatError, a PathError
-        print(f"csfilter: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # e.g. the disk filled up while writing the result
         print(f"csfilter: {e}", file=sys.stderr)

@@ -26,35 +26,57 @@ import json
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from . import peers as P
-from .measure import (
-    FULL,
-    QUICK,
-    Plan,
-    Report,
-    check_agreement,
-    loadavg,
-    machine,
-    measure_batch,
-    measure_bound,
-    measure_linearity,
-    measure_map,
-    measure_memory,
-    measure_recompute,
-    say,
-    session_peak,
-    time_sizes,
-)
-from .report import check_markers, evaluate_targets, header_lines, print_report, readme_section, write_readme
+if TYPE_CHECKING:
+    from .measure import FULL, QUICK, Plan, Report, session_peak
 
 __all__ = ["FULL", "QUICK", "Plan", "Report", "add_parser", "main", "run_bench", "session_peak"]
 
 
+_MEASURE = ("FULL", "QUICK", "Plan", "Report", "session_peak")
+
+
+def __getattr__(name: str) -> Any:
+    # the measurement's names, imported with it (numba, the peers) only when first used, so that
+    # ``csfilter --help`` does not load them
+    if name in _MEASURE:
+        from . import measure
+
+        return getattr(measure, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _plan(name: str) -> Plan:
+    """``FULL`` or ``QUICK``: this package's where one was set here (a test's), else the measurement's."""
+    plan = globals().get(name)
+    if plan is None:
+        from . import measure
+
+        plan = getattr(measure, name)
+    return plan  # type: ignore[no-any-return]
+
+
 def run_bench(quick: bool = False, plan: Plan | None = None) -> Report:
     """Measure everything of ``plan`` (default: FULL, or QUICK with ``quick``) and print it."""
-    plan = plan or (QUICK if quick else FULL)
+    from . import peers as P
+    from .measure import (
+        Report,
+        check_agreement,
+        loadavg,
+        machine,
+        measure_batch,
+        measure_bound,
+        measure_linearity,
+        measure_map,
+        measure_memory,
+        measure_recompute,
+        say,
+        time_sizes,
+    )
+    from .report import evaluate_targets, header_lines, print_report
+
+    plan = plan or _plan("QUICK" if quick else "FULL")
     report = Report(machine=machine())
     report.plan = {
         "steps": {str(k): v for k, v in plan.steps.items()},
@@ -121,7 +143,10 @@ def add_parser(sub: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    plan = QUICK if args.quick else FULL
+    from .measure import say
+    from .report import check_markers, readme_section, write_readme
+
+    plan = _plan("QUICK" if args.quick else "FULL")
     if args.max_run is not None:
         if not args.max_run > 0:
             raise ValueError(f"--max-run must be a positive number of seconds, not {args.max_run}")

@@ -58,6 +58,49 @@ def test_help_for_every_subcommand() -> None:
     assert "--stiffness" in _run("run", "--help").stdout
 
 
+# What ``csfilter --help`` must not load: the compiler, the compiled kernels and the parameter
+# schema that imports them, the cluster, the plots, and the web app's server, jobs and sessions.
+_HEAVY = ("numba", "dask", "distributed", "plotly", "fastapi", "starlette", "uvicorn", "viser", "pydantic")
+_HEAVY_OURS = ("csfilter._kernels", "csfilter.params", "csfilter.runner", "app.jobs", "app.api", "app.live")
+_MODULES_AFTER = """
+import json, runpy, sys
+sys.argv = ["csfilter", *sys.argv[1:]]
+try:
+    runpy.run_module("csfilter", run_name="__main__")
+except SystemExit as e:
+    code = e.code
+print(json.dumps({"code": code, "modules": sorted(sys.modules)}), file=sys.stderr)
+"""
+
+
+def _modules_after(*args: str) -> tuple[int, str, list[str]]:
+    """(exit code, stdout, every module loaded) of ``python -m csfilter ARGS`` in a child process."""
+    proc = subprocess.run([sys.executable, "-c", _MODULES_AFTER, *args], capture_output=True, text=True, timeout=120)
+    doc = json.loads(proc.stderr.strip().splitlines()[-1])
+    return int(doc["code"] or 0), proc.stdout, list(doc["modules"])
+
+
+def test_help_loads_neither_numba_nor_dask_nor_the_apps_heavy_modules() -> None:
+    code, out, modules = _modules_after("--help")
+    assert code == 0
+    for sub in ("run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"):
+        assert f"    {sub}" in out  # every subcommand is listed with its help line
+    heavy = [m for m in modules if m.split(".")[0] in _HEAVY or m.startswith(_HEAVY_OURS)]
+    assert heavy == []
+    # a subcommand's own --help builds only it: ``run --help`` needs the schema (its flags), others not
+    code, out, modules = _modules_after("reproduce", "--help")
+    assert code == 0 and "--quick" in out and not any(m.split(".")[0] in _HEAVY for m in modules)
+    code, out, modules = _modules_after("run", "--help")
+    assert code == 0 and "--stiffness" in out and "csfilter.params" in modules
+
+
+def test_python_m_csfilter_is_the_command() -> None:
+    proc = subprocess.run([sys.executable, "-m", "csfilter", "--version"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.startswith("csfilter ")
+    proc = subprocess.run([sys.executable, "-m", "csfilter"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "usage: csfilter" in proc.stdout
+
+
 def test_bad_input_exits_2_with_a_clear_message(tmp_path: Path) -> None:
     proc = _run("run", "--filters", "sir,ekf", "--mass", "-1", "--out", str(tmp_path / "x.json"))
     assert proc.returncode == 2
