@@ -1,4 +1,4 @@
-"""The particle-filter engine (paper section IV, DESIGN.md section 3).
+"""The particle-filter engine (paper section IV, docs/design.md section 3).
 
 :class:`ParticleFilter` runs one variant (:mod:`csfilter.variants`: a declaration of how it
 proposes and how it weights) with one contact model over a batch of independent trials, arrays

@@ -209,7 +209,7 @@ def _p(
 _DEFAULT_MASS = 2.0
 _DEFAULT_K = 1.0e4
 _DEFAULT_TRUE_K = 1.0e5
-# Damping ratio 0.7: C = 2 * 0.7 * sqrt(K m) (DESIGN.md section 3).
+# Damping ratio 0.7: C = 2 * 0.7 * sqrt(K m) (docs/design.md section 3).
 _DEFAULT_C = round(2 * 0.7 * math.sqrt(_DEFAULT_K * _DEFAULT_MASS), 1)
 _DEFAULT_ZETA = 0.7
 # The filters' F/T error model: NIPF's input noise, FSPF's F/T likelihood width and its prior

@@ -221,7 +221,7 @@ _PROFILE_CODE = {"constant": 0.0, "guarded": 1.0, "guarded-approach": 2.0}
 
 
 class SimulatedScenario:
-    """The block pushed toward the wall (DESIGN.md section 3), for trials ``trial_ids``.
+    """The block pushed toward the wall (docs/design.md section 3), for trials ``trial_ids``.
 
     The truth is deterministic, so it is the same for every trial; the sensors differ.
     F/T reading r_k = u_k + bias + σ_ft·n; observation o_k = x_k + σ_o·n.

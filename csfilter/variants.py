@@ -1,4 +1,4 @@
-"""The particle-filter variants, each one declaration (paper section IV, DESIGN.md section 3).
+"""The particle-filter variants, each one declaration (paper section IV, docs/design.md section 3).
 
 A variant is a small declarative strategy — how it proposes (noise on the input, on the state,
 or a force state) and how it weights (the position likelihood, plus the F/T likelihood for FSPF

@@ -20,7 +20,7 @@ from ..settings import Settings
 
 __all__ = ["THROUGHPUT", "Estimate", "LimitError", "ServerBusy", "check_limits", "estimate"]
 
-# Engine throughput on one core of this kind of machine (DESIGN.md §6), particle-steps/s; used
+# Engine throughput on one core of this kind of machine (docs/design.md section 6), particle-steps/s; used
 # only for the Retry-After hint of a busy server.
 THROUGHPUT = 2e7
 # JSON bytes per recorded float (repr of a float64 is ≤ 24 characters with its separator).

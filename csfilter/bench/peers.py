@@ -1,6 +1,6 @@
 """The benchmark's filters: csfilter, a plain vectorised-numpy reference and the peer libraries.
 
-Every implementation runs the same filter on the same data (DESIGN.md section 3): the rigid
+Every implementation runs the same filter on the same data (docs/design.md section 3): the rigid
 wall model, the noisy-input particle filter (NIPF: u = r + σ_ε·ε), a Gaussian position
 likelihood, systematic resampling when ESS < N/2, the prior x ~ N(o_0, σ_x0), v ~ N(v0, σ_v0).
 Each produces, per step, the posterior mean position and the contact confidence (the summed
