@@ -248,6 +248,4 @@ class MetricAccumulator:
     def result(self) -> dict[str, F64]:
         """Per-trial metrics, name → (trials,) float64 (NaN where undefined), in the registry's order."""
         self.run._events = {}
-        return {
-            m.name: (m.result() if seen else self.run.nan()) for m, seen in zip(self._metrics, self._seen, strict=True)
-        }
+        return {m.name: (m.result() if seen else m.absent()) for m, seen in zip(self._metrics, self._seen, strict=True)}

@@ -91,7 +91,7 @@ class Metric:
 
     The accumulator makes one instance per (filter, model) pair of a run, calls :meth:`update`
     with every block that holds what the metric ``needs``, and :meth:`result` at the end (only if
-    some block held it; else the metric is NaN). ``self.run`` is the state the metrics of one pair
+    some block held it; else :meth:`absent`, NaN unless the metric says otherwise). ``self.run`` is the state the metrics of one pair
     share (:class:`~csfilter.metrics.accumulate.RunState`: the run's constants, the onset, the
     detection rows, the event matchers, the map's last posterior).
     """
@@ -111,6 +111,10 @@ class Metric:
     def result(self) -> F64:
         """Per trial (trials,) float64, NaN where undefined."""
         raise NotImplementedError
+
+    def absent(self) -> F64:
+        """The value in a run where no block held what the metric needs (default NaN)."""
+        return self.run.nan()
 
     @classmethod
     def description(cls) -> str:

@@ -27,6 +27,9 @@ class _Count(Metric):
     def result(self) -> F64:
         return self.count.copy()
 
+    def absent(self) -> F64:
+        return np.zeros(self.run.trials)  # none counted (a filter without these diagnostics)
+
 
 @metric
 class Resamples(_Count):

@@ -439,3 +439,13 @@ def test_summarize_over_the_finite_values() -> None:
     assert s["p10"] == pytest.approx(1.3, rel=1e-15) and s["p90"] == pytest.approx(3.7, rel=1e-15)
     assert summarize(np.array([7.0]))["std"] == 0.0
     assert summarize(np.array([np.nan])) == {"mean": None, "std": None, "p10": None, "p50": None, "p90": None, "n": 0}
+
+
+def test_outputs_without_diagnostics_count_no_resampling_and_have_no_ess() -> None:
+    # a confidence without a particle filter's diagnostics (a detector's): its counts are 0, its
+    # ESS and lineages undefined; without the truth the errors are undefined too
+    r = score(np.ones((2, 4)), np.array([False, True, True, True]))
+    for name in ("resamples", "resets", "lost"):
+        np.testing.assert_array_equal(r[name], [0.0, 0.0])
+    assert np.isnan(r["min_ess"]).all() and np.isnan(r["final_unique"]).all() and np.isnan(r["rmse_pos"]).all()
+    assert one(r, "post_confidence") == 1.0
