@@ -12,14 +12,13 @@ Every name below is imported from its module when it is first used, so ``import 
 ``csfilter --help``) loads neither numba nor the compiled kernels.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING, Any
+import importlib as _importlib
+import importlib.util as _util
+import typing as _typing
 
 from ._version import __version__
 
-if TYPE_CHECKING:
+if _typing.TYPE_CHECKING:
     from .dynamics import compliant_step, in_contact, rigid_step
     from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
     from .kalman import KALMAN_FIELDS, KalmanFilter
@@ -125,11 +124,13 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> _typing.Any:
     module = _HOME.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    if module is None:  # a submodule, as ``csfilter.params`` after ``import csfilter``
+        if name.startswith("__") or _util.find_spec(f"{__name__}.{name}") is None:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        return _importlib.import_module(f"{__name__}.{name}")
+    value = getattr(_importlib.import_module(f"{__name__}.{module}"), name)
     globals()[name] = value  # once imported, an ordinary attribute
     return value
 

@@ -530,9 +530,11 @@ class _GuardedCache(_CacheBase):  # type: ignore[misc, valid-type]
 
 # --------------------------------------------------------------------------- ensuring groups
 def groups() -> list[Any]:
-    """Every kernel group of the engine. Importing a module declares its group, and importing
-    this module imports the package ``csfilter`` first, which imports every module that declares
-    kernels: all of them are here by the time anyone can call this."""
+    """Every kernel group of the engine. Importing a module declares its group; the package
+    ``csfilter`` imports its modules only when first used, so the modules that declare kernels are
+    imported here first: all of them are here by the time this returns."""
+    from . import _kernels, kalman, resampling, scenario  # noqa: F401  (each declares its group)
+
     return list(_groups.values())
 
 

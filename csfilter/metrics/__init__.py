@@ -38,7 +38,7 @@ from . import diagnostics as diagnostics
 from . import map as map
 
 # isort: on
-from .accumulate import Block, MetricAccumulator, RunState
+from .accumulate import Block, MetricAccumulator, RunState, ratio, seq_add
 from .declare import (
     KALMAN_METRICS,
     MAP_METRICS,
@@ -72,7 +72,9 @@ __all__ = [
     "map_metric_names",
     "map_truth",
     "metric",
+    "ratio",
     "register",
+    "seq_add",
     "shown",
     "summarize",
 ]

@@ -112,7 +112,7 @@ def main() -> None:
         digest = small()
     else:
         digest, late = faces()
-    groups = list(kernel_cache._groups.values())
+    groups = kernel_cache.groups()  # every group declared (csfilter imports its modules lazily)
     print(
         json.dumps(
             {
