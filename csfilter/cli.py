@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 from . import extensions
-from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
 
 __all__ = ["build_parser", "main"]
 
@@ -43,10 +42,20 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _add_run(sub: Any) -> None:
+def _add_run(sub: Any, full: bool = True) -> None:
+    """``csfilter run``; with ``full`` false only its name and help line (its flags come from the
+    parameter schema, which imports the compiled kernels' declarations: only ``csfilter run`` and
+    ``csfilter run --help`` need them)."""
+    help_line = "run filters on a scenario and write a JSON result"
+    if not full:
+        sub.add_parser("run", help=help_line)
+        return
+    from .params import MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS
+    from .variants import DEFAULT_FILTERS, NAMES
+
     p = sub.add_parser(
         "run",
-        help="run filters on a scenario and write a JSON result",
+        help=help_line,
         description="Run the chosen filters on a simulated scenario (or a recorded CSV log) and write a "
         "JSON result: the config echoed back, per-filter metrics and per-step traces. Flags override the "
         "config file, which overrides the preset.",
@@ -60,7 +69,7 @@ def _add_run(sub: Any) -> None:
         "--log", type=Path, help="run on a recorded CSV log (time,position,force[,contact]) instead of a simulation"
     )
     p.add_argument("--preset", choices=list(PRESETS), help="parameter preset (default: virtual)")
-    p.add_argument("--filters", help=f"comma-separated, from {','.join(FILTER_NAMES)} (default: all)")
+    p.add_argument("--filters", help=f"comma-separated, from {','.join(NAMES)} (default: {','.join(DEFAULT_FILTERS)})")
     p.add_argument("--models", help=f"comma-separated, from {','.join(MODEL_NAMES)} (default: both)")
     p.add_argument("--trials", type=int, help="independent trials (default: 1)")
     p.add_argument("--seed", type=int, help="random seed (default: 0)")
@@ -104,6 +113,8 @@ def _parse_value(spec_kind: str, raw: str) -> Any:
 
 def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """The config dict: file, then flags."""
+    from .params import SCHEMA, ConfigError
+
     data: dict[str, Any] = {}
     if args.config is not None:
         problem = _unreadable(args.config)
@@ -224,6 +235,7 @@ def compile_kernels(quiet: bool = False) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from .params import RunConfig
     from .runner import Stepper
     from .scenario import TrajectoryScenario, load_log, log_config, log_wall_defaults
 
@@ -285,33 +297,50 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _columns(
-    doc: dict[str, Any], title: str, cols: list[tuple[str, float, str]], needs: str | None = None
-) -> list[str]:
-    """A header, a rule and one row per filter (those holding ``needs``, if given): each metric's mean × scale."""
-    head = f"{title:<16}" + "".join(f"{c[2]:>20}" for c in cols)
-    lines = [head, "-" * len(head)]
+_CELL = 12  # characters per table column: headings wrap onto lines of this width
+
+
+def _met(doc: dict[str, Any]) -> set[str]:
+    """What the run of a result ``doc`` has, as the metrics' needs name it (:data:`csfilter.metrics.NEEDS`)."""
+    sc = doc["scenario"]
+    met = {"particles"}
+    met |= {"truth"} if sc.get("has_truth") else set()
+    met |= {"contact"} if sc.get("has_contact") else set()
+    if doc["config"].get("wall") == "estimated":
+        met |= {"map"} | ({"true wall"} if (sc.get("map_truth") or {}).get("wall") is not None else set())
+    return met
+
+
+def _columns(doc: dict[str, Any], title: str, table: str, needs: str | None = None) -> list[str]:
+    """The run table ``table`` of the declared metrics that this run can show
+    (:func:`csfilter.metrics.shown`): the headings (wrapped), a rule and one row per filter (those
+    holding ``needs``, if given), each metric's mean over trials × its column's scale."""
+    import textwrap
+
+    from .metrics import shown
+
+    cols = [(c.name, c.column) for c in shown(table, _met(doc)) if c.column is not None]
+    heads = [textwrap.wrap(col.heading + (f" ({col.unit})" if col.unit else ""), _CELL) for _, col in cols]
+    depth = max((len(h) for h in heads), default=1)
+    lines = [
+        (title if i == depth - 1 else "").ljust(16)
+        + "".join(f" {(h[i - depth + len(h)] if i >= depth - len(h) else ''):>{_CELL}}" for h in heads).rstrip()
+        for i in range(depth)
+    ]
+    lines.append("-" * (16 + (_CELL + 1) * len(heads)))
     for name, m in doc["metrics"].items():
         if needs is not None and needs not in m:
             continue
         cells = []
-        for key, scale, _ in cols:
+        for key, col in cols:
             s = m.get(key)
-            cells.append(f"{s['mean'] * scale:>20.3f}" if s and s["mean"] is not None else f"{'-':>20}")
+            cells.append(f" {s['mean'] * col.scale:>{_CELL}.3f}" if s and s["mean"] is not None else f" {'-':>{_CELL}}")
         lines.append(f"{name:<16}" + "".join(cells))
     return lines
 
 
 def _table(doc: dict[str, Any]) -> str:
-    cols = [
-        ("rmse_pos_pre", 1e3, "pre-contact RMSE mm"),
-        ("detection_delay", 1e3, "delay ms"),
-        ("false_alarm", 1, "false alarm"),
-        ("post_confidence", 1, "post conf"),
-        ("drops", 1, "drops"),
-        ("brier", 1, "Brier"),
-    ]
-    lines = _columns(doc, "filter", cols)
+    lines = _columns(doc, "filter", "run")
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
     if doc["config"].get("wall") == "estimated":
@@ -321,21 +350,14 @@ def _table(doc: dict[str, Any]) -> str:
 
 def _map_table(doc: dict[str, Any]) -> str:
     """The wall estimate per filter (means over trials)."""
-    cols = [
-        ("wall_estimate", 1e3, "wall mm (end)"),
-        ("wall_width90", 1e3, "90 % width mm"),
-        ("wall_error", 1e3, "error mm"),
-        ("wall_cover90", 1, "truth in 90 %"),
-        ("wall_converge_time", 1e3, "converged ms"),
-    ]
-    lines = _columns(doc, "map", cols, needs="wall_estimate")
+    lines = _columns(doc, "map", "map", needs="wall_estimate")
     truth = doc["scenario"].get("map_truth", {}).get("wall")
     lines.append(f"true wall: {1e3 * truth:.3f} mm" if truth is not None else "true wall unknown (a recorded log)")
     return "\n".join(lines)
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
-    from .params import PRESET_DESCRIPTIONS, preset_params
+    from .params import PRESET_DESCRIPTIONS, PRESETS, SCHEMA, preset_params
 
     doc = {
         "params": [s.to_dict() for s in SCHEMA],
@@ -395,10 +417,18 @@ def _add_kernels(sub: Any) -> None:
     p.set_defaults(func=_cmd_kernels)
 
 
-def _add_simulate(sub: Any) -> None:
+def _add_simulate(sub: Any, full: bool = True) -> None:
+    """``csfilter simulate``; with ``full`` false only its name and help line (as for ``run``: its
+    flags come from the parameter schema)."""
+    help_line = "simulate a scenario and write one trial as a CSV log (what the filters see)"
+    if not full:
+        sub.add_parser("simulate", help=help_line)
+        return
+    from .params import PRESETS, SCHEMA
+
     p = sub.add_parser(
         "simulate",
-        help="simulate a scenario and write one trial as a CSV log (what the filters see)",
+        help=help_line,
         description="Simulate the scenario of a config (a preset, a config file, flags; any truth engine: "
         "the closed-form block or a MuJoCo world) and write one trial as the CSV log that `csfilter run --log` "
         "reads: time, position (the delivered observation), force (the delivered F/T reading) and the true "
@@ -446,6 +476,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise PathError("--out: give the CSV log to write (or '-' for stdout)")
     if args.out != "-" and (why := _unwritable(Path(args.out))):
         raise PathError(f"--out: {why}")
+    from .params import ConfigError, RunConfig
+
     if args.trial < 0:
         raise ConfigError([("trial", f"got {args.trial}; a trial is a whole number ≥ 0")])
     from .scenario import Trajectory, log_text, make_scenario, write_log
@@ -479,7 +511,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``csfilter`` parser. Every subcommand is built with its flags, except ``run`` when
+    ``command`` names another one (or is ``""``: none, e.g. for ``csfilter --help``); building
+    ``run``'s flags imports the parameter schema."""
     parser = argparse.ArgumentParser(
         prog="csfilter",
         description="Particle filters for contact-SLAM: simulate a palm pushed toward a wall, run the SIR, NIPF, "
@@ -492,16 +527,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser.add_argument("--version", action="version", version=f"csfilter {__version__}")
     from .bench import add_parser as add_bench
-    from .paper.reproduce import add_parser as add_reproduce
+    from .paper.command import add_parser as add_reproduce
 
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    _add_run(sub)
+    _add_run(sub, full=command is None or command == "run")
     add_reproduce(sub)
     add_bench(sub)
     for add in extensions.command_adders():  # serve, sweep, startup: registered by the app's package
         add(sub)
     _add_kernels(sub)
-    _add_simulate(sub)
+    _add_simulate(sub, full=command is None or command == "simulate")
     sp = sub.add_parser(
         "schema",
         help="print the parameter schema and presets as JSON",
@@ -517,8 +552,14 @@ def build_parser() -> argparse.ArgumentParser:
 _COMPILE_FIRST = ("reproduce", "bench")
 
 
+def _command(argv: Sequence[str]) -> str:
+    """The subcommand ``argv`` names: its first argument that is not an option ("" if none)."""
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
@@ -527,7 +568,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command in _COMPILE_FIRST:
             compile_kernels(bool(getattr(args, "quiet", False)))
         return int(args.func(args))
-    except ConfigError as e:
+    except ValueError as e:  # a ConfigError, a LogFormatError, a PathError
+        from .params import ConfigError  # loaded already if it was one
+
+        if not isinstance(e, ConfigError):
+            print(f"csfilter: {e}", file=sys.stderr)
+            return 2
         print("csfilter: invalid configuration:", file=sys.stderr)
         for path, msg in e.errors:
             # a key may hold a lone surrogate ("\\ud800" in the file), which no stream can encode
@@ -535,9 +581,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(line, file=sys.stderr)
         if e.omitted:
             print(f"  … and {e.omitted} more problem(s) not listed", file=sys.stderr)
-        return 2
-    except ValueError as e:  # a LogFormatError, a PathError
-        print(f"csfilter: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # e.g. the disk filled up while writing the result
         print(f"csfilter: {e}", file=sys.stderr)

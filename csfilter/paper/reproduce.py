@@ -44,28 +44,26 @@ is mapped too and reported per filter, without a claim.
 The steps live apart: :mod:`~csfilter.paper.claims` (the claims and thresholds),
 :mod:`~csfilter.paper.experiments` (the runs), :mod:`~csfilter.paper.verdicts` (the judging),
 :mod:`~csfilter.paper.figures` and :mod:`~csfilter.paper.report` (the writers); this module runs
-them in that order (:func:`reproduce`) and is the ``csfilter reproduce`` command.
+them in that order (:func:`reproduce`); :mod:`~csfilter.paper.command` is the ``csfilter
+reproduce`` command.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import os
-import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from .. import extensions
 from ..sweep import Executor
-from .claims import CLAIMS, MAP_CLAIMS, PHYSICAL_CLAIMS, B, P, V
+from . import claims as sheet
+from .claims import B, P, V
 from .experiments import (
     GRID,
     MAP_SPECS,
     SWEEPS,
     Experiment,
+    Grid,
     Sweep,
     experiment_config,
     map_config,
@@ -76,37 +74,37 @@ from .experiments import (
     run_sweep,
     truth_figures,
 )
-from .report import Report, map_summary, map_table_rows, write_data, write_figures, write_index, write_markdown
+from .report import Report, map_table_rows, write_data, write_figures, write_index, write_markdown
 from .verdicts import evaluate_claim, evaluate_regions, pjpf_comparison, sir_collapse
 
-__all__ = [
-    "add_parser",
-    "main",
-    "reproduce",
-]
+__all__ = ["Runs", "judge", "reproduce", "run_all"]
 
 
-def _particle_steps(exp: Experiment) -> float:
-    return exp.config.work()
+@dataclass
+class Runs:
+    """Every run of the reproduction: the three main experiments, the sweeps, the grid, PJPF's gap
+    reading and the mapping experiments."""
+
+    experiments: dict[str, Experiment]
+    sweeps: dict[str, Sweep]
+    grid: Grid
+    gap: dict[str, Experiment]
+    maps: dict[str, Experiment]
+
+    def every(self) -> list[Experiment]:
+        """Each run once (the sweeps' values, the grid's cells), for the engine's totals."""
+        return [
+            *self.experiments.values(),
+            *(r for sw in self.sweeps.values() for r in sw.runs),
+            *(r for row in self.grid.runs for r in row),
+            *self.gap.values(),
+            *self.maps.values(),
+        ]
 
 
-def reproduce(
-    out: Path | str = "reproduction",
-    *,
-    trials: int = 30,
-    seed: int = 0,
-    quick: bool = False,
-    png: bool = True,
-    log: Callable[[str], None] | None = None,
-    execute: Executor | None = None,
-) -> Report:
-    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
-    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
-    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
-    say = log or (lambda s: None)
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+def run_all(trials: int, seed: int, quick: bool, say: Callable[[str], None], execute: Executor | None) -> Runs:
+    """Run everything, saying how long each part took; the three main experiments (all traces) in
+    this process, the rest through ``execute`` (see :func:`run_configs`)."""
     exps: dict[str, Experiment] = {}
     for preset in (V, P, B):
         exps[preset] = run_experiment(preset, experiment_config(preset, trials, seed))
@@ -137,63 +135,88 @@ def reproduce(
     }
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
-    main_exps = {V: exps[V], P: exps[P]}
-    claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in CLAIMS]
-    by_id = {c.id: c for c in CLAIMS}
-    sweep_claims: dict[str, dict[str, list[bool]]] = {}
-    for spec in SWEEPS:
-        sw = sweeps[spec.name]
-        sweep_claims[spec.name] = {
+    return Runs(exps, sweeps, grid, gap, maps)
+
+
+def _sweep_claims(runs: Runs, seed: int) -> dict[str, dict[str, list[bool]]]:
+    """Sweep → claim → whether it holds at each swept value (a quicker bootstrap: 200 resamples)."""
+    by_id = {c.id: c for c in sheet.CLAIMS}
+    return {
+        spec.name: {
             cid: [
                 bool(evaluate_claim(by_id[cid], {spec.preset: run}, seed=seed, resamples=200)["holds"])
-                for run in sw.runs
+                for run in runs.sweeps[spec.name].runs
             ]
             for cid in spec.claims
         }
+        for spec in SWEEPS
+    }
+
+
+def judge(runs: Runs, out: Path, trials: int, seed: int, quick: bool, say: Callable[[str], None]) -> Report:
+    """Every claim at the default, over the sweeps, the grid and the bouncing truth; the findings."""
+    exps = runs.experiments
+    main_exps = {V: exps[V], P: exps[P]}
+    claims = [evaluate_claim(c, main_exps, runs.sweeps, seed=seed) for c in sheet.CLAIMS]
+    by_id = {c.id: c for c in sheet.CLAIMS}
+    sweep_claims = _sweep_claims(runs, seed)
     ts = time.perf_counter()
-    regions = evaluate_regions(grid, main_exps, seed=seed)
+    regions = evaluate_regions(runs.grid, main_exps, seed=seed)
     say(f"  claims judged on every grid cell: {time.perf_counter() - ts:.1f} s")
     bouncing = {
         cid: evaluate_claim(by_id[cid], {P: exps[B], V: exps[V]}, seed=seed)["verdict"]
-        for cid in PHYSICAL_CLAIMS
+        for cid in sheet.physical_claims()
         if not any(ch.kind == "trend" for ch in by_id[cid].checks)
     }
-    every = [
-        *exps.values(),
-        *(r for sw in sweeps.values() for r in sw.runs),
-        *(r for row in grid.runs for r in row),
-        *gap.values(),
-        *maps.values(),
-    ]
-    engine = sum(e.result.elapsed_s for e in every)
-    psteps = sum(_particle_steps(e) for e in every)
+    every = runs.every()
     report = Report(
         out,
         trials,
         seed,
         quick,
         main_exps | {B: exps[B]},
-        sweeps,
-        grid,
+        runs.sweeps,
+        runs.grid,
         claims,
         sweep_claims,
         [],
         None,
         0.0,
-        engine,
-        psteps,
+        sum(e.result.elapsed_s for e in every),
+        sum(e.config.work() for e in every),
         regions=regions,
         bouncing_claims=bouncing,
-        findings=[sir_collapse(main_exps, grid)],
-        pjpf={**pjpf_comparison(main_exps, gap, seed=seed), "experiments": gap},
+        findings=[sir_collapse(main_exps, runs.grid)],
+        pjpf={**pjpf_comparison(main_exps, runs.gap, seed=seed), "experiments": runs.gap},
         truths={k: truth_figures(k) for k in (V, P, B)},
-        map_experiments=maps,
-        map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
-        map_rows=map_table_rows(maps),
+        map_experiments=runs.maps,
+        map_claims=[evaluate_claim(c, runs.maps, seed=seed) for c in sheet.MAP_CLAIMS],
+        map_rows=map_table_rows(runs.maps),
     )
     for c in claims:
         c["region"] = report.region_summary(c["id"])
         c["bouncing_verdict"] = bouncing.get(c["id"])
+    return report
+
+
+def reproduce(
+    out: Path | str = "reproduction",
+    *,
+    trials: int = 30,
+    seed: int = 0,
+    quick: bool = False,
+    png: bool = True,
+    log: Callable[[str], None] | None = None,
+    execute: Executor | None = None,
+) -> Report:
+    """Run the experiments and sweeps, check the claims and write the folder ``out``. The runs of
+    the sweeps, the grid, the extra PJPF readings and the mapping experiments go through
+    ``execute`` (see :func:`run_configs`); the three main experiments (all traces) run here."""
+    say = log or (lambda s: None)
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    report = judge(run_all(trials, seed, quick, say, execute), out, trials, seed, quick, say)
     say("  writing figures …")
     write_figures(report, png)
     report.wall_time_s = time.perf_counter() - t0
@@ -201,82 +224,3 @@ def reproduce(
     write_markdown(report)
     write_index(report)
     return report
-
-
-# --------------------------------------------------------------------------- CLI
-def add_parser(sub: Any) -> None:
-    """Register ``csfilter reproduce`` on an argparse subparsers object."""
-    p = sub.add_parser(
-        "reproduce",
-        help="regenerate the paper's figures 3-8 and check its claims",
-        description="Run the paper's virtual and physical-like experiments (simulated) with every filter and both "
-        "contact models over many trials, plus parameter sweeps; write Figs. 3-8 (HTML, offline; PNG when "
-        "possible), claims.md/claims.json, config.json and index.html into --out.",
-    )
-    p.add_argument(
-        "--out", "-o", type=Path, default=Path("reproduction"), help="output folder (default: ./reproduction)"
-    )
-    p.add_argument(
-        "--trials", type=int, default=None, help="trials per experiment and sweep value (default: 30; 6 with --quick)"
-    )
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    p.add_argument("--quick", action="store_true", help="a small run (6 trials) that takes well under a minute")
-    p.add_argument("--no-png", action="store_true", help="skip the PNG renderings")
-    p.add_argument("--quiet", "-q", action="store_true", help="print only the summary")
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="run the runs of the sweeps, the grid and the mapping "
-        "experiments (each a cell) on this Dask cluster (tcp://HOST:8786; default: $CSFILTER_SCHEDULER if set, else in this process); the "
-        "results are the same",
-    )
-    p.set_defaults(func=main)
-
-
-def main(args: argparse.Namespace) -> int:
-    """``csfilter reproduce``: returns 0 (claims that do not hold are results, not errors)."""
-    trials = args.trials if args.trials is not None else (6 if args.quick else 30)
-    if trials < 2:
-        print("csfilter reproduce: --trials must be at least 2 (spreads need trials)", file=sys.stderr)
-        return 2
-
-    def say(s: str) -> None:
-        if not args.quiet:
-            print(s, flush=True)
-
-    say(f"csfilter reproduce: {trials} trials, seed {args.seed}, into {args.out}/")
-    address = getattr(args, "scheduler", None) or os.environ.get("CSFILTER_SCHEDULER")
-    execute: Executor | None = None
-    with contextlib.ExitStack() as stack:
-        if address:  # the sweeps', grid's and mapping experiments' runs as tasks on a cluster (the job system)
-            try:
-                execute, where = stack.enter_context(extensions.cluster().executor(address))
-            except extensions.ClusterUnavailable as e:
-                print(f"csfilter reproduce: {e}", file=sys.stderr)
-                return 2
-            say(f"  sweeps, grid and mapping experiments on the Dask cluster at {where}")
-        report = reproduce(
-            args.out,
-            trials=trials,
-            seed=args.seed,
-            quick=bool(args.quick),
-            png=not args.no_png,
-            log=say,
-            execute=execute,
-        )
-    width = max(len(c["id"]) for c in report.claims)
-    for c in report.claims:
-        print(f"  {c['id']:<{width}}  {c['figure']:<10} {c['verdict']:<17} {c['reading'][:90]}")
-    n_hold = sum(c["holds"] for c in report.claims)
-    print(f"{n_hold} of {len(report.claims)} claims hold. {report.png_note or 'PNGs written.'}")
-    print("Mapping (the wall estimated; not in the paper):")
-    for c in report.map_claims:
-        print(f"  {c['id']:<{width}}  {'map':<10} {c['verdict']:<17} {c['reading'][:90]}")
-    for sentence in map_summary(report.map_rows):
-        print(f"  - {sentence}")
-    print(
-        f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
-        f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "
-        f"Open {report.out / 'index.html'}"
-    )
-    return 0
