@@ -14,10 +14,15 @@ on how many threads run them.
 | filter: prior | (trial, f, m, 2) | once, at initialisation |
 | filter: map moves (wall estimated) | (trial, f, m, 3) | per resampling |
 | paper claim: one check | (claim number, check number) | per check |
+| baseline tuning: the scenario of tuning trial i | its scenario keys as trial TUNING + i | as the scenario's |
 
 ``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
 (:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
-c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``).
+c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``). The baselines are tuned on trials
+whose ids start at ``TUNING`` = 2⁴⁰, beyond any scored trial's (a run has at most 100 000 trials,
+numbered from 0), so a tuning trial's data is never a scored trial's (:func:`tuning_trial_ids`).
+The reproduction's comparison of the filters with the baselines bootstraps like a claim, as
+claim number 1000 + the scenario's number.
 """
 
 from __future__ import annotations
@@ -27,11 +32,22 @@ import numpy as np
 from .params import MODEL_NAMES
 from .variants import VARIANTS
 
-__all__ = ["SCENARIO", "claim_rng", "filter_key", "filter_rng", "noise_rngs", "scenario_rng", "stream_rng"]
+__all__ = [
+    "SCENARIO",
+    "TUNING",
+    "claim_rng",
+    "filter_key",
+    "filter_rng",
+    "noise_rngs",
+    "scenario_rng",
+    "stream_rng",
+    "tuning_trial_ids",
+]
 
 SCENARIO = 100
 OBS, FT = 0, 1  # scenario purposes
 NOISE, RESAMPLE, PRIOR, MAP = 0, 1, 2, 3  # filter purposes
+TUNING = 1 << 40  # the first trial id of the baselines' tuning trials
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:
@@ -62,3 +78,8 @@ def noise_rngs(seed: int, trial: int, key: tuple[int, int], chunks: int) -> list
 def claim_rng(seed: int, claim: int, check: int) -> np.random.Generator:
     """The stream of one check of a paper claim."""
     return stream_rng(seed, claim, check)
+
+
+def tuning_trial_ids(count: int) -> np.ndarray:
+    """The trial ids of ``count`` tuning trials: TUNING, TUNING + 1, … (never a scored trial's)."""
+    return TUNING + np.arange(count, dtype=np.int64)

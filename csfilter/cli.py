@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from . import extensions
+from .baselines import BASELINE_NAMES
 from .params import FILTER_NAMES, MODEL_NAMES, PRESETS, SCHEMA, TRACE_LEVELS, ConfigError, RunConfig
 
 __all__ = ["build_parser", "main"]
@@ -66,6 +67,12 @@ def _add_run(sub: Any) -> None:
     p.add_argument("--seed", type=int, help="random seed (default: 0)")
     p.add_argument("--traces", choices=TRACE_LEVELS, help="per-step traces to keep (default: summary)")
     p.add_argument("--no-kalman", action="store_true", help="skip the Kalman baseline")
+    p.add_argument(
+        "--baselines",
+        help=f"comma-separated baseline detectors, from {','.join(BASELINE_NAMES)} (default: all; "
+        "tuned on unscored trials, or in-sample on a --log)",
+    )
+    p.add_argument("--no-baselines", action="store_true", help="run no baseline detector")
     p.add_argument(
         "--estimate-wall",
         action="store_true",
@@ -128,11 +135,13 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     for key in ("preset", "trials", "seed", "traces"):
         if getattr(args, key) is not None:
             data[key] = getattr(args, key)
-    for key in ("filters", "models"):
+    for key in ("filters", "models", "baselines"):
         if getattr(args, key) is not None:
             data[key] = [s.strip() for s in getattr(args, key).split(",") if s.strip()]
     if args.no_kalman:
         data["kalman"] = False
+    if args.no_baselines:
+        data["baselines"] = []
     if args.estimate_wall:
         data["wall"] = "estimated"
     params = dict(data.get("params", {})) if isinstance(data.get("params", {}), dict) else data.get("params")
@@ -314,8 +323,46 @@ def _table(doc: dict[str, Any]) -> str:
     lines = _columns(doc, "filter", cols)
     onset = doc["scenario"]["onset_time"]
     lines.append(f"true contact onset: {onset:.4f} s" if onset is not None else "no true contact in this run")
+    if doc.get("scores"):
+        lines += ["", _events_table(doc)]
     if doc["config"].get("wall") == "estimated":
         lines += ["", _map_table(doc)]
+    return "\n".join(lines)
+
+
+def _events_table(doc: dict[str, Any]) -> str:
+    """Every lane's events at its own threshold and its scores: recall at ≤ 1 false alarm per
+    second (the threshold read off its ROC) and the Brier score's reliability and resolution."""
+    cols = [
+        ("touch_recall", 1, "touch recall"),
+        ("lift_recall", 1, "lift recall"),
+        ("false_touch_rate", 1, "false touch /s"),
+        ("false_lift_rate", 1, "false lift /s"),
+    ]
+    head = f"{'events':<16}" + "".join(f"{c[2]:>16}" for c in cols)
+    head += f"{'recall @≤1 FA/s':>17}{'at threshold':>14}{'Brier rel':>11}{'Brier res':>11}"
+    lines = [head, "-" * len(head)]
+
+    def cell(v: float | None, width: int, fmt: str = ".3f") -> str:
+        return f"{v:>{width}{fmt}}" if v is not None else f"{'-':>{width}}"
+
+    for name, sc in doc["scores"].items():
+        m = doc["metrics"].get(name, {})
+        row = f"{name:<16}" + "".join(cell((m.get(k) or {}).get("mean"), 16) for k, _, _ in cols)
+        op = sc.get("at_false_rate")
+        row += cell(op["recall"] if op else None, 17) + cell(op["threshold"] if op else None, 14, ".4g")
+        b = sc.get("brier") or {}
+        row += cell(b.get("reliability"), 11, ".4f") + cell(b.get("resolution"), 11, ".4f")
+        lines.append(row)
+    info = doc.get("baselines")
+    if info:
+        t = info["tuning"]
+        where = {
+            "simulated": f"tuned on {len(t['trial_ids'])} unscored trial(s) of the same world",
+            "in-sample": "tuned in-sample on this log (an upper bound for them)",
+            "none": "run at given or default settings (nothing to tune on)",
+        }[t["data"]]
+        lines.append(f"baselines ({', '.join(info['names'])}): {where}; settings in the result's 'baselines'")
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from .baselines import BASELINE_NAMES, BASELINES
 from .resampling import SCHEME_NAMES
 from .variants import FILTER_NAMES, NAMES, WALL_MODES
 
@@ -907,18 +908,21 @@ def preset_params(name: str) -> Params:
 class RunField:
     """Declaration of one top-level field of a :class:`RunConfig` (its ``params`` are :data:`SCHEMA`).
 
-    kind: ``choice`` (one of ``choices``), ``names`` (a non-empty list drawn from ``choices``),
-    ``int`` (a whole number in [lo, hi]), ``bool`` or ``params``. :meth:`RunConfig.from_dict`
-    validates with these ranges and defaults, and the REST request schema is generated from them.
+    kind: ``choice`` (one of ``choices``), ``names`` (a list drawn from ``choices``, non-empty
+    unless ``empty``), ``int`` (a whole number in [lo, hi]), ``bool``, ``params`` or ``knobs``
+    (an object: a name from ``choices`` → that baseline's knobs → a number in the knob's range,
+    the knobs of :data:`csfilter.baselines.BASELINES`). :meth:`RunConfig.from_dict` validates with
+    these ranges and defaults, and the REST request schema is generated from them.
     """
 
     name: str
-    kind: Literal["choice", "names", "int", "bool", "params"]
+    kind: Literal["choice", "names", "int", "bool", "params", "knobs"]
     default: Any
     description: str
     choices: Sequence[str] = ()
     lo: int | None = None
     hi: int | None = None
+    empty: bool = False
 
 
 RUN_FIELDS: tuple[RunField, ...] = (
@@ -944,6 +948,24 @@ RUN_FIELDS: tuple[RunField, ...] = (
         "(and K, C where their prior is not 'known') drawn from the priors params.wall_prior…, and the result "
         "gains the wall's posterior per step and map metrics",
         WALL_MODES,
+    ),
+    RunField(
+        "baselines",
+        "names",
+        tuple(BASELINES),
+        "the baseline detectors run beside the filters (their metrics and scores are in the result under "
+        "their names): position, force (thresholds), cusum (a CUSUM test on the force), imm (a two-mode IMM "
+        "filter); [] runs none",
+        BASELINE_NAMES,
+        empty=True,
+    ),
+    RunField(
+        "baseline_params",
+        "knobs",
+        {},
+        'a baseline\'s knobs fixed by hand, e.g. {"position": {"distance": 0.001}}; the knobs not given are '
+        "tuned on unscored trials (see the README's section on baselines)",
+        BASELINE_NAMES,
     ),
 )
 RUN_FIELD: dict[str, RunField] = {f.name: f for f in RUN_FIELDS}
@@ -971,6 +993,9 @@ class RunConfig:
     kalman: bool = True
     traces: str = "summary"
     wall: str = "known"
+    baselines: tuple[str, ...] = tuple(BASELINES)
+    baseline_params: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = ()
+    """The knobs given per baseline, as sorted (name, ((knob, value), …)) pairs (see :meth:`given`)."""
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RunConfig:
@@ -998,6 +1023,8 @@ class RunConfig:
         wall = data.get("wall", "known")
         if not isinstance(wall, str) or wall not in WALL_MODES:
             errors.append(("wall", f"got {describe_value(wall)}; allowed: {', '.join(WALL_MODES)}"))
+        baselines = _names(data.get("baselines", tuple(BASELINES)), BASELINE_NAMES, "baselines", errors, empty=True)
+        knobs = _knobs(data.get("baseline_params", {}), errors)
         params: Params | None = None
         omitted = 0
         try:
@@ -1008,7 +1035,9 @@ class RunConfig:
             omitted += e.omitted
         if errors or params is None:
             raise ConfigError(errors, omitted)
-        return cls(params, preset, filters, models, trials, seed, bool(kalman), str(traces), str(wall))
+        return cls(
+            params, preset, filters, models, trials, seed, bool(kalman), str(traces), str(wall), baselines, knobs
+        )
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -1021,7 +1050,13 @@ class RunConfig:
             "kalman": self.kalman,
             "traces": self.traces,
             "wall": self.wall,
+            "baselines": list(self.baselines),
+            "baseline_params": {name: dict(knobs) for name, knobs in self.baseline_params},
         }
+
+    def given(self, baseline: str) -> dict[str, float]:
+        """The knobs of ``baseline`` given by hand (the others are tuned)."""
+        return dict(dict(self.baseline_params).get(baseline, ()))
 
     def replace(self, **changes: Any) -> RunConfig:
         """A validated copy; ``params=`` may be a partial mapping applied over the current ones."""
@@ -1055,7 +1090,11 @@ class RunConfig:
         )
 
 
-def _names(value: object, allowed: Sequence[str], path: str, errors: list[tuple[str, str]]) -> tuple[str, ...]:
+def _names(
+    value: object, allowed: Sequence[str], path: str, errors: list[tuple[str, str]], *, empty: bool = False
+) -> tuple[str, ...]:
+    if isinstance(value, (list, tuple)) and not value and empty:
+        return ()
     if isinstance(value, str):
         errors.append(
             (
@@ -1066,7 +1105,8 @@ def _names(value: object, allowed: Sequence[str], path: str, errors: list[tuple[
         )
         return ()
     if not isinstance(value, (list, tuple)) or not value:
-        errors.append((path, f"expected a non-empty list drawn from {', '.join(allowed)}, got {describe_value(value)}"))
+        what = "a list" if empty else "a non-empty list"
+        errors.append((path, f"expected {what} drawn from {', '.join(allowed)}, got {describe_value(value)}"))
         return ()
     unknown = _Listed("unknown name", allowed)
     out: list[str] = []
@@ -1079,6 +1119,43 @@ def _names(value: object, allowed: Sequence[str], path: str, errors: list[tuple[
         elif v not in out:
             out.append(v)
     return tuple(out)
+
+
+def _knobs(value: object, errors: list[tuple[str, str]]) -> tuple[tuple[str, tuple[tuple[str, float], ...]], ...]:
+    """``baseline_params`` validated: baseline name → knob → a number in the knob's range."""
+    path = "baseline_params"
+    if not isinstance(value, Mapping):
+        errors.append((path, f"expected an object (baseline name → knob → value), got {describe_value(value)}"))
+        return ()
+    out = []
+    names = _Listed("unknown baseline", BASELINE_NAMES)
+    for name, knobs in value.items():
+        where = f"{path}.{name}"
+        if len(errors) >= MAX_ERRORS:
+            errors.append(UNLISTED)
+            continue
+        if not isinstance(name, str) or name not in BASELINES:
+            errors.append((where, names(where)))
+            continue
+        declared = {k.name: k for k in BASELINES[name].knobs}
+        if not isinstance(knobs, Mapping):
+            errors.append((where, f"expected an object of knobs ({', '.join(declared)}), got {describe_value(knobs)}"))
+            continue
+        got = []
+        for key, v in knobs.items():
+            if len(errors) >= MAX_ERRORS:
+                errors.append(UNLISTED)
+            elif key not in declared:
+                errors.append((f"{where}.{key}", f"unknown knob of {name}; allowed: {', '.join(declared)}"))
+            else:
+                number, problem = declared[key].check(v)
+                if problem is not None or number is None:
+                    errors.append((f"{where}.{key}", problem or "invalid"))
+                else:
+                    got.append((str(key), number))
+        if got:
+            out.append((name, tuple(sorted(got))))
+    return tuple(sorted(out))
 
 
 def _ranged(data: Mapping[str, Any], spec: RunField, errors: list[tuple[str, str]]) -> int:

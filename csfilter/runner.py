@@ -1,8 +1,10 @@
 """Step-by-step and batch runs of every configured filter: the one path from a config to a result.
 
 A :class:`Stepper` holds a scenario, every configured (filter, model) pair as a
-:class:`~csfilter.filters.ParticleFilter` over the same trials, the Kalman baseline, online
-metrics and (optionally) a history of per-step traces. :meth:`Stepper.advance` runs the next
+:class:`~csfilter.filters.ParticleFilter` over the same trials, the Kalman baseline, the
+baseline detectors (:class:`~csfilter.baselines.bank.Bank`, tuned once on trials that are never
+scored), online metrics and scores (:mod:`csfilter.scores`, the same for filters and detectors)
+and (optionally) a history of per-step traces. :meth:`Stepper.advance` runs the next
 steps — one for a live dashboard, a block of many for a batch — and :meth:`Stepper.run` runs
 to the end and returns a :class:`RunResult`. A batch is the stepper run to the end: the live
 dashboard, the CLI and the REST API all go through here.
@@ -27,11 +29,13 @@ import numpy as np
 from ._kernels import run_tasks
 from ._types import F64
 from ._version import __version__
+from .baselines.bank import BASELINE_FIELDS, Bank
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, map_truth, summarize
 from .params import RunConfig
-from .scenario import Rows, RowStream, SimulatedScenario
+from .scenario import Rows, RowStream, make_scenario
+from .scores import Scorer, confidence_grid
 
 __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
 
@@ -78,13 +82,15 @@ class Advance:
     outputs : pair → (trials, S, F), F the filter's ``out_fields`` (OUT_FIELDS, log_evidence
     and, with the wall estimated, MAP_FIELDS); kalman : (trials, S, 4) or None;
     snapshots : pair → (trials, S, N, 4) (x, v, weight, contact) when requested, (trials, S, N, 7)
-    with the wall estimated (also each particle's wall, K, C).
+    with the wall estimated (also each particle's wall, K, C); baselines : detector name →
+    (trials, S, 4), the fields BASELINE_FIELDS (confidence, score, mean_x, mean_v).
     """
 
     rows: Rows
     outputs: dict[Pair, F64]
     kalman: F64 | None
     snapshots: dict[Pair, F64] = field(default_factory=dict)
+    baselines: dict[str, F64] = field(default_factory=dict)
 
 
 class _History:
@@ -127,7 +133,8 @@ class Stepper:
     ):
         self.config = config
         p = config.params
-        self.scenario: Scenario = scenario if scenario is not None else SimulatedScenario(p, config.seed, config.trials)
+        simulated = scenario is None
+        self.scenario: Scenario = scenario if scenario is not None else make_scenario(p, config.seed, config.trials)
         sc = self.scenario
         self.trials = sc.trials
         self.steps = sc.steps
@@ -157,12 +164,29 @@ class Stepper:
             for pair, pf in self.filters.items()
         }
         self._kalman_metrics = MetricAccumulator(self.trials, self.dt, p.confidence_threshold, p.event_window)
+        # the scores of every filter, over the confidence grid with the run's threshold in it
+        grid = confidence_grid(p.confidence_threshold)
+        used = int(np.flatnonzero(grid == p.confidence_threshold)[0])
+        window = math.floor(p.event_window / p.dt + 1e-9)
+        self._grid = grid
+        self._scorers = {pair: Scorer(self.trials, self.dt, window, grid, used) for pair in self.filters}
+        # a simulated world (ours, or one that says its params and seed) tunes the baselines on
+        # unscored trials of the same world; a recorded one tunes them on itself (in-sample)
+        world, world_seed = getattr(sc, "params", None), getattr(sc, "seed", None)
+        from_config = simulated or (world is not None and world_seed is not None and bool(sc.has_truth))
+        self.bank: Bank | None = None
+        if config.baselines:
+            self.bank = Bank(
+                config, sc, self.trials, simulated=from_config, world=world if world is not None else p, seed=world_seed
+            )
         self.traces = config.traces if traces is None else traces
         self._hist: _History | None = None
         self._khist: _History | None = None
         self._truth: dict[str, F64] = {}
         if self.traces != "none":
             fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
+            if self.bank is not None:
+                fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
             self._hist = _History(self.traces, self.steps, self.trials, fields)
             self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
         self._block_bytes = block_bytes
@@ -172,6 +196,8 @@ class Stepper:
             pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
         if self.kalman is not None:
             self.kalman.initialize(row0.obs[:, 0])
+        if self.bank is not None:
+            self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
         self._carry = row0.reading[:, 0].copy()
         self.row = 0
         self.first_rows = row0
@@ -217,6 +243,9 @@ class Stepper:
                 snaps[pair] = snap
             fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
             self._metrics[pair].update(row_idx, fields, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            if rows.true_contact is not None:
+                conf = fields["confidence"]
+                self._scorers[pair].update(row_idx, conf[:, :, None] >= self._grid, rows.true_contact, conf)
             if self._hist is not None:
                 self._hist.record(pair_name(pair), self.row, out)
         kout = None
@@ -226,11 +255,17 @@ class Stepper:
             self._kalman_metrics.update(row_idx, kf, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
             if self._khist is not None:
                 self._khist.record("kalman", self.row, kout)
+        bouts: dict[str, F64] = {}
+        if self.bank is not None:
+            bouts = self.bank.step(row_idx, reading, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
+            if self._hist is not None:
+                for name, b in bouts.items():
+                    self._hist.record(name, self.row, b)
         if self.traces != "none":
             self._keep_truth(rows, rows.start)
         self.row += s
         self.elapsed += time.perf_counter() - t0
-        return Advance(rows, outputs, kout, snaps)
+        return Advance(rows, outputs, kout, snaps, bouts)
 
     def _keep_truth(self, rows: Rows, start: int) -> None:
         n = self.steps + 1
@@ -282,6 +317,11 @@ class Stepper:
             }
         sc = self.scenario
         onset = self.onset_row
+        scores: dict[str, dict[str, Any]] = {}
+        if self.scenario.has_contact:
+            scores = {pair_name(pr): s.result() for pr, s in self._scorers.items()}
+            if self.bank is not None:
+                scores.update({n: s.result() for n, s in self.bank.scorers.items()})
         return RunResult(
             config=self.config,
             source=str(getattr(getattr(sc, "trajectory", None), "source", "simulated")),
@@ -295,6 +335,9 @@ class Stepper:
             kalman_metrics=kalman,
             traces=traces,
             elapsed_s=self.elapsed,
+            baseline_metrics={} if self.bank is None else self.bank.metric_results(),
+            baselines={} if self.bank is None else self.bank.info(),
+            scores=scores,
         )
 
 
@@ -321,6 +364,9 @@ class RunResult:
     kalman_metrics: dict[str, F64] | None
     traces: dict[str, Any]
     elapsed_s: float
+    baseline_metrics: dict[str, dict[str, F64]] = field(default_factory=dict)
+    baselines: dict[str, Any] = field(default_factory=dict)
+    scores: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def trace(self, name: str, fld: str, stat: str = "single") -> F64:
         """One per-step trace: ``stat`` is single (trial 0), mean, p10 or p90."""
@@ -353,6 +399,8 @@ class RunResult:
         fields: dict[str, tuple[str, ...]] = self.traces.get("fields", {})
         if name in fields:
             return fields[name]
+        if name in self.baseline_metrics:
+            return BASELINE_FIELDS
         return KALMAN_FIELDS if name == "kalman" else out_fields(self.config.estimates_wall)
 
     def to_json(self) -> dict[str, Any]:
@@ -377,6 +425,13 @@ class RunResult:
         if self.kalman_metrics is not None:
             out["metrics"]["kalman"] = {k: summarize(v) for k, v in self.kalman_metrics.items()}
             out["per_trial"]["kalman"] = {k: _list(v) for k, v in self.kalman_metrics.items()}
+        for name, m in self.baseline_metrics.items():
+            out["metrics"][name] = {k: summarize(v) for k, v in m.items()}
+            out["per_trial"][name] = {k: _list(v) for k, v in m.items()}
+        if self.baselines:
+            out["baselines"] = self.baselines
+        if self.scores:
+            out["scores"] = self.scores
         if self.traces:
             tr = self.traces
             out["traces"] = {
@@ -385,6 +440,7 @@ class RunResult:
                     "filters": list(out_fields(False)),
                     "kalman": list(KALMAN_FIELDS),
                     **({"map": list(MAP_FIELDS)} if self.config.estimates_wall else {}),
+                    **({"baselines": list(BASELINE_FIELDS)} if self.baseline_metrics else {}),
                 },
                 "truth": {k: _list(v) for k, v in tr["truth"].items()},
                 "single": {
@@ -396,7 +452,7 @@ class RunResult:
                     n: {
                         f: {s: _list(a[:, j, i]) for i, s in enumerate(("mean", "p10", "p90"))}
                         for j, f in enumerate(self._fields(n))
-                        if f in SUMMARY_FIELDS or n == "kalman"
+                        if f in SUMMARY_FIELDS or n == "kalman" or n in self.baseline_metrics
                     }
                     for n, a in tr["stats"].items()
                 }
@@ -421,7 +477,7 @@ class RunResult:
                 cols.append((f"{n}:{f}", a[:, j]))
         for n, a in tr["stats"].items():
             for j, f in enumerate(self._fields(n)):
-                if f in SUMMARY_FIELDS:
+                if f in SUMMARY_FIELDS or n in self.baseline_metrics:
                     cols.append((f"{n}:{f}:mean", a[:, j, 0]))
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")

@@ -45,6 +45,7 @@ __all__ = [
     "load_log",
     "log_config",
     "log_wall_defaults",
+    "make_scenario",
     "simulate",
 ]
 
@@ -294,6 +295,13 @@ class SimulatedScenario:
                 )
 
         return _S(self.steps + 1)
+
+
+def make_scenario(
+    params: Params, seed: int = 0, trial_ids: NDArray[np.int64] | list[int] | int = 1
+) -> SimulatedScenario:
+    """The simulated scenario of ``params`` for trials ``trial_ids`` (a count, or the ids)."""
+    return SimulatedScenario(params, seed, trial_ids)
 
 
 def simulate(params: Params, trials: int = 1, seed: int = 0) -> Trajectory:

@@ -486,6 +486,7 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
     for f, m in cfg.pairs:
         metrics[(f, m)] = {k: arr(v) for k, v in record["per_trial"][f"{f}/{m}"].items()}
     kalman = record["per_trial"].get("kalman")
+    baselines = record.get("baselines", {})
     return RunResult(
         config=cfg,
         source=str(sc["source"]),
@@ -499,6 +500,11 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
         kalman_metrics=None if kalman is None else {k: arr(v) for k, v in kalman.items()},
         traces=record.get("trace_arrays") or {},
         elapsed_s=float(record["elapsed_s"]),
+        baseline_metrics={
+            n: {k: arr(v) for k, v in record["per_trial"][n].items()} for n in baselines.get("names", [])
+        },
+        baselines=baselines,
+        scores=record.get("scores", {}),
     )
 
 
@@ -815,6 +821,13 @@ def figures(
     for metric in metrics:
         unit, label = known[metric]
         usable = [p for p in pairs if p[0] != "kalman" or metric in KALMAN_METRICS]
+        # of those, the lanes that have the metric somewhere, if any does (a threshold detector has
+        # no tracking metrics)
+        usable = [
+            p
+            for p in usable
+            if any((r["filter"], r["model"]) == p and r.get(f"{metric}_mean") is not None for r in rows)
+        ] or usable
         if ay is not None:
             panels = []
             for facet in facets:

@@ -58,10 +58,26 @@ def _run_field(f: RunField) -> tuple[Any, Any]:
         return _choice(f.choices), Field(default=f.default, description=f.description)
     if f.kind == "names":
         items = _choice(f.choices)
-        return list[items], Field(default=list(f.default), min_length=1, description=f.description)  # type: ignore[valid-type]
+        return list[items], Field(default=list(f.default), min_length=0 if f.empty else 1, description=f.description)  # type: ignore[valid-type]
+    if f.kind == "knobs":
+        return _knobs_model(f), Field(default_factory=dict, description=f.description)
     if f.kind == "int":
         return int, Field(default=f.default, ge=f.lo, le=f.hi, description=f.description)
     return bool, Field(default=f.default, description=f.description)
+
+
+def _knobs_model(f: RunField) -> Any:
+    """The object of a ``knobs`` field: per baseline an optional object of its knobs, each a number in its range."""
+    from csfilter.baselines import BASELINES
+
+    per = {}
+    for name in f.choices:
+        knobs = {
+            k.name: (float, Field(default=None, ge=k.lo, le=k.hi, description=f"{k.label} [{k.unit}]. {k.help}"))
+            for k in BASELINES[name].knobs
+        }
+        per[name] = (create_model(f"{name}_knobs", __config__=_FORBID, **knobs), Field(default=None))  # type: ignore[call-overload]
+    return create_model(f"{f.name}_body", __config__=_FORBID, **per)  # type: ignore[call-overload]
 
 
 ParamsBody: type[BaseModel] = create_model(  # type: ignore[call-overload]

@@ -97,7 +97,14 @@ def test_small_run_answers_at_once_with_the_same_result_as_the_library(client: h
     run_id = r.headers["x-run-id"]
     assert r.headers["location"] == f"/api/runs/{run_id}"
     doc = r.json()
-    assert set(doc["metrics"]) == {"nipf/rigid", "nipf/compliant", "sir/rigid", "sir/compliant", "kalman"}
+    assert set(doc["metrics"]) == {
+        "nipf/rigid",
+        "nipf/compliant",
+        "sir/rigid",
+        "sir/compliant",
+        "kalman",
+        *("position", "force", "cusum", "imm"),  # the baseline detectors
+    }
     assert strip(doc) == strip(library(SMALL))
     # the same bytes again from the result URL, and a done status
     again = client.get(f"/api/runs/{run_id}/result")

@@ -35,7 +35,10 @@ def test_run_writes_the_documented_result(tmp_path: Path) -> None:
     doc = json.loads((tmp_path / "out.json").read_text())
     assert set(doc) >= {"csfilter_version", "config", "scenario", "metrics", "per_trial", "traces", "elapsed_s"}
     assert doc["config"]["params"]["ft_bias"] == 0.5 and doc["config"]["seed"] == 4
-    assert set(doc["metrics"]) == {"sir/rigid", "nipf/rigid", "kalman"}
+    # the filters, the Kalman baseline and every baseline detector (under their names)
+    assert set(doc["metrics"]) == {"sir/rigid", "nipf/rigid", "kalman", "position", "force", "cusum", "imm"}
+    assert "recall @≤1 FA/s" in proc.stdout and "tuned on 10 unscored trial(s)" in proc.stdout
+    assert set(doc["scores"]) == {"sir/rigid", "nipf/rigid", "position", "force", "cusum", "imm"}
     m = doc["metrics"]["nipf/rigid"]["detection_delay"]
     assert set(m) == {"mean", "std", "p10", "p50", "p90", "n"}
     assert len(doc["per_trial"]["sir/rigid"]["brier"]) == 2

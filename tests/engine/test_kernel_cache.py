@@ -124,6 +124,10 @@ def test_every_kernel_of_the_engine_uses_the_checked_cache() -> None:
         "csfilter.resampling",
         "csfilter.scenario",
         "csfilter.kalman",
+        "csfilter.scores",
+        "csfilter.baselines.base",
+        "csfilter.baselines.cusum",
+        "csfilter.baselines.imm",
     }
 
 
@@ -294,7 +298,7 @@ def test_an_unwritable_cache_folder_compiles_in_memory(tmp_path: Path, reference
 def test_a_warm_start_compiles_nothing_on_any_path(tmp_path: Path) -> None:
     """After ensure_compiled, every path the engine runs kernels on loads them from the cache:
     the warm-ups compile every type signature the engine uses."""
-    copy_groups(tmp_path, ("csfilter._kernels", "csfilter.resampling", *SMALL))
+    copy_groups(tmp_path, tuple(g.module for g in kernel_cache.groups()))  # every group the session made ready
     doc = finish(child("faces", tmp_path))
     assert doc["late"] == [], f"compiled after ensure_compiled: {doc['late']}"
     assert doc["compiled_s"] == 0 and doc["status"]["state"] == "ready"

@@ -122,7 +122,7 @@ def test_a_toy_scheme_runs_through_run_and_reproduces_the_compiled_one(toy_schem
     compiled, toy = result("systematic"), result(toy_scheme)
     assert toy.config.params.resampling == toy_scheme
     for name, trace in compiled.traces["every"].items():
-        resampled = trace[..., kern.OUT_FIELDS.index("resampled")] if name != "kalman" else None
+        resampled = trace[..., kern.OUT_FIELDS.index("resampled")] if "/" in name else None  # a filter
         assert resampled is None or resampled.sum() > 20  # the scheme is really exercised
         assert np.array_equal(trace, toy.traces["every"][name], equal_nan=True), name
 

@@ -184,7 +184,7 @@ def test_tidy_table_csv_and_parquet_hold_the_summaries_of_each_cell(tmp_path: Pa
     out = S.run_cells(g.cells)
     rows = S.table(g, out.records)
     cols = S.table_columns(g)
-    assert len(rows) == 12 * 3  # two filters and the Kalman filter per cell
+    assert len(rows) == 12 * (3 + 4)  # two filters, the Kalman filter and the four baseline detectors per cell
     assert cols[:7] == ["cell", "input_noise", "ft_bias", "filter", "model", "trials", "seed"]
     ref = library_record(g.cells[7].config)
     for pair in ("nipf/rigid", "sir/rigid"):
@@ -193,6 +193,11 @@ def test_tidy_table_csv_and_parquet_hold_the_summaries_of_each_cell(tmp_path: Pa
             arr = np.array([math.nan if v is None else v for v in ref["per_trial"][pair][metric]])
             want = summarize(arr)
             assert {s: row[f"{metric}_{s}"] for s in S.STATS} == want, (pair, metric)
+    cusum = next(r for r in rows if r["cell"] == 7 and r["filter"] == "cusum")  # a baseline's row, by its name
+    assert cusum["model"] is None
+    for metric in ("touch_recall", "brier", "state_accuracy"):
+        arr = np.array([math.nan if v is None else v for v in ref["per_trial"]["cusum"][metric]])
+        assert {s: cusum[f"{metric}_{s}"] for s in S.STATS} == summarize(arr), metric
     kal = next(r for r in rows if r["cell"] == 7 and r["filter"] == "kalman")
     assert kal["model"] is None and kal["detection_delay_mean"] is None and kal["rmse_pos_pre_mean"] is not None
     text = S.write_csv(rows, cols, tmp_path / "t.csv")
@@ -218,7 +223,8 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
     assert set(figs) == {"heatmap_post_confidence", "heatmap_rmse_pos_pre"}
     heat = figs["heatmap_rmse_pos_pre"]
     traces = [t for t in heat.data if t.type == "heatmap"]
-    assert len(traces) == 3  # NIPF, SIR, Kalman (RMSE is a Kalman metric too)
+    # NIPF, SIR, Kalman (RMSE is a Kalman metric too) and the baselines that track (position, IMM)
+    assert len(traces) == 5
     nipf = traces[0]
     for iy, yv in enumerate(g.axes[1].values):
         for ix, xv in enumerate(g.axes[0].values):
@@ -230,11 +236,13 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
                 and g.cells[r["cell"]].coords["ft_bias"] == yv
             ]
             assert len(vals) == 2 and nipf.z[iy][ix] == pytest.approx(np.mean(vals), rel=1e-12)
-    assert len([t for t in figs["heatmap_post_confidence"].data if t.type == "heatmap"]) == 2  # no Kalman confidence
+    # no Kalman confidence; the two filters and the four baseline detectors
+    assert len([t for t in figs["heatmap_post_confidence"].data if t.type == "heatmap"]) == 6
     line = dict(S.figures(g, rows, metrics=["post_confidence"], x="input_noise", y=None))
     assert set(line) == {"lines_post_confidence"}
     names = [t.name for t in line["lines_post_confidence"].data]
-    assert names == [f"{f} (rigid), ft_bias={b:g}" for b in (0, 1.5) for f in ("NIPF", "SIR")]
+    lanes = ["NIPF (rigid)", "SIR (rigid)", "position", "force", "cusum", "imm"]  # the baselines by name
+    assert names == [f"{f}, ft_bias={b:g}" for b in (0, 1.5) for f in lanes]
     with pytest.raises(ConfigError):
         S.figures(g, rows, x="seed")
 
@@ -256,7 +264,7 @@ def test_an_estimated_wall_puts_the_map_metrics_in_the_table() -> None:
     rows = S.table(g, S.run_cells(g.cells).records)
     assert set(S.table_columns(g)) == set(rows[0])
     ref = library_record(g.cells[3].config)
-    for r in (r for r in rows if r["cell"] == 3):
+    for r in (r for r in rows if r["cell"] == 3 and r["model"] is not None):  # the filters (detectors map nothing)
         per = ref["per_trial"][f"{r['filter']}/{r['model']}"]
         for m in ("wall_estimate", "wall_error", "wall_cover90"):
             want = summarize(np.array([math.nan if v is None else v for v in per[m]]))
