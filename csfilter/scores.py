@@ -477,14 +477,14 @@ class Scorer:
         operating point at :data:`FALSE_ALARM_BUDGET`, the reliability diagram and the Brier
         decomposition (None for a lane without a confidence)."""
         per = self.roc()
-        with np.errstate(invalid="ignore"):
-            roc = {k: [_num(x) for x in _nanmean(v)] for k, v in per.items()}
+        means = _nanmean(np.stack([per[k] for k in ROC_FIELDS], axis=1))  # (trials, F, G) → (F, G)
+        by_field = dict(zip(ROC_FIELDS, means, strict=True))
         out: dict[str, Any] = {
             "threshold": {"name": self.name, "unit": self.unit, "used": float(self.thresholds[self.used])},
             "trials": self.trials,
             "events": {"touch": self.events.events[0], "lift": self.events.events[1]},
-            "roc": {"thresholds": [float(x) for x in self.thresholds], **roc},
-            "at_false_rate": operating_point(per, self.thresholds),
+            "roc": {"thresholds": self.thresholds.tolist(), **{k: _nums(v) for k, v in by_field.items()}},
+            "at_false_rate": _operating(by_field, per["recall"], self.thresholds, FALSE_ALARM_BUDGET),
             "reliability": None,
             "brier": None,
         }
@@ -499,24 +499,31 @@ def operating_point(per: dict[str, F64], thresholds: F64, budget: float = FALSE_
     its threshold and index, the means over trials of recall, touch_recall, lift_recall,
     touch_delay, lift_delay (s), false_rate, and ``per_trial_recall`` (trials,) for paired
     comparisons. None when no threshold meets the budget or no recall is defined."""
-    fr = _nanmean(per["false_rate"])
-    rec = _nanmean(per["recall"])
+    means = {
+        k: _nanmean(per[k])
+        for k in ("false_rate", "recall", "touch_recall", "lift_recall", "touch_delay", "lift_delay")
+    }
+    return _operating(means, per["recall"], thresholds, budget)
+
+
+def _operating(means: dict[str, F64], per_recall: F64, thresholds: F64, budget: float) -> dict[str, Any] | None:
+    """:func:`operating_point` from the means over trials (G,) per field and the per-trial recall."""
+    fr, rec = means["false_rate"], means["recall"]
     ok = np.flatnonzero(np.isfinite(fr) & (fr <= budget) & np.isfinite(rec))
     if ok.size == 0:
         return None
-    order = sorted(ok.tolist(), key=lambda j: (-rec[j], fr[j], j))
-    j = order[0]
+    j = min(ok.tolist(), key=lambda j: (-rec[j], fr[j], j))
     return {
         "budget": budget,
         "threshold": float(thresholds[j]),
         "index": int(j),
         "recall": _num(rec[j]),
-        "touch_recall": _num(_nanmean(per["touch_recall"])[j]),
-        "lift_recall": _num(_nanmean(per["lift_recall"])[j]),
-        "touch_delay": _num(_nanmean(per["touch_delay"])[j]),
-        "lift_delay": _num(_nanmean(per["lift_delay"])[j]),
+        "touch_recall": _num(means["touch_recall"][j]),
+        "lift_recall": _num(means["lift_recall"][j]),
+        "touch_delay": _num(means["touch_delay"][j]),
+        "lift_delay": _num(means["lift_delay"][j]),
         "false_rate": _num(fr[j]),
-        "per_trial_recall": [_num(x) for x in per["recall"][:, j]],
+        "per_trial_recall": _nums(per_recall[:, j]),
     }
 
 
@@ -532,6 +539,10 @@ def _nanmean(a: F64) -> F64:
 def _num(x: float) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def _nums(a: F64) -> list[float | None]:
+    return [x if math.isfinite(x) else None for x in np.asarray(a, np.float64).tolist()]
 
 
 def _reliability(sums: F64) -> dict[str, Any]:

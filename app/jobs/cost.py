@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from csfilter.baselines.bank import BASELINE_FIELDS, BASELINE_METRICS
 from csfilter.filters import estimated_params, out_fields
 from csfilter.kalman import KALMAN_FIELDS
 from csfilter.metrics import KALMAN_METRICS, METRICS, map_metric_names
@@ -25,6 +26,10 @@ __all__ = ["THROUGHPUT", "Estimate", "LimitError", "ServerBusy", "check_limits",
 THROUGHPUT = 2e7
 # JSON bytes per recorded float (repr of a float64 is ≤ 24 characters with its separator).
 _BYTES_PER_VALUE = 24
+# A lane's scores: a ROC of 12 fields over at most 32 thresholds, the reliability diagram, the Brier
+# terms and the operating point (plus its per-trial recall); a baseline's settings and tuning, in bytes.
+_SCORE_VALUES = 12 * 32 + 100
+_BASELINE_INFO_BYTES = 4096
 
 
 # --------------------------------------------------------------------------- work and limits
@@ -70,21 +75,25 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
     n_metrics = pairs * len(METRICS)
     if config.estimates_wall:
         n_metrics += sum(len(map_metric_names(estimated_params(p, m))) for _, m in config.pairs)
+    b = len(config.baselines)
+    n_metrics += b * len(BASELINE_METRICS)
     values = (trials + 6) * (n_metrics + k * len(KALMAN_METRICS))  # per_trial + 6-number summaries
+    values += (pairs + b) * (_SCORE_VALUES + trials)
+    n_out_b = b * len(BASELINE_FIELDS)  # a baseline's every field is also in the summary
     if config.traces != "none":
-        per_step = pairs * n_out + k * n_k
+        per_step = pairs * n_out + k * n_k + n_out_b
         stats = trials > 1 and config.traces == "summary"
         values += (steps + 1) * 8  # truth
         values += steps * per_step  # trial 0, every field
         if stats:
-            values += steps * 3 * (pairs * n_sum + k * n_k)
+            values += steps * 3 * (pairs * n_sum + k * n_k + n_out_b)
         if config.traces == "all":
             values += trials * steps * per_step
-        values += steps * (8 + per_step + ((pairs * n_sum + k * n_k) if stats else 0))  # CSV
+        values += steps * (8 + per_step + ((pairs * n_sum + k * n_k + n_out_b) if stats else 0))  # CSV
     return Estimate(
         work=config.work(trials, steps),
         particle_states=float(p.particles) * trials * pairs,
-        result_bytes=float(values * _BYTES_PER_VALUE + 4096),
+        result_bytes=float(values * _BYTES_PER_VALUE + 4096 + b * _BASELINE_INFO_BYTES),
         particles=p.particles,
         steps=steps,
         trials=trials,

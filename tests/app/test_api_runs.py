@@ -602,9 +602,26 @@ def test_the_served_request_schema_agrees_with_the_parameter_schema(client: http
         got = body["properties"][f.name]
         if f.kind == "params":
             continue
+        if f.kind == "knobs":  # baseline name → its knobs, each a number in the knob's range
+            from csfilter.baselines import BASELINES
+
+            assert got["additionalProperties"] is False and list(got["properties"]) == list(f.choices)
+            assert got["default"] == defaults[f.name] == {}
+            for name, sub in got["properties"].items():
+                assert sub["additionalProperties"] is False
+                for k in BASELINES[name].knobs:
+                    assert (sub["properties"][k.name]["minimum"], sub["properties"][k.name]["maximum"]) == (k.lo, k.hi)
+                    assert RunConfig.from_dict({f.name: {name: {k.name: k.hi}}}).given(name) == {k.name: k.hi}
+                    with pytest.raises(ConfigError):
+                        RunConfig.from_dict({f.name: {name: {k.name: k.hi + abs(k.hi) + 1}}})
+            continue
         want: dict[str, Any] = {
             "choice": {"type": "string", "enum": list(f.choices)},
-            "names": {"type": "array", "items": {"type": "string", "enum": list(f.choices)}, "minItems": 1},
+            "names": {
+                "type": "array",
+                "items": {"type": "string", "enum": list(f.choices)},
+                "minItems": 0 if f.empty else 1,
+            },
             "int": {"type": "integer", "minimum": f.lo, "maximum": f.hi},
             "bool": {"type": "boolean"},
         }[f.kind]
