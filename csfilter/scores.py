@@ -28,7 +28,8 @@ state-level ROC, ``row_tpr`` (fraction of the rows truly in contact detected) an
 
 The operating point (:func:`operating_point`): among the thresholds whose mean ``false_rate`` is
 at most :data:`FALSE_ALARM_BUDGET` (1 false alarm per second), the one with the highest mean
-``recall`` (ties: the lower false-alarm rate, then the lower threshold index). Its recall and its
+``recall`` (ties: the lower false-alarm rate, then the threshold nearest the lane's own, then the
+lower one). Its recall and its
 delays are "the detection rate and delay at ≤ 1 false alarm per second". The threshold is read
 off the scored trials' own ROC, for filters and baselines alike.
 
@@ -484,7 +485,7 @@ class Scorer:
             "trials": self.trials,
             "events": {"touch": self.events.events[0], "lift": self.events.events[1]},
             "roc": {"thresholds": self.thresholds.tolist(), **{k: _nums(v) for k, v in by_field.items()}},
-            "at_false_rate": _operating(by_field, per["recall"], self.thresholds, FALSE_ALARM_BUDGET),
+            "at_false_rate": _operating(by_field, per["recall"], self.thresholds, FALSE_ALARM_BUDGET, self.used),
             "reliability": None,
             "brier": None,
         }
@@ -494,25 +495,32 @@ class Scorer:
         return out
 
 
-def operating_point(per: dict[str, F64], thresholds: F64, budget: float = FALSE_ALARM_BUDGET) -> dict[str, Any] | None:
+def operating_point(
+    per: dict[str, F64], thresholds: F64, budget: float = FALSE_ALARM_BUDGET, used: int | None = None
+) -> dict[str, Any] | None:
     """The best threshold with a mean false-alarm rate ≤ ``budget`` (see the module docstring):
     its threshold and index, the means over trials of recall, touch_recall, lift_recall,
     touch_delay, lift_delay (s), false_rate, and ``per_trial_recall`` (trials,) for paired
-    comparisons. None when no threshold meets the budget or no recall is defined."""
+    comparisons. Ties go to the lower false-alarm rate, then to the threshold nearest the lane's
+    own (index ``used``), then to the lower one. None when no threshold meets the budget or no
+    recall is defined."""
     means = {
         k: _nanmean(per[k])
         for k in ("false_rate", "recall", "touch_recall", "lift_recall", "touch_delay", "lift_delay")
     }
-    return _operating(means, per["recall"], thresholds, budget)
+    return _operating(means, per["recall"], thresholds, budget, used)
 
 
-def _operating(means: dict[str, F64], per_recall: F64, thresholds: F64, budget: float) -> dict[str, Any] | None:
+def _operating(
+    means: dict[str, F64], per_recall: F64, thresholds: F64, budget: float, used: int | None
+) -> dict[str, Any] | None:
     """:func:`operating_point` from the means over trials (G,) per field and the per-trial recall."""
     fr, rec = means["false_rate"], means["recall"]
     ok = np.flatnonzero(np.isfinite(fr) & (fr <= budget) & np.isfinite(rec))
     if ok.size == 0:
         return None
-    j = min(ok.tolist(), key=lambda j: (-rec[j], fr[j], j))
+    home = 0 if used is None else used
+    j = min(ok.tolist(), key=lambda j: (-rec[j], fr[j], abs(j - home), j))
     return {
         "budget": budget,
         "threshold": float(thresholds[j]),

@@ -135,6 +135,9 @@ class Baseline(ABC):
     roc_knob: ClassVar[str]
     """The knob its ROC sweeps, or ``confidence`` (a threshold on its confidence)."""
     roc_unit: ClassVar[str] = ""
+    context_fields: ClassVar[tuple[str, ...]] = ()
+    """The :class:`Context` fields it reads (its tuning is reused while they stay the same); empty:
+    every field (the safe default for a plug-in)."""
 
     @property
     def tuned_knobs(self) -> tuple[Knob, ...]:

@@ -40,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with_all = RunConfig.from_dict(base)
     _once(without)  # warm: every kernel loaded (or compiled) before anything is timed
     _once(with_all)
-    tuning._cache.clear()  # the one-off tuning, timed on a fresh cache
+    tuning.clear_cache()  # the one-off tuning, timed on a fresh cache
     t0 = time.perf_counter()
     tuned = tuning.tune(with_all.params, not with_all.estimates_wall, with_all.baselines, {}, seed=with_all.seed)
     tune_s = time.perf_counter() - t0

@@ -94,6 +94,7 @@ class Cusum(Baseline):
         ),
     )
     roc_knob = "threshold"
+    context_fields = ("dt", "ft_scale")
     roc_unit = "N"
 
     def coarse(self, ctx: Context) -> dict[str, tuple[float, ...]]:

@@ -32,6 +32,7 @@ class ForceThreshold(Baseline):
         Knob("smoothing", "Smoothing τ", "s", 0.0, 10.0, "lin", "time constant of the reading's moving average"),
     )
     roc_knob = "threshold"
+    context_fields = ("dt", "ft_scale", "ft_levels")
     roc_unit = "N"
 
     def coarse(self, ctx: Context) -> dict[str, tuple[float, ...]]:

@@ -154,6 +154,16 @@ class Imm(Baseline):
     )
     binary = False
     roc_knob = "confidence"
+    context_fields = (
+        "dt",
+        "threshold",
+        "mass",
+        "input_noise",
+        "obs_noise",
+        "init_pos_spread",
+        "init_vel_spread",
+        "prior_vel_mean",
+    )
 
     def coarse(self, ctx: Context) -> dict[str, tuple[float, ...]]:
         return {

@@ -50,6 +50,7 @@ class PositionThreshold(Baseline):
         ),
     )
     roc_knob = "distance"
+    context_fields = ("dt", "wall", "obs_scale")
     roc_unit = "m"
 
     def coarse(self, ctx: Context) -> dict[str, tuple[float, ...]]:

@@ -21,13 +21,14 @@ to the earlier candidate in the grid's order.
 
 The search is coarse to fine: every combination of the tuned knobs' coarse values (each
 detector states its grid, in physical units or in noise scales measured on the tuning data),
-then, around the best, every combination of each knob's coarse neighbours and the midpoints
-between them and the best (geometric midpoints on a log knob). A careful practitioner's
-search, no finer.
+then, around the best, every combination of each knob's best value and the midpoints between it
+and its coarse neighbours (geometric midpoints on a log knob). A careful practitioner's search,
+no finer.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import threading
@@ -41,13 +42,25 @@ import numpy as np
 
 from .._streams import tuning_trial_ids
 from .._types import F64
-from ..params import Params
+from ..params import CONTACT, MAP, NOISE, SCHEMA, Params
 from ..scenario import make_scenario
 from ..scores import EventCounter, event_f1
 from . import BASELINES
 from .base import Baseline, Context, Settings, TuneData, noise_scale
 
-__all__ = ["OBJECTIVE", "TUNING_ROWS", "TUNING_TRIALS", "Tuned", "Tuning", "context", "evaluate", "tune"]
+__all__ = [
+    "OBJECTIVE",
+    "TUNING_ROWS",
+    "TUNING_TRIALS",
+    "Tuned",
+    "Tuning",
+    "clear_cache",
+    "context",
+    "evaluate",
+    "metric_threshold",
+    "tune",
+    "tuning_rows",
+]
 
 TUNING_TRIALS = 10
 TUNING_ROWS = 20_000
@@ -57,7 +70,7 @@ OBJECTIVE = (
 )
 _FT_QUANTILES = tuple(0.025 + 0.05 * k for k in range(20))
 _POS_FLOOR, _FT_FLOOR = 1e-9, 1e-6
-_CACHE_SIZE = 32
+_CACHE_SIZE = 256
 _BATCH_CELLS = 1 << 22  # detected states (trials × rows × candidates) matched at once
 
 
@@ -180,15 +193,14 @@ def evaluate(
 
 
 def _between(values: Sequence[float], best: float, log: bool) -> list[float]:
-    """best, its coarse neighbours and the midpoints between them and best."""
+    """best and the midpoints between it and its coarse neighbours (geometric on a log knob)."""
     vals = sorted(set(values))
     i = vals.index(best)
     out = [best]
     for j in (i - 1, i + 1):
         if 0 <= j < len(vals):
             nb = vals[j]
-            mid = math.sqrt(nb * best) if log and nb > 0 and best > 0 else 0.5 * (nb + best)
-            out += [nb, mid]
+            out.append(math.sqrt(nb * best) if log and nb > 0 and best > 0 else 0.5 * (nb + best))
     return sorted(set(out))
 
 
@@ -240,8 +252,63 @@ def tuning_rows(steps: int) -> tuple[int, int]:
     return max(1, min(TUNING_TRIALS, TUNING_ROWS // rows)), rows
 
 
-_cache: OrderedDict[Any, Tuning] = OrderedDict()
+# Parameters only the filters read (their noise and contact models, the map's priors, the particle
+# machinery): the tuning trials do not depend on them, so sweeping them reuses the tuning data.
+_FILTER_ONLY = {s.name for s in SCHEMA if s.group in (NOISE, CONTACT, MAP)} | {
+    "particles",
+    "resampling",
+    "ess_threshold",
+    "map_converge_width",
+}
+_data_cache: OrderedDict[Any, tuple[TuneData, tuple[int, ...]]] = OrderedDict()
+_cache: OrderedDict[Any, Tuned] = OrderedDict()
 _cache_lock = threading.Lock()
+
+
+def _remember(cache: OrderedDict[Any, Any], key: Any, value: Any) -> None:
+    with _cache_lock:
+        cache[key] = value
+        while len(cache) > _CACHE_SIZE:
+            cache.popitem(last=False)
+
+
+def _recall(cache: OrderedDict[Any, Any], key: Any) -> Any:
+    with _cache_lock:
+        if key in cache:
+            cache.move_to_end(key)
+            return cache[key]
+    return None
+
+
+def _world_key(world: Params) -> Params:
+    """``world`` with the filter-only parameters at their defaults: what the tuning trials depend on."""
+    return dataclasses.replace(world, **{k: getattr(_DEFAULTS, k) for k in _FILTER_ONLY})
+
+
+_DEFAULTS = Params()
+
+
+def _simulated(world: Params, seed: int) -> tuple[TuneData, tuple[int, ...], Any]:
+    """The tuning trials of ``world``: their rows and ids (cached), and the cache key of the data."""
+    n_trials, rows = tuning_rows(world.steps)
+    key = (_world_key(world), seed, n_trials, rows)
+    hit = _recall(_data_cache, key)
+    if hit is not None:
+        return hit[0], hit[1], key
+    trial_ids = tuning_trial_ids(n_trials)
+    sc = make_scenario(world, seed, trial_ids)
+    got = sc.stream().take(rows)
+    data = TuneData(got.obs, got.reading, got.true_contact, world.dt)
+    ids = tuple(int(i) for i in getattr(sc, "trial_ids", trial_ids))
+    _remember(_data_cache, key, (data, ids))
+    return data, ids, key
+
+
+def clear_cache() -> None:
+    """Forget every cached tuning (the next run tunes afresh)."""
+    with _cache_lock:
+        _cache.clear()
+        _data_cache.clear()
 
 
 def tune(
@@ -259,17 +326,12 @@ def tune(
     Simulated (``recorded`` None): on unscored trials of the world ``world`` (default ``params``)
     with ``seed``, built by :func:`~csfilter.scenario.make_scenario` with the tuning trial ids.
     Recorded: in-sample on ``recorded`` (the scored data themselves). ``given``: name → the knobs
-    the user fixed. A simulated tuning is cached in the process by its inputs.
+    the user fixed. In a simulated tuning, the trials are cached by the world they depend on and
+    each detector's result by those trials and what the detector reads of the run
+    (:attr:`~csfilter.baselines.base.Baseline.context_fields`): a sweep of a parameter that only the
+    filters read reuses them.
     """
     world = params if world is None else world
-    frozen = tuple((n, tuple(sorted(given.get(n, {}).items()))) for n in names)
-    key = None
-    if recorded is None:
-        key = (params, world, wall_known, seed, frozen)
-        with _cache_lock:
-            if key in _cache:
-                _cache.move_to_end(key)
-                return _cache[key]
     t0 = time.perf_counter()
     window = math.floor(params.event_window / params.dt + 1e-9)
     bare = context(params, wall_known, None)
@@ -279,6 +341,7 @@ def tune(
     ids: tuple[int, ...] = ()
     source = "none"
     rows = 0
+    data_key: Any = None
     if needs and recorded is not None:
         data, source, rows = (
             recorded,
@@ -286,22 +349,25 @@ def tune(
             recorded.obs.shape[1],
         )
     elif needs:
-        n_trials, rows = tuning_rows(world.steps)
-        trial_ids = tuning_trial_ids(n_trials)
-        sc = make_scenario(world, 0 if seed is None else seed, trial_ids)
-        got = sc.stream().take(rows)
-        data = TuneData(got.obs, got.reading, got.true_contact, world.dt)
-        ids = tuple(int(i) for i in getattr(sc, "trial_ids", trial_ids))
-        source = "simulated"
+        data, ids, data_key = _simulated(world, 0 if seed is None else seed)
+        source, rows = "simulated", data.obs.shape[1]
     ctx = context(params, wall_known, data) if data is not None else bare
-    detectors = {d.name: _tune_one(d, given.get(d.name, {}), data, ctx, window) for d in dets}
-    out = Tuning(detectors, ctx, source, seed, ids, rows, time.perf_counter() - t0)
-    if key is not None:
-        with _cache_lock:
-            _cache[key] = out
-            while len(_cache) > _CACHE_SIZE:
-                _cache.popitem(last=False)
-    return out
+    detectors = {}
+    for d in dets:
+        mine = given.get(d.name, {})
+        key = None
+        if recorded is None:
+            fields = d.context_fields or tuple(f.name for f in dataclasses.fields(Context))
+            reads = tuple(getattr(ctx, f) for f in fields)
+            key = (data_key, type(d), reads, window, tuple(sorted(mine.items())))
+            hit = _recall(_cache, key)
+            if hit is not None:
+                detectors[d.name] = hit
+                continue
+        detectors[d.name] = _tune_one(d, mine, data, ctx, window)
+        if key is not None:
+            _remember(_cache, key, detectors[d.name])
+    return Tuning(detectors, ctx, source, seed, ids, rows, time.perf_counter() - t0)
 
 
 def recorded_data(obs: F64, reading: F64, true_contact: Any, dt: float) -> TuneData:

@@ -29,6 +29,8 @@ __all__ = [
     "MAP_CLAIMS",
     "PHYSICAL_CLAIMS",
     "THRESHOLDS",
+    "YARDSTICK",
+    "YARDSTICK_CLAIM",
     "B",
     "Check",
     "Claim",
@@ -92,6 +94,36 @@ THRESHOLDS: dict[str, tuple[float, str]] = {
 
 def _thr(name: str) -> float:
     return THRESHOLDS[name][0]
+
+
+# --------------------------------------------------------------------------- filters against baselines
+# How "csfilter reproduce" compares every filter with the detectors a practitioner tries first
+# (:mod:`csfilter.paper.yardstick`), fixed before any comparison was seen: the scores, the budget,
+# the interval and what each verdict means. Never adjusted to make a filter win or lose.
+YARDSTICK: dict[str, tuple[float | str, str]] = {
+    "primary": (
+        "recall_at_budget",
+        "the primary score: the mean of the touch-down and lift-off recall (over the types the truth holds) at the "
+        "lane's operating point, the threshold of its ROC grid with the highest mean recall among those with at "
+        "most false_alarm_budget false alarms per second (mean over trials); a lane with more false alarms at "
+        "every threshold of its grid scores 0; higher is better",
+    ),
+    "false_alarm_budget": (1.0, "false alarms per second (touch-downs and lift-offs together) at the operating point"),
+    "secondary": ("brier", "the second score: the Brier score of the contact confidence; lower is better"),
+    "interval": (
+        0.95,
+        "a filter is 'better' or 'worse' than the best baseline when the paired bootstrap percentile interval "
+        "(this level, over trials: every lane sees the same sensor data) of its per-trial difference to that "
+        "baseline excludes 0, and 'equal within Monte-Carlo error' when it holds 0",
+    ),
+    "best_baseline": (
+        "highest mean",
+        "the best baseline of a scenario is the one with the best mean of the score over the scored trials (ties: "
+        "the earlier in the registry), chosen per score: the comparison is with the strongest competitor",
+    ),
+}
+YARDSTICK_CLAIM = 1000
+"""The bootstrap of scenario s, lane l draws from SeedSequence(seed, spawn_key=(YARDSTICK_CLAIM + s, l))."""
 
 
 BOOTSTRAP_RESAMPLES = 2000

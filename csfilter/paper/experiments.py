@@ -43,6 +43,7 @@ __all__ = [
     "MAP_SPECS",
     "SIGMA_LABEL",
     "SWEEPS",
+    "YARDSTICK_PRESETS",
     "Experiment",
     "Grid",
     "GridSpec",
@@ -60,6 +61,11 @@ __all__ = [
     "run_sweep",
     "truth_figures",
 ]
+
+
+# The scenarios of the comparison of the filters with the baselines, in order: the closed-form
+# presets and the MuJoCo worlds; a preset is compared only where it is registered in PRESETS.
+YARDSTICK_PRESETS: tuple[str, ...] = ("virtual", "physical-like", "mujoco-palm", "mujoco-foot", "mujoco-soft-wall")
 
 
 # --------------------------------------------------------------------------- experiments

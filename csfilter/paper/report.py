@@ -32,6 +32,7 @@ from .._version import __version__
 from ..metrics import summarize
 from ..params import FILTER_NAMES, MODEL_NAMES, Params
 from ..style import COLORS, LABELS
+from . import yardstick
 from .claims import ALL_PAIRS, BOOTSTRAP_RESAMPLES, DERIVED, THRESHOLDS, B, P, V, _fmt, _metric_label, _thr
 from .experiments import MAP_PRIOR_OFFSET, MAP_PRIOR_STD, MAP_SPECS, SWEEPS, Experiment, Grid, Sweep, experiment_config
 from .verdicts import Region, _region_at_default, grid_default, map_verdict
@@ -81,6 +82,7 @@ class Report:
     findings: list[dict[str, Any]] = field(default_factory=list)
     pjpf: dict[str, Any] = field(default_factory=dict)
     truths: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    yardstick: dict[str, Any] = field(default_factory=dict)  # filters against baselines (paper.yardstick)
 
     def region_summary(self, cid: str) -> dict[str, Any] | None:
         """verdict at the default point, fraction of the grid where the claim holds (and per window)."""
@@ -470,6 +472,8 @@ def write_data(report: Report) -> None:
         cfg_doc["map_experiments"][name] = d
         _write_json(out / "configs" / f"{name}.json", d)
         _write_json(out / "results" / f"{name}.json", _result_doc(e))
+    if report.yardstick.get("configs"):
+        cfg_doc["yardstick"] = report.yardstick["configs"]
     _write_json(out / "config.json", cfg_doc)
     claims_doc = {
         "csfilter_version": __version__,
@@ -562,6 +566,8 @@ def write_data(report: Report) -> None:
             "experiments": {s.name: {"label": s.label, "why": s.why} for s in MAP_SPECS},
         },
     }
+    if report.yardstick:
+        claims_doc["yardstick"] = report.yardstick
     _write_json(out / "claims.json", claims_doc)
     report.files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
 
@@ -900,6 +906,7 @@ def write_markdown(report: Report) -> None:
                 lines.append(f"| {y:g} | " + " | ".join(_fmt(cell["mean"], metric) for cell in grid_row) + " |")  # type: ignore[arg-type]
             lines.append("")
     lines += _map_markdown(report)
+    lines += yardstick.markdown(report.yardstick)
     lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
     lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]
     lines += ["", "## Derived metrics", ""]
@@ -1042,6 +1049,7 @@ in <a href="claims.md">claims.md</a>.</p>
 {"".join(rows)}</table>
 {findings}
 {_map_index(report)}
+{yardstick.html_section(report.yardstick)}
 <h2>Figures</h2><div class="grid">{"".join(cards)}</div>
 <p class="small">PNG: {e(report.png_note or "rendered with kaleido")}</p>
 <h2>Parameter sweeps</h2>{"".join(sweeps)}

@@ -78,6 +78,7 @@ from .experiments import (
 )
 from .report import Report, map_summary, map_table_rows, write_data, write_figures, write_index, write_markdown
 from .verdicts import evaluate_claim, evaluate_regions, pjpf_comparison, sir_collapse
+from .yardstick import run_yardstick, summary_lines
 
 __all__ = [
     "add_parser",
@@ -137,6 +138,11 @@ def reproduce(
     }
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
+    ts = time.perf_counter()
+    yard = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute)
+    say(
+        f"  filters against baselines ({', '.join(s['preset'] for s in yard['scenarios'])}): {time.perf_counter() - ts:.1f} s"
+    )
     main_exps = {V: exps[V], P: exps[P]}
     claims = [evaluate_claim(c, main_exps, sweeps, seed=seed) for c in CLAIMS]
     by_id = {c.id: c for c in CLAIMS}
@@ -190,6 +196,7 @@ def reproduce(
         map_experiments=maps,
         map_claims=[evaluate_claim(c, maps, seed=seed) for c in MAP_CLAIMS],
         map_rows=map_table_rows(maps),
+        yardstick=yard,
     )
     for c in claims:
         c["region"] = report.region_summary(c["id"])
@@ -273,6 +280,9 @@ def main(args: argparse.Namespace) -> int:
     for c in report.map_claims:
         print(f"  {c['id']:<{width}}  {'map':<10} {c['verdict']:<17} {c['reading'][:90]}")
     for sentence in map_summary(report.map_rows):
+        print(f"  - {sentence}")
+    print("Filters against baselines (tuned on unscored trials):")
+    for sentence in summary_lines(report.yardstick):
         print(f"  - {sentence}")
     print(
         f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "

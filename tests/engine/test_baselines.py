@@ -182,7 +182,7 @@ def test_tuning_simulates_only_unscored_trials(monkeypatch: pytest.MonkeyPatch) 
         return real(params, seed, trial_ids)
 
     monkeypatch.setattr(tuning_mod, "make_scenario", spy)
-    tuning_mod._cache.clear()
+    tuning_mod.clear_cache()
 
     class Scored(SimulatedScenario):
         """The scored scenario: its data may be streamed once, by the run itself."""
@@ -220,7 +220,7 @@ def test_tuned_settings_do_not_depend_on_the_number_of_scored_trials() -> None:
 def test_given_knobs_are_kept_and_a_fully_given_detector_needs_no_tuning(monkeypatch: pytest.MonkeyPatch) -> None:
     called: list[object] = []
     monkeypatch.setattr(tuning_mod, "make_scenario", lambda *a: called.append(a))
-    tuning_mod._cache.clear()
+    tuning_mod.clear_cache()
     cfg = RunConfig.from_dict(
         {
             "trials": 2,

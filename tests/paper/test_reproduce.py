@@ -175,7 +175,7 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-CLAIMS_DIGEST = "a132e74865dfd141"
+CLAIMS_DIGEST = "90e7195697c9e4a1"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -596,3 +596,105 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
         assert ring["x"] == [f"{x0:g}"] and ring["y"] == [f"{y0:g}"]
         k = sum(v.startswith("holds") for row in r["verdicts"] for v in row)
         assert title.startswith(r["claim"]) and f"holds in {k}/" in title
+
+
+# --------------------------------------------------------------------------- filters against baselines
+# The digest above without the "filters against baselines" section: the section only adds to
+# claims.json, every claim of the paper and of the mapping stays as it was before it existed.
+CLAIMS_DIGEST_WITHOUT_YARDSTICK = "a132e74865dfd141"
+
+
+def test_the_yardstick_only_adds_its_own_section(out: Path) -> None:
+    doc = _timeless(_load(out, "claims.json"))
+    doc.pop("csfilter_version")
+    assert "yardstick" in doc
+    doc.pop("yardstick")
+    digest = hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+    assert digest == CLAIMS_DIGEST_WITHOUT_YARDSTICK
+
+
+def test_one_table_per_registered_scenario_with_every_lane(out: Path) -> None:
+    from csfilter.baselines import BASELINES
+    from csfilter.paper.claims import ALL_PAIRS, YARDSTICK
+    from csfilter.paper.experiments import YARDSTICK_PRESETS
+    from csfilter.params import PRESETS
+
+    y = _load(out, "claims.json")["yardstick"]
+    assert [s["preset"] for s in y["scenarios"]] == [p for p in YARDSTICK_PRESETS if p in PRESETS]
+    assert {"virtual", "physical-like"} <= {s["preset"] for s in y["scenarios"]}
+    assert y["sheet"] == {k: {"value": v, "meaning": m} for k, (v, m) in YARDSTICK.items()}
+    for sc in y["scenarios"]:
+        assert [r["lane"] for r in sc["lanes"]] == [*ALL_PAIRS, *BASELINES]
+        assert all(("vs_best" in r) == (r["kind"] == "filter") for r in sc["lanes"])
+        assert sc["trials"] == TRIALS and sc["tuning_data"]["data"] == "simulated"
+    md = (out / "claims.md").read_text()
+    page = (out / "index.html").read_text()
+    assert "## Filters against baselines" in md and "<h2>Filters against baselines</h2>" in page
+    for sc in y["scenarios"]:
+        assert f"### {sc['preset']}" in md and f"<h3>{sc['preset']}</h3>" in page
+
+
+def test_every_verdict_follows_from_the_per_trial_results_written_beside_it(out: Path) -> None:
+    # Recomputed from results/<preset>.json (what the run wrote), independently of the section: the
+    # best baseline is the best mean, each filter's difference is the mean of its paired per-trial
+    # differences to it, and the verdict is the side of 0 its stated interval lies on.
+    y = _load(out, "claims.json")["yardstick"]
+    for sc in y["scenarios"]:
+        res = _load(out, f"results/{sc['preset'].replace('-', '_')}.json")
+        names = res["baselines"]["names"]
+
+        def per_trial(lane: str, score: str, res: dict[str, Any] = res) -> np.ndarray:
+            if score == "brier":
+                return np.array([np.nan if v is None else v for v in res["per_trial"][lane]["brier"]], float)
+            op = res["scores"][lane]["at_false_rate"]
+            if op is None:
+                return np.zeros(res["scenario"]["trials"])
+            return np.array([np.nan if v is None else v for v in op["per_trial_recall"]], float)
+
+        for score, sign in (("recall_at_budget", 1.0), ("brier", -1.0)):
+            means = {n: np.nanmean(per_trial(n, score)) for n in names}
+            best = (max if sign > 0 else min)(names, key=lambda n: means[n])
+            assert sc["best_baseline"][score] == best
+            for r in sc["lanes"]:
+                want = np.nanmean(per_trial(r["lane"], score))
+                assert r[score]["mean"] == pytest.approx(want, abs=1e-12)
+                if r["kind"] != "filter":
+                    continue
+                vs = r["vs_best"][score]
+                d = sign * (per_trial(r["lane"], score) - per_trial(best, score))
+                assert vs["baseline"] == best and vs["difference"] == pytest.approx(np.nanmean(d), abs=1e-12)
+                lo, hi = vs["ci95"]
+                assert lo <= vs["difference"] <= hi
+                assert vs["verdict"] == (
+                    "better" if lo > 0 else "worse" if hi < 0 else "equal within Monte-Carlo error"
+                )
+
+
+def test_the_summary_counts_the_table() -> None:
+    # the sentence per scenario counts the verdicts of its table (a synthetic table)
+    from csfilter.paper.yardstick import summary_lines
+
+    def lane(name: str, kind: str, verdict: str | None) -> dict[str, Any]:
+        row: dict[str, Any] = {"lane": name, "kind": kind, "recall_at_budget": {"mean": 0.5}, "brier": {"mean": 0.1}}
+        if verdict:
+            row["vs_best"] = {s: {"verdict": verdict} for s in ("recall_at_budget", "brier")}
+        return row
+
+    doc = {
+        "scenarios": [
+            {
+                "preset": "virtual",
+                "trials": 3,
+                "best_baseline": {"recall_at_budget": "position", "brier": "position"},
+                "lanes": [
+                    lane("a/rigid", "filter", "better"),
+                    lane("b/rigid", "filter", "worse"),
+                    lane("c/rigid", "filter", "worse"),
+                    lane("d/rigid", "filter", "equal within Monte-Carlo error"),
+                    lane("position", "baseline", None),
+                ],
+            }
+        ]
+    }
+    (line,) = summary_lines(doc)
+    assert "best baseline position (0.5); filters better 1, equal 1, worse 2" in line
