@@ -1,8 +1,8 @@
 """csfilter: particle filters for contact-SLAM problems.
 
 A palm pushed toward a wall, rigid (LCP) and compliant (Voigt–Kelvin) contact, the SIR, NIPF,
-NSPF, PJPF and FSPF particle filters and a Kalman baseline, after "An Evaluation of Particle
-Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run`::
+NSPF, PJPF and FSPF particle filters, a Kalman baseline and the detectors a practitioner tries first
+(:data:`BASELINES`), after "An Evaluation of Particle Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run`::
 
     import csfilter
     cfg = csfilter.RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "trials": 10})
@@ -10,6 +10,7 @@ Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run
 """
 
 from ._version import __version__
+from .baselines import BASELINES
 from .dynamics import compliant_step, in_contact, rigid_step
 from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
 from .kalman import KALMAN_FIELDS, KalmanFilter
@@ -30,6 +31,7 @@ from .runner import Cancelled, RunResult, Stepper, run
 from .scenario import LogFormatError, SimulatedScenario, Trajectory, TrajectoryScenario, load_log, log_config, simulate
 
 __all__ = [
+    "BASELINES",
     "FILTER_NAMES",
     "KALMAN_FIELDS",
     "MAP_FIELDS",

@@ -256,7 +256,7 @@ class Stepper:
             if self._khist is not None:
                 self._khist.record("kalman", self.row, kout)
         bouts: dict[str, F64] = {}
-        if self.bank is not None:
+        if self.bank is not None:  # the baseline detectors, on the same rows
             bouts = self.bank.step(row_idx, reading, rows.obs, rows.true_x, rows.true_v, rows.true_contact)
             if self._hist is not None:
                 for name, b in bouts.items():

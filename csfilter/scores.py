@@ -298,7 +298,7 @@ class EventCounter:
         c = self._counts
         false = c[..., _FALSE_OUT : _FALSE_IN + 1].copy()
         cap = self._ring.shape[3]
-        for j in range(cap):  # the crossings still waiting count as unmatched, by their true state
+        for j in range(cap if self._size.any() else 0):  # waiting crossings count as unmatched, by their true state
             waiting = j < self._size
             if not waiting.any():
                 break
@@ -362,35 +362,68 @@ def brier_decomposition(sums: F64) -> dict[str, float | None]:
     """Murphy's decomposition from per-bin sums (bins, 5) = n, Σf, Σo, Σf², Σf·o (see the module
     docstring): brier, binned, reliability, resolution, uncertainty, within_variance,
     within_covariance (None without rows)."""
-    n = sums[:, 0]
-    total = float(n.sum())
+    bins = sums.tolist()  # ten bins: plain floats, in bin order
+    total = sum(b[0] for b in bins)
     if total == 0:
         return dict.fromkeys(
             ("brier", "binned", "reliability", "resolution", "uncertainty", "within_variance", "within_covariance")
         )
-    sf, so, sff, sfo = sums[:, 1], sums[:, 2], sums[:, 3], sums[:, 4]
-    has = n > 0
-    fk = np.where(has, sf / np.where(has, n, 1.0), 0.0)
-    ok = np.where(has, so / np.where(has, n, 1.0), 0.0)
-    obar = float(so.sum()) / total
-    rel = float(np.sum(n * (fk - ok) ** 2)) / total
-    res = float(np.sum(n * (ok - obar) ** 2)) / total
-    unc = obar * (1.0 - obar)
-    # Σ_i (f_i − f̄)² = Σf² − n f̄², Σ_i (f_i − f̄)(o_i − ō_k) = Σfo − n f̄ ō_k
-    wbv = float(np.sum(sff - n * fk * fk)) / total
-    wbc = 2.0 * float(np.sum(sfo - n * fk * ok)) / total
-    # Σ (f − o)² = Σf² − 2Σfo + Σo (o is 0 or 1)
-    brier = float(sff.sum() - 2.0 * sfo.sum() + so.sum()) / total
-    binned = float(np.sum(n * fk * fk - 2.0 * fk * so + so)) / total
+    obar = sum(b[2] for b in bins) / total
+    rel = res = wbv = wbc = binned = brier = 0.0
+    for n, sf, so, sff, sfo in bins:
+        # Σ (f − o)² = Σf² − 2Σfo + Σo (o is 0 or 1)
+        brier += sff - 2.0 * sfo + so
+        if n == 0:
+            continue
+        fk, ok = sf / n, so / n
+        rel += n * (fk - ok) ** 2
+        res += n * (ok - obar) ** 2
+        # Σ_i (f_i − f̄)² = Σf² − n f̄², Σ_i (f_i − f̄)(o_i − ō_k) = Σfo − n f̄ ō_k
+        wbv += sff - n * fk * fk
+        wbc += sfo - n * fk * ok
+        binned += n * fk * fk - 2.0 * fk * so + so
     return {
-        "brier": brier,
-        "binned": binned,
-        "reliability": rel,
-        "resolution": res,
-        "uncertainty": unc,
-        "within_variance": wbv,
-        "within_covariance": wbc,
+        "brier": brier / total,
+        "binned": binned / total,
+        "reliability": rel / total,
+        "resolution": res / total,
+        "uncertainty": obar * (1.0 - obar),
+        "within_variance": wbv / total,
+        "within_covariance": 2.0 * wbc / total,
     }
+
+
+@kernel()
+def _roc_table(matched, crossings, delay, false_out, false_in, hits, ev_t, ev_l, rows_in, rows_out, dt, out):  # type: ignore[no-untyped-def]
+    """out (T, F, G): the ROC_FIELDS from the counts (T, G, 2) per type; NaN where undefined. The
+    same arithmetic as the per-event metrics (a ratio, then × dt), so the values agree to the bit."""
+    nan = np.nan
+    t_in = rows_in * dt
+    t_out = rows_out * dt
+    total = t_in + t_out
+    n_t, n_g = matched.shape[0], matched.shape[1]
+    for i in range(n_t):
+        for g in range(n_g):
+            for t in range(2):
+                m = float(matched[i, g, t])
+                c = float(crossings[i, g, t])
+                ev = ev_t if t == 0 else ev_l
+                out[i, t, g] = m / ev if ev > 0 else nan  # touch_recall, lift_recall
+                out[i, 3 + t, g] = m / c if c > 0 else nan  # precisions
+                out[i, 5 + t, g] = delay[i, g, t] / m * dt if m > 0 else nan  # delays
+            if ev_t > 0 and ev_l > 0:
+                out[i, 2, g] = (out[i, 0, g] + out[i, 1, g]) / 2.0
+            elif ev_t > 0:
+                out[i, 2, g] = out[i, 0, g]
+            elif ev_l > 0:
+                out[i, 2, g] = out[i, 1, g]
+            else:
+                out[i, 2, g] = nan
+            out[i, 7, g] = false_out[i, g, 0] / t_out if t_out > 0 else nan
+            out[i, 8, g] = false_in[i, g, 1] / t_in if t_in > 0 else nan
+            out[i, 9, g] = (false_out[i, g, 0] + false_in[i, g, 1]) / total if total > 0 else nan
+            out[i, 10, g] = hits[i, g, 1] / rows_in if rows_in > 0 else nan
+            out[i, 11, g] = hits[i, g, 0] / rows_out if rows_out > 0 else nan
 
 
 # --------------------------------------------------------------------------- a lane's scores
@@ -445,40 +478,37 @@ class Scorer:
 
     def roc(self) -> dict[str, F64]:
         """Per (trial, threshold) (trials, G): every :data:`ROC_FIELDS` value (NaN where undefined)."""
+        return dict(zip(ROC_FIELDS, np.moveaxis(self._table(), 1, 0), strict=True))
+
+    def _table(self) -> F64:
+        """(trials, F, G): the ROC_FIELDS per trial and threshold."""
         c = self.events.counts()
-        ev = np.array(self.events.events, np.float64)
-        t_in = self.events.rows_in * self.dt
-        t_out = self.events.rows_out * self.dt
-        matched = c["matched"].astype(np.float64)
-        cross = c["crossings"].astype(np.float64)
-        nan = np.full(matched.shape[:2], np.nan)
-        out: dict[str, F64] = {}
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for t, name in enumerate(("touch", "lift")):
-                out[f"{name}_recall"] = matched[..., t] / ev[t] if ev[t] > 0 else nan.copy()
-                out[f"{name}_precision"] = np.where(cross[..., t] > 0, matched[..., t] / cross[..., t], np.nan)
-                out[f"{name}_delay"] = np.where(
-                    matched[..., t] > 0, c["delay_rows"][..., t] / matched[..., t] * self.dt, np.nan
-                )
-            present = [f"{n}_recall" for t, n in enumerate(("touch", "lift")) if ev[t] > 0]
-            out["recall"] = np.mean([out[k] for k in present], axis=0) if present else nan.copy()
-            out["false_touch_rate"] = c["false_out"][..., 0] / t_out if t_out > 0 else nan.copy()
-            out["false_lift_rate"] = c["false_in"][..., 1] / t_in if t_in > 0 else nan.copy()
-            total = t_in + t_out
-            out["false_rate"] = (c["false_out"][..., 0] + c["false_in"][..., 1]) / total if total > 0 else nan.copy()
-            hits = c["row_hits"].astype(np.float64)
-            rin, rout = self.events.rows_in, self.events.rows_out
-            out["row_tpr"] = hits[..., 1] / rin if rin > 0 else nan.copy()
-            out["row_fpr"] = hits[..., 0] / rout if rout > 0 else nan.copy()
-        return {k: out[k] for k in ROC_FIELDS}
+        ev = self.events.events
+        out = np.empty((self.trials, len(ROC_FIELDS), self.thresholds.size))
+        _roc_table(
+            c["matched"],
+            c["crossings"],
+            c["delay_rows"],
+            c["false_out"],
+            c["false_in"],
+            c["row_hits"],
+            float(ev[0]),
+            float(ev[1]),
+            float(self.events.rows_in),
+            float(self.events.rows_out),
+            self.dt,
+            out,
+        )
+        return out
 
     def result(self) -> dict[str, Any]:
         """The lane's scores as JSON-able values (None where undefined): threshold name, unit and
         grid, the used threshold, the ROC (each field's mean over trials per threshold), the
         operating point at :data:`FALSE_ALARM_BUDGET`, the reliability diagram and the Brier
         decomposition (None for a lane without a confidence)."""
-        per = self.roc()
-        means = _nanmean(np.stack([per[k] for k in ROC_FIELDS], axis=1))  # (trials, F, G) → (F, G)
+        table = self._table()
+        per = dict(zip(ROC_FIELDS, np.moveaxis(table, 1, 0), strict=True))
+        means = _nanmean(table)  # (trials, F, G) → (F, G)
         by_field = dict(zip(ROC_FIELDS, means, strict=True))
         out: dict[str, Any] = {
             "threshold": {"name": self.name, "unit": self.unit, "used": float(self.thresholds[self.used])},
@@ -553,18 +583,20 @@ def _nums(a: F64) -> list[float | None]:
     return [x if math.isfinite(x) else None for x in np.asarray(a, np.float64).tolist()]
 
 
+_EDGES = [k / RELIABILITY_BINS for k in range(RELIABILITY_BINS + 1)]
+
+
 def _reliability(sums: F64) -> dict[str, Any]:
-    edges = np.linspace(0.0, 1.0, RELIABILITY_BINS + 1)
     n = sums[:, 0]
     with np.errstate(invalid="ignore", divide="ignore"):
         conf = np.where(n > 0, sums[:, 1] / np.maximum(n, 1), np.nan)
         freq = np.where(n > 0, sums[:, 2] / np.maximum(n, 1), np.nan)
     return {
-        "lo": [float(x) for x in edges[:-1]],
-        "hi": [float(x) for x in edges[1:]],
-        "count": [int(x) for x in n],
-        "confidence": [_num(x) for x in conf],
-        "frequency": [_num(x) for x in freq],
+        "lo": _EDGES[:-1],
+        "hi": _EDGES[1:],
+        "count": [int(x) for x in n.tolist()],
+        "confidence": _nums(conf),
+        "frequency": _nums(freq),
     }
 
 

@@ -70,8 +70,17 @@ class Bank:
         ctx = self.tuning.context
         window = math.floor(p.event_window / p.dt + 1e-9)
         self.lanes = {}
-        self.metrics: dict[str, MetricAccumulator] = {}
         self.scorers: dict[str, Scorer] = {}
+        # The detectors that read their confidence at the same threshold share one accumulator, each
+        # its own block of rows in it (the accumulator's metrics are per row, so each detector's are
+        # exactly what an accumulator of its own would give, at a fraction of the calls).
+        self._groups: dict[float, list[str]] = {}
+        for n in self.names:
+            self._groups.setdefault(metric_threshold(BASELINES[n], ctx), []).append(n)
+        self.metrics = {
+            thr: MetricAccumulator(trials * len(names), p.dt, thr, p.event_window)
+            for thr, names in self._groups.items()
+        }
         self.grids: dict[str, F64] = {}
         for n in self.names:
             det = BASELINES[n]
@@ -80,7 +89,6 @@ class Bank:
             used = int(np.flatnonzero(grid == det.used_value(settings, ctx))[0])
             self.grids[n] = grid
             self.lanes[n] = det.lane(settings, ctx, trials, grid)
-            self.metrics[n] = MetricAccumulator(trials, p.dt, metric_threshold(det, ctx), p.event_window)
             self.scorers[n] = Scorer(
                 trials,
                 p.dt,
@@ -111,23 +119,31 @@ class Bank:
         nan = np.full(reading.shape, np.nan)
         for n, lane in self.lanes.items():
             lo = lane.step(reading, obs)
-            mx = lo.mean_x if lo.mean_x is not None else nan
-            mv = lo.mean_v if lo.mean_v is not None else nan
-            self.metrics[n].update(
-                rows, {"confidence": lo.confidence, "mean_x": mx, "mean_v": mv}, obs, true_x, true_v, true_contact
-            )
+            block = np.empty((*reading.shape, len(BASELINE_FIELDS)))
+            block[..., 0] = lo.confidence
+            block[..., 1] = lo.score
+            block[..., 2] = nan if lo.mean_x is None else lo.mean_x
+            block[..., 3] = nan if lo.mean_v is None else lo.mean_v
             if true_contact is not None and lo.roc is not None:
                 self.scorers[n].update(rows, lo.roc, true_contact, lo.confidence)
-            out[n] = np.stack([lo.confidence, lo.score, mx, mv], axis=-1)
+            out[n] = block
+        for thr, names in self._groups.items():
+            stacked = np.concatenate([out[n] for n in names], axis=0)  # (detectors × trials, S, fields)
+            fields = {"confidence": stacked[..., 0], "mean_x": stacked[..., 2], "mean_v": stacked[..., 3]}
+            self.metrics[thr].update(rows, fields, np.tile(obs, (len(names), 1)), true_x, true_v, true_contact)
         self.elapsed += time.perf_counter() - t0
         return out
 
     def metric_results(self) -> dict[str, dict[str, F64]]:
+        """Detector name → metric → (trials,) (BASELINE_METRICS; the tracking ones NaN for a
+        detector without a position estimate)."""
         out = {}
-        for n, acc in self.metrics.items():
-            r = acc.result()
-            out[n] = {k: r[k] for k in BASELINE_METRICS}
-        return out
+        for thr, names in self._groups.items():
+            r = self.metrics[thr].result()
+            for j, n in enumerate(names):
+                rows = slice(j * self.trials, (j + 1) * self.trials)
+                out[n] = {k: r[k][rows].copy() for k in BASELINE_METRICS}
+        return {n: out[n] for n in self.names}
 
     def info(self) -> dict[str, Any]:
         """The result's ``baselines`` section: each detector's label, settings and how they were

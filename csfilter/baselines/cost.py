@@ -10,6 +10,7 @@ one-off tuning's time measured on a fresh cache. A printout, never a timed test.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import statistics
 import time
@@ -21,7 +22,9 @@ from . import tuning
 
 
 def _once(cfg: RunConfig) -> tuple[float, float]:
-    """(wall time of Stepper(cfg).run(), seconds in the baselines' steps)."""
+    """(wall time of Stepper(cfg).run(), seconds in the baselines' steps); each from a clean heap
+    (the garbage of the run before collected first, untimed)."""
+    gc.collect()
     t0 = time.perf_counter()
     st = Stepper(cfg)
     st.run()

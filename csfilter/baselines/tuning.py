@@ -136,13 +136,11 @@ class Tuning:
         }
 
 
-def context(p: Params, wall_known: bool, data: TuneData | None) -> Context:
-    """The detectors' context: the config's model, and noise scales from ``data`` where there is some."""
+def context(p: Params, wall_known: bool, data: TuneData | None, scales: tuple[Any, ...] | None = None) -> Context:
+    """The detectors' context: the config's model, and noise scales from ``data`` where there is
+    some (``scales``: those of :func:`data_scales` already computed for it)."""
     if data is not None:
-        obs_scale = noise_scale(data.obs, _POS_FLOOR)
-        ft_scale = noise_scale(data.reading, _FT_FLOOR)
-        r = data.reading[np.isfinite(data.reading)]
-        levels = tuple(float(q) for q in np.quantile(r, _FT_QUANTILES)) if r.size else (0.0,) * len(_FT_QUANTILES)
+        obs_scale, ft_scale, levels = scales if scales is not None else data_scales(data)
     else:
         obs_scale, ft_scale, levels = p.obs_noise, max(p.ft_noise, 1e-3), ()
     return Context(
@@ -159,6 +157,13 @@ def context(p: Params, wall_known: bool, data: TuneData | None) -> Context:
         ft_scale=ft_scale,
         ft_levels=levels,
     )
+
+
+def data_scales(data: TuneData) -> tuple[float, float, tuple[float, ...]]:
+    """The position and F/T noise scales of ``data`` and the quantiles of its readings."""
+    r = data.reading[np.isfinite(data.reading)]
+    levels = tuple(float(q) for q in np.quantile(r, _FT_QUANTILES)) if r.size else (0.0,) * len(_FT_QUANTILES)
+    return noise_scale(data.obs, _POS_FLOOR), noise_scale(data.reading, _FT_FLOOR), levels
 
 
 def metric_threshold(det: Baseline, ctx: Context) -> float:
@@ -260,8 +265,9 @@ _FILTER_ONLY = {s.name for s in SCHEMA if s.group in (NOISE, CONTACT, MAP)} | {
     "ess_threshold",
     "map_converge_width",
 }
-_data_cache: OrderedDict[Any, tuple[TuneData, tuple[int, ...]]] = OrderedDict()
+_data_cache: OrderedDict[Any, tuple[TuneData, tuple[int, ...], tuple[Any, ...]]] = OrderedDict()
 _cache: OrderedDict[Any, Tuned] = OrderedDict()
+_runs: OrderedDict[Any, Tuning] = OrderedDict()  # a whole run's tuning by its exact inputs
 _cache_lock = threading.Lock()
 
 
@@ -288,20 +294,21 @@ def _world_key(world: Params) -> Params:
 _DEFAULTS = Params()
 
 
-def _simulated(world: Params, seed: int) -> tuple[TuneData, tuple[int, ...], Any]:
-    """The tuning trials of ``world``: their rows and ids (cached), and the cache key of the data."""
+def _simulated(world: Params, seed: int) -> tuple[TuneData, tuple[int, ...], tuple[Any, ...], Any]:
+    """The tuning trials of ``world``: their rows, ids and noise scales (cached), and the data's cache key."""
     n_trials, rows = tuning_rows(world.steps)
     key = (_world_key(world), seed, n_trials, rows)
     hit = _recall(_data_cache, key)
     if hit is not None:
-        return hit[0], hit[1], key
+        return hit[0], hit[1], hit[2], key
     trial_ids = tuning_trial_ids(n_trials)
     sc = make_scenario(world, seed, trial_ids)
     got = sc.stream().take(rows)
     data = TuneData(got.obs, got.reading, got.true_contact, world.dt)
     ids = tuple(int(i) for i in getattr(sc, "trial_ids", trial_ids))
-    _remember(_data_cache, key, (data, ids))
-    return data, ids, key
+    scales = data_scales(data)
+    _remember(_data_cache, key, (data, ids, scales))
+    return data, ids, scales, key
 
 
 def clear_cache() -> None:
@@ -309,6 +316,7 @@ def clear_cache() -> None:
     with _cache_lock:
         _cache.clear()
         _data_cache.clear()
+        _runs.clear()
 
 
 def tune(
@@ -333,6 +341,10 @@ def tune(
     """
     world = params if world is None else world
     t0 = time.perf_counter()
+    frozen = (params, world, wall_known, seed, tuple((n, tuple(sorted(given.get(n, {}).items()))) for n in names))
+    hit: Tuning | None = _recall(_runs, frozen) if recorded is None else None
+    if hit is not None:
+        return dataclasses.replace(hit, elapsed_s=time.perf_counter() - t0)
     window = math.floor(params.event_window / params.dt + 1e-9)
     bare = context(params, wall_known, None)
     dets = [BASELINES[n] for n in names]
@@ -342,6 +354,7 @@ def tune(
     source = "none"
     rows = 0
     data_key: Any = None
+    scales = None
     if needs and recorded is not None:
         data, source, rows = (
             recorded,
@@ -349,9 +362,9 @@ def tune(
             recorded.obs.shape[1],
         )
     elif needs:
-        data, ids, data_key = _simulated(world, 0 if seed is None else seed)
+        data, ids, scales, data_key = _simulated(world, 0 if seed is None else seed)
         source, rows = "simulated", data.obs.shape[1]
-    ctx = context(params, wall_known, data) if data is not None else bare
+    ctx = context(params, wall_known, data, scales) if data is not None else bare
     detectors = {}
     for d in dets:
         mine = given.get(d.name, {})
@@ -367,7 +380,10 @@ def tune(
         detectors[d.name] = _tune_one(d, mine, data, ctx, window)
         if key is not None:
             _remember(_cache, key, detectors[d.name])
-    return Tuning(detectors, ctx, source, seed, ids, rows, time.perf_counter() - t0)
+    out = Tuning(detectors, ctx, source, seed, ids, rows, time.perf_counter() - t0)
+    if recorded is None:
+        _remember(_runs, frozen, out)
+    return out
 
 
 def recorded_data(obs: F64, reading: F64, true_contact: Any, dt: float) -> TuneData:
