@@ -392,3 +392,33 @@ def test_a_plugged_in_baseline_runs_through_the_same_path() -> None:
         assert m["touch_recall"][0] == 0.0 and m["false_touch_rate"][0] > 0 and m["state_accuracy"][0] < 1
     finally:
         del BASELINES["always"]
+
+
+def test_detectors_sharing_an_accumulator_get_what_one_of_their_own_gives() -> None:
+    # the bank stacks the detectors that read their confidence at one threshold into one
+    # MetricAccumulator; each detector's metrics equal those of an accumulator fed only its outputs
+    from csfilter.metrics import MetricAccumulator
+
+    cfg = RunConfig.from_dict(
+        {"preset": "physical-like-bouncing", "trials": 3, "seed": 6, "filters": ["nipf"], "models": ["rigid"]}
+    )
+    st = Stepper(cfg, traces="all")
+    res = st.run()
+    assert st.bank is not None and len(st.bank.metrics) == 1  # θ = 0.5: all four share it
+    p = cfg.params
+    truth = res.traces["truth"]
+    rows = np.arange(1, p.steps + 1)
+    contact = truth["true_contact"][1:] > 0.5
+    from csfilter.scenario import simulate as sim
+
+    traj = sim(p, cfg.trials, cfg.seed)
+    for n in BASELINES:
+        every = res.traces["every"][n]  # (trials, steps, fields)
+        acc = MetricAccumulator(
+            cfg.trials, p.dt, tuning_mod.metric_threshold(BASELINES[n], st.bank.tuning.context), p.event_window
+        )
+        fields = {"confidence": every[:, :, 0], "mean_x": every[:, :, 2], "mean_v": every[:, :, 3]}
+        acc.update(rows, fields, traj.obs[:, 1:], traj.true_x[1:], traj.true_v[1:], contact)
+        own = acc.result()
+        for k, v in res.baseline_metrics[n].items():
+            np.testing.assert_array_equal(v, own[k], err_msg=f"{n} {k}")

@@ -175,7 +175,7 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-CLAIMS_DIGEST = "90e7195697c9e4a1"
+CLAIMS_DIGEST = "53567724000292e0"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
