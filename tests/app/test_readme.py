@@ -64,6 +64,7 @@ def test_the_rest_client_example_runs_as_written(tmp_path: Path) -> None:
         proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.strip().splitlines()
-    assert lines[-1] == "upload ['kalman', 'nipf/compliant', 'nipf/rigid']", lines
+    # the filters, the Kalman baseline and the four baseline detectors (tuned in-sample on the log)
+    assert lines[-1] == "upload ['cusum', 'force', 'imm', 'kalman', 'nipf/compliant', 'nipf/rigid', 'position']", lines
     delay = ast.literal_eval(lines[-2])  # the example prints the detection-delay summary (a dict)
     assert set(delay) == {"mean", "std", "p10", "p50", "p90", "n"} and delay["n"] == 20

@@ -171,7 +171,8 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     assert st["status"] == "cancelled" and 2 <= st["cells"]["done"] < 40, st
     assert took < 5.0, f"cancel took {took:.2f} s"  # tolerance: the running cell stops at its next block
     rows = client.get(url + "/results").json()
-    assert not rows["complete"] and len(rows["rows"]) == st["cells"]["done"]
+    # a row per cell and lane: NIPF/rigid and the four baseline detectors
+    assert not rows["complete"] and len(rows["rows"]) == 5 * st["cells"]["done"]
     assert client.delete(url).status_code == 200  # idempotent
     # the cluster is free again: a small run is served at once
     assert (
@@ -213,8 +214,10 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
     assert not outside and not errors, (outside, errors)
     with httpx.Client(base_url=server.url, timeout=60) as c:
         rows = c.get(f"/api/sweeps/{sweep_id}/results").json()["rows"]
-    assert [d["id"] for d in drawn] == ["plot-nipf-rigid", "plot-fspf-rigid"]
-    for d, f in zip(drawn, ("nipf", "fspf"), strict=True):
+    # a panel per lane of the table: the two filters, then the baseline detectors (by name, no model)
+    baselines = ["plot-position-none", "plot-force-none", "plot-cusum-none", "plot-imm-none"]
+    assert [d["id"] for d in drawn] == ["plot-nipf-rigid", "plot-fspf-rigid", *baselines]
+    for d, f in zip(drawn[:2], ("nipf", "fspf"), strict=True):
         assert d["type"] == "heatmap" and d["x"] == ["0.5", "1", "2"] and d["y"] == ["0", "1"]
         for iy, b in enumerate((0.0, 1.0)):
             for ix, n in enumerate((0.5, 1.0, 2.0)):
