@@ -152,7 +152,7 @@ def _count_block(  # type: ignore[no-untyped-def]
     counts,
     row_hits,
 ):
-    """Match one block. dec (T, S, G) bool: the detected state; true_c (S,) bool; rows (S,) int64.
+    """Match one block. dec (T, G, S) bool: the detected state; true_c (S,) bool; rows (S,) int64.
 
     touch_rows / lift_rows: the rows of the known events of each type from index *_base on;
     touch_at / lift_at (S,): the event index at each row, or −1; seen0 (2,): events before the block.
@@ -160,15 +160,16 @@ def _count_block(  # type: ignore[no-untyped-def]
     events seen when none waits); ring (T, G, 2, C) waiting crossings (row·2 + in contact), a ring
     from head of size; counts (T, G, 2, 5); row_hits (T, G, 2): detected rows truly [out, in].
     """
-    n_t, n_s, n_g = dec.shape
+    n_t, n_g, n_s = dec.shape
     cap = ring.shape[3]
+    any_event = (touch_at >= 0) | (lift_at >= 0)
     for i in range(n_t):
         for g in range(n_g):
             pd = prev_dec[i, g]
             seen_t = seen0[0]
             seen_l = seen0[1]
             for s in range(n_s):
-                d = dec[i, s, g]
+                d = dec[i, g, s]
                 r = rows[s]
                 tc = true_c[s]
                 if d:
@@ -193,6 +194,8 @@ def _count_block(  # type: ignore[no-untyped-def]
                         ring[i, g, t, (head[i, g, t] + size[i, g, t]) % cap] = 2 * r + (1 if tc else 0)
                         size[i, g, t] += 1
                     pd = d
+                if not any_event[s]:
+                    continue
                 for t in range(2):
                     k = touch_at[s] if t == 0 else lift_at[s]
                     if k < 0:
@@ -257,7 +260,7 @@ class EventCounter:
             at.append(idx)
             self._events[t] = np.concatenate([self._events[t], new])
         _count_block(
-            np.ascontiguousarray(detected, np.bool_),
+            np.ascontiguousarray(np.asarray(detected, np.bool_).transpose(0, 2, 1)),  # (trials, G, S): rows inner
             true_contact,
             rows,
             self.window,
