@@ -1,8 +1,8 @@
 """csfilter: particle filters for contact-SLAM problems.
 
 A palm pushed toward a wall, rigid (LCP) and compliant (Voigt–Kelvin) contact, the SIR, NIPF,
-NSPF, PJPF and FSPF particle filters and a Kalman baseline, after "An Evaluation of Particle
-Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run`::
+NSPF, PJPF and FSPF particle filters, a Kalman baseline and the detectors a practitioner tries first
+(:data:`BASELINES`), after "An Evaluation of Particle Filters for Contact-SLAM Problems". Start with :class:`RunConfig` and :func:`run`::
 
     import csfilter
     cfg = csfilter.RunConfig.from_dict({"filters": ["nipf"], "models": ["rigid"], "trials": 10})
@@ -19,6 +19,7 @@ import typing as _typing
 from ._version import __version__
 
 if _typing.TYPE_CHECKING:
+    from .baselines import BASELINES
     from .dynamics import compliant_step, in_contact, rigid_step
     from .filters import MAP_FIELDS, OUT_FIELDS, VARIANTS, ParticleFilter, Variant
     from .kalman import KALMAN_FIELDS, KalmanFilter
@@ -48,6 +49,7 @@ if _typing.TYPE_CHECKING:
     )
 
 _HOME: dict[str, str] = {
+    "BASELINES": "baselines",
     **dict.fromkeys(("compliant_step", "in_contact", "rigid_step"), "dynamics"),
     **dict.fromkeys(("MAP_FIELDS", "OUT_FIELDS", "VARIANTS", "ParticleFilter", "Variant"), "filters"),
     **dict.fromkeys(("KALMAN_FIELDS", "KalmanFilter"), "kalman"),
@@ -84,6 +86,7 @@ _HOME: dict[str, str] = {
 }
 
 __all__ = [
+    "BASELINES",
     "FILTER_NAMES",
     "KALMAN_FIELDS",
     "MAP_FIELDS",

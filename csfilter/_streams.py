@@ -18,10 +18,16 @@ on how many threads run them.
 | filter: map moves (wall estimated) | (trial, f, m, 3) | per resampling |
 | claim of kind C: one check | (claim number, check number) | per check |
 | claim of another kind: one check | (claim number, check number, 101, kind) | per check |
+| filters against baselines: scenario i, check j | (1000 + i, j) | per check |
+| baseline tuning: the scenario of tuning trial i | its scenario keys as trial TUNING + i | as the scenario's |
 
 ``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
 (:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
-c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``).
+c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``). The baselines are tuned on trials
+whose ids start at ``TUNING`` = 2⁴⁰, beyond any scored trial's (a run has at most 100 000 trials,
+numbered from 0), so a tuning trial's data is never a scored trial's (:func:`tuning_trial_ids`).
+The reproduction's comparison of the filters with the baselines bootstraps like a claim of
+kind C numbered 1000 + the scenario's number (:func:`yardstick_rng`).
 
 A claim's id is its kind and its number (``C07``, ``M2``; :func:`claim_id`), so two claims share
 no stream: kind C (the paper's section V) keeps the short key, every other kind appends the
@@ -42,6 +48,8 @@ __all__ = [
     "CLAIM",
     "CLAIM_KINDS",
     "SCENARIO",
+    "TUNING",
+    "YARDSTICK_KEY",
     "claim_id",
     "claim_key",
     "claim_rng",
@@ -50,6 +58,8 @@ __all__ = [
     "noise_rngs",
     "scenario_rng",
     "stream_rng",
+    "tuning_trial_ids",
+    "yardstick_rng",
 ]
 
 SCENARIO = 100
@@ -59,6 +69,7 @@ CLAIM_KINDS: tuple[str, ...] = ("C", "M")
 _CLAIM_ID = re.compile(r"([A-Z]+)([0-9]+)")
 OBS, FT, DRIFT, DROPOUT, WORLD = 0, 1, 2, 3, 4  # scenario purposes
 NOISE, RESAMPLE, PRIOR, MAP = 0, 1, 2, 3  # filter purposes
+TUNING = 1 << 40  # the first trial id of the baselines' tuning trials
 
 
 def stream_rng(seed: int, *key: int) -> np.random.Generator:
@@ -107,3 +118,17 @@ def claim_key(claim: str, check: int) -> tuple[int, ...]:
 def claim_rng(seed: int, claim: str, check: int) -> np.random.Generator:
     """The stream of one check of a claim (``claim``: its id, e.g. ``C07``)."""
     return stream_rng(seed, *claim_key(claim, check))
+
+
+YARDSTICK_KEY = 1000
+"""The first claim number of the filters-against-baselines comparison's streams (one per scenario)."""
+
+
+def yardstick_rng(seed: int, scenario: int, check: int) -> np.random.Generator:
+    """The stream of one check of the filters-against-baselines comparison of scenario ``scenario``."""
+    return stream_rng(seed, YARDSTICK_KEY + scenario, check)
+
+
+def tuning_trial_ids(count: int) -> np.ndarray:
+    """The trial ids of ``count`` tuning trials: TUNING, TUNING + 1, … (never a scored trial's)."""
+    return TUNING + np.arange(count, dtype=np.int64)

@@ -93,6 +93,11 @@ def main(args: argparse.Namespace) -> int:
 
     for sentence in map_summary(report.map_rows):
         print(f"  - {sentence}")
+    from .yardstick import summary_lines
+
+    print("Filters against baselines (tuned on unscored trials):")
+    for sentence in summary_lines(report.yardstick):
+        print(f"  - {sentence}")
     print(
         f"wall time {report.wall_time_s:.1f} s (engine {report.engine_time_s:.1f} s, "
         f"{report.particle_steps / max(report.engine_time_s, 1e-9):.3g} particle-steps/s). "

@@ -54,6 +54,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from ..sweep import Executor
 from . import claims as sheet
@@ -76,6 +77,7 @@ from .experiments import (
 )
 from .report import Report, map_table_rows, write_data, write_figures, write_index, write_markdown
 from .verdicts import evaluate_claim, evaluate_regions, pjpf_comparison, sir_collapse
+from .yardstick import run_yardstick
 
 __all__ = ["Runs", "judge", "reproduce", "run_all"]
 
@@ -90,6 +92,7 @@ class Runs:
     grid: Grid
     gap: dict[str, Experiment]
     maps: dict[str, Experiment]
+    yardstick: dict[str, Any]  # filters against baselines (:mod:`csfilter.paper.yardstick`)
 
     def every(self) -> list[Experiment]:
         """Each run once (the sweeps' values, the grid's cells), for the engine's totals."""
@@ -135,7 +138,12 @@ def run_all(trials: int, seed: int, quick: bool, say: Callable[[str], None], exe
     }
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
-    return Runs(exps, sweeps, grid, gap, maps)
+    ts = time.perf_counter()
+    yard = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute)
+    say(
+        f"  filters against baselines ({', '.join(s['preset'] for s in yard['scenarios'])}): {time.perf_counter() - ts:.1f} s"
+    )
+    return Runs(exps, sweeps, grid, gap, maps, yard)
 
 
 def _sweep_claims(runs: Runs, seed: int) -> dict[str, dict[str, list[bool]]]:
@@ -192,6 +200,7 @@ def judge(runs: Runs, out: Path, trials: int, seed: int, quick: bool, say: Calla
         map_experiments=runs.maps,
         map_claims=[evaluate_claim(c, runs.maps, seed=seed) for c in sheet.MAP_CLAIMS],
         map_rows=map_table_rows(runs.maps),
+        yardstick=runs.yardstick,
     )
     for c in claims:
         c["region"] = report.region_summary(c["id"])

@@ -102,6 +102,7 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
     for f, m in cfg.pairs:
         metrics[(f, m)] = {k: arr(v) for k, v in record["per_trial"][f"{f}/{m}"].items()}
     kalman = record["per_trial"].get("kalman")
+    baselines = record.get("baselines", {})
     return RunResult(
         config=cfg,
         source=str(sc["source"]),
@@ -115,6 +116,11 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
         kalman_metrics=None if kalman is None else {k: arr(v) for k, v in kalman.items()},
         traces=record.get("trace_arrays") or {},
         elapsed_s=float(record["elapsed_s"]),
+        baseline_metrics={
+            n: {k: arr(v) for k, v in record["per_trial"][n].items()} for n in baselines.get("names", [])
+        },
+        baselines=baselines,
+        scores=record.get("scores", {}),
     )
 
 

@@ -100,8 +100,14 @@ class _Plot:
         self.note += f", averaged over {seeds} seeds" if seeds > 1 else ""
 
     def usable(self, metric: str) -> list[Pair]:
-        """The pairs that have ``metric`` (the Kalman filter only its own)."""
-        return [p for p in self.pairs if p[0] != "kalman" or metric in KALMAN_METRICS]
+        """The pairs that have ``metric`` (the Kalman filter only its own); of those, the lanes that
+        have it in some row, if any does (a threshold detector has no tracking metrics)."""
+        usable = [p for p in self.pairs if p[0] != "kalman" or metric in KALMAN_METRICS]
+        return [
+            p
+            for p in usable
+            if any((r["filter"], r["model"]) == p and r.get(f"{metric}_mean") is not None for r in self.rows)
+        ] or usable
 
     def name(self, pair: Pair, facet: Mapping[str, Any]) -> str:
         return _pair_title(pair, self.labels) + "".join(f", {k}={value_label(v)}" for k, v in facet.items())

@@ -128,6 +128,7 @@ def claims_document(report: Report) -> dict[str, Any]:
             "prior": {"offset_m": MAP_PRIOR_OFFSET, "std_m": MAP_PRIOR_STD},
             "experiments": {s.name: {"label": s.label, "why": s.why} for s in MAP_SPECS},
         },
+        **({"yardstick": report.yardstick} if report.yardstick else {}),
     }
 
 

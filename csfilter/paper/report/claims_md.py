@@ -9,6 +9,7 @@ from typing import Any
 
 from ..._version import __version__
 from ...params import PRESET_DESCRIPTIONS, Params
+from .. import yardstick
 from ..claims import DERIVED, THRESHOLDS, _fmt, _metric_label, _thr
 from ..experiments import MAP_PRIOR_OFFSET, MAP_PRIOR_STD, MAP_SPECS, Sweep
 from ..verdicts import grid_default
@@ -388,6 +389,7 @@ def write_markdown(report: Report) -> None:
         lines += _sweep_lines(report, name, sw)
     lines += _grid_lines(report)
     lines += _map_markdown(report)
+    lines += yardstick.markdown(report.yardstick)
     lines += ["## Thresholds (fixed before the results)", "", "| name | value | meaning |", "| --- | --- | --- |"]
     lines += [f"| {k} | {v:g} | {m} |" for k, (v, m) in THRESHOLDS.items()]
     lines += ["", "## Derived metrics", ""]

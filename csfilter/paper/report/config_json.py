@@ -115,4 +115,6 @@ def write_config(report: Report) -> None:
     doc["grid"] = _grid(report)
     doc["pjpf_gap"] = _runs(report, report.pjpf.get("experiments", {}), lambda preset: f"pjpf_gap_{slug(preset)}")
     doc["map_experiments"] = _runs(report, report.map_experiments, lambda name: name)
+    if report.yardstick.get("configs"):
+        doc["yardstick"] = report.yardstick["configs"]
     write_json(out / "config.json", doc)

@@ -8,6 +8,7 @@ import html
 from ..._version import __version__
 from ...style import COLORS, LABELS
 from ...variants import PAPER_FILTERS
+from .. import yardstick
 from ..claims import _fmt
 from ..experiments import MAP_PRIOR_OFFSET, MAP_PRIOR_STD
 from .model import Report
@@ -99,6 +100,7 @@ in <a href="claims.md">claims.md</a>.</p>
 {"".join(rows)}</table>
 {findings}
 {_map_index(report)}
+{yardstick.html_section(report.yardstick)}
 <h2>Figures</h2><div class="grid">{"".join(cards)}</div>
 <p class="small">PNG: {e(report.png_note or "rendered with kaleido")}</p>
 <h2>Parameter sweeps</h2>{"".join(sweeps)}
