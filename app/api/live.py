@@ -29,8 +29,6 @@ import contextlib
 import dataclasses
 import io
 import logging
-import math
-import re
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -40,12 +38,15 @@ from fastapi import APIRouter, FastAPI, HTTPException, Request, WebSocket, WebSo
 from fastapi.responses import JSONResponse, Response
 
 from csfilter.params import ConfigError
-from csfilter.scenario import LogFormatError, load_log, log_config
+from csfilter.scenario import LogFormatError, load_log
 
-from ..jobs import JobManager, ServerBusy, check_limits, estimate
+from ..jobs import JobManager, OverLimit, ServerBusy
+from ..jobs import submit_run as submit_job
 from ..live import LiveSession, SessionLimit, SessionManager, log_page_config
 from ..settings import Settings
 from ..viser_proxy import ViserHost
+from .body import safe_name
+from .errors import ApiError, busy, config_errors, error_response, item, limit_errors
 
 log = logging.getLogger("csfilter.live")
 router = APIRouter(tags=["live"])
@@ -239,9 +240,8 @@ def session_config(request: Request, sid: str, download: bool = False) -> JSONRe
 
 
 def _log_error(status: int, msg: str, type_: str, **extra: Any) -> JSONResponse:
-    return JSONResponse(
-        {"detail": [{"loc": ["body", "log"], "field": "log", "msg": msg, "type": type_, **extra}]}, status_code=status
-    )
+    """An error of the uploaded log, named as the ``log`` of a multipart run (:mod:`app.api.errors`)."""
+    return error_response(ApiError(status, [item(["log"], msg, type=type_, **extra)]))
 
 
 _LOG_ANSWERS: dict[int | str, dict[str, Any]] = {
@@ -267,7 +267,7 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
     sess = _session(request, sid)
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if ctype != "text/csv":
-        return JSONResponse({"detail": f"send the log as text/csv, not {ctype or 'no Content-Type'}"}, 415)
+        return error_response(ApiError(415, f"send the log as text/csv, not {ctype or 'no Content-Type'}"))
     limit = Settings.from_env().max_upload_bytes
     declared = request.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > limit:
@@ -307,20 +307,11 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
             limit=m.max_steps,
             value=traj.steps,
         )
-    safe = re.sub(r"[^\w.\- ]", "_", re.split(r"[\\/]", name)[-1])[:100] or "upload"
-    traj = dataclasses.replace(traj, source=f"log: {safe}")
+    traj = dataclasses.replace(traj, source=f"log: {safe_name(name)}")
     try:
         cfg, note = log_page_config(sess.config, traj)
     except ConfigError as e:  # the page's settings cannot take the log (e.g. its time step)
-        return JSONResponse(
-            {
-                "detail": [
-                    {"loc": ["body", "config", *p.split(".")], "field": p, "msg": m, "type": "config"}
-                    for p, m in e.errors
-                ]
-            },
-            status_code=422,
-        )
+        return error_response(config_errors(e, ["config"]))
     sess.post("log", (traj, cfg))
     return JSONResponse(
         {
@@ -361,30 +352,17 @@ async def _export(request: Request, sid: str, sess: LiveSession, fmt: str) -> Re
     and worker processes as ``POST /api/runs``; and answer its result. A client that goes away
     cancels the job."""
     manager: JobManager = request.app.state.jobs
-    settings = manager.settings
     run = sess.run_  # the config and the log of one run (the page may change either meanwhile)
     cfg, traj = run.cfg, run.log_traj
-    if traj is not None:
-        try:
-            cfg = log_config(cfg, traj)
-        except ConfigError as e:
-            return JSONResponse(
-                {
-                    "detail": [
-                        {"loc": ["config", *p.split(".")], "field": p, "msg": m, "type": "config"} for p, m in e.errors
-                    ]
-                },
-                422,
-            )
-    est = estimate(cfg) if traj is None else estimate(cfg, traj.steps, traj.trials)
-    over = check_limits(est, settings)
-    if over:
-        return JSONResponse({"detail": [{**e.to_dict(), "field": ".".join(e.loc)} for e in over]}, 422)
     source = f"live session {sid} export" + (f" ({traj.source})" if traj is not None else "")
     try:
-        job = manager.submit(cfg, est, trajectory=traj, source=source, priority=est.work <= settings.sync_work)
+        job = submit_job(manager, cfg, traj, source=source).job
+    except ConfigError as e:
+        return error_response(config_errors(e, ["config"]))
+    except OverLimit as e:
+        return error_response(limit_errors(e.errors, ["config"]))
     except ServerBusy as e:
-        return JSONResponse({"detail": str(e)}, 429, headers={"Retry-After": str(math.ceil(e.retry_after))})
+        return error_response(busy(e))
     links = {"X-Run-Id": job.id, "Content-Location": f"/api/runs/{job.id}/result"}
     while not await manager.wait(job, 1.0):
         if await request.is_disconnected():

@@ -20,8 +20,6 @@ Host, Origin and Content-Type checks of :mod:`app.security` cover these routes a
 from __future__ import annotations
 
 import asyncio
-import math
-import re
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request
@@ -32,8 +30,9 @@ from csfilter.params import ConfigError
 
 from ..jobs import JobManager, ServerBusy
 from ..jobs.sweeps import SweepLimit, SweepRun, SweepRuns
-from .runs import ApiError, error_response, get_manager, off_loop, parse_json, read_body
-from .runs import _Gone as ClientGone
+from .body import off_loop, parse_json, read_body
+from .errors import ApiError, ClientGone, busy, error_response, item, loc_of
+from .runs import get_manager
 
 __all__ = ["router"]
 
@@ -69,12 +68,9 @@ Sweeps = Annotated[SweepRuns, Depends(get_sweeps)]
 
 
 def _items(errors: list[tuple[str, str]]) -> list[dict[str, Any]]:
-    out = []
-    for path, msg in errors[:50]:
-        loc: list[str | int] = [int(i) if i else n for n, i in re.findall(r"([^.\[\]]+)|\[(\d+)\]", path)]
-        out.append({"loc": ["body", *loc], "field": path, "msg": msg, "type": "sweep"})
+    out = [dict(item(loc_of(path), msg, type="sweep"), field=path) for path, msg in errors[:50]]
     if len(errors) > 50:
-        out.append({"loc": ["body"], "field": "", "msg": f"… and {len(errors) - 50} more problems", "type": "sweep"})
+        out.append(item([], f"… and {len(errors) - 50} more problems", type="sweep"))
     return out
 
 
@@ -154,7 +150,7 @@ async def submit_sweep(request: Request, sweeps: Sweeps) -> Response:
         try:
             run = sweeps.submit(grid)
         except ServerBusy as e:
-            raise ApiError(429, str(e), headers={"Retry-After": str(math.ceil(e.retry_after))}) from None
+            raise busy(e) from None
     except ApiError as e:
         return error_response(e)
     except ClientGone:

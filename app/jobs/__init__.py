@@ -10,6 +10,7 @@ package keeps is a thin adapter over ``dask.distributed``:
 - :mod:`.cluster` — the cluster's lifecycle, sized by :func:`app.settings.usable_cpus`;
 - :mod:`.tasks` — what runs on a worker (its preparation, a run, a cell);
 - :mod:`.manager` — run records, limits and 429s, progress, cancel, results;
+- :mod:`.submit` — the one way a run becomes a job (REST runs and the live exports);
 - :mod:`.sweeps` — sweeps: cells as tasks, cached by config hash.
 
 Why worker processes and not threads of the server: a batch is CPU-bound and much of it holds
@@ -24,6 +25,7 @@ from ..settings import usable_cpus
 from .cluster import Cluster, ClusterError
 from .cost import Estimate, LimitError, ServerBusy, check_limits, estimate
 from .manager import Job, JobManager
+from .submit import OverLimit, Submission, submit_run
 
 __all__ = [
     "Cluster",
@@ -32,8 +34,11 @@ __all__ = [
     "Job",
     "JobManager",
     "LimitError",
+    "OverLimit",
     "ServerBusy",
+    "Submission",
     "check_limits",
     "estimate",
+    "submit_run",
     "usable_cpus",
 ]

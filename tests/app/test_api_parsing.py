@@ -11,7 +11,11 @@ from typing import Any
 import pytest
 
 import csfilter
-from app.api.runs import ApiError, _dotted, _loc, _negotiate, parse_json, run_config_schema
+from app.api.body import parse_json
+from app.api.errors import ApiError
+from app.api.errors import dotted as _dotted
+from app.api.errors import loc_of as _loc
+from app.api.runs import _negotiate, run_config_schema
 from app.jobs import check_limits, estimate
 from app.settings import Settings, SettingsError
 from csfilter import SCHEMA, RunConfig
@@ -131,7 +135,7 @@ def test_non_utf8_and_huge_numbers_are_422_not_500() -> None:
 
 
 def test_nesting_deeper_than_the_limit_is_named_where_it_goes_too_deep() -> None:
-    from app.api.runs import MAX_DEPTH
+    from app.api.body import MAX_DEPTH
 
     for depth in (MAX_DEPTH + 1, 500, 980):  # 500-980 pass json.loads and broke the old recursive walk
         body = '{"params": {"mass": ' + "[" * depth + "]" * depth + "}}"
