@@ -1,7 +1,7 @@
 """FastAPI app factory and lifespan; ``csfilter serve``.
 
 The app owns one port. Routers: ``/api/schema``, ``/api/runs`` (REST batch runs), ``/api/sweeps``
-(grids of runs) and the live dashboard (``app.api.live``: page sessions, the viser scene under a
+(grids of runs), ``/api/health`` (workers, queues, faults) and the live dashboard (``app.api.live``: page sessions, the viser scene under a
 path). The pages (``/``, ``/sweep``), static files (``static/``) and Plotly.js (from the installed
 plotly package) are served locally, compressed and cached (:mod:`app.assets`): the pages work
 offline.
@@ -15,7 +15,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import ipaddress
 import logging
+import re
+import socket
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -53,7 +56,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from . import assets
-    from .api import docs, live, runs, schema, sweeps
+    from .api import docs, health, live, runs, schema, sweeps
     from .errors import AnswerAtShutdown, http_error, internal_error
     from .security import SecuritySettings
     from .security import install as install_security
@@ -62,7 +65,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
 
     # The live dashboard first: the batch workers start (and warm up, competing for the cores)
     # once the page can be used.
-    startup = Startup((live.lifespan, runs.lifespan))
+    startup = Startup((live.lifespan, runs.lifespan, health.lifespan))
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -84,6 +87,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(schema.router, prefix="/api")
     app.include_router(runs.router, prefix="/api")
     app.include_router(sweeps.router, prefix="/api")
+    app.include_router(health.router, prefix="/api")
     app.include_router(live.router)
 
     # The pages, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
@@ -168,6 +172,9 @@ def serve(args: argparse.Namespace) -> int:
         )
 
     startup.on_ready.append(ready)
+    notice = exposure(args.host, args.port)
+    if notice:
+        print(notice, flush=True)
     server = uvicorn.Server(
         uvicorn.Config(
             app,
@@ -184,6 +191,45 @@ def serve(args: argparse.Namespace) -> int:
     return 0 if server.started else 3  # 3: uvicorn's start-up failure
 
 
+def exposure(host: str, port: int) -> str | None:
+    """What ``csfilter serve`` says when it binds beyond loopback: who can reach it, and what they
+    can and cannot do there. None on a loopback address (only this machine's users)."""
+    name = host.strip("[]").lower()
+    if name in ("localhost", "") or name.endswith(".localhost"):
+        return None
+    try:
+        ip = ipaddress.ip_address(name)
+    except ValueError:
+        ip = None
+    if ip is not None and ip.is_loopback:
+        return None
+    if ip is not None and ip.is_unspecified:
+        where = f"every network interface of this machine ({', '.join(_addresses()) or 'its addresses'})"
+    else:
+        where = f"{host}"
+    return (
+        f"csfilter serve: listening on {where}, port {port}: anyone who can reach this machine on that "
+        "network can open the dashboard, start live sessions and REST runs (within the CSFILTER_* limits) "
+        "and read a run's result if they know its id. Only the tab that opened a live session controls it "
+        "(follow links watch, read-only), and only the owner token of a run or sweep cancels it. To keep the "
+        "server to this machine, bind --host 127.0.0.1; to share it, put it behind a firewall or a TLS proxy."
+    )
+
+
+def _addresses() -> list[str]:
+    """This machine's IPv4 addresses other than loopback (best effort)."""
+    try:
+        import psutil  # type: ignore[import-untyped]  # a dependency of distributed
+    except ImportError:
+        return []
+    out = []
+    for addrs in psutil.net_if_addrs().values():
+        for a in addrs:
+            if a.family == socket.AF_INET and not a.address.startswith("127."):
+                out.append(a.address)
+    return sorted(set(out))
+
+
 class QuietStartupPolls(logging.Filter):
     """Drop the access-log lines of the starting page's polls (two a second while compiling)."""
 
@@ -191,10 +237,25 @@ class QuietStartupPolls(logging.Filter):
         return "/api/startup" not in record.getMessage()
 
 
+_SECRET = re.compile(r"((?:^|[?&])(?:control|follow|token)=)[^&\s\"]+")
+
+
+class HideTokens(logging.Filter):
+    """Write ``control=…``, ``follow=…`` and ``token=…`` of a logged URL as ``…=[hidden]``: the
+    access log is read by more people than the capabilities are meant for."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.args and isinstance(record.args, tuple):
+            record.args = tuple(_SECRET.sub(r"\1[hidden]", a) if isinstance(a, str) else a for a in record.args)
+        return True
+
+
 def _log_config() -> dict[str, Any]:
     from uvicorn.config import LOGGING_CONFIG
 
     cfg = copy.deepcopy(LOGGING_CONFIG)
     cfg.setdefault("filters", {})["quiet_startup_polls"] = {"()": QuietStartupPolls}
-    cfg["handlers"]["access"].setdefault("filters", []).append("quiet_startup_polls")
+    cfg["filters"]["hide_tokens"] = {"()": HideTokens}
+    cfg["handlers"]["access"].setdefault("filters", []).extend(["quiet_startup_polls", "hide_tokens"])
+    cfg["handlers"]["default"].setdefault("filters", []).append("hide_tokens")  # websocket lines go there
     return cfg

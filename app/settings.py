@@ -155,11 +155,48 @@ class Settings:
     max_upload_bytes: int = _s(
         "CSFILTER_MAX_UPLOAD_BYTES", 16 << 20, "multipart request body with a CSV log", kind="bytes", lo=1.0
     )
+    validate_cpu_s: float = _s(
+        "CSFILTER_VALIDATE_CPU_S",
+        10.0,
+        "CPU time one large request body may take to be parsed and validated (in the validator's own process) before it is refused with 422, s",
+        lo=0.01,
+    )
+    validate_queue: int = _s(
+        "CSFILTER_VALIDATE_QUEUE",
+        8,
+        "large request bodies waiting for the validator at once; more are refused with 429",
+        kind="int",
+        lo=1.0,
+    )
     cancel_grace_s: float = _s(
         "CSFILTER_CANCEL_GRACE_S",
         0.75,
         "a cancelled job that has not stopped by then is released (on the embedded cluster its worker process is replaced), s",
         lo=0.0,
+    )
+    worker_hang_s: float = _s(
+        "CSFILTER_WORKER_HANG_S",
+        30.0,
+        "embedded cluster: a worker silent (no heartbeat) whose process used no CPU for this long is hung: it is killed and replaced (a stopped one is replaced at once, a starved one that still runs never), s",
+        lo=1.0,
+    )
+    worker_replace_s: float = _s(
+        "CSFILTER_WORKER_REPLACE_S",
+        60.0,
+        "embedded cluster: a worker slot without a worker gets a fresh one once its nanny gave up (after 5 s), or once the worker it starts has been gone, stopped or without CPU progress for this long (a worker slow to start is waited for), s",
+        lo=1.0,
+    )
+    cluster_recreate_s: float = _s(
+        "CSFILTER_CLUSTER_RECREATE_S",
+        120.0,
+        "embedded cluster: with no worker up for this long (or its scheduler silent for 15 s) it is closed and started afresh, and its jobs run again, s",
+        lo=1.0,
+    )
+    no_worker_fail_s: float = _s(
+        "CSFILTER_NO_WORKER_FAIL_S",
+        180.0,
+        "a job or sweep that waited this long while no worker could take it fails, its reason naming the last fault, s",
+        lo=1.0,
     )
     live: LiveSettings = field(default_factory=LiveSettings, metadata={"kind": "group"})
 

@@ -4,12 +4,16 @@
 ``LocalCluster`` sized to the usable CPUs (or connects to ``--scheduler`` / ``CSFILTER_SCHEDULER``),
 runs every cell not yet in ``--out DIR/cells/`` as a task, with a progress bar, and writes the
 tidy table (``table.csv``, ``table.parquet`` when pyarrow is installed) and offline Plotly
-figures. Interrupted (Ctrl-C, SIGTERM), it stops its workers and keeps every finished cell: the
-same command resumes where it stopped.
+figures. Interrupted (Ctrl-C, SIGTERM), it kills its workers at once (a cell that was running is
+lost; every finished one is already in the cache) and exits within seconds: the same command
+resumes where it stopped. The embedded cluster is tended while it runs (a stopped or hung worker
+replaced, an empty slot refilled: :meth:`app.jobs.cluster.Cluster.tend`); if it has no worker at all
+for ``CSFILTER_NO_WORKER_FAIL_S`` the command stops, saying why, rather than wait for ever.
 """
 
 from __future__ import annotations
 
+import _thread
 import argparse
 import json
 import sys
@@ -128,12 +132,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     from .jobs.cluster import ClusterError
 
+    stalled: list[str] = []
     try:
         with sigterm_exits():
-            outcome = _run(grid, cache, args, say, missing=len(grid.cells) - hits)
+            outcome = _run(grid, cache, args, say, missing=len(grid.cells) - hits, stalled=stalled)
     except ClusterError as e:
         print(f"csfilter sweep: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        if not stalled:
+            raise
+        print(f"csfilter sweep: {stalled[0]}; the finished cells are kept in {cache.dir}", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - t0
     rows = S.table(grid, outcome.records)
     cols = S.table_columns(grid)
@@ -161,12 +171,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _run(
-    grid: S.Grid, cache: S.CellCache, args: argparse.Namespace, say: Callable[[str], None], missing: int
+    grid: S.Grid,
+    cache: S.CellCache,
+    args: argparse.Namespace,
+    say: Callable[[str], None],
+    missing: int,
+    stalled: list[str],
 ) -> S.SweepOutcome:
     from tqdm import tqdm
 
     cluster = None
     bar = None
+    interrupted = True  # until the cells are all in: then the cluster may close at leisure
     try:
         execute: S.Executor | None = None
         if not args.local and missing:
@@ -182,6 +198,14 @@ def _run(
                 f"{cluster.dashboard_link or 'none'}"
             )
             execute = dask_executor(cluster.client, lanes=cluster.has_lanes() if address else False)
+            if cluster.embedded:
+                from .settings import Settings
+
+                def give_up(why: str) -> None:
+                    stalled.append(why)
+                    _thread.interrupt_main()  # the main thread waits for cells: stop it, saying why
+
+                cluster.watch(no_worker_s=Settings.from_env().no_worker_fail_s, on_no_worker=give_up)
         bar = tqdm(
             total=len(grid.cells), unit="cell", disable=args.quiet, file=sys.stderr, dynamic_ncols=True, smoothing=0.1
         )
@@ -194,9 +218,11 @@ def _run(
             bar.update(1)
             bar.set_postfix(counts, refresh=False)
 
-        return S.run_cells(grid.cells, execute=execute, cache=cache, on_record=on_record)
+        outcome = S.run_cells(grid.cells, execute=execute, cache=cache, on_record=on_record)
+        interrupted = False
+        return outcome
     finally:
         if bar is not None:
             bar.close()
         if cluster is not None:
-            cluster.close()
+            cluster.close(fast=interrupted)

@@ -151,7 +151,9 @@ class ParamSpec:
     step: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
+        # Not dataclasses.asdict: it deep-copies ``choices``, which for resampling is a live view
+        # of the registry (numba dispatchers), and two threads copying one dispatcher race.
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         d["choices"] = list(self.choices)
         return d
 

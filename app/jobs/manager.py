@@ -2,9 +2,17 @@
 
 What it adds to Dask is only what the REST API promises: a run record per job (status, progress,
 ETA, reason), the work budget and queue limits (429), the result store (bytes and age), and the
-glue from Dask's futures and events to waiting requests. Dask does the rest — placing tasks on
-workers, retrying a task whose worker died, restarting a worker that stopped heartbeating,
+glue from Dask's futures and events to waiting requests, and a runtime that never hangs in
+silence. Dask does the rest — placing tasks on workers, retrying a task whose worker died,
 cancelling tasks that have not started.
+
+Nothing hangs without saying so. Twice a second the monitor looks at the workers: on the embedded
+cluster :meth:`~app.jobs.cluster.Cluster.tend` kills a stopped or hung worker (its nanny starts a
+fresh one) and starts an empty worker slot afresh (``worker_replace_s``); a cluster with no worker
+for ``cluster_recreate_s``, or whose scheduler stopped answering, is closed and started anew, and
+its jobs run again. A job that cannot start because no worker is up fails after
+``no_worker_fail_s``, its reason naming the last fault. Every fault is kept for ``/api/health``
+(:meth:`JobManager.health`).
 
 Thread model in the server: the Dask ``Client`` runs its own event loop in a thread. Progress
 arrives there (``subscribe_topic``); finished futures are handled on Dask's callback thread; a
@@ -26,6 +34,7 @@ import contextlib
 import datetime as _dt
 import logging
 import os
+import signal
 import threading
 import time
 import uuid
@@ -46,6 +55,7 @@ from . import tasks
 from .cluster import BATCH, Cluster, start
 from .cost import THROUGHPUT, Estimate, ServerBusy
 from .store import ResultStore
+from .watchdog import Watchdog
 
 __all__ = ["STATUSES", "TERMINAL", "Job", "JobManager"]
 
@@ -54,9 +64,13 @@ log = logging.getLogger("csfilter.jobs")
 STATUSES = ("queued", "running", "done", "failed", "cancelled", "expired")
 TERMINAL = frozenset({"done", "failed", "cancelled", "expired"})
 PRIORITY_SMALL, PRIORITY_RUN, PRIORITY_CELL = 10, 1, 0
-# A job's worker that has not heartbeated for this long is flagged in the job's status (Dask's
-# worker-ttl decides when the scheduler gives up on it).
+# A job's worker that has not heartbeated for this long is flagged in the job's status (the
+# watchdog, or on a cluster of your own Dask's worker-ttl, decides what is done about it).
 _STALE_S = 2.5
+# The scheduler of the embedded cluster not answering for this long: the cluster is recreated.
+_UNREACHABLE_S = 15.0
+# A job whose task the cluster dropped more often than this fails (else it is sent again).
+_MAX_LOST = 5
 
 
 def _iso(t: float | None) -> str | None:
@@ -76,6 +90,7 @@ class Job:
     source: str
     priority: bool  # the small-run lane
     trajectory: Trajectory | None = None
+    owner: str | None = None  # the SHA-256 of its owner token (app.api.owner): who may cancel it
     status: str = "queued"
     created: float = field(default_factory=time.time)
     started: float | None = None
@@ -93,8 +108,10 @@ class Job:
     early_csv: tuple[bytes | None, str | None] | None = None  # a CSV that arrived before the JSON
     worker: str | None = None
     attempts: int = 0
+    lost: int = 0  # times the cluster dropped its task (a scheduler lost or restarted): it was sent again
     notes: list[str] = field(default_factory=list)
     warning: str | None = None
+    queued_since: float = field(default_factory=time.monotonic)  # when it last started waiting for a worker
     waiters: list[asyncio.Future[None]] = field(default_factory=list)
     csv_waiters: list[asyncio.Future[None]] = field(default_factory=list)
     _t_start: float = 0.0  # monotonic, when the current attempt started
@@ -163,6 +180,13 @@ class JobManager:
         self._start_error: str | None = None
         self._pending: list[tuple[Job, Trajectory | None]] = []  # submitted before the cluster was up
         self._ready_to_send = False
+        self.watchdog = Watchdog(settings.worker_hang_s)  # the faults seen, across cluster generations
+        self.generation = 0  # how many times the cluster was (re)started
+        self.recreated = 0
+        self._recreating = False
+        self._no_worker_since: dict[str, float | None] = {"small": None, "batch": None}  # monotonic
+        self._unreachable_since: float | None = None
+        self._started_at = time.monotonic()
 
     @property
     def client(self) -> Any:
@@ -188,23 +212,40 @@ class JobManager:
             await self._starter
 
     def _connect(self) -> None:
-        """(thread) Start the embedded cluster if needed, subscribe to Dask's events, send the
-        jobs submitted meanwhile."""
+        """(thread) Start the embedded cluster if needed, then attach to it."""
         try:
-            cluster = self.cluster
-            if cluster is None:
-                s = self.settings
-                dashboard = None if s.dask_dashboard.lower() in ("", "none") else s.dask_dashboard
-                cluster = start(None, workers=s.workers, small_workers=s.small_workers, dashboard=dashboard)
+            cluster = self.cluster if self.cluster is not None else self._start_embedded()
         except Exception as e:
             log.error("the Dask cluster could not be started: %s", e)
             with self._lock:
                 self._start_error = f"the job system's Dask cluster could not be started: {type(e).__name__}: {e}"
+                self.watchdog.note("cluster-failed", self._start_error)
                 for job, _ in self._pending:
                     if not job.terminal:
                         self._finish(job, "failed", reason=self._start_error)
                 self._pending.clear()
             return
+        self._attach(cluster)
+        if self._monitor is None:
+            self._monitor = threading.Thread(target=self._monitor_loop, name="csfilter-jobs-monitor", daemon=True)
+            self._monitor.start()
+
+    def _start_embedded(self) -> Cluster:
+        s = self.settings
+        dashboard = None if s.dask_dashboard.lower() in ("", "none") else s.dask_dashboard
+        return start(
+            None,
+            workers=s.workers,
+            small_workers=s.small_workers,
+            dashboard=dashboard,
+            replace_s=s.worker_replace_s,
+            hang_s=s.worker_hang_s,
+        )
+
+    def _attach(self, cluster: Cluster) -> None:
+        """(thread) Subscribe to the cluster's events, take its workers as prepared, and send the
+        jobs that waited for it."""
+        cluster.watchdog = self.watchdog
         c = cluster.client
         c.subscribe_topic(tasks.PROGRESS_TOPIC, self._on_progress)
         c.subscribe_topic(tasks.WORKER_TOPIC, self._on_worker_event)
@@ -215,7 +256,12 @@ class JobManager:
             pids = {}
         with self._lock:
             self.cluster = cluster
-            self._pids.update(pids)
+            self.generation += 1
+            self._workers = {}
+            self._ready = set()
+            self._restarting = set()
+            self._pids = dict(pids)
+            self._unreachable_since = None
             if self._stopping:
                 return
         self._poll_workers(True)  # every current worker has been prepared (the plugin ran on it)
@@ -226,10 +272,8 @@ class JobManager:
             "embedded" if cluster.embedded else "remote",
             link or "none",
         )
-        if self.announce is not None:
+        if self.announce is not None and self.generation == 1:
             self.announce(cluster)
-        self._monitor = threading.Thread(target=self._monitor_loop, name="csfilter-jobs-monitor", daemon=True)
-        self._monitor.start()
         with self._lock:
             pending, self._pending = self._pending, []
             self._ready_to_send = True
@@ -256,7 +300,15 @@ class JobManager:
         await asyncio.to_thread(self._shutdown, live, running)
 
     def _shutdown(self, live: list[Job], running: list[str]) -> None:
+        """Stop within seconds: an embedded cluster's worker processes are killed (its jobs are
+        cancelled and nothing of theirs is kept); a remote cluster's jobs are told to stop."""
+        self._io.shutdown(wait=False, cancel_futures=True)  # a pending worker restart is moot now
+        if self._monitor is not None:
+            self._monitor.join(5)
         if self.cluster is None:
+            return
+        if self._own_cluster and self.cluster.embedded:
+            self.cluster.close(fast=True)
             return
         c = self.client
         futures = [f for j in live for f in (j.future, j.csv_future) if f is not None]
@@ -268,9 +320,6 @@ class JobManager:
         for topic in (tasks.PROGRESS_TOPIC, tasks.WORKER_TOPIC, "scheduler"):
             with contextlib.suppress(Exception):
                 c.unsubscribe_topic(topic)
-        if self._monitor is not None:
-            self._monitor.join(5)
-        self._io.shutdown(wait=True, cancel_futures=True)
         if self._own_cluster:
             self.cluster.close()
 
@@ -306,8 +355,10 @@ class JobManager:
         trajectory: Trajectory | None = None,
         source: str = "simulated",
         priority: bool = False,
+        owner: str | None = None,
     ) -> Job:
-        """Queue a run (validated and within the per-request limits). Raises :class:`ServerBusy`."""
+        """Queue a run (validated and within the per-request limits) owned by the holder of the
+        token whose digest is ``owner``. Raises :class:`ServerBusy`."""
         if not priority:
             self.check_budget(est.work)
         with self._lock:
@@ -325,7 +376,7 @@ class JobManager:
                     self._retry_after(self.pending_work()) if not priority else 1.0,
                 )
             self._seq += 1
-            job = Job(uuid.uuid4().hex, self._seq, config, est, source, priority)
+            job = Job(uuid.uuid4().hex, self._seq, config, est, source, priority, trajectory=trajectory, owner=owner)
             self._jobs[job.id] = job
             self._prune_records()
             if not self._ready_to_send:
@@ -383,10 +434,19 @@ class JobManager:
             self.store.sweep(self._jobs.values())
             return self._jobs.get(job_id)
 
-    def recent(self, limit: int) -> list[Job]:
+    def recent(self, limit: int, owner: str | None = None) -> list[Job]:
+        """The newest ``limit`` runs (only those owned by ``owner``'s digest when given)."""
         with self._lock:
             self.store.sweep(self._jobs.values())
-            return list(reversed(self._jobs.values()))[:limit]
+            jobs = reversed(self._jobs.values())
+            return [j for j in jobs if owner is None or j.owner == owner][:limit]
+
+    def forget_result(self, job: Job) -> None:
+        """Drop a finished run's result now (its owner asked): the run is then ``expired``."""
+        with self._lock:
+            if job.status == "done":
+                self.store.forget(job)
+                job.drop_result("its owner deleted the result")
 
     def cancel(self, job: Job) -> None:
         """Cancel a queued job at once, or ask a running one to stop at its next block; one that
@@ -402,7 +462,7 @@ class JobManager:
                 self._finish(job, "cancelled", reason="cancelled while queued")
             if not futs:  # not sent to Dask yet (the cluster is starting)
                 return
-        self._io.submit(self._signal_cancel, job.id, futs, queued)
+        self._bg(self._signal_cancel, job.id, futs, queued)
         if not queued:
             timer = threading.Timer(self.settings.cancel_grace_s, self._force_cancel, args=(job,))
             timer.daemon = True
@@ -430,14 +490,26 @@ class JobManager:
                 reason=f"cancelled; the job did not stop within {self.settings.cancel_grace_s:g} s"
                 + (", so its worker process was replaced" if embedded and worker else ""),
             )
-        self._io.submit(self._release, futs, worker if embedded else None)
+        self._bg(self._release, futs, worker if embedded else None)
 
     def _release(self, futs: list[Future[Any]], restart: str | None) -> None:
+        """Release a job that would not stop; on the embedded cluster kill its worker's process, so
+        its nanny starts a fresh one (a restart through the scheduler can time out on a loaded
+        machine and leave the slot empty; a killed process is always noticed)."""
         with contextlib.suppress(Exception):
             if futs:
                 self.client.cancel(futs, force=True)
-            if restart is not None:
-                self.client.restart_workers([restart], timeout=60, raise_for_error=False)
+        cluster = self.cluster
+        if restart is not None and cluster is not None and cluster.embedded:
+            pid = cluster.worker_pids().get(restart)
+            if pid is not None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.kill(pid, signal.SIGKILL)
+
+    def _bg(self, fn: Callable[..., Any], *args: Any) -> None:
+        """``fn(*args)`` on the manager's thread pool (dropped once the manager has stopped)."""
+        with contextlib.suppress(RuntimeError):
+            self._io.submit(fn, *args)
 
     async def wait(self, job: Job, timeout: float | None) -> bool:
         """Wait until ``job`` is finished (True) or ``timeout`` s have passed (False)."""
@@ -633,8 +705,8 @@ class JobManager:
                     body = out[1]
                 else:
                     status, reason = "cancelled", str(out[1])
-            elif state == "cancelled":
-                status, reason = "cancelled", "cancelled"
+            elif state in ("cancelled", "lost"):
+                status, reason = "lost", f"its task was {state} by the cluster"
             else:
                 exc = fut.exception()
                 status, reason = _failure(exc)
@@ -649,13 +721,23 @@ class JobManager:
                 if job.status == "done" and job.csv_future is None:  # the CSV came first
                     self._store_csv(job, *(job.early_csv or (None, None)))
                 job.early_csv = None
+            elif status == "lost" and not job.cancel_requested and not self._stopping:
+                if not self._requeue(job, str(reason)):
+                    self._finish(
+                        job,
+                        "failed",
+                        reason=f"the cluster dropped its task {job.lost} times ({reason}); the last fault: "
+                        + (f.message if (f := self.watchdog.last_fault) is not None else "none seen"),
+                    )
             else:
+                if status == "lost":
+                    status, reason = "cancelled", "cancelled"
                 if job.cancel_requested and status != "cancelled":
                     status, reason = "cancelled", reason or "cancelled"
                 self._finish(job, status, reason=reason)
             was_running = job.attempts > 0
         if was_running and self.cluster is not None and not self._stopping:
-            self._io.submit(self._clear_flag, job.id)
+            self._bg(self._clear_flag, job.id)
 
     def _on_csv(self, fut: Future[Any]) -> None:
         """A job's CSV finished (Dask's callback thread)."""
@@ -740,39 +822,54 @@ class JobManager:
     # ------------------------------------------------------------------ worker monitor
     def _monitor_loop(self) -> None:
         while not self._monitor_stop.wait(0.5):
-            self._poll_workers(False)
+            try:
+                self._poll_workers(False)
+                self._enforce()
+                self._resend()
+            except Exception:  # the monitor outlives any one bad look: it is what notices hangs
+                log.exception("the job monitor")
 
     def _poll_workers(self, initial: bool) -> None:
-        if self.cluster is None:
+        cluster = self.cluster
+        if cluster is None or (self._recreating and not initial):
             return
-        c = self.client
+        c: Any = cluster.client
         try:
             if c.status in (Status.closing, Status.closed) or c.status == "closed":
-                return
+                raise ConnectionError("the Dask client is closed")
             info = c.scheduler_info(n_workers=-1).get("workers", {})
             processing = c.processing()
-        except Exception:
+        except Exception as e:
+            with self._lock:
+                if self._unreachable_since is None and not self._stopping:
+                    self._unreachable_since = time.monotonic()
+                    self.watchdog.note(
+                        "scheduler-unreachable",
+                        f"the Dask scheduler at {cluster.scheduler_address} did not answer ({type(e).__name__}: {e})",
+                    )
             return
-        lanes = self.cluster.has_lanes(info)
+        lanes = cluster.has_lanes(info)
         now = time.time()
         with self._lock:
+            self._unreachable_since = None
             self._lanes = lanes
             gone = set(self._workers) - set(info)
             for addr in gone:
                 if not self._stopping:
                     self._restarts += 1
-                stopped = addr in self._ttl_lost
+                why = self._why_lost(addr)
                 for job in self._jobs.values():
                     if job.status == "running" and job.worker == addr:
-                        why = "it had stopped sending heartbeats" if stopped else "its process died or was killed"
                         job.notes.append(f"{_iso(now)}: its worker {addr} was lost ({why}); Dask runs the job again")
                         job.status = "queued"
                         job.progress = 0.0
                         job.warning = None
+                        job.queued_since = time.monotonic()
                 self._ttl_lost.pop(addr, None)
                 self._restarting.discard(addr)
                 self._ready.discard(addr)
                 self._pids.pop(addr, None)
+            pids = cluster.worker_pids()
             views: dict[str, _WorkerView] = {}
             for addr, w in info.items():
                 lane = "batch" if not lanes or (w.get("resources") or {}).get(BATCH) else "small"
@@ -785,15 +882,266 @@ class JobManager:
                     lane,
                     float(w.get("last_seen") or now),
                     len(processing.get(addr, ())),
-                    addr in self._ready and addr not in self._restarting,
-                    self._pids.get(addr),
+                    # an embedded worker is prepared before it registers (the preload); another
+                    # says so once its plugin has prepared it
+                    (cluster.embedded or addr in self._ready) and addr not in self._restarting,
+                    pids.get(addr) or self._pids.get(addr),
                 )
             self._workers = views
+        if not self._stopping:
+            cluster.tend(info, now)  # kills stopped and hung workers, refills empty slots (embedded)
+        with self._lock:
             for job in self._jobs.values():
-                if job.status != "running" or job.worker not in views:
+                if job.status != "running" or job.worker not in self._workers:
                     continue
-                silent = now - views[job.worker].last_seen
-                job.warning = f"its worker has sent no heartbeat for {silent:.1f} s" if silent > _STALE_S else None
+                silent = now - self._workers[job.worker].last_seen
+                job.warning = None
+                if silent > _STALE_S:
+                    what = _VERDICTS.get(self.watchdog.verdict(job.worker), "")
+                    job.warning = f"its worker has sent no heartbeat for {silent:.1f} s" + (
+                        f" ({what})" if what else ""
+                    )
+
+    def _requeue(self, job: Job, why: str) -> bool:
+        """(lock held) The cluster dropped ``job``'s task — not a cancel: a scheduler that went away
+        or restarted. The job waits to be sent again (by the monitor, or to the cluster that
+        replaces this one); False once that happened :data:`_MAX_LOST` times."""
+        job.lost += 1
+        if job.lost > _MAX_LOST:
+            return False
+        for f in (job.future, job.csv_future):
+            if f is not None:
+                self._by_key.pop(str(f.key), None)
+        job.future = job.csv_future = None
+        job.early_csv = None
+        job.notes.append(f"{_iso(time.time())}: {why}; it runs again")
+        job.status, job.progress, job.warning = "queued", 0.0, None
+        job.queued_since = time.monotonic()
+        self._pending.append((job, job.trajectory))
+        return True
+
+    def _resend(self) -> None:
+        """Send the jobs that wait for a cluster that is up again (not one being recreated)."""
+        with self._lock:
+            if not self._pending or not self._ready_to_send or self._recreating or self._stopping:
+                return
+            if self._unreachable_since is not None:
+                return
+            pending, self._pending = self._pending, []
+        for job, trajectory in pending:
+            self._send(job, trajectory)
+
+    def _why_lost(self, addr: str) -> str:
+        """Why worker ``addr`` left (lock held), from the watchdog's last verdict on it."""
+        verdict = self.watchdog.verdict(addr)
+        if verdict == "stopped":
+            return "it sent no heartbeat and its process was stopped, so the watchdog killed it; a fresh worker starts"
+        if verdict == "hung":
+            return "it sent no heartbeat and its process used no CPU (hung), so the watchdog killed it"
+        if addr in self._ttl_lost:
+            return f"it sent no heartbeat for more than {self._ttl_lost[addr]:g} s (Dask's worker-ttl)"
+        return "its process died or was killed"
+
+    def _enforce(self) -> None:
+        """The deadlines: a job that waited ``no_worker_fail_s`` with no worker up fails, saying
+        why; an embedded cluster with no worker for ``cluster_recreate_s`` (or whose scheduler
+        stopped answering) is recreated."""
+        now = time.monotonic()
+        s = self.settings
+        failed: list[Future[Any]] = []
+        why: str | None = None
+        with self._lock:
+            if self._stopping or self.cluster is None:
+                return
+            ready = [w for w in self._workers.values() if w.ready]
+            ok = {"small": bool(ready), "batch": any(w.lane == "batch" for w in ready) if self._lanes else bool(ready)}
+            for lane, up in ok.items():
+                if up:
+                    self._no_worker_since[lane] = None
+                elif self._no_worker_since[lane] is None:
+                    self._no_worker_since[lane] = now
+            for job in list(self._jobs.values()):
+                since = self._no_worker_since[job.lane]
+                if job.status != "queued" or since is None:
+                    continue
+                waited = now - max(since, job.queued_since)
+                if waited > s.no_worker_fail_s:
+                    failed += [f for f in (job.future, job.csv_future) if f is not None]
+                    for f in (job.future, job.csv_future):
+                        if f is not None:
+                            self._by_key.pop(str(f.key), None)
+                    job.future = job.csv_future = None
+                    self._finish(job, "failed", reason=self._no_worker_reason(waited))
+                    self.watchdog.note("job-failed", f"run {job.id} failed: {job.reason}")
+            none_since = self._no_worker_since["small"]
+            if self.cluster.embedded and self._own_cluster and not self._recreating:
+                if self._unreachable_since is not None and now - self._unreachable_since > _UNREACHABLE_S:
+                    why = f"its scheduler did not answer for {now - self._unreachable_since:.0f} s"
+                elif none_since is not None and now - none_since > s.cluster_recreate_s:
+                    why = (
+                        f"it had no worker for {now - none_since:.0f} s (CSFILTER_CLUSTER_RECREATE_S = "
+                        f"{s.cluster_recreate_s:g})"
+                    )
+                if why is not None:
+                    self._recreating = True
+        if self.sweeps is not None:
+            since = self._no_worker_since["batch"]
+            if since is not None and now - since > s.no_worker_fail_s:
+                self.sweeps.fail_waiting(self._no_worker_reason(now - since), s.no_worker_fail_s)
+        if failed:
+            self._bg(self._cancel_futures, failed)
+        if why is not None:
+            threading.Thread(target=self._recreate, args=(why,), name="csfilter-jobs-recreate", daemon=True).start()
+
+    def _no_worker_reason(self, waited: float) -> str:
+        last = self.watchdog.last_fault
+        return (
+            f"no worker could run it for {waited:.0f} s (CSFILTER_NO_WORKER_FAIL_S = {self.settings.no_worker_fail_s:g})"
+            + (f"; the last fault: {last.message}" if last is not None else "")
+        )
+
+    def _cancel_futures(self, futs: list[Future[Any]]) -> None:
+        with contextlib.suppress(Exception):
+            self.client.cancel(futs, force=True)
+
+    def _recreate(self, why: str) -> None:
+        """(thread) Close the embedded cluster and start a fresh one; the jobs it held run again."""
+        msg = f"the embedded Dask cluster was recreated: {why}"
+        log.error("%s", msg)
+        old = self.cluster
+        with self._lock:
+            self.watchdog.note("cluster-recreated", msg)
+            self.recreated += 1
+            self._ready_to_send = False
+            stamp = _iso(time.time())
+            for job in self._jobs.values():
+                if job.terminal or (job.future is None and job.csv_future is None):
+                    continue  # still pending: sent once the new cluster is up
+                for f in (job.future, job.csv_future):
+                    if f is not None:
+                        self._by_key.pop(str(f.key), None)
+                job.future = job.csv_future = None
+                job.early_csv = None
+                if job.status == "running":
+                    job.notes.append(f"{stamp}: {msg}; the job runs again from the start")
+                    job.status, job.progress, job.warning = "queued", 0.0, None
+                job.queued_since = time.monotonic()
+                self._pending.append((job, job.trajectory))
+            self._workers = {}
+        if self.sweeps is not None:
+            self.sweeps.interrupt(msg)
+        if old is not None:
+            with contextlib.suppress(Exception):
+                old.close(fast=True)
+        delay = 1.0
+        while not self._stopping:
+            try:
+                cluster = self._start_embedded()
+                break
+            except Exception as e:
+                with self._lock:
+                    self.watchdog.note("cluster-failed", f"a fresh embedded cluster could not be started: {e}")
+                log.error("a fresh embedded cluster could not be started: %s", e)
+                self._monitor_stop.wait(delay)
+                delay = min(30.0, 2 * delay)
+        else:
+            return
+        self._attach(cluster)
+        with self._lock:
+            self._recreating = False
+            self._no_worker_since = {"small": None, "batch": None}
+
+    # ------------------------------------------------------------------ health
+    def health(self) -> dict[str, Any]:
+        """What ``GET /api/health`` reports: the workers (and the watchdog's verdict on each), the
+        queues, the oldest unfinished job's age, and the faults seen."""
+        with self._lock:
+            now, mono = time.time(), time.monotonic()
+            cluster = self.cluster
+            ws = list(self._workers.values())
+            ready = [w for w in ws if w.ready]
+            if cluster is None or not cluster.embedded:
+                expected = len(ws) if cluster is not None else self.settings.workers + self.settings.small_workers
+            else:
+                expected = cluster.expected_workers
+            live = [j for j in self._jobs.values() if not j.terminal]
+            sweeps = [r for r in (self.sweeps.entries() if self.sweeps is not None else []) if not r.terminal]
+            created = [j.created for j in live] + [r.created for r in sweeps]
+            verdicts = {w.address: self.watchdog.verdict(w.address) for w in ws}
+            none_since = self._no_worker_since["small"]
+            if self._start_error is not None and cluster is None:
+                status = "down"
+            elif cluster is None:
+                status = "starting"
+            elif self._unreachable_since is not None or (none_since is not None and mono - none_since > 30):
+                status = "down"
+            elif self._recreating or len(ready) < expected or any(v != "ok" for v in verdicts.values()):
+                status = "degraded"
+            else:
+                status = "ok"
+            last = self.watchdog.last_fault
+            s = self.settings
+            return {
+                "status": status,
+                "workers": {
+                    "expected": expected,
+                    "registered": len(ws),
+                    "ready": len(ready),
+                    "busy": sum(1 for w in ready if w.processing),
+                    "restarts": self._restarts,
+                    "killed": cluster.killed if cluster is not None else 0,
+                    "replaced": cluster.replaced if cluster is not None else 0,
+                    "no_worker_for_s": None if none_since is None else round(mono - none_since, 1),
+                    "list": [
+                        {
+                            "address": w.address,
+                            "name": w.name,
+                            "lane": w.lane,
+                            "ready": w.ready,
+                            "verdict": verdicts[w.address],
+                            "tasks": w.processing,
+                            "pid": w.pid,
+                            "last_heartbeat_s": round(max(0.0, now - w.last_seen), 3),
+                        }
+                        for w in ws
+                    ],
+                },
+                "cluster": {
+                    **(cluster.describe() if cluster is not None else {"kind": None}),
+                    "generation": self.generation,
+                    "recreated": self.recreated,
+                    "recreating": self._recreating,
+                    "error": self._start_error,
+                },
+                "queue": {
+                    "queued": {
+                        lane: sum(1 for j in live if j.status == "queued" and j.lane == lane)
+                        for lane in ("small", "batch")
+                    },
+                    "running": sum(1 for j in live if j.status == "running"),
+                    "sweeps": {
+                        "queued": sum(1 for r in sweeps if r.status == "queued"),
+                        "running": sum(1 for r in sweeps if r.status == "running"),
+                    },
+                },
+                "oldest_job_age_s": round(now - min(created), 3) if created else None,
+                "last_fault": last.to_dict() if last is not None else None,
+                "faults": [f.to_dict() for f in list(self.watchdog.faults)[-10:]],
+                "deadlines_s": {
+                    "worker_hang": s.worker_hang_s,
+                    "worker_replace": s.worker_replace_s,
+                    "cluster_recreate": s.cluster_recreate_s,
+                    "no_worker_fail": s.no_worker_fail_s,
+                },
+            }
+
+
+_VERDICTS = {
+    "slow": "its process runs: starved or busy, so it is kept",
+    "stopped": "its process is stopped: it is being replaced",
+    "hung": "its process is hung: it is being replaced",
+    "gone": "its process has exited",
+}
 
 
 def _failure(exc: BaseException | None) -> tuple[str, str]:

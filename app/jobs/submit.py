@@ -41,13 +41,14 @@ def submit_run(
     *,
     source: str | None = None,
     background: bool = False,
+    owner: str | None = None,
 ) -> Submission:
     """Queue ``config`` (on ``trajectory``, a recorded log, when given) as a job.
 
     A log sets the run's time step and length (``log_config``, as ``csfilter run --log`` does).
     A run whose work is at most ``sync_work`` is small unless ``background``. Raises
     :class:`~csfilter.params.ConfigError` (the config cannot take the log), :class:`OverLimit`
-    and :class:`~app.jobs.cost.ServerBusy`."""
+    and :class:`~app.jobs.cost.ServerBusy`. ``owner``: the digest of the token that may cancel it."""
     if trajectory is not None:
         config = log_config(config, trajectory)
         est = estimate(config, trajectory.steps, trajectory.trials)
@@ -59,5 +60,5 @@ def submit_run(
     small = est.work <= manager.settings.sync_work and not background
     if source is None:
         source = trajectory.source if trajectory is not None else "simulated"
-    job = manager.submit(config, est, trajectory=trajectory, source=source, priority=small)
+    job = manager.submit(config, est, trajectory=trajectory, source=source, priority=small, owner=owner)
     return Submission(job, small)

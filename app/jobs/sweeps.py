@@ -34,7 +34,9 @@ from .cost import ServerBusy, check_limits, estimate
 from .manager import PRIORITY_CELL, TERMINAL, JobManager, _failure, _iso
 from .store import Entry
 
-__all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor"]
+__all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor", "validate_grid"]
+
+_RESTARTS = 3  # times a sweep runs its missing cells again after the cluster was recreated under it
 
 
 def dask_executor(
@@ -72,6 +74,7 @@ def dask_executor(
         if on_started is not None:
             on_started(futures)
         left = set(futures)
+        stopping = [False]  # the loop was left early: its own cancel is not a loss
         try:
             # results are gathered in the background, several at a time (one round trip each would
             # cost more than a small cell)
@@ -79,7 +82,9 @@ def dask_executor(
                 left.discard(fut)
                 cell = by_key[fut.key]
                 out: dict[str, Any] | BaseException
-                if isinstance(res, BaseException):  # the cell's task failed, its workers kept dying, or cancelled
+                if fut.status in ("cancelled", "lost") and not stopping[0]:  # the cluster dropped it
+                    out = CellLost(f"its task was {fut.status} by the cluster")
+                elif isinstance(res, BaseException):  # the cell's task failed, its workers kept dying, or cancelled
                     out = RuntimeError(_failure(res)[1])
                 elif isinstance(res, dict) and "cancelled" in res:
                     out = RuntimeError(f"cancelled: {res['cancelled']}")
@@ -88,6 +93,7 @@ def dask_executor(
                 fut.release()
                 yield cell, out
         finally:
+            stopping[0] = True
             if left:
                 with contextlib.suppress(Exception):
                     Event(tasks.cancel_event_name(gid), client=client).set()
@@ -96,6 +102,34 @@ def dask_executor(
                 Event(tasks.cancel_event_name(gid), client=client).clear()
 
     return execute
+
+
+class CellLost(RuntimeError):
+    """A cell whose task the cluster dropped (a scheduler gone or restarted): run it again."""
+
+
+def validate_grid(doc: Any, settings: Settings) -> S.Grid:
+    """The grid of ``doc`` within the server's limits (every cell validated, the largest against
+    the per-request limits, the whole against the server's budget), or
+    :class:`~csfilter.params.ConfigError` / :class:`SweepLimit`. Its work grows with the cells, not
+    with the body: the API runs it in its validator."""
+    grid = S.parse_grid(doc, max_cells=settings.max_sweep_cells)
+    errors: list[tuple[str, str]] = []
+    worst = max(grid.cells, key=lambda c: c.work)
+    for e in check_limits(estimate(worst.config), settings):
+        errors.append((".".join(e.loc), f"the cell {_coords(worst)}: {e.msg}"))
+    if grid.work > settings.max_server_work:
+        errors.append(
+            (
+                "grid",
+                f"the sweep's work is {grid.work:.4g} particle-steps, more than the server's whole "
+                f"budget of {settings.max_server_work:.4g} (CSFILTER_MAX_SERVER_WORK); run it "
+                "with `csfilter sweep` on a cluster",
+            )
+        )
+    if errors:
+        raise SweepLimit(errors)
+    return grid
 
 
 class SweepLimit(Exception):
@@ -112,6 +146,7 @@ class SweepRun:
 
     id: str
     grid: S.Grid
+    owner: str | None = None  # the SHA-256 of its owner token (app.api.owner): who may cancel it
     status: str = "queued"
     created: float = field(default_factory=time.time)
     started: float | None = None
@@ -123,6 +158,8 @@ class SweepRun:
     done: int = 0
     result_bytes: int = 0
     cancel_requested: bool = False
+    fail_reason: str | None = None  # set when it is stopped because no worker could run its cells
+    restart: str | None = None  # set when the cluster was recreated under it: its missing cells run again
     futures: list[Any] = field(default_factory=list)
     stopped: threading.Event = field(default_factory=threading.Event)
     _t_start: float = 0.0
@@ -169,26 +206,11 @@ class SweepRuns:
     # ------------------------------------------------------------------ submission
     def validate(self, doc: Any) -> S.Grid:
         """The grid of ``doc``, or :class:`~csfilter.params.ConfigError` / :class:`SweepLimit`."""
-        grid = S.parse_grid(doc, max_cells=self.settings.max_sweep_cells)
-        errors: list[tuple[str, str]] = []
-        worst = max(grid.cells, key=lambda c: c.work)
-        for e in check_limits(estimate(worst.config), self.settings):
-            errors.append((".".join(e.loc), f"the cell {_coords(worst)}: {e.msg}"))
-        if grid.work > self.settings.max_server_work:
-            errors.append(
-                (
-                    "grid",
-                    f"the sweep's work is {grid.work:.4g} particle-steps, more than the server's whole "
-                    f"budget of {self.settings.max_server_work:.4g} (CSFILTER_MAX_SERVER_WORK); run it "
-                    "with `csfilter sweep` on a cluster",
-                )
-            )
-        if errors:
-            raise SweepLimit(errors)
-        return grid
+        return validate_grid(doc, self.settings)
 
-    def submit(self, grid: S.Grid) -> SweepRun:
-        """Start a validated sweep. Raises :class:`~app.jobs.cost.ServerBusy`."""
+    def submit(self, grid: S.Grid, owner: str | None = None) -> SweepRun:
+        """Start a validated sweep, owned by the holder of the token whose digest is ``owner``.
+        Raises :class:`~app.jobs.cost.ServerBusy`."""
         cache = S.CellCache(self.settings.sweep_dir) if self.settings.sweep_dir else None
         with self._lock:
             if self.manager._stopping:
@@ -202,7 +224,7 @@ class SweepRuns:
                     10.0,
                 )
         self.manager.check_budget(grid.work, "this sweep")
-        run = SweepRun(uuid.uuid4().hex, grid, metrics=[None] * len(grid.cells))
+        run = SweepRun(uuid.uuid4().hex, grid, owner, metrics=[None] * len(grid.cells))
         with self._lock:
             self._sweeps[run.id] = run
             self._prune()
@@ -219,47 +241,45 @@ class SweepRuns:
 
     def _drive(self, run: SweepRun, cache: S.CellCache | None) -> None:
         m = self.manager
+        attempt = 0
         try:
-            if m._starter is not None:
-                while not m.ready and not m._stopping and m._start_error is None:
-                    time.sleep(0.05)
-            if m._start_error is not None:
-                raise RuntimeError(m._start_error)
-            with self._lock:
-                if run.terminal:
-                    return
-                run.status, run.started, run._t_start = "running", time.time(), time.monotonic()
-                lanes = m._lanes
-
-            def on_record(cell: S.Cell, rec: dict[str, Any] | None, err: str | None, cached: bool) -> None:
+            for _ in range(1 + _RESTARTS):
+                self._wait_for_cluster()
                 with self._lock:
-                    if rec is not None:
-                        run.metrics[cell.index] = rec["metrics"]
-                        run.done += 1
-                        run.cached += int(cached)
-                    elif err is not None:
-                        run.errors[cell.index] = err
-
-            def on_started(futures: list[Any]) -> None:
+                    if run.terminal:
+                        return
+                    if run.started is None:
+                        run.status, run.started, run._t_start = "running", time.time(), time.monotonic()
+                    run.restart = None
+                    lanes = m._lanes
+                    cells = [c for c in run.grid.cells if run.metrics[c.index] is None]
+                    for c in cells:
+                        run.errors.pop(c.index, None)
+                self._run(run, cells, cache, lanes)
                 with self._lock:
-                    run.futures = futures
-
-            execute = dask_executor(m.client, group_id=run.id, lanes=lanes, on_started=on_started)
-            S.run_cells(run.grid.cells, execute=execute, cache=cache, on_record=on_record)
+                    if run.restart is None or run.cancel_requested:
+                        break
+                    attempt += 1
+                time.sleep(min(10.0, 2.0 * attempt))  # a cluster that drops cells again and again is not hammered
             with self._lock:
                 run.futures = []
                 if run.terminal:
                     return
-                if run.cancel_requested:
-                    self._finish(
-                        run, "cancelled", f"cancelled after {run.done} of {len(run.grid.cells)} cells", keep=True
-                    )
+                if run.restart is not None and not run.cancel_requested:  # dropped on every attempt
+                    for c in run.grid.cells:
+                        if run.metrics[c.index] is None and c.index not in run.errors:
+                            run.errors[c.index] = f"{run.restart}, on each of {_RESTARTS + 1} attempts"
+                total = len(run.grid.cells)
+                if run.fail_reason is not None:
+                    self._finish(run, "failed", f"{run.fail_reason} ({run.done} of {total} cells were done)", keep=True)
+                elif run.cancel_requested:
+                    self._finish(run, "cancelled", f"cancelled after {run.done} of {total} cells", keep=True)
                 elif run.errors:
                     first = next(iter(run.errors.items()))
                     self._finish(
                         run,
                         "failed",
-                        f"{len(run.errors)} of {len(run.grid.cells)} cells failed; the first, "
+                        f"{len(run.errors)} of {total} cells failed; the first, "
                         f"{_coords(run.grid.cells[first[0]])}: {first[1]}",
                         keep=True,
                     )
@@ -271,6 +291,60 @@ class SweepRuns:
                     self._finish(run, "failed", f"{type(e).__name__}: {e}")
         finally:
             run.stopped.set()
+
+    def _wait_for_cluster(self) -> None:
+        """Until the job manager's cluster is up (it may be starting, or being recreated)."""
+        m = self.manager
+        while not m.ready and not m._stopping and m._start_error is None:
+            time.sleep(0.05)
+        if m._start_error is not None:
+            raise RuntimeError(m._start_error)
+
+    def _run(self, run: SweepRun, cells: list[S.Cell], cache: S.CellCache | None, lanes: bool) -> None:
+        def on_record(cell: S.Cell, rec: dict[str, Any] | None, err: str | None, cached: bool) -> None:
+            with self._lock:
+                if rec is not None:
+                    run.metrics[cell.index] = rec["metrics"]
+                    run.done += 1
+                    run.cached += int(cached)
+                elif err is not None and err.startswith(f"{CellLost.__name__}:") and not run.cancel_requested:
+                    run.restart = run.restart or f"the cluster dropped cells ({err.split(': ', 1)[-1]})"
+                elif err is not None:
+                    run.errors[cell.index] = err
+
+        def on_started(futures: list[Any]) -> None:
+            with self._lock:
+                run.futures = futures
+
+        execute = dask_executor(self.manager.client, group_id=run.id, lanes=lanes, on_started=on_started)
+        S.run_cells(cells, execute=execute, cache=cache, on_record=on_record)
+
+    def interrupt(self, why: str) -> None:
+        """The cluster is being recreated: the cells in flight are dropped (their futures belong to
+        the old cluster) and every running sweep runs its missing cells again on the new one."""
+        with self._lock:
+            live = [s for s in self._sweeps.values() if not s.terminal]
+            for s in live:
+                s.restart = why
+            futures = [f for s in live for f in s.futures]
+        if futures and self.manager.cluster is not None:
+            with contextlib.suppress(Exception):
+                self.manager.client.cancel(futures, force=True)
+
+    def fail_waiting(self, reason: str, older_than: float) -> None:
+        """No worker could run the cells for the job system's deadline: stop every unfinished
+        sweep older than ``older_than`` s, failed with ``reason`` (the cells done so far are kept)."""
+        now = time.time()
+        with self._lock:
+            live = [
+                s
+                for s in self._sweeps.values()
+                if not s.terminal and s.fail_reason is None and now - s.created > older_than
+            ]
+            for s in live:
+                s.fail_reason = reason
+        for s in live:
+            self.cancel(s)
 
     def _finish(self, run: SweepRun, status: str, reason: str | None, *, keep: bool = False) -> None:
         run.status, run.reason, run.finished = status, reason, time.time()
@@ -294,9 +368,17 @@ class SweepRuns:
             self.manager.store.sweep(self._sweeps.values())
             return self._sweeps.get(sweep_id)
 
-    def recent(self, limit: int) -> list[SweepRun]:
+    def recent(self, limit: int, owner: str | None = None) -> list[SweepRun]:
+        """The newest ``limit`` sweeps (only those owned by ``owner``'s digest when given)."""
         with self._lock:
-            return list(reversed(self._sweeps.values()))[:limit]
+            return [s for s in reversed(self._sweeps.values()) if owner is None or s.owner == owner][:limit]
+
+    def forget_results(self, run: SweepRun) -> None:
+        """Drop a finished sweep's table now (its owner asked): the sweep is then ``expired``."""
+        with self._lock:
+            if run.terminal and run.status != "expired":
+                self.manager.store.forget(run)
+                run.drop_result("its owner deleted the results")
 
     def cancel(self, run: SweepRun) -> None:
         with self._lock:
@@ -304,11 +386,14 @@ class SweepRuns:
                 return
             run.cancel_requested = True
             if run.status == "queued":
-                self._finish(run, "cancelled", "cancelled while queued")
+                if run.fail_reason is not None:
+                    self._finish(run, "failed", run.fail_reason)
+                else:
+                    self._finish(run, "cancelled", "cancelled while queued")
             futures = list(run.futures)
         client = self.manager.client if self.manager.cluster is not None else None
         if client is not None:
-            self.manager._io.submit(_cancel_cells, client, run.id, futures)
+            self.manager._bg(_cancel_cells, client, run.id, futures)
 
     def status(self, run: SweepRun) -> dict[str, Any]:
         with self._lock:

@@ -16,9 +16,9 @@ same config and seed give identical results through every face and on every work
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
+import threading
 import time
 from typing import Any
 
@@ -29,6 +29,7 @@ from csfilter.params import RunConfig
 from csfilter.scenario import Trajectory
 
 __all__ = [
+    "PREPARED",
     "PROGRESS_TOPIC",
     "WORKER_TOPIC",
     "CancelFlag",
@@ -43,6 +44,8 @@ __all__ = [
 
 PROGRESS_TOPIC = "csfilter-progress"
 WORKER_TOPIC = "csfilter-worker"
+PREPARED = threading.Event()
+"""Set in a worker process once :func:`prepare_worker` has run there (by the preload, or the plugin)."""
 
 
 def prepare_worker() -> None:
@@ -64,25 +67,36 @@ def prepare_worker() -> None:
 
 
 class PrepareWorker(WorkerPlugin):
-    """Runs :func:`prepare_worker` on every worker when it starts (and on each replacement), off
-    the worker's event loop so that its heartbeats go on, then reports it ready."""
+    """Reports each worker ready (``WORKER_TOPIC``) once it is prepared, on every worker and each
+    replacement.
+
+    Dask runs a plugin's ``setup`` inside the worker's registration, before its first heartbeat,
+    so ``setup`` returns at once: a worker the preload (:mod:`app.jobs.preload`) prepared is
+    reported ready now; any other is prepared on a thread of its own, and reported when done,
+    while its heartbeats run."""
 
     name = "csfilter-prepare"
 
-    async def setup(self, worker: Any) -> None:
-        t0 = time.perf_counter()
-        await asyncio.get_running_loop().run_in_executor(None, prepare_worker)
-        from csfilter import __version__
+    def setup(self, worker: Any) -> None:
+        if PREPARED.is_set():
+            _report_ready(worker, 0.0)
+            return
+        threading.Thread(target=_prepare_and_report, args=(worker,), name="csfilter-prepare", daemon=True).start()
 
-        worker.log_event(
-            WORKER_TOPIC,
-            {
-                "state": "ready",
-                "pid": os.getpid(),
-                "version": __version__,
-                "prepare_s": round(time.perf_counter() - t0, 3),
-            },
-        )
+
+def _prepare_and_report(worker: Any) -> None:
+    t0 = time.perf_counter()
+    prepare_worker()
+    PREPARED.set()
+    _report_ready(worker, time.perf_counter() - t0)
+
+
+def _report_ready(worker: Any, prepare_s: float) -> None:
+    from csfilter import __version__
+
+    worker.log_event(
+        WORKER_TOPIC, {"state": "ready", "pid": os.getpid(), "version": __version__, "prepare_s": round(prepare_s, 3)}
+    )
 
 
 def cancel_event_name(job_id: str) -> str:

@@ -57,6 +57,12 @@ def test_settings_from_the_environment() -> None:
             "max_sweep_cells",
             "max_sweeps",
             "sweep_dir",
+            "validate_cpu_s",
+            "validate_queue",
+            "worker_hang_s",
+            "worker_replace_s",
+            "cluster_recreate_s",
+            "no_worker_fail_s",
         )
     } | {
         f"CSFILTER_LIVE_{k.upper()}"
