@@ -46,6 +46,21 @@ _IMPORT = re.compile(r"""(\bfrom\s*|\bimport\s*\(?\s*)(["'])(\.\.?/[^"'?#\s]+\.m
 _MODULE = (".js", ".mjs")
 
 
+_MAX_PATH = 1024  # bytes of a static path; the page's own are a few dozen
+_MAX_NAME = 255  # bytes of one path component (NAME_MAX on Linux, macOS and Windows)
+
+
+def _plausible(rel: str) -> bool:
+    """Whether ``rel`` could name a file at all (checked before the file system is asked)."""
+    if "\x00" in rel:
+        return False
+    try:
+        raw = rel.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate
+        return False
+    return len(raw) <= _MAX_PATH and all(len(part) <= _MAX_NAME for part in raw.split(b"/"))
+
+
 @dataclass(frozen=True)
 class Asset:
     body: bytes
@@ -73,12 +88,21 @@ class Assets:
         self._lock = threading.Lock()
 
     def _path(self, url: str) -> Path | None:
+        """The file ``url`` names, or None: every path that is not a file of ``static/`` (``..``,
+        a NUL byte, a component longer than the file system allows, text that is not a file name)
+        is simply not found — a 404, never an error."""
         if url == "/vendor/plotly.min.js":
             return self._plotly_js()
         if url.startswith("/static/"):
-            p = (self.static_dir / url[len("/static/") :]).resolve()
-            if p.is_relative_to(self.static_dir) and p.is_file():
-                return p
+            rel = url[len("/static/") :]
+            if not _plausible(rel):
+                return None
+            try:
+                p = (self.static_dir / rel).resolve()
+                if p.is_relative_to(self.static_dir) and p.is_file():
+                    return p
+            except (OSError, ValueError):  # ENAMETOOLONG, ELOOP, an unencodable name, …
+                return None
         return None
 
     def get(self, url: str) -> Asset | None:
@@ -188,9 +212,9 @@ def router(static_dir: Path, plotly_js: Callable[[], Path], pages: Mapping[str, 
     for url, name in (pages or {}).items():
         r.add_api_route(url, page_route(url, name), methods=["GET"])
 
-    @r.get("/vendor/plotly.min.js")
-    def plotly(request: Request) -> Response:
-        return serve(request, "/vendor/plotly.min.js")
+    @r.get("/vendor/{path:path}")  # every path under /vendor/ is answered here: the file, or 404
+    def vendor(request: Request, path: str) -> Response:
+        return serve(request, f"/vendor/{path}")
 
     @r.get("/static/{path:path}")
     def static(request: Request, path: str) -> Response:

@@ -99,7 +99,12 @@ class EarlyResponder:
             "elapsed_s": round(time.monotonic() - self.t0, 1),
             "ready_after_s": None,
         }
-        headers = [("Cache-Control", "no-store"), ("Connection", "close")]
+        headers = [
+            ("Cache-Control", "no-store"),
+            ("Connection", "close"),
+            ("Content-Security-Policy", "frame-ancestors 'self'"),  # as app.security says of every answer
+            ("X-Frame-Options", "SAMEORIGIN"),
+        ]
         if path == b"/":
             status, ctype, body = "200 OK", "text/html; charset=utf-8", STARTING_PAGE.read_bytes()
         elif path == b"/api/startup":

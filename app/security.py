@@ -13,8 +13,9 @@ the whole app, so a route added later is covered without doing anything:
   :class:`~starlette.middleware.trustedhost.TrustedHostMiddleware`; a refused Host gets ``400``.
 - **Origin** (a foreign page opening the live websocket, or posting a form to start runs). A
   browser sends ``Origin`` with every websocket handshake and every POST, PUT, PATCH or DELETE;
-  it must be the server's own origin, the host and port of the request's (checked) ``Host``, or
-  one added with ``--allowed-origin`` / ``CSFILTER_ALLOWED_ORIGINS`` (``*``: any). Otherwise a
+  it must be the server's own origin — the scheme of the request (``http``, or ``https`` behind a
+  TLS proxy that says so) and the host and port of its (checked) ``Host`` — or one added with
+  ``--allowed-origin`` / ``CSFILTER_ALLOWED_ORIGINS`` (``*``: any). Otherwise a
   request gets ``403`` and a websocket is refused before its handshake (``403`` too). A request
   without ``Origin`` (curl, httpx, scripts) does not come from a page and passes.
 - **Content-Type** (a form on another site can send ``text/plain`` or url-encoded bodies without a
@@ -23,8 +24,15 @@ the whole app, so a route added later is covered without doing anything:
   page cannot send it without a preflight, which is not answered); anything else, or none, gets
   ``415``. Each route still checks that the type is the one it reads.
 
+- **Framing** (a foreign page showing the dashboard in a frame to trick clicks on it). Every
+  answer says ``Content-Security-Policy: frame-ancestors 'self'`` (and ``X-Frame-Options:
+  SAMEORIGIN`` for older browsers): only the server's own pages may frame its pages — the
+  dashboard frames viser's scene, from the same origin. Nothing else is restricted, so the page,
+  its inline start-up script and Plotly's styles work as before.
+
 No CORS headers are sent unless origins are added; those get them (Starlette's
-:class:`~starlette.middleware.cors.CORSMiddleware`) for GET, POST and DELETE.
+:class:`~starlette.middleware.cors.CORSMiddleware`) for GET, POST and DELETE, with the
+``X-Owner-Token`` header allowed and shown (:mod:`app.api.owner`).
 """
 
 from __future__ import annotations
@@ -43,12 +51,14 @@ from starlette.responses import JSONResponse
 from starlette.routing import Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-__all__ = ["BODY_TYPES", "SecuritySettings", "install", "unsupported_media_type"]
+__all__ = ["BODY_TYPES", "FRAME_HEADERS", "SecuritySettings", "install", "unsupported_media_type"]
 
 BODY_TYPES = ("application/json", "multipart/form-data", "text/csv")
 _UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 _WITH_BODY = frozenset({"POST", "PUT", "PATCH"})
 _DEFAULT_PORT = {"http": "80", "ws": "80", "https": "443", "wss": "443"}
+_HTTP_SCHEME = {"http": "http", "ws": "http", "https": "https", "wss": "https"}  # a websocket's page scheme
+FRAME_HEADERS = ((b"content-security-policy", b"frame-ancestors 'self'"), (b"x-frame-options", b"SAMEORIGIN"))
 _LOOPBACK_NAMES = ("localhost", "*.localhost")
 _HOSTS_ENV = "CSFILTER_ALLOWED_HOSTS"
 _ORIGINS_ENV = "CSFILTER_ALLOWED_ORIGINS"
@@ -240,7 +250,9 @@ class OriginCheck:
         netloc = _netloc(parts.netloc, parts.scheme)
         if f"{parts.scheme}://{netloc}" in self.allowed:
             return True
-        return bool(host) and netloc == _netloc(host, scope.get("scheme", "http"))
+        # the same origin is the same scheme too: a page of https://host:port is not this http server's
+        scheme = _HTTP_SCHEME.get(str(scope.get("scheme", "http")), "http")
+        return bool(host) and parts.scheme == scheme and netloc == _netloc(host, scheme)
 
 
 class ContentTypeCheck:
@@ -256,6 +268,28 @@ class ContentTypeCheck:
                 await _refuse(scope, receive, send, 415, unsupported_media_type(ctype))
                 return
         await self.app(scope, receive, send)
+
+
+class FrameHeaders:
+    """Adds :data:`FRAME_HEADERS` to every HTTP answer that does not set them itself."""
+
+    def __init__(self, app: ASGIApp):
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_headers(message: Any) -> None:
+            if message["type"] == "http.response.start":
+                have = {k.lower() for k, _ in message.get("headers", [])}
+                extra = [(k, v) for k, v in FRAME_HEADERS if k not in have]
+                if extra:
+                    message = {**message, "headers": [*message.get("headers", []), *extra]}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 def _routed(scope: Scope) -> bool:
@@ -276,7 +310,8 @@ def install(app: Any, settings: SecuritySettings) -> None:
             CORSMiddleware,
             allow_origins=list(settings.allowed_origins),
             allow_methods=["GET", "POST", "DELETE"],
-            allow_headers=["Content-Type", "Accept"],
-            expose_headers=["Location", "Content-Location", "X-Run-Id", "Retry-After"],
+            allow_headers=["Content-Type", "Accept", "X-Owner-Token"],
+            expose_headers=["Location", "Content-Location", "X-Run-Id", "X-Sweep-Id", "X-Owner-Token", "Retry-After"],
         )
     app.add_middleware(HostCheck, patterns=settings.host_patterns())
+    app.add_middleware(FrameHeaders)  # outermost: every answer, refusals too

@@ -40,7 +40,7 @@ async function main() {
   mark(S, "start");
   wire();
   setMode(S.mode, true);
-  if (S.follower) { for (const el of $$(".owner-only input, .owner-only select, .owner-only button")) el.disabled = true; }
+  if (S.follower) lockControls();
   S.hashConfig = readHash();
   const schema = fetch("/api/schema").then((r) => r.json());
   connect(); // the session starts on the server while the page loads Plotly.js
@@ -52,5 +52,13 @@ async function main() {
   watchSizes();
   S.ready = true;
   for (const ev of S.queue.splice(0)) onMessage(ev);
+}
+// A follower's controls show the lecturer's settings and take no input: every control of the
+// owner's sections is disabled, those built later from the schema too (and kept so).
+function lockControls() {
+  const sel = ".owner-controls :is(input, select, button, textarea)";
+  const lock = () => { for (const el of $$(sel)) if (!el.disabled) el.disabled = true; };
+  lock();
+  new MutationObserver(lock).observe(document.body, { childList: true, subtree: true, attributes: true, attributeFilter: ["disabled"] });
 }
 main();

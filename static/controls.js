@@ -434,16 +434,17 @@ export function wire() {
     toast(what);
   };
   const sid = () => S.sid;
+  const token = () => `token=${encodeURIComponent(S.control || "")}`; // a download link cannot send a header
   $("#download-config").addEventListener("click", () => {
     closeMenu();
-    if (sid()) download(`/api/live/sessions/${sid()}/config?download=true`, "config downloaded: csfilter run config.json reruns it");
+    if (sid()) download(`/api/live/sessions/${sid()}/config?download=true&${token()}`, "config downloaded: csfilter run config.json reruns it");
     else if (S.run) { // a viewer has no session of its own: the config it is shown
       const url = URL.createObjectURL(new Blob([JSON.stringify(S.run.config, null, 2)], { type: "application/json" }));
       download(url, "config downloaded: csfilter run config.json reruns it"); setTimeout(() => URL.revokeObjectURL(url), 5000);
     }
   });
-  $("#export-json").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.json`, "computing the run and downloading the result…"); });
-  $("#export-csv").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.csv`, "computing the run and downloading the traces…"); });
+  $("#export-json").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.json?${token()}`, "computing the run and downloading the result…"); });
+  $("#export-csv").addEventListener("click", () => { closeMenu(); if (sid()) download(`/api/live/sessions/${sid()}/result.csv?${token()}`, "computing the run and downloading the traces…"); });
   $("#copy-config").addEventListener("click", async () => {
     closeMenu();
     if (!S.run) return;
@@ -468,7 +469,7 @@ export function wire() {
     const f = $("#log-file").files[0]; $("#log-file").value = "";
     if (!f || !S.sid) return;
     status(`uploading ${f.name}…`);
-    const r = await fetch(`/api/live/sessions/${S.sid}/log?name=${encodeURIComponent(f.name)}`, { method: "POST", headers: { "Content-Type": "text/csv" }, body: f });
+    const r = await fetch(`/api/live/sessions/${S.sid}/log?name=${encodeURIComponent(f.name)}`, { method: "POST", headers: { "Content-Type": "text/csv", "X-Owner-Token": S.control || "" }, body: f });
     const doc = await r.json().catch(() => ({}));
     if (r.ok) {
       // A log gives no wall: as csfilter run --log, it is estimated unless the page set one.

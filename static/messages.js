@@ -15,7 +15,7 @@ function onRun(m) {
   S.prevData = S.data && S.run && S.run.pairs.length ? S.data : null;
   S.run = m; S.gen = m.gen; S.data = emptyData(m); S.onset = null; S.row = 0;
   const answer = m.seq !== null && m.seq !== undefined && m.seq >= S.seq;
-  if (S.syncControls || (answer && !changeQueued())) { loadConfig(m.config, !S.syncControls); S.syncControls = false; }
+  if (S.follower || S.syncControls || (answer && !changeQueued())) { loadConfig(m.config, !S.syncControls && !S.follower); S.syncControls = false; }
   if (m.seq === null || m.seq === undefined || m.seq > S.errSeq) clearErrors();
   if (!S.follower) { S.lastConfig = m.config; sessionStorage.setItem("csf-config", JSON.stringify(m.config)); updateHash(m.config); }
   $("#unlog").hidden = m.source === "simulated";
@@ -126,7 +126,7 @@ function onState(m) {
   clock(m.row, m.steps);
   if (m.catching_up) status("computing the new settings…");
   else if ($("#status").textContent.startsWith("computing")) status(S.runStatus || "");
-  if (S.follower) $("#conn").textContent = "● watching (read-only)";
+  if (S.follower) { if (!S.ownerAway) $("#conn").textContent = "● watching (read-only)"; }
   else if (m.followers) $("#conn").textContent = `● live · ${m.followers} watching`;
   else if (S.ws && S.ws.readyState === WebSocket.OPEN) $("#conn").textContent = "● live";
 }
@@ -139,13 +139,19 @@ function onHello(m) {
   }
   S.followToken = m.follow;
   if (m.role === "follower") {
-    banner("Watching the lecturer's session (read-only).", "info");
-    setTimeout(() => { if ($("#banner").textContent.startsWith("Watching")) banner(""); }, 4000);
+    S.syncControls = true; // the read-only controls show the lecturer's settings
+    if (m.owner_connected === false) ownerAway(true, m.grace_s);
+    else {
+      banner("Watching the lecturer's session (read-only).", "info");
+      setTimeout(() => { if ($("#banner").textContent.startsWith("Watching")) banner(""); }, 4000);
+    }
     loadScene(`/viser/ws/${S.follow}`, true);
     return;
   }
   const newSession = S.sid !== m.session;
   S.sid = m.session; sessionStorage.setItem("csf-session", m.session);
+  S.control = m.control_token; sessionStorage.setItem("csf-control", m.control_token);
+  S.sceneKey = m.scene;
   if (m.resumed) {
     banner("");
     if (S.connectedOnce) toast("reconnected to your session");
@@ -153,7 +159,9 @@ function onHello(m) {
     // The server could not give back the session this tab had: say why, and carry the settings over.
     const why = m.reason === "held"
       ? "This tab's session is open in another tab, so this tab got a session of its own"
-      : `The connection was down for longer than the server keeps a closed tab's session (${m.limits.grace_s} s), so this is a new session`;
+      : m.reason === "denied"
+        ? "The server did not recognise this tab as the owner of its session, so this is a new session"
+        : `The connection was down for longer than the server keeps a closed tab's session (${m.limits.grace_s} s), so this is a new session`;
     if (S.lastConfig) { sendConfig(S.lastConfig); banner(`${why}; your settings were restored (the playhead is back at t = 0).`, "warn"); }
     else banner(`${why}.`, "warn");
   } else {
@@ -164,6 +172,18 @@ function onHello(m) {
   if (newSession) { S.syncControls = true; S.sceneSrc = null; loadScene(); }
   send({ type: "theme", dark: dark() });
   sendUi();
+}
+// A follower: the lecturer's tab left (closed, reloading, network) or is back.
+function ownerAway(away, graceS, message) {
+  S.ownerAway = away;
+  document.documentElement.toggleAttribute("data-owner-away", away);
+  if (away) {
+    banner(message || `The lecturer's tab has disconnected (closed, reloading, or its network dropped). You keep the run as it stopped; it goes on when the lecturer is back (the session is kept for ${graceS} s).`, "warn");
+    $("#conn").textContent = "● lecturer away"; $("#conn").className = "conn bad";
+  } else {
+    banner(""); toast(message || "The lecturer is back.");
+    $("#conn").textContent = "● watching (read-only)"; $("#conn").className = "conn ok";
+  }
 }
 function onBusy(m) {
   // Refused for capacity: say why, and try again (a tab closes, the lecturer's tab reopens).
@@ -195,5 +215,6 @@ export const handlers = {
   scene: (m) => { S.sceneClients = m.clients.length; },
   busy: onBusy,
   fatal: (m) => { S.fatal = !m.retry; status(m.message, true); if (m.retry) banner(`${m.message}. Trying again…`, "warn"); },
+  owner: (m) => { if (S.follower) ownerAway(m.state === "left", S.limits ? S.limits.grace_s : 30, m.message); },
   error: (m) => status(m.message, true),
 };

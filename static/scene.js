@@ -7,7 +7,7 @@ export function init(state) { S = state; }
 // ------------------------------------------------------------------ the 3-D scene (after the first chart)
 export function loadScene(path, force) {
   if (S.firstChart === null && !force) return;
-  const target = path || (S.follower ? `/viser/ws/${S.follow}` : (S.sid ? `/viser/ws/${S.sid}` : null));
+  const target = path || (S.follower ? `/viser/ws/${S.follow}` : (S.sceneKey ? `/viser/ws/${S.sceneKey}` : null));
   if (!target || S.sceneSrc === target) return;
   S.sceneSrc = target;
   const proto = location.protocol === "https:" ? "wss" : "ws";

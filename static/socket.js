@@ -34,8 +34,9 @@ export function onMessage(ev) {
 }
 export function connect() {
   const proto = location.protocol === "https:" ? "wss" : "ws";
+  // a tab takes its session back with the session's id and control token (the id alone is not enough)
   const q = S.follower ? `follow=${encodeURIComponent(S.follow || "")}`
-    : `instance=${S.instance}${S.sid ? `&session=${encodeURIComponent(S.sid)}` : ""}`;
+    : `instance=${S.instance}${S.sid && S.control ? `&session=${encodeURIComponent(S.sid)}&control=${encodeURIComponent(S.control)}` : ""}`;
   const ws = new WebSocket(`${proto}://${location.host}/api/live/ws?${q}`);
   ws.binaryType = "arraybuffer";
   S.ws = ws;

@@ -11,8 +11,11 @@ export function createState() {
     errors: {}, errSeq: -1, syncControls: true, hashConfig: null,
     lastConfig: JSON.parse(sessionStorage.getItem("csf-config") || "null"),
     // the session and its connection
-    sid: sessionStorage.getItem("csf-session"), instance: Math.random().toString(36).slice(2) + Date.now().toString(36),
-    follow: query.get("follow"), follower: query.has("follow"), followToken: null,
+    // the session's control token: only this tab holds it (sessionStorage), to reconnect and to
+    // use the session's routes; the scene token names its 3-D view; a follower has neither
+    sid: sessionStorage.getItem("csf-session"), control: sessionStorage.getItem("csf-control"), sceneKey: null,
+    instance: Math.random().toString(36).slice(2) + Date.now().toString(36),
+    follow: query.get("follow"), follower: query.has("follow"), followToken: null, ownerAway: false,
     ws: null, fatal: false, retries: 0, connectedOnce: false, busy: null, busyTimer: null, retryAt: 0,
     limits: null, ready: false, queue: [], messages: 0,
     // the run, its data and the playback
@@ -34,7 +37,7 @@ export function createState() {
 // errors or data, is seen anew), and the view is frozen: tests and the console can look but not
 // set, and no module reads window.csf. The values themselves are the page's own: look, do not touch.
 const DEBUG_NAMES = [
-  "run", "gen", "sid", "followToken", "ws", "messages", "retries", "sceneClients",
+  "run", "gen", "sid", "control", "followToken", "ownerAway", "ws", "messages", "retries", "sceneClients",
   "data", "built", "drawn", "firstChart", "metrics", "onset", "playing", "row", "mode",
   "values", "errors", "hidden", "copied", "stages", "stage",
   "pending", "latencies", "bench", "marks", "flushes", "resyncs", "drawTimes",

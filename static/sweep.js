@@ -3,6 +3,10 @@
 // fields, or lines over one. A cell's value is the mean over its trials; where other fields are
 // swept too (seeds, …) the plot shows the mean over them. Plotly is the local copy (/vendor).
 // An ES module (strict, its names its own): the sweep in view is this module's, not the window's.
+//
+// Cancelling a sweep needs its owner token, answered once by POST /api/sweeps: the page keeps the
+// tokens of the sweeps it started (localStorage, the newest 50) and sends one with its DELETE. The
+// sweep in view survives a reload (sessionStorage) and is followed again.
 
 const EXAMPLE = {
   name: "input noise against F/T bias",
@@ -15,6 +19,14 @@ const $ = (id) => document.getElementById(id);
 let current = null;   // {id, axes}
 let results = null;   // the last GET …/results
 let timer = null;
+
+const TOKENS = "csf-sweep-tokens", CURRENT = "csf-sweep-current";
+function tokens() { try { return JSON.parse(localStorage.getItem(TOKENS) || "{}"); } catch { return {}; } }
+function keepToken(id, token) {
+  const t = tokens(); delete t[id]; t[id] = token;
+  const ids = Object.keys(t); for (const old of ids.slice(0, Math.max(0, ids.length - 50))) delete t[old];
+  localStorage.setItem(TOKENS, JSON.stringify(t));
+}
 
 function say(text) { $("status").textContent = text; }
 
@@ -33,10 +45,16 @@ async function submit() {
                                          body: JSON.stringify(body) });
   const doc = await r.json();
   if (r.status !== 202) { $("run").disabled = false; showErrors(doc.detail); say(`refused (${r.status})`); return; }
+  keepToken(doc.id, doc.owner_token);
+  show(doc);
+}
+
+function show(doc) {
   current = { id: doc.id, axes: doc.axes };
+  sessionStorage.setItem(CURRENT, doc.id);
   results = null;
   $("plots").innerHTML = "";
-  $("cancel").disabled = false;
+  $("cancel").disabled = !tokens()[doc.id];
   $("csv").href = `/api/sweeps/${doc.id}/results?format=csv`;
   $("json").href = `/api/sweeps/${doc.id}/results`;
   $("csv").hidden = $("json").hidden = false;
@@ -138,12 +156,14 @@ function draw() {
 async function cancel() {
   if (!current) return;
   $("cancel").disabled = true;
-  const r = await fetch(`/api/sweeps/${current.id}`, { method: "DELETE" });
+  const r = await fetch(`/api/sweeps/${current.id}`, { method: "DELETE", headers: { "X-Owner-Token": tokens()[current.id] || "" } });
   if (!r.ok) showErrors((await r.json()).detail);
   follow();
 }
 
 $("grid").value = JSON.stringify(EXAMPLE, null, 2);
+const again = sessionStorage.getItem(CURRENT); // the sweep this tab showed before a reload
+if (again) fetch(`/api/sweeps/${again}`).then((r) => (r.ok ? r.json() : null)).then((doc) => { if (doc) { $("run").disabled = ["queued", "running"].includes(doc.status); show(doc); } });
 $("run").addEventListener("click", submit);
 $("cancel").addEventListener("click", cancel);
 for (const id of ["metric", "x", "y"]) $(id).addEventListener("change", draw);

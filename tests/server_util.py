@@ -13,12 +13,14 @@ no race for a port with other servers on the machine. ``env`` adds environment v
 app's lifespan stops its worker processes), then kills the child if it has not exited in 10 s.
 The child's stderr goes to a temporary file; ``log()`` returns it (useful in failure messages).
 
-``wait_for_workers`` and ``poll`` are helpers for the batch-run API (``/api/runs``).
+``wait_for_workers`` and ``poll`` are helpers for the batch-run API (``/api/runs``); ``OWNER`` the
+headers of a client that owns the runs it creates (its own ``X-Owner-Token``).
 """
 
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -30,9 +32,12 @@ from typing import IO, Any
 
 import httpx
 
-__all__ = ["LiveServer", "poll", "shared_server", "wait_for_workers"]
+__all__ = ["OWNER", "LiveServer", "poll", "shared_server", "wait_for_workers"]
 
 REPO = Path(__file__).resolve().parent.parent
+OWNER = {"X-Owner-Token": "tests-own-token-" + secrets.token_urlsafe(12)}
+"""Headers of a client that owns what it creates: every run and sweep it posts gets this token, so
+it may cancel them and list them (what the API allows a client that keeps its own token)."""
 
 
 class LiveServer:

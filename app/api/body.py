@@ -12,10 +12,13 @@ of their own), :func:`parse_upload` (a multipart run: a CSV ``log`` and its ``co
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import io
 import json
+import os
 import re
+import signal
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -36,12 +39,16 @@ __all__ = [
     "HEAVY_BYTES",
     "MAX_DEPTH",
     "MAX_INT_DIGITS",
+    "VALIDATOR",
+    "Validator",
     "config_from_json",
+    "configure",
     "log_run_config",
     "off_loop",
     "parse_json",
     "parse_upload",
     "read_body",
+    "read_upload",
     "safe_name",
 ]
 
@@ -50,13 +57,16 @@ T = TypeVar("T")
 MAX_DEPTH = 64
 """Deepest nesting a body may have. A run config nests two levels (``params`` → a value); a
 much deeper body is refused with the path where it goes too deep, and checked without recursion."""
-HEAVY_BYTES = 64 << 10
-"""Bodies above this size are parsed and validated on one dedicated thread, one at a time.
+HEAVY_BYTES = 16 << 10
+"""Bodies above this size are parsed and validated in a process of their own (:class:`Validator`),
+one at a time, within a CPU-time budget; smaller ones on a thread of the server.
 
-All body work runs off the event loop, but Python threads share one interpreter lock: four
-threads each validating a megabyte would leave the event loop a fifth of it, and every other
-request (``/api/schema``, the live dashboard) would wait. Small bodies take a millisecond and
-run side by side; large ones queue for the one thread, so the loop always gets half."""
+A thread would not do for them: Python threads share one interpreter lock, and a thread that
+validates a megabyte meant to produce a hundred thousand errors holds it for most of the time —
+four clients posting such bodies in a loop slowed every other request (``/api/schema``, the live
+dashboard) several-fold. In its own process the work shares only the CPU, which the operating
+system shares fairly. A config is a few hundred bytes and is answered on a thread in a
+millisecond; the dashboard's own requests never reach the threshold."""
 MAX_INT_DIGITS = 4300
 """Longest integer read (Python's own limit for turning text into an int, a guard against the
 quadratic cost of converting longer ones). Every integer of the config is far shorter."""
@@ -243,14 +253,22 @@ async def read_body(request: Request, limit: int, what: str) -> bytes:
 async def parse_upload(request: Request, raw: bytes, settings: Settings) -> tuple[str | bytes, Trajectory]:
     """multipart/form-data: ``log`` (CSV file, required) and ``config`` (JSON text, optional), each
     once. Returns the config's text (``{}`` when absent) and the log read as a trajectory."""
-    request._body = raw  # the limit was enforced while reading; let starlette parse from memory
-    return await off_loop(len(raw), _read_upload, request, settings)
+    return await off_loop(len(raw), read_upload, raw, request.headers.get("content-type", ""), settings)
 
 
-def _read_upload(request: Request, settings: Settings) -> tuple[str | bytes, Trajectory]:
-    """The whole upload, on a worker thread: splitting a large multipart body and reading the CSV
-    are long pure-Python work that would stall the event loop; the form is parsed from the body
-    already in memory."""
+def read_upload(raw: bytes, content_type: str, settings: Settings) -> tuple[str | bytes, Trajectory]:
+    """The whole upload, off the event loop: splitting a large multipart body and reading the CSV
+    are long pure-Python work. The form is parsed from the body already in memory (its size limit
+    was enforced while it was read)."""
+    scope = {
+        "type": "http",
+        "method": "POST",
+        "path": "/",
+        "query_string": b"",
+        "headers": [(b"content-type", content_type.encode("latin-1", "replace"))],
+    }
+    request = Request(scope)
+    request._body = raw
 
     async def parse() -> Any:
         return await request.form(max_files=2, max_fields=4, max_part_size=settings.max_body_bytes)
@@ -306,18 +324,144 @@ def _read_form(form: Any) -> tuple[str | bytes, Trajectory]:
     return config, dataclasses.replace(traj, source=f"log: {name}")
 
 
-_heavy: ThreadPoolExecutor | None = None
+class Validator:
+    """The large bodies' own process: one body at a time, each within ``cpu_s`` of CPU time, at
+    most ``queue`` waiting (then ``429``), so that no body — and no number of them — takes more
+    than a fair share of the machine from the server's other requests.
+
+    ``fn`` and its arguments are pickled to the process (a module-level function; what it raises
+    must be an :class:`~app.api.errors.ApiError`). The process is started on first use and again
+    after it was killed (a body over its CPU budget is answered ``422`` and its process replaced);
+    it ends with the server (it is a daemon, and it also exits when its pipe closes)."""
+
+    def __init__(self, cpu_s: float = 10.0, queue: int = 8):
+        self.cpu_s = cpu_s
+        self.queue = queue
+        self._waiting = 0
+        self._turn: asyncio.Lock | None = None
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csfilter-validate")
+        self._proc: Any = None
+        self._conn: Any = None
+        self.pid: int | None = None
+
+    async def run(self, fn: Callable[..., T], *args: Any) -> T:
+        if self._waiting >= self.queue:
+            raise ApiError(
+                429,
+                f"{self._waiting} large request bodies are being validated or wait for it, the server's limit "
+                "(CSFILTER_VALIDATE_QUEUE); retry in a moment",
+                headers={"Retry-After": "2"},
+            )
+        if self._turn is None:
+            self._turn = asyncio.Lock()
+        self._waiting += 1
+        try:
+            async with self._turn:
+                out: T = await asyncio.get_running_loop().run_in_executor(self._thread, self._call, fn, args)
+                return out
+        finally:
+            self._waiting -= 1
+
+    def _call(self, fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
+        """(the validator's thread) One call in the process; kill it if it overruns its budget."""
+        if self._proc is None or not self._proc.is_alive():
+            self._start()
+        self._conn.send((fn, args, self.cpu_s))
+        # the CPU budget is enforced in the process; this is the backstop of a process that cannot
+        # even be interrupted (wall time, on a machine shared with other work)
+        if not self._conn.poll(max(60.0, 10 * self.cpu_s)):
+            self.close()
+            raise ApiError(422, [item([], _too_costly(self.cpu_s), type="too_costly")])
+        try:
+            ok, value = self._conn.recv()
+        except (EOFError, OSError):  # the process died (out of memory, killed)
+            self.close()
+            raise ApiError(422, [item([], _too_costly(self.cpu_s), type="too_costly")]) from None
+        if ok:
+            return value
+        raise value
+
+    def _start(self) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # a fresh interpreter: the server's threads are not forked
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_validator_main, args=(child,), name="csfilter-validate", daemon=True)
+        self._proc.start()
+        child.close()
+        self._conn, self.pid = parent, self._proc.pid
+
+    def close(self) -> None:
+        if self._proc is not None:
+            with contextlib.suppress(Exception):
+                self._proc.kill()
+                self._proc.join(5)
+        if self._conn is not None:
+            with contextlib.suppress(Exception):
+                self._conn.close()
+        self._proc = self._conn = self.pid = None
+
+
+def _too_costly(cpu_s: float) -> str:
+    return (
+        f"the body took more than {cpu_s:g} s of CPU time to parse and validate (CSFILTER_VALIDATE_CPU_S); "
+        "a run config or a grid needs a fraction of that: send a smaller body"
+    )
+
+
+class _OverBudget(Exception):
+    pass
+
+
+def _over_budget(signum: int, frame: Any) -> None:
+    raise _OverBudget
+
+
+def _validator_main(conn: Any) -> None:
+    """The validator process: calls until its pipe closes, each within its CPU budget (SIGPROF
+    fires after that much user + system CPU time of this process)."""
+    signal.signal(signal.SIGPROF, _over_budget)
+    with contextlib.suppress(OSError):
+        # large bodies are background work: on a busy machine the server's own requests come first
+        os.nice(5)
+    while True:
+        try:
+            fn, args, cpu_s = conn.recv()
+        except (EOFError, OSError):
+            return
+        try:
+            signal.setitimer(signal.ITIMER_PROF, cpu_s)
+            try:
+                result: tuple[bool, Any] = (True, fn(*args))
+            finally:
+                signal.setitimer(signal.ITIMER_PROF, 0)
+        except _OverBudget:
+            result = (False, ApiError(422, [item([], _too_costly(cpu_s), type="too_costly")]))
+        except ApiError as e:
+            result = (False, e)
+        except BaseException as e:  # a bug: say what, not a traceback
+            result = (False, ApiError(500, f"the body could not be validated: {type(e).__name__}: {e}"))
+        try:
+            conn.send(result)
+        except (EOFError, OSError):
+            return
+
+
+VALIDATOR = Validator()
+"""The server's validator; :func:`configure` sets its budget from the settings at start-up."""
+
+
+def configure(settings: Settings) -> None:
+    VALIDATOR.cpu_s = settings.validate_cpu_s
+    VALIDATOR.queue = settings.validate_queue
 
 
 async def off_loop(size: int, fn: Callable[..., T], *args: Any) -> T:
-    """``fn(*args)`` on a thread: the shared pool for a small input, the one heavy-body thread
-    (:data:`HEAVY_BYTES`) for a large one."""
-    global _heavy
+    """``fn(*args)`` off the event loop: on a thread for a small input, in the validator's process
+    (one at a time, within its CPU budget: :data:`HEAVY_BYTES`) for a large one."""
     if size <= HEAVY_BYTES:
         return await asyncio.to_thread(fn, *args)
-    if _heavy is None:
-        _heavy = ThreadPoolExecutor(max_workers=1, thread_name_prefix="csfilter-body")
-    return await asyncio.get_running_loop().run_in_executor(_heavy, fn, *args)
+    return await VALIDATOR.run(fn, *args)
 
 
 def config_from_json(raw: bytes | str, prefix: list[str | int], trajectory: Trajectory | None = None) -> RunConfig:

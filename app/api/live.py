@@ -1,16 +1,25 @@
 """Live dashboard: page sessions over a WebSocket, exports, and the viser 3-D scene on the same port.
 
 Routes
-- ``WS /api/live/ws[?session=ID&instance=I]``: one per tab. The server creates a session (or
-  resumes ``ID`` if it is alive and no other tab holds it — the same page instance ``I`` takes it
-  back even before the server noticed its old connection drop) and sends ``hello``, ``run``,
+- ``WS /api/live/ws[?session=ID&control=TOKEN&instance=I]``: one per tab. The server creates a
+  session and sends its owner, in ``hello``, the session's control token; a tab that reconnects
+  presents it to resume ``ID`` if the session is alive and no other tab holds it (the same page
+  instance ``I`` takes it back even before the server noticed its old connection drop). An id
+  without its token is never handed over: the tab gets a session of its own. Then ``run``,
   ``state`` and then ``steps``, ``metrics`` and ``stages`` messages; the page sends ``config`` /
   ``play`` / ``pause`` / ``step`` / ``seek`` / ``reset`` / ``end`` / ``speed`` / ``teach`` /
   ``stage`` / ``ui`` / ``camera`` / ``theme``. A tab refused for capacity gets ``busy`` with the
   reason and ``retry_s``. See :mod:`app.live` and ``static/messages.js``.
 - ``WS /api/live/ws?follow=TOKEN``: a read-only viewer of the session with that follow token
-  (the page's "follow link"): the same messages as its owner, from one shared stream.
-- ``GET /api/live/sessions``, ``GET /api/live/sessions/{id}``: what runs (for monitoring and tests).
+  (the page's "follow link"): the same messages as its owner, from one shared stream, and
+  ``owner`` when the lecturer's tab leaves or comes back; what it sends is ignored. A viewer that
+  cannot keep up is dropped rather than waited for (:mod:`app.live.follower`).
+- ``GET /api/live/sessions``: how many sessions and viewers there are (no ids: the list is not
+  public). ``GET /api/live/sessions/{id}``: one session (its owner only).
+
+Every ``/api/live/sessions/{id}/…`` route needs the session's control token, in the
+``X-Owner-Token`` header or as ``?token=`` (the page's download links): ``403`` without it
+(:mod:`app.api.owner`).
 - ``GET /api/live/sessions/{id}/config``: the session's :class:`~csfilter.params.RunConfig`
   as JSON, accepted unchanged by ``csfilter run`` and ``POST /api/runs``.
 - ``POST /api/live/sessions/{id}/log``: a recorded CSV log (the request body) for the session to
@@ -29,6 +38,7 @@ import contextlib
 import dataclasses
 import io
 import logging
+import secrets
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -45,6 +55,7 @@ from ..jobs import submit_run as submit_job
 from ..live import LiveSession, SessionLimit, SessionManager, log_page_config
 from ..settings import Settings
 from ..viser_proxy import ViserHost
+from . import owner
 from .body import safe_name
 from .errors import ApiError, busy, config_errors, error_response, item, limit_errors
 
@@ -74,17 +85,29 @@ def _manager(request: Request | WebSocket) -> SessionManager:
 
 
 _NO_SESSION: dict[int | str, dict[str, Any]] = {
+    403: {
+        "description": "The request does not present the session's control token (X-Owner-Token or ?token=).",
+        "content": {"application/json": {"example": {"detail": "this live session's routes need its control token …"}}},
+    },
     404: {
         "description": "No such live session (closed tabs are dropped).",
         "content": {"application/json": {"example": {"detail": "no live session 'x'"}}},
-    }
+    },
 }
 
 
 def _session(request: Request, sid: str) -> LiveSession:
+    """The session ``sid`` if the request presents its control token (404 / 403 otherwise)."""
     sess = _manager(request).get(sid)
     if sess is None:
         raise HTTPException(404, f"no live session {sid!r} (closed tabs are dropped after a while)")
+    token = owner.presented(request, query=True)
+    if token is None or not secrets.compare_digest(token, sess.control_token):
+        raise HTTPException(
+            403,
+            f"this live session's routes need its control token (the {owner.HEADER} header or ?token=), which "
+            "only the tab that opened the session holds; a follow link watches, read-only, over the websocket",
+        )
     return sess
 
 
@@ -104,9 +127,12 @@ async def live_ws(ws: WebSocket) -> None:
         return
     want = ws.query_params.get("session") or None
     instance = ws.query_params.get("instance") or None
+    control = ws.query_params.get("control") or ""
     sess = manager.get(want)
     reason = ""
-    if sess is not None and sess.sender is not None:
+    if sess is not None and not secrets.compare_digest(control, sess.control_token):
+        sess, reason = None, "denied"  # its id is not enough: only the tab that holds its token resumes it
+    elif sess is not None and sess.sender is not None:
         if instance is not None and sess.instance == instance and sess.drop_connection is not None:
             # The same page again, before the server noticed its old connection drop (a network
             # blip, a laptop waking up): it takes its session back; the old socket is closed.
@@ -162,7 +188,8 @@ async def live_ws(ws: WebSocket) -> None:
 
 
 # Commands the server posts to a session itself; a page may not send them.
-_INTERNAL = frozenset({"hello", "follower_sync", "viser_attach", "viser_detach", "viser_aspect", "log"})
+_INTERNAL = frozenset({"hello", "follower_sync", "owner", "viser_attach", "viser_detach", "viser_aspect", "log"})
+FOLLOWER_CLOSE = 4002  # the close code of a viewer dropped for falling behind
 
 
 async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
@@ -191,37 +218,52 @@ async def _follow(ws: WebSocket, manager: SessionManager, token: str) -> None:
 
     pump = asyncio.create_task(f.pump(send))
 
-    async def reader() -> None:
+    async def reader() -> None:  # what a viewer sends is read (so its socket closes cleanly) and ignored
         while True:
             m = await ws.receive()
             if m["type"] == "websocket.disconnect":
                 return
 
+    async def overdue() -> str:  # a viewer that stays behind is dropped, not waited for
+        while True:
+            await asyncio.sleep(0.5)
+            why = f.overdue()
+            if why is not None:
+                return why
+
     read = asyncio.create_task(reader())
+    watch = asyncio.create_task(overdue())
+    why: str | None = None
     try:
-        await asyncio.wait([pump, read], return_when=asyncio.FIRST_COMPLETED)
+        await asyncio.wait([pump, read, watch], return_when=asyncio.FIRST_COMPLETED)
+        if watch.done():
+            why = watch.result()
     finally:
         sess.remove_follower(f)
-        for t in (pump, read):
+        for t in (pump, read, watch):
             t.cancel()
-        for t in (pump, read):
+        for t in (pump, read, watch):
             with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError, Exception):
                 await t
-        with contextlib.suppress(RuntimeError, WebSocketDisconnect):
-            await ws.close()
+        if why is not None:
+            log.info("dropping a viewer of session %s: %s", sess.sid, why)
+        with contextlib.suppress(RuntimeError, WebSocketDisconnect, Exception):
+            # a viewer that never reads cannot take a close frame either: do not wait for it
+            await asyncio.wait_for(ws.close(code=FOLLOWER_CLOSE if why else 1000, reason=(why or "")[:120]), 1.0)
 
 
-@router.get("/api/live/sessions", summary="Live dashboard sessions")
+@router.get("/api/live/sessions", summary="How many live sessions and viewers (no ids: not public)")
 def list_sessions(request: Request) -> dict[str, Any]:
     m = _manager(request)
     return {
         "count": len(m.sessions),
         "limit": m.settings.max_sessions,
-        "sessions": [s.describe() for s in m.sessions.values()],
+        "followers": m.follower_count(),
+        "max_followers": m.settings.max_followers,
     }
 
 
-@router.get("/api/live/sessions/{sid}", summary="One live session", responses=_NO_SESSION)
+@router.get("/api/live/sessions/{sid}", summary="One live session (its owner only)", responses=_NO_SESSION)
 def get_session(request: Request, sid: str) -> dict[str, Any]:
     return _session(request, sid).describe()
 
@@ -356,7 +398,7 @@ async def _export(request: Request, sid: str, sess: LiveSession, fmt: str) -> Re
     cfg, traj = run.cfg, run.log_traj
     source = f"live session {sid} export" + (f" ({traj.source})" if traj is not None else "")
     try:
-        job = submit_job(manager, cfg, traj, source=source).job
+        job = submit_job(manager, cfg, traj, source=source, owner=owner.digest(sess.control_token)).job
     except ConfigError as e:
         return error_response(config_errors(e, ["config"]))
     except OverLimit as e:

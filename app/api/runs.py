@@ -9,8 +9,12 @@
 - ``GET /api/runs/{id}`` status: queued | running (progress, ETA) | done | failed (reason) |
   cancelled | expired. ``GET /api/runs/{id}/result`` the result as JSON, or as CSV of the
   per-step traces of trial 0 (``Accept: text/csv`` or ``?format=csv``). ``DELETE
-  /api/runs/{id}`` cancels (answers once the job has stopped, within ``CSFILTER_CANCEL_GRACE_S``).
-  ``GET /api/runs`` lists recent runs, the workers and the limits.
+  /api/runs/{id}`` cancels (answers once the job has stopped, within ``CSFILTER_CANCEL_GRACE_S``);
+  ``DELETE /api/runs/{id}/result`` drops a finished run's result. ``GET /api/runs`` lists your
+  recent runs, the workers and the limits.
+- Capabilities (:mod:`app.api.owner`): a run is created with an owner token, answered once (the
+  ``X-Owner-Token`` header, and ``owner_token`` in a status body). Reading by id stays open;
+  cancelling, deleting and listing need the token.
 
 Errors: ``422`` (invalid body or a per-request limit) and ``413`` (body too large) carry
 ``{"detail": [{"loc": [...], "field": "params.mass", "msg": "...", ...}]}`` — ``loc`` is the path in
@@ -44,7 +48,9 @@ from ..jobs import JobManager, OverLimit, ServerBusy, estimate
 from ..jobs import submit_run as submit_job
 from ..security import unsupported_media_type
 from ..settings import Settings
-from .body import config_from_json, off_loop, parse_upload, read_body
+from . import owner
+from .body import VALIDATOR, config_from_json, off_loop, parse_upload, read_body
+from .body import configure as configure_bodies
 from .errors import ApiError, ClientGone, busy, config_errors, error_response, limit_errors
 from .schema import run_config_schema
 
@@ -58,7 +64,9 @@ log = logging.getLogger("csfilter.api")
 async def lifespan(app: FastAPI) -> AsyncIterator[None]:
     """Start the job system (settings from ``CSFILTER_*``: an embedded Dask cluster, or the
     scheduler of ``CSFILTER_SCHEDULER``) and stop it at shutdown."""
-    manager = JobManager(Settings.from_env())
+    settings = Settings.from_env()
+    configure_bodies(settings)
+    manager = JobManager(settings)
     manager.announce = _announce
     await manager.start()
     app.state.jobs = manager
@@ -66,6 +74,7 @@ async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         yield
     finally:
         await manager.stop()
+        VALIDATOR.close()
 
 
 def _announce(cluster: Any) -> None:
@@ -227,6 +236,13 @@ def _json(example: Any, description: str) -> dict[str, Any]:
 
 
 _POST_OPENAPI: dict[str, Any] = {
+    "parameters": [
+        owner.openapi_header(
+            "optional: your own owner token for this run (to use one token for all your runs); without it the "
+            "server makes one and answers it",
+            required=False,
+        )
+    ],
     "requestBody": {
         "required": True,
         "content": {
@@ -270,6 +286,11 @@ _POST_OPENAPI: dict[str, Any] = {
 }
 
 
+_TOKEN = owner.openapi_header(
+    "the owner token answered (header X-Owner-Token, body owner_token) when the run was created"
+)
+
+
 # --------------------------------------------------------------------------- routes
 @router.post(
     "/runs",
@@ -278,11 +299,19 @@ _POST_OPENAPI: dict[str, Any] = {
     openapi_extra=_POST_OPENAPI,
     responses={
         200: _json(
-            _EXAMPLE_RESULT, "Small run: the result (as GET /api/runs/{id}/result), with Location and X-Run-Id headers."
+            _EXAMPLE_RESULT,
+            "Small run: the result (as GET /api/runs/{id}/result), with Location, X-Run-Id and X-Owner-Token "
+            "headers. The owner token is answered once, here: keep it to cancel the run or delete its result.",
         ),
         202: _json(
-            {"id": _EXAMPLE_STATUS["id"], "status": "queued", "links": _EXAMPLE_STATUS["links"]},
-            "Large run accepted: poll the Location.",
+            {
+                "id": _EXAMPLE_STATUS["id"],
+                "status": "queued",
+                "links": _EXAMPLE_STATUS["links"],
+                "owner_token": "mJ0V8y3eQ2pWkq1s7Rr4nXo5bHc9tLzA",
+            },
+            "Large run accepted: poll the Location. `owner_token` (also the X-Owner-Token header) is answered "
+            "once, here: cancelling the run (DELETE) needs it.",
         ),
         413: _json(
             [
@@ -346,8 +375,9 @@ async def submit_run(
             cfg = await off_loop(len(raw), config_from_json, raw, prefix)
         else:
             raise ApiError(415, unsupported_media_type(ctype))
+        token = owner.token_for(request)
         try:
-            sub = submit_job(manager, cfg, trajectory, background=background)
+            sub = submit_job(manager, cfg, trajectory, background=background, owner=owner.digest(token))
         except ConfigError as e:  # the log's time step or length is one the parameters cannot take
             raise config_errors(e, ["config"]) from None
         except OverLimit as e:
@@ -360,10 +390,12 @@ async def submit_run(
         log.info("POST /api/runs: the client disconnected after sending %d bytes of its body", e.received)
         return Response(status_code=400)  # nobody reads it
     job = sub.job
-    links = {"Location": f"/api/runs/{job.id}", "X-Run-Id": job.id}
+    # the owner token, answered once: in a header always, and in the body when it is a status
+    links = {"Location": f"/api/runs/{job.id}", "X-Run-Id": job.id, owner.HEADER: token}
+    mine = {"owner_token": token}
     if sub.small and await manager.wait(job, settings.sync_timeout_s):
         body, _ = manager.result(job)
-        if job.status == "done" and body is not None:
+        if job.status == "done" and body is not None:  # the result file itself, as csfilter run writes it
             return Response(
                 body,
                 200,
@@ -371,9 +403,9 @@ async def submit_run(
                 headers={**links, "Content-Location": f"/api/runs/{job.id}/result"},
             )
         if job.status == "failed":
-            return JSONResponse({"detail": f"the run failed: {job.reason}", "id": job.id}, 500, headers=links)
-        return JSONResponse(manager.status(job), 409, headers=links)
-    return JSONResponse(manager.status(job), 202, headers=links)
+            return JSONResponse({"detail": f"the run failed: {job.reason}", "id": job.id, **mine}, 500, headers=links)
+        return JSONResponse({**manager.status(job), **mine}, 409, headers=links)
+    return JSONResponse({**manager.status(job), **mine}, 202, headers=links)
 
 
 @router.get(
@@ -391,18 +423,23 @@ async def submit_run(
                 "runs_kept": 12,
                 "limits": Settings().to_dict(),
             },
-            "Newest first.",
+            "Newest first: only the runs of the X-Owner-Token sent (none without one).",
         )
     },
+    openapi_extra={"parameters": [owner.openapi_header("list the runs created with this token", required=False)]},
 )
 def list_runs(
+    request: Request,
     manager: Manager,
     limit: Annotated[int, Query(ge=1, le=1000, description="at most this many runs, newest first")] = 50,
 ) -> dict[str, Any]:
-    """Recent runs newest first (each as GET /api/runs/{id} without its config), the worker pool,
-    the result store and every limit in force."""
+    """Your recent runs newest first — those created with the owner token you send in
+    `X-Owner-Token` (none without one: the list is not public) — each as GET /api/runs/{id}
+    without its config; the worker pool, the result store and every limit in force."""
+    token = owner.presented(request)
+    mine = manager.recent(limit, owner=owner.digest(token)) if token else []
     return {
-        "runs": [manager.status(j) for j in manager.recent(limit)],
+        "runs": [manager.status(j) for j in mine],
         **manager.info(),
         "limits": manager.settings.to_dict(),
     }
@@ -507,21 +544,59 @@ async def get_result(
             },
             "Stopped: its final status.",
         ),
+        403: _json(owner.refusal("cancelling a run"), "The X-Owner-Token header is missing or is not this run's."),
         404: _json("unknown run id '…'", "No such run."),
         409: _json("the run is already done; there is nothing to cancel", "Already finished."),
     },
+    openapi_extra={"parameters": [_TOKEN]},
 )
-async def cancel_run(run_id: RunId, manager: Manager) -> Response:
-    """Answers once the job has stopped: a running job stops at its next block (tens of ms), and a
-    worker that does not stop within `cancel_grace_s` is killed and replaced. Cancelling a
-    cancelled run again answers 200 (idempotent)."""
+async def cancel_run(run_id: RunId, request: Request, manager: Manager) -> Response:
+    """Needs the run's owner token (`X-Owner-Token`). Answers once the job has stopped: a running
+    job stops at its next block (tens of ms), and a worker that does not stop within
+    `cancel_grace_s` is killed and replaced. Cancelling a cancelled run again answers 200
+    (idempotent)."""
     job = manager.get(run_id)
     if job is None:
         return error_response(_unknown(run_id))
+    try:
+        owner.check(request, job.owner, "cancelling a run")
+    except ApiError as e:
+        return error_response(e)
     if job.terminal and job.status != "cancelled":
         return error_response(ApiError(409, f"the run is already {job.status}; there is nothing to cancel"))
     manager.cancel(job)
     await manager.wait(job, manager.settings.cancel_grace_s + 5.0)
+    return JSONResponse(manager.status(job))
+
+
+@router.delete(
+    "/runs/{run_id}/result",
+    summary="Delete a finished run's result",
+    responses={
+        200: _json(
+            {**_EXAMPLE_STATUS, "status": "expired", "reason": "its owner deleted the result"}, "Deleted: its status."
+        ),
+        403: _json(
+            owner.refusal("deleting a run's result"), "The X-Owner-Token header is missing or is not this run's."
+        ),
+        404: _json("unknown run id '…'", "No such run."),
+        409: _json("the run is running; cancel it (DELETE /api/runs/{id}) rather", "Not finished."),
+    },
+    openapi_extra={"parameters": [_TOKEN]},
+)
+def delete_result(run_id: RunId, request: Request, manager: Manager) -> Response:
+    """Needs the run's owner token (`X-Owner-Token`). Frees the result from the server's store at
+    once (it would expire after `CSFILTER_RESULT_TTL_S`); the run's record stays, `expired`."""
+    job = manager.get(run_id)
+    if job is None:
+        return error_response(_unknown(run_id))
+    try:
+        owner.check(request, job.owner, "deleting a run's result")
+    except ApiError as e:
+        return error_response(e)
+    if not job.terminal:
+        return error_response(ApiError(409, f"the run is {job.status}; cancel it (DELETE /api/runs/{{id}}) rather"))
+    manager.forget_result(job)
     return JSONResponse(manager.status(job))
 
 

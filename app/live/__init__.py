@@ -21,11 +21,13 @@ last one is computed). Engine work runs in a small thread pool, in chunks of at 
 ``chunk_s`` seconds, so the event loop stays responsive and a new setting interrupts a long
 recomputation.
 
-Classroom: besides its owner (the tab that controls it) a session has any number of read-only
-*followers* (``/?follow=TOKEN``). Every message is serialised once and queued to each follower;
-a follower that cannot keep up is resynchronised with the whole run instead of slowing the
-others, so a class costs the server one session. Followers' 3-D scenes are redrawn at most
-``follower_fps`` times a second.
+Classroom: besides its owner (the tab that controls it, holding the session's control token) a
+session has any number of read-only *followers* (``/?follow=TOKEN``). Every message is serialised
+once and queued to each follower's bounded queue, which never makes the session wait: a follower
+that cannot keep up gets the whole run once its connection drains, and one that stays behind is
+dropped (:mod:`.follower`), so a class costs the server one session however its network is.
+Followers are told when the owner's tab leaves and comes back (``owner``). Their 3-D scenes are
+redrawn at most ``follower_fps`` times a second.
 
 Teaching: with a teaching pair set, the last step of each computation is captured in its three
 stages (predict, weight, resample) for that pair: weighted histograms of the particle positions
@@ -38,7 +40,8 @@ filter ≤ ``max_particles``, particles × pairs × trials ≤ ``max_particle_st
 ``max_steps``, trials ≤ ``max_trials``, sessions ≤ ``max_sessions``, followers ≤
 ``max_followers``. A session whose owner's websocket closed is dropped after ``grace_s`` once no
 follower watches it (a reconnect within that time resumes it); one whose owner has sent nothing
-for ``idle_s`` is dropped too. The limits are :class:`app.settings.LiveSettings`.
+for ``idle_s`` is dropped too. A reconnecting tab takes its session back only with the session's
+control token (its id alone is not enough). The limits are :class:`app.settings.LiveSettings`.
 
 The package: ``config`` (what the page may ask for, parsed into a run config), ``wire`` (the
 websocket's messages), ``store`` (the engine of one config and the traces kept for the page),

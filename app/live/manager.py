@@ -85,13 +85,13 @@ class SessionManager:
         if sess is not None:
             await sess.close()
 
-    # viser callbacks (viser's threads); ``key`` is a session id or a follow token
+    # viser callbacks (viser's threads); ``key`` is a session's scene token (its owner's view) or
+    # its follow token (a viewer's): never the session id, which is not a capability
     def _lookup(self, key: str) -> tuple[LiveSession | None, bool]:
-        sess = self.sessions.get(key)
-        if sess is not None:
-            return sess, False
         for s in list(self.sessions.values()):
-            if s.follow_token == key:
+            if secrets.compare_digest(s.scene_token, key):
+                return s, False
+            if secrets.compare_digest(s.follow_token, key):
                 return s, True
         return None, False
 

@@ -34,7 +34,12 @@ class LiveSession:
 
     def __init__(self, sid: str, cfg: RunConfig, settings: LiveSettings, pool: ThreadPoolExecutor):
         self.sid = sid
-        self.follow_token = secrets.token_urlsafe(9)
+        # Capabilities (unguessable): the control token is the owner's alone (its tab keeps it to
+        # reconnect, the session's REST routes need it); the follow token only watches; the scene
+        # token names the owner's 3-D view to viser. None of them is derived from another.
+        self.control_token = secrets.token_urlsafe(24)
+        self.follow_token = secrets.token_urlsafe(18)
+        self.scene_token = secrets.token_urlsafe(18)
         self.settings = settings
         self.pool = pool
         self.log_traj: Trajectory | None = None
@@ -110,24 +115,28 @@ class LiveSession:
         self.detached_at = None
         self.last_seen = time.monotonic()
         self.post("hello", {"resumed": resumed, "asked": asked, "reason": reason})
+        if resumed:
+            self.post("owner", {"state": "back"})
 
     def disconnect(self, sender: Sender) -> None:
         if self.sender is sender:
             self.sender = None
             self.detached_at = time.monotonic()
             self.post("pause")
+            self.post("owner", {"state": "left"})
 
     def add_follower(self) -> Follower:
         self._next_fid += 1
-        f = Follower(self._next_fid)
+        f = Follower(self._next_fid, on_drained=lambda f: self.post("follower_sync", f))
+        f.fall_behind()  # a new viewer has nothing yet: it is sent the whole run at once
+        f.sync_asked = True
         self.followers[f.fid] = f
         self.post("follower_sync", f)
         return f
 
     def remove_follower(self, f: Follower) -> None:
         self.followers.pop(f.fid, None)
-        with contextlib.suppress(asyncio.QueueFull):
-            f.queue.put_nowait(None)
+        f.close()
 
     async def close(self) -> None:
         self.closed = True
@@ -137,9 +146,11 @@ class LiveSession:
             f.push(
                 json.dumps(
                     {"type": "fatal", "message": "the session you follow has ended (its tab was closed)", "retry": True}
-                )
+                ),
+                whole=True,
             )
-            self.remove_follower(f)
+            f.finish()
+            self.followers.pop(f.fid, None)
         if self.task is not None:
             self.task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -172,21 +183,26 @@ class LiveSession:
         msg: dict[str, Any] | bytes,
         *,
         owner_only: bool = False,
-        to: Follower | None = None,
+        followers_only: bool = False,
+        to: Follower | list[Follower] | None = None,
         exclude: list[Follower] | None = None,
     ) -> None:
-        """Send ``msg`` (a JSON message, or an encoded binary frame) to the owner and the viewers."""
+        """Send ``msg`` (a JSON message, or an encoded binary frame) to the owner and the viewers.
+
+        A viewer's queue never makes this wait (:mod:`app.live.follower`); ``to`` (one viewer or
+        several, serialised once) queues a snapshot of the run past the viewers' byte limit."""
         text = msg if isinstance(msg, bytes) else json.dumps(msg, separators=(",", ":"), allow_nan=False)
+        kind = "steps" if isinstance(msg, bytes) else str(msg.get("type", ""))
         if to is not None:
-            to.push(text)
+            for f in to if isinstance(to, list) else [to]:
+                f.push(text, kind=kind, whole=True)
             return
         if not owner_only:
             for f in list(self.followers.values()):
                 if exclude and f in exclude:
                     continue
-                if not f.push(text):
-                    self.post("follower_sync", f)
-        if self.sender is None:
+                f.push(text, kind=kind)  # a viewer that falls behind asks for the whole run once it has drained
+        if self.sender is None or followers_only:
             return
         try:
             await self.sender(text)
@@ -232,14 +248,16 @@ class LiveSession:
     async def _handle(self, cmds: list[tuple[str, Any]]) -> None:
         # Coalesce: only the last config of a burst is computed; the others are superseded.
         last_cfg = max((i for i, (k, _) in enumerate(cmds) if k == "config"), default=-1)
-        synced: set[int] = set()
+        # Every viewer that asked for the whole run in this burst gets one snapshot, serialised once.
+        syncs = list({data.fid: data for kind, data in cmds if kind == "follower_sync"}.values())
         for i, (kind, data) in enumerate(cmds):
             if kind == "config" and i != last_cfg:
                 continue
-            if kind == "follower_sync":  # one resync per viewer per burst
-                if data.fid in synced:
-                    continue
-                synced.add(data.fid)
+            if kind == "follower_sync":
+                if syncs:
+                    await self._sync_followers(syncs)
+                    syncs = []
+                continue
             await self._command(kind, data)
 
     async def _command(self, kind: str, data: Any) -> None:
@@ -257,8 +275,10 @@ class LiveSession:
                 "type": "hello",
                 "role": "owner",
                 "session": self.sid,
+                "control_token": self.control_token,
                 "follow": self.follow_token,
-                "viser_path": f"/viser/?session={self.sid}",
+                "scene": self.scene_token,
+                "viser_path": f"/viser/?session={self.scene_token}",
                 "limits": page_limits(self.settings),
                 "resumed": bool(d.get("resumed")),
                 "asked": d.get("asked"),
@@ -269,11 +289,15 @@ class LiveSession:
         await self._announce(full=True, owner_only=True)
 
     async def _on_follower_sync(self, data: Any, d: Mapping[str, Any]) -> None:
-        f: Follower = data
-        if f.fid not in self.followers:
+        await self._sync_followers([data])
+
+    async def _sync_followers(self, fs: list[Follower]) -> None:
+        """Send the viewers ``fs`` (new, or behind and drained) the whole run: one snapshot."""
+        fs = [f for f in fs if f.fid in self.followers and not f.closed]
+        if not fs:
             return
-        f.lagging = False
-        f.synced_gen = self.gen
+        for f in fs:
+            f.synced(self.gen)
         await self._send(
             {
                 "type": "hello",
@@ -282,10 +306,26 @@ class LiveSession:
                 "follow": self.follow_token,
                 "viser_path": f"/viser/?follow={self.follow_token}",
                 "limits": page_limits(self.settings),
+                "owner_connected": self.sender is not None,
+                "grace_s": self.settings.grace_s,
             },
-            to=f,
+            to=fs,
         )
-        await self._announce(full=True, to=f)
+        await self._announce(full=True, to=fs)
+
+    async def _on_owner(self, data: Any, d: Mapping[str, Any]) -> None:
+        """Tell the viewers that the lecturer's tab left (closed, reloading, network) or is back."""
+        if d.get("state") == "left":
+            if self.sender is not None:  # back already (a reload is quick)
+                return
+            message = (
+                "The lecturer's tab has disconnected (closed, reloading, or its network dropped). You keep the "
+                f"run as it stopped; it goes on when the lecturer is back (the session is kept for "
+                f"{self.settings.grace_s:g} s)."
+            )
+        else:
+            message = "The lecturer is back."
+        await self._send({"type": "owner", "state": d.get("state"), "message": message}, followers_only=True)
 
     async def _on_config(self, data: Any, d: Mapping[str, Any]) -> None:
         seq = d.get("seq")
@@ -445,6 +485,7 @@ class LiveSession:
     _HANDLERS: ClassVar[dict[str, Handler]] = {
         "hello": _on_hello,
         "follower_sync": _on_follower_sync,
+        "owner": _on_owner,
         "config": _on_config,
         "play": _on_play,
         "pause": _on_pause,
@@ -671,7 +712,7 @@ class LiveSession:
             if fresh:
                 full = frame()
                 for f in fresh:
-                    f.push(full)
+                    f.push(full, kind="steps")
             await self._send(frame(skip), exclude=fresh)
         else:
             await self._send(frame())
@@ -745,7 +786,9 @@ class LiveSession:
         v.dark = self.dark
         self._build_view(v)
 
-    async def _announce(self, *, full: bool, owner_only: bool = False, to: Follower | None = None) -> None:
+    async def _announce(
+        self, *, full: bool, owner_only: bool = False, to: Follower | list[Follower] | None = None
+    ) -> None:
         """Tell the page what the current run is (it rebuilds its charts), then its data so far."""
         r = self.run_
         p = r.cfg.params
@@ -801,7 +844,7 @@ class LiveSession:
             await self._send({"type": "ui", **self.ui}, to=to)
         await self._state(**kw)
 
-    async def _state(self, owner_only: bool = False, to: Follower | None = None) -> None:
+    async def _state(self, owner_only: bool = False, to: Follower | list[Follower] | None = None) -> None:
         r = self.run_
         await self._send(
             {

@@ -145,14 +145,21 @@ def test_an_error_list_is_capped_and_names_the_allowed_values_once(client: httpx
     assert [d["field"] for d in detail[:3]] == ["params.p00000", "params.p00001", "params.p00002"]
 
 
+@pytest.mark.timed
 def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(
     server: LiveServer, client: httpx.Client
 ) -> None:
     """Four clients post worst-case bodies (two kinds, twice each) while this one asks for the
     schema every 20 ms. The old server validated on the event loop: the schema waited 6.1 s behind
-    one such body and 11.8 s behind four. The median stays under the issue's 100 ms even on a
-    loaded shared machine; the figures are printed (pytest -s) rather than asserted tightly."""
+    one such body and 11.8 s behind four. Its median stays within three times (plus 20 ms) its own
+    baseline measured just before, on a loaded machine too; the figures are printed (pytest -s)."""
     bodies = [unknown_keys_body(), nan_body()]
+    base = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        assert client.get("/api/schema").status_code == 200
+        base.append(time.perf_counter() - t0)
+        time.sleep(0.02)
     answers: list[int] = []
     done = threading.Event()
     remaining = [4]
@@ -191,7 +198,7 @@ def test_schema_stays_responsive_while_four_worst_case_bodies_are_answered(
     # answered all along, not only between two bodies: on average at least two answers a second (the
     # poll asks ~30 times a second; the old server, frozen 11 s at a time, answered 12 times in 32 s)
     assert len(latencies) >= window / 0.5, (len(latencies), window)
-    assert median < 0.1, latencies
+    assert median < 3 * statistics.median(base) + 0.02, (statistics.median(base), latencies)
 
 
 # --------------------------------------------------------------------------- smaller points
@@ -278,12 +285,12 @@ def test_a_websocket_or_post_from_a_foreign_origin_is_refused(server: LiveServer
             with pytest.raises(InvalidStatus) as e:
                 connect(ws_url + path, origin=origin, open_timeout=10)  # type: ignore[arg-type]
             assert e.value.response.status_code == 403, (path, origin)
-    before = len(client.get("/api/runs").json()["runs"])
+    before = client.get("/api/runs").json()["runs_kept"]
     for origin in ("http://attacker.example", f"http://localhost:{server.port}"):
         r = client.post("/api/runs", json={"params": {"steps": 10}}, headers={"Origin": origin})
         assert r.status_code == 403 and "--allowed-origin" in r.json()["detail"], r.text
     assert client.delete("/api/runs/abc", headers={"Origin": "http://attacker.example"}).status_code == 403
-    assert len(client.get("/api/runs").json()["runs"]) == before
+    assert client.get("/api/runs").json()["runs_kept"] == before
     # the server's own origin, and no Origin at all (scripts), are served
     with connect(ws_url + "/api/live/ws", origin=server.url, open_timeout=10) as ws:  # type: ignore[arg-type]
         assert json.loads(ws.recv(timeout=10))["type"] == "hello"

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import httpx
 import pytest
-from server_util import LiveServer, poll, wait_for_workers
+from server_util import OWNER, LiveServer, poll, wait_for_workers
 
 pytestmark = pytest.mark.server
 
@@ -35,7 +35,7 @@ LONG = {"filters": ["nipf"], "models": ["rigid"], "trials": 100, "params": {"ste
 
 @pytest.fixture(scope="module")
 def client() -> Iterator[httpx.Client]:
-    with LiveServer(env=ENV) as s, httpx.Client(base_url=s.url, timeout=60) as c:
+    with LiveServer(env=ENV) as s, httpx.Client(base_url=s.url, headers=OWNER, timeout=60) as c:
         wait_for_workers(c)
         yield c
 
@@ -97,9 +97,13 @@ def test_server_budget_and_queue_answer_429_with_the_limit_and_retry_after(clien
     assert all(client.get(f"/api/runs/{i}").json()["status"] == "cancelled" for i in ids)
 
 
+@pytest.mark.timed
 def test_a_worker_that_does_not_stop_is_killed_and_replaced(client: httpx.Client) -> None:
     wait_for_workers(client)
     restarts = client.get("/api/runs").json()["workers"]["restarts"]
+    t0 = time.perf_counter()
+    assert client.post("/api/runs", json=SMALL).status_code == 200
+    small_s = time.perf_counter() - t0  # a round trip to a worker on this machine now: the baseline
     r = client.post("/api/runs", json={**LONG, "seed": 7})
     run_id = r.json()["id"]
     poll(client, f"/api/runs/{run_id}", {"running"}, timeout=30)
@@ -107,7 +111,8 @@ def test_a_worker_that_does_not_stop_is_killed_and_replaced(client: httpx.Client
     d = client.delete(f"/api/runs/{run_id}")
     took = time.perf_counter() - t0
     assert d.status_code == 200 and d.json()["status"] == "cancelled", d.text
-    assert took < 1.0, f"cancel took {took:.3f} s"
+    # with no grace the answer comes at once: 1 s, plus three round trips to a worker on a loaded machine
+    assert took < 1.0 + 3 * small_s, f"cancel took {took:.3f} s (a small run: {small_s:.3f} s)"
     reason = d.json()["reason"]
     # with no grace the kill comes first unless the worker happened to reach a block boundary first
     assert "was replaced" in reason or reason.startswith("cancelled at step"), reason

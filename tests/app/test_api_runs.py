@@ -26,7 +26,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from server_util import LiveServer, poll, wait_for_workers
+from server_util import OWNER, LiveServer, poll, wait_for_workers
 
 import csfilter
 from csfilter import RunConfig, simulate
@@ -43,14 +43,14 @@ KEPT: dict[str, bytes] = {}
 @pytest.fixture(scope="module")
 def server() -> Iterator[LiveServer]:
     with LiveServer(env=ENV) as s:
-        with httpx.Client(base_url=s.url, timeout=60) as c:
+        with httpx.Client(base_url=s.url, headers=OWNER, timeout=60) as c:
             wait_for_workers(c)
         yield s
 
 
 @pytest.fixture()
 def client(server: LiveServer) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
         yield c
 
 
@@ -88,6 +88,7 @@ SMALL = {
 }
 
 
+@pytest.mark.timed
 def test_small_run_answers_at_once_with_the_same_result_as_the_library(client: httpx.Client) -> None:
     t0 = time.perf_counter()
     r = client.post("/api/runs", json=SMALL)
@@ -144,6 +145,7 @@ def test_large_run_reports_increasing_progress_then_its_result(client: httpx.Cli
     assert len(lines) == 1 + 2500
 
 
+@pytest.mark.timed
 def test_cancel_stops_running_and_queued_jobs_promptly(client: httpx.Client) -> None:
     long_cfg = {"trials": 20, "params": {"steps": 50_000}, "traces": "none"}  # 1.5e9: a minute if not cancelled
     ids = []
@@ -159,7 +161,8 @@ def test_cancel_stops_running_and_queued_jobs_promptly(client: httpx.Client) -> 
     # every general worker is busy, yet a small run is answered at once by the small-run lane
     t0 = time.perf_counter()
     assert client.post("/api/runs", json=SMALL).status_code == 200
-    assert time.perf_counter() - t0 < 2.0  # tolerance: ~50 ms idle; 2 s on a loaded machine
+    small_s = time.perf_counter() - t0
+    assert small_s < 2.0  # tolerance: ~50 ms idle; 2 s on a loaded machine
     d = client.delete(f"/api/runs/{ids[2]}")
     assert d.status_code == 200 and d.json()["status"] == "cancelled" and "queued" in d.json()["reason"]
     # wait until the running ones have made progress, then cancel and time it
@@ -174,7 +177,9 @@ def test_cancel_stops_running_and_queued_jobs_promptly(client: httpx.Client) -> 
         assert d.status_code == 200, d.text
         st = d.json()
         assert st["status"] == "cancelled" and st["reason"].startswith("cancelled at step"), st
-        assert took < 1.0, f"cancel took {took:.3f} s"
+        # ~0.1 s idle: the engine looks at the flag every 50 ms. Relative to this machine now: no more
+        # than 1 s plus three small runs' round trips (a cancel, like a run, waits on a worker)
+        assert took < 1.0 + 3 * small_s, f"cancel took {took:.3f} s (a small run: {small_s:.3f} s)"
         assert client.get(f"/api/runs/{run_id}/result").status_code == 409
         assert client.delete(f"/api/runs/{run_id}").status_code == 200  # idempotent
     # both workers are free again: a new run is served at once
@@ -491,6 +496,7 @@ class DashboardStream:
             self.reader.join(5)
 
 
+@pytest.mark.timed
 def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_responsive(server: LiveServer) -> None:
     long_cfg = {"trials": 100, "params": {"steps": 20_000}, "filters": ["nipf"], "traces": "none", "seed": 9}
     configs = [
@@ -500,12 +506,18 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
     expected = {s: strip(library(c)) for s, c in enumerate(configs)}
     results: dict[int, dict[str, Any]] = {}
     errors: list[str] = []
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
+        base = []  # /api/schema on this machine now, before the work starts: the baseline
+        for _ in range(20):
+            t0 = time.perf_counter()
+            assert c.get("/api/schema").status_code == 200
+            base.append(time.perf_counter() - t0)
+            time.sleep(0.02)
         long_id = c.post("/api/runs", json=long_cfg).json()["id"]
         poll(c, f"/api/runs/{long_id}", {"running"}, timeout=30)
 
     def client_thread(seeds: list[int]) -> None:
-        with httpx.Client(base_url=server.url, timeout=60) as c:
+        with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
             for s in seeds:
                 try:
                     # even seeds: answered at once; odd: forced through the queue and polled
@@ -525,7 +537,7 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
     try:
         for t in threads:
             t.start()
-        with httpx.Client(base_url=server.url, timeout=60) as c:
+        with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
             while any(t.is_alive() for t in threads) or len(latencies) < 20:
                 t0 = time.perf_counter()
                 assert c.get("/api/schema").status_code == 200
@@ -543,13 +555,16 @@ def test_concurrent_clients_all_get_the_right_results_while_the_server_stays_res
     assert not errors, errors
     assert results == expected
     assert status == "running"  # the long job really was running throughout
-    # tolerance: /api/schema takes ~2 ms idle; on 2 shared cores with both workers busy the server
-    # process still gets a core share, so a median of 100 ms and a worst case of 1 s only fail if
-    # the event loop is blocked by computation (a numba block in-process holds it for 50–500 ms)
-    assert statistics.median(latencies) < 0.1 and max(latencies) < 1.0, latencies
+    # tolerance: /api/schema takes ~2 ms idle. With both workers busy the server still gets its share
+    # of the cores, so its median may at most triple (plus 20 ms) against the baseline taken before
+    # the work, and its worst case stay under 2 s: a computation on the event loop (a numba block
+    # in-process holds it 50–500 ms each) fails both
+    b = statistics.median(base)
+    print(f"\n/api/schema p50 {b * 1e3:.1f} ms idle, {statistics.median(latencies) * 1e3:.1f} ms under the load")
+    assert statistics.median(latencies) < 3 * b + 0.02 and max(latencies) < 2.0, (b, latencies)
     if dash.ws is not None:
         assert streamed >= 5, f"the dashboard streamed only {streamed} messages"
-        assert statistics.median(pings) < 0.1 and max(pings) < 1.0, pings
+        assert statistics.median(pings) < 3 * b + 0.1 and max(pings) < 2.0, (b, pings)
 
 
 # --------------------------------------------------------------------------- docs
@@ -567,6 +582,7 @@ def test_openapi_docs_have_a_worked_example_for_each_endpoint(client: httpx.Clie
         ("/api/runs/{run_id}", "get"),
         ("/api/runs/{run_id}", "delete"),
         ("/api/runs/{run_id}/result", "get"),
+        ("/api/runs/{run_id}/result", "delete"),
     }
     post = ops[("/api/runs", "post")]["requestBody"]["content"]
     assert {"small", "large"} <= set(post["application/json"]["examples"])

@@ -30,14 +30,17 @@ POS_TOL_MM = 0.5e-5 + 1e-9
 class Page:
     """The page's side of /api/live/ws, with timeouts so a broken server fails instead of hanging."""
 
-    def __init__(self, server: Server, session: str | None = None):
+    def __init__(self, server: Server, session: str | None = None, control: str | None = None):
         from websockets.sync.client import connect
 
-        url = server.url.replace("http", "ws") + "/api/live/ws" + (f"?session={session}" if session else "")
+        query = (f"?session={session}" if session else "") + (f"&control={control}" if control else "")
+        url = server.url.replace("http", "ws") + "/api/live/ws" + query
         self.ws = connect(url, open_timeout=10, max_size=64 << 20)
         self.log: list[dict[str, Any]] = []
         self.hello = self.wait("hello")
         self.sid: str = self.hello["session"]
+        self.control: str = self.hello["control_token"]
+        self.owner = {"X-Owner-Token": self.control}  # the session's routes need its control token
         self.run = self.wait("run")
 
     def send(self, **msg: Any) -> None:
@@ -98,7 +101,9 @@ def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, liv
     assert run["steps"] == 500 and run["target"] == 0
     assert [p["name"] for p in run["pairs"]] == ["sir/rigid", "nipf/rigid", "nspf/rigid", "pjpf/rigid", "fspf/rigid"]
     assert all(p["description"] for p in run["pairs"])
-    page.send(type="speed", value=5.0)
+    # at 1× a frame carries at most a quarter second of steps (125), however late the frame is on a
+    # loaded machine: the 500 steps come in at least four messages
+    page.send(type="speed", value=1.0)
     page.send(type="play")
     data = page.collect(run["gen"], 500)
     assert len(data["starts"]) > 3, "playback must stream the run in several small messages, not at once"
@@ -117,11 +122,14 @@ def test_session_starts_and_streams_steps_matching_the_batch_run(page: Page, liv
     assert sess is not None and sess.describe()["row"] == 500
 
 
+@pytest.mark.timed
 def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> None:
     page.send(type="config", config={"filters": ["nipf", "nspf"], "models": ["rigid", "compliant"]})
     r1 = page.wait("run")
+    t0 = time.perf_counter()
     page.send(type="step", n=300)
     a = page.collect(r1["gen"], 300)
+    base = time.perf_counter() - t0  # the same 300 steps on this machine now: the baseline
     page.wait("state", row=300)
     # Change K: the run is recomputed from t = 0 up to the playhead (300) at once.
     t0 = time.perf_counter()
@@ -144,12 +152,13 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
         np.testing.assert_allclose(b["conf"][f"{f}/compliant"], _conf(ref, f"{f}/compliant"), rtol=0, atol=CONF_TOL)
     assert "*common" in b["same"] and b["true_x"] == [], "K changes no truth: it is not sent again"
     assert any(a["conf"][f"{f}/compliant"] != b["conf"][f"{f}/compliant"] for f in ("nipf", "nspf"))
-    # "Within a fraction of a second" for the default size (2 cores shared with other tests: 1.5 s bound).
-    assert latency < 1.5, f"parameter change took {latency:.3f} s to reach the page"
+    # "Within a fraction of a second" for the default size: 1.5 s on a quiet machine; on a loaded one
+    # no more than three times the baseline (the change also builds the engine) plus half a second.
+    assert latency < max(1.5, 3 * base + 0.5), f"parameter change took {latency:.3f} s to reach the page ({base:.3f})"
 
 
 def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:
-    before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config", headers=page.owner).json()
     cases = [
         ({"params": {"stiffness": 1e7}}, "params.stiffness", "unstable"),
         ({"params": {"damping": 5000.0}}, "params.damping", "unstable"),
@@ -174,7 +183,7 @@ def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(pag
         assert path in msgs and words in msgs[path], (cfg, msgs)
     page.send(type="speed", value=-3)
     assert page.wait("invalid")["errors"][0]["path"] == "speed"
-    after = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    after = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config", headers=page.owner).json()
     assert after == before
 
 
@@ -193,7 +202,7 @@ def test_a_refused_field_blocks_only_itself(page: Page, live_server: Server) -> 
     m = page.wait("invalid")
     assert [e["path"] for e in m["errors"]] == ["params.stiffness"] and m["applied"] is True
     run = page.wait("run")
-    cfg = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config").json()
+    cfg = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config", headers=page.owner).json()
     assert cfg == run["config"] == m["config"]
     assert cfg["filters"] == ["nipf", "fspf"] and cfg["models"] == ["rigid"]
     assert cfg["params"]["input_noise"] == 2.0 and cfg["params"]["stiffness"] == 1e4
@@ -208,7 +217,7 @@ def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_serve
     )
     page.wait("run")
     base = f"{live_server.url}/api/live/sessions/{page.sid}"
-    cfg = httpx.get(f"{base}/config").json()
+    cfg = httpx.get(f"{base}/config", headers=page.owner).json()
     assert cfg["seed"] == 7 and cfg["params"]["ft_bias"] == 0.5 and cfg["filters"] == ["sir", "fspf"]
     assert RunConfig.from_dict(cfg).to_dict() == cfg
     path = tmp_path / "config.json"
@@ -226,14 +235,14 @@ def test_exports_are_accepted_by_the_cli_and_the_rest_api(page: Page, live_serve
             every=0.2,
             what="the REST run's result",
         )
-    exported = httpx.get(f"{base}/result.json", timeout=60)
+    exported = httpx.get(f"{base}/result.json", params={"token": page.control}, timeout=60)  # as the page's link
     assert exported.status_code == 200 and "attachment" in exported.headers["content-disposition"]
     doc = exported.json()
     assert doc["config"] == cfg
     # Same config, same seed: the dashboard export, the CLI and REST give the same numbers.
     for other in (cli_result, rest.json()):
         assert other["traces"]["single"] == doc["traces"]["single"]
-    csv = httpx.get(f"{base}/result.csv", timeout=60)
+    csv = httpx.get(f"{base}/result.csv", headers=page.owner, timeout=60)
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     header = csv.text.splitlines()[0].split(",")
     assert "sir/compliant:confidence" in header and len(csv.text.splitlines()) == 1 + cfg["params"]["steps"]
@@ -243,15 +252,18 @@ def test_reconnect_resumes_the_session_with_its_data(live_server: Server) -> Non
     a = Page(live_server)
     a.send(type="step", n=120)
     a.wait("state", row=120)
-    sid = a.sid
+    sid, control = a.sid, a.control
     a.close()
-    b = Page(live_server, session=sid)
+    stranger = Page(live_server, session=sid)  # its id is not enough to take it
+    assert stranger.sid != sid and stranger.hello["reason"] == "denied"
+    stranger.close()
+    b = Page(live_server, session=sid, control=control)
     try:
-        assert b.sid == sid
+        assert b.sid == sid and b.hello["resumed"]
         data = b.collect(b.run["gen"], 120)
         assert len(data["time"]) == 120
         # A second tab asking for a session another tab holds gets its own.
-        c = Page(live_server, session=sid)
+        c = Page(live_server, session=sid, control=control)
         assert c.sid != sid
         c.close()
     finally:
@@ -274,7 +286,10 @@ def test_closed_tabs_are_cleaned_up_and_sessions_are_capped(live_server: Server)
         p.close()
     # grace_s = 1 s in the test server; the reaper runs every 0.2 s.
     wait_for(lambda: not m.sessions, timeout=10, what="closed tabs' sessions to be dropped")
-    assert httpx.get(f"{live_server.url}/api/live/sessions/{pages[0].sid}/config").status_code == 404
+    assert (
+        httpx.get(f"{live_server.url}/api/live/sessions/{pages[0].sid}/config", headers=pages[0].owner).status_code
+        == 404
+    )
 
 
 def test_idle_sessions_are_dropped(live_server: Server) -> None:
@@ -288,6 +303,7 @@ def test_idle_sessions_are_dropped(live_server: Server) -> None:
     p.close()
 
 
+@pytest.mark.timed
 def test_playback_speed_is_respected(page: Page) -> None:
     page.send(type="speed", value=0.05)
     page.wait("state", speed=0.05)

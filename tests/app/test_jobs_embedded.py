@@ -7,7 +7,7 @@ given — a LocalCluster of worker processes — checked with real processes.
 - ``csfilter serve`` prints Dask's dashboard link (it answers) and leaves no process after SIGTERM;
 - a SIGSTOPped worker of the embedded cluster is found by Dask's heartbeats (the user's
   ``worker-ttl`` from the Dask configuration is honoured) and a fresh worker finishes the job;
-- live exports go through the job system (its limits, and listed with the runs), on the
+- live exports go through the job system (its limits; each a run readable by its id), on the
   session's uploaded log when it runs on one;
 - the small-run lane is refused only when that lane's own queue is full.
 """
@@ -29,7 +29,7 @@ import psutil
 import pytest
 from conftest_web import free_port
 from dask_util import children_alive, wait_until
-from server_util import LiveServer, poll, wait_for_workers
+from server_util import OWNER, LiveServer, poll, wait_for_workers
 
 import csfilter
 from csfilter import sweep as S
@@ -106,7 +106,7 @@ def test_serve_prints_the_dask_dashboard_and_leaves_no_process_after_sigterm() -
         link = link_line.split("Dask dashboard: ")[1].strip()
         assert link.startswith("http://127.0.0.1:") and link.endswith("/status"), link_line
         assert httpx.get(link, timeout=10).status_code == 200
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=OWNER, timeout=30) as c:
             wait_for_workers(c, 90)
             info = c.get("/api/runs").json()
             assert info["cluster"]["kind"] == "embedded" and info["workers"]["total"] == 2  # one + the small lane
@@ -125,6 +125,7 @@ def test_serve_prints_the_dask_dashboard_and_leaves_no_process_after_sigterm() -
     assert "Traceback" not in "".join(lines)
 
 
+@pytest.mark.timed
 def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
     env = {"CSFILTER_WORKERS": "1", "DASK_DISTRIBUTED__SCHEDULER__WORKER_TTL": "2s"}  # the user's Dask config
     cfg = {
@@ -135,7 +136,7 @@ def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
         "params": {"steps": 4000},
         "traces": "none",
     }
-    with LiveServer(env=env) as s, httpx.Client(base_url=s.url, timeout=60) as c:
+    with LiveServer(env=env) as s, httpx.Client(base_url=s.url, headers=OWNER, timeout=60) as c:
         wait_for_workers(c, 90)
         assert c.get("/api/runs").json()["cluster"]["worker_ttl"] == "2s"  # not csfilter's own default (5 s)
         r = c.post("/api/runs", json=cfg)
@@ -152,6 +153,8 @@ def test_a_stopped_embedded_worker_is_replaced_and_the_job_finishes() -> None:
         finally:
             if psutil.pid_exists(victim):
                 os.kill(victim, signal.SIGCONT)
+        # the watchdog looks at a worker silent for 2 s and acts at once on a stopped one (the user's 2 s
+        # worker-ttl may come first); 12 s leaves room for a loaded machine's late heartbeats and polls
         assert found < 12.0, f"found after {found:.1f} s"
         assert done["status"] == "done" and done["attempts"] == 2, done
         ref = json.loads(json.dumps(csfilter.run(RunConfig.from_dict(cfg)).to_json()))
@@ -172,29 +175,31 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
     }
     from websockets.sync.client import connect
 
-    with LiveServer(env=env) as s, httpx.Client(base_url=s.url, timeout=60) as c:
+    with LiveServer(env=env) as s, httpx.Client(base_url=s.url, headers=OWNER, timeout=60) as c:
         wait_for_workers(c, 90)
         with connect(s.url.replace("http", "ws") + "/api/live/ws", open_timeout=10, max_size=64 << 20) as ws:
-            sid = next(
-                m["session"] for m in (json.loads(ws.recv(timeout=10)) for _ in range(20)) if m["type"] == "hello"
-            )
+            hello = next(m for m in (json.loads(ws.recv(timeout=10)) for _ in range(20)) if m["type"] == "hello")
+            sid = hello["session"]
+            live = {"X-Owner-Token": hello["control_token"]}  # the session's routes need its control token
             base = f"/api/live/sessions/{sid}"
             # the default page runs 5 filters × 150 particles = 750 states, over this server's limit of 500
-            r = c.get(base + "/result.json")
+            r = c.get(base + "/result.json", headers=live)
             assert r.status_code == 422 and "CSFILTER_MAX_PARTICLE_STATES" in r.text, r.text
             ws.send(json.dumps({"type": "config", "config": {"filters": ["nipf"], "models": ["rigid"], "seed": 3}}))
-            wait_until(lambda: c.get(base + "/config").json()["filters"] == ["nipf"], 10, "the new config")
-            r = c.get(base + "/result.json")
+            wait_until(
+                lambda: c.get(base + "/config", headers=live).json()["filters"] == ["nipf"], 10, "the new config"
+            )
+            r = c.get(base + "/result.json", headers=live)
             assert r.status_code == 200 and "attachment" in r.headers["content-disposition"], r.text
             run_id = r.headers["x-run-id"]
-            cfg = c.get(base + "/config").json()
+            cfg = c.get(base + "/config", headers=live).json()
             assert (
                 r.json()["per_trial"]
                 == json.loads(json.dumps(csfilter.run(RunConfig.from_dict(cfg)).to_json()))["per_trial"]
             )
-            listed = {x["id"]: x for x in c.get("/api/runs").json()["runs"]}
-            assert listed[run_id]["source"] == f"live session {sid} export" and listed[run_id]["status"] == "done"
-            csv = c.get(base + "/result.csv")
+            listed = c.get(f"/api/runs/{run_id}").json()  # the export is a run: readable by its id
+            assert listed["source"] == f"live session {sid} export" and listed["status"] == "done"
+            csv = c.get(base + "/result.csv", headers=live)
             assert csv.status_code == 200 and csv.text.startswith("time,")
             # a session running on an uploaded log exports the run on that log: what csfilter run --log writes
             log = tmp_path / "robot.csv"
@@ -205,10 +210,12 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
                     f"{float(tr.time[i])!r},{float(tr.obs[0, i])!r},{float(tr.reading[0, i])!r}\n" for i in range(301)
                 )
             )
-            r = c.post(base + "/log?name=robot.csv", content=log.read_bytes(), headers={"content-type": "text/csv"})
+            r = c.post(
+                base + "/log?name=robot.csv", content=log.read_bytes(), headers={"content-type": "text/csv", **live}
+            )
             assert r.status_code == 200, r.text
-            wait_until(lambda: c.get(base).json()["log"], 10, "the session to run on the log")
-            (tmp_path / "cfg.json").write_text(json.dumps(c.get(base + "/config").json()))
+            wait_until(lambda: c.get(base, headers=live).json()["log"], 10, "the session to run on the log")
+            (tmp_path / "cfg.json").write_text(json.dumps(c.get(base + "/config", headers=live).json()))
             assert (
                 cli_main(
                     [
@@ -224,14 +231,14 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
                 == 0
             )
             cli = json.loads((tmp_path / "cli.json").read_text())
-            r = c.get(base + "/result.json")
+            r = c.get(base + "/result.json", headers=live)
             assert r.status_code == 200, r.text
             doc = r.json()
             assert doc["scenario"]["source"] == cli["scenario"]["source"] == "log: robot.csv"
             assert doc["config"] == cli["config"] and doc["config"]["params"]["steps"] == 300
             assert doc["per_trial"] == cli["per_trial"] and doc["traces"]["single"] == cli["traces"]["single"]
-            listed = {x["id"]: x for x in c.get("/api/runs").json()["runs"]}
-            assert listed[r.headers["x-run-id"]]["source"] == f"live session {sid} export (log: robot.csv)"
+            listed = c.get(f"/api/runs/{r.headers['x-run-id']}").json()
+            assert listed["source"] == f"live session {sid} export (log: robot.csv)"
         # lanes: a long batch runs, one more waits (the batch queue of 1 is full) …
         long = {
             "filters": ["nipf"],

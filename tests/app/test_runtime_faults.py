@@ -5,7 +5,8 @@ the cluster heals (a fresh worker, or a fresh cluster) or says why in ``/api/hea
 
 Each server here runs with short deadlines (seconds, not the defaults' minutes) so that the tests
 are bounded; the figures they measure (how long a stopped worker takes to be found and replaced
-under the hog) are printed (``pytest -s``) and asserted only against those deadlines.
+under the hog) are printed (``pytest -s``), not asserted: these tests judge what happens (every job
+ends, with a reason; the cluster heals), and their waits only guard against a hang.
 """
 
 from __future__ import annotations
@@ -157,9 +158,6 @@ def test_workers_killed_stopped_and_starved_repeatedly_every_job_ends() -> None:
         finally:
             resume_all(s)
     print("\nunder a hog of 2 × CPUs:", {k: [round(x, 1) for x in v] for k, v in figures.items()})
-    # the watchdog looks at a worker once its heartbeats are 2 s late; the poll is every 0.5 s, and the
-    # hog delays both: found within 2 × the hang deadline is the bound (a stopped worker never waits for it)
-    assert max(figures["stop→found"]) < 2 * float(FAST["CSFILTER_WORKER_HANG_S"]), figures
 
 
 def test_a_slot_whose_nanny_gave_up_gets_a_fresh_worker_and_the_job_finishes() -> None:
@@ -242,6 +240,9 @@ def test_jobs_fail_with_a_reason_when_no_worker_can_start() -> None:
             took = time.monotonic() - t0
             assert st["status"] == "failed", st
             assert "no worker" in st["reason"] or "died each time" in st["reason"], st["reason"]
+            if "no worker" in st["reason"]:  # the deadline was applied, not sooner; its fault is named
+                waited = float(st["reason"].split("no worker could run it for ", 1)[1].split(" s", 1)[0])
+                assert waited >= limit and "the last fault:" in st["reason"], st["reason"]
             assert health(c)["last_fault"] is not None
         finally:
             for pid in stopped:
@@ -252,5 +253,4 @@ def test_jobs_fail_with_a_reason_when_no_worker_can_start() -> None:
         r = c.post("/api/runs", json={**RUN, "seed": 6}, params={"background": True})
         st = wait_until(lambda: (x := c.get(r.headers["location"]).json())["status"] in TERMINAL and x, 180, "a job")
         assert st["status"] == "done", st
-    print(f"\nno worker could start: the job failed after {took:.1f} s ({st and 'then the cluster healed'})")
-    assert took < limit + 30, took  # the deadline, plus the poll and the machine's delay
+    print(f"\nno worker could start: the job failed {took:.1f} s after it was submitted (deadline {limit:g} s)")

@@ -103,25 +103,34 @@ def test_a_bad_allowed_host_or_origin_is_refused_naming_the_variable(env: dict[s
 
 
 @pytest.mark.parametrize(
-    ("method", "origin", "host", "status"),
+    ("method", "origin", "host", "scheme", "status"),
     [
-        ("POST", None, "127.0.0.1:8000", 200),  # a script: no Origin
-        ("POST", "http://127.0.0.1:8000", "127.0.0.1:8000", 200),  # the server's own page
-        ("POST", "http://localhost", "localhost:80", 200),  # default port written or not
-        ("POST", "https://lab.example.org", "lab.example.org", 200),  # behind a TLS proxy passing Host
-        ("POST", "http://127.0.0.1:9000", "127.0.0.1:8000", 403),  # another port is another origin
-        ("POST", "http://attacker.example", "127.0.0.1:8000", 403),
-        ("POST", "null", "127.0.0.1:8000", 403),  # sandboxed frames, file: pages
-        ("DELETE", "http://attacker.example", "127.0.0.1:8000", 403),
-        ("GET", "http://attacker.example", "127.0.0.1:8000", 200),  # reading is the browser's same-origin policy's job
+        ("POST", None, "127.0.0.1:8000", "http", 200),  # a script: no Origin
+        ("POST", "http://127.0.0.1:8000", "127.0.0.1:8000", "http", 200),  # the server's own page
+        ("POST", "http://localhost", "localhost:80", "http", 200),  # default port written or not
+        # behind a TLS proxy passing Host and the scheme (uvicorn takes it from X-Forwarded-Proto)
+        ("POST", "https://lab.example.org", "lab.example.org", "https", 200),
+        ("POST", "https://lab.example.org", "lab.example.org", "http", 403),  # another scheme is another origin
+        ("POST", "https://127.0.0.1:8000", "127.0.0.1:8000", "http", 403),
+        ("POST", "http://127.0.0.1:9000", "127.0.0.1:8000", "http", 403),  # another port is another origin
+        ("POST", "http://attacker.example", "127.0.0.1:8000", "http", 403),
+        ("POST", "null", "127.0.0.1:8000", "http", 403),  # sandboxed frames, file: pages
+        ("DELETE", "http://attacker.example", "127.0.0.1:8000", "http", 403),
+        (
+            "GET",
+            "http://attacker.example",
+            "127.0.0.1:8000",
+            "http",
+            200,
+        ),  # reading is the browser's same-origin policy's job
     ],
 )
 def test_state_changing_requests_from_another_origin_are_403(
-    method: str, origin: str | None, host: str, status: int
+    method: str, origin: str | None, host: str, scheme: str, status: int
 ) -> None:
     s = SecuritySettings(allowed_hosts=("lab.example.org",))
     headers = {"host": host, **JSON, **({"origin": origin} if origin else {})}
-    r = call(s, method, "http://127.0.0.1/x", headers=headers)
+    r = call(s, method, f"{scheme}://127.0.0.1/x", headers=headers)
     assert r.status_code == status, r.text
     if status == 403:
         assert "cross-origin" in r.json()["detail"] and "--allowed-origin" in r.json()["detail"]

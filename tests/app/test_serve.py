@@ -121,10 +121,12 @@ def test_serve_answers_on_its_port_and_frees_it_on_signal(sig: signal.Signals) -
         time.sleep(0.1)
 
 
+@pytest.mark.timed
 def test_sigterm_exits_in_bounded_time_with_a_client_trickling_its_body() -> None:
     """A client sending one byte every half second (a slow link, or a slowloris) held the old server
     up for as long as it kept sending. Now the request is cancelled after the graceful-shutdown
-    grace and answered 503 with Connection: close, and the process exits within 10 s."""
+    grace and answered 503 with Connection: close, and the process exits within 5 s of SIGTERM
+    (the grace is 3 s of it; the embedded cluster's workers are killed, not waited for)."""
     import socket
     import threading
 
@@ -184,7 +186,7 @@ def test_sigterm_exits_in_bounded_time_with_a_client_trickling_its_body() -> Non
     slow.close()
     print(f"\nSIGTERM to exit with a trickling client: {took:.1f} s (grace {SHUTDOWN_GRACE_S} s)")
     assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, out)
-    assert took < 10.0, (took, out)
+    assert took < 5.0, (took, out)
     assert answer.startswith(b"HTTP/1.1 503") and b"connection: close" in answer.lower(), bytes(answer[:300])
     assert "shutting down" in answer.decode(errors="replace")
     assert "Traceback" not in out and "Application shutdown complete" in out, out

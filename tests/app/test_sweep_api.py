@@ -18,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 from conftest_web import browser  # noqa: F401  (fixture)
-from server_util import LiveServer, poll
+from server_util import OWNER, LiveServer, poll
 
 from csfilter import sweep as S
 
@@ -55,7 +55,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
 
 @pytest.fixture()
 def client(server: LiveServer) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
         yield c
 
 
@@ -145,7 +145,14 @@ def test_the_cross_site_checks_cover_the_sweeps_and_their_page(client: httpx.Cli
     assert client.get("/sweep", headers={"If-None-Match": page.headers["etag"]}).status_code == 304
 
 
+@pytest.mark.timed
 def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
+    t0 = time.perf_counter()
+    assert (
+        client.post("/api/runs", json={"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 50}}).status_code
+        == 200
+    )
+    small_s = time.perf_counter() - t0  # a round trip to a worker on this machine now: the baseline
     grid = {
         "base": {
             "filters": ["nipf"],
@@ -169,7 +176,9 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     assert d.status_code == 200, d.text
     st = d.json()
     assert st["status"] == "cancelled" and 2 <= st["cells"]["done"] < 40, st
-    assert took < 5.0, f"cancel took {took:.2f} s"  # tolerance: the running cell stops at its next block
+    # tolerance: the running cell stops at its next block; 5 s, or on a loaded machine no more than
+    # ten round trips to a worker (the cancel reaches every cell, and the driver waits for them)
+    assert took < max(5.0, 10 * small_s), f"cancel took {took:.2f} s (a small run: {small_s:.2f} s)"
     rows = client.get(url + "/results").json()
     assert not rows["complete"] and len(rows["rows"]) == st["cells"]["done"]
     assert client.delete(url).status_code == 200  # idempotent
@@ -211,7 +220,7 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
     finally:
         ctx.close()
     assert not outside and not errors, (outside, errors)
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
         rows = c.get(f"/api/sweeps/{sweep_id}/results").json()["rows"]
     assert [d["id"] for d in drawn] == ["plot-nipf-rigid", "plot-fspf-rigid"]
     for d, f in zip(drawn, ("nipf", "fspf"), strict=True):

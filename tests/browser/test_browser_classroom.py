@@ -102,7 +102,8 @@ def test_sixty_viewers_follow_one_session_read_only(new_page: Any, live_server: 
         p.wait_for_function(f"window.csf.gen === {g} && window.csf.drawn.rows === 500", timeout=30_000)
         assert p.evaluate("window.csf.data.conf['nipf/rigid']") == want
         assert p.evaluate("window.csf.run.config.seed") == 2
-        assert not p.locator("#main-params").is_visible() and not p.locator("#play").is_visible(), "read-only"
+        assert p.locator("#play").is_disabled() and p.locator("#seed").is_disabled(), "read-only"
+        assert p.locator("#seed").input_value() == "2", "the controls show the lecturer's settings"
         assert "watching" in p.locator("#conn").inner_text()
     for v in viewers:  # a viewer reads until it is stopped: stopped once it holds the run (a loaded machine lags)
         wait_for(lambda v=v: len(v.conf(g, "nipf/rigid")) == 500, timeout=30, what="a viewer's steps")

@@ -84,8 +84,9 @@ def foreign_page(browser: Any, foreign_origin: str) -> Iterator[Any]:
 
 
 def run_count(server: Server) -> int:
+    """Every run the server holds a record of (the list of runs is each owner's own: not this)."""
     with httpx.Client(base_url=server.url, timeout=30) as c:
-        return len(c.get("/api/runs", params={"limit": 1000}).json()["runs"])
+        return int(c.get("/api/runs").json()["runs_kept"])
 
 
 def test_a_foreign_page_cannot_open_the_live_or_the_viser_websocket(foreign_page: Any, live_server: Server) -> None:
