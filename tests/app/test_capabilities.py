@@ -240,3 +240,20 @@ def test_a_finished_run_of_the_list_is_still_readable_by_its_id(client: httpx.Cl
     r = client.post("/api/runs", json=SMALL, params={"background": True})
     st = poll(client, r.headers["location"], {"done"}, timeout=60)[-1]
     assert client.get(st["links"]["result"]).status_code == 200
+
+
+def test_a_cluster_that_cannot_be_prepared_is_named_for_what_it_is() -> None:
+    """A worker without csfilter is told to install it; one that left or was slow is not."""
+    from distributed.comm.core import CommClosedError
+
+    from app.jobs.cluster import _plugin_failure
+
+    missing = _plugin_failure(ModuleNotFoundError("No module named 'csfilter'"), "0.1.0")
+    assert "install csfilter 0.1.0" in missing
+    for slow in (
+        OSError("Timed out trying to connect"),
+        TimeoutError("timed out"),
+        CommClosedError("in <TCP>: closed"),
+    ):
+        why = _plugin_failure(slow, "0.1.0")
+        assert "install" not in why and "did not answer" in why and "retry" in why, why

@@ -189,6 +189,7 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     )
 
 
+@pytest.mark.browser
 def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: LiveServer, browser: Any) -> None:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     outside: list[str] = []
@@ -235,3 +236,39 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
                     ]
                 )
                 assert d["z"][iy][ix] == pytest.approx(want, rel=1e-12), (f, n, b)  # drawn == sent (mean of 2 seeds)
+
+
+@pytest.mark.browser
+def test_the_sweep_page_keeps_its_sweeps_token_and_cancels_after_a_reload(server: LiveServer, browser: Any) -> None:
+    """Cancelling needs the owner token POST answered: the page keeps it (local storage) and, after a
+    reload that shows the same sweep again, its Cancel still works."""
+    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    errors: list[str] = []
+    try:
+        page = ctx.new_page()
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url + "/sweep")
+        grid = {
+            **GRID,
+            "base": {**GRID["base"], "params": {"steps": 20_000}},
+            "grid": {"seed": {"lin": [0, 29], "num": 30}},
+        }
+        page.fill("#grid", json.dumps(grid))
+        page.click("#run")
+        page.wait_for_function("!document.getElementById('cancel').disabled", timeout=30_000)
+        sweep_id = page.evaluate("sessionStorage.getItem('csf-sweep-current')")
+        tokens = page.evaluate("JSON.parse(localStorage.getItem('csf-sweep-tokens'))")
+        assert sweep_id in tokens and len(tokens[sweep_id]) >= 32
+        page.reload()
+        page.wait_for_function(
+            "!document.getElementById('cancel').disabled", timeout=30_000
+        )  # the same sweep, shown again
+        page.click("#cancel")
+        page.wait_for_function("document.body.dataset.sweep === 'cancelled'", timeout=60_000)
+        assert "cancelled" in page.inner_text("#status")
+    finally:
+        ctx.close()
+    assert not errors, errors
+    with httpx.Client(base_url=server.url, timeout=60) as c:  # without the token: refused, and nothing listed
+        assert c.delete(f"/api/sweeps/{sweep_id}").status_code == 403
+        assert c.get(f"/api/sweeps/{sweep_id}").json()["status"] == "cancelled"
