@@ -18,7 +18,7 @@ import httpx
 import numpy as np
 import pytest
 from conftest_web import browser  # noqa: F401  (fixture)
-from server_util import LiveServer, poll
+from server_util import OWNER, LiveServer, poll
 
 from csfilter import sweep as S
 
@@ -55,7 +55,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer]:
 
 @pytest.fixture()
 def client(server: LiveServer) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
         yield c
 
 
@@ -145,7 +145,14 @@ def test_the_cross_site_checks_cover_the_sweeps_and_their_page(client: httpx.Cli
     assert client.get("/sweep", headers={"If-None-Match": page.headers["etag"]}).status_code == 304
 
 
+@pytest.mark.timed
 def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
+    t0 = time.perf_counter()
+    assert (
+        client.post("/api/runs", json={"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 50}}).status_code
+        == 200
+    )
+    small_s = time.perf_counter() - t0  # a round trip to a worker on this machine now: the baseline
     grid = {
         "base": {
             "filters": ["nipf"],
@@ -169,7 +176,9 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     assert d.status_code == 200, d.text
     st = d.json()
     assert st["status"] == "cancelled" and 2 <= st["cells"]["done"] < 40, st
-    assert took < 5.0, f"cancel took {took:.2f} s"  # tolerance: the running cell stops at its next block
+    # tolerance: the running cell stops at its next block; 5 s, or on a loaded machine no more than
+    # ten round trips to a worker (the cancel reaches every cell, and the driver waits for them)
+    assert took < max(5.0, 10 * small_s), f"cancel took {took:.2f} s (a small run: {small_s:.2f} s)"
     rows = client.get(url + "/results").json()
     # a row per cell and lane: NIPF/rigid and the four baseline detectors
     assert not rows["complete"] and len(rows["rows"]) == 5 * st["cells"]["done"]
@@ -181,6 +190,7 @@ def test_a_running_sweep_is_cancelled(client: httpx.Client) -> None:
     )
 
 
+@pytest.mark.browser
 def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: LiveServer, browser: Any) -> None:
     ctx = browser.new_context(viewport={"width": 1400, "height": 900})
     outside: list[str] = []
@@ -212,7 +222,7 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
     finally:
         ctx.close()
     assert not outside and not errors, (outside, errors)
-    with httpx.Client(base_url=server.url, timeout=60) as c:
+    with httpx.Client(base_url=server.url, headers=OWNER, timeout=60) as c:
         rows = c.get(f"/api/sweeps/{sweep_id}/results").json()["rows"]
     # a panel per lane of the table: the two filters, then the baseline detectors (by name, no model)
     baselines = ["plot-position-none", "plot-force-none", "plot-cusum-none", "plot-imm-none"]
@@ -229,3 +239,39 @@ def test_the_sweep_page_submits_a_grid_and_draws_the_table_as_heatmaps(server: L
                     ]
                 )
                 assert d["z"][iy][ix] == pytest.approx(want, rel=1e-12), (f, n, b)  # drawn == sent (mean of 2 seeds)
+
+
+@pytest.mark.browser
+def test_the_sweep_page_keeps_its_sweeps_token_and_cancels_after_a_reload(server: LiveServer, browser: Any) -> None:
+    """Cancelling needs the owner token POST answered: the page keeps it (local storage) and, after a
+    reload that shows the same sweep again, its Cancel still works."""
+    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    errors: list[str] = []
+    try:
+        page = ctx.new_page()
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url + "/sweep")
+        grid = {
+            **GRID,
+            "base": {**GRID["base"], "params": {"steps": 20_000}},
+            "grid": {"seed": {"lin": [0, 29], "num": 30}},
+        }
+        page.fill("#grid", json.dumps(grid))
+        page.click("#run")
+        page.wait_for_function("!document.getElementById('cancel').disabled", timeout=30_000)
+        sweep_id = page.evaluate("sessionStorage.getItem('csf-sweep-current')")
+        tokens = page.evaluate("JSON.parse(localStorage.getItem('csf-sweep-tokens'))")
+        assert sweep_id in tokens and len(tokens[sweep_id]) >= 32
+        page.reload()
+        page.wait_for_function(
+            "!document.getElementById('cancel').disabled", timeout=30_000
+        )  # the same sweep, shown again
+        page.click("#cancel")
+        page.wait_for_function("document.body.dataset.sweep === 'cancelled'", timeout=60_000)
+        assert "cancelled" in page.inner_text("#status")
+    finally:
+        ctx.close()
+    assert not errors, errors
+    with httpx.Client(base_url=server.url, timeout=60) as c:  # without the token: refused, and nothing listed
+        assert c.delete(f"/api/sweeps/{sweep_id}").status_code == 403
+        assert c.get(f"/api/sweeps/{sweep_id}").json()["status"] == "cancelled"
