@@ -507,7 +507,7 @@ def _add_simulate(sub: Any, full: bool = True) -> None:
             help=f"{spec.label}{unit}",
         )
     p.set_defaults(func=_cmd_simulate, trials=None, traces=None, filters=None, models=None)
-    p.set_defaults(no_kalman=False, estimate_wall=False)
+    p.set_defaults(no_kalman=False, estimate_wall=False, baselines=None, no_baselines=False)
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:

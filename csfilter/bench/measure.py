@@ -514,6 +514,7 @@ def session_peak(particles: int, steps: int, trials: int = 1, *, traces: str = "
             "filters": ["nipf"],
             "models": ["rigid"],
             "kalman": False,
+            "baselines": [],  # the filter's own memory: the detectors' tuning holds up to TUNING_ROWS rows
             "traces": traces,
             "trials": trials,
             "params": {"particles": particles, "steps": steps},

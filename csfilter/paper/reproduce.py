@@ -93,9 +93,11 @@ class Runs:
     gap: dict[str, Experiment]
     maps: dict[str, Experiment]
     yardstick: dict[str, Any]  # filters against baselines (:mod:`csfilter.paper.yardstick`)
+    yardstick_runs: dict[str, Experiment]  # the runs made for it alone (the MuJoCo presets)
 
     def every(self) -> list[Experiment]:
-        """Each run once (the sweeps' values, the grid's cells), for the engine's totals."""
+        """Each run once (the sweeps' values, the grid's cells), for the engine's totals (the paper's
+        runs: the yardstick's own runs of the MuJoCo scenarios are timed in its line of the log)."""
         return [
             *self.experiments.values(),
             *(r for sw in self.sweeps.values() for r in sw.runs),
@@ -139,11 +141,11 @@ def run_all(trials: int, seed: int, quick: bool, say: Callable[[str], None], exe
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     ts = time.perf_counter()
-    yard = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute)
+    yard, yard_runs = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute)
     say(
         f"  filters against baselines ({', '.join(s['preset'] for s in yard['scenarios'])}): {time.perf_counter() - ts:.1f} s"
     )
-    return Runs(exps, sweeps, grid, gap, maps, yard)
+    return Runs(exps, sweeps, grid, gap, maps, yard, yard_runs)
 
 
 def _sweep_claims(runs: Runs, seed: int) -> dict[str, dict[str, list[bool]]]:
@@ -201,6 +203,7 @@ def judge(runs: Runs, out: Path, trials: int, seed: int, quick: bool, say: Calla
         map_claims=[evaluate_claim(c, runs.maps, seed=seed) for c in sheet.MAP_CLAIMS],
         map_rows=map_table_rows(runs.maps),
         yardstick=runs.yardstick,
+        yardstick_runs=runs.yardstick_runs,
     )
     for c in claims:
         c["region"] = report.region_summary(c["id"])

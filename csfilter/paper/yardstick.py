@@ -45,6 +45,7 @@ _FIELDS = {
     "trials), the operating point (threshold, touch/lift recall and delay s, false alarms /s), the Brier "
     "decomposition (reliability, resolution, uncertainty), and for a filter vs_best: score → baseline, mean "
     "difference (filter − baseline for recall, baseline − filter for Brier: > 0 is the filter better), ci95, verdict",
+    "scenarios[].results": "the file of the run the table is computed from (its per-trial values)",
     "scenarios[].tuning": "baseline → its settings and how they were chosen (the run's 'baselines' section)",
 }
 
@@ -56,22 +57,31 @@ def presets() -> list[str]:
 
 def run_yardstick(
     experiments: Mapping[str, Experiment], trials: int, seed: int, execute: Executor | None = None
-) -> dict[str, Any]:
-    """Compare on every scenario; reuse ``experiments`` (preset → its run) where they hold one."""
+) -> tuple[dict[str, Any], dict[str, Experiment]]:
+    """Compare on every scenario; reuse ``experiments`` (preset → its run) where they hold one.
+    Returns the section and the runs made for it (name → run: the report writes each one's
+    result beside the main experiments', as ``results/<name>.json``)."""
     extra = [
         (f"yardstick_{p}", experiment_config(p, trials, seed, traces="none")) for p in presets() if p not in experiments
     ]
     ran = {e.name: e for e in run_configs(extra, execute=execute)} if extra else {}
     scenarios = []
     for s, preset in enumerate(presets()):
-        exp = experiments[preset] if preset in experiments else ran[f"yardstick_{preset}"]
-        scenarios.append(compare(preset, exp.result, seed, s))
-    return {
+        name = preset if preset in experiments else f"yardstick_{preset}"
+        exp = experiments[preset] if preset in experiments else ran[name]
+        scenarios.append({**compare(preset, exp.result, seed, s), "results": f"results/{result_file(name)}.json"})
+    doc = {
         "sheet": {k: {"value": v, "meaning": m} for k, (v, m) in YARDSTICK.items()},
         "fields": _FIELDS,
         "scenarios": scenarios,
         "configs": {e.name: e.config.to_dict() for e in ran.values()},
     }
+    return doc, ran
+
+
+def result_file(name: str) -> str:
+    """A run's name as the reproduction's file name (``physical-like`` → ``physical_like``)."""
+    return name.replace("-", "_").replace("=", "_").replace(".", "p")
 
 
 def _arr(values: list[float | None] | None, n: int) -> F64:

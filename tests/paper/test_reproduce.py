@@ -156,8 +156,11 @@ def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(ou
         cluster.close()
     assert code == 0
     xs, ys = GRID.values(True)
-    # + the two PJPF readings and the mapping experiments
-    assert len(cells) == sum(len(s.values) for s in SWEEPS) + len(xs) * len(ys) + 2 + len(MAP_SPECS)
+    # + the two PJPF readings, the mapping experiments and the scenarios only the yardstick runs
+    from csfilter.paper.yardstick import presets
+
+    extra = [p for p in presets() if p not in ("virtual", "physical-like")]
+    assert len(cells) == sum(len(s.values) for s in SWEEPS) + len(xs) * len(ys) + 2 + len(MAP_SPECS) + len(extra)
     assert _timeless(_load(tmp_path, "claims.json")) == _timeless(_load(out, "claims.json"))
     names = sorted(str(p.relative_to(out)) for p in (out / "results").glob("*.json"))
     assert names and names == sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "results").glob("*.json"))
@@ -177,7 +180,7 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-CLAIMS_DIGEST = "53567724000292e0"
+CLAIMS_DIGEST = "cb4abe9d52258a15"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -642,7 +645,7 @@ def test_every_verdict_follows_from_the_per_trial_results_written_beside_it(out:
     # differences to it, and the verdict is the side of 0 its stated interval lies on.
     y = _load(out, "claims.json")["yardstick"]
     for sc in y["scenarios"]:
-        res = _load(out, f"results/{sc['preset'].replace('-', '_')}.json")
+        res = _load(out, sc["results"])
         names = res["baselines"]["names"]
 
         def per_trial(lane: str, score: str, res: dict[str, Any] = res) -> np.ndarray:

@@ -26,7 +26,9 @@ def thresholds_doc() -> dict[str, dict[str, Any]]:
 
 def slug(name: str) -> str:
     """A run's name as a file name."""
-    return name.replace("-", "_").replace("=", "_").replace(".", "p")
+    from ..yardstick import result_file
+
+    return result_file(name)
 
 
 def result_doc(e: Experiment) -> dict[str, Any]:
@@ -115,6 +117,6 @@ def write_config(report: Report) -> None:
     doc["grid"] = _grid(report)
     doc["pjpf_gap"] = _runs(report, report.pjpf.get("experiments", {}), lambda preset: f"pjpf_gap_{slug(preset)}")
     doc["map_experiments"] = _runs(report, report.map_experiments, lambda name: name)
-    if report.yardstick.get("configs"):
-        doc["yardstick"] = report.yardstick["configs"]
+    if report.yardstick_runs:
+        doc["yardstick"] = _runs(report, report.yardstick_runs, slug)
     write_json(out / "config.json", doc)

@@ -45,6 +45,7 @@ class Report:
     pjpf: dict[str, Any] = field(default_factory=dict)
     truths: dict[str, dict[str, float | None]] = field(default_factory=dict)
     yardstick: dict[str, Any] = field(default_factory=dict)  # filters against baselines (paper.yardstick)
+    yardstick_runs: dict[str, Experiment] = field(default_factory=dict)  # the runs made for it alone
 
     def region_summary(self, cid: str) -> dict[str, Any] | None:
         """verdict at the default point, fraction of the grid where the claim holds (and per window)."""
