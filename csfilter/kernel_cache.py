@@ -13,13 +13,17 @@ sources overwrite each other's entries.
 How it works.
 
 - Every kernel is declared with :func:`kernel` instead of ``numba.njit(cache=True)``. Its *group*
-  is the module that declares it; a group is compiled, cached and checked as one unit.
-- A group's files live in ``<root>/<module>-<key>/``. ``root`` is ``CSFILTER_CACHE_DIR``, else
+  is the module that declares it, or the package that declared itself one group
+  (:func:`group_package`: modules that call and inline each other's kernels compile as one unit);
+  a group is compiled, cached and checked as one unit.
+- A group's files live in ``<root>/<name>-<key>/`` (``name``: the module's path below ``csfilter``,
+  e.g. ``kalman`` or ``_kernels``). ``root`` is ``CSFILTER_CACHE_DIR``, else
   ``NUMBA_CACHE_DIR``, else the per-user cache folder (``platformdirs.user_cache_dir("csfilter")``,
   e.g. ``~/.cache/csfilter``). ``key`` hashes the csfilter, numba, llvmlite, numpy and Python
-  versions, the CPU as numba targets it (triple, CPU name, features) and the source files of the
-  group and of every group its kernels call, so other versions, other CPUs and other kernel
-  sources never meet in one folder.
+  versions, the CPU as numba targets it (triple, CPU name, features), the source files of the
+  group (a package's: every module of it, those without kernels too: their constants and bundle
+  layouts are compiled in) and of every group its kernels call, so other versions, other CPUs
+  and other kernel sources never meet in one folder.
 - One process at a time compiles a group, holding the file lock ``<folder>/.lock``
   (:mod:`filelock`): it re-checks the folder, empties it, runs the group's warm-up (small real
   calls that compile every signature the engine uses; numba saves them), then writes
@@ -66,6 +70,7 @@ __all__ = [
     "clear",
     "ensure_compiled",
     "generated_kernel",
+    "group_package",
     "groups",
     "kernel",
     "status",
@@ -85,6 +90,7 @@ _lock = threading.RLock()  # one thread of this process ensures groups at a time
 _status_lock = threading.Lock()
 _status: KernelStatus = {"state": "idle", "done": 0, "total": 0, "detail": ""}
 _groups: dict[str, _Group] = {}
+_packages: set[str] = set()  # packages whose modules' kernels form one group (group_package)
 _common_key: dict[str, Any] | None = None
 _compile_s = 0.0  # seconds this process spent compiling kernels
 
@@ -100,6 +106,26 @@ def kernel(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     return lambda fn: _declare(module, fn, options)
 
 
+def group_package(package: str) -> None:
+    """Make the kernels of every module of ``package`` one group, named after the package: call it
+    in the package's ``__init__`` before its modules are imported.
+
+    For modules that call each other's kernels with constant arguments (numba compiles a
+    specialisation per constant) and inline them, so that a group per module would compile those
+    specialisations once in each; and so that the key covers the modules without kernels whose
+    constants and bundle layouts the kernels compile in. Its warm-up is declared for ``package``.
+    """
+    _packages.add(package)
+
+
+def _group_name(module: str) -> str:
+    """The group of the kernels declared in ``module``: its package's if that is one group."""
+    for package in _packages:
+        if module.startswith(package + "."):
+            return package
+    return module
+
+
 def _declare(module: str, fn: Callable[..., Any], options: dict[str, Any]) -> Any:
     if "cache" in options:
         raise TypeError("kernel() keeps its own cache; do not pass cache=")
@@ -110,9 +136,10 @@ def _declare(module: str, fn: Callable[..., Any], options: dict[str, Any]) -> An
     if not isinstance(compiled, Dispatcher):  # NUMBA_DISABLE_JIT=1: plain Python
         return compiled
     disp: Any = compiled
-    group = _groups.get(module)
+    name = _group_name(module)
+    group = _groups.get(name)
     if group is None:
-        group = _groups[module] = _Group(module)
+        group = _groups[name] = _Group(name)
     group.kernels.append(disp)
     disp._cache = _GuardedCache(disp.py_func, group)
     # Called by numba ahead of compiling for a new type signature from a Python call (not
@@ -172,10 +199,11 @@ WARMUPS: dict[str, Callable[[], None]] = {}
 
 
 def warmup(group: str) -> Callable[[Callable[[], None]], Callable[[], None]]:
-    """Declare the function that compiles every signature of the kernels of module ``group``.
+    """Declare the function that compiles every signature of the kernels of group ``group`` (a
+    module, or a package made one group by :func:`group_package`).
 
-    Every module that declares kernels needs one; it runs on the thread that holds the group's
-    lock, so it must run serially (no pool thread would get the lock)."""
+    Every group needs one; it runs on the thread that holds the group's lock, so it must run
+    serially (no pool thread would get the lock)."""
 
     def wrap(fn: Callable[[], None]) -> Callable[[], None]:
         WARMUPS[group] = fn
@@ -239,6 +267,16 @@ _KEY_WORDS = {
 }
 
 
+def _source_name(path: str) -> str:
+    """How a source file is named in a key: a generated one by its pseudo name, a file of the
+    package by its path below the top package's folder (``_kernels/step.py``), any other by name."""
+    if path in _GENERATED:
+        return path
+    top = Path(inspect.getfile(sys.modules[__name__.split(".")[0]])).parent
+    p = Path(path)
+    return p.relative_to(top).as_posix() if p.is_relative_to(top) else p.name
+
+
 def _file_digest(path: str) -> str:
     if path in _GENERATED:
         return hashlib.sha256(_GENERATED[path].encode()).hexdigest()
@@ -266,7 +304,8 @@ class _Group:
 
     @property
     def name(self) -> str:
-        return self.module.rsplit(".", 1)[-1]
+        """The folder's name before the key: the module's path below the top package."""
+        return self.module.split(".", 1)[-1]
 
     def dependencies(self) -> list[_Group]:
         """Groups whose kernels this group's kernels call (their code is linked into ours)."""
@@ -279,11 +318,20 @@ class _Group:
                     deps.append(other)
         return deps
 
+    def sources(self) -> list[str]:
+        """The files whose text the group's compiled code depends on: the module (a package: every
+        module in its folder), and the file of every function it compiles (another module's
+        function compiled into this group, generated code)."""
+        main = inspect.getfile(sys.modules[self.module])
+        files = {main}
+        if self.module in _packages:
+            files.update(str(p) for p in Path(main).parent.glob("*.py"))
+        files.update(inspect.getfile(d.py_func) for d in self.kernels)
+        return sorted(files)
+
     def key(self) -> dict[str, Any]:
         if self._key is None:
-            files = {inspect.getfile(sys.modules[self.module])}
-            files.update(inspect.getfile(d.py_func) for d in self.kernels)
-            sources = {(f if f in _GENERATED else Path(f).name): _file_digest(f) for f in sorted(files)}
+            sources = {_source_name(f): _file_digest(f) for f in self.sources()}
             deps = {d.module: d.digest() for d in self.dependencies()}
             self._key = {**_common(), "group": self.module, "sources": sources, "calls": deps}
         return self._key
