@@ -17,7 +17,7 @@ on how many threads run them.
 
 ``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
 (:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
-c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``).
+c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.layout.CHUNK``).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ the state.
 Both then integrate semi-implicitly: v⁺ = v + h·(u − λ)/m, x⁺ = x + h·v⁺ (eqs. 3–4).
 
 The private ``_``-functions are elementwise formulas written once: numpy evaluates them on
-arrays of any shape here, and :mod:`csfilter._kernels` compiles the very same functions with
+arrays of any shape here, and :mod:`csfilter._kernels.step` compiles the very same functions with
 numba for the particle-filter loops, so the truth and the filters share one implementation.
 """
 

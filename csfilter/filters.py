@@ -2,7 +2,9 @@
 
 :class:`ParticleFilter` runs one variant (:mod:`csfilter.variants`: a declaration of how it
 proposes and how it weights) with one contact model over a batch of independent trials, arrays
-shaped (trials, particles), through one compiled step (:mod:`csfilter._kernels`).
+shaped (trials, particles), through one compiled step (:mod:`csfilter._kernels`), to which it
+hands its parameters, particles, map, streams and steps as named bundles
+(:mod:`csfilter._kernels.layout`): each parameter under its name in the schema.
 
 With the wall estimated (``estimate_map``), each particle also carries static map parameters —
 the wall x_w and, for the compliant model, K and C where their prior is not ``known`` — drawn
@@ -33,7 +35,27 @@ import time
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels as kern
+from . import _kernels
+from ._kernels import drivers, layout, pool
+from ._kernels.drivers import BoundBlock
+from ._kernels.generators import generator_list
+from ._kernels.layout import (
+    MAP_PARAMS,
+    MOVE_LIU_WEST,
+    MOVE_NAIVE,
+    MOVE_RESAMPLE_MOVE,
+    N_MAP,
+    REACH,
+    WALL_ROW,
+    MapPrior,
+    MapState,
+    Method,
+    Particles,
+    Scratch,
+    StepParams,
+    Steps,
+    Streams,
+)
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from ._types import F64
 from .kernel_cache import warmup
@@ -50,15 +72,16 @@ __all__ = [
     "ParticleFilter",
     "Variant",
     "liu_west_coefficients",
+    "map_prior",
     "out_fields",
+    "step_params",
 ]
 
-OUT_FIELDS = kern.OUT_FIELDS
-EXTRA_FIELDS = kern.EXTRA_FIELDS
-MAP_FIELDS = kern.MAP_FIELDS
-MAP_PARAMS = kern.MAP_PARAMS
-SNAP_MAP_FIELDS = (*kern.SNAP_FIELDS, *kern.MAP_PARAMS)
-_MOVES = {"naive": kern.MOVE_NAIVE, "liu-west": kern.MOVE_LIU_WEST, "resample-move": kern.MOVE_RESAMPLE_MOVE}
+OUT_FIELDS = layout.OUT_FIELDS
+EXTRA_FIELDS = layout.EXTRA_FIELDS
+MAP_FIELDS = layout.MAP_FIELDS
+SNAP_MAP_FIELDS = (*layout.SNAP_FIELDS, *MAP_PARAMS)
+_MOVES = {"naive": MOVE_NAIVE, "liu-west": MOVE_LIU_WEST, "resample-move": MOVE_RESAMPLE_MOVE}
 
 
 def out_fields(estimate_map: bool) -> tuple[str, ...]:
@@ -71,6 +94,47 @@ def liu_west_coefficients(discount: float) -> tuple[float, float]:
     """Liu–West shrinkage a = (3δ − 1)/(2δ) and kernel scale h = sqrt(1 − a²) for discount δ."""
     a = (3.0 * discount - 1.0) / (2.0 * discount)
     return a, float(np.sqrt(max(0.0, 1.0 - a * a)))
+
+
+def step_params(p: Params) -> StepParams:
+    """The values of the schema the compiled step reads, each under its schema name."""
+    return StepParams(
+        dt=float(p.dt),
+        mass=float(p.mass),
+        wall=float(p.wall),
+        stiffness=float(p.stiffness),
+        damping=float(p.damping),
+        contact_tolerance=float(p.contact_tolerance),
+        input_noise=float(p.input_noise),
+        state_noise_pos=float(p.state_noise_pos),
+        state_noise_vel=float(p.state_noise_vel),
+        force_walk_noise=float(p.force_walk_noise),
+        obs_noise=float(p.obs_noise),
+        ft_likelihood_width=float(p.ft_likelihood_width),
+        projection_width=float(p.projection_width),
+        ess_threshold=float(p.ess_threshold),
+        pjpf_gap=p.pjpf_distance == "gap",
+    )
+
+
+def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
+    """The priors of the map parameters (MAP_PARAMS) ``estimated`` carries, from the schema's
+    ``<name>_prior*`` values, and how they move (``map_method``, ``map_discount``); a parameter
+    that is not estimated has no prior (zeros)."""
+    lo, hi, logit, uniform, mean, std = [], [], [], [], [], []
+    for j, name in enumerate(MAP_PARAMS):
+        a, b = prior_support(p, name) if estimated[j] else (0.0, 0.0)
+        lo.append(float(a))
+        hi.append(float(b))
+        logit.append(bool(estimated[j] and np.isfinite(a) and np.isfinite(b)))
+        uniform.append(bool(estimated[j] and getattr(p, f"{name}_prior") == "uniform"))
+        mean.append(float(getattr(p, f"{name}_prior_mean")) if estimated[j] else 0.0)
+        std.append(float(getattr(p, f"{name}_prior_std")) if estimated[j] else 0.0)
+    a, h = liu_west_coefficients(p.map_discount)
+    est = tuple(bool(e) for e in estimated)
+    return MapPrior(
+        est, tuple(logit), tuple(uniform), tuple(mean), tuple(std), tuple(lo), tuple(hi), _MOVES[p.map_method], a, h
+    )
 
 
 def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool]:
@@ -122,52 +186,84 @@ class ParticleFilter:
         self.trial_ids = ids
         self.trials = t = int(ids.size)
         self.n = n = params.particles
-        self.chunks = chunks = -(-n // kern.CHUNK)
+        self.chunks = chunks = layout.chunks(n)
         self.parallel = parallel
         key = filter_key(variant, model)
         self._noise_rng = [g for i in ids for g in noise_rngs(seed, int(i), key, chunks)]
         self._resample_rng = [filter_rng(seed, int(i), key, RESAMPLE) for i in ids]
         self._prior_rng = [filter_rng(seed, int(i), key, PRIOR) for i in ids]
-        self.x = np.zeros((t, n))
-        self.v = np.zeros((t, n))
-        self.u = np.zeros((t, n))
-        self.penetration_prev = np.zeros((t, n))
-        self.log_weights = np.full((t, n), -np.log(n))
-        self.contact = np.zeros((t, n), bool)
-        self.lineage = np.tile(np.arange(n, dtype=np.int32), (t, 1))
-        self.unique = np.full(t, n, np.int64)
-        p = params
-        cfg = np.zeros(kern.N_CFG)
-        cfg[kern.DT], cfg[kern.MASS], cfg[kern.WALL] = p.dt, p.mass, p.wall
-        cfg[kern.STIFFNESS], cfg[kern.DAMPING] = p.stiffness, p.damping
-        cfg[kern.SIG_IN], cfg[kern.SIG_X], cfg[kern.SIG_V] = p.input_noise, p.state_noise_pos, p.state_noise_vel
-        cfg[kern.SIG_W], cfg[kern.SIG_O], cfg[kern.PROJ_W] = p.force_walk_noise, p.obs_noise, p.projection_width
-        cfg[kern.EPS], cfg[kern.ESS_FRAC] = p.contact_tolerance, p.ess_threshold
-        cfg[kern.SIG_FT], cfg[kern.PJPF_GAP] = p.ft_likelihood_width, 1.0 if p.pjpf_distance == "gap" else 0.0
-        self._cfg = cfg
-        scheme = get_scheme(p.resampling)
-        self._n_unif = scheme.uniforms(n)
-        self._scheme = scheme.code
+        self.particles = Particles(
+            x=np.zeros((t, n)),
+            v=np.zeros((t, n)),
+            u=np.zeros((t, n)),
+            penetration_prev=np.zeros((t, n)),
+            log_weights=np.full((t, n), -np.log(n)),
+            contact=np.zeros((t, n), bool),
+            lineage=np.tile(np.arange(n, dtype=np.int32), (t, 1)),
+            unique=np.full(t, n, np.int64),
+        )
+        self._params = step_params(params)
+        scheme = get_scheme(params.resampling)
         self.estimate_map = estimate_map
-        self.estimated = estimated_params(p, model) if estimate_map else (False, False, False)
+        self.estimated = estimated_params(params, model) if estimate_map else (False, False, False)
+        v = self.variant
+        self._method = Method(
+            compliant=model == "compliant",
+            input_noise=v.input_noise,
+            state_noise=v.state_noise,
+            projection=v.projection,
+            force_state=v.force_state,
+            mapped=estimate_map,
+            noise_dims=v.noise_dims,
+            scheme=scheme.code,
+            uniforms=scheme.uniforms(n),
+        )
         self.out_fields = out_fields(estimate_map)
-        self.theta = np.zeros((kern.N_MAP + 1, t, n) if estimate_map else (kern.N_MAP + 1, 0, 0))
-        self.phi = np.zeros((kern.N_MAP, t, n) if estimate_map else (kern.N_MAP, 0, 0))
+        shape = (t, n) if estimate_map else (0, 0)
+        self.map_state = MapState(theta=np.zeros((N_MAP + 1, *shape)), phi=np.zeros((N_MAP, *shape)))
         self._map_rng = [filter_rng(seed, int(i), key, MAP) for i in ids] if estimate_map else []
-        mcfg = np.zeros(kern.N_MCFG)
-        for j, name in enumerate(kern.MAP_PARAMS):
-            if self.estimated[j]:
-                lo, hi = prior_support(p, name)
-                kind = getattr(p, f"{name}_prior")
-                mcfg[kern.M_EST + j] = 1.0
-                mcfg[kern.M_TRANSFORM + j] = 1.0 if np.isfinite(lo) and np.isfinite(hi) else 0.0
-                mcfg[kern.M_KIND + j] = 1.0 if kind == "uniform" else 0.0
-                mcfg[kern.M_MEAN + j] = getattr(p, f"{name}_prior_mean")
-                mcfg[kern.M_STD + j] = getattr(p, f"{name}_prior_std")
-                mcfg[kern.M_LO + j], mcfg[kern.M_HI + j] = lo, hi
-        mcfg[kern.M_METHOD] = _MOVES[p.map_method]
-        mcfg[kern.M_A], mcfg[kern.M_HS] = liu_west_coefficients(p.map_discount)
-        self._mcfg = mcfg
+        self._prior = map_prior(params, self.estimated)
+
+    # The state, read from its bundles (the arrays change in place; they are never replaced).
+    @property
+    def x(self) -> F64:
+        return self.particles.x
+
+    @property
+    def v(self) -> F64:
+        return self.particles.v
+
+    @property
+    def u(self) -> F64:
+        return self.particles.u
+
+    @property
+    def penetration_prev(self) -> F64:
+        return self.particles.penetration_prev
+
+    @property
+    def log_weights(self) -> F64:
+        return self.particles.log_weights
+
+    @property
+    def contact(self) -> NDArray[np.bool_]:
+        return self.particles.contact
+
+    @property
+    def lineage(self) -> NDArray[np.int32]:
+        return self.particles.lineage
+
+    @property
+    def unique(self) -> NDArray[np.int64]:
+        return self.particles.unique
+
+    @property
+    def theta(self) -> F64:
+        return self.map_state.theta
+
+    @property
+    def phi(self) -> F64:
+        return self.map_state.phi
 
     @property
     def name(self) -> str:
@@ -182,24 +278,24 @@ class ParticleFilter:
     def walls(self) -> F64:
         """Each particle's wall (trials, N), m: its own when estimated, else the known one."""
         if self.estimate_map:
-            return np.asarray(self.theta[kern.WALL_ROW], np.float64)
+            return np.asarray(self.theta[WALL_ROW], np.float64)
         return np.full((self.trials, self.n), self.params.wall)
 
     def bytes_per_step(self) -> int:
         """Random-number bytes one step of all trials needs (to size blocks); the map's kernel
         normals are counted as if every step resampled."""
-        return 8 * self.trials * (self.n * (self.variant.noise_dims + sum(self.estimated)) + self._n_unif)
+        return 8 * self.trials * (self.n * (self.variant.noise_dims + sum(self.estimated)) + self._method.uniforms)
 
     def _draw_map_prior(self) -> None:
         """theta, phi ← the priors (estimated rows) or the known values, per trial from its map stream."""
         p = self.params
-        known = [getattr(p, name) for name in kern.MAP_PARAMS]
-        for j in range(kern.N_MAP):
+        known = [getattr(p, name) for name in MAP_PARAMS]
+        for j in range(N_MAP):
             self.theta[j] = known[j]
             self.phi[j] = known[j]
-        self.theta[kern.REACH] = -np.inf  # nothing checked yet
+        self.theta[REACH] = -np.inf  # nothing checked yet
         for i, rng in enumerate(self._map_rng):
-            for j, name in enumerate(kern.MAP_PARAMS):
+            for j, name in enumerate(MAP_PARAMS):
                 if not self.estimated[j]:
                     continue
                 lo, hi = prior_support(p, name)
@@ -213,7 +309,7 @@ class ParticleFilter:
                         values[bad] = mean + std * rng.standard_normal(int(bad.sum()))
                         bad = ~((values >= lo) & (values <= hi))
                 self.theta[j, i] = values
-                if self._mcfg[kern.M_TRANSFORM + j]:
+                if self._prior.logit[j]:
                     # logit on the support, kept off its ends so that φ is finite
                     span = hi - lo
                     f = np.clip((values - lo) / span, 1e-12, 1.0 - 1e-12)
@@ -237,14 +333,14 @@ class ParticleFilter:
             self.u[i] = first_reading[i] + (p.init_force_spread * z if self.variant.force_state else 0.0)
         if self.estimate_map:
             self._draw_map_prior()
-            wall: F64 | float = self.theta[kern.WALL_ROW]
+            wall: F64 | float = self.theta[WALL_ROW]
         else:
             wall = p.wall
         self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - wall, 0.0)
         self.log_weights[:] = -np.log(self.n)
         self.contact[:] = wall - self.x <= p.contact_tolerance
         if self.estimate_map:
-            self.theta[kern.REACH][self.contact] = np.inf
+            self.theta[REACH][self.contact] = np.inf
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 
@@ -258,96 +354,71 @@ class ParticleFilter:
 
         Random numbers are drawn inside the compiled kernel from this filter's generators: per
         trial and step, ``noise_dims`` normals per particle from the stream of its chunk of
-        kern.CHUNK particles (particle-major within the chunk), the resampling uniforms from the
+        CHUNK particles (particle-major within the chunk), the resampling uniforms from the
         trial's resampling stream when it resamples, and with the wall estimated the map's moves
         from its map stream (see :mod:`csfilter._streams`). How the steps are split into calls,
         how the trials are batched and how many threads run them changes no result.
         """
         t, s = reading.shape
-        rngs = self.__dict__.get("_rng_lists")
-        if rngs is None:  # typed lists of the generators (built once; they share their state)
-            noise = kern.generator_list(self._noise_rng)
-            # a known map draws nothing from the map streams: the kernel gets the noise list, unread
-            rngs = self._rng_lists = (
-                noise,
-                kern.generator_list(self._resample_rng),
-                kern.generator_list(self._map_rng) if self._map_rng else noise,
-            )
         out = np.empty((t, s, len(self.out_fields)))
-        snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(kern.SNAP_FIELDS)
+        snap_width = len(SNAP_MAP_FIELDS) if self.estimate_map else len(layout.SNAP_FIELDS)
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
         reading = np.require(reading, np.float64, ["C", "W"])
         obs = np.require(obs, np.float64, ["C", "W"])
-        v = self.variant
+        block = self._block()
 
-        def args(a: int, b: int) -> tuple[object, ...]:
-            """pf_block's arguments after (lo, hi) up to ``mapped``, for steps a … b−1."""
-            return (
-                self.x,
-                self.v,
-                self.u,
-                self.penetration_prev,
-                self.log_weights,
-                self.contact,
-                self.lineage,
-                self.unique,
-                reading[:, a:b],
-                obs[:, a:b],
-                rngs[0],
-                rngs[1],
-                v.noise_dims,
-                self._n_unif,
-                self._cfg,
-                self.model == "compliant",
-                v.input_noise,
-                v.state_noise,
-                v.projection,
-                v.force_state,
-                self._scheme,
-                out[:, a:b],
-                snap[:, a:b],
-                self.theta,
-                self.phi,
-                rngs[2],
-                self._mcfg,
-                self.estimate_map,
-            )
+        def steps(a: int, b: int) -> Steps:
+            return Steps(reading[:, a:b], obs[:, a:b], out[:, a:b], snap[:, a:b])
 
-        if t == 1 and self.chunks > 1 and self.parallel is not False and kern.may_use_threads():
+        if t == 1 and self.chunks > 1 and self.parallel is not False and pool.may_use_threads():
             # one trial, several chunks: each step's chunks on the cores, in blocks of steps whose
             # speed decides between one thread and all of them (the same results either way)
             chooser = self.__dict__.get("_chooser")
             if chooser is None:
-                chooser = self._chooser = kern.ThreadChooser()
+                chooser = self._chooser = pool.ThreadChooser()
             a = 0
             while a < s:
-                par, steps = chooser.next(self.n)
-                b = min(s, a + steps)
+                par, n_steps = chooser.next(self.n)
+                b = min(s, a + n_steps)
                 t0 = time.perf_counter()
-                kern.pf_block_chunks(args(a, b), par, self._scratch(1)[0])
+                pool.pf_block_chunks(block, steps(a, b), self._scratch(1)[0], par)
                 chooser.record(par, time.perf_counter() - t0, self.n * (b - a))
                 a = b
         elif (
             t > 1
-            and (self.parallel or (self.parallel is None and t * self.n >= kern.PARALLEL_WORK))
-            and kern.may_use_threads()
+            and (self.parallel or (self.parallel is None and t * self.n >= pool.PARALLEL_WORK))
+            and pool.may_use_threads()
         ):
-            groups = min(kern.threads(), t)
-            kern.pf_block_threads(args(0, s), self._scratch(groups))
+            groups = min(pool.threads(), t)
+            pool.pf_block_threads(block, steps(0, s), self._scratch(groups))
         else:
-            kern.pf_block(0, t, *args(0, s), False, *self._scratch(1)[0])
+            block(0, t, steps(0, s), self._scratch(1)[0], False)
         return out, (snap if snapshot else None)
 
-    def _scratch(self, groups: int) -> list[tuple[NDArray[np.generic], ...]]:
+    def _block(self) -> BoundBlock:
+        """The compiled block with this filter's bundles (built once: the generators' typed lists
+        share their state, the arrays change in place)."""
+        block: BoundBlock | None = self.__dict__.get("_bound")
+        if block is None:
+            noise = generator_list(self._noise_rng)
+            # a known map draws nothing from the map streams: the kernel gets the noise list, unread
+            mapped = generator_list(self._map_rng) if self._map_rng else noise
+            streams = Streams(noise, generator_list(self._resample_rng), mapped)
+            block = self._bound = BoundBlock(
+                self._params, self.particles, self.map_state, self._prior, self._method, streams
+            )
+        return block
+
+    def _scratch(self, groups: int) -> list[Scratch]:
         """Working arrays of the kernel, one set per group of trials run side by side (kept:
         allocating them anew for every call would cost more than a small call itself)."""
-        have: list[tuple[NDArray[np.generic], ...]] = self.__dict__.setdefault("_scratch_sets", [])
+        have: list[Scratch] = self.__dict__.setdefault("_scratch_sets", [])
         while len(have) < groups:
-            have.append(kern.scratch(self.n, self.variant.noise_dims, self._n_unif))
+            have.append(drivers.scratch(self.n, self.variant.noise_dims, self._method.uniforms))
         return have[:groups]
 
 
-@warmup(kern.__name__)
+@warmup(_kernels.__name__)
 def _warm() -> None:
     """Compile the step kernels: every variant and model runs through the same compiled block (the
     flags are arguments), so one filter compiles them all; with and without per-step snapshots

@@ -222,6 +222,7 @@ def _compiled_dispatcher() -> object:
         _counts_source(compiled),
         "_counts",
         {**globals(), **names, "objmode": objmode, "_python_counts": _python_counts},
+        _nrt=True,  # the schemes may allocate: never inherit a caller's _nrt=False
     )
 
 

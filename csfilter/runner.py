@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ._kernels import run_tasks
+from ._kernels.pool import run_tasks
 from ._types import F64
 from ._version import __version__
 from .filters import MAP_FIELDS, ParticleFilter, out_fields

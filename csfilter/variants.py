@@ -6,7 +6,7 @@ and the constraint-distance factor for PJPF). One compiled step (:mod:`csfilter.
 interprets the flags; for every declared variant and contact model it also compiles a
 specialisation with the flags fixed as constants (the compiler then drops the other variants'
 branches and vectorises the loop), and the dispatcher that chooses among them is generated from
-this table (``_kernels.move_dispatch_source``). Adding a filter is adding its declaration here.
+this table (``_kernels.step.move_dispatch_source``). Adding a filter is adding its declaration here.
 
 A variant registered with :func:`register` after the kernels were built (a plug-in, a test)
 runs through the same compiled step on its general path — the same arithmetic, with a branch

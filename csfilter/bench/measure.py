@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import _kernels
+from .._kernels import pool
 from .._version import __version__
 from ..filters import ParticleFilter
 from ..params import RunConfig
@@ -168,7 +168,7 @@ def machine() -> dict[str, Any]:
 
     info: dict[str, Any] = {
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "threads": _kernels.threads(),
+        "threads": pool.threads(),
         "cpu_count": os.cpu_count(),
         "affinity": _affinity(),
         "cpu_model": _cpu_model(),
@@ -373,7 +373,7 @@ def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
                 "steps": steps,
                 "seconds": med,
                 "repeats": plan.batch_repeats,
-                "threads": _kernels.threads(),
+                "threads": pool.threads(),
                 "particle_steps_per_s": t * plan.batch_particles * steps / med,
             }
         )
@@ -594,7 +594,7 @@ def measure_bound(plan: Plan, report: Report) -> None:
     exps(src[:10], buf[:10])
     t_libm = min(time_once(lambda: exps(src, buf)) for _ in range(5)) / m
     # The engine's own exp is a branch-free polynomial that vectorises: the floor takes the cheaper.
-    from .._kernels import exp_array
+    from .._kernels.fastmath import exp_array
 
     exp_array(src[:10], buf[:10])
     t_poly = min(time_once(lambda: exp_array(src, buf)) for _ in range(5)) / m

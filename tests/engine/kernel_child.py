@@ -51,7 +51,7 @@ def small() -> str:
 def faces() -> tuple[str, list[str]]:
     from numba.core import event
 
-    from csfilter import _kernels
+    from csfilter._kernels.layout import CHUNK
     from csfilter.filters import ParticleFilter
     from csfilter.scenario import TrajectoryScenario
 
@@ -78,7 +78,7 @@ def faces() -> tuple[str, list[str]]:
     )
     h.update(json.dumps(csfilter.run(cfg).to_json()["per_trial"], sort_keys=True).encode())
     # one trial of several particle chunks (their steps on numba's threads)
-    big = csfilter.RunConfig.from_dict({"params": {"steps": 5, "particles": 2 * _kernels.CHUNK + 5}}).params
+    big = csfilter.RunConfig.from_dict({"params": {"steps": 5, "particles": 2 * CHUNK + 5}}).params
     pf = ParticleFilter("nspf", "rigid", big, trial_ids=1)
     pf.initialize(np.zeros(1), np.zeros(1))
     h.update(pf.step(np.zeros((1, 3)), np.full((1, 3), 1e-3))[0].tobytes())

@@ -16,7 +16,7 @@ from csfilter import (
     Stepper,
     simulate,
 )
-from csfilter._kernels import _pjpf_distance
+from csfilter._kernels.step import _pjpf_distance
 from csfilter.scenario import SimulatedScenario
 
 F = {name: i for i, name in enumerate(OUT_FIELDS)}
@@ -300,9 +300,9 @@ def test_pjpf_gap_reading_penalises_a_particle_resting_on_the_compliant_wall() -
 
 
 def test_generator_lists_hold_the_generators_themselves_and_may_be_empty() -> None:
-    from csfilter import _kernels as kern
+    from csfilter._kernels.generators import generator_list
 
     gens = [np.random.default_rng(s) for s in (1, 2)]
-    lst = kern.generator_list(gens)
+    lst = generator_list(gens)
     assert len(lst) == 2 and lst[1] is not None
-    assert len(kern.generator_list([])) == 0  # a known wall: no map streams
+    assert len(generator_list([])) == 0  # a known wall: no map streams

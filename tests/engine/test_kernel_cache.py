@@ -6,7 +6,8 @@ cache; never the per-user one. To keep compiles short, the tests that only need 
 use the two smallest groups — the truth simulation (``csfilter.scenario``, 5 kernels) and the
 Kalman filter (``csfilter.kalman``, 1 kernel), compiled lazily on first use, about 1–3 s — which
 go through exactly the same lock, manifest and checks as the particle-filter group. The README
-example and ``csfilter serve`` compile the full particle-filter group (24 kernels, 15–40 s).
+example and ``csfilter serve`` compile the full particle-filter group (the package
+``csfilter._kernels``, one group of 46 kernels, 15–40 s).
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ def test_every_kernel_of_the_engine_uses_the_checked_cache() -> None:
     import csfilter
 
     pkg = Path(csfilter.__file__).parent
-    for f in sorted(pkg.glob("*.py")):
+    for f in sorted(pkg.rglob("*.py")):
         if f.name == "kernel_cache.py":
             continue
         text = f.read_text()
@@ -156,16 +157,24 @@ def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(
     )
     assert (key["target"], key["cpu"]) == (triple, cpu)
     pkg = Path(csfilter.__file__).parent
-    # its own source, the source of every function it compiles and of the code it generates from
-    # the variant declarations (so a changed declaration never loads another's cache); the
-    # groups it calls by digest
-    from csfilter._kernels import move_dispatch_source
+    # every module of the package (layout, which declares no kernels, too: its constants and
+    # bundle layouts are compiled in), the source of every function it compiles and of the code
+    # it generates from the variant declarations (so a changed declaration never loads another's
+    # cache); the groups it calls by digest
+    from csfilter import _kernels
+    from csfilter._kernels.drivers import entry_source
+    from csfilter._kernels.step import move_dispatch_source
     from csfilter.variants import VARIANTS
 
-    generated = move_dispatch_source(VARIANTS.values())
+    generated = {
+        "<csfilter-generated-csfilter._kernels.step._move_variant>": move_dispatch_source(VARIANTS.values()),
+        "<csfilter-generated-csfilter._kernels.drivers._pf_entry>": entry_source(),
+    }
+    files = ("_kernels/__init__.py", *(f"_kernels/{m}.py" for m in _kernels.__all__), "dynamics.py")
+    assert "layout" in _kernels.__all__ and len(files) == 10
     assert key["sources"] == {
-        **{n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in ("_kernels.py", "dynamics.py")},
-        "<csfilter-generated-csfilter._kernels._move_variant>": hashlib.sha256(generated.encode()).hexdigest(),
+        **{n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in files},
+        **{n: hashlib.sha256(text.encode()).hexdigest() for n, text in generated.items()},
     }
     assert key["calls"] == {"csfilter.resampling": _group("csfilter.resampling").digest()}
     assert re.fullmatch(r"_kernels-[0-9a-f]{16}", g.folder.name)

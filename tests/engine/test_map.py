@@ -35,8 +35,8 @@ import numpy as np
 import pytest
 from map_reference import GridMoments, grid_posterior
 
-from csfilter import _kernels as kern
-from csfilter._kernels import MAP_PARAMS
+from csfilter._kernels import layout
+from csfilter._kernels.layout import MAP_PARAMS
 from csfilter.filters import ParticleFilter, out_fields
 from csfilter.params import PRESETS, ConfigError, Params, RunConfig
 from csfilter.runner import Stepper
@@ -241,7 +241,7 @@ def test_a_normal_stiffness_prior_is_truncated_to_five_std_and_positive() -> Non
     )
     pf = ParticleFilter("nipf", "compliant", p, estimate_map=True)
     pf.initialize(np.zeros(1), np.zeros(1))
-    k = pf.theta[kern.STIFFNESS_ROW, 0]
+    k = pf.theta[layout.STIFFNESS_ROW, 0]
     assert k.min() >= 0.0 and k.max() <= 4e3 + 5 * 2e3
     from scipy import stats
 
@@ -272,10 +272,10 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
         out = adv.outputs[("nipf", "rigid")][0]
         for j in range(snap.shape[0]):
             walls, w = snap[j, :, 4], snap[j, :, 2]
-            bound = (walls.max() - walls.min()) / kern.N_BINS + 1e-15
+            bound = (walls.max() - walls.min()) / layout.N_BINS + 1e-15
             order = np.argsort(walls)
             cum = np.cumsum(w[order]) / w.sum()
-            for q, name in zip(kern.MAP_QUANTILES, ("q05", "q25", "q50", "q75", "q95"), strict=True):
+            for q, name in zip(layout.MAP_QUANTILES, ("q05", "q25", "q50", "q75", "q95"), strict=True):
                 exact = walls[order][np.searchsorted(cum, q)]
                 assert abs(out[j, pf.out_fields.index(f"wall_{name}")] - exact) <= bound
             np.testing.assert_allclose(
@@ -327,7 +327,7 @@ def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(mo
             pf = ParticleFilter(variant, model, p, seed=5, trial_ids=[0, 1], estimate_map=est)
             pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
             if est:
-                pf.theta[kern.WALL_ROW] = p.wall
+                pf.theta[layout.WALL_ROW] = p.wall
                 pf.penetration_prev[:] = np.maximum(pf.x - p.dt * pf.v - p.wall, 0.0)
                 pf.contact[:] = p.wall - pf.x <= p.contact_tolerance
                 pf.theta[len(MAP_PARAMS)][pf.contact] = np.inf

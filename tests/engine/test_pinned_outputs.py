@@ -1,7 +1,7 @@
 """The engine's outputs pinned bit for bit, and their invariance to block size, batching and threads.
 
 The pinned hashes were recorded from the engine with chunked random streams (each chunk of
-``csfilter._kernels.CHUNK`` particles draws from its own stream; numba 0.68, numpy 2.4), after
+``csfilter._kernels.layout.CHUNK`` particles draws from its own stream; numba 0.68, numpy 2.4), after
 ``tests/engine/test_engine_agreement.py`` had shown its results distributed as the former engine's.
 Performance changes must keep every output bit-identical, so these hashes must not change. If
 one fails after a numba/numpy upgrade or on another CPU, check first that the invariance tests
@@ -168,9 +168,9 @@ def test_a_trial_is_the_same_alone_in_a_batch_and_on_any_number_of_threads() -> 
 
 def test_one_thread_gives_the_pinned_outputs_of_several_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
     """One trial of several chunks, its chunks on one thread instead of numba's threads: same bits."""
-    from csfilter import _kernels
+    from csfilter._kernels import layout, pool
 
-    monkeypatch.setattr(_kernels, "may_use_threads", lambda: False)
+    monkeypatch.setattr(pool, "may_use_threads", lambda: False)
     cfg, block, snapshot, pinned = PINS["large-n"]
-    assert cfg.params.particles > 2 * _kernels.CHUNK  # several chunks
+    assert cfg.params.particles > 2 * layout.CHUNK  # several chunks
     assert _digest(cfg, block, snapshot=snapshot) == pinned

@@ -22,7 +22,8 @@ import pytest
 
 import csfilter
 from csfilter import Params, ParticleFilter, RunConfig, resampling, simulate, variants
-from csfilter import _kernels as kern
+from csfilter._kernels.layout import OUT_FIELDS
+from csfilter._kernels.step import move_dispatch_source
 from csfilter.params import ConfigError
 from csfilter.variants import VARIANTS, Variant
 
@@ -76,7 +77,7 @@ def test_a_toy_variant_runs_through_run_and_matches_the_kalman_filter_in_free_mo
     assert (toy_variant.name, "rigid") in result.metrics
     every = result.traces["every"]
     pf, kf = every[name], every["kalman"]
-    fields = kern.OUT_FIELDS
+    fields = OUT_FIELDS
     assert not pf[:, :, fields.index("confidence")].any()  # free motion: the constraint factor is 1
     z = (pf[:, :, fields.index("mean_x")] - kf[:, :, 0]) / kf[:, :, 2]
     # the bound of tests/test_filters.py's NIPF-vs-Kalman test, at the same N
@@ -89,7 +90,7 @@ def test_the_general_loop_reproduces_a_generated_specialisation_bit_for_bit(monk
     nipf = VARIANTS["nipf"]
     plain = Variant("toyplain", "plain", "NIPF's flags, specialised for nothing", input_noise=True, specialised=())
     monkeypatch.setitem(VARIANTS, plain.name, plain)
-    assert "toyplain" not in kern.move_dispatch_source(VARIANTS.values()) and nipf.specialised
+    assert "toyplain" not in move_dispatch_source(VARIANTS.values()) and nipf.specialised
     p = Params.from_dict({"steps": 400, "particles": 700, "wall": 0.05})
     for model in ("rigid", "compliant"):
         traj = simulate(p, trials=2, seed=3)
@@ -101,7 +102,7 @@ def test_the_general_loop_reproduces_a_generated_specialisation_bit_for_bit(monk
                 pf._noise_rng, pf._resample_rng, pf._prior_rng = ref._noise_rng, ref._resample_rng, ref._prior_rng
             pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
             outs.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
-        assert outs[0][:, :, kern.OUT_FIELDS.index("confidence")].any()  # the wall is reached
+        assert outs[0][:, :, OUT_FIELDS.index("confidence")].any()  # the wall is reached
         assert np.array_equal(outs[0], outs[1], equal_nan=True), model
 
 
@@ -122,7 +123,7 @@ def test_a_toy_scheme_runs_through_run_and_reproduces_the_compiled_one(toy_schem
     compiled, toy = result("systematic"), result(toy_scheme)
     assert toy.config.params.resampling == toy_scheme
     for name, trace in compiled.traces["every"].items():
-        resampled = trace[..., kern.OUT_FIELDS.index("resampled")] if name != "kalman" else None
+        resampled = trace[..., OUT_FIELDS.index("resampled")] if name != "kalman" else None
         assert resampled is None or resampled.sum() > 20  # the scheme is really exercised
         assert np.array_equal(trace, toy.traces["every"][name], equal_nan=True), name
 

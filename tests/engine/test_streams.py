@@ -12,8 +12,9 @@ import sys
 import numpy as np
 import pytest
 
-from csfilter import _kernels as kern
 from csfilter import _streams
+from csfilter._kernels import layout
+from csfilter._kernels.fastmath import exp_array
 from csfilter.filters import OUT_FIELDS, ParticleFilter
 from csfilter.params import RunConfig
 from csfilter.scenario import simulate
@@ -84,7 +85,7 @@ def _one_trial(n: int, steps: int, par: bool | None, *, snapshot: bool = False, 
 
 def test_the_parallel_and_the_serial_chunk_loop_give_the_same_bits() -> None:
     """The same trial with its chunks on threads and on one thread, whatever the chooser picks."""
-    n = 3 * kern.CHUNK + 17
+    n = 3 * layout.CHUNK + 17
     a, out_a, _ = _one_trial(n, 10, None)
     b, out_b, _ = _one_trial(n, 10, False)
     assert np.array_equal(out_a, out_b, equal_nan=True)
@@ -95,7 +96,7 @@ def test_the_parallel_and_the_serial_chunk_loop_give_the_same_bits() -> None:
 def test_each_chunk_draws_from_its_own_stream() -> None:
     """Chunk c's proposal noise is the stream (trial, f, m, NOISE, c) of the table: a filter's
     first move, redone in numpy from those streams, gives its particles (to rounding)."""
-    n = 2 * kern.CHUNK + 100
+    n = 2 * layout.CHUNK + 100
     p = RunConfig.from_dict({"params": {"particles": n, "ess_threshold": 0.0}}).params
     pf = ParticleFilter("nspf", "rigid", p, seed=21, trial_ids=[4])
     pf.initialize(np.zeros(1), np.zeros(1))
@@ -103,7 +104,7 @@ def test_each_chunk_draws_from_its_own_stream() -> None:
     pf.step(np.zeros((1, 1)), np.full((1, 1), np.nan))
     noise = np.concatenate(
         [
-            g.standard_normal((min(n, (c + 1) * kern.CHUNK) - c * kern.CHUNK, 2))
+            g.standard_normal((min(n, (c + 1) * layout.CHUNK) - c * layout.CHUNK, 2))
             for c, g in enumerate(_streams.noise_rngs(21, 4, _streams.filter_key("nspf", "rigid"), 3))
         ]
     )
@@ -117,7 +118,7 @@ def test_per_step_statistics_combined_over_chunks_match_numpy() -> None:
     """Mean, spread, ESS and contact confidence of a trial of several chunks, combined chunk by
     chunk (log-sum-exp rescaling, Chan's variance), against numpy on the snapshot's normalised
     weights. Tolerance 1e-9 relative: two orders of summation of ~1e5 terms."""
-    _, out, snap = _one_trial(2 * kern.CHUNK + 999, 6, None, snapshot=True, ess_threshold=0.3)
+    _, out, snap = _one_trial(2 * layout.CHUNK + 999, 6, None, snapshot=True, ess_threshold=0.3)
     assert snap is not None
     f = {name: OUT_FIELDS.index(name) for name in ("mean_x", "mean_v", "std_x", "confidence", "ess")}
     for s in range(out.shape[1]):
@@ -152,7 +153,7 @@ def test_vectorised_exp_is_within_one_ulp() -> None:
         ]
     )
     got = np.empty_like(x)
-    kern.exp_array(x, got)
+    exp_array(x, got)
     want = np.exp(x)
     ulp = np.spacing(want)
     assert np.max(np.abs(got - want) / ulp) <= 1.0
@@ -162,5 +163,5 @@ def test_vectorised_exp_is_within_one_ulp() -> None:
         assert float(err.max()) <= 1.0
     low = np.array([-708.4, -745.2, -1e4, -np.inf, np.nan])
     out = np.empty_like(low)
-    kern.exp_array(low, out)
+    exp_array(low, out)
     assert np.array_equal(out, np.zeros(5))

@@ -1,0 +1,35 @@
+"""Compiled inner loops: the particle-filter step over a block of steps and a batch of trials.
+
+This is the only implementation of the filter step. It calls the same elementwise dynamics
+formulas as :mod:`csfilter.dynamics` (compiled here with numba) and the same resampling core
+as :mod:`csfilter.resampling`. One job per module:
+
+- :mod:`.layout`: what the kernels and the engine agree on — the named bundles the step passes
+  (StepParams, Particles, MapState, MapPrior, Method, Streams, Steps, Scratch), the output and
+  map layouts, CHUNK and BLOCK, the kernels' options; no kernels;
+- :mod:`.fastmath`: the vectorisable ``exp``, bit casts, the normal's quantile and CDF;
+- :mod:`.step`: the particles' step, chunk by chunk and block by block: draw, move and weigh
+  (``_move`` and its dispatcher generated from the variant declarations);
+- :mod:`.fold`: the weighted sums of a step, folded block → chunk → trial;
+- :mod:`.wallmap`: the wall map's posterior and its move after each resampling;
+- :mod:`.drivers`: the step loop over blocks of steps and trials, read as its stages
+  (``pf_block``), and its working arrays;
+- :mod:`.generators`: the random generators as the typed lists the kernels take;
+- :mod:`.pool`: where the work runs (the thread pool, numba's threads, the choice between them).
+
+Results depend on the seed and CHUNK only: never on how the steps are split into calls, how the
+trials are batched, or how many threads run them.
+
+The modules are one kernel group (:func:`csfilter.kernel_cache.group_package`): they call each
+other's kernels with constant arguments and inline them, and :mod:`.layout`'s constants are
+compiled in, so they are compiled, keyed and cached as one unit, with one warm-up
+(:mod:`csfilter.filters`).
+"""
+
+from ..kernel_cache import group_package
+
+group_package(__name__)
+
+from . import drivers, fastmath, fold, generators, layout, pool, step, wallmap  # noqa: E402
+
+__all__ = ["drivers", "fastmath", "fold", "generators", "layout", "pool", "step", "wallmap"]

@@ -1,0 +1,387 @@
+"""The filter's step loop over a block of steps and a range of trials (:func:`pf_block`), read as
+its stages, and the working arrays it needs (:func:`scratch`).
+
+One step of a trial (:func:`_trial_block`):
+
+1. propose and weigh (:func:`_propose_and_weigh`): every chunk draws its normals, moves and
+   weighs its particles and folds their sums (:mod:`.step`, :mod:`.fold`);
+2. combine the chunks' sums (:func:`csfilter._kernels.fold._combine`), restarting uniform
+   weights if every weight vanished (:func:`_reset_weights`);
+3. record the step's outputs (:func:`_record`) and form the weights a resampling, a snapshot
+   or the map's posterior reads (:func:`_posterior`);
+4. if the ESS is low, resample (:func:`_resample`) and move the map
+   (:func:`csfilter._kernels.wallmap._map_move`).
+
+Log-weights are normalised lazily: the shift log Σw of step s is subtracted when step s+1 reads
+the log-weight (``(lw − shift) + inc``, the very operations an eager pass would do), and at the
+end of a block; normalised weights are only formed when a step resamples or is snapshotted, or
+the map's posterior needs them. Resampling stays per trial (one stream of uniforms per trial,
+drawn only when the trial resamples) and serial.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+
+from ..kernel_cache import generated_kernel, kernel
+from ..resampling import _counts
+from .fold import _chunk_stats, _combine, _weights
+from .layout import (
+    BLOCK,
+    CHUNK,
+    MOVE_NAIVE,
+    N_BINS,
+    N_CSTAT,
+    N_MAP,
+    OPTS,
+    OUT_CONFIDENCE,
+    OUT_ESS,
+    OUT_LOG_EVIDENCE,
+    OUT_LOST,
+    OUT_MEAN_U,
+    OUT_MEAN_V,
+    OUT_MEAN_X,
+    OUT_RESAMPLED,
+    OUT_RESET,
+    OUT_STD_X,
+    OUT_UNIQUE,
+    REACH,
+    SNAP_FIELDS,
+    MapPrior,
+    MapScratch,
+    MapState,
+    Method,
+    Particles,
+    Scratch,
+    StepParams,
+    Steps,
+    Streams,
+    chunks,
+)
+from .step import _chunk, _chunks_parallel, _chunks_serial
+from .wallmap import _map_moments, _map_move, _map_range, _map_stats
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+_SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
+
+
+@kernel(**OPTS, inline="always")
+def _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par):  # type: ignore[no-untyped-def]
+    """Step every chunk of trial tr (draw, move and weigh its particles, fold their sums) →
+    scratch.chunk_stats; on numba's threads if ``par``. ``first``: chunk 0's stream and scratch,
+    looked up once per block (the usual case is one chunk)."""
+    n = ps.x.shape[1]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    cstat = scratch.chunk_stats
+    if n_chunks == 1:
+        noise_rng, nbuf, wblk = first
+        _chunk(tr, 0, 0, n, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+    elif par:
+        nbuf = scratch.normals
+        wblk = scratch.block_weights
+        _chunks_parallel(tr, shift, r, o, streams.noise, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+    else:
+        nbuf = scratch.normals
+        wblk = scratch.block_weights
+        _chunks_serial(tr, shift, r, o, streams.noise, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+
+
+@kernel(**OPTS)
+def _reset_weights(tr, ps, method, scratch):  # type: ignore[no-untyped-def]
+    """Every weight of trial tr vanished (all −inf or NaN): keep the particles, restart uniform
+    weights, and return their sums (top, Sums) as :func:`_combine` does."""
+    n = ps.x.shape[1]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    for i in range(n):
+        ps.log_weights[tr, i] = 0.0
+    for c in range(n_chunks):
+        lo = c * CHUNK
+        wblk = scratch.block_weights[c]
+        _chunk_stats(tr, c, lo, min(n, lo + CHUNK), ps, wblk, method.force_state, 0, scratch.chunk_stats)
+    top, acc, _ = _combine(scratch.chunk_stats, n_chunks)
+    return top, acc
+
+
+@kernel(**OPTS, inline="always")
+def _record(o_, r, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, force_state):  # type: ignore[no-untyped-def]
+    """The step's outputs from its sums ``acc`` (Sums, relative to log-weight ``top``): every
+    field but ``resampled`` and ``unique`` (the resampling's), and the log evidence."""
+    sw = acc.sw
+    # the increments leave out the Gaussian densities' constants: add them back
+    log_ev = top + math.log(sw) - (log_norm_o if o == o else 0.0) - log_norm_in if not reset else -np.inf
+    o_[OUT_LOG_EVIDENCE] = log_ev
+    o_[OUT_MEAN_X] = acc.mean_x
+    o_[OUT_MEAN_V] = acc.sv / sw
+    o_[OUT_MEAN_U] = acc.su / sw if force_state else r
+    o_[OUT_STD_X] = math.sqrt(acc.m2 / sw)
+    o_[OUT_CONFIDENCE] = acc.sc / sw
+    o_[OUT_ESS] = ess
+    o_[OUT_RESET] = 1.0 if reset else 0.0
+    o_[OUT_LOST] = 1.0 if alive == 0 else 0.0
+
+
+@kernel(**OPTS, inline="always")
+def _posterior(tr, top, sw, normalised, par, params, ps, wmap, prior, method, scratch, mscratch, o_):  # type: ignore[no-untyped-def]
+    """scratch.weights ← the step's weights exp(lw − top), divided by their sum ``sw`` if
+    ``normalised`` (a resampling or a snapshot reads them). With the wall estimated, the map's
+    posterior into o_ first, from the unnormalised weights."""
+    wbuf = scratch.weights
+    if method.mapped:
+        _weights(tr, ps.log_weights, top, 1.0, wbuf, par)
+        _map_stats(tr, wmap, wbuf, sw, params, prior, mscratch.hist, o_, mscratch.lo, mscratch.hi)
+        if normalised:
+            inv = 1.0 / sw
+            for i in range(wbuf.shape[0]):
+                wbuf[i] *= inv
+    elif normalised:
+        _weights(tr, ps.log_weights, top, 1.0 / sw, wbuf, par)
+
+
+@kernel(**OPTS, inline="always")
+def _snapshot(tr, s, ps, wmap, wbuf, snap, mapped):  # type: ignore[no-untyped-def]
+    """snap[tr, s] ← the particles after step s (SNAP_FIELDS, then each one's map when mapped)."""
+    theta = wmap.theta
+    for i in range(ps.x.shape[1]):
+        snap[tr, s, i, 0] = ps.x[tr, i]
+        snap[tr, s, i, 1] = ps.v[tr, i]
+        snap[tr, s, i, 2] = wbuf[i]
+        snap[tr, s, i, 3] = 1.0 if ps.contact[tr, i] else 0.0
+        if mapped:
+            for j in range(N_MAP):
+                snap[tr, s, i, _SNAP_MAP + j] = theta[j, tr, i]
+
+
+@kernel(**OPTS, inline="always")
+def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-untyped-def]
+    """Apply the copy counts in place: a survivor keeps its slot; extra copies fill the slots of
+    dead particles (consumes ``counts``)."""
+    theta = wmap.theta
+    phi = wmap.phi
+    j = 0
+    for i in range(ps.x.shape[1]):
+        if counts[i] == 0:
+            while counts[j] <= 1:
+                j += 1
+            counts[j] -= 1
+            ps.x[tr, i] = ps.x[tr, j]
+            ps.v[tr, i] = ps.v[tr, j]
+            ps.u[tr, i] = ps.u[tr, j]
+            ps.penetration_prev[tr, i] = ps.penetration_prev[tr, j]
+            ps.contact[tr, i] = ps.contact[tr, j]
+            ps.lineage[tr, i] = ps.lineage[tr, j]
+            if mapped:
+                for k in range(N_MAP):
+                    if prior.estimated[k]:  # the other rows hold the known value everywhere
+                        theta[k, tr, i] = theta[k, tr, j]
+                        phi[k, tr, i] = phi[k, tr, j]
+                theta[REACH, tr, i] = theta[REACH, tr, j]
+
+
+@kernel(**OPTS, inline="always")
+def _distinct_lineages(tr, lineage, seen):  # type: ignore[no-untyped-def]
+    """Initial particles (lineage ids 0 … N−1) that still have a descendant in trial tr (``seen``:
+    (N,) scratch)."""
+    n = lineage.shape[1]
+    for i in range(n):
+        seen[i] = 0
+    distinct = 0
+    for i in range(n):
+        if seen[lineage[tr, i]] == 0:
+            seen[lineage[tr, i]] = 1
+            distinct += 1
+    return distinct
+
+
+@kernel(**OPTS, inline="always")
+def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, map_rng):  # type: ignore[no-untyped-def]
+    """Resample trial tr in place from the normalised weights scratch.weights: the uniforms from
+    the trial's own stream (drawn only when it resamples), the scheme's copy counts, the copies;
+    then the map's move (its moments taken before the copies), uniform log-weights and the count
+    of distinct lineages."""
+    n = ps.x.shape[1]
+    wbuf = scratch.weights
+    ubuf = scratch.uniforms
+    counts = scratch.counts
+    for j in range(method.uniforms):
+        ubuf[j] = unif_rng.random()
+    map_move = method.mapped and prior.move != MOVE_NAIVE
+    if map_move:
+        _map_moments(tr, wmap, wbuf, prior, mscratch.moments)
+    _counts(wbuf, ubuf, method.scheme, counts)
+    _copy_survivors(tr, counts, ps, wmap, prior, method.mapped)
+    if map_move:
+        mstat = mscratch.moments
+        _map_move(tr, wmap, ps, map_rng, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
+    elif method.mapped:
+        _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
+    log_n = math.log(n)
+    for i in range(n):
+        ps.log_weights[tr, i] = -log_n
+    ps.unique[tr] = _distinct_lineages(tr, ps.lineage, counts)
+
+
+@kernel(**OPTS, _nrt=False, no_cpython_wrapper=True)
+def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first, unif_rng, map_rng):  # type: ignore[no-untyped-def]
+    """The steps of :func:`_trial_block`, stage by stage (see the module docstring).
+
+    Compiled without numba's reference counting, which would count every array taken from a
+    bundle at every step (a call each way): the bundles outlive the call, and nothing here
+    allocates. A kernel it calls that needs the counting (a typed list's item, an allocation)
+    says so itself (``_nrt=True``); the others inherit this setting when numba compiles them.
+    Called from kernels only (``no_cpython_wrapper``: a Python call would unbox the typed lists
+    of ``streams``, which needs the counting)."""
+    n = ps.x.shape[1]
+    n_chunks = (n + CHUNK - 1) // CHUNK
+    do_snap = steps.snap.shape[0] > 0
+    shift = 0.0  # pending normalisation of the log-weights
+    log_norm_o = math.log(params.obs_noise * _SQRT_2PI)
+    log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if method.force_state else 0.0
+    for s in range(steps.reading.shape[1]):
+        r = steps.reading[tr, s]
+        o = steps.obs[tr, s]
+        _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par)
+        shift = 0.0
+        top, acc, alive = _combine(scratch.chunk_stats, n_chunks)
+        reset = not (top > -np.inf and top < np.inf)
+        if reset:
+            top, acc = _reset_weights(tr, ps, method, scratch)
+        ess = acc.sw * acc.sw / acc.sw2
+        resample = ess < params.ess_threshold * n
+        o_ = steps.out[tr, s]
+        _record(o_, r, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, method.force_state)
+        _posterior(tr, top, acc.sw, resample or do_snap, par, params, ps, wmap, prior, method, scratch, mscratch, o_)
+        if not resample:
+            shift = top + math.log(acc.sw)
+        if do_snap:
+            _snapshot(tr, s, ps, wmap, scratch.weights, steps.snap, method.mapped)
+        if resample:
+            _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, map_rng)
+        o_[OUT_RESAMPLED] = 1.0 if resample else 0.0
+        o_[OUT_UNIQUE] = ps.unique[tr]
+    if shift != 0.0:
+        for i in range(n):
+            ps.log_weights[tr, i] -= shift
+
+
+@kernel(**OPTS, inline="always")
+def _trial_block(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par):  # type: ignore[no-untyped-def]
+    """Advance trial ``tr`` by ``steps.reading.shape[1]`` steps (the arguments are
+    :func:`pf_block`'s): its streams, and chunk 0's stream and scratch (the usual case is one
+    chunk), looked up once, then :func:`_run_steps`. ``par``: the chunks of each step on
+    numba's threads."""
+    n_chunks = (ps.x.shape[1] + CHUNK - 1) // CHUNK
+    if method.mapped:
+        _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
+    unif_rng = streams.resample[tr]
+    map_rng = streams.map[tr] if method.mapped else unif_rng  # the latter is never drawn from
+    first = (streams.noise[tr * n_chunks], scratch.normals[0], scratch.block_weights[0])
+    par = par and n_chunks > 1
+    _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first, unif_rng, map_rng)
+
+
+@kernel(**OPTS, inline="always")
+def pf_block(lo, hi, params, ps, wmap, prior, method, streams, steps, scratch, par):  # type: ignore[no-untyped-def]
+    """Advance trials lo … hi−1 by ``steps.reading.shape[1]`` steps, one after another.
+
+    ``params`` (StepParams) the schema's values; ``ps`` (Particles) every trial's particles, in
+    place; ``wmap`` (MapState) each particle's map, read and moved only if ``method.mapped``
+    (else shaped (·, 0, 0)), from ``prior`` (MapPrior); ``method`` (Method) the variant's flags,
+    the model, the draws and the scheme; ``streams`` (Streams): chunk c of trial t draws
+    ``method.noise_dims`` normals per particle and step from ``streams.noise[t·chunks + c]``,
+    particle-major (chunks = ⌈N / CHUNK⌉), a resampling ``method.uniforms`` uniforms from
+    ``streams.resample[t]``, the map's moves from ``streams.map[t]`` (a separate stream, so a
+    known-map run draws exactly what it always drew); ``steps`` (Steps) the readings and
+    observations in, the outputs out; ``scratch`` (Scratch, :func:`scratch`) the working arrays
+    of this range of trials. ``par``: spread each step's chunks over numba's threads (one trial
+    with many particles). Bundles are described in :mod:`csfilter._kernels.layout`.
+
+    Inlined, with :func:`_trial_block`, into the entry from Python (:class:`BoundBlock`): each
+    layer that numba counts references in would count every array of the bundles at each call.
+    """
+    mscratch = MapScratch(np.empty(N_BINS), np.zeros((N_MAP, 2)), np.zeros(N_MAP), np.zeros(N_MAP))
+    for tr in range(lo, hi):
+        _trial_block(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par)
+
+
+# The call from Python. numba types a NamedTuple argument at every call from its class and the
+# name of each field (about 2 µs a bundle), a plain tuple of numbers from its values alone, and
+# an array argument costs it an allocation; so the entry kernel takes the bundles of numbers as
+# plain tuples and the others field by field, in order, and rebuilds the bundles: its source is
+# generated from the bundles' declarations.
+_ENTRY: tuple[tuple[str, Any], ...] = (
+    ("params", StepParams),
+    ("ps", Particles),
+    ("wmap", MapState),
+    ("prior", MapPrior),
+    ("method", Method),
+    ("streams", Streams),
+    ("steps", Steps),
+    ("scratch", Scratch),
+)
+_NUMBERS = (StepParams, MapPrior, Method)  # bundles of numbers (and tuples of numbers) only
+
+
+def entry_source() -> str:
+    """The source of ``_pf_entry(<the bundles, flat>, lo, hi, par)``, which calls :func:`pf_block`
+    with the bundles rebuilt (generated from :data:`_ENTRY`)."""
+    args, build = [], []
+    for name, cls in _ENTRY:
+        if cls in _NUMBERS:
+            args.append(name)
+            values = [f"{name}[{i}]" for i in range(len(cls._fields))]
+        else:
+            values = [f"{name}_{f}" for f in cls._fields]
+            args += values
+        build.append(f"    {name} = {cls.__name__}({', '.join(values)})")
+    lines = [
+        f"def _pf_entry({', '.join(args)}, lo, hi, par):",
+        '    """:func:`pf_block` with the bundles passed flat (generated by',
+        '    csfilter._kernels.drivers.entry_source from the bundles\' declarations)."""',
+        *build,
+        f"    pf_block(lo, hi, {', '.join(name for name, _ in _ENTRY)}, par)",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+_pf_entry = generated_kernel(entry_source(), "_pf_entry", globals(), **OPTS)
+
+
+def _flat(bundle: tuple[Any, ...]) -> tuple[Any, ...]:
+    """A bundle as :func:`_pf_entry` takes it: a bundle of numbers as one plain tuple, another
+    field by field."""
+    return (tuple(bundle),) if isinstance(bundle, _NUMBERS) else tuple(bundle)
+
+
+class BoundBlock:
+    """:func:`pf_block` for one filter, called from Python: the bundles that stay from call to call
+    (their arrays change in place) flattened once, then each call's steps, scratch and threads."""
+
+    def __init__(
+        self, params: StepParams, ps: Particles, wmap: MapState, prior: MapPrior, method: Method, streams: Streams
+    ):
+        self.trials = int(ps.x.shape[0])
+        head = itertools.chain.from_iterable(map(_flat, (params, ps, wmap, prior, method, streams)))
+        self._entry = functools.partial(_pf_entry, *head)
+
+    def __call__(self, lo: int, hi: int, steps: Steps, scratch: Scratch, par: bool) -> None:
+        """Advance trials lo … hi−1 by the steps of ``steps``."""
+        self._entry(*steps, *scratch, lo, hi, par)
+
+
+def scratch(n: int, noise_dims: int, uniforms: int) -> Scratch:
+    """The working arrays :func:`pf_block` needs for trials of ``n`` particles drawing
+    ``noise_dims`` normals per particle and ``uniforms`` per resampling (reused from call to call)."""
+    c = chunks(n)
+    return Scratch(
+        counts=np.empty(n, np.int64),
+        weights=np.empty(n),
+        uniforms=np.empty(uniforms),
+        normals=np.empty((c, BLOCK, max(1, noise_dims))),
+        block_weights=np.empty((c, BLOCK)),
+        chunk_stats=np.empty((c, N_CSTAT)),
+    )

@@ -1,0 +1,240 @@
+"""What the kernels and the engine agree on: the named bundles the compiled step passes, the
+layout of its outputs and of the map, the chunk and block sizes, and the kernels' options.
+
+No kernels here. The kernels compile these values in as constants (numba freezes globals) and
+read a bundle's fields by position, so this module is part of the kernel group's key
+(:func:`csfilter.kernel_cache.group_package`).
+
+The bundles are NamedTuples: numba passes one as a struct of its fields (arrays, scalars, typed
+lists), at the cost of passing the fields one by one, and a kernel reads ``params.stiffness``
+as it would a local. Each field of :class:`StepParams` bears the name of its schema parameter
+(:mod:`csfilter.params`), so a parameter keeps its name from the slider to the move of a
+particle. The bundles are flat (no bundle holds another): numba's parallel regions rebuild a
+tuple argument from its parts, one level deep.
+
+Two rules of numba that the kernels keep (both silently wrong otherwise, numba issues #7135 and
+#10338): a ``prange`` body never writes to an array it reached through a bundle's field, nor
+calls an ``inline="always"`` kernel that does; it passes the bundles on to a kernel that is not
+inlined, which writes as any kernel does.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+# ``error_model="numpy"`` drops Python's zero-division checks, which block vectorisation; no
+# divisor here can be zero (σ's, m, h are validated > 0, Σw ≥ 1 after the max shift), and it
+# changes no value. ``nogil`` lets trial groups run on threads. Every kernel is declared with
+# ``kernel`` (csfilter.kernel_cache): numba.njit with a cache that is compiled under a file lock
+# and checked before it is loaded. ``inline="always"`` (numba inlines the function's body where
+# it is called) goes on the small helpers of the per-step path: a call that is not inlined costs
+# about 10 ns per array it is passed (reference counting), which for a step of a few hundred
+# particles is more than their work.
+OPTS: dict[str, Any] = {"error_model": "numpy", "nogil": True}
+
+# --------------------------------------------------------------------------- outputs
+# Per-step outputs, last axis of ``out``.
+OUT_FIELDS: tuple[str, ...] = (
+    "mean_x",  # weighted posterior mean position, m
+    "mean_v",  # weighted posterior mean velocity, m/s
+    "mean_u",  # weighted mean applied force used by the particles, N
+    "std_x",  # weighted posterior std of position, m
+    "confidence",  # sum of the weights of the particles in contact
+    "ess",  # effective sample size before resampling
+    "resampled",  # 1 if the step resampled
+    "reset",  # 1 if every weight was non-finite and the weights were reset to uniform
+    "lost",  # 1 if every particle's likelihood would underflow a float64 (> ~37 sigma off)
+    "unique",  # distinct lineages: initial particles with a descendant (SIR: distinct particles)
+)
+N_OUT = len(OUT_FIELDS)
+# Their columns, by name.
+(
+    OUT_MEAN_X,
+    OUT_MEAN_V,
+    OUT_MEAN_U,
+    OUT_STD_X,
+    OUT_CONFIDENCE,
+    OUT_ESS,
+    OUT_RESAMPLED,
+    OUT_RESET,
+    OUT_LOST,
+    OUT_UNIQUE,
+) = range(N_OUT)
+SNAP_FIELDS: tuple[str, ...] = ("x", "v", "weight", "contact")
+# Written after OUT_FIELDS by every filter: log p̂(o_s | o_1 … o_{s−1}) = log Σ_i W_i·p(o_s | particle i),
+# the step's factor of the particle estimate of the evidence (marginal likelihood; its product over
+# steps is unbiased), −inf after a reset. FSPF's includes the F/T reading's density; PJPF's its
+# unnormalised constraint factor.
+EXTRA_FIELDS: tuple[str, ...] = ("log_evidence",)
+N_EXTRA = len(EXTRA_FIELDS)
+OUT_LOG_EVIDENCE = N_OUT
+
+# --------------------------------------------------------------------------- the map
+# The map: static parameters carried per particle when the wall is estimated (``mapped``).
+MAP_PARAMS: tuple[str, ...] = ("wall", "stiffness", "damping")
+N_MAP = len(MAP_PARAMS)
+MAP_STATS: tuple[str, ...] = ("mean", "std", "q05", "q25", "q50", "q75", "q95")
+MAP_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
+# Written after EXTRA_FIELDS when mapped: the weighted posterior of each map parameter (a known
+# one is reported as a point: its value, std 0).
+MAP_FIELDS: tuple[str, ...] = tuple(f"{p}_{st}" for p in MAP_PARAMS for st in MAP_STATS)
+N_MAP_STATS = len(MAP_STATS)
+OUT_MAP = N_OUT + N_EXTRA  # the first map column
+# Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
+# carried by a particle, linear within a bin: exact to within (max − min)/N_BINS.
+N_BINS = 128
+# theta (N_MAP + 1, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
+# named rows below, also the index j of a parameter in MapPrior's arrays), then its *reach*: how
+# far its contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant:
+# the largest x), +inf once it has touched its wall. A particle that has not touched is
+# consistent with every wall beyond its reach and nothing else, so p(x_w | its path) is the prior
+# truncated to [reach, ∞): the exact conditional the resample–move step draws from.
+WALL_ROW, STIFFNESS_ROW, DAMPING_ROW = (MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping"))
+REACH = N_MAP
+# How the map parameters move after a resampling (MapPrior.move).
+MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
+
+# --------------------------------------------------------------------------- chunks and blocks
+# Particles per chunk: each chunk of a trial has its own noise stream and is the unit of parallel
+# work. A constant: results depend on it (and on the seed), never on the thread count.
+CHUNK = 32768
+# Particles per block within a chunk: drawn, moved, weighted and summed in one go while in L1
+# (a block's particle arrays, normals and weights take about 25 kB). Divides CHUNK.
+BLOCK = 512
+# Per-chunk statistics of a step (last axis of Scratch.chunk_stats): the chunk's largest
+# log-weight m; with w = exp(lw − m): Σw, Σw², the weighted mean position, Σw·(x − mean)², Σw·v,
+# Σw·u, Σw over the particles in contact; and how many particles are not lost.
+C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE = range(9)
+N_CSTAT = 9
+
+
+def chunks(n: int) -> int:
+    """Chunks of a trial of ``n`` particles."""
+    return (n + CHUNK - 1) // CHUNK
+
+
+# --------------------------------------------------------------------------- bundles
+class StepParams(NamedTuple):
+    """The parameters the step reads, each under its name in the schema (:mod:`csfilter.params`),
+    float64 throughout (the one derived field says so)."""
+
+    dt: float  # time step h, s
+    mass: float  # m, kg
+    wall: float  # the known wall x_w, m
+    stiffness: float  # K of the filters' compliant model, N/m
+    damping: float  # C of the filters' compliant model, N·s/m
+    contact_tolerance: float  # ε: a gap Ψ ≤ ε counts as contact, m
+    input_noise: float  # σ_ε on the applied force (NIPF), N
+    state_noise_pos: float  # σ_x on the position (NSPF, PJPF), m
+    state_noise_vel: float  # σ_v on the velocity (NSPF, PJPF), m/s
+    force_walk_noise: float  # σ_w of the force state's random walk (FSPF), N
+    obs_noise: float  # σ_o, the position likelihood's width, m
+    ft_likelihood_width: float  # σ_r, the F/T likelihood's width (FSPF), N
+    projection_width: float  # w, the constraint factor's width (PJPF), m
+    ess_threshold: float  # resample when ESS < this × N
+    pjpf_gap: bool  # derived: pjpf_distance == "gap" (the compliant gap measured directly)
+
+
+class Method(NamedTuple):
+    """How the filter proposes, weights and resamples: its variant's flags
+    (:class:`csfilter.variants.Variant`), the contact model and the wall mode, which the step's
+    dispatcher turns into constants; what it draws; its resampling scheme."""
+
+    compliant: bool  # the compliant (Voigt–Kelvin) contact model, else the rigid LCP
+    input_noise: bool  # noise on the applied force
+    state_noise: bool  # noise on (x, v) after the transition
+    projection: bool  # weight by the distance to the contact constraint
+    force_state: bool  # the applied force is a state; the F/T reading observes it
+    mapped: bool  # each particle carries its own wall (and K, C): MapState
+    noise_dims: int  # normals per particle and step
+    scheme: int  # the resampling scheme's code (csfilter.resampling)
+    uniforms: int  # uniforms per resampling
+
+
+class Particles(NamedTuple):
+    """The particles of every trial (the arrays of :class:`csfilter.filters.ParticleFilter`, by
+    the same names), changed in place; (T, N) unless said."""
+
+    x: NDArray[np.float64]  # position, m
+    v: NDArray[np.float64]  # velocity, m/s
+    u: NDArray[np.float64]  # applied force (FSPF's force state), N
+    penetration_prev: NDArray[np.float64]  # δ of the previous step (compliant model), m
+    log_weights: NDArray[np.float64]  # normalised log-weights
+    contact: NDArray[np.bool_]  # in contact after the last step
+    lineage: NDArray[np.int32]  # the initial particle each descends from (0 … N−1)
+    unique: NDArray[np.int64]  # (T,): distinct lineages at the last resampling
+
+
+class MapState(NamedTuple):
+    """The map each particle carries when the wall is estimated (else shaped (·, 0, 0), unread)."""
+
+    theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, then the reach m
+    phi: NDArray[np.float64]  # (N_MAP, T, N): the transformed values the Liu–West kernel moves
+
+
+class MapPrior(NamedTuple):
+    """The map parameters' priors and how they move: per parameter, in MAP_PARAMS order, a tuple
+    of N_MAP values (a few numbers: tuples pass into a kernel for less than arrays do)."""
+
+    estimated: tuple[bool, ...]  # carried per particle (else the known value of StepParams)
+    logit: tuple[bool, ...]  # moved as logit((θ − lo)/(hi − lo)) (a bounded support), else as θ
+    uniform: tuple[bool, ...]  # a uniform prior on [lo, hi], else normal (mean, std) truncated to it
+    mean: tuple[float, ...]
+    std: tuple[float, ...]
+    lo: tuple[float, ...]  # the support's ends (±inf for a normal wall prior)
+    hi: tuple[float, ...]
+    move: int  # MOVE_NAIVE | MOVE_LIU_WEST | MOVE_RESAMPLE_MOVE
+    shrinkage: float  # Liu–West's a
+    kernel_scale: float  # Liu–West's h = sqrt(1 − a²)
+
+
+class Streams(NamedTuple):
+    """The filter's random streams (csfilter._streams), as numba typed lists of generators."""
+
+    noise: Any  # T × chunks, trial-major: trial t's chunk c at t·chunks + c
+    resample: Any  # T: the uniforms of each resampling
+    map: Any  # T: the map's moves (a known map: the noise list, never drawn from)
+
+
+class Steps(NamedTuple):
+    """One call's steps: what comes in and where the outputs go."""
+
+    reading: NDArray[np.float64]  # (T, S) r_k, N
+    obs: NDArray[np.float64]  # (T, S) o_{k+1}, m; NaN: no observation
+    out: NDArray[np.float64]  # (T, S, N_OUT + N_EXTRA [+ N_MAP·N_MAP_STATS if mapped])
+    snap: NDArray[np.float64]  # (T, S, N, 4 [+ N_MAP]) the particles after each step, or (0, 0, 0, 0)
+
+
+class Scratch(NamedTuple):
+    """Working arrays of one group of trials run one after another (reused from call to call)."""
+
+    counts: NDArray[np.int64]  # (N,) copies per particle at a resampling
+    weights: NDArray[np.float64]  # (N,) a step's weights
+    uniforms: NDArray[np.float64]  # (Method.uniforms,) a resampling's uniforms
+    normals: NDArray[np.float64]  # (chunks, BLOCK, max(1, noise_dims)) a block's normals, per chunk
+    block_weights: NDArray[np.float64]  # (chunks, BLOCK) a block's weights, per chunk
+    chunk_stats: NDArray[np.float64]  # (chunks, N_CSTAT) each chunk's sums of a step (C_*)
+
+
+class MapScratch(NamedTuple):
+    """The map's working arrays, a few numbers each (allocated by the kernel at every call)."""
+
+    hist: NDArray[np.float64]  # (N_BINS,) the weighted histogram of a map parameter
+    moments: NDArray[np.float64]  # (N_MAP, 2) mean and std of each transformed map parameter
+    lo: NDArray[np.float64]  # (N_MAP,) the smallest value of each map parameter over the particles
+    hi: NDArray[np.float64]  # (N_MAP,) the largest
+
+
+class Sums(NamedTuple):
+    """Weighted sums over some particles, with w = exp(lw − ref) for a reference log-weight."""
+
+    sw: float  # Σw
+    sw2: float  # Σw²
+    mean_x: float  # Σw·x / Σw
+    m2: float  # Σw·(x − mean_x)²
+    sv: float  # Σw·v
+    su: float  # Σw·u (FSPF; else 0)
+    sc: float  # Σw over the particles in contact

@@ -1,0 +1,132 @@
+"""Where the work runs: the shared thread pool for trials, numba's threads for one trial's
+chunks, and the choice between one core and all of them. None of it changes a result.
+
+Trials are independent: :func:`pf_block_threads` runs groups of trials on Python threads (the
+kernels release the GIL), one barrier per block; a single trial with several chunks spreads its
+chunks over numba's threads instead (:func:`pf_block_chunks`), one parallel region per step,
+when :class:`ThreadChooser` measures that it pays.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
+
+import numba
+import numpy as np
+
+from .drivers import BoundBlock
+from .layout import Scratch, Steps
+
+# Trials × particles from which a batch spreads its trials over threads.
+PARALLEL_WORK = 20_000
+
+_pool: ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+_local = threading.local()  # .worker is True on the pool's own threads
+
+T = TypeVar("T")
+
+
+def threads() -> int:
+    """Worker threads: NUMBA_NUM_THREADS if set, else the usable CPUs."""
+    env = os.environ.get("NUMBA_NUM_THREADS")
+    if env and env.isdigit() and int(env) > 0:
+        return int(env)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _mark_worker() -> None:
+    _local.worker = True
+
+
+def run_tasks(tasks: Sequence[Callable[[], T]]) -> list[T]:
+    """Run independent tasks (kernels that release the GIL) on the shared thread pool and return
+    their results in order. Serial when there is one thread or one task, or when called from a
+    pool thread (no nested waits, so no deadlock)."""
+    global _pool
+    if len(tasks) <= 1 or threads() <= 1 or getattr(_local, "worker", False):
+        return [t() for t in tasks]
+    with _pool_lock:
+        if _pool is None:
+            _pool = ThreadPoolExecutor(max_workers=threads(), thread_name_prefix="csfilter", initializer=_mark_worker)
+        pool = _pool
+    futures = [pool.submit(t) for t in tasks]
+    return [f.result() for f in futures]
+
+
+def may_use_threads() -> bool:
+    """Whether a call may spread its work over threads: not on a pool thread (the pool already
+    runs independent tasks side by side, one per core) and not with one thread."""
+    return threads() > 1 and not getattr(_local, "worker", False)
+
+
+def pf_block_chunks(block: BoundBlock, steps: Steps, scratch: Scratch, par: bool) -> None:
+    """:func:`.drivers.pf_block` over one trial, its chunks on numba's threads if ``par``, handed
+    out one at a time so that a thread slowed down by another process takes fewer of them."""
+    with numba.parallel_chunksize(1 if par else 0):
+        block(0, 1, steps, scratch, par)
+
+
+def pf_block_threads(block: BoundBlock, steps: Steps, scratches: Sequence[Scratch]) -> None:
+    """:func:`.drivers.pf_block` over all trials, the trials split into contiguous groups run on
+    the shared thread pool, one group per set of scratch arrays; one wait per call."""
+    edges = np.linspace(0, block.trials, len(scratches) + 1).astype(np.int64)
+    run_tasks(
+        [
+            functools.partial(block, int(a), int(b), steps, sc, False)
+            for (a, b), sc in zip(itertools.pairwise(edges), scratches, strict=True)
+        ]
+    )
+
+
+class ThreadChooser:
+    """Chooses, block by block, whether one trial's chunks run on one thread or on all of numba's
+    threads, from the measured speed of each; the results are the same either way.
+
+    The parallel step waits for every thread once a step. When another process holds the second
+    core, that wait can make a step slower than on one core, and how busy the machine is changes
+    while it runs. So both ways are timed as the run goes: the steps are run in blocks of about
+    WORK particle-steps; an exponential mean (weight ALPHA) of each way's seconds per
+    particle-step is kept; the faster way runs, and every EXPLORE-th block the other, on a block
+    a quarter as long, so that a change in the machine's load shows within a few blocks at a cost
+    of about 1/(4·EXPLORE) of the run. Both cores first; one core is tried on the second block.
+    """
+
+    WORK = 4_000_000
+    EXPLORE = 8
+    ALPHA = 0.3
+
+    def __init__(self) -> None:
+        self.cost: dict[bool, float] = {}
+        self.blocks = 0
+        self.runs: dict[bool, int] = {False: 0, True: 0}
+
+    def best(self) -> bool:
+        """The way that is faster so far (both cores until one core has been measured)."""
+        if False not in self.cost or True not in self.cost:
+            return True
+        return self.cost[True] <= self.cost[False]
+
+    def next(self, n: int) -> tuple[bool, int]:
+        """(parallel, steps) for the next block of a trial of ``n`` particles."""
+        steps = max(1, self.WORK // n)
+        self.blocks += 1
+        if self.blocks == 2 and False not in self.cost:
+            return False, max(1, steps // 4)
+        best = self.best()
+        if self.blocks > 2 and self.blocks % self.EXPLORE == 0:
+            return not best, max(1, steps // 4)
+        return best, steps
+
+    def record(self, par: bool, seconds: float, particle_steps: int) -> None:
+        """Fold one block's time into that way's mean."""
+        c = seconds / max(particle_steps, 1)
+        old = self.cost.get(par)
+        self.cost[par] = c if old is None else old + self.ALPHA * (c - old)
+        self.runs[par] += 1

@@ -1,0 +1,285 @@
+"""The step of the particles: propose and weigh them chunk by chunk, block by block.
+
+A trial's particles are split into fixed chunks of CHUNK particles (:mod:`.layout`). Chunk c of
+trial t draws its normals from its own stream (:func:`csfilter._streams.noise_rng`), through
+numba's implementation of ``Generator.standard_normal``, in particle-major order within the
+chunk (:func:`_draw`: the only place the proposal's normals are drawn). A block of BLOCK
+particles is drawn, moved and weighted (:func:`_move`: the model step, eqs. 10–12) and folded
+into the chunk's sums (:mod:`.fold`) while it sits in the L1 cache. The chunks of one trial may
+run on numba's threads (:func:`_chunks_parallel`, one parallel region per step); results depend
+on the seed and CHUNK only.
+
+:func:`_move` is one loop for every variant, its flags arguments; :func:`_move_variant`, generated
+from the variant declarations, calls it with a declared variant's flags as constants, so that
+numba compiles (and vectorises) a loop of its own for it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+from numba import prange
+
+from .. import dynamics
+from ..kernel_cache import generated_kernel, kernel
+from ..variants import VARIANTS, Variant
+from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
+from .layout import BLOCK, CHUNK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+
+_rigid_force = kernel()(dynamics._rigid_force)
+_compliant_force = kernel()(dynamics._compliant_force)
+_integrate = kernel()(dynamics._integrate)
+_in_contact = kernel()(dynamics._in_contact)
+
+# log of the smallest normal float64: a likelihood below exp(this) underflows in linear space.
+_UNDERFLOW = -708.0
+
+
+@kernel(error_model="numpy", nogil=True)  # = OPTS, spelled out for mypy
+def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wall: float, k: float) -> float:
+    """Distance of (gap, λ·h²/m) to the complementarity set {gap ≥ 0, λ ≥ 0, gap·λ = 0}, m.
+
+    With ``compliant`` the gap is measured from the penetration the spring explains (λ/K), so a
+    particle resting on the compliant wall is at distance 0; without it the gap is Ψ itself (the
+    rigid model, and the compliant model's ``pjpf_distance = "gap"`` reading, where a particle
+    resting on the compliant wall is penalised for its penetration).
+    """
+    gap = wall - x
+    if compliant:
+        gap += lam / k
+    if gap < 0.0:
+        return -gap
+    return min(gap, lam * (h * h / m))
+
+
+@kernel(**OPTS, inline="always")
+def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
+    """nbuf[:count] ← the next count × n_noise standard normals of ``noise_rng``, particle-major."""
+    for i in range(count):
+        for k in range(n_noise):
+            nbuf[i, k] = noise_rng.standard_normal()
+
+
+@kernel(**OPTS, _nrt=False)
+def _move(
+    tr,
+    lo,
+    hi,
+    off,
+    shift,
+    n_noise,
+    nbuf,
+    r,
+    o,
+    params,
+    ps,
+    wmap,
+    compliant,
+    input_noise,
+    state_noise,
+    projection,
+    force_state,
+    mapped,
+):  # type: ignore[no-untyped-def]
+    """Propagate and weight particles lo … hi−1 of trial tr of ``ps`` (Particles) in place with
+    the parameters ``params`` (StepParams): the model step, eqs. 10–12.
+
+    Particle i uses the normals nbuf[i − off, :n_noise]. The previous step's normalisation
+    ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
+    no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
+    increment ≥ _UNDERFLOW (none: the filter has lost track).
+
+    ``mapped``: each particle carries its own wall, K and C in ``wmap.theta`` (N_MAP + 1, T, N)
+    and its reach is updated (+inf once it touches); otherwise they are params.wall,
+    params.stiffness and params.damping (and ``wmap`` is not read).
+    """
+    x = ps.x
+    v = ps.v
+    u = ps.u
+    dp = ps.penetration_prev
+    logw = ps.log_weights
+    contact = ps.contact
+    theta = wmap.theta
+    h = params.dt
+    m = params.mass
+    wall0 = params.wall
+    k0 = params.stiffness
+    c0 = params.damping
+    sig_in = params.input_noise
+    sig_x = params.state_noise_pos
+    sig_v = params.state_noise_vel
+    sig_w = params.force_walk_noise
+    eps = params.contact_tolerance
+    spring_gap = compliant and not params.pjpf_gap  # PJPF's gap from the penetration λ/K explains
+    has_obs = o == o  # NaN means no position observation this step
+    # reciprocals of the likelihood widths: a division per particle would cost more than the rest
+    inv_o = 1.0 / params.obs_noise
+    inv_ft = 1.0 / params.ft_likelihood_width
+    inv_pw = 1.0 / params.projection_width
+    h2m = h * h / m
+    alive = 0
+    n0 = 0.0
+    n1 = 0.0
+    # Unsigned indices: numba then emits no negative-index wraparound, which would block vectorisation.
+    uoff = np.uint64(off)
+    for i in range(np.uint64(lo), np.uint64(hi)):
+        if n_noise >= 1:
+            n0 = nbuf[i - uoff, 0]
+        if n_noise >= 2:
+            n1 = nbuf[i - uoff, 1]
+        ui = r
+        if input_noise:
+            ui = r + sig_in * n0
+        if force_state:
+            ui = u[tr, i] + sig_w * n0
+            u[tr, i] = ui
+        if mapped:
+            wall = theta[WALL_ROW, tr, i]
+            kk = theta[STIFFNESS_ROW, tr, i]
+            cc = theta[DAMPING_ROW, tr, i]
+            # where this step's contact check runs (the rigid LCP: the free prediction)
+            trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
+            reach = max(theta[REACH, tr, i], trig)
+        else:
+            wall = wall0
+            kk = k0
+            cc = c0
+        xi = x[tr, i]
+        vi = v[tr, i]
+        if compliant:
+            lam, d = _compliant_force(xi, dp[tr, i], kk, cc, h, wall)
+        else:
+            lam = _rigid_force(xi, vi, ui, h, m, wall)
+            d = 0.0
+        xn, vn = _integrate(xi, vi, ui, lam, h, m)
+        if state_noise:
+            xn += sig_x * n0
+            vn += sig_v * n1
+            # keep δ_prev consistent with the moved state: x_prev = x − h·v
+            d = max(0.0, xn - h * vn - wall)
+        if compliant:
+            dp[tr, i] = d
+        x[tr, i] = xn
+        v[tr, i] = vn
+        touching = _in_contact(xn, lam, wall, eps)
+        contact[tr, i] = touching
+        if mapped:
+            theta[REACH, tr, i] = np.inf if touching else reach
+        inc = 0.0
+        if has_obs:
+            z = (o - xn) * inv_o
+            inc -= 0.5 * z * z
+        if force_state:
+            z = (r - ui) * inv_ft
+            inc -= 0.5 * z * z
+        if projection:
+            z = _pjpf_distance(xn, lam, spring_gap, h, m, wall, kk) * inv_pw
+            inc -= 0.5 * z * z
+        alive += inc >= _UNDERFLOW
+        lw = (logw[tr, i] - shift) + inc
+        if lw != lw:
+            lw = -np.inf  # a NaN particle is dead
+        logw[tr, i] = lw
+    return alive
+
+
+# The arguments of a move, before the flags (the flags and ``mapped`` follow).
+_MOVE_ARGS: tuple[str, ...] = tuple("tr lo hi off shift n_noise nbuf r o params ps wmap".split())
+_FLAGS = ("input_noise", "state_noise", "projection", "force_state")
+
+
+def move_dispatch_source(variants: Iterable[Variant]) -> str:
+    """The source of ``_move_variant``, generated from the variant declarations
+    (:data:`csfilter.variants.VARIANTS`): for every variant, contact model and wall mode it is
+    ``specialised`` for, a branch that calls :func:`_move` with that variant's flags, its number
+    of normals and the model as constants, so that numba compiles a loop of its own for it
+    (numba specialises a call on its constant arguments and drops the branches they decide);
+    any other combination runs the general loop, with the flags of ``method`` (Method) as values."""
+    head = ", ".join((*(a for a in _MOVE_ARGS if a != "n_noise"), "method"))
+    lines = [
+        f"def _move_variant({head}):",
+        '    """:func:`_move` with the flags of a declared variant as constants (generated by',
+        '    csfilter._kernels.step.move_dispatch_source from csfilter.variants.VARIANTS)."""',
+        *(f"    {n} = method.{n}" for n in ("compliant", *_FLAGS, "mapped")),
+        "    n_noise = method.noise_dims",
+    ]
+    for v in variants:
+        for mode in v.specialised:
+            mapped = mode == "estimated"
+            for compliant, model in ((False, "rigid"), (True, "compliant")):
+                want = (compliant, *v.flags, mapped)
+                cond = " and ".join(
+                    n if on else f"not {n}" for n, on in zip(("compliant", *_FLAGS, "mapped"), want, strict=True)
+                )
+                args = ", ".join(str(v.noise_dims) if a == "n_noise" else a for a in _MOVE_ARGS)
+                lines.append(f"    if {cond}:  # {v.name}/{model}, wall {mode}")
+                lines.append(f"        return _move({args}, {', '.join(map(str, want))})")
+    rest = ", ".join((*_MOVE_ARGS, "compliant", *_FLAGS))
+    lines.append("    if mapped:")
+    lines.append(f"        return _move({rest}, True)")
+    lines.append(f"    return _move({rest}, False)")
+    return "\n".join(lines) + "\n"
+
+
+_move_variant = generated_kernel(
+    move_dispatch_source(VARIANTS.values()), "_move_variant", globals(), **OPTS, inline="always"
+)
+
+
+@kernel(**OPTS, inline="always")
+def _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """One step of chunk c (particles lo … hi−1) of trial tr, block by block while each block is
+    in cache: draw its normals, move and weight its particles, fold them into the chunk's
+    sums (:func:`_fold`); then cstat[c] ← them (C_*). nbuf (BLOCK, ≥ noise_dims) and wblk
+    (BLOCK,) are this chunk's own scratch. Inlined where a trial has one chunk (a call would
+    pass every field of the bundles, each step); :func:`_chunk_task` is its call of its own.
+
+    The weights are summed relative to log-weight 0, with no pass for the maximum: the
+    log-weights a step starts from are normalised (≤ 0, their exponentials sum to 1) and every
+    increment is a log-likelihood without its constant (≤ 0), so no weight exceeds 1. A chunk
+    whose every weight is tiny (Σw < _SW_SAFE: the observation is far from all its particles) or
+    not finite (log-weights set from outside) is summed again relative to its own maximum."""
+    acc = _no_sums()
+    alive = 0
+    for b0 in range(lo, hi, BLOCK):
+        b1 = min(hi, b0 + BLOCK)
+        _draw(noise_rng, nbuf, b1 - b0, method.noise_dims)
+        alive += _move_variant(tr, b0, b1, b0, shift, nbuf, r, o, params, ps, wmap, method)
+        acc = _fold(tr, b0, b1, 0.0, ps, wblk, method.force_state, acc)
+    if acc.sw >= _SW_SAFE and acc.sw < np.inf:
+        _store(cstat, c, 0.0, acc, alive)
+    else:
+        _chunk_stats(tr, c, lo, hi, ps, wblk, method.force_state, alive, cstat)
+
+
+@kernel(**OPTS, _nrt=False)
+def _chunk_task(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunk` as a call of its own: what a parallel region's body may call (it must not
+    write through a bundle's field itself, nor inline a kernel that does: see :mod:`.layout`)."""
+    _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+
+
+@kernel(**OPTS, _nrt=True)  # a typed list's item: reference counted
+def _chunks_serial(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunk` for every chunk of trial tr, one after another; noise_rngs[rng0 + c] is chunk
+    c's stream, nbuf[c] and wblk[c] its scratch."""
+    n = ps.x.shape[1]
+    for c in range((n + CHUNK - 1) // CHUNK):
+        lo = c * CHUNK
+        hi = min(n, lo + CHUNK)
+        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+
+
+@kernel(**OPTS, parallel=True, _nrt=True)
+def _chunks_parallel(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
+    (a thread that another process slows down takes fewer chunks) when the caller sets numba's
+    parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
+    that sets it itself cannot be cached). Same results. The loop's body only hands the bundles
+    on to :func:`_chunk_task`, which is not inlined (see :mod:`.layout`)."""
+    n = ps.x.shape[1]
+    for c in prange((n + CHUNK - 1) // CHUNK):
+        lo = c * CHUNK
+        hi = min(n, lo + CHUNK)
+        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)

@@ -1,0 +1,234 @@
+"""The wall map carried by the particles when the wall is estimated: its posterior per step, and
+its move after each resampling (resample–move, Liu–West) with the draws it takes.
+
+Each particle carries its wall, K and C in ``MapState.theta`` (rows WALL_ROW, STIFFNESS_ROW,
+DAMPING_ROW; a parameter that is not estimated holds its known value everywhere) and the
+transformed values the Liu–West kernel moves in ``phi``; ``MapPrior`` says which are estimated,
+their priors and how they move (:mod:`.layout`). The map's draws come from the trial's map
+stream, parameter-major then particle, only at a resampling (:func:`_map_move`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..kernel_cache import kernel
+from .fastmath import _ncdf, _ndtri
+from .layout import (
+    MAP_QUANTILES,
+    MOVE_RESAMPLE_MOVE,
+    N_BINS,
+    N_MAP,
+    N_MAP_STATS,
+    OPTS,
+    OUT_MAP,
+    REACH,
+    STIFFNESS_ROW,
+    WALL_ROW,
+)
+
+
+@kernel(**OPTS)
+def _map_value(phi, lo, hi, logit):  # type: ignore[no-untyped-def]
+    """A map parameter from its transformed value: lo + (hi − lo)·σ(φ) on a bounded support, else φ."""
+    if logit:
+        return lo + (hi - lo) / (1.0 + math.exp(-phi))
+    return phi
+
+
+@kernel(**OPTS)
+def _map_range(tr, wmap, prior, qlo, qhi):  # type: ignore[no-untyped-def]
+    """qlo[j], qhi[j] ← the smallest and largest value of each estimated map parameter over the
+    particles of trial tr. The values change only when the particles are resampled and moved, so
+    this runs at the start of a block and after each resampling, not every step."""
+    theta = wmap.theta
+    n = theta.shape[2]
+    for j in range(N_MAP):
+        if not prior.estimated[j]:
+            continue
+        lo = np.inf
+        hi = -np.inf
+        for i in range(n):
+            t = theta[j, tr, i]
+            lo = min(lo, t)
+            hi = max(hi, t)
+        qlo[j] = lo
+        qhi[j] = hi
+
+
+@kernel(**OPTS)
+def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: ignore[no-untyped-def]
+    """Weighted posterior of each map parameter into o_[OUT_MAP …]: per parameter MAP_STATS
+    (mean, std, then the MAP_QUANTILES from a weighted histogram of N_BINS bins over [qlo, qhi],
+    the range of the particles' values, linear within a bin). One pass: the moments are summed
+    relative to qlo, so the variance does not cancel. wbuf (N,) holds the unnormalised weights,
+    sw their sum. A parameter that is not estimated is reported as a point: its value in
+    ``params`` (StepParams)."""
+    theta = wmap.theta
+    n = wbuf.shape[0]
+    for j in range(N_MAP):
+        base = OUT_MAP + N_MAP_STATS * j
+        if not prior.estimated[j]:
+            val = params.wall if j == WALL_ROW else (params.stiffness if j == STIFFNESS_ROW else params.damping)
+            o_[base] = val
+            o_[base + 1] = 0.0
+            for q in range(len(MAP_QUANTILES)):
+                o_[base + 2 + q] = val
+            continue
+        lo = qlo[j]
+        span = qhi[j] - lo
+        scale = N_BINS / span if span > 0.0 else 0.0
+        for b in range(N_BINS):
+            hist[b] = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for i in range(n):
+            w = wbuf[i]
+            d = theta[j, tr, i] - lo
+            s1 += w * d
+            s2 += w * d * d
+            hist[min(int(d * scale), N_BINS - 1)] += w
+        m1 = s1 / sw
+        o_[base] = lo + m1
+        o_[base + 1] = math.sqrt(max(s2 / sw - m1 * m1, 0.0))
+        if not span > 0.0:
+            for q in range(len(MAP_QUANTILES)):
+                o_[base + 2 + q] = lo
+            continue
+        below = 0.0  # weight in the bins before b
+        b = 0
+        for q in range(len(MAP_QUANTILES)):
+            target = MAP_QUANTILES[q] * sw
+            while b < N_BINS - 1 and below + hist[b] < target:
+                below += hist[b]
+                b += 1
+            frac = (target - below) / hist[b] if hist[b] > 0.0 else 0.5
+            o_[base + 2 + q] = lo + (b + min(max(frac, 0.0), 1.0)) / scale
+
+
+@kernel(**OPTS)
+def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
+    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
+    lo = max(prior.lo[j], lower)
+    hi = prior.hi[j]
+    if prior.uniform[j]:
+        return lo + (hi - lo) * rng.random()
+    mean = prior.mean[j]
+    std = prior.std[j]
+    a = (lo - mean) / std
+    b = (hi - mean) / std
+    if a < -3.0 and b > 3.0:  # mild truncation: rejection (accepts with probability > 0.997)
+        while True:
+            value = mean + std * rng.standard_normal()
+            if lo <= value <= hi:
+                return value
+    u = rng.random()
+    if a > 0.0:  # far in the upper tail: work with upper-tail probabilities, Φ(−z)
+        pa = _ncdf(-a)
+        pb = _ncdf(-b)
+        z = -_ndtri(pb + u * (pa - pb))
+    else:
+        pa = _ncdf(a)
+        pb = _ncdf(b)
+        z = _ndtri(pa + u * (pb - pa))
+    return min(max(mean + std * z, lo), hi)
+
+
+@kernel(**OPTS)
+def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
+    """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
+    particles the Liu–West kernel will move: all of them, or (resample–move) those that have
+    touched their wall. One pass, the sums taken relative to the first particle's value so that
+    the variance does not cancel. A parameter with no such particle gets std 0."""
+    theta = wmap.theta
+    phi = wmap.phi
+    n = wbuf.shape[0]
+    only_touched = prior.move == MOVE_RESAMPLE_MOVE
+    for j in range(N_MAP):
+        if not prior.estimated[j]:
+            continue
+        ref = phi[j, tr, 0]
+        sw = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for i in range(n):
+            w = 0.0 if only_touched and theta[REACH, tr, i] < np.inf else wbuf[i]
+            d = phi[j, tr, i] - ref
+            sw += w
+            s1 += w * d
+            s2 += w * d * d
+        if not sw > 0.0:
+            mstat[j, 0] = 0.0
+            mstat[j, 1] = 0.0
+            continue
+        m1 = s1 / sw
+        mstat[j, 0] = ref + m1
+        mstat[j, 1] = math.sqrt(max(s2 / sw - m1 * m1, 0.0))
+
+
+@kernel(**OPTS)
+def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+    """Move every estimated map parameter after resampling, so that copies become diverse again.
+    Draws come from ``map_rng``, parameter-major, then particle.
+
+    Resample–move (Gilks & Berzuini 2001): a particle that has not touched its wall gets a fresh
+    draw from its exact conditional, the prior truncated to [reach, ∞) for the wall and the prior
+    for K and C (which its path does not depend on): a Gibbs move on a sufficient statistic of
+    its path (Storvik 2002, Fearnhead 2002), which leaves the posterior invariant. Once it has
+    touched, its path pins its wall and that conditional is a point; it then takes the Liu–West
+    kernel move, as every particle does with ``MOVE_LIU_WEST``:
+
+    Liu–West (Liu & West 2001): φ ← a·φ + (1 − a)·φ̄ + h·s·z, z ~ N(0, 1), with φ̄, s the
+    weighted mean and std before resampling (mstat). The shrinkage keeps the cloud's mean and
+    variance, so the jitter that restores diversity does not inflate the posterior.
+
+    A particle in contact keeps its gap to its wall: its position moves with the wall. While it
+    touches, its position is set by its wall (rigid: x = x_w); moving the wall alone would put it
+    inside the wall or off it, and the rigid step throws a penetrating particle back with
+    v = −Δ/h, so only walls moved away from the palm would survive and the map would drift. A free
+    particle keeps its position; a compliant one's stored penetration is recomputed for its new wall.
+
+    qlo, qhi ← the range of the new values (as :func:`_map_range`)."""
+    theta = wmap.theta
+    phi = wmap.phi
+    x = ps.x
+    n = x.shape[1]
+    a = prior.shrinkage
+    hs = prior.kernel_scale
+    gibbs = prior.move == MOVE_RESAMPLE_MOVE
+    for j in range(N_MAP):
+        if not prior.estimated[j]:
+            continue
+        vlo = np.inf
+        vhi = -np.inf
+        centre = (1.0 - a) * mstat[j, 0]
+        spread = hs * mstat[j, 1]
+        lo = prior.lo[j]
+        hi = prior.hi[j]
+        logit = prior.logit[j]
+        for i in range(n):
+            reach = theta[REACH, tr, i]
+            if gibbs and reach < np.inf:
+                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, map_rng)
+                if logit:
+                    f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+                    phi[j, tr, i] = math.log(f) - math.log1p(-f)
+                    value = _map_value(phi[j, tr, i], lo, hi, True)
+                else:
+                    phi[j, tr, i] = value
+            else:
+                f = a * phi[j, tr, i] + centre + spread * map_rng.standard_normal()
+                phi[j, tr, i] = f
+                value = _map_value(f, lo, hi, logit)
+            if j == WALL_ROW:
+                if ps.contact[tr, i]:
+                    x[tr, i] += value - theta[WALL_ROW, tr, i]
+                elif compliant:
+                    ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+            theta[j, tr, i] = value
+            vlo = min(vlo, value)
+            vhi = max(vhi, value)
+        qlo[j] = vlo
+        qhi[j] = vhi
