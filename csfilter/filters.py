@@ -396,14 +396,14 @@ class ParticleFilter:
         return out, (snap if snapshot else None)
 
     def _block(self) -> BoundBlock:
-        """The compiled block with this filter's bundles (built once: the generators' typed lists
+        """The compiled block with this filter's bundles (built once: the generators' typed list
         share their state, the arrays change in place)."""
         block: BoundBlock | None = self.__dict__.get("_bound")
         if block is None:
-            noise = generator_list(self._noise_rng)
-            # a known map draws nothing from the map streams: the kernel gets the noise list, unread
-            mapped = generator_list(self._map_rng) if self._map_rng else noise
-            streams = Streams(noise, generator_list(self._resample_rng), mapped)
+            # one list, noise then resampling then map streams (a known map has none: map_at unread)
+            gens = generator_list([*self._noise_rng, *self._resample_rng, *self._map_rng])
+            at = len(self._noise_rng)
+            streams = Streams(gens, at, at + len(self._resample_rng))
             block = self._bound = BoundBlock(
                 self._params, self.particles, self.map_state, self._prior, self._method, streams
             )

@@ -22,7 +22,6 @@ drawn only when the trial resamples) and serial.
 from __future__ import annotations
 
 import functools
-import itertools
 import math
 from typing import Any
 
@@ -84,11 +83,13 @@ def _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams
     elif par:
         nbuf = scratch.normals
         wblk = scratch.block_weights
-        _chunks_parallel(tr, shift, r, o, streams.noise, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+        _chunks_parallel(
+            tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat
+        )
     else:
         nbuf = scratch.normals
         wblk = scratch.block_weights
-        _chunks_serial(tr, shift, r, o, streams.noise, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+        _chunks_serial(tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS)
@@ -277,9 +278,9 @@ def _trial_block(tr, params, ps, wmap, prior, method, streams, steps, scratch, m
     n_chunks = (ps.x.shape[1] + CHUNK - 1) // CHUNK
     if method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
-    unif_rng = streams.resample[tr]
-    map_rng = streams.map[tr] if method.mapped else unif_rng  # the latter is never drawn from
-    first = (streams.noise[tr * n_chunks], scratch.normals[0], scratch.block_weights[0])
+    unif_rng = streams.generators[streams.resample_at + tr]
+    map_rng = streams.generators[streams.map_at + tr] if method.mapped else unif_rng  # the latter is never drawn from
+    first = (streams.generators[tr * n_chunks], scratch.normals[0], scratch.block_weights[0])
     par = par and n_chunks > 1
     _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first, unif_rng, map_rng)
 
@@ -292,10 +293,10 @@ def pf_block(lo, hi, params, ps, wmap, prior, method, streams, steps, scratch, p
     place; ``wmap`` (MapState) each particle's map, read and moved only if ``method.mapped``
     (else shaped (·, 0, 0)), from ``prior`` (MapPrior); ``method`` (Method) the variant's flags,
     the model, the draws and the scheme; ``streams`` (Streams): chunk c of trial t draws
-    ``method.noise_dims`` normals per particle and step from ``streams.noise[t·chunks + c]``,
+    ``method.noise_dims`` normals per particle and step from ``streams.generators[t·chunks + c]``,
     particle-major (chunks = ⌈N / CHUNK⌉), a resampling ``method.uniforms`` uniforms from
-    ``streams.resample[t]``, the map's moves from ``streams.map[t]`` (a separate stream, so a
-    known-map run draws exactly what it always drew); ``steps`` (Steps) the readings and
+    ``generators[resample_at + t]``, the map's moves from ``generators[map_at + t]`` (a separate
+    stream, so a known-map run draws exactly what it always drew); ``steps`` (Steps) the readings and
     observations in, the outputs out; ``scratch`` (Scratch, :func:`scratch`) the working arrays
     of this range of trials. ``par``: spread each step's chunks over numba's threads (one trial
     with many particles). Bundles are described in :mod:`csfilter._kernels.layout`.
@@ -308,11 +309,14 @@ def pf_block(lo, hi, params, ps, wmap, prior, method, streams, steps, scratch, p
         _trial_block(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par)
 
 
-# The call from Python. numba types a NamedTuple argument at every call from its class and the
-# name of each field (about 2 µs a bundle), a plain tuple of numbers from its values alone, and
-# an array argument costs it an allocation; so the entry kernel takes the bundles of numbers as
-# plain tuples and the others field by field, in order, and rebuilds the bundles: its source is
-# generated from the bundles' declarations.
+# The call from Python. numba types every argument at every call, and what it costs depends on
+# the kind (measured: about 2 µs for a NamedTuple, typed from its class and each field's name;
+# 0.35 µs for StepParams as a plain tuple, 0.6 µs for MapPrior, which holds tuples; 1.1 µs for a
+# typed list; 0.1 µs for an array or a number). So the entry kernel takes the bundles' numbers
+# (float, int, bool and tuples of N_MAP of them) packed into one float64 array, exactly (the
+# ints are small), their arrays and the typed list of generators field by field, and rebuilds
+# the bundles with every field of the type it would have had from Python. Its source is
+# generated from the bundles' declarations (their fields' annotations).
 _ENTRY: tuple[tuple[str, Any], ...] = (
     ("params", StepParams),
     ("ps", Particles),
@@ -323,38 +327,73 @@ _ENTRY: tuple[tuple[str, Any], ...] = (
     ("steps", Steps),
     ("scratch", Scratch),
 )
-_NUMBERS = (StepParams, MapPrior, Method)  # bundles of numbers (and tuples of numbers) only
+_PER_CALL = 2  # the last bundles of _ENTRY change at every call (Steps, Scratch): no numbers
+# How a packed number is read back from the array ``numbers``, by its field's annotation.
+_READ = {"float": "numbers[{}]", "bool": "numbers[{}] != 0.0", "int": "int(numbers[{}])"}
+
+
+def _packed(cls: Any, field: str) -> tuple[str, int] | None:
+    """(kind, count) of a field of numbers, packed into the entry's array (count N_MAP for a
+    tuple); None for a field passed on its own (an array, a typed list)."""
+    note = cls.__annotations__[field]
+    note = getattr(note, "__forward_arg__", note)  # the annotation's text (postponed: a ForwardRef)
+    if note in _READ:
+        return note, 1
+    for kind in _READ:
+        if note == f"tuple[{kind}, ...]":
+            return kind, N_MAP
+    return None
 
 
 def entry_source() -> str:
-    """The source of ``_pf_entry(<the bundles, flat>, lo, hi, par)``, which calls :func:`pf_block`
-    with the bundles rebuilt (generated from :data:`_ENTRY`)."""
-    args, build = [], []
+    """The source of ``_pf_entry(numbers, <the other fields of the bundles, in order>, lo, hi,
+    par)``, which calls :func:`pf_block` with the bundles rebuilt (generated from :data:`_ENTRY`)."""
+    args, build, k = ["numbers"], [], 0
     for name, cls in _ENTRY:
-        if cls in _NUMBERS:
-            args.append(name)
-            values = [f"{name}[{i}]" for i in range(len(cls._fields))]
-        else:
-            values = [f"{name}_{f}" for f in cls._fields]
-            args += values
+        values = []
+        for f in cls._fields:
+            packed = _packed(cls, f)
+            if packed is None:
+                values.append(f"{name}_{f}")
+                args.append(values[-1])
+                continue
+            kind, count = packed
+            read = [_READ[kind].format(k + j) for j in range(count)]
+            values.append(read[0] if count == 1 else f"({', '.join(read)},)")
+            k += count
         build.append(f"    {name} = {cls.__name__}({', '.join(values)})")
     lines = [
         f"def _pf_entry({', '.join(args)}, lo, hi, par):",
-        '    """:func:`pf_block` with the bundles passed flat (generated by',
-        '    csfilter._kernels.drivers.entry_source from the bundles\' declarations)."""',
+        '    """:func:`pf_block` with the bundles passed flat, their numbers in ``numbers`` (generated',
+        '    by csfilter._kernels.drivers.entry_source from the bundles\' declarations)."""',
         *build,
         f"    pf_block(lo, hi, {', '.join(name for name, _ in _ENTRY)}, par)",
     ]
     return "\n".join(lines) + "\n"
 
 
+if any(_packed(cls, f) for _, cls in _ENTRY[-_PER_CALL:] for f in cls._fields):
+    raise TypeError("the bundles of each call hold arrays only: BoundBlock packs the numbers once")
 _pf_entry = generated_kernel(entry_source(), "_pf_entry", globals(), **OPTS)
 
 
-def _flat(bundle: tuple[Any, ...]) -> tuple[Any, ...]:
-    """A bundle as :func:`_pf_entry` takes it: a bundle of numbers as one plain tuple, another
-    field by field."""
-    return (tuple(bundle),) if isinstance(bundle, _NUMBERS) else tuple(bundle)
+def _flat(bundles: tuple[tuple[Any, ...], ...]) -> tuple[Any, ...]:
+    """The bundles as :func:`_pf_entry` takes them after ``numbers``: their fields that are not
+    numbers, in order; and their numbers, as ``numbers``."""
+    numbers: list[float] = []
+    rest: list[Any] = []
+    for bundle in bundles:
+        for f, value in zip(bundle._fields, bundle, strict=True):  # type: ignore[attr-defined]
+            packed = _packed(type(bundle), f)
+            if packed is None:
+                rest.append(value)
+            elif packed[1] == 1:
+                numbers.append(float(value))
+            elif len(value) != packed[1]:
+                raise ValueError(f"{type(bundle).__name__}.{f}: {len(value)} values, not {packed[1]}")
+            else:
+                numbers += map(float, value)
+    return (np.array(numbers, np.float64), *rest)
 
 
 class BoundBlock:
@@ -365,8 +404,7 @@ class BoundBlock:
         self, params: StepParams, ps: Particles, wmap: MapState, prior: MapPrior, method: Method, streams: Streams
     ):
         self.trials = int(ps.x.shape[0])
-        head = itertools.chain.from_iterable(map(_flat, (params, ps, wmap, prior, method, streams)))
-        self._entry = functools.partial(_pf_entry, *head)
+        self._entry = functools.partial(_pf_entry, *_flat((params, ps, wmap, prior, method, streams)))
 
     def __call__(self, lo: int, hi: int, steps: Steps, scratch: Scratch, par: bool) -> None:
         """Advance trials lo … hi−1 by the steps of ``steps``."""

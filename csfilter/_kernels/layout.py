@@ -192,11 +192,14 @@ class MapPrior(NamedTuple):
 
 
 class Streams(NamedTuple):
-    """The filter's random streams (csfilter._streams), as numba typed lists of generators."""
+    """The filter's random streams (csfilter._streams), in one numba typed list of generators (a
+    typed list costs about 1 µs to pass into a kernel, at every call): every trial's noise streams
+    first, trial-major (trial t's chunk c at t·chunks + c), then each trial's resampling stream,
+    then, with the wall estimated, each trial's map stream."""
 
-    noise: Any  # T × chunks, trial-major: trial t's chunk c at t·chunks + c
-    resample: Any  # T: the uniforms of each resampling
-    map: Any  # T: the map's moves (a known map: the noise list, never drawn from)
+    generators: Any
+    resample_at: int  # trial t's resampling stream is generators[resample_at + t] (T·chunks)
+    map_at: int  # trial t's map stream is generators[map_at + t] (T·chunks + T; unread for a known map)
 
 
 class Steps(NamedTuple):
