@@ -1,4 +1,4 @@
-"""The filter's random generators as numba typed lists (what :class:`.layout.Streams` holds).
+"""The filter's random generators as a numba typed list (what :class:`.layout.Streams` holds).
 
 The lists share their generators' state with the Python objects, so a stream advanced inside a
 kernel is the same stream seen from Python. Built by cached kernels: numba compiles its own

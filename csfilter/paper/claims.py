@@ -11,15 +11,21 @@ How the checks are computed is :mod:`csfilter.paper.verdicts`; what they run on 
 The mapping claims' thresholds follow from their meaning too (the convergence width, the nominal
 coverage less the binomial spread of 30 trials), but which filters they name was written after
 exploratory runs of this engine: they record what it does, so that a change that breaks it shows.
+
+It is one file of some 600 lines on purpose: the sheet is read, reviewed and changed as a whole
+(every claim beside the thresholds that judge it), and a claim is data, not code.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
+from .._streams import claim_id
 from ..metrics import MAP_METRICS, METRICS
-from ..params import FILTER_NAMES, MODEL_NAMES, Params
+from ..params import MODEL_NAMES, Params
+from ..variants import PAPER_FILTERS
 
 __all__ = [
     "ALL_PAIRS",
@@ -27,18 +33,20 @@ __all__ = [
     "CLAIMS",
     "DERIVED",
     "MAP_CLAIMS",
-    "PHYSICAL_CLAIMS",
     "THRESHOLDS",
     "B",
     "Check",
     "Claim",
     "P",
     "V",
+    "check_ids",
+    "physical_claims",
+    "register",
 ]
 
 
 V, P = "virtual", "physical-like"
-ALL_PAIRS: tuple[str, ...] = tuple(f"{f}/{m}" for f in FILTER_NAMES for m in MODEL_NAMES)
+ALL_PAIRS: tuple[str, ...] = tuple(f"{f}/{m}" for f in PAPER_FILTERS for m in MODEL_NAMES)
 
 # --------------------------------------------------------------------------- thresholds
 # Fixed from the meaning of each claim before any result was looked at (see the module docstring
@@ -175,7 +183,12 @@ class Check:
 
 @dataclass(frozen=True)
 class Claim:
-    """A qualitative finding of the paper as a checkable statement."""
+    """A qualitative finding of the paper as a checkable statement.
+
+    ``id`` is its kind and number (``C07``: the paper's section V, judged on its experiments;
+    ``M2``: the mapping experiments); it names the claim everywhere and keys the random streams
+    of its bootstrap (:func:`csfilter._streams.claim_key`), so it must be unique (:func:`check_ids`).
+    """
 
     id: str
     figure: str
@@ -186,6 +199,14 @@ class Claim:
     experiments: tuple[str, ...]
     checks: tuple[Check, ...]
     sweeps: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        claim_id(self.id)  # a kind and a number, or a clear error
+
+    @property
+    def kind(self) -> str:
+        """``C`` or ``M``: which list the claim belongs to and which streams it draws."""
+        return claim_id(self.id)[0]
 
 
 def _m(metric: str, a: str, op: str, thr: float, exp: str, per: str | None = None) -> Check:
@@ -479,7 +500,7 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"wall error ≤ {1e3 * _thr('map_error'):g} mm, their 90 % interval holds the truth in ≥ "
         f"{_thr('map_coverage'):g} of the trials and the map converges in ≥ {_thr('map_converged'):g}.",
         _MAP_METRICS,
-        tuple(f"{f}/rigid" for f in FILTER_NAMES),
+        tuple(f"{f}/rigid" for f in PAPER_FILTERS),
         ("map_virtual",),
         tuple(
             c
@@ -525,10 +546,11 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"Compliant wall (K = 1e5 N/m), the filters' K = 1e4 N/m: every compliant filter's 90 % interval holds the "
         f"true wall in fewer than {_thr('collapse_coverage'):g} of the trials.",
         _MAP_METRICS,
-        tuple(f"{f}/compliant" for f in FILTER_NAMES),
+        tuple(f"{f}/compliant" for f in PAPER_FILTERS),
         ("map_compliance",),
         tuple(
-            _m("wall_cover90", f"{f}/compliant", "<", _thr("collapse_coverage"), "map_compliance") for f in FILTER_NAMES
+            _m("wall_cover90", f"{f}/compliant", "<", _thr("collapse_coverage"), "map_compliance")
+            for f in PAPER_FILTERS
         ),
     ),
     Claim(
@@ -539,7 +561,7 @@ MAP_CLAIMS: tuple[Claim, ...] = (
         f"particles, and with 1000 particles its 90 % interval holds the truth in ≥ {_thr('map_coverage'):g} of "
         "the trials.",
         (*_MAP_METRICS, "stiffness_error", "stiffness_cover90"),
-        tuple(f"{f}/compliant" for f in FILTER_NAMES),
+        tuple(f"{f}/compliant" for f in PAPER_FILTERS),
         ("map_compliance_kc", "map_compliance_kc_1000"),
         (
             _m("wall_error", "nipf/compliant", "<=", _thr("map_error"), "map_compliance_kc"),
@@ -550,5 +572,37 @@ MAP_CLAIMS: tuple[Claim, ...] = (
 )
 
 
+def check_ids(claims: Iterable[Claim]) -> None:
+    """Refuse two claims of one id (each id keys its own random streams and its own rows)."""
+    seen: dict[str, Claim] = {}
+    for c in claims:
+        if c.id in seen:
+            raise ValueError(
+                f"claim id {c.id!r} is declared twice ({seen[c.id].figure!r}: {seen[c.id].reading[:60]!r}… and "
+                f"{c.figure!r}: {c.reading[:60]!r}…); give the new claim the next free number of its kind"
+            )
+        seen[c.id] = c
+
+
+check_ids((*CLAIMS, *MAP_CLAIMS))
+
+
+def register(claim: Claim) -> Claim:
+    """Add ``claim`` (a plug-in's or a test's) to :data:`CLAIMS` (kind C) or :data:`MAP_CLAIMS`
+    (kind M), after the declared ones; an id already taken is refused. ``csfilter reproduce``
+    judges it with the others, on its own random streams."""
+    global CLAIMS, MAP_CLAIMS
+    check_ids((*CLAIMS, *MAP_CLAIMS, claim))
+    if claim.kind == "M":
+        MAP_CLAIMS = (*MAP_CLAIMS, claim)
+    else:
+        CLAIMS = (*CLAIMS, claim)
+    return claim
+
+
 B = "physical-like-bouncing"
-PHYSICAL_CLAIMS: tuple[str, ...] = tuple(c.id for c in CLAIMS if P in c.experiments)
+
+
+def physical_claims() -> tuple[str, ...]:
+    """The ids of the claims judged on the physical-like experiment (and over the grid)."""
+    return tuple(c.id for c in CLAIMS if P in c.experiments)

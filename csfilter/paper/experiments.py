@@ -15,7 +15,9 @@
 
 Every run of the sweeps, the grid and the mapping experiments goes through :func:`run_configs`,
 one cell of a sweep each (in this process, or as tasks on a cluster through ``execute``), with
-the metrics bit-identical to ``csfilter run`` of the same config.
+the metrics bit-identical to ``csfilter run`` of the same config. It is one file of some 600
+lines: the declarations of what runs (most of it data: the sweeps, the grid, the mapping
+experiments) beside the few functions that run them, which read them.
 """
 
 from __future__ import annotations
@@ -29,10 +31,11 @@ from typing import Any
 import numpy as np
 
 from .._types import F64
-from ..params import FILTER_NAMES, MODEL_NAMES, PRESETS, Params, RunConfig
+from ..params import MODEL_NAMES, PRESETS, Params, RunConfig
 from ..runner import RunResult, Stepper
 from ..scenario import simulate
 from ..sweep import Executor
+from ..variants import PAPER_FILTERS
 from .claims import P, V, _thr
 
 __all__ = [
@@ -89,7 +92,7 @@ def experiment_config(
             "trials": trials,
             "seed": seed,
             "traces": traces,
-            "filters": list(FILTER_NAMES),
+            "filters": list(PAPER_FILTERS),
             "models": list(MODEL_NAMES),
             "kalman": True,
         }
@@ -542,7 +545,7 @@ def map_config(spec: MapSpec, trials: int, seed: int) -> RunConfig:
             "trials": trials,
             "seed": seed,
             "traces": "summary",
-            "filters": list(FILTER_NAMES),
+            "filters": list(PAPER_FILTERS),
             "models": list(spec.models),
             "kalman": False,
             "wall": "estimated",

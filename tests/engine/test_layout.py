@@ -82,7 +82,7 @@ def test_the_engine_imports_nothing_of_the_paper_even_lazily() -> None:
         for line, mod in _imported_modules(p)
         if _within(mod, "csfilter.paper")
     ]
-    assert ROOT / "sweep.py" in engine
+    assert ROOT / "sweep" / "__init__.py" in engine
     assert found == []
 
 
@@ -115,7 +115,17 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
         "sweep": "app.sweep_cli:add_parser",
     }
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert list(sub.choices) == ["run", "reproduce", "bench", "serve", "startup", "sweep", "kernels", "schema"]  # type: ignore[attr-defined]
+    assert list(sub.choices) == [
+        "run",
+        "reproduce",
+        "bench",
+        "serve",
+        "startup",
+        "sweep",
+        "kernels",
+        "simulate",
+        "schema",
+    ]  # type: ignore[attr-defined]
     from app.jobs.remote import CLUSTER
 
     assert cluster() is CLUSTER
