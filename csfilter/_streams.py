@@ -23,7 +23,7 @@ on how many threads run them.
 
 ``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
 (:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
-c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.CHUNK``). The baselines are tuned on trials
+c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.layout.CHUNK``). The baselines are tuned on trials
 whose ids start at ``TUNING`` = 2⁴⁰, beyond any scored trial's (a run has at most 100 000 trials,
 numbered from 0), so a tuning trial's data is never a scored trial's (:func:`tuning_trial_ids`).
 The reproduction's comparison of the filters with the baselines bootstraps like a claim of

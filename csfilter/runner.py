@@ -26,7 +26,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ._kernels import run_tasks
+from ._kernels.pool import run_tasks
 from ._types import F64
 from ._version import __version__
 from .baselines.bank import BASELINE_FIELDS, Bank

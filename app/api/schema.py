@@ -60,7 +60,7 @@ def _run_field(f: RunField) -> tuple[Any, Any]:
         items = _choice(f.choices)
         return list[items], Field(default=list(f.default), min_length=0 if f.empty else 1, description=f.description)  # type: ignore[valid-type]
     if f.kind == "knobs":
-        return _knobs_model(f), Field(default_factory=dict, description=f.description)
+        return _knobs_model(f), Field(default={}, description=f.description)  # {} stated in the OpenAPI document
     if f.kind == "int":
         return int, Field(default=f.default, ge=f.lo, le=f.hi, description=f.description)
     return bool, Field(default=f.default, description=f.description)

@@ -29,8 +29,17 @@ ENV = {
     "CSFILTER_CANCEL_GRACE_S": "0",
 }
 # ~51 kB of JSON + CSV each (estimated ≤ 92 kB, under the 180 kB store)
-SMALL = {"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 100}, "kalman": False}
-LONG = {"filters": ["nipf"], "models": ["rigid"], "trials": 100, "params": {"steps": 20_000}, "traces": "none"}  # 3e8
+# No baseline detector: these runs measure the store, the budget and the queue with the filter's own
+# result size and work (the detectors would add their traces, metrics and scores to every result).
+SMALL = {"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 100}, "kalman": False, "baselines": []}
+LONG = {
+    "filters": ["nipf"],
+    "models": ["rigid"],
+    "trials": 100,
+    "params": {"steps": 20_000},
+    "traces": "none",
+    "baselines": [],
+}  # 3e8
 
 
 @pytest.fixture(scope="module")
