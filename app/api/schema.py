@@ -94,11 +94,13 @@ RunConfigBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
 
 def _inline(node: Any, defs: dict[str, Any]) -> Any:
     """``node`` with every ``$ref`` to ``#/$defs/…`` replaced by its definition (the request schema
-    sits in the operation itself, where pydantic's ``$defs`` would not resolve)."""
+    sits in the operation itself, where pydantic's ``$defs`` would not resolve); what sits beside a
+    ``$ref`` (the field's default and description) is kept over the definition's."""
     if isinstance(node, dict):
         ref = node.get("$ref")
         if isinstance(ref, str) and ref.startswith("#/$defs/"):
-            return _inline(defs[ref.removeprefix("#/$defs/")], defs)
+            beside = {k: _inline(v, defs) for k, v in node.items() if k != "$ref"}
+            return {**_inline(defs[ref.removeprefix("#/$defs/")], defs), **beside}
         return {k: _inline(v, defs) for k, v in node.items() if k != "$defs"}
     if isinstance(node, list):
         return [_inline(v, defs) for v in node]
