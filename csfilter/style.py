@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 from .variants import VARIANTS
 
-__all__ = ["COLORS", "DASH", "LABELS", "MARKERS", "rgb"]
+__all__ = ["BASELINE_DASH", "COLORS", "DASH", "LABELS", "MARKERS", "rgb"]
 
 
 class _Styles(dict[str, str]):
@@ -49,10 +49,22 @@ COLORS: dict[str, str] = _Styles(
         "obs": "#8a8a8a",
         "onset": "#56b4e9",  # sky blue: the true contact onset marker
         "wall": "#8c564b",
+        # the baseline detectors (csfilter.baselines): mid-tone colours of Paul Tol's muted
+        # palette, legible on a light and a dark panel, each with a line style of its own
+        "position": "#44aa99",  # teal
+        "force": "#999933",  # olive
+        "cusum": "#cc6677",  # rose
+        "imm": "#aa4499",  # purple
     },
     _TOL_MUTED,
 )
 DASH: dict[str, str] = {"rigid": "solid", "compliant": "dash"}
+# The baselines' line styles (Plotly dash names): none is a filter's (solid, dash), so a baseline's
+# lane is told from a filter's and from the other baselines' by its line style as well as its colour.
+BASELINE_DASH: dict[str, str] = _Styles(
+    {"position": "dot", "force": "dashdot", "cusum": "longdash", "imm": "longdashdot"},
+    ("dot", "dashdot", "longdash", "longdashdot"),
+)
 # Plotly marker symbols, one per filter (the second cue beside colour).
 MARKERS: dict[str, str] = _Styles(
     {
@@ -75,6 +87,11 @@ LABELS: dict[str, str] = _Labels(
         "kalman": "Kalman",
         "rigid": "rigid",
         "compliant": "compliant",
+        # the baseline detectors' short labels (a legend's; each declares its full label)
+        "position": "position thr.",
+        "force": "force thr.",
+        "cusum": "CUSUM",
+        "imm": "IMM",
     }
 )
 

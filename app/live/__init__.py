@@ -1,7 +1,8 @@
 """Live dashboard sessions: one per browser tab, each with its own run, playhead and 3-D scene.
 
 A :class:`LiveSession` owns one :class:`csfilter.runner.Stepper` (every selected (filter, model)
-pair over ``trials`` trials, and the Kalman baseline) and steps it *live*: while playing, each
+pair over ``trials`` trials, the Kalman baseline and the baseline detectors of
+:mod:`csfilter.baselines`) and steps it *live*: while playing, each
 frame (``fps`` per second) advances the engine by as many steps as the playback speed asks for
 (``speed × (1 / dt)`` steps per second of wall time, so 1× is real time) and sends those steps
 to the page as one small ``steps`` message, which the page appends to its charts. The particles
@@ -33,8 +34,13 @@ Teaching: with a teaching pair set, the last step of each computation is capture
 stages (predict, weight, resample) for that pair: weighted histograms of the particle positions
 for the page and the shown particles of each stage for the scene.
 
+The baseline detectors are lanes beside the filters: their confidence (trial 0; 0 or 1 for a
+binary detector) goes with the filters' traces in every ``steps`` message, their metrics with the
+filters' in ``metrics``, and so do every lane's scores so far (the event ROC over its threshold
+grid, the operating point, the reliability diagram: what the result's ``scores`` holds).
+
 Memory is bounded per session and in total. A session keeps, per pair, a few floats per step
-(confidence, mean, std, ESS, velocity, force; a 10–90 % band over trials), for at most
+(confidence, mean, std, ESS, velocity, force; a 10–90 % band over trials), per baseline one, for at most
 ``max_steps`` steps, plus the particle state of the *current* step only. Limits: particles per
 filter ≤ ``max_particles``, particles × pairs × trials ≤ ``max_particle_states``, steps ≤
 ``max_steps``, trials ≤ ``max_trials``, sessions ≤ ``max_sessions``, followers ≤

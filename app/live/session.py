@@ -21,7 +21,7 @@ from ..settings import LiveSettings
 from .config import LOG_WALL_PARAMS, log_page_config, page_limits, resolve_page_config
 from .follower import Follower
 from .store import STAGES, LiveRun
-from .wire import Sender, encode_steps, pair_info
+from .wire import Sender, baseline_info, encode_steps, pair_info
 
 log = logging.getLogger("csfilter.live")
 
@@ -800,6 +800,7 @@ class LiveSession:
                 "seq": self._seq,
                 "config": r.cfg.to_dict(),
                 "pairs": [pair_info(pr) for pr in r.pairs],
+                "baselines": [baseline_info(b, r.baseline_info) for b in r.baselines],
                 "steps": r.steps,
                 "dt": r.dt,
                 "wall_mm": p.wall * 1e3,

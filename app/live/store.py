@@ -16,7 +16,7 @@ from csfilter.runner import Advance, Stepper
 from csfilter.scenario import Trajectory, TrajectoryScenario
 
 from .. import scene as scene_mod
-from .wire import MAP_KEYS, Arrays, Pair, _floats, _rounded, _same, wall_posterior
+from .wire import MAP_KEYS, Arrays, Pair, _floats, _rounded, _same, page_scores, wall_posterior
 
 log = logging.getLogger("csfilter.live")
 
@@ -40,6 +40,10 @@ class LiveRun:
         self.dt = self.engine.dt
         self.trials = self.engine.trials
         self.pairs: list[Pair] = list(self.engine.filters)
+        bank = self.engine.bank
+        # the baseline detectors stepped beside the filters (their lanes on the page)
+        self.baselines: list[str] = list(bank.names) if bank is not None else []
+        self.baseline_info: dict[str, Any] = bank.info() if bank is not None else {}
         s = self.steps
         p = self.cfg.params
         self.mapped = self.cfg.estimates_wall
@@ -57,6 +61,7 @@ class LiveRun:
         self.map_out = {pr: np.full((s, len(_KEEP_MAP)), np.nan) for pr in self.pairs} if self.mapped else {}
         self.wall_now: dict[Pair, dict[str, Any]] = {}
         self.band = {pr: np.full((s, 4), np.nan) for pr in self.pairs} if self.trials > 1 else {}
+        self.base_conf = {b: np.full(s, np.nan) for b in self.baselines}  # trial 0's confidence
         self.time = np.full(s, np.nan)
         self.truth = {k: np.full(s, np.nan) for k in ("true_x", "true_v", "true_u", "lam", "contact", "obs", "reading")}
         self.kalman_x = np.full(s, np.nan)
@@ -146,6 +151,8 @@ class LiveRun:
                 self.band[pr][sl] = np.stack([q[0, :, 0], q[1, :, 0], q[0, :, 1], q[1, :, 1]], axis=1)
             if off is not None:
                 self._off_sum[pr] += out[:, off, self._i_conf].sum(axis=1)
+        for b, out in adv.baselines.items():
+            self.base_conf[b][sl] = out[0, :, 0]
         if adv.kalman is not None:
             self.kalman_x[sl] = adv.kalman[0, :, 0]
             self.kalman_v[sl] = adv.kalman[0, :, 1]
@@ -257,7 +264,8 @@ class LiveRun:
         """Per-step chart data of steps ``[i0, i1)``: header fields and ``(key, pair, values)``
         arrays (see :func:`encode_steps`): times in s, positions in mm, ESS / N.
 
-        Pairs named in ``skip`` are left out (their traces equal what the page already has), and
+        Each baseline detector's confidence (trial 0) is ``bconf`` under its name.
+        Pairs and baselines named in ``skip`` are left out (their traces equal what the page already has), and
         so are the truth, sensor and Kalman traces when ``skip`` holds :data:`COMMON`.
         """
         n = self.cfg.params.particles
@@ -290,6 +298,7 @@ class LiveRun:
                     ("x_lo", name, _rounded(b[:, 2] * 1e3, 5)),
                     ("x_hi", name, _rounded(b[:, 3] * 1e3, 5)),
                 ]
+        arrays += [("bconf", b, _rounded(self.base_conf[b][sl], 4)) for b in self.baselines if b not in skip]
         return head, arrays
 
     def _common(self, i0: int, i1: int) -> Arrays:
@@ -309,7 +318,7 @@ class LiveRun:
         ]
 
     def same_as(self, other: LiveRun, i0: int, i1: int) -> frozenset[str]:
-        """Pairs whose kept traces over ``[i0, i1)`` equal ``other``'s bit for bit, and
+        """Pairs and baselines whose kept traces over ``[i0, i1)`` equal ``other``'s bit for bit, and
         ``COMMON`` when the truth, sensor and Kalman traces do too."""
         if other.trials != self.trials or other.row < i1 or other.mapped != self.mapped:
             return frozenset()
@@ -321,6 +330,11 @@ class LiveRun:
             and (not self.band or _same(self.band[pr][i0:i1], other.band[pr][i0:i1]))
             and (not self.mapped or _same(self.map_out[pr][i0:i1], other.map_out[pr][i0:i1]))
         }
+        out |= {
+            b
+            for b in self.baselines
+            if b in other.base_conf and _same(self.base_conf[b][i0:i1], other.base_conf[b][i0:i1])
+        }
         if (
             _same(self.time[i0:i1], other.time[i0:i1])
             and _same(self.kalman_x[i0:i1], other.kalman_x[i0:i1])
@@ -331,9 +345,10 @@ class LiveRun:
         return frozenset(out)
 
     def metrics(self) -> dict[str, Any]:
-        """The metrics so far, per pair (and Kalman): name → metric → mean/p10/p90/n over trials.
+        """The metrics so far, per pair, baseline detector (and Kalman): name → metric →
+        mean/p10/p90/n over trials, and every lane's scores so far (:func:`page_scores`).
 
-        ``off_confidence`` (mean confidence while truly out of contact: how sure a filter is of a
+        ``off_confidence`` (mean confidence while truly out of contact: how sure a lane is of a
         contact that is not there) is computed here from the per-trial sums.
         """
         res = self.engine.result()
@@ -343,6 +358,8 @@ class LiveRun:
             vals = dict(m)
             vals["off_confidence"] = (self._off_sum[pr] / self._off_n) if self._off_n else np.full(self.trials, np.nan)
             table[f"{pr[0]}/{pr[1]}"] = {k: summarize(vals[k]) for k in shown if k in vals}
+        for b, m in res.baseline_metrics.items():  # the engine's metrics, as the result has them
+            table[b] = {k: summarize(v) for k, v in m.items() if k in shown}
         if res.kalman_metrics is not None:
             table["kalman"] = {k: summarize(v) for k, v in res.kalman_metrics.items()}
         return {
@@ -353,6 +370,7 @@ class LiveRun:
             "has_truth": res.has_truth,
             "has_contact": res.has_contact,
             "table": table,
+            "scores": page_scores(res.scores),
         }
 
     def nbytes(self) -> int:
@@ -365,6 +383,7 @@ class LiveRun:
             *self.band.values(),
             *self.snaps.values(),
             *self.map_out.values(),
+            *self.base_conf.values(),
         ]
         engine = sum(pf.x.nbytes * 6 for pf in self.engine.filters.values())
         return int(sum(a.nbytes for a in arrays) + engine)

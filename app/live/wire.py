@@ -10,7 +10,7 @@ import numpy as np
 
 from csfilter._types import F64
 from csfilter.filters import VARIANTS
-from csfilter.style import COLORS, DASH, LABELS, MARKERS
+from csfilter.style import BASELINE_DASH, COLORS, DASH, LABELS, MARKERS
 
 from .. import scene as scene_mod
 
@@ -24,6 +24,8 @@ Sender = Callable[[str | bytes], Awaitable[None]]  # text: a JSON message; bytes
 COMMON_KEYS = ("time", "true_x", "true_v", "true_u", "lam", "reading", "obs", "contact", "kalman_x", "kalman_v")
 PER_PAIR = ("conf", "x", "std", "ess", "v", "u")
 MAP_KEYS = ("w_mean", "w_q05", "w_q95")
+# Per baseline detector (csfilter.baselines): its confidence (0 or 1 for a binary detector), trial 0.
+BASELINE_KEYS = ("bconf",)
 BAND_KEYS = ("conf_lo", "conf_hi", "x_lo", "x_hi")
 
 
@@ -77,7 +79,7 @@ def decode_message(data: str | bytes) -> dict[str, Any]:
         else np.zeros((len(head["arrays"]), 0))
     )
     msg = {k: v for k, v in head.items() if k != "arrays"}
-    for key in PER_PAIR:
+    for key in (*PER_PAIR, *BASELINE_KEYS):
         msg.setdefault(key, {})
     for (key, pr), row in zip(head.pop("arrays"), body, strict=True):
         values = [None if v != v else v for v in row.tolist()]
@@ -102,6 +104,47 @@ def pair_info(pair: Pair) -> dict[str, Any]:
         "marker": MARKERS[f],
         "description": VARIANTS[f].description,
     }
+
+
+def baseline_info(name: str, info: Mapping[str, Any]) -> dict[str, Any]:
+    """A baseline detector's lane as the page draws it, from the run's ``baselines`` section
+    (:meth:`csfilter.baselines.bank.Bank.info`): its short label, its title (the detector's own
+    label) and description, whether it is binary
+    (its confidence is 0 or 1: drawn as a step), its colour and line style."""
+    d = info["detectors"][name]
+    return {
+        "name": name,
+        "label": LABELS[name] if name in LABELS else d["label"],  # short, for legends
+        "title": d["label"],
+        "description": d["description"],
+        "binary": bool(d["binary"]),
+        "color": COLORS[name],
+        "dash": BASELINE_DASH[name],
+        "roc": d["roc"],
+    }
+
+
+# What the page draws of a lane's scores (csfilter.scores.Scorer.result): the ROC's recall and
+# false-alarm rate over its grid, the operating point, the reliability diagram and the Brier score.
+_ROC_KEYS = ("thresholds", "recall", "false_rate")
+_POINT_KEYS = ("budget", "threshold", "index", "recall", "false_rate", "touch_delay", "lift_delay")
+
+
+def page_scores(scores: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The run's scores so far, lane → the part the page's ROC and reliability charts draw (the
+    values as the result holds them: the same floats)."""
+    out: dict[str, dict[str, Any]] = {}
+    for name, s in scores.items():
+        point = s["at_false_rate"]
+        out[name] = {
+            "threshold": s["threshold"],
+            "events": s["events"],
+            "roc": {k: s["roc"][k] for k in _ROC_KEYS},
+            "at_false_rate": None if point is None else {k: point[k] for k in _POINT_KEYS},
+            "reliability": s["reliability"],
+            "brier": s["brier"],
+        }
+    return out
 
 
 def _same(a: F64, b: F64) -> bool:

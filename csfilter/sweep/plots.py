@@ -152,7 +152,7 @@ def _lines(plot: _Plot, metric: str, unit: str, label: str) -> Any:
     """The metric over one swept field: one line per (facet, pair)."""
     import plotly.graph_objects as go
 
-    from ..style import COLORS, DASH
+    from ..style import BASELINE_DASH, COLORS, DASH
 
     ax = plot.ax
     fig = go.Figure()
@@ -167,7 +167,11 @@ def _lines(plot: _Plot, metric: str, unit: str, label: str) -> Any:
                     y=ys,
                     mode="lines+markers",
                     name=plot.name(pair, facet),
-                    line={"color": COLORS.get(f, "#333"), "dash": DASH.get(m or "", "solid")},
+                    line={
+                        "color": COLORS.get(f, "#333"),
+                        # a baseline detector (no model): its own line style, as on the dashboard
+                        "dash": BASELINE_DASH[f] if m is None and f in BASELINE_DASH else DASH.get(m or "", "solid"),
+                    },
                 )
             )
     fig.update_layout(

@@ -160,6 +160,60 @@ def test_parameter_change_restarts_from_zero_with_the_same_seed(page: Page) -> N
     assert latency < max(1.5, 3 * base + 0.5), f"parameter change took {latency:.3f} s to reach the page ({base:.3f})"
 
 
+def _bconf(page: Page, gen: int, until_row: int, timeout: float = 30.0) -> tuple[dict[str, list[Any]], set[str]]:
+    """The baselines' confidence lanes of run ``gen`` (``bconf`` of its steps) up to ``until_row``,
+    and the names the server found unchanged (``same``)."""
+    lanes: dict[str, list[Any]] = {}
+    same: set[str] = set()
+    deadline = time.monotonic() + timeout
+    n = 0
+    while n < until_row:
+        m = page.recv(max(0.01, deadline - time.monotonic()))
+        if m["type"] != "steps" or m["gen"] != gen:
+            continue
+        assert m["start"] == n
+        same.update(m.get("same", []))
+        for name, v in m["bconf"].items():
+            lanes.setdefault(name, []).extend(v)
+        n = m["start"] + m["count"]
+    return lanes, same
+
+
+def test_the_baselines_stream_beside_the_filters_with_their_metrics_and_scores(page: Page) -> None:
+    run = page.run
+    names = [b["name"] for b in run["baselines"]]
+    assert names == run["config"]["baselines"] == ["position", "force", "cusum", "imm"]
+    assert [b["binary"] for b in run["baselines"]] == [True, True, True, False]
+    page.send(type="end")
+    lanes, _ = _bconf(page, run["gen"], 500)
+    metrics = page.wait("metrics", row=500)
+    ref = run_config(RunConfig.from_dict(run["config"]))
+    doc = json.loads(json.dumps(ref.to_json(), allow_nan=False))  # as REST and csfilter run give it
+    # Each lane as sent is the engine's trial 0, rounded as the filters' confidence is (4 decimals).
+    for name in names:
+        np.testing.assert_allclose(
+            np.asarray(lanes[name], float), np.round(_conf(ref, name), 4), rtol=0, atol=1e-12, err_msg=name
+        )
+    # The metrics table has a row per baseline: the result's metrics (those the page shows).
+    for name in names:
+        assert metrics["table"][name] and all(v == doc["metrics"][name][k] for k, v in metrics["table"][name].items())
+    # Every lane's scores so far, at the end the result's: the ROC over the grid, the operating
+    # point, the reliability diagram and the Brier decomposition.
+    assert set(metrics["scores"]) == set(doc["scores"]) == {*(p["name"] for p in run["pairs"]), *names}
+    for lane, s in doc["scores"].items():
+        sent = metrics["scores"][lane]
+        assert sent["roc"] == {k: s["roc"][k] for k in ("thresholds", "recall", "false_rate")}, lane
+        assert sent["reliability"] == s["reliability"] and sent["brier"] == s["brier"], lane
+        op = s["at_false_rate"]
+        assert sent["at_false_rate"] == (None if op is None else {k: op[k] for k in sent["at_false_rate"]}), lane
+        assert sent["threshold"] == s["threshold"] and sent["events"] == s["events"], lane
+    # A change that no baseline reads (K enters only the compliant model) does not resend their lanes.
+    page.send(type="config", config={**run["config"], "params": {**run["config"]["params"], "stiffness": 3e4}})
+    r2 = page.wait("run")
+    again, same = _bconf(page, r2["gen"], 500)
+    assert set(names) <= same and not again, (same, list(again))
+
+
 def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:
     before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config", headers=page.owner).json()
     cases = [

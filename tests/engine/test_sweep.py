@@ -241,7 +241,8 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
     line = dict(S.figures(g, rows, metrics=["post_confidence"], x="input_noise", y=None))
     assert set(line) == {"lines_post_confidence"}
     names = [t.name for t in line["lines_post_confidence"].data]
-    lanes = ["NIPF (rigid)", "SIR (rigid)", "position", "force", "cusum", "imm"]  # the baselines by name
+    # the baselines by their short labels, the dashboard's legend's (csfilter.style.LABELS)
+    lanes = ["NIPF (rigid)", "SIR (rigid)", "position thr.", "force thr.", "CUSUM", "IMM"]
     assert names == [f"{f}, ft_bias={b:g}" for b in (0, 1.5) for f in lanes]
     with pytest.raises(ConfigError):
         S.figures(g, rows, x="seed")
