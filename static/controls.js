@@ -206,7 +206,9 @@ export function loadConfig(cfg, keepInvalid) {
 function pageConfig() {
   const filters = $$("#filters input:checked").map((c) => c.value);
   const m = ($("#models input:checked") || {}).value || "rigid";
-  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode() };
+  // The baseline detectors have no control of their own: a change keeps the run's (a loaded config's choice).
+  const keep = S.run ? { baselines: S.run.config.baselines, baseline_params: S.run.config.baseline_params } : {};
+  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode(), ...keep };
 }
 // A change goes to the server at once (after the handler that made it: one message for all it
 // set); a burst (a dragged slider) sends at most one value per THROTTLE_MS, the last one last.

@@ -17,7 +17,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "models": ["rigid"],
     "seed": 0,
 }
-PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials", "wall")
+PAGE_KEYS = ("preset", "params", "filters", "models", "seed", "trials", "wall", "baselines", "baseline_params")
 # Keys of a full run config the dashboard accepts but sets itself (a config file from
 # `csfilter run` may hold them).
 FIXED_KEYS = ("kalman", "traces")
@@ -77,7 +77,8 @@ def parse_page_config(data: object, s: LiveSettings) -> RunConfig:
     """The run config for what the page asks: ``{preset, params, filters, models, seed, trials}``.
 
     ``wall`` is ``known`` or ``estimated`` (then the priors are the map's parameters in
-    ``params``). Per-step traces and the Kalman baseline are on (``kalman`` and ``traces`` of a
+    ``params``); ``baselines`` and ``baseline_params`` choose the baseline detectors run beside
+    the filters and their given settings, as in a run config (all of them, tuned, by default). Per-step traces and the Kalman baseline are on (``kalman`` and ``traces`` of a
     loaded config file are accepted and set by the dashboard): the same config ``csfilter run``
     and POST /api/runs accept (``to_dict()`` is what "download config" gives). Raises
     :class:`ConfigError`.

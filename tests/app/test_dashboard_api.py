@@ -214,6 +214,24 @@ def test_the_baselines_stream_beside_the_filters_with_their_metrics_and_scores(p
     assert set(names) <= same and not again, (same, list(again))
 
 
+def test_a_config_chooses_the_baselines_the_session_runs(page: Page) -> None:
+    """A loaded config file (or ``csfilter run``'s) may name the detectors and give their settings:
+    the session runs those, and only their lanes are sent."""
+    cfg = {**page.run["config"], "baselines": ["imm", "position"], "baseline_params": {"position": {"distance": 0.002}}}
+    page.send(type="config", config=cfg)
+    run = page.wait("run")
+    assert run["config"]["baselines"] == ["imm", "position"] and [b["name"] for b in run["baselines"]] == [
+        "imm",
+        "position",
+    ]
+    page.send(type="step", n=50)
+    lanes, _ = _bconf(page, run["gen"], 50)
+    assert sorted(lanes) == ["imm", "position"]
+    page.send(type="config", config={**cfg, "baselines": []})
+    run = page.wait("run")
+    assert run["baselines"] == []
+
+
 def test_invalid_values_are_rejected_with_a_clear_message_and_change_nothing(page: Page, live_server: Server) -> None:
     before = httpx.get(f"{live_server.url}/api/live/sessions/{page.sid}/config", headers=page.owner).json()
     cases = [
