@@ -26,10 +26,13 @@ export function emptyData(run) {
   for (const k of COMMON) d[k] = k === "time" ? d.buf.time : f();
   for (const k of PER) d[k] = Object.fromEntries(run.pairs.map((p) => [p.name, f()]));
   for (const p of run.pairs) d.band[p.name] = Object.fromEntries(BAND.map((k) => [k, f()]));
+  d.bconf = Object.fromEntries(baselines(run).map((b) => [b.name, f()])); // each baseline detector's confidence
   d.time = d.buf.time.subarray(0, 0);
   return d;
 }
 function setRows(d, n) { d.n = n; d.time = d.buf.time.subarray(0, n); }
+// The run's baseline detectors (lanes beside the filters; none in a run without them).
+function baselines(run) { return (run && run.baselines) || []; }
 function target(d, key, pair) {
   if (!pair) return key === "time" ? d.buf.time : d[key];
   if (BAND.includes(key)) return d.band[pair] && d.band[pair][key];
@@ -40,7 +43,7 @@ export function appendData(m) {
   const a = m.start, b = m.start + m.count;
   if (b > d.cap) return false;
   // Traces named in "same" are kept from the previous run; a page that lacks it asks for all.
-  const lacks = [...same].some((k) => !prev || prev.n < b || (k !== "*common" && !prev.conf[k]));
+  const lacks = [...same].some((k) => !prev || prev.n < b || (k !== "*common" && !prev.conf[k] && !(prev.bconf && prev.bconf[k])));
   if (lacks) { S.resyncs += 1; send({ type: "resync" }); return false; }
   for (const [key, pair, arr] of m.arrays) { const t = target(d, key, pair); if (t) t.set(arr, a); }
   // "*common": the truth, sensor and Kalman traces equal the previous run's (kept, not resent).
@@ -50,6 +53,7 @@ export function appendData(m) {
     for (const k of PER) if (prev[k][p.name]) d[k][p.name].set(prev[k][p.name].subarray(a, b), a);
     for (const k of BAND) if (prev.band[p.name]) d.band[p.name][k].set(prev.band[p.name][k].subarray(a, b), a);
   }
+  for (const bl of baselines(S.run)) if (same.has(bl.name)) d.bconf[bl.name].set(prev.bconf[bl.name].subarray(a, b), a);
   setRows(d, b);
   return true;
 }
@@ -61,7 +65,17 @@ export function truncateData(n) { setRows(S.data, Math.min(S.data.n, n)); } // l
 // data has more rows than the plot has columns (first, lowest, highest and last of each
 // column: the drawn line keeps every extreme).
 function widthOf(p) { return 1.8 + 1.1 * (4 - filterIndex(p.filter)); } // wider first: overlaps stay visible
-function vis(key) { return S.hidden.has(key) ? "legendonly" : true; }
+function vis(key, group) { return S.hidden.has(key) || (group && S.hidden.has(group)) ? "legendonly" : true; }
+// The baseline detectors are shown as a group ("baselines" in S.hidden hides them all) and each
+// on its own (its name in S.hidden).
+function baselinesShown() { return !S.hidden.has("baselines"); }
+function laneShown(name) { return !S.hidden.has(name) && (!baselines(S.run).some((b) => b.name === name) || baselinesShown()); }
+// A baseline's lane: its confidence as a thin line of its own style (a step for a binary detector,
+// whose confidence is 0 or 1), in the legend group "baselines".
+function baselineSeries(b, y) {
+  return { name: b.label, key: b.name, group: "baselines", y, lane: b,
+    style: { mode: "lines", legendgroup: "baselines", line: { color: b.color, dash: b.dash, width: 2, shape: b.binary ? "hv" : "linear" } } };
+}
 function lineSeries(name, key, y, style) { return { name, key, y, style: { mode: "lines", ...style } }; }
 function view(arr, n) { return arr.subarray(0, n); }
 function diff(a, b, n) { const out = new Float64Array(n); for (let i = 0; i < n; i++) out[i] = a[i] - b[i]; return out; }
@@ -122,6 +136,7 @@ const CHARTS = {
       out.push(...ghostSeries("conf"));
       for (const p of S.run.pairs) out.push(...trialBands(p, (n) => view(d.band[p.name].conf_lo, n), (n) => view(d.band[p.name].conf_hi, n)));
       for (const p of S.run.pairs) out.push(...pairSeries(p, (n) => view(d.conf[p.name], n)));
+      for (const b of baselines(S.run)) out.push(baselineSeries(b, (n) => view(d.bconf[b.name], n)));
       return out;
     },
     layout() {
@@ -277,7 +292,7 @@ function decimateIndex(ys, n, cols) {
 }
 function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
 function traceOf(s, n, cols) {
-  const t = { name: s.name, ...s.style, visible: vis(s.key) };
+  const t = { name: s.name, ...s.style, visible: vis(s.key, s.group) };
   if (s.markers) {
     const m = s.make(n);
     t.x = m.x; t.y = m.y; t.marker = { ...t.marker, color: m.color, symbol: m.symbol };
@@ -290,9 +305,9 @@ function traceOf(s, n, cols) {
 }
 // A y-axis title longer than a short chart is tall is clipped by Plotly: keep only its unit,
 // "(mm)" of "position (mm)" (the panel's heading names the quantity).
+function fitsAxis(text, el) { const f = chartPx(); return text.length * 0.78 * f * 0.58 <= el.clientHeight - 2.9 * f; }
 function fitAxisTitle(text, el) {
-  const f = chartPx(), plotH = el.clientHeight - 2.9 * f;
-  if (text.length * 0.78 * f * 0.58 <= plotH) return text;
+  if (fitsAxis(text, el)) return text;
   const m = /\(([^()]*)\)\s*$/.exec(text);
   return m ? m[1] : text;
 }
@@ -300,6 +315,7 @@ function buildChart(div, name) {
   const el = document.getElementById(div);
   if (!el || !el.offsetParent || !drawable(el)) return; // hidden or squeezed: drawn when shown
   if (name === "hist") { drawHist(div); S.built[div] = { chart: name, gen: S.gen }; return; }
+  if (SCORE_CHARTS.has(name)) { drawScores(div, name); S.built[div] = { chart: name, gen: S.gen, rows: S.data.n }; return; }
   const c = CHARTS[name];
   const lines = c.series();
   const series = lines.some((x) => x.pair) ? [...lines, markerSeries(lines)] : lines;
@@ -334,9 +350,14 @@ export function drawAll() {
 }
 
 // ------------------------------------------------------------------ legend (its clicks: toggleKey in controls.js)
+const DASHES = { dash: "8 5", dot: "2 4", dashdot: "8 4 2 4", longdash: "12 5", longdashdot: "12 4 2 4" };
 export function lineSvg(color, dash, width, marker) {
-  const da = dash === "dash" ? "8 5" : dash === "dot" ? "2 4" : dash === "dashdot" ? "8 4 2 4" : "none";
-  return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${da}"/>` + markerSvg(marker, color);
+  return `<line x1="1" y1="6" x2="39" y2="6" stroke="${color}" stroke-width="${width || 3.5}" stroke-dasharray="${DASHES[dash] || "none"}"/>` + markerSvg(marker, color);
+}
+// A baseline's key: its line style, as a step for a binary detector (its confidence is 0 or 1).
+export function laneSvg(b, width) {
+  if (!b.binary) return lineSvg(b.color, b.dash, width || 2.5);
+  return `<path d="M1 10 H15 V2 H39" fill="none" stroke="${b.color}" stroke-width="${width || 2.5}" stroke-dasharray="${DASHES[b.dash] || "none"}"/>`;
 }
 function markerSvg(symbol, color) {
   if (!symbol) return "";
@@ -361,12 +382,22 @@ function legendItem(key, svg, label, title) {
 function drawLegend() {
   const el = $("#legend");
   // Rebuilt only when what it shows changed: a new legend re-lays the whole grid out.
-  const key = JSON.stringify([S.run && S.run.pairs.map((p) => p.name), [...S.hidden], S.ghost && S.ghost.label, dark()]);
+  const key = JSON.stringify([S.run && S.run.pairs.map((p) => p.name), baselines(S.run).map((b) => b.name), [...S.hidden], S.ghost && S.ghost.label, dark()]);
+  const box = $("#show-baselines");
+  box.checked = baselinesShown();
+  box.closest("label").hidden = !baselines(S.run).length;
   if (el.dataset.key === key) return;
   el.dataset.key = key; el.innerHTML = "";
   if (!S.run) return;
   const c = S.schema.colors;
   for (const p of S.run.pairs) el.appendChild(legendItem(p.name, lineSvg(p.color, p.dash, 3.5, p.marker), p.label, p.description));
+  if (baselinesShown()) {
+    for (const b of baselines(S.run)) {
+      const it = legendItem(b.name, laneSvg(b), b.label, `Baseline, ${b.title}: ${b.description}`);
+      it.classList.add("baseline");
+      el.appendChild(it);
+    }
+  }
   el.appendChild(legendItem("truth", lineSvg(inkColor(), "solid", 2.5), "truth", "The simulated true position"));
   el.appendChild(legendItem("obs", '<circle cx="10" cy="6" r="2" fill="#8a8a8a"/><circle cx="20" cy="6" r="2" fill="#8a8a8a"/><circle cx="30" cy="6" r="2" fill="#8a8a8a"/>', "observations", "Noisy position measurements (and F/T readings)"));
   el.appendChild(legendItem("kalman", lineSvg(c.kalman, "dashdot", 2.5), "Kalman", "Kalman filter of the free motion (it knows nothing of the wall): the tracking baseline"));
@@ -521,11 +552,91 @@ export function drawMetrics() {
   for (const p of S.run.pairs) {
     h += `<tr data-pair="${p.name}"><th scope="row"><svg viewBox="0 0 40 12" aria-hidden="true">${lineSvg(p.color, p.dash, 3, p.marker)}</svg> ${p.label}</th>${row(m.table[p.name] || {})}</tr>`;
   }
-  if (m.table.kalman && !cols.some((c) => c.map)) h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${row(m.table.kalman)}</tr>`; // the Kalman filter maps nothing
+  if (!cols.some((c) => c.map)) { // the baselines and the Kalman filter map nothing
+    for (const b of baselines(S.run)) {
+      if (laneShown(b.name) && m.table[b.name]) h += `<tr data-pair="${b.name}" class="baseline"><th scope="row" title="${attr(`Baseline, ${b.title}: ${b.description}`)}"><svg viewBox="0 0 40 12" aria-hidden="true">${laneSvg(b)}</svg> ${attr(b.label)}</th>${row(m.table[b.name])}</tr>`;
+    }
+    if (m.table.kalman) h += `<tr data-pair="kalman"><th scope="row">Kalman</th>${row(m.table.kalman)}</tr>`;
+  }
   t.innerHTML = h + "</tbody>";
   $("#metrics-note").textContent = `(steps 1–${m.row}${m.trials > 1 ? `, mean and 10–90 % over ${m.trials} trials` : ""}${m.onset_time === null ? "; no contact yet" : ""})`;
+  for (const [div, name] of Object.entries(boxes())) if (SCORE_CHARTS.has(name)) buildChart(div, name); // the scores come with the metrics
 }
 
+// ------------------------------------------------------------------ scores: event ROC and reliability
+// From the run's scores so far (the metrics message's "scores": the numbers the result's "scores"
+// holds), for the lanes shown (the filters' pairs and, with the baselines shown, the detectors).
+// The event ROC: each lane's recall (touch-downs and lift-offs detected) against its false alarms
+// per second over its threshold grid, its operating point (the best recall at ≤ 1 false alarm per
+// second) starred. The reliability diagram: each lane's observed contact frequency against the
+// mean confidence of each bin that holds rows, beside the diagonal of a calibrated lane.
+const SCORE_CHARTS = new Set(["roc", "reliability"]);
+const ROC_SHOWN = 10; // false alarms per second shown at first (zoom out for the rest)
+function scoreLanes() {
+  const out = S.run.pairs.filter((p) => laneShown(p.name)).map((p) => ({ ...p, unit: "" }));
+  for (const b of baselines(S.run)) if (laneShown(b.name)) out.push({ ...b, unit: b.roc.unit ? ` ${b.roc.unit}` : "" });
+  return out;
+}
+function kept(...cols) { // indices where every column has a value
+  const out = [];
+  for (let i = 0; i < cols[0].length; i++) if (cols.every((c) => c[i] !== null && c[i] !== undefined)) out.push(i);
+  return out;
+}
+function drawScores(div, chart) {
+  const el = document.getElementById(div), m = S.metrics;
+  const scores = m && m.gen === S.gen ? m.scores : null;
+  const ink = inkColor(), muted = css("--muted");
+  const traces = [], shapes = [], annotations = [];
+  let budget = null, most = 0;
+  for (const l of scores ? scoreLanes() : []) {
+    const s = scores[l.name];
+    if (!s) continue;
+    const line = { color: l.color, dash: l.dash, width: 1.8 };
+    if (chart === "roc") {
+      const roc = s.roc, i = kept(roc.false_rate, roc.recall);
+      if (!i.length) continue;
+      for (const k of i) most = Math.max(most, roc.false_rate[k]);
+      traces.push({ name: `${l.label}: ROC`, type: "scatter", mode: "lines+markers", x: i.map((k) => roc.false_rate[k]), y: i.map((k) => roc.recall[k]),
+        customdata: i.map((k) => roc.thresholds[k]), line, marker: { size: 5, color: l.color },
+        hovertemplate: `${l.label}<br>threshold %{customdata:.3g}${l.unit}<br>recall %{y:.2f} at %{x:.2f} false alarms/s<extra></extra>` });
+      const op = s.at_false_rate;
+      if (op) {
+        budget = op.budget;
+        traces.push({ name: `${l.label}: operating point`, type: "scatter", mode: "markers", x: [op.false_rate], y: [op.recall], customdata: [op.threshold],
+          marker: { symbol: "star", size: 15, color: l.color, line: { color: ink, width: 1 } }, cliponaxis: false,
+          hovertemplate: `${l.label}: operating point (≤ ${op.budget} false alarm/s)<br>threshold %{customdata:.3g}${l.unit}<br>recall %{y:.2f} at %{x:.2f} false alarms/s<extra></extra>` });
+      }
+    } else {
+      const r = s.reliability;
+      if (!r) continue;
+      const k = kept(r.confidence, r.frequency).filter((j) => r.count[j] > 0);
+      traces.push({ name: `${l.label}: reliability`, type: "scatter", mode: "lines+markers", x: k.map((j) => r.confidence[j]), y: k.map((j) => r.frequency[j]),
+        customdata: k.map((j) => r.count[j]), line, marker: { size: 6, color: l.color },
+        hovertemplate: `${l.label}<br>mean confidence %{x:.2f}: in contact %{y:.2f} of %{customdata} steps<extra></extra>` });
+    }
+  }
+  let lay;
+  if (chart === "roc") {
+    if (budget !== null) {
+      shapes.push({ type: "line", xref: "x", yref: "paper", x0: budget, x1: budget, y0: 0, y1: 1, line: { color: muted, width: 1.5, dash: "dot" } });
+      annotations.push({ xref: "x", yref: "paper", x: budget, y: 1, text: `★ at ≤ ${budget} false alarm/s`, showarrow: false, xanchor: "left", yanchor: "bottom", font: { color: muted } });
+    }
+    const hi = Math.max(2 * (budget || 1), Math.min(most, ROC_SHOWN)) * 1.04;
+    lay = layoutBase("recall", { shapes, annotations, hovermode: "closest" }, most > ROC_SHOWN ? `false alarms / s (to ${ROC_SHOWN}; zoom out for all)` : "false alarms / s", [-0.02 * hi, hi]);
+    lay.margin.t = 1.3 * chartPx(); // the budget's label above the plot
+  } else {
+    shapes.push({ type: "line", xref: "x", yref: "y", x0: 0, y0: 0, x1: 1, y1: 1, line: { color: muted, width: 1.5, dash: "dot" } });
+    annotations.push({ xref: "paper", yref: "paper", x: 1, y: 0.02, text: "diagonal: calibrated", showarrow: false, xanchor: "right", yanchor: "bottom", font: { color: muted } });
+    const long = "fraction truly in contact";
+    lay = layoutBase(fitsAxis(long, el) ? long : "in contact", { shapes, annotations, hovermode: "closest" }, "mean confidence", [-0.03, 1.03]);
+  }
+  if (!traces.length) {
+    const why = !S.run.has_contact ? "no scores: this run has no contact truth" : "computing the scores…";
+    lay.annotations.push({ xref: "paper", yref: "paper", x: 0.5, y: 0.5, text: why, showarrow: false, font: { color: muted } });
+  }
+  lay.yaxis.range = [-0.03, 1.05];
+  Plotly.react(el, traces, lay, PLOT_CONFIG);
+}
 
 export function watchSizes() {
   // Plotly's "responsive" follows the window only; panels also change size with the text

@@ -390,6 +390,10 @@ export function wire() {
     if (e.detail >= 2) { toggleKey(it.dataset.key, true); return; }
     S.legendTimer = setTimeout(() => toggleKey(it.dataset.key, false), 220);
   });
+  $("#show-baselines").addEventListener("change", () => {
+    if ($("#show-baselines").checked) S.hidden.delete("baselines"); else S.hidden.add("baselines");
+    sendUi(); drawAll(); drawMetrics();
+  });
   $("#ghost").addEventListener("click", () => {
     if (!S.run || !S.data) return;
     const n = S.data.n, copy = (o) => Object.fromEntries(Object.entries(o).map(([k, v]) => [k, v.slice(0, n)]));

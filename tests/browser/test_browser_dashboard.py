@@ -65,10 +65,21 @@ def run_to_end(page: Any) -> None:
 
 
 def traces(page: Any, div: str = "chart-a") -> dict[str, list[float | None]]:
-    """The line traces a chart draws (not the sparse marker, band or ghost traces)."""
+    """The line traces a chart draws (not the sparse marker, band or ghost traces, nor the baseline
+    detectors' lanes: :func:`baseline_traces`)."""
     data: dict[str, list[float | None]] = page.evaluate(
         f"""Object.fromEntries(document.getElementById('{div}').data
-            .filter(t => !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name)).map(t => [t.name, Array.from(t.y)]))"""
+            .filter(t => t.legendgroup !== 'baselines' && !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name))
+            .map(t => [t.name, Array.from(t.y)]))"""
+    )
+    return data
+
+
+def baseline_traces(page: Any, div: str = "chart-a") -> dict[str, dict[str, Any]]:
+    """The baseline detectors' lanes a chart draws (legend group "baselines"): name → x, y, line, visible."""
+    data: dict[str, dict[str, Any]] = page.evaluate(
+        f"""Object.fromEntries(document.getElementById('{div}').data.filter(t => t.legendgroup === 'baselines')
+            .map(t => [t.name, {{x: Array.from(t.x), y: Array.from(t.y), line: t.line, visible: t.visible}}]))"""
     )
     return data
 
