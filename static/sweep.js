@@ -62,13 +62,17 @@ function show(doc) {
   follow();
 }
 
+// The plot's axes: the swept fields with more than one value but the seeds (averaged over), the
+// numeric ones first; a field of names (the preset) is drawn as categories.
 function fillAxes(axes) {
-  const numeric = axes.filter((a) => a.numeric && a.name !== "seed" && a.values.length > 1);
+  const free = axes.filter((a) => a.name !== "seed" && a.values.length > 1);
+  const named = free.filter((a) => !a.numeric && a.values.every((v) => typeof v === "string"));
+  const shown = [...free.filter((a) => a.numeric), ...named];
   for (const [sel, idx] of [[$("x"), 0], [$("y"), 1]]) {
     sel.innerHTML = "";
     if (sel.id === "y") sel.add(new Option("(none: lines)", ""));
-    for (const a of numeric) sel.add(new Option(a.title, a.name));
-    if (numeric[idx]) sel.value = numeric[idx].name;
+    for (const a of shown) sel.add(new Option(a.title, a.name));
+    if (shown[idx]) sel.value = shown[idx].name;
   }
 }
 
@@ -103,7 +107,7 @@ async function refresh() {
   draw();
 }
 
-const tick = (v) => String(Number(v.toPrecision(6)));
+const tick = (v) => (typeof v === "number" ? String(Number(v.toPrecision(6))) : String(v));
 
 function mean(values) {
   const v = values.filter((x) => x !== null && Number.isFinite(x));
@@ -121,7 +125,7 @@ function draw() {
   const metric = $("metric").value, xName = $("x").value, yName = $("y").value;
   const axes = Object.fromEntries(current.axes.map((a) => [a.name, a]));
   const plots = $("plots");
-  if (!xName || !axes[xName]) { plots.innerHTML = ""; $("note").textContent = "nothing to plot: no numeric field is swept"; return; }
+  if (!xName || !axes[xName]) { plots.innerHTML = ""; $("note").textContent = "nothing to plot: only the seeds are swept"; return; }
   const rows = results.rows;
   const pairs = [];
   for (const r of rows) if (!pairs.some((p) => p[0] === r.filter && p[1] === r.model)) pairs.push([r.filter, r.model]);
@@ -137,7 +141,7 @@ function draw() {
   pairs.forEach((pair, i) => {
     const title = (LABELS[pair[0]] || pair[0]) + (pair[1] ? ` (${pair[1]})` : "");
     const layout = { title: { text: title, font: { size: 14 } }, margin: { l: 60, r: 20, t: 40, b: 50 },
-                     xaxis: { title: { text: axes[xName].title }, type: yName ? "category" : (axes[xName].log ? "log" : "linear") } };
+                     xaxis: { title: { text: axes[xName].title }, type: yName || !axes[xName].numeric ? "category" : (axes[xName].log ? "log" : "linear") } };
     let data;
     if (yName && axes[yName]) {
       const ys = axes[yName].values;
@@ -146,7 +150,7 @@ function draw() {
       data = [{ type: "heatmap", x: xs.map(tick), y: ys.map(tick), z, colorscale: "Viridis",
                 hovertemplate: `${xName}=%{x}<br>${yName}=%{y}<br>${metric}=%{z:.4g}<extra></extra>` }];
     } else {
-      data = [{ type: "scatter", mode: "lines+markers", x: xs, y: xs.map((xv) => cellValue(rows, pair, metric, xName, xv, "", null)) }];
+      data = [{ type: "scatter", mode: "lines+markers", x: axes[xName].numeric ? xs : xs.map(tick), y: xs.map((xv) => cellValue(rows, pair, metric, xName, xv, "", null)) }];
       layout.yaxis = { title: { text: metric } };
     }
     Plotly.react(ids[i], data, layout, { displaylogo: false, responsive: true });

@@ -88,6 +88,57 @@ def test_a_rest_sweep_gives_the_table_of_the_same_sweep_run_here(client: httpx.C
     assert [s["id"] for s in listed[:2]] == [again["id"], st["id"]]
 
 
+MUJOCO = ["mujoco-palm", "mujoco-foot", "mujoco-soft-wall"]
+PRESET_GRID = {
+    "name": "worlds",
+    "base": {"filters": ["nipf"], "models": ["rigid"], "trials": 1, "kalman": False, "params": {"particles": 50}},
+    "grid": {"preset": MUJOCO},
+}
+
+
+@pytest.mark.browser
+def test_a_sweep_over_the_mujoco_presets_runs_through_rest_and_the_sweep_page(
+    client: httpx.Client, server: LiveServer, browser: Any
+) -> None:
+    """Each cell is its preset's MuJoCo world (the preset's own steps and time step, the base's
+    particles), its table the one this process computes; the sweep page draws the preset as a
+    category axis, each lane's value that of the table."""
+    grid = S.parse_grid(PRESET_GRID)
+    worlds = {c.coords["preset"]: c.config.params.world for c in grid.cells}
+    assert worlds == {"mujoco-palm": "mujoco-arm", "mujoco-foot": "mujoco-foot", "mujoco-soft-wall": "mujoco-table"}
+    assert [c.config.params.particles for c in grid.cells] == [50, 50, 50]
+    st = run(client, PRESET_GRID)
+    assert st["cells"] == {"total": 3, "done": 3, "cached": 0, "failed": 0}, st
+    doc = client.get(f"/api/sweeps/{st['id']}/results").json()
+    rows = S.table(grid, S.run_cells(grid.cells).records)
+    assert doc["complete"] and doc["rows"] == rows
+    assert [r["preset"] for r in rows if r["filter"] == "nipf"] == MUJOCO
+    lanes = {(r["filter"], r["model"]) for r in rows}
+    assert lanes == {("nipf", "rigid"), *((b, None) for b in ("position", "force", "cusum", "imm"))}
+    # the sweep page, on the same sweep (its cells cached now)
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    errors: list[str] = []
+    try:
+        page = ctx.new_page()
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url + "/sweep")
+        page.fill("#grid", json.dumps(PRESET_GRID))
+        page.click("#run")
+        page.wait_for_function("document.body.dataset.sweep === 'done'", timeout=120_000)
+        assert page.input_value("#x") == "preset"
+        page.select_option("#metric", "detection_delay")
+        page.wait_for_function("document.querySelectorAll('#plots .main-svg').length >= 2", timeout=20_000)
+        drawn = page.evaluate("""() => [...document.querySelectorAll('#plots > div')].map(d => ({
+            id: d.id, x: d.data[0].x, y: d.data[0].y, type: d.layout.xaxis.type}))""")
+    finally:
+        ctx.close()
+    assert not errors, errors
+    nipf = next(d for d in drawn if d["id"] == "plot-nipf-rigid")
+    assert nipf["type"] == "category" and nipf["x"] == MUJOCO
+    want = [next(r["detection_delay_mean"] for r in rows if r["filter"] == "nipf" and r["preset"] == p) for p in MUJOCO]
+    assert nipf["y"] == pytest.approx(want, rel=1e-12, nan_ok=True)  # drawn == the table (one seed)
+
+
 @pytest.mark.parametrize(
     ("grid", "field", "text"),
     [
