@@ -151,7 +151,8 @@ def test_a_variant_joins_no_paper_run_figure_or_table(plugged: dict[str, Any]) -
     assert "toyplug/rigid" not in run["metrics"]
     toy = next(f for f in plugged["schema"]["filters"] if f["name"] == "toyplug")
     assert toy["label"] == "Toy" and toy["color"].startswith("#") and toy["marker"]
-    assert set(plugged["live_table"]) == {"nipf/rigid", "toyplug/rigid", "kalman"}
+    # the live table: the pairs, the baseline detectors beside them, and the Kalman filter
+    assert set(plugged["live_table"]) == {"nipf/rigid", "toyplug/rigid", "position", "force", "cusum", "imm", "kalman"}
 
 
 def test_a_metric_reaches_the_json_the_cli_table_the_schema_and_the_dashboard_table(plugged: dict[str, Any]) -> None:
