@@ -206,7 +206,9 @@ export function loadConfig(cfg, keepInvalid) {
 function pageConfig() {
   const filters = $$("#filters input:checked").map((c) => c.value);
   const m = ($("#models input:checked") || {}).value || "rigid";
-  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode() };
+  // The baseline detectors have no control of their own: a change keeps the run's (a loaded config's choice).
+  const keep = S.run ? { baselines: S.run.config.baselines, baseline_params: S.run.config.baseline_params } : {};
+  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode(), ...keep };
 }
 // A change goes to the server at once (after the handler that made it: one message for all it
 // set); a burst (a dragged slider) sends at most one value per THROTTLE_MS, the last one last.
@@ -387,6 +389,10 @@ export function wire() {
     clearTimeout(S.legendTimer);
     if (e.detail >= 2) { toggleKey(it.dataset.key, true); return; }
     S.legendTimer = setTimeout(() => toggleKey(it.dataset.key, false), 220);
+  });
+  $("#show-baselines").addEventListener("change", () => {
+    if ($("#show-baselines").checked) S.hidden.delete("baselines"); else S.hidden.add("baselines");
+    sendUi(); drawAll(); drawMetrics();
   });
   $("#ghost").addEventListener("click", () => {
     if (!S.run || !S.data) return;
