@@ -125,6 +125,8 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
             ) from None
         if not isinstance(data, dict):
             raise ConfigError([("", f"{args.config} must hold a JSON object")])
+        if "fit" in data and isinstance(data.get("config"), dict):
+            data = dict(data["config"])  # a file of `csfilter fit`: its fitted config
     for key in ("preset", "trials", "seed", "traces"):
         if getattr(args, key) is not None:
             data[key] = getattr(args, key)

@@ -110,6 +110,7 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
 
     commands = {ep.name: ep.value for ep in entry_points(group="csfilter.commands")}
     assert commands == {
+        "fit": "app.fit_cli:add_parser",
         "serve": "app.main:add_parser",
         "startup": "app.startup_bench:add_parser",
         "sweep": "app.sweep_cli:add_parser",
@@ -119,6 +120,7 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
         "run",
         "reproduce",
         "bench",
+        "fit",
         "serve",
         "startup",
         "sweep",
