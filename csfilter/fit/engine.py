@@ -582,8 +582,10 @@ class _Search:
                     c = self._clip(c + m @ u[i_best])
                 spread = float(np.ptp(y[fin])) if fin.sum() > 1 else 0.0
                 noise = q.resid_sd if q is not None else math.inf
-                # flat within the noise: grow the flat directions; else too wide for a quadratic
-                m = self._reshape(m, q, final_drop, limit=2.0) if q is not None and spread < 10.0 * noise else m * 0.5
+                # a fit that holds (its residuals small beside the values' spread) but is not
+                # concave has a direction too short to show its curvature: grow that one (and
+                # shape the others); a fit that does not hold is too wide for a quadratic
+                m = self._reshape(m, q, final_drop, limit=2.0) if q is not None and noise < 0.2 * spread else m * 0.5
                 continue
             ustar = q.argmax()
             last_cov = m @ np.linalg.inv(-q.H) @ m.T
@@ -642,10 +644,15 @@ class _Search:
         opt = self.opt
         seeds = [opt.seed + r for r in range(max(1, opt.replicates))]
         m = self._design_matrix(metric)
-        u, y, s = self.evaluate("replicate", c, m, seeds)
-        w = self.weights(y, s)
-        q = fit_quadratic(u, y, w, s)
-        self.record("replicate", c, m, q, y)
+        for attempt in range(2):
+            u, y, s = self.evaluate("replicate", c, m, seeds)
+            w = self.weights(y, s)
+            q = fit_quadratic(u, y, w, s)
+            self.record("replicate", c, m, q, y)
+            if q.concave or attempt == 1:
+                break
+            # a direction too short to show its curvature over the seeds' noise: grow it once
+            m = self._reshape(m, q, 0.5 * opt.span**2, limit=2.0)
         d = self.d
         lost = int((~np.isfinite(y)).sum())
         if lost:
