@@ -1,0 +1,203 @@
+"""csfilter.fit: the pieces checked against what they must give, and the check on simulated logs.
+
+The quadratic fit recovers a known quadratic (exactly without noise, within its stated error
+with it); the trust-region step solves its subproblem (checked against a brute-force search on
+the circle); transforms round-trip; the table's names, starts and bounds; the written config is
+one RunConfig.from_dict takes; and (slow) the fitted values' 95 % intervals hold the truth of
+simulated logs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from csfilter.fit import FITTABLE, TRANSFORMS, FitCell, base_config, log_stats, parse_names
+from csfilter.fit.check import CHECK_WORLD, check_logs, check_truth
+from csfilter.fit.objective import log_likelihood, run_cell
+from csfilter.fit.surface import design_points, fit_quadratic, trust_region_step
+from csfilter.params import ConfigError, RunConfig
+
+
+def _quadratic(d: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
+    a = rng.standard_normal((d, d))
+    h = -(a @ a.T + d * np.eye(d))  # negative definite
+    g = rng.standard_normal(d)
+    return g, h, 3.0
+
+
+@pytest.mark.parametrize("d", [1, 2, 5])
+def test_the_quadratic_fit_recovers_a_known_quadratic_exactly(d: int) -> None:
+    rng = np.random.default_rng(d)
+    g, h, a = _quadratic(d, rng)
+    u = design_points(d)
+    y = a + u @ g + 0.5 * np.einsum("ij,jk,ik->i", u, h, u)
+    q = fit_quadratic(u, y, np.ones(len(y)))
+    # exact data: the least squares is an interpolation up to rounding (1e-9 of the values' scale)
+    np.testing.assert_allclose(q.g, g, atol=1e-9)
+    np.testing.assert_allclose(q.H, h, atol=1e-9)
+    np.testing.assert_allclose(q.a, [a], atol=1e-9)
+    np.testing.assert_allclose(q.argmax(), -np.linalg.solve(h, g), atol=1e-9)
+
+
+def test_the_quadratic_fit_with_noise_and_seed_offsets_is_within_its_stated_error() -> None:
+    rng = np.random.default_rng(7)
+    d = 3
+    g, h, a = _quadratic(d, rng)
+    u = np.vstack([design_points(d)] * 3)
+    seeds = np.repeat(np.arange(3), len(design_points(d)))
+    offsets = np.array([0.0, 5.0, -2.0])  # each seed's common Monte-Carlo error
+    sd = 0.05
+    errs = []
+    for rep in range(200):
+        y = a + offsets[seeds] + u @ g + 0.5 * np.einsum("ij,jk,ik->i", u, h, u) + sd * rng.standard_normal(len(u))
+        q = fit_quadratic(u, y, np.ones(len(y)), seeds)
+        se = np.sqrt(np.diag(q.argmax_cov()))
+        errs.append((q.argmax() + np.linalg.solve(h, g)) / se)
+    z = np.array(errs)
+    # the maximiser's error in units of its delta-method standard error: mean 0, sd 1 within
+    # what 200 replicates allow (sd of a mean 0.07, of an sd ≈ 0.05; bounds at about 3 of those)
+    assert np.all(np.abs(z.mean(axis=0)) < 0.25)
+    assert np.all(np.abs(z.std(axis=0) - 1.0) < 0.2)
+
+
+def test_the_trust_region_step_maximises_on_the_circle() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        a = rng.standard_normal((2, 2))
+        h = a + a.T  # indefinite in general
+        g = rng.standard_normal(2)
+        r = 0.7
+        step = trust_region_step(g, h, r)
+        assert np.linalg.norm(step) <= r * (1 + 1e-9)
+        # brute force over the disc (its boundary and a grid inside): nothing beats the step
+        ang = np.linspace(0, 2 * np.pi, 4001)
+        rad = np.linspace(0, r, 201)
+        pts = np.array(
+            [[rr * np.cos(t), rr * np.sin(t)] for rr in rad[::20] for t in ang[::10]]
+            + [[r * np.cos(t), r * np.sin(t)] for t in ang]
+        )
+        vals = pts @ g + 0.5 * np.einsum("ij,jk,ik->i", pts, h, pts)
+        best = step @ g + 0.5 * step @ h @ step
+        assert best >= vals.max() - 1e-5
+
+
+def test_the_design_lies_in_the_unit_ball_and_holds_a_quadratic() -> None:
+    for d in range(1, 7):
+        u = design_points(d)
+        assert np.all(np.linalg.norm(u, axis=1) <= 1 + 1e-12)
+        p = 1 + d + d * (d + 1) // 2
+        assert len(u) >= p + 2
+        x = np.column_stack([np.ones(len(u)), u] + [u[:, j] * u[:, k] for j in range(d) for k in range(j, d)])
+        assert np.linalg.matrix_rank(x) == p
+
+
+@pytest.mark.parametrize("name", sorted(TRANSFORMS))
+def test_transforms_round_trip(name: str) -> None:
+    t = TRANSFORMS[name]
+    for v in (1e-7, 0.003, 1.0, 2.5e4, 1e9):
+        assert math.isclose(t.inverse(t.forward(v)), v, rel_tol=1e-12)
+        z = t.forward(v)
+        eps = 1e-6 * max(1.0, abs(z))
+        assert math.isclose(t.derivative(z), (t.inverse(z + eps) - t.inverse(z - eps)) / (2 * eps), rel_tol=1e-5)
+    if name == "log":
+        with pytest.raises(ValueError):
+            t.forward(0.0)
+
+
+def test_every_fittable_parameter_is_a_schema_field_with_bounds_inside_its_range() -> None:
+    from csfilter.params import SCHEMA
+
+    spec = {s.name: s for s in SCHEMA}
+    p = RunConfig.from_dict({}).params
+    for name, f in FITTABLE.items():
+        assert name in spec and spec[name].kind == "float"
+        lo, hi = f.bounds(getattr(p, name) or 1.0, p)
+        assert 0 < lo < hi if f.transform.name == "log" else lo < hi
+        assert spec[name].lo is None or lo >= spec[name].lo
+        assert spec[name].hi is None or hi <= spec[name].hi
+
+
+def test_log_stats_read_the_noise_and_mass_of_a_simulated_log() -> None:
+    logs = check_logs(8)
+    truth = check_truth()
+    stats = [log_stats(t) for t in logs]
+    # each from one 400-row log: MAD of ~130–400 differences is good to ~10 %; 1/m from ~110
+    # free rows to a few %. Every log within 25 % / 10 %, the mean within 8 % / 3 %.
+    sig_o = np.array([s.obs_noise for s in stats])
+    sig_r = np.array([s.force_noise for s in stats])
+    mass = np.array([s.mass for s in stats])
+    assert np.all(np.abs(sig_o / truth["obs_noise"] - 1) < 0.25) and abs(sig_o.mean() / truth["obs_noise"] - 1) < 0.08
+    assert (
+        np.all(np.abs(sig_r / CHECK_WORLD["ft_noise"] - 1) < 0.25)
+        and abs(sig_r.mean() / CHECK_WORLD["ft_noise"] - 1) < 0.08
+    )
+    assert np.all(np.abs(mass / truth["mass"] - 1) < 0.1) and abs(mass.mean() / truth["mass"] - 1) < 0.03
+    assert all(s.has_contact for s in stats)
+
+
+def test_default_names_follow_the_filter_and_the_log() -> None:
+    (log,) = check_logs(1)
+    stats = log_stats(log)
+    from csfilter.fit import default_names
+
+    assert default_names("nipf", "compliant", stats) == ("obs_noise", "mass", "stiffness", "damping", "input_noise")
+    assert default_names("nipf", "rigid", stats) == ("obs_noise", "mass", "input_noise")
+    assert default_names("fspf", "rigid", stats) == ("obs_noise", "mass", "ft_likelihood_width", "force_walk_noise")
+    assert default_names("sir", "rigid", stats) == ("obs_noise", "mass")
+    untouched = type(stats)(**{**stats.__dict__, "has_contact": False})
+    assert "stiffness" not in default_names("nipf", "compliant", untouched)
+
+
+def test_a_bad_fit_name_says_what_is_allowed() -> None:
+    with pytest.raises(ConfigError) as e:
+        parse_names("obs_noise,bogus", "nipf", "compliant")
+    ((path, msg),) = e.value.errors
+    assert path == "fit" and "bogus" in msg and "obs_noise, mass, stiffness, damping, input_noise" in msg
+    with pytest.raises(ConfigError) as e:
+        parse_names("stiffness", "nipf", "rigid")
+    assert "does not enter" in e.value.errors[0][1]
+
+
+def test_the_objective_is_the_runs_own_evidence_and_common_random_numbers_repeat() -> None:
+    (log,) = check_logs(1)
+    base, _ = base_config(log, None, particles=200)
+    cell = FitCell(0, (("obs_noise", 3e-4), ("stiffness", 2e4)), 5)
+    a = run_cell(log, base, cell)
+    b = run_cell(log, base, cell)
+    assert a == b  # the same seed: the same number, to the bit
+    # the per-step log_evidence of a run of the same config, summed, is the objective
+    from csfilter.runner import Stepper
+    from csfilter.scenario import TrajectoryScenario
+
+    cfg = base.replace(params=cell.params, seed=5, traces="all")
+    res = Stepper(cfg, TrajectoryScenario(log)).run()
+    total = float(np.sum(res.trace("nipf/compliant", "log_evidence")))
+    assert math.isclose(a, total, rel_tol=0, abs_tol=1e-9 * abs(total))
+    # an unstable point is refused, not run: −inf
+    assert run_cell(log, base, FitCell(1, (("stiffness", 5e9),), 0)) == -math.inf
+    # the truth explains the log far better than the defaults (K = 1e4 N/m, m = 2 kg, σ_ε = 0.5 N)
+    assert log_likelihood(log, base.replace(params=check_truth())) > log_likelihood(log, base) + 100
+
+
+def test_the_fitted_config_is_a_run_config_and_reruns() -> None:
+    from csfilter.fit import FitOptions, fit
+
+    (log,) = check_logs(1)
+    known = {k: v for k, v in check_truth().items() if k not in ("obs_noise", "mass")}
+    r = fit(log, {"params": known}, names="obs_noise,mass", particles=200, options=FitOptions(replicates=2))
+    doc = r.to_json()
+    cfg = RunConfig.from_dict(doc["config"])
+    assert cfg == r.config
+    assert cfg.filters == ("nipf",) and cfg.models == ("compliant",)
+    assert cfg.params.obs_noise == pytest.approx(r.estimate["obs_noise"])
+    assert set(doc["fit"]["parameters"]) == {"obs_noise", "mass"}
+    for n in ("obs_noise", "mass"):
+        lo, hi = r.interval[n]
+        assert lo < r.estimate[n] < hi
+    # the estimates of two well-identified parameters lie near the truth (within 6 of their SEs)
+    truth = check_truth()
+    for n in ("obs_noise", "mass"):
+        assert abs(r.estimate[n] - truth[n]) < 6 * r.se[n]
