@@ -51,7 +51,7 @@ def test_the_quadratic_fit_with_noise_and_seed_offsets_is_within_its_stated_erro
     offsets = np.array([0.0, 5.0, -2.0])  # each seed's common Monte-Carlo error
     sd = 0.05
     errs = []
-    for rep in range(200):
+    for _ in range(200):
         y = a + offsets[seeds] + u @ g + 0.5 * np.einsum("ij,jk,ik->i", u, h, u) + sd * rng.standard_normal(len(u))
         q = fit_quadratic(u, y, np.ones(len(y)), seeds)
         se = np.sqrt(np.diag(q.argmax_cov()))
