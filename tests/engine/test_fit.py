@@ -201,3 +201,17 @@ def test_the_fitted_config_is_a_run_config_and_reruns() -> None:
     truth = check_truth()
     for n in ("obs_noise", "mass"):
         assert abs(r.estimate[n] - truth[n]) < 6 * r.se[n]
+
+
+@pytest.mark.slow
+def test_the_95_percent_intervals_hold_the_truth_of_simulated_logs() -> None:
+    """30 logs of CHECK_WORLD (NIPF/compliant matches its model exactly), each fitted with the
+    defaults: each parameter's 95 % interval holds the truth in ≥ 27 of 30 (90 %). With a true
+    coverage of 95 % that fails with probability 6 % per parameter (binomial); the logs and seeds
+    are fixed, so the outcome is too. A fit without standard errors counts as not covering."""
+    from csfilter.fit.check import coverage
+
+    cov = coverage(30, particles=1000, processes=2)
+    assert cov.fitted == 30
+    for hits in cov.covered.values():
+        assert hits >= 27, cov.table()
