@@ -7,13 +7,15 @@ part common to every θ of a seed (an offset) and a smooth part that differs by 
 optimum and its curvature are read off a response surface (:mod:`.surface`) rather than chased
 by an optimiser step by step:
 
-1. Locate: a design of cells in a box around the start (each parameter on its fitted scale),
-   a quadratic fitted by weighted least squares, and a trust-region step to its maximiser
-   within the box; the box grows while the steps reach its edge and shrinks when a step
-   does not improve. Until the surface is concave and its maximiser lies well inside.
-2. Settle: the design is then laid in the surface's own metric (±``span`` standard errors in
-   every direction, the Cholesky factor of its inverse curvature), re-centred until the
-   maximiser moves less than half a standard error.
+0. A coarse grid over the parameters the log gives no start for (K, C): far from their values
+   the filter's likelihood is too noisy (tens of nats) and falls too steeply for a local method.
+1. Scale: probes along each parameter alone, for the width over which each one's ℓ̂ falls by
+   25 nats (the parameters' scales differ by orders of magnitude).
+2. Locate and settle: a ball design of cells (:func:`~.surface.design_points`) in those widths, a
+   quadratic fitted by weighted least squares, and a trust-region step to its maximiser; each new
+   design shaped by the last surface's curvature. Once the maximiser lies inside, the design is
+   laid in the surface's own metric (±``span`` standard errors in every direction) and re-centred
+   until the maximiser lies within one standard error of its centre.
 3. Replicate: the last design is run with ``replicates`` seeds. The pooled fit (one intercept
    per seed) gives the estimate and the observed information; each seed's own fit gives its
    own maximiser, whose spread is the Monte-Carlo error of the estimate.
