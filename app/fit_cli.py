@@ -240,7 +240,7 @@ def dask_executor(
         )
         left = set(futures)
         try:
-            for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
+            for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):  # type: ignore[no-untyped-call]
                 left.discard(fut)
                 cell = by_key[fut.key]
                 fut.release()

@@ -183,13 +183,13 @@ def noise(
     seeds: int = 10,
     points: int = 21,
     particles: Sequence[int] = (250, 1000),
-) -> list[dict[str, float]]:
+) -> list[dict[str, Any]]:
     """The objective's noise at ``point`` (name → value; the fit's estimate, say): for each
     particle count, the sd of ℓ̂ over ``seeds`` filter seeds, and along each name over ± its
     width (fitted scale, log for every parameter here) with seed 0, the residual sd of a
     quadratic, the largest jump between neighbours after it, and the curvature's standard
     error (1/√(−2a), fitted scale). Rows: one per (particles, name), and (particles, "seeds")."""
-    rows: list[dict[str, float]] = []
+    rows: list[dict[str, Any]] = []
     for n_part in particles:
         base, _ = base_config(trajectory, config, particles=n_part)
         base = base.replace(params=dict(point))
