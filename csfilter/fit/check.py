@@ -17,7 +17,7 @@ import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -27,7 +27,7 @@ from ..scenario import Trajectory, simulate
 from .engine import FitOptions, FitResult, base_config, fit
 from .objective import Executor, log_likelihood
 
-__all__ = ["CHECK_WORLD", "Coverage", "check_logs", "check_truth", "coverage", "noise"]
+__all__ = ["CHECK_WORLD", "Coverage", "check_logs", "check_truth", "coverage", "holds", "noise"]
 
 CHECK_WORLD: dict[str, Any] = {
     "truth_model": "compliant",
@@ -75,7 +75,9 @@ def check_logs(count: int, seed: int = 0) -> list[Trajectory]:
 
 @dataclass(frozen=True)
 class Coverage:
-    """The check's outcome: per parameter, the logs whose 95 % interval holds the truth."""
+    """The check's outcome: per parameter, the logs whose 95 % interval holds the truth (Wald;
+    and the profile-likelihood interval's, when the fits computed one). ``fits``: per log, what
+    the counts are made of (its estimates, intervals and warnings), so that they can be recounted."""
 
     truth: dict[str, float]
     covered: dict[str, int]
@@ -87,25 +89,79 @@ class Coverage:
     elapsed_s: float
     warnings: int
     estimates: list[dict[str, float]]
+    covered_profile: dict[str, int] | None = None
+    fits: list[dict[str, Any]] = field(default_factory=list)
 
     def table(self) -> str:
-        lines = [f"{'parameter':<14}{'truth':>12}{'covered':>10}{'rate':>8}{'median estimate':>18}"]
+        prof = self.covered_profile is not None
+        lines = [
+            f"{'parameter':<14}{'truth':>12}{'Wald holds it':>16}{'rate':>7}"
+            + (f"{'profile holds it':>19}{'rate':>7}" if prof else "")
+            + f"{'median estimate':>18}"
+        ]
         for n, t in self.truth.items():
             est = [e[n] for e in self.estimates if n in e]
             med = float(np.median(est)) if est else math.nan
-            lines.append(
-                f"{n:<14}{t:>12.4g}{self.covered[n]:>7}/{self.fitted:<2}{self.covered[n] / max(1, self.fitted):>8.2f}{med:>18.4g}"
+            row = (
+                f"{n:<14}{t:>12.4g}{self.covered[n]:>13}/{self.fitted:<2}{self.covered[n] / max(1, self.fitted):>7.2f}"
             )
+            if self.covered_profile is not None:
+                k = self.covered_profile[n]
+                row += f"{k:>16}/{self.fitted:<2}{k / max(1, self.fitted):>7.2f}"
+            lines.append(row + f"{med:>18.4g}")
         lines.append(
             f"{self.fitted} logs fitted ({self.failed} without standard errors), {self.particles} particles, "
             f"{self.steps} steps, {self.evaluations} evaluations, {self.warnings} warnings, {self.elapsed_s:.0f} s"
         )
         return "\n".join(lines)
 
+    def to_json(self) -> dict[str, Any]:
+        """The outcome and every fit it counts (``csfilter fit --check N --out FILE``)."""
 
-def _fit_one(args: tuple[Trajectory, int, FitOptions]) -> FitResult:
-    traj, particles, options = args
-    return fit(traj, None, particles=particles, options=options)
+        def num(x: float) -> float | None:
+            return float(x) if math.isfinite(x) else None
+
+        return {
+            "world": dict(CHECK_WORLD),
+            "truth": self.truth,
+            "covered": self.covered,
+            "covered_profile": self.covered_profile,
+            "fitted": self.fitted,
+            "failed": self.failed,
+            "particles": self.particles,
+            "steps": self.steps,
+            "evaluations": self.evaluations,
+            "warnings": self.warnings,
+            "elapsed_s": self.elapsed_s,
+            "fits": [
+                {
+                    k: (
+                        {n: [num(x) for x in v] if isinstance(v, (list, tuple)) else num(v) for n, v in val.items()}
+                        if isinstance(val, dict)
+                        else val
+                    )
+                    for k, val in f.items()
+                }
+                for f in self.fits
+            ],
+        }
+
+
+def _fixed(names: Sequence[str] | None) -> dict[str, Any] | None:
+    """The config of a check's fit of ``names`` only: every other parameter at the truth."""
+    if names is None:
+        return None
+    return {"params": {k: v for k, v in check_truth().items() if k not in names}}
+
+
+def _fit_one(args: tuple[Trajectory, int, FitOptions, tuple[str, ...] | None]) -> FitResult:
+    traj, particles, options, names = args
+    return fit(traj, _fixed(names), names=names, particles=particles, options=options)
+
+
+def holds(interval: tuple[float, float] | None, truth: float) -> bool:
+    """Whether ``interval`` holds ``truth`` (a missing or NaN interval does not)."""
+    return interval is not None and bool(interval[0] <= truth <= interval[1])
 
 
 def coverage(
@@ -115,30 +171,35 @@ def coverage(
     particles: int = 250,
     options: FitOptions | None = None,
     processes: int | None = None,
+    names: Sequence[str] | None = None,
     executor: Callable[[Trajectory, RunConfig], Executor] | None = None,
     on_fit: Callable[[int, FitResult], None] | None = None,
 ) -> Coverage:
     """Fit ``count`` logs of :data:`CHECK_WORLD` with the defaults of a fit (NIPF, compliant,
-    ``particles``) and count the 95 % intervals that hold the truth. The fits run in
-    ``processes`` worker processes (default: the usable CPUs), or, given ``executor`` (a
-    factory of a fit's executor from its log and base config: a cluster's), one after the other
-    with their cells on it."""
+    ``particles``; ``names``, default all the fit's defaults, the rest at the truth) and count
+    the 95 % intervals that hold the truth. The fits run in ``processes`` worker processes
+    (default: the usable CPUs), or, given ``executor`` (a factory of a fit's executor from its
+    log and base config: a cluster's), one after the other with their cells on it."""
     t0 = time.perf_counter()
     opt = options or FitOptions()
     logs = check_logs(count, seed)
     truth = check_truth()
+    chosen = tuple(names) if names is not None else None
+    if chosen is not None:
+        truth = {n: truth[n] for n in chosen if n in truth}
     results: list[FitResult] = []
     if executor is not None:
         for i, traj in enumerate(logs):
-            base, _ = base_config(traj, None, particles=particles)
-            r = fit(traj, None, particles=particles, options=opt, execute=executor(traj, base))
+            config = _fixed(chosen)
+            base, _ = base_config(traj, config, particles=particles)
+            r = fit(traj, config, names=chosen, particles=particles, options=opt, execute=executor(traj, base))
             results.append(r)
             if on_fit is not None:
                 on_fit(i, r)
     else:
         n_proc = processes or len(os.sched_getaffinity(0))
         if n_proc <= 1:
-            mapped = map(_fit_one, [(t, particles, opt) for t in logs])
+            mapped = map(_fit_one, [(t, particles, opt, chosen) for t in logs])
             for i, r in enumerate(mapped):
                 results.append(r)
                 if on_fit is not None:
@@ -148,18 +209,37 @@ def coverage(
 
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(n_proc, mp_context=ctx) as pool:
-                for i, r in enumerate(pool.map(_fit_one, [(t, particles, opt) for t in logs])):
+                for i, r in enumerate(pool.map(_fit_one, [(t, particles, opt, chosen) for t in logs])):
                     results.append(r)
                     if on_fit is not None:
                         on_fit(i, r)
     covered = dict.fromkeys(truth, 0)
+    profiled = opt.profile
+    covered_profile = dict.fromkeys(truth, 0)
     failed = 0
-    for r in results:
+    fits: list[dict[str, Any]] = []
+    for i, r in enumerate(results):
         if not all(math.isfinite(r.se_z[n]) for n in r.names):
             failed += 1
         for n, t in truth.items():
-            lo, hi = r.interval.get(n, (math.nan, math.nan))
-            covered[n] += int(lo <= t <= hi)
+            covered[n] += int(holds(r.interval.get(n), t))
+            covered_profile[n] += int(holds(r.profile_interval(n), t))
+        fits.append(
+            {
+                "log": i,
+                "estimate": dict(r.estimate),
+                "se_fitted_scale": dict(r.se_z),
+                "se_monte_carlo_fitted_scale": dict(r.se_mc_z),
+                "interval95": {n: list(r.interval[n]) for n in r.names},
+                **(
+                    {"profile_interval95": {n: list(p) for n in r.names if (p := r.profile_interval(n)) is not None}}
+                    if profiled
+                    else {}
+                ),
+                "evaluations": r.evaluations,
+                "warnings": list(r.warnings),
+            }
+        )
     return Coverage(
         truth=truth,
         covered=covered,
@@ -171,6 +251,8 @@ def coverage(
         elapsed_s=time.perf_counter() - t0,
         warnings=sum(len(r.warnings) for r in results),
         estimates=[dict(r.estimate) for r in results],
+        covered_profile=covered_profile if profiled else None,
+        fits=fits,
     )
 
 

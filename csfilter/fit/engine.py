@@ -16,16 +16,25 @@ by an optimiser step by step:
    design shaped by the last surface's curvature. Once the maximiser lies inside, the design is
    laid in the surface's own metric (±``span`` standard errors in every direction) and re-centred
    until the maximiser lies within one standard error of its centre.
-3. Replicate: the last design is run with ``replicates`` seeds. The pooled fit (one intercept
-   per seed) gives the estimate and the observed information; each seed's own fit gives its
-   own maximiser, whose spread is the Monte-Carlo error of the estimate.
+3. Replicate: the settled design is run with ``replicates`` seeds, each seed's design its own
+   scrambled Sobol set shifted by up to one standard error (so that the seeds differ by all that
+   moves the estimate, the particles and where the points fall), and re-centred and re-shaped on
+   the pooled surface until it is concave, centred and shaped (at most ``max_replicate`` designs).
+   Every surface from the settling on is fitted to all the evaluations so far within 1.5 design
+   radii (with common random numbers a seed's values lie on one surface, so the designs add up),
+   with one intercept and one gradient per seed and the curvature shared. The pooled maximiser
+   −H⁻¹ḡ is the estimate, −H the observed information, and the seeds' own maximisers −H⁻¹g_s
+   measure its Monte-Carlo error.
+4. Profile (``profile=True``): along each parameter's profile path, the likelihood-ratio interval
+   (:meth:`_Search.profile`).
 
 Standard errors: Var = (−H)⁻¹ + Var_MC on the fitted scale, where (−H)⁻¹ is the inverse
-observed information of the pooled surface and Var_MC the replicate maximisers' covariance
-divided by the number of replicates (the pooled maximiser is, to first order, their mean).
-Intervals: 95 % Wald on the fitted scale, ẑ ± 1.96·SE, mapped back (a log-scaled parameter's
-interval is asymmetric and positive). A parameter at a bound, a flat direction or a surface
-that is not concave is a warning in the result, never a silent number.
+observed information of the pooled surface and Var_MC the covariance of the seeds' maximisers
+divided by the number of seeds (the pooled maximiser is their mean). Intervals: ẑ ± q·SE on the
+fitted scale, mapped back (a log-scaled parameter's interval is asymmetric and positive), q the
+97.5 % point of Student's t with the Welch–Satterthwaite degrees of freedom of Var (Var_MC has
+R − 1; 1.96 when it is negligible). A parameter at a bound, a flat direction or a surface that is
+not concave is a warning in the result, never a silent number.
 """
 
 from __future__ import annotations
@@ -69,6 +78,15 @@ _MAX_LOG_WIDTH = 1.0
 _STALL = 3.0
 # the coarse grid's most cells
 _MAX_COARSE = 150
+# the final surfaces pool every evaluation within this radius of the design's centre (unit
+# coordinates: the design itself has radius 1)
+_POOL_RADIUS = 1.5
+# the profile's points, in standard errors each side of the estimate, and further out where the
+# profile has not fallen by _LR_DROP within them
+_PROFILE_T = (1.0, 2.0, 3.0, 4.0)
+_PROFILE_FAR = (6.0, 9.0)
+# χ²₁(0.95)/2: a likelihood-ratio 95 % interval holds the values within this many nats of the maximum
+_LR_DROP = 1.920729410347062
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, cells done, cells in the batch): after every cell of a batch."""
@@ -81,7 +99,8 @@ class FitOptions:
     replicates : filter seeds of the final design (≥ 2 measures the Monte-Carlo error).
     seed : the first filter seed; replicate r uses seed + r.
     span : half-width of the settled design, in standard errors of the surface.
-    max_locate, max_settle : iterations of the two stages.
+    max_locate, max_settle, max_replicate : iterations of the three stages.
+    profile : also the profile-likelihood interval of each parameter (:meth:`_Search.profile`).
     weight_scale : τ, nats: a point whose log-likelihood is Δ below the design's best weighs
     1/(1 + (Δ/τ)²) in the least squares (far points inform the direction, not the curvature).
     """
@@ -91,6 +110,8 @@ class FitOptions:
     span: float = 3.0
     max_locate: int = 20
     max_settle: int = 5
+    max_replicate: int = 3
+    profile: bool = False
     weight_scale: float = 10.0
     design_seed: int = 0
 
@@ -118,6 +139,16 @@ class FitResult:
     notes: tuple[str, ...]
     elapsed_s: float
     covariance_z: list[list[float]] = field(default_factory=list)
+    profile: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """With ``FitOptions(profile=True)``: per parameter, ``interval95`` (natural units), the
+    path's ``t`` (standard errors from the estimate), ``drop`` (nats below the estimate, mean
+    over the seeds), ``values`` (natural units) and ``open`` (sides the profile never fell by
+    χ²₁(0.95)/2 within the evaluated range or the bounds)."""
+
+    def profile_interval(self, name: str) -> tuple[float, float] | None:
+        """The profile-likelihood 95 % interval of ``name``, if the fit computed one."""
+        p = self.profile.get(name)
+        return None if p is None else (float(p["interval95"][0]), float(p["interval95"][1]))
 
     def to_json(self) -> dict[str, Any]:
         """``{"config": RunConfig dict, "fit": {...}}`` (no NaN: null)."""
@@ -135,6 +166,9 @@ class FitResult:
                 "se_fitted_scale": num(self.se_z[n]),
                 "se_monte_carlo_fitted_scale": num(self.se_mc_z[n]),
                 "interval95": [num(self.interval[n][0]), num(self.interval[n][1])],
+                **(
+                    {"profile_interval95": [num(x) for x in self.profile[n]["interval95"]]} if n in self.profile else {}
+                ),
                 "start": num(self.start[n][0]),
                 "start_from": self.start[n][1],
                 "bounds": [num(self.bounds[n][0]), num(self.bounds[n][1])],
@@ -147,13 +181,26 @@ class FitResult:
                 "model": self.config.models[0],
                 "particles": self.config.params.particles,
                 "parameters": params,
-                "interval": "95 % Wald on the fitted scale (log for positive scales), mapped back",
+                "interval": "95 % Wald on the fitted scale (log for positive scales), mapped back; Student's t "
+                "quantile with the Welch-Satterthwaite degrees of freedom of the Monte-Carlo part",
+                **(
+                    {
+                        "profile": {n: {k: v for k, v in p.items()} for n, p in self.profile.items()},
+                        "profile_interval": "likelihood ratio: the profile within chi2_1(0.95)/2 = 1.92 nats of its "
+                        "maximum, along the final surface's conditional maximiser, each end moved out by the "
+                        "Monte-Carlo error",
+                    }
+                    if self.profile
+                    else {}
+                ),
                 "covariance_fitted_scale": [[num(x) for x in row] for row in self.covariance_z],
                 "log_likelihood": num(self.log_likelihood),
                 "log_likelihood_mc_sd": num(self.log_likelihood_sd),
                 "evaluations": self.evaluations,
                 "method": "response surface: quadratic in the fitted scale by weighted least squares on designs "
-                "around the optimum (common random numbers), iterated; final design replicated over seeds",
+                "around the optimum (common random numbers), iterated; the final designs replicated over seeds "
+                "(each seed its own scrambled, shifted design), every evaluation near the optimum pooled, one "
+                "intercept and gradient per seed, the curvature shared",
                 "seeds": list(self.seeds),
                 "warnings": list(self.warnings),
                 "notes": list(self.notes),
@@ -164,14 +211,20 @@ class FitResult:
 
     def table(self) -> str:
         """The result as a text table: parameter, estimate, SE, 95 % interval, start, bounds."""
-        head = f"{'parameter':<20}{'estimate':>12}{'SE':>11}{'95 % interval':>26}{'start':>12}{'bounds':>24}  unit"
+        prof = f"{'profile 95 %':>26}" if self.profile else ""
+        head = (
+            f"{'parameter':<20}{'estimate':>12}{'SE':>11}{'95 % interval':>26}{prof}{'start':>12}{'bounds':>24}  unit"
+        )
         lines = [head, "-" * len(head)]
         for n in self.names:
             lo, hi = self.interval[n]
             blo, bhi = self.bounds[n]
+            pi = self.profile_interval(n)
+            pcol = ("[" + _g(pi[0]) + ", " + _g(pi[1]) + "]" if pi else "-") if self.profile else ""
             lines.append(
                 f"{n:<20}{_g(self.estimate[n]):>12}{_g(self.se[n]):>11}{'[' + _g(lo) + ', ' + _g(hi) + ']':>26}"
-                f"{_g(self.start[n][0]):>12}{'[' + _g(blo) + ', ' + _g(bhi) + ']':>24}  {FITTABLE[n].unit}"
+                + (f"{pcol:>26}" if self.profile else "")
+                + f"{_g(self.start[n][0]):>12}{'[' + _g(blo) + ', ' + _g(bhi) + ']':>24}  {FITTABLE[n].unit}"
             )
         lines.append(
             f"log-likelihood {self.log_likelihood:.2f} nats (Monte-Carlo sd {self.log_likelihood_sd:.2f}), "
@@ -377,25 +430,76 @@ class _Search:
         self.log_scaled = np.array([t.name == "log" for t in self.tf])
         self.history: list[dict[str, Any]] = []
         self.warnings: list[str] = []
+        # every evaluation near the optimum (settle and replicate designs): z, ℓ, filter seed
+        self.pool_z: list[np.ndarray] = []
+        self.pool_y: list[np.ndarray] = []
+        self.pool_seed: list[np.ndarray] = []
+        self.randomised = 0  # randomised designs laid so far (each draws its own shifts and scrambles)
+        self.settled = False  # a replicated surface was concave, centred and shaped like its design
 
     # ---------------------------------------------------------------- helpers
     def natural(self, z: np.ndarray) -> dict[str, float]:
         return {n: t.inverse(float(v)) for n, t, v in zip(self.names, self.tf, z, strict=True)}
 
     def evaluate(
-        self, stage: str, c: np.ndarray, m: np.ndarray, seeds: Sequence[int]
+        self, stage: str, c: np.ndarray, m: np.ndarray, seeds: Sequence[int], randomise: bool = False
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The design around c (z = c + M·u, clipped to the bounds) for each seed: (u, ℓ, seed index)."""
-        z = np.clip(c[None, :] + self.unit @ m.T, self.lo, self.hi)
+        """The design around c (z = c + M·u, clipped to the bounds) for each seed: (u, ℓ, seed index).
+
+        ``randomise``: each seed's design its own, independently scrambled Sobol set, moved by a
+        random shift of at most one standard error (|δu| ≤ 1/span) — so that the seeds'
+        maximisers differ by all that makes the final estimate vary from one run to the next (the
+        particles, and where the design's points fall on a surface that is not exactly quadratic),
+        not by the particles alone, and their spread measures that (the replicates of randomised
+        quasi-Monte Carlo)."""
+        units: list[np.ndarray] = []
+        for seed in seeds:
+            if randomise:
+                rng = np.random.default_rng([self.opt.design_seed, int(seed), self.randomised])
+                shift = rng.standard_normal(self.d)
+                shift *= rng.uniform() ** (1.0 / self.d) / max(float(np.linalg.norm(shift)), 1e-300) / self.opt.span
+                scramble = int(rng.integers(2**31))
+                units.append(design_points(self.d, scramble) + shift[None, :])
+            else:
+                units.append(self.unit)
+        if randomise:
+            self.randomised += 1
+        zs = [np.clip(c[None, :] + unit @ m.T, self.lo, self.hi) for unit in units]
+        pts = [self.natural(row) for z in zs for row in z]
+        ys = self.run_cells(stage, pts, [s for s, z in zip(seeds, zs, strict=True) for _ in z])
+        z_all = np.vstack(zs)
+        if stage in ("settle", "replicate"):
+            self.pool_z.append(z_all)
+            self.pool_y.append(np.asarray(ys, np.float64))
+            self.pool_seed.append(
+                np.concatenate([np.full(len(z), s, np.int64) for s, z in zip(seeds, zs, strict=True)])
+            )
+        u = np.linalg.solve(m, (z_all - c[None, :]).T).T
+        idx = np.concatenate([np.full(len(z), i, np.int64) for i, z in enumerate(zs)])
+        return u, np.asarray(ys, np.float64), idx
+
+    def pooled(
+        self, c: np.ndarray, m: np.ndarray, seeds: Sequence[int], radius: float = _POOL_RADIUS
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, Quadratic | None]:
+        """The quadratic fitted, in the unit coordinates of the design (c, M), to every evaluation
+        near the optimum so far with one of ``seeds`` that lies within ``radius`` of the centre
+        (the settle and replicate designs: with common random numbers, a seed's values at any
+        point lie on one surface, so designs laid one after the other add up instead of replacing
+        each other). One intercept per seed, and one gradient per seed when there are several.
+        Returns (u, ℓ, seed index, the surface or None)."""
+        z = np.vstack(self.pool_z)
+        y = np.concatenate(self.pool_y)
+        sd = np.concatenate(self.pool_seed)
         u = np.linalg.solve(m, (z - c[None, :]).T).T
-        pts = [self.natural(row) for row in z]
-        all_u, all_y, all_s = [], [], []
-        ys = self.run_cells(stage, pts * len(seeds), [s for s in seeds for _ in pts])
-        for i, _ in enumerate(seeds):
-            all_u.append(u)
-            all_y.append(ys[i * len(pts) : (i + 1) * len(pts)])
-            all_s.append(np.full(len(pts), i, np.int64))
-        return np.vstack(all_u), np.concatenate(all_y), np.concatenate(all_s)
+        near = (np.linalg.norm(u, axis=1) <= radius) & np.isin(sd, np.asarray(seeds, np.int64))
+        index = {int(v): k for k, v in enumerate(seeds)}
+        u, y = u[near], y[near]
+        s = np.array([index[int(v)] for v in sd[near]], np.int64)
+        try:
+            q = fit_quadratic(u, y, self.weights(y, s), s, seed_gradients=len(seeds) > 1)
+        except ValueError:
+            q = None
+        return u, y, s, q
 
     def weights(self, y: np.ndarray, s: np.ndarray) -> np.ndarray:
         w = np.zeros_like(y)
@@ -571,12 +675,9 @@ class _Search:
         last_cov: np.ndarray | None = None
         m = self._design_matrix(metric)
         for _ in range(opt.max_settle):
-            u, y, s = self.evaluate("settle", c, m, [opt.seed])
-            try:
-                q = fit_quadratic(u, y, self.weights(y, s), s)
-            except ValueError:
-                q = None
-            self.record("settle", c, m, q, y)
+            _, y_new, _ = self.evaluate("settle", c, m, [opt.seed])
+            u, y, _s, q = self.pooled(c, m, [opt.seed])
+            self.record("settle", c, m, q, y_new)
             fin = np.isfinite(y)
             if q is None or not q.concave:
                 i_best = int(np.argmax(np.where(fin, y, -np.inf)))
@@ -598,14 +699,125 @@ class _Search:
             off = np.sqrt(2.0 * final_drop / -lam)
             if off.max() > 2.0 or off.min() < 0.5:
                 m = self._reshape(m, q, final_drop, limit=2.0)
-        self.warnings.append(
-            f"the surface was not centred on its maximum after {opt.max_settle} designs"
-            + (" (it was not concave)" if q is not None and not q.concave else "")
-            + ": the final design is laid around the last centre"
-        )
+        # not centred yet: the replicated designs go on from here (and warn if they do not get there)
+        self.history.append({"stage": "settle", "note": f"not centred after {opt.max_settle} designs"})
         if last_cov is not None:
             return c, last_cov
         return c, (m @ m.T) / opt.span**2
+
+    def profile(
+        self, zhat: np.ndarray, cov_stat: np.ndarray, se_mc: np.ndarray, quantile: np.ndarray, seeds: Sequence[int]
+    ) -> dict[str, dict[str, Any]]:
+        """The profile likelihood of each parameter, evaluated: along the path on which the other
+        parameters maximise the final surface given this one, z(t) = ẑ + t·Σ_{·j}/√Σ_jj (t in
+        standard errors of parameter j, Σ = (−H)⁻¹), the log-likelihood at t = ±1, ±2, ±3, ±4
+        with every replicate seed (and at ±6, ±9 on a side that has not yet fallen far enough).
+        Each side is its own quadratic in t (:meth:`_profile_curve`), so the profile may be skewed,
+        as a noise width's is; the interval is where it lies within χ²₁(0.95)/2 = 1.92 nats of its
+        value at the estimate (the likelihood-ratio interval), each end then moved out by the
+        estimate's Monte-Carlo error, √(half-width² + (q·SE_MC)²).
+
+        The path is the surface's conditional maximiser, not a re-maximisation at every point, so
+        its values are at most the true profile's (the error is second order in the surface's)."""
+        d = self.d
+        se = np.sqrt(np.clip(np.diag(cov_stat), 1e-300, None))
+        dirs = [cov_stat[:, j] / se[j] for j in range(d)]
+        tvals: list[list[float]] = [[0.0] for _ in range(d)]
+        yvals: list[list[np.ndarray]] = [[] for _ in range(d)]
+        pts: list[np.ndarray] = []
+
+        def run(want: list[tuple[int, float]], stage: str) -> None:
+            zs = [self._clip(zhat + t * dirs[j]) for j, t in want]
+            y = self.run_cells(stage, [self.natural(z) for z in zs] * len(seeds), [r for r in seeds for _ in zs])
+            y = y.reshape(len(seeds), len(zs))
+            for k, ((j, _t), z) in enumerate(zip(want, zs, strict=True)):
+                tvals[j].append(float((z[j] - zhat[j]) / se[j]))  # the bound may have clipped it
+                yvals[j].append(y[:, k])
+                pts.append(z)
+
+        centre = self.run_cells("profile", [self.natural(zhat)] * len(seeds), list(seeds))
+        for j in range(d):
+            yvals[j].append(np.asarray(centre, np.float64))
+        run([(j, sign * t) for j in range(d) for t in _PROFILE_T for sign in (1.0, -1.0)], "profile")
+        curves = [self._profile_curve(tvals[j], yvals[j]) for j in range(d)]
+        far = [
+            (j, sign * t)
+            for j in range(d)
+            for sign in (1.0, -1.0)
+            if curves[j][1][1 if sign > 0 else 0]
+            for t in _PROFILE_FAR
+        ]
+        far = [(j, t) for j, t in far if self._inside(zhat, dirs[j], t, j)]
+        if far:
+            run(far, "profile (far)")
+            curves = [self._profile_curve(tvals[j], yvals[j]) for j in range(d)]
+        out: dict[str, dict[str, Any]] = {}
+        for j, (n, tf) in enumerate(zip(self.names, self.tf, strict=True)):
+            (lo_t, hi_t), (open_lo, open_hi), t_arr, drop = curves[j]
+            mc = quantile[j] * se_mc[j] / se[j] if math.isfinite(se_mc[j]) else 0.0
+            lo_t = -math.sqrt(lo_t * lo_t + mc * mc) if lo_t < 0 else lo_t
+            hi_t = math.sqrt(hi_t * hi_t + mc * mc) if hi_t > 0 else hi_t
+            lo_z = max(float(self.lo[j]), float(zhat[j] + lo_t * se[j]))
+            hi_z = min(float(self.hi[j]), float(zhat[j] + hi_t * se[j]))
+            sides = [side for side, o in (("lower", open_lo), ("upper", open_hi)) if o]
+            if sides:
+                self.warnings.append(
+                    f"{n}'s profile likelihood did not fall by {_LR_DROP:.2f} nats on its {' and '.join(sides)} "
+                    "side within the range evaluated (or the bounds): its profile interval is open there"
+                )
+            order = np.argsort(t_arr)
+            out[n] = {
+                "interval95": [tf.inverse(lo_z), tf.inverse(hi_z)],
+                "t": [float(t_arr[i]) for i in order],
+                "drop": [float(drop[i]) for i in order],
+                "values": [tf.inverse(float(zhat[j] + t_arr[i] * se[j])) for i in order],
+                "open": sides,
+            }
+        return out
+
+    def _inside(self, zhat: np.ndarray, direction: np.ndarray, t: float, j: int) -> bool:
+        """Whether z(t) on parameter j's path is still inside its bounds (else it adds nothing)."""
+        z = zhat[j] + t * direction[j]
+        return bool(self.lo[j] < z < self.hi[j])
+
+    @staticmethod
+    def _profile_curve(
+        t: Sequence[float], y: Sequence[np.ndarray]
+    ) -> tuple[tuple[float, float], tuple[bool, bool], np.ndarray, np.ndarray]:
+        """The likelihood-ratio interval of one parameter's profile, in t: ``y`` holds, per point,
+        every seed's value, the first point being the estimate (t = 0). With common random numbers
+        a seed's values differ by its offset, so the profile is each seed's fall below its own
+        value at the estimate, averaged over the seeds; each side is a quadratic through the
+        origin, b·t + c·t², fitted by least squares to that side's falls (weighted like the
+        surfaces' points); an end is where its side's curve first reaches χ²₁(0.95)/2 walking out
+        from the estimate. The reference is the estimate, not the largest value along the path:
+        the largest of noisy values sits above the profile's maximum, and would narrow every
+        interval. Returns ((lo, hi), (lower open, upper open), the points' t, their mean fall)."""
+        t_arr = np.asarray(t, np.float64)
+        ys = np.column_stack(y)  # (seeds, points)
+        drop = np.mean(ys[:, :1] - ys, axis=0)
+        ends: list[float] = []
+        opens: list[bool] = []
+        for sign in (-1.0, 1.0):
+            side = np.sign(t_arr) == sign
+            tt, dd = t_arr[side], drop[side]
+            fin = np.isfinite(dd)
+            w = np.where(fin, 1.0 / (1.0 + (np.maximum(np.where(fin, dd, 0.0), 0.0) / 10.0) ** 2), 0.0)
+            x = np.column_stack([tt, tt * tt]) * np.sqrt(w)[:, None]
+            coef, *_ = np.linalg.lstsq(x[fin], (np.where(fin, dd, 0.0) * np.sqrt(w))[fin], rcond=None)
+            reach = float(np.max(np.abs(tt))) if tt.size else 0.0
+            grid = np.linspace(0.0, sign * reach, 4001)
+            f = coef[0] * grid + coef[1] * grid * grid
+            over = np.nonzero(f >= _LR_DROP)[0]
+            if over.size == 0:
+                ends.append(sign * reach)
+                opens.append(True)
+                continue
+            k = int(over[0])
+            # between grid[k − 1] (below the level) and grid[k] (at or above it)
+            ends.append(float(grid[k - 1] + (grid[k] - grid[k - 1]) * (_LR_DROP - f[k - 1]) / (f[k] - f[k - 1])))
+            opens.append(False)
+        return (ends[0], ends[1]), (opens[0], opens[1]), t_arr, drop
 
     def _reshape(self, m: np.ndarray, q: Quadratic, drop: float, limit: float = 4.0) -> np.ndarray:
         """The next design's M: along each eigen-direction v of H (unit coordinates) the half-width
@@ -642,19 +854,67 @@ class _Search:
         lam = np.clip(lam, 1e-12, None)
         return self._capped(q @ np.diag(np.sqrt(lam)) * self.opt.span)
 
+    def replicate(
+        self, c: np.ndarray, metric: np.ndarray, seeds: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Quadratic]:
+        """The settled design run with every replicate seed, its surface fitted with one intercept
+        and one gradient per seed and the curvature shared; re-centred and re-shaped (as
+        :meth:`settle` does, now on the pooled surface) until it is concave, its maximiser within
+        one standard error of the centre and its shape within a factor 2 of the design's, at most
+        ``max_replicate`` designs. A single seed's design cannot tell its curvature from its
+        noise often enough (a 5-parameter surface has 21 coefficients and falls 4.5 nats over the
+        design against a noise of 0.5–1 nats): pooling the seeds is what makes the last surface
+        hold. Returns (c, M, u, ℓ, seed index, the surface) of the last design."""
+        opt = self.opt
+        final_drop = 0.5 * opt.span**2
+        m = self._design_matrix(metric)
+        cap = np.minimum(0.5 * (self.hi - self.lo), _cap(self.log_scaled))
+        best: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, Quadratic] | None = None
+        for attempt in range(max(1, opt.max_replicate)):
+            _, y_new, _ = self.evaluate("replicate", c, m, seeds, randomise=len(seeds) > 1)
+            u, y, s, fitted = self.pooled(c, m, seeds)
+            if fitted is None:  # cannot happen: the design itself holds enough points
+                raise RuntimeError(f"{y.size} evaluations within the replicate design: too few for a quadratic")
+            q = fitted
+            self.record("replicate", c, m, q, y_new)
+            if q.concave:
+                best = (c, m, u, y, s, q)
+            if attempt == opt.max_replicate - 1:
+                break
+            if not q.concave:
+                fin = np.isfinite(y)
+                noise, spread = q.resid_sd, float(np.ptp(y[fin])) if fin.sum() > 1 else 0.0
+                m = self._reshape(m, q, final_drop, limit=2.0) if noise < 0.2 * spread else m * 0.5
+                continue
+            ustar = q.argmax()
+            lam, vec = np.linalg.eigh(q.H)
+            off = np.sqrt(2.0 * final_drop / -lam)  # the wanted half-width over the design's, per direction
+            # a direction the design could not widen (a bound, or the log-scale cap) is flat by the
+            # log's own account, not by a design too short: it does not count against the shape
+            capped = np.any(np.abs(m @ vec) >= 0.99 * cap[:, None], axis=0)
+            shaped = bool(np.all((off <= 2.0) | capped) and np.all(off >= 0.5))
+            centred = float(np.linalg.norm(ustar)) * opt.span < 1.0
+            if centred and shaped:
+                self.settled = True
+                break
+            step = ustar if float(np.linalg.norm(ustar)) < 1.0 else trust_region_step(q.g, q.H, 1.0)
+            c = self._clip(c + m @ step)
+            if not shaped:
+                m = self._reshape(m, q, final_drop, limit=2.0)
+        if best is not None and not q.concave:
+            return best  # the last concave surface: the designs after it did not make a better one
+        return c, m, u, y, s, q
+
     def finish(self, c: np.ndarray, metric: np.ndarray, t0: float, notes: list[str], stats: LogStats) -> FitResult:
         opt = self.opt
         seeds = [opt.seed + r for r in range(max(1, opt.replicates))]
-        m = self._design_matrix(metric)
-        for attempt in range(2):
-            u, y, s = self.evaluate("replicate", c, m, seeds)
-            w = self.weights(y, s)
-            q = fit_quadratic(u, y, w, s)
-            self.record("replicate", c, m, q, y)
-            if q.concave or attempt == 1:
-                break
-            # a direction too short to show its curvature over the seeds' noise: grow it once
-            m = self._reshape(m, q, 0.5 * opt.span**2, limit=2.0)
+        c, m, u, y, s, q = self.replicate(c, metric, seeds)
+        if q.concave and not self.settled:
+            self.warnings.append(
+                f"the replicated surface did not settle in {opt.max_replicate} designs (its maximiser "
+                f"{float(np.linalg.norm(q.argmax())) * opt.span:.1f} standard errors from the centre, or its shape "
+                "off by more than a factor 2): the estimate and its errors come from the last concave surface"
+            )
         d = self.d
         lost = int((~np.isfinite(y)).sum())
         if lost:
@@ -681,32 +941,31 @@ class _Search:
                 "the estimate is the best point evaluated"
             )
         zhat = self._clip(c + m @ ustar)
-        # Monte-Carlo error: the spread of each replicate seed's own maximiser
-        per_seed = []
-        for k in range(len(seeds)):
-            sel = s == k
-            try:
-                qk = fit_quadratic(u[sel], y[sel], w[sel])
-            except ValueError:
-                continue
-            if qk.concave:
-                per_seed.append(c + m @ qk.argmax())
-        if len(per_seed) >= 2:
-            cov_mc = np.atleast_2d(np.cov(np.array(per_seed).T)) / len(per_seed)
+        # Monte-Carlo error: the spread of the seeds' maximisers under the shared curvature, over
+        # the number of seeds (the pooled maximiser is their mean); R − 1 degrees of freedom
+        if q.concave and q.g_seeds is not None:
+            per_seed = q.seed_argmax() @ m.T
+            cov_mc = np.atleast_2d(np.cov(per_seed.T)) / len(seeds)
+        elif q.concave:
+            qr = fit_quadratic(u, y, self.weights(y, s), s)
+            cov_mc = m @ qr.argmax_cov() @ m.T
+            self.warnings.append("one replicate seed: the Monte-Carlo error is the regression's own")
         else:
-            cov_mc = m @ q.argmax_cov() @ m.T if q.concave else np.full((d, d), np.nan)
-            self.warnings.append(
-                "fewer than two replicate surfaces were concave: the Monte-Carlo error is the regression's own"
-            )
+            cov_mc = np.full((d, d), np.nan)
         cov = cov_stat + cov_mc
         se_z = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if np.all(np.isfinite(np.diag(cov))) else np.full(d, np.nan)
         se_mc = np.sqrt(np.clip(np.diag(cov_mc), 0.0, None))
         estimate = self.natural(zhat)
         se_nat, interval = {}, {}
+        quantile = _quantiles(se_z, se_mc, len(seeds))
         for j, (n, t) in enumerate(zip(self.names, self.tf, strict=True)):
             se_nat[n] = t.derivative(float(zhat[j])) * float(se_z[j])
-            interval[n] = (t.inverse(float(zhat[j] - Z95 * se_z[j])), t.inverse(float(zhat[j] + Z95 * se_z[j])))
+            half = quantile[j] * se_z[j]
+            interval[n] = (t.inverse(float(zhat[j] - half)), t.inverse(float(zhat[j] + half)))
             self._check(n, j, zhat, se_z, se_mc)
+        profile = self.profile(zhat, cov_stat, se_mc, quantile, seeds) if opt.profile and q.concave else {}
+        if opt.profile and not q.concave:
+            self.warnings.append("no profile: the final surface is not concave, so it gives no path to profile along")
         # the log-likelihood at the estimate: the pooled surface there, averaged over the seeds
         lvals = q.value(np.linalg.solve(m, zhat - c)[None, :].repeat(len(seeds), 0), 0)
         ll = float(np.mean(q.a)) + float(lvals[0] - q.a[0])
@@ -735,6 +994,7 @@ class _Search:
             notes=tuple(notes),
             elapsed_s=time.perf_counter() - t0,
             covariance_z=[[float(x) for x in row] for row in cov],
+            profile=profile,
         )
 
     def _check(self, n: str, j: int, zhat: np.ndarray, se_z: np.ndarray, se_mc: np.ndarray) -> None:
@@ -758,6 +1018,23 @@ class _Search:
                 f"{n}: the Monte-Carlo error is {100 * se_mc[j] ** 2 / se_z[j] ** 2:.0f} % of its variance; "
                 "more particles (--particles) would make the estimate sharper"
             )
+
+
+def _quantiles(se: np.ndarray, se_mc: np.ndarray, replicates: int) -> np.ndarray:
+    """The 97.5 % quantile each parameter's interval uses: Student's t with the Welch–Satterthwaite
+    degrees of freedom of Var = Var_stat + Var_MC, Var_MC estimated from ``replicates`` seeds
+    (R − 1 degrees of freedom; the curvature's part taken as known): ν = Var² / (Var_MC²/(R − 1)).
+    The normal's 1.96 where the Monte-Carlo part is negligible or not measured."""
+    from scipy.stats import t as student
+
+    out = np.full(se.shape, Z95)
+    if replicates < 2:
+        return out
+    for j, (v, vm) in enumerate(zip(se**2, se_mc**2, strict=True)):
+        if math.isfinite(v) and math.isfinite(vm) and vm > 0:
+            nu = v * v / (vm * vm / (replicates - 1))
+            out[j] = float(student.ppf(0.975, nu)) if nu < 1e6 else Z95
+    return out
 
 
 def _cap(log_scaled: np.ndarray) -> np.ndarray:

@@ -8,7 +8,11 @@ direction). The quadratic is fitted in u, where the design is well conditioned:
     ℓ(u) ≈ a_s + gᵀu + ½·uᵀHu,
 
 with one intercept a_s per filter seed s (replicates differ by a constant offset first of all:
-the seed's own Monte-Carlo error common to every point), and g, H shared. In z:
+the seed's own Monte-Carlo error common to every point), and g, H shared; or (``seed_gradients``)
+one gradient g_s per seed too, ℓ_s(u) ≈ a_s + g_sᵀu + ½·uᵀHu with H shared: a seed's smooth
+Monte-Carlo error tilts its surface, and the tilt is what moves its maximiser −H⁻¹g_s, so the
+spread of the g_s over the seeds is the Monte-Carlo error of the pooled maximiser −H⁻¹ḡ, measured
+without asking each seed's own 21-coefficient surface to be concave. In z:
 g_z = M⁻ᵀg, H_z = M⁻ᵀHM⁻¹. The maximiser within a trust region (‖u‖ ≤ Δ) solves the classic
 trust-region subproblem (Moré and Sorensen, 1983) by the eigen-decomposition of H.
 """
@@ -55,9 +59,11 @@ def _features(u: F) -> F:
 class Quadratic:
     """A fitted quadratic in unit coordinates: ℓ(u) ≈ a[s] + g·u + ½·uᵀHu.
 
-    a : (seeds,) intercepts, g : (d,), H : (d, d) symmetric; cov : the covariance of (g, the
-    upper triangle of H) from the weighted residuals (for the Monte-Carlo error of the
-    maximiser); resid_sd : the weighted residuals' standard deviation, nats; n : points used.
+    a : (seeds,) intercepts, g : (d,) (with per-seed gradients: their mean), H : (d, d)
+    symmetric; cov : the covariance of (g, the upper triangle of H) from the weighted residuals
+    (without per-seed gradients; for the regression's own error of the maximiser); resid_sd : the
+    weighted residuals' standard deviation, nats; n : points used; g_seeds : (seeds, d), each
+    seed's own gradient (``seed_gradients``), else None.
     """
 
     a: F
@@ -66,6 +72,7 @@ class Quadratic:
     cov: F
     resid_sd: float
     n: int
+    g_seeds: F | None = None
 
     def value(self, u: F, seed: int = 0) -> F:
         u = np.atleast_2d(u)
@@ -78,6 +85,12 @@ class Quadratic:
     def argmax(self) -> F:
         """−H⁻¹g (meaningful where the surface is concave)."""
         return np.asarray(-np.linalg.solve(self.H, self.g), np.float64)
+
+    def seed_argmax(self) -> F:
+        """(seeds, d): each seed's maximiser −H⁻¹g_s under the shared curvature (per-seed gradients)."""
+        if self.g_seeds is None:
+            raise ValueError("fitted without per-seed gradients")
+        return np.asarray(-np.linalg.solve(self.H, self.g_seeds.T).T, np.float64)
 
     def argmax_cov(self) -> F:
         """The covariance of :meth:`argmax` from the coefficients' own (delta method), unit coordinates."""
@@ -98,16 +111,27 @@ class Quadratic:
         return np.asarray(jac @ self.cov @ jac.T, np.float64)
 
 
-def fit_quadratic(u: F, y: F, w: F, seeds: NDArray[np.int64] | None = None) -> Quadratic:
+def fit_quadratic(
+    u: F, y: F, w: F, seeds: NDArray[np.int64] | None = None, *, seed_gradients: bool = False
+) -> Quadratic:
     """Weighted least squares of y (n,) on the quadratic in u (n, d) with weights w (n,) and one
-    intercept per seed index in ``seeds`` (n,) (default: one). Points with y = −inf or w = 0 are
-    left out. Raises ValueError when fewer points remain than coefficients."""
+    intercept per seed index in ``seeds`` (n,) (default: one), and with ``seed_gradients`` one
+    gradient per seed too. Points with y = −inf or w = 0 are left out. Raises ValueError when
+    fewer points remain than coefficients."""
     n, d = u.shape
     seeds = np.zeros(n, np.int64) if seeds is None else np.asarray(seeds, np.int64)
     keep = np.isfinite(y) & (w > 0)
     u, y, w, seeds = u[keep], y[keep], w[keep], seeds[keep]
     n_seeds = int(seeds.max()) + 1 if seeds.size else 1
-    x = np.column_stack([np.eye(n_seeds)[seeds], _features(u)])
+    onehot = np.eye(n_seeds)[seeds]
+    feats = _features(u)
+    if seed_gradients:
+        lin = np.column_stack([onehot[:, k : k + 1] * u for k in range(n_seeds)])
+        x = np.column_stack([onehot, lin, feats[:, d:]])
+        n_lin = n_seeds * d
+    else:
+        x = np.column_stack([onehot, feats])
+        n_lin = d
     p = x.shape[1]
     if y.size < p + 1:
         raise ValueError(f"{y.size} usable evaluations for a quadratic of {p} coefficients")
@@ -119,9 +143,11 @@ def fit_quadratic(u: F, y: F, w: F, seeds: NDArray[np.int64] | None = None) -> Q
     s2 = float(resid @ resid) / dof
     cov_all = s2 * np.linalg.pinv(xw.T @ xw)
     a = coef[:n_seeds]
-    g = coef[n_seeds : n_seeds + d]
+    lin_coef = coef[n_seeds : n_seeds + n_lin]
+    g_seeds = lin_coef.reshape(n_seeds, d) if seed_gradients else None
+    g = g_seeds.mean(axis=0) if g_seeds is not None else lin_coef
     h = np.zeros((d, d))
-    i = n_seeds + d
+    i = n_seeds + n_lin
     for j in range(d):
         for k in range(j, d):
             if j == k:
@@ -129,13 +155,15 @@ def fit_quadratic(u: F, y: F, w: F, seeds: NDArray[np.int64] | None = None) -> Q
             else:
                 h[j, k] = h[k, j] = coef[i]
             i += 1
+    cov_gh = cov_all[n_seeds:, n_seeds:] if not seed_gradients else np.full((d + d * (d + 1) // 2,) * 2, np.nan)
     return Quadratic(
         np.asarray(a, np.float64),
         np.asarray(g, np.float64),
         h,
-        np.asarray(cov_all[n_seeds:, n_seeds:], np.float64),
+        np.asarray(cov_gh, np.float64),
         math.sqrt(s2),
         int(y.size),
+        None if g_seeds is None else np.asarray(g_seeds, np.float64),
     )
 
 

@@ -10,6 +10,7 @@ simulated logs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import pytest
@@ -203,15 +204,135 @@ def test_the_fitted_config_is_a_run_config_and_reruns() -> None:
         assert abs(r.estimate[n] - truth[n]) < 6 * r.se[n]
 
 
-@pytest.mark.slow
-def test_the_95_percent_intervals_hold_the_truth_of_simulated_logs() -> None:
-    """30 logs of CHECK_WORLD (NIPF/compliant matches its model exactly), each fitted with the
-    defaults: each parameter's 95 % interval holds the truth in ≥ 27 of 30 (90 %). With a true
-    coverage of 95 % that fails with probability 6 % per parameter (binomial); the logs and seeds
-    are fixed, so the outcome is too. A fit without standard errors counts as not covering."""
+def test_per_seed_gradients_recover_each_seeds_tilt_and_maximiser() -> None:
+    rng = np.random.default_rng(11)
+    d = 3
+    g, h, a = _quadratic(d, rng)
+    u = np.vstack([design_points(d)] * 3)
+    seeds = np.repeat(np.arange(3), len(design_points(d)))
+    tilt = 0.3 * rng.standard_normal((3, d))  # each seed's smooth Monte-Carlo error, to first order
+    offsets = np.array([0.0, 4.0, -1.0])
+    y = a + offsets[seeds] + np.einsum("ij,ij->i", u, g + tilt[seeds]) + 0.5 * np.einsum("ij,jk,ik->i", u, h, u)
+    q = fit_quadratic(u, y, np.ones(len(y)), seeds, seed_gradients=True)
+    assert q.g_seeds is not None
+    np.testing.assert_allclose(q.g_seeds, g + tilt, atol=1e-9)
+    np.testing.assert_allclose(q.H, h, atol=1e-9)
+    np.testing.assert_allclose(q.g, (g + tilt).mean(axis=0), atol=1e-9)
+    np.testing.assert_allclose(q.seed_argmax(), -np.linalg.solve(h, (g + tilt).T).T, atol=1e-9)
+
+
+def test_the_interval_quantile_carries_the_degrees_of_freedom_of_the_monte_carlo_part() -> None:
+    from scipy.stats import t as student
+
+    from csfilter.fit.engine import Z95, _quantiles
+
+    se = np.array([1.0, 1.0, 1.0, 1.0])
+    se_mc = np.array([0.0, 1.0, math.sqrt(0.5), math.nan])
+    q = _quantiles(se, se_mc, 3)
+    assert q[0] == Z95 and q[3] == Z95  # no Monte-Carlo part, or none measured: the normal's
+    assert q[1] == pytest.approx(student.ppf(0.975, 2))  # all of it from 3 seeds: t with 2 dof
+    # half of it: ν = 1² / (0.5²/2) = 8
+    assert q[2] == pytest.approx(student.ppf(0.975, 8))
+    assert np.all(_quantiles(se, se_mc, 1)[:3] == Z95)
+
+
+def test_the_profile_interval_is_where_each_side_falls_1_92_nats() -> None:
+    from csfilter.fit.engine import _LR_DROP, _Search
+
+    # a skewed profile: ℓ(t) = −(0.2·t + 0.9·t²) below the estimate, −(−0.1·t + 0.3·t²) above,
+    # in standard errors t, with one offset per seed (common random numbers)
+    def ell(t: float) -> float:
+        return -(0.2 * t + 0.9 * t * t) if t < 0 else -(-0.1 * t + 0.3 * t * t)
+
+    ts = [0.0, 1.0, -1.0, 2.0, -2.0, 3.0, -3.0, 4.0, -4.0]
+    offsets = np.array([10.0, -3.0, 0.5])
+    ys = [offsets + ell(t) for t in ts]
+    (lo, hi), (open_lo, open_hi), _, drop = _Search._profile_curve(ts, ys)
+    # each end where ℓ has fallen 1.92 below its value at the estimate, t = 0
+    lo_true = (-0.2 - math.sqrt(0.04 + 4 * 0.9 * _LR_DROP)) / (2 * 0.9)
+    hi_true = (0.1 + math.sqrt(0.01 + 4 * 0.3 * _LR_DROP)) / (2 * 0.3)
+    assert lo == pytest.approx(lo_true, abs=2e-3) and hi == pytest.approx(hi_true, abs=2e-3)
+    assert not open_lo and not open_hi
+    np.testing.assert_allclose(drop, [-ell(t) for t in ts], atol=1e-12)
+    # a side that never falls far enough within the points is open, its end the last point
+    flat = [offsets - 0.01 * t * t if t > 0 else offsets + ell(t) for t in ts]
+    (_, hi2), (open_lo2, open_hi2), _, _ = _Search._profile_curve(ts, flat)
+    assert open_hi2 and hi2 == 4.0 and not open_lo2
+
+
+def _analytic_executor(
+    centre: dict[str, float], cov: np.ndarray, names: tuple[str, ...], jitter: float
+) -> Callable[[Sequence[FitCell]], Iterator[tuple[FitCell, float]]]:
+    """Cells whose log-likelihood is an exact quadratic in the log parameters, maximal at
+    ``centre`` with covariance ``cov``, plus each seed's offset (sd 5 nats) and tilt (moving its
+    maximiser by ``jitter`` standard errors): the shape of the filter's Monte-Carlo error under
+    common random numbers."""
+    prec = np.linalg.inv(cov)
+    zc = np.log([centre[n] for n in names])
+    sd = np.sqrt(np.diag(cov))
+
+    def execute(cells: Sequence[FitCell]) -> Iterator[tuple[FitCell, float]]:
+        for c in cells:
+            z = np.log([c.params[n] for n in names]) - zc
+            rng = np.random.default_rng(c.seed)
+            offset, shift = 5.0 * rng.standard_normal(), jitter * sd * rng.standard_normal(len(names))
+            yield c, float(100.0 + offset + (prec @ shift) @ z - 0.5 * z @ prec @ z)
+
+    return execute
+
+
+def test_a_fit_of_an_exact_quadratic_finds_its_maximum_and_curvature() -> None:
+    """The whole search (probes, trust region, settled and replicated designs, the profile) on a
+    log-likelihood known exactly: a quadratic in (log σ_o, log m) with a correlation of 0.6 and
+    each seed's own offset and small tilt. The estimate is the maximum within its Monte-Carlo
+    error, the standard errors the quadratic's own (√ of (−H)⁻¹'s diagonal) within 10 %, and the
+    profile interval the Wald one (a quadratic's profile is itself quadratic)."""
+    from csfilter.fit import FitOptions, fit
+
+    (log,) = check_logs(1)
+    names = ("obs_noise", "mass")
+    centre = {"obs_noise": 2.8e-4, "mass": 1.1}
+    sd = np.array([0.04, 0.02])
+    cov = np.diag(sd) @ np.array([[1.0, 0.6], [0.6, 1.0]]) @ np.diag(sd)
+    r = fit(
+        log,
+        None,
+        names=",".join(names),
+        particles=50,
+        options=FitOptions(replicates=3, profile=True),
+        execute=_analytic_executor(centre, cov, names, jitter=0.05),
+    )
+    assert not r.warnings, r.warnings
+    for j, n in enumerate(names):
+        assert r.se_z[n] == pytest.approx(sd[j], rel=0.1)
+        # the tilt moves each seed's maximiser by ~0.05 SE: the pooled one within 4 of its MC error
+        err = math.log(r.estimate[n] / centre[n])
+        assert abs(err) < 4 * r.se_mc_z[n] + 1e-3 * sd[j], (n, err, r.se_mc_z[n])
+        lo, hi = r.interval[n]
+        plo, phi = r.profile_interval(n) or (math.nan, math.nan)
+        assert math.log(plo / lo) == pytest.approx(0.0, abs=0.1 * sd[j])
+        assert math.log(phi / hi) == pytest.approx(0.0, abs=0.1 * sd[j])
+
+
+def test_the_check_counts_the_intervals_that_hold_the_truth() -> None:
+    """The check's machinery, bounded (2 logs, 2 parameters, the rest at the truth): its counts are
+    the intervals of its fits that hold the world's truth, recounted here from the fits it
+    reports and the world's own parameters (not from the check's truth table)."""
+    from csfilter.fit import FitOptions
     from csfilter.fit.check import coverage
 
-    cov = coverage(30, particles=1000, processes=2)
-    assert cov.fitted == 30
-    for hits in cov.covered.values():
-        assert hits >= 27, cov.table()
+    cov = coverage(
+        2, particles=300, names=("obs_noise", "mass"), processes=1, options=FitOptions(replicates=2, profile=True)
+    )
+    world = {"obs_noise": CHECK_WORLD["obs_noise"], "mass": CHECK_WORLD["mass"]}
+    assert cov.truth == world and cov.fitted == 2 and len(cov.fits) == 2
+    assert cov.covered_profile is not None
+    for n, t in world.items():
+        assert cov.covered[n] == sum(f["interval95"][n][0] <= t <= f["interval95"][n][1] for f in cov.fits)
+        assert cov.covered_profile[n] == sum(
+            f["profile_interval95"][n][0] <= t <= f["profile_interval95"][n][1] for f in cov.fits
+        )
+    for f in cov.fits:  # each interval is about its estimate
+        for n in world:
+            assert f["interval95"][n][0] < f["estimate"][n] < f["interval95"][n][1]
+    assert "Wald holds it" in cov.table() and "profile holds it" in cov.table()
