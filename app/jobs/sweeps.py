@@ -19,9 +19,9 @@ import contextlib
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 from distributed import Event, as_completed
 
@@ -34,7 +34,53 @@ from .cost import ServerBusy, check_limits, estimate
 from .manager import PRIORITY_CELL, TERMINAL, JobManager, _failure, _iso
 from .store import Entry
 
-__all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor"]
+__all__ = ["SweepLimit", "SweepRun", "SweepRuns", "dask_executor", "map_cells"]
+
+Item = TypeVar("Item")
+
+
+def map_cells(
+    client: Any,
+    task: Callable[..., Any],
+    items: Sequence[Item],
+    columns: Sequence[Sequence[Any]],
+    keys: Sequence[str],
+    *,
+    priority: int = PRIORITY_CELL,
+    lanes: bool = False,
+    on_started: Callable[[list[Any]], None] | None = None,
+    on_cancel: Callable[[], None] | None = None,
+) -> Generator[tuple[Item, Any], None, None]:
+    """The job system's way to run cells: ``task(columns[0][i], columns[1][i], …)`` a task per item
+    on ``client``'s cluster, all in one graph update (a submit each would cost a message each),
+    keyed ``keys[i]``; yields ``(items[i], its result or the exception it raised)`` as each
+    finishes, results gathered in the background several at a time (a round trip each would cost
+    more than a small cell). Leaving the loop early (an error, Ctrl-C, a cancel) calls
+    ``on_cancel`` and cancels the tasks not finished; close the generator (``contextlib.closing``)
+    so that this happens at once. ``csfilter sweep``'s cells (:func:`dask_executor`) and
+    ``csfilter fit``'s evaluations both run through it."""
+    if not items:
+        return
+    kwargs: dict[str, Any] = {"pure": False, "priority": priority}
+    if lanes:
+        kwargs["resources"] = {BATCH: 1}
+    by_key = dict(zip(keys, items, strict=True))
+    futures = client.map(task, *columns, key=list(keys), **kwargs)
+    if on_started is not None:
+        on_started(futures)
+    left = set(futures)
+    try:
+        for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
+            left.discard(fut)
+            item = by_key[fut.key]
+            fut.release()
+            yield item, res
+    finally:
+        if left:
+            with contextlib.suppress(Exception):
+                if on_cancel is not None:
+                    on_cancel()
+                client.cancel(list(left))
 
 
 def dask_executor(
@@ -45,53 +91,48 @@ def dask_executor(
     priority: int = PRIORITY_CELL,
     on_started: Callable[[list[Any]], None] | None = None,
 ) -> S.Executor:
-    """An executor for :func:`csfilter.sweep.run_cells`: every cell a task on ``client``'s cluster,
-    results yielded as they finish. Leaving the loop early (an error, Ctrl-C, a cancel) cancels
-    the cells not finished: Dask drops those not started and the running ones stop at their next
-    block (they look at the ``distributed.Event`` named after ``group_id``)."""
+    """An executor for :func:`csfilter.sweep.run_cells`: every cell a task on ``client``'s cluster
+    (:func:`map_cells`), results yielded as they finish. Leaving the loop early (an error, Ctrl-C,
+    a cancel) cancels the cells not finished: Dask drops those not started and the running ones
+    stop at their next block (they look at the ``distributed.Event`` named after ``group_id``)."""
     gid = group_id or uuid.uuid4().hex
+
+    def stop_running() -> None:
+        Event(tasks.cancel_event_name(gid), client=client).set()
 
     def execute(cells: Sequence[S.Cell]) -> Iterator[tuple[S.Cell, dict[str, Any] | BaseException]]:
         if not cells:
             return
-        kwargs: dict[str, Any] = {"pure": False, "priority": priority}
-        if lanes:
-            kwargs["resources"] = {BATCH: 1}
         keys = [f"csfilter-cell-{gid}-{c.index}-{c.key[:16]}" for c in cells]
-        by_key = dict(zip(keys, cells, strict=True))
-        # one graph update for all the cells (a submit each would cost a message each)
-        futures = client.map(
-            tasks.run_cell,
+        columns: list[Sequence[Any]] = [
             [gid] * len(cells),
             [c.config for c in cells],
             [c.count_distinct for c in cells],
             [c.keep_traces for c in cells],
-            key=keys,
-            **kwargs,
+        ]
+        running = map_cells(
+            client,
+            tasks.run_cell,
+            cells,
+            columns,
+            keys,
+            priority=priority,
+            lanes=lanes,
+            on_started=on_started,
+            on_cancel=stop_running,
         )
-        if on_started is not None:
-            on_started(futures)
-        left = set(futures)
         try:
-            # results are gathered in the background, several at a time (one round trip each would
-            # cost more than a small cell)
-            for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):
-                left.discard(fut)
-                cell = by_key[fut.key]
-                out: dict[str, Any] | BaseException
-                if isinstance(res, BaseException):  # the cell's task failed, its workers kept dying, or cancelled
-                    out = RuntimeError(_failure(res)[1])
-                elif isinstance(res, dict) and "cancelled" in res:
-                    out = RuntimeError(f"cancelled: {res['cancelled']}")
-                else:
-                    out = res
-                fut.release()
-                yield cell, out
+            with contextlib.closing(running):
+                for cell, res in running:
+                    out: dict[str, Any] | BaseException
+                    if isinstance(res, BaseException):  # the cell's task failed, its workers kept dying, or cancelled
+                        out = RuntimeError(_failure(res)[1])
+                    elif isinstance(res, dict) and "cancelled" in res:
+                        out = RuntimeError(f"cancelled: {res['cancelled']}")
+                    else:
+                        out = res
+                    yield cell, out
         finally:
-            if left:
-                with contextlib.suppress(Exception):
-                    Event(tasks.cancel_event_name(gid), client=client).set()
-                    client.cancel(list(left))
             with contextlib.suppress(Exception):
                 Event(tasks.cancel_event_name(gid), client=client).clear()
 
