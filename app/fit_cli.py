@@ -40,7 +40,7 @@ def add_parser(sub: Any) -> None:
         "widths) from a recorded CSV log by maximising the particle filter's own marginal likelihood "
         "log p(o_1:T | θ), with common random numbers, on a response surface; standard errors from its curvature "
         "inflated by the Monte-Carlo error of replicate seeds; 95 % Wald intervals on the fitted scale (log for "
-        "positive scales). Writes a config that `csfilter run` takes (with --log) and a table.",
+        "positive scales); --profile adds likelihood-ratio intervals. Writes a config that `csfilter run` takes (with --log) and a table.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  csfilter fit robot.csv --out fitted.json\n  csfilter run fitted.json --log robot.csv\n"
         "  csfilter fit robot.csv --fit obs_noise,mass --filter fspf --model rigid --local\n"
@@ -48,7 +48,11 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("log", nargs="?", type=Path, help="the CSV log (time,position,force[,contact])")
     p.add_argument("--config", type=Path, help="a JSON run config the fixed values come from (default: the defaults)")
-    p.add_argument("--out", "-o", default="fitted.json", help="the fitted config and fit report (default fitted.json)")
+    p.add_argument(
+        "--out",
+        "-o",
+        help="the fitted config and fit report (default fitted.json); with --check, the check's every fit (default: none)",
+    )
     p.add_argument(
         "--fit",
         dest="names",
@@ -62,6 +66,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--particles", type=int, help="particles per evaluation (default 1000)")
     p.add_argument("--replicates", type=int, default=3, help="filter seeds of the final design (default 3)")
     p.add_argument("--seed", type=int, default=0, help="the first filter seed (default 0)")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="also each parameter's profile-likelihood 95 %% interval (the log-likelihood evaluated along the "
+        "path where the others maximise it; ~40 more points per replicate seed)",
+    )
     p.add_argument("--wall", type=float, help="the wall's position, m, if known (default: estimated from the log)")
     p.add_argument(
         "--scheduler",
@@ -74,7 +84,8 @@ def add_parser(sub: Any) -> None:
         "--check",
         type=int,
         metavar="N",
-        help="instead: fit N simulated logs whose truth is known and print how often the 95 %% intervals hold it",
+        help="instead: fit N simulated logs whose truth is known and print how often the 95 %% intervals hold it "
+        "(--fit, --particles, --replicates, --profile apply)",
     )
     p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr")
     p.set_defaults(func=_cmd_fit)
@@ -91,6 +102,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     if args.log is None:
         print("csfilter fit: give a CSV log (or --check N); see csfilter fit --help", file=sys.stderr)
         return 2
+    if args.out is None:
+        args.out = "fitted.json"
     from csfilter.cli import PathError, _unreadable, _unwritable
     from csfilter.scenario import load_log
 
@@ -117,7 +130,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         parse_names(args.names, base.filters[0], base.models[0])
     if note:
         say(f"csfilter fit: {note}")
-    options = FitOptions(replicates=args.replicates, seed=args.seed)
+    options = FitOptions(replicates=args.replicates, seed=args.seed, profile=args.profile)
     with _executor(args, trajectory, base, say) as execute:
         result = fit(
             trajectory,
@@ -183,114 +196,108 @@ def _progress(quiet: bool) -> Callable[[str, int, int], None] | None:
 
 
 @contextlib.contextmanager
-def _executor(
-    args: argparse.Namespace, trajectory: Trajectory, base: RunConfig, say: Callable[[str], None]
-) -> Iterator[Any]:
-    """The cells' executor for the run: None (in this process) with --local, else a Dask
-    cluster's, open while the fit runs; SIGTERM ends the command through its clean-up."""
-    from csfilter.cli import compile_kernels
+def _cluster(args: argparse.Namespace, say: Callable[[str], None]) -> Iterator[Any]:
+    """The Dask cluster the cells run on, open while the block runs (None with --local: in this
+    process), as ``csfilter sweep`` starts its own: ``--scheduler`` / ``CSFILTER_SCHEDULER``, else
+    an embedded cluster of ``--workers`` (default the usable CPUs) that loads the kernels this
+    process compiled. SIGTERM ends the command through its clean-up."""
+    from csfilter.cli import PathError, compile_kernels
 
-    if args.local:
-        compile_kernels(args.quiet)
-        with sigterm_exits():
-            yield None
-        return
-    from .jobs.cluster import ClusterError, start
-    from .settings import usable_cpus
-
-    address = scheduler_address(args.scheduler)
+    address = None if args.local else scheduler_address(args.scheduler)
     if not address:
         compile_kernels(args.quiet)  # once here; the embedded workers then load the kernels
     with sigterm_exits():
+        if args.local:
+            yield None
+            return
+        from .jobs.cluster import ClusterError, start
+        from .settings import usable_cpus
+
         try:
             cluster = start(address, workers=args.workers or usable_cpus(), dashboard=None)
         except ClusterError as e:
-            from csfilter.cli import PathError
-
             raise PathError(f"{e}") from None
         try:
             say(
                 f"csfilter fit: Dask {'cluster' if address else 'embedded cluster'} at {cluster.scheduler_address} "
                 f"({len(cluster.client.scheduler_info(n_workers=-1)['workers'])} workers)"
             )
-            yield dask_executor(cluster.client, trajectory, base)
+            yield cluster
         finally:
             cluster.close()
+
+
+@contextlib.contextmanager
+def _executor(
+    args: argparse.Namespace, trajectory: Trajectory, base: RunConfig, say: Callable[[str], None]
+) -> Iterator[Any]:
+    """The cells' executor for the run: None (in this process) with --local, else the cluster's."""
+    with _cluster(args, say) as cluster:
+        yield None if cluster is None else dask_executor(cluster.client, trajectory, base)
 
 
 def dask_executor(
     client: Any, trajectory: Trajectory, base: RunConfig
 ) -> Callable[[Sequence[FitCell]], Iterator[tuple[FitCell, float | BaseException]]]:
-    """Every cell a task on ``client``'s cluster, with the log scattered to the workers once;
-    results yielded as they finish. Leaving the loop early (an error, Ctrl-C) cancels the cells
-    not finished."""
-    from distributed import as_completed
+    """Every cell a task on ``client``'s cluster through the job system's
+    :func:`~app.jobs.sweeps.map_cells` (as ``csfilter sweep`` runs its cells), with the log and the
+    base config scattered to the workers once (a sweep's cells carry their whole config; a fit's
+    hundreds of cells share one log); results yielded as they finish. Leaving the loop early (an
+    error, Ctrl-C) cancels the cells not finished."""
+    from .jobs.sweeps import map_cells
 
     log_future = client.scatter(trajectory, broadcast=True, hash=False)
     base_future = client.scatter(base, broadcast=True, hash=False)
     gid = uuid.uuid4().hex[:12]
 
     def execute(cells: Sequence[FitCell]) -> Iterator[tuple[FitCell, float | BaseException]]:
-        if not cells:
-            return
         keys = [f"csfilter-fit-{gid}-{c.index}" for c in cells]
-        by_key = dict(zip(keys, cells, strict=True))
-        futures = client.map(
-            run_cell, [log_future] * len(cells), [base_future] * len(cells), list(cells), key=keys, pure=False
-        )
-        left = set(futures)
-        try:
-            for fut, res in as_completed(futures, loop=client.loop, with_results=True, raise_errors=False):  # type: ignore[no-untyped-call]
-                left.discard(fut)
-                cell = by_key[fut.key]
-                fut.release()
+        columns: list[Sequence[Any]] = [[log_future] * len(cells), [base_future] * len(cells), list(cells)]
+        with contextlib.closing(map_cells(client, run_cell, cells, columns, keys)) as running:
+            for cell, res in running:
                 yield cell, (res if isinstance(res, BaseException) else float(res))
-        finally:
-            if left:
-                with contextlib.suppress(Exception):
-                    client.cancel(list(left))
 
     return execute
 
 
 def _cmd_check(args: argparse.Namespace, say: Callable[[str], None]) -> int:
-    from csfilter.fit.check import CHECK_WORLD, coverage
+    from csfilter.cli import PathError, _unwritable
+    from csfilter.fit import parse_names
+    from csfilter.fit.check import CHECK_WORLD, Coverage, coverage
 
     if args.check < 1:
         raise ConfigError([("check", f"got {args.check}; fit at least 1 log")])
+    if args.replicates < 1:
+        raise ConfigError([("replicates", f"got {args.replicates}; at least 1")])
+    names = parse_names(args.names, "nipf", "compliant") if args.names is not None else None
+    if args.out is not None and args.out != "-" and (why := _unwritable(Path(args.out))):
+        raise PathError(f"--out: {why}")
     particles = args.particles or 1000
-    say(f"csfilter fit --check: {args.check} simulated logs of {json.dumps(CHECK_WORLD)}, {particles} particles")
+    say(
+        f"csfilter fit --check: {args.check} simulated logs of {json.dumps(CHECK_WORLD)}, {particles} particles"
+        + (f", fitting {', '.join(names)} (the rest at the truth)" if names else "")
+    )
 
     def on_fit(i: int, r: FitResult) -> None:
         say(f"  log {i}: {r.evaluations} evaluations, {r.elapsed_s:.1f} s, {len(r.warnings)} warning(s)")
 
-    options = FitOptions(replicates=args.replicates, seed=args.seed)
-    if args.local:
-        from csfilter.cli import compile_kernels
-
-        compile_kernels(args.quiet)
-        with sigterm_exits():
-            cov = coverage(args.check, particles=particles, options=options, on_fit=on_fit)
-    else:
-        from csfilter.cli import compile_kernels
-
-        from .jobs.cluster import start
-        from .settings import usable_cpus
-
-        address = scheduler_address(args.scheduler)
-        if not address:
-            compile_kernels(args.quiet)
-        with sigterm_exits():
-            cluster = start(address, workers=args.workers or usable_cpus(), dashboard=None)
-            try:
-                cov = coverage(
-                    args.check,
-                    particles=particles,
-                    options=options,
-                    executor=lambda traj, base: dask_executor(cluster.client, traj, base),
-                    on_fit=on_fit,
-                )
-            finally:
-                cluster.close()
+    options = FitOptions(replicates=args.replicates, seed=args.seed, profile=args.profile)
+    with _cluster(args, say) as cluster:
+        cov: Coverage = coverage(
+            args.check,
+            particles=particles,
+            options=options,
+            names=names,
+            processes=1,  # --local: in this process
+            executor=None if cluster is None else (lambda traj, base: dask_executor(cluster.client, traj, base)),
+            on_fit=on_fit,
+        )
     print(cov.table())
+    if args.out is not None:
+        text = json.dumps(cov.to_json(), indent=1, allow_nan=False)
+        if args.out == "-":
+            sys.stdout.write(text + "\n")
+        else:
+            Path(args.out).write_text(text, encoding="utf-8")
+            print(f"every fit: {args.out}")
     return 0
