@@ -19,14 +19,15 @@ import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from csfilter.fit import FITTABLE, FitCell, FitOptions, FitResult, base_config, fit
-from csfilter.fit.objective import run_cell
-from csfilter.params import FILTER_NAMES, MODEL_NAMES, ConfigError, RunConfig
-from csfilter.scenario import Trajectory
+from csfilter.fit.table import FITTABLE
+from csfilter.variants import FILTER_NAMES
 
-from .jobs.remote import scheduler_address, sigterm_exits
+if TYPE_CHECKING:  # the engine, the schema and the job system load when a fit runs, not for --help
+    from csfilter.fit import FitCell, FitResult
+    from csfilter.params import RunConfig
+    from csfilter.scenario import Trajectory
 
 __all__ = ["add_parser"]
 
@@ -62,7 +63,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--filter", choices=list(FILTER_NAMES), help="the filter whose likelihood is maximised (default nipf)"
     )
-    p.add_argument("--model", choices=list(MODEL_NAMES), help="its contact model (default compliant)")
+    p.add_argument("--model", help="its contact model, rigid or compliant (default compliant)")
     p.add_argument("--particles", type=int, help="particles per evaluation (default 1000)")
     p.add_argument("--replicates", type=int, default=3, help="filter seeds of the final design (default 3)")
     p.add_argument("--seed", type=int, default=0, help="the first filter seed (default 0)")
@@ -105,6 +106,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     if args.out is None:
         args.out = "fitted.json"
     from csfilter.cli import PathError, _unreadable, _unwritable
+    from csfilter.fit import FitOptions, base_config, fit
+    from csfilter.params import ConfigError
     from csfilter.scenario import load_log
 
     if (why := _unreadable(args.log)) is not None:
@@ -151,6 +154,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
 
 
 def _config(args: argparse.Namespace) -> dict[str, Any]:
+    from csfilter.params import ConfigError
+
     data: dict[str, Any] = {}
     if args.config is not None:
         try:
@@ -203,6 +208,8 @@ def _cluster(args: argparse.Namespace, say: Callable[[str], None]) -> Iterator[A
     process compiled. SIGTERM ends the command through its clean-up."""
     from csfilter.cli import PathError, compile_kernels
 
+    from .jobs.remote import scheduler_address, sigterm_exits
+
     address = None if args.local else scheduler_address(args.scheduler)
     if not address:
         compile_kernels(args.quiet)  # once here; the embedded workers then load the kernels
@@ -244,6 +251,8 @@ def dask_executor(
     base config scattered to the workers once (a sweep's cells carry their whole config; a fit's
     hundreds of cells share one log); results yielded as they finish. Leaving the loop early (an
     error, Ctrl-C) cancels the cells not finished."""
+    from csfilter.fit.objective import run_cell
+
     from .jobs.sweeps import map_cells
 
     log_future = client.scatter(trajectory, broadcast=True, hash=False)
@@ -262,8 +271,9 @@ def dask_executor(
 
 def _cmd_check(args: argparse.Namespace, say: Callable[[str], None]) -> int:
     from csfilter.cli import PathError, _unwritable
-    from csfilter.fit import parse_names
+    from csfilter.fit import FitOptions, parse_names
     from csfilter.fit.check import CHECK_WORLD, Coverage, coverage
+    from csfilter.params import ConfigError
 
     if args.check < 1:
         raise ConfigError([("check", f"got {args.check}; fit at least 1 log")])

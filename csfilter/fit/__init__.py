@@ -13,12 +13,30 @@ cells through an executor it is given (a Dask cluster for the CLI), and imports 
 - :mod:`.surface` — the designs, the quadratic by weighted least squares, the trust-region step.
 - :mod:`.engine` — the search, the intervals and the warnings (:func:`fit`).
 - :mod:`.check` — the check on simulated logs whose truth is known, and the noise measurement.
+
+Every name below is imported from its module when it is first used (as :mod:`csfilter` does), so
+that ``csfilter fit``'s parser (``csfilter --help`` builds it) reads :data:`FITTABLE` without
+loading the filters or numba.
 """
 
-from .engine import DEFAULT_FILTER, DEFAULT_MODEL, DEFAULT_PARTICLES, FitOptions, FitResult, base_config, fit
-from .objective import Executor, FitCell, log_likelihood, run_cell, run_locally
-from .table import FITTABLE, Fittable, LogStats, default_names, log_stats, parse_names
-from .transforms import TRANSFORMS, Transform
+import importlib as _importlib
+import typing as _typing
+
+if _typing.TYPE_CHECKING:
+    from .engine import DEFAULT_FILTER, DEFAULT_MODEL, DEFAULT_PARTICLES, FitOptions, FitResult, base_config, fit
+    from .objective import Executor, FitCell, log_likelihood, run_cell, run_locally
+    from .table import FITTABLE, Fittable, LogStats, default_names, log_stats, parse_names
+    from .transforms import TRANSFORMS, Transform
+
+_HOME: dict[str, str] = {
+    **dict.fromkeys(
+        ("DEFAULT_FILTER", "DEFAULT_MODEL", "DEFAULT_PARTICLES", "FitOptions", "FitResult", "base_config", "fit"),
+        "engine",
+    ),
+    **dict.fromkeys(("Executor", "FitCell", "log_likelihood", "run_cell", "run_locally"), "objective"),
+    **dict.fromkeys(("FITTABLE", "Fittable", "LogStats", "default_names", "log_stats", "parse_names"), "table"),
+    **dict.fromkeys(("TRANSFORMS", "Transform"), "transforms"),
+}
 
 __all__ = [
     "DEFAULT_FILTER",
@@ -42,3 +60,12 @@ __all__ = [
     "run_cell",
     "run_locally",
 ]
+
+
+def __getattr__(name: str) -> _typing.Any:
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(_importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # once imported, an ordinary attribute
+    return value

@@ -26,18 +26,29 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from functools import cache
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from ..params import SCHEMA, ConfigError, Params
-from ..scenario import Trajectory
 from ..variants import VARIANTS, Variant
 from .transforms import TRANSFORMS, Transform
 
+if TYPE_CHECKING:  # the schema imports the compiled kernels' declarations: read it when needed
+    from ..params import Params, ParamSpec
+    from ..scenario import Trajectory
+
 __all__ = ["FITTABLE", "Fittable", "LogStats", "default_names", "log_stats", "parse_names"]
 
-_SPEC = {s.name: s for s in SCHEMA}
+
+@cache
+def _spec(name: str) -> ParamSpec:
+    """The schema's field ``name`` (:class:`~csfilter.params.ParamSpec`)."""
+    from ..params import SCHEMA
+
+    return {s.name: s for s in SCHEMA}[name]
+
+
 LOG = TRANSFORMS["log"]
 IDENTITY = TRANSFORMS["identity"]
 
@@ -171,11 +182,11 @@ class Fittable:
 
     @property
     def unit(self) -> str:
-        return _SPEC[self.name].unit
+        return _spec(self.name).unit
 
     @property
     def label(self) -> str:
-        return _SPEC[self.name].label
+        return _spec(self.name).label
 
     def applies(self, variant: Variant, model: str) -> bool:
         """Whether the chosen filter's likelihood depends on this parameter at all."""
@@ -214,7 +225,7 @@ class Fittable:
 
     def bounds(self, start: float, params: Params) -> tuple[float, float]:
         """Default bounds around ``start`` (natural units), inside the schema's range."""
-        spec = _SPEC[self.name]
+        spec = _spec(self.name)
         if self.transform.name == "log":
             lo, hi = start / self.span, start * self.span
         else:
@@ -368,5 +379,7 @@ def parse_names(names: str | Sequence[str], variant: str, model: str) -> tuple[s
         elif s not in out:
             out.append(s)
     if errors:
+        from ..params import ConfigError
+
         raise ConfigError(errors)
     return tuple(out)
