@@ -48,7 +48,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -488,20 +488,41 @@ class Cluster:
             self._closed = True
         self._stop_watch.set()
         pids = list(self.worker_pids().values())
-        if fast:
-            _kill(pids)
-        with contextlib.suppress(Exception):
-            self.client.close(timeout=3 if fast else 10)
-        if self.local is not None:
+        with _quiet(_KILL_NOISE) if fast else contextlib.nullcontext():
+            if fast:
+                _kill(pids)
             with contextlib.suppress(Exception):
-                self.local.close(timeout=3 if fast else 20)
-        _kill(pids, wait=2.0)
+                self.client.close(timeout=3 if fast else 10)
+            if self.local is not None:
+                with contextlib.suppress(Exception):
+                    self.local.close(timeout=3 if fast else 20)
+            _kill(pids, wait=2.0)
         if self._watcher is not None and self._watcher is not threading.current_thread():
             self._watcher.join(2)
 
 
 _GAVE_UP = frozenset({Status.closed, Status.closing, Status.failed, Status.closing_gracefully})
 _GAVE_UP_GRACE_S = 5.0  # a nanny that is closing may still be restarting its worker
+
+
+# What the scheduler logs, with a traceback, when it writes to a worker that a fast close has just
+# killed on purpose ("Batched Comm Closed", CommClosedError): the expected end of that worker, not
+# a fault, and a traceback in the log of a server stopping normally reads as one.
+_KILL_NOISE = ("distributed.batched", "distributed.comm", "distributed.core")
+
+
+@contextlib.contextmanager
+def _quiet(names: tuple[str, ...]) -> Iterator[None]:
+    """Only errors from the loggers ``names`` while the block runs; their levels restored after."""
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
 
 
 def _kill(pids: list[int], wait: float = 0.0) -> None:
