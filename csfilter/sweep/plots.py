@@ -27,26 +27,23 @@ Pair = tuple[str, str | None]
 
 
 def plot_axes(grid: Grid, x: str | None = None, y: str | None = None) -> tuple[Axis | None, Axis | None]:
-    """The axes to plot over: the given names, else the first two swept fields with more than one
-    value (``seed`` is never an axis: figures average over seeds, the replicates)."""
+    """The axes to plot over: the given names, else the first two swept numeric fields with more
+    than one value, else one swept field of names (a preset, a filter list: lines over its values,
+    as categories). ``seed`` is never an axis: figures average over seeds, the replicates."""
     by_name = {a.name: a for a in grid.axes}
     for n in (x, y):
         if n is not None and n not in by_name:
             raise ConfigError([("plot", f"{n!r} is not a swept field; swept: {', '.join(by_name) or 'none'}")])
-    for n in (x, y):
-        if n is not None and (not by_name[n].numeric or n == "seed"):
-            raise ConfigError(
-                [
-                    (
-                        "plot",
-                        f"{n!r} cannot be a plot axis: plots are over numeric fields other than "
-                        "seed (the replicates, averaged over)",
-                    )
-                ]
-            )
-    free = [a for a in grid.axes if len(a.values) > 1 and a.numeric and a.name != "seed"]
+    if "seed" in (x, y):
+        raise ConfigError([("plot", "'seed' cannot be a plot axis: figures average over the seeds (the replicates)")])
+    if y is not None and not (by_name[y].numeric and (x is None or by_name[x].numeric)):
+        raise ConfigError(
+            [("plot", "a heatmap is over two numeric fields; a field of names can be the x of lines only (no y)")]
+        )
+    swept = [a for a in grid.axes if len(a.values) > 1 and a.name != "seed"]
+    free = [a for a in swept if a.numeric] or [a for a in swept if not a.numeric][:1]
     ax = by_name[x] if x is not None else (free[0] if free else None)
-    rest = [a for a in free if a is not ax]
+    rest = [a for a in free if a is not ax and a.numeric and ax is not None and ax.numeric]
     ay = by_name[y] if y is not None else (rest[0] if rest and x is None else None)
     if ax is not None and ay is not None and ax.name == ay.name:
         raise ConfigError([("plot", "x and y must be different fields")])

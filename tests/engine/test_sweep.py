@@ -248,6 +248,33 @@ def test_figures_draw_the_table_means_averaged_over_seeds() -> None:
         S.figures(g, rows, x="seed")
 
 
+def test_a_field_of_names_is_drawn_as_lines_over_its_values() -> None:
+    # a sweep over presets (the MuJoCo worlds beside the closed form): csfilter sweep's own figures
+    # draw lines over the presets as categories, each point the table's mean (over seeds)
+    doc = {
+        "name": "presets",
+        "base": {**BASE, "trials": 2, "kalman": False, "baselines": ["position"]},
+        "grid": {"preset": ["virtual", "mujoco-palm"], "seed": [0, 1]},
+    }
+    g = S.parse_grid(doc)
+    rows = S.table(g, S.run_cells(g.cells).records)
+    line = dict(S.figures(g, rows, metrics=["state_accuracy"]))["lines_state_accuracy"]
+    assert line.layout.xaxis.type == "category"
+    for trace, f in zip(line.data, ["nipf", "sir", "position"], strict=True):
+        assert list(trace.x) == ["virtual", "mujoco-palm"]
+        for preset, y in zip(trace.x, trace.y, strict=True):
+            want = [
+                r["state_accuracy_mean"]
+                for r in rows
+                if r["filter"] == f and g.cells[r["cell"]].coords["preset"] == preset
+            ]
+            assert len(want) == 2 and y == pytest.approx(np.mean(want), rel=1e-12)
+    with pytest.raises(ConfigError, match="numeric"):  # a heatmap needs two numeric fields
+        S.figures(
+            S.parse_grid({**doc, "grid": {**doc["grid"], "input_noise": [0.5, 1]}}), rows, x="preset", y="input_noise"
+        )
+
+
 def test_an_estimated_wall_puts_the_map_metrics_in_the_table() -> None:
     # a grid whose base estimates the wall: every row holds the map metrics of the library's own
     # estimated-wall run of its cell, and a figure draws them; a known-wall grid has no such columns.
