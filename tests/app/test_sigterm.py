@@ -55,6 +55,13 @@ def stop(proc: subprocess.Popen[str]) -> tuple[float, str]:
     return time.monotonic() - t0, err
 
 
+def _cmdline(pid: int) -> str:
+    try:
+        return f"{pid}: {' '.join(psutil.Process(pid).cmdline()[:4])}"
+    except psutil.Error:
+        return f"{pid}: gone"
+
+
 def test_an_interrupted_sweep_exits_within_5_s_keeping_every_finished_cell(tmp_path: Path) -> None:
     (tmp_path / "grid.json").write_text(json.dumps(GRID))
     out = tmp_path / "out"
@@ -74,7 +81,14 @@ def test_an_interrupted_sweep_exits_within_5_s_keeping_every_finished_cell(tmp_p
     print(f"\ncsfilter sweep exited {took:.2f} s after SIGTERM (load {os.getloadavg()[0]:.1f})")
     assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err
     assert took < 5.0, took
-    assert not children_alive(kids), children_alive(kids)
+    # and no process of its left: the whole shutdown within the 5 s, its children included (a helper
+    # process such as multiprocessing's resource tracker ends on its own once its parent is gone,
+    # a few ms later, more on a loaded machine; a worker that was not killed never would)
+    deadline = time.monotonic() + max(0.0, 5.0 - took)
+    while children_alive(kids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    left = children_alive(kids)
+    assert not left, [_cmdline(p) for p in left]
     grid = S.parse_grid(GRID)
     kept = set(cache.keys())
     assert before <= kept, "every cell finished before SIGTERM is kept"
