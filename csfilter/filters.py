@@ -59,7 +59,7 @@ from ._kernels.layout import (
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from ._types import F64
 from .kernel_cache import warmup
-from .params import MODEL_NAMES, Params, prior_support, tiny_params
+from .params import MODEL_NAMES, Params, known_map_value, prior_support, tiny_params
 from .resampling import get_scheme
 from .variants import VARIANTS, Variant
 
@@ -114,6 +114,7 @@ def step_params(p: Params) -> StepParams:
         projection_width=float(p.projection_width),
         ess_threshold=float(p.ess_threshold),
         pjpf_gap=p.pjpf_distance == "gap",
+        ft_contact=p.ft_model == "contact",
     )
 
 
@@ -137,11 +138,17 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
     )
 
 
-def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool]:
-    """Which map parameters a filter with the wall estimated carries: the wall always; K and C
-    only for the compliant model and where their prior is not ``known``."""
+def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool, bool]:
+    """Which map parameters (MAP_PARAMS) a filter with the wall estimated carries: the wall
+    always; K and C only for the compliant model and where their prior is not ``known``; the F/T
+    bias where its prior is not ``known``."""
     compliant = model == "compliant"
-    return True, compliant and params.stiffness_prior != "known", compliant and params.damping_prior != "known"
+    return (
+        True,
+        compliant and params.stiffness_prior != "known",
+        compliant and params.damping_prior != "known",
+        params.ft_bias_prior != "known",
+    )
 
 
 class ParticleFilter:
@@ -153,9 +160,9 @@ class ParticleFilter:
     diagnostic counts the distinct lineages, which for SIR's deterministic transition is the
     number of distinct particles). Call :meth:`initialize` with row 0, then :meth:`step`.
 
-    With ``estimate_map``: ``theta`` (4, trials, N) each particle's wall (m), K (N/m) and C
-    (N·s/m) — rows of parameters that are not estimated hold their known value — and its reach
-    (m; +inf once it has touched its wall), and ``phi`` (3, trials, N) the transformed values
+    With ``estimate_map``: ``theta`` (5, trials, N) each particle's wall (m), K (N/m), C
+    (N·s/m) and F/T bias (N) — rows of parameters that are not estimated hold their known value —
+    and its reach (m; +inf once it has touched its wall), and ``phi`` (4, trials, N) the transformed values
     the Liu–West kernel moves (see the module docstring).
 
     ``parallel`` only decides where the work runs (None: on threads where it pays; False: on
@@ -205,7 +212,7 @@ class ParticleFilter:
         self._params = step_params(params)
         scheme = get_scheme(params.resampling)
         self.estimate_map = estimate_map
-        self.estimated = estimated_params(params, model) if estimate_map else (False, False, False)
+        self.estimated = estimated_params(params, model) if estimate_map else (False,) * N_MAP
         v = self.variant
         self._method = Method(
             compliant=model == "compliant",
@@ -289,7 +296,7 @@ class ParticleFilter:
     def _draw_map_prior(self) -> None:
         """theta, phi ← the priors (estimated rows) or the known values, per trial from its map stream."""
         p = self.params
-        known = [getattr(p, name) for name in MAP_PARAMS]
+        known = [known_map_value(p, name) for name in MAP_PARAMS]
         for j in range(N_MAP):
             self.theta[j] = known[j]
             self.phi[j] = known[j]
@@ -319,7 +326,8 @@ class ParticleFilter:
                     self.phi[j, i] = values
 
     def initialize(self, first_obs: F64, first_reading: F64) -> None:
-        """Draw the prior around row 0: x ~ N(o_0, σ_x0), v ~ N(v̄0, σ_v0), FSPF u ~ N(r_0, σ_u0).
+        """Draw the prior around row 0: x ~ N(o_0, σ_x0), v ~ N(v̄0, σ_v0), FSPF u ~ N(r_0, σ_u0)
+        (with ``ft_model`` "contact" FSPF's force state is its offset from the known input: u ~ N(0, σ_u0)).
 
         first_obs, first_reading : (trials,).
         """
@@ -330,7 +338,8 @@ class ParticleFilter:
             self.x[i] = first_obs[i] + p.init_pos_spread * rng.standard_normal(self.n)
             self.v[i] = p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(self.n)
             z = rng.standard_normal(self.n)
-            self.u[i] = first_reading[i] + (p.init_force_spread * z if self.variant.force_state else 0.0)
+            start = 0.0 if p.ft_model == "contact" else first_reading[i]
+            self.u[i] = start + (p.init_force_spread * z if self.variant.force_state else 0.0)
         if self.estimate_map:
             self._draw_map_prior()
             wall: F64 | float = self.theta[WALL_ROW]
@@ -344,8 +353,12 @@ class ParticleFilter:
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 
-    def step(self, reading: F64, obs: F64, *, snapshot: bool = False) -> tuple[F64, F64 | None]:
+    def step(
+        self, reading: F64, obs: F64, *, snapshot: bool = False, inputs: F64 | None = None
+    ) -> tuple[F64, F64 | None]:
         """Advance S steps. reading r_k and obs o_{k+1}: (trials, S), NaN obs = no observation.
+        ``inputs``: the known applied force u_k (trials, S), read with ``ft_model`` "contact"
+        (None: 0, no known force; with "applied" it is not read).
 
         Returns ``out`` (trials, S, len(self.out_fields)) and, if ``snapshot``, the particles
         after each step before resampling, (trials, S, N, 4) with fields x, v, weight, contact
@@ -365,10 +378,16 @@ class ParticleFilter:
         snap = np.empty((t, s, self.n, snap_width)) if snapshot else np.empty((0, 0, 0, 0))
         reading = np.require(reading, np.float64, ["C", "W"])
         obs = np.require(obs, np.float64, ["C", "W"])
+        if self.params.ft_model != "contact":
+            inputs = reading  # not read
+        elif inputs is None:
+            inputs = np.zeros_like(reading)
+        else:
+            inputs = np.require(np.broadcast_to(inputs, reading.shape), np.float64, ["C", "W"])
         block = self._block()
 
         def steps(a: int, b: int) -> Steps:
-            return Steps(reading[:, a:b], obs[:, a:b], out[:, a:b], snap[:, a:b])
+            return Steps(reading[:, a:b], inputs[:, a:b], obs[:, a:b], out[:, a:b], snap[:, a:b])
 
         if t == 1 and self.chunks > 1 and self.parallel is not False and pool.may_use_threads():
             # one trial, several chunks: each step's chunks on the cores, in blocks of steps whose

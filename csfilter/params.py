@@ -42,6 +42,7 @@ __all__ = [
     "RunConfig",
     "RunField",
     "describe_value",
+    "known_map_value",
     "preset_params",
     "prior_problems",
     "prior_support",
@@ -222,6 +223,10 @@ _DEFAULT_ZETA = 0.7
 _DEFAULT_FT_ERROR = 0.5
 FORCE_PROFILES: tuple[str, ...] = ("constant", "guarded", "guarded-approach")
 PJPF_DISTANCES: tuple[str, ...] = ("spring", "gap")
+# What the filters take the F/T reading to be (ft_model), and what the simulated sensor measures
+# (ft_measures; "world": each world's own sensor, see the README's sensor-model section).
+FT_MODELS: tuple[str, ...] = ("applied", "contact")
+FT_MEASURES: tuple[str, ...] = ("world", "applied", "contact")
 
 SCENARIO, FORCE, SENSORS, NOISE, CONTACT, MAP, PARTICLES = (
     "Palm and wall",
@@ -393,6 +398,17 @@ class Params:
         -100.0,
         100.0,
         step=0.05,
+    )
+    ft_measures: str = _p(
+        "world",
+        "F/T sensor measures",
+        "",
+        SENSORS,
+        "What the simulated F/T sensor measures: the applied force u (applied: a wrist sensor between arm and "
+        "palm), the contact force λ the wall or ground exerts (contact: a foot or fingertip sensor; reading row k "
+        "holds λ over the step k → k+1), or the world's own sensor (world: the closed-form block and the palm "
+        "worlds the applied force, mujoco-foot the ground reaction).",
+        choices=FT_MEASURES,
     )
     # --- sensor realism, for every truth engine (csfilter.sensors; 0 turns each off) ---
     ft_drift: float = _p(
@@ -738,6 +754,17 @@ class Params:
         100.0,
         step=0.01,
     )
+    ft_model: str = _p(
+        "applied",
+        "F/T sensor model",
+        "",
+        NOISE,
+        "What the filters take the F/T reading r to be. applied (the paper's model): the applied force, the "
+        "input u = r − b. contact: the contact force λ the wall exerts (a foot or fingertip sensor); the input u is "
+        "the known applied force (a simulated world's commanded force, a log's input column, else 0) and every "
+        "filter weighs its particles by N(r − b; λ, σ_r). b: the F/T bias (0 unless estimated, ft_bias_prior).",
+        choices=FT_MODELS,
+    )
     init_force_spread: float = _p(
         _DEFAULT_FT_ERROR,
         "Prior σ_u0",
@@ -891,6 +918,27 @@ class Params:
     )
     damping_prior_hi: float = _p(
         1000.0, "Damping prior high", "N·s/m", MAP, "Upper end of a uniform prior on C.", 0.0, 1e7, step=1.0
+    )
+    ft_bias_prior: str = _p(
+        "known",
+        "F/T bias prior",
+        "",
+        MAP,
+        "Estimated wall: known (the filters' sensor is unbiased, b = 0), or estimate the F/T bias b with a normal "
+        "(mean, std) or uniform (lo, hi) prior; the filters subtract each particle's b from the reading.",
+        choices=MAP_PRIOR_KINDS,
+    )
+    ft_bias_prior_mean: float = _p(
+        0.0, "F/T bias prior mean", "N", MAP, "Mean of a normal prior on the F/T bias.", -100.0, 100.0, step=0.05
+    )
+    ft_bias_prior_std: float = _p(
+        2.0, "F/T bias prior std", "N", MAP, "Std of a normal prior on the F/T bias.", 1e-6, 100.0, scale="log"
+    )
+    ft_bias_prior_lo: float = _p(
+        -5.0, "F/T bias prior low", "N", MAP, "Lower end of a uniform prior on the F/T bias.", -100.0, 100.0, step=0.05
+    )
+    ft_bias_prior_hi: float = _p(
+        5.0, "F/T bias prior high", "N", MAP, "Upper end of a uniform prior on the F/T bias.", -100.0, 100.0, step=0.05
     )
     map_method: str = _p(
         "resample-move",
@@ -1182,20 +1230,27 @@ def world_problems(p: Params) -> list[tuple[str, str]]:
     return out
 
 
-def prior_support(p: Params, name: str) -> tuple[float, float]:
-    """The support [lo, hi] of the prior of map parameter ``name`` (wall, stiffness, damping).
+def known_map_value(p: Params, name: str) -> float:
+    """The value the filters use for map parameter ``name`` when it is not estimated: the wall,
+    K and C of the filters' model; the F/T bias 0 (``ft_bias`` is the simulated sensor's, which
+    the filters do not know)."""
+    return 0.0 if name == "ft_bias" else float(getattr(p, name))
 
-    A normal wall prior is unbounded (−inf, inf); a normal K or C prior is truncated to
-    mean ± PRIOR_TRUNCATION_SIGMAS·std and to ≥ 0; a uniform prior is its range.
+
+def prior_support(p: Params, name: str) -> tuple[float, float]:
+    """The support [lo, hi] of the prior of map parameter ``name`` (wall, stiffness, damping, ft_bias).
+
+    A normal wall or F/T bias prior is unbounded (−inf, inf); a normal K or C prior is truncated
+    to mean ± PRIOR_TRUNCATION_SIGMAS·std and to ≥ 0; a uniform prior is its range.
     """
     kind = getattr(p, f"{name}_prior")
     if kind == "uniform":
         return float(getattr(p, f"{name}_prior_lo")), float(getattr(p, f"{name}_prior_hi"))
     if kind == "known":
-        value = float(p.wall if name == "wall" else getattr(p, name))
+        value = known_map_value(p, name)
         return value, value
     mean, std = float(getattr(p, f"{name}_prior_mean")), float(getattr(p, f"{name}_prior_std"))
-    if name == "wall":
+    if name in ("wall", "ft_bias"):
         return -math.inf, math.inf
     return max(0.0, mean - PRIOR_TRUNCATION_SIGMAS * std), mean + PRIOR_TRUNCATION_SIGMAS * std
 
@@ -1206,8 +1261,8 @@ def prior_problems(p: Params) -> list[tuple[str, str]]:
     model stable (the largest K with the largest C; a known one at its value). Checked whether or
     not the wall is estimated in a run, like every other field."""
     out: list[tuple[str, str]] = []
-    units = {"wall": "m", "stiffness": "N/m", "damping": "N·s/m"}
-    for name in ("wall", "stiffness", "damping"):
+    units = {"wall": "m", "stiffness": "N/m", "damping": "N·s/m", "ft_bias": "N"}
+    for name in ("wall", "stiffness", "damping", "ft_bias"):
         if getattr(p, f"{name}_prior") == "uniform":
             lo, hi = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
             if not lo < hi:

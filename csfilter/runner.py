@@ -205,6 +205,7 @@ class Stepper:
         if self.bank is not None:
             self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
         self._carry = row0.reading[:, 0].copy()
+        self._carry_input = self._known_input(row0)[:, 0].copy()
         self.row = 0
         self.first_rows = row0
         if self.traces != "none":
@@ -236,6 +237,9 @@ class Stepper:
         s = rows.count
         reading = np.concatenate([self._carry[:, None], rows.reading[:, :-1]], axis=1)
         self._carry = rows.reading[:, -1].copy()
+        known = self._known_input(rows)
+        inputs = np.concatenate([self._carry_input[:, None], known[:, :-1]], axis=1)
+        self._carry_input = known[:, -1].copy()
         row_idx = rows.start + np.arange(s)
         truth = rows.trial_truth()  # (trials, S) where each trial has its own truth, else (S,)
         outputs: dict[Pair, F64] = {}
@@ -243,7 +247,9 @@ class Stepper:
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores; results do not depend on the order.
         pairs = list(self.filters.items())
-        stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs])
+        stepped = run_tasks(
+            [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot, inputs=inputs) for _, pf in pairs]
+        )
         for (pair, pf), (out, snap) in zip(pairs, stepped, strict=True):
             outputs[pair] = out
             if snap is not None:
@@ -273,6 +279,16 @@ class Stepper:
         self.row += s
         self.elapsed += time.perf_counter() - t0
         return Advance(rows, outputs, kout, snaps, bouts)
+
+    def _known_input(self, rows: Rows) -> F64:
+        """The known applied force u_k of each row (trials, S), the input of a filter whose F/T model
+        is "contact": a simulated world's applied force (its commanded force: the closed-form
+        block's force profile, the MuJoCo world's u_k), a log's ``input`` column; 0 where unknown."""
+        u = rows.trial_truth().true_force
+        shape = (rows.obs.shape[0], rows.count)
+        if u is None:
+            return np.zeros(shape)
+        return np.array(np.broadcast_to(u, shape), np.float64)
 
     def _keep_truth(self, rows: Rows, start: int) -> None:
         n = self.steps + 1
@@ -393,7 +409,8 @@ class RunResult:
     def map_truth(self) -> dict[str, float | None]:
         """The true map parameters of a simulated world (None where unknown: a log, or K and C of
         a rigid world), whichever the filters estimate."""
-        return map_truth(self.config.params, (True, True, True), self.has_truth)
+        p = self.config.params
+        return map_truth(p, (True, True, True, p.ft_bias_prior != "known"), self.has_truth)
 
     def _fields(self, name: str) -> tuple[str, ...]:
         fields: dict[str, tuple[str, ...]] = self.traces.get("fields", {})

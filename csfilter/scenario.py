@@ -257,6 +257,7 @@ class SimulatedScenario:
 
     The truth is deterministic, so it is the same for every trial; the sensors differ. The
     sensors are :class:`~csfilter.sensors.SensorLayer`'s: F/T reading r_k = u_k + bias + σ_ft·n
+    (with ``ft_measures`` "contact", λ_{k+1} + bias + σ_ft·n: the wall's force over the step k → k+1)
     and observation o_k = x_k + σ_o·n, with the drift, quantisation, latency and dropout the
     parameters turn on.
     """
@@ -310,7 +311,12 @@ class SimulatedScenario:
                     j0 = 1
                 if count > j0:
                     _truth_rows(state, sc._cfg, count - j0, truth[j0:])
-                obs, reading = sensors.measure(truth[:, 0], truth[:, 2])
+                sensed = truth[:, 2]  # the applied force u_k
+                if p.ft_measures == "contact":  # λ over the step k → k+1: the next row's, one row ahead
+                    ahead = np.empty((1, 5))
+                    _truth_rows(state.copy(), sc._cfg, 1, ahead)  # deterministic: the next block's first row
+                    sensed = np.concatenate([truth[1:, 3], ahead[:, 3]])
+                obs, reading = sensors.measure(truth[:, 0], sensed)
                 return Rows(
                     start,
                     (start + np.arange(count, dtype=np.float64)) * p.dt,

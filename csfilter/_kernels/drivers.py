@@ -70,7 +70,7 @@ _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
 
 
 @kernel(**OPTS, inline="always")
-def _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par):  # type: ignore[no-untyped-def]
+def _propose_and_weigh(tr, shift, r, uk, o, first, params, ps, wmap, method, streams, scratch, par):  # type: ignore[no-untyped-def]
     """Step every chunk of trial tr (draw, move and weigh its particles, fold their sums) →
     scratch.chunk_stats; on numba's threads if ``par``. ``first``: chunk 0's stream and scratch,
     looked up once per block (the usual case is one chunk)."""
@@ -79,17 +79,19 @@ def _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams
     cstat = scratch.chunk_stats
     if n_chunks == 1:
         noise_rng, nbuf, wblk = first
-        _chunk(tr, 0, 0, n, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+        _chunk(tr, 0, 0, n, shift, r, uk, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
     elif par:
         nbuf = scratch.normals
         wblk = scratch.block_weights
         _chunks_parallel(
-            tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat
+            tr, shift, r, uk, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat
         )
     else:
         nbuf = scratch.normals
         wblk = scratch.block_weights
-        _chunks_serial(tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+        _chunks_serial(
+            tr, shift, r, uk, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat
+        )
 
 
 @kernel(**OPTS)
@@ -109,16 +111,21 @@ def _reset_weights(tr, ps, method, scratch):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS, inline="always")
-def _record(o_, r, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, force_state):  # type: ignore[no-untyped-def]
+def _record(o_, r, uk, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, force_state, ft_contact):  # type: ignore[no-untyped-def]
     """The step's outputs from its sums ``acc`` (Sums, relative to log-weight ``top``): every
-    field but ``resampled`` and ``unique`` (the resampling's), and the log evidence."""
+    field but ``resampled`` and ``unique`` (the resampling's), and the log evidence. The mean
+    applied force: FSPF's force state (with ``ft_contact``, the known input ``uk`` plus its
+    offset), else the reading (``ft_contact``: the known input)."""
     sw = acc.sw
     # the increments leave out the Gaussian densities' constants: add them back
     log_ev = top + math.log(sw) - (log_norm_o if o == o else 0.0) - log_norm_in if not reset else -np.inf
     o_[OUT_LOG_EVIDENCE] = log_ev
     o_[OUT_MEAN_X] = acc.mean_x
     o_[OUT_MEAN_V] = acc.sv / sw
-    o_[OUT_MEAN_U] = acc.su / sw if force_state else r
+    if ft_contact:
+        o_[OUT_MEAN_U] = uk + acc.su / sw if force_state else uk
+    else:
+        o_[OUT_MEAN_U] = acc.su / sw if force_state else r
     o_[OUT_STD_X] = math.sqrt(acc.m2 / sw)
     o_[OUT_CONFIDENCE] = acc.sc / sw
     o_[OUT_ESS] = ess
@@ -241,11 +248,14 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     do_snap = steps.snap.shape[0] > 0
     shift = 0.0  # pending normalisation of the log-weights
     log_norm_o = math.log(params.obs_noise * _SQRT_2PI)
-    log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if method.force_state else 0.0
+    # the F/T reading's density enters the weight: FSPF's, and every filter's with ft_model "contact"
+    weighs_ft = method.force_state or params.ft_contact
+    log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if weighs_ft else 0.0
     for s in range(steps.reading.shape[1]):
         r = steps.reading[tr, s]
+        uk = steps.inputs[tr, s]
         o = steps.obs[tr, s]
-        _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par)
+        _propose_and_weigh(tr, shift, r, uk, o, first, params, ps, wmap, method, streams, scratch, par)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_chunks)
         reset = not (top > -np.inf and top < np.inf)
@@ -254,7 +264,9 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         ess = acc.sw * acc.sw / acc.sw2
         resample = ess < params.ess_threshold * n
         o_ = steps.out[tr, s]
-        _record(o_, r, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, method.force_state)
+        _record(
+            o_, r, uk, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, method.force_state, params.ft_contact
+        )
         _posterior(tr, top, acc.sw, resample or do_snap, par, params, ps, wmap, prior, method, scratch, mscratch, o_)
         if not resample:
             shift = top + math.log(acc.sw)

@@ -74,7 +74,9 @@ OUT_LOG_EVIDENCE = N_OUT
 
 # --------------------------------------------------------------------------- the map
 # The map: static parameters carried per particle when the wall is estimated (``mapped``).
-MAP_PARAMS: tuple[str, ...] = ("wall", "stiffness", "damping")
+# ft_bias: the F/T sensor's constant offset b, subtracted from the reading r by the move (its known
+# value, when not estimated, is 0: the filters' sensor is unbiased).
+MAP_PARAMS: tuple[str, ...] = ("wall", "stiffness", "damping", "ft_bias")
 N_MAP = len(MAP_PARAMS)
 MAP_STATS: tuple[str, ...] = ("mean", "std", "q05", "q25", "q50", "q75", "q95")
 MAP_QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -92,7 +94,9 @@ N_BINS = 128
 # the largest x), +inf once it has touched its wall. A particle that has not touched is
 # consistent with every wall beyond its reach and nothing else, so p(x_w | its path) is the prior
 # truncated to [reach, ∞): the exact conditional the resample–move step draws from.
-WALL_ROW, STIFFNESS_ROW, DAMPING_ROW = (MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping"))
+WALL_ROW, STIFFNESS_ROW, DAMPING_ROW, BIAS_ROW = (
+    MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping", "ft_bias")
+)
 REACH = N_MAP
 # How the map parameters move after a resampling (MapPrior.move).
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
@@ -136,6 +140,7 @@ class StepParams(NamedTuple):
     projection_width: float  # w, the constraint factor's width (PJPF), m
     ess_threshold: float  # resample when ESS < this × N
     pjpf_gap: bool  # derived: pjpf_distance == "gap" (the compliant gap measured directly)
+    ft_contact: bool  # derived: ft_model == "contact" (the reading is the contact force λ, the input u known)
 
 
 class Method(NamedTuple):
@@ -171,7 +176,7 @@ class Particles(NamedTuple):
 class MapState(NamedTuple):
     """The map each particle carries when the wall is estimated (else shaped (·, 0, 0), unread)."""
 
-    theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, then the reach m
+    theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, F/T bias N, then the reach m
     phi: NDArray[np.float64]  # (N_MAP, T, N): the transformed values the Liu–West kernel moves
 
 
@@ -206,6 +211,7 @@ class Steps(NamedTuple):
     """One call's steps: what comes in and where the outputs go."""
 
     reading: NDArray[np.float64]  # (T, S) r_k, N
+    inputs: NDArray[np.float64]  # (T, S) the known applied force u_k, N (read with ft_model "contact")
     obs: NDArray[np.float64]  # (T, S) o_{k+1}, m; NaN: no observation
     out: NDArray[np.float64]  # (T, S, N_OUT + N_EXTRA [+ N_MAP·N_MAP_STATS if mapped])
     snap: NDArray[np.float64]  # (T, S, N, 4 [+ N_MAP]) the particles after each step, or (0, 0, 0, 0)

@@ -25,7 +25,7 @@ from .. import dynamics
 from ..kernel_cache import generated_kernel, kernel
 from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
-from .layout import BLOCK, CHUNK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+from .layout import BIAS_ROW, BLOCK, CHUNK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -71,6 +71,7 @@ def _move(
     n_noise,
     nbuf,
     r,
+    uk,
     o,
     params,
     ps,
@@ -90,9 +91,14 @@ def _move(
     no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
     increment ≥ _UNDERFLOW (none: the filter has lost track).
 
-    ``mapped``: each particle carries its own wall, K and C in ``wmap.theta`` (N_MAP + 1, T, N)
-    and its reach is updated (+inf once it touches); otherwise they are params.wall,
-    params.stiffness and params.damping (and ``wmap`` is not read).
+    ``mapped``: each particle carries its own wall, K, C and F/T bias b in ``wmap.theta``
+    (N_MAP + 1, T, N) and its reach is updated (+inf once it touches); otherwise they are
+    params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read).
+
+    The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's
+    model: the input is r − b, NIPF's r − b + σ_ε·n, FSPF weighs its force state by r − b − u), or
+    the contact force λ the wall exerts (the input is the known force ``uk``, NIPF's uk + σ_ε·n,
+    FSPF's force state is an offset from uk; every filter weighs by r − b − λ_predicted).
     """
     x = ps.x
     v = ps.v
@@ -118,6 +124,7 @@ def _move(
     inv_ft = 1.0 / params.ft_likelihood_width
     inv_pw = 1.0 / params.projection_width
     h2m = h * h / m
+    ft_contact = params.ft_contact
     alive = 0
     n0 = 0.0
     n1 = 0.0
@@ -128,12 +135,16 @@ def _move(
             n0 = nbuf[i - uoff, 0]
         if n_noise >= 2:
             n1 = nbuf[i - uoff, 1]
-        ui = r
+        # the reading less the particle's bias (r − 0.0 is r to the bit: a known, zero bias)
+        rb = r - theta[BIAS_ROW, tr, i] if mapped else r
+        base = uk if ft_contact else rb
+        ui = base
         if input_noise:
-            ui = r + sig_in * n0
+            ui = base + sig_in * n0
         if force_state:
-            ui = u[tr, i] + sig_w * n0
-            u[tr, i] = ui
+            fs = u[tr, i] + sig_w * n0
+            u[tr, i] = fs
+            ui = uk + fs if ft_contact else fs  # contact: the state is the offset from the known input
         if mapped:
             wall = theta[WALL_ROW, tr, i]
             kk = theta[STIFFNESS_ROW, tr, i]
@@ -170,8 +181,11 @@ def _move(
         if has_obs:
             z = (o - xn) * inv_o
             inc -= 0.5 * z * z
-        if force_state:
-            z = (r - ui) * inv_ft
+        if ft_contact:
+            z = (rb - lam) * inv_ft
+            inc -= 0.5 * z * z
+        elif force_state:
+            z = (rb - ui) * inv_ft
             inc -= 0.5 * z * z
         if projection:
             z = _pjpf_distance(xn, lam, spring_gap, h, m, wall, kk) * inv_pw
@@ -185,7 +199,7 @@ def _move(
 
 
 # The arguments of a move, before the flags (the flags and ``mapped`` follow).
-_MOVE_ARGS: tuple[str, ...] = tuple("tr lo hi off shift n_noise nbuf r o params ps wmap".split())
+_MOVE_ARGS: tuple[str, ...] = tuple("tr lo hi off shift n_noise nbuf r uk o params ps wmap".split())
 _FLAGS = ("input_noise", "state_noise", "projection", "force_state")
 
 
@@ -228,7 +242,7 @@ _move_variant = generated_kernel(
 
 
 @kernel(**OPTS, inline="always")
-def _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunk(tr, c, lo, hi, shift, r, uk, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """One step of chunk c (particles lo … hi−1) of trial tr, block by block while each block is
     in cache: draw its normals, move and weight its particles, fold them into the chunk's
     sums (:func:`_fold`); then cstat[c] ← them (C_*). nbuf (BLOCK, ≥ noise_dims) and wblk
@@ -245,7 +259,7 @@ def _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, 
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
         _draw(noise_rng, nbuf, b1 - b0, method.noise_dims)
-        alive += _move_variant(tr, b0, b1, b0, shift, nbuf, r, o, params, ps, wmap, method)
+        alive += _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
         acc = _fold(tr, b0, b1, 0.0, ps, wblk, method.force_state, acc)
     if acc.sw >= _SW_SAFE and acc.sw < np.inf:
         _store(cstat, c, 0.0, acc, alive)
@@ -254,25 +268,27 @@ def _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, 
 
 
 @kernel(**OPTS, _nrt=False)
-def _chunk_task(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunk_task(tr, c, lo, hi, shift, r, uk, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunk` as a call of its own: what a parallel region's body may call (it must not
     write through a bundle's field itself, nor inline a kernel that does: see :mod:`.layout`)."""
-    _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+    _chunk(tr, c, lo, hi, shift, r, uk, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS, _nrt=True)  # a typed list's item: reference counted
-def _chunks_serial(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunks_serial(tr, shift, r, uk, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunk` for every chunk of trial tr, one after another; noise_rngs[rng0 + c] is chunk
     c's stream, nbuf[c] and wblk[c] its scratch."""
     n = ps.x.shape[1]
     for c in range((n + CHUNK - 1) // CHUNK):
         lo = c * CHUNK
         hi = min(n, lo + CHUNK)
-        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+        _chunk_task(
+            tr, c, lo, hi, shift, r, uk, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat
+        )
 
 
 @kernel(**OPTS, parallel=True, _nrt=True)
-def _chunks_parallel(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunks_parallel(tr, shift, r, uk, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
     (a thread that another process slows down takes fewer chunks) when the caller sets numba's
     parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
@@ -282,4 +298,6 @@ def _chunks_parallel(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, 
     for c in prange((n + CHUNK - 1) // CHUNK):
         lo = c * CHUNK
         hi = min(n, lo + CHUNK)
-        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+        _chunk_task(
+            tr, c, lo, hi, shift, r, uk, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat
+        )

@@ -17,6 +17,8 @@ import numpy as np
 from ..kernel_cache import kernel
 from .fastmath import _ncdf, _ndtri
 from .layout import (
+    BIAS_ROW,
+    DAMPING_ROW,
     MAP_QUANTILES,
     MOVE_RESAMPLE_MOVE,
     N_BINS,
@@ -71,7 +73,13 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
     for j in range(N_MAP):
         base = OUT_MAP + N_MAP_STATS * j
         if not prior.estimated[j]:
-            val = params.wall if j == WALL_ROW else (params.stiffness if j == STIFFNESS_ROW else params.damping)
+            val = 0.0  # BIAS_ROW: a known bias is 0
+            if j == WALL_ROW:
+                val = params.wall
+            elif j == STIFFNESS_ROW:
+                val = params.stiffness
+            elif j == DAMPING_ROW:
+                val = params.damping
             o_[base] = val
             o_[base + 1] = 0.0
             for q in range(len(MAP_QUANTILES)):
@@ -140,7 +148,8 @@ def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
 def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
     """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
     particles the Liu–West kernel will move: all of them, or (resample–move) those that have
-    touched their wall. One pass, the sums taken relative to the first particle's value so that
+    touched their wall (but the F/T bias, which every step's reading informs, over all of them:
+    see :func:`_map_move`). One pass, the sums taken relative to the first particle's value so that
     the variance does not cancel. A parameter with no such particle gets std 0."""
     theta = wmap.theta
     phi = wmap.phi
@@ -154,7 +163,7 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
         s1 = 0.0
         s2 = 0.0
         for i in range(n):
-            w = 0.0 if only_touched and theta[REACH, tr, i] < np.inf else wbuf[i]
+            w = 0.0 if only_touched and j != BIAS_ROW and theta[REACH, tr, i] < np.inf else wbuf[i]
             d = phi[j, tr, i] - ref
             sw += w
             s1 += w * d
@@ -178,7 +187,9 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
     for K and C (which its path does not depend on): a Gibbs move on a sufficient statistic of
     its path (Storvik 2002, Fearnhead 2002), which leaves the posterior invariant. Once it has
     touched, its path pins its wall and that conditional is a point; it then takes the Liu–West
-    kernel move, as every particle does with ``MOVE_LIU_WEST``:
+    kernel move, as every particle does with ``MOVE_LIU_WEST``. The F/T bias always takes the
+    Liu–West move: every step's reading depends on it, touched or not, so the prior is no
+    particle's conditional:
 
     Liu–West (Liu & West 2001): φ ← a·φ + (1 − a)·φ̄ + h·s·z, z ~ N(0, 1), with φ̄, s the
     weighted mean and std before resampling (mstat). The shrinkage keeps the cloud's mean and
@@ -210,7 +221,7 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
         logit = prior.logit[j]
         for i in range(n):
             reach = theta[REACH, tr, i]
-            if gibbs and reach < np.inf:
+            if gibbs and reach < np.inf and j != BIAS_ROW:
                 value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, map_rng)
                 if logit:
                     f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)

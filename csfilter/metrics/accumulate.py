@@ -154,7 +154,7 @@ class MetricAccumulator:
         self._metrics: list[Metric] = [
             cls(self.run) for cls in REGISTRY.values() if all(p in present for p in PRESENCE if p in cls.needs)
         ]
-        self._needs = [frozenset(m.needs) - {"stiffness", "damping"} for m in self._metrics]
+        self._needs = [frozenset(m.needs) - {"stiffness", "damping", "ft_bias"} for m in self._metrics]
         self._seen = [False] * len(self._metrics)
 
     @property

@@ -46,11 +46,12 @@ NEEDS: dict[str, str] = {
     "true wall": "the true wall, with the map (a simulation's; a recorded log has none)",
     "stiffness": "the stiffness K estimated with the wall: the metric exists only then",
     "damping": "the damping C estimated with the wall: the metric exists only then",
+    "ft_bias": "the F/T bias estimated with the wall: the metric exists only then",
 }
 """What a metric may need of a run. A block that lacks a need is not given to the metric's
 ``update``; a metric that never saw a block with all its needs is NaN. ``map``, ``stiffness`` and
 ``damping`` also decide whether the metric exists in a run at all."""
-PRESENCE = ("map", "stiffness", "damping")
+PRESENCE = ("map", "stiffness", "damping", "ft_bias")
 TABLES: dict[str, str] = {
     "run": "the run's table: one row per filter (the CLI's summary, the dashboard's contact view)",
     "map": "the map's table, with the wall estimated (the CLI's second table, the dashboard's map view)",
@@ -237,8 +238,13 @@ def shown(table: str, met: set[str]) -> list[type[Metric]]:
     return out
 
 
-def map_metric_names(estimated: tuple[bool, bool, bool]) -> tuple[str, ...]:
-    """The map metrics of a filter that estimates (wall, K, C) as flagged (the wall always is,
-    with the map)."""
-    have = {"map": True, "stiffness": estimated[1], "damping": estimated[2]}
+def map_metric_names(estimated: tuple[bool, ...]) -> tuple[str, ...]:
+    """The map metrics of a filter that estimates (wall, K, C[, F/T bias]) as flagged (the wall
+    always is, with the map)."""
+    have = {
+        "map": True,
+        "stiffness": estimated[1],
+        "damping": estimated[2],
+        "ft_bias": len(estimated) > 3 and estimated[3],
+    }
     return tuple(n for n, c in REGISTRY.items() if "map" in c.needs and all(have[p] for p in PRESENCE if p in c.needs))

@@ -20,6 +20,9 @@ __all__ = [
     "DampingCover50",
     "DampingCover90",
     "DampingError",
+    "FtBiasCover50",
+    "FtBiasCover90",
+    "FtBiasError",
     "StiffnessCover50",
     "StiffnessCover90",
     "StiffnessError",
@@ -37,24 +40,26 @@ __all__ = [
 ]
 
 
-def map_truth(params: Params, estimated: tuple[bool, bool, bool], simulated: bool) -> dict[str, float | None]:
+def map_truth(params: Params, estimated: tuple[bool, ...], simulated: bool) -> dict[str, float | None]:
     """The true value of each estimated map parameter (None: unknown, e.g. a recorded log, or
     K and C of a rigid world, which have no true value). A MuJoCo world's is
     :func:`csfilter.worlds.map_truth`: the wall's surface (the foot's ground where it settles),
-    and K, C only where its contact is a Voigt–Kelvin wall."""
+    and K, C only where its contact is a Voigt–Kelvin wall. The F/T bias (``estimated[3]``) is the
+    simulated sensor's ``ft_bias`` (its start value, where it drifts)."""
+    bias = {"ft_bias": float(params.ft_bias) if simulated else None} if len(estimated) > 3 and estimated[3] else {}
     if simulated and params.world != "closed-form":
         from ..worlds import map_truth as world_map_truth
 
         world = world_map_truth(params)
         keep = ("wall", *(n for n, e in (("stiffness", estimated[1]), ("damping", estimated[2])) if e))
-        return {k: world[k] for k in keep}
+        return {**{k: world[k] for k in keep}, **bias}
     compliant = simulated and params.truth_model == "compliant"
     out: dict[str, float | None] = {"wall": params.wall if simulated else None}
     if estimated[1]:
         out["stiffness"] = params.truth_stiffness if compliant else None
     if estimated[2]:
         out["damping"] = params.truth_damping if compliant else None
-    return out
+    return {**out, **bias}
 
 
 class _Last(Metric):
@@ -320,3 +325,29 @@ class DampingCover90(_Cover):
     name, unit, label = "damping_cover90", "", "true C in the 90 % interval at the end (fraction of trials)"
     needs = ("map", "damping")
     param = "damping"
+
+
+@metric
+class FtBiasError(_Error):
+    """|posterior mean − true F/T bias| at the last row, where the bias is estimated."""
+
+    name, unit, label, param = "ft_bias_error", "N", "F/T bias estimate error at the end", "ft_bias"
+    needs = ("map", "ft_bias")
+
+
+@metric
+class FtBiasCover50(_Cover):
+    """1 if the true F/T bias lies in its central 50 % interval at the last row, else 0."""
+
+    name, unit, label = "ft_bias_cover50", "", "true F/T bias in the 50 % interval at the end (fraction of trials)"
+    needs = ("map", "ft_bias")
+    param, lo, hi = "ft_bias", "q25", "q75"
+
+
+@metric
+class FtBiasCover90(_Cover):
+    """1 if the true F/T bias lies in its central 90 % interval at the last row, else 0."""
+
+    name, unit, label = "ft_bias_cover90", "", "true F/T bias in the 90 % interval at the end (fraction of trials)"
+    needs = ("map", "ft_bias")
+    param = "ft_bias"

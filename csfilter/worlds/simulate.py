@@ -47,6 +47,18 @@ ROWS = ("x", "v", "u", "lam", "contact", "wall", "sensed")
 X, V, U, LAM, CONTACT, WALL, SENSED = range(len(ROWS))
 
 
+def sensed_force(truth: F64, measures: str) -> F64:
+    """What the F/T reading of each row measures (trials, K+1), from every trial's truth (trials, 7,
+    K+1): the world's own sensor (``world``: SENSED), the applied force u_k (``applied``), or the
+    contact force over the step k → k+1, λ_{k+1} (``contact``; the last row repeats its λ)."""
+    if measures == "applied":
+        return truth[:, U]
+    if measures == "contact":
+        lam = truth[:, LAM]
+        return np.concatenate([lam[:, 1:], lam[:, -1:]], axis=1)
+    return truth[:, SENSED]
+
+
 @functools.lru_cache(maxsize=64)
 def _model(xml: str) -> mujoco.MjModel:
     """The compiled model of an MJCF text (an MjModel is read-only while stepping: shared)."""
@@ -327,6 +339,7 @@ class MujocoScenario:
 
         truth = self.truth()
         sensors = SensorLayer(self.params, self.seed, self.trial_ids)
+        sensed = sensed_force(truth, self.params.ft_measures)
         dt = self.dt
 
         def fields(a: F64) -> dict[str, Any]:
@@ -342,7 +355,7 @@ class MujocoScenario:
         class _S(RowStream):
             def _make(self, start: int, count: int) -> Rows:
                 block = truth[:, :, start : start + count]
-                obs, reading = sensors.measure(block[:, X], block[:, SENSED])
+                obs, reading = sensors.measure(block[:, X], sensed[:, start : start + count])
                 return Rows(
                     start,
                     (start + np.arange(count, dtype=np.float64)) * dt,
