@@ -374,7 +374,7 @@ class LogFormatError(ValueError):
         super().__init__(where + message)
 
 
-LOG_COLUMNS = ("time", "position", "force", "contact")
+LOG_COLUMNS = ("time", "position", "force", "contact", "input")
 
 
 def _number(raw: str, column: str, line: int, allow_empty: bool) -> float:
@@ -418,7 +418,9 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
 
     Columns (header required, any order, case-insensitive): ``time`` (s, strictly increasing and
     evenly spaced within 1 %), ``position`` (m, the observed position), ``force`` (N, the F/T
-    reading), optional ``contact`` (0/1 or true/false). Empty ``position`` cells mean no
+    reading), optional ``contact`` (0/1 or true/false), optional ``input`` (N, the known applied
+    force over the step to the next row: gravity plus the commanded actuation; the input of a
+    filter whose ``ft_model`` is "contact", 0 without the column). Empty ``position`` cells mean no
     observation at that row. ``source`` is a path or an open text stream.
     """
     if isinstance(source, (str, Path)):
@@ -450,13 +452,14 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         raise LogFormatError(
             (f"unknown column(s) {unknown}; " if unknown else "")
             + (f"missing column(s) {missing}; " if missing else "")
-            + "expected columns time, position, force and optionally contact",
+            + "expected columns time, position, force and optionally contact, input",
             header_line,
         )
     col = {c: header.index(c) for c in header}
     times: list[float] = []
     pos: list[float] = []
     force: list[float] = []
+    known_input: list[float] = []
     contact: list[bool] = []
     lines: list[int] = []
     for row in rows:
@@ -478,6 +481,8 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         lines.append(line)
         pos.append(num("position", allow_empty=True))
         force.append(num("force"))
+        if "input" in col:
+            known_input.append(num("input"))
         if "contact" in col:
             cell = row[col["contact"]].strip().lower()
             if cell in _TRUE:
@@ -508,6 +513,7 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         np.asarray(pos)[None, :],
         np.asarray(force)[None, :],
         true_contact=np.asarray(contact, bool) if contact else None,
+        true_force=np.asarray(known_input) if known_input else None,  # the applied force, where the log knows it
         source=f"log: {name}",
     )
 

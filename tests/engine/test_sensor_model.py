@@ -175,3 +175,37 @@ def test_the_sensor_model_that_matches_the_sensor_tracks_and_covers_the_wall() -
     assert np.mean(read_as_applied["rmse_pos"]) > 5e-3
     read_as_contact = _metrics(["nipf"], "compliant", **{**CONTACT_WORLD, "ft_measures": "applied"}, ft_model="contact")
     assert np.mean(read_as_contact["nipf"]["rmse_pos"]) > 5e-3
+
+
+def test_a_logs_input_column_is_the_contact_filters_known_input() -> None:
+    """A log with an ``input`` column (the known applied force) runs a contact-model filter exactly
+    as the simulation it was written from: the same outputs to the bit; without the column the
+    input is 0 and the outputs differ."""
+    import io
+
+    from csfilter.runner import Stepper
+    from csfilter.scenario import TrajectoryScenario, load_log, log_text
+
+    p = {"steps": 200, "ft_measures": "contact", "ft_model": "contact", "particles": 200}
+    cfg = RunConfig.from_dict(
+        {"kalman": False, "traces": "none", "filters": ["nipf", "fspf"], "models": ["rigid"], "params": p}
+    )
+    traj = simulate(cfg.params, 1, 0)
+    assert traj.true_force is not None
+    lines = log_text(traj).splitlines()
+    with_input = [
+        lines[0] + ",input",
+        *(f"{row},{u!r}" for row, u in zip(lines[1:], map(float, traj.true_force), strict=True)),
+    ]
+
+    def outputs(text: str) -> dict[tuple[str, str], np.ndarray]:
+        stepper = Stepper(cfg, TrajectoryScenario(load_log(io.StringIO(text))))
+        adv = stepper.advance(200)
+        return adv.outputs
+
+    direct = Stepper(cfg, TrajectoryScenario(traj)).advance(200).outputs
+    logged = outputs("\n".join(with_input) + "\n")
+    blind = outputs("\n".join(lines) + "\n")
+    for pair in direct:
+        np.testing.assert_array_equal(logged[pair], direct[pair])
+        assert not np.array_equal(blind[pair], direct[pair])
