@@ -263,7 +263,8 @@ class Stepper:
                 self._hist.record(pair_name(pair), self.row, out)
         kout = None
         if self.kalman is not None:
-            kout = self.kalman.step(reading, rows.obs)
+            # its input: the reading, or the known applied force where the filters read a contact sensor
+            kout = self.kalman.step(inputs if self.params.ft_model == "contact" else reading, rows.obs)
             kf = {name: kout[:, :, j] for j, name in enumerate(KALMAN_FIELDS)}
             self._kalman_metrics.update(row_idx, kf, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
             if self._khist is not None:

@@ -177,9 +177,10 @@ function showMapControls() {
   $("#map-section").hidden = !on;
   const v = S.values, compliant = (($("#models input:checked") || {}).value || "rigid") !== "rigid";
   const show = (name, yes) => { const d = document.querySelector(`.param[data-param="${name}"]`); if (d) d.hidden = !yes; };
-  for (const q of ["wall", "stiffness", "damping"]) {
-    const kind = v[`${q}_prior`], used = q === "wall" || compliant;
-    if (q !== "wall") show(`${q}_prior`, used);
+  for (const q of ["wall", "stiffness", "damping", "ft_bias"]) {
+    // the wall's and the F/T bias's priors for either model, K's and C's for the compliant one
+    const always = q === "wall" || q === "ft_bias", kind = v[`${q}_prior`], used = always || compliant;
+    if (!always) show(`${q}_prior`, used);
     show(`${q}_prior_mean`, used && kind === "normal"); show(`${q}_prior_std`, used && kind === "normal");
     show(`${q}_prior_lo`, used && kind === "uniform"); show(`${q}_prior_hi`, used && kind === "uniform");
   }

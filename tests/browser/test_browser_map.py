@@ -90,6 +90,8 @@ def test_the_wall_estimated_draws_the_engines_posterior_in_the_chart_the_scene_a
     # The prior's controls: those of its kind, K's and C's only for the compliant model.
     assert shown(page, "wall_prior") and shown(page, "wall_prior_mean") and shown(page, "wall_prior_std")
     assert not shown(page, "wall_prior_lo") and not shown(page, "stiffness_prior")
+    # the F/T bias's prior for either model, its fields only when it is estimated (known by default)
+    assert shown(page, "ft_bias_prior") and not shown(page, "ft_bias_prior_mean")
     g = gen(page)
     page.select_option('.param[data-param="wall_prior"] select', "uniform")
     page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.wall_prior === 'uniform'")

@@ -110,7 +110,6 @@ def test_the_bias_posterior_matches_the_exact_one_before_contact() -> None:
     )
     d = (mean - ref[:, 0]) / ref[:, 1]
     r = np.log(std / ref[:, 1])
-    print("d", d.mean(), d.std(ddof=1), np.abs(d).max(), "r", r.mean(), r.std(ddof=1), "ref std", ref[:, 1].mean())
     assert abs(d.mean()) <= T_CRIT * d.std(ddof=1) / math.sqrt(trials), d
     assert np.abs(d).max() <= 4.0, d
     assert abs(r.mean()) <= T_CRIT * r.std(ddof=1) / math.sqrt(trials), r
@@ -209,3 +208,60 @@ def test_a_logs_input_column_is_the_contact_filters_known_input() -> None:
     for pair in direct:
         np.testing.assert_array_equal(logged[pair], direct[pair])
         assert not np.array_equal(blind[pair], direct[pair])
+
+
+def test_the_bias_posterior_through_contact_agrees_with_a_grid_of_known_bias_filters() -> None:
+    """Through the contact (160 steps, onset at row 100, rigid wall; the wall's prior 10 µm wide),
+    the reference is a grid over the bias of known-wall, known-bias filters (the engine's path
+    that carries no map, on r − g): p(g | data) ∝ prior(g)·Ẑ(g), Ẑ their evidence estimate
+    (unbiased; 500 particles each), as tests/engine/map_reference.py does for the wall. The grid
+    spans the exact pre-contact posterior ± 8 std. Over 20 data sets the bias-estimating filter
+    (2000 particles) agrees in mean (in reference stds) and std within T·SE, no set 4 stds off
+    (measured: d = −0.001 ± 0.29, |d| ≤ 0.79; log std ratio 0.065 ± 0.108)."""
+    trials = 20
+    p = Params.from_dict(
+        {
+            "steps": 160,
+            "wall": 0.02,
+            "wall_prior_mean": 0.02,
+            "wall_prior_std": 1e-5,
+            "ft_bias": 1.0,
+            "ft_bias_prior": "normal",
+            "ft_bias_prior_mean": 0.5,
+            "ft_bias_prior_std": 0.5,
+            "particles": 2000,
+        }
+    )
+    traj = simulate(p, trials, 21)
+    onset = traj.onset_row
+    assert onset == 100
+    pf = ParticleFilter("nipf", "rigid", p, seed=3, trial_ids=trials, estimate_map=True)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
+    assert pf.contact.mean() > 0.9  # the particles are on the wall at the end
+    mean = out[:, -1, pf.out_fields.index("ft_bias_mean")]
+    std = out[:, -1, pf.out_fields.index("ft_bias_std")]
+    known = p.replace(particles=500)
+    d, r = np.empty(trials), np.empty(trials)
+    for t in range(trials):
+        pre_mean, pre_std = _kalman_bias(
+            p, traj.reading[t, : onset - 5], traj.obs[t, 1 : onset - 4], float(traj.obs[t, 0])
+        )
+        grid = pre_mean + pre_std * np.linspace(-8.0, 8.0, 81)
+        log_z = np.empty(grid.size)
+        for k, g in enumerate(grid):
+            f = ParticleFilter("nipf", "rigid", known, seed=10_000, trial_ids=[t])
+            f.initialize(traj.obs[t : t + 1, 0], traj.reading[t : t + 1, 0] - g)
+            o, _ = f.step(traj.reading[t : t + 1, :-1] - g, traj.obs[t : t + 1, 1:])
+            log_z[k] = o[0, :, f.out_fields.index("log_evidence")].sum()
+        lp = log_z - 0.5 * ((grid - p.ft_bias_prior_mean) / p.ft_bias_prior_std) ** 2
+        w = np.exp(lp - lp.max())
+        w /= w.sum()
+        assert w[:3].sum() + w[-3:].sum() < 1e-3  # the grid holds the posterior
+        g_mean = float((w * grid).sum())
+        g_std = math.sqrt(float((w * (grid - g_mean) ** 2).sum()))
+        d[t] = (mean[t] - g_mean) / g_std
+        r[t] = math.log(std[t] / g_std)
+    assert abs(d.mean()) <= T_CRIT * d.std(ddof=1) / math.sqrt(trials), d
+    assert np.abs(d).max() <= 4.0, d
+    assert abs(r.mean()) <= T_CRIT * r.std(ddof=1) / math.sqrt(trials), r
