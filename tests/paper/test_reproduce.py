@@ -180,7 +180,12 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-CLAIMS_DIGEST = "cb4abe9d52258a15"
+# Re-pinned (cb4abe9d52258a15 → this) when the sensor model's fields joined the schema: the yardstick
+# section echoes each MuJoCo config's full parameters, which gained ft_model, ft_measures and
+# ft_bias_prior* at their defaults; every number is as before (claims.json diffed against the
+# former one key by key: those 7 keys × 3 configs are the only difference; the digest without the
+# yardstick below did not move).
+CLAIMS_DIGEST = "838bafc98ef5aade"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
