@@ -301,11 +301,39 @@ def _cmd_run(args: argparse.Namespace) -> int:
         args.csv.write_text(csv_text)
     if not args.quiet and args.out != "-":
         print(_table(doc))
+        for line in _map_lines(doc):
+            print(line)
         print(
             f"{summary[0]} trial(s) × {summary[1]} steps × {summary[2]} filter(s), "
             f"{cfg.params.particles} particles: {elapsed:.2f} s. Result: {args.out}"
         )
     return 0
+
+
+def _map_lines(doc: dict[str, Any]) -> list[str]:
+    """What a run with the wall estimated should say besides its table: the wall prior, the model
+    evidence of each filter's wall motion and the choice (``wall_motion`` auto), and warnings."""
+    lines = []
+    if "map_prior" in doc:
+        lines.append(f"wall prior: {doc['map_prior']['wall']}")
+    for name, m in doc.get("wall_motion", {}).items():
+        if "evidence_static" not in m:
+            ev = ", ".join("-inf" if v is None else f"{v:.1f}" for v in m["evidence"])
+            lines.append(f"{name}: moving wall (walk {m['walk_std']:g} m/√s), log evidence per trial {ev}")
+            continue
+        per = []
+        for s_, m_, c, weak in zip(
+            m["evidence_static"], m["evidence_moving"], m["chosen"], m["within_noise"], strict=True
+        ):
+            s_txt = "-inf" if s_ is None else f"{s_:.1f}"
+            m_txt = "-inf" if m_ is None else f"{m_:.1f}"
+            per.append(f"{s_txt} vs {m_txt} → {c}{' (within noise)' if weak else ''}")
+        lines.append(
+            f"{name}: wall motion auto, log evidence static vs moving (walk {m['walk_std']:g} m/√s): "
+            f"{'; '.join(per)}; moving chosen in {100 * m['moving_rate']:.0f} % of trials"
+        )
+    lines += [f"warning: {w}" for w in doc.get("warnings", [])]
+    return lines
 
 
 _CELL = 12  # characters per table column: headings wrap onto lines of this width

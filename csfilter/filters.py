@@ -30,6 +30,7 @@ lost track) is still normalised exactly in log space and flagged ``lost``.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -56,6 +57,7 @@ from ._kernels.layout import (
     Steps,
     Streams,
 )
+from ._kernels.wallmap import soft_prior_values
 from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
 from ._types import F64
 from .kernel_cache import warmup
@@ -121,7 +123,7 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
     """The priors of the map parameters (MAP_PARAMS) ``estimated`` carries, from the schema's
     ``<name>_prior*`` values, and how they move (``map_method``, ``map_discount``); a parameter
     that is not estimated has no prior (zeros)."""
-    lo, hi, logit, uniform, mean, std = [], [], [], [], [], []
+    lo, hi, logit, uniform, mean, std, core_lo, core_hi = [], [], [], [], [], [], [], []
     for j, name in enumerate(MAP_PARAMS):
         a, b = prior_support(p, name) if estimated[j] else (0.0, 0.0)
         lo.append(float(a))
@@ -130,11 +132,32 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
         uniform.append(bool(estimated[j] and getattr(p, f"{name}_prior") == "uniform"))
         mean.append(float(getattr(p, f"{name}_prior_mean")) if estimated[j] else 0.0)
         std.append(float(getattr(p, f"{name}_prior_std")) if estimated[j] else 0.0)
+        soft = estimated[j] and getattr(p, f"{name}_prior") == "soft-uniform"
+        core_lo.append(float(getattr(p, f"{name}_prior_lo")) if soft else 0.0)
+        core_hi.append(float(getattr(p, f"{name}_prior_hi")) if soft else 0.0)
     a, h = liu_west_coefficients(p.map_discount)
     est = tuple(bool(e) for e in estimated)
     return MapPrior(
-        est, tuple(logit), tuple(uniform), tuple(mean), tuple(std), tuple(lo), tuple(hi), _MOVES[p.map_method], a, h
+        est,
+        tuple(logit),
+        tuple(uniform),
+        tuple(mean),
+        tuple(std),
+        tuple(lo),
+        tuple(hi),
+        tuple(core_lo),
+        tuple(core_hi),
+        _MOVES[p.map_method],
+        a,
+        h,
+        walk_std(p) if estimated[0] else 0.0,
     )
+
+
+def walk_std(p: Params) -> float:
+    """The std of the wall's random walk per step (m): wall_walk_std·sqrt(dt) for a moving wall
+    (``wall_motion`` random_walk), else 0 (static; ``auto`` runs a static and a moving twin)."""
+    return float(p.wall_walk_std * math.sqrt(p.dt)) if p.wall_motion == "random_walk" else 0.0
 
 
 def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool]:
@@ -301,6 +324,9 @@ class ParticleFilter:
                 lo, hi = prior_support(p, name)
                 if getattr(p, f"{name}_prior") == "uniform":
                     values = lo + (hi - lo) * rng.random(self.n)
+                elif getattr(p, f"{name}_prior") == "soft-uniform":  # by its inverse distribution
+                    a, b = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
+                    values = soft_prior_values(rng.random(self.n), a, b, getattr(p, f"{name}_prior_std"))
                 else:  # normal, truncated to its support by rejection
                     mean, std = getattr(p, f"{name}_prior_mean"), getattr(p, f"{name}_prior_std")
                     values = mean + std * rng.standard_normal(self.n)

@@ -239,6 +239,12 @@ MJ_SERVOS: tuple[str, ...] = ("position", "velocity")
 WORLD = "MuJoCo world"
 PRIOR_KINDS: tuple[str, ...] = ("normal", "uniform")
 MAP_PRIOR_KINDS: tuple[str, ...] = ("known", *PRIOR_KINDS)
+# The wall's prior may also be soft-uniform: flat on [lo, hi] with normal tails of std beyond each
+# end (no hard edge: every wall has some prior mass).
+WALL_PRIOR_KINDS: tuple[str, ...] = (*PRIOR_KINDS, "soft-uniform")
+# Whether the estimated wall is static, follows a random walk (wall_walk_std), or both are run and
+# the one with the higher model evidence is kept (auto).
+WALL_MOTIONS: tuple[str, ...] = ("static", "random_walk", "auto")
 MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
 # A normal prior on K or C is truncated to mean ± this many std (and to ≥ 0): a bounded support
 # whose upper end is checked for stability, like a uniform range.
@@ -823,8 +829,8 @@ class Params:
         "Wall prior",
         "",
         MAP,
-        "Prior of the wall position x_w when it is estimated: normal (mean, std) or uniform (lo, hi).",
-        choices=PRIOR_KINDS,
+        "Prior of the wall position x_w when it is estimated: normal (mean, std), uniform (lo, hi), or soft-uniform: flat on (lo, hi) with normal tails of std beyond each end, so that no wall is excluded.",
+        choices=WALL_PRIOR_KINDS,
     )
     wall_prior_mean: float = _p(
         0.05,
@@ -841,7 +847,7 @@ class Params:
         "Wall prior std",
         "m",
         MAP,
-        "Std of a normal wall prior: how far off the guess may be.",
+        "Std of a normal wall prior: how far off the guess may be; of a soft-uniform one, its tails' width.",
         1e-6,
         10.0,
         scale="log",
@@ -851,6 +857,24 @@ class Params:
     )
     wall_prior_hi: float = _p(
         0.07, "Wall prior high", "m", MAP, "Upper end of a uniform wall prior.", -10.0, 10.0, step=0.001
+    )
+    wall_motion: str = _p(
+        "static",
+        "Wall motion",
+        "",
+        MAP,
+        "Estimated wall: static (it never moves), random_walk (it may move: each particle's wall follows a random walk of Wall walk std, e.g. a ground that settles), or auto (both are run on the same random numbers and the one with the higher model evidence, the filter's marginal likelihood of the data, is kept, per trial; the result reports both evidences and the choice).",
+        choices=WALL_MOTIONS,
+    )
+    wall_walk_std: float = _p(
+        0.005,
+        "Wall walk std",
+        "m/√s",
+        MAP,
+        "A moving wall's random walk: its std grows by this over a second (per step: this × sqrt(dt)).",
+        1e-7,
+        10.0,
+        scale="log",
     )
     stiffness_prior: str = _p(
         "known",
@@ -1185,10 +1209,12 @@ def world_problems(p: Params) -> list[tuple[str, str]]:
 def prior_support(p: Params, name: str) -> tuple[float, float]:
     """The support [lo, hi] of the prior of map parameter ``name`` (wall, stiffness, damping).
 
-    A normal wall prior is unbounded (−inf, inf); a normal K or C prior is truncated to
+    A normal or soft-uniform wall prior is unbounded (−inf, inf); a normal K or C prior is truncated to
     mean ± PRIOR_TRUNCATION_SIGMAS·std and to ≥ 0; a uniform prior is its range.
     """
     kind = getattr(p, f"{name}_prior")
+    if kind == "soft-uniform":
+        return -math.inf, math.inf
     if kind == "uniform":
         return float(getattr(p, f"{name}_prior_lo")), float(getattr(p, f"{name}_prior_hi"))
     if kind == "known":
@@ -1208,13 +1234,13 @@ def prior_problems(p: Params) -> list[tuple[str, str]]:
     out: list[tuple[str, str]] = []
     units = {"wall": "m", "stiffness": "N/m", "damping": "N·s/m"}
     for name in ("wall", "stiffness", "damping"):
-        if getattr(p, f"{name}_prior") == "uniform":
+        if getattr(p, f"{name}_prior") in ("uniform", "soft-uniform"):
             lo, hi = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
             if not lo < hi:
                 out.append(
                     (
                         f"{name}_prior_hi",
-                        f"a uniform prior needs low < high; got low {lo:g} {units[name]}, high {hi:g} {units[name]}",
+                        f"a {getattr(p, f'{name}_prior')} prior needs low < high; got low {lo:g} {units[name]}, high {hi:g} {units[name]}",
                     )
                 )
     for name in ("stiffness", "damping"):

@@ -16,6 +16,7 @@ Memory: the scenario is generated block by block and metrics are online, so with
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import io
 import math
@@ -25,7 +26,9 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
+from ._kernels.layout import MAP_PARAMS
 from ._kernels.pool import run_tasks
 from ._types import F64
 from ._version import __version__
@@ -33,8 +36,8 @@ from .baselines.bank import BASELINE_FIELDS, Bank
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, summarize
-from .params import RunConfig
-from .scenario import Rows, RowStream, make_scenario
+from .params import RunConfig, prior_support
+from .scenario import Rows, RowStream, describe_wall_prior, make_scenario
 from .scores import Scorer, TrialwiseScorer, confidence_grid
 
 __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
@@ -55,6 +58,14 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "wall_q95",
 )
 _BLOCK_BYTES = 16 << 20
+# wall_motion auto: a difference of log evidences below this (nats; a Bayes factor below e, "not
+# worth more than a bare mention", Kass & Raftery 1995) is reported as within noise
+WEAK_EVIDENCE = 1.0
+# a map posterior at the end piles up at its prior's edge when its 90 % interval reaches within
+# this fraction of a bounded prior's width of an end, or its mean lies this many std from a normal
+# prior's mean (runner.Stepper.map_warnings)
+EDGE_FRACTION = 0.02
+EDGE_SIGMAS = 3.0
 # the truth kept in a run's traces (trial 0's); true_wall only where the world moves its wall
 _TRACED_TRUTH = ("true_x", "true_v", "true_force", "contact_force", "true_contact", "true_wall")
 
@@ -153,12 +164,26 @@ class Stepper:
             pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids, estimate_map=mapped)
             for pair in config.pairs
         }
+        # wall_motion "auto": each filter has a twin whose wall walks, on the same seed (its noise
+        # and resampling streams are the static one's: common random numbers); both run on the
+        # same rows and the result keeps, per trial, the one with the higher model evidence
+        self.twins: dict[Pair, ParticleFilter] = {}
+        if mapped and p.wall_motion == "auto":
+            moving = dataclasses.replace(p, wall_motion="random_walk")
+            self.twins = {
+                pair: ParticleFilter(pair[0], pair[1], moving, seed=config.seed, trial_ids=ids, estimate_map=True)
+                for pair in config.pairs
+            }
+        # each filter's log evidence so far, per trial: Σ_s log p̂(o_s | o_1 … o_{s−1})
+        self.evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.filters}
+        self.twin_evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.twins}
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
         # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
         varies = bool(getattr(sc, "varies_by_trial", False))
         acc = TrialwiseAccumulator if varies else MetricAccumulator
-        self._metrics: dict[Pair, MetricAccumulator | TrialwiseAccumulator] = {
-            pair: acc(
+
+        def metrics(pf: ParticleFilter) -> MetricAccumulator | TrialwiseAccumulator:
+            return acc(
                 self.trials,
                 self.dt,
                 p.confidence_threshold,
@@ -166,8 +191,9 @@ class Stepper:
                 map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
                 converge_width=p.map_converge_width,
             )
-            for pair, pf in self.filters.items()
-        }
+
+        self._metrics = {pair: metrics(pf) for pair, pf in self.filters.items()}
+        self._twin_metrics = {pair: metrics(pf) for pair, pf in self.twins.items()}
         self._kalman_metrics = acc(self.trials, self.dt, p.confidence_threshold, p.event_window)
         # the scores of every filter, over the confidence grid with the run's threshold in it
         grid = confidence_grid(p.confidence_threshold)
@@ -176,6 +202,7 @@ class Stepper:
         self._grid = grid
         scorer = TrialwiseScorer if varies else Scorer
         self._scorers = {pair: scorer(self.trials, self.dt, window, grid, used) for pair in self.filters}
+        self._twin_scorers = {pair: scorer(self.trials, self.dt, window, grid, used) for pair in self.twins}
         # a simulated world (ours, or one that says its params and seed) tunes the baselines on
         # unscored trials of the same world; a recorded one tunes them on itself (in-sample)
         world, world_seed = getattr(sc, "params", None), getattr(sc, "seed", None)
@@ -188,17 +215,23 @@ class Stepper:
         self.traces = config.traces if traces is None else traces
         self._hist: _History | None = None
         self._khist: _History | None = None
+        self._twin_hist: _History | None = None
+        self._last: dict[Pair, F64] = {}  # each filter's outputs at the last row (the map's at the end)
+        self._twin_last: dict[Pair, F64] = {}
         self._truth: dict[str, F64] = {}
         if self.traces != "none":
             fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
             if self.bank is not None:
                 fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
             self._hist = _History(self.traces, self.steps, self.trials, fields)
+            if self.twins:
+                twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
+                self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields)
             self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
         self._block_bytes = block_bytes
         self._stream = sc.stream()
         row0 = self._stream.take(1)
-        for pf in self.filters.values():
+        for pf in [*self.filters.values(), *self.twins.values()]:
             pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
         if self.kalman is not None:
             self.kalman.initialize(row0.obs[:, 0])
@@ -223,8 +256,9 @@ class Stepper:
 
     def block_steps(self) -> int:
         """Steps per block so that a block's random numbers fit in ``block_bytes``."""
-        per_step = sum(pf.bytes_per_step() for pf in self.filters.values())
-        per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in self.filters.values()))
+        every = [*self.filters.values(), *self.twins.values()]
+        per_step = sum(pf.bytes_per_step() for pf in every)
+        per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in every))
         return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
 
     def advance(self, steps: int = 1, *, snapshot: bool = False) -> Advance:
@@ -242,19 +276,28 @@ class Stepper:
         snaps: dict[Pair, F64] = {}
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores; results do not depend on the order.
-        pairs = list(self.filters.items())
-        stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs])
-        for (pair, pf), (out, snap) in zip(pairs, stepped, strict=True):
-            outputs[pair] = out
-            if snap is not None:
-                snaps[pair] = snap
+        pairs = [(pair, pf, False) for pair, pf in self.filters.items()]
+        pairs += [(pair, pf, True) for pair, pf in self.twins.items()]
+        stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf, _ in pairs])
+        for (pair, pf, twin), (out, snap) in zip(pairs, stepped, strict=True):
+            if not twin:
+                outputs[pair] = out
+                if snap is not None:
+                    snaps[pair] = snap
             fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
-            self._metrics[pair].update(row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
+            evidence = self.twin_evidence if twin else self.evidence
+            evidence[pair] = evidence[pair] + fields["log_evidence"].sum(axis=1)
+            metrics = self._twin_metrics if twin else self._metrics
+            metrics[pair].update(row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
             if truth.true_contact is not None:
                 conf = fields["confidence"]
-                self._scorers[pair].update(row_idx, conf[:, :, None] >= self._grid, truth.true_contact, conf)
-            if self._hist is not None:
-                self._hist.record(pair_name(pair), self.row, out)
+                scorer = (self._twin_scorers if twin else self._scorers)[pair]
+                scorer.update(row_idx, conf[:, :, None] >= self._grid, truth.true_contact, conf)
+            hist = self._twin_hist if twin else self._hist
+            if hist is not None:
+                hist.record(pair_name(pair), self.row, out)
+            if pf.estimate_map:
+                (self._twin_last if twin else self._last)[pair] = out[:, -1].copy()
         kout = None
         if self.kalman is not None:
             kout = self.kalman.step(reading, rows.obs)
@@ -306,27 +349,115 @@ class Stepper:
         return self.result()
 
     # ------------------------------------------------------------------ results
+    def wall_motion(self) -> dict[str, dict[str, Any]]:
+        """The evidence of each filter's wall motion, per trial, when the wall may move
+        (``wall_motion`` random_walk or auto; else empty). With auto, both the static filter's and
+        its moving twin's, and the choice: per trial the higher evidence (a difference below
+        WEAK_EVIDENCE nats is reported as within noise)."""
+        p = self.params
+        if not self.config.estimates_wall or p.wall_motion == "static":
+            return {}
+        out: dict[str, dict[str, Any]] = {}
+        for pair, ev in self.evidence.items():
+            entry: dict[str, Any] = {"walk_std": p.wall_walk_std}
+            if pair not in self.twins:
+                out[pair_name(pair)] = {**entry, "evidence": _list(ev)}
+                continue
+            moving = self.twin_evidence[pair]
+            pick = moving > ev
+            diff = moving - ev
+            entry.update(
+                evidence_static=_list(ev),
+                evidence_moving=_list(moving),
+                chosen=["random_walk" if m else "static" for m in pick],
+                moving_rate=float(pick.mean()),
+                within_noise=[bool(not abs(d) >= WEAK_EVIDENCE) for d in diff],
+                joint_choice="random_walk" if moving.sum() > ev.sum() else "static",
+            )
+            out[pair_name(pair)] = entry
+        return out
+
+    def _chosen(self, metrics: dict[Pair, dict[str, F64]]) -> dict[Pair, tuple[F64, bool]]:
+        """wall_motion auto: per pair, the trials where the moving twin has the higher evidence
+        and whether it has over all trials; ``metrics`` takes, per trial, the chosen filter's."""
+        chosen: dict[Pair, tuple[F64, bool]] = {}
+        for pair in self.twins:
+            pick = self.twin_evidence[pair] > self.evidence[pair]
+            joint = bool(self.twin_evidence[pair].sum() > self.evidence[pair].sum())
+            twin = self._twin_metrics[pair].result()
+            metrics[pair] = {
+                k: np.where(pick, twin[k], v) if np.shape(v) == pick.shape else (twin[k] if joint else v)
+                for k, v in metrics[pair].items()
+            }
+            chosen[pair] = (pick, joint)
+        return chosen
+
+    def map_warnings(self, chosen: dict[Pair, tuple[F64, bool]]) -> list[str]:
+        """Where the map's posterior at the end piles up at its prior's edge (the prior may
+        exclude the truth): per filter and estimated parameter, the trials whose 90 % interval
+        reaches within EDGE_FRACTION of a bounded prior's end, lies beyond a soft-uniform
+        prior's flat core, or whose mean is more than EDGE_SIGMAS std from a normal prior's mean."""
+        out: list[str] = []
+        p = self.params
+        units = {"wall": (1e3, "mm"), "stiffness": (1.0, "N/m"), "damping": (1.0, "N·s/m")}
+        for pair, pf in self.filters.items():
+            last = self._last.get(pair)
+            if last is None:
+                continue
+            if pair in chosen:  # the chosen filter's map, per trial
+                last = np.where(chosen[pair][0][:, None], self._twin_last[pair], last)
+            col = {f: last[:, j] for j, f in enumerate(pf.out_fields)}
+            for j, name in enumerate(MAP_PARAMS):
+                if not pf.estimated[j]:
+                    continue
+                why = _edge(p, name, col[f"{name}_mean"], col[f"{name}_q05"], col[f"{name}_q95"])
+                if why is None:
+                    continue
+                scale, unit = units[name]
+                text, hit = why
+                lo, hi = float(np.min(col[f"{name}_q05"][hit])), float(np.max(col[f"{name}_q95"][hit]))
+                out.append(
+                    f"{pair_name(pair)}: the {name}'s posterior at the end {text} in {int(hit.sum())} of "
+                    f"{hit.size} trial(s) (90 % interval within [{scale * lo:.4g}, {scale * hi:.4g}] {unit}): "
+                    "the prior may exclude the truth; widen it"
+                )
+        return out
+
     def result(self) -> RunResult:
         metrics = {pair: acc.result() for pair, acc in self._metrics.items()}
+        chosen = self._chosen(metrics)
         kalman = None
         if self.kalman is not None:
             km = self._kalman_metrics.result()
             kalman = {k: km[k] for k in KALMAN_METRICS}
         traces: dict[str, Any] = {}
         if self._hist is not None and self._khist is not None:
+            single, stats, every = dict(self._hist.single), dict(self._hist.stats), dict(self._hist.every)
+            twin = self._twin_hist
+            for pair, (pick, joint) in chosen.items():  # the chosen filter's traces
+                name = pair_name(pair)
+                if twin is not None and pick[0]:
+                    single[name] = twin.single[name]
+                if twin is not None and joint:
+                    stats.update({name: twin.stats[name]} if name in twin.stats else {})
+                if twin is not None and name in twin.every:
+                    every[name] = np.where(pick[:, None, None], twin.every[name], every[name])
             traces = {
                 "fields": {**self._hist.fields, **self._khist.fields},
                 "time": self._truth["time"][1 : self.row + 1],
                 "truth": {k: v[: self.row + 1] for k, v in self._truth.items()},
-                "single": {n: a[: self.row] for n, a in {**self._hist.single, **self._khist.single}.items()},
-                "stats": {n: a[: self.row] for n, a in {**self._hist.stats, **self._khist.stats}.items()},
-                "every": {n: a[:, : self.row] for n, a in {**self._hist.every, **self._khist.every}.items()},
+                "single": {n: a[: self.row] for n, a in {**single, **self._khist.single}.items()},
+                "stats": {n: a[: self.row] for n, a in {**stats, **self._khist.stats}.items()},
+                "every": {n: a[:, : self.row] for n, a in {**every, **self._khist.every}.items()},
             }
         sc = self.scenario
         onset = self.onset_row
         scores: dict[str, dict[str, Any]] = {}
         if self.scenario.has_contact:
-            scores = {pair_name(pr): s.result() for pr, s in self._scorers.items()}
+            scores = {
+                pair_name(pr): (self._twin_scorers[pr] if chosen.get(pr, (None, False))[1] else s).result()
+                for pr, s in self._scorers.items()
+            }
             if self.bank is not None:
                 scores.update({n: s.result() for n, s in self.bank.scorers.items()})
         return RunResult(
@@ -345,6 +476,8 @@ class Stepper:
             baseline_metrics={} if self.bank is None else self.bank.metric_results(),
             baselines={} if self.bank is None else self.bank.info(),
             scores=scores,
+            wall_motion=self.wall_motion(),
+            warnings=self.map_warnings(chosen),
         )
 
 
@@ -374,6 +507,10 @@ class RunResult:
     baseline_metrics: dict[str, dict[str, F64]] = field(default_factory=dict)
     baselines: dict[str, Any] = field(default_factory=dict)
     scores: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # the evidence of each filter's wall motion and (auto) the choice: Stepper.wall_motion
+    wall_motion: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # what the user should know about the run: a map posterior piled up at its prior's edge
+    warnings: list[str] = field(default_factory=list)
 
     def trace(self, name: str, fld: str, stat: str = "single") -> F64:
         """One per-step trace: ``stat`` is single (trial 0), mean, p10 or p90."""
@@ -432,6 +569,12 @@ class RunResult:
             out["baselines"] = self.baselines
         if self.scores:
             out["scores"] = self.scores
+        if self.wall_motion:
+            out["wall_motion"] = self.wall_motion
+        if self.config.estimates_wall:
+            out["map_prior"] = {"wall": describe_wall_prior(self.config.params)}
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
         if self.traces:
             tr = self.traces
             out["traces"] = {
@@ -485,6 +628,24 @@ class RunResult:
         for i in range(len(cols[0][1])):
             w.writerow(["" if not math.isfinite(float(c[i])) else repr(float(c[i])) for _, c in cols])
         return buf.getvalue()
+
+
+def _edge(p: Any, name: str, mean: F64, q05: F64, q95: F64) -> tuple[str, NDArray[np.bool_]] | None:
+    """Whether the posterior of map parameter ``name`` (per trial: mean, q05, q95) piles up at
+    its prior's edge: (what it does, the trials where it does), or None."""
+    kind = getattr(p, f"{name}_prior")
+    lo, hi = prior_support(p, name)
+    if kind == "soft-uniform":
+        a, b = getattr(p, f"{name}_prior_lo"), getattr(p, f"{name}_prior_hi")
+        hit = (q05 < a) | (q95 > b)
+        return ("lies beyond the flat core of its soft-uniform prior", hit) if hit.any() else None
+    if math.isfinite(lo) and math.isfinite(hi):
+        band = EDGE_FRACTION * (hi - lo)
+        hit = (q05 <= lo + band) | (q95 >= hi - band)
+        return (f"reaches within {100 * EDGE_FRACTION:g} % of its prior's end", hit) if hit.any() else None
+    mu, sd = getattr(p, f"{name}_prior_mean"), getattr(p, f"{name}_prior_std")
+    hit = np.abs(mean - mu) > EDGE_SIGMAS * sd
+    return (f"is more than {EDGE_SIGMAS:g} std from its normal prior's mean", hit) if hit.any() else None
 
 
 def _list(a: F64) -> list[float | None]:

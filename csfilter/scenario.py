@@ -415,24 +415,51 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
     reading), optional ``contact`` (0/1 or true/false). Empty ``position`` cells mean no
     observation at that row. ``source`` is a path or an open text stream.
     """
-    if isinstance(source, (str, Path)):
-        path = Path(source)
-        try:
-            text = path.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError as e:
-            raise LogFormatError(f"not UTF-8 text ({e.reason})") from None
-        name = path.name
-    else:
-        text = source.read()
-        name = "upload"
+    text, name = _log_text_of(source)
     # newline="": the csv module splits the lines itself, so \n, \r\n and bare-\r endings (some
     # loggers write those) all read the same; a file read from a path arrives with \n already.
     reader = csv.reader(io.StringIO(text, newline=""))
     rows = _rows(reader)
+    header = _log_header(reader, rows)
+    times, pos, force, contact, lines = _log_data(reader, rows, header, max_rows)
+    if len(times) < 2:
+        raise LogFormatError("a log needs at least two data rows")
+    t_arr = np.asarray(times)
+    dt = _log_time_step(t_arr, lines)
+    if not np.isfinite(pos[0]):
+        raise LogFormatError("the first row needs a position (the filters start from it)", lines[0], "position")
+    return Trajectory(
+        dt,
+        t_arr - t_arr[0],
+        np.asarray(pos)[None, :],
+        np.asarray(force)[None, :],
+        true_contact=np.asarray(contact, bool) if contact else None,
+        source=f"log: {name}",
+    )
+
+
+def _log_text_of(source: str | Path | io.TextIOBase) -> tuple[str, str]:
+    """The text of a log and the name it is known by (its file's, or "upload" for a stream)."""
+    if not isinstance(source, (str, Path)):
+        return source.read(), "upload"
+    path = Path(source)
+    try:
+        return path.read_text(encoding="utf-8-sig"), path.name
+    except UnicodeDecodeError as e:
+        raise LogFormatError(f"not UTF-8 text ({e.reason})") from None
+
+
+def _blank(row: list[str]) -> bool:
+    """An empty row, or a comment (its first cell starts with #)."""
+    return not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#")
+
+
+def _log_header(reader: Any, rows: Iterator[list[str]]) -> list[str]:
+    """The log's header: its first row that is not blank, its columns checked (lower case)."""
     header: list[str] | None = None
     header_line = 0
     for row in rows:
-        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith("#"):
+        if not _blank(row):
             header = [c.strip().lower() for c in row]
             header_line = reader.line_num
             break
@@ -447,6 +474,14 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
             + "expected columns time, position, force and optionally contact",
             header_line,
         )
+    return header
+
+
+def _log_data(
+    reader: Any, rows: Iterator[list[str]], header: list[str], max_rows: int
+) -> tuple[list[float], list[float], list[float], list[bool], list[int]]:
+    """The log's data rows after its header: times, positions (NaN: none), forces, contact flags
+    (empty without the column) and each row's line number."""
     col = {c: header.index(c) for c in header}
     times: list[float] = []
     pos: list[float] = []
@@ -455,7 +490,7 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
     lines: list[int] = []
     for row in rows:
         line = reader.line_num
-        if not row or not any(c.strip() for c in row) or row[0].lstrip().startswith("#"):
+        if _blank(row):
             continue
         if len(row) != len(header):
             raise LogFormatError(f"expected {len(header)} values, found {len(row)}", line)
@@ -473,16 +508,21 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
         pos.append(num("position", allow_empty=True))
         force.append(num("force"))
         if "contact" in col:
-            cell = row[col["contact"]].strip().lower()
-            if cell in _TRUE:
-                contact.append(True)
-            elif cell in _FALSE:
-                contact.append(False)
-            else:
-                raise LogFormatError(f"{cell!r} is not a contact flag; use 0/1 or true/false", line, "contact")
-    if len(times) < 2:
-        raise LogFormatError("a log needs at least two data rows")
-    t_arr = np.asarray(times)
+            contact.append(_contact_flag(row[col["contact"]], line))
+    return times, pos, force, contact, lines
+
+
+def _contact_flag(raw: str, line: int) -> bool:
+    cell = raw.strip().lower()
+    if cell in _TRUE:
+        return True
+    if cell in _FALSE:
+        return False
+    raise LogFormatError(f"{cell!r} is not a contact flag; use 0/1 or true/false", line, "contact")
+
+
+def _log_time_step(t_arr: NDArray[np.float64], lines: list[int]) -> float:
+    """The log's time step: the median of its steps, every step within 1 % of it."""
     steps = np.diff(t_arr)
     dt = float(np.median(steps))
     bad = np.flatnonzero(np.abs(steps - dt) > 0.01 * dt)
@@ -494,16 +534,7 @@ def load_log(source: str | Path | io.TextIOBase, *, max_rows: int = 1_000_001) -
             lines[i + 1],
             "time",
         )
-    if not np.isfinite(pos[0]):
-        raise LogFormatError("the first row needs a position (the filters start from it)", lines[0], "position")
-    return Trajectory(
-        dt,
-        t_arr - t_arr[0],
-        np.asarray(pos)[None, :],
-        np.asarray(force)[None, :],
-        true_contact=np.asarray(contact, bool) if contact else None,
-        source=f"log: {name}",
-    )
+    return dt
 
 
 def log_text(trajectory: Trajectory, trial: int = 0) -> str:
@@ -537,10 +568,43 @@ def write_log(trajectory: Trajectory, path: str | Path, trial: int = 0) -> None:
     tmp.replace(path)
 
 
-# A wall prior drawn from a log's own range spans the furthest observed position ± this fraction
-# of the palm's travel (at least LOG_PRIOR_MIN_MARGIN m each way).
+# A wall prior drawn from a log's own range is soft-uniform: flat over every position the log
+# reached, widened by this fraction of the travel (at least LOG_PRIOR_MIN_MARGIN m) each way, with
+# normal tails of that std beyond: no wall the log could explain is excluded.
 LOG_PRIOR_MARGIN = 0.25
 LOG_PRIOR_MIN_MARGIN = 0.005
+
+
+def log_wall_prior(trajectory: Trajectory) -> dict[str, Any]:
+    """The default wall prior for a recorded log (``params.wall_prior…``): soft-uniform, its core
+    the log's whole travel [min, max] of the observed positions ± the margin (LOG_PRIOR_MARGIN of
+    the travel, at least LOG_PRIOR_MIN_MARGIN m), its tails normal with the margin as their std.
+
+    A palm stops at a rigid wall, and a foot's ground may lie at either end of its travel (which
+    way is up is the log's choice); a compliant wall is passed a little, a settling ground sinks
+    below where the foot first stood, and a push-off may reach further than the stance: the wall
+    may be anywhere the log went, and the tails keep even a wall beyond it possible."""
+    obs = trajectory.obs[0]
+    top, bottom = float(np.nanmax(obs)), float(np.nanmin(obs))
+    margin = max(LOG_PRIOR_MARGIN * (top - bottom), LOG_PRIOR_MIN_MARGIN)
+    return {
+        "wall_prior": "soft-uniform",
+        "wall_prior_lo": round(bottom - margin, 9),
+        "wall_prior_hi": round(top + margin, 9),
+        "wall_prior_std": round(margin, 9),
+    }
+
+
+def describe_wall_prior(params: Any) -> str:
+    """The wall prior of ``params`` in words, in mm (printed by the CLI, echoed in a result)."""
+    mm = 1e3
+    kind = params.wall_prior
+    if kind == "normal":
+        return f"normal, mean {mm * params.wall_prior_mean:g} mm, std {mm * params.wall_prior_std:g} mm"
+    span = f"[{mm * params.wall_prior_lo:g}, {mm * params.wall_prior_hi:g}] mm"
+    if kind == "uniform":
+        return f"uniform over {span}"
+    return f"soft-uniform: flat over {span}, normal tails of std {mm * params.wall_prior_std:g} mm beyond"
 
 
 def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[dict[str, Any], str | None]:
@@ -548,14 +612,12 @@ def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[
 
     A user who brings a log rarely knows the wall to a millimetre. So unless the config gives
     the wall (``params.wall``) or says ``"wall": "known"``, the wall is estimated; and unless it
-    gives a wall prior (any ``params.wall_prior…``), the prior is uniform over the furthest
-    observed position ± LOG_PRIOR_MARGIN of the travel (at least LOG_PRIOR_MIN_MARGIN m): a
-    palm stops at the wall (or, on a compliant one, a little beyond it), so the wall is near the
-    furthest point reached, or beyond it if the log ends before contact. (A prior reaching back
-    to the start would let a wall just ahead of the palm explain a palm that moves slower than
-    the F/T readings imply, e.g. under a sensor bias.) Returns the new config and a sentence
-    saying what was assumed (None if nothing). A config that is not an object is returned as
-    it is, for validation to report.
+    gives a wall prior (any ``params.wall_prior…``), the prior is :func:`log_wall_prior`, which
+    covers every position the log reached with a margin and soft tails. (The earlier default,
+    the furthest position ± 25 % of the travel, excluded the ground of a hopping leg's log: its
+    push-off went deeper than its stance.) Returns the new config and a sentence saying what was
+    assumed (None if nothing). A config that is not an object is returned as it is, for
+    validation to report.
     """
     if not isinstance(data, Mapping) or not isinstance(data.get("params", {}), Mapping):
         return data, None  # type: ignore[return-value]
@@ -566,15 +628,13 @@ def log_wall_defaults(data: Mapping[str, Any], trajectory: Trajectory) -> tuple[
     note = "wall estimated (no wall given)" if "wall" not in out else ""
     out["wall"] = "estimated"
     if not any(k.startswith("wall_prior") for k in params):
-        obs = trajectory.obs[0]
-        furthest = float(np.nanmax(obs))
-        margin = max(LOG_PRIOR_MARGIN * (furthest - float(obs[0])), LOG_PRIOR_MIN_MARGIN)
-        lo, hi = round(furthest - margin, 9), round(furthest + margin, 9)
-        params.update({"wall_prior": "uniform", "wall_prior_lo": lo, "wall_prior_hi": hi})
+        prior = log_wall_prior(trajectory)
+        params.update(prior)
         out["params"] = params
+        lo, hi, sd = prior["wall_prior_lo"], prior["wall_prior_hi"], prior["wall_prior_std"]
         note = (note + "; " if note else "") + (
-            f"wall prior uniform over [{lo:g}, {hi:g}] m: the log's furthest position ± "
-            f"{100 * LOG_PRIOR_MARGIN:g} % of the travel"
+            f"wall prior soft-uniform: flat over [{lo:g}, {hi:g}] m (the log's whole travel ± "
+            f"{100 * LOG_PRIOR_MARGIN:g} % of it), normal tails of std {sd:g} m beyond"
         )
     return out, note or None
 

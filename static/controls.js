@@ -84,7 +84,7 @@ function buildParam(s, parent) {
     rng.setAttribute("aria-label", `${s.label} slider`);
     rng.addEventListener("input", () => {
       const v = fromSlider(Number(rng.value), viewRange(s), s);
-      S.values[s.name] = v; num.value = fmt(v, s); showConv(div, s); changed();
+      S.values[s.name] = v; num.value = fmt(v, s); showConv(div, s); if (isMapParam(s)) showMapControls(); changed();
     });
     // Arrow keys move a slider by 2 % of its range, Page Up/Down by 10 % (the browser's own
     // step would be 1/1000: invisible).
@@ -98,7 +98,7 @@ function buildParam(s, parent) {
     num.addEventListener("change", () => {
       const v = Number(num.value);
       if (num.value.trim() === "" || !Number.isFinite(v)) { setError(s.name, `“${num.value}” is not a number`); return; }
-      S.values[s.name] = v; rng.value = toSlider(v, viewRange(s)); showConv(div, s); changed();
+      S.values[s.name] = v; rng.value = toSlider(v, viewRange(s)); showConv(div, s); if (isMapParam(s)) showMapControls(); changed();
     });
     div.querySelector(".unit").textContent = s.unit || "";
   }
@@ -180,10 +180,22 @@ function showMapControls() {
   for (const q of ["wall", "stiffness", "damping"]) {
     const kind = v[`${q}_prior`], used = q === "wall" || compliant;
     if (q !== "wall") show(`${q}_prior`, used);
-    show(`${q}_prior_mean`, used && kind === "normal"); show(`${q}_prior_std`, used && kind === "normal");
-    show(`${q}_prior_lo`, used && kind === "uniform"); show(`${q}_prior_hi`, used && kind === "uniform");
+    const soft = kind === "soft-uniform";
+    show(`${q}_prior_mean`, used && kind === "normal"); show(`${q}_prior_std`, used && (kind === "normal" || soft));
+    show(`${q}_prior_lo`, used && (kind === "uniform" || soft)); show(`${q}_prior_hi`, used && (kind === "uniform" || soft));
   }
   show("map_discount", v.map_method !== "naive");
+  show("wall_walk_std", v.wall_motion !== "static");
+  const line = $("#map-prior-line");
+  if (line) line.textContent = `wall prior: ${priorText(v)}` + (v.wall_motion === "static" ? "" : `; wall ${v.wall_motion === "auto" ? "static or moving, chosen by the evidence" : "moving"} (walk ${v.wall_walk_std} m/√s)`);
+}
+// The wall prior in words, as the CLI prints it (csfilter.scenario.describe_wall_prior).
+function priorText(v) {
+  const mm = (x) => Number((1e3 * x).toPrecision(6));
+  if (v.wall_prior === "normal") return `normal, mean ${mm(v.wall_prior_mean)} mm, std ${mm(v.wall_prior_std)} mm`;
+  const span = `[${mm(v.wall_prior_lo)}, ${mm(v.wall_prior_hi)}] mm`;
+  if (v.wall_prior === "uniform") return `uniform over ${span}`;
+  return `soft-uniform: flat over ${span}, normal tails of std ${mm(v.wall_prior_std)} mm beyond`;
 }
 // Put a config into the controls; fields the server refused keep what the user typed.
 export function loadConfig(cfg, keepInvalid) {

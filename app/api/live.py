@@ -48,7 +48,7 @@ from fastapi import APIRouter, FastAPI, HTTPException, Request, WebSocket, WebSo
 from fastapi.responses import JSONResponse, Response
 
 from csfilter.params import ConfigError
-from csfilter.scenario import LogFormatError, load_log
+from csfilter.scenario import LogFormatError, describe_wall_prior, load_log
 
 from ..jobs import JobManager, OverLimit, ServerBusy
 from ..jobs import submit_run as submit_job
@@ -363,8 +363,9 @@ async def session_log(request: Request, sid: str, name: str = "upload") -> JSONR
             "has_contact": traj.true_contact is not None,
             "wall": cfg.wall,
             "wall_prior": [cfg.params.wall_prior_lo, cfg.params.wall_prior_hi]
-            if cfg.wall == "estimated" and cfg.params.wall_prior == "uniform"
+            if cfg.wall == "estimated" and cfg.params.wall_prior in ("uniform", "soft-uniform")
             else None,
+            "wall_prior_text": describe_wall_prior(cfg.params) if cfg.wall == "estimated" else None,
             "note": note,
         }
     )

@@ -3,6 +3,7 @@ its stages, and the working arrays it needs (:func:`scratch`).
 
 One step of a trial (:func:`_trial_block`):
 
+0. with a moving map, the walls' random walk (:func:`csfilter._kernels.wallmap._map_walk`);
 1. propose and weigh (:func:`_propose_and_weigh`): every chunk draws its normals, moves and
    weighs its particles and folds their sums (:mod:`.step`, :mod:`.fold`);
 2. combine the chunks' sums (:func:`csfilter._kernels.fold._combine`), restarting uniform
@@ -63,7 +64,7 @@ from .layout import (
     chunks,
 )
 from .step import _chunk, _chunks_parallel, _chunks_serial
-from .wallmap import _map_moments, _map_move, _map_range, _map_stats
+from .wallmap import _map_moments, _map_move, _map_range, _map_stats, _map_walk
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -242,9 +243,12 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     shift = 0.0  # pending normalisation of the log-weights
     log_norm_o = math.log(params.obs_noise * _SQRT_2PI)
     log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if method.force_state else 0.0
+    walk = method.mapped and prior.walk_std > 0.0  # a moving map: the walls walk before each step
     for s in range(steps.reading.shape[1]):
         r = steps.reading[tr, s]
         o = steps.obs[tr, s]
+        if walk:
+            _map_walk(tr, wmap, ps, map_rng, params, prior, method.compliant, mscratch.lo, mscratch.hi)
         _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_chunks)

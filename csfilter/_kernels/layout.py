@@ -186,9 +186,14 @@ class MapPrior(NamedTuple):
     std: tuple[float, ...]
     lo: tuple[float, ...]  # the support's ends (±inf for a normal wall prior)
     hi: tuple[float, ...]
+    # a soft-uniform prior (core_lo < core_hi): flat on [core_lo, core_hi] with normal tails of
+    # std ``std`` beyond each end, on (lo, hi) = (−inf, inf); else both 0
+    core_lo: tuple[float, ...]
+    core_hi: tuple[float, ...]
     move: int  # MOVE_NAIVE | MOVE_LIU_WEST | MOVE_RESAMPLE_MOVE
     shrinkage: float  # Liu–West's a
     kernel_scale: float  # Liu–West's h = sqrt(1 − a²)
+    walk_std: float  # std of the wall's random walk per step, m (wall_walk_std·sqrt(dt)); 0: a static wall
 
 
 class Streams(NamedTuple):

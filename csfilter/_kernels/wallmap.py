@@ -108,15 +108,9 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
             o_[base + 2 + q] = lo + (b + min(max(frac, 0.0), 1.0)) / scale
 
 
-@kernel(**OPTS)
-def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
-    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
-    lo = max(prior.lo[j], lower)
-    hi = prior.hi[j]
-    if prior.uniform[j]:
-        return lo + (hi - lo) * rng.random()
-    mean = prior.mean[j]
-    std = prior.std[j]
+@kernel(**OPTS, inline="always")
+def _tnormal_draw(mean, std, lo, hi, rng):  # type: ignore[no-untyped-def]
+    """One draw of N(mean, std²) truncated to [lo, hi]."""
     a = (lo - mean) / std
     b = (hi - mean) / std
     if a < -3.0 and b > 3.0:  # mild truncation: rejection (accepts with probability > 0.997)
@@ -134,6 +128,104 @@ def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
         pb = _ncdf(b)
         z = _ndtri(pa + u * (pb - pa))
     return min(max(mean + std * z, lo), hi)
+
+
+@kernel(**OPTS)
+def _soft_mass(x, a, b, s):  # type: ignore[no-untyped-def]
+    """The soft-uniform prior's unnormalised mass below x (its density is 1 on the core [a, b],
+    exp(−d²/2s²) at a distance d beyond an end): 2c·Φ((x − a)/s) below a, c + (x − a) on the
+    core, c + (b − a) + 2c·(Φ((x − b)/s) − ½) above b, with c = s·sqrt(2π)/2 each tail's mass."""
+    c = 0.5 * s * math.sqrt(2.0 * math.pi)
+    if x < a:
+        return 2.0 * c * _ncdf((x - a) / s)
+    if x <= b:
+        return c + (x - a)
+    return c + (b - a) + 2.0 * c * (_ncdf((x - b) / s) - 0.5)
+
+
+@kernel(**OPTS)
+def _soft_inverse(m, a, b, s):  # type: ignore[no-untyped-def]
+    """The x whose mass below is m (the inverse of :func:`_soft_mass`); the upper tail through its
+    survival mass, so that a value far above b keeps its precision."""
+    c = 0.5 * s * math.sqrt(2.0 * math.pi)
+    if m < c:
+        return a + s * _ndtri(max(m, 1e-300) / (2.0 * c))
+    if m <= c + (b - a):
+        return a + (m - c)
+    above = 2.0 * c + (b - a) - m  # the mass above x
+    return b - s * _ndtri(min(max(above, 1e-300) / (2.0 * c), 0.5))
+
+
+@kernel(**OPTS)
+def _soft_draw(lower, a, b, s, rng):  # type: ignore[no-untyped-def]
+    """One draw of the soft-uniform prior (core [a, b], normal tails of std s) truncated to
+    [lower, ∞): in the upper tail alone a truncated normal, else by its inverse distribution."""
+    if lower >= b:
+        return _tnormal_draw(b, s, lower, np.inf, rng)
+    u = rng.random()
+    m_lo = _soft_mass(lower, a, b, s) if lower > -np.inf else 0.0
+    total = 0.5 * s * math.sqrt(2.0 * math.pi) * 2.0 + (b - a)
+    return max(_soft_inverse(m_lo + u * (total - m_lo), a, b, s), lower)
+
+
+@kernel(**OPTS)
+def soft_prior_values(us, a, b, s):  # type: ignore[no-untyped-def]
+    """The soft-uniform prior's quantiles at the uniforms ``us`` (the initial draw of the map)."""
+    total = s * math.sqrt(2.0 * math.pi) + (b - a)
+    out = np.empty(us.shape[0])
+    for i in range(us.shape[0]):
+        out[i] = _soft_inverse(us[i] * total, a, b, s)
+    return out
+
+
+@kernel(**OPTS)
+def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
+    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
+    lo = max(prior.lo[j], lower)
+    hi = prior.hi[j]
+    if prior.uniform[j]:
+        return lo + (hi - lo) * rng.random()
+    if prior.core_hi[j] > prior.core_lo[j]:
+        return _soft_draw(lo, prior.core_lo[j], prior.core_hi[j], prior.std[j], rng)
+    return _tnormal_draw(prior.mean[j], prior.std[j], lo, hi, rng)
+
+
+@kernel(**OPTS)
+def _map_walk(tr, wmap, ps, map_rng, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+    """A moving map: every particle's wall takes one step of its random walk, x_w ← x_w + σ·z,
+    z ~ N(0, 1) from ``map_rng`` (σ = prior.walk_std per step), before the step moves the
+    particles. As in :func:`_map_move`, a particle in contact moves with its wall and a compliant
+    one's stored penetration is recomputed; a wall on a bounded support stays inside it.
+    qlo, qhi ← the walls' new range. Called only when the wall walks: a static map draws
+    nothing more than it always drew."""
+    theta = wmap.theta
+    phi = wmap.phi
+    x = ps.x
+    j = WALL_ROW
+    lo = prior.lo[j]
+    hi = prior.hi[j]
+    logit = prior.logit[j]
+    sd = prior.walk_std
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(x.shape[1]):
+        old = theta[j, tr, i]
+        value = old + sd * map_rng.standard_normal()
+        if logit:
+            f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+            phi[j, tr, i] = math.log(f) - math.log1p(-f)
+            value = _map_value(phi[j, tr, i], lo, hi, True)
+        else:
+            phi[j, tr, i] = value
+        if ps.contact[tr, i]:
+            x[tr, i] += value - old
+        elif compliant:
+            ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+        theta[j, tr, i] = value
+        vlo = min(vlo, value)
+        vhi = max(vhi, value)
+    qlo[j] = vlo
+    qhi[j] = vhi
 
 
 @kernel(**OPTS)

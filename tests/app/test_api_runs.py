@@ -219,8 +219,10 @@ def test_uploaded_log_gives_estimates_and_truth_metrics_only_where_known(client:
     echoed = doc["config"]["params"]
     assert echoed["steps"] == 400 and echoed["dt"] == pytest.approx(float(np.diff(tr.time).mean()), rel=1e-9)
     assert (
-        echoed["wall_prior"] == "uniform" and echoed["wall_prior_lo"] < float(np.max(tr.obs)) < echoed["wall_prior_hi"]
+        echoed["wall_prior"] == "soft-uniform"
+        and echoed["wall_prior_lo"] < float(np.min(tr.obs)) < float(np.max(tr.obs)) < echoed["wall_prior_hi"]
     )
+    assert doc["map_prior"]["wall"].startswith("soft-uniform: flat over [")  # the prior, in words
     assert m["detection_delay"]["mean"] is not None  # needs only the contact column
     assert m["rmse_pos_pre"]["mean"] is None and m["rmse_pos_pre"]["n"] == 0  # needs the true position
     KEPT[r.headers["x-run-id"]] = r.content

@@ -52,9 +52,14 @@ def grid_log_evidence(
 
 
 def log_prior(params: Params, walls: F64) -> F64:
+    """The wall prior's log density, up to a constant."""
     if params.wall_prior == "uniform":
         inside = (walls >= params.wall_prior_lo) & (walls <= params.wall_prior_hi)
         return np.where(inside, 0.0, -np.inf)
+    if params.wall_prior == "soft-uniform":  # flat on [lo, hi], normal tails of std beyond
+        d = np.maximum(params.wall_prior_lo - walls, 0.0) + np.maximum(walls - params.wall_prior_hi, 0.0)
+        z = d / params.wall_prior_std
+        return -0.5 * z * z
     z = (walls - params.wall_prior_mean) / params.wall_prior_std
     return -0.5 * z * z
 
@@ -94,14 +99,17 @@ def grid_posterior(
 ) -> list[GridMoments]:
     """The wall's posterior after each row of ``rows`` (1 … steps) for one trial of ``traj``.
 
-    A coarse grid of ``points`` walls spans the prior (mean ± ``sigmas`` std, or the uniform
-    range). Where its posterior is narrower than 4 spacings (after contact), a fine grid of
+    A coarse grid of ``points`` walls spans the prior (mean ± ``sigmas`` std, the uniform
+    range, or a soft-uniform core ± ``sigmas`` std). Where its posterior is narrower than 4 spacings (after contact), a fine grid of
     ``points`` walls over the coarse posterior mean ± max(6 std, 3 spacings) replaces it; its
     filters run only up to that row. Every grid filter has its own streams (from ``seed``).
     """
     p = params.replace(particles=particles)
     if p.wall_prior == "uniform":
         walls = np.linspace(p.wall_prior_lo, p.wall_prior_hi, points)
+    elif p.wall_prior == "soft-uniform":
+        span = sigmas * p.wall_prior_std
+        walls = np.linspace(p.wall_prior_lo - span, p.wall_prior_hi + span, points)
     else:
         walls = p.wall_prior_mean + p.wall_prior_std * np.linspace(-sigmas, sigmas, points)
     last = max(rows)

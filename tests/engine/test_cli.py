@@ -153,18 +153,19 @@ def _log_file(path: Path, seed: int = 3) -> float:
 
 
 def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
-    """No --wall: the wall is estimated from a prior around the log's furthest position (said on
+    """No --wall: the wall is estimated from a prior over the log's whole travel (said on
     stderr and echoed in the config) and lands on the true wall: the posterior std after ~240
     steps in contact is σ_o/√240 ≈ 0.03 mm, so 0.2 mm is more than 6 std."""
     wall = _log_file(tmp_path / "log.csv")
     proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "wall estimated (no wall given)" in proc.stderr and "wall prior uniform over" in proc.stderr
+    assert "wall estimated (no wall given)" in proc.stderr and "wall prior soft-uniform: flat over" in proc.stderr
     # the map table shows the estimate; the error needs the true wall, which a log has not
     assert "estimate" in proc.stdout and "wall error" not in proc.stdout and "true wall unknown" in proc.stdout
     doc = json.loads((tmp_path / "out.json").read_text())
     cfg = doc["config"]
-    assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "uniform"
+    assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "soft-uniform"
+    assert "wall prior: soft-uniform: flat over [" in proc.stdout  # the table's line says the prior
     assert cfg["params"]["steps"] == 400 and doc["scenario"]["steps"] == 400  # the log's length, echoed
     assert cfg["params"]["wall_prior_lo"] < wall < cfg["params"]["wall_prior_hi"]
     est = doc["metrics"]["nipf/rigid"]["wall_estimate"]["mean"]

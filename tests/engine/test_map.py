@@ -220,6 +220,7 @@ def test_the_evidence_estimate_matches_the_kalman_evidence_before_contact() -> N
     [
         {"wall_prior": "normal", "wall_prior_mean": 0.04, "wall_prior_std": 0.01},
         {"wall_prior": "uniform", "wall_prior_lo": 0.03, "wall_prior_hi": 0.07},
+        {"wall_prior": "soft-uniform", "wall_prior_lo": 0.03, "wall_prior_hi": 0.07, "wall_prior_std": 0.01},
     ],
 )
 def test_the_initial_walls_are_drawn_from_the_prior(prior: dict[str, Any]) -> None:
@@ -231,8 +232,49 @@ def test_the_initial_walls_are_drawn_from_the_prior(prior: dict[str, Any]) -> No
     pf = ParticleFilter("nipf", "rigid", p, estimate_map=True)
     pf.initialize(np.zeros(1), np.zeros(1))
     walls = pf.walls[0]
-    dist = stats.norm(0.04, 0.01) if prior["wall_prior"] == "normal" else stats.uniform(0.03, 0.04)
-    assert stats.kstest(walls, dist.cdf).statistic < 1.95 / math.sqrt(walls.size)
+    cdf = {
+        "normal": stats.norm(0.04, 0.01).cdf,
+        "uniform": stats.uniform(0.03, 0.04).cdf,
+        "soft-uniform": _soft_uniform_cdf(0.03, 0.07, 0.01),
+    }[prior["wall_prior"]]
+    assert stats.kstest(walls, cdf).statistic < 1.95 / math.sqrt(walls.size)
+
+
+def _soft_uniform_cdf(a: float, b: float, s: float) -> Any:
+    """The CDF of the soft-uniform prior, as a mixture: with c = s·√(2π)/2 and Z = 2c + (b − a),
+    a half-normal below a (weight c/Z), the uniform core (weight (b − a)/Z), a half-normal above
+    b (weight c/Z)."""
+    from scipy import stats
+
+    c = 0.5 * s * math.sqrt(2.0 * math.pi)
+    z = 2.0 * c + (b - a)
+
+    def cdf(x: np.ndarray) -> np.ndarray:
+        below = c / z * np.minimum(2.0 * stats.norm.cdf((x - a) / s), 1.0)
+        core = (b - a) / z * stats.uniform(a, b - a).cdf(x)
+        above = c / z * np.maximum(2.0 * stats.norm.cdf((x - b) / s) - 1.0, 0.0)
+        return below + core + above
+
+    return cdf
+
+
+def test_the_soft_uniform_prior_truncated_below_is_drawn_from_its_conditional() -> None:
+    """The resample–move draw of an untouched particle, the soft-uniform prior truncated to
+    [reach, ∞), for a reach below the core, in it and in the upper tail: KS distance of 4000
+    draws to the truncated mixture CDF below the 0.1 % critical value."""
+    from scipy import stats
+
+    from csfilter._kernels.wallmap import _soft_draw
+
+    a, b, s = 0.03, 0.07, 0.01
+    cdf = _soft_uniform_cdf(a, b, s)
+    rng = np.random.default_rng(5)
+    for lower in (0.02, 0.05, 0.085):
+        draws = np.array([_soft_draw(lower, a, b, s, rng) for _ in range(4000)])
+        assert draws.min() >= lower
+        f0 = cdf(np.array([lower]))[0]
+        stat = stats.kstest(draws, lambda x, f0=f0: (cdf(x) - f0) / (1.0 - f0)).statistic
+        assert stat < 1.95 / math.sqrt(draws.size), lower
 
 
 def test_a_normal_stiffness_prior_is_truncated_to_five_std_and_positive() -> None:
@@ -355,6 +397,14 @@ def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(mo
         ),
         ({"wall_prior_std": 0.0}, "params.wall_prior_std", "allowed range"),
         ({"map_method": "magic"}, "params.map_method", "resample-move"),
+        (
+            {"wall_prior": "soft-uniform", "wall_prior_lo": 0.06, "wall_prior_hi": 0.05},
+            "params.wall_prior_hi",
+            "a soft-uniform prior needs low < high",
+        ),
+        ({"wall_prior": "flat"}, "params.wall_prior", "soft-uniform"),
+        ({"wall_motion": "drifting"}, "params.wall_motion", "static, random_walk, auto"),
+        ({"wall_walk_std": 0.0}, "params.wall_walk_std", "allowed range"),
     ],
 )
 def test_bad_priors_are_rejected_with_the_field_and_what_is_allowed(
