@@ -80,6 +80,19 @@ class Scenario(Protocol):
     def stream(self) -> RowStream: ...
 
 
+def _twins(config: RunConfig, p: Any, ids: NDArray[np.int64]) -> dict[Pair, ParticleFilter]:
+    """wall_motion "auto": for each filter a twin whose wall walks, on the same seed (its noise and
+    resampling streams are the static one's: common random numbers); both run on the same rows
+    and the result keeps, per trial, the one with the higher model evidence. Else none."""
+    if not (config.estimates_wall and p.wall_motion == "auto"):
+        return {}
+    moving = dataclasses.replace(p, wall_motion="random_walk")
+    return {
+        pair: ParticleFilter(pair[0], pair[1], moving, seed=config.seed, trial_ids=ids, estimate_map=True)
+        for pair in config.pairs
+    }
+
+
 class Cancelled(Exception):
     """A run stopped because its ``should_stop`` callback said so."""
 
@@ -164,16 +177,7 @@ class Stepper:
             pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids, estimate_map=mapped)
             for pair in config.pairs
         }
-        # wall_motion "auto": each filter has a twin whose wall walks, on the same seed (its noise
-        # and resampling streams are the static one's: common random numbers); both run on the
-        # same rows and the result keeps, per trial, the one with the higher model evidence
-        self.twins: dict[Pair, ParticleFilter] = {}
-        if mapped and p.wall_motion == "auto":
-            moving = dataclasses.replace(p, wall_motion="random_walk")
-            self.twins = {
-                pair: ParticleFilter(pair[0], pair[1], moving, seed=config.seed, trial_ids=ids, estimate_map=True)
-                for pair in config.pairs
-            }
+        self.twins = _twins(config, p, ids)
         # each filter's log evidence so far, per trial: Σ_s log p̂(o_s | o_1 … o_{s−1})
         self.evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.filters}
         self.twin_evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.twins}
@@ -182,18 +186,8 @@ class Stepper:
         varies = bool(getattr(sc, "varies_by_trial", False))
         acc = TrialwiseAccumulator if varies else MetricAccumulator
 
-        def metrics(pf: ParticleFilter) -> MetricAccumulator | TrialwiseAccumulator:
-            return acc(
-                self.trials,
-                self.dt,
-                p.confidence_threshold,
-                p.event_window,
-                map_truth=map_truth(p, pf.estimated, bool(sc.has_truth)) if mapped else None,
-                converge_width=p.map_converge_width,
-            )
-
-        self._metrics = {pair: metrics(pf) for pair, pf in self.filters.items()}
-        self._twin_metrics = {pair: metrics(pf) for pair, pf in self.twins.items()}
+        self._metrics = {pair: self._accumulator(acc, pf) for pair, pf in self.filters.items()}
+        self._twin_metrics = {pair: self._accumulator(acc, pf) for pair, pf in self.twins.items()}
         self._kalman_metrics = acc(self.trials, self.dt, p.confidence_threshold, p.event_window)
         # the scores of every filter, over the confidence grid with the run's threshold in it
         grid = confidence_grid(p.confidence_threshold)
@@ -216,7 +210,7 @@ class Stepper:
         self._hist: _History | None = None
         self._khist: _History | None = None
         self._twin_hist: _History | None = None
-        self._last: dict[Pair, F64] = {}  # each filter's outputs at the last row (the map's at the end)
+        self._last: dict[Pair, F64] = {}  # each mapped filter's outputs at the last row (its map's at the end)
         self._twin_last: dict[Pair, F64] = {}
         self._truth: dict[str, F64] = {}
         if self.traces != "none":
@@ -224,9 +218,8 @@ class Stepper:
             if self.bank is not None:
                 fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
             self._hist = _History(self.traces, self.steps, self.trials, fields)
-            if self.twins:
-                twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
-                self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields)
+            twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
+            self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields) if self.twins else None
             self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
         self._block_bytes = block_bytes
         self._stream = sc.stream()
@@ -244,6 +237,19 @@ class Stepper:
             self._keep_truth(row0, 0)
         self._started = time.perf_counter()
         self.elapsed = 0.0
+
+    def _accumulator(self, acc: Any, pf: ParticleFilter) -> MetricAccumulator | TrialwiseAccumulator:
+        """The online metrics of filter ``pf`` (``acc``: the accumulator class for the scenario)."""
+        p = self.params
+        mapped = self.config.estimates_wall
+        return acc(  # type: ignore[no-any-return]
+            self.trials,
+            self.dt,
+            p.confidence_threshold,
+            p.event_window,
+            map_truth=map_truth(p, pf.estimated, bool(self.scenario.has_truth)) if mapped else None,
+            converge_width=p.map_converge_width,
+        )
 
     # ------------------------------------------------------------------ stepping
     @property
@@ -377,10 +383,10 @@ class Stepper:
             out[pair_name(pair)] = entry
         return out
 
-    def _chosen(self, metrics: dict[Pair, dict[str, F64]]) -> dict[Pair, tuple[F64, bool]]:
+    def _chosen(self, metrics: dict[Pair, dict[str, F64]]) -> dict[Pair, tuple[NDArray[np.bool_], bool]]:
         """wall_motion auto: per pair, the trials where the moving twin has the higher evidence
         and whether it has over all trials; ``metrics`` takes, per trial, the chosen filter's."""
-        chosen: dict[Pair, tuple[F64, bool]] = {}
+        chosen: dict[Pair, tuple[NDArray[np.bool_], bool]] = {}
         for pair in self.twins:
             pick = self.twin_evidence[pair] > self.evidence[pair]
             joint = bool(self.twin_evidence[pair].sum() > self.evidence[pair].sum())
@@ -392,7 +398,7 @@ class Stepper:
             chosen[pair] = (pick, joint)
         return chosen
 
-    def map_warnings(self, chosen: dict[Pair, tuple[F64, bool]]) -> list[str]:
+    def map_warnings(self, chosen: dict[Pair, tuple[NDArray[np.bool_], bool]]) -> list[str]:
         """Where the map's posterior at the end piles up at its prior's edge (the prior may
         exclude the truth): per filter and estimated parameter, the trials whose 90 % interval
         reaches within EDGE_FRACTION of a bounded prior's end, lies beyond a soft-uniform
