@@ -190,7 +190,7 @@ function showMapControls() {
   if (line) line.textContent = `wall prior: ${priorText(v)}` + (v.wall_motion === "static" ? "" : `; wall ${v.wall_motion === "auto" ? "static or moving, chosen by the evidence" : "moving"} (walk ${v.wall_walk_std} m/√s)`);
 }
 // The wall prior in words, as the CLI prints it (csfilter.scenario.describe_wall_prior).
-function priorText(v) {
+export function priorText(v) {
   const mm = (x) => Number((1e3 * x).toPrecision(6));
   if (v.wall_prior === "normal") return `normal, mean ${mm(v.wall_prior_mean)} mm, std ${mm(v.wall_prior_std)} mm`;
   const span = `[${mm(v.wall_prior_lo)}, ${mm(v.wall_prior_hi)}] mm`;

@@ -5,7 +5,7 @@
 import { $, banner, dark, iconLabel, status, toast } from "./util.js";
 import { send } from "./socket.js";
 import { appendData, drawAll, drawMetrics, emptyData, onStages, setTeachPair, showStage, truncateData } from "./charts.js";
-import { applyUi, changeQueued, clearErrors, loadConfig, selectMore, sendConfig, sendUi, showErrors, updateHash } from "./controls.js";
+import { applyUi, changeQueued, clearErrors, loadConfig, priorText, selectMore, sendConfig, sendUi, showErrors, updateHash } from "./controls.js";
 import { loadScene } from "./scene.js";
 
 let S; // the page's state (state.js), handed over by app.js
@@ -35,7 +35,8 @@ function onRun(m) {
   S.runStatus = `${m.pairs.length} filter${m.pairs.length > 1 ? "s" : ""} × ${m.particles} particles` +
     (m.trials > 1 ? ` × ${m.trials} trials` : "") +
     (m.shown_particles < m.particles ? ` (the scene shows ${m.shown_particles} per filter)` : "") + `, seed ${m.config.seed}` +
-    (m.source !== "simulated" ? ` · ${m.source}` : "");
+    (m.source !== "simulated" ? ` · ${m.source}` : "") +
+    (mapped ? ` · wall prior: ${priorText(m.config.params)}` : "");
   if (!$("#status").classList.contains("bad")) status(S.runStatus);
   setTeachPair();
 }

@@ -117,6 +117,37 @@ def test_small_run_answers_at_once_with_the_same_result_as_the_library(client: h
     assert latency < 2.0, f"small run took {latency:.3f} s"
 
 
+def test_a_run_answers_with_its_map_warnings_and_the_wall_motion_choice(client: httpx.Client) -> None:
+    """A wall prior that ends 1 mm short of the wall: the API's result warns that the posterior
+    piles up at its edge; with wall_motion auto it also holds both evidences and the choice. The
+    same document as the library's."""
+    cfg = {
+        "filters": ["nipf"],
+        "models": ["rigid"],
+        "trials": 2,
+        "seed": 4,
+        "wall": "estimated",
+        "kalman": False,
+        "baselines": [],
+        "traces": "none",
+        "params": {
+            "steps": 300,
+            "wall_prior": "uniform",
+            "wall_prior_lo": 0.03,
+            "wall_prior_hi": 0.049,
+            "wall_motion": "auto",
+        },
+    }
+    r = client.post("/api/runs", json=cfg)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["warnings"] and doc["warnings"][0].startswith("nipf/rigid: the wall's posterior at the end")
+    m = doc["wall_motion"]["nipf/rigid"]
+    assert len(m["evidence_static"]) == len(m["evidence_moving"]) == len(m["chosen"]) == 2
+    assert doc["map_prior"] == {"wall": "uniform over [30, 49] mm"}
+    assert strip(doc) == strip(library(cfg))
+
+
 def test_large_run_reports_increasing_progress_then_its_result(client: httpx.Client) -> None:
     cfg = {
         "filters": ["nipf", "pjpf"],

@@ -275,8 +275,13 @@ def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(
     data, note = log_wall_defaults({"filters": cfg["filters"], "models": cfg["models"]}, load_log(log))
     want = log_config(RunConfig.from_dict(data), load_log(log))
     assert note and cfg["wall"] == "estimated" == want.wall
-    for k in ("wall_prior", "wall_prior_lo", "wall_prior_hi"):
+    for k in ("wall_prior", "wall_prior_lo", "wall_prior_hi", "wall_prior_std"):
         assert cfg["params"][k] == getattr(want.params, k), k
+    # the run's prior in words in the status bar, as the CLI prints it
+    from csfilter.scenario import describe_wall_prior
+
+    said = f"wall prior: {describe_wall_prior(want.params)}"
+    page.wait_for_function(f"document.querySelector('#status').textContent.endsWith({said!r})")
     page.wait_for_function("document.querySelector('#toast').textContent.includes('wall estimated')")
     page.click("#to-end")
     wait_drawn(page, 300)
