@@ -180,6 +180,27 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
     assert again["metrics"]["nipf/rigid"]["wall_estimate"] == doc["metrics"]["nipf/rigid"]["wall_estimate"]
 
 
+def test_the_cli_prints_the_wall_motion_choice_and_a_prior_edge_warning(tmp_path: Path) -> None:
+    """--wall-motion auto on a log: the lines under the table give each trial's log evidence for
+    the static and the moving wall and the choice (the result's, which prefers the static wall on
+    this static one); a uniform prior that ends 1 mm short of the wall is warned about."""
+    _log_file(tmp_path / "log.csv")
+    args = ["run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json"]
+    prior = ["--wall-prior", "uniform", "--wall-prior-lo", "0.03", "--wall-prior-hi", "0.049"]
+    proc = _run(*args, "--wall-motion", "auto", *prior, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "out.json").read_text())
+    m = doc["wall_motion"]["nipf/rigid"]
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("nipf/rigid: wall motion auto"))
+    assert f"{m['evidence_static'][0]:.1f} vs {m['evidence_moving'][0]:.1f} → {m['chosen'][0]}" in line
+    assert f"moving chosen in {100 * m['moving_rate']:.0f} % of trials" in line
+    assert "wall prior: uniform over [30, 49] mm" in proc.stdout
+    warning = next(x for x in proc.stdout.splitlines() if x.startswith("warning: "))
+    assert warning == f"warning: {doc['warnings'][0]}" and "prior's end" in warning
+    bad = _run(*args, "--wall-motion", "sometimes", cwd=tmp_path)
+    assert bad.returncode != 0 and "wall_motion" in bad.stderr and "static, random_walk, auto" in bad.stderr
+
+
 def test_a_log_with_a_wall_keeps_it_known(tmp_path: Path) -> None:
     _log_file(tmp_path / "log.csv")
     proc = _run(

@@ -157,6 +157,15 @@ def test_compliant_wall_posterior_agrees_with_the_grid_reference(compliant: Case
 
 
 @pytest.mark.slow
+def test_a_soft_uniform_wall_posterior_agrees_with_the_grid_reference() -> None:
+    """NIPF, rigid model, 150 particles, the wall prior soft-uniform (flat on [19, 23] mm, tails of
+    std 2 mm; the wall at 20 mm): before contact the posterior is that prior cut off below the
+    palm's path (drawn by the truncated soft-uniform draw of the resample–move), then the data's."""
+    soft = Case("rigid", wall_prior="soft-uniform", wall_prior_lo=0.019, wall_prior_hi=0.023, wall_prior_std=0.002)
+    _assert_agrees(soft.stats(soft.posterior(150)))
+
+
+@pytest.mark.slow
 def test_the_naive_augmented_filter_collapses(rigid: Case) -> None:
     """Without moves the walls are only copied: the distinct walls (= lineages) fall to a handful
     and the posterior std at the end is far too small — the same reference rejects it."""
