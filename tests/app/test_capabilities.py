@@ -159,6 +159,35 @@ def test_the_session_list_shows_no_ids_and_a_sessions_routes_need_its_token(
         tab.close()
 
 
+def test_a_log_posted_to_a_session_answers_with_its_wall_prior_in_words(
+    server: LiveServer, client: httpx.Client
+) -> None:
+    """The log's default wall prior (soft-uniform over its whole travel) as its range and as the
+    CLI says it."""
+    from csfilter.params import Params
+    from csfilter.scenario import describe_wall_prior, log_wall_prior, simulate
+
+    tr = simulate(Params(steps=200), trials=1, seed=2)
+    rows = ["time,position,force"] + [
+        f"{float(t)!r},{float(x)!r},{float(r)!r}" for t, x, r in zip(tr.time, tr.obs[0], tr.reading[0], strict=True)
+    ]
+    tab = Tab(server)
+    try:
+        sid, control = tab.hello["session"], tab.hello["control_token"]
+        r = client.post(
+            f"/api/live/sessions/{sid}/log",
+            content="\n".join(rows).encode(),
+            headers={"content-type": "text/csv", "X-Owner-Token": control},
+        )
+        assert r.status_code == 200, r.text
+        doc = r.json()
+        want = Params.from_dict(log_wall_prior(tr))
+        assert doc["wall"] == "estimated" and doc["wall_prior"] == [want.wall_prior_lo, want.wall_prior_hi]
+        assert doc["wall_prior_text"] == describe_wall_prior(want)
+    finally:
+        tab.close()
+
+
 def test_a_follow_link_watches_and_cannot_control(server: LiveServer, client: httpx.Client) -> None:
     owner = Tab(server)
     try:
