@@ -310,6 +310,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+_SHOWN_TRIALS = 5  # trials whose evidences the CLI prints (all of them are in the result)
+
+
 def _map_lines(doc: dict[str, Any]) -> list[str]:
     """What a run with the wall estimated should say besides its table: the wall prior, the model
     evidence of each filter's wall motion and the choice (``wall_motion`` auto), and warnings."""
@@ -318,7 +321,8 @@ def _map_lines(doc: dict[str, Any]) -> list[str]:
         lines.append(f"wall prior: {doc['map_prior']['wall']}")
     for name, m in doc.get("wall_motion", {}).items():
         if "evidence_static" not in m:
-            ev = ", ".join("-inf" if v is None else f"{v:.1f}" for v in m["evidence"])
+            ev = ", ".join("-inf" if v is None else f"{v:.1f}" for v in m["evidence"][:_SHOWN_TRIALS])
+            ev += ", …" if len(m["evidence"]) > _SHOWN_TRIALS else ""
             lines.append(f"{name}: moving wall (walk {m['walk_std']:g} m/√s), log evidence per trial {ev}")
             continue
         per = []
@@ -328,9 +332,10 @@ def _map_lines(doc: dict[str, Any]) -> list[str]:
             s_txt = "-inf" if s_ is None else f"{s_:.1f}"
             m_txt = "-inf" if m_ is None else f"{m_:.1f}"
             per.append(f"{s_txt} vs {m_txt} → {c}{' (within noise)' if weak else ''}")
+        more = f"; … {len(per) - _SHOWN_TRIALS} more trial(s) in the result" if len(per) > _SHOWN_TRIALS else ""
         lines.append(
             f"{name}: wall motion auto, log evidence static vs moving (walk {m['walk_std']:g} m/√s): "
-            f"{'; '.join(per)}; moving chosen in {100 * m['moving_rate']:.0f} % of trials"
+            f"{'; '.join(per[:_SHOWN_TRIALS])}{more}; moving chosen in {100 * m['moving_rate']:.0f} % of trials"
         )
     lines += [f"warning: {w}" for w in doc.get("warnings", [])]
     return lines
