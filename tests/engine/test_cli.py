@@ -153,18 +153,19 @@ def _log_file(path: Path, seed: int = 3) -> float:
 
 
 def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
-    """No --wall: the wall is estimated from a prior around the log's furthest position (said on
+    """No --wall: the wall is estimated from a prior over the log's whole travel (said on
     stderr and echoed in the config) and lands on the true wall: the posterior std after ~240
     steps in contact is σ_o/√240 ≈ 0.03 mm, so 0.2 mm is more than 6 std."""
     wall = _log_file(tmp_path / "log.csv")
     proc = _run("run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "wall estimated (no wall given)" in proc.stderr and "wall prior uniform over" in proc.stderr
+    assert "wall estimated (no wall given)" in proc.stderr and "wall prior soft-uniform: flat over" in proc.stderr
     # the map table shows the estimate; the error needs the true wall, which a log has not
     assert "estimate" in proc.stdout and "wall error" not in proc.stdout and "true wall unknown" in proc.stdout
     doc = json.loads((tmp_path / "out.json").read_text())
     cfg = doc["config"]
-    assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "uniform"
+    assert cfg["wall"] == "estimated" and cfg["params"]["wall_prior"] == "soft-uniform"
+    assert "wall prior: soft-uniform: flat over [" in proc.stdout  # the table's line says the prior
     assert cfg["params"]["steps"] == 400 and doc["scenario"]["steps"] == 400  # the log's length, echoed
     assert cfg["params"]["wall_prior_lo"] < wall < cfg["params"]["wall_prior_hi"]
     est = doc["metrics"]["nipf/rigid"]["wall_estimate"]["mean"]
@@ -177,6 +178,27 @@ def test_a_log_without_a_wall_estimates_it(tmp_path: Path) -> None:
 
     again = run(RunConfig.from_dict(cfg), TrajectoryScenario(load_log(tmp_path / "log.csv"))).to_json()
     assert again["metrics"]["nipf/rigid"]["wall_estimate"] == doc["metrics"]["nipf/rigid"]["wall_estimate"]
+
+
+def test_the_cli_prints_the_wall_motion_choice_and_a_prior_edge_warning(tmp_path: Path) -> None:
+    """--wall-motion auto on a log: the lines under the table give each trial's log evidence for
+    the static and the moving wall and the choice (the result's, which prefers the static wall on
+    this static one); a uniform prior that ends 1 mm short of the wall is warned about."""
+    _log_file(tmp_path / "log.csv")
+    args = ["run", "--log", "log.csv", "--filters", "nipf", "--models", "rigid", "--out", "out.json"]
+    prior = ["--wall-prior", "uniform", "--wall-prior-lo", "0.03", "--wall-prior-hi", "0.049"]
+    proc = _run(*args, "--wall-motion", "auto", *prior, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads((tmp_path / "out.json").read_text())
+    m = doc["wall_motion"]["nipf/rigid"]
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("nipf/rigid: wall motion auto"))
+    assert f"{m['evidence_static'][0]:.1f} vs {m['evidence_moving'][0]:.1f} → {m['chosen'][0]}" in line
+    assert f"moving chosen in {100 * m['moving_rate']:.0f} % of trials" in line
+    assert "wall prior: uniform over [30, 49] mm" in proc.stdout
+    warning = next(x for x in proc.stdout.splitlines() if x.startswith("warning: "))
+    assert warning == f"warning: {doc['warnings'][0]}" and "prior's end" in warning
+    bad = _run(*args, "--wall-motion", "sometimes", cwd=tmp_path)
+    assert bad.returncode != 0 and "wall_motion" in bad.stderr and "static, random_walk, auto" in bad.stderr
 
 
 def test_a_log_with_a_wall_keeps_it_known(tmp_path: Path) -> None:
