@@ -910,6 +910,16 @@ class Params:
         1.0,
         step=0.005,
     )
+    map_replicas: int = _p(
+        1,
+        "Map replicas M",
+        "",
+        MAP,
+        "Independent filters of N particles each run per filter and model with the wall estimated. M > 1 reports their pooled map posterior, whose interval carries the estimate's own Monte-Carlo error (the replicas' spread): calibrated at 150 particles, at M× the cost. 1: one filter and its own posterior.",
+        1,
+        16,
+        step=1,
+    )
     # --- particles, resampling, metrics ---
     particles: int = _p(
         150,

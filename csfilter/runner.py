@@ -34,6 +34,7 @@ from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, summarize
 from .params import RunConfig
+from .replicas import pool_map, replica_trial_ids
 from .scenario import Rows, RowStream, make_scenario
 from .scores import Scorer, TrialwiseScorer, confidence_grid
 
@@ -153,6 +154,17 @@ class Stepper:
             pair: ParticleFilter(pair[0], pair[1], p, seed=config.seed, trial_ids=ids, estimate_map=mapped)
             for pair in config.pairs
         }
+        # map_replicas > 1: replicas 1 … M−1 of every pair, pooled into its map outputs (csfilter.replicas)
+        self._replicas: dict[Pair, list[ParticleFilter]] = {
+            pair: [
+                ParticleFilter(
+                    pair[0], pair[1], p, seed=config.seed, trial_ids=replica_trial_ids(ids, r), estimate_map=True
+                )
+                for r in range(1, p.map_replicas)
+            ]
+            for pair in (config.pairs if mapped else ())
+            if p.map_replicas > 1
+        }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
         # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
         varies = bool(getattr(sc, "varies_by_trial", False))
@@ -198,7 +210,7 @@ class Stepper:
         self._block_bytes = block_bytes
         self._stream = sc.stream()
         row0 = self._stream.take(1)
-        for pf in self.filters.values():
+        for pf in (*self.filters.values(), *(r for rs in self._replicas.values() for r in rs)):
             pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
         if self.kalman is not None:
             self.kalman.initialize(row0.obs[:, 0])
@@ -224,6 +236,7 @@ class Stepper:
     def block_steps(self) -> int:
         """Steps per block so that a block's random numbers fit in ``block_bytes``."""
         per_step = sum(pf.bytes_per_step() for pf in self.filters.values())
+        per_step += sum(r.bytes_per_step() for rs in self._replicas.values() for r in rs)
         per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in self.filters.values()))
         return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
 
@@ -243,8 +256,17 @@ class Stepper:
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores; results do not depend on the order.
         pairs = list(self.filters.items())
-        stepped = run_tasks([functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs])
+        extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
+        tasks = [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot) for _, pf in pairs]
+        tasks += [functools.partial(r.step, reading, rows.obs) for _, r in extra]
+        done = run_tasks(tasks)
+        stepped = done[: len(pairs)]
+        replica_outs: dict[Pair, list[F64]] = {}
+        for (pair, _), (rout, _) in zip(extra, done[len(pairs) :], strict=True):
+            replica_outs.setdefault(pair, []).append(rout)
         for (pair, pf), (out, snap) in zip(pairs, stepped, strict=True):
+            if pair in replica_outs:
+                out = pool_map([out, *replica_outs[pair]])
             outputs[pair] = out
             if snap is not None:
                 snaps[pair] = snap
