@@ -1,0 +1,103 @@
+"""The wall's intervals at the dashboard's size (issue 22.4): calibrated with ``map_replicas``.
+
+At 150 particles one filter's posterior mean carries a Monte-Carlo error of ≈ 0.4 posterior std
+that its interval does not hold; ``map_replicas`` = 4 pools four independent filters and puts
+that error, measured from their spread, in the interval (:mod:`csfilter.replicas`). Checked here:
+
+- the coverage of 300 trials of the README's measurement (:mod:`csfilter.metrics.calibration`,
+  the virtual preset, the wall estimated), NIPF with the rigid model (the model is right), at
+  the end and 50 ms after the first contact: the 90 % interval in 0.87–0.93 and the 50 % in
+  0.44–0.56, the issue's bands (two binomial standard errors of 300 trials about 0.9 and 0.5);
+  with one filter (the default) the 90 % coverage is below the band — what the option is for;
+- the pool against the grid reference of ``test_map`` (the judge), with the same tolerances;
+- the pool itself against hand-computed figures, and replica 0 being the default run's filter.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_map import Case, _assert_agrees, _config
+
+from csfilter._kernels.layout import MAP_STATS, N_MAP_STATS, OUT_MAP
+from csfilter.filters import out_fields
+from csfilter.metrics.calibration import coverage_config, wall_coverage
+from csfilter.replicas import REPLICA, pool_map, replica_trial_ids
+from csfilter.runner import Stepper
+
+TRIALS = 300
+BANDS = {"cover90": (0.87, 0.93), "cover50": (0.44, 0.56)}  # issue 22.4
+
+
+def _coverage(replicas: int) -> dict[str, dict[str, float]]:
+    cfg = coverage_config(TRIALS, 0, particles=150, replicas=replicas).replace(filters=["nipf"], models=["rigid"])
+    return wall_coverage(cfg, (0.05,))["pairs"]["nipf/rigid"]
+
+
+@pytest.mark.slow
+def test_pooled_replicas_are_calibrated_at_150_particles() -> None:
+    pooled = _coverage(4)
+    assert set(pooled) == {"end", "+50 ms"}
+    for row, cov in pooled.items():
+        for k, (lo, hi) in BANDS.items():
+            assert lo <= cov[k] <= hi, (row, k, cov)
+    one = _coverage(1)
+    assert one["end"]["cover90"] < BANDS["cover90"][0], one  # one filter's own interval is too narrow
+
+
+@pytest.mark.slow
+def test_pooled_replicas_agree_with_the_grid_reference() -> None:
+    """NIPF, rigid model, 150 particles, 4 replicas: the pooled mean and std against the grid
+    reference on test_map's 30 data sets and checkpoints, with its tolerances."""
+    case = Case("rigid")
+    cfg = _config("rigid", 150, map_replicas=4)
+    r = Stepper(cfg).run()
+    fields = r.traces["fields"]["nipf/rigid"]
+    every = r.traces["every"]["nipf/rigid"]
+    post = {
+        k: (every[:, row - 1, fields.index("wall_mean")], every[:, row - 1, fields.index("wall_std")])
+        for k, row in case.rows.items()
+    }
+    _assert_agrees(case.stats(post))
+
+
+def test_the_pool_from_hand_computed_replicas() -> None:
+    """Three replicas with known posteriors: the pooled mean, std and stretched quantiles; the
+    other outputs are replica 0's; a known parameter (std 0 everywhere) stays a point."""
+    fields = out_fields(True)
+    rng = np.random.default_rng(1)
+    outs = [rng.normal(size=(2, 3, len(fields))) for _ in range(3)]
+    w = OUT_MAP  # the wall's columns
+    means = np.array([0.010, 0.012, 0.014])
+    for o, m in zip(outs, means, strict=True):
+        o[:, :, w + MAP_STATS.index("mean")] = m
+        o[:, :, w + MAP_STATS.index("std")] = 0.002
+        o[:, :, w + MAP_STATS.index("q05")] = m - 0.003
+        o[:, :, w + MAP_STATS.index("q95")] = m + 0.004
+        k = OUT_MAP + N_MAP_STATS  # stiffness: known
+        o[:, :, k : k + N_MAP_STATS] = 1e4
+        o[:, :, k + MAP_STATS.index("std")] = 0.0
+    pooled = pool_map(outs)
+    between = np.var(means, ddof=1) / 3  # (0.002)² / 3
+    stretch = np.sqrt(1 + between / 0.002**2)
+    np.testing.assert_allclose(pooled[:, :, w + MAP_STATS.index("mean")], 0.012)
+    np.testing.assert_allclose(pooled[:, :, w + MAP_STATS.index("std")], np.sqrt(0.002**2 + between))
+    np.testing.assert_allclose(pooled[:, :, w + MAP_STATS.index("q05")], 0.012 - 0.003 * stretch)
+    np.testing.assert_allclose(pooled[:, :, w + MAP_STATS.index("q95")], 0.012 + 0.004 * stretch)
+    k = OUT_MAP + N_MAP_STATS
+    np.testing.assert_array_equal(pooled[:, :, k : k + N_MAP_STATS], outs[0][:, :, k : k + N_MAP_STATS])
+    np.testing.assert_array_equal(pooled[:, :, :OUT_MAP], outs[0][:, :, :OUT_MAP])
+    np.testing.assert_array_equal(replica_trial_ids(np.array([0, 5]), 2), [2 * REPLICA, 5 + 2 * REPLICA])
+
+
+def test_replica_zero_is_the_default_filter() -> None:
+    """With replicas the pair's particles and every output but the map's are the default run's,
+    bit for bit, and the map's pool differs from its own posterior."""
+    base = coverage_config(3, 2).replace(filters=["nipf"], models=["rigid"], params={"steps": 200})
+    one = Stepper(base, traces="none")
+    four = Stepper(base.replace(params={"map_replicas": 4}), traces="none")
+    a = one.advance(200).outputs[("nipf", "rigid")]
+    b = four.advance(200).outputs[("nipf", "rigid")]
+    np.testing.assert_array_equal(a[:, :, :OUT_MAP], b[:, :, :OUT_MAP])
+    np.testing.assert_array_equal(one.filters[("nipf", "rigid")].theta, four.filters[("nipf", "rigid")].theta)
+    assert not np.array_equal(a[:, :, OUT_MAP:], b[:, :, OUT_MAP:])
