@@ -236,7 +236,9 @@ class Stepper:
     def block_steps(self) -> int:
         """Steps per block so that a block's random numbers fit in ``block_bytes``."""
         per_step = sum(pf.bytes_per_step() for pf in self.filters.values())
-        per_step += sum(r.bytes_per_step() for rs in self._replicas.values() for r in rs)
+        per_step += sum(
+            r.bytes_per_step() + 8 * self.trials * len(r.out_fields) for rs in self._replicas.values() for r in rs
+        )
         per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in self.filters.values()))
         return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
 

@@ -101,3 +101,16 @@ def test_replica_zero_is_the_default_filter() -> None:
     np.testing.assert_array_equal(a[:, :, :OUT_MAP], b[:, :, :OUT_MAP])
     np.testing.assert_array_equal(one.filters[("nipf", "rigid")].theta, four.filters[("nipf", "rigid")].theta)
     assert not np.array_equal(a[:, :, OUT_MAP:], b[:, :, OUT_MAP:])
+
+
+def test_the_pool_is_the_same_in_any_blocks() -> None:
+    """The live dashboard steps one row at a time, a batch in blocks: the pooled map agrees to the bit."""
+    cfg = coverage_config(2, 3, replicas=3).replace(filters=["nipf"], models=["rigid"], params={"steps": 190})
+    outs = []
+    for block in (1, 190):
+        s = Stepper(cfg, traces="none")
+        parts = []
+        while not s.done:
+            parts.append(s.advance(block).outputs[("nipf", "rigid")])
+        outs.append(np.concatenate(parts, axis=1))
+    np.testing.assert_array_equal(outs[0], outs[1])
