@@ -8,7 +8,7 @@ intervals hold the true wall at chosen rows: ``end`` (the last row) and ``+N ms`
 the first true contact). Two binomial standard errors, 2·sqrt(p(1 − p)/trials) at the nominal
 p, are the issue's bands (300 trials: 0.87–0.93 and 0.44–0.56).
 
-    python -m csfilter.metrics.calibration --trials 300 --particles 150 --replicas 4
+    python -m csfilter.metrics.calibration --trials 300 --particles 150 --replicas 4 [--set map_discount=0.9]
 
 prints the table (and ``--json`` the figures).
 """
@@ -90,6 +90,16 @@ def band(nominal: float, trials: int) -> tuple[float, float]:
     return nominal - half, nominal + half
 
 
+def _number(text: str) -> Any:
+    """A --set value: an int, else a float, else the text (a choice)."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m csfilter.metrics.calibration", description=__doc__.split("\n\n")[0] if __doc__ else None
@@ -101,9 +111,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--filters", default=None, help="comma-separated filters (default: every filter)")
     ap.add_argument("--models", default=None, help="comma-separated models (default: both)")
     ap.add_argument("--after", type=float, nargs="*", default=[0.05], help="seconds after the first contact")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="another parameter, e.g. --set map_discount=0.9 (repeatable)",
+    )
     ap.add_argument("--json", action="store_true", help="print the figures as JSON")
     a = ap.parse_args(argv)
-    cfg = coverage_config(a.trials, a.seed, particles=a.particles, replicas=a.replicas)
+    extra: dict[str, Any] = {}
+    for item in a.set:
+        name, _, value = item.partition("=")
+        extra[name] = _number(value)
+    cfg = coverage_config(a.trials, a.seed, particles=a.particles, replicas=a.replicas, **extra)
     if a.filters or a.models:
         cfg = cfg.replace(
             **({"filters": a.filters.split(",")} if a.filters else {}),
@@ -116,7 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     lo90, hi90 = band(0.9, a.trials)
     lo50, hi50 = band(0.5, a.trials)
     print(
-        f"{a.trials} trials, seed {a.seed}, {a.particles} particles, map_replicas {a.replicas}; "
+        f"{a.trials} trials, seed {a.seed}, {a.particles} particles, map_replicas {a.replicas}"
+        f"{''.join(f', {k} {v}' for k, v in extra.items())}; "
         f"first contact at row {res['onset_row']}; bands 90 % {lo90:.3f}–{hi90:.3f}, 50 % {lo50:.3f}–{hi50:.3f}; "
         f"{res['ms_per_trial']:.1f} ms per trial (every pair)"
     )
