@@ -45,7 +45,8 @@ def wall_coverage(config: RunConfig, after_contact: Sequence[float] = (0.05,)) -
     """Coverage of the wall's 90 % and 50 % intervals per pair of ``config`` (the wall estimated,
     a simulated world with a contact) at the last row and ``after_contact`` seconds after the first
     true contact. Returns {"rows": {label: row}, "pairs": {pair: {label: {"cover90", "cover50"}}},
-    "ms_per_trial": the run's wall-clock time per trial, "trials", "onset_row"}."""
+    "ms_per_trial": the run's wall-clock time per trial, "trials", "onset_row", "config": the run's
+    config (``RunConfig.to_dict``)}."""
     from ..runner import Stepper, pair_name
 
     if not config.estimates_wall:
@@ -81,6 +82,7 @@ def wall_coverage(config: RunConfig, after_contact: Sequence[float] = (0.05,)) -
         "rows": rows,
         "pairs": pairs,
         "ms_per_trial": 1e3 * elapsed / stepper.trials,
+        "config": config.to_dict(),
     }
 
 

@@ -114,3 +114,20 @@ def test_the_pool_is_the_same_in_any_blocks() -> None:
             parts.append(s.advance(block).outputs[("nipf", "rigid")])
         outs.append(np.concatenate(parts, axis=1))
     np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_the_calibration_command_prints_the_figures(capsys: pytest.CaptureFixture[str]) -> None:
+    """``python -m csfilter.metrics.calibration``: its JSON is the function's, ``--set`` reaches the run."""
+    import json
+
+    from csfilter.metrics.calibration import main
+
+    args = ["--trials", "4", "--filters", "nipf", "--models", "rigid", "--set", "map_discount=0.9"]
+    assert main([*args, "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    cfg = coverage_config(4, 0, map_discount=0.9).replace(filters=["nipf"], models=["rigid"])
+    assert doc["pairs"] == wall_coverage(cfg)["pairs"]
+    assert doc["rows"]["+50 ms"] == doc["onset_row"] + 25
+    assert doc["config"]["params"]["map_discount"] == 0.9 and doc["config"]["wall"] == "estimated"
+    assert main(args) == 0
+    assert "map_discount 0.9" in capsys.readouterr().out
