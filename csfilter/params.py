@@ -1572,7 +1572,8 @@ class RunConfig:
         return [(f, m) for f in self.filters for m in self.models]
 
     def work(self, trials: int | None = None, steps: int | None = None) -> float:
-        """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs.
+        """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs
+        (× ``map_replicas`` with the wall estimated: each pair runs that many filters).
 
         The one measure of a run's cost that limits, budgets, progress bars and speed figures use;
         ``trials`` and ``steps`` replace the config's where the data decides them (a recorded log).
@@ -1583,6 +1584,7 @@ class RunConfig:
             * (p.steps if steps is None else steps)
             * (self.trials if trials is None else trials)
             * len(self.pairs)
+            * (p.map_replicas if self.estimates_wall else 1)
         )
 
 

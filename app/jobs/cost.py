@@ -92,7 +92,7 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
         values += steps * (8 + per_step + ((pairs * n_sum + k * n_k + n_out_b) if stats else 0))  # CSV
     return Estimate(
         work=config.work(trials, steps),
-        particle_states=float(p.particles) * trials * pairs,
+        particle_states=float(p.particles) * trials * pairs * (p.map_replicas if config.estimates_wall else 1),
         result_bytes=float(values * _BYTES_PER_VALUE + 4096 + b * _BASELINE_INFO_BYTES),
         particles=p.particles,
         steps=steps,

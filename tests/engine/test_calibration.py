@@ -131,3 +131,11 @@ def test_the_calibration_command_prints_the_figures(capsys: pytest.CaptureFixtur
     assert doc["config"]["params"]["map_discount"] == 0.9 and doc["config"]["wall"] == "estimated"
     assert main(args) == 0
     assert "map_discount 0.9" in capsys.readouterr().out
+
+
+def test_the_work_of_a_run_counts_the_replicas() -> None:
+    """Limits and budgets read RunConfig.work: M replicas are M× the mapped filters' work."""
+    one = coverage_config(5, 0)
+    four = one.replace(params={"map_replicas": 4})
+    assert four.work() == 4 * one.work()
+    assert four.replace(wall="known").work() == one.replace(wall="known").work()  # no map, no replicas
