@@ -982,6 +982,16 @@ class Params:
         1.0,
         step=0.005,
     )
+    map_replicas: int = _p(
+        1,
+        "Map replicas M",
+        "",
+        MAP,
+        "Independent filters of N particles each run per filter and model with the wall estimated. M > 1 reports their pooled map posterior, whose interval carries the estimate's own Monte-Carlo error (the replicas' spread): calibrated at 150 particles, at M× the cost. 1: one filter and its own posterior.",
+        1,
+        16,
+        step=1,
+    )
     # --- particles, resampling, metrics ---
     particles: int = _p(
         150,
@@ -1644,7 +1654,8 @@ class RunConfig:
         return [(f, m) for f in self.filters for m in self.models]
 
     def work(self, trials: int | None = None, steps: int | None = None) -> float:
-        """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs.
+        """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs
+        (× ``map_replicas`` with the wall estimated: each pair runs that many filters).
 
         The one measure of a run's cost that limits, budgets, progress bars and speed figures use;
         ``trials`` and ``steps`` replace the config's where the data decides them (a recorded log).
@@ -1655,6 +1666,7 @@ class RunConfig:
             * (p.steps if steps is None else steps)
             * (self.trials if trials is None else trials)
             * len(self.pairs)
+            * (p.map_replicas if self.estimates_wall else 1)
         )
 
 

@@ -37,6 +37,7 @@ from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
 from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, summarize
 from .params import RunConfig, prior_support
+from .replicas import pool_map, replica_trial_ids
 from .scenario import Rows, RowStream, describe_wall_prior, make_scenario
 from .scores import Scorer, TrialwiseScorer, confidence_grid
 
@@ -181,6 +182,17 @@ class Stepper:
         # each filter's log evidence so far, per trial: Σ_s log p̂(o_s | o_1 … o_{s−1})
         self.evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.filters}
         self.twin_evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.twins}
+        # map_replicas > 1: replicas 1 … M−1 of every pair, pooled into its map outputs (csfilter.replicas)
+        self._replicas: dict[Pair, list[ParticleFilter]] = {
+            pair: [
+                ParticleFilter(
+                    pair[0], pair[1], p, seed=config.seed, trial_ids=replica_trial_ids(ids, r), estimate_map=True
+                )
+                for r in range(1, p.map_replicas)
+            ]
+            for pair in (config.pairs if mapped else ())
+            if p.map_replicas > 1
+        }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
         # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
         varies = bool(getattr(sc, "varies_by_trial", False))
@@ -224,7 +236,7 @@ class Stepper:
         self._block_bytes = block_bytes
         self._stream = sc.stream()
         row0 = self._stream.take(1)
-        for pf in [*self.filters.values(), *self.twins.values()]:
+        for pf in self._every_filter():
             pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
         if self.kalman is not None:
             self.kalman.initialize(row0.obs[:, 0])
@@ -261,9 +273,15 @@ class Stepper:
     def onset_row(self) -> int | None:
         return next(iter(self._metrics.values())).onset if self._metrics else self._kalman_metrics.onset
 
+    def _every_filter(self) -> list[ParticleFilter]:
+        """Every filter that steps: the run's, the auto twins (csfilter.runner._twins) and the map
+        replicas (csfilter.replicas)."""
+        replicas = [r for rs in self._replicas.values() for r in rs]
+        return [*self.filters.values(), *self.twins.values(), *replicas]
+
     def block_steps(self) -> int:
         """Steps per block so that a block's random numbers fit in ``block_bytes``."""
-        every = [*self.filters.values(), *self.twins.values()]
+        every = self._every_filter()
         per_step = sum(pf.bytes_per_step() for pf in every)
         per_step += 8 * self.trials * (2 + sum(len(pf.out_fields) for pf in every))
         return max(1, min(self.steps - self.row, self._block_bytes // max(per_step, 1)))
@@ -288,11 +306,18 @@ class Stepper:
         # the GIL: they step side by side on the cores; results do not depend on the order.
         pairs = [(pair, pf, False) for pair, pf in self.filters.items()]
         pairs += [(pair, pf, True) for pair, pf in self.twins.items()]
-        stepped = run_tasks(
-            [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot, inputs=inputs) for _, pf, _ in pairs]
-        )
+        extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
+        tasks = [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot, inputs=inputs) for _, pf, _ in pairs]
+        tasks += [functools.partial(r.step, reading, rows.obs, inputs=inputs) for _, r in extra]
+        done = run_tasks(tasks)
+        stepped = done[: len(pairs)]
+        replica_outs: dict[Pair, list[F64]] = {}
+        for (pair, _), (rout, _) in zip(extra, done[len(pairs) :], strict=True):
+            replica_outs.setdefault(pair, []).append(rout)
         for (pair, pf, twin), (out, snap) in zip(pairs, stepped, strict=True):
             if not twin:
+                if pair in replica_outs:
+                    out = pool_map([out, *replica_outs[pair]])
                 outputs[pair] = out
                 if snap is not None:
                     snaps[pair] = snap
