@@ -56,7 +56,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from . import assets
-    from .api import docs, health, live, runs, schema, sweeps
+    from .api import docs, health, lessons, live, runs, schema, sweeps
     from .errors import AnswerAtShutdown, http_error, internal_error
     from .security import SecuritySettings
     from .security import install as install_security
@@ -88,6 +88,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(runs.router, prefix="/api")
     app.include_router(sweeps.router, prefix="/api")
     app.include_router(health.router, prefix="/api")
+    app.include_router(lessons.router, prefix="/api")
     app.include_router(live.router)
 
     # The pages, static/ and Plotly.js: compressed once, cached by the browser (app.assets).

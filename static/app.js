@@ -14,6 +14,7 @@
  *     the server handed to its handler);
  *   charts.js (data, Plotly charts, legend, stages, metrics), which sends (socket.js);
  *   controls.js (controls, config, modes, files, keys), which sends and redraws (charts.js);
+ *   lessons.js (a lesson's picker, steps and card in Present mode), which sends and redraws;
  *   messages.js (the server's messages applied to the page: the charts and the controls);
  *   app.js, this one: it makes the state, hands it to each module (its init) and gives the wire
  *     its table of handlers (messages.js), the one way up from the socket.
@@ -27,9 +28,10 @@ import * as charts from "./charts.js";
 import * as messages from "./messages.js";
 import * as socket from "./socket.js";
 import * as scene from "./scene.js";
+import * as lessons from "./lessons.js";
 
 const S = createState();
-for (const m of [controls, charts, messages, scene]) m.init(S);
+for (const m of [controls, charts, messages, scene, lessons]) m.init(S);
 socket.init(S, messages.handlers); // the server's messages, each to its handler
 window.csf = debugView(S); // for tests and the curious (state.js); no module reads it
 const { wire, setMode, readHash, buildControls } = controls;
@@ -39,6 +41,7 @@ const { connect, onMessage } = socket;
 async function main() {
   mark(S, "start");
   wire();
+  lessons.wireLessons();
   setMode(S.mode, true);
   if (S.follower) lockControls();
   S.hashConfig = readHash();

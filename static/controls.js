@@ -285,7 +285,7 @@ export function setMode(mode, fromServer) {
   if (!fromServer) sendUi();
   requestAnimationFrame(drawAll);
 }
-export function sendUi() { if (!S.follower) send({ type: "ui", mode: S.mode, chart: S.presentChart, track_mode: S.trackMode, hidden: [...S.hidden] }); }
+export function sendUi() { if (!S.follower) send({ type: "ui", mode: S.mode, chart: S.presentChart, track_mode: S.trackMode, hidden: [...S.hidden], lesson: S.lesson }); }
 export function applyUi(m) {
   if (m.track_mode) S.trackMode = m.track_mode;
   if (m.chart) { S.presentChart = m.chart; $("#present-chart").value = m.chart; document.documentElement.dataset.chart = m.chart; }

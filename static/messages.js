@@ -7,6 +7,7 @@ import { send } from "./socket.js";
 import { appendData, drawAll, drawMetrics, emptyData, onStages, setTeachPair, showStage, truncateData } from "./charts.js";
 import { applyUi, changeQueued, clearErrors, loadConfig, selectMore, sendConfig, sendUi, showErrors, updateHash } from "./controls.js";
 import { loadScene } from "./scene.js";
+import { onLessonUi } from "./lessons.js";
 
 let S; // the page's state (state.js), handed over by app.js
 export function init(state) { S = state; }
@@ -209,7 +210,7 @@ export const handlers = {
   metrics: (m) => { if (m.gen === S.gen) { S.metrics = m; drawMetrics(); } },
   stages: onStages,
   stage: (m) => { if (S.follower && S.stages) showStage(m.stage, false); },
-  ui: (m) => { if (S.follower) applyUi(m); },
+  ui: (m) => { if (S.follower) applyUi(m); onLessonUi(m); },
   invalid: onInvalid,
   applied: (m) => { if (m.seq === undefined || m.seq === null || m.seq >= S.seq) { S.pending = null; clearErrors(); } },
   scene: (m) => { S.sceneClients = m.clients.length; },

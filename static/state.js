@@ -28,6 +28,8 @@ export function createState() {
     drawn: { gen: -1, rows: 0 }, firstChart: null,
     // "how it works": one step of a filter in stages
     stages: null, stage: 3, wantStage: null, teachPair: null,
+    // a lesson (lessons.js): the step shown, {id, step}, or null
+    lesson: null,
     // a change's way to the charts, and what the page measured
     seq: 0, lastInputT: 0, pending: null, latencies: [], bench: [], marks: {}, flushes: 0, resyncs: 0, drawTimes: {},
   };
@@ -39,7 +41,7 @@ export function createState() {
 const DEBUG_NAMES = [
   "run", "gen", "sid", "control", "followToken", "ownerAway", "ws", "messages", "retries", "sceneClients",
   "data", "built", "drawn", "firstChart", "metrics", "onset", "playing", "row", "mode",
-  "values", "errors", "hidden", "copied", "stages", "stage",
+  "values", "errors", "hidden", "copied", "stages", "stage", "lesson",
   "pending", "latencies", "bench", "marks", "flushes", "resyncs", "drawTimes",
 ];
 export function debugView(S) {

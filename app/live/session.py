@@ -427,9 +427,40 @@ class LiveSession:
             await self._send({"type": "stage", "stage": k})
             await self._in_pool(self._draw_stage)
 
+    async def _on_lesson(self, data: Any, d: Mapping[str, Any]) -> None:
+        """A lesson's step (app.lessons): its config run from t = 0 up to its moment, the filter it
+        explains in stages (its chart "hist") or none. The page says which step it shows (``ui``)."""
+        from ..api.lessons import lesson
+
+        les = lesson(d["id"]) if isinstance(d.get("id"), str) else None
+        k = d.get("step")
+        if les is None or isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(les.steps):
+            msg = f"got lesson {d.get('id')!r} step {k!r}; GET /api/lessons lists the lessons and their steps"
+            await self._send({"type": "invalid", "errors": [{"path": "lesson", "message": msg}]}, owner_only=True)
+            return
+        if self.log_traj is not None:
+            await self._set_log(None)
+        step = les.steps[k]
+        names = {f"{p[0]}/{p[1]}": p for p in self.run_.pairs}
+        self.run_.teach_pair = names.get(step.pair or "") if step.chart == "hist" else None
+        self.playing = False
+        await self._restart(step.run_config, row=step.row())
+        if step.chart == "hist" and self.run_.teach_pair is None:
+            await self._teach(step.pair or f"{step.run_config.filters[0]}/{step.run_config.models[0]}")
+
     async def _on_ui(self, data: Any, d: Mapping[str, Any]) -> None:
-        allowed = {"mode", "chart", "track_mode", "hidden"}
+        allowed = {"mode", "chart", "track_mode", "hidden", "lesson"}
         self.ui = {k: v for k, v in d.items() if k in allowed}
+        les = self.ui.get("lesson")
+        if les is not None and not (
+            isinstance(les, dict)
+            and set(les) == {"id", "step"}
+            and isinstance(les["id"], str)
+            and len(les["id"]) <= 100
+            and isinstance(les["step"], int)
+            and not isinstance(les["step"], bool)
+        ):
+            self.ui.pop("lesson")  # a step is {id, step}; anything else is not passed on
         await self._send({"type": "ui", **self.ui})
 
     async def _on_log(self, data: Any, d: Mapping[str, Any]) -> None:
@@ -498,6 +529,7 @@ class LiveSession:
         "teach": _on_teach,
         "stage": _on_stage,
         "ui": _on_ui,
+        "lesson": _on_lesson,
         "log": _on_log,
         "unlog": _on_unlog,
         "camera": _on_camera,
