@@ -5,7 +5,7 @@
  * follower shows the same card (onLessonUi). */
 import { $, status } from "./util.js";
 import { send } from "./socket.js";
-import { drawAll } from "./charts.js";
+import { drawAll, showStage } from "./charts.js";
 import { sendUi } from "./controls.js";
 
 let S; // the page's state (state.js), handed over by app.js
@@ -49,6 +49,18 @@ export async function goStep(id, k) {
   sendUi();
   render(les, k);
   drawAll();
+  if (st.chart === "hist" && st.stage) showStageWhenReady(id, k, st.row - 1, st.stage);
+}
+// The step's stages arrive with the run's last chunk (earlier chunks may bring earlier ones):
+// once they are the moment's, its stage is shown (and sent to the class). Bounded: 30 s.
+function showStageWhenReady(id, k, row, stage) {
+  const t0 = performance.now();
+  const poll = () => {
+    if (!S.lesson || S.lesson.id !== id || S.lesson.step !== k || performance.now() - t0 > 30_000) return;
+    if (S.stages && S.stages.row === row && S.row === row + 1) { if (S.stage !== stage) showStage(stage, true); return; }
+    setTimeout(poll, 50);
+  };
+  poll();
 }
 
 function render(les, k) {
@@ -62,10 +74,10 @@ function render(les, k) {
   if (!les) return;
   const st = les.steps[k];
   card.dataset.lesson = les.id; card.dataset.step = String(k);
-  $("#lesson-title").textContent = `${st.title}`;
+  $("#lesson-title").textContent = st.title;
   $("#lesson-look").textContent = st.look;
   $("#lesson-question").textContent = st.question;
-  $("#lesson-claims").textContent = `The run shows (row ${st.row}): ` + st.claims.map((c) => c.why || c.text).join("; ") + ".";
+  $("#lesson-claims").textContent = `At row ${st.row}: ` + st.claims.map((c) => c.why || c.text).join("; ") + ". (Checked against the engine by the tests.)";
 }
 
 // A "ui" message (the lecturer's, or the owner's own at reconnect): the step it names is shown.

@@ -441,12 +441,12 @@ class LiveSession:
         if self.log_traj is not None:
             await self._set_log(None)
         step = les.steps[k]
-        names = {f"{p[0]}/{p[1]}": p for p in self.run_.pairs}
-        self.run_.teach_pair = names.get(step.pair or "") if step.chart == "hist" else None
+        cfg = step.run_config
+        pair = step.pair or f"{cfg.filters[0]}/{cfg.models[0]}"
+        # the new run takes the pair explained from the old one (one restart, its stages sent once)
+        self.run_.teach_pair = tuple(pair.split("/")) if step.chart == "hist" else None  # type: ignore[assignment]
         self.playing = False
-        await self._restart(step.run_config, row=step.row())
-        if step.chart == "hist" and self.run_.teach_pair is None:
-            await self._teach(step.pair or f"{step.run_config.filters[0]}/{step.run_config.models[0]}")
+        await self._restart(cfg, row=step.row())
 
     async def _on_ui(self, data: Any, d: Mapping[str, Any]) -> None:
         allowed = {"mode", "chart", "track_mode", "hidden", "lesson"}
