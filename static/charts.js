@@ -2,6 +2,7 @@
 import { $, $$, css, dark, fontPx, inkColor, mark } from "./util.js";
 import { send } from "./socket.js";
 import { loadScene } from "./scene.js";
+import * as teach from "./teach.js";
 
 let S; // the page's state (state.js), handed over by app.js
 export function init(state) { S = state; }
@@ -419,57 +420,34 @@ function drawHist(div) {
   const ref = k === 1 ? st.stages[0] : k === 3 ? st.stages[2] : k === 2 ? st.stages[1] : null;
   if (ref) traces.push({ type: "bar", x: mids, y: ref.hist, width: w, name: k === 1 ? "before the step" : k === 2 ? "after predict" : "before resampling",
     marker: { color: "rgba(0,0,0,0)", line: { color: css("--muted"), width: 1.5 } }, hoverinfo: "skip" });
+  traces.push(...teach.extraTraces(st, k, pair.color)); // the likelihood, the copied particles (teach.js)
   traces.push({ type: "bar", x: mids, y: cur.hist, width: w, name: STAGE_NAMES[k], marker: { color: hexAlpha(pair.color, 0.75), line: { color: pair.color, width: 1 } } });
-  const shapes = [], ann = [];
-  const mark = (x, color, dash, text, width, y) => {
-    if (x === null || x === undefined) return;
-    shapes.push({ type: "line", xref: "x", yref: "paper", x0: x, x1: x, y0: 0, y1: 1, line: { color, width: width || 2.5, dash } });
-    const right = (x - e[0]) / (e[e.length - 1] - e[0]) > 0.7; // labels near the right edge go to the line's left
-    ann.push({ xref: "x", yref: "paper", x, y, text, showarrow: false, xanchor: right ? "right" : "left", yanchor: "top", font: { color, size: Math.round(0.8 * chartPx()) }, bgcolor: css("--panel") });
-  };
-  const lo = e[0], hi = e[e.length - 1];
-  if (st.wall_mm !== null && st.wall_mm >= lo && st.wall_mm <= hi) mark(st.wall_mm, S.schema.colors.wall, "solid", st.wall_label || "wall", 5, 0.99);
-  mark(k === 0 ? st.true_before_mm : st.true_mm, inkColor(), "solid", "truth", 2.5, 0.9);
-  if (k >= 2) mark(st.obs_mm, S.schema.colors.onset, "dash", "observation", 2.5, 0.8);
+  const lo = e[0], hi = e[e.length - 1], px = chartPx(), font = Math.round(0.8 * px);
+  const marks = [];
+  if (st.wall_mm !== null && st.wall_mm >= lo && st.wall_mm <= hi) marks.push({ x: st.wall_mm, color: S.schema.colors.wall, dash: "solid", text: st.wall_label || "wall", width: 5 });
+  const tx = k === 0 ? st.true_before_mm : st.true_mm;
+  if (tx !== null && tx !== undefined) marks.push({ x: tx, color: inkColor(), dash: "solid", text: "truth", width: 2.5 });
+  if (k >= 2 && st.obs_mm !== null && st.obs_mm !== undefined) marks.push({ x: st.obs_mm, color: S.schema.colors.onset, dash: "dash", text: "observation", width: 2.5 });
+  const size = (el._fullLayout && el._fullLayout._size) || { w: el.clientWidth * 0.8, h: el.clientHeight * 0.7 };
+  const placed = teach.placeLabels(marks, lo, hi, size.w, font); // rows: labels never stack
+  const shapes = placed.map((m) => ({ type: "line", xref: "x", yref: "paper", x0: m.x, x1: m.x, y0: 0, y1: 1, line: { color: m.color, width: m.width, dash: m.dash } }));
+  const ann = placed.map((m) => ({ xref: "x", yref: "paper", x: m.x, y: 1, yshift: m.yshift, text: m.text, showarrow: false, xanchor: m.xanchor, yanchor: "top", font: { color: m.color, size: font }, bgcolor: css("--panel") }));
+  const top = Math.max(...cur.hist, ...(ref ? ref.hist : [0]), 1e-9);
   const lay = layoutBase("weight", { shapes, annotations: ann, barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
+  lay.yaxis = { ...lay.yaxis, range: [0, 1.25 * top], autorange: false }; // room above the bars for the labels' rows
+  lay.xaxis = { ...lay.xaxis, autorange: false };
+  lay.uirevision = `hist:${S.gen}:${st.pair}:${st.row}`; // a new step's axes are its own, not the last chart's
+  const y2 = teach.y2Axis(st, k, px);
+  lay.yaxis2 = y2; lay.margin = { ...(lay.margin || {}), r: Math.max((lay.margin || {}).r || 0, Math.round(3.2 * px)) };
+  const move = teach.transition(el, `${S.gen}:${st.pair}:${st.row}`);
+  if (move) lay.transition = move;
   Plotly.react(el, traces, lay, PLOT_CONFIG);
-}
-function pct(v) { return `${Math.round(100 * v)} %`; }
-function mm(v) { return `${Number(v.toPrecision(2))} mm`; }
-function caption(st, k) {
-  const f = st.filter, model = st.model, cur = st.stages[k], prev = st.stages[Math.max(0, k - 1)];
-  const ms = `${Number((st.dt * 1e3).toPrecision(3))} ms`;
-  const wall = model === "rigid" ? "the rigid wall model (a particle cannot pass the wall)" : "the spring-and-damper wall model";
-  if (k === 1) {
-    const push = { sir: `pushed by the F/T reading (${st.reading.toFixed(2)} N), with no noise of its own`,
-      nipf: `pushed by the F/T reading plus its own random force error (σ_ε = ${st.input_noise} N)`,
-      nspf: `pushed by the F/T reading, then nudged by random position and velocity noise (σ_x = ${mm(st.state_noise_pos * 1e3)})`,
-      pjpf: `pushed by the F/T reading, then nudged by random position and velocity noise (σ_x = ${mm(st.state_noise_pos * 1e3)})`,
-      fspf: `pushed by its own guess of the force, which takes a small random step (σ_w = ${st.force_walk_noise} N)` }[f];
-    const spread = cur.std_mm > prev.std_mm * 1.02 ? "spreads a little" : cur.std_mm < prev.std_mm * 0.98 ? "narrows" : "keeps its width";
-    return `Predict: every particle is moved one time step (${ms}) by ${wall}, ${push}. ` +
-      `The cloud ${spread} (spread ${mm(cur.std_mm)}), and nothing has looked at the measurement yet.`;
-  }
-  if (k === 2) {
-    const extra = { fspf: " and by how well its force guess matches the F/T reading", pjpf: " and by how close it is to obeying the wall's contact rule" }[f] || "";
-    return `Weight: each particle's weight is how well its position agrees with the noisy position measurement (σ_o = ${mm(st.obs_noise * 1e3)})${extra}. ` +
-      `Particles near the measurement grow tall and far ones shrink: the effective sample size is now ${pct(cur.ess)} of the particles.`;
-  }
-  if (k === 3) {
-    if (st.resampled) {
-      return `Resample: the effective sample size (${pct(prev.ess)}) fell below the threshold (${pct(st.ess_threshold)}), so particles were copied in proportion to their weight and the light ones dropped. ` +
-        `The cloud now sits where the measurement points, with equal weights again: ${cur.distinct} of ${st.particles} particles are distinct.`;
-    }
-    return `Resample: the effective sample size (${pct(prev.ess)}) is still above the threshold (${pct(st.ess_threshold)}), so nothing is resampled this step. ` +
-      `The particles carry their unequal weights into the next step; contact confidence is ${pct(cur.confidence)}.`;
-  }
-  return "";
 }
 export function showStage(k, tell) {
   S.stage = Math.max(1, Math.min(3, k));
   for (const b of $$("#stages button")) b.setAttribute("aria-current", String(Number(b.dataset.stage) === S.stage));
   if (S.stages) {
-    $("#caption").textContent = $("#present-caption").textContent = caption(S.stages, S.stage);
+    $("#caption").textContent = $("#present-caption").textContent = teach.caption(S.stages, S.stage);
     const st = S.stages;
     $("#teach-h").dataset.step = `step ${st.row} → ${st.row + 1}, t = ${st.time.toFixed(3)} s`;
   }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import time
@@ -16,6 +17,7 @@ from csfilter.runner import Advance, Stepper
 from csfilter.scenario import Trajectory, TrajectoryScenario
 
 from .. import scene as scene_mod
+from . import teach
 from .wire import MAP_KEYS, Arrays, Pair, _floats, _rounded, _same, page_scores, wall_posterior
 
 log = logging.getLogger("csfilter.live")
@@ -198,17 +200,9 @@ class LiveRun:
         true_next = float(rows.true_x[-1]) if rows.true_x is not None else math.nan
         obs_next = float(rows.obs[0, -1])
         wall = self.true_wall if self.true_wall is not None else self.origin
-        xs_mm = [c[0] * 1e3 for c in clouds]
-        lo = min(float(np.quantile(x, 0.002)) for x in xs_mm)
-        hi = max(float(np.quantile(x, 0.998)) for x in xs_mm)
         marks = [v * 1e3 for v in (pre["true_x"], true_next, obs_next) if math.isfinite(v)]
-        lo, hi = min([lo, *marks]), max([hi, *marks])
-        width = max(hi - lo, 0.2)
-        if wall * 1e3 - hi < 2.0 * width:  # the wall is near: show it
-            hi = max(hi, wall * 1e3)
-            lo = min(lo, wall * 1e3)
-        pad = 0.08 * max(hi - lo, 0.2)
-        edges = np.linspace(lo - pad, hi + pad, HIST_BINS + 1)
+        # the axis over where the weight is, the truth, the observation and a near wall (app.live.teach)
+        edges = teach.zoom_edges([(c[0] * 1e3, c[2]) for c in clouds], marks, wall * 1e3, HIST_BINS)
         stages = []
         for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True):
             wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
@@ -225,6 +219,10 @@ class LiveRun:
                     "distinct": int(np.unique(x).size),
                 }
             )
+        for a, b in itertools.pairwise(stages):  # read with a resolution: rounding noise is "unchanged"
+            b["change"] = teach.spread_change(a["std_mm"], b["std_mm"])
+        for st in stages:
+            st["spread_text"] = teach.spread_text(st["std_mm"])
         p = self.cfg.params
         self.stages = {
             "pair": f"{pr[0]}/{pr[1]}",
@@ -244,6 +242,10 @@ class LiveRun:
             "wall_mm": None if self.true_wall is None else wall * 1e3,
             "wall_label": "true wall" if self.mapped else "wall",
             "resampled": bool(out[self._i_res] > 0.5),
+            "likelihood": teach.likelihood_curve(
+                edges, obs_next * 1e3 if math.isfinite(obs_next) else None, p.obs_noise * 1e3
+            ),
+            "resample": teach.resample_summary(snap[:, 0], post["x"]) if out[self._i_res] > 0.5 else None,
             "stages": stages,
             "particles": p.particles,
             "dt": p.dt,
