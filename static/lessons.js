@@ -95,5 +95,11 @@ export function wireLessons() {
   $("#lesson-pick").addEventListener("change", () => goStep($("#lesson-pick").value, 0));
   $("#lesson-prev").addEventListener("click", () => { if (S.lesson) goStep(S.lesson.id, S.lesson.step - 1); });
   $("#lesson-next").addEventListener("click", () => { if (S.lesson) goStep(S.lesson.id, S.lesson.step + 1); });
+  // A presenter's clicker sends Page Down / Page Up: the next / previous step of the lesson.
+  document.addEventListener("keydown", (e) => {
+    if (!S.lesson || S.follower || S.mode !== "present" || e.target.closest("input, select, textarea")) return;
+    if (e.code === "PageDown") { e.preventDefault(); goStep(S.lesson.id, S.lesson.step + 1); }
+    else if (e.code === "PageUp") { e.preventDefault(); goStep(S.lesson.id, S.lesson.step - 1); }
+  });
   loadLessonList();
 }

@@ -78,7 +78,8 @@ def test_the_lecturer_steps_through_a_lesson_and_a_follower_shows_the_same_step(
         )
     assert fp.locator("#present-caption").inner_text() == lp.locator("#present-caption").inner_text()
     assert lp.locator("#lesson-prev").is_disabled(), "at the first step: nothing before it"
-    lp.click("#lesson-next")
+    lp.evaluate("document.activeElement && document.activeElement.blur()")
+    lp.keyboard.press("PageDown")  # a presenter's clicker: the next step
     for p in (lp, fp):
         _at_step(p, les.id, 1, les.steps[1].row(), list(les.steps[1].run_config.filters))
         p.wait_for_function(f"window.csf.stage === {les.steps[1].stage}", timeout=20_000)
