@@ -88,8 +88,12 @@ class Step:
     run_config: RunConfig = field(repr=False, compare=False, default=None)  # type: ignore[assignment]
 
     def row(self) -> int:
-        """The moment as a row of the run (1 … steps)."""
-        return resolve_moment(self.at, self.run_config)
+        """The moment as a row of the run (1 … steps), resolved once (a contact moment simulates the truth)."""
+        got = self.__dict__.get("_row")
+        if got is None:
+            got = resolve_moment(self.at, self.run_config)
+            object.__setattr__(self, "_row", got)
+        return int(got)
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -249,6 +253,7 @@ def parse_lesson(data: Any, where: str, settings: LiveSettings | None = None) ->
         for j, c in enumerate(claims):
             _check_claim(c, f"{p}.claims[{j}]", pairs, errs)
         if cfg is not None and not errs:
+            assert isinstance(at, (int, dict))  # checked above
             step = Step(**texts, config=conf, at=at, chart=chart, claims=claims, pair=pair, stage=stage, run_config=cfg)
             try:
                 step.row()
@@ -297,7 +302,7 @@ def quantity(result: Any, name: str, pair: str | None, row: int) -> float:
         return result.trace(pair, f)
 
     if name == "ess":
-        return float(tr("ess")[i]) / result.config.params.particles
+        return float(tr("ess")[i]) / float(result.config.params.particles)
     if name == "unique":
         return float(tr("unique")[i])
     if name == "spread_mm":
@@ -311,7 +316,7 @@ def quantity(result: Any, name: str, pair: str | None, row: int) -> float:
     if name == "resamples":
         return float(np.sum(tr("resampled")[:row] > 0.5))
     if name == "wall_error_mm":
-        return abs(float(tr("wall_q50")[i]) - result.config.params.wall) * 1e3
+        return abs(float(tr("wall_q50")[i]) - float(result.config.params.wall)) * 1e3
     key = {"wall_mm": "wall_q50", "wall_q05_mm": "wall_q05", "wall_q95_mm": "wall_q95", "wall_std_mm": "wall_std"}[name]
     return float(tr(key)[i]) * 1e3
 

@@ -432,7 +432,7 @@ class LiveSession:
         explains in stages (its chart "hist") or none. The page says which step it shows (``ui``)."""
         from ..api.lessons import lesson
 
-        les = lesson(d["id"]) if isinstance(d.get("id"), str) else None
+        les = await self._in_pool(lesson, d["id"]) if isinstance(d.get("id"), str) else None  # reads files
         k = d.get("step")
         if les is None or isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < len(les.steps):
             msg = f"got lesson {d.get('id')!r} step {k!r}; GET /api/lessons lists the lessons and their steps"

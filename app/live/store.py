@@ -203,7 +203,7 @@ class LiveRun:
         marks = [v * 1e3 for v in (pre["true_x"], true_next, obs_next) if math.isfinite(v)]
         # the axis over where the weight is, the truth, the observation and a near wall (app.live.teach)
         edges = teach.zoom_edges([(c[0] * 1e3, c[2]) for c in clouds], marks, wall * 1e3, HIST_BINS)
-        stages = []
+        stages: list[dict[str, Any]] = []
         for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True):
             wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
             hist, _ = np.histogram(x * 1e3, edges, weights=wn)

@@ -5,6 +5,7 @@ reported, a malformed lesson is refused with the problem and its place, and the 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,7 @@ def test_a_claim_the_run_contradicts_is_reported() -> None:
     st = LESSONS["biased-sensor"].steps[2]
     result = run(st.run_config)
     flipped = {"<": ">=", "<=": ">", ">": "<=", ">=": "<"}
-    bad = L.Step(**{**st.__dict__, "claims": [{**c, "op": flipped[c["op"]]} for c in st.claims]})
+    bad = dataclasses.replace(st, claims=[{**c, "op": flipped[c["op"]]} for c in st.claims])
     got = L.check_step(bad, result)
     assert [r["ok"] for r in got] == [False] * len(st.claims)
     # the measured numbers are the engine's: the mapped wall is over 5 mm off with a 1 N bias
