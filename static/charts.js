@@ -439,8 +439,8 @@ function drawHist(div) {
   lay.uirevision = `hist:${S.gen}:${st.pair}:${st.row}`; // a new step's axes are its own, not the last chart's
   const y2 = teach.y2Axis(st, k, px);
   lay.yaxis2 = y2; lay.margin = { ...(lay.margin || {}), r: Math.max((lay.margin || {}).r || 0, Math.round(3.2 * px)) };
-  const move = teach.transition(el, `${S.gen}:${st.pair}:${st.row}`);
-  if (move) lay.transition = move;
+  const step = `${S.gen}:${st.pair}:${st.row}`;
+  teach.stageMove([el, document.getElementById(S.mode === "present" ? "present-caption" : "caption")], { step, stage: k });
   Plotly.react(el, traces, lay, PLOT_CONFIG);
 }
 export function showStage(k, tell) {

@@ -95,6 +95,10 @@ export function wireLessons() {
   $("#lesson-pick").addEventListener("change", () => goStep($("#lesson-pick").value, 0));
   $("#lesson-prev").addEventListener("click", () => { if (S.lesson) goStep(S.lesson.id, S.lesson.step - 1); });
   $("#lesson-next").addEventListener("click", () => { if (S.lesson) goStep(S.lesson.id, S.lesson.step + 1); });
+  // The lecturer's own change of the settings leaves the lesson: its card would describe another run.
+  const leave = (e) => { if (S.lesson && !S.follower && e.isTrusted && e.target.closest("#preset, #seed, #trials, #new-seed, aside .owner-controls, #main-params")) goStep("", 0); };
+  document.addEventListener("change", leave);
+  document.addEventListener("click", (e) => { if (e.target.closest("#new-seed")) leave(e); });
   // A presenter's clicker sends Page Down / Page Up: the next / previous step of the lesson.
   document.addEventListener("keydown", (e) => {
     if (!S.lesson || S.follower || S.mode !== "present" || e.target.closest("input, select, textarea")) return;

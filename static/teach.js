@@ -8,14 +8,18 @@ import { css } from "./util.js";
 
 export const TRANSITION_MS = 350;
 export function reducedMotion() { return matchMedia("(prefers-reduced-motion: reduce)").matches; }
-// Animated only from one stage to another of the same step (same bins, same axis): a new step,
-// run or chart is drawn at once (Plotly cannot morph another chart's axes into these).
-export function transition(el, key) {
-  const same = el.dataset.stageKey === key;
-  el.dataset.stageKey = key;
-  return same && !reducedMotion() ? { duration: TRANSITION_MS, easing: "cubic-in-out" } : null; // null: no transition at all
+// The move from one stage to the next of the same step: the chart and the caption fade in anew
+// (teach.css; its animation is none under prefers-reduced-motion). A new step, run or chart is
+// drawn at once. (Plotly's own transitions cannot morph a curve that appears at the weight stage:
+// they left bars and the curve outside the axes.)
+export function stageMove(els, key) {
+  const el = els[0];
+  const moved = el.dataset.stageKey === key.step && el.dataset.stageNo !== String(key.stage);
+  el.dataset.stageKey = key.step; el.dataset.stageNo = String(key.stage);
+  if (!moved) return false;
+  for (const e of els) { if (!e) continue; e.classList.remove("stage-in"); void e.offsetWidth; e.classList.add("stage-in"); }
+  return true;
 }
-
 // Traces beyond the bars, the same two at every stage (so that Plotly can animate one stage into
 // the next): the likelihood (on the right-hand axis y2; empty but at the weight stage) and the
 // copied particles (a marker with ×copies above each of the most copied; empty but after resampling).

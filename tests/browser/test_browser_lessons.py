@@ -91,5 +91,19 @@ def test_the_lecturer_steps_through_a_lesson_and_a_follower_shows_the_same_step(
     lp.select_option("#lesson-pick", "")
     for p in (lp, fp):
         p.wait_for_function("document.querySelector('#lesson-card').hidden", timeout=15_000)
+    # The lecturer's own change of a setting leaves the lesson (its card would tell of another run).
+    lp.select_option("#lesson-pick", "wall-cutoff")
+    for p in (lp, fp):
+        p.wait_for_function(
+            "document.querySelector('#lesson-card').dataset.lesson === 'wall-cutoff' && !document.querySelector('#lesson-card').hidden",
+            timeout=30_000,
+        )
+    lp.fill("#seed", "3")
+    lp.press("#seed", "Enter")
+    for p in (lp, fp):
+        p.wait_for_function(
+            "document.querySelector('#lesson-card').hidden && window.csf.run.config.seed === 3", timeout=30_000
+        )
+    assert lp.evaluate("window.csf.lesson") is None and lp.locator("#lesson-pick").input_value() == ""
     assert lecturer.console_errors == [], lecturer.console_errors
     assert follower.console_errors == [], follower.console_errors

@@ -12,6 +12,7 @@ from conftest_web import PageInfo, Server, browser, live_server, new_page, scree
 
 pytestmark = [pytest.mark.browser, pytest.mark.server, pytest.mark.slow]
 
+ANIM = "getComputedStyle(document.getElementById({id!r})).animationName"
 TRACE = "document.getElementById('chart-a').data.find(t => t.name === {name!r})"
 BOXES = """[...document.querySelectorAll('#chart-a .annotation')].map(a => {
   const r = a.getBoundingClientRect(); return [a.textContent, r.left, r.top, r.right, r.bottom]; })"""
@@ -28,13 +29,13 @@ def _lesson(p: Any, lesson: str, row: int, stage: int, step: int = 0) -> None:
         timeout=30_000,
     )
     p.evaluate("document.activeElement && document.activeElement.blur()")
-    p.wait_for_timeout(500)  # the transition (350 ms) ends
+    p.wait_for_timeout(500)  # the fade (350 ms) ends
 
 
 def _next_stage(p: Any, stage: int) -> None:
     p.keyboard.press("ArrowRight")
     p.wait_for_function(f"window.csf.stage === {stage}")
-    p.wait_for_timeout(500)  # the transition (350 ms) ends: the labels are where they stay
+    p.wait_for_timeout(500)  # the fade (350 ms) ends: the labels are where they stay
 
 
 def _no_overlap(p: Any) -> list[str]:
@@ -63,9 +64,11 @@ def test_the_stages_explain_what_the_server_computed(new_page: Any, live_server:
     assert lk["x"] == st["likelihood"]["x_mm"] and lk["y"] == st["likelihood"]["y"]
     assert p.evaluate("document.getElementById('chart-a').layout.yaxis2.title.text") == "likelihood (1/mm)"
     assert "The dotted curve is that likelihood." in p.locator("#present-caption").inner_text()
+    screenshot(p, "teach-weight-likelihood-1366x768")
     _next_stage(p, 3)
-    # Normal motion: the move to the next stage is animated.
-    assert p.evaluate("document.getElementById('chart-a').layout.transition.duration") == 350
+    # Normal motion: the move to the next stage is animated (the chart and the caption fade in anew).
+    assert p.evaluate(ANIM.format(id="chart-a")) == "csf-stage-in"
+    assert p.evaluate(ANIM.format(id="present-caption")) == "csf-stage-in"
     cp = p.evaluate(TRACE.format(name="copied"))
     rs = st["resample"]
     assert cp["x"] == [c["x_mm"] for c in rs["copied"]] and cp["text"] == [f"×{c['copies']}" for c in rs["copied"]]
@@ -91,9 +94,9 @@ def test_the_stages_explain_what_the_server_computed(new_page: Any, live_server:
     p.emulate_media(reduced_motion="reduce")
     _next_stage(p, 2)
     assert sorted(_no_overlap(p)) == ["observation", "truth", "wall"]
-    assert p.evaluate("(document.getElementById('chart-a').layout.transition || {duration: 0}).duration") == 0, (
-        "reduced motion: no animation"
-    )
+    assert p.evaluate("document.getElementById('chart-a').classList.contains('stage-in')"), "a stage move"
+    assert p.evaluate(ANIM.format(id="chart-a")) == "none", "reduced motion: no animation"
+    assert p.evaluate(ANIM.format(id="present-caption")) == "none"
     _next_stage(p, 3)
     _no_overlap(p)
     screenshot(p, "teach-contact-resample-1366x768")
