@@ -63,6 +63,14 @@ def test_the_lecturer_steps_through_a_lesson_and_a_follower_shows_the_same_step(
                 got = p.evaluate(f"Array.from(window.csf.data.conf['{name}'].slice(0, {row}))")
                 assert got == pytest.approx(want, abs=1e-4), name
     assert lp.locator("#lesson-next").is_disabled() and not lp.locator("#lesson-prev").is_disabled()
+    # A student who opens the link late lands on the step the class is at.
+    late: PageInfo = new_page(width=1280, height=720)
+    late.page.goto(f"{live_server.url}/?follow={lp.evaluate('window.csf.followToken')}")
+    last = les.steps[-1]
+    _at_step(late.page, les.id, len(les.steps) - 1, last.row(), list(last.run_config.filters))
+    assert late.page.locator("#lesson-question").inner_text() == last.question
+    assert late.console_errors == [], late.console_errors
+    late.page.close()
     assert fp.locator("#lesson-prev").is_disabled() and fp.locator("#lesson-next").is_disabled(), "read-only"
 
     # A step in stages: "how it works" on the lesson's filter, at its stage, for both.
