@@ -85,6 +85,7 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(startup_router)
     app.include_router(docs.router)
     app.include_router(schema.router, prefix="/api")
+    runs.request_schema_now()
     app.include_router(runs.router, prefix="/api")
     app.include_router(sweeps.router, prefix="/api")
     app.include_router(health.router, prefix="/api")

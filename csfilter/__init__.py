@@ -32,10 +32,10 @@ if _typing.TYPE_CHECKING:
         ConfigError,
         Params,
         ParamSpec,
-        RunConfig,
         stability_problems,
     )
     from .resampling import SCHEMES, ess, resample, resample_counts
+    from .runconfig import RunConfig
     from .runner import Cancelled, RunResult, Stepper, run
     from .scenario import (
         LogFormatError,
@@ -63,11 +63,11 @@ _HOME: dict[str, str] = {
             "ConfigError",
             "Params",
             "ParamSpec",
-            "RunConfig",
             "stability_problems",
         ),
         "params",
     ),
+    "RunConfig": "runconfig",
     **dict.fromkeys(("SCHEMES", "ess", "resample", "resample_counts"), "resampling"),
     **dict.fromkeys(("Cancelled", "RunResult", "Stepper", "run"), "runner"),
     **dict.fromkeys(

@@ -6,8 +6,8 @@ import { send } from "./socket.js";
 let S; // the page's state (state.js), handed over by app.js
 export function init(state) { S = state; }
 
-const MAIN_PARAMS = ["input_noise", "state_noise_pos", "state_noise_vel", "obs_noise",
-  "ft_bias", "ft_noise", "stiffness", "damping", "particles"];
+// The main controls are the parameters the schema features (each declared so in csfilter/params.py),
+// the others sit under "More parameters".
 // The map's parameters: shown (beside the wall toggle) only when the wall is estimated.
 const MAP_GROUP = "Wall estimation (map)";
 const MAP_EXTRA = ["map_converge_width"];
@@ -131,11 +131,12 @@ export function buildControls(schema) {
   S.schema = schema;
   for (const s of schema.params) { S.specs[s.name] = s; S.values[s.name] = s.default; }
   const main = $("#main-params");
-  for (const name of MAIN_PARAMS) if (S.specs[name]) buildParam(S.specs[name], main);
+  for (const s of schema.params) if (s.featured) buildParam(s, main);
   const more = $("#more-params"), map = $("#map-params");
+  for (const f of builtRunFields()) buildRunField(f, f.featured ? main : more);
   let group = null;
   for (const s of schema.params) {
-    if (MAIN_PARAMS.includes(s.name)) continue;
+    if (s.featured) continue;
     if (isMapParam(s)) { buildParam(s, map); continue; }
     if (s.group !== group) { group = s.group; const h = document.createElement("h3"); h.textContent = group; more.appendChild(h); }
     buildParam(s, more);
@@ -166,6 +167,36 @@ export function buildControls(schema) {
   $("#seed").addEventListener("change", () => { S.seed = Number($("#seed").value); changed(); });
   $("#new-seed").addEventListener("click", () => { S.seed = Math.floor(Math.random() * 1e6); $("#seed").value = S.seed; changed(); });
   $("#trials").addEventListener("change", () => { S.trials = Math.max(1, Math.round(Number($("#trials").value) || 1)); refreshRanges(); changed(); });
+}
+// The run config's fields the page has no control of its own for (csfilter/runconfig.py declares
+// how each is shown): a number box, a checkbox or a list, built from the declaration.
+function builtRunFields() {
+  return ((S.schema && S.schema.run) || []).filter((f) => ["number", "checkbox", "select"].includes(f.control));
+}
+function buildRunField(f, parent) {
+  S.runValues[f.name] = f.default;
+  const div = document.createElement("div");
+  div.className = "param run-field"; div.dataset.run = f.name;
+  const id = `run-${f.name}`;
+  const input = f.control === "select" ? `<select id="${id}"></select>`
+    : f.control === "checkbox" ? `<input id="${id}" type="checkbox">`
+      : `<input id="${id}" type="number" step="1"${f.lo != null ? ` min="${f.lo}"` : ""}${f.hi != null ? ` max="${f.hi}"` : ""}>`;
+  div.innerHTML = `<div class="head"><label class="label" for="${id}"></label> ${input}</div><div class="help"></div><div class="error" role="alert"></div>`;
+  const el = div.querySelector(`#${id}`);
+  if (f.control === "select") for (const c of f.choices) { const o = document.createElement("option"); o.value = c; o.textContent = c; el.appendChild(o); }
+  const read = () => (f.control === "checkbox" ? el.checked : f.control === "number" ? Number(el.value) : el.value);
+  el.addEventListener("change", () => { S.runValues[f.name] = read(); changed(); });
+  div.querySelector(".label").textContent = f.label;
+  div.querySelector(".label").title = f.description;
+  div.querySelector(".help").textContent = f.description;
+  parent.appendChild(div);
+  setRunField(f.name, f.default);
+}
+function setRunField(name, v) {
+  const el = document.getElementById(`run-${name}`);
+  S.runValues[name] = v;
+  if (!el) return;
+  if (el.type === "checkbox") el.checked = Boolean(v); else el.value = String(v);
 }
 function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
 function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
@@ -199,6 +230,7 @@ export function loadConfig(cfg, keepInvalid) {
     for (const r of $$("#models input")) r.checked = r.value === m;
   }
   if (!skip.has("wall")) for (const r of $$("#wall-mode input")) r.checked = r.value === (cfg.wall || "known");
+  for (const f of builtRunFields()) if (!skip.has(f.name) && f.name in cfg) setRunField(f.name, cfg[f.name]);
   for (const [k, v] of Object.entries(cfg.params)) if (!skip.has(`params.${k}`)) setControl(k, v);
   refreshRanges();
   showMapControls();
@@ -208,7 +240,7 @@ function pageConfig() {
   const m = ($("#models input:checked") || {}).value || "rigid";
   // The baseline detectors have no control of their own: a change keeps the run's (a loaded config's choice).
   const keep = S.run ? { baselines: S.run.config.baselines, baseline_params: S.run.config.baseline_params } : {};
-  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode(), ...keep };
+  return { preset: S.preset, params: { ...S.values }, filters, models: m === "both" ? ["rigid", "compliant"] : [m], seed: S.seed, trials: S.trials, wall: wallMode(), ...S.runValues, ...keep };
 }
 // A change goes to the server at once (after the handler that made it: one message for all it
 // set); a burst (a dragged slider) sends at most one value per THROTTLE_MS, the last one last.
@@ -239,6 +271,8 @@ export function sendConfig(cfg) {
 function errorSlot(path) {
   let m = /^params\.(\w+)/.exec(path);
   if (m) { const d = document.querySelector(`.param[data-param="${m[1]}"]`); if (d && !d.hidden && !d.closest("[hidden]")) return [d.querySelector(".error"), d]; }
+  m = /^(\w+)/.exec(path);
+  if (m) { const d = document.querySelector(`.run-field[data-run="${m[1]}"]`); if (d) return [d.querySelector(".error"), d]; }
   m = /^(filters|models|wall)/.exec(path);
   if (m) return [document.querySelector(`[data-error-for="${m[1]}"]`), null];
   return [document.querySelector('[data-error-for="other"]'), null];
@@ -298,6 +332,7 @@ function compactConfig(cfg) {
   const params = Object.fromEntries(Object.entries(cfg.params).filter(([k, v]) => base[k] !== v));
   const out = { preset: cfg.preset, filters: cfg.filters, models: cfg.models, seed: cfg.seed, trials: cfg.trials, params };
   if (cfg.wall && cfg.wall !== "known") out.wall = cfg.wall;
+  for (const f of builtRunFields()) if (f.name in cfg && cfg[f.name] !== f.default) out[f.name] = cfg[f.name];
   return out;
 }
 // The address follows the settings a moment after they settle: history.replaceState costs a

@@ -8,6 +8,7 @@ export function createState() {
   return {
     // the settings: the schema's controls and the values they hold
     schema: null, specs: {}, values: {}, preset: "virtual", seed: 0, trials: 1,
+    runValues: {}, // the run config's fields the page builds from their declaration (schema.run)
     errors: {}, errSeq: -1, syncControls: true, hashConfig: null,
     lastConfig: JSON.parse(sessionStorage.getItem("csf-config") || "null"),
     // the session and its connection
@@ -39,7 +40,7 @@ export function createState() {
 const DEBUG_NAMES = [
   "run", "gen", "sid", "control", "followToken", "ownerAway", "ws", "messages", "retries", "sceneClients",
   "data", "built", "drawn", "firstChart", "metrics", "onset", "playing", "row", "mode",
-  "values", "errors", "hidden", "copied", "stages", "stage",
+  "values", "runValues", "errors", "hidden", "copied", "stages", "stage",
   "pending", "latencies", "bench", "marks", "flushes", "resyncs", "drawTimes",
 ];
 export function debugView(S) {

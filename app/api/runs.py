@@ -54,7 +54,7 @@ from .body import configure as configure_bodies
 from .errors import ApiError, ClientGone, busy, config_errors, error_response, limit_errors
 from .schema import run_config_schema
 
-__all__ = ["lifespan", "router", "run_config_schema"]
+__all__ = ["lifespan", "request_schema_now", "router", "run_config_schema"]
 
 router = APIRouter(tags=["runs"])
 log = logging.getLogger("csfilter.api")
@@ -231,6 +231,12 @@ for _k, _v in _ERR_422.items():
     _v["summary"] = _k
 
 
+def request_schema_now() -> None:
+    """The POST body's JSON Schema in the OpenAPI document, from :class:`RunConfig` as it is now
+    (called by ``create_app``: the document is made from the routes when first asked for)."""
+    _POST_OPENAPI["requestBody"]["content"]["application/json"]["schema"] = run_config_schema()
+
+
 def _json(example: Any, description: str) -> dict[str, Any]:
     return {"description": description, "content": {"application/json": {"example": example}}}
 
@@ -247,7 +253,7 @@ _POST_OPENAPI: dict[str, Any] = {
         "required": True,
         "content": {
             "application/json": {
-                "schema": run_config_schema(),
+                "schema": {},  # filled by request_schema_now(), when an app is made
                 "examples": {
                     "small": {"summary": "small run: answered at once (200)", "value": _SMALL},
                     "large": {"summary": "large run: queued (202), poll it", "value": _LARGE},

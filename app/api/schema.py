@@ -3,8 +3,10 @@ sliders from it; REST clients read names, units and ranges from it); and the req
 run config, derived from the same schema.
 
 :data:`RunConfigBody` is a pydantic model generated from :data:`csfilter.params.SCHEMA` (the
-``params``) and :data:`csfilter.params.RUN_FIELDS` (the top-level fields), never written by hand:
-its JSON Schema is the request body that the OpenAPI document shows. The body itself is still
+``params``) and the declarations of :class:`csfilter.runconfig.RunConfig`'s fields (the top-level
+fields), never written by hand: its JSON Schema is the request body that the OpenAPI document
+shows. It is made when first asked for, from the config class as it is then (a field declared in
+the class body appears here, in ``/api/schema``'s ``run`` list and on the dashboard). The body itself is still
 parsed and validated by :meth:`csfilter.params.RunConfig.from_dict` (as the CLI does), whose
 messages say what was wrong and what is allowed.
 """
@@ -17,22 +19,22 @@ from typing import Any, Literal
 from fastapi import APIRouter
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
+from csfilter import runconfig
 from csfilter.filters import VARIANTS
 from csfilter.metrics import NEEDS, REGISTRY, TABLES
 from csfilter.params import (
     MODEL_NAMES,
     PRESET_DESCRIPTIONS,
     PRESETS,
-    RUN_FIELDS,
     SCHEMA,
     TRACE_LEVELS,
     Params,
     ParamSpec,
-    RunField,
 )
+from csfilter.runconfig import RunField, run_fields
 from csfilter.style import COLORS, DASH, MARKERS
 
-__all__ = ["ParamsBody", "RunConfigBody", "router", "run_config_schema", "schema_document"]
+__all__ = ["ParamsBody", "router", "run_config_body", "run_config_schema", "schema_document"]
 
 router = APIRouter(tags=["schema"])
 _FORBID = ConfigDict(extra="forbid")
@@ -83,13 +85,23 @@ def _knobs_model(f: RunField) -> Any:
 ParamsBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
     "Params", __config__=_FORBID, **{s.name: _param_field(s) for s in SCHEMA}
 )
-RunConfigBody: type[BaseModel] = create_model(  # type: ignore[call-overload]
-    "RunConfig",
-    __config__=_FORBID,
-    __doc__="The config format of `csfilter run CONFIG.json` and the dashboard's "
-    "export. Every field is optional; parameters not given come from the preset. Steps are `params.steps`.",
-    **{f.name: _run_field(f) for f in RUN_FIELDS},
-)
+_BODIES: dict[type, type[BaseModel]] = {}
+
+
+def run_config_body() -> type[BaseModel]:
+    """The request model of a run config, from the fields :class:`RunConfig` declares now
+    (one model per config class, made once)."""
+    cls = runconfig.RunConfig
+    fields = run_fields(cls)
+    if cls not in _BODIES:
+        _BODIES[cls] = create_model(  # type: ignore[call-overload]
+            "RunConfig",
+            __config__=_FORBID,
+            __doc__="The config format of `csfilter run CONFIG.json` and the dashboard's "
+            "export. Every field is optional; parameters not given come from the preset. Steps are `params.steps`.",
+            **{f.name: _run_field(f) for f in fields},
+        )
+    return _BODIES[cls]
 
 
 def _inline(node: Any, defs: dict[str, Any]) -> Any:
@@ -108,8 +120,8 @@ def _inline(node: Any, defs: dict[str, Any]) -> Any:
 
 
 def run_config_schema() -> dict[str, Any]:
-    """JSON Schema of a run config (the POST /api/runs body), from :data:`RunConfigBody`."""
-    doc = RunConfigBody.model_json_schema()
+    """JSON Schema of a run config (the POST /api/runs body), from :func:`run_config_body`."""
+    doc = run_config_body().model_json_schema()
     out: dict[str, Any] = _inline(doc, doc.get("$defs", {}))
     return out
 
@@ -137,6 +149,8 @@ def schema_document() -> dict[str, Any]:
         ],
         "models": [{"name": m, "dash": DASH[m]} for m in MODEL_NAMES],
         "traces": list(TRACE_LEVELS),
+        # the run config's fields: the dashboard builds a control for each it does not show itself
+        "run": [f.to_dict() for f in run_fields(runconfig.RunConfig)],
         "metrics": {name: m.describe() for name, m in REGISTRY.items()},
         "metric_needs": NEEDS,
         "metric_tables": TABLES,
