@@ -16,10 +16,11 @@ RUN groupadd --gid 10001 csfilter \
     && useradd --create-home --uid 10001 --gid 10001 --shell /usr/sbin/nologin csfilter \
     && mkdir -p /var/cache/csfilter && chown 10001:10001 /var/cache/csfilter
 
-WORKDIR /app
-COPY --chown=10001:10001 . /app
-# Editable, as in development: static/ is served from the source tree next to the package.
-RUN pip install -e .
+# Installed as a user installs it (not editable): the wheel holds the engine (csfilter), the app
+# (csfilter_app) and the dashboard's files as its package data; the source is not kept.
+COPY . /tmp/csfilter-src
+RUN pip install /tmp/csfilter-src && rm -rf /tmp/csfilter-src
+WORKDIR /home/csfilter
 
 # Not root: the user csfilter (numeric, so any runtime can resolve it).
 USER 10001:10001

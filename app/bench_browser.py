@@ -44,7 +44,7 @@ ARGS = [
 def _serve() -> None:
     import uvicorn
 
-    from app.main import create_app
+    from .main import create_app
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -55,7 +55,7 @@ def _serve() -> None:
 
 def _start() -> tuple[subprocess.Popen[str], str]:
     p = subprocess.Popen(
-        [sys.executable, "-m", "app.bench_browser", "--serve"],
+        [sys.executable, "-m", __spec__.name if __spec__ else "app.bench_browser", "--serve"],
         stdout=subprocess.PIPE,
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},

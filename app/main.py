@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import importlib.resources
 import ipaddress
 import logging
 import re
@@ -35,7 +36,17 @@ if TYPE_CHECKING:
 # The web framework and the routers are imported in create_app, not here: ``csfilter serve``
 # binds its port before it imports them (app.early answers meanwhile).
 
-STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+
+def static_dir() -> Path:
+    """The dashboard's files: package data of the installed wheel (``csfilter_app/static``, found
+    by :mod:`importlib.resources`), or the ``static/`` folder beside ``app/`` in a source checkout."""
+    installed = importlib.resources.files(__package__ or "app").joinpath("static")
+    if installed.is_dir():
+        return Path(str(installed)).resolve()
+    return Path(__file__).resolve().parent.parent / "static"
+
+
+STATIC_DIR = static_dir()
 
 
 def plotly_js_path() -> Path:

@@ -76,7 +76,7 @@ BATCH = "batch"
 EMBEDDED_DEFAULTS: dict[str, Any] = {
     "distributed.scheduler.worker-saturation": 1.0,
 }
-PRELOAD = "app.jobs.preload"
+PRELOAD = f"{__package__}.preload"  # the name this package has here: app (a checkout) or csfilter_app
 START_TIMEOUT_S = 300.0
 """Longest wait for the embedded cluster's workers at start. Each loads the kernels before it
 registers: seconds from a warm cache, minutes when the machine is loaded."""

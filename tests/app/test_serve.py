@@ -50,7 +50,10 @@ def test_dockerfile_serves_on_all_interfaces_on_one_published_port_as_non_root()
     assert cmd[cmd.index("--host") + 1] == "0.0.0.0"
     port = cmd[cmd.index("--port") + 1]
     assert [ln.split()[1] for ln in text.splitlines() if ln.startswith("EXPOSE ")] == [port]
-    assert "pip install -e ." in text, "the image installs the package as the README does"
+    # installed as a user installs the wheel (not editable: the dashboard's files are package data,
+    # tests/app/test_wheel.py serves them from such an install), the source not kept
+    installs = [ln for ln in text.splitlines() if ln.startswith("RUN pip install")]
+    assert installs == ["RUN pip install /tmp/csfilter-src && rm -rf /tmp/csfilter-src"], installs
     users = [ln.split()[1] for ln in text.splitlines() if ln.startswith("USER ")]
     assert users and users[-1].split(":")[0] not in ("0", "root")
 

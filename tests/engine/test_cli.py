@@ -64,7 +64,12 @@ def test_help_for_every_subcommand() -> None:
 # What ``csfilter --help`` must not load: the compiler, the compiled kernels and the parameter
 # schema that imports them, the cluster, the plots, and the web app's server, jobs and sessions.
 _HEAVY = ("numba", "dask", "distributed", "plotly", "fastapi", "starlette", "uvicorn", "viser", "pydantic")
-_HEAVY_OURS = ("csfilter._kernels", "csfilter.params", "csfilter.runner", "app.jobs", "app.api", "app.live")
+_HEAVY_OURS = (
+    "csfilter._kernels",
+    "csfilter.params",
+    "csfilter.runner",
+    *(f"{app}.{part}" for app in ("app", "csfilter_app") for part in ("jobs", "api", "live")),
+)
 _MODULES_AFTER = """
 import json, runpy, sys
 sys.argv = ["csfilter", *sys.argv[1:]]

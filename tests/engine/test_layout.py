@@ -16,6 +16,7 @@ import ast
 import json
 import subprocess
 import sys
+import tomllib
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -29,7 +30,8 @@ import csfilter, csfilter.cli
 names = [m.name for m in pkgutil.walk_packages(csfilter.__path__, "csfilter.")]
 for name in names:
     importlib.import_module(name)
-print(json.dumps({"imported": names, "app": sorted(m for m in sys.modules if m == "app" or m.startswith("app."))}))
+app = [m for m in sys.modules if m.split(".")[0] in ("app", "csfilter_app")]
+print(json.dumps({"imported": names, "app": sorted(app)}))
 """
 
 
@@ -68,7 +70,7 @@ def test_no_engine_source_imports_app_even_lazily() -> None:
         f"{p.relative_to(ROOT.parent)}:{line}: {mod}"
         for p in sorted(ROOT.rglob("*.py"))
         for line, mod in _imported_modules(p)
-        if _within(mod, "app")
+        if _within(mod, "app") or _within(mod, "csfilter_app")
     ]
     assert found == []
 
@@ -108,13 +110,18 @@ def test_the_app_registers_its_subcommands_and_cluster_through_entry_points() ->
     from csfilter.cli import build_parser
     from csfilter.extensions import cluster
 
-    commands = {ep.name: ep.value for ep in entry_points(group="csfilter.commands")}
-    assert commands == {
-        "fit": "app.fit_cli:add_parser",
-        "serve": "app.main:add_parser",
-        "startup": "app.startup_bench:add_parser",
-        "sweep": "app.sweep_cli:add_parser",
+    declared = tomllib.loads((ROOT.parent / "pyproject.toml").read_text(encoding="utf-8"))["project"]["entry-points"]
+    assert declared["csfilter.commands"] == {
+        "fit": "csfilter_app.fit_cli:add_parser",
+        "serve": "csfilter_app.main:add_parser",
+        "startup": "csfilter_app.startup_bench:add_parser",
+        "sweep": "csfilter_app.sweep_cli:add_parser",
     }
+    assert declared["csfilter.cluster"] == {"dask": "csfilter_app.jobs.remote:CLUSTER"}
+    # the installed metadata says the same (an install made before the app was named csfilter_app
+    # says app: in a source checkout both names are the one package)
+    commands = {ep.name: ep.value.removeprefix("csfilter_") for ep in entry_points(group="csfilter.commands")}
+    assert commands == {name: value.removeprefix("csfilter_") for name, value in declared["csfilter.commands"].items()}
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert list(sub.choices) == [
         "run",
