@@ -156,6 +156,79 @@ def _load() -> str:
         return "load average unknown"
 
 
+def _first_chart(b: Any, url: str, loads: int) -> None:
+    """The first chart's time after a page load, with a fresh profile and on a reload."""
+    cold, warm, scene_cold = [], [], []
+    for _ in range(loads):
+        ctx = b.new_context(viewport={"width": 1600, "height": 900})
+        pg = ctx.new_page()
+        pg.goto(url)
+        pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
+        cold.append(pg.evaluate("window.csf.firstChart"))
+        pg.wait_for_function("window.csf.sceneClients > 0", timeout=60_000)
+        scene_cold.append(pg.evaluate("performance.now()"))
+        pg.wait_for_timeout(1500)
+        pg.reload()
+        pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
+        warm.append(pg.evaluate("window.csf.firstChart"))
+        ctx.close()
+    if cold:
+        print("first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms")
+        print(f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)")
+        print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
+        print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
+
+
+def _slider_cases(b: Any, url: str, changes: int) -> None:
+    """A slider change's latency, by part, for each case of filters, models and wall."""
+    cases: tuple[tuple[str, dict[str, str]], ...] = (
+        ("5 filters × 1 model (default)", {}),
+        ("5 filters × 2 models", {"models": "both"}),
+        ("5 filters × 1 model, wall estimated", {"wall": "estimated"}),
+    )
+    for label, how in cases:
+        ctx = b.new_context(viewport={"width": 1600, "height": 900})
+        pg = ctx.new_page()
+        pg.goto(url)
+        pg.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=60_000)
+        for group, value in how.items():
+            g = pg.evaluate("window.csf.gen")
+            pg.click(f'#{"models" if group == "models" else "wall-mode"} label:has(input[value="{value}"])')
+            pg.wait_for_function(f"window.csf.gen > {g}")
+        pg.click("#to-end")
+        pg.wait_for_function("window.csf.drawn.rows === window.csf.run.steps", timeout=30_000)
+        pg.wait_for_timeout(800)
+        rs, scene = _changes(pg, changes)
+        print(f"slider change, {label}, 150 particles, playhead at step 500; target median < 150 ms")
+        for k, what in PARTS:
+            xs = [r[k] for r in rs]
+            print(f"  {what:<38} median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
+        if scene:
+            print(
+                f"  {'slider input → 3-D scene redrawn':<38} median {statistics.median(scene):6.1f} ms   "
+                f"p90 {_q(scene, 0.9):6.1f} ms ({len(scene)} of {len(rs)} seen)"
+            )
+        else:
+            print("  slider input → 3-D scene redrawn: not measured (no scene frame or hook)")
+        ctx.close()
+
+
+def _wire(url: str) -> None:
+    """The assets' sizes on the wire, raw and gzipped, and their cache headers."""
+    import httpx
+
+    print("assets on the wire (Accept-Encoding: gzip)")
+    html = httpx.get(url + "/").text
+    for path in ("/vendor/plotly.min.js", "/static/app.js", "/static/style.css"):
+        v = html.split(f'"{path}?v=')[1].split('"')[0] if f'"{path}?v=' in html else ""
+        raw = httpx.get(url + path, headers={"Accept-Encoding": "identity"})
+        gz = httpx.get(f"{url}{path}?v={v}", headers={"Accept-Encoding": "gzip"})
+        print(
+            f"  {path}: {len(raw.content) / 1024:7.0f} KiB → {int(gz.headers['content-length']) / 1024:6.0f} KiB gzip; "
+            f"Cache-Control: {gz.headers['cache-control']}"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m app.bench_browser", description=__doc__.split("\n\n")[0])
     ap.add_argument("--changes", type=int, default=20, help="slider changes per case (default 20)")
@@ -165,7 +238,6 @@ def main(argv: list[str] | None = None) -> int:
     if a.serve:
         _serve()
         return 0
-    import httpx
     from playwright.sync_api import sync_playwright
 
     print(f"{time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} CPUs, {_load()} (before)")
@@ -173,70 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
-            cold, warm, scene_cold = [], [], []
-            for _ in range(a.loads):
-                ctx = b.new_context(viewport={"width": 1600, "height": 900})
-                pg = ctx.new_page()
-                pg.goto(url)
-                pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
-                cold.append(pg.evaluate("window.csf.firstChart"))
-                pg.wait_for_function("window.csf.sceneClients > 0", timeout=60_000)
-                scene_cold.append(pg.evaluate("performance.now()"))
-                pg.wait_for_timeout(1500)
-                pg.reload()
-                pg.wait_for_function("window.csf && window.csf.firstChart !== null", timeout=60_000)
-                warm.append(pg.evaluate("window.csf.firstChart"))
-                ctx.close()
-            if cold:
-                print(
-                    "first chart after load (navigation start → first chart drawn), kernels compiled; target < 1500 ms"
-                )
-                print(
-                    f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)"
-                )
-                print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
-                print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
-            cases: tuple[tuple[str, dict[str, str]], ...] = (
-                ("5 filters × 1 model (default)", {}),
-                ("5 filters × 2 models", {"models": "both"}),
-                ("5 filters × 1 model, wall estimated", {"wall": "estimated"}),
-            )
-            for label, how in cases:
-                ctx = b.new_context(viewport={"width": 1600, "height": 900})
-                pg = ctx.new_page()
-                pg.goto(url)
-                pg.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=60_000)
-                for group, value in how.items():
-                    g = pg.evaluate("window.csf.gen")
-                    pg.click(f'#{"models" if group == "models" else "wall-mode"} label:has(input[value="{value}"])')
-                    pg.wait_for_function(f"window.csf.gen > {g}")
-                pg.click("#to-end")
-                pg.wait_for_function("window.csf.drawn.rows === window.csf.run.steps", timeout=30_000)
-                pg.wait_for_timeout(800)
-                rs, scene = _changes(pg, a.changes)
-                print(f"slider change, {label}, 150 particles, playhead at step 500; target median < 150 ms")
-                for k, what in PARTS:
-                    xs = [r[k] for r in rs]
-                    print(f"  {what:<38} median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")
-                if scene:
-                    print(
-                        f"  {'slider input → 3-D scene redrawn':<38} median {statistics.median(scene):6.1f} ms   "
-                        f"p90 {_q(scene, 0.9):6.1f} ms ({len(scene)} of {len(rs)} seen)"
-                    )
-                else:
-                    print("  slider input → 3-D scene redrawn: not measured (no scene frame or hook)")
-                ctx.close()
+            _first_chart(b, url, a.loads)
+            _slider_cases(b, url, a.changes)
             b.close()
-        print("assets on the wire (Accept-Encoding: gzip)")
-        html = httpx.get(url + "/").text
-        for path in ("/vendor/plotly.min.js", "/static/app.js", "/static/style.css"):
-            v = html.split(f'"{path}?v=')[1].split('"')[0] if f'"{path}?v=' in html else ""
-            raw = httpx.get(url + path, headers={"Accept-Encoding": "identity"})
-            gz = httpx.get(f"{url}{path}?v={v}", headers={"Accept-Encoding": "gzip"})
-            print(
-                f"  {path}: {len(raw.content) / 1024:7.0f} KiB → {int(gz.headers['content-length']) / 1024:6.0f} KiB gzip; "
-                f"Cache-Control: {gz.headers['cache-control']}"
-            )
+        _wire(url)
     finally:
         proc.terminate()
         try:

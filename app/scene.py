@@ -29,6 +29,9 @@ charts use them all.
 browser); :class:`SceneView` sends them to one viser client (``client.scene``, never the shared
 ``server.scene``). One job in one file (about 600 lines): the scene's geometry and its drawing are
 read together, each node placed where the layout says.
+
+One job: this file draws one session's 3-D scene; it is long because every element of the scene
+(wall, palm, lanes, clouds, estimates) is laid out here in one frame of coordinates.
 """
 
 from __future__ import annotations

@@ -99,25 +99,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     cache = S.CellCache(out)
-    S._atomic_write(
-        out / "sweep.json",
-        json.dumps(
-            {
-                "csfilter_version": __version__,
-                "grid": grid.to_dict(),
-                **grid.describe(),
-                "cells_index": [
-                    {
-                        "cell": c.index,
-                        "key": c.key,
-                        "coords": {k: list(v) if isinstance(v, tuple) else v for k, v in c.coords.items()},
-                    }
-                    for c in grid.cells
-                ],
-            },
-            indent=1,
-        ).encode(),
-    )
+    _write_index(grid, out)
     from .jobs.remote import scheduler_address, sigterm_exits  # the job system, only when a sweep runs
 
     hits = sum(1 for c in grid.cells if cache.get(c) is not None)
@@ -144,7 +126,37 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             raise
         print(f"csfilter sweep: {stalled[0]}; the finished cells are kept in {cache.dir}", file=sys.stderr)
         return 1
-    wall = time.perf_counter() - t0
+    _report(grid, outcome, args, metrics, out, time.perf_counter() - t0)
+    return 1 if outcome.errors else 0
+
+
+def _write_index(grid: S.Grid, out: Path) -> None:
+    """sweep.json: the grid, what it amounts to, and every cell's key and coordinates."""
+    S._atomic_write(
+        out / "sweep.json",
+        json.dumps(
+            {
+                "csfilter_version": __version__,
+                "grid": grid.to_dict(),
+                **grid.describe(),
+                "cells_index": [
+                    {
+                        "cell": c.index,
+                        "key": c.key,
+                        "coords": {k: list(v) if isinstance(v, tuple) else v for k, v in c.coords.items()},
+                    }
+                    for c in grid.cells
+                ],
+            },
+            indent=1,
+        ).encode(),
+    )
+
+
+def _report(
+    grid: S.Grid, outcome: S.SweepOutcome, args: argparse.Namespace, metrics: list[str], out: Path, wall: float
+) -> None:
+    """The table (CSV, and Parquet where pyarrow is installed), the figures, and the summary lines."""
     rows = S.table(grid, outcome.records)
     cols = S.table_columns(grid)
     S.write_csv(rows, cols, out / "table.csv")
@@ -167,7 +179,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             f"  cell {i} ({', '.join(f'{k}={S._label(v)}' for k, v in grid.cells[i].coords.items())}): {err}",
             file=sys.stderr,
         )
-    return 1 if outcome.errors else 0
 
 
 def _run(

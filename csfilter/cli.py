@@ -8,6 +8,10 @@ Every parameter flag of ``csfilter run`` is generated from the schema (:mod:`csf
 the config file format is the one the REST API takes and the dashboard exports. Commands that run
 the filters first make the compiled kernels ready (:mod:`csfilter.kernel_cache`), with one
 progress line on stderr while they compile (none with ``--quiet``).
+
+One job: this file is the command line of the engine (each subcommand's parser and what it runs); it
+is long because each subcommand's flags and messages are written out, not because it computes
+anything.
 """
 
 from __future__ import annotations

@@ -40,6 +40,10 @@ How it works.
   ``csfilter.run`` needs no set-up; :func:`ensure_compiled` ensures every group up front, with
   progress, for the commands and the server. A verified cache loads lazily too: a process loads
   only the kernels it calls.
+
+One job: this file is the verified kernel cache (declaring a kernel, its group's key, the
+checked files numba reads, compiling under the lock); it is long because each part guards the
+same files. What the console shows meanwhile is :mod:`csfilter.kernel_progress`.
 """
 
 from __future__ import annotations
@@ -61,7 +65,9 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
+
+from .kernel_progress import ProgressLine, _stderr_is_tty  # ProgressLine re-exported: the commands use it from here
 
 __all__ = [
     "KernelStatus",
@@ -77,6 +83,7 @@ __all__ = [
 ]
 
 # Bump when the layout of the folder or the manifest changes.
+
 FORMAT = 1
 MANIFEST = "manifest.json"
 PROGRESS = "progress.json"
@@ -782,75 +789,3 @@ def clear() -> list[Path]:
                 shutil.rmtree(p, ignore_errors=True)
                 removed.append(p)
     return removed
-
-
-# --------------------------------------------------------------------------- console progress
-def _stderr_is_tty() -> bool:
-    try:
-        return sys.stderr is not None and sys.stderr.isatty()
-    except (AttributeError, ValueError):
-        return False
-
-
-class ProgressLine:
-    """Compile progress on a stream (stderr), silent for a verified cache.
-
-    One line by default: redrawn on a terminal; elsewhere written once and completed with the
-    time taken. ``lines=True`` (a server's console, where other log lines interleave): a line at
-    the start, at every tenth and at least every 10 s, each naming ``url`` if given.
-    """
-
-    def __init__(
-        self, stream: IO[str] | None = None, *, enabled: bool = True, lines: bool = False, url: str | None = None
-    ):
-        self.stream = stream if stream is not None else sys.stderr
-        self.enabled = enabled
-        self.lines = lines
-        self.url = url
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.t0: float | None = None
-        self.last = 0.0
-        self.tenth = -1
-        self.width = 0
-
-    def __call__(self, done: int, total: int, detail: str) -> None:
-        if not self.enabled or detail == "ready":
-            return
-        now = time.monotonic()
-        first = self.t0 is None
-        if self.t0 is None:
-            self.t0 = now
-        if self.lines:
-            tenth = 10 * done // max(total, 1)
-            if first or tenth > self.tenth or now - self.last >= 10:
-                self.tenth = max(self.tenth, tenth)
-                self.last = now
-                where = f" (progress at {self.url})" if first and self.url else ""
-                self.stream.write(f"csfilter: {detail}{where}\n")
-                self.stream.flush()
-        elif self.tty:
-            if first or now - self.last > 0.1 or done >= total:
-                self.last = now
-                bar = "#" * (24 * done // max(total, 1))
-                text = f"csfilter: {detail} [{bar:<24}] {now - self.t0:3.0f} s"
-                self.stream.write("\r" + text + " " * max(0, self.width - len(text)))
-                self.width = len(text)
-                self.stream.flush()
-        elif first:
-            self.stream.write("csfilter: compiling the filter kernels (first start; cached for later runs) ...")
-            self.stream.flush()
-
-    def finish(self) -> None:
-        """End the progress output (if any was written)."""
-        if self.t0 is None or not self.enabled:
-            return
-        took = time.monotonic() - self.t0
-        if self.lines:
-            self.stream.write(f"csfilter: compiled the filter kernels in {took:.0f} s (cached for later starts)\n")
-        elif self.tty:
-            text = f"csfilter: compiled the filter kernels in {took:.0f} s (cached for later runs)"
-            self.stream.write("\r" + text + " " * max(0, self.width - len(text)) + "\n")
-        else:
-            self.stream.write(f" done in {took:.0f} s\n")
-        self.stream.flush()
-        self.t0 = None

@@ -107,6 +107,21 @@ def world_problems(p: Params) -> list[tuple[str, str]]:
             )
         )
         return out
+    out += _solref_problems(p, ts) + _body_problems(p, ts)
+    if p.wall - p.x0 < 0:
+        out.append(
+            (
+                "x0",
+                f"a MuJoCo world starts off the wall: got x0 = {p.x0:g} m beyond the wall at {p.wall:g} m "
+                "(the start gap wall − x0 must be ≥ 0)",
+            )
+        )
+    return out
+
+
+def _solref_problems(p: Params, ts: float) -> list[tuple[str, str]]:
+    """The contact's solref: a standard one's time constant, a direct one's stability at the MuJoCo timestep ``ts``."""
+    out: list[tuple[str, str]] = []
     if p.mj_solref == "standard":
         if p.mj_timeconst < 2 * ts:
             out.append(
@@ -131,6 +146,12 @@ def world_problems(p: Params) -> list[tuple[str, str]]:
                     + (f"; use stiffness < {k_max:.4g} or a smaller timestep" if k_max > 0 else "; lower the damping"),
                 )
             )
+    return out
+
+
+def _body_problems(p: Params, ts: float) -> list[tuple[str, str]]:
+    """The arm's servo and the leg's spring, integrated explicitly at the MuJoCo timestep ``ts``."""
+    out: list[tuple[str, str]] = []
     if p.world == "mujoco-arm":
         m = p.mass + p.mj_arm_mass
         a, b = ts * ts * p.mj_kp / m if p.mj_servo == "position" else 0.0, ts * p.mj_kv / m
@@ -158,14 +179,6 @@ def world_problems(p: Params) -> list[tuple[str, str]]:
                     f"h²·k/μ + 2h·c/μ = {a + 2 * b:.3g} must be < 4; use a softer leg or a smaller mj_timestep",
                 )
             )
-    if p.wall - p.x0 < 0:
-        out.append(
-            (
-                "x0",
-                f"a MuJoCo world starts off the wall: got x0 = {p.x0:g} m beyond the wall at {p.wall:g} m "
-                "(the start gap wall − x0 must be ≥ 0)",
-            )
-        )
     return out
 
 

@@ -154,6 +154,38 @@ class Stepper:
             for pair in config.pairs
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
+        self._scoring(sc, simulated)
+        self.traces = config.traces if traces is None else traces
+        self._hist: _History | None = None
+        self._khist: _History | None = None
+        self._truth: dict[str, F64] = {}
+        if self.traces != "none":
+            fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
+            if self.bank is not None:
+                fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
+            self._hist = _History(self.traces, self.steps, self.trials, fields)
+            self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
+        self._block_bytes = block_bytes
+        self._stream = sc.stream()
+        row0 = self._stream.take(1)
+        for pf in self.filters.values():
+            pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
+        if self.kalman is not None:
+            self.kalman.initialize(row0.obs[:, 0])
+        if self.bank is not None:
+            self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
+        self._carry = row0.reading[:, 0].copy()
+        self.row = 0
+        self.first_rows = row0
+        if self.traces != "none":
+            self._keep_truth(row0, 0)
+        self._started = time.perf_counter()
+        self.elapsed = 0.0
+
+    def _scoring(self, sc: Scenario, simulated: bool) -> None:
+        """What scores the run: each pair's metric accumulator and scorer, the Kalman filter's
+        metrics, and the baselines' bank."""
+        config, p, mapped = self.config, self.params, self.config.estimates_wall
         # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
         varies = bool(getattr(sc, "varies_by_trial", False))
         acc = TrialwiseAccumulator if varies else MetricAccumulator
@@ -185,32 +217,6 @@ class Stepper:
             self.bank = Bank(
                 config, sc, self.trials, simulated=from_config, world=world if world is not None else p, seed=world_seed
             )
-        self.traces = config.traces if traces is None else traces
-        self._hist: _History | None = None
-        self._khist: _History | None = None
-        self._truth: dict[str, F64] = {}
-        if self.traces != "none":
-            fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
-            if self.bank is not None:
-                fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
-            self._hist = _History(self.traces, self.steps, self.trials, fields)
-            self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
-        self._block_bytes = block_bytes
-        self._stream = sc.stream()
-        row0 = self._stream.take(1)
-        for pf in self.filters.values():
-            pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
-        if self.kalman is not None:
-            self.kalman.initialize(row0.obs[:, 0])
-        if self.bank is not None:
-            self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
-        self._carry = row0.reading[:, 0].copy()
-        self.row = 0
-        self.first_rows = row0
-        if self.traces != "none":
-            self._keep_truth(row0, 0)
-        self._started = time.perf_counter()
-        self.elapsed = 0.0
 
     # ------------------------------------------------------------------ stepping
     @property

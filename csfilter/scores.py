@@ -45,6 +45,9 @@ score of the confidences themselves adds the within-bin terms (Stephenson, Coelh
 ``within_covariance``, with within_variance = Σ_k Σ_{i∈k} (f_i − f̄_k)² / N and
 within_covariance = 2 Σ_k Σ_{i∈k} (f_i − f̄_k)(o_i − ō_k) / N. Sums are added row by row in time
 order, so the scores do not depend on how the run was split into blocks.
+
+One job: this file computes the lanes' scores online (the event ROC, delays, reliability, Brier); it
+is long because the matcher's compiled kernel and the scorers that feed it share one state.
 """
 
 from __future__ import annotations

@@ -28,6 +28,10 @@ event loop (:mod:`app.api.body`).
 The route handlers are thin: body parsing in :mod:`app.api.body`, the one submission in
 :func:`app.jobs.submit_run`, limits in :mod:`app.settings`. The request schema the OpenAPI document shows is generated from the
 parameter schema (:mod:`app.api.schema`), never written here.
+
+One job: this file is the REST batch-run routes; it is long because each route states its OpenAPI
+examples and error answers beside its handler (the errors and bodies themselves are
+:mod:`app.api.errors` and :mod:`app.api.body`).
 """
 
 from __future__ import annotations

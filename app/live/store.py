@@ -198,33 +198,8 @@ class LiveRun:
         true_next = float(rows.true_x[-1]) if rows.true_x is not None else math.nan
         obs_next = float(rows.obs[0, -1])
         wall = self.true_wall if self.true_wall is not None else self.origin
-        xs_mm = [c[0] * 1e3 for c in clouds]
-        lo = min(float(np.quantile(x, 0.002)) for x in xs_mm)
-        hi = max(float(np.quantile(x, 0.998)) for x in xs_mm)
-        marks = [v * 1e3 for v in (pre["true_x"], true_next, obs_next) if math.isfinite(v)]
-        lo, hi = min([lo, *marks]), max([hi, *marks])
-        width = max(hi - lo, 0.2)
-        if wall * 1e3 - hi < 2.0 * width:  # the wall is near: show it
-            hi = max(hi, wall * 1e3)
-            lo = min(lo, wall * 1e3)
-        pad = 0.08 * max(hi - lo, 0.2)
-        edges = np.linspace(lo - pad, hi + pad, HIST_BINS + 1)
-        stages = []
-        for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True):
-            wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
-            hist, _ = np.histogram(x * 1e3, edges, weights=wn)
-            mean = float((wn * x).sum())
-            stages.append(
-                {
-                    "name": name,
-                    "hist": _floats(hist, 5),
-                    "mean_mm": mean * 1e3,
-                    "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
-                    "ess": float(1.0 / np.sum(wn * wn)) / len(wn),
-                    "confidence": float((wn * c).sum()),
-                    "distinct": int(np.unique(x).size),
-                }
-            )
+        edges = _stage_edges([c[0] for c in clouds], (pre["true_x"], true_next, obs_next), wall)
+        stages = [_stage(name, x, w, c, edges) for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True)]
         p = self.cfg.params
         self.stages = {
             "pair": f"{pr[0]}/{pr[1]}",
@@ -387,3 +362,35 @@ class LiveRun:
         ]
         engine = sum(pf.x.nbytes * 6 for pf in self.engine.filters.values())
         return int(sum(a.nbytes for a in arrays) + engine)
+
+
+def _stage_edges(xs: list[np.ndarray], marks: tuple[float, ...], wall: float) -> np.ndarray:
+    """The histogram's bin edges, mm: every stage's cloud (its 0.2-99.8 % range), the true and
+    observed positions, and the wall when it is near."""
+    xs_mm = [x * 1e3 for x in xs]
+    lo = min(float(np.quantile(x, 0.002)) for x in xs_mm)
+    hi = max(float(np.quantile(x, 0.998)) for x in xs_mm)
+    shown = [v * 1e3 for v in marks if math.isfinite(v)]
+    lo, hi = min([lo, *shown]), max([hi, *shown])
+    width = max(hi - lo, 0.2)
+    if wall * 1e3 - hi < 2.0 * width:  # the wall is near: show it
+        hi = max(hi, wall * 1e3)
+        lo = min(lo, wall * 1e3)
+    pad = 0.08 * max(hi - lo, 0.2)
+    return np.linspace(lo - pad, hi + pad, HIST_BINS + 1)
+
+
+def _stage(name: str, x: np.ndarray, w: np.ndarray, c: np.ndarray, edges: np.ndarray) -> dict[str, Any]:
+    """One stage's cloud summed up: its weighted histogram, mean, spread, ESS, confidence."""
+    wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
+    hist, _ = np.histogram(x * 1e3, edges, weights=wn)
+    mean = float((wn * x).sum())
+    return {
+        "name": name,
+        "hist": _floats(hist, 5),
+        "mean_mm": mean * 1e3,
+        "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
+        "ess": float(1.0 / np.sum(wn * wn)) / len(wn),
+        "confidence": float((wn * c).sum()),
+        "distinct": int(np.unique(x).size),
+    }

@@ -187,6 +187,45 @@ def coverage(
     chosen = tuple(names) if names is not None else None
     if chosen is not None:
         truth = {n: truth[n] for n in chosen if n in truth}
+    results = _fit_all(logs, chosen, particles, opt, processes, executor, on_fit)
+    covered = dict.fromkeys(truth, 0)
+    profiled = opt.profile
+    covered_profile = dict.fromkeys(truth, 0)
+    failed = 0
+    fits: list[dict[str, Any]] = []
+    for i, r in enumerate(results):
+        if not all(math.isfinite(r.se_z[n]) for n in r.names):
+            failed += 1
+        for n, t in truth.items():
+            covered[n] += int(holds(r.interval.get(n), t))
+            covered_profile[n] += int(holds(r.profile_interval(n), t))
+        fits.append(_fit_record(i, r, profiled))
+    return Coverage(
+        truth=truth,
+        covered=covered,
+        fitted=len(results),
+        failed=failed,
+        particles=particles,
+        steps=int(CHECK_WORLD["steps"]),
+        evaluations=sum(r.evaluations for r in results),
+        elapsed_s=time.perf_counter() - t0,
+        warnings=sum(len(r.warnings) for r in results),
+        estimates=[dict(r.estimate) for r in results],
+        covered_profile=covered_profile if profiled else None,
+        fits=fits,
+    )
+
+
+def _fit_all(
+    logs: Sequence[Trajectory],
+    chosen: tuple[str, ...] | None,
+    particles: int,
+    opt: FitOptions,
+    processes: int | None,
+    executor: Callable[[Trajectory, RunConfig], Executor] | None,
+    on_fit: Callable[[int, FitResult], None] | None,
+) -> list[FitResult]:
+    """Every log fitted: on ``executor``'s cells one after the other, else in worker processes."""
     results: list[FitResult] = []
     if executor is not None:
         for i, traj in enumerate(logs):
@@ -213,47 +252,25 @@ def coverage(
                     results.append(r)
                     if on_fit is not None:
                         on_fit(i, r)
-    covered = dict.fromkeys(truth, 0)
-    profiled = opt.profile
-    covered_profile = dict.fromkeys(truth, 0)
-    failed = 0
-    fits: list[dict[str, Any]] = []
-    for i, r in enumerate(results):
-        if not all(math.isfinite(r.se_z[n]) for n in r.names):
-            failed += 1
-        for n, t in truth.items():
-            covered[n] += int(holds(r.interval.get(n), t))
-            covered_profile[n] += int(holds(r.profile_interval(n), t))
-        fits.append(
-            {
-                "log": i,
-                "estimate": dict(r.estimate),
-                "se_fitted_scale": dict(r.se_z),
-                "se_monte_carlo_fitted_scale": dict(r.se_mc_z),
-                "interval95": {n: list(r.interval[n]) for n in r.names},
-                **(
-                    {"profile_interval95": {n: list(p) for n in r.names if (p := r.profile_interval(n)) is not None}}
-                    if profiled
-                    else {}
-                ),
-                "evaluations": r.evaluations,
-                "warnings": list(r.warnings),
-            }
-        )
-    return Coverage(
-        truth=truth,
-        covered=covered,
-        fitted=len(results),
-        failed=failed,
-        particles=particles,
-        steps=int(CHECK_WORLD["steps"]),
-        evaluations=sum(r.evaluations for r in results),
-        elapsed_s=time.perf_counter() - t0,
-        warnings=sum(len(r.warnings) for r in results),
-        estimates=[dict(r.estimate) for r in results],
-        covered_profile=covered_profile if profiled else None,
-        fits=fits,
-    )
+    return results
+
+
+def _fit_record(i: int, r: FitResult, profiled: bool) -> dict[str, Any]:
+    """One fit of the check as the report writes it."""
+    return {
+        "log": i,
+        "estimate": dict(r.estimate),
+        "se_fitted_scale": dict(r.se_z),
+        "se_monte_carlo_fitted_scale": dict(r.se_mc_z),
+        "interval95": {n: list(r.interval[n]) for n in r.names},
+        **(
+            {"profile_interval95": {n: list(p) for n in r.names if (p := r.profile_interval(n)) is not None}}
+            if profiled
+            else {}
+        ),
+        "evaluations": r.evaluations,
+        "warnings": list(r.warnings),
+    }
 
 
 def noise(

@@ -26,7 +26,7 @@ by an optimiser step by step:
    −H⁻¹ḡ is the estimate, −H the observed information, and the seeds' own maximisers −H⁻¹g_s
    measure its Monte-Carlo error.
 4. Profile (``profile=True``): along each parameter's profile path, the likelihood-ratio interval
-   (:meth:`_Search.profile`).
+   (:meth:`~.profile.Profiling.profile`).
 
 Standard errors: Var = (−H)⁻¹ + Var_MC on the fitted scale, where (−H)⁻¹ is the inverse
 observed information of the pooled surface and Var_MC the covariance of the seeds' maximisers
@@ -35,6 +35,11 @@ fitted scale, mapped back (a log-scaled parameter's interval is asymmetric and p
 97.5 % point of Student's t with the Welch–Satterthwaite degrees of freedom of Var (Var_MC has
 R − 1; 1.96 when it is negligible). A parameter at a bound, a flat direction or a surface that is
 not concave is a warning in the result, never a silent number.
+
+One job: this file is the search (:class:`_Search`, stages 0-3 above, and :func:`fit`, which
+runs it); it is long because the stages share one state, the evaluations pooled so far. The
+profile step (:mod:`.profile`), the options and the result (:mod:`.result`), the surfaces
+(:mod:`.surface`) and the objective (:mod:`.objective`) are their own modules.
 """
 
 from __future__ import annotations
@@ -42,7 +47,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -50,6 +54,8 @@ import numpy as np
 from ..params import ConfigError, RunConfig
 from ..scenario import Trajectory, log_config, log_wall_defaults
 from .objective import Executor, FitCell, run_locally
+from .profile import Profiling
+from .result import FitOptions, FitResult
 from .surface import Quadratic, design_points, fit_quadratic, trust_region_step
 from .table import FITTABLE, LogStats, default_names, log_stats, parse_names
 
@@ -81,162 +87,9 @@ _MAX_COARSE = 150
 # the final surfaces pool every evaluation within this radius of the design's centre (unit
 # coordinates: the design itself has radius 1)
 _POOL_RADIUS = 1.5
-# the profile's points, in standard errors each side of the estimate, and further out where the
-# profile has not fallen by _LR_DROP within them
-_PROFILE_T = (1.0, 2.0, 3.0, 4.0)
-_PROFILE_FAR = (6.0, 9.0)
-# χ²₁(0.95)/2: a likelihood-ratio 95 % interval holds the values within this many nats of the maximum
-_LR_DROP = 1.920729410347062
 
 Progress = Callable[[str, int, int], None]
 """progress(stage, cells done, cells in the batch): after every cell of a batch."""
-
-
-@dataclass(frozen=True)
-class FitOptions:
-    """How a fit searches.
-
-    replicates : filter seeds of the final design (≥ 2 measures the Monte-Carlo error).
-    seed : the first filter seed; replicate r uses seed + r.
-    span : half-width of the settled design, in standard errors of the surface.
-    max_locate, max_settle, max_replicate : iterations of the three stages.
-    profile : also the profile-likelihood interval of each parameter (:meth:`_Search.profile`).
-    weight_scale : τ, nats: a point whose log-likelihood is Δ below the design's best weighs
-    1/(1 + (Δ/τ)²) in the least squares (far points inform the direction, not the curvature).
-    """
-
-    replicates: int = 3
-    seed: int = 0
-    span: float = 3.0
-    max_locate: int = 20
-    max_settle: int = 5
-    max_replicate: int = 3
-    profile: bool = False
-    weight_scale: float = 10.0
-    design_seed: int = 0
-
-
-@dataclass(frozen=True)
-class FitResult:
-    """What a fit found. ``config`` is a :class:`RunConfig` with the estimates (``csfilter run``
-    takes it); ``doc`` its JSON form, the file ``csfilter fit --out`` writes."""
-
-    config: RunConfig
-    names: tuple[str, ...]
-    estimate: dict[str, float]
-    se: dict[str, float]  # natural units (delta method)
-    se_z: dict[str, float]  # on the fitted scale
-    se_mc_z: dict[str, float]  # its Monte-Carlo part
-    interval: dict[str, tuple[float, float]]
-    start: dict[str, tuple[float, str]]
-    bounds: dict[str, tuple[float, float]]
-    log_likelihood: float
-    log_likelihood_sd: float
-    evaluations: int
-    seeds: tuple[int, ...]
-    warnings: tuple[str, ...]
-    history: tuple[dict[str, Any], ...]
-    notes: tuple[str, ...]
-    elapsed_s: float
-    covariance_z: list[list[float]] = field(default_factory=list)
-    profile: dict[str, dict[str, Any]] = field(default_factory=dict)
-    """With ``FitOptions(profile=True)``: per parameter, ``interval95`` (natural units), the
-    path's ``t`` (standard errors from the estimate), ``drop`` (nats below the estimate, mean
-    over the seeds), ``values`` (natural units) and ``open`` (sides the profile never fell by
-    χ²₁(0.95)/2 within the evaluated range or the bounds)."""
-
-    def profile_interval(self, name: str) -> tuple[float, float] | None:
-        """The profile-likelihood 95 % interval of ``name``, if the fit computed one."""
-        p = self.profile.get(name)
-        return None if p is None else (float(p["interval95"][0]), float(p["interval95"][1]))
-
-    def to_json(self) -> dict[str, Any]:
-        """``{"config": RunConfig dict, "fit": {...}}`` (no NaN: null)."""
-
-        def num(x: float) -> float | None:
-            return float(x) if math.isfinite(x) else None
-
-        params = {}
-        for n in self.names:
-            f = FITTABLE[n]
-            params[n] = {
-                "estimate": num(self.estimate[n]),
-                "se": num(self.se[n]),
-                "scale": f.transform.name,
-                "se_fitted_scale": num(self.se_z[n]),
-                "se_monte_carlo_fitted_scale": num(self.se_mc_z[n]),
-                "interval95": [num(self.interval[n][0]), num(self.interval[n][1])],
-                **(
-                    {"profile_interval95": [num(x) for x in self.profile[n]["interval95"]]} if n in self.profile else {}
-                ),
-                "start": num(self.start[n][0]),
-                "start_from": self.start[n][1],
-                "bounds": [num(self.bounds[n][0]), num(self.bounds[n][1])],
-                "unit": f.unit,
-            }
-        return {
-            "config": self.config.to_dict(),
-            "fit": {
-                "filter": self.config.filters[0],
-                "model": self.config.models[0],
-                "particles": self.config.params.particles,
-                "parameters": params,
-                "interval": "95 % Wald on the fitted scale (log for positive scales), mapped back; Student's t "
-                "quantile with the Welch-Satterthwaite degrees of freedom of the Monte-Carlo part",
-                **(
-                    {
-                        "profile": {n: {k: v for k, v in p.items()} for n, p in self.profile.items()},
-                        "profile_interval": "likelihood ratio: the profile within chi2_1(0.95)/2 = 1.92 nats of its "
-                        "maximum, along the final surface's conditional maximiser, each end moved out by the "
-                        "Monte-Carlo error",
-                    }
-                    if self.profile
-                    else {}
-                ),
-                "covariance_fitted_scale": [[num(x) for x in row] for row in self.covariance_z],
-                "log_likelihood": num(self.log_likelihood),
-                "log_likelihood_mc_sd": num(self.log_likelihood_sd),
-                "evaluations": self.evaluations,
-                "method": "response surface: quadratic in the fitted scale by weighted least squares on designs "
-                "around the optimum (common random numbers), iterated; the final designs replicated over seeds "
-                "(each seed its own scrambled, shifted design), every evaluation near the optimum pooled, one "
-                "intercept and gradient per seed, the curvature shared",
-                "seeds": list(self.seeds),
-                "warnings": list(self.warnings),
-                "notes": list(self.notes),
-                "iterations": list(self.history),
-                "elapsed_s": self.elapsed_s,
-            },
-        }
-
-    def table(self) -> str:
-        """The result as a text table: parameter, estimate, SE, 95 % interval, start, bounds."""
-        prof = f"{'profile 95 %':>26}" if self.profile else ""
-        head = (
-            f"{'parameter':<20}{'estimate':>12}{'SE':>11}{'95 % interval':>26}{prof}{'start':>12}{'bounds':>24}  unit"
-        )
-        lines = [head, "-" * len(head)]
-        for n in self.names:
-            lo, hi = self.interval[n]
-            blo, bhi = self.bounds[n]
-            pi = self.profile_interval(n)
-            pcol = ("[" + _g(pi[0]) + ", " + _g(pi[1]) + "]" if pi else "-") if self.profile else ""
-            lines.append(
-                f"{n:<20}{_g(self.estimate[n]):>12}{_g(self.se[n]):>11}{'[' + _g(lo) + ', ' + _g(hi) + ']':>26}"
-                + (f"{pcol:>26}" if self.profile else "")
-                + f"{_g(self.start[n][0]):>12}{'[' + _g(blo) + ', ' + _g(bhi) + ']':>24}  {FITTABLE[n].unit}"
-            )
-        lines.append(
-            f"log-likelihood {self.log_likelihood:.2f} nats (Monte-Carlo sd {self.log_likelihood_sd:.2f}), "
-            f"{self.evaluations} evaluations, {self.config.filters[0]}/{self.config.models[0]} with "
-            f"{self.config.params.particles} particles, seeds {', '.join(map(str, self.seeds))}, {self.elapsed_s:.1f} s"
-        )
-        lines += [f"warning: {w}" for w in self.warnings]
-        return "\n".join(lines)
-
-
-def _g(x: float) -> str:
-    return "-" if not math.isfinite(x) else f"{x:.4g}"
 
 
 def base_config(
@@ -404,7 +257,7 @@ def _starts_and_bounds(
     return {n: starts[n] for n in names}, out_b
 
 
-class _Search:
+class _Search(Profiling):
     """The two stages and the replicated final design, on the fitted scale z."""
 
     def __init__(
@@ -705,120 +558,6 @@ class _Search:
             return c, last_cov
         return c, (m @ m.T) / opt.span**2
 
-    def profile(
-        self, zhat: np.ndarray, cov_stat: np.ndarray, se_mc: np.ndarray, quantile: np.ndarray, seeds: Sequence[int]
-    ) -> dict[str, dict[str, Any]]:
-        """The profile likelihood of each parameter, evaluated: along the path on which the other
-        parameters maximise the final surface given this one, z(t) = ẑ + t·Σ_{·j}/√Σ_jj (t in
-        standard errors of parameter j, Σ = (−H)⁻¹), the log-likelihood at t = ±1, ±2, ±3, ±4
-        with every replicate seed (and at ±6, ±9 on a side that has not yet fallen far enough).
-        Each side is its own quadratic in t (:meth:`_profile_curve`), so the profile may be skewed,
-        as a noise width's is; the interval is where it lies within χ²₁(0.95)/2 = 1.92 nats of its
-        value at the estimate (the likelihood-ratio interval), each end then moved out by the
-        estimate's Monte-Carlo error, √(half-width² + (q·SE_MC)²).
-
-        The path is the surface's conditional maximiser, not a re-maximisation at every point, so
-        its values are at most the true profile's (the error is second order in the surface's)."""
-        d = self.d
-        se = np.sqrt(np.clip(np.diag(cov_stat), 1e-300, None))
-        dirs = [cov_stat[:, j] / se[j] for j in range(d)]
-        tvals: list[list[float]] = [[0.0] for _ in range(d)]
-        yvals: list[list[np.ndarray]] = [[] for _ in range(d)]
-        pts: list[np.ndarray] = []
-
-        def run(want: list[tuple[int, float]], stage: str) -> None:
-            zs = [self._clip(zhat + t * dirs[j]) for j, t in want]
-            y = self.run_cells(stage, [self.natural(z) for z in zs] * len(seeds), [r for r in seeds for _ in zs])
-            y = y.reshape(len(seeds), len(zs))
-            for k, ((j, _t), z) in enumerate(zip(want, zs, strict=True)):
-                tvals[j].append(float((z[j] - zhat[j]) / se[j]))  # the bound may have clipped it
-                yvals[j].append(y[:, k])
-                pts.append(z)
-
-        centre = self.run_cells("profile", [self.natural(zhat)] * len(seeds), list(seeds))
-        for j in range(d):
-            yvals[j].append(np.asarray(centre, np.float64))
-        run([(j, sign * t) for j in range(d) for t in _PROFILE_T for sign in (1.0, -1.0)], "profile")
-        curves = [self._profile_curve(tvals[j], yvals[j]) for j in range(d)]
-        far = [
-            (j, sign * t)
-            for j in range(d)
-            for sign in (1.0, -1.0)
-            if curves[j][1][1 if sign > 0 else 0]
-            for t in _PROFILE_FAR
-        ]
-        far = [(j, t) for j, t in far if self._inside(zhat, dirs[j], t, j)]
-        if far:
-            run(far, "profile (far)")
-            curves = [self._profile_curve(tvals[j], yvals[j]) for j in range(d)]
-        out: dict[str, dict[str, Any]] = {}
-        for j, (n, tf) in enumerate(zip(self.names, self.tf, strict=True)):
-            (lo_t, hi_t), (open_lo, open_hi), t_arr, drop = curves[j]
-            mc = quantile[j] * se_mc[j] / se[j] if math.isfinite(se_mc[j]) else 0.0
-            lo_t = -math.sqrt(lo_t * lo_t + mc * mc) if lo_t < 0 else lo_t
-            hi_t = math.sqrt(hi_t * hi_t + mc * mc) if hi_t > 0 else hi_t
-            lo_z = max(float(self.lo[j]), float(zhat[j] + lo_t * se[j]))
-            hi_z = min(float(self.hi[j]), float(zhat[j] + hi_t * se[j]))
-            sides = [side for side, o in (("lower", open_lo), ("upper", open_hi)) if o]
-            if sides:
-                self.warnings.append(
-                    f"{n}'s profile likelihood did not fall by {_LR_DROP:.2f} nats on its {' and '.join(sides)} "
-                    "side within the range evaluated (or the bounds): its profile interval is open there"
-                )
-            order = np.argsort(t_arr)
-            out[n] = {
-                "interval95": [tf.inverse(lo_z), tf.inverse(hi_z)],
-                "t": [float(t_arr[i]) for i in order],
-                "drop": [float(drop[i]) for i in order],
-                "values": [tf.inverse(float(zhat[j] + t_arr[i] * se[j])) for i in order],
-                "open": sides,
-            }
-        return out
-
-    def _inside(self, zhat: np.ndarray, direction: np.ndarray, t: float, j: int) -> bool:
-        """Whether z(t) on parameter j's path is still inside its bounds (else it adds nothing)."""
-        z = zhat[j] + t * direction[j]
-        return bool(self.lo[j] < z < self.hi[j])
-
-    @staticmethod
-    def _profile_curve(
-        t: Sequence[float], y: Sequence[np.ndarray]
-    ) -> tuple[tuple[float, float], tuple[bool, bool], np.ndarray, np.ndarray]:
-        """The likelihood-ratio interval of one parameter's profile, in t: ``y`` holds, per point,
-        every seed's value, the first point being the estimate (t = 0). With common random numbers
-        a seed's values differ by its offset, so the profile is each seed's fall below its own
-        value at the estimate, averaged over the seeds; each side is a quadratic through the
-        origin, b·t + c·t², fitted by least squares to that side's falls (weighted like the
-        surfaces' points); an end is where its side's curve first reaches χ²₁(0.95)/2 walking out
-        from the estimate. The reference is the estimate, not the largest value along the path:
-        the largest of noisy values sits above the profile's maximum, and would narrow every
-        interval. Returns ((lo, hi), (lower open, upper open), the points' t, their mean fall)."""
-        t_arr = np.asarray(t, np.float64)
-        ys = np.column_stack(y)  # (seeds, points)
-        drop = np.mean(ys[:, :1] - ys, axis=0)
-        ends: list[float] = []
-        opens: list[bool] = []
-        for sign in (-1.0, 1.0):
-            side = np.sign(t_arr) == sign
-            tt, dd = t_arr[side], drop[side]
-            fin = np.isfinite(dd)
-            w = np.where(fin, 1.0 / (1.0 + (np.maximum(np.where(fin, dd, 0.0), 0.0) / 10.0) ** 2), 0.0)
-            x = np.column_stack([tt, tt * tt]) * np.sqrt(w)[:, None]
-            coef, *_ = np.linalg.lstsq(x[fin], (np.where(fin, dd, 0.0) * np.sqrt(w))[fin], rcond=None)
-            reach = float(np.max(np.abs(tt))) if tt.size else 0.0
-            grid = np.linspace(0.0, sign * reach, 4001)
-            f = coef[0] * grid + coef[1] * grid * grid
-            over = np.nonzero(f >= _LR_DROP)[0]
-            if over.size == 0:
-                ends.append(sign * reach)
-                opens.append(True)
-                continue
-            k = int(over[0])
-            # between grid[k − 1] (below the level) and grid[k] (at or above it)
-            ends.append(float(grid[k - 1] + (grid[k] - grid[k - 1]) * (_LR_DROP - f[k - 1]) / (f[k] - f[k - 1])))
-            opens.append(False)
-        return (ends[0], ends[1]), (opens[0], opens[1]), t_arr, drop
-
     def _reshape(self, m: np.ndarray, q: Quadratic, drop: float, limit: float = 4.0) -> np.ndarray:
         """The next design's M: along each eigen-direction v of H (unit coordinates) the half-width
         at which the surface falls by ``drop`` nats, sqrt(2·drop/|λ|) (at most ``limit`` times
@@ -919,39 +658,8 @@ class _Search:
         lost = int((~np.isfinite(y)).sum())
         if lost:
             self.warnings.append(f"the filter lost the log at {lost} of {y.size} points of the final design")
-        if q.concave:
-            ustar = q.argmax()
-            if float(np.linalg.norm(ustar)) > 1.5:
-                self.warnings.append(
-                    "the final surface's maximiser lies outside its design (|u| = "
-                    f"{float(np.linalg.norm(ustar)):.2f}): the estimate extrapolates"
-                )
-                ustar = trust_region_step(q.g, q.H, radius=1.5)
-            cov_stat = m @ np.linalg.inv(-q.H) @ m.T
-        else:
-            fin = np.isfinite(y)
-            ustar = u[int(np.argmax(np.where(fin, y, -np.inf)))]
-            cov_stat = np.full((d, d), np.nan)
-            lam, vec = np.linalg.eigh(q.H)
-            bad = vec[:, int(np.argmax(lam))]
-            main = ", ".join(self.names[j] for j in np.argsort(-np.abs(bad))[:2] if abs(bad[j]) > 0.3)
-            self.warnings.append(
-                f"the log-likelihood surface is not concave at the optimum found (a curvature of "
-                f"{lam.max():+.3g} nats along a direction mostly of {main}): no standard errors; "
-                "the estimate is the best point evaluated"
-            )
-        zhat = self._clip(c + m @ ustar)
-        # Monte-Carlo error: the spread of the seeds' maximisers under the shared curvature, over
-        # the number of seeds (the pooled maximiser is their mean); R − 1 degrees of freedom
-        if q.concave and q.g_seeds is not None:
-            per_seed = q.seed_argmax() @ m.T
-            cov_mc = np.atleast_2d(np.cov(per_seed.T)) / len(seeds)
-        elif q.concave:
-            qr = fit_quadratic(u, y, self.weights(y, s), s)
-            cov_mc = m @ qr.argmax_cov() @ m.T
-            self.warnings.append("one replicate seed: the Monte-Carlo error is the regression's own")
-        else:
-            cov_mc = np.full((d, d), np.nan)
+        zhat, cov_stat = self._estimate(c, m, u, y, q)
+        cov_mc = self._monte_carlo(m, u, y, s, q, len(seeds))
         cov = cov_stat + cov_mc
         se_z = np.sqrt(np.clip(np.diag(cov), 0.0, None)) if np.all(np.isfinite(np.diag(cov))) else np.full(d, np.nan)
         se_mc = np.sqrt(np.clip(np.diag(cov_mc), 0.0, None))
@@ -996,6 +704,53 @@ class _Search:
             covariance_z=[[float(x) for x in row] for row in cov],
             profile=profile,
         )
+
+    def _estimate(
+        self, c: np.ndarray, m: np.ndarray, u: np.ndarray, y: np.ndarray, q: Quadratic
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The estimate ẑ and the statistical part of its covariance, (−H)⁻¹ on the fitted scale (NaN
+        where the final surface is not concave: then ẑ is the best point evaluated)."""
+        d = self.d
+        if q.concave:
+            ustar = q.argmax()
+            if float(np.linalg.norm(ustar)) > 1.5:
+                self.warnings.append(
+                    "the final surface's maximiser lies outside its design (|u| = "
+                    f"{float(np.linalg.norm(ustar)):.2f}): the estimate extrapolates"
+                )
+                ustar = trust_region_step(q.g, q.H, radius=1.5)
+            cov_stat = m @ np.linalg.inv(-q.H) @ m.T
+        else:
+            fin = np.isfinite(y)
+            ustar = u[int(np.argmax(np.where(fin, y, -np.inf)))]
+            cov_stat = np.full((d, d), np.nan)
+            lam, vec = np.linalg.eigh(q.H)
+            bad = vec[:, int(np.argmax(lam))]
+            main = ", ".join(self.names[j] for j in np.argsort(-np.abs(bad))[:2] if abs(bad[j]) > 0.3)
+            self.warnings.append(
+                f"the log-likelihood surface is not concave at the optimum found (a curvature of "
+                f"{lam.max():+.3g} nats along a direction mostly of {main}): no standard errors; "
+                "the estimate is the best point evaluated"
+            )
+        return self._clip(c + m @ ustar), cov_stat
+
+    def _monte_carlo(
+        self, m: np.ndarray, u: np.ndarray, y: np.ndarray, s: np.ndarray, q: Quadratic, seeds: int
+    ) -> np.ndarray:
+        """The estimate's Monte-Carlo covariance on the fitted scale."""
+        d = self.d
+        # Monte-Carlo error: the spread of the seeds' maximisers under the shared curvature, over
+        # the number of seeds (the pooled maximiser is their mean); R − 1 degrees of freedom
+        if q.concave and q.g_seeds is not None:
+            per_seed = q.seed_argmax() @ m.T
+            cov_mc = np.atleast_2d(np.cov(per_seed.T)) / seeds
+        elif q.concave:
+            qr = fit_quadratic(u, y, self.weights(y, s), s)
+            cov_mc = m @ qr.argmax_cov() @ m.T
+            self.warnings.append("one replicate seed: the Monte-Carlo error is the regression's own")
+        else:
+            cov_mc = np.full((d, d), np.nan)
+        return cov_mc
 
     def _check(self, n: str, j: int, zhat: np.ndarray, se_z: np.ndarray, se_mc: np.ndarray) -> None:
         f = FITTABLE[n]

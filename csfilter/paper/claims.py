@@ -14,6 +14,9 @@ exploratory runs of this engine: they record what it does, so that a change that
 
 It is one file of some 600 lines on purpose: the sheet is read, reviewed and changed as a whole
 (every claim beside the thresholds that judge it), and a claim is data, not code.
+
+One job: this file is the sheet of claims and thresholds; it is long because every claim carries the
+paper's words and their reading beside its checks.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ one cell of a sweep each (in this process, or as tasks on a cluster through ``ex
 the metrics bit-identical to ``csfilter run`` of the same config. It is one file of some 600
 lines: the declarations of what runs (most of it data: the sweeps, the grid, the mapping
 experiments) beside the few functions that run them, which read them.
+
+One job: this file declares what the reproduction runs (the experiments, sweeps, grid and mapping
+runs) and runs it; it is long because each experiment states its own settings.
 """
 
 from __future__ import annotations

@@ -240,7 +240,8 @@ def test_the_interval_quantile_carries_the_degrees_of_freedom_of_the_monte_carlo
 
 
 def test_the_profile_interval_is_where_each_side_falls_1_92_nats() -> None:
-    from csfilter.fit.engine import _LR_DROP, _Search
+    from csfilter.fit.engine import _Search
+    from csfilter.fit.profile import _LR_DROP
 
     # a skewed profile: ℓ(t) = −(0.2·t + 0.9·t²) below the estimate, −(−0.1·t + 0.3·t²) above,
     # in standard errors t, with one offset per seed (common random numbers)
