@@ -124,9 +124,16 @@ def run_field(
     return field(default=default, metadata={"run": spec})
 
 
+_FIELDS: dict[type, tuple[RunField, ...]] = {}
+
+
 def run_fields(cls: type[RunConfig] | None = None) -> tuple[RunField, ...]:
-    """The declarations of ``cls``'s fields (default :class:`RunConfig`), in their order."""
-    return tuple(dataclasses.replace(f.metadata["run"], name=f.name) for f in dataclasses.fields(cls or RunConfig))
+    """The declarations of ``cls``'s fields (default :class:`RunConfig`), in their order (read
+    once per class: a dataclass's fields are fixed when it is made)."""
+    cls = cls or RunConfig
+    if cls not in _FIELDS:
+        _FIELDS[cls] = tuple(dataclasses.replace(f.metadata["run"], name=f.name) for f in dataclasses.fields(cls))
+    return _FIELDS[cls]
 
 
 @dataclass(frozen=True)
