@@ -194,6 +194,49 @@ class Stepper:
             if p.map_replicas > 1
         }
         self.kalman = KalmanFilter(p, self.trials) if config.kalman else None
+        self._scoring(sc, simulated)
+        self._histories(config.traces if traces is None else traces)
+        self._block_bytes = block_bytes
+        self._stream = sc.stream()
+        row0 = self._stream.take(1)
+        for pf in self._every_filter():
+            pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
+        if self.kalman is not None:
+            self.kalman.initialize(row0.obs[:, 0])
+        if self.bank is not None:
+            self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
+        self._carry = row0.reading[:, 0].copy()
+        self._carry_input = self._known_input(row0)[:, 0].copy()
+        self.row = 0
+        self.first_rows = row0
+        if self.traces != "none":
+            self._keep_truth(row0, 0)
+        self._started = time.perf_counter()
+        self.elapsed = 0.0
+
+    def _histories(self, traces: str) -> None:
+        """What the run keeps of its steps (``traces``): the filters', the twins', the baselines'
+        and the Kalman filter's histories, and each mapped filter's last outputs."""
+        self.traces = traces
+        self._hist: _History | None = None
+        self._khist: _History | None = None
+        self._twin_hist: _History | None = None
+        self._last: dict[Pair, F64] = {}  # each mapped filter's outputs at the last row (its map's at the end)
+        self._twin_last: dict[Pair, F64] = {}
+        self._truth: dict[str, F64] = {}
+        if self.traces != "none":
+            fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
+            if self.bank is not None:
+                fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
+            self._hist = _History(self.traces, self.steps, self.trials, fields)
+            twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
+            self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields) if self.twins else None
+            self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
+
+    def _scoring(self, sc: Scenario, simulated: bool) -> None:
+        """What scores the run: each pair's metric accumulator and scorer, the Kalman filter's
+        metrics, and the baselines' bank."""
+        config, p = self.config, self.params
         # each trial scored against its own truth where the trials' physics differ (a MuJoCo world)
         varies = bool(getattr(sc, "varies_by_trial", False))
         acc = TrialwiseAccumulator if varies else MetricAccumulator
@@ -218,38 +261,6 @@ class Stepper:
             self.bank = Bank(
                 config, sc, self.trials, simulated=from_config, world=world if world is not None else p, seed=world_seed
             )
-        self.traces = config.traces if traces is None else traces
-        self._hist: _History | None = None
-        self._khist: _History | None = None
-        self._twin_hist: _History | None = None
-        self._last: dict[Pair, F64] = {}  # each mapped filter's outputs at the last row (its map's at the end)
-        self._twin_last: dict[Pair, F64] = {}
-        self._truth: dict[str, F64] = {}
-        if self.traces != "none":
-            fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
-            if self.bank is not None:
-                fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
-            self._hist = _History(self.traces, self.steps, self.trials, fields)
-            twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
-            self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields) if self.twins else None
-            self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
-        self._block_bytes = block_bytes
-        self._stream = sc.stream()
-        row0 = self._stream.take(1)
-        for pf in self._every_filter():
-            pf.initialize(row0.obs[:, 0], row0.reading[:, 0])
-        if self.kalman is not None:
-            self.kalman.initialize(row0.obs[:, 0])
-        if self.bank is not None:
-            self.bank.initialize(row0.obs[:, 0], row0.reading[:, 0])
-        self._carry = row0.reading[:, 0].copy()
-        self._carry_input = self._known_input(row0)[:, 0].copy()
-        self.row = 0
-        self.first_rows = row0
-        if self.traces != "none":
-            self._keep_truth(row0, 0)
-        self._started = time.perf_counter()
-        self.elapsed = 0.0
 
     def _accumulator(self, acc: Any, pf: ParticleFilter) -> MetricAccumulator | TrialwiseAccumulator:
         """The online metrics of filter ``pf`` (``acc``: the accumulator class for the scenario)."""

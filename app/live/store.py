@@ -203,22 +203,7 @@ class LiveRun:
         marks = [v * 1e3 for v in (pre["true_x"], true_next, obs_next) if math.isfinite(v)]
         # the axis over where the weight is, the truth, the observation and a near wall (app.live.teach)
         edges = teach.zoom_edges([(c[0] * 1e3, c[2]) for c in clouds], marks, wall * 1e3, HIST_BINS)
-        stages: list[dict[str, Any]] = []
-        for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True):
-            wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
-            hist, _ = np.histogram(x * 1e3, edges, weights=wn)
-            mean = float((wn * x).sum())
-            stages.append(
-                {
-                    "name": name,
-                    "hist": _floats(hist, 5),
-                    "mean_mm": mean * 1e3,
-                    "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
-                    "ess": float(1.0 / np.sum(wn * wn)) / len(wn),
-                    "confidence": float((wn * c).sum()),
-                    "distinct": int(np.unique(x).size),
-                }
-            )
+        stages = [_stage(name, x, w, c, edges) for name, (x, _v, w, c) in zip(STAGES, clouds, strict=True)]
         for a, b in itertools.pairwise(stages):  # read with a resolution: rounding noise is "unchanged"
             b["change"] = teach.spread_change(a["std_mm"], b["std_mm"])
         for st in stages:
@@ -389,3 +374,19 @@ class LiveRun:
         ]
         engine = sum(pf.x.nbytes * 6 for pf in self.engine.filters.values())
         return int(sum(a.nbytes for a in arrays) + engine)
+
+
+def _stage(name: str, x: np.ndarray, w: np.ndarray, c: np.ndarray, edges: np.ndarray) -> dict[str, Any]:
+    """One stage's cloud summed up: its weighted histogram, mean, spread, ESS, confidence."""
+    wn = w / w.sum() if w.sum() > 0 else np.full(len(w), 1.0 / len(w))
+    hist, _ = np.histogram(x * 1e3, edges, weights=wn)
+    mean = float((wn * x).sum())
+    return {
+        "name": name,
+        "hist": _floats(hist, 5),
+        "mean_mm": mean * 1e3,
+        "std_mm": float(np.sqrt(max(float((wn * (x - mean) ** 2).sum()), 0.0))) * 1e3,
+        "ess": float(1.0 / np.sum(wn * wn)) / len(wn),
+        "confidence": float((wn * c).sum()),
+        "distinct": int(np.unique(x).size),
+    }
