@@ -393,12 +393,15 @@ class SceneView:
             )
 
     def _add_ticks(self, lay: Layout) -> None:
-        """A distance label every 10 scene units, and what the magnification is when there is one."""
+        """A distance label every 10 scene units, and what the magnification is when there is one.
+        Only the wall's label says "mm" (the panel's heading does too): a label keeps its size on
+        the screen while a small panel draws the ticks closer, and "−60 mm−50 mm" ran together
+        in a 1280×720 lab."""
         sc, hw = self.client.scene, lay.half_width
         for x in np.arange(lay.x_min, 0.1, 10.0):
             self._nodes[f"tick{x:g}"] = sc.add_label(
                 f"/csf/ticks/t{int(-x)}",
-                f"{x / lay.zoom:g} mm",
+                f"{x / lay.zoom:g}" if x < -0.05 else "0 mm",
                 position=(float(x), -hw - 1.0, 0.0),
                 font_screen_scale=0.95,
                 anchor="top-center",

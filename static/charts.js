@@ -169,7 +169,7 @@ const CHARTS = {
     },
   },
   ess: {
-    title: "Effective sample size", y: "ESS / N", range: [0, 1.05],
+    title: "Effective sample size", y: "ESS / N", range: [-0.03, 1.05],
     series() { return S.run.pairs.flatMap((p) => pairSeries(p, (n) => view(S.data.ess[p.name], n))); },
     layout() {
       const o = onsetShapes(false);
