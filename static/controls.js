@@ -167,6 +167,22 @@ export function buildControls(schema) {
   $("#new-seed").addEventListener("click", () => { S.seed = Math.floor(Math.random() * 1e6); $("#seed").value = S.seed; changed(); });
   $("#trials").addEventListener("change", () => { S.trials = Math.max(1, Math.round(Number($("#trials").value) || 1)); refreshRanges(); changed(); });
 }
+// The parameters the chosen contact models do not use: the filters' compliant model's (K, C) when
+// every filter is rigid. Shown dimmed, with a note; a refused value of one is not named in the status.
+const COMPLIANT_GROUP = "Filter contact model";
+function unusedParams() {
+  const rigid = (($("#models input:checked") || {}).value || "rigid") === "rigid";
+  return new Set(rigid && S.schema ? S.schema.params.filter((p) => p.group === COMPLIANT_GROUP).map((p) => p.name) : []);
+}
+function showUnused() {
+  const idle = unusedParams();
+  for (const d of $$(".param[data-param]")) {
+    const off = idle.has(d.dataset.param);
+    const label = d.querySelector(".label");
+    d.classList.toggle("unused", off);
+    if (off) label.dataset.note = "not used by the rigid model"; else delete label.dataset.note;
+  }
+}
 function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
 function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
 // The prior controls that matter for the settings: the section only with the wall estimated;
@@ -184,6 +200,7 @@ function showMapControls() {
     show(`${q}_prior_lo`, used && kind === "uniform"); show(`${q}_prior_hi`, used && kind === "uniform");
   }
   show("map_discount", v.map_method !== "naive");
+  showUnused();
 }
 // Put a config into the controls; fields the server refused keep what the user typed.
 export function loadConfig(cfg, keepInvalid) {
@@ -262,11 +279,15 @@ export function showErrors(errors, applied) {
     if (div) { div.classList.add("invalid"); if (div.closest("details")) div.closest("details").open = true; }
     S.errors[path] = message;
   }
-  const names = errors.map(({ path }) => {
+  // A refused value of a parameter the chosen models do not use (K and C with the filters rigid)
+  // changes nothing the charts show: its message stays by its control, the status does not name it.
+  const idle = unusedParams();
+  const names = errors.filter(({ path }) => !idle.has(path.replace(/^params\./, ""))).map(({ path }) => {
     const m = /^params\.(\w+)/.exec(path);
     return m && S.specs[m[1]] ? S.specs[m[1]].label : path;
   });
   const what = [...new Set(names)].join(", ");
+  if (!what) { status(S.runStatus || ""); return; }
   status(applied ? `Not applied: ${what} (see the message by the control); your other changes are applied.`
     : `Not applied: ${what} — see the message by the control; the charts still show the last valid settings.`, true);
 }

@@ -148,6 +148,8 @@ function onHello(m) {
     loadScene(`/viser/ws/${S.follow}`, true);
     return;
   }
+  const downFor = S.downSince === null ? null : (Date.now() - S.downSince) / 1000;
+  S.downSince = null;
   const newSession = S.sid !== m.session;
   S.sid = m.session; sessionStorage.setItem("csf-session", m.session);
   S.control = m.control_token; sessionStorage.setItem("csf-control", m.control_token);
@@ -161,7 +163,10 @@ function onHello(m) {
       ? "This tab's session is open in another tab, so this tab got a session of its own"
       : m.reason === "denied"
         ? "The server did not recognise this tab as the owner of its session, so this is a new session"
-        : `The connection was down for longer than the server keeps a closed tab's session (${m.limits.grace_s} s), so this is a new session`;
+        : downFor !== null && downFor < m.limits.grace_s
+          // back sooner than the server keeps a closed tab's session: the server itself was restarted
+          ? `The server was restarted (the connection was down for ${Math.max(1, Math.round(downFor))} s), so this is a new session`
+          : `The connection was down for longer than the server keeps a closed tab's session (${m.limits.grace_s} s), so this is a new session`;
     if (S.lastConfig) { sendConfig(S.lastConfig); banner(`${why}; your settings were restored (the playhead is back at t = 0).`, "warn"); }
     else banner(`${why}.`, "warn");
   } else {

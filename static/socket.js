@@ -45,6 +45,7 @@ export function connect() {
   ws.onmessage = (ev) => onMessage({ data: ev.data, at: performance.now() });
   ws.onclose = () => {
     if (S.ws !== ws) return;
+    if (S.downSince === null) S.downSince = Date.now(); // how long it was down, told when it is back
     conn.className = "conn bad";
     if (S.fatal) { conn.textContent = "● closed"; return; }
     S.retries += 1;

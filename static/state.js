@@ -16,7 +16,7 @@ export function createState() {
     sid: sessionStorage.getItem("csf-session"), control: sessionStorage.getItem("csf-control"), sceneKey: null,
     instance: Math.random().toString(36).slice(2) + Date.now().toString(36),
     follow: query.get("follow"), follower: query.has("follow"), followToken: null, ownerAway: false,
-    ws: null, fatal: false, retries: 0, connectedOnce: false, busy: null, busyTimer: null, retryAt: 0,
+    ws: null, downSince: null, fatal: false, retries: 0, connectedOnce: false, busy: null, busyTimer: null, retryAt: 0,
     limits: null, ready: false, queue: [], messages: 0,
     // the run, its data and the playback
     gen: -1, run: null, data: null, prevData: null, onset: null, metrics: null, lastWall: null, runStatus: "",

@@ -8,7 +8,8 @@ Usage (any test module; the dashboard's tests may reuse it)::
         httpx.get(server.url + "/api/schema")
 
 The child binds port 0 itself and reports the port it got on its first stdout line, so there is
-no race for a port with other servers on the machine. ``env`` adds environment variables (the
+no race for a port with other servers on the machine (``CSFILTER_TEST_PORT`` in ``env`` binds that
+port instead: a server restarted where its pages reconnect). ``env`` adds environment variables (the
 ``CSFILTER_*`` limits) for that server only. ``stop()`` sends SIGTERM (uvicorn shuts down and the
 app's lifespan stops its worker processes), then kills the child if it has not exited in 10 s.
 The child's stderr goes to a temporary file; ``log()`` returns it (useful in failure messages).
@@ -142,7 +143,7 @@ def _serve() -> None:
     # IPPROTO_TCP, and without it every small response stalls ~40 ms (Nagle × delayed ACK).
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
+    sock.bind(("127.0.0.1", int(os.environ.get("CSFILTER_TEST_PORT", "0"))))  # a given port: a restart
     print(sock.getsockname()[1], flush=True)
     server = uvicorn.Server(uvicorn.Config(create_app(), log_level="warning", lifespan="on"))
     server.run(sockets=[sock])
