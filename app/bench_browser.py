@@ -6,7 +6,7 @@ playwright, ``CSFILTER_CHROMIUM`` or ``/usr/bin/chromium``) and prints:
 - first chart: navigation start to the first chart drawn, cold (a fresh browser profile) and
   warm (a reload: the assets come from the browser's cache), with the kernels already compiled;
 - slider change to charts redrawn, median and 90th percentile over ``--changes`` clicks on a
-  slider, split into server compute (the engine's time, as the server reports it), transfer
+  slider (the lines as SVG, the page's default, or with ``--render gl|both`` as WebGL traces), split into server compute (the engine's time, as the server reports it), transfer
   (the rest of the time until the page has the last data: debounce, websocket, JSON) and
   Plotly (the page's drawing); for the default 5 filters and for 10 (both contact models);
 - what the page's assets weigh on the wire (gzip) and their cache headers.
@@ -160,6 +160,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m app.bench_browser", description=__doc__.split("\n\n")[0])
     ap.add_argument("--changes", type=int, default=20, help="slider changes per case (default 20)")
     ap.add_argument("--loads", type=int, default=3, help="page loads for the first-chart time (default 3)")
+    ap.add_argument(
+        "--render",
+        choices=("gl", "svg", "both"),
+        default="svg",
+        help="the charts' lines as SVG (the page's default), as WebGL traces (?render=gl), or both in turn",
+    )
+    ap.add_argument("--only", choices=("all", "first", "changes"), default="all", help="what to measure")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.serve:
@@ -174,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         with sync_playwright() as pw:
             b = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
             cold, warm, scene_cold = [], [], []
-            for _ in range(a.loads):
+            for _ in range(a.loads if a.only != "changes" else 0):
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})
                 pg = ctx.new_page()
                 pg.goto(url)
@@ -195,16 +202,19 @@ def main(argv: list[str] | None = None) -> int:
                     f"  fresh profile: median {statistics.median(cold):.0f} ms, max {max(cold):.0f} ms ({len(cold)} loads)"
                 )
                 print(f"  reload (cached assets): median {statistics.median(warm):.0f} ms, max {max(warm):.0f} ms")
-                print(f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms")
+                print(
+                    f"  3-D scene connected (fresh profile): median {statistics.median(scene_cold):.0f} ms; {_load()}"
+                )
             cases: tuple[tuple[str, dict[str, str]], ...] = (
                 ("5 filters × 1 model (default)", {}),
                 ("5 filters × 2 models", {"models": "both"}),
                 ("5 filters × 1 model, wall estimated", {"wall": "estimated"}),
             )
-            for label, how in cases:
+            renders = ("gl", "svg") if a.render == "both" else (a.render,)
+            for label, how, render in [(c[0], c[1], r) for c in cases for r in renders if a.only != "first"]:
                 ctx = b.new_context(viewport={"width": 1600, "height": 900})
                 pg = ctx.new_page()
-                pg.goto(url)
+                pg.goto(url + ("/?render=gl" if render == "gl" else "/"))
                 pg.wait_for_function("window.csf && window.csf.run && window.csf.sceneClients > 0", timeout=60_000)
                 for group, value in how.items():
                     g = pg.evaluate("window.csf.gen")
@@ -214,7 +224,10 @@ def main(argv: list[str] | None = None) -> int:
                 pg.wait_for_function("window.csf.drawn.rows === window.csf.run.steps", timeout=30_000)
                 pg.wait_for_timeout(800)
                 rs, scene = _changes(pg, a.changes)
-                print(f"slider change, {label}, 150 particles, playhead at step 500; target median < 150 ms")
+                print(
+                    f"slider change, {label}, lines as {'WebGL' if render == 'gl' else 'SVG'}, 150 particles, "
+                    f"playhead at step 500; target median < 150 ms; {_load()}"
+                )
                 for k, what in PARTS:
                     xs = [r[k] for r in rs]
                     print(f"  {what:<38} median {statistics.median(xs):6.1f} ms   p90 {_q(xs, 0.9):6.1f} ms")

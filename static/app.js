@@ -15,6 +15,7 @@
  *   charts.js (data, Plotly charts, legend, stages, metrics), which sends (socket.js);
  *   controls.js (controls, config, modes, files, keys), which sends and redraws (charts.js);
  *   messages.js (the server's messages applied to the page: the charts and the controls);
+ *   export.js (the run saved as one offline HTML file, the charts as PNG/SVG), which only reads;
  *   app.js, this one: it makes the state, hands it to each module (its init) and gives the wire
  *     its table of handlers (messages.js), the one way up from the socket.
  * Each exports only what the modules above it use, and gets the state from here, never through
@@ -27,9 +28,10 @@ import * as charts from "./charts.js";
 import * as messages from "./messages.js";
 import * as socket from "./socket.js";
 import * as scene from "./scene.js";
+import * as exporter from "./export.js";
 
 const S = createState();
-for (const m of [controls, charts, messages, scene]) m.init(S);
+for (const m of [controls, charts, messages, scene, exporter]) m.init(S);
 socket.init(S, messages.handlers); // the server's messages, each to its handler
 window.csf = debugView(S); // for tests and the curious (state.js); no module reads it
 const { wire, setMode, readHash, buildControls } = controls;
@@ -39,6 +41,7 @@ const { connect, onMessage } = socket;
 async function main() {
   mark(S, "start");
   wire();
+  exporter.wireExport();
   setMode(S.mode, true);
   if (S.follower) lockControls();
   S.hashConfig = readHash();

@@ -6,7 +6,8 @@ import { loadScene } from "./scene.js";
 let S; // the page's state (state.js), handed over by app.js
 export function init(state) { S = state; }
 
-const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"] };
+// The mode bar's camera saves the chart as a PNG at 4× its size on screen (print resolution).
+const PLOT_CONFIG = { displaylogo: false, responsive: true, modeBarButtonsToRemove: ["lasso2d", "select2d"], toImageButtonOptions: { format: "png", scale: 4 } };
 const STAGE_NAMES = ["before", "predict", "weight", "resample"];
 const FILTER_ORDER = ["sir", "nipf", "nspf", "pjpf", "fspf"];
 function filterIndex(f) { return Math.max(0, FILTER_ORDER.indexOf(f)); }
@@ -291,8 +292,13 @@ function decimateIndex(ys, n, cols) {
   return keep;
 }
 function pick(arr, idx) { const out = new Float64Array(idx.length); for (let i = 0; i < idx.length; i++) out[i] = arr[idx[i]]; return out; }
+// The time-series lines as SVG (Plotly's scatter), or with ?render=gl as WebGL traces (scattergl).
+// Measured (app/bench_browser.py --render both, software-rendered Chromium, 2 cores at load 10-14):
+// WebGL drew ten lanes in 153 ms against SVG's 179 (five: 125 against 137) but made the 3-D scene's
+// redraw three times slower (1.8 s against 0.6 s: both share the one software GL), so SVG stays the default.
+const TRACE_TYPE = new URLSearchParams(location.search).get("render") === "gl" ? "scattergl" : "scatter";
 function traceOf(s, n, cols) {
-  const t = { name: s.name, ...s.style, visible: vis(s.key, s.group) };
+  const t = { type: TRACE_TYPE, name: s.name, ...s.style, visible: vis(s.key, s.group) };
   if (s.markers) {
     const m = s.make(n);
     t.x = m.x; t.y = m.y; t.marker = { ...t.marker, color: m.color, symbol: m.symbol };
