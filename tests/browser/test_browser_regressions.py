@@ -371,6 +371,7 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, browser: Any
         "messages.js",
         "charts.js",
         "scene.js",
+        "export.js",
     }
     first_load, reload_asked = loads_of_a_reload(browser, live_server.url + "/")
     loaded = {
