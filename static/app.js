@@ -16,6 +16,7 @@
  *   controls.js (controls, config, modes, files, keys), which sends and redraws (charts.js);
  *   lessons.js (a lesson's picker, steps and card in Present mode), which sends and redraws;
  *   messages.js (the server's messages applied to the page: the charts and the controls);
+ *   export.js (the run saved as one offline HTML file, the charts as PNG/SVG), which only reads;
  *   app.js, this one: it makes the state, hands it to each module (its init) and gives the wire
  *     its table of handlers (messages.js), the one way up from the socket.
  * Each exports only what the modules above it use, and gets the state from here, never through
@@ -29,9 +30,10 @@ import * as messages from "./messages.js";
 import * as socket from "./socket.js";
 import * as scene from "./scene.js";
 import * as lessons from "./lessons.js";
+import * as exporter from "./export.js";
 
 const S = createState();
-for (const m of [controls, charts, messages, scene, lessons]) m.init(S);
+for (const m of [controls, charts, messages, scene, lessons, exporter]) m.init(S);
 socket.init(S, messages.handlers); // the server's messages, each to its handler
 window.csf = debugView(S); // for tests and the curious (state.js); no module reads it
 const { wire, setMode, readHash, buildControls } = controls;
@@ -42,6 +44,7 @@ async function main() {
   mark(S, "start");
   wire();
   lessons.wireLessons();
+  exporter.wireExport();
   setMode(S.mode, true);
   if (S.follower) lockControls();
   S.hashConfig = readHash();

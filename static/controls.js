@@ -198,6 +198,22 @@ function setRunField(name, v) {
   if (!el) return;
   if (el.type === "checkbox") el.checked = Boolean(v); else el.value = String(v);
 }
+// The parameters the chosen contact models do not use: the filters' compliant model's (K, C) when
+// every filter is rigid. Shown dimmed, with a note; a refused value of one is not named in the status.
+const COMPLIANT_GROUP = "Filter contact model";
+function unusedParams() {
+  const rigid = (($("#models input:checked") || {}).value || "rigid") === "rigid";
+  return new Set(rigid && S.schema ? S.schema.params.filter((p) => p.group === COMPLIANT_GROUP).map((p) => p.name) : []);
+}
+function showUnused() {
+  const idle = unusedParams();
+  for (const d of $$(".param[data-param]")) {
+    const off = idle.has(d.dataset.param);
+    const label = d.querySelector(".label");
+    d.classList.toggle("unused", off);
+    if (off) label.dataset.note = "not used by the rigid model"; else delete label.dataset.note;
+  }
+}
 function isMapParam(s) { return s.group === MAP_GROUP || MAP_EXTRA.includes(s.name); }
 function wallMode() { return ($("#wall-mode input:checked") || {}).value || "known"; }
 // The prior controls that matter for the settings: the section only with the wall estimated;
@@ -220,6 +236,7 @@ function showMapControls() {
   show("wall_walk_std", v.wall_motion !== "static");
   const line = $("#map-prior-line");
   if (line) line.textContent = `wall prior: ${priorText(v)}` + (v.wall_motion === "static" ? "" : `; wall ${v.wall_motion === "auto" ? "static or moving, chosen by the evidence" : "moving"} (walk ${v.wall_walk_std} m/√s)`);
+  showUnused();
 }
 // The wall prior in words, as the CLI prints it (csfilter.scenario.describe_wall_prior).
 export function priorText(v) {
@@ -309,11 +326,15 @@ export function showErrors(errors, applied) {
     if (div) { div.classList.add("invalid"); if (div.closest("details")) div.closest("details").open = true; }
     S.errors[path] = message;
   }
-  const names = errors.map(({ path }) => {
+  // A refused value of a parameter the chosen models do not use (K and C with the filters rigid)
+  // changes nothing the charts show: its message stays by its control, the status does not name it.
+  const idle = unusedParams();
+  const names = errors.filter(({ path }) => !idle.has(path.replace(/^params\./, ""))).map(({ path }) => {
     const m = /^params\.(\w+)/.exec(path);
     return m && S.specs[m[1]] ? S.specs[m[1]].label : path;
   });
   const what = [...new Set(names)].join(", ");
+  if (!what) { status(S.runStatus || ""); return; }
   status(applied ? `Not applied: ${what} (see the message by the control); your other changes are applied.`
     : `Not applied: ${what} — see the message by the control; the charts still show the last valid settings.`, true);
 }
