@@ -4,7 +4,7 @@ At 150 particles one filter's posterior mean carries a Monte-Carlo error of ≈ 
 that its interval does not hold; ``map_replicas`` = 4 pools four independent filters and puts
 that error, measured from their spread, in the interval (:mod:`csfilter.replicas`). Checked here:
 
-- the coverage of 300 trials of the README's measurement (:mod:`csfilter.metrics.calibration`,
+- the coverage of 300 trials of the README's measurement (:mod:`csfilter.paper.calibration`,
   the virtual preset, the wall estimated), NIPF with the rigid model (the model is right), at
   the end and 50 ms after the first contact: the 90 % interval in 0.87–0.93 and the 50 % in
   0.44–0.56, the issue's bands (two binomial standard errors of 300 trials about 0.9 and 0.5);
@@ -21,7 +21,7 @@ from test_map import Case, _assert_agrees, _config
 
 from csfilter._kernels.layout import MAP_STATS, N_MAP_STATS, OUT_MAP
 from csfilter.filters import out_fields
-from csfilter.metrics.calibration import coverage_config, wall_coverage
+from csfilter.paper.calibration import coverage_config, wall_coverage
 from csfilter.replicas import REPLICA, pool_map, replica_trial_ids
 from csfilter.runner import Stepper
 
@@ -117,10 +117,10 @@ def test_the_pool_is_the_same_in_any_blocks() -> None:
 
 
 def test_the_calibration_command_prints_the_figures(capsys: pytest.CaptureFixture[str]) -> None:
-    """``python -m csfilter.metrics.calibration``: its JSON is the function's, ``--set`` reaches the run."""
+    """``python -m csfilter.paper.calibration``: its JSON is the function's, ``--set`` reaches the run."""
     import json
 
-    from csfilter.metrics.calibration import main
+    from csfilter.paper.calibration import main
 
     args = ["--trials", "4", "--filters", "nipf", "--models", "rigid", "--set", "map_discount=0.9"]
     assert main([*args, "--json"]) == 0

@@ -8,7 +8,7 @@ intervals hold the true wall at chosen rows: ``end`` (the last row) and ``+N ms`
 the first true contact). Two binomial standard errors, 2·sqrt(p(1 − p)/trials) at the nominal
 p, are the issue's bands (300 trials: 0.87–0.93 and 0.44–0.56).
 
-    python -m csfilter.metrics.calibration --trials 300 --particles 150 --replicas 4 [--set map_discount=0.9]
+    python -m csfilter.paper.calibration --trials 300 --particles 150 --replicas 4 [--set map_discount=0.9]
 
 prints the table (and ``--json`` the figures).
 """
@@ -34,7 +34,7 @@ NOMINAL = {"cover90": 0.9, "cover50": 0.5}
 def coverage_config(trials: int, seed: int = 0, *, particles: int = 150, replicas: int = 1, **params: Any) -> RunConfig:
     """The run of the measurement: ``map_virtual`` (every filter and model, the wall estimated),
     no baselines, no traces, with ``particles``, ``map_replicas`` = ``replicas`` and ``params``."""
-    from ..paper.experiments import MAP_SPECS, map_config
+    from .experiments import MAP_SPECS, map_config
 
     spec = next(s for s in MAP_SPECS if s.name == "map_virtual")
     cfg = map_config(spec, trials, seed)
@@ -104,7 +104,7 @@ def _number(text: str) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m csfilter.metrics.calibration", description=__doc__.split("\n\n")[0] if __doc__ else None
+        prog="python -m csfilter.paper.calibration", description=__doc__.split("\n\n")[0] if __doc__ else None
     )
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
