@@ -1,9 +1,13 @@
 """Every random stream of csfilter, in one table.
 
-A stream is a numpy ``Generator`` (PCG64) seeded with ``SeedSequence(seed, spawn_key=key)``:
-streams with different keys are independent, and a result depends only on the seed and the keys
-of the streams it draws from — never on which other trials, filters or chunks run beside it, or
-on how many threads run them.
+A stream drawn from Python is a numpy ``Generator`` (PCG64) seeded with
+``SeedSequence(seed, spawn_key=key)``. The compiled filter's draws are counter-based instead:
+Philox4x32-10 (Random123) under a trial's key — two 32-bit words of
+``SeedSequence(seed, spawn_key=(trial, f, m, 0))`` (:func:`philox_keys`) — at the counter
+(index, step, purpose << 24 | sub, 0), so each is a pure function of (seed, trial, filter,
+purpose, step, index) (:mod:`csfilter._kernels.philox`). Streams with different keys are
+independent, and a result depends only on the seed and the keys — never on which other
+trials, filters or chunks run beside it, on the chunk size, or on how many threads run them.
 
 | stream | key | drawn |
 | --- | --- | --- |
@@ -12,18 +16,19 @@ on how many threads run them.
 | scenario: F/T bias drift (``ft_drift`` > 0) | (trial, 100, 2) | per step |
 | scenario: sensor dropout (``dropout`` > 0) | (trial, 100, 3) | per step |
 | scenario: a MuJoCo world's physics of the trial | (trial, 100, 4) | once, before it is simulated |
-| filter: proposal noise of particle chunk c | (trial, f, m, 0, c) | per step, particle-major within the chunk |
-| filter: resampling uniforms | (trial, f, m, 1) | per resampling |
+| filter: proposal noise of particle i (Philox) | key (trial, f, m, 0), counter (i, step, 0, 0); a one-normal filter: (i // 2, step, 0, 0), z₀ for even i, z₁ for odd | per step, two normals per counter |
+| filter: resampling uniforms (Philox) | key (trial, f, m, 0), counter (j // 2, step, 1 << 24, 0) | per resampling |
 | filter: prior | (trial, f, m, 2) | once, at initialisation |
-| filter: map moves (wall estimated) | (trial, f, m, 3) | per resampling |
+| filter: map prior (wall estimated) | (trial, f, m, 3) | once, at initialisation |
+| filter: map moves of particle i, parameter j (Philox) | key (trial, f, m, 0), counter (i, step, (3 << 24) + (j << 16) + attempt, 0) | per resampling |
 | claim of kind C: one check | (claim number, check number) | per check |
 | claim of another kind: one check | (claim number, check number, 101, kind) | per check |
 | filters against baselines: scenario i, check j | (1000 + i, j) | per check |
 | baseline tuning: the scenario of tuning trial i | its scenario keys as trial TUNING + i | as the scenario's |
 
 ``f`` = 1 + the filter's index in VARIANTS (registration order) and ``m`` the model's index in MODEL_NAMES
-(:func:`filter_key`): the scenario's 100 is not a filter. Chunk c holds particles
-c·CHUNK … (c + 1)·CHUNK − 1 (``csfilter._kernels.layout.CHUNK``). The baselines are tuned on trials
+(:func:`filter_key`): the scenario's 100 is not a filter; ``step`` counts the trial's steps from 0
+(``Streams.step``). The baselines are tuned on trials
 whose ids start at ``TUNING`` = 2⁴⁰, beyond any scored trial's (a run has at most 100 000 trials,
 numbered from 0), so a tuning trial's data is never a scored trial's (:func:`tuning_trial_ids`).
 The reproduction's comparison of the filters with the baselines bootstraps like a claim of
@@ -55,7 +60,7 @@ __all__ = [
     "claim_rng",
     "filter_key",
     "filter_rng",
-    "noise_rngs",
+    "philox_keys",
     "scenario_rng",
     "stream_rng",
     "tuning_trial_ids",
@@ -92,9 +97,15 @@ def filter_rng(seed: int, trial: int, key: tuple[int, int], purpose: int) -> np.
     return stream_rng(seed, trial, *key, purpose)
 
 
-def noise_rngs(seed: int, trial: int, key: tuple[int, int], chunks: int) -> list[np.random.Generator]:
-    """The proposal-noise streams of a trial's particle chunks 0 … chunks−1."""
-    return [stream_rng(seed, trial, *key, NOISE, c) for c in range(chunks)]
+def philox_keys(seed: int, trials: np.ndarray, key: tuple[int, int]) -> np.ndarray:
+    """(T, 2) uint64: each trial's Philox key for the filter (f, m) = ``key``, two 32-bit words of
+    ``SeedSequence(seed, spawn_key=(trial, f, m, NOISE))`` (the kernels' noise, resampling
+    uniforms and map moves, told apart by the counter's purpose)."""
+    out = np.empty((len(trials), 2), np.uint64)
+    for r, t in enumerate(trials):
+        ss = np.random.SeedSequence(seed, spawn_key=(int(t), *key, NOISE))
+        out[r] = ss.generate_state(2, np.uint32)
+    return out
 
 
 def claim_id(text: str) -> tuple[str, int]:

@@ -16,9 +16,9 @@ moves as φ ← a·φ + (1 − a)·φ̄ + h·s·z, with φ̄, s² the weighted m
 resampling, a = (3δ − 1)/(2δ) and h² = 1 − a² for a discount factor δ. The kernel restores
 diversity without inflating the variance. φ is the parameter itself for a normal wall prior and
 logit((θ − lo)/(hi − lo)) on a bounded support (a uniform prior, or a K or C prior, which must
-stay positive and stable), so a move never leaves the prior's support. The map draws (prior and
-kernel normals) come from their own stream per trial, so a run with the wall estimated sees the
-same noise and resampling streams as with it known, and a known-wall run is unchanged.
+stay positive and stable), so a move never leaves the prior's support. The map's prior comes from its
+own stream per trial and its kernel normals from their own Philox counters (purpose MAP), so a run
+with the wall estimated sees the same noise and resampling draws as with it known.
 
 Weights are kept as normalised log-weights. Resampling happens when ESS < threshold·N. If every
 weight vanishes (all log-weights −inf or NaN, which the log-space arithmetic makes possible only
@@ -38,7 +38,6 @@ from numpy.typing import NDArray
 from . import _kernels
 from ._kernels import drivers, layout, pool
 from ._kernels.drivers import BoundBlock
-from ._kernels.generators import generator_list
 from ._kernels.layout import (
     MAP_PARAMS,
     MOVE_LIU_WEST,
@@ -56,7 +55,7 @@ from ._kernels.layout import (
     Steps,
     Streams,
 )
-from ._streams import MAP, PRIOR, RESAMPLE, filter_key, filter_rng, noise_rngs
+from ._streams import MAP, PRIOR, filter_key, filter_rng, philox_keys
 from ._types import F64
 from .kernel_cache import warmup
 from .params import MODEL_NAMES, Params, prior_support, tiny_params
@@ -159,8 +158,9 @@ class ParticleFilter:
     the Liu–West kernel moves (see the module docstring).
 
     ``parallel`` only decides where the work runs (None: on threads where it pays; False: on
-    the calling thread; True: on threads whenever there are several trials or chunks); the
-    results depend on the seed and the chunk size alone.
+    the calling thread; True: on threads whenever there are several trials or chunks), and
+    ``chunk`` how many particles of a trial make one unit of parallel work; the results depend
+    on the seed alone (every draw is a pure function of its counter: :mod:`csfilter._streams`).
     """
 
     def __init__(
@@ -173,6 +173,7 @@ class ParticleFilter:
         trial_ids: NDArray[np.int64] | list[int] | int = 1,
         parallel: bool | None = None,
         estimate_map: bool = False,
+        chunk: int = layout.CHUNK,
     ):
         if variant not in VARIANTS:
             raise ValueError(f"unknown filter {variant!r}; allowed: {', '.join(VARIANTS)}")
@@ -186,11 +187,12 @@ class ParticleFilter:
         self.trial_ids = ids
         self.trials = t = int(ids.size)
         self.n = n = params.particles
-        self.chunks = chunks = layout.chunks(n)
+        self.chunk = chunk
+        self.chunks = layout.chunks(n, chunk)
         self.parallel = parallel
         key = filter_key(variant, model)
-        self._noise_rng = [g for i in ids for g in noise_rngs(seed, int(i), key, chunks)]
-        self._resample_rng = [filter_rng(seed, int(i), key, RESAMPLE) for i in ids]
+        # the kernels' draws: Philox under each trial's key, counted by its steps (csfilter._streams)
+        self.streams = Streams(keys=philox_keys(seed, ids, key), step=np.zeros(t, np.int64))
         self._prior_rng = [filter_rng(seed, int(i), key, PRIOR) for i in ids]
         self.particles = Particles(
             x=np.zeros((t, n)),
@@ -352,12 +354,11 @@ class ParticleFilter:
         (SNAP_FIELDS), or (trials, S, N, 7) with the wall estimated: also each particle's wall,
         K and C (SNAP_MAP_FIELDS).
 
-        Random numbers are drawn inside the compiled kernel from this filter's generators: per
-        trial and step, ``noise_dims`` normals per particle from the stream of its chunk of
-        CHUNK particles (particle-major within the chunk), the resampling uniforms from the
-        trial's resampling stream when it resamples, and with the wall estimated the map's moves
-        from its map stream (see :mod:`csfilter._streams`). How the steps are split into calls,
-        how the trials are batched and how many threads run them changes no result.
+        Random numbers are drawn inside the compiled kernel, each a pure function of (seed, trial,
+        filter, purpose, step, particle): Philox4x32-10 under the trial's key at counter
+        (particle, step, purpose, 0) (see :mod:`csfilter._streams`). How the steps are split into
+        calls, how the trials are batched, the chunk size and how many threads run them change
+        no result.
         """
         t, s = reading.shape
         out = np.empty((t, s, len(self.out_fields)))
@@ -396,16 +397,11 @@ class ParticleFilter:
         return out, (snap if snapshot else None)
 
     def _block(self) -> BoundBlock:
-        """The compiled block with this filter's bundles (built once: the generators' typed list
-        share their state, the arrays change in place)."""
+        """The compiled block with this filter's bundles (built once: the arrays change in place)."""
         block: BoundBlock | None = self.__dict__.get("_bound")
         if block is None:
-            # one list, noise then resampling then map streams (a known map has none: map_at unread)
-            gens = generator_list([*self._noise_rng, *self._resample_rng, *self._map_rng])
-            at = len(self._noise_rng)
-            streams = Streams(gens, at, at + len(self._resample_rng))
             block = self._bound = BoundBlock(
-                self._params, self.particles, self.map_state, self._prior, self._method, streams
+                self._params, self.particles, self.map_state, self._prior, self._method, self.streams
             )
         return block
 
@@ -414,7 +410,7 @@ class ParticleFilter:
         allocating them anew for every call would cost more than a small call itself)."""
         have: list[Scratch] = self.__dict__.setdefault("_scratch_sets", [])
         while len(have) < groups:
-            have.append(drivers.scratch(self.n, self.variant.noise_dims, self._method.uniforms))
+            have.append(drivers.scratch(self.n, self.variant.noise_dims, self._method.uniforms, self.chunk))
         return have[:groups]
 
 

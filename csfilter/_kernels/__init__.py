@@ -14,10 +14,10 @@ as :mod:`csfilter.resampling`. One job per module:
 - :mod:`.wallmap`: the wall map's posterior and its move after each resampling;
 - :mod:`.drivers`: the step loop over blocks of steps and trials, read as its stages
   (``pf_block``), and its working arrays;
-- :mod:`.generators`: the random generators as the typed lists the kernels take;
+- :mod:`.philox`: the counter-based random numbers (Philox4x32-10, Box–Muller), inlined;
 - :mod:`.pool`: where the work runs (the thread pool, numba's threads, the choice between them).
 
-Results depend on the seed and CHUNK only: never on how the steps are split into calls, how the
+Results depend on the seed only: never on how the steps are split into calls, the chunk size, how the
 trials are batched, or how many threads run them.
 
 The modules are one kernel group (:func:`csfilter.kernel_cache.group_package`): they call each
@@ -30,6 +30,6 @@ from ..kernel_cache import group_package
 
 group_package(__name__)
 
-from . import drivers, fastmath, fold, generators, layout, pool, step, wallmap  # noqa: E402
+from . import drivers, fastmath, fold, layout, philox, pool, step, wallmap  # noqa: E402
 
-__all__ = ["drivers", "fastmath", "fold", "generators", "layout", "pool", "step", "wallmap"]
+__all__ = ["drivers", "fastmath", "fold", "layout", "philox", "pool", "step", "wallmap"]

@@ -60,8 +60,10 @@ from .layout import (
     StepParams,
     Steps,
     Streams,
+    blocks,
     chunks,
 )
+from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
 from .wallmap import _map_moments, _map_move, _map_range, _map_stats
 
@@ -70,26 +72,20 @@ _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
 
 
 @kernel(**OPTS, inline="always")
-def _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par):  # type: ignore[no-untyped-def]
-    """Step every chunk of trial tr (draw, move and weigh its particles, fold their sums) →
-    scratch.chunk_stats; on numba's threads if ``par``. ``first``: chunk 0's stream and scratch,
-    looked up once per block (the usual case is one chunk)."""
+def _propose_and_weigh(tr, shift, r, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par):  # type: ignore[no-untyped-def]
+    """Step every chunk of trial tr (draw, move and weigh its particles, sum their blocks) at step
+    ``stp`` under the trial's key (k0, k1) → scratch.chunk_stats; on numba's threads if ``par``.
+    ``first``: chunk 0's scratch, looked up once per block (one chunk is the usual case)."""
     n = ps.x.shape[1]
-    n_chunks = (n + CHUNK - 1) // CHUNK
     cstat = scratch.chunk_stats
-    if n_chunks == 1:
-        noise_rng, nbuf, wblk = first
-        _chunk(tr, 0, 0, n, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+    nbuf = scratch.normals
+    if nbuf.shape[0] == 1:
+        nb0, wb0 = first
+        _chunk(tr, 0, n, shift, r, o, k0, k1, stp, nb0, wb0, params, ps, wmap, method, cstat)
     elif par:
-        nbuf = scratch.normals
-        wblk = scratch.block_weights
-        _chunks_parallel(
-            tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat
-        )
+        _chunks_parallel(tr, shift, r, o, k0, k1, stp, nbuf, scratch.block_weights, params, ps, wmap, method, cstat)
     else:
-        nbuf = scratch.normals
-        wblk = scratch.block_weights
-        _chunks_serial(tr, shift, r, o, streams.generators, tr * n_chunks, nbuf, wblk, params, ps, wmap, method, cstat)
+        _chunks_serial(tr, shift, r, o, k0, k1, stp, nbuf, scratch.block_weights, params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS)
@@ -97,14 +93,14 @@ def _reset_weights(tr, ps, method, scratch):  # type: ignore[no-untyped-def]
     """Every weight of trial tr vanished (all −inf or NaN): keep the particles, restart uniform
     weights, and return their sums (top, Sums) as :func:`_combine` does."""
     n = ps.x.shape[1]
-    n_chunks = (n + CHUNK - 1) // CHUNK
+    n_blocks = (n + BLOCK - 1) // BLOCK
     for i in range(n):
         ps.log_weights[tr, i] = 0.0
-    for c in range(n_chunks):
-        lo = c * CHUNK
-        wblk = scratch.block_weights[c]
-        _chunk_stats(tr, c, lo, min(n, lo + CHUNK), ps, wblk, method.force_state, 0, scratch.chunk_stats)
-    top, acc, _ = _combine(scratch.chunk_stats, n_chunks)
+    wblk = scratch.block_weights[0]
+    for b in range(n_blocks):
+        lo = b * BLOCK
+        _chunk_stats(tr, b, lo, min(n, lo + BLOCK), ps, wblk, method.force_state, 0, scratch.chunk_stats)
+    top, acc, _ = _combine(scratch.chunk_stats, n_blocks)
     return top, acc
 
 
@@ -199,17 +195,22 @@ def _distinct_lineages(tr, lineage, seen):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS, inline="always")
-def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, map_rng):  # type: ignore[no-untyped-def]
-    """Resample trial tr in place from the normalised weights scratch.weights: the uniforms from
-    the trial's own stream (drawn only when it resamples), the scheme's copy counts, the copies;
+def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # type: ignore[no-untyped-def]
+    """Resample trial tr in place from the normalised weights scratch.weights: the uniforms
+    (Philox at counters (j, step, RESAMPLE << 24, 0) under the trial's key: ``key`` = (k0, k1,
+    step), drawn only when it resamples), the scheme's copy counts, the copies;
     then the map's move (its moments taken before the copies), uniform log-weights and the count
     of distinct lineages."""
     n = ps.x.shape[1]
     wbuf = scratch.weights
     ubuf = scratch.uniforms
     counts = scratch.counts
-    for j in range(method.uniforms):
-        ubuf[j] = unif_rng.random()
+    k0, k1, stp = key
+    for j in range(0, method.uniforms, 2):
+        u0, u1 = uniforms2(k0, k1, j // 2, stp, RESAMPLE, 0)
+        ubuf[j] = u0
+        if j + 1 < method.uniforms:
+            ubuf[j + 1] = u1
     map_move = method.mapped and prior.move != MOVE_NAIVE
     if map_move:
         _map_moments(tr, wmap, wbuf, prior, mscratch.moments)
@@ -217,7 +218,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, 
     _copy_survivors(tr, counts, ps, wmap, prior, method.mapped)
     if map_move:
         mstat = mscratch.moments
-        _map_move(tr, wmap, ps, map_rng, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
+        _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
     log_n = math.log(n)
@@ -227,7 +228,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, 
 
 
 @kernel(**OPTS, _nrt=False, no_cpython_wrapper=True)
-def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first, unif_rng, map_rng):  # type: ignore[no-untyped-def]
+def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first):  # type: ignore[no-untyped-def]
     """The steps of :func:`_trial_block`, stage by stage (see the module docstring).
 
     Compiled without numba's reference counting, which would count every array taken from a
@@ -237,7 +238,9 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     Called from kernels only (``no_cpython_wrapper``: a Python call would unbox the typed lists
     of ``streams``, which needs the counting)."""
     n = ps.x.shape[1]
-    n_chunks = (n + CHUNK - 1) // CHUNK
+    n_blocks = (n + BLOCK - 1) // BLOCK
+    k0 = streams.keys[tr, 0]
+    k1 = streams.keys[tr, 1]
     do_snap = steps.snap.shape[0] > 0
     shift = 0.0  # pending normalisation of the log-weights
     log_norm_o = math.log(params.obs_noise * _SQRT_2PI)
@@ -245,9 +248,10 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     for s in range(steps.reading.shape[1]):
         r = steps.reading[tr, s]
         o = steps.obs[tr, s]
-        _propose_and_weigh(tr, shift, r, o, first, params, ps, wmap, method, streams, scratch, par)
+        stp = streams.step[tr]
+        _propose_and_weigh(tr, shift, r, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
         shift = 0.0
-        top, acc, alive = _combine(scratch.chunk_stats, n_chunks)
+        top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)
         if reset:
             top, acc = _reset_weights(tr, ps, method, scratch)
@@ -261,9 +265,10 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         if do_snap:
             _snapshot(tr, s, ps, wmap, scratch.weights, steps.snap, method.mapped)
         if resample:
-            _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, unif_rng, map_rng)
+            _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, (k0, k1, stp))
         o_[OUT_RESAMPLED] = 1.0 if resample else 0.0
         o_[OUT_UNIQUE] = ps.unique[tr]
+        streams.step[tr] = stp + 1
     if shift != 0.0:
         for i in range(n):
             ps.log_weights[tr, i] -= shift
@@ -272,17 +277,13 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
 @kernel(**OPTS, inline="always")
 def _trial_block(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par):  # type: ignore[no-untyped-def]
     """Advance trial ``tr`` by ``steps.reading.shape[1]`` steps (the arguments are
-    :func:`pf_block`'s): its streams, and chunk 0's stream and scratch (the usual case is one
-    chunk), looked up once, then :func:`_run_steps`. ``par``: the chunks of each step on
-    numba's threads."""
-    n_chunks = (ps.x.shape[1] + CHUNK - 1) // CHUNK
+    :func:`pf_block`'s): chunk 0's scratch (one chunk is the usual case), looked up once, then
+    :func:`_run_steps`. ``par``: the chunks of each step on numba's threads."""
     if method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
-    unif_rng = streams.generators[streams.resample_at + tr]
-    map_rng = streams.generators[streams.map_at + tr] if method.mapped else unif_rng  # the latter is never drawn from
-    first = (streams.generators[tr * n_chunks], scratch.normals[0], scratch.block_weights[0])
-    par = par and n_chunks > 1
-    _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first, unif_rng, map_rng)
+    first = (scratch.normals[0], scratch.block_weights[0])
+    par = par and scratch.normals.shape[0] > 1
+    _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, mscratch, par, first)
 
 
 @kernel(**OPTS, inline="always")
@@ -292,12 +293,11 @@ def pf_block(lo, hi, params, ps, wmap, prior, method, streams, steps, scratch, p
     ``params`` (StepParams) the schema's values; ``ps`` (Particles) every trial's particles, in
     place; ``wmap`` (MapState) each particle's map, read and moved only if ``method.mapped``
     (else shaped (·, 0, 0)), from ``prior`` (MapPrior); ``method`` (Method) the variant's flags,
-    the model, the draws and the scheme; ``streams`` (Streams): chunk c of trial t draws
-    ``method.noise_dims`` normals per particle and step from ``streams.generators[t·chunks + c]``,
-    particle-major (chunks = ⌈N / CHUNK⌉), a resampling ``method.uniforms`` uniforms from
-    ``generators[resample_at + t]``, the map's moves from ``generators[map_at + t]`` (a separate
-    stream, so a known-map run draws exactly what it always drew); ``steps`` (Steps) the readings and
-    observations in, the outputs out; ``scratch`` (Scratch, :func:`scratch`) the working arrays
+    the model, the draws and the scheme; ``streams`` (Streams): every draw of trial t (its
+    particles' ``method.noise_dims`` normals, a resampling's ``method.uniforms`` uniforms, the
+    map's moves) is Philox under its key ``streams.keys[t]`` at counter (index, step,
+    purpose << 24 | sub, 0), the step ``streams.step[t]`` (advanced here); ``steps`` (Steps) the
+    readings and observations in, the outputs out; ``scratch`` (Scratch, :func:`scratch`) the working arrays
     of this range of trials. ``par``: spread each step's chunks over numba's threads (one trial
     with many particles). Bundles are described in :mod:`csfilter._kernels.layout`.
 
@@ -314,7 +314,7 @@ def pf_block(lo, hi, params, ps, wmap, prior, method, streams, steps, scratch, p
 # 0.35 µs for StepParams as a plain tuple, 0.6 µs for MapPrior, which holds tuples; 1.1 µs for a
 # typed list; 0.1 µs for an array or a number). So the entry kernel takes the bundles' numbers
 # (float, int, bool and tuples of N_MAP of them) packed into one float64 array, exactly (the
-# ints are small), their arrays and the typed list of generators field by field, and rebuilds
+# ints are small), their arrays field by field, and rebuilds
 # the bundles with every field of the type it would have had from Python. Its source is
 # generated from the bundles' declarations (their fields' annotations).
 _ENTRY: tuple[tuple[str, Any], ...] = (
@@ -411,15 +411,16 @@ class BoundBlock:
         self._entry(*steps, *scratch, lo, hi, par)
 
 
-def scratch(n: int, noise_dims: int, uniforms: int) -> Scratch:
+def scratch(n: int, noise_dims: int, uniforms: int, chunk: int = CHUNK) -> Scratch:
     """The working arrays :func:`pf_block` needs for trials of ``n`` particles drawing
-    ``noise_dims`` normals per particle and ``uniforms`` per resampling (reused from call to call)."""
-    c = chunks(n)
+    ``noise_dims`` normals per particle and ``uniforms`` per resampling (reused from call to call),
+    a step split into chunks of ``chunk`` particles (a scheduling choice: no result depends on it)."""
+    c = chunks(n, chunk)
     return Scratch(
         counts=np.empty(n, np.int64),
         weights=np.empty(n),
         uniforms=np.empty(uniforms),
-        normals=np.empty((c, BLOCK, max(1, noise_dims))),
+        normals=np.empty((c, max(1, noise_dims), BLOCK)),
         block_weights=np.empty((c, BLOCK)),
-        chunk_stats=np.empty((c, N_CSTAT)),
+        chunk_stats=np.empty((blocks(n), N_CSTAT)),
     )

@@ -1,12 +1,11 @@
-"""Weighted sums of a step, folded block → chunk → trial without a second pass over the particles.
+"""Weighted sums of a step, folded block → trial without a second pass over the particles.
 
-Each step does one pass per chunk: blocks of BLOCK particles are drawn, moved, weighted and
-summed while they sit in the L1 cache (:mod:`csfilter._kernels.step`), and the chunk keeps its
-maximum log-weight and its weighted sums relative to it (rescaled when a later block raises the
-maximum: log-sum-exp) and its weighted mean and sum of squared deviations of position (merged
-block by block with Chan's formula). The chunks are then combined in chunk order the same way
-(:func:`_combine`). The arithmetic of a chunk and the order of the combination do not depend on
-which thread ran which chunk.
+Each step does one pass: blocks of BLOCK particles are drawn, moved, weighted and summed while
+they sit in the L1 cache (:mod:`csfilter._kernels.step`); each block keeps its weighted sums
+relative to log-weight 0 (or, if they underflow, to its own maximum) and its weighted mean and
+sum of squared deviations of position. The blocks are then combined in block order
+(:func:`_combine`: log-sum-exp and Chan's formula). Neither a block's arithmetic nor the order
+of the combination depends on which chunk or thread ran the block.
 """
 
 from __future__ import annotations
@@ -20,8 +19,8 @@ from ..kernel_cache import kernel
 from .fastmath import _exp
 from .layout import BLOCK, C_ALIVE, C_M2, C_MX, C_SC, C_SU, C_SV, C_SW, C_SW2, C_TOP, CHUNK, OPTS, Sums
 
-# A chunk summed relative to log-weight 0 whose Σw falls below this is summed again relative to
-# its largest log-weight (so that Σw² cannot underflow: Σw² ≥ (Σw)²/CHUNK stays a normal float64).
+# A block summed relative to log-weight 0 whose Σw falls below this is summed again relative to
+# its largest log-weight (so that Σw² cannot underflow: Σw² ≥ (Σw)²/BLOCK stays a normal float64).
 _SW_SAFE = 1e-140
 
 
@@ -124,8 +123,8 @@ def _store(cstat, c, top, acc, alive):  # type: ignore[no-untyped-def]
 
 @kernel(**OPTS, _nrt=False)
 def _chunk_stats(tr, c, lo, hi, ps, wblk, force_state, alive, cstat):  # type: ignore[no-untyped-def]
-    """cstat[c] from the current log-weights of chunk c (particles lo … hi−1), relative to the
-    chunk's largest log-weight m (C_TOP = m; −inf if every particle is dead)."""
+    """cstat[c] from the current log-weights of particles lo … hi−1 (a block), relative to their
+    largest log-weight m (C_TOP = m; −inf if every particle is dead)."""
     m = _first_max(ps.log_weights, tr, lo, hi, -np.inf)
     acc = _no_sums()
     if m > -np.inf:
@@ -136,9 +135,9 @@ def _chunk_stats(tr, c, lo, hi, ps, wblk, force_state, alive, cstat):  # type: i
 
 @kernel(**OPTS, inline="always")
 def _combine(cstat, n_chunks):  # type: ignore[no-untyped-def]
-    """The trial's sums from its chunks', in chunk order: (top, Sums, alive) with w = exp(lw − top),
-    top the largest log-weight. Each chunk's sums are rescaled by exp(m_c − top) and merged with
-    Chan's formula (as :func:`_fold`)."""
+    """The trial's sums from its blocks' (rows 0 … n_chunks − 1 of cstat), in block order:
+    (top, Sums, alive) with w = exp(lw − top), top the largest log-weight. Each block's sums are
+    rescaled by exp(m_b − top) and merged with Chan's formula (as :func:`_fold`)."""
     top = -np.inf
     for c in range(n_chunks):
         if cstat[c, C_TOP] > top:

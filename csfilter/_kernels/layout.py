@@ -98,22 +98,35 @@ REACH = N_MAP
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
 
 # --------------------------------------------------------------------------- chunks and blocks
-# Particles per chunk: each chunk of a trial has its own noise stream and is the unit of parallel
-# work. A constant: results depend on it (and on the seed), never on the thread count.
-CHUNK = 32768
-# Particles per block within a chunk: drawn, moved, weighted and summed in one go while in L1
-# (a block's particle arrays, normals and weights take about 25 kB). Divides CHUNK.
+# Particles per block: drawn, moved, weighted and summed in one go while in L1 (a block's particle
+# arrays, normals and weights take about 25 kB). A block's sums are a step's unit of summation:
+# the trial's sums are the blocks' combined in block order (Scratch.chunk_stats holds one row per
+# block), so a result depends on BLOCK and the seed only.
 BLOCK = 512
-# Per-chunk statistics of a step (last axis of Scratch.chunk_stats): the chunk's largest
-# log-weight m; with w = exp(lw − m): Σw, Σw², the weighted mean position, Σw·(x − mean)², Σw·v,
-# Σw·u, Σw over the particles in contact; and how many particles are not lost.
+# Particles per chunk, the unit of parallel work (a multiple of BLOCK), when the caller does not
+# choose: a trial's chunks are a scheduling choice only. Every draw is a pure function of its
+# counter (csfilter._kernels.philox), and the sums are folded block by block in block order, so
+# neither the chunk size nor the thread count changes a result. Small enough that a trial of
+# 1e4 particles splits over two cores (5 chunks); one chunk costs about 1 µs of overhead a step.
+CHUNK = 2048
+# Per-block statistics of a step (last axis of Scratch.chunk_stats): the block's largest
+# log-weight m (0 when summed relative to log-weight 0); with w = exp(lw − m): Σw, Σw², the
+# weighted mean position, Σw·(x − mean)², Σw·v, Σw·u, Σw over the particles in contact; and how
+# many particles are not lost.
 C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE = range(9)
 N_CSTAT = 9
 
 
-def chunks(n: int) -> int:
-    """Chunks of a trial of ``n`` particles."""
-    return (n + CHUNK - 1) // CHUNK
+def chunks(n: int, chunk: int = CHUNK) -> int:
+    """Chunks of a trial of ``n`` particles in chunks of ``chunk`` particles (rounded up to a
+    multiple of BLOCK)."""
+    per = max(BLOCK, -(-chunk // BLOCK) * BLOCK)
+    return max(1, (n + per - 1) // per)
+
+
+def blocks(n: int) -> int:
+    """Blocks of a trial of ``n`` particles."""
+    return max(1, (n + BLOCK - 1) // BLOCK)
 
 
 # --------------------------------------------------------------------------- bundles
@@ -192,14 +205,12 @@ class MapPrior(NamedTuple):
 
 
 class Streams(NamedTuple):
-    """The filter's random streams (csfilter._streams), in one numba typed list of generators (a
-    typed list costs about 1 µs to pass into a kernel, at every call): every trial's noise streams
-    first, trial-major (trial t's chunk c at t·chunks + c), then each trial's resampling stream,
-    then, with the wall estimated, each trial's map stream."""
+    """The filter's random streams (csfilter._streams, csfilter._kernels.philox): each trial's
+    Philox key and how many steps it has taken. A draw is Philox at counter (index, step,
+    purpose << 24 | sub, 0) under its trial's key: nothing else is carried from draw to draw."""
 
-    generators: Any
-    resample_at: int  # trial t's resampling stream is generators[resample_at + t] (T·chunks)
-    map_at: int  # trial t's map stream is generators[map_at + t] (T·chunks + T; unread for a known map)
+    keys: NDArray[np.uint64]  # (T, 2) trial t's Philox key, two 32-bit words
+    step: NDArray[np.int64]  # (T,) the steps trial t has taken (the counter's step word)
 
 
 class Steps(NamedTuple):
@@ -217,9 +228,9 @@ class Scratch(NamedTuple):
     counts: NDArray[np.int64]  # (N,) copies per particle at a resampling
     weights: NDArray[np.float64]  # (N,) a step's weights
     uniforms: NDArray[np.float64]  # (Method.uniforms,) a resampling's uniforms
-    normals: NDArray[np.float64]  # (chunks, BLOCK, max(1, noise_dims)) a block's normals, per chunk
+    normals: NDArray[np.float64]  # (chunks, max(1, noise_dims), BLOCK) a block's normals, per chunk
     block_weights: NDArray[np.float64]  # (chunks, BLOCK) a block's weights, per chunk
-    chunk_stats: NDArray[np.float64]  # (chunks, N_CSTAT) each chunk's sums of a step (C_*)
+    chunk_stats: NDArray[np.float64]  # (blocks, N_CSTAT) each block's sums of a step (C_*)
 
 
 class MapScratch(NamedTuple):

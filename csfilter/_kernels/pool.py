@@ -95,7 +95,7 @@ class ThreadChooser:
     WORK particle-steps; an exponential mean (weight ALPHA) of each way's seconds per
     particle-step is kept; the faster way runs, and every EXPLORE-th block the other, on a block
     a quarter as long, so that a change in the machine's load shows within a few blocks at a cost
-    of about 1/(4·EXPLORE) of the run. Both cores first; one core is tried on the second block.
+    of about 1/(4·EXPLORE) of the run. Both cores first, then one core, each on a quarter block.
     """
 
     WORK = 4_000_000
@@ -117,6 +117,8 @@ class ThreadChooser:
         """(parallel, steps) for the next block of a trial of ``n`` particles."""
         steps = max(1, self.WORK // n)
         self.blocks += 1
+        if self.blocks == 1:  # a short first block: a run of a few hundred steps still measures both
+            return True, max(1, steps // 4)
         if self.blocks == 2 and False not in self.cost:
             return False, max(1, steps // 4)
         best = self.best()

@@ -1,13 +1,12 @@
 """The step of the particles: propose and weigh them chunk by chunk, block by block.
 
-A trial's particles are split into fixed chunks of CHUNK particles (:mod:`.layout`). Chunk c of
-trial t draws its normals from its own stream (:func:`csfilter._streams.noise_rng`), through
-numba's implementation of ``Generator.standard_normal``, in particle-major order within the
-chunk (:func:`_draw`: the only place the proposal's normals are drawn). A block of BLOCK
-particles is drawn, moved and weighted (:func:`_move`: the model step, eqs. 10–12) and folded
-into the chunk's sums (:mod:`.fold`) while it sits in the L1 cache. The chunks of one trial may
-run on numba's threads (:func:`_chunks_parallel`, one parallel region per step); results depend
-on the seed and CHUNK only.
+A trial's particles are split into chunks of whole blocks, the unit of parallel work. Every
+normal is a pure function of (trial's key, step, particle) (:func:`_draw`, the only place the
+proposal's normals are drawn: Philox4x32-10 and Box–Muller, :mod:`.philox`). A block of BLOCK
+particles is drawn, moved and weighted (:func:`_move`: the model step, eqs. 10–12) and summed
+(:mod:`.fold`) while it sits in the L1 cache; the trial's sums are the blocks' in block order.
+The chunks of one trial may run on numba's threads (:func:`_chunks_parallel`, one parallel
+region per step); results depend on the seed only, not on the chunks or the threads.
 
 :func:`_move` is one loop for every variant, its flags arguments; :func:`_move_variant`, generated
 from the variant declarations, calls it with a declared variant's flags as constants, so that
@@ -25,7 +24,8 @@ from .. import dynamics
 from ..kernel_cache import generated_kernel, kernel
 from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
-from .layout import BLOCK, CHUNK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+from .layout import BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+from .philox import draw_normals
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -54,11 +54,12 @@ def _pjpf_distance(x: float, lam: float, compliant: bool, h: float, m: float, wa
 
 
 @kernel(**OPTS, inline="always")
-def _draw(noise_rng, nbuf, count, n_noise):  # type: ignore[no-untyped-def]
-    """nbuf[:count] ← the next count × n_noise standard normals of ``noise_rng``, particle-major."""
-    for i in range(count):
-        for k in range(n_noise):
-            nbuf[i, k] = noise_rng.standard_normal()
+def _draw(k0, k1, step, lo, count, nbuf, n_noise):  # type: ignore[no-untyped-def]
+    """nbuf[:n_noise, j] ← the proposal's normals of particles lo … lo + count − 1 at ``step``
+    under the trial's Philox key (k0, k1): the only place the proposal's normals are drawn.
+    Each is a pure function of (key, step, particle): :func:`csfilter._kernels.philox.normals2`
+    at counter (particle, step, NOISE << 24, 0), at most two per particle."""
+    draw_normals(k0, k1, step, lo, count, nbuf, n_noise)
 
 
 @kernel(**OPTS, _nrt=False)
@@ -85,7 +86,7 @@ def _move(
     """Propagate and weight particles lo … hi−1 of trial tr of ``ps`` (Particles) in place with
     the parameters ``params`` (StepParams): the model step, eqs. 10–12.
 
-    Particle i uses the normals nbuf[i − off, :n_noise]. The previous step's normalisation
+    Particle i uses the normals nbuf[:n_noise, i − off]. The previous step's normalisation
     ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
     no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
     increment ≥ _UNDERFLOW (none: the filter has lost track).
@@ -125,9 +126,9 @@ def _move(
     uoff = np.uint64(off)
     for i in range(np.uint64(lo), np.uint64(hi)):
         if n_noise >= 1:
-            n0 = nbuf[i - uoff, 0]
+            n0 = nbuf[0, i - uoff]
         if n_noise >= 2:
-            n1 = nbuf[i - uoff, 1]
+            n1 = nbuf[1, i - uoff]
         ui = r
         if input_noise:
             ui = r + sig_in * n0
@@ -228,58 +229,70 @@ _move_variant = generated_kernel(
 
 
 @kernel(**OPTS, inline="always")
-def _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
-    """One step of chunk c (particles lo … hi−1) of trial tr, block by block while each block is
-    in cache: draw its normals, move and weight its particles, fold them into the chunk's
-    sums (:func:`_fold`); then cstat[c] ← them (C_*). nbuf (BLOCK, ≥ noise_dims) and wblk
-    (BLOCK,) are this chunk's own scratch. Inlined where a trial has one chunk (a call would
-    pass every field of the bundles, each step); :func:`_chunk_task` is its call of its own.
+def _chunk_size(n, n_chunks):  # type: ignore[no-untyped-def]
+    """Particles per chunk when a trial of n particles is split into (at most) n_chunks chunks of
+    whole blocks."""
+    n_blocks = max(1, (n + BLOCK - 1) // BLOCK)
+    return ((n_blocks + n_chunks - 1) // n_chunks) * BLOCK
 
-    The weights are summed relative to log-weight 0, with no pass for the maximum: the
+
+@kernel(**OPTS, inline="always")
+def _chunk(tr, lo, hi, shift, r, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """One step of the particles lo … hi−1 of trial tr (lo a multiple of BLOCK), block by block
+    while each block is in cache: draw its normals (step ``stp``, Philox key (k0, k1)), move and
+    weight its particles, sum them (:func:`_fold`); then cstat[b] ← block b's sums (C_*). nbuf
+    (≥ noise_dims, BLOCK) and wblk (BLOCK,) are this chunk's own scratch. Inlined where a trial
+    has one chunk (a call would pass every field of the bundles, each step); :func:`_chunk_task`
+    is its call of its own.
+
+    A block's weights are summed relative to log-weight 0, with no pass for the maximum: the
     log-weights a step starts from are normalised (≤ 0, their exponentials sum to 1) and every
-    increment is a log-likelihood without its constant (≤ 0), so no weight exceeds 1. A chunk
+    increment is a log-likelihood without its constant (≤ 0), so no weight exceeds 1. A block
     whose every weight is tiny (Σw < _SW_SAFE: the observation is far from all its particles) or
-    not finite (log-weights set from outside) is summed again relative to its own maximum."""
-    acc = _no_sums()
-    alive = 0
+    not finite (log-weights set from outside) is summed again relative to its own maximum. The
+    blocks' sums are combined in block order (:func:`csfilter._kernels.fold._combine`), so the
+    result does not depend on which chunk or thread summed a block."""
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
-        _draw(noise_rng, nbuf, b1 - b0, method.noise_dims)
-        alive += _move_variant(tr, b0, b1, b0, shift, nbuf, r, o, params, ps, wmap, method)
-        acc = _fold(tr, b0, b1, 0.0, ps, wblk, method.force_state, acc)
-    if acc.sw >= _SW_SAFE and acc.sw < np.inf:
-        _store(cstat, c, 0.0, acc, alive)
-    else:
-        _chunk_stats(tr, c, lo, hi, ps, wblk, method.force_state, alive, cstat)
+        _draw(k0, k1, stp, b0, b1 - b0, nbuf, method.noise_dims)
+        alive = _move_variant(tr, b0, b1, b0, shift, nbuf, r, o, params, ps, wmap, method)
+        acc = _fold(tr, b0, b1, 0.0, ps, wblk, method.force_state, _no_sums())
+        b = b0 // BLOCK
+        if acc.sw >= _SW_SAFE and acc.sw < np.inf:
+            _store(cstat, b, 0.0, acc, alive)
+        else:
+            _chunk_stats(tr, b, b0, b1, ps, wblk, method.force_state, alive, cstat)
 
 
 @kernel(**OPTS, _nrt=False)
-def _chunk_task(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunk_task(tr, lo, hi, shift, r, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunk` as a call of its own: what a parallel region's body may call (it must not
     write through a bundle's field itself, nor inline a kernel that does: see :mod:`.layout`)."""
-    _chunk(tr, c, lo, hi, shift, r, o, noise_rng, nbuf, wblk, params, ps, wmap, method, cstat)
+    _chunk(tr, lo, hi, shift, r, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat)
 
 
-@kernel(**OPTS, _nrt=True)  # a typed list's item: reference counted
-def _chunks_serial(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
-    """:func:`_chunk` for every chunk of trial tr, one after another; noise_rngs[rng0 + c] is chunk
-    c's stream, nbuf[c] and wblk[c] its scratch."""
+@kernel(**OPTS, _nrt=False)
+def _chunks_serial(tr, shift, r, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+    """:func:`_chunk` for every chunk of trial tr (as many as nbuf has rows), one after another;
+    nbuf[c] and wblk[c] chunk c's scratch."""
     n = ps.x.shape[1]
-    for c in range((n + CHUNK - 1) // CHUNK):
-        lo = c * CHUNK
-        hi = min(n, lo + CHUNK)
-        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+    per = _chunk_size(n, nbuf.shape[0])
+    for c in range((n + per - 1) // per):
+        lo = c * per
+        hi = min(n, lo + per)
+        _chunk_task(tr, lo, hi, shift, r, o, k0, k1, stp, nbuf[c], wblk[c], params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS, parallel=True, _nrt=True)
-def _chunks_parallel(tr, shift, r, o, noise_rngs, rng0, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunks_parallel(tr, shift, r, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
     (a thread that another process slows down takes fewer chunks) when the caller sets numba's
     parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
     that sets it itself cannot be cached). Same results. The loop's body only hands the bundles
     on to :func:`_chunk_task`, which is not inlined (see :mod:`.layout`)."""
     n = ps.x.shape[1]
-    for c in prange((n + CHUNK - 1) // CHUNK):
-        lo = c * CHUNK
-        hi = min(n, lo + CHUNK)
-        _chunk_task(tr, c, lo, hi, shift, r, o, noise_rngs[rng0 + c], nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+    per = _chunk_size(n, nbuf.shape[0])
+    for c in prange((n + per - 1) // per):
+        lo = c * per
+        hi = min(n, lo + per)
+        _chunk_task(tr, lo, hi, shift, r, o, k0, k1, stp, nbuf[c], wblk[c], params, ps, wmap, method, cstat)

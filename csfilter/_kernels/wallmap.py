@@ -28,6 +28,7 @@ from .layout import (
     STIFFNESS_ROW,
     WALL_ROW,
 )
+from .philox import MAP, normals2, uniforms2
 
 
 @kernel(**OPTS)
@@ -108,23 +109,34 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
             o_[base + 2 + q] = lo + (b + min(max(frac, 0.0), 1.0)) / scale
 
 
+_ATTEMPTS = 1 << 16  # the rejection's bound (each attempt accepts with probability > 0.997)
+
+
 @kernel(**OPTS)
-def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
-    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
+def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
+    """One draw of map parameter j of particle i from its prior truncated to [max(lo, lower), hi].
+    ``key`` = (k0, k1, step): the draws are Philox at counter (i, step, MAP << 24 | j << 16 | a, 0),
+    a the rejection's attempt."""
+    k0, k1, stp = key
     lo = max(prior.lo[j], lower)
     hi = prior.hi[j]
+    sub = j << 16
     if prior.uniform[j]:
-        return lo + (hi - lo) * rng.random()
+        u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
+        return lo + (hi - lo) * u
     mean = prior.mean[j]
     std = prior.std[j]
     a = (lo - mean) / std
     b = (hi - mean) / std
     if a < -3.0 and b > 3.0:  # mild truncation: rejection (accepts with probability > 0.997)
-        while True:
-            value = mean + std * rng.standard_normal()
+        value = mean
+        for attempt in range(_ATTEMPTS):
+            z, _ = normals2(k0, k1, i, stp, MAP, sub | attempt)
+            value = mean + std * z
             if lo <= value <= hi:
                 return value
-    u = rng.random()
+        return min(max(value, lo), hi)
+    u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
     if a > 0.0:  # far in the upper tail: work with upper-tail probabilities, Φ(−z)
         pa = _ncdf(-a)
         pb = _ncdf(-b)
@@ -134,6 +146,16 @@ def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
         pb = _ncdf(b)
         z = _ndtri(pa + u * (pb - pa))
     return min(max(mean + std * z, lo), hi)
+
+
+@kernel(**OPTS, inline="always")
+def map_normal(key, i, j):  # type: ignore[no-untyped-def]
+    """The map's normal of particle i and parameter j at the step of ``key`` = (k0, k1, step):
+    Philox at counter (i, step, MAP << 24 | j << 16, 0). The one place the map's kernel moves
+    draw (a new draw of the map takes its own j or sub-counter)."""
+    k0, k1, stp = key
+    z, _ = normals2(k0, k1, i, stp, MAP, j << 16)
+    return z
 
 
 @kernel(**OPTS)
@@ -169,9 +191,10 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """Move every estimated map parameter after resampling, so that copies become diverse again.
-    Draws come from ``map_rng``, parameter-major, then particle.
+    ``key`` = (k0, k1, step): particle i's draws for parameter j are Philox at counter
+    (i, step, MAP << 24 | j << 16 | attempt, 0) (:func:`map_normal`, :func:`_prior_draw`).
 
     Resample–move (Gilks & Berzuini 2001): a particle that has not touched its wall gets a fresh
     draw from its exact conditional, the prior truncated to [reach, ∞) for the wall and the prior
@@ -211,7 +234,7 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
         for i in range(n):
             reach = theta[REACH, tr, i]
             if gibbs and reach < np.inf:
-                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, map_rng)
+                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
                 if logit:
                     f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                     phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -219,7 +242,7 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
                 else:
                     phi[j, tr, i] = value
             else:
-                f = a * phi[j, tr, i] + centre + spread * map_rng.standard_normal()
+                f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
             if j == WALL_ROW:

@@ -1,11 +1,15 @@
 """The engine against its former self: the same distribution of results.
 
-The engine's random streams changed once (from one stream per trial, drawn in particle order, to
-one stream per chunk of particles, with the resampling uniforms drawn only when a step
-resamples), so its outputs for a seed changed, but their distribution over seeds must not.
-``tests/engine/data/engine_before_chunked_streams.npz`` holds runs of the former engine (written by
-``tests/engine/data/engine_traces.py``): the benchmark's filter over 8 seeds × 1000 steps and every
-filter × model over 6 seeds × 300 steps, on one fixed data set. This engine runs the same
+The engine's random streams changed twice: from one stream per trial, drawn in particle order, to
+one numpy stream per chunk of particles (``engine_before_chunked_streams.npz`` holds runs of the
+engine before that change), and then from those to counter-based draws — Philox4x32-10 at
+(trial, step, purpose, particle) with a Box–Muller normal, and a step's sums folded block by
+block — so that no result depends on the chunk size or the thread count. Each time the outputs
+for a seed changed, but their distribution over seeds must not.
+``tests/engine/data/engine_before_philox_streams.npz`` holds runs of the engine just before the
+second change (written by ``tests/engine/data/engine_traces.py`` from it): the benchmark's filter
+over 8 seeds × 1000 steps and every filter × model over 6 seeds × 300 steps, on one fixed data
+set; this engine is compared with it. This engine runs the same
 filters on the same data with other seeds (from 1000 on: seeds of the former runs would share
 their prior draws, a stream that did not change, and not be independent of them).
 
@@ -57,7 +61,7 @@ def _traces_module() -> ModuleType:
 
 @pytest.fixture(scope="module")
 def old() -> dict[str, np.ndarray]:
-    with np.load(DATA / "engine_before_chunked_streams.npz") as f:
+    with np.load(DATA / "engine_before_philox_streams.npz") as f:
         return {k: f[k] for k in f.files}
 
 

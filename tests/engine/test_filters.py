@@ -297,12 +297,3 @@ def test_pjpf_gap_reading_penalises_a_particle_resting_on_the_compliant_wall() -
     # before the first particle nears the wall the two readings agree to the bit
     np.testing.assert_array_equal(spring[:, : onset - 40], gap[:, : onset - 40])
     assert not np.array_equal(spring[:, onset:], gap[:, onset:])
-
-
-def test_generator_lists_hold_the_generators_themselves_and_may_be_empty() -> None:
-    from csfilter._kernels.generators import generator_list
-
-    gens = [np.random.default_rng(s) for s in (1, 2)]
-    lst = generator_list(gens)
-    assert len(lst) == 2 and lst[1] is not None
-    assert len(generator_list([])) == 0  # a known wall: no map streams

@@ -1,8 +1,9 @@
 """The engine's outputs pinned bit for bit, and their invariance to block size, batching and threads.
 
-The pinned hashes were recorded from the engine with chunked random streams (each chunk of
-``csfilter._kernels.layout.CHUNK`` particles draws from its own stream; numba 0.68, numpy 2.4), after
-``tests/engine/test_engine_agreement.py`` had shown its results distributed as the former engine's.
+The pinned hashes were recorded from the engine with counter-based random streams (every draw
+Philox4x32-10 of (trial, step, purpose, particle) with a Box–Muller normal, a step's sums folded
+block by block; numba 0.68, numpy 2.4), after ``tests/engine/test_engine_agreement.py`` had shown
+its results distributed as the former engine's (the chunked numpy streams).
 Performance changes must keep every output bit-identical, so these hashes must not change. If
 one fails after a numba/numpy upgrade or on another CPU, check first that the invariance tests
 below (and ``tests/engine/test_streams.py``) still pass; re-pin only when the engine's arithmetic or
@@ -55,7 +56,7 @@ def _cfg(**kw: object) -> RunConfig:
 # name → (config, block size, snapshot, pinned digest)
 PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
     # every filter × model, the default (paper) size, several trials
-    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "03c6e81833d72782"),
+    "all-pairs": (_cfg(trials=3, seed=7, params={"steps": 200}), 64, False, "a04eb088873685dd"),
     # the force-ramped physical-like world (compliant truth, bias, friction, ramped guarded move), pinned
     # when it was the "physical-like" preset; its true wall damping was then given in N·s/m as
     # round(2·0.7·√(K·m), 1) = 626.1, which this damping ratio reproduces to the bit
@@ -68,14 +69,14 @@ PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
         ),
         300,
         False,
-        "bef2e73140766a16",
+        "d2cda0581132d3b5",
     ),
     # the velocity-limited guarded approach (the physical-like preset)
     "guarded-approach": (
         _cfg(preset="physical-like", trials=2, seed=3, params={"steps": 300}),
         300,
         False,
-        "d4b5cada312fb6db",
+        "36d343e65e7c58dd",
     ),
     # the other resampling schemes, resampling every step
     "stratified": (
@@ -87,7 +88,7 @@ PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
         ),
         80,
         False,
-        "58e642cc62b719b4",
+        "9421c781bae09fc7",
     ),
     "multinomial": (
         _cfg(
@@ -98,7 +99,7 @@ PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
         ),
         80,
         False,
-        "4176188ef9a35814",
+        "0e45693824af0ba7",
     ),
     "residual": (
         _cfg(
@@ -109,28 +110,28 @@ PINS: dict[str, tuple[RunConfig, int, bool, str]] = {
         ),
         80,
         False,
-        "f68c66cc1002e5af",
+        "5ffcd8e672ae3da5",
     ),
     # snapshots (particles after each step, before resampling)
     "snapshot": (
         _cfg(filters=["nipf", "nspf"], trials=2, seed=5, params={"steps": 40, "particles": 50}),
         7,
         True,
-        "df92e197d41c99e7",
+        "992d65acee20ab9e",
     ),
     # the multi-threaded path (trials × particles ≥ 20000)
     "parallel-trials": (
         _cfg(filters=["nipf"], trials=8, seed=6, params={"steps": 60, "particles": 3000}),
         60,
         False,
-        "bdf79094dcf572d5",
+        "34d062f07e3812db",
     ),
     # one trial of several particle chunks (their steps on numba's threads)
     "large-n": (
         _cfg(filters=["nipf", "pjpf"], models=["rigid"], seed=8, params={"steps": 12, "particles": 70_000}),
         12,
         False,
-        "28f83c16b26d0b84",
+        "d8761b063888e49e",
     ),
 }
 

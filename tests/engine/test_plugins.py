@@ -99,7 +99,7 @@ def test_the_general_loop_reproduces_a_generated_specialisation_bit_for_bit(monk
             pf = ParticleFilter(name, model, p, seed=3, trial_ids=2)
             if name == "toyplain":  # NIPF's own streams, so that only the loop differs
                 ref = ParticleFilter("nipf", model, p, seed=3, trial_ids=2)
-                pf._noise_rng, pf._resample_rng, pf._prior_rng = ref._noise_rng, ref._resample_rng, ref._prior_rng
+                pf.streams, pf._prior_rng = ref.streams, ref._prior_rng
             pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
             outs.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
         assert outs[0][:, :, OUT_FIELDS.index("confidence")].any()  # the wall is reached

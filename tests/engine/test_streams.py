@@ -1,6 +1,6 @@
-"""The chunked random streams and the fused per-chunk step: results fixed by the seed and the
-chunk size (never by the thread count), per-step statistics right when combined over chunks,
-and the vectorised ``exp`` against numpy's."""
+"""The counter-based random streams and the fused per-chunk step: results fixed by the seed alone
+(never by the thread count or the chunk size), per-step statistics right when combined over
+blocks and chunks, and the vectorised ``exp`` against numpy's."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+from philox_reference import reference_normals
 
 from csfilter import _streams
 from csfilter._kernels import layout
@@ -34,10 +35,10 @@ from csfilter.scenario import simulate
 
 ensure_compiled()
 digests = {}
-for label, variant, n, steps, trials, extra in json.loads(sys.argv[1]):
+for label, variant, n, steps, trials, chunk, extra in json.loads(sys.argv[1]):
     p = RunConfig.from_dict({"params": {"steps": steps, "particles": n, **extra}}).params
     traj = simulate(p, trials=trials, seed=11)
-    pf = ParticleFilter(variant, "rigid", p, seed=5, trial_ids=trials)
+    pf = ParticleFilter(variant, "rigid", p, seed=5, trial_ids=trials, chunk=chunk)
     pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
     out, _ = pf.step(traj.reading[:, :-1], traj.obs[:, 1:])
     h = hashlib.sha256(np.ascontiguousarray(out).tobytes())
@@ -46,11 +47,23 @@ for label, variant, n, steps, trials, extra in json.loads(sys.argv[1]):
     digests[label] = h.hexdigest()
 print(json.dumps(digests))
 """
+# Each run twice, with two chunk sizes (the second's label ends in "/chunk"): the same bits.
+_C = layout.CHUNK
 _RUNS = [
-    ("150", "nipf", 150, 200, 1, {}),
-    ("1e5", "nspf", 100_000, 8, 1, {"ess_threshold": 1.0}),
-    ("1e6", "nipf", 1_000_000, 6, 1, {}),
-    ("batch", "pjpf", 2000, 20, 12, {}),
+    *(
+        r
+        for label, variant, n, steps, trials, extra, other in (
+            ("150", "nipf", 150, 200, 1, {}, 64),
+            ("1e4", "fspf", 10_000, 30, 1, {}, 8 * _C),
+            ("1e5", "nspf", 100_000, 8, 1, {"ess_threshold": 1.0}, 5 * _C),
+            ("1e6", "nipf", 1_000_000, 6, 1, {}, 64 * _C),
+            ("batch", "pjpf", 2000, 20, 12, {}, 512),
+        )
+        for r in (
+            (label, variant, n, steps, trials, _C, extra),
+            (f"{label}/chunk", variant, n, steps, trials, other, extra),
+        )
+    )
 ]
 
 
@@ -65,11 +78,13 @@ def _child_digests(threads: int) -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_results_do_not_depend_on_the_number_of_threads() -> None:
-    """1, 2 and 4 numba threads (4 on fewer cores still splits the chunks four ways): the same
-    bits at 150, 1e5 and 1e6 particles and for a batch of trials."""
+def test_results_do_not_depend_on_the_number_of_threads_or_the_chunk_size() -> None:
+    """1, 2 and 4 numba threads (4 on fewer cores still splits the chunks four ways) and two
+    chunk sizes: the same bits at 150, 1e4, 1e5 and 1e6 particles and for a batch of trials."""
     one = _child_digests(1)
     assert set(one) == {r[0] for r in _RUNS}
+    for label in {r[0] for r in _RUNS if not r[0].endswith("/chunk")}:
+        assert one[f"{label}/chunk"] == one[label], label
     assert _child_digests(2) == one
     assert _child_digests(4) == one
 
@@ -93,30 +108,29 @@ def test_the_parallel_and_the_serial_chunk_loop_give_the_same_bits() -> None:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
-def test_each_chunk_draws_from_its_own_stream() -> None:
-    """Chunk c's proposal noise is the stream (trial, f, m, NOISE, c) of the table: a filter's
-    first move, redone in numpy from those streams, gives its particles (to rounding)."""
+def test_the_proposal_noise_is_philox_of_each_particles_counter() -> None:
+    """Particle i's proposal noise at step s is Box–Muller of Philox4x32-10 at counter
+    (i, s, NOISE, 0) under its trial's key (the table of csfilter._streams): a filter's first two
+    moves, redone in numpy from an independent Philox (philox_reference.py), give its
+    particles (to rounding), whatever the chunks."""
     n = 2 * layout.CHUNK + 100
     p = RunConfig.from_dict({"params": {"particles": n, "ess_threshold": 0.0}}).params
-    pf = ParticleFilter("nspf", "rigid", p, seed=21, trial_ids=[4])
+    pf = ParticleFilter("nspf", "rigid", p, seed=21, trial_ids=[4], chunk=layout.CHUNK // 2)
     pf.initialize(np.zeros(1), np.zeros(1))
-    x0, v0 = pf.x[0].copy(), pf.v[0].copy()
-    pf.step(np.zeros((1, 1)), np.full((1, 1), np.nan))
-    noise = np.concatenate(
-        [
-            g.standard_normal((min(n, (c + 1) * layout.CHUNK) - c * layout.CHUNK, 2))
-            for c, g in enumerate(_streams.noise_rngs(21, 4, _streams.filter_key("nspf", "rigid"), 3))
-        ]
-    )
-    # no force and no contact (the wall is far from x = 0): free flight, then the state noise η
-    assert p.wall - x0.max() > 0.01
-    np.testing.assert_allclose(pf.x[0], x0 + p.dt * v0 + p.state_noise_pos * noise[:, 0], rtol=0, atol=1e-15)
-    np.testing.assert_allclose(pf.v[0], v0 + p.state_noise_vel * noise[:, 1], rtol=0, atol=1e-15)
+    key = _streams.philox_keys(21, np.array([4]), _streams.filter_key("nspf", "rigid"))[0]
+    for s in range(2):
+        x0, v0 = pf.x[0].copy(), pf.v[0].copy()
+        pf.step(np.zeros((1, 1)), np.full((1, 1), np.nan))
+        z0, z1 = reference_normals(key, np.arange(n), s, 0, 0)
+        # no force and no contact (the wall is far from x = 0): free flight, then the state noise η
+        assert p.wall - pf.x[0].max() > 0.01
+        np.testing.assert_allclose(pf.x[0], x0 + p.dt * v0 + p.state_noise_pos * z0, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(pf.v[0], v0 + p.state_noise_vel * z1, rtol=0, atol=1e-14)
 
 
 def test_per_step_statistics_combined_over_chunks_match_numpy() -> None:
-    """Mean, spread, ESS and contact confidence of a trial of several chunks, combined chunk by
-    chunk (log-sum-exp rescaling, Chan's variance), against numpy on the snapshot's normalised
+    """Mean, spread, ESS and contact confidence of a trial of several chunks, combined block by
+    block (log-sum-exp rescaling, Chan's variance), against numpy on the snapshot's normalised
     weights. Tolerance 1e-9 relative: two orders of summation of ~1e5 terms."""
     _, out, snap = _one_trial(2 * layout.CHUNK + 999, 6, None, snapshot=True, ess_threshold=0.3)
     assert snap is not None

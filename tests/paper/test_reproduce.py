@@ -180,7 +180,7 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-CLAIMS_DIGEST = "cb4abe9d52258a15"
+CLAIMS_DIGEST = "2125859fb9921f19"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -606,7 +606,7 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
 # --------------------------------------------------------------------------- filters against baselines
 # The digest above without the "filters against baselines" section: the section only adds to
 # claims.json, every claim of the paper and of the mapping stays as it was before it existed.
-CLAIMS_DIGEST_WITHOUT_YARDSTICK = "a470c15d493e8ac9"
+CLAIMS_DIGEST_WITHOUT_YARDSTICK = "1b06d0ecb65199cd"
 
 
 def test_the_yardstick_only_adds_its_own_section(out: Path) -> None:

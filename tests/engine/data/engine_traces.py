@@ -3,15 +3,17 @@
 ``python tests/engine/data/engine_traces.py OUT.npz`` runs, on the benchmark's problem (the default
 virtual world, rigid truth, 150 particles; :func:`csfilter.bench.peers.make_problem`):
 
-- ``bench``: the benchmark's filter (NIPF, rigid) for seeds 0 … 7 over 1000 steps, one run per
-  seed: (8, 1000, 2) posterior mean position and contact confidence, and ``bench_resampled``
-  (8, 1000) whether each step resampled;
+- ``bench``: the benchmark's filter (NIPF, rigid) for seeds 0 … BENCH_SEEDS − 1 over 1000 steps, one run per
+  seed: (BENCH_SEEDS, 1000, 2) posterior mean position and contact confidence, and ``bench_resampled``
+  (BENCH_SEEDS, 1000) whether each step resampled;
 - ``pairs``: every filter × model for seeds 0 … 5 over 300 steps: (10, 6, 300, 2), with
   ``pairs_resampled`` (10, 6, 300) and ``pair_names``.
 
 ``engine_before_chunked_streams.npz`` was written by this script from the engine whose trials
-drew their random numbers from one stream each, in particle order (numpy 2.4, numba 0.68), and
-is what ``tests/engine/test_engine_agreement.py`` compares the chunked-stream engine with.
+drew their random numbers from one stream each, in particle order (numpy 2.4, numba 0.68);
+``engine_before_philox_streams.npz`` from the engine whose chunks of 32 768 particles drew from
+one numpy stream each (numba's ``Generator.standard_normal``), the last before the kernels drew
+from Philox: what ``tests/engine/test_engine_agreement.py`` compares the engine with.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from csfilter.params import FILTER_NAMES, MODEL_NAMES
 
 COLUMNS = [OUT_FIELDS.index("mean_x"), OUT_FIELDS.index("confidence")]
 RESAMPLED = OUT_FIELDS.index("resampled")
+BENCH_SEEDS = 16  # the benchmark filter's runs (8 in engine_before_chunked_streams.npz)
 
 
 def run(problem: P.Problem, variant: str, model: str, seed: int, steps: int) -> np.ndarray:
@@ -38,7 +41,7 @@ def run(problem: P.Problem, variant: str, model: str, seed: int, steps: int) -> 
 
 def main(path: str) -> None:
     problem = P.make_problem(steps=1000)
-    bench = np.stack([run(problem, "nipf", "rigid", s, 1000) for s in range(8)])
+    bench = np.stack([run(problem, "nipf", "rigid", s, 1000) for s in range(BENCH_SEEDS)])
     names = [f"{f}/{m}" for f in FILTER_NAMES for m in MODEL_NAMES]
     pairs = np.stack(
         [np.stack([run(problem, f, m, s, 300) for s in range(6)]) for f in FILTER_NAMES for m in MODEL_NAMES]
