@@ -77,6 +77,7 @@ def run_bench(quick: bool = False, plan: Plan | None = None) -> Report:
     from .report import evaluate_targets, header_lines, print_report
 
     plan = plan or _plan("QUICK" if quick else "FULL")
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     report = Report(machine=machine())
     report.plan = {
         "steps": {str(k): v for k, v in plan.steps.items()},
@@ -108,8 +109,30 @@ def run_bench(quick: bool = False, plan: Plan | None = None) -> Report:
     report.plan["stage_seconds"] = stages
     evaluate_targets(plan, report)
     report.machine["loadavg_end"] = loadavg()
+    _cpu_share(report, time.perf_counter() - wall0, time.process_time() - cpu0)
     print_report(plan, report)
+    m = report.machine
+    say(
+        f"{'LOADED MACHINE: ' if m['loaded'] else ''}load average {m['loadavg_start'][0]:.2f} at start, "
+        f"{m['loadavg_end'][0]:.2f} at end; this process received {m['cpu_seconds']:.1f} s of CPU in "
+        f"{m['wall_seconds']:.1f} s ({100 * m['cpu_share']:.0f} % of {m['cores']} cores)"
+        + ("; the ratios were measured side by side in this run, not idle figures" if m["loaded"] else "")
+    )
     return report
+
+
+def _cpu_share(report: Report, wall: float, cpu: float) -> None:
+    """The CPU this run received (seconds, and its share of the cores it may use) and whether the
+    machine was loaded (:func:`csfilter.bench.report.loaded`), into the report's machine record."""
+    from .report import loaded
+
+    m = report.machine
+    cores = len(m.get("affinity") or [1])
+    m["wall_seconds"] = wall
+    m["cpu_seconds"] = cpu
+    m["cores"] = cores
+    m["cpu_share"] = cpu / max(wall * cores, 1e-9)
+    m["loaded"] = loaded(report)
 
 
 def add_parser(sub: Any) -> None:

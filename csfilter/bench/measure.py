@@ -198,6 +198,14 @@ def time_once(fn: Callable[[], object]) -> float:
     return time.perf_counter() - t0
 
 
+def cpu_once(fn: Callable[[], object]) -> float:
+    """CPU seconds of the calling thread for one call of ``fn`` (a single-threaded kernel): what it
+    costs, whatever share of a loaded machine it was given."""
+    t0 = time.thread_time()
+    fn()
+    return time.thread_time() - t0
+
+
 # --------------------------------------------------------------------------- full runs
 PREDICT_FACTOR = 3.0
 
@@ -565,7 +573,8 @@ def measure_memory(plan: Plan, problem: P.Problem, report: Report) -> None:
 
 # --------------------------------------------------------------------------- bound
 def measure_bound(plan: Plan, report: Report) -> None:
-    """Memory bandwidth (copy), compute floor (normal draw + exp), bytes per particle-step."""
+    """Memory bandwidth (copy), compute floor (the cheaper normal draw + the cheaper exp, in CPU
+    time), bytes per particle-step."""
     from numba import njit
 
     n = plan.copy_mb * 2**20 // 8
@@ -585,26 +594,36 @@ def measure_bound(plan: Plan, report: Report) -> None:
         for i in range(x.shape[0]):
             out[i] = math.exp(x[i])
 
+    # The floor's kernels in CPU time (the calling thread's), so that a loaded machine, which gives
+    # them a share of a core, does not inflate them; the wall time beside it gives that share.
     m = 1 << 20
     buf = np.empty(m)
     rng = np.random.default_rng(0)
     normals(rng, buf[:10])
-    t_norm = min(time_once(lambda: normals(rng, buf)) for _ in range(5)) / m
-    t_np_norm = min(time_once(lambda: rng.standard_normal(out=buf)) for _ in range(5)) / m
+    w0, c0 = time.perf_counter(), time.thread_time()
+    t_norm = min(cpu_once(lambda: normals(rng, buf)) for _ in range(5)) / m
+    t_np_norm = min(cpu_once(lambda: rng.standard_normal(out=buf)) for _ in range(5)) / m
+    # the engine's own normal: Philox4x32-10 and a branch-free Box–Muller, vectorised
+    from .._kernels.philox import fill_normals
+
+    fill_normals(1, 2, 0, 0, 0, buf[:10])
+    t_philox = min(cpu_once(lambda: fill_normals(1, 2, 0, 0, 0, buf)) for _ in range(5)) / m
     src = -np.abs(rng.standard_normal(m))
     exps(src[:10], buf[:10])
-    t_libm = min(time_once(lambda: exps(src, buf)) for _ in range(5)) / m
+    t_libm = min(cpu_once(lambda: exps(src, buf)) for _ in range(5)) / m
     # The engine's own exp is a branch-free polynomial that vectorises: the floor takes the cheaper.
     from .._kernels.fastmath import exp_array
 
     exp_array(src[:10], buf[:10])
-    t_poly = min(time_once(lambda: exp_array(src, buf)) for _ in range(5)) / m
+    t_poly = min(cpu_once(lambda: exp_array(src, buf)) for _ in range(5)) / m
+    share = (time.thread_time() - c0) / max(time.perf_counter() - w0, 1e-9)
     t_exp = min(t_libm, t_poly)
+    t_norm_best = min(t_norm, t_philox)
     # A NIPF rigid step must read and write x, v, log-weight (3 × 8 B each way) and write the
     # contact flag (1 B): 49 B per particle-step at the very least.
     min_bytes = 49
     cores = len(_affinity())
-    floor = (t_norm + t_exp) * 1e9
+    floor = (t_norm_best + t_exp) * 1e9
     report.bound = {
         "copy_bytes": 2 * plan.copy_mb * 2**20,
         "bandwidth_bytes_per_s": bandwidth,
@@ -612,6 +631,9 @@ def measure_bound(plan: Plan, report: Report) -> None:
         "bandwidth_bound_particle_steps_per_s": bandwidth / min_bytes,
         "normal_draw_ns_numba": t_norm * 1e9,
         "normal_draw_ns_numpy": t_np_norm * 1e9,
+        "normal_draw_ns_engine": t_philox * 1e9,
+        "floor_clock": "CPU time of the calling thread",
+        "floor_cpu_share": share,
         "exp_ns": t_exp * 1e9,
         "exp_ns_libm": t_libm * 1e9,
         "exp_ns_engine": t_poly * 1e9,

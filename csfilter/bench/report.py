@@ -348,8 +348,10 @@ def print_report(plan: Plan, report: Report) -> None:
     )
     bd = report.bound
     say(
-        f"Compute floor (measured): a normal draw {bd['normal_draw_ns_numba']:.2f} ns (numba; numpy's own "
-        f"{bd['normal_draw_ns_numpy']:.2f} ns) + an exp {bd['exp_ns']:.2f} ns{_exp_which(bd)} = "
+        f"Compute floor (measured, CPU time; {100 * bd.get('floor_cpu_share', 1.0):.0f} % of a core received): a "
+        f"normal draw {min(bd['normal_draw_ns_numba'], bd.get('normal_draw_ns_engine', math.inf)):.2f} ns (the engine's "
+        f"Philox {bd.get('normal_draw_ns_engine', float('nan')):.2f} ns, numba's Generator {bd['normal_draw_ns_numba']:.2f} ns, "
+        f"numpy's own {bd['normal_draw_ns_numpy']:.2f} ns) + an exp {bd['exp_ns']:.2f} ns{_exp_which(bd)} = "
         f"{bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step on one core, "
         f"{bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}. Memory bandwidth "
         f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s (copy of {bd['copy_bytes'] / 2**21:.0f} MB); ≥ "

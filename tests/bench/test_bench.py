@@ -190,7 +190,20 @@ def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme
         if tg["met"] is False:
             assert tg["limit"] and f"limited by {tg['limit']}" in text
     assert any("the 1-core floor" in t["floor"] for t in doc["targets"])
-    assert "Compute floor (measured): a normal draw" in text
+    assert "Compute floor (measured, CPU time;" in text and "the engine's Philox" in text
+    bd = doc["bound"]
+    assert bd["floor_clock"].startswith("CPU time") and 0 < bd["floor_cpu_share"] <= 1.05
+    floor = min(bd["normal_draw_ns_numba"], bd["normal_draw_ns_engine"]) + bd["exp_ns"]
+    assert bd["compute_floor_ns_per_particle_step"] == pytest.approx(floor)
+    # the CPU the run received and whether the machine was loaded, in the JSON and the terminal
+    m = doc["machine"]
+    assert (
+        m["cpu_seconds"] > 0
+        and m["wall_seconds"] > 0
+        and m["cpu_share"] == pytest.approx(m["cpu_seconds"] / (m["wall_seconds"] * m["cores"]))
+    )
+    assert m["loaded"] == (m["loadavg_start"][0] > 0.5 * len(m["affinity"]))
+    assert ("LOADED MACHINE: " in text) == m["loaded"] and "% of" in text and "at end; this process received" in text
     assert doc["memory"]["ratio"] >= doc["memory"]["tracemalloc_ratio"] > 1
     md = readme.read_text()
     assert md.startswith("# x\n\nbefore\n") and md.endswith(f"{R.README_END}\nafter\n") and "old figures" not in md
