@@ -99,6 +99,31 @@ def test_the_agreement_check_refuses_a_cheaper_filter(reference) -> None:  # typ
     assert wide.resamplings is not None and wide.resamplings < honest.resamplings  # type: ignore[operator]
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 24.4, open: at 6 seeds the variance test lets N/3 through (spread ratio 1.99, |log| 0.69 "
+    "within the null's 0.97; a median-over-steps log ratio does no better: 0.72 against the null's 0.71)",
+)
+def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tally(reference) -> None:  # type: ignore[no-untyped-def]
+    """A peer that runs N/3 particles and reports every resampling as given N (its tally faked):
+    the tally passes, so the statistics must see it: the Monte-Carlo spread over seeds is ~3×
+    csfilter's, beyond every pseudo-peer of the variance test's null."""
+    n = reference.problem.params.particles
+    base = _broken(particles_divisor=3)
+
+    class Faked(base):  # type: ignore[valid-type, misc]
+        name = "numpy reference with N/3, its tally faked"
+
+        def run(self, steps: int):  # type: ignore[no-untyped-def]
+            out = super().run(steps)
+            self.events = [(k, n) for k, _ in self.events]
+            return out
+
+    faked = reference.check(Faked)
+    assert faked.sizes_seen == (n,) and faked.checks["particles seen"]  # the fake fools the tally
+    assert not faked.ok and not faked.checks["variance"], faked.describe()
+
+
 def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
     """The tally wraps the library's resampler: FilterPy's events are the calls of its own
     ``systematic_resample``, and a run's events match the steps where ESS < N/2 in its weights."""
