@@ -30,6 +30,7 @@ from .layout import (
     STIFFNESS_ROW,
     WALL_ROW,
 )
+from .philox import MAP, normals2, uniforms2
 
 
 @kernel(**OPTS)
@@ -116,17 +117,26 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
             o_[base + 2 + q] = lo + (b + min(max(frac, 0.0), 1.0)) / scale
 
 
+_ATTEMPTS = 1 << 16  # the rejection's bound (each attempt accepts with probability > 0.997)
+WALK_SUB = 15 << 16  # the walls' random walk: a sub-counter of the map's purpose no map row uses
+
+
 @kernel(**OPTS, inline="always")
-def _tnormal_draw(mean, std, lo, hi, rng):  # type: ignore[no-untyped-def]
-    """One draw of N(mean, std²) truncated to [lo, hi]."""
+def _tnormal_draw(mean, std, lo, hi, key, i, sub):  # type: ignore[no-untyped-def]
+    """One draw of N(mean, std²) truncated to [lo, hi] for particle i: Philox at counter
+    (i, step, MAP << 24 | sub | a, 0) under ``key`` = (k0, k1, step), a the rejection's attempt."""
+    k0, k1, stp = key
     a = (lo - mean) / std
     b = (hi - mean) / std
     if a < -3.0 and b > 3.0:  # mild truncation: rejection (accepts with probability > 0.997)
-        while True:
-            value = mean + std * rng.standard_normal()
+        value = mean
+        for attempt in range(_ATTEMPTS):
+            z, _ = normals2(k0, k1, i, stp, MAP, sub | attempt)
+            value = mean + std * z
             if lo <= value <= hi:
                 return value
-    u = rng.random()
+        return min(max(value, lo), hi)
+    u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
     if a > 0.0:  # far in the upper tail: work with upper-tail probabilities, Φ(−z)
         pa = _ncdf(-a)
         pb = _ncdf(-b)
@@ -136,6 +146,16 @@ def _tnormal_draw(mean, std, lo, hi, rng):  # type: ignore[no-untyped-def]
         pb = _ncdf(b)
         z = _ndtri(pa + u * (pb - pa))
     return min(max(mean + std * z, lo), hi)
+
+
+@kernel(**OPTS, inline="always")
+def map_normal(key, i, j):  # type: ignore[no-untyped-def]
+    """The map's normal of particle i and parameter j at the step of ``key`` = (k0, k1, step):
+    Philox at counter (i, step, MAP << 24 | j << 16, 0). The one place the map's kernel moves
+    draw (a new draw of the map takes its own j or sub-counter)."""
+    k0, k1, stp = key
+    z, _ = normals2(k0, k1, i, stp, MAP, j << 16)
+    return z
 
 
 @kernel(**OPTS)
@@ -165,12 +185,14 @@ def _soft_inverse(m, a, b, s):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _soft_draw(lower, a, b, s, rng):  # type: ignore[no-untyped-def]
+def _soft_draw(lower, a, b, s, key, i, sub):  # type: ignore[no-untyped-def]
     """One draw of the soft-uniform prior (core [a, b], normal tails of std s) truncated to
-    [lower, ∞): in the upper tail alone a truncated normal, else by its inverse distribution."""
+    [lower, ∞) for particle i: in the upper tail alone a truncated normal, else by its inverse
+    distribution (Philox at counter (i, step, MAP << 24 | sub, 0))."""
     if lower >= b:
-        return _tnormal_draw(b, s, lower, np.inf, rng)
-    u = rng.random()
+        return _tnormal_draw(b, s, lower, np.inf, key, i, sub)
+    k0, k1, stp = key
+    u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
     m_lo = _soft_mass(lower, a, b, s) if lower > -np.inf else 0.0
     total = 0.5 * s * math.sqrt(2.0 * math.pi) * 2.0 + (b - a)
     return max(_soft_inverse(m_lo + u * (total - m_lo), a, b, s), lower)
@@ -187,21 +209,27 @@ def soft_prior_values(us, a, b, s):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _prior_draw(j, lower, prior, rng):  # type: ignore[no-untyped-def]
-    """One draw of map parameter j from its prior truncated to [max(lo, lower), hi]."""
+def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
+    """One draw of map parameter j of particle i from its prior truncated to [max(lo, lower), hi].
+    ``key`` = (k0, k1, step): the draws are Philox at counter (i, step, MAP << 24 | j << 16 | a, 0),
+    a the rejection's attempt."""
     lo = max(prior.lo[j], lower)
     hi = prior.hi[j]
+    sub = j << 16
     if prior.uniform[j]:
-        return lo + (hi - lo) * rng.random()
+        k0, k1, stp = key
+        u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
+        return lo + (hi - lo) * u
     if prior.core_hi[j] > prior.core_lo[j]:
-        return _soft_draw(lo, prior.core_lo[j], prior.core_hi[j], prior.std[j], rng)
-    return _tnormal_draw(prior.mean[j], prior.std[j], lo, hi, rng)
+        return _soft_draw(lo, prior.core_lo[j], prior.core_hi[j], prior.std[j], key, i, sub)
+    return _tnormal_draw(prior.mean[j], prior.std[j], lo, hi, key, i, sub)
 
 
 @kernel(**OPTS)
-def _map_walk(tr, wmap, ps, map_rng, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """A moving map: every particle's wall takes one step of its random walk, x_w ← x_w + σ·z,
-    z ~ N(0, 1) from ``map_rng`` (σ = prior.walk_std per step), before the step moves the
+    z ~ N(0, 1) (Philox at counter (i, step, MAP << 24 | WALK_SUB, 0) under ``key`` = (k0, k1,
+    step); σ = prior.walk_std per step), before the step moves the
     particles. As in :func:`_map_move`, a particle in contact moves with its wall and a compliant
     one's stored penetration is recomputed; a wall on a bounded support stays inside it.
     qlo, qhi ← the walls' new range. Called only when the wall walks: a static map draws
@@ -216,9 +244,11 @@ def _map_walk(tr, wmap, ps, map_rng, params, prior, compliant, qlo, qhi):  # typ
     sd = prior.walk_std
     vlo = np.inf
     vhi = -np.inf
+    k0, k1, stp = key
     for i in range(x.shape[1]):
         old = theta[j, tr, i]
-        value = old + sd * map_rng.standard_normal()
+        z, _ = normals2(k0, k1, i, stp, MAP, WALK_SUB)
+        value = old + sd * z
         if logit:
             f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
             phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -270,9 +300,10 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """Move every estimated map parameter after resampling, so that copies become diverse again.
-    Draws come from ``map_rng``, parameter-major, then particle.
+    ``key`` = (k0, k1, step): particle i's draws for parameter j are Philox at counter
+    (i, step, MAP << 24 | j << 16 | attempt, 0) (:func:`map_normal`, :func:`_prior_draw`).
 
     Resample–move (Gilks & Berzuini 2001): a particle that has not touched its wall gets a fresh
     draw from its exact conditional, the prior truncated to [reach, ∞) for the wall and the prior
@@ -314,7 +345,7 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
         for i in range(n):
             reach = theta[REACH, tr, i]
             if gibbs and reach < np.inf and j != BIAS_ROW:
-                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, map_rng)
+                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
                 if logit:
                     f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                     phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -322,7 +353,7 @@ def _map_move(tr, wmap, ps, map_rng, params, prior, mstat, compliant, qlo, qhi):
                 else:
                     phi[j, tr, i] = value
             else:
-                f = a * phi[j, tr, i] + centre + spread * map_rng.standard_normal()
+                f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
             if j == WALL_ROW:

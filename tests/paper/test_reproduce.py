@@ -180,12 +180,13 @@ def _unid(html: str) -> str:
 # version, as canonical JSON. Moving code must not change it: the reproduction's numbers are
 # pinned like the engine's outputs (tests/engine/test_pinned_outputs.py). A change that is meant
 # to change the results re-pins it and says why.
-# Re-pinned (cb4abe9d52258a15 → this) when the sensor model's fields joined the schema: the yardstick
-# section echoes each MuJoCo config's full parameters, which gained ft_model, ft_measures and
-# ft_bias_prior* at their defaults; every number is as before (claims.json diffed against the
-# former one key by key: those 7 keys × 3 configs are the only difference; the digest without the
-# yardstick below did not move).
-CLAIMS_DIGEST = "838bafc98ef5aade"
+# Re-pinned in the merge of the Philox streams (issue 24) with the sensor model, the moving map and
+# the map replicas (issue 22): the streams changed every number (on their own branch
+# cb4abe9d52258a15 → 2125859fb9921f19; without the yardstick a470c15d493e8ac9 → 1b06d0ecb65199cd,
+# after the engine-agreement test compared the new engine with the former one), and the new fields
+# joined the yardstick section's echoed MuJoCo configs at their defaults (on their own branches no
+# number moved by them: claims.json diffed key by key against main's).
+CLAIMS_DIGEST = "2125859fb9921f19"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -611,7 +612,7 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
 # --------------------------------------------------------------------------- filters against baselines
 # The digest above without the "filters against baselines" section: the section only adds to
 # claims.json, every claim of the paper and of the mapping stays as it was before it existed.
-CLAIMS_DIGEST_WITHOUT_YARDSTICK = "a470c15d493e8ac9"
+CLAIMS_DIGEST_WITHOUT_YARDSTICK = "1b06d0ecb65199cd"
 
 
 def test_the_yardstick_only_adds_its_own_section(out: Path) -> None:
