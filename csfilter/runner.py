@@ -11,6 +11,11 @@ dashboard, the CLI and the REST API all go through here.
 
 Memory: the scenario is generated block by block and metrics are online, so with
 ``traces="none"`` memory does not grow with the number of steps.
+
+One job: stepping a run's filters over its scenario and gathering what they produce. The parts
+that step beside the configured filters (the auto twins of a moving map, the map replicas) are
+built by :func:`_twins` and pooled by :mod:`csfilter.replicas`; the per-step history
+(:class:`_History`) stays here because only the stepper writes it.
 """
 
 from __future__ import annotations

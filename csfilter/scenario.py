@@ -11,6 +11,10 @@ holds more than one block in memory; :func:`simulate` collects every row into a
 
 Sensor noise is drawn from one ``numpy.random.Generator`` per trial and sensor, derived from
 ``(seed, trial)``: trial 7 of a batch is the same as trial 7 run on its own.
+
+One job: the rows a run is filtered on, behind one interface (a RowStream of blocks), whether
+they are simulated or read from a recorded log; a log's reader and its defaults (the wall prior a
+log implies) are about 300 of its lines, the first part to move to a module of its own if it grows.
 """
 
 from __future__ import annotations

@@ -1,4 +1,9 @@
-"""One tab's live session: the playback actor, its commands dispatched through a table of handlers."""
+"""One tab's live session: the playback actor, its commands dispatched through a table of handlers.
+
+One job: what one tab's session does with the commands it receives (play, seek, restart, a
+lesson's step, a follower's view), each a handler in its table over one playback actor; the state
+it serves (app/live/store.py), the wire format (app/live/wire.py) and the teaching stages
+(app/live/teach.py) live beside it."""
 
 from __future__ import annotations
 

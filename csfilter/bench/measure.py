@@ -5,6 +5,11 @@ the plan at that size) per repeat, the implementations interleaved within each r
 they see the same load of a shared machine. The median over repeats is reported. A short probe
 (a few steps, after a warm-up that compiles and fills caches) only decides whether a run fits
 the plan's time limit and how many repeats it gets; it is never a reported figure.
+
+One job: measuring. Each stage (time_sizes, check_agreement, measure_batch, measure_recompute,
+measure_map, measure_memory, measure_bound, measure_linearity) times one figure of the report on
+the same Plan and writes it into the same Report; the peers are in peers.py and the verdicts and
+printing in report.py.
 """
 
 from __future__ import annotations

@@ -346,6 +346,25 @@ def print_report(plan: Plan, report: Report) -> None:
         + f"; particle arrays {mem['particle_array_bytes'] / 1e6:.0f} MB; numpy reference peak "
         f"{mem['numpy_reference_peak_bytes'] / 1e6:.0f} MB"
     )
+    _say_floor(report)
+    _say_linearity(report)
+    say()
+    say("Targets" + (" (APPROXIMATE: --quick runs are shortened)" if plan.approximate else "") + ":")
+    for line in target_lines(report):
+        say(line)
+    say()
+    m = report.machine
+    st = report.plan.get("stage_seconds", {})
+    if st:
+        say("Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in st.items()) + f" (total {sum(st.values()):.0f} s)")
+    say(
+        f"Load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at start, "
+        f"{' '.join(f'{x:.2f}' for x in m.get('loadavg_end', []))} at end (other processes share the cores)."
+    )
+
+
+def _say_floor(report: Report) -> None:
+    """The compute floor and the memory bandwidth, as measured."""
     bd = report.bound
     say(
         f"Compute floor (measured, CPU time; {100 * bd.get('floor_cpu_share', 1.0):.0f} % of a core received): a "
@@ -358,6 +377,10 @@ def print_report(plan: Plan, report: Report) -> None:
         f"{bd['min_bytes_per_particle_step']} B per particle-step → ≤ {bd['bandwidth_bound_particle_steps_per_s']:.2e} "
         "particle-steps/s from memory."
     )
+
+
+def _say_linearity(report: Report) -> None:
+    """Time and memory per particle-step over particles, trials and steps (constant = linear)."""
     lin = report.linearity
     if lin:
         t = lin["time"]
@@ -378,19 +401,6 @@ def print_report(plan: Plan, report: Report) -> None:
             + "; trials (2000 particles) "
             + ", ".join(f"{x['trials']}: {x['peak_bytes'] / 1e6:.2f} MB" for x in mm["trials"])
         )
-    say()
-    say("Targets" + (" (APPROXIMATE: --quick runs are shortened)" if plan.approximate else "") + ":")
-    for line in target_lines(report):
-        say(line)
-    say()
-    m = report.machine
-    st = report.plan.get("stage_seconds", {})
-    if st:
-        say("Stages: " + ", ".join(f"{k} {v:.0f} s" for k, v in st.items()) + f" (total {sum(st.values()):.0f} s)")
-    say(
-        f"Load average {' '.join(f'{x:.2f}' for x in m['loadavg_start'])} at start, "
-        f"{' '.join(f'{x:.2f}' for x in m.get('loadavg_end', []))} at end (other processes share the cores)."
-    )
 
 
 # --------------------------------------------------------------------------- README

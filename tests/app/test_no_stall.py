@@ -152,9 +152,13 @@ def test_four_clients_looping_error_amplifying_bodies_slow_others_at_most_2x(ser
 
 
 def test_a_body_over_its_cpu_budget_is_refused_and_the_validator_recovers(request: pytest.FixtureRequest) -> None:
-    s = shared_server(request.config, {**ENV, "CSFILTER_VALIDATE_CPU_S": "0.05"})
+    # 8 MiB of unknown keys: a 1 MiB body now parses and validates in 12–14 ms of CPU, below the
+    # smallest budget allowed (0.01 s), so the limit on bodies is raised for this server
+    s = shared_server(
+        request.config, {**ENV, "CSFILTER_VALIDATE_CPU_S": "0.05", "CSFILTER_MAX_BODY_BYTES": str(8 << 20)}
+    )
     with httpx.Client(base_url=s.url, timeout=120) as c:
-        r = c.post("/api/runs", content=unknown_keys_body(), headers={"content-type": "application/json"})
+        r = c.post("/api/runs", content=unknown_keys_body(8 << 20), headers={"content-type": "application/json"})
         assert r.status_code == 422, r.text
         (item,) = r.json()["detail"]
         assert item["type"] == "too_costly" and "CSFILTER_VALIDATE_CPU_S" in item["msg"], item

@@ -14,6 +14,7 @@ from app.live import teach
 from app.live.config import parse_page_config
 from app.live.store import LiveRun
 from app.settings import LiveSettings
+from csfilter.runner import run
 
 
 def _run(rows: int, pair: tuple[str, str], **page: object) -> LiveRun:
@@ -22,6 +23,15 @@ def _run(rows: int, pair: tuple[str, str], **page: object) -> LiveRun:
     r.compute(rows)
     assert r.stages is not None
     return r
+
+
+def _resample_rows(pair: tuple[str, str], **page: object) -> tuple[int, int]:
+    """From the engine's own run of the page's config: the first row past the start whose step
+    resampled, and the first row after it whose step did not (rows 1 … steps)."""
+    res = run(parse_page_config({"seed": 0, **page}, LiveSettings())).trace("/".join(pair), "resampled") > 0.5
+    yes = next(i + 1 for i in range(1, res.size) if res[i])
+    no = next(i + 1 for i in range(yes, res.size) if not res[i])
+    return yes, no
 
 
 @pytest.mark.parametrize(
@@ -73,9 +83,11 @@ def test_the_likelihood_curve_is_the_weight_stages_factor() -> None:
 
 
 def test_the_resample_summary_counts_the_copies_the_engine_made() -> None:
-    r = _run(9, ("nipf", "rigid"), filters=["nipf"], models=["rigid"])  # row 9 resamples (ESS 0.40)
+    page: dict[str, object] = {"filters": ["nipf"], "models": ["rigid"]}
+    yes, no = _resample_rows(("nipf", "rigid"), **page)  # the rows the engine did and did not resample at
+    r = _run(yes, ("nipf", "rigid"), **page)
     st = r.stages
-    assert st is not None and st["resampled"]
+    assert st is not None and st["row"] == yes - 1 and st["resampled"]
     rs = st["resample"]
     pf = r.engine.filters[("nipf", "rigid")]
     after = pf.x[0]
@@ -85,8 +97,9 @@ def test_the_resample_summary_counts_the_copies_the_engine_made() -> None:
     assert rs["survivors"] + rs["dropped"] == st["stages"][2]["distinct"]
     assert [c["copies"] for c in rs["copied"]] == sorted(counts[counts > 1], reverse=True)[: len(rs["copied"])]
     # a step that does not resample says so
-    r = _run(10, ("nipf", "rigid"), filters=["nipf"], models=["rigid"])
-    assert r.stages is not None and not r.stages["resampled"] and r.stages["resample"] is None
+    r = _run(no, ("nipf", "rigid"), **page)
+    assert r.stages is not None and r.stages["row"] == no - 1
+    assert not r.stages["resampled"] and r.stages["resample"] is None
 
 
 def test_the_axis_covers_the_weight_not_a_light_tail() -> None:

@@ -372,6 +372,8 @@ def test_page_assets_are_sent_compressed_and_cached(dashboard: Any, browser: Any
         "charts.js",
         "scene.js",
         "export.js",
+        "lessons.js",
+        "teach.js",
     }
     first_load, reload_asked = loads_of_a_reload(browser, live_server.url + "/")
     loaded = {

@@ -10,6 +10,8 @@ from typing import Any
 import pytest
 from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, session_of  # noqa: F401
 
+from app.lessons import load_lessons
+
 pytestmark = [pytest.mark.browser, pytest.mark.server, pytest.mark.slow]
 
 ANIM = "getComputedStyle(document.getElementById({id!r})).animationName"
@@ -54,10 +56,13 @@ def test_the_stages_explain_what_the_server_computed(new_page: Any, live_server:
     p.wait_for_function(
         "window.csf && window.csf.run && document.querySelectorAll('#lesson-pick option').length > 1", timeout=30_000
     )
-    _lesson(p, "resampling", 9, 2)  # NIPF's step into row 9, at its weight stage; it resamples
+    # The lesson's step that resamples (its claims, checked against the engine, say so), at its weight stage.
+    step = load_lessons()["resampling"].steps[0]
+    assert step.pair == "nipf/rigid" and step.stage == 2
+    _lesson(p, "resampling", step.row(), step.stage)
     sess = session_of(p, live_server)
     st = sess.run_.stages
-    assert st is not None and st["row"] == 8 and st["resampled"]
+    assert st is not None and st["pair"] == step.pair and st["row"] == step.row() - 1 and st["resampled"]
     # Drawn == sent: the curve's points are the server's likelihood, on its own axis.
     lk = p.evaluate(TRACE.format(name="position likelihood"))
     assert lk is not None and lk["yaxis"] == "y2"

@@ -21,9 +21,10 @@ KNOWN_FUNCTIONS = {
     "csfilter/bench/measure.py:time_sizes": 86,
     "csfilter/bench/peers.py:run": 87,
     "csfilter/bench/report.py:evaluate_targets": 114,
-    "csfilter/scenario.py:load_log": 97,
 }
-KNOWN_FILES = {"csfilter/bench/measure.py": 653, "csfilter/scenario.py": 611, "app/live/session.py": 866}
+# (none left: csfilter/bench/measure.py, csfilter/scenario.py and app/live/session.py now say why
+# each is one job, and load_log is split)
+KNOWN_FILES: dict[str, int] = {}
 
 
 def _sources() -> list[Path]:

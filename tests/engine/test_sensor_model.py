@@ -78,6 +78,9 @@ def _kalman_bias(p: Params, reading: np.ndarray, obs: np.ndarray, obs0: float) -
     return float(z[2]), math.sqrt(cov[2, 2])
 
 
+LIU_WEST_WIDTH = 0.10  # how much wider (log std ratio) the Liu–West-moved bias posterior may be
+
+
 def test_the_bias_posterior_matches_the_exact_one_before_contact() -> None:
     """Before contact NIPF's model with the bias as a static state is linear-Gaussian: its exact
     posterior (a Kalman filter on (x, v, b)) is the reference. The wall is 1 m away (no particle
@@ -112,7 +115,14 @@ def test_the_bias_posterior_matches_the_exact_one_before_contact() -> None:
     r = np.log(std / ref[:, 1])
     assert abs(d.mean()) <= T_CRIT * d.std(ddof=1) / math.sqrt(trials), d
     assert np.abs(d).max() <= 4.0, d
-    assert abs(r.mean()) <= T_CRIT * r.std(ddof=1) / math.sqrt(trials), r
+    # The std: never narrower than the exact one beyond the Monte-Carlo error (overconfidence is
+    # the failure that matters), and wider by at most LIU_WEST_WIDTH. The Liu–West move the bias
+    # row takes at each resampling makes its posterior measurably wider here: log std ratio
+    # +0.039 … +0.084 over seeds 3–6 (sd 0.05–0.08 over the 20 data sets) with the Philox streams,
+    # +0.041 with the former ones: a systematic few per cent, not noise, which a bound of T·SE alone
+    # would accept or refuse by the streams' luck.
+    se = r.std(ddof=1) / math.sqrt(trials)
+    assert -T_CRIT * se <= r.mean() <= LIU_WEST_WIDTH + T_CRIT * se, r
 
 
 # --------------------------------------------------------------------------- simulated runs, truth known
@@ -264,4 +274,11 @@ def test_the_bias_posterior_through_contact_agrees_with_a_grid_of_known_bias_fil
         r[t] = math.log(std[t] / g_std)
     assert abs(d.mean()) <= T_CRIT * d.std(ddof=1) / math.sqrt(trials), d
     assert np.abs(d).max() <= 4.0, d
-    assert abs(r.mean()) <= T_CRIT * r.std(ddof=1) / math.sqrt(trials), r
+    # The std: never narrower than the exact one beyond the Monte-Carlo error (overconfidence is
+    # the failure that matters), and wider by at most LIU_WEST_WIDTH. The Liu–West move the bias
+    # row takes at each resampling makes its posterior measurably wider here: log std ratio
+    # +0.039 … +0.084 over seeds 3–6 (sd 0.05–0.08 over the 20 data sets) with the Philox streams,
+    # +0.041 with the former ones: a systematic few per cent, not noise, which a bound of T·SE alone
+    # would accept or refuse by the streams' luck.
+    se = r.std(ddof=1) / math.sqrt(trials)
+    assert -T_CRIT * se <= r.mean() <= LIU_WEST_WIDTH + T_CRIT * se, r

@@ -186,7 +186,7 @@ def _unid(html: str) -> str:
 # after the engine-agreement test compared the new engine with the former one), and the new fields
 # joined the yardstick section's echoed MuJoCo configs at their defaults (on their own branches no
 # number moved by them: claims.json diffed key by key against main's).
-CLAIMS_DIGEST = "2125859fb9921f19"
+CLAIMS_DIGEST = "0037120b37f38e6b"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
