@@ -250,25 +250,7 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
                 over.append((estimate, cls, obj, how))
                 continue
             impls.append((cls, obj))
-        # The speed-up target needs a peer: if none fits the limit, the one predicted fastest is
-        # timed anyway (once, if its run exceeds the budget).
-        peer_names = (
-            {c.name for c in P.PEERS} if any(P.available(c) is None for c in P.PEERS) else {P.NumpyReference.name}
-        )
-        timed_peer = any(cls.name in peer_names for cls, _ in impls)
-        for estimate, cls, obj, how in sorted(over, key=lambda o: o[0]):
-            if not timed_peer and cls.name in peer_names:
-                timed_peer = True
-                impls.append((cls, obj))
-                continue
-            report.skipped.append(
-                {
-                    "implementation": cls.name,
-                    "particles": str(n),
-                    "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
-                    f"> the limit {plan.max_run_s:g} s (--max-run)",
-                }
-            )
+        _keep_a_peer(plan, n, steps, impls, over, report)
         reps = {cls.name: plan.repeats[n] for cls, _ in impls}
         for r in range(plan.repeats[n]):
             for cls, obj in impls:
@@ -280,27 +262,66 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
             f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
             f"{time.perf_counter() - t_size:.0f} s"
         )
-        for cls, _ in impls:
-            t = times[cls.name]
-            med = float(np.median(t))
-            rate[cls.name] = (n, med / (n * steps))
-            report.timings.append(
-                {
-                    "implementation": cls.name,
-                    "particles": n,
-                    "steps": steps,
-                    "repeats": len(t),
-                    "run_s": med,
-                    "run_s_min": min(t),
-                    "us_per_step": med / steps * 1e6,
-                    "ns_per_particle_step": med / (steps * n) * 1e9,
-                    "particle_steps_per_s": n * steps / med,
-                }
-            )
+        _record_timings(report, impls, times, n, steps, rate)
     cs = {row["particles"]: row["run_s"] for row in report.timings if row["implementation"] == P.Csfilter.name}
     for row in report.timings:
         if row["particles"] in cs:
             row["csfilter_speedup"] = row["run_s"] / cs[row["particles"]]
+
+
+def _keep_a_peer(
+    plan: Plan,
+    n: int,
+    steps: int,
+    impls: list[tuple[type[P.Implementation], P.Implementation]],
+    over: list[tuple[float, type[P.Implementation], P.Implementation, str]],
+    report: Report,
+) -> None:
+    """The speed-up target needs a peer: if none fits the limit, the one predicted fastest is
+    timed anyway (once, if its run exceeds the budget); the others over the limit are skipped."""
+    peer_names = {c.name for c in P.PEERS} if any(P.available(c) is None for c in P.PEERS) else {P.NumpyReference.name}
+    timed_peer = any(cls.name in peer_names for cls, _ in impls)
+    for estimate, cls, obj, how in sorted(over, key=lambda o: o[0]):
+        if not timed_peer and cls.name in peer_names:
+            timed_peer = True
+            impls.append((cls, obj))
+            continue
+        report.skipped.append(
+            {
+                "implementation": cls.name,
+                "particles": str(n),
+                "why": f"one run of {steps} steps predicted to take {estimate:,.0f} s ({how}) "
+                f"> the limit {plan.max_run_s:g} s (--max-run)",
+            }
+        )
+
+
+def _record_timings(
+    report: Report,
+    impls: list[tuple[type[P.Implementation], P.Implementation]],
+    times: dict[str, list[float]],
+    n: int,
+    steps: int,
+    rate: dict[str, tuple[int, float]],
+) -> None:
+    """Each timed implementation's median run at this size into the report (and its rate into ``rate``)."""
+    for cls, _ in impls:
+        t = times[cls.name]
+        med = float(np.median(t))
+        rate[cls.name] = (n, med / (n * steps))
+        report.timings.append(
+            {
+                "implementation": cls.name,
+                "particles": n,
+                "steps": steps,
+                "repeats": len(t),
+                "run_s": med,
+                "run_s_min": min(t),
+                "us_per_step": med / steps * 1e6,
+                "ns_per_particle_step": med / (steps * n) * 1e9,
+                "particle_steps_per_s": n * steps / med,
+            }
+        )
 
 
 # --------------------------------------------------------------------------- agreement

@@ -65,6 +65,17 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
         row = _row(report, P.Csfilter.name, n)
         if row is not None:
             ns_at[n] = row["ns_per_particle_step"]
+    _speed_targets(plan, report, against, floor1, floor_all, cores)
+    _throughput_targets(report, ns_at, floor1, floor_all, cores)
+    _cost_targets(report, floor_all, cores)
+    for tg in report.targets:
+        tg["approximate"] = plan.approximate
+        if tg["met"] is False:
+            tg["limit"] = limit(tg["key"], report)
+
+
+def _speed_targets(plan: Plan, report: Report, against: str, floor1: float, floor_all: float, cores: int) -> None:
+    """The speed-up targets at each size, against the fastest peer."""
     for n in plan.sizes:
         target = TARGET_SPEEDUP.get(n)
         if target is None:
@@ -91,6 +102,10 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
                 f"it would be {at_floor:.0f}×",
             }
         )
+
+
+def _throughput_targets(report: Report, ns_at: dict[int, float], floor1: float, floor_all: float, cores: int) -> None:
+    """The batch throughput and the ns per particle-step at 1e6 over 1e4."""
     cs_batch = next((b for b in report.batch if b["implementation"] == P.Csfilter.name), None)
     if cs_batch is not None:
         bt = cs_batch["particle_steps_per_s"]
@@ -119,6 +134,10 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
                 "floor": f"1e6: {ns_at[1_000_000] / floor1:.1f}×, 1e4: {ns_at[10_000] / floor1:.1f}× the 1-core floor",
             }
         )
+
+
+def _cost_targets(report: Report, floor_all: float, cores: int) -> None:
+    """The dashboard's full recompute, the memory and the wall map's cost."""
     rc = report.recompute
     if rc:
         work = rc["pairs"] * rc["particles"] * rc["steps"]
@@ -161,10 +180,6 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
                 "floor": "",
             }
         )
-    for tg in report.targets:
-        tg["approximate"] = plan.approximate
-        if tg["met"] is False:
-            tg["limit"] = limit(tg["key"], report)
 
 
 def limit(key: str, report: Report) -> str:

@@ -18,9 +18,9 @@ MAX_QUIET_FILE = 600
 
 # Over the limits today, in files other work owns; each may shrink, none may grow.
 KNOWN_FUNCTIONS = {
-    "csfilter/bench/measure.py:time_sizes": 86,
+    # Stone Soup's run: its transition model is a class in the run's scope (it closes over the
+    # run's generator); not split because Stone Soup is not installed where the tests run
     "csfilter/bench/peers.py:run": 87,
-    "csfilter/bench/report.py:evaluate_targets": 114,
 }
 # (none left: csfilter/bench/measure.py, csfilter/scenario.py and app/live/session.py now say why
 # each is one job, and load_log is split)
