@@ -175,5 +175,9 @@ def poll(client: httpx.Client, url: str, until: set[str], timeout: float = 60.0)
 
 
 if __name__ == "__main__":
+    # Run as a script, this file's folder (tests/) is sys.path[0], where tests/app is a namespace
+    # package that would shadow the web app: the checkout's root goes first, as in the tests' process
+    # (the installed wheel names the app csfilter_app; a checkout imports it as app).
+    sys.path.insert(0, str(REPO))
     if sys.argv[1:] == ["--serve"]:
         _serve()
