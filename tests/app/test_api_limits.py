@@ -1,6 +1,6 @@
 """Server-wide limits of the REST API against a real uvicorn server with tight settings.
 
-One worker (no small-run lane), a result store of 180 kB (three of the ~51 kB results used here), results kept 4 s,
+One worker (no small-run lane), a result store of 200 kB (three of the ~60 kB results used here), results kept 4 s,
 a server work budget of 8e8 particle-steps, a queue of 2, and no cancel grace (a cancelled job's
 worker is killed at once and replaced: the path that guarantees prompt cancellation even when a
 block is slow, and that isolates the server from a broken job).
@@ -21,14 +21,15 @@ TTL = 4.0
 ENV = {
     "CSFILTER_WORKERS": "1",
     "CSFILTER_SMALL_WORKERS": "0",
-    "CSFILTER_RESULT_STORE_BYTES": "180000",
+    "CSFILTER_RESULT_STORE_BYTES": "200000",
     "CSFILTER_RESULT_TTL_S": str(TTL),
     "CSFILTER_MAX_WORK": "4e8",
     "CSFILTER_MAX_SERVER_WORK": "8e8",
     "CSFILTER_MAX_QUEUED": "2",
     "CSFILTER_CANCEL_GRACE_S": "0",
 }
-# ~51 kB of JSON + CSV each (estimated ≤ 92 kB, under the 180 kB store)
+# ~60 kB of JSON + CSV each (measured: 35 kB, then +60 kB a run; the config they echo grew with the
+# sensor model's and the moving map's fields), so the 200 kB store holds three and the fourth expires the first
 # No baseline detector: these runs measure the store, the budget and the queue with the filter's own
 # result size and work (the detectors would add their traces, metrics and scores to every result).
 SMALL = {"filters": ["nipf"], "models": ["rigid"], "params": {"steps": 100}, "kalman": False, "baselines": []}
@@ -51,7 +52,7 @@ def client() -> Iterator[httpx.Client]:
 
 def test_limits_in_force_are_listed(client: httpx.Client) -> None:
     limits = client.get("/api/runs").json()["limits"]
-    assert limits["workers"] == 1 and limits["store_bytes"] == 180_000 and limits["result_ttl_s"] == TTL
+    assert limits["workers"] == 1 and limits["store_bytes"] == 200_000 and limits["result_ttl_s"] == TTL
     assert limits["max_server_work"] == 8e8 and limits["max_queued"] == 2 and limits["cancel_grace_s"] == 0
 
 
@@ -69,7 +70,7 @@ def test_full_store_expires_the_oldest_result_first(client: httpx.Client) -> Non
     for run_id in ids[1:]:
         assert client.get(f"/api/runs/{run_id}/result").status_code == 200
     store = client.get("/api/runs").json()["store"]
-    assert 0 < store["bytes"] <= store["limit"] == 180_000
+    assert 0 < store["bytes"] <= store["limit"] == 200_000
 
 
 def test_results_expire_after_their_ttl(client: httpx.Client) -> None:
