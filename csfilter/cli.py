@@ -517,8 +517,8 @@ def _add_simulate(sub: Any, full: bool = True) -> None:
         help=help_line,
         description="Simulate the scenario of a config (a preset, a config file, flags; any truth engine: "
         "the closed-form block or a MuJoCo world) and write one trial as the CSV log that `csfilter run --log` "
-        "reads: time, position (the delivered observation), force (the delivered F/T reading) and the true "
-        "contact flag. A summary of the trial's truth goes to stderr. --bench prints what the MuJoCo worlds "
+        "reads: time, position (the delivered observation), force (the delivered F/T reading), the true "
+        "contact flag and input (the known applied force, which a filter with ft_model contact takes). A summary of the trial's truth goes to stderr. --bench prints what the MuJoCo worlds "
         "cost, --sensitivity how their truth moves with MuJoCo's contact parameters.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="examples:\n  csfilter simulate --preset mujoco-foot --trial 3 --out foot.csv\n"
@@ -578,6 +578,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         rows.obs,
         rows.reading,
         true_contact=rows.true_contact,
+        true_force=rows.true_force,  # the known applied force ū: the log's input column
         source=f"simulated: {cfg.preset}",
     )
     if args.out == "-":

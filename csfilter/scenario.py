@@ -554,26 +554,38 @@ def _log_time_step(t_arr: NDArray[np.float64], lines: list[int]) -> float:
 
 
 def log_text(trajectory: Trajectory, trial: int = 0) -> str:
-    """Trial ``trial`` of a trajectory as the CSV that :func:`load_log` reads: ``time,position,force``
-    and ``contact`` where the truth knows it, one row per row (numbers as Python's repr, so they
-    read back to the bit). What the filters of a run on the file see is exactly what they saw in
-    the simulation: the delivered observations and F/T readings, with the true contact flag."""
+    """Trial ``trial`` of a trajectory as the CSV that :func:`load_log` reads: ``time,position,force``,
+    ``contact`` where the truth knows it and ``input`` (the known applied force ū_k over the step
+    to the next row, ``true_force``) where it knows that, one row per row (numbers as Python's repr,
+    so they read back to the bit). What the filters of a run on the file see is exactly what they
+    saw in the simulation: the delivered observations and F/T readings, the true contact flag, and
+    the input a filter whose ``ft_model`` is "contact" takes."""
     if not 0 <= trial < trajectory.trials:
         raise ValueError(f"trial {trial} is not in this trajectory (it has trials 0 … {trajectory.trials - 1})")
-    truth = trajectory.per_trial if trajectory.per_trial is not None else None
-    contact = (
-        truth.true_contact[trial] if truth is not None and truth.true_contact is not None else trajectory.true_contact
-    )
+    contact = _trial_field(trajectory, "true_contact", trial)
+    known_input = _trial_field(trajectory, "true_force", trial)
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["time", "position", "force", *(["contact"] if contact is not None else [])])
+    extra = [name for name, a in (("contact", contact), ("input", known_input)) if a is not None]
+    w.writerow(["time", "position", "force", *extra])
     obs, reading = trajectory.obs[trial], trajectory.reading[trial]
     for k in range(trajectory.time.shape[0]):
         row = [repr(float(trajectory.time[k])), repr(float(obs[k])), repr(float(reading[k]))]
         if contact is not None:
             row.append("1" if contact[k] else "0")
+        if known_input is not None:
+            row.append(repr(float(known_input[k])))
         w.writerow(row)
     return buf.getvalue()
+
+
+def _trial_field(trajectory: Trajectory, name: str, trial: int) -> NDArray[Any] | None:
+    """One trial's row of a truth field (every trial's from ``per_trial`` where they differ)."""
+    per = trajectory.per_trial
+    if per is not None and getattr(per, name) is not None:
+        return np.asarray(getattr(per, name)[trial])
+    a = getattr(trajectory, name)
+    return None if a is None else np.broadcast_to(a, trajectory.time.shape)
 
 
 def write_log(trajectory: Trajectory, path: str | Path, trial: int = 0) -> None:

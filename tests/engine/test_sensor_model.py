@@ -201,11 +201,10 @@ def test_a_logs_input_column_is_the_contact_filters_known_input() -> None:
     )
     traj = simulate(cfg.params, 1, 0)
     assert traj.true_force is not None
-    lines = log_text(traj).splitlines()
-    with_input = [
-        lines[0] + ",input",
-        *(f"{row},{u!r}" for row, u in zip(lines[1:], map(float, traj.true_force), strict=True)),
-    ]
+    with_input = log_text(traj).splitlines()  # the simulation's applied force is the input column
+    assert with_input[0] == "time,position,force,contact,input"
+    assert [float(r.rsplit(",", 1)[1]) for r in with_input[1:]] == list(map(float, traj.true_force))
+    lines = [r.rsplit(",", 1)[0] for r in with_input]  # the same log without the column
 
     def outputs(text: str) -> dict[tuple[str, str], np.ndarray]:
         stepper = Stepper(cfg, TrajectoryScenario(load_log(io.StringIO(text))))

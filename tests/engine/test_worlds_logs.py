@@ -28,41 +28,53 @@ def test_a_simulated_log_reads_back_to_the_bit(preset: str, tmp_path: Path) -> N
         )
         == 0
     )
-    assert path.read_text().splitlines()[0] == "time,position,force,contact"
+    assert path.read_text().splitlines()[0] == "time,position,force,contact,input"
     log = load_log(path)
     p = RunConfig.from_dict({"preset": preset, "params": {"steps": int(STEPS)}}).params
     rows = make_scenario(p, 5, [2]).stream().take(p.steps + 1)
     assert np.array_equal(log.obs, rows.obs) and np.array_equal(log.reading, rows.reading)
-    truth = rows.trial_truth().true_contact
-    assert truth is not None and log.true_contact is not None
-    assert np.array_equal(log.true_contact, truth[0] if truth.ndim == 2 else truth)
+    truth = rows.trial_truth()
+    assert truth.true_contact is not None and log.true_contact is not None
+    assert np.array_equal(
+        log.true_contact, truth.true_contact[0] if truth.true_contact.ndim == 2 else truth.true_contact
+    )
+    # the input column: trial 2's own applied force ū (each MuJoCo trial draws its physics)
+    assert truth.true_force is not None and log.true_force is not None
+    u = np.broadcast_to(truth.true_force, rows.obs.shape)[0]
+    assert np.array_equal(log.true_force, u) and np.ptp(u) > 1.0  # a force that varies, not a column of 0
     assert log.dt == pytest.approx(p.dt, rel=1e-12) and log.steps == p.steps
 
 
-def test_a_run_on_the_log_is_the_run_on_the_simulation(tmp_path: Path) -> None:
+@pytest.mark.parametrize("ft_model", ["applied", "contact"])
+def test_a_run_on_the_log_is_the_run_on_the_simulation(ft_model: str, tmp_path: Path) -> None:
     # The filters see the same observations and readings, seeded by the same (seed, trial 0): their
     # per-step outputs must be identical, and so must every metric that needs only the contact flag
-    # (a log has no true position: the RMSEs are NaN there).
+    # (a log has no true position: the RMSEs are NaN there). Read as the contact force, the reading
+    # is weighed against λ and the filters (and the Kalman filter) take the known applied force ū as
+    # their input: the log's input column, which must carry it to the bit for the runs to agree.
     path, out = tmp_path / "foot.csv", tmp_path / "result.json"
     steps = 900  # 0.9 s at 1 kHz: the landing, the push-off and the second landing
-    common = ["--preset", "mujoco-foot", "--steps", str(steps)]
+    common = ["--preset", "mujoco-foot", "--steps", str(steps), "--ft-model", ft_model]
     assert main(["simulate", *common, "-q", "--out", str(path)]) == 0
-    argv = ["run", "--log", str(path), *common, "--wall", "0", "--filters", "nipf", "--models", "rigid"]
-    assert main([*argv, "--no-kalman", "-q", "--out", str(out)]) == 0
+    argv = ["run", "--log", str(path), *common, "--wall", "0", "--filters", "nipf,fspf", "--models", "rigid"]
+    assert main([*argv, "-q", "--out", str(out)]) == 0
     from_log = json.loads(out.read_text())
     cfg = RunConfig.from_dict(
         {
             "preset": "mujoco-foot",
-            "filters": ["nipf"],
+            "filters": ["nipf", "fspf"],
             "models": ["rigid"],
-            "kalman": False,
-            "params": {"steps": steps},
+            "params": {"steps": steps, "ft_model": ft_model},
         }
     )
     direct = Stepper(cfg).run().to_json()
     assert from_log["scenario"]["source"] == "log: foot.csv"
-    for field, values in direct["traces"]["single"]["nipf/rigid"].items():
-        assert from_log["traces"]["single"]["nipf/rigid"][field] == values, field
+    assert from_log["config"]["params"]["ft_model"] == ft_model
+    for pair in ("nipf/rigid", "fspf/rigid"):
+        for field, values in direct["traces"]["single"][pair].items():
+            assert from_log["traces"]["single"][pair][field] == values, (pair, field)
+    for field, values in direct["traces"]["single"]["kalman"].items():
+        assert from_log["traces"]["single"]["kalman"][field] == values, field
     metrics = direct["metrics"]["nipf/rigid"]
     assert metrics["touch_events"]["mean"] == 2 and metrics["lift_events"]["mean"] == 1  # land, lift, land
     for name in ("touch_recall", "lift_recall", "state_accuracy", "brier", "false_touch_rate", "touch_delay_mean"):
