@@ -58,9 +58,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     # A foot (0.2 kg) on a sprung leg under a 2 kg body, dropped 5 cm onto a ground that settles
     # by 3 mm, standing, pushing off and landing again, logged at 1 kHz as a hopping leg's is
-    # (foot height and a load cell's ground reaction force; 1 % of the packets lost).
+    # (foot height and a load cell's ground reaction force; 1 % of the packets lost). The filters
+    # read that F/T column as what it is, the contact force λ (ft_model contact), with the world's
+    # known applied force (gravity and the leg's push) as their input.
     "mujoco-foot": {
         "world": "mujoco-foot",
+        "ft_model": "contact",
         "mass": 0.2,
         "dt": 0.001,
         "steps": 1500,
@@ -126,7 +129,8 @@ PRESET_DESCRIPTIONS: dict[str, str] = {
     "the foot presses 22 N (its weight and the body's) and sinks 0.8 mm into the ground elastically (solref "
     "0.01 1). The leg pushes off with 80 N at 0.6 s: lift-off at 0.61 s (0.58–0.69 s), a 32 mm hop, landing again "
     "at 0.78 s (0.74–0.85 s; 45 N peak). The force sensor is a load cell under the foot: it reads the ground "
-    "reaction force, not the applied force the filters' model expects; noise 0.5 N, 0.1 N resolution, one step "
+    "reaction force, and the filters read it so (ft_model contact: the reading is the contact force λ, the "
+    "world's applied force, gravity and the leg's push, their known input); noise 0.5 N, 0.1 N resolution, one step "
     "of latency; position noise 0.5 mm; 1 % of the packets lost (the last one repeated).",
     "mujoco-soft-wall": "MuJoCo: a 1.1 kg palm pushed along a table (friction μ = 0.05: 0.54 N) by the guarded "
     "approach (0.05 m/s, at most 3 N; 2 N once it touches; each trial draws its gap, push and friction within "

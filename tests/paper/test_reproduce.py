@@ -186,7 +186,10 @@ def _unid(html: str) -> str:
 # after the engine-agreement test compared the new engine with the former one), and the new fields
 # joined the yardstick section's echoed MuJoCo configs at their defaults (on their own branches no
 # number moved by them: claims.json diffed key by key against main's).
-CLAIMS_DIGEST = "0037120b37f38e6b"
+# Re-pinned when the mujoco-foot preset came to read its load cell as the contact force it measures
+# (ft_model contact, issue 22.6): 0037120b37f38e6b → 8a71296080d62040, only the yardstick's
+# mujoco-foot scenario and its echoed config changed (without the yardstick: 1b06d0ecb65199cd both).
+CLAIMS_DIGEST = "8a71296080d62040"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
