@@ -121,6 +121,8 @@ def result_from_record(record: Mapping[str, Any]) -> RunResult:
         },
         baselines=baselines,
         scores=record.get("scores", {}),
+        wall_motion=record.get("wall_motion", {}),
+        warnings=list(record.get("warnings", [])),
     )
 
 

@@ -179,6 +179,19 @@ def test_result_from_record_round_trips_every_value(tmp_path: Path) -> None:
     assert {k: back[k] for k in back} == {k: rec[k] for k in back}
 
 
+def test_result_from_record_keeps_the_wall_motion_and_the_warnings() -> None:
+    # a moving-map run (wall_motion auto) whose narrow prior the posterior piles against: the record
+    # holds the evidences and choice and a warning, and the result rebuilt from it holds them too
+    params = {**BASE["params"], "steps": 300, "wall_motion": "auto", "wall_prior": "uniform"}
+    params |= {"wall_prior_lo": 0.021, "wall_prior_hi": 0.03}  # the true wall is at 0.02 m
+    cfg = RunConfig.from_dict({**BASE, "traces": "none", "wall": "estimated", "params": params})
+    rec = S.run_cell(cfg)
+    assert rec["wall_motion"] and rec["warnings"]
+    back = S.result_from_record(rec).to_json()
+    assert set(back) == set(rec) - {"key", "particle_steps", "cell_s"}
+    assert back["wall_motion"] == rec["wall_motion"] and back["warnings"] == rec["warnings"]
+
+
 def test_tidy_table_csv_and_parquet_hold_the_summaries_of_each_cell(tmp_path: Path) -> None:
     g = S.parse_grid(GRID)
     out = S.run_cells(g.cells)
