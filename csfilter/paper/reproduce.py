@@ -141,7 +141,7 @@ def run_all(trials: int, seed: int, quick: bool, say: Callable[[str], None], exe
     for mspec in MAP_SPECS:
         say(f"  mapping {mspec.name} ({mspec.label}): {maps[mspec.name].elapsed_s:.1f} s")
     ts = time.perf_counter()
-    yard, yard_runs = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute)
+    yard, yard_runs = run_yardstick({V: exps[V], P: exps[P]}, trials, seed, execute, quick=quick)
     say(
         f"  filters against baselines ({', '.join(s['preset'] for s in yard['scenarios'])}): {time.perf_counter() - ts:.1f} s"
     )

@@ -30,6 +30,7 @@ from ..metrics import summarize
 from ..params import PRESETS
 from ..runner import RunResult, pair_name
 from ..sweep import Executor
+from . import targets
 from .claims import BOOTSTRAP_RESAMPLES, YARDSTICK
 from .experiments import YARDSTICK_PRESETS, Experiment, experiment_config, run_configs
 from .verdicts import _boot
@@ -47,6 +48,10 @@ _FIELDS = {
     "difference (filter − baseline for recall, baseline − filter for Brier: > 0 is the filter better), ci95, verdict",
     "scenarios[].results": "the file of the run the table is computed from (its per-trial values)",
     "scenarios[].tuning": "baseline → its settings and how they were chosen (the run's 'baselines' section)",
+    "target_sheet": "issue 22.6's targets, fixed before any row was seen (paper.targets.TARGETS)",
+    "targets[].rows[]": "per scenario: the known-wall run (detection only), before (the former options) and after "
+    "(a researcher's options) with the wall estimated; options, and per target (map, touchdown, recall) the best "
+    "filter, its figures, met and by how much (value − target); results: the run's file",
 }
 
 
@@ -56,24 +61,40 @@ def presets() -> list[str]:
 
 
 def run_yardstick(
-    experiments: Mapping[str, Experiment], trials: int, seed: int, execute: Executor | None = None
+    experiments: Mapping[str, Experiment],
+    trials: int,
+    seed: int,
+    execute: Executor | None = None,
+    *,
+    quick: bool = False,
 ) -> tuple[dict[str, Any], dict[str, Experiment]]:
-    """Compare on every scenario; reuse ``experiments`` (preset → its run) where they hold one.
-    Returns the section and the runs made for it (name → run: the report writes each one's
-    result beside the main experiments', as ``results/<name>.json``)."""
+    """Compare on every scenario; reuse ``experiments`` (preset → its run) where they hold one;
+    judge issue 22.6's targets (:mod:`csfilter.paper.targets`; with ``quick`` on the first
+    ``targets.QUICK_TRIALS`` trials). Returns the section and the runs made for it (name → run:
+    the report writes each one's result beside the main experiments', as ``results/<name>.json``)."""
     extra = [
         (f"yardstick_{p}", experiment_config(p, trials, seed, traces="none")) for p in presets() if p not in experiments
     ]
-    ran = {e.name: e for e in run_configs(extra, execute=execute)} if extra else {}
-    scenarios = []
+    # issue 22.6's targets: every scenario again with the wall estimated, before and after the new options
+    n = min(trials, targets.QUICK_TRIALS) if quick else trials
+    aims = [(f"targets_{p}_{w}", cfg) for p in presets() for w, cfg in targets.target_configs(p, n, seed).items()]
+    named = extra + aims
+    ran = {e.name: e for e in run_configs(named, execute=execute)} if named else {}
+    scenarios, aimed = [], []
     for s, preset in enumerate(presets()):
         name = preset if preset in experiments else f"yardstick_{preset}"
         exp = experiments[preset] if preset in experiments else ran[name]
-        scenarios.append({**compare(preset, exp.result, seed, s), "results": f"results/{result_file(name)}.json"})
+        sc = compare(preset, exp.result, seed, s)
+        scenarios.append({**sc, "results": f"results/{result_file(name)}.json"})
+        runs = {w: ran[f"targets_{preset}_{w}"] for w in ("before", "after")}
+        files = {w: f"results/{result_file(e.name)}.json" for w, e in runs.items()}
+        aimed.append(targets.judge(preset, s, seed, exp, runs, sc["best_baseline"]["recall_at_budget"], files))
     doc = {
         "sheet": {k: {"value": v, "meaning": m} for k, (v, m) in YARDSTICK.items()},
         "fields": _FIELDS,
         "scenarios": scenarios,
+        "target_sheet": {k: {"value": v, "meaning": m} for k, (v, m) in targets.TARGETS.items()},
+        "targets": aimed,
         "configs": {e.name: e.config.to_dict() for e in ran.values()},
     }
     return doc, ran
@@ -220,7 +241,7 @@ def summary_lines(doc: Mapping[str, Any]) -> list[str]:
                 f"equal {counts[EQUAL]}, worse {counts[WORSE]}"
             )
         out.append(f"{sc['preset']} ({sc['trials']} trials): " + "; ".join(parts))
-    return out
+    return out + targets.summary_lines(doc)
 
 
 def markdown(doc: Mapping[str, Any]) -> list[str]:
@@ -266,7 +287,7 @@ def markdown(doc: Mapping[str, Any]) -> list[str]:
             f"Baselines (bold) tuned on {len(data.get('trial_ids', []))} unscored trials ({data.get('data')}): {tuned}.",
             "",
         ]
-    return lines
+    return lines + targets.markdown(doc)
 
 
 def html_section(doc: Mapping[str, Any]) -> str:
@@ -293,7 +314,24 @@ def html_section(doc: Mapping[str, Any]) -> str:
             f"<h3>{e(sc['preset'])}</h3><table><tr><th>lane</th><th>recall @ ≤ 1 FA/s</th><th>Brier</th>"
             f"<th>vs best baseline: recall</th><th>vs best baseline: Brier</th></tr>{''.join(body)}</table>"
         )
+    aims = "".join(
+        f"<tr><td>{e(sc['preset'])}</td><td>{e(row['row'])}</td>"
+        + "".join(f"<td>{e(c.replace('**', ''))}</td>" for c in targets.cells(row))
+        + "</tr>"
+        for sc in doc.get("targets", [])
+        for row in sc["rows"]
+    )
+    if aims:
+        aims = (
+            "<h3>Issue 22.6's targets, before and after the new options</h3><table><tr><th>scenario</th><th>row</th>"
+            "<th>wall within 1 mm, cover90 ≥ 0.8</th><th>touch-down within 10 ms</th><th>recall ≥ best baseline's</th>"
+            f"</tr>{aims}</table>"
+        )
     return (
         '<h2>Filters against baselines</h2><p class="small">Baselines (bold) tuned on unscored trials; scores and '
-        'verdicts fixed in advance (see <a href="claims.md">claims.md</a>).</p><ul>' + items + "</ul>" + "".join(tables)
+        'verdicts fixed in advance (see <a href="claims.md">claims.md</a>).</p><ul>'
+        + items
+        + "</ul>"
+        + "".join(tables)
+        + aims
     )

@@ -156,11 +156,14 @@ def test_sweeps_grid_readings_and_maps_on_a_dask_cluster_give_the_same_claims(ou
         cluster.close()
     assert code == 0
     xs, ys = GRID.values(True)
-    # + the two PJPF readings, the mapping experiments and the scenarios only the yardstick runs
+    # + the two PJPF readings, the mapping experiments, the scenarios only the yardstick runs and its targets
     from csfilter.paper.yardstick import presets
 
     extra = [p for p in presets() if p not in ("virtual", "physical-like")]
-    assert len(cells) == sum(len(s.values) for s in SWEEPS) + len(xs) * len(ys) + 2 + len(MAP_SPECS) + len(extra)
+    targets = 2 * len(presets())  # issue 22.6's targets: each scenario before and after
+    assert (
+        len(cells) == sum(len(s.values) for s in SWEEPS) + len(xs) * len(ys) + 2 + len(MAP_SPECS) + len(extra) + targets
+    )
     assert _timeless(_load(tmp_path, "claims.json")) == _timeless(_load(out, "claims.json"))
     names = sorted(str(p.relative_to(out)) for p in (out / "results").glob("*.json"))
     assert names and names == sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "results").glob("*.json"))
@@ -189,7 +192,10 @@ def _unid(html: str) -> str:
 # Re-pinned when the mujoco-foot preset came to read its load cell as the contact force it measures
 # (ft_model contact, issue 22.6): 0037120b37f38e6b → 8a71296080d62040, only the yardstick's
 # mujoco-foot scenario and its echoed config changed (without the yardstick: 1b06d0ecb65199cd both).
-CLAIMS_DIGEST = "8a71296080d62040"
+# Re-pinned when the yardstick section gained issue 22.6's targets (each scenario before and after the
+# new options, csfilter.paper.targets): 8a71296080d62040 → 0e6a770732be7d4e; without the yardstick
+# 1b06d0ecb65199cd both (the section only adds).
+CLAIMS_DIGEST = "0e6a770732be7d4e"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -712,3 +718,94 @@ def test_the_summary_counts_the_table() -> None:
     }
     (line,) = summary_lines(doc)
     assert "best baseline position (0.5); filters better 1, equal 1, worse 2" in line
+
+
+# --------------------------------------------------------------------------- issue 22.6's targets
+def test_the_targets_runs_carry_the_options_each_row_says() -> None:
+    # before: the former options everywhere; after: the sensor's own model and the new options a
+    # researcher would choose for the scenario (a reference written out here, not read from the code)
+    from csfilter.metrics import map_truth
+    from csfilter.paper.targets import REPLICAS, target_configs
+
+    want = {
+        "virtual": {},
+        "physical-like": {"ft_bias_prior": "normal"},
+        "mujoco-palm": {"ft_bias_prior": "normal"},
+        "mujoco-foot": {"ft_model": "contact", "wall_motion": "auto"},
+        "mujoco-soft-wall": {"stiffness_prior": "uniform", "damping_prior": "uniform"},
+    }
+    former = {"ft_model": "applied", "wall_motion": "static", "ft_bias_prior": "known", "map_replicas": 1}
+    for preset, extra in want.items():
+        cfgs = target_configs(preset, 3, 0)
+        before, after = cfgs["before"].params, cfgs["after"].params
+        assert cfgs["before"].estimates_wall and cfgs["after"].estimates_wall
+        assert {k: getattr(before, k) for k in former} == former and before.wall_prior == "normal"
+        assert before.stiffness_prior == before.damping_prior == "known"
+        assert after.wall_prior == "soft-uniform" and after.map_replicas == REPLICAS
+        assert {k: getattr(after, k) for k in extra} == extra
+        assert {k: getattr(after, k) for k in former if k not in extra and k != "map_replicas"} == {
+            k: v for k, v in former.items() if k not in extra and k != "map_replicas"
+        }
+        # the soft prior's flat core holds the true wall; the former guess is 3 mm beyond it
+        truth = map_truth(after, (True, False, False), True)["wall"]
+        assert truth is not None and after.wall_prior_lo < truth < after.wall_prior_hi
+        assert before.wall_prior_mean == pytest.approx(truth + 0.003)
+
+
+def test_every_target_verdict_follows_from_the_results_written_beside_it(out: Path) -> None:
+    # Recomputed from results/targets_*.json and the comparison's own results, independently of the
+    # section: the best filter per target, its figures, met and the margin.
+    from csfilter.paper.targets import QUICK_TRIALS, TARGETS
+
+    y = _load(out, "claims.json")["yardstick"]
+    assert [t["preset"] for t in y["targets"]] == [s["preset"] for s in y["scenarios"]]
+    thr = {k: v for k, (v, _) in TARGETS.items()}
+    for sc, tg in zip(y["scenarios"], y["targets"], strict=True):
+        assert [r["row"].split(":")[0] for r in tg["rows"]] == ["wall known", "before", "after"]
+        assert tg["target_trials"] == min(TRIALS, QUICK_TRIALS)  # the test runs --quick
+        known = _load(out, sc["results"])
+        best = sc["best_baseline"]["recall_at_budget"]
+        base = _recall(known, best)
+        for row in tg["rows"]:
+            res = known if row["map"] is None else _load(out, row["results"])
+            n = res["scenario"]["trials"]
+            lanes = [k for k in res["per_trial"] if "/" in k]
+            # touch-down: the best share of trials whose first crossing is within ±10 ms
+            near = {k: np.nanmean(_arr(res["derived_per_trial"][k]["near_onset"])) for k in lanes}
+            t = row["touchdown"]
+            assert t["near_onset"] == pytest.approx(max(near.values()), abs=1e-12)
+            assert t["met"] == (t["near_onset"] >= thr["touch_fraction"])
+            # recall: the best filter's mean against the best baseline's on the same trials
+            rec = {k: _recall(res, k) for k in lanes}
+            r = row["recall"]
+            top = max(float(np.nanmean(v)) for v in rec.values())
+            assert r["recall"] == pytest.approx(top, abs=1e-12) and r["baseline"] == best
+            assert r["margin"] == pytest.approx(top - np.nanmean(base[:n]), abs=1e-12)
+            assert r["met"] == (r["margin"] >= 0)
+            if row["map"] is None:
+                continue
+            # the map: the filter within 1 mm with the best coverage, else the nearest wall
+            err = {k: np.nanmean(_arr(res["per_trial"][k]["wall_error"])) for k in lanes}
+            cov = {k: np.nanmean(_arr(res["per_trial"][k]["wall_cover90"])) for k in lanes}
+            m = row["map"]
+            close = [k for k in lanes if err[k] <= thr["wall_error"]]
+            if close:
+                assert m["best"] in close and cov[m["best"]] == max(cov[k] for k in close)
+            else:
+                assert err[m["best"]] == min(err.values())
+            assert m["wall_error"] == pytest.approx(err[m["best"]]) and m["wall_cover90"] == pytest.approx(
+                cov[m["best"]]
+            )
+            assert m["met"] == (err[m["best"]] <= thr["wall_error"] and cov[m["best"]] >= thr["wall_cover90"])
+    md = (out / "claims.md").read_text()
+    assert "### Issue 22.6's targets, before and after the new options" in md
+    assert md.count("| mujoco-foot | ") == 3 and ("**met**" in md or "**missed**" in md)
+
+
+def _arr(values: list[float | None]) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
+def _recall(res: dict[str, Any], lane: str) -> np.ndarray:
+    op = res["scores"][lane]["at_false_rate"]
+    return np.zeros(res["scenario"]["trials"]) if op is None else _arr(op["per_trial_recall"])
