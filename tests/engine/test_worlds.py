@@ -258,6 +258,25 @@ def test_closed_form_compliant_model_agrees_with_mujoco_on_the_same_wall() -> No
     assert np.abs(tr[X] - closed.true_x).max() < 0.35e-3  # the discretisation difference above, with margin
 
 
+def test_each_presets_filters_read_the_f_t_column_as_what_its_sensor_measures(truths: dict[str, np.ndarray]) -> None:
+    # The preset's ft_model names a reading (applied: u_k; contact: λ over the step k → k+1); the
+    # world's own sensor (ft_measures world) must be that reading, on every trial simulated: the
+    # palms' wrist sensor and the table's commanded push the applied force, the foot's load cell
+    # the ground's reaction. (Before, mujoco-foot's filters took its load cell for the applied force.)
+    from csfilter.worlds.simulate import sensed_force
+
+    read_as = {}
+    for name in PRESETS:
+        p = _params(name)
+        assert p.ft_measures == "world"
+        sensed = sensed_force(truths[name], "world")[:, :-1]  # the last row: the step beyond the run
+        assert np.array_equal(sensed, sensed_force(truths[name], p.ft_model)[:, :-1]), name
+        other = "contact" if p.ft_model == "applied" else "applied"
+        assert np.abs(sensed - sensed_force(truths[name], other)[:, :-1]).max() > 1.0, name  # they differ here
+        read_as[name] = p.ft_model
+    assert read_as == {"mujoco-palm": "applied", "mujoco-foot": "contact", "mujoco-soft-wall": "applied"}
+
+
 # --------------------------------------------------------------------------- determinism, trials
 def test_a_rerun_is_bit_identical_and_seeds_and_trials_differ() -> None:
     p = _params("mujoco-foot", steps=300)
