@@ -111,8 +111,9 @@ def test_sir_alarms_early_under_bias(out: Path) -> None:
 
 
 def test_numbers_are_reproducible_from_the_written_config(out: Path) -> None:
-    # The config written next to the results reruns to bit-identical per-trial metrics.
-    for exp in ("virtual", "physical_like", "map_virtual"):
+    # The config written next to the results reruns to bit-identical per-trial metrics (the foot's
+    # "after" target run too: its soft prior, replicas, contact reading and auto twin are in its config).
+    for exp in ("virtual", "physical_like", "map_virtual", "targets_mujoco_foot_after"):
         cfg = RunConfig.from_dict(_load(out, f"configs/{exp}.json")).replace(traces="none")
         res = run(cfg)
         saved = _load(out, f"results/{exp}.json")["per_trial"]
