@@ -3,7 +3,9 @@
 The truth is the simulated world's wall, and its K and C when the world is compliant
 (:func:`map_truth`); a metric that needs a truth the scenario lacks is NaN. "At the end" is the
 last row (the shared :attr:`~csfilter.metrics.accumulate.RunState.map_last`); "from the onset on"
-counts the rows at or after the first true onset.
+counts the rows at or after the first true onset. Every map row (the wall, K, C, the F/T bias) has
+the same three metrics at the end, its error and its 50 % / 90 % coverage, made by one function
+(:func:`_row`).
 """
 
 from __future__ import annotations
@@ -108,13 +110,68 @@ class _Cover(Metric):
         return ((last[f"{p}_{self.lo}"] <= truth) & (truth <= last[f"{p}_{self.hi}"])).astype(np.float64)
 
 
-@metric
-class WallError(_Error):
-    """|posterior mean − true wall| at the last row."""
+def _row(
+    param: str,
+    what: str,
+    symbol: str,
+    unit: str,
+    need: str,
+    error_column: Column | None = None,
+    cover90_column: Column | None = None,
+) -> tuple[type[Metric], type[Metric], type[Metric]]:
+    """The three end-of-run metrics of one map row, made alike for every row (the wall, K, C and
+    the F/T bias): ``{param}_error``, |posterior mean − truth|, and ``{param}_cover50`` /
+    ``{param}_cover90``, 1 where the truth lies in the central 50 % / 90 % interval.
 
-    name, unit, label = "wall_error", "m", "wall estimate error at the end"
-    needs = ("map", "true wall")
-    column = Column("map", "wall error", 1e3, "mm")
+    ``what`` names the row in the error's label, ``symbol`` its truth (``true {symbol}``), ``unit``
+    the error's unit, ``need`` what the truth needs (:data:`~csfilter.metrics.declare.NEEDS`). The
+    classes come back unregistered: the caller registers each with :func:`metric` where it stands
+    in the listing order."""
+    camel = "".join(w.capitalize() for w in param.split("_"))
+    truth = f"true {symbol}"
+
+    def make(base: type[Metric], kind: str, unit: str, label: str, doc: str, **attrs: object) -> type[Metric]:
+        name = camel + kind.capitalize()
+        body = {"__doc__": doc, "__module__": __name__, "__qualname__": name, "name": f"{param}_{kind}"}
+        return type(
+            name, (base,), {**body, "unit": unit, "label": label, "needs": ("map", need), "param": param, **attrs}
+        )
+
+    error = make(
+        _Error,
+        "error",
+        unit,
+        f"{what} estimate error at the end",
+        f"|posterior mean − {truth}| at the last row (NaN without a {truth}).",
+        column=error_column,
+    )
+    covers = [
+        make(
+            _Cover,
+            f"cover{p}",
+            "",
+            f"{truth} in the {p} % interval at the end (fraction of trials)",
+            f"1 if the {truth} lies in its central {p} % interval ({lo} … {hi}) at the last row, else 0: "
+            "the mean over trials is the coverage.",
+            lo=lo,
+            hi=hi,
+            column=column,
+        )
+        for p, lo, hi, column in (("50", "q25", "q75", None), ("90", "q05", "q95", cover90_column))
+    ]
+    return error, covers[0], covers[1]
+
+
+_WALL = _row(
+    "wall",
+    "wall",
+    "wall",
+    "m",
+    "true wall",
+    error_column=Column("map", "wall error", 1e3, "mm"),
+    cover90_column=Column("map", "90 % holds truth", 100.0, "% trials"),
+)
+WallError = metric(_WALL[0])
 
 
 @metric
@@ -207,24 +264,8 @@ class WallWidth90(_Last):
         return self.last("q95") - self.last("q05")
 
 
-@metric
-class WallCover50(_Cover):
-    """1 if the true wall lies in the central 50 % interval (q25 … q75) at the last row, else 0:
-    the mean over trials is the coverage."""
-
-    name, unit, label = "wall_cover50", "", "true wall in the 50 % interval at the end (fraction of trials)"
-    needs = ("map", "true wall")
-    lo, hi = "q25", "q75"
-
-
-@metric
-class WallCover90(_Cover):
-    """1 if the true wall lies in the central 90 % interval (q05 … q95) at the last row, else 0:
-    the mean over trials is the coverage."""
-
-    name, unit, label = "wall_cover90", "", "true wall in the 90 % interval at the end (fraction of trials)"
-    needs = ("map", "true wall")
-    column = Column("map", "90 % holds truth", 100.0, "% trials")
+WallCover50 = metric(_WALL[1])
+WallCover90 = metric(_WALL[2])
 
 
 @metric
@@ -275,79 +316,8 @@ class WallConvergeTime(_FromOnset):
         return np.where(self.row >= 0, (self.row - self.run.onset) * self.run.dt, np.nan)
 
 
-@metric
-class StiffnessError(_Error):
-    """|posterior mean − true K| at the last row, where K is estimated (NaN without a true K)."""
-
-    name, unit, label, param = "stiffness_error", "N/m", "stiffness estimate error at the end", "stiffness"
-    needs = ("map", "stiffness")
-
-
-@metric
-class StiffnessCover50(_Cover):
-    """1 if the true K lies in its central 50 % interval at the last row, else 0."""
-
-    name, unit, label = "stiffness_cover50", "", "true K in the 50 % interval at the end (fraction of trials)"
-    needs = ("map", "stiffness")
-    param, lo, hi = "stiffness", "q25", "q75"
-
-
-@metric
-class StiffnessCover90(_Cover):
-    """1 if the true K lies in its central 90 % interval at the last row, else 0."""
-
-    name, unit, label = "stiffness_cover90", "", "true K in the 90 % interval at the end (fraction of trials)"
-    needs = ("map", "stiffness")
-    param = "stiffness"
-
-
-@metric
-class DampingError(_Error):
-    """|posterior mean − true C| at the last row, where C is estimated (NaN without a true C)."""
-
-    name, unit, label, param = "damping_error", "N·s/m", "damping estimate error at the end", "damping"
-    needs = ("map", "damping")
-
-
-@metric
-class DampingCover50(_Cover):
-    """1 if the true C lies in its central 50 % interval at the last row, else 0."""
-
-    name, unit, label = "damping_cover50", "", "true C in the 50 % interval at the end (fraction of trials)"
-    needs = ("map", "damping")
-    param, lo, hi = "damping", "q25", "q75"
-
-
-@metric
-class DampingCover90(_Cover):
-    """1 if the true C lies in its central 90 % interval at the last row, else 0."""
-
-    name, unit, label = "damping_cover90", "", "true C in the 90 % interval at the end (fraction of trials)"
-    needs = ("map", "damping")
-    param = "damping"
-
-
-@metric
-class FtBiasError(_Error):
-    """|posterior mean − true F/T bias| at the last row, where the bias is estimated."""
-
-    name, unit, label, param = "ft_bias_error", "N", "F/T bias estimate error at the end", "ft_bias"
-    needs = ("map", "ft_bias")
-
-
-@metric
-class FtBiasCover50(_Cover):
-    """1 if the true F/T bias lies in its central 50 % interval at the last row, else 0."""
-
-    name, unit, label = "ft_bias_cover50", "", "true F/T bias in the 50 % interval at the end (fraction of trials)"
-    needs = ("map", "ft_bias")
-    param, lo, hi = "ft_bias", "q25", "q75"
-
-
-@metric
-class FtBiasCover90(_Cover):
-    """1 if the true F/T bias lies in its central 90 % interval at the last row, else 0."""
-
-    name, unit, label = "ft_bias_cover90", "", "true F/T bias in the 90 % interval at the end (fraction of trials)"
-    needs = ("map", "ft_bias")
-    param = "ft_bias"
+StiffnessError, StiffnessCover50, StiffnessCover90 = map(
+    metric, _row("stiffness", "stiffness", "K", "N/m", "stiffness")
+)
+DampingError, DampingCover50, DampingCover90 = map(metric, _row("damping", "damping", "C", "N·s/m", "damping"))
+FtBiasError, FtBiasCover50, FtBiasCover90 = map(metric, _row("ft_bias", "F/T bias", "F/T bias", "N", "ft_bias"))
