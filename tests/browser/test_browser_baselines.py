@@ -9,32 +9,18 @@ Screenshots go to test-artifacts/.
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-)
+from browser_util import baseline_traces, gen, run_to_end, traces, wait_drawn, wait_new_run
+from conftest_web import Server, screenshot, session_of
 from server_util import OWNER, poll
-from test_browser_dashboard import baseline_traces, gen, run_to_end, traces, wait_drawn, wait_new_run
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 BASELINES = ["position", "force", "cusum", "imm"]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server, scene=False)
 
 
 def rest_run(server: Server, config: dict[str, Any]) -> dict[str, Any]:
@@ -68,7 +54,7 @@ def visible(page: Any, div: str = "chart-a") -> dict[str, Any]:
 def test_the_baselines_are_lanes_beside_the_filters_as_the_rest_run_computes_them(
     dashboard: Any, live_server: Server
 ) -> None:
-    info = dashboard(width=1600, height=900)
+    info = dashboard(scene=False, width=1600, height=900)
     page = info.page
     cfg = finished(page)
     run = page.evaluate("window.csf.run")
@@ -115,7 +101,7 @@ def test_the_baselines_are_lanes_beside_the_filters_as_the_rest_run_computes_the
 
 
 def test_the_baselines_toggle_hides_and_shows_their_lanes(dashboard: Any, live_server: Server) -> None:
-    info = dashboard(width=1366, height=768)
+    info = dashboard(scene=False, width=1366, height=768)
     page = info.page
     finished(page)
     labels = {b["name"]: b["label"] for b in page.evaluate("window.csf.run.baselines")}
@@ -158,7 +144,7 @@ def _kept(*cols: list[Any]) -> list[int]:
 
 
 def test_the_lab_draws_each_lanes_roc_and_reliability_from_the_runs_scores(dashboard: Any, live_server: Server) -> None:
-    info = dashboard(width=1920, height=1080)
+    info = dashboard(scene=False, width=1920, height=1080)
     page = info.page
     g = gen(page)
     page.select_option("#preset", "physical-like")

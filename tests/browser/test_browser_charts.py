@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import Server, browser, live_server, new_page  # noqa: F401
-from test_browser_dashboard import gen, wait_drawn
+from browser_util import gen, wait_drawn
+from conftest_web import Server
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
 

@@ -9,8 +9,8 @@ import time
 from typing import Any
 
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, wait_for  # noqa: F401
-from test_browser_dashboard import gen, wait_drawn, wait_new_run
+from browser_util import gen, wait_drawn, wait_new_run
+from conftest_web import PageInfo, Server, wait_for
 
 from app.live import decode_message
 

@@ -10,7 +10,6 @@ give what the CLI accepts. Screenshots go to test-artifacts/.
 
 from __future__ import annotations
 
-import functools
 import json
 import statistics
 import time
@@ -18,17 +17,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    ARTIFACTS,
-    PageInfo,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    wait_for,
+from browser_util import (
+    click_slider,
+    gen,
+    menu,
+    run_to_end,
+    scene_tree,
+    traces,
+    wait_drawn,
+    wait_new_run,
 )
+from conftest_web import ARTIFACTS, Server, screenshot, wait_for
 
 from csfilter.filters import VARIANTS
 
@@ -38,91 +37,11 @@ LATENCIES_MS: list[float] = []
 
 
 # ---------------------------------------------------------------------- helpers
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server)
-
-
-def gen(page: Any) -> int:
-    return int(page.evaluate("window.csf.gen"))
-
-
-def wait_drawn(page: Any, rows: int | str = 0) -> None:
-    """Until the charts (not just the page's data) show the current run up to ``rows`` steps."""
-    page.wait_for_function(
-        f"window.csf.drawn.gen === window.csf.gen && window.csf.drawn.rows >= {rows}", timeout=20_000
-    )
-
-
-def wait_new_run(page: Any, before: int, rows: int = 0) -> None:
-    page.wait_for_function(f"window.csf.gen > {before}", timeout=15_000)
-    wait_drawn(page, rows)
-
-
-def run_to_end(page: Any) -> None:
-    page.click("#to-end")
-    wait_drawn(page, "window.csf.run.steps")
-
-
-def traces(page: Any, div: str = "chart-a") -> dict[str, list[float | None]]:
-    """The line traces a chart draws (not the sparse marker, band or ghost traces, nor the baseline
-    detectors' lanes: :func:`baseline_traces`)."""
-    data: dict[str, list[float | None]] = page.evaluate(
-        f"""Object.fromEntries(document.getElementById('{div}').data
-            .filter(t => t.legendgroup !== 'baselines' && !/^markers$| p10$| 10–90 %$|^ghost /.test(t.name))
-            .map(t => [t.name, Array.from(t.y)]))"""
-    )
-    return data
-
-
-def baseline_traces(page: Any, div: str = "chart-a") -> dict[str, dict[str, Any]]:
-    """The baseline detectors' lanes a chart draws (legend group "baselines"): name → x, y, line, visible."""
-    data: dict[str, dict[str, Any]] = page.evaluate(
-        f"""Object.fromEntries(document.getElementById('{div}').data.filter(t => t.legendgroup === 'baselines')
-            .map(t => [t.name, {{x: Array.from(t.x), y: Array.from(t.y), line: t.line, visible: t.visible}}]))"""
-    )
-    return data
-
-
-def menu(page: Any, item: str) -> None:
-    """Click an item of the File menu."""
-    page.click("#file-menu summary")
-    page.click(item)
-
-
-def click_slider(page: Any, name: str, fraction: float) -> None:
-    """Move a slider the way a user does: click on its track at ``fraction`` of its width."""
-    slider = page.locator(f'.param[data-param="{name}"] input[type=range]')
-    slider.scroll_into_view_if_needed()
-    box = slider.bounding_box()
-    assert box is not None, f"slider {name} not visible"
-    page.mouse.click(box["x"] + fraction * box["width"], box["y"] + box["height"] / 2)
-
-
 def last_latency(page: Any) -> float:
     page.wait_for_function("window.csf.latencies.length > 0 && window.csf.pending === null", timeout=15_000)
     ms = float(page.evaluate("window.csf.latencies[window.csf.latencies.length - 1]"))
     LATENCIES_MS.append(ms)
     return ms
-
-
-def scene_tree(page: Any) -> dict[str, Any]:
-    """viser's scene tree as the page holds it (its own test hook), with props and poses."""
-    f = next(fr for fr in page.frames if "/viser/" in fr.url)
-    tree: dict[str, Any] = f.evaluate("""() => {
-        const st = window.__viserSceneTree ? window.__viserSceneTree.getState() : {};
-        const pose = window.__viserMutable ? window.__viserMutable.nodePoseData : {};
-        const out = {};
-        for (const [name, n] of Object.entries(st)) {
-            if (!n || !n.message) continue;
-            const p = n.message.props || {};
-            out[name] = {type: n.message.type, visible: n.visibility !== false,
-                         points: p.points ? Array.from(p.points) : null,
-                         position: pose[name] ? pose[name].position : null};
-        }
-        return out;
-    }""")
-    return tree
 
 
 def lanes(tree: dict[str, Any]) -> set[str]:

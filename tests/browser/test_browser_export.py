@@ -6,7 +6,6 @@ PNG at four times its size on screen, and as an SVG."""
 
 from __future__ import annotations
 
-import functools
 import json
 import struct
 from pathlib import Path
@@ -14,27 +13,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    CHROMIUM_ARGS,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-)
-from test_browser_dashboard import wait_drawn
+from browser_util import wait_drawn
+from conftest_web import screenshot
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server, scene=False)
 
 
 def _menu_download(page: Any, item: str, tmp: Path) -> list[Path]:
@@ -47,7 +32,7 @@ def _menu_download(page: Any, item: str, tmp: Path) -> list[Path]:
 
 
 def test_saved_run_opens_offline_with_the_servers_data(dashboard: Any, browser: Any, tmp_path: Path) -> None:
-    info = dashboard(path="/?mode=teach", width=1366, height=768)
+    info = dashboard(scene=False, path="/?mode=teach", width=1366, height=768)
     page = info.page
     page.click("#to-end")
     wait_drawn(page, 500)
@@ -113,7 +98,7 @@ def test_saved_run_opens_offline_with_the_servers_data(dashboard: Any, browser: 
 
 
 def test_charts_save_as_print_resolution_png_and_svg(dashboard: Any, tmp_path: Path) -> None:
-    info = dashboard(width=1600, height=900)
+    info = dashboard(scene=False, width=1600, height=900)
     page = info.page
     page.click("#to-end")
     wait_drawn(page, 500)

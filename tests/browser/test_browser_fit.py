@@ -15,24 +15,13 @@ A screenshot of each goes to test-artifacts/fit-<mode>-<w>x<h>.png.
 
 from __future__ import annotations
 
-import functools
 import json
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    ROOT,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-    wait_for,
-)
-from needs import missing
+from browser_util import axe, need_axe
+from conftest_web import Server, screenshot, session_of
 
 from app.scene import project
 
@@ -40,7 +29,6 @@ pytestmark = [pytest.mark.browser, pytest.mark.server]
 
 SIZES = [(1024, 768), (1280, 720), (1366, 768), (1920, 1080)]
 MODES = ["lab", "teach", "present"]
-AXE = ROOT / "tests" / "a11y" / "node_modules" / "axe-core" / "axe.min.js"
 MIN_CHART_PX = 200
 
 # What the page shows, measured as the browser laid it out.
@@ -114,16 +102,10 @@ def _overlapping(boxes: list[tuple[str, float, float, float, float]]) -> list[tu
     return bad
 
 
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server)
-
-
 @pytest.mark.parametrize("size", SIZES, ids=[f"{w}x{h}" for w, h in SIZES])
 @pytest.mark.parametrize("mode", MODES)
 def test_page_fits_the_projector(dashboard: Any, live_server: Server, mode: str, size: tuple[int, int]) -> None:
-    if not AXE.exists():
-        missing(f"axe-core is not installed ({AXE}); run: npm ci --prefix tests/a11y")
+    need_axe()
     w, h = size
     info = dashboard(path=f"/?mode={mode}", width=w, height=h)
     page = info.page
@@ -177,12 +159,7 @@ def test_page_fits_the_projector(dashboard: Any, live_server: Server, mode: str,
     boxes = _label_boxes(labels, view.client.camera, panel["width"], panel["height"])
     assert not _overlapping(boxes), f"{shot}: scene labels overlap: {_overlapping(boxes)}"
     # axe-core, at this size and in this mode.
-    page.add_script_tag(content=AXE.read_text())
-    result = page.evaluate("""async () => {
-        const r = await axe.run({exclude: [['#scene']]}, {resultTypes: ['violations']});
-        return {passes: r.passes.length, violations: r.violations.map(v => ({id: v.id, impact: v.impact, help: v.help,
-                nodes: v.nodes.slice(0, 3).map(n => n.target.join(' '))}))};
-    }""")
+    result = axe(page)
     assert result["passes"] >= 15, "axe ran its rules"
     assert result["violations"] == [], json.dumps(result["violations"], indent=1)
     print(

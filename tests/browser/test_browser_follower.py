@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot  # noqa: F401
+from conftest_web import PageInfo, Server, screenshot
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot  # noqa: F401
+from conftest_web import PageInfo, Server, screenshot
 
 from app.lessons import load_lessons
 from csfilter.runner import run

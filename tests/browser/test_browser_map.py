@@ -8,35 +8,19 @@ wall mode; a recorded log with no wall gets the wall defaults of ``csfilter run 
 
 from __future__ import annotations
 
-import functools
 import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    PageInfo,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-    wait_for,
-)
-from test_browser_dashboard import gen, menu, wait_drawn
+from browser_util import gen, menu, wait_drawn
+from conftest_web import Server, screenshot, session_of, wait_for
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server)
 
 
 def shown(page: Any, name: str) -> bool:

@@ -4,7 +4,6 @@ and force charts, a recorded log) and an automated accessibility check with axe-
 
 from __future__ import annotations
 
-import functools
 import json
 import struct
 import zlib
@@ -13,30 +12,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    ROOT,
-    PageInfo,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-    wait_for,
-)
-from needs import missing
-from test_browser_dashboard import gen, menu, scene_tree, traces, wait_drawn, wait_new_run
+from browser_util import axe, gen, menu, need_axe, scene_tree, traces, wait_drawn, wait_new_run
+from conftest_web import Server, screenshot, session_of, wait_for
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server, scene=False)
 
 
 # ---------------------------------------------------------------------- how it works
@@ -177,7 +159,7 @@ def test_presentation_mode_at_1280x720_shows_the_scene_and_one_large_chart(dashb
 
 # ---------------------------------------------------------------------- the tuning lab
 def test_lab_trials_band_and_metrics_table_match_the_engine(dashboard: Any, live_server: Server) -> None:
-    info = dashboard(width=1920, height=1080)
+    info = dashboard(scene=False, width=1920, height=1080)
     page = info.page
     g = gen(page)
     page.fill("#trials", "6")
@@ -221,7 +203,7 @@ def conf_for(ref: Any, name: str) -> np.ndarray:
 
 
 def test_lab_ghost_share_link_and_more_charts(dashboard: Any, live_server: Server) -> None:
-    info = dashboard(width=1600, height=900)
+    info = dashboard(scene=False, width=1600, height=900)
     page = info.page
     page.click("#to-end")
     wait_drawn(page, 500)
@@ -252,7 +234,7 @@ def test_lab_ghost_share_link_and_more_charts(dashboard: Any, live_server: Serve
     # The share link holds the config: a new tab opened with it runs the same settings.
     url = page.evaluate("location.href")
     assert "#cfg=" in url
-    other = dashboard(path=url[len(live_server.url) :])
+    other = dashboard(scene=False, path=url[len(live_server.url) :])
     other.page.wait_for_function("window.csf.run.config.seed === 3", timeout=15_000)
     assert other.page.evaluate("window.csf.run.config") == page.evaluate("window.csf.run.config")
     assert info.console_errors == [] and other.console_errors == [], (info.console_errors, other.console_errors)
@@ -269,7 +251,7 @@ def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_s
     ]
     good = tmp_path / "robot.csv"
     good.write_text("\n".join(lines) + "\n")
-    info = dashboard()
+    info = dashboard(scene=False)
     page = info.page
     g = gen(page)
     menu(page, "#upload-log")
@@ -299,24 +281,16 @@ def test_lab_runs_an_uploaded_log_through_the_rest_parser(dashboard: Any, live_s
 
 
 # ---------------------------------------------------------------------- accessibility
-AXE = ROOT / "tests" / "a11y" / "node_modules" / "axe-core" / "axe.min.js"
 
 
 @pytest.mark.parametrize("mode", ["lab", "teach", "present"])
 def test_page_passes_an_axe_core_accessibility_check(dashboard: Any, mode: str) -> None:
-    if not AXE.exists():
-        missing(f"axe-core is not installed ({AXE}); run: npm ci --prefix tests/a11y")
-    info = dashboard(path=f"/?mode={mode}", width=1366, height=768)
+    need_axe()
+    info = dashboard(scene=False, path=f"/?mode={mode}", width=1366, height=768)
     page = info.page
     page.wait_for_function("window.csf.drawn.gen === window.csf.gen")
     if mode == "teach":
         page.wait_for_function("window.csf.stages !== null", timeout=15_000)
-    page.add_script_tag(content=AXE.read_text())
-    # The 3-D scene is viser's own page in an iframe (not this project's markup): excluded.
-    result = page.evaluate("""async () => {
-        const r = await axe.run({exclude: [['#scene']]}, {resultTypes: ['violations']});
-        return {passes: r.passes.length, violations: r.violations.map(v => ({id: v.id, impact: v.impact, help: v.help,
-                nodes: v.nodes.slice(0, 3).map(n => n.target.join(' '))}))};
-    }""")
+    result = axe(page)
     assert result["passes"] >= 15, "axe ran its rules"
     assert result["violations"] == [], json.dumps(result["violations"], indent=1)

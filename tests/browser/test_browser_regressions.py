@@ -7,7 +7,6 @@ server computed (or with the engine run independently), not merely that somethin
 from __future__ import annotations
 
 import contextlib
-import functools
 import json
 import math
 import re
@@ -19,35 +18,13 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from conftest_web import (  # noqa: F401
-    ROOT,
-    PageInfo,
-    Server,
-    browser,
-    free_port,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-    session_of,
-    wait_for,
-)
-from test_browser_dashboard import click_slider, gen, menu, scene_tree, traces, wait_drawn, wait_new_run
+from browser_util import click_slider, gen, menu, run_to_end, scene_tree, traces, wait_drawn, wait_new_run
+from conftest_web import ROOT, Server, free_port, screenshot, session_of, wait_for
 
 from csfilter.params import RunConfig
 from csfilter.runner import run as run_config
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server)
-
-
-def run_to_end(page: Any) -> None:
-    page.click("#to-end")
-    wait_drawn(page, "window.csf.run.steps")
 
 
 def chart(page: Any, div: str) -> list[dict[str, Any]]:

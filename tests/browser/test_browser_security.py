@@ -19,7 +19,7 @@ from typing import Any
 
 import httpx
 import pytest
-from conftest_web import Server, browser, live_server, new_page  # noqa: F401
+from conftest_web import Server
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
 

@@ -5,29 +5,15 @@ rigid model does not use) stays by its control and the status does not name it."
 
 from __future__ import annotations
 
-import functools
 import re
 import time
 from typing import Any
 
 import pytest
-from conftest_web import (  # noqa: F401
-    CHROMIUM_ARGS,
-    Server,
-    browser,
-    live_server,
-    new_page,
-    open_dashboard,
-    screenshot,
-)
+from conftest_web import screenshot
 from server_util import LiveServer
 
 pytestmark = [pytest.mark.browser, pytest.mark.server]
-
-
-@pytest.fixture
-def dashboard(new_page: Any, live_server: Server) -> Any:
-    return functools.partial(open_dashboard, new_page, live_server, scene=False)
 
 
 def test_banner_after_a_server_restart_says_the_server_restarted(browser: Any) -> None:
@@ -60,7 +46,7 @@ def test_banner_after_a_server_restart_says_the_server_restarted(browser: Any) -
 
 
 def test_refused_k_with_rigid_filters_is_not_named_in_the_status(dashboard: Any) -> None:
-    info = dashboard(width=1366, height=768)
+    info = dashboard(scene=False, width=1366, height=768)
     page = info.page
     assert page.evaluate("window.csf.run.config.models") == ["rigid"]
     assert "not used by the rigid model" in page.evaluate(

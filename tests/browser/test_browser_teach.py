@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any
 
 import pytest
-from conftest_web import PageInfo, Server, browser, live_server, new_page, screenshot, session_of  # noqa: F401
+from conftest_web import PageInfo, Server, screenshot, session_of
 
 from app.lessons import load_lessons
 
