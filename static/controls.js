@@ -549,7 +549,9 @@ export function wire() {
     if (r.ok) {
       // A log gives no wall: as csfilter run --log, it is estimated unless the page set one.
       toast(`running on ${f.name}: ${doc.steps} steps of ${Number(doc.dt.toPrecision(6))} s${doc.note ? `; ${doc.note}` : ""}`, doc.note ? 8000 : 3200);
-      status(`log ${f.name}`);
+      // The log's run (over the websocket) may come before this answer: its status, which names
+      // the log and the wall prior, then stays; else this one holds until the run replaces it.
+      if ($("#status").textContent === `uploading ${f.name}…`) status(`log ${f.name}: starting its run…`);
     }
     else {
       const d = Array.isArray(doc.detail) ? doc.detail[0] : { msg: doc.detail || r.statusText };

@@ -238,18 +238,26 @@ def test_the_wall_mode_goes_out_and_comes_back_in_the_config_and_the_share_link(
     assert info.console_errors == [] and other.console_errors == [], (info.console_errors, other.console_errors)
 
 
-def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(
-    dashboard: Any, live_server: Server, tmp_path: Path
-) -> None:
+def robot_log(folder: Path) -> Path:
+    """A recorded log with no wall in it: 300 steps of a simulated run's observations and readings."""
     from csfilter.params import Params
-    from csfilter.scenario import load_log, log_config, log_wall_defaults, simulate
+    from csfilter.scenario import simulate
 
     traj = simulate(Params(steps=300), trials=1, seed=4)
     lines = ["time,position,force"] + [
         f"{t:.6f},{x:.9f},{r:.9f}" for t, x, r in zip(traj.time, traj.obs[0], traj.reading[0], strict=True)
     ]
-    log = tmp_path / "robot.csv"
+    log = folder / "robot.csv"
     log.write_text("\n".join(lines) + "\n")
+    return log
+
+
+def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(
+    dashboard: Any, live_server: Server, tmp_path: Path
+) -> None:
+    from csfilter.scenario import load_log, log_config, log_wall_defaults
+
+    log = robot_log(tmp_path)
     info = dashboard(width=1600, height=900)
     page = info.page
     g = gen(page)
@@ -304,6 +312,41 @@ def test_a_log_without_a_wall_is_run_with_the_cli_wall_defaults(
     assert (
         page.evaluate("window.csf.run.wall") == "known" and page.evaluate("window.csf.run.config.params.wall") == 0.0498
     )
+    assert info.console_errors == [], info.console_errors
+
+
+def test_the_status_names_the_logs_wall_prior_when_the_run_comes_before_the_uploads_answer(
+    dashboard: Any, live_server: Server, tmp_path: Path
+) -> None:
+    """The upload's HTTP answer and the log's run (over the websocket) race: the page gets them in
+    either order. Here the answer is held back until the run is there; the status bar must still
+    end with the run's wall prior (the answer once overwrote it with "log robot.csv" for good)."""
+    from csfilter.scenario import describe_wall_prior
+
+    log = robot_log(tmp_path)
+    info = dashboard(scene=False, width=1366, height=768)
+    page = info.page
+    held: list[tuple[Any, Any]] = []
+
+    def hold(route: Any) -> None:
+        held.append((route, route.fetch()))  # the server has the log; the page does not have its answer yet
+
+    page.route("**/api/live/sessions/*/log*", hold)
+    g = gen(page)
+    menu(page, "#upload-log")
+    page.set_input_files("#log-file", str(log))
+    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.source === 'log: robot.csv'", timeout=15_000)
+    cfg = RunConfig.from_dict(page.evaluate("window.csf.run.config"))
+    said = f"wall prior: {describe_wall_prior(cfg.params)}"
+    page.wait_for_function(f"document.querySelector('#status').textContent.endsWith({said!r})")
+    wait_for(lambda: held, timeout=5, what="the upload's answer to be held")
+    route, answer = held[0]
+    assert answer.status == 200, answer.text()
+    route.fulfill(response=answer)
+    page.wait_for_function("document.querySelector('#toast').textContent.includes('running on robot.csv')")
+    status = page.locator("#status")
+    assert status.inner_text().endswith(said), status.inner_text()
+    assert "bad" not in (status.get_attribute("class") or "")
     assert info.console_errors == [], info.console_errors
 
 
