@@ -367,7 +367,17 @@ function compactConfig(cfg) {
   const out = { preset: cfg.preset, filters: cfg.filters, models: cfg.models, seed: cfg.seed, trials: cfg.trials, params };
   if (cfg.wall && cfg.wall !== "known") out.wall = cfg.wall;
   for (const f of builtRunFields()) if (f.name in cfg && cfg[f.name] !== f.default) out[f.name] = cfg[f.name];
+  // The detectors run and their knobs fixed by hand (no control of their own: a loaded config's choice).
+  for (const f of S.schema.run || []) {
+    if (["baselines", "baseline_params"].includes(f.name) && f.name in cfg && JSON.stringify(cfg[f.name]) !== JSON.stringify(f.default)) out[f.name] = cfg[f.name];
+  }
   return out;
+}
+// Whether the baselines are shown is in the address (?baselines=hidden), so a share link carries it too.
+function baselinesInUrl() {
+  const u = new URL(location.href);
+  if (S.hidden.has("baselines")) u.searchParams.set("baselines", "hidden"); else u.searchParams.delete("baselines");
+  if (u.href !== location.href) history.replaceState(null, "", u);
 }
 // The address follows the settings a moment after they settle: history.replaceState costs a
 // good part of a frame in Chromium, too much to pay in the middle of a change's redraw.
@@ -459,9 +469,12 @@ export function wire() {
     if (e.detail >= 2) { toggleKey(it.dataset.key, true); return; }
     S.legendTimer = setTimeout(() => toggleKey(it.dataset.key, false), 220);
   });
+  // The Baselines checkbox (the lab's and Present mode's); a link with ?baselines=hidden starts with it off.
+  if (new URLSearchParams(location.search).get("baselines") === "hidden" && !S.follower) S.hidden.add("baselines");
+  $("#show-baselines").checked = !S.hidden.has("baselines");
   $("#show-baselines").addEventListener("change", () => {
     if ($("#show-baselines").checked) S.hidden.delete("baselines"); else S.hidden.add("baselines");
-    sendUi(); drawAll(); drawMetrics();
+    baselinesInUrl(); sendUi(); drawAll(); drawMetrics();
   });
   $("#ghost").addEventListener("click", () => {
     if (!S.run || !S.data) return;

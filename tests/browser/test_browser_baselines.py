@@ -3,18 +3,21 @@
 What is drawn (Plotly's ``gd.data`` read in the page) is compared with what the page was sent and
 with a REST run of the same config (POST /api/runs): the baselines' lanes on the confidence chart
 (a binary detector's 0/1 confidence as a step), their rows in the metrics table, the toggle that
-hides and shows them, and the lab's event ROC and reliability diagram against the result's scores.
+hides and shows them (in the lab and in Present mode, where a follower follows it), the share
+link that carries the detectors run and whether they are shown, and the lab's event ROC and reliability diagram against the result's scores.
 Screenshots go to test-artifacts/.
 """
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from browser_util import baseline_traces, gen, run_to_end, traces, wait_drawn, wait_new_run
+from browser_util import baseline_traces, gen, menu, run_to_end, traces, wait_drawn, wait_new_run
 from conftest_web import Server, screenshot, session_of
 from server_util import OWNER, poll
 
@@ -212,3 +215,105 @@ def test_the_lab_draws_each_lanes_roc_and_reliability_from_the_runs_scores(dashb
         " && document.getElementById('chart-more').data.some(t => /^SIR rigid/.test(t.name))"
     )
     assert info.console_errors == [], info.console_errors
+
+
+BASELINE_LANES = "document.getElementById('chart-a').data.filter(t => t.legendgroup === 'baselines')"
+
+
+def lanes_shown(page: Any, shown: bool) -> None:
+    """Until the confidence chart draws the baselines' lanes shown (or hidden: legend only)."""
+    want = "true" if shown else "'legendonly'"
+    page.wait_for_function(f"{BASELINE_LANES}.length > 0 && {BASELINE_LANES}.every(t => t.visible === {want})")
+
+
+def test_present_mode_has_the_baselines_checkbox_and_a_follower_follows_it(new_page: Any, live_server: Server) -> None:
+    lecturer = new_page(width=1280, height=720)
+    lp = lecturer.page
+    lp.goto(f"{live_server.url}/?mode=present")
+    lp.wait_for_function("window.csf && window.csf.run && window.csf.followToken", timeout=30_000)
+    follower = new_page(width=1280, height=720)
+    fp = follower.page
+    fp.goto(f"{live_server.url}/?follow={lp.evaluate('window.csf.followToken')}")
+    fp.wait_for_function("window.csf && window.csf.run && window.csf.mode === 'present'", timeout=30_000)
+    labels = sorted(b["label"] for b in lp.evaluate("window.csf.run.baselines"))
+    assert len(labels) == len(BASELINES)
+    for p in (lp, fp):
+        box = p.locator("#show-baselines")
+        assert box.is_visible() and box.is_checked(), "Present mode shows the Baselines checkbox, as the lab does"
+        lanes_shown(p, True)
+        assert sorted(baseline_traces(p)) == labels
+    screenshot(lp, "present-baselines-checkbox-1280x720")
+    lp.uncheck("#show-baselines")
+    for p in (lp, fp):  # the lecturer's choice, and the class sees it: lanes, legend and the checkbox itself
+        p.wait_for_function("window.csf.hidden.has('baselines') && !document.querySelector('#show-baselines').checked")
+        lanes_shown(p, False)
+        vis = visible(p)
+        assert all(vis[p_["label"]] is True for p_ in p.evaluate("window.csf.run.pairs")), "the filters' lanes stay"
+        assert p.locator("#legend .item.baseline").count() == 0
+    lp.check("#show-baselines")
+    for p in (lp, fp):
+        p.wait_for_function("!window.csf.hidden.has('baselines') && document.querySelector('#show-baselines').checked")
+        lanes_shown(p, True)
+        assert p.locator("#legend .item.baseline").count() == len(BASELINES)
+    assert lecturer.console_errors == [] and follower.console_errors == [], (
+        lecturer.console_errors,
+        follower.console_errors,
+    )
+
+
+def test_the_share_link_carries_the_baselines_and_restores_them(
+    dashboard: Any, live_server: Server, tmp_path: Path
+) -> None:
+    info = dashboard(scene=False, width=1366, height=768)
+    page = info.page
+    # A config with two of the four detectors, one knob fixed by hand: the page has no control for
+    # them, so they come from a config file (as "Load config" does).
+    cfg = {
+        **page.evaluate("window.csf.run.config"),
+        "seed": 2,
+        "baselines": ["cusum", "imm"],
+        "baseline_params": {"cusum": {"threshold": 2.5}},
+    }
+    path = tmp_path / "two-detectors.json"
+    path.write_text(json.dumps(cfg))
+    g = gen(page)
+    page.click("#file-menu summary")
+    with page.expect_file_chooser() as chooser:
+        page.click("#load-config")
+    chooser.value.set_files(str(path))
+    page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.seed === 2", timeout=15_000)
+    shared = page.evaluate("window.csf.run.config")
+    assert shared["baselines"] == ["cusum", "imm"] and shared["baseline_params"] == {"cusum": {"threshold": 2.5}}
+    page.uncheck("#show-baselines")
+    page.wait_for_function("window.csf.hidden.has('baselines')")
+    lanes_shown(page, False)
+    menu(page, "#share")
+    page.wait_for_function("window.csf.copied && window.csf.copied.includes('#cfg=')")
+    url = page.evaluate("window.csf.copied")
+    # The link opened in a new browser (no session, no storage of the first tab): the same run.
+    other = dashboard(scene=False, path=url[len(live_server.url) :])
+    op = other.page
+    op.wait_for_function("window.csf.run.config.seed === 2", timeout=15_000)
+    assert op.evaluate("window.csf.run.config") == shared
+    assert [b["name"] for b in op.evaluate("window.csf.run.baselines")] == ["cusum", "imm"]
+    assert op.evaluate("[...window.csf.hidden]") == page.evaluate("[...window.csf.hidden]") == ["baselines"]
+    assert not op.locator("#show-baselines").is_checked()
+    lanes_shown(op, False)
+    want = sorted(b["label"] for b in page.evaluate("window.csf.run.baselines"))
+    assert len(want) == 2 and sorted(baseline_traces(op)) == sorted(baseline_traces(page)) == want
+    assert "baselines" in session_of(op, live_server).ui.get("hidden", []), "the restored choice reaches its session"
+    # Shown again, the link says so: a tab opened with it shows the lanes.
+    page.check("#show-baselines")
+    page.wait_for_function("!window.csf.hidden.has('baselines')")
+    menu(page, "#share")
+    page.wait_for_function(f"window.csf.copied && window.csf.copied !== {url!r}")
+    third = dashboard(scene=False, path=page.evaluate("window.csf.copied")[len(live_server.url) :])
+    third.page.wait_for_function("window.csf.run.config.seed === 2", timeout=15_000)
+    assert third.page.evaluate("window.csf.run.config") == shared
+    assert third.page.locator("#show-baselines").is_checked()
+    lanes_shown(third.page, True)
+    assert info.console_errors == other.console_errors == third.console_errors == [], (
+        info.console_errors,
+        other.console_errors,
+        third.console_errors,
+    )
