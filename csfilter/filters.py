@@ -40,6 +40,7 @@ from . import _kernels
 from ._kernels import drivers, layout, pool
 from ._kernels.drivers import BoundBlock
 from ._kernels.layout import (
+    CONTACT_ONLY,
     MAP_PARAMS,
     MOVE_LIU_WEST,
     MOVE_NAIVE,
@@ -139,6 +140,7 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
     est = tuple(bool(e) for e in estimated)
     return MapPrior(
         est,
+        CONTACT_ONLY,
         tuple(logit),
         tuple(uniform),
         tuple(mean),

@@ -97,6 +97,12 @@ N_BINS = 128
 WALL_ROW, STIFFNESS_ROW, DAMPING_ROW, BIAS_ROW = (
     MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping", "ft_bias")
 )
+# How each map parameter is informed (MapPrior.contact_only): the wall, K and C only through a
+# contact (a path that has not touched says nothing of them but its reach, so the resample–move
+# step's exact conditional for such a particle is their prior, truncated for the wall), the F/T
+# bias by every step's reading (no particle's conditional is its prior: it always takes the
+# Liu–West move).
+CONTACT_ONLY: tuple[bool, ...] = tuple(p != "ft_bias" for p in MAP_PARAMS)
 REACH = N_MAP
 # How the map parameters move after a resampling (MapPrior.move).
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
@@ -198,6 +204,7 @@ class MapPrior(NamedTuple):
     of N_MAP values (a few numbers: tuples pass into a kernel for less than arrays do)."""
 
     estimated: tuple[bool, ...]  # carried per particle (else the known value of StepParams)
+    contact_only: tuple[bool, ...]  # informed only through a contact (CONTACT_ONLY), else by every step
     logit: tuple[bool, ...]  # moved as logit((θ − lo)/(hi − lo)) (a bounded support), else as θ
     uniform: tuple[bool, ...]  # a uniform prior on [lo, hi], else normal (mean, std) truncated to it
     mean: tuple[float, ...]

@@ -17,7 +17,6 @@ import numpy as np
 from ..kernel_cache import kernel
 from .fastmath import _ncdf, _ndtri
 from .layout import (
-    BIAS_ROW,
     DAMPING_ROW,
     MAP_QUANTILES,
     MOVE_RESAMPLE_MOVE,
@@ -225,6 +224,30 @@ def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
     return _tnormal_draw(prior.mean[j], prior.std[j], lo, hi, key, i, sub)
 
 
+@kernel(**OPTS, inline="always")
+def _store_value(phi, j, tr, i, value, lo, hi, logit):  # type: ignore[no-untyped-def]
+    """Store a new value of map parameter j of particle i (drawn in θ's own units) in its
+    transformed row phi[j]: logit((θ − lo)/(hi − lo)), clipped inside a bounded support, else θ.
+    Returns the value θ that transformed value stands for (the clipped one on a bounded support)."""
+    if logit:
+        f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+        phi[j, tr, i] = math.log(f) - math.log1p(-f)
+        return _map_value(phi[j, tr, i], lo, hi, True)
+    phi[j, tr, i] = value
+    return value
+
+
+@kernel(**OPTS, inline="always")
+def _follow_wall(tr, i, ps, value, old, params, compliant):  # type: ignore[no-untyped-def]
+    """Particle i's wall moves from ``old`` to ``value``: a particle in contact moves with its wall
+    (it keeps its gap: rigid, x = x_w), a compliant free one's stored penetration is recomputed for
+    its new wall (see :func:`_map_move`). The caller then stores the wall in theta."""
+    if ps.contact[tr, i]:
+        ps.x[tr, i] += value - old
+    elif compliant:
+        ps.penetration_prev[tr, i] = max(0.0, ps.x[tr, i] - params.dt * ps.v[tr, i] - value)
+
+
 @kernel(**OPTS)
 def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """A moving map: every particle's wall takes one step of its random walk, x_w ← x_w + σ·z,
@@ -236,7 +259,6 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
     nothing more than it always drew."""
     theta = wmap.theta
     phi = wmap.phi
-    x = ps.x
     j = WALL_ROW
     lo = prior.lo[j]
     hi = prior.hi[j]
@@ -245,20 +267,11 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
     vlo = np.inf
     vhi = -np.inf
     k0, k1, stp = key
-    for i in range(x.shape[1]):
+    for i in range(ps.x.shape[1]):
         old = theta[j, tr, i]
         z, _ = normals2(k0, k1, i, stp, MAP, WALK_SUB)
-        value = old + sd * z
-        if logit:
-            f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
-            phi[j, tr, i] = math.log(f) - math.log1p(-f)
-            value = _map_value(phi[j, tr, i], lo, hi, True)
-        else:
-            phi[j, tr, i] = value
-        if ps.contact[tr, i]:
-            x[tr, i] += value - old
-        elif compliant:
-            ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+        value = _store_value(phi, j, tr, i, old + sd * z, lo, hi, logit)
+        _follow_wall(tr, i, ps, value, old, params, compliant)
         theta[j, tr, i] = value
         vlo = min(vlo, value)
         vhi = max(vhi, value)
@@ -270,8 +283,8 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
 def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
     """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
     particles the Liu–West kernel will move: all of them, or (resample–move) those that have
-    touched their wall (but the F/T bias, which every step's reading informs, over all of them:
-    see :func:`_map_move`). One pass, the sums taken relative to the first particle's value so that
+    touched their wall (but a parameter every step informs, ``prior.contact_only`` false: the F/T
+    bias, over all of them: see :func:`_map_move`). One pass, the sums taken relative to the first particle's value so that
     the variance does not cancel. A parameter with no such particle gets std 0."""
     theta = wmap.theta
     phi = wmap.phi
@@ -285,7 +298,7 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
         s1 = 0.0
         s2 = 0.0
         for i in range(n):
-            w = 0.0 if only_touched and j != BIAS_ROW and theta[REACH, tr, i] < np.inf else wbuf[i]
+            w = 0.0 if only_touched and prior.contact_only[j] and theta[REACH, tr, i] < np.inf else wbuf[i]
             d = phi[j, tr, i] - ref
             sw += w
             s1 += w * d
@@ -310,9 +323,9 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
     for K and C (which its path does not depend on): a Gibbs move on a sufficient statistic of
     its path (Storvik 2002, Fearnhead 2002), which leaves the posterior invariant. Once it has
     touched, its path pins its wall and that conditional is a point; it then takes the Liu–West
-    kernel move, as every particle does with ``MOVE_LIU_WEST``. The F/T bias always takes the
-    Liu–West move: every step's reading depends on it, touched or not, so the prior is no
-    particle's conditional:
+    kernel move, as every particle does with ``MOVE_LIU_WEST``. A parameter that every step
+    informs (``prior.contact_only`` false: the F/T bias) always takes the Liu–West move: every
+    step's reading depends on it, touched or not, so the prior is no particle's conditional:
 
     Liu–West (Liu & West 2001): φ ← a·φ + (1 − a)·φ̄ + h·s·z, z ~ N(0, 1), with φ̄, s the
     weighted mean and std before resampling (mstat). The shrinkage keeps the cloud's mean and
@@ -327,8 +340,7 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
     qlo, qhi ← the range of the new values (as :func:`_map_range`)."""
     theta = wmap.theta
     phi = wmap.phi
-    x = ps.x
-    n = x.shape[1]
+    n = ps.x.shape[1]
     a = prior.shrinkage
     hs = prior.kernel_scale
     gibbs = prior.move == MOVE_RESAMPLE_MOVE
@@ -344,23 +356,15 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
         logit = prior.logit[j]
         for i in range(n):
             reach = theta[REACH, tr, i]
-            if gibbs and reach < np.inf and j != BIAS_ROW:
+            if gibbs and reach < np.inf and prior.contact_only[j]:
                 value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
-                if logit:
-                    f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
-                    phi[j, tr, i] = math.log(f) - math.log1p(-f)
-                    value = _map_value(phi[j, tr, i], lo, hi, True)
-                else:
-                    phi[j, tr, i] = value
+                value = _store_value(phi, j, tr, i, value, lo, hi, logit)
             else:
                 f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
             if j == WALL_ROW:
-                if ps.contact[tr, i]:
-                    x[tr, i] += value - theta[WALL_ROW, tr, i]
-                elif compliant:
-                    ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+                _follow_wall(tr, i, ps, value, theta[WALL_ROW, tr, i], params, compliant)
             theta[j, tr, i] = value
             vlo = min(vlo, value)
             vhi = max(vhi, value)
