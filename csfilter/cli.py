@@ -317,6 +317,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
 _SHOWN_TRIALS = 5  # trials whose evidences the CLI prints (all of them are in the result)
 
 
+def _jump(m: dict[str, Any]) -> str:
+    """How a wall re-estimated at each contact phase jumps, as the CLI says it."""
+    return "a new draw of its prior" if m["jump"] == "prior" else f"{m['jump_std']:g} m"
+
+
 def _map_lines(doc: dict[str, Any]) -> list[str]:
     """What a run with the wall estimated should say besides its table: the wall prior, the model
     evidence of each filter's wall motion and the choice (``wall_motion`` auto), and warnings."""
@@ -327,19 +332,29 @@ def _map_lines(doc: dict[str, Any]) -> list[str]:
         if "evidence_static" not in m:
             ev = ", ".join("-inf" if v is None else f"{v:.1f}" for v in m["evidence"][:_SHOWN_TRIALS])
             ev += ", …" if len(m["evidence"]) > _SHOWN_TRIALS else ""
-            lines.append(f"{name}: moving wall (walk {m['walk_std']:g} m/√s), log evidence per trial {ev}")
+            how = f"walk {m['walk_std']:g} m/√s" if "jump" not in m else f"jump per contact phase: {_jump(m)}"
+            lines.append(f"{name}: moving wall ({how}), log evidence per trial {ev}")
             continue
         per = []
-        for s_, m_, c, weak in zip(
-            m["evidence_static"], m["evidence_moving"], m["chosen"], m["within_noise"], strict=True
+        for s_, m_, c, w, weak in zip(
+            m["evidence_static"],
+            m["evidence_moving"],
+            m["chosen"],
+            m["chosen_walk_std"],
+            m["within_noise"],
+            strict=True,
         ):
             s_txt = "-inf" if s_ is None else f"{s_:.1f}"
             m_txt = "-inf" if m_ is None else f"{m_:.1f}"
-            per.append(f"{s_txt} vs {m_txt} → {c}{' (within noise)' if weak else ''}")
+            size = "" if w is None else f" {w:g} m/√s"
+            per.append(f"{s_txt} vs {m_txt} → {c}{size}{' (within noise)' if weak else ''}")
         more = f"; … {len(per) - _SHOWN_TRIALS} more trial(s) in the result" if len(per) > _SHOWN_TRIALS else ""
+        sizes = ", ".join(f"{w:g}" for w in m["walk_sizes"])
+        joint = m["joint_choice"] + ("" if m["joint_walk_std"] is None else f" {m['joint_walk_std']:g} m/√s")
         lines.append(
-            f"{name}: wall motion auto, log evidence static vs moving (walk {m['walk_std']:g} m/√s): "
-            f"{'; '.join(per[:_SHOWN_TRIALS])}{more}; moving chosen in {100 * m['moving_rate']:.0f} % of trials"
+            f"{name}: wall motion auto, log evidence static vs the best moving (walk {sizes} m/√s; "
+            f"jump per contact phase: {_jump(m)}): {'; '.join(per[:_SHOWN_TRIALS])}{more}; "
+            f"moving chosen in {100 * m['moving_rate']:.0f} % of trials; over all trials: {joint}"
         )
     lines += [f"warning: {w}" for w in doc.get("warnings", [])]
     return lines

@@ -40,12 +40,17 @@ from . import _kernels
 from ._kernels import drivers, layout, pool
 from ._kernels.drivers import BoundBlock
 from ._kernels.layout import (
+    ANCHOR,
     CONTACT_ONLY,
     MAP_PARAMS,
     MOVE_LIU_WEST,
     MOVE_NAIVE,
     MOVE_RESAMPLE_MOVE,
     N_MAP,
+    N_THETA,
+    PHASE_JUMP,
+    PHASE_NONE,
+    PHASE_PRIOR,
     REACH,
     WALL_ROW,
     MapPrior,
@@ -84,6 +89,8 @@ EXTRA_FIELDS = layout.EXTRA_FIELDS
 MAP_FIELDS = layout.MAP_FIELDS
 SNAP_MAP_FIELDS = (*layout.SNAP_FIELDS, *MAP_PARAMS)
 _MOVES = {"naive": MOVE_NAIVE, "liu-west": MOVE_LIU_WEST, "resample-move": MOVE_RESAMPLE_MOVE}
+# ``wall_jump``: how a wall re-estimated at each contact phase (``wall_motion`` per_phase) jumps
+_PHASES = {"normal": PHASE_JUMP, "prior": PHASE_PRIOR}
 
 
 def out_fields(estimate_map: bool) -> tuple[str, ...]:
@@ -153,6 +160,8 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
         a,
         h,
         walk_std(p) if estimated[0] else 0.0,
+        _PHASES[p.wall_jump] if estimated[0] and p.wall_motion == "per_phase" else PHASE_NONE,
+        float(p.wall_jump_std),
     )
 
 
@@ -184,9 +193,10 @@ class ParticleFilter:
     diagnostic counts the distinct lineages, which for SIR's deterministic transition is the
     number of distinct particles). Call :meth:`initialize` with row 0, then :meth:`step`.
 
-    With ``estimate_map``: ``theta`` (5, trials, N) each particle's wall (m), K (N/m), C
-    (N·s/m) and F/T bias (N) — rows of parameters that are not estimated hold their known value —
-    and its reach (m; +inf once it has touched its wall), and ``phi`` (4, trials, N) the transformed values
+    With ``estimate_map``: ``theta`` (6, trials, N) each particle's wall (m), K (N/m), C
+    (N·s/m) and F/T bias (N) — rows of parameters that are not estimated hold their known value —,
+    its reach (m; +inf once it has touched its wall) and its wall's anchor (m: with ``wall_motion``
+    per_phase the wall it left at its last lift-off, NaN before), and ``phi`` (4, trials, N) the transformed values
     the Liu–West kernel moves (see the module docstring).
 
     ``parallel`` only decides where the work runs (None: on threads where it pays; False: on
@@ -254,7 +264,7 @@ class ParticleFilter:
         )
         self.out_fields = out_fields(estimate_map)
         shape = (t, n) if estimate_map else (0, 0)
-        self.map_state = MapState(theta=np.zeros((N_MAP + 1, *shape)), phi=np.zeros((N_MAP, *shape)))
+        self.map_state = MapState(theta=np.zeros((N_THETA, *shape)), phi=np.zeros((N_MAP, *shape)))
         self._map_rng = [filter_rng(seed, int(i), key, MAP) for i in ids] if estimate_map else []
         self._prior = map_prior(params, self.estimated)
 
@@ -328,6 +338,7 @@ class ParticleFilter:
             self.theta[j] = known[j]
             self.phi[j] = known[j]
         self.theta[REACH] = -np.inf  # nothing checked yet
+        self.theta[ANCHOR] = np.nan  # no jump yet
         for i, rng in enumerate(self._map_rng):
             for j, name in enumerate(MAP_PARAMS):
                 if not self.estimated[j]:

@@ -113,9 +113,13 @@ MAP_PRIOR_KINDS: tuple[str, ...] = ("known", *PRIOR_KINDS)
 # The wall's prior may also be soft-uniform: flat on [lo, hi] with normal tails of std beyond each
 # end (no hard edge: every wall has some prior mass).
 WALL_PRIOR_KINDS: tuple[str, ...] = (*PRIOR_KINDS, "soft-uniform")
-# Whether the estimated wall is static, follows a random walk (wall_walk_std), or both are run and
-# the one with the higher model evidence is kept (auto).
-WALL_MOTIONS: tuple[str, ...] = ("static", "random_walk", "auto")
+# Whether the estimated wall is static, follows a random walk (wall_walk_std), jumps at each new
+# contact phase (wall_jump, wall_jump_std), or each of these is run and the one with the highest
+# model evidence is kept (auto).
+WALL_MOTIONS: tuple[str, ...] = ("static", "random_walk", "per_phase", "auto")
+# How a wall re-estimated at each new contact phase (per_phase) jumps: by N(0, wall_jump_std²)
+# from the wall it left, or by a fresh draw of its prior.
+WALL_JUMPS: tuple[str, ...] = ("normal", "prior")
 MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
 
 
@@ -782,7 +786,7 @@ class Params:
         "Wall motion",
         "",
         MAP,
-        "Estimated wall: static (it never moves), random_walk (it may move: each particle's wall follows a random walk of Wall walk std, e.g. a ground that settles), or auto (both are run on the same random numbers and the one with the higher model evidence, the filter's marginal likelihood of the data, is kept, per trial; the result reports both evidences and the choice).",
+        "Estimated wall: static (it never moves), random_walk (it may move: each particle's wall follows a random walk of Wall walk std, e.g. a ground that settles), per_phase (it may move while the palm is off it: a particle that lifts off its wall takes a jump of its wall when it turns back, Wall jump, so a ground that settles between hops is found again at the next touchdown), or auto (static, the random walk at each size of the Wall walk sizes ladder and per_phase are run on the same random numbers and the one with the highest model evidence, the filter's marginal likelihood of the data, is kept, per trial; the result reports every evidence and the choice).",
         choices=WALL_MOTIONS,
     )
     wall_walk_std: float = _p(
@@ -791,6 +795,34 @@ class Params:
         "m/√s",
         MAP,
         "A moving wall's random walk: its std grows by this over a second (per step: this × sqrt(dt)).",
+        1e-7,
+        10.0,
+        scale="log",
+    )
+    wall_walk_sizes: int = _p(
+        3,
+        "Wall walk sizes",
+        "",
+        MAP,
+        "wall_motion auto: how many random-walk sizes it compares by evidence, a factor-of-3 ladder centred on Wall walk std (3: std/3, std, 3·std; 1: std alone). Each size is one more filter per pair.",
+        1,
+        7,
+        step=1,
+    )
+    wall_jump: str = _p(
+        "normal",
+        "Wall jump",
+        "",
+        MAP,
+        "wall_motion per_phase: how the wall jumps at each new contact phase: normal (by N(0, Wall jump std²) from the wall the particle left) or prior (a fresh draw of the wall's prior).",
+        choices=WALL_JUMPS,
+    )
+    wall_jump_std: float = _p(
+        0.005,
+        "Wall jump std",
+        "m",
+        MAP,
+        "wall_motion per_phase with Wall jump normal: the std of the wall's jump at each new contact phase.",
         1e-7,
         10.0,
         scale="log",

@@ -20,6 +20,7 @@ from .baselines import BASELINE_NAMES, BASELINES
 from .params import MODEL_NAMES, PRESETS, TRACE_LEVELS, Params
 from .spec import MAX_ERRORS, UNLISTED, ConfigError, _Listed, describe_value
 from .variants import DEFAULT_FILTERS, NAMES, WALL_MODES
+from .wallmotion import twin_count
 
 __all__ = ["RUN_FIELD", "RUN_FIELDS", "RunConfig", "RunField", "run_field", "run_fields"]
 
@@ -255,8 +256,9 @@ class RunConfig:
 
     def work(self, trials: int | None = None, steps: int | None = None) -> float:
         """The run's work in particle-steps: particles × steps × trials × (filter, model) pairs
-        (with the wall estimated, × the filters each pair runs: ``map_replicas``, plus a moving
-        twin with ``wall_motion`` auto).
+        (with the wall estimated, × the filters each pair runs: ``map_replicas``, plus with
+        ``wall_motion`` auto a twin per other candidate motion, ``wall_walk_sizes`` + 1 of them:
+        csfilter.wallmotion.twin_count).
 
         The one measure of a run's cost that limits, budgets, progress bars and speed figures use;
         ``trials`` and ``steps`` replace the config's where the data decides them (a recorded log).
@@ -267,7 +269,7 @@ class RunConfig:
             * (p.steps if steps is None else steps)
             * (self.trials if trials is None else trials)
             * len(self.pairs)
-            * ((p.map_replicas + (p.wall_motion == "auto")) if self.estimates_wall else 1)
+            * ((p.map_replicas + twin_count(p, True)) if self.estimates_wall else 1)
         )
 
 

@@ -21,7 +21,6 @@ built by :func:`_twins` and pooled by :mod:`csfilter.replicas`; the per-step his
 from __future__ import annotations
 
 import csv
-import dataclasses
 import functools
 import io
 import math
@@ -45,10 +44,12 @@ from .params import RunConfig, prior_support
 from .replicas import pool_map, replica_trial_ids
 from .scenario import Rows, RowStream, describe_wall_prior, make_scenario
 from .scores import Scorer, TrialwiseScorer, confidence_grid
+from .wallmotion import candidates, params_for, twin_count
 
 __all__ = ["Advance", "Cancelled", "RunResult", "Scenario", "Stepper", "run"]
 
 Pair = tuple[str, str]
+Twin = tuple[Pair, int]  # an auto twin: its pair and its candidate motion's index (csfilter.wallmotion)
 # Per-step fields kept in a history (all of OUT_FIELDS for the single run, these for summaries).
 SUMMARY_FIELDS: tuple[str, ...] = (
     "confidence",
@@ -86,17 +87,28 @@ class Scenario(Protocol):
     def stream(self) -> RowStream: ...
 
 
-def _twins(config: RunConfig, p: Any, ids: NDArray[np.int64]) -> dict[Pair, ParticleFilter]:
-    """wall_motion "auto": for each filter a twin whose wall walks, on the same seed (its noise and
-    resampling streams are the static one's: common random numbers); both run on the same rows
-    and the result keeps, per trial, the one with the higher model evidence. Else none."""
-    if not (config.estimates_wall and p.wall_motion == "auto"):
+def _twins(config: RunConfig, p: Any, ids: NDArray[np.int64]) -> dict[Twin, ParticleFilter]:
+    """wall_motion "auto": for each filter a twin per other candidate motion of its wall
+    (csfilter.wallmotion.candidates: the random walk at each size of its ladder, the per-phase
+    jump), keyed (pair, k) with k the candidate's index (0 is the run's own, static, filter), on
+    the same seed (its noise and resampling streams are the static one's: common random numbers);
+    all run on the same rows and the result keeps, per trial, the one with the highest model
+    evidence. Else none."""
+    if not twin_count(p, config.estimates_wall):
         return {}
-    moving = dataclasses.replace(p, wall_motion="random_walk")
     return {
-        pair: ParticleFilter(pair[0], pair[1], moving, seed=config.seed, trial_ids=ids, estimate_map=True)
+        (pair, k): ParticleFilter(
+            pair[0], pair[1], params_for(p, m), seed=config.seed, trial_ids=ids, estimate_map=True
+        )
         for pair in config.pairs
+        for k, m in enumerate(candidates(p))
+        if k > 0
     }
+
+
+def twin_name(key: Twin) -> str:
+    """A twin's name in the run's histories: its pair's and its candidate's index."""
+    return f"{pair_name(key[0])}#{key[1]}"
 
 
 class Cancelled(Exception):
@@ -186,7 +198,7 @@ class Stepper:
         self.twins = _twins(config, p, ids)
         # each filter's log evidence so far, per trial: Σ_s log p̂(o_s | o_1 … o_{s−1})
         self.evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.filters}
-        self.twin_evidence: dict[Pair, F64] = {pair: np.zeros(self.trials) for pair in self.twins}
+        self.twin_evidence: dict[Twin, F64] = {key: np.zeros(self.trials) for key in self.twins}
         # map_replicas > 1: replicas 1 … M−1 of every pair, pooled into its map outputs (csfilter.replicas)
         self._replicas: dict[Pair, list[ParticleFilter]] = {
             pair: [
@@ -227,14 +239,14 @@ class Stepper:
         self._khist: _History | None = None
         self._twin_hist: _History | None = None
         self._last: dict[Pair, F64] = {}  # each mapped filter's outputs at the last row (its map's at the end)
-        self._twin_last: dict[Pair, F64] = {}
+        self._twin_last: dict[Twin, F64] = {}
         self._truth: dict[str, F64] = {}
         if self.traces != "none":
             fields = {pair_name(pr): pf.out_fields for pr, pf in self.filters.items()}
             if self.bank is not None:
                 fields.update(dict.fromkeys(self.bank.names, BASELINE_FIELDS))
             self._hist = _History(self.traces, self.steps, self.trials, fields)
-            twin_fields = {pair_name(pr): pf.out_fields for pr, pf in self.twins.items()}
+            twin_fields = {twin_name(key): pf.out_fields for key, pf in self.twins.items()}
             self._twin_hist = _History(self.traces, self.steps, self.trials, twin_fields) if self.twins else None
             self._khist = _History(self.traces, self.steps, self.trials, {"kalman": KALMAN_FIELDS})
 
@@ -247,7 +259,7 @@ class Stepper:
         acc = TrialwiseAccumulator if varies else MetricAccumulator
 
         self._metrics = {pair: self._accumulator(acc, pf) for pair, pf in self.filters.items()}
-        self._twin_metrics = {pair: self._accumulator(acc, pf) for pair, pf in self.twins.items()}
+        self._twin_metrics = {key: self._accumulator(acc, pf) for key, pf in self.twins.items()}
         self._kalman_metrics = acc(self.trials, self.dt, p.confidence_threshold, p.event_window)
         # the scores of every filter, over the confidence grid with the run's threshold in it
         grid = confidence_grid(p.confidence_threshold)
@@ -256,7 +268,7 @@ class Stepper:
         self._grid = grid
         scorer = TrialwiseScorer if varies else Scorer
         self._scorers = {pair: scorer(self.trials, self.dt, window, grid, used) for pair in self.filters}
-        self._twin_scorers = {pair: scorer(self.trials, self.dt, window, grid, used) for pair in self.twins}
+        self._twin_scorers = {key: scorer(self.trials, self.dt, window, grid, used) for key in self.twins}
         # a simulated world (ours, or one that says its params and seed) tunes the baselines on
         # unscored trials of the same world; a recorded one tunes them on itself (in-sample)
         world, world_seed = getattr(sc, "params", None), getattr(sc, "seed", None)
@@ -320,8 +332,8 @@ class Stepper:
         snaps: dict[Pair, F64] = {}
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores; results do not depend on the order.
-        pairs = [(pair, pf, False) for pair, pf in self.filters.items()]
-        pairs += [(pair, pf, True) for pair, pf in self.twins.items()]
+        pairs: list[tuple[Any, ParticleFilter, bool]] = [(pair, pf, False) for pair, pf in self.filters.items()]
+        pairs += [(key, pf, True) for key, pf in self.twins.items()]
         extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
         tasks = [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot, inputs=inputs) for _, pf, _ in pairs]
         tasks += [functools.partial(r.step, reading, rows.obs, inputs=inputs) for _, r in extra]
@@ -348,7 +360,7 @@ class Stepper:
                 scorer.update(row_idx, conf[:, :, None] >= self._grid, truth.true_contact, conf)
             hist = self._twin_hist if twin else self._hist
             if hist is not None:
-                hist.record(pair_name(pair), self.row, out)
+                hist.record(twin_name(pair) if twin else pair_name(pair), self.row, out)
             if pf.estimate_map:
                 (self._twin_last if twin else self._last)[pair] = out[:, -1].copy()
         kout = None
@@ -415,48 +427,72 @@ class Stepper:
     # ------------------------------------------------------------------ results
     def wall_motion(self) -> dict[str, dict[str, Any]]:
         """The evidence of each filter's wall motion, per trial, when the wall may move
-        (``wall_motion`` random_walk or auto; else empty). With auto, both the static filter's and
-        its moving twin's, and the choice: per trial the higher evidence (a difference below
-        WEAK_EVIDENCE nats is reported as within noise)."""
+        (``wall_motion`` random_walk, per_phase or auto; else empty). With auto, every candidate's
+        (csfilter.wallmotion.candidates, the static filter's first) and the choice: per trial the
+        highest evidence (a lead over the runner-up below WEAK_EVIDENCE nats is reported as within
+        noise), its motion and, for a random walk, its size; and the candidate with the highest
+        evidence summed over the trials (``joint_*``)."""
         p = self.params
         if not self.config.estimates_wall or p.wall_motion == "static":
             return {}
         out: dict[str, dict[str, Any]] = {}
+        cands = candidates(p)
         for pair, ev in self.evidence.items():
             entry: dict[str, Any] = {"walk_std": p.wall_walk_std}
-            if pair not in self.twins:
+            if p.wall_motion == "per_phase" or p.wall_motion == "auto":
+                entry.update(jump=p.wall_jump, **({"jump_std": p.wall_jump_std} if p.wall_jump == "normal" else {}))
+            if (pair, 1) not in self.twins:
                 out[pair_name(pair)] = {**entry, "evidence": _list(ev)}
                 continue
-            moving = self.twin_evidence[pair]
-            pick = moving > ev
-            diff = moving - ev
+            table = self._evidence_table(pair)
+            pick, joint = table.argmax(axis=0), int(table.sum(axis=1).argmax())
+            ranked = np.sort(table, axis=0)
+            moving = table[1:].max(axis=0)
             entry.update(
+                walk_sizes=[m.walk_std for m in cands if m.walk_std is not None],
+                candidates=[m.describe() for m in cands],
+                evidence_by_candidate=[_list(row) for row in table],
                 evidence_static=_list(ev),
-                evidence_moving=_list(moving),
-                chosen=["random_walk" if m else "static" for m in pick],
-                moving_rate=float(pick.mean()),
-                within_noise=[bool(not abs(d) >= WEAK_EVIDENCE) for d in diff],
-                joint_choice="random_walk" if moving.sum() > ev.sum() else "static",
+                evidence_moving=_list(moving),  # the best moving candidate's, per trial
+                chosen=[cands[k].motion for k in pick],
+                chosen_walk_std=[cands[k].walk_std for k in pick],
+                moving_rate=float((pick > 0).mean()),
+                within_noise=[bool(not d >= WEAK_EVIDENCE) for d in ranked[-1] - ranked[-2]],
+                joint_choice=cands[joint].motion,
+                joint_walk_std=cands[joint].walk_std,
             )
             out[pair_name(pair)] = entry
         return out
 
-    def _chosen(self, metrics: dict[Pair, dict[str, F64]]) -> dict[Pair, tuple[NDArray[np.bool_], bool]]:
-        """wall_motion auto: per pair, the trials where the moving twin has the higher evidence
-        and whether it has over all trials; ``metrics`` takes, per trial, the chosen filter's."""
-        chosen: dict[Pair, tuple[NDArray[np.bool_], bool]] = {}
-        for pair in self.twins:
-            pick = self.twin_evidence[pair] > self.evidence[pair]
-            joint = bool(self.twin_evidence[pair].sum() > self.evidence[pair].sum())
-            twin = self._twin_metrics[pair].result()
+    def _evidence_table(self, pair: Pair) -> F64:
+        """wall_motion auto: the log evidence of each candidate motion of ``pair`` (rows, the
+        static filter's first) per trial (columns)."""
+        twins = sorted(k for pr, k in self.twins if pr == pair)
+        return np.array([self.evidence[pair], *(self.twin_evidence[(pair, k)] for k in twins)])
+
+    def _chosen(self, metrics: dict[Pair, dict[str, F64]]) -> dict[Pair, tuple[NDArray[np.int64], int]]:
+        """wall_motion auto: per pair, the candidate motion with the highest evidence per trial
+        (its index; on a tie the earlier, so the static map before a moving one) and over all
+        trials; ``metrics`` takes, per trial, the chosen filter's (a metric over all trials: the
+        joint choice's)."""
+        chosen: dict[Pair, tuple[NDArray[np.int64], int]] = {}
+        for pair in self.filters:
+            if (pair, 1) not in self.twins:
+                continue
+            table = self._evidence_table(pair)
+            pick, joint = table.argmax(axis=0), int(table.sum(axis=1).argmax())
+            every = [metrics[pair], *(self._twin_metrics[(pair, k)].result() for k in range(1, len(table)))]
+            trials = np.arange(pick.size)
             metrics[pair] = {
-                k: np.where(pick, twin[k], v) if np.shape(v) == pick.shape else (twin[k] if joint else v)
+                k: np.array([every[c][k] for c in range(len(every))])[pick, trials]
+                if np.shape(v) == pick.shape
+                else every[joint][k]
                 for k, v in metrics[pair].items()
             }
             chosen[pair] = (pick, joint)
         return chosen
 
-    def map_warnings(self, chosen: dict[Pair, tuple[NDArray[np.bool_], bool]]) -> list[str]:
+    def map_warnings(self, chosen: dict[Pair, tuple[NDArray[np.int64], int]]) -> list[str]:
         """Where the map's posterior at the end piles up at its prior's edge (the prior may
         exclude the truth): per filter and estimated parameter, the trials whose 90 % interval
         reaches within EDGE_FRACTION of a bounded prior's end, lies beyond a soft-uniform
@@ -469,7 +505,9 @@ class Stepper:
             if last is None:
                 continue
             if pair in chosen:  # the chosen filter's map, per trial
-                last = np.where(chosen[pair][0][:, None], self._twin_last[pair], last)
+                pick = chosen[pair][0]
+                lasts = np.array([last, *(self._twin_last[(pair, k)] for k in range(1, int(pick.max(initial=0)) + 1))])
+                last = lasts[pick, np.arange(pick.size)]
             col = {f: last[:, j] for j, f in enumerate(pf.out_fields)}
             for j, name in enumerate(MAP_PARAMS):
                 if not pf.estimated[j]:
@@ -500,12 +538,15 @@ class Stepper:
             twin = self._twin_hist
             for pair, (pick, joint) in chosen.items():  # the chosen filter's traces
                 name = pair_name(pair)
-                if twin is not None and pick[0]:
-                    single[name] = twin.single[name]
-                if twin is not None and joint:
-                    stats.update({name: twin.stats[name]} if name in twin.stats else {})
-                if twin is not None and name in twin.every:
-                    every[name] = np.where(pick[:, None, None], twin.every[name], every[name])
+                if twin is None:
+                    continue
+                if pick[0]:
+                    single[name] = twin.single[twin_name((pair, int(pick[0])))]
+                if joint and twin_name((pair, joint)) in twin.stats:
+                    stats[name] = twin.stats[twin_name((pair, joint))]
+                if name in every:
+                    each = [every[name], *(twin.every[twin_name((pair, k))] for k in range(1, int(pick.max()) + 1))]
+                    every[name] = np.array(each)[pick, np.arange(pick.size)]
             traces = {
                 "fields": {**self._hist.fields, **self._khist.fields},
                 "time": self._truth["time"][1 : self.row + 1],
@@ -519,7 +560,7 @@ class Stepper:
         scores: dict[str, dict[str, Any]] = {}
         if self.scenario.has_contact:
             scores = {
-                pair_name(pr): (self._twin_scorers[pr] if chosen.get(pr, (None, False))[1] else s).result()
+                pair_name(pr): (self._twin_scorers[(pr, chosen[pr][1])] if chosen.get(pr, (None, 0))[1] else s).result()
                 for pr, s in self._scorers.items()
             }
             if self.bank is not None:

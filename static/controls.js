@@ -233,9 +233,14 @@ function showMapControls() {
     show(`${q}_prior_lo`, used && (kind === "uniform" || soft)); show(`${q}_prior_hi`, used && (kind === "uniform" || soft));
   }
   show("map_discount", v.map_method !== "naive");
-  show("wall_walk_std", v.wall_motion !== "static");
+  const walks = v.wall_motion === "random_walk" || v.wall_motion === "auto", jumps = v.wall_motion === "per_phase" || v.wall_motion === "auto";
+  show("wall_walk_std", walks); show("wall_walk_sizes", v.wall_motion === "auto");
+  show("wall_jump", jumps); show("wall_jump_std", jumps && v.wall_jump === "normal");
+  const jump = v.wall_jump === "prior" ? "a new draw of its prior" : `${v.wall_jump_std} m`;
+  const motion = { random_walk: `moving (walk ${v.wall_walk_std} m/√s)`, per_phase: `re-found at each contact phase (jump ${jump})`,
+    auto: `static, moving (walk ${v.wall_walk_std} m/√s, ${v.wall_walk_sizes} sizes) or re-found at each contact phase (jump ${jump}), chosen by the evidence` }[v.wall_motion];
   const line = $("#map-prior-line");
-  if (line) line.textContent = `wall prior: ${priorText(v)}` + (v.wall_motion === "static" ? "" : `; wall ${v.wall_motion === "auto" ? "static or moving, chosen by the evidence" : "moving"} (walk ${v.wall_walk_std} m/√s)`);
+  if (line) line.textContent = `wall prior: ${priorText(v)}` + (motion ? `; wall ${motion}` : "");
   showUnused();
 }
 // The wall prior in words, as the CLI prints it (csfilter.scenario.describe_wall_prior).

@@ -3,7 +3,8 @@ its stages, and the working arrays it needs (:func:`scratch`).
 
 One step of a trial (:func:`_trial_block`):
 
-0. with a moving map, the walls' random walk (:func:`csfilter._kernels.wallmap._map_walk`);
+0. with a moving map, the walls' random walk (:func:`csfilter._kernels.wallmap._map_walk`) or
+   their jump at a new contact phase (:func:`csfilter._kernels.wallmap._map_phase`);
 1. propose and weigh (:func:`_propose_and_weigh`): every chunk draws its normals, moves and
    weighs its particles and folds their sums (:mod:`.step`, :mod:`.fold`);
 2. combine the chunks' sums (:func:`csfilter._kernels.fold._combine`), restarting uniform
@@ -32,6 +33,7 @@ from ..kernel_cache import generated_kernel, kernel
 from ..resampling import _counts
 from .fold import _chunk_stats, _combine, _weights
 from .layout import (
+    ANCHOR,
     BLOCK,
     CHUNK,
     MOVE_NAIVE,
@@ -66,7 +68,7 @@ from .layout import (
 )
 from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
-from .wallmap import _map_moments, _map_move, _map_range, _map_stats, _map_walk
+from .wallmap import _map_moments, _map_move, _map_phase, _map_range, _map_stats, _map_walk
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -183,6 +185,8 @@ def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-unt
                         theta[k, tr, i] = theta[k, tr, j]
                         phi[k, tr, i] = phi[k, tr, j]
                 theta[REACH, tr, i] = theta[REACH, tr, j]
+                if prior.phase:
+                    theta[ANCHOR, tr, i] = theta[ANCHOR, tr, j]
 
 
 @kernel(**OPTS, inline="always")
@@ -254,6 +258,7 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     weighs_ft = method.force_state or params.ft_contact
     log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if weighs_ft else 0.0
     walk = method.mapped and prior.walk_std > 0.0  # a moving map: the walls walk before each step
+    phase = method.mapped and prior.phase != 0  # or jump at each new contact phase
     for s in range(steps.reading.shape[1]):
         r = steps.reading[tr, s]
         uk = steps.inputs[tr, s]
@@ -261,6 +266,8 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         stp = streams.step[tr]
         if walk:
             _map_walk(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
+        if phase:
+            _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)

@@ -88,7 +88,7 @@ OUT_MAP = N_OUT + N_EXTRA  # the first map column
 # Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
 # carried by a particle, linear within a bin: exact to within (max − min)/N_BINS.
 N_BINS = 128
-# theta (N_MAP + 1, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
+# theta (N_THETA, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
 # named rows below, also the index j of a parameter in MapPrior's arrays), then its *reach*: how
 # far its contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant:
 # the largest x), +inf once it has touched its wall. A particle that has not touched is
@@ -104,6 +104,14 @@ WALL_ROW, STIFFNESS_ROW, DAMPING_ROW, BIAS_ROW = (
 # Liu–West move).
 CONTACT_ONLY: tuple[bool, ...] = tuple(p != "ft_bias" for p in MAP_PARAMS)
 REACH = N_MAP
+# theta's last row, read only with a wall re-estimated at each contact phase (MapPrior.phase): the
+# wall a particle carried when it last lifted off, the centre of its jump (NaN: no jump yet, or
+# a jump that redraws the prior). A particle that has jumped and not yet touched has reach < inf.
+ANCHOR = N_MAP + 1
+N_THETA = N_MAP + 2
+# How a wall re-estimated at each new contact phase moves (MapPrior.phase): not at all; by a
+# jump N(0, jump_std²) of the wall it left; by a fresh draw of its prior.
+PHASE_NONE, PHASE_JUMP, PHASE_PRIOR = 0, 1, 2
 # How the map parameters move after a resampling (MapPrior.move).
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
 
@@ -195,7 +203,7 @@ class Particles(NamedTuple):
 class MapState(NamedTuple):
     """The map each particle carries when the wall is estimated (else shaped (·, 0, 0), unread)."""
 
-    theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, F/T bias N, then the reach m
+    theta: NDArray[np.float64]  # (N_THETA, T, N): wall m, K N/m, C N·s/m, F/T bias N, the reach m, the anchor m
     phi: NDArray[np.float64]  # (N_MAP, T, N): the transformed values the Liu–West kernel moves
 
 
@@ -219,6 +227,8 @@ class MapPrior(NamedTuple):
     shrinkage: float  # Liu–West's a
     kernel_scale: float  # Liu–West's h = sqrt(1 − a²)
     walk_std: float  # std of the wall's random walk per step, m (wall_walk_std·sqrt(dt)); 0: a static wall
+    phase: int  # PHASE_NONE | PHASE_JUMP | PHASE_PRIOR: the wall re-estimated at each new contact phase
+    jump_std: float  # PHASE_JUMP's jump std, m
 
 
 class Streams(NamedTuple):

@@ -93,7 +93,7 @@ def _move(
     increment ≥ _UNDERFLOW (none: the filter has lost track).
 
     ``mapped``: each particle carries its own wall, K, C and F/T bias b in ``wmap.theta``
-    (N_MAP + 1, T, N) and its reach is updated (+inf once it touches); otherwise they are
+    (N_THETA, T, N) and its reach is updated (+inf once it touches); otherwise they are
     params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read).
 
     The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's

@@ -17,6 +17,7 @@ import numpy as np
 from ..kernel_cache import kernel
 from .fastmath import _ncdf, _ndtri
 from .layout import (
+    ANCHOR,
     DAMPING_ROW,
     MAP_QUANTILES,
     MOVE_RESAMPLE_MOVE,
@@ -25,6 +26,7 @@ from .layout import (
     N_MAP_STATS,
     OPTS,
     OUT_MAP,
+    PHASE_JUMP,
     REACH,
     STIFFNESS_ROW,
     WALL_ROW,
@@ -118,6 +120,7 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
 
 _ATTEMPTS = 1 << 16  # the rejection's bound (each attempt accepts with probability > 0.997)
 WALK_SUB = 15 << 16  # the walls' random walk: a sub-counter of the map's purpose no map row uses
+JUMP_SUB = 14 << 16  # the walls' jump at a new contact phase: another such sub-counter
 
 
 @kernel(**OPTS, inline="always")
@@ -212,9 +215,14 @@ def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
     """One draw of map parameter j of particle i from its prior truncated to [max(lo, lower), hi].
     ``key`` = (k0, k1, step): the draws are Philox at counter (i, step, MAP << 24 | j << 16 | a, 0),
     a the rejection's attempt."""
+    return _prior_draw_at(j, lower, prior, key, i, j << 16)
+
+
+@kernel(**OPTS)
+def _prior_draw_at(j, lower, prior, key, i, sub):  # type: ignore[no-untyped-def]
+    """:func:`_prior_draw` at the sub-counter ``sub`` (a draw of another purpose of the map's)."""
     lo = max(prior.lo[j], lower)
     hi = prior.hi[j]
-    sub = j << 16
     if prior.uniform[j]:
         k0, k1, stp = key
         u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
@@ -275,6 +283,52 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
         theta[j, tr, i] = value
         vlo = min(vlo, value)
         vhi = max(vhi, value)
+    qlo[j] = vlo
+    qhi[j] = vhi
+
+
+@kernel(**OPTS)
+def _phase_draw(reach, anchor, prior, key, i, sub):  # type: ignore[no-untyped-def]
+    """The wall of particle i that jumped at a new contact phase, drawn from its exact conditional
+    given its path since the jump (it has not touched a wall up to its reach): the jump
+    N(anchor, jump_std²) (PHASE_JUMP, with an anchor), else the wall's prior, truncated to
+    [reach, ∞) and to the prior's support. Philox at counter (i, step, MAP << 24 | sub | a, 0)."""
+    j = WALL_ROW
+    if prior.phase == PHASE_JUMP and anchor == anchor:
+        return _tnormal_draw(anchor, prior.jump_std, max(prior.lo[j], reach), prior.hi[j], key, i, sub)
+    return _prior_draw_at(j, reach, prior, key, i, sub)
+
+
+@kernel(**OPTS)
+def _map_phase(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+    """A wall re-estimated at each new contact phase (``prior.phase``), before the step moves the
+    particles: a particle that has touched its wall (reach +inf), is free now and moves towards
+    its wall again (v > 0: the top of its hop, or a particle that left its wall already moving
+    back) takes a jump of its wall, drawn truncated to [x, ∞) (its wall lies beyond it) by
+    :func:`_phase_draw` with the wall it carried as the jump's anchor (Philox at counter
+    (i, step, MAP << 24 | JUMP_SUB | a, 0) under ``key`` = (k0, k1, step)). Its reach restarts at
+    its position, so until it touches again the resample–move step redraws its wall from the same
+    conditional truncated to its reach (:func:`_map_move`). A particle that never touched keeps
+    its prior. A free particle does not move with its wall; a compliant one's stored
+    penetration is recomputed. qlo, qhi ← the walls' new range. Called only with ``prior.phase``."""
+    theta = wmap.theta
+    phi = wmap.phi
+    j = WALL_ROW
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(ps.x.shape[1]):
+        old = theta[j, tr, i]
+        if theta[REACH, tr, i] == np.inf and not ps.contact[tr, i] and ps.v[tr, i] > 0.0:
+            xi = ps.x[tr, i]
+            anchor = old if prior.phase == PHASE_JUMP else np.nan
+            value = _phase_draw(xi, anchor, prior, key, i, JUMP_SUB)
+            value = _store_value(phi, j, tr, i, value, prior.lo[j], prior.hi[j], prior.logit[j])
+            _follow_wall(tr, i, ps, value, old, params, compliant)
+            theta[j, tr, i] = value
+            theta[ANCHOR, tr, i] = anchor
+            theta[REACH, tr, i] = xi
+        vlo = min(vlo, theta[j, tr, i])
+        vhi = max(vhi, theta[j, tr, i])
     qlo[j] = vlo
     qhi[j] = vhi
 
@@ -357,7 +411,10 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
         for i in range(n):
             reach = theta[REACH, tr, i]
             if gibbs and reach < np.inf and prior.contact_only[j]:
-                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
+                if j == WALL_ROW and prior.phase:  # the jumped wall's conditional, or its prior
+                    value = _phase_draw(reach, theta[ANCHOR, tr, i], prior, key, i, j << 16)
+                else:
+                    value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
                 value = _store_value(phi, j, tr, i, value, lo, hi, logit)
             else:
                 f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)

@@ -203,7 +203,7 @@ def test_the_cli_prints_the_wall_motion_choice_and_a_prior_edge_warning(tmp_path
     warning = next(x for x in proc.stdout.splitlines() if x.startswith("warning: "))
     assert warning == f"warning: {doc['warnings'][0]}" and "prior's end" in warning
     bad = _run(*args, "--wall-motion", "sometimes", cwd=tmp_path)
-    assert bad.returncode != 0 and "wall_motion" in bad.stderr and "static, random_walk, auto" in bad.stderr
+    assert bad.returncode != 0 and "wall_motion" in bad.stderr and "static, random_walk, per_phase, auto" in bad.stderr
 
 
 def test_a_log_with_a_wall_keeps_it_known(tmp_path: Path) -> None:

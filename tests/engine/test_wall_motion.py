@@ -77,7 +77,10 @@ def test_a_static_map_loses_a_settling_wall_and_a_moving_one_holds_it() -> None:
 
 
 def test_auto_picks_the_moving_map_on_a_settling_wall_and_keeps_its_interval() -> None:
-    doc = _run("auto", SETTLE)
+    """auto with the walk at Wall walk std alone (wall_walk_sizes 1) beside the static and the
+    per-phase maps: the palm never leaves the settling wall, so the per-phase map is the static
+    one and the random walk wins."""
+    doc = _run("auto", SETTLE, wall_walk_sizes=1)
     moving = _run("random_walk", SETTLE)
     for name in ("nipf/rigid", "sir/rigid"):
         m = doc["wall_motion"][name]
