@@ -38,7 +38,8 @@ def walk_sizes(p: Any) -> list[float]:
     LADDER_RATIO times the one before, centred on ``wall_walk_std`` (the lower one first for an
     even count)."""
     n = int(p.wall_walk_sizes)
-    return [float(p.wall_walk_std * LADDER_RATIO**k) for k in range(-(n // 2), n - n // 2)]
+    std = float(p.wall_walk_std)
+    return [std * LADDER_RATIO**k if k >= 0 else std / LADDER_RATIO**-k for k in range(-(n // 2), n - n // 2)]
 
 
 def candidates(p: Any) -> list[Motion]:
