@@ -91,6 +91,10 @@ SNAP_MAP_FIELDS = (*layout.SNAP_FIELDS, *MAP_PARAMS)
 _MOVES = {"naive": MOVE_NAIVE, "liu-west": MOVE_LIU_WEST, "resample-move": MOVE_RESAMPLE_MOVE}
 # ``wall_jump``: how a wall re-estimated at each contact phase (``wall_motion`` per_phase) jumps
 _PHASES = {"normal": PHASE_JUMP, "prior": PHASE_PRIOR}
+# ... and how far (in wall_jump_std) a particle must be clear of its wall before it jumps: at 2 std
+# the truncation of the jump to the particle's side of the wall drops at most 2.3 % of it, and a
+# particle that only bounces off its wall (a wrong contact model's, or noise's) keeps its wall
+JUMP_CLEARANCE = 2.0
 
 
 def out_fields(estimate_map: bool) -> tuple[str, ...]:
@@ -162,6 +166,7 @@ def map_prior(p: Params, estimated: tuple[bool, ...]) -> MapPrior:
         walk_std(p) if estimated[0] else 0.0,
         _PHASES[p.wall_jump] if estimated[0] and p.wall_motion == "per_phase" else PHASE_NONE,
         float(p.wall_jump_std),
+        JUMP_CLEARANCE * float(p.wall_jump_std),
     )
 
 

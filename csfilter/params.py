@@ -786,7 +786,7 @@ class Params:
         "Wall motion",
         "",
         MAP,
-        "Estimated wall: static (it never moves), random_walk (it may move: each particle's wall follows a random walk of Wall walk std, e.g. a ground that settles), per_phase (it may move while the palm is off it: a particle that lifts off its wall takes a jump of its wall when it turns back, Wall jump, so a ground that settles between hops is found again at the next touchdown), or auto (static, the random walk at each size of the Wall walk sizes ladder and per_phase are run on the same random numbers and the one with the highest model evidence, the filter's marginal likelihood of the data, is kept, per trial; the result reports every evidence and the choice).",
+        "Estimated wall: static (it never moves), random_walk (it may move: each particle's wall follows a random walk of Wall walk std, e.g. a ground that settles), per_phase (it may move while the palm is off it: a particle that lifts off its wall takes a jump of its wall when it turns back at least 2 Wall jump std away, Wall jump, so a ground that settles between hops is found again at the next touchdown), or auto (static, the random walk at each size of the Wall walk sizes ladder and per_phase are run on the same random numbers and the one with the highest model evidence, the filter's marginal likelihood of the data, is kept, per trial; the result reports every evidence and the choice).",
         choices=WALL_MOTIONS,
     )
     wall_walk_std: float = _p(
@@ -822,7 +822,7 @@ class Params:
         "Wall jump std",
         "m",
         MAP,
-        "wall_motion per_phase with Wall jump normal: the std of the wall's jump at each new contact phase.",
+        "wall_motion per_phase: the std of the wall's jump at each new contact phase (Wall jump normal); also how far the palm must be clear of its wall before it jumps, 2 × this, with either jump (a palm that only bounces off its wall keeps it).",
         1e-7,
         10.0,
         scale="log",

@@ -229,6 +229,7 @@ class MapPrior(NamedTuple):
     walk_std: float  # std of the wall's random walk per step, m (wall_walk_std·sqrt(dt)); 0: a static wall
     phase: int  # PHASE_NONE | PHASE_JUMP | PHASE_PRIOR: the wall re-estimated at each new contact phase
     jump_std: float  # PHASE_JUMP's jump std, m
+    jump_clear: float  # how far a particle must be clear of its wall before it jumps, m (2·jump_std)
 
 
 class Streams(NamedTuple):

@@ -302,9 +302,9 @@ def _phase_draw(reach, anchor, prior, key, i, sub):  # type: ignore[no-untyped-d
 @kernel(**OPTS)
 def _map_phase(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
     """A wall re-estimated at each new contact phase (``prior.phase``), before the step moves the
-    particles: a particle that has touched its wall (reach +inf), is free now and moves towards
-    its wall again (v > 0: the top of its hop, or a particle that left its wall already moving
-    back) takes a jump of its wall, drawn truncated to [x, ∞) (its wall lies beyond it) by
+    particles: a particle that has touched its wall (reach +inf), is free now, at least
+    ``prior.jump_clear`` short of its wall, and moves towards it again (v > 0: the top of its hop)
+    takes a jump of its wall, drawn truncated to [x, ∞) (its wall lies beyond it) by
     :func:`_phase_draw` with the wall it carried as the jump's anchor (Philox at counter
     (i, step, MAP << 24 | JUMP_SUB | a, 0) under ``key`` = (k0, k1, step)). Its reach restarts at
     its position, so until it touches again the resample–move step redraws its wall from the same
@@ -318,7 +318,8 @@ def _map_phase(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: 
     vhi = -np.inf
     for i in range(ps.x.shape[1]):
         old = theta[j, tr, i]
-        if theta[REACH, tr, i] == np.inf and not ps.contact[tr, i] and ps.v[tr, i] > 0.0:
+        clear = old - ps.x[tr, i] >= prior.jump_clear
+        if theta[REACH, tr, i] == np.inf and not ps.contact[tr, i] and ps.v[tr, i] > 0.0 and clear:
             xi = ps.x[tr, i]
             anchor = old if prior.phase == PHASE_JUMP else np.nan
             value = _phase_draw(xi, anchor, prior, key, i, JUMP_SUB)
