@@ -186,7 +186,10 @@ def _unid(html: str) -> str:
 # after the engine-agreement test compared the new engine with the former one), and the new fields
 # joined the yardstick section's echoed MuJoCo configs at their defaults (on their own branches no
 # number moved by them: claims.json diffed key by key against main's).
-CLAIMS_DIGEST = "0037120b37f38e6b"
+# Re-pinned for issue 22.2's new map fields (wall_walk_sizes, wall_jump, wall_jump_std), which join the
+# yardstick's echoed MuJoCo configs at their defaults: 0037120b37f38e6b → 32a6fd33f0c68cbe; no number
+# moved (claims.json of a CLI reproduction diffed key by key against main's: those 9 fields added).
+CLAIMS_DIGEST = "32a6fd33f0c68cbe"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
