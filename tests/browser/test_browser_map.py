@@ -389,3 +389,31 @@ def test_a_bad_prior_value_is_refused_by_its_own_control_and_blocks_nothing_else
             drawn[f"{p['label']}: wall estimate"], np.round(ref.trace(p["name"], "wall_mean") * 1e3, 5), atol=1e-9
         )
     assert info.console_errors == [], info.console_errors
+
+
+def test_the_wall_motion_shows_its_own_controls_and_says_what_it_does(dashboard: Any) -> None:
+    """The wall's motion (issue 22.2): per_phase shows the jump's controls (its std only for a
+    normal jump) and not the walk's; auto shows both and the ladder's size count; the wall-prior
+    line says what the wall does, and the run's config carries the choice."""
+    info = dashboard(scene=False)
+    page = info.page
+    estimate(page)
+
+    def choose(name: str, value: str) -> None:
+        g = gen(page)
+        page.select_option(f'.param[data-param="{name}"] select', value)
+        page.wait_for_function(f"window.csf.gen > {g} && window.csf.run.config.params.{name} === '{value}'")
+
+    controls = ("wall_walk_std", "wall_walk_sizes", "wall_jump", "wall_jump_std")
+    assert [shown(page, n) for n in controls] == [False] * 4  # static
+    choose("wall_motion", "per_phase")
+    assert [shown(page, n) for n in controls] == [False, False, True, True]
+    line = page.locator("#map-prior-line").inner_text()
+    assert line.endswith("; wall re-found at each contact phase (jump 0.005 m)"), line
+    choose("wall_jump", "prior")
+    assert not shown(page, "wall_jump_std")
+    assert page.locator("#map-prior-line").inner_text().endswith("(jump a new draw of its prior)")
+    choose("wall_motion", "auto")
+    assert [shown(page, n) for n in controls] == [True, True, True, False]
+    assert "3 sizes" in page.locator("#map-prior-line").inner_text()
+    assert info.console_errors == [], info.console_errors
