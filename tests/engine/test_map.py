@@ -425,8 +425,11 @@ def test_the_estimated_wall_path_takes_every_filter_option_the_known_one_does(mo
             "a soft-uniform prior needs low < high",
         ),
         ({"wall_prior": "flat"}, "params.wall_prior", "soft-uniform"),
-        ({"wall_motion": "drifting"}, "params.wall_motion", "static, random_walk, auto"),
+        ({"wall_motion": "drifting"}, "params.wall_motion", "static, random_walk, per_phase, auto"),
         ({"wall_walk_std": 0.0}, "params.wall_walk_std", "allowed range"),
+        ({"wall_walk_sizes": 0}, "params.wall_walk_sizes", "allowed range"),
+        ({"wall_jump": "teleport"}, "params.wall_jump", "normal, prior"),
+        ({"wall_jump_std": 0.0}, "params.wall_jump_std", "allowed range"),
     ],
 )
 def test_bad_priors_are_rejected_with_the_field_and_what_is_allowed(
