@@ -16,6 +16,7 @@ from csfilter.kalman import KALMAN_FIELDS
 from csfilter.metrics import KALMAN_METRICS, METRICS, map_metric_names
 from csfilter.params import RunConfig
 from csfilter.runner import SUMMARY_FIELDS
+from csfilter.wallmotion import twin_count
 
 from ..settings import Settings
 
@@ -92,7 +93,11 @@ def estimate(config: RunConfig, steps: int | None = None, trials: int | None = N
         values += steps * (8 + per_step + ((pairs * n_sum + k * n_k + n_out_b) if stats else 0))  # CSV
     return Estimate(
         work=config.work(trials, steps),
-        particle_states=float(p.particles) * trials * pairs * (p.map_replicas if config.estimates_wall else 1),
+        # every filter held at once: with the wall estimated the replicas and auto's twins too
+        particle_states=float(p.particles)
+        * trials
+        * pairs
+        * ((p.map_replicas + twin_count(p, True)) if config.estimates_wall else 1),
         result_bytes=float(values * _BYTES_PER_VALUE + 4096 + b * _BASELINE_INFO_BYTES),
         particles=p.particles,
         steps=steps,
