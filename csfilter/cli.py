@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -317,6 +318,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 _SHOWN_TRIALS = 5  # trials whose evidences the CLI prints (all of them are in the result)
 
 
+def _best_moving(m: dict[str, Any]) -> list[str]:
+    """wall_motion auto: per trial, the moving candidate with the highest evidence, as the CLI
+    names it (the random walk with its size)."""
+    moving = [
+        (c, ev) for c, ev in zip(m["candidates"], m["evidence_by_candidate"], strict=True) if c["motion"] != "static"
+    ]
+    names = [c["motion"] + (f" {c['walk_std']:g} m/√s" if "walk_std" in c else "") for c, _ in moving]
+    out = []
+    for t in range(len(m["evidence_static"])):
+        values = [-math.inf if ev[t] is None else ev[t] for _, ev in moving]
+        out.append(names[values.index(max(values))])
+    return out
+
+
 def _jump(m: dict[str, Any]) -> str:
     """How a wall re-estimated at each contact phase jumps, as the CLI says it."""
     return "a new draw of its prior" if m["jump"] == "prior" else f"{m['jump_std']:g} m"
@@ -336,9 +351,10 @@ def _map_lines(doc: dict[str, Any]) -> list[str]:
             lines.append(f"{name}: moving wall ({how}), log evidence per trial {ev}")
             continue
         per = []
-        for s_, m_, c, w, weak in zip(
+        for s_, m_, b, c, w, weak in zip(
             m["evidence_static"],
             m["evidence_moving"],
+            _best_moving(m),
             m["chosen"],
             m["chosen_walk_std"],
             m["within_noise"],
@@ -347,7 +363,7 @@ def _map_lines(doc: dict[str, Any]) -> list[str]:
             s_txt = "-inf" if s_ is None else f"{s_:.1f}"
             m_txt = "-inf" if m_ is None else f"{m_:.1f}"
             size = "" if w is None else f" {w:g} m/√s"
-            per.append(f"{s_txt} vs {m_txt} → {c}{size}{' (within noise)' if weak else ''}")
+            per.append(f"{s_txt} vs {m_txt} ({b}) → {c}{size}{' (within noise)' if weak else ''}")
         more = f"; … {len(per) - _SHOWN_TRIALS} more trial(s) in the result" if len(per) > _SHOWN_TRIALS else ""
         sizes = ", ".join(f"{w:g}" for w in m["walk_sizes"])
         joint = m["joint_choice"] + ("" if m["joint_walk_std"] is None else f" {m['joint_walk_std']:g} m/√s")

@@ -197,7 +197,10 @@ def test_the_cli_prints_the_wall_motion_choice_and_a_prior_edge_warning(tmp_path
     doc = json.loads((tmp_path / "out.json").read_text())
     m = doc["wall_motion"]["nipf/rigid"]
     line = next(x for x in proc.stdout.splitlines() if x.startswith("nipf/rigid: wall motion auto"))
-    assert f"{m['evidence_static'][0]:.1f} vs {m['evidence_moving'][0]:.1f} → {m['chosen'][0]}" in line
+    moving = [k for k, c in enumerate(m["candidates"]) if c["motion"] != "static"]
+    best = m["candidates"][max(moving, key=lambda k: m["evidence_by_candidate"][k][0])]
+    name = best["motion"] + (f" {best['walk_std']:g} m/√s" if "walk_std" in best else "")
+    assert f"{m['evidence_static'][0]:.1f} vs {m['evidence_moving'][0]:.1f} ({name}) → {m['chosen'][0]}" in line
     assert f"moving chosen in {100 * m['moving_rate']:.0f} % of trials" in line
     assert "wall prior: uniform over [30, 49] mm" in proc.stdout
     warning = next(x for x in proc.stdout.splitlines() if x.startswith("warning: "))
