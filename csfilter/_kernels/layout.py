@@ -88,7 +88,7 @@ OUT_MAP = N_OUT + N_EXTRA  # the first map column
 # Quantiles come from a weighted histogram of N_BINS bins between the smallest and largest value
 # carried by a particle, linear within a bin: exact to within (max − min)/N_BINS.
 N_BINS = 128
-# theta (N_MAP + 1, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
+# theta (N_THETA, T, N): rows of the map parameters of each particle (MAP_PARAMS order: the
 # named rows below, also the index j of a parameter in MapPrior's arrays), then its *reach*: how
 # far its contact check has got (rigid: the largest free prediction x + h·v + h²u/m, compliant:
 # the largest x), +inf once it has touched its wall. A particle that has not touched is
@@ -97,7 +97,21 @@ N_BINS = 128
 WALL_ROW, STIFFNESS_ROW, DAMPING_ROW, BIAS_ROW = (
     MAP_PARAMS.index(p) for p in ("wall", "stiffness", "damping", "ft_bias")
 )
+# How each map parameter is informed (MapPrior.contact_only): the wall, K and C only through a
+# contact (a path that has not touched says nothing of them but its reach, so the resample–move
+# step's exact conditional for such a particle is their prior, truncated for the wall), the F/T
+# bias by every step's reading (no particle's conditional is its prior: it always takes the
+# Liu–West move).
+CONTACT_ONLY: tuple[bool, ...] = tuple(p != "ft_bias" for p in MAP_PARAMS)
 REACH = N_MAP
+# theta's last row, read only with a wall re-estimated at each contact phase (MapPrior.phase): the
+# wall a particle carried when it last lifted off, the centre of its jump (NaN: no jump yet, or
+# a jump that redraws the prior). A particle that has jumped and not yet touched has reach < inf.
+ANCHOR = N_MAP + 1
+N_THETA = N_MAP + 2
+# How a wall re-estimated at each new contact phase moves (MapPrior.phase): not at all; by a
+# jump N(0, jump_std²) of the wall it left; by a fresh draw of its prior.
+PHASE_NONE, PHASE_JUMP, PHASE_PRIOR = 0, 1, 2
 # How the map parameters move after a resampling (MapPrior.move).
 MOVE_NAIVE, MOVE_LIU_WEST, MOVE_RESAMPLE_MOVE = 0, 1, 2
 
@@ -189,7 +203,7 @@ class Particles(NamedTuple):
 class MapState(NamedTuple):
     """The map each particle carries when the wall is estimated (else shaped (·, 0, 0), unread)."""
 
-    theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, F/T bias N, then the reach m
+    theta: NDArray[np.float64]  # (N_THETA, T, N): wall m, K N/m, C N·s/m, F/T bias N, the reach m, the anchor m
     phi: NDArray[np.float64]  # (N_MAP, T, N): the transformed values the Liu–West kernel moves
 
 
@@ -198,6 +212,7 @@ class MapPrior(NamedTuple):
     of N_MAP values (a few numbers: tuples pass into a kernel for less than arrays do)."""
 
     estimated: tuple[bool, ...]  # carried per particle (else the known value of StepParams)
+    contact_only: tuple[bool, ...]  # informed only through a contact (CONTACT_ONLY), else by every step
     logit: tuple[bool, ...]  # moved as logit((θ − lo)/(hi − lo)) (a bounded support), else as θ
     uniform: tuple[bool, ...]  # a uniform prior on [lo, hi], else normal (mean, std) truncated to it
     mean: tuple[float, ...]
@@ -212,6 +227,9 @@ class MapPrior(NamedTuple):
     shrinkage: float  # Liu–West's a
     kernel_scale: float  # Liu–West's h = sqrt(1 − a²)
     walk_std: float  # std of the wall's random walk per step, m (wall_walk_std·sqrt(dt)); 0: a static wall
+    phase: int  # PHASE_NONE | PHASE_JUMP | PHASE_PRIOR: the wall re-estimated at each new contact phase
+    jump_std: float  # PHASE_JUMP's jump std, m
+    jump_clear: float  # how far a particle must be clear of its wall before it jumps, m (2·jump_std)
 
 
 class Streams(NamedTuple):

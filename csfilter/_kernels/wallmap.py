@@ -17,7 +17,7 @@ import numpy as np
 from ..kernel_cache import kernel
 from .fastmath import _ncdf, _ndtri
 from .layout import (
-    BIAS_ROW,
+    ANCHOR,
     DAMPING_ROW,
     MAP_QUANTILES,
     MOVE_RESAMPLE_MOVE,
@@ -26,6 +26,7 @@ from .layout import (
     N_MAP_STATS,
     OPTS,
     OUT_MAP,
+    PHASE_JUMP,
     REACH,
     STIFFNESS_ROW,
     WALL_ROW,
@@ -119,6 +120,7 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
 
 _ATTEMPTS = 1 << 16  # the rejection's bound (each attempt accepts with probability > 0.997)
 WALK_SUB = 15 << 16  # the walls' random walk: a sub-counter of the map's purpose no map row uses
+JUMP_SUB = 14 << 16  # the walls' jump at a new contact phase: another such sub-counter
 
 
 @kernel(**OPTS, inline="always")
@@ -213,9 +215,14 @@ def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
     """One draw of map parameter j of particle i from its prior truncated to [max(lo, lower), hi].
     ``key`` = (k0, k1, step): the draws are Philox at counter (i, step, MAP << 24 | j << 16 | a, 0),
     a the rejection's attempt."""
+    return _prior_draw_at(j, lower, prior, key, i, j << 16)
+
+
+@kernel(**OPTS)
+def _prior_draw_at(j, lower, prior, key, i, sub):  # type: ignore[no-untyped-def]
+    """:func:`_prior_draw` at the sub-counter ``sub`` (a draw of another purpose of the map's)."""
     lo = max(prior.lo[j], lower)
     hi = prior.hi[j]
-    sub = j << 16
     if prior.uniform[j]:
         k0, k1, stp = key
         u, _ = uniforms2(k0, k1, i, stp, MAP, sub)
@@ -223,6 +230,30 @@ def _prior_draw(j, lower, prior, key, i):  # type: ignore[no-untyped-def]
     if prior.core_hi[j] > prior.core_lo[j]:
         return _soft_draw(lo, prior.core_lo[j], prior.core_hi[j], prior.std[j], key, i, sub)
     return _tnormal_draw(prior.mean[j], prior.std[j], lo, hi, key, i, sub)
+
+
+@kernel(**OPTS, inline="always")
+def _store_value(phi, j, tr, i, value, lo, hi, logit):  # type: ignore[no-untyped-def]
+    """Store a new value of map parameter j of particle i (drawn in θ's own units) in its
+    transformed row phi[j]: logit((θ − lo)/(hi − lo)), clipped inside a bounded support, else θ.
+    Returns the value θ that transformed value stands for (the clipped one on a bounded support)."""
+    if logit:
+        f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+        phi[j, tr, i] = math.log(f) - math.log1p(-f)
+        return _map_value(phi[j, tr, i], lo, hi, True)
+    phi[j, tr, i] = value
+    return value
+
+
+@kernel(**OPTS, inline="always")
+def _follow_wall(tr, i, ps, value, old, params, compliant):  # type: ignore[no-untyped-def]
+    """Particle i's wall moves from ``old`` to ``value``: a particle in contact moves with its wall
+    (it keeps its gap: rigid, x = x_w), a compliant free one's stored penetration is recomputed for
+    its new wall (see :func:`_map_move`). The caller then stores the wall in theta."""
+    if ps.contact[tr, i]:
+        ps.x[tr, i] += value - old
+    elif compliant:
+        ps.penetration_prev[tr, i] = max(0.0, ps.x[tr, i] - params.dt * ps.v[tr, i] - value)
 
 
 @kernel(**OPTS)
@@ -236,7 +267,6 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
     nothing more than it always drew."""
     theta = wmap.theta
     phi = wmap.phi
-    x = ps.x
     j = WALL_ROW
     lo = prior.lo[j]
     hi = prior.hi[j]
@@ -245,20 +275,11 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
     vlo = np.inf
     vhi = -np.inf
     k0, k1, stp = key
-    for i in range(x.shape[1]):
+    for i in range(ps.x.shape[1]):
         old = theta[j, tr, i]
         z, _ = normals2(k0, k1, i, stp, MAP, WALK_SUB)
-        value = old + sd * z
-        if logit:
-            f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
-            phi[j, tr, i] = math.log(f) - math.log1p(-f)
-            value = _map_value(phi[j, tr, i], lo, hi, True)
-        else:
-            phi[j, tr, i] = value
-        if ps.contact[tr, i]:
-            x[tr, i] += value - old
-        elif compliant:
-            ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+        value = _store_value(phi, j, tr, i, old + sd * z, lo, hi, logit)
+        _follow_wall(tr, i, ps, value, old, params, compliant)
         theta[j, tr, i] = value
         vlo = min(vlo, value)
         vhi = max(vhi, value)
@@ -267,11 +288,58 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
 
 
 @kernel(**OPTS)
+def _phase_draw(reach, anchor, prior, key, i, sub):  # type: ignore[no-untyped-def]
+    """The wall of particle i that jumped at a new contact phase, drawn from its exact conditional
+    given its path since the jump (it has not touched a wall up to its reach): the jump
+    N(anchor, jump_std²) (PHASE_JUMP, with an anchor), else the wall's prior, truncated to
+    [reach, ∞) and to the prior's support. Philox at counter (i, step, MAP << 24 | sub | a, 0)."""
+    j = WALL_ROW
+    if prior.phase == PHASE_JUMP and anchor == anchor:
+        return _tnormal_draw(anchor, prior.jump_std, max(prior.lo[j], reach), prior.hi[j], key, i, sub)
+    return _prior_draw_at(j, reach, prior, key, i, sub)
+
+
+@kernel(**OPTS)
+def _map_phase(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+    """A wall re-estimated at each new contact phase (``prior.phase``), before the step moves the
+    particles: a particle that has touched its wall (reach +inf), is free now, at least
+    ``prior.jump_clear`` short of its wall, and moves towards it again (v > 0: the top of its hop)
+    takes a jump of its wall, drawn truncated to [x, ∞) (its wall lies beyond it) by
+    :func:`_phase_draw` with the wall it carried as the jump's anchor (Philox at counter
+    (i, step, MAP << 24 | JUMP_SUB | a, 0) under ``key`` = (k0, k1, step)). Its reach restarts at
+    its position, so until it touches again the resample–move step redraws its wall from the same
+    conditional truncated to its reach (:func:`_map_move`). A particle that never touched keeps
+    its prior. A free particle does not move with its wall; a compliant one's stored
+    penetration is recomputed. qlo, qhi ← the walls' new range. Called only with ``prior.phase``."""
+    theta = wmap.theta
+    phi = wmap.phi
+    j = WALL_ROW
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(ps.x.shape[1]):
+        old = theta[j, tr, i]
+        clear = old - ps.x[tr, i] >= prior.jump_clear
+        if theta[REACH, tr, i] == np.inf and not ps.contact[tr, i] and ps.v[tr, i] > 0.0 and clear:
+            xi = ps.x[tr, i]
+            anchor = old if prior.phase == PHASE_JUMP else np.nan
+            value = _phase_draw(xi, anchor, prior, key, i, JUMP_SUB)
+            value = _store_value(phi, j, tr, i, value, prior.lo[j], prior.hi[j], prior.logit[j])
+            _follow_wall(tr, i, ps, value, old, params, compliant)
+            theta[j, tr, i] = value
+            theta[ANCHOR, tr, i] = anchor
+            theta[REACH, tr, i] = xi
+        vlo = min(vlo, theta[j, tr, i])
+        vhi = max(vhi, theta[j, tr, i])
+    qlo[j] = vlo
+    qhi[j] = vhi
+
+
+@kernel(**OPTS)
 def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
     """Weighted mean and std of each estimated transformed parameter → mstat (N_MAP, 2), over the
     particles the Liu–West kernel will move: all of them, or (resample–move) those that have
-    touched their wall (but the F/T bias, which every step's reading informs, over all of them:
-    see :func:`_map_move`). One pass, the sums taken relative to the first particle's value so that
+    touched their wall (but a parameter every step informs, ``prior.contact_only`` false: the F/T
+    bias, over all of them: see :func:`_map_move`). One pass, the sums taken relative to the first particle's value so that
     the variance does not cancel. A parameter with no such particle gets std 0."""
     theta = wmap.theta
     phi = wmap.phi
@@ -285,7 +353,7 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
         s1 = 0.0
         s2 = 0.0
         for i in range(n):
-            w = 0.0 if only_touched and j != BIAS_ROW and theta[REACH, tr, i] < np.inf else wbuf[i]
+            w = 0.0 if only_touched and prior.contact_only[j] and theta[REACH, tr, i] < np.inf else wbuf[i]
             d = phi[j, tr, i] - ref
             sw += w
             s1 += w * d
@@ -310,9 +378,9 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
     for K and C (which its path does not depend on): a Gibbs move on a sufficient statistic of
     its path (Storvik 2002, Fearnhead 2002), which leaves the posterior invariant. Once it has
     touched, its path pins its wall and that conditional is a point; it then takes the Liu–West
-    kernel move, as every particle does with ``MOVE_LIU_WEST``. The F/T bias always takes the
-    Liu–West move: every step's reading depends on it, touched or not, so the prior is no
-    particle's conditional:
+    kernel move, as every particle does with ``MOVE_LIU_WEST``. A parameter that every step
+    informs (``prior.contact_only`` false: the F/T bias) always takes the Liu–West move: every
+    step's reading depends on it, touched or not, so the prior is no particle's conditional:
 
     Liu–West (Liu & West 2001): φ ← a·φ + (1 − a)·φ̄ + h·s·z, z ~ N(0, 1), with φ̄, s the
     weighted mean and std before resampling (mstat). The shrinkage keeps the cloud's mean and
@@ -327,8 +395,7 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
     qlo, qhi ← the range of the new values (as :func:`_map_range`)."""
     theta = wmap.theta
     phi = wmap.phi
-    x = ps.x
-    n = x.shape[1]
+    n = ps.x.shape[1]
     a = prior.shrinkage
     hs = prior.kernel_scale
     gibbs = prior.move == MOVE_RESAMPLE_MOVE
@@ -344,23 +411,18 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
         logit = prior.logit[j]
         for i in range(n):
             reach = theta[REACH, tr, i]
-            if gibbs and reach < np.inf and j != BIAS_ROW:
-                value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
-                if logit:
-                    f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
-                    phi[j, tr, i] = math.log(f) - math.log1p(-f)
-                    value = _map_value(phi[j, tr, i], lo, hi, True)
+            if gibbs and reach < np.inf and prior.contact_only[j]:
+                if j == WALL_ROW and prior.phase:  # the jumped wall's conditional, or its prior
+                    value = _phase_draw(reach, theta[ANCHOR, tr, i], prior, key, i, j << 16)
                 else:
-                    phi[j, tr, i] = value
+                    value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
+                value = _store_value(phi, j, tr, i, value, lo, hi, logit)
             else:
                 f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
             if j == WALL_ROW:
-                if ps.contact[tr, i]:
-                    x[tr, i] += value - theta[WALL_ROW, tr, i]
-                elif compliant:
-                    ps.penetration_prev[tr, i] = max(0.0, x[tr, i] - params.dt * ps.v[tr, i] - value)
+                _follow_wall(tr, i, ps, value, theta[WALL_ROW, tr, i], params, compliant)
             theta[j, tr, i] = value
             vlo = min(vlo, value)
             vhi = max(vhi, value)

@@ -196,7 +196,12 @@ def _unid(html: str) -> str:
 # Re-pinned when the yardstick section gained issue 22.6's targets (each scenario before and after the
 # new options, csfilter.paper.targets): 8a71296080d62040 → 0e6a770732be7d4e; without the yardstick
 # 1b06d0ecb65199cd both (the section only adds).
-CLAIMS_DIGEST = "0e6a770732be7d4e"
+# Re-pinned for issue 22.2's new map fields (wall_walk_sizes, wall_jump, wall_jump_std), which join the
+# yardstick's echoed MuJoCo configs at their defaults: 0037120b37f38e6b → 32a6fd33f0c68cbe; no number
+# moved (claims.json of a CLI reproduction diffed key by key against main's: those 9 fields added).
+# Merged (yard2 + map3): the targets' "after" runs with auto now choose among five candidates, and
+# the new map fields echo: → 0f51896c08f2a78b.
+CLAIMS_DIGEST = "0f51896c08f2a78b"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
