@@ -1,7 +1,7 @@
 """The page and its assets, sent compressed and cached by the browser.
 
-Every file of ``static/`` and Plotly.js (from the installed plotly package, never a CDN) is read
-once, gzip-compressed once (Plotly.js: 4.8 MB → about 1.4 MB) and kept in memory with a content
+Every file of ``static/`` and Plotly.js (never a CDN) is read once, gzip-compressed once and kept
+in memory with a content
 hash. The page (``/``) names each asset with its hash (``/static/app.js?v=…``): such a URL never
 changes content, so it is cached for a year (``immutable``) and a reload costs no request; the
 page itself and unversioned URLs are revalidated with their ``ETag`` (a ``304`` without a body
@@ -80,9 +80,10 @@ def _make(body: bytes, name: str, version: str | None = None) -> Asset:
 class Assets:
     """The served files, loaded and compressed on first use (each once per process)."""
 
-    def __init__(self, static_dir: Path, plotly_js: Callable[[], Path]):
+    def __init__(self, static_dir: Path, plotly_js: Callable[[], Path], plotly_full: Callable[[], Path] | None = None):
         self.static_dir = static_dir.resolve()
         self._plotly_js = plotly_js
+        self._plotly_full = plotly_full or plotly_js
         self._cache: dict[str, Asset] = {}
         self._sources: dict[Path, bytes] = {}  # static files as read (modules before their rewriting)
         self._lock = threading.Lock()
@@ -93,6 +94,8 @@ class Assets:
         is simply not found — a 404, never an error."""
         if url == "/vendor/plotly.min.js":
             return self._plotly_js()
+        if url == "/vendor/plotly-full.min.js":
+            return self._plotly_full()
         if url.startswith("/static/"):
             rel = url[len("/static/") :]
             if not _plausible(rel):
@@ -186,10 +189,16 @@ def respond(request: Request, asset: Asset, cache: str) -> Response:
     return Response(asset.body, media_type=asset.media_type, headers=headers)
 
 
-def router(static_dir: Path, plotly_js: Callable[[], Path], pages: Mapping[str, str] | None = None) -> APIRouter:
-    """``/``, ``/static/…``, ``/vendor/plotly.min.js`` and further ``pages`` (URL → file of
+def router(
+    static_dir: Path,
+    plotly_js: Callable[[], Path],
+    pages: Mapping[str, str] | None = None,
+    plotly_full: Callable[[], Path] | None = None,
+) -> APIRouter:
+    """``/``, ``/static/…``, ``/vendor/plotly.min.js`` (the page's Plotly.js), ``/vendor/plotly-full.min.js``
+    (every trace type; ``plotly_js`` when not given) and further ``pages`` (URL → file of
     ``static_dir``, served like ``/``)."""
-    assets = Assets(static_dir, plotly_js)
+    assets = Assets(static_dir, plotly_js, plotly_full)
     r = APIRouter(include_in_schema=False)
 
     def serve(request: Request, url: str) -> Response:

@@ -49,10 +49,25 @@ def static_dir() -> Path:
 STATIC_DIR = static_dir()
 
 
-def plotly_js_path() -> Path:
+PLOTLY_BASIC = "plotly-basic.min.js"
+"""Plotly.js's partial bundle of only the trace types the dashboard draws (scatter, bar; the npm
+package plotly.js-basic-dist-min at the plotly package's version, MIT, its header kept), in
+``static/``: 1.2 MB to parse instead of 4.8 MB. Parsing the full bundle was most of the first
+chart's time on a fresh profile (schema → Plotly ready 1.1–2.4 s at load 3–5)."""
+
+
+def plotly_full_js_path() -> Path:
+    """Plotly.js with every trace type (the installed plotly package's): the sweep page's heatmap
+    and the dashboard's WebGL lines (``?render=gl``)."""
     import plotly
 
     return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+
+
+def plotly_js_path() -> Path:
+    """The dashboard's Plotly.js: the partial bundle, or the full one where it is missing."""
+    basic = STATIC_DIR / PLOTLY_BASIC
+    return basic if basic.is_file() else plotly_full_js_path()
 
 
 SHUTDOWN_GRACE_S = 3
@@ -104,7 +119,9 @@ def create_app(security: SecuritySettings | None = None) -> FastAPI:
     app.include_router(live.router)
 
     # The pages, static/ and Plotly.js: compressed once, cached by the browser (app.assets).
-    app.include_router(assets.router(STATIC_DIR, plotly_js_path, pages={"/sweep": "sweep.html"}))
+    app.include_router(
+        assets.router(STATIC_DIR, plotly_js_path, pages={"/sweep": "sweep.html"}, plotly_full=plotly_full_js_path)
+    )
 
     app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(500, internal_error)

@@ -136,7 +136,7 @@ th[scope=row]{text-align:left}svg#replay{width:100%;height:auto;border:1px solid
 .chart{border:1px solid #d5d9e0;border-radius:.4rem;margin-bottom:.6rem}small{color:#50566a}`;
 
 async function plotlySource() {
-  const el = document.getElementById("plotly-js");
+  const el = document.getElementById("plotly-full-js") || document.getElementById("plotly-js"); // the bundle the charts were drawn with
   const r = await fetch(el ? el.src : "/vendor/plotly.min.js");
   if (!r.ok) throw new Error(`Plotly.js: ${r.status}`);
   return (await r.text()).replace(/<\/script/gi, "<\\/script");

@@ -22,12 +22,25 @@ export function iconLabel(el, icon, label) {
 // When the page first got this far (S.marks: for the curious, in window.csf).
 export function mark(S, name) { if (S.marks[name] === undefined) S.marks[name] = performance.now(); }
 // Plotly.js loads asynchronously: the page connects and builds its controls while it parses.
+// The page's bundle holds only the trace types it draws (scatter, bar); the WebGL lines
+// (?render=gl) need the full one, loaded after it (and replacing it) only then.
+export const FULL_PLOTLY = "/vendor/plotly-full.min.js";
+export const wantsFullPlotly = new URLSearchParams(location.search).get("render") === "gl";
+function loadScript(src) {
+  return new Promise((res) => {
+    const el = document.createElement("script");
+    el.src = src; el.async = true; el.id = "plotly-full-js";
+    el.addEventListener("load", () => res(), { once: true });
+    el.addEventListener("error", () => res(), { once: true });
+    document.head.appendChild(el);
+  });
+}
 export const plotlyReady = new Promise((res) => {
   if (window.Plotly) { res(); return; }
   const el = document.getElementById("plotly-js");
   el.addEventListener("load", () => res(), { once: true });
   el.addEventListener("error", () => res(), { once: true });
-});
+}).then(() => (wantsFullPlotly ? loadScript(FULL_PLOTLY) : undefined));
 
 // ------------------------------------------------------------------ helpers
 export function css(name) { return getComputedStyle(document.documentElement).getPropertyValue(name).trim(); }
