@@ -434,17 +434,21 @@ function drawHist(div) {
   const tx = k === 0 ? st.true_before_mm : st.true_mm;
   if (tx !== null && tx !== undefined) marks.push({ x: tx, color: inkColor(), dash: "solid", text: "truth", width: 2.5 });
   if (k >= 2 && st.obs_mm !== null && st.obs_mm !== undefined) marks.push({ x: st.obs_mm, color: S.schema.colors.onset, dash: "dash", text: "observation", width: 2.5 });
-  const size = (el._fullLayout && el._fullLayout._size) || { w: el.clientWidth * 0.8, h: el.clientHeight * 0.7 };
-  const placed = teach.placeLabels(marks, lo, hi, size.w, font); // rows: labels never stack
+  const lay = layoutBase("weight", { barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
+  lay.margin = { ...lay.margin, r: Math.max(lay.margin.r || 0, Math.round(3.2 * px)) };
+  // The plot's width as Plotly will lay it out: the box less these margins (not the last drawing's
+  // size, which is stale on a first drawing or after the box was resized).
+  const plotW = Math.max(40, el.clientWidth - lay.margin.l - lay.margin.r);
+  const placed = teach.placeLabels(marks, lo, hi, plotW, font, lay.font.family); // rows: labels never stack
   const shapes = placed.map((m) => ({ type: "line", xref: "x", yref: "paper", x0: m.x, x1: m.x, y0: 0, y1: 1, line: { color: m.color, width: m.width, dash: m.dash } }));
   const ann = placed.map((m) => ({ xref: "x", yref: "paper", x: m.x, y: 1, yshift: m.yshift, text: m.text, showarrow: false, xanchor: m.xanchor, yanchor: "top", font: { color: m.color, size: font }, bgcolor: css("--panel") }));
   const top = Math.max(...cur.hist, ...(ref ? ref.hist : [0]), 1e-9);
-  const lay = layoutBase("weight", { shapes, annotations: ann, barmode: "overlay", bargap: 0, hovermode: "closest" }, "position (mm)", [lo, hi]);
+  lay.shapes = shapes; lay.annotations = ann;
   lay.yaxis = { ...lay.yaxis, range: [0, 1.25 * top], autorange: false }; // room above the bars for the labels' rows
   lay.xaxis = { ...lay.xaxis, autorange: false };
   lay.uirevision = `hist:${S.gen}:${st.pair}:${st.row}`; // a new step's axes are its own, not the last chart's
   const y2 = teach.y2Axis(st, k, px);
-  lay.yaxis2 = y2; lay.margin = { ...(lay.margin || {}), r: Math.max((lay.margin || {}).r || 0, Math.round(3.2 * px)) };
+  lay.yaxis2 = y2;
   const step = `${S.gen}:${st.pair}:${st.row}`;
   teach.stageMove([el, document.getElementById(S.mode === "present" ? "present-caption" : "caption")], { step, stage: k });
   Plotly.react(el, traces, lay, PLOT_CONFIG);
@@ -630,7 +634,10 @@ export function watchSizes() {
       const el = e.target;
       if (!el.offsetParent) continue;
       if (!drawable(el)) { if (el.data) { Plotly.purge(el); delete S.built[el.id]; } continue; } // redrawn when it grows
-      if (el.data) Plotly.Plots.resize(el);
+      if (el.data) {
+        const resized = Plotly.Plots.resize(el);
+        if (boxes()[el.id] === "hist" && resized) resized.then(() => { if (el.data && boxes()[el.id] === "hist") drawHist(el.id); }); // the marks' labels placed anew for the new width
+      }
       else { const name = boxes()[el.id]; if (name && S.run && S.data) buildChart(el.id, name); } // it was too small to draw
     }
   });

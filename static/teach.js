@@ -45,11 +45,18 @@ export function y2Axis(st, k, px) {
 }
 
 // Labels of vertical marks (x in data units): each goes to the first row where it overlaps no label
-// already there, estimated in pixels of the plot (width w) with the label's font size.
-export function placeLabels(marks, lo, hi, w, fontSize) {
-  const rows = [], out = [], lineH = 1.35 * fontSize;
+// already there, in pixels of the plot (width w) with each label's text measured in the chart's
+// font (a canvas, the same font as Plotly's) and a margin either side.
+let measurer = null;
+export function textWidth(text, fontSize, family) {
+  measurer = measurer || document.createElement("canvas").getContext("2d");
+  measurer.font = `${fontSize}px ${family || "system-ui, DejaVu Sans, sans-serif"}`;
+  return measurer.measureText(text).width;
+}
+export function placeLabels(marks, lo, hi, w, fontSize, family) {
+  const rows = [], out = [], lineH = 1.35 * fontSize, pad = 0.4 * fontSize + 4;
   for (const m of marks) {
-    const px = ((m.x - lo) / (hi - lo)) * w, tw = 0.62 * fontSize * m.text.length + 8;
+    const px = ((m.x - lo) / (hi - lo)) * w, tw = textWidth(m.text, fontSize, family) + 2 * pad;
     const right = px > 0.7 * w; // near the right edge: the label goes to the line's left
     const a = right ? px - tw : px, b = right ? px : px + tw;
     let r = 0;

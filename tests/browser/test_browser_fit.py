@@ -159,13 +159,8 @@ def test_page_fits_the_projector(dashboard: Any, live_server: Server, mode: str,
         assert all(c["drawn"] for c in r["charts"]), r["charts"]
         assert r["labels"] >= 8, "the labels were found"
         assert not r["outside"], f"{shot}: labels cut by their chart: {r['outside']}"
-        # The histogram's wall/truth/observation markers are issue 26.2's ("labels that never stack").
-        overlaps = [
-            o
-            for o in r["overlaps"]
-            if not (o[1] == o[3] == "annotation" and {"wall", "truth", "observation"} >= {o[2], o[4]})
-        ]
-        assert not overlaps, f"{shot}: labels overlap: {overlaps}"
+        # The histogram's wall/truth/observation markers too (issue 26.2: "labels that never stack").
+        assert not r["overlaps"], f"{shot}: labels overlap: {r['overlaps']}"
     # The scene's labels, as drawn for this panel.
     sess = session_of(page, live_server)
     frame = next(fr for fr in page.frames if "/viser/" in fr.url)
@@ -195,4 +190,57 @@ def test_page_fits_the_projector(dashboard: Any, live_server: Server, mode: str,
             }
         ),
     )
+    assert info.console_errors == [], info.console_errors
+
+
+# The histogram's marks' labels (wall, truth, observation) as the browser laid them out: each
+# label's box, and every pair of them that overlaps.
+HIST_LABELS = """() => {
+  const c = [...document.querySelectorAll("main .chart")].find((e) => e.offsetParent && e.data && e.data.some((t) => t.type === "bar"));
+  if (!c) return null;
+  const bs = [...c.querySelectorAll(".annotation-text")].filter((t) => t.textContent.trim() && t.getBoundingClientRect().width > 0)
+    .map((t) => { const r = t.getBoundingClientRect(); return { t: t.textContent.trim(), x: r.left, y: r.top, w: r.width, h: r.height }; });
+  const over = [];
+  for (let i = 0; i < bs.length; i++) for (let j = i + 1; j < bs.length; j++) {
+    const a = bs[i], b = bs[j];
+    if (a.x < b.x + b.w - 0.5 && b.x < a.x + a.w - 0.5 && a.y < b.y + b.h - 0.5 && b.y < a.y + a.h - 0.5) over.push([a.t, b.t]);
+  }
+  return { labels: bs.map((b) => `${b.t}@${Math.round(b.x)},${Math.round(b.y)}+${Math.round(b.w)}`), over, step: window.csf.stages && window.csf.stages.row, stage: window.csf.stage };
+}"""
+
+
+@pytest.mark.parametrize("size", [(1024, 768), (1280, 720)], ids=["1024x768", "1280x720"])
+@pytest.mark.parametrize("mode", ["teach", "present"])
+def test_histogram_marks_never_overlap(dashboard: Any, mode: str, size: tuple[int, int]) -> None:
+    """Issue 26.2/26.3: the wall, truth and observation labels at every stage of the steps around
+    the contact (where the three marks crowd together), at the widths where they used to stack."""
+    w, h = size
+    # Opened wider, then resized: the labels are placed for the width the chart has now.
+    info = dashboard(path=f"/?mode={mode}", width=1600, height=900, scene=False)
+    page = info.page
+    if mode == "present":
+        page.select_option("#present-chart", "hist")
+    page.wait_for_function("window.csf.stages !== null", timeout=15_000)
+    page.keyboard.press("c")
+    page.wait_for_function("window.csf.stages && window.csf.stages.row === window.csf.row - 1", timeout=15_000)
+    page.set_viewport_size({"width": w, "height": h})
+    page.wait_for_timeout(600)  # the resize observers' redraws
+    r = page.evaluate(HIST_LABELS)
+    assert r is not None and not r["over"], f"{w}x{h} after a resize: the histogram's labels overlap: {r}"
+    for _ in range(3 * 3):  # three steps back, by stage
+        page.keyboard.press("ArrowLeft")
+        page.wait_for_timeout(150)
+    seen, three = [], 0
+    for _ in range(3 * 7):  # seven steps forward, every stage
+        page.keyboard.press("ArrowRight")
+        page.wait_for_timeout(150)
+        page.wait_for_function("window.csf.stages && window.csf.stages.row === window.csf.row - 1", timeout=15_000)
+        page.wait_for_timeout(100)
+        r = page.evaluate(HIST_LABELS)
+        assert r is not None
+        seen.append(r)
+        three += len(r["labels"]) == 3
+    assert three >= 3, f"the three marks were shown together: {seen}"
+    bad = [r for r in seen if r["over"]]
+    assert not bad, f"{w}x{h}: the histogram's labels overlap: {bad}"
     assert info.console_errors == [], info.console_errors
