@@ -48,7 +48,10 @@ async function main() {
   setMode(S.mode, true);
   if (S.follower) lockControls();
   S.hashConfig = readHash();
-  const schema = fetch("/api/schema").then((r) => r.json());
+  // Asked for by the page's head script while the modules loaded (a failed answer is asked again).
+  const early = window.csfSchemaRequest;
+  delete window.csfSchemaRequest;
+  const schema = (early || Promise.reject(new Error("none"))).then((r) => (r.ok ? r : fetch("/api/schema")), () => fetch("/api/schema")).then((r) => r.json());
   connect(); // the session starts on the server while the page loads Plotly.js
   try { buildControls(await schema); } catch (e) { status(`could not load the parameter schema: ${e}`, true); return; }
   mark(S, "schema");

@@ -5,6 +5,7 @@ lines (``?render=gl``) and the sweep page's heatmap. In real headless Chromium."
 from __future__ import annotations
 
 import functools
+import re
 from typing import Any
 
 import httpx
@@ -76,4 +77,26 @@ def test_sweep_page_has_the_heatmap(new_page: Any, live_server: Server) -> None:
     info.page.goto(live_server.url + "/sweep")
     info.page.wait_for_function("window.Plotly !== undefined", timeout=30_000)
     assert "heatmap" in info.page.evaluate(TRACE_TYPES)
+    assert info.console_errors == [], info.console_errors
+
+
+def test_modules_are_preloaded_once_each(new_page: Any, live_server: Server) -> None:
+    """The page names every module app.js reaches as a modulepreload (fetched at once, not level by
+    level), each with the same versioned URL its importer asks for: one request per module."""
+    from conftest_web import ROOT
+    from test_browser_regressions import module_graph
+
+    html = httpx.get(live_server.url + "/").text
+    preloads = re.findall(r'<link rel="modulepreload" href="/static/([\w.]+\.js)\?v=([0-9a-f]+)">', html)
+    graph = module_graph(ROOT / "static", "app.js") - {"app.js"}
+    assert {m for m, _ in preloads} == graph
+    info = new_page()
+    urls: list[str] = []
+    info.page.on("request", lambda r: urls.append(r.url))
+    info.page.goto(live_server.url + "/")
+    info.page.wait_for_function("window.csf && window.csf.run", timeout=30_000)
+    for m, v in preloads:
+        asked = [u for u in urls if f"/static/{m}" in u]
+        assert asked == [f"{live_server.url}/static/{m}?v={v}"], (m, asked)
+    assert [u for u in urls if "/api/schema" in u] == [f"{live_server.url}/api/schema"]  # asked once, early
     assert info.console_errors == [], info.console_errors
