@@ -136,6 +136,10 @@ def test_the_wheel_installs_into_a_fresh_venv_and_serves_the_dashboard(tmp_path:
                 assert got.status_code == 200 and got.content, url
             js = client.get("/static/controls.js")
             assert js.status_code == 200 and "buildControls" in js.text
+            # Plotly.js: the page's partial bundle travels in the wheel; the full one is the plotly package's.
+            part, full = client.get("/vendor/plotly.min.js"), client.get("/vendor/plotly-full.min.js")
+            assert part.status_code == 200 and b"plotly.js (basic - minified)" in part.content[:200]
+            assert full.status_code == 200 and len(full.content) > 3 * len(part.content)
         serve_s = time.monotonic() - started - build_s - install_s
     finally:
         os.killpg(server.pid, signal.SIGTERM)  # the server we started and the workers it started
