@@ -57,6 +57,7 @@ from ._kernels.layout import (
     Streams,
 )
 from ._kernels.wallmap import soft_prior_values
+from ._kernels.wallstats import DIRTY, FREE, N_STATS, ST_LO, ST_STATE
 from ._streams import MAP, PRIOR, filter_key, filter_rng, philox_keys
 from ._types import F64
 from .kernel_cache import warmup
@@ -160,6 +161,22 @@ def walk_std(p: Params) -> float:
     return float(p.wall_walk_std * math.sqrt(p.dt)) if p.wall_motion == "random_walk" else 0.0
 
 
+def tracks_wall_stats(params: Params, model: str, variant: Variant) -> bool:
+    """Whether a filter with the wall estimated carries the wall's sufficient statistics and
+    draws a touched particle's wall from its exact conditional (``map_touched_move`` "gibbs",
+    :mod:`csfilter._kernels.wallstats`): where a pinned particle's likelihood is Gaussian in its
+    wall — the rigid model, no state noise or projection, a static wall, the reading the applied
+    force — and the map moves after a resampling (not ``naive``)."""
+    return (
+        params.map_touched_move == "gibbs"
+        and model == "rigid"
+        and not (variant.state_noise or variant.projection)
+        and walk_std(params) == 0.0
+        and params.ft_model == "applied"
+        and params.map_method != "naive"
+    )
+
+
 def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool, bool]:
     """Which map parameters (MAP_PARAMS) a filter with the wall estimated carries: the wall
     always; K and C only for the compliant model and where their prior is not ``known``; the F/T
@@ -252,7 +269,12 @@ class ParticleFilter:
         )
         self.out_fields = out_fields(estimate_map)
         shape = (t, n) if estimate_map else (0, 0)
-        self.map_state = MapState(theta=np.zeros((N_MAP + 1, *shape)), phi=np.zeros((N_MAP, *shape)))
+        self.tracks_wall_stats = estimate_map and tracks_wall_stats(params, model, self.variant)
+        self.map_state = MapState(
+            theta=np.zeros((N_MAP + 1, *shape)),
+            phi=np.zeros((N_MAP, *shape)),
+            stats=np.zeros((N_STATS, t, n) if self.tracks_wall_stats else (N_STATS, 0, 0)),
+        )
         self._map_rng = [filter_rng(seed, int(i), key, MAP) for i in ids] if estimate_map else []
         self._prior = map_prior(params, self.estimated)
 
@@ -378,6 +400,11 @@ class ParticleFilter:
         self.contact[:] = wall - self.x <= p.contact_tolerance
         if self.estimate_map:
             self.theta[REACH][self.contact] = np.inf
+        if self.tracks_wall_stats:  # map_touched_move "gibbs": in contact at the start, the Liu–West move
+            st = self.map_state.stats
+            st[:] = 0.0
+            st[ST_STATE] = np.where(self.contact, DIRTY, FREE)
+            st[ST_LO] = self.theta[REACH]
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 

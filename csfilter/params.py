@@ -117,6 +117,8 @@ WALL_PRIOR_KINDS: tuple[str, ...] = (*PRIOR_KINDS, "soft-uniform")
 # the one with the higher model evidence is kept (auto).
 WALL_MOTIONS: tuple[str, ...] = ("static", "random_walk", "auto")
 MAP_METHODS: tuple[str, ...] = ("resample-move", "liu-west", "naive")
+# How a particle that has touched its (rigid) wall moves it after a resampling (issue 22.4).
+MAP_TOUCHED_MOVES: tuple[str, ...] = ("liu-west", "gibbs")
 
 
 @dataclass(frozen=True)
@@ -873,6 +875,19 @@ class Params:
         0.8,
         1.0,
         step=0.005,
+    )
+    map_touched_move: str = _p(
+        "liu-west",
+        "Touched wall move",
+        "",
+        MAP,
+        "How the wall of a particle that has touched it moves after a resampling. liu-west: the Liu–West kernel "
+        "(map_discount). gibbs: a draw from its exact conditional given the particle's noise — the prior times the "
+        "Gaussian of the observations since its first contact, cut to the walls that give the same first contact "
+        "(sufficient statistics carried per particle) — with the particle moved along. Rigid model, a static wall and "
+        "the applied-force sensor model only, for the filters without state noise (SIR, NIPF, FSPF); elsewhere, and for "
+        "a particle that bounced or lifted off, the Liu–West kernel.",
+        choices=MAP_TOUCHED_MOVES,
     )
     map_replicas: int = _p(
         1,

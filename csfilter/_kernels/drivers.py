@@ -67,6 +67,7 @@ from .layout import (
 from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
 from .wallmap import _map_moments, _map_move, _map_range, _map_stats, _map_walk
+from .wallstats import stats_after, stats_before, stats_move
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -183,6 +184,9 @@ def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-unt
                         theta[k, tr, i] = theta[k, tr, j]
                         phi[k, tr, i] = phi[k, tr, j]
                 theta[REACH, tr, i] = theta[REACH, tr, j]
+                if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": the wall's statistics
+                    for k in range(wmap.stats.shape[0]):
+                        wmap.stats[k, tr, i] = wmap.stats[k, tr, j]
 
 
 @kernel(**OPTS, inline="always")
@@ -225,6 +229,8 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # t
     if map_move:
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
+        if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": pinned walls from their statistics
+            stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
     log_n = math.log(n)
@@ -254,6 +260,7 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
     weighs_ft = method.force_state or params.ft_contact
     log_norm_in = math.log(params.ft_likelihood_width * _SQRT_2PI) if weighs_ft else 0.0
     walk = method.mapped and prior.walk_std > 0.0  # a moving map: the walls walk before each step
+    stats = method.mapped and wmap.stats.shape[1] > 0  # map_touched_move "gibbs" (.wallstats)
     for s in range(steps.reading.shape[1]):
         r = steps.reading[tr, s]
         uk = steps.inputs[tr, s]
@@ -261,7 +268,11 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         stp = streams.step[tr]
         if walk:
             _map_walk(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
+        if stats:
+            stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
+        if stats:
+            stats_after(tr, o, ps, wmap)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)

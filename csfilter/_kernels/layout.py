@@ -191,6 +191,9 @@ class MapState(NamedTuple):
 
     theta: NDArray[np.float64]  # (N_MAP + 1, T, N): wall m, K N/m, C N·s/m, F/T bias N, then the reach m
     phi: NDArray[np.float64]  # (N_MAP, T, N): the transformed values the Liu–West kernel moves
+    # (wallstats.N_STATS, T, N): the rigid wall's sufficient statistics per particle
+    # (``map_touched_move`` "gibbs", :mod:`.wallstats`), else (·, 0, 0) and unread
+    stats: NDArray[np.float64]
 
 
 class MapPrior(NamedTuple):
