@@ -1,0 +1,173 @@
+"""The touched wall's exact move (``map_touched_move`` "gibbs", :mod:`csfilter._kernels.wallstats`).
+
+Checked here:
+
+- the statistics are what they say: the free prediction rebuilt from the same Philox normals is
+  the free particles' new position; a pinned particle sits on its wall and its (n, S) are the
+  count and sum of the last n observations;
+- the move draws from the conditional it states: from closed-form statistics, the draws of
+  20,000 particles against the truncated normal (normal prior) and, for a soft-uniform prior,
+  the Metropolis–Hastings step leaves that conditional invariant (a start drawn from it stays
+  distributed as it);
+- the posterior agrees with the grid reference of ``test_map`` (the judge), with its tolerances,
+  at every checkpoint two-sided (the Liu–West move is allowed a wider posterior 3 steps after
+  contact; this move is exact and is not);
+- the calibration at the dashboard's size (issue 22.4), slow.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+from test_map import Case, _assert_agrees
+
+from csfilter._kernels import wallstats as ws
+from csfilter._kernels.layout import REACH, WALL_ROW
+from csfilter.filters import ParticleFilter
+from csfilter.paper.calibration import coverage_config, wall_coverage
+from csfilter.params import Params
+from csfilter.scenario import simulate
+
+TRIALS = 300
+BANDS = {"cover90": (0.87, 0.93), "cover50": (0.44, 0.56)}  # issue 22.4: two binomial s.e. of 300 trials
+
+
+def _filter(variant: str, p: Params, trials: int) -> ParticleFilter:
+    pf = ParticleFilter(variant, "rigid", p, seed=4, trial_ids=list(range(trials)), estimate_map=True)
+    assert pf.tracks_wall_stats
+    return pf
+
+
+@pytest.mark.parametrize("variant", ["sir", "nipf", "fspf"])
+def test_the_statistics_follow_the_particles(variant: str) -> None:
+    p = Params.from_dict(
+        {"steps": 260, "particles": 200, "wall_prior_mean": 0.053, "wall_prior_std": 0.005, "map_touched_move": "gibbs"}
+    )
+    traj = simulate(p, 3, 1)
+    pf = _filter(variant, p, 3)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    st = pf.map_state.stats
+    pinned_seen = 0
+    for s in range(traj.steps):
+        pf.step(traj.reading[:, s : s + 1], traj.obs[:, s + 1 : s + 2])
+        state = st[ws.ST_STATE]
+        free = (state == ws.FREE) & (pf.theta[REACH] < np.inf)
+        # a free step's new position is its free prediction: the rebuilt input is the step's own
+        np.testing.assert_allclose(pf.x[free], st[ws.ST_TRIG][free], rtol=0, atol=1e-15)
+        assert np.all(st[ws.ST_LO][free] == pf.theta[REACH][free])
+        pinned = (state == ws.PINNED) | (state == ws.JUST_PINNED)
+        np.testing.assert_allclose(pf.x[pinned], pf.theta[WALL_ROW][pinned], rtol=0, atol=1e-15)
+        assert np.all(st[ws.ST_LO][pinned] < pf.theta[WALL_ROW][pinned])
+        assert np.all(pf.theta[WALL_ROW][pinned] < st[ws.ST_HI][pinned])
+        for t, i in zip(*np.nonzero(pinned), strict=True):
+            n = int(st[ws.ST_N, t, i])
+            assert n >= 1
+            np.testing.assert_allclose(st[ws.ST_SUM, t, i], traj.obs[t, s + 2 - n : s + 2].sum(), rtol=1e-12)
+        pinned_seen += int(pinned.sum())
+    assert pinned_seen > 0 and (st[ws.ST_STATE] == ws.PINNED).mean() > 0.9  # the palm rests on the wall
+
+
+def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Every particle of one trial in the state ``stats`` (rows of MapState.stats), pinned, holding
+    ``walls``: the walls after one move (stats_move called directly)."""
+    n = walls.size
+    pf = _filter("nipf", p.replace(particles=n), 1)
+    pf.initialize(np.zeros(1), np.zeros(1))
+    st = pf.map_state.stats
+    for row, value in stats.items():
+        st[row] = value
+    st[ws.ST_STATE] = ws.PINNED
+    st[ws.ST_WALL, 0] = walls
+    pf.theta[WALL_ROW, 0] = walls
+    pf.phi[WALL_ROW, 0] = walls
+    pf.theta[REACH] = np.inf
+    pf.x[0] = walls
+    pf.contact[:] = True
+    lo, hi = np.zeros(4), np.zeros(4)
+    key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(seed))
+    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, lo, hi)
+    out = pf.theta[WALL_ROW, 0].copy()
+    np.testing.assert_array_equal(pf.x[0], out)  # the particle moves with its wall
+    assert lo[WALL_ROW] == out.min() and hi[WALL_ROW] == out.max()
+    return out
+
+
+def test_the_move_draws_the_conditional_of_a_normal_prior() -> None:
+    # a prior as informative as the observations, so that a draw that left it out would show
+    p = Params.from_dict({"wall_prior_mean": 0.0503, "wall_prior_std": 0.0002, "map_touched_move": "gibbs"})
+    n_obs, mean_obs = 9, 0.0504
+    stats = {ws.ST_LO: 0.0502, ws.ST_HI: 0.0509, ws.ST_N: n_obs, ws.ST_SUM: n_obs * mean_obs}
+    out = _moved(p, stats, np.full(20_000, 0.0505))
+    prec = 1 / p.wall_prior_std**2 + n_obs / p.obs_noise**2
+    mu = (p.wall_prior_mean / p.wall_prior_std**2 + n_obs * mean_obs / p.obs_noise**2) / prec
+    sd = 1 / math.sqrt(prec)
+    lo = 0.0502 + p.contact_tolerance
+    ref = sps.truncnorm((lo - mu) / sd, (0.0509 - mu) / sd, loc=mu, scale=sd)
+    assert out.min() > lo and out.max() < 0.0509
+    assert sps.kstest(out, ref.cdf).pvalue > 1e-3
+
+
+def test_the_move_leaves_a_soft_uniform_conditional_invariant() -> None:
+    """Soft-uniform prior (core [49.9, 50.1] mm, tails of std 0.05 mm): the MH step proposes the
+    likelihood's truncated normal and accepts by the prior's ratio; from the exact conditional it
+    stays the exact conditional (and it does move)."""
+    a, b, s = 0.0499, 0.0501, 0.00005
+    p = Params.from_dict(
+        {
+            "wall_prior": "soft-uniform",
+            "wall_prior_lo": a,
+            "wall_prior_hi": b,
+            "wall_prior_std": s,
+            "map_touched_move": "gibbs",
+        }
+    )
+    n_obs, mean_obs, cell = 4, 0.0502, (0.0495, 0.0506)
+    stats = {ws.ST_LO: cell[0], ws.ST_HI: cell[1], ws.ST_N: n_obs, ws.ST_SUM: n_obs * mean_obs}
+    grid = np.linspace(cell[0], cell[1], 200_001)
+    d = np.maximum(a - grid, 0) + np.maximum(grid - b, 0)
+    dens = np.exp(-0.5 * (d / s) ** 2 - 0.5 * n_obs * ((grid - mean_obs) / p.obs_noise) ** 2)
+    cdf = np.cumsum(dens)
+    cdf /= cdf[-1]
+    start = np.interp(np.random.default_rng(3).random(20_000), cdf, grid)
+    out = _moved(p, stats, start)
+    assert 0.3 < np.mean(out != start) < 1.0  # it moves, and sometimes rejects
+    assert sps.kstest(out, lambda x: np.interp(x, grid, cdf)).pvalue > 1e-3
+
+
+@pytest.fixture(scope="module")
+def rigid_gibbs() -> Case:
+    return Case("rigid", map_touched_move="gibbs")
+
+
+def _two_sided(stats: dict[str, dict[str, float]]) -> None:
+    _assert_agrees(stats)
+    st = stats["contact+3"]
+    assert abs(st["r"]) <= st["r_tol"], st  # exact: not wider either
+
+
+@pytest.mark.slow
+def test_the_gibbs_posterior_agrees_with_the_grid_reference(rigid_gibbs: Case) -> None:
+    """NIPF, rigid model, 150 particles: mean and std against the grid of known-wall filters on
+    test_map's 30 data sets and checkpoints, its tolerances, two-sided everywhere."""
+    _two_sided(rigid_gibbs.stats(rigid_gibbs.posterior(150)))
+
+
+def _coverage(variant: str, **params: Any) -> dict[str, dict[str, float]]:
+    cfg = coverage_config(TRIALS, 0, particles=150, **params).replace(filters=[variant], models=["rigid"])
+    return wall_coverage(cfg, (0.05,))["pairs"][f"{variant}/rigid"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["nipf", "fspf"])
+def test_the_gibbs_move_is_calibrated_at_150_particles(variant: str) -> None:
+    """The README's measurement (300 trials, seed 0, one filter of 150 particles): at the end the
+    90 % and 50 % intervals in the issue's bands, where the Liu–West move is below them."""
+    gibbs = _coverage(variant, map_touched_move="gibbs")
+    for k, (lo, hi) in BANDS.items():
+        assert lo <= gibbs["end"][k] <= hi, ("end", k, gibbs)
+    liu_west = _coverage(variant)
+    assert liu_west["end"]["cover90"] < BANDS["cover90"][0], liu_west
