@@ -57,7 +57,7 @@ from ._kernels.layout import (
     Streams,
 )
 from ._kernels.wallmap import soft_prior_values
-from ._kernels.wallstats import DIRTY, FREE, N_STATS, ST_LO, ST_STATE
+from ._kernels.wallstats import DIRTY, FREE, N_STATS, SLOTS, ST_LO, ST_OB, ST_RC, ST_STATE, ST_XF
 from ._streams import MAP, PRIOR, filter_key, filter_rng, philox_keys
 from ._types import F64
 from .kernel_cache import warmup
@@ -405,6 +405,9 @@ class ParticleFilter:
             st[:] = 0.0
             st[ST_STATE] = np.where(self.contact, DIRTY, FREE)
             st[ST_LO] = self.theta[REACH]
+            st[ST_XF : ST_XF + SLOTS] = -np.inf  # the window's slots: no step yet
+            st[ST_OB : ST_OB + SLOTS] = np.nan
+            st[ST_RC : ST_RC + SLOTS] = -np.inf
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 

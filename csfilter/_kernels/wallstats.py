@@ -20,6 +20,17 @@ the current wall lies in leaves p(x_w | noise, data) invariant (Gibbs on a parti
 resample–move stays exact where the Liu–West kernel it replaces is an approximation; the
 particle's state moves with its wall (x by the shift, v_k recomputed on the contact step).
 
+The move across cells (fixed-lag: the window of LAG steps either side of the first contact k0).
+The cells of a contact at k0 − LAG … k0 + LAG are known from the particle's noise alone: its free
+path there (the positions before k0 it took, those after k0 it would have taken with the inputs it
+drew while pinned) and its reach. Once every one of them would have the particle pinned by now
+(LAG + 2 steps after k0, v = 0 whichever), the conditional on their union is a mixture: on the cell
+of a contact at step c, the prior × the Gaussian of the observations from c on × those before c
+as observations of the free path. The move draws a cell by its mass, then the wall within it, and
+rebuilds the particle's path from it (its contact step, its statistics; its position moves with the
+wall). This is what removes the cell's cut-off from the posterior once the particles have come to
+share one contact step; before, and for a soft-uniform prior, the draw stays within the cell.
+
 A particle whose path leaves this form (touched by the tolerance ε with λ = 0, bounced off the
 wall, or pushed away on the step after contact, u < 0) is marked ``DIRTY`` and keeps the Liu–West
 move; so is one in contact at the start. The statistics are kept only where the form holds for
@@ -41,19 +52,46 @@ import math
 import numpy as np
 
 from ..kernel_cache import kernel
+from .fastmath import _ncdf
 from .layout import BIAS_ROW, OPTS, REACH, WALL_ROW
 from .philox import MAP, NOISE, normals2, uniforms2
 from .wallmap import _map_value, _tnormal_draw
 
-# Rows of MapState.stats (N_STATS, T, N).
-ST_STATE, ST_LO, ST_HI, ST_N, ST_SUM, ST_TRIG, ST_XPREV, ST_U, ST_WALL = range(9)
-N_STATS = 9
+# The window of the move across cells: the LAG steps before the first contact k0, k0 and the LAG
+# after it, each a slot (slot LAG is k0): the free path's position there (XF), the observation
+# (OB, NaN: none), the reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the
+# input (UU). Filled as the particle goes (before its contact the last LAG steps roll).
+LAG = 2
+SLOTS = 2 * LAG + 1
+# Rows of MapState.stats (N_STATS, T, N): per particle, then the slots' rows.
+(
+    ST_STATE,
+    ST_LO,
+    ST_HI,
+    ST_N,
+    ST_SUM,
+    ST_TRIG,
+    ST_XPREV,
+    ST_U,
+    ST_WALL,
+    ST_VPREV,
+    ST_VF,
+    ST_AGE,
+    ST_CUR,
+    ST_WOK,
+) = range(14)
+ST_XF = 14
+ST_OB = ST_XF + SLOTS
+ST_RC = ST_OB + SLOTS
+ST_UU = ST_RC + SLOTS
+N_STATS = ST_UU + SLOTS
 # ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
 # left the form (the Liu–West move)
 FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
 # The Gibbs move's Philox sub-counters under the map's purpose (rows use j << 16, the walk 15 << 16).
 DRAW_SUB = 14 << 16
 ACCEPT_SUB = 13 << 16
+CELL_SUB = 12 << 16
 
 
 @kernel(**OPTS, inline="always")
@@ -90,16 +128,29 @@ def stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ign
         st[ST_TRIG, tr, i] = ps.x[tr, i] + h * ps.v[tr, i] + h2m * ui
         st[ST_U, tr, i] = ui
         st[ST_XPREV, tr, i] = ps.x[tr, i]
+        st[ST_VPREV, tr, i] = ps.v[tr, i]
+
+
+@kernel(**OPTS, inline="always")
+def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
+    st[ST_XF + d, tr, i] = xf
+    st[ST_OB + d, tr, i] = ob
+    st[ST_RC + d, tr, i] = rc
+    st[ST_UU + d, tr, i] = uu
 
 
 @kernel(**OPTS)
-def stats_after(tr, o, ps, wmap):  # type: ignore[no-untyped-def]
-    """After the step (observation ``o``, NaN: none): a free particle's cell keeps its reach; one
-    that touched with the wall pushing starts its statistics; a pinned one adds its observation;
-    any other leaves the form (DIRTY)."""
+def stats_after(tr, o, params, ps, wmap):  # type: ignore[no-untyped-def]
+    """After the step (observation ``o``, NaN: none): a free particle's cell keeps its reach (and
+    its last LAG steps roll into the window); one that touched with the wall pushing starts its
+    statistics (slot LAG); a pinned one adds its observation (and fills the slots after k0, the
+    free path continued with its inputs); any other leaves the form (DIRTY)."""
     st = wmap.stats
     theta = wmap.theta
     has_obs = o == o
+    h = params.dt
+    hm = h / params.mass
+    h2m = h * hm
     for i in range(ps.x.shape[1]):
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
@@ -108,6 +159,10 @@ def stats_after(tr, o, ps, wmap):  # type: ignore[no-untyped-def]
         pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
         if state == FREE:
             if theta[REACH, tr, i] < np.inf:
+                for d in range(LAG - 1):
+                    xf, ob = st[ST_XF + d + 1, tr, i], st[ST_OB + d + 1, tr, i]
+                    _slot(st, tr, i, d, xf, ob, st[ST_RC + d + 1, tr, i], st[ST_UU + d + 1, tr, i])
+                _slot(st, tr, i, LAG - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
                 st[ST_LO, tr, i] = theta[REACH, tr, i]
                 continue
             if not pushed:
@@ -117,9 +172,25 @@ def stats_after(tr, o, ps, wmap):  # type: ignore[no-untyped-def]
             st[ST_HI, tr, i] = st[ST_TRIG, tr, i]
             st[ST_N, tr, i] = 0.0
             st[ST_SUM, tr, i] = 0.0
+            _slot(st, tr, i, LAG, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+            st[ST_VF, tr, i] = st[ST_VPREV, tr, i] + hm * st[ST_U, tr, i]
+            st[ST_AGE, tr, i] = 0.0
+            st[ST_CUR, tr, i] = LAG
+            st[ST_WOK, tr, i] = 1.0
         elif pushed and (state == PINNED or st[ST_U, tr, i] >= 0.0):
             # the step after contact: pushed for every wall of the cell only if u ≥ 0
             st[ST_STATE, tr, i] = PINNED
+            age = st[ST_AGE, tr, i] + 1.0
+            st[ST_AGE, tr, i] = age
+            u = st[ST_U, tr, i]
+            if age <= LAG:  # the free path the particle would have taken past k0
+                d = LAG + int(age)
+                xp = st[ST_XF + d - 1, tr, i]
+                xf = xp + h * st[ST_VF, tr, i] + h2m * u
+                st[ST_VF, tr, i] += hm * u
+                _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
+            elif age == LAG + 1 and not u >= 0.0:
+                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at k0 + LAG only for some walls
         else:
             st[ST_STATE, tr, i] = DIRTY
             continue
@@ -170,6 +241,108 @@ def _conditional_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-u
     return _tnormal_draw(mean, 1.0 / math.sqrt(post), a, b, key, i, DRAW_SUB)
 
 
+@kernel(**OPTS, inline="always")
+def _log_mass(a, b):  # type: ignore[no-untyped-def]
+    """log(Φ(b) − Φ(a)), a < b, through the upper tail where a > 0 (−inf where it underflows)."""
+    if a > 0.0:
+        m = _ncdf(-a) - _ncdf(-b)
+    else:
+        m = _ncdf(b) - _ncdf(a)
+    return math.log(m) if m > 0.0 else -np.inf
+
+
+@kernel(**OPTS)
+def _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
+    """log of the conditional's mass on the cell of a contact at slot c: the free observations
+    before it, the prior × the Gaussian of the observations from it on, integrated over the cell
+    (sums relative to ``ref``; the terms every cell shares left out); −inf for an empty cell or
+    one whose walls would not all stay pushed (an input u < 0 after it)."""
+    a = max(st[ST_RC + c, tr, i] + eps, lo)
+    b = min(st[ST_XF + c, tr, i], hi)
+    if not a < b:
+        return -np.inf
+    for d in range(c + 1, SLOTS):
+        if not st[ST_UU + d, tr, i] >= 0.0:
+            return -np.inf
+    n = base_n
+    sm = base_s
+    quad = 0.0
+    for d in range(SLOTS):
+        ob = st[ST_OB + d, tr, i]
+        if not ob == ob:
+            continue
+        if d < c:  # free: an observation of the free path
+            z = ob - st[ST_XF + d, tr, i]
+        else:  # pinned: an observation of the wall
+            n += 1.0
+            sm += ob - ref
+            z = ob - ref
+        quad += z * z
+    prec = n * inv2 + p0
+    if not prec > 0.0:
+        return -np.inf
+    mean = (sm * inv2 + p0 * m0) / prec
+    sd = 1.0 / math.sqrt(prec)
+    lm = -0.5 * quad * inv2 + 0.5 * prec * mean * mean - 0.5 * math.log(prec)
+    return lm + _log_mass((a - ref - mean) / sd, (b - ref - mean) / sd)
+
+
+@kernel(**OPTS)
+def _window_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untyped-def]
+    """A draw of particle i's wall from its conditional on the union of the window's cells (a
+    contact at any of the slots' steps, the free path before it: the particle's noise fixed): a
+    cell by its mass (:func:`_cell_log_mass`), its statistics written, then the wall within it
+    (:func:`_conditional_draw`). Normal or uniform prior."""
+    j = WALL_ROW
+    ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
+    cur = int(st[ST_CUR, tr, i])
+    inv2 = 1.0 / (sigma_o * sigma_o)
+    base_n = st[ST_N, tr, i]  # the observations after the window (every cell's)
+    base_s = st[ST_SUM, tr, i] - base_n * ref
+    for d in range(cur, SLOTS):
+        ob = st[ST_OB + d, tr, i]
+        if ob == ob:
+            base_n -= 1.0
+            base_s -= ob - ref
+    p0 = 0.0 if prior.uniform[j] else 1.0 / (prior.std[j] * prior.std[j])
+    m0 = 0.0 if prior.uniform[j] else prior.mean[j] - ref
+    lo = prior.lo[j]
+    hi = prior.hi[j]
+    top = -np.inf
+    for c in range(SLOTS):
+        top = max(top, _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps))
+    if not top > -np.inf:
+        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+    total = 0.0
+    for c in range(SLOTS):
+        total += math.exp(_cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps) - top)
+    k0, k1, stp = key
+    u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
+    target = u * total
+    pick = cur
+    acc = 0.0
+    for c in range(SLOTS):
+        m = math.exp(_cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps) - top)
+        if m > 0.0:
+            acc += m
+            pick = c
+            if acc >= target:
+                break
+    n = base_n
+    sm = base_s
+    for d in range(pick, SLOTS):
+        ob = st[ST_OB + d, tr, i]
+        if ob == ob:
+            n += 1.0
+            sm += ob - ref
+    st[ST_CUR, tr, i] = pick
+    st[ST_N, tr, i] = n
+    st[ST_SUM, tr, i] = sm + n * ref
+    st[ST_LO, tr, i] = st[ST_RC + pick, tr, i]
+    st[ST_HI, tr, i] = st[ST_XF + pick, tr, i]
+    return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+
+
 @kernel(**OPTS)
 def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
@@ -187,7 +360,12 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi):  # type: ignore[no-u
     for i in range(ps.x.shape[1]):
         state = st[ST_STATE, tr, i]
         if state == JUST_PINNED or state == PINNED:
-            value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+            soft = prior.core_hi[j] > prior.core_lo[j]
+            if state == PINNED and st[ST_AGE, tr, i] >= LAG + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
+                # every cell of the window pinned by now (v = 0): a move across cells
+                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+            else:
+                value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
             if logit:
                 f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                 phi[j, tr, i] = math.log(f) - math.log1p(-f)
