@@ -230,7 +230,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # t
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
         if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": pinned walls from their statistics
-            stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi)
+            stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi, mscratch.hist)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
     log_n = math.log(n)

@@ -53,7 +53,7 @@ import numpy as np
 
 from ..kernel_cache import kernel
 from .fastmath import _ncdf
-from .layout import BIAS_ROW, OPTS, REACH, WALL_ROW
+from .layout import BIAS_ROW, N_BINS, OPTS, REACH, WALL_ROW
 from .philox import MAP, NOISE, normals2, uniforms2
 from .wallmap import _map_value, _tnormal_draw
 
@@ -85,6 +85,8 @@ ST_OB = ST_XF + SLOTS
 ST_RC = ST_OB + SLOTS
 ST_UU = ST_RC + SLOTS
 N_STATS = ST_UU + SLOTS
+if SLOTS > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
+    raise ValueError("the window's slots do not fit the map's scratch")
 # ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
 # left the form (the Liu–West move)
 FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
@@ -288,7 +290,7 @@ def _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
 
 
 @kernel(**OPTS)
-def _window_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untyped-def]
+def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
     """A draw of particle i's wall from its conditional on the union of the window's cells (a
     contact at any of the slots' steps, the free path before it: the particle's noise fixed): a
     cell by its mass (:func:`_cell_log_mass`), its statistics written, then the wall within it
@@ -310,19 +312,20 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untype
     hi = prior.hi[j]
     top = -np.inf
     for c in range(SLOTS):
-        top = max(top, _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps))
+        logm[c] = _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
+        top = max(top, logm[c])
     if not top > -np.inf:
         return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
     total = 0.0
     for c in range(SLOTS):
-        total += math.exp(_cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps) - top)
+        total += math.exp(logm[c] - top)
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
     pick = cur
     acc = 0.0
     for c in range(SLOTS):
-        m = math.exp(_cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps) - top)
+        m = math.exp(logm[c] - top)
         if m > 0.0:
             acc += m
             pick = c
@@ -344,10 +347,11 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untype
 
 
 @kernel(**OPTS)
-def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi):  # type: ignore[no-untyped-def]
+def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
-    holds, v on its contact step from its previous position); the wall's range qlo, qhi again."""
+    holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
+    ``buf``: scratch of at least SLOTS values (the cells' log masses)."""
     st = wmap.stats
     theta = wmap.theta
     phi = wmap.phi
@@ -363,7 +367,7 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi):  # type: ignore[no-u
             soft = prior.core_hi[j] > prior.core_lo[j]
             if state == PINNED and st[ST_AGE, tr, i] >= LAG + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
                 # every cell of the window pinned by now (v = 0): a move across cells
-                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
             else:
                 value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
             if logit:
