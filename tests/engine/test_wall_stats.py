@@ -11,7 +11,8 @@ Checked here:
   distributed as it);
 - the posterior agrees with the grid reference of ``test_map`` (the judge), with its tolerances,
   at every checkpoint two-sided (the Liu–West move is allowed a wider posterior 3 steps after
-  contact; this move is exact and is not);
+  contact; this move is exact and is not), for a normal and a soft-uniform prior;
+- where the move does not apply, the outputs are the Liu–West move's to the bit;
 - the calibration at the dashboard's size (issue 22.4), slow.
 """
 
@@ -187,6 +188,22 @@ def test_the_gibbs_posterior_agrees_with_the_grid_reference(rigid_gibbs: Case) -
     _two_sided(rigid_gibbs.stats(rigid_gibbs.posterior(150)))
 
 
+@pytest.mark.slow
+def test_a_soft_uniform_gibbs_posterior_agrees_with_the_grid_reference() -> None:
+    """test_map's soft-uniform case (flat on [19, 23] mm, tails of std 2 mm; the Liu–West move's std
+    is 10 % narrower than the grid's at the end there, an xfail): with the Metropolis–Hastings step
+    within the cell it agrees two-sided at every checkpoint."""
+    soft = Case(
+        "rigid",
+        wall_prior="soft-uniform",
+        wall_prior_lo=0.019,
+        wall_prior_hi=0.023,
+        wall_prior_std=0.002,
+        map_touched_move="gibbs",
+    )
+    _two_sided(soft.stats(soft.posterior(150)))
+
+
 def _coverage(variant: str, **params: Any) -> dict[str, dict[str, float]]:
     cfg = coverage_config(TRIALS, 0, particles=150, **params).replace(filters=[variant], models=["rigid"])
     return wall_coverage(cfg, (0.05,))["pairs"][f"{variant}/rigid"]
@@ -202,3 +219,28 @@ def test_the_gibbs_move_is_calibrated_at_150_particles(variant: str) -> None:
         assert lo <= gibbs["end"][k] <= hi, ("end", k, gibbs)
     liu_west = _coverage(variant)
     assert liu_west["end"]["cover90"] < BANDS["cover90"][0], liu_west
+
+
+def test_where_the_move_does_not_apply_nothing_changes() -> None:
+    """The compliant model, the filters with state noise, a moving wall and the contact sensor
+    model carry no statistics: with "gibbs" their outputs are Liu–West's to the bit; the rigid
+    SIR, NIPF and FSPF do change."""
+    from csfilter.runner import Stepper
+
+    base = coverage_config(3, 1).replace(params={"steps": 240})
+    cases = [
+        (base, ["nspf", "pjpf", "nipf"], ["compliant"]),
+        (base, ["nspf", "pjpf"], ["rigid"]),
+        (base.replace(params={"wall_motion": "random_walk"}), ["nipf"], ["rigid"]),
+        (base.replace(params={"ft_model": "contact"}), ["nipf"], ["rigid"]),
+    ]
+    for cfg, filters, models in cases:
+        cfg = cfg.replace(filters=filters, models=models)
+        a = Stepper(cfg, traces="none").advance(240).outputs
+        b = Stepper(cfg.replace(params={"map_touched_move": "gibbs"}), traces="none").advance(240).outputs
+        for pair in a:
+            np.testing.assert_array_equal(a[pair], b[pair], err_msg=str(pair))
+    cfg = base.replace(filters=["sir", "nipf", "fspf"], models=["rigid"])
+    a = Stepper(cfg, traces="none").advance(240).outputs
+    b = Stepper(cfg.replace(params={"map_touched_move": "gibbs"}), traces="none").advance(240).outputs
+    assert all(not np.array_equal(a[pair], b[pair]) for pair in a)
