@@ -244,3 +244,32 @@ def test_where_the_move_does_not_apply_nothing_changes() -> None:
     a = Stepper(cfg, traces="none").advance(240).outputs
     b = Stepper(cfg.replace(params={"map_touched_move": "gibbs"}), traces="none").advance(240).outputs
     assert all(not np.array_equal(a[pair], b[pair]) for pair in a)
+
+
+def test_the_move_is_the_same_in_any_blocks_and_threads() -> None:
+    """The statistics live in the filter between calls: stepping one row at a time (the live
+    dashboard) or in one block, on the calling thread or on threads, gives the same outputs."""
+    from csfilter.runner import Stepper
+
+    cfg = coverage_config(4, 5, map_touched_move="gibbs").replace(
+        filters=["nipf", "fspf"], models=["rigid"], params={"steps": 230}
+    )
+    outs = []
+    for block in (1, 230):
+        s = Stepper(cfg, traces="none")
+        parts: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in s.filters}
+        while not s.done:
+            adv = s.advance(block)
+            for pair in parts:
+                parts[pair].append(adv.outputs[pair])
+        outs.append({pair: np.concatenate(v, axis=1) for pair, v in parts.items()})
+    for pair in outs[0]:
+        np.testing.assert_array_equal(outs[0][pair], outs[1][pair])
+    p = cfg.params
+    traj = simulate(p, 4, 5)
+    runs = []
+    for parallel in (False, True):
+        pf = ParticleFilter("nipf", "rigid", p, seed=5, trial_ids=list(range(4)), estimate_map=True, parallel=parallel)
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        runs.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
+    np.testing.assert_array_equal(runs[0], runs[1])
