@@ -272,7 +272,7 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
             stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
         if stats:
-            stats_after(tr, o, params, ps, wmap)
+            stats_after(tr, o, k0, k1, stp, params, ps, wmap)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)

@@ -20,16 +20,19 @@ the current wall lies in leaves p(x_w | noise, data) invariant (Gibbs on a parti
 resample–move stays exact where the Liu–West kernel it replaces is an approximation; the
 particle's state moves with its wall (x by the shift, v_k recomputed on the contact step).
 
-The move across cells (fixed-lag: the window of LAG steps either side of the first contact k0).
-The cells of a contact at k0 − LAG … k0 + LAG are known from the particle's noise alone: its free
-path there (the positions before k0 it took, those after k0 it would have taken with the inputs it
-drew while pinned) and its reach. Once every one of them would have the particle pinned by now
-(LAG + 2 steps after k0, v = 0 whichever), the conditional on their union is a mixture: on the cell
-of a contact at step c, the prior × the Gaussian of the observations from c on × those before c
-as observations of the free path. The move draws a cell by its mass, then the wall within it, and
-rebuilds the particle's path from it (its contact step, its statistics; its position moves with the
-wall). This is what removes the cell's cut-off from the posterior once the particles have come to
-share one contact step; before, and for a soft-uniform prior, the draw stays within the cell.
+The move across cells (fixed-lag). The cells of a contact at each step of a window of SPAN steps
+about the first contact k0 are known from the particle's noise alone: its free path there (the
+positions before k0 it took, those after k0 it would have taken with the inputs it drew while
+pinned) and its reach. Once every one of them would have the particle pinned by now (v = 0
+whichever), the conditional on their union is a mixture: on the cell of a contact at step c, the
+prior × the Gaussian of the observations from c on × those before c as observations of the free
+path. The move draws a cell by its mass, then the wall within it, and rebuilds the particle's path
+from it (its contact step, its statistics; its position moves with the wall). The window is an
+auxiliary variable drawn at the contact from its conditional given the wall, uniformly among the
+SPAN windows that hold the contact's cell (so 2·LAG steps are kept either side of k0); given it,
+the draw is a Gibbs step of (wall, window) and exact. This removes the cell's cut-off from the
+posterior once the particles have come to share one contact step; before, and for a soft-uniform
+prior, the draw stays within the cell.
 
 A particle whose path leaves this form (touched by the tolerance ε with λ = 0, bounced off the
 wall, or pushed away on the step after contact, u < 0) is marked ``DIRTY`` and keeps the Liu–West
@@ -57,12 +60,15 @@ from .layout import BIAS_ROW, N_BINS, OPTS, REACH, WALL_ROW
 from .philox import MAP, NOISE, normals2, uniforms2
 from .wallmap import _map_value, _tnormal_draw
 
-# The window of the move across cells: the LAG steps before the first contact k0, k0 and the LAG
-# after it, each a slot (slot LAG is k0): the free path's position there (XF), the observation
-# (OB, NaN: none), the reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the
-# input (UU). Filled as the particle goes (before its contact the last LAG steps roll).
+# The steps kept about the first contact k0: the 2·LAG before it, k0 (slot CONTACT) and the 2·LAG
+# after it, each a slot: the free path's position there (XF), the observation (OB, NaN: none), the
+# reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the input (UU). Filled as the
+# particle goes (before its contact the last 2·LAG steps roll). The window of the move is SPAN of
+# them, from slot ST_OFF, drawn uniformly at the contact among the windows that hold it.
 LAG = 2
-SLOTS = 2 * LAG + 1
+SPAN = 2 * LAG + 1
+CONTACT = 2 * LAG
+SLOTS = 4 * LAG + 1
 # Rows of MapState.stats (N_STATS, T, N): per particle, then the slots' rows.
 (
     ST_STATE,
@@ -79,13 +85,14 @@ SLOTS = 2 * LAG + 1
     ST_AGE,
     ST_CUR,
     ST_WOK,
-) = range(14)
-ST_XF = 14
+    ST_OFF,
+) = range(15)
+ST_XF = 15
 ST_OB = ST_XF + SLOTS
 ST_RC = ST_OB + SLOTS
 ST_UU = ST_RC + SLOTS
 N_STATS = ST_UU + SLOTS
-if SLOTS > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
+if SPAN > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
     raise ValueError("the window's slots do not fit the map's scratch")
 # ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
 # left the form (the Liu–West move)
@@ -94,6 +101,7 @@ FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
 DRAW_SUB = 14 << 16
 ACCEPT_SUB = 13 << 16
 CELL_SUB = 12 << 16
+ANCHOR_SUB = 11 << 16
 
 
 @kernel(**OPTS, inline="always")
@@ -142,11 +150,12 @@ def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def stats_after(tr, o, params, ps, wmap):  # type: ignore[no-untyped-def]
-    """After the step (observation ``o``, NaN: none): a free particle's cell keeps its reach (and
-    its last LAG steps roll into the window); one that touched with the wall pushing starts its
-    statistics (slot LAG); a pinned one adds its observation (and fills the slots after k0, the
-    free path continued with its inputs); any other leaves the form (DIRTY)."""
+def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
+    """After step ``stp`` (observation ``o``, NaN: none): a free particle's cell keeps its reach
+    (and its last 2·LAG steps roll into the slots); one that touched with the wall pushing starts
+    its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
+    pinned one adds its observation (and fills the slots after k0, the free path continued with
+    its inputs); any other leaves the form (DIRTY)."""
     st = wmap.stats
     theta = wmap.theta
     has_obs = o == o
@@ -161,10 +170,10 @@ def stats_after(tr, o, params, ps, wmap):  # type: ignore[no-untyped-def]
         pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
         if state == FREE:
             if theta[REACH, tr, i] < np.inf:
-                for d in range(LAG - 1):
+                for d in range(CONTACT - 1):
                     xf, ob = st[ST_XF + d + 1, tr, i], st[ST_OB + d + 1, tr, i]
                     _slot(st, tr, i, d, xf, ob, st[ST_RC + d + 1, tr, i], st[ST_UU + d + 1, tr, i])
-                _slot(st, tr, i, LAG - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+                _slot(st, tr, i, CONTACT - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
                 st[ST_LO, tr, i] = theta[REACH, tr, i]
                 continue
             if not pushed:
@@ -174,25 +183,29 @@ def stats_after(tr, o, params, ps, wmap):  # type: ignore[no-untyped-def]
             st[ST_HI, tr, i] = st[ST_TRIG, tr, i]
             st[ST_N, tr, i] = 0.0
             st[ST_SUM, tr, i] = 0.0
-            _slot(st, tr, i, LAG, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+            _slot(st, tr, i, CONTACT, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
             st[ST_VF, tr, i] = st[ST_VPREV, tr, i] + hm * st[ST_U, tr, i]
             st[ST_AGE, tr, i] = 0.0
-            st[ST_CUR, tr, i] = LAG
+            st[ST_CUR, tr, i] = CONTACT
             st[ST_WOK, tr, i] = 1.0
+            # the window: one of the SPAN that hold the contact's cell, uniformly (an auxiliary
+            # variable drawn from its conditional, so the move given it is exact)
+            ua, _ = uniforms2(k0, k1, i, stp, MAP, ANCHOR_SUB)
+            st[ST_OFF, tr, i] = float(min(int(ua * SPAN), SPAN - 1))
         elif pushed and (state == PINNED or st[ST_U, tr, i] >= 0.0):
             # the step after contact: pushed for every wall of the cell only if u ≥ 0
             st[ST_STATE, tr, i] = PINNED
             age = st[ST_AGE, tr, i] + 1.0
             st[ST_AGE, tr, i] = age
             u = st[ST_U, tr, i]
-            if age <= LAG:  # the free path the particle would have taken past k0
-                d = LAG + int(age)
+            if age <= CONTACT:  # the free path the particle would have taken past k0
+                d = CONTACT + int(age)
                 xp = st[ST_XF + d - 1, tr, i]
                 xf = xp + h * st[ST_VF, tr, i] + h2m * u
                 st[ST_VF, tr, i] += hm * u
                 _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
-            elif age == LAG + 1 and not u >= 0.0:
-                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at k0 + LAG only for some walls
+            elif age == CONTACT + 1 and not u >= 0.0:
+                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
         else:
             st[ST_STATE, tr, i] = DIRTY
             continue
@@ -254,11 +267,12 @@ def _log_mass(a, b):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
-    """log of the conditional's mass on the cell of a contact at slot c: the free observations
-    before it, the prior × the Gaussian of the observations from it on, integrated over the cell
-    (sums relative to ``ref``; the terms every cell shares left out); −inf for an empty cell or
-    one whose walls would not all stay pushed (an input u < 0 after it)."""
+def _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
+    """log of the conditional's mass on the cell of a contact at slot c of the window from slot
+    ``off``: the free observations before it, the prior × the Gaussian of the observations from
+    it on, integrated over the cell (sums relative to ``ref``; the terms every cell of the window
+    shares left out); −inf for an empty cell or one whose walls would not all stay pushed (an
+    input u < 0 after it)."""
     a = max(st[ST_RC + c, tr, i] + eps, lo)
     b = min(st[ST_XF + c, tr, i], hi)
     if not a < b:
@@ -269,7 +283,7 @@ def _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
     n = base_n
     sm = base_s
     quad = 0.0
-    for d in range(SLOTS):
+    for d in range(off, off + SPAN):
         ob = st[ST_OB + d, tr, i]
         if not ob == ob:
             continue
@@ -291,17 +305,20 @@ def _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
 
 @kernel(**OPTS)
 def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
-    """A draw of particle i's wall from its conditional on the union of the window's cells (a
-    contact at any of the slots' steps, the free path before it: the particle's noise fixed): a
-    cell by its mass (:func:`_cell_log_mass`), its statistics written, then the wall within it
-    (:func:`_conditional_draw`). Normal or uniform prior."""
+    """A draw of particle i's wall from its conditional on the union of its window's cells (a
+    contact at any of the window's steps, the free path before it: the particle's noise and its
+    window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
+    wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
+    SPAN values."""
     j = WALL_ROW
     ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
     cur = int(st[ST_CUR, tr, i])
+    off = int(st[ST_OFF, tr, i])
+    end = off + SPAN
     inv2 = 1.0 / (sigma_o * sigma_o)
     base_n = st[ST_N, tr, i]  # the observations after the window (every cell's)
     base_s = st[ST_SUM, tr, i] - base_n * ref
-    for d in range(cur, SLOTS):
+    for d in range(cur, end):
         ob = st[ST_OB + d, tr, i]
         if ob == ob:
             base_n -= 1.0
@@ -311,21 +328,21 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     lo = prior.lo[j]
     hi = prior.hi[j]
     top = -np.inf
-    for c in range(SLOTS):
-        logm[c] = _cell_log_mass(tr, i, st, c, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
-        top = max(top, logm[c])
+    for c in range(off, end):
+        logm[c - off] = _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
+        top = max(top, logm[c - off])
     if not top > -np.inf:
         return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
     total = 0.0
-    for c in range(SLOTS):
-        total += math.exp(logm[c] - top)
+    for c in range(off, end):
+        total += math.exp(logm[c - off] - top)
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
     pick = cur
     acc = 0.0
-    for c in range(SLOTS):
-        m = math.exp(logm[c] - top)
+    for c in range(off, end):
+        m = math.exp(logm[c - off] - top)
         if m > 0.0:
             acc += m
             pick = c
@@ -333,7 +350,7 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
                 break
     n = base_n
     sm = base_s
-    for d in range(pick, SLOTS):
+    for d in range(pick, end):
         ob = st[ST_OB + d, tr, i]
         if ob == ob:
             n += 1.0
@@ -351,7 +368,7 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
     holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
-    ``buf``: scratch of at least SLOTS values (the cells' log masses)."""
+    ``buf``: scratch of at least SPAN values (the cells' log masses)."""
     st = wmap.stats
     theta = wmap.theta
     phi = wmap.phi
@@ -365,7 +382,7 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
         state = st[ST_STATE, tr, i]
         if state == JUST_PINNED or state == PINNED:
             soft = prior.core_hi[j] > prior.core_lo[j]
-            if state == PINNED and st[ST_AGE, tr, i] >= LAG + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
+            if state == PINNED and st[ST_AGE, tr, i] >= CONTACT + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
                 # every cell of the window pinned by now (v = 0): a move across cells
                 value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
             else:

@@ -90,7 +90,7 @@ def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0)
     pf.contact[:] = True
     lo, hi = np.zeros(4), np.zeros(4)
     key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(seed))
-    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, lo, hi, np.empty(ws.SLOTS))
+    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, lo, hi, np.empty(ws.SPAN))
     out = pf.theta[WALL_ROW, 0].copy()
     np.testing.assert_array_equal(pf.x[0], out)  # the particle moves with its wall
     assert lo[WALL_ROW] == out.min() and hi[WALL_ROW] == out.max()
@@ -140,28 +140,32 @@ def test_the_move_leaves_a_soft_uniform_conditional_invariant() -> None:
 
 
 def test_the_window_move_draws_the_conditional_over_its_cells() -> None:
-    """LAG + 2 steps after the first contact: the wall drawn from the conditional on the union of
-    the window's cells (a contact at each of its steps, the free path before it), against that
+    """Well after the first contact: the wall drawn from the conditional on the union of its
+    window's cells (a contact at each of its steps, the free path before it), against that
     density computed on a grid: on cell c the prior × the observations from slot c on as of the
-    wall × those before it as of the free path, × the later observations' Gaussian (n_b, mean m_b)."""
+    wall × those before it as of the free path, × the later observations' Gaussian (n_b, mean
+    m_b). The window is the first SPAN of the kept slots; those after it are unobserved here."""
     mm = 1e-3
     p = Params.from_dict({"wall_prior_mean": 50.5 * mm, "wall_prior_std": 1 * mm, "map_touched_move": "gibbs"})
     rc = np.array([49.0, 49.6, 50.2, 50.8, 51.4]) * mm
     xf = np.array([49.6, 50.2, 50.8, 51.4, 52.0]) * mm
     ob = np.array([49.9, 50.6, 50.6, 50.4, 50.5]) * mm
-    assert ws.SLOTS == ob.size
+    assert ws.SPAN == ob.size
     n_b, m_b = 20, 50.3 * mm
-    cur = ws.LAG
-    stats = {ws.ST_N: n_b + ob.size - cur, ws.ST_SUM: n_b * m_b + ob[cur:].sum(), ws.ST_AGE: ws.LAG + 2, ws.ST_WOK: 1}
-    stats |= {ws.ST_CUR: cur, ws.ST_LO: rc[cur], ws.ST_HI: xf[cur]}
+    cur = 2
+    stats = {ws.ST_N: n_b + ob.size - cur, ws.ST_SUM: n_b * m_b + ob[cur:].sum(), ws.ST_AGE: ws.CONTACT + 2}
+    stats |= {ws.ST_WOK: 1, ws.ST_OFF: 0, ws.ST_CUR: cur, ws.ST_LO: rc[cur], ws.ST_HI: xf[cur]}
     for d in range(ws.SLOTS):
-        stats |= {ws.ST_RC + d: rc[d], ws.ST_XF + d: xf[d], ws.ST_OB + d: ob[d], ws.ST_UU + d: 2.0}
+        later = d >= ws.SPAN  # kept, after the window: unobserved, pinned whichever
+        x = 52.0 * mm + d * 0.6 * mm
+        stats |= {ws.ST_RC + d: x - 0.6 * mm if later else rc[d], ws.ST_XF + d: x if later else xf[d]}
+        stats |= {ws.ST_OB + d: np.nan if later else ob[d], ws.ST_UU + d: 2.0}
     out = _moved(p, stats, np.full(20_000, 50.5 * mm))
     grid = np.linspace(rc[0], xf[-1], 300_001)
-    cell = np.clip(np.searchsorted(xf, grid), 0, ws.SLOTS - 1)
+    cell = np.clip(np.searchsorted(xf, grid), 0, ws.SPAN - 1)
     s2 = p.obs_noise**2
     logd = -0.5 * ((grid - p.wall_prior_mean) / p.wall_prior_std) ** 2 - 0.5 * n_b * (grid - m_b) ** 2 / s2
-    for d in range(ws.SLOTS):
+    for d in range(ws.SPAN):
         logd += np.where(d < cell, -0.5 * (ob[d] - xf[d]) ** 2 / s2, -0.5 * (ob[d] - grid) ** 2 / s2)
     cdf = np.cumsum(np.exp(logd - logd.max()))
     cdf /= cdf[-1]
