@@ -186,7 +186,11 @@ def _unid(html: str) -> str:
 # after the engine-agreement test compared the new engine with the former one), and the new fields
 # joined the yardstick section's echoed MuJoCo configs at their defaults (on their own branches no
 # number moved by them: claims.json diffed key by key against main's).
-CLAIMS_DIGEST = "0037120b37f38e6b"
+# Re-pinned when map_touched_move joined the params (issue 22.4): claims.json diffed key by key against
+# main's (0037120b37f38e6b → 7c5e11edb0d936c7): the only change is the new key, at its default
+# "liu-west", in the yardstick section's three echoed MuJoCo configs; every number and every result's
+# per-trial figures are the same.
+CLAIMS_DIGEST = "7c5e11edb0d936c7"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
