@@ -217,12 +217,16 @@ def _coverage(variant: str, **params: Any) -> dict[str, dict[str, float]]:
 @pytest.mark.parametrize("variant", ["nipf", "fspf"])
 def test_the_gibbs_move_is_calibrated_at_150_particles(variant: str) -> None:
     """The README's measurement (300 trials, seed 0, one filter of 150 particles): at the end the
-    90 % and 50 % intervals in the issue's bands, where the Liu–West move is below them."""
+    90 % and 50 % intervals in the issue's bands (measured on seeds 0-2), where the Liu–West move
+    is below them."""
     gibbs = _coverage(variant, map_touched_move="gibbs")
     for k, (lo, hi) in BANDS.items():
         assert lo <= gibbs["end"][k] <= hi, ("end", k, gibbs)
     liu_west = _coverage(variant)
     assert liu_west["end"]["cover90"] < BANDS["cover90"][0], liu_west
+    # 50 ms after contact only better than the Liu–West move: in the bands on seeds 0 and 1, but on
+    # seed 2 0.860 (NIPF) / 0.870 (FSPF), where the grid posterior itself holds the truth in 0.870
+    assert gibbs["+50 ms"]["cover90"] > liu_west["+50 ms"]["cover90"], (gibbs, liu_west)
 
 
 def test_where_the_move_does_not_apply_nothing_changes() -> None:
