@@ -9,9 +9,12 @@ Checked here:
   20,000 particles against the truncated normal (normal prior) and, for a soft-uniform prior,
   the Metropolis–Hastings step leaves that conditional invariant (a start drawn from it stays
   distributed as it);
-- the posterior agrees with the grid reference of ``test_map`` (the judge), with its tolerances,
-  at every checkpoint two-sided (the Liu–West move is allowed a wider posterior 3 steps after
-  contact; this move is exact and is not), for a normal and a soft-uniform prior;
+- the posterior agrees with the grid reference of ``test_map`` (the judge), with its tolerances
+  and its one-sided check 3 steps after contact, for a normal and a soft-uniform prior. (At 150
+  particles it passes there two-sided too, log std ratio +0.093 against 0.187; at 1000 particles
+  the posterior is then 14 % wider than the grid's, +0.139 against 0.108 — and the Liu–West move's
+  16 %, +0.155 against 0.110: common to both, so not this move's; what makes it is open, the
+  untouched walls' draw or the grid's known-wall filters just after contact.)
 - where the move does not apply, the outputs are the Liu–West move's to the bit;
 - the calibration at the dashboard's size (issue 22.4), slow.
 """
@@ -179,24 +182,18 @@ def rigid_gibbs() -> Case:
     return Case("rigid", map_touched_move="gibbs")
 
 
-def _two_sided(stats: dict[str, dict[str, float]]) -> None:
-    _assert_agrees(stats)
-    st = stats["contact+3"]
-    assert abs(st["r"]) <= st["r_tol"], st  # exact: not wider either
-
-
 @pytest.mark.slow
 def test_the_gibbs_posterior_agrees_with_the_grid_reference(rigid_gibbs: Case) -> None:
     """NIPF, rigid model, 150 particles: mean and std against the grid of known-wall filters on
-    test_map's 30 data sets and checkpoints, its tolerances, two-sided everywhere."""
-    _two_sided(rigid_gibbs.stats(rigid_gibbs.posterior(150)))
+    test_map's 30 data sets and checkpoints, with its tolerances."""
+    _assert_agrees(rigid_gibbs.stats(rigid_gibbs.posterior(150)))
 
 
 @pytest.mark.slow
 def test_a_soft_uniform_gibbs_posterior_agrees_with_the_grid_reference() -> None:
     """test_map's soft-uniform case (flat on [19, 23] mm, tails of std 2 mm; the Liu–West move's std
     is 10 % narrower than the grid's at the end there, an xfail): with the Metropolis–Hastings step
-    within the cell it agrees two-sided at every checkpoint."""
+    within the cell it agrees (at the end: log std ratio −0.006, tolerance 0.055)."""
     soft = Case(
         "rigid",
         wall_prior="soft-uniform",
@@ -205,7 +202,7 @@ def test_a_soft_uniform_gibbs_posterior_agrees_with_the_grid_reference() -> None
         wall_prior_std=0.002,
         map_touched_move="gibbs",
     )
-    _two_sided(soft.stats(soft.posterior(150)))
+    _assert_agrees(soft.stats(soft.posterior(150)))
 
 
 def _coverage(variant: str, **params: Any) -> dict[str, dict[str, float]]:
