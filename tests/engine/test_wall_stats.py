@@ -13,8 +13,8 @@ Checked here:
   and its one-sided check 3 steps after contact, for a normal and a soft-uniform prior. (At 150
   particles it passes there two-sided too, log std ratio +0.093 against 0.187; at 1000 particles
   the posterior is then 14 % wider than the grid's, +0.139 against 0.108 — and the Liu–West move's
-  16 %, +0.155 against 0.110: common to both, so not this move's; what makes it is open, the
-  untouched walls' draw or the grid's known-wall filters just after contact.)
+  16 %, +0.155 against 0.110: common to both, so not this move's; nor the grid filters' own
+  Monte-Carlo error: with 4000 particles each +0.135 against 0.111; what makes it is open.)
 - where the move does not apply, the outputs are the Liu–West move's to the bit;
 - the calibration at the dashboard's size (issue 22.4), slow.
 """
