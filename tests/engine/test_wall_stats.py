@@ -219,7 +219,7 @@ def test_the_gibbs_move_is_calibrated_at_150_particles(variant: str) -> None:
     gibbs = _coverage(variant, map_touched_move="gibbs")
     for k, (lo, hi) in BANDS.items():
         assert lo <= gibbs["end"][k] <= hi, ("end", k, gibbs)
-    liu_west = _coverage(variant)
+    liu_west = _coverage(variant, map_touched_move="liu-west")
     assert liu_west["end"]["cover90"] < BANDS["cover90"][0], liu_west
     # 50 ms after contact only better than the Liu–West move: in the bands on seeds 0 and 1, but on
     # seed 2 0.860 (NIPF) / 0.870 (FSPF), where the grid posterior itself holds the truth in 0.870
@@ -232,7 +232,7 @@ def test_where_the_move_does_not_apply_nothing_changes() -> None:
     SIR, NIPF and FSPF do change."""
     from csfilter.runner import Stepper
 
-    base = coverage_config(3, 1).replace(params={"steps": 240})
+    base = coverage_config(3, 1).replace(params={"steps": 240, "map_touched_move": "liu-west"})
     cases = [
         (base, ["nspf", "pjpf", "nipf"], ["compliant"]),
         (base, ["nspf", "pjpf"], ["rigid"]),
