@@ -120,7 +120,7 @@ def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: 
 
 _ATTEMPTS = 1 << 16  # the rejection's bound (each attempt accepts with probability > 0.997)
 WALK_SUB = 15 << 16  # the walls' random walk: a sub-counter of the map's purpose no map row uses
-JUMP_SUB = 14 << 16  # the walls' jump at a new contact phase: another such sub-counter
+JUMP_SUB = 10 << 16  # the walls' jump at a new contact phase: another (11–14 are .wallstats')
 
 
 @kernel(**OPTS, inline="always")

@@ -201,7 +201,12 @@ def _unid(html: str) -> str:
 # moved (claims.json of a CLI reproduction diffed key by key against main's: those 9 fields added).
 # Merged (yard2 + map3): the targets' "after" runs with auto now choose among five candidates, and
 # the new map fields echo: → 0f51896c08f2a78b.
-CLAIMS_DIGEST = "0f51896c08f2a78b"
+# Re-pinned when map_touched_move joined the params (issue 22.4): claims.json diffed key by key against
+# main's (0037120b37f38e6b → 7c5e11edb0d936c7): the only change is the new key, at its default
+# "liu-west", in the yardstick section's three echoed MuJoCo configs; every number and every result's
+# per-trial figures are the same.
+# Merged (+ calib3): → REPIN.
+CLAIMS_DIGEST = "REPIN"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:

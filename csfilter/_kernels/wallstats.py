@@ -1,0 +1,408 @@
+"""A touched particle's wall drawn from its exact conditional (``map_touched_move`` "gibbs"):
+the rigid wall's sufficient statistics, carried per particle, and the Gibbs move that reads them.
+
+Why it is exact. The rigid step is invariant under a shift of the wall and the particle together
+(λ depends on x + h·v + h²u/m − x_w; the integration is linear), and before its first contact a
+particle's path does not depend on its wall at all. So, given the particle's own noise (its
+inputs u_1 … u_t), its path is: free up to the first step k whose free prediction
+trig_k = x + h·v + h²u_k/m passes the wall, then pinned on the wall, x_j = x_w for j ≥ k (with
+v_k = (x_w − x_{k−1})/h, then v = 0), for as long as the wall pushes (λ > 0). Its likelihood as a
+function of x_w is then, on the *cell* C = (reach_{k−1} + ε, trig_k) of walls that give the same
+first contact (the largest free prediction before k, the contact tolerance ε):
+
+    Π_{j ≥ k, observed} N(o_j; x_w, σ_o²)  =  N(x_w; S/n, σ_o²/n)  (times what does not depend on x_w),
+
+n the observations since k and S their sum. The wall's conditional given the particle's noise is
+the prior times that Gaussian, cut to C: a truncated normal for a normal or uniform prior, drawn
+exactly; for a soft-uniform prior an independence Metropolis–Hastings step that proposes the
+likelihood's truncated normal and accepts with the prior's ratio. A draw restricted to the cell
+the current wall lies in leaves p(x_w | noise, data) invariant (Gibbs on a partition), so the
+resample–move stays exact where the Liu–West kernel it replaces is an approximation; the
+particle's state moves with its wall (x by the shift, v_k recomputed on the contact step).
+
+The move across cells (fixed-lag). The cells of a contact at each step of a window of SPAN steps
+about the first contact k0 are known from the particle's noise alone: its free path there (the
+positions before k0 it took, those after k0 it would have taken with the inputs it drew while
+pinned) and its reach. Once every one of them would have the particle pinned by now (v = 0
+whichever), the conditional on their union is a mixture: on the cell of a contact at step c, the
+prior × the Gaussian of the observations from c on × those before c as observations of the free
+path. The move draws a cell by its mass, then the wall within it, and rebuilds the particle's path
+from it (its contact step, its statistics; its position moves with the wall). The window is an
+auxiliary variable drawn at the contact from its conditional given the wall, uniformly among the
+SPAN windows that hold the contact's cell (so 2·LAG steps are kept either side of k0); given it,
+the draw is a Gibbs step of (wall, window) and exact. This removes the cell's cut-off from the
+posterior once the particles have come to share one contact step; before, and for a soft-uniform
+prior, the draw stays within the cell.
+
+A particle whose path leaves this form (touched by the tolerance ε with λ = 0, bounced off the
+wall, or pushed away on the step after contact, u < 0) is marked ``DIRTY`` and keeps the Liu–West
+move; so is one in contact at the start. The statistics are kept only where the form holds for
+every particle: the rigid model, no state noise or projection, a static wall, the applied-force
+sensor model (:func:`csfilter.filters.tracks_wall_stats`); elsewhere the array is empty and
+nothing here runs.
+
+Three passes, each a loop over one trial's particles, from :mod:`.drivers`:
+:func:`stats_before` (each step, before the move: the free prediction and input this step will
+use, rebuilt from the same Philox normals), :func:`stats_after` (after it: the cell, n and S) and
+:func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies of a resampling carry
+the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..kernel_cache import kernel
+from .fastmath import _ncdf
+from .layout import BIAS_ROW, N_BINS, OPTS, REACH, WALL_ROW
+from .philox import MAP, NOISE, normals2, uniforms2
+from .wallmap import JUMP_SUB, WALK_SUB, _map_value, _tnormal_draw
+
+# The steps kept about the first contact k0: the 2·LAG before it, k0 (slot CONTACT) and the 2·LAG
+# after it, each a slot: the free path's position there (XF), the observation (OB, NaN: none), the
+# reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the input (UU). Filled as the
+# particle goes (before its contact the last 2·LAG steps roll). The window of the move is SPAN of
+# them, from slot ST_OFF, drawn uniformly at the contact among the windows that hold it.
+LAG = 2
+SPAN = 2 * LAG + 1
+CONTACT = 2 * LAG
+SLOTS = 4 * LAG + 1
+# Rows of MapState.stats (N_STATS, T, N): per particle, then the slots' rows.
+(
+    ST_STATE,
+    ST_LO,
+    ST_HI,
+    ST_N,
+    ST_SUM,
+    ST_TRIG,
+    ST_XPREV,
+    ST_U,
+    ST_WALL,
+    ST_VPREV,
+    ST_VF,
+    ST_AGE,
+    ST_CUR,
+    ST_WOK,
+    ST_OFF,
+) = range(15)
+ST_XF = 15
+ST_OB = ST_XF + SLOTS
+ST_RC = ST_OB + SLOTS
+ST_UU = ST_RC + SLOTS
+N_STATS = ST_UU + SLOTS
+if SPAN > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
+    raise ValueError("the window's slots do not fit the map's scratch")
+# ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
+# left the form (the Liu–West move)
+FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
+# The Gibbs move's Philox sub-counters under the map's purpose (rows use j << 16, the walk 15 << 16,
+# the per-phase jump 10 << 16).
+DRAW_SUB = 14 << 16
+ACCEPT_SUB = 13 << 16
+CELL_SUB = 12 << 16
+ANCHOR_SUB = 11 << 16
+if len({DRAW_SUB, ACCEPT_SUB, CELL_SUB, ANCHOR_SUB, WALK_SUB, JUMP_SUB}) != 6:  # one stream, one use
+    raise ValueError("two of the map's Philox sub-counters are the same")
+
+
+@kernel(**OPTS, inline="always")
+def _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
+    """The applied force particle i of trial tr will use at step ``stp``: what
+    :func:`csfilter._kernels.step._move` computes, with its normal rebuilt from the same counter
+    (:func:`csfilter._kernels.philox.draw_normals`; no variant with two normals gets here)."""
+    n0 = 0.0
+    if method.noise_dims == 1:
+        z0, z1 = normals2(k0, k1, i // 2, stp, NOISE, 0)
+        n0 = z0 if i % 2 == 0 else z1
+    rb = r - wmap.theta[BIAS_ROW, tr, i]
+    base = uk if params.ft_contact else rb
+    ui = base
+    if method.input_noise:
+        ui = base + params.input_noise * n0
+    if method.force_state:
+        fs = ps.u[tr, i] + params.force_walk_noise * n0
+        ui = uk + fs if params.ft_contact else fs
+    return ui
+
+
+@kernel(**OPTS)
+def stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
+    """Before step ``stp`` of trial tr: each particle's free prediction (the rigid contact check
+    of :func:`csfilter._kernels.step._move`, the same arithmetic), its input and its position."""
+    st = wmap.stats
+    h = params.dt
+    h2m = h * h / params.mass
+    for i in range(ps.x.shape[1]):
+        if st[ST_STATE, tr, i] == DIRTY:
+            continue
+        ui = _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method)
+        st[ST_TRIG, tr, i] = ps.x[tr, i] + h * ps.v[tr, i] + h2m * ui
+        st[ST_U, tr, i] = ui
+        st[ST_XPREV, tr, i] = ps.x[tr, i]
+        st[ST_VPREV, tr, i] = ps.v[tr, i]
+
+
+@kernel(**OPTS, inline="always")
+def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
+    st[ST_XF + d, tr, i] = xf
+    st[ST_OB + d, tr, i] = ob
+    st[ST_RC + d, tr, i] = rc
+    st[ST_UU + d, tr, i] = uu
+
+
+@kernel(**OPTS)
+def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
+    """After step ``stp`` (observation ``o``, NaN: none): a free particle's cell keeps its reach
+    (and its last 2·LAG steps roll into the slots); one that touched with the wall pushing starts
+    its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
+    pinned one adds its observation (and fills the slots after k0, the free path continued with
+    its inputs); any other leaves the form (DIRTY)."""
+    st = wmap.stats
+    theta = wmap.theta
+    has_obs = o == o
+    h = params.dt
+    hm = h / params.mass
+    h2m = h * hm
+    for i in range(ps.x.shape[1]):
+        state = st[ST_STATE, tr, i]
+        if state == DIRTY:
+            continue
+        w = theta[WALL_ROW, tr, i]
+        pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
+        if state == FREE:
+            if theta[REACH, tr, i] < np.inf:
+                for d in range(CONTACT - 1):
+                    xf, ob = st[ST_XF + d + 1, tr, i], st[ST_OB + d + 1, tr, i]
+                    _slot(st, tr, i, d, xf, ob, st[ST_RC + d + 1, tr, i], st[ST_UU + d + 1, tr, i])
+                _slot(st, tr, i, CONTACT - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+                st[ST_LO, tr, i] = theta[REACH, tr, i]
+                continue
+            if not pushed:
+                st[ST_STATE, tr, i] = DIRTY
+                continue
+            st[ST_STATE, tr, i] = JUST_PINNED
+            st[ST_HI, tr, i] = st[ST_TRIG, tr, i]
+            st[ST_N, tr, i] = 0.0
+            st[ST_SUM, tr, i] = 0.0
+            _slot(st, tr, i, CONTACT, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+            st[ST_VF, tr, i] = st[ST_VPREV, tr, i] + hm * st[ST_U, tr, i]
+            st[ST_AGE, tr, i] = 0.0
+            st[ST_CUR, tr, i] = CONTACT
+            st[ST_WOK, tr, i] = 1.0
+            # the window: one of the SPAN that hold the contact's cell, uniformly (an auxiliary
+            # variable drawn from its conditional, so the move given it is exact)
+            ua, _ = uniforms2(k0, k1, i, stp, MAP, ANCHOR_SUB)
+            st[ST_OFF, tr, i] = float(min(int(ua * SPAN), SPAN - 1))
+        elif pushed and (state == PINNED or st[ST_U, tr, i] >= 0.0):
+            # the step after contact: pushed for every wall of the cell only if u ≥ 0
+            st[ST_STATE, tr, i] = PINNED
+            age = st[ST_AGE, tr, i] + 1.0
+            st[ST_AGE, tr, i] = age
+            u = st[ST_U, tr, i]
+            if age <= CONTACT:  # the free path the particle would have taken past k0
+                d = CONTACT + int(age)
+                xp = st[ST_XF + d - 1, tr, i]
+                xf = xp + h * st[ST_VF, tr, i] + h2m * u
+                st[ST_VF, tr, i] += hm * u
+                _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
+            elif age == CONTACT + 1 and not u >= 0.0:
+                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
+        else:
+            st[ST_STATE, tr, i] = DIRTY
+            continue
+        st[ST_WALL, tr, i] = w
+        if has_obs:
+            st[ST_N, tr, i] += 1.0
+            st[ST_SUM, tr, i] += o - (ps.x[tr, i] - w)
+
+
+@kernel(**OPTS, inline="always")
+def _soft_log_density(x, a, b, s):  # type: ignore[no-untyped-def]
+    """log of the soft-uniform prior's unnormalised density: 0 on [a, b], −d²/2s² at a distance d beyond."""
+    d = max(a - x, 0.0) + max(x - b, 0.0)
+    return -0.5 * (d / s) * (d / s)
+
+
+@kernel(**OPTS)
+def _conditional_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untyped-def]
+    """A draw of particle i's wall from its conditional: the prior × N(x_w; S/n, σ_o²/n) on its cell."""
+    j = WALL_ROW
+    a = max(st[ST_LO, tr, i] + eps, prior.lo[j])
+    b = min(st[ST_HI, tr, i], prior.hi[j])
+    old = st[ST_WALL, tr, i]
+    n = st[ST_N, tr, i]
+    if not a < b:
+        return old
+    prec = n / (sigma_o * sigma_o)
+    lik_mean = st[ST_SUM, tr, i] / n if n > 0.0 else 0.0
+    soft = prior.core_hi[j] > prior.core_lo[j]
+    if prior.uniform[j] or soft:
+        if n == 0.0:
+            if soft:
+                return old  # the identity (an MH step that never proposes): invariant
+            k0, k1, stp = key
+            u, _ = uniforms2(k0, k1, i, stp, MAP, DRAW_SUB)
+            return a + (b - a) * u
+        value = _tnormal_draw(lik_mean, 1.0 / math.sqrt(prec), a, b, key, i, DRAW_SUB)
+        if soft:
+            k0, k1, stp = key
+            u, _ = uniforms2(k0, k1, i, stp, MAP, ACCEPT_SUB)
+            lo, hi, s = prior.core_lo[j], prior.core_hi[j], prior.std[j]
+            if math.log(max(u, 1e-300)) > _soft_log_density(value, lo, hi, s) - _soft_log_density(old, lo, hi, s):
+                return old
+        return value
+    p0 = 1.0 / (prior.std[j] * prior.std[j])
+    post = p0 + prec
+    mean = (prior.mean[j] * p0 + st[ST_SUM, tr, i] / (sigma_o * sigma_o)) / post
+    return _tnormal_draw(mean, 1.0 / math.sqrt(post), a, b, key, i, DRAW_SUB)
+
+
+@kernel(**OPTS, inline="always")
+def _log_mass(a, b):  # type: ignore[no-untyped-def]
+    """log(Φ(b) − Φ(a)), a < b, through the upper tail where a > 0 (−inf where it underflows)."""
+    if a > 0.0:
+        m = _ncdf(-a) - _ncdf(-b)
+    else:
+        m = _ncdf(b) - _ncdf(a)
+    return math.log(m) if m > 0.0 else -np.inf
+
+
+@kernel(**OPTS)
+def _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
+    """log of the conditional's mass on the cell of a contact at slot c of the window from slot
+    ``off``: the free observations before it, the prior × the Gaussian of the observations from
+    it on, integrated over the cell (sums relative to ``ref``; the terms every cell of the window
+    shares left out); −inf for an empty cell or one whose walls would not all stay pushed (an
+    input u < 0 after it)."""
+    a = max(st[ST_RC + c, tr, i] + eps, lo)
+    b = min(st[ST_XF + c, tr, i], hi)
+    if not a < b:
+        return -np.inf
+    for d in range(c + 1, SLOTS):
+        if not st[ST_UU + d, tr, i] >= 0.0:
+            return -np.inf
+    n = base_n
+    sm = base_s
+    quad = 0.0
+    for d in range(off, off + SPAN):
+        ob = st[ST_OB + d, tr, i]
+        if not ob == ob:
+            continue
+        if d < c:  # free: an observation of the free path
+            z = ob - st[ST_XF + d, tr, i]
+        else:  # pinned: an observation of the wall
+            n += 1.0
+            sm += ob - ref
+            z = ob - ref
+        quad += z * z
+    prec = n * inv2 + p0
+    if not prec > 0.0:
+        return -np.inf
+    mean = (sm * inv2 + p0 * m0) / prec
+    sd = 1.0 / math.sqrt(prec)
+    lm = -0.5 * quad * inv2 + 0.5 * prec * mean * mean - 0.5 * math.log(prec)
+    return lm + _log_mass((a - ref - mean) / sd, (b - ref - mean) / sd)
+
+
+@kernel(**OPTS)
+def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
+    """A draw of particle i's wall from its conditional on the union of its window's cells (a
+    contact at any of the window's steps, the free path before it: the particle's noise and its
+    window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
+    wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
+    SPAN values."""
+    j = WALL_ROW
+    ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
+    cur = int(st[ST_CUR, tr, i])
+    off = int(st[ST_OFF, tr, i])
+    end = off + SPAN
+    inv2 = 1.0 / (sigma_o * sigma_o)
+    base_n = st[ST_N, tr, i]  # the observations after the window (every cell's)
+    base_s = st[ST_SUM, tr, i] - base_n * ref
+    for d in range(cur, end):
+        ob = st[ST_OB + d, tr, i]
+        if ob == ob:
+            base_n -= 1.0
+            base_s -= ob - ref
+    p0 = 0.0 if prior.uniform[j] else 1.0 / (prior.std[j] * prior.std[j])
+    m0 = 0.0 if prior.uniform[j] else prior.mean[j] - ref
+    lo = prior.lo[j]
+    hi = prior.hi[j]
+    top = -np.inf
+    for c in range(off, end):
+        logm[c - off] = _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
+        top = max(top, logm[c - off])
+    if not top > -np.inf:
+        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+    total = 0.0
+    for c in range(off, end):
+        total += math.exp(logm[c - off] - top)
+    k0, k1, stp = key
+    u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
+    target = u * total
+    pick = cur
+    acc = 0.0
+    for c in range(off, end):
+        m = math.exp(logm[c - off] - top)
+        if m > 0.0:
+            acc += m
+            pick = c
+            if acc >= target:
+                break
+    n = base_n
+    sm = base_s
+    for d in range(pick, end):
+        ob = st[ST_OB + d, tr, i]
+        if ob == ob:
+            n += 1.0
+            sm += ob - ref
+    st[ST_CUR, tr, i] = pick
+    st[ST_N, tr, i] = n
+    st[ST_SUM, tr, i] = sm + n * ref
+    st[ST_LO, tr, i] = st[ST_RC + pick, tr, i]
+    st[ST_HI, tr, i] = st[ST_XF + pick, tr, i]
+    return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+
+
+@kernel(**OPTS)
+def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore[no-untyped-def]
+    """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
+    a draw from its exact conditional, its state moved with it (x by the shift from the wall it
+    holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
+    ``buf``: scratch of at least SPAN values (the cells' log masses)."""
+    st = wmap.stats
+    theta = wmap.theta
+    phi = wmap.phi
+    j = WALL_ROW
+    lo = prior.lo[j]
+    hi = prior.hi[j]
+    logit = prior.logit[j]
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(ps.x.shape[1]):
+        state = st[ST_STATE, tr, i]
+        if state == JUST_PINNED or state == PINNED:
+            soft = prior.core_hi[j] > prior.core_lo[j]
+            if state == PINNED and st[ST_AGE, tr, i] >= CONTACT + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
+                # every cell of the window pinned by now (v = 0): a move across cells
+                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
+            else:
+                value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+            if logit:
+                f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
+                phi[j, tr, i] = math.log(f) - math.log1p(-f)
+                value = _map_value(phi[j, tr, i], lo, hi, True)
+            else:
+                phi[j, tr, i] = value
+            ps.x[tr, i] += value - theta[j, tr, i]
+            if state == JUST_PINNED:
+                ps.v[tr, i] = (value - st[ST_XPREV, tr, i]) / params.dt
+            theta[j, tr, i] = value
+            st[ST_WALL, tr, i] = value
+        t = theta[j, tr, i]
+        vlo = min(vlo, t)
+        vhi = max(vhi, t)
+    qlo[j] = vlo
+    qhi[j] = vhi

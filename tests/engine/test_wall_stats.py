@@ -1,0 +1,280 @@
+"""The touched wall's exact move (``map_touched_move`` "gibbs", :mod:`csfilter._kernels.wallstats`).
+
+Checked here:
+
+- the statistics are what they say: the free prediction rebuilt from the same Philox normals is
+  the free particles' new position; a pinned particle sits on its wall and its (n, S) are the
+  count and sum of the last n observations;
+- the move draws from the conditional it states: from closed-form statistics, the draws of
+  20,000 particles against the truncated normal (normal prior) and, for a soft-uniform prior,
+  the Metropolis–Hastings step leaves that conditional invariant (a start drawn from it stays
+  distributed as it);
+- the posterior agrees with the grid reference of ``test_map`` (the judge), with its tolerances
+  and its one-sided check 3 steps after contact, for a normal and a soft-uniform prior. (At 150
+  particles it passes there two-sided too, log std ratio +0.093 against 0.187; at 1000 particles
+  the posterior is then 14 % wider than the grid's, +0.139 against 0.108 — and the Liu–West move's
+  16 %, +0.155 against 0.110: common to both, so not this move's; nor the grid filters' own
+  Monte-Carlo error: with 4000 particles each +0.135 against 0.111; what makes it is open.)
+- where the move does not apply, the outputs are the Liu–West move's to the bit;
+- the calibration at the dashboard's size (issue 22.4), slow.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+from test_map import Case, _assert_agrees
+
+from csfilter._kernels import wallstats as ws
+from csfilter._kernels.layout import REACH, WALL_ROW
+from csfilter.filters import ParticleFilter
+from csfilter.paper.calibration import coverage_config, wall_coverage
+from csfilter.params import Params
+from csfilter.scenario import simulate
+
+TRIALS = 300
+BANDS = {"cover90": (0.87, 0.93), "cover50": (0.44, 0.56)}  # issue 22.4: two binomial s.e. of 300 trials
+
+
+def _filter(variant: str, p: Params, trials: int) -> ParticleFilter:
+    pf = ParticleFilter(variant, "rigid", p, seed=4, trial_ids=list(range(trials)), estimate_map=True)
+    assert pf.tracks_wall_stats
+    return pf
+
+
+@pytest.mark.parametrize("variant", ["sir", "nipf", "fspf"])
+def test_the_statistics_follow_the_particles(variant: str) -> None:
+    p = Params.from_dict(
+        {"steps": 260, "particles": 200, "wall_prior_mean": 0.053, "wall_prior_std": 0.005, "map_touched_move": "gibbs"}
+    )
+    traj = simulate(p, 3, 1)
+    pf = _filter(variant, p, 3)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    st = pf.map_state.stats
+    pinned_seen = 0
+    for s in range(traj.steps):
+        pf.step(traj.reading[:, s : s + 1], traj.obs[:, s + 1 : s + 2])
+        state = st[ws.ST_STATE]
+        free = (state == ws.FREE) & (pf.theta[REACH] < np.inf)
+        # a free step's new position is its free prediction: the rebuilt input is the step's own
+        np.testing.assert_allclose(pf.x[free], st[ws.ST_TRIG][free], rtol=0, atol=1e-15)
+        assert np.all(st[ws.ST_LO][free] == pf.theta[REACH][free])
+        pinned = (state == ws.PINNED) | (state == ws.JUST_PINNED)
+        np.testing.assert_allclose(pf.x[pinned], pf.theta[WALL_ROW][pinned], rtol=0, atol=1e-15)
+        assert np.all(st[ws.ST_LO][pinned] < pf.theta[WALL_ROW][pinned])
+        assert np.all(pf.theta[WALL_ROW][pinned] < st[ws.ST_HI][pinned])
+        for t, i in zip(*np.nonzero(pinned), strict=True):
+            n = int(st[ws.ST_N, t, i])
+            assert n >= 1
+            np.testing.assert_allclose(st[ws.ST_SUM, t, i], traj.obs[t, s + 2 - n : s + 2].sum(), rtol=1e-12)
+        pinned_seen += int(pinned.sum())
+    assert pinned_seen > 0 and (st[ws.ST_STATE] == ws.PINNED).mean() > 0.9  # the palm rests on the wall
+
+
+def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Every particle of one trial in the state ``stats`` (rows of MapState.stats), pinned, holding
+    ``walls``: the walls after one move (stats_move called directly)."""
+    n = walls.size
+    pf = _filter("nipf", p.replace(particles=n), 1)
+    pf.initialize(np.zeros(1), np.zeros(1))
+    st = pf.map_state.stats
+    for row, value in stats.items():
+        st[row] = value
+    st[ws.ST_STATE] = ws.PINNED
+    st[ws.ST_WALL, 0] = walls
+    pf.theta[WALL_ROW, 0] = walls
+    pf.phi[WALL_ROW, 0] = walls
+    pf.theta[REACH] = np.inf
+    pf.x[0] = walls
+    pf.contact[:] = True
+    lo, hi = np.zeros(4), np.zeros(4)
+    key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(seed))
+    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, lo, hi, np.empty(ws.SPAN))
+    out = pf.theta[WALL_ROW, 0].copy()
+    np.testing.assert_array_equal(pf.x[0], out)  # the particle moves with its wall
+    assert lo[WALL_ROW] == out.min() and hi[WALL_ROW] == out.max()
+    return out
+
+
+def test_the_move_draws_the_conditional_of_a_normal_prior() -> None:
+    # a prior as informative as the observations, so that a draw that left it out would show
+    p = Params.from_dict({"wall_prior_mean": 0.0503, "wall_prior_std": 0.0002, "map_touched_move": "gibbs"})
+    n_obs, mean_obs = 9, 0.0504
+    stats = {ws.ST_LO: 0.0502, ws.ST_HI: 0.0509, ws.ST_N: n_obs, ws.ST_SUM: n_obs * mean_obs}
+    out = _moved(p, stats, np.full(20_000, 0.0505))
+    prec = 1 / p.wall_prior_std**2 + n_obs / p.obs_noise**2
+    mu = (p.wall_prior_mean / p.wall_prior_std**2 + n_obs * mean_obs / p.obs_noise**2) / prec
+    sd = 1 / math.sqrt(prec)
+    lo = 0.0502 + p.contact_tolerance
+    ref = sps.truncnorm((lo - mu) / sd, (0.0509 - mu) / sd, loc=mu, scale=sd)
+    assert out.min() > lo and out.max() < 0.0509
+    assert sps.kstest(out, ref.cdf).pvalue > 1e-3
+
+
+def test_the_move_leaves_a_soft_uniform_conditional_invariant() -> None:
+    """Soft-uniform prior (core [49.9, 50.1] mm, tails of std 0.05 mm): the MH step proposes the
+    likelihood's truncated normal and accepts by the prior's ratio; from the exact conditional it
+    stays the exact conditional (and it does move)."""
+    a, b, s = 0.0499, 0.0501, 0.00005
+    p = Params.from_dict(
+        {
+            "wall_prior": "soft-uniform",
+            "wall_prior_lo": a,
+            "wall_prior_hi": b,
+            "wall_prior_std": s,
+            "map_touched_move": "gibbs",
+        }
+    )
+    n_obs, mean_obs, cell = 4, 0.0502, (0.0495, 0.0506)
+    stats = {ws.ST_LO: cell[0], ws.ST_HI: cell[1], ws.ST_N: n_obs, ws.ST_SUM: n_obs * mean_obs}
+    grid = np.linspace(cell[0], cell[1], 200_001)
+    d = np.maximum(a - grid, 0) + np.maximum(grid - b, 0)
+    dens = np.exp(-0.5 * (d / s) ** 2 - 0.5 * n_obs * ((grid - mean_obs) / p.obs_noise) ** 2)
+    cdf = np.cumsum(dens)
+    cdf /= cdf[-1]
+    start = np.interp(np.random.default_rng(3).random(20_000), cdf, grid)
+    out = _moved(p, stats, start)
+    assert 0.3 < np.mean(out != start) < 1.0  # it moves, and sometimes rejects
+    assert sps.kstest(out, lambda x: np.interp(x, grid, cdf)).pvalue > 1e-3
+
+
+def test_the_window_move_draws_the_conditional_over_its_cells() -> None:
+    """Well after the first contact: the wall drawn from the conditional on the union of its
+    window's cells (a contact at each of its steps, the free path before it), against that
+    density computed on a grid: on cell c the prior × the observations from slot c on as of the
+    wall × those before it as of the free path, × the later observations' Gaussian (n_b, mean
+    m_b). The window is the first SPAN of the kept slots; those after it are unobserved here."""
+    mm = 1e-3
+    p = Params.from_dict({"wall_prior_mean": 50.5 * mm, "wall_prior_std": 1 * mm, "map_touched_move": "gibbs"})
+    rc = np.array([49.0, 49.6, 50.2, 50.8, 51.4]) * mm
+    xf = np.array([49.6, 50.2, 50.8, 51.4, 52.0]) * mm
+    ob = np.array([49.9, 50.6, 50.6, 50.4, 50.5]) * mm
+    assert ws.SPAN == ob.size
+    n_b, m_b = 20, 50.3 * mm
+    cur = 2
+    stats = {ws.ST_N: n_b + ob.size - cur, ws.ST_SUM: n_b * m_b + ob[cur:].sum(), ws.ST_AGE: ws.CONTACT + 2}
+    stats |= {ws.ST_WOK: 1, ws.ST_OFF: 0, ws.ST_CUR: cur, ws.ST_LO: rc[cur], ws.ST_HI: xf[cur]}
+    for d in range(ws.SLOTS):
+        later = d >= ws.SPAN  # kept, after the window: unobserved, pinned whichever
+        x = 52.0 * mm + d * 0.6 * mm
+        stats |= {ws.ST_RC + d: x - 0.6 * mm if later else rc[d], ws.ST_XF + d: x if later else xf[d]}
+        stats |= {ws.ST_OB + d: np.nan if later else ob[d], ws.ST_UU + d: 2.0}
+    out = _moved(p, stats, np.full(20_000, 50.5 * mm))
+    grid = np.linspace(rc[0], xf[-1], 300_001)
+    cell = np.clip(np.searchsorted(xf, grid), 0, ws.SPAN - 1)
+    s2 = p.obs_noise**2
+    logd = -0.5 * ((grid - p.wall_prior_mean) / p.wall_prior_std) ** 2 - 0.5 * n_b * (grid - m_b) ** 2 / s2
+    for d in range(ws.SPAN):
+        logd += np.where(d < cell, -0.5 * (ob[d] - xf[d]) ** 2 / s2, -0.5 * (ob[d] - grid) ** 2 / s2)
+    cdf = np.cumsum(np.exp(logd - logd.max()))
+    cdf /= cdf[-1]
+    picked = np.searchsorted(xf, out)
+    assert 0.05 < np.mean(picked != cur) < 0.95  # it crosses cells
+    assert sps.kstest(out, lambda x: np.interp(x, grid, cdf)).pvalue > 1e-3
+
+
+@pytest.fixture(scope="module")
+def rigid_gibbs() -> Case:
+    return Case("rigid", map_touched_move="gibbs")
+
+
+@pytest.mark.slow
+def test_the_gibbs_posterior_agrees_with_the_grid_reference(rigid_gibbs: Case) -> None:
+    """NIPF, rigid model, 150 particles: mean and std against the grid of known-wall filters on
+    test_map's 30 data sets and checkpoints, with its tolerances."""
+    _assert_agrees(rigid_gibbs.stats(rigid_gibbs.posterior(150)))
+
+
+@pytest.mark.slow
+def test_a_soft_uniform_gibbs_posterior_agrees_with_the_grid_reference() -> None:
+    """test_map's soft-uniform case (flat on [19, 23] mm, tails of std 2 mm; the Liu–West move's std
+    is 10 % narrower than the grid's at the end there, an xfail): with the Metropolis–Hastings step
+    within the cell it agrees (at the end: log std ratio −0.006, tolerance 0.055)."""
+    soft = Case(
+        "rigid",
+        wall_prior="soft-uniform",
+        wall_prior_lo=0.019,
+        wall_prior_hi=0.023,
+        wall_prior_std=0.002,
+        map_touched_move="gibbs",
+    )
+    _assert_agrees(soft.stats(soft.posterior(150)))
+
+
+def _coverage(variant: str, **params: Any) -> dict[str, dict[str, float]]:
+    cfg = coverage_config(TRIALS, 0, particles=150, **params).replace(filters=[variant], models=["rigid"])
+    return wall_coverage(cfg, (0.05,))["pairs"][f"{variant}/rigid"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["nipf", "fspf"])
+def test_the_gibbs_move_is_calibrated_at_150_particles(variant: str) -> None:
+    """The README's measurement (300 trials, seed 0, one filter of 150 particles): at the end the
+    90 % and 50 % intervals in the issue's bands (measured on seeds 0-2), where the Liu–West move
+    is below them."""
+    gibbs = _coverage(variant, map_touched_move="gibbs")
+    for k, (lo, hi) in BANDS.items():
+        assert lo <= gibbs["end"][k] <= hi, ("end", k, gibbs)
+    liu_west = _coverage(variant, map_touched_move="liu-west")
+    assert liu_west["end"]["cover90"] < BANDS["cover90"][0], liu_west
+    # 50 ms after contact only better than the Liu–West move: in the bands on seeds 0 and 1, but on
+    # seed 2 0.860 (NIPF) / 0.870 (FSPF), where the grid posterior itself holds the truth in 0.870
+    assert gibbs["+50 ms"]["cover90"] > liu_west["+50 ms"]["cover90"], (gibbs, liu_west)
+
+
+def test_where_the_move_does_not_apply_nothing_changes() -> None:
+    """The compliant model, the filters with state noise, a moving wall and the contact sensor
+    model carry no statistics: with "gibbs" their outputs are Liu–West's to the bit; the rigid
+    SIR, NIPF and FSPF do change."""
+    from csfilter.runner import Stepper
+
+    base = coverage_config(3, 1).replace(params={"steps": 240, "map_touched_move": "liu-west"})
+    cases = [
+        (base, ["nspf", "pjpf", "nipf"], ["compliant"]),
+        (base, ["nspf", "pjpf"], ["rigid"]),
+        (base.replace(params={"wall_motion": "random_walk"}), ["nipf"], ["rigid"]),
+        (base.replace(params={"ft_model": "contact"}), ["nipf"], ["rigid"]),
+    ]
+    for cfg, filters, models in cases:
+        cfg = cfg.replace(filters=filters, models=models)
+        a = Stepper(cfg, traces="none").advance(240).outputs
+        b = Stepper(cfg.replace(params={"map_touched_move": "gibbs"}), traces="none").advance(240).outputs
+        for pair in a:
+            np.testing.assert_array_equal(a[pair], b[pair], err_msg=str(pair))
+    cfg = base.replace(filters=["sir", "nipf", "fspf"], models=["rigid"])
+    a = Stepper(cfg, traces="none").advance(240).outputs
+    b = Stepper(cfg.replace(params={"map_touched_move": "gibbs"}), traces="none").advance(240).outputs
+    assert all(not np.array_equal(a[pair], b[pair]) for pair in a)
+
+
+def test_the_move_is_the_same_in_any_blocks_and_threads() -> None:
+    """The statistics live in the filter between calls: stepping one row at a time (the live
+    dashboard) or in one block, on the calling thread or on threads, gives the same outputs."""
+    from csfilter.runner import Stepper
+
+    cfg = coverage_config(4, 5, map_touched_move="gibbs").replace(
+        filters=["nipf", "fspf"], models=["rigid"], params={"steps": 230}
+    )
+    outs = []
+    for block in (1, 230):
+        s = Stepper(cfg, traces="none")
+        parts: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in s.filters}
+        while not s.done:
+            adv = s.advance(block)
+            for pair in parts:
+                parts[pair].append(adv.outputs[pair])
+        outs.append({pair: np.concatenate(v, axis=1) for pair, v in parts.items()})
+    for pair in outs[0]:
+        np.testing.assert_array_equal(outs[0][pair], outs[1][pair])
+    p = cfg.params
+    traj = simulate(p, 4, 5)
+    runs = []
+    for parallel in (False, True):
+        pf = ParticleFilter("nipf", "rigid", p, seed=5, trial_ids=list(range(4)), estimate_map=True, parallel=parallel)
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        runs.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
+    np.testing.assert_array_equal(runs[0], runs[1])
