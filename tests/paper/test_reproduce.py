@@ -205,8 +205,8 @@ def _unid(html: str) -> str:
 # main's (0037120b37f38e6b → 7c5e11edb0d936c7): the only change is the new key, at its default
 # "liu-west", in the yardstick section's three echoed MuJoCo configs; every number and every result's
 # per-trial figures are the same.
-# Merged (+ calib3): → REPIN.
-CLAIMS_DIGEST = "REPIN"
+# Merged (+ calib3: the new key map_touched_move echoes; the per-phase jump on its own sub-counter): → 4031c14544ace3e9.
+CLAIMS_DIGEST = "4031c14544ace3e9"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
