@@ -1,6 +1,6 @@
 """The agreement check: an implementation is timed only if it runs the filter csfilter runs.
 
-Four tests per implementation. The three statistical ones are judged against csfilter's own
+Five tests per implementation. The four statistical ones are judged against csfilter's own
 null distribution — what the test gives for ``len(null)`` pseudo-peers made of R fresh
 csfilter runs each — so no implementation sets its own tolerance:
 
@@ -9,23 +9,37 @@ csfilter runs each — so no implementation sets its own tolerance:
    se² = s²_peer/R + s²_cs/M; D = Σ_q mean_k z² (≈ 2 when both estimate the same posterior;
    steps are correlated, so D fluctuates more than a χ² would). At steps where neither has any
    spread (every particle resting on the wall), the means must agree to ``atol``. The pooled
-   se is robust where csfilter's own spread is tiny, but it grows with the peer's spread: test 2
-   bounds that spread.
+   se is robust where csfilter's own spread is tiny, but it grows with the peer's spread: tests
+   2 and 3 bound that spread.
 2. **Variance ratio** (``V``): Σ_k s²_peer / Σ_k s²_cs of the posterior mean position across
    seeds, its |log|: the Monte Carlo error of the estimate, which scales as 1/N. Fewer
    particles or no resampling make it larger, so a noisier, cheaper filter cannot widen test
    1's tolerance. (The contact confidence's ratio is reported, not judged: its spread sits in
    the few steps of contact onset and varies sevenfold between sets of csfilter runs.)
-3. **Resampling count** (``C``): resamplings per run of the peer (mean over its R runs) against
+3. **Step variance** (``I``): the same for each step's change of the posterior mean position,
+   m_k − m_{k−1}, as |log mean_k (s²_peer,k / s²_cs,k)|. The level's error persists over many
+   steps (test 2 sums a few independent values per run); a step's change carries that step's
+   fresh Monte Carlo error (the propagated input noise and the resampling, both ∝ 1/N), and each
+   step weighs the same, so this test sees a cheaper filter with fewer seeds.
+4. **Resampling count** (``C``): resamplings per run of the peer (mean over its R runs) against
    csfilter's pool, |d| / (s_cs·sqrt(1/R + 1/M)). A wider likelihood or a lower ESS threshold
    resamples less often. Only steps before the last count: particles resamples a step's weights
    at the start of the next step.
-4. **Particles seen by the resampler**: every resampling of every run must be given exactly N
+5. **Particles seen by the resampler**: every resampling of every run must be given exactly N
    weights (exact, no statistics).
 
-Tests 1–3 pass if the statistic is ≤ the largest of the null's. An implementation that runs the
+Tests 1–4 pass if the statistic is ≤ the largest of the null's. An implementation that runs the
 same filter is refused by each with probability 1/(len(null)+1), by any with at most
-3/(len(null)+1); the seeds are fixed, so the outcome is deterministic.
+4/(len(null)+1); the seeds are fixed, so the outcome is deterministic.
+
+Power, measured at 150 particles × 300 steps with M = 256 (the threshold the 99th percentile of
+189 csfilter pseudo-peers, as the largest of 99 is; banks of independent runs cut into disjoint
+sets of R seeds): with R = 24 a peer running N/3 particles behind a faked resampler tally was
+refused in 20 of 20 sets (by tests 2 and 3), the input noise 20 % low in 20 of 20 (by test 1);
+the honest numpy reference and FilterPy were refused by one of tests 1–3 in 3 and 2 of 80 sets.
+With the former setting (R = 6, M = 32, the threshold at the 95th percentile as with 19
+pseudo-peers) test 3 refused N/3 in 80 of 80 sets where test 2 refused 62 %, but the input
+noise 20 % low was refused in only 31 % (test 1): that case needs the seeds.
 """
 
 from __future__ import annotations
@@ -116,6 +130,16 @@ def variance_ratio(peer: F64, pool: F64, atol: float = 1e-9) -> tuple[float, dic
     return (abs(float(np.log(v))) if v > 0 else float("inf")), per
 
 
+def step_variance_ratio(peer: F64, pool: F64, atol: float = 1e-9) -> tuple[float, float]:
+    """(|log mean_k (s²_peer,k / s²_cs,k)|, the mean ratio) of each step's change of the posterior
+    mean position across seeds, over the steps where csfilter's changes spread."""
+    a, b = np.diff(peer[:, :, 0], axis=1), np.diff(pool[:, :, 0], axis=1)
+    vp, vc = a.var(axis=0, ddof=1), b.var(axis=0, ddof=1)
+    keep = np.sqrt(vc) > atol
+    r = float(np.mean(vp[keep] / vc[keep])) if keep.any() else 1.0
+    return (abs(float(np.log(r))) if r > 0 else float("inf")), r
+
+
 def count_distance(peer: NDArray[np.int64], pool: NDArray[np.int64]) -> float:
     """|mean resamplings per peer run − pool's| in units of csfilter's standard error."""
     d = float(peer.mean() - pool.mean())
@@ -139,6 +163,9 @@ class Agreement:
     variance: float = 0.0
     variance_per_quantity: dict[str, float] = field(default_factory=dict)
     variance_null: tuple[float, ...] = ()
+    step_variance: float = 0.0
+    step_ratio: float = 1.0
+    step_variance_null: tuple[float, ...] = ()
     resamplings: float | None = None  # the peer's mean per run
     resamplings_pool: float = 0.0
     count: float | None = None
@@ -156,6 +183,8 @@ class Agreement:
         out = {"physics": self.statistic <= self.limit and self.exact_mismatch == 0}
         if self.variance_null:
             out["variance"] = self.variance <= max(self.variance_null)
+        if self.step_variance_null:
+            out["step variance"] = self.step_variance <= max(self.step_variance_null)
         if self.count is not None and self.count_null:
             out["resamplings"] = self.count <= max(self.count_null)
         if self.sizes_seen is not None:
@@ -184,6 +213,11 @@ class Agreement:
             parts.append(
                 f"variance ratio [{vq}]: |log| {self.variance:.2f} {cmp('variance')} {max(self.variance_null):.2f}"
             )
+        if self.step_variance_null:
+            parts.append(
+                f"step variance ratio {self.step_ratio:.2f}: |log| {self.step_variance:.2f} "
+                f"{cmp('step variance')} {max(self.step_variance_null):.2f}"
+            )
         if self.count is not None and self.count_null:
             parts.append(
                 f"resamplings/run {self.resamplings:.1f} vs {self.resamplings_pool:.1f}: "
@@ -211,22 +245,26 @@ class Reference:
     pool_counts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     variance_null: tuple[float, ...] = ()
     count_null: tuple[float, ...] = ()
+    step_variance_null: tuple[float, ...] = ()
 
     @classmethod
     def build(
-        cls, problem: Problem, *, steps: int | None = None, seeds: int = 8, pool: int = 64, null_reps: int = 99
+        cls, problem: Problem, *, steps: int | None = None, seeds: int = 24, pool: int = 256, null_reps: int = 99
     ) -> Reference:
         steps = problem.steps if steps is None else steps
         ref = csfilter_runs(problem, 10_000, pool, steps)
         assert ref.counts is not None
-        d_null, v_null, c_null = [], [], []
+        d_null, v_null, i_null, c_null = [], [], [], []
         for b in range(null_reps):
             fake = csfilter_runs(problem, 20_000 + b, seeds, steps)
             assert fake.counts is not None
             d_null.append(statistic(fake.traces, ref.traces)[0])
             v_null.append(variance_ratio(fake.traces, ref.traces)[0])
+            i_null.append(step_variance_ratio(fake.traces, ref.traces)[0])
             c_null.append(count_distance(fake.counts, ref.counts))
-        return cls(problem, steps, seeds, ref.traces, tuple(d_null), ref.counts, tuple(v_null), tuple(c_null))
+        return cls(
+            problem, steps, seeds, ref.traces, tuple(d_null), ref.counts, tuple(v_null), tuple(c_null), tuple(i_null)
+        )
 
     def check(self, impl: type[Implementation], name: str | None = None) -> Agreement:
         """Run ``impl`` over seeds 0 … R−1 and compare it with the pool."""
@@ -241,6 +279,7 @@ class Reference:
         pool = self.pool[:, : peer.shape[1], : peer.shape[2]]
         d, per, mismatch = statistic(peer, pool)
         v, vper = variance_ratio(peer, pool)
+        iv, iratio = step_variance_ratio(peer, pool)
         count = (
             None if runs.counts is None or not self.pool_counts.size else count_distance(runs.counts, self.pool_counts)
         )
@@ -255,6 +294,9 @@ class Reference:
             variance=v,
             variance_per_quantity=vper,
             variance_null=self.variance_null,
+            step_variance=iv,
+            step_ratio=iratio,
+            step_variance_null=self.step_variance_null,
             resamplings=None if runs.counts is None else float(runs.counts.mean()),
             resamplings_pool=float(self.pool_counts.mean()) if self.pool_counts.size else 0.0,
             count=count,

@@ -78,8 +78,8 @@ FULL = Plan(
     budget_s=240.0,
     max_run_s=300.0,
     agree_steps=1000,
-    agree_seeds=8,
-    agree_pool=64,
+    agree_seeds=24,
+    agree_pool=256,
     agree_null=99,
     batch_trials=100,
     batch_particles=1000,
@@ -101,9 +101,9 @@ QUICK = Plan(
     budget_s=1.0,
     max_run_s=2.0,
     agree_steps=300,
-    agree_seeds=6,
-    agree_pool=32,
-    agree_null=19,
+    agree_seeds=24,
+    agree_pool=256,
+    agree_null=99,
     batch_trials=100,
     batch_particles=1000,
     batch_steps=50,
@@ -334,8 +334,8 @@ def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type
     )
     say(
         f"Agreement at 150 particles, {plan.agree_steps} steps: each implementation over {plan.agree_seeds} "
-        f"seeds vs a pool of {plan.agree_pool} csfilter runs; physics, variance ratio, resamplings per run and the "
-        f"particles its resampler is given, each against {plan.agree_null} csfilter pseudo-peers "
+        f"seeds vs a pool of {plan.agree_pool} csfilter runs; physics, variance ratio, step variance, resamplings per "
+        f"run and the particles its resampler is given, each against {plan.agree_null} csfilter pseudo-peers "
         f"(reference built in {time.perf_counter() - t0:.1f} s)"
     )
     agreed: list[type[P.Implementation]] = [P.Csfilter]
@@ -363,6 +363,9 @@ def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type
                 "variance_log_ratio": a.variance,
                 "variance_ratio": a.variance_per_quantity,
                 "variance_null_max": max(a.variance_null),
+                "step_variance_log_ratio": a.step_variance,
+                "step_variance_ratio": a.step_ratio,
+                "step_variance_null_max": max(a.step_variance_null),
                 "resamplings_per_run": a.resamplings,
                 "resamplings_pool": a.resamplings_pool,
                 "resampling_distance": a.count,

@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-# The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
-# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for each null distribution (so a
-# correct implementation is refused by one of the three statistical tests with probability at
-# most 3/20 for a random draw; the seeds are fixed, so the outcome is deterministic).
-AGREE = {"steps": 300, "seeds": 6, "pool": 32, "null_reps": 19}
+# The agreement check at small sizes: 150 particles, 300 steps, 24 seeds per implementation,
+# a pool of 256 csfilter runs, and 99 csfilter pseudo-peers for each null distribution (so a
+# correct implementation is refused by one of the four statistical tests with probability at
+# most 4/100 for a random draw; the seeds are fixed, so the outcome is deterministic).
+AGREE = {"steps": 300, "seeds": 24, "pool": 256, "null_reps": 99}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None
         pytest.skip(why)
     a = reference.check(impl)
     assert a.ok, a.describe()
-    assert set(a.checks) == {"physics", "variance", "resamplings", "particles seen"}
+    assert set(a.checks) == {"physics", "variance", "step variance", "resamplings", "particles seen"}
     assert a.sizes_seen == (150,) and a.resamplings is not None and a.resamplings > 0
 
 
@@ -65,17 +65,9 @@ def _broken(particles_divisor: int = 1, **changes: float):  # type: ignore[no-un
     return Broken
 
 
-_WEAK = pytest.mark.xfail(
-    strict=True,
-    reason="issue 24.4, open: with the Philox engine's pool and null (fixed seeds) the input noise 20 % low "
-    "is accepted: D = 8.34 within the null's largest 8.96 (refused before the re-pin); 8 seeds instead of 6 "
-    "were tried and refuse the honest numpy reference instead: the check lacks power at 6 × 300 steps",
-)
-
-
 @pytest.mark.parametrize(
     "changes",
-    [{"mass": 2.1}, pytest.param({"input_noise": 0.4}, marks=_WEAK), {"wall": 0.0502}],
+    [{"mass": 2.1}, {"input_noise": 0.4}, {"wall": 0.0502}],
     ids=["mass+5%", "input-noise-20%", "wall+0.2mm"],
 )
 def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str, float]) -> None:  # type: ignore[no-untyped-def]
@@ -109,15 +101,11 @@ def test_the_agreement_check_refuses_a_cheaper_filter(reference) -> None:  # typ
     assert wide.resamplings is not None and wide.resamplings < honest.resamplings  # type: ignore[operator]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 24.4, open: at 6 seeds the variance test lets N/3 through (spread ratio 1.99, |log| 0.69 "
-    "within the null's 0.97; a median-over-steps log ratio does no better: 0.72 against the null's 0.71)",
-)
 def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tally(reference) -> None:  # type: ignore[no-untyped-def]
     """A peer that runs N/3 particles and reports every resampling as given N (its tally faked):
-    the tally passes, so the statistics must see it: the Monte-Carlo spread over seeds is ~3×
-    csfilter's, beyond every pseudo-peer of the variance test's null."""
+    the tally passes, so the statistics must see it: the Monte-Carlo spread over seeds of the
+    estimates and of their steps is ~3× csfilter's, beyond every pseudo-peer of both variance
+    tests' nulls."""
     n = reference.problem.params.particles
     base = _broken(particles_divisor=3)
 
@@ -131,7 +119,7 @@ def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tal
 
     faked = reference.check(Faked)
     assert faked.sizes_seen == (n,) and faked.checks["particles seen"]  # the fake fools the tally
-    assert not faked.ok and not faked.checks["variance"], faked.describe()
+    assert not faked.ok and not faked.checks["variance"] and not faked.checks["step variance"], faked.describe()
 
 
 def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
