@@ -16,7 +16,7 @@ a run that resamples less often or over fewer particles shows it, whatever its t
 The model formulas are written out here again, independently of :mod:`csfilter.dynamics`, so the
 agreement check (:mod:`csfilter.bench.agreement`) also checks the engine's physics.
 
-Peers (the optional extra ``bench``): FilterPy (its ``systematic_resample`` plus numpy), pfilter
+Peers (the optional extra ``bench``): FilterPy (its ``systematic_resample`` plus numpy, in place), pfilter
 (``ParticleFilter`` with a dynamics and a weight function), particles (a ``FeynmanKac`` model run
 by ``SMC``) and Stone Soup (``ParticlePredictor`` with a custom transition model,
 ``ParticleUpdater``, ``ESSResampler(SystematicResampler)``). Their resamplers draw from numpy's
@@ -211,11 +211,12 @@ class NumpyReference(Implementation):
         return trace
 
 
-class FilterPy(Implementation):
-    """FilterPy's ``systematic_resample`` with the rest in numpy, linear weights, as in the
-    FilterPy book's particle-filter chapter."""
+class FilterPyBook(Implementation):
+    """FilterPy's ``systematic_resample`` with the rest in numpy, linear weights, written as in
+    the FilterPy book's particle-filter chapter (new arrays every step). Not timed: the
+    reference that :class:`FilterPy`, its in-place form, must reproduce to rounding."""
 
-    name = "FilterPy + numpy"
+    name = "FilterPy + numpy (book form)"
     library = "filterpy"
 
     def run(self, steps: int) -> F64:
@@ -240,6 +241,84 @@ class FilterPy(Implementation):
             if 1.0 / np.sum(np.square(weights)) < p.ess_threshold * n:
                 idx = systematic_resample(weights)
                 x, v = x[idx], v[idx]
+                weights.fill(1.0 / n)
+        return trace
+
+
+class FilterPy(Implementation):
+    """FilterPy in its fastest faithful form: the book's filter (:class:`FilterPyBook`) on
+    arrays allocated once per run and updated in place (numpy's ``out=``), the same draws in the
+    same order and the same floating-point operations, so its weights and resampling decisions
+    are bit-identical to the book form's and its traces equal to rounding in the final sums;
+    resampling by FilterPy's own ``systematic_resample`` (which allocates its index array, as
+    the library does)."""
+
+    name = "FilterPy + numpy"
+    library = "filterpy"
+
+    def run(self, steps: int) -> F64:
+        systematic_resample = self._tally(importlib.import_module("filterpy.monte_carlo").systematic_resample)
+        self.events = []
+        p, pr, n = self.p, self.problem, self.n
+        h, m, wall = p.dt, p.mass, p.wall
+        rng = np.random.default_rng(self.seed)
+        np.random.seed(self.seed % 2**32)  # FilterPy's resampler uses numpy's global random state
+        x, v, u, lam, t, t2, spare = (np.empty(n) for _ in range(7))
+        flag, flag2 = np.empty(n, np.bool_), np.empty(n, np.bool_)
+        contact = np.empty(n)
+        rng.standard_normal(out=x)
+        x *= p.init_pos_spread
+        x += pr.obs0
+        rng.standard_normal(out=v)
+        v *= p.init_vel_spread
+        v += p.prior_vel_mean
+        weights = np.full(n, 1.0 / n)
+        trace = np.empty((steps, 2))
+        for k in range(steps):
+            self._step = k
+            # rigid_nipf_move, operation for operation: u = r + σ_ε·ε
+            rng.standard_normal(out=u)
+            u *= p.input_noise
+            u += pr.reading[k]
+            # λ = (m/h²)·max(0, ((x + h·v) + (h·h·u)/m) − x_w)
+            np.multiply(u, h * h, out=t)
+            t /= m
+            np.multiply(v, h, out=lam)
+            lam += x
+            lam += t
+            lam -= wall
+            np.maximum(lam, 0.0, out=lam)
+            lam *= m / (h * h)
+            # v⁺ = v + h·(u − λ)/m, x⁺ = x + h·v⁺
+            np.subtract(u, lam, out=t)
+            t *= h
+            t /= m
+            v += t
+            np.multiply(v, h, out=t)
+            x += t
+            np.greater(lam, 0.0, out=flag)
+            np.subtract(wall, x, out=t)
+            np.less_equal(t, p.contact_tolerance, out=flag2)
+            flag |= flag2
+            np.copyto(contact, flag)
+            if np.isfinite(pr.obs[k]):  # weights *= exp(−½·z·z), z = (o − x)/σ
+                np.subtract(pr.obs[k], x, out=t)
+                t /= p.obs_noise
+                np.multiply(t, -0.5, out=t2)
+                t2 *= t
+                np.exp(t2, out=t2)
+                weights *= t2
+            weights += 1.0e-300  # the book's guard against all-zero weights
+            weights /= np.sum(weights)
+            trace[k, 0] = np.dot(x, weights)
+            trace[k, 1] = np.dot(weights, contact)
+            np.multiply(weights, weights, out=t)
+            if 1.0 / np.sum(t) < p.ess_threshold * n:
+                idx = systematic_resample(weights)
+                np.take(x, idx, out=spare)
+                x, spare = spare, x
+                np.take(v, idx, out=spare)
+                v, spare = spare, v
                 weights.fill(1.0 / n)
         return trace
 

@@ -137,6 +137,26 @@ def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
     assert steps == sorted(set(steps)) and steps[0] < 20  # at most once a step; early, when the prior is wide
 
 
+@pytest.mark.parametrize("n", [150, 10_000])
+def test_filterpy_in_place_reproduces_the_book_form(n: int) -> None:
+    """The timed FilterPy peer (arrays allocated once, updated in place) is the book's filter:
+    the same resamplings (steps and sizes) and traces equal to rounding in the final sums, over
+    300 steps and three seeds."""
+    import numpy as np
+
+    from csfilter.bench import peers
+
+    if peers.available(peers.FilterPy) is not None:
+        pytest.skip("FilterPy not installed")
+    pr = peers.make_problem(steps=300, particles=n)
+    for seed in range(3):
+        book, fast = peers.FilterPyBook(pr, seed), peers.FilterPy(pr, seed)
+        a, b = book.run(300), fast.run(300)
+        assert fast.events == book.events and len(book.events) >= 3
+        assert np.abs(a[:, 0] - b[:, 0]).max() <= 1e-15  # m; a position near 0.05 m has ulps of 7e-18
+        assert np.abs(a[:, 1] - b[:, 1]).max() <= 1e-15
+
+
 def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
     """tracemalloc peak of a NIPF run with traces='none': the same for 200 and 2000 steps (to
     2 %, allocator noise), and about 10× for 10× the particles (8–12×: fixed costs)."""
