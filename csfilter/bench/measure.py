@@ -62,7 +62,6 @@ class Plan:
     memory_particles: int
     memory_steps: int
     map_sizes: tuple[int, ...]
-    map_seconds: float  # time of one repeat of the map comparison
     copy_mb: int
     linearity: bool
     approximate: bool  # figures from shortened runs (``--quick``): printed as approximate
@@ -90,7 +89,6 @@ FULL = Plan(
     memory_particles=1_000_000,
     memory_steps=50,
     map_sizes=(150, 10_000, 1_000_000),
-    map_seconds=0.4,
     copy_mb=512,
     linearity=True,
     approximate=False,
@@ -112,8 +110,7 @@ QUICK = Plan(
     recompute_repeats=3,
     memory_particles=1_000_000,
     memory_steps=4,
-    map_sizes=(150,),
-    map_seconds=0.02,
+    map_sizes=(150, 10_000, 1_000_000),
     copy_mb=64,
     linearity=False,
     approximate=True,
@@ -203,6 +200,15 @@ def time_once(fn: Callable[[], object]) -> float:
     return time.perf_counter() - t0
 
 
+def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of the whole process: every thread) of one call of ``fn``. The
+    CPU time is what the work cost whatever share of a loaded machine it was given; CPU ÷ wall is
+    how many cores it kept busy on average."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
 def cpu_once(fn: Callable[[], object]) -> float:
     """CPU seconds of the calling thread for one call of ``fn`` (a single-threaded kernel): what it
     costs, whatever share of a loaded machine it was given."""
@@ -232,12 +238,13 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
         pr = problem.with_particles(n)
         impls: list[tuple[type[P.Implementation], P.Implementation]] = []
         times: dict[str, list[float]] = {}
+        cpus: dict[str, list[float]] = {}
         over: list[tuple[float, type[P.Implementation], P.Implementation, str]] = []
         for cls in agreed:
             obj = cls(pr, 0)
             obj.run(1)  # warm-up: compiles, fills caches
             probe = min(steps, max(2, min(10, 5_000_000 // n)))
-            t_probe = time_once(functools.partial(obj.run, probe))
+            t_probe, c_probe = timed(functools.partial(obj.run, probe))
             estimate = t_probe / probe * steps
             how = f"from its first {probe} steps"
             if cls.name in rate:
@@ -246,6 +253,7 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
                     estimate = PREDICT_FACTOR * per_ps * n * steps
                     how = f"{PREDICT_FACTOR:g}× its time per particle-step in full runs at {n0:,} particles"
             times[cls.name] = [t_probe] if probe == steps else []  # a probe of the whole run is a repeat
+            cpus[cls.name] = [c_probe] if probe == steps else []
             if estimate > plan.max_run_s and cls is not P.Csfilter:  # csfilter is what is measured
                 over.append((estimate, cls, obj, how))
                 continue
@@ -255,14 +263,16 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
         for r in range(plan.repeats[n]):
             for cls, obj in impls:
                 if len(times[cls.name]) < reps[cls.name]:
-                    times[cls.name].append(time_once(functools.partial(obj.run, steps)))
+                    wall, cpu = timed(functools.partial(obj.run, steps))
+                    times[cls.name].append(wall)
+                    cpus[cls.name].append(cpu)
                 if r == 0:  # as many repeats as fit the budget, from the first measured run
                     reps[cls.name] = int(max(1, min(plan.repeats[n], 1 + plan.budget_s // times[cls.name][0])))
         say(
             f"  {n:,} particles × {steps} steps: {len(impls)} implementations timed in "
             f"{time.perf_counter() - t_size:.0f} s"
         )
-        _record_timings(report, impls, times, n, steps, rate)
+        _record_timings(report, impls, times, cpus, n, steps, rate)
     cs = {row["particles"]: row["run_s"] for row in report.timings if row["implementation"] == P.Csfilter.name}
     for row in report.timings:
         if row["particles"] in cs:
@@ -300,14 +310,17 @@ def _record_timings(
     report: Report,
     impls: list[tuple[type[P.Implementation], P.Implementation]],
     times: dict[str, list[float]],
+    cpus: dict[str, list[float]],
     n: int,
     steps: int,
     rate: dict[str, tuple[int, float]],
 ) -> None:
-    """Each timed implementation's median run at this size into the report (and its rate into ``rate``)."""
+    """Each timed implementation's median run at this size into the report (and its rate into
+    ``rate``): wall time (the ratios) and the process's CPU time (what limits it)."""
     for cls, _ in impls:
         t = times[cls.name]
         med = float(np.median(t))
+        cpu = float(np.median(cpus[cls.name]))
         rate[cls.name] = (n, med / (n * steps))
         report.timings.append(
             {
@@ -320,6 +333,10 @@ def _record_timings(
                 "us_per_step": med / steps * 1e6,
                 "ns_per_particle_step": med / (steps * n) * 1e9,
                 "particle_steps_per_s": n * steps / med,
+                "cpu_s": cpu,
+                "cpu_us_per_step": cpu / steps * 1e6,
+                "cpu_ns_per_particle_step": cpu / (steps * n) * 1e9,
+                "cores_busy": cpu / max(med, 1e-12),
             }
         )
 
@@ -397,11 +414,15 @@ def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
     for _, fn in runners:
         fn(min(steps, 3))
     reps: dict[str, list[float]] = {name: [] for name, _ in runners}
+    cpus: dict[str, list[float]] = {name: [] for name, _ in runners}
     for _ in range(plan.batch_repeats):
         for name, fn in runners:
-            reps[name].append(time_once(functools.partial(fn, steps)))
+            wall, cpu = timed(functools.partial(fn, steps))
+            reps[name].append(wall)
+            cpus[name].append(cpu)
     for name, _ in runners:
         med = float(np.median(reps[name]))
+        cpu = float(np.median(cpus[name]))
         report.batch.append(
             {
                 "implementation": name,
@@ -412,6 +433,9 @@ def measure_batch(plan: Plan, problem: P.Problem, report: Report) -> None:
                 "repeats": plan.batch_repeats,
                 "threads": pool.threads(),
                 "particle_steps_per_s": t * plan.batch_particles * steps / med,
+                "cpu_s": cpu,
+                "cpu_ns_per_particle_step": cpu / (t * plan.batch_particles * steps) * 1e9,
+                "cores_busy": cpu / max(med, 1e-12),
             }
         )
 
@@ -424,7 +448,8 @@ def recompute_config(steps: int, **extra: Any) -> RunConfig:
 def measure_recompute(plan: Plan, report: Report) -> None:
     cfg = recompute_config(plan.recompute_steps)
     Stepper(cfg).run()  # warm-up
-    reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    both = [timed(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    reps = [w for w, _ in both]
     report.recompute = {
         "what": f"Stepper.run, default config: {len(cfg.pairs)} filter×model pairs, "
         f"{cfg.params.particles} particles, {plan.recompute_steps} steps, Kalman, "
@@ -434,6 +459,7 @@ def measure_recompute(plan: Plan, report: Report) -> None:
         "steps": plan.recompute_steps,
         "ms_median": float(np.median(reps)) * 1e3,
         "ms_min": min(reps) * 1e3,
+        "cpu_ms_median": float(np.median([c for _, c in both])) * 1e3,
         "repeats": len(reps),
     }
 
@@ -450,52 +476,56 @@ class CsfilterMap(P.Csfilter):
 
 
 def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
-    """µs/step with the wall estimated against known, and the full recompute with the wall estimated.
+    """The wall estimated against known over full runs at every size, and the full recompute
+    with the wall estimated.
 
-    The cost ratio is the median over at least 9 repeats of the ratio of the two runs timed back
-    to back (in alternating order), so that the load of a shared machine, which drifts between
-    repeats, cancels in each ratio; both run the same steps, long enough to time (a probe of 50
-    steps, or all if fewer, sizes them to about ``map_seconds``)."""
+    At each size both run the plan's full run there (the steps of :attr:`Plan.steps`, the whole
+    problem at a size it does not time), timed back to back in alternating order, wall and CPU
+    time; the cost ratio is the median over the repeats of the two runs' CPU-time ratio (the
+    work, whatever share of a loaded machine each was given; the load drifts between repeats and
+    cancels in each ratio), the wall-time ratio beside it. As many repeats as fit ``budget_s``
+    (3 to 9; one, if a pair of runs alone exceeds it)."""
     for n in plan.map_sizes:
         pr = problem.with_particles(n)
+        steps = int(min(pr.steps, plan.steps.get(n, pr.steps)))
         impls: list[P.Implementation] = [P.Csfilter(pr, 0), CsfilterMap(pr, 0)]
-        probe = min(50, pr.steps)
         for obj in impls:
-            obj.run(probe)  # warm-up (compiles, fills caches)
-        per_step = max(time_once(functools.partial(obj.run, probe)) / probe for obj in impls)
-        steps = int(min(pr.steps, max(probe, math.ceil(plan.map_seconds / max(per_step, 1e-9)))))
-        loops = int(max(1, min(200, math.ceil(plan.map_seconds / max(per_step * steps, 1e-9)))))
-
-        def repeat(o: P.Implementation, steps: int = steps, loops: int = loops) -> float:
-            t_steps = time_once(lambda: [o.run(steps) for _ in range(loops)])
-            t_init = time_once(lambda: [o.run(0) for _ in range(loops)])
-            return max(t_steps - t_init, 1e-9) / (steps * loops)
-
-        known: list[float] = []
-        mapped: list[float] = []
+            obj.run(min(steps, 3))  # warm-up (compiles, fills caches)
+        known: list[tuple[float, float]] = []
+        mapped: list[tuple[float, float]] = []
+        t_size = time.perf_counter()
         for k in range(9):
-            if k % 2:
-                mapped.append(repeat(impls[1]))
-                known.append(repeat(impls[0]))
-            else:
-                known.append(repeat(impls[0]))
-                mapped.append(repeat(impls[1]))
-        ratios = [b / a for a, b in zip(known, mapped, strict=True)]
+            pair = [impls[1], impls[0]] if k % 2 else [impls[0], impls[1]]
+            got = {id(o): timed(functools.partial(o.run, steps)) for o in pair}
+            known.append(got[id(impls[0])])
+            mapped.append(got[id(impls[1])])
+            spent = time.perf_counter() - t_size
+            enough = spent > plan.budget_s and k >= 2  # at least 3 pairs within the budget
+            if enough or spent * (k + 2) / (k + 1) > 3 * plan.budget_s:  # the next pair would go far beyond
+                break
+        cpu_ratios = [b[1] / max(a[1], 1e-12) for a, b in zip(known, mapped, strict=True)]
+        wall_ratios = [b[0] / max(a[0], 1e-12) for a, b in zip(known, mapped, strict=True)]
         report.map_cost.append(
             {
                 "particles": n,
                 "steps": steps,
-                "runs_per_repeat": loops,
-                "repeats": len(ratios),
-                "known_us_per_step": float(np.median(known)) * 1e6,
-                "estimated_us_per_step": float(np.median(mapped)) * 1e6,
-                "ratio": float(np.median(ratios)),
-                "ratio_p25_p75": [float(q) for q in np.quantile(ratios, [0.25, 0.75])],
+                "runs_per_repeat": 1,
+                "repeats": len(cpu_ratios),
+                "clock": "CPU time of the process",
+                "known_us_per_step": float(np.median([c for _, c in known])) / steps * 1e6,
+                "estimated_us_per_step": float(np.median([c for _, c in mapped])) / steps * 1e6,
+                "known_wall_us_per_step": float(np.median([w for w, _ in known])) / steps * 1e6,
+                "estimated_wall_us_per_step": float(np.median([w for w, _ in mapped])) / steps * 1e6,
+                "ratio": float(np.median(cpu_ratios)),
+                "ratio_p25_p75": [float(q) for q in np.quantile(cpu_ratios, [0.25, 0.75])],
+                "wall_ratio": float(np.median(wall_ratios)),
             }
         )
+        say(f"  the map at {n:,} particles × {steps} steps: {len(cpu_ratios)} pairs of full runs")
     cfg = recompute_config(plan.recompute_steps, wall="estimated")
     Stepper(cfg).run()  # warm-up
-    reps = [time_once(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    both = [timed(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]
+    reps = [w for w, _ in both]
     report.map_recompute = {
         "what": f"Stepper.run, default config with the wall estimated: {len(cfg.pairs)} pairs, "
         f"{cfg.params.particles} particles, {plan.recompute_steps} steps",
@@ -612,6 +642,8 @@ def measure_bound(plan: Plan, report: Report) -> None:
     np.copyto(b, a)
     copy = min(time_once(lambda: np.copyto(b, a)) for _ in range(5))
     bandwidth = 2 * a.nbytes / copy  # read + write
+    # per second of CPU (one thread copies): what a core streams, whatever share it was given
+    bandwidth_cpu = 2 * a.nbytes / max(min(cpu_once(lambda: np.copyto(b, a)) for _ in range(5)), 1e-9)
 
     @njit(cache=False, nogil=True)
     def normals(rng: Any, out: Any) -> None:
@@ -656,6 +688,7 @@ def measure_bound(plan: Plan, report: Report) -> None:
     report.bound = {
         "copy_bytes": 2 * plan.copy_mb * 2**20,
         "bandwidth_bytes_per_s": bandwidth,
+        "bandwidth_bytes_per_cpu_s": bandwidth_cpu,
         "min_bytes_per_particle_step": min_bytes,
         "bandwidth_bound_particle_steps_per_s": bandwidth / min_bytes,
         "normal_draw_ns_numba": t_norm * 1e9,

@@ -189,7 +189,6 @@ _TINY = {
     "memory_particles": 20_000,
     "memory_steps": 5,
     "map_sizes": (150,),
-    "map_seconds": 0.01,
     "copy_mb": 8,
     "linearity": False,
     "approximate": True,
