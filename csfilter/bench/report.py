@@ -198,68 +198,11 @@ def limit(key: str, report: Report) -> str:
     """What limits a missed target, judged from this run's figures in CPU time (the floor's
     clock; the thresholds are stated in the words): the compute floor, memory bandwidth,
     per-step fixed costs, Python overhead, and how many cores the work kept busy."""
-    bd = report.bound
-    floor1, cores = bd["compute_floor_ns_per_particle_step"], bd["cores"]
-    cs = {r["particles"]: r for r in report.timings if r["implementation"] == P.Csfilter.name}
-    # bytes a core streams per second of its CPU (a copy on one thread); the wall figure otherwise
-    bw = bd.get("bandwidth_bytes_per_cpu_s", bd["bandwidth_bytes_per_s"])
-
-    def core_use(cpu_ns: float, busy: float | None) -> str:
-        on = "" if busy is None else f"; it kept {busy:.1f} of {cores} cores busy"
-        if cpu_ns <= 1.3 * floor1:
-            idle = (
-                f" — the other {cores - busy:.1f} cores' worth is what is missing"
-                if busy is not None and busy < 0.8 * cores
-                else ""
-            )
-            return (
-                f"the compute floor: {cpu_ns:.1f} ns of CPU per particle-step vs the floor's {floor1:.1f} ns "
-                f"(CPU time){on}{idle}"
-            )
-        return f"arithmetic beyond the floor: {cpu_ns:.1f} ns of CPU per particle-step = {cpu_ns / floor1:.1f}× the one-core floor ({floor1:.1f} ns){on}"
-
-    if key.startswith("speedup_"):
-        n = int(key.split("_")[1])
-        row = cs.get(n)
-        if row is None:
-            return "not measured"
-        ns = _cpu_ns(row)
-        if n <= 1000 and 10_000 in cs:
-            per_step = ns * n * 1e-3  # CPU µs per step
-            fixed = per_step - n * _cpu_ns(cs[10_000]) * 1e-3
-            if fixed > 0.5 * per_step:
-                return (
-                    f"per-step fixed costs, not arithmetic: {fixed:.1f} of {per_step:.1f} µs of CPU per step "
-                    "would remain with zero particles (sums, ESS, resampling decisions, call overhead)"
-                )
-        if n >= 1_000_000:
-            traffic = 49 * 1e9 / ns
-            if traffic >= 0.5 * bw:
-                return (
-                    f"memory bandwidth: ≥ {traffic / 1e9:.1f} GB per CPU-second of the {bw / 1e9:.1f} GB a core "
-                    "copies per CPU-second (49 B per particle-step at least)"
-                )
-        return core_use(ns, row.get("cores_busy"))
-    if key == "ns_ratio":
-        big = cs[1_000_000]
-        traffic = 49 * 1e9 / _cpu_ns(big)
-        if traffic >= 0.5 * bw:
-            return (
-                f"memory bandwidth: the 1e6 arrays (≥ 49 MB) stream at ≥ {traffic / 1e9:.1f} GB per CPU-second of "
-                f"the {bw / 1e9:.1f} GB a core copies per CPU-second"
-            )
-        return (
-            f"cache misses, not bandwidth: the 1e6 arrays (≥ 49 MB) do not fit in cache, but the minimum "
-            f"traffic is only {traffic / 1e9:.1f} of {bw / 1e9:.1f} GB per CPU-second; the step's passes over the "
-            "arrays wait on memory rather than saturate it"
-        )
-    if key == "batch":
-        b = next(b for b in report.batch if b["implementation"] == P.Csfilter.name)
-        if "cpu_ns_per_particle_step" in b:
-            return core_use(b["cpu_ns_per_particle_step"], b["cores_busy"])
-        return core_use(1e9 / b["particle_steps_per_s"] * cores, None)
+    if key.startswith("speedup_") or key in ("ns_ratio", "batch"):
+        return _limit_speed(key, report)
     if key == "recompute":
         rc = report.recompute
+        cs = _csfilter_rows(report)
         ns = rc.get("cpu_ms_median", rc["ms_median"]) * 1e6 / (rc["pairs"] * rc["particles"] * rc["steps"])
         ns_small = _cpu_ns(cs[150]) if 150 in cs else ns
         if ns > 1.5 * ns_small:
@@ -267,6 +210,7 @@ def limit(key: str, report: Report) -> str:
                 f"Python overhead around the kernels: {ns:.1f} ns of CPU per particle-step against {ns_small:.1f} "
                 "ns in one bare 150-particle run (per-pair set-up, the Kalman filter, summary traces)"
             )
+        floor1 = report.bound["compute_floor_ns_per_particle_step"]
         return (
             f"per-step fixed costs of 150-particle filters: {ns:.1f} ns of CPU per particle-step "
             f"({ns / floor1:.1f}× the floor)"
@@ -287,6 +231,75 @@ def limit(key: str, report: Report) -> str:
             "each resampling"
         )
     return "not judged"
+
+
+def _csfilter_rows(report: Report) -> dict[int, dict[str, Any]]:
+    return {r["particles"]: r for r in report.timings if r["implementation"] == P.Csfilter.name}
+
+
+def _core_use(report: Report, cpu_ns: float, busy: float | None) -> str:
+    """The CPU a particle-step cost against the one-core floor, and the cores it kept busy."""
+    floor1, cores = report.bound["compute_floor_ns_per_particle_step"], report.bound["cores"]
+    on = "" if busy is None else f"; it kept {busy:.1f} of {cores} cores busy"
+    if cpu_ns <= 1.3 * floor1:
+        idle = (
+            f" — the other {cores - busy:.1f} cores' worth is what is missing"
+            if busy is not None and busy < 0.8 * cores
+            else ""
+        )
+        return (
+            f"the compute floor: {cpu_ns:.1f} ns of CPU per particle-step vs the floor's {floor1:.1f} ns "
+            f"(CPU time){on}{idle}"
+        )
+    return (
+        f"arithmetic beyond the floor: {cpu_ns:.1f} ns of CPU per particle-step = {cpu_ns / floor1:.1f}× the "
+        f"one-core floor ({floor1:.1f} ns){on}"
+    )
+
+
+def _limit_speed(key: str, report: Report) -> str:
+    """The speed-ups, the 1e6 ÷ 1e4 ratio and the batch: fixed costs, bandwidth or the floor."""
+    cs = _csfilter_rows(report)
+    # bytes a core streams per second of its CPU (a copy on one thread); the wall figure otherwise
+    bw = report.bound.get("bandwidth_bytes_per_cpu_s", report.bound["bandwidth_bytes_per_s"])
+    if key == "batch":
+        b = next(b for b in report.batch if b["implementation"] == P.Csfilter.name)
+        if "cpu_ns_per_particle_step" in b:
+            return _core_use(report, b["cpu_ns_per_particle_step"], b["cores_busy"])
+        return _core_use(report, 1e9 / b["particle_steps_per_s"] * report.bound["cores"], None)
+    if key == "ns_ratio":
+        traffic = 49 * 1e9 / _cpu_ns(cs[1_000_000])
+        if traffic >= 0.5 * bw:
+            return (
+                f"memory bandwidth: the 1e6 arrays (≥ 49 MB) stream at ≥ {traffic / 1e9:.1f} GB per CPU-second of "
+                f"the {bw / 1e9:.1f} GB a core copies per CPU-second"
+            )
+        return (
+            f"cache misses, not bandwidth: the 1e6 arrays (≥ 49 MB) do not fit in cache, but the minimum "
+            f"traffic is only {traffic / 1e9:.1f} of {bw / 1e9:.1f} GB per CPU-second; the step's passes over the "
+            "arrays wait on memory rather than saturate it"
+        )
+    n = int(key.split("_")[1])
+    row = cs.get(n)
+    if row is None:
+        return "not measured"
+    ns = _cpu_ns(row)
+    if n <= 1000 and 10_000 in cs:
+        per_step = ns * n * 1e-3  # CPU µs per step
+        fixed = per_step - n * _cpu_ns(cs[10_000]) * 1e-3
+        if fixed > 0.5 * per_step:
+            return (
+                f"per-step fixed costs, not arithmetic: {fixed:.1f} of {per_step:.1f} µs of CPU per step "
+                "would remain with zero particles (sums, ESS, resampling decisions, call overhead)"
+            )
+    if n >= 1_000_000:
+        traffic = 49 * 1e9 / ns
+        if traffic >= 0.5 * bw:
+            return (
+                f"memory bandwidth: ≥ {traffic / 1e9:.1f} GB per CPU-second of the {bw / 1e9:.1f} GB a core "
+                "copies per CPU-second (49 B per particle-step at least)"
+            )
+    return _core_use(report, ns, row.get("cores_busy"))
 
 
 # --------------------------------------------------------------------------- printing
