@@ -445,75 +445,25 @@ class StoneSoup(Implementation):
     def run(self, steps: int) -> F64:
         import datetime
 
-        def ss(module: str) -> Any:
-            return importlib.import_module(f"stonesoup.{module}")
-
-        Property = ss("base").Property
-        LinearGaussian = ss("models.measurement.linear").LinearGaussian
-        TransitionModel = ss("models.transition.base").TransitionModel
-        ParticlePredictor = ss("predictor.particle").ParticlePredictor
-        resamplers = ss("resampler.particle")
-        StateVectors = ss("types.array").StateVectors
-        Detection = ss("types.detection").Detection
-        SingleHypothesis = ss("types.hypothesis").SingleHypothesis
-        ParticleState = ss("types.state").ParticleState
-        ParticleUpdater = ss("updater.particle").ParticleUpdater
-        p, pr, n = self.p, self.problem, self.n
+        LinearGaussian = _stonesoup("models.measurement.linear").LinearGaussian
+        ParticlePredictor = _stonesoup("predictor.particle").ParticlePredictor
+        Detection = _stonesoup("types.detection").Detection
+        SingleHypothesis = _stonesoup("types.hypothesis").SingleHypothesis
+        ParticleUpdater = _stonesoup("updater.particle").ParticleUpdater
+        p, pr = self.p, self.problem
         rng = np.random.default_rng(self.seed)
         np.random.seed(self.seed % 2**32)  # Stone Soup's resamplers use numpy's global random state
-
-        class RigidWallInputNoise(TransitionModel):  # type: ignore[misc,valid-type]
-            """The noisy-input rigid wall step; state (x, v, contact)."""
-
-            params: Any = Property(doc="csfilter Params")
-
-            @property
-            def ndim_state(self) -> int:
-                return 3
-
-            def function(self, state: Any, noise: Any = False, reading: float = 0.0, **_: Any) -> Any:
-                sv = np.asarray(state.state_vector)
-                xn, vn, c = rigid_nipf_move(sv[0], sv[1], reading, rng.standard_normal(sv.shape[1]), self.params)
-                return StateVectors(np.vstack([xn, vn, c]))
-
-            def rvs(self, num_samples: int = 1, **_: Any) -> Any:
-                raise NotImplementedError
-
-            def pdf(self, state1: Any, state2: Any, **_: Any) -> Any:
-                raise NotImplementedError
-
         measurement = LinearGaussian(ndim_state=3, mapping=(0,), noise_covar=np.array([[p.obs_noise**2]]))
-        predictor = ParticlePredictor(RigidWallInputNoise(params=p))
+        predictor = ParticlePredictor(_rigid_transition(p, rng))
         updater = ParticleUpdater(measurement_model=measurement, resampler=None)
-        events = self.events = []
-
-        class Counted(resamplers.SystematicResampler):  # type: ignore[misc,valid-type,name-defined]
-            """Stone Soup's systematic resampler, recording what it is given."""
-
-            def resample(self, particles: Any, nparts: int | None = None) -> Any:
-                events.append((current, len(particles)))
-                return super().resample(particles, nparts)
-
-        resampler = resamplers.ESSResampler(threshold=p.ess_threshold * n, resampler=Counted())
-
-        def clear_caches() -> None:
-            ParticlePredictor.predict.__wrapped__.cache_clear()
-            ParticleUpdater.predict_measurement.cache_clear()
-
-        current = 0
+        self.events = []
+        resampler = self._resampler()
         t0 = datetime.datetime(2000, 1, 1)
         dt = datetime.timedelta(seconds=p.dt)
-        sv0 = np.vstack(
-            [
-                pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
-                p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n),
-                np.zeros(n),
-            ]
-        )
-        state = ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=t0)
+        state = self._prior(rng, t0)
         trace = np.empty((steps, 2))
         for k in range(steps):
-            current = k
+            self._step = k
             when = t0 + (k + 1) * dt
             pred = predictor.predict(state, timestamp=when, reading=float(pr.reading[k]))
             pred.parent = None  # see the docstring
@@ -527,8 +477,73 @@ class StoneSoup(Implementation):
             trace[k, 0] = np.dot(w, sv[0]) / w.sum()
             trace[k, 1] = np.dot(w, sv[2]) / w.sum()
             state = resampler.resample(post)
-            clear_caches()
+            # the predictor's and updater's result caches (see the docstring)
+            ParticlePredictor.predict.__wrapped__.cache_clear()
+            ParticleUpdater.predict_measurement.cache_clear()
         return trace
+
+    def _prior(self, rng: np.random.Generator, when: Any) -> Any:
+        """The prior x ~ N(o_0, σ_x0), v ~ N(v0, σ_v0), contact 0, as a ``ParticleState`` of equal weights."""
+        p, pr, n = self.p, self.problem, self.n
+        sv0 = np.vstack(
+            [
+                pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
+                p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n),
+                np.zeros(n),
+            ]
+        )
+        StateVectors = _stonesoup("types.array").StateVectors
+        ParticleState = _stonesoup("types.state").ParticleState
+        return ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=when)
+
+    def _resampler(self) -> Any:
+        """``ESSResampler`` (threshold N/2) over Stone Soup's systematic resampler, each call of
+        which records (the step being filtered, particles given) in ``events``."""
+        resamplers = _stonesoup("resampler.particle")
+        impl = self
+
+        class Counted(resamplers.SystematicResampler):  # type: ignore[misc,valid-type,name-defined]
+            """Stone Soup's systematic resampler, recording what it is given."""
+
+            def resample(self, particles: Any, nparts: int | None = None) -> Any:
+                impl.events.append((impl._step, len(particles)))
+                return super().resample(particles, nparts)
+
+        return resamplers.ESSResampler(threshold=self.p.ess_threshold * self.n, resampler=Counted())
+
+
+def _stonesoup(module: str) -> Any:
+    return importlib.import_module(f"stonesoup.{module}")
+
+
+def _rigid_transition(params: Params, rng: np.random.Generator) -> Any:
+    """A Stone Soup ``TransitionModel`` for the noisy-input rigid step, state (x, v, contact),
+    drawing its input noise from ``rng``."""
+    Property = _stonesoup("base").Property
+    TransitionModel = _stonesoup("models.transition.base").TransitionModel
+    StateVectors = _stonesoup("types.array").StateVectors
+
+    class RigidWallInputNoise(TransitionModel):  # type: ignore[misc,valid-type]
+        """The noisy-input rigid wall step; state (x, v, contact)."""
+
+        params: Any = Property(doc="csfilter Params")
+
+        @property
+        def ndim_state(self) -> int:
+            return 3
+
+        def function(self, state: Any, noise: Any = False, reading: float = 0.0, **_: Any) -> Any:
+            sv = np.asarray(state.state_vector)
+            xn, vn, c = rigid_nipf_move(sv[0], sv[1], reading, rng.standard_normal(sv.shape[1]), self.params)
+            return StateVectors(np.vstack([xn, vn, c]))
+
+        def rvs(self, num_samples: int = 1, **_: Any) -> Any:
+            raise NotImplementedError
+
+        def pdf(self, state1: Any, state2: Any, **_: Any) -> Any:
+            raise NotImplementedError
+
+    return RigidWallInputNoise(params=params)
 
 
 REFERENCE = Csfilter

@@ -17,11 +17,8 @@ MAX_FUNCTION = 80
 MAX_QUIET_FILE = 600
 
 # Over the limits today, in files other work owns; each may shrink, none may grow.
-KNOWN_FUNCTIONS = {
-    # Stone Soup's run: its transition model is a class in the run's scope (it closes over the
-    # run's generator); not split because Stone Soup is not installed where the tests run
-    "csfilter/bench/peers.py:run": 87,
-}
+# (none left: Stone Soup's run is split, its prior, resampler and transition model apart)
+KNOWN_FUNCTIONS: dict[str, int] = {}
 # (none left: csfilter/bench/measure.py, csfilter/scenario.py and app/live/session.py now say why
 # each is one job, and load_log is split)
 KNOWN_FILES: dict[str, int] = {}
