@@ -94,8 +94,16 @@ class ThreadChooser:
     while it runs. So both ways are timed as the run goes: the steps are run in blocks of about
     WORK particle-steps; an exponential mean (weight ALPHA) of each way's seconds per
     particle-step is kept; the faster way runs, and every EXPLORE-th block the other, on a block
-    a quarter as long, so that a change in the machine's load shows within a few blocks at a cost
-    of about 1/(4·EXPLORE) of the run. Both cores first, then one core, each on a quarter block.
+    a quarter as long *in time* (its steps scaled by the two ways' cost ratio, at least one), so
+    that a change in the machine's load shows within a few blocks at a cost of about
+    1/(4·EXPLORE) of the run however slow the other way is. Both cores first, then one core, each
+    on a quarter block. A way's first sample holds one-off costs (numba starting its threads):
+    its second replaces it if lower.
+
+    Measured at load 12.8 on 2 cores, 1e4 particles × 1000 steps, one filter run three times:
+    the parallel region cost ~1,000 ns per particle-step against 15 ns on one core (each step
+    waited for a descheduled thread), so the old quarter block of 100 parallel steps made one run
+    1,132 ms of wall time where one core takes 122 ms.
     """
 
     WORK = 4_000_000
@@ -122,13 +130,19 @@ class ThreadChooser:
         if self.blocks == 2 and False not in self.cost:
             return False, max(1, steps // 4)
         best = self.best()
-        if self.blocks > 2 and self.blocks % self.EXPLORE == 0:
-            return not best, max(1, steps // 4)
+        if self.blocks > 2 and self.blocks % self.EXPLORE == 0 and len(self.cost) == 2:
+            ratio = self.cost[best] / max(self.cost[not best], 1e-300)
+            return not best, max(1, int(steps // 4 * min(1.0, ratio)))
         return best, steps
 
     def record(self, par: bool, seconds: float, particle_steps: int) -> None:
         """Fold one block's time into that way's mean."""
         c = seconds / max(particle_steps, 1)
         old = self.cost.get(par)
-        self.cost[par] = c if old is None else old + self.ALPHA * (c - old)
+        if old is None:
+            self.cost[par] = c
+        elif self.runs[par] == 1:  # the first sample held one-off costs, e.g. starting the threads
+            self.cost[par] = min(old, c)
+        else:
+            self.cost[par] = old + self.ALPHA * (c - old)
         self.runs[par] += 1
