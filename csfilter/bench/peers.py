@@ -274,12 +274,14 @@ class FilterPy(Implementation):
         v += p.prior_vel_mean
         weights = np.full(n, 1.0 / n)
         trace = np.empty((steps, 2))
+        readings, observations = pr.reading[:steps].tolist(), pr.obs[:steps].tolist()  # Python floats
+        sigma, tol, obs_noise = p.input_noise, p.contact_tolerance, p.obs_noise
         for k in range(steps):
             self._step = k
             # rigid_nipf_move, operation for operation: u = r + σ_ε·ε
             rng.standard_normal(out=u)
-            u *= p.input_noise
-            u += pr.reading[k]
+            u *= sigma
+            u += readings[k]
             # λ = (m/h²)·max(0, ((x + h·v) + (h·h·u)/m) − x_w)
             np.multiply(u, h * h, out=t)
             t /= m
@@ -298,12 +300,13 @@ class FilterPy(Implementation):
             x += t
             np.greater(lam, 0.0, out=flag)
             np.subtract(wall, x, out=t)
-            np.less_equal(t, p.contact_tolerance, out=flag2)
+            np.less_equal(t, tol, out=flag2)
             flag |= flag2
             np.copyto(contact, flag)
-            if np.isfinite(pr.obs[k]):  # weights *= exp(−½·z·z), z = (o − x)/σ
-                np.subtract(pr.obs[k], x, out=t)
-                t /= p.obs_noise
+            o = observations[k]
+            if math.isfinite(o):  # weights *= exp(−½·z·z), z = (o − x)/σ
+                np.subtract(o, x, out=t)
+                t /= obs_noise
                 np.multiply(t, -0.5, out=t2)
                 t2 *= t
                 np.exp(t2, out=t2)
