@@ -273,10 +273,11 @@ def time_sizes(plan: Plan, agreed: list[type[P.Implementation]], problem: P.Prob
             f"{time.perf_counter() - t_size:.0f} s"
         )
         _record_timings(report, impls, times, cpus, n, steps, rate)
-    cs = {row["particles"]: row["run_s"] for row in report.timings if row["implementation"] == P.Csfilter.name}
+    cs = {row["particles"]: row for row in report.timings if row["implementation"] == P.Csfilter.name}
     for row in report.timings:
         if row["particles"] in cs:
-            row["csfilter_speedup"] = row["run_s"] / cs[row["particles"]]
+            row["csfilter_speedup"] = row["run_s"] / cs[row["particles"]]["run_s"]
+            row["csfilter_cpu_speedup"] = row["cpu_s"] / max(cs[row["particles"]]["cpu_s"], 1e-12)
 
 
 def _keep_a_peer(

@@ -54,10 +54,25 @@ def _row(report: Report, name: str, n: int) -> dict[str, Any] | None:
     return next((r for r in report.timings if r["implementation"] == name and r["particles"] == n), None)
 
 
+def speed_clock(report: Report) -> str:
+    """The clock the speed-ups are judged on: wall time on an idle machine (the targets' terms);
+    CPU time on a loaded one, where the wall time of a run longer than the scheduler's slice
+    counts the time other processes held the core (at load 15, FilterPy's 1000-step run at 150
+    particles took 48.8 ms of wall for 17.0 ms of CPU while csfilter's 1 ms run took 1.06 ms:
+    46× in wall time, 16× in CPU). The CPU ratio does not credit csfilter's second core, so on a
+    loaded machine it is the conservative figure."""
+    return "CPU" if loaded(report) else "wall"
+
+
+def _speedup(row: dict[str, Any], clock: str) -> float:
+    key = "csfilter_cpu_speedup" if clock == "CPU" else "csfilter_speedup"
+    return float(row.get(key, row["csfilter_speedup"]))
+
+
 def _fastest_peer(report: Report, n: int) -> dict[str, Any] | None:
     names = {c.name for c in P.PEERS} if report.machine.get("peers") else {P.NumpyReference.name}
     rows = [r for r in report.timings if r["particles"] == n and r["implementation"] in names]
-    return min(rows, key=lambda r: r["run_s"]) if rows else None
+    return min(rows, key=lambda r: _speedup(r, speed_clock(report))) if rows else None
 
 
 # --------------------------------------------------------------------------- targets
@@ -97,7 +112,9 @@ def _speed_targets(plan: Plan, report: Report, against: str, floor1: float, floo
                 {"key": f"speedup_{n}", "target": line, "met": None, "figure": "not measured", "floor": ""}
             )
             continue
-        sp = best["csfilter_speedup"]
+        clock = speed_clock(report)
+        other = "wall" if clock == "CPU" else "CPU"
+        sp = _speedup(best, clock)
         at_floor = best["ns_per_particle_step"] / floor_all
         report.targets.append(
             {
@@ -105,7 +122,9 @@ def _speed_targets(plan: Plan, report: Report, against: str, floor1: float, floo
                 "target": line,
                 "met": sp >= target,
                 "value": sp,
-                "figure": f"{sp:.1f}× ({best['implementation']}: {fmt_s(best['run_s'])} per run, "
+                "clock": clock,
+                "figure": f"{sp:.1f}× in {clock} time ({_speedup(best, other):.1f}× in {other} time; "
+                f"{best['implementation']}: {fmt_s(best['run_s'])} per run, "
                 f"{best['ns_per_particle_step']:.1f} ns/particle-step; csfilter {fmt_s(cs['run_s'])}, "
                 f"{cs['ns_per_particle_step']:.1f} ns; {cs['steps']} steps)",
                 "floor": f"csfilter {_cpu_ns(cs):.1f} ns of CPU per particle-step = "
@@ -333,21 +352,27 @@ def table(report: Report, sizes: tuple[int, ...]) -> str:
     for t in report.timings:
         if t["implementation"] not in names:
             names.append(t["implementation"])
-    head = f"{'implementation':<24}" + "".join(f"{n_label(n) + ' particles':>36}" for n in sizes)
-    sub = f"{'':<24}" + "".join(f"{'µs/step':>11}{'ns/p-step':>11}{'cs ×':>8}{'reps':>6}" for _ in sizes)
+    head = f"{'implementation':<24}" + "".join(f"{n_label(n) + ' particles':>44}" for n in sizes)
+    sub = f"{'':<24}" + "".join(f"{'µs/step':>11}{'ns/p-step':>11}{'cs ×':>8}{'CPU ×':>8}{'reps':>6}" for _ in sizes)
     lines = [head, sub, "-" * len(head)]
     for name in names:
         row = f"{name:<24}"
         for n in sizes:
             r = _row(report, name, n)
             if r is None:
-                row += f"{'—':>36}"
+                row += f"{'—':>44}"
                 continue
-            sp = r.get("csfilter_speedup")
+            sp, spc = r.get("csfilter_speedup"), r.get("csfilter_cpu_speedup")
             ratio = "" if name == P.Csfilter.name or sp is None else f"{sp:.1f}"
-            row += f"{fmt_us(r['us_per_step']):>11}{r['ns_per_particle_step']:>11.1f}{ratio:>8}{r['repeats']:>6}"
+            cpu = "" if name == P.Csfilter.name or spc is None else f"{spc:.1f}"
+            row += (
+                f"{fmt_us(r['us_per_step']):>11}{r['ns_per_particle_step']:>11.1f}{ratio:>8}{cpu:>8}{r['repeats']:>6}"
+            )
         lines.append(row)
-    lines.append("cs × = (its time of a full run) / (csfilter's) in this run: how many times faster csfilter is.")
+    lines.append(
+        "cs × = (its wall time of a full run) / (csfilter's) in this run: how many times faster csfilter is; "
+        "CPU × the same in CPU time (the process's, every thread)."
+    )
     return "\n".join(lines)
 
 
@@ -406,7 +431,17 @@ def print_report(plan: Plan, report: Report) -> None:
     _say_floor(report)
     _say_linearity(report)
     say()
-    say("Targets" + (" (APPROXIMATE: --quick runs are shortened)" if plan.approximate else "") + ":")
+    say(
+        "Targets"
+        + (" (APPROXIMATE: --quick runs are shortened)" if plan.approximate else "")
+        + (
+            " (LOADED MACHINE: the speed-ups judged on CPU time; a run's wall time counts the time other "
+            "processes held the core)"
+            if speed_clock(report) == "CPU"
+            else ""
+        )
+        + ":"
+    )
     for line in target_lines(report):
         say(line)
     say()
@@ -481,13 +516,14 @@ def readme_section(plan: Plan, report: Report) -> str:
         f"(1, 5, 15 min; other processes share the cores); numpy {m['numpy']}, numba {m['numba']}; peers: {peers}."
         + (" **Approximate** (`--quick`: shortened runs)." if plan.approximate else "")
         + (
-            " **Provisional:** measured on a loaded machine (load average above half the cores); regenerate "
-            "on an idle one."
+            " **Provisional:** measured on a loaded machine (load average above half the cores), so the "
+            "speed-ups are judged on CPU time (a run's wall time would count the time other processes held "
+            "the core); regenerate on an idle one."
             if loaded(report)
             else ""
         ),
         "",
-        "| µs per step, full runs (× = how many times faster csfilter is, same run) | "
+        "| µs per step, full runs (× = how many times faster csfilter is, same run: wall time, then CPU time) | "
         + " | ".join(f"{n_label(n)} particles" for n in plan.sizes)
         + " |",
         "| --- |" + " ---: |" * len(plan.sizes),
@@ -505,7 +541,8 @@ def readme_section(plan: Plan, report: Report) -> str:
             elif name == P.Csfilter.name:
                 cells.append(f"**{fmt_us(r['us_per_step'])}**")
             else:
-                cells.append(f"{fmt_us(r['us_per_step'])} ({r['csfilter_speedup']:.1f}×)")
+                cpu = f", CPU {r['csfilter_cpu_speedup']:.1f}×" if "csfilter_cpu_speedup" in r else ""
+                cells.append(f"{fmt_us(r['us_per_step'])} ({r['csfilter_speedup']:.1f}×{cpu})")
         label = f"**{name}**" if name == P.Csfilter.name else name
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     skipped = [s for s in report.skipped if s["particles"] != "all"]

@@ -286,7 +286,9 @@ def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_refer
         tg = next(t for t in rep.targets if t["key"] == f"speedup_{n}")
         ref = next(r for r in rep.timings if r["implementation"] == "numpy reference" and r["particles"] == n)
         assert "numpy reference (no peer installed)" in tg["target"]
-        assert tg["value"] == pytest.approx(ref["csfilter_speedup"])
+        key = "csfilter_cpu_speedup" if tg["clock"] == "CPU" else "csfilter_speedup"
+        assert tg["clock"] == ("CPU" if R.loaded(rep) else "wall")
+        assert tg["value"] == pytest.approx(ref[key])
 
 
 def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys) -> None:  # type: ignore[no-untyped-def]
