@@ -32,13 +32,16 @@ Tests 1–4 pass if the statistic is ≤ the largest of the null's. An implement
 same filter is refused by each with probability 1/(len(null)+1), by any with at most
 4/(len(null)+1); the seeds are fixed, so the outcome is deterministic.
 
-Power, measured at 150 particles × 300 steps with M = 256 (the threshold the 99th percentile of
-189 csfilter pseudo-peers, as the largest of 99 is; banks of independent runs cut into disjoint
-sets of R seeds): with R = 24 a peer running N/3 particles behind a faked resampler tally was
-refused in 20 of 20 sets (by tests 2 and 3), the input noise 20 % low in 20 of 20 (by test 1);
-the honest numpy reference and FilterPy were refused by one of tests 1–3 in 3 and 2 of 80 sets.
-With the former setting (R = 6, M = 32, the threshold at the 95th percentile as with 19
-pseudo-peers) test 3 refused N/3 in 80 of 80 sets where test 2 refused 62 %, but the input
+Power and false refusals, measured at 150 particles × 300 steps against the reference the tests
+build (a pool of M = 256 csfilter runs, nulls of 99 pseudo-peers), over 20 disjoint sets of R
+seeds of each implementation: with R = 48 a peer running N/3 particles behind a faked resampler
+tally was refused in 20 of 20 sets (by tests 2 and 3, each time), the input noise 20 % low in 20
+of 20 (test 1: D 6.2–15.4 against the null's largest 4.59), the honest numpy reference in 0 of
+20 (D 1.2–4.4). With R = 24: N/3 20 of 20, the input noise only 14 of 20 (the null's largest D
+5.92), the honest 0 of 20. With banks of independent runs (thresholds at the null's 99th
+percentile), R = 24: the honest numpy reference and FilterPy were refused by one of tests 1–3 in 3
+and 2 of 80 sets. With the former setting (R = 6, M = 32, the threshold at the 95th percentile as
+with 19 pseudo-peers) test 3 refused N/3 in 80 of 80 sets where test 2 refused 62 %, but the input
 noise 20 % low was refused in only 31 % (test 1): that case needs the seeds.
 """
 
@@ -249,7 +252,7 @@ class Reference:
 
     @classmethod
     def build(
-        cls, problem: Problem, *, steps: int | None = None, seeds: int = 24, pool: int = 256, null_reps: int = 99
+        cls, problem: Problem, *, steps: int | None = None, seeds: int = 48, pool: int = 256, null_reps: int = 99
     ) -> Reference:
         steps = problem.steps if steps is None else steps
         ref = csfilter_runs(problem, 10_000, pool, steps)
@@ -266,9 +269,10 @@ class Reference:
             problem, steps, seeds, ref.traces, tuple(d_null), ref.counts, tuple(v_null), tuple(c_null), tuple(i_null)
         )
 
-    def check(self, impl: type[Implementation], name: str | None = None) -> Agreement:
-        """Run ``impl`` over seeds 0 … R−1 and compare it with the pool."""
-        return self.compare_runs(runs_of(impl, self.problem, range(self.seeds), self.steps), name or impl.name)
+    def check(self, impl: type[Implementation], name: str | None = None, *, first_seed: int = 0) -> Agreement:
+        """Run ``impl`` over seeds ``first_seed`` … ``first_seed`` + R − 1 and compare it with the pool."""
+        seeds = range(first_seed, first_seed + self.seeds)
+        return self.compare_runs(runs_of(impl, self.problem, seeds, self.steps), name or impl.name)
 
     def compare(self, peer: F64, name: str) -> Agreement:
         """Traces only (R, S, 2), e.g. loaded from a file: the physics and variance tests."""

@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-# The agreement check at small sizes: 150 particles, 300 steps, 24 seeds per implementation,
+# The agreement check at small sizes: 150 particles, 300 steps, 48 seeds per implementation,
 # a pool of 256 csfilter runs, and 99 csfilter pseudo-peers for each null distribution (so a
 # correct implementation is refused by one of the four statistical tests with probability at
 # most 4/100 for a random draw; the seeds are fixed, so the outcome is deterministic).
-AGREE = {"steps": 300, "seeds": 24, "pool": 256, "null_reps": 99}
+AGREE = {"steps": 300, "seeds": 48, "pool": 256, "null_reps": 99}
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +120,34 @@ def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tal
     faked = reference.check(Faked)
     assert faked.sizes_seen == (n,) and faked.checks["particles seen"]  # the fake fools the tally
     assert not faked.ok and not faked.checks["variance"] and not faked.checks["step variance"], faked.describe()
+
+
+def test_the_agreement_check_over_other_seed_sets_refuses_the_cheats_not_the_honest(reference) -> None:  # type: ignore[no-untyped-def]
+    """The power and the false refusals beyond one fixed set of seeds: over 4 more disjoint sets of
+    48 seeds, N/3 behind a faked tally and the input noise 20 % low are refused in every set, the
+    honest numpy reference in at most one (each of the four statistical tests refuses an honest
+    peer with probability 1/100; measured over 20 sets: none; the module csfilter.bench.agreement
+    gives the figures)."""
+    n = reference.problem.params.particles
+    base = _broken(particles_divisor=3)
+
+    class Faked(base):  # type: ignore[valid-type, misc]
+        name = "numpy reference with N/3, its tally faked"
+
+        def run(self, steps: int):  # type: ignore[no-untyped-def]
+            out = super().run(steps)
+            self.events = [(k, n) for k, _ in self.events]
+            return out
+
+    from csfilter.bench import peers
+
+    sets = [1000 + AGREE["seeds"] * j for j in range(4)]
+    honest = [reference.check(peers.NumpyReference, first_seed=s) for s in sets]
+    assert sum(not a.ok for a in honest) <= 1, [a.describe() for a in honest if not a.ok]
+    for cheat in (Faked, _broken(input_noise=0.4)):
+        for s in sets:
+            a = reference.check(cheat, first_seed=s)
+            assert not a.ok, a.describe()
 
 
 def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
