@@ -89,7 +89,7 @@ def evaluate_targets(plan: Plan, report: Report) -> None:
     for n in plan.sizes:
         row = _row(report, P.Csfilter.name, n)
         if row is not None:
-            ns_at[n] = row["ns_per_particle_step"]
+            ns_at[n] = _cpu_ns(row) if speed_clock(report) == "CPU" else row["ns_per_particle_step"]
     _speed_targets(plan, report, against, floor1, floor_all, cores)
     _throughput_targets(report, ns_at, floor1, floor_all, cores)
     _cost_targets(report, floor_all, cores)
@@ -115,7 +115,7 @@ def _speed_targets(plan: Plan, report: Report, against: str, floor1: float, floo
         clock = speed_clock(report)
         other = "wall" if clock == "CPU" else "CPU"
         sp = _speedup(best, clock)
-        at_floor = best["ns_per_particle_step"] / floor_all
+        at_floor = _cpu_ns(best) / floor_all  # the peer's CPU against csfilter at the all-core floor
         report.targets.append(
             {
                 "key": f"speedup_{n}",
@@ -160,7 +160,7 @@ def _throughput_targets(report: Report, ns_at: dict[int, float], floor1: float, 
                 "target": f"ns/particle-step at 1e6 ÷ at 1e4 ≤ {TARGET_NS_RATIO:g}",
                 "met": ratio <= TARGET_NS_RATIO,
                 "value": ratio,
-                "figure": f"{ratio:.2f} ({ns_at[1_000_000]:.1f} vs {ns_at[10_000]:.1f} ns)",
+                "figure": f"{ratio:.2f} ({ns_at[1_000_000]:.1f} vs {ns_at[10_000]:.1f} ns, {speed_clock(report)} time)",
                 "floor": f"1e6: {ns_at[1_000_000] / floor1:.1f}×, 1e4: {ns_at[10_000] / floor1:.1f}× the 1-core floor",
             }
         )
@@ -260,10 +260,12 @@ def _core_use(report: Report, cpu_ns: float, busy: float | None) -> str:
     """The CPU a particle-step cost against the one-core floor, and the cores it kept busy."""
     floor1, cores = report.bound["compute_floor_ns_per_particle_step"], report.bound["cores"]
     on = "" if busy is None else f"; it kept {busy:.1f} of {cores} cores busy"
+    if busy is not None and busy < 0.8 * cores and loaded(report):
+        on += " (the machine was loaded: other processes held the rest)"
     if cpu_ns <= 1.3 * floor1:
         idle = (
             f" — the other {cores - busy:.1f} cores' worth is what is missing"
-            if busy is not None and busy < 0.8 * cores
+            if busy is not None and busy < 0.8 * cores and not loaded(report)
             else ""
         )
         return (
