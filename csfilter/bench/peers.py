@@ -301,8 +301,7 @@ class FilterPy(Implementation):
             np.greater(lam, 0.0, out=flag)
             np.subtract(wall, x, out=t)
             np.less_equal(t, tol, out=flag2)
-            flag |= flag2
-            np.copyto(contact, flag)
+            np.logical_or(flag, flag2, out=contact)  # as 0/1 floats
             o = observations[k]
             if math.isfinite(o):  # weights *= exp(−½·z·z), z = (o − x)/σ
                 np.subtract(o, x, out=t)
@@ -312,11 +311,11 @@ class FilterPy(Implementation):
                 np.exp(t2, out=t2)
                 weights *= t2
             weights += 1.0e-300  # the book's guard against all-zero weights
-            weights /= np.sum(weights)
+            weights /= weights.sum()  # np.sum's reduction, without its dispatch (0.7 µs a call)
             trace[k, 0] = np.dot(x, weights)
             trace[k, 1] = np.dot(weights, contact)
             np.multiply(weights, weights, out=t)
-            if 1.0 / np.sum(t) < p.ess_threshold * n:
+            if 1.0 / t.sum() < p.ess_threshold * n:
                 idx = systematic_resample(weights)
                 np.take(x, idx, out=spare)
                 x, spare = spare, x
