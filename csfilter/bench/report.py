@@ -557,13 +557,28 @@ def readme_section(plan: Plan, report: Report) -> str:
             )
             + "."
         )
+    if report.agreement:
+        a0 = report.agreement[0]
+        lines += [
+            "",
+            f"Agreement first ({a0['seeds']} seeds × {a0['steps']} steps each, five tests against csfilter's "
+            "null): "
+            + "; ".join(
+                f"{a['implementation']} {'agrees' if a['agrees'] else 'DISAGREES (not timed)'}"
+                for a in report.agreement
+            )
+            + ".",
+        ]
     bd = report.bound
+    draw = min(bd["normal_draw_ns_numba"], bd.get("normal_draw_ns_engine", math.inf))
     lines += [
         "",
-        f"Compute floor, measured in the same run: a normal draw {bd['normal_draw_ns_numba']:.2f} ns + an "
-        f"`exp` {bd['exp_ns']:.2f} ns{_exp_which(bd)} = {bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step "
-        f"on one core ({bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}); memory bandwidth "
-        f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s.",
+        f"Compute floor, measured in the same run in CPU time: a normal draw {draw:.2f} ns (the cheaper of the "
+        f"engine's Philox {bd.get('normal_draw_ns_engine', float('nan')):.2f} ns and numba's Generator "
+        f"{bd['normal_draw_ns_numba']:.2f} ns) + an `exp` {bd['exp_ns']:.2f} ns{_exp_which(bd)} = "
+        f"{bd['compute_floor_ns_per_particle_step']:.2f} ns per particle-step on one core "
+        f"({bd['compute_floor_ns_all_cores']:.2f} ns on {bd['cores']}); memory bandwidth "
+        f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s. What limits a missed target is judged in CPU time.",
         "",
     ]
     lines.append("| target | figure | verdict | distance to the floor |")

@@ -280,6 +280,8 @@ def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme
     section = md.split(R.README_BEGIN)[1].split(R.README_END)[0]
     assert "Approximate" in section and doc["machine"]["date"] in section
     assert all(t["target"] in section for t in doc["targets"])
+    assert "Agreement first (4 seeds × 100 steps each" in section and "numpy reference agrees" in section
+    assert f"a normal draw {min(bd['normal_draw_ns_numba'], bd['normal_draw_ns_engine']):.2f} ns" in section
 
 
 def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # type: ignore[no-untyped-def]
