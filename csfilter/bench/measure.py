@@ -354,7 +354,8 @@ def check_agreement(plan: Plan, problem: P.Problem, report: Report) -> list[type
         f"Agreement at 150 particles, {plan.agree_steps} steps: each implementation over {plan.agree_seeds} "
         f"seeds vs a pool of {plan.agree_pool} csfilter runs; physics, variance ratio, step variance, resamplings per "
         f"run and the particles its resampler is given, each against {plan.agree_null} csfilter pseudo-peers "
-        f"(reference built in {time.perf_counter() - t0:.1f} s)"
+        f"(an implementation that runs the same filter is refused with probability ≤ 4/{plan.agree_null + 1}; "
+        f"reference built in {time.perf_counter() - t0:.1f} s)"
     )
     agreed: list[type[P.Implementation]] = [P.Csfilter]
     for impl in P.IMPLEMENTATIONS:
