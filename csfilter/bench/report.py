@@ -1,5 +1,10 @@
 """The bench's verdicts and words: targets met or missed, the distance to the compute floor,
-what limits a missed target, the printed report and the README's performance section."""
+what limits a missed target, the printed report and the README's performance section.
+
+One job: turning one run's measurements (a :class:`~csfilter.bench.measure.Report`) into words.
+The verdicts, the limits, the terminal report and the README section all read the same figures
+with the same clocks and thresholds, so they stay in one file; nothing here measures.
+"""
 
 from __future__ import annotations
 
@@ -530,10 +535,37 @@ def readme_section(plan: Plan, report: Report) -> str:
         + " |",
         "| --- |" + " ---: |" * len(plan.sizes),
     ]
+    lines += _readme_rows(plan, report)
+    skipped = [s for s in report.skipped if s["particles"] != "all"]
+    if skipped:
+        lines.append("")
+        lines.append(
+            "Not timed: "
+            + "; ".join(
+                f"{s['implementation']} at {n_label(int(s['particles']))} particles ({s['why']})" for s in skipped
+            )
+            + "."
+        )
+    lines += _readme_agreement_and_floor(report)
+    lines.append("| target | figure | verdict | distance to the floor |")
+    lines.append("| --- | --- | --- | --- |")
+    for tg in report.targets:
+        verdict = "met" if tg["met"] else ("n/a" if tg["met"] is None else "**missed**")
+        lines.append(f"| {tg['target']} | {tg['figure']} | {verdict} | {tg.get('floor', '')} |")
+    missed = [tg for tg in report.targets if tg["met"] is False]
+    if missed:
+        lines += ["", "What limits the missed targets (judged from this run's figures):", ""]
+        lines += [f"- {tg['target']}: {tg['limit']}." for tg in missed]
+    return "\n".join(lines)
+
+
+def _readme_rows(plan: Plan, report: Report) -> list[str]:
+    """One table row per implementation: µs per step at each size, and csfilter's speed-up over it."""
     names: list[str] = []
     for t in report.timings:
         if t["implementation"] not in names:
             names.append(t["implementation"])
+    lines = []
     for name in names:
         cells = []
         for n in plan.sizes:
@@ -547,16 +579,12 @@ def readme_section(plan: Plan, report: Report) -> str:
                 cells.append(f"{fmt_us(r['us_per_step'])} ({r['csfilter_speedup']:.1f}×{cpu})")
         label = f"**{name}**" if name == P.Csfilter.name else name
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    skipped = [s for s in report.skipped if s["particles"] != "all"]
-    if skipped:
-        lines.append("")
-        lines.append(
-            "Not timed: "
-            + "; ".join(
-                f"{s['implementation']} at {n_label(int(s['particles']))} particles ({s['why']})" for s in skipped
-            )
-            + "."
-        )
+    return lines
+
+
+def _readme_agreement_and_floor(report: Report) -> list[str]:
+    """Which implementations agreed before they were timed, and the compute floor."""
+    lines = []
     if report.agreement:
         a0 = report.agreement[0]
         lines += [
@@ -571,7 +599,8 @@ def readme_section(plan: Plan, report: Report) -> str:
         ]
     bd = report.bound
     draw = min(bd["normal_draw_ns_numba"], bd.get("normal_draw_ns_engine", math.inf))
-    lines += [
+    return [
+        *lines,
         "",
         f"Compute floor, measured in the same run in CPU time: a normal draw {draw:.2f} ns (the cheaper of the "
         f"engine's Philox {bd.get('normal_draw_ns_engine', float('nan')):.2f} ns and numba's Generator "
@@ -581,16 +610,6 @@ def readme_section(plan: Plan, report: Report) -> str:
         f"{bd['bandwidth_bytes_per_s'] / 1e9:.1f} GB/s. What limits a missed target is judged in CPU time.",
         "",
     ]
-    lines.append("| target | figure | verdict | distance to the floor |")
-    lines.append("| --- | --- | --- | --- |")
-    for tg in report.targets:
-        verdict = "met" if tg["met"] else ("n/a" if tg["met"] is None else "**missed**")
-        lines.append(f"| {tg['target']} | {tg['figure']} | {verdict} | {tg.get('floor', '')} |")
-    missed = [tg for tg in report.targets if tg["met"] is False]
-    if missed:
-        lines += ["", "What limits the missed targets (judged from this run's figures):", ""]
-        lines += [f"- {tg['target']}: {tg['limit']}." for tg in missed]
-    return "\n".join(lines)
 
 
 _MARKED = re.compile(re.escape(README_BEGIN) + r".*?" + re.escape(README_END), re.S)
