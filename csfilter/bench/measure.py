@@ -485,8 +485,8 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
     problem at a size it does not time), timed back to back in alternating order, wall and CPU
     time; the cost ratio is the median over the repeats of the two runs' CPU-time ratio (the
     work, whatever share of a loaded machine each was given; the load drifts between repeats and
-    cancels in each ratio), the wall-time ratio beside it. As many repeats as fit ``budget_s``
-    (3 to 9; one, if a pair of runs alone exceeds it)."""
+    cancels in each ratio), the wall-time ratio beside it. Pairs until ``budget_s`` is spent, at
+    least 3 and at most 9, but none that would take the size past 3 × ``budget_s``."""
     for n in plan.map_sizes:
         pr = problem.with_particles(n)
         steps = int(min(pr.steps, plan.steps.get(n, pr.steps)))
