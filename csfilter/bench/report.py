@@ -261,11 +261,17 @@ def _csfilter_rows(report: Report) -> dict[int, dict[str, Any]]:
     return {r["particles"]: r for r in report.timings if r["implementation"] == P.Csfilter.name}
 
 
-def _core_use(report: Report, cpu_ns: float, busy: float | None) -> str:
-    """The CPU a particle-step cost against the one-core floor, and the cores it kept busy."""
+def _core_use(report: Report, cpu_ns: float, busy: float | None, particles: int | None = None) -> str:
+    """The CPU a particle-step cost against the one-core floor, and the cores it kept busy (one
+    trial of at most one chunk, ``particles`` ≤ CHUNK, runs on one core by design)."""
+    from .._kernels.layout import CHUNK
+
     floor1, cores = report.bound["compute_floor_ns_per_particle_step"], report.bound["cores"]
     on = "" if busy is None else f"; it kept {busy:.1f} of {cores} cores busy"
-    if busy is not None and busy < 0.8 * cores and loaded(report):
+    if particles is not None and particles <= CHUNK:
+        on += f" (one trial of {particles} particles is one chunk of the kernel: one core by design)"
+        busy = None  # not a shortfall
+    elif busy is not None and busy < 0.8 * cores and loaded(report):
         on += " (the machine was loaded: other processes held the rest)"
     if cpu_ns <= 1.3 * floor1:
         idle = (
@@ -325,7 +331,7 @@ def _limit_speed(key: str, report: Report) -> str:
                 f"memory bandwidth: ≥ {traffic / 1e9:.1f} GB per CPU-second of the {bw / 1e9:.1f} GB a core "
                 "copies per CPU-second (49 B per particle-step at least)"
             )
-    return _core_use(report, ns, row.get("cores_busy"))
+    return _core_use(report, ns, row.get("cores_busy"), n)
 
 
 # --------------------------------------------------------------------------- printing
