@@ -16,7 +16,7 @@ a run that resamples less often or over fewer particles shows it, whatever its t
 The model formulas are written out here again, independently of :mod:`csfilter.dynamics`, so the
 agreement check (:mod:`csfilter.bench.agreement`) also checks the engine's physics.
 
-Peers (the optional extra ``bench``): FilterPy (its ``systematic_resample`` plus numpy), pfilter
+Peers (the optional extra ``bench``): FilterPy (its ``systematic_resample`` plus numpy, in place), pfilter
 (``ParticleFilter`` with a dynamics and a weight function), particles (a ``FeynmanKac`` model run
 by ``SMC``) and Stone Soup (``ParticlePredictor`` with a custom transition model,
 ``ParticleUpdater``, ``ESSResampler(SystematicResampler)``). Their resamplers draw from numpy's
@@ -211,11 +211,12 @@ class NumpyReference(Implementation):
         return trace
 
 
-class FilterPy(Implementation):
-    """FilterPy's ``systematic_resample`` with the rest in numpy, linear weights, as in the
-    FilterPy book's particle-filter chapter."""
+class FilterPyBook(Implementation):
+    """FilterPy's ``systematic_resample`` with the rest in numpy, linear weights, written as in
+    the FilterPy book's particle-filter chapter (new arrays every step). Not timed: the
+    reference that :class:`FilterPy`, its in-place form, must reproduce to rounding."""
 
-    name = "FilterPy + numpy"
+    name = "FilterPy + numpy (book form)"
     library = "filterpy"
 
     def run(self, steps: int) -> F64:
@@ -240,6 +241,86 @@ class FilterPy(Implementation):
             if 1.0 / np.sum(np.square(weights)) < p.ess_threshold * n:
                 idx = systematic_resample(weights)
                 x, v = x[idx], v[idx]
+                weights.fill(1.0 / n)
+        return trace
+
+
+class FilterPy(Implementation):
+    """FilterPy in its fastest faithful form: the book's filter (:class:`FilterPyBook`) on
+    arrays allocated once per run and updated in place (numpy's ``out=``), the same draws in the
+    same order and the same floating-point operations, so its weights and resampling decisions
+    are bit-identical to the book form's and its traces equal to rounding in the final sums;
+    resampling by FilterPy's own ``systematic_resample`` (which allocates its index array, as
+    the library does)."""
+
+    name = "FilterPy + numpy"
+    library = "filterpy"
+
+    def run(self, steps: int) -> F64:
+        systematic_resample = self._tally(importlib.import_module("filterpy.monte_carlo").systematic_resample)
+        self.events = []
+        p, pr, n = self.p, self.problem, self.n
+        h, m, wall = p.dt, p.mass, p.wall
+        rng = np.random.default_rng(self.seed)
+        np.random.seed(self.seed % 2**32)  # FilterPy's resampler uses numpy's global random state
+        x, v, u, lam, t, t2, spare = (np.empty(n) for _ in range(7))
+        flag, flag2 = np.empty(n, np.bool_), np.empty(n, np.bool_)
+        contact = np.empty(n)
+        rng.standard_normal(out=x)
+        x *= p.init_pos_spread
+        x += pr.obs0
+        rng.standard_normal(out=v)
+        v *= p.init_vel_spread
+        v += p.prior_vel_mean
+        weights = np.full(n, 1.0 / n)
+        trace = np.empty((steps, 2))
+        readings, observations = pr.reading[:steps].tolist(), pr.obs[:steps].tolist()  # Python floats
+        sigma, tol, obs_noise = p.input_noise, p.contact_tolerance, p.obs_noise
+        for k in range(steps):
+            self._step = k
+            # rigid_nipf_move, operation for operation: u = r + σ_ε·ε
+            rng.standard_normal(out=u)
+            u *= sigma
+            u += readings[k]
+            # λ = (m/h²)·max(0, ((x + h·v) + (h·h·u)/m) − x_w)
+            np.multiply(u, h * h, out=t)
+            t /= m
+            np.multiply(v, h, out=lam)
+            lam += x
+            lam += t
+            lam -= wall
+            np.maximum(lam, 0.0, out=lam)
+            lam *= m / (h * h)
+            # v⁺ = v + h·(u − λ)/m, x⁺ = x + h·v⁺
+            np.subtract(u, lam, out=t)
+            t *= h
+            t /= m
+            v += t
+            np.multiply(v, h, out=t)
+            x += t
+            np.greater(lam, 0.0, out=flag)
+            np.subtract(wall, x, out=t)
+            np.less_equal(t, tol, out=flag2)
+            np.logical_or(flag, flag2, out=contact)  # as 0/1 floats
+            o = observations[k]
+            if math.isfinite(o):  # weights *= exp(−½·z·z), z = (o − x)/σ
+                np.subtract(o, x, out=t)
+                t /= obs_noise
+                np.multiply(t, -0.5, out=t2)
+                t2 *= t
+                np.exp(t2, out=t2)
+                weights *= t2
+            weights += 1.0e-300  # the book's guard against all-zero weights
+            weights /= weights.sum()  # np.sum's reduction, without its dispatch (0.7 µs a call)
+            trace[k, 0] = np.dot(x, weights)
+            trace[k, 1] = np.dot(weights, contact)
+            np.multiply(weights, weights, out=t)
+            if 1.0 / t.sum() < p.ess_threshold * n:
+                idx = systematic_resample(weights)
+                np.take(x, idx, out=spare)
+                x, spare = spare, x
+                np.take(v, idx, out=spare)
+                v, spare = spare, v
                 weights.fill(1.0 / n)
         return trace
 
@@ -366,75 +447,25 @@ class StoneSoup(Implementation):
     def run(self, steps: int) -> F64:
         import datetime
 
-        def ss(module: str) -> Any:
-            return importlib.import_module(f"stonesoup.{module}")
-
-        Property = ss("base").Property
-        LinearGaussian = ss("models.measurement.linear").LinearGaussian
-        TransitionModel = ss("models.transition.base").TransitionModel
-        ParticlePredictor = ss("predictor.particle").ParticlePredictor
-        resamplers = ss("resampler.particle")
-        StateVectors = ss("types.array").StateVectors
-        Detection = ss("types.detection").Detection
-        SingleHypothesis = ss("types.hypothesis").SingleHypothesis
-        ParticleState = ss("types.state").ParticleState
-        ParticleUpdater = ss("updater.particle").ParticleUpdater
-        p, pr, n = self.p, self.problem, self.n
+        LinearGaussian = _stonesoup("models.measurement.linear").LinearGaussian
+        ParticlePredictor = _stonesoup("predictor.particle").ParticlePredictor
+        Detection = _stonesoup("types.detection").Detection
+        SingleHypothesis = _stonesoup("types.hypothesis").SingleHypothesis
+        ParticleUpdater = _stonesoup("updater.particle").ParticleUpdater
+        p, pr = self.p, self.problem
         rng = np.random.default_rng(self.seed)
         np.random.seed(self.seed % 2**32)  # Stone Soup's resamplers use numpy's global random state
-
-        class RigidWallInputNoise(TransitionModel):  # type: ignore[misc,valid-type]
-            """The noisy-input rigid wall step; state (x, v, contact)."""
-
-            params: Any = Property(doc="csfilter Params")
-
-            @property
-            def ndim_state(self) -> int:
-                return 3
-
-            def function(self, state: Any, noise: Any = False, reading: float = 0.0, **_: Any) -> Any:
-                sv = np.asarray(state.state_vector)
-                xn, vn, c = rigid_nipf_move(sv[0], sv[1], reading, rng.standard_normal(sv.shape[1]), self.params)
-                return StateVectors(np.vstack([xn, vn, c]))
-
-            def rvs(self, num_samples: int = 1, **_: Any) -> Any:
-                raise NotImplementedError
-
-            def pdf(self, state1: Any, state2: Any, **_: Any) -> Any:
-                raise NotImplementedError
-
         measurement = LinearGaussian(ndim_state=3, mapping=(0,), noise_covar=np.array([[p.obs_noise**2]]))
-        predictor = ParticlePredictor(RigidWallInputNoise(params=p))
+        predictor = ParticlePredictor(_rigid_transition(p, rng))
         updater = ParticleUpdater(measurement_model=measurement, resampler=None)
-        events = self.events = []
-
-        class Counted(resamplers.SystematicResampler):  # type: ignore[misc,valid-type,name-defined]
-            """Stone Soup's systematic resampler, recording what it is given."""
-
-            def resample(self, particles: Any, nparts: int | None = None) -> Any:
-                events.append((current, len(particles)))
-                return super().resample(particles, nparts)
-
-        resampler = resamplers.ESSResampler(threshold=p.ess_threshold * n, resampler=Counted())
-
-        def clear_caches() -> None:
-            ParticlePredictor.predict.__wrapped__.cache_clear()
-            ParticleUpdater.predict_measurement.cache_clear()
-
-        current = 0
+        self.events = []
+        resampler = self._resampler()
         t0 = datetime.datetime(2000, 1, 1)
         dt = datetime.timedelta(seconds=p.dt)
-        sv0 = np.vstack(
-            [
-                pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
-                p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n),
-                np.zeros(n),
-            ]
-        )
-        state = ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=t0)
+        state = self._prior(rng, t0)
         trace = np.empty((steps, 2))
         for k in range(steps):
-            current = k
+            self._step = k
             when = t0 + (k + 1) * dt
             pred = predictor.predict(state, timestamp=when, reading=float(pr.reading[k]))
             pred.parent = None  # see the docstring
@@ -448,8 +479,73 @@ class StoneSoup(Implementation):
             trace[k, 0] = np.dot(w, sv[0]) / w.sum()
             trace[k, 1] = np.dot(w, sv[2]) / w.sum()
             state = resampler.resample(post)
-            clear_caches()
+            # the predictor's and updater's result caches (see the docstring)
+            ParticlePredictor.predict.__wrapped__.cache_clear()
+            ParticleUpdater.predict_measurement.cache_clear()
         return trace
+
+    def _prior(self, rng: np.random.Generator, when: Any) -> Any:
+        """The prior x ~ N(o_0, σ_x0), v ~ N(v0, σ_v0), contact 0, as a ``ParticleState`` of equal weights."""
+        p, pr, n = self.p, self.problem, self.n
+        sv0 = np.vstack(
+            [
+                pr.obs0 + p.init_pos_spread * rng.standard_normal(n),
+                p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(n),
+                np.zeros(n),
+            ]
+        )
+        StateVectors = _stonesoup("types.array").StateVectors
+        ParticleState = _stonesoup("types.state").ParticleState
+        return ParticleState(state_vector=StateVectors(sv0), log_weight=np.full(n, -math.log(n)), timestamp=when)
+
+    def _resampler(self) -> Any:
+        """``ESSResampler`` (threshold N/2) over Stone Soup's systematic resampler, each call of
+        which records (the step being filtered, particles given) in ``events``."""
+        resamplers = _stonesoup("resampler.particle")
+        impl = self
+
+        class Counted(resamplers.SystematicResampler):  # type: ignore[misc,valid-type,name-defined]
+            """Stone Soup's systematic resampler, recording what it is given."""
+
+            def resample(self, particles: Any, nparts: int | None = None) -> Any:
+                impl.events.append((impl._step, len(particles)))
+                return super().resample(particles, nparts)
+
+        return resamplers.ESSResampler(threshold=self.p.ess_threshold * self.n, resampler=Counted())
+
+
+def _stonesoup(module: str) -> Any:
+    return importlib.import_module(f"stonesoup.{module}")
+
+
+def _rigid_transition(params: Params, rng: np.random.Generator) -> Any:
+    """A Stone Soup ``TransitionModel`` for the noisy-input rigid step, state (x, v, contact),
+    drawing its input noise from ``rng``."""
+    Property = _stonesoup("base").Property
+    TransitionModel = _stonesoup("models.transition.base").TransitionModel
+    StateVectors = _stonesoup("types.array").StateVectors
+
+    class RigidWallInputNoise(TransitionModel):  # type: ignore[misc,valid-type]
+        """The noisy-input rigid wall step; state (x, v, contact)."""
+
+        params: Any = Property(doc="csfilter Params")
+
+        @property
+        def ndim_state(self) -> int:
+            return 3
+
+        def function(self, state: Any, noise: Any = False, reading: float = 0.0, **_: Any) -> Any:
+            sv = np.asarray(state.state_vector)
+            xn, vn, c = rigid_nipf_move(sv[0], sv[1], reading, rng.standard_normal(sv.shape[1]), self.params)
+            return StateVectors(np.vstack([xn, vn, c]))
+
+        def rvs(self, num_samples: int = 1, **_: Any) -> Any:
+            raise NotImplementedError
+
+        def pdf(self, state1: Any, state2: Any, **_: Any) -> Any:
+            raise NotImplementedError
+
+    return RigidWallInputNoise(params=params)
 
 
 REFERENCE = Csfilter

@@ -9,11 +9,11 @@ from typing import Any
 
 import pytest
 
-# The agreement check at small sizes: 150 particles, 300 steps, 6 seeds per implementation,
-# a pool of 32 csfilter runs, and 19 csfilter pseudo-peers for each null distribution (so a
-# correct implementation is refused by one of the three statistical tests with probability at
-# most 3/20 for a random draw; the seeds are fixed, so the outcome is deterministic).
-AGREE = {"steps": 300, "seeds": 6, "pool": 32, "null_reps": 19}
+# The agreement check at small sizes: 150 particles, 300 steps, 48 seeds per implementation,
+# a pool of 256 csfilter runs, and 99 csfilter pseudo-peers for each null distribution (so a
+# correct implementation is refused by one of the four statistical tests with probability at
+# most 4/100 for a random draw; the seeds are fixed, so the outcome is deterministic).
+AGREE = {"steps": 300, "seeds": 48, "pool": 256, "null_reps": 99}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_every_implementation_agrees_with_csfilter(reference, name: str) -> None
         pytest.skip(why)
     a = reference.check(impl)
     assert a.ok, a.describe()
-    assert set(a.checks) == {"physics", "variance", "resamplings", "particles seen"}
+    assert set(a.checks) == {"physics", "variance", "step variance", "resamplings", "particles seen"}
     assert a.sizes_seen == (150,) and a.resamplings is not None and a.resamplings > 0
 
 
@@ -65,17 +65,9 @@ def _broken(particles_divisor: int = 1, **changes: float):  # type: ignore[no-un
     return Broken
 
 
-_WEAK = pytest.mark.xfail(
-    strict=True,
-    reason="issue 24.4, open: with the Philox engine's pool and null (fixed seeds) the input noise 20 % low "
-    "is accepted: D = 8.34 within the null's largest 8.96 (refused before the re-pin); 8 seeds instead of 6 "
-    "were tried and refuse the honest numpy reference instead: the check lacks power at 6 × 300 steps",
-)
-
-
 @pytest.mark.parametrize(
     "changes",
-    [{"mass": 2.1}, pytest.param({"input_noise": 0.4}, marks=_WEAK), {"wall": 0.0502}],
+    [{"mass": 2.1}, {"input_noise": 0.4}, {"wall": 0.0502}],
     ids=["mass+5%", "input-noise-20%", "wall+0.2mm"],
 )
 def test_the_agreement_check_refuses_a_wrong_filter(reference, changes: dict[str, float]) -> None:  # type: ignore[no-untyped-def]
@@ -109,15 +101,11 @@ def test_the_agreement_check_refuses_a_cheaper_filter(reference) -> None:  # typ
     assert wide.resamplings is not None and wide.resamplings < honest.resamplings  # type: ignore[operator]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 24.4, open: at 6 seeds the variance test lets N/3 through (spread ratio 1.99, |log| 0.69 "
-    "within the null's 0.97; a median-over-steps log ratio does no better: 0.72 against the null's 0.71)",
-)
 def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tally(reference) -> None:  # type: ignore[no-untyped-def]
     """A peer that runs N/3 particles and reports every resampling as given N (its tally faked):
-    the tally passes, so the statistics must see it: the Monte-Carlo spread over seeds is ~3×
-    csfilter's, beyond every pseudo-peer of the variance test's null."""
+    the tally passes, so the statistics must see it: the Monte-Carlo spread over seeds of the
+    estimates and of their steps is ~3× csfilter's, beyond every pseudo-peer of both variance
+    tests' nulls."""
     n = reference.problem.params.particles
     base = _broken(particles_divisor=3)
 
@@ -131,7 +119,35 @@ def test_the_agreement_check_refuses_a_third_of_the_particles_behind_a_faked_tal
 
     faked = reference.check(Faked)
     assert faked.sizes_seen == (n,) and faked.checks["particles seen"]  # the fake fools the tally
-    assert not faked.ok and not faked.checks["variance"], faked.describe()
+    assert not faked.ok and not faked.checks["variance"] and not faked.checks["step variance"], faked.describe()
+
+
+def test_the_agreement_check_over_other_seed_sets_refuses_the_cheats_not_the_honest(reference) -> None:  # type: ignore[no-untyped-def]
+    """The power and the false refusals beyond one fixed set of seeds: over 4 more disjoint sets of
+    48 seeds, N/3 behind a faked tally and the input noise 20 % low are refused in every set, the
+    honest numpy reference in at most one (each of the four statistical tests refuses an honest
+    peer with probability 1/100; measured over 20 sets: none; the module csfilter.bench.agreement
+    gives the figures)."""
+    n = reference.problem.params.particles
+    base = _broken(particles_divisor=3)
+
+    class Faked(base):  # type: ignore[valid-type, misc]
+        name = "numpy reference with N/3, its tally faked"
+
+        def run(self, steps: int):  # type: ignore[no-untyped-def]
+            out = super().run(steps)
+            self.events = [(k, n) for k, _ in self.events]
+            return out
+
+    from csfilter.bench import peers
+
+    sets = [1000 + AGREE["seeds"] * j for j in range(4)]
+    honest = [reference.check(peers.NumpyReference, first_seed=s) for s in sets]
+    assert sum(not a.ok for a in honest) <= 1, [a.describe() for a in honest if not a.ok]
+    for cheat in (Faked, _broken(input_noise=0.4)):
+        for s in sets:
+            a = reference.check(cheat, first_seed=s)
+            assert not a.ok, a.describe()
 
 
 def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
@@ -147,6 +163,26 @@ def test_a_peer_resampler_is_counted_by_the_bench_not_by_the_peer() -> None:
     assert obj.events and all(n == 150 for _, n in obj.events)
     steps = [k for k, _ in obj.events]
     assert steps == sorted(set(steps)) and steps[0] < 20  # at most once a step; early, when the prior is wide
+
+
+@pytest.mark.parametrize("n", [150, 10_000])
+def test_filterpy_in_place_reproduces_the_book_form(n: int) -> None:
+    """The timed FilterPy peer (arrays allocated once, updated in place) is the book's filter:
+    the same resamplings (steps and sizes) and traces equal to rounding in the final sums, over
+    300 steps and three seeds."""
+    import numpy as np
+
+    from csfilter.bench import peers
+
+    if peers.available(peers.FilterPy) is not None:
+        pytest.skip("FilterPy not installed")
+    pr = peers.make_problem(steps=300, particles=n)
+    for seed in range(3):
+        book, fast = peers.FilterPyBook(pr, seed), peers.FilterPy(pr, seed)
+        a, b = book.run(300), fast.run(300)
+        assert fast.events == book.events and len(book.events) >= 3
+        assert np.abs(a[:, 0] - b[:, 0]).max() <= 1e-15  # m; a position near 0.05 m has ulps of 7e-18
+        assert np.abs(a[:, 1] - b[:, 1]).max() <= 1e-15
 
 
 def test_a_batch_without_history_uses_memory_independent_of_steps() -> None:
@@ -181,7 +217,6 @@ _TINY = {
     "memory_particles": 20_000,
     "memory_steps": 5,
     "map_sizes": (150,),
-    "map_seconds": 0.01,
     "copy_mb": 8,
     "linearity": False,
     "approximate": True,
@@ -245,6 +280,8 @@ def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme
     section = md.split(R.README_BEGIN)[1].split(R.README_END)[0]
     assert "Approximate" in section and doc["machine"]["date"] in section
     assert all(t["target"] in section for t in doc["targets"])
+    assert "Agreement first (4 seeds × 100 steps each" in section and "numpy reference agrees" in section
+    assert f"a normal draw {min(bd['normal_draw_ns_numba'], bd['normal_draw_ns_engine']):.2f} ns" in section
 
 
 def test_write_readme_needs_the_markers_before_it_runs(tmp_path) -> None:  # type: ignore[no-untyped-def]
@@ -279,7 +316,9 @@ def test_without_peers_the_bench_says_so_first_and_compares_with_the_numpy_refer
         tg = next(t for t in rep.targets if t["key"] == f"speedup_{n}")
         ref = next(r for r in rep.timings if r["implementation"] == "numpy reference" and r["particles"] == n)
         assert "numpy reference (no peer installed)" in tg["target"]
-        assert tg["value"] == pytest.approx(ref["csfilter_speedup"])
+        key = "csfilter_cpu_speedup" if tg["clock"] == "CPU" else "csfilter_speedup"
+        assert tg["clock"] == ("CPU" if R.loaded(rep) else "wall")
+        assert tg["value"] == pytest.approx(ref[key])
 
 
 def test_runs_beyond_max_run_are_not_timed_but_the_fastest_peer_always_is(capsys) -> None:  # type: ignore[no-untyped-def]
