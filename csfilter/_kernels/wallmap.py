@@ -142,11 +142,17 @@ def _tnormal_draw(mean, std, lo, hi, key, i, sub):  # type: ignore[no-untyped-de
     if a > 0.0:  # far in the upper tail: work with upper-tail probabilities, Φ(−z)
         pa = _ncdf(-a)
         pb = _ncdf(-b)
-        z = -_ndtri(pb + u * (pa - pb))
+        p = pb + u * (pa - pb)
+        if not p > 0.0:  # beyond Φ's range (a ≳ 37.5): the tail's limit, an exponential of rate a from lo
+            return min(lo - std * math.log1p(u * math.expm1(-a * (b - a))) / a, hi)
+        z = -_ndtri(p)
     else:
         pa = _ncdf(a)
         pb = _ncdf(b)
-        z = _ndtri(pa + u * (pb - pa))
+        p = pa + u * (pb - pa)
+        if not p > 0.0:  # the same below (b ≲ −37.5): an exponential of rate −b down from hi
+            return max(hi - std * math.log1p(u * math.expm1(b * (b - a))) / b, lo)
+        z = _ndtri(p)
     return min(max(mean + std * z, lo), hi)
 
 

@@ -278,3 +278,23 @@ def test_the_move_is_the_same_in_any_blocks_and_threads() -> None:
         pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
         runs.append(pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0])
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_truncated_normal_beyond_the_normal_cdfs_range_is_its_tail(side: float) -> None:
+    """A pinned particle whose observations sit far below its cell (a +1 N F/T bias, ``map_bias``)
+    asks for N(m, s²) cut to a cell 38–41 s away, where Φ underflows to 0 and Φ⁻¹(0) gave NaN (every
+    rigid SIR/NIPF/FSPF output of that run went NaN). The draw there is the tail's limit, an
+    exponential of rate a from the near end: checked against the exact truncated normal's CDF."""
+    from scipy.special import log_ndtr
+
+    from csfilter._kernels.wallmap import _tnormal_draw
+
+    key = (np.uint32(11), np.uint32(12), 7)
+    for lo in (36.0, 38.0, 40.0):  # Φ(−36) > 0; Φ(−38) subnormal; Φ(−40) = 0
+        a, b = (lo, lo + 1.0) if side > 0 else (-lo - 1.0, -lo)
+        z = np.array([_tnormal_draw(0.0, 1.0, a, b, key, i, ws.DRAW_SUB) for i in range(3000)])
+        assert np.all((a <= z) & (z <= b)), lo
+        t = side * z  # the upper tail: P(T ≤ t | T ≥ lo) = 1 − Φ(−t)/Φ(−lo); the cell's far end adds < e⁻³⁶
+        p = sps.kstest(t, lambda x, lo=lo: -np.expm1(log_ndtr(-x) - log_ndtr(-lo))).pvalue
+        assert p > 1e-3, (lo, side, p)
