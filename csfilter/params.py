@@ -895,7 +895,7 @@ class Params:
         "Map estimator",
         "",
         MAP,
-        "How the parameters move after each resampling so that copies do not collapse. resample-move: a particle that has not touched its wall redraws it from its exact conditional (the prior beyond where its palm has been), one that has touched takes the Liu–West kernel; liu-west: the Liu–West kernel for every particle; naive: copies only (the augmented-state filter, which collapses).",
+        "How the parameters move after each resampling so that copies do not collapse. resample-move: a particle that has not touched its wall redraws it from its exact conditional (the prior beyond where its palm has been), one that has touched moves as map_touched_move says (by default its exact conditional where the model allows, else the Liu–West kernel); liu-west: the Liu–West kernel for every particle; naive: copies only (the augmented-state filter, which collapses).",
         choices=MAP_METHODS,
     )
     map_discount: float = _p(
@@ -909,7 +909,7 @@ class Params:
         step=0.005,
     )
     map_touched_move: str = _p(
-        "liu-west",
+        "gibbs",
         "Touched wall move",
         "",
         MAP,

@@ -9,7 +9,7 @@ the first true contact). Two binomial standard errors, 2·sqrt(p(1 − p)/trials
 p, are the issue's bands (300 trials: 0.87–0.93 and 0.44–0.56).
 
     python -m csfilter.paper.calibration --trials 300 --particles 150 --replicas 4 [--set map_discount=0.9]
-    python -m csfilter.paper.calibration --trials 300 --set map_touched_move=gibbs
+    python -m csfilter.paper.calibration --trials 300 --set map_touched_move=liu-west   # the default is gibbs
 
 prints the table (and ``--json`` the figures).
 """

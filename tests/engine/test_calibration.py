@@ -8,8 +8,11 @@ that error, measured from their spread, in the interval (:mod:`csfilter.replicas
   the virtual preset, the wall estimated), NIPF with the rigid model (the model is right), at
   the end: the 90 % interval in 0.87–0.93 and the 50 % in 0.44–0.56, the issue's bands (two
   binomial standard errors of 300 trials about 0.9 and 0.5); 50 ms after the first contact only
-  better than one filter (it misses the band there: 0.853 / 0.467);
-  with one filter (the default) the 90 % coverage is below the band — what the option is for;
+  better than one filter (it misses the band there: 0.853 / 0.467) — with the Liu–West move of
+  the touched walls (``map_touched_move`` "liu-west"), whose one filter's 90 % coverage is below
+  the band (what the option is for). With the default move ("gibbs", the touched rigid wall from its
+  exact conditional, :mod:`csfilter._kernels.wallstats`) one filter is in the bands already and the
+  pool of four stays in them;
 - the pool against the grid reference of ``test_map`` (the judge), with the same tolerances;
 - the pool itself against hand-computed figures, and replica 0 being the default run's filter.
 """
@@ -30,31 +33,47 @@ TRIALS = 300
 BANDS = {"cover90": (0.87, 0.93), "cover50": (0.44, 0.56)}  # issue 22.4
 
 
-def _coverage(replicas: int) -> dict[str, dict[str, float]]:
-    cfg = coverage_config(TRIALS, 0, particles=150, replicas=replicas).replace(filters=["nipf"], models=["rigid"])
+def _coverage(replicas: int, **params: object) -> dict[str, dict[str, float]]:
+    cfg = coverage_config(TRIALS, 0, particles=150, replicas=replicas, **params)
+    cfg = cfg.replace(filters=["nipf"], models=["rigid"])
     return wall_coverage(cfg, (0.05,))["pairs"]["nipf/rigid"]
 
 
 @pytest.mark.slow
 def test_pooled_replicas_are_calibrated_at_150_particles() -> None:
-    pooled = _coverage(4)
+    # the Liu–West move (seed 0, 300 trials): one filter 0.823 / 0.443 at the end, below the band;
+    # the pool of 4 0.897 / 0.500
+    pooled = _coverage(4, map_touched_move="liu-west")
     assert set(pooled) == {"end", "+50 ms"}
     for k, (lo, hi) in BANDS.items():
         assert lo <= pooled["end"][k] <= hi, ("end", k, pooled)
-    one = _coverage(1)
+    one = _coverage(1, map_touched_move="liu-west")
     assert one["end"]["cover90"] < BANDS["cover90"][0], one  # one filter's own interval is too narrow
     # 50 ms after contact the pool is better than one filter but not in the band: measured 0.853 / 0.467
-    # (seed 0, Philox streams; 0.890 / 0.493 with the former streams, 0.863 on seed 2): the Monte-Carlo
-    # error is not all of the shortfall there (the README's calibration paragraph says so)
+    # against 0.827 / 0.477 (seed 0, Philox streams; 0.890 / 0.493 with the former streams, 0.863 on
+    # seed 2): the Monte-Carlo error is not all of the shortfall there (the README's calibration
+    # paragraph says so)
     assert pooled["+50 ms"]["cover90"] > one["+50 ms"]["cover90"], (pooled, one)
+
+
+@pytest.mark.slow
+def test_the_default_move_is_calibrated_with_one_filter_and_with_the_pool() -> None:
+    """The default ``map_touched_move`` "gibbs" (seed 0, 300 trials): one filter 0.897 / 0.530 at
+    the end and 0.913 / 0.523 50 ms after contact, the pool of 4 0.910 / 0.527 and 0.907 / 0.510 —
+    the replicas' added error no longer needed, and not harmful, at the end."""
+    one = _coverage(1)
+    pooled = _coverage(4)
+    for k, (lo, hi) in BANDS.items():
+        assert lo <= one["end"][k] <= hi, ("end", k, one)
+        assert lo <= pooled["end"][k] <= hi, ("end", k, pooled)
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="3 steps after contact the pooled mean is 0.087 reference std off against a tolerance of 0.084 "
-    "(Philox streams; 0.033 with the former ones at 1,000 particles): the Liu–West move's known lag just "
-    "after contact, which the pool's smaller error exposes",
+    reason="3 steps after contact the pooled mean is 0.078 reference std off against a tolerance of 0.072 "
+    "with the default gibbs move (0.087 against 0.084 with the Liu–West move; Philox streams; 0.033 with the "
+    "former ones at 1,000 particles): a lag just after contact, which the pool's smaller error exposes",
 )
 def test_pooled_replicas_agree_with_the_grid_reference() -> None:
     """NIPF, rigid model, 150 particles, 4 replicas: the pooled mean and std against the grid

@@ -163,16 +163,14 @@ def test_compliant_wall_posterior_agrees_with_the_grid_reference(compliant: Case
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="with the Philox streams the soft-uniform posterior's std at the end is 10 % narrower than the "
-    "grid's (log ratio -0.107 against a tolerance of 0.097; the mean agrees, d = -0.052 against 0.228): "
-    "passed with the former streams; reported, not fixed",
-)
 def test_a_soft_uniform_wall_posterior_agrees_with_the_grid_reference() -> None:
     """NIPF, rigid model, 150 particles, the wall prior soft-uniform (flat on [19, 23] mm, tails of
     std 2 mm; the wall at 20 mm): before contact the posterior is that prior cut off below the
-    palm's path (drawn by the truncated soft-uniform draw of the resample–move), then the data's."""
+    palm's path (drawn by the truncated soft-uniform draw of the resample–move), then the data's.
+    With the default touched-wall move ("gibbs", its Metropolis–Hastings step within the cell) it
+    agrees: at the end d = 0.018 (tolerance 0.113), log std ratio −0.006 (tolerance 0.055). With the
+    Liu–West move (``map_touched_move`` "liu-west") it did not: the std 10 % narrower than the grid's
+    at the end (−0.107 against 0.097), an xfail while that was the default."""
     soft = Case("rigid", wall_prior="soft-uniform", wall_prior_lo=0.019, wall_prior_hi=0.023, wall_prior_std=0.002)
     _assert_agrees(soft.stats(soft.posterior(150)))
 

@@ -206,7 +206,14 @@ def _unid(html: str) -> str:
 # "liu-west", in the yardstick section's three echoed MuJoCo configs; every number and every result's
 # per-trial figures are the same.
 # Merged (+ calib3): → REPIN.
-CLAIMS_DIGEST = "REPIN"
+# Re-pinned when map_touched_move's default became "gibbs" (issue 22.4: one filter of 150 particles
+# calibrated for the rigid SIR/NIPF/FSPF): this branch's claims with the former default liu-west
+# 4031c14544ace3e9 → 2980c063a6a801f9 (claims.json diffed key by key: 182 values, all in the map
+# summary, M1/M3's figures and the yardstick; the echoed configs' map_touched_move liu-west → gibbs;
+# the rigid SIR/NIPF/FSPF rows' walls, and the yardstick's map targets through them: virtual
+# "before" best 90 % coverage 1.0 → 0.75 of 8 trials, its wall target met → missed; every verdict of
+# the paper's claims and M1-M5 the same).
+CLAIMS_DIGEST = "2980c063a6a801f9"
 
 
 def test_claims_json_is_pinned(out: Path) -> None:
@@ -632,7 +639,9 @@ def test_region_map_draws_the_verdicts_it_reports(out: Path) -> None:
 # --------------------------------------------------------------------------- filters against baselines
 # The digest above without the "filters against baselines" section: the section only adds to
 # claims.json, every claim of the paper and of the mapping stays as it was before it existed.
-CLAIMS_DIGEST_WITHOUT_YARDSTICK = "1b06d0ecb65199cd"
+# Re-pinned with map_touched_move's default "gibbs" (the mapping's rigid SIR/NIPF/FSPF figures move):
+# 1b06d0ecb65199cd → d60c5c3fbf99a04f.
+CLAIMS_DIGEST_WITHOUT_YARDSTICK = "d60c5c3fbf99a04f"
 
 
 def test_the_yardstick_only_adds_its_own_section(out: Path) -> None:
