@@ -102,13 +102,22 @@ def test_auto_picks_the_moving_map_on_a_settling_wall_and_keeps_its_interval() -
 
 def test_auto_keeps_the_static_map_on_a_static_wall() -> None:
     """On a wall that does not move the random walk only spreads the map: the static filter's
-    evidence is higher in every trial (measured: by 32–45 nats with NIPF), and auto keeps it, with
-    the static run's own metrics."""
+    evidence is higher than every random walk's in every trial (measured with the default touched-wall
+    move "gibbs", NIPF: by 8.3–14.6 nats at the smallest walk std, 31–45 at the middle one; with the
+    Liu–West move one trial in 20 preferred the smallest walk by 5.6 nats), the per-phase map is the
+    static one there (the palm never leaves the wall), and auto keeps the static map, with the static
+    run's own metrics."""
     doc = _run("auto", 0.0, filters=("nipf",))
     static = _run("static", 0.0, filters=("nipf",))
     m = doc["wall_motion"]["nipf/rigid"]
     assert m["moving_rate"] <= 0.1 and m["joint_choice"] == "static"  # measured 0.0
-    assert min(np.array(m["evidence_static"]) - np.array(m["evidence_moving"])) > 1.0 or m["moving_rate"] > 0
+    ev_static = np.array(m["evidence_static"])
+    walks = [
+        ev for c, ev in zip(m["candidates"], m["evidence_by_candidate"], strict=True) if c["motion"] == "random_walk"
+    ]
+    assert len(walks) >= 1
+    for ev in walks:
+        assert min(ev_static - np.array(ev)) > 1.0
     keep = [c == "static" for c in m["chosen"]]
     for k, ours in doc["per_trial"]["nipf/rigid"].items():
         theirs = static["per_trial"]["nipf/rigid"][k]
