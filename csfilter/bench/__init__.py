@@ -83,6 +83,7 @@ def run_bench(quick: bool = False, plan: Plan | None = None) -> Report:
         "steps": {str(k): v for k, v in plan.steps.items()},
         "approximate": plan.approximate,
         "max_run_s": plan.max_run_s,
+        "budget_s": plan.budget_s,
     }
     for line in header_lines(report, plan, plan.approximate):
         say(line)
@@ -154,6 +155,13 @@ def add_parser(sub: Any) -> None:
         help="do not time an implementation whose one run would take longer (default: 300, --quick 2)",
     )
     p.add_argument(
+        "--budget",
+        type=float,
+        metavar="SECONDS",
+        help="the time each implementation may spend at a size beyond its first run, and the map's pairs of "
+        "full runs at a size (default: 240, --quick 1); a smaller budget means fewer repeats, never shorter runs",
+    )
+    p.add_argument(
         "--write-readme",
         nargs="?",
         const=Path("README.md"),
@@ -166,16 +174,19 @@ def add_parser(sub: Any) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import dataclasses
+
     from .measure import say
     from .report import check_markers, readme_section, write_readme
 
     plan = _plan("QUICK" if args.quick else "FULL")
-    if args.max_run is not None:
-        if not args.max_run > 0:
-            raise ValueError(f"--max-run must be a positive number of seconds, not {args.max_run}")
-        import dataclasses
-
-        plan = dataclasses.replace(plan, max_run_s=float(args.max_run))
+    for flag, name in (("--max-run", "max_run"), ("--budget", "budget")):
+        value = getattr(args, name)
+        if value is None:
+            continue
+        if not value > 0 or value == float("inf"):
+            raise ValueError(f"{flag} must be a positive, finite number of seconds, not {value}")
+        plan = dataclasses.replace(plan, **{f"{name}_s": float(value)})
     readme: Path | None = args.write_readme
     if readme is not None:
         if not readme.is_file():

@@ -356,7 +356,11 @@ def header_lines(report: Report, plan: Plan, quick: bool) -> list[str]:
     peers = ", ".join(f"{k} {v}" for k, v in m["peers"].items()) or "none"
     lines.append(f"numpy {m['numpy']}, numba {m['numba']}, Python {m['python']}; peers: {peers}")
     steps = ", ".join(f"{s} steps at {n_label(n)}" for n, s in plan.steps.items())
-    lines.append(f"Every implementation times full runs ({steps}), one run per repeat, interleaved; medians.")
+    lines.append(
+        f"Every implementation times full runs ({steps}), one run per repeat, interleaved; medians. Up to "
+        f"{plan.budget_s:g} s per implementation and size beyond its first run (--budget); none predicted "
+        f"longer than {plan.max_run_s:g} s (--max-run) but the fastest peer."
+    )
     return lines
 
 

@@ -240,13 +240,14 @@ def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme
     out = tmp_path / "bench.json"
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\nbefore\n{R.README_BEGIN}\nold figures\n{R.README_END}\nafter\n")
-    assert main(["bench", "--quick", "--json", str(out), "--write-readme", str(readme)]) == 0
+    assert main(["bench", "--quick", "--budget", "0.5", "--json", str(out), "--write-readme", str(readme)]) == 0
     text = capsys.readouterr().out
     lines = text.splitlines()
     head = "\n".join(lines[:5])
     assert "csfilter bench --quick (APPROXIMATE" in head and "UTC" in head and "affinity [" in head
     assert "load average" in head
     doc = json.loads(out.read_text())
+    assert doc["plan"]["budget_s"] == 0.5 and "Up to 0.5 s per implementation and size" in text
     names = {r["implementation"] for r in doc["timings"]}
     assert {"csfilter", "numpy reference"} <= names
     assert all(r["steps"] == {"150": 100, "2000": 20}[str(r["particles"])] for r in doc["timings"])
@@ -355,3 +356,16 @@ def test_a_run_is_provisional_when_the_machine_was_loaded_as_it_started() -> Non
     assert not loaded(machine([0.75, 0.9, 1.8], [1.9, 1.7, 1.8]))  # the end is the benchmark's own load
     assert loaded(machine([1.2, 0.9, 0.8], [0.5, 0.5, 0.5]))
     assert not loaded(machine([], []))
+
+
+@pytest.mark.parametrize("flag", ["--max-run", "--budget"])
+@pytest.mark.parametrize("value", ["0", "-3", "nan", "inf"])
+def test_time_limits_must_be_positive_finite_seconds(flag: str, value: str, capsys) -> None:  # type: ignore[no-untyped-def]
+    """A limit that is not a positive, finite number of seconds is refused before any run, naming
+    the flag, the value and what is allowed."""
+    from csfilter.cli import main
+
+    assert main(["bench", "--quick", flag, value]) == 2
+    err = capsys.readouterr().err
+    assert flag in err and value in err.lower() and "positive, finite number of seconds" in err
+    assert "Timing full runs" not in err
