@@ -164,6 +164,31 @@ class _History:
             self.every[name][:, i0 : i0 + s] = out
 
 
+@dataclass(frozen=True)
+class _Block:
+    """One block of :meth:`Stepper.advance` as its tasks read it: the rows, the filters' reading
+    and known input (trials, S), the row indices, the truth, whether to snapshot, the index of
+    its first step (``i0``) and whether it ends the run."""
+
+    rows: Rows
+    reading: F64
+    inputs: F64
+    row_idx: NDArray[np.int64]
+    truth: Any
+    snapshot: bool
+    i0: int
+    last: bool
+
+
+def _cost(pf: ParticleFilter) -> float:
+    """A filter's relative cost per particle-step, to start the longest tasks first (measured at
+    150 particles: a state-noise or projection step about twice a plain one, FSPF's 1.6 times, the
+    compliant model a little more); it only orders the work."""
+    v = pf.variant
+    base = 2.3 if (v.state_noise or v.projection) else 1.6 if v.force_state else 1.0
+    return pf.trials * pf.n * (base + (0.2 if pf.model == "compliant" else 0.0))
+
+
 class Stepper:
     """All configured filters stepping over one scenario (simulated from the config by default)."""
 
@@ -214,6 +239,9 @@ class Stepper:
         self._scoring(sc, simulated)
         self._histories(config.traces if traces is None else traces)
         self._block_bytes = block_bytes
+        # the results of the Kalman filter and the baselines, formed by their task in the block
+        # that ends the run while the filters step (Stepper._step_others); read once by result()
+        self._ready_others: tuple[Any, Any, dict[str, Any]] | None = None
         self._stream = sc.stream()
         row0 = self._stream.take(1)
         for pf in self._every_filter():
@@ -258,7 +286,16 @@ class Stepper:
         varies = bool(getattr(sc, "varies_by_trial", False))
         acc = TrialwiseAccumulator if varies else MetricAccumulator
 
-        self._metrics = {pair: self._accumulator(acc, pf) for pair, pf in self.filters.items()}
+        # the run's filters whose metrics are alike (the same outputs and map truth) share one
+        # accumulator, each its own block of trials in it: every metric is per trial, so each
+        # filter's are exactly what an accumulator of its own gives, at a tenth of the calls
+        groups: dict[Any, list[Pair]] = {}
+        for pair, pf in self.filters.items():
+            like = (pf.out_fields, repr(self._map_truth(pf))) if acc is MetricAccumulator else pair
+            groups.setdefault(like, []).append(pair)
+        self._metric_groups = [
+            (pairs, self._accumulator(acc, self.filters[pairs[0]], len(pairs))) for pairs in groups.values()
+        ]
         self._twin_metrics = {key: self._accumulator(acc, pf) for key, pf in self.twins.items()}
         self._kalman_metrics = acc(self.trials, self.dt, p.confidence_threshold, p.event_window)
         # the scores of every filter, over the confidence grid with the run's threshold in it
@@ -279,16 +316,22 @@ class Stepper:
                 config, sc, self.trials, simulated=from_config, world=world if world is not None else p, seed=world_seed
             )
 
-    def _accumulator(self, acc: Any, pf: ParticleFilter) -> MetricAccumulator | TrialwiseAccumulator:
-        """The online metrics of filter ``pf`` (``acc``: the accumulator class for the scenario)."""
+    def _map_truth(self, pf: ParticleFilter) -> dict[str, float | None] | None:
+        """What filter ``pf``'s map metrics compare with (None with the wall known)."""
+        if not self.config.estimates_wall:
+            return None
+        return map_truth(self.params, pf.estimated, bool(self.scenario.has_truth))
+
+    def _accumulator(self, acc: Any, pf: ParticleFilter, filters: int = 1) -> MetricAccumulator | TrialwiseAccumulator:
+        """The online metrics of filter ``pf`` (``acc``: the accumulator class for the scenario),
+        or of ``filters`` filters like it, their trials one after the other."""
         p = self.params
-        mapped = self.config.estimates_wall
         return acc(  # type: ignore[no-any-return]
-            self.trials,
+            self.trials * filters,
             self.dt,
             p.confidence_threshold,
             p.event_window,
-            map_truth=map_truth(p, pf.estimated, bool(self.scenario.has_truth)) if mapped else None,
+            map_truth=self._map_truth(pf),
             converge_width=p.map_converge_width,
         )
 
@@ -299,7 +342,7 @@ class Stepper:
 
     @property
     def onset_row(self) -> int | None:
-        return next(iter(self._metrics.values())).onset if self._metrics else self._kalman_metrics.onset
+        return self._metric_groups[0][1].onset if self._metric_groups else self._kalman_metrics.onset
 
     def _every_filter(self) -> list[ParticleFilter]:
         """Every filter that steps: the run's, the auto twins (csfilter.runner._twins) and the map
@@ -328,60 +371,107 @@ class Stepper:
         self._carry_input = known[:, -1].copy()
         row_idx = rows.start + np.arange(s)
         truth = rows.trial_truth()  # (trials, S) where each trial has its own truth, else (S,)
-        outputs: dict[Pair, F64] = {}
-        snaps: dict[Pair, F64] = {}
+        last = self.row + s >= self.steps
+        block = _Block(rows, reading, inputs, row_idx, truth, snapshot, self.row, last)
         # The filters are independent (each has its own random streams) and their kernels release
-        # the GIL: they step side by side on the cores; results do not depend on the order.
+        # the GIL: they step side by side on the cores, the longest first, beside one more task
+        # for the Kalman filter and the baselines (csfilter._kernels.pool.run_tasks); then each
+        # filter's outputs are folded into its accumulators here, one after the other (Python
+        # work kept together runs faster than between kernels). No result depends on the order.
         pairs: list[tuple[Any, ParticleFilter, bool]] = [(pair, pf, False) for pair, pf in self.filters.items()]
         pairs += [(key, pf, True) for key, pf in self.twins.items()]
         extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
-        tasks = [functools.partial(pf.step, reading, rows.obs, snapshot=snapshot, inputs=inputs) for _, pf, _ in pairs]
-        tasks += [functools.partial(r.step, reading, rows.obs, inputs=inputs) for _, r in extra]
-        done = run_tasks(tasks)
-        stepped = done[: len(pairs)]
+        step = [(pf, snapshot) for _, pf, _ in pairs] + [(r, False) for _, r in extra]
+        order = sorted(range(len(step)), key=lambda i: -_cost(step[i][0]))  # stable: ties keep the config's order
+        tasks = [
+            functools.partial(step[i][0].step, reading, rows.obs, snapshot=step[i][1], inputs=inputs) for i in order
+        ]
+        ran = run_tasks([functools.partial(self._step_others, block), *tasks])
+        kout, bouts = ran[0]
+        done: list[Any] = [None] * len(step)
+        for i, d in zip(order, ran[1:], strict=True):
+            done[i] = d
         replica_outs: dict[Pair, list[F64]] = {}
         for (pair, _), (rout, _) in zip(extra, done[len(pairs) :], strict=True):
             replica_outs.setdefault(pair, []).append(rout)
-        for (pair, pf, twin), (out, snap) in zip(pairs, stepped, strict=True):
+        outputs: dict[Pair, F64] = {}
+        snaps: dict[Pair, F64] = {}
+        for (key, pf, twin), (out, snap) in zip(pairs, done[: len(pairs)], strict=True):
             if not twin:
-                if pair in replica_outs:
-                    out = pool_map([out, *replica_outs[pair]])
-                outputs[pair] = out
+                if key in replica_outs:  # pooled with its replicas (csfilter.replicas)
+                    out = pool_map([out, *replica_outs[key]])
+                outputs[key] = out
                 if snap is not None:
-                    snaps[pair] = snap
-            fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
-            evidence = self.twin_evidence if twin else self.evidence
-            evidence[pair] = evidence[pair] + fields["log_evidence"].sum(axis=1)
-            metrics = self._twin_metrics if twin else self._metrics
-            metrics[pair].update(row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
-            if truth.true_contact is not None:
-                conf = fields["confidence"]
-                scorer = (self._twin_scorers if twin else self._scorers)[pair]
-                scorer.update(row_idx, conf[:, :, None] >= self._grid, truth.true_contact, conf)
-            hist = self._twin_hist if twin else self._hist
-            if hist is not None:
-                hist.record(twin_name(pair) if twin else pair_name(pair), self.row, out)
-            if pf.estimate_map:
-                (self._twin_last if twin else self._last)[pair] = out[:, -1].copy()
-        kout = None
-        if self.kalman is not None:
-            # its input: the reading, or the known applied force where the filters read a contact sensor
-            kout = self.kalman.step(inputs if self.params.ft_model == "contact" else reading, rows.obs)
-            kf = {name: kout[:, :, j] for j, name in enumerate(KALMAN_FIELDS)}
-            self._kalman_metrics.update(row_idx, kf, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
-            if self._khist is not None:
-                self._khist.record("kalman", self.row, kout)
-        bouts: dict[str, F64] = {}
-        if self.bank is not None:  # the baseline detectors, on the same rows
-            bouts = self.bank.step(row_idx, reading, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
-            if self._hist is not None:
-                for name, b in bouts.items():
-                    self._hist.record(name, self.row, b)
+                    snaps[key] = snap
+            self._fold(block, key, pf, twin, out)
+        self._fold_metrics(block, outputs)
         if self.traces != "none":
             self._keep_truth(rows, rows.start)
         self.row += s
         self.elapsed += time.perf_counter() - t0
         return Advance(rows, outputs, kout, snaps, bouts)
+
+    def _fold(self, b: _Block, key: Any, pf: ParticleFilter, twin: bool, out: F64) -> None:
+        """Fold one filter's outputs of block ``b`` into what only it owns: its evidence, metrics,
+        scorer, history and last outputs."""
+        rows, truth = b.rows, b.truth
+        fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
+        evidence = self.twin_evidence if twin else self.evidence
+        evidence[key] = evidence[key] + fields["log_evidence"].sum(axis=1)
+        if twin:  # the run's filters: Stepper._fold_metrics
+            self._twin_metrics[key].update(b.row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
+        scorer = (self._twin_scorers if twin else self._scorers)[key]
+        if truth.true_contact is not None:
+            conf = fields["confidence"]
+            scorer.update(b.row_idx, conf[:, :, None] >= self._grid, truth.true_contact, conf)
+        hist = self._twin_hist if twin else self._hist
+        if hist is not None:
+            hist.record(twin_name(key) if twin else pair_name(key), b.i0, out)
+        if pf.estimate_map:
+            (self._twin_last if twin else self._last)[key] = out[:, -1].copy()
+
+    def _fold_metrics(self, b: _Block, outputs: dict[Pair, F64]) -> None:
+        """Fold the run's filters' outputs of block ``b`` into their metrics, a group's filters'
+        trials stacked one after the other (Stepper._scoring)."""
+        rows, truth = b.rows, b.truth
+        for pairs, acc in self._metric_groups:
+            k = len(pairs)
+            out = outputs[pairs[0]] if k == 1 else np.concatenate([outputs[pair] for pair in pairs], axis=0)
+            fields = {name: out[:, :, j] for j, name in enumerate(self.filters[pairs[0]].out_fields)}
+            obs = rows.obs if k == 1 else np.tile(rows.obs, (k, 1))
+            tx, tv, tc = (
+                a if a is None or a.ndim == 1 or k == 1 else np.tile(a, (k, 1))
+                for a in (truth.true_x, truth.true_v, truth.true_contact)
+            )
+            acc.update(b.row_idx, fields, obs, tx, tv, tc)
+
+    def _step_others(self, b: _Block) -> tuple[F64 | None, dict[str, F64]]:
+        """The Kalman filter's and the baselines' task in :meth:`advance`: their outputs of block
+        ``b``, folded into their metrics, scorers and histories."""
+        rows, truth = b.rows, b.truth
+        kout = None
+        if self.kalman is not None:
+            # its input: the reading, or the known applied force where the filters read a contact sensor
+            kout = self.kalman.step(b.inputs if self.params.ft_model == "contact" else b.reading, rows.obs)
+            kf = {name: kout[:, :, j] for j, name in enumerate(KALMAN_FIELDS)}
+            self._kalman_metrics.update(b.row_idx, kf, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
+            if self._khist is not None:
+                self._khist.record("kalman", b.i0, kout)
+        bouts: dict[str, F64] = {}
+        if self.bank is not None:  # the baseline detectors, on the same rows
+            bouts = self.bank.step(b.row_idx, b.reading, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
+            if self._hist is not None:
+                for name, out in bouts.items():
+                    self._hist.record(name, b.i0, out)
+        if b.last:  # their results, while the filters' tasks run
+            self._ready_others = (
+                None if self.kalman is None else self._kalman_metrics.result(),
+                None if self.bank is None else self.bank.metric_results(),
+                {}
+                if self.bank is None or not self.scenario.has_contact
+                else {n: sc.result() for n, sc in self.bank.scorers.items()},
+            )
+        return kout, bouts
 
     def _known_input(self, rows: Rows) -> F64:
         """The known applied force u_k of each row (trials, S), the input of a filter whose F/T model
@@ -526,11 +616,19 @@ class Stepper:
         return out
 
     def result(self) -> RunResult:
-        metrics = {pair: acc.result() for pair, acc in self._metrics.items()}
+        # what the last block's task formed (taken once: a second call forms its own)
+        others, self._ready_others = self._ready_others, None
+        metrics: dict[Pair, dict[str, F64]] = {}
+        for pairs, acc in self._metric_groups:
+            r = acc.result()
+            for j, pair in enumerate(pairs):
+                trials = slice(j * self.trials, (j + 1) * self.trials)
+                metrics[pair] = {k: v[trials].copy() for k, v in r.items()} if len(pairs) > 1 else r
+        metrics = {pair: metrics[pair] for pair in self.filters}
         chosen = self._chosen(metrics)
         kalman = None
         if self.kalman is not None:
-            km = self._kalman_metrics.result()
+            km = others[0] if others is not None else self._kalman_metrics.result()
             kalman = {k: km[k] for k in KALMAN_METRICS}
         traces: dict[str, Any] = {}
         if self._hist is not None and self._khist is not None:
@@ -564,7 +662,9 @@ class Stepper:
                 for pr, s in self._scorers.items()
             }
             if self.bank is not None:
-                scores.update({n: s.result() for n, s in self.bank.scorers.items()})
+                scores.update(
+                    others[2] if others is not None else {n: s.result() for n, s in self.bank.scorers.items()}
+                )
         return RunResult(
             config=self.config,
             source=str(getattr(getattr(sc, "trajectory", None), "source", "simulated")),
@@ -578,7 +678,11 @@ class Stepper:
             kalman_metrics=kalman,
             traces=traces,
             elapsed_s=self.elapsed,
-            baseline_metrics={} if self.bank is None else self.bank.metric_results(),
+            baseline_metrics={}
+            if self.bank is None
+            else others[1]
+            if others is not None
+            else self.bank.metric_results(),
             baselines={} if self.bank is None else self.bank.info(),
             scores=scores,
             wall_motion=self.wall_motion(),
