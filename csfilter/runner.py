@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._kernels.layout import MAP_PARAMS
-from ._kernels.pool import run_tasks
+from ._kernels.pool import may_use_threads, run_tasks
 from ._types import F64
 from ._version import __version__
 from .baselines.bank import BASELINE_FIELDS, Bank
@@ -189,6 +189,27 @@ def _cost(pf: ParticleFilter) -> float:
     return pf.trials * pf.n * (base + (0.2 if pf.model == "compliant" else 0.0))
 
 
+def _fold_cost(pf: ParticleFilter, last: bool) -> float:
+    """What folding a filter's outputs of a block into its accumulators costs per step, in
+    :func:`_cost`'s units (measured at 150 particles × 1000 steps: 0.22 ms per trial, a fifth
+    of a plain kernel; in the block that ends the run its scores another 0.19 ms)."""
+    return 30.0 * pf.trials + (26.0 if last else 0.0)
+
+
+def _waves(order: list[int], cost: list[float], fold: list[float]) -> tuple[list[int], list[int]]:
+    """Split the kernels (indices, longest first) into two waves: the second takes the shortest,
+    as many as balance folding the first wave's outputs (``fold``: 0 for one folded later),
+    which runs beside them; none with one thread or fewer than three kernels."""
+    if len(order) < 3 or not may_use_threads():
+        return order, []
+    best, where = math.inf, len(order)
+    for k in range(len(order) - 1, 1, -1):
+        gap = abs(sum(cost[i] for i in order[k:]) - sum(fold[i] for i in order[:k]))
+        if gap < best:
+            best, where = gap, k
+    return order[:where], order[where:]
+
+
 class Stepper:
     """All configured filters stepping over one scenario (simulated from the config by default)."""
 
@@ -242,6 +263,7 @@ class Stepper:
         # the results of the Kalman filter and the baselines, formed by their task in the block
         # that ends the run while the filters step (Stepper._step_others); read once by result()
         self._ready_others: tuple[Any, Any, dict[str, Any]] | None = None
+        self._ready_scores: dict[Pair, dict[str, Any]] = {}  # the run's filters' (Stepper._fold_all)
         self._stream = sc.stream()
         row0 = self._stream.take(1)
         for pf in self._every_filter():
@@ -375,41 +397,67 @@ class Stepper:
         block = _Block(rows, reading, inputs, row_idx, truth, snapshot, self.row, last)
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores, the longest first, beside one more task
-        # for the Kalman filter and the baselines (csfilter._kernels.pool.run_tasks); then each
-        # filter's outputs are folded into its accumulators here, one after the other (Python
-        # work kept together runs faster than between kernels). No result depends on the order.
+        # for the Kalman filter and the baselines (csfilter._kernels.pool.run_tasks), in two
+        # waves: the second runs the shortest kernels beside one task that folds the first wave's
+        # outputs into their filters' accumulators (Python work kept together, as it runs faster
+        # than between kernels); the second wave's are folded here. No result depends on the order.
         pairs: list[tuple[Any, ParticleFilter, bool]] = [(pair, pf, False) for pair, pf in self.filters.items()]
         pairs += [(key, pf, True) for key, pf in self.twins.items()]
         extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
         step = [(pf, snapshot) for _, pf, _ in pairs] + [(r, False) for _, r in extra]
         order = sorted(range(len(step)), key=lambda i: -_cost(step[i][0]))  # stable: ties keep the config's order
-        tasks = [
-            functools.partial(step[i][0].step, reading, rows.obs, snapshot=step[i][1], inputs=inputs) for i in order
-        ]
-        ran = run_tasks([functools.partial(self._step_others, block), *tasks])
-        kout, bouts = ran[0]
+        foldable = [i < len(pairs) and pairs[i][0] not in self._replicas for i in range(len(step))]
+        fold_cost = [_fold_cost(pf, last) if foldable[i] else 0.0 for i, (pf, _) in enumerate(step)]
+        first, second = _waves(order, [_cost(pf) for pf, _ in step], fold_cost)
         done: list[Any] = [None] * len(step)
-        for i, d in zip(order, ran[1:], strict=True):
+
+        def kernel(i: int) -> Callable[[], Any]:
+            return functools.partial(step[i][0].step, reading, rows.obs, snapshot=step[i][1], inputs=inputs)
+
+        ran = run_tasks([functools.partial(self._step_others, block), *(kernel(i) for i in first)])
+        kout, bouts = ran[0]
+        for i, d in zip(first, ran[1:], strict=True):
             done[i] = d
+        folded = [i for i in first if foldable[i]]
+        if second:
+            fold_first = functools.partial(self._fold_all, block, [(*pairs[i], done[i][0]) for i in folded], True)
+            ran = run_tasks([fold_first, *(kernel(i) for i in second)])
+            for i, d in zip(second, ran[1:], strict=True):
+                done[i] = d
+        else:
+            self._fold_all(block, [(*pairs[i], done[i][0]) for i in folded], False)
         replica_outs: dict[Pair, list[F64]] = {}
         for (pair, _), (rout, _) in zip(extra, done[len(pairs) :], strict=True):
             replica_outs.setdefault(pair, []).append(rout)
         outputs: dict[Pair, F64] = {}
         snaps: dict[Pair, F64] = {}
-        for (key, pf, twin), (out, snap) in zip(pairs, done[: len(pairs)], strict=True):
+        rest = []
+        for i, ((key, pf, twin), (out, snap)) in enumerate(zip(pairs, done[: len(pairs)], strict=True)):
             if not twin:
                 if key in replica_outs:  # pooled with its replicas (csfilter.replicas)
                     out = pool_map([out, *replica_outs[key]])
                 outputs[key] = out
                 if snap is not None:
                     snaps[key] = snap
-            self._fold(block, key, pf, twin, out)
+            if i not in folded:
+                rest.append((key, pf, twin, out))
+        self._fold_all(block, rest, False)
         self._fold_metrics(block, outputs)
         if self.traces != "none":
             self._keep_truth(rows, rows.start)
         self.row += s
         self.elapsed += time.perf_counter() - t0
         return Advance(rows, outputs, kout, snaps, bouts)
+
+    def _fold_all(self, b: _Block, which: list[tuple[Any, ParticleFilter, bool, F64]], scores: bool) -> None:
+        """:meth:`_fold` for each (key, filter, twin, outputs) of ``which``, and with ``scores``,
+        in the block that ends the run, each of the run's filters' scores (kept for :meth:`result`)."""
+        for key, pf, twin, out in which:
+            self._fold(b, key, pf, twin, out)
+        if scores and b.last and b.truth.true_contact is not None:
+            for key, _, twin, _ in which:
+                if not twin:
+                    self._ready_scores[key] = self._scorers[key].result()
 
     def _fold(self, b: _Block, key: Any, pf: ParticleFilter, twin: bool, out: F64) -> None:
         """Fold one filter's outputs of block ``b`` into what only it owns: its evidence, metrics,
@@ -618,6 +666,7 @@ class Stepper:
     def result(self) -> RunResult:
         # what the last block's task formed (taken once: a second call forms its own)
         others, self._ready_others = self._ready_others, None
+        ready, self._ready_scores = self._ready_scores, {}
         metrics: dict[Pair, dict[str, F64]] = {}
         for pairs, acc in self._metric_groups:
             r = acc.result()
@@ -658,7 +707,11 @@ class Stepper:
         scores: dict[str, dict[str, Any]] = {}
         if self.scenario.has_contact:
             scores = {
-                pair_name(pr): (self._twin_scorers[(pr, chosen[pr][1])] if chosen.get(pr, (None, 0))[1] else s).result()
+                pair_name(pr): self._twin_scorers[(pr, chosen[pr][1])].result()
+                if chosen.get(pr, (None, 0))[1]
+                else ready[pr]
+                if pr in ready
+                else s.result()
                 for pr, s in self._scorers.items()
             }
             if self.bank is not None:
