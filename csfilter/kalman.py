@@ -19,7 +19,7 @@ __all__ = ["KALMAN_FIELDS", "KalmanFilter"]
 KALMAN_FIELDS: tuple[str, ...] = ("mean_x", "mean_v", "std_x", "std_v")
 
 
-@kernel()
+@kernel(nogil=True)
 def _kf_block(mean, cov, reading, obs, h, m, q, r, out):  # type: ignore[no-untyped-def]
     """mean (T, 2), cov (T, 3) = [Pxx, Pxv, Pvv] in/out; reading, obs (T, S); out (T, S, 4)."""
     b0 = h * h / m

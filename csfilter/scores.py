@@ -115,7 +115,7 @@ def confidence_grid(threshold: float) -> F64:
 
 
 # --------------------------------------------------------------------------- the matcher, compiled
-@kernel()
+@kernel(nogil=True)
 def _expire(t, r, window, ev_rows, ev_base, seen, front, ring, head, size, counts, i, g):  # type: ignore[no-untyped-def]
     """Drop the waiting items of type t older than r − window (missed events; false crossings)."""
     oldest = r - window
@@ -136,7 +136,7 @@ def _expire(t, r, window, ev_rows, ev_base, seen, front, ring, head, size, count
         size[i, g, t] -= 1
 
 
-@kernel()
+@kernel(nogil=True)
 def _count_block(  # type: ignore[no-untyped-def]
     dec,
     true_c,
@@ -356,7 +356,7 @@ def pooled_event_f1(counters: Sequence[EventCounter]) -> tuple[F64, F64]:
 
 
 # --------------------------------------------------------------------------- reliability, compiled
-@kernel()
+@kernel(nogil=True)
 def _reliability_block(conf, true_c, bins, sums):  # type: ignore[no-untyped-def]
     """conf (T, S), true_c (S,); sums (bins, 5) += per bin: n, Σf, Σo, Σf², Σf·o, row by row in
     time order (trials within a row), so the totals do not depend on the blocks."""
@@ -410,7 +410,7 @@ def brier_decomposition(sums: F64) -> dict[str, float | None]:
     }
 
 
-@kernel()
+@kernel(nogil=True)
 def _roc_table(matched, crossings, delay, false_out, false_in, hits, ev_t, ev_l, rows_in, rows_out, dt, out):  # type: ignore[no-untyped-def]
     """out (T, F, G): the ROC_FIELDS from the counts (T, G, 2) per type; NaN where undefined. The
     same arithmetic as the per-event metrics (a ratio, then × dt), so the values agree to the bit."""

@@ -185,7 +185,7 @@ OFFSETS: tuple[float, ...] = tuple(
 )
 
 
-@kernel()
+@kernel(nogil=True)
 def _ema_block(y, state, alpha, out):  # type: ignore[no-untyped-def]
     """Exponential moving average along the rows: m ← m + α(y − m); a NaN y holds m.
     y (T, S); state (T,) in/out; out (T, S)."""

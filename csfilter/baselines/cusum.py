@@ -36,7 +36,7 @@ REFERENCE_TIMES = (0.05, 0.2, 1.0)  # s
 ROC_FACTORS = tuple(2.0 ** (j / 2) for j in range(-8, 9))
 
 
-@kernel()
+@kernel(nogil=True)
 def _cusum_block(y, h, drift, alpha, used, state, g, mu, csum, cn, out_state, out_score):  # type: ignore[no-untyped-def]
     """y (T, S); h (G,); state (T, G) int8, g, mu, csum, cn (T, G) in/out; out_state (T, S, G)
     bool; out_score (T, S) of machine ``used``."""

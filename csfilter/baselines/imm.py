@@ -36,7 +36,7 @@ PROBS = (1e-4, 1e-3, 1e-2, 1e-1)
 HELD_NOISE = (0.01, 0.1, 1.0)  # × σ_o
 
 
-@kernel()
+@kernel(nogil=True)
 def _imm_block(reading, obs, model, trans, x, p, mu, out):  # type: ignore[no-untyped-def]
     """reading, obs (T, S); model = [h, m, q_f (σ_ε²), r (σ_o²), q_cx, q_cv]; trans (2, 2),
     trans[i, j] = P(i → j); x (T, 2, 2) [mode, (x, v)], p (T, 2, 3) [mode, (Pxx, Pxv, Pvv)],
