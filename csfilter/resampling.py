@@ -55,7 +55,8 @@ class Scheme:
     """One resampling scheme: its name (what ``params`` offers), the code the compiled
     dispatcher :func:`_counts` knows it by (its place in the registry), how many uniforms a
     resampling of n particles consumes, and its function ``counts(w, unif, counts)``, which
-    fills ``counts`` (N,) int64, zeroed, for normalised weights ``w`` (N,) from ``unif``."""
+    fills ``counts`` (N,) int32, zeroed, for normalised weights ``w`` (N,) from ``unif`` (int32:
+    the filters keep one such array per set of trials run side by side, half an int64's memory)."""
 
     name: str
     code: int
@@ -118,7 +119,7 @@ def uniforms_needed(name: str, n: int) -> int:
 
 @kernel()
 def _walk(
-    w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: float, scale: float, counts: NDArray[np.int64]
+    w: NDArray[np.float64], pos: NDArray[np.float64], npos: int, shift: float, scale: float, counts: NDArray[np.int32]
 ) -> None:
     """Add one count per sorted position ``(j + shift + pos[j])·scale`` (``pos`` of length 1 is
     broadcast: ``pos[0]`` for every j) to the particle whose cumulative-weight interval contains
@@ -137,23 +138,67 @@ def _walk(
         counts[i] += 1
 
 
+@kernel(inline="always")
+def _below(c: float, n: int, unif: NDArray[np.float64], one: bool, scale: float) -> int:
+    """How many of the positions p_j = (j + U_j)·scale (j = 0 … n−1; U_j = unif[0] for every j
+    if ``one``) lie below ``c``: the first j with p_j ≥ c (n if none). The positions do not
+    decrease with j (the exact values increase and rounding keeps their order), so this is what
+    :func:`_walk` counts, found from a guess (c·n − U) checked against the positions computed as
+    :func:`_walk` computes them: the guess is right but for rounding (systematic), or one too
+    high half the time (stratified: one step without a branch), and the loops rarely turn."""
+    g = c * n - (unif[0] if one else 0.0)
+    if not g >= 0.0:
+        g = 0.0
+    elif g > n:
+        g = n
+    j = min(int(g) + 1, n)
+    if not one:
+        j -= np.int64((j > 0) & (((j - 1) + unif[max(j - 1, 0)]) * scale >= c))
+    while j < n and (j + (unif[0] if one else unif[j])) * scale < c:
+        j += 1
+    while j > 0 and ((j - 1) + (unif[0] if one else unif[j - 1])) * scale >= c:
+        j -= 1
+    return j
+
+
+@kernel(inline="always")
+def _strata(w: NDArray[np.float64], unif: NDArray[np.float64], one: bool, counts: NDArray[np.int32]) -> None:
+    """:func:`_walk` over the positions (j + U_j)/N (systematic, stratified), the same counts to
+    the bit, in one pass without a branch per position: particle i < last takes the positions in
+    [c_{i−1}, c_i) of its cumulative weight c_i (summed in particle order, as the walk sums it;
+    c_{−1} = −∞), the last positive-weight particle every position from c_{last−1} on."""
+    n = w.shape[0]
+    last = n - 1
+    while last > 0 and w[last] <= 0.0:
+        last -= 1
+    scale = 1.0 / n
+    below = 0
+    c = 0.0
+    for i in range(last):
+        c = w[0] if i == 0 else c + w[i]
+        b = _below(c, n, unif, one, scale)
+        counts[i] = b - below
+        below = b
+    counts[last] = n - below
+
+
 @scheme("systematic", one)
 @kernel()
-def _systematic(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+def _systematic(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int32]) -> None:
     """One uniform U for every stratum: positions (j + U)/N."""
-    _walk(w, unif[:1], w.shape[0], 1.0, 1.0 / w.shape[0], counts)
+    _strata(w, unif, True, counts)
 
 
 @scheme("stratified", per_particle)
 @kernel()
-def _stratified(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+def _stratified(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int32]) -> None:
     """One uniform per stratum: positions (j + U_j)/N."""
-    _walk(w, unif, w.shape[0], 1.0, 1.0 / w.shape[0], counts)
+    _strata(w, unif, False, counts)
 
 
 @scheme("multinomial", per_particle)
 @kernel()
-def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int32]) -> None:
     """N i.i.d. positions: the uniforms, sorted in place."""
     unif.sort()
     _walk(w, unif, w.shape[0], 0.0, 1.0, counts)
@@ -161,7 +206,7 @@ def _multinomial(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDAr
 
 @scheme("residual", per_particle)
 @kernel()
-def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int64]) -> None:
+def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray[np.int32]) -> None:
     """floor(N·w) copies, then the R left multinomially from the residuals (the first R
     uniforms, sorted in place)."""
     n = w.shape[0]
@@ -182,7 +227,7 @@ def _residual(w: NDArray[np.float64], unif: NDArray[np.float64], counts: NDArray
         _walk(res, head, rest, 0.0, tot, counts)
 
 
-def _python_counts(w: NDArray[np.float64], unif: NDArray[np.float64], code: int, counts: NDArray[np.int64]) -> None:
+def _python_counts(w: NDArray[np.float64], unif: NDArray[np.float64], code: int, counts: NDArray[np.int32]) -> None:
     """A scheme the compiled dispatcher does not know, called from it in object mode."""
     list(REGISTRY.values())[code].counts(w, unif, counts)
 
@@ -253,9 +298,9 @@ def resample_counts(weights: ArrayLike, rng: np.random.Generator, scheme: str = 
     w = _normalise(weights)
     n = w.size
     unif = rng.random(s.uniforms(n))
-    counts = np.empty(n, np.int64)
+    counts = np.empty(n, np.int32)
     _counts(w, unif, s.code, counts)
-    return counts
+    return counts.astype(np.int64)
 
 
 def resample(weights: ArrayLike, rng: np.random.Generator, scheme: str = "systematic") -> NDArray[np.int64]:

@@ -18,7 +18,8 @@ Log-weights are normalised lazily: the shift log Σw of step s is subtracted whe
 the log-weight (``(lw − shift) + inc``, the very operations an eager pass would do), and at the
 end of a block; normalised weights are only formed when a step resamples or is snapshotted, or
 the map's posterior needs them. Resampling stays per trial (one stream of uniforms per trial,
-drawn only when the trial resamples) and serial.
+drawn only when the trial resamples); a large trial's copies run on numba's threads with the
+step's chunks (:func:`_copy_parallel`), the same copies as the serial pass.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import math
 from typing import Any
 
 import numpy as np
+from numba import prange
 
 from ..kernel_cache import generated_kernel, kernel
 from ..resampling import _counts
@@ -162,18 +164,33 @@ def _snapshot(tr, s, ps, wmap, wbuf, snap, mapped):  # type: ignore[no-untyped-d
                 snap[tr, s, i, _SNAP_MAP + j] = theta[j, tr, i]
 
 
+# Particles per block of a resampling's copies when they run on numba's threads (a scheduling
+# choice: the copies are the serial pass's, whatever the blocks), and the trial size from which
+# they do (a parallel region costs microseconds; a resampling of 32,768 particles a few hundred).
+COPY_BLOCK = 16_384
+COPY_PARALLEL = 2 * COPY_BLOCK
+
+
 @kernel(**OPTS, inline="always")
-def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-untyped-def]
-    """Apply the copy counts in place: a survivor keeps its slot; extra copies fill the slots of
-    dead particles (consumes ``counts``)."""
+def _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w):  # type: ignore[no-untyped-def]
+    """Slots lo … hi−1 of trial tr after a resampling: each dead one (count 0) takes the next
+    extra copy, in source order (``rem`` copies of source j are left; when none, the next
+    particle with a count ≥ 2 is the source: the serial pass starts at j = −1, rem = 0), and
+    every slot's log-weight becomes ``log_w``. Reads ``counts`` only. A source (count ≥ 1) is
+    never a dead slot, so blocks of slots may run side by side (:func:`_copy_parallel`).
+    ``estimated``: MapPrior.estimated; ``phase``: MapPrior.phase != 0."""
     theta = wmap.theta
     phi = wmap.phi
-    j = 0
-    for i in range(ps.x.shape[1]):
+    stats = wmap.stats
+    logw = ps.log_weights
+    for i in range(lo, hi):
         if counts[i] == 0:
-            while counts[j] <= 1:
+            if rem == 0:
                 j += 1
-            counts[j] -= 1
+                while counts[j] <= 1:
+                    j += 1
+                rem = counts[j] - 1
+            rem -= 1
             ps.x[tr, i] = ps.x[tr, j]
             ps.v[tr, i] = ps.v[tr, j]
             ps.u[tr, i] = ps.u[tr, j]
@@ -182,39 +199,113 @@ def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-unt
             ps.lineage[tr, i] = ps.lineage[tr, j]
             if mapped:
                 for k in range(N_MAP):
-                    if prior.estimated[k]:  # the other rows hold the known value everywhere
+                    if estimated[k]:  # the other rows hold the known value everywhere
                         theta[k, tr, i] = theta[k, tr, j]
                         phi[k, tr, i] = phi[k, tr, j]
                 theta[REACH, tr, i] = theta[REACH, tr, j]
-                if prior.phase:
+                if phase:
                     theta[ANCHOR, tr, i] = theta[ANCHOR, tr, j]
-                if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": the wall's statistics
-                    for k in range(wmap.stats.shape[0]):
-                        wmap.stats[k, tr, i] = wmap.stats[k, tr, j]
+                if stats.shape[1] > 0:  # map_touched_move "gibbs": the wall's statistics
+                    for k in range(stats.shape[0]):
+                        stats[k, tr, i] = stats[k, tr, j]
+        logw[tr, i] = log_w
+
+
+@kernel(**OPTS, _nrt=False)
+def _copy_task(tr, lo, hi, src, before, k, counts, ps, wmap, estimated, phase, mapped, log_w):  # type: ignore[no-untyped-def]
+    """:func:`_copy_range` over one block of slots whose first dead slot takes extra copy k (in
+    source order, counted from 0), found from ``src``, a particle at or before its source, with
+    ``before`` extra copies ahead of it (k < 0: the block has no dead slot). A call of its own:
+    what a parallel region's body may call (see :mod:`.layout`)."""
+    j = -1
+    rem = 0
+    if k >= 0:
+        j = src
+        acc = before
+        while acc + max(counts[j] - 1, 0) <= k:
+            acc += max(counts[j] - 1, 0)
+            j += 1
+        rem = acc + counts[j] - 1 - k
+    _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w)
+
+
+@kernel(**OPTS, parallel=True, _nrt=True)
+def _copy_parallel(tr, counts, ps, wmap, estimated, phase, mapped, log_w):  # type: ignore[no-untyped-def]
+    """:func:`_copy_range` over the whole trial in blocks of COPY_BLOCK slots on numba's threads,
+    the same copies as the serial pass: the k-th dead slot takes the k-th extra copy. Each
+    block's dead slots and extra copies are counted, a prefix over the blocks gives the rank of
+    each block's first dead slot and the block of sources where that extra copy lies, and each
+    block then copies on its own (:func:`_copy_task`)."""
+    n = counts.shape[0]
+    nb = (n + COPY_BLOCK - 1) // COPY_BLOCK
+    dead = np.empty(nb, np.int64)
+    extra = np.empty(nb, np.int64)
+    for b in prange(nb):
+        d = 0
+        e = 0
+        for i in range(b * COPY_BLOCK, min(n, (b + 1) * COPY_BLOCK)):
+            c = counts[i]
+            d += c == 0
+            e += max(c - 1, 0)
+        dead[b] = d
+        extra[b] = e
+    src = np.empty(nb, np.int64)  # per block of slots: the first particle of its sources' block,
+    before = np.empty(nb, np.int64)  # the extra copies ahead of that particle,
+    first = np.empty(nb, np.int64)  # and the rank of its first dead slot's copy (−1: none)
+    s = 0
+    ahead = 0
+    rank = 0
+    for b in range(nb):
+        if dead[b] > 0:
+            while s < nb - 1 and ahead + extra[s] <= rank:
+                ahead += extra[s]
+                s += 1
+            first[b] = rank
+        else:
+            first[b] = -1
+        src[b] = s * COPY_BLOCK
+        before[b] = ahead
+        rank += dead[b]
+    for b in prange(nb):
+        lo = b * COPY_BLOCK
+        hi = min(n, lo + COPY_BLOCK)
+        _copy_task(tr, lo, hi, src[b], before[b], first[b], counts, ps, wmap, estimated, phase, mapped, log_w)
+
+
+@kernel(**OPTS, inline="always")
+def _copy_survivors(tr, counts, ps, wmap, prior, mapped, log_w, par):  # type: ignore[no-untyped-def]
+    """Apply the copy counts in place: a survivor keeps its slot; the k-th dead slot takes the
+    k-th extra copy (in slot order: a particle of count c gives c − 1); every log-weight becomes
+    ``log_w``. On numba's threads if ``par`` and the trial is large (the same copies)."""
+    n = ps.x.shape[1]
+    if par and n >= COPY_PARALLEL:
+        _copy_parallel(tr, counts, ps, wmap, prior.estimated, prior.phase != 0, mapped, log_w)
+    else:
+        _copy_range(tr, 0, n, -1, 0, counts, ps, wmap, prior.estimated, prior.phase != 0, mapped, log_w)
 
 
 @kernel(**OPTS, inline="always")
 def _distinct_lineages(tr, lineage, seen):  # type: ignore[no-untyped-def]
     """Initial particles (lineage ids 0 … N−1) that still have a descendant in trial tr (``seen``:
-    (N,) scratch)."""
+    (N,) scratch). Without a branch per particle (whether an id was seen is a coin toss)."""
     n = lineage.shape[1]
     for i in range(n):
         seen[i] = 0
     distinct = 0
     for i in range(n):
-        if seen[lineage[tr, i]] == 0:
-            seen[lineage[tr, i]] = 1
-            distinct += 1
+        g = lineage[tr, i]
+        distinct += 1 - seen[g]
+        seen[g] = 1
     return distinct
 
 
 @kernel(**OPTS, inline="always")
-def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # type: ignore[no-untyped-def]
+def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key, par):  # type: ignore[no-untyped-def]
     """Resample trial tr in place from the normalised weights scratch.weights: the uniforms
     (Philox at counters (j, step, RESAMPLE << 24, 0) under the trial's key: ``key`` = (k0, k1,
-    step), drawn only when it resamples), the scheme's copy counts, the copies;
-    then the map's move (its moments taken before the copies), uniform log-weights and the count
-    of distinct lineages."""
+    step), drawn only when it resamples), the scheme's copy counts, the copies and uniform
+    log-weights (on numba's threads if ``par`` and the trial is large); then the map's move
+    (its moments taken before the copies) and the count of distinct lineages."""
     n = ps.x.shape[1]
     wbuf = scratch.weights
     ubuf = scratch.uniforms
@@ -229,7 +320,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # t
     if map_move:
         _map_moments(tr, wmap, wbuf, prior, mscratch.moments)
     _counts(wbuf, ubuf, method.scheme, counts)
-    _copy_survivors(tr, counts, ps, wmap, prior, method.mapped)
+    _copy_survivors(tr, counts, ps, wmap, prior, method.mapped, -math.log(n), par)
     if map_move:
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
@@ -237,9 +328,6 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # t
             stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi, mscratch.hist)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
-    log_n = math.log(n)
-    for i in range(n):
-        ps.log_weights[tr, i] = -log_n
     ps.unique[tr] = _distinct_lineages(tr, ps.lineage, counts)
 
 
@@ -297,7 +385,7 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         if do_snap:
             _snapshot(tr, s, ps, wmap, scratch.weights, steps.snap, method.mapped)
         if resample:
-            _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, (k0, k1, stp))
+            _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, (k0, k1, stp), par)
         o_[OUT_RESAMPLED] = 1.0 if resample else 0.0
         o_[OUT_UNIQUE] = ps.unique[tr]
         streams.step[tr] = stp + 1
@@ -449,7 +537,7 @@ def scratch(n: int, noise_dims: int, uniforms: int, chunk: int = CHUNK) -> Scrat
     a step split into chunks of ``chunk`` particles (a scheduling choice: no result depends on it)."""
     c = chunks(n, chunk)
     return Scratch(
-        counts=np.empty(n, np.int64),
+        counts=np.empty(n, np.int32),
         weights=np.empty(n),
         uniforms=np.empty(uniforms),
         normals=np.empty((c, max(1, noise_dims), BLOCK)),

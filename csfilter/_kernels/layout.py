@@ -257,7 +257,7 @@ class Steps(NamedTuple):
 class Scratch(NamedTuple):
     """Working arrays of one group of trials run one after another (reused from call to call)."""
 
-    counts: NDArray[np.int64]  # (N,) copies per particle at a resampling
+    counts: NDArray[np.int32]  # (N,) copies per particle at a resampling
     weights: NDArray[np.float64]  # (N,) a step's weights
     uniforms: NDArray[np.float64]  # (Method.uniforms,) a resampling's uniforms
     normals: NDArray[np.float64]  # (chunks, max(1, noise_dims), BLOCK) a block's normals, per chunk

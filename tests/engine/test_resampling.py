@@ -144,3 +144,130 @@ def test_the_mean_check_detects_the_biased_residual_scheme() -> None:
     counts = np.array([_filterpy_style_residual(w, rng) for _ in range(DRAWS)])
     se = np.sqrt(N * w * (1 - w) / DRAWS)
     assert np.any(np.abs(counts.mean(axis=0) - N * w) > 5 * se)
+
+
+def _hard_weights(rng: np.random.Generator, n: int, kind: int) -> np.ndarray:
+    """Weight vectors a filter meets and a few it rarely does: degenerate ones (a Gaussian
+    likelihood far off), zeros inside and at either end, a single survivor, denormals, not
+    summing to exactly 1 (the engine multiplies by 1/Σw)."""
+    if kind == 0:
+        w = rng.gamma(0.3, size=n)
+    elif kind == 1:
+        z = rng.normal(0.0, 6.0, size=n)
+        w = np.exp(-0.5 * z * z)
+    elif kind == 2:
+        w = rng.gamma(1.0, size=n) * (rng.random(n) < 0.3)
+    elif kind == 3:
+        w = np.zeros(n)
+        w[rng.integers(n)] = 1.0
+    elif kind == 4:
+        w = rng.gamma(0.5, size=n)
+        w[: n // 2] = 0.0
+    elif kind == 5:
+        w = rng.gamma(0.5, size=n)
+        w[n // 2 :] = 0.0
+    elif kind == 6:
+        w = rng.random(n) * 1e-300  # all but one far below the rest (denormal once normalised)
+        w[rng.integers(n)] = 1.0
+    else:
+        w = np.ones(n)
+    if not w.sum() > 0:
+        w[0] = 1.0
+    return w * (1.0 / w.sum())
+
+
+@pytest.mark.parametrize("scheme", ["systematic", "stratified"])
+def test_one_pass_strata_give_the_merge_walks_counts_to_the_bit(scheme: str) -> None:
+    """The filters' systematic and stratified counts are the merge walk's (their former form,
+    which multinomial and residual resampling still use), exactly: the pinned outputs rest on
+    them. Over sizes, weight shapes and uniforms at either end of [0, 1)."""
+    from csfilter.resampling import _counts, _walk, get_scheme
+
+    code = get_scheme(scheme).code
+    rng = np.random.default_rng(2026)
+    ends = [0.0, 1.0 - 2.0**-53, 0.5, 2.0**-40]
+    checked = 0
+    for n in (1, 2, 3, 5, 8, 100, 1000, 4097, 30_000):
+        for kind in range(8):
+            for k in range(6):
+                w = _hard_weights(rng, n, kind)
+                unif = rng.random(n)
+                if k < len(ends):
+                    unif[: max(1, n // 3)] = ends[k]
+                counts = np.empty(n, np.int32)
+                _counts(w, unif.copy(), code, counts)
+                want = np.zeros(n, np.int32)
+                _walk(w, unif[:1] if scheme == "systematic" else unif, n, 1.0, 1.0 / n, want)
+                assert counts.sum() == n
+                np.testing.assert_array_equal(counts, want, err_msg=f"n {n} kind {kind} k {k}")
+                checked += 1
+    assert checked == 9 * 8 * 6
+
+
+def _copy_counts(rng: np.random.Generator, n: int, kind: int) -> np.ndarray:
+    """Copy counts summing to n that stress the parallel copies' blocks."""
+    if kind == 0:  # a resampling of uneven weights
+        w = rng.gamma(0.4, size=n)
+        counts = np.empty(n, np.int32)
+        from csfilter.resampling import _counts
+
+        _counts(w / w.sum(), rng.random(1), 0, counts)
+        return counts
+    counts = np.ones(n, np.int32)
+    if kind == 1:  # one particle takes the copies of three blocks' dead slots
+        counts[: n // 2] = 0
+        counts[n - 7] += n // 2
+    elif kind == 2:  # the dead slots ahead of their sources, the sources' extras spread thin
+        counts[: n // 3] = 0
+        counts[n // 3 :: 2][: n // 3] = 2
+        counts[-1] += n - counts.sum()
+    elif kind == 3:  # every particle survives once: nothing to copy
+        pass
+    return counts
+
+
+def test_the_parallel_copies_are_the_serial_pass_to_the_bit() -> None:
+    """A resampling's copies on numba's threads, by blocks, are the serial pass's: the k-th dead
+    slot takes the k-th extra copy in slot order (checked against that rule in numpy too), every
+    array of the particle and its map, and the log-weights reset."""
+    from csfilter._kernels import drivers
+    from csfilter._kernels.layout import N_MAP, N_THETA, MapState, Particles
+    from csfilter._kernels.wallstats import N_STATS
+
+    rng = np.random.default_rng(5)
+    n = 3 * drivers.COPY_BLOCK + 1234
+    t, tr = 2, 1
+    estimated = (True, False, True, False)
+    assert len(estimated) == N_MAP
+    for kind in range(4):
+        counts = _copy_counts(rng, n, kind)
+        assert counts.sum() == n and counts.min() >= 0
+
+        def state(seed: int = kind) -> tuple[Particles, MapState]:
+            r = np.random.default_rng(seed)
+            ps = Particles(
+                *(r.normal(size=(t, n)) for _ in range(5)),
+                contact=r.random((t, n)) < 0.5,
+                lineage=r.integers(0, n, (t, n)).astype(np.int32),
+                unique=np.zeros(t, np.int64),
+            )
+            wm = MapState(r.normal(size=(N_THETA, t, n)), r.normal(size=(N_MAP, t, n)), r.normal(size=(N_STATS, t, n)))
+            return ps, wm
+
+        before, _ = state()
+        ps_a, wm_a = state()
+        ps_b, wm_b = state()
+        log_w = -np.log(n)
+        drivers._copy_task(tr, 0, n, 0, 0, -1, counts, ps_a, wm_a, estimated, True, True, log_w)  # the serial pass
+        drivers._copy_parallel(tr, counts, ps_b, wm_b, estimated, True, True, log_w)
+        for a, b in zip((*ps_a, *wm_a), (*ps_b, *wm_b), strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"kind {kind}")
+        dead = np.flatnonzero(counts == 0)
+        src = np.repeat(np.arange(n), np.maximum(counts - 1, 0))
+        assert dead.size == src.size
+        for name in ("x", "v", "penetration_prev", "contact", "lineage"):
+            want = getattr(before, name)[tr].copy()
+            want[dead] = want[src]
+            np.testing.assert_array_equal(getattr(ps_b, name)[tr], want, err_msg=f"{name}, kind {kind}")
+            np.testing.assert_array_equal(getattr(ps_b, name)[0], getattr(before, name)[0])  # another trial's
+        assert np.all(ps_b.log_weights[tr] == log_w)
