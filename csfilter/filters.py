@@ -401,21 +401,37 @@ class ParticleFilter:
         """
         p = self.params
         for i, rng in enumerate(self._prior_rng):
-            # three rows of N normals, drawn one row at a time (the same values as one (3, N)
-            # draw, without a temporary the size of three particle arrays)
-            self.x[i] = first_obs[i] + p.init_pos_spread * rng.standard_normal(self.n)
-            self.v[i] = p.prior_vel_mean + p.init_vel_spread * rng.standard_normal(self.n)
-            z = rng.standard_normal(self.n)
+            # three rows of N normals, drawn one row at a time into the particle arrays and scaled
+            # there (the same values as one (3, N) draw and the same operations, without a
+            # temporary the size of a particle array: the prior is the run's peak of memory)
+            x, v, u = self.x[i], self.v[i], self.u[i]
+            rng.standard_normal(out=x)
+            x *= p.init_pos_spread
+            x += first_obs[i]
+            rng.standard_normal(out=v)
+            v *= p.init_vel_spread
+            v += p.prior_vel_mean
+            rng.standard_normal(out=u)  # drawn whatever the variant: the stream's next rows
             start = 0.0 if p.ft_model == "contact" else first_reading[i]
-            self.u[i] = start + (p.init_force_spread * z if self.variant.force_state else 0.0)
+            if self.variant.force_state:
+                u *= p.init_force_spread
+                u += start
+            else:
+                u[:] = start + 0.0
         if self.estimate_map:
             self._draw_map_prior()
             wall: F64 | float = self.theta[WALL_ROW]
         else:
             wall = p.wall
-        self.penetration_prev[:] = np.maximum(self.x - p.dt * self.v - wall, 0.0)
+        pp = self.penetration_prev  # max(x − h·v − wall, 0), in place
+        np.multiply(self.v, p.dt, out=pp)
+        np.subtract(self.x, pp, out=pp)
+        np.subtract(pp, wall, out=pp)
+        np.maximum(pp, 0.0, out=pp)
         self.log_weights[:] = -np.log(self.n)
-        self.contact[:] = wall - self.x <= p.contact_tolerance
+        for i in range(self.trials):  # a row at a time: a temporary of one row, not of every trial
+            w = wall[i] if self.estimate_map else wall
+            np.less_equal(np.subtract(w, self.x[i]), p.contact_tolerance, out=self.contact[i])
         if self.estimate_map:
             self.theta[REACH][self.contact] = np.inf
         if self.tracks_wall_stats:  # map_touched_move "gibbs": in contact at the start, the Liu–West move
@@ -426,7 +442,7 @@ class ParticleFilter:
             st[ST_XF : ST_XF + SLOTS] = -np.inf  # the window's slots: no step yet
             st[ST_OB : ST_OB + SLOTS] = np.nan
             st[ST_RC : ST_RC + SLOTS] = -np.inf
-        self.lineage[:] = np.arange(self.n)
+        self.lineage[:] = np.arange(self.n, dtype=np.int32)
         self.unique[:] = self.n
 
     def step(
