@@ -38,6 +38,7 @@ from .layout import (
     ANCHOR,
     BLOCK,
     CHUNK,
+    COPY_WINDOW,
     MOVE_NAIVE,
     N_BINS,
     N_CSTAT,
@@ -172,51 +173,69 @@ COPY_PARALLEL = 2 * COPY_BLOCK
 
 
 @kernel(**OPTS, inline="always")
-def _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w):  # type: ignore[no-untyped-def]
+def _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w, slots):  # type: ignore[no-untyped-def]
     """Slots lo … hi−1 of trial tr after a resampling: each dead one (count 0) takes the next
-    extra copy, in source order (``rem`` copies of source j are left; when none, the next
-    particle with a count ≥ 2 is the source: the serial pass starts at j = −1, rem = 0), and
-    every slot's log-weight becomes ``log_w``. Reads ``counts`` only. A source (count ≥ 1) is
-    never a dead slot, so blocks of slots may run side by side (:func:`_copy_parallel`).
-    ``estimated``: MapPrior.estimated; ``phase``: MapPrior.phase != 0."""
+    extra copy in source order (``rem`` copies of source j are left; then those of the next
+    particles, a particle of count c giving c − 1: the serial pass starts at j = −1, rem = 0),
+    and every slot's log-weight becomes ``log_w``. Reads ``counts`` only. A source (count ≥ 1)
+    is never a dead slot, so blocks of slots may run side by side (:func:`_copy_parallel`).
+    ``estimated``: MapPrior.estimated; ``phase``: MapPrior.phase != 0.
+
+    A window of slots at a time: its dead slots are listed (slots[0]) and as many sources
+    (slots[1]), then copied; listing them costs no branch per slot or per source of one or two
+    copies (whether a slot is dead is a coin toss, which a branch would mispredict)."""
     theta = wmap.theta
     phi = wmap.phi
     stats = wmap.stats
     logw = ps.log_weights
-    for i in range(lo, hi):
-        if counts[i] == 0:
-            if rem == 0:
+    dst = slots[0]
+    src = slots[1]
+    for w0 in range(lo, hi, dst.shape[0]):
+        m = 0
+        for i in range(w0, min(hi, w0 + dst.shape[0])):
+            dst[m] = i
+            m += counts[i] == 0
+            logw[tr, i] = log_w
+        q = 0
+        while q < m:
+            if rem > 0:  # a source of three copies or more
+                src[q] = j
+                q += 1
+                rem -= 1
+            else:
                 j += 1
-                while counts[j] <= 1:
-                    j += 1
-                rem = counts[j] - 1
-            rem -= 1
-            ps.x[tr, i] = ps.x[tr, j]
-            ps.v[tr, i] = ps.v[tr, j]
-            ps.u[tr, i] = ps.u[tr, j]
-            ps.penetration_prev[tr, i] = ps.penetration_prev[tr, j]
-            ps.contact[tr, i] = ps.contact[tr, j]
-            ps.lineage[tr, i] = ps.lineage[tr, j]
+                e = counts[j] - 1
+                src[q] = j
+                q += e > 0
+                rem = max(e - 1, 0)
+        for t in range(m):
+            i = dst[t]
+            s = src[t]
+            ps.x[tr, i] = ps.x[tr, s]
+            ps.v[tr, i] = ps.v[tr, s]
+            ps.u[tr, i] = ps.u[tr, s]
+            ps.penetration_prev[tr, i] = ps.penetration_prev[tr, s]
+            ps.contact[tr, i] = ps.contact[tr, s]
+            ps.lineage[tr, i] = ps.lineage[tr, s]
             if mapped:
                 for k in range(N_MAP):
                     if estimated[k]:  # the other rows hold the known value everywhere
-                        theta[k, tr, i] = theta[k, tr, j]
-                        phi[k, tr, i] = phi[k, tr, j]
-                theta[REACH, tr, i] = theta[REACH, tr, j]
+                        theta[k, tr, i] = theta[k, tr, s]
+                        phi[k, tr, i] = phi[k, tr, s]
+                theta[REACH, tr, i] = theta[REACH, tr, s]
                 if phase:
-                    theta[ANCHOR, tr, i] = theta[ANCHOR, tr, j]
+                    theta[ANCHOR, tr, i] = theta[ANCHOR, tr, s]
                 if stats.shape[1] > 0:  # map_touched_move "gibbs": the wall's statistics
                     for k in range(stats.shape[0]):
-                        stats[k, tr, i] = stats[k, tr, j]
-        logw[tr, i] = log_w
+                        stats[k, tr, i] = stats[k, tr, s]
 
 
-@kernel(**OPTS, _nrt=False)
+@kernel(**OPTS, _nrt=True)
 def _copy_task(tr, lo, hi, src, before, k, counts, ps, wmap, estimated, phase, mapped, log_w):  # type: ignore[no-untyped-def]
     """:func:`_copy_range` over one block of slots whose first dead slot takes extra copy k (in
     source order, counted from 0), found from ``src``, a particle at or before its source, with
     ``before`` extra copies ahead of it (k < 0: the block has no dead slot). A call of its own:
-    what a parallel region's body may call (see :mod:`.layout`)."""
+    what a parallel region's body may call (see :mod:`.layout`); its window's lists its own."""
     j = -1
     rem = 0
     if k >= 0:
@@ -226,7 +245,8 @@ def _copy_task(tr, lo, hi, src, before, k, counts, ps, wmap, estimated, phase, m
             acc += max(counts[j] - 1, 0)
             j += 1
         rem = acc + counts[j] - 1 - k
-    _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w)
+    slots = np.empty((2, COPY_WINDOW), np.int64)
+    _copy_range(tr, lo, hi, j, rem, counts, ps, wmap, estimated, phase, mapped, log_w, slots)
 
 
 @kernel(**OPTS, parallel=True, _nrt=True)
@@ -273,7 +293,7 @@ def _copy_parallel(tr, counts, ps, wmap, estimated, phase, mapped, log_w):  # ty
 
 
 @kernel(**OPTS, inline="always")
-def _copy_survivors(tr, counts, ps, wmap, prior, mapped, log_w, par):  # type: ignore[no-untyped-def]
+def _copy_survivors(tr, counts, ps, wmap, prior, mapped, log_w, par, slots):  # type: ignore[no-untyped-def]
     """Apply the copy counts in place: a survivor keeps its slot; the k-th dead slot takes the
     k-th extra copy (in slot order: a particle of count c gives c − 1); every log-weight becomes
     ``log_w``. On numba's threads if ``par`` and the trial is large (the same copies)."""
@@ -281,7 +301,7 @@ def _copy_survivors(tr, counts, ps, wmap, prior, mapped, log_w, par):  # type: i
     if par and n >= COPY_PARALLEL:
         _copy_parallel(tr, counts, ps, wmap, prior.estimated, prior.phase != 0, mapped, log_w)
     else:
-        _copy_range(tr, 0, n, -1, 0, counts, ps, wmap, prior.estimated, prior.phase != 0, mapped, log_w)
+        _copy_range(tr, 0, n, -1, 0, counts, ps, wmap, prior.estimated, prior.phase != 0, mapped, log_w, slots)
 
 
 @kernel(**OPTS, inline="always")
@@ -320,7 +340,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key, par):
     if map_move:
         _map_moments(tr, wmap, wbuf, prior, mscratch.moments)
     _counts(wbuf, ubuf, method.scheme, counts)
-    _copy_survivors(tr, counts, ps, wmap, prior, method.mapped, -math.log(n), par)
+    _copy_survivors(tr, counts, ps, wmap, prior, method.mapped, -math.log(n), par, scratch.slots)
     if map_move:
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
@@ -543,4 +563,5 @@ def scratch(n: int, noise_dims: int, uniforms: int, chunk: int = CHUNK) -> Scrat
         normals=np.empty((c, max(1, noise_dims), BLOCK)),
         block_weights=np.empty((c, BLOCK)),
         chunk_stats=np.empty((blocks(n), N_CSTAT)),
+        slots=np.empty((2, COPY_WINDOW), np.int64),
     )

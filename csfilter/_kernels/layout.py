@@ -127,6 +127,9 @@ BLOCK = 512
 # neither the chunk size nor the thread count changes a result. Small enough that a trial of
 # 1e4 particles splits over two cores (5 chunks); one chunk costs about 1 µs of overhead a step.
 CHUNK = 2048
+# Slots per window of a resampling's copies: the dead slots of a window and their sources are
+# listed first (no branch per slot), then copied (a scheduling choice: no result depends on it).
+COPY_WINDOW = 1024
 # Per-block statistics of a step (last axis of Scratch.chunk_stats): the block's largest
 # log-weight m (0 when summed relative to log-weight 0); with w = exp(lw − m): Σw, Σw², the
 # weighted mean position, Σw·(x − mean)², Σw·v, Σw·u, Σw over the particles in contact; and how
@@ -263,6 +266,7 @@ class Scratch(NamedTuple):
     normals: NDArray[np.float64]  # (chunks, max(1, noise_dims), BLOCK) a block's normals, per chunk
     block_weights: NDArray[np.float64]  # (chunks, BLOCK) a block's weights, per chunk
     chunk_stats: NDArray[np.float64]  # (blocks, N_CSTAT) each block's sums of a step (C_*)
+    slots: NDArray[np.int64]  # (2, COPY_WINDOW) a resampling's dead slots and their sources, a window at a time
 
 
 class MapScratch(NamedTuple):
