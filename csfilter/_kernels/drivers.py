@@ -69,7 +69,7 @@ from .layout import (
 from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
 from .wallmap import _map_moments, _map_move, _map_phase, _map_range, _map_stats, _map_walk
-from .wallstats import stats_after, stats_before, stats_move
+from .wallstats import stats_after, stats_move
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -275,8 +275,6 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
             _map_walk(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         if phase:
             _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
-        if stats:
-            stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
         if stats:
             stats_after(tr, o, k0, k1, stp, params, ps, wmap)

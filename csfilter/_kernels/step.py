@@ -26,6 +26,7 @@ from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
 from .layout import BIAS_ROW, BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 from .philox import draw_normals
+from .wallstats import ST_TRIG, ST_U, ST_VPREV, ST_XPREV
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -83,6 +84,7 @@ def _move(
     projection,
     force_state,
     mapped,
+    stats,
 ):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr of ``ps`` (Particles) in place with
     the parameters ``params`` (StepParams): the model step, eqs. 10–12.
@@ -96,6 +98,11 @@ def _move(
     (N_THETA, T, N) and its reach is updated (+inf once it touches); otherwise they are
     params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read).
 
+    ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): each
+    particle's free prediction, input, position and velocity this step go to ``wmap.stats``
+    (ST_TRIG, ST_U, ST_XPREV, ST_VPREV), for every particle (a DIRTY one's are not read): the
+    statistics' pass after the move reads them, so nothing is computed twice.
+
     The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's
     model: the input is r − b, NIPF's r − b + σ_ε·n, FSPF weighs its force state by r − b − u), or
     the contact force λ the wall exerts (the input is the known force ``uk``, NIPF's uk + σ_ε·n,
@@ -108,6 +115,7 @@ def _move(
     logw = ps.log_weights
     contact = ps.contact
     theta = wmap.theta
+    st = wmap.stats
     h = params.dt
     m = params.mass
     wall0 = params.wall
@@ -153,6 +161,11 @@ def _move(
             # where this step's contact check runs (the rigid LCP: the free prediction)
             trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
             reach = max(theta[REACH, tr, i], trig)
+            if stats:
+                st[ST_TRIG, tr, i] = trig
+                st[ST_U, tr, i] = ui
+                st[ST_XPREV, tr, i] = x[tr, i]
+                st[ST_VPREV, tr, i] = v[tr, i]
         else:
             wall = wall0
             kk = k0
@@ -210,7 +223,10 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
     ``specialised`` for, a branch that calls :func:`_move` with that variant's flags, its number
     of normals and the model as constants, so that numba compiles a loop of its own for it
     (numba specialises a call on its constant arguments and drops the branches they decide);
-    any other combination runs the general loop, with the flags of ``method`` (Method) as values."""
+    any other combination runs the general loop, with the flags of ``method`` (Method) as values.
+    A rigid variant with the wall estimated that can carry the wall's statistics (no state noise,
+    no projection: :func:`csfilter.filters.tracks_wall_stats`) gets a second loop that writes
+    them (``stats``: ``wmap.stats`` is not empty)."""
     head = ", ".join((*(a for a in _MOVE_ARGS if a != "n_noise"), "method"))
     lines = [
         f"def _move_variant({head}):",
@@ -218,6 +234,7 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
         '    csfilter._kernels.step.move_dispatch_source from csfilter.variants.VARIANTS)."""',
         *(f"    {n} = method.{n}" for n in ("compliant", *_FLAGS, "mapped")),
         "    n_noise = method.noise_dims",
+        "    stats = mapped and not compliant and wmap.stats.shape[1] > 0",
     ]
     for v in variants:
         for mode in v.specialised:
@@ -228,12 +245,16 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
                     n if on else f"not {n}" for n, on in zip(("compliant", *_FLAGS, "mapped"), want, strict=True)
                 )
                 args = ", ".join(str(v.noise_dims) if a == "n_noise" else a for a in _MOVE_ARGS)
+                flags = ", ".join(map(str, want))
                 lines.append(f"    if {cond}:  # {v.name}/{model}, wall {mode}")
-                lines.append(f"        return _move({args}, {', '.join(map(str, want))})")
+                if mapped and not compliant and not (v.state_noise or v.projection):
+                    lines.append("        if stats:")
+                    lines.append(f"            return _move({args}, {flags}, True)")
+                lines.append(f"        return _move({args}, {flags}, False)")
     rest = ", ".join((*_MOVE_ARGS, "compliant", *_FLAGS))
     lines.append("    if mapped:")
-    lines.append(f"        return _move({rest}, True)")
-    lines.append(f"    return _move({rest}, False)")
+    lines.append(f"        return _move({rest}, True, stats)")
+    lines.append(f"    return _move({rest}, False, False)")
     return "\n".join(lines) + "\n"
 
 

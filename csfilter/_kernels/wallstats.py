@@ -41,11 +41,11 @@ every particle: the rigid model, no state noise or projection, a static wall, th
 sensor model (:func:`csfilter.filters.tracks_wall_stats`); elsewhere the array is empty and
 nothing here runs.
 
-Three passes, each a loop over one trial's particles, from :mod:`.drivers`:
-:func:`stats_before` (each step, before the move: the free prediction and input this step will
-use, rebuilt from the same Philox normals), :func:`stats_after` (after it: the cell, n and S) and
-:func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies of a resampling carry
-the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
+Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) writes every
+particle's free prediction, input and previous state as it computes them; then two passes, each a
+loop over one trial's particles, from :mod:`.drivers`: :func:`stats_after` (after the move: the
+cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies
+of a resampling carry the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
 """
 
 from __future__ import annotations
@@ -56,14 +56,15 @@ import numpy as np
 
 from ..kernel_cache import kernel
 from .fastmath import _ncdf
-from .layout import BIAS_ROW, N_BINS, OPTS, REACH, WALL_ROW
-from .philox import MAP, NOISE, normals2, uniforms2
+from .layout import N_BINS, OPTS, REACH, WALL_ROW
+from .philox import MAP, uniforms2
 from .wallmap import JUMP_SUB, WALK_SUB, _map_value, _tnormal_draw
 
 # The steps kept about the first contact k0: the 2·LAG before it, k0 (slot CONTACT) and the 2·LAG
 # after it, each a slot: the free path's position there (XF), the observation (OB, NaN: none), the
 # reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the input (UU). Filled as the
-# particle goes (before its contact the last 2·LAG steps roll). The window of the move is SPAN of
+# particle goes (before its contact the last 2·LAG steps, a ring: step s at slot s mod 2·LAG, put in
+# order at the contact, so a free step writes one slot). The window of the move is SPAN of
 # them, from slot ST_OFF, drawn uniformly at the contact among the windows that hold it.
 LAG = 2
 SPAN = 2 * LAG + 1
@@ -108,43 +109,6 @@ if len({DRAW_SUB, ACCEPT_SUB, CELL_SUB, ANCHOR_SUB, WALK_SUB, JUMP_SUB}) != 6:  
 
 
 @kernel(**OPTS, inline="always")
-def _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
-    """The applied force particle i of trial tr will use at step ``stp``: what
-    :func:`csfilter._kernels.step._move` computes, with its normal rebuilt from the same counter
-    (:func:`csfilter._kernels.philox.draw_normals`; no variant with two normals gets here)."""
-    n0 = 0.0
-    if method.noise_dims == 1:
-        z0, z1 = normals2(k0, k1, i // 2, stp, NOISE, 0)
-        n0 = z0 if i % 2 == 0 else z1
-    rb = r - wmap.theta[BIAS_ROW, tr, i]
-    base = uk if params.ft_contact else rb
-    ui = base
-    if method.input_noise:
-        ui = base + params.input_noise * n0
-    if method.force_state:
-        fs = ps.u[tr, i] + params.force_walk_noise * n0
-        ui = uk + fs if params.ft_contact else fs
-    return ui
-
-
-@kernel(**OPTS)
-def stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
-    """Before step ``stp`` of trial tr: each particle's free prediction (the rigid contact check
-    of :func:`csfilter._kernels.step._move`, the same arithmetic), its input and its position."""
-    st = wmap.stats
-    h = params.dt
-    h2m = h * h / params.mass
-    for i in range(ps.x.shape[1]):
-        if st[ST_STATE, tr, i] == DIRTY:
-            continue
-        ui = _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method)
-        st[ST_TRIG, tr, i] = ps.x[tr, i] + h * ps.v[tr, i] + h2m * ui
-        st[ST_U, tr, i] = ui
-        st[ST_XPREV, tr, i] = ps.x[tr, i]
-        st[ST_VPREV, tr, i] = ps.v[tr, i]
-
-
-@kernel(**OPTS, inline="always")
 def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
     st[ST_XF + d, tr, i] = xf
     st[ST_OB + d, tr, i] = ob
@@ -152,10 +116,36 @@ def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
     st[ST_UU + d, tr, i] = uu
 
 
+@kernel(**OPTS, inline="always")
+def _reverse(st, tr, i, a, b):  # type: ignore[no-untyped-def]
+    """Slots a … b − 1 of particle i reversed, in each of the rows XF, OB, RC, UU."""
+    for row in (ST_XF, ST_OB, ST_RC, ST_UU):
+        lo = row + a
+        hi = row + b - 1
+        while lo < hi:
+            t = st[lo, tr, i]
+            st[lo, tr, i] = st[hi, tr, i]
+            st[hi, tr, i] = t
+            lo += 1
+            hi -= 1
+
+
+@kernel(**OPTS)
+def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
+    """The ring of slots 0 … CONTACT − 1 whose oldest step is at slot q, rotated so that it is at
+    slot 0 (the steps in order; three reversals, in place)."""
+    _reverse(st, tr, i, 0, q)
+    _reverse(st, tr, i, q, CONTACT)
+    _reverse(st, tr, i, 0, CONTACT)
+
+
 @kernel(**OPTS)
 def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
-    """After step ``stp`` (observation ``o``, NaN: none): a free particle's cell keeps its reach
-    (and its last 2·LAG steps roll into the slots); one that touched with the wall pushing starts
+    """After step ``stp`` (observation ``o``, NaN: none; the free prediction, input and previous
+    state in ST_TRIG, ST_U, ST_XPREV, ST_VPREV, written by the move:
+    :func:`csfilter._kernels.step._move`'s ``stats``): a free particle's cell keeps its reach
+    (and its step goes to slot stp mod 2·LAG: the last 2·LAG steps, a ring, put in order at the
+    contact); one that touched with the wall pushing starts
     its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
     pinned one adds its observation (and fills the slots after k0, the free path continued with
     its inputs); any other leaves the form (DIRTY)."""
@@ -165,6 +155,7 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
     h = params.dt
     hm = h / params.mass
     h2m = h * hm
+    ring = stp % CONTACT  # a free step's slot: the slots before the contact are a ring
     for i in range(ps.x.shape[1]):
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
@@ -173,15 +164,14 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
         pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
         if state == FREE:
             if theta[REACH, tr, i] < np.inf:
-                for d in range(CONTACT - 1):
-                    xf, ob = st[ST_XF + d + 1, tr, i], st[ST_OB + d + 1, tr, i]
-                    _slot(st, tr, i, d, xf, ob, st[ST_RC + d + 1, tr, i], st[ST_UU + d + 1, tr, i])
-                _slot(st, tr, i, CONTACT - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+                _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
                 st[ST_LO, tr, i] = theta[REACH, tr, i]
                 continue
             if not pushed:
                 st[ST_STATE, tr, i] = DIRTY
                 continue
+            if ring != 0:  # the steps before the contact in order, oldest first (slots 0 … CONTACT − 1)
+                _unroll(st, tr, i, ring)
             st[ST_STATE, tr, i] = JUST_PINNED
             st[ST_HI, tr, i] = st[ST_TRIG, tr, i]
             st[ST_N, tr, i] = 0.0
