@@ -63,7 +63,7 @@ from ._kernels.layout import (
     Streams,
 )
 from ._kernels.wallmap import soft_prior_values
-from ._kernels.wallstats import DIRTY, FREE, N_STATS, SLOTS, ST_LO, ST_OB, ST_RC, ST_STATE, ST_XF
+from ._kernels.wallstats import DIRTY, FREE, N_STATS, SLOTS, ST_LO, ST_OB, ST_RC, ST_STATE, ST_VPREV, ST_XF, ST_XPREV
 from ._streams import MAP, PRIOR, filter_key, filter_rng, philox_keys
 from ._types import F64
 from .kernel_cache import warmup
@@ -423,6 +423,8 @@ class ParticleFilter:
             st[:] = 0.0
             st[ST_STATE] = np.where(self.contact, DIRTY, FREE)
             st[ST_LO] = self.theta[REACH]
+            st[ST_XPREV] = self.x  # the state the first step starts from (then kept by stats_after)
+            st[ST_VPREV] = self.v
             st[ST_XF : ST_XF + SLOTS] = -np.inf  # the window's slots: no step yet
             st[ST_OB : ST_OB + SLOTS] = np.nan
             st[ST_RC : ST_RC + SLOTS] = -np.inf

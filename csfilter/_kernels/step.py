@@ -26,7 +26,7 @@ from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
 from .layout import BIAS_ROW, BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 from .philox import draw_normals
-from .wallstats import ST_TRIG, ST_U, ST_VPREV, ST_XPREV
+from .wallstats import ST_TRIG, ST_U
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -99,9 +99,9 @@ def _move(
     params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read).
 
     ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): each
-    particle's free prediction, input, position and velocity this step go to ``wmap.stats``
-    (ST_TRIG, ST_U, ST_XPREV, ST_VPREV), for every particle (a DIRTY one's are not read): the
-    statistics' pass after the move reads them, so nothing is computed twice.
+    particle's free prediction and input this step go to ``wmap.stats`` (ST_TRIG, ST_U), for
+    every particle (a DIRTY one's are not read): the statistics' pass after the move reads them,
+    so nothing is computed twice.
 
     The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's
     model: the input is r − b, NIPF's r − b + σ_ε·n, FSPF weighs its force state by r − b − u), or
@@ -164,8 +164,6 @@ def _move(
             if stats:
                 st[ST_TRIG, tr, i] = trig
                 st[ST_U, tr, i] = ui
-                st[ST_XPREV, tr, i] = x[tr, i]
-                st[ST_VPREV, tr, i] = v[tr, i]
         else:
             wall = wall0
             kk = k0

@@ -42,7 +42,7 @@ sensor model (:func:`csfilter.filters.tracks_wall_stats`); elsewhere the array i
 nothing here runs.
 
 Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) writes every
-particle's free prediction, input and previous state as it computes them; then two passes, each a
+particle's free prediction and input as it computes them; then two passes, each a
 loop over one trial's particles, from :mod:`.drivers`: :func:`stats_after` (after the move: the
 cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies
 of a resampling carry the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
@@ -95,6 +95,8 @@ ST_UU = ST_RC + SLOTS
 N_STATS = ST_UU + SLOTS
 if SPAN > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
     raise ValueError("the window's slots do not fit the map's scratch")
+# ST_AGE: the steps since the contact, up to AGE_FULL (then every slot is filled and known pinned)
+AGE_FULL = CONTACT + 2
 # ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
 # left the form (the Liu–West move)
 FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
@@ -141,11 +143,12 @@ def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
 
 @kernel(**OPTS)
 def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
-    """After step ``stp`` (observation ``o``, NaN: none; the free prediction, input and previous
-    state in ST_TRIG, ST_U, ST_XPREV, ST_VPREV, written by the move:
-    :func:`csfilter._kernels.step._move`'s ``stats``): a free particle's cell keeps its reach
-    (and its step goes to slot stp mod 2·LAG: the last 2·LAG steps, a ring, put in order at the
-    contact); one that touched with the wall pushing starts
+    """After step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
+    ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``): a free
+    particle's cell keeps its reach, its step goes to slot stp mod 2·LAG (the last 2·LAG steps, a
+    ring, put in order at the contact) and its state to ST_XPREV, ST_VPREV (the next step's
+    previous state: set at the start by :meth:`csfilter.filters.ParticleFilter.initialize`); one
+    that touched with the wall pushing starts
     its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
     pinned one adds its observation (and fills the slots after k0, the free path continued with
     its inputs); any other leaves the form (DIRTY)."""
@@ -160,13 +163,17 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
             continue
+        if state == FREE and theta[REACH, tr, i] < np.inf:  # not touched yet
+            _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+            st[ST_LO, tr, i] = theta[REACH, tr, i]
+            # the state the next step starts from (nothing moves a free particle in between but
+            # a resampling's copy, which carries these rows too)
+            st[ST_XPREV, tr, i] = ps.x[tr, i]
+            st[ST_VPREV, tr, i] = ps.v[tr, i]
+            continue
         w = theta[WALL_ROW, tr, i]
         pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
         if state == FREE:
-            if theta[REACH, tr, i] < np.inf:
-                _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
-                st[ST_LO, tr, i] = theta[REACH, tr, i]
-                continue
             if not pushed:
                 st[ST_STATE, tr, i] = DIRTY
                 continue
@@ -187,18 +194,23 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
             st[ST_OFF, tr, i] = float(min(int(ua * SPAN), SPAN - 1))
         elif pushed and (state == PINNED or st[ST_U, tr, i] >= 0.0):
             # the step after contact: pushed for every wall of the cell only if u ≥ 0
-            st[ST_STATE, tr, i] = PINNED
-            age = st[ST_AGE, tr, i] + 1.0
-            st[ST_AGE, tr, i] = age
-            u = st[ST_U, tr, i]
-            if age <= CONTACT:  # the free path the particle would have taken past k0
-                d = CONTACT + int(age)
-                xp = st[ST_XF + d - 1, tr, i]
-                xf = xp + h * st[ST_VF, tr, i] + h2m * u
-                st[ST_VF, tr, i] += hm * u
-                _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
-            elif age == CONTACT + 1 and not u >= 0.0:
-                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
+            if state != PINNED:
+                st[ST_STATE, tr, i] = PINNED
+            # the steps since the contact, counted up to AGE_FULL (nothing reads past it: every
+            # slot filled, the move across cells allowed)
+            age = st[ST_AGE, tr, i]
+            if age < AGE_FULL:
+                age += 1.0
+                st[ST_AGE, tr, i] = age
+                u = st[ST_U, tr, i]
+                if age <= CONTACT:  # the free path the particle would have taken past k0
+                    d = CONTACT + int(age)
+                    xp = st[ST_XF + d - 1, tr, i]
+                    xf = xp + h * st[ST_VF, tr, i] + h2m * u
+                    st[ST_VF, tr, i] += hm * u
+                    _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
+                elif age == CONTACT + 1 and not u >= 0.0:
+                    st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
         else:
             st[ST_STATE, tr, i] = DIRTY
             continue
@@ -260,19 +272,18 @@ def _log_mass(a, b):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
+def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
     """log of the conditional's mass on the cell of a contact at slot c of the window from slot
     ``off``: the free observations before it, the prior × the Gaussian of the observations from
     it on, integrated over the cell (sums relative to ``ref``; the terms every cell of the window
     shares left out); −inf for an empty cell or one whose walls would not all stay pushed (an
-    input u < 0 after it)."""
+    input u < 0 after it: ``bad``, the last slot with one, is past c)."""
     a = max(st[ST_RC + c, tr, i] + eps, lo)
     b = min(st[ST_XF + c, tr, i], hi)
     if not a < b:
         return -np.inf
-    for d in range(c + 1, SLOTS):
-        if not st[ST_UU + d, tr, i] >= 0.0:
-            return -np.inf
+    if bad > c:
+        return -np.inf
     n = base_n
     sm = base_s
     quad = 0.0
@@ -302,7 +313,7 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     contact at any of the window's steps, the free path before it: the particle's noise and its
     window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
     wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
-    SPAN values."""
+    SPAN values (the cells' log masses, then their masses relative to the largest)."""
     j = WALL_ROW
     ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
     cur = int(st[ST_CUR, tr, i])
@@ -320,22 +331,29 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     m0 = 0.0 if prior.uniform[j] else prior.mean[j] - ref
     lo = prior.lo[j]
     hi = prior.hi[j]
+    bad = -1  # the last slot after the window's first with an input u < 0 (a cell before it: −inf)
+    for d in range(SLOTS - 1, off, -1):
+        if not st[ST_UU + d, tr, i] >= 0.0:
+            bad = d
+            break
     top = -np.inf
     for c in range(off, end):
-        logm[c - off] = _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
+        logm[c - off] = _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
         top = max(top, logm[c - off])
     if not top > -np.inf:
         return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
     total = 0.0
     for c in range(off, end):
-        total += math.exp(logm[c - off] - top)
+        m = math.exp(logm[c - off] - top)
+        logm[c - off] = m  # the cell's mass relative to the largest
+        total += m
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
     pick = cur
     acc = 0.0
     for c in range(off, end):
-        m = math.exp(logm[c - off] - top)
+        m = logm[c - off]
         if m > 0.0:
             acc += m
             pick = c
@@ -375,7 +393,7 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
         state = st[ST_STATE, tr, i]
         if state == JUST_PINNED or state == PINNED:
             soft = prior.core_hi[j] > prior.core_lo[j]
-            if state == PINNED and st[ST_AGE, tr, i] >= CONTACT + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
+            if state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft:
                 # every cell of the window pinned by now (v = 0): a move across cells
                 value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
             else:
