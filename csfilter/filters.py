@@ -63,7 +63,20 @@ from ._kernels.layout import (
     Streams,
 )
 from ._kernels.wallmap import soft_prior_values
-from ._kernels.wallstats import DIRTY, FREE, N_STATS, SLOTS, ST_LO, ST_OB, ST_RC, ST_STATE, ST_VPREV, ST_XF, ST_XPREV
+from ._kernels.wallstats import (
+    CONTACT,
+    DIRTY,
+    FREE,
+    N_STATS,
+    ST_LO,
+    ST_OB,
+    ST_RC,
+    ST_STATE,
+    ST_UU,
+    ST_VPREV,
+    ST_XF,
+    ST_XPREV,
+)
 from ._streams import MAP, PRIOR, filter_key, filter_rng, philox_keys
 from ._types import F64
 from .kernel_cache import warmup
@@ -419,15 +432,17 @@ class ParticleFilter:
         if self.estimate_map:
             self.theta[REACH][self.contact] = np.inf
         if self.tracks_wall_stats:  # map_touched_move "gibbs": in contact at the start, the Liu–West move
+            # the rows a free particle reads before it writes them (the others are written at
+            # its contact, or by each step's move: see wallstats.stats_copy)
             st = self.map_state.stats
-            st[:] = 0.0
             st[ST_STATE] = np.where(self.contact, DIRTY, FREE)
             st[ST_LO] = self.theta[REACH]
             st[ST_XPREV] = self.x  # the state the first step starts from (then kept by stats_after)
             st[ST_VPREV] = self.v
-            st[ST_XF : ST_XF + SLOTS] = -np.inf  # the window's slots: no step yet
-            st[ST_OB : ST_OB + SLOTS] = np.nan
-            st[ST_RC : ST_RC + SLOTS] = -np.inf
+            st[ST_XF : ST_XF + CONTACT] = -np.inf  # the slots of the steps before a contact: none yet
+            st[ST_OB : ST_OB + CONTACT] = np.nan
+            st[ST_RC : ST_RC + CONTACT] = -np.inf
+            st[ST_UU : ST_UU + CONTACT] = 0.0
         self.lineage[:] = np.arange(self.n)
         self.unique[:] = self.n
 

@@ -69,7 +69,7 @@ from .layout import (
 from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
 from .wallmap import _map_moments, _map_move, _map_phase, _map_range, _map_stats, _map_walk
-from .wallstats import stats_after, stats_move
+from .wallstats import stats_after, stats_copy, stats_move
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -189,8 +189,7 @@ def _copy_survivors(tr, counts, ps, wmap, prior, mapped):  # type: ignore[no-unt
                 if prior.phase:
                     theta[ANCHOR, tr, i] = theta[ANCHOR, tr, j]
                 if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": the wall's statistics
-                    for k in range(wmap.stats.shape[0]):
-                        wmap.stats[k, tr, i] = wmap.stats[k, tr, j]
+                    stats_copy(wmap.stats, tr, i, j)
 
 
 @kernel(**OPTS, inline="always")

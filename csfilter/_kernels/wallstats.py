@@ -111,6 +111,26 @@ if len({DRAW_SUB, ACCEPT_SUB, CELL_SUB, ANCHOR_SUB, WALK_SUB, JUMP_SUB}) != 6:  
 
 
 @kernel(**OPTS, inline="always")
+def stats_copy(st, tr, i, j):  # type: ignore[no-untyped-def]
+    """Particle i of trial tr ← a copy of particle j's statistics (a resampling's copy): the rows
+    that j's state reads before it writes them. A DIRTY particle's state only (nothing else is
+    read); a free one's state, reach, free prediction, input, previous state and the ring of
+    its last steps (the rest is written at its contact); a touched one's every row."""
+    state = st[ST_STATE, tr, j]
+    if state == DIRTY:
+        st[ST_STATE, tr, i] = state
+    elif state == FREE:
+        for k in (ST_STATE, ST_LO, ST_TRIG, ST_XPREV, ST_U, ST_VPREV):
+            st[k, tr, i] = st[k, tr, j]
+        for row in (ST_XF, ST_OB, ST_RC, ST_UU):
+            for d in range(CONTACT):
+                st[row + d, tr, i] = st[row + d, tr, j]
+    else:
+        for k in range(N_STATS):
+            st[k, tr, i] = st[k, tr, j]
+
+
+@kernel(**OPTS, inline="always")
 def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
     st[ST_XF + d, tr, i] = xf
     st[ST_OB + d, tr, i] = ob
