@@ -29,8 +29,10 @@ import pytest
 from scipy import stats as sps
 from test_map import Case, _assert_agrees
 
+from csfilter._kernels import layout
 from csfilter._kernels import wallstats as ws
-from csfilter._kernels.layout import REACH, WALL_ROW
+from csfilter._kernels.layout import OUT_RESAMPLED, REACH, WALL_ROW
+from csfilter.bench.peers import make_problem
 from csfilter.filters import ParticleFilter
 from csfilter.paper.calibration import coverage_config, wall_coverage
 from csfilter.params import Params
@@ -73,6 +75,26 @@ def test_the_statistics_follow_the_particles(variant: str) -> None:
             np.testing.assert_allclose(st[ws.ST_SUM, t, i], traj.obs[t, s + 2 - n : s + 2].sum(), rtol=1e-12)
         pinned_seen += int(pinned.sum())
     assert pinned_seen > 0 and (st[ws.ST_STATE] == ws.PINNED).mean() > 0.9  # the palm rests on the wall
+
+
+def test_the_statistics_do_not_depend_on_the_chunks_or_the_threads() -> None:
+    """A trial of several chunks, past its contact and several resamplings with pinned particles
+    (the move writes the statistics chunk by chunk, a resampling copies them): the same bits
+    serial, on threads and with half-size chunks — the outputs, the particles, their walls and
+    every row of the statistics."""
+    n, steps = 3 * layout.CHUNK + 17, 250
+    pr = make_problem(steps=steps, particles=n)
+    runs = []
+    for kw in ({"parallel": False}, {"parallel": True}, {"chunk": layout.CHUNK // 2, "parallel": True}):
+        pf = ParticleFilter("nipf", "rigid", pr.params, seed=0, trial_ids=1, estimate_map=True, **kw)  # type: ignore[arg-type]
+        assert pf.tracks_wall_stats
+        pf.initialize(np.array([pr.obs0]), np.array([pr.reading0]))
+        out, _ = pf.step(pr.reading[None, :steps], pr.obs[None, :steps])
+        runs.append((out, pf.x.copy(), pf.theta.copy(), pf.map_state.stats.copy()))
+    assert runs[0][0][0, :, OUT_RESAMPLED].sum() >= 5 and (runs[0][3][ws.ST_STATE] == ws.PINNED).mean() > 0.5
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            assert np.array_equal(a, b, equal_nan=True)
 
 
 def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0) -> np.ndarray:
