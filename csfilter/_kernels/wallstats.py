@@ -41,11 +41,11 @@ every particle: the rigid model, no state noise or projection, a static wall, th
 sensor model (:func:`csfilter.filters.tracks_wall_stats`); elsewhere the array is empty and
 nothing here runs.
 
-Three passes, each a loop over one trial's particles, from :mod:`.drivers`:
-:func:`stats_before` (each step, before the move: the free prediction and input this step will
-use, rebuilt from the same Philox normals), :func:`stats_after` (after it: the cell, n and S) and
-:func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies of a resampling carry
-the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
+Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) writes every
+particle's free prediction and input as it computes them; then two passes, each a
+loop over one trial's particles, from :mod:`.drivers`: :func:`stats_after` (after the move: the
+cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies
+of a resampling carry the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
 """
 
 from __future__ import annotations
@@ -56,14 +56,15 @@ import numpy as np
 
 from ..kernel_cache import kernel
 from .fastmath import _ncdf
-from .layout import BIAS_ROW, N_BINS, OPTS, REACH, WALL_ROW
-from .philox import MAP, NOISE, normals2, uniforms2
+from .layout import N_BINS, OPTS, REACH, WALL_ROW
+from .philox import MAP, uniforms2
 from .wallmap import JUMP_SUB, WALK_SUB, _map_value, _tnormal_draw
 
 # The steps kept about the first contact k0: the 2·LAG before it, k0 (slot CONTACT) and the 2·LAG
 # after it, each a slot: the free path's position there (XF), the observation (OB, NaN: none), the
 # reach before it (RC: the cell of a contact there is (RC + ε, XF)) and the input (UU). Filled as the
-# particle goes (before its contact the last 2·LAG steps roll). The window of the move is SPAN of
+# particle goes (before its contact the last 2·LAG steps, a ring: step s at slot s mod 2·LAG, put in
+# order at the contact, so a free step writes one slot). The window of the move is SPAN of
 # them, from slot ST_OFF, drawn uniformly at the contact among the windows that hold it.
 LAG = 2
 SPAN = 2 * LAG + 1
@@ -94,6 +95,8 @@ ST_UU = ST_RC + SLOTS
 N_STATS = ST_UU + SLOTS
 if SPAN > N_BINS:  # the cells' log masses use the map's histogram scratch (MapScratch.hist)
     raise ValueError("the window's slots do not fit the map's scratch")
+# ST_AGE: the steps since the contact, up to AGE_FULL (then every slot is filled and known pinned)
+AGE_FULL = CONTACT + 2
 # ST_STATE: not touched yet; touched on this step (pinned, v_k set by the wall); pinned since;
 # left the form (the Liu–West move)
 FREE, JUST_PINNED, PINNED, DIRTY = 0.0, 1.0, 2.0, 3.0
@@ -108,40 +111,23 @@ if len({DRAW_SUB, ACCEPT_SUB, CELL_SUB, ANCHOR_SUB, WALK_SUB, JUMP_SUB}) != 6:  
 
 
 @kernel(**OPTS, inline="always")
-def _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
-    """The applied force particle i of trial tr will use at step ``stp``: what
-    :func:`csfilter._kernels.step._move` computes, with its normal rebuilt from the same counter
-    (:func:`csfilter._kernels.philox.draw_normals`; no variant with two normals gets here)."""
-    n0 = 0.0
-    if method.noise_dims == 1:
-        z0, z1 = normals2(k0, k1, i // 2, stp, NOISE, 0)
-        n0 = z0 if i % 2 == 0 else z1
-    rb = r - wmap.theta[BIAS_ROW, tr, i]
-    base = uk if params.ft_contact else rb
-    ui = base
-    if method.input_noise:
-        ui = base + params.input_noise * n0
-    if method.force_state:
-        fs = ps.u[tr, i] + params.force_walk_noise * n0
-        ui = uk + fs if params.ft_contact else fs
-    return ui
-
-
-@kernel(**OPTS)
-def stats_before(tr, r, uk, k0, k1, stp, params, ps, wmap, method):  # type: ignore[no-untyped-def]
-    """Before step ``stp`` of trial tr: each particle's free prediction (the rigid contact check
-    of :func:`csfilter._kernels.step._move`, the same arithmetic), its input and its position."""
-    st = wmap.stats
-    h = params.dt
-    h2m = h * h / params.mass
-    for i in range(ps.x.shape[1]):
-        if st[ST_STATE, tr, i] == DIRTY:
-            continue
-        ui = _input(tr, i, r, uk, k0, k1, stp, params, ps, wmap, method)
-        st[ST_TRIG, tr, i] = ps.x[tr, i] + h * ps.v[tr, i] + h2m * ui
-        st[ST_U, tr, i] = ui
-        st[ST_XPREV, tr, i] = ps.x[tr, i]
-        st[ST_VPREV, tr, i] = ps.v[tr, i]
+def stats_copy(st, tr, i, j):  # type: ignore[no-untyped-def]
+    """Particle i of trial tr ← a copy of particle j's statistics (a resampling's copy): the rows
+    that j's state reads before it writes them. A DIRTY particle's state only (nothing else is
+    read); a free one's state, reach, free prediction, input, previous state and the ring of
+    its last steps (the rest is written at its contact); a touched one's every row."""
+    state = st[ST_STATE, tr, j]
+    if state == DIRTY:
+        st[ST_STATE, tr, i] = state
+    elif state == FREE:
+        for k in (ST_STATE, ST_LO, ST_TRIG, ST_XPREV, ST_U, ST_VPREV):
+            st[k, tr, i] = st[k, tr, j]
+        for row in (ST_XF, ST_OB, ST_RC, ST_UU):
+            for d in range(CONTACT):
+                st[row + d, tr, i] = st[row + d, tr, j]
+    else:
+        for k in range(N_STATS):
+            st[k, tr, i] = st[k, tr, j]
 
 
 @kernel(**OPTS, inline="always")
@@ -152,10 +138,37 @@ def _slot(st, tr, i, d, xf, ob, rc, uu):  # type: ignore[no-untyped-def]
     st[ST_UU + d, tr, i] = uu
 
 
+@kernel(**OPTS, inline="always")
+def _reverse(st, tr, i, a, b):  # type: ignore[no-untyped-def]
+    """Slots a … b − 1 of particle i reversed, in each of the rows XF, OB, RC, UU."""
+    for row in (ST_XF, ST_OB, ST_RC, ST_UU):
+        lo = row + a
+        hi = row + b - 1
+        while lo < hi:
+            t = st[lo, tr, i]
+            st[lo, tr, i] = st[hi, tr, i]
+            st[hi, tr, i] = t
+            lo += 1
+            hi -= 1
+
+
+@kernel(**OPTS)
+def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
+    """The ring of slots 0 … CONTACT − 1 whose oldest step is at slot q, rotated so that it is at
+    slot 0 (the steps in order; three reversals, in place)."""
+    _reverse(st, tr, i, 0, q)
+    _reverse(st, tr, i, q, CONTACT)
+    _reverse(st, tr, i, 0, CONTACT)
+
+
 @kernel(**OPTS)
 def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
-    """After step ``stp`` (observation ``o``, NaN: none): a free particle's cell keeps its reach
-    (and its last 2·LAG steps roll into the slots); one that touched with the wall pushing starts
+    """After step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
+    ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``): a free
+    particle's cell keeps its reach, its step goes to slot stp mod 2·LAG (the last 2·LAG steps, a
+    ring, put in order at the contact) and its state to ST_XPREV, ST_VPREV (the next step's
+    previous state: set at the start by :meth:`csfilter.filters.ParticleFilter.initialize`); one
+    that touched with the wall pushing starts
     its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
     pinned one adds its observation (and fills the slots after k0, the free path continued with
     its inputs); any other leaves the form (DIRTY)."""
@@ -165,23 +178,27 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
     h = params.dt
     hm = h / params.mass
     h2m = h * hm
+    ring = stp % CONTACT  # a free step's slot: the slots before the contact are a ring
     for i in range(ps.x.shape[1]):
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
             continue
+        if state == FREE and theta[REACH, tr, i] < np.inf:  # not touched yet
+            _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
+            st[ST_LO, tr, i] = theta[REACH, tr, i]
+            # the state the next step starts from (nothing moves a free particle in between but
+            # a resampling's copy, which carries these rows too)
+            st[ST_XPREV, tr, i] = ps.x[tr, i]
+            st[ST_VPREV, tr, i] = ps.v[tr, i]
+            continue
         w = theta[WALL_ROW, tr, i]
         pushed = st[ST_TRIG, tr, i] > w  # λ > 0: the wall set the position
         if state == FREE:
-            if theta[REACH, tr, i] < np.inf:
-                for d in range(CONTACT - 1):
-                    xf, ob = st[ST_XF + d + 1, tr, i], st[ST_OB + d + 1, tr, i]
-                    _slot(st, tr, i, d, xf, ob, st[ST_RC + d + 1, tr, i], st[ST_UU + d + 1, tr, i])
-                _slot(st, tr, i, CONTACT - 1, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
-                st[ST_LO, tr, i] = theta[REACH, tr, i]
-                continue
             if not pushed:
                 st[ST_STATE, tr, i] = DIRTY
                 continue
+            if ring != 0:  # the steps before the contact in order, oldest first (slots 0 … CONTACT − 1)
+                _unroll(st, tr, i, ring)
             st[ST_STATE, tr, i] = JUST_PINNED
             st[ST_HI, tr, i] = st[ST_TRIG, tr, i]
             st[ST_N, tr, i] = 0.0
@@ -197,18 +214,23 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
             st[ST_OFF, tr, i] = float(min(int(ua * SPAN), SPAN - 1))
         elif pushed and (state == PINNED or st[ST_U, tr, i] >= 0.0):
             # the step after contact: pushed for every wall of the cell only if u ≥ 0
-            st[ST_STATE, tr, i] = PINNED
-            age = st[ST_AGE, tr, i] + 1.0
-            st[ST_AGE, tr, i] = age
-            u = st[ST_U, tr, i]
-            if age <= CONTACT:  # the free path the particle would have taken past k0
-                d = CONTACT + int(age)
-                xp = st[ST_XF + d - 1, tr, i]
-                xf = xp + h * st[ST_VF, tr, i] + h2m * u
-                st[ST_VF, tr, i] += hm * u
-                _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
-            elif age == CONTACT + 1 and not u >= 0.0:
-                st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
+            if state != PINNED:
+                st[ST_STATE, tr, i] = PINNED
+            # the steps since the contact, counted up to AGE_FULL (nothing reads past it: every
+            # slot filled, the move across cells allowed)
+            age = st[ST_AGE, tr, i]
+            if age < AGE_FULL:
+                age += 1.0
+                st[ST_AGE, tr, i] = age
+                u = st[ST_U, tr, i]
+                if age <= CONTACT:  # the free path the particle would have taken past k0
+                    d = CONTACT + int(age)
+                    xp = st[ST_XF + d - 1, tr, i]
+                    xf = xp + h * st[ST_VF, tr, i] + h2m * u
+                    st[ST_VF, tr, i] += hm * u
+                    _slot(st, tr, i, d, xf, o, max(st[ST_RC + d - 1, tr, i], xp), u)
+                elif age == CONTACT + 1 and not u >= 0.0:
+                    st[ST_WOK, tr, i] = 0.0  # pushed after a contact at the last slot only for some walls
         else:
             st[ST_STATE, tr, i] = DIRTY
             continue
@@ -270,19 +292,18 @@ def _log_mass(a, b):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
+def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
     """log of the conditional's mass on the cell of a contact at slot c of the window from slot
     ``off``: the free observations before it, the prior × the Gaussian of the observations from
     it on, integrated over the cell (sums relative to ``ref``; the terms every cell of the window
     shares left out); −inf for an empty cell or one whose walls would not all stay pushed (an
-    input u < 0 after it)."""
+    input u < 0 after it: ``bad``, the last slot with one, is past c)."""
     a = max(st[ST_RC + c, tr, i] + eps, lo)
     b = min(st[ST_XF + c, tr, i], hi)
     if not a < b:
         return -np.inf
-    for d in range(c + 1, SLOTS):
-        if not st[ST_UU + d, tr, i] >= 0.0:
-            return -np.inf
+    if bad > c:
+        return -np.inf
     n = base_n
     sm = base_s
     quad = 0.0
@@ -312,7 +333,7 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     contact at any of the window's steps, the free path before it: the particle's noise and its
     window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
     wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
-    SPAN values."""
+    SPAN values (the cells' log masses, then their masses relative to the largest)."""
     j = WALL_ROW
     ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
     cur = int(st[ST_CUR, tr, i])
@@ -330,22 +351,29 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     m0 = 0.0 if prior.uniform[j] else prior.mean[j] - ref
     lo = prior.lo[j]
     hi = prior.hi[j]
+    bad = -1  # the last slot after the window's first with an input u < 0 (a cell before it: −inf)
+    for d in range(SLOTS - 1, off, -1):
+        if not st[ST_UU + d, tr, i] >= 0.0:
+            bad = d
+            break
     top = -np.inf
     for c in range(off, end):
-        logm[c - off] = _cell_log_mass(tr, i, st, c, off, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
+        logm[c - off] = _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
         top = max(top, logm[c - off])
     if not top > -np.inf:
         return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
     total = 0.0
     for c in range(off, end):
-        total += math.exp(logm[c - off] - top)
+        m = math.exp(logm[c - off] - top)
+        logm[c - off] = m  # the cell's mass relative to the largest
+        total += m
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
     pick = cur
     acc = 0.0
     for c in range(off, end):
-        m = math.exp(logm[c - off] - top)
+        m = logm[c - off]
         if m > 0.0:
             acc += m
             pick = c
@@ -385,7 +413,7 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
         state = st[ST_STATE, tr, i]
         if state == JUST_PINNED or state == PINNED:
             soft = prior.core_hi[j] > prior.core_lo[j]
-            if state == PINNED and st[ST_AGE, tr, i] >= CONTACT + 2 and st[ST_WOK, tr, i] > 0.0 and not soft:
+            if state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft:
                 # every cell of the window pinned by now (v = 0): a move across cells
                 value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
             else:
