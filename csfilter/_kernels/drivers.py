@@ -232,7 +232,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key):  # t
     _copy_survivors(tr, counts, ps, wmap, prior, method.mapped)
     if map_move:
         mstat = mscratch.moments
-        _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi)
+        _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi, mscratch.hist)
         if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": pinned walls from their statistics
             stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi, mscratch.hist)
     elif method.mapped:
@@ -272,7 +272,9 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         o = steps.obs[tr, s]
         stp = streams.step[tr]
         if walk:
-            _map_walk(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
+            _map_walk(
+                tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi, mscratch.hist
+            )
         if phase:
             _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         if stats:

@@ -263,14 +263,15 @@ def _follow_wall(tr, i, ps, value, old, params, compliant):  # type: ignore[no-u
 
 
 @kernel(**OPTS)
-def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi, zbuf):  # type: ignore[no-untyped-def]
     """A moving map: every particle's wall takes one step of its random walk, x_w ← x_w + σ·z,
     z ~ N(0, 1) (Philox at counter (i, step, MAP << 24 | WALK_SUB, 0) under ``key`` = (k0, k1,
     step); σ = prior.walk_std per step), before the step moves the
     particles. As in :func:`_map_move`, a particle in contact moves with its wall and a compliant
     one's stored penetration is recomputed; a wall on a bounded support stays inside it.
     qlo, qhi ← the walls' new range. Called only when the wall walks: a static map draws
-    nothing more than it always drew."""
+    nothing more than it always drew. zbuf (any length ≥ 1): scratch for a block's normals, drawn
+    before the block's walls move so that the draws vectorise (the same values as drawn one by one)."""
     theta = wmap.theta
     phi = wmap.phi
     j = WALL_ROW
@@ -281,14 +282,20 @@ def _map_walk(tr, wmap, ps, key, params, prior, compliant, qlo, qhi):  # type: i
     vlo = np.inf
     vhi = -np.inf
     k0, k1, stp = key
-    for i in range(ps.x.shape[1]):
-        old = theta[j, tr, i]
-        z, _ = normals2(k0, k1, i, stp, MAP, WALK_SUB)
-        value = _store_value(phi, j, tr, i, old + sd * z, lo, hi, logit)
-        _follow_wall(tr, i, ps, value, old, params, compliant)
-        theta[j, tr, i] = value
-        vlo = min(vlo, value)
-        vhi = max(vhi, value)
+    n = ps.x.shape[1]
+    nz = zbuf.shape[0]
+    for b0 in range(0, n, nz):
+        b1 = min(n, b0 + nz)
+        for k in range(b1 - b0):  # the block's normals first, in a loop that vectorises
+            z, _ = normals2(k0, k1, b0 + k, stp, MAP, WALK_SUB)
+            zbuf[k] = z
+        for i in range(b0, b1):
+            old = theta[j, tr, i]
+            value = _store_value(phi, j, tr, i, old + sd * zbuf[i - b0], lo, hi, logit)
+            _follow_wall(tr, i, ps, value, old, params, compliant)
+            theta[j, tr, i] = value
+            vlo = min(vlo, value)
+            vhi = max(vhi, value)
     qlo[j] = vlo
     qhi[j] = vhi
 
@@ -374,7 +381,7 @@ def _map_moments(tr, wmap, wbuf, prior, mstat):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
-def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # type: ignore[no-untyped-def]
+def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi, zbuf):  # type: ignore[no-untyped-def]
     """Move every estimated map parameter after resampling, so that copies become diverse again.
     ``key`` = (k0, k1, step): particle i's draws for parameter j are Philox at counter
     (i, step, MAP << 24 | j << 16 | attempt, 0) (:func:`map_normal`, :func:`_prior_draw`).
@@ -398,10 +405,14 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
     v = −Δ/h, so only walls moved away from the palm would survive and the map would drift. A free
     particle keeps its position; a compliant one's stored penetration is recomputed for its new wall.
 
-    qlo, qhi ← the range of the new values (as :func:`_map_range`)."""
+    qlo, qhi ← the range of the new values (as :func:`_map_range`). zbuf (any length ≥ 1):
+    scratch for the normals of a block of particles that all take the Liu–West move, drawn before
+    the block moves so that the draws vectorise (the same values as drawn one by one: drawn in
+    the loop that moves them, they cost ~35 ns a particle at 1e4, most of a resampling's cost)."""
     theta = wmap.theta
     phi = wmap.phi
     n = ps.x.shape[1]
+    nz = zbuf.shape[0]
     a = prior.shrinkage
     hs = prior.kernel_scale
     gibbs = prior.move == MOVE_RESAMPLE_MOVE
@@ -415,22 +426,42 @@ def _map_move(tr, wmap, ps, key, params, prior, mstat, compliant, qlo, qhi):  # 
         lo = prior.lo[j]
         hi = prior.hi[j]
         logit = prior.logit[j]
-        for i in range(n):
-            reach = theta[REACH, tr, i]
-            if gibbs and reach < np.inf and prior.contact_only[j]:
-                if j == WALL_ROW and prior.phase:  # the jumped wall's conditional, or its prior
-                    value = _phase_draw(reach, theta[ANCHOR, tr, i], prior, key, i, j << 16)
-                else:
-                    value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
-                value = _store_value(phi, j, tr, i, value, lo, hi, logit)
-            else:
-                f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
+        mixed = gibbs and prior.contact_only[j]  # an untouched particle draws from its conditional
+        for b0 in range(0, n, nz):
+            b1 = min(n, b0 + nz)
+            fresh = False  # some particle of the block has not touched its wall
+            if mixed:
+                for i in range(b0, b1):
+                    fresh |= theta[REACH, tr, i] < np.inf
+            if fresh:  # particle by particle, each taking the move its reach says
+                for i in range(b0, b1):
+                    reach = theta[REACH, tr, i]
+                    if reach < np.inf:
+                        if j == WALL_ROW and prior.phase:  # the jumped wall's conditional, or its prior
+                            value = _phase_draw(reach, theta[ANCHOR, tr, i], prior, key, i, j << 16)
+                        else:
+                            value = _prior_draw(j, reach if j == WALL_ROW else -np.inf, prior, key, i)
+                        value = _store_value(phi, j, tr, i, value, lo, hi, logit)
+                    else:
+                        f = a * phi[j, tr, i] + centre + spread * map_normal(key, i, j)
+                        phi[j, tr, i] = f
+                        value = _map_value(f, lo, hi, logit)
+                    if j == WALL_ROW:
+                        _follow_wall(tr, i, ps, value, theta[WALL_ROW, tr, i], params, compliant)
+                    theta[j, tr, i] = value
+                    vlo = min(vlo, value)
+                    vhi = max(vhi, value)
+                continue
+            for k in range(b1 - b0):  # every particle of the block takes the Liu–West move: its
+                zbuf[k] = map_normal(key, b0 + k, j)  # normals first, in a loop that vectorises
+            for i in range(b0, b1):
+                f = a * phi[j, tr, i] + centre + spread * zbuf[i - b0]
                 phi[j, tr, i] = f
                 value = _map_value(f, lo, hi, logit)
-            if j == WALL_ROW:
-                _follow_wall(tr, i, ps, value, theta[WALL_ROW, tr, i], params, compliant)
-            theta[j, tr, i] = value
-            vlo = min(vlo, value)
-            vhi = max(vhi, value)
+                if j == WALL_ROW:
+                    _follow_wall(tr, i, ps, value, theta[WALL_ROW, tr, i], params, compliant)
+                theta[j, tr, i] = value
+                vlo = min(vlo, value)
+                vhi = max(vhi, value)
         qlo[j] = vlo
         qhi[j] = vhi
