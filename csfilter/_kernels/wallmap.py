@@ -62,14 +62,15 @@ def _map_range(tr, wmap, prior, qlo, qhi):  # type: ignore[no-untyped-def]
         qhi[j] = hi
 
 
-@kernel(**OPTS)
+@kernel(**OPTS, inline="always")
 def _map_stats(tr, wmap, wbuf, sw, params, prior, hist, o_, qlo, qhi):  # type: ignore[no-untyped-def]
     """Weighted posterior of each map parameter into o_[OUT_MAP …]: per parameter MAP_STATS
     (mean, std, then the MAP_QUANTILES from a weighted histogram of N_BINS bins over [qlo, qhi],
     the range of the particles' values, linear within a bin). One pass: the moments are summed
     relative to qlo, so the variance does not cancel. wbuf (N,) holds the unnormalised weights,
     sw their sum. A parameter that is not estimated is reported as a point: its value in
-    ``params`` (StepParams)."""
+    ``params`` (StepParams). Inlined (it runs every step): a call passes the bundles by value,
+    ~50 ns a step, 4 % of a 150-particle step with the wall known."""
     theta = wmap.theta
     n = wbuf.shape[0]
     for j in range(N_MAP):
