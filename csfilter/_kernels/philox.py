@@ -177,22 +177,38 @@ def draw_normals(k0, k1, step, lo, count, nbuf, n_noise):  # type: ignore[no-unt
     (lo even). Two normals per particle: both of counter (i, step, NOISE << 24, 0). One: the
     two normals of counter (i // 2, step, NOISE << 24, 0) serve particles 2m and 2m + 1 (z₀ the
     even one's), so that no half of a Box–Muller pair is computed and thrown away. Each case is
-    one loop storing into contiguous rows, so that it vectorises."""
+    one loop storing into contiguous rows, so that it vectorises.
+
+    The loops run to a multiple of _PAD Philox calls, as far as nbuf's width allows: the normals
+    past ``count`` are those of the next particles' counters, never read, and the vector loop has
+    no scalar remainder (at 150 particles, one normal: 3 scalar calls cost more than 5 more in
+    the vector loop, 414 → 360 ns per block)."""
+    width = nbuf.shape[1]
     if n_noise >= 2:
-        for j in range(count):
+        for j in range(min(_padded(count), width)):
             z0, z1 = normals2(k0, k1, lo + j, step, NOISE, 0)
             nbuf[0, j] = z0
             nbuf[1, j] = z1
     elif n_noise == 1:
-        half = count // 2
+        half = min(_padded((count + 1) // 2), width // 2)
         base = lo // 2
         for m in range(half):
             z0, z1 = normals2(k0, k1, base + m, step, NOISE, 0)
             nbuf[0, 2 * m] = z0
             nbuf[0, 2 * m + 1] = z1
-        if count % 2 == 1:
+        if 2 * half < count:  # an odd count that fills nbuf's width
             z0, _ = normals2(k0, k1, base + half, step, NOISE, 0)
             nbuf[0, count - 1] = z0
+
+
+# Philox calls per vector of the draw loops (8 float64 lanes: AVX-512; two AVX2 iterations)
+_PAD = 8
+
+
+@kernel(**OPTS, inline="always")
+def _padded(calls):  # type: ignore[no-untyped-def]
+    """``calls`` rounded up to a multiple of _PAD."""
+    return ((calls + _PAD - 1) // _PAD) * _PAD
 
 
 @kernel(**OPTS)

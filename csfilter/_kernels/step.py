@@ -62,7 +62,11 @@ def _draw(k0, k1, step, lo, count, nbuf, n_noise):  # type: ignore[no-untyped-de
     draw_normals(k0, k1, step, lo, count, nbuf, n_noise)
 
 
-@kernel(**OPTS, _nrt=False)
+# forceinline: LLVM inlines each specialisation into its caller (numba's own inline="always" would
+# retype the body at each of the 18 call sites, doubling the compile). A call would pass the
+# bundles' ~130 words through the stack once per block; measured in the 150-particle NIPF step,
+# inlined by LLVM: 1306 → 919 ns per step (CPU time, interleaved), the same bits.
+@kernel(**OPTS, _nrt=False, forceinline=True)
 def _move(
     tr,
     lo,
