@@ -237,20 +237,26 @@ def test_no_correlation_between_neighbouring_streams(counted) -> None:  # type: 
 
 
 @numba.njit(nogil=True, cache=False)
-def _draw(k0, k1, step, lo, count, n_noise):  # type: ignore[no-untyped-def]
-    nbuf = np.full((2, count), np.nan)
+def _draw(k0, k1, step, lo, count, n_noise, width):  # type: ignore[no-untyped-def]
+    nbuf = np.full((2, width), np.nan)
     P.draw_normals(k0, k1, step, lo, count, nbuf, n_noise)
     return nbuf
 
 
+@pytest.mark.parametrize("width", [301, 512])
 @pytest.mark.parametrize("n_noise", [1, 2])
-def test_a_blocks_proposal_normals_are_those_of_its_particles_counters(n_noise: int) -> None:
+def test_a_blocks_proposal_normals_are_those_of_its_particles_counters(n_noise: int, width: int) -> None:
     """Two normals per particle: both of counter (i, step, NOISE, 0); one: counter i // 2's z₀ for
-    an even i, z₁ for an odd one — whatever block (even lo) and count (odd too) the particle is in."""
+    an even i, z₁ for an odd one — whatever block (even lo) and count (odd too) the particle is in,
+    in a buffer as wide as the count or wider (the loops then run on to whole vectors: the extra
+    normals are the next counters', up to a multiple of 8 Philox calls and no further)."""
     key = (0xDEADBEEF, 0x01234567)
     lo, count, step = 1024, 301, 9
-    got = _draw(key[0], key[1], step, lo, count, n_noise)
-    i = np.arange(lo, lo + count, dtype=np.uint64)
+    full = _draw(key[0], key[1], step, lo, count, n_noise, width)
+    filled = 304 if width > count else count  # 301 particles: 38 (two normals) or 19 (one) vectors of 8 calls
+    assert not np.isnan(full[0, :filled]).any() and np.isnan(full[0, filled:]).all()
+    got = full[:, :filled]  # the padding too: the next particles' normals
+    i = np.arange(lo, lo + filled, dtype=np.uint64)
     if n_noise == 2:
         z0, z1 = reference_normals(key, i, step, 0, 0)
         np.testing.assert_allclose(got[0], z0, rtol=0, atol=NORMAL_BOUND * 9)
@@ -259,4 +265,4 @@ def test_a_blocks_proposal_normals_are_those_of_its_particles_counters(n_noise: 
         z0, z1 = reference_normals(key, i // np.uint64(2), step, 0, 0)
         want = np.where(i % np.uint64(2) == 0, z0, z1)
         np.testing.assert_allclose(got[0], want, rtol=0, atol=NORMAL_BOUND * 9)
-        assert np.isnan(got[1]).all()  # the second row is not written
+        assert np.isnan(full[1]).all()  # the second row is not written
