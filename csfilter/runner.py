@@ -501,7 +501,10 @@ class Stepper:
         rows, truth = b.rows, b.truth
         fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
         evidence = self.twin_evidence if twin else self.evidence
-        evidence[key] = evidence[key] + fields["log_evidence"].sum(axis=1)
+        # step by step, left to right (a cumulative sum from the total so far): the same bits
+        # however the run is split into blocks; a pairwise sum per block would not be
+        ev = np.concatenate([evidence[key][:, None], fields["log_evidence"]], axis=1)
+        evidence[key] = np.cumsum(ev, axis=1)[:, -1]
         if twin:  # the run's filters: Stepper._fold_metrics
             self._twin_metrics[key].update(b.row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
         scorer = (self._twin_scorers if twin else self._scorers)[key]

@@ -137,3 +137,38 @@ def test_a_posterior_at_its_prior_edge_is_a_warning() -> None:
     fine = _run("static", 0.0, filters=("nipf",), wall_prior="uniform", wall_prior_lo=0.03, wall_prior_hi=0.07)
     assert "warnings" not in fine
     assert fine["map_prior"] == {"wall": "uniform over [30, 70] mm"}
+
+
+def test_the_evidence_is_the_same_bits_however_the_run_is_split() -> None:
+    """wall_motion auto's log evidences (and so its choice) are the step-by-step sums of the
+    filters' per-step evidences, left to right: the same bits run whole, in blocks of 37 steps or
+    one step at a time; and they equal a left-to-right sum of the per-step outputs."""
+    cfg = RunConfig.from_dict(
+        {
+            "wall": "estimated",
+            "trials": 2,
+            "seed": 5,
+            "kalman": False,
+            "baselines": [],
+            "traces": "none",
+            "filters": ["nipf"],
+            "models": ["rigid"],
+            "params": {"particles": 60, "steps": 150, "wall_motion": "auto"},
+        }
+    )
+    docs = []
+    for block in (cfg.params.steps, 37, 1):
+        stepper = Stepper(cfg, traces="none")
+        per_step: list[np.ndarray] = []
+        while not stepper.done:
+            adv = stepper.advance(block)
+            pf = stepper.filters[("nipf", "rigid")]
+            per_step.append(adv.outputs[("nipf", "rigid")][:, :, pf.out_fields.index("log_evidence")])
+        docs.append(stepper.wall_motion())
+        ll = np.concatenate(per_step, axis=1)
+        total = np.zeros(cfg.trials)
+        for s in range(ll.shape[1]):
+            total = total + ll[:, s]
+        assert np.array_equal(stepper.evidence[("nipf", "rigid")], total)
+    assert docs[0] == docs[1] == docs[2]
+    assert docs[0]["nipf/rigid"]["evidence_static"]  # the run did produce evidences
