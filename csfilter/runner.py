@@ -551,14 +551,19 @@ class Stepper:
                 for name, out in bouts.items():
                     self._hist.record(name, b.i0, out)
         if b.last:  # their results, while the filters' tasks run
-            self._ready_others = (
-                None if self.kalman is None else self._kalman_metrics.result(),
-                None if self.bank is None else self.bank.metric_results(),
-                {}
-                if self.bank is None or not self.scenario.has_contact
-                else {n: sc.result() for n, sc in self.bank.scorers.items()},
-            )
+            self._ready_others = self._others_results()
         return kout, bouts
+
+    def _others_results(self) -> tuple[Any, dict[str, Any], dict[str, Any]]:
+        """The Kalman filter's metrics (None without it), the baselines' metrics and their scores
+        (empty without a bank, the scores also without contact in the scenario)."""
+        return (
+            None if self.kalman is None else self._kalman_metrics.result(),
+            {} if self.bank is None else self.bank.metric_results(),
+            {}
+            if self.bank is None or not self.scenario.has_contact
+            else {n: sc.result() for n, sc in self.bank.scorers.items()},
+        )
 
     def _known_input(self, rows: Rows) -> F64:
         """The known applied force u_k of each row (trials, S), the input of a filter whose F/T model
@@ -704,7 +709,8 @@ class Stepper:
 
     def result(self) -> RunResult:
         # what the last block's task formed (taken once: a second call forms its own)
-        others, self._ready_others = self._ready_others, None
+        ready_others, self._ready_others = self._ready_others, None
+        km, baseline_metrics, baseline_scores = ready_others if ready_others is not None else self._others_results()
         ready, self._ready_scores = self._ready_scores, {}
         ready_metrics, self._ready_metrics = self._ready_metrics, {}
         metrics: dict[Pair, dict[str, F64]] = {}
@@ -717,7 +723,6 @@ class Stepper:
         chosen = self._chosen(metrics)
         kalman = None
         if self.kalman is not None:
-            km = others[0] if others is not None else self._kalman_metrics.result()
             kalman = {k: km[k] for k in KALMAN_METRICS}
         traces: dict[str, Any] = {}
         if self._hist is not None and self._khist is not None:
@@ -746,18 +751,13 @@ class Stepper:
         onset = self.onset_row
         scores: dict[str, dict[str, Any]] = {}
         if self.scenario.has_contact:
-            scores = {
-                pair_name(pr): self._twin_scorers[(pr, chosen[pr][1])].result()
-                if chosen.get(pr, (None, 0))[1]
-                else ready[pr]
-                if pr in ready
-                else s.result()
-                for pr, s in self._scorers.items()
-            }
-            if self.bank is not None:
-                scores.update(
-                    others[2] if others is not None else {n: s.result() for n, s in self.bank.scorers.items()}
-                )
+            for pr, s in self._scorers.items():
+                twin = chosen.get(pr, (None, 0))[1]  # the auto twin chosen in its place, if any
+                if twin:
+                    scores[pair_name(pr)] = self._twin_scorers[(pr, twin)].result()
+                else:
+                    scores[pair_name(pr)] = ready[pr] if pr in ready else s.result()
+            scores.update(baseline_scores)
         return RunResult(
             config=self.config,
             source=str(getattr(getattr(sc, "trajectory", None), "source", "simulated")),
@@ -771,11 +771,7 @@ class Stepper:
             kalman_metrics=kalman,
             traces=traces,
             elapsed_s=self.elapsed,
-            baseline_metrics={}
-            if self.bank is None
-            else others[1]
-            if others is not None
-            else self.bank.metric_results(),
+            baseline_metrics=baseline_metrics,
             baselines={} if self.bank is None else self.bank.info(),
             scores=scores,
             wall_motion=self.wall_motion(),
