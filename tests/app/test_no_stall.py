@@ -3,7 +3,8 @@
 - Every path under ``/static/`` and the other asset routes answers 404 or 200: a hypothesis fuzz
   over arbitrary bytes (percent-encoded), ``%00``, components over 255 bytes, ``..``.
 - Bodies built to amplify errors (a megabyte of unknown keys, of NaNs), four clients posting them
-  in a loop, slow ``/api/schema`` by at most 2× its own baseline measured in the same test.
+  in a loop, slow ``/api/schema`` by at most 2× its own baseline measured in the same test, in
+  phases that alternate with the attack's.
 - Silent followers (sockets that never read) of playing sessions slow ``/api/schema`` by at most
   2×, and are dropped once they stay behind.
 
@@ -117,34 +118,57 @@ def schema_latency(url: str, seconds: float, stop: threading.Event | None = None
 
 @pytest.mark.timed
 def test_four_clients_looping_error_amplifying_bodies_slow_others_at_most_2x(server: LiveServer) -> None:
+    # Alone and under attack are measured in alternating phases (4 of each), so that both medians
+    # see the same machine: on a shared machine (and under .ci/hog.py, which adds or stops a spinner
+    # every 5 s) one phase of each could meet different loads and the ratio would measure that.
     bodies = [unknown_keys_body(), nan_body()]
     assert all(len(b) <= 1 << 20 for b in bodies)
-    base = schema_latency(server.url, 8.0)
-    stop = threading.Event()
+    go, stop = threading.Event(), threading.Event()
     answers: list[int] = []
+    in_flight = [0]
+    lock = threading.Lock()
 
     def hostile(k: int) -> None:
         with httpx.Client(base_url=server.url, timeout=120) as c:
             i = k
             while not stop.is_set():
-                r = c.post("/api/runs", content=bodies[i % 2], headers={"content-type": "application/json"})
+                if not go.wait(0.05):
+                    continue
+                with lock:
+                    in_flight[0] += 1
+                try:
+                    r = c.post("/api/runs", content=bodies[i % 2], headers={"content-type": "application/json"})
+                finally:
+                    with lock:
+                        in_flight[0] -= 1
                 answers.append(r.status_code)
                 i += 1
 
     threads = [threading.Thread(target=hostile, args=(k,), daemon=True) for k in range(4)]
     for t in threads:
         t.start()
-    time.sleep(1.0)  # the bodies are on their way
+    base: list[float] = []
+    during: list[float] = []
     try:
-        during = schema_latency(server.url, 15.0)
+        for _ in range(4):
+            go.clear()
+            deadline = time.monotonic() + 120
+            while in_flight[0]:  # the bodies already sent are answered before the server is alone
+                assert time.monotonic() < deadline, "the hostile requests were not answered within 120 s"
+                time.sleep(0.02)
+            base += schema_latency(server.url, 2.5)
+            go.set()
+            time.sleep(0.5)  # the bodies are on their way
+            during += schema_latency(server.url, 4.0)
     finally:
         stop.set()
+        go.set()
         for t in threads:
             t.join(120)
     b, d = statistics.median(base), statistics.median(during)
     print(
         f"\n/api/schema p50 {b * 1e3:.1f} ms alone, {d * 1e3:.1f} ms with 4 clients looping 1 MiB bodies "
-        f"(ratio {d / b:.2f}; {len(answers)} hostile answers: {sorted(set(answers))})"
+        f"(ratio {d / b:.2f}, 4 alternating phases of each; {len(answers)} hostile answers: {sorted(set(answers))})"
     )
     assert answers and set(answers) <= {422, 429}, set(answers)
     assert 422 in answers, "the bodies were validated (and refused), not only turned away"
