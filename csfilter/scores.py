@@ -305,16 +305,14 @@ class EventCounter:
         contact, waiting ones included); (trials, G, 2) row_hits: detected rows truly [out, in]."""
         c = self._counts
         false = c[..., _FALSE_OUT : _FALSE_IN + 1].copy()
-        cap = self._ring.shape[3]
-        for j in range(cap if self._size.any() else 0):  # waiting crossings count as unmatched, by their true state
-            waiting = j < self._size
-            if not waiting.any():
-                break
-            slot = (self._head + j) % cap
-            item = np.take_along_axis(self._ring, slot[..., None], axis=3)[..., 0]
+        if self._size.any():  # waiting crossings count as unmatched, by their true state: all slots at once
+            cap = self._ring.shape[3]
+            j = np.arange(cap)
+            item = np.take_along_axis(self._ring, (self._head[..., None] + j) % cap, axis=3)
+            waiting = j < self._size[..., None]
             flag = item & 1
-            false[..., 0] += waiting & (flag == 0)
-            false[..., 1] += waiting & (flag == 1)
+            false[..., 0] += (waiting & (flag == 0)).sum(axis=3)
+            false[..., 1] += (waiting & (flag == 1)).sum(axis=3)
         return {
             "crossings": c[..., _CROSS].copy(),
             "matched": c[..., _MATCHED].copy(),

@@ -46,16 +46,15 @@ class EventMatcher:
         """event_rows (E,): rows of true events (the same for every trial); per trial, the rows of
         its crossings and the true contact flag at each; all ascending and later than before."""
         self.events += event_rows.size
+        events = [(r, 1, False) for r in event_rows.tolist()]  # plain ints, as are the crossings' rows
         for i, cross in enumerate(crossing_rows):
             self.crossings[i] += cross.size
             if cross.size == 0 and event_rows.size == 0:
                 continue
             # merge in time order; at the same row the crossing goes first, so that it can close
             # an older waiting event and the new event then takes the earliest waiting crossing
-            items = sorted(
-                [(int(r), 0, bool(c)) for r, c in zip(cross, crossing_in_contact[i], strict=True)]
-                + [(int(r), 1, False) for r in event_rows]
-            )
+            flags = np.asarray(crossing_in_contact[i], np.bool_).tolist()
+            items = sorted([(r, 0, c) for r, c in zip(cross.tolist(), flags, strict=True)] + events)
             ev, cr, delays = self._waiting_events[i], self._waiting_crossings[i], self.delays[i]
             for row, is_event, in_contact in items:
                 oldest = row - self.window
