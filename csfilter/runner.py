@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._kernels.layout import MAP_PARAMS
-from ._kernels.pool import may_use_threads, run_tasks
+from ._kernels.pool import run_tasks
 from ._types import F64
 from ._version import __version__
 from .baselines.bank import BASELINE_FIELDS, Bank
@@ -189,27 +189,6 @@ def _cost(pf: ParticleFilter) -> float:
     return pf.trials * pf.n * (base + (0.2 if pf.model == "compliant" else 0.0))
 
 
-def _fold_cost(pf: ParticleFilter, last: bool) -> float:
-    """What folding a filter's outputs of a block into its scorer, history and metrics costs per
-    step, in :func:`_cost`'s units (measured at 150 particles × 1000 steps: 0.4 ms per trial, a
-    third of a plain kernel; in the block that ends the run its scores and metrics another 0.35 ms)."""
-    return 55.0 * pf.trials + (50.0 if last else 0.0)
-
-
-def _waves(order: list[int], cost: list[float], fold: list[float]) -> tuple[list[int], list[int]]:
-    """Split the kernels (indices, longest first) into two waves: the second takes the shortest,
-    as many as balance folding the first wave's outputs (``fold``: 0 for one folded later),
-    which runs beside them; none with one thread or fewer than three kernels."""
-    if len(order) < 3 or not may_use_threads():
-        return order, []
-    best, where = math.inf, len(order)
-    for k in range(len(order) - 1, 1, -1):
-        gap = abs(sum(cost[i] for i in order[k:]) - sum(fold[i] for i in order[:k]))
-        if gap < best:
-            best, where = gap, k
-    return order[:where], order[where:]
-
-
 class Stepper:
     """All configured filters stepping over one scenario (simulated from the config by default)."""
 
@@ -263,8 +242,7 @@ class Stepper:
         # the results of the Kalman filter and the baselines, formed by their task in the block
         # that ends the run while the filters step (Stepper._step_others); read once by result()
         self._ready_others: tuple[Any, Any, dict[str, Any]] | None = None
-        self._ready_scores: dict[Pair, dict[str, Any]] = {}  # the run's filters' (Stepper._fold_all)
-        self._ready_metrics: dict[tuple[Pair, ...], dict[str, F64]] = {}  # a metric group's (likewise)
+        self._ready_scores: dict[Pair, dict[str, Any]] = {}  # the run's filters' (Stepper._step_fold)
         self._stream = sc.stream()
         row0 = self._stream.take(1)
         for pf in self._every_filter():
@@ -313,10 +291,8 @@ class Stepper:
         # accumulator, each its own block of trials in it: every metric is per trial, so each
         # filter's are exactly what an accumulator of its own gives, at a tenth of the calls
         groups: dict[Any, list[Pair]] = {}
-        pairs, _, _, _, second = self._plan(True)
-        late = {pairs[i][0] for i in second if i < len(pairs)}  # stepped in the last block's second wave
         for pair, pf in self.filters.items():
-            like = (pf.out_fields, repr(self._map_truth(pf)), pair in late) if acc is MetricAccumulator else pair
+            like = (pf.out_fields, repr(self._map_truth(pf))) if acc is MetricAccumulator else pair
             groups.setdefault(like, []).append(pair)
         self._metric_groups = [
             (pairs, self._accumulator(acc, self.filters[pairs[0]], len(pairs))) for pairs in groups.values()
@@ -400,100 +376,59 @@ class Stepper:
         block = _Block(rows, reading, inputs, row_idx, truth, snapshot, self.row, last)
         # The filters are independent (each has its own random streams) and their kernels release
         # the GIL: they step side by side on the cores, the longest first, beside one more task
-        # for the Kalman filter and the baselines (csfilter._kernels.pool.run_tasks), in two
-        # waves: the second runs the shortest kernels beside one task that folds the first wave's
-        # outputs into their filters' accumulators (Python work kept together, as it runs faster
-        # than between kernels); the second wave's are folded here. No result depends on the order.
-        pairs, extra, foldable, first, second = self._plan(last)
-        step = [(pf, snapshot) for _, pf, _ in pairs] + [(r, False) for _, r in extra]
-        done: list[Any] = [None] * len(step)
+        # for the Kalman filter and the baselines (csfilter._kernels.pool.run_tasks). Each filter's
+        # task then folds its outputs into what only it owns (Stepper._fold) while the other core
+        # runs a kernel; the metric groups, and a filter pooled with its map replicas, are folded
+        # here once every task is done. No result depends on the order.
+        pairs: list[tuple[Any, ParticleFilter, bool]] = [(pair, pf, False) for pair, pf in self.filters.items()]
+        pairs += [(key, pf, True) for key, pf in self.twins.items()]
+        extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
+        every = [pf for _, pf, _ in pairs] + [r for _, r in extra]
+        order = sorted(range(len(every)), key=lambda i: -_cost(every[i]))  # stable: ties keep the config's order
 
-        def kernel(i: int) -> Callable[[], Any]:
-            return functools.partial(step[i][0].step, reading, rows.obs, snapshot=step[i][1], inputs=inputs)
+        def task(i: int) -> Callable[[], tuple[F64, F64 | None]]:
+            if i >= len(pairs):
+                return functools.partial(every[i].step, reading, rows.obs, snapshot=False, inputs=inputs)
+            key, pf, twin = pairs[i]
+            pooled = key in self._replicas
+            return functools.partial(self._step_fold, block, key, pf, twin, not pooled)
 
-        ran = run_tasks([functools.partial(self._step_others, block), *(kernel(i) for i in first)])
+        ran = run_tasks([functools.partial(self._step_others, block), *(task(i) for i in order)])
         kout, bouts = ran[0]
-        for i, d in zip(first, ran[1:], strict=True):
+        done: list[Any] = [None] * len(every)
+        for i, d in zip(order, ran[1:], strict=True):
             done[i] = d
-        folded = [i for i in first if foldable[i]]
-        early = [(*pairs[i], done[i][0]) for i in folded]
-        # the metric groups whose filters all stepped in the first wave (Stepper._scoring)
-        ready = {pairs[i][0] for i in folded}
-        groups = [g for g in self._metric_groups if all(pair in ready for pair in g[0])]
-        if second:
-            ran = run_tasks(
-                [functools.partial(self._fold_all, block, early, groups, True), *(kernel(i) for i in second)]
-            )
-            for i, d in zip(second, ran[1:], strict=True):
-                done[i] = d
-        else:
-            self._fold_all(block, early, groups, False)
         replica_outs: dict[Pair, list[F64]] = {}
         for (pair, _), (rout, _) in zip(extra, done[len(pairs) :], strict=True):
             replica_outs.setdefault(pair, []).append(rout)
         outputs: dict[Pair, F64] = {}
         snaps: dict[Pair, F64] = {}
-        rest = []
-        for i, ((key, pf, twin), (out, snap)) in enumerate(zip(pairs, done[: len(pairs)], strict=True)):
-            if not twin:
-                if key in replica_outs:  # pooled with its replicas (csfilter.replicas)
-                    out = pool_map([out, *replica_outs[key]])
-                outputs[key] = out
-                if snap is not None:
-                    snaps[key] = snap
-            if i not in folded:
-                rest.append((key, pf, twin, out))
-        self._fold_all(block, rest, [g for g in self._metric_groups if not any(g is h for h in groups)], False, outputs)
+        for (key, pf, twin), (out, snap) in zip(pairs, done[: len(pairs)], strict=True):
+            if twin:
+                continue
+            if key in replica_outs:  # pooled with its replicas (csfilter.replicas), then folded
+                out = pool_map([out, *replica_outs[key]])
+                self._fold(block, key, pf, twin, out)
+            outputs[key] = out
+            if snap is not None:
+                snaps[key] = snap
+        self._fold_metrics(block, outputs)
         if self.traces != "none":
             self._keep_truth(rows, rows.start)
         self.row += s
         self.elapsed += time.perf_counter() - t0
         return Advance(rows, outputs, kout, snaps, bouts)
 
-    def _plan(
-        self, last: bool
-    ) -> tuple[
-        list[tuple[Any, ParticleFilter, bool]], list[tuple[Pair, ParticleFilter]], list[bool], list[int], list[int]
-    ]:
-        """How :meth:`advance` runs a block (``last``: the one that ends the run): every filter
-        that steps (the run's and the twins', as (key, filter, twin); then the map replicas, as
-        (pair, replica)), whether each is folded by itself (not pooled with replicas first), and
-        the two waves of their kernels (indices, the longest first: :func:`_waves`)."""
-        pairs: list[tuple[Any, ParticleFilter, bool]] = [(pair, pf, False) for pair, pf in self.filters.items()]
-        pairs += [(key, pf, True) for key, pf in self.twins.items()]
-        extra = [(pair, r) for pair, rs in self._replicas.items() for r in rs]
-        every = [pf for _, pf, _ in pairs] + [r for _, r in extra]
-        order = sorted(range(len(every)), key=lambda i: -_cost(every[i]))  # stable: ties keep the config's order
-        foldable = [i < len(pairs) and pairs[i][0] not in self._replicas for i in range(len(every))]
-        fold_cost = [_fold_cost(pf, last) if foldable[i] else 0.0 for i, pf in enumerate(every)]
-        first, second = _waves(order, [_cost(pf) for pf in every], fold_cost)
-        return pairs, extra, foldable, first, second
-
-    def _fold_all(
-        self,
-        b: _Block,
-        which: list[tuple[Any, ParticleFilter, bool, F64]],
-        groups: list[tuple[list[Pair], Any]],
-        early: bool,
-        outputs: dict[Pair, F64] | None = None,
-    ) -> None:
-        """:meth:`_fold` for each (key, filter, twin, outputs) of ``which`` and the metric groups
-        ``groups`` (their filters' outputs in ``outputs``, else among ``which``:
-        :meth:`_fold_metrics`); ``early`` (beside
-        the second wave's kernels), in the block that ends the run, also their scores and metrics
+    def _step_fold(self, b: _Block, key: Any, pf: ParticleFilter, twin: bool, fold: bool) -> tuple[F64, F64 | None]:
+        """A filter's task in :meth:`advance`: its step over block ``b`` and, with ``fold``, its
+        outputs folded (:meth:`_fold`) and, in the block that ends the run, its scores formed
         (kept for :meth:`result`)."""
-        for key, pf, twin, out in which:
+        out, snap = pf.step(b.reading, b.rows.obs, snapshot=b.snapshot and not twin, inputs=b.inputs)
+        if fold:
             self._fold(b, key, pf, twin, out)
-        if outputs is None:
-            outputs = {key: out for key, _, twin, out in which if not twin}
-        self._fold_metrics(b, outputs, groups)
-        if early and b.last:
-            if b.truth.true_contact is not None:
-                for key, _, twin, _ in which:
-                    if not twin:
-                        self._ready_scores[key] = self._scorers[key].result()
-            for pairs, acc in groups:
-                self._ready_metrics[tuple(pairs)] = acc.result()
+            if b.last and not twin and b.truth.true_contact is not None:
+                self._ready_scores[key] = self._scorers[key].result()
+        return out, snap
 
     def _fold(self, b: _Block, key: Any, pf: ParticleFilter, twin: bool, out: F64) -> None:
         """Fold one filter's outputs of block ``b`` into what only it owns: its evidence, metrics,
@@ -517,11 +452,11 @@ class Stepper:
         if pf.estimate_map:
             (self._twin_last if twin else self._last)[key] = out[:, -1].copy()
 
-    def _fold_metrics(self, b: _Block, outputs: dict[Pair, F64], groups: list[tuple[list[Pair], Any]]) -> None:
-        """Fold the run's filters' outputs of block ``b`` into the metrics of ``groups``, a group's
+    def _fold_metrics(self, b: _Block, outputs: dict[Pair, F64]) -> None:
+        """Fold the run's filters' outputs of block ``b`` into their metric groups, a group's
         filters' trials stacked one after the other (Stepper._scoring)."""
         rows, truth = b.rows, b.truth
-        for pairs, acc in groups:
+        for pairs, acc in self._metric_groups:
             k = len(pairs)
             out = outputs[pairs[0]] if k == 1 else np.concatenate([outputs[pair] for pair in pairs], axis=0)
             fields = {name: out[:, :, j] for j, name in enumerate(self.filters[pairs[0]].out_fields)}
@@ -712,10 +647,9 @@ class Stepper:
         ready_others, self._ready_others = self._ready_others, None
         km, baseline_metrics, baseline_scores = ready_others if ready_others is not None else self._others_results()
         ready, self._ready_scores = self._ready_scores, {}
-        ready_metrics, self._ready_metrics = self._ready_metrics, {}
         metrics: dict[Pair, dict[str, F64]] = {}
         for pairs, acc in self._metric_groups:
-            r = ready_metrics[tuple(pairs)] if tuple(pairs) in ready_metrics else acc.result()
+            r = acc.result()
             for j, pair in enumerate(pairs):
                 trials = slice(j * self.trials, (j + 1) * self.trials)
                 metrics[pair] = {k: v[trials].copy() for k, v in r.items()} if len(pairs) > 1 else r
