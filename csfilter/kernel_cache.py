@@ -589,6 +589,7 @@ def groups() -> list[Any]:
     ``csfilter`` imports its modules only when first used, so the modules that declare kernels are
     imported here first: all of them are here by the time this returns."""
     from . import _kernels, filters, kalman, resampling, scenario  # noqa: F401  (each declares its group or its warm-up)
+    from .metrics import accumulate  # noqa: F401
 
     return list(_groups.values())
 

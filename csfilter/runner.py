@@ -39,7 +39,7 @@ from ._version import __version__
 from .baselines.bank import BASELINE_FIELDS, Bank
 from .filters import MAP_FIELDS, ParticleFilter, out_fields
 from .kalman import KALMAN_FIELDS, KalmanFilter
-from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, summarize
+from .metrics import KALMAN_METRICS, MetricAccumulator, TrialwiseAccumulator, map_truth, seq_add, summarize
 from .params import RunConfig, prior_support
 from .replicas import pool_map, replica_trial_ids
 from .scenario import Rows, RowStream, describe_wall_prior, make_scenario
@@ -436,10 +436,9 @@ class Stepper:
         rows, truth = b.rows, b.truth
         fields = {name: out[:, :, j] for j, name in enumerate(pf.out_fields)}
         evidence = self.twin_evidence if twin else self.evidence
-        # step by step, left to right (a cumulative sum from the total so far): the same bits
-        # however the run is split into blocks; a pairwise sum per block would not be
-        ev = np.concatenate([evidence[key][:, None], fields["log_evidence"]], axis=1)
-        evidence[key] = np.cumsum(ev, axis=1)[:, -1]
+        # step by step, left to right from the total so far: the same bits however the run is
+        # split into blocks; a pairwise sum per block would not be
+        evidence[key] = seq_add(evidence[key], fields["log_evidence"])
         if twin:  # the run's filters: Stepper._fold_metrics
             self._twin_metrics[key].update(b.row_idx, fields, rows.obs, truth.true_x, truth.true_v, truth.true_contact)
         scorer = (self._twin_scorers if twin else self._scorers)[key]

@@ -129,6 +129,7 @@ def test_every_kernel_of_the_engine_uses_the_checked_cache() -> None:
         "csfilter.baselines.base",
         "csfilter.baselines.cusum",
         "csfilter.baselines.imm",
+        "csfilter.metrics.accumulate",
     }
 
 
