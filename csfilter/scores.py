@@ -307,12 +307,10 @@ class EventCounter:
         false = c[..., _FALSE_OUT : _FALSE_IN + 1].copy()
         if self._size.any():  # waiting crossings count as unmatched, by their true state: all slots at once
             cap = self._ring.shape[3]
-            j = np.arange(cap)
-            item = np.take_along_axis(self._ring, (self._head[..., None] + j) % cap, axis=3)
-            waiting = j < self._size[..., None]
-            flag = item & 1
-            false[..., 0] += (waiting & (flag == 0)).sum(axis=3)
-            false[..., 1] += (waiting & (flag == 1)).sum(axis=3)
+            held = (np.arange(cap) - self._head[..., None]) % cap < self._size[..., None]  # the occupied slots
+            flag = self._ring & 1
+            false[..., 0] += (held & (flag == 0)).sum(axis=3)
+            false[..., 1] += (held & (flag == 1)).sum(axis=3)
         return {
             "crossings": c[..., _CROSS].copy(),
             "matched": c[..., _MATCHED].copy(),
