@@ -550,17 +550,25 @@ class BoundBlock:
         self._entry(*steps, *scratch, lo, hi, par)
 
 
+# At most this many chunks per trial: a chunk costs about 1 µs a step (its call and its last
+# block's squared deviations, summed alone), and 128 chunks still balance two cores to within a
+# percent. Measured at 1e6 particles on one thread (CPU time, interleaved, the same bits): chunks
+# of 8,192 particles (123 chunks) took 0.94–0.95× the CPU time of chunks of 2,048 (489).
+MAX_CHUNKS = 128
+
+
 def scratch(n: int, noise_dims: int, uniforms: int, chunk: int = CHUNK) -> Scratch:
     """The working arrays :func:`pf_block` needs for trials of ``n`` particles drawing
     ``noise_dims`` normals per particle and ``uniforms`` per resampling (reused from call to call),
-    a step split into chunks of ``chunk`` particles (a scheduling choice: no result depends on it)."""
-    c = chunks(n, chunk)
+    a step split into chunks of ``chunk`` particles, or into MAX_CHUNKS chunks if that makes
+    more (a scheduling choice: no result depends on it)."""
+    c = min(chunks(n, chunk), MAX_CHUNKS)
     return Scratch(
         counts=np.empty(n, np.int32),
         weights=np.empty(n),
         uniforms=np.empty(uniforms),
         normals=np.empty((c, max(1, noise_dims), BLOCK)),
-        block_weights=np.empty((c, BLOCK)),
+        block_weights=np.empty((c, 2 * BLOCK)),
         chunk_stats=np.empty((blocks(n), N_CSTAT)),
         slots=np.empty((2, COPY_WINDOW), np.int64),
     )

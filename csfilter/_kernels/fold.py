@@ -99,12 +99,70 @@ def _fold(tr, lo, hi, ref, ps, wblk, force_state, acc):  # type: ignore[no-untyp
         return acc
     bmean = bx / bw
     bm2 = _block_m2(tr, lo, hi, wblk, ps.x, bmean)
+    return _merge(acc, bw, bw2, bmean, bm2, bv, bu, bc)
+
+
+@kernel(**OPTS, inline="always")
+def _merge(acc, bw, bw2, bmean, bm2, bv, bu, bc):  # type: ignore[no-untyped-def]
+    """``acc`` (Sums) with a block's sums merged in (Σw = bw > 0, its weighted mean ``bmean``
+    and squared deviations ``bm2``): Chan's formula, as :func:`_fold` states it."""
     tot = acc.sw + bw
     d = bmean - acc.mean_x
     f = bw / tot
     return Sums(
         tot, acc.sw2 + bw2, acc.mean_x + d * f, acc.m2 + bm2 + d * d * acc.sw * f, acc.sv + bv, acc.su + bu, acc.sc + bc
     )
+
+
+@kernel(**OPTS, inline="always")
+def _block_sums_m2(tr, lo, hi, w, ps, force_state, plo, phi, pw, pmean):  # type: ignore[no-untyped-def]
+    """:func:`_block_sums` of particles lo … hi−1 (weights w[0 …]) and, in the same loop,
+    :func:`_block_m2` of the block before, particles plo … phi−1 (weights pw[0 …], mean
+    ``pmean``; none if phi = plo): (Σw, Σw², Σw·x, Σw·v, Σw·u, Σw·contact, Σpw·(x − pmean)²).
+
+    Each sum is a chain of dependent additions in particle order (so that its bits do not depend
+    on the blocking); run one after the other, a block's sums and its squared deviations wait on
+    the adder's latency twice per particle, side by side once. The same operations in the same
+    order as the two functions."""
+    x = ps.x
+    v = ps.v
+    u = ps.u
+    contact = ps.contact
+    sw = 0.0
+    sw2 = 0.0
+    sx = 0.0
+    sv = 0.0
+    su = 0.0
+    sc = 0.0
+    m2 = 0.0
+    ulo = np.uint64(lo)
+    uplo = np.uint64(plo)
+    nc = np.uint64(hi - lo)
+    npv = np.uint64(phi - plo)
+    both = min(nc, npv)
+    if force_state:
+        for t in range(nc):
+            su += w[t] * u[tr, ulo + t]
+    for t in range(both):
+        wi = w[t]
+        sw += wi
+        sw2 += wi * wi
+        sx += wi * x[tr, ulo + t]
+        sv += wi * v[tr, ulo + t]
+        sc += wi if contact[tr, ulo + t] else 0.0
+        d = x[tr, uplo + t] - pmean
+        m2 += pw[t] * d * d
+    for t in range(both, nc):
+        wi = w[t]
+        sw += wi
+        sw2 += wi * wi
+        sx += wi * x[tr, ulo + t]
+        sv += wi * v[tr, ulo + t]
+        sc += wi if contact[tr, ulo + t] else 0.0
+    for t in range(both, npv):
+        d = x[tr, uplo + t] - pmean
+        m2 += pw[t] * d * d
+    return sw, sw2, sx, sv, su, sc, m2
 
 
 @kernel(**OPTS, inline="always")

@@ -264,7 +264,7 @@ class Scratch(NamedTuple):
     weights: NDArray[np.float64]  # (N,) a step's weights
     uniforms: NDArray[np.float64]  # (Method.uniforms,) a resampling's uniforms
     normals: NDArray[np.float64]  # (chunks, max(1, noise_dims), BLOCK) a block's normals, per chunk
-    block_weights: NDArray[np.float64]  # (chunks, BLOCK) a block's weights, per chunk
+    block_weights: NDArray[np.float64]  # (chunks, 2·BLOCK) two blocks' weights, per chunk
     chunk_stats: NDArray[np.float64]  # (blocks, N_CSTAT) each block's sums of a step (C_*)
     slots: NDArray[np.int64]  # (2, COPY_WINDOW) a resampling's dead slots and their sources, a window at a time
 

@@ -23,7 +23,7 @@ from numba import prange
 from .. import dynamics
 from ..kernel_cache import generated_kernel, kernel
 from ..variants import VARIANTS, Variant
-from .fold import _SW_SAFE, _chunk_stats, _fold, _no_sums, _store
+from .fold import _SW_SAFE, _block_m2, _block_sums_m2, _block_weights, _chunk_stats, _merge, _no_sums, _store
 from .layout import BIAS_ROW, BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 from .philox import draw_normals
 from .wallstats import ST_TRIG, ST_U
@@ -277,10 +277,10 @@ def _chunk_size(n, n_chunks):  # type: ignore[no-untyped-def]
 def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """One step of the particles lo … hi−1 of trial tr (lo a multiple of BLOCK), block by block
     while each block is in cache: draw its normals (step ``stp``, Philox key (k0, k1)), move and
-    weight its particles, sum them (:func:`_fold`); then cstat[b] ← block b's sums (C_*). nbuf
-    (≥ noise_dims, BLOCK) and wblk (BLOCK,) are this chunk's own scratch. Inlined where a trial
-    has one chunk (a call would pass every field of the bundles, each step); :func:`_chunk_task`
-    is its call of its own.
+    weight its particles, sum them (:func:`_fold`'s sums); then cstat[b] ← block b's sums (C_*).
+    nbuf (≥ noise_dims, BLOCK) and wblk (2·BLOCK,) are this chunk's own scratch. Inlined where a
+    trial has one chunk (a call would pass every field of the bundles, each step);
+    :func:`_chunk_task` is its call of its own.
 
     A block's weights are summed relative to log-weight 0, with no pass for the maximum: the
     log-weights a step starts from are normalised (≤ 0, their exponentials sum to 1) and every
@@ -288,17 +288,54 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
     whose every weight is tiny (Σw < _SW_SAFE: the observation is far from all its particles) or
     not finite (log-weights set from outside) is summed again relative to its own maximum. The
     blocks' sums are combined in block order (:func:`csfilter._kernels.fold._combine`), so the
-    result does not depend on which chunk or thread summed a block."""
+    result does not depend on which chunk or thread summed a block.
+
+    A block's squared deviations from its mean are summed in the loop that sums the next block
+    (:func:`_block_sums_m2`; the block's weights wait in the other half of wblk): the same
+    operations in the same order as :func:`_fold`'s, two chains of additions side by side."""
+    fs = method.force_state
+    p0 = lo  # the block before, particles p0 … p1−1 (none yet), its sums, mean and live count
+    p1 = lo
+    psums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pmean = 0.0
+    palive = 0
+    half = 0  # the half of wblk this block's weights go to
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
         _draw(k0, k1, stp, b0, b1 - b0, nbuf, method.noise_dims)
         alive = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
-        acc = _fold(tr, b0, b1, 0.0, ps, wblk, method.force_state, _no_sums())
-        b = b0 // BLOCK
-        if acc.sw >= _SW_SAFE and acc.sw < np.inf:
-            _store(cstat, b, 0.0, acc, alive)
-        else:
-            _chunk_stats(tr, b, b0, b1, ps, wblk, method.force_state, alive, cstat)
+        w = wblk[half * BLOCK : half * BLOCK + BLOCK]
+        pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
+        _block_weights(ps.log_weights, tr, b0, b1, 0.0, 1.0, w, b0)
+        sw, sw2, sx, sv, su, sc, pm2 = _block_sums_m2(tr, b0, b1, w, ps, fs, p0, p1, pw, pmean)
+        if p1 > p0:
+            _block_done(tr, p0, p1, ps, pw, fs, palive, psums, pmean, pm2, cstat)
+        psums = (sw, sw2, sx, sv, su, sc)
+        pmean = sx / sw  # read only if sw > 0
+        p0 = b0
+        p1 = b1
+        palive = alive
+        half = 1 - half
+    if p1 > p0:
+        pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
+        _block_done(tr, p0, p1, ps, pw, fs, palive, psums, pmean, _block_m2(tr, p0, p1, pw, ps.x, pmean), cstat)
+
+
+@kernel(**OPTS, inline="always")
+def _block_done(tr, b0, b1, ps, wfree, force_state, alive, sums, mean, m2, cstat):  # type: ignore[no-untyped-def]
+    """cstat[b] ← the sums of block b (particles b0 … b1−1) relative to log-weight 0, from its
+    ``sums`` (:func:`_block_sums`), ``mean`` (Σw·x / Σw) and ``m2``, as :func:`_fold` merges
+    them into no sums; or, if they are tiny or not finite, from its log-weights relative to their
+    maximum (:func:`_chunk_stats`, its weights in ``wfree``, BLOCK long)."""
+    bw, bw2, _, bv, bu, bc = sums
+    acc = _no_sums()
+    if bw > 0.0:
+        acc = _merge(acc, bw, bw2, mean, m2, bv, bu, bc)
+    b = b0 // BLOCK
+    if acc.sw >= _SW_SAFE and acc.sw < np.inf:
+        _store(cstat, b, 0.0, acc, alive)
+    else:
+        _chunk_stats(tr, b, b0, b1, ps, wfree, force_state, alive, cstat)
 
 
 @kernel(**OPTS, _nrt=False)
