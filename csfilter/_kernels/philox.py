@@ -182,17 +182,42 @@ def draw_normals(k0, k1, step, lo, count, nbuf, n_noise):  # type: ignore[no-unt
     The loops run to a multiple of _PAD Philox calls, as far as nbuf's width allows: the normals
     past ``count`` are those of the next particles' counters, never read, and the vector loop has
     no scalar remainder (at 150 particles, one normal: 3 scalar calls cost more than 5 more in
-    the vector loop, 414 → 360 ns per block)."""
+    the vector loop, 414 → 360 ns per block).
+
+    Each iteration makes two calls, for a particle of the first half of the loop and one of the
+    second: a call is a long chain of dependent operations (ten Philox rounds, then ln and √),
+    and two independent chains side by side keep the vector units busy where one waits on
+    latency. The same calls and stores: measured over 1e6 particles in blocks of 512 (CPU time,
+    interleaved), one normal 1.74 → 1.36 ms (0.78×), two normals 0.89×; a block of 150
+    particles, one normal, 413 → 384 ns. (Written with the split at a multiple of _PAD instead of
+    the half, numba's loop did not vectorise: 6.5× slower.)"""
     width = nbuf.shape[1]
     if n_noise >= 2:
-        for j in range(min(_padded(count), width)):
+        calls = min(_padded(count), width)
+        q = calls // 2
+        for j in range(q):  # two calls an iteration, a half apart (see above)
+            z0, z1 = normals2(k0, k1, lo + j, step, NOISE, 0)
+            y0, y1 = normals2(k0, k1, lo + q + j, step, NOISE, 0)
+            nbuf[0, j] = z0
+            nbuf[1, j] = z1
+            nbuf[0, q + j] = y0
+            nbuf[1, q + j] = y1
+        for j in range(2 * q, calls):  # an odd number of calls: the last
             z0, z1 = normals2(k0, k1, lo + j, step, NOISE, 0)
             nbuf[0, j] = z0
             nbuf[1, j] = z1
     elif n_noise == 1:
         half = min(_padded((count + 1) // 2), width // 2)
         base = lo // 2
-        for m in range(half):
+        q = half // 2
+        for m in range(q):
+            z0, z1 = normals2(k0, k1, base + m, step, NOISE, 0)
+            y0, y1 = normals2(k0, k1, base + q + m, step, NOISE, 0)
+            nbuf[0, 2 * m] = z0
+            nbuf[0, 2 * m + 1] = z1
+            nbuf[0, 2 * (q + m)] = y0
+            nbuf[0, 2 * (q + m) + 1] = y1
+        for m in range(2 * q, half):
             z0, z1 = normals2(k0, k1, base + m, step, NOISE, 0)
             nbuf[0, 2 * m] = z0
             nbuf[0, 2 * m + 1] = z1
