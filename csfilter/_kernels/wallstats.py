@@ -162,6 +162,33 @@ def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS)
+def _pinned_after(state, age, trig, swall, sn, ssum, wall, x, o, has_obs):  # type: ignore[no-untyped-def]
+    """:func:`stats_after` for the particles pinned for AGE_FULL steps or more (most of them, once
+    the particles touch), in a loop without a branch so that it vectorises: one the wall still
+    pushes holds its wall and adds its observation, any other leaves the form (DIRTY); the same
+    operations as :func:`stats_after`'s, each row written back whole (a particle's own value where
+    nothing changes). The rows of one trial (ST_STATE, ST_AGE, ST_TRIG, ST_WALL, ST_N, ST_SUM,
+    the walls, the positions) are passed as arrays: a call of its own, so that LLVM vectorises it
+    (inlined, with the rows taken from the 3-d array inside, it did not: 2.2 → 0.55 ns/particle
+    at 1e4). Returns how many particles :func:`stats_after` has left to do (neither so pinned nor
+    DIRTY)."""
+    rest = 0
+    for i in range(np.uint64(state.shape[0])):
+        s = state[i]
+        full = (s == PINNED) & (not age[i] < AGE_FULL)  # bitwise: no branch
+        w = wall[i]
+        pushed = trig[i] > w
+        done = full & pushed
+        rest += not (full | (s == DIRTY))
+        state[i] = DIRTY if full & (not pushed) else s
+        swall[i] = w if done else swall[i]
+        add = done & has_obs
+        sn[i] = sn[i] + 1.0 if add else sn[i]
+        ssum[i] = ssum[i] + (o - (x[i] - w)) if add else ssum[i]
+    return rest
+
+
+@kernel(**OPTS)
 def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
     """After step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
     ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``): a free
@@ -179,10 +206,26 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
     hm = h / params.mass
     h2m = h * hm
     ring = stp % CONTACT  # a free step's slot: the slots before the contact are a ring
+    rest = _pinned_after(
+        st[ST_STATE, tr],
+        st[ST_AGE, tr],
+        st[ST_TRIG, tr],
+        st[ST_WALL, tr],
+        st[ST_N, tr],
+        st[ST_SUM, tr],
+        theta[WALL_ROW, tr],
+        ps.x[tr],
+        o,
+        has_obs,
+    )
+    if rest == 0:
+        return  # nothing left: every particle pinned for AGE_FULL steps or DIRTY
     for i in range(ps.x.shape[1]):
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
             continue
+        if state == PINNED and not st[ST_AGE, tr, i] < AGE_FULL:
+            continue  # done by _pinned_after
         if state == FREE and theta[REACH, tr, i] < np.inf:  # not touched yet
             _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
             st[ST_LO, tr, i] = theta[REACH, tr, i]
