@@ -290,7 +290,10 @@ def _soft_log_density(x, a, b, s):  # type: ignore[no-untyped-def]
     return -0.5 * (d / s) * (d / s)
 
 
-@kernel(**OPTS)
+# forceinline (LLVM inlines it into its callers, as step._move): a call per pinned particle passed
+# the MapPrior bundle by value; stats_move on a pinned 1e4 trial 432-439 -> 356-358 ns/particle
+# with _cell_log_mass and _window_draw inlined too (CPU time, main and branch alternating), same bits.
+@kernel(**OPTS, forceinline=True)
 def _conditional_draw(tr, i, st, prior, sigma_o, eps, key):  # type: ignore[no-untyped-def]
     """A draw of particle i's wall from its conditional: the prior × N(x_w; S/n, σ_o²/n) on its cell."""
     j = WALL_ROW
@@ -334,7 +337,7 @@ def _log_mass(a, b):  # type: ignore[no-untyped-def]
     return math.log(m) if m > 0.0 else -np.inf
 
 
-@kernel(**OPTS)
+@kernel(**OPTS, forceinline=True)
 def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps):  # type: ignore[no-untyped-def]
     """log of the conditional's mass on the cell of a contact at slot c of the window from slot
     ``off``: the free observations before it, the prior × the Gaussian of the observations from
@@ -370,7 +373,7 @@ def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo
     return lm + _log_mass((a - ref - mean) / sd, (b - ref - mean) / sd)
 
 
-@kernel(**OPTS)
+@kernel(**OPTS, forceinline=True)
 def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
     """A draw of particle i's wall from its conditional on the union of its window's cells (a
     contact at any of the window's steps, the free path before it: the particle's noise and its
