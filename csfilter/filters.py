@@ -503,14 +503,12 @@ class ParticleFilter:
             chooser = self.__dict__.get("_chooser")
             if chooser is None:
                 chooser = self._chooser = pool.ThreadChooser()
-            a = 0
-            while a < s:
-                par, n_steps = chooser.next(self.n)
-                b = min(s, a + n_steps)
-                t0 = time.perf_counter()
-                pool.pf_block_chunks(block, steps(a, b), self._scratch(1)[0], par)
-                chooser.record(par, time.perf_counter() - t0, self.n * (b - a))
-                a = b
+            sc = self._scratch(1)[0]
+
+            def run(a: int, b: int, par: bool) -> None:
+                pool.pf_block_chunks(block, steps(a, b), sc, par)
+
+            pool.pf_block_chosen(chooser, self.n, s, run, time.perf_counter)
         elif (
             t > 1
             and (self.parallel or (self.parallel is None and t * self.n >= pool.PARALLEL_WORK))

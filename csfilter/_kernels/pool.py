@@ -91,14 +91,18 @@ class ThreadChooser:
 
     The parallel step waits for every thread once a step. When another process holds the second
     core, that wait can make a step slower than on one core, and how busy the machine is changes
-    while it runs. So both ways are timed as the run goes: the steps are run in blocks of about
-    WORK particle-steps; an exponential mean (weight ALPHA) of each way's seconds per
-    particle-step is kept; the faster way runs, and every EXPLORE-th block the other, on a block
-    a quarter as long *in time* (its steps scaled by the two ways' cost ratio, at least one), so
-    that a change in the machine's load shows within a few blocks at a cost of about
-    1/(4·EXPLORE) of the run however slow the other way is. Both cores first, then one core, each
-    on a quarter block. A way's first sample holds one-off costs (numba starting its threads):
-    its second replaces it if lower.
+    while it runs. So both ways are timed as the run goes (:func:`pf_block_chosen`): the steps
+    are run in blocks of about WORK particle-steps; the faster way runs, and every EXPLORE-th
+    block the other, on a block a quarter as long *in time* (its steps scaled by the two ways'
+    cost ratio, at least one), so that a change in the machine's load shows within a few blocks
+    at a cost of about 1/(4·EXPLORE) of the run however slow the other way is. Both cores
+    first, then one core, each on a quarter block.
+
+    The way that runs keeps an exponential mean (weight ALPHA) of its seconds per particle-step;
+    the way explored takes its new sample as its cost (its last one is EXPLORE blocks old, and
+    a mean of such samples would hold a slow one for several explorations). The first parallel
+    block is not counted: it holds numba starting its threads (68 ms for the one step of the
+    bench's warm-up at 1e4, 7,000 ns per particle-step against 4).
 
     Measured at load 12.8 on 2 cores, 1e4 particles × 1000 steps, one filter run three times:
     the parallel region cost ~1,000 ns per particle-step against 15 ns on one core (each step
@@ -136,13 +140,35 @@ class ThreadChooser:
         return best, steps
 
     def record(self, par: bool, seconds: float, particle_steps: int) -> None:
-        """Fold one block's time into that way's mean."""
+        """Fold one block's time into that way's cost."""
+        self.runs[par] += 1
+        if par and self.runs[par] == 1:  # numba starting its threads
+            return
         c = seconds / max(particle_steps, 1)
         old = self.cost.get(par)
-        if old is None:
+        if old is None or par != self.best():  # a first sample, or the way explored
             self.cost[par] = c
-        elif self.runs[par] == 1:  # the first sample held one-off costs, e.g. starting the threads
-            self.cost[par] = min(old, c)
         else:
             self.cost[par] = old + self.ALPHA * (c - old)
-        self.runs[par] += 1
+
+
+def pf_block_chosen(
+    chooser: ThreadChooser, n: int, steps: int, run: Callable[[int, int, bool], None], clock: Callable[[], float]
+) -> None:
+    """Steps 0 … ``steps``−1 of one trial of ``n`` particles in the blocks ``chooser`` hands out,
+    each run by ``run(a, b, parallel)`` (steps a … b−1) and timed by ``clock`` (seconds) into the
+    chooser. A parallel block of several steps runs its first step on its own, not timed: numba's
+    threads sleep soon after their last parallel region (after a serial block, or between calls),
+    and waking them took 0.2–8 ms at load 2.4 at 1e4 (a step: 36 µs on 2 idle cores): what the
+    block that wakes them costs, not what a step on both cores costs."""
+    a = 0
+    while a < steps:
+        par, k = chooser.next(n)
+        b = min(steps, a + k)
+        if par and b - a > 1:
+            run(a, a + 1, True)
+            a += 1
+        t0 = clock()
+        run(a, b, par)
+        chooser.record(par, clock() - t0, n * (b - a))
+        a = b

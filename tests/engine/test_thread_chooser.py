@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 
+from csfilter._kernels import pool
 from csfilter._kernels.pool import ThreadChooser
 
 
@@ -34,16 +35,78 @@ def test_the_slower_way_is_explored_for_a_quarter_block_in_time_not_in_steps() -
     assert explores and all(steps == int(full // 4 * 10.0 / 12.0) for _, steps in explores)
 
 
-def test_a_ways_first_sample_is_replaced_by_a_lower_second() -> None:
-    """The first parallel block pays numba starting its threads (0.25 s for 5 steps at 1e4): a
-    lower second sample replaces it rather than being averaged in; later samples are averaged."""
+def test_the_first_parallel_block_is_not_counted_and_an_explored_way_takes_its_new_sample() -> None:
+    """The first parallel block pays numba starting its threads (68 ms for the bench's 1-step
+    warm-up at 1e4): it is not counted. The way that runs averages its samples; the way explored
+    takes its new sample, so a slow sample of it lasts one exploration."""
     ch = ThreadChooser()
-    ch.record(True, 5e-6 * 50_000, 50_000)  # 5,000 ns per particle-step
-    ch.record(True, 20e-9 * 10_000, 10_000)
-    assert ch.cost[True] == pytest.approx(20e-9)
-    ch.record(True, 30e-9 * 10_000, 10_000)
-    assert ch.cost[True] == pytest.approx(20e-9 + ThreadChooser.ALPHA * (30e-9 - 20e-9))
-    ch2 = ThreadChooser()
-    ch2.record(False, 10e-9, 1)
-    ch2.record(False, 40e-9, 1)  # a higher second sample does not replace the first
-    assert ch2.cost[False] == pytest.approx(10e-9)
+    ch.record(True, 68e-3, 10_000)  # 6,800 ns per particle-step
+    assert ch.cost == {}
+    ch.record(False, 50e-9 * 10_000, 10_000)
+    ch.record(True, 36e-9 * 10_000, 10_000)
+    assert ch.cost == {False: pytest.approx(50e-9), True: pytest.approx(36e-9)}
+    ch.record(True, 46e-9 * 10_000, 10_000)  # the way that runs: averaged
+    assert ch.cost[True] == pytest.approx(36e-9 + ThreadChooser.ALPHA * (46e-9 - 36e-9))
+    ch.record(False, 90e-9 * 10_000, 10_000)  # the way explored: replaced, up or down
+    assert ch.cost[False] == pytest.approx(90e-9)
+    ch.record(False, 30e-9 * 10_000, 10_000)
+    assert ch.cost[False] == pytest.approx(30e-9) and not ch.best()
+    ch.record(True, 20e-9 * 10_000, 10_000)  # now the way explored
+    assert ch.cost[True] == pytest.approx(20e-9) and ch.best()
+
+
+class _Machine:
+    """A model of 2 idle cores at 1e4 particles, as measured in the bench: a step costs 36 µs on
+    both cores and 51 µs on one; numba starts its threads in the first parallel call (68 ms) and
+    they sleep between calls, waking in ``wake`` seconds; the bench runs its peers for 0.36 s
+    between two runs of csfilter."""
+
+    def __init__(self, n: int = 10_000, wake: float = 2e-4) -> None:
+        self.n, self.wake, self.t = n, wake, 0.0
+        self.started = False
+        self.awake = False
+        self.par_steps = 0
+
+    def clock(self) -> float:
+        return self.t
+
+    def run(self, a: int, b: int, par: bool) -> None:
+        if par:
+            if not self.started:
+                self.t += 0.068
+                self.started = True
+            elif not self.awake:
+                self.t += self.wake
+            self.par_steps += b - a
+        self.awake = par
+        self.t += (b - a) * (36e-6 if par else 51e-6) * self.n / 10_000
+
+    def between_runs(self) -> None:
+        self.t += 0.36
+        self.awake = False
+
+
+def _bench_runs(machine: _Machine, runs: int = 7) -> list[tuple[float, int]]:
+    """The bench's sequence at 1e4 for one filter: a 1-step warm-up, a 10-step probe, then
+    ``runs`` runs of 1000 steps; each run's (seconds, parallel steps)."""
+    ch = ThreadChooser()
+    got = []
+    for steps in (1, 10, *([1000] * runs)):
+        t0, p0 = machine.t, machine.par_steps
+        pool.pf_block_chosen(ch, machine.n, steps, machine.run, machine.clock)
+        got.append((machine.t - t0, machine.par_steps - p0))
+        machine.between_runs()
+    return got[2:]
+
+
+def test_starting_the_threads_does_not_keep_a_run_on_one_core() -> None:
+    """In the full bench (idle, 2 cores) csfilter's 1e4 runs had a median of 44.8 ms on 1.2 cores
+    where alone they take 36 ms on 2: the bench's 1-step warm-up is the first parallel call, so
+    the chooser took numba starting its threads (68 ms) for the cost of a parallel step, ran on
+    one core, and explored both cores on 1-step blocks (the cost ratio made them short), each
+    paying the threads' wake-up. Every timed run now runs on both cores but for its explorations
+    of one core."""
+    runs = _bench_runs(_Machine())
+    for seconds, par_steps in runs:
+        assert par_steps >= 900
+        assert seconds < 0.040  # 1000 × 36 µs, a wake-up and the explorations on one core (one core: 51 ms)
