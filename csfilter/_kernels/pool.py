@@ -96,7 +96,10 @@ class ThreadChooser:
     block the other, on a block a quarter as long *in time* (its steps scaled by the two ways'
     cost ratio, at least one), so that a change in the machine's load shows within a few blocks
     at a cost of about 1/(4·EXPLORE) of the run however slow the other way is. Both cores
-    first, then one core, each on a quarter block.
+    first, on blocks of two steps (one that wakes the threads, one timed) until one is counted,
+    then one core on a quarter block: at load 6.5 a parallel step at 1e4 took 17 ms (1,680 ns
+    per particle-step against 10 on one core), so a first parallel block of a quarter (100
+    steps) would cost 1.7 s.
 
     The way that runs keeps an exponential mean (weight ALPHA) of its seconds per particle-step;
     the way explored takes its new sample as its cost (its last one is EXPLORE blocks old, and
@@ -129,9 +132,9 @@ class ThreadChooser:
         """(parallel, steps) for the next block of a trial of ``n`` particles."""
         steps = max(1, self.WORK // n)
         self.blocks += 1
-        if self.blocks == 1:  # a short first block: a run of a few hundred steps still measures both
-            return True, max(1, steps // 4)
-        if self.blocks == 2 and False not in self.cost:
+        if True not in self.cost:  # first, and again after the first block (not counted)
+            return True, min(2, steps)
+        if False not in self.cost:
             return False, max(1, steps // 4)
         best = self.best()
         if self.blocks > 2 and self.blocks % self.EXPLORE == 0 and len(self.cost) == 2:

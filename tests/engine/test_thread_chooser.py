@@ -110,3 +110,17 @@ def test_starting_the_threads_does_not_keep_a_run_on_one_core() -> None:
     for seconds, par_steps in runs:
         assert par_steps >= 900
         assert seconds < 0.040  # 1000 × 36 µs, a wake-up and the explorations on one core (one core: 51 ms)
+
+
+def test_a_loaded_machine_costs_the_bench_runs_little_on_both_cores() -> None:
+    """At load 6.5 a parallel step at 1e4 took 17 ms (1,680 ns per particle-step) against 100 µs
+    on one core: the chooser measures both cores on single steps, so the bench's seven runs stay
+    within 10 % of one core's time."""
+
+    class Loaded(_Machine):
+        def run(self, a: int, b: int, par: bool) -> None:
+            self.par_steps += (b - a) if par else 0
+            self.t += (b - a) * (16.8e-3 if par else 100e-6)
+
+    runs = _bench_runs(Loaded())
+    assert sum(s for s, _ in runs) < 1.1 * 7 * 1000 * 100e-6
