@@ -219,6 +219,25 @@ def estimated_params(params: Params, model: str) -> tuple[bool, bool, bool, bool
     )
 
 
+def default_chunk(n: int, threads: int) -> int:
+    """Particles per chunk of a trial of ``n`` particles on ``threads`` threads (a scheduling
+    choice: no result depends on it). A trial of fewer than 8 chunks of CHUNK per thread takes
+    chunks of 1 … 2·CHUNK particles in whole blocks, those whose busiest thread has the fewest
+    blocks (the fewest chunks among those): at 1e4 on 2 threads, chunks of 2048 give 5 chunks,
+    of which one thread runs 3 (5,904 particles, 59 % of the step's particles), where 4 chunks of
+    2560 split 5,120 / 4,880. A larger trial takes CHUNK: its chunks are many enough to balance."""
+    if threads <= 1 or layout.chunks(n) <= 1 or layout.chunks(n) >= 8 * threads:
+        return layout.CHUNK
+    n_blocks = layout.blocks(n)
+    best: tuple[int, int, int] | None = None
+    for per in range(1, 2 * layout.CHUNK // layout.BLOCK + 1):
+        c = -(-n_blocks // per)
+        key = (-(-c // threads) * per, c, per)
+        best = key if best is None or key < best else best
+    assert best is not None
+    return best[2] * layout.BLOCK
+
+
 class ParticleFilter:
     """One variant with one contact model over ``trials`` independent trials.
 
@@ -236,7 +255,8 @@ class ParticleFilter:
 
     ``parallel`` only decides where the work runs (None: on threads where it pays; False: on
     the calling thread; True: on threads whenever there are several trials or chunks), and
-    ``chunk`` how many particles of a trial make one unit of parallel work; the results depend
+    ``chunk`` how many particles of a trial make one unit of parallel work (None:
+    :func:`default_chunk`); the results depend
     on the seed alone (every draw is a pure function of its counter: :mod:`csfilter._streams`).
     """
 
@@ -250,7 +270,7 @@ class ParticleFilter:
         trial_ids: NDArray[np.int64] | list[int] | int = 1,
         parallel: bool | None = None,
         estimate_map: bool = False,
-        chunk: int = layout.CHUNK,
+        chunk: int | None = None,
     ):
         if variant not in VARIANTS:
             raise ValueError(f"unknown filter {variant!r}; allowed: {', '.join(VARIANTS)}")
@@ -264,7 +284,7 @@ class ParticleFilter:
         self.trial_ids = ids
         self.trials = t = int(ids.size)
         self.n = n = params.particles
-        self.chunk = chunk
+        self.chunk = chunk = default_chunk(n, pool.threads()) if chunk is None else chunk
         self.chunks = layout.chunks(n, chunk)
         self.parallel = parallel
         key = filter_key(variant, model)

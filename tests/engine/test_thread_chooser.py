@@ -124,3 +124,22 @@ def test_a_loaded_machine_costs_the_bench_runs_little_on_both_cores() -> None:
 
     runs = _bench_runs(Loaded())
     assert sum(s for s, _ in runs) < 1.1 * 7 * 1000 * 100e-6
+
+
+def test_the_default_chunks_balance_a_small_trial_over_the_threads() -> None:
+    """At 1e4 on 2 threads, chunks of 2048 made 5 chunks, one thread running 3 of them (5,904
+    particles): the default takes 4 chunks of 2560 (5,120 / 4,880). From 8 chunks of CHUNK per
+    thread, and on one thread, it is CHUNK; one block is one chunk."""
+    from csfilter._kernels import layout
+    from csfilter.filters import default_chunk
+
+    assert default_chunk(10_000, 2) == 2560 and layout.chunks(10_000, 2560) == 4
+    assert default_chunk(10_000, 1) == layout.CHUNK
+    assert default_chunk(150, 2) == layout.CHUNK
+    assert default_chunk(1_000_000, 2) == layout.CHUNK
+    for n in (2049, 4196, 6161, 10_000, 20_000, 30_000):
+        c = default_chunk(n, 2)
+        assert c % layout.BLOCK == 0 and c <= 2 * layout.CHUNK
+        k = layout.chunks(n, c)
+        busiest = -(-k // 2) * c
+        assert busiest <= -(-layout.chunks(n) // 2) * layout.CHUNK  # never worse than CHUNK's
