@@ -143,3 +143,39 @@ def test_the_default_chunks_balance_a_small_trial_over_the_threads() -> None:
         k = layout.chunks(n, c)
         busiest = -(-k // 2) * c
         assert busiest <= -(-layout.chunks(n) // 2) * layout.CHUNK  # never worse than CHUNK's
+
+
+def test_the_engine_runs_the_chosen_blocks_and_gets_the_serial_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A 1e4 trial as the bench runs it (a 1-step warm-up, then a 10-step probe): the first
+    parallel block is not counted; both cores are then measured on a block of two steps, its
+    first step run on its own (waking the threads), and one core on the rest; the outputs are
+    the serial filter's, bit for bit."""
+    import numpy as np
+
+    from csfilter.filters import ParticleFilter
+    from csfilter.params import tiny_params
+
+    if not pool.may_use_threads():
+        pytest.skip("one thread: the chooser is not used")
+    p = tiny_params().replace(particles=10_000)
+    calls: list[tuple[int, bool]] = []
+    real = pool.pf_block_chunks
+
+    def spy(block, steps, scratch, par):  # type: ignore[no-untyped-def]
+        calls.append((steps.reading.shape[1], par))
+        real(block, steps, scratch, par)
+
+    monkeypatch.setattr(pool, "pf_block_chunks", spy)
+    rng = np.random.default_rng(3)
+    reading, obs = rng.normal(size=(1, 11)), rng.normal(0.0, 0.01, size=(1, 11))
+    outs = []
+    for parallel in (None, False):
+        pf = ParticleFilter("nipf", "rigid", p, seed=7, trial_ids=1, parallel=parallel)
+        pf.initialize(np.zeros(1), np.zeros(1))
+        a, _ = pf.step(reading[:, :1], obs[:, :1])
+        b, _ = pf.step(reading[:, 1:], obs[:, 1:])
+        outs.append(np.concatenate([a, b], axis=1))
+        if parallel is None:
+            assert calls == [(1, True), (1, True), (1, True), (8, False)]
+            assert set(pf._chooser.cost) == {True, False} and pf._chooser.runs == {True: 2, False: 1}
+    assert np.array_equal(outs[0], outs[1], equal_nan=True)
