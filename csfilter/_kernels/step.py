@@ -226,6 +226,9 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
     of normals and the model as constants, so that numba compiles a loop of its own for it
     (numba specialises a call on its constant arguments and drops the branches they decide);
     any other combination runs the general loop, with the flags of ``method`` (Method) as values.
+    A variant with the flags of an earlier one adds no branch (that branch already runs it), so a
+    plug-in that renames a flag combination leaves the source, and the kernel cache's key, as they
+    were: no recompile of the whole group at its first start.
     A rigid variant with the wall estimated that can carry the wall's statistics (no state noise,
     no projection: :func:`csfilter.filters.tracks_wall_stats`) gets a second loop that writes
     them (``stats``: ``wmap.stats`` is not empty)."""
@@ -238,11 +241,15 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
         "    n_noise = method.noise_dims",
         "    stats = mapped and not compliant and wmap.stats.shape[1] > 0",
     ]
+    seen: set[tuple[bool, ...]] = set()
     for v in variants:
         for mode in v.specialised:
             mapped = mode == "estimated"
             for compliant, model in ((False, "rigid"), (True, "compliant")):
                 want = (compliant, *v.flags, mapped)
+                if want in seen:  # an earlier variant's branch already takes these flags
+                    continue
+                seen.add(want)
                 cond = " and ".join(
                     n if on else f"not {n}" for n, on in zip(("compliant", *_FLAGS, "mapped"), want, strict=True)
                 )

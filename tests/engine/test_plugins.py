@@ -106,6 +106,23 @@ def test_the_general_loop_reproduces_a_generated_specialisation_bit_for_bit(monk
         assert np.array_equal(outs[0], outs[1], equal_nan=True), model
 
 
+def test_a_variant_with_an_earlier_ones_flags_adds_no_branch_and_new_flags_add_theirs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the generated source is part of the kernel cache's key: the same source, no recompile
+    before = move_dispatch_source(VARIANTS.values())
+    twin = Variant("toytwin", "twin", "NIPF's flags under another name", input_noise=True)
+    monkeypatch.setitem(VARIANTS, twin.name, twin)
+    assert move_dispatch_source(VARIANTS.values()) == before
+    new = Variant("toynew", "new", "flags no declared variant has", input_noise=True, projection=True)
+    monkeypatch.setitem(VARIANTS, new.name, new)
+    after = move_dispatch_source(VARIANTS.values())
+    added = [ln.strip() for ln in after.splitlines() if ln not in before.splitlines()]
+    # its two models in its two wall modes, a branch each (projection: no wall-statistics loop)
+    assert sum(ln.endswith(", wall known") or ln.endswith(", wall estimated") for ln in added) == 4, added
+    assert all("toynew" in ln for ln in added if ln.startswith("if ") and "#" in ln), added
+
+
 def test_a_toy_scheme_runs_through_run_and_reproduces_the_compiled_one(toy_scheme: str) -> None:
     def result(scheme: str) -> csfilter.RunResult:
         return csfilter.run(
