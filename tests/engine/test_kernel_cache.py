@@ -6,8 +6,8 @@ cache; never the per-user one. To keep compiles short, the tests that only need 
 use the two smallest groups — the truth simulation (``csfilter.scenario``, 5 kernels) and the
 Kalman filter (``csfilter.kalman``, 1 kernel), compiled lazily on first use, about 1–3 s — which
 go through exactly the same lock, manifest and checks as the particle-filter group. The README
-example and ``csfilter serve`` compile the full particle-filter group (the package
-``csfilter._kernels``, one group of 46 kernels, 15–40 s).
+example loads the particle-filter group from such a copy; ``csfilter serve`` compiles it from an empty
+cache (the package ``csfilter._kernels``, one group of 46 kernels, about 100–130 s here).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from csfilter import kernel_cache
 
 HERE = Path(__file__).resolve().parent
 SMALL = ("csfilter.scenario", "csfilter.kalman")
-TIMEOUT = 300  # s: a bound on any child (a full compile takes 15–40 s on a loaded 2-core machine)
+TIMEOUT = 300  # s: a bound on any child (a full compile takes 100–130 s on a loaded 2-core machine)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -364,10 +364,15 @@ def _readme_python() -> str:
 
 @pytest.mark.slow
 def test_readme_python_example_in_two_processes_started_together_on_a_broken_cache(tmp_path: Path) -> None:
-    """The case that used to brick an install: a damaged cache and two processes at once."""
+    """The case that used to brick an install: a damaged cache and two processes at once.
+
+    The damaged group is the truth simulation's (``csfilter.scenario``, which the example's run
+    loads first): the lock, the checks and the rebuild are the same code for every group, and a
+    damaged particle-filter group would add a full compile of ~110 s to every CI run, which
+    ``test_serve_opens_its_port_at_once…`` already pays (from an empty cache)."""
     code = _readme_python()
     folders = copy_groups(tmp_path, ("csfilter._kernels", "csfilter.resampling", *SMALL))
-    _truncate(folders["csfilter._kernels"])  # the big particle-filter block's data, cut in half
+    _truncate(folders["csfilter.scenario"])  # the truth simulation's compiled data, cut in half
     procs = [
         subprocess.Popen(
             [sys.executable, "-c", code],
@@ -388,7 +393,8 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
     with contextlib.redirect_stdout(buf):
         exec(compile(code, "README.md", "exec"), {})
     assert outs == [buf.getvalue()] * 2 and "mean" in outs[0]
-    verify_folder(folders["csfilter._kernels"])
+    for f in folders.values():  # the damaged group rebuilt, the others as they were
+        verify_folder(f)
 
 
 @pytest.mark.slow
