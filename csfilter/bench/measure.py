@@ -468,13 +468,28 @@ def measure_recompute(plan: Plan, report: Report) -> None:
 
 # --------------------------------------------------------------------------- the map
 class CsfilterMap(P.Csfilter):
-    """The benchmark's filter with the wall estimated (default prior and method)."""
+    """The benchmark's filter with the wall estimated (default prior and method, or ``map``: the
+    map's settings changed, for the stages of its cost)."""
 
     name = "csfilter, wall estimated"
 
-    def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1):
+    def __init__(self, problem: P.Problem, seed: int, *, trials: int = 1, **map: Any):
         super().__init__(problem, seed, trials=trials)
-        self.pf = ParticleFilter("nipf", "rigid", self.p, seed=seed, trial_ids=trials, estimate_map=True)
+        p = self.p.replace(**map) if map else self.p
+        self.pf = ParticleFilter("nipf", "rigid", p, seed=seed, trial_ids=trials, estimate_map=True)
+
+
+# The map's cost in stages, each measured by switching the later ones off (the same full run):
+# its posterior and the copies alone (map_method naive: no move after a resampling), then the
+# Liu–West move of every particle, then the default (the exact move of a touched wall and the
+# statistics it reads, every step). What each stage adds is the difference of two neighbours'
+# CPU time: an attribution, since a filter that moves its map differently resamples a little
+# differently (the steps and particles are the same).
+MAP_STAGES: tuple[tuple[str, str, dict[str, str]], ...] = (
+    ("posterior", "the posterior (mean, std, quantiles) every step and the copies: no move", {"map_method": "naive"}),
+    ("liu_west", "the Liu–West move of every particle at a resampling", {"map_touched_move": "liu-west"}),
+    ("exact", "the exact move of a touched wall (the default) and the statistics it carries every step", {}),
+)
 
 
 def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
@@ -490,23 +505,31 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
     for n in plan.map_sizes:
         pr = problem.with_particles(n)
         steps = int(min(pr.steps, plan.steps.get(n, pr.steps)))
-        impls: list[P.Implementation] = [P.Csfilter(pr, 0), CsfilterMap(pr, 0)]
+        # the known wall, then the map's stages (the default last): every one in each repeat, the
+        # order rotated from repeat to repeat
+        impls: list[P.Implementation] = [P.Csfilter(pr, 0), *(CsfilterMap(pr, 0, **kw) for _, _, kw in MAP_STAGES)]
         for obj in impls:
             obj.run(min(steps, 3))  # warm-up (compiles, fills caches)
-        known: list[tuple[float, float]] = []
-        mapped: list[tuple[float, float]] = []
+        times: list[list[tuple[float, float]]] = [[] for _ in impls]
         t_size = time.perf_counter()
         for k in range(9):
-            pair = [impls[1], impls[0]] if k % 2 else [impls[0], impls[1]]
-            got = {id(o): timed(functools.partial(o.run, steps)) for o in pair}
-            known.append(got[id(impls[0])])
-            mapped.append(got[id(impls[1])])
+            order = impls[k % len(impls) :] + impls[: k % len(impls)]
+            got = {id(o): timed(functools.partial(o.run, steps)) for o in order}
+            for j, obj in enumerate(impls):
+                times[j].append(got[id(obj)])
             spent = time.perf_counter() - t_size
-            enough = spent > plan.budget_s and k >= 2  # at least 3 pairs within the budget
-            if enough or spent * (k + 2) / (k + 1) > 3 * plan.budget_s:  # the next pair would go far beyond
+            enough = spent > plan.budget_s and k >= 2  # at least 3 repeats within the budget
+            if enough or spent * (k + 2) / (k + 1) > 3 * plan.budget_s:  # the next would go far beyond
                 break
+        known, mapped = times[0], times[-1]
         cpu_ratios = [b[1] / max(a[1], 1e-12) for a, b in zip(known, mapped, strict=True)]
         wall_ratios = [b[0] / max(a[0], 1e-12) for a, b in zip(known, mapped, strict=True)]
+        # each stage's CPU per particle-step beyond the one before it (the known wall first)
+        cpu_ns = [float(np.median([c for _, c in t])) / (steps * n) * 1e9 for t in times]
+        stages = [
+            {"stage": key, "what": what, "ns_per_particle_step": cpu_ns[j + 1] - cpu_ns[j]}
+            for j, (key, what, _) in enumerate(MAP_STAGES)
+        ]
         report.map_cost.append(
             {
                 "particles": n,
@@ -521,9 +544,11 @@ def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
                 "ratio": float(np.median(cpu_ratios)),
                 "ratio_p25_p75": [float(q) for q in np.quantile(cpu_ratios, [0.25, 0.75])],
                 "wall_ratio": float(np.median(wall_ratios)),
+                "known_ns_per_particle_step": cpu_ns[0],
+                "stages": stages,
             }
         )
-        say(f"  the map at {n:,} particles × {steps} steps: {len(cpu_ratios)} pairs of full runs")
+        say(f"  the map at {n:,} particles × {steps} steps: {len(cpu_ratios)} repeats of {len(impls)} full runs")
     cfg = recompute_config(plan.recompute_steps, wall="estimated")
     Stepper(cfg).run()  # warm-up
     both = [timed(lambda: Stepper(cfg).run()) for _ in range(plan.recompute_repeats)]

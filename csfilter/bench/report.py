@@ -249,10 +249,14 @@ def limit(key: str, report: Report) -> str:
     if key.startswith("map_"):
         row = next(r for r in report.map_cost if key == f"map_{r['particles']}")
         extra = (row["estimated_us_per_step"] - row["known_us_per_step"]) * 1e3 / row["particles"]
+        head = f"the map's own work per particle-step ({extra:.1f} ns of CPU more"
+        if "stages" not in row:
+            return head + ")"
+        budget = (TARGET_MAP_RATIO - 1.0) * row["known_ns_per_particle_step"]
+        parts = "; ".join(f"{s['what']} {s['ns_per_particle_step']:+.1f} ns" for s in row["stages"])
         return (
-            f"the map's own work per particle-step ({extra:.1f} ns of CPU more): each particle's wall read and "
-            "its reach updated in the move, one more pass for the wall's mean, std and quantiles, draws at "
-            "each resampling"
+            f"{head}, where {TARGET_MAP_RATIO:g}× allows {budget:.1f} ns), measured stage by stage (each switched "
+            f"off in turn, the same full runs): {parts}"
         )
     return "not judged"
 

@@ -261,6 +261,16 @@ def test_bench_runs_end_to_end_prints_the_targets_and_writes_json_and_the_readme
         if tg["met"] is False:
             assert tg["limit"] and f"limited by {tg['limit']}" in text
     assert any("the 1-core floor" in t["floor"] for t in doc["targets"])
+    # the map's cost in stages: they add up to what the map costs in all, each printed where it is judged
+    (row,) = doc["map_cost"]
+    stages = row["stages"]
+    assert [s["stage"] for s in stages] == ["posterior", "liu_west", "exact"]
+    extra_ns = (row["estimated_us_per_step"] - row["known_us_per_step"]) * 1e3 / row["particles"]
+    assert sum(s["ns_per_particle_step"] for s in stages) == pytest.approx(extra_ns, rel=1e-9, abs=1e-9)
+    assert row["known_ns_per_particle_step"] == pytest.approx(row["known_us_per_step"] * 1e3 / row["particles"])
+    if not next(t for t in doc["targets"] if t["key"] == "map_150")["met"]:
+        map_line = next(x for x in lines if "limited by the map's own work" in x)
+        assert all(f"{s['what']} {s['ns_per_particle_step']:+.1f} ns" in map_line for s in stages)
     assert "Compute floor (measured, CPU time;" in text and "the engine's Philox" in text
     bd = doc["bound"]
     assert bd["floor_clock"].startswith("CPU time") and 0 < bd["floor_cpu_share"] <= 1.05
