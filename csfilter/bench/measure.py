@@ -493,14 +493,14 @@ MAP_STAGES: tuple[tuple[str, str, dict[str, str]], ...] = (
 
 
 def measure_map(plan: Plan, problem: P.Problem, report: Report) -> None:
-    """The wall estimated against known over full runs at every size, and the full recompute
-    with the wall estimated.
+    """The wall estimated against known over full runs at every size, the map's cost in stages
+    (:data:`MAP_STAGES`, run beside them), and the full recompute with the wall estimated.
 
     At each size both run the plan's full run there (the steps of :attr:`Plan.steps`, the whole
     problem at a size it does not time), timed back to back in alternating order, wall and CPU
     time; the cost ratio is the median over the repeats of the two runs' CPU-time ratio (the
     work, whatever share of a loaded machine each was given; the load drifts between repeats and
-    cancels in each ratio), the wall-time ratio beside it. Pairs until ``budget_s`` is spent, at
+    cancels in each ratio), the wall-time ratio beside it. Repeats until ``budget_s`` is spent, at
     least 3 and at most 9, but none that would take the size past 3 × ``budget_s``."""
     for n in plan.map_sizes:
         pr = problem.with_particles(n)
