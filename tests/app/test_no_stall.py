@@ -262,28 +262,52 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
         t.send(type="speed", value=2.0)
         t.send(type="play")
     time.sleep(2.0)
-    base = schema_latency(server.url, 8.0)
+    # Without and with the followers in alternating phases (3 of each, as for the hostile bodies):
+    # a phase before and a phase during could meet different loads on a shared machine. The last
+    # followers are left connected until the server drops them.
     per = 30
-    socks = [silent_follower(server, t.hello["follow"]) for t in owners for _ in range(per)]
-    try:
-        with httpx.Client(base_url=server.url, timeout=30) as c:
-            deadline = time.monotonic() + 30
-            while c.get("/api/health").json()["live"]["followers"] < len(socks) // 2:
-                assert time.monotonic() < deadline, "the followers did not connect"
-                time.sleep(0.2)
-            during = schema_latency(server.url, 15.0)
-            lag = c.get("/api/health").json()["event_loop"]
+    base: list[float] = []
+    during: list[float] = []
+    socks: list[socket.socket] = []
+    lag = None
+    with httpx.Client(base_url=server.url, timeout=30) as c:
+
+        def followers() -> int:
+            return int(c.get("/api/health").json()["live"]["followers"])
+
+        try:
+            for phase in range(3):
+                deadline = time.monotonic() + 60
+                while followers() > 0:  # the last phase's followers are gone before the server is measured alone
+                    assert time.monotonic() < deadline, "closed followers still held"
+                    time.sleep(0.2)
+                if phase > 0:  # each round from the start of the run: the sessions play all along
+                    for t in owners:
+                        t.send(type="reset")
+                        t.send(type="play")
+                    time.sleep(1.0)
+                base += schema_latency(server.url, 2.5)
+                socks = [silent_follower(server, t.hello["follow"]) for t in owners for _ in range(per)]
+                deadline = time.monotonic() + 30
+                while followers() < len(socks) // 2:
+                    assert time.monotonic() < deadline, "the followers did not connect"
+                    time.sleep(0.2)
+                during += schema_latency(server.url, 4.0)
+                lag = c.get("/api/health").json()["event_loop"]
+                if phase < 2:
+                    for s in socks:
+                        s.close()
             # behind for more than 10 s (Follower.DROP_S), a follower is dropped
             deadline = time.monotonic() + 60
-            while (n := c.get("/api/health").json()["live"]["followers"]) > 0:
+            while (n := followers()) > 0:
                 assert time.monotonic() < deadline, f"{n} silent followers still held"
                 time.sleep(0.5)
-    finally:
-        for s in socks:
-            s.close()
+        finally:
+            for s in socks:
+                s.close()
     b, d = statistics.median(base), statistics.median(during)
     print(
         f"\n/api/schema p50 {b * 1e3:.1f} ms with 4 sessions playing, {d * 1e3:.1f} ms with {len(socks)} silent "
-        f"followers too (ratio {d / b:.2f}); event-loop lag {lag}"
+        f"followers too (ratio {d / b:.2f}, 3 alternating phases of each); event-loop lag {lag}"
     )
     assert d <= 2.0 * b, (b, d)
