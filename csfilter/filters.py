@@ -225,9 +225,12 @@ def default_chunk(n: int, threads: int) -> int:
     chunks of 1 … 2·CHUNK particles in whole blocks, those whose busiest thread has the fewest
     blocks (the fewest chunks among those): at 1e4 on 2 threads, chunks of 2048 give 5 chunks,
     of which one thread runs 3 (5,904 particles, 59 % of the step's particles), where 4 chunks of
-    2560 split 5,120 / 4,880. A larger trial takes CHUNK: its chunks are many enough to balance."""
+    2560 split 5,120 / 4,880. A larger trial takes CHUNK, its chunks many enough to balance, or
+    the fewest whole blocks that make at most MAX_CHUNKS chunks (above 262,144 particles: at 1e6,
+    123 chunks of 8192), so that :attr:`ParticleFilter.chunks` is the kernels' count."""
+    fewest = -(-layout.blocks(n) // layout.MAX_CHUNKS) * layout.BLOCK  # at most MAX_CHUNKS chunks
     if threads <= 1 or layout.chunks(n) <= 1 or layout.chunks(n) >= 8 * threads:
-        return layout.CHUNK
+        return max(layout.CHUNK, fewest)
     n_blocks = layout.blocks(n)
     best: tuple[int, int, int] | None = None
     for per in range(1, 2 * layout.CHUNK // layout.BLOCK + 1):
@@ -235,7 +238,7 @@ def default_chunk(n: int, threads: int) -> int:
         key = (-(-c // threads) * per, c, per)
         best = key if best is None or key < best else best
     assert best is not None
-    return best[2] * layout.BLOCK
+    return max(best[2] * layout.BLOCK, fewest)
 
 
 class ParticleFilter:
@@ -313,6 +316,7 @@ class ParticleFilter:
             projection=v.projection,
             force_state=v.force_state,
             mapped=estimate_map,
+            mapped_bias=self.estimated[layout.BIAS_ROW],
             noise_dims=v.noise_dims,
             scheme=scheme.code,
             uniforms=scheme.uniforms(n),

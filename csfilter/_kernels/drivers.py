@@ -37,6 +37,7 @@ from .fold import _chunk_stats, _combine, _weights
 from .layout import (
     ANCHOR,
     BLOCK,
+    C_REST,
     CHUNK,
     COPY_WINDOW,
     MOVE_NAIVE,
@@ -385,8 +386,11 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         if phase:
             _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
-        if stats:
-            stats_after(tr, o, k0, k1, stp, params, ps, wmap)
+        if stats:  # the particles the move left to do, counted by its blocks
+            rest = 0.0
+            for b in range(n_blocks):
+                rest += scratch.chunk_stats[b, C_REST]
+            stats_after(tr, o, k0, k1, stp, params, ps, wmap, rest)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)
@@ -550,19 +554,12 @@ class BoundBlock:
         self._entry(*steps, *scratch, lo, hi, par)
 
 
-# At most this many chunks per trial: a chunk costs about 1 µs a step (its call and its last
-# block's squared deviations, summed alone), and 128 chunks still balance two cores to within a
-# percent. Measured at 1e6 particles on one thread (CPU time, interleaved, the same bits): chunks
-# of 8,192 particles (123 chunks) took 0.94–0.95× the CPU time of chunks of 2,048 (489).
-MAX_CHUNKS = 128
-
-
 def scratch(n: int, noise_dims: int, uniforms: int, chunk: int = CHUNK) -> Scratch:
     """The working arrays :func:`pf_block` needs for trials of ``n`` particles drawing
     ``noise_dims`` normals per particle and ``uniforms`` per resampling (reused from call to call),
-    a step split into chunks of ``chunk`` particles, or into MAX_CHUNKS chunks if that makes
-    more (a scheduling choice: no result depends on it)."""
-    c = min(chunks(n, chunk), MAX_CHUNKS)
+    a step split into chunks of ``chunk`` particles (a scheduling choice: no result depends on it;
+    :func:`csfilter.filters.default_chunk` chooses it when the caller does not)."""
+    c = chunks(n, chunk)
     return Scratch(
         counts=np.empty(n, np.int32),
         weights=np.empty(n),

@@ -127,15 +127,22 @@ BLOCK = 512
 # neither the chunk size nor the thread count changes a result. Small enough that a trial of
 # 1e4 particles splits over two cores (5 chunks); one chunk costs about 1 µs of overhead a step.
 CHUNK = 2048
+# At most this many chunks per trial (csfilter.filters.default_chunk takes larger chunks past it): a
+# chunk costs about 1 µs a step (its call and its last block's squared deviations, summed alone),
+# and 128 chunks still balance two cores to within a percent. Measured at 1e6 particles on one
+# thread (CPU time, interleaved, the same bits): chunks of 8,192 particles (123 chunks) took
+# 0.94–0.95× the CPU time of chunks of 2,048 (489).
+MAX_CHUNKS = 128
 # Slots per window of a resampling's copies: the dead slots of a window and their sources are
 # listed first (no branch per slot), then copied (a scheduling choice: no result depends on it).
 COPY_WINDOW = 1024
 # Per-block statistics of a step (last axis of Scratch.chunk_stats): the block's largest
 # log-weight m (0 when summed relative to log-weight 0); with w = exp(lw − m): Σw, Σw², the
 # weighted mean position, Σw·(x − mean)², Σw·v, Σw·u, Σw over the particles in contact; and how
-# many particles are not lost.
-C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE = range(9)
-N_CSTAT = 9
+# many particles are not lost; with the wall's statistics (csfilter._kernels.wallstats), how many
+# particles the statistics' pass after the move has left to do (written by the step, not summed).
+C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE, C_REST = range(10)
+N_CSTAT = 10
 
 
 def chunks(n: int, chunk: int = CHUNK) -> int:
@@ -184,6 +191,7 @@ class Method(NamedTuple):
     projection: bool  # weight by the distance to the contact constraint
     force_state: bool  # the applied force is a state; the F/T reading observes it
     mapped: bool  # each particle carries its own wall (and K, C): MapState
+    mapped_bias: bool  # with ``mapped``, the F/T bias is estimated (MapState.theta's BIAS_ROW), else 0
     noise_dims: int  # normals per particle and step
     scheme: int  # the resampling scheme's code (csfilter.resampling)
     uniforms: int  # uniforms per resampling

@@ -24,9 +24,9 @@ from .. import dynamics
 from ..kernel_cache import generated_kernel, kernel
 from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _block_m2, _block_sums_m2, _block_weights, _chunk_stats, _merge, _no_sums, _store
-from .layout import BIAS_ROW, BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+from .layout import BIAS_ROW, BLOCK, C_REST, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 from .philox import draw_normals
-from .wallstats import ST_TRIG, ST_U
+from .wallstats import DIRTY, ST_AGE, ST_N, ST_STATE, ST_SUM, ST_TRIG, ST_U, ST_WALL, _pinned_full
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -89,6 +89,7 @@ def _move(
     force_state,
     mapped,
     stats,
+    bias,
 ):  # type: ignore[no-untyped-def]
     """Propagate and weight particles lo … hi−1 of trial tr of ``ps`` (Particles) in place with
     the parameters ``params`` (StepParams): the model step, eqs. 10–12.
@@ -96,16 +97,22 @@ def _move(
     Particle i uses the normals nbuf[:n_noise, i − off]. The previous step's normalisation
     ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
     no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
-    increment ≥ _UNDERFLOW (none: the filter has lost track).
+    increment ≥ _UNDERFLOW (none: the filter has lost track), and with ``stats`` how many
+    particles :func:`csfilter._kernels.wallstats.stats_after` has left to do (else 0).
 
     ``mapped``: each particle carries its own wall, K, C and F/T bias b in ``wmap.theta``
     (N_THETA, T, N) and its reach is updated (+inf once it touches); otherwise they are
-    params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read).
+    params.wall, params.stiffness, params.damping and 0 (and ``wmap`` is not read). ``bias``
+    (with ``mapped``): the bias is estimated; else its row holds 0 and is not read (r − 0.0 is r
+    to the bit).
 
-    ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): each
-    particle's free prediction and input this step go to ``wmap.stats`` (ST_TRIG, ST_U), for
-    every particle (a DIRTY one's are not read): the statistics' pass after the move reads them,
-    so nothing is computed twice.
+    ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): a
+    particle pinned for AGE_FULL steps or more (most of them, once the particles touch) has its
+    statistics updated here, from the free prediction, wall and position the move has in hand:
+    one the wall still pushes holds its wall and adds its observation, any other leaves the form
+    (DIRTY), the operations :func:`csfilter._kernels.wallstats.stats_after` did for it. Every
+    other particle's free prediction and input go to ``wmap.stats`` (ST_TRIG, ST_U), which
+    stats_after reads, so nothing is computed twice (a DIRTY one's are not read).
 
     The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's
     model: the input is r − b, NIPF's r − b + σ_ε·n, FSPF weighs its force state by r − b − u), or
@@ -139,6 +146,10 @@ def _move(
     h2m = h * h / m
     ft_contact = params.ft_contact
     alive = 0
+    rest = 0
+    full = False
+    s = 0.0
+    trig = 0.0
     n0 = 0.0
     n1 = 0.0
     # Unsigned indices: numba then emits no negative-index wraparound, which would block vectorisation.
@@ -149,7 +160,7 @@ def _move(
         if n_noise >= 2:
             n1 = nbuf[1, i - uoff]
         # the reading less the particle's bias (r − 0.0 is r to the bit: a known, zero bias)
-        rb = r - theta[BIAS_ROW, tr, i] if mapped else r
+        rb = r - theta[BIAS_ROW, tr, i] if mapped and bias else r
         base = uk if ft_contact else rb
         ui = base
         if input_noise:
@@ -166,8 +177,11 @@ def _move(
             trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
             reach = max(theta[REACH, tr, i], trig)
             if stats:
-                st[ST_TRIG, tr, i] = trig
-                st[ST_U, tr, i] = ui
+                s = st[ST_STATE, tr, i]
+                full = _pinned_full(s, st[ST_AGE, tr, i])
+                if not full:  # stats_after's to do (or DIRTY)
+                    st[ST_TRIG, tr, i] = trig
+                    st[ST_U, tr, i] = ui
         else:
             wall = wall0
             kk = k0
@@ -193,6 +207,16 @@ def _move(
         contact[tr, i] = touching
         if mapped:
             theta[REACH, tr, i] = np.inf if touching else reach
+        if stats:
+            pushed = trig > wall  # λ > 0: the wall set the position
+            rest += not (full or s == DIRTY)
+            if full and not pushed:
+                st[ST_STATE, tr, i] = DIRTY
+            if full and pushed:
+                st[ST_WALL, tr, i] = wall
+                if has_obs:
+                    st[ST_N, tr, i] += 1.0
+                    st[ST_SUM, tr, i] += o - (xn - wall)
         inc = 0.0
         if has_obs:
             z = (o - xn) * inv_o
@@ -211,7 +235,7 @@ def _move(
         if lw != lw:
             lw = -np.inf  # a NaN particle is dead
         logw[tr, i] = lw
-    return alive
+    return alive, rest
 
 
 # The arguments of a move, before the flags (the flags and ``mapped`` follow).
@@ -231,13 +255,15 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
     were: no recompile of the whole group at its first start.
     A rigid variant with the wall estimated that can carry the wall's statistics (no state noise,
     no projection: :func:`csfilter.filters.tracks_wall_stats`) gets a second loop that writes
-    them (``stats``: ``wmap.stats`` is not empty)."""
+    them (``stats``: ``wmap.stats`` is not empty), in two forms: the F/T bias estimated or known
+    (``method.mapped_bias``; known, its row of ``wmap.theta`` is not read). Every other mapped
+    loop reads the bias row (0 where the bias is known)."""
     head = ", ".join((*(a for a in _MOVE_ARGS if a != "n_noise"), "method"))
     lines = [
         f"def _move_variant({head}):",
         '    """:func:`_move` with the flags of a declared variant as constants (generated by',
         '    csfilter._kernels.step.move_dispatch_source from csfilter.variants.VARIANTS)."""',
-        *(f"    {n} = method.{n}" for n in ("compliant", *_FLAGS, "mapped")),
+        *(f"    {n} = method.{n}" for n in ("compliant", *_FLAGS, "mapped", "mapped_bias")),
         "    n_noise = method.noise_dims",
         "    stats = mapped and not compliant and wmap.stats.shape[1] > 0",
     ]
@@ -258,12 +284,14 @@ def move_dispatch_source(variants: Iterable[Variant]) -> str:
                 lines.append(f"    if {cond}:  # {v.name}/{model}, wall {mode}")
                 if mapped and not compliant and not (v.state_noise or v.projection):
                     lines.append("        if stats:")
-                    lines.append(f"            return _move({args}, {flags}, True)")
-                lines.append(f"        return _move({args}, {flags}, False)")
+                    lines.append("            if mapped_bias:")
+                    lines.append(f"                return _move({args}, {flags}, True, True)")
+                    lines.append(f"            return _move({args}, {flags}, True, False)")
+                lines.append(f"        return _move({args}, {flags}, False, {mapped})")
     rest = ", ".join((*_MOVE_ARGS, "compliant", *_FLAGS))
     lines.append("    if mapped:")
-    lines.append(f"        return _move({rest}, True, stats)")
-    lines.append(f"    return _move({rest}, False, False)")
+    lines.append(f"        return _move({rest}, True, stats, True)")
+    lines.append(f"    return _move({rest}, False, False, False)")
     return "\n".join(lines) + "\n"
 
 
@@ -310,7 +338,8 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
         _draw(k0, k1, stp, b0, b1 - b0, nbuf, method.noise_dims)
-        alive = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
+        alive, rest = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
+        cstat[b0 // BLOCK, C_REST] = rest  # read only with the wall's statistics (stats_after)
         w = wblk[half * BLOCK : half * BLOCK + BLOCK]
         pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
         _block_weights(ps.log_weights, tr, b0, b1, 0.0, 1.0, w, b0)

@@ -129,14 +129,22 @@ def test_a_loaded_machine_costs_the_bench_runs_little_on_both_cores() -> None:
 def test_the_default_chunks_balance_a_small_trial_over_the_threads() -> None:
     """At 1e4 on 2 threads, chunks of 2048 made 5 chunks, one thread running 3 of them (5,904
     particles): the default takes 4 chunks of 2560 (5,120 / 4,880). From 8 chunks of CHUNK per
-    thread, and on one thread, it is CHUNK; one block is one chunk."""
+    thread, and on one thread, it is CHUNK, or past MAX_CHUNKS chunks of CHUNK the fewest whole
+    blocks that make at most MAX_CHUNKS (the chunks the kernels run: ParticleFilter.chunks says
+    123 at 1e6, not 489); one block is one chunk."""
     from csfilter._kernels import layout
     from csfilter.filters import default_chunk
 
     assert default_chunk(10_000, 2) == 2560 and layout.chunks(10_000, 2560) == 4
     assert default_chunk(10_000, 1) == layout.CHUNK
     assert default_chunk(150, 2) == layout.CHUNK
-    assert default_chunk(1_000_000, 2) == layout.CHUNK
+    assert default_chunk(1_000_000, 2) == 8192 and layout.chunks(1_000_000, 8192) == 123
+    assert default_chunk(1_000_000, 1) == 8192
+    assert default_chunk(layout.MAX_CHUNKS * layout.CHUNK, 2) == layout.CHUNK
+    assert default_chunk(layout.MAX_CHUNKS * layout.CHUNK + 1, 2) == layout.CHUNK + layout.BLOCK
+    for n in (10_000, 300_000, 1_000_000, 5_000_000):
+        for threads in (1, 2, 64):
+            assert layout.chunks(n, default_chunk(n, threads)) <= layout.MAX_CHUNKS
     for n in (2049, 4196, 6161, 10_000, 20_000, 30_000):
         c = default_chunk(n, 2)
         assert c % layout.BLOCK == 0 and c <= 2 * layout.CHUNK
