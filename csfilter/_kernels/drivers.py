@@ -37,7 +37,6 @@ from .fold import _chunk_stats, _combine, _weights
 from .layout import (
     ANCHOR,
     BLOCK,
-    C_REST,
     CHUNK,
     COPY_WINDOW,
     MOVE_NAIVE,
@@ -386,11 +385,8 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         if phase:
             _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
-        if stats:  # the particles the move left to do, counted by its blocks
-            rest = 0.0
-            for b in range(n_blocks):
-                rest += scratch.chunk_stats[b, C_REST]
-            stats_after(tr, o, k0, k1, stp, params, ps, wmap, rest)
+        if stats:
+            stats_after(tr, o, k0, k1, stp, params, ps, wmap)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)

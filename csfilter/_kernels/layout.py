@@ -139,10 +139,9 @@ COPY_WINDOW = 1024
 # Per-block statistics of a step (last axis of Scratch.chunk_stats): the block's largest
 # log-weight m (0 when summed relative to log-weight 0); with w = exp(lw − m): Σw, Σw², the
 # weighted mean position, Σw·(x − mean)², Σw·v, Σw·u, Σw over the particles in contact; and how
-# many particles are not lost; with the wall's statistics (csfilter._kernels.wallstats), how many
-# particles the statistics' pass after the move has left to do (written by the step, not summed).
-C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE, C_REST = range(10)
-N_CSTAT = 10
+# many particles are not lost.
+C_TOP, C_SW, C_SW2, C_MX, C_M2, C_SV, C_SU, C_SC, C_ALIVE = range(9)
+N_CSTAT = 9
 
 
 def chunks(n: int, chunk: int = CHUNK) -> int:

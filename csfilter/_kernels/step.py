@@ -24,9 +24,9 @@ from .. import dynamics
 from ..kernel_cache import generated_kernel, kernel
 from ..variants import VARIANTS, Variant
 from .fold import _SW_SAFE, _block_m2, _block_sums_m2, _block_weights, _chunk_stats, _merge, _no_sums, _store
-from .layout import BIAS_ROW, BLOCK, C_REST, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
+from .layout import BIAS_ROW, BLOCK, DAMPING_ROW, OPTS, REACH, STIFFNESS_ROW, WALL_ROW
 from .philox import draw_normals
-from .wallstats import DIRTY, ST_AGE, ST_N, ST_STATE, ST_SUM, ST_TRIG, ST_U, ST_WALL, _pinned_full
+from .wallstats import ST_TRIG, ST_U
 
 _rigid_force = kernel()(dynamics._rigid_force)
 _compliant_force = kernel()(dynamics._compliant_force)
@@ -97,8 +97,7 @@ def _move(
     Particle i uses the normals nbuf[:n_noise, i − off]. The previous step's normalisation
     ``shift`` is applied first; a NaN log-weight becomes -inf. Elementwise only (no reduction,
     no call), so the compiler vectorises it. Returns how many particles have a log-likelihood
-    increment ≥ _UNDERFLOW (none: the filter has lost track), and with ``stats`` how many
-    particles :func:`csfilter._kernels.wallstats.stats_after` has left to do (else 0).
+    increment ≥ _UNDERFLOW (none: the filter has lost track).
 
     ``mapped``: each particle carries its own wall, K, C and F/T bias b in ``wmap.theta``
     (N_THETA, T, N) and its reach is updated (+inf once it touches); otherwise they are
@@ -106,13 +105,10 @@ def _move(
     (with ``mapped``): the bias is estimated; else its row holds 0 and is not read (r − 0.0 is r
     to the bit).
 
-    ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): a
-    particle pinned for AGE_FULL steps or more (most of them, once the particles touch) has its
-    statistics updated here, from the free prediction, wall and position the move has in hand:
-    one the wall still pushes holds its wall and adds its observation, any other leaves the form
-    (DIRTY), the operations :func:`csfilter._kernels.wallstats.stats_after` did for it. Every
-    other particle's free prediction and input go to ``wmap.stats`` (ST_TRIG, ST_U), which
-    stats_after reads, so nothing is computed twice (a DIRTY one's are not read).
+    ``stats`` (rigid and ``mapped`` only: ``map_touched_move`` "gibbs", :mod:`.wallstats`): each
+    particle's free prediction and input this step go to ``wmap.stats`` (ST_TRIG, ST_U), for
+    every particle (a DIRTY one's are not read): the statistics' pass after the move reads them,
+    so nothing is computed twice.
 
     The F/T sensor model (``params.ft_contact``): the reading r is the applied force (the paper's
     model: the input is r − b, NIPF's r − b + σ_ε·n, FSPF weighs its force state by r − b − u), or
@@ -146,10 +142,6 @@ def _move(
     h2m = h * h / m
     ft_contact = params.ft_contact
     alive = 0
-    rest = 0
-    full = False
-    s = 0.0
-    trig = 0.0
     n0 = 0.0
     n1 = 0.0
     # Unsigned indices: numba then emits no negative-index wraparound, which would block vectorisation.
@@ -177,11 +169,8 @@ def _move(
             trig = x[tr, i] if compliant else x[tr, i] + h * v[tr, i] + h2m * ui  # as _rigid_force
             reach = max(theta[REACH, tr, i], trig)
             if stats:
-                s = st[ST_STATE, tr, i]
-                full = _pinned_full(s, st[ST_AGE, tr, i])
-                if not full:  # stats_after's to do (or DIRTY)
-                    st[ST_TRIG, tr, i] = trig
-                    st[ST_U, tr, i] = ui
+                st[ST_TRIG, tr, i] = trig
+                st[ST_U, tr, i] = ui
         else:
             wall = wall0
             kk = k0
@@ -207,16 +196,6 @@ def _move(
         contact[tr, i] = touching
         if mapped:
             theta[REACH, tr, i] = np.inf if touching else reach
-        if stats:
-            pushed = trig > wall  # λ > 0: the wall set the position
-            rest += not (full or s == DIRTY)
-            if full and not pushed:
-                st[ST_STATE, tr, i] = DIRTY
-            if full and pushed:
-                st[ST_WALL, tr, i] = wall
-                if has_obs:
-                    st[ST_N, tr, i] += 1.0
-                    st[ST_SUM, tr, i] += o - (xn - wall)
         inc = 0.0
         if has_obs:
             z = (o - xn) * inv_o
@@ -235,7 +214,7 @@ def _move(
         if lw != lw:
             lw = -np.inf  # a NaN particle is dead
         logw[tr, i] = lw
-    return alive, rest
+    return alive
 
 
 # The arguments of a move, before the flags (the flags and ``mapped`` follow).
@@ -338,8 +317,7 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
     for b0 in range(lo, hi, BLOCK):
         b1 = min(hi, b0 + BLOCK)
         _draw(k0, k1, stp, b0, b1 - b0, nbuf, method.noise_dims)
-        alive, rest = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
-        cstat[b0 // BLOCK, C_REST] = rest  # read only with the wall's statistics (stats_after)
+        alive = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
         w = wblk[half * BLOCK : half * BLOCK + BLOCK]
         pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
         _block_weights(ps.log_weights, tr, b0, b1, 0.0, 1.0, w, b0)

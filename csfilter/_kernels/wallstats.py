@@ -41,13 +41,10 @@ every particle: the rigid model, no state noise or projection, a static wall, th
 sensor model (:func:`csfilter.filters.tracks_wall_stats`); elsewhere the array is empty and
 nothing here runs.
 
-Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) updates the
-statistics of the particles pinned for AGE_FULL steps or more (most of them, once the particles
-touch: it holds their free prediction, wall and position) and writes every other particle's free
-prediction and input as it computes them; then two passes, each a loop over one trial's
-particles, from :mod:`.drivers`: :func:`stats_after` (after the move, for the particles the move
-left: the cell, n and S; none, once every particle is so pinned or DIRTY) and :func:`stats_move`
-(after a resampling's map move: the Gibbs draw). The copies
+Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) writes every
+particle's free prediction and input as it computes them; then two passes, each a
+loop over one trial's particles, from :mod:`.drivers`: :func:`stats_after` (after the move: the
+cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies
 of a resampling carry the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
 """
 
@@ -166,25 +163,49 @@ def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
 
 @kernel(**OPTS, inline="always")
 def _pinned_full(state, age):  # type: ignore[no-untyped-def]
-    """Pinned for AGE_FULL steps or more (a particle's ST_STATE and ST_AGE): its statistics are
-    updated by the move itself (:func:`csfilter._kernels.step._move`'s ``stats``), not by
-    :func:`stats_after`. Bitwise: no branch."""
+    """Pinned for AGE_FULL steps or more (a particle's ST_STATE and ST_AGE): every slot filled,
+    the particle known pinned; :func:`_pinned_after` does its statistics. Bitwise: no branch."""
     return (state == PINNED) & (not age < AGE_FULL)
 
 
 @kernel(**OPTS)
-def stats_after(tr, o, k0, k1, stp, params, ps, wmap, rest):  # type: ignore[no-untyped-def]
+def _pinned_after(state, age, trig, swall, sn, ssum, wall, x, o, has_obs):  # type: ignore[no-untyped-def]
+    """:func:`stats_after` for the particles pinned for AGE_FULL steps or more (most of them, once
+    the particles touch), in a loop without a branch so that it vectorises: one the wall still
+    pushes holds its wall and adds its observation, any other leaves the form (DIRTY); the same
+    operations as :func:`stats_after`'s, each row written back whole (a particle's own value where
+    nothing changes). The rows of one trial (ST_STATE, ST_AGE, ST_TRIG, ST_WALL, ST_N, ST_SUM,
+    the walls, the positions) are passed as arrays: a call of its own, so that LLVM vectorises it
+    (inlined, with the rows taken from the 3-d array inside, it did not: 2.2 → 0.55 ns/particle
+    at 1e4). Returns how many particles :func:`stats_after` has left to do (neither so pinned nor
+    DIRTY)."""
+    rest = 0
+    for i in range(np.uint64(state.shape[0])):
+        s = state[i]
+        full = _pinned_full(s, age[i])
+        w = wall[i]
+        pushed = trig[i] > w
+        done = full & pushed
+        rest += not (full | (s == DIRTY))
+        state[i] = DIRTY if full & (not pushed) else s
+        swall[i] = w if done else swall[i]
+        add = done & has_obs
+        sn[i] = sn[i] + 1.0 if add else sn[i]
+        ssum[i] = ssum[i] + (o - (x[i] - w)) if add else ssum[i]
+    return rest
+
+
+@kernel(**OPTS)
+def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
     """After step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
-    ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``, which has done
-    the particles pinned for AGE_FULL steps or more and counted the ``rest``): a free
+    ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``): a free
     particle's cell keeps its reach, its step goes to slot stp mod 2·LAG (the last 2·LAG steps, a
     ring, put in order at the contact) and its state to ST_XPREV, ST_VPREV (the next step's
     previous state: set at the start by :meth:`csfilter.filters.ParticleFilter.initialize`); one
     that touched with the wall pushing starts
     its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
     pinned one adds its observation (and fills the slots after k0, the free path continued with
-    its inputs); any other leaves the form (DIRTY). Nothing to do if ``rest`` is 0 (every
-    particle DIRTY or pinned for AGE_FULL steps or more)."""
+    its inputs); any other leaves the form (DIRTY)."""
     st = wmap.stats
     theta = wmap.theta
     has_obs = o == o
@@ -192,6 +213,18 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap, rest):  # type: ignore[no-
     hm = h / params.mass
     h2m = h * hm
     ring = stp % CONTACT  # a free step's slot: the slots before the contact are a ring
+    rest = _pinned_after(
+        st[ST_STATE, tr],
+        st[ST_AGE, tr],
+        st[ST_TRIG, tr],
+        st[ST_WALL, tr],
+        st[ST_N, tr],
+        st[ST_SUM, tr],
+        theta[WALL_ROW, tr],
+        ps.x[tr],
+        o,
+        has_obs,
+    )
     if rest == 0:
         return  # nothing left: every particle pinned for AGE_FULL steps or DIRTY
     for i in range(ps.x.shape[1]):
@@ -199,7 +232,7 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap, rest):  # type: ignore[no-
         if state == DIRTY:
             continue
         if _pinned_full(state, st[ST_AGE, tr, i]):
-            continue  # done by the move
+            continue  # done by _pinned_after
         if state == FREE and theta[REACH, tr, i] < np.inf:  # not touched yet
             _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
             st[ST_LO, tr, i] = theta[REACH, tr, i]
