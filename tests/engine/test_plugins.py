@@ -106,6 +106,32 @@ def test_the_general_loop_reproduces_a_generated_specialisation_bit_for_bit(monk
         assert np.array_equal(outs[0], outs[1], equal_nan=True), model
 
 
+@pytest.mark.parametrize("bias", ["known", "normal"])
+def test_the_general_loop_reproduces_the_gibbs_loops_with_the_bias_known_or_estimated(
+    monkeypatch: pytest.MonkeyPatch, bias: str
+) -> None:
+    """The gibbs move's specialised loops skip the bias row when the bias is known
+    (Method.mapped_bias); the general loop always reads it (0 where known): the same bits."""
+    plain = Variant("toyplain", "plain", "NIPF's flags, specialised for nothing", input_noise=True, specialised=())
+    monkeypatch.setitem(VARIANTS, plain.name, plain)
+    p = Params.from_dict(
+        {"steps": 300, "particles": 1500, "wall_prior_mean": 0.053, "wall_prior_std": 0.005, "ft_bias_prior": bias}
+    )
+    traj = simulate(p, trials=2, seed=3)
+    outs = []
+    for name in ("nipf", "toyplain"):
+        pf = ParticleFilter(name, "rigid", p, seed=3, trial_ids=2, estimate_map=True)
+        assert pf.tracks_wall_stats and pf._method.mapped_bias == (bias != "known")
+        if name == "toyplain":  # NIPF's own streams, so that only the loop differs
+            ref = ParticleFilter("nipf", "rigid", p, seed=3, trial_ids=2, estimate_map=True)
+            pf.streams, pf._prior_rng, pf._map_rng = ref.streams, ref._prior_rng, ref._map_rng
+        pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+        outs.append((pf.step(traj.reading[:, :-1], traj.obs[:, 1:])[0], pf.map_state.stats.copy()))
+    assert outs[0][0][:, :, OUT_FIELDS.index("confidence")].any()  # the wall is reached
+    assert np.array_equal(outs[0][0], outs[1][0], equal_nan=True)
+    assert np.array_equal(outs[0][1], outs[1][1], equal_nan=True)
+
+
 def test_a_variant_with_an_earlier_ones_flags_adds_no_branch_and_new_flags_add_theirs(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
