@@ -127,6 +127,12 @@ BLOCK = 512
 # neither the chunk size nor the thread count changes a result. Small enough that a trial of
 # 1e4 particles splits over two cores (5 chunks); one chunk costs about 1 µs of overhead a step.
 CHUNK = 2048
+# At most this many chunks per trial (csfilter.filters.default_chunk takes larger chunks past it): a
+# chunk costs about 1 µs a step (its call and its last block's squared deviations, summed alone),
+# and 128 chunks still balance two cores to within a percent. Measured at 1e6 particles on one
+# thread (CPU time, interleaved, the same bits): chunks of 8,192 particles (123 chunks) took
+# 0.94–0.95× the CPU time of chunks of 2,048 (489).
+MAX_CHUNKS = 128
 # Slots per window of a resampling's copies: the dead slots of a window and their sources are
 # listed first (no branch per slot), then copied (a scheduling choice: no result depends on it).
 COPY_WINDOW = 1024
@@ -184,6 +190,7 @@ class Method(NamedTuple):
     projection: bool  # weight by the distance to the contact constraint
     force_state: bool  # the applied force is a state; the F/T reading observes it
     mapped: bool  # each particle carries its own wall (and K, C): MapState
+    mapped_bias: bool  # with ``mapped``, the F/T bias is estimated (MapState.theta's BIAS_ROW), else 0
     noise_dims: int  # normals per particle and step
     scheme: int  # the resampling scheme's code (csfilter.resampling)
     uniforms: int  # uniforms per resampling

@@ -161,6 +161,13 @@ def _unroll(st, tr, i, q):  # type: ignore[no-untyped-def]
     _reverse(st, tr, i, 0, CONTACT)
 
 
+@kernel(**OPTS, inline="always")
+def _pinned_full(state, age):  # type: ignore[no-untyped-def]
+    """Pinned for AGE_FULL steps or more (a particle's ST_STATE and ST_AGE): every slot filled,
+    the particle known pinned; :func:`_pinned_after` does its statistics. Bitwise: no branch."""
+    return (state == PINNED) & (not age < AGE_FULL)
+
+
 @kernel(**OPTS)
 def _pinned_after(state, age, trig, swall, sn, ssum, wall, x, o, has_obs):  # type: ignore[no-untyped-def]
     """:func:`stats_after` for the particles pinned for AGE_FULL steps or more (most of them, once
@@ -175,7 +182,7 @@ def _pinned_after(state, age, trig, swall, sn, ssum, wall, x, o, has_obs):  # ty
     rest = 0
     for i in range(np.uint64(state.shape[0])):
         s = state[i]
-        full = (s == PINNED) & (not age[i] < AGE_FULL)  # bitwise: no branch
+        full = _pinned_full(s, age[i])
         w = wall[i]
         pushed = trig[i] > w
         done = full & pushed
@@ -224,7 +231,7 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
             continue
-        if state == PINNED and not st[ST_AGE, tr, i] < AGE_FULL:
+        if _pinned_full(state, st[ST_AGE, tr, i]):
             continue  # done by _pinned_after
         if state == FREE and theta[REACH, tr, i] < np.inf:  # not touched yet
             _slot(st, tr, i, ring, st[ST_TRIG, tr, i], o, st[ST_LO, tr, i], st[ST_U, tr, i])
