@@ -344,7 +344,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key, par):
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi, mscratch.hist)
         if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": pinned walls from their statistics
-            stats_move(tr, wmap, ps, key, params, prior, mscratch.lo, mscratch.hi, mscratch.hist)
+            stats_move(tr, wmap, ps, key, params, prior, counts, mscratch.lo, mscratch.hi, mscratch.hist)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
     ps.unique[tr] = _distinct_lineages(tr, ps.lineage, counts)

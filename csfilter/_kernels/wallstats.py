@@ -374,12 +374,13 @@ def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo
 
 
 @kernel(**OPTS, forceinline=True)
-def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
-    """A draw of particle i's wall from its conditional on the union of its window's cells (a
-    contact at any of the window's steps, the free path before it: the particle's noise and its
-    window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
-    wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
-    SPAN values (the cells' log masses, then their masses relative to the largest)."""
+def _window_masses(tr, i, st, prior, sigma_o, eps, logm):  # type: ignore[no-untyped-def]
+    """The cells of particle i's window (a contact at any of its steps, the free path before it:
+    the particle's noise and its window fixed) by their masses (:func:`_cell_log_mass`):
+    ``logm`` (scratch of SPAN values) ← each cell's mass relative to the largest. Returns their
+    total (−1: every cell empty) and the observations after the window (their count and sum
+    relative to the wall). Read from the statistics rows alone, so the same bits for every copy
+    of a resampling's source (:func:`stats_move` computes them once per source)."""
     j = WALL_ROW
     ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
     cur = int(st[ST_CUR, tr, i])
@@ -407,12 +408,27 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
         logm[c - off] = _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
         top = max(top, logm[c - off])
     if not top > -np.inf:
-        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+        return -1.0, base_n, base_s
     total = 0.0
     for c in range(off, end):
         m = math.exp(logm[c - off] - top)
         logm[c - off] = m  # the cell's mass relative to the largest
         total += m
+    return total, base_n, base_s
+
+
+@kernel(**OPTS, forceinline=True)
+def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm, total, base_n, base_s):  # type: ignore[no-untyped-def]
+    """A draw of particle i's wall from its conditional on the union of its window's cells: a
+    cell by its mass (``logm``, ``total``, ``base_n``, ``base_s``: :func:`_window_masses` of
+    particle i's rows, or of a particle's whose rows it copies), its statistics written, then the
+    wall within it (:func:`_conditional_draw`). Normal or uniform prior."""
+    if total < 0.0:  # every cell empty
+        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+    ref = st[ST_WALL, tr, i]
+    cur = int(st[ST_CUR, tr, i])
+    off = int(st[ST_OFF, tr, i])
+    end = off + SPAN
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
@@ -441,11 +457,18 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
 
 
 @kernel(**OPTS)
-def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore[no-untyped-def]
+def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
     holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
-    ``buf``: scratch of at least SPAN values (the cells' log masses)."""
+    ``buf``: scratch of at least SPAN values (the cells' masses).
+
+    ``counts``: the copy counts the resampling has just applied (a survivor keeps its slot, the
+    k-th dead slot holds the k-th extra copy in source order: :func:`csfilter._kernels.drivers.
+    _copy_range`; all ones: no copies). The copies of a source carry its statistics rows, so what
+    the draw computes from them before its own random numbers (the window's cell masses, most of
+    its cost) is the same for each: it is computed once per source, and each copy then draws its
+    cell and wall with its own counters. Every particle gets the same bits as drawn one by one."""
     st = wmap.stats
     theta = wmap.theta
     phi = wmap.phi
@@ -453,17 +476,42 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
     lo = prior.lo[j]
     hi = prior.hi[j]
     logit = prior.logit[j]
-    vlo = np.inf
-    vhi = -np.inf
-    for i in range(ps.x.shape[1]):
-        state = st[ST_STATE, tr, i]
-        if state == JUST_PINNED or state == PINNED:
-            soft = prior.core_hi[j] > prior.core_lo[j]
-            if state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft:
-                # every cell of the window pinned by now (v = 0): a move across cells
-                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
+    soft = prior.core_hi[j] > prior.core_lo[j]
+    sigma_o = params.obs_noise
+    eps = params.contact_tolerance
+    n = ps.x.shape[1]
+    dead = 0  # the next dead slot to look from (the extra copies fill them in source order)
+    for s in range(n):
+        c = counts[s]
+        if c <= 0:
+            continue
+        state = st[ST_STATE, tr, s]
+        if not (state == JUST_PINNED or state == PINNED):
+            for _ in range(c - 1):  # its copies' dead slots (nothing to do there)
+                while dead < n and counts[dead] != 0:
+                    dead += 1
+                dead += 1
+            continue
+        # every cell of the window pinned by now (v = 0): a move across cells
+        window = state == PINNED and st[ST_AGE, tr, s] >= AGE_FULL and st[ST_WOK, tr, s] > 0.0 and not soft
+        total, base_n, base_s = 0.0, 0.0, 0.0
+        if window:  # before the source's own draw writes its rows
+            total, base_n, base_s = _window_masses(tr, s, st, prior, sigma_o, eps, buf)
+        i = s
+        for k in range(c):
+            if k > 0:  # the copy's slot: the next dead one
+                while dead < n and counts[dead] != 0:
+                    dead += 1
+                if dead >= n:
+                    break
+                i = dead
+                dead += 1
+            if window:
+                value = _window_draw(tr, i, st, prior, sigma_o, eps, key, buf, total, base_n, base_s)
             else:
-                value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+                value = _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+            # here, not in an inlined function of its own: that made a pinned 1e4 trial's move
+            # 320 -> 420 ns/particle (CPU time, the same bits)
             if logit:
                 f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                 phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -475,6 +523,9 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
                 ps.v[tr, i] = (value - st[ST_XPREV, tr, i]) / params.dt
             theta[j, tr, i] = value
             st[ST_WALL, tr, i] = value
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(n):
         t = theta[j, tr, i]
         vlo = min(vlo, t)
         vhi = max(vhi, t)

@@ -115,7 +115,8 @@ def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0)
     pf.contact[:] = True
     lo, hi = np.zeros(4), np.zeros(4)
     key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(seed))
-    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, lo, hi, np.empty(ws.SPAN))
+    ones = np.ones(n, np.int64)  # no copies
+    ws.stats_move(0, pf.map_state, pf.particles, key, pf._params, pf._prior, ones, lo, hi, np.empty(ws.SPAN))
     out = pf.theta[WALL_ROW, 0].copy()
     np.testing.assert_array_equal(pf.x[0], out)  # the particle moves with its wall
     assert lo[WALL_ROW] == out.min() and hi[WALL_ROW] == out.max()
