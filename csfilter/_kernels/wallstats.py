@@ -456,7 +456,11 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm, total, base_n, base_
     return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
 
 
-@kernel(**OPTS)
+# a copy's record in stats_move: the SPAN cells' masses, their total, the count and the sum after the window
+REC = SPAN + 3
+
+
+@kernel(**OPTS, _nrt=True)  # it allocates its copies' records
 def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
@@ -468,7 +472,13 @@ def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type
     _copy_range`; all ones: no copies). The copies of a source carry its statistics rows, so what
     the draw computes from them before its own random numbers (the window's cell masses, most of
     its cost) is the same for each: it is computed once per source, and each copy then draws its
-    cell and wall with its own counters. Every particle gets the same bits as drawn one by one."""
+    cell and wall with its own counters. Every particle gets the same bits as drawn one by one.
+
+    Two passes in slot order: the sources (each one's masses, its own draw, a record of the
+    masses for each of its extra copies, in copy order), then the dead slots (the k-th reads the
+    k-th record). Each pass streams the rows in slot order: walking a source's copies right after
+    it (two streams of slots, far apart at 1e6) took one resampling of a pinned trial from 381 to
+    360 ns/particle at 1e6, two passes to 329-348 (at 1e4 both 334-352 -> 251-262; CPU time)."""
     st = wmap.stats
     theta = wmap.theta
     phi = wmap.phi
@@ -480,33 +490,38 @@ def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type
     sigma_o = params.obs_noise
     eps = params.contact_tolerance
     n = ps.x.shape[1]
-    dead = 0  # the next dead slot to look from (the extra copies fill them in source order)
-    for s in range(n):
-        c = counts[s]
-        if c <= 0:
-            continue
-        state = st[ST_STATE, tr, s]
-        if not (state == JUST_PINNED or state == PINNED):
-            for _ in range(c - 1):  # its copies' dead slots (nothing to do there)
-                while dead < n and counts[dead] != 0:
-                    dead += 1
-                dead += 1
-            continue
-        # every cell of the window pinned by now (v = 0): a move across cells
-        window = state == PINNED and st[ST_AGE, tr, s] >= AGE_FULL and st[ST_WOK, tr, s] > 0.0 and not soft
-        total, base_n, base_s = 0.0, 0.0, 0.0
-        if window:  # before the source's own draw writes its rows
-            total, base_n, base_s = _window_masses(tr, s, st, prior, sigma_o, eps, buf)
-        i = s
-        for k in range(c):
-            if k > 0:  # the copy's slot: the next dead one
-                while dead < n and counts[dead] != 0:
-                    dead += 1
-                if dead >= n:
-                    break
-                i = dead
-                dead += 1
+    dead = 0
+    for i in range(n):
+        dead += counts[i] == 0
+    rec = np.empty((dead, REC))
+    for copies in (False, True):  # the sources, then their copies
+        k = 0  # the rank of this source's first extra copy, or of this dead slot
+        for i in range(n):
+            c = counts[i]
+            if (c == 0) != copies or c < 0:
+                continue
+            r = k
+            k += 1 if copies else c - 1
+            state = st[ST_STATE, tr, i]
+            if not (state == JUST_PINNED or state == PINNED):
+                continue
+            # every cell of the window pinned by now (v = 0): a move across cells
+            window = state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft
             if window:
+                if copies:  # its source's masses (its rows are theirs)
+                    for d in range(SPAN):
+                        buf[d] = rec[r, d]
+                    total = rec[r, SPAN]
+                    base_n = rec[r, SPAN + 1]
+                    base_s = rec[r, SPAN + 2]
+                else:
+                    total, base_n, base_s = _window_masses(tr, i, st, prior, sigma_o, eps, buf)
+                    for q in range(r, min(r + c - 1, dead)):
+                        for d in range(SPAN):
+                            rec[q, d] = buf[d]
+                        rec[q, SPAN] = total
+                        rec[q, SPAN + 1] = base_n
+                        rec[q, SPAN + 2] = base_s
                 value = _window_draw(tr, i, st, prior, sigma_o, eps, key, buf, total, base_n, base_s)
             else:
                 value = _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
