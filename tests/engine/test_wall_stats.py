@@ -321,3 +321,35 @@ def test_a_truncated_normal_beyond_the_normal_cdfs_range_is_its_tail(side: float
         t = side * z  # the upper tail: P(T ≤ t | T ≥ lo) = 1 − Φ(−t)/Φ(−lo); the cell's far end adds < e⁻³⁶
         p = sps.kstest(t, lambda x, lo=lo: -np.expm1(log_ndtr(-x) - log_ndtr(-lo))).pvalue
         assert p > 1e-3, (lo, side, p)
+
+
+def test_a_sources_copies_share_its_masses_and_draw_as_one_by_one() -> None:
+    # stats_move computes a source's window masses once for its copies: with the copy counts it
+    # must give every particle the bits it gets when each is drawn on its own (counts all ones)
+    pr = make_problem(steps=300, particles=1000)
+    pf = ParticleFilter("nipf", "rigid", pr.params, seed=0, trial_ids=1, estimate_map=True)
+    pf.initialize(np.array([pr.obs0]), np.array([pr.reading0]))
+    pf.step(pr.reading[None, :], pr.obs[None, :])
+    ps, wm = pf.particles, pf.map_state
+    n = ps.x.shape[1]
+    w = np.exp(ps.log_weights[0] - ps.log_weights[0].max())
+    u = (np.random.default_rng(1).random() + np.arange(n)) / n
+    counts = np.bincount(np.searchsorted(np.cumsum(w / w.sum()), u).clip(0, n - 1), minlength=n).astype(np.int64)
+    src = np.arange(n)  # the copy pass: the k-th dead slot holds the k-th extra copy
+    src[counts == 0] = np.repeat(np.arange(n), np.maximum(counts - 1, 0))
+    st0 = wm.stats[:, :, src].copy()
+    full = (st0[ws.ST_STATE, 0] == ws.PINNED) & (st0[ws.ST_AGE, 0] >= ws.AGE_FULL) & (st0[ws.ST_WOK, 0] > 0)
+    assert (full & (counts == 0)).sum() > n // 10  # copies that take the window's draw
+    arrays = (ps.x, ps.v, wm.theta, wm.phi, wm.stats)
+    before = [a[..., src].copy() for a in arrays]
+    key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(301))
+    runs = []
+    for c in (counts, np.ones(n, np.int64)):
+        for a, b in zip(arrays, before, strict=True):
+            a[...] = b
+        lo, hi = np.zeros(4), np.zeros(4)
+        ws.stats_move(0, wm, ps, key, pf._params, pf._prior, c, lo, hi, np.empty(ws.SPAN))
+        runs.append([a.copy() for a in arrays] + [lo, hi])
+    assert not np.array_equal(runs[0][2], before[2], equal_nan=True)  # the walls moved
+    for a, b in zip(*runs, strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
