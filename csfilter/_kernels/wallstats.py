@@ -381,12 +381,13 @@ def _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo
 
 
 @kernel(**OPTS, forceinline=True)
-def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-untyped-def]
-    """A draw of particle i's wall from its conditional on the union of its window's cells (a
-    contact at any of the window's steps, the free path before it: the particle's noise and its
-    window fixed): a cell by its mass (:func:`_cell_log_mass`), its statistics written, then the
-    wall within it (:func:`_conditional_draw`). Normal or uniform prior. ``logm``: scratch of
-    SPAN values (the cells' log masses, then their masses relative to the largest)."""
+def _window_masses(tr, i, st, prior, sigma_o, eps, logm):  # type: ignore[no-untyped-def]
+    """The cells of particle i's window (a contact at any of its steps, the free path before it:
+    the particle's noise and its window fixed) by their masses (:func:`_cell_log_mass`):
+    ``logm`` (scratch of SPAN values) ← each cell's mass relative to the largest. Returns their
+    total (−1: every cell empty) and the observations after the window (their count and sum
+    relative to the wall). Read from the statistics rows alone, so the same bits for every copy
+    of a resampling's source (:func:`stats_move` computes them once per source)."""
     j = WALL_ROW
     ref = st[ST_WALL, tr, i]  # sums relative to the current wall: no cancellation
     cur = int(st[ST_CUR, tr, i])
@@ -414,12 +415,27 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
         logm[c - off] = _cell_log_mass(tr, i, st, c, off, bad, base_n, base_s, ref, p0, m0, inv2, lo, hi, eps)
         top = max(top, logm[c - off])
     if not top > -np.inf:
-        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+        return -1.0, base_n, base_s
     total = 0.0
     for c in range(off, end):
         m = math.exp(logm[c - off] - top)
         logm[c - off] = m  # the cell's mass relative to the largest
         total += m
+    return total, base_n, base_s
+
+
+@kernel(**OPTS, forceinline=True)
+def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm, total, base_n, base_s):  # type: ignore[no-untyped-def]
+    """A draw of particle i's wall from its conditional on the union of its window's cells: a
+    cell by its mass (``logm``, ``total``, ``base_n``, ``base_s``: :func:`_window_masses` of
+    particle i's rows, or of a particle's whose rows it copies), its statistics written, then the
+    wall within it (:func:`_conditional_draw`). Normal or uniform prior."""
+    if total < 0.0:  # every cell empty
+        return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+    ref = st[ST_WALL, tr, i]
+    cur = int(st[ST_CUR, tr, i])
+    off = int(st[ST_OFF, tr, i])
+    end = off + SPAN
     k0, k1, stp = key
     u, _ = uniforms2(k0, k1, i, stp, MAP, CELL_SUB)
     target = u * total
@@ -447,12 +463,29 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm):  # type: ignore[no-
     return _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
 
 
-@kernel(**OPTS)
-def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore[no-untyped-def]
+# a copy's record in stats_move: the SPAN cells' masses, their total, the count and the sum after the window
+REC = SPAN + 3
+
+
+@kernel(**OPTS, _nrt=True)  # it allocates its copies' records
+def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
     holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
-    ``buf``: scratch of at least SPAN values (the cells' log masses)."""
+    ``buf``: scratch of at least SPAN values (the cells' masses).
+
+    ``counts``: the copy counts the resampling has just applied (a survivor keeps its slot, the
+    k-th dead slot holds the k-th extra copy in source order: :func:`csfilter._kernels.drivers.
+    _copy_range`; all ones: no copies). The copies of a source carry its statistics rows, so what
+    the draw computes from them before its own random numbers (the window's cell masses, most of
+    its cost) is the same for each: it is computed once per source, and each copy then draws its
+    cell and wall with its own counters. Every particle gets the same bits as drawn one by one.
+
+    Two passes in slot order: the sources (each one's masses, its own draw, a record of the
+    masses for each of its extra copies, in copy order), then the dead slots (the k-th reads the
+    k-th record). Each pass streams the rows in slot order: walking a source's copies right after
+    it (two streams of slots, far apart at 1e6) took one resampling of a pinned trial from 381 to
+    360 ns/particle at 1e6, two passes to 329-348 (at 1e4 both 334-352 -> 251-262; CPU time)."""
     st = wmap.stats
     theta = wmap.theta
     phi = wmap.phi
@@ -460,17 +493,47 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
     lo = prior.lo[j]
     hi = prior.hi[j]
     logit = prior.logit[j]
-    vlo = np.inf
-    vhi = -np.inf
-    for i in range(ps.x.shape[1]):
-        state = st[ST_STATE, tr, i]
-        if state == JUST_PINNED or state == PINNED:
-            soft = prior.core_hi[j] > prior.core_lo[j]
-            if state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft:
-                # every cell of the window pinned by now (v = 0): a move across cells
-                value = _window_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key, buf)
+    soft = prior.core_hi[j] > prior.core_lo[j]
+    sigma_o = params.obs_noise
+    eps = params.contact_tolerance
+    n = ps.x.shape[1]
+    dead = 0
+    for i in range(n):
+        dead += counts[i] == 0
+    rec = np.empty((dead, REC))
+    for copies in (False, True):  # the sources, then their copies
+        k = 0  # the rank of this source's first extra copy, or of this dead slot
+        for i in range(n):
+            c = counts[i]
+            if (c == 0) != copies or c < 0:
+                continue
+            r = k
+            k += 1 if copies else c - 1
+            state = st[ST_STATE, tr, i]
+            if not (state == JUST_PINNED or state == PINNED):
+                continue
+            # every cell of the window pinned by now (v = 0): a move across cells
+            window = state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft
+            if window:
+                if copies:  # its source's masses (its rows are theirs)
+                    for d in range(SPAN):
+                        buf[d] = rec[r, d]
+                    total = rec[r, SPAN]
+                    base_n = rec[r, SPAN + 1]
+                    base_s = rec[r, SPAN + 2]
+                else:
+                    total, base_n, base_s = _window_masses(tr, i, st, prior, sigma_o, eps, buf)
+                    for q in range(r, min(r + c - 1, dead)):
+                        for d in range(SPAN):
+                            rec[q, d] = buf[d]
+                        rec[q, SPAN] = total
+                        rec[q, SPAN + 1] = base_n
+                        rec[q, SPAN + 2] = base_s
+                value = _window_draw(tr, i, st, prior, sigma_o, eps, key, buf, total, base_n, base_s)
             else:
-                value = _conditional_draw(tr, i, st, prior, params.obs_noise, params.contact_tolerance, key)
+                value = _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+            # here, not in an inlined function of its own: that made a pinned 1e4 trial's move
+            # 320 -> 420 ns/particle (CPU time, the same bits)
             if logit:
                 f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
                 phi[j, tr, i] = math.log(f) - math.log1p(-f)
@@ -482,6 +545,9 @@ def stats_move(tr, wmap, ps, key, params, prior, qlo, qhi, buf):  # type: ignore
                 ps.v[tr, i] = (value - st[ST_XPREV, tr, i]) / params.dt
             theta[j, tr, i] = value
             st[ST_WALL, tr, i] = value
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(n):
         t = theta[j, tr, i]
         vlo = min(vlo, t)
         vhi = max(vhi, t)
