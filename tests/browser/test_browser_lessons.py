@@ -93,7 +93,9 @@ def test_the_lecturer_steps_through_a_lesson_and_a_follower_shows_the_same_step(
         p.wait_for_function(f"window.csf.stage === {les.steps[1].stage}", timeout=20_000)
     for name, p in (("lecturer", lp), ("follower", fp)):
         h = p.evaluate("document.querySelector('#chart-a').getBoundingClientRect().height")
-        assert h >= 200, f"{name}: the chart beside the lesson's card is {h} px tall"
+        # its min-height is 200 px (static/lessons.css); the rectangle comes back in floats, so a chart
+        # held at that minimum may read 199.99998 (seen in CI): one layout unit (1/64 px) of rounding
+        assert h >= 200 - 1 / 64, f"{name}: the chart beside the lesson's card is {h} px tall"
     screenshot(fp, "lesson-follower")
     # No lesson: the card goes, for the class too.
     lp.select_option("#lesson-pick", "")
