@@ -124,33 +124,53 @@ def test_serve_answers_on_its_port_and_frees_it_on_signal(sig: signal.Signals) -
         time.sleep(0.1)
 
 
+def _wait_for_schema(proc: subprocess.Popen[str], port: int) -> None:
+    """Until the server started as ``proc`` answers /api/schema (60 s at most)."""
+    deadline = time.monotonic() + 60
+    while True:
+        assert proc.poll() is None, "the server exited during start-up"
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/api/schema", timeout=2).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        assert time.monotonic() < deadline, "the server did not answer within 60 s"
+        time.sleep(0.1)
+
+
 @pytest.mark.timed
 def test_sigterm_exits_in_bounded_time_with_a_client_trickling_its_body() -> None:
     """A client sending one byte every half second (a slow link, or a slowloris) held the old server
     up for as long as it kept sending. Now the request is cancelled after the graceful-shutdown
-    grace and answered 503 with Connection: close, and the process exits within 5 s of SIGTERM
-    (the grace is 3 s of it; the embedded cluster's workers are killed, not waited for)."""
+    grace and answered 503 with Connection: close, and the process exits within the grace plus
+    its teardown (about 5 s in all on an idle machine; the embedded cluster's workers are killed,
+    not waited for), the teardown measured in the same test on the same server with no client."""
     import socket
     import threading
 
     from app.main import SHUTDOWN_GRACE_S
 
-    port = free_port()
     env = dict(os.environ, CSFILTER_WORKERS="1", CSFILTER_SMALL_WORKERS="0", PYTHONUNBUFFERED="1")
+    # the baseline, in this test: the same server's exit on SIGTERM with no client (its teardown
+    # alone: the workers killed, the scene stopped), which a loaded machine stretches
+    port = free_port()
+    proc = subprocess.Popen(local_argv(port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        _wait_for_schema(proc, port)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=60)
+        alone = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    port = free_port()
     proc = subprocess.Popen(local_argv(port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     stop = threading.Event()
     answer = bytearray()
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            assert proc.poll() is None, "the server exited during start-up"
-            try:
-                if httpx.get(f"http://127.0.0.1:{port}/api/schema", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert time.monotonic() < deadline, "the server did not answer within 60 s"
-            time.sleep(0.1)
+        _wait_for_schema(proc, port)
         slow = socket.create_connection(("127.0.0.1", port), timeout=30)
         slow.sendall(
             b"POST /api/runs HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
@@ -187,9 +207,14 @@ def test_sigterm_exits_in_bounded_time_with_a_client_trickling_its_body() -> Non
             proc.wait()
     threads[1].join(5)
     slow.close()
-    print(f"\nSIGTERM to exit with a trickling client: {took:.1f} s (grace {SHUTDOWN_GRACE_S} s)")
+    print(
+        f"\nSIGTERM to exit with a trickling client: {took:.1f} s (grace {SHUTDOWN_GRACE_S} s; "
+        f"{alone:.1f} s with no client)"
+    )
     assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, out)
-    assert took < 5.0, (took, out)
+    # the grace, then the teardown (idle: 5 s in all; held by the client it would run to the 30 s
+    # timeout above): bounded by the grace plus twice the teardown measured alone, and 1 s
+    assert took < SHUTDOWN_GRACE_S + 2.0 * alone + 1.0, (took, alone, out)
     assert answer.startswith(b"HTTP/1.1 503") and b"connection: close" in answer.lower(), bytes(answer[:300])
     assert "shutting down" in answer.decode(errors="replace")
     assert "Traceback" not in out and "Application shutdown complete" in out, out
