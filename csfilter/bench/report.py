@@ -250,8 +250,6 @@ def limit(key: str, report: Report) -> str:
         row = next(r for r in report.map_cost if key == f"map_{r['particles']}")
         extra = (row["estimated_us_per_step"] - row["known_us_per_step"]) * 1e3 / row["particles"]
         head = f"the map's own work per particle-step ({extra:.1f} ns of CPU more"
-        if "stages" not in row:
-            return head + ")"
         budget = (TARGET_MAP_RATIO - 1.0) * row["known_ns_per_particle_step"]
         parts = "; ".join(f"{s['what']} {s['ns_per_particle_step']:+.1f} ns" for s in row["stages"])
         return (
