@@ -69,11 +69,14 @@ from ._kernels.wallstats import (
     FREE,
     N_STATS,
     ST_LO,
+    ST_N,
     ST_OB,
     ST_RC,
     ST_STATE,
+    ST_SUM,
     ST_UU,
     ST_VPREV,
+    ST_WALL,
     ST_XF,
     ST_XPREV,
 )
@@ -483,6 +486,15 @@ class ParticleFilter:
             st[ST_OB : ST_OB + CONTACT] = np.nan
             st[ST_RC : ST_RC + CONTACT] = -np.inf
             st[ST_UU : ST_UU + CONTACT] = 0.0
+            # Not read before a contact writes them, but written here all the same: every step
+            # wallstats._pinned_after writes these rows back whole, which LLVM compiles to masked
+            # stores, and a masked store that writes no value to a page never written (still the
+            # system's shared zero page) does not fault the page in: it takes a microcode assist
+            # at every call. Before the first contact that made the step 4.5x slower at 1e4
+            # (111.5 against 24.9 ns per particle-step for Liu-West, CPU time, fresh filters).
+            st[ST_N] = 0.0
+            st[ST_SUM] = 0.0
+            st[ST_WALL] = 0.0
         self.lineage[:] = np.arange(self.n, dtype=np.int32)
         self.unique[:] = self.n
 
