@@ -97,6 +97,44 @@ def test_the_statistics_do_not_depend_on_the_chunks_or_the_threads() -> None:
             assert np.array_equal(a, b, equal_nan=True)
 
 
+def _private_pages(a: np.ndarray) -> bool | None:
+    """Whether every page under array ``a`` is mapped, and to this process alone (not the system's
+    shared zero page), from /proc/self/pagemap (bit 63: present, bit 56: mapped exclusively);
+    None where that file cannot be read."""
+    try:
+        pagemap = open("/proc/self/pagemap", "rb")
+    except OSError:
+        return None
+    page = 4096
+    lo = a.__array_interface__["data"][0] // page
+    hi = (a.__array_interface__["data"][0] + a.nbytes - 1) // page
+    with pagemap:
+        pagemap.seek(lo * 8)
+        entries = np.frombuffer(pagemap.read((hi - lo + 1) * 8), np.uint64)
+    if entries.size != hi - lo + 1:
+        return None
+    present = (entries >> np.uint64(63)) & np.uint64(1)
+    exclusive = (entries >> np.uint64(56)) & np.uint64(1)
+    return bool(np.all(present == 1) and np.all(exclusive == 1))
+
+
+def test_the_rows_the_pinned_pass_writes_back_are_written_at_initialize() -> None:
+    # _pinned_after writes these rows back whole every step, compiled to masked stores; a masked
+    # store that writes nothing to a page never written (the zero page) takes a microcode assist
+    # at every call without faulting the page in: 4.5x the step before the first contact. So
+    # initialize writes them. 100,000 particles: the statistics (41 MB) exceed glibc's largest
+    # mmap threshold, so they are a fresh mapping whatever this process allocated before.
+    p = make_problem(steps=10, particles=100_000).params
+    pf = ParticleFilter("nipf", "rigid", p, seed=0, trial_ids=1, estimate_map=True)
+    assert pf.tracks_wall_stats
+    st = pf.map_state.stats
+    if _private_pages(st[ws.ST_N, 0]) is None:
+        pytest.skip("no /proc/self/pagemap")
+    pf.initialize(np.array([0.0]), np.array([0.0]))
+    for row in (ws.ST_STATE, ws.ST_WALL, ws.ST_N, ws.ST_SUM):
+        assert _private_pages(st[row, 0]), row
+
+
 def _moved(p: Params, stats: dict[int, float], walls: np.ndarray, seed: int = 0) -> np.ndarray:
     """Every particle of one trial in the state ``stats`` (rows of MapState.stats), pinned, holding
     ``walls``: the walls after one move (stats_move called directly)."""
