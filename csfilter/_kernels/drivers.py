@@ -37,6 +37,7 @@ from .fold import _chunk_stats, _combine, _weights
 from .layout import (
     ANCHOR,
     BLOCK,
+    C_TOP,
     CHUNK,
     COPY_WINDOW,
     MOVE_NAIVE,
@@ -82,17 +83,23 @@ _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
 def _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par):  # type: ignore[no-untyped-def]
     """Step every chunk of trial tr (draw, move and weigh its particles, sum their blocks) at step
     ``stp`` under the trial's key (k0, k1) → scratch.chunk_stats; on numba's threads if ``par``.
-    ``first``: chunk 0's scratch, looked up once per block (one chunk is the usual case)."""
+    ``first``: chunk 0's scratch, looked up once per block (one chunk is the usual case). With the
+    wall estimated every block's weights exp(lw − 0) are left in scratch.weights (:func:`_chunk`)."""
     n = ps.x.shape[1]
     cstat = scratch.chunk_stats
     nbuf = scratch.normals
+    wout = scratch.weights
     if nbuf.shape[0] == 1:
         nb0, wb0 = first
-        _chunk(tr, 0, n, shift, r, uk, o, k0, k1, stp, nb0, wb0, params, ps, wmap, method, cstat)
+        _chunk(tr, 0, n, shift, r, uk, o, k0, k1, stp, nb0, wb0, wout, params, ps, wmap, method, cstat)
     elif par:
-        _chunks_parallel(tr, shift, r, uk, o, k0, k1, stp, nbuf, scratch.block_weights, params, ps, wmap, method, cstat)
+        _chunks_parallel(
+            tr, shift, r, uk, o, k0, k1, stp, nbuf, scratch.block_weights, wout, params, ps, wmap, method, cstat
+        )
     else:
-        _chunks_serial(tr, shift, r, uk, o, k0, k1, stp, nbuf, scratch.block_weights, params, ps, wmap, method, cstat)
+        _chunks_serial(
+            tr, shift, r, uk, o, k0, k1, stp, nbuf, scratch.block_weights, wout, params, ps, wmap, method, cstat
+        )
 
 
 @kernel(**OPTS)
@@ -135,13 +142,24 @@ def _record(o_, r, uk, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, 
 
 
 @kernel(**OPTS, inline="always")
-def _posterior(tr, top, sw, normalised, par, params, ps, wmap, prior, method, scratch, mscratch, o_):  # type: ignore[no-untyped-def]
+def _posterior(tr, top, sw, reset, normalised, par, params, ps, wmap, prior, method, scratch, mscratch, o_):  # type: ignore[no-untyped-def]
     """scratch.weights ← the step's weights exp(lw − top), divided by their sum ``sw`` if
     ``normalised`` (a resampling or a snapshot reads them). With the wall estimated, the map's
-    posterior into o_ first, from the unnormalised weights."""
+    posterior into o_ first, from the unnormalised weights.
+
+    With the wall estimated (and no statistics of the wall) the step has left exp(lw − 0)·1 in
+    scratch.weights, block by block (:func:`csfilter._kernels.step._chunk`): those are the weights, to the bit, when every block
+    was summed relative to log-weight 0 (its C_TOP 0, so top = 0) and the weights were not reset;
+    a block summed again relative to its own maximum (C_TOP ≠ 0) overwrote its slots, so then
+    they are formed again here."""
     wbuf = scratch.weights
     if method.mapped:
-        _weights(tr, ps.log_weights, top, 1.0, wbuf, par)
+        kept = not reset and wmap.stats.shape[1] == 0  # as _chunk keeps them
+        cstat = scratch.chunk_stats
+        for b in range((wbuf.shape[0] + BLOCK - 1) // BLOCK):
+            kept &= cstat[b, C_TOP] == 0.0
+        if not kept:
+            _weights(tr, ps.log_weights, top, 1.0, wbuf, par)
         _map_stats(tr, wmap, wbuf, sw, params, prior, mscratch.hist, o_, mscratch.lo, mscratch.hi)
         if normalised:
             inv = 1.0 / sw
@@ -398,7 +416,9 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
         _record(
             o_, r, uk, o, top, acc, ess, reset, alive, log_norm_o, log_norm_in, method.force_state, params.ft_contact
         )
-        _posterior(tr, top, acc.sw, resample or do_snap, par, params, ps, wmap, prior, method, scratch, mscratch, o_)
+        _posterior(
+            tr, top, acc.sw, reset, resample or do_snap, par, params, ps, wmap, prior, method, scratch, mscratch, o_
+        )
         if not resample:
             shift = top + math.log(acc.sw)
         if do_snap:

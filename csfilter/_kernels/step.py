@@ -288,11 +288,18 @@ def _chunk_size(n, n_chunks):  # type: ignore[no-untyped-def]
 
 
 @kernel(**OPTS, inline="always")
-def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """One step of the particles lo … hi−1 of trial tr (lo a multiple of BLOCK), block by block
     while each block is in cache: draw its normals (step ``stp``, Philox key (k0, k1)), move and
     weight its particles, sum them (:func:`_fold`'s sums); then cstat[b] ← block b's sums (C_*).
-    nbuf (≥ noise_dims, BLOCK) and wblk (2·BLOCK,) are this chunk's own scratch. Inlined where a
+    nbuf (≥ noise_dims, BLOCK) and wblk (2·BLOCK,) are this chunk's own scratch. With the wall
+    estimated (``method.mapped``) and no statistics of the wall (``wmap.stats`` empty) a block's
+    weights go to its own slots of ``wout`` (the trial's (N,) Scratch.weights) instead of wblk:
+    the map's posterior reads exactly these weights (exp(lw − 0)·1 is exp(lw − top)·1 when
+    top = 0), so :func:`csfilter._kernels.drivers._posterior` need not form them again (at 1e4,
+    one thread: 0.93-0.94x main's CPU time with the map naive or Liu-West). Not with the
+    statistics (the default "gibbs"): there the same change made the 150-particle run 1.3-1.5x
+    slower (CPU time, interleaved, the same bits), for a reason not found. Inlined where a
     trial has one chunk (a call would pass every field of the bundles, each step);
     :func:`_chunk_task` is its call of its own.
 
@@ -308,6 +315,7 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
     (:func:`_block_sums_m2`; the block's weights wait in the other half of wblk): the same
     operations in the same order as :func:`_fold`'s, two chains of additions side by side."""
     fs = method.force_state
+    keep = method.mapped and wmap.stats.shape[1] == 0  # see the docstring; not with the wall's statistics
     p0 = lo  # the block before, particles p0 … p1−1 (none yet), its sums, mean and live count
     p1 = lo
     psums = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -318,8 +326,12 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
         b1 = min(hi, b0 + BLOCK)
         _draw(k0, k1, stp, b0, b1 - b0, nbuf, method.noise_dims)
         alive = _move_variant(tr, b0, b1, b0, shift, nbuf, r, uk, o, params, ps, wmap, method)
-        w = wblk[half * BLOCK : half * BLOCK + BLOCK]
-        pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
+        if keep:  # the trial's weights, kept for the map's posterior
+            w = wout[b0:b1]
+            pw = wout[p0:p1]
+        else:
+            w = wblk[half * BLOCK : half * BLOCK + BLOCK]
+            pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
         _block_weights(ps.log_weights, tr, b0, b1, 0.0, 1.0, w, b0)
         sw, sw2, sx, sv, su, sc, pm2 = _block_sums_m2(tr, b0, b1, w, ps, fs, p0, p1, pw, pmean)
         if p1 > p0:
@@ -331,7 +343,7 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
         palive = alive
         half = 1 - half
     if p1 > p0:
-        pw = wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
+        pw = wout[p0:p1] if keep else wblk[BLOCK - half * BLOCK : 2 * BLOCK - half * BLOCK]
         _block_done(tr, p0, p1, ps, pw, fs, palive, psums, pmean, _block_m2(tr, p0, p1, pw, ps.x, pmean), cstat)
 
 
@@ -353,14 +365,14 @@ def _block_done(tr, b0, b1, ps, wfree, force_state, alive, sums, mean, m2, cstat
 
 
 @kernel(**OPTS, _nrt=False)
-def _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunk` as a call of its own: what a parallel region's body may call (it must not
     write through a bundle's field itself, nor inline a kernel that does: see :mod:`.layout`)."""
-    _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat)
+    _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS, _nrt=False)
-def _chunks_serial(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunks_serial(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunk` for every chunk of trial tr (as many as nbuf has rows), one after another;
     nbuf[c] and wblk[c] chunk c's scratch."""
     n = ps.x.shape[1]
@@ -368,11 +380,11 @@ def _chunks_serial(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wma
     for c in range((n + per - 1) // per):
         lo = c * per
         hi = min(n, lo + per)
-        _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+        _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf[c], wblk[c], wout, params, ps, wmap, method, cstat)
 
 
 @kernel(**OPTS, parallel=True, _nrt=True)
-def _chunks_parallel(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
+def _chunks_parallel(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, ps, wmap, method, cstat):  # type: ignore[no-untyped-def]
     """:func:`_chunks_serial` with the chunks spread over numba's threads, handed out one at a time
     (a thread that another process slows down takes fewer chunks) when the caller sets numba's
     parallel chunk size to 1 (``numba.parallel_chunksize(1)``: set from Python, because a kernel
@@ -383,4 +395,4 @@ def _chunks_parallel(tr, shift, r, uk, o, k0, k1, stp, nbuf, wblk, params, ps, w
     for c in prange((n + per - 1) // per):
         lo = c * per
         hi = min(n, lo + per)
-        _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf[c], wblk[c], params, ps, wmap, method, cstat)
+        _chunk_task(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf[c], wblk[c], wout, params, ps, wmap, method, cstat)

@@ -347,6 +347,29 @@ def test_the_quantiles_match_the_weighted_particles() -> None:
     assert checked == 105
 
 
+@pytest.mark.parametrize("touched_move", ["liu-west", "gibbs"])
+def test_a_block_of_tiny_weights_enters_the_posterior_at_its_true_weight(touched_move: str) -> None:
+    """The step keeps each block's weights for the map's posterior, but a block whose weights are
+    all tiny (Σw < 1e-140) is summed again relative to its own maximum, over those same slots: the
+    posterior must then form the weights again. Of 2 blocks, the second carries walls 1 m further
+    at log-weight −400: the mean wall and the weights are the first block's."""
+    p = Params.from_dict({**BASE, "particles": 1024, "ess_threshold": 0.0, "map_touched_move": touched_move})
+    traj = simulate(p, 1, 4)
+    pf = ParticleFilter("nipf", "rigid", p, seed=4, trial_ids=1, estimate_map=True)
+    pf.initialize(traj.obs[:, 0], traj.reading[:, 0])
+    pf.particles.log_weights[0, :512] = -math.log(512.0)
+    pf.particles.log_weights[0, 512:] = -400.0
+    pf.map_state.theta[layout.WALL_ROW, 0, 512:] += 1.0
+    out, snap = pf.step(traj.reading[:, :1], traj.obs[:, 1:2], snapshot=True)
+    assert snap is not None
+    w = np.exp(pf.particles.log_weights[0])  # normalised after the step (no resampling)
+    assert 0.0 < w[512:].sum() < 1e-140 and w[:512].sum() > 0.5
+    np.testing.assert_allclose(snap[0, 0, :, 2], w, rtol=1e-12, atol=0.0)
+    walls = pf.map_state.theta[layout.WALL_ROW, 0]
+    mean = out[0, 0, pf.out_fields.index("wall_mean")]
+    np.testing.assert_allclose(mean, np.average(walls, weights=w), rtol=1e-12)
+
+
 def test_estimating_the_wall_uses_the_same_noise_and_resampling_streams() -> None:
     """A very narrow wall prior far from the palm: the map never matters, so the estimated-wall
     filter must step exactly like the known-wall one (its own draws come from another stream)."""
