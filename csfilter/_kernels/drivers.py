@@ -84,7 +84,8 @@ def _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap
     """Step every chunk of trial tr (draw, move and weigh its particles, sum their blocks) at step
     ``stp`` under the trial's key (k0, k1) → scratch.chunk_stats; on numba's threads if ``par``.
     ``first``: chunk 0's scratch, looked up once per block (one chunk is the usual case). With the
-    wall estimated every block's weights exp(lw − 0) are left in scratch.weights (:func:`_chunk`)."""
+    wall estimated and no statistics of the wall, every block's weights exp(lw − 0) are left in
+    scratch.weights (:func:`_chunk`)."""
     n = ps.x.shape[1]
     cstat = scratch.chunk_stats
     nbuf = scratch.normals
@@ -148,8 +149,9 @@ def _posterior(tr, top, sw, reset, normalised, par, params, ps, wmap, prior, met
     posterior into o_ first, from the unnormalised weights.
 
     With the wall estimated (and no statistics of the wall) the step has left exp(lw − 0)·1 in
-    scratch.weights, block by block (:func:`csfilter._kernels.step._chunk`): those are the weights, to the bit, when every block
-    was summed relative to log-weight 0 (its C_TOP 0, so top = 0) and the weights were not reset;
+    scratch.weights, block by block (:func:`csfilter._kernels.step._chunk`): those are the
+    weights, to the bit, when every block was summed relative to log-weight 0 (its C_TOP 0, so
+    top = 0) and the weights were not reset;
     a block summed again relative to its own maximum (C_TOP ≠ 0) overwrote its slots, so then
     they are formed again here."""
     wbuf = scratch.weights

@@ -296,10 +296,11 @@ def _chunk(tr, lo, hi, shift, r, uk, o, k0, k1, stp, nbuf, wblk, wout, params, p
     estimated (``method.mapped``) and no statistics of the wall (``wmap.stats`` empty) a block's
     weights go to its own slots of ``wout`` (the trial's (N,) Scratch.weights) instead of wblk:
     the map's posterior reads exactly these weights (exp(lw − 0)·1 is exp(lw − top)·1 when
-    top = 0), so :func:`csfilter._kernels.drivers._posterior` need not form them again (at 1e4,
-    one thread: 0.93-0.94x main's CPU time with the map naive or Liu-West). Not with the
-    statistics (the default "gibbs"): there the same change made the 150-particle run 1.3-1.5x
-    slower (CPU time, interleaved, the same bits), for a reason not found. Inlined where a
+    top = 0), so :func:`csfilter._kernels.drivers._posterior` need not form them again (full
+    runs, one thread, CPU time interleaved with the step before: 0.86-0.90x at 1e4 and
+    0.87-0.88x at 150 with the map naive or Liu-West, the same bits). Not with the statistics
+    (the default "gibbs"): there the same change made the 150-particle run 1.3-1.5x slower, for
+    a reason not found (no loop lost its vectors). Inlined where a
     trial has one chunk (a call would pass every field of the bundles, each step);
     :func:`_chunk_task` is its call of its own.
 
