@@ -29,7 +29,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, NoReturn
 
 import httpx
 
@@ -70,8 +70,7 @@ class LiveServer:
         reader.start()
         reader.join(self.timeout)
         if not port_line or not port_line[0].strip().isdigit():
-            self.stop()
-            raise RuntimeError(f"the server did not report its port; stderr:\n{self.log()}")
+            self._give_up("the server did not report its port")
         self.port = int(port_line[0])
         self.url = f"http://127.0.0.1:{self.port}"
         deadline = time.monotonic() + self.timeout
@@ -82,9 +81,15 @@ class LiveServer:
             except httpx.TransportError:
                 pass
             if self.process.poll() is not None or time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError(f"the server did not answer {self.ready_path}; stderr:\n{self.log()}")
+                self._give_up(f"the server did not answer {self.ready_path}")
             time.sleep(0.05)
+
+    def _give_up(self, why: str) -> NoReturn:
+        """A start that failed: stop the child and close its log file (``__exit__`` never runs when
+        ``__enter__`` raises, and an unclosed file surfaces later as a ResourceWarning in whichever
+        test the garbage collector happens to run in), then raise with its stderr."""
+        self.__exit__(None, None, None)
+        raise RuntimeError(f"{why}; stderr:\n{self._log}")
 
     def stop(self) -> None:
         p = self.process
