@@ -36,7 +36,7 @@ from csfilter import kernel_cache
 
 HERE = Path(__file__).resolve().parent
 SMALL = ("csfilter.scenario", "csfilter.kalman")
-TIMEOUT = 300  # s: a bound on any child (a full compile takes 100–130 s on a loaded 2-core machine)
+TIMEOUT = 300  # s: a bound on any child (no test here compiles the particle filters: 197–276 s on this 2-core machine)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -368,8 +368,8 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
 
     The damaged group is the truth simulation's (``csfilter.scenario``, which the example's run
     loads first): the lock, the checks and the rebuild are the same code for every group, and a
-    damaged particle-filter group would add a full compile of ~110 s to every CI run, which
-    ``test_serve_opens_its_port_at_once…`` already pays (from an empty cache)."""
+    damaged particle-filter group would add a full compile (200-300 s here) to every CI run; the
+    session start compiles that group from an empty cache once per run."""
     code = _readme_python()
     folders = copy_groups(tmp_path, ("csfilter._kernels", "csfilter.resampling", *SMALL))
     _truncate(folders["csfilter.scenario"])  # the truth simulation's compiled data, cut in half
@@ -401,7 +401,20 @@ def test_readme_python_example_in_two_processes_started_together_on_a_broken_cac
 @pytest.mark.server
 @pytest.mark.browser
 def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_ready(tmp_path: Path, browser: Any) -> None:
-    n_kernels = sum(len(g.kernels) for g in kernel_cache.groups())
+    """A first start, from a cache that lacks every group but the particle filters' (copied from
+    the session's: compiling that one again cost 200-300 s of every CI run on this 2-core machine,
+    and the session start has just compiled it from an empty cache through the same code). The
+    test holds the lock of the first group the server must compile, as another process compiling
+    it would, so that the compiling phase lasts while the port, the 503s and the page's progress
+    are checked; then it lets go, and the server compiles the rest itself and becomes ready."""
+    from filelock import FileLock
+
+    copy_groups(tmp_path, ("csfilter._kernels",))
+    todo = [g for g in kernel_cache._order(kernel_cache.groups()) if g.module != "csfilter._kernels"]
+    n_kernels = sum(len(g.kernels) for g in todo)
+    (tmp_path / todo[0].folder.name).mkdir()
+    held = FileLock(str(tmp_path / todo[0].folder.name / kernel_cache.LOCK))
+    held.acquire(timeout=0)
     port = free_port()
     url = f"http://127.0.0.1:{port}"
     t0 = time.monotonic()
@@ -446,6 +459,7 @@ def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_read
         )
         m = re.fullmatch(r"compiling the filter kernels \(first start\): (\d+) of (\d+)", shown[0])
         assert m and int(m.group(1)) == shown[1] and int(m.group(2)) == shown[2] == n_kernels, shown
+        held.release()  # the "other process" is done: the server compiles the groups itself
 
         statuses = []
         while True:  # every answer until ready is a 503; then the runs API works
@@ -461,12 +475,15 @@ def test_serve_opens_its_port_at_once_and_answers_503_until_the_kernels_are_read
         page.wait_for_function("window.csf && window.csf.run", timeout=60_000)
         ctx.close()
     finally:
+        held.release()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     lines = out.splitlines()
     assert any(f"dashboard at {url}/" in ln for ln in lines), out
     progress = [ln for ln in err.splitlines() if "compiling the filter kernels (first start):" in ln]
-    assert progress and f": 0 of {n_kernels} (progress at {url}/)" in progress[0], err
+    # the first line: nothing compiled yet, waiting for the lock's holder, and where to watch
+    first_line = f": 0 of {n_kernels} (by csfilter another process; waiting for it) (progress at {url}/)"
+    assert progress and first_line in progress[0], err
     assert "Traceback" not in err, err
     for f in tmp_path.iterdir():
         verify_folder(f)
