@@ -80,6 +80,9 @@ PRELOAD = f"{__package__}.preload"  # the name this package has here: app (a che
 START_TIMEOUT_S = 300.0
 """Longest wait for the embedded cluster's workers at start. Each loads the kernels before it
 registers: seconds from a warm cache, minutes when the machine is loaded."""
+WAIT_SLICE_S = 0.5
+"""The wait for the workers at start is taken in slices this long, so that a server told to stop
+meanwhile stops waiting (``embedded_cluster``'s ``cancel``)."""
 
 
 class ClusterError(ClusterUnavailable):
@@ -191,9 +194,13 @@ class Cluster:
         start_timeout: float = START_TIMEOUT_S,
         replace_s: float = 60.0,
         hang_s: float = 30.0,
+        cancel: threading.Event | None = None,
     ) -> Cluster:
         """Start a ``LocalCluster`` of ``workers`` batch worker processes (plus ``small_workers``
-        that take only small runs) on 127.0.0.1, each preloaded with the kernels."""
+        that take only small runs) on 127.0.0.1, each preloaded with the kernels. Once ``cancel``
+        is set (the server is stopping) the wait for the workers ends within WAIT_SLICE_S and the
+        cluster is closed: a Ctrl-C reaches the whole process group, so workers still starting
+        die with it and would never register."""
         cpus = usable_cpus()
         threads = threads or max(1, cpus // max(1, workers))
         lanes = small_workers > 0
@@ -222,6 +229,9 @@ class Cluster:
                 scheduler_kwargs=quiet_http,
             )
             try:
+                # The client first: made once workers are starting, it waits for them (seconds,
+                # with nothing that a stopping server could cut short).
+                client = Client(local, set_as_default=False)
                 for _ in range(workers):
                     local.worker_spec.update(local.new_worker_spec())
                 template = local.new_spec["options"]
@@ -230,20 +240,31 @@ class Cluster:
                     opts["env"] = {"NUMBA_NUM_THREADS": "1"}
                     local.worker_spec[f"small-{i}"] = {"cls": Nanny, "options": opts}
                 local.scale(len(local.worker_spec))  # starts them (the spec changed)
-                client = Client(local, set_as_default=False)
-                try:
-                    client.wait_for_workers(n, timeout=start_timeout)
-                except TimeoutError:
-                    got = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-                    raise ClusterError(
-                        f"the embedded Dask cluster started {got} of its {n} workers within {start_timeout:g} s; "
-                        f"each loads the filter kernels before it registers, and this machine is loaded "
-                        f"({_load()}); retry, or start fewer workers (--workers, CSFILTER_WORKERS)"
-                    ) from None
+                deadline = time.monotonic() + start_timeout
+                while True:
+                    try:
+                        client.wait_for_workers(n, timeout=max(0.05, min(WAIT_SLICE_S, deadline - time.monotonic())))
+                        break
+                    except TimeoutError:
+                        if cancel is not None and cancel.is_set():
+                            raise ClusterError(
+                                "the server is stopping: the embedded Dask cluster's start was abandoned"
+                            ) from None
+                        if time.monotonic() < deadline:
+                            continue
+                        got = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+                        raise ClusterError(
+                            f"the embedded Dask cluster started {got} of its {n} workers within {start_timeout:g} s; "
+                            f"each loads the filter kernels before it registers, and this machine is loaded "
+                            f"({_load()}); retry, or start fewer workers (--workers, CSFILTER_WORKERS)"
+                        ) from None
                 ttl = str(dask.config.get("distributed.scheduler.worker-ttl"))
             except BaseException:
-                with contextlib.suppress(Exception):
-                    local.close()
+                if cancel is not None and cancel.is_set():
+                    _abandon(client, local)
+                else:
+                    with contextlib.suppress(Exception):
+                        local.close()
                 raise
         self = cls(client, local, n, lanes, ttl, replace_s=replace_s, hang_s=hang_s)
         if address is None:
@@ -525,6 +546,23 @@ def _quiet(names: tuple[str, ...]) -> Iterator[None]:
             lg.setLevel(level)
 
 
+def _abandon(client: Any, local: Any) -> None:
+    """A start given up because the server is stopping: kill the worker processes its nannies
+    started, then close the client and the cluster within seconds (a nanny whose worker died
+    while it started would otherwise hold the close for tens of seconds)."""
+    pids = [int(pid) for nanny in list(local.workers.values()) if (pid := getattr(nanny, "pid", None))]
+    with _quiet(_KILL_NOISE):
+        _kill(pids)
+        with contextlib.suppress(Exception):
+            client.close(timeout=1)
+        with contextlib.suppress(Exception):
+            local.close(timeout=1)
+        _kill(pids, wait=2.0)
+    # Not again at exit: distributed's atexit hook closes every cluster not closed yet, with 10 s
+    # more for each (measured: the server then exited 14.5 s after Ctrl-C instead of 1.7 s).
+    local.shutdown_on_close = False
+
+
 def _kill(pids: list[int], wait: float = 0.0) -> None:
     """SIGKILL each of ``pids`` still alive; then wait up to ``wait`` s for them to be gone."""
     for pid in pids:
@@ -580,8 +618,10 @@ def start(
     dashboard: str | None = "127.0.0.1:8787",
     replace_s: float = 60.0,
     hang_s: float = 30.0,
+    cancel: threading.Event | None = None,
 ) -> Cluster:
-    """Connect to ``address`` if given (an existing cluster), else start an embedded one."""
+    """Connect to ``address`` if given (an existing cluster), else start an embedded one (given up
+    once ``cancel`` is set)."""
     if address:
         return Cluster.connect(address)
     return Cluster.embedded_cluster(
@@ -591,4 +631,5 @@ def start(
         dashboard=dashboard,
         replace_s=replace_s,
         hang_s=hang_s,
+        cancel=cancel,
     )

@@ -85,6 +85,7 @@ class JobManager(WorkerMonitor):
         self._seq = 0
         self.store = ResultStore(settings.store_bytes, settings.result_ttl_s)
         self._stopping = False
+        self._stop_event = threading.Event()  # set with _stopping: an embedded start gives up
         self._loop: asyncio.AbstractEventLoop | None = None
         self._io = ThreadPoolExecutor(4, thread_name_prefix="csfilter-jobs")
         self._sweeper: asyncio.Task[None] | None = None
@@ -141,6 +142,8 @@ class JobManager(WorkerMonitor):
         try:
             cluster = self.cluster if self.cluster is not None else self._start_embedded()
         except Exception as e:
+            if self._stopping:  # the start was abandoned: stop() closes the rest
+                return
             log.error("the Dask cluster could not be started: %s", e)
             with self._lock:
                 self._start_error = f"the job system's Dask cluster could not be started: {type(e).__name__}: {e}"
@@ -165,6 +168,7 @@ class JobManager(WorkerMonitor):
             dashboard=dashboard,
             replace_s=s.worker_replace_s,
             hang_s=s.worker_hang_s,
+            cancel=self._stop_event,
         )
 
     def _attach(self, cluster: Cluster) -> None:
@@ -209,6 +213,7 @@ class JobManager(WorkerMonitor):
         """Cancel queued and running jobs, then close the client (and the embedded cluster)."""
         with self._lock:
             self._stopping = True
+            self._stop_event.set()
             live = [j for j in self._jobs.values() if not j.terminal]
             running = [j.id for j in live if j.status == "running"]
             for job in live:
@@ -218,7 +223,7 @@ class JobManager(WorkerMonitor):
             self._sweeper.cancel()
         if self._starter is not None:
             with contextlib.suppress(Exception):
-                await self._starter  # a cluster still starting is closed once it is up
+                await self._starter  # a cluster still starting gives up within WAIT_SLICE_S, or is closed once up
         if self.sweeps is not None:
             await self.sweeps.stop()
         self._monitor_stop.set()

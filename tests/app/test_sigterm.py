@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import psutil
@@ -53,6 +54,13 @@ def stop(proc: subprocess.Popen[str]) -> tuple[float, str]:
         _, err = proc.communicate()
         raise AssertionError("still running 60 s after SIGTERM") from None
     return time.monotonic() - t0, err
+
+
+def _argv(p: psutil.Process) -> list[str]:
+    try:
+        return list(p.cmdline())
+    except psutil.Error:
+        return []
 
 
 def _cmdline(pid: int) -> str:
@@ -125,4 +133,59 @@ def test_serve_exits_within_5_s_of_sigterm_with_a_job_running() -> None:
     assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, err[-2000:])
     assert "Traceback" not in err, err[-3000:]
     assert took < 5.0, took
+    wait_until(lambda: not children_alive(kids), 5, f"no process left: {children_alive(kids)}")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_serve_signalled_with_its_process_group_while_its_workers_start_exits_and_leaves_no_process(sig: int) -> None:
+    """Ctrl-C in a terminal signals the whole foreground process group: the server, and the worker
+    processes its embedded cluster is starting, which then die before they register. The server
+    waited for them until its start timeout (300 s; measured: still running 60 s after the
+    signal). Now the wait is cut short once the server stops: it exited 2.3–2.8 s after a Ctrl-C on
+    an idle machine; the bound is 10 s (under the CI's hog too)."""
+    port = free_port()
+    env = dict(os.environ, CSFILTER_WORKERS="1", CSFILTER_DASK_DASHBOARD="none", PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [EXE, "serve", "--host", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,  # its own process group, as a terminal's foreground job has
+    )
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+
+            def workers_starting() -> dict[str, Any] | None:
+                """The health while a worker process exists that has not registered yet."""
+                spawned = any("spawn_main" in " ".join(_argv(k)) for k in psutil.Process(proc.pid).children())
+                try:
+                    doc: dict[str, Any] = c.get("/api/health").json()
+                except (httpx.TransportError, ValueError):
+                    return None
+                if doc.get("status") == "ok" or (spawned and doc.get("status") == "starting"):
+                    return doc
+                return None
+
+            doc = wait_until(workers_starting, 240, "a worker process to start", every=0.02)
+        assert doc["status"] == "starting" and doc["workers"]["registered"] == 0, (
+            f"the workers registered before the test saw them start, nothing to interrupt: {doc}"
+        )
+        kids = [k.pid for k in psutil.Process(proc.pid).children(recursive=True)]
+        t0 = time.monotonic()
+        os.killpg(proc.pid, sig)
+        try:
+            _, err = proc.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            raise AssertionError("still running 60 s after the signal") from None
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    print(
+        f"\ncsfilter serve exited {took:.2f} s after {signal.Signals(sig).name} to its group (load {os.getloadavg()[0]:.1f})"
+    )
+    assert proc.returncode in (0, -signal.SIGTERM), (proc.returncode, err[-2000:])
+    assert took < 10.0, (took, err[-2000:])
     wait_until(lambda: not children_alive(kids), 5, f"no process left: {children_alive(kids)}")

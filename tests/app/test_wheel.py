@@ -78,8 +78,13 @@ def test_the_wheel_installs_into_a_fresh_venv_and_serves_the_dashboard(tmp_path:
     made = _run([sys.executable, "-m", "venv", str(venv)], timeout=120, env=_clean_env())
     assert made.returncode == 0, made.stderr
     py = venv / "bin" / "python"
+    # --no-compile: no .pyc for the dependencies (numba, scipy, dask, …), 36 → 20 s of the install;
+    # the one server started from it compiles what it imports in memory.
     installed = _run(
-        [str(py), "-m", "pip", "install", "-q", str(wheel)], timeout=INSTALL_TIMEOUT_S, cwd=tmp_path, env=_clean_env()
+        [str(py), "-m", "pip", "install", "-q", "--no-compile", str(wheel)],
+        timeout=INSTALL_TIMEOUT_S,
+        cwd=tmp_path,
+        env=_clean_env(),
     )
     if installed.returncode != 0 and _OFFLINE.search(installed.stderr):
         missing(f"no package index or cache reachable to install the wheel's dependencies: {installed.stderr[-300:]}")
@@ -143,10 +148,15 @@ def test_the_wheel_installs_into_a_fresh_venv_and_serves_the_dashboard(tmp_path:
         serve_s = time.monotonic() - started - build_s - install_s
     finally:
         os.killpg(server.pid, signal.SIGTERM)  # the server we started and the workers it started
+        exited = True
         try:
             server.wait(timeout=30)
         except subprocess.TimeoutExpired:
+            exited = False
             os.killpg(server.pid, signal.SIGKILL)
             server.wait(timeout=30)
         log.close()
+    # SIGTERM to the group reaches the workers still starting too: once the server waited for
+    # them until SIGKILL (30 s here), a start it now gives up (test_sigterm)
+    assert exited, f"still running 30 s after SIGTERM: {(tmp_path / 'serve.log').read_text()[-3000:]}"
     print(f"wheel: build {build_s:.1f} s, fresh venv install {install_s:.1f} s, served in {serve_s:.1f} s")
