@@ -141,7 +141,7 @@ def test_serve_signalled_with_its_process_group_while_its_workers_start_exits_an
     """Ctrl-C in a terminal signals the whole foreground process group: the server, and the worker
     processes its embedded cluster is starting, which then die before they register. The server
     waited for them until its start timeout (300 s; measured: still running 60 s after the
-    signal). Now the wait is cut short once the server stops: it exited 2.3–2.8 s after a Ctrl-C on
+    signal). Now the wait is cut short once the server stops: it exited 1.2–2.8 s after a Ctrl-C on
     an idle machine; the bound is 10 s (under the CI's hog too)."""
     port = free_port()
     env = dict(os.environ, CSFILTER_WORKERS="1", CSFILTER_DASK_DASHBOARD="none", PYTHONUNBUFFERED="1")
