@@ -24,3 +24,28 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     ensure_compiled(line)
     line.finish()
     assert status()["state"] == "ready", status()
+
+
+# .ci/run sets this for its first pass (the README's test command): the tests marked ``timed`` then
+# run once, in its second pass under the CPU hog (load ≈ 6), not twice.
+TIMED_LATER = "CSFILTER_TIMED_LATER"
+
+
+def _timed_later(config: pytest.Config) -> bool:
+    return os.environ.get(TIMED_LATER) == "1" and not config.option.markexpr
+
+
+def pytest_report_header(config: pytest.Config) -> str | None:
+    if _timed_later(config):
+        return f"{TIMED_LATER}=1: the tests marked timed are left to .ci/run's pass under the CPU hog"
+    return None
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """With CSFILTER_TIMED_LATER=1 and no ``-m``: deselect the ``timed`` tests (the header says so)."""
+    if not _timed_later(config):
+        return
+    later = [item for item in items if item.get_closest_marker("timed") is not None]
+    if later:
+        config.hook.pytest_deselected(items=later)
+        items[:] = [item for item in items if item.get_closest_marker("timed") is None]

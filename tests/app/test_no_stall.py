@@ -9,7 +9,7 @@
   2×, and are dropped once they stay behind.
 
 The ratios are of medians measured in the same test, before and during, so they hold on a loaded
-machine (the tests carry the ``timed`` mark and run again under a CPU hog in ``.ci/run``).
+machine (the tests carry the ``timed`` mark: ``.ci/run`` runs them under a CPU hog).
 """
 
 from __future__ import annotations
