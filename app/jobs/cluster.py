@@ -48,18 +48,18 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import dask
-import psutil  # type: ignore[import-untyped]  # a dependency of distributed
 from distributed import Client, LocalCluster, Nanny
 from distributed.core import Status
 
 from csfilter.extensions import ClusterUnavailable
 
 from ..settings import usable_cpus
+from .procs import KILL_NOISE, abandon, kill, load_text, quiet
 from .tasks import PrepareWorker
 from .watchdog import Watchdog
 
@@ -240,28 +240,11 @@ class Cluster:
                     opts["env"] = {"NUMBA_NUM_THREADS": "1"}
                     local.worker_spec[f"small-{i}"] = {"cls": Nanny, "options": opts}
                 local.scale(len(local.worker_spec))  # starts them (the spec changed)
-                deadline = time.monotonic() + start_timeout
-                while True:
-                    try:
-                        client.wait_for_workers(n, timeout=max(0.05, min(WAIT_SLICE_S, deadline - time.monotonic())))
-                        break
-                    except TimeoutError:
-                        if cancel is not None and cancel.is_set():
-                            raise ClusterError(
-                                "the server is stopping: the embedded Dask cluster's start was abandoned"
-                            ) from None
-                        if time.monotonic() < deadline:
-                            continue
-                        got = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-                        raise ClusterError(
-                            f"the embedded Dask cluster started {got} of its {n} workers within {start_timeout:g} s; "
-                            f"each loads the filter kernels before it registers, and this machine is loaded "
-                            f"({_load()}); retry, or start fewer workers (--workers, CSFILTER_WORKERS)"
-                        ) from None
+                _wait_for_workers(client, n, start_timeout, cancel)
                 ttl = str(dask.config.get("distributed.scheduler.worker-ttl"))
             except BaseException:
                 if cancel is not None and cancel.is_set():
-                    _abandon(client, local)
+                    abandon(client, local)
                 else:
                     with contextlib.suppress(Exception):
                         local.close()
@@ -509,15 +492,15 @@ class Cluster:
             self._closed = True
         self._stop_watch.set()
         pids = list(self.worker_pids().values())
-        with _quiet(_KILL_NOISE) if fast else contextlib.nullcontext():
+        with quiet(KILL_NOISE) if fast else contextlib.nullcontext():
             if fast:
-                _kill(pids)
+                kill(pids)
             with contextlib.suppress(Exception):
                 self.client.close(timeout=3 if fast else 10)
             if self.local is not None:
                 with contextlib.suppress(Exception):
                     self.local.close(timeout=3 if fast else 20)
-            _kill(pids, wait=2.0)
+            kill(pids, wait=2.0)
         if self._watcher is not None and self._watcher is not threading.current_thread():
             self._watcher.join(2)
 
@@ -526,66 +509,25 @@ _GAVE_UP = frozenset({Status.closed, Status.closing, Status.failed, Status.closi
 _GAVE_UP_GRACE_S = 5.0  # a nanny that is closing may still be restarting its worker
 
 
-# What the scheduler logs, with a traceback, when it writes to a worker that a fast close has just
-# killed on purpose ("Batched Comm Closed", CommClosedError): the expected end of that worker, not
-# a fault, and a traceback in the log of a server stopping normally reads as one.
-_KILL_NOISE = ("distributed.batched", "distributed.comm", "distributed.core")
-
-
-@contextlib.contextmanager
-def _quiet(names: tuple[str, ...]) -> Iterator[None]:
-    """Only errors from the loggers ``names`` while the block runs; their levels restored after."""
-    loggers = [logging.getLogger(n) for n in names]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.ERROR)
-    try:
-        yield
-    finally:
-        for lg, level in zip(loggers, levels, strict=True):
-            lg.setLevel(level)
-
-
-def _abandon(client: Any, local: Any) -> None:
-    """A start given up because the server is stopping: kill the worker processes its nannies
-    started, then close the client and the cluster within seconds (a nanny whose worker died
-    while it started would otherwise hold the close for tens of seconds)."""
-    pids = [int(pid) for nanny in list(local.workers.values()) if (pid := getattr(nanny, "pid", None))]
-    with _quiet(_KILL_NOISE):
-        _kill(pids)
-        with contextlib.suppress(Exception):
-            client.close(timeout=1)
-        with contextlib.suppress(Exception):
-            local.close(timeout=1)
-        _kill(pids, wait=2.0)
-    # Not again at exit: distributed's atexit hook closes every cluster not closed yet, with 10 s
-    # more for each (measured: the server then exited 14.5 s after Ctrl-C instead of 1.7 s).
-    local.shutdown_on_close = False
-
-
-def _kill(pids: list[int], wait: float = 0.0) -> None:
-    """SIGKILL each of ``pids`` still alive; then wait up to ``wait`` s for them to be gone."""
-    for pid in pids:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.kill(pid, signal.SIGKILL)
-    deadline = time.monotonic() + wait
-    while wait and time.monotonic() < deadline and any(psutil.pid_exists(p) and _alive(p) for p in pids):
-        time.sleep(0.05)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        return bool(psutil.Process(pid).status() != psutil.STATUS_ZOMBIE)
-    except psutil.NoSuchProcess:
-        return False
-
-
-def _load() -> str:
-    try:
-        one, _, _ = os.getloadavg()
-    except OSError:
-        return "load unknown"
-    return f"load average {one:.1f} on {os.cpu_count() or 1} CPUs"
+def _wait_for_workers(client: Any, n: int, timeout: float, cancel: threading.Event | None) -> None:
+    """Until ``n`` workers registered, in slices of WAIT_SLICE_S: ClusterError after ``timeout``
+    s, or at once when ``cancel`` is set (the server is stopping)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            client.wait_for_workers(n, timeout=max(0.05, min(WAIT_SLICE_S, deadline - time.monotonic())))
+            return
+        except TimeoutError:
+            if cancel is not None and cancel.is_set():
+                raise ClusterError("the server is stopping: the embedded Dask cluster's start was abandoned") from None
+            if time.monotonic() < deadline:
+                continue
+            got = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+            raise ClusterError(
+                f"the embedded Dask cluster started {got} of its {n} workers within {timeout:g} s; "
+                f"each loads the filter kernels before it registers, and this machine is loaded "
+                f"({load_text()}); retry, or start fewer workers (--workers, CSFILTER_WORKERS)"
+            ) from None
 
 
 def _plugin_failure(e: BaseException, version: str) -> str:
@@ -598,7 +540,7 @@ def _plugin_failure(e: BaseException, version: str) -> str:
     if isinstance(e, (OSError, TimeoutError)) or type(e).__name__ in ("CommClosedError", "StreamClosedError"):
         return (
             f"a Dask worker left or did not answer while it was being prepared ({type(e).__name__}: {e}); "
-            f"workers that are restarted or starved on a loaded machine ({_load()}) answer late: retry"
+            f"workers that are restarted or starved on a loaded machine ({load_text()}) answer late: retry"
         )
     return f"the Dask workers could not be prepared for csfilter ({type(e).__name__}: {e})"
 
