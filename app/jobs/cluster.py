@@ -228,9 +228,10 @@ class Cluster:
                 preload=[PRELOAD],
                 scheduler_kwargs=quiet_http,
             )
+            client: Client | None = None
             try:
-                # The client first: made once workers are starting, it waits for them (seconds,
-                # with nothing that a stopping server could cut short).
+                # The client before the workers: made after them, it would wait for them itself
+                # (seconds), where a stopping server could not cut the wait short.
                 client = Client(local, set_as_default=False)
                 for _ in range(workers):
                     local.worker_spec.update(local.new_worker_spec())
@@ -249,6 +250,7 @@ class Cluster:
                     with contextlib.suppress(Exception):
                         local.close()
                 raise
+        assert client is not None
         self = cls(client, local, n, lanes, ttl, replace_s=replace_s, hang_s=hang_s)
         if address is None:
             self._dashboard = (None,)  # its HTTP server serves no dashboard

@@ -34,15 +34,16 @@ def quiet(names: tuple[str, ...]) -> Iterator[None]:
             lg.setLevel(level)
 
 
-def abandon(client: Any, local: Any) -> None:
+def abandon(client: Any | None, local: Any) -> None:
     """A start given up because the server is stopping: kill the worker processes its nannies
     started, then close the client and the cluster within seconds (a nanny whose worker died
     while it started would otherwise hold the close for tens of seconds)."""
     pids = [int(pid) for nanny in list(local.workers.values()) if (pid := getattr(nanny, "pid", None))]
     with quiet(KILL_NOISE):
         kill(pids)
-        with contextlib.suppress(Exception):
-            client.close(timeout=1)
+        if client is not None:
+            with contextlib.suppress(Exception):
+                client.close(timeout=1)
         with contextlib.suppress(Exception):
             local.close(timeout=1)
         kill(pids, wait=2.0)
