@@ -170,7 +170,10 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
         "CSFILTER_WORKERS": "1",
         "CSFILTER_MAX_QUEUED": "1",
         "CSFILTER_SYNC_WORK": "3e8",
-        "CSFILTER_SYNC_TIMEOUT_S": "0.3",
+        # A small run must be answered within it, a long one must outlast it: 1.5 s sits between the
+        # 100-step run (0.28 s through the cluster at load 8; 0.3 s failed a rehearsal) and the long
+        # ones (400,000 steps: 7.8 s on one idle thread)
+        "CSFILTER_SYNC_TIMEOUT_S": "1.5",
         "CSFILTER_MAX_PARTICLE_STATES": "500",
     }
     from websockets.sync.client import connect
@@ -244,9 +247,9 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
             "filters": ["nipf"],
             "models": ["rigid"],
             "trials": 3,
-            "params": {"steps": 200_000, "particles": 100},
+            "params": {"steps": 400_000, "particles": 100},
             "traces": "none",
-        }  # 6e7: ~3 s; "small" here (CSFILTER_SYNC_WORK 3e8) unless background
+        }  # 1.2e8: ~8 s; "small" here (CSFILTER_SYNC_WORK 3e8) unless background
         ids: list[str] = []
         small_ids: list[str] = []
         try:
@@ -263,7 +266,7 @@ def test_exports_and_lanes_go_through_the_job_system(tmp_path: Path) -> None:
             assert r.status_code == 200, r.text
             # fill the small lane: one small run on its worker, one waiting (the small queue of 1)
             for seed in (4, 5):
-                r = c.post("/api/runs", json={**long, "seed": seed})  # answers 202 after the 0.3 s sync timeout
+                r = c.post("/api/runs", json={**long, "seed": seed})  # answers 202 after the 1.5 s sync timeout
                 assert r.status_code == 202, r.text
                 small_ids.append(r.json()["id"])
                 if seed == 4:
