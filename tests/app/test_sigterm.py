@@ -43,16 +43,23 @@ GRID = {
 }
 
 
-def stop(proc: subprocess.Popen[str]) -> tuple[float, str]:
-    """SIGTERM ``proc``; the seconds until it exited, and its stderr."""
+def stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, *, group: bool = False) -> tuple[float, str]:
+    """Send ``sig`` to ``proc`` (to its whole process group if ``group``); the seconds until it
+    exited, and its stderr."""
     t0 = time.monotonic()
-    proc.send_signal(signal.SIGTERM)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     try:
         _, err = proc.communicate(timeout=60)
     except subprocess.TimeoutExpired:
-        proc.kill()
+        if group:
+            os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            proc.kill()
         _, err = proc.communicate()
-        raise AssertionError("still running 60 s after SIGTERM") from None
+        raise AssertionError(f"still running 60 s after {signal.Signals(sig).name}") from None
     return time.monotonic() - t0, err
 
 
@@ -172,13 +179,7 @@ def test_serve_signalled_with_its_process_group_while_its_workers_start_exits_an
             f"the workers registered before the test saw them start, nothing to interrupt: {doc}"
         )
         kids = [k.pid for k in psutil.Process(proc.pid).children(recursive=True)]
-        t0 = time.monotonic()
-        os.killpg(proc.pid, sig)
-        try:
-            _, err = proc.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            raise AssertionError("still running 60 s after the signal") from None
-        took = time.monotonic() - t0
+        took, err = stop(proc, sig, group=True)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
