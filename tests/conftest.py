@@ -48,4 +48,4 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     later = [item for item in items if item.get_closest_marker("timed") is not None]
     if later:
         config.hook.pytest_deselected(items=later)
-        items[:] = [item for item in items if item.get_closest_marker("timed") is None]
+        items[:] = [item for item in items if item not in later]

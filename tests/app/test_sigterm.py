@@ -63,13 +63,6 @@ def stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM, *, group: bool 
     return time.monotonic() - t0, err
 
 
-def _argv(p: psutil.Process) -> list[str]:
-    try:
-        return list(p.cmdline())
-    except psutil.Error:
-        return []
-
-
 def _cmdline(pid: int) -> str:
     try:
         return f"{pid}: {' '.join(psutil.Process(pid).cmdline()[:4])}"
@@ -165,7 +158,7 @@ def test_serve_signalled_with_its_process_group_while_its_workers_start_exits_an
 
             def workers_starting() -> dict[str, Any] | None:
                 """The health while a worker process exists that has not registered yet."""
-                spawned = any("spawn_main" in " ".join(_argv(k)) for k in psutil.Process(proc.pid).children())
+                spawned = any("spawn_main" in _cmdline(k.pid) for k in psutil.Process(proc.pid).children())
                 try:
                     doc: dict[str, Any] = c.get("/api/health").json()
                 except (httpx.TransportError, ValueError):
