@@ -14,6 +14,7 @@ as :mod:`csfilter.resampling`. One job per module:
 - :mod:`.wallmap`: the wall map's posterior and its move after each resampling;
 - :mod:`.wallstats`: the rigid wall's sufficient statistics per particle and the exact (Gibbs)
   move of a touched particle's wall they allow (``map_touched_move`` "gibbs");
+- :mod:`.wallthreads`: that exact move over blocks of particles on numba's threads (the same bits);
 - :mod:`.drivers`: the step loop over blocks of steps and trials, read as its stages
   (``pf_block``), and its working arrays;
 - :mod:`.philox`: the counter-based random numbers (Philox4x32-10, Box–Muller), inlined;
@@ -32,6 +33,6 @@ from ..kernel_cache import group_package
 
 group_package(__name__)
 
-from . import drivers, fastmath, fold, layout, philox, pool, step, wallmap, wallstats  # noqa: E402
+from . import drivers, fastmath, fold, layout, philox, pool, step, wallmap, wallstats, wallthreads  # noqa: E402
 
-__all__ = ["drivers", "fastmath", "fold", "layout", "philox", "pool", "step", "wallmap", "wallstats"]
+__all__ = ["drivers", "fastmath", "fold", "layout", "philox", "pool", "step", "wallmap", "wallstats", "wallthreads"]

@@ -73,7 +73,8 @@ from .layout import (
 from .philox import RESAMPLE, uniforms2
 from .step import _chunk, _chunks_parallel, _chunks_serial
 from .wallmap import _map_moments, _map_move, _map_phase, _map_range, _map_stats, _map_walk
-from .wallstats import stats_after, stats_copy, stats_move
+from .wallstats import stats_copy
+from .wallthreads import wall_stats_after, wall_stats_move
 
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 _SNAP_MAP = len(SNAP_FIELDS)  # the first map column of a snapshot
@@ -364,7 +365,7 @@ def _resample(tr, params, ps, wmap, prior, method, scratch, mscratch, key, par):
         mstat = mscratch.moments
         _map_move(tr, wmap, ps, key, params, prior, mstat, method.compliant, mscratch.lo, mscratch.hi, mscratch.hist)
         if wmap.stats.shape[1] > 0:  # map_touched_move "gibbs": pinned walls from their statistics
-            stats_move(tr, wmap, ps, key, params, prior, counts, mscratch.lo, mscratch.hi, mscratch.hist)
+            wall_stats_move(tr, wmap, ps, key, params, prior, counts, mscratch.lo, mscratch.hi, mscratch.hist, par)
     elif method.mapped:
         _map_range(tr, wmap, prior, mscratch.lo, mscratch.hi)
     ps.unique[tr] = _distinct_lineages(tr, ps.lineage, counts)
@@ -406,7 +407,7 @@ def _run_steps(tr, params, ps, wmap, prior, method, streams, steps, scratch, msc
             _map_phase(tr, wmap, ps, (k0, k1, stp), params, prior, method.compliant, mscratch.lo, mscratch.hi)
         _propose_and_weigh(tr, shift, r, uk, o, k0, k1, stp, first, params, ps, wmap, method, scratch, par)
         if stats:
-            stats_after(tr, o, k0, k1, stp, params, ps, wmap)
+            wall_stats_after(tr, o, k0, k1, stp, params, ps, wmap, par)
         shift = 0.0
         top, acc, alive = _combine(scratch.chunk_stats, n_blocks)
         reset = not (top > -np.inf and top < np.inf)

@@ -44,7 +44,8 @@ nothing here runs.
 Each step the move (:func:`csfilter._kernels.step._move`, its ``stats`` loop) writes every
 particle's free prediction and input as it computes them; then two passes, each a
 loop over one trial's particles, from :mod:`.drivers`: :func:`stats_after` (after the move: the
-cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw). The copies
+cell, n and S) and :func:`stats_move` (after a resampling's map move: the Gibbs draw), over
+blocks on numba's threads in a large trial that runs on both cores (:mod:`.wallthreads`). The copies
 of a resampling carry the rows (:func:`csfilter._kernels.drivers._copy_survivors`).
 """
 
@@ -196,8 +197,8 @@ def _pinned_after(state, age, trig, swall, sn, ssum, wall, x, o, has_obs):  # ty
 
 
 @kernel(**OPTS)
-def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
-    """After step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
+def stats_after(tr, lo, hi, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untyped-def]
+    """Particles lo … hi−1 of trial tr after step ``stp`` (observation ``o``, NaN: none; the free prediction and input in ST_TRIG,
     ST_U, written by the move: :func:`csfilter._kernels.step._move`'s ``stats``): a free
     particle's cell keeps its reach, its step goes to slot stp mod 2·LAG (the last 2·LAG steps, a
     ring, put in order at the contact) and its state to ST_XPREV, ST_VPREV (the next step's
@@ -205,7 +206,8 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
     that touched with the wall pushing starts
     its statistics (slot CONTACT) and draws its window (Philox under the trial's key (k0, k1)); a
     pinned one adds its observation (and fills the slots after k0, the free path continued with
-    its inputs); any other leaves the form (DIRTY)."""
+    its inputs); any other leaves the form (DIRTY). Each particle reads and writes only its own
+    rows, so ranges may run side by side (:func:`csfilter._kernels.wallthreads.wall_stats_after`)."""
     st = wmap.stats
     theta = wmap.theta
     has_obs = o == o
@@ -214,20 +216,20 @@ def stats_after(tr, o, k0, k1, stp, params, ps, wmap):  # type: ignore[no-untype
     h2m = h * hm
     ring = stp % CONTACT  # a free step's slot: the slots before the contact are a ring
     rest = _pinned_after(
-        st[ST_STATE, tr],
-        st[ST_AGE, tr],
-        st[ST_TRIG, tr],
-        st[ST_WALL, tr],
-        st[ST_N, tr],
-        st[ST_SUM, tr],
-        theta[WALL_ROW, tr],
-        ps.x[tr],
+        st[ST_STATE, tr, lo:hi],
+        st[ST_AGE, tr, lo:hi],
+        st[ST_TRIG, tr, lo:hi],
+        st[ST_WALL, tr, lo:hi],
+        st[ST_N, tr, lo:hi],
+        st[ST_SUM, tr, lo:hi],
+        theta[WALL_ROW, tr, lo:hi],
+        ps.x[tr, lo:hi],
         o,
         has_obs,
     )
     if rest == 0:
         return  # nothing left: every particle pinned for AGE_FULL steps or DIRTY
-    for i in range(ps.x.shape[1]):
+    for i in range(lo, hi):
         state = st[ST_STATE, tr, i]
         if state == DIRTY:
             continue
@@ -467,6 +469,85 @@ def _window_draw(tr, i, st, prior, sigma_o, eps, key, logm, total, base_n, base_
 REC = SPAN + 3
 
 
+@kernel(**OPTS)
+def stats_move_range(tr, lo, hi, copies, k, rec, wmap, ps, key, params, prior, counts, buf):  # type: ignore[no-untyped-def]
+    """One of :func:`stats_move`'s two passes over slots lo … hi−1: the sources (``copies``
+    false: each pinned one's window masses, its own draw, and a record of the masses in ``rec``
+    for each of its extra copies) or the dead slots (``copies``: each pinned one reads its
+    record). ``k``: the rank of the first extra copy a source in the range gives, or of the
+    range's first dead slot (counted over the slots before lo). Each particle reads and writes
+    only its own rows and its records, so ranges may run in any order or side by side
+    (:func:`csfilter._kernels.wallthreads.stats_move_parallel`): the same bits. ``buf``: scratch
+    of at least SPAN values. A call of its own: what a parallel region's body may call."""
+    st = wmap.stats
+    theta = wmap.theta
+    phi = wmap.phi
+    j = WALL_ROW
+    lo_j = prior.lo[j]
+    hi_j = prior.hi[j]
+    logit = prior.logit[j]
+    soft = prior.core_hi[j] > prior.core_lo[j]
+    sigma_o = params.obs_noise
+    eps = params.contact_tolerance
+    dead = rec.shape[0]
+    for i in range(lo, hi):
+        c = counts[i]
+        if (c == 0) != copies or c < 0:
+            continue
+        r = k
+        k += 1 if copies else c - 1
+        state = st[ST_STATE, tr, i]
+        if not (state == JUST_PINNED or state == PINNED):
+            continue
+        # every cell of the window pinned by now (v = 0): a move across cells
+        window = state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft
+        if window:
+            if copies:  # its source's masses (its rows are theirs)
+                for d in range(SPAN):
+                    buf[d] = rec[r, d]
+                total = rec[r, SPAN]
+                base_n = rec[r, SPAN + 1]
+                base_s = rec[r, SPAN + 2]
+            else:
+                total, base_n, base_s = _window_masses(tr, i, st, prior, sigma_o, eps, buf)
+                for q in range(r, min(r + c - 1, dead)):
+                    for d in range(SPAN):
+                        rec[q, d] = buf[d]
+                    rec[q, SPAN] = total
+                    rec[q, SPAN + 1] = base_n
+                    rec[q, SPAN + 2] = base_s
+            value = _window_draw(tr, i, st, prior, sigma_o, eps, key, buf, total, base_n, base_s)
+        else:
+            value = _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
+        # here, not in an inlined function of its own: that made a pinned 1e4 trial's move
+        # 320 -> 420 ns/particle (CPU time, the same bits)
+        if logit:
+            f = min(max((value - lo_j) / (hi_j - lo_j), 1e-12), 1.0 - 1e-12)
+            phi[j, tr, i] = math.log(f) - math.log1p(-f)
+            value = _map_value(phi[j, tr, i], lo_j, hi_j, True)
+        else:
+            phi[j, tr, i] = value
+        ps.x[tr, i] += value - theta[j, tr, i]
+        if state == JUST_PINNED:
+            ps.v[tr, i] = (value - st[ST_XPREV, tr, i]) / params.dt
+        theta[j, tr, i] = value
+        st[ST_WALL, tr, i] = value
+
+
+@kernel(**OPTS, inline="always")
+def stats_wall_range(tr, wmap, qlo, qhi):  # type: ignore[no-untyped-def]
+    """qlo, qhi[WALL_ROW] ← the smallest and largest wall over trial tr's particles."""
+    theta = wmap.theta
+    vlo = np.inf
+    vhi = -np.inf
+    for i in range(theta.shape[2]):
+        t = theta[WALL_ROW, tr, i]
+        vlo = min(vlo, t)
+        vhi = max(vhi, t)
+    qlo[WALL_ROW] = vlo
+    qhi[WALL_ROW] = vhi
+
+
 @kernel(**OPTS, _nrt=True)  # it allocates its copies' records
 def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
@@ -481,75 +562,18 @@ def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type
     its cost) is the same for each: it is computed once per source, and each copy then draws its
     cell and wall with its own counters. Every particle gets the same bits as drawn one by one.
 
-    Two passes in slot order: the sources (each one's masses, its own draw, a record of the
-    masses for each of its extra copies, in copy order), then the dead slots (the k-th reads the
-    k-th record). Each pass streams the rows in slot order: walking a source's copies right after
-    it (two streams of slots, far apart at 1e6) took one resampling of a pinned trial from 381 to
-    360 ns/particle at 1e6, two passes to 329-348 (at 1e4 both 334-352 -> 251-262; CPU time)."""
-    st = wmap.stats
-    theta = wmap.theta
-    phi = wmap.phi
-    j = WALL_ROW
-    lo = prior.lo[j]
-    hi = prior.hi[j]
-    logit = prior.logit[j]
-    soft = prior.core_hi[j] > prior.core_lo[j]
-    sigma_o = params.obs_noise
-    eps = params.contact_tolerance
+    Two passes in slot order (:func:`stats_move_range`): the sources (each one's masses, its own
+    draw, a record of the masses for each of its extra copies, in copy order), then the dead
+    slots (the k-th reads the k-th record). Each pass streams the rows in slot order: walking a
+    source's copies right after it (two streams of slots, far apart at 1e6) took one resampling
+    of a pinned trial from 381 to 360 ns/particle at 1e6, two passes to 329-348 (at 1e4 both
+    334-352 -> 251-262; CPU time). On numba's threads, the same bits:
+    :func:`csfilter._kernels.wallthreads.stats_move_parallel`."""
     n = ps.x.shape[1]
     dead = 0
     for i in range(n):
         dead += counts[i] == 0
     rec = np.empty((dead, REC))
     for copies in (False, True):  # the sources, then their copies
-        k = 0  # the rank of this source's first extra copy, or of this dead slot
-        for i in range(n):
-            c = counts[i]
-            if (c == 0) != copies or c < 0:
-                continue
-            r = k
-            k += 1 if copies else c - 1
-            state = st[ST_STATE, tr, i]
-            if not (state == JUST_PINNED or state == PINNED):
-                continue
-            # every cell of the window pinned by now (v = 0): a move across cells
-            window = state == PINNED and st[ST_AGE, tr, i] >= AGE_FULL and st[ST_WOK, tr, i] > 0.0 and not soft
-            if window:
-                if copies:  # its source's masses (its rows are theirs)
-                    for d in range(SPAN):
-                        buf[d] = rec[r, d]
-                    total = rec[r, SPAN]
-                    base_n = rec[r, SPAN + 1]
-                    base_s = rec[r, SPAN + 2]
-                else:
-                    total, base_n, base_s = _window_masses(tr, i, st, prior, sigma_o, eps, buf)
-                    for q in range(r, min(r + c - 1, dead)):
-                        for d in range(SPAN):
-                            rec[q, d] = buf[d]
-                        rec[q, SPAN] = total
-                        rec[q, SPAN + 1] = base_n
-                        rec[q, SPAN + 2] = base_s
-                value = _window_draw(tr, i, st, prior, sigma_o, eps, key, buf, total, base_n, base_s)
-            else:
-                value = _conditional_draw(tr, i, st, prior, sigma_o, eps, key)
-            # here, not in an inlined function of its own: that made a pinned 1e4 trial's move
-            # 320 -> 420 ns/particle (CPU time, the same bits)
-            if logit:
-                f = min(max((value - lo) / (hi - lo), 1e-12), 1.0 - 1e-12)
-                phi[j, tr, i] = math.log(f) - math.log1p(-f)
-                value = _map_value(phi[j, tr, i], lo, hi, True)
-            else:
-                phi[j, tr, i] = value
-            ps.x[tr, i] += value - theta[j, tr, i]
-            if state == JUST_PINNED:
-                ps.v[tr, i] = (value - st[ST_XPREV, tr, i]) / params.dt
-            theta[j, tr, i] = value
-            st[ST_WALL, tr, i] = value
-    vlo = np.inf
-    vhi = -np.inf
-    for i in range(n):
-        t = theta[j, tr, i]
-        vlo = min(vlo, t)
-        vhi = max(vhi, t)
-    qlo[j] = vlo
-    qhi[j] = vhi
+        stats_move_range(tr, 0, n, copies, 0, rec, wmap, ps, key, params, prior, counts, buf)
+    stats_wall_range(tr, wmap, qlo, qhi)

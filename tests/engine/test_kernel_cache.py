@@ -176,7 +176,7 @@ def test_cache_folder_is_per_user_and_keyed_by_versions_cpu_and_kernel_source(
         "<csfilter-generated-csfilter._kernels.drivers._pf_entry>": entry_source(),
     }
     files = ("_kernels/__init__.py", *(f"_kernels/{m}.py" for m in _kernels.__all__), "dynamics.py")
-    assert "layout" in _kernels.__all__ and len(files) == 11  # wallstats joined (the Gibbs move)
+    assert "layout" in _kernels.__all__ and len(files) == 12  # wallstats joined (the Gibbs move), then wallthreads
     assert key["sources"] == {
         **{n: hashlib.sha256((pkg / n).read_bytes()).hexdigest() for n in files},
         **{n: hashlib.sha256(text.encode()).hexdigest() for n, text in generated.items()},

@@ -31,6 +31,7 @@ from test_map import Case, _assert_agrees
 
 from csfilter._kernels import layout
 from csfilter._kernels import wallstats as ws
+from csfilter._kernels import wallthreads as wt
 from csfilter._kernels.layout import OUT_RESAMPLED, REACH, WALL_ROW
 from csfilter.bench.peers import make_problem
 from csfilter.filters import ParticleFilter
@@ -391,3 +392,73 @@ def test_a_sources_copies_share_its_masses_and_draw_as_one_by_one() -> None:
     assert not np.array_equal(runs[0][2], before[2], equal_nan=True)  # the walls moved
     for a, b in zip(*runs, strict=True):
         assert np.array_equal(a, b, equal_nan=True)
+
+
+def _threads_case(n: int, steps: int) -> tuple[ParticleFilter, tuple[np.ndarray, ...], tuple[Any, ...]]:
+    """A filter of n particles after ``steps`` steps, its arrays the passes write, and its key."""
+    pr = make_problem(steps=steps, particles=n)
+    pf = ParticleFilter("nipf", "rigid", pr.params, seed=0, trial_ids=1, estimate_map=True, parallel=False)
+    pf.initialize(np.array([pr.obs0]), np.array([pr.reading0]))
+    pf.step(pr.reading[None, :], pr.obs[None, :])
+    ps, wm = pf.particles, pf.map_state
+    key = (pf.streams.keys[0, 0], pf.streams.keys[0, 1], np.int64(pf.streams.step[0]))
+    return pf, (ps.x, ps.v, wm.theta, wm.phi, wm.stats), key
+
+
+def _same_bits(arrays: tuple[np.ndarray, ...], before: list[np.ndarray], serial: Any, parallel: Any) -> None:
+    """``serial`` and ``parallel`` (each returns a tuple of arrays), each from ``before``: the same
+    bits in every array, and the statistics changed."""
+    runs = []
+    for f in (serial, parallel):
+        for a, b in zip(arrays, before, strict=True):
+            a[...] = b
+        extra = list(f())
+        runs.append([a.copy() for a in arrays] + extra)
+    assert not np.array_equal(runs[0][4], before[4], equal_nan=True)  # the statistics changed
+    for a, b in zip(*runs, strict=True):
+        assert np.array_equal(a, b, equal_nan=True)
+
+
+def test_the_passes_on_numbas_threads_give_the_serial_bits() -> None:
+    """The statistics' pass after a step and the exact move after a resampling, each over blocks
+    of particles on numba's threads (:mod:`csfilter._kernels.wallthreads`, what a large trial on
+    both cores runs), give every row the bits of the serial pass: the pass in the middle of the
+    contact, where free, just-pinned and pinned particles sit side by side; the move with the
+    copy counts of a resampling once most particles take the window's draw (each copy reads its
+    source's record, which another block may have written)."""
+    n = 2 * wt.AFTER_BLOCK + 123  # several blocks of each pass
+    pf, arrays, (k0, k1, stp) = _threads_case(n, 150)
+    state = pf.map_state.stats[ws.ST_STATE, 0]
+    for s in (ws.FREE, ws.JUST_PINNED, ws.PINNED):
+        assert (state == s).sum() > 50, s  # every state, in many blocks
+    o = 0.045
+    ps, wm = pf.particles, pf.map_state
+    _same_bits(
+        arrays,
+        [a.copy() for a in arrays],
+        lambda: ws.stats_after(0, 0, n, o, k0, k1, stp, pf._params, ps, wm) or (),
+        lambda: wt._stats_after_blocks(0, o, k0, k1, stp, pf._params, ps, wm) or (),
+    )
+    pf, arrays, key = _threads_case(n, 300)
+    ps, wm = pf.particles, pf.map_state
+    w = np.exp(ps.log_weights[0] - ps.log_weights[0].max())
+    u = (np.random.default_rng(1).random() + np.arange(n)) / n
+    counts = np.bincount(np.searchsorted(np.cumsum(w / w.sum()), u).clip(0, n - 1), minlength=n).astype(np.int64)
+    src = np.arange(n)  # the copy pass: the k-th dead slot holds the k-th extra copy
+    src[counts == 0] = np.repeat(np.arange(n), np.maximum(counts - 1, 0))
+    st = wm.stats[:, 0, src]
+    full = (st[ws.ST_STATE] == ws.PINNED) & (st[ws.ST_AGE] >= ws.AGE_FULL) & (st[ws.ST_WOK] > 0)
+    assert (full & (counts == 0)).sum() > n // 10  # copies that take the window's draw
+
+    def move(parallel: bool) -> Any:
+        def run() -> tuple[np.ndarray, np.ndarray]:
+            lo, hi = np.zeros(4), np.zeros(4)
+            if parallel:
+                wt.stats_move_parallel(0, wm, ps, key, pf._params, pf._prior, counts, lo, hi)
+            else:
+                ws.stats_move(0, wm, ps, key, pf._params, pf._prior, counts, lo, hi, np.empty(ws.SPAN))
+            return lo, hi
+
+        return run
+
+    _same_bits(arrays, [a[..., src].copy() for a in arrays], move(False), move(True))
