@@ -14,7 +14,8 @@ as :mod:`csfilter.resampling`. One job per module:
 - :mod:`.wallmap`: the wall map's posterior and its move after each resampling;
 - :mod:`.wallstats`: the rigid wall's sufficient statistics per particle and the exact (Gibbs)
   move of a touched particle's wall they allow (``map_touched_move`` "gibbs");
-- :mod:`.wallthreads`: that exact move over blocks of particles on numba's threads (the same bits);
+- :mod:`.wallthreads`: those statistics' pass and that move over blocks of particles on numba's
+  threads (the same bits);
 - :mod:`.drivers`: the step loop over blocks of steps and trials, read as its stages
   (``pf_block``), and its working arrays;
 - :mod:`.philox`: the counter-based random numbers (Philox4x32-10, Box–Muller), inlined;

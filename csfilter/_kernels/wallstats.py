@@ -59,7 +59,7 @@ from ..kernel_cache import kernel
 from .fastmath import _ncdf
 from .layout import N_BINS, OPTS, REACH, WALL_ROW
 from .philox import MAP, uniforms2
-from .wallmap import JUMP_SUB, WALK_SUB, _map_value, _tnormal_draw
+from .wallmap import JUMP_SUB, WALK_SUB, _map_range, _map_value, _tnormal_draw
 
 # The steps kept about the first contact k0: the 2·LAG before it, k0 (slot CONTACT) and the 2·LAG
 # after it, each a slot: the free path's position there (XF), the observation (OB, NaN: none), the
@@ -534,25 +534,11 @@ def stats_move_range(tr, lo, hi, copies, k, rec, wmap, ps, key, params, prior, c
         st[ST_WALL, tr, i] = value
 
 
-@kernel(**OPTS, inline="always")
-def stats_wall_range(tr, wmap, qlo, qhi):  # type: ignore[no-untyped-def]
-    """qlo, qhi[WALL_ROW] ← the smallest and largest wall over trial tr's particles."""
-    theta = wmap.theta
-    vlo = np.inf
-    vhi = -np.inf
-    for i in range(theta.shape[2]):
-        t = theta[WALL_ROW, tr, i]
-        vlo = min(vlo, t)
-        vhi = max(vhi, t)
-    qlo[WALL_ROW] = vlo
-    qhi[WALL_ROW] = vhi
-
-
 @kernel(**OPTS, _nrt=True)  # it allocates its copies' records
 def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type: ignore[no-untyped-def]
     """After a resampling's map move (``key`` = (k0, k1, step)): every pinned particle's wall ←
     a draw from its exact conditional, its state moved with it (x by the shift from the wall it
-    holds, v on its contact step from its previous position); the wall's range qlo, qhi again.
+    holds, v on its contact step from its previous position); the map's ranges qlo, qhi again.
     ``buf``: scratch of at least SPAN values (the cells' masses).
 
     ``counts``: the copy counts the resampling has just applied (a survivor keeps its slot, the
@@ -576,4 +562,4 @@ def stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf):  # type
     rec = np.empty((dead, REC))
     for copies in (False, True):  # the sources, then their copies
         stats_move_range(tr, 0, n, copies, 0, rec, wmap, ps, key, params, prior, counts, buf)
-    stats_wall_range(tr, wmap, qlo, qhi)
+    _map_range(tr, wmap, prior, qlo, qhi)

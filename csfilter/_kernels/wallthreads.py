@@ -18,21 +18,22 @@ from numba import prange
 
 from ..kernel_cache import kernel
 from .layout import OPTS, MapPrior
-from .wallstats import REC, SPAN, stats_after, stats_move, stats_move_range, stats_wall_range
+from .wallmap import _map_range
+from .wallstats import REC, SPAN, stats_after, stats_move, stats_move_range
 
 # Slots per block of the parallel move (a scheduling choice: the bits are the serial pass's), and
 # the trial size from which it runs on the threads (a parallel region costs microseconds, one
 # block of the move a few milliseconds).
 MOVE_BLOCK = 4_096
 MOVE_PARALLEL = 2 * MOVE_BLOCK
-# The same for the statistics' pass after every step: 1–5 ns a particle, so a block of its own
-# from 16,384 particles (a parallel region a step costs about what the pass costs at 1e4).
+# The same for the statistics' pass after every step: 1–5 ns a particle, so blocks of 16,384 and
+# only from 65,536 particles (at 1e4 the pass costs about what a parallel region a step costs).
 AFTER_BLOCK = 16_384
 AFTER_PARALLEL = 4 * AFTER_BLOCK
 
 
 # A parallel region rebuilds a bundle from its fields one level deep, and MapPrior's fields are
-# tuples: the prior crosses the region as its fields, named here once (layout.MapPrior's order).
+# tuples: the prior crosses the region as its fields (layout.MapPrior's order), unpacked outside it.
 # fmt: off
 @kernel(**OPTS, _nrt=True)
 def _move_task(tr, lo, hi, copies, k, rec, wmap, ps, key, params, counts,  # type: ignore[no-untyped-def]
@@ -48,13 +49,13 @@ def _move_task(tr, lo, hi, copies, k, rec, wmap, ps, key, params, counts,  # typ
 
 
 @kernel(**OPTS, parallel=True, _nrt=True)
-def _stats_move_blocks(tr, wmap, ps, key, params, counts,  # type: ignore[no-untyped-def]
-                       estimated, contact_only, logit, uniform, mean, std, lo_, hi_, core_lo, core_hi,
-                       move, shrinkage, kernel_scale, walk_std, phase, jump_std, jump_clear):
+def _stats_move_blocks(tr, wmap, ps, key, params, prior, counts):  # type: ignore[no-untyped-def]
     """Both passes of :func:`csfilter._kernels.wallstats.stats_move` over blocks of MOVE_BLOCK
     slots on numba's threads: per block, the extra copies its sources give and its dead slots,
     then their prefixes (each block's first ranks), then the sources' pass and, once every
     record is written, the dead slots' pass."""
+    (estimated, contact_only, logit, uniform, mean, std, lo_, hi_, core_lo, core_hi,
+     move, shrinkage, kernel_scale, walk_std, phase, jump_std, jump_clear) = prior
     n = counts.shape[0]
     nb = (n + MOVE_BLOCK - 1) // MOVE_BLOCK
     extra = np.zeros(nb + 1, np.int64)  # per block, then the prefix: the ranks of its first ones
@@ -88,21 +89,16 @@ def _stats_move_blocks(tr, wmap, ps, key, params, counts,  # type: ignore[no-unt
 @kernel(**OPTS, _nrt=True)
 def stats_move_parallel(tr, wmap, ps, key, params, prior, counts, qlo, qhi):  # type: ignore[no-untyped-def]
     """:func:`csfilter._kernels.wallstats.stats_move` on numba's threads (the same bits), then
-    the walls' range qlo, qhi."""
-    p = prior
-    # fmt: off
-    _stats_move_blocks(tr, wmap, ps, key, params, counts,
-                       p.estimated, p.contact_only, p.logit, p.uniform, p.mean, p.std, p.lo, p.hi, p.core_lo,
-                       p.core_hi, p.move, p.shrinkage, p.kernel_scale, p.walk_std, p.phase, p.jump_std, p.jump_clear)
-    # fmt: on
-    stats_wall_range(tr, wmap, qlo, qhi)
+    the range of each map parameter, qlo, qhi."""
+    _stats_move_blocks(tr, wmap, ps, key, params, prior, counts)
+    _map_range(tr, wmap, prior, qlo, qhi)
 
 
 @kernel(**OPTS, inline="always")
 def wall_stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf, par):  # type: ignore[no-untyped-def]
     """:func:`csfilter._kernels.wallstats.stats_move`, on numba's threads if ``par`` and the
     trial is large (the same bits)."""
-    if par and counts.shape[0] >= MOVE_PARALLEL:
+    if par and ps.x.shape[1] >= MOVE_PARALLEL:
         stats_move_parallel(tr, wmap, ps, key, params, prior, counts, qlo, qhi)
     else:
         stats_move(tr, wmap, ps, key, params, prior, counts, qlo, qhi, buf)
