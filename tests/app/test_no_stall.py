@@ -8,8 +8,10 @@
 - Silent followers (sockets that never read) of playing sessions slow ``/api/schema`` by at most
   2×, and are dropped once they stay behind.
 
-The ratios are of medians measured in the same test, before and during, so they hold on a loaded
-machine (the tests carry the ``timed`` mark: ``.ci/run`` runs them under a CPU hog).
+Each ratio is the median over alternating phases of the phase's median during over the median of
+the baseline just before it, so it holds on a loaded machine (the tests carry the ``timed`` mark:
+``.ci/run`` runs them under a CPU hog): a burst of outside load (the hog's steps, another test's
+processes winding down) that meets one phase moves one phase's ratio, not the verdict.
 """
 
 from __future__ import annotations
@@ -103,6 +105,13 @@ def nan_body(size: int = 1 << 20) -> bytes:
     return b"[" + b",".join([b"NaN"] * (size // 4 - 1)) + b"]"
 
 
+def phase_ratio(phases: list[tuple[list[float], list[float]]]) -> tuple[float, list[float]]:
+    """The median over ``phases`` (each: the baseline's latencies, then those during) of
+    median(during) ÷ median(baseline), and the phases' ratios."""
+    ratios = [statistics.median(d) / statistics.median(b) for b, d in phases]
+    return statistics.median(ratios), ratios
+
+
 def schema_latency(url: str, seconds: float, stop: threading.Event | None = None) -> list[float]:
     """Latencies of GET /api/schema, one every 20 ms, for ``seconds`` (or until ``stop``)."""
     out: list[float] = []
@@ -147,32 +156,34 @@ def test_four_clients_looping_error_amplifying_bodies_slow_others_at_most_2x(ser
     threads = [threading.Thread(target=hostile, args=(k,), daemon=True) for k in range(4)]
     for t in threads:
         t.start()
-    base: list[float] = []
-    during: list[float] = []
+    phases: list[tuple[list[float], list[float]]] = []
     try:
-        for _ in range(4):
+        for _ in range(5):
             go.clear()
             deadline = time.monotonic() + 120
             while in_flight[0]:  # the bodies already sent are answered before the server is alone
                 assert time.monotonic() < deadline, "the hostile requests were not answered within 120 s"
                 time.sleep(0.02)
-            base += schema_latency(server.url, 2.5)
+            base = schema_latency(server.url, 2.5)
             go.set()
             time.sleep(0.5)  # the bodies are on their way
-            during += schema_latency(server.url, 4.0)
+            phases.append((base, schema_latency(server.url, 4.0)))
     finally:
         stop.set()
         go.set()
         for t in threads:
             t.join(120)
-    b, d = statistics.median(base), statistics.median(during)
+    ratio, ratios = phase_ratio(phases)
+    b = statistics.median([x for p in phases for x in p[0]])
+    d = statistics.median([x for p in phases for x in p[1]])
     print(
-        f"\n/api/schema p50 {b * 1e3:.1f} ms alone, {d * 1e3:.1f} ms with 4 clients looping 1 MiB bodies "
-        f"(ratio {d / b:.2f}, 4 alternating phases of each; {len(answers)} hostile answers: {sorted(set(answers))})"
+        f"\n/api/schema p50 {b * 1e3:.1f} ms alone, {d * 1e3:.1f} ms with 4 clients looping 1 MiB bodies; "
+        f"ratio {ratio:.2f}, the median of 5 alternating phases' {[round(r, 2) for r in ratios]}; "
+        f"{len(answers)} hostile answers: {sorted(set(answers))}"
     )
     assert answers and set(answers) <= {422, 429}, set(answers)
     assert 422 in answers, "the bodies were validated (and refused), not only turned away"
-    assert d <= 2.0 * b, (b, d)
+    assert ratio <= 2.0, (ratio, ratios)
 
 
 def test_a_body_over_its_cpu_budget_is_refused_and_the_validator_recovers(request: pytest.FixtureRequest) -> None:
@@ -262,12 +273,11 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
         t.send(type="speed", value=2.0)
         t.send(type="play")
     time.sleep(2.0)
-    # Without and with the followers in alternating phases (3 of each, as for the hostile bodies):
+    # Without and with the followers in alternating phases (5 of each, as for the hostile bodies):
     # a phase before and a phase during could meet different loads on a shared machine. The last
     # followers are left connected until the server drops them.
-    per = 30
-    base: list[float] = []
-    during: list[float] = []
+    per, n_phases = 30, 5
+    phases: list[tuple[list[float], list[float]]] = []
     socks: list[socket.socket] = []
     lag = None
     with httpx.Client(base_url=server.url, timeout=30) as c:
@@ -276,7 +286,7 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
             return int(c.get("/api/health").json()["live"]["followers"])
 
         try:
-            for phase in range(3):
+            for phase in range(n_phases):
                 deadline = time.monotonic() + 60
                 while followers() > 0:  # the last phase's followers are gone before the server is measured alone
                     assert time.monotonic() < deadline, "closed followers still held"
@@ -286,15 +296,15 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
                         t.send(type="reset")
                         t.send(type="play")
                     time.sleep(1.0)
-                base += schema_latency(server.url, 2.5)
+                base = schema_latency(server.url, 2.5)
                 socks = [silent_follower(server, t.hello["follow"]) for t in owners for _ in range(per)]
                 deadline = time.monotonic() + 30
                 while followers() < len(socks) // 2:
                     assert time.monotonic() < deadline, "the followers did not connect"
                     time.sleep(0.2)
-                during += schema_latency(server.url, 4.0)
+                phases.append((base, schema_latency(server.url, 4.0)))
                 lag = c.get("/api/health").json()["event_loop"]
-                if phase < 2:
+                if phase < n_phases - 1:
                     for s in socks:
                         s.close()
             # behind for more than 10 s (Follower.DROP_S), a follower is dropped
@@ -305,9 +315,12 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
         finally:
             for s in socks:
                 s.close()
-    b, d = statistics.median(base), statistics.median(during)
+    ratio, ratios = phase_ratio(phases)
+    b = statistics.median([x for p in phases for x in p[0]])
+    d = statistics.median([x for p in phases for x in p[1]])
     print(
         f"\n/api/schema p50 {b * 1e3:.1f} ms with 4 sessions playing, {d * 1e3:.1f} ms with {len(socks)} silent "
-        f"followers too (ratio {d / b:.2f}, 3 alternating phases of each); event-loop lag {lag}"
+        f"followers too; ratio {ratio:.2f}, the median of {n_phases} alternating phases' "
+        f"{[round(r, 2) for r in ratios]}; event-loop lag {lag}"
     )
-    assert d <= 2.0 * b, (b, d)
+    assert ratio <= 2.0, (ratio, ratios)
