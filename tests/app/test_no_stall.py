@@ -105,11 +105,17 @@ def nan_body(size: int = 1 << 20) -> bytes:
     return b"[" + b",".join([b"NaN"] * (size // 4 - 1)) + b"]"
 
 
-def phase_ratio(phases: list[tuple[list[float], list[float]]]) -> tuple[float, list[float]]:
+def phase_ratio(phases: list[tuple[list[float], list[float]]]) -> tuple[float, str]:
     """The median over ``phases`` (each: the baseline's latencies, then those during) of
-    median(during) ÷ median(baseline), and the phases' ratios."""
+    median(during) ÷ median(baseline), and a line that says it with the pooled medians."""
     ratios = [statistics.median(d) / statistics.median(b) for b, d in phases]
-    return statistics.median(ratios), ratios
+    ratio = statistics.median(ratios)
+    b = statistics.median([x for p in phases for x in p[0]])
+    d = statistics.median([x for p in phases for x in p[1]])
+    return ratio, (
+        f"p50 {b * 1e3:.1f} ms before, {d * 1e3:.1f} ms during; ratio {ratio:.2f}, the median of "
+        f"{len(phases)} alternating phases' {[round(r, 2) for r in ratios]}"
+    )
 
 
 def schema_latency(url: str, seconds: float, stop: threading.Event | None = None) -> list[float]:
@@ -173,17 +179,14 @@ def test_four_clients_looping_error_amplifying_bodies_slow_others_at_most_2x(ser
         go.set()
         for t in threads:
             t.join(120)
-    ratio, ratios = phase_ratio(phases)
-    b = statistics.median([x for p in phases for x in p[0]])
-    d = statistics.median([x for p in phases for x in p[1]])
+    ratio, said = phase_ratio(phases)
     print(
-        f"\n/api/schema p50 {b * 1e3:.1f} ms alone, {d * 1e3:.1f} ms with 4 clients looping 1 MiB bodies; "
-        f"ratio {ratio:.2f}, the median of 5 alternating phases' {[round(r, 2) for r in ratios]}; "
+        f"\n/api/schema alone, then with 4 clients looping 1 MiB bodies: {said}; "
         f"{len(answers)} hostile answers: {sorted(set(answers))}"
     )
     assert answers and set(answers) <= {422, 429}, set(answers)
     assert 422 in answers, "the bodies were validated (and refused), not only turned away"
-    assert ratio <= 2.0, (ratio, ratios)
+    assert ratio <= 2.0, said
 
 
 def test_a_body_over_its_cpu_budget_is_refused_and_the_validator_recovers(request: pytest.FixtureRequest) -> None:
@@ -315,12 +318,9 @@ def test_silent_followers_of_playing_sessions_slow_others_at_most_2x_and_are_dro
         finally:
             for s in socks:
                 s.close()
-    ratio, ratios = phase_ratio(phases)
-    b = statistics.median([x for p in phases for x in p[0]])
-    d = statistics.median([x for p in phases for x in p[1]])
+    ratio, said = phase_ratio(phases)
     print(
-        f"\n/api/schema p50 {b * 1e3:.1f} ms with 4 sessions playing, {d * 1e3:.1f} ms with {len(socks)} silent "
-        f"followers too; ratio {ratio:.2f}, the median of {n_phases} alternating phases' "
-        f"{[round(r, 2) for r in ratios]}; event-loop lag {lag}"
+        f"\n/api/schema with 4 sessions playing, then with {len(socks)} silent followers too: {said}; "
+        f"event-loop lag {lag}"
     )
-    assert ratio <= 2.0, (ratio, ratios)
+    assert ratio <= 2.0, said
